@@ -1,0 +1,45 @@
+# amv-codegen: model file -> derive/ -> generated/ -> src/amv_codegen/ -> run directory.
+# Every target sets up .venv itself (python3 -m venv + pip install -e .[dev]).
+
+PYTHON3 ?= python3
+VENV    := .venv
+PY      := $(VENV)/bin/python
+STAMP   := $(VENV)/.installed
+MODEL   ?= src/amv_codegen/models/pelican_2dof.toml
+OUT     ?= generated
+PYTEST_ARGS ?=
+
+.PHONY: venv derive check-generated test sim bench clean help
+
+help:
+	@echo "make sim              run the paper's scenario on the bundled benchmark"
+	@echo "make test             run the test suite"
+	@echo "make derive           regenerate generated/<model>/ from MODEL=$(MODEL) (OUT=$(OUT))"
+	@echo "make check-generated  fail with a diff if generated/ is stale"
+	@echo "make bench            run the benchmarks, write BENCHMARKS.md"
+
+venv: $(STAMP)
+
+$(STAMP): pyproject.toml
+	test -x $(PY) || $(PYTHON3) -m venv $(VENV)
+	$(PY) -m pip install --quiet --upgrade pip
+	$(PY) -m pip install --quiet -e '.[dev]'
+	touch $(STAMP)
+
+derive: $(STAMP)
+	$(PY) -m derive $(MODEL) --out $(OUT)
+
+check-generated: $(STAMP)
+	$(PY) -m derive.check $(MODEL) --against $(OUT)
+
+test: $(STAMP)
+	$(PY) -m pytest $(PYTEST_ARGS)
+
+sim: $(STAMP)
+	$(PY) -m amv_codegen.sim
+
+bench: $(STAMP)
+	$(PY) -m bench
+
+clean:
+	rm -rf build runs .pytest_cache

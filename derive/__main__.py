@@ -1,0 +1,58 @@
+"""``python -m derive MODEL.toml [--out DIR]``: write DIR/<model name>/ (C, headers, .casadi, MANIFEST.json)."""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="python -m derive",
+        description=(
+            "Derive the coupled quadrotor + arm model (eq. 1-9 of the paper) from a model file and "
+            "generate C code, serialized CasADi functions and MANIFEST.json into OUT/<model name>/. "
+            "Invalid model files are reported (file, field, value) with exit status 2 and nothing is written."
+        ),
+    )
+    p.add_argument("model", help="model TOML file (format: src/amv_codegen/models/pelican_2dof.toml)")
+    p.add_argument("--out", default="generated", help="output root; files go to OUT/<model name>/ (default: generated)")
+    p.add_argument(
+        "--parametric-inertia",
+        action="store_true",
+        help="make every inertial parameter (base and links) a function input 'inertial' instead of baking it in",
+    )
+    p.add_argument("--quiet", action="store_true", help="print nothing but errors")
+    return p
+
+
+def main(argv=None) -> int:
+    args = _parser().parse_args(argv)
+    # SymPy's internal set iteration depends on string hashing; fix it so output is byte-identical.
+    if os.environ.get("PYTHONHASHSEED") != "0":
+        env = dict(os.environ, PYTHONHASHSEED="0")
+        argv = sys.argv[1:] if argv is None else list(argv)
+        return __import__("subprocess").run([sys.executable, "-m", "derive", *argv], env=env).returncode
+
+    from amv_codegen.modelspec import ModelFileError
+
+    from .pipeline import derive_model
+
+    log = None if args.quiet else (lambda s: print(s, file=sys.stderr, flush=True))
+    t0 = time.perf_counter()
+    try:
+        if log:
+            log(f"derive: {args.model}")
+        target = derive_model(args.model, args.out, parametric_inertia=args.parametric_inertia, log=log)
+    except ModelFileError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    if log:
+        log(f"wrote {target} in {time.perf_counter() - t0:.1f} s")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,461 @@
+"""Euler-Lagrange model, eq. (8)-(9), with the generators that emit it.
+
+``A`` is assembled from the bodies' Jacobians and inertias in body-local
+coordinates: with ``nu = [R_b^T dp_b; omega^B; dq] = Lambda dchi``,
+``Lambda = blockdiag(R_b^T, W, I)``, the kinetic energy is ``nu^T M(q) nu / 2``
+with a "locked" mass matrix ``M(q)`` that depends on the joints only, and
+``A = Lambda^T M Lambda``.  The translational block is ``m_total I``
+exactly (no ``R_b R_b^T`` is ever formed).  ``g`` is the gradient of the
+potential energy; ``B`` comes from the Christoffel symbols of the first kind
+(CONVENTIONS.md).  Forward dynamics solves ``A ddchi = u - B dchi - g`` with
+an LDL^T factorization written out in the generated code (``A`` is SPD).
+"""
+
+from __future__ import annotations
+
+import casadi as ca
+import sympy as sp
+
+from .emit import Emitter
+from .kinematics import (
+    angular_jacobian,
+    arm_frames,
+    base_rotation,
+    body_rate_matrix,
+    ee_frame_in_base,
+    point_jacobian,
+)
+from .linalg import add, bind, dot, matmul, matvec, skew, transpose, zeros
+from .program import num
+from .vehicle import SymbolicVehicle
+
+__all__ = [
+    "bodies",
+    "locked_mass_matrix",
+    "mass_matrix",
+    "potential_energy",
+    "gravity_vector",
+    "mass_matrix_derivatives",
+    "mass_matrix_rate",
+    "coriolis_matrix",
+    "bias_forces",
+    "input_matrix",
+    "ldl_solve",
+    "generate_mass_matrix",
+    "generate_gravity",
+    "generate_coriolis_matrix",
+    "generate_bias",
+    "generate_energy",
+    "generate_input_matrix",
+    "generate_generalized_force",
+    "generate_forward_dynamics",
+    "generate_inverse_dynamics",
+    "generate_fd_derivatives",
+    "generate_mass_matrix_rate",
+]
+
+
+def _cached(v: SymbolicVehicle, key: str, build):
+    cache = v.__dict__.setdefault("_cache", {})
+    if key not in cache:
+        cache[key] = build()
+    return cache[key]
+
+
+def bodies(v: SymbolicVehicle) -> list[dict]:
+    """Each body in B: mass, CoM ``c`` (3,), rotational inertia ``I`` (3, 3) about the CoM,
+    and its Jacobians ``Jc`` (3, n), ``Jw`` (3, n) w.r.t. ``dq``.  Base, links, payload."""
+
+    def build():
+        prog = v.prog
+        out = [{"m": v.base.mass, "c": [sp.Integer(0)] * 3, "I": v.base.inertia, "Jc": None, "Jw": None}]
+        for i, (frame, link) in enumerate(zip(arm_frames(v), v.links)):
+            c = bind(prog, add(frame.p, matvec(frame.R, link.com)), f"c{i + 1}_")
+            IB = bind(prog, matmul(matmul(frame.R, link.inertia), transpose(frame.R)), f"I{i + 1}_")
+            Jc = bind(prog, point_jacobian(v, c, i + 1), f"Jc{i + 1}_")
+            Jw = angular_jacobian(v, i + 1)
+            out.append({"m": link.mass, "c": c, "I": IB, "Jc": Jc, "Jw": Jw})
+        m_pl, *c_pl = v.payload
+        p_eb, R_eb = ee_frame_in_base(v)
+        c = bind(prog, add(p_eb, matvec(R_eb, c_pl)), "cpl")
+        Jc = bind(prog, point_jacobian(v, c, v.n), "Jcpl") if v.n else None
+        out.append({"m": m_pl, "c": c, "I": None, "Jc": Jc, "Jw": None})
+        return out
+
+    return _cached(v, "bodies", build)
+
+
+def locked_mass_matrix(v: SymbolicVehicle) -> dict:
+    """Blocks of ``M(q)`` in body coordinates ``nu = [v^B; omega^B; dq]``.
+
+    Returns a dict with ``m`` (total mass, kg), ``mc`` (3,) first moment in B,
+    ``vw`` (3, 3), ``vq`` (3, n), ``ww`` (3, 3), ``wq`` (3, n), ``qq`` (n, n).
+    """
+
+    def build():
+        prog, n = v.prog, v.n
+        m_tot = sp.Integer(0)
+        mc = [sp.Integer(0)] * 3
+        ww = zeros(3, 3)
+        vq, wq, qq = zeros(3, n), zeros(3, n), zeros(n, n)
+        for b in bodies(v):
+            m, c = b["m"], b["c"]
+            m_tot += m
+            mc = [mc[k] + m * c[k] for k in range(3)]
+            cc = dot(c, c)
+            for i in range(3):
+                for j in range(3):
+                    ww[i][j] += m * ((cc if i == j else 0) - c[i] * c[j])
+            if b["I"] is not None:
+                ww = add(ww, b["I"])
+            if n and b["Jc"] is not None:
+                Jc = b["Jc"]
+                vq = add(vq, [[m * x for x in row] for row in Jc])
+                wq = add(wq, [[m * x for x in row] for row in matmul(skew(c), Jc)])
+                qq = add(qq, [[m * x for x in row] for row in matmul(transpose(Jc), Jc)])
+            if n and b["Jw"] is not None:
+                IJw = matmul(b["I"], b["Jw"])
+                wq = add(wq, IJw)
+                qq = add(qq, matmul(transpose(b["Jw"]), IJw))
+        m_tot = prog.define(m_tot, "mtot")
+        mc = bind(prog, mc, "mc")
+        vw = [[-e for e in row] for row in skew(mc)]
+        # Symmetrize qq and ww by construction: bind the upper triangle once.
+        def sym_bind(M, tag):
+            k = len(M)
+            out = zeros(k, k)
+            for i in range(k):
+                for j in range(i, k):
+                    out[i][j] = out[j][i] = prog.define(M[i][j], tag)
+            return out
+
+        return {
+            "m": m_tot,
+            "mc": mc,
+            "vw": vw,
+            "vq": bind(prog, vq, "Mvq") if n else vq,
+            "ww": sym_bind(ww, "Mww"),
+            "wq": bind(prog, wq, "Mwq") if n else wq,
+            "qq": sym_bind(qq, "Mqq") if n else qq,
+        }
+
+    return _cached(v, "locked", build)
+
+
+def mass_matrix(v: SymbolicVehicle) -> list:
+    """Eq. (8): ``A(chi) = Lambda^T M(q) Lambda``, (nq, nq), symmetric by construction."""
+
+    def build():
+        prog, n, nq = v.prog, v.n, v.nq
+        M = locked_mass_matrix(v)
+        R_b = base_rotation(v)
+        W = body_rate_matrix(v)
+        Wt = transpose(W)
+        blocks = {
+            "pa": matmul(matmul(R_b, M["vw"]), W),
+            "pq": matmul(R_b, M["vq"]) if n else [],
+            "aa": matmul(matmul(Wt, M["ww"]), W),
+            "aq": matmul(Wt, M["wq"]) if n else [],
+        }
+        A = zeros(nq, nq)
+
+        def put(i, j, e):
+            s = prog.define(e, "A")
+            A[i][j] = A[j][i] = s
+
+        for i in range(3):
+            put(i, i, M["m"])
+            for j in range(3):
+                put(i, 3 + j, blocks["pa"][i][j])
+                for k in range(n):
+                    put(i, 6 + k, blocks["pq"][i][k])
+        for i in range(3):
+            for j in range(i, 3):
+                put(3 + i, 3 + j, blocks["aa"][i][j])
+            for k in range(n):
+                put(3 + i, 6 + k, blocks["aq"][i][k])
+        for i in range(n):
+            for j in range(i, n):
+                put(6 + i, 6 + j, M["qq"][i][j])
+        return A
+
+    return _cached(v, "A", build)
+
+
+def potential_energy(v: SymbolicVehicle) -> sp.Expr:
+    """``V = g (m_total z + e_z^T R_b sum_i m_i c_i)``, J (gravity along -z of the world)."""
+
+    def build():
+        M = locked_mass_matrix(v)
+        R_b = base_rotation(v)
+        grav = num(v.spec.gravity)
+        return v.prog.define(grav * (M["m"] * v.chi[2] + dot(R_b[2], M["mc"])), "V")
+
+    return _cached(v, "V", build)
+
+
+def gravity_vector(v: SymbolicVehicle) -> list:
+    """``g(chi) = dV/dchi``, (nq,)."""
+    return _cached(v, "g", lambda: [v.prog.d(potential_energy(v), x, "g") for x in v.chi])
+
+
+def mass_matrix_derivatives(v: SymbolicVehicle) -> list:
+    """``D_k = dA/dchi_k`` for every coordinate, each (nq, nq) (zero matrices where A does not depend on chi_k)."""
+
+    def build():
+        A = mass_matrix(v)
+        nq = v.nq
+        out = []
+        for x in v.chi:
+            D = zeros(nq, nq)
+            for i in range(nq):
+                for j in range(i, nq):
+                    D[i][j] = D[j][i] = v.prog.d(A[i][j], x, "dA")
+            out.append(D)
+        return out
+
+    return _cached(v, "D", build)
+
+
+def mass_matrix_rate(v: SymbolicVehicle) -> list:
+    """``dA/dt = sum_k D_k dchi_k``, (nq, nq)."""
+
+    def build():
+        D = mass_matrix_derivatives(v)
+        nq = v.nq
+        out = zeros(nq, nq)
+        for i in range(nq):
+            for j in range(i, nq):
+                out[i][j] = out[j][i] = v.prog.define(sp.Add(*[D[k][i][j] * v.dchi[k] for k in range(nq)]), "Ad")
+        return out
+
+    return _cached(v, "Adot", build)
+
+
+def _Ddchi(v: SymbolicVehicle) -> list:
+    """``V_i = D_i dchi``: row i holds the vector ``(dA/dchi_i) dchi``, (nq, nq)."""
+
+    def build():
+        D = mass_matrix_derivatives(v)
+        return [bind(v.prog, matvec(Dk, v.dchi), "Vd") for Dk in D]
+
+    return _cached(v, "Vd", build)
+
+
+def coriolis_matrix(v: SymbolicVehicle) -> list:
+    """``B_ij = sum_k 1/2 (dA_ij/dchi_k + dA_ik/dchi_j - dA_jk/dchi_i) dchi_k``, (nq, nq).
+
+    Written as ``B = (dA/dt + [V_j]_i - [V_i]_j) / 2`` with ``V_j = (dA/dchi_j) dchi``.
+    """
+    Ad = mass_matrix_rate(v)
+    Vd = _Ddchi(v)
+    nq = v.nq
+    half = sp.Rational(1, 2)
+    return [[v.prog.define(half * (Ad[i][j] + Vd[j][i] - Vd[i][j]), "B") for j in range(nq)] for i in range(nq)]
+
+
+def bias_forces(v: SymbolicVehicle) -> list:
+    """``h = B dchi + g = (dA/dt) dchi - 1/2 [dchi^T (dA/dchi_i) dchi]_i + g``, (nq,)."""
+
+    def build():
+        Ad = mass_matrix_rate(v)
+        Vd = _Ddchi(v)
+        g = gravity_vector(v)
+        half = sp.Rational(1, 2)
+        return [
+            v.prog.define(dot(Ad[i], v.dchi) - half * dot(Vd[i], v.dchi) + g[i], "h") for i in range(v.nq)
+        ]
+
+    return _cached(v, "h", build)
+
+
+def input_matrix(v: SymbolicVehicle) -> list:
+    """Eq. (9) as ``u = G [thrust; nu_b; tau]``, (nq, 4 + n).
+
+    Thrust acts along +z_B, so its column is ``[R_b e_z; 0; 0]``; the body
+    moment maps through ``T^T R_b = W^T``; joint torques pass through.
+    """
+    n, nq = v.n, v.nq
+    R_b = base_rotation(v)
+    W = body_rate_matrix(v)
+    G = zeros(nq, 4 + n)
+    for i in range(3):
+        G[i][0] = R_b[i][2]
+        for j in range(3):
+            G[3 + i][1 + j] = W[j][i]
+    for k in range(n):
+        G[6 + k][4 + k] = sp.Integer(1)
+    return G
+
+
+def ldl_solve(A: ca.SX, b: ca.SX) -> ca.SX:
+    """Solve ``A x = b`` for SPD ``A`` by an unrolled LDL^T, skipping structural zeros.
+
+    No pivoting is needed (``A`` is symmetric positive definite); one division
+    per pivot.
+    """
+    n = A.size1()
+    a = [[A[i, j] for j in range(n)] for i in range(n)]
+    L = [[None] * n for _ in range(n)]
+    D, Dinv = [None] * n, [None] * n
+
+    def nz(x):
+        return not (x.is_zero())
+
+    for j in range(n):
+        d = a[j][j]
+        for k in range(j):
+            if nz(L[j][k]):
+                d = d - L[j][k] * L[j][k] * D[k]
+        D[j], Dinv[j] = d, 1 / d
+        for i in range(j + 1, n):
+            s = a[i][j]
+            for k in range(j):
+                if nz(L[i][k]) and nz(L[j][k]):
+                    s = s - L[i][k] * L[j][k] * D[k]
+            L[i][j] = s * Dinv[j] if nz(s) else ca.SX(0)
+    y = [None] * n
+    for i in range(n):
+        s = b[i]
+        for k in range(i):
+            if nz(L[i][k]):
+                s = s - L[i][k] * y[k]
+        y[i] = s
+    x = [None] * n
+    for i in reversed(range(n)):
+        s = y[i] * Dinv[i]
+        for k in range(i + 1, n):
+            if nz(L[k][i]):
+                s = s - L[k][i] * x[k]
+        x[i] = s
+    return ca.vertcat(*x)
+
+
+# ---------------------------------------------------------------- generators
+
+
+def _col(vec) -> list:
+    return [[e] for e in vec]
+
+
+def generate_mass_matrix(v: SymbolicVehicle, em: Emitter) -> None:
+    em.function(
+        "mass_matrix",
+        "Inertia matrix A(chi) of eq. (8), symmetric positive definite.",
+        inputs=[em.chi, *em.model_inputs()],
+        outputs=[("A", mass_matrix(v), f"({v.nq}, {v.nq}) kg, kg m, kg m^2 by block")],
+    )
+
+
+def generate_mass_matrix_rate(v: SymbolicVehicle, em: Emitter) -> None:
+    em.function(
+        "mass_matrix_rate",
+        "dA/dt along dchi (for the skew-symmetry check of dA/dt - 2B).",
+        inputs=[em.chi, em.dchi, *em.model_inputs()],
+        outputs=[("A_dot", mass_matrix_rate(v), f"({v.nq}, {v.nq})")],
+    )
+
+
+def generate_gravity(v: SymbolicVehicle, em: Emitter) -> None:
+    em.function(
+        "gravity",
+        "Gravity term g(chi) of eq. (8) = dV/dchi.",
+        inputs=[em.chi, *em.model_inputs()],
+        outputs=[("g", _col(gravity_vector(v)), f"({v.nq},) N, N m")],
+    )
+
+
+def generate_coriolis_matrix(v: SymbolicVehicle, em: Emitter) -> None:
+    em.function(
+        "coriolis_matrix",
+        "Coriolis/centrifugal matrix B(chi, dchi) of eq. (8), Christoffel form (dA/dt - 2B skew).",
+        inputs=[em.chi, em.dchi, *em.model_inputs()],
+        outputs=[("B", coriolis_matrix(v), f"({v.nq}, {v.nq})")],
+    )
+
+
+def generate_bias(v: SymbolicVehicle, em: Emitter) -> None:
+    em.function(
+        "bias",
+        "Bias forces h = B(chi, dchi) dchi + g(chi).",
+        inputs=[em.chi, em.dchi, *em.model_inputs()],
+        outputs=[("h", _col(bias_forces(v)), f"({v.nq},) N, N m")],
+    )
+
+
+def generate_energy(v: SymbolicVehicle, em: Emitter) -> None:
+    A = mass_matrix(v)
+    T = sp.Rational(1, 2) * dot(v.dchi, matvec(A, v.dchi))
+    em.function(
+        "energy",
+        "Kinetic and potential energy.",
+        inputs=[em.chi, em.dchi, *em.model_inputs()],
+        outputs=[("T", [[T]], "(1,) J kinetic"), ("V", [[potential_energy(v)]], "(1,) J potential (zero at z = 0)")],
+    )
+
+
+def generate_input_matrix(v: SymbolicVehicle, em: Emitter) -> None:
+    em.function(
+        "input_matrix",
+        "Eq. (9) as a matrix: u = G [thrust; tau_x; tau_y; tau_z; tau_1..n].",
+        inputs=[em.chi],
+        outputs=[("G", input_matrix(v), f"({v.nq}, {4 + v.n})")],
+    )
+
+
+def generate_generalized_force(v: SymbolicVehicle, em: Emitter) -> None:
+    G = em.sx(input_matrix(v))
+    thrust = em.group("thrust", 1, "(1,) N, total rotor thrust along +z_B")
+    moment = em.group("body_moment", 3, "(3,) N m, body moments [tau_x, tau_y, tau_z] in B")
+    tau = em.group("joint_torque", v.n, f"({v.n},) N m (revolute) or N (prismatic)")
+    w = ca.vertcat(thrust.sx, moment.sx, tau.sx)
+    em.function(
+        "generalized_force",
+        "Generalized force u of eq. (9).",
+        inputs=[em.chi, thrust, moment, tau],
+        outputs=[("u", ca.mtimes(G, w), f"({v.nq},)")],
+    )
+
+
+def _fd_sx(v: SymbolicVehicle, em: Emitter) -> ca.SX:
+    cache = v.__dict__.setdefault("_cache", {})
+    if "fd_sx" not in cache:
+        A = em.sx(mass_matrix(v))
+        h = em.sx(_col(bias_forces(v)))
+        cache["fd_sx"] = ldl_solve(A, em.u.sx - h)
+    return cache["fd_sx"]
+
+
+def generate_forward_dynamics(v: SymbolicVehicle, em: Emitter) -> None:
+    em.function(
+        "forward_dynamics",
+        "Forward dynamics: ddchi from A ddchi = u - B dchi - g (unrolled LDL^T).",
+        inputs=[em.chi, em.dchi, em.u, *em.model_inputs()],
+        outputs=[("ddchi", _fd_sx(v, em), f"({v.nq},)")],
+    )
+
+
+def generate_inverse_dynamics(v: SymbolicVehicle, em: Emitter) -> None:
+    ddchi = em.group("ddchi", v.nq, "(nq,) generalized accelerations")
+    A = em.sx(mass_matrix(v))
+    h = em.sx(_col(bias_forces(v)))
+    em.function(
+        "inverse_dynamics",
+        "Inverse dynamics: u = A ddchi + B dchi + g.",
+        inputs=[em.chi, em.dchi, ddchi, *em.model_inputs()],
+        outputs=[("u", ca.mtimes(A, ddchi.sx) + h, f"({v.nq},)")],
+    )
+
+
+def generate_fd_derivatives(v: SymbolicVehicle, em: Emitter) -> None:
+    fd = _fd_sx(v, em)
+    em.function(
+        "fd_derivatives",
+        "Linearization of the forward dynamics: d(ddchi)/d(chi, dchi, u) (CasADi forward AD of the LDL^T solve).",
+        inputs=[em.chi, em.dchi, em.u, *em.model_inputs()],
+        outputs=[
+            ("d_ddchi_d_chi", ca.jacobian(fd, em.chi.sx), f"({v.nq}, {v.nq})"),
+            ("d_ddchi_d_dchi", ca.jacobian(fd, em.dchi.sx), f"({v.nq}, {v.nq})"),
+            ("d_ddchi_d_u", ca.jacobian(fd, em.u.sx), f"({v.nq}, {v.nq})"),
+        ],
+    )

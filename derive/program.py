@@ -1,0 +1,147 @@
+"""A straight-line symbolic program: ordered SymPy definitions with forward-mode derivatives.
+
+Every intermediate quantity (a rotation entry, a mass-matrix entry, a
+derivative of one) is bound to a fresh placeholder symbol whose definition is a
+*small* expression of inputs and earlier placeholders.  Derivatives are taken
+through the program by the chain rule (``d v / d x = sum_w d def(v)/d w * d w/d x``),
+one placeholder at a time, so nothing is ever expanded into a large tree and
+no ``simplify`` is needed: expression size is controlled by construction.
+
+sin/cos of an angle are placeholders with the derivative rules
+``d sin(a) = cos(a) da``, ``d cos(a) = -sin(a) da``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import sympy as sp
+
+__all__ = ["Program", "num"]
+
+
+def num(v: float) -> sp.Expr:
+    """A float as a SymPy number, with exact 0, 1 and -1 so structure survives."""
+    v = float(v)
+    if v == 0.0:
+        return sp.Integer(0)
+    if v == 1.0:
+        return sp.Integer(1)
+    if v == -1.0:
+        return sp.Integer(-1)
+    if v == int(v) and abs(v) < 2**31:
+        return sp.Integer(int(v))
+    return sp.Float(v)
+
+
+@dataclass
+class Program:
+    """Ordered definitions ``placeholder := expr`` over a set of input symbols."""
+
+    inputs: list[sp.Symbol] = field(default_factory=list)
+    defs: list[tuple[sp.Symbol, sp.Expr]] = field(default_factory=list)
+    _def_of: dict = field(default_factory=dict)
+    _deps: dict = field(default_factory=dict)
+    _trig: dict = field(default_factory=dict)  # sin/cos placeholder -> (angle, kind)
+    _dcache: dict = field(default_factory=dict)
+    _counter: int = 0
+    _by_expr: dict = field(default_factory=dict)
+
+    # ------------------------------------------------------------------ building
+    def input(self, name: str) -> sp.Symbol:
+        s = sp.Symbol(name, real=True)
+        self.inputs.append(s)
+        self._deps[s] = frozenset([s])
+        return s
+
+    def deps(self, expr) -> frozenset:
+        """The input symbols an expression depends on."""
+        expr = sp.sympify(expr)
+        out: set = set()
+        for s in expr.free_symbols:
+            out |= self._deps[s]
+        return frozenset(out)
+
+    def define(self, expr, prefix: str = "v") -> sp.Expr:
+        """Bind ``expr`` to a placeholder (numbers and bare symbols pass through)."""
+        expr = sp.sympify(expr)
+        if expr.is_Number or expr.is_Symbol:
+            return expr
+        if expr.could_extract_minus_sign() and (-expr).is_Symbol:
+            return expr
+        hit = self._by_expr.get(expr)
+        if hit is not None:
+            return hit
+        self._counter += 1
+        s = sp.Symbol(f"{prefix}{self._counter}", real=True)
+        self.defs.append((s, expr))
+        self._def_of[s] = expr
+        self._deps[s] = self.deps(expr)
+        self._by_expr[expr] = s
+        return s
+
+    def trig(self, angle: sp.Symbol) -> tuple[sp.Symbol, sp.Symbol]:
+        """Placeholders for ``(sin(angle), cos(angle))``."""
+        s = self.define(sp.sin(angle), prefix=f"s_{angle.name}_")
+        c = self.define(sp.cos(angle), prefix=f"c_{angle.name}_")
+        self._trig[s] = (angle, "sin", c)
+        self._trig[c] = (angle, "cos", s)
+        return s, c
+
+    def matrix(self, rows, prefix: str = "v") -> list[list[sp.Expr]]:
+        return [[self.define(e, prefix) for e in row] for row in rows]
+
+    def vector(self, items, prefix: str = "v") -> list[sp.Expr]:
+        return [self.define(e, prefix) for e in items]
+
+    # --------------------------------------------------------------- derivatives
+    def d_symbol(self, s: sp.Symbol, x: sp.Symbol) -> sp.Expr:
+        """``d s / d x`` for an input or placeholder ``s`` and an input ``x``."""
+        if s == x:
+            return sp.Integer(1)
+        if x not in self._deps.get(s, ()):
+            return sp.Integer(0)
+        key = (s, x)
+        hit = self._dcache.get(key)
+        if hit is not None:
+            return hit
+        if s in self._trig:
+            angle, kind, partner = self._trig[s]
+            out = self.d_expr(angle, x) * (partner if kind == "sin" else -partner)
+            out = self.define(out, prefix="d")
+        elif s in self._def_of:
+            out = self.define(self.d_expr(self._def_of[s], x), prefix="d")
+        else:  # an independent input other than x
+            out = sp.Integer(0)
+        self._dcache[key] = out
+        return out
+
+    def d_expr(self, expr, x: sp.Symbol) -> sp.Expr:
+        """``d expr / d x`` by the chain rule over the placeholders ``expr`` mentions."""
+        expr = sp.sympify(expr)
+        if x not in self.deps(expr):
+            return sp.Integer(0)
+        total = sp.Integer(0)
+        for w in sorted(expr.free_symbols, key=lambda s: s.name):
+            if x not in self._deps[w]:
+                continue
+            dw = self.d_symbol(w, x)
+            if dw == 0:
+                continue
+            total += sp.diff(expr, w) * dw
+        return total
+
+    def d(self, expr, x: sp.Symbol, prefix: str = "d") -> sp.Expr:
+        """``d expr / d x`` bound to a placeholder."""
+        return self.define(self.d_expr(expr, x), prefix=prefix)
+
+    # ------------------------------------------------------------------ numerics
+    def evaluate(self, values: dict, wanted) -> list[float]:
+        """Evaluate expressions numerically in Python floats (the SymPy reference).
+
+        ``values`` maps every input symbol to a float.
+        """
+        env = {s: float(v) for s, v in values.items()}
+        for s, e in self.defs:
+            env[s] = float(e.xreplace({k: sp.Float(v, 30) for k, v in env.items() if k in e.free_symbols}).evalf(30))
+        return [float(sp.sympify(w).xreplace({k: sp.Float(env[k], 30) for k in sp.sympify(w).free_symbols})) for w in wanted]

@@ -1,0 +1,143 @@
+"""Compile a generated model directory and call its C functions through ctypes.
+
+The C sources written by ``make derive`` are compiled once with the system C
+compiler (``-O3``) into a shared library cached by content hash (in
+``$AMV_CODEGEN_CACHE`` or ``~/.cache/amv_codegen``), then bound directly with
+ctypes and preallocated buffers: CasADi's Python call layer costs tens of
+microseconds per call, a ctypes call a few.  Without a C compiler the
+serialized ``.casadi`` functions are used instead, with one warning.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import hashlib
+import os
+import shutil
+import subprocess
+import tempfile
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["CFLAGS", "compile_library", "CFunction", "CasadiFunction", "find_compiler", "cache_dir"]
+
+CFLAGS = ("-O3", "-fPIC", "-shared", "-std=c99")
+_warned = False
+
+
+def cache_dir() -> Path:
+    """Where compiled libraries are kept (``$AMV_CODEGEN_CACHE`` or ``~/.cache/amv_codegen``)."""
+    env = os.environ.get("AMV_CODEGEN_CACHE")
+    return Path(env) if env else Path.home() / ".cache" / "amv_codegen"
+
+
+def find_compiler() -> str | None:
+    """The C compiler to use: ``$CC``, else ``cc``, ``gcc`` or ``clang`` on PATH."""
+    for cand in (os.environ.get("CC"), "cc", "gcc", "clang"):
+        if cand and shutil.which(cand):
+            return cand
+    return None
+
+
+def compile_library(sources: list[Path], *, tag: str) -> Path | None:
+    """Compile ``sources`` into one shared library, cached by content hash.
+
+    Returns the library path, or None when no compiler is available.
+    """
+    cc = find_compiler()
+    if cc is None:
+        return None
+    h = hashlib.sha256()
+    h.update(" ".join((cc, *CFLAGS)).encode())
+    for src in sorted(sources):
+        h.update(src.name.encode())
+        h.update(src.read_bytes())
+    digest = h.hexdigest()[:20]
+    out_dir = cache_dir() / f"{tag}-{digest}"
+    lib = out_dir / "libamv_model.so"
+    if lib.exists():
+        return lib
+    out_dir.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(suffix=".so", dir=out_dir)
+    os.close(fd)
+    try:
+        subprocess.run([cc, *CFLAGS, "-o", tmp, *[str(s) for s in sorted(sources)], "-lm"], check=True, capture_output=True)
+        os.replace(tmp, lib)  # atomic: concurrent loaders see a whole file or none
+    except subprocess.CalledProcessError as exc:
+        os.unlink(tmp)
+        raise RuntimeError(f"compiling the generated model failed:\n{exc.stderr.decode(errors='replace')}") from None
+    return lib
+
+
+class CFunction:
+    """One CasADi-generated C function bound with ctypes and preallocated buffers.
+
+    Parameters
+    ----------
+    lib : ctypes.CDLL
+    symbol : str
+        C symbol, e.g. ``amv_pelican_2dof_mass_matrix``.
+    in_sizes, out_shapes : list
+        Dense input lengths and output shapes (column-major in C).
+    """
+
+    def __init__(self, lib: ctypes.CDLL, symbol: str, in_sizes: list[int], out_shapes: list[tuple]):
+        cint = ctypes.c_int
+        work = getattr(lib, f"{symbol}_work")
+        work.restype = cint
+        sz = [cint(0) for _ in range(4)]
+        work(*[ctypes.byref(s) for s in sz])
+        sz_arg, sz_res, sz_iw, sz_w = (max(s.value, 1) for s in sz)
+        self._fn = getattr(lib, symbol)
+        self._fn.restype = cint
+        self._fn.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p, cint]
+        self.symbol = symbol
+        self.in_bufs = [np.zeros(max(n, 1)) for n in in_sizes]
+        self.in_sizes = list(in_sizes)
+        self.out_shapes = [tuple(s) for s in out_shapes]
+        self._out_sizes = [int(np.prod(s)) for s in self.out_shapes]
+        self.out_bufs = [np.zeros(max(n, 1)) for n in self._out_sizes]
+        # Views made once: a call only copies (reshape and prod cost microseconds each).
+        self._out_views = [b[:n].reshape(s, order="F") for b, n, s in zip(self.out_bufs, self._out_sizes, self.out_shapes)]
+        self._in_views = [b[:n] for b, n in zip(self.in_bufs, in_sizes)]
+        self._arg = (ctypes.c_void_p * max(sz_arg, len(in_sizes)))(*[b.ctypes.data for b in self.in_bufs])
+        self._res = (ctypes.c_void_p * max(sz_res, len(out_shapes)))(*[b.ctypes.data for b in self.out_bufs])
+        self._iw = np.zeros(sz_iw, dtype=np.intc)
+        self._w = np.zeros(sz_w)
+        self._args = (ctypes.addressof(self._arg), ctypes.addressof(self._res), self._iw.ctypes.data, self._w.ctypes.data, 0)
+
+    def __call__(self, *inputs: np.ndarray) -> list[np.ndarray]:
+        for view, x in zip(self._in_views, inputs):
+            view[:] = x
+        if self._fn(*self._args):
+            raise RuntimeError(f"{self.symbol} returned an error")
+        return [v.copy() for v in self._out_views]
+
+
+class CasadiFunction:
+    """The same call interface over a serialized CasADi function (fallback without a compiler)."""
+
+    def __init__(self, path: Path, out_shapes: list[tuple]):
+        import casadi as ca
+
+        self._f = ca.Function.load(str(path))
+        self.out_shapes = [tuple(s) for s in out_shapes]
+        self.symbol = self._f.name()
+
+    def __call__(self, *inputs: np.ndarray) -> list[np.ndarray]:
+        res = self._f.call([np.asarray(x, dtype=float).reshape(-1, 1) for x in inputs])
+        return [np.array(r.full(), dtype=float).reshape(s, order="F") for r, s in zip(res, self.out_shapes)]
+
+
+def warn_no_compiler() -> None:
+    global _warned
+    if not _warned:
+        warnings.warn(
+            "no C compiler found (set CC or install gcc): using the serialized CasADi functions, "
+            "which are correct but about 10x slower per call",
+            RuntimeWarning,
+            stacklevel=3,
+        )
+        _warned = True

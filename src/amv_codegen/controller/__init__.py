@@ -1,0 +1,36 @@
+"""The paper's hierarchical controller (section CONTROL, Figure 3), one module per law.
+
+* :mod:`.clik` -- closed-loop inverse kinematics, eq. (10)
+* :mod:`.attitude` -- roll/pitch PD (11), yaw PID (12)
+* :mod:`.position` -- x-y PID (13) -> roll/pitch demands, z PID (14) -> thrust
+* :mod:`.joint` -- joint PD (15), optional gravity compensation
+* :mod:`.hierarchy` -- the composition, its explicit state and the exact ``kdd`` loop solve
+"""
+
+from .attitude import body_yaw_rate, roll_pitch_pd, yaw_moment, yaw_pid
+from .clik import ClikResult, chi_from_gamma, clik_rate, damped_pinv, gamma_from_chi
+from .hierarchy import ControllerState, ControlOutput, HierarchicalController, Target
+from .joint import joint_pd
+from .position import to_heading_frame, xy_accel_sensitivity, xy_pid, z_accel_sensitivity, z_pid
+
+__all__ = [
+    "ClikResult",
+    "ControlOutput",
+    "ControllerState",
+    "HierarchicalController",
+    "Target",
+    "body_yaw_rate",
+    "chi_from_gamma",
+    "clik_rate",
+    "damped_pinv",
+    "gamma_from_chi",
+    "joint_pd",
+    "roll_pitch_pd",
+    "to_heading_frame",
+    "xy_accel_sensitivity",
+    "xy_pid",
+    "yaw_moment",
+    "yaw_pid",
+    "z_accel_sensitivity",
+    "z_pid",
+]

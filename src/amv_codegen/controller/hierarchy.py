@@ -1,0 +1,444 @@
+"""The hierarchical controller of Figure 3, in discrete time.
+
+One control period (``dt``, commands held over it) does, in this order
+(CONVENTIONS.md, "Discrete-time details"):
+
+1. The inner loops take their references from ``gamma_r`` at the *start* of
+   the period: ``p_b* = gamma_r[0:3]``, ``psi* = gamma_r[3]``, ``q* = gamma_r[4:]``.
+2. Every integral adds ``error * dt``; the law of this period already uses
+   the updated integral.
+3. x-y PID (13) in the heading frame -> ``theta*, phi*``; z PID (14) ->
+   thrust; yaw PID (12) -> ``tau_z = -U_yaw``; roll/pitch PD (11) ->
+   ``tau_x, tau_y``; joint PD (15) (+ optional gravity compensation) -> ``tau``.
+4. The ``kdd`` terms use the *current* base acceleration ``a = ddchi[0:3]``.
+   The commands are affine in ``a``, ``c = c0 + D a``, and the forward
+   dynamics are affine in the commands, ``ddchi = A^-1 (G c - b)``, so ``a``
+   solves the 3x3 system ``(I - S A^-1 G D) a = S A^-1 (G c0 - b)``
+   (``S`` selects rows 0:3).  The algebraic loop is solved exactly, not
+   by a delayed finite difference.
+5. CLIK (10) with the measured ``sigma_b, dsigma_b``: forward Euler,
+   ``gamma_r <- gamma_r + dt * dgamma_r``, used by the next period.
+
+Optional limits (:class:`amv_codegen.config.Limits`) clip the tilt demands,
+the thrust and the moments inside the loop solve (an active-set iteration,
+so the solved acceleration is the one the clipped commands produce), clip
+the joint torques, and clip the joint references ``q*``; the period is then
+flagged ``saturated``.
+
+Command vector ``c = [thrust, tau_x, tau_y, tau_z, tau_1..tau_n]`` (N, N m in
+B, N m), as in ``model.input_matrix``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..config import ControllerOptions, Gains, Limits
+from ..rotations import wrap_angle
+from .attitude import body_yaw_rate, roll_pitch_pd, yaw_moment, yaw_pid
+from .clik import clik_rate, gamma_from_chi
+from .joint import joint_pd
+from .position import to_heading_frame, xy_accel_sensitivity, xy_pid, z_accel_sensitivity, z_pid
+
+__all__ = ["Target", "ControllerState", "ControlOutput", "HierarchicalController", "MAX_ACTIVE_SET_ITERATIONS"]
+
+#: Iterations of the active-set loop solve when limits are on.
+MAX_ACTIVE_SET_ITERATIONS = 8
+
+
+@dataclass(frozen=True)
+class Target:
+    """Desired EE pose ``x_ed = [p_ed; phi_ed]`` and optional rate.
+
+    Attributes
+    ----------
+    position : tuple of 3 floats
+        ``p_ed``, m, world frame.
+    euler : tuple of 3 floats
+        ``phi_ed`` = ZYX ``[yaw, pitch, roll]``, rad.
+    rate : tuple of 6 floats or None
+        ``dx_ed = [dp_ed; dphi_ed]`` (m/s, rad/s); ``None`` for a set point.
+    """
+
+    position: tuple = (0.0, 0.0, 0.0)
+    euler: tuple = (0.0, 0.0, 0.0)
+    rate: tuple | None = None
+
+    def __post_init__(self):
+        object.__setattr__(self, "position", tuple(float(v) for v in np.asarray(self.position, dtype=float).reshape(3)))
+        object.__setattr__(self, "euler", tuple(float(v) for v in np.asarray(self.euler, dtype=float).reshape(3)))
+        if self.rate is not None:
+            object.__setattr__(self, "rate", tuple(float(v) for v in np.asarray(self.rate, dtype=float).reshape(6)))
+
+    @property
+    def x_ed(self) -> np.ndarray:
+        """``[p_ed; phi_ed]``, shape (6,)."""
+        return np.array(self.position + self.euler)
+
+
+@dataclass
+class ControllerState:
+    """The controller's memory; everything it needs to continue a run.
+
+    Attributes
+    ----------
+    gamma_r : numpy.ndarray, shape (4 + n,)
+        CLIK references ``[p_b*; psi*; q*]`` for the next period.
+    int_xy : numpy.ndarray, shape (2,)
+        Integral of the heading-frame x-y error, m s.
+    int_z : float
+        Integral of the z error, m s.
+    int_yaw : float
+        Integral of the yaw error, rad s.
+    steps : int
+        Control periods done since the last reset.
+    """
+
+    gamma_r: np.ndarray
+    int_xy: np.ndarray = field(default_factory=lambda: np.zeros(2))
+    int_z: float = 0.0
+    int_yaw: float = 0.0
+    steps: int = 0
+
+    def copy(self) -> "ControllerState":
+        """An independent copy."""
+        return ControllerState(self.gamma_r.copy(), self.int_xy.copy(), self.int_z, self.int_yaw, self.steps)
+
+
+@dataclass
+class ControlOutput:
+    """What one control period computed.
+
+    Attributes
+    ----------
+    commands : numpy.ndarray, shape (4 + n,)
+        ``[thrust, tau_x, tau_y, tau_z, tau_1..tau_n]`` to hold over the period.
+    gamma_r : numpy.ndarray, shape (4 + n,)
+        References used by this period (value at its start).
+    demand : tuple of 2 floats
+        ``(theta*, phi*)`` of eq. (13), rad.
+    base_accel : numpy.ndarray, shape (3,)
+        The solved base acceleration of the ``kdd`` terms, m/s^2 (world).
+    ddchi : numpy.ndarray, shape (6 + n,)
+        Forward dynamics at the current state under ``commands``.
+    dls_active : bool
+        CLIK used damped least squares.
+    sigma_min : float
+        Smallest singular value of ``J_gamma`` at ``(sigma_b, gamma_r)``.
+    saturated : bool
+        A limit clipped something this period.
+    saturation : tuple of str
+        Names of what was clipped (``"tilt_pitch"``, ``"thrust"``, ``"tau_x"``, ``"tau_1"``, ``"q*_1"``, ...).
+    """
+
+    commands: np.ndarray
+    gamma_r: np.ndarray
+    demand: tuple
+    base_accel: np.ndarray
+    ddchi: np.ndarray
+    dls_active: bool
+    sigma_min: float
+    saturated: bool
+    saturation: tuple
+
+    @property
+    def thrust(self) -> float:
+        """N."""
+        return float(self.commands[0])
+
+    @property
+    def body_moment(self) -> np.ndarray:
+        """``[tau_x, tau_y, tau_z]``, N m, body frame."""
+        return self.commands[1:4]
+
+    @property
+    def joint_torque(self) -> np.ndarray:
+        """``tau``, shape (n,)."""
+        return self.commands[4:]
+
+
+def _per_joint(value, n: int, name: str) -> np.ndarray:
+    arr = np.asarray(value, dtype=float)
+    if arr.ndim == 0:
+        return np.full(n, float(arr))
+    if arr.shape != (n,):
+        raise ValueError(f"{name}: expected a number or {n} values (one per joint), got {arr.tolist()}")
+    return arr.copy()
+
+
+class HierarchicalController:
+    """Figure 3: CLIK -> position/attitude loops -> thrust and moments; joint PD for the arm.
+
+    Parameters
+    ----------
+    model : Model
+        Runtime model (``amv_codegen.load_model()``).
+    gains : Gains, optional
+        The paper's gains when omitted.
+    dt : float
+        Control period, s (keyword).
+    limits : Limits, optional
+        Off when omitted.
+    options : ControllerOptions, optional
+        Defaults when omitted (no gravity compensation).
+
+    Raises
+    ------
+    ValueError
+        Per-joint gains or limits whose length does not match the model.
+    """
+
+    def __init__(self, model, gains: Gains | None = None, *, dt: float, limits: Limits | None = None,
+                 options: ControllerOptions | None = None):
+        self.model = model
+        self.gains = gains if gains is not None else Gains()
+        self.limits = limits if limits is not None else Limits()
+        self.options = options if options is not None else ControllerOptions()
+        if not (dt > 0.0 and math.isfinite(dt)):
+            raise ValueError(f"dt must be > 0, got {dt!r}")
+        self.dt = float(dt)
+        n = int(model.n_joints)
+        self.n = n
+        self.nq = 6 + n
+        g = self.gains
+        self._jkp = _per_joint(g.joint.kp, n, "gains.joint.kp")
+        self._jkp1 = _per_joint(g.joint.kp1, n, "gains.joint.kp1")
+        self._jkd = _per_joint(g.joint.kd, n, "gains.joint.kd")
+        self._clik_k = np.asarray(g.clik.k, dtype=float)
+        self._m_total = float(model.total_mass)
+        self._g = float(model.gravity_accel)
+        self._zsens = z_accel_sensitivity(kp=g.z.kp, kdd=g.z.kdd)
+        self._prepare_limits()
+        self.state: ControllerState | None = None
+
+    # ------------------------------------------------------------------ limits
+    def _prepare_limits(self) -> None:
+        lim, n = self.limits, self.n
+        self._has_limits = lim.any
+        lo = np.full(4 + n, -np.inf)
+        hi = np.full(4 + n, np.inf)
+        if lim.thrust is not None:
+            lo[0], hi[0] = lim.thrust
+        if lim.body_moment is not None:
+            bm = np.broadcast_to(np.asarray(lim.body_moment, dtype=float), (3,))
+            lo[1:4], hi[1:4] = -bm, bm
+        if lim.joint_torque is not None and n:
+            jt = _per_joint(lim.joint_torque, n, "limits.joint_torque")
+            lo[4:], hi[4:] = -jt, jt
+        self._cmd_lo, self._cmd_hi = lo, hi
+        self._tilt = lim.tilt
+        self._qlim = None
+        if lim.joint_position is not None and n:
+            jp = lim.joint_position
+            if isinstance(jp[0], tuple):
+                if len(jp) != n:
+                    raise ValueError(f"limits.joint_position: expected {n} [lower, upper] pairs, got {len(jp)}")
+                self._qlim = (np.array([p[0] for p in jp]), np.array([p[1] for p in jp]))
+            else:
+                self._qlim = (np.full(n, jp[0]), np.full(n, jp[1]))
+        self._cmd_names = ["thrust", "tau_x", "tau_y", "tau_z"] + [f"tau_{i + 1}" for i in range(n)]
+
+    def _clip_q_ref(self, gamma_r: np.ndarray) -> list:
+        if self._qlim is None:
+            return []
+        q = gamma_r[4:]
+        clipped = np.clip(q, self._qlim[0], self._qlim[1])
+        names = [f"q*_{i + 1}" for i in np.nonzero(clipped != q)[0]]
+        gamma_r[4:] = clipped
+        return names
+
+    # ------------------------------------------------------------------ state
+    def reset(self, chi0) -> ControllerState:
+        """Start a run at ``chi0``: ``gamma_r = gamma(chi0)`` (CLIK initial condition), integrals zero.
+
+        Parameters
+        ----------
+        chi0 : array_like, shape (6 + n,)
+
+        Returns
+        -------
+        ControllerState
+            The new state (also ``self.state``).
+        """
+        chi0 = np.asarray(chi0, dtype=float)
+        if chi0.shape != (self.nq,):
+            raise ValueError(f"chi0 must have shape ({self.nq},), got {chi0.shape}")
+        gamma_r = gamma_from_chi(chi0)
+        self._clip_q_ref(gamma_r)
+        self.state = ControllerState(gamma_r=gamma_r)
+        return self.state
+
+    # ------------------------------------------------------------------ one period
+    def step(self, chi, dchi, target: Target) -> ControlOutput:
+        """One control period at the measured state; advances the state.
+
+        Parameters
+        ----------
+        chi : array_like, shape (6 + n,)
+            Measured generalized coordinates.
+        dchi : array_like, shape (6 + n,)
+            Their rates.
+        target : Target
+            Desired EE pose.
+
+        Returns
+        -------
+        ControlOutput
+        """
+        if self.state is None:
+            self.reset(chi)
+        st = self.state
+        model, g, dt, n = self.model, self.gains, self.dt, self.n
+        chi = np.asarray(chi, dtype=float)
+        dchi = np.asarray(dchi, dtype=float)
+
+        gamma_r = st.gamma_r.copy()  # references of this period (start value)
+        psi, theta, roll = float(chi[3]), float(chi[4]), float(chi[5])
+        dpsi, dtheta, droll = float(dchi[3]), float(dchi[4]), float(dchi[5])
+
+        # --- errors, heading frame, integrals (updated first, used this period)
+        ex, ey, ez = gamma_r[0] - chi[0], gamma_r[1] - chi[1], gamma_r[2] - chi[2]
+        e_h = to_heading_frame(psi, (ex, ey))
+        v_h = to_heading_frame(psi, dchi[0:2])
+        e_yaw = float(wrap_angle(gamma_r[3] - psi))
+        st.int_xy[0] += e_h[0] * dt
+        st.int_xy[1] += e_h[1] * dt
+        st.int_z += ez * dt
+        st.int_yaw += e_yaw * dt
+
+        # --- constant parts (a = 0) and slopes in a
+        xy = g.xy
+        th0, ph0 = xy_pid(e_h, st.int_xy, velocity_h=v_h, accel_h=(0.0, 0.0), kp=xy.kp, ki=xy.ki, kd=xy.kd, kdd=xy.kdd)
+        S_dem = xy_accel_sensitivity(psi, kp=xy.kp, kdd=xy.kdd)  # (2, 3): d(theta*, phi*)/da
+        zg = g.z
+        T0 = z_pid(ez, st.int_z, velocity=float(dchi[2]), accel=0.0, kp=zg.kp, ki=zg.ki, kd=zg.kd, kdd=zg.kdd,
+                   m_total=self._m_total, g=self._g)
+        yg = g.yaw
+        u_yaw = yaw_pid(e_yaw, st.int_yaw, body_rate=body_yaw_rate(chi[3:6], dchi[3:6]), kp=yg.kp, ki=yg.ki, kd=yg.kd)
+        rp = g.roll_pitch
+        # roll/pitch PD (11) evaluated at zero demand; affine in the demand with slope kp
+        tx0 = roll_pitch_pd(0.0, roll, rate=droll, kp=rp.kp, kd=rp.kd)
+        ty0 = roll_pitch_pd(0.0, theta, rate=dtheta, kp=rp.kp, kd=rp.kd)
+        grav = model.gravity(chi)[6:] if (self.options.gravity_compensation and n) else None
+        tau_q = joint_pd(gamma_r[4:], chi[6:], dq=dchi[6:], kp=self._jkp, kp1=self._jkp1, kd=self._jkd, gravity=grav)
+
+        # --- dynamics at the current state
+        A = model.mass_matrix(chi)
+        G = model.input_matrix(chi)
+        b = model.bias(chi, dchi)
+
+        c_const = np.empty(4 + n)
+        c_const[3] = yaw_moment(u_yaw)
+        c_const[4:] = tau_q
+        saturation: list = []
+        if not self._has_limits:
+            c0, D = self._affine(c_const, T0, tx0, ty0, th0, ph0, S_dem, {}, {})
+            a, ddchi = self._solve_loop(A, G, b, c0, D)
+            commands = c0 + D @ a
+            demand = (th0 + S_dem[0] @ a, ph0 + S_dem[1] @ a)
+        else:
+            commands, a, ddchi, demand, saturation = self._solve_with_limits(
+                A, G, b, c_const, T0, tx0, ty0, th0, ph0, S_dem
+            )
+
+        # --- CLIK (10): forward Euler, for the next period
+        ck = clik_rate(model, gamma_r, sigma_b=chi[4:6], dsigma_b=dchi[4:6], x_ed=target.x_ed, dx_ed=target.rate,
+                       k=self._clik_k, threshold=self.options.dls_threshold, damping=self.options.dls_damping)
+        new_gamma = gamma_r + dt * ck.dgamma_r
+        saturation += self._clip_q_ref(new_gamma)
+        st.gamma_r = new_gamma
+        st.steps += 1
+        return ControlOutput(
+            commands=commands,
+            gamma_r=gamma_r,
+            demand=(float(demand[0]), float(demand[1])),
+            base_accel=a,
+            ddchi=ddchi,
+            dls_active=bool(ck.dls_active),
+            sigma_min=float(ck.sigma_min),
+            saturated=bool(saturation),
+            saturation=tuple(saturation),
+        )
+
+    # ------------------------------------------------------------------ loop solve
+    def _affine(self, c_const, T0, tx0, ty0, th0, ph0, S_dem, fixed_dem, fixed_cmd):
+        """Commands ``c0 + D a`` given fixed (clipped) demands and commands."""
+        kp_rp = self.gains.roll_pitch.kp
+        n = self.n
+        c0 = c_const.copy()
+        D = np.zeros((4 + n, 3))
+        c0[0] = T0
+        D[0] = self._zsens
+        # pitch demand -> tau_y, roll demand -> tau_x (eq. 11 is affine in the demand, slope kp)
+        if 0 in fixed_dem:
+            c0[2] = ty0 + kp_rp * fixed_dem[0]
+        else:
+            c0[2] = ty0 + kp_rp * th0
+            D[2] = kp_rp * S_dem[0]
+        if 1 in fixed_dem:
+            c0[1] = tx0 + kp_rp * fixed_dem[1]
+        else:
+            c0[1] = tx0 + kp_rp * ph0
+            D[1] = kp_rp * S_dem[1]
+        for i, v in fixed_cmd.items():
+            c0[i] = v
+            D[i] = 0.0
+        return c0, D
+
+    @staticmethod
+    def _solve_loop(A, G, b, c0, D):
+        """Exact ``kdd`` loop: returns ``(a (3,), ddchi (nq,))``."""
+        rhs = np.empty((A.shape[0], 4))
+        rhs[:, 0] = G @ c0 - b
+        rhs[:, 1:] = G @ D
+        X = np.linalg.solve(A, rhs)
+        a = np.linalg.solve(np.eye(3) - X[:3, 1:], X[:3, 0])
+        ddchi = X[:, 0] + X[:, 1:] @ a
+        return a, ddchi
+
+    def _solve_with_limits(self, A, G, b, c_const, T0, tx0, ty0, th0, ph0, S_dem):
+        lo, hi, tilt = self._cmd_lo, self._cmd_hi, self._tilt
+        kp_rp = self.gains.roll_pitch.kp
+        c_const = c_const.copy()
+        names = []
+        # commands that do not depend on the acceleration: clip once
+        for i in range(3, c_const.size):
+            v = min(max(c_const[i], lo[i]), hi[i])
+            if v != c_const[i]:
+                names.append(self._cmd_names[i])
+                c_const[i] = v
+        fixed_dem: dict = {}
+        fixed_cmd: dict = {}
+        for _ in range(MAX_ACTIVE_SET_ITERATIONS):
+            c0, D = self._affine(c_const, T0, tx0, ty0, th0, ph0, S_dem, fixed_dem, fixed_cmd)
+            a, ddchi = self._solve_loop(A, G, b, c0, D)
+            # unclipped demands at this acceleration, then clip
+            dem = [th0 + S_dem[0] @ a, ph0 + S_dem[1] @ a]
+            new_dem = {}
+            if tilt is not None:
+                for j in (0, 1):
+                    if abs(dem[j]) > tilt:
+                        new_dem[j] = math.copysign(tilt, dem[j])
+            dem_c = [new_dem.get(0, dem[0]), new_dem.get(1, dem[1])]
+            unclipped = np.array([T0 + self._zsens @ a, tx0 + kp_rp * dem_c[1], ty0 + kp_rp * dem_c[0]])
+            new_cmd = {}
+            for i in range(3):
+                if unclipped[i] < lo[i]:
+                    new_cmd[i] = lo[i]
+                elif unclipped[i] > hi[i]:
+                    new_cmd[i] = hi[i]
+            if new_dem == fixed_dem and new_cmd == fixed_cmd:
+                break
+            fixed_dem, fixed_cmd = new_dem, new_cmd
+        else:  # no consistent active set: apply the clipped commands, recompute the acceleration
+            c0, D = self._affine(c_const, T0, tx0, ty0, th0, ph0, S_dem, fixed_dem, fixed_cmd)
+            a, ddchi = self._solve_loop(A, G, b, c0, D)
+        commands = c0 + D @ a
+        commands[:3] = np.clip(commands[:3], lo[:3], hi[:3])
+        demand = (fixed_dem.get(0, th0 + S_dem[0] @ a), fixed_dem.get(1, ph0 + S_dem[1] @ a))
+        names = [("tilt_pitch", "tilt_roll")[j] for j in sorted(fixed_dem)] + \
+                [self._cmd_names[i] for i in sorted(fixed_cmd)] + names
+        return commands, a, ddchi, demand, names

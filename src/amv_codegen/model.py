@@ -1,0 +1,261 @@
+"""The generated model at run time: ``load_model()`` and :class:`Model`.
+
+A model directory is what ``python -m derive MODEL.toml --out DIR`` writes
+(``DIR/<name>/``: C sources, ``.casadi`` files, ``MANIFEST.json`` and a copy
+of the model file).  No SymPy here.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+
+from .compiled import CasadiFunction, CFunction, compile_library, warn_no_compiler
+from .modelspec import ModelSpec, load_model_spec
+
+__all__ = ["load_model", "Model", "default_model_dir", "BUNDLED_MODEL"]
+
+BUNDLED_MODEL = "pelican_2dof"
+
+
+def default_model_dir() -> Path:
+    """``generated/pelican_2dof`` of this checkout (override with ``$AMV_CODEGEN_GENERATED``)."""
+    root = os.environ.get("AMV_CODEGEN_GENERATED")
+    base = Path(root) if root else Path(__file__).resolve().parents[2] / "generated"
+    return base / BUNDLED_MODEL
+
+
+def _resolve(path: str | Path | None) -> Path:
+    if path is None:
+        d = default_model_dir()
+        if not (d / "MANIFEST.json").exists():
+            raise FileNotFoundError(f"bundled model not found at {d}: run `make derive`")
+        return d
+    d = Path(path)
+    if (d / "MANIFEST.json").exists():
+        return d
+    subs = sorted(p.parent for p in d.glob("*/MANIFEST.json"))
+    if len(subs) == 1:
+        return subs[0]
+    if not subs:
+        raise FileNotFoundError(f"{d}: no MANIFEST.json here or in a subdirectory; is it a directory written by `make derive`?")
+    raise ValueError(f"{d} holds several models ({', '.join(p.name for p in subs)}); pass one of them")
+
+
+def _vec(x, n: int, name: str) -> np.ndarray:
+    if type(x) is np.ndarray and x.shape == (n,):
+        return x
+    a = np.asarray(x, dtype=float)
+    if a.shape != (n,):
+        if a.size == n and a.ndim == 2 and 1 in a.shape:
+            return a.reshape(n)
+        raise ValueError(f"{name} must have shape ({n},), got {a.shape}")
+    return a
+
+
+class Model:
+    """A compiled AMV model (eq. 1-9); all arrays float64, SI units, frames of CONVENTIONS.md.
+
+    Use :func:`load_model` to create one.
+    """
+
+    def __init__(self, directory: Path, manifest: dict, spec: ModelSpec, fns: dict, payload: np.ndarray, inertial):
+        self.directory = directory
+        self.manifest = manifest
+        self.spec = spec
+        self._f = fns
+        self.payload = payload
+        self.inertial = inertial
+        self.name: str = manifest["model"]
+        self.nq: int = int(manifest["nq"])
+        self.n_joints: int = int(manifest["n_joints"])
+        self.gravity_accel: float = float(spec.gravity)
+        self._p = (self.payload,) if inertial is None else (self.payload, self.inertial)
+
+    # ------------------------------------------------------------- parameters
+    @property
+    def total_mass(self) -> float:
+        """Base + links + payload, kg."""
+        if self.inertial is None:
+            base = self.spec.total_mass
+        else:
+            base = self.inertial[0] + sum(self.inertial[7 + 10 * i] for i in range(self.n_joints))
+        return float(base + self.payload[0])
+
+    @property
+    def parametric_inertia(self) -> bool:
+        return self.inertial is not None
+
+    def with_payload(self, mass: float, com=(0.0, 0.0, 0.0)) -> "Model":
+        """A model carrying a point-mass payload (kg) at ``com`` (m, end-effector frame); shares the library."""
+        if not np.isfinite(mass) or mass < 0:
+            raise ValueError(f"payload mass must be finite and >= 0, got {mass}")
+        p = np.concatenate([[float(mass)], _vec(com, 3, "payload com")])
+        return Model(self.directory, self.manifest, self.spec, self._f, p, self.inertial)
+
+    def with_inertial(self, params) -> "Model":
+        """Replace the inertial parameters of a model derived with ``--parametric-inertia``."""
+        if self.inertial is None:
+            raise ValueError(f"{self.name} was derived with baked inertial parameters; re-derive with --parametric-inertia")
+        return Model(self.directory, self.manifest, self.spec, self._f, self.payload, _vec(params, self.inertial.size, "inertial"))
+
+    # --------------------------------------------------------------- kinematics
+    def ee_pose(self, chi):
+        """End-effector pose, eq. (1)-(2).
+
+        Parameters
+        ----------
+        chi : array_like, shape (nq,)
+
+        Returns
+        -------
+        p_e : ndarray, shape (3,)
+            m, world frame.
+        R_e : ndarray, shape (3, 3)
+            End-effector frame to world.
+        """
+        p, R = self._f["ee_pose"](_vec(chi, self.nq, "chi"))
+        return p, R
+
+    def jacobians(self, chi):
+        """Eq. (3): ``(J_gamma (6, 4 + n), J_sigma (6, 2))``, ``v_e = [dp_e; omega_e]`` in the world frame."""
+        Jg, Js, _, _ = self._f["jacobians"](_vec(chi, self.nq, "chi"))
+        return Jg, Js
+
+    def base_jacobians(self, chi):
+        """Eq. (4): ``(J_b (6, 6), J_eb (6, n))``."""
+        _, _, Jb, Jeb = self._f["jacobians"](_vec(chi, self.nq, "chi"))
+        return Jb, Jeb
+
+    # ----------------------------------------------------------------- dynamics
+    def mass_matrix(self, chi) -> np.ndarray:
+        """``A(chi)`` of eq. (8), shape (nq, nq), symmetric positive definite."""
+        return self._f["mass_matrix"](_vec(chi, self.nq, "chi"), *self._p)[0]
+
+    def mass_matrix_rate(self, chi, dchi) -> np.ndarray:
+        """``dA/dt`` along ``dchi``, shape (nq, nq)."""
+        return self._f["mass_matrix_rate"](_vec(chi, self.nq, "chi"), _vec(dchi, self.nq, "dchi"), *self._p)[0]
+
+    def coriolis_matrix(self, chi, dchi) -> np.ndarray:
+        """``B(chi, dchi)`` of eq. (8), Christoffel form, shape (nq, nq)."""
+        return self._f["coriolis_matrix"](_vec(chi, self.nq, "chi"), _vec(dchi, self.nq, "dchi"), *self._p)[0]
+
+    def gravity(self, chi) -> np.ndarray:
+        """``g(chi)`` of eq. (8), shape (nq,)."""
+        return self._f["gravity"](_vec(chi, self.nq, "chi"), *self._p)[0]
+
+    def bias(self, chi, dchi) -> np.ndarray:
+        """``B(chi, dchi) dchi + g(chi)``, shape (nq,)."""
+        return self._f["bias"](_vec(chi, self.nq, "chi"), _vec(dchi, self.nq, "dchi"), *self._p)[0]
+
+    def forward_dynamics(self, chi, dchi, u) -> np.ndarray:
+        """``ddchi`` solving eq. (8) for generalized force ``u`` (nq,); shape (nq,)."""
+        return self._f["forward_dynamics"](
+            _vec(chi, self.nq, "chi"), _vec(dchi, self.nq, "dchi"), _vec(u, self.nq, "u"), *self._p
+        )[0]
+
+    def inverse_dynamics(self, chi, dchi, ddchi) -> np.ndarray:
+        """``u = A ddchi + B dchi + g``, shape (nq,)."""
+        return self._f["inverse_dynamics"](
+            _vec(chi, self.nq, "chi"), _vec(dchi, self.nq, "dchi"), _vec(ddchi, self.nq, "ddchi"), *self._p
+        )[0]
+
+    def fd_derivatives(self, chi, dchi, u):
+        """Linearization of the forward dynamics: ``(d ddchi/d chi, d ddchi/d dchi, d ddchi/d u)``, each (nq, nq)."""
+        return tuple(
+            self._f["fd_derivatives"](
+                _vec(chi, self.nq, "chi"), _vec(dchi, self.nq, "dchi"), _vec(u, self.nq, "u"), *self._p
+            )
+        )
+
+    def energy(self, chi, dchi) -> tuple[float, float]:
+        """``(kinetic, potential)`` energy, J (potential zero at z = 0)."""
+        T, V = self._f["energy"](_vec(chi, self.nq, "chi"), _vec(dchi, self.nq, "dchi"), *self._p)
+        return float(T[0]), float(V[0])
+
+    def kinetic_energy(self, chi, dchi) -> float:
+        return self.energy(chi, dchi)[0]
+
+    def potential_energy(self, chi) -> float:
+        return self.energy(chi, np.zeros(self.nq))[1]
+
+    # ------------------------------------------------------------------- inputs
+    def input_matrix(self, chi) -> np.ndarray:
+        """``G`` with ``u = G [thrust; tau_x; tau_y; tau_z; tau_1..n]`` (eq. 9), shape (nq, 4 + n)."""
+        return self._f["input_matrix"](_vec(chi, self.nq, "chi"))[0]
+
+    def generalized_force(self, chi, thrust, body_moment, joint_torque) -> np.ndarray:
+        """Eq. (9): ``u = [R_b f_b; T^T R_b nu_b; tau]``.
+
+        Parameters
+        ----------
+        chi : array_like, shape (nq,)
+        thrust : float
+            N, along +z_B.
+        body_moment : array_like, shape (3,)
+            N m, ``[tau_x, tau_y, tau_z]`` in B.
+        joint_torque : array_like, shape (n,)
+            N m (revolute) or N (prismatic).
+
+        Returns
+        -------
+        ndarray, shape (nq,)
+        """
+        t = np.asarray(thrust, dtype=float)
+        if t.size != 1:
+            raise ValueError(f"thrust must be a scalar, got shape {t.shape}")
+        return self._f["generalized_force"](
+            _vec(chi, self.nq, "chi"),
+            t.reshape(1),
+            _vec(body_moment, 3, "body_moment"),
+            _vec(joint_torque, self.n_joints, "joint_torque"),
+        )[0]
+
+    def __repr__(self) -> str:
+        return f"Model({self.name!r}, nq={self.nq}, directory={str(self.directory)!r})"
+
+
+def load_model(path: str | Path | None = None, *, backend: str = "auto") -> Model:
+    """Load a generated model.
+
+    Parameters
+    ----------
+    path : str or Path, optional
+        A directory written by ``make derive`` (``DIR/<name>`` or ``DIR`` holding one model);
+        default the bundled benchmark ``generated/pelican_2dof``.
+    backend : {"auto", "c", "casadi"}
+        ``"c"`` compiles the C sources (cached) and binds them with ctypes;
+        ``"casadi"`` loads the serialized functions; ``"auto"`` prefers C and
+        falls back to CasADi, warning once, when no compiler is found.
+    """
+    if backend not in ("auto", "c", "casadi"):
+        raise ValueError(f"backend must be one of 'auto', 'c', 'casadi', got {backend!r}")
+    d = _resolve(path)
+    manifest = json.loads((d / "MANIFEST.json").read_text())
+    spec = load_model_spec(d / "model.toml")
+    fns: dict = {}
+    lib = None
+    if backend in ("auto", "c"):
+        sources = sorted(d.glob("*.c"))
+        lib_path = compile_library(sources, tag=manifest["model"])
+        if lib_path is None:
+            if backend == "c":
+                raise RuntimeError("backend='c' but no C compiler was found (set CC or install gcc)")
+            warn_no_compiler()
+        else:
+            lib = ctypes.CDLL(str(lib_path))
+    for entry in manifest["functions"]:
+        in_sizes = [int(i["shape"][0]) for i in entry["inputs"]]
+        out_shapes = [tuple(o["shape"]) for o in entry["outputs"]]
+        if lib is not None:
+            fns[entry["name"]] = CFunction(lib, entry["symbol"], in_sizes, out_shapes)
+        else:
+            fns[entry["name"]] = CasadiFunction(d / f"{entry['symbol']}.casadi", out_shapes)
+    inertial = None
+    if manifest.get("parametric_inertia"):
+        inertial = np.array(manifest["inertial_defaults"], dtype=float)
+    return Model(d, manifest, spec, fns, np.zeros(4), inertial)

@@ -1,0 +1,436 @@
+"""Model files: parse and validate the TOML description of an AMV.
+
+The format is the one of ``src/amv_codegen/models/pelican_2dof.toml``: a
+``[base]`` rigid body, a serial chain of ``[[joint]]`` / ``[[link]]`` tables
+(URDF-style ``origin_xyz`` + ``origin_rpy``, ``axis`` in the joint frame),
+an ``[end_effector]`` frame and ``[environment]``.  ``[scenario]``,
+``[gains]``, ``[limits]`` and ``[controller]`` belong to the simulator and
+are passed through untouched here.
+
+This module is pure Python (no SymPy, no CasADi): ``derive/`` uses it to read
+the model and the runtime uses it to read the vehicle's totals.
+
+Every problem raises :class:`ModelFileError`, whose message names the file,
+the field and the offending value.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+__all__ = [
+    "MAX_JOINTS",
+    "JOINT_TYPES",
+    "ModelFileError",
+    "BaseSpec",
+    "JointSpec",
+    "LinkSpec",
+    "EndEffectorSpec",
+    "ModelSpec",
+    "load_model_spec",
+    "parse_model_spec",
+    "rpy_to_matrix",
+]
+
+MAX_JOINTS = 7
+JOINT_TYPES = ("revolute", "prismatic")
+
+_TOP_KEYS = {
+    "name",
+    "base",
+    "joint",
+    "link",
+    "end_effector",
+    "environment",
+    "scenario",
+    "gains",
+    "limits",
+    "controller",
+}
+_REQUIRED_TOP = ("base", "end_effector")
+_BASE_KEYS = {"mass", "inertia"}
+_JOINT_KEYS = {"name", "type", "parent", "child", "origin_xyz", "origin_rpy", "axis"}
+_JOINT_OPTIONAL = {"origin_xyz": [0.0, 0.0, 0.0], "origin_rpy": [0.0, 0.0, 0.0]}
+_LINK_KEYS = {"name", "mass", "com", "inertia"}
+_EE_KEYS = {"parent", "origin_xyz", "origin_rpy"}
+_ENV_KEYS = {"gravity"}
+DEFAULT_GRAVITY = 9.81
+
+
+class ModelFileError(ValueError):
+    """A model file is malformed; the message names file, field and value."""
+
+    def __init__(self, path: str | Path | None, field_name: str, value: Any, problem: str):
+        self.path = str(path) if path is not None else "<model>"
+        self.field = field_name
+        self.value = value
+        self.problem = problem
+        super().__init__(f"{self.path}: field '{field_name}' = {value!r}: {problem}")
+
+
+def rpy_to_matrix(rpy) -> np.ndarray:
+    """URDF roll-pitch-yaw to a rotation matrix, ``Rz(yaw) Ry(pitch) Rx(roll)``.
+
+    Parameters
+    ----------
+    rpy : array_like, shape (3,)
+        ``[roll, pitch, yaw]`` in rad.
+
+    Returns
+    -------
+    numpy.ndarray, shape (3, 3)
+    """
+    r, p, y = (float(v) for v in rpy)
+    cr, sr, cp, sp, cy, sy = math.cos(r), math.sin(r), math.cos(p), math.sin(p), math.cos(y), math.sin(y)
+    return np.array(
+        [
+            [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+            [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+            [-sp, cp * sr, cp * cr],
+        ]
+    )
+
+
+def inertia_matrix(six) -> np.ndarray:
+    """``[ixx, iyy, izz, ixy, ixz, iyz]`` to the symmetric 3x3 tensor (kg m^2)."""
+    ixx, iyy, izz, ixy, ixz, iyz = (float(v) for v in six)
+    return np.array([[ixx, ixy, ixz], [ixy, iyy, iyz], [ixz, iyz, izz]])
+
+
+@dataclass(frozen=True)
+class BaseSpec:
+    """Quadrotor body; frame B sits at its centre of mass.
+
+    Attributes
+    ----------
+    mass : float
+        kg.
+    inertia : tuple of 6 floats
+        ``ixx iyy izz ixy ixz iyz`` about the CoM in B, kg m^2.
+    """
+
+    mass: float
+    inertia: tuple[float, float, float, float, float, float]
+
+
+@dataclass(frozen=True)
+class JointSpec:
+    """One arm joint (URDF semantics).
+
+    The child frame is ``parent * Trans(origin_xyz) * Rot(origin_rpy) * motion(q)``,
+    ``motion`` a rotation about (revolute) or translation along (prismatic)
+    the unit ``axis``, expressed in the joint frame.
+    """
+
+    name: str
+    type: str
+    parent: str
+    child: str
+    origin_xyz: tuple[float, float, float]
+    origin_rpy: tuple[float, float, float]
+    axis: tuple[float, float, float]
+
+
+@dataclass(frozen=True)
+class LinkSpec:
+    """A rigid arm link; ``com`` and ``inertia`` in the frame of the joint that carries it."""
+
+    name: str
+    mass: float
+    com: tuple[float, float, float]
+    inertia: tuple[float, float, float, float, float, float]
+
+
+@dataclass(frozen=True)
+class EndEffectorSpec:
+    """End-effector frame E, fixed to link ``parent`` (or ``"base"`` with no arm)."""
+
+    parent: str
+    origin_xyz: tuple[float, float, float]
+    origin_rpy: tuple[float, float, float]
+
+
+@dataclass(frozen=True)
+class ModelSpec:
+    """A validated model: base + serial chain (in chain order) + end effector.
+
+    ``links[i]`` is the child of ``joints[i]``.  ``extra`` holds the
+    simulator's sections (``scenario``, ``gains``, ...) as parsed.
+    """
+
+    name: str
+    base: BaseSpec
+    joints: tuple[JointSpec, ...]
+    links: tuple[LinkSpec, ...]
+    end_effector: EndEffectorSpec
+    gravity: float
+    source: str = "<model>"
+    sha256: str = ""
+    extra: dict = field(default_factory=dict, compare=False, hash=False)
+
+    @property
+    def n_joints(self) -> int:
+        return len(self.joints)
+
+    @property
+    def nq(self) -> int:
+        return 6 + len(self.joints)
+
+    @property
+    def total_mass(self) -> float:
+        """Base plus arm mass, kg (no payload)."""
+        return self.base.mass + sum(link.mass for link in self.links)
+
+
+# --------------------------------------------------------------------------- checks
+
+
+def _is_number(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
+def _number(path, name, v, *, positive=False) -> float:
+    if not _is_number(v):
+        raise ModelFileError(path, name, v, "expected a number")
+    x = float(v)
+    if not math.isfinite(x):
+        raise ModelFileError(path, name, v, "must be finite")
+    if positive and x <= 0.0:
+        raise ModelFileError(path, name, v, "must be > 0")
+    return x
+
+
+def _vector(path, name, v, n) -> tuple[float, ...]:
+    if not isinstance(v, list) or len(v) != n:
+        raise ModelFileError(path, name, v, f"expected a list of {n} numbers")
+    return tuple(_number(path, f"{name}[{i}]", x) for i, x in enumerate(v))
+
+
+def _string(path, name, v) -> str:
+    if not isinstance(v, str) or not v.strip():
+        raise ModelFileError(path, name, v, "expected a non-empty string")
+    return v
+
+
+def _table(path, name, v) -> dict:
+    if not isinstance(v, dict):
+        raise ModelFileError(path, name, v, "expected a table")
+    return v
+
+
+def _keys(path, name, table: dict, allowed: set, required) -> None:
+    for k in table:
+        if k not in allowed:
+            raise ModelFileError(
+                path, f"{name}.{k}" if name else k, table[k], f"unknown field (allowed: {', '.join(sorted(allowed))})"
+            )
+    for k in required:
+        if k not in table:
+            raise ModelFileError(path, f"{name}.{k}" if name else k, None, "missing required field")
+
+
+def _inertia(path, name, v, *, allow_principal: bool) -> tuple[float, ...]:
+    if allow_principal and isinstance(v, list) and len(v) == 3:
+        six = _vector(path, name, v, 3) + (0.0, 0.0, 0.0)
+    else:
+        if not isinstance(v, list) or len(v) != 6:
+            want = "3 principal moments or 6 numbers (ixx iyy izz ixy ixz iyz)" if allow_principal else "6 numbers (ixx iyy izz ixy ixz iyz)"
+            raise ModelFileError(path, name, v, f"expected {want}")
+        six = _vector(path, name, v, 6)
+    eig = np.linalg.eigvalsh(inertia_matrix(six))
+    if eig[0] <= 0.0:
+        raise ModelFileError(path, name, v, f"inertia tensor is not positive definite (eigenvalues {eig.tolist()})")
+    a, b, c = eig
+    tol = 1e-12 * c
+    if a + b < c - tol:
+        raise ModelFileError(
+            path, name, v, f"principal moments {eig.tolist()} violate the triangle inequality (I1 + I2 >= I3)"
+        )
+    return six
+
+
+def parse_model_spec(data: dict, *, source: str | Path = "<model>", default_name: str = "model", sha256: str = "") -> ModelSpec:
+    """Validate a parsed TOML document and build a :class:`ModelSpec`.
+
+    Raises
+    ------
+    ModelFileError
+        On the first problem found.
+    """
+    p = str(source)
+    _keys(p, "", data, _TOP_KEYS, _REQUIRED_TOP)
+
+    name = data.get("name", default_name)
+    name = _string(p, "name", name)
+    if not all(ch.isalnum() or ch in "_-" for ch in name):
+        raise ModelFileError(p, "name", name, "use letters, digits, '_' and '-' only")
+
+    base_t = _table(p, "base", data["base"])
+    _keys(p, "base", base_t, _BASE_KEYS, ("mass", "inertia"))
+    base = BaseSpec(
+        mass=_number(p, "base.mass", base_t["mass"], positive=True),
+        inertia=_inertia(p, "base.inertia", base_t["inertia"], allow_principal=True),
+    )
+
+    env_t = _table(p, "environment", data.get("environment", {}))
+    _keys(p, "environment", env_t, _ENV_KEYS, ())
+    gravity = _number(p, "environment.gravity", env_t.get("gravity", DEFAULT_GRAVITY))
+    if gravity < 0.0:
+        raise ModelFileError(p, "environment.gravity", gravity, "must be >= 0 (it acts along -z of the world frame)")
+
+    joints_raw = data.get("joint", [])
+    links_raw = data.get("link", [])
+    if not isinstance(joints_raw, list):
+        raise ModelFileError(p, "joint", joints_raw, "expected an array of tables [[joint]]")
+    if not isinstance(links_raw, list):
+        raise ModelFileError(p, "link", links_raw, "expected an array of tables [[link]]")
+    if len(joints_raw) > MAX_JOINTS:
+        raise ModelFileError(p, "joint", f"{len(joints_raw)} joints", f"at most {MAX_JOINTS} joints are supported")
+
+    joints: list[JointSpec] = []
+    for i, jt in enumerate(joints_raw):
+        f = f"joint[{i}]"
+        jt = _table(p, f, jt)
+        _keys(p, f, jt, _JOINT_KEYS, sorted(_JOINT_KEYS - set(_JOINT_OPTIONAL)))
+        jtype = _string(p, f"{f}.type", jt["type"])
+        if jtype not in JOINT_TYPES:
+            raise ModelFileError(p, f"{f}.type", jtype, f"unknown joint type (allowed: {', '.join(JOINT_TYPES)})")
+        axis = _vector(p, f"{f}.axis", jt["axis"], 3)
+        norm = math.sqrt(sum(a * a for a in axis))
+        if norm < 1e-9:
+            raise ModelFileError(p, f"{f}.axis", jt["axis"], "zero-length axis")
+        joints.append(
+            JointSpec(
+                name=_string(p, f"{f}.name", jt["name"]),
+                type=jtype,
+                parent=_string(p, f"{f}.parent", jt["parent"]),
+                child=_string(p, f"{f}.child", jt["child"]),
+                origin_xyz=_vector(p, f"{f}.origin_xyz", jt.get("origin_xyz", _JOINT_OPTIONAL["origin_xyz"]), 3),
+                origin_rpy=_vector(p, f"{f}.origin_rpy", jt.get("origin_rpy", _JOINT_OPTIONAL["origin_rpy"]), 3),
+                axis=tuple(a / norm for a in axis),
+            )
+        )
+
+    links: dict[str, LinkSpec] = {}
+    link_index: dict[str, int] = {}
+    for i, lt in enumerate(links_raw):
+        f = f"link[{i}]"
+        lt = _table(p, f, lt)
+        _keys(p, f, lt, _LINK_KEYS, sorted(_LINK_KEYS))
+        lname = _string(p, f"{f}.name", lt["name"])
+        if lname in links or lname == "base":
+            raise ModelFileError(p, f"{f}.name", lname, "duplicate name ('base' is reserved for the quadrotor)")
+        links[lname] = LinkSpec(
+            name=lname,
+            mass=_number(p, f"{f}.mass", lt["mass"], positive=True),
+            com=_vector(p, f"{f}.com", lt["com"], 3),
+            inertia=_inertia(p, f"{f}.inertia", lt["inertia"], allow_principal=False),
+        )
+        link_index[lname] = i
+
+    seen_joint_names: dict[str, int] = {}
+    for i, j in enumerate(joints):
+        if j.name in seen_joint_names:
+            raise ModelFileError(p, f"joint[{i}].name", j.name, f"duplicate name (also joint[{seen_joint_names[j.name]}])")
+        seen_joint_names[j.name] = i
+
+    # The chain: base -> joint -> link -> joint -> ... ; exactly one path, no branches.
+    children_of: dict[str, list[int]] = {}
+    child_seen: dict[str, int] = {}
+    for i, j in enumerate(joints):
+        if j.child == "base":
+            raise ModelFileError(p, f"joint[{i}].child", j.child, "cyclic chain: the base cannot be a child")
+        if j.child not in links:
+            raise ModelFileError(p, f"joint[{i}].child", j.child, f"no [[link]] with this name (links: {sorted(links)})")
+        if j.child in child_seen:
+            raise ModelFileError(
+                p, f"joint[{i}].child", j.child, f"link already carried by joint[{child_seen[j.child]}] (cyclic or duplicated chain)"
+            )
+        child_seen[j.child] = i
+        if j.parent != "base" and j.parent not in links:
+            raise ModelFileError(p, f"joint[{i}].parent", j.parent, f"broken chain: no link with this name (links: {sorted(links)})")
+        children_of.setdefault(j.parent, []).append(i)
+    for parent, idx in children_of.items():
+        if len(idx) > 1:
+            raise ModelFileError(
+                p, f"joint[{idx[1]}].parent", parent, f"branched chain: joints {idx} share this parent; only serial arms are supported"
+            )
+
+    order: list[int] = []
+    current = "base"
+    visited = {"base"}
+    while current in children_of:
+        i = children_of[current][0]
+        order.append(i)
+        current = joints[i].child
+        if current in visited:
+            raise ModelFileError(p, f"joint[{i}].child", current, "cyclic chain")
+        visited.add(current)
+    if len(order) != len(joints):
+        stray = [i for i in range(len(joints)) if i not in order][0]
+        raise ModelFileError(
+            p, f"joint[{stray}].parent", joints[stray].parent, "broken or cyclic chain: this joint is not reachable from 'base'"
+        )
+    for lname, i in link_index.items():
+        if lname not in child_seen:
+            raise ModelFileError(p, f"link[{i}].name", lname, "broken chain: no joint carries this link")
+
+    ee_t = _table(p, "end_effector", data["end_effector"])
+    _keys(p, "end_effector", ee_t, _EE_KEYS, ("parent",))
+    tip = current
+    ee_parent = _string(p, "end_effector.parent", ee_t["parent"])
+    if ee_parent != tip:
+        raise ModelFileError(p, "end_effector.parent", ee_parent, f"the end effector must sit on the last link of the chain, '{tip}'")
+    ee = EndEffectorSpec(
+        parent=ee_parent,
+        origin_xyz=_vector(p, "end_effector.origin_xyz", ee_t.get("origin_xyz", [0.0, 0.0, 0.0]), 3),
+        origin_rpy=_vector(p, "end_effector.origin_rpy", ee_t.get("origin_rpy", [0.0, 0.0, 0.0]), 3),
+    )
+
+    extra = {k: data[k] for k in ("scenario", "gains", "limits", "controller") if k in data}
+    ordered_joints = tuple(joints[i] for i in order)
+    return ModelSpec(
+        name=name,
+        base=base,
+        joints=ordered_joints,
+        links=tuple(links[j.child] for j in ordered_joints),
+        end_effector=ee,
+        gravity=gravity,
+        source=p,
+        sha256=sha256,
+        extra=extra,
+    )
+
+
+def load_model_spec(path: str | Path) -> ModelSpec:
+    """Read and validate a model TOML file.
+
+    Parameters
+    ----------
+    path : str or Path
+        The model file.  The model's name is its ``name`` field, else the file stem.
+
+    Raises
+    ------
+    ModelFileError
+        Unreadable file, TOML syntax error or any invalid field.
+    """
+    path = Path(path)
+    try:
+        raw = path.read_bytes()
+    except OSError as exc:
+        raise ModelFileError(path, "<file>", str(path), f"cannot read: {exc.strerror}") from None
+    try:
+        data = tomllib.loads(raw.decode("utf-8"))
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise ModelFileError(path, "<toml>", path.name, f"not valid TOML: {exc}") from None
+    return parse_model_spec(
+        data, source=path, default_name=path.stem.replace(".", "_"), sha256=hashlib.sha256(raw).hexdigest()
+    )

@@ -1,0 +1,222 @@
+"""Figures of a simulation run (matplotlib, Agg canvas, no display needed).
+
+``fig4_ee_position_error.png``
+    The paper's Figure 4: the end-effector position error ``p_ed - p_e``
+    (x, y, z and the norm, m), with a second panel of the norm on a log
+    scale and the 1 cm / 1 mm levels.
+``fig5_ee_attitude_error.png``
+    The paper's Figure 5: the end-effector attitude error ``phi_ed - phi_e``
+    (yaw, pitch, roll; mrad, or rad for large errors).
+``base_and_joints.png``
+    Base position (m), base attitude (ZYX angles) and the arm's joint angles.
+
+The figures are drawn on :class:`matplotlib.figure.Figure` objects with an
+explicit Agg canvas, so importing this module never touches pyplot or the
+global backend.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+
+__all__ = [
+    "FIGURE_FILES",
+    "MAX_POINTS",
+    "plot_ee_position_error",
+    "plot_ee_attitude_error",
+    "plot_base_and_joints",
+    "write_plots",
+]
+
+#: The files :func:`write_plots` writes.
+FIGURE_FILES: tuple[str, ...] = ("fig4_ee_position_error.png", "fig5_ee_attitude_error.png", "base_and_joints.png")
+#: Longer logs are thinned (every k-th period, plus the last) to about this many points per curve.
+MAX_POINTS = 20000
+_DPI = 120
+
+
+def _thin(n: int) -> np.ndarray:
+    """Indices of at most about :data:`MAX_POINTS` samples of ``n``, always including the last."""
+    if n <= MAX_POINTS:
+        return np.arange(n)
+    step = int(np.ceil(n / MAX_POINTS))
+    idx = np.arange(0, n, step)
+    return idx if idx[-1] == n - 1 else np.append(idx, n - 1)
+
+
+def _new_figure(rows: int, height: float) -> tuple[Figure, list]:
+    fig = Figure(figsize=(8.0, height), dpi=_DPI, layout="constrained")
+    FigureCanvasAgg(fig)
+    axes = [fig.add_subplot(rows, 1, i + 1) for i in range(rows)]
+    for ax in axes[1:]:
+        ax.sharex(axes[0])
+    return fig, axes
+
+
+def _finalize(fig: Figure, axes, result, path: str | Path) -> Path:
+    t_div = _divergence_time(result)
+    for ax in axes:
+        ax.grid(True, alpha=0.3)
+        if t_div is not None:
+            ax.axvline(t_div, color="red", linestyle=":", linewidth=1.0)
+    if t_div is not None:
+        axes[0].text(
+            0.99, 0.95, f"diverged at t = {t_div:.4g} s", transform=axes[0].transAxes,
+            ha="right", va="top", color="red", fontsize=8,
+        )
+    axes[-1].set_xlabel("time t [s]")
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path)
+    return path
+
+
+def _divergence_time(result) -> float | None:
+    if getattr(result, "status", "ok") != "diverged":
+        return None
+    t = np.asarray(result.t, dtype=float)
+    return float(t[-1]) if t.size else None
+
+
+def _angle_scale(values: np.ndarray) -> tuple[float, str]:
+    """``(1000, 'mrad')`` for angles under 0.2 rad, else ``(1, 'rad')``."""
+    finite = values[np.isfinite(values)]
+    peak = float(np.max(np.abs(finite))) if finite.size else 0.0
+    return (1000.0, "mrad") if peak < 0.2 else (1.0, "rad")
+
+
+def plot_ee_position_error(result, path: str | Path) -> Path:
+    """Draw the paper's Figure 4, the end-effector position error.
+
+    Parameters
+    ----------
+    result : Result
+        Needs ``t`` (N,) and ``ee_pos_err`` (N, 3) (``p_ed - p_e``, m).
+    path : str or Path
+        PNG file to write.
+
+    Returns
+    -------
+    Path
+        ``path``.
+    """
+    t = np.asarray(result.t, dtype=float)
+    err = np.asarray(result.ee_pos_err, dtype=float).reshape(t.size, 3)
+    idx = _thin(t.size)
+    t, err = t[idx], err[idx]
+    norm = np.linalg.norm(err, axis=1)
+    fig, (ax, axlog) = _new_figure(2, 6.5)
+    for k, (label, color) in enumerate(zip(("$e_x$", "$e_y$", "$e_z$"), ("C0", "C1", "C2"))):
+        ax.plot(t, err[:, k], color=color, linewidth=1.0, label=label)
+    ax.plot(t, norm, color="k", linewidth=1.2, linestyle="--", label=r"$\|e_p\|$")
+    ax.set_ylabel("EE position error $p_{ed} - p_e$ [m]")
+    ax.set_title("End-effector position control error (paper, Figure 4)")
+    ax.legend(loc="upper right", ncol=4, fontsize=8)
+
+    positive = np.where(norm > 0.0, norm, np.nan)
+    axlog.semilogy(t, positive, color="k", linewidth=1.0, label=r"$\|e_p\|$")
+    axlog.axhline(1e-2, color="C3", linestyle="--", linewidth=0.8, label="1 cm")
+    axlog.axhline(1e-3, color="C4", linestyle="--", linewidth=0.8, label="1 mm")
+    axlog.set_ylabel(r"$\|p_{ed} - p_e\|$ [m] (log scale)")
+    axlog.legend(loc="upper right", ncol=3, fontsize=8)
+    return _finalize(fig, [ax, axlog], result, path)
+
+
+def plot_ee_attitude_error(result, path: str | Path) -> Path:
+    """Draw the paper's Figure 5, the end-effector attitude error.
+
+    Parameters
+    ----------
+    result : Result
+        Needs ``t`` (N,) and ``ee_euler_err`` (N, 3) (``phi_ed - phi_e``
+        wrapped, ZYX order yaw, pitch, roll; rad).
+    path : str or Path
+        PNG file to write.
+
+    Returns
+    -------
+    Path
+        ``path``.
+    """
+    t = np.asarray(result.t, dtype=float)
+    err = np.asarray(result.ee_euler_err, dtype=float).reshape(t.size, 3)
+    idx = _thin(t.size)
+    t, err = t[idx], err[idx]
+    scale, unit = _angle_scale(err)
+    fig, (ax,) = _new_figure(1, 4.5)
+    for k, label in enumerate((r"yaw $e_\psi$", r"pitch $e_\theta$", r"roll $e_\phi$")):
+        ax.plot(t, scale * err[:, k], linewidth=1.0, label=label)
+    ax.set_ylabel(rf"EE attitude error $\phi_{{ed}} - \phi_e$ [{unit}]")
+    ax.set_title("End-effector attitude control error (paper, Figure 5)")
+    ax.legend(loc="upper right", ncol=3, fontsize=8)
+    return _finalize(fig, [ax], result, path)
+
+
+def plot_base_and_joints(result, path: str | Path) -> Path:
+    """Draw the base position, base attitude and joint angles.
+
+    Parameters
+    ----------
+    result : Result
+        Needs ``t`` (N,) and ``chi`` (N, 6 + n) = ``[x, y, z, psi, theta,
+        phi, q_1 .. q_n]``.
+    path : str or Path
+        PNG file to write.
+
+    Returns
+    -------
+    Path
+        ``path``.
+    """
+    t = np.asarray(result.t, dtype=float)
+    chi = np.asarray(result.chi, dtype=float).reshape(t.size, -1)
+    idx = _thin(t.size)
+    t, chi = t[idx], chi[idx]
+    fig, (axp, axa, axq) = _new_figure(3, 8.0)
+    for k, label in enumerate(("x", "y", "z")):
+        axp.plot(t, chi[:, k], linewidth=1.0, label=label)
+    axp.set_ylabel("base position [m]")
+    axp.set_title("Quadrotor base and arm joints")
+    axp.legend(loc="upper right", ncol=3, fontsize=8)
+
+    scale, unit = _angle_scale(chi[:, 3:6])
+    for k, label in enumerate((r"yaw $\psi$", r"pitch $\theta$", r"roll $\phi$")):
+        axa.plot(t, scale * chi[:, 3 + k], linewidth=1.0, label=label)
+    axa.set_ylabel(f"base attitude [{unit}]")
+    axa.legend(loc="upper right", ncol=3, fontsize=8)
+
+    n = chi.shape[1] - 6
+    if n > 0:
+        for j in range(n):
+            axq.plot(t, chi[:, 6 + j], linewidth=1.0, label=f"$q_{{{j + 1}}}$")
+        axq.legend(loc="upper right", ncol=min(n, 4), fontsize=8)
+    else:
+        axq.text(0.5, 0.5, "no arm joints", transform=axq.transAxes, ha="center", va="center")
+    axq.set_ylabel("joint angle [rad]")
+    return _finalize(fig, [axp, axa, axq], result, path)
+
+
+def write_plots(result, out_dir: str | Path) -> dict[str, Path]:
+    """Write the three figures of :data:`FIGURE_FILES` into a run directory.
+
+    Parameters
+    ----------
+    result : Result
+        A simulation result (a diverged one is drawn up to the divergence,
+        which is marked).
+    out_dir : str or Path
+        Directory, created if needed.
+
+    Returns
+    -------
+    dict of str to Path
+        File name to written path.
+    """
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    makers = (plot_ee_position_error, plot_ee_attitude_error, plot_base_and_joints)
+    return {name: make(result, out_dir / name) for name, make in zip(FIGURE_FILES, makers)}
