@@ -30,13 +30,18 @@ def _parser() -> argparse.ArgumentParser:
 
 def main(argv=None) -> int:
     args = _parser().parse_args(argv)
+    from amv_codegen.modelspec import ModelFileError, load_model_spec
+
+    try:  # validate before anything else, so bad input is reported fast and nothing is written
+        load_model_spec(args.model)
+    except ModelFileError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
     # SymPy's internal set iteration depends on string hashing; fix it so output is byte-identical.
     if os.environ.get("PYTHONHASHSEED") != "0":
         env = dict(os.environ, PYTHONHASHSEED="0")
         argv = sys.argv[1:] if argv is None else list(argv)
         return __import__("subprocess").run([sys.executable, "-m", "derive", *argv], env=env).returncode
-
-    from amv_codegen.modelspec import ModelFileError
 
     from .pipeline import derive_model
 

@@ -56,7 +56,7 @@ def compile_library(sources: list[Path], *, tag: str) -> Path | None:
         h.update(src.read_bytes())
     digest = h.hexdigest()[:20]
     out_dir = cache_dir() / f"{tag}-{digest}"
-    lib = out_dir / "libamv_model.so"
+    lib = out_dir / (sources[0].stem + ".so" if len(sources) == 1 else "libamv_model.so")
     if lib.exists():
         return lib
     out_dir.mkdir(parents=True, exist_ok=True)

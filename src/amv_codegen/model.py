@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .compiled import CasadiFunction, CFunction, compile_library, warn_no_compiler
+from .compiled import CasadiFunction, CFunction, compile_library, find_compiler, warn_no_compiler
 from .modelspec import ModelSpec, load_model_spec
 
 __all__ = ["load_model", "Model", "default_model_dir", "BUNDLED_MODEL"]
@@ -55,6 +55,33 @@ def _vec(x, n: int, name: str) -> np.ndarray:
             return a.reshape(n)
         raise ValueError(f"{name} must have shape ({n},), got {a.shape}")
     return a
+
+
+class _Lazy:
+    """Compiles and binds one function on first call, then replaces itself in the table.
+
+    Each generated function is its own shared library, so a model loads
+    instantly and only what is used gets compiled (the linearization of a
+    7-joint arm is large).
+    """
+
+    def __init__(self, table: dict, directory: Path, entry: dict, tag: str, use_c: bool):
+        self._table, self._dir, self._entry, self._tag, self._use_c = table, directory, entry, tag, use_c
+
+    def bind(self):
+        e = self._entry
+        in_sizes = [int(i["shape"][0]) for i in e["inputs"]]
+        out_shapes = [tuple(o["shape"]) for o in e["outputs"]]
+        if self._use_c:
+            lib = ctypes.CDLL(str(compile_library([self._dir / f"{e['symbol']}.c"], tag=self._tag)))
+            impl = CFunction(lib, e["symbol"], in_sizes, out_shapes)
+        else:
+            impl = CasadiFunction(self._dir / f"{e['symbol']}.casadi", out_shapes)
+        self._table[e["name"]] = impl
+        return impl
+
+    def __call__(self, *args):
+        return self.bind()(*args)
 
 
 class Model:
@@ -237,24 +264,15 @@ def load_model(path: str | Path | None = None, *, backend: str = "auto") -> Mode
     d = _resolve(path)
     manifest = json.loads((d / "MANIFEST.json").read_text())
     spec = load_model_spec(d / "model.toml")
+    use_c = backend in ("auto", "c")
+    if use_c and find_compiler() is None:
+        if backend == "c":
+            raise RuntimeError("backend='c' but no C compiler was found (set CC or install gcc)")
+        warn_no_compiler()
+        use_c = False
     fns: dict = {}
-    lib = None
-    if backend in ("auto", "c"):
-        sources = sorted(d.glob("*.c"))
-        lib_path = compile_library(sources, tag=manifest["model"])
-        if lib_path is None:
-            if backend == "c":
-                raise RuntimeError("backend='c' but no C compiler was found (set CC or install gcc)")
-            warn_no_compiler()
-        else:
-            lib = ctypes.CDLL(str(lib_path))
     for entry in manifest["functions"]:
-        in_sizes = [int(i["shape"][0]) for i in entry["inputs"]]
-        out_shapes = [tuple(o["shape"]) for o in entry["outputs"]]
-        if lib is not None:
-            fns[entry["name"]] = CFunction(lib, entry["symbol"], in_sizes, out_shapes)
-        else:
-            fns[entry["name"]] = CasadiFunction(d / f"{entry['symbol']}.casadi", out_shapes)
+        fns[entry["name"]] = _Lazy(fns, d, entry, manifest["model"], use_c)
     inertial = None
     if manifest.get("parametric_inertia"):
         inertial = np.array(manifest["inertial_defaults"], dtype=float)

@@ -1,0 +1,158 @@
+"""`python -m derive`: bad model files, the golden generated/ directory, determinism."""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from derive.check import compare_trees
+
+ROOT = Path(__file__).resolve().parents[1]
+BENCH = ROOT / "src" / "amv_codegen" / "models" / "pelican_2dof.toml"
+GENERATED = ROOT / "generated"
+
+
+def run_derive(model, out, *extra, env=None):
+    return subprocess.run(
+        [sys.executable, "-m", "derive", str(model), "--out", str(out), *extra],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        env=env,
+    )
+
+
+def tree_digest(path: Path) -> dict:
+    return {str(p.relative_to(path)): hashlib.sha256(p.read_bytes()).hexdigest() for p in sorted(path.rglob("*")) if p.is_file()}
+
+
+BENCH_TEXT = BENCH.read_text()
+
+EIGHT_JOINTS = "\n".join(
+    f"""
+[[joint]]
+name = "j{i}"
+type = "revolute"
+parent = "{'base' if i == 0 else f'l{i - 1}'}"
+child = "l{i}"
+origin_xyz = [0.05, 0.0, 0.0]
+axis = [0.0, 0.0, 1.0]
+[[link]]
+name = "l{i}"
+mass = 0.01
+com = [0.02, 0.0, 0.0]
+inertia = [1e-6, 1e-6, 1e-6, 0.0, 0.0, 0.0]
+"""
+    for i in range(8)
+)
+BASE_ONLY = """
+[base]
+mass = 2.0
+inertia = [1.24, 1.24, 2.48]
+"""
+
+# (case id, model text, field named in the message, value named in the message)
+BAD_CASES = [
+    ("missing-field", BENCH_TEXT.replace("mass = 2.0 ", "", 1), "base.mass", "None"),
+    ("unknown-field", BENCH_TEXT.replace('axis = [0.0, 1.0, 0.0]', 'axis = [0.0, 1.0, 0.0]\ncolour = "red"'), "joint[0].colour", "red"),
+    ("unknown-section", BENCH_TEXT + "\n[rotors]\ncount = 4\n", "rotors", "count"),
+    ("zero-mass", BENCH_TEXT.replace("mass = 0.070", "mass = 0.0"), "link[0].mass", "0.0"),
+    ("negative-mass", BENCH_TEXT.replace("mass = 2.0 ", "mass = -2.0 "), "base.mass", "-2.0"),
+    ("inertia-not-pd", BENCH_TEXT.replace("inertia = [8.0e-5, 6.0e-5, 6.0e-5", "inertia = [8.0e-5, -6.0e-5, 6.0e-5"), "link[1].inertia", "-6e-05"),
+    ("inertia-triangle", BENCH_TEXT.replace("inertia = [1.24, 1.24, 2.48]", "inertia = [1.0, 1.0, 2.5]"), "base.inertia", "2.5"),
+    ("zero-axis", BENCH_TEXT.replace("axis = [1.0, 0.0, 0.0]", "axis = [0.0, 0.0, 0.0]"), "joint[1].axis", "[0.0, 0.0, 0.0]"),
+    ("unknown-joint-type", BENCH_TEXT.replace('type = "revolute"', 'type = "spherical"', 1), "joint[0].type", "spherical"),
+    ("broken-chain", BENCH_TEXT.replace('parent = "upper_arm"', 'parent = "forearm"'), "joint[1].parent", "forearm"),
+    ("cyclic-chain", BENCH_TEXT.replace('parent = "upper_arm"', 'parent = "gripper"'), "joint[1]", "gripper"),
+    (
+        "branched-chain",
+        BENCH_TEXT.replace('parent = "upper_arm"', 'parent = "base"'),
+        "joint[1].parent",
+        "base",
+    ),
+    ("duplicate-name", BENCH_TEXT.replace('name = "wrist_roll"', 'name = "shoulder_pitch"'), "joint[1].name", "shoulder_pitch"),
+    ("non-finite", BENCH_TEXT.replace("com = [0.08, 0.0, 0.0]", "com = [nan, 0.0, 0.0]"), "link[0].com[0]", "nan"),
+    ("infinite", BENCH_TEXT.replace("gravity = 9.81", "gravity = inf"), "environment.gravity", "inf"),
+    ("too-many-joints", BASE_ONLY + EIGHT_JOINTS + '\n[end_effector]\nparent = "l7"\n', "joint", "8 joints"),
+    ("wrong-shape", BENCH_TEXT.replace("origin_xyz = [0.17587, 0.0, 0.0]", "origin_xyz = [0.17587, 0.0]"), "joint[1].origin_xyz", "[0.17587, 0.0]"),
+    ("ee-not-at-tip", BENCH_TEXT.replace('parent = "gripper"', 'parent = "upper_arm"'), "end_effector.parent", "upper_arm"),
+    ("toml-syntax", BENCH_TEXT.replace("mass = 2.0 ", "mass = = 2.0 "), "<toml>", "bad"),
+]
+
+
+@pytest.mark.parametrize("case,text,field,value", BAD_CASES, ids=[c[0] for c in BAD_CASES])
+def test_bad_model_file_is_reported_and_nothing_written(tmp_path, case, text, field, value):
+    model = tmp_path / "bad.toml"
+    model.write_text(text)
+    before = tree_digest(GENERATED)
+    out = tmp_path / "out"
+    out.mkdir()
+    res = run_derive(model, out)
+    # also the default output root, which is the committed generated/ directory
+    res_default = subprocess.run([sys.executable, "-m", "derive", str(model)], cwd=ROOT, capture_output=True, text=True)
+    assert res.returncode == 2, res.stderr
+    assert res_default.returncode == 2, res_default.stderr
+    msg = res.stderr
+    assert "Traceback" not in msg
+    assert str(model) in msg, msg
+    assert f"'{field}" in msg, msg
+    assert value in msg, msg
+    assert list(out.iterdir()) == [], "a bad model file must not write anything"
+    assert tree_digest(GENERATED) == before, "generated/ changed on bad input"
+
+
+def test_missing_model_file_is_reported(tmp_path):
+    res = run_derive(tmp_path / "nope.toml", tmp_path / "out")
+    assert res.returncode == 2
+    assert "nope.toml" in res.stderr and "Traceback" not in res.stderr
+    assert not (tmp_path / "out").exists()
+
+
+def test_generated_directory_is_current(tmp_path):
+    """Golden test: a fresh derivation equals the committed generated/pelican_2dof."""
+    res = run_derive(BENCH, tmp_path, "--quiet")
+    assert res.returncode == 0, res.stderr
+    problems = compare_trees(tmp_path / "pelican_2dof", GENERATED / "pelican_2dof")
+    if problems:
+        print("\n".join(problems))
+    assert not problems, "generated/pelican_2dof is stale: run make derive (diff printed above)"
+
+
+def test_derivation_is_byte_identical_across_runs_and_hash_seeds(tmp_path):
+    digests = []
+    for seed in ("1", "12345"):
+        env = dict(os.environ, PYTHONHASHSEED=seed)
+        out = tmp_path / seed
+        res = run_derive(ROOT / "tests" / "models" / "arm3_prismatic.toml", out, "--quiet", env=env)
+        assert res.returncode == 0, res.stderr
+        digests.append(tree_digest(out))
+    assert digests[0] == digests[1]
+    assert len(digests[0]) > 10
+
+
+def test_generated_files_carry_the_fixed_header():
+    d = GENERATED / "pelican_2dof"
+    for p in sorted(d.glob("*.[ch]")):
+        head = p.read_text().splitlines()[0]
+        assert "generated by derive/" in head and "do not edit" in head, p
+        text = p.read_text()
+        assert str(ROOT) not in text, f"absolute path in {p}"
+    manifest = (d / "MANIFEST.json").read_text()
+    assert str(ROOT) not in manifest
+
+
+def test_parametric_inertia_option_adds_an_input(tmp_path):
+    res = run_derive(BENCH, tmp_path, "--parametric-inertia", "--quiet")
+    assert res.returncode == 0, res.stderr
+    import json
+
+    manifest = json.loads((tmp_path / "pelican_2dof" / "MANIFEST.json").read_text())
+    fd = next(f for f in manifest["functions"] if f["name"] == "forward_dynamics")
+    names = [i["name"] for i in fd["inputs"]]
+    assert names == ["chi", "dchi", "u", "payload", "inertial"]
+    assert fd["inputs"][-1]["shape"] == [7 + 10 * 2]
