@@ -8,7 +8,10 @@ with a "locked" mass matrix ``M(q)`` that depends on the joints only, and
 exactly (no ``R_b R_b^T`` is ever formed).  ``g`` is the gradient of the
 potential energy; ``B`` comes from the Christoffel symbols of the first kind
 (CONVENTIONS.md).  Forward dynamics solves ``A ddchi = u - B dchi - g`` with
-an LDL^T factorization written out in the generated code (``A`` is SPD).
+an LDL^T factorization written out in the generated code (``A`` is SPD); the
+product ``B dchi + g`` it needs is computed by recursive Newton-Euler
+(``newton_euler.py``, O(n) operations), which equals the Christoffel form
+exactly (tests compare the two).
 """
 
 from __future__ import annotations
@@ -25,6 +28,7 @@ from .kinematics import (
     ee_frame_in_base,
     point_jacobian,
 )
+from .newton_euler import rnea_bias
 from .linalg import add, bind, dot, matmul, matvec, skew, transpose, zeros
 from .program import num
 from .vehicle import SymbolicVehicle
@@ -377,9 +381,9 @@ def generate_coriolis_matrix(v: SymbolicVehicle, em: Emitter) -> None:
 def generate_bias(v: SymbolicVehicle, em: Emitter) -> None:
     em.function(
         "bias",
-        "Bias forces h = B(chi, dchi) dchi + g(chi).",
+        "Bias forces h = B(chi, dchi) dchi + g(chi), by recursive Newton-Euler (O(n)).",
         inputs=[em.chi, em.dchi, *em.model_inputs()],
-        outputs=[("h", _col(bias_forces(v)), f"({v.nq},) N, N m")],
+        outputs=[("h", _col(rnea_bias(v)), f"({v.nq},) N, N m")],
     )
 
 
@@ -421,7 +425,7 @@ def _fd_sx(v: SymbolicVehicle, em: Emitter) -> ca.SX:
     cache = v.__dict__.setdefault("_cache", {})
     if "fd_sx" not in cache:
         A = em.sx(mass_matrix(v))
-        h = em.sx(_col(bias_forces(v)))
+        h = em.sx(_col(rnea_bias(v)))
         cache["fd_sx"] = ldl_solve(A, em.u.sx - h)
     return cache["fd_sx"]
 
@@ -438,7 +442,7 @@ def generate_forward_dynamics(v: SymbolicVehicle, em: Emitter) -> None:
 def generate_inverse_dynamics(v: SymbolicVehicle, em: Emitter) -> None:
     ddchi = em.group("ddchi", v.nq, "(nq,) generalized accelerations")
     A = em.sx(mass_matrix(v))
-    h = em.sx(_col(bias_forces(v)))
+    h = em.sx(_col(rnea_bias(v)))
     em.function(
         "inverse_dynamics",
         "Inverse dynamics: u = A ddchi + B dchi + g.",
