@@ -39,7 +39,6 @@ __all__ = [
     "mass_matrix",
     "potential_energy",
     "gravity_vector",
-    "mass_matrix_derivatives",
     "mass_matrix_rate",
     "coriolis_matrix",
     "bias_forces",
@@ -203,45 +202,32 @@ def gravity_vector(v: SymbolicVehicle) -> list:
     return _cached(v, "g", lambda: [v.prog.d(potential_energy(v), x, "g") for x in v.chi])
 
 
-def mass_matrix_derivatives(v: SymbolicVehicle) -> list:
-    """``D_k = dA/dchi_k`` for every coordinate, each (nq, nq) (zero matrices where A does not depend on chi_k)."""
-
-    def build():
-        A = mass_matrix(v)
-        nq = v.nq
-        out = []
-        for x in v.chi:
-            D = zeros(nq, nq)
-            for i in range(nq):
-                for j in range(i, nq):
-                    D[i][j] = D[j][i] = v.prog.d(A[i][j], x, "dA")
-            out.append(D)
-        return out
-
-    return _cached(v, "D", build)
-
-
 def mass_matrix_rate(v: SymbolicVehicle) -> list:
-    """``dA/dt = sum_k D_k dchi_k``, (nq, nq)."""
+    """``dA/dt = sum_k (dA/dchi_k) dchi_k``, (nq, nq), as one directional derivative along ``dchi``."""
 
     def build():
-        D = mass_matrix_derivatives(v)
+        t = v.prog.direction("t_dchi", dict(zip(v.chi, v.dchi)))
+        A = mass_matrix(v)
         nq = v.nq
         out = zeros(nq, nq)
         for i in range(nq):
             for j in range(i, nq):
-                out[i][j] = out[j][i] = v.prog.define(sp.Add(*[D[k][i][j] * v.dchi[k] for k in range(nq)]), "Ad")
+                out[i][j] = out[j][i] = v.prog.d(A[i][j], t, "Ad")
         return out
 
     return _cached(v, "Adot", build)
 
 
 def _Ddchi(v: SymbolicVehicle) -> list:
-    """``V_i = D_i dchi``: row i holds the vector ``(dA/dchi_i) dchi``, (nq, nq)."""
+    """``V_i = (dA/dchi_i) dchi = d(A dchi)/dchi_i``: row i of the result, (nq, nq).
+
+    Differentiating the vector ``A dchi`` costs nq^2 derivatives instead of the nq^3 / 2 of every ``dA/dchi_k``.
+    """
 
     def build():
-        D = mass_matrix_derivatives(v)
-        return [bind(v.prog, matvec(Dk, v.dchi), "Vd") for Dk in D]
+        A = mass_matrix(v)
+        p = bind(v.prog, matvec(A, v.dchi), "Ap")
+        return [[v.prog.d(pk, x, "Vd") for pk in p] for x in v.chi]
 
     return _cached(v, "Vd", build)
 

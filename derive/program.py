@@ -46,6 +46,7 @@ class Program:
     _dcache: dict = field(default_factory=dict)
     _counter: int = 0
     _by_expr: dict = field(default_factory=dict)
+    _tangents: dict = field(default_factory=dict)  # direction symbol -> {input: rate}
 
     # ------------------------------------------------------------------ building
     def input(self, name: str) -> sp.Symbol:
@@ -95,11 +96,29 @@ class Program:
         return [self.define(e, prefix) for e in items]
 
     # --------------------------------------------------------------- derivatives
+    def direction(self, name: str, rates: dict) -> sp.Symbol:
+        """A direction for directional derivatives: ``d(input)/d(direction) = rates[input]``.
+
+        ``prog.d(expr, direction)`` is then ``sum_k d expr / d x_k * rates[x_k]``
+        in one forward pass (e.g. ``dA/dt`` along ``dchi``) instead of one pass per ``x_k``.
+        """
+        t = sp.Symbol(name, real=True)
+        self._tangents[t] = dict(rates)
+        return t
+
+    def _depends(self, s, x) -> bool:
+        deps = self._deps.get(s, ())
+        if x in self._tangents:
+            return any(k in deps for k in self._tangents[x])
+        return x in deps
+
     def d_symbol(self, s: sp.Symbol, x: sp.Symbol) -> sp.Expr:
-        """``d s / d x`` for an input or placeholder ``s`` and an input ``x``."""
+        """``d s / d x`` for an input or placeholder ``s`` and an input or direction ``x``."""
         if s == x:
             return sp.Integer(1)
-        if x not in self._deps.get(s, ()):
+        if x in self._tangents and s in self._tangents[x]:
+            return sp.sympify(self._tangents[x][s])
+        if not self._depends(s, x):
             return sp.Integer(0)
         key = (s, x)
         hit = self._dcache.get(key)
@@ -119,11 +138,9 @@ class Program:
     def d_expr(self, expr, x: sp.Symbol) -> sp.Expr:
         """``d expr / d x`` by the chain rule over the placeholders ``expr`` mentions."""
         expr = sp.sympify(expr)
-        if x not in self.deps(expr):
-            return sp.Integer(0)
         total = sp.Integer(0)
         for w in sorted(expr.free_symbols, key=lambda s: s.name):
-            if x not in self._deps[w]:
+            if not self._depends(w, x):
                 continue
             dw = self.d_symbol(w, x)
             if dw == 0:

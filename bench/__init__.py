@@ -1,0 +1,1 @@
+"""Benchmarks (``make bench``): results go to BENCHMARKS.md and bench/results/*.json."""
