@@ -58,7 +58,10 @@ def case(request, tmp_path_factory) -> Case:
     else:
         out = tmp_path_factory.mktemp(f"derive_{name}")
         subprocess.run([sys.executable, "-m", "derive", str(toml), "--out", str(out)], check=True, cwd=REPO_ROOT)
-        model = load_model(out)
+        # The serialized CasADi functions evaluate the same expression graphs as the
+        # generated C (test_model_properties checks C == CasADi == SymPy to 1e-12 on the
+        # benchmark); compiling every function of every test arm would cost minutes.
+        model = load_model(out, backend="casadi")
     spec = load_model_spec(toml)
     pin_model, fid = ref.build_pinocchio_model(spec)
     return Case(name, spec, model, pin_model, fid)

@@ -24,6 +24,18 @@ import numpy as np
 __all__ = ["CFLAGS", "compile_library", "CFunction", "CasadiFunction", "find_compiler", "cache_dir"]
 
 CFLAGS = ("-O3", "-fPIC", "-shared", "-std=c99")
+# Straight-line code of several MB (the linearization of a 7-joint arm) takes gcc
+# many minutes and GBs at -O3; such files are built at a lower level instead.
+LARGE_SOURCE_BYTES = (1_500_000, "-O1"), (4_000_000, "-O0")
+
+
+def _flags_for(sources) -> tuple:
+    size = max(s.stat().st_size for s in sources)
+    opt = "-O3"
+    for limit, level in LARGE_SOURCE_BYTES:
+        if size > limit:
+            opt = level
+    return (opt, *CFLAGS[1:])
 _warned = False
 
 
@@ -49,8 +61,9 @@ def compile_library(sources: list[Path], *, tag: str) -> Path | None:
     cc = find_compiler()
     if cc is None:
         return None
+    flags = _flags_for(sources)
     h = hashlib.sha256()
-    h.update(" ".join((cc, *CFLAGS)).encode())
+    h.update(" ".join((cc, *flags)).encode())
     for src in sorted(sources):
         h.update(src.name.encode())
         h.update(src.read_bytes())
@@ -63,7 +76,7 @@ def compile_library(sources: list[Path], *, tag: str) -> Path | None:
     fd, tmp = tempfile.mkstemp(suffix=".so", dir=out_dir)
     os.close(fd)
     try:
-        subprocess.run([cc, *CFLAGS, "-o", tmp, *[str(s) for s in sorted(sources)], "-lm"], check=True, capture_output=True)
+        subprocess.run([cc, *flags, "-o", tmp, *[str(s) for s in sorted(sources)], "-lm"], check=True, capture_output=True)
         os.replace(tmp, lib)  # atomic: concurrent loaders see a whole file or none
     except subprocess.CalledProcessError as exc:
         os.unlink(tmp)

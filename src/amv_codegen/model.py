@@ -263,7 +263,7 @@ def load_model(path: str | Path | None = None, *, backend: str = "auto") -> Mode
         raise ValueError(f"backend must be one of 'auto', 'c', 'casadi', got {backend!r}")
     d = _resolve(path)
     manifest = json.loads((d / "MANIFEST.json").read_text())
-    spec = load_model_spec(d / "model.toml")
+    spec = load_model_spec(d / "model.toml", default_name=manifest["model"])
     use_c = backend in ("auto", "c")
     if use_c and find_compiler() is None:
         if backend == "c":

@@ -409,13 +409,14 @@ def parse_model_spec(data: dict, *, source: str | Path = "<model>", default_name
     )
 
 
-def load_model_spec(path: str | Path) -> ModelSpec:
+def load_model_spec(path: str | Path, *, default_name: str | None = None) -> ModelSpec:
     """Read and validate a model TOML file.
 
     Parameters
     ----------
     path : str or Path
-        The model file.  The model's name is its ``name`` field, else the file stem.
+        The model file.  The model's name is its ``name`` field, else ``default_name``,
+        else the file stem.
 
     Raises
     ------
@@ -432,5 +433,5 @@ def load_model_spec(path: str | Path) -> ModelSpec:
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
         raise ModelFileError(path, "<toml>", path.name, f"not valid TOML: {exc}") from None
     return parse_model_spec(
-        data, source=path, default_name=path.stem.replace(".", "_"), sha256=hashlib.sha256(raw).hexdigest()
+        data, source=path, default_name=default_name or path.stem.replace(".", "_"), sha256=hashlib.sha256(raw).hexdigest()
     )
