@@ -15,7 +15,7 @@ import sympy as sp
 
 from amv_codegen.modelspec import ModelSpec, load_model_spec
 
-from . import dynamics, kinematics
+from . import closed_loop, dynamics, kinematics
 from .emit import CASADI_INT, HEADER_TAG, Emitter
 from .vehicle import build_vehicle, inertial_defaults
 
@@ -36,6 +36,7 @@ GENERATORS = (
     dynamics.generate_forward_dynamics,
     dynamics.generate_inverse_dynamics,
     dynamics.generate_fd_derivatives,
+    closed_loop.generate_closed_loop,
 )
 
 

@@ -14,34 +14,34 @@
 #include "amv_pelican_2dof_gravity.h"
 #include "amv_pelican_2dof_forward_dynamics.h"
 
-/* The work sizes in amv_pelican_2dof_controller.h must be the kernels' own. */
-#if AMV_PELICAN_2DOF_EE_POSE_SZ_ARG != amv_pelican_2dof_ee_pose_SZ_ARG || AMV_PELICAN_2DOF_EE_POSE_SZ_RES != amv_pelican_2dof_ee_pose_SZ_RES || \
-    AMV_PELICAN_2DOF_EE_POSE_SZ_IW != amv_pelican_2dof_ee_pose_SZ_IW || AMV_PELICAN_2DOF_EE_POSE_SZ_W != amv_pelican_2dof_ee_pose_SZ_W
-#error "amv_pelican_2dof_ee_pose: work sizes differ from amv_pelican_2dof_controller.h; run make derive"
+/* The work sizes in amv_pelican_2dof_controller.h must cover the kernels' own. */
+#if AMV_PELICAN_2DOF_EE_POSE_SZ_ARG < amv_pelican_2dof_ee_pose_SZ_ARG || AMV_PELICAN_2DOF_EE_POSE_SZ_RES < amv_pelican_2dof_ee_pose_SZ_RES || \
+    AMV_PELICAN_2DOF_EE_POSE_SZ_IW < amv_pelican_2dof_ee_pose_SZ_IW || AMV_PELICAN_2DOF_EE_POSE_SZ_W < amv_pelican_2dof_ee_pose_SZ_W
+#error "amv_pelican_2dof_ee_pose: needs more work than amv_pelican_2dof_controller.h provides; run make derive"
 #endif
-#if AMV_PELICAN_2DOF_JACOBIANS_SZ_ARG != amv_pelican_2dof_jacobians_SZ_ARG || AMV_PELICAN_2DOF_JACOBIANS_SZ_RES != amv_pelican_2dof_jacobians_SZ_RES || \
-    AMV_PELICAN_2DOF_JACOBIANS_SZ_IW != amv_pelican_2dof_jacobians_SZ_IW || AMV_PELICAN_2DOF_JACOBIANS_SZ_W != amv_pelican_2dof_jacobians_SZ_W
-#error "amv_pelican_2dof_jacobians: work sizes differ from amv_pelican_2dof_controller.h; run make derive"
+#if AMV_PELICAN_2DOF_JACOBIANS_SZ_ARG < amv_pelican_2dof_jacobians_SZ_ARG || AMV_PELICAN_2DOF_JACOBIANS_SZ_RES < amv_pelican_2dof_jacobians_SZ_RES || \
+    AMV_PELICAN_2DOF_JACOBIANS_SZ_IW < amv_pelican_2dof_jacobians_SZ_IW || AMV_PELICAN_2DOF_JACOBIANS_SZ_W < amv_pelican_2dof_jacobians_SZ_W
+#error "amv_pelican_2dof_jacobians: needs more work than amv_pelican_2dof_controller.h provides; run make derive"
 #endif
-#if AMV_PELICAN_2DOF_MASS_MATRIX_SZ_ARG != amv_pelican_2dof_mass_matrix_SZ_ARG || AMV_PELICAN_2DOF_MASS_MATRIX_SZ_RES != amv_pelican_2dof_mass_matrix_SZ_RES || \
-    AMV_PELICAN_2DOF_MASS_MATRIX_SZ_IW != amv_pelican_2dof_mass_matrix_SZ_IW || AMV_PELICAN_2DOF_MASS_MATRIX_SZ_W != amv_pelican_2dof_mass_matrix_SZ_W
-#error "amv_pelican_2dof_mass_matrix: work sizes differ from amv_pelican_2dof_controller.h; run make derive"
+#if AMV_PELICAN_2DOF_MASS_MATRIX_SZ_ARG < amv_pelican_2dof_mass_matrix_SZ_ARG || AMV_PELICAN_2DOF_MASS_MATRIX_SZ_RES < amv_pelican_2dof_mass_matrix_SZ_RES || \
+    AMV_PELICAN_2DOF_MASS_MATRIX_SZ_IW < amv_pelican_2dof_mass_matrix_SZ_IW || AMV_PELICAN_2DOF_MASS_MATRIX_SZ_W < amv_pelican_2dof_mass_matrix_SZ_W
+#error "amv_pelican_2dof_mass_matrix: needs more work than amv_pelican_2dof_controller.h provides; run make derive"
 #endif
-#if AMV_PELICAN_2DOF_BIAS_SZ_ARG != amv_pelican_2dof_bias_SZ_ARG || AMV_PELICAN_2DOF_BIAS_SZ_RES != amv_pelican_2dof_bias_SZ_RES || \
-    AMV_PELICAN_2DOF_BIAS_SZ_IW != amv_pelican_2dof_bias_SZ_IW || AMV_PELICAN_2DOF_BIAS_SZ_W != amv_pelican_2dof_bias_SZ_W
-#error "amv_pelican_2dof_bias: work sizes differ from amv_pelican_2dof_controller.h; run make derive"
+#if AMV_PELICAN_2DOF_BIAS_SZ_ARG < amv_pelican_2dof_bias_SZ_ARG || AMV_PELICAN_2DOF_BIAS_SZ_RES < amv_pelican_2dof_bias_SZ_RES || \
+    AMV_PELICAN_2DOF_BIAS_SZ_IW < amv_pelican_2dof_bias_SZ_IW || AMV_PELICAN_2DOF_BIAS_SZ_W < amv_pelican_2dof_bias_SZ_W
+#error "amv_pelican_2dof_bias: needs more work than amv_pelican_2dof_controller.h provides; run make derive"
 #endif
-#if AMV_PELICAN_2DOF_INPUT_MATRIX_SZ_ARG != amv_pelican_2dof_input_matrix_SZ_ARG || AMV_PELICAN_2DOF_INPUT_MATRIX_SZ_RES != amv_pelican_2dof_input_matrix_SZ_RES || \
-    AMV_PELICAN_2DOF_INPUT_MATRIX_SZ_IW != amv_pelican_2dof_input_matrix_SZ_IW || AMV_PELICAN_2DOF_INPUT_MATRIX_SZ_W != amv_pelican_2dof_input_matrix_SZ_W
-#error "amv_pelican_2dof_input_matrix: work sizes differ from amv_pelican_2dof_controller.h; run make derive"
+#if AMV_PELICAN_2DOF_INPUT_MATRIX_SZ_ARG < amv_pelican_2dof_input_matrix_SZ_ARG || AMV_PELICAN_2DOF_INPUT_MATRIX_SZ_RES < amv_pelican_2dof_input_matrix_SZ_RES || \
+    AMV_PELICAN_2DOF_INPUT_MATRIX_SZ_IW < amv_pelican_2dof_input_matrix_SZ_IW || AMV_PELICAN_2DOF_INPUT_MATRIX_SZ_W < amv_pelican_2dof_input_matrix_SZ_W
+#error "amv_pelican_2dof_input_matrix: needs more work than amv_pelican_2dof_controller.h provides; run make derive"
 #endif
-#if AMV_PELICAN_2DOF_GRAVITY_SZ_ARG != amv_pelican_2dof_gravity_SZ_ARG || AMV_PELICAN_2DOF_GRAVITY_SZ_RES != amv_pelican_2dof_gravity_SZ_RES || \
-    AMV_PELICAN_2DOF_GRAVITY_SZ_IW != amv_pelican_2dof_gravity_SZ_IW || AMV_PELICAN_2DOF_GRAVITY_SZ_W != amv_pelican_2dof_gravity_SZ_W
-#error "amv_pelican_2dof_gravity: work sizes differ from amv_pelican_2dof_controller.h; run make derive"
+#if AMV_PELICAN_2DOF_GRAVITY_SZ_ARG < amv_pelican_2dof_gravity_SZ_ARG || AMV_PELICAN_2DOF_GRAVITY_SZ_RES < amv_pelican_2dof_gravity_SZ_RES || \
+    AMV_PELICAN_2DOF_GRAVITY_SZ_IW < amv_pelican_2dof_gravity_SZ_IW || AMV_PELICAN_2DOF_GRAVITY_SZ_W < amv_pelican_2dof_gravity_SZ_W
+#error "amv_pelican_2dof_gravity: needs more work than amv_pelican_2dof_controller.h provides; run make derive"
 #endif
-#if AMV_PELICAN_2DOF_FORWARD_DYNAMICS_SZ_ARG != amv_pelican_2dof_forward_dynamics_SZ_ARG || AMV_PELICAN_2DOF_FORWARD_DYNAMICS_SZ_RES != amv_pelican_2dof_forward_dynamics_SZ_RES || \
-    AMV_PELICAN_2DOF_FORWARD_DYNAMICS_SZ_IW != amv_pelican_2dof_forward_dynamics_SZ_IW || AMV_PELICAN_2DOF_FORWARD_DYNAMICS_SZ_W != amv_pelican_2dof_forward_dynamics_SZ_W
-#error "amv_pelican_2dof_forward_dynamics: work sizes differ from amv_pelican_2dof_controller.h; run make derive"
+#if AMV_PELICAN_2DOF_FORWARD_DYNAMICS_SZ_ARG < amv_pelican_2dof_forward_dynamics_SZ_ARG || AMV_PELICAN_2DOF_FORWARD_DYNAMICS_SZ_RES < amv_pelican_2dof_forward_dynamics_SZ_RES || \
+    AMV_PELICAN_2DOF_FORWARD_DYNAMICS_SZ_IW < amv_pelican_2dof_forward_dynamics_SZ_IW || AMV_PELICAN_2DOF_FORWARD_DYNAMICS_SZ_W < amv_pelican_2dof_forward_dynamics_SZ_W
+#error "amv_pelican_2dof_forward_dynamics: needs more work than amv_pelican_2dof_controller.h provides; run make derive"
 #endif
 
 #define AMV_PELICAN_2DOF_PI 3.141592653589793
@@ -184,70 +184,205 @@ void amv_pelican_2dof_euler_zyx(const double* R, double* euler)
 
 /* LU factorization with partial pivoting (LAPACK dgetf2 order) of the n x n
  * column-major a, in place; piv[k] = row swapped with k.  Returns 0, or k + 1 if
- * U(k, k) is exactly zero (as LAPACK's info; the factorization still completes). */
-static int amv_pelican_2dof_lu_factor(double* a, int n, int* piv)
+ * U(k, k) is exactly zero (as LAPACK's info; the factorization still completes).
+ * lu_solve_<n>: solve (LU) x = b for nrhs column-major right-hand sides b (n x nrhs),
+ * in place.  One copy per size, so that the loop bounds are constants. */
+static int amv_pelican_2dof_lu_factor_3(double* a, int* piv)
 {
     int i, j, k, info = 0;
-    for (k = 0; k < n; ++k) {
+    for (k = 0; k < 3; ++k) {
         int pk = k;
-        double amax = fabs(a[k + n * k]);
-        for (i = k + 1; i < n; ++i) {
-            double v = fabs(a[i + n * k]);
+        double amax = fabs(a[k + 3 * k]);
+        for (i = k + 1; i < 3; ++i) {
+            double v = fabs(a[i + 3 * k]);
             if (v > amax) {
                 amax = v;
                 pk = i;
             }
         }
         piv[k] = pk;
-        if (a[pk + n * k] != 0.0) {
+        if (a[pk + 3 * k] != 0.0) {
             double r;
             if (pk != k) {
-                for (j = 0; j < n; ++j) {
-                    double t = a[k + n * j];
-                    a[k + n * j] = a[pk + n * j];
-                    a[pk + n * j] = t;
+                for (j = 0; j < 3; ++j) {
+                    double t = a[k + 3 * j];
+                    a[k + 3 * j] = a[pk + 3 * j];
+                    a[pk + 3 * j] = t;
                 }
             }
-            r = 1.0 / a[k + n * k];
-            for (i = k + 1; i < n; ++i) a[i + n * k] *= r;
+            r = 1.0 / a[k + 3 * k];
+            for (i = k + 1; i < 3; ++i) a[i + 3 * k] *= r;
         } else if (info == 0) {
             info = k + 1;
         }
-        for (j = k + 1; j < n; ++j) {
-            double f = a[k + n * j];
+        for (j = k + 1; j < 3; ++j) {
+            double f = a[k + 3 * j];
             if (f != 0.0) {
-                for (i = k + 1; i < n; ++i) a[i + n * j] -= a[i + n * k] * f;
+                for (i = k + 1; i < 3; ++i) a[i + 3 * j] -= a[i + 3 * k] * f;
             }
         }
     }
     return info;
 }
 
-/* Solve (LU) x = b for nrhs column-major right-hand sides b (n x nrhs), in place. */
-static void amv_pelican_2dof_lu_solve(const double* lu, int n, const int* piv, double* b, int nrhs)
+static void amv_pelican_2dof_lu_solve_3(const double* lu, const int* piv, double* b, int nrhs)
 {
     int i, k, r;
     for (r = 0; r < nrhs; ++r) {
-        double* x = b + n * r;
-        for (k = 0; k < n; ++k) {
+        double* x = b + 3 * r;
+        for (k = 0; k < 3; ++k) {
             if (piv[k] != k) {
                 double t = x[k];
                 x[k] = x[piv[k]];
                 x[piv[k]] = t;
             }
         }
-        for (k = 0; k < n; ++k) {
+        for (k = 0; k < 3; ++k) { /* skipping zeros changes nothing but the time */
             double xk = x[k];
             if (xk != 0.0) {
-                for (i = k + 1; i < n; ++i) x[i] -= xk * lu[i + n * k];
+                for (i = k + 1; i < 3; ++i) x[i] -= xk * lu[i + 3 * k];
             }
         }
-        for (k = n - 1; k >= 0; --k) {
+        for (k = 3 - 1; k >= 0; --k) {
             if (x[k] != 0.0) {
                 double xk;
-                x[k] /= lu[k + n * k];
+                x[k] /= lu[k + 3 * k];
                 xk = x[k];
-                for (i = 0; i < k; ++i) x[i] -= xk * lu[i + n * k];
+                for (i = 0; i < k; ++i) x[i] -= xk * lu[i + 3 * k];
+            }
+        }
+    }
+}
+
+static int amv_pelican_2dof_lu_factor_6(double* a, int* piv)
+{
+    int i, j, k, info = 0;
+    for (k = 0; k < 6; ++k) {
+        int pk = k;
+        double amax = fabs(a[k + 6 * k]);
+        for (i = k + 1; i < 6; ++i) {
+            double v = fabs(a[i + 6 * k]);
+            if (v > amax) {
+                amax = v;
+                pk = i;
+            }
+        }
+        piv[k] = pk;
+        if (a[pk + 6 * k] != 0.0) {
+            double r;
+            if (pk != k) {
+                for (j = 0; j < 6; ++j) {
+                    double t = a[k + 6 * j];
+                    a[k + 6 * j] = a[pk + 6 * j];
+                    a[pk + 6 * j] = t;
+                }
+            }
+            r = 1.0 / a[k + 6 * k];
+            for (i = k + 1; i < 6; ++i) a[i + 6 * k] *= r;
+        } else if (info == 0) {
+            info = k + 1;
+        }
+        for (j = k + 1; j < 6; ++j) {
+            double f = a[k + 6 * j];
+            if (f != 0.0) {
+                for (i = k + 1; i < 6; ++i) a[i + 6 * j] -= a[i + 6 * k] * f;
+            }
+        }
+    }
+    return info;
+}
+
+static void amv_pelican_2dof_lu_solve_6(const double* lu, const int* piv, double* b, int nrhs)
+{
+    int i, k, r;
+    for (r = 0; r < nrhs; ++r) {
+        double* x = b + 6 * r;
+        for (k = 0; k < 6; ++k) {
+            if (piv[k] != k) {
+                double t = x[k];
+                x[k] = x[piv[k]];
+                x[piv[k]] = t;
+            }
+        }
+        for (k = 0; k < 6; ++k) { /* skipping zeros changes nothing but the time */
+            double xk = x[k];
+            if (xk != 0.0) {
+                for (i = k + 1; i < 6; ++i) x[i] -= xk * lu[i + 6 * k];
+            }
+        }
+        for (k = 6 - 1; k >= 0; --k) {
+            if (x[k] != 0.0) {
+                double xk;
+                x[k] /= lu[k + 6 * k];
+                xk = x[k];
+                for (i = 0; i < k; ++i) x[i] -= xk * lu[i + 6 * k];
+            }
+        }
+    }
+}
+
+static int amv_pelican_2dof_lu_factor_8(double* a, int* piv)
+{
+    int i, j, k, info = 0;
+    for (k = 0; k < 8; ++k) {
+        int pk = k;
+        double amax = fabs(a[k + 8 * k]);
+        for (i = k + 1; i < 8; ++i) {
+            double v = fabs(a[i + 8 * k]);
+            if (v > amax) {
+                amax = v;
+                pk = i;
+            }
+        }
+        piv[k] = pk;
+        if (a[pk + 8 * k] != 0.0) {
+            double r;
+            if (pk != k) {
+                for (j = 0; j < 8; ++j) {
+                    double t = a[k + 8 * j];
+                    a[k + 8 * j] = a[pk + 8 * j];
+                    a[pk + 8 * j] = t;
+                }
+            }
+            r = 1.0 / a[k + 8 * k];
+            for (i = k + 1; i < 8; ++i) a[i + 8 * k] *= r;
+        } else if (info == 0) {
+            info = k + 1;
+        }
+        for (j = k + 1; j < 8; ++j) {
+            double f = a[k + 8 * j];
+            if (f != 0.0) {
+                for (i = k + 1; i < 8; ++i) a[i + 8 * j] -= a[i + 8 * k] * f;
+            }
+        }
+    }
+    return info;
+}
+
+static void amv_pelican_2dof_lu_solve_8(const double* lu, const int* piv, double* b, int nrhs)
+{
+    int i, k, r;
+    for (r = 0; r < nrhs; ++r) {
+        double* x = b + 8 * r;
+        for (k = 0; k < 8; ++k) {
+            if (piv[k] != k) {
+                double t = x[k];
+                x[k] = x[piv[k]];
+                x[piv[k]] = t;
+            }
+        }
+        for (k = 0; k < 8; ++k) { /* skipping zeros changes nothing but the time */
+            double xk = x[k];
+            if (xk != 0.0) {
+                for (i = k + 1; i < 8; ++i) x[i] -= xk * lu[i + 8 * k];
+            }
+        }
+        for (k = 8 - 1; k >= 0; --k) {
+            if (x[k] != 0.0) {
+                double xk;
+                x[k] /= lu[k + 8 * k];
+                xk = x[k];
+                for (i = 0; i < k; ++i) x[i] -= xk * lu[i + 8 * k];
             }
         }
     }
@@ -270,8 +405,8 @@ static int amv_pelican_2dof_solve3(const double* M, const double* r, double* x)
             lu[6 + k] = M[3 * k + 2];
             x[k] = r[k];
         }
-        if (amv_pelican_2dof_lu_factor(lu, 3, piv)) return -1;
-        amv_pelican_2dof_lu_solve(lu, 3, piv, x, 1);
+        if (amv_pelican_2dof_lu_factor_3(lu, piv)) return -1;
+        amv_pelican_2dof_lu_solve_3(lu, piv, x, 1);
         return 0;
     }
     x[0] = (r[0] * A0 + r[1] * (c * h - b * i) + r[2] * (b * f - c * e)) / det;
@@ -338,10 +473,10 @@ int amv_pelican_2dof_damped_pinv(const double* J, double threshold, double dampi
         double lu[36], fro = 0.0;
         int piv[6];
         for (i = 0; i < 36; ++i) lu[i] = J[i];
-        if (amv_pelican_2dof_lu_factor(lu, 6, piv) == 0) {
+        if (amv_pelican_2dof_lu_factor_6(lu, piv) == 0) {
             for (i = 0; i < 36; ++i) J_inv[i] = 0.0;
             for (i = 0; i < 6; ++i) J_inv[i + 6 * i] = 1.0;
-            amv_pelican_2dof_lu_solve(lu, 6, piv, J_inv, 6);
+            amv_pelican_2dof_lu_solve_6(lu, piv, J_inv, 6);
             for (i = 0; i < 36; ++i) fro += J_inv[i] * J_inv[i];
             fro = sqrt(fro);
             if (isfinite(fro) && fro > 0.0 && 1.0 / fro >= threshold) {
@@ -651,7 +786,7 @@ static int amv_pelican_2dof_solve_loop(const amv_pelican_2dof_loop_parts* lp, co
             X[i + AMV_PELICAN_2DOF_NQ * (1 + col)] = acc;
         }
     }
-    amv_pelican_2dof_lu_solve(lp->A_lu, AMV_PELICAN_2DOF_NQ, lp->piv, X, 4);
+    amv_pelican_2dof_lu_solve_8(lp->A_lu, lp->piv, X, 4);
     for (i = 0; i < 3; ++i) {
         for (j = 0; j < 3; ++j) M3[3 * i + j] = -X[i + AMV_PELICAN_2DOF_NQ * (1 + j)] + ((i == j) ? 1.0 : 0.0);
         r3[i] = X[i];
@@ -757,7 +892,7 @@ static int amv_pelican_2dof_solve_with_limits(const amv_pelican_2dof_params* p, 
                 for (j = 0; j < AMV_PELICAN_2DOF_NU; ++j) acc += lp->G[i + AMV_PELICAN_2DOF_NQ * j] * out->commands[j];
                 x[i] = acc - lp->b[i];
             }
-            amv_pelican_2dof_lu_solve(lp->A_lu, AMV_PELICAN_2DOF_NQ, lp->piv, x, 1);
+            amv_pelican_2dof_lu_solve_8(lp->A_lu, lp->piv, x, 1);
             for (i = 0; i < 3; ++i) a[i] = x[i];
         }
     }
@@ -841,7 +976,7 @@ int amv_pelican_2dof_ctrl_step(const amv_pelican_2dof_params* p, amv_pelican_2do
     if (amv_pelican_2dof_model_input_matrix(p, chi, lp.G)) return -1;
     if (amv_pelican_2dof_model_bias(p, chi, dchi, lp.b)) return -1;
     for (i = 0; i < AMV_PELICAN_2DOF_NQ * AMV_PELICAN_2DOF_NQ; ++i) lp.A_lu[i] = A[i];
-    if (amv_pelican_2dof_lu_factor(lp.A_lu, AMV_PELICAN_2DOF_NQ, lp.piv)) return -1;
+    if (amv_pelican_2dof_lu_factor_8(lp.A_lu, lp.piv)) return -1;
 
     out->saturation = 0;
     if (!p->has_limits) {

@@ -74,50 +74,52 @@ extern "C" {
 #define AMV_PELICAN_2DOF_NJ_ALLOC 2  /* max(NJ, 1): length of per-joint arrays (C99 has no empty arrays) */
 #define AMV_PELICAN_2DOF_NI_ALLOC 1  /* max(NI, 1) */
 
-/* CasADi work sizes of the kernels called (from the Function objects; the .c
- * checks them against the kernels' headers).  *_ALLOC = max(size, 1). */
+/* CasADi work sizes of the kernels called: what the generated C needs (its header's
+ * <kernel>_SZ_*; the .c checks them with #error).  CasADi's SX interpreter needs more
+ * real work (Function.sz_w(), quoted), the generated C keeps those registers in locals.
+ * *_ALLOC = max(size, 1) (C99 has no empty arrays). */
 #define AMV_PELICAN_2DOF_EE_POSE_SZ_ARG 1
 #define AMV_PELICAN_2DOF_EE_POSE_SZ_RES 2
 #define AMV_PELICAN_2DOF_EE_POSE_SZ_IW 0
-#define AMV_PELICAN_2DOF_EE_POSE_SZ_W 20
+#define AMV_PELICAN_2DOF_EE_POSE_SZ_W 0  /* Function.sz_w() = 20 */
 #define AMV_PELICAN_2DOF_EE_POSE_SZ_IW_ALLOC 1
-#define AMV_PELICAN_2DOF_EE_POSE_SZ_W_ALLOC 20
+#define AMV_PELICAN_2DOF_EE_POSE_SZ_W_ALLOC 1
 #define AMV_PELICAN_2DOF_JACOBIANS_SZ_ARG 1
 #define AMV_PELICAN_2DOF_JACOBIANS_SZ_RES 4
 #define AMV_PELICAN_2DOF_JACOBIANS_SZ_IW 0
-#define AMV_PELICAN_2DOF_JACOBIANS_SZ_W 29
+#define AMV_PELICAN_2DOF_JACOBIANS_SZ_W 0  /* Function.sz_w() = 29 */
 #define AMV_PELICAN_2DOF_JACOBIANS_SZ_IW_ALLOC 1
-#define AMV_PELICAN_2DOF_JACOBIANS_SZ_W_ALLOC 29
+#define AMV_PELICAN_2DOF_JACOBIANS_SZ_W_ALLOC 1
 #define AMV_PELICAN_2DOF_MASS_MATRIX_SZ_ARG 2
 #define AMV_PELICAN_2DOF_MASS_MATRIX_SZ_RES 1
 #define AMV_PELICAN_2DOF_MASS_MATRIX_SZ_IW 0
-#define AMV_PELICAN_2DOF_MASS_MATRIX_SZ_W 63
+#define AMV_PELICAN_2DOF_MASS_MATRIX_SZ_W 0  /* Function.sz_w() = 63 */
 #define AMV_PELICAN_2DOF_MASS_MATRIX_SZ_IW_ALLOC 1
-#define AMV_PELICAN_2DOF_MASS_MATRIX_SZ_W_ALLOC 63
+#define AMV_PELICAN_2DOF_MASS_MATRIX_SZ_W_ALLOC 1
 #define AMV_PELICAN_2DOF_BIAS_SZ_ARG 3
 #define AMV_PELICAN_2DOF_BIAS_SZ_RES 1
 #define AMV_PELICAN_2DOF_BIAS_SZ_IW 0
-#define AMV_PELICAN_2DOF_BIAS_SZ_W 90
+#define AMV_PELICAN_2DOF_BIAS_SZ_W 0  /* Function.sz_w() = 90 */
 #define AMV_PELICAN_2DOF_BIAS_SZ_IW_ALLOC 1
-#define AMV_PELICAN_2DOF_BIAS_SZ_W_ALLOC 90
+#define AMV_PELICAN_2DOF_BIAS_SZ_W_ALLOC 1
 #define AMV_PELICAN_2DOF_INPUT_MATRIX_SZ_ARG 1
 #define AMV_PELICAN_2DOF_INPUT_MATRIX_SZ_RES 1
 #define AMV_PELICAN_2DOF_INPUT_MATRIX_SZ_IW 0
-#define AMV_PELICAN_2DOF_INPUT_MATRIX_SZ_W 8
+#define AMV_PELICAN_2DOF_INPUT_MATRIX_SZ_W 0  /* Function.sz_w() = 8 */
 #define AMV_PELICAN_2DOF_INPUT_MATRIX_SZ_IW_ALLOC 1
-#define AMV_PELICAN_2DOF_INPUT_MATRIX_SZ_W_ALLOC 8
+#define AMV_PELICAN_2DOF_INPUT_MATRIX_SZ_W_ALLOC 1
 #define AMV_PELICAN_2DOF_GRAVITY_SZ_ARG 2
 #define AMV_PELICAN_2DOF_GRAVITY_SZ_RES 1
 #define AMV_PELICAN_2DOF_GRAVITY_SZ_IW 0
-#define AMV_PELICAN_2DOF_GRAVITY_SZ_W 33
+#define AMV_PELICAN_2DOF_GRAVITY_SZ_W 0  /* Function.sz_w() = 33 */
 #define AMV_PELICAN_2DOF_GRAVITY_SZ_IW_ALLOC 1
-#define AMV_PELICAN_2DOF_GRAVITY_SZ_W_ALLOC 33
+#define AMV_PELICAN_2DOF_GRAVITY_SZ_W_ALLOC 1
 #define AMV_PELICAN_2DOF_FORWARD_DYNAMICS_SZ_ARG 4
 #define AMV_PELICAN_2DOF_FORWARD_DYNAMICS_SZ_RES 1
 #define AMV_PELICAN_2DOF_FORWARD_DYNAMICS_SZ_IW 0
-#define AMV_PELICAN_2DOF_FORWARD_DYNAMICS_SZ_W 129
+#define AMV_PELICAN_2DOF_FORWARD_DYNAMICS_SZ_W 0  /* Function.sz_w() = 129 */
 #define AMV_PELICAN_2DOF_FORWARD_DYNAMICS_SZ_IW_ALLOC 1
-#define AMV_PELICAN_2DOF_FORWARD_DYNAMICS_SZ_W_ALLOC 129
+#define AMV_PELICAN_2DOF_FORWARD_DYNAMICS_SZ_W_ALLOC 1
 
 /* Bits of command.saturation (what a limit clipped this period). */
 #define AMV_PELICAN_2DOF_SAT_THRUST (1UL << 0)  /* thrust */

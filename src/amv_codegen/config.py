@@ -752,8 +752,8 @@ def load_config(path: str | Path, *, base: SimConfig | None = None) -> SimConfig
 
     The file holds any of ``[scenario]``, ``[gains]``, ``[limits]``,
     ``[controller]`` (a model TOML qualifies; its model sections are
-    ignored).  A file with none of these sections but scenario keys at top
-    level (``duration = ...``) is read as a bare ``[scenario]``.
+    ignored).  A file without any table, only keys at top level
+    (``duration = ...``), is read as a bare ``[scenario]``.
 
     Parameters
     ----------
@@ -766,7 +766,7 @@ def load_config(path: str | Path, *, base: SimConfig | None = None) -> SimConfig
     ConfigError
     """
     data = _read_toml(path)
-    if data and not any(k in data for k in _SIM_SECTIONS) and not any(k in data for k in _MODEL_SECTIONS):
+    if data and not any(isinstance(v, dict) for v in data.values()) and not any(k in data for k in _MODEL_SECTIONS):
         data = {"scenario": data}
     cfg = config_from_dict(data, source=path, base=base)
     if "scenario" in data and "name" not in data["scenario"]:

@@ -1,7 +1,8 @@
 """Fixed-step integrators for ``(chi, dchi)`` with the control held over the step (zero-order hold).
 
 Each integrator advances the second-order system ``d(chi)/dt = dchi``,
-``d(dchi)/dt = accel(chi, dchi)`` by one step ``h``; ``accel`` closes over the
+``d(dchi)/dt = accel(chi, dchi)`` by one step ``h``: ``step(accel, (chi, dchi),
+h=h) -> (chi, dchi)``; ``accel`` closes over the
 held commands (e.g. ``lambda chi, dchi: model.forward_dynamics(chi, dchi,
 model.input_matrix(chi) @ c)``).
 
@@ -22,24 +23,27 @@ __all__ = ["INTEGRATORS", "rk4_step", "euler_step", "semi_implicit_euler_step", 
 Accel = Callable[[np.ndarray, np.ndarray], np.ndarray]
 
 
-def rk4_step(accel: Accel, chi: np.ndarray, dchi: np.ndarray, h: float):
+def rk4_step(accel: Accel, state, *, h: float, a0=None):
     """One classical RK4 step.
 
     Parameters
     ----------
     accel : callable
         ``accel(chi, dchi) -> ddchi``, each shape (nq,).
-    chi, dchi : numpy.ndarray, shape (nq,)
-        State at the start of the step.
+    state : tuple of numpy.ndarray
+        ``(chi, dchi)``, each shape (nq,), at the start of the step.
     h : float
         Step, s.
+    a0 : numpy.ndarray, shape (nq,), optional
+        ``accel(chi, dchi)`` if the caller already has it (saves one call).
 
     Returns
     -------
     tuple of numpy.ndarray
         ``(chi, dchi)`` at the end of the step (new arrays).
     """
-    a1 = accel(chi, dchi)
+    chi, dchi = state
+    a1 = accel(chi, dchi) if a0 is None else a0
     h2 = 0.5 * h
     c2, v2 = chi + h2 * dchi, dchi + h2 * a1
     a2 = accel(c2, v2)
@@ -51,14 +55,16 @@ def rk4_step(accel: Accel, chi: np.ndarray, dchi: np.ndarray, h: float):
     return chi + h6 * (dchi + 2.0 * (v2 + v3) + v4), dchi + h6 * (a1 + 2.0 * (a2 + a3) + a4)
 
 
-def euler_step(accel: Accel, chi: np.ndarray, dchi: np.ndarray, h: float):
+def euler_step(accel: Accel, state, *, h: float, a0=None):
     """One explicit Euler step (see :func:`rk4_step` for the arguments)."""
-    return chi + h * dchi, dchi + h * accel(chi, dchi)
+    chi, dchi = state
+    return chi + h * dchi, dchi + h * (accel(chi, dchi) if a0 is None else a0)
 
 
-def semi_implicit_euler_step(accel: Accel, chi: np.ndarray, dchi: np.ndarray, h: float):
+def semi_implicit_euler_step(accel: Accel, state, *, h: float, a0=None):
     """One semi-implicit (symplectic) Euler step: velocity first, then position with the new velocity."""
-    v = dchi + h * accel(chi, dchi)
+    chi, dchi = state
+    v = dchi + h * (accel(chi, dchi) if a0 is None else a0)
     return chi + h * v, v
 
 
@@ -80,14 +86,15 @@ def get_integrator(name: str):
         raise ValueError(f"unknown integrator {name!r} (allowed: {', '.join(INTEGRATORS)})") from None
 
 
-def integrate(accel: Accel, chi0, dchi0, *, h: float, steps: int, method: str = "rk4"):
+def integrate(accel: Accel, state0, *, h: float, steps: int, method: str = "rk4"):
     """Integrate ``steps`` fixed steps (no control; for tests and open-loop use).
 
     Parameters
     ----------
     accel : callable
         ``accel(chi, dchi) -> ddchi``.
-    chi0, dchi0 : array_like, shape (nq,)
+    state0 : tuple of array_like
+        ``(chi0, dchi0)``, each shape (nq,).
     h : float
         Step, s.
     steps : int
@@ -100,8 +107,7 @@ def integrate(accel: Accel, chi0, dchi0, *, h: float, steps: int, method: str = 
         Final ``(chi, dchi)``.
     """
     step = get_integrator(method)
-    chi = np.array(chi0, dtype=float)
-    dchi = np.array(dchi0, dtype=float)
+    state = (np.array(state0[0], dtype=float), np.array(state0[1], dtype=float))
     for _ in range(int(steps)):
-        chi, dchi = step(accel, chi, dchi, h)
-    return chi, dchi
+        state = step(accel, state, h=h)
+    return state

@@ -22,7 +22,9 @@ from typing import NamedTuple
 
 import numpy as np
 
-from ..rotations import T_A, matrix_to_euler_zyx, wrap_angle
+
+#: Compute the exact smallest singular value even on the fast path (slower; for diagnostics).
+_EXACT_SIGMA = False
 
 __all__ = ["ClikResult", "damped_pinv", "chi_from_gamma", "gamma_from_chi", "clik_rate"]
 
@@ -37,7 +39,8 @@ class ClikResult(NamedTuple):
     dls_active : bool
         True when damped least squares replaced the pseudo-inverse.
     sigma_min : float
-        Smallest singular value of ``J_gamma(sigma_b, gamma_r)``.
+        Smallest singular value of ``J_gamma(sigma_b, gamma_r)`` (or the
+        lower bound of :func:`damped_pinv` when that clears the threshold).
     error : numpy.ndarray, shape (6,)
         ``e = x_ed - x_er`` (m, rad; angles wrapped).
     """
@@ -65,9 +68,25 @@ def damped_pinv(J, *, threshold: float = 1e-3, damping: float = 1e-2):
         ``V diag(s / (s^2 + lambda^2)) U^T`` (``lambda = 0``: the pseudo-inverse).
     dls_active : bool
     sigma_min : float
-        Smallest of the ``min(m, k)`` singular values.
+        Smallest of the ``min(m, k)`` singular values.  For a square ``J``
+        whose bound ``1 / ||J^-1||_F`` (<= s_min) already clears the
+        threshold, that bound is returned instead (no SVD is computed).
     """
     J = np.asarray(J, dtype=float)
+    m, k = J.shape
+    if m == k:
+        # Fast path: s_min >= 1 / ||J^-1||_F, so if that bound clears the
+        # threshold the pseudo-inverse is the inverse and no SVD is needed.
+        try:
+            J_inv = np.linalg.inv(J)
+        except np.linalg.LinAlgError:
+            J_inv = None
+        if J_inv is not None:
+            flat = J_inv.ravel()
+            fro = math.sqrt(float(flat @ flat))
+            if math.isfinite(fro) and fro > 0.0 and 1.0 / fro >= threshold:
+                s_min = float(np.linalg.svd(J, compute_uv=False)[-1]) if _EXACT_SIGMA else 1.0 / fro
+                return J_inv, False, s_min
     U, s, Vt = np.linalg.svd(J, full_matrices=False)
     s_min = float(s[-1]) if s.size else 0.0
     if s_min >= threshold:
@@ -78,6 +97,21 @@ def damped_pinv(J, *, threshold: float = 1e-3, damping: float = 1e-2):
         inv_s = s / (s * s + lam2)
         active = True
     return (Vt.T * inv_s) @ U.T, active, s_min
+
+
+def _wrap(a: float) -> float:
+    """Scalar wrap to (-pi, pi] (as :func:`amv_codegen.rotations.wrap_angle`)."""
+    w = math.fmod(a + math.pi, 2.0 * math.pi)
+    if w < 0.0:
+        w += 2.0 * math.pi
+    w -= math.pi
+    return math.pi if w == -math.pi else w
+
+
+def _euler_zyx(R) -> list:
+    """ZYX angles of a rotation matrix (as :func:`amv_codegen.rotations.matrix_to_euler_zyx`), list of 3."""
+    (r00, _, _), (r10, _, _), (r20, r21, r22) = R.tolist()
+    return [math.atan2(r10, r00), math.asin(max(-1.0, min(1.0, -r20))), math.atan2(r21, r22)]
 
 
 def chi_from_gamma(gamma, sigma_b) -> np.ndarray:
@@ -129,17 +163,24 @@ def clik_rate(model, gamma_r, *, sigma_b, dsigma_b, x_ed, dx_ed=None, k=(1.0,) *
     -------
     ClikResult
     """
-    chi_r = chi_from_gamma(gamma_r, sigma_b)
+    gamma_r = np.asarray(gamma_r, dtype=float)
+    chi_r = np.concatenate((gamma_r[:4], np.asarray(sigma_b, dtype=float), gamma_r[4:]))
     p, R = model.ee_pose(chi_r)
-    phi_er = matrix_to_euler_zyx(R)
-    x_ed = np.asarray(x_ed, dtype=float)
-    e = np.empty(6)
-    e[:3] = x_ed[:3] - p
-    e[3:] = wrap_angle(x_ed[3:] - phi_er)
-    w = np.asarray(k, dtype=float) * e
+    phi_er = _euler_zyx(R)
+    xd = np.asarray(x_ed, dtype=float).tolist()
+    pl = p.tolist()
+    e = [xd[0] - pl[0], xd[1] - pl[1], xd[2] - pl[2]] + [_wrap(xd[3 + i] - phi_er[i]) for i in range(3)]
+    kl = k.tolist() if isinstance(k, np.ndarray) else list(k)
+    w = [kl[i] * e[i] for i in range(6)]
     if dx_ed is not None:
-        w = w + np.asarray(dx_ed, dtype=float)
+        dl = np.asarray(dx_ed, dtype=float).tolist()
+        w = [w[i] + dl[i] for i in range(6)]
     J_g, J_s = model.jacobians(chi_r)
     J_inv, active, s_min = damped_pinv(J_g, threshold=threshold, damping=damping)
-    v = T_A(phi_er) @ w - J_s @ np.asarray(dsigma_b, dtype=float)
-    return ClikResult(J_inv @ v, active, s_min, e)
+    # T_A(phi_er) w, eqs. (5)-(6)
+    cs, ss = math.cos(phi_er[0]), math.sin(phi_er[0])
+    ct, st = math.cos(phi_er[1]), math.sin(phi_er[1])
+    w3, w4, w5 = w[3], w[4], w[5]
+    tw = [w[0], w[1], w[2], -ss * w4 + cs * ct * w5, cs * w4 + ss * ct * w5, w3 - st * w5]
+    v = np.array(tw) - J_s @ np.asarray(dsigma_b, dtype=float)
+    return ClikResult(J_inv @ v, active, s_min, np.array(e))

@@ -37,9 +37,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..config import ControllerOptions, Gains, Limits
-from ..rotations import wrap_angle
 from .attitude import body_yaw_rate, roll_pitch_pd, yaw_moment, yaw_pid
-from .clik import clik_rate, gamma_from_chi
+from .clik import _wrap, clik_rate, gamma_from_chi
 from .joint import joint_pd
 from .position import to_heading_frame, xy_accel_sensitivity, xy_pid, z_accel_sensitivity, z_pid
 
@@ -72,11 +71,13 @@ class Target:
         object.__setattr__(self, "euler", tuple(float(v) for v in np.asarray(self.euler, dtype=float).reshape(3)))
         if self.rate is not None:
             object.__setattr__(self, "rate", tuple(float(v) for v in np.asarray(self.rate, dtype=float).reshape(6)))
+        object.__setattr__(self, "_x_ed", np.array(self.position + self.euler))
+        self._x_ed.setflags(write=False)
 
     @property
     def x_ed(self) -> np.ndarray:
-        """``[p_ed; phi_ed]``, shape (6,)."""
-        return np.array(self.position + self.euler)
+        """``[p_ed; phi_ed]``, shape (6,) (read-only)."""
+        return self._x_ed
 
 
 @dataclass
@@ -160,6 +161,24 @@ class ControlOutput:
         return self.commands[4:]
 
 
+_I3 = np.eye(3)
+
+
+def _solve3(M, r) -> np.ndarray:
+    """Solve the 3x3 system ``M a = r`` (Cramer's rule; falls back to LAPACK when ill-conditioned)."""
+    (a, b, c), (d, e, f), (g, h, i) = M.tolist()
+    r0, r1, r2 = float(r[0]), float(r[1]), float(r[2])
+    A0, A1, A2 = e * i - f * h, f * g - d * i, d * h - e * g
+    det = a * A0 + b * A1 + c * A2
+    scale = abs(a) + abs(b) + abs(c) + abs(d) + abs(e) + abs(f) + abs(g) + abs(h) + abs(i)
+    if not abs(det) > 1e-6 * scale**3:
+        return np.linalg.solve(M, np.array([r0, r1, r2]))
+    x0 = (r0 * A0 + r1 * (c * h - b * i) + r2 * (b * f - c * e)) / det
+    x1 = (r0 * A1 + r1 * (a * i - c * g) + r2 * (c * d - a * f)) / det
+    x2 = (r0 * A2 + r1 * (b * g - a * h) + r2 * (a * e - b * d)) / det
+    return np.array([x0, x1, x2])
+
+
 def _per_joint(value, n: int, name: str) -> np.ndarray:
     arr = np.asarray(value, dtype=float)
     if arr.ndim == 0:
@@ -210,7 +229,7 @@ class HierarchicalController:
         self._clik_k = np.asarray(g.clik.k, dtype=float)
         self._m_total = float(model.total_mass)
         self._g = float(model.gravity_accel)
-        self._zsens = z_accel_sensitivity(kp=g.z.kp, kdd=g.z.kdd)
+        self._zsens = z_accel_sensitivity(kp=g.z.kp, kdd=g.z.kdd).tolist()
         self._prepare_limits()
         self.state: ControllerState | None = None
 
@@ -272,7 +291,7 @@ class HierarchicalController:
         return self.state
 
     # ------------------------------------------------------------------ one period
-    def step(self, chi, dchi, target: Target) -> ControlOutput:
+    def step(self, chi, dchi, *, target: Target) -> ControlOutput:
         """One control period at the measured state; advances the state.
 
         Parameters
@@ -282,7 +301,7 @@ class HierarchicalController:
         dchi : array_like, shape (6 + n,)
             Their rates.
         target : Target
-            Desired EE pose.
+            Desired EE pose (keyword).
 
         Returns
         -------
@@ -294,30 +313,34 @@ class HierarchicalController:
         model, g, dt, n = self.model, self.gains, self.dt, self.n
         chi = np.asarray(chi, dtype=float)
         dchi = np.asarray(dchi, dtype=float)
+        cl, dl = chi.tolist(), dchi.tolist()
 
         gamma_r = st.gamma_r.copy()  # references of this period (start value)
-        psi, theta, roll = float(chi[3]), float(chi[4]), float(chi[5])
-        dpsi, dtheta, droll = float(dchi[3]), float(dchi[4]), float(dchi[5])
+        gl = gamma_r.tolist()
+        psi, theta, roll = cl[3], cl[4], cl[5]
+        dtheta, droll = dl[4], dl[5]
 
         # --- errors, heading frame, integrals (updated first, used this period)
-        ex, ey, ez = gamma_r[0] - chi[0], gamma_r[1] - chi[1], gamma_r[2] - chi[2]
-        e_h = to_heading_frame(psi, (ex, ey))
-        v_h = to_heading_frame(psi, dchi[0:2])
-        e_yaw = float(wrap_angle(gamma_r[3] - psi))
-        st.int_xy[0] += e_h[0] * dt
-        st.int_xy[1] += e_h[1] * dt
+        e_h = to_heading_frame(psi, (gl[0] - cl[0], gl[1] - cl[1]))
+        v_h = to_heading_frame(psi, dl)
+        ez = gl[2] - cl[2]
+        e_yaw = _wrap(gl[3] - psi)
+        ixy = st.int_xy
+        ixy[0] += e_h[0] * dt
+        ixy[1] += e_h[1] * dt
         st.int_z += ez * dt
         st.int_yaw += e_yaw * dt
 
         # --- constant parts (a = 0) and slopes in a
         xy = g.xy
-        th0, ph0 = xy_pid(e_h, st.int_xy, velocity_h=v_h, accel_h=(0.0, 0.0), kp=xy.kp, ki=xy.ki, kd=xy.kd, kdd=xy.kdd)
+        th0, ph0 = xy_pid(e_h, ixy.tolist(), velocity_h=v_h, accel_h=(0.0, 0.0), kp=xy.kp, ki=xy.ki, kd=xy.kd,
+                          kdd=xy.kdd)
         S_dem = xy_accel_sensitivity(psi, kp=xy.kp, kdd=xy.kdd)  # (2, 3): d(theta*, phi*)/da
         zg = g.z
-        T0 = z_pid(ez, st.int_z, velocity=float(dchi[2]), accel=0.0, kp=zg.kp, ki=zg.ki, kd=zg.kd, kdd=zg.kdd,
+        T0 = z_pid(ez, st.int_z, velocity=dl[2], accel=0.0, kp=zg.kp, ki=zg.ki, kd=zg.kd, kdd=zg.kdd,
                    m_total=self._m_total, g=self._g)
         yg = g.yaw
-        u_yaw = yaw_pid(e_yaw, st.int_yaw, body_rate=body_yaw_rate(chi[3:6], dchi[3:6]), kp=yg.kp, ki=yg.ki, kd=yg.kd)
+        u_yaw = yaw_pid(e_yaw, st.int_yaw, body_rate=body_yaw_rate(cl[3:6], dl[3:6]), kp=yg.kp, ki=yg.ki, kd=yg.kd)
         rp = g.roll_pitch
         # roll/pitch PD (11) evaluated at zero demand; affine in the demand with slope kp
         tx0 = roll_pitch_pd(0.0, roll, rate=droll, kp=rp.kp, kd=rp.kd)
@@ -330,15 +353,14 @@ class HierarchicalController:
         G = model.input_matrix(chi)
         b = model.bias(chi, dchi)
 
-        c_const = np.empty(4 + n)
-        c_const[3] = yaw_moment(u_yaw)
-        c_const[4:] = tau_q
+        c_const = [0.0, 0.0, 0.0, yaw_moment(u_yaw)] + tau_q.tolist()
         saturation: list = []
         if not self._has_limits:
             c0, D = self._affine(c_const, T0, tx0, ty0, th0, ph0, S_dem, {}, {})
             a, ddchi = self._solve_loop(A, G, b, c0, D)
             commands = c0 + D @ a
-            demand = (th0 + S_dem[0] @ a, ph0 + S_dem[1] @ a)
+            al = a.tolist()
+            demand = (th0 + S_dem[0][0] * al[0] + S_dem[0][1] * al[1], ph0 + S_dem[1][0] * al[0] + S_dem[1][1] * al[1])
         else:
             commands, a, ddchi, demand, saturation = self._solve_with_limits(
                 A, G, b, c_const, T0, tx0, ty0, th0, ph0, S_dem
@@ -348,7 +370,8 @@ class HierarchicalController:
         ck = clik_rate(model, gamma_r, sigma_b=chi[4:6], dsigma_b=dchi[4:6], x_ed=target.x_ed, dx_ed=target.rate,
                        k=self._clik_k, threshold=self.options.dls_threshold, damping=self.options.dls_damping)
         new_gamma = gamma_r + dt * ck.dgamma_r
-        saturation += self._clip_q_ref(new_gamma)
+        if self._qlim is not None:
+            saturation += self._clip_q_ref(new_gamma)
         st.gamma_r = new_gamma
         st.steps += 1
         return ControlOutput(
@@ -365,47 +388,56 @@ class HierarchicalController:
 
     # ------------------------------------------------------------------ loop solve
     def _affine(self, c_const, T0, tx0, ty0, th0, ph0, S_dem, fixed_dem, fixed_cmd):
-        """Commands ``c0 + D a`` given fixed (clipped) demands and commands."""
+        """Commands ``c0 + D a`` given fixed (clipped) demands and commands.
+
+        ``c_const`` (list, 4 + n) carries the acceleration-independent commands
+        (``tau_z``, ``tau``); ``S_dem`` (2 x 3 nested lists) the slopes of the
+        demands.  Returns ``c0`` (4 + n,) and ``D`` (4 + n, 3) arrays.
+        """
         kp_rp = self.gains.roll_pitch.kp
-        n = self.n
-        c0 = c_const.copy()
-        D = np.zeros((4 + n, 3))
+        c0 = list(c_const)
+        zero = [0.0, 0.0, 0.0]
+        rows = [list(self._zsens), zero, zero]
         c0[0] = T0
-        D[0] = self._zsens
         # pitch demand -> tau_y, roll demand -> tau_x (eq. 11 is affine in the demand, slope kp)
         if 0 in fixed_dem:
             c0[2] = ty0 + kp_rp * fixed_dem[0]
         else:
             c0[2] = ty0 + kp_rp * th0
-            D[2] = kp_rp * S_dem[0]
+            rows[2] = [kp_rp * v for v in S_dem[0]]
         if 1 in fixed_dem:
             c0[1] = tx0 + kp_rp * fixed_dem[1]
         else:
             c0[1] = tx0 + kp_rp * ph0
-            D[1] = kp_rp * S_dem[1]
+            rows[1] = [kp_rp * v for v in S_dem[1]]
         for i, v in fixed_cmd.items():
             c0[i] = v
-            D[i] = 0.0
-        return c0, D
+            rows[i] = zero
+        D = np.zeros((len(c0), 3))
+        D[:3] = rows
+        return np.array(c0), D
 
     @staticmethod
     def _solve_loop(A, G, b, c0, D):
-        """Exact ``kdd`` loop: returns ``(a (3,), ddchi (nq,))``."""
+        """Exact ``kdd`` loop: returns ``(a (3,), ddchi (nq,))``.
+
+        ``X = A^-1 [G c0 - b, G D]``; ``a`` solves ``(I - X[:3, 1:]) a = X[:3, 0]``.
+        """
         rhs = np.empty((A.shape[0], 4))
         rhs[:, 0] = G @ c0 - b
         rhs[:, 1:] = G @ D
         X = np.linalg.solve(A, rhs)
-        a = np.linalg.solve(np.eye(3) - X[:3, 1:], X[:3, 0])
+        a = _solve3(-X[:3, 1:] + _I3, X[:3, 0])
         ddchi = X[:, 0] + X[:, 1:] @ a
         return a, ddchi
 
     def _solve_with_limits(self, A, G, b, c_const, T0, tx0, ty0, th0, ph0, S_dem):
         lo, hi, tilt = self._cmd_lo, self._cmd_hi, self._tilt
         kp_rp = self.gains.roll_pitch.kp
-        c_const = c_const.copy()
+        c_const = list(c_const)
         names = []
         # commands that do not depend on the acceleration: clip once
-        for i in range(3, c_const.size):
+        for i in range(3, len(c_const)):
             v = min(max(c_const[i], lo[i]), hi[i])
             if v != c_const[i]:
                 names.append(self._cmd_names[i])
@@ -416,14 +448,14 @@ class HierarchicalController:
             c0, D = self._affine(c_const, T0, tx0, ty0, th0, ph0, S_dem, fixed_dem, fixed_cmd)
             a, ddchi = self._solve_loop(A, G, b, c0, D)
             # unclipped demands at this acceleration, then clip
-            dem = [th0 + S_dem[0] @ a, ph0 + S_dem[1] @ a]
+            dem = [th0 + float(np.dot(S_dem[0], a)), ph0 + float(np.dot(S_dem[1], a))]
             new_dem = {}
             if tilt is not None:
                 for j in (0, 1):
                     if abs(dem[j]) > tilt:
                         new_dem[j] = math.copysign(tilt, dem[j])
             dem_c = [new_dem.get(0, dem[0]), new_dem.get(1, dem[1])]
-            unclipped = np.array([T0 + self._zsens @ a, tx0 + kp_rp * dem_c[1], ty0 + kp_rp * dem_c[0]])
+            unclipped = [T0 + float(np.dot(self._zsens, a)), tx0 + kp_rp * dem_c[1], ty0 + kp_rp * dem_c[0]]
             new_cmd = {}
             for i in range(3):
                 if unclipped[i] < lo[i]:
@@ -437,8 +469,12 @@ class HierarchicalController:
             c0, D = self._affine(c_const, T0, tx0, ty0, th0, ph0, S_dem, fixed_dem, fixed_cmd)
             a, ddchi = self._solve_loop(A, G, b, c0, D)
         commands = c0 + D @ a
-        commands[:3] = np.clip(commands[:3], lo[:3], hi[:3])
-        demand = (fixed_dem.get(0, th0 + S_dem[0] @ a), fixed_dem.get(1, ph0 + S_dem[1] @ a))
+        clipped = np.clip(commands[:3], lo[:3], hi[:3])
+        if np.any(clipped != commands[:3]):  # only without a consistent active set
+            commands[:3] = clipped
+            ddchi = np.linalg.solve(A, G @ commands - b)
+            a = ddchi[:3].copy()
+        demand = (fixed_dem.get(0, th0 + float(np.dot(S_dem[0], a))), fixed_dem.get(1, ph0 + float(np.dot(S_dem[1], a))))
         names = [("tilt_pitch", "tilt_roll")[j] for j in sorted(fixed_dem)] + \
                 [self._cmd_names[i] for i in sorted(fixed_cmd)] + names
         return commands, a, ddchi, demand, names

@@ -32,7 +32,8 @@ def joint_pd(q_ref, q, *, dq, kp, kp1, kd, gravity=None) -> np.ndarray:
     q_ref = np.asarray(q_ref, dtype=float)
     tau = np.asarray(kp, dtype=float) * (np.asarray(kp1, dtype=float) * (q_ref - np.asarray(q, dtype=float))
                                          - np.asarray(kd, dtype=float) * np.asarray(dq, dtype=float))
-    tau = np.broadcast_to(tau, q_ref.shape).astype(float)
+    if tau.shape != q_ref.shape:
+        tau = np.full(q_ref.shape, float(tau))
     if gravity is not None:
         tau = tau + np.asarray(gravity, dtype=float)
     return tau

@@ -95,15 +95,15 @@ def z_pid(error: float, integral: float, *, velocity: float, accel: float, kp: f
     return m_total * g + kp * (error + ki * integral - kd * velocity - kdd * accel)
 
 
-def xy_accel_sensitivity(psi: float, *, kp, kdd) -> np.ndarray:
-    """``d(theta*, phi*) / d(a_world)`` of eq. (13), shape (2, 3), rad / (m/s^2).
+def xy_accel_sensitivity(psi: float, *, kp, kdd) -> list:
+    """``d(theta*, phi*) / d(a_world)`` of eq. (13), 2 x 3 nested lists, rad / (m/s^2).
 
     Row 0 (pitch demand) is ``-kp_x kdd_x [cos psi, sin psi, 0]``, row 1
     (roll demand) ``-kp_y kdd_y [-sin psi, cos psi, 0]``.
     """
     c, s = math.cos(psi), math.sin(psi)
     gx, gy = -kp[0] * kdd[0], -kp[1] * kdd[1]
-    return np.array([[gx * c, gx * s, 0.0], [-gy * s, gy * c, 0.0]])
+    return [[gx * c, gx * s, 0.0], [-gy * s, gy * c, 0.0]]
 
 
 def z_accel_sensitivity(*, kp: float, kdd: float) -> np.ndarray:

@@ -261,16 +261,16 @@ def write_run(result, out_dir: str | Path) -> dict[str, Path]:
     Notes
     -----
     ``summary.json`` is ``result.summary()``; ``status``, ``divergence`` and
-    ``wall_time`` are added from the result's attributes when the summary
-    does not carry them.
+    ``wall_time_s`` are added from the result's attributes (``status``,
+    ``divergence``, ``wall_time``) when the summary does not carry them.
     """
     out_dir = Path(out_dir)
+    arrays = log_arrays(result)  # check before creating anything
     out_dir.mkdir(parents=True, exist_ok=True)
-    arrays = log_arrays(result)
     summary = dict(result.summary()) if hasattr(result, "summary") else {}
-    for key in ("status", "divergence", "wall_time"):
-        if key not in summary and hasattr(result, key):
-            summary[key] = getattr(result, key)
+    for key, attr in (("status", "status"), ("divergence", "divergence"), ("wall_time_s", "wall_time")):
+        if key not in summary and hasattr(result, attr):
+            summary[key] = getattr(result, attr)
     return {
         "log.npz": write_npz(arrays, out_dir / "log.npz"),
         "log.csv": write_csv(arrays, out_dir / "log.csv"),

@@ -26,6 +26,9 @@ from matplotlib.figure import Figure
 __all__ = [
     "FIGURE_FILES",
     "MAX_POINTS",
+    "figure_ee_position_error",
+    "figure_ee_attitude_error",
+    "figure_base_and_joints",
     "plot_ee_position_error",
     "plot_ee_attitude_error",
     "plot_base_and_joints",
@@ -34,18 +37,41 @@ __all__ = [
 
 #: The files :func:`write_plots` writes.
 FIGURE_FILES: tuple[str, ...] = ("fig4_ee_position_error.png", "fig5_ee_attitude_error.png", "base_and_joints.png")
-#: Longer logs are thinned (every k-th period, plus the last) to about this many points per curve.
-MAX_POINTS = 20000
+#: Longer curves are thinned to about this many points (min and max of each bucket, see :func:`_decimate`).
+MAX_POINTS = 4000
 _DPI = 120
 
 
-def _thin(n: int) -> np.ndarray:
-    """Indices of at most about :data:`MAX_POINTS` samples of ``n``, always including the last."""
-    if n <= MAX_POINTS:
-        return np.arange(n)
-    step = int(np.ceil(n / MAX_POINTS))
-    idx = np.arange(0, n, step)
-    return idx if idx[-1] == n - 1 else np.append(idx, n - 1)
+def _decimate(t: np.ndarray, y: np.ndarray, max_points: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Thin one curve for drawing, keeping its envelope.
+
+    The samples are cut into about ``max_points / 2`` consecutive buckets and
+    each bucket keeps its minimum and its maximum (in time order), so fast
+    oscillations keep their true amplitude on the plot.  The first and last
+    samples are always kept.
+
+    Parameters
+    ----------
+    t, y : numpy.ndarray, shape (N,)
+    max_points : int, optional
+        Default :data:`MAX_POINTS`.
+
+    Returns
+    -------
+    tuple of numpy.ndarray
+        ``(t_kept, y_kept)``; the input itself when ``N <= max_points``.
+    """
+    max_points = MAX_POINTS if max_points is None else int(max_points)
+    n = t.size
+    if n <= max_points:
+        return t, y
+    step = int(np.ceil(n / max(1, max_points // 2)))
+    m = (n // step) * step
+    yb = y[:m].reshape(-1, step)
+    base = np.arange(yb.shape[0]) * step
+    keep = np.concatenate((base + np.argmin(yb, axis=1), base + np.argmax(yb, axis=1), np.arange(m, n), [0, n - 1]))
+    idx = np.unique(keep)
+    return t[idx], y[idx]
 
 
 def _new_figure(rows: int, height: float) -> tuple[Figure, list]:
@@ -57,7 +83,7 @@ def _new_figure(rows: int, height: float) -> tuple[Figure, list]:
     return fig, axes
 
 
-def _finalize(fig: Figure, axes, result, path: str | Path) -> Path:
+def _decorate(fig: Figure, axes, result) -> Figure:
     t_div = _divergence_time(result)
     for ax in axes:
         ax.grid(True, alpha=0.3)
@@ -69,6 +95,10 @@ def _finalize(fig: Figure, axes, result, path: str | Path) -> Path:
             ha="right", va="top", color="red", fontsize=8,
         )
     axes[-1].set_xlabel("time t [s]")
+    return fig
+
+
+def _save(fig: Figure, path: str | Path) -> Path:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path)
@@ -89,44 +119,40 @@ def _angle_scale(values: np.ndarray) -> tuple[float, str]:
     return (1000.0, "mrad") if peak < 0.2 else (1.0, "rad")
 
 
-def plot_ee_position_error(result, path: str | Path) -> Path:
+def figure_ee_position_error(result) -> Figure:
     """Draw the paper's Figure 4, the end-effector position error.
 
     Parameters
     ----------
     result : Result
         Needs ``t`` (N,) and ``ee_pos_err`` (N, 3) (``p_ed - p_e``, m).
-    path : str or Path
-        PNG file to write.
 
     Returns
     -------
-    Path
-        ``path``.
+    matplotlib.figure.Figure
+        On an Agg canvas (``fig.savefig`` works without a display).
     """
     t = np.asarray(result.t, dtype=float)
     err = np.asarray(result.ee_pos_err, dtype=float).reshape(t.size, 3)
-    idx = _thin(t.size)
-    t, err = t[idx], err[idx]
     norm = np.linalg.norm(err, axis=1)
     fig, (ax, axlog) = _new_figure(2, 6.5)
-    for k, (label, color) in enumerate(zip(("$e_x$", "$e_y$", "$e_z$"), ("C0", "C1", "C2"))):
-        ax.plot(t, err[:, k], color=color, linewidth=1.0, label=label)
-    ax.plot(t, norm, color="k", linewidth=1.2, linestyle="--", label=r"$\|e_p\|$")
+    for k, (label, style) in enumerate(zip(("$e_x$", "$e_y$", "$e_z$"), ("-", (0, (5, 3)), "-"))):
+        ax.plot(*_decimate(t, err[:, k]), color=f"C{k}", linestyle=style, linewidth=1.2, label=label)
+    ax.plot(*_decimate(t, norm), color="k", linewidth=1.2, linestyle="--", label=r"$\|e_p\|$")
     ax.set_ylabel("EE position error $p_{ed} - p_e$ [m]")
     ax.set_title("End-effector position control error (paper, Figure 4)")
     ax.legend(loc="upper right", ncol=4, fontsize=8)
 
     positive = np.where(norm > 0.0, norm, np.nan)
-    axlog.semilogy(t, positive, color="k", linewidth=1.0, label=r"$\|e_p\|$")
+    axlog.semilogy(*_decimate(t, positive), color="k", linewidth=1.0, label=r"$\|e_p\|$")
     axlog.axhline(1e-2, color="C3", linestyle="--", linewidth=0.8, label="1 cm")
     axlog.axhline(1e-3, color="C4", linestyle="--", linewidth=0.8, label="1 mm")
     axlog.set_ylabel(r"$\|p_{ed} - p_e\|$ [m] (log scale)")
     axlog.legend(loc="upper right", ncol=3, fontsize=8)
-    return _finalize(fig, [ax, axlog], result, path)
+    return _decorate(fig, [ax, axlog], result)
 
 
-def plot_ee_attitude_error(result, path: str | Path) -> Path:
+def figure_ee_attitude_error(result) -> Figure:
     """Draw the paper's Figure 5, the end-effector attitude error.
 
     Parameters
@@ -134,29 +160,25 @@ def plot_ee_attitude_error(result, path: str | Path) -> Path:
     result : Result
         Needs ``t`` (N,) and ``ee_euler_err`` (N, 3) (``phi_ed - phi_e``
         wrapped, ZYX order yaw, pitch, roll; rad).
-    path : str or Path
-        PNG file to write.
 
     Returns
     -------
-    Path
-        ``path``.
+    matplotlib.figure.Figure
+        On an Agg canvas (``fig.savefig`` works without a display).
     """
     t = np.asarray(result.t, dtype=float)
     err = np.asarray(result.ee_euler_err, dtype=float).reshape(t.size, 3)
-    idx = _thin(t.size)
-    t, err = t[idx], err[idx]
     scale, unit = _angle_scale(err)
     fig, (ax,) = _new_figure(1, 4.5)
     for k, label in enumerate((r"yaw $e_\psi$", r"pitch $e_\theta$", r"roll $e_\phi$")):
-        ax.plot(t, scale * err[:, k], linewidth=1.0, label=label)
+        ax.plot(*_decimate(t, scale * err[:, k]), linewidth=1.0, label=label)
     ax.set_ylabel(rf"EE attitude error $\phi_{{ed}} - \phi_e$ [{unit}]")
     ax.set_title("End-effector attitude control error (paper, Figure 5)")
-    ax.legend(loc="upper right", ncol=3, fontsize=8)
-    return _finalize(fig, [ax], result, path)
+    ax.legend(loc="best", ncol=3, fontsize=8)
+    return _decorate(fig, [ax], result)
 
 
-def plot_base_and_joints(result, path: str | Path) -> Path:
+def figure_base_and_joints(result) -> Figure:
     """Draw the base position, base attitude and joint angles.
 
     Parameters
@@ -164,40 +186,51 @@ def plot_base_and_joints(result, path: str | Path) -> Path:
     result : Result
         Needs ``t`` (N,) and ``chi`` (N, 6 + n) = ``[x, y, z, psi, theta,
         phi, q_1 .. q_n]``.
-    path : str or Path
-        PNG file to write.
 
     Returns
     -------
-    Path
-        ``path``.
+    matplotlib.figure.Figure
+        On an Agg canvas (``fig.savefig`` works without a display).
     """
     t = np.asarray(result.t, dtype=float)
     chi = np.asarray(result.chi, dtype=float).reshape(t.size, -1)
-    idx = _thin(t.size)
-    t, chi = t[idx], chi[idx]
     fig, (axp, axa, axq) = _new_figure(3, 8.0)
-    for k, label in enumerate(("x", "y", "z")):
-        axp.plot(t, chi[:, k], linewidth=1.0, label=label)
+    for k, (label, style) in enumerate(zip(("x", "y", "z"), ("-", (0, (5, 3)), "-"))):
+        axp.plot(*_decimate(t, chi[:, k]), linestyle=style, linewidth=1.2, label=label)
     axp.set_ylabel("base position [m]")
     axp.set_title("Quadrotor base and arm joints")
     axp.legend(loc="upper right", ncol=3, fontsize=8)
 
     scale, unit = _angle_scale(chi[:, 3:6])
     for k, label in enumerate((r"yaw $\psi$", r"pitch $\theta$", r"roll $\phi$")):
-        axa.plot(t, scale * chi[:, 3 + k], linewidth=1.0, label=label)
+        axa.plot(*_decimate(t, scale * chi[:, 3 + k]), linewidth=1.0, label=label)
     axa.set_ylabel(f"base attitude [{unit}]")
     axa.legend(loc="upper right", ncol=3, fontsize=8)
 
     n = chi.shape[1] - 6
     if n > 0:
         for j in range(n):
-            axq.plot(t, chi[:, 6 + j], linewidth=1.0, label=f"$q_{{{j + 1}}}$")
+            axq.plot(*_decimate(t, chi[:, 6 + j]), linewidth=1.0, label=f"$q_{{{j + 1}}}$")
         axq.legend(loc="upper right", ncol=min(n, 4), fontsize=8)
     else:
         axq.text(0.5, 0.5, "no arm joints", transform=axq.transAxes, ha="center", va="center")
     axq.set_ylabel("joint angle [rad]")
-    return _finalize(fig, [axp, axa, axq], result, path)
+    return _decorate(fig, [axp, axa, axq], result)
+
+
+def plot_ee_position_error(result, path: str | Path) -> Path:
+    """Write :func:`figure_ee_position_error` (the paper's Figure 4) to a PNG file; returns ``path``."""
+    return _save(figure_ee_position_error(result), path)
+
+
+def plot_ee_attitude_error(result, path: str | Path) -> Path:
+    """Write :func:`figure_ee_attitude_error` (the paper's Figure 5) to a PNG file; returns ``path``."""
+    return _save(figure_ee_attitude_error(result), path)
+
+
+def plot_base_and_joints(result, path: str | Path) -> Path:
+    """Write :func:`figure_base_and_joints` to a PNG file; returns ``path``."""
+    return _save(figure_base_and_joints(result), path)
 
 
 def write_plots(result, out_dir: str | Path) -> dict[str, Path]:

@@ -1,0 +1,317 @@
+"""The hierarchical controller and the closed-loop rollout as C99, rendered from Jinja2 templates.
+
+Writes into the model's output directory (beside the CasADi kernels it calls):
+
+* ``amv_<model>_controller.h/.c`` -- one control period of the runtime's
+  controller (:class:`amv_codegen.controller.HierarchicalController`):
+  CLIK (10), x-y (13) / z (14) / yaw (12) / roll-pitch (11) loops, joint PD
+  (15), the exact ``kdd`` loop solve and the optional limits; plus thin
+  wrappers of the kernels (``amv_<model>_model_*``) and the packed-array
+  entry points used by ctypes.
+* ``amv_<model>_rollout.h/.c`` -- N control periods inside C: RK4 / Euler /
+  semi-implicit Euler with the commands held (zero-order hold), per-period
+  log rows into caller buffers, divergence detection.
+
+C99, no dynamic memory, no globals, no I/O; all state in caller-owned
+structs; CasADi work arrays on the stack, sized by compile-time constants
+taken from the CasADi Function objects (``sz_arg`` ...) and checked against
+the kernels' own headers with ``#error``.  The flat-array layouts come from
+:mod:`amv_codegen.packing`, the defaults of ``amv_<model>_params_default``
+from the model file's ``[gains]``/``[scenario]`` over the paper's values
+(:func:`amv_codegen.config.config_from_spec`).
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from pathlib import Path
+
+import jinja2
+
+from amv_codegen import packing
+from amv_codegen.config import config_from_spec
+
+from .emit import HEADER_TAG, Emitter
+from .vehicle import SymbolicVehicle, inertial_defaults
+
+__all__ = ["generate_closed_loop", "TEMPLATE_DIR", "render_context"]
+
+#: Where the ``*.j2`` templates live.
+TEMPLATE_DIR = Path(__file__).resolve().parent / "templates"
+
+_CTYPE = {"real": "double", "flag": "int", "count": "long", "mask": "unsigned long"}
+
+
+def _cnum(x) -> str:
+    """A double as a C literal (shortest round-trip repr; HUGE_VAL for infinities)."""
+    x = float(x)
+    if math.isinf(x):
+        return "HUGE_VAL" if x > 0 else "(-HUGE_VAL)"
+    if math.isnan(x):
+        raise ValueError("NaN has no C literal")
+    s = repr(x)
+    return s if ("." in s or "e" in s) else s + ".0"
+
+
+def _environment() -> jinja2.Environment:
+    env = jinja2.Environment(
+        loader=jinja2.FileSystemLoader(str(TEMPLATE_DIR)),
+        undefined=jinja2.StrictUndefined,
+        trim_blocks=True,
+        lstrip_blocks=True,
+        keep_trailing_newline=True,
+        autoescape=False,
+    )
+    env.filters["cnum"] = _cnum
+    return env
+
+
+def _layout_ctx(layout: packing.Layout, tag: str, M: str, members: dict | None = None) -> dict:
+    """Fields of a layout with their C declarations, offsets and (un)pack statements.
+
+    ``members`` maps a field name to its member path in the C struct (default: the name).
+    """
+    fields = []
+    members = members or {}
+    for f in layout.fields:
+        n = layout.lengths[f.name]
+        mem = members.get(f.name, f.name)
+        ctype = _CTYPE[f.kind]
+        if f.size == 1:
+            decl = f"{ctype} {f.name};"
+        elif isinstance(f.size, int):
+            decl = f"{ctype} {f.name}[{f.size}];"
+        else:
+            dim = {"nq": "NQ", "ng": "NG", "nu": "NU", "nj": "NJ_ALLOC", "ni": "NI_ALLOC"}[f.size]
+            decl = f"{ctype} {f.name}[{M}{dim}];"
+        off = f"{M}{tag}_{f.name.upper()}"
+        if f.size == 1:
+            cast = {"real": "", "flag": "", "count": "(long)", "mask": "(unsigned long)"}[f.kind]
+            rhs = f"(v[{off}] != 0.0)" if f.kind == "flag" else f"{cast}v[{off}]"
+            unpack = [f"d->{mem} = {rhs};"]
+            pack = [f"v[{off}] = (double)d->{mem};"]
+        elif n == 0:
+            unpack, pack = [], []
+        else:
+            unpack = [f"for (i = 0; i < {n}; ++i) d->{mem}[i] = v[{off} + i];"]
+            pack = [f"for (i = 0; i < {n}; ++i) v[{off} + i] = d->{mem}[i];"]
+        size_doc = f.size if isinstance(f.size, int) else f"{f.size} = {n}"
+        fields.append(
+            {
+                "name": f.name,
+                "n": n,
+                "size_doc": size_doc,
+                "kind": f.kind,
+                "unit": f.unit.replace("<MODEL>", M[4:-1]),
+                "doc": f.doc.replace("AMV_<MODEL>_", M),
+                "decl": decl,
+                "offset_macro": off,
+                "offset": layout.offsets[f.name],
+                "unpack": unpack,
+                "pack": pack,
+                "is_array": f.size != 1,
+            }
+        )
+    needs_i = any(f["is_array"] and f["n"] > 0 for f in fields)
+    return {"tag": tag, "fields": fields, "size": layout.size, "size_macro": f"{M}{tag}_SIZE", "needs_i": needs_i}
+
+
+def _kernel_ctx(em: Emitter, name: str, M: str) -> dict:
+    entry = next(e for e in em.functions if e["name"] == name)
+    f = em.sx_functions[name]
+    params = {"payload": "p->payload", "inertial": "p->inertial"}
+    inputs, outputs = [], []
+    for i, g in enumerate(entry["inputs"]):
+        inputs.append(
+            {
+                "index": i,
+                "name": g["name"],
+                "size": int(g["shape"][0]),
+                "doc": g["doc"],
+                "from_params": g["name"] in params,
+                "expr": params.get(g["name"], g["name"]),
+            }
+        )
+    for i, o in enumerate(entry["outputs"]):
+        shape = tuple(o["shape"])
+        outputs.append(
+            {
+                "index": i,
+                "name": o["name"],
+                "size": int(math.prod(shape)),
+                "shape": "x".join(str(s) for s in shape) if len(shape) == 2 else str(shape[0]),
+                "doc": o["doc"],
+            }
+        )
+    up = f"{M}{name.upper()}"
+    # The generated C needs less work than the Function's sz_w() (CasADi's SX interpreter keeps
+    # its registers in w; the C keeps them in locals): take the generated header's own sizes.
+    header = (Path(em.out_dir) / f"{entry['symbol']}.h").read_text()
+    sz = {}
+    for key, fallback in (("ARG", f.sz_arg()), ("RES", f.sz_res()), ("IW", f.sz_iw()), ("W", f.sz_w())):
+        m = re.search(rf"#define {re.escape(entry['symbol'])}_SZ_{key} (\d+)", header)
+        sz[key] = int(m.group(1)) if m else int(fallback)
+    return {
+        "name": name,
+        "symbol": entry["symbol"],
+        "doc": entry["doc"],
+        "M": up,
+        "inputs": inputs,
+        "outputs": outputs,
+        "uses_params": any(i["from_params"] for i in inputs),
+        "sz_arg": max(sz["ARG"], len(inputs)),
+        "sz_res": max(sz["RES"], len(outputs)),
+        "sz_iw": sz["IW"],
+        "sz_w": sz["W"],
+        "sz_w_interpreter": int(f.sz_w()),
+    }
+
+
+def _defaults(v: SymbolicVehicle) -> list[tuple[str, str]]:
+    """``(member, C literal)`` assignments of ``params_default``: the model file's sections over the paper's."""
+    spec = v.spec
+    cfg = config_from_spec(spec)
+    g, o = cfg.gains, cfg.options
+    n = v.n
+
+    def per_joint(x):
+        return [float(x)] * n if not isinstance(x, tuple) else [float(t) for t in x]
+
+    vals = {
+        "dt": cfg.scenario.control_period,
+        "rp_kp": g.roll_pitch.kp,
+        "rp_kd": g.roll_pitch.kd,
+        "yaw_kp": g.yaw.kp,
+        "yaw_ki": g.yaw.ki,
+        "yaw_kd": g.yaw.kd,
+        "xy_kp": g.xy.kp,
+        "xy_ki": g.xy.ki,
+        "xy_kd": g.xy.kd,
+        "xy_kdd": g.xy.kdd,
+        "z_kp": g.z.kp,
+        "z_ki": g.z.ki,
+        "z_kd": g.z.kd,
+        "z_kdd": g.z.kdd,
+        "joint_kp": per_joint(g.joint.kp),
+        "joint_kp1": per_joint(g.joint.kp1),
+        "joint_kd": per_joint(g.joint.kd),
+        "clik_k": g.clik.k,
+        "gravity_compensation": 1.0 if o.gravity_compensation else 0.0,
+        "dls_threshold": o.dls_threshold,
+        "dls_damping": o.dls_damping,
+        "has_limits": 0.0,
+        "cmd_lo": [-math.inf] * (4 + n),
+        "cmd_hi": [math.inf] * (4 + n),
+        "tilt": math.inf,
+        "has_q_limits": 0.0,
+        "q_lo": [-math.inf] * n,
+        "q_hi": [math.inf] * n,
+        "m_total": spec.total_mass,
+        "gravity": spec.gravity,
+        "payload": [0.0, 0.0, 0.0, 0.0],
+        "inertial": inertial_defaults(spec) if v.inertial is not None else [],
+    }
+    out = []
+    for f in packing.PARAMS_FIELDS:
+        val = vals[f.name]
+        if f.size == 1:
+            lit = str(int(val)) if f.kind == "flag" else _cnum(val)
+            out.append((f.name, lit))
+        else:
+            for i, x in enumerate(val):
+                out.append((f"{f.name}[{i}]", _cnum(x)))
+    return out
+
+
+def _banner(v: SymbolicVehicle, em: Emitter, lines: list[str]) -> str:
+    out = [
+        f"/* {HEADER_TAG}.",
+        f" * Model: {v.spec.name} (from {em.source_name}); regenerate with `make derive`.",
+    ]
+    out += [f" * {s}" if s else " *" for s in lines]
+    out.append(" */")
+    return "\n".join(out) + "\n"
+
+
+def render_context(v: SymbolicVehicle, em: Emitter) -> dict:
+    """Everything the templates use (also handy for tests)."""
+    model = v.spec.name.replace("-", "_")
+    p = em.prefix
+    M = p.upper()
+    n = v.n
+    ni = len(v.inertial) if v.inertial is not None else 0
+    missing = [k for k in packing.KERNELS if k not in em.sx_functions]
+    if missing:
+        raise RuntimeError(f"generate_closed_loop needs the kernels {missing}; list it after them in GENERATORS")
+    kernels = [_kernel_ctx(em, k, M) for k in packing.KERNELS]
+    layouts = {
+        "params": _layout_ctx(packing.params_layout(n, ni), "PARAMS", M),
+        "ctrl_state": _layout_ctx(packing.ctrl_state_layout(n), "CTRL_STATE", M),
+        "target": _layout_ctx(packing.target_layout(), "TARGET", M),
+        "command": _layout_ctx(packing.output_layout(n), "COMMAND", M),
+        "sim": _layout_ctx(packing.sim_state_layout(n), "SIM", M,
+                           {f.name: f"ctrl.{f.name}" for f in packing.CTRL_STATE_FIELDS}),
+        "rollout_config": _layout_ctx(packing.rollout_config_layout(), "ROLLOUT_CONFIG", M),
+    }
+    log_fields = []
+    for name, cols, ctype, unit, doc in packing.LOG_FIELDS:
+        ncols = cols if isinstance(cols, int) else packing.symbolic_sizes(n, ni)[cols]
+        log_fields.append({"name": name, "cols": ncols, "ctype": ctype, "unit": unit, "doc": doc.replace("AMV_<MODEL>_", M)})
+    return {
+        "model": model,
+        "p": p,
+        "M": M,
+        "nq": v.nq,
+        "nj": n,
+        "ng": 4 + n,
+        "nu": 4 + n,
+        "ni": ni,
+        "pi": repr(math.pi),
+        "kernels": kernels,
+        "k": {kc["name"]: kc for kc in kernels},
+        "layouts": layouts,
+        "log_fields": log_fields,
+        "sat_bits": packing.saturation_bits(n),
+        "stop_reasons": packing.STOP_REASONS,
+        "integrators": sorted(packing.INTEGRATOR_CODES.items(), key=lambda kv: kv[1]),
+        "max_active_set_iterations": 8,
+        "defaults": _defaults(v),
+        "max_svd_sweeps": 60,
+        "lu_sizes": sorted({3, v.nq} | ({6} if 4 + n == 6 else set())),  # A, the 3x3 fallback, square J_gamma
+    }
+
+
+_FILES = (
+    ("controller.h.j2", "controller.h", [
+        "The hierarchical controller of the paper (section CONTROL, Figure 3) as C99:",
+        "one control period of amv_codegen.controller.HierarchicalController (the Python reference).",
+        "No dynamic memory, no globals, no I/O; all state in caller-owned structs.",
+    ]),
+    ("controller.c.j2", "controller.c", [
+        "The hierarchical controller (see the header for the API and the algorithm).",
+    ]),
+    ("rollout.h.j2", "rollout.h", [
+        "Closed-loop rollout: the controller of *_controller.h and a fixed-step integrator",
+        "(RK4 / Euler / semi-implicit Euler, commands held over the step), N periods inside C.",
+    ]),
+    ("rollout.c.j2", "rollout.c", [
+        "Closed-loop rollout (see the header).",
+    ]),
+)
+
+
+def generate_closed_loop(v: SymbolicVehicle, em: Emitter) -> None:
+    """Render the controller and rollout C into ``em.out_dir`` (after the kernels they call).
+
+    Parameters
+    ----------
+    v : SymbolicVehicle
+    em : Emitter
+        Must already hold the kernels of :data:`amv_codegen.packing.KERNELS`.
+    """
+    env = _environment()
+    ctx = render_context(v, em)
+    for tmpl, suffix, lines in _FILES:
+        text = env.get_template(tmpl).render(banner=_banner(v, em, lines), **ctx)
+        (Path(em.out_dir) / f"{em.prefix}{suffix}").write_text(text)

@@ -1,0 +1,309 @@
+"""Packed double-array layouts of the generated C controller and closed-loop rollout.
+
+The generated C (``amv_<model>_controller.[ch]``, ``amv_<model>_rollout.[ch]``,
+rendered by ``derive/closed_loop.py``) takes its parameters, state and
+outputs either as C structs or, for bindings such as ctypes, as flat
+``double`` arrays.  This module is the single definition of those flat
+arrays: ``derive/closed_loop.py`` emits every offset as a C macro
+(``AMV_<MODEL>_P_<FIELD>`` ...) and the unpack/pack functions from it, and
+:mod:`amv_codegen.sim.compiled_loop` fills the arrays with it, so the two
+cannot drift apart (``make check-generated`` fails if the committed C is
+stale).
+
+A field's ``size`` is an int or a symbolic size: ``"nq"`` (6 + n), ``"nj"``
+(n arm joints), ``"ng"`` (4 + n, ``gamma``), ``"nu"`` (4 + n, commands) or
+``"ni"`` (inertial parameters; 0 unless derived with
+``--parametric-inertia``).  ``kind`` is ``"real"`` (double), ``"flag"``
+(0/1, an ``int`` in C), ``"count"`` (a ``long`` in C) or ``"mask"`` (an
+``unsigned long`` bit mask in C); flags, counts and masks are stored in
+the flat arrays as exactly representable doubles.
+
+Numpy only; no SymPy, no CasADi.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = [
+    "KERNELS",
+    "INTEGRATOR_CODES",
+    "STOP_REASONS",
+    "Field",
+    "Layout",
+    "params_layout",
+    "ctrl_state_layout",
+    "sim_state_layout",
+    "target_layout",
+    "output_layout",
+    "rollout_config_layout",
+    "LOG_FIELDS",
+    "saturation_bits",
+    "symbolic_sizes",
+]
+
+#: CasADi-generated kernels the controller and the rollout call (in ``generated/<model>/``).
+KERNELS = ("ee_pose", "jacobians", "mass_matrix", "bias", "input_matrix", "gravity", "forward_dynamics")
+
+#: ``Scenario.integrator`` -> code of the C rollout (``AMV_<MODEL>_RK4`` ...).
+INTEGRATOR_CODES = {"rk4": 0, "euler": 1, "semi_implicit_euler": 2}
+
+#: Why a C rollout returned: (name, code, meaning).  Codes >= 2 end the run.
+STOP_REASONS = (
+    ("done", 0, "the run's last period (row n_periods - 1) was written"),
+    ("paused", 1, "max_rows rows were written and the run is not finished; call again to continue"),
+    ("nonfinite_command", 2, "a command of the last written period is not finite (its sum is NaN or inf)"),
+    ("nonfinite_state", 3, "the state after the last written period has a NaN or inf entry"),
+    ("tilt", 4, "the tilt after the last written period reached 90 deg (cos theta cos phi <= 0)"),
+    ("coordinate_bound", 5, "some |chi_i| after the last written period exceeds max_abs_coordinate"),
+    ("rate_bound", 6, "some |dchi_i| after the last written period exceeds max_abs_rate"),
+    ("numerical_error", 7, "a generated kernel failed or the mass matrix was exactly singular"),
+    ("bad_argument", 8, "an argument is invalid (NULL pointer, n_periods < 1, control_every < 1, dt <= 0, "
+                        "unknown integrator, log too short)"),
+)
+
+
+@dataclass(frozen=True)
+class Field:
+    """One field of a packed layout (and the C struct member of the same name).
+
+    Attributes
+    ----------
+    name : str
+        C member name.
+    size : int or str
+        Number of doubles: an int or ``"nq"``, ``"nj"``, ``"ng"``, ``"nu"``, ``"ni"``.
+    kind : str
+        ``"real"``, ``"flag"``, ``"count"`` or ``"mask"``.
+    unit : str
+        Unit (and frame), for the generated header.
+    doc : str
+        One-line meaning, for the generated header.
+    """
+
+    name: str
+    size: int | str
+    kind: str
+    unit: str
+    doc: str
+
+
+class Layout:
+    """Fields with concrete sizes and offsets into one flat ``double`` array.
+
+    Parameters
+    ----------
+    name : str
+        Layout name (``"params"``, ...); the C macros are ``AMV_<MODEL>_<TAG>_<FIELD>``.
+    fields : list of Field
+    sizes : dict
+        Values of the symbolic sizes (``{"nq": 8, ...}``).
+    """
+
+    def __init__(self, name: str, fields: list[Field], sizes: dict):
+        self.name = name
+        self.fields = list(fields)
+        self.sizes = dict(sizes)
+        self.offsets: dict[str, int] = {}
+        self.lengths: dict[str, int] = {}
+        off = 0
+        for f in self.fields:
+            n = f.size if isinstance(f.size, int) else int(sizes[f.size])
+            self.offsets[f.name] = off
+            self.lengths[f.name] = n
+            off += n
+        self.size = off
+
+    def slice(self, name: str) -> slice:
+        """``slice`` of field ``name`` in the flat array."""
+        o = self.offsets[name]
+        return slice(o, o + self.lengths[name])
+
+    def pack(self, values: dict, *, out: np.ndarray | None = None) -> np.ndarray:
+        """Flat array from ``{field: value}``; every field must be given.
+
+        Raises
+        ------
+        KeyError
+            A field is missing or unknown.
+        ValueError
+            A value has the wrong number of entries.
+        """
+        unknown = set(values) - set(self.offsets)
+        if unknown:
+            raise KeyError(f"{self.name}: unknown fields {sorted(unknown)}")
+        arr = np.zeros(self.size) if out is None else out
+        for f in self.fields:
+            if f.name not in values:
+                raise KeyError(f"{self.name}: missing field {f.name!r}")
+            v = np.asarray(values[f.name], dtype=float).reshape(-1)
+            n = self.lengths[f.name]
+            if v.size != n:
+                raise ValueError(f"{self.name}.{f.name}: expected {n} values, got {v.size}")
+            arr[self.slice(f.name)] = v
+        return arr
+
+    def unpack(self, arr) -> dict:
+        """``{field: value}`` (scalars as float, arrays as copies) from a flat array."""
+        arr = np.asarray(arr, dtype=float)
+        out = {}
+        for f in self.fields:
+            v = arr[self.slice(f.name)]
+            out[f.name] = float(v[0]) if (f.size == 1) else v.copy()
+        return out
+
+
+def symbolic_sizes(n_joints: int, n_inertial: int = 0) -> dict:
+    """Values of the symbolic field sizes ``nq, nj, ng, nu, ni`` for ``n_joints`` joints."""
+    return {"nq": 6 + n_joints, "nj": n_joints, "ng": 4 + n_joints, "nu": 4 + n_joints, "ni": n_inertial}
+
+
+#: Controller parameters, in packed order (C struct ``amv_<model>_params``).
+PARAMS_FIELDS = (
+    Field("dt", 1, "real", "s", "control period: the CLIK forward-Euler step and the integral increment"),
+    Field("rp_kp", 1, "real", "N m / rad", "roll/pitch PD (11) proportional gain kp"),
+    Field("rp_kd", 1, "real", "s", "roll/pitch PD (11) derivative gain kd (multiplies the Euler-angle rate)"),
+    Field("yaw_kp", 1, "real", "N m / rad", "yaw PID (12) kp (the published -3 is stabilizing with tau_z = -U_yaw)"),
+    Field("yaw_ki", 1, "real", "1/s", "yaw PID (12) ki"),
+    Field("yaw_kd", 1, "real", "s", "yaw PID (12) kd (multiplies the body yaw rate Omega_z)"),
+    Field("xy_kp", 2, "real", "rad / m", "x-y PID (13) kp, [x -> pitch demand, y -> roll demand], heading frame"),
+    Field("xy_ki", 2, "real", "1/s", "x-y PID (13) ki"),
+    Field("xy_kd", 2, "real", "s", "x-y PID (13) kd"),
+    Field("xy_kdd", 2, "real", "s^2", "x-y PID (13) kdd (acceleration feedback, solved algebraic loop)"),
+    Field("z_kp", 1, "real", "N / m", "z PID (14) kp"),
+    Field("z_ki", 1, "real", "1/s", "z PID (14) ki"),
+    Field("z_kd", 1, "real", "s", "z PID (14) kd"),
+    Field("z_kdd", 1, "real", "s^2", "z PID (14) kdd (acceleration feedback, solved algebraic loop)"),
+    Field("joint_kp", "nj", "real", "1", "joint PD (15) kp, per joint"),
+    Field("joint_kp1", "nj", "real", "N m / rad (N / m prismatic)", "joint PD (15) kp1, per joint"),
+    Field("joint_kd", "nj", "real", "s", "joint PD (15) kd, per joint (multiplies dq inside the bracket)"),
+    Field("clik_k", 6, "real", "1/s", "CLIK (10) gain K = diag(k), [x, y, z, yaw, pitch, roll]"),
+    Field("gravity_compensation", 1, "flag", "0/1", "add the arm rows of g(chi) (eq. 8) to the joint torques"),
+    Field("dls_threshold", 1, "real", "1 (singular value of J_gamma)",
+          "epsilon: damped least squares when the smallest singular value of J_gamma is below it"),
+    Field("dls_damping", 1, "real", "1", "lambda_max: lambda^2 = lambda_max^2 (1 - (s_min / epsilon)^2)"),
+    Field("has_limits", 1, "flag", "0/1", "any limit on: use the active-set loop solve (else the plain one)"),
+    Field("cmd_lo", "nu", "real", "N, N m (B), N m",
+          "lower bounds of [thrust, tau_x, tau_y, tau_z, tau_1..n]; -inf = none"),
+    Field("cmd_hi", "nu", "real", "N, N m (B), N m", "upper bounds of the commands; +inf = none"),
+    Field("tilt", 1, "real", "rad", "bound on |theta*| and |phi*| of eq. (13); +inf = none"),
+    Field("has_q_limits", 1, "flag", "0/1", "clip the joint references q* to [q_lo, q_hi]"),
+    Field("q_lo", "nj", "real", "rad (m prismatic)", "lower bounds of the joint references q*"),
+    Field("q_hi", "nj", "real", "rad (m prismatic)", "upper bounds of the joint references q*"),
+    Field("m_total", 1, "real", "kg", "vehicle mass (base + links + payload) of the thrust feed-forward"),
+    Field("gravity", 1, "real", "m/s^2", "gravitational acceleration g of the thrust feed-forward (along -z world)"),
+    Field("payload", 4, "real", "kg, m (EE frame)", "payload [mass, com_x, com_y, com_z] passed to the dynamics kernels"),
+    Field("inertial", "ni", "real", "kg, m, kg m^2",
+          "inertial parameters of a --parametric-inertia model (kernel input 'inertial'); empty otherwise"),
+)
+
+#: Controller memory (C struct ``amv_<model>_ctrl_state``).
+CTRL_STATE_FIELDS = (
+    Field("gamma_r", "ng", "real", "m (world), rad, rad (m prismatic)",
+          "CLIK references [p_b*; psi*; q*] for the next period"),
+    Field("int_xy", 2, "real", "m s", "integral of the heading-frame x-y error"),
+    Field("int_z", 1, "real", "m s", "integral of the z error"),
+    Field("int_yaw", 1, "real", "rad s", "integral of the wrapped yaw error"),
+    Field("steps", 1, "count", "1", "control periods done since the last reset"),
+)
+
+#: Closed-loop simulation state (C struct ``amv_<model>_sim``): plant state, controller memory, period index.
+SIM_STATE_FIELDS = (
+    Field("chi", "nq", "real", "m (world), rad (ZYX), rad (m prismatic)", "generalized coordinates"),
+    Field("dchi", "nq", "real", "m/s, rad/s", "generalized velocities d(chi)/dt (Euler-angle rates)"),
+    *CTRL_STATE_FIELDS,
+    Field("k", 1, "count", "1", "index of the next period (= rows written so far)"),
+)
+
+#: Desired end-effector pose (C struct ``amv_<model>_target``).
+TARGET_FIELDS = (
+    Field("x_ed", 6, "real", "m (world), rad (ZYX)", "desired EE pose [p_ed; phi_ed = (yaw, pitch, roll)]"),
+    Field("dx_ed", 6, "real", "m/s, rad/s", "its rate [dp_ed; dphi_ed] (used only if has_rate)"),
+    Field("has_rate", 1, "flag", "0/1", "add dx_ed in eq. (10) (0: a set point)"),
+)
+
+#: What one control period computed (C struct ``amv_<model>_command``).
+OUTPUT_FIELDS = (
+    Field("commands", "nu", "real", "N, N m (B), N m",
+          "[thrust (+z_B), tau_x, tau_y, tau_z (body frame), tau_1..n] to hold over the period"),
+    Field("gamma_r", "ng", "real", "m, rad", "references [p_b*; psi*; q*] used this period (start value)"),
+    Field("demand", 2, "real", "rad", "(theta*, phi*) of eq. (13)"),
+    Field("base_accel", 3, "real", "m/s^2 (world)", "solved base acceleration of the kdd terms"),
+    Field("ddchi", "nq", "real", "m/s^2, rad/s^2", "forward dynamics at the measured state under the commands"),
+    Field("dls_active", 1, "flag", "0/1", "the CLIK used damped least squares"),
+    Field("sigma_min", 1, "real", "1",
+          "smallest singular value of J_gamma (or the lower bound 1/||J^-1||_F when it clears the threshold)"),
+    Field("saturation", 1, "mask", "bits", "what a limit clipped this period (AMV_<MODEL>_SAT_* bits); 0 = nothing"),
+)
+
+#: Rollout settings (C struct ``amv_<model>_rollout_config``).
+ROLLOUT_CONFIG_FIELDS = (
+    Field("dt", 1, "real", "s", "integration step h"),
+    Field("control_every", 1, "count", "1", "integration steps per control period (>= 1; zero-order hold)"),
+    Field("integrator", 1, "count", "code", "AMV_<MODEL>_RK4 (0), _EULER (1) or _SEMI_IMPLICIT_EULER (2)"),
+    Field("n_periods", 1, "count", "1", "rows of the whole run (N = K + 1; the last row is not integrated past)"),
+    Field("max_abs_coordinate", 1, "real", "m, rad", "divergence bound on every |chi_i|"),
+    Field("max_abs_rate", 1, "real", "m/s, rad/s", "divergence bound on every |dchi_i|"),
+)
+
+#: Log arrays of the rollout, one row per control period, row-major: (name, columns, C type, unit, doc).
+LOG_FIELDS = (
+    ("t", 1, "double", "s", "time of the period's start, k * control_every * dt"),
+    ("chi", "nq", "double", "m, rad", "state at t"),
+    ("dchi", "nq", "double", "m/s, rad/s", "rates at t"),
+    ("gamma_r", "ng", "double", "m, rad", "CLIK references used in the period"),
+    ("thrust", 1, "double", "N", "thrust along +z_B"),
+    ("body_moment", 3, "double", "N m (body frame)", "[tau_x, tau_y, tau_z]"),
+    ("joint_torque", "nj", "double", "N m (N prismatic)", "arm joint torques"),
+    ("ee_pos", 3, "double", "m (world)", "end-effector position p_e at t"),
+    ("ee_euler", 3, "double", "rad", "end-effector ZYX angles (yaw, pitch, roll) at t"),
+    ("dls_active", 1, "int", "0/1", "the CLIK used damped least squares"),
+    ("saturation", 1, "unsigned long", "bits", "AMV_<MODEL>_SAT_* bits of what a limit clipped"),
+)
+
+
+def params_layout(n_joints: int, n_inertial: int = 0) -> Layout:
+    """Layout of the controller parameters for an arm of ``n_joints`` joints."""
+    return Layout("params", list(PARAMS_FIELDS), symbolic_sizes(n_joints, n_inertial))
+
+
+def ctrl_state_layout(n_joints: int) -> Layout:
+    """Layout of the controller memory."""
+    return Layout("ctrl_state", list(CTRL_STATE_FIELDS), symbolic_sizes(n_joints))
+
+
+def sim_state_layout(n_joints: int) -> Layout:
+    """Layout of the closed-loop simulation state (plant + controller + period index)."""
+    return Layout("sim", list(SIM_STATE_FIELDS), symbolic_sizes(n_joints))
+
+
+def target_layout() -> Layout:
+    """Layout of the desired EE pose."""
+    return Layout("target", list(TARGET_FIELDS), symbolic_sizes(0))
+
+
+def output_layout(n_joints: int) -> Layout:
+    """Layout of one control period's output."""
+    return Layout("command", list(OUTPUT_FIELDS), symbolic_sizes(n_joints))
+
+
+def rollout_config_layout() -> Layout:
+    """Layout of the rollout settings."""
+    return Layout("rollout_config", list(ROLLOUT_CONFIG_FIELDS), symbolic_sizes(0))
+
+
+def saturation_bits(n_joints: int) -> list[tuple[str, int]]:
+    """``(name, bit)`` of the saturation mask, names as the Python controller's ``saturation`` tuple.
+
+    Bits ``0 .. 3 + n``: the commands (``thrust``, ``tau_x``, ``tau_y``,
+    ``tau_z``, ``tau_1`` ...); then ``tilt_pitch``, ``tilt_roll``; then the
+    joint references ``q*_1`` ... (``6 + 2 n`` bits; at most 32, so n <= 13).
+    """
+    n = int(n_joints)
+    names = ["thrust", "tau_x", "tau_y", "tau_z"] + [f"tau_{i + 1}" for i in range(n)]
+    names += ["tilt_pitch", "tilt_roll"] + [f"q*_{i + 1}" for i in range(n)]
+    if len(names) > 32:
+        raise ValueError(f"the saturation mask holds at most 32 bits (n <= 13 joints), got n = {n}")
+    return [(nm, i) for i, nm in enumerate(names)]

@@ -1,0 +1,556 @@
+"""``python -m amv_codegen.sim``: run the paper's simulation from the command line.
+
+A thin layer over :func:`amv_codegen.sim.core.run`: parse and check the
+options, load the scenario and gains files, run, write the run directory
+(:func:`amv_codegen.sim.io.write_run`, :func:`amv_codegen.sim.plots.write_plots`)
+and print a summary table.
+
+Exit status
+-----------
+0
+    The run finished (``result.status == "ok"``).
+2
+    Bad input: an option value, a model, scenario or gains file; a one-line
+    message names the option or field and the value.  Nothing is run.
+3
+    The simulation diverged; the message says when and which state.  The
+    log, summary and figures up to that point are still written.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import math
+import sys
+import time
+from pathlib import Path
+from typing import IO, Sequence
+
+import numpy as np
+
+__all__ = [
+    "EXIT_OK",
+    "EXIT_BAD_INPUT",
+    "EXIT_DIVERGED",
+    "PROG",
+    "BadInput",
+    "ProgressBar",
+    "build_parser",
+    "summary_rows",
+    "format_summary",
+    "main",
+]
+
+EXIT_OK = 0
+EXIT_BAD_INPUT = 2
+EXIT_DIVERGED = 3
+PROG = "python -m amv_codegen.sim"
+
+#: Thresholds of the "time until the EE position error stays under" rows, m.
+SETTLE_THRESHOLDS = ((1e-2, "1 cm"), (1e-3, "1 mm"))
+
+
+class BadInput(Exception):
+    """Bad command-line input; the message is the one line printed before exit status 2."""
+
+
+class _Parser(argparse.ArgumentParser):
+    """ArgumentParser whose errors are one line (no usage block) and raise :class:`BadInput`."""
+
+    def error(self, message: str):  # noqa: D102 - argparse hook
+        raise BadInput(f"{message} (see --help)")
+
+
+# --------------------------------------------------------------------------- option types
+
+
+def _positive_float(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not math.isfinite(v) or v <= 0.0:
+        raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {text!r}")
+    return v
+
+
+def _finite_float(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not math.isfinite(v):
+        raise argparse.ArgumentTypeError(f"must be finite, got {text!r}")
+    return v
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of ``python -m amv_codegen.sim``.
+
+    Returns
+    -------
+    argparse.ArgumentParser
+        Its ``error`` raises :class:`BadInput` instead of exiting.
+    """
+    p = _Parser(
+        prog=PROG,
+        description=(
+            "Simulate the aerial manipulation vehicle under the paper's hierarchical controller "
+            "(CLIK -> position/attitude PIDs -> joint PD) and write a run directory with log.npz, "
+            "log.csv, summary.json and the paper's Figures 4 and 5. With no options: the paper's "
+            "scenario on the bundled benchmark (pelican_2dof, 120 s at dt = 1 ms, RK4)."
+        ),
+        epilog=(
+            "Exit status: 0 ok; 2 bad input (the message names the option or field and value); "
+            "3 the simulation diverged (the log up to that point is still written)."
+        ),
+    )
+    p.add_argument(
+        "--model", metavar="DIR", default=None,
+        help="generated model directory (written by `python -m derive MODEL.toml --out DIR`; DIR or "
+        "DIR/<name>). Default: the bundled benchmark generated/pelican_2dof. Its [scenario], [gains], "
+        "[limits] and [controller] sections are the defaults of the run.",
+    )
+    p.add_argument(
+        "--scenario", metavar="FILE", default=None,
+        help="scenario TOML: any of [scenario] (duration, dt, base_position0, ee_position_desired, "
+        "ee_euler_desired, integrator, ...), [gains], [limits], [controller]; keys it leaves out keep "
+        "the model's values. Default: the model's own sections (the paper's task).",
+    )
+    p.add_argument(
+        "--duration", metavar="S", type=_positive_float, default=None,
+        help="simulated time in s (> 0). Default: the scenario's (120 s for the paper).",
+    )
+    p.add_argument(
+        "--dt", metavar="S", type=_positive_float, default=None,
+        help="integration step = control period in s (> 0). Default: the scenario's (0.001 s). "
+        "With the published gains steps above ~1.7 ms destabilise the sampled wrist loop.",
+    )
+    p.add_argument(
+        "--integrator", choices=("rk4", "euler", "semi_implicit_euler"), default=None,
+        help="fixed-step integrator, control held over the step. Default: the scenario's (rk4).",
+    )
+    p.add_argument(
+        "--target", metavar="X", nargs="+", type=_finite_float, default=None,
+        help="desired end-effector pose 'x y z [yaw pitch roll]': position in m (world frame, z up), "
+        "optional ZYX attitude in rad; 3 or 6 numbers. Default: the scenario's "
+        "(0.77587 0.5 1.3816, attitude 0 0 0).",
+    )
+    p.add_argument(
+        "--gains", metavar="FILE", default=None,
+        help="gains TOML: a [gains] table or its sub-tables ([roll_pitch], [yaw], [xy], [z], [joint], "
+        "[clik]) at top level; keys it leaves out keep the model's (the paper's published) gains.",
+    )
+    p.add_argument(
+        "--out", metavar="DIR", default=None,
+        help="run directory to write (created if needed). Default: runs/<scenario>-<YYYYmmdd-HHMMSS>/ "
+        "under the current directory.",
+    )
+    p.add_argument("--no-plots", action="store_true", help="do not write the PNG figures")
+    p.add_argument("--quiet", action="store_true", help="print only errors: no progress bar, no summary table")
+    p.add_argument(
+        "--gravity-compensation", action="store_true",
+        help="add the arm joints' gravity torques to the joint PD (15). Off by default so the paper is "
+        "reproduced as published (its PD leaves a ~0.8 mm EE position / ~-2.9 mrad EE pitch residual).",
+    )
+    p.add_argument(
+        "--backend", choices=("c", "python"), default="c",
+        help="c (default): the generated C controller and integrator, the whole run inside C "
+        "(~1 s for the paper's 120 s); python: the readable reference loop (~1x real time). "
+        "Both give the same trajectory to ~1e-9.",
+    )
+    return p
+
+
+# --------------------------------------------------------------------------- progress
+
+
+class ProgressBar:
+    """A text progress bar on a stream (stderr), shown only for runs that last.
+
+    Called as ``bar(fraction)`` (the ``progress`` callback of
+    :func:`amv_codegen.sim.core.run`).  Nothing is drawn until ``delay``
+    seconds of wall time have passed, so short runs stay silent.  On a
+    terminal the bar is redrawn in place (at most every ``interval`` s); on a
+    pipe or file one line is written per 10 %.
+
+    Parameters
+    ----------
+    total : float
+        Simulated time of the run, s (for the ``t = ... / ... s`` display).
+    stream : file-like, optional
+        Default ``sys.stderr``.
+    delay : float, optional
+        Wall time before the bar first appears, s; default 2.
+    interval : float, optional
+        Minimum wall time between redraws on a terminal, s; default 0.1.
+    width : int, optional
+        Characters of the bar; default 30.
+    """
+
+    def __init__(self, total: float, stream: IO[str] | None = None, *, delay: float = 2.0,
+                 interval: float = 0.1, width: int = 30):
+        self.total = float(total)
+        self.stream = stream if stream is not None else sys.stderr
+        self.delay = float(delay)
+        self.interval = float(interval)
+        self.width = int(width)
+        self.start = time.perf_counter()
+        self.shown = False
+        self._last_draw = -math.inf
+        self._last_decile = -1
+        try:
+            self._tty = bool(self.stream.isatty())
+        except (AttributeError, ValueError):
+            self._tty = False
+
+    def __call__(self, fraction: float) -> None:
+        """Report progress, ``fraction`` of the run done (clipped to [0, 1])."""
+        now = time.perf_counter()
+        elapsed = now - self.start
+        if elapsed < self.delay:
+            return
+        frac = float(fraction)
+        frac = min(max(frac, 0.0), 1.0) if math.isfinite(frac) else 0.0
+        if self._tty:
+            if now - self._last_draw < self.interval and frac < 1.0:
+                return
+            self._last_draw = now
+            self.stream.write("\r" + self.line(frac, elapsed))
+        else:
+            decile = int(frac * 10)
+            if decile <= self._last_decile:
+                return
+            self._last_decile = decile
+            self.stream.write(self.line(frac, elapsed) + "\n")
+        self.shown = True
+        self.stream.flush()
+
+    def line(self, frac: float, elapsed: float) -> str:
+        """The bar's text for ``frac`` done after ``elapsed`` s of wall time."""
+        filled = int(round(frac * self.width))
+        bar = "#" * filled + "-" * (self.width - filled)
+        eta = elapsed * (1.0 - frac) / frac if frac > 0 else math.nan
+        eta_txt = f"{eta:5.1f} s left" if math.isfinite(eta) else ""
+        return f"[{bar}] {100 * frac:5.1f}%  t = {frac * self.total:7.2f} / {self.total:.2f} s  {eta_txt}".rstrip()
+
+    def close(self) -> None:
+        """End the bar's line (on a terminal) if it was drawn."""
+        if self.shown and self._tty:
+            self.stream.write("\n")
+            self.stream.flush()
+
+
+# --------------------------------------------------------------------------- summary
+
+
+def _settle_time(t: np.ndarray, norm: np.ndarray, threshold: float) -> float | None:
+    """First time after which ``norm`` stays under ``threshold`` up to the end; None if never."""
+    if t.size == 0:
+        return None
+    above = ~(norm < threshold)  # NaN counts as above
+    if above[-1]:
+        return None
+    idx = np.flatnonzero(above)
+    return float(t[0]) if idx.size == 0 else float(t[idx[-1] + 1])
+
+
+def _notes(summary: dict) -> list[str]:
+    v = summary.get("notes", summary.get("note"))
+    if isinstance(v, str):
+        return [v] if v else []
+    if isinstance(v, (list, tuple)):
+        return [str(x) for x in v if x]
+    return []
+
+
+def summary_rows(result) -> list[tuple[str, str]]:
+    """The rows of the summary table.
+
+    Figures come from ``result.summary()`` where it has them (keys
+    ``time_below_1cm_s``, ``time_below_1mm_s``, ``peak_tilt_rad``,
+    ``peak_abs_q_rad``, ``wall_time_s``, ``real_time_factor``, ...), else they
+    are computed from the arrays.
+
+    Parameters
+    ----------
+    result : Result
+        Needs ``t``, ``chi``, ``ee_pos_err``, ``ee_euler_err``; ``wall_time``
+        and ``summary()`` are used when present.
+
+    Returns
+    -------
+    list of (label, value text)
+        Final EE position error (norm and components, m), final EE attitude
+        error (yaw, pitch, roll, mrad), time until the EE position error stays
+        under 1 cm and 1 mm, peak tilt of the base, peak joint angles, wall
+        time, real-time factor, and the status.
+    """
+    t = np.asarray(result.t, dtype=float)
+    summary = dict(result.summary()) if hasattr(result, "summary") else {}
+    status = str(summary.get("status", getattr(result, "status", "?")))
+    if t.size == 0:
+        return [("status", status), ("periods", "0")]
+    pe = np.asarray(result.ee_pos_err, dtype=float).reshape(t.size, 3)
+    ae = np.asarray(result.ee_euler_err, dtype=float).reshape(t.size, 3)
+    chi = np.asarray(result.chi, dtype=float).reshape(t.size, -1)
+    norm = np.linalg.norm(pe, axis=1)
+    rows: list[tuple[str, str]] = [("simulated time", f"{t[-1]:.4g} s ({t.size} control periods)")]
+    rows.append((
+        "final EE position error",
+        f"{norm[-1]:.3e} m  (x {pe[-1, 0]:+.2e}, y {pe[-1, 1]:+.2e}, z {pe[-1, 2]:+.2e} m)",
+    ))
+    rows.append((
+        "final EE attitude error",
+        f"yaw {1e3 * ae[-1, 0]:+.3f}, pitch {1e3 * ae[-1, 1]:+.3f}, roll {1e3 * ae[-1, 2]:+.3f} mrad",
+    ))
+    for (thr, label), key in zip(SETTLE_THRESHOLDS, ("time_below_1cm_s", "time_below_1mm_s")):
+        ts = summary[key] if key in summary else _settle_time(t, norm, thr)
+        rows.append((f"EE error stays < {label} from", "not reached" if ts is None else f"{ts:.2f} s"))
+    tilt = summary.get("peak_tilt_rad")
+    if tilt is None:
+        tilt = float(np.nanmax(np.arccos(np.clip(np.cos(chi[:, 4]) * np.cos(chi[:, 5]), -1.0, 1.0))))
+    rows.append(("peak tilt", f"{tilt:.4g} rad ({math.degrees(tilt):.3g} deg)"))
+    n = chi.shape[1] - 6
+    if n > 0:
+        peaks = summary.get("peak_abs_q_rad")
+        if peaks is None or len(peaks) != n:
+            peaks = np.nanmax(np.abs(chi[:, 6:]), axis=0).tolist()
+        rows.append(("peak |joint angle|", ", ".join(f"q{j + 1} {peaks[j]:.4g}" for j in range(n)) + " rad"))
+    wall = summary.get("wall_time_s", getattr(result, "wall_time", None))
+    if wall is not None and math.isfinite(float(wall)) and float(wall) > 0:
+        rtf = summary.get("real_time_factor")
+        if rtf is None:
+            rtf = float(t[-1] - t[0]) / float(wall)
+        rows.append(("wall time", f"{float(wall):.3f} s"))
+        rows.append(("real-time factor", f"{rtf:.1f}x (simulated s per wall s)"))
+    rows.append(("status", status))
+    return rows
+
+
+def format_summary(result) -> str:
+    """The summary table as text (rows of :func:`summary_rows`, then the summary's notes).
+
+    Parameters
+    ----------
+    result : Result
+
+    Returns
+    -------
+    str
+        Lines ``label : value``; a ``note:`` line for every entry of
+        ``result.summary()["notes"]`` (e.g. that the joint PD has no gravity
+        compensation).
+    """
+    rows = summary_rows(result)
+    width = max(len(k) for k, _ in rows)
+    lines = [f"  {k.ljust(width)} : {v}" for k, v in rows]
+    summary = dict(result.summary()) if hasattr(result, "summary") else {}
+    lines.extend(f"  note: {s}" for s in _notes(summary))
+    return "\n".join(lines)
+
+
+# --------------------------------------------------------------------------- main
+
+
+def _err(message: str) -> None:
+    print(f"{PROG}: error: {message}", file=sys.stderr)
+
+
+def _check_path(option: str, value: str | None, *, directory: bool | None) -> None:
+    if value is None:
+        return
+    p = Path(value)
+    if not p.exists():
+        raise BadInput(f"{option} {value!r}: no such {'directory' if directory else 'file'}")
+    if directory is False and not p.is_file():
+        raise BadInput(f"{option} {value!r}: not a file")
+    if directory is True and not p.is_dir():
+        raise BadInput(f"{option} {value!r}: not a directory")
+
+
+def _model_dir(value: str) -> Path:
+    """The generated model directory named by ``--model`` (a file inside one names its directory)."""
+    p = Path(value)
+    if not p.exists():
+        raise BadInput(f"--model {value!r}: no such directory")
+    if p.is_file():
+        if (p.parent / "MANIFEST.json").exists():
+            return p.parent
+        raise BadInput(
+            f"--model {value!r}: expected a generated model directory (write one with "
+            f"`python -m derive {value} --out DIR`, then pass DIR)"
+        )
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the command line.
+
+    Parameters
+    ----------
+    argv : sequence of str, optional
+        Arguments without the program name; ``sys.argv[1:]`` by default.
+
+    Returns
+    -------
+    int
+        :data:`EXIT_OK`, :data:`EXIT_BAD_INPUT` or :data:`EXIT_DIVERGED`
+        (``--help`` returns 0; a missing bundled model returns 1).
+    """
+    parser = build_parser()
+    try:
+        args = parser.parse_args(argv)
+    except BadInput as exc:
+        _err(str(exc))
+        return EXIT_BAD_INPUT
+    except SystemExit as exc:  # --help
+        return int(exc.code or 0)
+
+    from .. import config as cfgmod
+    from ..modelspec import ModelFileError
+
+    try:
+        if args.target is not None and len(args.target) not in (3, 6):
+            raise BadInput(
+                f"argument --target: expected 3 numbers (x y z) or 6 (x y z yaw pitch roll), "
+                f"got {len(args.target)}: " + " ".join(repr(v) for v in args.target)
+            )
+        model_dir = None if args.model is None else _model_dir(args.model)
+        _check_path("--scenario", args.scenario, directory=False)
+        _check_path("--gains", args.gains, directory=False)
+        if args.out is not None and Path(args.out).exists() and not Path(args.out).is_dir():
+            raise BadInput(f"--out {args.out!r}: exists and is not a directory")
+        model = _load_model(model_dir)
+        setup = _prepare(args, model, cfgmod)
+    except BadInput as exc:
+        _err(str(exc))
+        return EXIT_BAD_INPUT
+    except _NoBundledModel as exc:
+        _err(str(exc))
+        return 1
+    except (cfgmod.ConfigError, ModelFileError, ValueError) as exc:
+        _err(str(exc))
+        return EXIT_BAD_INPUT
+
+    from .core import run
+
+    scenario = setup["scenario"]
+    bar = None if args.quiet else ProgressBar(scenario.duration)
+    try:
+        result = run(
+            scenario,
+            model=model,
+            gains=setup["gains"],
+            limits=setup["limits"],
+            options=setup["options"],
+            progress=bar,
+            backend=args.backend,
+        )
+    except (cfgmod.ConfigError, ModelFileError) as exc:
+        _err(str(exc))
+        return EXIT_BAD_INPUT
+    finally:
+        if bar is not None:
+            bar.close()
+
+    from .io import default_run_dir, write_run
+
+    out_dir = Path(args.out) if args.out is not None else default_run_dir(scenario.name)
+    try:
+        write_run(result, out_dir)
+        if not args.no_plots:
+            from .plots import write_plots
+
+            write_plots(result, out_dir)
+    except OSError as exc:
+        _err(f"--out {str(out_dir)!r}: cannot write the run directory: {exc.strerror or exc}")
+        return EXIT_BAD_INPUT
+
+    if not args.quiet:
+        print(f"scenario '{scenario.name}' on model '{getattr(model, 'name', '?')}': run directory {out_dir}")
+        print(format_summary(result))
+    if getattr(result, "status", "ok") == "diverged":
+        t = np.asarray(result.t, dtype=float)
+        detail = result.divergence or (f"t = {t[-1]:.6g} s" if t.size else "in the first period")
+        _err(f"the simulation diverged: {detail}; log up to that point written to {out_dir}")
+        return EXIT_DIVERGED
+    return EXIT_OK
+
+
+class _NoBundledModel(Exception):
+    """The bundled model has not been generated (``make derive``)."""
+
+
+def _load_model(model_dir: Path | None):
+    """Load the runtime model; a bad ``--model`` is :class:`BadInput`."""
+    from .. import load_model
+
+    if model_dir is None:
+        try:
+            return load_model()
+        except FileNotFoundError as exc:
+            raise _NoBundledModel(str(exc)) from None
+    try:
+        return load_model(model_dir)
+    except FileNotFoundError as exc:
+        raise BadInput(f"--model {str(model_dir)!r}: {exc}") from None
+    except ValueError as exc:
+        raise BadInput(f"--model {str(model_dir)!r}: {exc}") from None
+
+
+def _prepare(args, model, cfgmod) -> dict:
+    """Load the configuration files and apply the command-line overrides.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+    model : Model
+        Its ``[scenario]``, ``[gains]``, ``[limits]``, ``[controller]`` are the defaults.
+    cfgmod : module
+        :mod:`amv_codegen.config`.
+
+    Returns
+    -------
+    dict
+        ``scenario``, ``gains``, ``limits``, ``options``.
+
+    Raises
+    ------
+    ConfigError, ModelFileError
+        Bad file or value (the message names file, field and value).
+    BadInput
+        A command-line override the scenario rejects.
+    """
+    cfg = cfgmod.config_from_spec(model.spec)
+    if args.scenario is not None:
+        cfg = cfgmod.load_config(args.scenario, base=cfg)
+    gains = cfg.gains if args.gains is None else cfgmod.load_gains(args.gains, base=cfg.gains)
+
+    changes = {}
+    if args.duration is not None:
+        changes["duration"] = args.duration
+    if args.dt is not None:
+        changes["dt"] = args.dt
+    if args.integrator is not None:
+        changes["integrator"] = args.integrator
+    if args.target is not None:
+        changes["ee_position_desired"] = tuple(args.target[:3])
+        if len(args.target) == 6:
+            changes["ee_euler_desired"] = tuple(args.target[3:])
+    scenario = cfg.scenario
+    if changes:
+        try:
+            scenario = dataclasses.replace(scenario, **changes)
+        except cfgmod.ConfigError as exc:
+            field = exc.field.split(".")[-1].split("[")[0]
+            option = {
+                "duration": "--duration", "dt": "--dt", "integrator": "--integrator",
+                "ee_position_desired": "--target", "ee_euler_desired": "--target",
+            }.get(field, exc.field)
+            raise BadInput(f"{option} {exc.value!r}: {exc.problem}") from None
+    options = cfg.options
+    if args.gravity_compensation:
+        options = dataclasses.replace(options, gravity_compensation=True)
+    return {"scenario": scenario, "gains": gains, "limits": cfg.limits, "options": options}

@@ -1,0 +1,499 @@
+"""The closed loop in C: the generated controller, integrator and log, many periods per call.
+
+``make derive`` writes, beside the CasADi kernels, ``amv_<model>_controller.c``
+(one period of :class:`amv_codegen.controller.HierarchicalController`) and
+``amv_<model>_rollout.c`` (N periods: controller, RK4 / Euler / semi-implicit
+Euler with the commands held, log rows, divergence test).  This module
+compiles them with the kernels they call into one shared library (cached by
+content hash, :func:`amv_codegen.compiled.compile_library`), binds the packed
+entry points with ctypes and preallocated numpy buffers, and runs a whole
+simulation in one call (:func:`run_compiled`, what ``amv_codegen.sim.run``
+uses with ``backend="c"``, the default).
+
+Inputs cross the boundary as flat double arrays whose layouts are defined once
+in :mod:`amv_codegen.packing` (the generator emits them as C macros):
+
+* parameters (:func:`pack_params`): ``dt, rp_kp, rp_kd, yaw_kp, yaw_ki,
+  yaw_kd, xy_kp[2], xy_ki[2], xy_kd[2], xy_kdd[2], z_kp, z_ki, z_kd, z_kdd,
+  joint_kp[n], joint_kp1[n], joint_kd[n], clik_k[6], gravity_compensation,
+  dls_threshold, dls_damping, has_limits, cmd_lo[4+n], cmd_hi[4+n], tilt,
+  has_q_limits, q_lo[n], q_hi[n], m_total, gravity, payload[4],
+  inertial[ni]`` (limits that are off are +-inf);
+* rollout settings (:func:`pack_rollout_config`): ``dt, control_every,
+  integrator (0 rk4, 1 euler, 2 semi_implicit_euler), n_periods,
+  max_abs_coordinate, max_abs_rate``;
+* target (:func:`pack_target`): ``x_ed[6], dx_ed[6], has_rate``;
+* simulation state: ``chi[nq], dchi[nq], gamma_r[4+n], int_xy[2], int_z,
+  int_yaw, steps, k`` (updated in place by every call).
+
+:class:`CompiledController` exposes the C controller alone with the
+interface of the Python one (``reset``/``step``), for step-by-step
+comparisons and for running the C controller inside a Python loop.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import hashlib
+import math
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+from .. import packing
+from ..compiled import compile_library, find_compiler
+from ..config import ControllerOptions, Gains, Limits, SimConfig
+from ..controller.hierarchy import ControllerState, ControlOutput, Target
+from ..rotations import wrap_angle
+
+__all__ = [
+    "CompiledLoop",
+    "CompiledController",
+    "available",
+    "load_loop",
+    "loop_sources",
+    "pack_params",
+    "pack_rollout_config",
+    "pack_target",
+    "run_compiled",
+]
+
+_LOOPS: dict = {}
+
+
+def loop_sources(model) -> list[Path]:
+    """The C sources of the compiled loop: the kernels of :data:`amv_codegen.packing.KERNELS`, controller, rollout."""
+    d = Path(model.directory)
+    pre = f"amv_{model.name.replace('-', '_')}_"
+    return [d / f"{pre}{k}.c" for k in packing.KERNELS] + [d / f"{pre}controller.c", d / f"{pre}rollout.c"]
+
+
+def available(model) -> bool:
+    """True when a C compiler is found and the model directory holds the controller and rollout C."""
+    return find_compiler() is not None and all(p.exists() for p in loop_sources(model))
+
+
+def _per_joint(value, n: int, name: str) -> np.ndarray:
+    arr = np.asarray(value, dtype=float)
+    if arr.ndim == 0:
+        return np.full(n, float(arr))
+    if arr.shape != (n,):
+        raise ValueError(f"{name}: expected a number or {n} values (one per joint), got {arr.tolist()}")
+    return arr.copy()
+
+
+def pack_params(model, gains: Gains | None = None, *, dt: float, limits: Limits | None = None,
+                options: ControllerOptions | None = None) -> np.ndarray:
+    """The controller parameters as the flat array of ``amv_<model>_params_unpack``.
+
+    Parameters
+    ----------
+    model : Model
+        Supplies ``total_mass``, ``gravity_accel``, ``payload`` and ``inertial``.
+    gains : Gains, optional
+        The paper's when omitted.
+    dt : float
+        Control period, s.
+    limits : Limits, optional
+        Off when omitted.
+    options : ControllerOptions, optional
+
+    Returns
+    -------
+    numpy.ndarray
+        ``AMV_<MODEL>_PARAMS_SIZE`` doubles, order of :func:`amv_codegen.packing.params_layout`.
+    """
+    g = gains if gains is not None else Gains()
+    lim = limits if limits is not None else Limits()
+    o = options if options is not None else ControllerOptions()
+    n = int(model.n_joints)
+    inertial = np.zeros(0) if model.inertial is None else np.asarray(model.inertial, dtype=float)
+    lo = np.full(4 + n, -np.inf)
+    hi = np.full(4 + n, np.inf)
+    if lim.thrust is not None:
+        lo[0], hi[0] = lim.thrust
+    if lim.body_moment is not None:
+        bm = np.broadcast_to(np.asarray(lim.body_moment, dtype=float), (3,))
+        lo[1:4], hi[1:4] = -bm, bm
+    if lim.joint_torque is not None and n:
+        jt = _per_joint(lim.joint_torque, n, "limits.joint_torque")
+        lo[4:], hi[4:] = -jt, jt
+    q_lo, q_hi, has_q = np.full(n, -np.inf), np.full(n, np.inf), False
+    if lim.joint_position is not None and n:
+        jp = lim.joint_position
+        if isinstance(jp[0], tuple):
+            if len(jp) != n:
+                raise ValueError(f"limits.joint_position: expected {n} [lower, upper] pairs, got {len(jp)}")
+            q_lo, q_hi = np.array([p[0] for p in jp]), np.array([p[1] for p in jp])
+        else:
+            q_lo, q_hi = np.full(n, jp[0]), np.full(n, jp[1])
+        has_q = True
+    values = {
+        "dt": dt,
+        "rp_kp": g.roll_pitch.kp,
+        "rp_kd": g.roll_pitch.kd,
+        "yaw_kp": g.yaw.kp,
+        "yaw_ki": g.yaw.ki,
+        "yaw_kd": g.yaw.kd,
+        "xy_kp": g.xy.kp,
+        "xy_ki": g.xy.ki,
+        "xy_kd": g.xy.kd,
+        "xy_kdd": g.xy.kdd,
+        "z_kp": g.z.kp,
+        "z_ki": g.z.ki,
+        "z_kd": g.z.kd,
+        "z_kdd": g.z.kdd,
+        "joint_kp": _per_joint(g.joint.kp, n, "gains.joint.kp"),
+        "joint_kp1": _per_joint(g.joint.kp1, n, "gains.joint.kp1"),
+        "joint_kd": _per_joint(g.joint.kd, n, "gains.joint.kd"),
+        "clik_k": g.clik.k,
+        "gravity_compensation": float(bool(o.gravity_compensation)),
+        "dls_threshold": o.dls_threshold,
+        "dls_damping": o.dls_damping,
+        "has_limits": float(lim.any),
+        "cmd_lo": lo,
+        "cmd_hi": hi,
+        "tilt": np.inf if lim.tilt is None else lim.tilt,
+        "has_q_limits": float(has_q),
+        "q_lo": q_lo,
+        "q_hi": q_hi,
+        "m_total": model.total_mass,
+        "gravity": model.gravity_accel,
+        "payload": model.payload,
+        "inertial": inertial,
+    }
+    return packing.params_layout(n, inertial.size).pack(values)
+
+
+def pack_rollout_config(*, dt: float, control_every: int, integrator: str, n_periods: int,
+                        max_abs_coordinate: float, max_abs_rate: float) -> np.ndarray:
+    """Rollout settings as the flat array of ``amv_<model>_rollout_config_unpack``.
+
+    Raises
+    ------
+    ValueError
+        Unknown integrator.
+    """
+    if integrator not in packing.INTEGRATOR_CODES:
+        raise ValueError(f"unknown integrator {integrator!r} (allowed: {', '.join(packing.INTEGRATOR_CODES)})")
+    return packing.rollout_config_layout().pack(
+        {
+            "dt": dt,
+            "control_every": control_every,
+            "integrator": packing.INTEGRATOR_CODES[integrator],
+            "n_periods": n_periods,
+            "max_abs_coordinate": max_abs_coordinate,
+            "max_abs_rate": max_abs_rate,
+        }
+    )
+
+
+def pack_target(target: Target) -> np.ndarray:
+    """A :class:`~amv_codegen.controller.Target` as the flat array of ``amv_<model>_target_unpack``."""
+    rate = target.rate
+    return packing.target_layout().pack(
+        {"x_ed": target.x_ed, "dx_ed": np.zeros(6) if rate is None else rate, "has_rate": 0.0 if rate is None else 1.0}
+    )
+
+
+class CompiledLoop:
+    """The compiled controller + rollout of one model directory, bound with ctypes.
+
+    Use :func:`load_loop` (cached per model directory and source content).
+
+    Parameters
+    ----------
+    model : Model
+
+    Raises
+    ------
+    RuntimeError
+        No C compiler, or the model directory lacks the controller/rollout C
+        (derived before they existed: run ``make derive``).
+    """
+
+    def __init__(self, model):
+        srcs = loop_sources(model)
+        missing = [p.name for p in srcs if not p.exists()]
+        if missing:
+            raise RuntimeError(f"{model.directory}: missing {', '.join(missing)}; run `make derive`")
+        # compile_library hashes the .c files; the headers they include go into the tag.
+        h = hashlib.sha256()
+        for hdr in sorted(Path(model.directory).glob("*.h")):
+            h.update(hdr.name.encode())
+            h.update(hdr.read_bytes())
+        lib_path = compile_library(srcs, tag=f"{model.name}-loop-{h.hexdigest()[:8]}")
+        if lib_path is None:
+            raise RuntimeError("the compiled loop needs a C compiler (set CC or install gcc)")
+        self.model = model
+        self.library = Path(lib_path)
+        self.n = int(model.n_joints)
+        self.nq = 6 + self.n
+        ni = 0 if model.inertial is None else int(np.asarray(model.inertial).size)
+        self.params_layout = packing.params_layout(self.n, ni)
+        self.sim_layout = packing.sim_state_layout(self.n)
+        self.ctrl_layout = packing.ctrl_state_layout(self.n)
+        self.output_layout = packing.output_layout(self.n)
+        lib = ctypes.CDLL(str(self.library))
+        self._lib = lib
+        pre = f"amv_{model.name.replace('-', '_')}_"
+        dp, lg, vp = ctypes.c_void_p, ctypes.c_long, ctypes.c_void_p
+        self._rollout = getattr(lib, pre + "rollout_packed")
+        self._rollout.restype = ctypes.c_int
+        self._rollout.argtypes = [dp, lg, dp, dp, dp, lg, ctypes.POINTER(vp), lg]
+        self._reset = getattr(lib, pre + "ctrl_reset_packed")
+        self._reset.restype = ctypes.c_int
+        self._reset.argtypes = [dp, lg, dp, dp]
+        self._step = getattr(lib, pre + "ctrl_step_packed")
+        self._step.restype = ctypes.c_int
+        self._step.argtypes = [dp, lg, dp, dp, dp, dp, dp]
+        self._log_ptrs = (vp * len(packing.LOG_FIELDS))()
+        self.stop_reasons = {code: name for name, code, _ in packing.STOP_REASONS}
+
+    # ------------------------------------------------------------------ controller
+    def ctrl_reset(self, params: np.ndarray, chi0: np.ndarray) -> np.ndarray:
+        """The packed controller state after a reset at ``chi0``."""
+        st = np.zeros(self.ctrl_layout.size)
+        chi0 = np.ascontiguousarray(chi0, dtype=float)
+        rc = self._reset(params.ctypes.data, params.size, st.ctypes.data, chi0.ctypes.data)
+        if rc:
+            raise RuntimeError(f"ctrl_reset_packed returned {rc}")
+        return st
+
+    def ctrl_step(self, params: np.ndarray, state: np.ndarray, chi: np.ndarray, dchi: np.ndarray,
+                  target: np.ndarray, out: np.ndarray) -> int:
+        """One control period on packed arrays (``state`` and ``out`` updated in place); the C status."""
+        return self._step(params.ctypes.data, params.size, state.ctypes.data, chi.ctypes.data, dchi.ctypes.data,
+                          target.ctypes.data, out.ctypes.data)
+
+    # ------------------------------------------------------------------ rollout
+    def new_log(self, rows: int) -> dict:
+        """Preallocated log buffers for ``rows`` periods (``{name: array}``, C-contiguous)."""
+        sizes = packing.symbolic_sizes(self.n)
+        out = {}
+        for name, cols, ctype, _, _ in packing.LOG_FIELDS:
+            ncols = cols if isinstance(cols, int) else sizes[cols]
+            dtype = {"double": np.float64, "int": np.intc, "unsigned long": np.dtype(ctypes.c_ulong)}[ctype]
+            out[name] = np.zeros((rows,) if ncols == 1 else (rows, ncols), dtype=dtype)
+        return out
+
+    def rollout(self, params: np.ndarray, config: np.ndarray, target: np.ndarray, sim: np.ndarray,
+                log: dict, max_rows: int) -> str:
+        """Run at most ``max_rows`` periods from ``sim`` (updated in place); returns the stop reason's name.
+
+        ``log`` is from :meth:`new_log`; rows are written at their global index ``sim.k``.
+        """
+        for i, (name, *_rest) in enumerate(packing.LOG_FIELDS):
+            self._log_ptrs[i] = log[name].ctypes.data
+        capacity = int(log["t"].shape[0])
+        rc = self._rollout(params.ctypes.data, params.size, config.ctypes.data, target.ctypes.data, sim.ctypes.data,
+                           int(max_rows), self._log_ptrs, capacity)
+        return self.stop_reasons.get(rc, f"unknown ({rc})")
+
+
+def load_loop(model) -> CompiledLoop:
+    """The :class:`CompiledLoop` of ``model`` (compiled once per source content, cached in the process)."""
+    srcs = loop_sources(model)
+    key = (str(Path(model.directory).resolve()), tuple(p.stat().st_mtime_ns if p.exists() else 0 for p in srcs))
+    loop = _LOOPS.get(key)
+    if loop is None:
+        loop = CompiledLoop(model)
+        _LOOPS[key] = loop
+    if loop.model is not model:  # same library, other parameters (payload): rebind the model only
+        clone = object.__new__(CompiledLoop)
+        clone.__dict__.update(loop.__dict__)
+        clone.model = model
+        return clone
+    return loop
+
+
+class CompiledController:
+    """The generated C controller with the interface of :class:`~amv_codegen.controller.HierarchicalController`.
+
+    Parameters
+    ----------
+    model : Model
+    gains : Gains, optional
+    dt : float
+        Control period, s (keyword).
+    limits : Limits, optional
+    options : ControllerOptions, optional
+
+    Attributes
+    ----------
+    state : ControllerState or None
+        As the Python controller's (kept in step with the C state).
+    """
+
+    def __init__(self, model, gains: Gains | None = None, *, dt: float, limits: Limits | None = None,
+                 options: ControllerOptions | None = None):
+        if not (dt > 0.0 and math.isfinite(dt)):
+            raise ValueError(f"dt must be > 0, got {dt!r}")
+        self.model = model
+        self.dt = float(dt)
+        self.loop = load_loop(model)
+        self.params = pack_params(model, gains, dt=dt, limits=limits, options=options)
+        self.n = int(model.n_joints)
+        self.nq = 6 + self.n
+        self._sat_names = [name for name, _ in packing.saturation_bits(self.n)]
+        self._out = np.zeros(self.loop.output_layout.size)
+        self._cstate = np.zeros(self.loop.ctrl_layout.size)
+        self.state: ControllerState | None = None
+
+    def _sync_from_c(self) -> ControllerState:
+        d = self.loop.ctrl_layout.unpack(self._cstate)
+        self.state = ControllerState(gamma_r=d["gamma_r"], int_xy=d["int_xy"], int_z=d["int_z"],
+                                     int_yaw=d["int_yaw"], steps=int(d["steps"]))
+        return self.state
+
+    def reset(self, chi0) -> ControllerState:
+        """Start a run at ``chi0`` (see :meth:`HierarchicalController.reset`)."""
+        chi0 = np.asarray(chi0, dtype=float)
+        if chi0.shape != (self.nq,):
+            raise ValueError(f"chi0 must have shape ({self.nq},), got {chi0.shape}")
+        self._cstate = self.loop.ctrl_reset(self.params, chi0)
+        return self._sync_from_c()
+
+    def step(self, chi, dchi, *, target: Target) -> ControlOutput:
+        """One control period in C (see :meth:`HierarchicalController.step`).
+
+        Raises
+        ------
+        RuntimeError
+            The C controller reported a numerical failure.
+        """
+        if self.state is None:
+            self.reset(chi)
+        st = self.state
+        self._cstate = self.loop.ctrl_layout.pack(
+            {"gamma_r": st.gamma_r, "int_xy": st.int_xy, "int_z": st.int_z, "int_yaw": st.int_yaw, "steps": st.steps}
+        )
+        chi = np.ascontiguousarray(chi, dtype=float)
+        dchi = np.ascontiguousarray(dchi, dtype=float)
+        rc = self.loop.ctrl_step(self.params, self._cstate, chi, dchi, pack_target(target), self._out)
+        if rc:
+            raise RuntimeError(f"the C controller failed (status {rc})")
+        self._sync_from_c()
+        o = self.loop.output_layout.unpack(self._out)
+        mask = int(o["saturation"])
+        names = tuple(nm for i, nm in enumerate(self._sat_names) if mask >> i & 1)
+        return ControlOutput(
+            commands=o["commands"],
+            gamma_r=o["gamma_r"],
+            demand=(float(o["demand"][0]), float(o["demand"][1])),
+            base_accel=o["base_accel"],
+            ddchi=o["ddchi"],
+            dls_active=bool(o["dls_active"]),
+            sigma_min=float(o["sigma_min"]),
+            saturated=bool(mask),
+            saturation=names,
+        )
+
+
+def run_compiled(model, cfg: SimConfig, scn, tgt: Target, chi0: np.ndarray, dchi0: np.ndarray, *,
+                 progress=None, loop: CompiledLoop | None = None):
+    """The loop of :func:`amv_codegen.sim.core.run` in C; returns the same :class:`~amv_codegen.sim.core.Result`.
+
+    Parameters
+    ----------
+    model : Model
+    cfg : SimConfig
+        Gains, limits and options (its scenario is ignored: ``scn`` is used).
+    scn : Scenario
+        The scenario after overrides (duration, dt, integrator, control_every, target).
+    tgt : Target
+    chi0, dchi0 : numpy.ndarray, shape (6 + n,)
+        Validated initial state.
+    progress : callable, optional
+        ``progress(fraction)``; the run is then split into about 200 calls.
+    loop : CompiledLoop, optional
+        Default :func:`load_loop` of ``model``.
+
+    Returns
+    -------
+    Result
+
+    Raises
+    ------
+    RuntimeError
+        The C reported a numerical failure or a bad argument (a bug).
+    """
+    from .core import MAX_ABS_COORDINATE, MAX_ABS_RATE, Result, _check_state, state_names
+
+    loop = loop if loop is not None else load_loop(model)
+    n = int(model.n_joints)
+    Tc = scn.control_period
+    K = int(math.floor(scn.duration / Tc + 1e-9))
+    N = K + 1
+    params = pack_params(model, cfg.gains, dt=Tc, limits=cfg.limits, options=cfg.options)
+    t_start = time.perf_counter()
+    config = pack_rollout_config(dt=scn.dt, control_every=scn.control_every, integrator=scn.integrator,
+                                 n_periods=N, max_abs_coordinate=MAX_ABS_COORDINATE, max_abs_rate=MAX_ABS_RATE)
+    target = pack_target(tgt)
+    chi0 = np.ascontiguousarray(chi0, dtype=float)
+    dchi0 = np.ascontiguousarray(dchi0, dtype=float)
+    cstate = loop.ctrl_reset(params, chi0)
+    sim = np.concatenate((chi0, dchi0, cstate, [0.0]))
+    log = loop.new_log(N)
+    k_off = loop.sim_layout.offsets["k"]
+    if progress is None:
+        reason = loop.rollout(params, config, target, sim, log, N)
+    else:
+        chunk = max(1, N // 200)
+        reason = "paused"
+        while reason == "paused":
+            progress(int(sim[k_off]) / N)
+            reason = loop.rollout(params, config, target, sim, log, chunk)
+    if reason in ("numerical_error", "bad_argument") or reason.startswith("unknown"):
+        raise RuntimeError(f"the compiled closed loop stopped: {reason}")
+    rows = int(sim[k_off])
+    st = loop.sim_layout.unpack(sim)
+    status, divergence = "ok", None
+    if reason != "done":
+        status = "diverged"
+        t_last = float(log["t"][rows - 1])
+        if reason == "nonfinite_command":
+            divergence = f"t = {t_last:.4f} s: non-finite control command"
+        else:
+            why = _check_state(st["chi"], st["dchi"], state_names(n)) or reason.replace("_", " ")
+            divergence = f"t = {t_last + Tc:.4f} s: {why}"
+    sl = slice(0, rows)
+    ee_pos = log["ee_pos"][sl]
+    ee_eul = log["ee_euler"][sl]
+    x_ed = tgt.x_ed
+    if progress is not None:
+        progress(1.0)
+    res = Result(
+        t=log["t"][sl].copy(),
+        chi=log["chi"][sl].copy(),
+        dchi=log["dchi"][sl].copy(),
+        gamma_r=log["gamma_r"][sl].copy(),
+        thrust=log["thrust"][sl].copy(),
+        body_moment=log["body_moment"][sl].copy(),
+        joint_torque=log["joint_torque"][sl].reshape(rows, n).copy(),
+        ee_pos=ee_pos.copy(),
+        ee_euler=ee_eul.copy(),
+        ee_pos_err=x_ed[:3] - ee_pos,
+        ee_euler_err=np.asarray(wrap_angle(x_ed[3:] - ee_eul)).reshape(rows, 3),
+        dls_active=log["dls_active"][sl].astype(bool),
+        saturated=log["saturation"][sl] != 0,
+        status=status,
+        divergence=divergence,
+        scenario=scn,
+        gains=cfg.gains,
+        limits=cfg.limits,
+        options=cfg.options,
+        target=x_ed,
+        model_name=str(getattr(model, "name", "")),
+        final_state=ControllerState(gamma_r=st["gamma_r"], int_xy=st["int_xy"], int_z=st["int_z"],
+                                    int_yaw=st["int_yaw"], steps=int(st["steps"])),
+    )
+    res.wall_time = time.perf_counter() - t_start
+    return res
+
+
+def _warn_unavailable(model) -> None:
+    why = "no C compiler found" if find_compiler() is None else f"{model.directory} has no controller/rollout C (run `make derive`)"
+    warnings.warn(f"backend='c' unavailable ({why}); using the Python loop", RuntimeWarning, stacklevel=3)

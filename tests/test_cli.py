@@ -1,0 +1,584 @@
+"""The simulator's command line and output layer (issue 3).
+
+* ``amv_codegen.sim.io`` and ``amv_codegen.sim.plots`` on a synthetic result
+  (decaying sinusoid errors), independent of the model and the controller.
+* ``amv_codegen.sim.cli`` helpers (progress bar, summary table) in process.
+* ``python -m amv_codegen.sim`` end to end in a subprocess, into ``tmp_path``:
+  the files of a run directory, exit status 2 on bad input, 3 on divergence.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+import io as _io
+import json
+import math
+import os
+import re
+import subprocess
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from amv_codegen.sim import cli, plots
+from amv_codegen.sim import io as simio
+
+REPO = Path(__file__).resolve().parents[1]
+SRC = REPO / "src"
+PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+ARRAY_NAMES = (
+    "t", "chi", "dchi", "gamma_r", "thrust", "body_moment", "joint_torque",
+    "ee_pos", "ee_euler", "ee_pos_err", "ee_euler_err", "dls_active", "saturated",
+)
+
+
+# --------------------------------------------------------------------------- synthetic result
+
+
+@dataclass
+class FakeResult:
+    """Result-like log: errors are decaying sinusoids, the state a slow drift."""
+
+    t: np.ndarray
+    chi: np.ndarray
+    dchi: np.ndarray
+    gamma_r: np.ndarray
+    thrust: np.ndarray
+    body_moment: np.ndarray
+    joint_torque: np.ndarray
+    ee_pos: np.ndarray
+    ee_euler: np.ndarray
+    ee_pos_err: np.ndarray
+    ee_euler_err: np.ndarray
+    dls_active: np.ndarray
+    saturated: np.ndarray
+    status: str = "ok"
+    divergence: str | None = None
+    wall_time: float = 0.25
+    extra: dict = field(default_factory=dict)
+
+    def summary(self) -> dict:
+        out = {
+            "status": self.status,
+            "divergence": self.divergence,
+            "final_ee_pos_err_norm_m": np.float64(np.linalg.norm(self.ee_pos_err[-1])),
+            "peak_abs_q_rad": np.abs(self.chi[:, 6:]).max(axis=0),
+            "n_rows": np.int64(self.t.size),
+            "not_finite": float("nan"),
+            "notes": ["the joint PD (15) has no gravity compensation"],
+        }
+        out.update(self.extra)
+        return out
+
+
+def make_result(n_rows: int = 501, n_joints: int = 2, dt_s: float = 0.01, **kw) -> FakeResult:
+    """A synthetic log of ``n_rows`` periods; the EE position error norm is ``0.8 exp(-t/tau)`` shaped."""
+    t = np.arange(n_rows) * dt_s
+    nq = 6 + n_joints
+    decay = np.exp(-t / 0.6)
+    pos_err = np.column_stack([0.5 * decay * np.cos(3 * t), 0.5 * decay * np.cos(3 * t + 0.3), -0.5 * decay])
+    eul_err = np.column_stack([1e-5 * decay * np.sin(7 * t), -2.9e-3 * (1 - decay), 1e-4 * decay * np.sin(20 * t)])
+    chi = np.zeros((n_rows, nq))
+    chi[:, 0:3] = [0.0, 0.0, 2.0] + np.outer(1 - decay, [0.5, 0.5, -0.5])
+    chi[:, 4] = 0.01 * decay * np.sin(5 * t)
+    chi[:, 5] = -0.01 * decay * np.sin(5 * t)
+    for j in range(n_joints):
+        chi[:, 6 + j] = 0.005 * (j + 1) * decay * np.sin((j + 2) * t)
+    dchi = np.gradient(chi, dt_s, axis=0)
+    ee_pos = np.array([0.77587, 0.5, 1.3816]) - pos_err
+    rng = np.random.default_rng(3)
+    return FakeResult(
+        t=t,
+        chi=chi,
+        dchi=dchi,
+        gamma_r=np.column_stack([chi[:, 0:4], chi[:, 6:]]),
+        thrust=20.06 + np.sin(t) / 3.0,
+        body_moment=rng.standard_normal((n_rows, 3)) * 1e-3,
+        joint_torque=rng.standard_normal((n_rows, n_joints)) * 1e-2,
+        ee_pos=ee_pos,
+        ee_euler=-eul_err,
+        ee_pos_err=pos_err,
+        ee_euler_err=eul_err,
+        dls_active=(np.arange(n_rows) % 7 == 0),
+        saturated=(np.arange(n_rows) % 11 == 0),
+        **kw,
+    )
+
+
+# --------------------------------------------------------------------------- io
+
+
+def test_write_run_writes_the_three_files(tmp_path):
+    res = make_result()
+    paths = simio.write_run(res, tmp_path / "a" / "b")
+    assert set(paths) == {"log.npz", "log.csv", "summary.json"}
+    for p in paths.values():
+        assert p.is_file() and p.stat().st_size > 0
+    assert paths["log.npz"].parent == tmp_path / "a" / "b"
+
+
+def test_npz_has_exact_names_shapes_and_values(tmp_path):
+    res = make_result(n_rows=123, n_joints=2)
+    simio.write_run(res, tmp_path)
+    with np.load(tmp_path / "log.npz") as z:
+        assert set(z.files) == set(ARRAY_NAMES)
+        assert z["t"].shape == (123,)
+        assert z["chi"].shape == (123, 8) and z["dchi"].shape == (123, 8)
+        assert z["gamma_r"].shape == (123, 6)
+        assert z["thrust"].shape == (123,)
+        assert z["body_moment"].shape == (123, 3)
+        assert z["joint_torque"].shape == (123, 2)
+        for name in ("ee_pos", "ee_euler", "ee_pos_err", "ee_euler_err"):
+            assert z[name].shape == (123, 3)
+        assert z["dls_active"].dtype == bool and z["saturated"].dtype == bool
+        for name in ARRAY_NAMES:
+            np.testing.assert_array_equal(z[name], np.asarray(getattr(res, name)))
+
+
+def test_csv_header_and_exact_round_trip(tmp_path):
+    res = make_result(n_rows=40, n_joints=2)
+    res.thrust[3] = 0.1 + 0.2  # needs all 17 digits
+    res.body_moment[4, 1] = 1e-300
+    simio.write_run(res, tmp_path)
+    lines = (tmp_path / "log.csv").read_text().splitlines()
+    header = lines[0].split(",")
+    expected = (
+        ["t"] + [f"chi_{i}" for i in range(8)] + [f"dchi_{i}" for i in range(8)] + [f"gamma_r_{i}" for i in range(6)]
+        + ["thrust"] + [f"body_moment_{i}" for i in range(3)] + [f"joint_torque_{i}" for i in range(2)]
+        + [f"ee_pos_{i}" for i in range(3)] + [f"ee_euler_{i}" for i in range(3)]
+        + [f"ee_pos_err_{i}" for i in range(3)] + [f"ee_euler_err_{i}" for i in range(3)]
+        + ["dls_active", "saturated"]
+    )
+    assert header == expected
+    assert len(lines) == 1 + 40
+    table = np.loadtxt(tmp_path / "log.csv", delimiter=",", skiprows=1)
+    assert table.shape == (40, len(expected))
+    col = {name: i for i, name in enumerate(header)}
+    np.testing.assert_array_equal(table[:, col["t"]], res.t)
+    np.testing.assert_array_equal(table[:, col["chi_0"]:col["chi_7"] + 1], res.chi)
+    np.testing.assert_array_equal(table[:, col["thrust"]], res.thrust)
+    assert table[3, col["thrust"]] == 0.1 + 0.2
+    assert table[4, col["body_moment_1"]] == 1e-300
+    np.testing.assert_array_equal(table[:, col["ee_euler_err_0"]:col["ee_euler_err_2"] + 1], res.ee_euler_err)
+    np.testing.assert_array_equal(table[:, col["dls_active"]], res.dls_active.astype(float))
+    np.testing.assert_array_equal(table[:, col["saturated"]], res.saturated.astype(float))
+    assert set(lines[1].split(",")[-2:]) <= {"0", "1"}
+
+
+def test_csv_without_arm_joints(tmp_path):
+    res = make_result(n_rows=10, n_joints=0)
+    simio.write_run(res, tmp_path)
+    header = (tmp_path / "log.csv").read_text().splitlines()[0].split(",")
+    assert not any(h.startswith("joint_torque") for h in header)
+    assert "chi_5" in header and "chi_6" not in header
+    with np.load(tmp_path / "log.npz") as z:
+        assert z["joint_torque"].shape == (10, 0)
+
+
+def test_summary_json_is_strict_json(tmp_path):
+    res = make_result(extra={"path": Path("/x/y"), "pair": (np.float32(1.5), np.inf), "flag": np.bool_(True)})
+    simio.write_run(res, tmp_path)
+    text = (tmp_path / "summary.json").read_text()
+    assert "NaN" not in text and "Infinity" not in text
+    data = json.loads(text)
+    assert data["status"] == "ok" and data["divergence"] is None
+    assert data["not_finite"] is None
+    assert data["n_rows"] == 501 and isinstance(data["n_rows"], int)
+    assert data["peak_abs_q_rad"] == pytest.approx(np.abs(res.chi[:, 6:]).max(axis=0).tolist())
+    assert data["final_ee_pos_err_norm_m"] == pytest.approx(float(np.linalg.norm(res.ee_pos_err[-1])))
+    assert data["path"] == "/x/y" and data["pair"] == [1.5, None] and data["flag"] is True
+    assert data["wall_time_s"] == 0.25  # added from result.wall_time, the summary lacks it
+    assert data["notes"] == ["the joint PD (15) has no gravity compensation"]
+
+
+def test_json_safe_nested():
+    out = simio.json_safe({1: [np.arange(3), {"a": np.float64(-np.inf)}], "b": (None, "s")})
+    assert out == {"1": [[0, 1, 2], {"a": None}], "b": [None, "s"]}
+    json.dumps(out, allow_nan=False)
+
+
+def test_log_arrays_rejects_mismatched_rows():
+    res = make_result(n_rows=20)
+    res.thrust = res.thrust[:-1]
+    with pytest.raises(ValueError, match="thrust"):
+        simio.log_arrays(res)
+
+
+def test_log_arrays_rejects_missing_array(tmp_path):
+    res = make_result(n_rows=5)
+    del res.saturated
+    with pytest.raises(ValueError, match="saturated"):
+        simio.write_run(res, tmp_path / "never")
+    assert not (tmp_path / "never").exists()
+
+
+def test_default_run_dir_name_and_collision(tmp_path):
+    now = dt.datetime(2025, 3, 4, 5, 6, 7)
+    p = simio.default_run_dir("paper", root=tmp_path, now=now)
+    assert p == tmp_path / "paper-20250304-050607"
+    assert not p.exists()
+    p.mkdir()
+    q = simio.default_run_dir("paper", root=tmp_path, now=now)
+    assert q == tmp_path / "paper-20250304-050607-2"
+    assert simio.default_run_dir("my scen/ario", root=tmp_path, now=now).name == "my_scen_ario-20250304-050607"
+    default = simio.default_run_dir("paper")
+    assert default.parent == Path("runs")
+    assert re.fullmatch(r"paper-\d{8}-\d{6}(-\d+)?", default.name)
+
+
+# --------------------------------------------------------------------------- plots
+
+
+def _is_png(path: Path) -> bool:
+    return path.is_file() and path.read_bytes()[:8] == PNG_MAGIC and path.stat().st_size > 5000
+
+
+def test_write_plots_files(tmp_path):
+    paths = plots.write_plots(make_result(), tmp_path / "figs")
+    assert set(paths) == {"fig4_ee_position_error.png", "fig5_ee_attitude_error.png", "base_and_joints.png"}
+    for p in paths.values():
+        assert _is_png(p), p
+
+
+def test_plot_labels_titles_and_units():
+    res = make_result()
+    f4 = plots.figure_ee_position_error(res)
+    ax4 = f4.axes
+    assert "Figure 4" in ax4[0].get_title()
+    assert "[m]" in ax4[0].get_ylabel() and "[m]" in ax4[1].get_ylabel()
+    assert ax4[1].get_yscale() == "log"
+    assert ax4[-1].get_xlabel() == "time t [s]"
+    assert [line.get_label() for line in ax4[0].get_lines()] == ["$e_x$", "$e_y$", "$e_z$", r"$\|e_p\|$"]
+
+    f5 = plots.figure_ee_attitude_error(res)
+    (ax5,) = f5.axes
+    assert "Figure 5" in ax5.get_title()
+    assert "[mrad]" in ax5.get_ylabel()  # errors of a few mrad are drawn in mrad
+    labels = [line.get_label() for line in ax5.get_lines()]
+    assert len(labels) == 3 and "yaw" in labels[0] and "pitch" in labels[1] and "roll" in labels[2]
+    # the pitch curve is the error scaled to mrad
+    y = ax5.get_lines()[1].get_ydata()
+    assert np.min(y) == pytest.approx(1e3 * res.ee_euler_err[:, 1].min())
+
+    fb = plots.figure_base_and_joints(res)
+    axp, axa, axq = fb.axes
+    assert "[m]" in axp.get_ylabel() and "rad" in axa.get_ylabel() and "[rad]" in axq.get_ylabel()
+    assert len(axq.get_lines()) == 2
+
+
+def test_attitude_figure_switches_to_rad_for_large_errors():
+    res = make_result()
+    res.ee_euler_err = res.ee_euler_err + np.array([0.0, 0.0, 0.5])
+    (ax,) = plots.figure_ee_attitude_error(res).axes
+    assert "[rad]" in ax.get_ylabel()
+
+
+def test_plots_of_a_diverged_run_without_joints(tmp_path):
+    res = make_result(n_rows=50, n_joints=0, status="diverged", divergence="t = 0.5 s: tilt 95 deg >= 90 deg")
+    res.ee_pos_err[-1] = [1e3, -1e3, 0.0]
+    paths = plots.write_plots(res, tmp_path)
+    assert all(_is_png(p) for p in paths.values())
+    fig = plots.figure_base_and_joints(res)
+    texts = [t.get_text() for ax in fig.axes for t in ax.texts]
+    assert "no arm joints" in texts
+    assert any("diverged" in t for t in texts)
+
+
+def test_decimation_keeps_envelope_and_ends():
+    t = np.arange(100_001) * 1e-3
+    y = np.sin(2 * np.pi * 40 * t) * np.exp(-t / 30)  # 40 Hz: far faster than the kept spacing
+    tk, yk = plots._decimate(t, y, 2000)
+    assert tk.size <= 2000 + 2
+    assert tk[0] == t[0] and tk[-1] == t[-1]
+    assert np.all(np.diff(tk) > 0)
+    assert yk.max() == y.max() and yk.min() == y.min()
+    # the amplitude late in the run survives too (a plain stride would alias it)
+    late = tk > 90
+    assert yk[late].max() == pytest.approx(y[t > 90].max(), rel=1e-3)
+    t2, y2 = plots._decimate(t[:50], y[:50], 2000)
+    np.testing.assert_array_equal(t2, t[:50])
+    np.testing.assert_array_equal(y2, y[:50])
+
+
+# --------------------------------------------------------------------------- cli helpers
+
+
+def test_progress_bar_silent_before_delay_and_by_deciles():
+    quiet = _io.StringIO()
+    bar = cli.ProgressBar(10.0, quiet, delay=3600.0)
+    for k in range(101):
+        bar(k / 100)
+    bar.close()
+    assert quiet.getvalue() == ""
+
+    out = _io.StringIO()
+    bar = cli.ProgressBar(10.0, out, delay=0.0)
+    for k in range(201):
+        bar(k / 200)
+    bar.close()
+    lines = out.getvalue().splitlines()
+    assert len(lines) == 11  # 0 %, 10 %, ..., 100 % on a non-terminal
+    assert lines[-1].startswith("[" + "#" * 30 + "]") and "100.0%" in lines[-1]
+    assert "t =   10.00 / 10.00 s" in lines[-1]
+    assert "5.00 / 10.00" in lines[5]
+
+
+class _FakeTerminal(_io.StringIO):
+    def isatty(self) -> bool:
+        return True
+
+
+def test_progress_bar_redraws_in_place_on_a_terminal():
+    term = _FakeTerminal()
+    bar = cli.ProgressBar(120.0, term, delay=0.0, interval=3600.0)
+    for k in range(1001):
+        bar(k / 1000)
+    bar.close()
+    text = term.getvalue()
+    # first draw, then (interval not elapsed) only the final 100 % draw, then the newline
+    assert text.count("\r") == 2
+    assert text.endswith("\n") and text.count("\n") == 1
+    assert "100.0%" in text.split("\r")[-1]
+
+
+def test_settle_time():
+    t = np.arange(6.0)
+    assert cli._settle_time(t, np.array([5, 4, 0.5, 2, 0.5, 0.1]), 1.0) == 4.0
+    assert cli._settle_time(t, np.array([5, 4, 0.5, 2, 0.5, 3.0]), 1.0) is None
+    assert cli._settle_time(t, np.full(6, 0.1), 1.0) == 0.0
+    assert cli._settle_time(t, np.array([0.1, np.nan, 0.1, 0.1, 0.1, 0.1]), 1.0) == 2.0
+
+
+def test_summary_table_from_arrays():
+    res = make_result()
+    text = cli.format_summary(res)
+    norm = np.linalg.norm(res.ee_pos_err, axis=1)
+    t1cm = res.t[np.flatnonzero(norm >= 0.01)[-1] + 1]
+    t1mm = res.t[np.flatnonzero(norm >= 0.001)[-1] + 1]
+    assert f"EE error stays < 1 cm from : {t1cm:.2f} s" in text
+    assert f"EE error stays < 1 mm from : {t1mm:.2f} s" in text
+    assert f"{norm[-1]:.3e} m" in text
+    assert f"pitch {1e3 * res.ee_euler_err[-1, 1]:+.3f}" in text
+    peak_tilt = np.arccos(np.cos(res.chi[:, 4]) * np.cos(res.chi[:, 5])).max()
+    assert "peak tilt" in text and f"{peak_tilt:.4g} rad" in text
+    assert "q1 " in text and "q2 " in text
+    rtf = res.t[-1] / res.wall_time
+    assert f"{rtf:.1f}x" in text and "0.250 s" in text
+    assert "note: the joint PD (15) has no gravity compensation" in text
+
+
+def test_summary_table_prefers_summary_values():
+    res = make_result(extra={"time_below_1cm_s": None, "peak_tilt_rad": 0.5, "real_time_factor": 42.0})
+    rows = dict(cli.summary_rows(res))
+    assert rows["EE error stays < 1 cm from"] == "not reached"
+    assert rows["peak tilt"].startswith("0.5 rad")
+    assert rows["real-time factor"].startswith("42.0x")
+
+
+def test_help_lists_every_option(capsys):
+    assert cli.main(["--help"]) == 0
+    out = capsys.readouterr().out
+    for opt in ("--model", "--scenario", "--duration", "--dt", "--integrator", "--target", "--gains",
+                "--out", "--no-plots", "--quiet", "--gravity-compensation"):
+        assert opt in out
+    assert "rk4" in out and "semi_implicit_euler" in out and "0.001 s" in out
+
+
+@pytest.mark.parametrize(
+    "argv, needle",
+    [
+        (["--integrator", "bogus"], "--integrator"),
+        (["--target", "1", "2", "3", "4"], "--target"),
+        (["--dt", "-0.001"], "--dt"),
+        (["--duration", "abc"], "--duration"),
+        (["--frobnicate"], "--frobnicate"),
+        (["--model", "/nonexistent/model-dir"], "--model"),
+    ],
+)
+def test_main_bad_arguments_in_process(argv, needle, capsys):
+    assert cli.main(argv) == 2
+    err = capsys.readouterr().err
+    assert len(err.strip().splitlines()) == 1
+    assert needle in err and "Traceback" not in err
+
+
+# --------------------------------------------------------------------------- end to end
+
+
+def _env() -> dict:
+    env = dict(os.environ)
+    env["PYTHONPATH"] = str(SRC) + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
+    env["MPLBACKEND"] = "Agg"
+    return env
+
+
+def sim(*args, cwd: Path, timeout: float = 300.0) -> subprocess.CompletedProcess:
+    """Run ``python -m amv_codegen.sim ARGS`` in ``cwd``."""
+    return subprocess.run(
+        [sys.executable, "-m", "amv_codegen.sim", *map(str, args)],
+        cwd=cwd, env=_env(), capture_output=True, text=True, timeout=timeout,
+    )
+
+
+@pytest.fixture(scope="module")
+def short_run(tmp_path_factory):
+    """The paper's scenario for 1 s (1001 control periods at 1 ms)."""
+    base = tmp_path_factory.mktemp("short")
+    out = base / "run"
+    proc = sim("--duration", "1", "--out", out, cwd=base)
+    return proc, out
+
+
+def test_short_run_exit_and_files(short_run):
+    proc, out = short_run
+    assert proc.returncode == 0, proc.stderr
+    for name in ("log.npz", "log.csv", "summary.json", *plots.FIGURE_FILES):
+        assert (out / name).is_file(), name
+    for name in plots.FIGURE_FILES:
+        assert _is_png(out / name), name
+    assert "Traceback" not in proc.stderr
+
+
+def test_short_run_log_arrays(short_run):
+    _, out = short_run
+    n = 1001
+    with np.load(out / "log.npz") as z:
+        assert set(z.files) == set(ARRAY_NAMES)
+        shapes = {k: z[k].shape for k in z.files}
+        t = z["t"]
+        chi, err, ee_pos = z["chi"], z["ee_pos_err"], z["ee_pos"]
+        eul_err = z["ee_euler_err"]
+    assert shapes == {
+        "t": (n,), "chi": (n, 8), "dchi": (n, 8), "gamma_r": (n, 6), "thrust": (n,),
+        "body_moment": (n, 3), "joint_torque": (n, 2), "ee_pos": (n, 3), "ee_euler": (n, 3),
+        "ee_pos_err": (n, 3), "ee_euler_err": (n, 3), "dls_active": (n,), "saturated": (n,),
+    }
+    np.testing.assert_allclose(t, np.arange(n) * 1e-3, atol=1e-12)
+    # the paper's task: start in hover at (0, 0, 2), EE target (0.77587, 0.5, 1.3816)
+    np.testing.assert_allclose(chi[0], [0, 0, 2, 0, 0, 0, 0, 0], atol=1e-12)
+    np.testing.assert_allclose(err + ee_pos, np.tile([0.77587, 0.5, 1.3816], (n, 1)), atol=1e-12)
+    np.testing.assert_allclose(err[0], [0.5, 0.5, -0.5], atol=1e-9)
+    assert np.all(np.abs(eul_err) <= math.pi)
+    norm = np.linalg.norm(err, axis=1)
+    assert norm[-1] < norm[0]  # moving towards the target
+
+    header = (out / "log.csv").read_text().splitlines()[0].split(",")
+    assert header[0] == "t" and "chi_7" in header and "gamma_r_5" in header and "joint_torque_1" in header
+    table = np.loadtxt(out / "log.csv", delimiter=",", skiprows=1)
+    assert table.shape == (n, len(header))
+    np.testing.assert_array_equal(table[:, header.index("chi_2")], chi[:, 2])
+
+
+def test_short_run_summary_and_table(short_run):
+    proc, out = short_run
+    s = json.loads((out / "summary.json").read_text())
+    assert s["status"] == "ok"
+    assert s["gravity_compensation"] is False
+    assert s["final_ee_pos_err_norm_m"] > 0.1  # 1 s into a ~100 s convergence
+    assert s["time_below_1cm_s"] is None
+    assert any("gravity compensation" in note for note in s["notes"])
+    text = proc.stdout
+    for label in ("final EE position error", "final EE attitude error", "EE error stays < 1 cm from",
+                  "EE error stays < 1 mm from", "peak tilt", "peak |joint angle|", "wall time", "real-time factor"):
+        assert label in text, label
+    assert "note: the joint PD (15) has no gravity compensation" in text
+    assert f"{s['final_ee_pos_err_norm_m']:.3e} m" in text
+
+
+def test_options_reach_the_run(tmp_path):
+    out = tmp_path / "r"
+    proc = sim(
+        "--duration", "0.2", "--integrator", "euler", "--target", "0.5", "0.2", "1.9", "0.1", "0", "0",
+        "--gravity-compensation", "--no-plots", "--quiet", "--out", out, cwd=tmp_path,
+    )
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout == "" and proc.stderr == ""
+    assert not any((out / name).exists() for name in plots.FIGURE_FILES)
+    s = json.loads((out / "summary.json").read_text())
+    assert s["gravity_compensation"] is True
+    assert s["integrator"] == "euler"
+    assert s["duration_s"] == 0.2
+    assert not any("no gravity compensation" in note for note in s["notes"])
+    with np.load(out / "log.npz") as z:
+        assert z["t"].shape == (201,)
+        np.testing.assert_allclose(z["ee_pos_err"] + z["ee_pos"], np.tile([0.5, 0.2, 1.9], (201, 1)), atol=1e-12)
+        np.testing.assert_allclose(z["ee_euler_err"][0], [0.1, 0.0, 0.0], atol=1e-9)
+
+
+def test_scenario_file_and_default_run_dir(tmp_path):
+    scen = tmp_path / "hover.toml"
+    scen.write_text(
+        '[scenario]\nname = "hover"\nduration = 0.1\nbase_position0 = [0.0, 0.0, 2.0]\n'
+        "ee_position_desired = [0.27587, 0.0, 1.8816]\n"
+    )
+    proc = sim("--scenario", scen, "--no-plots", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    dirs = list((tmp_path / "runs").iterdir())
+    assert len(dirs) == 1 and re.fullmatch(r"hover-\d{8}-\d{6}(-\d+)?", dirs[0].name)
+    assert str(dirs[0].name) in proc.stdout
+    with np.load(dirs[0] / "log.npz") as z:
+        assert z["t"].shape == (101,)
+        np.testing.assert_allclose(z["ee_pos_err"][0], 0.0, atol=1e-12)  # the file's target is the start
+        # hover at the target stays put (within the arm's ~1 mm sag: no gravity compensation by default)
+        assert np.abs(z["ee_pos_err"]).max() < 3e-3
+        assert np.abs(z["chi"][:, :3] - [0.0, 0.0, 2.0]).max() < 1e-3
+
+
+@pytest.fixture()
+def bad_files(tmp_path):
+    unknown = tmp_path / "unknown_key.toml"
+    unknown.write_text("[gains.xy]\nkp = [10.0, -10.0]\nkq = 3.0\n")
+    bad_value = tmp_path / "bad_scenario.toml"
+    bad_value.write_text("[scenario]\nintegrator = \"leapfrog\"\n")
+    return {"unknown": unknown, "bad_value": bad_value}
+
+
+@pytest.mark.parametrize(
+    "args, needles",
+    [
+        (["--integrator", "bogus"], ["--integrator", "bogus"]),
+        (["--target", "1", "2", "3", "4"], ["--target", "4"]),
+        (["--dt", "-0.001"], ["--dt", "-0.001"]),
+        (["--duration", "0"], ["--duration"]),
+        (["--model", "does/not/exist"], ["--model", "does/not/exist"]),
+        (["--gains", "{unknown}"], ["gains.xy.kq", "unknown key"]),
+        (["--scenario", "{bad_value}"], ["scenario.integrator", "leapfrog"]),
+        (["--gains", "missing.toml"], ["--gains", "missing.toml"]),
+        (["--dt", "0.5", "--duration", "0.1"], ["--dt", "0.5"]),
+    ],
+)
+def test_bad_input_exit_2(tmp_path, bad_files, args, needles):
+    args = [a.format(**bad_files) for a in args]
+    out = tmp_path / "never"
+    proc = sim(*args, "--out", out, cwd=tmp_path, timeout=120)
+    assert proc.returncode == 2, (proc.returncode, proc.stderr)
+    err = proc.stderr.strip()
+    assert "Traceback" not in err
+    assert len(err.splitlines()) == 1, err
+    for needle in needles:
+        assert needle in err, (needle, err)
+    assert not out.exists()
+
+
+def test_divergence_exit_3_still_writes_log(tmp_path):
+    # a 5 ms step destabilises the sampled wrist loop (CONVENTIONS.md: 2 ms already does)
+    out = tmp_path / "div"
+    proc = sim("--dt", "0.005", "--duration", "1", "--out", out, cwd=tmp_path)
+    assert proc.returncode == 3, (proc.returncode, proc.stderr)
+    assert "Traceback" not in proc.stderr
+    assert "diverged" in proc.stderr and "t = " in proc.stderr
+    s = json.loads((out / "summary.json").read_text())
+    assert s["status"] == "diverged" and s["divergence"]
+    assert s["divergence"] in proc.stderr
+    with np.load(out / "log.npz") as z:
+        n = z["t"].shape[0]
+        assert 1 <= n < 201  # stopped early, rows up to the divergence
+        assert set(z.files) == set(ARRAY_NAMES)
+        assert z["chi"].shape == (n, 8)
+        assert np.all(np.isfinite(z["chi"]))
+    assert len((out / "log.csv").read_text().splitlines()) == 1 + n
+    for name in plots.FIGURE_FILES:
+        assert _is_png(out / name), name
