@@ -156,3 +156,27 @@ def test_parametric_inertia_option_adds_an_input(tmp_path):
     names = [i["name"] for i in fd["inputs"]]
     assert names == ["chi", "dchi", "u", "payload", "inertial"]
     assert fd["inputs"][-1]["shape"] == [7 + 10 * 2]
+
+
+def test_parametric_inertia_model_equals_baked_model_and_responds_to_parameters(tmp_path):
+    import numpy as np
+
+    from amv_codegen import load_model
+
+    res = run_derive(BENCH, tmp_path, "--parametric-inertia", "--quiet")
+    assert res.returncode == 0, res.stderr
+    par, baked = load_model(tmp_path), load_model()
+    assert par.parametric_inertia and not baked.parametric_inertia
+    rng = np.random.default_rng(21)
+    for _ in range(20):
+        chi, dchi, u = rng.normal(size=8), rng.normal(size=8), rng.normal(size=8)
+        assert np.allclose(par.mass_matrix(chi), baked.mass_matrix(chi), rtol=1e-13, atol=1e-15)
+        assert np.allclose(par.forward_dynamics(chi, dchi, u), baked.forward_dynamics(chi, dchi, u), rtol=1e-11, atol=1e-11)
+    params = par.inertial.copy()
+    params[7] *= 1.2  # upper-arm mass +20 %
+    heavier = par.with_inertial(params)
+    assert heavier.total_mass == pytest.approx(baked.total_mass + 0.2 * 0.070)
+    chi = np.r_[0, 0, 2.0, 0, 0, 0, 0, 0]
+    assert heavier.gravity(chi)[2] == pytest.approx(heavier.total_mass * 9.81)
+    with pytest.raises(ValueError, match="baked"):
+        baked.with_inertial(params)
