@@ -28,7 +28,7 @@ from .kinematics import (
     ee_frame_in_base,
     point_jacobian,
 )
-from .newton_euler import rnea_bias
+from .newton_euler import rnea_bias, rnea_bias_body
 from .linalg import add, bind, dot, matmul, matvec, skew, transpose, zeros
 from .program import num
 from .vehicle import SymbolicVehicle
@@ -407,19 +407,67 @@ def generate_generalized_force(v: SymbolicVehicle, em: Emitter) -> None:
     )
 
 
-def _fd_sx(v: SymbolicVehicle, em: Emitter) -> ca.SX:
+def locked_mass_matrix_full(v: SymbolicVehicle) -> list:
+    """``M(q)`` of :func:`locked_mass_matrix` as one (nq, nq) matrix."""
+    M, n = locked_mass_matrix(v), v.n
+    out = zeros(v.nq, v.nq)
+    for i in range(3):
+        out[i][i] = M["m"]
+        for j in range(3):
+            out[i][3 + j], out[3 + j][i] = M["vw"][i][j], M["vw"][i][j]
+            out[3 + i][3 + j] = M["ww"][i][j]
+        for k in range(n):
+            out[i][6 + k] = out[6 + k][i] = M["vq"][i][k]
+            out[3 + i][6 + k] = out[6 + k][3 + i] = M["wq"][i][k]
+    for i in range(n):
+        for j in range(n):
+            out[6 + i][6 + j] = M["qq"][i][j]
+    return out
+
+
+def body_rate_matrix_inverse(v: SymbolicVehicle) -> list:
+    """``W^{-1}``: Euler-angle rates from the body angular velocity, (3, 3) (singular at theta = +-pi/2)."""
+    _, (st, ct), (sr, cr) = (v.sc[a] for a in v.angles)
+    sec = v.prog.define(1 / ct, "sec")
+    z = sp.Integer(0)
+    return [[z, sr * sec, cr * sec], [z, cr, -sr], [sp.Integer(1), sr * st * sec, cr * st * sec]]
+
+
+def forward_dynamics_body(v: SymbolicVehicle, em: Emitter) -> ca.SX:
+    """Forward dynamics in body coordinates: ``ddchi = Lambda^{-1} M(q)^{-1} (Lambda^{-T} u - h_nu)``.
+
+    ``A = Lambda^T M Lambda`` with ``Lambda = blockdiag(R_b^T, W, I)``, so the
+    system solved is the locked mass matrix ``M(q)``, which depends on the
+    joints only and is much cheaper to form than ``A``; ``h_nu`` is the
+    Newton-Euler bias before it is mapped to ``chi``.
+    """
     cache = v.__dict__.setdefault("_cache", {})
     if "fd_sx" not in cache:
-        A = em.sx(mass_matrix(v))
-        h = em.sx(_col(rnea_bias(v)))
-        cache["fd_sx"] = ldl_solve(A, em.u.sx - h)
+        R_b = base_rotation(v)
+        Winv = body_rate_matrix_inverse(v)
+        u = v.u
+        rhs = (
+            matvec(transpose(R_b), u[:3])
+            + matvec(transpose(Winv), u[3:6])
+            + list(u[6:])
+        )
+        h_nu = rnea_bias_body(v)
+        rhs = bind(v.prog, [r - h for r, h in zip(rhs, h_nu)], "rhs")
+        y = ldl_solve(em.sx(locked_mass_matrix_full(v)), em.sx(_col(rhs)))
+        # ddchi = Lambda^{-1} y = [R_b y_v; W^{-1} y_w; y_q]
+        Rb, Wi = em.sx(R_b), em.sx(Winv)
+        cache["fd_sx"] = ca.vertcat(ca.mtimes(Rb, y[0:3]), ca.mtimes(Wi, y[3:6]), y[6:])
     return cache["fd_sx"]
+
+
+def _fd_sx(v: SymbolicVehicle, em: Emitter) -> ca.SX:
+    return forward_dynamics_body(v, em)
 
 
 def generate_forward_dynamics(v: SymbolicVehicle, em: Emitter) -> None:
     em.function(
         "forward_dynamics",
-        "Forward dynamics: ddchi from A ddchi = u - B dchi - g (unrolled LDL^T).",
+        "Forward dynamics: ddchi from A ddchi = u - B dchi - g, solved in body coordinates (unrolled LDL^T of M(q)).",
         inputs=[em.chi, em.dchi, em.u, *em.model_inputs()],
         outputs=[("ddchi", _fd_sx(v, em), f"({v.nq},)")],
     )

@@ -25,7 +25,7 @@ from .linalg import add, bind, cross, matvec, transpose, matmul
 from .program import num
 from .vehicle import SymbolicVehicle
 
-__all__ = ["rnea_bias"]
+__all__ = ["rnea_bias", "rnea_bias_body"]
 
 
 def _numeric(m) -> list:
@@ -140,8 +140,16 @@ def rnea_bias(v: SymbolicVehicle) -> list:
     I_b = v.base.inertia
     n_b, f_b = _body_force(prog, v.base.mass, [sp.Integer(0)] * 3, I_b, w, vlin, dw, alin, "b")
     n_B, f_B = add(n_b, n_up), add(f_b, f_up)
+    f_B, n_B = bind(prog, f_B, "fB"), bind(prog, n_B, "nB")
+    cache["rnea_body"] = f_B + n_B + tau
     h_p = matvec(R_b, f_B)
     h_a = matvec(transpose(W), n_B)
     out = [prog.define(e, "hr") for e in h_p + h_a] + tau
     cache["rnea"] = out
     return out
+
+
+def rnea_bias_body(v: SymbolicVehicle) -> list:
+    """The same bias in body coordinates, ``h_nu = [f^B; n^B; tau]`` with ``h = Lambda^T h_nu``, (nq,)."""
+    rnea_bias(v)
+    return v.__dict__["_cache"]["rnea_body"]

@@ -117,7 +117,7 @@ extern "C" {
 #define AMV_PELICAN_2DOF_FORWARD_DYNAMICS_SZ_ARG 4
 #define AMV_PELICAN_2DOF_FORWARD_DYNAMICS_SZ_RES 1
 #define AMV_PELICAN_2DOF_FORWARD_DYNAMICS_SZ_IW 0
-#define AMV_PELICAN_2DOF_FORWARD_DYNAMICS_SZ_W 0  /* Function.sz_w() = 129 */
+#define AMV_PELICAN_2DOF_FORWARD_DYNAMICS_SZ_W 0  /* Function.sz_w() = 130 */
 #define AMV_PELICAN_2DOF_FORWARD_DYNAMICS_SZ_IW_ALLOC 1
 #define AMV_PELICAN_2DOF_FORWARD_DYNAMICS_SZ_W_ALLOC 1
 
@@ -363,7 +363,7 @@ int amv_pelican_2dof_model_input_matrix(const amv_pelican_2dof_params* p, const 
  */
 int amv_pelican_2dof_model_gravity(const amv_pelican_2dof_params* p, const double* chi, double* g);
 
-/* amv_pelican_2dof_forward_dynamics: Forward dynamics: ddchi from A ddchi = u - B dchi - g (unrolled LDL^T).
+/* amv_pelican_2dof_forward_dynamics: Forward dynamics: ddchi from A ddchi = u - B dchi - g, solved in body coordinates (unrolled LDL^T of M(q)).
  *   chi (8): (nq,) generalized coordinates [x y z (m, world); psi theta phi (rad, ZYX); q (rad or m)]
  *   dchi (8): (nq,) generalized velocities d(chi)/dt (Euler-angle rates)
  *   u (8): (nq,) generalized forces of eq. (9) [N; N m (Euler-angle axes); N m or N]
