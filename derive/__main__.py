@@ -24,6 +24,11 @@ def _parser() -> argparse.ArgumentParser:
         action="store_true",
         help="make every inertial parameter (base and links) a function input 'inertial' instead of baking it in",
     )
+    p.add_argument(
+        "--no-payload",
+        action="store_true",
+        help="bake a zero payload into the dynamics (the 'payload' input is kept but ignored): the fully baked variant",
+    )
     p.add_argument("--quiet", action="store_true", help="print nothing but errors")
     return p
 
@@ -50,7 +55,7 @@ def main(argv=None) -> int:
     try:
         if log:
             log(f"derive: {args.model}")
-        target = derive_model(args.model, args.out, parametric_inertia=args.parametric_inertia, log=log)
+        target = derive_model(args.model, args.out, parametric_inertia=args.parametric_inertia, bake_zero_payload=args.no_payload, log=log)
     except ModelFileError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

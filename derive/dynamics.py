@@ -78,7 +78,7 @@ def bodies(v: SymbolicVehicle) -> list[dict]:
             Jc = bind(prog, point_jacobian(v, c, i + 1), f"Jc{i + 1}_")
             Jw = angular_jacobian(v, i + 1)
             out.append({"m": link.mass, "c": c, "I": IB, "Jc": Jc, "Jw": Jw})
-        m_pl, *c_pl = v.payload
+        m_pl, *c_pl = v.payload_terms
         p_eb, R_eb = ee_frame_in_base(v)
         c = bind(prog, add(p_eb, matvec(R_eb, c_pl)), "cpl")
         Jc = bind(prog, point_jacobian(v, c, v.n), "Jcpl") if v.n else None

@@ -71,6 +71,19 @@ def rnea_bias(v: SymbolicVehicle) -> list:
     grav = num(v.spec.gravity)
     alin = bind(prog, [-cross(w, vlin)[k] + grav * R_b[2][k] for k in range(3)], "aB")
 
+    # The payload (a point mass rigidly attached to the last body, or to the base
+    # without an arm) is folded into that body's inertial parameters: one body force, not two.
+    ee = v.spec.end_effector
+    m_pl, *c_pl = v.payload_terms
+    c_last = bind(prog, add([num(x) for x in ee.origin_xyz], matvec(_numeric(rpy_to_matrix(ee.origin_rpy)), c_pl)), "cplL")
+    z3 = [[sp.Integer(0)] * 3 for _ in range(3)]
+    pl = (m_pl, [m_pl * x for x in c_last], _inertia_about_origin(m_pl, c_last, z3))
+
+    def with_payload(i, m, h, I_o):
+        if i != v.n - 1 or m_pl == 0:
+            return m, h, I_o
+        return m + pl[0], add(h, pl[1]), add(I_o, pl[2])
+
     # outward pass
     links = []
     wp, vp, dwp, ap = w, vlin, dw, alin
@@ -108,22 +121,12 @@ def rnea_bias(v: SymbolicVehicle) -> list:
         m, com, I_c = body.mass, body.com, body.inertia
         h = [m * x for x in com]
         I_o = _inertia_about_origin(m, com, I_c)
-        n_i, f_i = _body_force(prog, m, h, I_o, w_c, v_new, dw_c, a_c, tag)
+        n_i, f_i = _body_force(prog, *with_payload(i, m, h, I_o), w_c, v_new, dw_c, a_c, tag)
         links.append({"E": E, "r": r, "n": n_i, "f": f_i, "type": joint.type, "axis": axis})
         wp, vp, dwp, ap = w_c, v_new, dw_c, a_c
 
-    # payload: a point mass rigidly attached to the last body (or the base)
-    ee = v.spec.end_effector
-    m_pl, *c_pl = v.payload
-    c_last = add([num(x) for x in ee.origin_xyz], matvec(_numeric(rpy_to_matrix(ee.origin_rpy)), c_pl))
-    c_last = bind(prog, c_last, "cplL")
-    z3 = [[sp.Integer(0)] * 3 for _ in range(3)]
-    n_pl, f_pl = _body_force(
-        prog, m_pl, [m_pl * x for x in c_last], _inertia_about_origin(m_pl, c_last, z3), wp, vp, dwp, ap, "pl"
-    )
-
     # inward pass
-    n_up, f_up = n_pl, f_pl
+    n_up, f_up = [sp.Integer(0)] * 3, [sp.Integer(0)] * 3
     tau = [None] * v.n
     for i in reversed(range(v.n)):
         L = links[i]
@@ -138,7 +141,10 @@ def rnea_bias(v: SymbolicVehicle) -> list:
         n_up, f_up = bind(prog, n_p, f"np{i + 1}_"), bind(prog, f_p, f"fp{i + 1}_")
 
     I_b = v.base.inertia
-    n_b, f_b = _body_force(prog, v.base.mass, [sp.Integer(0)] * 3, I_b, w, vlin, dw, alin, "b")
+    base = (v.base.mass, [sp.Integer(0)] * 3, I_b)
+    if v.n == 0 and m_pl != 0:
+        base = (base[0] + pl[0], pl[1], add(I_b, pl[2]))
+    n_b, f_b = _body_force(prog, *base, w, vlin, dw, alin, "b")
     n_B, f_B = add(n_b, n_up), add(f_b, f_up)
     f_B, n_B = bind(prog, f_B, "fB"), bind(prog, n_B, "nB")
     cache["rnea_body"] = f_B + n_B + tau

@@ -40,13 +40,13 @@ GENERATORS = (
 )
 
 
-def write_model(spec: ModelSpec, out_dir: Path, *, parametric_inertia: bool = False, log=None) -> dict:
+def write_model(spec: ModelSpec, out_dir: Path, *, parametric_inertia: bool = False, bake_zero_payload: bool = False, log=None) -> dict:
     """Derive ``spec`` and write every file into the existing, empty ``out_dir``.
 
     Returns the manifest.
     """
     t0 = time.perf_counter()
-    v = build_vehicle(spec, parametric_inertia=parametric_inertia)
+    v = build_vehicle(spec, parametric_inertia=parametric_inertia, bake_zero_payload=bake_zero_payload)
     src_name = Path(spec.source).name
     em = Emitter(v, out_dir, source_name=src_name)
     for gen in GENERATORS:
@@ -63,6 +63,7 @@ def write_model(spec: ModelSpec, out_dir: Path, *, parametric_inertia: bool = Fa
         "n_joints": spec.n_joints,
         "joints": [{"name": j.name, "type": j.type} for j in spec.joints],
         "parametric_inertia": parametric_inertia,
+        "payload_input": not bake_zero_payload,
         "inertial_defaults": inertial_defaults(spec) if parametric_inertia else None,
         "payload_default": [0.0, 0.0, 0.0, 0.0],
         "tools": {"sympy": sp.__version__, "casadi": ca.__version__},
@@ -76,7 +77,9 @@ def write_model(spec: ModelSpec, out_dir: Path, *, parametric_inertia: bool = Fa
     return manifest
 
 
-def derive_model(model_file: str | Path, out_root: str | Path, *, parametric_inertia: bool = False, log=None) -> Path:
+def derive_model(
+    model_file: str | Path, out_root: str | Path, *, parametric_inertia: bool = False, bake_zero_payload: bool = False, log=None
+) -> Path:
     """Validate ``model_file``, derive it into a temporary directory, then move it to ``out_root/<name>``.
 
     Nothing is written if the model file is invalid (ModelFileError is raised first).
@@ -87,7 +90,7 @@ def derive_model(model_file: str | Path, out_root: str | Path, *, parametric_ine
     target = out_root / spec.name
     tmp = Path(tempfile.mkdtemp(prefix=f".{spec.name}.tmp-", dir=out_root))
     try:
-        write_model(spec, tmp, parametric_inertia=parametric_inertia, log=log)
+        write_model(spec, tmp, parametric_inertia=parametric_inertia, bake_zero_payload=bake_zero_payload, log=log)
         os.chmod(tmp, 0o755)
         old = None
         if target.exists():

@@ -49,6 +49,11 @@ class SymbolicVehicle:
     base: Body
     links: list
     sc: dict  # angle symbol -> (sin placeholder, cos placeholder)
+    payload_terms: list = None  # what the dynamics use: the payload symbols, or zeros when baked
+
+    def __post_init__(self):
+        if self.payload_terms is None:
+            self.payload_terms = list(self.payload)
 
     @property
     def nq(self) -> int:
@@ -72,7 +77,7 @@ def _inertia3(six) -> list:
     return [[ixx, ixy, ixz], [ixy, iyy, iyz], [ixz, iyz, izz]]
 
 
-def build_vehicle(spec: ModelSpec, *, parametric_inertia: bool = False) -> SymbolicVehicle:
+def build_vehicle(spec: ModelSpec, *, parametric_inertia: bool = False, bake_zero_payload: bool = False) -> SymbolicVehicle:
     """Create the program inputs for ``spec``.
 
     Parameters
@@ -80,6 +85,10 @@ def build_vehicle(spec: ModelSpec, *, parametric_inertia: bool = False) -> Symbo
     spec : ModelSpec
     parametric_inertia : bool
         Make every inertial parameter (base and links) an input instead of a baked number.
+    bake_zero_payload : bool
+        Build the dynamics without a payload (the ``payload`` input stays in the
+        signatures but is ignored): the fully baked variant, for benchmarks and
+        minimal firmware.
     """
     prog = Program()
     n = spec.n_joints
@@ -115,7 +124,8 @@ def build_vehicle(spec: ModelSpec, *, parametric_inertia: bool = False) -> Symbo
     for j, qi in zip(spec.joints, chi[6:]):
         if j.type == "revolute":
             sc[qi] = prog.trig(qi)
-    return SymbolicVehicle(spec, prog, chi, dchi, u, payload, inertial, base, links, sc)
+    terms = [sp.Integer(0)] * 4 if bake_zero_payload else list(payload)
+    return SymbolicVehicle(spec, prog, chi, dchi, u, payload, inertial, base, links, sc, terms)
 
 
 def inertial_defaults(spec: ModelSpec) -> list[float]:
