@@ -9,12 +9,13 @@ MODEL   ?= src/amv_codegen/models/pelican_2dof.toml
 OUT     ?= generated
 PYTEST_ARGS ?=
 
-.PHONY: venv derive check-generated test sim bench clean help
+.PHONY: venv derive firmware check-generated test sim bench clean help
 
 help:
 	@echo "make sim              run the paper's scenario on the bundled benchmark"
 	@echo "make test             run the test suite"
 	@echo "make derive           regenerate generated/<model>/ from MODEL=$(MODEL) (OUT=$(OUT))"
+	@echo "make firmware         derive, incl. generated/<model>/firmware/ (embeddable C99, float/double)"
 	@echo "make check-generated  fail with a diff if generated/ is stale"
 	@echo "make bench            run the benchmarks, write BENCHMARKS.md"
 
@@ -28,6 +29,11 @@ $(STAMP): pyproject.toml
 
 derive: $(STAMP)
 	$(PY) -m derive $(MODEL) --out $(OUT)
+
+# derive writes generated/<model>/firmware/ too; this target also checks that it
+# builds warning-free as C99 (float and double) with the host compiler.
+firmware: derive
+	$(PY) -m derive.firmware_check $(OUT)/$$($(PY) -c "from amv_codegen.modelspec import load_model_spec as l; print(l('$(MODEL)').name)")/firmware
 
 check-generated: $(STAMP)
 	$(PY) -m derive.check $(MODEL) --against $(OUT)

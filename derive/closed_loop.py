@@ -35,7 +35,7 @@ from amv_codegen.config import config_from_spec
 from .emit import HEADER_TAG, Emitter
 from .vehicle import SymbolicVehicle, inertial_defaults
 
-__all__ = ["generate_closed_loop", "TEMPLATE_DIR", "render_context"]
+__all__ = ["generate_closed_loop", "generate_firmware", "to_real_c", "TEMPLATE_DIR", "render_context", "FIRMWARE_DIR"]
 
 #: Where the ``*.j2`` templates live.
 TEMPLATE_DIR = Path(__file__).resolve().parent / "templates"
@@ -313,5 +313,84 @@ def generate_closed_loop(v: SymbolicVehicle, em: Emitter) -> None:
     env = _environment()
     ctx = render_context(v, em)
     for tmpl, suffix, lines in _FILES:
-        text = env.get_template(tmpl).render(banner=_banner(v, em, lines), **ctx)
+        text = env.get_template(tmpl).render(banner=_banner(v, em, lines), firmware=False, **ctx)
         (Path(em.out_dir) / f"{em.prefix}{suffix}").write_text(text)
+    generate_firmware(v, em, env=env, ctx=ctx)
+
+
+# ---------------------------------------------------------------- firmware
+
+#: Sub-directory of the model's output with the embeddable C (``make firmware``).
+FIRMWARE_DIR = "firmware"
+
+#: math.h functions the firmware C may call; AMV_<NAME> maps them to the float or double one.
+FIRMWARE_MATH = ("sin", "cos", "tan", "sqrt", "fabs", "atan2", "asin", "acos", "fmod", "pow", "copysign",
+                 "exp", "log", "floor", "ceil")
+
+_C_SKIP = re.compile(r'/\*.*?\*/|//[^\n]*|"(?:\\.|[^"\\\n])*"|\'(?:\\.|[^\'\\\n])*\'', re.S)
+_C_FLOAT = re.compile(r"(?<![\w.])((?:\d+\.\d*|\.\d+)(?:[eE][+-]?\d+)?|\d+[eE][+-]?\d+)(?![\w.])")
+_C_MATH = re.compile(r"\b(" + "|".join(FIRMWARE_MATH) + r")\s*\(")
+
+
+def _to_real_code(code: str) -> str:
+    code = re.sub(r"\bdouble\b", "AMV_REAL", code)
+    code = re.sub(r"\bHUGE_VAL\b", "AMV_HUGE", code)
+    code = _C_FLOAT.sub(r"AMV_R(\1)", code)
+    return _C_MATH.sub(lambda m: f"AMV_{m.group(1).upper()}(", code)
+
+
+def to_real_c(text: str) -> str:
+    """C text with ``double`` -> ``AMV_REAL``, real literals -> ``AMV_R(x)``, math calls -> ``AMV_<F>(``.
+
+    Comments, string and character literals are left alone.
+    """
+    out, pos = [], 0
+    for m in _C_SKIP.finditer(text):
+        out.append(_to_real_code(text[pos:m.start()]))
+        out.append(m.group(0))
+        pos = m.end()
+    out.append(_to_real_code(text[pos:]))
+    return "".join(out)
+
+
+_CASADI_REAL = "#ifndef casadi_real\n#define casadi_real double\n#endif\n"
+_CASADI_F0 = re.compile(r"(static int casadi_f0\(const casadi_real\*\* arg, casadi_real\*\* res, casadi_int\* iw, "
+                        r"casadi_real\* w, int mem\) \{\n)")
+
+
+def _firmware_kernel(text: str, symbol: str) -> str:
+    """A CasADi kernel (.c or .h) made scalar-generic and -Wall -Wextra -Wpedantic clean."""
+    if _CASADI_REAL not in text:
+        raise RuntimeError(f"{symbol}: unexpected CasADi output (no casadi_real default)")
+    text = text.replace(_CASADI_REAL, '#include "amv_real.h"\n\n#ifndef casadi_real\n#define casadi_real AMV_REAL\n#endif\n')
+    text = text.replace("regenerate with `make derive`", "regenerate with `make firmware`")
+    text = _CASADI_F0.sub(r"\1  (void)iw;\n  (void)w;\n  (void)mem;\n", text)
+    text = text.replace(f"void {symbol}_release(int mem) {{\n}}", f"void {symbol}_release(int mem) {{\n  (void)mem;\n}}")
+    return to_real_c(text)
+
+
+def generate_firmware(v: SymbolicVehicle, em: Emitter, *, env=None, ctx=None) -> Path:
+    """Write ``<out>/firmware/``: controller + kernels as scalar-generic C99, amv_real.h, README.md.
+
+    The controller is the same template as the host build, rendered with
+    ``firmware=True`` (packed entry points behind ``AMV_<MODEL>_PACKED_API``) and
+    passed through :func:`to_real_c`; the kernels are the CasADi C of the host
+    build, made generic the same way.
+    """
+    env = env or _environment()
+    ctx = ctx or render_context(v, em)
+    out = Path(em.out_dir) / FIRMWARE_DIR
+    out.mkdir(exist_ok=True)
+    for k in ctx["kernels"]:
+        for ext in (".c", ".h"):
+            src = Path(em.out_dir) / f"{k['symbol']}{ext}"
+            (out / src.name).write_text(_firmware_kernel(src.read_text(), k["symbol"]))
+    for tmpl, suffix, lines in _FILES[:2]:
+        text = env.get_template(tmpl).render(banner=_banner(v, em, lines).replace("`make derive`", "`make firmware`"),
+                                             firmware=True, **ctx)
+        (out / f"{em.prefix}{suffix}").write_text(to_real_c(text))
+    common = {"tag": HEADER_TAG, "model_name": v.spec.name, "source": em.source_name, "math": FIRMWARE_MATH}
+    (out / "amv_real.h").write_text(env.get_template("firmware_real.h.j2").render(**common))
+    readme = env.get_template("firmware_readme.md.j2")
+    (out / "README.md").write_text(readme.render(**common, **ctx))
+    return out

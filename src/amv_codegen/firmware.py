@@ -1,0 +1,196 @@
+"""The firmware build of the controller (``generated/<model>/firmware/``) on the host, through ctypes.
+
+:class:`FirmwareController` compiles the firmware C (controller + kernels) as a
+shared library with ``-DAMV_<MODEL>_PACKED_API``, in float (the firmware
+default) or double (``-DAMV_USE_DOUBLE``), and offers the interface of
+:class:`~amv_codegen.controller.HierarchicalController` (``reset`` / ``step``),
+so the Python simulator can fly the vehicle with the C that goes onto the
+flight controller (:func:`run_with_firmware`).  The packed entry points take
+``AMV_REAL`` arrays (float32 or float64) in the layouts of
+:mod:`amv_codegen.packing`; the conversion from and to double happens here, at
+the boundary, as it would between a double-precision estimator and a float
+controller.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import ctypes
+import hashlib
+import math
+import os
+import subprocess
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from . import packing
+from .compiled import cache_dir, find_compiler
+from .controller.hierarchy import ControllerState, ControlOutput, Target
+
+__all__ = ["FirmwareController", "firmware_dir", "build_firmware_library", "run_with_firmware"]
+
+FLAGS = ("-std=c99", "-O2", "-fPIC", "-shared")
+
+
+def firmware_dir(model) -> Path:
+    return Path(model.directory) / "firmware"
+
+
+def build_firmware_library(model, *, double: bool = False) -> Path:
+    """The firmware C of ``model`` as a shared library (cached by content hash); float unless ``double``."""
+    d = firmware_dir(model)
+    srcs = sorted(d.glob("*.c"))
+    if not srcs:
+        raise RuntimeError(f"{d}: no firmware C; run `make firmware`")
+    cc = find_compiler()
+    if cc is None:
+        raise RuntimeError("the firmware library needs a C compiler (set CC or install gcc)")
+    macro = f"-DAMV_{model.name.replace('-', '_').upper()}_PACKED_API"
+    flags = (*FLAGS, macro, *(("-DAMV_USE_DOUBLE",) if double else ()))
+    h = hashlib.sha256(" ".join((cc, *flags)).encode())
+    for f in sorted(d.glob("*.[ch]")):
+        h.update(f.name.encode())
+        h.update(f.read_bytes())
+    out = cache_dir() / f"{model.name}-firmware-{'double' if double else 'float'}-{h.hexdigest()[:16]}"
+    lib = out / "libamv_firmware.so"
+    if lib.exists():
+        return lib
+    out.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(suffix=".so", dir=out)
+    os.close(fd)
+    r = subprocess.run([cc, *flags, "-I", str(d), "-o", tmp, *map(str, srcs), "-lm"], capture_output=True, text=True)
+    if r.returncode != 0:
+        os.unlink(tmp)
+        raise RuntimeError(f"compiling the firmware C failed:\n{r.stderr}")
+    os.replace(tmp, lib)
+    return lib
+
+
+class FirmwareController:
+    """The firmware controller (float or double build) with the interface of ``HierarchicalController``.
+
+    Parameters
+    ----------
+    model : Model
+    gains, limits, options
+        As :class:`~amv_codegen.controller.HierarchicalController`.
+    dt : float
+        Control period, s (keyword).
+    double : bool
+        Use the double build (default: float, as on the flight controller).
+
+    Notes
+    -----
+    ``step`` returns ``ddchi`` recomputed by the (double) model at the measured
+    state under the returned commands: the simulator uses it as the first RK4
+    stage, and the plant should not inherit the controller's precision.
+    """
+
+    def __init__(self, model, gains=None, *, dt: float, limits=None, options=None, double: bool = False):
+        from .sim.compiled_loop import pack_params
+
+        if not (dt > 0.0 and math.isfinite(dt)):
+            raise ValueError(f"dt must be > 0, got {dt!r}")
+        self.model = model
+        self.dt = float(dt)
+        self.double = bool(double)
+        self.real = np.float64 if double else np.float32
+        self.library = build_firmware_library(model, double=double)
+        lib = ctypes.CDLL(str(self.library))
+        pre = f"amv_{model.name.replace('-', '_')}_"
+        vp, lg = ctypes.c_void_p, ctypes.c_long
+        self._reset = getattr(lib, pre + "ctrl_reset_packed")
+        self._reset.restype = ctypes.c_int
+        self._reset.argtypes = [vp, lg, vp, vp]
+        self._step = getattr(lib, pre + "ctrl_step_packed")
+        self._step.restype = ctypes.c_int
+        self._step.argtypes = [vp, lg, vp, vp, vp, vp, vp]
+        self._lib = lib
+        self.n = int(model.n_joints)
+        self.nq = 6 + self.n
+        self.params = pack_params(model, gains, dt=dt, limits=limits, options=options).astype(self.real)
+        self.ctrl_layout = packing.ctrl_state_layout(self.n)
+        self.output_layout = packing.output_layout(self.n)
+        self._sat_names = [name for name, _ in packing.saturation_bits(self.n)]
+        self._cstate = np.zeros(self.ctrl_layout.size, dtype=self.real)
+        self._out = np.zeros(self.output_layout.size, dtype=self.real)
+        self._chi = np.zeros(self.nq, dtype=self.real)
+        self._dchi = np.zeros(self.nq, dtype=self.real)
+        self._target_key = None
+        self._target = None
+        self.state: ControllerState | None = None
+
+    def _sync(self) -> ControllerState:
+        d = self.ctrl_layout.unpack(self._cstate.astype(float))
+        self.state = ControllerState(gamma_r=d["gamma_r"], int_xy=d["int_xy"], int_z=d["int_z"],
+                                     int_yaw=d["int_yaw"], steps=int(d["steps"]))
+        return self.state
+
+    def reset(self, chi0) -> ControllerState:
+        chi0 = np.ascontiguousarray(chi0, dtype=self.real)
+        if chi0.shape != (self.nq,):
+            raise ValueError(f"chi0 must have shape ({self.nq},), got {chi0.shape}")
+        rc = self._reset(self.params.ctypes.data, self.params.size, self._cstate.ctypes.data, chi0.ctypes.data)
+        if rc:
+            raise RuntimeError(f"ctrl_reset_packed returned {rc}")
+        return self._sync()
+
+    def step(self, chi, dchi, *, target: Target) -> ControlOutput:
+        """One control period of the firmware C (its own state carries over between calls)."""
+        from .sim.compiled_loop import pack_target
+
+        if self.state is None:
+            self.reset(chi)
+        if self._target_key is not target:
+            self._target = pack_target(target).astype(self.real)
+            self._target_key = target
+        self._chi[:] = chi
+        self._dchi[:] = dchi
+        rc = self._step(self.params.ctypes.data, self.params.size, self._cstate.ctypes.data, self._chi.ctypes.data,
+                        self._dchi.ctypes.data, self._target.ctypes.data, self._out.ctypes.data)
+        if rc:
+            raise RuntimeError(f"the firmware controller failed (status {rc})")
+        o = self.output_layout.unpack(self._out.astype(float))
+        self._sync()
+        mask = int(o["saturation"])
+        chi = np.asarray(chi, dtype=float)
+        dchi = np.asarray(dchi, dtype=float)
+        c = o["commands"]
+        ddchi = self.model.forward_dynamics(chi, dchi, self.model.input_matrix(chi) @ c)
+        return ControlOutput(
+            commands=c, gamma_r=o["gamma_r"], demand=(float(o["demand"][0]), float(o["demand"][1])),
+            base_accel=o["base_accel"], ddchi=ddchi, dls_active=bool(o["dls_active"]), sigma_min=float(o["sigma_min"]),
+            saturated=bool(mask), saturation=tuple(nm for i, nm in enumerate(self._sat_names) if mask >> i & 1),
+        )
+
+
+@contextlib.contextmanager
+def _patched_controller(double: bool):
+    from .sim import core
+
+    orig = core.HierarchicalController
+
+    class _Factory:
+        def __new__(cls, model, gains=None, *, dt, limits=None, options=None):
+            return FirmwareController(model, gains, dt=dt, limits=limits, options=options, double=double)
+
+    core.HierarchicalController = _Factory
+    try:
+        yield
+    finally:
+        core.HierarchicalController = orig
+
+
+def run_with_firmware(*, double: bool = False, **kw):
+    """:func:`amv_codegen.sim.run` with ``backend="python"`` and the firmware C controller (float unless ``double``).
+
+    The plant (model, RK4) stays double and in Python; only the controller is the
+    firmware build.  Keyword arguments as ``run``.  (The Python loop builds its
+    controller itself; it is swapped for the duration of the call.  Not thread-safe.)
+    """
+    from .sim import core
+
+    with _patched_controller(double):
+        return core.run(backend="python", **kw)
