@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
 import statistics
 import subprocess
@@ -12,7 +13,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from . import derive_scaling
+from . import batch, call_overhead, derive_scaling
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "bench" / "results"
@@ -53,16 +54,37 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m bench", description=__doc__)
     p.add_argument("--max-joints", type=int, default=7, help="largest arm in the cost-growth table (default 7)")
     p.add_argument("--skip-sim", action="store_true", help="skip the closed-loop simulation timing")
+    p.add_argument("--skip-batch", action="store_true", help="skip the run_batch throughput (1000 x 10 s, ~2-3 min)")
+    p.add_argument("--skip-mujoco", action="store_true", help="skip the same-run MuJoCo comparison")
+    p.add_argument("--batch-reps", type=int, default=5, help="repetitions of the batch benchmark (default 5)")
     args = p.parse_args(argv)
     RESULTS.mkdir(parents=True, exist_ok=True)
-    machine = {"python": platform.python_version(), "machine": platform.machine(), "processor": platform.processor(), "cflags": "-O3 -fPIC -shared -std=c99"}
+    machine = {"python": platform.python_version(), "machine": platform.machine(), "processor": platform.processor(), "cflags": "-O3 -fPIC -shared -std=c99",
+               "loadavg_start": [round(x, 2) for x in os.getloadavg()]}
 
     print("derive wall time (benchmark model) ...", file=sys.stderr)
     dt = derive_wall_time()
     print("cost growth, arms of 0..%d joints ..." % args.max_joints, file=sys.stderr)
     rows = derive_scaling.run(args.max_joints, log=lambda s: print(s, file=sys.stderr))
     sim_times = {} if args.skip_sim else sim_wall_time()
-    results = {"machine": machine, "derive_wall_s": dt, "scaling": rows, "sim_wall_s": sim_times}
+    print("per-call overhead of model.forward_dynamics vs pin.aba ...", file=sys.stderr)
+    calls = call_overhead.run(log=lambda s: print(s, file=sys.stderr))
+    batch_res = None
+    if not args.skip_batch:
+        print("run_batch throughput, 1000 x 10 s ...", file=sys.stderr)
+        batch_res = batch.run(reps=args.batch_reps, log=lambda s: print(s, file=sys.stderr))
+    mujoco_res = None
+    if not args.skip_mujoco:
+        try:
+            from . import mujoco_compare
+
+            print("same-run MuJoCo comparison, 120 s ...", file=sys.stderr)
+            mujoco_res = mujoco_compare.run(log=lambda s: print(s, file=sys.stderr))
+        except ImportError as exc:
+            print(f"MuJoCo comparison skipped: {exc}", file=sys.stderr)
+    machine["loadavg_end"] = [round(x, 2) for x in os.getloadavg()]
+    results = {"machine": machine, "derive_wall_s": dt, "scaling": rows, "sim_wall_s": sim_times,
+               "call_overhead": calls, "batch": batch_res, "mujoco": mujoco_res}
     (RESULTS / "bench.json").write_text(json.dumps(results, indent=2) + "\n")
 
     md = [
@@ -71,6 +93,8 @@ def main(argv=None) -> int:
         "Produced by `make bench` (`python -m bench`); raw numbers in `bench/results/bench.json`.",
         f"Machine: 2 cores, Python {machine['python']}, {machine['machine']}; generated C compiled with `cc {machine['cflags']}`.",
         "Medians over the repetitions, spread as [min, max]; comparisons are interleaved in the same run.",
+        f"Load average (1, 5, 15 min) at start {machine['loadavg_start']}, at end {machine['loadavg_end']}: "
+        "figures taken on a busy machine (load above the 2 cores) are slower than on an idle one, thread speed-ups most of all.",
         "",
         "## `make derive` on the benchmark (pelican_2dof)",
         "",
@@ -91,6 +115,11 @@ def main(argv=None) -> int:
         for b, ts in sim_times.items():
             md.append(f"- backend `{b}`: median {statistics.median(ts):.2f} s wall [{min(ts):.2f}, {max(ts):.2f}] over {len(ts)} run(s), real-time factor {120 / statistics.median(ts):.0f}x")
         md.append("")
+    md += ["## Per-call cost of `model.forward_dynamics` from Python", "", call_overhead.markdown(calls), ""]
+    if batch_res is not None:
+        md += ["## Batches: `amv_codegen.sim.run_batch`", "", batch.markdown(batch_res), ""]
+    if mujoco_res is not None:
+        md += ["## Same-run comparison with MuJoCo (120 s at 1 ms)", "", mujoco_compare.markdown(mujoco_res), ""]
     (ROOT / "BENCHMARKS.md").write_text("\n".join(md))
     print("\n".join(md))
     return 0

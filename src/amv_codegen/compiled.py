@@ -6,6 +6,14 @@ compiler (``-O3``) into a shared library cached by content hash (in
 ctypes and preallocated buffers: CasADi's Python call layer costs tens of
 microseconds per call, a ctypes call a few.  Without a C compiler the
 serialized ``.casadi`` functions are used instead, with one warning.
+
+Calls from Python go through a tiny CPython extension when it builds
+(``csrc/fastcall.c``, compiled at first use against this interpreter's and
+numpy's headers, cached like the libraries): it takes the function's address
+from ctypes, reads float64 numpy inputs in place and returns new output
+arrays: ~0.5 us over the kernel itself (~0.9 us through the Model method)
+instead of ~5 us for the ctypes path
+(:class:`FastCFunction`; :class:`CFunction` remains the fallback).
 """
 
 from __future__ import annotations
@@ -21,7 +29,19 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["CFLAGS", "compile_library", "CFunction", "CasadiFunction", "find_compiler", "cache_dir"]
+__all__ = [
+    "CFLAGS",
+    "compile_library",
+    "CFunction",
+    "FastCFunction",
+    "CasadiFunction",
+    "bind_c_function",
+    "fastcall_module",
+    "find_compiler",
+    "cache_dir",
+]
+
+CSRC = Path(__file__).resolve().parent / "csrc"
 
 CFLAGS = ("-O3", "-fPIC", "-shared", "-std=c99")
 # Straight-line code of several MB (the linearization of a 7-joint arm) takes gcc
@@ -53,15 +73,16 @@ def find_compiler() -> str | None:
     return None
 
 
-def compile_library(sources: list[Path], *, tag: str) -> Path | None:
+def compile_library(sources: list[Path], *, tag: str, extra_flags: tuple = ()) -> Path | None:
     """Compile ``sources`` into one shared library, cached by content hash.
 
+    ``extra_flags`` (e.g. ``("-pthread",)``) are appended to the flags.
     Returns the library path, or None when no compiler is available.
     """
     cc = find_compiler()
     if cc is None:
         return None
-    flags = _flags_for(sources)
+    flags = (*_flags_for(sources), *extra_flags)
     h = hashlib.sha256()
     h.update(" ".join((cc, *flags)).encode())
     for src in sorted(sources):
@@ -127,6 +148,113 @@ class CFunction:
         if self._fn(*self._args):
             raise RuntimeError(f"{self.symbol} returned an error")
         return [v.copy() for v in self._out_views]
+
+
+_FASTCALL: list = []  # [module or None], resolved once per process
+
+
+def fastcall_module():
+    """The ``_amv_fastcall`` extension (``csrc/fastcall.c``), compiled once per content and interpreter.
+
+    Returns None (and the callers use the plain ctypes :class:`CFunction`)
+    when there is no compiler or no ``Python.h``, or the build fails;
+    ``AMV_CODEGEN_NO_FASTCALL=1`` disables it.
+    """
+    if _FASTCALL:
+        return _FASTCALL[0]
+    mod = None
+    if not os.environ.get("AMV_CODEGEN_NO_FASTCALL"):
+        try:
+            mod = _build_fastcall()
+        except Exception as exc:  # pragma: no cover - depends on the machine
+            warnings.warn(f"fast call extension unavailable ({exc}); using ctypes calls", RuntimeWarning, stacklevel=2)
+    _FASTCALL.append(mod)
+    return mod
+
+
+def _build_fastcall():
+    import importlib.machinery
+    import importlib.util
+    import sysconfig
+
+    cc = find_compiler()
+    include = sysconfig.get_paths().get("include")
+    np_include = np.get_include()
+    if cc is None or not include or not (Path(include) / "Python.h").exists():
+        return None
+    src = CSRC / "fastcall.c"
+    suffix = importlib.machinery.EXTENSION_SUFFIXES[0]
+    flags = ("-O2", "-fPIC", "-shared", f"-I{include}", f"-I{np_include}")
+    h = hashlib.sha256(src.read_bytes())
+    h.update(" ".join((cc, *flags, suffix, np.__version__)).encode())
+    out_dir = cache_dir() / f"fastcall-{h.hexdigest()[:20]}"
+    lib = out_dir / f"_amv_fastcall{suffix}"
+    if not lib.exists():
+        out_dir.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(suffix=suffix, dir=out_dir)
+        os.close(fd)
+        try:
+            subprocess.run([cc, *flags, "-o", tmp, str(src)], check=True, capture_output=True)
+            os.replace(tmp, lib)
+        except subprocess.CalledProcessError as exc:
+            os.unlink(tmp)
+            raise RuntimeError(exc.stderr.decode(errors="replace").strip().splitlines()[-1:]) from None
+    spec = importlib.util.spec_from_file_location("_amv_fastcall", lib)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+class FastCFunction:
+    """A generated C function called through the ``_amv_fastcall`` extension: no copies, no ctypes.
+
+    ``fast(*inputs)`` returns the new output array (one output) or a tuple of
+    them (Fortran order, as CasADi's dense layout), or None when an input is
+    not a contiguous float64 numpy array of the right size with the shapes
+    :func:`amv_codegen.model._vec` accepts; ``run(*inputs, *outputs)`` fills
+    preallocated F-contiguous outputs (0, or 1 + the index of the first
+    unusable argument).  ``__call__`` has the interface of :class:`CFunction`
+    (a list of new outputs; other inputs are converted, wrong sizes raise
+    ValueError).
+    """
+
+    def __init__(self, lib: ctypes.CDLL, symbol: str, in_sizes: list[int], out_shapes: list[tuple], ext):
+        cint = ctypes.c_int
+        work = getattr(lib, f"{symbol}_work")
+        work.restype = cint
+        sz = [cint(0) for _ in range(4)]
+        work(*[ctypes.byref(s) for s in sz])
+        addr = ctypes.cast(getattr(lib, symbol), ctypes.c_void_p).value
+        self._lib = lib  # keeps the library mapped
+        self.symbol = symbol
+        self.in_sizes = [int(n) for n in in_sizes]
+        self.out_shapes = [tuple(s) for s in out_shapes]
+        out_sizes = [int(np.prod(s)) for s in self.out_shapes]
+        self._out_sizes = out_sizes
+        self.fast = ext.Kernel(addr, self.in_sizes, self.out_shapes, *(s.value for s in sz))
+        self.run = self.fast.run
+
+    def __call__(self, *inputs) -> list[np.ndarray]:
+        if len(inputs) != len(self.in_sizes):
+            raise TypeError(f"{self.symbol} takes {len(self.in_sizes)} inputs, got {len(inputs)}")
+        res = self.fast(*inputs)
+        if res is None:
+            conv = []
+            for i, (x, n) in enumerate(zip(inputs, self.in_sizes)):
+                a = np.ascontiguousarray(x, dtype=float).reshape(-1)
+                if a.size != n:
+                    raise ValueError(f"{self.symbol}: input {i} must have {n} elements, got {a.size}")
+                conv.append(a)
+            res = self.fast(*conv)
+        return [res] if len(self.out_shapes) == 1 else list(res)
+
+
+def bind_c_function(lib: ctypes.CDLL, symbol: str, in_sizes: list[int], out_shapes: list[tuple]):
+    """:class:`FastCFunction` when the extension builds, else the ctypes :class:`CFunction`."""
+    ext = fastcall_module()
+    if ext is not None:
+        return FastCFunction(lib, symbol, in_sizes, out_shapes, ext)
+    return CFunction(lib, symbol, in_sizes, out_shapes)
 
 
 class CasadiFunction:

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .compiled import CasadiFunction, CFunction, compile_library, find_compiler, warn_no_compiler
+from .compiled import CasadiFunction, bind_c_function, compile_library, find_compiler, warn_no_compiler
 from .modelspec import ModelSpec, load_model_spec
 
 __all__ = ["load_model", "Model", "default_model_dir", "BUNDLED_MODEL"]
@@ -74,7 +74,7 @@ class _Lazy:
         out_shapes = [tuple(o["shape"]) for o in e["outputs"]]
         if self._use_c:
             lib = ctypes.CDLL(str(compile_library([self._dir / f"{e['symbol']}.c"], tag=self._tag)))
-            impl = CFunction(lib, e["symbol"], in_sizes, out_shapes)
+            impl = bind_c_function(lib, e["symbol"], in_sizes, out_shapes)
         else:
             impl = CasadiFunction(self._dir / f"{e['symbol']}.casadi", out_shapes)
         self._table[e["name"]] = impl
@@ -161,7 +161,13 @@ class Model:
     # ----------------------------------------------------------------- dynamics
     def mass_matrix(self, chi) -> np.ndarray:
         """``A(chi)`` of eq. (8), shape (nq, nq), symmetric positive definite."""
-        return self._f["mass_matrix"](_vec(chi, self.nq, "chi"), *self._p)[0]
+        f = self._f["mass_matrix"]
+        fast = getattr(f, "fast", None)
+        if fast is not None:
+            out = fast(chi, *self._p)
+            if out is not None:
+                return out
+        return f(_vec(chi, self.nq, "chi"), *self._p)[0]
 
     def mass_matrix_rate(self, chi, dchi) -> np.ndarray:
         """``dA/dt`` along ``dchi``, shape (nq, nq)."""
@@ -177,17 +183,38 @@ class Model:
 
     def bias(self, chi, dchi) -> np.ndarray:
         """``B(chi, dchi) dchi + g(chi)``, shape (nq,)."""
-        return self._f["bias"](_vec(chi, self.nq, "chi"), _vec(dchi, self.nq, "dchi"), *self._p)[0]
+        f = self._f["bias"]
+        fast = getattr(f, "fast", None)
+        if fast is not None:
+            out = fast(chi, dchi, *self._p)
+            if out is not None:
+                return out
+        return f(_vec(chi, self.nq, "chi"), _vec(dchi, self.nq, "dchi"), *self._p)[0]
 
     def forward_dynamics(self, chi, dchi, u) -> np.ndarray:
-        """``ddchi`` solving eq. (8) for generalized force ``u`` (nq,); shape (nq,)."""
-        return self._f["forward_dynamics"](
-            _vec(chi, self.nq, "chi"), _vec(dchi, self.nq, "dchi"), _vec(u, self.nq, "u"), *self._p
-        )[0]
+        """``ddchi`` solving eq. (8) for generalized force ``u`` (nq,); shape (nq,).
+
+        float64 arrays of shape (nq,) go straight to the C function (no copy,
+        ~1 us per call); anything else is converted first (ValueError on a
+        wrong shape).
+        """
+        f = self._f["forward_dynamics"]
+        fast = getattr(f, "fast", None)
+        if fast is not None:
+            out = fast(chi, dchi, u, *self._p)
+            if out is not None:
+                return out
+        return f(_vec(chi, self.nq, "chi"), _vec(dchi, self.nq, "dchi"), _vec(u, self.nq, "u"), *self._p)[0]
 
     def inverse_dynamics(self, chi, dchi, ddchi) -> np.ndarray:
         """``u = A ddchi + B dchi + g``, shape (nq,)."""
-        return self._f["inverse_dynamics"](
+        f = self._f["inverse_dynamics"]
+        fast = getattr(f, "fast", None)
+        if fast is not None:
+            out = fast(chi, dchi, ddchi, *self._p)
+            if out is not None:
+                return out
+        return f(
             _vec(chi, self.nq, "chi"), _vec(dchi, self.nq, "dchi"), _vec(ddchi, self.nq, "ddchi"), *self._p
         )[0]
 
@@ -213,7 +240,13 @@ class Model:
     # ------------------------------------------------------------------- inputs
     def input_matrix(self, chi) -> np.ndarray:
         """``G`` with ``u = G [thrust; tau_x; tau_y; tau_z; tau_1..n]`` (eq. 9), shape (nq, 4 + n)."""
-        return self._f["input_matrix"](_vec(chi, self.nq, "chi"))[0]
+        f = self._f["input_matrix"]
+        fast = getattr(f, "fast", None)
+        if fast is not None:
+            out = fast(chi)
+            if out is not None:
+                return out
+        return f(_vec(chi, self.nq, "chi"))[0]
 
     def generalized_force(self, chi, thrust, body_moment, joint_torque) -> np.ndarray:
         """Eq. (9): ``u = [R_b f_b; T^T R_b nu_b; tau]``.

@@ -85,6 +85,16 @@ def _finite_float(text: str) -> float:
     return v
 
 
+def _positive_int(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {text!r}")
+    return v
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of ``python -m amv_codegen.sim``.
 
@@ -159,6 +169,16 @@ def build_parser() -> argparse.ArgumentParser:
         help="c (default): the generated C controller and integrator, the whole run inside C "
         "(~1 s for the paper's 120 s); python: the readable reference loop (~1x real time). "
         "Both give the same trajectory to ~1e-9.",
+    )
+    p.add_argument(
+        "--batch", metavar="TARGETS", default=None,
+        help="run the scenario once per end-effector target listed in TARGETS (one 'x y z [yaw pitch roll]' "
+        "per line), all in C over the cores (amv_codegen.sim.run_batch); writes batch.npz and "
+        "batch_summary.json (final states) instead of per-run logs and figures.",
+    )
+    p.add_argument(
+        "--threads", metavar="N", type=_positive_int, default=None,
+        help="threads for --batch (default: one per core)",
     )
     return p
 
@@ -422,6 +442,16 @@ def main(argv: Sequence[str] | None = None) -> int:
         _check_path("--gains", args.gains, directory=False)
         if args.out is not None and Path(args.out).exists() and not Path(args.out).is_dir():
             raise BadInput(f"--out {args.out!r}: exists and is not a directory")
+        batch_targets = None
+        if args.batch is not None:
+            from .batch_cli import read_targets
+
+            _check_path("--batch", args.batch, directory=False)
+            if args.target is not None or args.backend != "c":
+                raise BadInput("--batch runs its own targets in C: do not combine it with --target or --backend python")
+            batch_targets = read_targets(args.batch)
+        elif args.threads is not None:
+            raise BadInput("--threads applies to --batch only")
         model = _load_model(model_dir)
         setup = _prepare(args, model, cfgmod)
     except BadInput as exc:
@@ -433,6 +463,21 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (cfgmod.ConfigError, ModelFileError, ValueError) as exc:
         _err(str(exc))
         return EXIT_BAD_INPUT
+
+    if batch_targets is not None:
+        from .batch_cli import run_batch_cli
+        from .io import default_run_dir
+
+        out_dir = Path(args.out) if args.out is not None else default_run_dir(setup["scenario"].name + "-batch")
+        try:
+            return run_batch_cli(batch_targets, model=model, setup=setup, threads=args.threads, out_dir=out_dir,
+                                 quiet=args.quiet)
+        except (cfgmod.ConfigError, ModelFileError, ValueError) as exc:
+            _err(str(exc))
+            return EXIT_BAD_INPUT
+        except OSError as exc:
+            _err(f"--out {str(out_dir)!r}: cannot write the run directory: {exc.strerror or exc}")
+            return EXIT_BAD_INPUT
 
     from .core import run
 

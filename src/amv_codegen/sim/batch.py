@@ -1,0 +1,343 @@
+"""Many closed-loop runs in one call, spread over the cores: :func:`run_batch`.
+
+Every scenario is prepared exactly as :func:`amv_codegen.sim.run` prepares
+one (same checks, same packed parameters, target and initial state), then all
+of them are handed to ``csrc/batch.c``, which calls the generated
+``amv_<model>_rollout_packed`` once per scenario from a pool of POSIX threads
+(the GIL is released for the whole batch).  Each scenario owns its state row
+and log buffers; the generated kernels run with ``mem = 0`` and stack work
+arrays, and keep no writable static data, so the results are bit for bit those
+of running the scenarios one after the other with ``sim.run(backend="c")``
+(see ``csrc/batch.c`` and ``tests/test_batch.py``).
+
+By default only the final state of each run is kept (a full log of 1000 runs
+of 10 s at 1 kHz would take ~3 GB); ``log=("ee_pos", ...)`` keeps full-rate
+logs of the named fields of :data:`amv_codegen.packing.LOG_FIELDS`.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import math
+import os
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .. import packing
+from ..compiled import CSRC, compile_library
+
+__all__ = ["BatchResult", "run_batch", "batch_library"]
+
+#: Largest log a batch allocates without complaint, bytes.
+MAX_LOG_BYTES = 4 * 2**30
+
+_BATCH_LIB: list = []
+_SCENARIO_KEYS = ("scenario", "target", "gains", "limits", "options", "duration", "dt", "integrator", "payload")
+
+
+def batch_library() -> ctypes.CDLL:
+    """``csrc/batch.c`` compiled (``-O3 -pthread``, cached) and bound; RuntimeError without a C compiler."""
+    if _BATCH_LIB:
+        return _BATCH_LIB[0]
+    path = compile_library([CSRC / "batch.c"], tag="batch", extra_flags=("-pthread",))
+    if path is None:
+        raise RuntimeError("run_batch needs a C compiler (set CC or install gcc)")
+    lib = ctypes.CDLL(str(path))
+    f = lib.amv_batch_rollout
+    vp, lg = ctypes.c_void_p, ctypes.c_long
+    f.restype = ctypes.c_int
+    f.argtypes = [vp, lg, ctypes.c_int, vp, lg, lg, vp, lg, vp, lg, vp, lg, lg, vp, lg, lg, vp]
+    _BATCH_LIB.append(lib)
+    return lib
+
+
+@dataclass
+class BatchResult:
+    """What :func:`run_batch` returns; index ``i`` is the ``i``-th scenario.
+
+    Attributes
+    ----------
+    status : list of str
+        ``"ok"`` or ``"diverged"``.
+    stop_reason : list of str
+        The rollout's stop code name (:data:`amv_codegen.packing.STOP_REASONS`): ``"done"`` when ok.
+    rows : ndarray of int, shape (N,)
+        Log rows (control periods) each run wrote, the initial one included.
+    t_final : ndarray, shape (N,)
+        Time of the last written row, s.
+    chi, dchi : ndarray, shape (N, nq)
+        Final state (at ``t_final`` when ok; the diverged state otherwise).
+    ee_pos, ee_pos_err : ndarray, shape (N, 3)
+        End-effector position of the final state and ``target - ee_pos``, m.
+    targets : ndarray, shape (N, 6)
+        ``[x, y, z, yaw, pitch, roll]`` of each run.
+    logs : dict
+        ``{field: ndarray (N, max_rows[, cols])}`` for the fields asked with
+        ``log``; row ``k`` of run ``i`` is valid for ``k < rows[i]``.
+    threads : int
+        Threads used.
+    wall_time : float
+        Seconds spent in the C batch call.
+    """
+
+    status: list
+    stop_reason: list
+    rows: np.ndarray
+    t_final: np.ndarray
+    chi: np.ndarray
+    dchi: np.ndarray
+    ee_pos: np.ndarray
+    ee_pos_err: np.ndarray
+    targets: np.ndarray
+    logs: dict = field(default_factory=dict)
+    threads: int = 1
+    wall_time: float = 0.0
+
+    def __len__(self) -> int:
+        return len(self.status)
+
+    @property
+    def n_ok(self) -> int:
+        return sum(s == "ok" for s in self.status)
+
+    @property
+    def ee_pos_err_norm(self) -> np.ndarray:
+        """``|target - p_e|`` of the final state, m, shape (N,)."""
+        return np.linalg.norm(self.ee_pos_err, axis=1)
+
+
+def _payload_model(model, payload):
+    if payload is None:
+        return model
+    arr = np.asarray(payload, dtype=float).reshape(-1)
+    if arr.size == 1:
+        return model.with_payload(float(arr[0]))
+    if arr.size == 4:
+        return model.with_payload(float(arr[0]), arr[1:])
+    raise ValueError(f"payload: expected a mass or [mass, com_x, com_y, com_z], got {np.asarray(payload).tolist()}")
+
+
+def _as_list(name: str, value) -> list | None:
+    if value is None:
+        return None
+    if isinstance(value, np.ndarray):
+        return list(value)
+    if isinstance(value, (str, bytes)) or not hasattr(value, "__len__"):
+        raise ValueError(f"{name}: expected a sequence with one entry per scenario, got {type(value).__name__}")
+    return list(value)
+
+
+def run_batch(
+    scenarios=None,
+    *,
+    model=None,
+    targets=None,
+    gains=None,
+    payloads=None,
+    duration: float | None = None,
+    dt: float | None = None,
+    integrator: str | None = None,
+    limits=None,
+    options=None,
+    threads: int | None = None,
+    log=None,
+) -> BatchResult:
+    """Run N closed-loop scenarios in C, spread over ``threads`` threads.
+
+    Parameters
+    ----------
+    scenarios : sequence, optional
+        One entry per run: what :func:`amv_codegen.sim.run` takes as
+        ``scenario`` (None, a Scenario, a SimConfig or a scenario file), or a
+        dict of per-run settings with keys among ``scenario, target, gains,
+        limits, options, duration, dt, integrator, payload``.  When omitted,
+        N is the length of ``targets`` / ``gains`` / ``payloads``.
+    model : Model, optional
+        Default the bundled benchmark.  Payload variants share its library.
+    targets, gains, payloads : sequence, optional
+        Per-run EE targets (3 or 6 numbers, or Target), Gains (or gains
+        files), payloads (a mass in kg, or ``[mass, com_x, com_y, com_z]``
+        with the CoM in the end-effector frame); each of length N.  A key of
+        a scenario dict wins over these.
+    duration, dt, integrator, limits, options
+        Common to all runs (as in :func:`~amv_codegen.sim.run`) unless a
+        scenario dict sets them.
+    threads : int, optional
+        Default ``os.cpu_count()`` (never more than N).
+    log : None, "all" or sequence of str, optional
+        Fields of :data:`amv_codegen.packing.LOG_FIELDS` to keep at full
+        rate; default none (final states only).
+
+    Returns
+    -------
+    BatchResult
+
+    Raises
+    ------
+    ValueError
+        No scenarios, sequences of different lengths, unknown keys or log
+        fields, ``threads < 1``, or logs beyond :data:`MAX_LOG_BYTES`.
+    ConfigError
+        A scenario's settings are invalid (as :func:`~amv_codegen.sim.run`).
+    RuntimeError
+        No C compiler, no generated controller/rollout, or a numerical failure in C.
+    """
+    from . import compiled_loop
+    from .core import MAX_ABS_COORDINATE, MAX_ABS_RATE, _check_per_joint, _initial_state, _override, _resolve_config, _target
+
+    if model is None:
+        from .. import load_model
+
+        model = load_model()
+    lists = {"target": _as_list("targets", targets), "gains": _as_list("gains", gains),
+             "payload": _as_list("payloads", payloads)}
+    scn_list = _as_list("scenarios", scenarios)
+    lengths = {k: len(v) for k, v in lists.items() if v is not None}
+    if scn_list is not None:
+        lengths["scenarios"] = len(scn_list)
+    if not lengths:
+        raise ValueError("run_batch: give scenarios, targets, gains or payloads (one entry per run)")
+    if len(set(lengths.values())) != 1:
+        raise ValueError(f"run_batch: sequences of different lengths: {lengths}")
+    N = next(iter(lengths.values()))
+    if N < 1:
+        raise ValueError("run_batch: no scenarios")
+    if threads is None:
+        threads = os.cpu_count() or 1
+    if isinstance(threads, bool) or not isinstance(threads, (int, np.integer)) or threads < 1:
+        raise ValueError(f"threads must be an integer >= 1, got {threads!r}")
+    if not compiled_loop.available(model):
+        raise RuntimeError(f"run_batch needs a C compiler and the generated controller/rollout C in {model.directory}")
+    loop = compiled_loop.load_loop(model)
+    n = int(model.n_joints)
+    nq = 6 + n
+
+    names = [f[0] for f in packing.LOG_FIELDS]
+    if log is None:
+        fields = []
+    elif isinstance(log, str):
+        if log != "all":
+            raise ValueError(f"log: expected None, 'all' or a sequence of field names, got {log!r}")
+        fields = list(names)
+    else:
+        fields = list(log)
+        bad = [f for f in fields if f not in names]
+        if bad:
+            raise ValueError(f"log: unknown field(s) {', '.join(map(repr, bad))} (allowed: {', '.join(names)})")
+
+    common = {"duration": duration, "dt": dt, "integrator": integrator, "limits": limits, "options": options}
+    P, C, T, S, tgts, periods = [], [], [], [], [], []
+    for i in range(N):
+        item = None if scn_list is None else scn_list[i]
+        kw = {k: v[i] for k, v in lists.items() if v is not None}
+        if isinstance(item, dict):
+            unknown = set(item) - set(_SCENARIO_KEYS)
+            if unknown:
+                raise ValueError(f"scenarios[{i}]: unknown key(s) {sorted(unknown)} (allowed: {', '.join(_SCENARIO_KEYS)})")
+            kw.update(item)
+        elif item is not None:
+            kw["scenario"] = item
+        for k, v in common.items():
+            kw.setdefault(k, v)
+        m_i = _payload_model(model, kw.get("payload"))
+        scenario = kw.get("scenario")
+        cfg = _resolve_config(m_i, scenario, kw.get("gains"), kw.get("limits"), kw.get("options"))
+        scn = _override(cfg.scenario, duration=kw.get("duration"), dt=kw.get("dt"), integrator=kw.get("integrator"))
+        tgt = _target(scn, kw.get("target"))
+        src = getattr(m_i.spec, "source", None) if scenario is None else (scenario if isinstance(scenario, (str, Path)) else None)
+        chi0, dchi0 = _initial_state(scn, n, src)
+        _check_per_joint(cfg, n, src)
+        Tc = scn.control_period
+        n_periods = int(math.floor(scn.duration / Tc + 1e-9)) + 1
+        params = compiled_loop.pack_params(m_i, cfg.gains, dt=Tc, limits=cfg.limits, options=cfg.options)
+        P.append(params)
+        C.append(compiled_loop.pack_rollout_config(
+            dt=scn.dt, control_every=scn.control_every, integrator=scn.integrator, n_periods=n_periods,
+            max_abs_coordinate=MAX_ABS_COORDINATE, max_abs_rate=MAX_ABS_RATE))
+        T.append(compiled_loop.pack_target(tgt))
+        S.append(np.concatenate((chi0, dchi0, loop.ctrl_reset(params, np.ascontiguousarray(chi0)), [0.0])))
+        tgts.append(tgt.x_ed)
+        periods.append(n_periods)
+
+    max_rows = max(periods)
+    sizes = packing.symbolic_sizes(n)
+    row_bytes = 0
+    for name, cols, ctype, _, _ in packing.LOG_FIELDS:
+        if name in fields:
+            ncols = cols if isinstance(cols, int) else sizes[cols]
+            row_bytes += ncols * (8 if ctype != "int" else 4)
+    if row_bytes * max_rows * N > MAX_LOG_BYTES:
+        raise ValueError(f"log: {row_bytes * max_rows * N / 2**30:.1f} GiB of logs (limit {MAX_LOG_BYTES / 2**30:.0f} GiB); "
+                         "log fewer fields or run fewer/shorter scenarios per batch")
+
+    def stack(rows):
+        a = np.ascontiguousarray(np.vstack(rows), dtype=float)
+        if all(np.array_equal(r, rows[0]) for r in rows[1:]):
+            return np.ascontiguousarray(a[:1]), 0  # shared by all scenarios
+        return a, a.shape[1]
+
+    params, p_stride = stack(P)
+    config, c_stride = stack(C)
+    target, t_stride = stack(T)
+    sim = np.ascontiguousarray(np.vstack(S), dtype=float)
+
+    log_count = len(packing.LOG_FIELDS)
+    ptrs = (ctypes.c_void_p * (N * log_count))()
+    logs = {}
+    if fields:
+        one = loop.new_log(0)
+        for j, name in enumerate(names):
+            if name not in fields:
+                continue
+            proto = one[name]
+            arr = np.zeros((N, max_rows) + proto.shape[1:], dtype=proto.dtype)
+            logs[name] = arr
+            stride = arr.strides[0]
+            base = arr.ctypes.data
+            for i in range(N):
+                ptrs[i * log_count + j] = base + i * stride
+    status = np.zeros(N, dtype=np.intc)
+    lib = batch_library()
+    t0 = time.perf_counter()
+    used = lib.amv_batch_rollout(
+        ctypes.cast(loop._rollout, ctypes.c_void_p).value, N, int(threads),
+        params.ctypes.data, params.shape[1], p_stride, config.ctypes.data, c_stride,
+        target.ctypes.data, t_stride, sim.ctypes.data, sim.shape[1], max_rows,
+        ptrs, log_count, max_rows, status.ctypes.data)
+    wall = time.perf_counter() - t0
+    if used < 1:
+        raise RuntimeError("amv_batch_rollout rejected its arguments (a bug)")
+    reasons = [loop.stop_reasons.get(int(c), f"unknown ({int(c)})") for c in status]
+    bad = [(i, r) for i, r in enumerate(reasons) if r in ("numerical_error", "bad_argument", "paused") or r.startswith("unknown")]
+    if bad:
+        i, r = bad[0]
+        raise RuntimeError(f"the compiled closed loop stopped on scenario {i}: {r}")
+
+    lay = loop.sim_layout
+    off = lay.offsets
+    rows = sim[:, off["k"]].astype(int)
+    chi = sim[:, off["chi"]:off["chi"] + nq].copy()
+    dchi = sim[:, off["dchi"]:off["dchi"] + nq].copy()
+    Tc_all = np.array([c[1] * c[0] for c in C])  # control_every * dt
+    t_final = (rows - 1) * Tc_all
+    ee = np.empty((N, 3))
+    for i in range(N):
+        ee[i] = model.ee_pose(chi[i])[0]
+    tg = np.vstack(tgts)
+    return BatchResult(
+        status=["ok" if r == "done" else "diverged" for r in reasons],
+        stop_reason=reasons,
+        rows=rows,
+        t_final=t_final,
+        chi=chi,
+        dchi=dchi,
+        ee_pos=ee,
+        ee_pos_err=tg[:, :3] - ee,
+        targets=tg,
+        logs=logs,
+        threads=int(used),
+        wall_time=wall,
+    )

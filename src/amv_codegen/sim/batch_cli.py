@@ -1,0 +1,81 @@
+"""``python -m amv_codegen.sim --batch TARGETS``: many runs of one scenario, one per EE target.
+
+The targets file has one target per line, ``x y z`` or ``x y z yaw pitch
+roll`` (m, rad; separated by spaces or commas; ``#`` starts a comment).  Every
+other option (``--scenario``, ``--gains``, ``--duration``, ``--dt``,
+``--integrator``, ``--gravity-compensation``, ``--model``) applies to all
+runs; ``--threads`` sets the thread count.  The run directory receives
+``batch.npz`` (targets, status, rows, final chi/dchi, final EE position and
+error) and ``batch_summary.json``; no per-run logs or figures.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["read_targets", "run_batch_cli"]
+
+
+def read_targets(path: str | Path) -> list[np.ndarray]:
+    """The targets of a targets file; ValueError naming the line on a bad one."""
+    out = []
+    text = Path(path).read_text()
+    for no, line in enumerate(text.splitlines(), 1):
+        body = line.split("#", 1)[0].replace(",", " ").split()
+        if not body:
+            continue
+        try:
+            vals = np.array([float(v) for v in body])
+        except ValueError:
+            raise ValueError(f"--batch {str(path)!r}, line {no}: expected numbers, got {line.strip()!r}") from None
+        if vals.size not in (3, 6) or not np.all(np.isfinite(vals)):
+            raise ValueError(f"--batch {str(path)!r}, line {no}: expected 3 (x y z) or 6 (x y z yaw pitch roll) "
+                             f"finite numbers, got {line.strip()!r}")
+        out.append(vals)
+    if not out:
+        raise ValueError(f"--batch {str(path)!r}: no targets (one 'x y z [yaw pitch roll]' per line)")
+    return out
+
+
+def run_batch_cli(targets: list, *, model, setup: dict, threads: int | None, out_dir: Path, quiet: bool) -> int:
+    """Run the batch and write ``out_dir``; returns the exit status (0 all ok, 3 some run diverged)."""
+    from .batch import run_batch
+
+    scn = setup["scenario"]
+    n = len(targets)
+    res = run_batch([scn] * n, targets=targets, gains=[setup["gains"]] * n, model=model,
+                    limits=setup["limits"], options=setup["options"], threads=threads)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    np.savez_compressed(
+        out_dir / "batch.npz", targets=res.targets, status=np.array(res.status), stop_reason=np.array(res.stop_reason),
+        rows=res.rows, t_final=res.t_final, chi=res.chi, dchi=res.dchi, ee_pos=res.ee_pos, ee_pos_err=res.ee_pos_err,
+    )
+    err = res.ee_pos_err_norm
+    ok = np.array([s == "ok" for s in res.status])
+    summary = {
+        "scenario": scn.name,
+        "model": str(getattr(model, "name", "")),
+        "runs": len(res),
+        "ok": int(ok.sum()),
+        "diverged": [int(i) for i in np.flatnonzero(~ok)],
+        "duration_s": scn.duration,
+        "dt_s": scn.dt,
+        "integrator": scn.integrator,
+        "threads": res.threads,
+        "wall_time_s": round(res.wall_time, 4),
+        "final_ee_pos_err_m": {
+            "median": float(np.median(err[ok])) if ok.any() else None,
+            "max": float(np.max(err[ok])) if ok.any() else None,
+        },
+    }
+    (out_dir / "batch_summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    if not quiet:
+        med = summary["final_ee_pos_err_m"]["median"]
+        print(f"batch of {len(res)} runs of scenario '{scn.name}' ({scn.duration:g} s each) on {res.threads} threads "
+              f"in {res.wall_time:.2f} s: {summary['ok']} ok, {len(summary['diverged'])} diverged; "
+              + (f"median final EE error {med * 1e3:.3g} mm; " if med is not None else "")
+              + f"run directory {out_dir}")
+    return 0 if ok.all() else 3
