@@ -1,0 +1,944 @@
+"""Stability analysis of the hierarchical controller: the paper's eqs. (16)-(22), computed.
+
+Two views, both from the *generated* model (its serialized CasADi functions)
+linearised at the target equilibrium (hover at the target with the arm's
+static load, every integral at the value that holds it there):
+
+Per loop, eq. (16)
+    Each loop of Figure 3 is written as ``dx = A x + U`` with ``x`` its own
+    state (deviation from the equilibrium), ``A`` its closed-loop matrix (the
+    linearised plant channel it acts on, closed by its own law, the inner
+    loops assumed to track perfectly as the hierarchy does) and ``U``
+    *everything else*: coupling with the other loops, the motion of its
+    references, the nonlinearity.  ``U`` is evaluated along a simulated run
+    as ``U(t) = dx/dt - A x`` (so eq. 16 holds exactly along the run).
+    For Hurwitz ``A``, ``P`` solves ``A^T P + P A = -Q`` (``Q = I`` by
+    default, the paper's eq. 21 case) and the Lyapunov derivative is
+    negative wherever ``||x|| > 2 lambda_max(P) ||U|| / lambda_min(Q)``
+    (the correct form of eq. 20, CONVENTIONS.md).  The report says over
+    which part of the run that holds and where it fails.
+
+    Loops and their states (``*`` = reference, all minus their equilibrium values):
+
+    * ``roll_pitch``: ``[theta - theta*, phi - phi*, dtheta, dphi]`` with the PD (11);
+    * ``yaw``: ``[int e_yaw, psi - psi*, dpsi]`` with the PID (12), ``tau_z = -U_yaw``;
+    * ``xy``: ``[int e_x, int e_y, x - x*, y - y*, dx, dy]`` with the PID (13),
+      attitude = demand (perfect attitude tracking), ``kdd`` loop solved;
+    * ``z``: ``[int e_z, z - z*, dz]`` with the PID (14), ``kdd`` loop solved;
+    * ``joint_i``: ``[q_i - q_i*, dq_i]`` with the PD (15);
+    * ``clik``: the EE error ``e = x_ed - x_er`` (6) of eq. (10),
+      ``A = -T_A^-1 J_gamma J_gamma^+ T_A K`` (``= -K`` for a square ``J_gamma``).
+
+The whole closed loop
+    The complete nonlinear closed loop (vehicle + arm + every controller
+    state: ``chi, dchi, gamma_r, int_xy, int_z, int_yaw``) is rebuilt
+    symbolically in CasADi from the generated functions and the laws of
+    :mod:`amv_codegen.controller` (including the exact ``kdd`` loop solve),
+    both as the continuous-time right-hand side and as the one-period map
+    the simulator runs (controller update, ZOH, RK4).  CasADi's Jacobians
+    at the equilibrium give the eigenvalues, the dominant time constant and
+    local asymptotic stability (continuous: ``max Re < 0``; sampled:
+    spectral radius < 1).  The dominant time constant of the modes that the
+    EE position error actually shows is compared with the decay rate fitted
+    to the simulated EE error envelope.
+
+Limits are not modelled here (the paper's case has none); damped least
+squares in the CLIK is not modelled (the equilibrium is far from a
+singularity; ``sigma_min`` is reported).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+import scipy.linalg
+
+from .config import ControllerOptions, Gains
+from .controller.hierarchy import ControllerState, HierarchicalController, Target
+
+__all__ = [
+    "ClosedLoopCasadi",
+    "LoopReport",
+    "lyapunov",
+    "loop_systems",
+    "find_equilibrium",
+    "python_rhs",
+    "analyse",
+    "disturbance_along_run",
+    "fit_envelope_rate",
+    "composite_check",
+]
+
+
+# --------------------------------------------------------------------------- CasADi closed loop
+
+
+def _load_casadi(model, name: str) -> tuple[ca.Function, list[str]]:
+    entry = next(e for e in model.manifest["functions"] if e["name"] == name)
+    fn = ca.Function.load(str(Path(model.directory) / f"{entry['symbol']}.casadi"))
+    return fn, [i["name"] for i in entry["inputs"]]
+
+
+_GAIN_LAYOUT = (("roll_pitch", "kp", 1), ("roll_pitch", "kd", 1), ("yaw", "kp", 1), ("yaw", "ki", 1), ("yaw", "kd", 1),
+                ("xy", "kp", 2), ("xy", "ki", 2), ("xy", "kd", 2), ("xy", "kdd", 2),
+                ("z", "kp", 1), ("z", "ki", 1), ("z", "kd", 1), ("z", "kdd", 1),
+                ("joint", "kp", "n"), ("joint", "kp1", "n"), ("joint", "kd", "n"), ("clik", "k", 6))
+
+
+def gains_vector_size(n: int) -> int:
+    """Length of :func:`gains_vector` for ``n`` joints."""
+    return sum(n if ln == "n" else ln for _, _, ln in _GAIN_LAYOUT)
+
+
+def gains_vector(gains: Gains, n: int) -> np.ndarray:
+    """The gains as one flat vector (order of ``_GAIN_LAYOUT``; per-joint gains expanded)."""
+    out = []
+    for sect, name, ln in _GAIN_LAYOUT:
+        v = getattr(getattr(gains, sect), name)
+        k = n if ln == "n" else ln
+        out.extend(np.broadcast_to(np.asarray(v, dtype=float), (k,)).tolist() if k > 1 or ln == "n"
+                   else [float(v)])
+    return np.array(out, dtype=float)
+
+
+def _gains_namespace(p, n: int):
+    """The gains structure with the entries of the symbolic vector ``p``."""
+    from types import SimpleNamespace
+
+    ns: dict = {}
+    i = 0
+    for sect, name, ln in _GAIN_LAYOUT:
+        k = n if ln == "n" else ln
+        val = p[i] if (ln == 1) else [p[i + j] for j in range(k)]
+        ns.setdefault(sect, {})[name] = val
+        i += k
+    return SimpleNamespace(**{k: SimpleNamespace(**v) for k, v in ns.items()})
+
+
+class _Bound:
+    """A function of ``(x, p)`` called as ``f(x)`` with the closed loop's current gains."""
+
+    def __init__(self, fn, owner):
+        self.fn, self.owner = fn, owner
+
+    def __call__(self, x):
+        return self.fn(x, self.owner.p0)
+
+
+class ClosedLoopCasadi:
+    """The closed loop of Figure 3 as CasADi expressions (no limits, pseudo-inverse CLIK).
+
+    State ``x = [chi (nq), dchi (nq), gamma_r (4+n), int_xy (2), int_z, int_yaw]``
+    (``nx = 2 nq + 4 + n + 4``).
+
+    Parameters
+    ----------
+    model : Model
+    gains : Gains, optional
+    target : Target
+    dt : float
+        Control period = integration step of the sampled map, s.
+    options : ControllerOptions, optional
+        ``gravity_compensation`` is honoured.
+    m_total : float, optional
+        Mass of the controller's gravity feed-forward (default ``model.total_mass``).
+
+    Attributes
+    ----------
+    rhs : casadi.Function
+        ``x -> dx/dt`` (continuous-time law: the integrals' rates are the errors).
+    step : casadi.Function
+        ``x_k -> x_{k+1}``: one control period exactly as the simulator runs it.
+    aux : casadi.Function
+        ``x -> (commands (4+n), demand (2), ddchi (nq), CLIK error e (6))`` of the continuous law.
+    """
+
+    def __init__(self, model, gains: Gains | None = None, *, target: Target, dt: float = 1e-3,
+                 options: ControllerOptions | None = None, m_total: float | None = None):
+        self.model = model
+        self.gains = gains if gains is not None else Gains()
+        self.options = options if options is not None else ControllerOptions()
+        self.target = target
+        self.dt = float(dt)
+        self.n = n = int(model.n_joints)
+        self.nq = nq = 6 + n
+        self.nx = 2 * nq + 4 + n + 4
+        self.m_total = float(model.total_mass if m_total is None else m_total)
+        self._fns = {k: _load_casadi(model, k) for k in
+                     ("mass_matrix", "bias", "input_matrix", "ee_pose", "jacobians", "gravity", "forward_dynamics")}
+        self.npar = gains_vector_size(n)
+        self.p0 = gains_vector(self.gains, n)
+        x = ca.SX.sym("x", self.nx)
+        p = ca.SX.sym("p", self.npar)
+        self._g = _gains_namespace(p, n)
+        f, aux = self._continuous(x)
+        xs = self._discrete(x)
+        #: functions of (x, p): p = :func:`gains_vector` of the gains
+        self.rhs_p = ca.Function("cl_rhs", [x, p], [f])
+        self.aux_p = ca.Function("cl_aux", [x, p], list(aux))
+        self.step_p = ca.Function("cl_step", [x, p], [xs])
+        self.rhs_jac_p = ca.Function("cl_rhs_jac", [x, p], [ca.jacobian(f, x)])
+        self.step_jac_p = ca.Function("cl_step_jac", [x, p], [ca.jacobian(xs, x)])
+        self.rhs = _Bound(self.rhs_p, self)
+        self.aux = _Bound(self.aux_p, self)
+        self.step = _Bound(self.step_p, self)
+        self.rhs_jac = _Bound(self.rhs_jac_p, self)
+        self.step_jac = _Bound(self.step_jac_p, self)
+        #: d(theta*, phi*)/dx and d(e_clik)/dx (the loop coordinates of eq. 22)
+        self.loop_coord_jac = _Bound(ca.Function("cl_loop_coord_jac", [x, p],
+                                                 [ca.jacobian(aux[1], x), ca.jacobian(aux[3], x)]), self)
+        # plant alone: ddchi(chi, dchi, c)
+        chi, dchi, c = ca.SX.sym("chi", nq), ca.SX.sym("dchi", nq), ca.SX.sym("c", 4 + n)
+        dd = self._fd(chi, dchi, c)
+        self.plant_jac = ca.Function("plant_jac", [chi, dchi, c],
+                                     [ca.jacobian(dd, chi), ca.jacobian(dd, dchi), ca.jacobian(dd, c)])
+
+    def set_gains(self, gains: Gains) -> "ClosedLoopCasadi":
+        """Use other gains (same structure) without rebuilding the expressions; returns self."""
+        self.gains = gains
+        self.p0 = gains_vector(gains, self.n)
+        return self
+
+    # ---------------------------------------------------------------- helpers
+    def _call(self, name, **kw):
+        fn, names = self._fns[name]
+        extra = {"payload": ca.DM(self.model.payload)}
+        if self.model.inertial is not None:
+            extra["inertial"] = ca.DM(self.model.inertial)
+        args = [kw[nm] if nm in kw else extra[nm] for nm in names]
+        out = fn(*args)
+        return out
+
+    def _fd(self, chi, dchi, c):
+        G = self._call("input_matrix", chi=chi)
+        return self._call("forward_dynamics", chi=chi, dchi=dchi, u=ca.mtimes(G, c))
+
+    def split(self, x):
+        nq, n = self.nq, self.n
+        chi, dchi = x[0:nq], x[nq:2 * nq]
+        g = x[2 * nq:2 * nq + 4 + n]
+        o = 2 * nq + 4 + n
+        return chi, dchi, g, x[o:o + 2], x[o + 2], x[o + 3]
+
+    def errors(self, x):
+        """``(e_h (2), e_z, e_yaw)``: the rates of the integrals."""
+        chi, dchi, g, _, _, _ = self.split(x)
+        psi = chi[3]
+        c, s = ca.cos(psi), ca.sin(psi)
+        ex, ey = g[0] - chi[0], g[1] - chi[1]
+        dpsi = g[3] - psi
+        return ca.vertcat(c * ex + s * ey, -s * ex + c * ey), g[2] - chi[2], ca.atan2(ca.sin(dpsi), ca.cos(dpsi))
+
+    def _law(self, chi, dchi, g, ixy, iz, iyaw):
+        """Commands, demands, ddchi of one period (integrals already updated)."""
+        gn, n = self._g, self.n
+        psi, theta, roll = chi[3], chi[4], chi[5]
+        c, s = ca.cos(psi), ca.sin(psi)
+        ex, ey = g[0] - chi[0], g[1] - chi[1]
+        e_h = [c * ex + s * ey, -s * ex + c * ey]
+        v_h = [c * dchi[0] + s * dchi[1], -s * dchi[0] + c * dchi[1]]
+        ez = g[2] - chi[2]
+        dpsi_e = g[3] - psi
+        e_yaw = ca.atan2(ca.sin(dpsi_e), ca.cos(dpsi_e))
+        xy = gn.xy
+        th0 = xy.kp[0] * (e_h[0] + xy.ki[0] * ixy[0] - xy.kd[0] * v_h[0])
+        ph0 = xy.kp[1] * (e_h[1] + xy.ki[1] * ixy[1] - xy.kd[1] * v_h[1])
+        gx, gy = -xy.kp[0] * xy.kdd[0], -xy.kp[1] * xy.kdd[1]
+        S = ca.vertcat(ca.horzcat(gx * c, gx * s, 0), ca.horzcat(-gy * s, gy * c, 0))
+        z = gn.z
+        T0 = self.m_total * self.model.gravity_accel + z.kp * (ez + z.ki * iz - z.kd * dchi[2])
+        y = gn.yaw
+        omega_z = dchi[3] * ca.cos(theta) * ca.cos(roll) - dchi[4] * ca.sin(roll)
+        u_yaw = y.kp * (e_yaw + y.ki * iyaw - y.kd * omega_z)
+        rp = gn.roll_pitch
+        tx0 = rp.kp * (ph0 - roll - rp.kd * dchi[5])
+        ty0 = rp.kp * (th0 - theta - rp.kd * dchi[4])
+        jg = gn.joint
+        kp, kp1, kd = jg.kp, jg.kp1, jg.kd
+        tau = [kp[i] * (kp1[i] * (g[4 + i] - chi[6 + i]) - kd[i] * dchi[6 + i]) for i in range(n)]
+        if self.options.gravity_compensation and n:
+            grav = self._call("gravity", chi=chi)
+            tau = [tau[i] + grav[6 + i] for i in range(n)]
+        c0 = ca.vertcat(T0, tx0, ty0, -u_yaw, *tau)
+        D = ca.SX.zeros(4 + n, 3)
+        D[0, 2] = -z.kp * z.kdd
+        D[1, :] = rp.kp * S[1, :]
+        D[2, :] = rp.kp * S[0, :]
+        A = self._call("mass_matrix", chi=chi)
+        G = self._call("input_matrix", chi=chi)
+        b = self._call("bias", chi=chi, dchi=dchi)
+        X = ca.solve(A, ca.horzcat(ca.mtimes(G, c0) - b, ca.mtimes(G, D)))
+        a = ca.solve(ca.SX.eye(3) - X[0:3, 1:4], X[0:3, 0])
+        ddchi = X[:, 0] + ca.mtimes(X[:, 1:4], a)
+        cmd = c0 + ca.mtimes(D, a)
+        demand = ca.vertcat(th0, ph0) + ca.mtimes(S, a)
+        return cmd, demand, ddchi
+
+    def _clik(self, chi, dchi, g):
+        n = self.n
+        chi_r = ca.vertcat(g[0:4], chi[4:6], g[4:4 + n])
+        p, R = self._call("ee_pose", chi=chi_r)
+        phi = [ca.atan2(R[1, 0], R[0, 0]), ca.asin(-R[2, 0]), ca.atan2(R[2, 1], R[2, 2])]
+        xd = np.asarray(self.target.x_ed, dtype=float)
+        k = self._g.clik.k
+        e = [xd[i] - p[i] for i in range(3)]
+        for i in range(3):
+            d = xd[3 + i] - phi[i]
+            e.append(ca.atan2(ca.sin(d), ca.cos(d)))
+        w = [k[i] * e[i] for i in range(6)]
+        if self.target.rate is not None:
+            w = [w[i] + self.target.rate[i] for i in range(6)]
+        cs, ss, ct, st = ca.cos(phi[0]), ca.sin(phi[0]), ca.cos(phi[1]), ca.sin(phi[1])
+        tw = ca.vertcat(w[0], w[1], w[2], -ss * w[4] + cs * ct * w[5], cs * w[4] + ss * ct * w[5], w[3] - st * w[5])
+        Jg, Js, _, _ = self._call("jacobians", chi=chi_r)
+        v = tw - ca.mtimes(Js, dchi[4:6])
+        m, kk = 6, 4 + n
+        if kk == m:
+            return ca.solve(Jg, v), ca.vertcat(*e)
+        if kk > m:
+            return ca.mtimes(Jg.T, ca.solve(ca.mtimes(Jg, Jg.T), v)), ca.vertcat(*e)
+        return ca.solve(ca.mtimes(Jg.T, Jg), ca.mtimes(Jg.T, v)), ca.vertcat(*e)
+
+    def _continuous(self, x):
+        chi, dchi, g, ixy, iz, iyaw = self.split(x)
+        cmd, demand, ddchi = self._law(chi, dchi, g, ixy, iz, iyaw)
+        dg, e = self._clik(chi, dchi, g)
+        e_h, ez, eyaw = self.errors(x)
+        return ca.vertcat(dchi, ddchi, dg, e_h, ez, eyaw), (cmd, demand, ddchi, e)
+
+    def _discrete(self, x):
+        chi, dchi, g, ixy, iz, iyaw = self.split(x)
+        e_h, ez, eyaw = self.errors(x)
+        h = self.dt
+        ixy1, iz1, iyaw1 = ixy + h * e_h, iz + h * ez, iyaw + h * eyaw
+        cmd, _, a1 = self._law(chi, dchi, g, ixy1, iz1, iyaw1)
+        dg, _ = self._clik(chi, dchi, g)
+        g1 = g + h * dg
+        h2 = 0.5 * h
+        c2, v2 = chi + h2 * dchi, dchi + h2 * a1
+        a2 = self._fd(c2, v2, cmd)
+        c3, v3 = chi + h2 * v2, dchi + h2 * a2
+        a3 = self._fd(c3, v3, cmd)
+        c4, v4 = chi + h * v3, dchi + h * a3
+        a4 = self._fd(c4, v4, cmd)
+        chi1 = chi + h / 6.0 * (dchi + 2.0 * (v2 + v3) + v4)
+        dchi1 = dchi + h / 6.0 * (a1 + 2.0 * (a2 + a3) + a4)
+        return ca.vertcat(chi1, dchi1, g1, ixy1, iz1, iyaw1)
+
+    # ---------------------------------------------------------------- numeric
+    def state_names(self) -> list[str]:
+        n = self.n
+        q = [f"q{i + 1}" for i in range(n)]
+        chi = ["x", "y", "z", "psi", "theta", "phi"] + q
+        return (chi + ["d" + s for s in chi] + [s + "*" for s in ["x", "y", "z", "psi"] + q]
+                + ["int_x", "int_y", "int_z", "int_yaw"])
+
+    def pack(self, chi, dchi, gamma_r, int_xy, int_z, int_yaw) -> np.ndarray:
+        return np.concatenate([np.asarray(chi, float), np.asarray(dchi, float), np.asarray(gamma_r, float),
+                               np.asarray(int_xy, float), [float(int_z), float(int_yaw)]])
+
+    def f(self, x) -> np.ndarray:
+        return np.asarray(self.rhs(x)).ravel()
+
+    def jac(self, x) -> np.ndarray:
+        return np.asarray(self.rhs_jac(x))
+
+
+def python_rhs(model, gains: Gains, x, *, target: Target, dt: float = 1e-3,
+               options: ControllerOptions | None = None) -> np.ndarray:
+    """The continuous closed-loop right-hand side from the *Python* controller (independent reference).
+
+    The integrals are pre-compensated by ``- error * dt`` so that the law
+    uses exactly the given integrals; ``dgamma_r`` is the CLIK rate (forward
+    Euler step divided by ``dt``).
+    """
+    n = int(model.n_joints)
+    nq = 6 + n
+    x = np.asarray(x, dtype=float)
+    chi, dchi = x[:nq], x[nq:2 * nq]
+    g = x[2 * nq:2 * nq + 4 + n]
+    o = 2 * nq + 4 + n
+    ixy, iz, iyaw = x[o:o + 2], x[o + 2], x[o + 3]
+    psi = chi[3]
+    c, s = math.cos(psi), math.sin(psi)
+    ex, ey = g[0] - chi[0], g[1] - chi[1]
+    e_h = np.array([c * ex + s * ey, -s * ex + c * ey])
+    ez = g[2] - chi[2]
+    eyaw = math.atan2(math.sin(g[3] - psi), math.cos(g[3] - psi))
+    ctrl = HierarchicalController(model, gains, dt=dt, options=options)
+    ctrl.state = ControllerState(gamma_r=g.copy(), int_xy=ixy - e_h * dt, int_z=iz - ez * dt, int_yaw=iyaw - eyaw * dt)
+    out = ctrl.step(chi, dchi, target=target)
+    dg = (ctrl.state.gamma_r - g) / dt
+    return np.concatenate([dchi, out.ddchi, dg, e_h, [ez, eyaw]])
+
+
+def find_equilibrium(cl: ClosedLoopCasadi, x0, *, tol: float = 1e-12, max_iter: int = 50) -> np.ndarray:
+    """Newton on ``rhs(x) = 0`` from ``x0`` with the CasADi Jacobian.
+
+    Raises
+    ------
+    RuntimeError
+        No convergence.
+    """
+    x = np.asarray(x0, dtype=float).copy()
+    for _ in range(max_iter):
+        fx = cl.f(x)
+        if np.max(np.abs(fx)) < tol:
+            return x
+        dx = np.linalg.lstsq(cl.jac(x), -fx, rcond=None)[0]
+        x = x + dx
+    if np.max(np.abs(cl.f(x))) < 1e-9:
+        return x
+    raise RuntimeError(f"equilibrium not found (|rhs| = {np.max(np.abs(cl.f(x))):.3g})")
+
+
+# --------------------------------------------------------------------------- Lyapunov
+
+
+def lyapunov(A, Q=None) -> dict:
+    """``P`` of ``A^T P + P A = -Q`` and the quantities of eqs. (17)-(21).
+
+    Returns
+    -------
+    dict
+        ``P``, ``Q``, ``residual`` (max abs of ``A^T P + P A + Q``), ``relative_residual``
+        (that over ``2 n max|A| max|P| + max|Q|``),
+        ``lambda_max_P``, ``lambda_min_P``, ``lambda_min_Q``, ``P_positive_definite``,
+        ``gain`` = ``2 lambda_max(P) / lambda_min(Q)`` (bound: ``||x|| >= gain ||U||``).
+    """
+    A = np.asarray(A, dtype=float)
+    Q = np.eye(A.shape[0]) if Q is None else np.asarray(Q, dtype=float)
+    P = scipy.linalg.solve_continuous_lyapunov(A.T, -Q)
+    P = 0.5 * (P + P.T)
+    ev = np.linalg.eigvalsh(P)
+    lq = float(np.linalg.eigvalsh(0.5 * (Q + Q.T)).min())
+    return {
+        "P": P,
+        "Q": Q,
+        "residual": float(np.max(np.abs(A.T @ P + P @ A + Q))),
+        "relative_residual": float(np.max(np.abs(A.T @ P + P @ A + Q))
+                                   / (2.0 * np.max(np.abs(A)) * np.max(np.abs(P)) * A.shape[0] + np.max(np.abs(Q)))),
+        "lambda_max_P": float(ev.max()),
+        "lambda_min_P": float(ev.min()),
+        "lambda_min_Q": lq,
+        "P_positive_definite": bool(ev.min() > 0.0),
+        "gain": float(2.0 * ev.max() / lq),
+    }
+
+
+# --------------------------------------------------------------------------- per-loop systems
+
+
+@dataclass
+class LoopSystem:
+    """One loop in the form of eq. (16): ``dx = A x + U``."""
+
+    name: str
+    states: list
+    A: np.ndarray
+    equation: str
+
+
+def _per_joint(v, n):
+    return np.broadcast_to(np.asarray(v, dtype=float), (n,)).copy()
+
+
+def loop_systems(cl: ClosedLoopCasadi, x_eq) -> list[LoopSystem]:
+    """The loops' ``A`` matrices from the generated model linearised at ``x_eq`` (see the module docstring)."""
+    gn, n, nq = cl.gains, cl.n, cl.nq
+    x_eq = np.asarray(x_eq, dtype=float)
+    chi, dchi = x_eq[:nq], x_eq[nq:2 * nq]
+    cmd = np.asarray(cl.aux(x_eq)[0]).ravel()
+    Ac, Av, Bc = (np.asarray(M) for M in cl.plant_jac(chi, dchi, cmd))
+    out = []
+    # roll/pitch: x = [eth, eph, dth, dph]; tau_x = -kp(eph + kd dph), tau_y = -kp(eth + kd dth)
+    kp, kd = gn.roll_pitch.kp, gn.roll_pitch.kd
+    sig = [4, 5]
+    K = np.zeros((4 + n, 4))  # d c / d x
+    K[2, 0], K[2, 2] = -kp, -kp * kd
+    K[1, 1], K[1, 3] = -kp, -kp * kd
+    A = np.zeros((4, 4))
+    A[0:2, 2:4] = np.eye(2)
+    A[2:4, 0:2] = Ac[np.ix_(sig, sig)]
+    A[2:4, 2:4] = Av[np.ix_(sig, sig)]
+    A[2:4] += Bc[sig] @ K
+    out.append(LoopSystem("roll_pitch", ["theta-theta*", "phi-phi*", "dtheta", "dphi"], A,
+                          "eq. (11): tau_y = kp(theta* - theta - kd dtheta), tau_x likewise; demands' motion in U"))
+    # yaw: x = [I, psi - psi*, dpsi]; tau_z = -kp(-e2 + ki I - kd dpsi)
+    y = gn.yaw
+    K = np.zeros((4 + n, 3))
+    K[3] = [-y.kp * y.ki, y.kp, y.kp * y.kd]
+    A = np.zeros((3, 3))
+    A[0, 1] = -1.0
+    A[1, 2] = 1.0
+    A[2, 1], A[2, 2] = Ac[3, 3], Av[3, 3]
+    A[2] += Bc[3] @ K
+    out.append(LoopSystem("yaw", ["int_e_yaw", "psi-psi*", "dpsi"], A, "eq. (12), tau_z = -U_yaw; psi* motion in U"))
+    # x-y with perfect attitude tracking: sigma = sigma*(e, I, v, a), a = ddp_xy, implicit kdd loop
+    xy = gn.xy
+    Kp, Ki, Kd, Kdd = (np.diag(np.asarray(v, dtype=float)) for v in (xy.kp, xy.ki, xy.kd, xy.kdd))
+    # sigma*_pitch from x channel, sigma*_roll from y channel: [theta*, phi*] = Kp(e + Ki I - Kd v - Kdd a)
+    Gam = Ac[np.ix_([0, 1], sig)]          # d a_xy / d [theta, phi]
+    Cpp, Vpp = Ac[np.ix_([0, 1], [0, 1])], Av[np.ix_([0, 1], [0, 1])]
+    M = np.linalg.inv(np.eye(2) + Gam @ Kp @ Kdd)
+    # x = [I (2), p - p* (2), v (2)]; e = -(p - p*)
+    a_I = M @ Gam @ Kp @ Ki
+    a_p = M @ (-Gam @ Kp + Cpp)
+    a_v = M @ (-Gam @ Kp @ Kd + Vpp)
+    A = np.zeros((6, 6))
+    A[0:2, 2:4] = -np.eye(2)
+    A[2:4, 4:6] = np.eye(2)
+    A[4:6] = np.hstack([a_I, a_p, a_v])
+    out.append(LoopSystem("xy", ["int_e_x", "int_e_y", "x-x*", "y-y*", "dx", "dy"], A,
+                          "eq. (13) with theta = theta*, phi = phi* (inner loops tracking); attitude error in U"))
+    # z: x = [I, z - z*, dz]; T = m g + kp(e + ki I - kd vz - kdd az)
+    z = gn.z
+    b = Bc[2, 0]
+    m = 1.0 / (1.0 + b * z.kp * z.kdd)
+    A = np.zeros((3, 3))
+    A[0, 1] = -1.0
+    A[1, 2] = 1.0
+    A[2] = m * np.array([b * z.kp * z.ki, -b * z.kp + Ac[2, 2], -b * z.kp * z.kd + Av[2, 2]])
+    out.append(LoopSystem("z", ["int_e_z", "z-z*", "dz"], A, "eq. (14), gravity feed-forward, kdd loop solved"))
+    # joints
+    jk, jk1, jkd = _per_joint(gn.joint.kp, n), _per_joint(gn.joint.kp1, n), _per_joint(gn.joint.kd, n)
+    for i in range(n):
+        j = 6 + i
+        bj = Bc[j, 4 + i]
+        A = np.array([[0.0, 1.0], [Ac[j, j] - bj * jk[i] * jk1[i], Av[j, j] - bj * jk[i] * jkd[i]]])
+        out.append(LoopSystem(f"joint_{i + 1}", [f"q{i + 1}-q{i + 1}*", f"dq{i + 1}"], A,
+                              "eq. (15): tau = kp(kp1(q* - q) - kd dq); q* motion and coupling in U"))
+    # CLIK: de/dt = -T_A^-1 J J^+ T_A K e
+    g = x_eq[2 * nq:2 * nq + 4 + n]
+    chi_r = np.concatenate([g[:4], chi[4:6], g[4:]])
+    Jg, _ = cl.model.jacobians(chi_r)
+    from .rotations import T_A, matrix_to_euler_zyx
+
+    TA = T_A(matrix_to_euler_zyx(cl.model.ee_pose(chi_r)[1]))
+    A = -np.linalg.solve(TA, Jg @ np.linalg.pinv(Jg) @ TA @ np.diag(gn.clik.k))
+    out.append(LoopSystem("clik", ["e_x", "e_y", "e_z", "e_yaw", "e_pitch", "e_roll"], A,
+                          "eq. (10): de/dt = -K e for a square J_gamma; discretisation and wrap in U"))
+    return out
+
+
+# --------------------------------------------------------------------------- along a run
+
+
+def _run_states(cl: ClosedLoopCasadi, res, stride: int = 1):
+    """Full closed-loop states at the logged rows (integrals reconstructed as the controller sums them)."""
+    nq, n = cl.nq, cl.n
+    dt = float(res.scenario.control_period)
+    chi, dchi, g = res.chi, res.dchi, res.gamma_r
+    psi = chi[:, 3]
+    ex, ey = g[:, 0] - chi[:, 0], g[:, 1] - chi[:, 1]
+    eh = np.stack([np.cos(psi) * ex + np.sin(psi) * ey, -np.sin(psi) * ex + np.cos(psi) * ey], axis=1)
+    ez = g[:, 2] - chi[:, 2]
+    eyaw = np.arctan2(np.sin(g[:, 3] - psi), np.cos(g[:, 3] - psi))
+    E = np.column_stack([eh, ez, eyaw])
+    I = np.cumsum(E, axis=0) * dt  # the law of period k uses the integral including e_k
+    X = np.hstack([chi, dchi, g, I])
+    sl = slice(None, None, stride)
+    return res.t[sl], X[sl], E[sl]
+
+
+def disturbance_along_run(cl: ClosedLoopCasadi, loops, x_eq, res, *, stride: int = 1) -> dict:
+    """``x(t)``, ``U(t) = dx/dt - A x`` per loop along a simulated run (rows every ``stride`` periods).
+
+    ``dx/dt`` is exact where the model gives it (rates, accelerations from the
+    forward dynamics under the logged commands, integral rates = errors,
+    CLIK reference rates from the forward-Euler log) and a central
+    difference for the demands' and the CLIK error's rates.
+    """
+    nq, n, model = cl.nq, cl.n, cl.model
+    t, X, E = _run_states(cl, res, stride)
+    rows = t.size
+    cmd = np.hstack([res.thrust[:, None], res.body_moment, res.joint_torque])[::stride]
+    dd = np.empty((rows, nq))
+    for k in range(rows):
+        dd[k] = model.forward_dynamics(X[k, :nq], X[k, nq:2 * nq], model.input_matrix(X[k, :nq]) @ cmd[k])
+    g_all = res.gamma_r
+    dt = float(res.scenario.control_period)
+    dg_all = np.vstack([np.diff(g_all, axis=0) / dt, np.zeros((1, g_all.shape[1]))])
+    if g_all.shape[0] > 1:
+        dg_all[-1] = dg_all[-2]
+    dg = dg_all[::stride]
+    chi, dchi, g = X[:, :nq], X[:, nq:2 * nq], X[:, 2 * nq:2 * nq + 4 + n]
+    I = X[:, 2 * nq + 4 + n:]
+    xe = x_eq
+    chi_e, g_e = xe[:nq], xe[2 * nq:2 * nq + 4 + n]
+    I_e = xe[2 * nq + 4 + n:]
+    # demands (continuous law with the exact acceleration)
+    gn = cl.gains
+    xy = gn.xy
+    psi = chi[:, 3]
+    c, s = np.cos(psi), np.sin(psi)
+    vh = np.stack([c * dchi[:, 0] + s * dchi[:, 1], -s * dchi[:, 0] + c * dchi[:, 1]], axis=1)
+    ah = np.stack([c * dd[:, 0] + s * dd[:, 1], -s * dd[:, 0] + c * dd[:, 1]], axis=1)
+    dem = np.stack([xy.kp[i] * (E[:, i] + xy.ki[i] * I[:, i] - xy.kd[i] * vh[:, i] - xy.kdd[i] * ah[:, i])
+                    for i in range(2)], axis=1)
+    dem_e = np.asarray(cl.aux(xe)[1]).ravel()
+    ddem = np.gradient(dem, t, axis=0) if rows > 2 else np.zeros_like(dem)
+    out = {}
+    for L in loops:
+        if L.name == "roll_pitch":
+            x = np.column_stack([chi[:, 4] - dem[:, 0] - (chi_e[4] - dem_e[0]), chi[:, 5] - dem[:, 1] - (chi_e[5] - dem_e[1]),
+                                 dchi[:, 4], dchi[:, 5]])
+            xd = np.column_stack([dchi[:, 4] - ddem[:, 0], dchi[:, 5] - ddem[:, 1], dd[:, 4], dd[:, 5]])
+        elif L.name == "yaw":
+            x = np.column_stack([I[:, 3] - I_e[3], chi[:, 3] - g[:, 3] - (chi_e[3] - g_e[3]), dchi[:, 3]])
+            xd = np.column_stack([E[:, 3], dchi[:, 3] - dg[:, 3], dd[:, 3]])
+        elif L.name == "xy":
+            x = np.column_stack([I[:, 0:2] - I_e[0:2], chi[:, 0:2] - g[:, 0:2] - (chi_e[0:2] - g_e[0:2]), dchi[:, 0:2]])
+            xd = np.column_stack([E[:, 0:2], dchi[:, 0:2] - dg[:, 0:2], dd[:, 0:2]])
+        elif L.name == "z":
+            x = np.column_stack([I[:, 2] - I_e[2], chi[:, 2] - g[:, 2] - (chi_e[2] - g_e[2]), dchi[:, 2]])
+            xd = np.column_stack([E[:, 2], dchi[:, 2] - dg[:, 2], dd[:, 2]])
+        elif L.name.startswith("joint_"):
+            i = int(L.name.split("_")[1]) - 1
+            j = 6 + i
+            x = np.column_stack([chi[:, j] - g[:, 4 + i] - (chi_e[j] - g_e[4 + i]), dchi[:, j]])
+            xd = np.column_stack([dchi[:, j] - dg[:, 4 + i], dd[:, j]])
+        elif L.name == "clik":
+            xed = res.target
+            e = np.empty((rows, 6))
+            from .rotations import matrix_to_euler_zyx
+
+            for k in range(rows):
+                chi_r = np.concatenate([g[k, :4], chi[k, 4:6], g[k, 4:]])
+                p, R = model.ee_pose(chi_r)
+                ph = matrix_to_euler_zyx(R)
+                e[k, :3] = xed[:3] - p
+                d = xed[3:] - ph
+                e[k, 3:] = np.arctan2(np.sin(d), np.cos(d))
+            x = e
+            xd = np.gradient(e, t, axis=0) if rows > 2 else np.zeros_like(e)
+        else:  # pragma: no cover
+            continue
+        U = xd - x @ L.A.T
+        out[L.name] = {"t": t, "x": x, "U": U}
+    return out
+
+
+def _intervals(t, mask) -> list:
+    """``[[t_start, t_end], ...]`` of the runs where ``mask`` is True."""
+    if t.size == 0:
+        return []
+    m = np.concatenate([[False], mask, [False]]).astype(int)
+    d = np.diff(m)
+    starts, ends = np.nonzero(d == 1)[0], np.nonzero(d == -1)[0] - 1
+    return [[float(t[a]), float(t[b])] for a, b in zip(starts, ends)]
+
+
+@dataclass
+class LoopReport:
+    """Eq. (16)-(21) for one loop."""
+
+    name: str
+    states: list
+    A: np.ndarray
+    equation: str
+    eigenvalues: np.ndarray
+    hurwitz: bool
+    lyap: dict | None
+    condition: dict | None = None
+
+    def as_dict(self) -> dict:
+        d = {
+            "name": self.name,
+            "states": self.states,
+            "equation": self.equation,
+            "A": self.A.tolist(),
+            "eigenvalues": [[float(z.real), float(z.imag)] for z in self.eigenvalues],
+            "hurwitz": self.hurwitz,
+            "max_real_part": float(np.max(self.eigenvalues.real)),
+        }
+        if self.lyap is not None:
+            d.update({k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in self.lyap.items()})
+        if self.condition is not None:
+            d["condition"] = self.condition
+        return d
+
+
+def loop_report(L: LoopSystem, Q=None, along=None) -> LoopReport:
+    ev = np.linalg.eigvals(L.A)
+    hurwitz = bool(np.max(ev.real) < 0.0)
+    ly = lyapunov(L.A, Q) if hurwitz else None
+    cond = None
+    if ly is not None and along is not None:
+        t, x, U = along["t"], along["x"], along["U"]
+        nx, nU = np.linalg.norm(x, axis=1), np.linalg.norm(U, axis=1)
+        bound = ly["gain"] * nU
+        holds = nx >= bound
+        fails = ~holds
+        cond = {
+            "bound": "||x|| >= 2 lambda_max(P) ||U|| / lambda_min(Q)",
+            "paper_eq21": "||U|| <= lambda_min(Q) ||x|| / (2 lambda_max(P))  (eq. 21 is Q = I)",
+            "rows": int(t.size),
+            "fraction_holds": float(holds.mean()) if t.size else None,
+            "holds_everywhere": bool(holds.all()),
+            "first_failure_s": float(t[fails][0]) if fails.any() else None,
+            "last_failure_s": float(t[fails][-1]) if fails.any() else None,
+            "failure_intervals_s": _intervals(t, fails)[:20],
+            "n_failure_intervals": len(_intervals(t, fails)),
+            "max_norm_U": float(nU.max()) if t.size else None,
+            "max_norm_x": float(nx.max()) if t.size else None,
+            "max_ultimate_bound": float(bound.max()) if t.size else None,
+            "final_norm_x": float(nx[-1]) if t.size else None,
+            "final_ultimate_bound": float(bound[-1]) if t.size else None,
+        }
+    return LoopReport(L.name, L.states, L.A, L.equation, ev, hurwitz, ly, cond)
+
+
+# --------------------------------------------------------------------------- whole loop
+
+
+def fit_envelope_rate(t, err, *, lo: float | None = None, hi: float | None = None, offset: float = 0.0) -> dict:
+    """Exponential decay rate of ``err(t)`` (``>= 0``) from its envelope.
+
+    The envelope is the running maximum of ``|err - offset|`` taken backwards
+    in time (the smallest non-increasing curve above the signal); a line is
+    fitted to its logarithm where the envelope lies between ``lo`` and ``hi``
+    (default 0.1 % and 10 % of its initial value: past the initial
+    transient, above the numerical floor).
+
+    Returns
+    -------
+    dict
+        ``rate`` (1/s), ``time_constant_s``, ``t_start``, ``t_end``, ``r2``.
+    """
+    t = np.asarray(t, float)
+    y = np.abs(np.asarray(err, float) - offset)
+    env = np.maximum.accumulate(y[::-1])[::-1]
+    e0 = env[0]
+    hi = 0.1 * e0 if hi is None else hi
+    lo = 1e-3 * e0 if lo is None else lo
+    m = (env <= hi) & (env >= lo) & (env > 0)
+    if m.sum() < 10:
+        return {"rate": None, "time_constant_s": None, "t_start": None, "t_end": None, "r2": None}
+    tt, ly = t[m], np.log(env[m])
+    p = np.polyfit(tt, ly, 1)
+    fit = np.polyval(p, tt)
+    r2 = 1.0 - np.sum((ly - fit) ** 2) / max(np.sum((ly - ly.mean()) ** 2), 1e-300)
+    rate = -float(p[0])
+    return {"rate": rate, "time_constant_s": (1.0 / rate) if rate > 0 else None, "t_start": float(tt[0]),
+            "t_end": float(tt[-1]), "r2": float(r2)}
+
+
+def whole_loop(cl: ClosedLoopCasadi, x_eq, x0=None) -> dict:
+    """Eigen-analysis of the complete closed loop at ``x_eq`` (continuous and sampled)."""
+    Ac = cl.jac(x_eq)
+    Ad = np.asarray(cl.step_jac(x_eq))
+    ev, V = np.linalg.eig(Ac)
+    evd = np.linalg.eigvals(Ad)
+    max_re = float(np.max(ev.real))
+    rho = float(np.max(np.abs(evd)))
+    order = np.argsort(-ev.real)
+    # the modes the EE position error shows: C = d p_e / d chi at the equilibrium (finite differences)
+    nq = cl.nq
+    chi_e = x_eq[:nq]
+    C = np.zeros((3, cl.nx))
+    h = 1e-7
+    for j in range(nq):
+        dp = np.zeros(nq)
+        dp[j] = h
+        C[:, j] = (cl.model.ee_pose(chi_e + dp)[0] - cl.model.ee_pose(chi_e - dp)[0]) / (2 * h)
+    modes = []
+    W = np.linalg.inv(V)
+    if x0 is not None:
+        coeff = W @ (np.asarray(x0, float) - x_eq)
+    else:
+        coeff = np.ones(cl.nx)
+    for i in order:
+        lam = ev[i]
+        contrib = float(np.linalg.norm(C @ V[:, i]) * abs(coeff[i]))
+        modes.append({"eigenvalue": [float(lam.real), float(lam.imag)],
+                      "time_constant_s": float(-1.0 / lam.real) if lam.real < 0 else None,
+                      "damping": float(-lam.real / abs(lam)) if abs(lam) > 0 else None,
+                      "ee_contribution_m": contrib})
+    total = sum(m["ee_contribution_m"] for m in modes) or 1.0
+    thr = 0.01 * total
+    visible = [m for m in modes if m["ee_contribution_m"] >= thr]
+    dom_vis = visible[0] if visible else None
+    names = cl.state_names()
+    return {
+        "n_states": cl.nx,
+        "state_names": names,
+        "eigenvalues": [[float(z.real), float(z.imag)] for z in ev[order]],
+        "max_real_part": max_re,
+        "locally_asymptotically_stable": bool(max_re < 0.0),
+        "dominant_time_constant_s": float(-1.0 / max_re) if max_re < 0 else None,
+        "dominant_eigenvalue": [float(ev[order[0]].real), float(ev[order[0]].imag)],
+        "sampled": {
+            "period_s": cl.dt,
+            "eigenvalues": [[float(z.real), float(z.imag)] for z in evd[np.argsort(-np.abs(evd))]],
+            "spectral_radius": rho,
+            "stable": bool(rho < 1.0),
+            "equivalent_max_real_part": float(math.log(rho) / cl.dt) if rho > 0 else None,
+        },
+        "modes": modes,
+        "ee_visible_dominant": dom_vis,
+        "_Ac": Ac,
+        "_Ad": Ad,
+    }
+
+
+# --------------------------------------------------------------------------- eq. (22)
+
+
+def composite_check(cl: ClosedLoopCasadi, x_eq, reports) -> dict:
+    """Eq. (22) on the linearisation: is ``V_cl = sum_i x_i^T P_i x_i`` a Lyapunov function of the whole loop?
+
+    The loops' states are linear functions of the full state near ``x_eq``,
+    ``z = T dx`` (``T`` from the definitions of :func:`loop_systems`, with the
+    CasADi Jacobians of the demands and of the CLIK error).  When ``T`` is
+    square and invertible, ``dz = T A_cl T^-1 z`` and ``dV_cl/dt =
+    z^T (A_z^T P + P A_z) z`` with ``P = blockdiag(P_i)``: eq. (22) holds
+    locally iff that symmetric matrix is negative definite.
+    """
+    nq, n, nx = cl.nq, cl.n, cl.nx
+    x_eq = np.asarray(x_eq, float)
+    if any(r.lyap is None for r in reports):
+        return {"applicable": False, "why": "a loop is not Hurwitz (no P_i)"}
+    Dd, De = (np.asarray(M) for M in cl.loop_coord_jac(x_eq))
+    o = 2 * nq + 4 + n
+    iI = {"x": o, "y": o + 1, "z": o + 2, "yaw": o + 3}
+    iv = lambda j: nq + j  # noqa: E731
+    ig = lambda j: 2 * nq + j  # noqa: E731
+
+    def unit(j):
+        r = np.zeros(nx)
+        r[j] = 1.0
+        return r
+
+    rows = {}
+    rows["roll_pitch"] = [unit(4) - Dd[0], unit(5) - Dd[1], unit(iv(4)), unit(iv(5))]
+    rows["yaw"] = [unit(iI["yaw"]), unit(3) - unit(ig(3)), unit(iv(3))]
+    rows["xy"] = [unit(iI["x"]), unit(iI["y"]), unit(0) - unit(ig(0)), unit(1) - unit(ig(1)), unit(iv(0)), unit(iv(1))]
+    rows["z"] = [unit(iI["z"]), unit(2) - unit(ig(2)), unit(iv(2))]
+    for i in range(n):
+        rows[f"joint_{i + 1}"] = [unit(6 + i) - unit(ig(4 + i)), unit(iv(6 + i))]
+    rows["clik"] = list(De)
+    T = np.vstack([np.vstack(rows[r.name]) for r in reports])
+    if T.shape[0] != nx:
+        return {"applicable": False, "why": f"the loops have {T.shape[0]} states, the closed loop {nx}: no change of coordinates"}
+    cond = float(np.linalg.cond(T))
+    if not np.isfinite(cond) or cond > 1e12:
+        return {"applicable": False, "why": f"loop coordinates not independent (cond {cond:.3g})"}
+    Az = T @ cl.jac(x_eq) @ np.linalg.inv(T)
+    P = scipy.linalg.block_diag(*[r.lyap["P"] for r in reports])
+    M = Az.T @ P + P @ Az
+    M = 0.5 * (M + M.T)
+    ev = np.linalg.eigvalsh(M)
+    off = Az.copy()
+    k = 0
+    for r in reports:
+        m = r.A.shape[0]
+        off[k:k + m, k:k + m] = 0.0
+        k += m
+    return {
+        "applicable": True,
+        "coordinates_condition_number": cond,
+        "max_eigenvalue_dVdt_matrix": float(ev.max()),
+        "min_eigenvalue_dVdt_matrix": float(ev.min()),
+        "negative_definite": bool(ev.max() < 0.0),
+        "coupling_norm": float(np.linalg.norm(off, 2)),
+        "note": "dV_cl/dt = z^T (A_z^T P + P A_z) z, P = blockdiag(P_i) of the loops (Q = I each)",
+    }
+
+
+# --------------------------------------------------------------------------- driver
+
+
+def analyse(model=None, gains: Gains | None = None, *, scenario=None, Q=None, stride: int = 1, run=True,
+            options: ControllerOptions | None = None) -> dict:
+    """Everything: equilibrium, per-loop reports, whole-loop eigen-analysis, run-based checks.
+
+    Parameters
+    ----------
+    model : Model, optional
+        Default the bundled benchmark.
+    gains : Gains, optional
+        Default the model file's (the paper's).
+    scenario : Scenario, optional
+        Default the model's ``[scenario]``.
+    Q : array_like or None
+        ``Q`` of the Lyapunov equations (same size for every loop only if given
+        as a scalar multiple of identity: pass a float); default ``I``.
+    stride : int
+        Rows of the run used for ``U(t)``.
+    run : bool
+        Simulate the scenario (C backend) for ``U(t)`` and the envelope fit.
+
+    Returns
+    -------
+    dict
+        ``equilibrium``, ``loops`` (list of LoopReport), ``whole`` (dict), ``composite`` (eq. 22, dict),
+        ``run`` (Result or None), ``envelope`` (dict), ``cl`` (ClosedLoopCasadi).
+    """
+    from . import load_model
+    from .config import config_from_spec
+    from .sim.core import run as sim_run
+
+    model = load_model() if model is None else model
+    cfg = config_from_spec(model.spec)
+    gains = cfg.gains if gains is None else gains
+    scn = cfg.scenario if scenario is None else scenario
+    options = cfg.options if options is None else options
+    target = Target(scn.ee_position_desired, scn.ee_euler_desired)
+    cl = ClosedLoopCasadi(model, gains, target=target, dt=scn.control_period, options=options)
+    res = None
+    n = cl.n
+    chi0 = np.concatenate([scn.base_position0, scn.base_euler0, np.zeros(n) if scn.q0 is None else scn.q0])
+    dchi0 = np.zeros(cl.nq) if scn.dchi0 is None else np.asarray(scn.dchi0, float)
+    x0 = cl.pack(chi0, dchi0, np.concatenate([chi0[:4], chi0[6:]]), [0, 0], 0, 0)
+    if run:
+        res = sim_run(scn, model=model, gains=gains, options=options)
+        fs = res.final_state
+        guess = cl.pack(res.chi[-1], res.dchi[-1], fs.gamma_r, fs.int_xy, fs.int_z, fs.int_yaw)
+        if res.status != "ok" or not np.all(np.isfinite(guess)):
+            guess = None
+    else:
+        guess = None
+    if guess is None:
+        guess = _static_guess(cl, x0)
+    x_eq = find_equilibrium(cl, guess)
+    loops = loop_systems(cl, x_eq)
+    along = disturbance_along_run(cl, loops, x_eq, res, stride=stride) if (res is not None and res.status == "ok") else {}
+    if Q is not None and np.ndim(Q) == 0:
+        Qf = lambda k: float(Q) * np.eye(k)  # noqa: E731
+    else:
+        Qf = lambda k: None  # noqa: E731
+    reports = [loop_report(L, Qf(L.A.shape[0]), along.get(L.name)) for L in loops]
+    whole = whole_loop(cl, x_eq, x0)
+    try:
+        composite = composite_check(cl, x_eq, reports)
+    except np.linalg.LinAlgError as exc:  # pragma: no cover
+        composite = {"applicable": False, "why": str(exc)}
+    env = None
+    if res is not None and res.t.size > 10:
+        # the EE error settles on the arm-sag offset (no gravity compensation): fit |e - e_inf|
+        p_eq = model.ee_pose(x_eq[:cl.nq])[0]
+        e_inf = np.asarray(target.x_ed[:3]) - p_eq
+        dev = np.linalg.norm(res.ee_pos_err - e_inf, axis=1)
+        env = fit_envelope_rate(res.t, dev)
+        env["steady_ee_error_m"] = float(np.linalg.norm(e_inf))
+    return {"equilibrium": x_eq, "x0": x0, "loops": reports, "whole": whole, "composite": composite, "run": res,
+            "envelope": env, "cl": cl,
+            "gains": gains, "scenario": scn}
+
+
+def _static_guess(cl: ClosedLoopCasadi, x0) -> np.ndarray:
+    """A start for Newton without a (good) run: the initial hover state (Newton converges from it on the benchmark)."""
+    return np.asarray(x0, float).copy()
+
+
+if __name__ == "__main__":  # pragma: no cover
+    import sys
+
+    from .stability_cli import main
+
+    sys.exit(main())

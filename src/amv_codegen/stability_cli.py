@@ -1,0 +1,303 @@
+"""``python -m amv_codegen.stability``: the paper's stability section (eqs. 16-22), computed for a model and gains.
+
+Writes into the run directory (``--out``, default ``runs/stability-<UTC timestamp>/``):
+
+* ``stability.json`` -- everything (per-loop A, eigenvalues, P, lambda_max(P),
+  lambda_min(Q), the eq. (20)/(21) check along the run; the whole loop's
+  continuous and sampled eigenvalues, modes, dominant time constants; the
+  fitted EE-error decay rate);
+* ``stability.md`` -- the same as a readable report;
+* ``poles.png`` -- pole map (whole loop, per loop, sampled map).
+
+Exit status: 0 analysed (whatever the verdict), 1 the analysis failed, 2 bad input.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+import sys
+import time
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+__all__ = ["main", "build_parser", "write_report"]
+
+_DESCRIPTION = """\
+Check the stability argument of the paper (eqs. 16-22) on the generated model.
+
+Per loop (roll/pitch, yaw, x-y, z, each joint, CLIK) the closed loop is written
+as dx = A x + U (eq. 16) from the model linearised at the target equilibrium
+(hover at the target with the arm's static load); the report gives A's
+eigenvalues, whether it is Hurwitz, P from A^T P + P A = -Q (Q = q I, default
+I), lambda_max(P), lambda_min(Q) and checks the bound
+||x|| >= 2 lambda_max(P) ||U|| / lambda_min(Q) (eq. 20 in its correct form; eq.
+21 is the Q = I case) along a simulated run of the scenario, with U = dx/dt - A x.
+
+The complete closed loop (vehicle + arm + all controller states) is linearised
+with CasADi's Jacobians, continuous-time and as the sampled one-period map the
+simulator runs; its eigenvalues give local asymptotic stability and the
+dominant time constant, compared with the decay rate fitted to the simulated
+EE error envelope.
+"""
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="python -m amv_codegen.stability", description=_DESCRIPTION,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--model", metavar="DIR", help="generated model directory (default: the bundled benchmark)")
+    p.add_argument("--gains", metavar="FILE", help="gains TOML ([gains] or its sub-tables); default the model's (paper's)")
+    p.add_argument("--scenario", metavar="FILE", help="scenario TOML (default: the model's [scenario], the paper's task)")
+    p.add_argument("--duration", type=float, metavar="S", help="simulated time of the run used for U(t) and the fit")
+    p.add_argument("--yaw-kp", type=float, metavar="K", help="override gains.yaw.kp (e.g. +3 to see the wrong sign)")
+    p.add_argument("--q-scale", type=float, default=1.0, metavar="Q",
+                   help="Q = Q_SCALE * I in every Lyapunov equation (default 1: the paper's eq. 21)")
+    p.add_argument("--stride", type=int, default=1, metavar="K", help="use every K-th logged row for U(t) (default 1)")
+    p.add_argument("--out", metavar="DIR", help="run directory (default runs/stability-<timestamp>)")
+    p.add_argument("--no-plot", action="store_true", help="skip poles.png")
+    p.add_argument("--quiet", action="store_true", help="print nothing but errors")
+    return p
+
+
+def _c(z) -> str:
+    re, im = z
+    if abs(im) < 1e-12:
+        return f"{re:.6g}"
+    return f"{re:.6g} {'+' if im >= 0 else '-'} {abs(im):.6g}j"
+
+
+def _jsonable(obj):
+    if isinstance(obj, dict):
+        return {k: _jsonable(v) for k, v in obj.items() if not str(k).startswith("_")}
+    if isinstance(obj, (list, tuple)):
+        return [_jsonable(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, (np.floating,)):
+        return float(obj)
+    if isinstance(obj, (np.integer,)):
+        return int(obj)
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    return obj
+
+
+def report_dict(r: dict) -> dict:
+    """The JSON content of an :func:`amv_codegen.stability.analyse` result."""
+    w = r["whole"]
+    env = r["envelope"]
+    vis = w["ee_visible_dominant"]
+    cmp = None
+    if env and env.get("time_constant_s") and vis and vis.get("time_constant_s"):
+        cmp = {"linearised_ee_dominant_time_constant_s": vis["time_constant_s"],
+               "fitted_time_constant_s": env["time_constant_s"],
+               "ratio_fitted_over_linearised": env["time_constant_s"] / vis["time_constant_s"]}
+    res = r["run"]
+    cl = r["cl"]
+    return _jsonable({
+        "model": cl.model.name,
+        "gains": r["gains"].as_dict(),
+        "scenario": r["scenario"].as_dict(),
+        "equilibrium": dict(zip(cl.state_names(), r["equilibrium"].tolist())),
+        "loops": [L.as_dict() for L in r["loops"]],
+        "all_loops_hurwitz": all(L.hurwitz for L in r["loops"]),
+        "whole_loop": w,
+        "composite_eq22": r.get("composite"),
+        "envelope_fit": env,
+        "time_constant_comparison": cmp,
+        "run": None if res is None else {k: v for k, v in res.summary().items() if k != "notes"},
+        "conventions": "bound ||x|| >= 2 lambda_max(P) ||U|| / lambda_min(Q) (CONVENTIONS.md, Stability); "
+                       "eq. (21) of the paper is the Q = I case",
+    })
+
+
+def _markdown(d: dict) -> str:
+    w = d["whole_loop"]
+    L = []
+    L.append(f"# Stability report: {d['model']}\n")
+    L.append("Paper eqs. (16)-(22); bound in its correct form `||x|| >= 2 lambda_max(P) ||U|| / lambda_min(Q)` "
+             "(eq. 21 is `Q = I`). `U = dx/dt - A x` along the simulated run.\n")
+    L.append("## Whole closed loop (CasADi Jacobian at the target equilibrium)\n")
+    L.append(f"- states: {w['n_states']} (chi, dchi, gamma_r, int_xy, int_z, int_yaw)")
+    L.append(f"- max Re(lambda) = {w['max_real_part']:.6g} 1/s -> "
+             f"**{'locally asymptotically stable' if w['locally_asymptotically_stable'] else 'NOT stable'}**")
+    if w["dominant_time_constant_s"]:
+        L.append(f"- dominant time constant: {w['dominant_time_constant_s']:.4g} s (eigenvalue {_c(w['dominant_eigenvalue'])})")
+    s = w["sampled"]
+    L.append(f"- sampled map (period {s['period_s']:g} s, RK4, ZOH): spectral radius {s['spectral_radius']:.12f} -> "
+             f"{'stable' if s['stable'] else 'NOT stable'}")
+    vis = w.get("ee_visible_dominant")
+    if vis:
+        L.append(f"- slowest mode visible in the EE position error: {_c(vis['eigenvalue'])}, "
+                 f"time constant {vis['time_constant_s']:.4g} s")
+    env = d.get("envelope_fit")
+    if env and env.get("rate"):
+        L.append(f"- fitted decay of the simulated EE error envelope ({env['t_start']:.1f}-{env['t_end']:.1f} s, "
+                 f"r^2 {env['r2']:.3f}): rate {env['rate']:.4g} 1/s, time constant {env['time_constant_s']:.4g} s")
+    cmp = d.get("time_constant_comparison")
+    if cmp:
+        L.append(f"- fitted / linearised time constant: {cmp['ratio_fitted_over_linearised']:.3f}")
+    L.append("\n| eigenvalue | time constant (s) | damping | EE contribution (m) |\n|---|---|---|---|")
+    for m in w["modes"]:
+        tc = "-" if m["time_constant_s"] is None else f"{m['time_constant_s']:.4g}"
+        dmp = "-" if m["damping"] is None else f"{m['damping']:.4g}"
+        L.append(f"| {_c(m['eigenvalue'])} | {tc} | {dmp} | {m['ee_contribution_m']:.3g} |")
+    cp = d.get("composite_eq22") or {}
+    L.append("\n## Eq. (22): V_cl = sum of the loops' x_i^T P_i x_i on the linearised whole loop\n")
+    if cp.get("applicable"):
+        L.append(f"- dV_cl/dt = z^T M z, max eigenvalue of M = {cp['max_eigenvalue_dVdt_matrix']:.4g} -> "
+                 f"**{'negative definite: eq. (22) holds locally' if cp['negative_definite'] else 'not negative definite: the loop-by-loop Lyapunov functions do not add up to one for the coupled loop'}**")
+        L.append(f"- norm of the inter-loop coupling (off-diagonal blocks of A in loop coordinates): {cp['coupling_norm']:.4g}; "
+                 f"condition number of the change of coordinates {cp['coordinates_condition_number']:.3g}")
+    else:
+        L.append(f"- not applicable: {cp.get('why')}")
+    L.append("\n## Loops, eq. (16)\n")
+    L.append("| loop | eigenvalues of A | Hurwitz | lambda_max(P) | lambda_min(Q) | Lyapunov residual | "
+             "bound holds (fraction of run) | failures |\n|---|---|---|---|---|---|---|---|")
+    for lp in d["loops"]:
+        ev = ", ".join(_c(z) for z in lp["eigenvalues"])
+        c = lp.get("condition") or {}
+        frac = "-" if not c else f"{c['fraction_holds']:.3f}"
+        fails = "-" if not c else ("none" if c["holds_everywhere"] else
+                                   f"{c['n_failure_intervals']} interval(s), {c['first_failure_s']:.3f}-{c['last_failure_s']:.3f} s")
+        lmp = "-" if "lambda_max_P" not in lp else f"{lp['lambda_max_P']:.4g}"
+        lmq = "-" if "lambda_min_Q" not in lp else f"{lp['lambda_min_Q']:.4g}"
+        resid = "-" if "residual" not in lp else f"{lp['residual']:.2g} ({lp['relative_residual']:.1g} rel.)"
+        L.append(f"| {lp['name']} | {ev} | {'yes' if lp['hurwitz'] else '**no**'} | {lmp} | {lmq} | {resid} | {frac} | {fails} |")
+    L.append("")
+    for lp in d["loops"]:
+        L.append(f"### {lp['name']}\n\nstate `{lp['states']}`; {lp['equation']}\n")
+        c = lp.get("condition")
+        if c:
+            L.append(f"- max ||U|| = {c['max_norm_U']:.4g}, max ||x|| = {c['max_norm_x']:.4g}, "
+                     f"max bound 2 lambda_max(P)||U||/lambda_min(Q) = {c['max_ultimate_bound']:.4g}")
+            if c["failure_intervals_s"]:
+                iv = ", ".join(f"[{a:.3f}, {b:.3f}]" for a, b in c["failure_intervals_s"][:8])
+                L.append(f"- fails (V can grow) on: {iv}{' ...' if c['n_failure_intervals'] > 8 else ''}")
+        elif not lp["hurwitz"]:
+            L.append("- **A is not Hurwitz: no P > 0 solves the Lyapunov equation; the loop is unstable.**")
+        L.append("")
+    run = d.get("run")
+    if run:
+        L.append("## Run\n")
+        L.append(f"status {run['status']}, duration {run['duration_s']} s, EE error under 1 cm after "
+                 f"{run['time_below_1cm_s']} s, under 1 mm after {run['time_below_1mm_s']} s, "
+                 f"peak tilt {math.degrees(run['peak_tilt_rad']):.3f} deg")
+    return "\n".join(L) + "\n"
+
+
+def _plot(r: dict, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    w = r["whole"]
+    fig, ax = plt.subplots(1, 3, figsize=(16, 5))
+    ev = np.array([complex(a, b) for a, b in w["eigenvalues"]])
+    for a in ax[:2]:
+        a.scatter(ev.real, ev.imag, s=60, facecolors="none", edgecolors="k", label="whole loop")
+        marks = "os^vD<>ph*"
+        for i, L in enumerate(r["loops"]):
+            a.scatter(L.eigenvalues.real, L.eigenvalues.imag, s=18, marker=marks[i % len(marks)], label=L.name)
+        a.axvline(0.0, color="r", lw=0.8)
+        a.grid(True, alpha=0.3)
+        a.set_xlabel("Re (1/s)")
+        a.set_ylabel("Im (rad/s)")
+    ax[0].set_xscale("symlog", linthresh=0.01)
+    ax[0].set_title("continuous poles (symlog Re)")
+    ax[0].legend(fontsize=7)
+    ax[1].set_xlim(-1.5, 0.1)
+    ax[1].set_ylim(-1.5, 1.5)
+    ax[1].set_title("slow poles")
+    zd = np.array([complex(a, b) for a, b in w["sampled"]["eigenvalues"]])
+    th = np.linspace(0, 2 * np.pi, 400)
+    ax[2].plot(np.cos(th), np.sin(th), "r", lw=0.8)
+    ax[2].scatter(zd.real, zd.imag, s=20, c="k")
+    ax[2].set_aspect("equal")
+    ax[2].grid(True, alpha=0.3)
+    ax[2].set_title(f"sampled map (T = {w['sampled']['period_s']:g} s), rho = {w['sampled']['spectral_radius']:.9f}")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def write_report(r: dict, out: Path, *, plot: bool = True) -> dict:
+    out.mkdir(parents=True, exist_ok=True)
+    d = report_dict(r)
+    (out / "stability.json").write_text(json.dumps(d, indent=1, allow_nan=False))
+    (out / "stability.md").write_text(_markdown(d))
+    if plot:
+        _plot(r, out / "poles.png")
+    return d
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exc:
+        return int(exc.code or 0)
+    from . import load_model
+    from .config import ConfigError, config_from_spec, load_config, load_gains
+    from .stability import analyse
+
+    def bad(msg: str) -> int:
+        print(f"error: {msg}", file=sys.stderr)
+        return 2
+
+    if args.stride < 1:
+        return bad(f"--stride must be >= 1, got {args.stride}")
+    if not (math.isfinite(args.q_scale) and args.q_scale > 0):
+        return bad(f"--q-scale must be > 0, got {args.q_scale}")
+    if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
+        return bad(f"--duration must be > 0, got {args.duration}")
+    if args.yaw_kp is not None and not math.isfinite(args.yaw_kp):
+        return bad("--yaw-kp must be finite")
+    try:
+        model = load_model(args.model)
+    except (FileNotFoundError, NotADirectoryError, ValueError, KeyError, OSError) as exc:
+        return bad(f"--model {args.model}: {exc}")
+    try:
+        cfg = config_from_spec(model.spec)
+        if args.scenario:
+            cfg = load_config(args.scenario, base=cfg)
+        gains = load_gains(args.gains, base=cfg.gains) if args.gains else cfg.gains
+        scn = cfg.scenario
+        if args.duration is not None:
+            scn = dataclasses.replace(scn, duration=args.duration)
+        if args.yaw_kp is not None:
+            gains = dataclasses.replace(gains, yaw=dataclasses.replace(gains.yaw, kp=args.yaw_kp))
+    except (ConfigError, FileNotFoundError, OSError) as exc:
+        return bad(str(exc))
+    out = Path(args.out) if args.out else Path("runs") / f"stability-{time.strftime('%Y%m%dT%H%M%SZ', time.gmtime())}"
+    t0 = time.perf_counter()
+    try:
+        r = analyse(model, gains, scenario=scn, Q=args.q_scale, stride=args.stride, options=cfg.options)
+    except (RuntimeError, np.linalg.LinAlgError) as exc:
+        print(f"analysis failed: {exc}", file=sys.stderr)
+        return 1
+    d = write_report(r, out, plot=not args.no_plot)
+    if not args.quiet:
+        w = d["whole_loop"]
+        print(f"whole loop: max Re = {w['max_real_part']:.4g} 1/s, "
+              f"{'locally asymptotically stable' if w['locally_asymptotically_stable'] else 'NOT stable'}, "
+              f"dominant time constant {w['dominant_time_constant_s']} s; sampled rho = {w['sampled']['spectral_radius']:.9f}")
+        cmp = d.get("time_constant_comparison")
+        if cmp:
+            print(f"EE-visible time constant {cmp['linearised_ee_dominant_time_constant_s']:.4g} s vs fitted "
+                  f"{cmp['fitted_time_constant_s']:.4g} s")
+        for lp in d["loops"]:
+            c = lp.get("condition") or {}
+            extra = f", bound holds on {c['fraction_holds']:.1%} of the run" if c else ""
+            print(f"  {lp['name']:<11} Hurwitz={'yes' if lp['hurwitz'] else 'NO '} max Re={lp['max_real_part']:.4g}{extra}")
+        print(f"wrote {out} ({time.perf_counter() - t0:.1f} s)")
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

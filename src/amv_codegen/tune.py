@@ -1,0 +1,830 @@
+"""Gain tuning of the hierarchical controller (same structure, no new terms): ``python -m amv_codegen.tune``.
+
+Search space
+    The gains of eqs. (10)-(15) (:class:`amv_codegen.config.Gains`), searched
+    in log scale between the bounds of :data:`PARAMETERS`, keeping the signs
+    of the published gains (yaw ``kp < 0``, ``xy kp = [+k, -k]``) and
+    tying the two x-y channels and the six CLIK gains together (one value
+    each); the joint ``kp`` stays 1 (only the product ``kp kp1`` matters).
+
+Cost (documented, dimensionless), on the scenario shortened to ``horizon`` s::
+
+    J = int_0^T ||e||^2 dt / (||e(0)||^2 * 1 s)                          (ISE of the EE position, normalised)
+      + w_s int_0^T ln(1 + ||e||^2 / e_s^2) dt / 1 s                      (squared error on a log scale: settling)
+      + w_u int_0^T sum_i ((c_i(t) - c_i,hover) / c_i,max)^2 dt / T       (control effort, relative to the limits)
+
+    ``e = p_ed - p_e``; ``e_s = 1 cm``; ``c = [thrust, tau_x, tau_y, tau_z,
+    tau_1..tau_n]``; ``c_hover = [m g, 0, ...]``; ``c_max`` the actuator
+    limits below (thrust: ``thrust_max - m g``).  The plain ISE is dominated
+    by the unavoidable initial error; the log term (``~ ||e||^2 / e_s^2``
+    below 1 cm, ``~ 2 ln(||e|| / e_s)`` above) rewards reaching and staying
+    under 1 cm early, which is what the settling figure measures.
+
+Constraints (a candidate violating one is never returned)
+    * whole closed loop (CasADi linearisation at the target equilibrium,
+      :mod:`amv_codegen.stability`) Hurwitz with a margin:
+      ``max Re(lambda) <= -margin``, and the sampled one-period map stable
+      with the same margin, ``rho <= exp(-margin T_c)``; checked on the
+      nominal model and, when a model derived with ``--parametric-inertia``
+      is available, at the four corners of +-``robust`` arm mass and base inertia;
+    * actuator limits over the run: peak tilt, thrust range, ``|tau_x|,
+      |tau_y|``, ``|tau_z|``, joint torques (:class:`ActuatorLimits`);
+    * the simulation does not diverge;
+    * the steady EE error at the equilibrium (the arm sags under gravity:
+      the joint PD has no gravity compensation) at most ``steady_factor``
+      (1.1) times the published gains' (no trading accuracy for speed).
+
+    With a parametric model the cost is the *worst* of the nominal run and
+    the two diagonal corners (arm mass and base inertia both +robust, both
+    -robust), and the limits must hold on all three (``robust_cost``).
+
+Search
+    A (mu/mu, lambda) evolution strategy in the normalised log-parameter cube,
+    started at the published gains, with a deterministic seed; every
+    evaluation runs the compiled closed loop (C backend).  The best feasible
+    candidate is validated on the full scenario, on the +-robust grid of arm
+    mass x base inertia (3 x 3) when a parametric model is available, and
+    compared with the published gains (1 cm settling, peak tilt, thrust,
+    moments, joint torques).
+
+The published defaults (:class:`Gains`, the model files) are never changed;
+the tuned gains are written to ``tuned_gains.toml`` in the run directory.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .config import ClikGains, Gains, JointGains, RollPitchGains, Scenario, XYGains, YawGains, ZGains, config_from_spec
+from .controller.hierarchy import Target
+
+__all__ = [
+    "PARAMETERS",
+    "ActuatorLimits",
+    "Evaluation",
+    "Tuner",
+    "gains_from_params",
+    "params_from_gains",
+    "perturbed_inertial",
+    "simulate",
+]
+
+#: (name, lower, upper) magnitudes; searched in log scale.
+PARAMETERS = (
+    ("rp_kp", 0.5, 200.0),
+    ("rp_kd", 0.01, 10.0),
+    ("yaw_kp", 0.1, 50.0),
+    ("yaw_ki", 1e-4, 2.0),
+    ("yaw_kd", 1e-3, 10.0),
+    ("xy_kp", 0.5, 50.0),
+    ("xy_ki", 1e-3, 2.0),
+    ("xy_kd", 0.05, 20.0),
+    ("xy_kdd", 1e-3, 5.0),
+    ("z_kp", 1.0, 200.0),
+    ("z_ki", 1e-3, 2.0),
+    ("z_kd", 0.05, 20.0),
+    ("z_kdd", 1e-3, 5.0),
+    ("joint_kp1", 5.0, 200.0),
+    ("joint_kd", 0.005, 1.0),
+    ("clik_k", 0.1, 20.0),
+)
+_NAMES = [p[0] for p in PARAMETERS]
+#: Cost of a candidate that misses the stability margin: STABILITY_PENALTY * (1 + violation in 1/s).
+STABILITY_PENALTY = 1e6
+#: Stability-rejected candidates allowed per unit of budget before they count (see :meth:`Tuner.search`).
+CHEAP_FACTOR = 50
+#: ``e_s`` of the cost's log term, m.
+SETTLE_SCALE = 0.01
+_LO = np.log(np.array([p[1] for p in PARAMETERS]))
+_HI = np.log(np.array([p[2] for p in PARAMETERS]))
+
+
+def params_from_gains(g: Gains) -> np.ndarray:
+    """Magnitudes of the searched parameters (order of :data:`PARAMETERS`)."""
+    def one(v) -> float:  # a tied value: the common value, or the mean of unequal ones
+        a = np.atleast_1d(np.asarray(v, dtype=float))
+        return float(a[0]) if np.all(a == a[0]) else float(np.mean(a))
+
+    jkp1 = one(g.joint.kp1) * one(g.joint.kp)
+    return np.array([
+        g.roll_pitch.kp, g.roll_pitch.kd, abs(g.yaw.kp), g.yaw.ki, g.yaw.kd,
+        one(np.abs(g.xy.kp)), one(g.xy.ki), one(g.xy.kd), one(g.xy.kdd),
+        g.z.kp, g.z.ki, g.z.kd, g.z.kdd,
+        jkp1, one(g.joint.kd), one(g.clik.k),
+    ], dtype=float)
+
+
+def gains_from_params(v) -> Gains:
+    """A :class:`Gains` of the published structure and signs from parameter magnitudes."""
+    d = dict(zip(_NAMES, (float(x) for x in v)))
+    return Gains(
+        roll_pitch=RollPitchGains(kp=d["rp_kp"], kd=d["rp_kd"]),
+        yaw=YawGains(kp=-d["yaw_kp"], ki=d["yaw_ki"], kd=d["yaw_kd"]),
+        xy=XYGains(kp=(d["xy_kp"], -d["xy_kp"]), ki=(d["xy_ki"],) * 2, kd=(d["xy_kd"],) * 2, kdd=(d["xy_kdd"],) * 2),
+        z=ZGains(kp=d["z_kp"], ki=d["z_ki"], kd=d["z_kd"], kdd=d["z_kdd"]),
+        joint=JointGains(kp=1.0, kp1=d["joint_kp1"], kd=d["joint_kd"]),
+        clik=ClikGains(k=(d["clik_k"],) * 6),
+    )
+
+
+def _to_unit(v) -> np.ndarray:
+    return (np.log(np.asarray(v, float)) - _LO) / (_HI - _LO)
+
+
+def _from_unit(z) -> np.ndarray:
+    return np.exp(_LO + np.clip(z, 0.0, 1.0) * (_HI - _LO))
+
+
+@dataclass(frozen=True)
+class ActuatorLimits:
+    """Limits a tuned run must respect (Pelican-class defaults; the published run peaks well below them).
+
+    Attributes
+    ----------
+    tilt_deg : float
+        Peak tilt (angle between body and world z), deg.
+    thrust_min_factor, thrust_max_factor : float
+        Thrust range as multiples of ``m_total g``.
+    tau_xy, tau_z : float
+        ``|tau_x|, |tau_y|`` and ``|tau_z|`` bounds, N m.
+    tau_joint : float
+        ``|tau_i|`` bound, N m.
+    """
+
+    tilt_deg: float = 15.0
+    thrust_min_factor: float = 0.5
+    thrust_max_factor: float = 1.5
+    tau_xy: float = 2.0
+    tau_z: float = 0.5
+    tau_joint: float = 1.0
+
+
+def perturbed_inertial(model, arm_mass_scale: float = 1.0, base_inertia_scale: float = 1.0) -> np.ndarray:
+    """Inertial parameters of a ``--parametric-inertia`` model with the arm's mass (and its link inertias,
+    same geometry) and the base inertia tensor scaled."""
+    if model.inertial is None:
+        raise ValueError("the model was derived with baked inertial parameters; use --parametric-inertia")
+    p = np.asarray(model.manifest["inertial_defaults"], dtype=float).copy()
+    p[1:7] *= base_inertia_scale
+    for i in range(model.n_joints):
+        o = 7 + 10 * i
+        p[o] *= arm_mass_scale           # mass
+        p[o + 4:o + 10] *= arm_mass_scale  # inertia about the CoM (com unchanged)
+    return p
+
+
+def simulate(model, gains: Gains, scenario: Scenario, *, m_total: float | None = None) -> dict:
+    """One run of the compiled closed loop; the controller's gravity feed-forward mass may differ from the plant's.
+
+    Returns
+    -------
+    dict
+        ``t``, ``ee_err`` (N, 3), ``tilt`` (N,), ``commands`` (N, 4 + n), ``status`` ("ok"/"diverged").
+    """
+    from .sim.compiled_loop import available, load_loop, pack_params, pack_rollout_config, pack_target
+    from .sim.core import MAX_ABS_COORDINATE, MAX_ABS_RATE
+
+    if not available(model):
+        raise RuntimeError("tuning needs the compiled closed loop (a C compiler and the generated controller C)")
+    loop = load_loop(model)
+    n = int(model.n_joints)
+    scn = scenario
+    Tc = scn.control_period
+    N = int(math.floor(scn.duration / Tc + 1e-9)) + 1
+    params = pack_params(model, gains, dt=Tc)
+    if m_total is not None:
+        params[loop.params_layout.offsets["m_total"]] = float(m_total)
+    config = pack_rollout_config(dt=scn.dt, control_every=scn.control_every, integrator=scn.integrator, n_periods=N,
+                                 max_abs_coordinate=MAX_ABS_COORDINATE, max_abs_rate=MAX_ABS_RATE)
+    tgt = Target(scn.ee_position_desired, scn.ee_euler_desired)
+    chi0 = np.concatenate([scn.base_position0, scn.base_euler0, np.zeros(n) if scn.q0 is None else scn.q0])
+    dchi0 = np.zeros(6 + n) if scn.dchi0 is None else np.asarray(scn.dchi0, float)
+    cstate = loop.ctrl_reset(params, chi0)
+    sim = np.concatenate((chi0, dchi0, cstate, [0.0]))
+    log = loop.new_log(N)
+    reason = loop.rollout(params, config, pack_target(tgt), sim, log, N)
+    if reason in ("numerical_error", "bad_argument") or reason.startswith("unknown"):
+        return {"status": "diverged", "reason": reason, "t": np.zeros(0)}
+    rows = int(sim[loop.sim_layout.offsets["k"]])
+    chi = log["chi"][:rows]
+    cmd = np.hstack([log["thrust"][:rows, None], log["body_moment"][:rows], log["joint_torque"][:rows].reshape(rows, n)])
+    return {
+        "status": "ok" if reason == "done" else "diverged",
+        "reason": reason,
+        "t": log["t"][:rows].copy(),
+        "ee_err": np.asarray(tgt.x_ed[:3]) - log["ee_pos"][:rows],
+        "tilt": np.arccos(np.clip(np.cos(chi[:, 4]) * np.cos(chi[:, 5]), -1.0, 1.0)),
+        "commands": cmd,
+    }
+
+
+def settling_time(t, err_norm, threshold: float) -> float | None:
+    """Time after which ``err_norm`` stays below ``threshold`` (None: not at the end)."""
+    above = np.nonzero(err_norm >= threshold)[0]
+    if above.size == 0:
+        return float(t[0]) if t.size else None
+    last = int(above[-1])
+    return float(t[last + 1]) if last + 1 < t.size else None
+
+
+def run_figures(run: dict, m_total: float, g: float) -> dict:
+    """1 cm / 1 mm settling, peaks of tilt, thrust, moments and joint torques of a :func:`simulate` run."""
+    if run["status"] != "ok" or run["t"].size == 0:
+        return {"status": run["status"], "reason": run.get("reason")}
+    en = np.linalg.norm(run["ee_err"], axis=1)
+    c = run["commands"]
+    return {
+        "status": "ok",
+        "time_below_1cm_s": settling_time(run["t"], en, 0.01),
+        "time_below_1mm_s": settling_time(run["t"], en, 0.001),
+        "final_ee_err_m": float(en[-1]),
+        "peak_tilt_deg": float(np.degrees(run["tilt"].max())),
+        "thrust_min_N": float(c[:, 0].min()),
+        "thrust_max_N": float(c[:, 0].max()),
+        "hover_thrust_N": float(m_total * g),
+        "peak_abs_tau_x_Nm": float(np.abs(c[:, 1]).max()),
+        "peak_abs_tau_y_Nm": float(np.abs(c[:, 2]).max()),
+        "peak_abs_tau_z_Nm": float(np.abs(c[:, 3]).max()),
+        "peak_abs_joint_torque_Nm": np.abs(c[:, 4:]).max(axis=0).tolist(),
+    }
+
+
+@dataclass
+class Evaluation:
+    """One candidate: parameters, cost, feasibility and why not."""
+
+    params: np.ndarray
+    cost: float
+    feasible: bool
+    reason: str
+    stability: dict
+    figures: dict
+
+    @property
+    def gains(self) -> Gains:
+        return gains_from_params(self.params)
+
+
+class Tuner:
+    """Cost, constraints and the search (see the module docstring).
+
+    Parameters
+    ----------
+    model : Model
+        Nominal model (a ``--parametric-inertia`` one enables the robust corners).
+    scenario : Scenario, optional
+        Default the model's ``[scenario]``.
+    horizon : float
+        Simulated seconds per search evaluation.
+    margin : float
+        Required stability margin, 1/s.
+    limits : ActuatorLimits
+    effort_weight : float
+        ``w_u`` of the cost.
+    robust : float or None
+        Relative +- variation of arm mass and base inertia checked during the
+        search (corners) and after it (3 x 3 grid); ``None`` or 0: skip.
+    settle_weight : float
+        ``w_s`` of the cost.
+    robust_cost : bool
+        Minimise the worst cost over nominal and the two diagonal corners.
+    """
+
+    def __init__(self, model, scenario: Scenario | None = None, *, horizon: float = 20.0, margin: float = 0.05,
+                 limits: ActuatorLimits | None = None, effort_weight: float = 0.1, robust: float | None = 0.2,
+                 settle_weight: float = 0.1, robust_cost: bool = True, steady_factor: float = 1.1):
+        from .stability import ClosedLoopCasadi
+
+        self.model = model
+        cfg = config_from_spec(model.spec)
+        self.published = cfg.gains
+        self.scenario = cfg.scenario if scenario is None else scenario
+        self.horizon = float(horizon)
+        self.margin = float(margin)
+        self.limits = limits if limits is not None else ActuatorLimits()
+        self.effort_weight = float(effort_weight)
+        self.settle_weight = float(settle_weight)
+        self.m_total = float(model.total_mass)
+        self.g = float(model.gravity_accel)
+        self.search_scenario = dataclasses.replace(self.scenario, duration=min(self.horizon, self.scenario.duration))
+        tgt = Target(self.scenario.ee_position_desired, self.scenario.ee_euler_desired)
+        self.target = tgt
+        Tc = self.scenario.control_period
+        self.robust = float(robust) if (robust and model.inertial is not None) else 0.0
+        self.checks = [("nominal", ClosedLoopCasadi(model, self.published, target=tgt, dt=Tc))]
+        if self.robust:
+            for am in (1 - self.robust, 1 + self.robust):
+                for bi in (1 - self.robust, 1 + self.robust):
+                    mp = model.with_inertial(perturbed_inertial(model, am, bi))
+                    self.checks.append((f"arm_mass x{am:g}, base_inertia x{bi:g}",
+                                        ClosedLoopCasadi(mp, self.published, target=tgt, dt=Tc, m_total=self.m_total)))
+        #: (name, model, controller feed-forward mass) of the runs whose worst cost is minimised
+        self.cost_cases = [("nominal", model, None)]
+        if self.robust and robust_cost:
+            for am, bi in ((1 + self.robust, 1 + self.robust), (1 - self.robust, 1 - self.robust)):
+                self.cost_cases.append((f"arm_mass x{am:g}, base_inertia x{bi:g}",
+                                        model.with_inertial(perturbed_inertial(model, am, bi)), self.m_total))
+        n = int(model.n_joints)
+        chi0 = np.concatenate([self.scenario.base_position0, self.scenario.base_euler0, np.zeros(n)])
+        self._x0 = self.checks[0][1].pack(chi0, np.zeros(6 + n), np.concatenate([chi0[:4], chi0[6:]]), [0, 0], 0, 0)
+        lim = self.limits
+        self._cmax = np.array([lim.thrust_max_factor * self.m_total * self.g - self.m_total * self.g,
+                               lim.tau_xy, lim.tau_xy, lim.tau_z] + [lim.tau_joint] * n)
+        self.history: list[Evaluation] = []
+        #: steady EE error allowed at the equilibrium (the arm sags without gravity compensation):
+        #: ``steady_factor`` x the published gains' worst one
+        st_pub = self.stability(self.published)
+        self.max_steady_error = float(steady_factor * st_pub["steady_ee_error_m"]) if math.isfinite(
+            st_pub["steady_ee_error_m"]) and st_pub["steady_ee_error_m"] > 0 else 1e-3
+
+    # ---------------------------------------------------------------- pieces
+    def stability(self, gains: Gains, cl=None) -> dict:
+        """Whole-loop margins on the nominal model and the robust corners."""
+        from .stability import find_equilibrium
+
+        out = {"max_real_part": -math.inf, "spectral_radius": 0.0, "cases": {}}
+        for name, c in (self.checks if cl is None else [("model", cl)]):
+            c.set_gains(gains)
+            try:
+                xe = find_equilibrium(c, self._x0)
+                ev = np.linalg.eigvals(c.jac(xe))
+                rho = float(np.max(np.abs(np.linalg.eigvals(np.asarray(c.step_jac(xe))))))
+                mr = float(np.max(ev.real))
+                p_e = c.model.ee_pose(xe[:c.nq])[0]
+                steady = float(np.linalg.norm(np.asarray(self.target.x_ed[:3]) - p_e))
+                lam = ev[np.argmax(ev.real)]
+                damp = ev[np.abs(ev.imag) > 1e-9]
+                zeta = float(np.min(-damp.real / np.abs(damp))) if damp.size else 1.0
+            except (RuntimeError, np.linalg.LinAlgError):
+                mr, rho, zeta, lam, steady = math.inf, math.inf, -math.inf, complex(math.inf, 0.0), math.inf
+            out["cases"][name] = {"max_real_part": mr, "spectral_radius": rho, "min_damping": zeta,
+                                  "steady_ee_error_m": steady,
+                                  "dominant_eigenvalue": [float(np.real(lam)), float(np.imag(lam))]}
+            out["max_real_part"] = max(out["max_real_part"], mr)
+            out["spectral_radius"] = max(out["spectral_radius"], rho)
+            out["steady_ee_error_m"] = max(out.get("steady_ee_error_m", 0.0), steady)
+        Tc = self.scenario.control_period
+        out["stable_with_margin"] = bool(out["max_real_part"] <= -self.margin
+                                         and out["spectral_radius"] <= math.exp(-self.margin * Tc))
+        return out
+
+    def cost_of_run(self, run: dict) -> tuple[float, float]:
+        """``(J, limit violation >= 0)`` of a :func:`simulate` run (see the module docstring)."""
+        if run["status"] != "ok":
+            return math.inf, math.inf
+        t, e, c = run["t"], run["ee_err"], run["commands"]
+        dt = float(t[1] - t[0]) if t.size > 1 else self.scenario.control_period
+        e2 = np.sum(e * e, axis=1)
+        e0 = max(float(e2[0]), 1e-12)
+        ise = float(np.sum(e2) * dt / e0) + self.settle_weight * float(np.sum(np.log1p(e2 / SETTLE_SCALE ** 2)) * dt)
+        hover = np.zeros(c.shape[1])
+        hover[0] = self.m_total * self.g
+        effort = float(np.sum(((c - hover) / self._cmax) ** 2) * dt / max(t[-1], dt))
+        lim = self.limits
+        viol = 0.0
+        viol += max(0.0, np.degrees(run["tilt"].max()) / lim.tilt_deg - 1.0)
+        mg = self.m_total * self.g
+        viol += max(0.0, c[:, 0].max() / (lim.thrust_max_factor * mg) - 1.0)
+        viol += max(0.0, 1.0 - c[:, 0].min() / (lim.thrust_min_factor * mg))
+        viol += max(0.0, np.abs(c[:, 1:3]).max() / lim.tau_xy - 1.0)
+        viol += max(0.0, np.abs(c[:, 3]).max() / lim.tau_z - 1.0)
+        if c.shape[1] > 4:
+            viol += max(0.0, np.abs(c[:, 4:]).max() / lim.tau_joint - 1.0)
+        return ise + self.effort_weight * effort, viol
+
+    def evaluate(self, params, *, scenario: Scenario | None = None) -> Evaluation:
+        """Stability first (cheap), then the compiled run, cost and limits."""
+        params = np.asarray(params, float)
+        gains = gains_from_params(params)
+        st = self.stability(gains)
+        if not st["stable_with_margin"]:
+            # graded penalty so that the search is steered toward the stable region
+            Tc = self.scenario.control_period
+            viol = max(0.0, st["max_real_part"] + self.margin)
+            if math.isfinite(st["spectral_radius"]) and st["spectral_radius"] > 0:
+                viol += max(0.0, math.log(st["spectral_radius"]) / Tc + self.margin)
+            else:
+                viol = math.inf
+            ev = Evaluation(params, STABILITY_PENALTY * (1.0 + min(viol, 1e6)), False, f"stability margin (max Re {st['max_real_part']:.3g}, "
+                                                     f"rho {st['spectral_radius']:.9f})", st, {})
+            self.history.append(ev)
+            return ev
+        scn = self.search_scenario if scenario is None else scenario
+        J, viol, figs = -math.inf, 0.0, {}
+        for name, mdl, mt in self.cost_cases:
+            run = simulate(mdl, gains, scn, m_total=mt)
+            Ji, vi = self.cost_of_run(run)
+            J, viol = max(J, Ji), max(viol, vi)
+            if name == "nominal":
+                figs = run_figures(run, self.m_total, self.g)
+            if not math.isfinite(Ji):
+                break
+        steady = max(0.0, st["steady_ee_error_m"] / self.max_steady_error - 1.0)
+        if not math.isfinite(J):
+            ev = Evaluation(params, math.inf, False, f"run diverged ({run.get('reason')})", st, figs)
+        elif viol > 0 or steady > 0:
+            why = []
+            if viol > 0:
+                why.append(f"actuator limits exceeded (relative excess {viol:.3g})")
+            if steady > 0:
+                why.append(f"steady EE error {st['steady_ee_error_m']:.3g} m > {self.max_steady_error:.3g} m")
+            ev = Evaluation(params, J + 1e3 * (viol + steady), False, "; ".join(why), st, figs)
+        else:
+            ev = Evaluation(params, J, True, "ok", st, figs)
+        self.history.append(ev)
+        return ev
+
+    # ---------------------------------------------------------------- search
+    def search(self, budget: int = 200, *, seed: int = 0, sigma0: float = 0.12, popsize: int = 10,
+               progress=None) -> Evaluation:
+        """(mu/mu, lambda)-ES from the published gains; returns the best *feasible* evaluation.
+
+        ``budget`` counts simulations; candidates rejected by the (cheap,
+        milliseconds) stability check count only once ``CHEAP_FACTOR * budget``
+        of them have been spent.
+
+        The published gains are the first evaluation, so the result is never
+        worse than them under the same cost (if they are feasible).
+
+        Raises
+        ------
+        RuntimeError
+            No feasible candidate within the budget.
+        """
+        rng = np.random.default_rng(seed)
+        p0 = np.clip(params_from_gains(self.published), np.exp(_LO), np.exp(_HI))
+        first = self.evaluate(p0)
+        cheap_left = CHEAP_FACTOR * budget  # candidates rejected by the stability check (no simulation) do not count
+
+        def counted(evs):
+            nonlocal cheap_left
+            k = 0
+            for e in evs:
+                if e.figures or cheap_left <= 0:
+                    k += 1
+                else:
+                    cheap_left -= 1
+            return k
+
+        used = counted([first])
+        best = first if first.feasible else None
+        mean = _to_unit(p0)
+        score_mean = first.cost
+        sigma = sigma0
+        mu = max(1, popsize // 3)
+        w = np.log(mu + 0.5) - np.log(np.arange(1, mu + 1))
+        w /= w.sum()
+        while used < budget:
+            lam = popsize
+            Z = rng.standard_normal((lam, mean.size))
+            cand = np.clip(mean + sigma * Z, 0.0, 1.0)
+            evs = [self.evaluate(_from_unit(z)) for z in cand]
+            used += counted(evs)
+            order = np.argsort([e.cost for e in evs])
+            for e in evs:
+                if e.feasible and (best is None or e.cost < best.cost):
+                    best = e
+            if progress is not None:
+                progress(used, best)
+            top = [i for i in order[:mu] if math.isfinite(evs[i].cost) and (evs[i].feasible or not evs[order[0]].feasible)]
+            if not top:
+                sigma *= 0.7
+                continue
+            ww = w[:len(top)] / w[:len(top)].sum()
+            new_mean = np.sum(ww[:, None] * cand[top], axis=0)
+            if evs[order[0]].cost < score_mean:
+                sigma = min(0.3, sigma * 1.15)
+                score_mean = evs[order[0]].cost
+            else:
+                sigma = max(0.01, sigma * 0.85)
+            mean = new_mean
+            if best is not None:  # pull the mean toward the best so far (elitism)
+                mean = 0.7 * mean + 0.3 * _to_unit(best.params)
+        if best is None:
+            raise RuntimeError("no feasible gain set found within the budget")
+        return best
+
+    # ---------------------------------------------------------------- validation
+    def validate(self, gains: Gains) -> dict:
+        """Full-scenario figures, stability margins and the +-robust grid (3 x 3) of a gain set."""
+        from .stability import ClosedLoopCasadi
+
+        nominal = run_figures(simulate(self.model, gains, self.scenario), self.m_total, self.g)
+        st = self.stability(gains, cl=self.checks[0][1])
+        grid = []
+        if self.robust:
+            Tc = self.scenario.control_period
+            for am in (1 - self.robust, 1.0, 1 + self.robust):
+                for bi in (1 - self.robust, 1.0, 1 + self.robust):
+                    mp = self.model.with_inertial(perturbed_inertial(self.model, am, bi))
+                    cl = ClosedLoopCasadi(mp, gains, target=self.target, dt=Tc, m_total=self.m_total)
+                    s = self.stability(gains, cl=cl)["cases"]["model"]
+                    f = run_figures(simulate(mp, gains, self.scenario, m_total=self.m_total), self.m_total, self.g)
+                    grid.append({"arm_mass_scale": am, "base_inertia_scale": bi, "stability": s, "figures": f})
+        worst = None
+        if grid:
+            def key(c):
+                t = c["figures"].get("time_below_1cm_s")
+                return (c["stability"]["max_real_part"] >= 0 or c["figures"].get("status") != "ok",
+                        math.inf if t is None else t)
+            worst = max(grid, key=key)
+        return {"figures": nominal, "stability": st["cases"]["model"], "robust_grid": grid, "robust_worst": worst,
+                "robust_all_stable": all(c["stability"]["max_real_part"] < 0 and c["stability"]["spectral_radius"] < 1
+                                         and c["figures"].get("status") == "ok" for c in grid) if grid else None}
+
+
+def gains_toml(g: Gains) -> str:
+    """``[gains]`` TOML of a gain set (loadable with :func:`amv_codegen.config.load_gains`)."""
+    lines = ["# tuned by python -m amv_codegen.tune (same structure as the paper's gains)"]
+    for sect, vals in g.as_dict().items():
+        lines.append(f"[gains.{sect}]")
+        for k, v in vals.items():
+            if isinstance(v, list):
+                lines.append(f"{k} = [{', '.join(repr(float(x)) for x in v)}]")
+            else:
+                lines.append(f"{k} = {float(v)!r}")
+    return "\n".join(lines) + "\n"
+
+
+# --------------------------------------------------------------------------- CLI
+
+_DESCRIPTION = """\
+Tune the gains of the paper's hierarchical controller (same structure, no new terms).
+
+Minimises J = time-weighted ISE of the EE position error + w_u * control effort
+(see the module docstring of amv_codegen.tune) on the scenario shortened to
+--horizon seconds, with the compiled closed loop, subject to: the whole closed
+loop (CasADi linearisation at the target equilibrium) Hurwitz with --margin,
+also sampled, on the nominal model and at the corners of +-ROBUST arm mass and
+base inertia; actuator limits; no divergence.  Then validates the best gain
+set on the full scenario and on a 3 x 3 grid of arm mass x base inertia, runs
+the stability report on it, and writes into the run directory (--out, default
+runs/tune-<timestamp>/): tune.json, tune.md, tuned_gains.toml and
+stability_tuned/ (python -m amv_codegen.stability on the tuned gains).
+
+The robust checks need a model derived with --parametric-inertia: pass it as
+--model, or give --parametric-model DIR, or let the tool derive one into
+runs/.cache/ (needs the derive package); without it they are skipped and
+the report says so.  The published gains are never changed.
+Exit status: 0 tuned, 1 no feasible gain set / failure, 2 bad input.
+"""
+
+
+def build_parser():
+    import argparse
+
+    p = argparse.ArgumentParser(prog="python -m amv_codegen.tune", description=_DESCRIPTION,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--model", metavar="DIR", help="generated model directory (default: the bundled benchmark)")
+    p.add_argument("--parametric-model", metavar="DIR",
+                   help="the same model derived with --parametric-inertia (for the robust checks)")
+    p.add_argument("--no-derive", action="store_true", help="do not derive a parametric model automatically")
+    p.add_argument("--budget", type=int, default=400,
+                   help="simulations of the search (default 400; ~0.1 s each per model case, 3 cases with --robust)")
+    p.add_argument("--horizon", type=float, default=20.0, help="simulated seconds per search evaluation (default 20)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--popsize", type=int, default=10, help="candidates per generation (default 10)")
+    p.add_argument("--margin", type=float, default=0.05, help="required stability margin, 1/s (default 0.05)")
+    p.add_argument("--settle-weight", type=float, default=0.1, help="w_s of the cost (default 0.1)")
+    p.add_argument("--robust", type=float, default=0.2, help="+- relative arm mass / base inertia variation (default 0.2)")
+    p.add_argument("--effort-weight", type=float, default=0.1, help="w_u of the cost (default 0.1)")
+    p.add_argument("--tilt-max-deg", type=float, default=ActuatorLimits.tilt_deg)
+    p.add_argument("--thrust-range", type=float, nargs=2, metavar=("MIN", "MAX"),
+                   default=(ActuatorLimits.thrust_min_factor, ActuatorLimits.thrust_max_factor),
+                   help="thrust range as multiples of m g (default 0.5 1.5)")
+    p.add_argument("--tau-xy", type=float, default=ActuatorLimits.tau_xy, help="|tau_x|, |tau_y| limit, N m")
+    p.add_argument("--tau-z", type=float, default=ActuatorLimits.tau_z, help="|tau_z| limit, N m")
+    p.add_argument("--tau-joint", type=float, default=ActuatorLimits.tau_joint, help="|joint torque| limit, N m")
+    p.add_argument("--out", metavar="DIR", help="run directory (default runs/tune-<timestamp>)")
+    p.add_argument("--no-stability-report", action="store_true", help="skip stability_tuned/")
+    p.add_argument("--quiet", action="store_true")
+    return p
+
+
+def _derive_parametric(model, cache: Path):
+    """Derive ``model``'s file with ``--parametric-inertia`` into ``cache`` (once); the loaded model or None."""
+    import shutil
+    import subprocess
+    import sys
+    import tempfile
+
+    from . import load_model
+
+    target = cache / model.name
+    if (target / "MANIFEST.json").exists():
+        return load_model(target)
+    src = Path(model.directory) / "model.toml"
+    if not src.exists():
+        return None
+    with tempfile.TemporaryDirectory() as td:
+        f = Path(td) / f"{model.name}.toml"
+        shutil.copy(src, f)
+        root = Path(__file__).resolve().parents[2]
+        proc = subprocess.run([sys.executable, "-m", "derive", str(f), "--out", str(cache), "--parametric-inertia",
+                               "--quiet"], cwd=str(root), capture_output=True, text=True)
+    if proc.returncode != 0 or not (target / "MANIFEST.json").exists():
+        tail = (proc.stderr or proc.stdout).strip().splitlines()[-1:] or [""]
+        print(f"warning: could not derive a parametric-inertia model ({tail[0]}); robust checks skipped")
+        return None
+    return load_model(target)
+
+
+def _md(d: dict) -> str:
+    P, T = d["published"], d["tuned"]
+
+    def f(x, fmt="{:.4g}"):
+        if x is None:
+            return "never (within the run)"
+        if isinstance(x, list):
+            return ", ".join(fmt.format(v) for v in x)
+        return fmt.format(x)
+
+    rows = [("time to stay under 1 cm (s)", "time_below_1cm_s"), ("time to stay under 1 mm (s)", "time_below_1mm_s"),
+            ("final EE error (m)", "final_ee_err_m"), ("peak tilt (deg)", "peak_tilt_deg"),
+            ("thrust min (N)", "thrust_min_N"), ("thrust max (N)", "thrust_max_N"),
+            ("peak abs tau_x (N m)", "peak_abs_tau_x_Nm"), ("peak abs tau_y (N m)", "peak_abs_tau_y_Nm"),
+            ("peak abs tau_z (N m)", "peak_abs_tau_z_Nm"), ("peak abs joint torques (N m)", "peak_abs_joint_torque_Nm")]
+    L = [f"# Gain tuning: {d['model']}\n", d["cost_definition"] + "\n"]
+    L.append(f"search: {d['search']['evaluations']} evaluations, horizon {d['search']['horizon_s']} s, "
+             f"{d['search']['wall_time_s']:.1f} s wall; margin {d['constraints']['margin_per_s']} 1/s; "
+             f"limits {d['constraints']['actuator_limits']}\n")
+    L.append("| | published | tuned |\n|---|---|---|")
+    for label, k in rows:
+        L.append(f"| {label} | {f(P['figures'].get(k))} | {f(T['figures'].get(k))} |")
+    L.append(f"| max Re(lambda), whole loop (1/s) | {P['stability']['max_real_part']:.4g} | {T['stability']['max_real_part']:.4g} |")
+    L.append(f"| sampled spectral radius | {P['stability']['spectral_radius']:.9f} | {T['stability']['spectral_radius']:.9f} |")
+    L.append(f"| min damping ratio | {P['stability']['min_damping']:.4g} | {T['stability']['min_damping']:.4g} |")
+    pc = "misses the stability margin" if P.get("cost") is None else f(P.get("cost"))
+    L.append(f"| search cost J (horizon) | {pc} | {f(T.get('cost'))} |")
+    sp = d.get("speedup_1cm")
+    L.append(f"\n1 cm settling speed-up: **{f(sp)}x**\n")
+    L.append("## Tuned gains\n\n```toml\n" + d["tuned_gains_toml"] + "```\n")
+    rb = d.get("robust")
+    if rb:
+        L.append(f"## Robustness: arm mass x base inertia, +-{rb['variation']:.0%} (3 x 3 grid)\n")
+        L.append("controller gravity feed-forward mass kept nominal; the model-based parts of the law "
+                 "(kdd loop solve, CLIK Jacobians) see the varied model\n")
+        L.append("| arm mass | base inertia | max Re (1/s) | rho | 1 cm (s) | peak tilt (deg) |\n|---|---|---|---|---|---|")
+        for c in rb["grid"]:
+            L.append(f"| x{c['arm_mass_scale']:g} | x{c['base_inertia_scale']:g} | {c['stability']['max_real_part']:.4g} | "
+                     f"{c['stability']['spectral_radius']:.9f} | {f(c['figures'].get('time_below_1cm_s'))} | "
+                     f"{f(c['figures'].get('peak_tilt_deg'))} |")
+        w = rb["worst"]
+        L.append(f"\nworst case: arm mass x{w['arm_mass_scale']:g}, base inertia x{w['base_inertia_scale']:g}: "
+                 f"1 cm after {f(w['figures'].get('time_below_1cm_s'))} s, max Re {w['stability']['max_real_part']:.4g}; "
+                 f"all stable: {rb['all_stable']}\n")
+    else:
+        L.append("## Robustness\n\nnot checked (no --parametric-inertia model)\n")
+    st = d.get("stability_report")
+    if st:
+        L.append(f"## Stability report of the tuned gains\n\nwhole loop locally asymptotically stable: "
+                 f"{st['locally_asymptotically_stable']}, all loops Hurwitz: {st['all_loops_hurwitz']}, "
+                 f"dominant time constant {f(st['dominant_time_constant_s'])} s (stability_tuned/)\n")
+    return "\n".join(L) + "\n"
+
+
+def main(argv=None) -> int:
+    import json
+    import sys
+
+    from . import load_model
+
+    parser = build_parser()
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exc:
+        return int(exc.code or 0)
+
+    def bad(msg):
+        print(f"error: {msg}", file=sys.stderr)
+        return 2
+
+    if args.budget < 1:
+        return bad(f"--budget must be >= 1, got {args.budget}")
+    if args.popsize < 2:
+        return bad(f"--popsize must be >= 2, got {args.popsize}")
+    if not (math.isfinite(args.settle_weight) and args.settle_weight >= 0):
+        return bad(f"--settle-weight must be >= 0, got {args.settle_weight}")
+    for name in ("horizon", "margin", "tilt_max_deg", "tau_xy", "tau_z", "tau_joint"):
+        v = getattr(args, name)
+        if not (math.isfinite(v) and v > 0):
+            return bad(f"--{name.replace('_', '-')} must be > 0, got {v}")
+    if not (math.isfinite(args.effort_weight) and args.effort_weight >= 0):
+        return bad(f"--effort-weight must be >= 0, got {args.effort_weight}")
+    if not (0 <= args.robust < 1):
+        return bad(f"--robust must be in [0, 1), got {args.robust}")
+    lo, hi = args.thrust_range
+    if not (0 <= lo < 1 < hi and math.isfinite(hi)):
+        return bad(f"--thrust-range must satisfy 0 <= MIN < 1 < MAX, got {lo} {hi}")
+    try:
+        model = load_model(args.model)
+    except (FileNotFoundError, NotADirectoryError, ValueError, KeyError, OSError) as exc:
+        return bad(f"--model {args.model}: {exc}")
+    out = Path(args.out) if args.out else Path("runs") / f"tune-{time.strftime('%Y%m%dT%H%M%SZ', time.gmtime())}"
+    pmodel = model if model.inertial is not None else None
+    if pmodel is None and args.parametric_model:
+        try:
+            pmodel = load_model(args.parametric_model)
+        except (FileNotFoundError, NotADirectoryError, ValueError, KeyError, OSError) as exc:
+            return bad(f"--parametric-model {args.parametric_model}: {exc}")
+        if pmodel.inertial is None or pmodel.nq != model.nq:
+            return bad(f"--parametric-model {args.parametric_model}: not a --parametric-inertia derive of the same model")
+    if pmodel is None and args.robust > 0 and not args.no_derive:
+        pmodel = _derive_parametric(model, Path("runs") / ".cache" / "parametric")
+    use = pmodel if pmodel is not None else model
+    limits = ActuatorLimits(tilt_deg=args.tilt_max_deg, thrust_min_factor=lo, thrust_max_factor=hi,
+                            tau_xy=args.tau_xy, tau_z=args.tau_z, tau_joint=args.tau_joint)
+    tuner = Tuner(use, horizon=args.horizon, margin=args.margin, limits=limits, effort_weight=args.effort_weight,
+                  settle_weight=args.settle_weight,
+                  robust=args.robust if pmodel is not None else None)
+    t0 = time.perf_counter()
+
+    def progress(used, best):
+        if not args.quiet:
+            b = "none feasible yet" if best is None else (f"best J {best.cost:.4g}, 1 cm after "
+                                                           f"{best.figures.get('time_below_1cm_s')} s (horizon)")
+            print(f"  {used}/{args.budget}: {b}", flush=True)
+
+    try:
+        best = tuner.search(args.budget, seed=args.seed, popsize=args.popsize, progress=progress)
+    except RuntimeError as exc:
+        print(f"tuning failed: {exc}", file=sys.stderr)
+        return 1
+    wall = time.perf_counter() - t0
+    pub_eval = tuner.history[0]
+    pub = tuner.validate(tuner.published)
+    pub["cost"] = pub_eval.cost if pub_eval.feasible else None
+    pub["search_feasible"] = pub_eval.feasible
+    pub["search_reason"] = pub_eval.reason
+    tuned = tuner.validate(best.gains)
+    tuned["cost"] = best.cost
+    t_pub, t_tun = pub["figures"].get("time_below_1cm_s"), tuned["figures"].get("time_below_1cm_s")
+    d = {
+        "model": model.name,
+        "cost_definition": "J = int_0^T ||e||^2 dt / (||e(0)||^2 1s) + w_s int_0^T ln(1 + ||e||^2/(1 cm)^2) dt / 1s "
+                           "+ w_u int_0^T sum_i ((c_i - c_i,hover)/c_i,max)^2 dt / T "
+                           f"(w_s = {args.settle_weight}, w_u = {args.effort_weight}, T = {tuner.search_scenario.duration} s)",
+        "constraints": {"margin_per_s": args.margin, "actuator_limits": dataclasses.asdict(limits),
+                        "robust_corners_in_search": bool(tuner.robust)},
+        "search": {"evaluations": len(tuner.history), "feasible": int(sum(e.feasible for e in tuner.history)),
+                   "horizon_s": tuner.search_scenario.duration, "seed": args.seed, "wall_time_s": wall},
+        "published": {"gains": tuner.published.as_dict(), **pub},
+        "tuned": {"gains": best.gains.as_dict(), **tuned},
+        "tuned_gains_toml": gains_toml(best.gains),
+        "speedup_1cm": (t_pub / t_tun) if (t_pub and t_tun) else None,
+        "robust": None if not tuned["robust_grid"] else {"variation": tuner.robust, "grid": tuned["robust_grid"],
+                                                         "worst": tuned["robust_worst"],
+                                                         "all_stable": tuned["robust_all_stable"]},
+    }
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "tuned_gains.toml").write_text(d["tuned_gains_toml"])
+    if not args.no_stability_report:
+        from .stability import analyse
+        from .stability_cli import write_report
+
+        r = analyse(use, best.gains, stride=20)
+        sd = write_report(r, out / "stability_tuned")
+        w = sd["whole_loop"]
+        d["stability_report"] = {"locally_asymptotically_stable": w["locally_asymptotically_stable"],
+                                 "all_loops_hurwitz": sd["all_loops_hurwitz"],
+                                 "dominant_time_constant_s": w["dominant_time_constant_s"],
+                                 "sampled_spectral_radius": w["sampled"]["spectral_radius"]}
+
+    def clean(o):
+        if isinstance(o, dict):
+            return {k: clean(v) for k, v in o.items()}
+        if isinstance(o, (list, tuple)):
+            return [clean(v) for v in o]
+        if isinstance(o, np.ndarray):
+            return clean(o.tolist())
+        if isinstance(o, (np.floating, np.integer)):
+            o = o.item()
+        if isinstance(o, float) and not math.isfinite(o):
+            return None
+        return o
+
+    d = clean(d)
+    (out / "tune.json").write_text(json.dumps(d, indent=1, allow_nan=False))
+    (out / "tune.md").write_text(_md(d))
+    if not args.quiet:
+        print(f"published: 1 cm after {t_pub} s; tuned: 1 cm after {t_tun} s "
+              f"(x{d['speedup_1cm'] if d['speedup_1cm'] is None else round(d['speedup_1cm'], 2)}), "
+              f"peak tilt {tuned['figures'].get('peak_tilt_deg')} deg")
+        if d["robust"]:
+            w = d["robust"]["worst"]
+            print(f"robust +-{tuner.robust:.0%}: all stable {d['robust']['all_stable']}, worst 1 cm after "
+                  f"{w['figures'].get('time_below_1cm_s')} s (arm x{w['arm_mass_scale']:g}, inertia x{w['base_inertia_scale']:g})")
+        print(f"wrote {out}")
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    import sys
+
+    sys.exit(main())

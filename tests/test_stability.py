@@ -1,0 +1,217 @@
+"""Stability analysis (amv_codegen.stability): eqs. (16)-(22) computed on the benchmark."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+
+import numpy as np
+import pytest
+
+from amv_codegen import load_model
+from amv_codegen.config import Gains, config_from_spec
+from amv_codegen.controller import HierarchicalController, Target
+from amv_codegen.integrators import rk4_step
+from amv_codegen.stability import (
+    ClosedLoopCasadi,
+    analyse,
+    find_equilibrium,
+    fit_envelope_rate,
+    loop_report,
+    loop_systems,
+    lyapunov,
+    python_rhs,
+    whole_loop,
+)
+from amv_codegen.stability_cli import main
+
+
+@pytest.fixture(scope="module")
+def model():
+    return load_model()
+
+
+@pytest.fixture(scope="module")
+def setup(model):
+    cfg = config_from_spec(model.spec)
+    scn = cfg.scenario
+    tgt = Target(scn.ee_position_desired, scn.ee_euler_desired)
+    cl = ClosedLoopCasadi(model, cfg.gains, target=tgt, dt=scn.control_period)
+    chi0 = np.concatenate([scn.base_position0, scn.base_euler0, np.zeros(model.n_joints)])
+    x0 = cl.pack(chi0, np.zeros(model.nq), np.concatenate([chi0[:4], chi0[6:]]), [0, 0], 0, 0)
+    x_eq = find_equilibrium(cl, x0)
+    return cfg, tgt, cl, x0, x_eq
+
+
+def _with_yaw_kp(gains: Gains, kp: float) -> Gains:
+    return dataclasses.replace(gains, yaw=dataclasses.replace(gains.yaw, kp=kp))
+
+
+def test_lyapunov_solutions_satisfy_their_equation(setup):
+    _, _, cl, _, x_eq = setup
+    for L in loop_systems(cl, x_eq):
+        ly = lyapunov(L.A)
+        assert ly["residual"] < 1e-10, L.name
+        assert ly["P_positive_definite"], L.name
+        assert ly["lambda_min_Q"] == pytest.approx(1.0)
+        assert ly["gain"] == pytest.approx(2 * ly["lambda_max_P"])
+    rng = np.random.default_rng(1)
+    A = rng.standard_normal((5, 5)) - 4 * np.eye(5)
+    Q = np.diag([1.0, 2.0, 3.0, 4.0, 5.0])
+    ly = lyapunov(A, Q)
+    assert np.max(np.abs(A.T @ ly["P"] + ly["P"] @ A + Q)) < 1e-10
+    assert ly["gain"] == pytest.approx(2 * ly["lambda_max_P"] / 1.0)
+
+
+def test_equilibrium_is_hover_at_target_with_arm_load(setup, model):
+    cfg, tgt, cl, _, x_eq = setup
+    nq = model.nq
+    assert np.max(np.abs(cl.f(x_eq))) < 1e-10
+    assert np.allclose(x_eq[nq:2 * nq], 0.0, atol=1e-12)          # at rest
+    assert np.allclose(x_eq[3:6], 0.0, atol=1e-9)                  # level, heading kept
+    # the pitch integral holds the arm's static moment: tau_y = kp_rp theta* = kp_rp kp_x ki_x int_x
+    cmd = np.asarray(cl.aux(x_eq)[0]).ravel()
+    g = model.gravity(x_eq[:nq])
+    assert cmd[0] == pytest.approx(model.total_mass * model.gravity_accel, rel=1e-9)
+    assert abs(cmd[2]) > 1e-3 and np.isclose(abs(cmd[2]), abs(g[4]), rtol=1e-6)
+
+
+def test_casadi_rhs_equals_python_controller(setup, model):
+    cfg, tgt, cl, x0, x_eq = setup
+    rng = np.random.default_rng(0)
+    for x in (x_eq, x0, x_eq + 0.03 * rng.standard_normal(cl.nx)):
+        ref = python_rhs(model, cfg.gains, x, target=tgt)
+        assert np.allclose(cl.f(x), ref, rtol=1e-8, atol=1e-8)
+
+
+def test_linearisation_matches_finite_differences_of_closed_loop_rhs(setup, model):
+    cfg, tgt, cl, _, x_eq = setup
+    rng = np.random.default_rng(2)
+    for x in (x_eq, x_eq + 0.02 * rng.standard_normal(cl.nx)):
+        J = cl.jac(x)
+        Jfd = np.empty_like(J)
+        for j in range(cl.nx):
+            h = 1e-6 * max(1.0, abs(x[j]))
+            dx = np.zeros(cl.nx)
+            dx[j] = h
+            Jfd[:, j] = (python_rhs(model, cfg.gains, x + dx, target=tgt)
+                         - python_rhs(model, cfg.gains, x - dx, target=tgt)) / (2 * h)
+        scale = np.maximum(1.0, np.abs(J))
+        assert np.max(np.abs(J - Jfd) / scale) < 1e-5
+
+
+def test_sampled_map_matches_python_closed_loop_period(setup, model):
+    cfg, tgt, cl, _, x_eq = setup
+    nq, n, dt = model.nq, model.n_joints, cl.dt
+    rng = np.random.default_rng(3)
+    x = x_eq + 0.02 * rng.standard_normal(cl.nx)
+    ctrl = HierarchicalController(model, cfg.gains, dt=dt)
+    from amv_codegen.controller import ControllerState
+
+    o = 2 * nq + 4 + n
+    ctrl.state = ControllerState(gamma_r=x[2 * nq:o].copy(), int_xy=x[o:o + 2].copy(), int_z=x[o + 2], int_yaw=x[o + 3])
+    out = ctrl.step(x[:nq], x[nq:2 * nq], target=tgt)
+    c = out.commands
+    chi1, dchi1 = rk4_step(lambda a, b: model.forward_dynamics(a, b, model.input_matrix(a) @ c), (x[:nq], x[nq:2 * nq]), h=dt)
+    st = ctrl.state
+    ref = np.concatenate([chi1, dchi1, st.gamma_r, st.int_xy, [st.int_z, st.int_yaw]])
+    assert np.allclose(np.asarray(cl.step(x)).ravel(), ref, rtol=1e-10, atol=1e-10)
+
+
+def test_published_gains_locally_asymptotically_stable(setup):
+    _, _, cl, x0, x_eq = setup
+    w = whole_loop(cl, x_eq, x0)
+    assert w["locally_asymptotically_stable"] and w["max_real_part"] < 0.0
+    assert w["sampled"]["stable"] and w["sampled"]["spectral_radius"] < 1.0
+    # the yaw pair is barely damped (~0.005): check the sign of the real part, not a settling time
+    yaw = [m for m in w["modes"] if abs(m["eigenvalue"][1]) > 0.5 and abs(m["eigenvalue"][0]) < 0.05]
+    assert len(yaw) == 2
+    for m in yaw:
+        assert m["eigenvalue"][0] < 0.0
+        assert 0.002 < m["damping"] < 0.01
+    reports = [loop_report(L) for L in loop_systems(cl, x_eq)]
+    assert all(r.hurwitz for r in reports)
+    assert {r.name for r in reports} == {"roll_pitch", "yaw", "xy", "z", "joint_1", "joint_2", "clik"}
+
+
+def test_yaw_with_opposite_torque_sign_is_reported_unstable(model, setup):
+    cfg, tgt, _, x0, x_eq = setup
+    bad = _with_yaw_kp(cfg.gains, +3.0)
+    cl = ClosedLoopCasadi(model, bad, target=tgt, dt=cfg.scenario.control_period)
+    xe = find_equilibrium(cl, x_eq)
+    reports = {r.name: r for r in (loop_report(L) for L in loop_systems(cl, xe))}
+    assert not reports["yaw"].hurwitz and reports["yaw"].lyap is None
+    assert reports["roll_pitch"].hurwitz and reports["xy"].hurwitz
+    w = whole_loop(cl, xe, x0)
+    assert not w["locally_asymptotically_stable"] and w["max_real_part"] > 0.5
+    assert not w["sampled"]["stable"]
+
+
+def test_fit_envelope_rate_recovers_a_decay():
+    t = np.linspace(0, 50, 5001)
+    e = np.exp(-0.2 * t) * (1.0 + 0.3 * np.cos(3 * t))
+    fit = fit_envelope_rate(t, e)
+    assert fit["rate"] == pytest.approx(0.2, rel=0.03)
+
+
+def test_full_analysis_time_constant_agrees_with_simulation(model):
+    r = analyse(model, stride=50)
+    vis = r["whole"]["ee_visible_dominant"]
+    env = r["envelope"]
+    assert vis is not None and env["time_constant_s"] is not None
+    assert env["time_constant_s"] == pytest.approx(vis["time_constant_s"], rel=0.25)
+    for rep in r["loops"]:
+        c = rep.condition
+        assert c is not None and 0.0 <= c["fraction_holds"] <= 1.0
+        assert c["bound"].startswith("||x|| >= 2 lambda_max(P)")
+
+
+def test_cli_writes_report(tmp_path):
+    out = tmp_path / "st"
+    assert main(["--duration", "3", "--stride", "10", "--out", str(out), "--quiet"]) == 0
+    d = json.loads((out / "stability.json").read_text())
+    assert d["whole_loop"]["locally_asymptotically_stable"] is True
+    assert (out / "stability.md").read_text().startswith("# Stability report")
+    assert (out / "poles.png").stat().st_size > 1000
+
+
+def test_cli_wrong_yaw_sign(tmp_path):
+    out = tmp_path / "bad"
+    assert main(["--duration", "1", "--yaw-kp", "3", "--out", str(out), "--quiet", "--no-plot"]) == 0
+    d = json.loads((out / "stability.json").read_text())
+    assert d["whole_loop"]["locally_asymptotically_stable"] is False
+    assert {lp["name"]: lp["hurwitz"] for lp in d["loops"]}["yaw"] is False
+
+
+@pytest.mark.parametrize("argv", [["--stride", "0"], ["--q-scale", "-1"], ["--duration", "0"], ["--model", "/nonexistent"],
+                                  ["--gains", "/nonexistent.toml"], ["--bogus"]])
+def test_cli_bad_input_exits_2(argv, capsys):
+    assert main(argv) == 2
+
+
+def test_cli_help(capsys):
+    assert main(["--help"]) == 0
+    assert "lambda_max(P)" in capsys.readouterr().out
+
+
+def test_module_entry_point():
+    import subprocess
+    import sys
+
+    proc = subprocess.run([sys.executable, "-m", "amv_codegen.stability", "--stride", "0"], capture_output=True, text=True)
+    assert proc.returncode == 2 and "--stride" in proc.stderr
+
+
+def test_composite_eq22_check(setup):
+    from amv_codegen.stability import composite_check
+
+    _, _, cl, _, x_eq = setup
+    reports = [loop_report(L) for L in loop_systems(cl, x_eq)]
+    c = composite_check(cl, x_eq, reports)
+    assert c["applicable"] and c["coordinates_condition_number"] < 1e6
+    assert c["min_eigenvalue_dVdt_matrix"] <= c["max_eigenvalue_dVdt_matrix"]
+    assert isinstance(c["negative_definite"], bool)
+    # with an unstable loop there is no P_i: reported not applicable
+    bad = [loop_report(L) for L in loop_systems(cl, x_eq)]
+    bad[1].lyap = None
+    assert composite_check(cl, x_eq, bad)["applicable"] is False
