@@ -33,6 +33,8 @@ ARRAY_NAMES = (
     "t", "chi", "dchi", "gamma_r", "thrust", "body_moment", "joint_torque",
     "ee_pos", "ee_euler", "ee_pos_err", "ee_euler_err", "dls_active", "saturated",
 )
+#: Written by the real simulator beside ARRAY_NAMES (the synthetic results lack it).
+RUN_ARRAY_NAMES = ARRAY_NAMES + ("integrals",)
 
 
 # --------------------------------------------------------------------------- synthetic result
@@ -446,7 +448,7 @@ def test_short_run_log_arrays(short_run):
     _, out = short_run
     n = 1001
     with np.load(out / "log.npz") as z:
-        assert set(z.files) == set(ARRAY_NAMES)
+        assert set(z.files) == set(RUN_ARRAY_NAMES)
         shapes = {k: z[k].shape for k in z.files}
         t = z["t"]
         chi, err, ee_pos = z["chi"], z["ee_pos_err"], z["ee_pos"]
@@ -455,6 +457,7 @@ def test_short_run_log_arrays(short_run):
         "t": (n,), "chi": (n, 8), "dchi": (n, 8), "gamma_r": (n, 6), "thrust": (n,),
         "body_moment": (n, 3), "joint_torque": (n, 2), "ee_pos": (n, 3), "ee_euler": (n, 3),
         "ee_pos_err": (n, 3), "ee_euler_err": (n, 3), "dls_active": (n,), "saturated": (n,),
+        "integrals": (n, 4),
     }
     np.testing.assert_allclose(t, np.arange(n) * 1e-3, atol=1e-12)
     # the paper's task: start in hover at (0, 0, 2), EE target (0.77587, 0.5, 1.3816)
@@ -576,7 +579,7 @@ def test_divergence_exit_3_still_writes_log(tmp_path):
     with np.load(out / "log.npz") as z:
         n = z["t"].shape[0]
         assert 1 <= n < 201  # stopped early, rows up to the divergence
-        assert set(z.files) == set(ARRAY_NAMES)
+        assert set(z.files) == set(RUN_ARRAY_NAMES)
         assert z["chi"].shape == (n, 8)
         assert np.all(np.isfinite(z["chi"]))
     assert len((out / "log.csv").read_text().splitlines()) == 1 + n

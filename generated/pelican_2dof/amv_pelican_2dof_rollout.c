@@ -147,6 +147,12 @@ static void amv_pelican_2dof_write_row(const amv_pelican_2dof_params* p, const a
     if (log->gamma_r) {
         for (i = 0; i < AMV_PELICAN_2DOF_NG; ++i) log->gamma_r[AMV_PELICAN_2DOF_NG * k + i] = c->gamma_r[i];
     }
+    if (log->integrals) {
+        log->integrals[4 * k + 0] = s->ctrl.int_xy[0];
+        log->integrals[4 * k + 1] = s->ctrl.int_xy[1];
+        log->integrals[4 * k + 2] = s->ctrl.int_z;
+        log->integrals[4 * k + 3] = s->ctrl.int_yaw;
+    }
     if (log->thrust) log->thrust[k] = c->commands[0];
     if (log->body_moment) {
         for (i = 0; i < 3; ++i) log->body_moment[3 * k + i] = c->commands[1 + i];
@@ -235,6 +241,7 @@ int amv_pelican_2dof_rollout_packed(const double* params, long n_params, const d
     lg.ee_euler = (double*)log[AMV_PELICAN_2DOF_LOG_EE_EULER];
     lg.dls_active = (int*)log[AMV_PELICAN_2DOF_LOG_DLS_ACTIVE];
     lg.saturation = (unsigned long*)log[AMV_PELICAN_2DOF_LOG_SATURATION];
+    lg.integrals = (double*)log[AMV_PELICAN_2DOF_LOG_INTEGRALS];
     lg.capacity = log_capacity;
     rc = amv_pelican_2dof_rollout(&p, &cfg, &t, &s, max_rows, &lg);
     amv_pelican_2dof_sim_pack(&s, sim);

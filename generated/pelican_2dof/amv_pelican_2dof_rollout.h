@@ -80,7 +80,7 @@ extern "C" {
 #define AMV_PELICAN_2DOF_SIM_K 27  /* k (1) */
 
 /* Log arrays: index in the pointer array of amv_pelican_2dof_rollout_packed (amv_codegen.packing.LOG_FIELDS). */
-#define AMV_PELICAN_2DOF_LOG_COUNT 11
+#define AMV_PELICAN_2DOF_LOG_COUNT 12
 #define AMV_PELICAN_2DOF_LOG_T 0  /* double, 1 per row */
 #define AMV_PELICAN_2DOF_LOG_CHI 1  /* double, 8 per row */
 #define AMV_PELICAN_2DOF_LOG_DCHI 2  /* double, 8 per row */
@@ -92,6 +92,7 @@ extern "C" {
 #define AMV_PELICAN_2DOF_LOG_EE_EULER 8  /* double, 3 per row */
 #define AMV_PELICAN_2DOF_LOG_DLS_ACTIVE 9  /* int, 1 per row */
 #define AMV_PELICAN_2DOF_LOG_SATURATION 10  /* unsigned long, 1 per row */
+#define AMV_PELICAN_2DOF_LOG_INTEGRALS 11  /* double, 4 per row */
 
 /* Rollout settings. */
 typedef struct {
@@ -125,6 +126,7 @@ typedef struct {
     double* ee_euler;  /* 3 per row, rad: end-effector ZYX angles (yaw, pitch, roll) at t */
     int* dls_active;  /* 1 per row, 0/1: the CLIK used damped least squares */
     unsigned long* saturation;  /* 1 per row, bits: AMV_PELICAN_2DOF_SAT_* bits of what a limit clipped */
+    double* integrals;  /* 4 per row, m s, m s, m s, rad s: controller integrals [int_x, int_y (heading frame), int_z, int_yaw] after the period's update (the values its law used) */
     long capacity;  /* rows available in every non-NULL buffer */
 } amv_pelican_2dof_log;
 

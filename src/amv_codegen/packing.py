@@ -261,6 +261,8 @@ LOG_FIELDS = (
     ("ee_euler", 3, "double", "rad", "end-effector ZYX angles (yaw, pitch, roll) at t"),
     ("dls_active", 1, "int", "0/1", "the CLIK used damped least squares"),
     ("saturation", 1, "unsigned long", "bits", "AMV_<MODEL>_SAT_* bits of what a limit clipped"),
+    ("integrals", 4, "double", "m s, m s, m s, rad s",
+     "controller integrals [int_x, int_y (heading frame), int_z, int_yaw] after the period's update (the values its law used)"),
 )
 
 

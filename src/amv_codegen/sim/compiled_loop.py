@@ -479,6 +479,7 @@ def run_compiled(model, cfg: SimConfig, scn, tgt: Target, chi0: np.ndarray, dchi
         ee_euler_err=np.asarray(wrap_angle(x_ed[3:] - ee_eul)).reshape(rows, 3),
         dls_active=log["dls_active"][sl].astype(bool),
         saturated=log["saturation"][sl] != 0,
+        integrals=log["integrals"][sl].copy(),
         status=status,
         divergence=divergence,
         scenario=scn,

@@ -90,6 +90,10 @@ class Result:
         CLIK used damped least squares.
     saturated : numpy.ndarray of bool, shape (N,)
         A limit clipped a command or reference.
+    integrals : numpy.ndarray, shape (N, 4)
+        Controller integrals ``[int_x, int_y, int_z, int_yaw]`` (m s, m s, m s,
+        rad s; x-y in the heading frame) after each period's update, i.e. the
+        values that period's law used.
     status : str
         ``"ok"`` or ``"diverged"``.
     divergence : str or None
@@ -120,6 +124,7 @@ class Result:
     ee_euler_err: np.ndarray
     dls_active: np.ndarray
     saturated: np.ndarray
+    integrals: np.ndarray | None = None
     status: str = "ok"
     divergence: str | None = None
     wall_time: float = 0.0
@@ -428,6 +433,7 @@ def run(
     cmd_log = np.empty((N, 4 + n))
     dls_log = np.zeros(N, dtype=bool)
     sat_log = np.zeros(N, dtype=bool)
+    int_log = np.zeros((N, 4))
 
     status, divergence = "ok", None
     rows = N
@@ -441,6 +447,8 @@ def run(
         cmd_log[k] = c
         dls_log[k] = out.dls_active
         sat_log[k] = out.saturated
+        st = ctrl.state
+        int_log[k] = (st.int_xy[0], st.int_xy[1], st.int_z, st.int_yaw)
         if progress is not None and k % report_every == 0:
             progress(k / N)
         if k == N - 1:
@@ -489,6 +497,7 @@ def run(
         ee_euler_err=np.asarray(wrap_angle(x_ed[3:] - ee_eul)).reshape(rows, 3),
         dls_active=dls_log[sl].copy(),
         saturated=sat_log[sl].copy(),
+        integrals=int_log[sl].copy(),
         status=status,
         divergence=divergence,
         scenario=scn,

@@ -43,6 +43,8 @@ __all__ = [
     "default_run_dir",
 ]
 
+#: Arrays a result may lack (older or synthetic results); written when present.
+OPTIONAL_ARRAYS: tuple[str, ...] = ("integrals",)
 #: Float arrays, in CSV column order (1-D: one column; 2-D: numbered columns).
 FLOAT_ARRAYS: tuple[str, ...] = (
     "t",
@@ -56,6 +58,7 @@ FLOAT_ARRAYS: tuple[str, ...] = (
     "ee_euler",
     "ee_pos_err",
     "ee_euler_err",
+    "integrals",
 )
 #: Boolean flags, one per control period.
 BOOL_ARRAYS: tuple[str, ...] = ("dls_active", "saturated")
@@ -89,6 +92,8 @@ def log_arrays(result) -> dict[str, np.ndarray]:
     """
     out: dict[str, np.ndarray] = {}
     for name in LOG_ARRAYS:
+        if name in OPTIONAL_ARRAYS and getattr(result, name, None) is None:
+            continue
         if not hasattr(result, name):
             raise ValueError(f"result has no array '{name}'")
         value = getattr(result, name)
@@ -127,7 +132,7 @@ def csv_columns(arrays: Mapping[str, np.ndarray]) -> list[str]:
         ee_pos_err_0..2, ee_euler_err_0..2, dls_active, saturated``.
     """
     cols: list[str] = []
-    for name in LOG_ARRAYS:
+    for name in (k for k in LOG_ARRAYS if k in arrays):
         arr = arrays[name]
         if arr.ndim == 1:
             cols.append(name)
@@ -177,7 +182,7 @@ def write_csv(arrays: Mapping[str, np.ndarray], path: str | Path) -> Path:
     with open(path, "w", encoding="ascii", newline="\n") as fh:
         fh.write(",".join(csv_columns(arrays)) + "\n")
         if n:
-            floats = np.column_stack([arrays[k].reshape(n, -1) for k in FLOAT_ARRAYS])
+            floats = np.column_stack([arrays[k].reshape(n, -1) for k in FLOAT_ARRAYS if k in arrays])
             flags = np.column_stack([arrays[k].reshape(n, -1) for k in BOOL_ARRAYS]).astype(np.int8)
             frows = floats.tolist()
             brows = flags.tolist()
