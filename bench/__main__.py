@@ -13,7 +13,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from . import batch, call_overhead, derive_scaling
+from . import batch, call_overhead, derive_scaling, fd_kernel
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "bench" / "results"
@@ -67,6 +67,8 @@ def main(argv=None) -> int:
     print("cost growth, arms of 0..%d joints ..." % args.max_joints, file=sys.stderr)
     rows = derive_scaling.run(args.max_joints, log=lambda s: print(s, file=sys.stderr))
     sim_times = {} if args.skip_sim else sim_wall_time()
+    print("forward-dynamics kernel in a C loop (baked / payload / parametric) ...", file=sys.stderr)
+    kernel = fd_kernel.run(log=lambda s: print(s, file=sys.stderr))
     print("per-call overhead of model.forward_dynamics vs pin.aba ...", file=sys.stderr)
     calls = call_overhead.run(log=lambda s: print(s, file=sys.stderr))
     batch_res = None
@@ -84,7 +86,7 @@ def main(argv=None) -> int:
             print(f"MuJoCo comparison skipped: {exc}", file=sys.stderr)
     machine["loadavg_end"] = [round(x, 2) for x in os.getloadavg()]
     results = {"machine": machine, "derive_wall_s": dt, "scaling": rows, "sim_wall_s": sim_times,
-               "call_overhead": calls, "batch": batch_res, "mujoco": mujoco_res}
+               "fd_kernel": kernel, "call_overhead": calls, "batch": batch_res, "mujoco": mujoco_res}
     (RESULTS / "bench.json").write_text(json.dumps(results, indent=2) + "\n")
 
     md = [
@@ -115,11 +117,15 @@ def main(argv=None) -> int:
         for b, ts in sim_times.items():
             md.append(f"- backend `{b}`: median {statistics.median(ts):.2f} s wall [{min(ts):.2f}, {max(ts):.2f}] over {len(ts)} run(s), real-time factor {120 / statistics.median(ts):.0f}x")
         md.append("")
+    md += ["## Forward-dynamics kernel (generated C, plain C loop)", "", fd_kernel.markdown(kernel), ""]
     md += ["## Per-call cost of `model.forward_dynamics` from Python", "", call_overhead.markdown(calls), ""]
     if batch_res is not None:
         md += ["## Batches: `amv_codegen.sim.run_batch`", "", batch.markdown(batch_res), ""]
     if mujoco_res is not None:
         md += ["## Same-run comparison with MuJoCo (120 s at 1 ms)", "", mujoco_compare.markdown(mujoco_res), ""]
+    firmware_md = RESULTS / "firmware.md"
+    if firmware_md.exists():  # QEMU-based, ~1 min: refreshed by `python -m bench.firmware`, not by every `make bench`
+        md += ["## Firmware (Cortex-M4F under QEMU), from `python -m bench.firmware`", "", firmware_md.read_text(), ""]
     (ROOT / "BENCHMARKS.md").write_text("\n".join(md))
     print("\n".join(md))
     return 0

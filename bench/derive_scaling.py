@@ -42,6 +42,11 @@ def run(max_joints: int = 7, log=print) -> list[dict]:
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
+        # a fresh compile cache, so the first call really compiles
+        import os
+
+        old_cache = os.environ.get("AMV_CODEGEN_CACHE")
+        os.environ["AMV_CODEGEN_CACHE"] = str(tmp / "cache")
         for n in range(max_joints + 1):
             toml = tmp / f"chain{n}.toml"
             toml.write_text(chain_toml(n))
@@ -80,12 +85,16 @@ def run(max_joints: int = 7, log=print) -> list[dict]:
             }
             log(json.dumps(row))
             rows.append(row)
+        if old_cache is None:
+            os.environ.pop("AMV_CODEGEN_CACHE", None)
+        else:
+            os.environ["AMV_CODEGEN_CACHE"] = old_cache
     return rows
 
 
 def markdown(rows: list[dict]) -> str:
     lines = [
-        "| joints | nq | derive (s) | compile fd (s) | ops fd | ops A | ops h (RNEA) | ops B (Christoffel) | ops d(fd) | fd call from Python (us, median [min, max]) | pin.aba from Python (us) | ratio |",
+        "| joints | nq | derive (s) | first fd call incl. compile (s) | ops fd | ops A | ops h (RNEA) | ops B (Christoffel) | ops d(fd) | fd call from Python (us, median [min, max]) | pin.aba from Python (us) | ratio |",
         "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
     for r in rows:
