@@ -348,3 +348,21 @@ def test_bad_gains_file(tmp_path, model):
     path.write_text("[z]\nkp = 'ten'\n")
     with pytest.raises(ConfigError, match=r"g\.toml: field 'gains\.z\.kp' = 'ten': expected a number"):
         run(model=model, gains=path)
+
+
+def test_controller_factory_flies_a_given_controller_and_needs_the_python_loop():
+    from amv_codegen import sim
+
+    made = []
+
+    def factory(model, gains, *, dt, limits, options):
+        c = HierarchicalController(model, gains, dt=dt, limits=limits, options=options)
+        made.append(c)
+        return c
+
+    a = sim.run(duration=0.2, backend="python", controller_factory=factory)
+    b = sim.run(duration=0.2, backend="python")
+    assert len(made) == 1
+    assert np.array_equal(a.chi, b.chi)
+    with pytest.raises(ConfigError, match="backend"):
+        sim.run(duration=0.2, controller_factory=factory)

@@ -14,7 +14,6 @@ controller.
 
 from __future__ import annotations
 
-import contextlib
 import ctypes
 import hashlib
 import math
@@ -166,31 +165,15 @@ class FirmwareController:
         )
 
 
-@contextlib.contextmanager
-def _patched_controller(double: bool):
-    from .sim import core
-
-    orig = core.HierarchicalController
-
-    class _Factory:
-        def __new__(cls, model, gains=None, *, dt, limits=None, options=None):
-            return FirmwareController(model, gains, dt=dt, limits=limits, options=options, double=double)
-
-    core.HierarchicalController = _Factory
-    try:
-        yield
-    finally:
-        core.HierarchicalController = orig
-
-
 def run_with_firmware(*, double: bool = False, **kw):
     """:func:`amv_codegen.sim.run` with ``backend="python"`` and the firmware C controller (float unless ``double``).
 
     The plant (model, RK4) stays double and in Python; only the controller is the
-    firmware build.  Keyword arguments as ``run``.  (The Python loop builds its
-    controller itself; it is swapped for the duration of the call.  Not thread-safe.)
+    firmware build (``run``'s ``controller_factory``).  Keyword arguments as ``run``.
     """
     from .sim import core
 
-    with _patched_controller(double):
-        return core.run(backend="python", **kw)
+    def factory(model, gains=None, *, dt, limits=None, options=None):
+        return FirmwareController(model, gains, dt=dt, limits=limits, options=options, double=double)
+
+    return core.run(backend="python", controller_factory=factory, **kw)

@@ -350,6 +350,7 @@ def run(
     options: ControllerOptions | None = None,
     progress: Callable[[float], None] | None = None,
     backend: str = "c",
+    controller_factory: Callable | None = None,
 ) -> Result:
     """Simulate the closed loop of Figure 3 on a model.
 
@@ -379,6 +380,11 @@ def run(
         ``"python"`` with a warning when no compiler or no generated
         controller is found).  ``"python"``: the readable reference loop
         below; both give the same trajectory to ~1e-9.
+    controller_factory : callable, optional
+        ``factory(model, gains, *, dt, limits, options)`` returning a controller
+        with the interface of :class:`~amv_codegen.controller.HierarchicalController`
+        (``reset``, ``step``, ``state``), flown by the Python loop in its place,
+        e.g. :class:`amv_codegen.firmware.FirmwareController`.  Needs ``backend="python"``.
 
     Returns
     -------
@@ -406,13 +412,16 @@ def run(
     _check_per_joint(cfg, n, src)
     if backend not in ("c", "python"):
         raise ConfigError("<arguments>", "backend", backend, "expected 'c' or 'python'")
+    if controller_factory is not None and backend != "python":
+        raise ConfigError("<arguments>", "backend", backend, "a controller_factory is flown by the Python loop: use backend='python'")
     if backend == "c":
         from . import compiled_loop
 
         if compiled_loop.available(model):
             return compiled_loop.run_compiled(model, cfg, scn, tgt, chi, dchi, progress=progress)
         compiled_loop._warn_unavailable(model)
-    ctrl = HierarchicalController(model, cfg.gains, dt=scn.control_period, limits=cfg.limits, options=cfg.options)
+    factory = controller_factory or HierarchicalController
+    ctrl = factory(model, cfg.gains, dt=scn.control_period, limits=cfg.limits, options=cfg.options)
     ctrl.reset(chi)
     t_start = time.perf_counter()
 
