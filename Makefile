@@ -39,6 +39,7 @@ check-generated: $(STAMP)
 	$(PY) -m derive.check $(MODEL) --against $(OUT)
 
 test: $(STAMP)
+	bash scripts/install-system-tools.sh
 	$(PY) -m pytest $(PYTEST_ARGS)
 
 sim: $(STAMP)
