@@ -31,6 +31,7 @@ import jinja2
 
 from amv_codegen import packing
 from amv_codegen.config import config_from_spec
+from amv_codegen.sim.compiled_loop import params_values
 
 from .emit import HEADER_TAG, Emitter
 from .vehicle import SymbolicVehicle, inertial_defaults
@@ -175,43 +176,10 @@ def _defaults(v: SymbolicVehicle) -> list[tuple[str, str]]:
     g, o = cfg.gains, cfg.options
     n = v.n
 
-    def per_joint(x):
-        return [float(x)] * n if not isinstance(x, tuple) else [float(t) for t in x]
-
-    vals = {
-        "dt": cfg.scenario.control_period,
-        "rp_kp": g.roll_pitch.kp,
-        "rp_kd": g.roll_pitch.kd,
-        "yaw_kp": g.yaw.kp,
-        "yaw_ki": g.yaw.ki,
-        "yaw_kd": g.yaw.kd,
-        "xy_kp": g.xy.kp,
-        "xy_ki": g.xy.ki,
-        "xy_kd": g.xy.kd,
-        "xy_kdd": g.xy.kdd,
-        "z_kp": g.z.kp,
-        "z_ki": g.z.ki,
-        "z_kd": g.z.kd,
-        "z_kdd": g.z.kdd,
-        "joint_kp": per_joint(g.joint.kp),
-        "joint_kp1": per_joint(g.joint.kp1),
-        "joint_kd": per_joint(g.joint.kd),
-        "clik_k": g.clik.k,
-        "gravity_compensation": 1.0 if o.gravity_compensation else 0.0,
-        "dls_threshold": o.dls_threshold,
-        "dls_damping": o.dls_damping,
-        "has_limits": 0.0,
-        "cmd_lo": [-math.inf] * (4 + n),
-        "cmd_hi": [math.inf] * (4 + n),
-        "tilt": math.inf,
-        "has_q_limits": 0.0,
-        "q_lo": [-math.inf] * n,
-        "q_hi": [math.inf] * n,
-        "m_total": spec.total_mass,
-        "gravity": spec.gravity,
-        "payload": [0.0, 0.0, 0.0, 0.0],
-        "inertial": inertial_defaults(spec) if v.inertial is not None else [],
-    }
+    vals = params_values(
+        n, g, dt=cfg.scenario.control_period, limits=None, options=o, m_total=spec.total_mass,
+        gravity=spec.gravity, payload=[0.0] * 4, inertial=inertial_defaults(spec) if v.inertial is not None else [],
+    )
     out = []
     for f in packing.PARAMS_FIELDS:
         val = vals[f.name]

@@ -36,6 +36,7 @@ from typing import Any, Mapping
 __all__ = [
     "ConfigError",
     "INTEGRATORS",
+    "per_joint",
     "RollPitchGains",
     "YawGains",
     "XYGains",
@@ -62,6 +63,18 @@ INTEGRATORS = ("rk4", "euler", "semi_implicit_euler")
 
 _MODEL_SECTIONS = {"name", "base", "joint", "link", "end_effector", "environment"}
 _SIM_SECTIONS = ("scenario", "gains", "limits", "controller")
+
+
+def per_joint(value, n: int, name: str):
+    """A number or one value per joint as an array of shape (n,); ValueError naming ``name`` otherwise."""
+    import numpy as np
+
+    arr = np.asarray(value, dtype=float)
+    if arr.ndim == 0:
+        return np.full(n, float(arr))
+    if arr.shape != (n,):
+        raise ValueError(f"{name}: expected a number or {n} values (one per joint), got {arr.tolist()}")
+    return arr.copy()
 
 
 class ConfigError(ValueError):
@@ -535,6 +548,34 @@ class Limits:
     def any(self) -> bool:
         """True when at least one limit is on."""
         return any(getattr(self, f.name) is not None for f in fields(self))
+
+    def command_bounds(self, n: int):
+        """Bounds on ``[thrust, tau_x, tau_y, tau_z, tau_1..n]`` (N, N m), each shape (4 + n,); +-inf where off."""
+        import numpy as np
+
+        lo, hi = np.full(4 + n, -np.inf), np.full(4 + n, np.inf)
+        if self.thrust is not None:
+            lo[0], hi[0] = self.thrust
+        if self.body_moment is not None:
+            bm = np.broadcast_to(np.asarray(self.body_moment, dtype=float), (3,))
+            lo[1:4], hi[1:4] = -bm, bm
+        if self.joint_torque is not None and n:
+            jt = per_joint(self.joint_torque, n, "limits.joint_torque")
+            lo[4:], hi[4:] = -jt, jt
+        return lo, hi
+
+    def joint_position_bounds(self, n: int):
+        """``(lower, upper)`` bounds on the joint references q* (rad or m), each (n,), or None when off."""
+        import numpy as np
+
+        jp = self.joint_position
+        if jp is None or not n:
+            return None
+        if isinstance(jp[0], tuple):
+            if len(jp) != n:
+                raise ValueError(f"limits.joint_position: expected {n} [lower, upper] pairs, got {len(jp)}")
+            return np.array([p[0] for p in jp]), np.array([p[1] for p in jp])
+        return np.full(n, jp[0]), np.full(n, jp[1])
 
     def as_dict(self) -> dict:
         """Plain-dict form; limits that are off are omitted."""

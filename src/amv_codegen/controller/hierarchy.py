@@ -36,7 +36,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..config import ControllerOptions, Gains, Limits
+from ..config import ControllerOptions, Gains, Limits, per_joint
 from .attitude import body_yaw_rate, roll_pitch_pd, yaw_moment, yaw_pid
 from .clik import _wrap, clik_rate, gamma_from_chi
 from .joint import joint_pd
@@ -179,15 +179,6 @@ def _solve3(M, r) -> np.ndarray:
     return np.array([x0, x1, x2])
 
 
-def _per_joint(value, n: int, name: str) -> np.ndarray:
-    arr = np.asarray(value, dtype=float)
-    if arr.ndim == 0:
-        return np.full(n, float(arr))
-    if arr.shape != (n,):
-        raise ValueError(f"{name}: expected a number or {n} values (one per joint), got {arr.tolist()}")
-    return arr.copy()
-
-
 class HierarchicalController:
     """Figure 3: CLIK -> position/attitude loops -> thrust and moments; joint PD for the arm.
 
@@ -223,9 +214,9 @@ class HierarchicalController:
         self.n = n
         self.nq = 6 + n
         g = self.gains
-        self._jkp = _per_joint(g.joint.kp, n, "gains.joint.kp")
-        self._jkp1 = _per_joint(g.joint.kp1, n, "gains.joint.kp1")
-        self._jkd = _per_joint(g.joint.kd, n, "gains.joint.kd")
+        self._jkp = per_joint(g.joint.kp, n, "gains.joint.kp")
+        self._jkp1 = per_joint(g.joint.kp1, n, "gains.joint.kp1")
+        self._jkd = per_joint(g.joint.kd, n, "gains.joint.kd")
         self._clik_k = np.asarray(g.clik.k, dtype=float)
         self._m_total = float(model.total_mass)
         self._g = float(model.gravity_accel)
@@ -237,27 +228,9 @@ class HierarchicalController:
     def _prepare_limits(self) -> None:
         lim, n = self.limits, self.n
         self._has_limits = lim.any
-        lo = np.full(4 + n, -np.inf)
-        hi = np.full(4 + n, np.inf)
-        if lim.thrust is not None:
-            lo[0], hi[0] = lim.thrust
-        if lim.body_moment is not None:
-            bm = np.broadcast_to(np.asarray(lim.body_moment, dtype=float), (3,))
-            lo[1:4], hi[1:4] = -bm, bm
-        if lim.joint_torque is not None and n:
-            jt = _per_joint(lim.joint_torque, n, "limits.joint_torque")
-            lo[4:], hi[4:] = -jt, jt
-        self._cmd_lo, self._cmd_hi = lo, hi
+        self._cmd_lo, self._cmd_hi = lim.command_bounds(n)
         self._tilt = lim.tilt
-        self._qlim = None
-        if lim.joint_position is not None and n:
-            jp = lim.joint_position
-            if isinstance(jp[0], tuple):
-                if len(jp) != n:
-                    raise ValueError(f"limits.joint_position: expected {n} [lower, upper] pairs, got {len(jp)}")
-                self._qlim = (np.array([p[0] for p in jp]), np.array([p[1] for p in jp]))
-            else:
-                self._qlim = (np.full(n, jp[0]), np.full(n, jp[1]))
+        self._qlim = lim.joint_position_bounds(n)
         self._cmd_names = ["thrust", "tau_x", "tau_y", "tau_z"] + [f"tau_{i + 1}" for i in range(n)]
 
     def _clip_q_ref(self, gamma_r: np.ndarray) -> list:

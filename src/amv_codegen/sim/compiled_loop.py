@@ -44,7 +44,7 @@ import numpy as np
 
 from .. import packing
 from ..compiled import compile_library, find_compiler
-from ..config import ControllerOptions, Gains, Limits, SimConfig
+from ..config import ControllerOptions, Gains, Limits, SimConfig, per_joint
 from ..controller.hierarchy import ControllerState, ControlOutput, Target
 from ..rotations import wrap_angle
 
@@ -55,6 +55,7 @@ __all__ = [
     "load_loop",
     "loop_sources",
     "pack_params",
+    "params_values",
     "pack_rollout_config",
     "pack_target",
     "run_compiled",
@@ -75,13 +76,71 @@ def available(model) -> bool:
     return find_compiler() is not None and all(p.exists() for p in loop_sources(model))
 
 
-def _per_joint(value, n: int, name: str) -> np.ndarray:
-    arr = np.asarray(value, dtype=float)
-    if arr.ndim == 0:
-        return np.full(n, float(arr))
-    if arr.shape != (n,):
-        raise ValueError(f"{name}: expected a number or {n} values (one per joint), got {arr.tolist()}")
-    return arr.copy()
+def params_values(n: int, gains: Gains | None = None, *, dt: float, limits: Limits | None = None,
+                  options: ControllerOptions | None = None, m_total: float, gravity: float, payload,
+                  inertial=()) -> dict:
+    """The controller parameters by field name of :data:`amv_codegen.packing.PARAMS_FIELDS`.
+
+    The one mapping from gains, limits and options to the C controller's
+    parameters: :func:`pack_params` packs it for a run, ``derive/closed_loop.py``
+    writes it as ``amv_<model>_params_default``.
+
+    Parameters
+    ----------
+    n : int
+        Arm joints.
+    m_total : float
+        kg, for the z loop's gravity feed-forward (eq. 14).
+    gravity : float
+        m/s^2.
+    payload : array_like, shape (4,)
+        ``[m, cx, cy, cz]`` (kg, m, end-effector frame).
+    inertial : array_like
+        Inertial parameters of a ``--parametric-inertia`` model, else empty.
+    """
+    g = gains if gains is not None else Gains()
+    lim = limits if limits is not None else Limits()
+    o = options if options is not None else ControllerOptions()
+    inertial = np.asarray(inertial, dtype=float)
+    lo, hi = lim.command_bounds(n)
+    q_bounds = lim.joint_position_bounds(n)
+    has_q = q_bounds is not None
+    q_lo, q_hi = q_bounds if has_q else (np.full(n, -np.inf), np.full(n, np.inf))
+    values = {
+        "dt": dt,
+        "rp_kp": g.roll_pitch.kp,
+        "rp_kd": g.roll_pitch.kd,
+        "yaw_kp": g.yaw.kp,
+        "yaw_ki": g.yaw.ki,
+        "yaw_kd": g.yaw.kd,
+        "xy_kp": g.xy.kp,
+        "xy_ki": g.xy.ki,
+        "xy_kd": g.xy.kd,
+        "xy_kdd": g.xy.kdd,
+        "z_kp": g.z.kp,
+        "z_ki": g.z.ki,
+        "z_kd": g.z.kd,
+        "z_kdd": g.z.kdd,
+        "joint_kp": per_joint(g.joint.kp, n, "gains.joint.kp"),
+        "joint_kp1": per_joint(g.joint.kp1, n, "gains.joint.kp1"),
+        "joint_kd": per_joint(g.joint.kd, n, "gains.joint.kd"),
+        "clik_k": g.clik.k,
+        "gravity_compensation": float(bool(o.gravity_compensation)),
+        "dls_threshold": o.dls_threshold,
+        "dls_damping": o.dls_damping,
+        "has_limits": float(lim.any),
+        "cmd_lo": lo,
+        "cmd_hi": hi,
+        "tilt": np.inf if lim.tilt is None else lim.tilt,
+        "has_q_limits": float(has_q),
+        "q_lo": q_lo,
+        "q_hi": q_hi,
+        "m_total": float(m_total),
+        "gravity": float(gravity),
+        "payload": np.asarray(payload, dtype=float),
+        "inertial": inertial,
+    }
+    return values
 
 
 def pack_params(model, gains: Gains | None = None, *, dt: float, limits: Limits | None = None,
@@ -105,65 +164,12 @@ def pack_params(model, gains: Gains | None = None, *, dt: float, limits: Limits 
     numpy.ndarray
         ``AMV_<MODEL>_PARAMS_SIZE`` doubles, order of :func:`amv_codegen.packing.params_layout`.
     """
-    g = gains if gains is not None else Gains()
-    lim = limits if limits is not None else Limits()
-    o = options if options is not None else ControllerOptions()
     n = int(model.n_joints)
     inertial = np.zeros(0) if model.inertial is None else np.asarray(model.inertial, dtype=float)
-    lo = np.full(4 + n, -np.inf)
-    hi = np.full(4 + n, np.inf)
-    if lim.thrust is not None:
-        lo[0], hi[0] = lim.thrust
-    if lim.body_moment is not None:
-        bm = np.broadcast_to(np.asarray(lim.body_moment, dtype=float), (3,))
-        lo[1:4], hi[1:4] = -bm, bm
-    if lim.joint_torque is not None and n:
-        jt = _per_joint(lim.joint_torque, n, "limits.joint_torque")
-        lo[4:], hi[4:] = -jt, jt
-    q_lo, q_hi, has_q = np.full(n, -np.inf), np.full(n, np.inf), False
-    if lim.joint_position is not None and n:
-        jp = lim.joint_position
-        if isinstance(jp[0], tuple):
-            if len(jp) != n:
-                raise ValueError(f"limits.joint_position: expected {n} [lower, upper] pairs, got {len(jp)}")
-            q_lo, q_hi = np.array([p[0] for p in jp]), np.array([p[1] for p in jp])
-        else:
-            q_lo, q_hi = np.full(n, jp[0]), np.full(n, jp[1])
-        has_q = True
-    values = {
-        "dt": dt,
-        "rp_kp": g.roll_pitch.kp,
-        "rp_kd": g.roll_pitch.kd,
-        "yaw_kp": g.yaw.kp,
-        "yaw_ki": g.yaw.ki,
-        "yaw_kd": g.yaw.kd,
-        "xy_kp": g.xy.kp,
-        "xy_ki": g.xy.ki,
-        "xy_kd": g.xy.kd,
-        "xy_kdd": g.xy.kdd,
-        "z_kp": g.z.kp,
-        "z_ki": g.z.ki,
-        "z_kd": g.z.kd,
-        "z_kdd": g.z.kdd,
-        "joint_kp": _per_joint(g.joint.kp, n, "gains.joint.kp"),
-        "joint_kp1": _per_joint(g.joint.kp1, n, "gains.joint.kp1"),
-        "joint_kd": _per_joint(g.joint.kd, n, "gains.joint.kd"),
-        "clik_k": g.clik.k,
-        "gravity_compensation": float(bool(o.gravity_compensation)),
-        "dls_threshold": o.dls_threshold,
-        "dls_damping": o.dls_damping,
-        "has_limits": float(lim.any),
-        "cmd_lo": lo,
-        "cmd_hi": hi,
-        "tilt": np.inf if lim.tilt is None else lim.tilt,
-        "has_q_limits": float(has_q),
-        "q_lo": q_lo,
-        "q_hi": q_hi,
-        "m_total": model.total_mass,
-        "gravity": model.gravity_accel,
-        "payload": model.payload,
-        "inertial": inertial,
-    }
+    values = params_values(
+        n, gains, dt=dt, limits=limits, options=options,
+        m_total=model.total_mass, gravity=model.gravity_accel, payload=model.payload, inertial=inertial,
+    )
     return packing.params_layout(n, inertial.size).pack(values)
 
 
