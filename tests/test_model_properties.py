@@ -109,14 +109,16 @@ def test_energy_is_conserved_without_forces(model):
     zero = np.zeros(nq)
     f = lambda x: np.concatenate([x[nq:], model.forward_dynamics(x[:nq], x[nq:], zero)])
     E0 = sum(model.energy(x[:nq], x[nq:]))
-    Es = []
+    Es, Vs = [], []
     for _ in range(1000):
         x = rk4(f, x, 1e-3)
-        Es.append(sum(model.energy(x[:nq], x[nq:])))
+        T, V = model.energy(x[:nq], x[nq:])
+        Es.append(T + V)
+        Vs.append(V)
     scale = abs(E0) + model.total_mass * model.gravity_accel * 1.0
     assert np.abs(np.array(Es) - E0).max() < 1e-8 * scale
-    # and it is not trivially conserved: kinetic and potential energy exchanged
-    assert np.ptp([model.energy(x[:nq], x[nq:])[1]]) >= 0.0
+    # and it is not trivially conserved: the vehicle falls, potential energy turns into kinetic
+    assert np.ptp(Vs) > 0.1 * model.total_mass * model.gravity_accel
     assert abs(x[2] - 2.0) > 0.1
 
 
