@@ -246,7 +246,7 @@ def render_context(v: SymbolicVehicle, em: Emitter) -> dict:
         "max_active_set_iterations": 8,
         "defaults": _defaults(v),
         "max_svd_sweeps": 60,
-        "lu_sizes": sorted({3, v.nq} | ({6} if 4 + n == 6 else set())),  # A, the 3x3 fallback, square J_gamma
+        "lu_sizes": sorted({3} | ({6} if 4 + n == 6 else set())),  # the 3x3 fallback, a square J_gamma
     }
 
 

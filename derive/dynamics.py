@@ -54,6 +54,9 @@ __all__ = [
     "generate_forward_dynamics",
     "generate_inverse_dynamics",
     "generate_fd_derivatives",
+    "generate_fd_commands",
+    "generate_command_response",
+    "body_solve",
     "generate_mass_matrix_rate",
 ]
 
@@ -279,8 +282,10 @@ def input_matrix(v: SymbolicVehicle) -> list:
 
 
 def ldl_solve(A: ca.SX, b: ca.SX) -> ca.SX:
-    """Solve ``A x = b`` for SPD ``A`` by an unrolled LDL^T, skipping structural zeros.
+    """Solve ``A X = b`` for SPD ``A`` by an unrolled LDL^T, skipping structural zeros.
 
+    ``b`` may have several columns; they share one factorization, and zero
+    right-hand-side entries (unit columns) fold away in the substitutions.
     No pivoting is needed (``A`` is symmetric positive definite); one division
     per pivot.
     """
@@ -304,21 +309,24 @@ def ldl_solve(A: ca.SX, b: ca.SX) -> ca.SX:
                 if nz(L[i][k]) and nz(L[j][k]):
                     s = s - L[i][k] * L[j][k] * D[k]
             L[i][j] = s * Dinv[j] if nz(s) else ca.SX(0)
-    y = [None] * n
-    for i in range(n):
-        s = b[i]
-        for k in range(i):
-            if nz(L[i][k]):
-                s = s - L[i][k] * y[k]
-        y[i] = s
-    x = [None] * n
-    for i in reversed(range(n)):
-        s = y[i] * Dinv[i]
-        for k in range(i + 1, n):
-            if nz(L[k][i]):
-                s = s - L[k][i] * x[k]
-        x[i] = s
-    return ca.vertcat(*x)
+    cols = []
+    for c in range(b.size2()):
+        y = [None] * n
+        for i in range(n):
+            s = b[i, c]
+            for k in range(i):
+                if nz(L[i][k]) and nz(y[k]):
+                    s = s - L[i][k] * y[k]
+            y[i] = s
+        x = [None] * n
+        for i in reversed(range(n)):
+            s = y[i] * Dinv[i] if nz(y[i]) else ca.SX(0)
+            for k in range(i + 1, n):
+                if nz(L[k][i]) and nz(x[k]):
+                    s = s - L[k][i] * x[k]
+            x[i] = s
+        cols.append(ca.vertcat(*x))
+    return ca.horzcat(*cols)
 
 
 # ---------------------------------------------------------------- generators
@@ -433,13 +441,37 @@ def body_rate_matrix_inverse(v: SymbolicVehicle) -> list:
     return [[z, sr * sec, cr * sec], [z, cr, -sr], [sp.Integer(1), sr * st * sec, cr * st * sec]]
 
 
+def body_solve(v: SymbolicVehicle, em: Emitter, rhs: ca.SX) -> ca.SX:
+    """``Lambda^{-1} M(q)^{-1} rhs`` for body-coordinate right-hand sides ``rhs`` (nq, k).
+
+    ``A = Lambda^T M Lambda`` with ``Lambda = blockdiag(R_b^T, W, I)``, so
+    ``A^{-1} Lambda^T = Lambda^{-1} M^{-1}``: the system solved is the locked
+    mass matrix ``M(q)``, which depends on the joints only and is much cheaper
+    to form than ``A``.  Returns ``[R_b y_v; W^{-1} y_w; y_q]`` per column.
+    """
+    Y = ldl_solve(em.sx(locked_mass_matrix_full(v)), rhs)
+    Rb, Wi = em.sx(base_rotation(v)), em.sx(body_rate_matrix_inverse(v))
+    return ca.vertcat(ca.mtimes(Rb, Y[0:3, :]), ca.mtimes(Wi, Y[3:6, :]), Y[6:, :])
+
+
+def body_bias(v: SymbolicVehicle, em: Emitter) -> ca.SX:
+    """``h_nu = Lambda^{-T} (B dchi + g)``, the Newton-Euler bias in body coordinates, (nq, 1)."""
+    return em.sx(_col(rnea_bias_body(v)))
+
+
+def command_wrench(v: SymbolicVehicle, c: ca.SX) -> ca.SX:
+    """``Lambda^{-T} G(chi) c`` = ``[0, 0, T, tau_x, tau_y, tau_z, tau_1..n]``, (nq, 1).
+
+    Eq. (9) in body coordinates: thrust along +z_B, body moments and joint
+    torques unchanged, so the commands enter without any trigonometry.
+    """
+    return ca.vertcat(ca.SX.zeros(2, 1), c)
+
+
 def forward_dynamics_body(v: SymbolicVehicle, em: Emitter) -> ca.SX:
     """Forward dynamics in body coordinates: ``ddchi = Lambda^{-1} M(q)^{-1} (Lambda^{-T} u - h_nu)``.
 
-    ``A = Lambda^T M Lambda`` with ``Lambda = blockdiag(R_b^T, W, I)``, so the
-    system solved is the locked mass matrix ``M(q)``, which depends on the
-    joints only and is much cheaper to form than ``A``; ``h_nu`` is the
-    Newton-Euler bias before it is mapped to ``chi``.
+    ``h_nu`` is the Newton-Euler bias before it is mapped to ``chi``.
     """
     cache = v.__dict__.setdefault("_cache", {})
     if "fd_sx" not in cache:
@@ -453,15 +485,52 @@ def forward_dynamics_body(v: SymbolicVehicle, em: Emitter) -> ca.SX:
         )
         h_nu = rnea_bias_body(v)
         rhs = bind(v.prog, [r - h for r, h in zip(rhs, h_nu)], "rhs")
-        y = ldl_solve(em.sx(locked_mass_matrix_full(v)), em.sx(_col(rhs)))
-        # ddchi = Lambda^{-1} y = [R_b y_v; W^{-1} y_w; y_q]
-        Rb, Wi = em.sx(R_b), em.sx(Winv)
-        cache["fd_sx"] = ca.vertcat(ca.mtimes(Rb, y[0:3]), ca.mtimes(Wi, y[3:6]), y[6:])
+        cache["fd_sx"] = body_solve(v, em, em.sx(_col(rhs)))
     return cache["fd_sx"]
 
 
 def _fd_sx(v: SymbolicVehicle, em: Emitter) -> ca.SX:
     return forward_dynamics_body(v, em)
+
+
+def commands_group(v: SymbolicVehicle, em: Emitter):
+    """The actuator-command input ``c`` (4 + n) of the closed-loop kernels."""
+    return em.group(
+        "c", 4 + v.n,
+        f"({4 + v.n},) actuator commands [T (N, along +z_B); tau_x tau_y tau_z (N m, body frame B); "
+        "tau_1..n (N m or N)]",
+    )
+
+
+def generate_fd_commands(v: SymbolicVehicle, em: Emitter) -> None:
+    c = commands_group(v, em)
+    ddchi = body_solve(v, em, command_wrench(v, c.sx) - body_bias(v, em))
+    em.function(
+        "fd_commands",
+        "Forward dynamics under the actuator commands: ddchi = A^-1 (G(chi) c - B dchi - g), with "
+        "Lambda^-T G c formed in body coordinates (no input matrix, no Lambda^-T).",
+        inputs=[em.chi, em.dchi, c, *em.model_inputs()],
+        outputs=[("ddchi", ddchi, f"({v.nq},) generalized accelerations")],
+    )
+
+
+def generate_command_response(v: SymbolicVehicle, em: Emitter) -> None:
+    """The forward dynamics as an affine map of the commands, for the controller's exact kdd loop."""
+    n = v.n
+    S = ca.SX.zeros(v.nq, 4 + n)  # command_wrench as a matrix: c -> Lambda^-T G c
+    for j in range(4 + n):
+        S[2 + j, j] = 1
+    both = body_solve(v, em, ca.horzcat(S, -body_bias(v, em)))
+    em.function(
+        "command_response",
+        "Forward dynamics as an affine map of the commands: ddchi = R c + d, R = A^-1 G, d = -A^-1 (B dchi + g) "
+        "(one LDL^T of M(q), 5 + n right-hand sides).",
+        inputs=[em.chi, em.dchi, *em.model_inputs()],
+        outputs=[
+            ("R", both[:, : 4 + n], f"({v.nq}, {4 + n}) d(ddchi)/dc"),
+            ("d", both[:, 4 + n], f"({v.nq},) ddchi at zero commands"),
+        ],
+    )
 
 
 def generate_forward_dynamics(v: SymbolicVehicle, em: Emitter) -> None:

@@ -31,6 +31,7 @@ __all__ = [
     "jacobians",
     "generate_ee_pose",
     "generate_jacobians",
+    "generate_clik_kinematics",
 ]
 
 
@@ -240,5 +241,22 @@ def generate_jacobians(v: SymbolicVehicle, em: Emitter) -> None:
             ("J_sigma", J_sigma, "(6, 2): columns of J_b T_A for (theta, phi)"),
             ("J_b", J_b, "(6, 6): eq. (4), world"),
             ("J_eb", J_eb if v.n else [[] for _ in range(6)], f"(6, {v.n}): eq. (4), arm Jacobian in world axes"),
+        ],
+    )
+
+
+def generate_clik_kinematics(v: SymbolicVehicle, em: Emitter) -> None:
+    """Pose and task Jacobians in one kernel: the CLIK (10) evaluates both at the same point."""
+    p_e, R_e = ee_pose(v)
+    J_gamma, J_sigma, _, _ = jacobians(v)
+    em.function(
+        "clik_kinematics",
+        "End-effector pose (1)-(2) and the CLIK Jacobians (3)-(5) at one point, sharing the trigonometry.",
+        inputs=[em.chi],
+        outputs=[
+            ("p_e", [[e] for e in p_e], "(3,) m, world frame: end-effector position"),
+            ("R_e", R_e, "(3, 3), end-effector frame to world"),
+            ("J_gamma", J_gamma, f"(6, {4 + v.n}): v_e = J_gamma d(gamma) + J_sigma d(sigma_b), world"),
+            ("J_sigma", J_sigma, "(6, 2): columns of J_b T_A for (theta, phi)"),
         ],
     )

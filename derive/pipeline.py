@@ -25,6 +25,7 @@ __all__ = ["GENERATORS", "derive_model", "write_model"]
 GENERATORS = (
     kinematics.generate_ee_pose,
     kinematics.generate_jacobians,
+    kinematics.generate_clik_kinematics,
     dynamics.generate_input_matrix,
     dynamics.generate_generalized_force,
     dynamics.generate_mass_matrix,
@@ -36,6 +37,8 @@ GENERATORS = (
     dynamics.generate_forward_dynamics,
     dynamics.generate_inverse_dynamics,
     dynamics.generate_fd_derivatives,
+    dynamics.generate_fd_commands,
+    dynamics.generate_command_response,
     closed_loop.generate_closed_loop,
 )
 

@@ -215,6 +215,50 @@ def test_generalized_force_and_input_matrix(case):
         _close(G @ np.concatenate([[thrust], nu, tau]), expect, "input_matrix @ [thrust, nu, tau]")
 
 
+def _commands(rng, n):
+    return np.concatenate([[rng.uniform(0.0, 40.0)], rng.normal(size=3), rng.normal(size=n)])
+
+
+def test_fd_commands(case):
+    """The closed loop's plant kernel: ABA under the generalized force of eq. (9)."""
+    rng = np.random.default_rng(112)
+    n = case.spec.n_joints
+    for chi, dchi in case.states(seed=112):
+        c = _commands(rng, n)
+        u = ref.pin_generalized_force(case.pin_model, chi, c[0], c[1:4], c[4:])
+        _close(case.model.fd_commands(chi, dchi, c), ref.pin_aba(case.pin_model, chi, dchi, u), "fd_commands vs aba")
+
+
+def test_command_response(case):
+    """``R c + d`` is the forward dynamics for any commands; ``R = A^-1 G`` column by column."""
+    rng = np.random.default_rng(113)
+    n, nq = case.spec.n_joints, case.spec.nq
+    for chi, dchi in case.states(seed=113, n=30):
+        R, d = case.model.command_response(chi, dchi)
+        assert R.shape == (nq, 4 + n) and d.shape == (nq,)
+        _close(d, ref.pin_aba(case.pin_model, chi, dchi, np.zeros(nq)), "command_response d vs aba(u = 0)")
+        c = _commands(rng, n)
+        u = ref.pin_generalized_force(case.pin_model, chi, c[0], c[1:4], c[4:])
+        _close(R @ c + d, ref.pin_aba(case.pin_model, chi, dchi, u), "command_response R c + d vs aba")
+        A = ref.pin_mass_matrix(case.pin_model, chi)
+        for j in range(4 + n):
+            e = np.eye(4 + n)[j]
+            g = ref.pin_generalized_force(case.pin_model, chi, e[0], e[1:4], e[4:])
+            _close(R[:, j], np.linalg.solve(A, g), f"command_response R[:, {j}] vs A^-1 G e_{j}")
+
+
+def test_clik_kinematics(case):
+    """The fused pose + Jacobian kernel of the controller equals the separate ones and Pinocchio."""
+    for chi, _ in case.states(seed=114, n=30):
+        p, R, Jg, Js = case.model.clik_kinematics(chi)
+        p_ref, R_ref = ref.pin_ee_pose(case.pin_model, case.fid, chi)
+        _close(p, p_ref, "clik_kinematics p_e")
+        _close(R, R_ref, "clik_kinematics R_e")
+        Jg2, Js2 = case.model.jacobians(chi)
+        np.testing.assert_allclose(Jg, Jg2, rtol=0, atol=1e-14)
+        np.testing.assert_allclose(Js, Js2, rtol=0, atol=1e-14)
+
+
 # --------------------------------------------------------------------------- payload
 
 
@@ -249,6 +293,12 @@ def test_payload_dynamics(payload_case):
             "B with payload",
         )
         _close(pc.model.forward_dynamics(chi, dchi, u), ref.pin_aba(pc.pin_model, chi, dchi, u), "forward_dynamics with payload")
+        c = _commands(rng, pc.spec.n_joints)
+        uc = ref.pin_generalized_force(pc.pin_model, chi, c[0], c[1:4], c[4:])
+        want = ref.pin_aba(pc.pin_model, chi, dchi, uc)
+        _close(pc.model.fd_commands(chi, dchi, c), want, "fd_commands with payload")
+        R, d = pc.model.command_response(chi, dchi)
+        _close(R @ c + d, want, "command_response with payload")
         for a, b in zip(pc.model.fd_derivatives(chi, dchi, u), ref.pin_aba_derivatives(pc.pin_model, chi, dchi, u)):
             _close(a, b, "fd_derivatives with payload")
         _scalar_close(pc.model.potential_energy(chi), ref.pin_potential_energy(pc.pin_model, chi), "potential with payload")

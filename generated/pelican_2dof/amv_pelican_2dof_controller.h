@@ -84,42 +84,30 @@ extern "C" {
 #define AMV_PELICAN_2DOF_EE_POSE_SZ_W 0  /* Function.sz_w() = 20 */
 #define AMV_PELICAN_2DOF_EE_POSE_SZ_IW_ALLOC 1
 #define AMV_PELICAN_2DOF_EE_POSE_SZ_W_ALLOC 1
-#define AMV_PELICAN_2DOF_JACOBIANS_SZ_ARG 1
-#define AMV_PELICAN_2DOF_JACOBIANS_SZ_RES 4
-#define AMV_PELICAN_2DOF_JACOBIANS_SZ_IW 0
-#define AMV_PELICAN_2DOF_JACOBIANS_SZ_W 0  /* Function.sz_w() = 29 */
-#define AMV_PELICAN_2DOF_JACOBIANS_SZ_IW_ALLOC 1
-#define AMV_PELICAN_2DOF_JACOBIANS_SZ_W_ALLOC 1
-#define AMV_PELICAN_2DOF_MASS_MATRIX_SZ_ARG 2
-#define AMV_PELICAN_2DOF_MASS_MATRIX_SZ_RES 1
-#define AMV_PELICAN_2DOF_MASS_MATRIX_SZ_IW 0
-#define AMV_PELICAN_2DOF_MASS_MATRIX_SZ_W 0  /* Function.sz_w() = 63 */
-#define AMV_PELICAN_2DOF_MASS_MATRIX_SZ_IW_ALLOC 1
-#define AMV_PELICAN_2DOF_MASS_MATRIX_SZ_W_ALLOC 1
-#define AMV_PELICAN_2DOF_BIAS_SZ_ARG 3
-#define AMV_PELICAN_2DOF_BIAS_SZ_RES 1
-#define AMV_PELICAN_2DOF_BIAS_SZ_IW 0
-#define AMV_PELICAN_2DOF_BIAS_SZ_W 0  /* Function.sz_w() = 80 */
-#define AMV_PELICAN_2DOF_BIAS_SZ_IW_ALLOC 1
-#define AMV_PELICAN_2DOF_BIAS_SZ_W_ALLOC 1
-#define AMV_PELICAN_2DOF_INPUT_MATRIX_SZ_ARG 1
-#define AMV_PELICAN_2DOF_INPUT_MATRIX_SZ_RES 1
-#define AMV_PELICAN_2DOF_INPUT_MATRIX_SZ_IW 0
-#define AMV_PELICAN_2DOF_INPUT_MATRIX_SZ_W 0  /* Function.sz_w() = 8 */
-#define AMV_PELICAN_2DOF_INPUT_MATRIX_SZ_IW_ALLOC 1
-#define AMV_PELICAN_2DOF_INPUT_MATRIX_SZ_W_ALLOC 1
+#define AMV_PELICAN_2DOF_CLIK_KINEMATICS_SZ_ARG 1
+#define AMV_PELICAN_2DOF_CLIK_KINEMATICS_SZ_RES 4
+#define AMV_PELICAN_2DOF_CLIK_KINEMATICS_SZ_IW 0
+#define AMV_PELICAN_2DOF_CLIK_KINEMATICS_SZ_W 0  /* Function.sz_w() = 35 */
+#define AMV_PELICAN_2DOF_CLIK_KINEMATICS_SZ_IW_ALLOC 1
+#define AMV_PELICAN_2DOF_CLIK_KINEMATICS_SZ_W_ALLOC 1
+#define AMV_PELICAN_2DOF_COMMAND_RESPONSE_SZ_ARG 3
+#define AMV_PELICAN_2DOF_COMMAND_RESPONSE_SZ_RES 2
+#define AMV_PELICAN_2DOF_COMMAND_RESPONSE_SZ_IW 0
+#define AMV_PELICAN_2DOF_COMMAND_RESPONSE_SZ_W 0  /* Function.sz_w() = 118 */
+#define AMV_PELICAN_2DOF_COMMAND_RESPONSE_SZ_IW_ALLOC 1
+#define AMV_PELICAN_2DOF_COMMAND_RESPONSE_SZ_W_ALLOC 1
 #define AMV_PELICAN_2DOF_GRAVITY_SZ_ARG 2
 #define AMV_PELICAN_2DOF_GRAVITY_SZ_RES 1
 #define AMV_PELICAN_2DOF_GRAVITY_SZ_IW 0
 #define AMV_PELICAN_2DOF_GRAVITY_SZ_W 0  /* Function.sz_w() = 33 */
 #define AMV_PELICAN_2DOF_GRAVITY_SZ_IW_ALLOC 1
 #define AMV_PELICAN_2DOF_GRAVITY_SZ_W_ALLOC 1
-#define AMV_PELICAN_2DOF_FORWARD_DYNAMICS_SZ_ARG 4
-#define AMV_PELICAN_2DOF_FORWARD_DYNAMICS_SZ_RES 1
-#define AMV_PELICAN_2DOF_FORWARD_DYNAMICS_SZ_IW 0
-#define AMV_PELICAN_2DOF_FORWARD_DYNAMICS_SZ_W 0  /* Function.sz_w() = 126 */
-#define AMV_PELICAN_2DOF_FORWARD_DYNAMICS_SZ_IW_ALLOC 1
-#define AMV_PELICAN_2DOF_FORWARD_DYNAMICS_SZ_W_ALLOC 1
+#define AMV_PELICAN_2DOF_FD_COMMANDS_SZ_ARG 4
+#define AMV_PELICAN_2DOF_FD_COMMANDS_SZ_RES 1
+#define AMV_PELICAN_2DOF_FD_COMMANDS_SZ_IW 0
+#define AMV_PELICAN_2DOF_FD_COMMANDS_SZ_W 0  /* Function.sz_w() = 98 */
+#define AMV_PELICAN_2DOF_FD_COMMANDS_SZ_IW_ALLOC 1
+#define AMV_PELICAN_2DOF_FD_COMMANDS_SZ_W_ALLOC 1
 
 /* Bits of command.saturation (what a limit clipped this period). */
 #define AMV_PELICAN_2DOF_SAT_THRUST (1UL << 0)  /* thrust */
@@ -329,33 +317,22 @@ void amv_pelican_2dof_command_pack(const amv_pelican_2dof_command* d, double* v)
  */
 int amv_pelican_2dof_model_ee_pose(const amv_pelican_2dof_params* p, const double* chi, double* p_e, double* R_e);
 
-/* amv_pelican_2dof_jacobians: Differential kinematics, eq. (3)-(5).
+/* amv_pelican_2dof_clik_kinematics: End-effector pose (1)-(2) and the CLIK Jacobians (3)-(5) at one point, sharing the trigonometry.
  *   chi (8): (nq,) generalized coordinates [x y z (m, world); psi theta phi (rad, ZYX); q (rad or m)]
- *   J_gamma (6x6, out): (6, 6): v_e = J_gamma d(gamma) + J_sigma d(sigma_b), v_e = [dp_e (m/s); omega_e (rad/s)] world
+ *   p_e (3, out): (3,) m, world frame: end-effector position
+ *   R_e (3x3, out): (3, 3), end-effector frame to world
+ *   J_gamma (6x6, out): (6, 6): v_e = J_gamma d(gamma) + J_sigma d(sigma_b), world
  *   J_sigma (6x2, out): (6, 2): columns of J_b T_A for (theta, phi)
- *   J_b (6x6, out): (6, 6): eq. (4), world
- *   J_eb (6x2, out): (6, 2): eq. (4), arm Jacobian in world axes
  */
-int amv_pelican_2dof_model_jacobians(const amv_pelican_2dof_params* p, const double* chi, double* J_gamma, double* J_sigma, double* J_b, double* J_eb);
+int amv_pelican_2dof_model_clik_kinematics(const amv_pelican_2dof_params* p, const double* chi, double* p_e, double* R_e, double* J_gamma, double* J_sigma);
 
-/* amv_pelican_2dof_mass_matrix: Inertia matrix A(chi) of eq. (8), symmetric positive definite.
- *   chi (8): (nq,) generalized coordinates [x y z (m, world); psi theta phi (rad, ZYX); q (rad or m)]
- *   A (8x8, out): (8, 8) kg, kg m, kg m^2 by block
- */
-int amv_pelican_2dof_model_mass_matrix(const amv_pelican_2dof_params* p, const double* chi, double* A);
-
-/* amv_pelican_2dof_bias: Bias forces h = B(chi, dchi) dchi + g(chi), by recursive Newton-Euler (O(n)).
+/* amv_pelican_2dof_command_response: Forward dynamics as an affine map of the commands: ddchi = R c + d, R = A^-1 G, d = -A^-1 (B dchi + g) (one LDL^T of M(q), 5 + n right-hand sides).
  *   chi (8): (nq,) generalized coordinates [x y z (m, world); psi theta phi (rad, ZYX); q (rad or m)]
  *   dchi (8): (nq,) generalized velocities d(chi)/dt (Euler-angle rates)
- *   h (8, out): (8,) N, N m
+ *   R (8x6, out): (8, 6) d(ddchi)/dc
+ *   d (8, out): (8,) ddchi at zero commands
  */
-int amv_pelican_2dof_model_bias(const amv_pelican_2dof_params* p, const double* chi, const double* dchi, double* h);
-
-/* amv_pelican_2dof_input_matrix: Eq. (9) as a matrix: u = G [thrust; tau_x; tau_y; tau_z; tau_1..n].
- *   chi (8): (nq,) generalized coordinates [x y z (m, world); psi theta phi (rad, ZYX); q (rad or m)]
- *   G (8x6, out): (8, 6)
- */
-int amv_pelican_2dof_model_input_matrix(const amv_pelican_2dof_params* p, const double* chi, double* G);
+int amv_pelican_2dof_model_command_response(const amv_pelican_2dof_params* p, const double* chi, const double* dchi, double* R, double* d);
 
 /* amv_pelican_2dof_gravity: Gravity term g(chi) of eq. (8) = dV/dchi.
  *   chi (8): (nq,) generalized coordinates [x y z (m, world); psi theta phi (rad, ZYX); q (rad or m)]
@@ -363,13 +340,13 @@ int amv_pelican_2dof_model_input_matrix(const amv_pelican_2dof_params* p, const 
  */
 int amv_pelican_2dof_model_gravity(const amv_pelican_2dof_params* p, const double* chi, double* g);
 
-/* amv_pelican_2dof_forward_dynamics: Forward dynamics: ddchi from A ddchi = u - B dchi - g, solved in body coordinates (unrolled LDL^T of M(q)).
+/* amv_pelican_2dof_fd_commands: Forward dynamics under the actuator commands: ddchi = A^-1 (G(chi) c - B dchi - g), with Lambda^-T G c formed in body coordinates (no input matrix, no Lambda^-T).
  *   chi (8): (nq,) generalized coordinates [x y z (m, world); psi theta phi (rad, ZYX); q (rad or m)]
  *   dchi (8): (nq,) generalized velocities d(chi)/dt (Euler-angle rates)
- *   u (8): (nq,) generalized forces of eq. (9) [N; N m (Euler-angle axes); N m or N]
- *   ddchi (8, out): (8,)
+ *   c (6): (6,) actuator commands [T (N, along +z_B); tau_x tau_y tau_z (N m, body frame B); tau_1..n (N m or N)]
+ *   ddchi (8, out): (8,) generalized accelerations
  */
-int amv_pelican_2dof_model_forward_dynamics(const amv_pelican_2dof_params* p, const double* chi, const double* dchi, const double* u, double* ddchi);
+int amv_pelican_2dof_model_fd_commands(const amv_pelican_2dof_params* p, const double* chi, const double* dchi, const double* c, double* ddchi);
 
 #ifdef __cplusplus
 } /* extern "C" */

@@ -57,15 +57,7 @@ void amv_pelican_2dof_sim_reset(const amv_pelican_2dof_params* p, amv_pelican_2d
 /* a = forward_dynamics(x, v, G(x) c): the acceleration under the held commands c. */
 static int amv_pelican_2dof_accel(const amv_pelican_2dof_params* p, const double* c, const double* x, const double* v, double* a)
 {
-    double G[AMV_PELICAN_2DOF_NQ * AMV_PELICAN_2DOF_NU], u[AMV_PELICAN_2DOF_NQ];
-    int i, j;
-    if (amv_pelican_2dof_model_input_matrix(p, x, G)) return -1;
-    for (i = 0; i < AMV_PELICAN_2DOF_NQ; ++i) {
-        double acc = 0.0;
-        for (j = 0; j < AMV_PELICAN_2DOF_NU; ++j) acc += G[i + AMV_PELICAN_2DOF_NQ * j] * c[j];
-        u[i] = acc;
-    }
-    return amv_pelican_2dof_model_forward_dynamics(p, x, v, u, a);
+    return amv_pelican_2dof_model_fd_commands(p, x, v, c, a);
 }
 
 /* One integrator step of h with the commands c held; a0 = the acceleration at (chi, dchi) or NULL. */

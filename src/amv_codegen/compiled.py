@@ -43,7 +43,7 @@ __all__ = [
 
 CSRC = Path(__file__).resolve().parent / "csrc"
 
-CFLAGS = ("-O3", "-fPIC", "-shared", "-std=c99")
+CFLAGS = ("-O3", "-fPIC", "-shared", "-std=c99", "-fno-semantic-interposition")
 # Straight-line code of several MB (the linearization of a 7-joint arm) takes gcc
 # many minutes and GBs at -O3; such files are built at a lower level instead.
 LARGE_SOURCE_BYTES = (1_500_000, "-O1"), (4_000_000, "-O0")

@@ -153,6 +153,10 @@ class Model:
         Jg, Js, _, _ = self._f["jacobians"](_vec(chi, self.nq, "chi"))
         return Jg, Js
 
+    def clik_kinematics(self, chi):
+        """``(p_e (3,), R_e (3, 3), J_gamma (6, 4 + n), J_sigma (6, 2))`` at one point (eq. 1-5), one kernel call."""
+        return tuple(self._f["clik_kinematics"](_vec(chi, self.nq, "chi")))
+
     def base_jacobians(self, chi):
         """Eq. (4): ``(J_b (6, 6), J_eb (6, n))``."""
         _, _, Jb, Jeb = self._f["jacobians"](_vec(chi, self.nq, "chi"))
@@ -205,6 +209,40 @@ class Model:
             if out is not None:
                 return out
         return f(_vec(chi, self.nq, "chi"), _vec(dchi, self.nq, "dchi"), _vec(u, self.nq, "u"), *self._p)[0]
+
+    def fd_commands(self, chi, dchi, c) -> np.ndarray:
+        """``ddchi`` under the actuator commands ``c`` (the closed loop's plant), shape (nq,).
+
+        Equals ``forward_dynamics(chi, dchi, input_matrix(chi) @ c)`` (eq. 8-9),
+        with eq. (9) applied in body coordinates inside the kernel.
+
+        Parameters
+        ----------
+        chi, dchi : array_like, shape (nq,)
+        c : array_like, shape (4 + n,)
+            ``[thrust (N, +z_B); tau_x, tau_y, tau_z (N m, in B); tau_1..n]``.
+        """
+        f = self._f["fd_commands"]
+        fast = getattr(f, "fast", None)
+        if fast is not None:
+            out = fast(chi, dchi, c, *self._p)
+            if out is not None:
+                return out
+        nu = 4 + self.n_joints
+        return f(_vec(chi, self.nq, "chi"), _vec(dchi, self.nq, "dchi"), _vec(c, nu, "c"), *self._p)[0]
+
+    def command_response(self, chi, dchi) -> tuple[np.ndarray, np.ndarray]:
+        """The forward dynamics as an affine map of the commands: ``ddchi = R c + d``.
+
+        Returns
+        -------
+        R : ndarray, shape (nq, 4 + n)
+            ``A^-1 G`` (eq. 8-9).
+        d : ndarray, shape (nq,)
+            ``-A^-1 (B dchi + g)``, the acceleration at zero commands.
+        """
+        R, d = self._f["command_response"](_vec(chi, self.nq, "chi"), _vec(dchi, self.nq, "dchi"), *self._p)
+        return R, d
 
     def inverse_dynamics(self, chi, dchi, ddchi) -> np.ndarray:
         """``u = A ddchi + B dchi + g``, shape (nq,)."""

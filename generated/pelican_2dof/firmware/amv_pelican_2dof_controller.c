@@ -7,41 +7,31 @@
 
 #include "amv_pelican_2dof_controller.h"
 #include "amv_pelican_2dof_ee_pose.h"
-#include "amv_pelican_2dof_jacobians.h"
-#include "amv_pelican_2dof_mass_matrix.h"
-#include "amv_pelican_2dof_bias.h"
-#include "amv_pelican_2dof_input_matrix.h"
+#include "amv_pelican_2dof_clik_kinematics.h"
+#include "amv_pelican_2dof_command_response.h"
 #include "amv_pelican_2dof_gravity.h"
-#include "amv_pelican_2dof_forward_dynamics.h"
+#include "amv_pelican_2dof_fd_commands.h"
 
 /* The work sizes in amv_pelican_2dof_controller.h must cover the kernels' own. */
 #if AMV_PELICAN_2DOF_EE_POSE_SZ_ARG < amv_pelican_2dof_ee_pose_SZ_ARG || AMV_PELICAN_2DOF_EE_POSE_SZ_RES < amv_pelican_2dof_ee_pose_SZ_RES || \
     AMV_PELICAN_2DOF_EE_POSE_SZ_IW < amv_pelican_2dof_ee_pose_SZ_IW || AMV_PELICAN_2DOF_EE_POSE_SZ_W < amv_pelican_2dof_ee_pose_SZ_W
 #error "amv_pelican_2dof_ee_pose: needs more work than amv_pelican_2dof_controller.h provides; run make derive"
 #endif
-#if AMV_PELICAN_2DOF_JACOBIANS_SZ_ARG < amv_pelican_2dof_jacobians_SZ_ARG || AMV_PELICAN_2DOF_JACOBIANS_SZ_RES < amv_pelican_2dof_jacobians_SZ_RES || \
-    AMV_PELICAN_2DOF_JACOBIANS_SZ_IW < amv_pelican_2dof_jacobians_SZ_IW || AMV_PELICAN_2DOF_JACOBIANS_SZ_W < amv_pelican_2dof_jacobians_SZ_W
-#error "amv_pelican_2dof_jacobians: needs more work than amv_pelican_2dof_controller.h provides; run make derive"
+#if AMV_PELICAN_2DOF_CLIK_KINEMATICS_SZ_ARG < amv_pelican_2dof_clik_kinematics_SZ_ARG || AMV_PELICAN_2DOF_CLIK_KINEMATICS_SZ_RES < amv_pelican_2dof_clik_kinematics_SZ_RES || \
+    AMV_PELICAN_2DOF_CLIK_KINEMATICS_SZ_IW < amv_pelican_2dof_clik_kinematics_SZ_IW || AMV_PELICAN_2DOF_CLIK_KINEMATICS_SZ_W < amv_pelican_2dof_clik_kinematics_SZ_W
+#error "amv_pelican_2dof_clik_kinematics: needs more work than amv_pelican_2dof_controller.h provides; run make derive"
 #endif
-#if AMV_PELICAN_2DOF_MASS_MATRIX_SZ_ARG < amv_pelican_2dof_mass_matrix_SZ_ARG || AMV_PELICAN_2DOF_MASS_MATRIX_SZ_RES < amv_pelican_2dof_mass_matrix_SZ_RES || \
-    AMV_PELICAN_2DOF_MASS_MATRIX_SZ_IW < amv_pelican_2dof_mass_matrix_SZ_IW || AMV_PELICAN_2DOF_MASS_MATRIX_SZ_W < amv_pelican_2dof_mass_matrix_SZ_W
-#error "amv_pelican_2dof_mass_matrix: needs more work than amv_pelican_2dof_controller.h provides; run make derive"
-#endif
-#if AMV_PELICAN_2DOF_BIAS_SZ_ARG < amv_pelican_2dof_bias_SZ_ARG || AMV_PELICAN_2DOF_BIAS_SZ_RES < amv_pelican_2dof_bias_SZ_RES || \
-    AMV_PELICAN_2DOF_BIAS_SZ_IW < amv_pelican_2dof_bias_SZ_IW || AMV_PELICAN_2DOF_BIAS_SZ_W < amv_pelican_2dof_bias_SZ_W
-#error "amv_pelican_2dof_bias: needs more work than amv_pelican_2dof_controller.h provides; run make derive"
-#endif
-#if AMV_PELICAN_2DOF_INPUT_MATRIX_SZ_ARG < amv_pelican_2dof_input_matrix_SZ_ARG || AMV_PELICAN_2DOF_INPUT_MATRIX_SZ_RES < amv_pelican_2dof_input_matrix_SZ_RES || \
-    AMV_PELICAN_2DOF_INPUT_MATRIX_SZ_IW < amv_pelican_2dof_input_matrix_SZ_IW || AMV_PELICAN_2DOF_INPUT_MATRIX_SZ_W < amv_pelican_2dof_input_matrix_SZ_W
-#error "amv_pelican_2dof_input_matrix: needs more work than amv_pelican_2dof_controller.h provides; run make derive"
+#if AMV_PELICAN_2DOF_COMMAND_RESPONSE_SZ_ARG < amv_pelican_2dof_command_response_SZ_ARG || AMV_PELICAN_2DOF_COMMAND_RESPONSE_SZ_RES < amv_pelican_2dof_command_response_SZ_RES || \
+    AMV_PELICAN_2DOF_COMMAND_RESPONSE_SZ_IW < amv_pelican_2dof_command_response_SZ_IW || AMV_PELICAN_2DOF_COMMAND_RESPONSE_SZ_W < amv_pelican_2dof_command_response_SZ_W
+#error "amv_pelican_2dof_command_response: needs more work than amv_pelican_2dof_controller.h provides; run make derive"
 #endif
 #if AMV_PELICAN_2DOF_GRAVITY_SZ_ARG < amv_pelican_2dof_gravity_SZ_ARG || AMV_PELICAN_2DOF_GRAVITY_SZ_RES < amv_pelican_2dof_gravity_SZ_RES || \
     AMV_PELICAN_2DOF_GRAVITY_SZ_IW < amv_pelican_2dof_gravity_SZ_IW || AMV_PELICAN_2DOF_GRAVITY_SZ_W < amv_pelican_2dof_gravity_SZ_W
 #error "amv_pelican_2dof_gravity: needs more work than amv_pelican_2dof_controller.h provides; run make derive"
 #endif
-#if AMV_PELICAN_2DOF_FORWARD_DYNAMICS_SZ_ARG < amv_pelican_2dof_forward_dynamics_SZ_ARG || AMV_PELICAN_2DOF_FORWARD_DYNAMICS_SZ_RES < amv_pelican_2dof_forward_dynamics_SZ_RES || \
-    AMV_PELICAN_2DOF_FORWARD_DYNAMICS_SZ_IW < amv_pelican_2dof_forward_dynamics_SZ_IW || AMV_PELICAN_2DOF_FORWARD_DYNAMICS_SZ_W < amv_pelican_2dof_forward_dynamics_SZ_W
-#error "amv_pelican_2dof_forward_dynamics: needs more work than amv_pelican_2dof_controller.h provides; run make derive"
+#if AMV_PELICAN_2DOF_FD_COMMANDS_SZ_ARG < amv_pelican_2dof_fd_commands_SZ_ARG || AMV_PELICAN_2DOF_FD_COMMANDS_SZ_RES < amv_pelican_2dof_fd_commands_SZ_RES || \
+    AMV_PELICAN_2DOF_FD_COMMANDS_SZ_IW < amv_pelican_2dof_fd_commands_SZ_IW || AMV_PELICAN_2DOF_FD_COMMANDS_SZ_W < amv_pelican_2dof_fd_commands_SZ_W
+#error "amv_pelican_2dof_fd_commands: needs more work than amv_pelican_2dof_controller.h provides; run make derive"
 #endif
 
 #define AMV_PELICAN_2DOF_PI AMV_R(3.141592653589793)
@@ -66,56 +56,33 @@ int amv_pelican_2dof_model_ee_pose(const amv_pelican_2dof_params* p, const AMV_R
     return amv_pelican_2dof_ee_pose(arg, res, iw, w, 0);
 }
 
-int amv_pelican_2dof_model_jacobians(const amv_pelican_2dof_params* p, const AMV_REAL* chi, AMV_REAL* J_gamma, AMV_REAL* J_sigma, AMV_REAL* J_b, AMV_REAL* J_eb)
+int amv_pelican_2dof_model_clik_kinematics(const amv_pelican_2dof_params* p, const AMV_REAL* chi, AMV_REAL* p_e, AMV_REAL* R_e, AMV_REAL* J_gamma, AMV_REAL* J_sigma)
 {
-    const casadi_real* arg[AMV_PELICAN_2DOF_JACOBIANS_SZ_ARG];
-    casadi_real* res[AMV_PELICAN_2DOF_JACOBIANS_SZ_RES];
-    casadi_int iw[AMV_PELICAN_2DOF_JACOBIANS_SZ_IW_ALLOC];
-    casadi_real w[AMV_PELICAN_2DOF_JACOBIANS_SZ_W_ALLOC];
+    const casadi_real* arg[AMV_PELICAN_2DOF_CLIK_KINEMATICS_SZ_ARG];
+    casadi_real* res[AMV_PELICAN_2DOF_CLIK_KINEMATICS_SZ_RES];
+    casadi_int iw[AMV_PELICAN_2DOF_CLIK_KINEMATICS_SZ_IW_ALLOC];
+    casadi_real w[AMV_PELICAN_2DOF_CLIK_KINEMATICS_SZ_W_ALLOC];
     (void)p;
     arg[0] = chi;
-    res[0] = J_gamma;
-    res[1] = J_sigma;
-    res[2] = J_b;
-    res[3] = J_eb;
-    return amv_pelican_2dof_jacobians(arg, res, iw, w, 0);
+    res[0] = p_e;
+    res[1] = R_e;
+    res[2] = J_gamma;
+    res[3] = J_sigma;
+    return amv_pelican_2dof_clik_kinematics(arg, res, iw, w, 0);
 }
 
-int amv_pelican_2dof_model_mass_matrix(const amv_pelican_2dof_params* p, const AMV_REAL* chi, AMV_REAL* A)
+int amv_pelican_2dof_model_command_response(const amv_pelican_2dof_params* p, const AMV_REAL* chi, const AMV_REAL* dchi, AMV_REAL* R, AMV_REAL* d)
 {
-    const casadi_real* arg[AMV_PELICAN_2DOF_MASS_MATRIX_SZ_ARG];
-    casadi_real* res[AMV_PELICAN_2DOF_MASS_MATRIX_SZ_RES];
-    casadi_int iw[AMV_PELICAN_2DOF_MASS_MATRIX_SZ_IW_ALLOC];
-    casadi_real w[AMV_PELICAN_2DOF_MASS_MATRIX_SZ_W_ALLOC];
-    arg[0] = chi;
-    arg[1] = p->payload;
-    res[0] = A;
-    return amv_pelican_2dof_mass_matrix(arg, res, iw, w, 0);
-}
-
-int amv_pelican_2dof_model_bias(const amv_pelican_2dof_params* p, const AMV_REAL* chi, const AMV_REAL* dchi, AMV_REAL* h)
-{
-    const casadi_real* arg[AMV_PELICAN_2DOF_BIAS_SZ_ARG];
-    casadi_real* res[AMV_PELICAN_2DOF_BIAS_SZ_RES];
-    casadi_int iw[AMV_PELICAN_2DOF_BIAS_SZ_IW_ALLOC];
-    casadi_real w[AMV_PELICAN_2DOF_BIAS_SZ_W_ALLOC];
+    const casadi_real* arg[AMV_PELICAN_2DOF_COMMAND_RESPONSE_SZ_ARG];
+    casadi_real* res[AMV_PELICAN_2DOF_COMMAND_RESPONSE_SZ_RES];
+    casadi_int iw[AMV_PELICAN_2DOF_COMMAND_RESPONSE_SZ_IW_ALLOC];
+    casadi_real w[AMV_PELICAN_2DOF_COMMAND_RESPONSE_SZ_W_ALLOC];
     arg[0] = chi;
     arg[1] = dchi;
     arg[2] = p->payload;
-    res[0] = h;
-    return amv_pelican_2dof_bias(arg, res, iw, w, 0);
-}
-
-int amv_pelican_2dof_model_input_matrix(const amv_pelican_2dof_params* p, const AMV_REAL* chi, AMV_REAL* G)
-{
-    const casadi_real* arg[AMV_PELICAN_2DOF_INPUT_MATRIX_SZ_ARG];
-    casadi_real* res[AMV_PELICAN_2DOF_INPUT_MATRIX_SZ_RES];
-    casadi_int iw[AMV_PELICAN_2DOF_INPUT_MATRIX_SZ_IW_ALLOC];
-    casadi_real w[AMV_PELICAN_2DOF_INPUT_MATRIX_SZ_W_ALLOC];
-    (void)p;
-    arg[0] = chi;
-    res[0] = G;
-    return amv_pelican_2dof_input_matrix(arg, res, iw, w, 0);
+    res[0] = R;
+    res[1] = d;
+    return amv_pelican_2dof_command_response(arg, res, iw, w, 0);
 }
 
 int amv_pelican_2dof_model_gravity(const amv_pelican_2dof_params* p, const AMV_REAL* chi, AMV_REAL* g)
@@ -130,18 +97,18 @@ int amv_pelican_2dof_model_gravity(const amv_pelican_2dof_params* p, const AMV_R
     return amv_pelican_2dof_gravity(arg, res, iw, w, 0);
 }
 
-int amv_pelican_2dof_model_forward_dynamics(const amv_pelican_2dof_params* p, const AMV_REAL* chi, const AMV_REAL* dchi, const AMV_REAL* u, AMV_REAL* ddchi)
+int amv_pelican_2dof_model_fd_commands(const amv_pelican_2dof_params* p, const AMV_REAL* chi, const AMV_REAL* dchi, const AMV_REAL* c, AMV_REAL* ddchi)
 {
-    const casadi_real* arg[AMV_PELICAN_2DOF_FORWARD_DYNAMICS_SZ_ARG];
-    casadi_real* res[AMV_PELICAN_2DOF_FORWARD_DYNAMICS_SZ_RES];
-    casadi_int iw[AMV_PELICAN_2DOF_FORWARD_DYNAMICS_SZ_IW_ALLOC];
-    casadi_real w[AMV_PELICAN_2DOF_FORWARD_DYNAMICS_SZ_W_ALLOC];
+    const casadi_real* arg[AMV_PELICAN_2DOF_FD_COMMANDS_SZ_ARG];
+    casadi_real* res[AMV_PELICAN_2DOF_FD_COMMANDS_SZ_RES];
+    casadi_int iw[AMV_PELICAN_2DOF_FD_COMMANDS_SZ_IW_ALLOC];
+    casadi_real w[AMV_PELICAN_2DOF_FD_COMMANDS_SZ_W_ALLOC];
     arg[0] = chi;
     arg[1] = dchi;
-    arg[2] = u;
+    arg[2] = c;
     arg[3] = p->payload;
     res[0] = ddchi;
-    return amv_pelican_2dof_forward_dynamics(arg, res, iw, w, 0);
+    return amv_pelican_2dof_fd_commands(arg, res, iw, w, 0);
 }
 
 /* ================================================================ small helpers */
@@ -321,73 +288,6 @@ static void amv_pelican_2dof_lu_solve_6(const AMV_REAL* lu, const int* piv, AMV_
     }
 }
 
-static int amv_pelican_2dof_lu_factor_8(AMV_REAL* a, int* piv)
-{
-    int i, j, k, info = 0;
-    for (k = 0; k < 8; ++k) {
-        int pk = k;
-        AMV_REAL amax = AMV_FABS(a[k + 8 * k]);
-        for (i = k + 1; i < 8; ++i) {
-            AMV_REAL v = AMV_FABS(a[i + 8 * k]);
-            if (v > amax) {
-                amax = v;
-                pk = i;
-            }
-        }
-        piv[k] = pk;
-        if (a[pk + 8 * k] != AMV_R(0.0)) {
-            AMV_REAL r;
-            if (pk != k) {
-                for (j = 0; j < 8; ++j) {
-                    AMV_REAL t = a[k + 8 * j];
-                    a[k + 8 * j] = a[pk + 8 * j];
-                    a[pk + 8 * j] = t;
-                }
-            }
-            r = AMV_R(1.0) / a[k + 8 * k];
-            for (i = k + 1; i < 8; ++i) a[i + 8 * k] *= r;
-        } else if (info == 0) {
-            info = k + 1;
-        }
-        for (j = k + 1; j < 8; ++j) {
-            AMV_REAL f = a[k + 8 * j];
-            if (f != AMV_R(0.0)) {
-                for (i = k + 1; i < 8; ++i) a[i + 8 * j] -= a[i + 8 * k] * f;
-            }
-        }
-    }
-    return info;
-}
-
-static void amv_pelican_2dof_lu_solve_8(const AMV_REAL* lu, const int* piv, AMV_REAL* b, int nrhs)
-{
-    int i, k, r;
-    for (r = 0; r < nrhs; ++r) {
-        AMV_REAL* x = b + 8 * r;
-        for (k = 0; k < 8; ++k) {
-            if (piv[k] != k) {
-                AMV_REAL t = x[k];
-                x[k] = x[piv[k]];
-                x[piv[k]] = t;
-            }
-        }
-        for (k = 0; k < 8; ++k) { /* skipping zeros changes nothing but the time */
-            AMV_REAL xk = x[k];
-            if (xk != AMV_R(0.0)) {
-                for (i = k + 1; i < 8; ++i) x[i] -= xk * lu[i + 8 * k];
-            }
-        }
-        for (k = 8 - 1; k >= 0; --k) {
-            if (x[k] != AMV_R(0.0)) {
-                AMV_REAL xk;
-                x[k] /= lu[k + 8 * k];
-                xk = x[k];
-                for (i = 0; i < k; ++i) x[i] -= xk * lu[i + 8 * k];
-            }
-        }
-    }
-}
-
 /* The 3x3 system M x = r, M row-major (Cramer's rule; LU when |det| <= 1e-6 (sum |M_ij|)^3),
  * as amv_codegen.controller.hierarchy._solve3.  Returns 0, or -1 if M is exactly singular. */
 static int amv_pelican_2dof_solve3(const AMV_REAL* M, const AMV_REAL* r, AMV_REAL* x)
@@ -396,7 +296,7 @@ static int amv_pelican_2dof_solve3(const AMV_REAL* M, const AMV_REAL* r, AMV_REA
     const AMV_REAL A0 = e * i - f * h, A1 = f * g - d * i, A2 = d * h - e * g;
     const AMV_REAL det = a * A0 + b * A1 + c * A2;
     const AMV_REAL scale = AMV_FABS(a) + AMV_FABS(b) + AMV_FABS(c) + AMV_FABS(d) + AMV_FABS(e) + AMV_FABS(f) + AMV_FABS(g) + AMV_FABS(h) + AMV_FABS(i);
-    if (!(AMV_FABS(det) > AMV_R(1e-6) * (scale * scale * scale))) { /* no powf: some libms compute it in double */
+    if (!(AMV_FABS(det) > AMV_R(1e-6) * (scale * scale * scale))) { /* no pow: cheaper, and some libms compute powf in double */
         AMV_REAL lu[9];
         int piv[3], k;
         for (k = 0; k < 3; ++k) {
@@ -462,13 +362,63 @@ static void amv_pelican_2dof_svd_jacobi(AMV_REAL* y, int rows, int cols, AMV_REA
     }
 }
 
+/* J(0:6, 0:3) == [I; 0] exactly. */
+static int amv_pelican_2dof_base_columns_are_unit(const AMV_REAL* J)
+{
+    int i, j;
+    for (j = 0; j < 3; ++j) {
+        for (i = 0; i < 6; ++i) {
+            if (J[i + 6 * j] != ((i == j) ? AMV_R(1.0) : AMV_R(0.0))) return 0;
+        }
+    }
+    return 1;
+}
+
 int amv_pelican_2dof_damped_pinv(const AMV_REAL* J, AMV_REAL threshold, AMV_REAL damping, AMV_REAL* J_inv, int* dls_active,
                        AMV_REAL* sigma_min)
 {
     AMV_REAL y[AMV_PELICAN_2DOF_SVD_ROWS * AMV_PELICAN_2DOF_SVD_COLS], v[AMV_PELICAN_2DOF_SVD_COLS * AMV_PELICAN_2DOF_SVD_COLS], s[AMV_PELICAN_2DOF_SVD_COLS];
     AMV_REAL f[AMV_PELICAN_2DOF_SVD_COLS], s_min, lam2 = AMV_R(0.0);
     int i, r, k;
-    {
+    if (amv_pelican_2dof_base_columns_are_unit(J)) {
+        /* Square J = [[I, X], [0, Y]] (J_gamma's base-position columns, eq. (3)), so
+         * J^-1 = [[I, -X Y^-1], [0, Y^-1]]: J^-1 when the bound 1/||J^-1||_F (<= s_min) clears the threshold. */
+        const AMV_REAL y00 = J[3 + 6 * 3], y10 = J[4 + 6 * 3], y20 = J[5 + 6 * 3];
+        const AMV_REAL y01 = J[3 + 6 * 4], y11 = J[4 + 6 * 4], y21 = J[5 + 6 * 4];
+        const AMV_REAL y02 = J[3 + 6 * 5], y12 = J[4 + 6 * 5], y22 = J[5 + 6 * 5];
+        const AMV_REAL c00 = y11 * y22 - y12 * y21, c01 = y02 * y21 - y01 * y22, c02 = y01 * y12 - y02 * y11;
+        const AMV_REAL det = y00 * c00 + y10 * c01 + y20 * c02;
+        if (det != AMV_R(0.0)) {
+            AMV_REAL Yi[9], fro = AMV_R(0.0);
+            int c;
+            const AMV_REAL rdet = AMV_R(1.0) / det;
+            Yi[0] = c00 * rdet;
+            Yi[3] = c01 * rdet;
+            Yi[6] = c02 * rdet;
+            Yi[1] = (y12 * y20 - y10 * y22) * rdet;
+            Yi[4] = (y00 * y22 - y02 * y20) * rdet;
+            Yi[7] = (y02 * y10 - y00 * y12) * rdet;
+            Yi[2] = (y10 * y21 - y11 * y20) * rdet;
+            Yi[5] = (y01 * y20 - y00 * y21) * rdet;
+            Yi[8] = (y00 * y11 - y01 * y10) * rdet;
+            for (i = 0; i < 36; ++i) J_inv[i] = AMV_R(0.0);
+            for (i = 0; i < 3; ++i) J_inv[i + 6 * i] = AMV_R(1.0);
+            for (c = 0; c < 3; ++c) { /* column 3 + c of J^-1 */
+                for (i = 0; i < 3; ++i) {
+                    J_inv[3 + i + 6 * (3 + c)] = Yi[i + 3 * c];
+                    J_inv[i + 6 * (3 + c)] = -(J[i + 6 * 3] * Yi[3 * c] + J[i + 6 * 4] * Yi[1 + 3 * c] +
+                                               J[i + 6 * 5] * Yi[2 + 3 * c]);
+                }
+            }
+            for (i = 0; i < 36; ++i) fro += J_inv[i] * J_inv[i];
+            fro = AMV_SQRT(fro);
+            if (isfinite(fro) && fro > AMV_R(0.0) && AMV_R(1.0) / fro >= threshold) {
+                *dls_active = 0;
+                *sigma_min = AMV_R(1.0) / fro;
+                return 0;
+            }
+        }
+    } else {
         /* square: J^-1 when the bound 1/||J^-1||_F (<= s_min) clears the threshold */
         AMV_REAL lu[36], fro = AMV_R(0.0);
         int piv[6];
@@ -733,10 +683,8 @@ typedef struct {
     AMV_REAL th0, ph0;           /* pitch and roll demands at a = 0 */
     AMV_REAL S[2][3];            /* d(theta*, phi*)/da */
     AMV_REAL zsens[3];           /* d(thrust)/da */
-    AMV_REAL A_lu[AMV_PELICAN_2DOF_NQ * AMV_PELICAN_2DOF_NQ];
-    int piv[AMV_PELICAN_2DOF_NQ];
-    AMV_REAL G[AMV_PELICAN_2DOF_NQ * AMV_PELICAN_2DOF_NU];
-    AMV_REAL b[AMV_PELICAN_2DOF_NQ];
+    AMV_REAL R[AMV_PELICAN_2DOF_NQ * AMV_PELICAN_2DOF_NU]; /* ddchi = R c + d (command_response), column-major */
+    AMV_REAL d[AMV_PELICAN_2DOF_NQ];
 } amv_pelican_2dof_loop_parts;
 
 /* Commands c0 + D a (D row-major NU x 3) given fixed (clipped) demands and commands,
@@ -773,24 +721,27 @@ static void amv_pelican_2dof_affine(const amv_pelican_2dof_params* p, const amv_
     }
 }
 
-/* The exact kdd loop (HierarchicalController._solve_loop): X = A^-1 [G c0 - b, G D],
- * a solves (I - X[0:3, 1:4]) a = X[0:3, 0], ddchi = X[:, 0] + X[:, 1:4] a. */
+/* The exact kdd loop (HierarchicalController._solve_loop): X = A^-1 [G c0 - b, G D]
+ * = [R c0 + d, R D], a solves (I - X[0:3, 1:4]) a = X[0:3, 0], ddchi = X[:, 0] + X[:, 1:4] a. */
 static int amv_pelican_2dof_solve_loop(const amv_pelican_2dof_loop_parts* lp, const AMV_REAL* c0, const AMV_REAL* D, AMV_REAL* a,
                              AMV_REAL* ddchi)
 {
     AMV_REAL X[AMV_PELICAN_2DOF_NQ * 4], M3[9], r3[3];
-    int i, j, col;
+    int i, j;
     for (i = 0; i < AMV_PELICAN_2DOF_NQ; ++i) {
-        AMV_REAL acc = AMV_R(0.0);
-        for (j = 0; j < AMV_PELICAN_2DOF_NU; ++j) acc += lp->G[i + AMV_PELICAN_2DOF_NQ * j] * c0[j];
-        X[i] = acc - lp->b[i];
-        for (col = 0; col < 3; ++col) {
-            acc = AMV_R(0.0);
-            for (j = 0; j < AMV_PELICAN_2DOF_NU; ++j) acc += lp->G[i + AMV_PELICAN_2DOF_NQ * j] * D[3 * j + col];
-            X[i + AMV_PELICAN_2DOF_NQ * (1 + col)] = acc;
+        AMV_REAL x0 = lp->d[i], x1 = AMV_R(0.0), x2 = AMV_R(0.0), x3 = AMV_R(0.0);
+        for (j = 0; j < AMV_PELICAN_2DOF_NU; ++j) {
+            const AMV_REAL r = lp->R[i + AMV_PELICAN_2DOF_NQ * j];
+            x0 += r * c0[j];
+            x1 += r * D[3 * j];
+            x2 += r * D[3 * j + 1];
+            x3 += r * D[3 * j + 2];
         }
+        X[i] = x0;
+        X[i + AMV_PELICAN_2DOF_NQ] = x1;
+        X[i + 2 * AMV_PELICAN_2DOF_NQ] = x2;
+        X[i + 3 * AMV_PELICAN_2DOF_NQ] = x3;
     }
-    amv_pelican_2dof_lu_solve_8(lp->A_lu, lp->piv, X, 4);
     for (i = 0; i < 3; ++i) {
         for (j = 0; j < 3; ++j) M3[3 * i + j] = -X[i + AMV_PELICAN_2DOF_NQ * (1 + j)] + ((i == j) ? AMV_R(1.0) : AMV_R(0.0));
         r3[i] = X[i];
@@ -892,11 +843,10 @@ static int amv_pelican_2dof_solve_with_limits(const amv_pelican_2dof_params* p, 
             AMV_REAL* x = out->ddchi;
             for (i = 0; i < 3; ++i) out->commands[i] = cl[i];
             for (i = 0; i < AMV_PELICAN_2DOF_NQ; ++i) {
-                AMV_REAL acc = AMV_R(0.0);
-                for (j = 0; j < AMV_PELICAN_2DOF_NU; ++j) acc += lp->G[i + AMV_PELICAN_2DOF_NQ * j] * out->commands[j];
-                x[i] = acc - lp->b[i];
+                AMV_REAL acc = lp->d[i];
+                for (j = 0; j < AMV_PELICAN_2DOF_NU; ++j) acc += lp->R[i + AMV_PELICAN_2DOF_NQ * j] * out->commands[j];
+                x[i] = acc;
             }
-            amv_pelican_2dof_lu_solve_8(lp->A_lu, lp->piv, x, 1);
             for (i = 0; i < 3; ++i) a[i] = x[i];
         }
     }
@@ -917,7 +867,7 @@ int amv_pelican_2dof_ctrl_step(const amv_pelican_2dof_params* p, amv_pelican_2do
     const AMV_REAL* chi = m->chi;
     const AMV_REAL* dchi = m->dchi;
     const AMV_REAL dt = p->dt;
-    AMV_REAL gr[AMV_PELICAN_2DOF_NG], chi_r[AMV_PELICAN_2DOF_NQ], A[AMV_PELICAN_2DOF_NQ * AMV_PELICAN_2DOF_NQ];
+    AMV_REAL gr[AMV_PELICAN_2DOF_NG], chi_r[AMV_PELICAN_2DOF_NQ];
     AMV_REAL grav[AMV_PELICAN_2DOF_NQ] = {AMV_R(0.0)};
     amv_pelican_2dof_loop_parts lp;
     AMV_REAL psi, theta, roll, cp, sp, ex, ey, eh[2], vh[2], ez, e_yaw, gx, gy, omega_z, u_yaw;
@@ -975,12 +925,8 @@ int amv_pelican_2dof_ctrl_step(const amv_pelican_2dof_params* p, amv_pelican_2do
         lp.c_const[4 + i] = tau;
     }
 
-    /* --- dynamics at the current state */
-    if (amv_pelican_2dof_model_mass_matrix(p, chi, A)) return -1;
-    if (amv_pelican_2dof_model_input_matrix(p, chi, lp.G)) return -1;
-    if (amv_pelican_2dof_model_bias(p, chi, dchi, lp.b)) return -1;
-    for (i = 0; i < AMV_PELICAN_2DOF_NQ * AMV_PELICAN_2DOF_NQ; ++i) lp.A_lu[i] = A[i];
-    if (amv_pelican_2dof_lu_factor_8(lp.A_lu, lp.piv)) return -1;
+    /* --- dynamics at the current state, affine in the commands */
+    if (amv_pelican_2dof_model_command_response(p, chi, dchi, lp.R, lp.d)) return -1;
 
     out->saturation = 0;
     if (!p->has_limits) {
@@ -1006,7 +952,7 @@ int amv_pelican_2dof_ctrl_step(const amv_pelican_2dof_params* p, amv_pelican_2do
         chi_r[4] = chi[4];
         chi_r[5] = chi[5];
         for (i = 0; i < AMV_PELICAN_2DOF_NJ; ++i) chi_r[6 + i] = gr[4 + i];
-        if (amv_pelican_2dof_model_ee_pose(p, chi_r, pe, Re)) return -1;
+        if (amv_pelican_2dof_model_clik_kinematics(p, chi_r, pe, Re, Jg, Js)) return -1;
         amv_pelican_2dof_euler_zyx(Re, phi_er);
         for (i = 0; i < 3; ++i) {
             e[i] = t->x_ed[i] - pe[i];
@@ -1016,7 +962,6 @@ int amv_pelican_2dof_ctrl_step(const amv_pelican_2dof_params* p, amv_pelican_2do
             w[i] = p->clik_k[i] * e[i];
             if (t->has_rate) w[i] = w[i] + t->dx_ed[i];
         }
-        if (amv_pelican_2dof_model_jacobians(p, chi_r, Jg, Js, 0, 0)) return -1;
         if (amv_pelican_2dof_damped_pinv(Jg, p->dls_threshold, p->dls_damping, Jinv, &out->dls_active, &out->sigma_min)) return -1;
         /* T_A(phi_er) w, eqs. (5)-(6) */
         cs = AMV_COS(phi_er[0]);

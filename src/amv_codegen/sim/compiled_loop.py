@@ -465,27 +465,32 @@ def run_compiled(model, cfg: SimConfig, scn, tgt: Target, chi0: np.ndarray, dchi
         else:
             why = _check_state(st["chi"], st["dchi"], state_names(n)) or reason.replace("_", " ")
             divergence = f"t = {t_last + Tc:.4f} s: {why}"
-    sl = slice(0, rows)
-    ee_pos = log["ee_pos"][sl]
-    ee_eul = log["ee_euler"][sl]
+
+    def take(name):
+        # the buffers belong to this run: a finished run hands them over, a stopped one is trimmed
+        a = log[name]
+        return a if rows == a.shape[0] else a[:rows].copy()
+
+    ee_pos = take("ee_pos")
+    ee_eul = take("ee_euler")
     x_ed = tgt.x_ed
     if progress is not None:
         progress(1.0)
     res = Result(
-        t=log["t"][sl].copy(),
-        chi=log["chi"][sl].copy(),
-        dchi=log["dchi"][sl].copy(),
-        gamma_r=log["gamma_r"][sl].copy(),
-        thrust=log["thrust"][sl].copy(),
-        body_moment=log["body_moment"][sl].copy(),
-        joint_torque=log["joint_torque"][sl].reshape(rows, n).copy(),
-        ee_pos=ee_pos.copy(),
-        ee_euler=ee_eul.copy(),
+        t=take("t"),
+        chi=take("chi"),
+        dchi=take("dchi"),
+        gamma_r=take("gamma_r"),
+        thrust=take("thrust"),
+        body_moment=take("body_moment"),
+        joint_torque=take("joint_torque").reshape(rows, n),
+        ee_pos=ee_pos,
+        ee_euler=ee_eul,
         ee_pos_err=x_ed[:3] - ee_pos,
         ee_euler_err=np.asarray(wrap_angle(x_ed[3:] - ee_eul)).reshape(rows, 3),
-        dls_active=log["dls_active"][sl].astype(bool),
-        saturated=log["saturation"][sl] != 0,
-        integrals=log["integrals"][sl].copy(),
+        dls_active=take("dls_active").astype(bool),
+        saturated=take("saturation") != 0,
+        integrals=take("integrals"),
         status=status,
         divergence=divergence,
         scenario=scn,
