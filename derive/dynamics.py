@@ -286,13 +286,15 @@ def ldl_solve(A: ca.SX, b: ca.SX) -> ca.SX:
 
     ``b`` may have several columns; they share one factorization, and zero
     right-hand-side entries (unit columns) fold away in the substitutions.
-    No pivoting is needed (``A`` is symmetric positive definite); one division
-    per pivot.
+    No pivoting is needed (``A`` is symmetric positive definite).  One
+    division per pivot: the factor is kept as ``N = -L`` with ``-1/D``, because
+    CasADi rewrites ``x * (1/d)`` into a division ``x/d`` (a division costs
+    several multiplications) but leaves ``x * (-1/d)`` alone.
     """
     n = A.size1()
     a = [[A[i, j] for j in range(n)] for i in range(n)]
-    L = [[None] * n for _ in range(n)]
-    D, Dinv = [None] * n, [None] * n
+    N = [[None] * n for _ in range(n)]  # N = -L (strictly lower part)
+    D, nDinv = [None] * n, [None] * n
 
     def nz(x):
         return not (x.is_zero())
@@ -300,31 +302,31 @@ def ldl_solve(A: ca.SX, b: ca.SX) -> ca.SX:
     for j in range(n):
         d = a[j][j]
         for k in range(j):
-            if nz(L[j][k]):
-                d = d - L[j][k] * L[j][k] * D[k]
-        D[j], Dinv[j] = d, 1 / d
+            if nz(N[j][k]):
+                d = d - N[j][k] * N[j][k] * D[k]
+        D[j], nDinv[j] = d, -1 / d
         for i in range(j + 1, n):
             s = a[i][j]
             for k in range(j):
-                if nz(L[i][k]) and nz(L[j][k]):
-                    s = s - L[i][k] * L[j][k] * D[k]
-            L[i][j] = s * Dinv[j] if nz(s) else ca.SX(0)
+                if nz(N[i][k]) and nz(N[j][k]):
+                    s = s - N[i][k] * N[j][k] * D[k]
+            N[i][j] = s * nDinv[j] if nz(s) else ca.SX(0)
     cols = []
     for c in range(b.size2()):
-        y = [None] * n
+        y = [None] * n  # L y = b
         for i in range(n):
             s = b[i, c]
             for k in range(i):
-                if nz(L[i][k]) and nz(y[k]):
-                    s = s - L[i][k] * y[k]
+                if nz(N[i][k]) and nz(y[k]):
+                    s = s + N[i][k] * y[k]
             y[i] = s
-        x = [None] * n
+        x = [None] * n  # D L^T x = y
         for i in reversed(range(n)):
-            s = y[i] * Dinv[i] if nz(y[i]) else ca.SX(0)
+            s = ca.SX(0)
             for k in range(i + 1, n):
-                if nz(L[k][i]) and nz(x[k]):
-                    s = s - L[k][i] * x[k]
-            x[i] = s
+                if nz(N[k][i]) and nz(x[k]):
+                    s = s + N[k][i] * x[k]
+            x[i] = s - y[i] * nDinv[i] if nz(y[i]) else s
         cols.append(ca.vertcat(*x))
     return ca.horzcat(*cols)
 
@@ -515,20 +517,27 @@ def generate_fd_commands(v: SymbolicVehicle, em: Emitter) -> None:
 
 
 def generate_command_response(v: SymbolicVehicle, em: Emitter) -> None:
-    """The forward dynamics as an affine map of the commands, for the controller's exact kdd loop."""
+    """The forward dynamics as an affine map of (thrust, tau_x, tau_y), the controller's exact kdd loop.
+
+    The kdd terms make only those three commands depend on the base
+    acceleration; tau_z and the joint torques are fixed within a period, so
+    they enter as an input and the map needs 4 right-hand sides, not 5 + n.
+    """
     n = v.n
-    S = ca.SX.zeros(v.nq, 4 + n)  # command_wrench as a matrix: c -> Lambda^-T G c
-    for j in range(4 + n):
+    c_rest = em.group("c_rest", 1 + n, f"({1 + n},) the commands fixed in the period: [tau_z (N m, B); tau_1..n (N m or N)]")
+    S = ca.SX.zeros(v.nq, 3)  # command_wrench of (T, tau_x, tau_y)
+    for j in range(3):
         S[2 + j, j] = 1
-    both = body_solve(v, em, ca.horzcat(S, -body_bias(v, em)))
+    fixed = command_wrench(v, ca.vertcat(ca.SX.zeros(3, 1), c_rest.sx)) - body_bias(v, em)
+    both = body_solve(v, em, ca.horzcat(S, fixed))
     em.function(
         "command_response",
-        "Forward dynamics as an affine map of the commands: ddchi = R c + d, R = A^-1 G, d = -A^-1 (B dchi + g) "
-        "(one LDL^T of M(q), 5 + n right-hand sides).",
-        inputs=[em.chi, em.dchi, *em.model_inputs()],
+        "Forward dynamics as an affine map of c_a = [T, tau_x, tau_y]: ddchi = R c_a + d, R = A^-1 G[:, 0:3], "
+        "d = A^-1 (G[:, 3:] c_rest - B dchi - g) (one LDL^T of M(q), 4 right-hand sides).",
+        inputs=[em.chi, em.dchi, c_rest, *em.model_inputs()],
         outputs=[
-            ("R", both[:, : 4 + n], f"({v.nq}, {4 + n}) d(ddchi)/dc"),
-            ("d", both[:, 4 + n], f"({v.nq},) ddchi at zero commands"),
+            ("R", both[:, :3], f"({v.nq}, 3) d(ddchi)/d[T, tau_x, tau_y]"),
+            ("d", both[:, 3], f"({v.nq},) ddchi at T = tau_x = tau_y = 0"),
         ],
     )
 

@@ -230,20 +230,21 @@ def test_fd_commands(case):
 
 
 def test_command_response(case):
-    """``R c + d`` is the forward dynamics for any commands; ``R = A^-1 G`` column by column."""
+    """``R c[0:3] + d`` is the forward dynamics under ``c``; ``R = A^-1 G[:, 0:3]`` column by column."""
     rng = np.random.default_rng(113)
     n, nq = case.spec.n_joints, case.spec.nq
     for chi, dchi in case.states(seed=113, n=30):
-        R, d = case.model.command_response(chi, dchi)
-        assert R.shape == (nq, 4 + n) and d.shape == (nq,)
-        _close(d, ref.pin_aba(case.pin_model, chi, dchi, np.zeros(nq)), "command_response d vs aba(u = 0)")
         c = _commands(rng, n)
+        R, d = case.model.command_response(chi, dchi, c[3:])
+        assert R.shape == (nq, 3) and d.shape == (nq,)
+        u_rest = ref.pin_generalized_force(case.pin_model, chi, 0.0, [0.0, 0.0, c[3]], c[4:])
+        _close(d, ref.pin_aba(case.pin_model, chi, dchi, u_rest), "command_response d vs aba(G [0, 0, 0, c_rest])")
         u = ref.pin_generalized_force(case.pin_model, chi, c[0], c[1:4], c[4:])
-        _close(R @ c + d, ref.pin_aba(case.pin_model, chi, dchi, u), "command_response R c + d vs aba")
+        _close(R @ c[:3] + d, ref.pin_aba(case.pin_model, chi, dchi, u), "command_response R c + d vs aba")
         A = ref.pin_mass_matrix(case.pin_model, chi)
-        for j in range(4 + n):
-            e = np.eye(4 + n)[j]
-            g = ref.pin_generalized_force(case.pin_model, chi, e[0], e[1:4], e[4:])
+        for j in range(3):
+            e = np.eye(3)[j]
+            g = ref.pin_generalized_force(case.pin_model, chi, e[0], [e[1], e[2], 0.0], np.zeros(n))
             _close(R[:, j], np.linalg.solve(A, g), f"command_response R[:, {j}] vs A^-1 G e_{j}")
 
 
@@ -297,8 +298,8 @@ def test_payload_dynamics(payload_case):
         uc = ref.pin_generalized_force(pc.pin_model, chi, c[0], c[1:4], c[4:])
         want = ref.pin_aba(pc.pin_model, chi, dchi, uc)
         _close(pc.model.fd_commands(chi, dchi, c), want, "fd_commands with payload")
-        R, d = pc.model.command_response(chi, dchi)
-        _close(R @ c + d, want, "command_response with payload")
+        R, d = pc.model.command_response(chi, dchi, c[3:])
+        _close(R @ c[:3] + d, want, "command_response with payload")
         for a, b in zip(pc.model.fd_derivatives(chi, dchi, u), ref.pin_aba_derivatives(pc.pin_model, chi, dchi, u)):
             _close(a, b, "fd_derivatives with payload")
         _scalar_close(pc.model.potential_energy(chi), ref.pin_potential_energy(pc.pin_model, chi), "potential with payload")

@@ -71,7 +71,7 @@ int amv_pelican_2dof_model_clik_kinematics(const amv_pelican_2dof_params* p, con
     return amv_pelican_2dof_clik_kinematics(arg, res, iw, w, 0);
 }
 
-int amv_pelican_2dof_model_command_response(const amv_pelican_2dof_params* p, const double* chi, const double* dchi, double* R, double* d)
+int amv_pelican_2dof_model_command_response(const amv_pelican_2dof_params* p, const double* chi, const double* dchi, const double* c_rest, double* R, double* d)
 {
     const casadi_real* arg[AMV_PELICAN_2DOF_COMMAND_RESPONSE_SZ_ARG];
     casadi_real* res[AMV_PELICAN_2DOF_COMMAND_RESPONSE_SZ_RES];
@@ -79,7 +79,8 @@ int amv_pelican_2dof_model_command_response(const amv_pelican_2dof_params* p, co
     casadi_real w[AMV_PELICAN_2DOF_COMMAND_RESPONSE_SZ_W_ALLOC];
     arg[0] = chi;
     arg[1] = dchi;
-    arg[2] = p->payload;
+    arg[2] = c_rest;
+    arg[3] = p->payload;
     res[0] = R;
     res[1] = d;
     return amv_pelican_2dof_command_response(arg, res, iw, w, 0);
@@ -674,12 +675,13 @@ void amv_pelican_2dof_ctrl_reset(const amv_pelican_2dof_params* p, amv_pelican_2
 
 /* The pieces of one period that do not depend on the base acceleration a. */
 typedef struct {
-    double c_const[AMV_PELICAN_2DOF_NU]; /* commands independent of a: [0, 0, 0, tau_z, tau_1..n] */
+    double c_const[AMV_PELICAN_2DOF_NU]; /* commands independent of a: [0, 0, 0, tau_z, tau_1..n] (clipped if limits) */
+    unsigned long sat_const;   /* saturation bits of that clipping */
     double T0, tx0, ty0;       /* thrust, tau_x, tau_y at a = 0 and zero tilt demand */
     double th0, ph0;           /* pitch and roll demands at a = 0 */
     double S[2][3];            /* d(theta*, phi*)/da */
     double zsens[3];           /* d(thrust)/da */
-    double R[AMV_PELICAN_2DOF_NQ * AMV_PELICAN_2DOF_NU]; /* ddchi = R c + d (command_response), column-major */
+    double R[AMV_PELICAN_2DOF_NQ * 3];   /* ddchi = R c[0:3] + d (command_response at c[3:] = c_const[3:]), column-major */
     double d[AMV_PELICAN_2DOF_NQ];
 } amv_pelican_2dof_loop_parts;
 
@@ -718,7 +720,8 @@ static void amv_pelican_2dof_affine(const amv_pelican_2dof_params* p, const amv_
 }
 
 /* The exact kdd loop (HierarchicalController._solve_loop): X = A^-1 [G c0 - b, G D]
- * = [R c0 + d, R D], a solves (I - X[0:3, 1:4]) a = X[0:3, 0], ddchi = X[:, 0] + X[:, 1:4] a. */
+ * = [R c0[0:3] + d, R D[0:3, :]] (c0[3:] = c_const[3:] and D[3:, :] = 0 by construction),
+ * a solves (I - X[0:3, 1:4]) a = X[0:3, 0], ddchi = X[:, 0] + X[:, 1:4] a. */
 static int amv_pelican_2dof_solve_loop(const amv_pelican_2dof_loop_parts* lp, const double* c0, const double* D, double* a,
                              double* ddchi)
 {
@@ -726,7 +729,7 @@ static int amv_pelican_2dof_solve_loop(const amv_pelican_2dof_loop_parts* lp, co
     int i, j;
     for (i = 0; i < AMV_PELICAN_2DOF_NQ; ++i) {
         double x0 = lp->d[i], x1 = 0.0, x2 = 0.0, x3 = 0.0;
-        for (j = 0; j < AMV_PELICAN_2DOF_NU; ++j) {
+        for (j = 0; j < 3; ++j) {
             const double r = lp->R[i + AMV_PELICAN_2DOF_NQ * j];
             x0 += r * c0[j];
             x1 += r * D[3 * j];
@@ -766,21 +769,13 @@ static int amv_pelican_2dof_solve_with_limits(const amv_pelican_2dof_params* p, 
     const double* lo = p->cmd_lo;
     const double* hi = p->cmd_hi;
     const double kp = p->rp_kp;
-    double c_const[AMV_PELICAN_2DOF_NU], c0[AMV_PELICAN_2DOF_NU], D[3 * AMV_PELICAN_2DOF_NU];
+    const double* c_const = lp->c_const; /* clipped in ctrl_step */
+    double c0[AMV_PELICAN_2DOF_NU], D[3 * AMV_PELICAN_2DOF_NU];
     double fd_val[2] = {0.0, 0.0}, fc_val[3] = {0.0, 0.0, 0.0};
     int fd_on[2] = {0, 0}, fc_on[3] = {0, 0, 0};
-    unsigned long sat = 0;
+    unsigned long sat = lp->sat_const;
     int i, j, it, converged = 0;
     double* a = out->base_accel;
-    /* commands that do not depend on the acceleration: clip once */
-    for (i = 0; i < AMV_PELICAN_2DOF_NU; ++i) c_const[i] = lp->c_const[i];
-    for (i = 3; i < AMV_PELICAN_2DOF_NU; ++i) {
-        double v = amv_pelican_2dof_py_clip(c_const[i], lo[i], hi[i]);
-        if (v != c_const[i]) {
-            sat |= 1UL << i;
-            c_const[i] = v;
-        }
-    }
     for (it = 0; it < AMV_PELICAN_2DOF_MAX_ACTIVE_SET; ++it) {
         double dem[2], dem_c[2], unc[3], nd_val[2] = {0.0, 0.0}, nc_val[3] = {0.0, 0.0, 0.0};
         int nd_on[2] = {0, 0}, nc_on[3] = {0, 0, 0}, same = 1;
@@ -840,7 +835,7 @@ static int amv_pelican_2dof_solve_with_limits(const amv_pelican_2dof_params* p, 
             for (i = 0; i < 3; ++i) out->commands[i] = cl[i];
             for (i = 0; i < AMV_PELICAN_2DOF_NQ; ++i) {
                 double acc = lp->d[i];
-                for (j = 0; j < AMV_PELICAN_2DOF_NU; ++j) acc += lp->R[i + AMV_PELICAN_2DOF_NQ * j] * out->commands[j];
+                for (j = 0; j < 3; ++j) acc += lp->R[i + AMV_PELICAN_2DOF_NQ * j] * out->commands[j];
                 x[i] = acc;
             }
             for (i = 0; i < 3; ++i) a[i] = x[i];
@@ -921,8 +916,19 @@ int amv_pelican_2dof_ctrl_step(const amv_pelican_2dof_params* p, amv_pelican_2do
         lp.c_const[4 + i] = tau;
     }
 
-    /* --- dynamics at the current state, affine in the commands */
-    if (amv_pelican_2dof_model_command_response(p, chi, dchi, lp.R, lp.d)) return -1;
+    lp.sat_const = 0;
+    if (p->has_limits) { /* commands that do not depend on the acceleration: clip once */
+        for (i = 3; i < AMV_PELICAN_2DOF_NU; ++i) {
+            double v = amv_pelican_2dof_py_clip(lp.c_const[i], p->cmd_lo[i], p->cmd_hi[i]);
+            if (v != lp.c_const[i]) {
+                lp.sat_const |= 1UL << i;
+                lp.c_const[i] = v;
+            }
+        }
+    }
+
+    /* --- dynamics at the current state, affine in the commands the kdd loop solves for */
+    if (amv_pelican_2dof_model_command_response(p, chi, dchi, lp.c_const + 3, lp.R, lp.d)) return -1;
 
     out->saturation = 0;
     if (!p->has_limits) {

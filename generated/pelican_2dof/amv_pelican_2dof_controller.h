@@ -90,10 +90,10 @@ extern "C" {
 #define AMV_PELICAN_2DOF_CLIK_KINEMATICS_SZ_W 0  /* Function.sz_w() = 35 */
 #define AMV_PELICAN_2DOF_CLIK_KINEMATICS_SZ_IW_ALLOC 1
 #define AMV_PELICAN_2DOF_CLIK_KINEMATICS_SZ_W_ALLOC 1
-#define AMV_PELICAN_2DOF_COMMAND_RESPONSE_SZ_ARG 3
+#define AMV_PELICAN_2DOF_COMMAND_RESPONSE_SZ_ARG 4
 #define AMV_PELICAN_2DOF_COMMAND_RESPONSE_SZ_RES 2
 #define AMV_PELICAN_2DOF_COMMAND_RESPONSE_SZ_IW 0
-#define AMV_PELICAN_2DOF_COMMAND_RESPONSE_SZ_W 0  /* Function.sz_w() = 118 */
+#define AMV_PELICAN_2DOF_COMMAND_RESPONSE_SZ_W 0  /* Function.sz_w() = 119 */
 #define AMV_PELICAN_2DOF_COMMAND_RESPONSE_SZ_IW_ALLOC 1
 #define AMV_PELICAN_2DOF_COMMAND_RESPONSE_SZ_W_ALLOC 1
 #define AMV_PELICAN_2DOF_GRAVITY_SZ_ARG 2
@@ -105,7 +105,7 @@ extern "C" {
 #define AMV_PELICAN_2DOF_FD_COMMANDS_SZ_ARG 4
 #define AMV_PELICAN_2DOF_FD_COMMANDS_SZ_RES 1
 #define AMV_PELICAN_2DOF_FD_COMMANDS_SZ_IW 0
-#define AMV_PELICAN_2DOF_FD_COMMANDS_SZ_W 0  /* Function.sz_w() = 98 */
+#define AMV_PELICAN_2DOF_FD_COMMANDS_SZ_W 0  /* Function.sz_w() = 130 */
 #define AMV_PELICAN_2DOF_FD_COMMANDS_SZ_IW_ALLOC 1
 #define AMV_PELICAN_2DOF_FD_COMMANDS_SZ_W_ALLOC 1
 
@@ -326,13 +326,14 @@ int amv_pelican_2dof_model_ee_pose(const amv_pelican_2dof_params* p, const doubl
  */
 int amv_pelican_2dof_model_clik_kinematics(const amv_pelican_2dof_params* p, const double* chi, double* p_e, double* R_e, double* J_gamma, double* J_sigma);
 
-/* amv_pelican_2dof_command_response: Forward dynamics as an affine map of the commands: ddchi = R c + d, R = A^-1 G, d = -A^-1 (B dchi + g) (one LDL^T of M(q), 5 + n right-hand sides).
+/* amv_pelican_2dof_command_response: Forward dynamics as an affine map of c_a = [T, tau_x, tau_y]: ddchi = R c_a + d, R = A^-1 G[:, 0:3], d = A^-1 (G[:, 3:] c_rest - B dchi - g) (one LDL^T of M(q), 4 right-hand sides).
  *   chi (8): (nq,) generalized coordinates [x y z (m, world); psi theta phi (rad, ZYX); q (rad or m)]
  *   dchi (8): (nq,) generalized velocities d(chi)/dt (Euler-angle rates)
- *   R (8x6, out): (8, 6) d(ddchi)/dc
- *   d (8, out): (8,) ddchi at zero commands
+ *   c_rest (3): (3,) the commands fixed in the period: [tau_z (N m, B); tau_1..n (N m or N)]
+ *   R (8x3, out): (8, 3) d(ddchi)/d[T, tau_x, tau_y]
+ *   d (8, out): (8,) ddchi at T = tau_x = tau_y = 0
  */
-int amv_pelican_2dof_model_command_response(const amv_pelican_2dof_params* p, const double* chi, const double* dchi, double* R, double* d);
+int amv_pelican_2dof_model_command_response(const amv_pelican_2dof_params* p, const double* chi, const double* dchi, const double* c_rest, double* R, double* d);
 
 /* amv_pelican_2dof_gravity: Gravity term g(chi) of eq. (8) = dV/dchi.
  *   chi (8): (nq,) generalized coordinates [x y z (m, world); psi theta phi (rad, ZYX); q (rad or m)]

@@ -231,17 +231,28 @@ class Model:
         nu = 4 + self.n_joints
         return f(_vec(chi, self.nq, "chi"), _vec(dchi, self.nq, "dchi"), _vec(c, nu, "c"), *self._p)[0]
 
-    def command_response(self, chi, dchi) -> tuple[np.ndarray, np.ndarray]:
-        """The forward dynamics as an affine map of the commands: ``ddchi = R c + d``.
+    def command_response(self, chi, dchi, c_rest) -> tuple[np.ndarray, np.ndarray]:
+        """The forward dynamics as an affine map of ``c_a = [thrust, tau_x, tau_y]``: ``ddchi = R c_a + d``.
+
+        The controller's kdd loop (eq. 13-14 with acceleration feedback) solves
+        for those three commands; ``tau_z`` and the joint torques are fixed.
+
+        Parameters
+        ----------
+        chi, dchi : array_like, shape (nq,)
+        c_rest : array_like, shape (1 + n,)
+            ``[tau_z (N m, in B); tau_1..n]``.
 
         Returns
         -------
-        R : ndarray, shape (nq, 4 + n)
-            ``A^-1 G`` (eq. 8-9).
+        R : ndarray, shape (nq, 3)
+            ``A^-1 G[:, 0:3]`` (eq. 8-9).
         d : ndarray, shape (nq,)
-            ``-A^-1 (B dchi + g)``, the acceleration at zero commands.
+            ``A^-1 (G[:, 3:] c_rest - B dchi - g)``, the acceleration at ``c_a = 0``.
         """
-        R, d = self._f["command_response"](_vec(chi, self.nq, "chi"), _vec(dchi, self.nq, "dchi"), *self._p)
+        R, d = self._f["command_response"](
+            _vec(chi, self.nq, "chi"), _vec(dchi, self.nq, "dchi"), _vec(c_rest, 1 + self.n_joints, "c_rest"), *self._p
+        )
         return R, d
 
     def inverse_dynamics(self, chi, dchi, ddchi) -> np.ndarray:

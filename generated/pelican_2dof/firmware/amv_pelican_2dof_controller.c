@@ -71,7 +71,7 @@ int amv_pelican_2dof_model_clik_kinematics(const amv_pelican_2dof_params* p, con
     return amv_pelican_2dof_clik_kinematics(arg, res, iw, w, 0);
 }
 
-int amv_pelican_2dof_model_command_response(const amv_pelican_2dof_params* p, const AMV_REAL* chi, const AMV_REAL* dchi, AMV_REAL* R, AMV_REAL* d)
+int amv_pelican_2dof_model_command_response(const amv_pelican_2dof_params* p, const AMV_REAL* chi, const AMV_REAL* dchi, const AMV_REAL* c_rest, AMV_REAL* R, AMV_REAL* d)
 {
     const casadi_real* arg[AMV_PELICAN_2DOF_COMMAND_RESPONSE_SZ_ARG];
     casadi_real* res[AMV_PELICAN_2DOF_COMMAND_RESPONSE_SZ_RES];
@@ -79,7 +79,8 @@ int amv_pelican_2dof_model_command_response(const amv_pelican_2dof_params* p, co
     casadi_real w[AMV_PELICAN_2DOF_COMMAND_RESPONSE_SZ_W_ALLOC];
     arg[0] = chi;
     arg[1] = dchi;
-    arg[2] = p->payload;
+    arg[2] = c_rest;
+    arg[3] = p->payload;
     res[0] = R;
     res[1] = d;
     return amv_pelican_2dof_command_response(arg, res, iw, w, 0);
@@ -678,12 +679,13 @@ void amv_pelican_2dof_ctrl_reset(const amv_pelican_2dof_params* p, amv_pelican_2
 
 /* The pieces of one period that do not depend on the base acceleration a. */
 typedef struct {
-    AMV_REAL c_const[AMV_PELICAN_2DOF_NU]; /* commands independent of a: [0, 0, 0, tau_z, tau_1..n] */
+    AMV_REAL c_const[AMV_PELICAN_2DOF_NU]; /* commands independent of a: [0, 0, 0, tau_z, tau_1..n] (clipped if limits) */
+    unsigned long sat_const;   /* saturation bits of that clipping */
     AMV_REAL T0, tx0, ty0;       /* thrust, tau_x, tau_y at a = 0 and zero tilt demand */
     AMV_REAL th0, ph0;           /* pitch and roll demands at a = 0 */
     AMV_REAL S[2][3];            /* d(theta*, phi*)/da */
     AMV_REAL zsens[3];           /* d(thrust)/da */
-    AMV_REAL R[AMV_PELICAN_2DOF_NQ * AMV_PELICAN_2DOF_NU]; /* ddchi = R c + d (command_response), column-major */
+    AMV_REAL R[AMV_PELICAN_2DOF_NQ * 3];   /* ddchi = R c[0:3] + d (command_response at c[3:] = c_const[3:]), column-major */
     AMV_REAL d[AMV_PELICAN_2DOF_NQ];
 } amv_pelican_2dof_loop_parts;
 
@@ -722,7 +724,8 @@ static void amv_pelican_2dof_affine(const amv_pelican_2dof_params* p, const amv_
 }
 
 /* The exact kdd loop (HierarchicalController._solve_loop): X = A^-1 [G c0 - b, G D]
- * = [R c0 + d, R D], a solves (I - X[0:3, 1:4]) a = X[0:3, 0], ddchi = X[:, 0] + X[:, 1:4] a. */
+ * = [R c0[0:3] + d, R D[0:3, :]] (c0[3:] = c_const[3:] and D[3:, :] = 0 by construction),
+ * a solves (I - X[0:3, 1:4]) a = X[0:3, 0], ddchi = X[:, 0] + X[:, 1:4] a. */
 static int amv_pelican_2dof_solve_loop(const amv_pelican_2dof_loop_parts* lp, const AMV_REAL* c0, const AMV_REAL* D, AMV_REAL* a,
                              AMV_REAL* ddchi)
 {
@@ -730,7 +733,7 @@ static int amv_pelican_2dof_solve_loop(const amv_pelican_2dof_loop_parts* lp, co
     int i, j;
     for (i = 0; i < AMV_PELICAN_2DOF_NQ; ++i) {
         AMV_REAL x0 = lp->d[i], x1 = AMV_R(0.0), x2 = AMV_R(0.0), x3 = AMV_R(0.0);
-        for (j = 0; j < AMV_PELICAN_2DOF_NU; ++j) {
+        for (j = 0; j < 3; ++j) {
             const AMV_REAL r = lp->R[i + AMV_PELICAN_2DOF_NQ * j];
             x0 += r * c0[j];
             x1 += r * D[3 * j];
@@ -770,21 +773,13 @@ static int amv_pelican_2dof_solve_with_limits(const amv_pelican_2dof_params* p, 
     const AMV_REAL* lo = p->cmd_lo;
     const AMV_REAL* hi = p->cmd_hi;
     const AMV_REAL kp = p->rp_kp;
-    AMV_REAL c_const[AMV_PELICAN_2DOF_NU], c0[AMV_PELICAN_2DOF_NU], D[3 * AMV_PELICAN_2DOF_NU];
+    const AMV_REAL* c_const = lp->c_const; /* clipped in ctrl_step */
+    AMV_REAL c0[AMV_PELICAN_2DOF_NU], D[3 * AMV_PELICAN_2DOF_NU];
     AMV_REAL fd_val[2] = {AMV_R(0.0), AMV_R(0.0)}, fc_val[3] = {AMV_R(0.0), AMV_R(0.0), AMV_R(0.0)};
     int fd_on[2] = {0, 0}, fc_on[3] = {0, 0, 0};
-    unsigned long sat = 0;
+    unsigned long sat = lp->sat_const;
     int i, j, it, converged = 0;
     AMV_REAL* a = out->base_accel;
-    /* commands that do not depend on the acceleration: clip once */
-    for (i = 0; i < AMV_PELICAN_2DOF_NU; ++i) c_const[i] = lp->c_const[i];
-    for (i = 3; i < AMV_PELICAN_2DOF_NU; ++i) {
-        AMV_REAL v = amv_pelican_2dof_py_clip(c_const[i], lo[i], hi[i]);
-        if (v != c_const[i]) {
-            sat |= 1UL << i;
-            c_const[i] = v;
-        }
-    }
     for (it = 0; it < AMV_PELICAN_2DOF_MAX_ACTIVE_SET; ++it) {
         AMV_REAL dem[2], dem_c[2], unc[3], nd_val[2] = {AMV_R(0.0), AMV_R(0.0)}, nc_val[3] = {AMV_R(0.0), AMV_R(0.0), AMV_R(0.0)};
         int nd_on[2] = {0, 0}, nc_on[3] = {0, 0, 0}, same = 1;
@@ -844,7 +839,7 @@ static int amv_pelican_2dof_solve_with_limits(const amv_pelican_2dof_params* p, 
             for (i = 0; i < 3; ++i) out->commands[i] = cl[i];
             for (i = 0; i < AMV_PELICAN_2DOF_NQ; ++i) {
                 AMV_REAL acc = lp->d[i];
-                for (j = 0; j < AMV_PELICAN_2DOF_NU; ++j) acc += lp->R[i + AMV_PELICAN_2DOF_NQ * j] * out->commands[j];
+                for (j = 0; j < 3; ++j) acc += lp->R[i + AMV_PELICAN_2DOF_NQ * j] * out->commands[j];
                 x[i] = acc;
             }
             for (i = 0; i < 3; ++i) a[i] = x[i];
@@ -925,8 +920,19 @@ int amv_pelican_2dof_ctrl_step(const amv_pelican_2dof_params* p, amv_pelican_2do
         lp.c_const[4 + i] = tau;
     }
 
-    /* --- dynamics at the current state, affine in the commands */
-    if (amv_pelican_2dof_model_command_response(p, chi, dchi, lp.R, lp.d)) return -1;
+    lp.sat_const = 0;
+    if (p->has_limits) { /* commands that do not depend on the acceleration: clip once */
+        for (i = 3; i < AMV_PELICAN_2DOF_NU; ++i) {
+            AMV_REAL v = amv_pelican_2dof_py_clip(lp.c_const[i], p->cmd_lo[i], p->cmd_hi[i]);
+            if (v != lp.c_const[i]) {
+                lp.sat_const |= 1UL << i;
+                lp.c_const[i] = v;
+            }
+        }
+    }
+
+    /* --- dynamics at the current state, affine in the commands the kdd loop solves for */
+    if (amv_pelican_2dof_model_command_response(p, chi, dchi, lp.c_const + 3, lp.R, lp.d)) return -1;
 
     out->saturation = 0;
     if (!p->has_limits) {
