@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import ctypes
 import math
+import os
 import re
 import shutil
 import subprocess
@@ -420,3 +421,23 @@ def test_parametric_inertia_model(derived, model):
     rc2, rp2 = _pair(m2, duration=1.0)
     _assert_same(rc2, rp2)
     assert np.abs(rc2.chi - rc.chi).max() > 1e-4
+
+
+_TRAJECTORY_SCRIPT = """
+import sys, numpy as np
+from amv_codegen import sim
+r = sim.run(duration=5.0)
+np.save(sys.argv[1], np.hstack([r.chi, r.dchi, r.gamma_r, r.thrust[:, None], r.body_moment]))
+"""
+
+
+def test_host_tuned_build_gives_the_same_numbers(tmp_path):
+    """-march=native with -ffp-contract=off changes the instructions, not one rounding."""
+    out = {}
+    for native in ("1", "0"):
+        path = tmp_path / f"native{native}.npy"
+        env = {**os.environ, "AMV_CODEGEN_NATIVE": native}
+        subprocess.run([sys.executable, "-c", _TRAJECTORY_SCRIPT, str(path)], check=True, env=env)
+        out[native] = np.load(path)
+    assert out["1"].shape == out["0"].shape and out["1"].shape[0] == 5001
+    assert np.array_equal(out["1"], out["0"])

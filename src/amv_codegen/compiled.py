@@ -1,7 +1,8 @@
 """Compile a generated model directory and call its C functions through ctypes.
 
 The C sources written by ``make derive`` are compiled once with the system C
-compiler (``-O3``) into a shared library cached by content hash (in
+compiler (``-O3``, tuned for the host CPU unless ``AMV_CODEGEN_NATIVE=0``) into a
+shared library cached by content hash and CPU (in
 ``$AMV_CODEGEN_CACHE`` or ``~/.cache/amv_codegen``), then bound directly with
 ctypes and preallocated buffers: CasADi's Python call layer costs tens of
 microseconds per call, a ctypes call a few.  Without a C compiler the
@@ -21,6 +22,7 @@ from __future__ import annotations
 import ctypes
 import hashlib
 import os
+import platform
 import shutil
 import subprocess
 import tempfile
@@ -31,6 +33,7 @@ import numpy as np
 
 __all__ = [
     "CFLAGS",
+    "NATIVE_FLAGS",
     "compile_library",
     "CFunction",
     "FastCFunction",
@@ -44,6 +47,10 @@ __all__ = [
 CSRC = Path(__file__).resolve().parent / "csrc"
 
 CFLAGS = ("-O3", "-fPIC", "-shared", "-std=c99", "-fno-semantic-interposition")
+# Code for this machine's CPU (about 10 % faster closed loop, mostly from AVX's three-operand
+# encoding); -ffp-contract=off forbids fused multiply-adds, so every operation rounds as in the
+# portable build and the numbers are the same.  AMV_CODEGEN_NATIVE=0 turns it off.
+NATIVE_FLAGS = ("-march=native", "-ffp-contract=off")
 # Straight-line code of several MB (the linearization of a 7-joint arm) takes gcc
 # many minutes and GBs at -O3; such files are built at a lower level instead.
 LARGE_SOURCE_BYTES = (1_500_000, "-O1"), (4_000_000, "-O0")
@@ -57,6 +64,21 @@ def _flags_for(sources) -> tuple:
             opt = level
     return (opt, *CFLAGS[1:])
 _warned = False
+
+
+def _native_wanted() -> bool:
+    return os.environ.get("AMV_CODEGEN_NATIVE", "1").strip().lower() not in ("0", "false", "no", "off")
+
+
+def _cpu_fingerprint() -> str:
+    """What -march=native depends on (a shared cache may serve several machines)."""
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8", errors="replace") as f:
+            keep = [ln for ln in f.read().split("\n\n")[0].splitlines()
+                    if ln.split(":")[0].strip() in ("vendor_id", "model name", "flags", "Features", "CPU part")]
+        return "\n".join(keep)
+    except OSError:
+        return f"{platform.machine()} {platform.processor()}"
 
 
 def cache_dir() -> Path:
@@ -82,9 +104,19 @@ def compile_library(sources: list[Path], *, tag: str, extra_flags: tuple = ()) -
     cc = find_compiler()
     if cc is None:
         return None
-    flags = (*_flags_for(sources), *extra_flags)
+    base = (*_flags_for(sources), *extra_flags)
+    if _native_wanted():
+        try:
+            return _compile(cc, sources, (*base, *NATIVE_FLAGS), tag, _cpu_fingerprint())
+        except RuntimeError:
+            pass  # a compiler without -march=native: the portable build below
+    return _compile(cc, sources, base, tag, "")
+
+
+def _compile(cc: str, sources: list[Path], flags: tuple, tag: str, host: str) -> Path:
     h = hashlib.sha256()
     h.update(" ".join((cc, *flags)).encode())
+    h.update(host.encode())
     for src in sorted(sources):
         h.update(src.name.encode())
         h.update(src.read_bytes())
