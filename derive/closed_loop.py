@@ -169,6 +169,11 @@ def _kernel_ctx(em: Emitter, name: str, M: str) -> dict:
     }
 
 
+def trig_index(v: SymbolicVehicle) -> list[int]:
+    """chi indices of the angles whose sin/cos the kernels take as ``sc``: psi, theta, phi, revolute joints."""
+    return [v.chi.index(a) for a in v.sc]
+
+
 def _defaults(v: SymbolicVehicle) -> list[tuple[str, str]]:
     """``(member, C literal)`` assignments of ``params_default``: the model file's sections over the paper's."""
     spec = v.spec
@@ -246,6 +251,8 @@ def render_context(v: SymbolicVehicle, em: Emitter) -> dict:
         "max_active_set_iterations": 8,
         "defaults": _defaults(v),
         "max_svd_sweeps": 60,
+        "trig_index": trig_index(v),
+        "trig_joints": [(k, i - 6) for k, i in enumerate(trig_index(v)) if i >= 6],
         "lu_sizes": sorted({3} | ({6} if 4 + n == 6 else set())),  # the 3x3 fallback, a square J_gamma
     }
 

@@ -505,13 +505,14 @@ def commands_group(v: SymbolicVehicle, em: Emitter):
 
 
 def generate_fd_commands(v: SymbolicVehicle, em: Emitter) -> None:
-    c = commands_group(v, em)
-    ddchi = body_solve(v, em, command_wrench(v, c.sx) - body_bias(v, em))
-    em.function(
+    et = em.trig_inputs()
+    c = commands_group(v, et)
+    ddchi = body_solve(v, et, command_wrench(v, c.sx) - body_bias(v, et))
+    et.function(
         "fd_commands",
         "Forward dynamics under the actuator commands: ddchi = A^-1 (G(chi) c - B dchi - g), with "
-        "Lambda^-T G c formed in body coordinates (no input matrix, no Lambda^-T).",
-        inputs=[em.chi, em.dchi, c, *em.model_inputs()],
+        "Lambda^-T G c formed in body coordinates (no input matrix, no Lambda^-T); the angles enter as sc.",
+        inputs=[et.chi, et.sc, et.dchi, c, *et.model_inputs()],
         outputs=[("ddchi", ddchi, f"({v.nq},) generalized accelerations")],
     )
 
@@ -524,6 +525,7 @@ def generate_command_response(v: SymbolicVehicle, em: Emitter) -> None:
     they enter as an input and the map needs 4 right-hand sides, not 5 + n.
     """
     n = v.n
+    em = em.trig_inputs()
     c_rest = em.group("c_rest", 1 + n, f"({1 + n},) the commands fixed in the period: [tau_z (N m, B); tau_1..n (N m or N)]")
     S = ca.SX.zeros(v.nq, 3)  # command_wrench of (T, tau_x, tau_y)
     for j in range(3):
@@ -534,7 +536,7 @@ def generate_command_response(v: SymbolicVehicle, em: Emitter) -> None:
         "command_response",
         "Forward dynamics as an affine map of c_a = [T, tau_x, tau_y]: ddchi = R c_a + d, R = A^-1 G[:, 0:3], "
         "d = A^-1 (G[:, 3:] c_rest - B dchi - g) (one LDL^T of M(q), 4 right-hand sides).",
-        inputs=[em.chi, em.dchi, c_rest, *em.model_inputs()],
+        inputs=[em.chi, em.sc, em.dchi, c_rest, *em.model_inputs()],
         outputs=[
             ("R", both[:, :3], f"({v.nq}, 3) d(ddchi)/d[T, tau_x, tau_y]"),
             ("d", both[:, 3], f"({v.nq},) ddchi at T = tau_x = tau_y = 0"),

@@ -70,7 +70,7 @@ class Emitter:
         The model file's name, recorded in headers (no absolute paths).
     """
 
-    def __init__(self, v, out_dir: Path, *, source_name: str):
+    def __init__(self, v, out_dir: Path, *, source_name: str, trig_inputs: bool = False):
         self.v = v
         self.out_dir = Path(out_dir)
         self.source_name = source_name
@@ -89,6 +89,26 @@ class Emitter:
             if v.inertial is not None
             else None
         )
+        self.sc = None
+        self._trig_view = None
+        if trig_inputs:
+            syms = [x for a in v.sc for x in v.sc[a]]
+            names = ", ".join(f"sin {a.name}, cos {a.name}" for a in v.sc)
+            self.sc = self._group("sc", len(syms), f"({len(syms)},) [{names}] of chi (rad -> 1)", syms)
+
+    def trig_inputs(self) -> "Emitter":
+        """A sibling whose functions take ``sc``, the sines and cosines of the angles, as an input.
+
+        The same program, with its sin/cos placeholders bound to the input
+        instead of computed: a closed loop that has them already (or gets them
+        by angle addition) skips the trigonometry.  Functions are recorded and
+        written with this emitter's.
+        """
+        if self._trig_view is None:
+            t = Emitter(self.v, self.out_dir, source_name=self.source_name, trig_inputs=True)
+            t.functions, t.sx_functions = self.functions, self.sx_functions
+            self._trig_view = t
+        return self._trig_view
 
     # ---------------------------------------------------------------- symbols
     def _group(self, name, size, doc, symbols=None) -> InputGroup:
@@ -109,7 +129,8 @@ class Emitter:
     def _sync(self) -> None:
         defs = self.v.prog.defs
         for s, e in defs[self._done :]:
-            self._sx[s] = self.to_sx(e)
+            if s not in self._sx:  # the sin/cos placeholders of a trig_inputs() view are inputs
+                self._sx[s] = self.to_sx(e)
         self._done = len(defs)
 
     def to_sx(self, e) -> ca.SX:

@@ -249,10 +249,11 @@ def generate_clik_kinematics(v: SymbolicVehicle, em: Emitter) -> None:
     """Pose and task Jacobians in one kernel: the CLIK (10) evaluates both at the same point."""
     p_e, R_e = ee_pose(v)
     J_gamma, J_sigma, _, _ = jacobians(v)
+    em = em.trig_inputs()
     em.function(
         "clik_kinematics",
-        "End-effector pose (1)-(2) and the CLIK Jacobians (3)-(5) at one point, sharing the trigonometry.",
-        inputs=[em.chi],
+        "End-effector pose (1)-(2) and the CLIK Jacobians (3)-(5) at one point; the angles enter as sc.",
+        inputs=[em.chi, em.sc],
         outputs=[
             ("p_e", [[e] for e in p_e], "(3,) m, world frame: end-effector position"),
             ("R_e", R_e, "(3, 3), end-effector frame to world"),

@@ -72,6 +72,7 @@ def write_model(spec: ModelSpec, out_dir: Path, *, parametric_inertia: bool = Fa
         "tools": {"sympy": sp.__version__, "casadi": ca.__version__},
         "casadi_int": CASADI_INT,
         "placeholders": len(v.prog.defs),
+        "trig_index": closed_loop.trig_index(v),
     }
     em.write_manifest(manifest)
     shutil.copyfile(spec.source, out_dir / "model.toml")

@@ -56,7 +56,7 @@ FLOAT_TOL = 2e-4
 REPLAY_FLOAT_TOL = 5e-4
 SAN = ("-fsanitize=address,undefined", "-fno-sanitize-recover=all", "-fno-omit-frame-pointer", "-g", "-O1")
 # The harness's u (nq) also serves as the commands c and c_rest (its first 4 + n, 1 + n entries).
-KERNEL_INPUTS = {"chi": "chi", "dchi": "dchi", "u": "u", "c": "u", "c_rest": "u"}
+KERNEL_INPUTS = {"chi": "chi", "dchi": "dchi", "u": "u", "c": "u", "c_rest": "u", "sc": "sc"}
 
 pytestmark = pytest.mark.skipif(shutil.which("gcc") is None, reason="needs gcc")
 
@@ -102,6 +102,8 @@ def write_harness_model(model, out: Path) -> Path:
         "static int h_kernels(const h_params* p, const AMV_REAL* chi, const AMV_REAL* dchi, const AMV_REAL* u)",
         "{",
         "    int rc = 0;",
+        f"    AMV_REAL sc[{M}NSC];",
+        f"    {p}angles_sc(chi, sc);",
     ]
     for k in packing.KERNELS:
         f = fns[k]
@@ -236,7 +238,8 @@ def golden_data(model):
                float(sum(1 << b for nm, b in packing.saturation_bits(n) if nm in o.saturation)),
                *st.gamma_r, *st.int_xy, st.int_z, st.int_yaw]
         for k, f in kernels.items():
-            args = {"chi": chi, "dchi": dchi, "u": u, "c": u[: 4 + n], "c_rest": u[: 1 + n], "payload": np.zeros(4)}
+            args = {"chi": chi, "dchi": dchi, "u": u, "c": u[: 4 + n], "c_rest": u[: 1 + n],
+                    "sc": model.angles_sc(chi), "payload": np.zeros(4)}
             outs = f.call({nm: args[nm] for nm in f.name_in()})
             for nm in f.name_out():
                 row += list(np.asarray(outs[nm]).ravel(order="F"))

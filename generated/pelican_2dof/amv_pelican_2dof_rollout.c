@@ -54,42 +54,75 @@ void amv_pelican_2dof_sim_reset(const amv_pelican_2dof_params* p, amv_pelican_2d
     s->k = 0;
 }
 
-/* a = forward_dynamics(x, v, G(x) c): the acceleration under the held commands c. */
-static int amv_pelican_2dof_accel(const amv_pelican_2dof_params* p, const double* c, const double* x, const double* v, double* a)
+/* sin/cos of the angles of x from those of x0 (sc0), by angle addition: x - x0 is one RK4 stage,
+ * so sin and cos of the difference d come from their Taylor series (|d| <= 2^-5: the first
+ * omitted terms are below 1e-19 of the result); a larger step calls libm.  Within 2 ulp of libm. */
+static void amv_pelican_2dof_stage_sc(const double* x0, const double* sc0, const double* x, double* sc)
 {
-    return amv_pelican_2dof_model_fd_commands(p, x, v, c, a);
+    static const int idx[AMV_PELICAN_2DOF_NSC / 2] = { 3, 4, 5, 6, 7 };
+    int k;
+    for (k = 0; k < AMV_PELICAN_2DOF_NSC / 2; ++k) {
+        const double d = x[idx[k]] - x0[idx[k]];
+        if (fabs(d) <= 0.03125) {
+            const double d2 = d * d;
+            const double sd = d * (1.0 - d2 / 6.0 * (1.0 - d2 / 20.0 * (1.0 - d2 / 42.0 * (1.0 - d2 / 72.0))));
+            const double cd = 1.0 - d2 / 2.0 * (1.0 - d2 / 12.0 * (1.0 - d2 / 30.0 * (1.0 - d2 / 56.0)));
+            const double s0 = sc0[2 * k], c0 = sc0[2 * k + 1];
+            sc[2 * k] = s0 * cd + c0 * sd;
+            sc[2 * k + 1] = c0 * cd - s0 * sd;
+        } else {
+            sc[2 * k] = sin(x[idx[k]]);
+            sc[2 * k + 1] = cos(x[idx[k]]);
+        }
+    }
 }
 
-/* One integrator step of h with the commands c held; a0 = the acceleration at (chi, dchi) or NULL. */
-static int amv_pelican_2dof_integrate(const amv_pelican_2dof_params* p, int method, const double* c, double h, const double* a0,
-                            double* chi, double* dchi)
+/* a = forward_dynamics(x, v, G(x) c): the acceleration under the held commands c (sc: sin/cos of x's angles). */
+static int amv_pelican_2dof_accel(const amv_pelican_2dof_params* p, const double* c, const double* x, const double* sc, const double* v,
+                        double* a)
 {
-    double a1[AMV_PELICAN_2DOF_NQ];
+    return amv_pelican_2dof_model_fd_commands(p, x, sc, v, c, a);
+}
+
+/* One integrator step of h with the commands c held; a0 = the acceleration at (chi, dchi) or NULL,
+ * sc0 = the sines and cosines of chi's angles (amv_pelican_2dof_angles_sc) or NULL. */
+static int amv_pelican_2dof_integrate(const amv_pelican_2dof_params* p, int method, const double* c, double h, const double* a0,
+                            const double* sc0, double* chi, double* dchi)
+{
+    double a1[AMV_PELICAN_2DOF_NQ], sc[AMV_PELICAN_2DOF_NSC];
     int i;
+    if (sc0) {
+        for (i = 0; i < AMV_PELICAN_2DOF_NSC; ++i) sc[i] = sc0[i];
+    } else {
+        amv_pelican_2dof_angles_sc(chi, sc);
+    }
     if (a0) {
         for (i = 0; i < AMV_PELICAN_2DOF_NQ; ++i) a1[i] = a0[i];
-    } else if (amv_pelican_2dof_accel(p, c, chi, dchi, a1)) {
+    } else if (amv_pelican_2dof_accel(p, c, chi, sc, dchi, a1)) {
         return -1;
     }
     if (method == AMV_PELICAN_2DOF_RK4) {
         double c2[AMV_PELICAN_2DOF_NQ], v2[AMV_PELICAN_2DOF_NQ], a2[AMV_PELICAN_2DOF_NQ], c3[AMV_PELICAN_2DOF_NQ], v3[AMV_PELICAN_2DOF_NQ], a3[AMV_PELICAN_2DOF_NQ];
-        double c4[AMV_PELICAN_2DOF_NQ], v4[AMV_PELICAN_2DOF_NQ], a4[AMV_PELICAN_2DOF_NQ];
+        double c4[AMV_PELICAN_2DOF_NQ], v4[AMV_PELICAN_2DOF_NQ], a4[AMV_PELICAN_2DOF_NQ], scs[AMV_PELICAN_2DOF_NSC];
         const double h2 = 0.5 * h, h6 = h / 6.0;
         for (i = 0; i < AMV_PELICAN_2DOF_NQ; ++i) {
             c2[i] = chi[i] + h2 * dchi[i];
             v2[i] = dchi[i] + h2 * a1[i];
         }
-        if (amv_pelican_2dof_accel(p, c, c2, v2, a2)) return -1;
+        amv_pelican_2dof_stage_sc(chi, sc, c2, scs);
+        if (amv_pelican_2dof_accel(p, c, c2, scs, v2, a2)) return -1;
         for (i = 0; i < AMV_PELICAN_2DOF_NQ; ++i) {
             c3[i] = chi[i] + h2 * v2[i];
             v3[i] = dchi[i] + h2 * a2[i];
         }
-        if (amv_pelican_2dof_accel(p, c, c3, v3, a3)) return -1;
+        amv_pelican_2dof_stage_sc(chi, sc, c3, scs);
+        if (amv_pelican_2dof_accel(p, c, c3, scs, v3, a3)) return -1;
         for (i = 0; i < AMV_PELICAN_2DOF_NQ; ++i) {
             c4[i] = chi[i] + h * v3[i];
             v4[i] = dchi[i] + h * a3[i];
         }
-        if (amv_pelican_2dof_accel(p, c, c4, v4, a4)) return -1;
+        amv_pelican_2dof_stage_sc(chi, sc, c4, scs);
+        if (amv_pelican_2dof_accel(p, c, c4, scs, v4, a4)) return -1;
         for (i = 0; i < AMV_PELICAN_2DOF_NQ; ++i) {
             chi[i] = chi[i] + h6 * (dchi[i] + 2.0 * (v2[i] + v3[i]) + v4[i]);
             dchi[i] = dchi[i] + h6 * (a1[i] + 2.0 * (a2[i] + a3[i]) + a4[i]);
@@ -126,7 +159,7 @@ static int amv_pelican_2dof_check_state(const amv_pelican_2dof_rollout_config* c
 }
 
 static void amv_pelican_2dof_write_row(const amv_pelican_2dof_params* p, const amv_pelican_2dof_log* log, long k, double t, const amv_pelican_2dof_sim* s,
-                             const amv_pelican_2dof_command* c)
+                             const double* sc, const amv_pelican_2dof_command* c)
 {
     int i;
     if (log->t) log->t[k] = t;
@@ -154,7 +187,7 @@ static void amv_pelican_2dof_write_row(const amv_pelican_2dof_params* p, const a
     }
     if (log->ee_pos || log->ee_euler) {
         double pe[3], Re[9], eu[3];
-        if (amv_pelican_2dof_model_ee_pose(p, s->chi, pe, Re)) {
+        if (amv_pelican_2dof_model_clik_kinematics(p, s->chi, sc, pe, Re, 0, 0)) {
             pe[0] = pe[1] = pe[2] = NAN;
             Re[0] = Re[1] = Re[2] = Re[5] = Re[8] = NAN;
         }
@@ -182,6 +215,7 @@ int amv_pelican_2dof_rollout(const amv_pelican_2dof_params* p, const amv_pelican
     for (rows = 0; rows < max_rows; ++rows) {
         amv_pelican_2dof_measurement m;
         amv_pelican_2dof_command c;
+        double sc[AMV_PELICAN_2DOF_NSC];
         const long k = s->k;
         double sum = 0.0;
         long j;
@@ -192,15 +226,16 @@ int amv_pelican_2dof_rollout(const amv_pelican_2dof_params* p, const amv_pelican
             m.chi[i] = s->chi[i];
             m.dchi[i] = s->dchi[i];
         }
-        if (amv_pelican_2dof_ctrl_step(p, &s->ctrl, &m, t, &c)) return AMV_PELICAN_2DOF_STOP_NUMERICAL_ERROR;
-        amv_pelican_2dof_write_row(p, log, k, (double)k * Tc, s, &c);
+        amv_pelican_2dof_angles_sc(m.chi, sc);
+        if (amv_pelican_2dof_ctrl_step_sc(p, &s->ctrl, &m, sc, t, &c)) return AMV_PELICAN_2DOF_STOP_NUMERICAL_ERROR;
+        amv_pelican_2dof_write_row(p, log, k, (double)k * Tc, s, sc, &c);
         s->k = k + 1;
         if (k == cfg->n_periods - 1) return AMV_PELICAN_2DOF_STOP_DONE;
         for (i = 0; i < AMV_PELICAN_2DOF_NU; ++i) sum += c.commands[i];
         if (!isfinite(sum)) return AMV_PELICAN_2DOF_STOP_NONFINITE_COMMAND;
-        if (amv_pelican_2dof_integrate(p, method, c.commands, h, c.ddchi, s->chi, s->dchi)) return AMV_PELICAN_2DOF_STOP_NUMERICAL_ERROR;
+        if (amv_pelican_2dof_integrate(p, method, c.commands, h, c.ddchi, sc, s->chi, s->dchi)) return AMV_PELICAN_2DOF_STOP_NUMERICAL_ERROR;
         for (j = 1; j < cfg->control_every; ++j) {
-            if (amv_pelican_2dof_integrate(p, method, c.commands, h, 0, s->chi, s->dchi)) return AMV_PELICAN_2DOF_STOP_NUMERICAL_ERROR;
+            if (amv_pelican_2dof_integrate(p, method, c.commands, h, 0, 0, s->chi, s->dchi)) return AMV_PELICAN_2DOF_STOP_NUMERICAL_ERROR;
         }
         why = amv_pelican_2dof_check_state(cfg, s->chi, s->dchi);
         if (why >= 0) return why;

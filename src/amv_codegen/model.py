@@ -102,6 +102,8 @@ class Model:
         self.n_joints: int = int(manifest["n_joints"])
         self.gravity_accel: float = float(spec.gravity)
         self._p = (self.payload,) if inertial is None else (self.payload, self.inertial)
+        # chi indices of the angles whose [sin, cos] the closed-loop kernels take as ``sc``
+        self.trig_index = np.array(manifest.get("trig_index", []), dtype=int)
 
     # ------------------------------------------------------------- parameters
     @property
@@ -155,7 +157,17 @@ class Model:
 
     def clik_kinematics(self, chi):
         """``(p_e (3,), R_e (3, 3), J_gamma (6, 4 + n), J_sigma (6, 2))`` at one point (eq. 1-5), one kernel call."""
-        return tuple(self._f["clik_kinematics"](_vec(chi, self.nq, "chi")))
+        chi = _vec(chi, self.nq, "chi")
+        return tuple(self._f["clik_kinematics"](chi, self.angles_sc(chi)))
+
+    def angles_sc(self, chi) -> np.ndarray:
+        """``sc``: ``[sin, cos]`` of each angle of ``chi`` the closed-loop kernels take, shape (2 m,).
+
+        The angles are psi, theta, phi and the revolute joints (chi indices
+        ``trig_index``); the kernels use these values instead of calling sin/cos.
+        """
+        a = _vec(chi, self.nq, "chi")[self.trig_index]
+        return np.column_stack([np.sin(a), np.cos(a)]).ravel()
 
     def base_jacobians(self, chi):
         """Eq. (4): ``(J_b (6, 6), J_eb (6, n))``."""
@@ -222,14 +234,9 @@ class Model:
         c : array_like, shape (4 + n,)
             ``[thrust (N, +z_B); tau_x, tau_y, tau_z (N m, in B); tau_1..n]``.
         """
-        f = self._f["fd_commands"]
-        fast = getattr(f, "fast", None)
-        if fast is not None:
-            out = fast(chi, dchi, c, *self._p)
-            if out is not None:
-                return out
-        nu = 4 + self.n_joints
-        return f(_vec(chi, self.nq, "chi"), _vec(dchi, self.nq, "dchi"), _vec(c, nu, "c"), *self._p)[0]
+        chi = _vec(chi, self.nq, "chi")
+        return self._f["fd_commands"](chi, self.angles_sc(chi), _vec(dchi, self.nq, "dchi"),
+                                      _vec(c, 4 + self.n_joints, "c"), *self._p)[0]
 
     def command_response(self, chi, dchi, c_rest) -> tuple[np.ndarray, np.ndarray]:
         """The forward dynamics as an affine map of ``c_a = [thrust, tau_x, tau_y]``: ``ddchi = R c_a + d``.
@@ -250,8 +257,9 @@ class Model:
         d : ndarray, shape (nq,)
             ``A^-1 (G[:, 3:] c_rest - B dchi - g)``, the acceleration at ``c_a = 0``.
         """
+        chi = _vec(chi, self.nq, "chi")
         R, d = self._f["command_response"](
-            _vec(chi, self.nq, "chi"), _vec(dchi, self.nq, "dchi"), _vec(c_rest, 1 + self.n_joints, "c_rest"), *self._p
+            chi, self.angles_sc(chi), _vec(dchi, self.nq, "dchi"), _vec(c_rest, 1 + self.n_joints, "c_rest"), *self._p
         )
         return R, d
 

@@ -56,7 +56,7 @@ int amv_pelican_2dof_model_ee_pose(const amv_pelican_2dof_params* p, const AMV_R
     return amv_pelican_2dof_ee_pose(arg, res, iw, w, 0);
 }
 
-int amv_pelican_2dof_model_clik_kinematics(const amv_pelican_2dof_params* p, const AMV_REAL* chi, AMV_REAL* p_e, AMV_REAL* R_e, AMV_REAL* J_gamma, AMV_REAL* J_sigma)
+int amv_pelican_2dof_model_clik_kinematics(const amv_pelican_2dof_params* p, const AMV_REAL* chi, const AMV_REAL* sc, AMV_REAL* p_e, AMV_REAL* R_e, AMV_REAL* J_gamma, AMV_REAL* J_sigma)
 {
     const casadi_real* arg[AMV_PELICAN_2DOF_CLIK_KINEMATICS_SZ_ARG];
     casadi_real* res[AMV_PELICAN_2DOF_CLIK_KINEMATICS_SZ_RES];
@@ -64,6 +64,7 @@ int amv_pelican_2dof_model_clik_kinematics(const amv_pelican_2dof_params* p, con
     casadi_real w[AMV_PELICAN_2DOF_CLIK_KINEMATICS_SZ_W_ALLOC];
     (void)p;
     arg[0] = chi;
+    arg[1] = sc;
     res[0] = p_e;
     res[1] = R_e;
     res[2] = J_gamma;
@@ -71,16 +72,17 @@ int amv_pelican_2dof_model_clik_kinematics(const amv_pelican_2dof_params* p, con
     return amv_pelican_2dof_clik_kinematics(arg, res, iw, w, 0);
 }
 
-int amv_pelican_2dof_model_command_response(const amv_pelican_2dof_params* p, const AMV_REAL* chi, const AMV_REAL* dchi, const AMV_REAL* c_rest, AMV_REAL* R, AMV_REAL* d)
+int amv_pelican_2dof_model_command_response(const amv_pelican_2dof_params* p, const AMV_REAL* chi, const AMV_REAL* sc, const AMV_REAL* dchi, const AMV_REAL* c_rest, AMV_REAL* R, AMV_REAL* d)
 {
     const casadi_real* arg[AMV_PELICAN_2DOF_COMMAND_RESPONSE_SZ_ARG];
     casadi_real* res[AMV_PELICAN_2DOF_COMMAND_RESPONSE_SZ_RES];
     casadi_int iw[AMV_PELICAN_2DOF_COMMAND_RESPONSE_SZ_IW_ALLOC];
     casadi_real w[AMV_PELICAN_2DOF_COMMAND_RESPONSE_SZ_W_ALLOC];
     arg[0] = chi;
-    arg[1] = dchi;
-    arg[2] = c_rest;
-    arg[3] = p->payload;
+    arg[1] = sc;
+    arg[2] = dchi;
+    arg[3] = c_rest;
+    arg[4] = p->payload;
     res[0] = R;
     res[1] = d;
     return amv_pelican_2dof_command_response(arg, res, iw, w, 0);
@@ -98,16 +100,17 @@ int amv_pelican_2dof_model_gravity(const amv_pelican_2dof_params* p, const AMV_R
     return amv_pelican_2dof_gravity(arg, res, iw, w, 0);
 }
 
-int amv_pelican_2dof_model_fd_commands(const amv_pelican_2dof_params* p, const AMV_REAL* chi, const AMV_REAL* dchi, const AMV_REAL* c, AMV_REAL* ddchi)
+int amv_pelican_2dof_model_fd_commands(const amv_pelican_2dof_params* p, const AMV_REAL* chi, const AMV_REAL* sc, const AMV_REAL* dchi, const AMV_REAL* c, AMV_REAL* ddchi)
 {
     const casadi_real* arg[AMV_PELICAN_2DOF_FD_COMMANDS_SZ_ARG];
     casadi_real* res[AMV_PELICAN_2DOF_FD_COMMANDS_SZ_RES];
     casadi_int iw[AMV_PELICAN_2DOF_FD_COMMANDS_SZ_IW_ALLOC];
     casadi_real w[AMV_PELICAN_2DOF_FD_COMMANDS_SZ_W_ALLOC];
     arg[0] = chi;
-    arg[1] = dchi;
-    arg[2] = c;
-    arg[3] = p->payload;
+    arg[1] = sc;
+    arg[2] = dchi;
+    arg[3] = c;
+    arg[4] = p->payload;
     res[0] = ddchi;
     return amv_pelican_2dof_fd_commands(arg, res, iw, w, 0);
 }
@@ -856,8 +859,30 @@ static int amv_pelican_2dof_solve_with_limits(const amv_pelican_2dof_params* p, 
     return 0;
 }
 
+void amv_pelican_2dof_angles_sc(const AMV_REAL* chi, AMV_REAL* sc)
+{
+    sc[0] = AMV_SIN(chi[3]);
+    sc[1] = AMV_COS(chi[3]);
+    sc[2] = AMV_SIN(chi[4]);
+    sc[3] = AMV_COS(chi[4]);
+    sc[4] = AMV_SIN(chi[5]);
+    sc[5] = AMV_COS(chi[5]);
+    sc[6] = AMV_SIN(chi[6]);
+    sc[7] = AMV_COS(chi[6]);
+    sc[8] = AMV_SIN(chi[7]);
+    sc[9] = AMV_COS(chi[7]);
+}
+
 int amv_pelican_2dof_ctrl_step(const amv_pelican_2dof_params* p, amv_pelican_2dof_ctrl_state* st, const amv_pelican_2dof_measurement* m,
                      const amv_pelican_2dof_target* t, amv_pelican_2dof_command* out)
+{
+    AMV_REAL sc[AMV_PELICAN_2DOF_NSC];
+    amv_pelican_2dof_angles_sc(m->chi, sc);
+    return amv_pelican_2dof_ctrl_step_sc(p, st, m, sc, t, out);
+}
+
+int amv_pelican_2dof_ctrl_step_sc(const amv_pelican_2dof_params* p, amv_pelican_2dof_ctrl_state* st, const amv_pelican_2dof_measurement* m,
+                        const AMV_REAL* sc, const amv_pelican_2dof_target* t, amv_pelican_2dof_command* out)
 {
     const AMV_REAL* chi = m->chi;
     const AMV_REAL* dchi = m->dchi;
@@ -874,8 +899,8 @@ int amv_pelican_2dof_ctrl_step(const amv_pelican_2dof_params* p, amv_pelican_2do
     roll = chi[5];
 
     /* --- errors, heading frame, integrals (updated first, used this period) */
-    cp = AMV_COS(psi);
-    sp = AMV_SIN(psi);
+    cp = sc[1]; /* cos(psi) */
+    sp = sc[0];
     ex = gr[0] - chi[0];
     ey = gr[1] - chi[1];
     eh[0] = cp * ex + sp * ey;
@@ -904,7 +929,7 @@ int amv_pelican_2dof_ctrl_step(const amv_pelican_2dof_params* p, amv_pelican_2do
     lp.zsens[1] = AMV_R(0.0);
     lp.zsens[2] = -p->z_kp * p->z_kdd;
     lp.T0 = p->m_total * p->gravity + p->z_kp * (ez + p->z_ki * st->int_z - p->z_kd * dchi[2] - p->z_kdd * AMV_R(0.0));
-    omega_z = dchi[3] * AMV_COS(theta) * AMV_COS(roll) - dchi[4] * AMV_SIN(roll); /* body yaw rate */
+    omega_z = dchi[3] * sc[3] * sc[5] - dchi[4] * sc[4]; /* body yaw rate: cos(theta) cos(phi), sin(phi) */
     u_yaw = p->yaw_kp * (e_yaw + p->yaw_ki * st->int_yaw - p->yaw_kd * omega_z);
     /* roll/pitch PD (11) at zero demand; affine in the demand with slope kp */
     lp.tx0 = p->rp_kp * ((AMV_R(0.0) - roll) - p->rp_kd * dchi[5]);
@@ -932,7 +957,7 @@ int amv_pelican_2dof_ctrl_step(const amv_pelican_2dof_params* p, amv_pelican_2do
     }
 
     /* --- dynamics at the current state, affine in the commands the kdd loop solves for */
-    if (amv_pelican_2dof_model_command_response(p, chi, dchi, lp.c_const + 3, lp.R, lp.d)) return -1;
+    if (amv_pelican_2dof_model_command_response(p, chi, sc, dchi, lp.c_const + 3, lp.R, lp.d)) return -1;
 
     out->saturation = 0;
     if (!p->has_limits) {
@@ -952,13 +977,20 @@ int amv_pelican_2dof_ctrl_step(const amv_pelican_2dof_params* p, amv_pelican_2do
     /* --- CLIK (10): forward Euler, for the next period */
     {
         AMV_REAL pe[3], Re[9], phi_er[3], e[6], w[6], tw[6], vv[6], Jg[6 * AMV_PELICAN_2DOF_NG], Js[12];
-        AMV_REAL Jinv[AMV_PELICAN_2DOF_NG * 6], cs, ss, ct, stt;
+        AMV_REAL Jinv[AMV_PELICAN_2DOF_NG * 6], sc_r[AMV_PELICAN_2DOF_NSC], cs, ss, ct, stt;
         int r;
         for (i = 0; i < 4; ++i) chi_r[i] = gr[i];
         chi_r[4] = chi[4];
         chi_r[5] = chi[5];
         for (i = 0; i < AMV_PELICAN_2DOF_NJ; ++i) chi_r[6 + i] = gr[4 + i];
-        if (amv_pelican_2dof_model_clik_kinematics(p, chi_r, pe, Re, Jg, Js)) return -1;
+        for (i = 0; i < AMV_PELICAN_2DOF_NSC; ++i) sc_r[i] = sc[i]; /* theta, phi: measured */
+        sc_r[0] = AMV_SIN(gr[3]);
+        sc_r[1] = AMV_COS(gr[3]);
+        sc_r[6] = AMV_SIN(gr[4]);
+        sc_r[7] = AMV_COS(gr[4]);
+        sc_r[8] = AMV_SIN(gr[5]);
+        sc_r[9] = AMV_COS(gr[5]);
+        if (amv_pelican_2dof_model_clik_kinematics(p, chi_r, sc_r, pe, Re, Jg, Js)) return -1;
         amv_pelican_2dof_euler_zyx(Re, phi_er);
         for (i = 0; i < 3; ++i) {
             e[i] = t->x_ed[i] - pe[i];

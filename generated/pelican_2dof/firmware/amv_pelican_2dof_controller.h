@@ -84,6 +84,7 @@ extern "C" {
 #define AMV_PELICAN_2DOF_NI 0  /* inertial parameters (0 unless derived with --parametric-inertia) */
 #define AMV_PELICAN_2DOF_NJ_ALLOC 2  /* max(NJ, 1): length of per-joint arrays (C99 has no empty arrays) */
 #define AMV_PELICAN_2DOF_NI_ALLOC 1  /* max(NI, 1) */
+#define AMV_PELICAN_2DOF_NSC 10  /* sc: [sin, cos] of chi[3], chi[4], chi[5], chi[6], chi[7] (psi, theta, phi, revolute joints) */
 
 /* CasADi work sizes of the kernels called: what the generated C needs (its header's
  * <kernel>_SZ_*; the .c checks them with #error).  CasADi's SX interpreter needs more
@@ -95,13 +96,13 @@ extern "C" {
 #define AMV_PELICAN_2DOF_EE_POSE_SZ_W 0  /* Function.sz_w() = 20 */
 #define AMV_PELICAN_2DOF_EE_POSE_SZ_IW_ALLOC 1
 #define AMV_PELICAN_2DOF_EE_POSE_SZ_W_ALLOC 1
-#define AMV_PELICAN_2DOF_CLIK_KINEMATICS_SZ_ARG 1
+#define AMV_PELICAN_2DOF_CLIK_KINEMATICS_SZ_ARG 2
 #define AMV_PELICAN_2DOF_CLIK_KINEMATICS_SZ_RES 4
 #define AMV_PELICAN_2DOF_CLIK_KINEMATICS_SZ_IW 0
-#define AMV_PELICAN_2DOF_CLIK_KINEMATICS_SZ_W 0  /* Function.sz_w() = 35 */
+#define AMV_PELICAN_2DOF_CLIK_KINEMATICS_SZ_W 0  /* Function.sz_w() = 34 */
 #define AMV_PELICAN_2DOF_CLIK_KINEMATICS_SZ_IW_ALLOC 1
 #define AMV_PELICAN_2DOF_CLIK_KINEMATICS_SZ_W_ALLOC 1
-#define AMV_PELICAN_2DOF_COMMAND_RESPONSE_SZ_ARG 4
+#define AMV_PELICAN_2DOF_COMMAND_RESPONSE_SZ_ARG 5
 #define AMV_PELICAN_2DOF_COMMAND_RESPONSE_SZ_RES 2
 #define AMV_PELICAN_2DOF_COMMAND_RESPONSE_SZ_IW 0
 #define AMV_PELICAN_2DOF_COMMAND_RESPONSE_SZ_W 0  /* Function.sz_w() = 119 */
@@ -113,7 +114,7 @@ extern "C" {
 #define AMV_PELICAN_2DOF_GRAVITY_SZ_W 0  /* Function.sz_w() = 33 */
 #define AMV_PELICAN_2DOF_GRAVITY_SZ_IW_ALLOC 1
 #define AMV_PELICAN_2DOF_GRAVITY_SZ_W_ALLOC 1
-#define AMV_PELICAN_2DOF_FD_COMMANDS_SZ_ARG 4
+#define AMV_PELICAN_2DOF_FD_COMMANDS_SZ_ARG 5
 #define AMV_PELICAN_2DOF_FD_COMMANDS_SZ_RES 1
 #define AMV_PELICAN_2DOF_FD_COMMANDS_SZ_IW 0
 #define AMV_PELICAN_2DOF_FD_COMMANDS_SZ_W 0  /* Function.sz_w() = 130 */
@@ -294,6 +295,15 @@ void amv_pelican_2dof_ctrl_reset(const amv_pelican_2dof_params* p, amv_pelican_2
 int amv_pelican_2dof_ctrl_step(const amv_pelican_2dof_params* p, amv_pelican_2dof_ctrl_state* st, const amv_pelican_2dof_measurement* m,
                      const amv_pelican_2dof_target* t, amv_pelican_2dof_command* out);
 
+/* amv_pelican_2dof_ctrl_step with sc = amv_pelican_2dof_angles_sc(m->chi) supplied by the caller (the rollout
+ * shares it with the integrator); the same result. */
+int amv_pelican_2dof_ctrl_step_sc(const amv_pelican_2dof_params* p, amv_pelican_2dof_ctrl_state* st, const amv_pelican_2dof_measurement* m,
+                        const AMV_REAL* sc, const amv_pelican_2dof_target* t, amv_pelican_2dof_command* out);
+
+/* sc (AMV_PELICAN_2DOF_NSC) = [sin, cos] of each angle of chi (AMV_PELICAN_2DOF_NQ) the kernels take: psi, theta, phi,
+ * then the revolute joints (chi indices 3, 4, 5, 6, 7). */
+void amv_pelican_2dof_angles_sc(const AMV_REAL* chi, AMV_REAL* sc);
+
 /* The pseudo-inverse of the CLIK (see above): J is 6 x 6 column-major (J_gamma),
  * J_inv receives 6 x 6 column-major; *dls_active and *sigma_min as in command.
  * Returns 0, or -1 if J is not finite. */
@@ -332,23 +342,25 @@ void amv_pelican_2dof_command_pack(const amv_pelican_2dof_command* d, AMV_REAL* 
  */
 int amv_pelican_2dof_model_ee_pose(const amv_pelican_2dof_params* p, const AMV_REAL* chi, AMV_REAL* p_e, AMV_REAL* R_e);
 
-/* amv_pelican_2dof_clik_kinematics: End-effector pose (1)-(2) and the CLIK Jacobians (3)-(5) at one point, sharing the trigonometry.
+/* amv_pelican_2dof_clik_kinematics: End-effector pose (1)-(2) and the CLIK Jacobians (3)-(5) at one point; the angles enter as sc.
  *   chi (8): (nq,) generalized coordinates [x y z (m, world); psi theta phi (rad, ZYX); q (rad or m)]
+ *   sc (10): (10,) [sin psi, cos psi, sin theta, cos theta, sin phi, cos phi, sin q1, cos q1, sin q2, cos q2] of chi (rad -> 1)
  *   p_e (3, out): (3,) m, world frame: end-effector position
  *   R_e (3x3, out): (3, 3), end-effector frame to world
  *   J_gamma (6x6, out): (6, 6): v_e = J_gamma d(gamma) + J_sigma d(sigma_b), world
  *   J_sigma (6x2, out): (6, 2): columns of J_b T_A for (theta, phi)
  */
-int amv_pelican_2dof_model_clik_kinematics(const amv_pelican_2dof_params* p, const AMV_REAL* chi, AMV_REAL* p_e, AMV_REAL* R_e, AMV_REAL* J_gamma, AMV_REAL* J_sigma);
+int amv_pelican_2dof_model_clik_kinematics(const amv_pelican_2dof_params* p, const AMV_REAL* chi, const AMV_REAL* sc, AMV_REAL* p_e, AMV_REAL* R_e, AMV_REAL* J_gamma, AMV_REAL* J_sigma);
 
 /* amv_pelican_2dof_command_response: Forward dynamics as an affine map of c_a = [T, tau_x, tau_y]: ddchi = R c_a + d, R = A^-1 G[:, 0:3], d = A^-1 (G[:, 3:] c_rest - B dchi - g) (one LDL^T of M(q), 4 right-hand sides).
  *   chi (8): (nq,) generalized coordinates [x y z (m, world); psi theta phi (rad, ZYX); q (rad or m)]
+ *   sc (10): (10,) [sin psi, cos psi, sin theta, cos theta, sin phi, cos phi, sin q1, cos q1, sin q2, cos q2] of chi (rad -> 1)
  *   dchi (8): (nq,) generalized velocities d(chi)/dt (Euler-angle rates)
  *   c_rest (3): (3,) the commands fixed in the period: [tau_z (N m, B); tau_1..n (N m or N)]
  *   R (8x3, out): (8, 3) d(ddchi)/d[T, tau_x, tau_y]
  *   d (8, out): (8,) ddchi at T = tau_x = tau_y = 0
  */
-int amv_pelican_2dof_model_command_response(const amv_pelican_2dof_params* p, const AMV_REAL* chi, const AMV_REAL* dchi, const AMV_REAL* c_rest, AMV_REAL* R, AMV_REAL* d);
+int amv_pelican_2dof_model_command_response(const amv_pelican_2dof_params* p, const AMV_REAL* chi, const AMV_REAL* sc, const AMV_REAL* dchi, const AMV_REAL* c_rest, AMV_REAL* R, AMV_REAL* d);
 
 /* amv_pelican_2dof_gravity: Gravity term g(chi) of eq. (8) = dV/dchi.
  *   chi (8): (nq,) generalized coordinates [x y z (m, world); psi theta phi (rad, ZYX); q (rad or m)]
@@ -356,13 +368,14 @@ int amv_pelican_2dof_model_command_response(const amv_pelican_2dof_params* p, co
  */
 int amv_pelican_2dof_model_gravity(const amv_pelican_2dof_params* p, const AMV_REAL* chi, AMV_REAL* g);
 
-/* amv_pelican_2dof_fd_commands: Forward dynamics under the actuator commands: ddchi = A^-1 (G(chi) c - B dchi - g), with Lambda^-T G c formed in body coordinates (no input matrix, no Lambda^-T).
+/* amv_pelican_2dof_fd_commands: Forward dynamics under the actuator commands: ddchi = A^-1 (G(chi) c - B dchi - g), with Lambda^-T G c formed in body coordinates (no input matrix, no Lambda^-T); the angles enter as sc.
  *   chi (8): (nq,) generalized coordinates [x y z (m, world); psi theta phi (rad, ZYX); q (rad or m)]
+ *   sc (10): (10,) [sin psi, cos psi, sin theta, cos theta, sin phi, cos phi, sin q1, cos q1, sin q2, cos q2] of chi (rad -> 1)
  *   dchi (8): (nq,) generalized velocities d(chi)/dt (Euler-angle rates)
  *   c (6): (6,) actuator commands [T (N, along +z_B); tau_x tau_y tau_z (N m, body frame B); tau_1..n (N m or N)]
  *   ddchi (8, out): (8,) generalized accelerations
  */
-int amv_pelican_2dof_model_fd_commands(const amv_pelican_2dof_params* p, const AMV_REAL* chi, const AMV_REAL* dchi, const AMV_REAL* c, AMV_REAL* ddchi);
+int amv_pelican_2dof_model_fd_commands(const amv_pelican_2dof_params* p, const AMV_REAL* chi, const AMV_REAL* sc, const AMV_REAL* dchi, const AMV_REAL* c, AMV_REAL* ddchi);
 
 #ifdef __cplusplus
 } /* extern "C" */
