@@ -13,6 +13,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from amv_codegen.compiled import host_cflags
+
 from . import batch, call_overhead, derive_scaling, fd_kernel
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -59,7 +61,7 @@ def main(argv=None) -> int:
     p.add_argument("--batch-reps", type=int, default=5, help="repetitions of the batch benchmark (default 5)")
     args = p.parse_args(argv)
     RESULTS.mkdir(parents=True, exist_ok=True)
-    machine = {"python": platform.python_version(), "machine": platform.machine(), "processor": platform.processor(), "cflags": "-O3 -fPIC -shared -std=c99",
+    machine = {"python": platform.python_version(), "machine": platform.machine(), "processor": platform.processor(), "cflags": " ".join(host_cflags()),
                "loadavg_start": [round(x, 2) for x in os.getloadavg()]}
 
     print("derive wall time (benchmark model) ...", file=sys.stderr)
@@ -105,7 +107,7 @@ def main(argv=None) -> int:
         "## Cost growth with the number of joints",
         "",
         "Synthetic arms (`bench/arms.py`: revolute joints, axes cycling y, x, z). `ops` are arithmetic operations of the",
-        "generated CasADi functions (MANIFEST.json). `fd` = forward dynamics (RNEA bias + unrolled LDL^T of A);",
+        "generated CasADi functions (MANIFEST.json). `fd` = forward dynamics (RNEA bias + unrolled LDL^T of M(q));",
         "per-call times include the ctypes call from Python; `pin.aba` is Pinocchio's articulated-body algorithm",
         "on the equivalent chain, called from Python, measured in the same run.",
         "",

@@ -42,7 +42,7 @@ def run(reps: int = 7, calls: int = 20000, log=print) -> dict:
     import pinocchio_ref as ref
 
     from amv_codegen import load_model
-    from amv_codegen.compiled import CFLAGS, CFunction, FastCFunction, compile_library
+    from amv_codegen.compiled import CFunction, FastCFunction, compile_library, host_cflags
 
     model = load_model()
     rng = np.random.default_rng(0)
@@ -92,7 +92,7 @@ def run(reps: int = 7, calls: int = 20000, log=print) -> dict:
         "nq": model.nq,
         "reps": reps,
         "calls_per_rep": calls,
-        "cflags": " ".join(CFLAGS),
+        "cflags": " ".join(host_cflags()),
         "us_per_call": out_stats,
         "api_overhead_us": _stats(overheads),
         "ratio_api_over_pin_aba": round(med["api"] / med["pin_aba"], 3),

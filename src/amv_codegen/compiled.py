@@ -34,6 +34,7 @@ import numpy as np
 __all__ = [
     "CFLAGS",
     "NATIVE_FLAGS",
+    "host_cflags",
     "compile_library",
     "CFunction",
     "FastCFunction",
@@ -68,6 +69,11 @@ _warned = False
 
 def _native_wanted() -> bool:
     return os.environ.get("AMV_CODEGEN_NATIVE", "1").strip().lower() not in ("0", "false", "no", "off")
+
+
+def host_cflags() -> tuple:
+    """The flags a (small) library is built with here: :data:`CFLAGS`, plus :data:`NATIVE_FLAGS` unless turned off."""
+    return (*CFLAGS, *(NATIVE_FLAGS if _native_wanted() else ()))
 
 
 def _cpu_fingerprint() -> str:

@@ -64,10 +64,19 @@ def T_A(phi) -> np.ndarray:
 
 
 def wrap_angle(a):
-    """Wrap angles (rad) to (-pi, pi]; works elementwise on arrays."""
+    """Wrap angles (rad) to (-pi, pi]; works elementwise on arrays.
+
+    Angles already inside (-pi, pi) are returned exactly (the shift by pi
+    would round small ones), and without the slow floating-point modulo when
+    all are (the common case of logged errors).
+    """
     a = np.asarray(a, dtype=float)
+    inside = np.abs(a) < np.pi
+    if inside.all():
+        return a.copy() if a.ndim else float(a)
     w = np.mod(a + np.pi, 2.0 * np.pi) - np.pi
     w = np.where(w == -np.pi, np.pi, w)
+    w = np.where(inside, a, w)
     return w if w.ndim else float(w)
 
 
