@@ -55,8 +55,8 @@ void amv_pelican_2dof_sim_reset(const amv_pelican_2dof_params* p, amv_pelican_2d
 }
 
 /* sin/cos of the angles of x from those of x0 (sc0), by angle addition: x - x0 is one RK4 stage,
- * so sin and cos of the difference d come from their Taylor series (|d| <= 2^-5: the first
- * omitted terms are below 1e-19 of the result); a larger step calls libm.  Within 2 ulp of libm. */
+ * so sin and cos of the difference d come from their Taylor series (|d| <= 2^-5; the constants
+ * fold to multiplications); a larger step calls libm.  Within 2 ulp of libm. */
 static void amv_pelican_2dof_stage_sc(const double* x0, const double* sc0, const double* x, double* sc)
 {
     static const int idx[AMV_PELICAN_2DOF_NSC / 2] = { 3, 4, 5, 6, 7 };
@@ -64,9 +64,9 @@ static void amv_pelican_2dof_stage_sc(const double* x0, const double* sc0, const
     for (k = 0; k < AMV_PELICAN_2DOF_NSC / 2; ++k) {
         const double d = x[idx[k]] - x0[idx[k]];
         if (fabs(d) <= 0.03125) {
-            const double d2 = d * d;
-            const double sd = d * (1.0 - d2 / 6.0 * (1.0 - d2 / 20.0 * (1.0 - d2 / 42.0 * (1.0 - d2 / 72.0))));
-            const double cd = 1.0 - d2 / 2.0 * (1.0 - d2 / 12.0 * (1.0 - d2 / 30.0 * (1.0 - d2 / 56.0)));
+            const double d2 = d * d; /* <= 2^-10: d^9/9! and d^10/10! are below 1e-19 */
+            const double sd = d + d * d2 * (-1.0 / 6.0 + d2 * (1.0 / 120.0 + d2 * (-1.0 / 5040.0)));
+            const double cd = 1.0 + d2 * (-0.5 + d2 * (1.0 / 24.0 + d2 * (-1.0 / 720.0 + d2 * (1.0 / 40320.0))));
             const double s0 = sc0[2 * k], c0 = sc0[2 * k + 1];
             sc[2 * k] = s0 * cd + c0 * sd;
             sc[2 * k + 1] = c0 * cd - s0 * sd;
@@ -141,14 +141,15 @@ static int amv_pelican_2dof_integrate(const amv_pelican_2dof_params* p, int meth
     return 0;
 }
 
-/* The divergence test of amv_codegen.sim.core._check_state: a STOP_* code or -1 (fine). */
-static int amv_pelican_2dof_check_state(const amv_pelican_2dof_rollout_config* cfg, const double* chi, const double* dchi)
+/* The divergence test of amv_codegen.sim.core._check_state: a STOP_* code or -1 (fine);
+ * sc = amv_pelican_2dof_angles_sc(chi). */
+static int amv_pelican_2dof_check_state(const amv_pelican_2dof_rollout_config* cfg, const double* chi, const double* dchi, const double* sc)
 {
     int i;
     for (i = 0; i < AMV_PELICAN_2DOF_NQ; ++i) {
         if (!isfinite(chi[i]) || !isfinite(dchi[i])) return AMV_PELICAN_2DOF_STOP_NONFINITE_STATE;
     }
-    if (!(cos(chi[4]) * cos(chi[5]) > 0.0)) return AMV_PELICAN_2DOF_STOP_TILT;
+    if (!(sc[3] * sc[5] > 0.0)) return AMV_PELICAN_2DOF_STOP_TILT; /* cos(theta) cos(phi) */
     for (i = 0; i < AMV_PELICAN_2DOF_NQ; ++i) {
         if (fabs(chi[i]) > cfg->max_abs_coordinate) return AMV_PELICAN_2DOF_STOP_COORDINATE_BOUND;
     }
@@ -208,14 +209,15 @@ int amv_pelican_2dof_rollout(const amv_pelican_2dof_params* p, const amv_pelican
     const double h = cfg->dt;
     const double Tc = (double)cfg->control_every * cfg->dt;
     long rows;
+    double sc[AMV_PELICAN_2DOF_NSC]; /* sin/cos of the current state's angles, carried from the check to the next period */
     if (!p || !cfg || !t || !s || !log || max_rows < 0 || cfg->n_periods < 1 || cfg->control_every < 1 ||
         !(h > 0.0) || method < AMV_PELICAN_2DOF_RK4 || method > AMV_PELICAN_2DOF_SEMI_IMPLICIT_EULER || s->k < 0) {
         return AMV_PELICAN_2DOF_STOP_BAD_ARGUMENT;
     }
+    amv_pelican_2dof_angles_sc(s->chi, sc);
     for (rows = 0; rows < max_rows; ++rows) {
         amv_pelican_2dof_measurement m;
         amv_pelican_2dof_command c;
-        double sc[AMV_PELICAN_2DOF_NSC];
         const long k = s->k;
         double sum = 0.0;
         long j;
@@ -226,7 +228,6 @@ int amv_pelican_2dof_rollout(const amv_pelican_2dof_params* p, const amv_pelican
             m.chi[i] = s->chi[i];
             m.dchi[i] = s->dchi[i];
         }
-        amv_pelican_2dof_angles_sc(m.chi, sc);
         if (amv_pelican_2dof_ctrl_step_sc(p, &s->ctrl, &m, sc, t, &c)) return AMV_PELICAN_2DOF_STOP_NUMERICAL_ERROR;
         amv_pelican_2dof_write_row(p, log, k, (double)k * Tc, s, sc, &c);
         s->k = k + 1;
@@ -237,7 +238,8 @@ int amv_pelican_2dof_rollout(const amv_pelican_2dof_params* p, const amv_pelican
         for (j = 1; j < cfg->control_every; ++j) {
             if (amv_pelican_2dof_integrate(p, method, c.commands, h, 0, 0, s->chi, s->dchi)) return AMV_PELICAN_2DOF_STOP_NUMERICAL_ERROR;
         }
-        why = amv_pelican_2dof_check_state(cfg, s->chi, s->dchi);
+        amv_pelican_2dof_angles_sc(s->chi, sc);
+        why = amv_pelican_2dof_check_state(cfg, s->chi, s->dchi, sc);
         if (why >= 0) return why;
     }
     return (s->k >= cfg->n_periods) ? AMV_PELICAN_2DOF_STOP_DONE : AMV_PELICAN_2DOF_STOP_PAUSED;
