@@ -22,11 +22,13 @@
  *     commands are affine in a, c = c0 + D a, and the forward dynamics are affine
  *     in the commands, ddchi = A^-1 (G c - b), so a solves the 3x3 system
  *     (I - S A^-1 G D) a = S A^-1 (G c0 - b) (S selects rows 0:3), exactly, every
- *     period (A = mass_matrix, G = input_matrix, b = bias; LU with partial
- *     pivoting for A, Cramer's rule for the 3x3 system with an LU fallback when
- *     |det| <= 1e-6 (sum |M_ij|)^3).
+ *     period.  Only thrust, tau_x and tau_y depend on a (D has three non-zero
+ *     rows), so the kernel command_response gives A^-1 G for those three columns
+ *     and A^-1 (G c - b) at c = [0, 0, 0, tau_z, tau_1..n] from one LDL^T of the
+ *     locked mass matrix M(q) (A = Lambda^T M Lambda); the 3x3 system by Cramer's
+ *     rule, with an LU fallback when |det| <= 1e-6 (sum |M_ij|)^3.
  *     With limits on (params.has_limits): tau_z and the joint torques are clipped
- *     once; the tilt demands and thrust, tau_x, tau_y are clipped inside the loop
+ *     once (before that kernel call); the tilt demands and thrust, tau_x, tau_y are clipped inside the loop
  *     solve by an active-set iteration (at most 8 passes), so the solved
  *     acceleration is the one the clipped commands produce.
  *  5. CLIK (10) with the measured sigma_b = [theta, phi], dsigma_b:
