@@ -87,6 +87,11 @@ def markdown(r: dict) -> str:
         f"| runs ok; median final EE position error | {r['n_ok']} / {r['n_scenarios']}; {r['median_final_ee_err_m'] * 1e3:.1f} mm |",
         f"| {r['subset']} scenarios, 1 thread vs {r['threads']} (interleaved) | {a['median']:.2f} s vs {b['median']:.2f} s: "
         f"speed-up {r['speedup_all_threads_over_1']}x |",
+        "",
+        "Threads: CasADi's generated memory checkout (`<f>_checkout()` / `<f>_release()`, a static counter) is not "
+        "thread-safe; the compiled loop never calls it (mem = 0, work arrays on each thread's stack) and holds no static "
+        "mutable state, so every thread runs its own scenarios with nothing shared. `tests/test_batch.py` checks the "
+        "objects for writable static data and that threaded results are bit-identical to serial runs.",
     ])
 
 
