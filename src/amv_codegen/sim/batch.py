@@ -230,6 +230,7 @@ def run_batch(
 
     common = {"duration": duration, "dt": dt, "integrator": integrator, "limits": limits, "options": options}
     P, C, T, S, tgts, periods = [], [], [], [], [], []
+    resolved = {}
     for i in range(N):
         item = None if scn_list is None else scn_list[i]
         kw = {k: v[i] for k, v in lists.items() if v is not None}
@@ -242,23 +243,32 @@ def run_batch(
             kw["scenario"] = item
         for k, v in common.items():
             kw.setdefault(k, v)
-        m_i = _payload_model(model, kw.get("payload"))
-        scenario = kw.get("scenario")
-        cfg = _resolve_config(m_i, scenario, kw.get("gains"), kw.get("limits"), kw.get("options"))
-        scn = _override(cfg.scenario, duration=kw.get("duration"), dt=kw.get("dt"), integrator=kw.get("integrator"))
+        # Runs that differ only in their target share the validated settings: resolve those once
+        # (the inputs are the caller's objects, alive for the whole call, so their ids are stable).
+        key = tuple(id(kw.get(k)) for k in ("payload", "scenario", "gains", "limits", "options", "duration", "dt",
+                                             "integrator"))
+        if key not in resolved:
+            m_i = _payload_model(model, kw.get("payload"))
+            scenario = kw.get("scenario")
+            cfg = _resolve_config(m_i, scenario, kw.get("gains"), kw.get("limits"), kw.get("options"))
+            scn = _override(cfg.scenario, duration=kw.get("duration"), dt=kw.get("dt"), integrator=kw.get("integrator"))
+            src = getattr(m_i.spec, "source", None) if scenario is None else (scenario if isinstance(scenario, (str, Path)) else None)
+            chi0, dchi0 = _initial_state(scn, n, src)
+            _check_per_joint(cfg, n, src)
+            Tc = scn.control_period
+            n_periods = int(math.floor(scn.duration / Tc + 1e-9)) + 1
+            params = compiled_loop.pack_params(m_i, cfg.gains, dt=Tc, limits=cfg.limits, options=cfg.options)
+            config_row = compiled_loop.pack_rollout_config(
+                dt=scn.dt, control_every=scn.control_every, integrator=scn.integrator, n_periods=n_periods,
+                max_abs_coordinate=MAX_ABS_COORDINATE, max_abs_rate=MAX_ABS_RATE)
+            state0 = np.concatenate((chi0, dchi0, loop.ctrl_reset(params, np.ascontiguousarray(chi0)), [0.0]))
+            resolved[key] = (scn, params, config_row, state0, n_periods)
+        scn, params, config_row, state0, n_periods = resolved[key]
         tgt = _target(scn, kw.get("target"))
-        src = getattr(m_i.spec, "source", None) if scenario is None else (scenario if isinstance(scenario, (str, Path)) else None)
-        chi0, dchi0 = _initial_state(scn, n, src)
-        _check_per_joint(cfg, n, src)
-        Tc = scn.control_period
-        n_periods = int(math.floor(scn.duration / Tc + 1e-9)) + 1
-        params = compiled_loop.pack_params(m_i, cfg.gains, dt=Tc, limits=cfg.limits, options=cfg.options)
         P.append(params)
-        C.append(compiled_loop.pack_rollout_config(
-            dt=scn.dt, control_every=scn.control_every, integrator=scn.integrator, n_periods=n_periods,
-            max_abs_coordinate=MAX_ABS_COORDINATE, max_abs_rate=MAX_ABS_RATE))
+        C.append(config_row)
         T.append(compiled_loop.pack_target(tgt))
-        S.append(np.concatenate((chi0, dchi0, loop.ctrl_reset(params, np.ascontiguousarray(chi0)), [0.0])))
+        S.append(state0)
         tgts.append(tgt.x_ed)
         periods.append(n_periods)
 
@@ -274,10 +284,9 @@ def run_batch(
                          "log fewer fields or run fewer/shorter scenarios per batch")
 
     def stack(rows):
-        a = np.ascontiguousarray(np.vstack(rows), dtype=float)
-        if all(np.array_equal(r, rows[0]) for r in rows[1:]):
-            return np.ascontiguousarray(a[:1]), 0  # shared by all scenarios
-        return a, a.shape[1]
+        if all(r is rows[0] for r in rows[1:]) or all(np.array_equal(r, rows[0]) for r in rows[1:]):
+            return np.ascontiguousarray(np.asarray(rows[0], dtype=float)[None, :]), 0  # shared by all scenarios
+        return np.ascontiguousarray(np.vstack(rows), dtype=float), len(rows[0])
 
     params, p_stride = stack(P)
     config, c_stride = stack(C)
