@@ -78,7 +78,6 @@ class Emitter:
         self.functions: list[dict] = []
         self.sx_functions: dict[str, ca.Function] = {}
         self._sx: dict = {}
-        self._done = 0
         nq = v.nq
         self.chi = self._group("chi", nq, "(nq,) generalized coordinates [x y z (m, world); psi theta phi (rad, ZYX); q (rad or m)]", v.chi)
         self.dchi = self._group("dchi", nq, "(nq,) generalized velocities d(chi)/dt (Euler-angle rates)", v.dchi)
@@ -126,12 +125,24 @@ class Emitter:
         """The parameter inputs every dynamics function takes after its state inputs."""
         return [self.payload] + ([self.inertial] if self.inertial is not None else [])
 
-    def _sync(self) -> None:
-        defs = self.v.prog.defs
-        for s, e in defs[self._done :]:
-            if s not in self._sx:  # the sin/cos placeholders of a trig_inputs() view are inputs
+    def _sync(self, value) -> None:
+        """Convert the placeholders ``value`` needs (and only those), in program order."""
+        prog = self.v.prog
+        need, todo = set(), []
+        for row in value:
+            for e in row:
+                todo.extend(sp.sympify(e).free_symbols)
+        while todo:
+            s = todo.pop()
+            if s in self._sx or s in need or s not in prog._def_of:
+                continue  # converted, queued, or an input (the sin/cos of a trig_inputs() view are inputs)
+            need.add(s)
+            todo.extend(prog._def_of[s].free_symbols)
+        if not need:
+            return
+        for s, e in prog.defs:
+            if s in need:
                 self._sx[s] = self.to_sx(e)
-        self._done = len(defs)
 
     def to_sx(self, e) -> ca.SX:
         """One SymPy expression over already-converted symbols -> SX."""
@@ -191,7 +202,7 @@ class Emitter:
         """A nested list of SymPy expressions (or an SX) -> dense SX matrix."""
         if isinstance(value, ca.SX):
             return ca.densify(value)
-        self._sync()
+        self._sync(value)
         rows = len(value)
         cols = len(value[0]) if rows else 0
         out = ca.SX.zeros(rows, cols)

@@ -34,6 +34,30 @@ def num(v: float) -> sp.Expr:
     return sp.Float(v)
 
 
+def _diff(e: sp.Expr, w: sp.Symbol) -> sp.Expr:
+    """``d e / d w`` for the sums, products and powers placeholders are made of; sympy.diff otherwise.
+
+    The same sum and product rules as SymPy's, without its Derivative
+    machinery, which dominates the derivation time of the Christoffel symbols.
+    """
+    if e == w:
+        return sp.Integer(1)
+    if w not in e.free_symbols:
+        return sp.Integer(0)
+    if e.is_Add:
+        return sp.Add(*[_diff(a, w) for a in e.args])
+    if e.is_Mul:
+        args = e.args
+        terms = []
+        for i, a in enumerate(args):
+            if w in a.free_symbols:
+                terms.append(sp.Mul(*args[:i], _diff(a, w), *args[i + 1:]))
+        return sp.Add(*terms)
+    if e.is_Pow and e.exp.is_Number:
+        return e.exp * e.base ** (e.exp - 1) * _diff(e.base, w)
+    return sp.diff(e, w)
+
+
 @dataclass
 class Program:
     """Ordered definitions ``placeholder := expr`` over a set of input symbols."""
@@ -44,6 +68,7 @@ class Program:
     _deps: dict = field(default_factory=dict)
     _trig: dict = field(default_factory=dict)  # sin/cos placeholder -> (angle, kind)
     _dcache: dict = field(default_factory=dict)
+    _pcache: dict = field(default_factory=dict)  # expr -> [(symbol, d expr / d symbol)], shared by every direction
     _counter: int = 0
     _by_expr: dict = field(default_factory=dict)
     _tangents: dict = field(default_factory=dict)  # direction symbol -> {input: rate}
@@ -135,17 +160,33 @@ class Program:
         self._dcache[key] = out
         return out
 
+    def _partials(self, expr: sp.Expr) -> list:
+        """``[(w, d expr / d w)]`` over the symbols of ``expr`` (by name), computed once per expression.
+
+        The Christoffel symbols differentiate the same program along every
+        chi_k: the partials of each definition do not depend on the direction.
+        """
+        hit = self._pcache.get(expr)
+        if hit is None:
+            hit = [(w, None) for w in sorted(expr.free_symbols, key=lambda s: s.name)]
+            self._pcache[expr] = hit
+        return hit
+
     def d_expr(self, expr, x: sp.Symbol) -> sp.Expr:
         """``d expr / d x`` by the chain rule over the placeholders ``expr`` mentions."""
         expr = sp.sympify(expr)
         total = sp.Integer(0)
-        for w in sorted(expr.free_symbols, key=lambda s: s.name):
+        parts = self._partials(expr)
+        for k, (w, dw_expr) in enumerate(parts):
             if not self._depends(w, x):
                 continue
             dw = self.d_symbol(w, x)
             if dw == 0:
                 continue
-            total += sp.diff(expr, w) * dw
+            if dw_expr is None:
+                dw_expr = _diff(expr, w)
+                parts[k] = (w, dw_expr)
+            total += dw_expr * dw
         return total
 
     def d(self, expr, x: sp.Symbol, prefix: str = "d") -> sp.Expr:
