@@ -46,7 +46,6 @@ from .. import packing
 from ..compiled import compile_library, find_compiler
 from ..config import ControllerOptions, Gains, Limits, SimConfig, per_joint
 from ..controller.hierarchy import ControllerState, ControlOutput, Target
-from ..rotations import wrap_angle
 
 __all__ = [
     "CompiledLoop",
@@ -426,7 +425,7 @@ def run_compiled(model, cfg: SimConfig, scn, tgt: Target, chi0: np.ndarray, dchi
     RuntimeError
         The C reported a numerical failure or a bad argument (a bug).
     """
-    from .core import MAX_ABS_COORDINATE, MAX_ABS_RATE, Result, _check_state, state_names
+    from .core import MAX_ABS_COORDINATE, MAX_ABS_RATE, _check_state, make_result, state_names
 
     loop = loop if loop is not None else load_loop(model)
     n = int(model.n_joints)
@@ -471,34 +470,13 @@ def run_compiled(model, cfg: SimConfig, scn, tgt: Target, chi0: np.ndarray, dchi
         a = log[name]
         return a if rows == a.shape[0] else a[:rows].copy()
 
-    ee_pos = take("ee_pos")
-    ee_eul = take("ee_euler")
-    x_ed = tgt.x_ed
     if progress is not None:
         progress(1.0)
-    res = Result(
-        t=take("t"),
-        chi=take("chi"),
-        dchi=take("dchi"),
-        gamma_r=take("gamma_r"),
-        thrust=take("thrust"),
-        body_moment=take("body_moment"),
-        joint_torque=take("joint_torque").reshape(rows, n),
-        ee_pos=ee_pos,
-        ee_euler=ee_eul,
-        ee_pos_err=x_ed[:3] - ee_pos,
-        ee_euler_err=np.asarray(wrap_angle(x_ed[3:] - ee_eul)).reshape(rows, 3),
-        dls_active=take("dls_active").astype(bool),
-        saturated=take("saturation") != 0,
-        integrals=take("integrals"),
-        status=status,
-        divergence=divergence,
-        scenario=scn,
-        gains=cfg.gains,
-        limits=cfg.limits,
-        options=cfg.options,
-        target=x_ed,
-        model_name=str(getattr(model, "name", "")),
+    res = make_result(
+        model, cfg, scn, tgt, t=take("t"), chi=take("chi"), dchi=take("dchi"), gamma_r=take("gamma_r"),
+        thrust=take("thrust"), body_moment=take("body_moment"), joint_torque=take("joint_torque").reshape(rows, n),
+        ee_pos=take("ee_pos"), ee_euler=take("ee_euler"), dls_active=take("dls_active").astype(bool),
+        saturated=take("saturation") != 0, integrals=take("integrals"), status=status, divergence=divergence,
         final_state=ControllerState(gamma_r=st["gamma_r"], int_xy=st["int_xy"], int_z=st["int_z"],
                                     int_yaw=st["int_yaw"], steps=int(st["steps"])),
     )

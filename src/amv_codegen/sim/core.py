@@ -45,7 +45,7 @@ from ..controller.hierarchy import HierarchicalController, Target
 from ..integrators import get_integrator
 from ..rotations import matrix_to_euler_zyx, wrap_angle
 
-__all__ = ["run", "Result", "MAX_ABS_COORDINATE", "MAX_ABS_RATE", "MAX_TILT", "state_names"]
+__all__ = ["run", "Result", "make_result", "MAX_ABS_COORDINATE", "MAX_ABS_RATE", "MAX_TILT", "state_names"]
 
 #: Divergence bound on every ``|chi_i|`` (m or rad).
 MAX_ABS_COORDINATE = 1.0e3
@@ -489,24 +489,32 @@ def run(
         p, R = model.ee_pose(chi_log[k])
         ee_pos[k] = p
         ee_eul[k] = matrix_to_euler_zyx(R)
-    x_ed = tgt.x_ed
     if progress is not None:
         progress(1.0)
-    res = Result(
-        t=t_log[sl].copy(),
-        chi=chi_log,
-        dchi=dchi_log,
-        gamma_r=gam_log[sl],
-        thrust=cmd_log[sl, 0].copy(),
-        body_moment=cmd_log[sl, 1:4].copy(),
-        joint_torque=cmd_log[sl, 4:].copy(),
+    res = make_result(
+        model, cfg, scn, tgt, t=t_log[sl].copy(), chi=chi_log, dchi=dchi_log, gamma_r=gam_log[sl],
+        thrust=cmd_log[sl, 0].copy(), body_moment=cmd_log[sl, 1:4].copy(), joint_torque=cmd_log[sl, 4:].copy(),
+        ee_pos=ee_pos, ee_euler=ee_eul, dls_active=dls_log[sl].copy(), saturated=sat_log[sl].copy(),
+        integrals=int_log[sl].copy(), status=status, divergence=divergence, final_state=ctrl.state.copy(),
+    )
+    res.wall_time = time.perf_counter() - t_start
+    return res
+
+
+def make_result(model, cfg: SimConfig, scn: Scenario, tgt, *, ee_pos, ee_euler, status, divergence, final_state,
+                **logs) -> Result:
+    """A :class:`Result` from the logs of either backend, with the end-effector errors against ``tgt``.
+
+    ``logs`` are the per-period arrays (``t, chi, dchi, gamma_r, thrust, body_moment,
+    joint_torque, dls_active, saturated, integrals``), taken as they are.
+    """
+    x_ed = tgt.x_ed
+    return Result(
+        **logs,
         ee_pos=ee_pos,
-        ee_euler=ee_eul,
+        ee_euler=ee_euler,
         ee_pos_err=x_ed[:3] - ee_pos,
-        ee_euler_err=np.asarray(wrap_angle(x_ed[3:] - ee_eul)).reshape(rows, 3),
-        dls_active=dls_log[sl].copy(),
-        saturated=sat_log[sl].copy(),
-        integrals=int_log[sl].copy(),
+        ee_euler_err=np.asarray(wrap_angle(x_ed[3:] - ee_euler)).reshape(ee_euler.shape),
         status=status,
         divergence=divergence,
         scenario=scn,
@@ -515,7 +523,5 @@ def run(
         options=cfg.options,
         target=x_ed,
         model_name=str(getattr(model, "name", "")),
-        final_state=ctrl.state.copy(),
+        final_state=final_state,
     )
-    res.wall_time = time.perf_counter() - t_start
-    return res
