@@ -57,7 +57,7 @@ import casadi as ca
 import numpy as np
 import scipy.linalg
 
-from .config import ControllerOptions, Gains
+from .config import ControllerOptions, Gains, per_joint
 from .controller.hierarchy import ControllerState, HierarchicalController, Target
 
 __all__ = [
@@ -443,10 +443,6 @@ class LoopSystem:
     equation: str
 
 
-def _per_joint(v, n):
-    return np.broadcast_to(np.asarray(v, dtype=float), (n,)).copy()
-
-
 def loop_systems(cl: ClosedLoopCasadi, x_eq) -> list[LoopSystem]:
     """The loops' ``A`` matrices from the generated model linearised at ``x_eq`` (see the module docstring)."""
     gn, n, nq = cl.gains, cl.n, cl.nq
@@ -505,7 +501,8 @@ def loop_systems(cl: ClosedLoopCasadi, x_eq) -> list[LoopSystem]:
     A[2] = m * np.array([b * z.kp * z.ki, -b * z.kp + Ac[2, 2], -b * z.kp * z.kd + Av[2, 2]])
     out.append(LoopSystem("z", ["int_e_z", "z-z*", "dz"], A, "eq. (14), gravity feed-forward, kdd loop solved"))
     # joints
-    jk, jk1, jkd = _per_joint(gn.joint.kp, n), _per_joint(gn.joint.kp1, n), _per_joint(gn.joint.kd, n)
+    jk, jk1, jkd = (per_joint(g, n, f"gains.joint.{k}") for g, k in
+                    ((gn.joint.kp, "kp"), (gn.joint.kp1, "kp1"), (gn.joint.kd, "kd")))
     for i in range(n):
         j = 6 + i
         bj = Bc[j, 4 + i]
