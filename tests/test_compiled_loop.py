@@ -357,6 +357,57 @@ def test_generated_c_builds_warning_free_and_runs(model, tmp_path):
     assert np.allclose(got[:-1], r.chi[-1], rtol=0, atol=1e-12) and got[-1] == pytest.approx(r.thrust[-1], abs=1e-12)
 
 
+STAGE_SC_C = r"""
+#include <math.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include "amv_pelican_2dof_rollout.c" /* for the static stage_sc */
+
+int main(void)
+{
+    double x0[AMV_PELICAN_2DOF_NQ], x[AMV_PELICAN_2DOF_NQ], sc0[AMV_PELICAN_2DOF_NSC], sc[AMV_PELICAN_2DOF_NSC];
+    double worst = 0.0;
+    long trial;
+    int i;
+    srand(7);
+    for (trial = 0; trial < 200000; ++trial) {
+        for (i = 0; i < AMV_PELICAN_2DOF_NQ; ++i) {
+            double u = rand() / (double)RAND_MAX, e = rand() / (double)RAND_MAX;
+            x0[i] = 20.0 * (u - 0.5);
+            /* steps from 1e-12 to 0.05: both sides of the 2^-5 switch to libm */
+            x[i] = x0[i] + ((trial & 1) ? 1.0 : -1.0) * pow(10.0, -12.0 + 10.7 * e);
+        }
+        amv_pelican_2dof_angles_sc(x0, sc0);
+        amv_pelican_2dof_stage_sc(x0, sc0, x, sc);
+        {
+            double ref[AMV_PELICAN_2DOF_NSC];
+            amv_pelican_2dof_angles_sc(x, ref);
+            for (i = 0; i < AMV_PELICAN_2DOF_NSC; ++i) {
+                double err = fabs(sc[i] - ref[i]);
+                if (err > worst) worst = err;
+            }
+        }
+    }
+    printf("%.3e\n", worst);
+    return 0;
+}
+"""
+
+
+def test_stage_angle_addition_is_within_a_few_ulp(model, tmp_path):
+    """The RK4 stages' sin/cos by angle addition (rollout.c) agree with libm to a few units in the last place."""
+    cc = shutil.which("gcc") or shutil.which("cc")
+    d = model.directory
+    src = tmp_path / "stage_sc.c"
+    src.write_text(STAGE_SC_C)
+    exe = tmp_path / "stage_sc"
+    srcs = [str(d / f"amv_pelican_2dof_{k}.c") for k in (*packing.KERNELS, "controller")]
+    subprocess.run([cc, "-std=c99", "-O2", f"-I{d}", str(src), *srcs, "-lm", "-o", str(exe)], check=True,
+                   capture_output=True, text=True)
+    worst = float(subprocess.run([str(exe)], check=True, capture_output=True, text=True).stdout)
+    assert worst <= 4.5e-16  # |sin|, |cos| <= 1: 2 ulp of 1 is 4.4e-16
+
+
 # --------------------------------------------------------------------------- other models
 
 ROOT = Path(__file__).resolve().parents[1]
