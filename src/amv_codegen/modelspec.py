@@ -428,10 +428,20 @@ def load_model_spec(path: str | Path, *, default_name: str | None = None) -> Mod
         raw = path.read_bytes()
     except OSError as exc:
         raise ModelFileError(path, "<file>", str(path), f"cannot read: {exc.strerror}") from None
+    sha = hashlib.sha256(raw).hexdigest()
+    key = (str(path), default_name, sha)
+    hit = _SPEC_CACHE.get(key)
+    if hit is not None:  # the same bytes parse to the same (frozen) spec: every sim.run() loads its model
+        return hit
     try:
         data = tomllib.loads(raw.decode("utf-8"))
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
         raise ModelFileError(path, "<toml>", path.name, f"not valid TOML: {exc}") from None
-    return parse_model_spec(
-        data, source=path, default_name=default_name or path.stem.replace(".", "_"), sha256=hashlib.sha256(raw).hexdigest()
-    )
+    spec = parse_model_spec(data, source=path, default_name=default_name or path.stem.replace(".", "_"), sha256=sha)
+    if len(_SPEC_CACHE) >= 64:
+        _SPEC_CACHE.clear()
+    _SPEC_CACHE[key] = spec
+    return spec
+
+
+_SPEC_CACHE: dict = {}
