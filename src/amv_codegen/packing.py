@@ -45,7 +45,7 @@ __all__ = [
 ]
 
 #: CasADi-generated kernels the controller and the rollout call (in ``generated/<model>/``).
-KERNELS = ("ee_pose", "clik_kinematics", "command_response", "gravity", "fd_commands")
+KERNELS = ("clik_kinematics", "command_response", "gravity", "fd_commands")
 
 #: ``Scenario.integrator`` -> code of the C rollout (``AMV_<MODEL>_RK4`` ...).
 INTEGRATOR_CODES = {"rk4": 0, "euler": 1, "semi_implicit_euler": 2}

@@ -6,17 +6,12 @@
 #include <math.h>
 
 #include "amv_pelican_2dof_controller.h"
-#include "amv_pelican_2dof_ee_pose.h"
 #include "amv_pelican_2dof_clik_kinematics.h"
 #include "amv_pelican_2dof_command_response.h"
 #include "amv_pelican_2dof_gravity.h"
 #include "amv_pelican_2dof_fd_commands.h"
 
 /* The work sizes in amv_pelican_2dof_controller.h must cover the kernels' own. */
-#if AMV_PELICAN_2DOF_EE_POSE_SZ_ARG < amv_pelican_2dof_ee_pose_SZ_ARG || AMV_PELICAN_2DOF_EE_POSE_SZ_RES < amv_pelican_2dof_ee_pose_SZ_RES || \
-    AMV_PELICAN_2DOF_EE_POSE_SZ_IW < amv_pelican_2dof_ee_pose_SZ_IW || AMV_PELICAN_2DOF_EE_POSE_SZ_W < amv_pelican_2dof_ee_pose_SZ_W
-#error "amv_pelican_2dof_ee_pose: needs more work than amv_pelican_2dof_controller.h provides; run make derive"
-#endif
 #if AMV_PELICAN_2DOF_CLIK_KINEMATICS_SZ_ARG < amv_pelican_2dof_clik_kinematics_SZ_ARG || AMV_PELICAN_2DOF_CLIK_KINEMATICS_SZ_RES < amv_pelican_2dof_clik_kinematics_SZ_RES || \
     AMV_PELICAN_2DOF_CLIK_KINEMATICS_SZ_IW < amv_pelican_2dof_clik_kinematics_SZ_IW || AMV_PELICAN_2DOF_CLIK_KINEMATICS_SZ_W < amv_pelican_2dof_clik_kinematics_SZ_W
 #error "amv_pelican_2dof_clik_kinematics: needs more work than amv_pelican_2dof_controller.h provides; run make derive"
@@ -42,19 +37,6 @@
 #define AMV_PELICAN_2DOF_SVD_COLS 6
 
 /* ================================================================ kernels */
-
-int amv_pelican_2dof_model_ee_pose(const amv_pelican_2dof_params* p, const AMV_REAL* chi, AMV_REAL* p_e, AMV_REAL* R_e)
-{
-    const casadi_real* arg[AMV_PELICAN_2DOF_EE_POSE_SZ_ARG];
-    casadi_real* res[AMV_PELICAN_2DOF_EE_POSE_SZ_RES];
-    casadi_int iw[AMV_PELICAN_2DOF_EE_POSE_SZ_IW_ALLOC];
-    casadi_real w[AMV_PELICAN_2DOF_EE_POSE_SZ_W_ALLOC];
-    (void)p;
-    arg[0] = chi;
-    res[0] = p_e;
-    res[1] = R_e;
-    return amv_pelican_2dof_ee_pose(arg, res, iw, w, 0);
-}
 
 int amv_pelican_2dof_model_clik_kinematics(const amv_pelican_2dof_params* p, const AMV_REAL* chi, const AMV_REAL* sc, AMV_REAL* p_e, AMV_REAL* R_e, AMV_REAL* J_gamma, AMV_REAL* J_sigma)
 {

@@ -92,12 +92,6 @@ extern "C" {
  * <kernel>_SZ_*; the .c checks them with #error).  CasADi's SX interpreter needs more
  * real work (Function.sz_w(), quoted), the generated C keeps those registers in locals.
  * *_ALLOC = max(size, 1) (C99 has no empty arrays). */
-#define AMV_PELICAN_2DOF_EE_POSE_SZ_ARG 1
-#define AMV_PELICAN_2DOF_EE_POSE_SZ_RES 2
-#define AMV_PELICAN_2DOF_EE_POSE_SZ_IW 0
-#define AMV_PELICAN_2DOF_EE_POSE_SZ_W 0  /* Function.sz_w() = 20 */
-#define AMV_PELICAN_2DOF_EE_POSE_SZ_IW_ALLOC 1
-#define AMV_PELICAN_2DOF_EE_POSE_SZ_W_ALLOC 1
 #define AMV_PELICAN_2DOF_CLIK_KINEMATICS_SZ_ARG 2
 #define AMV_PELICAN_2DOF_CLIK_KINEMATICS_SZ_RES 4
 #define AMV_PELICAN_2DOF_CLIK_KINEMATICS_SZ_IW 0
@@ -336,13 +330,6 @@ void amv_pelican_2dof_command_pack(const amv_pelican_2dof_command* d, AMV_REAL* 
  * Thin wrappers of the CasADi-generated kernels in this directory: payload (and the
  * inertial parameters of a --parametric-inertia model) come from p.  Every output
  * pointer may be NULL (not computed).  Return the kernel's status (0 = ok). */
-
-/* amv_pelican_2dof_ee_pose: End-effector pose, eq. (1)-(2).
- *   chi (8): (nq,) generalized coordinates [x y z (m, world); psi theta phi (rad, ZYX); q (rad or m)]
- *   p_e (3, out): (3,) m, world frame: end-effector position
- *   R_e (3x3, out): (3, 3), end-effector frame to world
- */
-int amv_pelican_2dof_model_ee_pose(const amv_pelican_2dof_params* p, const AMV_REAL* chi, AMV_REAL* p_e, AMV_REAL* R_e);
 
 /* amv_pelican_2dof_clik_kinematics: End-effector pose (1)-(2) and the CLIK Jacobians (3)-(5) at one point; the angles enter as sc.
  *   chi (8): (nq,) generalized coordinates [x y z (m, world); psi theta phi (rad, ZYX); q (rad or m)]
