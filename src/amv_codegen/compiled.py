@@ -34,6 +34,7 @@ import numpy as np
 __all__ = [
     "CFLAGS",
     "NATIVE_FLAGS",
+    "TUNING_FLAGS",
     "host_cflags",
     "compile_library",
     "CFunction",
@@ -47,10 +48,15 @@ __all__ = [
 
 CSRC = Path(__file__).resolve().parent / "csrc"
 
-CFLAGS = ("-O3", "-fPIC", "-shared", "-std=c99", "-fno-semantic-interposition")
+CFLAGS = ("-O3", "-fPIC", "-shared", "-std=c99")
+# Added when the compiler takes them (probed once): with -fPIC a global function may be
+# interposed, so without -fno-semantic-interposition CasADi's casadi_sq and the kernel wrappers
+# are called through the PLT and never inlined.
+TUNING_FLAGS = ("-fno-semantic-interposition",)
 # Code for this machine's CPU (about 10 % faster closed loop, mostly from AVX's three-operand
 # encoding); -ffp-contract=off forbids fused multiply-adds, so every operation rounds as in the
-# portable build and the numbers are the same.  AMV_CODEGEN_NATIVE=0 turns it off.
+# portable build and the numbers are the same.  Only where the CPU can be identified (the cache
+# is keyed by it); AMV_CODEGEN_NATIVE=0 turns it off.
 NATIVE_FLAGS = ("-march=native", "-ffp-contract=off")
 # Straight-line code of several MB (the linearization of a 7-joint arm) takes gcc
 # many minutes and GBs at -O3; such files are built at a lower level instead.
@@ -71,20 +77,57 @@ def _native_wanted() -> bool:
     return os.environ.get("AMV_CODEGEN_NATIVE", "1").strip().lower() not in ("0", "false", "no", "off")
 
 
+def _optional_flags(cc: str) -> tuple[tuple, str]:
+    """``(flags, host)``: the optional flags this compiler accepts and the CPU fingerprint they depend on.
+
+    Probed once per compiler and CPU (a marker file in the cache), so a compiler
+    without them builds portable code instead of failing.
+    """
+    host = _cpu_fingerprint() if _native_wanted() else None
+    want = (*TUNING_FLAGS, *(NATIVE_FLAGS if host else ()))
+    key = (cc, want, host)
+    if key not in _PROBED:
+        h = hashlib.sha256(repr(key).encode()).hexdigest()[:20]
+        marker = cache_dir() / "probe" / h
+        ok = marker.exists()
+        if not ok:
+            with tempfile.TemporaryDirectory() as tmp:
+                src = Path(tmp) / "probe.c"
+                src.write_text("int amv_probe(void) { return 0; }\n")
+                res = subprocess.run([cc, *CFLAGS, *want, "-o", str(Path(tmp) / "probe.so"), str(src)],
+                                     capture_output=True)
+            ok = res.returncode == 0
+            if ok:
+                marker.parent.mkdir(parents=True, exist_ok=True)
+                marker.write_text(" ".join((cc, *want)) + "\n")
+        _PROBED[key] = (want, host or "") if ok else ((), "")
+    return _PROBED[key]
+
+
+_PROBED: dict = {}
+
+
 def host_cflags() -> tuple:
-    """The flags a (small) library is built with here: :data:`CFLAGS`, plus :data:`NATIVE_FLAGS` unless turned off."""
-    return (*CFLAGS, *(NATIVE_FLAGS if _native_wanted() else ()))
+    """The flags a (small) library is built with here: :data:`CFLAGS` plus the optional ones the compiler takes."""
+    cc = find_compiler()
+    return (*CFLAGS, *(_optional_flags(cc)[0] if cc else ()))
 
 
-def _cpu_fingerprint() -> str:
-    """What -march=native depends on (a shared cache may serve several machines)."""
+def _cpu_fingerprint() -> str | None:
+    """What -march=native depends on (a shared cache may serve several machines); None if unknown."""
     try:
         with open("/proc/cpuinfo", encoding="utf-8", errors="replace") as f:
             keep = [ln for ln in f.read().split("\n\n")[0].splitlines()
                     if ln.split(":")[0].strip() in ("vendor_id", "model name", "flags", "Features", "CPU part")]
-        return "\n".join(keep)
+        return "\n".join(keep) or None
     except OSError:
-        return f"{platform.machine()} {platform.processor()}"
+        pass
+    if platform.system() == "Darwin":
+        res = subprocess.run(["sysctl", "-n", "machdep.cpu.brand_string", "machdep.cpu.features"],
+                             capture_output=True, text=True)
+        if res.stdout.strip():
+            return f"{platform.machine()}\n{res.stdout.strip()}"
+    return None
 
 
 def cache_dir() -> Path:
@@ -110,13 +153,8 @@ def compile_library(sources: list[Path], *, tag: str, extra_flags: tuple = ()) -
     cc = find_compiler()
     if cc is None:
         return None
-    base = (*_flags_for(sources), *extra_flags)
-    if _native_wanted():
-        try:
-            return _compile(cc, sources, (*base, *NATIVE_FLAGS), tag, _cpu_fingerprint())
-        except RuntimeError:
-            pass  # a compiler without -march=native: the portable build below
-    return _compile(cc, sources, base, tag, "")
+    extra, host = _optional_flags(cc)
+    return _compile(cc, sources, (*_flags_for(sources), *extra, *extra_flags), tag, host)
 
 
 def _compile(cc: str, sources: list[Path], flags: tuple, tag: str, host: str) -> Path:

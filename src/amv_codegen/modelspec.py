@@ -16,10 +16,11 @@ the field and the offending value.
 
 from __future__ import annotations
 
+import copy
 import hashlib
 import math
 import tomllib
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -431,8 +432,8 @@ def load_model_spec(path: str | Path, *, default_name: str | None = None) -> Mod
     sha = hashlib.sha256(raw).hexdigest()
     key = (str(path), default_name, sha)
     hit = _SPEC_CACHE.get(key)
-    if hit is not None:  # the same bytes parse to the same (frozen) spec: every sim.run() loads its model
-        return hit
+    if hit is not None:  # the same bytes parse to the same spec: every sim.run() loads its model
+        return replace(hit, extra=copy.deepcopy(hit.extra))  # the one mutable member, not shared
     try:
         data = tomllib.loads(raw.decode("utf-8"))
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
@@ -440,7 +441,7 @@ def load_model_spec(path: str | Path, *, default_name: str | None = None) -> Mod
     spec = parse_model_spec(data, source=path, default_name=default_name or path.stem.replace(".", "_"), sha256=sha)
     if len(_SPEC_CACHE) >= 64:
         _SPEC_CACHE.clear()
-    _SPEC_CACHE[key] = spec
+    _SPEC_CACHE[key] = replace(spec, extra=copy.deepcopy(spec.extra))
     return spec
 
 

@@ -121,6 +121,7 @@ def _payload_model(model, payload):
 
 
 def _as_list(name: str, value) -> list | None:
+    # A real list: it keeps every entry alive for the whole call (run_batch's cache is keyed by id()).
     if value is None:
         return None
     if isinstance(value, np.ndarray):
