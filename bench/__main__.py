@@ -117,7 +117,7 @@ def main(argv=None) -> int:
     if sim_times:
         md += ["## Paper scenario (120 s at 1 kHz), in process", ""]
         for b, ts in sim_times.items():
-            md.append(f"- backend `{b}`: median {statistics.median(ts):.2f} s wall [{min(ts):.2f}, {max(ts):.2f}] over {len(ts)} run(s), real-time factor {120 / statistics.median(ts):.0f}x")
+            md.append(f"- backend `{b}`: median {statistics.median(ts):.3f} s wall [{min(ts):.3f}, {max(ts):.3f}] over {len(ts)} run(s), real-time factor {120 / statistics.median(ts):.0f}x")
         md.append("")
     md += ["## Forward-dynamics kernel (generated C, plain C loop)", "", fd_kernel.markdown(kernel), ""]
     md += ["## Per-call cost of `model.forward_dynamics` from Python", "", call_overhead.markdown(calls), ""]

@@ -138,7 +138,7 @@ def main() -> int:
         ci = sorted((tmp / "obj").glob("*.ci")) or sorted(Path.cwd().glob("*.ci"))
         sizes_all = section_sizes(objs)
         sizes_ctrl = section_sizes([o for o in objs if o.stem == f"{p}controller"])
-        res["objects"] = {"all": sizes_all, "controller_c_only": sizes_ctrl}
+        res["objects"] = {"all": sizes_all, "controller_c_only": sizes_ctrl, "count": len(objs)}
         stack, path, unknown = worst_stack(ci, f"{p}ctrl_step")
         res["stack_static_bytes"] = stack
         res["stack_static_path"] = path
@@ -223,7 +223,7 @@ def render_md(r: dict) -> str:
         "",
         "| quantity | value | how |",
         "|---|---|---|",
-        f"| flash `.text`, all firmware objects | {a.get('.text', 0):,} B (+ {a.get('.rodata', 0):,} B `.rodata`) | `arm-none-eabi-size -A` of the 8 objects |",
+        f"| flash `.text`, all firmware objects | {a.get('.text', 0):,} B (+ {a.get('.rodata', 0):,} B `.rodata`) | `arm-none-eabi-size -A` of the {r['objects'].get('count', '')} objects |",
         f"| flash `.text`, controller.c alone | {c.get('.text', 0):,} B | same |",
         f"| flash kept by the linker (reachable from `ctrl_step`) | {fw_text:,} B text + {fw_ro:,} B rodata; libm/libc/libgcc: {lk.get('libm/libc/libgcc text', 0):,} B | `--gc-sections`, `nm -S` of the test program |",
         f"| RAM `.data + .bss` | {a.get('.data', 0) + a.get('.bss', 0)} B | no global state; all memory is the caller's structs and the stack |",
