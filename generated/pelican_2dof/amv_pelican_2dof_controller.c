@@ -672,14 +672,13 @@ typedef struct {
 
 /* Commands c0 + D a (D row-major NU x 3) given fixed (clipped) demands and commands,
  * as HierarchicalController._affine. */
-static void amv_pelican_2dof_affine(const amv_pelican_2dof_params* p, const amv_pelican_2dof_loop_parts* lp, const double* c_const,
-                          const int* fd_on, const double* fd_val, const int* fc_on, const double* fc_val,
+static void amv_pelican_2dof_affine(const amv_pelican_2dof_params* p, const amv_pelican_2dof_loop_parts* lp, const int* fd_on, const double* fd_val, const int* fc_on, const double* fc_val,
                           double* c0, double* D)
 {
     const double kp = p->rp_kp;
     int i, j;
     for (i = 0; i < AMV_PELICAN_2DOF_NU; ++i) {
-        c0[i] = c_const[i];
+        c0[i] = lp->c_const[i];
         D[3 * i] = D[3 * i + 1] = D[3 * i + 2] = 0.0;
     }
     for (j = 0; j < 3; ++j) D[j] = lp->zsens[j];
@@ -754,7 +753,6 @@ static int amv_pelican_2dof_solve_with_limits(const amv_pelican_2dof_params* p, 
     const double* lo = p->cmd_lo;
     const double* hi = p->cmd_hi;
     const double kp = p->rp_kp;
-    const double* c_const = lp->c_const; /* clipped in ctrl_step */
     double c0[AMV_PELICAN_2DOF_NU], D[3 * AMV_PELICAN_2DOF_NU];
     double fd_val[2] = {0.0, 0.0}, fc_val[3] = {0.0, 0.0, 0.0};
     int fd_on[2] = {0, 0}, fc_on[3] = {0, 0, 0};
@@ -764,7 +762,7 @@ static int amv_pelican_2dof_solve_with_limits(const amv_pelican_2dof_params* p, 
     for (it = 0; it < AMV_PELICAN_2DOF_MAX_ACTIVE_SET; ++it) {
         double dem[2], dem_c[2], unc[3], nd_val[2] = {0.0, 0.0}, nc_val[3] = {0.0, 0.0, 0.0};
         int nd_on[2] = {0, 0}, nc_on[3] = {0, 0, 0}, same = 1;
-        amv_pelican_2dof_affine(p, lp, c_const, fd_on, fd_val, fc_on, fc_val, c0, D);
+        amv_pelican_2dof_affine(p, lp, fd_on, fd_val, fc_on, fc_val, c0, D);
         if (amv_pelican_2dof_solve_loop(lp, c0, D, a, out->ddchi)) return -1;
         /* unclipped demands at this acceleration, then clip */
         dem[0] = lp->th0 + amv_pelican_2dof_dot3(lp->S[0], a);
@@ -804,7 +802,7 @@ static int amv_pelican_2dof_solve_with_limits(const amv_pelican_2dof_params* p, 
         }
     }
     if (!converged) { /* no consistent active set: apply the clipped commands */
-        amv_pelican_2dof_affine(p, lp, c_const, fd_on, fd_val, fc_on, fc_val, c0, D);
+        amv_pelican_2dof_affine(p, lp, fd_on, fd_val, fc_on, fc_val, c0, D);
         if (amv_pelican_2dof_solve_loop(lp, c0, D, a, out->ddchi)) return -1;
     }
     amv_pelican_2dof_apply(c0, D, a, out->commands);
@@ -943,7 +941,7 @@ int amv_pelican_2dof_ctrl_step_sc(const amv_pelican_2dof_params* p, amv_pelican_
         const double zero[3] = {0.0, 0.0, 0.0};
         double c0[AMV_PELICAN_2DOF_NU], D[3 * AMV_PELICAN_2DOF_NU];
         double* a = out->base_accel;
-        amv_pelican_2dof_affine(p, &lp, lp.c_const, off, zero, off, zero, c0, D);
+        amv_pelican_2dof_affine(p, &lp, off, zero, off, zero, c0, D);
         if (amv_pelican_2dof_solve_loop(&lp, c0, D, a, out->ddchi)) return -1;
         amv_pelican_2dof_apply(c0, D, a, out->commands);
         out->demand[0] = lp.th0 + lp.S[0][0] * a[0] + lp.S[0][1] * a[1];

@@ -77,28 +77,22 @@ static void amv_pelican_2dof_stage_sc(const double* x0, const double* sc0, const
     }
 }
 
-/* a = forward_dynamics(x, v, G(x) c): the acceleration under the held commands c (sc: sin/cos of x's angles). */
-static int amv_pelican_2dof_accel(const amv_pelican_2dof_params* p, const double* c, const double* x, const double* sc, const double* v,
-                        double* a)
-{
-    return amv_pelican_2dof_model_fd_commands(p, x, sc, v, c, a);
-}
-
-/* One integrator step of h with the commands c held; a0 = the acceleration at (chi, dchi) or NULL,
- * sc0 = the sines and cosines of chi's angles (amv_pelican_2dof_angles_sc) or NULL. */
+/* One integrator step of h with the commands c held (the accelerations from model_fd_commands);
+ * a0 = the acceleration at (chi, dchi) or NULL, sc0 = the sines and cosines of chi's angles
+ * (amv_pelican_2dof_angles_sc) or NULL. */
 static int amv_pelican_2dof_integrate(const amv_pelican_2dof_params* p, int method, const double* c, double h, const double* a0,
                             const double* sc0, double* chi, double* dchi)
 {
-    double a1[AMV_PELICAN_2DOF_NQ], sc[AMV_PELICAN_2DOF_NSC];
+    double a1[AMV_PELICAN_2DOF_NQ], sc_own[AMV_PELICAN_2DOF_NSC];
+    const double* sc = sc0;
     int i;
-    if (sc0) {
-        for (i = 0; i < AMV_PELICAN_2DOF_NSC; ++i) sc[i] = sc0[i];
-    } else {
-        amv_pelican_2dof_angles_sc(chi, sc);
+    if (!sc) {
+        amv_pelican_2dof_angles_sc(chi, sc_own);
+        sc = sc_own;
     }
     if (a0) {
         for (i = 0; i < AMV_PELICAN_2DOF_NQ; ++i) a1[i] = a0[i];
-    } else if (amv_pelican_2dof_accel(p, c, chi, sc, dchi, a1)) {
+    } else if (amv_pelican_2dof_model_fd_commands(p, chi, sc, dchi, c, a1)) {
         return -1;
     }
     if (method == AMV_PELICAN_2DOF_RK4) {
@@ -110,19 +104,19 @@ static int amv_pelican_2dof_integrate(const amv_pelican_2dof_params* p, int meth
             v2[i] = dchi[i] + h2 * a1[i];
         }
         amv_pelican_2dof_stage_sc(chi, sc, c2, scs);
-        if (amv_pelican_2dof_accel(p, c, c2, scs, v2, a2)) return -1;
+        if (amv_pelican_2dof_model_fd_commands(p, c2, scs, v2, c, a2)) return -1;
         for (i = 0; i < AMV_PELICAN_2DOF_NQ; ++i) {
             c3[i] = chi[i] + h2 * v2[i];
             v3[i] = dchi[i] + h2 * a2[i];
         }
         amv_pelican_2dof_stage_sc(chi, sc, c3, scs);
-        if (amv_pelican_2dof_accel(p, c, c3, scs, v3, a3)) return -1;
+        if (amv_pelican_2dof_model_fd_commands(p, c3, scs, v3, c, a3)) return -1;
         for (i = 0; i < AMV_PELICAN_2DOF_NQ; ++i) {
             c4[i] = chi[i] + h * v3[i];
             v4[i] = dchi[i] + h * a3[i];
         }
         amv_pelican_2dof_stage_sc(chi, sc, c4, scs);
-        if (amv_pelican_2dof_accel(p, c, c4, scs, v4, a4)) return -1;
+        if (amv_pelican_2dof_model_fd_commands(p, c4, scs, v4, c, a4)) return -1;
         for (i = 0; i < AMV_PELICAN_2DOF_NQ; ++i) {
             chi[i] = chi[i] + h6 * (dchi[i] + 2.0 * (v2[i] + v3[i]) + v4[i]);
             dchi[i] = dchi[i] + h6 * (a1[i] + 2.0 * (a2[i] + a3[i]) + a4[i]);
