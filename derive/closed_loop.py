@@ -34,6 +34,7 @@ from amv_codegen.config import config_from_spec
 from amv_codegen.sim.compiled_loop import params_values
 
 from .emit import HEADER_TAG, Emitter
+from .firmware_check import FIRMWARE_MATH
 from .vehicle import SymbolicVehicle, inertial_defaults
 
 __all__ = ["generate_closed_loop", "generate_firmware", "to_real_c", "TEMPLATE_DIR", "render_context", "FIRMWARE_DIR"]
@@ -298,9 +299,6 @@ def generate_closed_loop(v: SymbolicVehicle, em: Emitter) -> None:
 #: Sub-directory of the model's output with the embeddable C (``make firmware``).
 FIRMWARE_DIR = "firmware"
 
-#: math.h functions the firmware C may call; AMV_<NAME> maps them to the float or double one.
-FIRMWARE_MATH = ("sin", "cos", "tan", "sqrt", "fabs", "atan2", "asin", "acos", "fmod", "pow", "copysign",
-                 "exp", "log", "floor", "ceil")
 
 _C_SKIP = re.compile(r'/\*.*?\*/|//[^\n]*|"(?:\\.|[^"\\\n])*"|\'(?:\\.|[^\'\\\n])*\'', re.S)
 _C_FLOAT = re.compile(r"(?<![\w.])((?:\d+\.\d*|\.\d+)(?:[eE][+-]?\d+)?|\d+[eE][+-]?\d+)(?![\w.])")

@@ -31,7 +31,7 @@ from .kinematics import (
 from .newton_euler import rnea_bias, rnea_bias_body
 from .linalg import add, bind, dot, matmul, matvec, skew, transpose, zeros
 from .program import num
-from .vehicle import SymbolicVehicle
+from .vehicle import SymbolicVehicle, cached
 
 __all__ = [
     "bodies",
@@ -61,13 +61,6 @@ __all__ = [
 ]
 
 
-def _cached(v: SymbolicVehicle, key: str, build):
-    cache = v.__dict__.setdefault("_cache", {})
-    if key not in cache:
-        cache[key] = build()
-    return cache[key]
-
-
 def bodies(v: SymbolicVehicle) -> list[dict]:
     """Each body in B: mass, CoM ``c`` (3,), rotational inertia ``I`` (3, 3) about the CoM,
     and its Jacobians ``Jc`` (3, n), ``Jw`` (3, n) w.r.t. ``dq``.  Base, links, payload."""
@@ -88,7 +81,7 @@ def bodies(v: SymbolicVehicle) -> list[dict]:
         out.append({"m": m_pl, "c": c, "I": None, "Jc": Jc, "Jw": None})
         return out
 
-    return _cached(v, "bodies", build)
+    return cached(v, "bodies", build)
 
 
 def locked_mass_matrix(v: SymbolicVehicle) -> dict:
@@ -145,7 +138,7 @@ def locked_mass_matrix(v: SymbolicVehicle) -> dict:
             "qq": sym_bind(qq, "Mqq") if n else qq,
         }
 
-    return _cached(v, "locked", build)
+    return cached(v, "locked", build)
 
 
 def mass_matrix(v: SymbolicVehicle) -> list:
@@ -185,7 +178,7 @@ def mass_matrix(v: SymbolicVehicle) -> list:
                 put(6 + i, 6 + j, M["qq"][i][j])
         return A
 
-    return _cached(v, "A", build)
+    return cached(v, "A", build)
 
 
 def potential_energy(v: SymbolicVehicle) -> sp.Expr:
@@ -197,12 +190,12 @@ def potential_energy(v: SymbolicVehicle) -> sp.Expr:
         grav = num(v.spec.gravity)
         return v.prog.define(grav * (M["m"] * v.chi[2] + dot(R_b[2], M["mc"])), "V")
 
-    return _cached(v, "V", build)
+    return cached(v, "V", build)
 
 
 def gravity_vector(v: SymbolicVehicle) -> list:
     """``g(chi) = dV/dchi``, (nq,)."""
-    return _cached(v, "g", lambda: [v.prog.d(potential_energy(v), x, "g") for x in v.chi])
+    return cached(v, "g", lambda: [v.prog.d(potential_energy(v), x, "g") for x in v.chi])
 
 
 def mass_matrix_rate(v: SymbolicVehicle) -> list:
@@ -218,7 +211,7 @@ def mass_matrix_rate(v: SymbolicVehicle) -> list:
                 out[i][j] = out[j][i] = v.prog.d(A[i][j], t, "Ad")
         return out
 
-    return _cached(v, "Adot", build)
+    return cached(v, "Adot", build)
 
 
 def _Ddchi(v: SymbolicVehicle) -> list:
@@ -232,7 +225,7 @@ def _Ddchi(v: SymbolicVehicle) -> list:
         p = bind(v.prog, matvec(A, v.dchi), "Ap")
         return [[v.prog.d(pk, x, "Vd") for pk in p] for x in v.chi]
 
-    return _cached(v, "Vd", build)
+    return cached(v, "Vd", build)
 
 
 def coriolis_matrix(v: SymbolicVehicle) -> list:
@@ -259,7 +252,7 @@ def bias_forces(v: SymbolicVehicle) -> list:
             v.prog.define(dot(Ad[i], v.dchi) - half * dot(Vd[i], v.dchi) + g[i], "h") for i in range(v.nq)
         ]
 
-    return _cached(v, "h", build)
+    return cached(v, "h", build)
 
 
 def input_matrix(v: SymbolicVehicle) -> list:
@@ -461,13 +454,13 @@ def body_bias(v: SymbolicVehicle, em: Emitter) -> ca.SX:
     return em.sx(_col(rnea_bias_body(v)))
 
 
-def command_wrench(v: SymbolicVehicle, c: ca.SX) -> ca.SX:
-    """``Lambda^{-T} G(chi) c`` = ``[0, 0, T, tau_x, tau_y, tau_z, tau_1..n]``, (nq, 1).
+def command_wrench(c: ca.SX) -> ca.SX:
+    """``Lambda^{-T} G(chi) c`` = ``[0, 0, T, tau_x, tau_y, tau_z, tau_1..n]``, (nq, k) for commands c (4 + n, k).
 
     Eq. (9) in body coordinates: thrust along +z_B, body moments and joint
     torques unchanged, so the commands enter without any trigonometry.
     """
-    return ca.vertcat(ca.SX.zeros(2, 1), c)
+    return ca.vertcat(ca.SX.zeros(2, c.size2()), c)
 
 
 def forward_dynamics_body(v: SymbolicVehicle, em: Emitter) -> ca.SX:
@@ -491,10 +484,6 @@ def forward_dynamics_body(v: SymbolicVehicle, em: Emitter) -> ca.SX:
     return cache["fd_sx"]
 
 
-def _fd_sx(v: SymbolicVehicle, em: Emitter) -> ca.SX:
-    return forward_dynamics_body(v, em)
-
-
 def commands_group(v: SymbolicVehicle, em: Emitter):
     """The actuator-command input ``c`` (4 + n) of the closed-loop kernels."""
     return em.group(
@@ -507,7 +496,7 @@ def commands_group(v: SymbolicVehicle, em: Emitter):
 def generate_fd_commands(v: SymbolicVehicle, em: Emitter) -> None:
     et = em.trig_inputs()
     c = commands_group(v, et)
-    ddchi = body_solve(v, et, command_wrench(v, c.sx) - body_bias(v, et))
+    ddchi = body_solve(v, et, command_wrench(c.sx) - body_bias(v, et))
     et.function(
         "fd_commands",
         "Forward dynamics under the actuator commands: ddchi = A^-1 (G(chi) c - B dchi - g), with "
@@ -527,10 +516,8 @@ def generate_command_response(v: SymbolicVehicle, em: Emitter) -> None:
     n = v.n
     em = em.trig_inputs()
     c_rest = em.group("c_rest", 1 + n, f"({1 + n},) the commands fixed in the period: [tau_z (N m, B); tau_1..n (N m or N)]")
-    S = ca.SX.zeros(v.nq, 3)  # command_wrench of (T, tau_x, tau_y)
-    for j in range(3):
-        S[2 + j, j] = 1
-    fixed = command_wrench(v, ca.vertcat(ca.SX.zeros(3, 1), c_rest.sx)) - body_bias(v, em)
+    S = command_wrench(ca.vertcat(ca.SX.eye(3), ca.SX.zeros(1 + n, 3)))  # the wrench of each of (T, tau_x, tau_y)
+    fixed = command_wrench(ca.vertcat(ca.SX.zeros(3, 1), c_rest.sx)) - body_bias(v, em)
     both = body_solve(v, em, ca.horzcat(S, fixed))
     em.function(
         "command_response",
@@ -549,7 +536,7 @@ def generate_forward_dynamics(v: SymbolicVehicle, em: Emitter) -> None:
         "forward_dynamics",
         "Forward dynamics: ddchi from A ddchi = u - B dchi - g, solved in body coordinates (unrolled LDL^T of M(q)).",
         inputs=[em.chi, em.dchi, em.u, *em.model_inputs()],
-        outputs=[("ddchi", _fd_sx(v, em), f"({v.nq},)")],
+        outputs=[("ddchi", forward_dynamics_body(v, em), f"({v.nq},)")],
     )
 
 
@@ -566,7 +553,7 @@ def generate_inverse_dynamics(v: SymbolicVehicle, em: Emitter) -> None:
 
 
 def generate_fd_derivatives(v: SymbolicVehicle, em: Emitter) -> None:
-    fd = _fd_sx(v, em)
+    fd = forward_dynamics_body(v, em)
     em.function(
         "fd_derivatives",
         "Linearization of the forward dynamics: d(ddchi)/d(chi, dchi, u) (CasADi forward AD of the LDL^T solve).",

@@ -16,7 +16,12 @@ import sys
 import tempfile
 from pathlib import Path
 
-__all__ = ["WARN_FLAGS", "ARM_FLAGS", "ARM_CC", "compile_objects", "undefined_symbols", "double_calls", "main"]
+#: math.h functions the firmware C may call; AMV_<NAME> maps them to the float or double one
+#: (derive/closed_loop.py), so none of their double versions may appear in a float build.
+FIRMWARE_MATH = ("sin", "cos", "tan", "sqrt", "fabs", "atan2", "asin", "acos", "fmod", "pow", "copysign",
+                 "exp", "log", "floor", "ceil")
+
+__all__ = ["FIRMWARE_MATH", "WARN_FLAGS", "ARM_FLAGS", "ARM_CC", "compile_objects", "undefined_symbols", "double_calls", "main"]
 
 #: Host and target warning flags; the float build adds -Wdouble-promotion.
 WARN_FLAGS = ("-std=c99", "-Wall", "-Wextra", "-Wpedantic", "-Wshadow", "-Werror")
@@ -54,7 +59,7 @@ def undefined_symbols(objs, nm: str = "nm") -> set[str]:
 
 def double_calls(objs, nm: str = "arm-none-eabi-nm") -> list[str]:
     """ARM EABI soft-double helpers (``__aeabi_d*``, ``__aeabi_*2d``...) and double libm calls the objects use."""
-    libm_double = {"sin", "cos", "tan", "sqrt", "fabs", "atan2", "asin", "acos", "fmod", "pow", "copysign", "exp", "log"}
+    libm_double = set(FIRMWARE_MATH)
     bad = []
     for s in sorted(undefined_symbols(objs, nm)):
         if re.match(r"__aeabi_(d|[a-z0-9]*2d$)", s) or re.match(r"__(add|sub|mul|div|extendsf|truncdf|fix|float)\w*df", s) or s in libm_double:

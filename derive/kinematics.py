@@ -16,7 +16,7 @@ from amv_codegen.modelspec import rpy_to_matrix
 from .emit import Emitter
 from .linalg import add, bind, cross, eye, matmul, matvec, skew, transpose, zeros
 from .program import num
-from .vehicle import SymbolicVehicle
+from .vehicle import SymbolicVehicle, cached
 
 __all__ = [
     "ArmFrame",
@@ -39,13 +39,6 @@ def _numeric_matrix(m: np.ndarray) -> list:
     return [[num(v) for v in row] for row in m]
 
 
-def _cached(v: SymbolicVehicle, key: str, build):
-    cache = v.__dict__.setdefault("_cache", {})
-    if key not in cache:
-        cache[key] = build()
-    return cache[key]
-
-
 def base_rotation(v: SymbolicVehicle) -> list:
     """``R_b = Rz(psi) Ry(theta) Rx(phi)``, (3, 3), B to world."""
 
@@ -61,7 +54,7 @@ def base_rotation(v: SymbolicVehicle) -> list:
             "Rb",
         )
 
-    return _cached(v, "R_b", build)
+    return cached(v, "R_b", build)
 
 
 def euler_rate_matrix(v: SymbolicVehicle) -> list:
@@ -122,7 +115,7 @@ def arm_frames(v: SymbolicVehicle) -> list:
             frames.append(ArmFrame(joint.type, origin, axis, R, p))
         return frames
 
-    return _cached(v, "frames", build)
+    return cached(v, "frames", build)
 
 
 def ee_frame_in_base(v: SymbolicVehicle) -> tuple[list, list]:
@@ -136,7 +129,7 @@ def ee_frame_in_base(v: SymbolicVehicle) -> tuple[list, list]:
         R_eb = bind(v.prog, matmul(R, _numeric_matrix(rpy_to_matrix(ee.origin_rpy))), "Reb")
         return p_eb, R_eb
 
-    return _cached(v, "ee_b", build)
+    return cached(v, "ee_b", build)
 
 
 def point_jacobian(v: SymbolicVehicle, r, upto: int) -> list:

@@ -15,21 +15,16 @@ through ``Lambda^T``: ``[R_b f^B; W^T n^B; tau]``.
 
 from __future__ import annotations
 
-import numpy as np
 import sympy as sp
 
 from amv_codegen.modelspec import rpy_to_matrix
 
-from .kinematics import _axis_rotation, base_rotation, body_rate_matrix
+from .kinematics import _axis_rotation, _numeric_matrix, base_rotation, body_rate_matrix
 from .linalg import add, bind, cross, matvec, transpose, matmul
 from .program import num
-from .vehicle import SymbolicVehicle
+from .vehicle import SymbolicVehicle, cached
 
 __all__ = ["rnea_bias", "rnea_bias_body"]
-
-
-def _numeric(m) -> list:
-    return [[num(x) for x in row] for row in np.asarray(m)]
 
 
 def _body_force(prog, m, h, I_o, w, vlin, dw, alin, tag):
@@ -56,9 +51,16 @@ def _inertia_about_origin(m, c, I_c):
 
 def rnea_bias(v: SymbolicVehicle) -> list:
     """``h(chi, dchi) = B dchi + g`` by recursive Newton-Euler, (nq,)."""
-    cache = v.__dict__.setdefault("_cache", {})
-    if "rnea" in cache:
-        return cache["rnea"]
+    return cached(v, "rnea", lambda: _rnea(v))[1]
+
+
+def rnea_bias_body(v: SymbolicVehicle) -> list:
+    """The same bias in body coordinates, ``h_nu = [f^B; n^B; tau]`` with ``h = Lambda^T h_nu``, (nq,)."""
+    return cached(v, "rnea", lambda: _rnea(v))[0]
+
+
+def _rnea(v: SymbolicVehicle) -> tuple[list, list]:
+    """``(h_nu, h)``: one Newton-Euler pass, both coordinate forms."""
     prog = v.prog
     R_b = base_rotation(v)
     W = body_rate_matrix(v)
@@ -75,7 +77,7 @@ def rnea_bias(v: SymbolicVehicle) -> list:
     # without an arm) is folded into that body's inertial parameters: one body force, not two.
     ee = v.spec.end_effector
     m_pl, *c_pl = v.payload_terms
-    c_last = bind(prog, add([num(x) for x in ee.origin_xyz], matvec(_numeric(rpy_to_matrix(ee.origin_rpy)), c_pl)), "cplL")
+    c_last = bind(prog, add([num(x) for x in ee.origin_xyz], matvec(_numeric_matrix(rpy_to_matrix(ee.origin_rpy)), c_pl)), "cplL")
     z3 = [[sp.Integer(0)] * 3 for _ in range(3)]
     pl = (m_pl, [m_pl * x for x in c_last], _inertia_about_origin(m_pl, c_last, z3))
 
@@ -89,7 +91,7 @@ def rnea_bias(v: SymbolicVehicle) -> list:
     wp, vp, dwp, ap = w, vlin, dw, alin
     for i, (joint, body, qi, dqi) in enumerate(zip(v.spec.joints, v.links, v.q, v.dchi[6:])):
         tag = f"{i + 1}_"
-        Ro = _numeric(rpy_to_matrix(joint.origin_rpy))
+        Ro = _numeric_matrix(rpy_to_matrix(joint.origin_rpy))
         axis = [num(a) for a in joint.axis]
         xyz = [num(x) for x in joint.origin_xyz]
         if joint.type == "revolute":
@@ -147,15 +149,6 @@ def rnea_bias(v: SymbolicVehicle) -> list:
     n_b, f_b = _body_force(prog, *base, w, vlin, dw, alin, "b")
     n_B, f_B = add(n_b, n_up), add(f_b, f_up)
     f_B, n_B = bind(prog, f_B, "fB"), bind(prog, n_B, "nB")
-    cache["rnea_body"] = f_B + n_B + tau
     h_p = matvec(R_b, f_B)
     h_a = matvec(transpose(W), n_B)
-    out = [prog.define(e, "hr") for e in h_p + h_a] + tau
-    cache["rnea"] = out
-    return out
-
-
-def rnea_bias_body(v: SymbolicVehicle) -> list:
-    """The same bias in body coordinates, ``h_nu = [f^B; n^B; tau]`` with ``h = Lambda^T h_nu``, (nq,)."""
-    rnea_bias(v)
-    return v.__dict__["_cache"]["rnea_body"]
+    return f_B + n_B + tau, [prog.define(e, "hr") for e in h_p + h_a] + tau

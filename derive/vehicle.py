@@ -10,7 +10,7 @@ from amv_codegen.modelspec import ModelSpec
 
 from .program import Program, num
 
-__all__ = ["Body", "SymbolicVehicle", "build_vehicle", "INERTIAL_PER_LINK", "INERTIAL_BASE"]
+__all__ = ["Body", "SymbolicVehicle", "build_vehicle", "cached", "INERTIAL_PER_LINK", "INERTIAL_BASE"]
 
 INERTIAL_BASE = 7  # mass, ixx iyy izz ixy ixz iyz
 INERTIAL_PER_LINK = 10  # mass, com (3), ixx iyy izz ixy ixz iyz
@@ -70,6 +70,14 @@ class SymbolicVehicle:
     @property
     def q(self) -> list:
         return self.chi[6:]
+
+
+def cached(v: "SymbolicVehicle", key: str, build):
+    """``build()`` once per vehicle: derivation functions share their symbolic results through it."""
+    cache = v.__dict__.setdefault("_cache", {})
+    if key not in cache:
+        cache[key] = build()
+    return cache[key]
 
 
 def _inertia3(six) -> list:
