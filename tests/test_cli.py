@@ -25,6 +25,7 @@ import pytest
 
 from amv_codegen.sim import cli, plots
 from amv_codegen.sim import io as simio
+from amv_codegen.sim.core import settling_time
 
 REPO = Path(__file__).resolve().parents[1]
 SRC = REPO / "src"
@@ -348,10 +349,10 @@ def test_progress_bar_redraws_in_place_on_a_terminal():
 
 def test_settle_time():
     t = np.arange(6.0)
-    assert cli._settle_time(t, np.array([5, 4, 0.5, 2, 0.5, 0.1]), 1.0) == 4.0
-    assert cli._settle_time(t, np.array([5, 4, 0.5, 2, 0.5, 3.0]), 1.0) is None
-    assert cli._settle_time(t, np.full(6, 0.1), 1.0) == 0.0
-    assert cli._settle_time(t, np.array([0.1, np.nan, 0.1, 0.1, 0.1, 0.1]), 1.0) == 2.0
+    assert settling_time(t, np.array([5, 4, 0.5, 2, 0.5, 0.1]), 1.0) == 4.0
+    assert settling_time(t, np.array([5, 4, 0.5, 2, 0.5, 3.0]), 1.0) is None
+    assert settling_time(t, np.full(6, 0.1), 1.0) == 0.0
+    assert settling_time(t, np.array([0.1, np.nan, 0.1, 0.1, 0.1, 0.1]), 1.0) == 2.0
 
 
 def test_summary_table_from_arrays():

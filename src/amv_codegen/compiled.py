@@ -305,8 +305,6 @@ class FastCFunction:
         self.symbol = symbol
         self.in_sizes = [int(n) for n in in_sizes]
         self.out_shapes = [tuple(s) for s in out_shapes]
-        out_sizes = [int(np.prod(s)) for s in self.out_shapes]
-        self._out_sizes = out_sizes
         self.fast = ext.Kernel(addr, self.in_sizes, self.out_shapes, *(s.value for s in sz))
         self.run = self.fast.run
 

@@ -451,6 +451,11 @@ class Scenario:
         """``control_every * dt``, s."""
         return self.control_every * self.dt
 
+    @property
+    def n_periods(self) -> int:
+        """Rows of a run: the control periods ``k = 0 .. K``, ``K = floor(duration / control_period)``."""
+        return int(math.floor(self.duration / self.control_period + 1e-9)) + 1
+
     def as_dict(self) -> dict:
         """Plain-dict form (``[scenario]`` layout)."""
         return {k: (list(v) if isinstance(v, tuple) else v) for k, v in _values(self).items()}

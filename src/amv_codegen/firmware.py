@@ -88,7 +88,7 @@ class FirmwareController:
     """
 
     def __init__(self, model, gains=None, *, dt: float, limits=None, options=None, double: bool = False):
-        from .sim.compiled_loop import pack_params
+        from .sim.compiled_loop import bind_controller, pack_params
 
         if not (dt > 0.0 and math.isfinite(dt)):
             raise ValueError(f"dt must be > 0, got {dt!r}")
@@ -98,14 +98,7 @@ class FirmwareController:
         self.real = np.float64 if double else np.float32
         self.library = build_firmware_library(model, double=double)
         lib = ctypes.CDLL(str(self.library))
-        pre = f"amv_{model.name.replace('-', '_')}_"
-        vp, lg = ctypes.c_void_p, ctypes.c_long
-        self._reset = getattr(lib, pre + "ctrl_reset_packed")
-        self._reset.restype = ctypes.c_int
-        self._reset.argtypes = [vp, lg, vp, vp]
-        self._step = getattr(lib, pre + "ctrl_step_packed")
-        self._step.restype = ctypes.c_int
-        self._step.argtypes = [vp, lg, vp, vp, vp, vp, vp]
+        self._reset, self._step = bind_controller(lib, f"amv_{model.name.replace('-', '_')}_")
         self._lib = lib
         self.n = int(model.n_joints)
         self.nq = 6 + self.n
@@ -122,9 +115,9 @@ class FirmwareController:
         self.state: ControllerState | None = None
 
     def _sync(self) -> ControllerState:
-        d = self.ctrl_layout.unpack(self._cstate.astype(float))
-        self.state = ControllerState(gamma_r=d["gamma_r"], int_xy=d["int_xy"], int_z=d["int_z"],
-                                     int_yaw=d["int_yaw"], steps=int(d["steps"]))
+        from .sim.compiled_loop import controller_state
+
+        self.state = controller_state(self.ctrl_layout.unpack(self._cstate.astype(float)))
         return self.state
 
     def reset(self, chi0) -> ControllerState:
@@ -138,7 +131,7 @@ class FirmwareController:
 
     def step(self, chi, dchi, *, target: Target) -> ControlOutput:
         """One control period of the firmware C (its own state carries over between calls)."""
-        from .sim.compiled_loop import pack_target
+        from .sim.compiled_loop import control_output, pack_target
 
         if self.state is None:
             self.reset(chi)
@@ -153,16 +146,10 @@ class FirmwareController:
             raise RuntimeError(f"the firmware controller failed (status {rc})")
         o = self.output_layout.unpack(self._out.astype(float))
         self._sync()
-        mask = int(o["saturation"])
         chi = np.asarray(chi, dtype=float)
         dchi = np.asarray(dchi, dtype=float)
-        c = o["commands"]
-        ddchi = self.model.forward_dynamics(chi, dchi, self.model.input_matrix(chi) @ c)
-        return ControlOutput(
-            commands=c, gamma_r=o["gamma_r"], demand=(float(o["demand"][0]), float(o["demand"][1])),
-            base_accel=o["base_accel"], ddchi=ddchi, dls_active=bool(o["dls_active"]), sigma_min=float(o["sigma_min"]),
-            saturated=bool(mask), saturation=tuple(nm for i, nm in enumerate(self._sat_names) if mask >> i & 1),
-        )
+        ddchi = self.model.forward_dynamics(chi, dchi, self.model.input_matrix(chi) @ o["commands"])
+        return control_output(o, self._sat_names, ddchi=ddchi)
 
 
 def run_with_firmware(*, double: bool = False, **kw):

@@ -526,7 +526,8 @@ def loop_systems(cl: ClosedLoopCasadi, x_eq) -> list[LoopSystem]:
 
 
 def _run_states(cl: ClosedLoopCasadi, res, stride: int = 1):
-    """Full closed-loop states at the logged rows (integrals reconstructed as the controller sums them)."""
+    """Full closed-loop states at the logged rows (the logged integrals; reconstructed as the controller sums them
+    for a log without them)."""
     nq, n = cl.nq, cl.n
     dt = float(res.scenario.control_period)
     chi, dchi, g = res.chi, res.dchi, res.gamma_r
@@ -536,7 +537,7 @@ def _run_states(cl: ClosedLoopCasadi, res, stride: int = 1):
     ez = g[:, 2] - chi[:, 2]
     eyaw = np.arctan2(np.sin(g[:, 3] - psi), np.cos(g[:, 3] - psi))
     E = np.column_stack([eh, ez, eyaw])
-    I = np.cumsum(E, axis=0) * dt  # the law of period k uses the integral including e_k
+    I = res.integrals if getattr(res, "integrals", None) is not None else np.cumsum(E, axis=0) * dt
     X = np.hstack([chi, dchi, g, I])
     sl = slice(None, None, stride)
     return res.t[sl], X[sl], E[sl]

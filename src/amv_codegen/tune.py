@@ -63,6 +63,7 @@ import numpy as np
 
 from .config import ClikGains, Gains, JointGains, RollPitchGains, Scenario, XYGains, YawGains, ZGains, config_from_spec
 from .controller.hierarchy import Target
+from .sim.core import settling_time
 
 __all__ = [
     "PARAMETERS",
@@ -187,26 +188,17 @@ def simulate(model, gains: Gains, scenario: Scenario, *, m_total: float | None =
     dict
         ``t``, ``ee_err`` (N, 3), ``tilt`` (N,), ``commands`` (N, 4 + n), ``status`` ("ok"/"diverged").
     """
-    from .sim.compiled_loop import available, load_loop, pack_params, pack_rollout_config, pack_target
-    from .sim.core import MAX_ABS_COORDINATE, MAX_ABS_RATE
+    from .sim.compiled_loop import available, load_loop, pack_target, prepare_run
+    from .sim.core import _initial_state
 
     if not available(model):
         raise RuntimeError("tuning needs the compiled closed loop (a C compiler and the generated controller C)")
     loop = load_loop(model)
     n = int(model.n_joints)
     scn = scenario
-    Tc = scn.control_period
-    N = int(math.floor(scn.duration / Tc + 1e-9)) + 1
-    params = pack_params(model, gains, dt=Tc)
-    if m_total is not None:
-        params[loop.params_layout.offsets["m_total"]] = float(m_total)
-    config = pack_rollout_config(dt=scn.dt, control_every=scn.control_every, integrator=scn.integrator, n_periods=N,
-                                 max_abs_coordinate=MAX_ABS_COORDINATE, max_abs_rate=MAX_ABS_RATE)
     tgt = Target(scn.ee_position_desired, scn.ee_euler_desired)
-    chi0 = np.concatenate([scn.base_position0, scn.base_euler0, np.zeros(n) if scn.q0 is None else scn.q0])
-    dchi0 = np.zeros(6 + n) if scn.dchi0 is None else np.asarray(scn.dchi0, float)
-    cstate = loop.ctrl_reset(params, chi0)
-    sim = np.concatenate((chi0, dchi0, cstate, [0.0]))
+    chi0, dchi0 = _initial_state(scn, n, None)
+    params, config, sim, N = prepare_run(loop, model, gains, scn, chi0, dchi0, m_total=m_total)
     log = loop.new_log(N)
     reason = loop.rollout(params, config, pack_target(tgt), sim, log, N)
     if reason in ("numerical_error", "bad_argument") or reason.startswith("unknown"):
@@ -222,15 +214,6 @@ def simulate(model, gains: Gains, scenario: Scenario, *, m_total: float | None =
         "tilt": np.arccos(np.clip(np.cos(chi[:, 4]) * np.cos(chi[:, 5]), -1.0, 1.0)),
         "commands": cmd,
     }
-
-
-def settling_time(t, err_norm, threshold: float) -> float | None:
-    """Time after which ``err_norm`` stays below ``threshold`` (None: not at the end)."""
-    above = np.nonzero(err_norm >= threshold)[0]
-    if above.size == 0:
-        return float(t[0]) if t.size else None
-    last = int(above[-1])
-    return float(t[last + 1]) if last + 1 < t.size else None
 
 
 def run_figures(run: dict, m_total: float, g: float) -> dict:

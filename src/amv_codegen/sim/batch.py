@@ -18,7 +18,6 @@ logs of the named fields of :data:`amv_codegen.packing.LOG_FIELDS`.
 from __future__ import annotations
 
 import ctypes
-import math
 import os
 import time
 from dataclasses import dataclass, field
@@ -187,7 +186,7 @@ def run_batch(
         No C compiler, no generated controller/rollout, or a numerical failure in C.
     """
     from . import compiled_loop
-    from .core import MAX_ABS_COORDINATE, MAX_ABS_RATE, _check_per_joint, _initial_state, _override, _resolve_config, _target
+    from .core import _check_per_joint, _initial_state, _override, _resolve_config, _target
 
     if model is None:
         from .. import load_model
@@ -230,7 +229,7 @@ def run_batch(
             raise ValueError(f"log: unknown field(s) {', '.join(map(repr, bad))} (allowed: {', '.join(names)})")
 
     common = {"duration": duration, "dt": dt, "integrator": integrator, "limits": limits, "options": options}
-    P, C, T, S, tgts, periods = [], [], [], [], [], []
+    P, C, T, S, tgts, periods, Tcs = [], [], [], [], [], [], []
     resolved = {}
     for i in range(N):
         item = None if scn_list is None else scn_list[i]
@@ -256,14 +255,8 @@ def run_batch(
             src = getattr(m_i.spec, "source", None) if scenario is None else (scenario if isinstance(scenario, (str, Path)) else None)
             chi0, dchi0 = _initial_state(scn, n, src)
             _check_per_joint(cfg, n, src)
-            Tc = scn.control_period
-            n_periods = int(math.floor(scn.duration / Tc + 1e-9)) + 1
-            params = compiled_loop.pack_params(m_i, cfg.gains, dt=Tc, limits=cfg.limits, options=cfg.options)
-            config_row = compiled_loop.pack_rollout_config(
-                dt=scn.dt, control_every=scn.control_every, integrator=scn.integrator, n_periods=n_periods,
-                max_abs_coordinate=MAX_ABS_COORDINATE, max_abs_rate=MAX_ABS_RATE)
-            state0 = np.concatenate((chi0, dchi0, loop.ctrl_reset(params, np.ascontiguousarray(chi0)), [0.0]))
-            resolved[key] = (scn, params, config_row, state0, n_periods)
+            resolved[key] = (scn, *compiled_loop.prepare_run(loop, m_i, cfg.gains, scn, chi0, dchi0, limits=cfg.limits,
+                                                              options=cfg.options))
         scn, params, config_row, state0, n_periods = resolved[key]
         tgt = _target(scn, kw.get("target"))
         P.append(params)
@@ -272,14 +265,11 @@ def run_batch(
         S.append(state0)
         tgts.append(tgt.x_ed)
         periods.append(n_periods)
+        Tcs.append(scn.control_period)
 
     max_rows = max(periods)
-    sizes = packing.symbolic_sizes(n)
-    row_bytes = 0
-    for name, cols, ctype, _, _ in packing.LOG_FIELDS:
-        if name in fields:
-            ncols = cols if isinstance(cols, int) else sizes[cols]
-            row_bytes += ncols * (8 if ctype != "int" else 4)
+    one = loop.new_log(0)  # the log buffers' dtypes and columns
+    row_bytes = sum(one[f].dtype.itemsize * int(np.prod(one[f].shape[1:])) for f in fields)
     if row_bytes * max_rows * N > MAX_LOG_BYTES:
         raise ValueError(f"log: {row_bytes * max_rows * N / 2**30:.1f} GiB of logs (limit {MAX_LOG_BYTES / 2**30:.0f} GiB); "
                          "log fewer fields or run fewer/shorter scenarios per batch")
@@ -298,7 +288,6 @@ def run_batch(
     ptrs = (ctypes.c_void_p * (N * log_count))()
     logs = {}
     if fields:
-        one = loop.new_log(0)
         for j, name in enumerate(names):
             if name not in fields:
                 continue
@@ -331,8 +320,7 @@ def run_batch(
     rows = sim[:, off["k"]].astype(int)
     chi = sim[:, off["chi"]:off["chi"] + nq].copy()
     dchi = sim[:, off["dchi"]:off["dchi"] + nq].copy()
-    Tc_all = np.array([c[1] * c[0] for c in C])  # control_every * dt
-    t_final = (rows - 1) * Tc_all
+    t_final = (rows - 1) * np.array(Tcs)
     ee = np.empty((N, 3))
     for i in range(N):
         ee[i] = model.ee_pose(chi[i])[0]

@@ -265,17 +265,6 @@ class ProgressBar:
 # --------------------------------------------------------------------------- summary
 
 
-def _settle_time(t: np.ndarray, norm: np.ndarray, threshold: float) -> float | None:
-    """First time after which ``norm`` stays under ``threshold`` up to the end; None if never."""
-    if t.size == 0:
-        return None
-    above = ~(norm < threshold)  # NaN counts as above
-    if above[-1]:
-        return None
-    idx = np.flatnonzero(above)
-    return float(t[0]) if idx.size == 0 else float(t[idx[-1] + 1])
-
-
 def _notes(summary: dict) -> list[str]:
     v = summary.get("notes", summary.get("note"))
     if isinstance(v, str):
@@ -307,6 +296,8 @@ def summary_rows(result) -> list[tuple[str, str]]:
         under 1 cm and 1 mm, peak tilt of the base, peak joint angles, wall
         time, real-time factor, and the status.
     """
+    from .core import settling_time
+
     t = np.asarray(result.t, dtype=float)
     summary = dict(result.summary()) if hasattr(result, "summary") else {}
     status = str(summary.get("status", getattr(result, "status", "?")))
@@ -326,7 +317,7 @@ def summary_rows(result) -> list[tuple[str, str]]:
         f"yaw {1e3 * ae[-1, 0]:+.3f}, pitch {1e3 * ae[-1, 1]:+.3f}, roll {1e3 * ae[-1, 2]:+.3f} mrad",
     ))
     for (thr, label), key in zip(SETTLE_THRESHOLDS, ("time_below_1cm_s", "time_below_1mm_s")):
-        ts = summary[key] if key in summary else _settle_time(t, norm, thr)
+        ts = summary[key] if key in summary else settling_time(t, norm, thr)
         rows.append((f"EE error stays < {label} from", "not reached" if ts is None else f"{ts:.2f} s"))
     tilt = summary.get("peak_tilt_rad")
     if tilt is None:

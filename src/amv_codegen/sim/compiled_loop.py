@@ -58,9 +58,71 @@ __all__ = [
     "pack_rollout_config",
     "pack_target",
     "run_compiled",
+    "bind_controller",
+    "controller_state",
+    "control_output",
+    "prepare_run",
 ]
 
 _LOOPS: dict = {}
+
+
+def prepare_run(loop, model, gains, scn, chi0, dchi0, *, limits=None, options=None,
+                m_total: float | None = None) -> tuple:
+    """The packed inputs of one rollout: ``(params, config, sim0, n_periods)``.
+
+    ``params`` from the gains, limits and options (``m_total`` overrides the
+    controller's gravity feed-forward mass), ``config`` from the scenario's
+    step, integrator and horizon, ``sim0`` the state at ``chi0, dchi0`` with
+    the controller reset there.
+    """
+    from .core import MAX_ABS_COORDINATE, MAX_ABS_RATE
+
+    N = scn.n_periods
+    params = pack_params(model, gains, dt=scn.control_period, limits=limits, options=options)
+    if m_total is not None:
+        params[loop.params_layout.offsets["m_total"]] = float(m_total)
+    config = pack_rollout_config(dt=scn.dt, control_every=scn.control_every, integrator=scn.integrator, n_periods=N,
+                                 max_abs_coordinate=MAX_ABS_COORDINATE, max_abs_rate=MAX_ABS_RATE)
+    chi0 = np.ascontiguousarray(chi0, dtype=float)
+    sim0 = np.concatenate((chi0, np.asarray(dchi0, dtype=float), loop.ctrl_reset(params, chi0), [0.0]))
+    return params, config, sim0, N
+
+
+def bind_controller(lib: ctypes.CDLL, prefix: str) -> tuple:
+    """``(ctrl_reset_packed, ctrl_step_packed)`` of a controller library, typed for ctypes.
+
+    The host build (:class:`CompiledLoop`) and the firmware build
+    (:class:`amv_codegen.firmware.FirmwareController`) export the same entry points.
+    """
+    vp, lg = ctypes.c_void_p, ctypes.c_long
+    reset = getattr(lib, prefix + "ctrl_reset_packed")
+    reset.restype, reset.argtypes = ctypes.c_int, [vp, lg, vp, vp]
+    step = getattr(lib, prefix + "ctrl_step_packed")
+    step.restype, step.argtypes = ctypes.c_int, [vp, lg, vp, vp, vp, vp, vp]
+    return reset, step
+
+
+def controller_state(d: dict) -> ControllerState:
+    """A :class:`ControllerState` from an unpacked ``ctrl_state`` (or ``sim``) layout."""
+    return ControllerState(gamma_r=d["gamma_r"], int_xy=d["int_xy"], int_z=d["int_z"], int_yaw=d["int_yaw"],
+                           steps=int(d["steps"]))
+
+
+def control_output(o: dict, sat_names, ddchi=None) -> ControlOutput:
+    """A :class:`ControlOutput` from an unpacked ``command`` layout (``ddchi`` replaces the C's when given)."""
+    mask = int(o["saturation"])
+    return ControlOutput(
+        commands=o["commands"],
+        gamma_r=o["gamma_r"],
+        demand=(float(o["demand"][0]), float(o["demand"][1])),
+        base_accel=o["base_accel"],
+        ddchi=o["ddchi"] if ddchi is None else ddchi,
+        dls_active=bool(o["dls_active"]),
+        sigma_min=float(o["sigma_min"]),
+        saturated=bool(mask),
+        saturation=tuple(nm for i, nm in enumerate(sat_names) if mask >> i & 1),
+    )
 
 
 def loop_sources(model) -> list[Path]:
@@ -248,12 +310,7 @@ class CompiledLoop:
         self._rollout = getattr(lib, pre + "rollout_packed")
         self._rollout.restype = ctypes.c_int
         self._rollout.argtypes = [dp, lg, dp, dp, dp, lg, ctypes.POINTER(vp), lg]
-        self._reset = getattr(lib, pre + "ctrl_reset_packed")
-        self._reset.restype = ctypes.c_int
-        self._reset.argtypes = [dp, lg, dp, dp]
-        self._step = getattr(lib, pre + "ctrl_step_packed")
-        self._step.restype = ctypes.c_int
-        self._step.argtypes = [dp, lg, dp, dp, dp, dp, dp]
+        self._reset, self._step = bind_controller(lib, pre)
         self._log_ptrs = (vp * len(packing.LOG_FIELDS))()
         self.stop_reasons = {code: name for name, code, _ in packing.STOP_REASONS}
 
@@ -348,9 +405,7 @@ class CompiledController:
         self.state: ControllerState | None = None
 
     def _sync_from_c(self) -> ControllerState:
-        d = self.loop.ctrl_layout.unpack(self._cstate)
-        self.state = ControllerState(gamma_r=d["gamma_r"], int_xy=d["int_xy"], int_z=d["int_z"],
-                                     int_yaw=d["int_yaw"], steps=int(d["steps"]))
+        self.state = controller_state(self.loop.ctrl_layout.unpack(self._cstate))
         return self.state
 
     def reset(self, chi0) -> ControllerState:
@@ -381,20 +436,7 @@ class CompiledController:
         if rc:
             raise RuntimeError(f"the C controller failed (status {rc})")
         self._sync_from_c()
-        o = self.loop.output_layout.unpack(self._out)
-        mask = int(o["saturation"])
-        names = tuple(nm for i, nm in enumerate(self._sat_names) if mask >> i & 1)
-        return ControlOutput(
-            commands=o["commands"],
-            gamma_r=o["gamma_r"],
-            demand=(float(o["demand"][0]), float(o["demand"][1])),
-            base_accel=o["base_accel"],
-            ddchi=o["ddchi"],
-            dls_active=bool(o["dls_active"]),
-            sigma_min=float(o["sigma_min"]),
-            saturated=bool(mask),
-            saturation=names,
-        )
+        return control_output(self.loop.output_layout.unpack(self._out), self._sat_names)
 
 
 def run_compiled(model, cfg: SimConfig, scn, tgt: Target, chi0: np.ndarray, dchi0: np.ndarray, *,
@@ -425,22 +467,15 @@ def run_compiled(model, cfg: SimConfig, scn, tgt: Target, chi0: np.ndarray, dchi
     RuntimeError
         The C reported a numerical failure or a bad argument (a bug).
     """
-    from .core import MAX_ABS_COORDINATE, MAX_ABS_RATE, _check_state, make_result, state_names
+    from .core import _check_state, make_result, state_names
 
     loop = loop if loop is not None else load_loop(model)
     n = int(model.n_joints)
     Tc = scn.control_period
-    K = int(math.floor(scn.duration / Tc + 1e-9))
-    N = K + 1
-    params = pack_params(model, cfg.gains, dt=Tc, limits=cfg.limits, options=cfg.options)
     t_start = time.perf_counter()
-    config = pack_rollout_config(dt=scn.dt, control_every=scn.control_every, integrator=scn.integrator,
-                                 n_periods=N, max_abs_coordinate=MAX_ABS_COORDINATE, max_abs_rate=MAX_ABS_RATE)
+    params, config, sim, N = prepare_run(loop, model, cfg.gains, scn, chi0, dchi0, limits=cfg.limits,
+                                         options=cfg.options)
     target = pack_target(tgt)
-    chi0 = np.ascontiguousarray(chi0, dtype=float)
-    dchi0 = np.ascontiguousarray(dchi0, dtype=float)
-    cstate = loop.ctrl_reset(params, chi0)
-    sim = np.concatenate((chi0, dchi0, cstate, [0.0]))
     log = loop.new_log(N)
     k_off = loop.sim_layout.offsets["k"]
     if progress is None:
@@ -477,8 +512,7 @@ def run_compiled(model, cfg: SimConfig, scn, tgt: Target, chi0: np.ndarray, dchi
         thrust=take("thrust"), body_moment=take("body_moment"), joint_torque=take("joint_torque").reshape(rows, n),
         ee_pos=take("ee_pos"), ee_euler=take("ee_euler"), dls_active=take("dls_active").astype(bool),
         saturated=take("saturation") != 0, integrals=take("integrals"), status=status, divergence=divergence,
-        final_state=ControllerState(gamma_r=st["gamma_r"], int_xy=st["int_xy"], int_z=st["int_z"],
-                                    int_yaw=st["int_yaw"], steps=int(st["steps"])),
+        final_state=controller_state(st),
     )
     res.wall_time = time.perf_counter() - t_start
     return res

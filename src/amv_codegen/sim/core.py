@@ -45,7 +45,7 @@ from ..controller.hierarchy import HierarchicalController, Target
 from ..integrators import get_integrator
 from ..rotations import matrix_to_euler_zyx, wrap_angle
 
-__all__ = ["run", "Result", "make_result", "MAX_ABS_COORDINATE", "MAX_ABS_RATE", "MAX_TILT", "state_names"]
+__all__ = ["run", "Result", "make_result", "settling_time", "MAX_ABS_COORDINATE", "MAX_ABS_RATE", "MAX_TILT", "state_names"]
 
 #: Divergence bound on every ``|chi_i|`` (m or rad).
 MAX_ABS_COORDINATE = 1.0e3
@@ -155,13 +155,7 @@ class Result:
             ``t`` of the first row of the final run of rows below the
             threshold; ``None`` if the last row is not below it.
         """
-        if self.t.size == 0:
-            return None
-        above = np.nonzero(self.ee_pos_err_norm >= threshold)[0]
-        if above.size == 0:
-            return float(self.t[0])
-        last = int(above[-1])
-        return float(self.t[last + 1]) if last + 1 < self.t.size else None
+        return settling_time(self.t, self.ee_pos_err_norm, threshold)
 
     def at(self, time_s: float) -> int:
         """Index of the row nearest to ``time_s``."""
@@ -428,8 +422,7 @@ def run(
     h = scn.dt
     every = scn.control_every
     Tc = scn.control_period
-    K = int(math.floor(scn.duration / Tc + 1e-9))
-    N = K + 1
+    N = scn.n_periods
     names = state_names(n)
     step_fn = get_integrator(scn.integrator)
     fd = model.forward_dynamics
@@ -499,6 +492,20 @@ def run(
     )
     res.wall_time = time.perf_counter() - t_start
     return res
+
+
+def settling_time(t: np.ndarray, norm: np.ndarray, threshold: float) -> float | None:
+    """The first ``t`` after which ``norm`` stays below ``threshold`` up to the end; None if it does not end below.
+
+    A NaN counts as not below.
+    """
+    if t.size == 0:
+        return None
+    above = ~(norm < threshold)
+    if above[-1]:
+        return None
+    idx = np.flatnonzero(above)
+    return float(t[0]) if idx.size == 0 else float(t[idx[-1] + 1])
 
 
 def make_result(model, cfg: SimConfig, scn: Scenario, tgt, *, ee_pos, ee_euler, status, divergence, final_state,
