@@ -36,6 +36,7 @@ __all__ = [
     "NATIVE_FLAGS",
     "TUNING_FLAGS",
     "host_cflags",
+    "build_cached",
     "compile_library",
     "CFunction",
     "FastCFunction",
@@ -144,40 +145,49 @@ def find_compiler() -> str | None:
     return None
 
 
-def compile_library(sources: list[Path], *, tag: str, extra_flags: tuple = ()) -> Path | None:
+def compile_library(sources: list[Path], *, tag: str, extra_flags: tuple = (), headers=()) -> Path | None:
     """Compile ``sources`` into one shared library, cached by content hash.
 
-    ``extra_flags`` (e.g. ``("-pthread",)``) are appended to the flags.
+    ``extra_flags`` (e.g. ``("-pthread",)``) are appended to the flags;
+    ``headers`` (files the sources include) go into the hash too.
     Returns the library path, or None when no compiler is available.
     """
     cc = find_compiler()
     if cc is None:
         return None
     extra, host = _optional_flags(cc)
-    return _compile(cc, sources, (*_flags_for(sources), *extra, *extra_flags), tag, host)
+    out_name = sources[0].stem + ".so" if len(sources) == 1 else "libamv_model.so"
+    return build_cached(cc, sources, (*_flags_for(sources), *extra, *extra_flags), tag=tag, out_name=out_name,
+                        key=host, hash_files=headers)
 
 
-def _compile(cc: str, sources: list[Path], flags: tuple, tag: str, host: str) -> Path:
+def build_cached(cc: str, sources, flags: tuple, *, tag: str, out_name: str, key: str = "", hash_files=(),
+                 what: str = "the generated model") -> Path:
+    """``cc flags -o <cache>/<tag>-<hash>/<out_name> sources -lm``, once per content.
+
+    The hash covers the compiler and flags, ``key``, and the names and bytes of
+    ``sources`` and ``hash_files``.  The library is written under a temporary
+    name and renamed, so concurrent loaders see a whole file or none.
+    """
     h = hashlib.sha256()
     h.update(" ".join((cc, *flags)).encode())
-    h.update(host.encode())
-    for src in sorted(sources):
-        h.update(src.name.encode())
-        h.update(src.read_bytes())
-    digest = h.hexdigest()[:20]
-    out_dir = cache_dir() / f"{tag}-{digest}"
-    lib = out_dir / (sources[0].stem + ".so" if len(sources) == 1 else "libamv_model.so")
+    h.update(key.encode())
+    for f in (*sorted(sources), *sorted(hash_files)):
+        h.update(Path(f).name.encode())
+        h.update(Path(f).read_bytes())
+    out_dir = cache_dir() / f"{tag}-{h.hexdigest()[:20]}"
+    lib = out_dir / out_name
     if lib.exists():
         return lib
     out_dir.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(suffix=".so", dir=out_dir)
+    fd, tmp = tempfile.mkstemp(suffix=Path(out_name).suffix, dir=out_dir)
     os.close(fd)
     try:
         subprocess.run([cc, *flags, "-o", tmp, *[str(s) for s in sorted(sources)], "-lm"], check=True, capture_output=True)
-        os.replace(tmp, lib)  # atomic: concurrent loaders see a whole file or none
+        os.replace(tmp, lib)
     except subprocess.CalledProcessError as exc:
         os.unlink(tmp)
-        raise RuntimeError(f"compiling the generated model failed:\n{exc.stderr.decode(errors='replace')}") from None
+        raise RuntimeError(f"compiling {what} failed:\n{exc.stderr.decode(errors='replace')}") from None
     return lib
 
 
@@ -258,23 +268,10 @@ def _build_fastcall():
     np_include = np.get_include()
     if cc is None or not include or not (Path(include) / "Python.h").exists():
         return None
-    src = CSRC / "fastcall.c"
     suffix = importlib.machinery.EXTENSION_SUFFIXES[0]
     flags = ("-O2", "-fPIC", "-shared", f"-I{include}", f"-I{np_include}")
-    h = hashlib.sha256(src.read_bytes())
-    h.update(" ".join((cc, *flags, suffix, np.__version__)).encode())
-    out_dir = cache_dir() / f"fastcall-{h.hexdigest()[:20]}"
-    lib = out_dir / f"_amv_fastcall{suffix}"
-    if not lib.exists():
-        out_dir.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(suffix=suffix, dir=out_dir)
-        os.close(fd)
-        try:
-            subprocess.run([cc, *flags, "-o", tmp, str(src)], check=True, capture_output=True)
-            os.replace(tmp, lib)
-        except subprocess.CalledProcessError as exc:
-            os.unlink(tmp)
-            raise RuntimeError(exc.stderr.decode(errors="replace").strip().splitlines()[-1:]) from None
+    lib = build_cached(cc, [CSRC / "fastcall.c"], flags, tag="fastcall", out_name=f"_amv_fastcall{suffix}",
+                       key=f"{suffix} {np.__version__}", what="the call extension")
     spec = importlib.util.spec_from_file_location("_amv_fastcall", lib)
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)

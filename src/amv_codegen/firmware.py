@@ -15,17 +15,13 @@ controller.
 from __future__ import annotations
 
 import ctypes
-import hashlib
 import math
-import os
-import subprocess
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
 from . import packing
-from .compiled import cache_dir, find_compiler
+from .compiled import build_cached, find_compiler
 from .controller.hierarchy import ControllerState, ControlOutput, Target
 
 __all__ = ["FirmwareController", "firmware_dir", "build_firmware_library", "run_with_firmware"]
@@ -47,24 +43,9 @@ def build_firmware_library(model, *, double: bool = False) -> Path:
     if cc is None:
         raise RuntimeError("the firmware library needs a C compiler (set CC or install gcc)")
     macro = f"-DAMV_{model.name.replace('-', '_').upper()}_PACKED_API"
-    flags = (*FLAGS, macro, *(("-DAMV_USE_DOUBLE",) if double else ()))
-    h = hashlib.sha256(" ".join((cc, *flags)).encode())
-    for f in sorted(d.glob("*.[ch]")):
-        h.update(f.name.encode())
-        h.update(f.read_bytes())
-    out = cache_dir() / f"{model.name}-firmware-{'double' if double else 'float'}-{h.hexdigest()[:16]}"
-    lib = out / "libamv_firmware.so"
-    if lib.exists():
-        return lib
-    out.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(suffix=".so", dir=out)
-    os.close(fd)
-    r = subprocess.run([cc, *flags, "-I", str(d), "-o", tmp, *map(str, srcs), "-lm"], capture_output=True, text=True)
-    if r.returncode != 0:
-        os.unlink(tmp)
-        raise RuntimeError(f"compiling the firmware C failed:\n{r.stderr}")
-    os.replace(tmp, lib)
-    return lib
+    flags = (*FLAGS, macro, *(("-DAMV_USE_DOUBLE",) if double else ()), "-I", str(d))
+    return build_cached(cc, srcs, flags, tag=f"{model.name}-firmware-{'double' if double else 'float'}",
+                        out_name="libamv_firmware.so", hash_files=sorted(d.glob("*.h")), what="the firmware C")
 
 
 class FirmwareController:

@@ -34,7 +34,6 @@ comparisons and for running the C controller inside a Python loop.
 from __future__ import annotations
 
 import ctypes
-import hashlib
 import math
 import time
 import warnings
@@ -286,12 +285,7 @@ class CompiledLoop:
         missing = [p.name for p in srcs if not p.exists()]
         if missing:
             raise RuntimeError(f"{model.directory}: missing {', '.join(missing)}; run `make derive`")
-        # compile_library hashes the .c files; the headers they include go into the tag.
-        h = hashlib.sha256()
-        for hdr in sorted(Path(model.directory).glob("*.h")):
-            h.update(hdr.name.encode())
-            h.update(hdr.read_bytes())
-        lib_path = compile_library(srcs, tag=f"{model.name}-loop-{h.hexdigest()[:8]}")
+        lib_path = compile_library(srcs, tag=f"{model.name}-loop", headers=sorted(Path(model.directory).glob("*.h")))
         if lib_path is None:
             raise RuntimeError("the compiled loop needs a C compiler (set CC or install gcc)")
         self.model = model
