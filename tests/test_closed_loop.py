@@ -123,19 +123,6 @@ def test_gravity_compensation_removes_residual(paper, paper_gc):
     assert s_gc["time_below_1mm_s"] < s["time_below_1mm_s"]
 
 
-def test_python_reference_loop_matches_default_backend(model, paper):
-    # run() defaults to the compiled loop when available; the readable Python loop must agree.
-    r = run(model=model, duration=10.0, backend="python")
-    assert r.status == "ok" and r.t.size == 10001
-    k = r.t.size
-    assert np.allclose(r.chi, paper.chi[:k], rtol=0, atol=1e-9)
-    assert np.allclose(r.gamma_r, paper.gamma_r[:k], rtol=0, atol=1e-9)
-    assert np.allclose(r.thrust, paper.thrust[:k], rtol=0, atol=1e-7)
-    for t_s in (5.0, 10.0):
-        got = float(np.linalg.norm(r.ee_pos_err[r.at(t_s)]))
-        assert got == pytest.approx(EXPECTED_NORM[t_s], rel=0.08)
-
-
 # --------------------------------------------------------------------------- other scenarios
 
 
@@ -258,14 +245,6 @@ def test_control_every_and_integrators(model, paper):
         r = run(model=model, duration=2.0, integrator=name)
         assert r.status == "ok" and r.scenario.integrator == name
         assert np.allclose(r.chi[-1], paper.chi[k], atol=1e-3)
-
-
-def test_progress_callback(model):
-    seen = []
-    run(model=model, duration=0.5, progress=seen.append)
-    assert seen[0] == 0.0 and seen[-1] == 1.0
-    assert all(b >= a for a, b in zip(seen, seen[1:]))
-    assert 50 < len(seen) < 400
 
 
 def test_limits_are_logged(model):

@@ -27,6 +27,7 @@ except ImportError:  # the package may not be installed (no editable install)
     sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "src"))
 
 from amv_codegen import load_model, packing
+from cases import LIMIT_SETS, random_case
 from amv_codegen.config import ConfigError, ControllerOptions, Gains, Limits, Scenario
 from amv_codegen.controller import HierarchicalController, Target, damped_pinv, gamma_from_chi
 from amv_codegen.sim import run
@@ -165,28 +166,6 @@ def _close(a, b, tol=1e-12):
     return bool(np.all(np.abs(a - b) <= tol * np.maximum(1.0, np.abs(b))))
 
 
-def _random_case(rng, model, near_singular=False):
-    n = model.n_joints
-    chi = np.concatenate((rng.uniform(-1, 1, 2), rng.uniform(1, 3, 1), rng.uniform(-math.pi, math.pi, 1),
-                          rng.uniform(-0.4, 0.4, 2), rng.uniform(-1.2, 1.2, n)))
-    dchi = rng.uniform(-1, 1, 6 + n)
-    gamma_r = gamma_from_chi(chi) + rng.uniform(-0.3, 0.3, 4 + n)
-    if near_singular:  # no roll, shoulder + pitch = +-90 deg: wrist-roll and yaw axes align, J_gamma singular
-        chi[5] = 0.0
-        gamma_r[4] = math.copysign(math.pi / 2, rng.uniform(-1, 1)) - chi[4] + rng.uniform(-5e-4, 5e-4)
-    target = Target(rng.uniform(-1, 1, 3) + [0, 0, 2], rng.uniform(-0.5, 0.5, 3),
-                    rate=rng.uniform(-0.2, 0.2, 6) if rng.uniform() < 0.5 else None)
-    return chi, dchi, gamma_r, rng.uniform(-0.5, 0.5, 4), target
-
-
-LIMIT_SETS = {
-    "none": Limits(),
-    "tight": Limits(thrust=(0.0, 15.0), body_moment=0.1, tilt=0.05, joint_torque=0.2, joint_position=(-0.5, 0.5)),
-    "loose": Limits(thrust=(5.0, 40.0), body_moment=(0.5, 0.5, 0.2), tilt=0.3, joint_torque=(1.0, 0.5),
-                    joint_position=((-1.0, 1.0), (-2.0, 2.0))),
-}
-
-
 @pytest.mark.parametrize("limits", sorted(LIMIT_SETS))
 @pytest.mark.parametrize("gc", [False, True])
 def test_single_steps_match_python_at_random_states(model, limits, gc):
@@ -197,7 +176,8 @@ def test_single_steps_match_python_at_random_states(model, limits, gc):
     cc = compiled_loop.CompiledController(model, Gains(), dt=1e-3, limits=lim, options=opts)
     n_dls = n_sat = 0
     for i in range(40):
-        chi, dchi, gamma_r, ints, target = _random_case(rng, model, near_singular=(i % 5 == 4))
+        chi, dchi, gamma_r, target = random_case(rng, model.n_joints, near_singular=(i % 5 == 4))
+        ints = rng.uniform(-0.5, 0.5, 4)
         for ctrl in (py, cc):
             st = ctrl.reset(chi)
             st.gamma_r = gamma_r.copy()

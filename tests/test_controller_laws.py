@@ -182,7 +182,9 @@ def test_damped_pinv_is_pinv_above_threshold():
     Ji, active, s_min = damped_pinv(J, threshold=1e-3, damping=1e-2)
     assert not active
     assert np.allclose(Ji, np.linalg.pinv(J))
-    assert s_min <= np.linalg.svd(J, compute_uv=False)[-1] * (1 + 1e-12)
+    s_true = np.linalg.svd(J, compute_uv=False)[-1]
+    # the square fast path returns 1/||J^-1||_F: below s_min, above s_min / sqrt(6)
+    assert s_true / np.sqrt(6) * (1 - 1e-12) <= s_min <= s_true * (1 + 1e-12)
     J8 = rng.normal(size=(6, 8))  # redundant arm: minimum-norm pseudo-inverse
     Ji8, active8, s8 = damped_pinv(J8)
     assert not active8 and np.allclose(Ji8, np.linalg.pinv(J8))

@@ -44,8 +44,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import casadi as ca
 
 from amv_codegen import load_model, packing
-from amv_codegen.controller import ControllerState, HierarchicalController, Target, gamma_from_chi
-from amv_codegen.config import Limits
+from cases import LIMIT_SETS, random_case
+from amv_codegen.controller import ControllerState, HierarchicalController, Target
 from amv_codegen.sim import run
 from amv_codegen.sim.compiled_loop import pack_params
 from derive import firmware_check as fc
@@ -181,31 +181,11 @@ def test_firmware_files(fw_dir, model):
 # --------------------------------------------------------------------------- golden vectors
 
 
-def _random_case(rng, n, near_singular=False):
-    chi = np.concatenate((rng.uniform(-1, 1, 2), rng.uniform(1, 3, 1), rng.uniform(-math.pi, math.pi, 1),
-                          rng.uniform(-0.4, 0.4, 2), rng.uniform(-1.2, 1.2, n)))
-    dchi = rng.uniform(-1, 1, 6 + n)
-    gamma_r = gamma_from_chi(chi) + rng.uniform(-0.3, 0.3, 4 + n)
-    if near_singular:  # J_gamma singular: damped least squares
-        chi[5] = 0.0
-        gamma_r[4] = math.copysign(math.pi / 2, rng.uniform(-1, 1)) - chi[4] + rng.uniform(-5e-4, 5e-4)
-    rate = rng.uniform(-0.2, 0.2, 6) if rng.uniform() < 0.5 else None
-    target = Target(rng.uniform(-1, 1, 3) + [0, 0, 2], rng.uniform(-0.5, 0.5, 3), rate=rate)
-    u = rng.uniform(-2, 2, 6 + n) + np.r_[0, 0, 20, np.zeros(3 + n)]
-    return chi, dchi, gamma_r, rng.uniform(-0.5, 0.5, 4), target, u
-
-
 @pytest.fixture(scope="module")
 def golden(model):
     return golden_data(model)
 
 
-LIMIT_SETS = (
-    Limits(),
-    Limits(thrust=(0.0, 15.0), body_moment=0.1, tilt=0.05, joint_torque=0.2, joint_position=(-0.5, 0.5)),
-    Limits(thrust=(5.0, 40.0), body_moment=(0.5, 0.5, 0.2), tilt=0.3, joint_torque=(1.0, 0.5),
-           joint_position=((-1.0, 1.0), (-2.0, 2.0))),
-)
 N_CASES = 60
 
 
@@ -222,9 +202,11 @@ def golden_data(model):
     kernels = {k: ca.Function.load(str(Path(model.directory) / f"{_prefix(model)}{k}.casadi")) for k in packing.KERNELS}
     numbers, expected, saturated = [N_CASES], [], 0
     for i in range(N_CASES):
-        lim = LIMIT_SETS[i % 3]
+        lim = list(LIMIT_SETS.values())[i % 3]
         opts = replace(res.options, gravity_compensation=bool(i % 2))
-        chi, dchi, gamma_r, ints, target, u = _random_case(rng, n, near_singular=(i % 5 == 4))
+        chi, dchi, gamma_r, target = random_case(rng, n, near_singular=(i % 5 == 4))
+        u = rng.uniform(-2, 2, 6 + n) + np.r_[0, 0, 20, np.zeros(3 + n)]  # the kernels' input (nq)
+        ints = rng.uniform(-0.5, 0.5, 4)
         py = HierarchicalController(model, res.gains, dt=dt, limits=lim, options=opts)
         py.state = ControllerState(gamma_r=gamma_r.copy(), int_xy=ints[:2].copy(), int_z=float(ints[2]),
                                    int_yaw=float(ints[3]), steps=0)

@@ -16,6 +16,13 @@ from amv_codegen import load_model
 from amv_codegen import compiled as compiled_mod
 from amv_codegen.rotations import T_euler, euler_zyx_to_matrix, matrix_to_euler_zyx, skew
 
+
+def sp_xreplace(e, vals):
+    """A SymPy number or expression with the placeholders in ``vals`` replaced."""
+    import sympy as sp
+
+    return sp.sympify(e).xreplace(vals)
+
 N_STATES = 100
 
 
@@ -201,10 +208,15 @@ def test_wrong_shapes_raise_value_error(model):
         model.generalized_force(np.zeros(nq), 1.0, np.zeros(3), np.zeros(5))
 
 
-def test_body_rate_matrix_closed_form():
-    """derive/ writes W = R_b^T T in closed form; check the identity it relies on."""
-    from derive.kinematics import body_rate_matrix  # noqa: F401  (the closed form lives there)
+def test_body_rate_matrix_closed_form(model):
+    """derive/ writes W = R_b^T T in closed form; check that form, and the identity it relies on."""
+    import math
 
+    from derive.kinematics import body_rate_matrix
+    from derive.vehicle import build_vehicle
+
+    v = build_vehicle(model.spec)
+    W_sym = body_rate_matrix(v)
     rng = np.random.default_rng(14)
     for _ in range(20):
         psi, th, ph = rng.uniform(-3, 3), rng.uniform(-1.2, 1.2), rng.uniform(-3, 3)
@@ -213,6 +225,12 @@ def test_body_rate_matrix_closed_form():
             [[-np.sin(th), 0, 1], [np.cos(th) * np.sin(ph), np.cos(ph), 0], [np.cos(th) * np.cos(ph), -np.sin(ph), 0]]
         )
         assert np.allclose(W, closed, atol=1e-15)
+        vals = {}
+        for a, x in zip(v.angles, (psi, th, ph)):
+            s, c = v.sc[a]
+            vals[s], vals[c] = math.sin(x), math.cos(x)
+        derived = np.array([[float(sp_xreplace(e, vals)) for e in row] for row in W_sym])
+        assert np.allclose(derived, W, atol=1e-15)
         assert np.allclose(matrix_to_euler_zyx(euler_zyx_to_matrix([psi, th, ph])), [psi, th, ph], atol=1e-12)
 
 
@@ -264,6 +282,8 @@ def test_fd_derivatives_match_finite_differences(model):
 
 
 def test_falls_back_to_casadi_without_compiler(monkeypatch):
+    chi = np.r_[0, 0, 2.0, 0.1, 0.2, 0.3, 0.4, 0.5]
+    compiled_A = load_model(backend="c").mass_matrix(chi)  # before the compiler disappears
     monkeypatch.setattr(compiled_mod, "find_compiler", lambda: None)
     import amv_codegen.model as model_mod
 
@@ -274,6 +294,6 @@ def test_falls_back_to_casadi_without_compiler(monkeypatch):
         m1 = load_model()
         m2 = load_model()
     assert sum("no C compiler" in str(w.message) for w in caught) == 1
-    chi = np.r_[0, 0, 2.0, 0.1, 0.2, 0.3, 0.4, 0.5]
-    assert np.allclose(m1.mass_matrix(chi), load_model().mass_matrix(chi), atol=1e-14)
-    assert type(m2._f["mass_matrix"]).__name__ in ("_Lazy", "CasadiFunction")
+    assert np.allclose(m1.mass_matrix(chi), compiled_A, atol=1e-14)
+    m2.mass_matrix(chi)
+    assert type(m2._f["mass_matrix"]).__name__ == "CasadiFunction"

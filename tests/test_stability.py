@@ -187,6 +187,8 @@ def test_cli_wrong_yaw_sign(tmp_path):
                                   ["--gains", "/nonexistent.toml"], ["--bogus"]])
 def test_cli_bad_input_exits_2(argv, capsys):
     assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert argv[0] in err or argv[-1] in err, err  # the message names the option or the value
 
 
 def test_cli_help(capsys):
@@ -211,6 +213,8 @@ def test_composite_eq22_check(setup):
     assert c["applicable"] and c["coordinates_condition_number"] < 1e6
     assert c["min_eigenvalue_dVdt_matrix"] <= c["max_eigenvalue_dVdt_matrix"]
     assert isinstance(c["negative_definite"], bool)
+    # the finding of the stability report (issue 6): eq. (22) does not hold on the linearisation
+    assert c["negative_definite"] is False and c["max_eigenvalue_dVdt_matrix"] > 0
     # with an unstable loop there is no P_i: reported not applicable
     bad = [loop_report(L) for L in loop_systems(cl, x_eq)]
     bad[1].lyap = None

@@ -72,7 +72,7 @@ def test_never_returns_an_unstable_gain_set(model):
     tuner = Tuner(model, horizon=1.0, robust=None, margin=1e3)  # no gain set of the box meets this margin
     with pytest.raises(RuntimeError, match="no feasible"):
         tuner.search(budget=12, popsize=6)
-    assert all(not e.feasible for e in tuner.history)
+    assert tuner.history and all(not e.feasible for e in tuner.history)
 
 
 def test_perturbed_inertial_needs_parametric_model(model):
@@ -101,8 +101,10 @@ def test_cli_small_run(tmp_path):
 
 @pytest.mark.parametrize("argv", [["--budget", "0"], ["--horizon", "-1"], ["--robust", "1.5"], ["--margin", "nan"],
                                   ["--thrust-range", "1.2", "2"], ["--model", "/nonexistent"], ["--bogus"]])
-def test_cli_bad_input_exits_2(argv):
+def test_cli_bad_input_exits_2(argv, capsys):
     assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert argv[0] in err or argv[-1] in err, err  # the message names the option or the value
 
 
 def test_cli_help(capsys):
