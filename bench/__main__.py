@@ -13,7 +13,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from amv_codegen.compiled import host_cflags
+from amv_codegen.runtime.compiled import host_cflags
 
 from . import batch, call_overhead, derive_scaling, fd_kernel
 

@@ -21,7 +21,8 @@ def _targets(n: int, seed: int = 0) -> np.ndarray:
 
 
 def run(n: int = 1000, duration: float = 10.0, reps: int = 5, subset: int = 100, log=print) -> dict:
-    from amv_codegen import load_model, sim
+    from amv_codegen.runtime.model import load_model
+    from amv_codegen import sim
 
     model = load_model()
     sim.run_batch(targets=_targets(2), model=model, duration=0.01)  # compile outside the timing

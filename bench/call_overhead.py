@@ -4,7 +4,7 @@ Measured on the benchmark (pelican_2dof, nq = 8), repetitions interleaved:
 
 * ``model.forward_dynamics(chi, dchi, u)``: the public API (``csrc/fastcall.c`` path);
 * ``kernel(chi, dchi, u, payload)``: the bound extension call alone (no Model method);
-* the plain ctypes binding (:class:`amv_codegen.compiled.CFunction`: buffer copies, 5 ctypes args);
+* the plain ctypes binding (:class:`amv_codegen.runtime.compiled.CFunction`: buffer copies, 5 ctypes args);
 * ``pin.aba(model, data, q, v, tau)`` from Python on the equivalent Pinocchio model;
 * the generated function called from a C loop (``bench/timeloop.c``): the kernel alone.
 
@@ -41,8 +41,8 @@ def run(reps: int = 7, calls: int = 20000, log=print) -> dict:
     import pinocchio as pin
     import pinocchio_ref as ref
 
-    from amv_codegen import load_model
-    from amv_codegen.compiled import CFunction, FastCFunction, compile_library, host_cflags
+    from amv_codegen.runtime.model import load_model
+    from amv_codegen.runtime.compiled import CFunction, FastCFunction, compile_library, host_cflags
 
     model = load_model()
     rng = np.random.default_rng(0)

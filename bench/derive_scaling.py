@@ -36,8 +36,8 @@ def run(max_joints: int = 7, log=print) -> list[dict]:
     import pinocchio as pin
     import pinocchio_ref as ref
 
-    from amv_codegen import load_model
-    from amv_codegen.modelspec import load_model_spec
+    from amv_codegen.runtime.model import load_model
+    from amv_codegen.spec.model import load_model_spec
 
     rows = []
     with tempfile.TemporaryDirectory() as tmp:

@@ -20,9 +20,9 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 MODEL = ROOT / "src" / "amv_codegen" / "models" / "pelican_2dof.toml"
-# The runtime's own flags (amv_codegen.compiled), without those of a shared library.
+# The runtime's own flags (amv_codegen.runtime.compiled), without those of a shared library.
 sys.path.insert(0, str(ROOT / "src"))
-from amv_codegen.compiled import host_cflags  # noqa: E402
+from amv_codegen.runtime.compiled import host_cflags
 
 CFLAGS = [f for f in host_cflags() if f not in ("-fPIC", "-shared")]
 KERNELS = ("forward_dynamics", "fd_commands")

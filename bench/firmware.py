@@ -18,7 +18,7 @@ BENCHMARKS.md).  Needs arm-none-eabi-gcc (newlib) and qemu-system-arm.
   cycles on silicon are higher: FP divide/sqrt take 14 cycles, flash wait states).
 * Closed loop across the boundary: the paper's 120 s scenario in the Python
   simulator (double plant, RK4) flown by the float firmware build through ctypes
-  (:func:`amv_codegen.firmware.run_with_firmware`), against the double C backend
+  (:func:`amv_codegen.sim.firmware.run_with_firmware`), against the double C backend
   (``--no-closed-loop`` skips it: the Python loop takes about 2 minutes).
 """
 
@@ -122,7 +122,7 @@ def instructions_per_step(log: Path, by_function: dict | None = None) -> list[in
 
 def main() -> int:
     import test_firmware as tf
-    from amv_codegen import load_model
+    from amv_codegen.runtime.model import load_model
 
     model = load_model()
     fw = Path(model.directory) / "firmware"
@@ -193,7 +193,7 @@ def main() -> int:
 def closed_loop(model) -> dict:
     import time
 
-    from amv_codegen.firmware import run_with_firmware
+    from amv_codegen.sim.firmware import run_with_firmware
     from amv_codegen.sim import run
 
     rd = run(model=model)
@@ -236,7 +236,7 @@ def render_md(r: dict) -> str:
             f"EE position within {r['closed_loop']['ee_position_max_dev_m'] * 1e3:.2g} mm "
             f"(max at t = {r['closed_loop']['ee_position_max_dev_at_s']:.1f} s), base within "
             f"{r['closed_loop']['base_position_max_dev_m'] * 1e3:.2g} mm | Python simulator (double plant, RK4, 1 ms) "
-            "flown by the float build through ctypes (`amv_codegen.firmware.run_with_firmware`) vs the double C backend |"]
+            "flown by the float build through ctypes (`amv_codegen.sim.firmware.run_with_firmware`) vs the double C backend |"]
           if "closed_loop" in r else []),
         "",
         "Instructions per step by function (mean over the traced steps; `amv_<model>_` dropped): "

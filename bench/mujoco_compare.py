@@ -26,7 +26,7 @@ def _quat_from_rpy(rpy) -> np.ndarray:
 
 
 def mjcf(spec, *, dt: float = 1e-3, z0: float = 2.0) -> str:
-    """An MJCF string of ``spec`` (a :class:`amv_codegen.modelspec.ModelSpec`)."""
+    """An MJCF string of ``spec`` (a :class:`amv_codegen.spec.model.ModelSpec`)."""
 
     def f(v):
         return " ".join(repr(float(x)) for x in v)
@@ -66,7 +66,8 @@ def mjcf(spec, *, dt: float = 1e-3, z0: float = 2.0) -> str:
 def run(reps: int = 5, duration: float = 120.0, log=print) -> dict:
     import mujoco
 
-    from amv_codegen import load_model, sim
+    from amv_codegen.runtime.model import load_model
+    from amv_codegen import sim
 
     model = load_model()
     xml = mjcf(model.spec)

@@ -35,7 +35,7 @@ def _parser() -> argparse.ArgumentParser:
 
 def main(argv=None) -> int:
     args = _parser().parse_args(argv)
-    from amv_codegen.modelspec import ModelFileError, load_model_spec
+    from amv_codegen.spec.model import ModelFileError, load_model_spec
 
     try:  # validate before anything else, so bad input is reported fast and nothing is written
         load_model_spec(args.model)

@@ -10,7 +10,7 @@ import sys
 import tempfile
 from pathlib import Path
 
-from amv_codegen.modelspec import load_model_spec
+from amv_codegen.spec.model import load_model_spec
 
 __all__ = ["compare_trees", "main"]
 

@@ -3,7 +3,7 @@
 Writes into the model's output directory (beside the CasADi kernels it calls):
 
 * ``amv_<model>_controller.h/.c`` -- one control period of the runtime's
-  controller (:class:`amv_codegen.controller.HierarchicalController`):
+  controller (:class:`amv_codegen.laws.HierarchicalController`):
   CLIK (10), x-y (13) / z (14) / yaw (12) / roll-pitch (11) loops, joint PD
   (15), the exact ``kdd`` loop solve and the optional limits; plus thin
   wrappers of the kernels (``amv_<model>_model_*``) and the packed-array
@@ -16,9 +16,9 @@ C99, no dynamic memory, no globals, no I/O; all state in caller-owned
 structs; CasADi work arrays on the stack, sized by compile-time constants
 taken from the CasADi Function objects (``sz_arg`` ...) and checked against
 the kernels' own headers with ``#error``.  The flat-array layouts come from
-:mod:`amv_codegen.packing`, the defaults of ``amv_<model>_params_default``
+:mod:`amv_codegen.contract.layouts`, the defaults of ``amv_<model>_params_default``
 from the model file's ``[gains]``/``[scenario]`` over the paper's values
-(:func:`amv_codegen.config.config_from_spec`).
+(:func:`amv_codegen.spec.config.config_from_spec`).
 """
 
 from __future__ import annotations
@@ -29,9 +29,11 @@ from pathlib import Path
 
 import jinja2
 
-from amv_codegen import packing
-from amv_codegen.config import config_from_spec
-from amv_codegen.sim.compiled_loop import params_values
+from amv_codegen.contract import layouts
+from amv_codegen.spec.config import config_from_spec
+from amv_codegen.contract.constants import CONSTANTS
+from amv_codegen.contract.params import params_values
+from amv_codegen.spec import integrators
 
 from .emit import HEADER_TAG, Emitter
 from .firmware_check import FIRMWARE_MATH
@@ -56,6 +58,11 @@ def _cnum(x) -> str:
     return s if ("." in s or "e" in s) else s + ".0"
 
 
+def _cexp(x) -> str:
+    """A power-of-ten threshold as a short C literal (1e-06 -> 1e-6)."""
+    return re.sub(r"e([+-])0*(\d)", r"e\1\2", repr(float(x))).replace("e+", "e")
+
+
 def _environment() -> jinja2.Environment:
     env = jinja2.Environment(
         loader=jinja2.FileSystemLoader(str(TEMPLATE_DIR)),
@@ -66,10 +73,13 @@ def _environment() -> jinja2.Environment:
         autoescape=False,
     )
     env.filters["cnum"] = _cnum
+    env.filters["cexp"] = _cexp
+    # a registry's C snippet (spec/integrators.py) rendered in the calling template's context
+    env.filters["render"] = jinja2.pass_context(lambda ctx, text: env.from_string(text).render(ctx.get_all()).rstrip("\n"))
     return env
 
 
-def _layout_ctx(layout: packing.Layout, tag: str, M: str, members: dict | None = None) -> dict:
+def _layout_ctx(layout: layouts.Layout, tag: str, M: str, members: dict | None = None) -> dict:
     """Fields of a layout with their C declarations, offsets and (un)pack statements.
 
     ``members`` maps a field name to its member path in the C struct (default: the name).
@@ -187,7 +197,7 @@ def _defaults(v: SymbolicVehicle) -> list[tuple[str, str]]:
         gravity=spec.gravity, payload=[0.0] * 4, inertial=inertial_defaults(spec) if v.inertial is not None else [],
     )
     out = []
-    for f in packing.PARAMS_FIELDS:
+    for f in layouts.PARAMS_FIELDS:
         val = vals[f.name]
         if f.size == 1:
             lit = str(int(val)) if f.kind == "flag" else _cnum(val)
@@ -215,22 +225,22 @@ def render_context(v: SymbolicVehicle, em: Emitter) -> dict:
     M = p.upper()
     n = v.n
     ni = len(v.inertial) if v.inertial is not None else 0
-    missing = [k for k in packing.KERNELS if k not in em.sx_functions]
+    missing = [k for k in layouts.KERNELS if k not in em.sx_functions]
     if missing:
         raise RuntimeError(f"generate_closed_loop needs the kernels {missing}; list it after them in GENERATORS")
-    kernels = [_kernel_ctx(em, k, M) for k in packing.KERNELS]
-    layouts = {
-        "params": _layout_ctx(packing.params_layout(n, ni), "PARAMS", M),
-        "ctrl_state": _layout_ctx(packing.ctrl_state_layout(n), "CTRL_STATE", M),
-        "target": _layout_ctx(packing.target_layout(), "TARGET", M),
-        "command": _layout_ctx(packing.output_layout(n), "COMMAND", M),
-        "sim": _layout_ctx(packing.sim_state_layout(n), "SIM", M,
-                           {f.name: f"ctrl.{f.name}" for f in packing.CTRL_STATE_FIELDS}),
-        "rollout_config": _layout_ctx(packing.rollout_config_layout(), "ROLLOUT_CONFIG", M),
+    kernels = [_kernel_ctx(em, k, M) for k in layouts.KERNELS]
+    layout_ctx = {
+        "params": _layout_ctx(layouts.params_layout(n, ni), "PARAMS", M),
+        "ctrl_state": _layout_ctx(layouts.ctrl_state_layout(n), "CTRL_STATE", M),
+        "target": _layout_ctx(layouts.target_layout(), "TARGET", M),
+        "command": _layout_ctx(layouts.output_layout(n), "COMMAND", M),
+        "sim": _layout_ctx(layouts.sim_state_layout(n), "SIM", M,
+                           {f.name: f"ctrl.{f.name}" for f in layouts.CTRL_STATE_FIELDS}),
+        "rollout_config": _layout_ctx(layouts.rollout_config_layout(), "ROLLOUT_CONFIG", M),
     }
     log_fields = []
-    for name, cols, ctype, unit, doc in packing.LOG_FIELDS:
-        ncols = cols if isinstance(cols, int) else packing.symbolic_sizes(n, ni)[cols]
+    for name, cols, ctype, unit, doc in layouts.LOG_FIELDS:
+        ncols = cols if isinstance(cols, int) else layouts.symbolic_sizes(n, ni)[cols]
         log_fields.append({"name": name, "cols": ncols, "ctype": ctype, "unit": unit, "doc": doc.replace("AMV_<MODEL>_", M)})
     return {
         "model": model,
@@ -244,12 +254,12 @@ def render_context(v: SymbolicVehicle, em: Emitter) -> dict:
         "pi": repr(math.pi),
         "kernels": kernels,
         "k": {kc["name"]: kc for kc in kernels},
-        "layouts": layouts,
+        "layouts": layout_ctx,
         "log_fields": log_fields,
-        "sat_bits": packing.saturation_bits(n),
-        "stop_reasons": packing.STOP_REASONS,
-        "integrators": sorted(packing.INTEGRATOR_CODES.items(), key=lambda kv: kv[1]),
-        "max_active_set_iterations": 8,
+        "sat_bits": layouts.saturation_bits(n),
+        "stop_reasons": layouts.STOP_REASONS,
+        "integrators": integrators.REGISTRY,
+        **CONSTANTS,
         "defaults": _defaults(v),
         "max_svd_sweeps": 60,
         "trig_index": trig_index(v),
@@ -261,7 +271,7 @@ def render_context(v: SymbolicVehicle, em: Emitter) -> dict:
 _FILES = (
     ("controller.h.j2", "controller.h", [
         "The hierarchical controller of the paper (section CONTROL, Figure 3) as C99:",
-        "one control period of amv_codegen.controller.HierarchicalController (the Python reference).",
+        "one control period of amv_codegen.laws.HierarchicalController (the Python reference).",
         "No dynamic memory, no globals, no I/O; all state in caller-owned structs.",
     ]),
     ("controller.c.j2", "controller.c", [
@@ -284,7 +294,7 @@ def generate_closed_loop(v: SymbolicVehicle, em: Emitter) -> None:
     ----------
     v : SymbolicVehicle
     em : Emitter
-        Must already hold the kernels of :data:`amv_codegen.packing.KERNELS`.
+        Must already hold the kernels of :data:`amv_codegen.contract.layouts.KERNELS`.
     """
     env = _environment()
     ctx = render_context(v, em)

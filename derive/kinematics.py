@@ -11,7 +11,7 @@ from dataclasses import dataclass
 import numpy as np
 import sympy as sp
 
-from amv_codegen.modelspec import rpy_to_matrix
+from amv_codegen.spec.model import rpy_to_matrix
 
 from .emit import Emitter
 from .linalg import add, bind, cross, eye, matmul, matvec, skew, transpose, zeros

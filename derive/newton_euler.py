@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import sympy as sp
 
-from amv_codegen.modelspec import rpy_to_matrix
+from amv_codegen.spec.model import rpy_to_matrix
 
 from .kinematics import _axis_rotation, _numeric_matrix, base_rotation, body_rate_matrix
 from .linalg import add, bind, cross, matvec, transpose, matmul

@@ -13,7 +13,7 @@ from pathlib import Path
 import casadi as ca
 import sympy as sp
 
-from amv_codegen.modelspec import ModelSpec, load_model_spec
+from amv_codegen.spec.model import ModelSpec, load_model_spec
 
 from . import closed_loop, dynamics, kinematics
 from .emit import CASADI_INT, HEADER_TAG, Emitter

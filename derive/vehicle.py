@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 import sympy as sp
 
-from amv_codegen.modelspec import ModelSpec
+from amv_codegen.spec.model import ModelSpec
 
 from .program import Program, num
 

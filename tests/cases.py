@@ -6,8 +6,8 @@ import math
 
 import numpy as np
 
-from amv_codegen.config import Limits
-from amv_codegen.controller import Target, gamma_from_chi
+from amv_codegen.spec.config import Limits
+from amv_codegen.laws import Target, gamma_from_chi
 
 #: Limit sets the single-step comparisons cycle through: none, tight (they clip), loose.
 LIMIT_SETS = {

@@ -8,7 +8,7 @@ joints have ``nq = nv = 1``), so Pinocchio's quantities compare directly with
 the generated model of ``derive/`` and the runtime ``amv_codegen.load_model``.
 
 Nothing here uses the lead's derivation: the only input is a
-:class:`amv_codegen.modelspec.ModelSpec`.
+:class:`amv_codegen.spec.model.ModelSpec`.
 
 Notes on Pinocchio (4.1) used below
 -----------------------------------
@@ -37,11 +37,11 @@ import pinocchio as pin
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 try:  # the package may not be installed (no editable install yet)
-    import amv_codegen.modelspec  # noqa: F401
+    import amv_codegen.spec.model
 except ImportError:  # pragma: no cover - depends on the environment
     sys.path.insert(0, str(REPO_ROOT / "src"))
 
-from amv_codegen.modelspec import ModelSpec, inertia_matrix, rpy_to_matrix  # noqa: E402
+from amv_codegen.spec.model import ModelSpec, inertia_matrix, rpy_to_matrix
 
 __all__ = [
     "REPO_ROOT",
@@ -126,7 +126,7 @@ def build_pinocchio_model(spec: ModelSpec, payload=None) -> tuple[pin.Model, int
 
     Parameters
     ----------
-    spec : amv_codegen.modelspec.ModelSpec
+    spec : amv_codegen.spec.model.ModelSpec
         Validated model (``load_model_spec``).
     payload : array_like, shape (4,), optional
         ``[m, cx, cy, cz]``: a point mass ``m`` (kg) at ``c`` (m) in the

@@ -12,9 +12,10 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from amv_codegen import load_model
-from amv_codegen.config import ConfigError, Gains
-from amv_codegen.sim import BatchResult, compiled_loop, run, run_batch
+from amv_codegen.runtime.model import load_model
+from amv_codegen.spec.config import ConfigError, Gains
+from amv_codegen.sim import BatchResult, run, run_batch
+from amv_codegen.runtime import loop as compiled_loop
 
 pytestmark = pytest.mark.skipif(shutil.which("gcc") is None and shutil.which("cc") is None, reason="needs a C compiler")
 
@@ -147,7 +148,7 @@ def test_generated_code_has_no_writable_static_data(model):
 
 
 def test_cli_batch_writes_final_states(tmp_path, model):
-    from amv_codegen.sim.cli import main
+    from amv_codegen.cli.sim import main
 
     tfile = tmp_path / "targets.txt"
     tfile.write_text("# x y z [yaw pitch roll]\n0.77587 0.5 1.3816\n0.7, 0.45, 1.30\n\n0.8 0.55 1.42 0.2 0 0  # attitude\n")
@@ -173,7 +174,7 @@ def test_cli_batch_writes_final_states(tmp_path, model):
     ([], "# nothing\n", "no targets"),
 ])
 def test_cli_batch_bad_input(tmp_path, capsys, argv_tail, text, match):
-    from amv_codegen.sim.cli import EXIT_BAD_INPUT, main
+    from amv_codegen.cli.sim import EXIT_BAD_INPUT, main
 
     argv = list(argv_tail)
     if text is not None:

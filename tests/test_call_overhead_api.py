@@ -11,8 +11,8 @@ import shutil
 import numpy as np
 import pytest
 
-from amv_codegen import load_model
-from amv_codegen.compiled import CFunction, FastCFunction, compile_library, fastcall_module
+from amv_codegen.runtime.model import load_model
+from amv_codegen.runtime.compiled import CFunction, FastCFunction, compile_library, fastcall_module
 
 pytestmark = pytest.mark.skipif(shutil.which("gcc") is None and shutil.which("cc") is None, reason="needs a C compiler")
 
@@ -133,7 +133,7 @@ def test_run_fills_preallocated_outputs_and_reports_bad_arguments(model, ext):
 
 
 def test_disabled_extension_falls_back_to_ctypes(model, monkeypatch):
-    import amv_codegen.compiled as compiled
+    import amv_codegen.runtime.compiled as compiled
 
     monkeypatch.setattr(compiled, "_FASTCALL", [None])
     m = load_model()

@@ -2,7 +2,7 @@
 
 * ``amv_codegen.sim.io`` and ``amv_codegen.sim.plots`` on a synthetic result
   (decaying sinusoid errors), independent of the model and the controller.
-* ``amv_codegen.sim.cli`` helpers (progress bar, summary table) in process.
+* ``amv_codegen.cli.sim`` helpers (progress bar, summary table) in process.
 * ``python -m amv_codegen.sim`` end to end in a subprocess, into ``tmp_path``:
   the files of a run directory, exit status 2 on bad input, 3 on divergence.
 """
@@ -23,9 +23,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from amv_codegen.sim import cli, plots
+from amv_codegen.cli import sim as cli
+from amv_codegen.sim import plots
 from amv_codegen.sim import io as simio
-from amv_codegen.sim.core import settling_time
+from amv_codegen.sim.result import settling_time
 
 REPO = Path(__file__).resolve().parents[1]
 SRC = REPO / "src"

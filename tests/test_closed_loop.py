@@ -18,11 +18,11 @@ try:
 except ImportError:  # the package may not be installed (no editable install)
     sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "src"))
 
-from amv_codegen import load_model
-from amv_codegen.config import ConfigError, ControllerOptions, Gains, JointGains, Limits, Scenario, YawGains
-from amv_codegen.controller import HierarchicalController, Target, gamma_from_chi
-from amv_codegen.integrators import rk4_step
-from amv_codegen.rotations import matrix_to_euler_zyx
+from amv_codegen.runtime.model import load_model
+from amv_codegen.spec.config import ConfigError, ControllerOptions, Gains, JointGains, Limits, Scenario, YawGains
+from amv_codegen.laws import HierarchicalController, Target, gamma_from_chi
+from amv_codegen.spec.integrators import rk4_step
+from amv_codegen.laws.rotations import matrix_to_euler_zyx
 from amv_codegen.sim import Result, run
 
 # Issue 3: EE position error norm of an independent implementation (m)
@@ -271,7 +271,7 @@ def test_bad_arguments_raise_config_error(model):
 
 
 def test_bundled_model_sections_are_the_paper_defaults(model):
-    from amv_codegen.config import SimConfig, config_from_spec
+    from amv_codegen.spec.config import SimConfig, config_from_spec
 
     assert config_from_spec(model.spec) == SimConfig()
 

@@ -1,4 +1,4 @@
-"""amv_codegen.compiled: optional compiler flags are probed, and a compiler without them still builds."""
+"""amv_codegen.runtime.compiled: optional compiler flags are probed, and a compiler without them still builds."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ import ctypes
 import shutil
 import stat
 
-from amv_codegen import compiled
+from amv_codegen.runtime import compiled
 
 
 def _fake_cc(tmp_path, refuse: str):

@@ -26,12 +26,13 @@ try:
 except ImportError:  # the package may not be installed (no editable install)
     sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "src"))
 
-from amv_codegen import load_model, packing
+from amv_codegen.runtime.model import load_model
+from amv_codegen.contract import layouts
 from cases import LIMIT_SETS, random_case
-from amv_codegen.config import ConfigError, ControllerOptions, Gains, Limits, Scenario
-from amv_codegen.controller import HierarchicalController, Target, damped_pinv, gamma_from_chi
+from amv_codegen.spec.config import ConfigError, ControllerOptions, Gains, Limits, Scenario
+from amv_codegen.laws import HierarchicalController, Target, damped_pinv, gamma_from_chi
 from amv_codegen.sim import run
-from amv_codegen.sim import compiled_loop
+from amv_codegen.runtime import loop as compiled_loop
 
 STRICT = ["-std=c99", "-Wall", "-Wextra", "-Wpedantic", "-Wshadow", "-Werror"]
 LOGGED = ("chi", "dchi", "gamma_r", "thrust", "body_moment", "joint_torque", "ee_pos", "ee_euler")
@@ -239,18 +240,18 @@ def test_packed_layouts_match_the_header(model):
     text = (model.directory / "amv_pelican_2dof_controller.h").read_text()
     text += (model.directory / "amv_pelican_2dof_rollout.h").read_text()
     macros = dict(re.findall(r"#define (AMV_PELICAN_2DOF_\w+) (\d+)\b", text))
-    layouts = {
-        "PARAMS": packing.params_layout(2), "CTRL_STATE": packing.ctrl_state_layout(2),
-        "TARGET": packing.target_layout(), "COMMAND": packing.output_layout(2), "SIM": packing.sim_state_layout(2),
-        "ROLLOUT_CONFIG": packing.rollout_config_layout(),
+    lays = {
+        "PARAMS": layouts.params_layout(2), "CTRL_STATE": layouts.ctrl_state_layout(2),
+        "TARGET": layouts.target_layout(), "COMMAND": layouts.output_layout(2), "SIM": layouts.sim_state_layout(2),
+        "ROLLOUT_CONFIG": layouts.rollout_config_layout(),
     }
-    for tag, lay in layouts.items():
+    for tag, lay in lays.items():
         assert int(macros[f"AMV_PELICAN_2DOF_{tag}_SIZE"]) == lay.size
         for name, off in lay.offsets.items():
             assert int(macros[f"AMV_PELICAN_2DOF_{tag}_{name.upper()}"]) == off, (tag, name)
-    for name, code, _ in packing.STOP_REASONS:
+    for name, code, _ in layouts.STOP_REASONS:
         assert int(macros[f"AMV_PELICAN_2DOF_STOP_{name.upper()}"]) == code
-    for name, bit in packing.saturation_bits(2):
+    for name, bit in layouts.saturation_bits(2):
         key = "AMV_PELICAN_2DOF_SAT_" + name.replace("*", "_REF").replace("tau_", "TAU_").upper()
         assert re.search(rf"#define {key} \(1UL << {bit}\)", text)
 
@@ -321,7 +322,7 @@ def test_generated_c_builds_warning_free_and_runs(model, tmp_path):
         obj = tmp_path / f"{name}.o"
         subprocess.run([cc, *STRICT, "-O2", "-c", str(src), "-o", str(obj)], check=True, capture_output=True, text=True)
         objs.append(obj)
-    for k in packing.KERNELS:  # CasADi's own code: its unused iw/w parameters are its business
+    for k in layouts.KERNELS:  # CasADi's own code: its unused iw/w parameters are its business
         obj = tmp_path / f"{k}.o"
         subprocess.run([cc, *STRICT, "-Wno-unused-parameter", "-O2", "-c", str(d / f"amv_pelican_2dof_{k}.c"), "-o", str(obj)],
                        check=True, capture_output=True, text=True)
@@ -381,7 +382,7 @@ def test_stage_angle_addition_is_within_a_few_ulp(model, tmp_path):
     src = tmp_path / "stage_sc.c"
     src.write_text(STAGE_SC_C)
     exe = tmp_path / "stage_sc"
-    srcs = [str(d / f"amv_pelican_2dof_{k}.c") for k in (*packing.KERNELS, "controller")]
+    srcs = [str(d / f"amv_pelican_2dof_{k}.c") for k in (*layouts.KERNELS, "controller")]
     subprocess.run([cc, "-std=c99", "-O2", f"-I{d}", str(src), *srcs, "-lm", "-o", str(exe)], check=True,
                    capture_output=True, text=True)
     worst = float(subprocess.run([str(exe)], check=True, capture_output=True, text=True).stdout)

@@ -21,7 +21,7 @@ import pinocchio as pin
 import pytest
 
 import pinocchio_ref as ref
-from amv_codegen.modelspec import ModelSpec, load_model_spec
+from amv_codegen.spec.model import ModelSpec, load_model_spec
 
 REPO_ROOT = ref.REPO_ROOT
 N_STATES = 100
@@ -49,7 +49,7 @@ class Case:
 @pytest.fixture(scope="module", params=list(ref.MODEL_TOMLS), ids=list(ref.MODEL_TOMLS))
 def case(request, tmp_path_factory) -> Case:
     """Derive (or, for the benchmark, load the bundled) model and build its Pinocchio twin."""
-    from amv_codegen import load_model  # imported here: a missing runtime fails the tests, not collection
+    from amv_codegen.runtime.model import load_model
 
     name = request.param
     toml = ref.MODEL_TOMLS[name]

@@ -161,7 +161,7 @@ def test_parametric_inertia_option_adds_an_input(tmp_path):
 def test_parametric_inertia_model_equals_baked_model_and_responds_to_parameters(tmp_path):
     import numpy as np
 
-    from amv_codegen import load_model
+    from amv_codegen.runtime.model import load_model
 
     res = run_derive(BENCH, tmp_path, "--parametric-inertia", "--quiet")
     assert res.returncode == 0, res.stderr

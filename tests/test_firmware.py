@@ -43,11 +43,12 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import casadi as ca
 
-from amv_codegen import load_model, packing
+from amv_codegen.runtime.model import load_model
+from amv_codegen.contract import layouts
 from cases import LIMIT_SETS, random_case
-from amv_codegen.controller import ControllerState, HierarchicalController, Target
+from amv_codegen.laws import ControllerState, HierarchicalController, Target
 from amv_codegen.sim import run
-from amv_codegen.sim.compiled_loop import pack_params
+from amv_codegen.runtime.loop import pack_params
 from derive import firmware_check as fc
 
 HERE = Path(__file__).resolve().parent / "firmware"
@@ -105,7 +106,7 @@ def write_harness_model(model, out: Path) -> Path:
         f"    AMV_REAL sc[{M}NSC];",
         f"    {p}angles_sc(chi, sc);",
     ]
-    for k in packing.KERNELS:
+    for k in layouts.KERNELS:
         f = fns[k]
         args = [KERNEL_INPUTS[i["name"]] for i in f["inputs"] if i["name"] not in ("payload", "inertial")]
         outs = [(o["name"], int(np.prod(o["shape"]))) for o in f["outputs"]]
@@ -167,7 +168,7 @@ def test_firmware_files(fw_dir, model):
     p = _prefix(model)
     names = {f.name for f in fw_dir.iterdir()}
     assert {"README.md", "amv_real.h", f"{p}controller.h", f"{p}controller.c"} <= names
-    for k in packing.KERNELS:
+    for k in layouts.KERNELS:
         assert {f"{p}{k}.c", f"{p}{k}.h"} <= names
     for f in fw_dir.glob("*.[ch]"):
         text = f.read_text()
@@ -199,7 +200,7 @@ def golden_data(model):
     n = model.n_joints
     dt = res.scenario.control_period
     rng = np.random.default_rng(2026)
-    kernels = {k: ca.Function.load(str(Path(model.directory) / f"{_prefix(model)}{k}.casadi")) for k in packing.KERNELS}
+    kernels = {k: ca.Function.load(str(Path(model.directory) / f"{_prefix(model)}{k}.casadi")) for k in layouts.KERNELS}
     numbers, expected, saturated = [N_CASES], [], 0
     for i in range(N_CASES):
         lim = list(LIMIT_SETS.values())[i % 3]
@@ -217,7 +218,7 @@ def golden_data(model):
         params = pack_params(model, res.gains, dt=dt, limits=lim, options=opts)
         numbers += [*params, *chi, *dchi, *gamma_r, *ints, *target.x_ed, *rate, float(target.rate is not None), *u]
         row = [0.0, *o.commands, *o.gamma_r, *o.demand, *o.base_accel, *o.ddchi, float(o.dls_active), o.sigma_min,
-               float(sum(1 << b for nm, b in packing.saturation_bits(n) if nm in o.saturation)),
+               float(sum(1 << b for nm, b in layouts.saturation_bits(n) if nm in o.saturation)),
                *st.gamma_r, *st.int_xy, st.int_z, st.int_yaw]
         for k, f in kernels.items():
             args = {"chi": chi, "dchi": dchi, "u": u, "c": u[: 4 + n], "c_rest": u[: 1 + n],
@@ -380,7 +381,7 @@ def test_packed_api_builds_warning_free(model, fw_dir, tmp_path, double):
 
 
 def test_double_build_in_the_python_loop_reproduces_python(model, fw_dir):
-    from amv_codegen.firmware import run_with_firmware
+    from amv_codegen.sim.firmware import run_with_firmware
 
     rp = run(model=model, duration=1.0, backend="python")
     rf = run_with_firmware(model=model, duration=1.0, double=True)
@@ -393,7 +394,7 @@ def test_double_build_in_the_python_loop_reproduces_python(model, fw_dir):
 
 def test_float_build_in_the_python_loop_stays_close(model, fw_dir):
     """The float firmware flying the (double) simulated vehicle: 5 s here (bench/firmware.py runs the 120 s)."""
-    from amv_codegen.firmware import run_with_firmware
+    from amv_codegen.sim.firmware import run_with_firmware
 
     rc = run(model=model, duration=5.0)
     rf = run_with_firmware(model=model, duration=5.0)

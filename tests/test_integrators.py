@@ -14,7 +14,7 @@ try:
 except ImportError:  # the package may not be installed (no editable install)
     sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "src"))
 
-from amv_codegen.integrators import INTEGRATORS, euler_step, get_integrator, integrate, rk4_step
+from amv_codegen.spec.integrators import INTEGRATORS, euler_step, get_integrator, integrate, rk4_step
 
 # Damped oscillators, two uncoupled coordinates: x'' = -w^2 x - 2 z w x'
 W = np.array([1.0, 2.0])
@@ -70,7 +70,7 @@ def test_a0_reuses_first_stage():
         return accel(x, v)
 
     a0 = accel(X0, V0)
-    for name, fn in INTEGRATORS.items():
+    for name, fn in ((i.name, i.step) for i in INTEGRATORS.values()):
         calls.clear()
         ref = fn(counting, (X0, V0), h=0.01)
         n_ref = len(calls)
@@ -84,7 +84,7 @@ def test_step_formulas():
     h = 0.1
     x1, v1 = euler_step(accel, (X0, V0), h=h)
     assert np.allclose(x1, X0 + h * V0) and np.allclose(v1, V0 + h * accel(X0, V0))
-    x2, v2 = get_integrator("semi_implicit_euler")(accel, (X0, V0), h=h)
+    x2, v2 = get_integrator("semi_implicit_euler").step(accel, (X0, V0), h=h)
     assert np.allclose(v2, V0 + h * accel(X0, V0)) and np.allclose(x2, X0 + h * v2)
     # RK4 is exact to 4th order for x'' = c (constant): x = x0 + v0 h + c h^2 / 2
     c = np.array([0.3, -9.81])
@@ -94,7 +94,7 @@ def test_step_formulas():
 
 def test_inputs_are_not_modified():
     x, v = X0.copy(), V0.copy()
-    for fn in INTEGRATORS.values():
+    for fn in (i.step for i in INTEGRATORS.values()):
         fn(accel, (x, v), h=0.01)
     assert np.array_equal(x, X0) and np.array_equal(v, V0)
 
@@ -106,7 +106,7 @@ def test_unknown_integrator_lists_choices():
 
 def test_zero_order_hold_on_model_matches_order():
     # The model under held commands (hover thrust plus a small moment): RK4 at h and h/2 agree to ~h^4.
-    from amv_codegen import load_model
+    from amv_codegen.runtime.model import load_model
 
     model = load_model()
     chi0 = np.zeros(model.nq)

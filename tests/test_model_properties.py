@@ -12,9 +12,9 @@ import warnings
 import numpy as np
 import pytest
 
-from amv_codegen import load_model
-from amv_codegen import compiled as compiled_mod
-from amv_codegen.rotations import T_euler, euler_zyx_to_matrix, matrix_to_euler_zyx, skew
+from amv_codegen.runtime.model import load_model
+from amv_codegen.runtime import compiled as compiled_mod
+from amv_codegen.laws.rotations import T_euler, euler_zyx_to_matrix, matrix_to_euler_zyx, skew
 
 
 def sp_xreplace(e, vals):
@@ -285,7 +285,7 @@ def test_falls_back_to_casadi_without_compiler(monkeypatch):
     chi = np.r_[0, 0, 2.0, 0.1, 0.2, 0.3, 0.4, 0.5]
     compiled_A = load_model(backend="c").mass_matrix(chi)  # before the compiler disappears
     monkeypatch.setattr(compiled_mod, "find_compiler", lambda: None)
-    import amv_codegen.model as model_mod
+    import amv_codegen.runtime.model as model_mod
 
     monkeypatch.setattr(model_mod, "find_compiler", lambda: None)
     monkeypatch.setattr(compiled_mod, "_warned", False)

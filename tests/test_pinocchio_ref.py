@@ -16,8 +16,8 @@ import pinocchio as pin
 import pytest
 
 import pinocchio_ref as ref
-from amv_codegen.modelspec import inertia_matrix, load_model_spec, rpy_to_matrix
-from amv_codegen.rotations import T_euler, euler_zyx_to_matrix, skew
+from amv_codegen.spec.model import inertia_matrix, load_model_spec, rpy_to_matrix
+from amv_codegen.laws.rotations import T_euler, euler_zyx_to_matrix, skew
 
 N_STATES = 25  # random states per model and test (the cross-check uses more)
 EXACT = 1e-12  # two exact computations of the same quantity

@@ -6,8 +6,8 @@ import math
 
 import numpy as np
 
-from amv_codegen.controller.clik import _wrap
-from amv_codegen.rotations import wrap_angle
+from amv_codegen.laws.clik import _wrap
+from amv_codegen.laws.rotations import wrap_angle
 
 
 def test_inside_is_exact_and_boundaries():

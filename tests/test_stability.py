@@ -1,4 +1,4 @@
-"""Stability analysis (amv_codegen.stability): eqs. (16)-(22) computed on the benchmark."""
+"""Stability analysis (amv_codegen.analysis.stability): eqs. (16)-(22) computed on the benchmark."""
 
 from __future__ import annotations
 
@@ -8,22 +8,12 @@ import json
 import numpy as np
 import pytest
 
-from amv_codegen import load_model
-from amv_codegen.config import Gains, config_from_spec
-from amv_codegen.controller import HierarchicalController, Target
-from amv_codegen.integrators import rk4_step
-from amv_codegen.stability import (
-    ClosedLoopCasadi,
-    analyse,
-    find_equilibrium,
-    fit_envelope_rate,
-    loop_report,
-    loop_systems,
-    lyapunov,
-    python_rhs,
-    whole_loop,
-)
-from amv_codegen.stability_cli import main
+from amv_codegen.runtime.model import load_model
+from amv_codegen.spec.config import Gains, config_from_spec
+from amv_codegen.laws import HierarchicalController, Target
+from amv_codegen.spec.integrators import rk4_step
+from amv_codegen.analysis.stability import ClosedLoopCasadi, analyse, find_equilibrium, fit_envelope_rate, loop_report, loop_systems, lyapunov, python_rhs, whole_loop
+from amv_codegen.cli.stability import main
 
 
 @pytest.fixture(scope="module")
@@ -106,7 +96,7 @@ def test_sampled_map_matches_python_closed_loop_period(setup, model):
     rng = np.random.default_rng(3)
     x = x_eq + 0.02 * rng.standard_normal(cl.nx)
     ctrl = HierarchicalController(model, cfg.gains, dt=dt)
-    from amv_codegen.controller import ControllerState
+    from amv_codegen.laws import ControllerState
 
     o = 2 * nq + 4 + n
     ctrl.state = ControllerState(gamma_r=x[2 * nq:o].copy(), int_xy=x[o:o + 2].copy(), int_z=x[o + 2], int_yaw=x[o + 3])
@@ -200,12 +190,12 @@ def test_module_entry_point():
     import subprocess
     import sys
 
-    proc = subprocess.run([sys.executable, "-m", "amv_codegen.stability", "--stride", "0"], capture_output=True, text=True)
+    proc = subprocess.run([sys.executable, "-m", "amv_codegen.analysis.stability", "--stride", "0"], capture_output=True, text=True)
     assert proc.returncode == 2 and "--stride" in proc.stderr
 
 
 def test_composite_eq22_check(setup):
-    from amv_codegen.stability import composite_check
+    from amv_codegen.analysis.stability import composite_check
 
     _, _, cl, _, x_eq = setup
     reports = [loop_report(L) for L in loop_systems(cl, x_eq)]

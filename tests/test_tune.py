@@ -1,4 +1,4 @@
-"""Gain tuning (amv_codegen.tune): same structure, stability-constrained, small budgets."""
+"""Gain tuning (amv_codegen.analysis.tune): same structure, stability-constrained, small budgets."""
 
 from __future__ import annotations
 
@@ -8,20 +8,11 @@ import math
 import numpy as np
 import pytest
 
-from amv_codegen import load_model
-from amv_codegen.config import Gains, config_from_spec, load_gains
-from amv_codegen.controller import Target
-from amv_codegen.stability import ClosedLoopCasadi, find_equilibrium, whole_loop
-from amv_codegen.tune import (
-    STABILITY_PENALTY,
-    Tuner,
-    gains_from_params,
-    gains_toml,
-    main,
-    params_from_gains,
-    perturbed_inertial,
-    simulate,
-)
+from amv_codegen.runtime.model import load_model
+from amv_codegen.spec.config import Gains, config_from_spec, load_gains
+from amv_codegen.laws import Target
+from amv_codegen.analysis.stability import ClosedLoopCasadi, find_equilibrium, whole_loop
+from amv_codegen.analysis.tune import STABILITY_PENALTY, Tuner, gains_from_params, gains_toml, main, params_from_gains, perturbed_inertial, simulate
 
 
 @pytest.fixture(scope="module")
@@ -129,5 +120,5 @@ def test_module_entry_point():
     import subprocess
     import sys
 
-    proc = subprocess.run([sys.executable, "-m", "amv_codegen.tune", "--budget", "0"], capture_output=True, text=True)
+    proc = subprocess.run([sys.executable, "-m", "amv_codegen.analysis.tune", "--budget", "0"], capture_output=True, text=True)
     assert proc.returncode == 2 and "--budget" in proc.stderr

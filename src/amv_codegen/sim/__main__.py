@@ -1,8 +1,8 @@
-"""``python -m amv_codegen.sim``: see :mod:`amv_codegen.sim.cli`."""
+"""``python -m amv_codegen.sim``: see :mod:`amv_codegen.cli.sim`."""
 
 import sys
 
-from .cli import main
+from amv_codegen.cli.sim import main
 
 __all__ = ["main"]
 

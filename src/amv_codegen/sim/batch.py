@@ -12,7 +12,7 @@ of running the scenarios one after the other with ``sim.run(backend="c")``
 
 By default only the final state of each run is kept (a full log of 1000 runs
 of 10 s at 1 kHz would take ~3 GB); ``log=("ee_pos", ...)`` keeps full-rate
-logs of the named fields of :data:`amv_codegen.packing.LOG_FIELDS`.
+logs of the named fields of :data:`amv_codegen.contract.layouts.LOG_FIELDS`.
 """
 
 from __future__ import annotations
@@ -25,8 +25,12 @@ from pathlib import Path
 
 import numpy as np
 
-from .. import packing
-from ..compiled import CSRC, compile_library
+from amv_codegen.contract import layouts
+from amv_codegen.runtime.loop import load_loop, pack_target
+from amv_codegen.runtime.model import load_model
+from amv_codegen.sim import compiled_loop
+from amv_codegen.sim.core import _check_per_joint, _initial_state, _override, _resolve_config, _target
+from amv_codegen.runtime.compiled import CSRC, compile_library
 
 __all__ = ["BatchResult", "run_batch", "batch_library"]
 
@@ -62,7 +66,7 @@ class BatchResult:
     status : list of str
         ``"ok"`` or ``"diverged"``.
     stop_reason : list of str
-        The rollout's stop code name (:data:`amv_codegen.packing.STOP_REASONS`): ``"done"`` when ok.
+        The rollout's stop code name (:data:`amv_codegen.contract.layouts.STOP_REASONS`): ``"done"`` when ok.
     rows : ndarray of int, shape (N,)
         Log rows (control periods) each run wrote, the initial one included.
     t_final : ndarray, shape (N,)
@@ -168,7 +172,7 @@ def run_batch(
     threads : int, optional
         Default ``os.cpu_count()`` (never more than N).
     log : None, "all" or sequence of str, optional
-        Fields of :data:`amv_codegen.packing.LOG_FIELDS` to keep at full
+        Fields of :data:`amv_codegen.contract.layouts.LOG_FIELDS` to keep at full
         rate; default none (final states only).
 
     Returns
@@ -185,12 +189,7 @@ def run_batch(
     RuntimeError
         No C compiler, no generated controller/rollout, or a numerical failure in C.
     """
-    from . import compiled_loop
-    from .core import _check_per_joint, _initial_state, _override, _resolve_config, _target
-
     if model is None:
-        from .. import load_model
-
         model = load_model()
     lists = {"target": _as_list("targets", targets), "gains": _as_list("gains", gains),
              "payload": _as_list("payloads", payloads)}
@@ -211,11 +210,11 @@ def run_batch(
         raise ValueError(f"threads must be an integer >= 1, got {threads!r}")
     if not compiled_loop.available(model):
         raise RuntimeError(f"run_batch needs a C compiler and the generated controller/rollout C in {model.directory}")
-    loop = compiled_loop.load_loop(model)
+    loop = load_loop(model)
     n = int(model.n_joints)
     nq = 6 + n
 
-    names = [f[0] for f in packing.LOG_FIELDS]
+    names = [f[0] for f in layouts.LOG_FIELDS]
     if log is None:
         fields = []
     elif isinstance(log, str):
@@ -261,7 +260,7 @@ def run_batch(
         tgt = _target(scn, kw.get("target"))
         P.append(params)
         C.append(config_row)
-        T.append(compiled_loop.pack_target(tgt))
+        T.append(pack_target(tgt))
         S.append(state0)
         tgts.append(tgt.x_ed)
         periods.append(n_periods)
@@ -284,7 +283,7 @@ def run_batch(
     target, t_stride = stack(T)
     sim = np.ascontiguousarray(np.vstack(S), dtype=float)
 
-    log_count = len(packing.LOG_FIELDS)
+    log_count = len(layouts.LOG_FIELDS)
     ptrs = (ctypes.c_void_p * (N * log_count))()
     logs = {}
     if fields:

@@ -1,69 +1,35 @@
-"""The closed loop in C: the generated controller, integrator and log, many periods per call.
+"""The closed loop run inside the generated C: one call for a whole simulation.
 
-``make derive`` writes, beside the CasADi kernels, ``amv_<model>_controller.c``
-(one period of :class:`amv_codegen.controller.HierarchicalController`) and
-``amv_<model>_rollout.c`` (N periods: controller, RK4 / Euler / semi-implicit
-Euler with the commands held, log rows, divergence test).  This module
-compiles them with the kernels they call into one shared library (cached by
-content hash, :func:`amv_codegen.compiled.compile_library`), binds the packed
-entry points with ctypes and preallocated numpy buffers, and runs a whole
-simulation in one call (:func:`run_compiled`, what ``amv_codegen.sim.run``
-uses with ``backend="c"``, the default).
-
-Inputs cross the boundary as flat double arrays whose layouts are defined once
-in :mod:`amv_codegen.packing` (the generator emits them as C macros):
-
-* parameters (:func:`pack_params`): ``dt, rp_kp, rp_kd, yaw_kp, yaw_ki,
-  yaw_kd, xy_kp[2], xy_ki[2], xy_kd[2], xy_kdd[2], z_kp, z_ki, z_kd, z_kdd,
-  joint_kp[n], joint_kp1[n], joint_kd[n], clik_k[6], gravity_compensation,
-  dls_threshold, dls_damping, has_limits, cmd_lo[4+n], cmd_hi[4+n], tilt,
-  has_q_limits, q_lo[n], q_hi[n], m_total, gravity, payload[4],
-  inertial[ni]`` (limits that are off are +-inf);
-* rollout settings (:func:`pack_rollout_config`): ``dt, control_every,
-  integrator (0 rk4, 1 euler, 2 semi_implicit_euler), n_periods,
-  max_abs_coordinate, max_abs_rate``;
-* target (:func:`pack_target`): ``x_ed[6], dx_ed[6], has_rate``;
-* simulation state: ``chi[nq], dchi[nq], gamma_r[4+n], int_xy[2], int_z,
-  int_yaw, steps, k`` (updated in place by every call).
-
-:class:`CompiledController` exposes the C controller alone with the
-interface of the Python one (``reset``/``step``), for step-by-step
-comparisons and for running the C controller inside a Python loop.
+:func:`run_compiled` is what :func:`amv_codegen.sim.run` uses with
+``backend="c"`` (the default): it packs the run's inputs
+(:func:`prepare_run`), calls the compiled rollout of
+:mod:`amv_codegen.runtime.loop` (controller + integrator + log in C) and
+builds the same :class:`~amv_codegen.sim.result.Result` as the Python loop.
 """
 
 from __future__ import annotations
 
-import ctypes
-import math
 import time
 import warnings
-from pathlib import Path
 
 import numpy as np
 
-from .. import packing
-from ..compiled import compile_library, find_compiler
-from ..config import ControllerOptions, Gains, Limits, SimConfig, per_joint
-from ..controller.hierarchy import ControllerState, ControlOutput, Target
+from amv_codegen.contract.constants import MAX_ABS_COORDINATE, MAX_ABS_RATE
+from amv_codegen.laws.hierarchy import Target
+from amv_codegen.runtime.compiled import find_compiler
+from amv_codegen.runtime.loop import (
+    CompiledLoop,
+    available,
+    controller_state,
+    load_loop,
+    pack_params,
+    pack_rollout_config,
+    pack_target,
+)
+from amv_codegen.sim.result import check_state, make_result, state_names
+from amv_codegen.spec.config import SimConfig
 
-__all__ = [
-    "CompiledLoop",
-    "CompiledController",
-    "available",
-    "load_loop",
-    "loop_sources",
-    "pack_params",
-    "params_values",
-    "pack_rollout_config",
-    "pack_target",
-    "run_compiled",
-    "bind_controller",
-    "controller_state",
-    "control_output",
-    "prepare_run",
-]
-
-_LOOPS: dict = {}
+__all__ = ["available", "prepare_run", "run_compiled", "warn_unavailable"]
 
 
 def prepare_run(loop, model, gains, scn, chi0, dchi0, *, limits=None, options=None,
@@ -75,8 +41,6 @@ def prepare_run(loop, model, gains, scn, chi0, dchi0, *, limits=None, options=No
     step, integrator and horizon, ``sim0`` the state at ``chi0, dchi0`` with
     the controller reset there.
     """
-    from .core import MAX_ABS_COORDINATE, MAX_ABS_RATE
-
     N = scn.n_periods
     params = pack_params(model, gains, dt=scn.control_period, limits=limits, options=options)
     if m_total is not None:
@@ -88,354 +52,9 @@ def prepare_run(loop, model, gains, scn, chi0, dchi0, *, limits=None, options=No
     return params, config, sim0, N
 
 
-def bind_controller(lib: ctypes.CDLL, prefix: str) -> tuple:
-    """``(ctrl_reset_packed, ctrl_step_packed)`` of a controller library, typed for ctypes.
-
-    The host build (:class:`CompiledLoop`) and the firmware build
-    (:class:`amv_codegen.firmware.FirmwareController`) export the same entry points.
-    """
-    vp, lg = ctypes.c_void_p, ctypes.c_long
-    reset = getattr(lib, prefix + "ctrl_reset_packed")
-    reset.restype, reset.argtypes = ctypes.c_int, [vp, lg, vp, vp]
-    step = getattr(lib, prefix + "ctrl_step_packed")
-    step.restype, step.argtypes = ctypes.c_int, [vp, lg, vp, vp, vp, vp, vp]
-    return reset, step
-
-
-def controller_state(d: dict) -> ControllerState:
-    """A :class:`ControllerState` from an unpacked ``ctrl_state`` (or ``sim``) layout."""
-    return ControllerState(gamma_r=d["gamma_r"], int_xy=d["int_xy"], int_z=d["int_z"], int_yaw=d["int_yaw"],
-                           steps=int(d["steps"]))
-
-
-def control_output(o: dict, sat_names, ddchi=None) -> ControlOutput:
-    """A :class:`ControlOutput` from an unpacked ``command`` layout (``ddchi`` replaces the C's when given)."""
-    mask = int(o["saturation"])
-    return ControlOutput(
-        commands=o["commands"],
-        gamma_r=o["gamma_r"],
-        demand=(float(o["demand"][0]), float(o["demand"][1])),
-        base_accel=o["base_accel"],
-        ddchi=o["ddchi"] if ddchi is None else ddchi,
-        dls_active=bool(o["dls_active"]),
-        sigma_min=float(o["sigma_min"]),
-        saturated=bool(mask),
-        saturation=tuple(nm for i, nm in enumerate(sat_names) if mask >> i & 1),
-    )
-
-
-def loop_sources(model) -> list[Path]:
-    """The C sources of the compiled loop: the kernels of :data:`amv_codegen.packing.KERNELS`, controller, rollout."""
-    d = Path(model.directory)
-    pre = f"amv_{model.name.replace('-', '_')}_"
-    return [d / f"{pre}{k}.c" for k in packing.KERNELS] + [d / f"{pre}controller.c", d / f"{pre}rollout.c"]
-
-
-def available(model) -> bool:
-    """True when a C compiler is found and the model directory holds the controller and rollout C."""
-    return find_compiler() is not None and all(p.exists() for p in loop_sources(model))
-
-
-def params_values(n: int, gains: Gains | None = None, *, dt: float, limits: Limits | None = None,
-                  options: ControllerOptions | None = None, m_total: float, gravity: float, payload,
-                  inertial=()) -> dict:
-    """The controller parameters by field name of :data:`amv_codegen.packing.PARAMS_FIELDS`.
-
-    The one mapping from gains, limits and options to the C controller's
-    parameters: :func:`pack_params` packs it for a run, ``derive/closed_loop.py``
-    writes it as ``amv_<model>_params_default``.
-
-    Parameters
-    ----------
-    n : int
-        Arm joints.
-    m_total : float
-        kg, for the z loop's gravity feed-forward (eq. 14).
-    gravity : float
-        m/s^2.
-    payload : array_like, shape (4,)
-        ``[m, cx, cy, cz]`` (kg, m, end-effector frame).
-    inertial : array_like
-        Inertial parameters of a ``--parametric-inertia`` model, else empty.
-    """
-    g = gains if gains is not None else Gains()
-    lim = limits if limits is not None else Limits()
-    o = options if options is not None else ControllerOptions()
-    inertial = np.asarray(inertial, dtype=float)
-    lo, hi = lim.command_bounds(n)
-    q_bounds = lim.joint_position_bounds(n)
-    has_q = q_bounds is not None
-    q_lo, q_hi = q_bounds if has_q else (np.full(n, -np.inf), np.full(n, np.inf))
-    values = {
-        "dt": dt,
-        "rp_kp": g.roll_pitch.kp,
-        "rp_kd": g.roll_pitch.kd,
-        "yaw_kp": g.yaw.kp,
-        "yaw_ki": g.yaw.ki,
-        "yaw_kd": g.yaw.kd,
-        "xy_kp": g.xy.kp,
-        "xy_ki": g.xy.ki,
-        "xy_kd": g.xy.kd,
-        "xy_kdd": g.xy.kdd,
-        "z_kp": g.z.kp,
-        "z_ki": g.z.ki,
-        "z_kd": g.z.kd,
-        "z_kdd": g.z.kdd,
-        "joint_kp": per_joint(g.joint.kp, n, "gains.joint.kp"),
-        "joint_kp1": per_joint(g.joint.kp1, n, "gains.joint.kp1"),
-        "joint_kd": per_joint(g.joint.kd, n, "gains.joint.kd"),
-        "clik_k": g.clik.k,
-        "gravity_compensation": float(bool(o.gravity_compensation)),
-        "dls_threshold": o.dls_threshold,
-        "dls_damping": o.dls_damping,
-        "has_limits": float(lim.any),
-        "cmd_lo": lo,
-        "cmd_hi": hi,
-        "tilt": np.inf if lim.tilt is None else lim.tilt,
-        "has_q_limits": float(has_q),
-        "q_lo": q_lo,
-        "q_hi": q_hi,
-        "m_total": float(m_total),
-        "gravity": float(gravity),
-        "payload": np.asarray(payload, dtype=float),
-        "inertial": inertial,
-    }
-    return values
-
-
-def pack_params(model, gains: Gains | None = None, *, dt: float, limits: Limits | None = None,
-                options: ControllerOptions | None = None) -> np.ndarray:
-    """The controller parameters as the flat array of ``amv_<model>_params_unpack``.
-
-    Parameters
-    ----------
-    model : Model
-        Supplies ``total_mass``, ``gravity_accel``, ``payload`` and ``inertial``.
-    gains : Gains, optional
-        The paper's when omitted.
-    dt : float
-        Control period, s.
-    limits : Limits, optional
-        Off when omitted.
-    options : ControllerOptions, optional
-
-    Returns
-    -------
-    numpy.ndarray
-        ``AMV_<MODEL>_PARAMS_SIZE`` doubles, order of :func:`amv_codegen.packing.params_layout`.
-    """
-    n = int(model.n_joints)
-    inertial = np.zeros(0) if model.inertial is None else np.asarray(model.inertial, dtype=float)
-    values = params_values(
-        n, gains, dt=dt, limits=limits, options=options,
-        m_total=model.total_mass, gravity=model.gravity_accel, payload=model.payload, inertial=inertial,
-    )
-    return packing.params_layout(n, inertial.size).pack(values)
-
-
-def pack_rollout_config(*, dt: float, control_every: int, integrator: str, n_periods: int,
-                        max_abs_coordinate: float, max_abs_rate: float) -> np.ndarray:
-    """Rollout settings as the flat array of ``amv_<model>_rollout_config_unpack``.
-
-    Raises
-    ------
-    ValueError
-        Unknown integrator.
-    """
-    if integrator not in packing.INTEGRATOR_CODES:
-        raise ValueError(f"unknown integrator {integrator!r} (allowed: {', '.join(packing.INTEGRATOR_CODES)})")
-    return packing.rollout_config_layout().pack(
-        {
-            "dt": dt,
-            "control_every": control_every,
-            "integrator": packing.INTEGRATOR_CODES[integrator],
-            "n_periods": n_periods,
-            "max_abs_coordinate": max_abs_coordinate,
-            "max_abs_rate": max_abs_rate,
-        }
-    )
-
-
-def pack_target(target: Target) -> np.ndarray:
-    """A :class:`~amv_codegen.controller.Target` as the flat array of ``amv_<model>_target_unpack``."""
-    rate = target.rate
-    return packing.target_layout().pack(
-        {"x_ed": target.x_ed, "dx_ed": np.zeros(6) if rate is None else rate, "has_rate": 0.0 if rate is None else 1.0}
-    )
-
-
-class CompiledLoop:
-    """The compiled controller + rollout of one model directory, bound with ctypes.
-
-    Use :func:`load_loop` (cached per model directory and source content).
-
-    Parameters
-    ----------
-    model : Model
-
-    Raises
-    ------
-    RuntimeError
-        No C compiler, or the model directory lacks the controller/rollout C
-        (derived before they existed: run ``make derive``).
-    """
-
-    def __init__(self, model):
-        srcs = loop_sources(model)
-        missing = [p.name for p in srcs if not p.exists()]
-        if missing:
-            raise RuntimeError(f"{model.directory}: missing {', '.join(missing)}; run `make derive`")
-        lib_path = compile_library(srcs, tag=f"{model.name}-loop", headers=sorted(Path(model.directory).glob("*.h")))
-        if lib_path is None:
-            raise RuntimeError("the compiled loop needs a C compiler (set CC or install gcc)")
-        self.model = model
-        self.library = Path(lib_path)
-        self.n = int(model.n_joints)
-        self.nq = 6 + self.n
-        ni = 0 if model.inertial is None else int(np.asarray(model.inertial).size)
-        self.params_layout = packing.params_layout(self.n, ni)
-        self.sim_layout = packing.sim_state_layout(self.n)
-        self.ctrl_layout = packing.ctrl_state_layout(self.n)
-        self.output_layout = packing.output_layout(self.n)
-        lib = ctypes.CDLL(str(self.library))
-        self._lib = lib
-        pre = f"amv_{model.name.replace('-', '_')}_"
-        dp, lg, vp = ctypes.c_void_p, ctypes.c_long, ctypes.c_void_p
-        self._rollout = getattr(lib, pre + "rollout_packed")
-        self._rollout.restype = ctypes.c_int
-        self._rollout.argtypes = [dp, lg, dp, dp, dp, lg, ctypes.POINTER(vp), lg]
-        self._reset, self._step = bind_controller(lib, pre)
-        self._log_ptrs = (vp * len(packing.LOG_FIELDS))()
-        self.stop_reasons = {code: name for name, code, _ in packing.STOP_REASONS}
-
-    # ------------------------------------------------------------------ controller
-    def ctrl_reset(self, params: np.ndarray, chi0: np.ndarray) -> np.ndarray:
-        """The packed controller state after a reset at ``chi0``."""
-        st = np.zeros(self.ctrl_layout.size)
-        chi0 = np.ascontiguousarray(chi0, dtype=float)
-        rc = self._reset(params.ctypes.data, params.size, st.ctypes.data, chi0.ctypes.data)
-        if rc:
-            raise RuntimeError(f"ctrl_reset_packed returned {rc}")
-        return st
-
-    def ctrl_step(self, params: np.ndarray, state: np.ndarray, chi: np.ndarray, dchi: np.ndarray,
-                  target: np.ndarray, out: np.ndarray) -> int:
-        """One control period on packed arrays (``state`` and ``out`` updated in place); the C status."""
-        return self._step(params.ctypes.data, params.size, state.ctypes.data, chi.ctypes.data, dchi.ctypes.data,
-                          target.ctypes.data, out.ctypes.data)
-
-    # ------------------------------------------------------------------ rollout
-    def new_log(self, rows: int) -> dict:
-        """Preallocated log buffers for ``rows`` periods (``{name: array}``, C-contiguous)."""
-        sizes = packing.symbolic_sizes(self.n)
-        out = {}
-        for name, cols, ctype, _, _ in packing.LOG_FIELDS:
-            ncols = cols if isinstance(cols, int) else sizes[cols]
-            dtype = {"double": np.float64, "int": np.intc, "unsigned long": np.dtype(ctypes.c_ulong)}[ctype]
-            out[name] = np.zeros((rows,) if ncols == 1 else (rows, ncols), dtype=dtype)
-        return out
-
-    def rollout(self, params: np.ndarray, config: np.ndarray, target: np.ndarray, sim: np.ndarray,
-                log: dict, max_rows: int) -> str:
-        """Run at most ``max_rows`` periods from ``sim`` (updated in place); returns the stop reason's name.
-
-        ``log`` is from :meth:`new_log`; rows are written at their global index ``sim.k``.
-        """
-        for i, (name, *_rest) in enumerate(packing.LOG_FIELDS):
-            self._log_ptrs[i] = log[name].ctypes.data
-        capacity = int(log["t"].shape[0])
-        rc = self._rollout(params.ctypes.data, params.size, config.ctypes.data, target.ctypes.data, sim.ctypes.data,
-                           int(max_rows), self._log_ptrs, capacity)
-        return self.stop_reasons.get(rc, f"unknown ({rc})")
-
-
-def load_loop(model) -> CompiledLoop:
-    """The :class:`CompiledLoop` of ``model`` (compiled once per source content, cached in the process)."""
-    srcs = loop_sources(model)
-    key = (str(Path(model.directory).resolve()), tuple(p.stat().st_mtime_ns if p.exists() else 0 for p in srcs))
-    loop = _LOOPS.get(key)
-    if loop is None:
-        loop = CompiledLoop(model)
-        _LOOPS[key] = loop
-    if loop.model is not model:  # same library, other parameters (payload): rebind the model only
-        clone = object.__new__(CompiledLoop)
-        clone.__dict__.update(loop.__dict__)
-        clone.model = model
-        return clone
-    return loop
-
-
-class CompiledController:
-    """The generated C controller with the interface of :class:`~amv_codegen.controller.HierarchicalController`.
-
-    Parameters
-    ----------
-    model : Model
-    gains : Gains, optional
-    dt : float
-        Control period, s (keyword).
-    limits : Limits, optional
-    options : ControllerOptions, optional
-
-    Attributes
-    ----------
-    state : ControllerState or None
-        As the Python controller's (kept in step with the C state).
-    """
-
-    def __init__(self, model, gains: Gains | None = None, *, dt: float, limits: Limits | None = None,
-                 options: ControllerOptions | None = None):
-        if not (dt > 0.0 and math.isfinite(dt)):
-            raise ValueError(f"dt must be > 0, got {dt!r}")
-        self.model = model
-        self.dt = float(dt)
-        self.loop = load_loop(model)
-        self.params = pack_params(model, gains, dt=dt, limits=limits, options=options)
-        self.n = int(model.n_joints)
-        self.nq = 6 + self.n
-        self._sat_names = [name for name, _ in packing.saturation_bits(self.n)]
-        self._out = np.zeros(self.loop.output_layout.size)
-        self._cstate = np.zeros(self.loop.ctrl_layout.size)
-        self.state: ControllerState | None = None
-
-    def _sync_from_c(self) -> ControllerState:
-        self.state = controller_state(self.loop.ctrl_layout.unpack(self._cstate))
-        return self.state
-
-    def reset(self, chi0) -> ControllerState:
-        """Start a run at ``chi0`` (see :meth:`HierarchicalController.reset`)."""
-        chi0 = np.asarray(chi0, dtype=float)
-        if chi0.shape != (self.nq,):
-            raise ValueError(f"chi0 must have shape ({self.nq},), got {chi0.shape}")
-        self._cstate = self.loop.ctrl_reset(self.params, chi0)
-        return self._sync_from_c()
-
-    def step(self, chi, dchi, *, target: Target) -> ControlOutput:
-        """One control period in C (see :meth:`HierarchicalController.step`).
-
-        Raises
-        ------
-        RuntimeError
-            The C controller reported a numerical failure.
-        """
-        if self.state is None:
-            self.reset(chi)
-        st = self.state
-        self._cstate = self.loop.ctrl_layout.pack(
-            {"gamma_r": st.gamma_r, "int_xy": st.int_xy, "int_z": st.int_z, "int_yaw": st.int_yaw, "steps": st.steps}
-        )
-        chi = np.ascontiguousarray(chi, dtype=float)
-        dchi = np.ascontiguousarray(dchi, dtype=float)
-        rc = self.loop.ctrl_step(self.params, self._cstate, chi, dchi, pack_target(target), self._out)
-        if rc:
-            raise RuntimeError(f"the C controller failed (status {rc})")
-        self._sync_from_c()
-        return control_output(self.loop.output_layout.unpack(self._out), self._sat_names)
-
-
 def run_compiled(model, cfg: SimConfig, scn, tgt: Target, chi0: np.ndarray, dchi0: np.ndarray, *,
                  progress=None, loop: CompiledLoop | None = None):
-    """The loop of :func:`amv_codegen.sim.core.run` in C; returns the same :class:`~amv_codegen.sim.core.Result`.
+    """The loop of :func:`amv_codegen.sim.core.run` in C; returns the same :class:`~amv_codegen.sim.result.Result`.
 
     Parameters
     ----------
@@ -461,8 +80,6 @@ def run_compiled(model, cfg: SimConfig, scn, tgt: Target, chi0: np.ndarray, dchi
     RuntimeError
         The C reported a numerical failure or a bad argument (a bug).
     """
-    from .core import _check_state, make_result, state_names
-
     loop = loop if loop is not None else load_loop(model)
     n = int(model.n_joints)
     Tc = scn.control_period
@@ -491,7 +108,7 @@ def run_compiled(model, cfg: SimConfig, scn, tgt: Target, chi0: np.ndarray, dchi
         if reason == "nonfinite_command":
             divergence = f"t = {t_last:.4f} s: non-finite control command"
         else:
-            why = _check_state(st["chi"], st["dchi"], state_names(n)) or reason.replace("_", " ")
+            why = check_state(st["chi"], st["dchi"], state_names(n)) or reason.replace("_", " ")
             divergence = f"t = {t_last + Tc:.4f} s: {why}"
 
     def take(name):
@@ -512,6 +129,6 @@ def run_compiled(model, cfg: SimConfig, scn, tgt: Target, chi0: np.ndarray, dchi
     return res
 
 
-def _warn_unavailable(model) -> None:
+def warn_unavailable(model) -> None:
     why = "no C compiler found" if find_compiler() is None else f"{model.directory} has no controller/rollout C (run `make derive`)"
     warnings.warn(f"backend='c' unavailable ({why}); using the Python loop", RuntimeWarning, stacklevel=3)

@@ -24,203 +24,21 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import replace
 from pathlib import Path
 from typing import Callable
 
 import numpy as np
 
-from ..config import (
-    ConfigError,
-    ControllerOptions,
-    Gains,
-    Limits,
-    Scenario,
-    SimConfig,
-    config_from_spec,
-    load_config,
-    load_gains,
-)
-from ..controller.hierarchy import HierarchicalController, Target
-from ..integrators import get_integrator
-from ..rotations import matrix_to_euler_zyx, wrap_angle
+from amv_codegen.spec.config import ConfigError, ControllerOptions, Gains, Limits, Scenario, SimConfig, config_from_spec, load_config, load_gains
+from amv_codegen.laws.hierarchy import HierarchicalController, Target
+from amv_codegen.spec.integrators import get_integrator
+from amv_codegen.runtime.model import load_model
+from amv_codegen.sim import compiled_loop
+from amv_codegen.laws.rotations import matrix_to_euler_zyx
+from amv_codegen.sim.result import Result, check_state, make_result, state_names
 
-__all__ = ["run", "Result", "make_result", "settling_time", "MAX_ABS_COORDINATE", "MAX_ABS_RATE", "MAX_TILT", "state_names"]
-
-#: Divergence bound on every ``|chi_i|`` (m or rad).
-MAX_ABS_COORDINATE = 1.0e3
-#: Divergence bound on every ``|dchi_i|`` (m/s or rad/s).
-MAX_ABS_RATE = 1.0e3
-#: Divergence bound on the tilt (angle between body and world z axes), rad.
-MAX_TILT = math.pi / 2
-
-
-def state_names(n_joints: int) -> list[str]:
-    """Names of the entries of ``chi``: ``x, y, z, psi, theta, phi, q1..qn``."""
-    return ["x", "y", "z", "psi", "theta", "phi"] + [f"q{i + 1}" for i in range(n_joints)]
-
-
-@dataclass
-class Result:
-    """A simulation log, one row per control period, and its context.
-
-    Attributes
-    ----------
-    t : numpy.ndarray, shape (N,)
-        s.
-    chi, dchi : numpy.ndarray, shape (N, 6 + n)
-        State at ``t`` (m, rad; m/s, rad/s).
-    gamma_r : numpy.ndarray, shape (N, 4 + n)
-        CLIK references used in the period starting at ``t``.
-    thrust : numpy.ndarray, shape (N,)
-        N, along +z_B.
-    body_moment : numpy.ndarray, shape (N, 3)
-        ``[tau_x, tau_y, tau_z]``, N m, body frame.
-    joint_torque : numpy.ndarray, shape (N, n)
-        N m.
-    ee_pos : numpy.ndarray, shape (N, 3)
-        ``p_e``, m, world.
-    ee_euler : numpy.ndarray, shape (N, 3)
-        ``phi_e`` (ZYX yaw, pitch, roll), rad.
-    ee_pos_err : numpy.ndarray, shape (N, 3)
-        ``p_ed - p_e``, m.
-    ee_euler_err : numpy.ndarray, shape (N, 3)
-        ``phi_ed - phi_e`` wrapped to (-pi, pi], rad.
-    dls_active : numpy.ndarray of bool, shape (N,)
-        CLIK used damped least squares.
-    saturated : numpy.ndarray of bool, shape (N,)
-        A limit clipped a command or reference.
-    integrals : numpy.ndarray, shape (N, 4)
-        Controller integrals ``[int_x, int_y, int_z, int_yaw]`` (m s, m s, m s,
-        rad s; x-y in the heading frame) after each period's update, i.e. the
-        values that period's law used.
-    status : str
-        ``"ok"`` or ``"diverged"``.
-    divergence : str or None
-        When and which state, for a diverged run.
-    wall_time : float
-        s, the simulation loop and the log (model loading excluded).
-    scenario : Scenario
-    gains : Gains
-    limits : Limits
-    options : ControllerOptions
-    target : numpy.ndarray, shape (6,)
-        ``x_ed = [p_ed; phi_ed]``.
-    model_name : str
-    final_state : ControllerState or None
-        Controller state after the last logged period.
-    """
-
-    t: np.ndarray
-    chi: np.ndarray
-    dchi: np.ndarray
-    gamma_r: np.ndarray
-    thrust: np.ndarray
-    body_moment: np.ndarray
-    joint_torque: np.ndarray
-    ee_pos: np.ndarray
-    ee_euler: np.ndarray
-    ee_pos_err: np.ndarray
-    ee_euler_err: np.ndarray
-    dls_active: np.ndarray
-    saturated: np.ndarray
-    integrals: np.ndarray | None = None
-    status: str = "ok"
-    divergence: str | None = None
-    wall_time: float = 0.0
-    scenario: Scenario = field(default_factory=Scenario)
-    gains: Gains = field(default_factory=Gains)
-    limits: Limits = field(default_factory=Limits)
-    options: ControllerOptions = field(default_factory=ControllerOptions)
-    target: np.ndarray = field(default_factory=lambda: np.zeros(6))
-    model_name: str = ""
-    final_state: object = None
-
-    @property
-    def ee_pos_err_norm(self) -> np.ndarray:
-        """``||p_ed - p_e||``, shape (N,), m."""
-        return np.linalg.norm(self.ee_pos_err, axis=1)
-
-    @property
-    def tilt(self) -> np.ndarray:
-        """Angle between body and world z axes, ``arccos(cos theta cos phi)``, shape (N,), rad."""
-        return np.arccos(np.clip(np.cos(self.chi[:, 4]) * np.cos(self.chi[:, 5]), -1.0, 1.0))
-
-    def settling_time(self, threshold: float) -> float | None:
-        """Time after which ``||ee_pos_err||`` stays below ``threshold`` (m).
-
-        Returns
-        -------
-        float or None
-            ``t`` of the first row of the final run of rows below the
-            threshold; ``None`` if the last row is not below it.
-        """
-        return settling_time(self.t, self.ee_pos_err_norm, threshold)
-
-    def at(self, time_s: float) -> int:
-        """Index of the row nearest to ``time_s``."""
-        return int(np.argmin(np.abs(self.t - time_s)))
-
-    def summary(self) -> dict:
-        """Key figures of the run (plain Python types).
-
-        Returns
-        -------
-        dict
-            ``status``, ``divergence``, ``model``, ``scenario``,
-            ``duration_s`` (simulated), ``dt_s``, ``control_period_s``,
-            ``integrator``, ``final_time_s``, ``target`` (6,),
-            ``final_ee_pos_err_m`` (3,), ``final_ee_pos_err_norm_m``,
-            ``final_ee_euler_err_rad`` (3, yaw/pitch/roll),
-            ``time_below_1cm_s`` and ``time_below_1mm_s`` (None: never settles),
-            ``peak_tilt_rad``, ``peak_abs_psi_rad``, ``peak_abs_q_rad`` (n,),
-            ``dls_active_periods``, ``saturated_periods``,
-            ``gravity_compensation``, ``wall_time_s``,
-            ``real_time_factor`` (simulated s per wall s), ``notes`` (list of str).
-        """
-        n_rows = int(self.t.size)
-        last = n_rows - 1
-        sim_time = float(self.t[-1]) if n_rows else 0.0
-        notes = []
-        if not self.options.gravity_compensation and self.joint_torque.shape[1] > 0:
-            notes.append(
-                "the joint PD (15) has no gravity compensation (as in the paper): the arm sags under gravity, "
-                "leaving a small steady EE error (on the benchmark ~0.8 mm position, ~-2.9 mrad pitch); "
-                "set [controller] gravity_compensation = true to remove it"
-            )
-        if self.status != "ok":
-            notes.append(f"diverged: {self.divergence}")
-        if n_rows and bool(self.dls_active.any()):
-            notes.append("CLIK switched to damped least squares near a singularity of J_gamma")
-        if n_rows and bool(self.saturated.any()):
-            notes.append("limits were active (saturated periods logged)")
-        return {
-            "status": self.status,
-            "divergence": self.divergence,
-            "model": self.model_name,
-            "scenario": self.scenario.name,
-            "duration_s": float(self.scenario.duration),
-            "dt_s": float(self.scenario.dt),
-            "control_period_s": float(self.scenario.control_period),
-            "integrator": self.scenario.integrator,
-            "final_time_s": sim_time,
-            "target": [float(v) for v in self.target],
-            "final_ee_pos_err_m": self.ee_pos_err[last].tolist() if n_rows else None,
-            "final_ee_pos_err_norm_m": float(np.linalg.norm(self.ee_pos_err[last])) if n_rows else None,
-            "final_ee_euler_err_rad": self.ee_euler_err[last].tolist() if n_rows else None,
-            "time_below_1cm_s": self.settling_time(0.01),
-            "time_below_1mm_s": self.settling_time(0.001),
-            "peak_tilt_rad": float(self.tilt.max()) if n_rows else None,
-            "peak_abs_psi_rad": float(np.abs(self.chi[:, 3]).max()) if n_rows else None,
-            "peak_abs_q_rad": np.abs(self.chi[:, 6:]).max(axis=0).tolist() if n_rows else [],
-            "dls_active_periods": int(self.dls_active.sum()),
-            "saturated_periods": int(self.saturated.sum()),
-            "gravity_compensation": bool(self.options.gravity_compensation),
-            "wall_time_s": float(self.wall_time),
-            "real_time_factor": (sim_time / self.wall_time) if self.wall_time > 0 else None,
-            "notes": notes,
-        }
-
+__all__ = ["run"]
 
 # --------------------------------------------------------------------------- inputs
 
@@ -303,31 +121,6 @@ def _check_per_joint(cfg: SimConfig, n: int, src) -> None:
                           f"expected [lower, upper] or {n} such pairs (one per joint of the model)")
 
 
-def _check_state(chi, dchi, names):
-    """None if the state is acceptable, else a description of what diverged."""
-    # fast path in plain floats (a NaN or inf entry makes the sum non-finite)
-    cl, dl = chi.tolist(), dchi.tolist()
-    if (math.isfinite(sum(cl) + sum(dl)) and math.cos(cl[4]) * math.cos(cl[5]) > 0.0
-            and max(map(abs, cl)) <= MAX_ABS_COORDINATE
-            and max(map(abs, dl)) <= MAX_ABS_RATE):
-        return None
-    if not (np.all(np.isfinite(chi)) and np.all(np.isfinite(dchi))):
-        bad = [names[i] for i in range(chi.size) if not math.isfinite(chi[i])]
-        bad += [f"d{names[i]}" for i in range(dchi.size) if not math.isfinite(dchi[i])]
-        return f"non-finite state ({', '.join(bad)})"
-    ct = math.cos(chi[4]) * math.cos(chi[5])
-    if ct <= 0.0:
-        tilt = math.degrees(math.acos(max(-1.0, min(1.0, ct))))
-        return f"tilt {tilt:.1f} deg >= 90 deg (theta = {chi[4]:.4g} rad, phi = {chi[5]:.4g} rad)"
-    i = int(np.argmax(np.abs(chi)))
-    if abs(chi[i]) > MAX_ABS_COORDINATE:
-        return f"|{names[i]}| = {abs(chi[i]):.4g} > {MAX_ABS_COORDINATE:g} (coordinate bound)"
-    i = int(np.argmax(np.abs(dchi)))
-    if abs(dchi[i]) > MAX_ABS_RATE:
-        return f"|d{names[i]}| = {abs(dchi[i]):.4g} > {MAX_ABS_RATE:g} (rate bound)"
-    return None
-
-
 # --------------------------------------------------------------------------- run
 
 
@@ -353,7 +146,7 @@ def run(
     scenario : None, Scenario, SimConfig, str or Path
         ``None``: the model's own ``[scenario]`` (the paper's task on the
         bundled benchmark).  A path: a scenario file read with
-        :func:`amv_codegen.config.load_config` over the model's sections.
+        :func:`amv_codegen.spec.config.load_config` over the model's sections.
     model : Model, optional
         Runtime model; default ``amv_codegen.load_model()`` (bundled benchmark).
     duration, dt : float, optional
@@ -363,22 +156,22 @@ def run(
     target : array_like (3,) or (6,), or Target, optional
         EE target ``[x, y, z]`` (m) or ``[x, y, z, yaw, pitch, roll]`` (m, rad).
     gains : Gains, str or Path, optional
-        Gains, or a gains file (:func:`amv_codegen.config.load_gains`).
+        Gains, or a gains file (:func:`amv_codegen.spec.config.load_gains`).
     limits : Limits, optional
     options : ControllerOptions, optional
     progress : callable, optional
         ``progress(fraction)`` with fraction in [0, 1], called about 200 times.
     backend : {"c", "python"}
         ``"c"`` (default): the generated C controller and integrator, the whole
-        run inside C (:mod:`amv_codegen.sim.compiled_loop`; falls back to
+        run inside C (:mod:`amv_codegen.runtime.loop`; falls back to
         ``"python"`` with a warning when no compiler or no generated
         controller is found).  ``"python"``: the readable reference loop
         below; both give the same trajectory to ~1e-9.
     controller_factory : callable, optional
         ``factory(model, gains, *, dt, limits, options)`` returning a controller
-        with the interface of :class:`~amv_codegen.controller.HierarchicalController`
+        with the interface of :class:`~amv_codegen.laws.HierarchicalController`
         (``reset``, ``step``, ``state``), flown by the Python loop in its place,
-        e.g. :class:`amv_codegen.firmware.FirmwareController`.  Needs ``backend="python"``.
+        e.g. :class:`amv_codegen.runtime.firmware.FirmwareController`.  Needs ``backend="python"``.
 
     Returns
     -------
@@ -391,8 +184,6 @@ def run(
         Invalid scenario, gains, limits, options or overrides.
     """
     if model is None:
-        from .. import load_model  # the generated runtime
-
         model = load_model()
     cfg = _resolve_config(model, scenario, gains, limits, options)
     scn = _override(cfg.scenario, duration=duration, dt=dt, integrator=integrator)
@@ -409,11 +200,9 @@ def run(
     if controller_factory is not None and backend != "python":
         raise ConfigError("<arguments>", "backend", backend, "a controller_factory is flown by the Python loop: use backend='python'")
     if backend == "c":
-        from . import compiled_loop
-
         if compiled_loop.available(model):
             return compiled_loop.run_compiled(model, cfg, scn, tgt, chi, dchi, progress=progress)
-        compiled_loop._warn_unavailable(model)
+        compiled_loop.warn_unavailable(model)
     factory = controller_factory or HierarchicalController
     ctrl = factory(model, cfg.gains, dt=scn.control_period, limits=cfg.limits, options=cfg.options)
     ctrl.reset(chi)
@@ -424,7 +213,7 @@ def run(
     Tc = scn.control_period
     N = scn.n_periods
     names = state_names(n)
-    step_fn = get_integrator(scn.integrator)
+    step_fn = get_integrator(scn.integrator).step
     fd = model.forward_dynamics
     im = model.input_matrix
 
@@ -468,7 +257,7 @@ def run(
         chi, dchi = step_fn(accel, (chi, dchi), h=h, a0=out.ddchi)
         for _ in range(every - 1):
             chi, dchi = step_fn(accel, (chi, dchi), h=h)
-        why = _check_state(chi, dchi, names)
+        why = check_state(chi, dchi, names)
         if why is not None:
             status, rows = "diverged", k + 1
             divergence = f"t = {t_log[k] + Tc:.4f} s: {why}"
@@ -494,41 +283,3 @@ def run(
     return res
 
 
-def settling_time(t: np.ndarray, norm: np.ndarray, threshold: float) -> float | None:
-    """The first ``t`` after which ``norm`` stays below ``threshold`` up to the end; None if it does not end below.
-
-    A NaN counts as not below.
-    """
-    if t.size == 0:
-        return None
-    above = ~(norm < threshold)
-    if above[-1]:
-        return None
-    idx = np.flatnonzero(above)
-    return float(t[0]) if idx.size == 0 else float(t[idx[-1] + 1])
-
-
-def make_result(model, cfg: SimConfig, scn: Scenario, tgt, *, ee_pos, ee_euler, status, divergence, final_state,
-                **logs) -> Result:
-    """A :class:`Result` from the logs of either backend, with the end-effector errors against ``tgt``.
-
-    ``logs`` are the per-period arrays (``t, chi, dchi, gamma_r, thrust, body_moment,
-    joint_torque, dls_active, saturated, integrals``), taken as they are.
-    """
-    x_ed = tgt.x_ed
-    return Result(
-        **logs,
-        ee_pos=ee_pos,
-        ee_euler=ee_euler,
-        ee_pos_err=x_ed[:3] - ee_pos,
-        ee_euler_err=np.asarray(wrap_angle(x_ed[3:] - ee_euler)).reshape(ee_euler.shape),
-        status=status,
-        divergence=divergence,
-        scenario=scn,
-        gains=cfg.gains,
-        limits=cfg.limits,
-        options=cfg.options,
-        target=x_ed,
-        model_name=str(getattr(model, "name", "")),
-        final_state=final_state,
-    )

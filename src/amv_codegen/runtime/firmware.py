@@ -3,11 +3,11 @@
 :class:`FirmwareController` compiles the firmware C (controller + kernels) as a
 shared library with ``-DAMV_<MODEL>_PACKED_API``, in float (the firmware
 default) or double (``-DAMV_USE_DOUBLE``), and offers the interface of
-:class:`~amv_codegen.controller.HierarchicalController` (``reset`` / ``step``),
+:class:`~amv_codegen.laws.HierarchicalController` (``reset`` / ``step``),
 so the Python simulator can fly the vehicle with the C that goes onto the
 flight controller (:func:`run_with_firmware`).  The packed entry points take
 ``AMV_REAL`` arrays (float32 or float64) in the layouts of
-:mod:`amv_codegen.packing`; the conversion from and to double happens here, at
+:mod:`amv_codegen.contract.layouts`; the conversion from and to double happens here, at
 the boundary, as it would between a double-precision estimator and a float
 controller.
 """
@@ -20,11 +20,12 @@ from pathlib import Path
 
 import numpy as np
 
-from . import packing
-from .compiled import build_cached, find_compiler
-from .controller.hierarchy import ControllerState, ControlOutput, Target
+from amv_codegen.contract import layouts, names
+from amv_codegen.runtime.compiled import build_cached, find_compiler
+from amv_codegen.laws.hierarchy import ControllerState, ControlOutput, Target
+from amv_codegen.runtime.loop import bind_controller, control_output, controller_state, pack_params, pack_target
 
-__all__ = ["FirmwareController", "firmware_dir", "build_firmware_library", "run_with_firmware"]
+__all__ = ["FirmwareController", "firmware_dir", "build_firmware_library"]
 
 FLAGS = ("-std=c99", "-O2", "-fPIC", "-shared")
 
@@ -55,7 +56,7 @@ class FirmwareController:
     ----------
     model : Model
     gains, limits, options
-        As :class:`~amv_codegen.controller.HierarchicalController`.
+        As :class:`~amv_codegen.laws.HierarchicalController`.
     dt : float
         Control period, s (keyword).
     double : bool
@@ -69,8 +70,6 @@ class FirmwareController:
     """
 
     def __init__(self, model, gains=None, *, dt: float, limits=None, options=None, double: bool = False):
-        from .sim.compiled_loop import bind_controller, pack_params
-
         if not (dt > 0.0 and math.isfinite(dt)):
             raise ValueError(f"dt must be > 0, got {dt!r}")
         self.model = model
@@ -79,14 +78,14 @@ class FirmwareController:
         self.real = np.float64 if double else np.float32
         self.library = build_firmware_library(model, double=double)
         lib = ctypes.CDLL(str(self.library))
-        self._reset, self._step = bind_controller(lib, f"amv_{model.name.replace('-', '_')}_")
+        self._reset, self._step = bind_controller(lib, names.c_prefix(model.name))
         self._lib = lib
         self.n = int(model.n_joints)
         self.nq = 6 + self.n
         self.params = pack_params(model, gains, dt=dt, limits=limits, options=options).astype(self.real)
-        self.ctrl_layout = packing.ctrl_state_layout(self.n)
-        self.output_layout = packing.output_layout(self.n)
-        self._sat_names = [name for name, _ in packing.saturation_bits(self.n)]
+        self.ctrl_layout = layouts.ctrl_state_layout(self.n)
+        self.output_layout = layouts.output_layout(self.n)
+        self._sat_names = [name for name, _ in layouts.saturation_bits(self.n)]
         self._cstate = np.zeros(self.ctrl_layout.size, dtype=self.real)
         self._out = np.zeros(self.output_layout.size, dtype=self.real)
         self._chi = np.zeros(self.nq, dtype=self.real)
@@ -96,8 +95,6 @@ class FirmwareController:
         self.state: ControllerState | None = None
 
     def _sync(self) -> ControllerState:
-        from .sim.compiled_loop import controller_state
-
         self.state = controller_state(self.ctrl_layout.unpack(self._cstate.astype(float)))
         return self.state
 
@@ -112,8 +109,6 @@ class FirmwareController:
 
     def step(self, chi, dchi, *, target: Target) -> ControlOutput:
         """One control period of the firmware C (its own state carries over between calls)."""
-        from .sim.compiled_loop import control_output, pack_target
-
         if self.state is None:
             self.reset(chi)
         if self._target_key is not target:
@@ -131,17 +126,3 @@ class FirmwareController:
         dchi = np.asarray(dchi, dtype=float)
         ddchi = self.model.forward_dynamics(chi, dchi, self.model.input_matrix(chi) @ o["commands"])
         return control_output(o, self._sat_names, ddchi=ddchi)
-
-
-def run_with_firmware(*, double: bool = False, **kw):
-    """:func:`amv_codegen.sim.run` with ``backend="python"`` and the firmware C controller (float unless ``double``).
-
-    The plant (model, RK4) stays double and in Python; only the controller is the
-    firmware build (``run``'s ``controller_factory``).  Keyword arguments as ``run``.
-    """
-    from .sim import core
-
-    def factory(model, gains=None, *, dt, limits=None, options=None):
-        return FirmwareController(model, gains, dt=dt, limits=limits, options=options, double=double)
-
-    return core.run(backend="python", controller_factory=factory, **kw)

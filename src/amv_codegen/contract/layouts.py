@@ -6,7 +6,7 @@ outputs either as C structs or, for bindings such as ctypes, as flat
 ``double`` arrays.  This module is the single definition of those flat
 arrays: ``derive/closed_loop.py`` emits every offset as a C macro
 (``AMV_<MODEL>_P_<FIELD>`` ...) and the unpack/pack functions from it, and
-:mod:`amv_codegen.sim.compiled_loop` fills the arrays with it, so the two
+:mod:`amv_codegen.runtime.loop` fills the arrays with it, so the two
 cannot drift apart (``make check-generated`` fails if the committed C is
 stale).
 
@@ -29,7 +29,6 @@ import numpy as np
 
 __all__ = [
     "KERNELS",
-    "INTEGRATOR_CODES",
     "STOP_REASONS",
     "Field",
     "Layout",
@@ -46,9 +45,6 @@ __all__ = [
 
 #: CasADi-generated kernels the controller and the rollout call (in ``generated/<model>/``).
 KERNELS = ("clik_kinematics", "command_response", "gravity", "fd_commands")
-
-#: ``Scenario.integrator`` -> code of the C rollout (``AMV_<MODEL>_RK4`` ...).
-INTEGRATOR_CODES = {"rk4": 0, "euler": 1, "semi_implicit_euler": 2}
 
 #: Why a C rollout returned: (name, code, meaning).  Codes >= 2 end the run.
 STOP_REASONS = (

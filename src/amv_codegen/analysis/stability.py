@@ -33,7 +33,7 @@ The whole closed loop
     The complete nonlinear closed loop (vehicle + arm + every controller
     state: ``chi, dchi, gamma_r, int_xy, int_z, int_yaw``) is rebuilt
     symbolically in CasADi from the generated functions and the laws of
-    :mod:`amv_codegen.controller` (including the exact ``kdd`` loop solve),
+    :mod:`amv_codegen.laws` (including the exact ``kdd`` loop solve),
     both as the continuous-time right-hand side and as the one-period map
     the simulator runs (controller update, ZOH, RK4).  CasADi's Jacobians
     at the equilibrium give the eigenvalues, the dominant time constant and
@@ -57,8 +57,8 @@ import casadi as ca
 import numpy as np
 import scipy.linalg
 
-from .config import ControllerOptions, Gains, per_joint
-from .controller.hierarchy import ControllerState, HierarchicalController, Target
+from amv_codegen.spec.config import ControllerOptions, Gains, per_joint
+from amv_codegen.laws.hierarchy import ControllerState, HierarchicalController, Target
 
 __all__ = [
     "ClosedLoopCasadi",
@@ -513,7 +513,7 @@ def loop_systems(cl: ClosedLoopCasadi, x_eq) -> list[LoopSystem]:
     g = x_eq[2 * nq:2 * nq + 4 + n]
     chi_r = np.concatenate([g[:4], chi[4:6], g[4:]])
     Jg, _ = cl.model.jacobians(chi_r)
-    from .rotations import T_A, matrix_to_euler_zyx
+    from amv_codegen.laws.rotations import T_A, matrix_to_euler_zyx
 
     TA = T_A(matrix_to_euler_zyx(cl.model.ee_pose(chi_r)[1]))
     A = -np.linalg.solve(TA, Jg @ np.linalg.pinv(Jg) @ TA @ np.diag(gn.clik.k))
@@ -603,7 +603,7 @@ def disturbance_along_run(cl: ClosedLoopCasadi, loops, x_eq, res, *, stride: int
         elif L.name == "clik":
             xed = res.target
             e = np.empty((rows, 6))
-            from .rotations import matrix_to_euler_zyx
+            from amv_codegen.laws.rotations import matrix_to_euler_zyx
 
             for k in range(rows):
                 chi_r = np.concatenate([g[k, :4], chi[k, 4:6], g[k, 4:]])
@@ -877,9 +877,9 @@ def analyse(model=None, gains: Gains | None = None, *, scenario=None, Q=None, st
         ``equilibrium``, ``loops`` (list of LoopReport), ``whole`` (dict), ``composite`` (eq. 22, dict),
         ``run`` (Result or None), ``envelope`` (dict), ``cl`` (ClosedLoopCasadi).
     """
-    from . import load_model
-    from .config import config_from_spec
-    from .sim.core import run as sim_run
+    from amv_codegen.runtime.model import load_model
+    from amv_codegen.spec.config import config_from_spec
+    from amv_codegen.sim.core import run as sim_run
 
     model = load_model() if model is None else model
     cfg = config_from_spec(model.spec)
@@ -937,6 +937,6 @@ def _static_guess(cl: ClosedLoopCasadi, x0) -> np.ndarray:
 if __name__ == "__main__":  # pragma: no cover
     import sys
 
-    from .stability_cli import main
+    from amv_codegen.cli.stability import main
 
     sys.exit(main())

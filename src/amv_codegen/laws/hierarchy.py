@@ -19,7 +19,7 @@ One control period (``dt``, commands held over it) does, in this order
 5. CLIK (10) with the measured ``sigma_b, dsigma_b``: forward Euler,
    ``gamma_r <- gamma_r + dt * dgamma_r``, used by the next period.
 
-Optional limits (:class:`amv_codegen.config.Limits`) clip the tilt demands,
+Optional limits (:class:`amv_codegen.spec.config.Limits`) clip the tilt demands,
 the thrust and the moments inside the loop solve (an active-set iteration,
 so the solved acceleration is the one the clipped commands produce), clip
 the joint torques, and clip the joint references ``q*``; the period is then
@@ -36,16 +36,15 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..config import ControllerOptions, Gains, Limits, per_joint
-from .attitude import body_yaw_rate, roll_pitch_pd, yaw_moment, yaw_pid
-from .clik import _wrap, clik_rate, gamma_from_chi
-from .joint import joint_pd
-from .position import to_heading_frame, xy_accel_sensitivity, xy_pid, z_accel_sensitivity, z_pid
+from amv_codegen.spec.config import ControllerOptions, Gains, Limits, per_joint
+from amv_codegen.contract.constants import CRAMER_DET_THRESHOLD, MAX_ACTIVE_SET_ITERATIONS
+from amv_codegen.laws.attitude import body_yaw_rate, roll_pitch_pd, yaw_moment, yaw_pid
+from amv_codegen.laws.clik import _wrap, clik_rate, gamma_from_chi
+from amv_codegen.laws.joint import joint_pd
+from amv_codegen.laws.position import to_heading_frame, xy_accel_sensitivity, xy_pid, z_accel_sensitivity, z_pid
 
-__all__ = ["Target", "ControllerState", "ControlOutput", "HierarchicalController", "MAX_ACTIVE_SET_ITERATIONS"]
+__all__ = ["Target", "ControllerState", "ControlOutput", "HierarchicalController"]
 
-#: Iterations of the active-set loop solve when limits are on.
-MAX_ACTIVE_SET_ITERATIONS = 8
 
 
 @dataclass(frozen=True)
@@ -171,7 +170,7 @@ def _solve3(M, r) -> np.ndarray:
     A0, A1, A2 = e * i - f * h, f * g - d * i, d * h - e * g
     det = a * A0 + b * A1 + c * A2
     scale = abs(a) + abs(b) + abs(c) + abs(d) + abs(e) + abs(f) + abs(g) + abs(h) + abs(i)
-    if not abs(det) > 1e-6 * scale**3:
+    if not abs(det) > CRAMER_DET_THRESHOLD * scale**3:
         return np.linalg.solve(M, np.array([r0, r1, r2]))
     x0 = (r0 * A0 + r1 * (c * h - b * i) + r2 * (b * f - c * e)) / det
     x1 = (r0 * A1 + r1 * (a * i - c * g) + r2 * (c * d - a * f)) / det

@@ -1,4 +1,4 @@
-"""``python -m amv_codegen.stability``: the paper's stability section (eqs. 16-22), computed for a model and gains.
+"""``python -m amv_codegen.analysis.stability``: the paper's stability section (eqs. 16-22), computed for a model and gains.
 
 Writes into the run directory (``--out``, default ``runs/stability-<UTC timestamp>/``):
 
@@ -47,7 +47,7 @@ EE error envelope.
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="python -m amv_codegen.stability", description=_DESCRIPTION,
+    p = argparse.ArgumentParser(prog="python -m amv_codegen.analysis.stability", description=_DESCRIPTION,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--model", metavar="DIR", help="generated model directory (default: the bundled benchmark)")
     p.add_argument("--gains", metavar="FILE", help="gains TOML ([gains] or its sub-tables); default the model's (paper's)")
@@ -87,7 +87,7 @@ def _jsonable(obj):
 
 
 def report_dict(r: dict) -> dict:
-    """The JSON content of an :func:`amv_codegen.stability.analyse` result."""
+    """The JSON content of an :func:`amv_codegen.analysis.stability.analyse` result."""
     w = r["whole"]
     env = r["envelope"]
     vis = w["ee_visible_dominant"]
@@ -242,9 +242,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         args = parser.parse_args(argv)
     except SystemExit as exc:
         return int(exc.code or 0)
-    from . import load_model
-    from .config import ConfigError, config_from_spec, load_config, load_gains
-    from .stability import analyse
+    from amv_codegen.runtime.model import load_model
+    from amv_codegen.spec.config import ConfigError, config_from_spec, load_config, load_gains
+    from amv_codegen.analysis.stability import analyse
 
     def bad(msg: str) -> int:
         print(f"error: {msg}", file=sys.stderr)

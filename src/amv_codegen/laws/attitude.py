@@ -5,7 +5,7 @@ rates; the pitch channel gives ``tau_y``, the roll channel ``tau_x``.  The
 yaw PID damps the body yaw rate ``Omega_z`` and its output maps to the body
 moment as ``tau_z = -U_yaw`` (with it the published ``kp = -3`` is
 stabilizing).  Integral states are owned by the caller
-(:class:`amv_codegen.controller.hierarchy.ControllerState`).
+(:class:`amv_codegen.laws.hierarchy.ControllerState`).
 """
 
 from __future__ import annotations

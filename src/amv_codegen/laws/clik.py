@@ -100,7 +100,7 @@ def damped_pinv(J, *, threshold: float = 1e-3, damping: float = 1e-2):
 
 
 def _wrap(a: float) -> float:
-    """Scalar wrap to (-pi, pi] (as :func:`amv_codegen.rotations.wrap_angle`)."""
+    """Scalar wrap to (-pi, pi] (as :func:`amv_codegen.laws.rotations.wrap_angle`)."""
     w = math.fmod(a + math.pi, 2.0 * math.pi)
     if w < 0.0:
         w += 2.0 * math.pi
@@ -109,7 +109,7 @@ def _wrap(a: float) -> float:
 
 
 def _euler_zyx(R) -> list:
-    """ZYX angles of a rotation matrix (as :func:`amv_codegen.rotations.matrix_to_euler_zyx`), list of 3."""
+    """ZYX angles of a rotation matrix (as :func:`amv_codegen.laws.rotations.matrix_to_euler_zyx`), list of 3."""
     (r00, _, _), (r10, _, _), (r20, r21, r22) = R.tolist()
     return [math.atan2(r10, r00), math.asin(max(-1.0, min(1.0, -r20))), math.atan2(r21, r22)]
 

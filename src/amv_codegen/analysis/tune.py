@@ -1,7 +1,7 @@
-"""Gain tuning of the hierarchical controller (same structure, no new terms): ``python -m amv_codegen.tune``.
+"""Gain tuning of the hierarchical controller (same structure, no new terms): ``python -m amv_codegen.analysis.tune``.
 
 Search space
-    The gains of eqs. (10)-(15) (:class:`amv_codegen.config.Gains`), searched
+    The gains of eqs. (10)-(15) (:class:`amv_codegen.spec.config.Gains`), searched
     in log scale between the bounds of :data:`PARAMETERS`, keeping the signs
     of the published gains (yaw ``kp < 0``, ``xy kp = [+k, -k]``) and
     tying the two x-y channels and the six CLIK gains together (one value
@@ -22,7 +22,7 @@ Cost (documented, dimensionless), on the scenario shortened to ``horizon`` s::
 
 Constraints (a candidate violating one is never returned)
     * whole closed loop (CasADi linearisation at the target equilibrium,
-      :mod:`amv_codegen.stability`) Hurwitz with a margin:
+      :mod:`amv_codegen.analysis.stability`) Hurwitz with a margin:
       ``max Re(lambda) <= -margin``, and the sampled one-period map stable
       with the same margin, ``rho <= exp(-margin T_c)``; checked on the
       nominal model and, when a model derived with ``--parametric-inertia``
@@ -61,9 +61,9 @@ from pathlib import Path
 
 import numpy as np
 
-from .config import ClikGains, Gains, JointGains, RollPitchGains, Scenario, XYGains, YawGains, ZGains, config_from_spec
-from .controller.hierarchy import Target
-from .sim.core import settling_time
+from amv_codegen.spec.config import ClikGains, Gains, JointGains, RollPitchGains, Scenario, XYGains, YawGains, ZGains, config_from_spec
+from amv_codegen.laws.hierarchy import Target
+from amv_codegen.sim.result import settling_time
 
 __all__ = [
     "PARAMETERS",
@@ -188,8 +188,9 @@ def simulate(model, gains: Gains, scenario: Scenario, *, m_total: float | None =
     dict
         ``t``, ``ee_err`` (N, 3), ``tilt`` (N,), ``commands`` (N, 4 + n), ``status`` ("ok"/"diverged").
     """
-    from .sim.compiled_loop import available, load_loop, pack_target, prepare_run
-    from .sim.core import _initial_state
+    from amv_codegen.runtime.loop import available, load_loop, pack_target
+    from amv_codegen.sim.compiled_loop import prepare_run
+    from amv_codegen.sim.core import _initial_state
 
     if not available(model):
         raise RuntimeError("tuning needs the compiled closed loop (a C compiler and the generated controller C)")
@@ -282,7 +283,7 @@ class Tuner:
     def __init__(self, model, scenario: Scenario | None = None, *, horizon: float = 20.0, margin: float = 0.05,
                  limits: ActuatorLimits | None = None, effort_weight: float = 0.1, robust: float | None = 0.2,
                  settle_weight: float = 0.1, robust_cost: bool = True, steady_factor: float = 1.1):
-        from .stability import ClosedLoopCasadi
+        from amv_codegen.analysis.stability import ClosedLoopCasadi
 
         self.model = model
         cfg = config_from_spec(model.spec)
@@ -329,7 +330,7 @@ class Tuner:
     # ---------------------------------------------------------------- pieces
     def stability(self, gains: Gains, cl=None) -> dict:
         """Whole-loop margins on the nominal model and the robust corners."""
-        from .stability import find_equilibrium
+        from amv_codegen.analysis.stability import find_equilibrium
 
         out = {"max_real_part": -math.inf, "spectral_radius": 0.0, "cases": {}}
         for name, c in (self.checks if cl is None else [("model", cl)]):
@@ -496,7 +497,7 @@ class Tuner:
     # ---------------------------------------------------------------- validation
     def validate(self, gains: Gains) -> dict:
         """Full-scenario figures, stability margins and the +-robust grid (3 x 3) of a gain set."""
-        from .stability import ClosedLoopCasadi
+        from amv_codegen.analysis.stability import ClosedLoopCasadi
 
         nominal = run_figures(simulate(self.model, gains, self.scenario), self.m_total, self.g)
         st = self.stability(gains, cl=self.checks[0][1])
@@ -523,8 +524,8 @@ class Tuner:
 
 
 def gains_toml(g: Gains) -> str:
-    """``[gains]`` TOML of a gain set (loadable with :func:`amv_codegen.config.load_gains`)."""
-    lines = ["# tuned by python -m amv_codegen.tune (same structure as the paper's gains)"]
+    """``[gains]`` TOML of a gain set (loadable with :func:`amv_codegen.spec.config.load_gains`)."""
+    lines = ["# tuned by python -m amv_codegen.analysis.tune (same structure as the paper's gains)"]
     for sect, vals in g.as_dict().items():
         lines.append(f"[gains.{sect}]")
         for k, v in vals.items():
@@ -541,7 +542,7 @@ _DESCRIPTION = """\
 Tune the gains of the paper's hierarchical controller (same structure, no new terms).
 
 Minimises J = time-weighted ISE of the EE position error + w_u * control effort
-(see the module docstring of amv_codegen.tune) on the scenario shortened to
+(see the module docstring of amv_codegen.analysis.tune) on the scenario shortened to
 --horizon seconds, with the compiled closed loop, subject to: the whole closed
 loop (CasADi linearisation at the target equilibrium) Hurwitz with --margin,
 also sampled, on the nominal model and at the corners of +-ROBUST arm mass and
@@ -549,7 +550,7 @@ base inertia; actuator limits; no divergence.  Then validates the best gain
 set on the full scenario and on a 3 x 3 grid of arm mass x base inertia, runs
 the stability report on it, and writes into the run directory (--out, default
 runs/tune-<timestamp>/): tune.json, tune.md, tuned_gains.toml and
-stability_tuned/ (python -m amv_codegen.stability on the tuned gains).
+stability_tuned/ (python -m amv_codegen.analysis.stability on the tuned gains).
 
 The robust checks need a model derived with --parametric-inertia: pass it as
 --model, or give --parametric-model DIR, or let the tool derive one into
@@ -562,7 +563,7 @@ Exit status: 0 tuned, 1 no feasible gain set / failure, 2 bad input.
 def build_parser():
     import argparse
 
-    p = argparse.ArgumentParser(prog="python -m amv_codegen.tune", description=_DESCRIPTION,
+    p = argparse.ArgumentParser(prog="python -m amv_codegen.analysis.tune", description=_DESCRIPTION,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--model", metavar="DIR", help="generated model directory (default: the bundled benchmark)")
     p.add_argument("--parametric-model", metavar="DIR",
@@ -597,7 +598,7 @@ def _derive_parametric(model, cache: Path):
     import sys
     import tempfile
 
-    from . import load_model
+    from amv_codegen.runtime.model import load_model
 
     target = cache / model.name
     if (target / "MANIFEST.json").exists():
@@ -676,7 +677,7 @@ def main(argv=None) -> int:
     import json
     import sys
 
-    from . import load_model
+    from amv_codegen.runtime.model import load_model
 
     parser = build_parser()
     try:
@@ -768,8 +769,8 @@ def main(argv=None) -> int:
     out.mkdir(parents=True, exist_ok=True)
     (out / "tuned_gains.toml").write_text(d["tuned_gains_toml"])
     if not args.no_stability_report:
-        from .stability import analyse
-        from .stability_cli import write_report
+        from amv_codegen.analysis.stability import analyse
+        from amv_codegen.cli.stability import write_report
 
         r = analyse(use, best.gains, stride=20)
         sd = write_report(r, out / "stability_tuned")

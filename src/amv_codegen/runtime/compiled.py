@@ -284,7 +284,7 @@ class FastCFunction:
     ``fast(*inputs)`` returns the new output array (one output) or a tuple of
     them (Fortran order, as CasADi's dense layout), or None when an input is
     not a contiguous float64 numpy array of the right size with the shapes
-    :func:`amv_codegen.model._vec` accepts; ``run(*inputs, *outputs)`` fills
+    :func:`amv_codegen.runtime.model._vec` accepts; ``run(*inputs, *outputs)`` fills
     preallocated F-contiguous outputs (0, or 1 + the index of the first
     unusable argument).  ``__call__`` has the interface of :class:`CFunction`
     (a list of new outputs; other inputs are converted, wrong sizes raise

@@ -7,11 +7,11 @@
 * :mod:`.hierarchy` -- the composition, its explicit state and the exact ``kdd`` loop solve
 """
 
-from .attitude import body_yaw_rate, roll_pitch_pd, yaw_moment, yaw_pid
-from .clik import ClikResult, chi_from_gamma, clik_rate, damped_pinv, gamma_from_chi
-from .hierarchy import ControllerState, ControlOutput, HierarchicalController, Target
-from .joint import joint_pd
-from .position import to_heading_frame, xy_accel_sensitivity, xy_pid, z_accel_sensitivity, z_pid
+from amv_codegen.laws.attitude import body_yaw_rate, roll_pitch_pd, yaw_moment, yaw_pid
+from amv_codegen.laws.clik import ClikResult, chi_from_gamma, clik_rate, damped_pinv, gamma_from_chi
+from amv_codegen.laws.hierarchy import ControllerState, ControlOutput, HierarchicalController, Target
+from amv_codegen.laws.joint import joint_pd
+from amv_codegen.laws.position import to_heading_frame, xy_accel_sensitivity, xy_pid, z_accel_sensitivity, z_pid
 
 __all__ = [
     "ClikResult",

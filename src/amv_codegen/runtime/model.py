@@ -14,8 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .compiled import CasadiFunction, bind_c_function, compile_library, find_compiler, warn_no_compiler
-from .modelspec import ModelSpec, load_model_spec
+from amv_codegen.runtime.compiled import CasadiFunction, bind_c_function, compile_library, find_compiler, warn_no_compiler
+from amv_codegen.spec.model import ModelSpec, load_model_spec
 
 __all__ = ["load_model", "Model", "default_model_dir", "BUNDLED_MODEL"]
 
@@ -25,7 +25,7 @@ BUNDLED_MODEL = "pelican_2dof"
 def default_model_dir() -> Path:
     """``generated/pelican_2dof`` of this checkout (override with ``$AMV_CODEGEN_GENERATED``)."""
     root = os.environ.get("AMV_CODEGEN_GENERATED")
-    base = Path(root) if root else Path(__file__).resolve().parents[2] / "generated"
+    base = Path(root) if root else Path(__file__).resolve().parents[3] / "generated"
     return base / BUNDLED_MODEL
 
 

@@ -29,6 +29,8 @@ from typing import IO, Sequence
 
 import numpy as np
 
+from amv_codegen.spec import integrators
+
 __all__ = [
     "EXIT_OK",
     "EXIT_BAD_INPUT",
@@ -138,7 +140,7 @@ def build_parser() -> argparse.ArgumentParser:
         "With the published gains steps above ~1.7 ms destabilise the sampled wrist loop.",
     )
     p.add_argument(
-        "--integrator", choices=("rk4", "euler", "semi_implicit_euler"), default=None,
+        "--integrator", choices=integrators.NAMES, default=None,
         help="fixed-step integrator, control held over the step. Default: the scenario's (rk4).",
     )
     p.add_argument(
@@ -296,7 +298,7 @@ def summary_rows(result) -> list[tuple[str, str]]:
         under 1 cm and 1 mm, peak tilt of the base, peak joint angles, wall
         time, real-time factor, and the status.
     """
-    from .core import settling_time
+    from amv_codegen.sim.result import settling_time
 
     t = np.asarray(result.t, dtype=float)
     summary = dict(result.summary()) if hasattr(result, "summary") else {}
@@ -419,8 +421,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     except SystemExit as exc:  # --help
         return int(exc.code or 0)
 
-    from .. import config as cfgmod
-    from ..modelspec import ModelFileError
+    from amv_codegen.spec import config as cfgmod
+    from amv_codegen.spec.model import ModelFileError
 
     try:
         if args.target is not None and len(args.target) not in (3, 6):
@@ -435,7 +437,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             raise BadInput(f"--out {args.out!r}: exists and is not a directory")
         batch_targets = None
         if args.batch is not None:
-            from .batch_cli import read_targets
+            from amv_codegen.cli.batch import read_targets
 
             _check_path("--batch", args.batch, directory=False)
             if args.target is not None or args.backend != "c":
@@ -456,8 +458,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         return EXIT_BAD_INPUT
 
     if batch_targets is not None:
-        from .batch_cli import run_batch_cli
-        from .io import default_run_dir
+        from amv_codegen.cli.batch import run_batch_cli
+        from amv_codegen.sim.io import default_run_dir
 
         out_dir = Path(args.out) if args.out is not None else default_run_dir(setup["scenario"].name + "-batch")
         try:
@@ -470,7 +472,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             _err(f"--out {str(out_dir)!r}: cannot write the run directory: {exc.strerror or exc}")
             return EXIT_BAD_INPUT
 
-    from .core import run
+    from amv_codegen.sim.core import run
 
     scenario = setup["scenario"]
     bar = None if args.quiet else ProgressBar(scenario.duration)
@@ -491,13 +493,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         if bar is not None:
             bar.close()
 
-    from .io import default_run_dir, write_run
+    from amv_codegen.sim.io import default_run_dir, write_run
 
     out_dir = Path(args.out) if args.out is not None else default_run_dir(scenario.name)
     try:
         write_run(result, out_dir)
         if not args.no_plots:
-            from .plots import write_plots
+            from amv_codegen.sim.plots import write_plots
 
             write_plots(result, out_dir)
     except OSError as exc:
@@ -521,7 +523,7 @@ class _NoBundledModel(Exception):
 
 def _load_model(model_dir: Path | None):
     """Load the runtime model; a bad ``--model`` is :class:`BadInput`."""
-    from .. import load_model
+    from amv_codegen.runtime.model import load_model
 
     if model_dir is None:
         try:
@@ -545,7 +547,7 @@ def _prepare(args, model, cfgmod) -> dict:
     model : Model
         Its ``[scenario]``, ``[gains]``, ``[limits]``, ``[controller]`` are the defaults.
     cfgmod : module
-        :mod:`amv_codegen.config`.
+        :mod:`amv_codegen.spec.config`.
 
     Returns
     -------

@@ -10,7 +10,7 @@ feed-forward ``m_total g``.
 Both laws are affine in the base acceleration (the ``kdd`` terms);
 :func:`xy_accel_sensitivity` and :func:`z_accel_sensitivity` give the slopes
 used by the exact algebraic-loop solve of
-:mod:`amv_codegen.controller.hierarchy`.
+:mod:`amv_codegen.laws.hierarchy`.
 """
 
 from __future__ import annotations

@@ -42,7 +42,7 @@ def read_targets(path: str | Path) -> list[np.ndarray]:
 
 def run_batch_cli(targets: list, *, model, setup: dict, threads: int | None, out_dir: Path, quiet: bool) -> int:
     """Run the batch and write ``out_dir``; returns the exit status (0 all ok, 3 some run diverged)."""
-    from .batch import run_batch
+    from amv_codegen.sim.batch import run_batch
 
     scn = setup["scenario"]
     n = len(targets)

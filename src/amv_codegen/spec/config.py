@@ -2,7 +2,7 @@
 
 Four frozen, validated dataclasses mirror the simulator's sections of a
 model TOML file (``[gains]``, ``[scenario]``, ``[limits]``, ``[controller]``,
-passed through untouched by :mod:`amv_codegen.modelspec` in
+passed through untouched by :mod:`amv_codegen.spec.model` in
 ``ModelSpec.extra``):
 
 * :class:`Gains` -- the paper's gains, eqs. (10)-(15); the defaults are the
@@ -33,9 +33,10 @@ from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any, Mapping
 
+from amv_codegen.spec import integrators
+
 __all__ = [
     "ConfigError",
-    "INTEGRATORS",
     "per_joint",
     "RollPitchGains",
     "YawGains",
@@ -58,8 +59,6 @@ __all__ = [
     "load_gains",
 ]
 
-#: Integrators accepted by ``Scenario.integrator`` (see :mod:`amv_codegen.integrators`).
-INTEGRATORS = ("rk4", "euler", "semi_implicit_euler")
 
 _MODEL_SECTIONS = {"name", "base", "joint", "link", "end_effector", "environment"}
 _SIM_SECTIONS = ("scenario", "gains", "limits", "controller")
@@ -424,7 +423,7 @@ class Scenario:
     dchi0 : tuple of floats or None
         Initial ``d(chi)/dt`` (6 + n,); ``None`` = zeros (hover).
     integrator : str
-        One of :data:`INTEGRATORS`; default ``"rk4"``.
+        A name of :data:`amv_codegen.spec.integrators.NAMES`; default ``"rk4"``.
     control_every : int
         Integration steps per control period (>= 1); default 1.
     name : str
@@ -472,8 +471,8 @@ def _validate_scenario(s: Scenario, src) -> None:
     for k in ("q0", "dchi0"):
         if getattr(s, k) is not None:
             put(k, _vec_any(src, f"scenario.{k}", getattr(s, k)))
-    if not isinstance(s.integrator, str) or s.integrator not in INTEGRATORS:
-        raise ConfigError(src, "scenario.integrator", s.integrator, f"unknown integrator (allowed: {', '.join(INTEGRATORS)})")
+    if not isinstance(s.integrator, str) or s.integrator not in integrators.INTEGRATORS:
+        raise ConfigError(src, "scenario.integrator", s.integrator, f"unknown integrator (allowed: {', '.join(integrators.NAMES)})")
     ce = s.control_every
     if isinstance(ce, float) and ce.is_integer():
         ce = int(ce)
@@ -770,7 +769,7 @@ def config_from_spec(spec, *, base: SimConfig | None = None) -> SimConfig:
 
     Parameters
     ----------
-    spec : amv_codegen.modelspec.ModelSpec
+    spec : amv_codegen.spec.model.ModelSpec
     base : SimConfig, optional
 
     Raises

@@ -1,0 +1,253 @@
+"""What a closed-loop run returns (:class:`Result`), for both backends, and the checks on its state.
+
+:func:`make_result` builds a :class:`Result` from either loop's logs;
+:func:`check_state` is the divergence test the Python loop applies after
+every control period (the C rollout applies the same bounds, from
+:mod:`amv_codegen.contract.constants`); :func:`settling_time` is the one
+definition of "time to a threshold" used by results, tuning and the CLI.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from amv_codegen.contract.constants import MAX_ABS_COORDINATE, MAX_ABS_RATE
+from amv_codegen.laws.rotations import wrap_angle
+from amv_codegen.spec.config import ControllerOptions, Gains, Limits, Scenario, SimConfig
+
+__all__ = ["Result", "make_result", "settling_time", "check_state", "state_names"]
+
+
+def state_names(n_joints: int) -> list[str]:
+    """Names of the entries of ``chi``: ``x, y, z, psi, theta, phi, q1..qn``."""
+    return ["x", "y", "z", "psi", "theta", "phi"] + [f"q{i + 1}" for i in range(n_joints)]
+
+
+@dataclass
+class Result:
+    """A simulation log, one row per control period, and its context.
+
+    Attributes
+    ----------
+    t : numpy.ndarray, shape (N,)
+        s.
+    chi, dchi : numpy.ndarray, shape (N, 6 + n)
+        State at ``t`` (m, rad; m/s, rad/s).
+    gamma_r : numpy.ndarray, shape (N, 4 + n)
+        CLIK references used in the period starting at ``t``.
+    thrust : numpy.ndarray, shape (N,)
+        N, along +z_B.
+    body_moment : numpy.ndarray, shape (N, 3)
+        ``[tau_x, tau_y, tau_z]``, N m, body frame.
+    joint_torque : numpy.ndarray, shape (N, n)
+        N m.
+    ee_pos : numpy.ndarray, shape (N, 3)
+        ``p_e``, m, world.
+    ee_euler : numpy.ndarray, shape (N, 3)
+        ``phi_e`` (ZYX yaw, pitch, roll), rad.
+    ee_pos_err : numpy.ndarray, shape (N, 3)
+        ``p_ed - p_e``, m.
+    ee_euler_err : numpy.ndarray, shape (N, 3)
+        ``phi_ed - phi_e`` wrapped to (-pi, pi], rad.
+    dls_active : numpy.ndarray of bool, shape (N,)
+        CLIK used damped least squares.
+    saturated : numpy.ndarray of bool, shape (N,)
+        A limit clipped a command or reference.
+    integrals : numpy.ndarray, shape (N, 4)
+        Controller integrals ``[int_x, int_y, int_z, int_yaw]`` (m s, m s, m s,
+        rad s; x-y in the heading frame) after each period's update, i.e. the
+        values that period's law used.
+    status : str
+        ``"ok"`` or ``"diverged"``.
+    divergence : str or None
+        When and which state, for a diverged run.
+    wall_time : float
+        s, the simulation loop and the log (model loading excluded).
+    scenario : Scenario
+    gains : Gains
+    limits : Limits
+    options : ControllerOptions
+    target : numpy.ndarray, shape (6,)
+        ``x_ed = [p_ed; phi_ed]``.
+    model_name : str
+    final_state : ControllerState or None
+        Controller state after the last logged period.
+    """
+
+    t: np.ndarray
+    chi: np.ndarray
+    dchi: np.ndarray
+    gamma_r: np.ndarray
+    thrust: np.ndarray
+    body_moment: np.ndarray
+    joint_torque: np.ndarray
+    ee_pos: np.ndarray
+    ee_euler: np.ndarray
+    ee_pos_err: np.ndarray
+    ee_euler_err: np.ndarray
+    dls_active: np.ndarray
+    saturated: np.ndarray
+    integrals: np.ndarray | None = None
+    status: str = "ok"
+    divergence: str | None = None
+    wall_time: float = 0.0
+    scenario: Scenario = field(default_factory=Scenario)
+    gains: Gains = field(default_factory=Gains)
+    limits: Limits = field(default_factory=Limits)
+    options: ControllerOptions = field(default_factory=ControllerOptions)
+    target: np.ndarray = field(default_factory=lambda: np.zeros(6))
+    model_name: str = ""
+    final_state: object = None
+
+    @property
+    def ee_pos_err_norm(self) -> np.ndarray:
+        """``||p_ed - p_e||``, shape (N,), m."""
+        return np.linalg.norm(self.ee_pos_err, axis=1)
+
+    @property
+    def tilt(self) -> np.ndarray:
+        """Angle between body and world z axes, ``arccos(cos theta cos phi)``, shape (N,), rad."""
+        return np.arccos(np.clip(np.cos(self.chi[:, 4]) * np.cos(self.chi[:, 5]), -1.0, 1.0))
+
+    def settling_time(self, threshold: float) -> float | None:
+        """Time after which ``||ee_pos_err||`` stays below ``threshold`` (m).
+
+        Returns
+        -------
+        float or None
+            ``t`` of the first row of the final run of rows below the
+            threshold; ``None`` if the last row is not below it.
+        """
+        return settling_time(self.t, self.ee_pos_err_norm, threshold)
+
+    def at(self, time_s: float) -> int:
+        """Index of the row nearest to ``time_s``."""
+        return int(np.argmin(np.abs(self.t - time_s)))
+
+    def summary(self) -> dict:
+        """Key figures of the run (plain Python types).
+
+        Returns
+        -------
+        dict
+            ``status``, ``divergence``, ``model``, ``scenario``,
+            ``duration_s`` (simulated), ``dt_s``, ``control_period_s``,
+            ``integrator``, ``final_time_s``, ``target`` (6,),
+            ``final_ee_pos_err_m`` (3,), ``final_ee_pos_err_norm_m``,
+            ``final_ee_euler_err_rad`` (3, yaw/pitch/roll),
+            ``time_below_1cm_s`` and ``time_below_1mm_s`` (None: never settles),
+            ``peak_tilt_rad``, ``peak_abs_psi_rad``, ``peak_abs_q_rad`` (n,),
+            ``dls_active_periods``, ``saturated_periods``,
+            ``gravity_compensation``, ``wall_time_s``,
+            ``real_time_factor`` (simulated s per wall s), ``notes`` (list of str).
+        """
+        n_rows = int(self.t.size)
+        last = n_rows - 1
+        sim_time = float(self.t[-1]) if n_rows else 0.0
+        notes = []
+        if not self.options.gravity_compensation and self.joint_torque.shape[1] > 0:
+            notes.append(
+                "the joint PD (15) has no gravity compensation (as in the paper): the arm sags under gravity, "
+                "leaving a small steady EE error (on the benchmark ~0.8 mm position, ~-2.9 mrad pitch); "
+                "set [controller] gravity_compensation = true to remove it"
+            )
+        if self.status != "ok":
+            notes.append(f"diverged: {self.divergence}")
+        if n_rows and bool(self.dls_active.any()):
+            notes.append("CLIK switched to damped least squares near a singularity of J_gamma")
+        if n_rows and bool(self.saturated.any()):
+            notes.append("limits were active (saturated periods logged)")
+        return {
+            "status": self.status,
+            "divergence": self.divergence,
+            "model": self.model_name,
+            "scenario": self.scenario.name,
+            "duration_s": float(self.scenario.duration),
+            "dt_s": float(self.scenario.dt),
+            "control_period_s": float(self.scenario.control_period),
+            "integrator": self.scenario.integrator,
+            "final_time_s": sim_time,
+            "target": [float(v) for v in self.target],
+            "final_ee_pos_err_m": self.ee_pos_err[last].tolist() if n_rows else None,
+            "final_ee_pos_err_norm_m": float(np.linalg.norm(self.ee_pos_err[last])) if n_rows else None,
+            "final_ee_euler_err_rad": self.ee_euler_err[last].tolist() if n_rows else None,
+            "time_below_1cm_s": self.settling_time(0.01),
+            "time_below_1mm_s": self.settling_time(0.001),
+            "peak_tilt_rad": float(self.tilt.max()) if n_rows else None,
+            "peak_abs_psi_rad": float(np.abs(self.chi[:, 3]).max()) if n_rows else None,
+            "peak_abs_q_rad": np.abs(self.chi[:, 6:]).max(axis=0).tolist() if n_rows else [],
+            "dls_active_periods": int(self.dls_active.sum()),
+            "saturated_periods": int(self.saturated.sum()),
+            "gravity_compensation": bool(self.options.gravity_compensation),
+            "wall_time_s": float(self.wall_time),
+            "real_time_factor": (sim_time / self.wall_time) if self.wall_time > 0 else None,
+            "notes": notes,
+        }
+
+
+def check_state(chi, dchi, names):
+    """None if the state is acceptable, else a description of what diverged."""
+    # fast path in plain floats (a NaN or inf entry makes the sum non-finite)
+    cl, dl = chi.tolist(), dchi.tolist()
+    if (math.isfinite(sum(cl) + sum(dl)) and math.cos(cl[4]) * math.cos(cl[5]) > 0.0
+            and max(map(abs, cl)) <= MAX_ABS_COORDINATE
+            and max(map(abs, dl)) <= MAX_ABS_RATE):
+        return None
+    if not (np.all(np.isfinite(chi)) and np.all(np.isfinite(dchi))):
+        bad = [names[i] for i in range(chi.size) if not math.isfinite(chi[i])]
+        bad += [f"d{names[i]}" for i in range(dchi.size) if not math.isfinite(dchi[i])]
+        return f"non-finite state ({', '.join(bad)})"
+    ct = math.cos(chi[4]) * math.cos(chi[5])
+    if ct <= 0.0:
+        tilt = math.degrees(math.acos(max(-1.0, min(1.0, ct))))
+        return f"tilt {tilt:.1f} deg >= 90 deg (theta = {chi[4]:.4g} rad, phi = {chi[5]:.4g} rad)"
+    i = int(np.argmax(np.abs(chi)))
+    if abs(chi[i]) > MAX_ABS_COORDINATE:
+        return f"|{names[i]}| = {abs(chi[i]):.4g} > {MAX_ABS_COORDINATE:g} (coordinate bound)"
+    i = int(np.argmax(np.abs(dchi)))
+    if abs(dchi[i]) > MAX_ABS_RATE:
+        return f"|d{names[i]}| = {abs(dchi[i]):.4g} > {MAX_ABS_RATE:g} (rate bound)"
+    return None
+
+
+def settling_time(t: np.ndarray, norm: np.ndarray, threshold: float) -> float | None:
+    """The first ``t`` after which ``norm`` stays below ``threshold`` up to the end; None if it does not end below.
+
+    A NaN counts as not below.
+    """
+    if t.size == 0:
+        return None
+    above = ~(norm < threshold)
+    if above[-1]:
+        return None
+    idx = np.flatnonzero(above)
+    return float(t[0]) if idx.size == 0 else float(t[idx[-1] + 1])
+
+
+def make_result(model, cfg: SimConfig, scn: Scenario, tgt, *, ee_pos, ee_euler, status, divergence, final_state,
+                **logs) -> Result:
+    """A :class:`Result` from the logs of either backend, with the end-effector errors against ``tgt``.
+
+    ``logs`` are the per-period arrays (``t, chi, dchi, gamma_r, thrust, body_moment,
+    joint_torque, dls_active, saturated, integrals``), taken as they are.
+    """
+    x_ed = tgt.x_ed
+    return Result(
+        **logs,
+        ee_pos=ee_pos,
+        ee_euler=ee_euler,
+        ee_pos_err=x_ed[:3] - ee_pos,
+        ee_euler_err=np.asarray(wrap_angle(x_ed[3:] - ee_euler)).reshape(ee_euler.shape),
+        status=status,
+        divergence=divergence,
+        scenario=scn,
+        gains=cfg.gains,
+        limits=cfg.limits,
+        options=cfg.options,
+        target=x_ed,
+        model_name=str(getattr(model, "name", "")),
+        final_state=final_state,
+    )
