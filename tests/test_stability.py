@@ -10,8 +10,8 @@ import pytest
 
 from amv_codegen.runtime.model import load_model
 from amv_codegen.spec.config import Gains, config_from_spec
-from amv_codegen.laws import HierarchicalController, Target
-from amv_codegen.spec.integrators import rk4_step
+from amv_codegen.laws import ControllerState, HierarchicalController, Target
+from amv_codegen.spec.integrators import INTEGRATORS
 from amv_codegen.analysis.stability import ClosedLoopCasadi, analyse, find_equilibrium, fit_envelope_rate, loop_report, loop_systems, lyapunov, python_rhs, whole_loop
 from amv_codegen.cli.stability import main
 
@@ -90,21 +90,25 @@ def test_linearisation_matches_finite_differences_of_closed_loop_rhs(setup, mode
         assert np.max(np.abs(J - Jfd) / scale) < 1e-5
 
 
-def test_sampled_map_matches_python_closed_loop_period(setup, model):
-    cfg, tgt, cl, _, x_eq = setup
-    nq, n, dt = model.nq, model.n_joints, cl.dt
+@pytest.mark.parametrize("integrator, control_every", [("rk4", 1), ("euler", 3), ("semi_implicit_euler", 2)])
+def test_sampled_map_matches_python_closed_loop_period(setup, model, integrator, control_every):
+    """One period of the sampled map = the controller, then control_every steps of the scenario's integrator."""
+    cfg, tgt, _, _, x_eq = setup
+    nq, n, dt = model.nq, model.n_joints, cfg.scenario.control_period
+    cl = ClosedLoopCasadi(model, cfg.gains, target=tgt, dt=dt, control_every=control_every, integrator=integrator)
     rng = np.random.default_rng(3)
     x = x_eq + 0.02 * rng.standard_normal(cl.nx)
     ctrl = HierarchicalController(model, cfg.gains, dt=dt)
-    from amv_codegen.laws import ControllerState
-
     o = 2 * nq + 4 + n
     ctrl.state = ControllerState(gamma_r=x[2 * nq:o].copy(), int_xy=x[o:o + 2].copy(), int_z=x[o + 2], int_yaw=x[o + 3])
     out = ctrl.step(x[:nq], x[nq:2 * nq], target=tgt)
     c = out.commands
-    chi1, dchi1 = rk4_step(lambda a, b: model.forward_dynamics(a, b, model.input_matrix(a) @ c), (x[:nq], x[nq:2 * nq]), h=dt)
+    step = INTEGRATORS[integrator].step
+    state = (x[:nq], x[nq:2 * nq])
+    for _ in range(control_every):
+        state = step(lambda a, b: model.forward_dynamics(a, b, model.input_matrix(a) @ c), state, h=dt / control_every)
     st = ctrl.state
-    ref = np.concatenate([chi1, dchi1, st.gamma_r, st.int_xy, [st.int_z, st.int_yaw]])
+    ref = np.concatenate([state[0], state[1], st.gamma_r, st.int_xy, [st.int_z, st.int_yaw]])
     assert np.allclose(np.asarray(cl.step(x)).ravel(), ref, rtol=1e-10, atol=1e-10)
 
 

@@ -57,7 +57,8 @@ import casadi as ca
 import numpy as np
 import scipy.linalg
 
-from amv_codegen.spec.config import ControllerOptions, Gains, per_joint
+from amv_codegen.spec.integrators import get_integrator
+from amv_codegen.spec.config import GAIN_LAYOUT, ControllerOptions, Gains, per_joint
 from amv_codegen.laws.hierarchy import ControllerState, HierarchicalController, Target
 
 __all__ = [
@@ -83,26 +84,14 @@ def _load_casadi(model, name: str) -> tuple[ca.Function, list[str]]:
     return fn, [i["name"] for i in entry["inputs"]]
 
 
-_GAIN_LAYOUT = (("roll_pitch", "kp", 1), ("roll_pitch", "kd", 1), ("yaw", "kp", 1), ("yaw", "ki", 1), ("yaw", "kd", 1),
-                ("xy", "kp", 2), ("xy", "ki", 2), ("xy", "kd", 2), ("xy", "kdd", 2),
-                ("z", "kp", 1), ("z", "ki", 1), ("z", "kd", 1), ("z", "kdd", 1),
-                ("joint", "kp", "n"), ("joint", "kp1", "n"), ("joint", "kd", "n"), ("clik", "k", 6))
-
-
 def gains_vector_size(n: int) -> int:
     """Length of :func:`gains_vector` for ``n`` joints."""
-    return sum(n if ln == "n" else ln for _, _, ln in _GAIN_LAYOUT)
+    return sum(n if e.size == "nj" else e.size for e in GAIN_LAYOUT)
 
 
 def gains_vector(gains: Gains, n: int) -> np.ndarray:
-    """The gains as one flat vector (order of ``_GAIN_LAYOUT``; per-joint gains expanded)."""
-    out = []
-    for sect, name, ln in _GAIN_LAYOUT:
-        v = getattr(getattr(gains, sect), name)
-        k = n if ln == "n" else ln
-        out.extend(np.broadcast_to(np.asarray(v, dtype=float), (k,)).tolist() if k > 1 or ln == "n"
-                   else [float(v)])
-    return np.array(out, dtype=float)
+    """The gains as one flat vector (order of :data:`~amv_codegen.spec.config.GAIN_LAYOUT`, per-joint gains expanded)."""
+    return np.concatenate([np.atleast_1d(np.asarray(e.value(gains, n), dtype=float)) for e in GAIN_LAYOUT])
 
 
 def _gains_namespace(p, n: int):
@@ -111,10 +100,9 @@ def _gains_namespace(p, n: int):
 
     ns: dict = {}
     i = 0
-    for sect, name, ln in _GAIN_LAYOUT:
-        k = n if ln == "n" else ln
-        val = p[i] if (ln == 1) else [p[i + j] for j in range(k)]
-        ns.setdefault(sect, {})[name] = val
+    for e in GAIN_LAYOUT:
+        k = n if e.size == "nj" else e.size
+        ns.setdefault(e.section, {})[e.key] = p[i] if e.size == 1 else [p[i + j] for j in range(k)]
         i += k
     return SimpleNamespace(**{k: SimpleNamespace(**v) for k, v in ns.items()})
 
@@ -141,7 +129,12 @@ class ClosedLoopCasadi:
     gains : Gains, optional
     target : Target
     dt : float
-        Control period = integration step of the sampled map, s.
+        Control period of the sampled map, s (the integrals' and the CLIK's step).
+    control_every : int
+        Integration steps per control period (``Scenario.control_every``); the
+        plant's step is ``dt / control_every``.
+    integrator : str
+        Name in :data:`amv_codegen.spec.integrators.INTEGRATORS` (``Scenario.integrator``).
     options : ControllerOptions, optional
         ``gravity_compensation`` is honoured.
     m_total : float, optional
@@ -158,12 +151,17 @@ class ClosedLoopCasadi:
     """
 
     def __init__(self, model, gains: Gains | None = None, *, target: Target, dt: float = 1e-3,
-                 options: ControllerOptions | None = None, m_total: float | None = None):
+                 control_every: int = 1, integrator: str = "rk4", options: ControllerOptions | None = None,
+                 m_total: float | None = None):
         self.model = model
         self.gains = gains if gains is not None else Gains()
         self.options = options if options is not None else ControllerOptions()
         self.target = target
         self.dt = float(dt)
+        self.control_every = int(control_every)
+        if self.control_every < 1:
+            raise ValueError(f"control_every must be >= 1, got {control_every!r}")
+        self.integrator = get_integrator(integrator)
         self.n = n = int(model.n_joints)
         self.nq = nq = 6 + n
         self.nx = 2 * nq + 4 + n + 4
@@ -313,21 +311,23 @@ class ClosedLoopCasadi:
     def _discrete(self, x):
         chi, dchi, g, ixy, iz, iyaw = self.split(x)
         e_h, ez, eyaw = self.errors(x)
-        h = self.dt
-        ixy1, iz1, iyaw1 = ixy + h * e_h, iz + h * ez, iyaw + h * eyaw
+        Tc = self.dt
+        ixy1, iz1, iyaw1 = ixy + Tc * e_h, iz + Tc * ez, iyaw + Tc * eyaw
         cmd, _, a1 = self._law(chi, dchi, g, ixy1, iz1, iyaw1)
         dg, _ = self._clik(chi, dchi, g)
-        g1 = g + h * dg
-        h2 = 0.5 * h
-        c2, v2 = chi + h2 * dchi, dchi + h2 * a1
-        a2 = self._fd(c2, v2, cmd)
-        c3, v3 = chi + h2 * v2, dchi + h2 * a2
-        a3 = self._fd(c3, v3, cmd)
-        c4, v4 = chi + h * v3, dchi + h * a3
-        a4 = self._fd(c4, v4, cmd)
-        chi1 = chi + h / 6.0 * (dchi + 2.0 * (v2 + v3) + v4)
-        dchi1 = dchi + h / 6.0 * (a1 + 2.0 * (a2 + a3) + a4)
-        return ca.vertcat(chi1, dchi1, g1, ixy1, iz1, iyaw1)
+        g1 = g + Tc * dg
+        # the plant exactly as the simulator integrates it: control_every steps of the
+        # scenario's integrator with the commands held, the controller's ddchi as the first stage
+        step = self.integrator.step
+        h = Tc / self.control_every
+
+        def accel(c, v):
+            return self._fd(c, v, cmd)
+
+        state = step(accel, (chi, dchi), h=h, a0=a1)
+        for _ in range(self.control_every - 1):
+            state = step(accel, state, h=h)
+        return ca.vertcat(state[0], state[1], g1, ixy1, iz1, iyaw1)
 
     # ---------------------------------------------------------------- numeric
     def state_names(self) -> list[str]:
@@ -887,7 +887,8 @@ def analyse(model=None, gains: Gains | None = None, *, scenario=None, Q=None, st
     scn = cfg.scenario if scenario is None else scenario
     options = cfg.options if options is None else options
     target = Target(scn.ee_position_desired, scn.ee_euler_desired)
-    cl = ClosedLoopCasadi(model, gains, target=target, dt=scn.control_period, options=options)
+    cl = ClosedLoopCasadi(model, gains, target=target, dt=scn.control_period, control_every=scn.control_every,
+                          integrator=scn.integrator, options=options)
     res = None
     n = cl.n
     chi0 = np.concatenate([scn.base_position0, scn.base_euler0, np.zeros(n) if scn.q0 is None else scn.q0])

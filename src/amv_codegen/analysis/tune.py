@@ -299,15 +299,17 @@ class Tuner:
         self.search_scenario = dataclasses.replace(self.scenario, duration=min(self.horizon, self.scenario.duration))
         tgt = Target(self.scenario.ee_position_desired, self.scenario.ee_euler_desired)
         self.target = tgt
-        Tc = self.scenario.control_period
+        #: the sampled map of the stability checks: the scenario's control period, integrator and control_every
+        self.sampling = {"dt": self.scenario.control_period, "control_every": self.scenario.control_every,
+                         "integrator": self.scenario.integrator}
         self.robust = float(robust) if (robust and model.inertial is not None) else 0.0
-        self.checks = [("nominal", ClosedLoopCasadi(model, self.published, target=tgt, dt=Tc))]
+        self.checks = [("nominal", ClosedLoopCasadi(model, self.published, target=tgt, **self.sampling))]
         if self.robust:
             for am in (1 - self.robust, 1 + self.robust):
                 for bi in (1 - self.robust, 1 + self.robust):
                     mp = model.with_inertial(perturbed_inertial(model, am, bi))
                     self.checks.append((f"arm_mass x{am:g}, base_inertia x{bi:g}",
-                                        ClosedLoopCasadi(mp, self.published, target=tgt, dt=Tc, m_total=self.m_total)))
+                                        ClosedLoopCasadi(mp, self.published, target=tgt, m_total=self.m_total, **self.sampling)))
         #: (name, model, controller feed-forward mass) of the runs whose worst cost is minimised
         self.cost_cases = [("nominal", model, None)]
         if self.robust and robust_cost:
@@ -503,11 +505,10 @@ class Tuner:
         st = self.stability(gains, cl=self.checks[0][1])
         grid = []
         if self.robust:
-            Tc = self.scenario.control_period
             for am in (1 - self.robust, 1.0, 1 + self.robust):
                 for bi in (1 - self.robust, 1.0, 1 + self.robust):
                     mp = self.model.with_inertial(perturbed_inertial(self.model, am, bi))
-                    cl = ClosedLoopCasadi(mp, gains, target=self.target, dt=Tc, m_total=self.m_total)
+                    cl = ClosedLoopCasadi(mp, gains, target=self.target, m_total=self.m_total, **self.sampling)
                     s = self.stability(gains, cl=cl)["cases"]["model"]
                     f = run_figures(simulate(mp, gains, self.scenario, m_total=self.m_total), self.m_total, self.g)
                     grid.append({"arm_mass_scale": am, "base_inertia_scale": bi, "stability": s, "figures": f})

@@ -27,6 +27,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from amv_codegen.spec.config import GAIN_LAYOUT
+
 __all__ = [
     "KERNELS",
     "STOP_REASONS",
@@ -159,23 +161,7 @@ def symbolic_sizes(n_joints: int, n_inertial: int = 0) -> dict:
 #: Controller parameters, in packed order (C struct ``amv_<model>_params``).
 PARAMS_FIELDS = (
     Field("dt", 1, "real", "s", "control period: the CLIK forward-Euler step and the integral increment"),
-    Field("rp_kp", 1, "real", "N m / rad", "roll/pitch PD (11) proportional gain kp"),
-    Field("rp_kd", 1, "real", "s", "roll/pitch PD (11) derivative gain kd (multiplies the Euler-angle rate)"),
-    Field("yaw_kp", 1, "real", "N m / rad", "yaw PID (12) kp (the published -3 is stabilizing with tau_z = -U_yaw)"),
-    Field("yaw_ki", 1, "real", "1/s", "yaw PID (12) ki"),
-    Field("yaw_kd", 1, "real", "s", "yaw PID (12) kd (multiplies the body yaw rate Omega_z)"),
-    Field("xy_kp", 2, "real", "rad / m", "x-y PID (13) kp, [x -> pitch demand, y -> roll demand], heading frame"),
-    Field("xy_ki", 2, "real", "1/s", "x-y PID (13) ki"),
-    Field("xy_kd", 2, "real", "s", "x-y PID (13) kd"),
-    Field("xy_kdd", 2, "real", "s^2", "x-y PID (13) kdd (acceleration feedback, solved algebraic loop)"),
-    Field("z_kp", 1, "real", "N / m", "z PID (14) kp"),
-    Field("z_ki", 1, "real", "1/s", "z PID (14) ki"),
-    Field("z_kd", 1, "real", "s", "z PID (14) kd"),
-    Field("z_kdd", 1, "real", "s^2", "z PID (14) kdd (acceleration feedback, solved algebraic loop)"),
-    Field("joint_kp", "nj", "real", "1", "joint PD (15) kp, per joint"),
-    Field("joint_kp1", "nj", "real", "N m / rad (N / m prismatic)", "joint PD (15) kp1, per joint"),
-    Field("joint_kd", "nj", "real", "s", "joint PD (15) kd, per joint (multiplies dq inside the bracket)"),
-    Field("clik_k", 6, "real", "1/s", "CLIK (10) gain K = diag(k), [x, y, z, yaw, pitch, roll]"),
+    *(Field(e.c_field, e.size, "real", e.unit, e.doc) for e in GAIN_LAYOUT),
     Field("gravity_compensation", 1, "flag", "0/1", "add the arm rows of g(chi) (eq. 8) to the joint torques"),
     Field("dls_threshold", 1, "real", "1 (singular value of J_gamma)",
           "epsilon: damped least squares when the smallest singular value of J_gamma is below it"),

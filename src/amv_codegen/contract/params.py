@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from amv_codegen.spec.config import ControllerOptions, Gains, Limits, per_joint
+from amv_codegen.spec.config import GAIN_LAYOUT, ControllerOptions, Gains, Limits
 
 __all__ = ["params_values"]
 
@@ -37,7 +37,7 @@ def params_values(n: int, gains: Gains | None = None, *, dt: float, limits: Limi
     inertial : array_like
         Inertial parameters of a ``--parametric-inertia`` model, else empty.
     """
-    g = gains if gains is not None else Gains()
+    gains = gains if gains is not None else Gains()
     lim = limits if limits is not None else Limits()
     o = options if options is not None else ControllerOptions()
     inertial = np.asarray(inertial, dtype=float)
@@ -47,23 +47,7 @@ def params_values(n: int, gains: Gains | None = None, *, dt: float, limits: Limi
     q_lo, q_hi = q_bounds if has_q else (np.full(n, -np.inf), np.full(n, np.inf))
     values = {
         "dt": dt,
-        "rp_kp": g.roll_pitch.kp,
-        "rp_kd": g.roll_pitch.kd,
-        "yaw_kp": g.yaw.kp,
-        "yaw_ki": g.yaw.ki,
-        "yaw_kd": g.yaw.kd,
-        "xy_kp": g.xy.kp,
-        "xy_ki": g.xy.ki,
-        "xy_kd": g.xy.kd,
-        "xy_kdd": g.xy.kdd,
-        "z_kp": g.z.kp,
-        "z_ki": g.z.ki,
-        "z_kd": g.z.kd,
-        "z_kdd": g.z.kdd,
-        "joint_kp": per_joint(g.joint.kp, n, "gains.joint.kp"),
-        "joint_kp1": per_joint(g.joint.kp1, n, "gains.joint.kp1"),
-        "joint_kd": per_joint(g.joint.kd, n, "gains.joint.kd"),
-        "clik_k": g.clik.k,
+        **{e.c_field: e.value(gains, n) for e in GAIN_LAYOUT},
         "gravity_compensation": float(bool(o.gravity_compensation)),
         "dls_threshold": o.dls_threshold,
         "dls_damping": o.dls_damping,

@@ -45,6 +45,8 @@ __all__ = [
     "JointGains",
     "ClikGains",
     "Gains",
+    "GainEntry",
+    "GAIN_LAYOUT",
     "Scenario",
     "Limits",
     "ControllerOptions",
@@ -359,6 +361,74 @@ _GAIN_SECTIONS = {
     "joint": JointGains,
     "clik": ClikGains,
 }
+
+
+@dataclass(frozen=True)
+class GainEntry:
+    """One gain of :class:`Gains` in the packed order shared by the C parameters and the analyses.
+
+    Attributes
+    ----------
+    section : str
+        Attribute of :class:`Gains` (``"xy"``).
+    key : str
+        Attribute of the section (``"kdd"``).
+    size : int or str
+        Number of values: an int, or ``"nj"`` (one per arm joint).
+    unit : str
+        Unit, for the generated header.
+    doc : str
+        One-line meaning with the paper's equation number, for the generated header.
+    """
+
+    section: str
+    key: str
+    size: int | str
+    unit: str
+    doc: str
+
+    @property
+    def c_field(self) -> str:
+        """Name of the C parameter (``xy_kdd``)."""
+        return f"{_C_SECTION[self.section]}_{self.key}"
+
+    @property
+    def path(self) -> str:
+        """Dotted name in a model or gains file (``gains.xy.kdd``)."""
+        return f"gains.{self.section}.{self.key}"
+
+    def value(self, gains: "Gains", n: int):
+        """The gain of ``gains``: a float (size 1), a tuple (fixed size) or an array of shape (n,) (per joint)."""
+        v = getattr(getattr(gains, self.section), self.key)
+        if self.size == "nj":
+            return per_joint(v, n, self.path)
+        return v
+
+
+_C_SECTION = {"roll_pitch": "rp", "yaw": "yaw", "xy": "xy", "z": "z", "joint": "joint", "clik": "clik"}
+
+#: Every gain in packed order: the one layout read by the C parameters
+#: (:data:`amv_codegen.contract.layouts.PARAMS_FIELDS`, :func:`amv_codegen.contract.params.params_values`)
+#: and the stability analysis' gain vector.
+GAIN_LAYOUT = (
+    GainEntry("roll_pitch", "kp", 1, "N m / rad", "roll/pitch PD (11) proportional gain kp"),
+    GainEntry("roll_pitch", "kd", 1, "s", "roll/pitch PD (11) derivative gain kd (multiplies the Euler-angle rate)"),
+    GainEntry("yaw", "kp", 1, "N m / rad", "yaw PID (12) kp (the published -3 is stabilizing with tau_z = -U_yaw)"),
+    GainEntry("yaw", "ki", 1, "1/s", "yaw PID (12) ki"),
+    GainEntry("yaw", "kd", 1, "s", "yaw PID (12) kd (multiplies the body yaw rate Omega_z)"),
+    GainEntry("xy", "kp", 2, "rad / m", "x-y PID (13) kp, [x -> pitch demand, y -> roll demand], heading frame"),
+    GainEntry("xy", "ki", 2, "1/s", "x-y PID (13) ki"),
+    GainEntry("xy", "kd", 2, "s", "x-y PID (13) kd"),
+    GainEntry("xy", "kdd", 2, "s^2", "x-y PID (13) kdd (acceleration feedback, solved algebraic loop)"),
+    GainEntry("z", "kp", 1, "N / m", "z PID (14) kp"),
+    GainEntry("z", "ki", 1, "1/s", "z PID (14) ki"),
+    GainEntry("z", "kd", 1, "s", "z PID (14) kd"),
+    GainEntry("z", "kdd", 1, "s^2", "z PID (14) kdd (acceleration feedback, solved algebraic loop)"),
+    GainEntry("joint", "kp", "nj", "1", "joint PD (15) kp, per joint"),
+    GainEntry("joint", "kp1", "nj", "N m / rad (N / m prismatic)", "joint PD (15) kp1, per joint"),
+    GainEntry("joint", "kd", "nj", "s", "joint PD (15) kd, per joint (multiplies dq inside the bracket)"),
+    GainEntry("clik", "k", 6, "1/s", "CLIK (10) gain K = diag(k), [x, y, z, yaw, pitch, roll]"),
+)
 
 
 def gains_from_dict(data: Mapping, *, source: str | Path | None = None, base: Gains | None = None) -> Gains:
