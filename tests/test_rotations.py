@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 
-from amv_codegen.laws.clik import _wrap
+from amv_codegen.laws.ops import wrap_to_pi as _wrap
 from amv_codegen.laws.rotations import wrap_angle
 
 

@@ -59,7 +59,8 @@ import scipy.linalg
 
 from amv_codegen.spec.integrators import get_integrator
 from amv_codegen.spec.config import GAIN_LAYOUT, ControllerOptions, Gains, per_joint
-from amv_codegen.laws.hierarchy import ControllerState, HierarchicalController, Target
+from amv_codegen.laws.clik import T_A_times, pose_error
+from amv_codegen.laws.hierarchy import ControllerState, HierarchicalController, Target, law_terms, tracking_errors
 
 __all__ = [
     "ClosedLoopCasadi",
@@ -223,49 +224,31 @@ class ClosedLoopCasadi:
         return chi, dchi, g, x[o:o + 2], x[o + 2], x[o + 3]
 
     def errors(self, x):
-        """``(e_h (2), e_z, e_yaw)``: the rates of the integrals."""
-        chi, dchi, g, _, _, _ = self.split(x)
-        psi = chi[3]
-        c, s = ca.cos(psi), ca.sin(psi)
-        ex, ey = g[0] - chi[0], g[1] - chi[1]
-        dpsi = g[3] - psi
-        return ca.vertcat(c * ex + s * ey, -s * ex + c * ey), g[2] - chi[2], ca.atan2(ca.sin(dpsi), ca.cos(dpsi))
+        """``(e_h (2), e_z, e_yaw)``: the rates of the integrals (:func:`~amv_codegen.laws.hierarchy.tracking_errors`)."""
+        chi, _, g, _, _, _ = self.split(x)
+        e_h, ez, eyaw = tracking_errors(chi, g)
+        return ca.vertcat(*e_h), ez, eyaw
 
     def _law(self, chi, dchi, g, ixy, iz, iyaw):
-        """Commands, demands, ddchi of one period (integrals already updated)."""
+        """Commands, demands, ddchi of one period (integrals already updated).
+
+        The laws are the controller's own (:func:`~amv_codegen.laws.hierarchy.law_terms`,
+        evaluated on symbols); only the ``kdd`` loop is solved here, symbolically and
+        without limits, where the controller solves it numerically.
+        """
         gn, n = self._g, self.n
-        psi, theta, roll = chi[3], chi[4], chi[5]
-        c, s = ca.cos(psi), ca.sin(psi)
-        ex, ey = g[0] - chi[0], g[1] - chi[1]
-        e_h = [c * ex + s * ey, -s * ex + c * ey]
-        v_h = [c * dchi[0] + s * dchi[1], -s * dchi[0] + c * dchi[1]]
-        ez = g[2] - chi[2]
-        dpsi_e = g[3] - psi
-        e_yaw = ca.atan2(ca.sin(dpsi_e), ca.cos(dpsi_e))
-        xy = gn.xy
-        th0 = xy.kp[0] * (e_h[0] + xy.ki[0] * ixy[0] - xy.kd[0] * v_h[0])
-        ph0 = xy.kp[1] * (e_h[1] + xy.ki[1] * ixy[1] - xy.kd[1] * v_h[1])
-        gx, gy = -xy.kp[0] * xy.kdd[0], -xy.kp[1] * xy.kdd[1]
-        S = ca.vertcat(ca.horzcat(gx * c, gx * s, 0), ca.horzcat(-gy * s, gy * c, 0))
-        z = gn.z
-        T0 = self.m_total * self.model.gravity_accel + z.kp * (ez + z.ki * iz - z.kd * dchi[2])
-        y = gn.yaw
-        omega_z = dchi[3] * ca.cos(theta) * ca.cos(roll) - dchi[4] * ca.sin(roll)
-        u_yaw = y.kp * (e_yaw + y.ki * iyaw - y.kd * omega_z)
-        rp = gn.roll_pitch
-        tx0 = rp.kp * (ph0 - roll - rp.kd * dchi[5])
-        ty0 = rp.kp * (th0 - theta - rp.kd * dchi[4])
-        jg = gn.joint
-        kp, kp1, kd = jg.kp, jg.kp1, jg.kd
-        tau = [kp[i] * (kp1[i] * (g[4 + i] - chi[6 + i]) - kd[i] * dchi[6 + i]) for i in range(n)]
-        if self.options.gravity_compensation and n:
-            grav = self._call("gravity", chi=chi)
-            tau = [tau[i] + grav[6 + i] for i in range(n)]
-        c0 = ca.vertcat(T0, tx0, ty0, -u_yaw, *tau)
+        grav = self._call("gravity", chi=chi)[6:] if (self.options.gravity_compensation and n) else None
+        grav = None if grav is None else [grav[i] for i in range(n)]
+        t = law_terms(chi, dchi, g, tracking_errors(chi, g), ([ixy[0], ixy[1]], iz, iyaw), gains=gn,
+                      joint=(gn.joint.kp, gn.joint.kp1, gn.joint.kd), m_total=self.m_total,
+                      g=self.model.gravity_accel, gravity_torque=grav)
+        kp_rp = gn.roll_pitch.kp
+        S = ca.vertcat(ca.horzcat(*t.demand_slope[0]), ca.horzcat(*t.demand_slope[1]))
+        c0 = ca.vertcat(t.thrust, t.tau_x + kp_rp * t.phi_d, t.tau_y + kp_rp * t.theta_d, t.tau_z, *t.tau_joint)
         D = ca.SX.zeros(4 + n, 3)
-        D[0, 2] = -z.kp * z.kdd
-        D[1, :] = rp.kp * S[1, :]
-        D[2, :] = rp.kp * S[0, :]
+        D[0, :] = ca.horzcat(*t.thrust_slope)
+        D[1, :] = kp_rp * S[1, :]
+        D[2, :] = kp_rp * S[0, :]
         A = self._call("mass_matrix", chi=chi)
         G = self._call("input_matrix", chi=chi)
         b = self._call("bias", chi=chi, dchi=dchi)
@@ -273,7 +256,7 @@ class ClosedLoopCasadi:
         a = ca.solve(ca.SX.eye(3) - X[0:3, 1:4], X[0:3, 0])
         ddchi = X[:, 0] + ca.mtimes(X[:, 1:4], a)
         cmd = c0 + ca.mtimes(D, a)
-        demand = ca.vertcat(th0, ph0) + ca.mtimes(S, a)
+        demand = ca.vertcat(t.theta_d, t.phi_d) + ca.mtimes(S, a)
         return cmd, demand, ddchi
 
     def _clik(self, chi, dchi, g):
@@ -281,17 +264,13 @@ class ClosedLoopCasadi:
         chi_r = ca.vertcat(g[0:4], chi[4:6], g[4:4 + n])
         p, R = self._call("ee_pose", chi=chi_r)
         phi = [ca.atan2(R[1, 0], R[0, 0]), ca.asin(-R[2, 0]), ca.atan2(R[2, 1], R[2, 2])]
-        xd = np.asarray(self.target.x_ed, dtype=float)
+        xd = np.asarray(self.target.x_ed, dtype=float).tolist()
         k = self._g.clik.k
-        e = [xd[i] - p[i] for i in range(3)]
-        for i in range(3):
-            d = xd[3 + i] - phi[i]
-            e.append(ca.atan2(ca.sin(d), ca.cos(d)))
+        e = pose_error([p[0], p[1], p[2]], phi, xd)
         w = [k[i] * e[i] for i in range(6)]
         if self.target.rate is not None:
             w = [w[i] + self.target.rate[i] for i in range(6)]
-        cs, ss, ct, st = ca.cos(phi[0]), ca.sin(phi[0]), ca.cos(phi[1]), ca.sin(phi[1])
-        tw = ca.vertcat(w[0], w[1], w[2], -ss * w[4] + cs * ct * w[5], cs * w[4] + ss * ct * w[5], w[3] - st * w[5])
+        tw = ca.vertcat(*T_A_times(phi, w))
         Jg, Js, _, _ = self._call("jacobians", chi=chi_r)
         v = tw - ca.mtimes(Js, dchi[4:6])
         m, kk = 6, 4 + n
@@ -363,12 +342,8 @@ def python_rhs(model, gains: Gains, x, *, target: Target, dt: float = 1e-3,
     g = x[2 * nq:2 * nq + 4 + n]
     o = 2 * nq + 4 + n
     ixy, iz, iyaw = x[o:o + 2], x[o + 2], x[o + 3]
-    psi = chi[3]
-    c, s = math.cos(psi), math.sin(psi)
-    ex, ey = g[0] - chi[0], g[1] - chi[1]
-    e_h = np.array([c * ex + s * ey, -s * ex + c * ey])
-    ez = g[2] - chi[2]
-    eyaw = math.atan2(math.sin(g[3] - psi), math.cos(g[3] - psi))
+    e_h, ez, eyaw = tracking_errors(chi.tolist(), g.tolist())
+    e_h = np.array(e_h)
     ctrl = HierarchicalController(model, gains, dt=dt, options=options)
     ctrl.state = ControllerState(gamma_r=g.copy(), int_xy=ixy - e_h * dt, int_z=iz - ez * dt, int_yaw=iyaw - eyaw * dt)
     out = ctrl.step(chi, dchi, target=target)

@@ -5,12 +5,13 @@ rates; the pitch channel gives ``tau_y``, the roll channel ``tau_x``.  The
 yaw PID damps the body yaw rate ``Omega_z`` and its output maps to the body
 moment as ``tau_z = -U_yaw`` (with it the published ``kp = -3`` is
 stabilizing).  Integral states are owned by the caller
-(:class:`amv_codegen.laws.hierarchy.ControllerState`).
+(:class:`amv_codegen.laws.hierarchy.ControllerState`).  The functions take
+floats or CasADi symbols (:mod:`amv_codegen.laws.ops`).
 """
 
 from __future__ import annotations
 
-import math
+from amv_codegen.laws.ops import cos, sin
 
 __all__ = ["roll_pitch_pd", "yaw_pid", "yaw_moment", "body_yaw_rate"]
 
@@ -81,5 +82,5 @@ def body_yaw_rate(phi_b, dphi_b) -> float:
     float
         ``dpsi cos(theta) cos(phi) - dtheta sin(phi)``, rad/s.
     """
-    theta, roll = float(phi_b[1]), float(phi_b[2])
-    return float(dphi_b[0]) * math.cos(theta) * math.cos(roll) - float(dphi_b[1]) * math.sin(roll)
+    theta, roll = phi_b[1], phi_b[2]
+    return dphi_b[0] * cos(theta) * cos(roll) - dphi_b[1] * sin(roll)

@@ -22,11 +22,13 @@ from typing import NamedTuple
 
 import numpy as np
 
+from amv_codegen.laws.ops import cos, sin, wrap_to_pi
+
 
 #: Compute the exact smallest singular value even on the fast path (slower; for diagnostics).
 _EXACT_SIGMA = False
 
-__all__ = ["ClikResult", "damped_pinv", "chi_from_gamma", "gamma_from_chi", "clik_rate"]
+__all__ = ["ClikResult", "damped_pinv", "chi_from_gamma", "gamma_from_chi", "clik_rate", "pose_error", "T_A_times"]
 
 
 class ClikResult(NamedTuple):
@@ -99,13 +101,21 @@ def damped_pinv(J, *, threshold: float = 1e-3, damping: float = 1e-2):
     return (Vt.T * inv_s) @ U.T, active, s_min
 
 
-def _wrap(a: float) -> float:
-    """Scalar wrap to (-pi, pi] (as :func:`amv_codegen.laws.rotations.wrap_angle`)."""
-    w = math.fmod(a + math.pi, 2.0 * math.pi)
-    if w < 0.0:
-        w += 2.0 * math.pi
-    w -= math.pi
-    return math.pi if w == -math.pi else w
+def pose_error(p, phi, x_ed) -> list:
+    """The CLIK error of eq. (10), ``e = x_ed - x_er`` (6 entries: m, then rad wrapped to (-pi, pi]).
+
+    ``p`` (3) and ``phi`` (3, ZYX) are the pose at the references; floats or
+    CasADi expressions (:mod:`amv_codegen.laws.ops`).
+    """
+    return [x_ed[0] - p[0], x_ed[1] - p[1], x_ed[2] - p[2]] + [wrap_to_pi(x_ed[3 + i] - phi[i]) for i in range(3)]
+
+
+def T_A_times(phi, w) -> list:
+    """``T_A(phi) w`` of eqs. (5)-(6) for ZYX angles ``phi`` (6 entries), floats or CasADi expressions."""
+    cs, ss = cos(phi[0]), sin(phi[0])
+    ct, st = cos(phi[1]), sin(phi[1])
+    w3, w4, w5 = w[3], w[4], w[5]
+    return [w[0], w[1], w[2], -ss * w4 + cs * ct * w5, cs * w4 + ss * ct * w5, w3 - st * w5]
 
 
 def _euler_zyx(R) -> list:
@@ -169,7 +179,7 @@ def clik_rate(model, gamma_r, *, sigma_b, dsigma_b, x_ed, dx_ed=None, k=(1.0,) *
     phi_er = _euler_zyx(R)
     xd = np.asarray(x_ed, dtype=float).tolist()
     pl = p.tolist()
-    e = [xd[0] - pl[0], xd[1] - pl[1], xd[2] - pl[2]] + [_wrap(xd[3 + i] - phi_er[i]) for i in range(3)]
+    e = pose_error(pl, phi_er, xd)
     kl = k.tolist() if isinstance(k, np.ndarray) else list(k)
     w = [kl[i] * e[i] for i in range(6)]
     if dx_ed is not None:
@@ -177,10 +187,5 @@ def clik_rate(model, gamma_r, *, sigma_b, dsigma_b, x_ed, dx_ed=None, k=(1.0,) *
         w = [w[i] + dl[i] for i in range(6)]
     J_g, J_s = model.jacobians(chi_r)
     J_inv, active, s_min = damped_pinv(J_g, threshold=threshold, damping=damping)
-    # T_A(phi_er) w, eqs. (5)-(6)
-    cs, ss = math.cos(phi_er[0]), math.sin(phi_er[0])
-    ct, st = math.cos(phi_er[1]), math.sin(phi_er[1])
-    w3, w4, w5 = w[3], w[4], w[5]
-    tw = [w[0], w[1], w[2], -ss * w4 + cs * ct * w5, cs * w4 + ss * ct * w5, w3 - st * w5]
-    v = np.array(tw) - J_s @ np.asarray(dsigma_b, dtype=float)
+    v = np.array(T_A_times(phi_er, w)) - J_s @ np.asarray(dsigma_b, dtype=float)
     return ClikResult(J_inv @ v, active, s_min, np.array(e))

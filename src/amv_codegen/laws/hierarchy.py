@@ -33,17 +33,19 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 
 from amv_codegen.spec.config import ControllerOptions, Gains, Limits, per_joint
 from amv_codegen.contract.constants import CRAMER_DET_THRESHOLD, MAX_ACTIVE_SET_ITERATIONS
 from amv_codegen.laws.attitude import body_yaw_rate, roll_pitch_pd, yaw_moment, yaw_pid
-from amv_codegen.laws.clik import _wrap, clik_rate, gamma_from_chi
+from amv_codegen.laws.clik import clik_rate, gamma_from_chi
 from amv_codegen.laws.joint import joint_pd
+from amv_codegen.laws.ops import wrap_to_pi
 from amv_codegen.laws.position import to_heading_frame, xy_accel_sensitivity, xy_pid, z_accel_sensitivity, z_pid
 
-__all__ = ["Target", "ControllerState", "ControlOutput", "HierarchicalController"]
+__all__ = ["Target", "ControllerState", "ControlOutput", "HierarchicalController", "LawTerms", "law_terms", "tracking_errors"]
 
 
 
@@ -178,6 +180,103 @@ def _solve3(M, r) -> np.ndarray:
     return np.array([x0, x1, x2])
 
 
+class LawTerms(NamedTuple):
+    """The laws of eq. (11)-(15) at zero base acceleration, and the slope of the demands in it.
+
+    Every command that depends on the base acceleration ``a`` (world, m/s^2)
+    is affine in it through the ``kdd`` terms; the caller solves the algebraic
+    loop for ``a`` (exactly, :meth:`HierarchicalController.step`, or
+    symbolically, :mod:`amv_codegen.analysis.stability`).
+
+    Attributes
+    ----------
+    thrust : float
+        ``T`` of eq. (14) at ``a = 0``, N (slope in ``a``: ``thrust_slope``).
+    tau_x, tau_y : float
+        Eq. (11) at zero demand, N m; the full moment adds ``kp_rp * (phi*, theta*)``.
+    tau_z : float
+        ``-U_yaw`` of eq. (12), N m (independent of ``a``).
+    theta_d, phi_d : float
+        Demands ``(theta*, phi*)`` of eq. (13) at ``a = 0``, rad.
+    demand_slope : list of 2 lists of 3
+        ``d(theta*, phi*)/da``, rad / (m/s^2).
+    thrust_slope : list of 3
+        ``dT/da``, N / (m/s^2).
+    tau_joint : numpy.ndarray or list, shape (n,)
+        Eq. (15), N m (N prismatic), gravity compensation included when given.
+    """
+
+    thrust: object
+    tau_x: object
+    tau_y: object
+    tau_z: object
+    theta_d: object
+    phi_d: object
+    demand_slope: list
+    thrust_slope: list
+    tau_joint: object
+
+
+def tracking_errors(chi, gamma_r):
+    """The errors the position and yaw loops integrate: ``(e_h (2), e_z, e_yaw)``.
+
+    ``e_h`` is the x-y error ``p* - p`` in the heading frame (m), ``e_z = z* - z``
+    (m), ``e_yaw = psi* - psi`` wrapped to (-pi, pi] (rad).  ``chi`` and
+    ``gamma_r`` are sequences of floats or CasADi columns (:mod:`.ops`).
+    """
+    psi = chi[3]
+    e_h = to_heading_frame(psi, (gamma_r[0] - chi[0], gamma_r[1] - chi[1]))
+    return e_h, gamma_r[2] - chi[2], wrap_to_pi(gamma_r[3] - psi)
+
+
+def law_terms(chi, dchi, gamma_r, errors, integrals, *, gains, joint, m_total, g, gravity_torque=None) -> LawTerms:
+    """Eq. (11)-(15) of one period, written once for the controller and the stability analysis.
+
+    Parameters
+    ----------
+    chi, dchi : sequence, shape (6 + n,)
+        Measured state (floats, or CasADi symbols).
+    gamma_r : sequence, shape (4 + n,)
+        CLIK references of this period.
+    errors : tuple
+        :func:`tracking_errors` of ``chi, gamma_r``.
+    integrals : tuple
+        ``(int_xy (2), int_z, int_yaw)`` already including this period (m s, m s, rad s).
+    gains : Gains or a namespace of the same shape
+        Only ``roll_pitch``, ``yaw``, ``xy``, ``z`` are read.
+    joint : tuple of 3 sequences, each shape (n,)
+        Per-joint ``(kp, kp1, kd)`` of eq. (15).
+    m_total : float
+        kg, thrust feed-forward.
+    g : float
+        Gravity, m/s^2.
+    gravity_torque : sequence, shape (n,), optional
+        Arm rows of ``g(chi)`` added to eq. (15) (gravity compensation).
+
+    Returns
+    -------
+    LawTerms
+    """
+    e_h, ez, e_yaw = errors
+    ixy, iz, iyaw = integrals
+    psi, theta, roll = chi[3], chi[4], chi[5]
+    v_h = to_heading_frame(psi, dchi)
+    xy = gains.xy
+    th0, ph0 = xy_pid(e_h, ixy, velocity_h=v_h, accel_h=(0.0, 0.0), kp=xy.kp, ki=xy.ki, kd=xy.kd, kdd=xy.kdd)
+    S_dem = xy_accel_sensitivity(psi, kp=xy.kp, kdd=xy.kdd)  # (2, 3): d(theta*, phi*)/da
+    zg = gains.z
+    T0 = z_pid(ez, iz, velocity=dchi[2], accel=0.0, kp=zg.kp, ki=zg.ki, kd=zg.kd, kdd=zg.kdd, m_total=m_total, g=g)
+    yg = gains.yaw
+    u_yaw = yaw_pid(e_yaw, iyaw, body_rate=body_yaw_rate(chi[3:6], dchi[3:6]), kp=yg.kp, ki=yg.ki, kd=yg.kd)
+    rp = gains.roll_pitch
+    # roll/pitch PD (11) evaluated at zero demand; affine in the demand with slope kp
+    tx0 = roll_pitch_pd(0.0, roll, rate=dchi[5], kp=rp.kp, kd=rp.kd)
+    ty0 = roll_pitch_pd(0.0, theta, rate=dchi[4], kp=rp.kp, kd=rp.kd)
+    kp, kp1, kd = joint
+    tau_q = joint_pd(gamma_r[4:], chi[6:], dq=dchi[6:], kp=kp, kp1=kp1, kd=kd, gravity=gravity_torque)
+    return LawTerms(T0, tx0, ty0, yaw_moment(u_yaw), th0, ph0, S_dem, z_accel_sensitivity(kp=zg.kp, kdd=zg.kdd), tau_q)
+
+
 class HierarchicalController:
     """Figure 3: CLIK -> position/attitude loops -> thrust and moments; joint PD for the arm.
 
@@ -218,8 +317,8 @@ class HierarchicalController:
         self._jkd = per_joint(g.joint.kd, n, "gains.joint.kd")
         self._clik_k = np.asarray(g.clik.k, dtype=float)
         self._m_total = float(model.total_mass)
-        self._g = float(model.gravity_accel)
-        self._zsens = z_accel_sensitivity(kp=g.z.kp, kdd=g.z.kdd).tolist()
+        self._g = float(model.gravity_accel)  # gravity, m/s^2
+        self._zsens = z_accel_sensitivity(kp=g.z.kp, kdd=g.z.kdd)
         self._prepare_limits()
         self.state: ControllerState | None = None
 
@@ -289,43 +388,29 @@ class HierarchicalController:
 
         gamma_r = st.gamma_r.copy()  # references of this period (start value)
         gl = gamma_r.tolist()
-        psi, theta, roll = cl[3], cl[4], cl[5]
-        dtheta, droll = dl[4], dl[5]
 
         # --- errors, heading frame, integrals (updated first, used this period)
-        e_h = to_heading_frame(psi, (gl[0] - cl[0], gl[1] - cl[1]))
-        v_h = to_heading_frame(psi, dl)
-        ez = gl[2] - cl[2]
-        e_yaw = _wrap(gl[3] - psi)
+        e_h, ez, e_yaw = tracking_errors(cl, gl)
         ixy = st.int_xy
         ixy[0] += e_h[0] * dt
         ixy[1] += e_h[1] * dt
         st.int_z += ez * dt
         st.int_yaw += e_yaw * dt
 
-        # --- constant parts (a = 0) and slopes in a
-        xy = g.xy
-        th0, ph0 = xy_pid(e_h, ixy.tolist(), velocity_h=v_h, accel_h=(0.0, 0.0), kp=xy.kp, ki=xy.ki, kd=xy.kd,
-                          kdd=xy.kdd)
-        S_dem = xy_accel_sensitivity(psi, kp=xy.kp, kdd=xy.kdd)  # (2, 3): d(theta*, phi*)/da
-        zg = g.z
-        T0 = z_pid(ez, st.int_z, velocity=dl[2], accel=0.0, kp=zg.kp, ki=zg.ki, kd=zg.kd, kdd=zg.kdd,
-                   m_total=self._m_total, g=self._g)
-        yg = g.yaw
-        u_yaw = yaw_pid(e_yaw, st.int_yaw, body_rate=body_yaw_rate(cl[3:6], dl[3:6]), kp=yg.kp, ki=yg.ki, kd=yg.kd)
-        rp = g.roll_pitch
-        # roll/pitch PD (11) evaluated at zero demand; affine in the demand with slope kp
-        tx0 = roll_pitch_pd(0.0, roll, rate=droll, kp=rp.kp, kd=rp.kd)
-        ty0 = roll_pitch_pd(0.0, theta, rate=dtheta, kp=rp.kp, kd=rp.kd)
+        # --- the laws at zero base acceleration and their slopes in it
         grav = model.gravity(chi)[6:] if (self.options.gravity_compensation and n) else None
-        tau_q = joint_pd(gamma_r[4:], chi[6:], dq=dchi[6:], kp=self._jkp, kp1=self._jkp1, kd=self._jkd, gravity=grav)
+        t = law_terms(cl, dl, gl, (e_h, ez, e_yaw), (ixy.tolist(), st.int_z, st.int_yaw), gains=g,
+                      joint=(self._jkp, self._jkp1, self._jkd), m_total=self._m_total, g=self._g,
+                      gravity_torque=grav)
+        T0, tx0, ty0, th0, ph0, S_dem = t.thrust, t.tau_x, t.tau_y, t.theta_d, t.phi_d, t.demand_slope
+        tau_q = t.tau_joint
 
         # --- dynamics at the current state
         A = model.mass_matrix(chi)
         G = model.input_matrix(chi)
         b = model.bias(chi, dchi)
 
-        c_const = [0.0, 0.0, 0.0, yaw_moment(u_yaw)] + tau_q.tolist()
+        c_const = [0.0, 0.0, 0.0, t.tau_z] + tau_q.tolist()
         saturation: list = []
         if not self._has_limits:
             c0, D = self._affine(c_const, T0, tx0, ty0, th0, ph0, S_dem, {}, {})

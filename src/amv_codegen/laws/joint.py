@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from amv_codegen.laws.ops import is_number, length
+
 __all__ = ["joint_pd"]
 
 
@@ -26,14 +28,15 @@ def joint_pd(q_ref, q, *, dq, kp, kp1, kd, gravity=None) -> np.ndarray:
 
     Returns
     -------
-    numpy.ndarray, shape (n,)
-        Joint torques ``tau``, N m (N for prismatic joints).
+    numpy.ndarray, shape (n,), or list of CasADi expressions
+        Joint torques ``tau``, N m (N for prismatic joints); a list when any
+        input is symbolic (:mod:`amv_codegen.laws.ops`).
     """
-    q_ref = np.asarray(q_ref, dtype=float)
-    tau = np.asarray(kp, dtype=float) * (np.asarray(kp1, dtype=float) * (q_ref - np.asarray(q, dtype=float))
-                                         - np.asarray(kd, dtype=float) * np.asarray(dq, dtype=float))
-    if tau.shape != q_ref.shape:
-        tau = np.full(q_ref.shape, float(tau))
+    n = length(q_ref)
+    kp, kp1, kd = ([v] * n if is_number(v) else v for v in (kp, kp1, kd))
+    # elementwise, so that the same lines serve floats and CasADi symbols (laws/ops.py);
+    # each entry rounds exactly as the vectorized numpy expression did
+    tau = [kp[i] * (kp1[i] * (q_ref[i] - q[i]) - kd[i] * dq[i]) for i in range(n)]
     if gravity is not None:
-        tau = tau + np.asarray(gravity, dtype=float)
-    return tau
+        tau = [tau[i] + gravity[i] for i in range(n)]
+    return np.array(tau, dtype=float) if all(is_number(t) for t in tau) else tau

@@ -15,9 +15,7 @@ used by the exact algebraic-loop solve of
 
 from __future__ import annotations
 
-import math
-
-import numpy as np
+from amv_codegen.laws.ops import cos, sin
 
 __all__ = ["to_heading_frame", "xy_pid", "z_pid", "xy_accel_sensitivity", "z_accel_sensitivity"]
 
@@ -35,8 +33,8 @@ def to_heading_frame(psi: float, vec_xy):
     -------
     tuple of 2 floats
     """
-    c, s = math.cos(psi), math.sin(psi)
-    vx, vy = float(vec_xy[0]), float(vec_xy[1])
+    c, s = cos(psi), sin(psi)
+    vx, vy = vec_xy[0], vec_xy[1]
     return (c * vx + s * vy, -s * vx + c * vy)
 
 
@@ -101,11 +99,11 @@ def xy_accel_sensitivity(psi: float, *, kp, kdd) -> list:
     Row 0 (pitch demand) is ``-kp_x kdd_x [cos psi, sin psi, 0]``, row 1
     (roll demand) ``-kp_y kdd_y [-sin psi, cos psi, 0]``.
     """
-    c, s = math.cos(psi), math.sin(psi)
+    c, s = cos(psi), sin(psi)
     gx, gy = -kp[0] * kdd[0], -kp[1] * kdd[1]
     return [[gx * c, gx * s, 0.0], [-gy * s, gy * c, 0.0]]
 
 
-def z_accel_sensitivity(*, kp: float, kdd: float) -> np.ndarray:
-    """``d(thrust) / d(a_world)`` of eq. (14), shape (3,), N / (m/s^2): ``[0, 0, -kp kdd]``."""
-    return np.array([0.0, 0.0, -kp * kdd])
+def z_accel_sensitivity(*, kp: float, kdd: float) -> list:
+    """``d(thrust) / d(a_world)`` of eq. (14), 3 entries, N / (m/s^2): ``[0, 0, -kp kdd]``."""
+    return [0.0, 0.0, -kp * kdd]
