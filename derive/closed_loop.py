@@ -29,8 +29,9 @@ from pathlib import Path
 
 import jinja2
 
-from amv_codegen.contract import layouts
+from amv_codegen.contract import layouts, names
 from amv_codegen.spec.config import config_from_spec
+from amv_codegen.contract.actuators import actuator_for
 from amv_codegen.contract.constants import CONSTANTS
 from amv_codegen.contract.params import params_values
 from amv_codegen.spec import integrators
@@ -195,6 +196,7 @@ def _defaults(v: SymbolicVehicle) -> list[tuple[str, str]]:
     vals = params_values(
         n, g, dt=cfg.scenario.control_period, limits=None, options=o, m_total=spec.total_mass,
         gravity=spec.gravity, payload=[0.0] * 4, inertial=inertial_defaults(spec) if v.inertial is not None else [],
+        actuator=actuator_for(spec),
     )
     out = []
     for f in layouts.PARAMS_FIELDS:
@@ -220,7 +222,7 @@ def _banner(v: SymbolicVehicle, em: Emitter, lines: list[str]) -> str:
 
 def render_context(v: SymbolicVehicle, em: Emitter) -> dict:
     """Everything the templates use (also handy for tests)."""
-    model = v.spec.name.replace("-", "_")
+    model = names.c_identifier(v.spec.name)
     p = em.prefix
     M = p.upper()
     n = v.n
@@ -256,6 +258,9 @@ def render_context(v: SymbolicVehicle, em: Emitter) -> dict:
         "k": {kc["name"]: kc for kc in kernels},
         "layouts": layout_ctx,
         "log_fields": log_fields,
+        # the actuator's commands as logged (the rollout's write_row)
+        "command_groups": [{"name": grp.name, "offset": grp.offset, "size": grp.size,
+                            "cols": f"{M}NJ" if grp.size == "nj" else grp.size} for grp in actuator_for(v.spec).groups],
         "sat_bits": layouts.saturation_bits(n),
         "stop_reasons": layouts.STOP_REASONS,
         "integrators": integrators.REGISTRY,

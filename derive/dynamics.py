@@ -19,6 +19,8 @@ from __future__ import annotations
 import casadi as ca
 import sympy as sp
 
+from amv_codegen.contract.actuators import actuator_for
+
 from .emit import Emitter
 from .kinematics import (
     angular_jacobian,
@@ -255,22 +257,41 @@ def bias_forces(v: SymbolicVehicle) -> list:
     return cached(v, "h", build)
 
 
-def input_matrix(v: SymbolicVehicle) -> list:
-    """Eq. (9) as ``u = G [thrust; nu_b; tau]``, (nq, 4 + n).
+def _wrench_terms(v: SymbolicVehicle) -> list[list[tuple[int, float]]]:
+    """Per base command of the model's actuator, its body-wrench components ``[(row, coefficient), ...]``.
 
-    Thrust acts along +z_B, so its column is ``[R_b e_z; 0; 0]``; the body
-    moment maps through ``T^T R_b = W^T``; joint torques pass through.
+    From :meth:`amv_codegen.contract.actuators.Actuator.wrench_matrix` (rows: force
+    along x_B, y_B, z_B, moment about them); zero coefficients are dropped so that a
+    selection (the ideal wrench) costs no operation.
+    """
+    W = actuator_for(v.spec).wrench_matrix()
+    return [[(r, float(W[r, j])) for r in range(6) if W[r, j] != 0.0] for j in range(W.shape[1])]
+
+
+def _times(coef: float, x):
+    """``coef * x`` without a multiplication when ``coef`` is 1 (a selection stays a selection)."""
+    return x if coef == 1.0 else coef * x
+
+
+def input_matrix(v: SymbolicVehicle) -> list:
+    """Eq. (9) as ``u = G c`` for the actuator's commands ``c``, (nq, nu).
+
+    A force along body axis ``a`` enters as ``R_b e_a`` (thrust along +z_B:
+    ``[R_b e_z; 0; 0]``); a body moment about axis ``a`` maps through
+    ``T^T R_b = W^T``; joint torques pass through.
     """
     n, nq = v.n, v.nq
     R_b = base_rotation(v)
     W = body_rate_matrix(v)
-    G = zeros(nq, 4 + n)
-    for i in range(3):
-        G[i][0] = R_b[i][2]
-        for j in range(3):
-            G[3 + i][1 + j] = W[j][i]
+    terms = _wrench_terms(v)
+    nb = len(terms)
+    G = zeros(nq, nb + n)
+    for j, col in enumerate(terms):
+        for i in range(3):
+            G[i][j] = sum([_times(c, R_b[i][r]) for r, c in col if r < 3], sp.Integer(0))
+            G[3 + i][j] = sum([_times(c, W[r - 3][i]) for r, c in col if r >= 3], sp.Integer(0))
     for k in range(n):
-        G[6 + k][4 + k] = sp.Integer(1)
+        G[6 + k][nb + k] = sp.Integer(1)
     return G
 
 
@@ -398,14 +419,17 @@ def generate_input_matrix(v: SymbolicVehicle, em: Emitter) -> None:
 
 def generate_generalized_force(v: SymbolicVehicle, em: Emitter) -> None:
     G = em.sx(input_matrix(v))
-    thrust = em.group("thrust", 1, "(1,) N, total rotor thrust along +z_B")
-    moment = em.group("body_moment", 3, "(3,) N m, body moments [tau_x, tau_y, tau_z] in B")
-    tau = em.group("joint_torque", v.n, f"({v.n},) N m (revolute) or N (prismatic)")
-    w = ca.vertcat(thrust.sx, moment.sx, tau.sx)
+    # one input per command group of the actuator (the ideal wrench: thrust, body_moment, joint_torque)
+    groups = []
+    for grp in actuator_for(v.spec).groups:
+        k = grp.count(v.n)
+        doc = grp.kernel_doc if grp.kernel_doc.startswith("(") else f"({k},) {grp.kernel_doc}"
+        groups.append(em.group(grp.name, k, doc))
+    w = ca.vertcat(*(g.sx for g in groups))
     em.function(
         "generalized_force",
         "Generalized force u of eq. (9).",
-        inputs=[em.chi, thrust, moment, tau],
+        inputs=[em.chi, *groups],
         outputs=[("u", ca.mtimes(G, w), f"({v.nq},)")],
     )
 
@@ -454,13 +478,20 @@ def body_bias(v: SymbolicVehicle, em: Emitter) -> ca.SX:
     return em.sx(_col(rnea_bias_body(v)))
 
 
-def command_wrench(c: ca.SX) -> ca.SX:
-    """``Lambda^{-T} G(chi) c`` = ``[0, 0, T, tau_x, tau_y, tau_z, tau_1..n]``, (nq, k) for commands c (4 + n, k).
+def command_wrench(v: SymbolicVehicle, c: ca.SX) -> ca.SX:
+    """``Lambda^{-T} G(chi) c``: the body wrench of the commands c (nu, k) and the joint torques, (nq, k).
 
-    Eq. (9) in body coordinates: thrust along +z_B, body moments and joint
-    torques unchanged, so the commands enter without any trigonometry.
+    Eq. (9) in body coordinates: the actuator's wrench matrix applied to the
+    base commands, joint torques unchanged, so the commands enter without any
+    trigonometry (the ideal wrench: ``[0, 0, T, tau_x, tau_y, tau_z, tau_1..n]``).
     """
-    return ca.vertcat(ca.SX.zeros(2, c.size2()), c)
+    terms = _wrench_terms(v)
+    k = c.size2()
+    rows = []
+    for r in range(6):
+        parts = [_times(coef, c[j, :]) for j, col in enumerate(terms) for rr, coef in col if rr == r]
+        rows.append(sum(parts[1:], parts[0]) if parts else ca.SX.zeros(1, k))
+    return ca.vertcat(*rows, c[len(terms):, :])
 
 
 def forward_dynamics_body(v: SymbolicVehicle, em: Emitter) -> ca.SX:
@@ -496,7 +527,7 @@ def commands_group(v: SymbolicVehicle, em: Emitter):
 def generate_fd_commands(v: SymbolicVehicle, em: Emitter) -> None:
     et = em.trig_inputs()
     c = commands_group(v, et)
-    ddchi = body_solve(v, et, command_wrench(c.sx) - body_bias(v, et))
+    ddchi = body_solve(v, et, command_wrench(v, c.sx) - body_bias(v, et))
     et.function(
         "fd_commands",
         "Forward dynamics under the actuator commands: ddchi = A^-1 (G(chi) c - B dchi - g), with "
@@ -516,8 +547,8 @@ def generate_command_response(v: SymbolicVehicle, em: Emitter) -> None:
     n = v.n
     em = em.trig_inputs()
     c_rest = em.group("c_rest", 1 + n, f"({1 + n},) the commands fixed in the period: [tau_z (N m, B); tau_1..n (N m or N)]")
-    S = command_wrench(ca.vertcat(ca.SX.eye(3), ca.SX.zeros(1 + n, 3)))  # the wrench of each of (T, tau_x, tau_y)
-    fixed = command_wrench(ca.vertcat(ca.SX.zeros(3, 1), c_rest.sx)) - body_bias(v, em)
+    S = command_wrench(v, ca.vertcat(ca.SX.eye(3), ca.SX.zeros(1 + n, 3)))  # the wrench of each of (T, tau_x, tau_y)
+    fixed = command_wrench(v, ca.vertcat(ca.SX.zeros(3, 1), c_rest.sx)) - body_bias(v, em)
     both = body_solve(v, em, ca.horzcat(S, fixed))
     em.function(
         "command_response",

@@ -27,6 +27,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from amv_codegen.contract.actuators import Actuator, IdealWrench
 from amv_codegen.spec.config import GAIN_LAYOUT
 
 __all__ = [
@@ -236,9 +237,7 @@ LOG_FIELDS = (
     ("chi", "nq", "double", "m, rad", "state at t"),
     ("dchi", "nq", "double", "m/s, rad/s", "rates at t"),
     ("gamma_r", "ng", "double", "m, rad", "CLIK references used in the period"),
-    ("thrust", 1, "double", "N", "thrust along +z_B"),
-    ("body_moment", 3, "double", "N m (body frame)", "[tau_x, tau_y, tau_z]"),
-    ("joint_torque", "nj", "double", "N m (N prismatic)", "arm joint torques"),
+    *((g.name, g.size, "double", g.unit, g.doc) for g in IdealWrench.groups),
     ("ee_pos", 3, "double", "m (world)", "end-effector position p_e at t"),
     ("ee_euler", 3, "double", "rad", "end-effector ZYX angles (yaw, pitch, roll) at t"),
     ("dls_active", 1, "int", "0/1", "the CLIK used damped least squares"),
@@ -278,16 +277,16 @@ def rollout_config_layout() -> Layout:
     return Layout("rollout_config", list(ROLLOUT_CONFIG_FIELDS), symbolic_sizes(0))
 
 
-def saturation_bits(n_joints: int) -> list[tuple[str, int]]:
+def saturation_bits(n_joints: int, actuator: Actuator | None = None) -> list[tuple[str, int]]:
     """``(name, bit)`` of the saturation mask, names as the Python controller's ``saturation`` tuple.
 
-    Bits ``0 .. 3 + n``: the commands (``thrust``, ``tau_x``, ``tau_y``,
-    ``tau_z``, ``tau_1`` ...); then ``tilt_pitch``, ``tilt_roll``; then the
+    Bits ``0 .. 3 + n``: the commands, named by the actuator (default the
+    ideal wrench: ``thrust``, ``tau_x``, ``tau_y``, ``tau_z``, ``tau_1`` ...); then ``tilt_pitch``, ``tilt_roll``; then the
     joint references ``q*_1`` ... (``6 + 2 n`` bits; at most 32, so n <= 13).
     """
     n = int(n_joints)
-    names = ["thrust", "tau_x", "tau_y", "tau_z"] + [f"tau_{i + 1}" for i in range(n)]
-    names += ["tilt_pitch", "tilt_roll"] + [f"q*_{i + 1}" for i in range(n)]
+    act = actuator if actuator is not None else IdealWrench()
+    names = act.command_names(n) + ["tilt_pitch", "tilt_roll"] + [f"q*_{i + 1}" for i in range(n)]
     if len(names) > 32:
         raise ValueError(f"the saturation mask holds at most 32 bits (n <= 13 joints), got n = {n}")
     return [(nm, i) for i, nm in enumerate(names)]

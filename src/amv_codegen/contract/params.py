@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from amv_codegen.contract.actuators import IdealWrench
 from amv_codegen.spec.config import GAIN_LAYOUT, ControllerOptions, Gains, Limits
 
 __all__ = ["params_values"]
@@ -17,7 +18,7 @@ __all__ = ["params_values"]
 
 def params_values(n: int, gains: Gains | None = None, *, dt: float, limits: Limits | None = None,
                   options: ControllerOptions | None = None, m_total: float, gravity: float, payload,
-                  inertial=()) -> dict:
+                  inertial=(), actuator=None) -> dict:
     """The controller parameters by field name of :data:`amv_codegen.contract.layouts.PARAMS_FIELDS`.
 
     The one mapping from gains, limits and options to the C controller's
@@ -36,12 +37,14 @@ def params_values(n: int, gains: Gains | None = None, *, dt: float, limits: Limi
         ``[m, cx, cy, cz]`` (kg, m, end-effector frame).
     inertial : array_like
         Inertial parameters of a ``--parametric-inertia`` model, else empty.
+    actuator : Actuator, optional
+        Maps ``[limits]`` to the command bounds (default: the ideal wrench).
     """
     gains = gains if gains is not None else Gains()
     lim = limits if limits is not None else Limits()
     o = options if options is not None else ControllerOptions()
     inertial = np.asarray(inertial, dtype=float)
-    lo, hi = lim.command_bounds(n)
+    lo, hi = (actuator if actuator is not None else IdealWrench()).command_bounds(lim, n)
     q_bounds = lim.joint_position_bounds(n)
     has_q = q_bounds is not None
     q_lo, q_hi = q_bounds if has_q else (np.full(n, -np.inf), np.full(n, np.inf))

@@ -326,10 +326,11 @@ class HierarchicalController:
     def _prepare_limits(self) -> None:
         lim, n = self.limits, self.n
         self._has_limits = lim.any
-        self._cmd_lo, self._cmd_hi = lim.command_bounds(n)
+        actuator = self.model.actuator
+        self._cmd_lo, self._cmd_hi = actuator.command_bounds(lim, n)
         self._tilt = lim.tilt
         self._qlim = lim.joint_position_bounds(n)
-        self._cmd_names = ["thrust", "tau_x", "tau_y", "tau_z"] + [f"tau_{i + 1}" for i in range(n)]
+        self._cmd_names = actuator.command_names(n)
 
     def _clip_q_ref(self, gamma_r: np.ndarray) -> list:
         if self._qlim is None:

@@ -85,7 +85,7 @@ class FirmwareController:
         self.params = pack_params(model, gains, dt=dt, limits=limits, options=options).astype(self.real)
         self.ctrl_layout = layouts.ctrl_state_layout(self.n)
         self.output_layout = layouts.output_layout(self.n)
-        self._sat_names = [name for name, _ in layouts.saturation_bits(self.n)]
+        self._sat_names = [name for name, _ in layouts.saturation_bits(self.n, model.actuator)]
         self._cstate = np.zeros(self.ctrl_layout.size, dtype=self.real)
         self._out = np.zeros(self.output_layout.size, dtype=self.real)
         self._chi = np.zeros(self.nq, dtype=self.real)

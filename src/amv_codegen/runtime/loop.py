@@ -137,6 +137,7 @@ def pack_params(model, gains: Gains | None = None, *, dt: float, limits: Limits 
     values = params_values(
         n, gains, dt=dt, limits=limits, options=options,
         m_total=model.total_mass, gravity=model.gravity_accel, payload=model.payload, inertial=inertial,
+        actuator=model.actuator,
     )
     return layouts.params_layout(n, inertial.size).pack(values)
 
@@ -299,7 +300,7 @@ class CompiledController:
         self.params = pack_params(model, gains, dt=dt, limits=limits, options=options)
         self.n = int(model.n_joints)
         self.nq = 6 + self.n
-        self._sat_names = [name for name, _ in layouts.saturation_bits(self.n)]
+        self._sat_names = [name for name, _ in layouts.saturation_bits(self.n, model.actuator)]
         self._out = np.zeros(self.loop.output_layout.size)
         self._cstate = np.zeros(self.loop.ctrl_layout.size)
         self.state: ControllerState | None = None

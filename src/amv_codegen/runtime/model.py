@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
+from amv_codegen.contract.actuators import actuator_for
 from amv_codegen.runtime.compiled import CasadiFunction, bind_c_function, compile_library, find_compiler, warn_no_compiler
 from amv_codegen.spec.model import ModelSpec, load_model_spec
 
@@ -106,6 +107,14 @@ class Model:
         self.trig_index = np.array(manifest.get("trig_index", []), dtype=int)
 
     # ------------------------------------------------------------- parameters
+    @property
+    def actuator(self):
+        """The model's :class:`~amv_codegen.contract.actuators.Actuator` (its ``[actuator]`` section)."""
+        act = self.__dict__.get("_actuator")
+        if act is None:
+            act = self.__dict__["_actuator"] = actuator_for(self.spec)
+        return act
+
     @property
     def total_mass(self) -> float:
         """Base + links + payload, kg."""

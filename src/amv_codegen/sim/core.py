@@ -275,7 +275,7 @@ def run(
         progress(1.0)
     res = make_result(
         model, cfg, scn, tgt, t=t_log[sl].copy(), chi=chi_log, dchi=dchi_log, gamma_r=gam_log[sl],
-        thrust=cmd_log[sl, 0].copy(), body_moment=cmd_log[sl, 1:4].copy(), joint_torque=cmd_log[sl, 4:].copy(),
+        **model.actuator.split(cmd_log[sl], n),
         ee_pos=ee_pos, ee_euler=ee_eul, dls_active=dls_log[sl].copy(), saturated=sat_log[sl].copy(),
         integrals=int_log[sl].copy(), status=status, divergence=divergence, final_state=ctrl.state.copy(),
     )

@@ -623,21 +623,6 @@ class Limits:
         """True when at least one limit is on."""
         return any(getattr(self, f.name) is not None for f in fields(self))
 
-    def command_bounds(self, n: int):
-        """Bounds on ``[thrust, tau_x, tau_y, tau_z, tau_1..n]`` (N, N m), each shape (4 + n,); +-inf where off."""
-        import numpy as np
-
-        lo, hi = np.full(4 + n, -np.inf), np.full(4 + n, np.inf)
-        if self.thrust is not None:
-            lo[0], hi[0] = self.thrust
-        if self.body_moment is not None:
-            bm = np.broadcast_to(np.asarray(self.body_moment, dtype=float), (3,))
-            lo[1:4], hi[1:4] = -bm, bm
-        if self.joint_torque is not None and n:
-            jt = per_joint(self.joint_torque, n, "limits.joint_torque")
-            lo[4:], hi[4:] = -jt, jt
-        return lo, hi
-
     def joint_position_bounds(self, n: int):
         """``(lower, upper)`` bounds on the joint references q* (rad or m), each (n,), or None when off."""
         import numpy as np

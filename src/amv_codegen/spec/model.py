@@ -50,6 +50,7 @@ _TOP_KEYS = {
     "link",
     "end_effector",
     "environment",
+    "actuator",
     "scenario",
     "gains",
     "limits",
@@ -175,6 +176,9 @@ class ModelSpec:
     source: str = "<model>"
     sha256: str = ""
     extra: dict = field(default_factory=dict, compare=False, hash=False)
+    #: the ``[actuator]`` table as written (``kind`` and its options); interpreted by
+    #: :func:`amv_codegen.contract.actuators.actuator_for`; empty = the paper's ideal wrench
+    actuator: dict = field(default_factory=dict, compare=False, hash=False)
 
     @property
     def n_joints(self) -> int:
@@ -396,6 +400,11 @@ def parse_model_spec(data: dict, *, source: str | Path = "<model>", default_name
     )
 
     extra = {k: data[k] for k in ("scenario", "gains", "limits", "controller") if k in data}
+    actuator = _table(p, "actuator", data.get("actuator", {}))
+    if "kind" in actuator:
+        _string(p, "actuator.kind", actuator["kind"])
+    elif actuator:
+        raise ModelFileError(p, "actuator", dict(actuator), "needs a 'kind' (e.g. kind = \"ideal\")")
     ordered_joints = tuple(joints[i] for i in order)
     return ModelSpec(
         name=name,
@@ -407,6 +416,7 @@ def parse_model_spec(data: dict, *, source: str | Path = "<model>", default_name
         source=p,
         sha256=sha256,
         extra=extra,
+        actuator=dict(actuator),
     )
 
 
@@ -433,7 +443,7 @@ def load_model_spec(path: str | Path, *, default_name: str | None = None) -> Mod
     key = (str(path), default_name, sha)
     hit = _SPEC_CACHE.get(key)
     if hit is not None:  # the same bytes parse to the same spec: every sim.run() loads its model
-        return replace(hit, extra=copy.deepcopy(hit.extra))  # the one mutable member, not shared
+        return replace(hit, extra=copy.deepcopy(hit.extra), actuator=copy.deepcopy(hit.actuator))  # mutable members, not shared
     try:
         data = tomllib.loads(raw.decode("utf-8"))
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
@@ -441,7 +451,7 @@ def load_model_spec(path: str | Path, *, default_name: str | None = None) -> Mod
     spec = parse_model_spec(data, source=path, default_name=default_name or path.stem.replace(".", "_"), sha256=sha)
     if len(_SPEC_CACHE) >= 64:
         _SPEC_CACHE.clear()
-    _SPEC_CACHE[key] = replace(spec, extra=copy.deepcopy(spec.extra))
+    _SPEC_CACHE[key] = replace(spec, extra=copy.deepcopy(spec.extra), actuator=copy.deepcopy(spec.actuator))
     return spec
 
 
