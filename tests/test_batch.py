@@ -12,20 +12,14 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from amv_codegen.runtime.model import load_model
 from amv_codegen.spec.config import ConfigError, Gains
 from amv_codegen.sim import BatchResult, run, run_batch
 from amv_codegen.runtime import loop as compiled_loop
 
-pytestmark = pytest.mark.skipif(shutil.which("gcc") is None and shutil.which("cc") is None, reason="needs a C compiler")
+pytestmark = pytest.mark.tools("cc")
 
 FIELDS = ("t", "chi", "dchi", "gamma_r", "thrust", "body_moment", "joint_torque", "ee_pos", "ee_euler")
 TARGETS = [[0.77587, 0.5, 1.3816], [0.70, 0.45, 1.30], [0.80, 0.55, 1.42, 0.2, 0.0, 0.0], [0.75, 0.48, 1.35]]
-
-
-@pytest.fixture(scope="module")
-def model():
-    return load_model()
 
 
 def _serial(model, i, duration, **kw):
@@ -135,11 +129,10 @@ def test_errors(model):
         run_batch(targets=TARGETS[:1] * 1000, model=model, duration=200.0, log="all")
 
 
+@pytest.mark.tools("nm")
 def test_generated_code_has_no_writable_static_data(model):
     """What makes concurrent rollouts safe: no static mutable state in the compiled loop (checkout slots, caches)."""
     nm = shutil.which("nm")
-    if nm is None:
-        pytest.skip("needs nm")
     lib = compiled_loop.load_loop(model).library
     out = subprocess.run([nm, str(lib)], capture_output=True, text=True, check=True).stdout
     writable = [line.split()[-1] for line in out.splitlines() if len(line.split()) == 3 and line.split()[1] in "dDbBcCsSgG"]

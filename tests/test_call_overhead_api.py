@@ -6,7 +6,6 @@ Correctness only; the per-call time is measured by ``python -m bench`` (bench/ca
 from __future__ import annotations
 
 import ctypes
-import shutil
 
 import numpy as np
 import pytest
@@ -14,19 +13,13 @@ import pytest
 from amv_codegen.runtime.model import load_model
 from amv_codegen.runtime.compiled import CFunction, FastCFunction, compile_library, fastcall_module
 
-pytestmark = pytest.mark.skipif(shutil.which("gcc") is None and shutil.which("cc") is None, reason="needs a C compiler")
-
-
-@pytest.fixture(scope="module")
-def model():
-    return load_model()
+pytestmark = pytest.mark.tools("cc")
 
 
 @pytest.fixture(scope="module")
 def ext():
     mod = fastcall_module()
-    if mod is None:
-        pytest.skip("fast call extension unavailable (no Python.h)")
+    assert mod is not None, "the fast call extension did not build (Python.h missing? install python3-dev)"
     return mod
 
 

@@ -18,7 +18,6 @@ try:
 except ImportError:  # the package may not be installed (no editable install)
     sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "src"))
 
-from amv_codegen.runtime.model import load_model
 from amv_codegen.spec.config import ConfigError, ControllerOptions, Gains, JointGains, Limits, Scenario, YawGains
 from amv_codegen.laws import HierarchicalController, Target, gamma_from_chi
 from amv_codegen.spec.integrators import rk4_step
@@ -28,11 +27,6 @@ from amv_codegen.sim import Result, run
 # Issue 3: EE position error norm of an independent implementation (m)
 EXPECTED_NORM = {5.0: 0.40, 10.0: 0.048, 20.0: 0.205, 30.0: 0.111, 60.0: 0.013, 120.0: 0.0008}
 EE0 = (0.27587, 0.0, 1.8816)  # EE position of the paper's initial state (hover at [0, 0, 2], q = 0)
-
-
-@pytest.fixture(scope="module")
-def model():
-    return load_model()
 
 
 @pytest.fixture(scope="module")

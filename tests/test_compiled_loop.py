@@ -38,12 +38,7 @@ STRICT = ["-std=c99", "-Wall", "-Wextra", "-Wpedantic", "-Wshadow", "-Werror"]
 LOGGED = ("chi", "dchi", "gamma_r", "thrust", "body_moment", "joint_torque", "ee_pos", "ee_euler")
 TOL = 1e-9
 
-pytestmark = pytest.mark.skipif(shutil.which("gcc") is None and shutil.which("cc") is None, reason="needs a C compiler")
-
-
-@pytest.fixture(scope="module")
-def model():
-    return load_model()
+pytestmark = pytest.mark.tools("cc")
 
 
 def _pair(model, **kw):

@@ -14,7 +14,6 @@ try:
 except ImportError:  # the package may not be installed (no editable install)
     sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "src"))
 
-from amv_codegen.runtime.model import load_model
 from amv_codegen.spec.config import ControllerOptions, Gains, Limits, XYGains, ZGains
 from amv_codegen.laws import HierarchicalController, Target, body_yaw_rate, clik_rate, damped_pinv, gamma_from_chi, joint_pd, roll_pitch_pd, to_heading_frame, xy_accel_sensitivity, xy_pid, yaw_moment, yaw_pid, z_pid
 from amv_codegen.laws.clik import chi_from_gamma
@@ -22,11 +21,6 @@ from amv_codegen.laws.rotations import T_A, euler_zyx_to_matrix, matrix_to_euler
 
 PAPER = Gains()
 XY = PAPER.xy
-
-
-@pytest.fixture(scope="module")
-def model():
-    return load_model()
 
 
 def hover_state(model, z=2.0):

@@ -59,19 +59,13 @@ SAN = ("-fsanitize=address,undefined", "-fno-sanitize-recover=all", "-fno-omit-f
 # The harness's u (nq) also serves as the commands c and c_rest (its first 4 + n, 1 + n entries).
 KERNEL_INPUTS = {"chi": "chi", "dchi": "dchi", "u": "u", "c": "u", "c_rest": "u", "sc": "sc"}
 
-pytestmark = pytest.mark.skipif(shutil.which("gcc") is None, reason="needs gcc")
-
-
-@pytest.fixture(scope="module")
-def model():
-    return load_model()
+pytestmark = pytest.mark.tools("gcc")
 
 
 @pytest.fixture(scope="module")
 def fw_dir(model):
     d = Path(model.directory) / "firmware"
-    if not (d / "amv_real.h").exists():
-        pytest.skip(f"{d} missing: run `make firmware`")
+    assert (d / "amv_real.h").exists(), f"{d} missing: run `make firmware`"
     return d
 
 
@@ -144,10 +138,8 @@ def run_harness(exe: Path, mode: str, numbers) -> np.ndarray:
 
 
 @pytest.mark.parametrize("double", [False, True], ids=["float", "double"])
-@pytest.mark.parametrize("cc", ["gcc", "clang"])
+@pytest.mark.parametrize("cc", ["gcc", pytest.param("clang", marks=pytest.mark.tools("clang"))])
 def test_host_build_warning_free(fw_dir, tmp_path, cc, double):
-    if shutil.which(cc) is None:
-        pytest.skip(f"{cc} not installed")
     objs = fc.compile_objects(fw_dir, tmp_path, cc=cc, flags=(*fc.WARN_FLAGS, "-O2", *fc.scalar_flags(double)))
     undefined = fc.undefined_symbols(objs)
     own = {s for s in undefined if s.startswith("amv_")}
@@ -253,9 +245,8 @@ def test_golden_vectors_under_sanitizers(model, fw_dir, golden, tmp_path, double
 CM4 = HERE / "cm4"
 QEMU = "qemu-system-arm"
 REPLAY_STEPS = 10001  # the first 10 s of the paper's scenario (the arm's transient and most of the climb)
-needs_arm = pytest.mark.skipif(shutil.which(fc.ARM_CC) is None, reason=f"needs {fc.ARM_CC}")
-needs_qemu = pytest.mark.skipif(shutil.which(fc.ARM_CC) is None or shutil.which(QEMU) is None,
-                                reason=f"needs {fc.ARM_CC} and {QEMU}")
+needs_arm = pytest.mark.tools(fc.ARM_CC)
+needs_qemu = pytest.mark.tools(fc.ARM_CC, QEMU)
 
 
 def _flit(x: float) -> str:

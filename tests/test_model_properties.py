@@ -26,11 +26,6 @@ def sp_xreplace(e, vals):
 N_STATES = 100
 
 
-@pytest.fixture(scope="module")
-def model():
-    return load_model()
-
-
 def random_states(model, seed, n=N_STATES):
     rng = np.random.default_rng(seed)
     for _ in range(n):

@@ -1,0 +1,45 @@
+"""Shared fixtures and markers of the test suite (run with ``--strict-markers``, see pyproject.toml).
+
+Markers
+-------
+tools(*names)
+    The test needs these programs on PATH (a C compiler, ``clang``,
+    ``arm-none-eabi-gcc``, ``qemu-system-arm``, ``nm``).  A missing one is a
+    failure that says how to install it (``scripts/install-system-tools.sh``,
+    which ``make test`` and CI run first), never a silent skip.
+"""
+
+from __future__ import annotations
+
+import shutil
+
+import pytest
+
+from amv_codegen.runtime.model import load_model
+
+#: what `tools("cc")` accepts as a C compiler
+_C_COMPILERS = ("cc", "gcc", "clang")
+
+
+def pytest_configure(config):
+    config.addinivalue_line("markers", "tools(*names): programs the test needs on PATH (missing = failure)")
+
+
+def _missing(name: str) -> bool:
+    if name == "cc":
+        return not any(shutil.which(c) for c in _C_COMPILERS)
+    return shutil.which(name) is None
+
+
+def pytest_runtest_setup(item):
+    for mark in item.iter_markers("tools"):
+        missing = [t for t in mark.args if _missing(t)]
+        if missing:
+            pytest.fail(f"needs {', '.join(missing)} on PATH: run `bash scripts/install-system-tools.sh` "
+                        "(make test does) or install the Debian packages it names", pytrace=False)
+
+
+@pytest.fixture(scope="session")
+def model():
+    """The bundled benchmark model (generated/pelican_2dof), loaded once for the session."""
+    return load_model()
