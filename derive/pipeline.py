@@ -13,6 +13,7 @@ from pathlib import Path
 import casadi as ca
 import sympy as sp
 
+from amv_codegen.contract.digest import contract_digest
 from amv_codegen.spec.model import ModelSpec, load_model_spec
 
 from . import closed_loop, dynamics, kinematics
@@ -46,6 +47,8 @@ GENERATORS = (
 def write_model(spec: ModelSpec, out_dir: Path, *, parametric_inertia: bool = False, bake_zero_payload: bool = False, log=None) -> dict:
     """Derive ``spec`` and write every file into the existing, empty ``out_dir``.
 
+    ``MANIFEST.json`` is written last: it records the sha256 of every other
+    file and the contract digest, which the runtime checks before loading.
     Returns the manifest.
     """
     t0 = time.perf_counter()
@@ -57,8 +60,10 @@ def write_model(spec: ModelSpec, out_dir: Path, *, parametric_inertia: bool = Fa
         gen(v, em)
         if log:
             log(f"  {gen.__name__.removeprefix('generate_'):<20s} {time.perf_counter() - t:6.2f} s")
+    shutil.copyfile(spec.source, out_dir / "model.toml")
     manifest = {
         "generator": HEADER_TAG,
+        "contract_digest": contract_digest(),
         "model": spec.name,
         "source": src_name,
         "source_sha256": spec.sha256,
@@ -75,7 +80,6 @@ def write_model(spec: ModelSpec, out_dir: Path, *, parametric_inertia: bool = Fa
         "trig_index": closed_loop.trig_index(v),
     }
     em.write_manifest(manifest)
-    shutil.copyfile(spec.source, out_dir / "model.toml")
     if log:
         log(f"  total                {time.perf_counter() - t0:6.2f} s")
     return manifest
