@@ -24,6 +24,7 @@ from amv_codegen.contract import layouts, names
 from amv_codegen.runtime.compiled import build_cached, find_compiler
 from amv_codegen.laws.hierarchy import ControllerState, ControlOutput, Target
 from amv_codegen.runtime.loop import bind_controller, control_output, controller_state, pack_params, pack_target
+from amv_codegen.runtime.model import verified_manifest
 
 __all__ = ["FirmwareController", "firmware_dir", "build_firmware_library"]
 
@@ -35,7 +36,14 @@ def firmware_dir(model) -> Path:
 
 
 def build_firmware_library(model, *, double: bool = False) -> Path:
-    """The firmware C of ``model`` as a shared library (cached by content hash); float unless ``double``."""
+    """The firmware C of ``model`` as a shared library (cached by content hash); float unless ``double``.
+
+    Raises
+    ------
+    GeneratedModelError
+        The model directory (``firmware/`` included) fails :func:`~amv_codegen.runtime.model.verified_manifest`.
+    """
+    verified_manifest(model.directory)
     d = firmware_dir(model)
     srcs = sorted(d.glob("*.c"))
     if not srcs:

@@ -43,6 +43,7 @@ from amv_codegen.contract import layouts, names
 from amv_codegen.contract.params import params_values
 from amv_codegen.spec import integrators
 from amv_codegen.runtime.compiled import compile_library, find_compiler
+from amv_codegen.runtime.model import verified_manifest
 from amv_codegen.spec.config import ControllerOptions, Gains, Limits
 from amv_codegen.laws.hierarchy import ControllerState, ControlOutput, Target
 
@@ -256,7 +257,15 @@ class CompiledLoop:
 
 
 def load_loop(model) -> CompiledLoop:
-    """The :class:`CompiledLoop` of ``model`` (compiled once per source content, cached in the process)."""
+    """The :class:`CompiledLoop` of ``model`` (compiled once per source content, cached in the process).
+
+    Raises
+    ------
+    GeneratedModelError
+        The model directory changed since :func:`~amv_codegen.runtime.model.load_model`
+        checked it (:func:`~amv_codegen.runtime.model.verified_manifest`); nothing is compiled.
+    """
+    verified_manifest(model.directory)  # the controller and rollout C are listed files: checked before compiling
     srcs = loop_sources(model)
     key = (str(Path(model.directory).resolve()), tuple(p.stat().st_mtime_ns if p.exists() else 0 for p in srcs))
     loop = _LOOPS.get(key)

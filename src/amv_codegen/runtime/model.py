@@ -2,22 +2,29 @@
 
 A model directory is what ``python -m derive MODEL.toml --out DIR`` writes
 (``DIR/<name>/``: C sources, ``.casadi`` files, ``MANIFEST.json`` and a copy
-of the model file).  No SymPy here.
+of the model file).  The runtime sizes its buffers and picks its symbols
+from ``MANIFEST.json``, so :func:`verified_manifest` checks the directory
+against it and against the current contract before anything is compiled or
+bound.  No SymPy here.
 """
 
 from __future__ import annotations
 
 import ctypes
+import hashlib
 import json
 import os
-from pathlib import Path
+from pathlib import Path, PurePosixPath
 
 import numpy as np
 
+from amv_codegen.contract import names
+from amv_codegen.contract.digest import contract_digest
+from amv_codegen.contract.signatures import expected_signatures, inertial_count
 from amv_codegen.runtime.compiled import CasadiFunction, bind_c_function, compile_library, find_compiler, warn_no_compiler
-from amv_codegen.spec.model import ModelSpec, load_model_spec
+from amv_codegen.spec.model import ModelFileError, ModelSpec, load_model_spec
 
-__all__ = ["load_model", "Model", "default_model_dir", "BUNDLED_MODEL"]
+__all__ = ["load_model", "Model", "GeneratedModelError", "verified_manifest", "default_model_dir", "BUNDLED_MODEL"]
 
 BUNDLED_MODEL = "pelican_2dof"
 
@@ -46,6 +53,209 @@ def _resolve(path: str | Path | None) -> Path:
     raise ValueError(f"{d} holds several models ({', '.join(p.name for p in subs)}); pass one of them")
 
 
+class GeneratedModelError(ValueError):
+    """A generated model directory that does not match its ``MANIFEST.json`` or the current contract.
+
+    The message is one line: the directory, what is wrong, and the command that regenerates it.
+    """
+
+
+#: MANIFEST keys the runtime reads.
+_REQUIRED_KEYS = ("model", "source", "source_sha256", "nq", "n_joints", "joints", "parametric_inertia", "trig_index",
+                  "functions", "contract_digest", "files")
+#: The integrity records (format 1 of :mod:`amv_codegen.contract.digest`): lacking only these means an older derive.
+_INTEGRITY_KEYS = ("contract_digest", "files")
+
+#: resolved directory -> (stats of the listed files, MANIFEST bytes) of the directories verified in this process:
+#: ``sim.run()`` loads its model on every call, and an unchanged directory is not hashed again.
+_VERIFIED: dict = {}
+
+
+def _sha256(data: bytes) -> str:
+    return hashlib.sha256(data).hexdigest()
+
+
+def _refuse(d: Path, what: str, m=None) -> GeneratedModelError:
+    src = m.get("source") if isinstance(m, dict) else None
+    src = src if isinstance(src, str) and src else "MODEL.toml"
+    return GeneratedModelError(f"{d}: {what}; regenerate with `python -m derive {src} --out {d.parent}`")
+
+
+def _files_key(d: Path, files) -> tuple | None:
+    """``(size, mtime_ns, ctime_ns)`` of every listed file; None when one is missing (then nothing is cached).
+
+    The ctime is in the key too: it changes on every write and, unlike the
+    mtime, cannot be set back (``touch -r``, ``cp -p``).
+    """
+    base = os.fspath(d)  # os.path on strings: a Path per file would cost more than the stat
+    out = []
+    try:
+        for rel in files:
+            st = os.stat(os.path.join(base, rel))
+            out.append((st.st_size, st.st_mtime_ns, st.st_ctime_ns))
+    except OSError:
+        return None
+    return tuple(out)
+
+
+def _is_entry(e) -> bool:
+    """A function entry with the members the runtime reads."""
+    return (isinstance(e, dict) and all(k in e for k in ("name", "symbol", "inputs", "outputs"))
+            and all(isinstance(e[k], list) and all(isinstance(a, dict) and "name" in a and "shape" in a for a in e[k])
+                    for k in ("inputs", "outputs")))
+
+
+def _check_structure(d: Path, m) -> None:
+    """The MANIFEST has the keys and types the runtime indexes, so a bad one is refused rather than a KeyError."""
+    if not isinstance(m, dict):
+        raise _refuse(d, "MANIFEST.json is not a JSON object")
+    missing = [k for k in _REQUIRED_KEYS if k not in m]
+    if missing:
+        old = " (written by an older derive: the generation is stale)" if set(missing) <= set(_INTEGRITY_KEYS) else ""
+        raise _refuse(d, f"MANIFEST.json lacks {', '.join(missing)}{old}", m)
+    files = m["files"]
+    if not (isinstance(files, dict) and all(isinstance(v, str) for v in files.values())):
+        raise _refuse(d, "MANIFEST.json 'files' is not an object of path: sha256", m)
+    for rel in files:
+        p = PurePosixPath(rel)
+        if not rel or p.is_absolute() or ".." in p.parts or "\\" in rel:
+            raise _refuse(d, f"MANIFEST.json 'files' lists {rel!r}, not a path inside the model directory", m)
+    if not (isinstance(m["functions"], list) and all(_is_entry(e) for e in m["functions"])):
+        raise _refuse(d, "MANIFEST.json 'functions' is not a list of {name, symbol, inputs, outputs}", m)
+    for k, t in (("model", str), ("nq", int), ("n_joints", int)):
+        if type(m[k]) is not t:
+            raise _refuse(d, f"MANIFEST.json {k!r} = {m[k]!r} is not a{'n integer' if t is int else ' string'}", m)
+
+
+def _check_files(d: Path, m: dict) -> None:
+    """model.toml is the file derive read; every file the runtime reads is listed; every listed file is intact."""
+    files = m["files"]
+    try:
+        toml_sha = _sha256((d / "model.toml").read_bytes())
+    except OSError:
+        raise _refuse(d, "model.toml is missing", m) from None
+    if toml_sha != m["source_sha256"]:
+        raise _refuse(d, "model.toml was edited after generation (its sha256 is not MANIFEST.json's source_sha256)", m)
+    pre = names.c_prefix(m["model"])
+    needed = ["model.toml", *(f"{e['symbol']}{ext}" for e in m["functions"] for ext in (".c", ".h", ".casadi")),
+              *(f"{pre}{part}{ext}" for part in ("controller", "rollout") for ext in (".c", ".h"))]
+    unlisted = [r for r in needed if r not in files]
+    if unlisted:
+        more = f" (and {len(unlisted) - 1} more)" if len(unlisted) > 1 else ""
+        raise _refuse(d, f"MANIFEST.json 'files' does not list {unlisted[0]}{more}", m)
+    for rel in sorted(files):
+        try:
+            data = (d / rel).read_bytes()
+        except FileNotFoundError:
+            raise _refuse(d, f"{rel} is missing", m) from None
+        except OSError as exc:
+            raise _refuse(d, f"{rel} cannot be read ({exc.strerror})", m) from None
+        if _sha256(data) != files[rel]:
+            raise _refuse(d, f"{rel} was edited after generation (its sha256 is not the one MANIFEST.json records)", m)
+
+
+def _check_model(d: Path, m: dict, spec: ModelSpec) -> None:
+    """The MANIFEST describes model.toml's model; each function has its symbol and the contract's shapes."""
+    n = spec.n_joints
+    if m["model"] != spec.name:
+        raise _refuse(d, f"MANIFEST.json model {m['model']!r} is not model.toml's {spec.name!r}", m)
+    if m["n_joints"] != n or m["nq"] != 6 + n:
+        raise _refuse(d, f"MANIFEST.json nq = {m['nq']}, n_joints = {m['n_joints']}, model.toml's are {6 + n}, {n}", m)
+    if m["joints"] != [{"name": j.name, "type": j.type} for j in spec.joints]:
+        raise _refuse(d, "MANIFEST.json joints are not model.toml's", m)
+    revolute = [6 + i for i, j in enumerate(spec.joints) if j.type == "revolute"]
+    if m["trig_index"] != [3, 4, 5, *revolute]:
+        raise _refuse(d, f"MANIFEST.json trig_index {m['trig_index']} is not psi, theta, phi and the revolute joints "
+                         f"{[3, 4, 5, *revolute]}", m)
+    parametric = m["parametric_inertia"]
+    if type(parametric) is not bool:
+        raise _refuse(d, f"MANIFEST.json parametric_inertia = {parametric!r} is not true or false", m)
+    defaults = m.get("inertial_defaults")
+    if parametric and not (isinstance(defaults, list) and len(defaults) == inertial_count(n)
+                           and all(type(x) in (int, float) for x in defaults)):
+        raise _refuse(d, f"MANIFEST.json inertial_defaults is not {inertial_count(n)} numbers", m)
+    expected = expected_signatures(n, len(revolute), parametric)
+    recorded = [e["name"] for e in m["functions"]]
+    if sorted(recorded) != sorted(expected):
+        raise _refuse(d, f"MANIFEST.json functions {recorded} are not the contract's {list(expected)}", m)
+    for e in m["functions"]:
+        fn = e["name"]
+        if e["symbol"] != names.symbol(spec.name, fn):
+            raise _refuse(d, f"function {fn} has symbol {e['symbol']!r}, not {names.symbol(spec.name, fn)!r}", m)
+        for kind in ("inputs", "outputs"):
+            rec = [[a["name"], a["shape"]] for a in e[kind]]
+            exp = expected[fn][kind]
+            if rec != exp:
+                bad = next((i for i, (r, x) in enumerate(zip(rec, exp)) if r != x), None)
+                what = (f"{kind} {[r[0] for r in rec]}, the contract's are {[x[0] for x in exp]}" if bad is None
+                        or rec[bad][0] != exp[bad][0] else
+                        f"{kind[:-1]} {rec[bad][0]} has shape {rec[bad][1]}, the model's is {exp[bad][1]}")
+                raise _refuse(d, f"function {fn}: {what}", m)
+
+
+def verified_manifest(directory: str | Path) -> dict:
+    """The ``MANIFEST.json`` of a generated model directory, after checking the directory against it.
+
+    The checks, in order: ``MANIFEST.json`` is a JSON object with the keys
+    and types the runtime reads; its ``contract_digest`` is
+    :func:`amv_codegen.contract.digest.contract_digest` (else the directory
+    was generated for another contract and is stale); ``model.toml`` hashes
+    to ``source_sha256``; every file the runtime reads is listed in
+    ``files``, and every listed file exists with its sha256; model name,
+    ``nq``, joints and ``trig_index`` are model.toml's; every function has
+    the symbol :func:`amv_codegen.contract.names.symbol` and the input and
+    output names and shapes of
+    :func:`amv_codegen.contract.signatures.expected_signatures`.
+
+    A directory is checked once per process while its MANIFEST bytes and its
+    listed files' sizes, mtimes and ctimes stay the same.
+
+    Parameters
+    ----------
+    directory : str or Path
+        A model directory (``DIR/<name>``, holding ``MANIFEST.json``).
+
+    Returns
+    -------
+    dict
+        The parsed manifest (a new dict on every call).
+
+    Raises
+    ------
+    GeneratedModelError
+        The first check that fails, in one line that names the file or field.
+    """
+    d = Path(directory)
+    try:
+        text = (d / "MANIFEST.json").read_bytes()
+    except OSError as exc:
+        raise _refuse(d, f"cannot read MANIFEST.json ({exc.strerror})") from None
+    try:
+        m = json.loads(text)
+    except ValueError as exc:  # JSONDecodeError and UnicodeDecodeError
+        raise _refuse(d, f"MANIFEST.json is not valid JSON ({exc})") from None
+    resolved = d.resolve()
+    hit = _VERIFIED.get(resolved)
+    if hit is not None and hit[1] == text and hit[0] == _files_key(d, m["files"]):
+        return m  # the same MANIFEST bytes passed every check, and no listed file changed since
+    _check_structure(d, m)
+    # stats taken before the checks: a file that changes while they run gets another key and is checked next time
+    key = _files_key(d, m["files"])
+    current = contract_digest()
+    if m["contract_digest"] != current:
+        raise _refuse(d, f"generated for another contract (contract_digest {str(m['contract_digest'])[:12]}..., this "
+                         f"runtime's {current[:12]}...): the generation is stale", m)
+    _check_files(d, m)
+    try:
+        spec = load_model_spec(d / "model.toml", default_name=m["model"])
+    except ModelFileError as exc:
+        raise _refuse(d, f"model.toml: field {exc.field!r}: {exc.problem}", m) from None
+    _check_model(d, m, spec)
+    if key is not None:
+        _VERIFIED[resolved] = (key, text)
+    return m
+
+
 def _vec(x, n: int, name: str) -> np.ndarray:
     if type(x) is np.ndarray and x.shape == (n,):
         return x
@@ -69,6 +279,7 @@ class _Lazy:
         self._table, self._dir, self._entry, self._tag, self._use_c = table, directory, entry, tag, use_c
 
     def bind(self):
+        verified_manifest(self._dir)  # the files may have changed since load_model: never compile unchecked C
         e = self._entry
         in_sizes = [int(i["shape"][0]) for i in e["inputs"]]
         out_shapes = [tuple(o["shape"]) for o in e["outputs"]]
@@ -348,11 +559,17 @@ def load_model(path: str | Path | None = None, *, backend: str = "auto") -> Mode
         ``"c"`` compiles the C sources (cached) and binds them with ctypes;
         ``"casadi"`` loads the serialized functions; ``"auto"`` prefers C and
         falls back to CasADi, warning once, when no compiler is found.
+
+    Raises
+    ------
+    GeneratedModelError
+        The directory fails a check of :func:`verified_manifest` (tampered,
+        incomplete or stale); nothing is compiled or bound.
     """
     if backend not in ("auto", "c", "casadi"):
         raise ValueError(f"backend must be one of 'auto', 'c', 'casadi', got {backend!r}")
     d = _resolve(path)
-    manifest = json.loads((d / "MANIFEST.json").read_text())
+    manifest = verified_manifest(d)
     spec = load_model_spec(d / "model.toml", default_name=manifest["model"])
     use_c = backend in ("auto", "c")
     if use_c and find_compiler() is None:
