@@ -598,11 +598,14 @@ def _derive_parametric(model, cache: Path):
     import sys
     import tempfile
 
-    from amv_codegen.runtime.model import load_model
+    from amv_codegen.runtime.model import GeneratedModelError, load_model
 
     target = cache / model.name
     if (target / "MANIFEST.json").exists():
-        return load_model(target)
+        try:
+            return load_model(target)
+        except GeneratedModelError:  # derived for another contract or edited: derive it again below
+            pass
     src = Path(model.directory) / "model.toml"
     if not src.exists():
         return None
