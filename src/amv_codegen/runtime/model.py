@@ -99,9 +99,10 @@ def _files_key(d: Path, files) -> tuple | None:
 
 
 def _is_entry(e) -> bool:
-    """A function entry with the members the runtime reads."""
-    return (isinstance(e, dict) and all(k in e for k in ("name", "symbol", "inputs", "outputs"))
-            and all(isinstance(e[k], list) and all(isinstance(a, dict) and "name" in a and "shape" in a for a in e[k])
+    """A function entry with the members the runtime reads, names as strings."""
+    return (isinstance(e, dict) and isinstance(e.get("name"), str) and isinstance(e.get("symbol"), str)
+            and all(isinstance(e.get(k), list) and all(isinstance(a, dict) and isinstance(a.get("name"), str)
+                                                       and "shape" in a for a in e[k])
                     for k in ("inputs", "outputs")))
 
 
@@ -252,6 +253,8 @@ def verified_manifest(directory: str | Path) -> dict:
         raise _refuse(d, f"model.toml: field {exc.field!r}: {exc.problem}", m) from None
     _check_model(d, m, spec)
     if key is not None:
+        if len(_VERIFIED) >= 64:
+            _VERIFIED.clear()
         _VERIFIED[resolved] = (key, text)
     return m
 
