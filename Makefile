@@ -33,7 +33,7 @@ derive: $(STAMP)
 # derive writes generated/<model>/firmware/ too; this target also checks that it
 # builds warning-free as C99 (float and double) with the host compiler.
 firmware: derive
-	$(PY) -m derive.firmware_check $(OUT)/$$($(PY) -c "from amv_codegen.modelspec import load_model_spec as l; print(l('$(MODEL)').name)")/firmware
+	$(PY) -m derive.firmware_check $(OUT)/$$($(PY) -c "from amv_codegen.spec.model import load_model_spec as l; print(l('$(MODEL)').name)")/firmware
 
 check-generated: $(STAMP)
 	$(PY) -m derive.check $(MODEL) --against $(OUT)

@@ -1,5 +1,5 @@
 /* The generated function called n times from a plain C loop: the kernel's own time, no Python.
- * Compiled by bench/call_overhead.py with the flags of amv_codegen.compiled.CFLAGS. */
+ * Compiled by bench/call_overhead.py with the flags of amv_codegen.runtime.compiled.CFLAGS. */
 #define _POSIX_C_SOURCE 199309L
 #include <time.h>
 

@@ -118,7 +118,7 @@ extern "C" {
 #define AMV_PELICAN_2DOF_SAT_Q_REF_1 (1UL << 8)  /* q*_1 */
 #define AMV_PELICAN_2DOF_SAT_Q_REF_2 (1UL << 9)  /* q*_2 */
 
-/* Packed parameters (amv_codegen.packing.params_layout): 58 doubles, offsets (flags, counts and masks stored as doubles). */
+/* Packed parameters (amv_codegen.contract.layouts.params_layout): 58 doubles, offsets (flags, counts and masks stored as doubles). */
 #define AMV_PELICAN_2DOF_PARAMS_SIZE 58
 #define AMV_PELICAN_2DOF_PARAMS_DT 0  /* dt (1) */
 #define AMV_PELICAN_2DOF_PARAMS_RP_KP 1  /* rp_kp (1) */
@@ -153,7 +153,7 @@ extern "C" {
 #define AMV_PELICAN_2DOF_PARAMS_PAYLOAD 54  /* payload (4) */
 #define AMV_PELICAN_2DOF_PARAMS_INERTIAL 58  /* inertial (ni = 0) */
 
-/* Packed controller state (amv_codegen.packing.ctrl_state_layout): 11 doubles, offsets (flags, counts and masks stored as doubles). */
+/* Packed controller state (amv_codegen.contract.layouts.ctrl_state_layout): 11 doubles, offsets (flags, counts and masks stored as doubles). */
 #define AMV_PELICAN_2DOF_CTRL_STATE_SIZE 11
 #define AMV_PELICAN_2DOF_CTRL_STATE_GAMMA_R 0  /* gamma_r (ng = 6) */
 #define AMV_PELICAN_2DOF_CTRL_STATE_INT_XY 6  /* int_xy (2) */
@@ -161,13 +161,13 @@ extern "C" {
 #define AMV_PELICAN_2DOF_CTRL_STATE_INT_YAW 9  /* int_yaw (1) */
 #define AMV_PELICAN_2DOF_CTRL_STATE_STEPS 10  /* steps (1) */
 
-/* Packed target (amv_codegen.packing.target_layout): 13 doubles, offsets (flags, counts and masks stored as doubles). */
+/* Packed target (amv_codegen.contract.layouts.target_layout): 13 doubles, offsets (flags, counts and masks stored as doubles). */
 #define AMV_PELICAN_2DOF_TARGET_SIZE 13
 #define AMV_PELICAN_2DOF_TARGET_X_ED 0  /* x_ed (6) */
 #define AMV_PELICAN_2DOF_TARGET_DX_ED 6  /* dx_ed (6) */
 #define AMV_PELICAN_2DOF_TARGET_HAS_RATE 12  /* has_rate (1) */
 
-/* Packed command (amv_codegen.packing.output_layout): 28 doubles, offsets (flags, counts and masks stored as doubles). */
+/* Packed command (amv_codegen.contract.layouts.output_layout): 28 doubles, offsets (flags, counts and masks stored as doubles). */
 #define AMV_PELICAN_2DOF_COMMAND_SIZE 28
 #define AMV_PELICAN_2DOF_COMMAND_COMMANDS 0  /* commands (nu = 6) */
 #define AMV_PELICAN_2DOF_COMMAND_GAMMA_R 6  /* gamma_r (ng = 6) */

@@ -135,7 +135,7 @@ static int amv_pelican_2dof_integrate(const amv_pelican_2dof_params* p, int meth
     return 0;
 }
 
-/* The divergence test of amv_codegen.sim.core._check_state: a STOP_* code or -1 (fine);
+/* The divergence test of amv_codegen.sim.result.check_state: a STOP_* code or -1 (fine);
  * sc = amv_pelican_2dof_angles_sc(chi). */
 static int amv_pelican_2dof_check_state(const amv_pelican_2dof_rollout_config* cfg, const double* chi, const double* dchi, const double* sc)
 {

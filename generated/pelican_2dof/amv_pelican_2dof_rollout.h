@@ -59,7 +59,7 @@ extern "C" {
 #define AMV_PELICAN_2DOF_STOP_NUMERICAL_ERROR 7  /* a generated kernel failed or the mass matrix was exactly singular */
 #define AMV_PELICAN_2DOF_STOP_BAD_ARGUMENT 8  /* an argument is invalid (NULL pointer, n_periods < 1, control_every < 1, dt <= 0, unknown integrator, log too short) */
 
-/* Packed rollout settings (amv_codegen.packing.rollout_config_layout). */
+/* Packed rollout settings (amv_codegen.contract.layouts.rollout_config_layout). */
 #define AMV_PELICAN_2DOF_ROLLOUT_CONFIG_SIZE 6
 #define AMV_PELICAN_2DOF_ROLLOUT_CONFIG_DT 0  /* dt */
 #define AMV_PELICAN_2DOF_ROLLOUT_CONFIG_CONTROL_EVERY 1  /* control_every */
@@ -68,7 +68,7 @@ extern "C" {
 #define AMV_PELICAN_2DOF_ROLLOUT_CONFIG_MAX_ABS_COORDINATE 4  /* max_abs_coordinate */
 #define AMV_PELICAN_2DOF_ROLLOUT_CONFIG_MAX_ABS_RATE 5  /* max_abs_rate */
 
-/* Packed simulation state (amv_codegen.packing.sim_state_layout). */
+/* Packed simulation state (amv_codegen.contract.layouts.sim_state_layout). */
 #define AMV_PELICAN_2DOF_SIM_SIZE 28
 #define AMV_PELICAN_2DOF_SIM_CHI 0  /* chi (nq = 8) */
 #define AMV_PELICAN_2DOF_SIM_DCHI 8  /* dchi (nq = 8) */
@@ -79,7 +79,7 @@ extern "C" {
 #define AMV_PELICAN_2DOF_SIM_STEPS 26  /* steps (1) */
 #define AMV_PELICAN_2DOF_SIM_K 27  /* k (1) */
 
-/* Log arrays: index in the pointer array of amv_pelican_2dof_rollout_packed (amv_codegen.packing.LOG_FIELDS). */
+/* Log arrays: index in the pointer array of amv_pelican_2dof_rollout_packed (amv_codegen.contract.layouts.LOG_FIELDS). */
 #define AMV_PELICAN_2DOF_LOG_COUNT 12
 #define AMV_PELICAN_2DOF_LOG_T 0  /* double, 1 per row */
 #define AMV_PELICAN_2DOF_LOG_CHI 1  /* double, 8 per row */

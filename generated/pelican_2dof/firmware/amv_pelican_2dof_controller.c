@@ -101,7 +101,7 @@ int amv_pelican_2dof_model_fd_commands(const amv_pelican_2dof_params* p, const A
 
 AMV_REAL amv_pelican_2dof_wrap_angle(AMV_REAL a)
 {
-    /* as amv_codegen.controller.clik._wrap: fmod, shift to (-pi, pi] */
+    /* as amv_codegen.laws.ops.wrap_to_pi: fmod, shift to (-pi, pi] */
     AMV_REAL w = AMV_FMOD(a + AMV_PELICAN_2DOF_PI, AMV_R(2.0) * AMV_PELICAN_2DOF_PI);
     if (w < AMV_R(0.0)) w += AMV_R(2.0) * AMV_PELICAN_2DOF_PI;
     w -= AMV_PELICAN_2DOF_PI;
@@ -126,7 +126,7 @@ static AMV_REAL amv_pelican_2dof_np_clip(AMV_REAL x, AMV_REAL lo, AMV_REAL hi)
 
 void amv_pelican_2dof_euler_zyx(const AMV_REAL* R, AMV_REAL* euler)
 {
-    /* R column-major: R(i, j) = R[i + 3 j]; as amv_codegen.rotations.matrix_to_euler_zyx */
+    /* R column-major: R(i, j) = R[i + 3 j]; as amv_codegen.laws.rotations.matrix_to_euler_zyx */
     AMV_REAL s = -R[2];
     s = (s < AMV_R(1.0)) ? s : AMV_R(1.0);
     s = (s > -AMV_R(1.0)) ? s : -AMV_R(1.0);
@@ -275,7 +275,7 @@ static void amv_pelican_2dof_lu_solve_6(const AMV_REAL* lu, const int* piv, AMV_
 }
 
 /* The 3x3 system M x = r, M row-major (Cramer's rule; LU when |det| <= 1e-6 (sum |M_ij|)^3),
- * as amv_codegen.controller.hierarchy._solve3.  Returns 0, or -1 if M is exactly singular. */
+ * as amv_codegen.laws.hierarchy._solve3.  Returns 0, or -1 if M is exactly singular. */
 static int amv_pelican_2dof_solve3(const AMV_REAL* M, const AMV_REAL* r, AMV_REAL* x)
 {
     const AMV_REAL a = M[0], b = M[1], c = M[2], d = M[3], e = M[4], f = M[5], g = M[6], h = M[7], i = M[8];

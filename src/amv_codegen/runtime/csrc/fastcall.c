@@ -2,7 +2,7 @@
  * _amv_fastcall: call a CasADi-generated C function from Python with a fraction of a microsecond of
  * overhead (no ctypes argument conversion, no buffer copies).
  *
- * Hand-written and model-independent; compiled at run time by amv_codegen.compiled.fastcall_module()
+ * Hand-written and model-independent; compiled at run time by amv_codegen.runtime.compiled.fastcall_module()
  * against this interpreter's and numpy's headers.
  *
  *   k = Kernel(address, in_sizes, out_shapes, sz_arg, sz_res, sz_iw, sz_w)
@@ -12,7 +12,7 @@
  * address is the C function `int f(const double** arg, double** res, casadi_int* iw, double* w, int mem)`
  * (from ctypes).  An input qualifies when it is a numpy float64 array (native byte order), C- or
  * F-contiguous, of exactly in_sizes[i] elements, with ndim 1 or ndim 2 and one dimension 1 (the shapes
- * amv_codegen.model._vec accepts without copying).  Otherwise k(...) returns None / run returns the
+ * amv_codegen.runtime.model._vec accepts without copying).  Otherwise k(...) returns None / run returns the
  * index, nothing is written, and the Python caller converts and retries or raises its ValueError.
  * Outputs are float64 arrays of out_shapes[j] in Fortran order (CasADi's column-major dense layout);
  * run requires writable F-contiguous float64 arrays of the right size.  A non-zero status of the C
