@@ -210,6 +210,28 @@ def _defaults(v: SymbolicVehicle) -> list[tuple[str, str]]:
     return out
 
 
+def _log_writes(v: SymbolicVehicle) -> list[str]:
+    """The blocks of the rollout's ``write_row``, in :data:`~amv_codegen.contract.layouts.LOG_WRITE_ORDER`.
+
+    Each is a Jinja2 snippet (rendered in the template's context); the actuator's
+    command groups are copied from ``c->commands``.
+    """
+    by_name = {f.name: f for f in layouts.LOG_FIELDS}
+    out = []
+    for name in layouts.LOG_WRITE_ORDER:
+        if name != layouts.COMMANDS:
+            out.append(by_name[name].c_write)
+            continue
+        for grp in actuator_for(v.spec).groups:
+            if grp.size == 1:
+                out.append(f"    if (log->{grp.name}) log->{grp.name}[k] = c->commands[{grp.offset}];")
+            else:
+                cols = "{{ M }}NJ" if grp.size == "nj" else str(grp.size)
+                out.append(f"    if (log->{grp.name}) {{\n        for (i = 0; i < {cols}; ++i) "
+                           f"log->{grp.name}[{cols} * k + i] = c->commands[{grp.offset} + i];\n    }}")
+    return out
+
+
 def _banner(v: SymbolicVehicle, em: Emitter, lines: list[str]) -> str:
     out = [
         f"/* {HEADER_TAG}.",
@@ -241,9 +263,10 @@ def render_context(v: SymbolicVehicle, em: Emitter) -> dict:
         "rollout_config": _layout_ctx(layouts.rollout_config_layout(), "ROLLOUT_CONFIG", M),
     }
     log_fields = []
-    for name, cols, ctype, unit, doc in layouts.LOG_FIELDS:
-        ncols = cols if isinstance(cols, int) else layouts.symbolic_sizes(n, ni)[cols]
-        log_fields.append({"name": name, "cols": ncols, "ctype": ctype, "unit": unit, "doc": doc.replace("AMV_<MODEL>_", M)})
+    for f in layouts.LOG_FIELDS:
+        ncols = f.cols if isinstance(f.cols, int) else layouts.symbolic_sizes(n, ni)[f.cols]
+        log_fields.append({"name": f.name, "cols": ncols, "ctype": f.ctype, "unit": f.unit,
+                           "doc": f.doc.replace("AMV_<MODEL>_", M)})
     return {
         "model": model,
         "p": p,
@@ -258,9 +281,7 @@ def render_context(v: SymbolicVehicle, em: Emitter) -> dict:
         "k": {kc["name"]: kc for kc in kernels},
         "layouts": layout_ctx,
         "log_fields": log_fields,
-        # the actuator's commands as logged (the rollout's write_row)
-        "command_groups": [{"name": grp.name, "offset": grp.offset, "size": grp.size,
-                            "cols": f"{M}NJ" if grp.size == "nj" else grp.size} for grp in actuator_for(v.spec).groups],
+        "log_writes": _log_writes(v),
         "sat_bits": layouts.saturation_bits(n),
         "stop_reasons": layouts.STOP_REASONS,
         "integrators": integrators.REGISTRY,

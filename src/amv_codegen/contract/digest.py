@@ -38,7 +38,8 @@ def _content() -> dict:
     return {
         "format_version": FORMAT_VERSION,
         "layouts": fields,
-        "log_fields": [list(f) for f in layouts.LOG_FIELDS],
+        "log_fields": [{k: v for k, v in dataclasses.asdict(f).items() if k != "python"} for f in layouts.LOG_FIELDS],
+        "log_write_order": list(layouts.LOG_WRITE_ORDER),
         "stop_reasons": [list(r) for r in layouts.STOP_REASONS],
         "kernels": list(layouts.KERNELS),
         "symbolic_sizes": {str(n): layouts.symbolic_sizes(n) for n in n_values},

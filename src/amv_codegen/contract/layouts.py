@@ -23,7 +23,9 @@ Numpy only; no SymPy, no CasADi.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import ctypes
+from dataclasses import dataclass, field
+from typing import Callable
 
 import numpy as np
 
@@ -42,6 +44,10 @@ __all__ = [
     "output_layout",
     "rollout_config_layout",
     "LOG_FIELDS",
+    "LogField",
+    "LOG_WRITE_ORDER",
+    "LOG_DTYPES",
+    "COMMANDS",
     "saturation_bits",
     "symbolic_sizes",
 ]
@@ -231,20 +237,103 @@ ROLLOUT_CONFIG_FIELDS = (
     Field("max_abs_rate", 1, "real", "m/s, rad/s", "divergence bound on every |dchi_i|"),
 )
 
-#: Log arrays of the rollout, one row per control period, row-major: (name, columns, C type, unit, doc).
+@dataclass(frozen=True)
+class LogField:
+    """One logged quantity, one row per control period: its C buffer, how each loop fills it.
+
+    Attributes
+    ----------
+    name : str
+        Log field, C log member and ``Result`` attribute.
+    cols : int or str
+        Columns per row: an int or a symbolic size (``"nq"``, ``"ng"``, ``"nj"``).
+    ctype : str
+        ``"double"``, ``"int"`` or ``"unsigned long"`` (the C buffer's element type).
+    unit : str
+        Unit and frame, for the generated header.
+    doc : str
+        Meaning, for the generated header.
+    c_write : str
+        The lines of the rollout's ``write_row`` that fill row ``k`` (a Jinja2 snippet of
+        ``rollout.c.j2``: ``log``, ``k``, ``t``, ``s`` (the sim state), ``c`` (the period's
+        command output), ``sc``, ``p``, ``i``, ``M`` in scope); empty when another
+        field's block writes it too (``ee_euler`` with ``ee_pos``).
+    python : callable or None
+        Its row in the Python reference loop, ``python(chi, dchi, out, state)`` with the
+        measured state, the :class:`~amv_codegen.laws.hierarchy.ControlOutput` and the
+        controller state after the period's update; None for what the loop derives
+        otherwise (``t``, the end-effector pose, the actuator's command groups).
+    """
+
+    name: str
+    cols: int | str
+    ctype: str
+    unit: str
+    doc: str
+    c_write: str = ""
+    python: Callable | None = field(default=None, compare=False)
+
+
+def _rows(name: str, n: str, src: str) -> str:
+    """``write_row`` lines copying ``n`` values from ``src[i]`` into row k of ``log->name``."""
+    return (f"    if (log->{name}) {{\n        for (i = 0; i < {{{{ M }}}}{n}; ++i) "
+            f"log->{name}[{{{{ M }}}}{n} * k + i] = {src}[i];\n    }}")
+
+
+_EE_POSE_C = """\
+    if (log->ee_pos || log->ee_euler) {
+        double pe[3], Re[9], eu[3];
+        if ({{ p }}model_clik_kinematics(p, s->chi, sc, pe, Re, 0, 0)) {
+            pe[0] = pe[1] = pe[2] = NAN;
+            Re[0] = Re[1] = Re[2] = Re[5] = Re[8] = NAN;
+        }
+        {{ p }}euler_zyx(Re, eu);
+        for (i = 0; i < 3; ++i) {
+            if (log->ee_pos) log->ee_pos[3 * k + i] = pe[i];
+            if (log->ee_euler) log->ee_euler[3 * k + i] = eu[i];
+        }
+    }"""
+
+_INTEGRALS_C = """\
+    if (log->integrals) {
+        log->integrals[4 * k + 0] = s->ctrl.int_xy[0];
+        log->integrals[4 * k + 1] = s->ctrl.int_xy[1];
+        log->integrals[4 * k + 2] = s->ctrl.int_z;
+        log->integrals[4 * k + 3] = s->ctrl.int_yaw;
+    }"""
+
+#: Marker in :data:`LOG_WRITE_ORDER` for the actuator's command groups (written from ``c->commands``).
+COMMANDS = "<commands>"
+
+#: The logged fields, one row per control period, row-major: the one registry of the log
+#: (the C log struct and ``LOG_<NAME>`` indices in this order, the ctypes buffers, the batch
+#: logs, both loops, ``Result``).  The commands are the model actuator's groups.
 LOG_FIELDS = (
-    ("t", 1, "double", "s", "time of the period's start, k * control_every * dt"),
-    ("chi", "nq", "double", "m, rad", "state at t"),
-    ("dchi", "nq", "double", "m/s, rad/s", "rates at t"),
-    ("gamma_r", "ng", "double", "m, rad", "CLIK references used in the period"),
-    *((g.name, g.size, "double", g.unit, g.doc) for g in IdealWrench.groups),
-    ("ee_pos", 3, "double", "m (world)", "end-effector position p_e at t"),
-    ("ee_euler", 3, "double", "rad", "end-effector ZYX angles (yaw, pitch, roll) at t"),
-    ("dls_active", 1, "int", "0/1", "the CLIK used damped least squares"),
-    ("saturation", 1, "unsigned long", "bits", "AMV_<MODEL>_SAT_* bits of what a limit clipped"),
-    ("integrals", 4, "double", "m s, m s, m s, rad s",
-     "controller integrals [int_x, int_y (heading frame), int_z, int_yaw] after the period's update (the values its law used)"),
+    LogField("t", 1, "double", "s", "time of the period's start, k * control_every * dt", "    if (log->t) log->t[k] = t;"),
+    LogField("chi", "nq", "double", "m, rad", "state at t", _rows("chi", "NQ", "s->chi"),
+             lambda chi, dchi, out, st: chi),
+    LogField("dchi", "nq", "double", "m/s, rad/s", "rates at t", _rows("dchi", "NQ", "s->dchi"),
+             lambda chi, dchi, out, st: dchi),
+    LogField("gamma_r", "ng", "double", "m, rad", "CLIK references used in the period", _rows("gamma_r", "NG", "c->gamma_r"),
+             lambda chi, dchi, out, st: out.gamma_r),
+    *(LogField(g.name, g.size, "double", g.unit, g.doc) for g in IdealWrench.groups),
+    LogField("ee_pos", 3, "double", "m (world)", "end-effector position p_e at t", _EE_POSE_C),
+    LogField("ee_euler", 3, "double", "rad", "end-effector ZYX angles (yaw, pitch, roll) at t"),
+    LogField("dls_active", 1, "int", "0/1", "the CLIK used damped least squares",
+             "    if (log->dls_active) log->dls_active[k] = c->dls_active;", lambda chi, dchi, out, st: out.dls_active),
+    LogField("saturation", 1, "unsigned long", "bits", "AMV_<MODEL>_SAT_* bits of what a limit clipped",
+             "    if (log->saturation) log->saturation[k] = c->saturation;", lambda chi, dchi, out, st: out.saturated),
+    LogField("integrals", 4, "double", "m s, m s, m s, rad s",
+             "controller integrals [int_x, int_y (heading frame), int_z, int_yaw] after the period's update "
+             "(the values its law used)", _INTEGRALS_C,
+             lambda chi, dchi, out, st: (st.int_xy[0], st.int_xy[1], st.int_z, st.int_yaw)),
 )
+
+#: numpy dtype of each C element type of a log buffer.
+LOG_DTYPES = {"double": np.dtype(np.float64), "int": np.dtype(np.intc), "unsigned long": np.dtype(ctypes.c_ulong)}
+
+#: The order of the blocks of the rollout's ``write_row`` (fields by name; :data:`COMMANDS` for the actuator's).
+LOG_WRITE_ORDER = ("t", "chi", "dchi", "gamma_r", "integrals", COMMANDS, "ee_pos", "dls_active", "saturation")
 
 
 def params_layout(n_joints: int, n_inertial: int = 0) -> Layout:

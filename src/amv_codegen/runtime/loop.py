@@ -237,10 +237,9 @@ class CompiledLoop:
         """Preallocated log buffers for ``rows`` periods (``{name: array}``, C-contiguous)."""
         sizes = layouts.symbolic_sizes(self.n)
         out = {}
-        for name, cols, ctype, _, _ in layouts.LOG_FIELDS:
-            ncols = cols if isinstance(cols, int) else sizes[cols]
-            dtype = {"double": np.float64, "int": np.intc, "unsigned long": np.dtype(ctypes.c_ulong)}[ctype]
-            out[name] = np.zeros((rows,) if ncols == 1 else (rows, ncols), dtype=dtype)
+        for f in layouts.LOG_FIELDS:
+            ncols = f.cols if isinstance(f.cols, int) else sizes[f.cols]
+            out[f.name] = np.zeros((rows,) if ncols == 1 else (rows, ncols), dtype=layouts.LOG_DTYPES[f.ctype])
         return out
 
     def rollout(self, params: np.ndarray, config: np.ndarray, target: np.ndarray, sim: np.ndarray,
@@ -249,8 +248,8 @@ class CompiledLoop:
 
         ``log`` is from :meth:`new_log`; rows are written at their global index ``sim.k``.
         """
-        for i, (name, *_rest) in enumerate(layouts.LOG_FIELDS):
-            self._log_ptrs[i] = log[name].ctypes.data
+        for i, f in enumerate(layouts.LOG_FIELDS):
+            self._log_ptrs[i] = log[f.name].ctypes.data
         capacity = int(log["t"].shape[0])
         rc = self._rollout(params.ctypes.data, params.size, config.ctypes.data, target.ctypes.data, sim.ctypes.data,
                            int(max_rows), self._log_ptrs, capacity)

@@ -214,7 +214,7 @@ def run_batch(
     n = int(model.n_joints)
     nq = 6 + n
 
-    names = [f[0] for f in layouts.LOG_FIELDS]
+    names = [f.name for f in layouts.LOG_FIELDS]
     if log is None:
         fields = []
     elif isinstance(log, str):

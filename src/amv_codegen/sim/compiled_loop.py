@@ -118,14 +118,8 @@ def run_compiled(model, cfg: SimConfig, scn, tgt: Target, chi0: np.ndarray, dchi
 
     if progress is not None:
         progress(1.0)
-    res = make_result(
-        model, cfg, scn, tgt, t=take("t"), chi=take("chi"), dchi=take("dchi"), gamma_r=take("gamma_r"),
-        **{grp.name: take(grp.name).reshape(rows, grp.count(n)) if grp.size != 1 else take(grp.name)
-           for grp in model.actuator.groups},
-        ee_pos=take("ee_pos"), ee_euler=take("ee_euler"), dls_active=take("dls_active").astype(bool),
-        saturated=take("saturation") != 0, integrals=take("integrals"), status=status, divergence=divergence,
-        final_state=controller_state(st),
-    )
+    res = make_result(model, cfg, scn, tgt, logs={name: take(name) for name in log}, rows=rows, status=status,
+                      divergence=divergence, final_state=controller_state(st))
     res.wall_time = time.perf_counter() - t_start
     return res
 

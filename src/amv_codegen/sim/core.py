@@ -32,6 +32,7 @@ import numpy as np
 
 from amv_codegen.spec.config import ConfigError, ControllerOptions, Gains, Limits, Scenario, SimConfig, config_from_spec, load_config, load_gains
 from amv_codegen.laws.hierarchy import HierarchicalController, Target
+from amv_codegen.contract import layouts
 from amv_codegen.spec.integrators import get_integrator
 from amv_codegen.runtime.model import load_model
 from amv_codegen.sim import compiled_loop
@@ -191,7 +192,6 @@ def run(
     if target is not None:  # the scenario records what was run
         scn = replace(scn, ee_position_desired=tgt.position, ee_euler_desired=tgt.euler)
     n = int(model.n_joints)
-    nq = 6 + n
     src = getattr(model.spec, "source", None) if scenario is None else (scenario if isinstance(scenario, (str, Path)) else None)
     chi, dchi = _initial_state(scn, n, src)
     _check_per_joint(cfg, n, src)
@@ -218,28 +218,27 @@ def run(
     im = model.input_matrix
 
     t_log = np.arange(N) * Tc
-    chi_log = np.empty((N, nq))
-    dchi_log = np.empty((N, nq))
-    gam_log = np.empty((N, 4 + n))
-    cmd_log = np.empty((N, 4 + n))
-    dls_log = np.zeros(N, dtype=bool)
-    sat_log = np.zeros(N, dtype=bool)
-    int_log = np.zeros((N, 4))
+    sizes = layouts.symbolic_sizes(n)
+    # the per-period fields of the log registry, each filled from the period's state and output
+    logs = {}
+    per_period = []
+    for f in layouts.LOG_FIELDS:
+        if f.python is not None:
+            cols = f.cols if isinstance(f.cols, int) else sizes[f.cols]
+            logs[f.name] = np.zeros((N,) if cols == 1 else (N, cols), dtype=layouts.LOG_DTYPES[f.ctype])
+            per_period.append((logs[f.name], f.python))
+    cmd_log = np.empty((N, model.actuator.n_commands(n)))
 
     status, divergence = "ok", None
     rows = N
     report_every = max(1, N // 200)
     for k in range(N):
         out = ctrl.step(chi, dchi, target=tgt)
-        chi_log[k] = chi
-        dchi_log[k] = dchi
-        gam_log[k] = out.gamma_r
+        st = ctrl.state
+        for buf, row in per_period:
+            buf[k] = row(chi, dchi, out, st)
         c = out.commands
         cmd_log[k] = c
-        dls_log[k] = out.dls_active
-        sat_log[k] = out.saturated
-        st = ctrl.state
-        int_log[k] = (st.int_xy[0], st.int_xy[1], st.int_z, st.int_yaw)
         if progress is not None and k % report_every == 0:
             progress(k / N)
         if k == N - 1:
@@ -263,22 +262,20 @@ def run(
             divergence = f"t = {t_log[k] + Tc:.4f} s: {why}"
             break
 
-    sl = slice(0, rows)
-    chi_log, dchi_log = chi_log[sl], dchi_log[sl]
+    logs = {name: a[:rows].copy() for name, a in logs.items()}
+    logs["t"] = t_log[:rows].copy()
+    logs.update(model.actuator.split(cmd_log[:rows], n))
     ee_pos = np.empty((rows, 3))
     ee_eul = np.empty((rows, 3))
     for k in range(rows):
-        p, R = model.ee_pose(chi_log[k])
+        p, R = model.ee_pose(logs["chi"][k])
         ee_pos[k] = p
         ee_eul[k] = matrix_to_euler_zyx(R)
+    logs["ee_pos"], logs["ee_euler"] = ee_pos, ee_eul
     if progress is not None:
         progress(1.0)
-    res = make_result(
-        model, cfg, scn, tgt, t=t_log[sl].copy(), chi=chi_log, dchi=dchi_log, gamma_r=gam_log[sl],
-        **model.actuator.split(cmd_log[sl], n),
-        ee_pos=ee_pos, ee_euler=ee_eul, dls_active=dls_log[sl].copy(), saturated=sat_log[sl].copy(),
-        integrals=int_log[sl].copy(), status=status, divergence=divergence, final_state=ctrl.state.copy(),
-    )
+    res = make_result(model, cfg, scn, tgt, logs=logs, rows=rows, status=status, divergence=divergence,
+                      final_state=ctrl.state.copy())
     res.wall_time = time.perf_counter() - t_start
     return res
 

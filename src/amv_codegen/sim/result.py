@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from amv_codegen.contract import layouts
 from amv_codegen.contract.constants import MAX_ABS_COORDINATE, MAX_ABS_RATE
 from amv_codegen.laws.rotations import wrap_angle
 from amv_codegen.spec.config import ControllerOptions, Gains, Limits, Scenario, SimConfig
@@ -227,18 +228,37 @@ def settling_time(t: np.ndarray, norm: np.ndarray, threshold: float) -> float | 
     return float(t[0]) if idx.size == 0 else float(t[idx[-1] + 1])
 
 
-def make_result(model, cfg: SimConfig, scn: Scenario, tgt, *, ee_pos, ee_euler, status, divergence, final_state,
-                **logs) -> Result:
+def make_result(model, cfg: SimConfig, scn: Scenario, tgt, *, logs: dict, rows: int, status, divergence,
+                final_state) -> Result:
     """A :class:`Result` from the logs of either backend, with the end-effector errors against ``tgt``.
 
-    ``logs`` are the per-period arrays (``t, chi, dchi, gamma_r, thrust, body_moment,
-    joint_torque, dls_active, saturated, integrals``), taken as they are.
+    Parameters
+    ----------
+    logs : dict
+        One array per field of :data:`~amv_codegen.contract.layouts.LOG_FIELDS`
+        (``rows`` rows; taken as they are where the shape is already right).
+    rows : int
+        Periods logged.
+
+    Notes
+    -----
+    Fields with a per-model number of columns are (rows, columns) even for one
+    column; ``dls_active`` becomes bool and the saturation mask the bool
+    ``saturated``.
     """
+    sizes = layouts.symbolic_sizes(int(model.n_joints))
+    arrays = {}
+    for f in layouts.LOG_FIELDS:
+        a = logs[f.name]
+        if not isinstance(f.cols, int):
+            a = a.reshape(rows, sizes[f.cols])
+        arrays[f.name] = a
+    arrays["dls_active"] = arrays["dls_active"].astype(bool)
+    arrays["saturated"] = arrays.pop("saturation") != 0
     x_ed = tgt.x_ed
+    ee_pos, ee_euler = arrays["ee_pos"], arrays["ee_euler"]
     return Result(
-        **logs,
-        ee_pos=ee_pos,
-        ee_euler=ee_euler,
+        **arrays,
         ee_pos_err=x_ed[:3] - ee_pos,
         ee_euler_err=np.asarray(wrap_angle(x_ed[3:] - ee_euler)).reshape(ee_euler.shape),
         status=status,
