@@ -22,7 +22,8 @@ allowed keys or values.
 Loaders: :func:`config_from_spec` (a model's own sections),
 :func:`load_config` (a scenario file: any of the four sections, model
 sections ignored), :func:`load_gains` (a gains file: ``[gains]`` or its
-sub-tables at top level) and the ``*_from_dict`` functions.
+sub-tables at top level) and the ``*_from_dict`` functions;
+:func:`gains_to_toml` writes a gains file that :func:`load_gains` reads back.
 """
 
 from __future__ import annotations
@@ -57,6 +58,7 @@ __all__ = [
     "config_from_spec",
     "load_config",
     "load_gains",
+    "gains_to_toml",
 ]
 
 
@@ -839,3 +841,32 @@ def load_gains(path: str | Path, *, base: Gains | None = None) -> Gains:
                 raise ConfigError(path, k, data[k], "unknown section (allowed: gains)")
         data = data["gains"]
     return gains_from_dict(data, source=path, base=base)
+
+
+def gains_to_toml(gains: Gains, *, comment: str | None = None) -> str:
+    """A gains file (``[gains.<section>]`` tables) holding exactly ``gains``.
+
+    :func:`load_gains` reads the text back to an equal :class:`Gains`: every
+    value is written with ``repr`` (the shortest text of the same float64),
+    a per-joint tuple as a list and a common per-joint value as a number.
+
+    Parameters
+    ----------
+    gains : Gains
+    comment : str, optional
+        Written first, each of its lines as a ``#`` comment.
+
+    Returns
+    -------
+    str
+        TOML text ending with a newline.
+    """
+    lines = [f"# {c}".rstrip() for c in comment.splitlines()] if comment else []
+    for sect, vals in gains.as_dict().items():
+        lines.append(f"[gains.{sect}]")
+        for key, v in vals.items():
+            if isinstance(v, (list, tuple)):
+                lines.append(f"{key} = [{', '.join(repr(float(x)) for x in v)}]")
+            else:
+                lines.append(f"{key} = {float(v)!r}")
+    return "\n".join(lines) + "\n"
