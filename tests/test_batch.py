@@ -184,3 +184,16 @@ def test_cli_batch_bad_input(tmp_path, capsys, argv_tail, text, match):
     assert main([*argv, "--out", str(tmp_path / "o"), "--quiet"]) == EXIT_BAD_INPUT
     assert match in capsys.readouterr().err
     assert not (tmp_path / "o").exists()
+
+
+def test_cli_batch_default_run_directory(tmp_path, monkeypatch):
+    import re
+
+    from amv_codegen.cli.sim import main
+
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "t.txt").write_text("0.77587 0.5 1.3816\n")
+    assert main(["--batch", "t.txt", "--duration", "0.05", "--quiet"]) == 0
+    (run_dir,) = (tmp_path / "runs").iterdir()
+    assert re.fullmatch(r"paper-batch-\d{8}-\d{6}(-\d+)?", run_dir.name)
+    assert sorted(p.name for p in run_dir.iterdir()) == ["batch.npz", "batch_summary.json"]

@@ -1,14 +1,18 @@
 """The simulator's command line and output layer (issue 3).
 
-* ``amv_codegen.sim.io`` and ``amv_codegen.sim.plots`` on a synthetic result
-  (decaying sinusoid errors), independent of the model and the controller.
-* ``amv_codegen.cli.sim`` helpers (progress bar, summary table) in process.
+* ``amv_codegen.sim.io`` on a real short run of the benchmark, and on a
+  :class:`~amv_codegen.sim.result.Result` built by ``make_result`` from
+  synthetic logs (decaying sinusoid errors, any number of joints);
+  ``amv_codegen.sim.plots`` on the latter.
+* ``amv_codegen.cli.sim`` helpers (progress bar, summary table) and
+  ``amv_codegen.cli.common`` (exit statuses, the one-line error) in process.
 * ``python -m amv_codegen.sim`` end to end in a subprocess, into ``tmp_path``:
   the files of a run directory, exit status 2 on bad input, 3 on divergence.
 """
 
 from __future__ import annotations
 
+import copy
 import datetime as dt
 import io as _io
 import json
@@ -17,69 +21,43 @@ import os
 import re
 import subprocess
 import sys
-from dataclasses import dataclass, field
+import threading
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from amv_codegen.cli import common
 from amv_codegen.cli import sim as cli
+from amv_codegen.laws import Target
 from amv_codegen.sim import plots
 from amv_codegen.sim import io as simio
-from amv_codegen.sim.result import settling_time
+from amv_codegen.sim.result import Result, make_result, settling_time
+from amv_codegen.spec.config import Scenario, SimConfig
 
 REPO = Path(__file__).resolve().parents[1]
 SRC = REPO / "src"
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+#: Every array of a run's log.npz.
 ARRAY_NAMES = (
     "t", "chi", "dchi", "gamma_r", "thrust", "body_moment", "joint_torque",
-    "ee_pos", "ee_euler", "ee_pos_err", "ee_euler_err", "dls_active", "saturated",
+    "ee_pos", "ee_euler", "ee_pos_err", "ee_euler_err", "dls_active", "saturated", "integrals",
 )
-#: Written by the real simulator beside ARRAY_NAMES (the synthetic results lack it).
-RUN_ARRAY_NAMES = ARRAY_NAMES + ("integrals",)
+#: The paper's EE target.
+TARGET = (0.77587, 0.5, 1.3816)
 
 
-# --------------------------------------------------------------------------- synthetic result
+# --------------------------------------------------------------------------- results
 
 
-@dataclass
-class FakeResult:
-    """Result-like log: errors are decaying sinusoids, the state a slow drift."""
+def synthetic_result(n_rows: int = 501, n_joints: int = 2, dt_s: float = 0.01, *, status: str = "ok",
+                     divergence: str | None = None, wall_time: float = 0.25) -> Result:
+    """A :class:`Result` (``make_result``, as both backends build theirs) of synthetic logs.
 
-    t: np.ndarray
-    chi: np.ndarray
-    dchi: np.ndarray
-    gamma_r: np.ndarray
-    thrust: np.ndarray
-    body_moment: np.ndarray
-    joint_torque: np.ndarray
-    ee_pos: np.ndarray
-    ee_euler: np.ndarray
-    ee_pos_err: np.ndarray
-    ee_euler_err: np.ndarray
-    dls_active: np.ndarray
-    saturated: np.ndarray
-    status: str = "ok"
-    divergence: str | None = None
-    wall_time: float = 0.25
-    extra: dict = field(default_factory=dict)
-
-    def summary(self) -> dict:
-        out = {
-            "status": self.status,
-            "divergence": self.divergence,
-            "final_ee_pos_err_norm_m": np.float64(np.linalg.norm(self.ee_pos_err[-1])),
-            "peak_abs_q_rad": np.abs(self.chi[:, 6:]).max(axis=0),
-            "n_rows": np.int64(self.t.size),
-            "not_finite": float("nan"),
-            "notes": ["the joint PD (15) has no gravity compensation"],
-        }
-        out.update(self.extra)
-        return out
-
-
-def make_result(n_rows: int = 501, n_joints: int = 2, dt_s: float = 0.01, **kw) -> FakeResult:
-    """A synthetic log of ``n_rows`` periods; the EE position error norm is ``0.8 exp(-t/tau)`` shaped."""
+    The EE position error is ``0.5 exp(-t / 0.6)``-shaped per axis, the
+    attitude error a few mrad, the state a slow drift; no model is needed, so
+    any number of joints works.
+    """
     t = np.arange(n_rows) * dt_s
     nq = 6 + n_joints
     decay = np.exp(-t / 0.6)
@@ -91,61 +69,70 @@ def make_result(n_rows: int = 501, n_joints: int = 2, dt_s: float = 0.01, **kw) 
     chi[:, 5] = -0.01 * decay * np.sin(5 * t)
     for j in range(n_joints):
         chi[:, 6 + j] = 0.005 * (j + 1) * decay * np.sin((j + 2) * t)
-    dchi = np.gradient(chi, dt_s, axis=0)
-    ee_pos = np.array([0.77587, 0.5, 1.3816]) - pos_err
     rng = np.random.default_rng(3)
-    return FakeResult(
-        t=t,
-        chi=chi,
-        dchi=dchi,
-        gamma_r=np.column_stack([chi[:, 0:4], chi[:, 6:]]),
-        thrust=20.06 + np.sin(t) / 3.0,
-        body_moment=rng.standard_normal((n_rows, 3)) * 1e-3,
+    scn = Scenario(name="synthetic", duration=max((n_rows - 1) * dt_s, dt_s), dt=dt_s, ee_position_desired=TARGET)
+    tgt = Target(TARGET, (0.0, 0.0, 0.0))
+    dchi = np.gradient(chi, dt_s, axis=0) if n_rows > 1 else np.zeros_like(chi)
+    res = make_result(
+        None, SimConfig(scenario=scn), scn, tgt,
+        ee_pos=np.asarray(TARGET) - pos_err, ee_euler=-eul_err, status=status, divergence=divergence,
+        final_state=None,
+        t=t, chi=chi, dchi=dchi, gamma_r=np.column_stack([chi[:, 0:4], chi[:, 6:]]),
+        thrust=20.06 + np.sin(t) / 3.0, body_moment=rng.standard_normal((n_rows, 3)) * 1e-3,
         joint_torque=rng.standard_normal((n_rows, n_joints)) * 1e-2,
-        ee_pos=ee_pos,
-        ee_euler=-eul_err,
-        ee_pos_err=pos_err,
-        ee_euler_err=eul_err,
-        dls_active=(np.arange(n_rows) % 7 == 0),
-        saturated=(np.arange(n_rows) % 11 == 0),
-        **kw,
+        dls_active=(np.arange(n_rows) % 7 == 0), saturated=(np.arange(n_rows) % 11 == 0),
+        integrals=np.cumsum(pos_err[:, [0, 1, 2, 2]], axis=0) * dt_s,
     )
+    res.wall_time = wall_time
+    return res
+
+
+@pytest.fixture(scope="module")
+def real_run():
+    """The paper's scenario for 0.2 s on the bundled benchmark (201 control periods); copy before changing it."""
+    from amv_codegen.sim import run
+
+    return run(duration=0.2)
 
 
 # --------------------------------------------------------------------------- io
 
 
-def test_write_run_writes_the_three_files(tmp_path):
-    res = make_result()
-    paths = simio.write_run(res, tmp_path / "a" / "b")
+def test_write_run_writes_the_three_files(real_run, tmp_path):
+    paths = simio.write_run(real_run, tmp_path / "a" / "b")
     assert set(paths) == {"log.npz", "log.csv", "summary.json"}
     for p in paths.values():
         assert p.is_file() and p.stat().st_size > 0
     assert paths["log.npz"].parent == tmp_path / "a" / "b"
 
 
-def test_npz_has_exact_names_shapes_and_values(tmp_path):
-    res = make_result(n_rows=123, n_joints=2)
+def test_npz_has_exact_names_shapes_and_values(real_run, tmp_path):
+    res = real_run
+    n = res.t.size
+    assert n == 201
     simio.write_run(res, tmp_path)
     with np.load(tmp_path / "log.npz") as z:
         assert set(z.files) == set(ARRAY_NAMES)
-        assert z["t"].shape == (123,)
-        assert z["chi"].shape == (123, 8) and z["dchi"].shape == (123, 8)
-        assert z["gamma_r"].shape == (123, 6)
-        assert z["thrust"].shape == (123,)
-        assert z["body_moment"].shape == (123, 3)
-        assert z["joint_torque"].shape == (123, 2)
+        assert z["t"].shape == (n,)
+        assert z["chi"].shape == (n, 8) and z["dchi"].shape == (n, 8)
+        assert z["gamma_r"].shape == (n, 6)
+        assert z["thrust"].shape == (n,)
+        assert z["body_moment"].shape == (n, 3)
+        assert z["joint_torque"].shape == (n, 2)
+        assert z["integrals"].shape == (n, 4)
         for name in ("ee_pos", "ee_euler", "ee_pos_err", "ee_euler_err"):
-            assert z[name].shape == (123, 3)
+            assert z[name].shape == (n, 3)
         assert z["dls_active"].dtype == bool and z["saturated"].dtype == bool
         for name in ARRAY_NAMES:
             np.testing.assert_array_equal(z[name], np.asarray(getattr(res, name)))
 
 
-def test_csv_header_and_exact_round_trip(tmp_path):
-    res = make_result(n_rows=40, n_joints=2)
+def test_csv_header_and_exact_round_trip(real_run, tmp_path):
+    res = copy.deepcopy(real_run)
+    n = res.t.size
     res.thrust[3] = 0.1 + 0.2  # needs all 17 digits
     res.body_moment[4, 1] = 1e-300
+    res.dls_active[5] = res.saturated[6] = True  # both flags take both values
     simio.write_run(res, tmp_path)
     lines = (tmp_path / "log.csv").read_text().splitlines()
     header = lines[0].split(",")
@@ -154,12 +141,12 @@ def test_csv_header_and_exact_round_trip(tmp_path):
         + ["thrust"] + [f"body_moment_{i}" for i in range(3)] + [f"joint_torque_{i}" for i in range(2)]
         + [f"ee_pos_{i}" for i in range(3)] + [f"ee_euler_{i}" for i in range(3)]
         + [f"ee_pos_err_{i}" for i in range(3)] + [f"ee_euler_err_{i}" for i in range(3)]
-        + ["dls_active", "saturated"]
+        + [f"integrals_{i}" for i in range(4)] + ["dls_active", "saturated"]
     )
     assert header == expected
-    assert len(lines) == 1 + 40
+    assert len(lines) == 1 + n
     table = np.loadtxt(tmp_path / "log.csv", delimiter=",", skiprows=1)
-    assert table.shape == (40, len(expected))
+    assert table.shape == (n, len(expected))
     col = {name: i for i, name in enumerate(header)}
     np.testing.assert_array_equal(table[:, col["t"]], res.t)
     np.testing.assert_array_equal(table[:, col["chi_0"]:col["chi_7"] + 1], res.chi)
@@ -167,13 +154,14 @@ def test_csv_header_and_exact_round_trip(tmp_path):
     assert table[3, col["thrust"]] == 0.1 + 0.2
     assert table[4, col["body_moment_1"]] == 1e-300
     np.testing.assert_array_equal(table[:, col["ee_euler_err_0"]:col["ee_euler_err_2"] + 1], res.ee_euler_err)
+    np.testing.assert_array_equal(table[:, col["integrals_0"]:col["integrals_3"] + 1], res.integrals)
     np.testing.assert_array_equal(table[:, col["dls_active"]], res.dls_active.astype(float))
     np.testing.assert_array_equal(table[:, col["saturated"]], res.saturated.astype(float))
     assert set(lines[1].split(",")[-2:]) <= {"0", "1"}
 
 
 def test_csv_without_arm_joints(tmp_path):
-    res = make_result(n_rows=10, n_joints=0)
+    res = synthetic_result(n_rows=10, n_joints=0)
     simio.write_run(res, tmp_path)
     header = (tmp_path / "log.csv").read_text().splitlines()[0].split(",")
     assert not any(h.startswith("joint_torque") for h in header)
@@ -182,55 +170,84 @@ def test_csv_without_arm_joints(tmp_path):
         assert z["joint_torque"].shape == (10, 0)
 
 
-def test_summary_json_is_strict_json(tmp_path):
-    res = make_result(extra={"path": Path("/x/y"), "pair": (np.float32(1.5), np.inf), "flag": np.bool_(True)})
+def test_summary_json_is_the_strict_json_of_the_summary(real_run, tmp_path):
+    res = copy.deepcopy(real_run)
+    res.ee_pos_err[-1, 0] = np.nan  # a non-finite figure becomes null
     simio.write_run(res, tmp_path)
     text = (tmp_path / "summary.json").read_text()
     assert "NaN" not in text and "Infinity" not in text
     data = json.loads(text)
+    assert data == simio.json_safe(res.summary())
     assert data["status"] == "ok" and data["divergence"] is None
-    assert data["not_finite"] is None
-    assert data["n_rows"] == 501 and isinstance(data["n_rows"], int)
+    assert data["final_ee_pos_err_norm_m"] is None and data["final_ee_pos_err_m"][0] is None
+    assert data["time_below_1cm_s"] is None
     assert data["peak_abs_q_rad"] == pytest.approx(np.abs(res.chi[:, 6:]).max(axis=0).tolist())
-    assert data["final_ee_pos_err_norm_m"] == pytest.approx(float(np.linalg.norm(res.ee_pos_err[-1])))
-    assert data["path"] == "/x/y" and data["pair"] == [1.5, None] and data["flag"] is True
-    assert data["wall_time_s"] == 0.25  # added from result.wall_time, the summary lacks it
-    assert data["notes"] == ["the joint PD (15) has no gravity compensation"]
+    assert data["wall_time_s"] == res.wall_time > 0
+    assert data["duration_s"] == 0.2 and data["integrator"] == "rk4"
+    assert any("gravity compensation" in note for note in data["notes"])
 
 
 def test_json_safe_nested():
-    out = simio.json_safe({1: [np.arange(3), {"a": np.float64(-np.inf)}], "b": (None, "s")})
-    assert out == {"1": [[0, 1, 2], {"a": None}], "b": [None, "s"]}
+    out = simio.json_safe({1: [np.arange(3), {"a": np.float64(-np.inf)}], "b": (None, "s"),
+                           "path": Path("/x/y"), "pair": (np.float32(1.5), np.inf), "flag": np.bool_(True),
+                           "n": np.int64(7), "arr": np.array([1.0, np.nan])})
+    assert out == {"1": [[0, 1, 2], {"a": None}], "b": [None, "s"], "path": "/x/y", "pair": [1.5, None],
+                   "flag": True, "n": 7, "arr": [1.0, None]}
+    assert type(out["n"]) is int and type(out["flag"]) is bool
     json.dumps(out, allow_nan=False)
 
 
 def test_log_arrays_rejects_mismatched_rows():
-    res = make_result(n_rows=20)
+    res = synthetic_result(n_rows=20)
     res.thrust = res.thrust[:-1]
     with pytest.raises(ValueError, match="thrust"):
         simio.log_arrays(res)
 
 
 def test_log_arrays_rejects_missing_array(tmp_path):
-    res = make_result(n_rows=5)
+    res = synthetic_result(n_rows=5)
     del res.saturated
     with pytest.raises(ValueError, match="saturated"):
         simio.write_run(res, tmp_path / "never")
     assert not (tmp_path / "never").exists()
 
 
-def test_default_run_dir_name_and_collision(tmp_path):
+def test_new_run_dir_name_and_collision(tmp_path):
     now = dt.datetime(2025, 3, 4, 5, 6, 7)
-    p = simio.default_run_dir("paper", root=tmp_path, now=now)
-    assert p == tmp_path / "paper-20250304-050607"
-    assert not p.exists()
-    p.mkdir()
-    q = simio.default_run_dir("paper", root=tmp_path, now=now)
-    assert q == tmp_path / "paper-20250304-050607-2"
-    assert simio.default_run_dir("my scen/ario", root=tmp_path, now=now).name == "my_scen_ario-20250304-050607"
-    default = simio.default_run_dir("paper")
-    assert default.parent == Path("runs")
+    root = tmp_path / "runs"
+    p = simio.new_run_dir("paper", root=root, now=now)
+    assert p == root / "paper-20250304-050607"
+    assert p.is_dir() and not any(p.iterdir())  # created, empty
+    (p / "log.npz").write_text("x")
+    q = simio.new_run_dir("paper", root=root, now=now)  # the same second: a new directory, the first untouched
+    assert q == root / "paper-20250304-050607-2" and q.is_dir()
+    assert simio.new_run_dir("paper", root=root, now=now).name == "paper-20250304-050607-3"
+    assert (p / "log.npz").read_text() == "x"
+    assert simio.new_run_dir("my scen/ario", root=root, now=now).name == "my_scen_ario-20250304-050607"
+
+
+def test_new_run_dir_defaults_to_runs_in_the_working_directory(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    default = simio.new_run_dir("paper")
+    assert default.parent == Path("runs") and default.is_dir()
     assert re.fullmatch(r"paper-\d{8}-\d{6}(-\d+)?", default.name)
+
+
+def test_new_run_dir_is_distinct_for_concurrent_callers(tmp_path):
+    now = dt.datetime(2025, 3, 4, 5, 6, 7)
+    got, barrier = [], threading.Barrier(8)
+
+    def make():
+        barrier.wait()
+        got.append(simio.new_run_dir("tune", root=tmp_path, now=now))
+
+    threads = [threading.Thread(target=make) for _ in range(8)]
+    for th in threads:
+        th.start()
+    for th in threads:
+        th.join()
+    assert len(set(got)) == 8
+    assert sorted(p.name for p in got) == sorted(["tune-20250304-050607"] + [f"tune-20250304-050607-{k}" for k in range(2, 9)])
 
 
 # --------------------------------------------------------------------------- plots
@@ -241,14 +258,14 @@ def _is_png(path: Path) -> bool:
 
 
 def test_write_plots_files(tmp_path):
-    paths = plots.write_plots(make_result(), tmp_path / "figs")
+    paths = plots.write_plots(synthetic_result(), tmp_path / "figs")
     assert set(paths) == {"fig4_ee_position_error.png", "fig5_ee_attitude_error.png", "base_and_joints.png"}
     for p in paths.values():
         assert _is_png(p), p
 
 
 def test_plot_labels_titles_and_units():
-    res = make_result()
+    res = synthetic_result()
     f4 = plots.figure_ee_position_error(res)
     ax4 = f4.axes
     assert "Figure 4" in ax4[0].get_title()
@@ -274,14 +291,14 @@ def test_plot_labels_titles_and_units():
 
 
 def test_attitude_figure_switches_to_rad_for_large_errors():
-    res = make_result()
+    res = synthetic_result()
     res.ee_euler_err = res.ee_euler_err + np.array([0.0, 0.0, 0.5])
     (ax,) = plots.figure_ee_attitude_error(res).axes
     assert "[rad]" in ax.get_ylabel()
 
 
 def test_plots_of_a_diverged_run_without_joints(tmp_path):
-    res = make_result(n_rows=50, n_joints=0, status="diverged", divergence="t = 0.5 s: tilt 95 deg >= 90 deg")
+    res = synthetic_result(n_rows=50, n_joints=0, status="diverged", divergence="t = 0.5 s: tilt 95 deg >= 90 deg")
     res.ee_pos_err[-1] = [1e3, -1e3, 0.0]
     paths = plots.write_plots(res, tmp_path)
     assert all(_is_png(p) for p in paths.values())
@@ -357,7 +374,7 @@ def test_settle_time():
 
 
 def test_summary_table_from_arrays():
-    res = make_result()
+    res = synthetic_result()
     text = cli.format_summary(res)
     norm = np.linalg.norm(res.ee_pos_err, axis=1)
     t1cm = res.t[np.flatnonzero(norm >= 0.01)[-1] + 1]
@@ -374,12 +391,45 @@ def test_summary_table_from_arrays():
     assert "note: the joint PD (15) has no gravity compensation" in text
 
 
-def test_summary_table_prefers_summary_values():
-    res = make_result(extra={"time_below_1cm_s": None, "peak_tilt_rad": 0.5, "real_time_factor": 42.0})
-    rows = dict(cli.summary_rows(res))
-    assert rows["EE error stays < 1 cm from"] == "not reached"
-    assert rows["peak tilt"].startswith("0.5 rad")
-    assert rows["real-time factor"].startswith("42.0x")
+def test_summary_table_of_a_run_that_does_not_settle(real_run):
+    rows = dict(cli.summary_rows(real_run))
+    s = real_run.summary()
+    assert s["time_below_1cm_s"] is None  # 0.2 s into a ~100 s convergence
+    assert rows["EE error stays < 1 cm from"] == rows["EE error stays < 1 mm from"] == "not reached"
+    assert rows["peak tilt"].startswith(f"{s['peak_tilt_rad']:.4g} rad")
+    assert rows["real-time factor"].startswith(f"{s['real_time_factor']:.1f}x")
+    assert rows["simulated time"] == "0.2 s (201 control periods)"
+    assert rows["status"] == "ok"
+
+
+def test_summary_table_without_joints_or_rows():
+    rows = dict(cli.summary_rows(synthetic_result(n_rows=30, n_joints=0, wall_time=0.0)))
+    assert "peak |joint angle|" not in rows and "wall time" not in rows and "real-time factor" not in rows
+    empty = synthetic_result(n_rows=0)
+    assert cli.summary_rows(empty) == [("status", "ok"), ("periods", "0")]
+
+
+def test_exit_statuses_are_the_common_ones():
+    assert (common.EXIT_OK, common.EXIT_FAILURE, common.EXIT_BAD_INPUT, common.EXIT_DIVERGED) == (0, 1, 2, 3)
+    assert (cli.EXIT_OK, cli.EXIT_FAILURE, cli.EXIT_BAD_INPUT, cli.EXIT_DIVERGED) == (0, 1, 2, 3)
+    assert cli.BadInput is common.BadInput
+
+
+def test_error_line_is_one_bounded_line():
+    assert common.error_line("--dt '-1': must be > 0") == "error: --dt '-1': must be > 0"
+    assert common.error_line("bad", prog="python -m amv_codegen.sim") == "python -m amv_codegen.sim: error: bad"
+    assert common.error_line("two\nlines") == "error: two lines"
+    huge = f"g.toml: field 'gains.xy.kp' = {list(range(2_000_000))!r}: expected a list of 2 numbers"
+    line = common.error_line(huge)
+    assert len(line) <= common.MAX_ERROR_CHARS and "\n" not in line
+    assert line.startswith("error: g.toml: field 'gains.xy.kp' = [0, 1, 2")
+    assert line.endswith("]: expected a list of 2 numbers")  # what is wrong survives the cut
+    omitted = int(re.search(r"\[(\d+) characters omitted\]", line).group(1))
+    marker = re.search(r" \.\.\. \[\d+ characters omitted\] \.\.\. ", line).group()
+    assert len(line) - len(marker) + omitted == len("error: ") + len(huge)
+    err = _io.StringIO()
+    common.print_error(ValueError(huge), stream=err)
+    assert err.getvalue().count("\n") == 1 and len(err.getvalue()) <= common.MAX_ERROR_CHARS + 1
 
 
 def test_help_lists_every_option(capsys):
@@ -450,7 +500,7 @@ def test_short_run_log_arrays(short_run):
     _, out = short_run
     n = 1001
     with np.load(out / "log.npz") as z:
-        assert set(z.files) == set(RUN_ARRAY_NAMES)
+        assert set(z.files) == set(ARRAY_NAMES)
         shapes = {k: z[k].shape for k in z.files}
         t = z["t"]
         chi, err, ee_pos = z["chi"], z["ee_pos_err"], z["ee_pos"]
@@ -568,6 +618,12 @@ def test_bad_input_exit_2(tmp_path, bad_files, args, needles):
     assert not out.exists()
 
 
+def test_bad_input_leaves_no_default_run_directory(tmp_path):
+    proc = sim("--dt", "0.5", "--duration", "0.1", cwd=tmp_path, timeout=120)
+    assert proc.returncode == 2, proc.stderr
+    assert not (tmp_path / "runs").exists()
+
+
 def test_divergence_exit_3_still_writes_log(tmp_path):
     # a 5 ms step destabilises the sampled wrist loop (CONVENTIONS.md: 2 ms already does)
     out = tmp_path / "div"
@@ -581,7 +637,7 @@ def test_divergence_exit_3_still_writes_log(tmp_path):
     with np.load(out / "log.npz") as z:
         n = z["t"].shape[0]
         assert 1 <= n < 201  # stopped early, rows up to the divergence
-        assert set(z.files) == set(RUN_ARRAY_NAMES)
+        assert set(z.files) == set(ARRAY_NAMES)
         assert z["chi"].shape == (n, 8)
         assert np.all(np.isfinite(z["chi"]))
     assert len((out / "log.csv").read_text().splitlines()) == 1 + n

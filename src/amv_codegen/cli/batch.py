@@ -1,4 +1,4 @@
-"""``python -m amv_codegen.sim --batch TARGETS``: many runs of one scenario, one per EE target.
+"""``amv-sim --batch TARGETS`` (``python -m amv_codegen.sim --batch TARGETS``): many runs of one scenario, one per EE target.
 
 The targets file has one target per line, ``x y z`` or ``x y z yaw pitch
 roll`` (m, rad; separated by spaces or commas; ``#`` starts a comment).  Every
@@ -15,6 +15,8 @@ import json
 from pathlib import Path
 
 import numpy as np
+
+from amv_codegen.cli.common import EXIT_DIVERGED, EXIT_OK
 
 __all__ = ["read_targets", "run_batch_cli"]
 
@@ -40,14 +42,37 @@ def read_targets(path: str | Path) -> list[np.ndarray]:
     return out
 
 
-def run_batch_cli(targets: list, *, model, setup: dict, threads: int | None, out_dir: Path, quiet: bool) -> int:
-    """Run the batch and write ``out_dir``; returns the exit status (0 all ok, 3 some run diverged)."""
+def run_batch_cli(targets: list, *, model, setup: dict, threads: int | None, out_dir: Path | None, quiet: bool) -> int:
+    """Run the batch and write the run directory.
+
+    Parameters
+    ----------
+    targets : list of numpy.ndarray
+        As :func:`read_targets` returns them.
+    model : Model
+    setup : dict
+        ``scenario``, ``gains``, ``limits``, ``options`` (of ``amv-sim``'s options).
+    threads : int or None
+    out_dir : Path or None
+        The run directory (``--out``); None: a new ``runs/<scenario>-batch-<YYYYmmdd-HHMMSS>/``
+        (:func:`amv_codegen.sim.io.new_run_dir`), made once the batch has run.
+    quiet : bool
+
+    Returns
+    -------
+    int
+        :data:`~amv_codegen.cli.common.EXIT_OK` when every run finished,
+        :data:`~amv_codegen.cli.common.EXIT_DIVERGED` when one diverged.
+    """
     from amv_codegen.sim.batch import run_batch
+    from amv_codegen.sim.io import new_run_dir
 
     scn = setup["scenario"]
     n = len(targets)
     res = run_batch([scn] * n, targets=targets, gains=[setup["gains"]] * n, model=model,
                     limits=setup["limits"], options=setup["options"], threads=threads)
+    if out_dir is None:
+        out_dir = new_run_dir(f"{scn.name}-batch")
     out_dir.mkdir(parents=True, exist_ok=True)
     np.savez_compressed(
         out_dir / "batch.npz", targets=res.targets, status=np.array(res.status), stop_reason=np.array(res.stop_reason),
@@ -78,4 +103,4 @@ def run_batch_cli(targets: list, *, model, setup: dict, threads: int | None, out
               f"in {res.wall_time:.2f} s: {summary['ok']} ok, {len(summary['diverged'])} diverged; "
               + (f"median final EE error {med * 1e3:.3g} mm; " if med is not None else "")
               + f"run directory {out_dir}")
-    return 0 if ok.all() else 3
+    return EXIT_OK if ok.all() else EXIT_DIVERGED

@@ -1,14 +1,16 @@
-"""``python -m amv_codegen.sim``: run the paper's simulation from the command line.
+"""``amv-sim`` (``python -m amv_codegen.sim``, ``python -m amv_codegen.cli.sim``): run the paper's simulation.
 
 A thin layer over :func:`amv_codegen.sim.core.run`: parse and check the
 options, load the scenario and gains files, run, write the run directory
 (:func:`amv_codegen.sim.io.write_run`, :func:`amv_codegen.sim.plots.write_plots`)
 and print a summary table.
 
-Exit status
------------
+Exit status (:mod:`amv_codegen.cli.common`)
+-------------------------------------------
 0
     The run finished (``result.status == "ok"``).
+1
+    The bundled model has not been generated (``make derive``).
 2
     Bad input: an option value, a model, scenario or gains file; a one-line
     message names the option or field and the value.  Nothing is run.
@@ -29,10 +31,12 @@ from typing import IO, Sequence
 
 import numpy as np
 
+from amv_codegen.cli.common import EXIT_BAD_INPUT, EXIT_DIVERGED, EXIT_FAILURE, EXIT_OK, BadInput, Parser, print_error
 from amv_codegen.spec import integrators
 
 __all__ = [
     "EXIT_OK",
+    "EXIT_FAILURE",
     "EXIT_BAD_INPUT",
     "EXIT_DIVERGED",
     "PROG",
@@ -44,24 +48,10 @@ __all__ = [
     "main",
 ]
 
-EXIT_OK = 0
-EXIT_BAD_INPUT = 2
-EXIT_DIVERGED = 3
 PROG = "python -m amv_codegen.sim"
 
-#: Thresholds of the "time until the EE position error stays under" rows, m.
-SETTLE_THRESHOLDS = ((1e-2, "1 cm"), (1e-3, "1 mm"))
-
-
-class BadInput(Exception):
-    """Bad command-line input; the message is the one line printed before exit status 2."""
-
-
-class _Parser(argparse.ArgumentParser):
-    """ArgumentParser whose errors are one line (no usage block) and raise :class:`BadInput`."""
-
-    def error(self, message: str):  # noqa: D102 - argparse hook
-        raise BadInput(f"{message} (see --help)")
+#: The "time until the EE position error stays under" rows: (threshold in m, label, ``Result.summary()`` key).
+SETTLE_THRESHOLDS = ((1e-2, "1 cm", "time_below_1cm_s"), (1e-3, "1 mm", "time_below_1mm_s"))
 
 
 # --------------------------------------------------------------------------- option types
@@ -105,7 +95,7 @@ def build_parser() -> argparse.ArgumentParser:
     argparse.ArgumentParser
         Its ``error`` raises :class:`BadInput` instead of exiting.
     """
-    p = _Parser(
+    p = Parser(
         prog=PROG,
         description=(
             "Simulate the aerial manipulation vehicle under the paper's hierarchical controller "
@@ -137,7 +127,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--dt", metavar="S", type=_positive_float, default=None,
         help="integration step = control period in s (> 0). Default: the scenario's (0.001 s). "
-        "With the published gains steps above ~1.7 ms destabilise the sampled wrist loop.",
+        "Too long a step destabilises the sampled closed loop: the run then stops with exit status 3.",
     )
     p.add_argument(
         "--integrator", choices=integrators.NAMES, default=None,
@@ -164,13 +154,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--gravity-compensation", action="store_true",
         help="add the arm joints' gravity torques to the joint PD (15). Off by default so the paper is "
-        "reproduced as published (its PD leaves a ~0.8 mm EE position / ~-2.9 mrad EE pitch residual).",
+        "reproduced as published (its PD then leaves a small steady EE position and pitch error: the arm "
+        "sags under gravity; the summary's note gives it).",
     )
     p.add_argument(
         "--backend", choices=("c", "python"), default="c",
-        help="c (default): the generated C controller and integrator, the whole run inside C "
-        "(~1 s for the paper's 120 s); python: the readable reference loop (~1x real time). "
-        "Both give the same trajectory to ~1e-9.",
+        help="c (default): the generated C controller and integrator, the whole run inside one C call; "
+        "python: the readable reference loop (amv_codegen.laws), much slower. Both compute the same "
+        "trajectory up to floating-point rounding.",
     )
     p.add_argument(
         "--batch", metavar="TARGETS", default=None,
@@ -267,28 +258,12 @@ class ProgressBar:
 # --------------------------------------------------------------------------- summary
 
 
-def _notes(summary: dict) -> list[str]:
-    v = summary.get("notes", summary.get("note"))
-    if isinstance(v, str):
-        return [v] if v else []
-    if isinstance(v, (list, tuple)):
-        return [str(x) for x in v if x]
-    return []
-
-
 def summary_rows(result) -> list[tuple[str, str]]:
-    """The rows of the summary table.
-
-    Figures come from ``result.summary()`` where it has them (keys
-    ``time_below_1cm_s``, ``time_below_1mm_s``, ``peak_tilt_rad``,
-    ``peak_abs_q_rad``, ``wall_time_s``, ``real_time_factor``, ...), else they
-    are computed from the arrays.
+    """The rows of the summary table, from ``result.summary()`` and the result's arrays.
 
     Parameters
     ----------
     result : Result
-        Needs ``t``, ``chi``, ``ee_pos_err``, ``ee_euler_err``; ``wall_time``
-        and ``summary()`` are used when present.
 
     Returns
     -------
@@ -298,16 +273,11 @@ def summary_rows(result) -> list[tuple[str, str]]:
         under 1 cm and 1 mm, peak tilt of the base, peak joint angles, wall
         time, real-time factor, and the status.
     """
-    from amv_codegen.sim.result import settling_time
-
+    summary = result.summary()
     t = np.asarray(result.t, dtype=float)
-    summary = dict(result.summary()) if hasattr(result, "summary") else {}
-    status = str(summary.get("status", getattr(result, "status", "?")))
     if t.size == 0:
-        return [("status", status), ("periods", "0")]
-    pe = np.asarray(result.ee_pos_err, dtype=float).reshape(t.size, 3)
-    ae = np.asarray(result.ee_euler_err, dtype=float).reshape(t.size, 3)
-    chi = np.asarray(result.chi, dtype=float).reshape(t.size, -1)
+        return [("status", summary["status"]), ("periods", "0")]
+    pe, ae = result.ee_pos_err, result.ee_euler_err
     norm = np.linalg.norm(pe, axis=1)
     rows: list[tuple[str, str]] = [("simulated time", f"{t[-1]:.4g} s ({t.size} control periods)")]
     rows.append((
@@ -318,27 +288,19 @@ def summary_rows(result) -> list[tuple[str, str]]:
         "final EE attitude error",
         f"yaw {1e3 * ae[-1, 0]:+.3f}, pitch {1e3 * ae[-1, 1]:+.3f}, roll {1e3 * ae[-1, 2]:+.3f} mrad",
     ))
-    for (thr, label), key in zip(SETTLE_THRESHOLDS, ("time_below_1cm_s", "time_below_1mm_s")):
-        ts = summary[key] if key in summary else settling_time(t, norm, thr)
+    for _, label, key in SETTLE_THRESHOLDS:
+        ts = summary[key]
         rows.append((f"EE error stays < {label} from", "not reached" if ts is None else f"{ts:.2f} s"))
-    tilt = summary.get("peak_tilt_rad")
-    if tilt is None:
-        tilt = float(np.nanmax(np.arccos(np.clip(np.cos(chi[:, 4]) * np.cos(chi[:, 5]), -1.0, 1.0))))
+    tilt = summary["peak_tilt_rad"]
     rows.append(("peak tilt", f"{tilt:.4g} rad ({math.degrees(tilt):.3g} deg)"))
-    n = chi.shape[1] - 6
-    if n > 0:
-        peaks = summary.get("peak_abs_q_rad")
-        if peaks is None or len(peaks) != n:
-            peaks = np.nanmax(np.abs(chi[:, 6:]), axis=0).tolist()
-        rows.append(("peak |joint angle|", ", ".join(f"q{j + 1} {peaks[j]:.4g}" for j in range(n)) + " rad"))
-    wall = summary.get("wall_time_s", getattr(result, "wall_time", None))
-    if wall is not None and math.isfinite(float(wall)) and float(wall) > 0:
-        rtf = summary.get("real_time_factor")
-        if rtf is None:
-            rtf = float(t[-1] - t[0]) / float(wall)
-        rows.append(("wall time", f"{float(wall):.3f} s"))
-        rows.append(("real-time factor", f"{rtf:.1f}x (simulated s per wall s)"))
-    rows.append(("status", status))
+    peaks = summary["peak_abs_q_rad"]
+    if peaks:
+        rows.append(("peak |joint angle|", ", ".join(f"q{j + 1} {p:.4g}" for j, p in enumerate(peaks)) + " rad"))
+    wall = summary["wall_time_s"]
+    if math.isfinite(wall) and wall > 0:
+        rows.append(("wall time", f"{wall:.3f} s"))
+        rows.append(("real-time factor", f"{summary['real_time_factor']:.1f}x (simulated s per wall s)"))
+    rows.append(("status", summary["status"]))
     return rows
 
 
@@ -359,8 +321,7 @@ def format_summary(result) -> str:
     rows = summary_rows(result)
     width = max(len(k) for k, _ in rows)
     lines = [f"  {k.ljust(width)} : {v}" for k, v in rows]
-    summary = dict(result.summary()) if hasattr(result, "summary") else {}
-    lines.extend(f"  note: {s}" for s in _notes(summary))
+    lines.extend(f"  note: {s}" for s in result.summary()["notes"])
     return "\n".join(lines)
 
 
@@ -368,7 +329,8 @@ def format_summary(result) -> str:
 
 
 def _err(message: str) -> None:
-    print(f"{PROG}: error: {message}", file=sys.stderr)
+    # the sim's error lines have always named the program; the format is cli.common's
+    print_error(message, prog=PROG)
 
 
 def _check_path(option: str, value: str | None, *, directory: bool | None) -> None:
@@ -410,7 +372,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     -------
     int
         :data:`EXIT_OK`, :data:`EXIT_BAD_INPUT` or :data:`EXIT_DIVERGED`
-        (``--help`` returns 0; a missing bundled model returns 1).
+        (``--help`` returns 0; a missing bundled model :data:`EXIT_FAILURE`).
     """
     parser = build_parser()
     try:
@@ -452,24 +414,24 @@ def main(argv: Sequence[str] | None = None) -> int:
         return EXIT_BAD_INPUT
     except _NoBundledModel as exc:
         _err(str(exc))
-        return 1
+        return EXIT_FAILURE
     except (cfgmod.ConfigError, ModelFileError, ValueError) as exc:
         _err(str(exc))
         return EXIT_BAD_INPUT
 
+    from amv_codegen.sim.io import RUNS_ROOT, new_run_dir
+
     if batch_targets is not None:
         from amv_codegen.cli.batch import run_batch_cli
-        from amv_codegen.sim.io import default_run_dir
 
-        out_dir = Path(args.out) if args.out is not None else default_run_dir(setup["scenario"].name + "-batch")
         try:
-            return run_batch_cli(batch_targets, model=model, setup=setup, threads=args.threads, out_dir=out_dir,
-                                 quiet=args.quiet)
+            return run_batch_cli(batch_targets, model=model, setup=setup, threads=args.threads,
+                                 out_dir=None if args.out is None else Path(args.out), quiet=args.quiet)
         except (cfgmod.ConfigError, ModelFileError, ValueError) as exc:
             _err(str(exc))
             return EXIT_BAD_INPUT
         except OSError as exc:
-            _err(f"--out {str(out_dir)!r}: cannot write the run directory: {exc.strerror or exc}")
+            _err(f"--out {str(args.out or RUNS_ROOT)!r}: cannot write the run directory: {exc.strerror or exc}")
             return EXIT_BAD_INPUT
 
     from amv_codegen.sim.core import run
@@ -493,23 +455,25 @@ def main(argv: Sequence[str] | None = None) -> int:
         if bar is not None:
             bar.close()
 
-    from amv_codegen.sim.io import default_run_dir, write_run
+    from amv_codegen.sim.io import write_run
 
-    out_dir = Path(args.out) if args.out is not None else default_run_dir(scenario.name)
+    out_dir = None if args.out is None else Path(args.out)
     try:
+        if out_dir is None:  # made only now: a run that never started leaves no directory behind
+            out_dir = new_run_dir(scenario.name)
         write_run(result, out_dir)
         if not args.no_plots:
             from amv_codegen.sim.plots import write_plots
 
             write_plots(result, out_dir)
     except OSError as exc:
-        _err(f"--out {str(out_dir)!r}: cannot write the run directory: {exc.strerror or exc}")
+        _err(f"--out {str(out_dir or RUNS_ROOT)!r}: cannot write the run directory: {exc.strerror or exc}")
         return EXIT_BAD_INPUT
 
     if not args.quiet:
         print(f"scenario '{scenario.name}' on model '{getattr(model, 'name', '?')}': run directory {out_dir}")
         print(format_summary(result))
-    if getattr(result, "status", "ok") == "diverged":
+    if result.status == "diverged":
         t = np.asarray(result.t, dtype=float)
         detail = result.divergence or (f"t = {t[-1]:.6g} s" if t.size else "in the first period")
         _err(f"the simulation diverged: {detail}; log up to that point written to {out_dir}")
@@ -592,3 +556,7 @@ def _prepare(args, model, cfgmod) -> dict:
     if args.gravity_compensation:
         options = dataclasses.replace(options, gravity_compensation=True)
     return {"scenario": scenario, "gains": gains, "limits": cfg.limits, "options": options}
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

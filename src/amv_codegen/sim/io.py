@@ -14,7 +14,10 @@ A run directory holds
     ``Result.summary()`` made JSON-safe (numpy scalars and arrays become
     numbers and lists, non-finite floats become ``null``).
 
-The figures are written by :mod:`amv_codegen.sim.plots`.
+The figures are written by :mod:`amv_codegen.sim.plots`.  :func:`json_safe`
+is the one JSON sanitiser of the package (the stability and tuning reports
+use it too) and :func:`new_run_dir` the one naming rule of default run
+directories (``runs/<label>-<YYYYmmdd-HHMMSS>[-k]/``) for every command.
 """
 
 from __future__ import annotations
@@ -40,11 +43,10 @@ __all__ = [
     "write_summary",
     "json_safe",
     "write_run",
-    "default_run_dir",
+    "RUN_DIR_TIME_FORMAT",
+    "new_run_dir",
 ]
 
-#: Arrays a result may lack (older or synthetic results); written when present.
-OPTIONAL_ARRAYS: tuple[str, ...] = ("integrals",)
 #: Float arrays, in CSV column order (1-D: one column; 2-D: numbered columns).
 FLOAT_ARRAYS: tuple[str, ...] = (
     "t",
@@ -92,8 +94,6 @@ def log_arrays(result) -> dict[str, np.ndarray]:
     """
     out: dict[str, np.ndarray] = {}
     for name in LOG_ARRAYS:
-        if name in OPTIONAL_ARRAYS and getattr(result, name, None) is None:
-            continue
         if not hasattr(result, name):
             raise ValueError(f"result has no array '{name}'")
         value = getattr(result, name)
@@ -261,25 +261,16 @@ def write_run(result, out_dir: str | Path) -> dict[str, Path]:
     Returns
     -------
     dict of str to Path
-        ``{"log.npz": ..., "log.csv": ..., "summary.json": ...}``.
-
-    Notes
-    -----
-    ``summary.json`` is ``result.summary()``; ``status``, ``divergence`` and
-    ``wall_time_s`` are added from the result's attributes (``status``,
-    ``divergence``, ``wall_time``) when the summary does not carry them.
+        ``{"log.npz": ..., "log.csv": ..., "summary.json": ...}``; ``summary.json``
+        is ``result.summary()``.
     """
     out_dir = Path(out_dir)
     arrays = log_arrays(result)  # check before creating anything
     out_dir.mkdir(parents=True, exist_ok=True)
-    summary = dict(result.summary()) if hasattr(result, "summary") else {}
-    for key, attr in (("status", "status"), ("divergence", "divergence"), ("wall_time_s", "wall_time")):
-        if key not in summary and hasattr(result, attr):
-            summary[key] = getattr(result, attr)
     return {
         "log.npz": write_npz(arrays, out_dir / "log.npz"),
         "log.csv": write_csv(arrays, out_dir / "log.csv"),
-        "summary.json": write_summary(summary, out_dir / "summary.json"),
+        "summary.json": write_summary(result.summary(), out_dir / "summary.json"),
     }
 
 
@@ -288,29 +279,44 @@ def _slug(name: str) -> str:
     return s or "run"
 
 
-def default_run_dir(scenario_name: str, *, root: str | Path = RUNS_ROOT, now: _dt.datetime | None = None) -> Path:
-    """Default run directory, ``runs/<scenario>-<YYYYmmdd-HHMMSS>/``.
+#: ``strftime`` format of the time stamp in default run directory names (local time).
+RUN_DIR_TIME_FORMAT = "%Y%m%d-%H%M%S"
+
+
+def new_run_dir(label: str, *, root: str | Path = RUNS_ROOT, now: _dt.datetime | None = None) -> Path:
+    """Create and return a new default run directory, ``<root>/<label>-<YYYYmmdd-HHMMSS>[-k]/``.
+
+    The one naming rule for the run directories of ``amv-sim`` (label: the
+    scenario's name, ``<scenario>-batch`` for ``--batch``), ``amv-stability``
+    (``stability``) and ``amv-tune`` (``tune``) when no ``--out`` is given.
 
     Parameters
     ----------
-    scenario_name : str
-        Scenario (or model) name; characters other than letters, digits and
-        ``_ . + -`` become ``_``.
+    label : str
+        What ran; characters other than letters, digits and ``_ . + -``
+        become ``_``.
     root : str or Path, optional
-        Parent directory, ``runs`` (relative to the working directory) by default.
+        Parent directory (created if needed), ``runs`` relative to the working
+        directory by default.
     now : datetime.datetime, optional
         Time stamp (local time); the current time by default.
 
     Returns
     -------
     Path
-        The directory (not created).  If it already exists (two runs in the
-        same second) a suffix ``-2``, ``-3``, ... is appended.
+        The directory, just created and empty.  It is never an existing one:
+        when the name is taken (two runs in the same second, also by two
+        processes at once) ``-2``, ``-3``, ... is appended until ``mkdir``
+        succeeds.
     """
     now = now or _dt.datetime.now()
-    base = Path(root) / f"{_slug(scenario_name)}-{now.strftime('%Y%m%d-%H%M%S')}"
+    base = Path(root) / f"{_slug(label)}-{now.strftime(RUN_DIR_TIME_FORMAT)}"
+    Path(root).mkdir(parents=True, exist_ok=True)
     path, k = base, 2
-    while path.exists():
-        path = base.with_name(f"{base.name}-{k}")
-        k += 1
-    return path
+    while True:
+        try:
+            path.mkdir()  # atomic: exactly one caller creates a given name
+            return path
+        except FileExistsError:
+            path = base.with_name(f"{base.name}-{k}")
+            k += 1

@@ -90,7 +90,7 @@ class Result:
     ee_euler_err: np.ndarray
     dls_active: np.ndarray
     saturated: np.ndarray
-    integrals: np.ndarray | None = None
+    integrals: np.ndarray
     status: str = "ok"
     divergence: str | None = None
     wall_time: float = 0.0

@@ -1,0 +1,96 @@
+"""What every command line of the package shares: exit statuses and the one-line error message.
+
+Exit statuses (the same meaning in ``amv-sim``, ``amv-stability`` and ``amv-tune``)
+
+:data:`EXIT_OK` (0)
+    The command did its job (a stability report is written whatever its verdict).
+:data:`EXIT_FAILURE` (1)
+    It could not: the analysis failed, no feasible gain set was found, the
+    bundled model has not been generated.
+:data:`EXIT_BAD_INPUT` (2)
+    Bad input (an option value, a model, scenario or gains file); the error
+    line names the option or field and the value.  Nothing is run.
+:data:`EXIT_DIVERGED` (3)
+    The simulation diverged (the log up to that point is still written).
+
+Errors are reported by :func:`print_error` as one line on stderr,
+``error: <message>``, at most :data:`MAX_ERROR_CHARS` characters long;
+:class:`Parser` turns argparse's usage errors into :class:`BadInput` so that
+they are reported the same way.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from typing import IO
+
+__all__ = [
+    "EXIT_OK",
+    "EXIT_FAILURE",
+    "EXIT_BAD_INPUT",
+    "EXIT_DIVERGED",
+    "MAX_ERROR_CHARS",
+    "BadInput",
+    "Parser",
+    "error_line",
+    "print_error",
+]
+
+EXIT_OK = 0
+EXIT_FAILURE = 1
+EXIT_BAD_INPUT = 2
+EXIT_DIVERGED = 3
+
+#: Longest error line printed (prefix included).  Messages name the offending value with its
+#: ``repr``; a bad field holding a large array would otherwise print megabytes on one line.
+MAX_ERROR_CHARS = 500
+
+
+class BadInput(Exception):
+    """Bad command-line input; the message is the one line printed before exit status :data:`EXIT_BAD_INPUT`."""
+
+
+class Parser(argparse.ArgumentParser):
+    """ArgumentParser whose errors are one line (no usage block) and raise :class:`BadInput`."""
+
+    def error(self, message: str):  # noqa: D102 - argparse hook
+        raise BadInput(f"{message} (see --help)")
+
+
+def error_line(message: object, *, prog: str | None = None, limit: int = MAX_ERROR_CHARS) -> str:
+    """The one-line form of an error message: ``[prog: ]error: message``.
+
+    Line breaks become spaces.  A line longer than ``limit`` keeps its start
+    (the option or field and the beginning of the value) and its end (what is
+    wrong with it); the middle is replaced by ``... [N characters omitted] ...``.
+
+    Parameters
+    ----------
+    message : object
+        The message (an exception is printed as its ``str``).
+    prog : str, optional
+        Program name to put in front (``python -m amv_codegen.sim: error: ...``).
+    limit : int, optional
+        Maximum length of the returned line, >= 80.
+
+    Returns
+    -------
+    str
+        The line, without a trailing newline.
+    """
+    text = " ".join(str(message).splitlines())
+    line = f"{prog}: error: {text}" if prog else f"error: {text}"
+    limit = max(int(limit), 80)
+    if len(line) <= limit:
+        return line
+    # the marker's width depends on the count it shows; 50 characters cover any count
+    room = limit - 50
+    head, tail = line[: room * 2 // 3], line[len(line) - (room - room * 2 // 3):]
+    omitted = len(line) - len(head) - len(tail)
+    return f"{head} ... [{omitted} characters omitted] ... {tail}"
+
+
+def print_error(message: object, *, prog: str | None = None, stream: IO[str] | None = None) -> None:
+    """Print :func:`error_line` of ``message`` on ``stream`` (default ``sys.stderr``)."""
+    print(error_line(message, prog=prog), file=sys.stderr if stream is None else stream)
