@@ -9,10 +9,12 @@ MODEL   ?= src/amv_codegen/models/pelican_2dof.toml
 OUT     ?= generated
 PYTEST_ARGS ?=
 
-.PHONY: venv derive firmware check-generated test sim bench clean help
+.PHONY: venv derive firmware check-generated test sim stability tune bench clean help
 
 help:
-	@echo "make sim              run the paper's scenario on the bundled benchmark"
+	@echo "make sim              run the paper's scenario on the bundled benchmark (amv-sim)"
+	@echo "make stability        stability report of the bundled benchmark (amv-stability)"
+	@echo "make tune             tune its gains (amv-tune)"
 	@echo "make test             run the test suite"
 	@echo "make derive           regenerate generated/<model>/ from MODEL=$(MODEL) (OUT=$(OUT))"
 	@echo "make firmware         derive, incl. generated/<model>/firmware/ (embeddable C99, float/double)"
@@ -33,7 +35,7 @@ derive: $(STAMP)
 # derive writes generated/<model>/firmware/ too; this target also checks that it
 # builds warning-free as C99 (float and double) with the host compiler.
 firmware: derive
-	$(PY) -m derive.firmware_check $(OUT)/$$($(PY) -c "from amv_codegen.modelspec import load_model_spec as l; print(l('$(MODEL)').name)")/firmware
+	$(PY) -m derive.firmware_check $(OUT)/$$($(PY) -c "from amv_codegen.spec.model import load_model_spec as l; print(l('$(MODEL)').name)")/firmware
 
 check-generated: $(STAMP)
 	$(PY) -m derive.check $(MODEL) --against $(OUT)
@@ -44,6 +46,12 @@ test: $(STAMP)
 
 sim: $(STAMP)
 	$(PY) -m amv_codegen.sim
+
+stability: $(STAMP)
+	$(PY) -m amv_codegen.cli.stability
+
+tune: $(STAMP)
+	$(PY) -m amv_codegen.cli.tune
 
 bench: $(STAMP)
 	$(PY) -m bench

@@ -1,4 +1,4 @@
-"""Stability analysis (amv_codegen.analysis.stability): eqs. (16)-(22) computed on the benchmark."""
+"""Stability analysis (amv_codegen.analysis.stability, command line amv_codegen.cli.stability): eqs. (16)-(22) on the benchmark."""
 
 from __future__ import annotations
 
@@ -161,8 +161,20 @@ def test_cli_writes_report(tmp_path):
     assert main(["--duration", "3", "--stride", "10", "--out", str(out), "--quiet"]) == 0
     d = json.loads((out / "stability.json").read_text())
     assert d["whole_loop"]["locally_asymptotically_stable"] is True
+    assert not any(k.startswith("_") for k in d["whole_loop"])  # the Jacobians _Ac, _Ad stay out of the report
     assert (out / "stability.md").read_text().startswith("# Stability report")
     assert (out / "poles.png").stat().st_size > 1000
+
+
+def test_cli_default_run_directory(tmp_path, monkeypatch):
+    import re
+
+    monkeypatch.chdir(tmp_path)
+    assert main(["--duration", "0.5", "--stride", "50", "--quiet", "--no-plot"]) == 0
+    assert main(["--duration", "0.5", "--stride", "50", "--quiet", "--no-plot"]) == 0
+    names = sorted(p.name for p in (tmp_path / "runs").iterdir())
+    assert len(names) == 2 and all(re.fullmatch(r"stability-\d{8}-\d{6}(-\d+)?", n) for n in names)
+    assert main(["--duration", "0"]) == 2 and len(list((tmp_path / "runs").iterdir())) == 2  # bad input: nothing
 
 
 def test_cli_wrong_yaw_sign(tmp_path):
@@ -190,8 +202,11 @@ def test_module_entry_point():
     import subprocess
     import sys
 
+    proc = subprocess.run([sys.executable, "-m", "amv_codegen.cli.stability", "--stride", "0"], capture_output=True, text=True)
+    assert proc.returncode == 2 and proc.stderr == "error: --stride must be >= 1, got 0\n"
+    # the analysis module is a library: no command line of its own
     proc = subprocess.run([sys.executable, "-m", "amv_codegen.analysis.stability", "--stride", "0"], capture_output=True, text=True)
-    assert proc.returncode == 2 and "--stride" in proc.stderr
+    assert proc.returncode == 0 and proc.stdout == "" and proc.stderr == ""
 
 
 def test_composite_eq22_check(setup):

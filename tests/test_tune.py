@@ -1,18 +1,21 @@
-"""Gain tuning (amv_codegen.analysis.tune): same structure, stability-constrained, small budgets."""
+"""Gain tuning (amv_codegen.analysis.tune, command line amv_codegen.cli.tune): same structure, stability-constrained, small budgets."""
 
 from __future__ import annotations
 
 import json
 import math
+import os
 
 import numpy as np
 import pytest
 
 from amv_codegen.runtime.model import load_model
-from amv_codegen.spec.config import Gains, config_from_spec, load_gains
+from amv_codegen.spec.config import Gains, config_from_spec, gains_from_dict, load_gains
 from amv_codegen.laws import Target
 from amv_codegen.analysis.stability import ClosedLoopCasadi, find_equilibrium, whole_loop
-from amv_codegen.analysis.tune import STABILITY_PENALTY, Tuner, gains_from_params, gains_toml, main, params_from_gains, perturbed_inertial, simulate
+from amv_codegen.analysis.tune import STABILITY_PENALTY, Tuner, gains_from_params, params_from_gains, perturbed_inertial, simulate
+from amv_codegen.cli.tune import main
+from amv_codegen.spec.config import gains_to_toml
 
 
 @pytest.fixture(scope="module")
@@ -71,11 +74,11 @@ def test_perturbed_inertial_needs_parametric_model(model):
         perturbed_inertial(model, 1.2, 0.8)
 
 
-def test_gains_toml_loads_back(tmp_path):
-    g = gains_from_params(params_from_gains(Gains()) * 1.3)
+def test_tuned_gains_file_loads_back(tmp_path):
+    gains = gains_from_params(params_from_gains(Gains()) * 1.3)
     f = tmp_path / "g.toml"
-    f.write_text(gains_toml(g))
-    assert load_gains(f) == g
+    f.write_text(gains_to_toml(gains))
+    assert load_gains(f) == gains
 
 
 def test_cli_small_run(tmp_path):
@@ -120,5 +123,79 @@ def test_module_entry_point():
     import subprocess
     import sys
 
-    proc = subprocess.run([sys.executable, "-m", "amv_codegen.analysis.tune", "--budget", "0"], capture_output=True, text=True)
-    assert proc.returncode == 2 and "--budget" in proc.stderr
+    proc = subprocess.run([sys.executable, "-m", "amv_codegen.cli.tune", "--budget", "0"], capture_output=True, text=True)
+    assert proc.returncode == 2 and proc.stderr == "error: --budget must be >= 1, got 0\n"
+
+
+def test_cli_writes_the_default_run_directory_only_on_success(model, tmp_path, monkeypatch, capsys):
+    import re
+
+    monkeypatch.chdir(tmp_path)
+    fast = ["--budget", "1", "--popsize", "2", "--horizon", "1", "--robust", "0", "--no-stability-report", "--quiet"]
+    assert main(fast + ["--margin", "1000"]) == 1  # no gain set meets this margin
+    assert capsys.readouterr().err == "error: tuning failed: no feasible gain set found within the budget\n"
+    assert not (tmp_path / "runs").exists()
+    assert main(fast + ["--margin", "1e-6"]) == 0
+    (run,) = (tmp_path / "runs").iterdir()
+    assert re.fullmatch(r"tune-\d{8}-\d{6}(-\d+)?", run.name)
+    assert sorted(p.name for p in run.iterdir()) == ["tune.json", "tune.md", "tuned_gains.toml"]
+    d = json.loads((run / "tune.json").read_text())
+    assert (run / "tuned_gains.toml").read_text() == d["tuned_gains_toml"]
+    assert load_gains(run / "tuned_gains.toml") == gains_from_dict(d["tuned"]["gains"])
+
+
+def _fake_run(calls, *, stderr="error: boom"):
+    import subprocess
+
+    def run(cmd, **kw):
+        calls.append((cmd, kw))
+        raise subprocess.CalledProcessError(2, cmd, output="", stderr=f"some output\n{stderr}\n")
+
+    return run
+
+
+def test_derive_runs_as_a_module_into_the_run_directory(model, tmp_path, monkeypatch, capsys):
+    import sys
+    from pathlib import Path
+
+    from amv_codegen.cli import tune as tune_cli
+
+    calls = []
+    monkeypatch.setattr(tune_cli.subprocess, "run", _fake_run(calls))
+    monkeypatch.chdir(tmp_path)  # the working directory plays no part
+    cache = tmp_path / "out" / tune_cli.PARAMETRIC_DIR
+    assert tune_cli._derive_parametric(model, cache) is None
+    ((cmd, kw),) = calls
+    assert cmd[:3] == [sys.executable, "-m", "derive"] and Path(cmd[3]).name == f"{model.name}.toml"
+    assert cmd[4:] == ["--out", str(cache), "--parametric-inertia", "--quiet"]
+    assert kw["check"] is True and "cwd" not in kw
+    import derive
+
+    assert kw["env"]["PYTHONPATH"].split(os.pathsep)[0] == str(Path(derive.__file__).resolve().parents[1])
+    err = capsys.readouterr().err
+    assert err == "warning: could not derive a --parametric-inertia model (error: boom); robust checks skipped\n"
+    assert not (tmp_path / "runs").exists()
+
+
+def test_derive_is_skipped_when_not_installed(model, tmp_path, monkeypatch, capsys):
+    import importlib.util
+
+    from amv_codegen.cli import tune as tune_cli
+
+    real = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name == "derive" else real(name, *a))
+    monkeypatch.setattr(tune_cli.subprocess, "run", _fake_run(calls := []))
+    assert tune_cli._derive_parametric(model, tmp_path / "cache") is None
+    assert calls == []
+    assert "derive package is not importable" in capsys.readouterr().err
+
+
+def test_derived_model_in_the_cache_is_reused(model, tmp_path, monkeypatch):
+    import shutil
+
+    from amv_codegen.cli import tune as tune_cli
+
+    shutil.copytree(model.directory, tmp_path / "cache" / model.name)
+    monkeypatch.setattr(tune_cli.subprocess, "run", _fake_run(calls := []))
+    again = tune_cli._derive_parametric(model, tmp_path / "cache")
+    assert calls == [] and again is not None and again.name == model.name

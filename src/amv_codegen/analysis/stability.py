@@ -50,7 +50,7 @@ singularity; ``sigma_min`` is reported).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import casadi as ca
@@ -501,7 +501,7 @@ def loop_systems(cl: ClosedLoopCasadi, x_eq) -> list[LoopSystem]:
     A[2] = m * np.array([b * z.kp * z.ki, -b * z.kp + Ac[2, 2], -b * z.kp * z.kd + Av[2, 2]])
     out.append(LoopSystem("z", ["int_e_z", "z-z*", "dz"], A, "eq. (14), gravity feed-forward, kdd loop solved"))
     # joints
-    jk, jk1, jkd = (per_joint(g, n, f"gains.joint.{k}") for g, k in
+    jk, jk1, jkd = (per_joint(v, n, f"gains.joint.{k}") for v, k in
                     ((gn.joint.kp, "kp"), (gn.joint.kp1, "kp1"), (gn.joint.kd, "kd")))
     for i in range(n):
         j = 6 + i
@@ -525,20 +525,16 @@ def loop_systems(cl: ClosedLoopCasadi, x_eq) -> list[LoopSystem]:
 # --------------------------------------------------------------------------- along a run
 
 
-def _run_states(cl: ClosedLoopCasadi, res, stride: int = 1):
-    """Full closed-loop states at the logged rows (the logged integrals; reconstructed as the controller sums them
-    for a log without them)."""
-    nq, n = cl.nq, cl.n
-    dt = float(res.scenario.control_period)
-    chi, dchi, g = res.chi, res.dchi, res.gamma_r
+def _run_states(res, stride: int = 1):
+    """Full closed-loop states at the logged rows (with the logged integrals) and the integrals' rates."""
+    chi, dchi, gamma_r = res.chi, res.dchi, res.gamma_r
     psi = chi[:, 3]
-    ex, ey = g[:, 0] - chi[:, 0], g[:, 1] - chi[:, 1]
+    ex, ey = gamma_r[:, 0] - chi[:, 0], gamma_r[:, 1] - chi[:, 1]
     eh = np.stack([np.cos(psi) * ex + np.sin(psi) * ey, -np.sin(psi) * ex + np.cos(psi) * ey], axis=1)
-    ez = g[:, 2] - chi[:, 2]
-    eyaw = np.arctan2(np.sin(g[:, 3] - psi), np.cos(g[:, 3] - psi))
+    ez = gamma_r[:, 2] - chi[:, 2]
+    eyaw = np.arctan2(np.sin(gamma_r[:, 3] - psi), np.cos(gamma_r[:, 3] - psi))
     E = np.column_stack([eh, ez, eyaw])
-    I = res.integrals if getattr(res, "integrals", None) is not None else np.cumsum(E, axis=0) * dt
-    X = np.hstack([chi, dchi, g, I])
+    X = np.hstack([chi, dchi, gamma_r, res.integrals])
     sl = slice(None, None, stride)
     return res.t[sl], X[sl], E[sl]
 
@@ -552,7 +548,7 @@ def disturbance_along_run(cl: ClosedLoopCasadi, loops, x_eq, res, *, stride: int
     difference for the demands' and the CLIK error's rates.
     """
     nq, n, model = cl.nq, cl.n, cl.model
-    t, X, E = _run_states(cl, res, stride)
+    t, X, E = _run_states(res, stride)
     rows = t.size
     cmd = np.hstack([res.thrust[:, None], res.body_moment, res.joint_torque])[::stride]
     dd = np.empty((rows, nq))
@@ -901,8 +897,8 @@ def analyse(model=None, gains: Gains | None = None, *, scenario=None, Q=None, st
             guess = None
     else:
         guess = None
-    if guess is None:
-        guess = _static_guess(cl, x0)
+    if guess is None:  # no (good) run: Newton from the initial hover state (it converges from there on the benchmark)
+        guess = x0
     x_eq = find_equilibrium(cl, guess)
     loops = loop_systems(cl, x_eq)
     along = disturbance_along_run(cl, loops, x_eq, res, stride=stride) if (res is not None and res.status == "ok") else {}
@@ -927,16 +923,3 @@ def analyse(model=None, gains: Gains | None = None, *, scenario=None, Q=None, st
     return {"equilibrium": x_eq, "x0": x0, "loops": reports, "whole": whole, "composite": composite, "run": res,
             "envelope": env, "cl": cl,
             "gains": gains, "scenario": scn}
-
-
-def _static_guess(cl: ClosedLoopCasadi, x0) -> np.ndarray:
-    """A start for Newton without a (good) run: the initial hover state (Newton converges from it on the benchmark)."""
-    return np.asarray(x0, float).copy()
-
-
-if __name__ == "__main__":  # pragma: no cover
-    import sys
-
-    from amv_codegen.cli.stability import main
-
-    sys.exit(main())

@@ -1,4 +1,4 @@
-"""Gain tuning of the hierarchical controller (same structure, no new terms): ``python -m amv_codegen.analysis.tune``.
+"""Gain tuning of the hierarchical controller (same structure, no new terms); the command line is :mod:`amv_codegen.cli.tune`.
 
 Search space
     The gains of eqs. (10)-(15) (:class:`amv_codegen.spec.config.Gains`), searched
@@ -48,16 +48,15 @@ Search
     moments, joint torques).
 
 The published defaults (:class:`Gains`, the model files) are never changed;
-the tuned gains are written to ``tuned_gains.toml`` in the run directory.
+``amv-tune`` writes the tuned gains to ``tuned_gains.toml`` in its run directory
+(:func:`amv_codegen.spec.config.gains_to_toml`).
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
-import time
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 
@@ -106,18 +105,18 @@ _LO = np.log(np.array([p[1] for p in PARAMETERS]))
 _HI = np.log(np.array([p[2] for p in PARAMETERS]))
 
 
-def params_from_gains(g: Gains) -> np.ndarray:
+def params_from_gains(gains: Gains) -> np.ndarray:
     """Magnitudes of the searched parameters (order of :data:`PARAMETERS`)."""
     def one(v) -> float:  # a tied value: the common value, or the mean of unequal ones
         a = np.atleast_1d(np.asarray(v, dtype=float))
         return float(a[0]) if np.all(a == a[0]) else float(np.mean(a))
 
-    jkp1 = one(g.joint.kp1) * one(g.joint.kp)
+    jkp1 = one(gains.joint.kp1) * one(gains.joint.kp)
     return np.array([
-        g.roll_pitch.kp, g.roll_pitch.kd, abs(g.yaw.kp), g.yaw.ki, g.yaw.kd,
-        one(np.abs(g.xy.kp)), one(g.xy.ki), one(g.xy.kd), one(g.xy.kdd),
-        g.z.kp, g.z.ki, g.z.kd, g.z.kdd,
-        jkp1, one(g.joint.kd), one(g.clik.k),
+        gains.roll_pitch.kp, gains.roll_pitch.kd, abs(gains.yaw.kp), gains.yaw.ki, gains.yaw.kd,
+        one(np.abs(gains.xy.kp)), one(gains.xy.ki), one(gains.xy.kd), one(gains.xy.kdd),
+        gains.z.kp, gains.z.ki, gains.z.kd, gains.z.kdd,
+        jkp1, one(gains.joint.kd), one(gains.clik.k),
     ], dtype=float)
 
 
@@ -521,294 +520,3 @@ class Tuner:
         return {"figures": nominal, "stability": st["cases"]["model"], "robust_grid": grid, "robust_worst": worst,
                 "robust_all_stable": all(c["stability"]["max_real_part"] < 0 and c["stability"]["spectral_radius"] < 1
                                          and c["figures"].get("status") == "ok" for c in grid) if grid else None}
-
-
-def gains_toml(g: Gains) -> str:
-    """``[gains]`` TOML of a gain set (loadable with :func:`amv_codegen.spec.config.load_gains`)."""
-    lines = ["# tuned by python -m amv_codegen.analysis.tune (same structure as the paper's gains)"]
-    for sect, vals in g.as_dict().items():
-        lines.append(f"[gains.{sect}]")
-        for k, v in vals.items():
-            if isinstance(v, list):
-                lines.append(f"{k} = [{', '.join(repr(float(x)) for x in v)}]")
-            else:
-                lines.append(f"{k} = {float(v)!r}")
-    return "\n".join(lines) + "\n"
-
-
-# --------------------------------------------------------------------------- CLI
-
-_DESCRIPTION = """\
-Tune the gains of the paper's hierarchical controller (same structure, no new terms).
-
-Minimises J = time-weighted ISE of the EE position error + w_u * control effort
-(see the module docstring of amv_codegen.analysis.tune) on the scenario shortened to
---horizon seconds, with the compiled closed loop, subject to: the whole closed
-loop (CasADi linearisation at the target equilibrium) Hurwitz with --margin,
-also sampled, on the nominal model and at the corners of +-ROBUST arm mass and
-base inertia; actuator limits; no divergence.  Then validates the best gain
-set on the full scenario and on a 3 x 3 grid of arm mass x base inertia, runs
-the stability report on it, and writes into the run directory (--out, default
-runs/tune-<timestamp>/): tune.json, tune.md, tuned_gains.toml and
-stability_tuned/ (python -m amv_codegen.analysis.stability on the tuned gains).
-
-The robust checks need a model derived with --parametric-inertia: pass it as
---model, or give --parametric-model DIR, or let the tool derive one into
-runs/.cache/ (needs the derive package); without it they are skipped and
-the report says so.  The published gains are never changed.
-Exit status: 0 tuned, 1 no feasible gain set / failure, 2 bad input.
-"""
-
-
-def build_parser():
-    import argparse
-
-    p = argparse.ArgumentParser(prog="python -m amv_codegen.analysis.tune", description=_DESCRIPTION,
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--model", metavar="DIR", help="generated model directory (default: the bundled benchmark)")
-    p.add_argument("--parametric-model", metavar="DIR",
-                   help="the same model derived with --parametric-inertia (for the robust checks)")
-    p.add_argument("--no-derive", action="store_true", help="do not derive a parametric model automatically")
-    p.add_argument("--budget", type=int, default=400,
-                   help="simulations of the search (default 400; ~0.1 s each per model case, 3 cases with --robust)")
-    p.add_argument("--horizon", type=float, default=20.0, help="simulated seconds per search evaluation (default 20)")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--popsize", type=int, default=10, help="candidates per generation (default 10)")
-    p.add_argument("--margin", type=float, default=0.05, help="required stability margin, 1/s (default 0.05)")
-    p.add_argument("--settle-weight", type=float, default=0.1, help="w_s of the cost (default 0.1)")
-    p.add_argument("--robust", type=float, default=0.2, help="+- relative arm mass / base inertia variation (default 0.2)")
-    p.add_argument("--effort-weight", type=float, default=0.1, help="w_u of the cost (default 0.1)")
-    p.add_argument("--tilt-max-deg", type=float, default=ActuatorLimits.tilt_deg)
-    p.add_argument("--thrust-range", type=float, nargs=2, metavar=("MIN", "MAX"),
-                   default=(ActuatorLimits.thrust_min_factor, ActuatorLimits.thrust_max_factor),
-                   help="thrust range as multiples of m g (default 0.5 1.5)")
-    p.add_argument("--tau-xy", type=float, default=ActuatorLimits.tau_xy, help="|tau_x|, |tau_y| limit, N m")
-    p.add_argument("--tau-z", type=float, default=ActuatorLimits.tau_z, help="|tau_z| limit, N m")
-    p.add_argument("--tau-joint", type=float, default=ActuatorLimits.tau_joint, help="|joint torque| limit, N m")
-    p.add_argument("--out", metavar="DIR", help="run directory (default runs/tune-<timestamp>)")
-    p.add_argument("--no-stability-report", action="store_true", help="skip stability_tuned/")
-    p.add_argument("--quiet", action="store_true")
-    return p
-
-
-def _derive_parametric(model, cache: Path):
-    """Derive ``model``'s file with ``--parametric-inertia`` into ``cache`` (once); the loaded model or None."""
-    import shutil
-    import subprocess
-    import sys
-    import tempfile
-
-    from amv_codegen.runtime.model import load_model
-
-    target = cache / model.name
-    if (target / "MANIFEST.json").exists():
-        return load_model(target)
-    src = Path(model.directory) / "model.toml"
-    if not src.exists():
-        return None
-    with tempfile.TemporaryDirectory() as td:
-        f = Path(td) / f"{model.name}.toml"
-        shutil.copy(src, f)
-        root = Path(__file__).resolve().parents[2]
-        proc = subprocess.run([sys.executable, "-m", "derive", str(f), "--out", str(cache), "--parametric-inertia",
-                               "--quiet"], cwd=str(root), capture_output=True, text=True)
-    if proc.returncode != 0 or not (target / "MANIFEST.json").exists():
-        tail = (proc.stderr or proc.stdout).strip().splitlines()[-1:] or [""]
-        print(f"warning: could not derive a parametric-inertia model ({tail[0]}); robust checks skipped")
-        return None
-    return load_model(target)
-
-
-def _md(d: dict) -> str:
-    P, T = d["published"], d["tuned"]
-
-    def f(x, fmt="{:.4g}"):
-        if x is None:
-            return "never (within the run)"
-        if isinstance(x, list):
-            return ", ".join(fmt.format(v) for v in x)
-        return fmt.format(x)
-
-    rows = [("time to stay under 1 cm (s)", "time_below_1cm_s"), ("time to stay under 1 mm (s)", "time_below_1mm_s"),
-            ("final EE error (m)", "final_ee_err_m"), ("peak tilt (deg)", "peak_tilt_deg"),
-            ("thrust min (N)", "thrust_min_N"), ("thrust max (N)", "thrust_max_N"),
-            ("peak abs tau_x (N m)", "peak_abs_tau_x_Nm"), ("peak abs tau_y (N m)", "peak_abs_tau_y_Nm"),
-            ("peak abs tau_z (N m)", "peak_abs_tau_z_Nm"), ("peak abs joint torques (N m)", "peak_abs_joint_torque_Nm")]
-    L = [f"# Gain tuning: {d['model']}\n", d["cost_definition"] + "\n"]
-    L.append(f"search: {d['search']['evaluations']} evaluations, horizon {d['search']['horizon_s']} s, "
-             f"{d['search']['wall_time_s']:.1f} s wall; margin {d['constraints']['margin_per_s']} 1/s; "
-             f"limits {d['constraints']['actuator_limits']}\n")
-    L.append("| | published | tuned |\n|---|---|---|")
-    for label, k in rows:
-        L.append(f"| {label} | {f(P['figures'].get(k))} | {f(T['figures'].get(k))} |")
-    L.append(f"| max Re(lambda), whole loop (1/s) | {P['stability']['max_real_part']:.4g} | {T['stability']['max_real_part']:.4g} |")
-    L.append(f"| sampled spectral radius | {P['stability']['spectral_radius']:.9f} | {T['stability']['spectral_radius']:.9f} |")
-    L.append(f"| min damping ratio | {P['stability']['min_damping']:.4g} | {T['stability']['min_damping']:.4g} |")
-    pc = "misses the stability margin" if P.get("cost") is None else f(P.get("cost"))
-    L.append(f"| search cost J (horizon) | {pc} | {f(T.get('cost'))} |")
-    sp = d.get("speedup_1cm")
-    L.append(f"\n1 cm settling speed-up: **{f(sp)}x**\n")
-    L.append("## Tuned gains\n\n```toml\n" + d["tuned_gains_toml"] + "```\n")
-    rb = d.get("robust")
-    if rb:
-        L.append(f"## Robustness: arm mass x base inertia, +-{rb['variation']:.0%} (3 x 3 grid)\n")
-        L.append("controller gravity feed-forward mass kept nominal; the model-based parts of the law "
-                 "(kdd loop solve, CLIK Jacobians) see the varied model\n")
-        L.append("| arm mass | base inertia | max Re (1/s) | rho | 1 cm (s) | peak tilt (deg) |\n|---|---|---|---|---|---|")
-        for c in rb["grid"]:
-            L.append(f"| x{c['arm_mass_scale']:g} | x{c['base_inertia_scale']:g} | {c['stability']['max_real_part']:.4g} | "
-                     f"{c['stability']['spectral_radius']:.9f} | {f(c['figures'].get('time_below_1cm_s'))} | "
-                     f"{f(c['figures'].get('peak_tilt_deg'))} |")
-        w = rb["worst"]
-        L.append(f"\nworst case: arm mass x{w['arm_mass_scale']:g}, base inertia x{w['base_inertia_scale']:g}: "
-                 f"1 cm after {f(w['figures'].get('time_below_1cm_s'))} s, max Re {w['stability']['max_real_part']:.4g}; "
-                 f"all stable: {rb['all_stable']}\n")
-    else:
-        L.append("## Robustness\n\nnot checked (no --parametric-inertia model)\n")
-    st = d.get("stability_report")
-    if st:
-        L.append(f"## Stability report of the tuned gains\n\nwhole loop locally asymptotically stable: "
-                 f"{st['locally_asymptotically_stable']}, all loops Hurwitz: {st['all_loops_hurwitz']}, "
-                 f"dominant time constant {f(st['dominant_time_constant_s'])} s (stability_tuned/)\n")
-    return "\n".join(L) + "\n"
-
-
-def main(argv=None) -> int:
-    import json
-    import sys
-
-    from amv_codegen.runtime.model import load_model
-
-    parser = build_parser()
-    try:
-        args = parser.parse_args(argv)
-    except SystemExit as exc:
-        return int(exc.code or 0)
-
-    def bad(msg):
-        print(f"error: {msg}", file=sys.stderr)
-        return 2
-
-    if args.budget < 1:
-        return bad(f"--budget must be >= 1, got {args.budget}")
-    if args.popsize < 2:
-        return bad(f"--popsize must be >= 2, got {args.popsize}")
-    if not (math.isfinite(args.settle_weight) and args.settle_weight >= 0):
-        return bad(f"--settle-weight must be >= 0, got {args.settle_weight}")
-    for name in ("horizon", "margin", "tilt_max_deg", "tau_xy", "tau_z", "tau_joint"):
-        v = getattr(args, name)
-        if not (math.isfinite(v) and v > 0):
-            return bad(f"--{name.replace('_', '-')} must be > 0, got {v}")
-    if not (math.isfinite(args.effort_weight) and args.effort_weight >= 0):
-        return bad(f"--effort-weight must be >= 0, got {args.effort_weight}")
-    if not (0 <= args.robust < 1):
-        return bad(f"--robust must be in [0, 1), got {args.robust}")
-    lo, hi = args.thrust_range
-    if not (0 <= lo < 1 < hi and math.isfinite(hi)):
-        return bad(f"--thrust-range must satisfy 0 <= MIN < 1 < MAX, got {lo} {hi}")
-    try:
-        model = load_model(args.model)
-    except (FileNotFoundError, NotADirectoryError, ValueError, KeyError, OSError) as exc:
-        return bad(f"--model {args.model}: {exc}")
-    out = Path(args.out) if args.out else Path("runs") / f"tune-{time.strftime('%Y%m%dT%H%M%SZ', time.gmtime())}"
-    pmodel = model if model.inertial is not None else None
-    if pmodel is None and args.parametric_model:
-        try:
-            pmodel = load_model(args.parametric_model)
-        except (FileNotFoundError, NotADirectoryError, ValueError, KeyError, OSError) as exc:
-            return bad(f"--parametric-model {args.parametric_model}: {exc}")
-        if pmodel.inertial is None or pmodel.nq != model.nq:
-            return bad(f"--parametric-model {args.parametric_model}: not a --parametric-inertia derive of the same model")
-    if pmodel is None and args.robust > 0 and not args.no_derive:
-        pmodel = _derive_parametric(model, Path("runs") / ".cache" / "parametric")
-    use = pmodel if pmodel is not None else model
-    limits = ActuatorLimits(tilt_deg=args.tilt_max_deg, thrust_min_factor=lo, thrust_max_factor=hi,
-                            tau_xy=args.tau_xy, tau_z=args.tau_z, tau_joint=args.tau_joint)
-    tuner = Tuner(use, horizon=args.horizon, margin=args.margin, limits=limits, effort_weight=args.effort_weight,
-                  settle_weight=args.settle_weight,
-                  robust=args.robust if pmodel is not None else None)
-    t0 = time.perf_counter()
-
-    def progress(used, best):
-        if not args.quiet:
-            b = "none feasible yet" if best is None else (f"best J {best.cost:.4g}, 1 cm after "
-                                                           f"{best.figures.get('time_below_1cm_s')} s (horizon)")
-            print(f"  {used}/{args.budget}: {b}", flush=True)
-
-    try:
-        best = tuner.search(args.budget, seed=args.seed, popsize=args.popsize, progress=progress)
-    except RuntimeError as exc:
-        print(f"tuning failed: {exc}", file=sys.stderr)
-        return 1
-    wall = time.perf_counter() - t0
-    pub_eval = tuner.history[0]
-    pub = tuner.validate(tuner.published)
-    pub["cost"] = pub_eval.cost if pub_eval.feasible else None
-    pub["search_feasible"] = pub_eval.feasible
-    pub["search_reason"] = pub_eval.reason
-    tuned = tuner.validate(best.gains)
-    tuned["cost"] = best.cost
-    t_pub, t_tun = pub["figures"].get("time_below_1cm_s"), tuned["figures"].get("time_below_1cm_s")
-    d = {
-        "model": model.name,
-        "cost_definition": "J = int_0^T ||e||^2 dt / (||e(0)||^2 1s) + w_s int_0^T ln(1 + ||e||^2/(1 cm)^2) dt / 1s "
-                           "+ w_u int_0^T sum_i ((c_i - c_i,hover)/c_i,max)^2 dt / T "
-                           f"(w_s = {args.settle_weight}, w_u = {args.effort_weight}, T = {tuner.search_scenario.duration} s)",
-        "constraints": {"margin_per_s": args.margin, "actuator_limits": dataclasses.asdict(limits),
-                        "robust_corners_in_search": bool(tuner.robust)},
-        "search": {"evaluations": len(tuner.history), "feasible": int(sum(e.feasible for e in tuner.history)),
-                   "horizon_s": tuner.search_scenario.duration, "seed": args.seed, "wall_time_s": wall},
-        "published": {"gains": tuner.published.as_dict(), **pub},
-        "tuned": {"gains": best.gains.as_dict(), **tuned},
-        "tuned_gains_toml": gains_toml(best.gains),
-        "speedup_1cm": (t_pub / t_tun) if (t_pub and t_tun) else None,
-        "robust": None if not tuned["robust_grid"] else {"variation": tuner.robust, "grid": tuned["robust_grid"],
-                                                         "worst": tuned["robust_worst"],
-                                                         "all_stable": tuned["robust_all_stable"]},
-    }
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "tuned_gains.toml").write_text(d["tuned_gains_toml"])
-    if not args.no_stability_report:
-        from amv_codegen.analysis.stability import analyse
-        from amv_codegen.cli.stability import write_report
-
-        r = analyse(use, best.gains, stride=20)
-        sd = write_report(r, out / "stability_tuned")
-        w = sd["whole_loop"]
-        d["stability_report"] = {"locally_asymptotically_stable": w["locally_asymptotically_stable"],
-                                 "all_loops_hurwitz": sd["all_loops_hurwitz"],
-                                 "dominant_time_constant_s": w["dominant_time_constant_s"],
-                                 "sampled_spectral_radius": w["sampled"]["spectral_radius"]}
-
-    def clean(o):
-        if isinstance(o, dict):
-            return {k: clean(v) for k, v in o.items()}
-        if isinstance(o, (list, tuple)):
-            return [clean(v) for v in o]
-        if isinstance(o, np.ndarray):
-            return clean(o.tolist())
-        if isinstance(o, (np.floating, np.integer)):
-            o = o.item()
-        if isinstance(o, float) and not math.isfinite(o):
-            return None
-        return o
-
-    d = clean(d)
-    (out / "tune.json").write_text(json.dumps(d, indent=1, allow_nan=False))
-    (out / "tune.md").write_text(_md(d))
-    if not args.quiet:
-        print(f"published: 1 cm after {t_pub} s; tuned: 1 cm after {t_tun} s "
-              f"(x{d['speedup_1cm'] if d['speedup_1cm'] is None else round(d['speedup_1cm'], 2)}), "
-              f"peak tilt {tuned['figures'].get('peak_tilt_deg')} deg")
-        if d["robust"]:
-            w = d["robust"]["worst"]
-            print(f"robust +-{tuner.robust:.0%}: all stable {d['robust']['all_stable']}, worst 1 cm after "
-                  f"{w['figures'].get('time_below_1cm_s')} s (arm x{w['arm_mass_scale']:g}, inertia x{w['base_inertia_scale']:g})")
-        print(f"wrote {out}")
-    return 0
-
-
-if __name__ == "__main__":  # pragma: no cover
-    import sys
-
-    sys.exit(main())

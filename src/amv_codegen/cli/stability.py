@@ -1,6 +1,8 @@
-"""``python -m amv_codegen.analysis.stability``: the paper's stability section (eqs. 16-22), computed for a model and gains.
+"""``amv-stability`` (``python -m amv_codegen.cli.stability``): the paper's stability section (eqs. 16-22), computed for a model and gains.
 
-Writes into the run directory (``--out``, default ``runs/stability-<UTC timestamp>/``):
+The analysis is :mod:`amv_codegen.analysis.stability`; this module checks the
+options, runs it and writes into the run directory (``--out``, default
+``runs/stability-<YYYYmmdd-HHMMSS>/``, :func:`amv_codegen.sim.io.new_run_dir`):
 
 * ``stability.json`` -- everything (per-loop A, eigenvalues, P, lambda_max(P),
   lambda_min(Q), the eq. (20)/(21) check along the run; the whole loop's
@@ -9,7 +11,8 @@ Writes into the run directory (``--out``, default ``runs/stability-<UTC timestam
 * ``stability.md`` -- the same as a readable report;
 * ``poles.png`` -- pole map (whole loop, per loop, sampled map).
 
-Exit status: 0 analysed (whatever the verdict), 1 the analysis failed, 2 bad input.
+Exit status (:mod:`amv_codegen.cli.common`): 0 analysed (whatever the verdict),
+1 the analysis failed, 2 bad input.
 """
 
 from __future__ import annotations
@@ -25,7 +28,12 @@ from typing import Sequence
 
 import numpy as np
 
-__all__ = ["main", "build_parser", "write_report"]
+from amv_codegen.cli.common import EXIT_BAD_INPUT, EXIT_FAILURE, EXIT_OK, BadInput, Parser, print_error
+from amv_codegen.sim.io import RUNS_ROOT, json_safe, new_run_dir
+
+__all__ = ["PROG", "main", "build_parser", "report_dict", "write_report"]
+
+PROG = "python -m amv_codegen.cli.stability"
 
 _DESCRIPTION = """\
 Check the stability argument of the paper (eqs. 16-22) on the generated model.
@@ -47,8 +55,8 @@ EE error envelope.
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="python -m amv_codegen.analysis.stability", description=_DESCRIPTION,
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    """The argument parser of ``amv-stability`` (its ``error`` raises :class:`~amv_codegen.cli.common.BadInput`)."""
+    p = Parser(prog=PROG, description=_DESCRIPTION, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--model", metavar="DIR", help="generated model directory (default: the bundled benchmark)")
     p.add_argument("--gains", metavar="FILE", help="gains TOML ([gains] or its sub-tables); default the model's (paper's)")
     p.add_argument("--scenario", metavar="FILE", help="scenario TOML (default: the model's [scenario], the paper's task)")
@@ -57,7 +65,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--q-scale", type=float, default=1.0, metavar="Q",
                    help="Q = Q_SCALE * I in every Lyapunov equation (default 1: the paper's eq. 21)")
     p.add_argument("--stride", type=int, default=1, metavar="K", help="use every K-th logged row for U(t) (default 1)")
-    p.add_argument("--out", metavar="DIR", help="run directory (default runs/stability-<timestamp>)")
+    p.add_argument("--out", metavar="DIR", help="run directory (default runs/stability-<YYYYmmdd-HHMMSS>)")
     p.add_argument("--no-plot", action="store_true", help="skip poles.png")
     p.add_argument("--quiet", action="store_true", help="print nothing but errors")
     return p
@@ -68,22 +76,6 @@ def _c(z) -> str:
     if abs(im) < 1e-12:
         return f"{re:.6g}"
     return f"{re:.6g} {'+' if im >= 0 else '-'} {abs(im):.6g}j"
-
-
-def _jsonable(obj):
-    if isinstance(obj, dict):
-        return {k: _jsonable(v) for k, v in obj.items() if not str(k).startswith("_")}
-    if isinstance(obj, (list, tuple)):
-        return [_jsonable(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return obj.tolist()
-    if isinstance(obj, (np.floating,)):
-        return float(obj)
-    if isinstance(obj, (np.integer,)):
-        return int(obj)
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return None
-    return obj
 
 
 def report_dict(r: dict) -> dict:
@@ -98,14 +90,15 @@ def report_dict(r: dict) -> dict:
                "ratio_fitted_over_linearised": env["time_constant_s"] / vis["time_constant_s"]}
     res = r["run"]
     cl = r["cl"]
-    return _jsonable({
+    return json_safe({
         "model": cl.model.name,
         "gains": r["gains"].as_dict(),
         "scenario": r["scenario"].as_dict(),
         "equilibrium": dict(zip(cl.state_names(), r["equilibrium"].tolist())),
         "loops": [L.as_dict() for L in r["loops"]],
         "all_loops_hurwitz": all(L.hurwitz for L in r["loops"]),
-        "whole_loop": w,
+        # whole_loop's private entries (_Ac, _Ad: the Jacobians themselves) are for callers, not the report
+        "whole_loop": {k: v for k, v in w.items() if not k.startswith("_")},
         "composite_eq22": r.get("composite"),
         "envelope_fit": env,
         "time_constant_comparison": cmp,
@@ -227,6 +220,22 @@ def _plot(r: dict, path: Path) -> None:
 
 
 def write_report(r: dict, out: Path, *, plot: bool = True) -> dict:
+    """Write ``stability.json``, ``stability.md`` and (``plot``) ``poles.png`` of an analysis into ``out``.
+
+    Parameters
+    ----------
+    r : dict
+        An :func:`amv_codegen.analysis.stability.analyse` result.
+    out : Path
+        The run directory; created with its parents if needed.
+    plot : bool, optional
+        Write ``poles.png``.
+
+    Returns
+    -------
+    dict
+        The content of ``stability.json`` (:func:`report_dict`).
+    """
     out.mkdir(parents=True, exist_ok=True)
     d = report_dict(r)
     (out / "stability.json").write_text(json.dumps(d, indent=1, allow_nan=False))
@@ -237,51 +246,76 @@ def write_report(r: dict, out: Path, *, plot: bool = True) -> dict:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    """Run the command line.
+
+    Parameters
+    ----------
+    argv : sequence of str, optional
+        Arguments without the program name; ``sys.argv[1:]`` by default.
+
+    Returns
+    -------
+    int
+        :data:`~amv_codegen.cli.common.EXIT_OK` (whatever the verdict),
+        :data:`~amv_codegen.cli.common.EXIT_FAILURE` (the analysis failed) or
+        :data:`~amv_codegen.cli.common.EXIT_BAD_INPUT`.
+    """
     parser = build_parser()
     try:
         args = parser.parse_args(argv)
-    except SystemExit as exc:
+    except BadInput as exc:
+        print_error(exc)
+        return EXIT_BAD_INPUT
+    except SystemExit as exc:  # --help
         return int(exc.code or 0)
+    from amv_codegen.analysis.stability import analyse
     from amv_codegen.runtime.model import load_model
     from amv_codegen.spec.config import ConfigError, config_from_spec, load_config, load_gains
-    from amv_codegen.analysis.stability import analyse
 
-    def bad(msg: str) -> int:
-        print(f"error: {msg}", file=sys.stderr)
-        return 2
-
-    if args.stride < 1:
-        return bad(f"--stride must be >= 1, got {args.stride}")
-    if not (math.isfinite(args.q_scale) and args.q_scale > 0):
-        return bad(f"--q-scale must be > 0, got {args.q_scale}")
-    if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
-        return bad(f"--duration must be > 0, got {args.duration}")
-    if args.yaw_kp is not None and not math.isfinite(args.yaw_kp):
-        return bad("--yaw-kp must be finite")
     try:
-        model = load_model(args.model)
-    except (FileNotFoundError, NotADirectoryError, ValueError, KeyError, OSError) as exc:
-        return bad(f"--model {args.model}: {exc}")
-    try:
-        cfg = config_from_spec(model.spec)
-        if args.scenario:
-            cfg = load_config(args.scenario, base=cfg)
-        gains = load_gains(args.gains, base=cfg.gains) if args.gains else cfg.gains
-        scn = cfg.scenario
-        if args.duration is not None:
-            scn = dataclasses.replace(scn, duration=args.duration)
-        if args.yaw_kp is not None:
-            gains = dataclasses.replace(gains, yaw=dataclasses.replace(gains.yaw, kp=args.yaw_kp))
-    except (ConfigError, FileNotFoundError, OSError) as exc:
-        return bad(str(exc))
-    out = Path(args.out) if args.out else Path("runs") / f"stability-{time.strftime('%Y%m%dT%H%M%SZ', time.gmtime())}"
+        if args.stride < 1:
+            raise BadInput(f"--stride must be >= 1, got {args.stride}")
+        if not (math.isfinite(args.q_scale) and args.q_scale > 0):
+            raise BadInput(f"--q-scale must be > 0, got {args.q_scale}")
+        if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
+            raise BadInput(f"--duration must be > 0, got {args.duration}")
+        if args.yaw_kp is not None and not math.isfinite(args.yaw_kp):
+            raise BadInput("--yaw-kp must be finite")
+        if args.out is not None and Path(args.out).exists() and not Path(args.out).is_dir():
+            raise BadInput(f"--out {args.out!r}: exists and is not a directory")
+        try:
+            model = load_model(args.model)
+        except (FileNotFoundError, NotADirectoryError, ValueError, KeyError, OSError) as exc:
+            raise BadInput(f"--model {args.model}: {exc}") from None
+        try:
+            cfg = config_from_spec(model.spec)
+            if args.scenario:
+                cfg = load_config(args.scenario, base=cfg)
+            gains = load_gains(args.gains, base=cfg.gains) if args.gains else cfg.gains
+            scn = cfg.scenario
+            if args.duration is not None:
+                scn = dataclasses.replace(scn, duration=args.duration)
+            if args.yaw_kp is not None:
+                gains = dataclasses.replace(gains, yaw=dataclasses.replace(gains.yaw, kp=args.yaw_kp))
+        except (ConfigError, FileNotFoundError, OSError) as exc:
+            raise BadInput(str(exc)) from None
+    except BadInput as exc:
+        print_error(exc)
+        return EXIT_BAD_INPUT
     t0 = time.perf_counter()
     try:
         r = analyse(model, gains, scenario=scn, Q=args.q_scale, stride=args.stride, options=cfg.options)
     except (RuntimeError, np.linalg.LinAlgError) as exc:
-        print(f"analysis failed: {exc}", file=sys.stderr)
-        return 1
-    d = write_report(r, out, plot=not args.no_plot)
+        print_error(f"analysis failed: {exc}")
+        return EXIT_FAILURE
+    out = Path(args.out) if args.out else None
+    try:
+        if out is None:  # made only now: a failed analysis leaves no directory behind
+            out = new_run_dir("stability")
+        d = write_report(r, out, plot=not args.no_plot)
+    except OSError as exc:
+        print_error(f"--out {str(out or RUNS_ROOT)!r}: cannot write the run directory: {exc.strerror or exc}")
+        return EXIT_BAD_INPUT
     if not args.quiet:
         w = d["whole_loop"]
         print(f"whole loop: max Re = {w['max_real_part']:.4g} 1/s, "
@@ -296,7 +330,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             extra = f", bound holds on {c['fraction_holds']:.1%} of the run" if c else ""
             print(f"  {lp['name']:<11} Hurwitz={'yes' if lp['hurwitz'] else 'NO '} max Re={lp['max_real_part']:.4g}{extra}")
         print(f"wrote {out} ({time.perf_counter() - t0:.1f} s)")
-    return 0
+    return EXIT_OK
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -1,0 +1,408 @@
+"""``amv-tune`` (``python -m amv_codegen.cli.tune``): tune the gains of the paper's controller.
+
+The search, its cost and constraints are :mod:`amv_codegen.analysis.tune`;
+this module parses and checks the options, provides the ``--parametric-inertia``
+model of the robust checks (deriving one if needed: only the command line
+runs derive), writes the run directory (``tune.json``, ``tune.md``,
+``tuned_gains.toml``, ``stability_tuned/``) and prints a summary.
+
+Exit status: :mod:`amv_codegen.cli.common` (0 tuned, 1 no feasible gain set,
+2 bad input).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import importlib.util
+import json
+import math
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Sequence
+
+from amv_codegen.analysis.tune import CHEAP_FACTOR, ActuatorLimits, Tuner
+from amv_codegen.cli.common import EXIT_BAD_INPUT, EXIT_FAILURE, EXIT_OK, BadInput, Parser, print_error
+from amv_codegen.sim.io import RUNS_ROOT, json_safe, new_run_dir
+from amv_codegen.spec.config import gains_to_toml
+
+__all__ = ["PROG", "build_parser", "main"]
+
+PROG = "python -m amv_codegen.cli.tune"
+#: Sub-directory of the run directory that holds the derived ``--parametric-inertia`` model.
+PARAMETRIC_DIR = "parametric_model"
+
+_DESCRIPTION = f"""\
+Tune the gains of the paper's hierarchical controller (same structure, no new terms).
+
+Minimises J = normalised ISE of the EE position error + w_s * a log-scale
+settling term + w_u * control effort (definitions: amv_codegen.analysis.tune)
+on the scenario shortened to --horizon seconds, with the compiled closed loop,
+subject to: the whole closed loop (CasADi linearisation at the target
+equilibrium) Hurwitz with --margin, also sampled, on the nominal model and at
+the corners of +-ROBUST arm mass and base inertia; actuator limits; no
+divergence; a steady EE error at most 1.1 x the published gains'.  Then
+validates the best gain set on the full scenario and on a 3 x 3 grid of arm
+mass x base inertia, runs the stability report on it, and writes into the run
+directory (--out, default runs/tune-<YYYYmmdd-HHMMSS>/): tune.json, tune.md,
+tuned_gains.toml and stability_tuned/ (the report of amv-stability for the
+tuned gains).
+
+The robust checks need a model derived with --parametric-inertia: pass it as
+--model, or give --parametric-model DIR, or let the tool derive one into
+<run directory>/{PARAMETRIC_DIR}/ (needs the derive package); without it they
+are skipped and the report says so.  The published gains are never changed.
+Exit status: 0 tuned, 1 no feasible gain set within the budget, 2 bad input.
+"""
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of ``amv-tune`` (its ``error`` raises :class:`~amv_codegen.cli.common.BadInput`)."""
+    p = Parser(prog=PROG, description=_DESCRIPTION, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--model", metavar="DIR", help="generated model directory (default: the bundled benchmark)")
+    p.add_argument("--parametric-model", metavar="DIR",
+                   help="the same model derived with --parametric-inertia (for the robust checks)")
+    p.add_argument("--no-derive", action="store_true", help="do not derive a parametric model automatically")
+    p.add_argument("--budget", type=int, default=400,
+                   help="simulated candidates of the search (default 400); with the robust checks each one runs the "
+                   "nominal model and two corners; candidates the stability check rejects without a simulation "
+                   f"count only after {CHEAP_FACTOR} x BUDGET of them")
+    p.add_argument("--horizon", type=float, default=20.0, help="simulated seconds per search evaluation (default 20)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the search (default 0; the same seed gives the same search)")
+    p.add_argument("--popsize", type=int, default=10, help="candidates per generation (default 10)")
+    p.add_argument("--margin", type=float, default=0.05, help="required stability margin, 1/s (default 0.05)")
+    p.add_argument("--settle-weight", type=float, default=0.1, help="w_s of the cost (default 0.1)")
+    p.add_argument("--robust", type=float, default=0.2, help="+- relative arm mass / base inertia variation (default 0.2)")
+    p.add_argument("--effort-weight", type=float, default=0.1, help="w_u of the cost (default 0.1)")
+    p.add_argument("--tilt-max-deg", type=float, default=ActuatorLimits.tilt_deg,
+                   help=f"peak tilt limit, deg (default {ActuatorLimits.tilt_deg:g})")
+    p.add_argument("--thrust-range", type=float, nargs=2, metavar=("MIN", "MAX"),
+                   default=(ActuatorLimits.thrust_min_factor, ActuatorLimits.thrust_max_factor),
+                   help=f"thrust range as multiples of m g (default {ActuatorLimits.thrust_min_factor:g} "
+                   f"{ActuatorLimits.thrust_max_factor:g})")
+    p.add_argument("--tau-xy", type=float, default=ActuatorLimits.tau_xy, help="|tau_x|, |tau_y| limit, N m")
+    p.add_argument("--tau-z", type=float, default=ActuatorLimits.tau_z, help="|tau_z| limit, N m")
+    p.add_argument("--tau-joint", type=float, default=ActuatorLimits.tau_joint, help="|joint torque| limit, N m")
+    p.add_argument("--out", metavar="DIR", help="run directory (default runs/tune-<YYYYmmdd-HHMMSS>)")
+    p.add_argument("--no-stability-report", action="store_true", help="skip stability_tuned/")
+    p.add_argument("--quiet", action="store_true", help="print nothing but errors and warnings")
+    return p
+
+
+def _warn(message: str) -> None:
+    """A warning line on stderr: the run goes on (without what the warning names)."""
+    print(f"warning: {message}", file=sys.stderr)
+
+
+def _import_roots(*packages: str) -> list[str]:
+    """The ``sys.path`` entries this process imports ``packages`` from (for a child process to import the same)."""
+    roots = []
+    for name in packages:
+        spec = importlib.util.find_spec(name)
+        for loc in (spec.submodule_search_locations or []) if spec is not None else []:
+            root = str(Path(loc).resolve().parent)
+            if root not in roots:
+                roots.append(root)
+    return roots
+
+
+def _derive_parametric(model, cache: Path):
+    """The ``--parametric-inertia`` variant of ``model``, derived into ``cache/<name>/`` once.
+
+    Parameters
+    ----------
+    model : Model
+        A generated model; its ``model.toml`` is derived again.
+    cache : Path
+        Output root of derive (``<run directory>/parametric_model``); a
+        model already there is loaded, not derived again.
+
+    Returns
+    -------
+    Model or None
+        None (after a warning on stderr) when derive is not installed, the
+        model directory has no ``model.toml`` or the derivation fails.
+    """
+    from amv_codegen.runtime.model import load_model
+
+    target = cache / model.name
+    if not (target / "MANIFEST.json").exists() and not _run_derive(model, cache):
+        return None
+    try:
+        return load_model(target)
+    except (FileNotFoundError, ValueError, KeyError, OSError) as exc:
+        _warn(f"cannot load the parametric model in {target} ({exc}); robust checks skipped")
+        return None
+
+
+def _run_derive(model, cache: Path) -> bool:
+    """``python -m derive <model.toml> --out cache --parametric-inertia``; False after a warning if it cannot."""
+    if importlib.util.find_spec("derive") is None:
+        _warn("the derive package is not importable, so no --parametric-inertia model can be derived; "
+              "robust checks skipped (give --parametric-model DIR)")
+        return False
+    src = Path(model.directory) / "model.toml"
+    if not src.exists():
+        _warn(f"{model.directory} has no model.toml to derive a --parametric-inertia model from; robust checks skipped")
+        return False
+    # derive runs as a separate process (it needs SymPy and fixes PYTHONHASHSEED itself); it is told
+    # where this process found derive and amv_codegen instead of relying on the working directory
+    env = dict(os.environ)
+    env["PYTHONPATH"] = os.pathsep.join(_import_roots("derive", "amv_codegen") + [p for p in [env.get("PYTHONPATH")] if p])
+    with tempfile.TemporaryDirectory() as td:
+        # a copy named after the model, so that the derived files name the same source file
+        f = Path(td) / f"{model.name}.toml"
+        shutil.copy(src, f)
+        try:
+            subprocess.run([sys.executable, "-m", "derive", str(f), "--out", str(cache), "--parametric-inertia", "--quiet"],
+                           env=env, capture_output=True, text=True, check=True)
+        except subprocess.CalledProcessError as exc:
+            tail = (exc.stderr or exc.stdout or "").strip().splitlines()[-1:] or [f"exit status {exc.returncode}"]
+            _warn(f"could not derive a --parametric-inertia model ({tail[0]}); robust checks skipped")
+            return False
+        except OSError as exc:
+            _warn(f"could not run derive ({exc}); robust checks skipped")
+            return False
+    if not (cache / model.name / "MANIFEST.json").exists():
+        _warn(f"derive wrote no {cache / model.name / 'MANIFEST.json'}; robust checks skipped")
+        return False
+    return True
+
+
+def _markdown(d: dict) -> str:
+    """``tune.md``: the report of a ``tune.json`` dict."""
+    P, T = d["published"], d["tuned"]
+
+    def f(x, fmt="{:.4g}"):
+        if x is None:
+            return "never (within the run)"
+        if isinstance(x, list):
+            return ", ".join(fmt.format(v) for v in x)
+        return fmt.format(x)
+
+    rows = [("time to stay under 1 cm (s)", "time_below_1cm_s"), ("time to stay under 1 mm (s)", "time_below_1mm_s"),
+            ("final EE error (m)", "final_ee_err_m"), ("peak tilt (deg)", "peak_tilt_deg"),
+            ("thrust min (N)", "thrust_min_N"), ("thrust max (N)", "thrust_max_N"),
+            ("peak abs tau_x (N m)", "peak_abs_tau_x_Nm"), ("peak abs tau_y (N m)", "peak_abs_tau_y_Nm"),
+            ("peak abs tau_z (N m)", "peak_abs_tau_z_Nm"), ("peak abs joint torques (N m)", "peak_abs_joint_torque_Nm")]
+    L = [f"# Gain tuning: {d['model']}\n", d["cost_definition"] + "\n"]
+    L.append(f"search: {d['search']['evaluations']} evaluations, horizon {d['search']['horizon_s']} s, "
+             f"{d['search']['wall_time_s']:.1f} s wall; margin {d['constraints']['margin_per_s']} 1/s; "
+             f"limits {d['constraints']['actuator_limits']}\n")
+    L.append("| | published | tuned |\n|---|---|---|")
+    for label, k in rows:
+        L.append(f"| {label} | {f(P['figures'].get(k))} | {f(T['figures'].get(k))} |")
+    L.append(f"| max Re(lambda), whole loop (1/s) | {P['stability']['max_real_part']:.4g} | {T['stability']['max_real_part']:.4g} |")
+    L.append(f"| sampled spectral radius | {P['stability']['spectral_radius']:.9f} | {T['stability']['spectral_radius']:.9f} |")
+    L.append(f"| min damping ratio | {P['stability']['min_damping']:.4g} | {T['stability']['min_damping']:.4g} |")
+    pc = "misses the stability margin" if P.get("cost") is None else f(P.get("cost"))
+    L.append(f"| search cost J (horizon) | {pc} | {f(T.get('cost'))} |")
+    sp = d.get("speedup_1cm")
+    L.append(f"\n1 cm settling speed-up: **{f(sp)}x**\n")
+    L.append("## Tuned gains\n\n```toml\n" + d["tuned_gains_toml"] + "```\n")
+    rb = d.get("robust")
+    if rb:
+        L.append(f"## Robustness: arm mass x base inertia, +-{rb['variation']:.0%} (3 x 3 grid)\n")
+        L.append("controller gravity feed-forward mass kept nominal; the model-based parts of the law "
+                 "(kdd loop solve, CLIK Jacobians) see the varied model\n")
+        L.append("| arm mass | base inertia | max Re (1/s) | rho | 1 cm (s) | peak tilt (deg) |\n|---|---|---|---|---|---|")
+        for c in rb["grid"]:
+            L.append(f"| x{c['arm_mass_scale']:g} | x{c['base_inertia_scale']:g} | {c['stability']['max_real_part']:.4g} | "
+                     f"{c['stability']['spectral_radius']:.9f} | {f(c['figures'].get('time_below_1cm_s'))} | "
+                     f"{f(c['figures'].get('peak_tilt_deg'))} |")
+        w = rb["worst"]
+        L.append(f"\nworst case: arm mass x{w['arm_mass_scale']:g}, base inertia x{w['base_inertia_scale']:g}: "
+                 f"1 cm after {f(w['figures'].get('time_below_1cm_s'))} s, max Re {w['stability']['max_real_part']:.4g}; "
+                 f"all stable: {rb['all_stable']}\n")
+    else:
+        L.append("## Robustness\n\nnot checked (no --parametric-inertia model)\n")
+    st = d.get("stability_report")
+    if st:
+        L.append(f"## Stability report of the tuned gains\n\nwhole loop locally asymptotically stable: "
+                 f"{st['locally_asymptotically_stable']}, all loops Hurwitz: {st['all_loops_hurwitz']}, "
+                 f"dominant time constant {f(st['dominant_time_constant_s'])} s (stability_tuned/)\n")
+    return "\n".join(L) + "\n"
+
+
+
+def _check_args(args) -> str | None:
+    """The error message of the first bad option value, or None."""
+    if args.budget < 1:
+        return f"--budget must be >= 1, got {args.budget}"
+    if args.popsize < 2:
+        return f"--popsize must be >= 2, got {args.popsize}"
+    if not (math.isfinite(args.settle_weight) and args.settle_weight >= 0):
+        return f"--settle-weight must be >= 0, got {args.settle_weight}"
+    for name in ("horizon", "margin", "tilt_max_deg", "tau_xy", "tau_z", "tau_joint"):
+        v = getattr(args, name)
+        if not (math.isfinite(v) and v > 0):
+            return f"--{name.replace('_', '-')} must be > 0, got {v}"
+    if not (math.isfinite(args.effort_weight) and args.effort_weight >= 0):
+        return f"--effort-weight must be >= 0, got {args.effort_weight}"
+    if not (0 <= args.robust < 1):
+        return f"--robust must be in [0, 1), got {args.robust}"
+    lo, hi = args.thrust_range
+    if not (0 <= lo < 1 < hi and math.isfinite(hi)):
+        return f"--thrust-range must satisfy 0 <= MIN < 1 < MAX, got {lo} {hi}"
+    if args.out is not None and Path(args.out).exists() and not Path(args.out).is_dir():
+        return f"--out {args.out!r}: exists and is not a directory"
+    return None
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the command line.
+
+    Parameters
+    ----------
+    argv : sequence of str, optional
+        Arguments without the program name; ``sys.argv[1:]`` by default.
+
+    Returns
+    -------
+    int
+        :data:`~amv_codegen.cli.common.EXIT_OK`, :data:`~amv_codegen.cli.common.EXIT_FAILURE`
+        (no feasible gain set) or :data:`~amv_codegen.cli.common.EXIT_BAD_INPUT`.
+    """
+    from amv_codegen.runtime.model import load_model
+
+    parser = build_parser()
+    try:
+        args = parser.parse_args(argv)
+    except BadInput as exc:
+        print_error(exc)
+        return EXIT_BAD_INPUT
+    except SystemExit as exc:  # --help
+        return int(exc.code or 0)
+    problem = _check_args(args)
+    if problem:
+        print_error(problem)
+        return EXIT_BAD_INPUT
+    try:
+        model = load_model(args.model)
+    except (FileNotFoundError, NotADirectoryError, ValueError, KeyError, OSError) as exc:
+        print_error(f"--model {args.model}: {exc}")
+        return EXIT_BAD_INPUT
+    pmodel = model if model.inertial is not None else None
+    if pmodel is None and args.parametric_model:
+        try:
+            pmodel = load_model(args.parametric_model)
+        except (FileNotFoundError, NotADirectoryError, ValueError, KeyError, OSError) as exc:
+            print_error(f"--parametric-model {args.parametric_model}: {exc}")
+            return EXIT_BAD_INPUT
+        if pmodel.inertial is None or pmodel.nq != model.nq:
+            print_error(f"--parametric-model {args.parametric_model}: not a --parametric-inertia derive of the same model")
+            return EXIT_BAD_INPUT
+
+    out = Path(args.out) if args.out else None
+
+    def run_dir() -> Path:
+        # the default directory is made only when something is written into it
+        nonlocal out
+        if out is None:
+            out = new_run_dir("tune")
+        out.mkdir(parents=True, exist_ok=True)
+        return out
+
+    if pmodel is None and args.robust > 0 and not args.no_derive:
+        try:
+            cache = run_dir() / PARAMETRIC_DIR
+        except OSError as exc:
+            return _cannot_write(out, exc)
+        pmodel = _derive_parametric(model, cache)
+    return _tune(args, model, pmodel, run_dir)
+
+
+def _cannot_write(out: Path | None, exc: OSError) -> int:
+    """Report that the run directory (``out``, None: not made yet) cannot be written; the exit status."""
+    print_error(f"--out {str(out or RUNS_ROOT)!r}: cannot write the run directory: {exc.strerror or exc}")
+    return EXIT_BAD_INPUT
+
+
+def _tune(args, model, pmodel, run_dir) -> int:
+    """Search, validate, write the run directory (``run_dir()`` creates it) and print the summary."""
+    from amv_codegen.analysis.stability import analyse
+    from amv_codegen.cli.stability import write_report
+
+    use = pmodel if pmodel is not None else model
+    lo, hi = args.thrust_range
+    limits = ActuatorLimits(tilt_deg=args.tilt_max_deg, thrust_min_factor=lo, thrust_max_factor=hi,
+                            tau_xy=args.tau_xy, tau_z=args.tau_z, tau_joint=args.tau_joint)
+    tuner = Tuner(use, horizon=args.horizon, margin=args.margin, limits=limits, effort_weight=args.effort_weight,
+                  settle_weight=args.settle_weight,
+                  robust=args.robust if pmodel is not None else None)
+    t0 = time.perf_counter()
+
+    def progress(used, best):
+        if not args.quiet:
+            b = "none feasible yet" if best is None else (f"best J {best.cost:.4g}, 1 cm after "
+                                                           f"{best.figures.get('time_below_1cm_s')} s (horizon)")
+            print(f"  {used}/{args.budget}: {b}", flush=True)
+
+    try:
+        best = tuner.search(args.budget, seed=args.seed, popsize=args.popsize, progress=progress)
+    except RuntimeError as exc:
+        print_error(f"tuning failed: {exc}")
+        return EXIT_FAILURE
+    wall = time.perf_counter() - t0
+    pub_eval = tuner.history[0]
+    pub = tuner.validate(tuner.published)
+    pub["cost"] = pub_eval.cost if pub_eval.feasible else None
+    pub["search_feasible"] = pub_eval.feasible
+    pub["search_reason"] = pub_eval.reason
+    tuned = tuner.validate(best.gains)
+    tuned["cost"] = best.cost
+    t_pub, t_tun = pub["figures"].get("time_below_1cm_s"), tuned["figures"].get("time_below_1cm_s")
+    d = {
+        "model": model.name,
+        "cost_definition": "J = int_0^T ||e||^2 dt / (||e(0)||^2 1s) + w_s int_0^T ln(1 + ||e||^2/(1 cm)^2) dt / 1s "
+                           "+ w_u int_0^T sum_i ((c_i - c_i,hover)/c_i,max)^2 dt / T "
+                           f"(w_s = {args.settle_weight}, w_u = {args.effort_weight}, T = {tuner.search_scenario.duration} s)",
+        "constraints": {"margin_per_s": args.margin, "actuator_limits": dataclasses.asdict(limits),
+                        "robust_corners_in_search": bool(tuner.robust)},
+        "search": {"evaluations": len(tuner.history), "feasible": int(sum(e.feasible for e in tuner.history)),
+                   "horizon_s": tuner.search_scenario.duration, "seed": args.seed, "wall_time_s": wall},
+        "published": {"gains": tuner.published.as_dict(), **pub},
+        "tuned": {"gains": best.gains.as_dict(), **tuned},
+        "tuned_gains_toml": gains_to_toml(best.gains, comment="tuned by amv-tune (python -m amv_codegen.cli.tune); "
+                                          "same structure as the paper's gains"),
+        "speedup_1cm": (t_pub / t_tun) if (t_pub and t_tun) else None,
+        "robust": None if not tuned["robust_grid"] else {"variation": tuner.robust, "grid": tuned["robust_grid"],
+                                                         "worst": tuned["robust_worst"],
+                                                         "all_stable": tuned["robust_all_stable"]},
+    }
+    report = None if args.no_stability_report else analyse(use, best.gains, stride=20)
+    out = None
+    try:
+        out = run_dir()
+        (out / "tuned_gains.toml").write_text(d["tuned_gains_toml"])
+        if report is not None:
+            sd = write_report(report, out / "stability_tuned")
+            w = sd["whole_loop"]
+            d["stability_report"] = {"locally_asymptotically_stable": w["locally_asymptotically_stable"],
+                                     "all_loops_hurwitz": sd["all_loops_hurwitz"],
+                                     "dominant_time_constant_s": w["dominant_time_constant_s"],
+                                     "sampled_spectral_radius": w["sampled"]["spectral_radius"]}
+        d = json_safe(d)
+        (out / "tune.json").write_text(json.dumps(d, indent=1, allow_nan=False))
+        (out / "tune.md").write_text(_markdown(d))
+    except OSError as exc:
+        return _cannot_write(out, exc)
+    if not args.quiet:
+        print(f"published: 1 cm after {t_pub} s; tuned: 1 cm after {t_tun} s "
+              f"(x{d['speedup_1cm'] if d['speedup_1cm'] is None else round(d['speedup_1cm'], 2)}), "
+              f"peak tilt {tuned['figures'].get('peak_tilt_deg')} deg")
+        if d["robust"]:
+            w = d["robust"]["worst"]
+            print(f"robust +-{tuner.robust:.0%}: all stable {d['robust']['all_stable']}, worst 1 cm after "
+                  f"{w['figures'].get('time_below_1cm_s')} s (arm x{w['arm_mass_scale']:g}, inertia x{w['base_inertia_scale']:g})")
+        print(f"wrote {out}")
+    return EXIT_OK
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())
