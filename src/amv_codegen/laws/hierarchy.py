@@ -212,14 +212,14 @@ class HierarchicalController:
         n = int(model.n_joints)
         self.n = n
         self.nq = 6 + n
-        g = self.gains
-        self._jkp = per_joint(g.joint.kp, n, "gains.joint.kp")
-        self._jkp1 = per_joint(g.joint.kp1, n, "gains.joint.kp1")
-        self._jkd = per_joint(g.joint.kd, n, "gains.joint.kd")
-        self._clik_k = np.asarray(g.clik.k, dtype=float)
+        gains = self.gains
+        self._jkp = per_joint(gains.joint.kp, n, "gains.joint.kp")
+        self._jkp1 = per_joint(gains.joint.kp1, n, "gains.joint.kp1")
+        self._jkd = per_joint(gains.joint.kd, n, "gains.joint.kd")
+        self._clik_k = np.asarray(gains.clik.k, dtype=float)
         self._m_total = float(model.total_mass)
         self._g = float(model.gravity_accel)
-        self._zsens = z_accel_sensitivity(kp=g.z.kp, kdd=g.z.kdd).tolist()
+        self._zsens = z_accel_sensitivity(kp=gains.z.kp, kdd=gains.z.kdd).tolist()
         self._prepare_limits()
         self.state: ControllerState | None = None
 
@@ -282,7 +282,7 @@ class HierarchicalController:
         if self.state is None:
             self.reset(chi)
         st = self.state
-        model, g, dt, n = self.model, self.gains, self.dt, self.n
+        model, gains, dt, n = self.model, self.gains, self.dt, self.n
         chi = np.asarray(chi, dtype=float)
         dchi = np.asarray(dchi, dtype=float)
         cl, dl = chi.tolist(), dchi.tolist()
@@ -304,16 +304,16 @@ class HierarchicalController:
         st.int_yaw += e_yaw * dt
 
         # --- constant parts (a = 0) and slopes in a
-        xy = g.xy
+        xy = gains.xy
         th0, ph0 = xy_pid(e_h, ixy.tolist(), velocity_h=v_h, accel_h=(0.0, 0.0), kp=xy.kp, ki=xy.ki, kd=xy.kd,
                           kdd=xy.kdd)
         S_dem = xy_accel_sensitivity(psi, kp=xy.kp, kdd=xy.kdd)  # (2, 3): d(theta*, phi*)/da
-        zg = g.z
+        zg = gains.z
         T0 = z_pid(ez, st.int_z, velocity=dl[2], accel=0.0, kp=zg.kp, ki=zg.ki, kd=zg.kd, kdd=zg.kdd,
                    m_total=self._m_total, g=self._g)
-        yg = g.yaw
+        yg = gains.yaw
         u_yaw = yaw_pid(e_yaw, st.int_yaw, body_rate=body_yaw_rate(cl[3:6], dl[3:6]), kp=yg.kp, ki=yg.ki, kd=yg.kd)
-        rp = g.roll_pitch
+        rp = gains.roll_pitch
         # roll/pitch PD (11) evaluated at zero demand; affine in the demand with slope kp
         tx0 = roll_pitch_pd(0.0, roll, rate=droll, kp=rp.kp, kd=rp.kd)
         ty0 = roll_pitch_pd(0.0, theta, rate=dtheta, kp=rp.kp, kd=rp.kd)
