@@ -311,14 +311,14 @@ class HierarchicalController:
         n = int(model.n_joints)
         self.n = n
         self.nq = 6 + n
-        g = self.gains
-        self._jkp = per_joint(g.joint.kp, n, "gains.joint.kp")
-        self._jkp1 = per_joint(g.joint.kp1, n, "gains.joint.kp1")
-        self._jkd = per_joint(g.joint.kd, n, "gains.joint.kd")
-        self._clik_k = np.asarray(g.clik.k, dtype=float)
+        gains = self.gains
+        self._jkp = per_joint(gains.joint.kp, n, "gains.joint.kp")
+        self._jkp1 = per_joint(gains.joint.kp1, n, "gains.joint.kp1")
+        self._jkd = per_joint(gains.joint.kd, n, "gains.joint.kd")
+        self._clik_k = np.asarray(gains.clik.k, dtype=float)
         self._m_total = float(model.total_mass)
         self._g = float(model.gravity_accel)  # gravity, m/s^2
-        self._zsens = z_accel_sensitivity(kp=g.z.kp, kdd=g.z.kdd)
+        self._zsens = z_accel_sensitivity(kp=gains.z.kp, kdd=gains.z.kdd)
         self._prepare_limits()
         self.state: ControllerState | None = None
 
@@ -382,7 +382,7 @@ class HierarchicalController:
         if self.state is None:
             self.reset(chi)
         st = self.state
-        model, g, dt, n = self.model, self.gains, self.dt, self.n
+        model, gains, dt, n = self.model, self.gains, self.dt, self.n
         chi = np.asarray(chi, dtype=float)
         dchi = np.asarray(dchi, dtype=float)
         cl, dl = chi.tolist(), dchi.tolist()
@@ -400,7 +400,7 @@ class HierarchicalController:
 
         # --- the laws at zero base acceleration and their slopes in it
         grav = model.gravity(chi)[6:] if (self.options.gravity_compensation and n) else None
-        t = law_terms(cl, dl, gl, (e_h, ez, e_yaw), (ixy.tolist(), st.int_z, st.int_yaw), gains=g,
+        t = law_terms(cl, dl, gl, (e_h, ez, e_yaw), (ixy.tolist(), st.int_z, st.int_yaw), gains=gains,
                       joint=(self._jkp, self._jkp1, self._jkd), m_total=self._m_total, g=self._g,
                       gravity_torque=grav)
         T0, tx0, ty0, th0, ph0, S_dem = t.thrust, t.tau_x, t.tau_y, t.theta_d, t.phi_d, t.demand_slope

@@ -91,7 +91,7 @@ class Result:
     ee_euler_err: np.ndarray
     dls_active: np.ndarray
     saturated: np.ndarray
-    integrals: np.ndarray | None = None
+    integrals: np.ndarray
     status: str = "ok"
     divergence: str | None = None
     wall_time: float = 0.0
@@ -246,7 +246,7 @@ def make_result(model, cfg: SimConfig, scn: Scenario, tgt, *, logs: dict, rows: 
     column; ``dls_active`` becomes bool and the saturation mask the bool
     ``saturated``.
     """
-    sizes = layouts.symbolic_sizes(int(model.n_joints))
+    sizes = layouts.symbolic_sizes(int(np.shape(logs["chi"])[1]) - 6)
     arrays = {}
     for f in layouts.LOG_FIELDS:
         a = logs[f.name]
