@@ -5,15 +5,17 @@ from __future__ import annotations
 import json
 import math
 import os
+import subprocess
+import sys
 
 import numpy as np
 import pytest
 
 from amv_codegen.runtime.model import load_model
-from amv_codegen.spec.config import Gains, config_from_spec, gains_from_dict, load_gains
+from amv_codegen.spec.config import Gains, Limits, config_from_spec, gains_from_dict, load_gains
 from amv_codegen.laws import Target
 from amv_codegen.analysis.stability import ClosedLoopCasadi, find_equilibrium, whole_loop
-from amv_codegen.analysis.tune import STABILITY_PENALTY, Tuner, gains_from_params, params_from_gains, perturbed_inertial, simulate
+from amv_codegen.analysis.tune import STABILITY_PENALTY, Tuner, gains_from_params, params_from_gains, perturbed_inertial, simulate, tuning_limits
 from amv_codegen.cli.tune import main
 from amv_codegen.spec.config import gains_to_toml
 
@@ -199,3 +201,22 @@ def test_derived_model_in_the_cache_is_reused(model, tmp_path, monkeypatch):
     monkeypatch.setattr(tune_cli.subprocess, "run", _fake_run(calls := []))
     again = tune_cli._derive_parametric(model, tmp_path / "cache")
     assert calls == [] and again is not None and again.name == model.name
+
+
+@pytest.mark.parametrize("args, option", [(["--tilt-max-deg", "100"], "--tilt-max-deg"),
+                                          (["--thrust-range", "1.2", "0.8"], "--thrust-range"),
+                                          (["--tau-z", "-1"], "--tau-z")])
+def test_cli_rejects_limits_outside_their_range_naming_the_option(tmp_path, args, option):
+    proc = subprocess.run([sys.executable, "-m", "amv_codegen.cli.tune", "--budget", "1", "--no-derive",
+                           "--out", str(tmp_path / "run"), *args], capture_output=True, text=True)
+    assert proc.returncode == 2
+    assert proc.stderr.strip().splitlines()[-1].startswith(f"error: {option}")
+    assert not (tmp_path / "run").exists()
+
+
+def test_tuning_limits_are_the_package_limits_type(model):
+    lim = tuning_limits(model.total_mass, model.gravity_accel)
+    assert isinstance(lim, Limits)
+    mg = model.total_mass * model.gravity_accel
+    assert lim.thrust == pytest.approx((0.5 * mg, 1.5 * mg))
+    assert lim.tilt == pytest.approx(math.radians(15.0))

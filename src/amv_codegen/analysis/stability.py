@@ -35,7 +35,8 @@ The whole closed loop
     symbolically in CasADi from the generated functions and the laws of
     :mod:`amv_codegen.laws` (including the exact ``kdd`` loop solve),
     both as the continuous-time right-hand side and as the one-period map
-    the simulator runs (controller update, ZOH, RK4).  CasADi's Jacobians
+    the simulator runs (controller update, ZOH, the scenario's integrator
+    and ``control_every``).  CasADi's Jacobians
     at the equilibrium give the eigenvalues, the dominant time constant and
     local asymptotic stability (continuous: ``max Re < 0``; sampled:
     spectral radius < 1).  The dominant time constant of the modes that the
@@ -743,6 +744,8 @@ def whole_loop(cl: ClosedLoopCasadi, x_eq, x0=None) -> dict:
         "dominant_eigenvalue": [float(ev[order[0]].real), float(ev[order[0]].imag)],
         "sampled": {
             "period_s": cl.dt,
+            "integrator": cl.integrator.name,
+            "control_every": cl.control_every,
             "eigenvalues": [[float(z.real), float(z.imag)] for z in evd[np.argsort(-np.abs(evd))]],
             "spectral_radius": rho,
             "stable": bool(rho < 1.0),

@@ -28,7 +28,7 @@ Constraints (a candidate violating one is never returned)
       nominal model and, when a model derived with ``--parametric-inertia``
       is available, at the four corners of +-``robust`` arm mass and base inertia;
     * actuator limits over the run: peak tilt, thrust range, ``|tau_x|,
-      |tau_y|``, ``|tau_z|``, joint torques (:class:`ActuatorLimits`);
+      |tau_y|``, ``|tau_z|``, joint torques (:func:`tuning_limits`);
     * the simulation does not diverge;
     * the steady EE error at the equilibrium (the arm sags under gravity:
       the joint PD has no gravity compensation) at most ``steady_factor``
@@ -60,13 +60,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from amv_codegen.spec.config import ClikGains, Gains, JointGains, RollPitchGains, Scenario, XYGains, YawGains, ZGains, config_from_spec
+from amv_codegen.spec.config import ClikGains, Gains, JointGains, Limits, RollPitchGains, Scenario, XYGains, YawGains, ZGains, config_from_spec
 from amv_codegen.laws.hierarchy import Target
 from amv_codegen.sim.result import settling_time
 
 __all__ = [
     "PARAMETERS",
-    "ActuatorLimits",
+    "tuning_limits",
     "Evaluation",
     "Tuner",
     "gains_from_params",
@@ -141,28 +141,39 @@ def _from_unit(z) -> np.ndarray:
     return np.exp(_LO + np.clip(z, 0.0, 1.0) * (_HI - _LO))
 
 
-@dataclass(frozen=True)
-class ActuatorLimits:
-    """Limits a tuned run must respect (Pelican-class defaults; the published run peaks well below them).
+#: The acceptance limits of a tuned run (Pelican-class; the published run peaks well below them):
+#: peak tilt (deg), thrust range as multiples of ``m_total g``, ``|tau_x|, |tau_y|``, ``|tau_z|`` and
+#: ``|tau_i|`` (N m).  :func:`tuning_limits` turns them into a :class:`~amv_codegen.spec.config.Limits`.
+DEFAULT_TILT_DEG = 15.0
+DEFAULT_THRUST_FACTORS = (0.5, 1.5)
+DEFAULT_TAU_XY = 2.0
+DEFAULT_TAU_Z = 0.5
+DEFAULT_TAU_JOINT = 1.0
 
-    Attributes
+
+def tuning_limits(m_total: float, g: float, *, tilt_deg: float = DEFAULT_TILT_DEG,
+                  thrust_factors=DEFAULT_THRUST_FACTORS, tau_xy: float = DEFAULT_TAU_XY, tau_z: float = DEFAULT_TAU_Z,
+                  tau_joint: float = DEFAULT_TAU_JOINT) -> Limits:
+    """The limits a tuned run must respect, as the one limits type of the package.
+
+    Parameters
     ----------
+    m_total : float
+        kg.
+    g : float
+        Gravity, m/s^2 (the thrust range is ``thrust_factors * m_total g``).
     tilt_deg : float
-        Peak tilt (angle between body and world z), deg.
-    thrust_min_factor, thrust_max_factor : float
-        Thrust range as multiples of ``m_total g``.
-    tau_xy, tau_z : float
-        ``|tau_x|, |tau_y|`` and ``|tau_z|`` bounds, N m.
-    tau_joint : float
-        ``|tau_i|`` bound, N m.
-    """
+        Peak tilt, deg (the ``tilt`` limit, rad, bounds the demands in a controller with limits on).
 
-    tilt_deg: float = 15.0
-    thrust_min_factor: float = 0.5
-    thrust_max_factor: float = 1.5
-    tau_xy: float = 2.0
-    tau_z: float = 0.5
-    tau_joint: float = 1.0
+    Returns
+    -------
+    Limits
+        Used by :class:`Tuner` as acceptance constraints on the unlimited run.
+    """
+    lo, hi = thrust_factors
+    mg = m_total * g
+    return Limits(thrust=(lo * mg, hi * mg), body_moment=(tau_xy, tau_xy, tau_z), tilt=math.radians(tilt_deg),
+                  joint_torque=tau_joint)
 
 
 def perturbed_inertial(model, arm_mass_scale: float = 1.0, base_inertia_scale: float = 1.0) -> np.ndarray:
@@ -267,7 +278,9 @@ class Tuner:
         Simulated seconds per search evaluation.
     margin : float
         Required stability margin, 1/s.
-    limits : ActuatorLimits
+    limits : Limits, optional
+        What a run must respect (peak tilt, thrust range, moments, joint torques);
+        checked on the run, not applied by the controller.  Default :func:`tuning_limits`.
     effort_weight : float
         ``w_u`` of the cost.
     robust : float or None
@@ -280,7 +293,7 @@ class Tuner:
     """
 
     def __init__(self, model, scenario: Scenario | None = None, *, horizon: float = 20.0, margin: float = 0.05,
-                 limits: ActuatorLimits | None = None, effort_weight: float = 0.1, robust: float | None = 0.2,
+                 limits: Limits | None = None, effort_weight: float = 0.1, robust: float | None = 0.2,
                  settle_weight: float = 0.1, robust_cost: bool = True, steady_factor: float = 1.1):
         from amv_codegen.analysis.stability import ClosedLoopCasadi
 
@@ -290,11 +303,13 @@ class Tuner:
         self.scenario = cfg.scenario if scenario is None else scenario
         self.horizon = float(horizon)
         self.margin = float(margin)
-        self.limits = limits if limits is not None else ActuatorLimits()
         self.effort_weight = float(effort_weight)
         self.settle_weight = float(settle_weight)
         self.m_total = float(model.total_mass)
         self.g = float(model.gravity_accel)
+        self.limits = limits if limits is not None else tuning_limits(self.m_total, self.g)
+        if self.limits.thrust is None or self.limits.body_moment is None or self.limits.tilt is None:
+            raise ValueError("the tuner needs thrust, body_moment and tilt limits (see tuning_limits)")
         self.search_scenario = dataclasses.replace(self.scenario, duration=min(self.horizon, self.scenario.duration))
         tgt = Target(self.scenario.ee_position_desired, self.scenario.ee_euler_desired)
         self.target = tgt
@@ -318,9 +333,10 @@ class Tuner:
         n = int(model.n_joints)
         chi0 = np.concatenate([self.scenario.base_position0, self.scenario.base_euler0, np.zeros(n)])
         self._x0 = self.checks[0][1].pack(chi0, np.zeros(6 + n), np.concatenate([chi0[:4], chi0[6:]]), [0, 0], 0, 0)
-        lim = self.limits
-        self._cmax = np.array([lim.thrust_max_factor * self.m_total * self.g - self.m_total * self.g,
-                               lim.tau_xy, lim.tau_xy, lim.tau_z] + [lim.tau_joint] * n)
+        self._lo, self._hi = model.actuator.command_bounds(self.limits, n)
+        self._cmax = self._hi.copy()
+        self._cmax[0] -= self.m_total * self.g  # the effort is measured from hover
+        self._cmax[~np.isfinite(self._cmax)] = 1.0  # a command without a limit is weighted in its own unit
         self.history: list[Evaluation] = []
         #: steady EE error allowed at the equilibrium (the arm sags without gravity compensation):
         #: ``steady_factor`` x the published gains' worst one
@@ -371,16 +387,15 @@ class Tuner:
         hover = np.zeros(c.shape[1])
         hover[0] = self.m_total * self.g
         effort = float(np.sum(((c - hover) / self._cmax) ** 2) * dt / max(t[-1], dt))
-        lim = self.limits
+        lo, hi = self._lo, self._hi
         viol = 0.0
-        viol += max(0.0, np.degrees(run["tilt"].max()) / lim.tilt_deg - 1.0)
-        mg = self.m_total * self.g
-        viol += max(0.0, c[:, 0].max() / (lim.thrust_max_factor * mg) - 1.0)
-        viol += max(0.0, 1.0 - c[:, 0].min() / (lim.thrust_min_factor * mg))
-        viol += max(0.0, np.abs(c[:, 1:3]).max() / lim.tau_xy - 1.0)
-        viol += max(0.0, np.abs(c[:, 3]).max() / lim.tau_z - 1.0)
-        if c.shape[1] > 4:
-            viol += max(0.0, np.abs(c[:, 4:]).max() / lim.tau_joint - 1.0)
+        viol += max(0.0, run["tilt"].max() / self.limits.tilt - 1.0)
+        viol += max(0.0, c[:, 0].max() / hi[0] - 1.0)
+        viol += max(0.0, 1.0 - c[:, 0].min() / lo[0])
+        viol += max(0.0, max(np.abs(c[:, 1]).max() / hi[1], np.abs(c[:, 2]).max() / hi[2]) - 1.0)
+        viol += max(0.0, np.abs(c[:, 3]).max() / hi[3] - 1.0)
+        if c.shape[1] > 4 and np.all(np.isfinite(hi[4:])):
+            viol += max(0.0, (np.abs(c[:, 4:]) / hi[4:]).max() - 1.0)
         return ise + self.effort_weight * effort, viol
 
     def evaluate(self, params, *, scenario: Scenario | None = None) -> Evaluation:

@@ -121,7 +121,7 @@ def _markdown(d: dict) -> str:
     if w["dominant_time_constant_s"]:
         L.append(f"- dominant time constant: {w['dominant_time_constant_s']:.4g} s (eigenvalue {_c(w['dominant_eigenvalue'])})")
     s = w["sampled"]
-    L.append(f"- sampled map (period {s['period_s']:g} s, RK4, ZOH): spectral radius {s['spectral_radius']:.12f} -> "
+    L.append(f"- sampled map (period {s['period_s']:g} s, {s['integrator']} x {s['control_every']}, ZOH): spectral radius {s['spectral_radius']:.12f} -> "
              f"{'stable' if s['stable'] else 'NOT stable'}")
     vis = w.get("ee_visible_dominant")
     if vis:

@@ -26,10 +26,11 @@ import time
 from pathlib import Path
 from typing import Sequence
 
-from amv_codegen.analysis.tune import CHEAP_FACTOR, ActuatorLimits, Tuner
+from amv_codegen.analysis import tune as tuning
+from amv_codegen.analysis.tune import CHEAP_FACTOR, Tuner, tuning_limits
 from amv_codegen.cli.common import EXIT_BAD_INPUT, EXIT_FAILURE, EXIT_OK, BadInput, Parser, print_error
 from amv_codegen.sim.io import RUNS_ROOT, json_safe, new_run_dir
-from amv_codegen.spec.config import gains_to_toml
+from amv_codegen.spec.config import ConfigError, gains_to_toml
 
 __all__ = ["PROG", "build_parser", "main"]
 
@@ -79,15 +80,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--settle-weight", type=float, default=0.1, help="w_s of the cost (default 0.1)")
     p.add_argument("--robust", type=float, default=0.2, help="+- relative arm mass / base inertia variation (default 0.2)")
     p.add_argument("--effort-weight", type=float, default=0.1, help="w_u of the cost (default 0.1)")
-    p.add_argument("--tilt-max-deg", type=float, default=ActuatorLimits.tilt_deg,
-                   help=f"peak tilt limit, deg (default {ActuatorLimits.tilt_deg:g})")
+    p.add_argument("--tilt-max-deg", type=float, default=tuning.DEFAULT_TILT_DEG,
+                   help=f"peak tilt limit, deg (default {tuning.DEFAULT_TILT_DEG:g})")
     p.add_argument("--thrust-range", type=float, nargs=2, metavar=("MIN", "MAX"),
-                   default=(ActuatorLimits.thrust_min_factor, ActuatorLimits.thrust_max_factor),
-                   help=f"thrust range as multiples of m g (default {ActuatorLimits.thrust_min_factor:g} "
-                   f"{ActuatorLimits.thrust_max_factor:g})")
-    p.add_argument("--tau-xy", type=float, default=ActuatorLimits.tau_xy, help="|tau_x|, |tau_y| limit, N m")
-    p.add_argument("--tau-z", type=float, default=ActuatorLimits.tau_z, help="|tau_z| limit, N m")
-    p.add_argument("--tau-joint", type=float, default=ActuatorLimits.tau_joint, help="|joint torque| limit, N m")
+                   default=tuning.DEFAULT_THRUST_FACTORS,
+                   help=f"thrust range as multiples of m g (default {tuning.DEFAULT_THRUST_FACTORS[0]:g} "
+                   f"{tuning.DEFAULT_THRUST_FACTORS[1]:g})")
+    p.add_argument("--tau-xy", type=float, default=tuning.DEFAULT_TAU_XY, help="|tau_x|, |tau_y| limit, N m")
+    p.add_argument("--tau-z", type=float, default=tuning.DEFAULT_TAU_Z, help="|tau_z| limit, N m")
+    p.add_argument("--tau-joint", type=float, default=tuning.DEFAULT_TAU_JOINT, help="|joint torque| limit, N m")
     p.add_argument("--out", metavar="DIR", help="run directory (default runs/tune-<YYYYmmdd-HHMMSS>)")
     p.add_argument("--no-stability-report", action="store_true", help="skip stability_tuned/")
     p.add_argument("--quiet", action="store_true", help="print nothing but errors and warnings")
@@ -328,15 +329,28 @@ def _cannot_write(out: Path | None, exc: OSError) -> int:
     return EXIT_BAD_INPUT
 
 
+#: the option behind each field of the tuning limits
+_LIMIT_OPTIONS = {"limits.tilt": "--tilt-max-deg", "limits.thrust": "--thrust-range",
+                  "limits.body_moment": "--tau-xy/--tau-z", "limits.joint_torque": "--tau-joint"}
+
+
 def _tune(args, model, pmodel, run_dir) -> int:
     """Search, validate, write the run directory (``run_dir()`` creates it) and print the summary."""
     from amv_codegen.analysis.stability import analyse
     from amv_codegen.cli.stability import write_report
 
     use = pmodel if pmodel is not None else model
-    lo, hi = args.thrust_range
-    limits = ActuatorLimits(tilt_deg=args.tilt_max_deg, thrust_min_factor=lo, thrust_max_factor=hi,
-                            tau_xy=args.tau_xy, tau_z=args.tau_z, tau_joint=args.tau_joint)
+    if not 0.0 < args.tilt_max_deg < 90.0:
+        print_error(f"--tilt-max-deg: must be in (0, 90) deg, got {args.tilt_max_deg!r}")
+        return EXIT_BAD_INPUT
+    try:
+        limits = tuning_limits(use.total_mass, use.gravity_accel, tilt_deg=args.tilt_max_deg,
+                               thrust_factors=tuple(args.thrust_range), tau_xy=args.tau_xy, tau_z=args.tau_z,
+                               tau_joint=args.tau_joint)
+    except ConfigError as exc:  # the limits' own validation, reported under the options that set them
+        option = _LIMIT_OPTIONS.get(exc.field, exc.field)
+        print_error(f"{option}: {exc.problem} (got {exc.value!r} in SI units)")
+        return EXIT_BAD_INPUT
     tuner = Tuner(use, horizon=args.horizon, margin=args.margin, limits=limits, effort_weight=args.effort_weight,
                   settle_weight=args.settle_weight,
                   robust=args.robust if pmodel is not None else None)
