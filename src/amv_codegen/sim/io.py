@@ -31,6 +31,8 @@ from typing import Any, Mapping
 
 import numpy as np
 
+from amv_codegen.contract import layouts
+
 __all__ = [
     "LOG_ARRAYS",
     "FLOAT_ARRAYS",
@@ -47,29 +49,29 @@ __all__ = [
     "new_run_dir",
 ]
 
-#: Float arrays, in CSV column order (1-D: one column; 2-D: numbered columns).
-FLOAT_ARRAYS: tuple[str, ...] = (
-    "t",
-    "chi",
-    "dchi",
-    "gamma_r",
-    "thrust",
-    "body_moment",
-    "joint_torque",
-    "ee_pos",
-    "ee_euler",
-    "ee_pos_err",
-    "ee_euler_err",
-    "integrals",
+#: What ``Result`` derives from the logged pose: the end-effector errors, written after ``ee_euler``.
+_DERIVED_AFTER = {"ee_euler": ("ee_pos_err", "ee_euler_err")}
+
+
+def _result_name(field: str) -> str:
+    """``Result`` attribute of a log field (the saturation mask is logged as the bool ``saturated``)."""
+    return "saturated" if field == "saturation" else field
+
+
+#: Float arrays, in CSV column order (1-D: one column; 2-D: numbered columns): the
+#: double fields of :data:`amv_codegen.contract.layouts.LOG_FIELDS` and the derived errors.
+FLOAT_ARRAYS: tuple[str, ...] = tuple(
+    name for f in layouts.LOG_FIELDS if f.ctype == "double" for name in (f.name, *_DERIVED_AFTER.get(f.name, ()))
 )
-#: Boolean flags, one per control period.
-BOOL_ARRAYS: tuple[str, ...] = ("dls_active", "saturated")
+#: Boolean flags, one per control period (the integer fields of the log registry).
+BOOL_ARRAYS: tuple[str, ...] = tuple(_result_name(f.name) for f in layouts.LOG_FIELDS if f.ctype != "double")
 #: Every array of ``log.npz``.
 LOG_ARRAYS: tuple[str, ...] = FLOAT_ARRAYS + BOOL_ARRAYS
 #: Parent of the default run directories (relative to the working directory).
 RUNS_ROOT = Path("runs")
 
-_SCALAR_PER_ROW = {"t", "thrust"}
+#: float fields with one value per row (1-D arrays)
+_SCALAR_PER_ROW = {f.name for f in layouts.LOG_FIELDS if f.ctype == "double" and f.cols == 1}
 
 
 def log_arrays(result) -> dict[str, np.ndarray]:
