@@ -22,9 +22,11 @@ import math
 import tomllib
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any
 
 import numpy as np
+
+from amv_codegen.spec import validate
+from amv_codegen.spec.validate import SpecError
 
 __all__ = [
     "MAX_JOINTS",
@@ -66,15 +68,10 @@ _ENV_KEYS = {"gravity"}
 DEFAULT_GRAVITY = 9.81
 
 
-class ModelFileError(ValueError):
-    """A model file is malformed; the message names file, field and value."""
+class ModelFileError(SpecError):
+    """A model file is malformed; the message names file, field and value (a :class:`SpecError`)."""
 
-    def __init__(self, path: str | Path | None, field_name: str, value: Any, problem: str):
-        self.path = str(path) if path is not None else "<model>"
-        self.field = field_name
-        self.value = value
-        self.problem = problem
-        super().__init__(f"{self.path}: field '{field_name}' = {value!r}: {problem}")
+    placeholder = "<model>"
 
 
 def rpy_to_matrix(rpy) -> np.ndarray:
@@ -197,48 +194,27 @@ class ModelSpec:
 # --------------------------------------------------------------------------- checks
 
 
-def _is_number(v) -> bool:
-    return isinstance(v, (int, float)) and not isinstance(v, bool)
+_is_number = validate.is_number
 
 
 def _number(path, name, v, *, positive=False) -> float:
-    if not _is_number(v):
-        raise ModelFileError(path, name, v, "expected a number")
-    x = float(v)
-    if not math.isfinite(x):
-        raise ModelFileError(path, name, v, "must be finite")
-    if positive and x <= 0.0:
-        raise ModelFileError(path, name, v, "must be > 0")
-    return x
+    return validate.number(ModelFileError, path, name, v, positive=positive)
 
 
 def _vector(path, name, v, n) -> tuple[float, ...]:
-    if not isinstance(v, list) or len(v) != n:
-        raise ModelFileError(path, name, v, f"expected a list of {n} numbers")
-    return tuple(_number(path, f"{name}[{i}]", x) for i, x in enumerate(v))
+    return validate.vector(ModelFileError, path, name, v, n)
 
 
 def _string(path, name, v) -> str:
-    if not isinstance(v, str) or not v.strip():
-        raise ModelFileError(path, name, v, "expected a non-empty string")
-    return v
+    return validate.string(ModelFileError, path, name, v)
 
 
 def _table(path, name, v) -> dict:
-    if not isinstance(v, dict):
-        raise ModelFileError(path, name, v, "expected a table")
-    return v
+    return validate.table(ModelFileError, path, name, v)
 
 
 def _keys(path, name, table: dict, allowed: set, required) -> None:
-    for k in table:
-        if k not in allowed:
-            raise ModelFileError(
-                path, f"{name}.{k}" if name else k, table[k], f"unknown field (allowed: {', '.join(sorted(allowed))})"
-            )
-    for k in required:
-        if k not in table:
-            raise ModelFileError(path, f"{name}.{k}" if name else k, None, "missing required field")
+    validate.check_keys(ModelFileError, path, name, table, allowed, required)
 
 
 def _inertia(path, name, v, *, allow_principal: bool) -> tuple[float, ...]:

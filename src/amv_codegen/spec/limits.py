@@ -1,0 +1,195 @@
+"""Optional limits (``[limits]``, off by default) and the controller options the paper leaves
+open (``[controller]``: gravity compensation, the CLIK's damped least squares).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+from pathlib import Path
+from typing import Mapping
+
+from amv_codegen.spec.validate import ConfigError, build, check, dataclass_values, is_number
+
+__all__ = ["Limits", "ControllerOptions", "limits_from_dict", "options_from_dict"]
+
+
+@dataclass(frozen=True)
+class Limits:
+    """Optional limits; every one is ``None`` (off) by default.
+
+    When a limit is on, the command or reference is clipped and the period is
+    flagged ``saturated`` in the log.  Limits on commands that enter the
+    acceleration-feedback loop (thrust, ``tau_x``, ``tau_y``, tilt demand)
+    are handled inside the exact loop solve (active set), so the logged
+    acceleration stays consistent with the applied commands.
+
+    Attributes
+    ----------
+    thrust : tuple (min, max) or None
+        Thrust range, N, ``min < max``.
+    body_moment : float, tuple of 3 floats, or None
+        Bound on ``|tau_x|, |tau_y|, |tau_z|``, N m (> 0).
+    tilt : float or None
+        Bound on the roll and pitch demands ``|phi*|, |theta*|`` of eq. (13), rad, in (0, pi/2).
+    joint_torque : float, tuple of floats (n,), or None
+        Bound on ``|tau_i|``, N m (or N for prismatic joints), > 0.
+    joint_position : tuple (lower, upper), tuple of n such pairs, or None
+        Range of the joint references ``q*`` (the CLIK state is clipped), rad or m.
+    """
+
+    thrust: tuple[float, float] | None = None
+    body_moment: float | tuple[float, float, float] | None = None
+    tilt: float | None = None
+    joint_torque: float | tuple[float, ...] | None = None
+    joint_position: tuple | None = None
+
+    def __post_init__(self):
+        _validate_limits(self, None)
+
+    @property
+    def any(self) -> bool:
+        """True when at least one limit is on."""
+        return any(getattr(self, f.name) is not None for f in fields(self))
+
+    def joint_position_bounds(self, n: int):
+        """``(lower, upper)`` bounds on the joint references q* (rad or m), each (n,), or None when off."""
+        import numpy as np
+
+        jp = self.joint_position
+        if jp is None or not n:
+            return None
+        if isinstance(jp[0], tuple):
+            if len(jp) != n:
+                raise ValueError(f"limits.joint_position: expected {n} [lower, upper] pairs, got {len(jp)}")
+            return np.array([p[0] for p in jp]), np.array([p[1] for p in jp])
+        return np.full(n, jp[0]), np.full(n, jp[1])
+
+    def as_dict(self) -> dict:
+        """Plain-dict form; limits that are off are omitted."""
+        out = {}
+        for k, v in dataclass_values(self).items():
+            if v is None:
+                continue
+            if isinstance(v, tuple):
+                v = [list(x) if isinstance(x, tuple) else x for x in v]
+            out[k] = v
+        return out
+
+
+def _validate_limits(lim: Limits, src) -> None:
+    def put(k, v):
+        object.__setattr__(lim, k, v)
+
+    if lim.thrust is not None:
+        t = check.vector(src, "limits.thrust", lim.thrust, 2)
+        if not t[0] < t[1]:
+            raise ConfigError(src, "limits.thrust", lim.thrust, "expected [min, max] with min < max")
+        put("thrust", t)
+    if lim.body_moment is not None:
+        v = lim.body_moment
+        put("body_moment", check.number(src, "limits.body_moment", v, positive=True) if is_number(v) else check.vector(src, "limits.body_moment", v, 3, positive=True))
+    if lim.tilt is not None:
+        t = check.number(src, "limits.tilt", lim.tilt, positive=True)
+        if t >= math.pi / 2:
+            raise ConfigError(src, "limits.tilt", lim.tilt, "must be in (0, pi/2) rad")
+        put("tilt", t)
+    if lim.joint_torque is not None:
+        v = lim.joint_torque
+        put("joint_torque", check.number(src, "limits.joint_torque", v, positive=True) if is_number(v) else check.vector_any(src, "limits.joint_torque", v, positive=True))
+    if lim.joint_position is not None:
+        v = lim.joint_position
+        if isinstance(v, (list, tuple)) and len(v) == 2 and all(is_number(x) for x in v):
+            pairs = (check.vector(src, "limits.joint_position", v, 2),)
+            single = True
+        elif isinstance(v, (list, tuple)) and all(isinstance(x, (list, tuple)) for x in v):
+            pairs = tuple(check.vector(src, f"limits.joint_position[{i}]", x, 2) for i, x in enumerate(v))
+            single = False
+        else:
+            raise ConfigError(src, "limits.joint_position", v, "expected [lower, upper] or a list of [lower, upper] per joint")
+        for i, (lo, hi) in enumerate(pairs):
+            if not lo < hi:
+                raise ConfigError(src, "limits.joint_position" + ("" if single else f"[{i}]"), [lo, hi], "expected lower < upper")
+        put("joint_position", pairs[0] if single else pairs)
+
+
+_LIMIT_KEYS = [f.name for f in fields(Limits)]
+
+
+def limits_from_dict(data: Mapping, *, source: str | Path | None = None, base: Limits | None = None) -> Limits:
+    """Build :class:`Limits` from a ``[limits]`` table (missing keys keep ``base``, default off).
+
+    Raises
+    ------
+    ConfigError
+    """
+    base = base if base is not None else Limits()
+    data = check.table(source, "limits", data)
+    check.keys(source, "limits", data, _LIMIT_KEYS)
+    vals = dataclass_values(base)
+    vals.update(data)
+    return build(Limits, vals, source)
+
+
+# --------------------------------------------------------------------------- options
+
+
+@dataclass(frozen=True)
+class ControllerOptions:
+    """Controller choices that the paper leaves open.
+
+    Attributes
+    ----------
+    gravity_compensation : bool
+        Add the arm rows of ``g(chi)`` (eq. 8) to the joint torques of eq. (15).
+        Off by default: the paper's PD (15) has none, which leaves a steady
+        joint sag (on the benchmark ~0.8 mm EE position, ~-2.9 mrad EE pitch).
+    dls_threshold : float
+        ``epsilon`` (> 0): when the smallest singular value ``s_min`` of
+        ``J_gamma`` is below it, the CLIK (10) replaces the pseudo-inverse by
+        damped least squares ``J^T (J J^T + lambda^2 I)^-1`` with
+        ``lambda^2 = dls_damping^2 (1 - (s_min / epsilon)^2)`` (numerical
+        filtering; continuous at the switch).  Default ``1e-3``.
+    dls_damping : float
+        ``lambda_max`` (> 0), the damping at an exact singularity; default ``1e-2``.
+    """
+
+    gravity_compensation: bool = False
+    dls_threshold: float = 1e-3
+    dls_damping: float = 1e-2
+
+    def __post_init__(self):
+        _validate_options(self, None)
+
+    def as_dict(self) -> dict:
+        """Plain-dict form (``[controller]`` layout)."""
+        return dataclass_values(self)
+
+
+def _validate_options(o: ControllerOptions, src) -> None:
+    if not isinstance(o.gravity_compensation, bool):
+        raise ConfigError(src, "controller.gravity_compensation", o.gravity_compensation, "expected true or false")
+    object.__setattr__(o, "dls_threshold", check.number(src, "controller.dls_threshold", o.dls_threshold, positive=True))
+    object.__setattr__(o, "dls_damping", check.number(src, "controller.dls_damping", o.dls_damping, positive=True))
+
+
+_OPTION_KEYS = [f.name for f in fields(ControllerOptions)]
+
+
+def options_from_dict(
+    data: Mapping, *, source: str | Path | None = None, base: ControllerOptions | None = None
+) -> ControllerOptions:
+    """Build :class:`ControllerOptions` from a ``[controller]`` table.
+
+    Raises
+    ------
+    ConfigError
+    """
+    base = base if base is not None else ControllerOptions()
+    data = check.table(source, "controller", data)
+    check.keys(source, "controller", data, _OPTION_KEYS)
+    vals = dataclass_values(base)
+    vals.update(data)
+    return build(ControllerOptions, vals, source)
+
+
