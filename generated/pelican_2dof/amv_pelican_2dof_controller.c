@@ -108,15 +108,9 @@ double amv_pelican_2dof_wrap_angle(double a)
     return (w == -AMV_PELICAN_2DOF_PI) ? AMV_PELICAN_2DOF_PI : w;
 }
 
-/* Python's min(max(x, lo), hi) (a NaN x stays NaN). */
-static double amv_pelican_2dof_py_clip(double x, double lo, double hi)
-{
-    double v = (lo > x) ? lo : x;
-    return (hi < v) ? hi : v;
-}
-
-/* numpy.clip(x, lo, hi) (NaN propagates). */
-static double amv_pelican_2dof_np_clip(double x, double lo, double hi)
+/* x limited to [lo, hi] (lo <= hi, as the parameters guarantee); a NaN x stays NaN.  The
+ * Python controller's min(max(x, lo), hi) and numpy.clip give the same value for every x. */
+static double amv_pelican_2dof_saturate(double x, double lo, double hi)
 {
     if (x != x) return x;
     if (x < lo) return lo;
@@ -649,7 +643,7 @@ void amv_pelican_2dof_ctrl_reset(const amv_pelican_2dof_params* p, amv_pelican_2
     for (i = 0; i < 4; ++i) st->gamma_r[i] = chi0[i];
     for (i = 0; i < AMV_PELICAN_2DOF_NJ; ++i) {
         double q = chi0[6 + i];
-        st->gamma_r[4 + i] = p->has_q_limits ? amv_pelican_2dof_np_clip(q, p->q_lo[i], p->q_hi[i]) : q;
+        st->gamma_r[4 + i] = p->has_q_limits ? amv_pelican_2dof_saturate(q, p->q_lo[i], p->q_hi[i]) : q;
     }
     st->int_xy[0] = 0.0;
     st->int_xy[1] = 0.0;
@@ -810,7 +804,7 @@ static int amv_pelican_2dof_solve_with_limits(const amv_pelican_2dof_params* p, 
         double cl[3];
         int differs = 0;
         for (i = 0; i < 3; ++i) {
-            cl[i] = amv_pelican_2dof_np_clip(out->commands[i], lo[i], hi[i]);
+            cl[i] = amv_pelican_2dof_saturate(out->commands[i], lo[i], hi[i]);
             if (cl[i] != out->commands[i]) differs = 1;
         }
         if (differs) { /* only without a consistent active set */
@@ -924,7 +918,7 @@ int amv_pelican_2dof_ctrl_step_sc(const amv_pelican_2dof_params* p, amv_pelican_
     lp.sat_const = 0;
     if (p->has_limits) { /* commands that do not depend on the acceleration: clip once */
         for (i = 3; i < AMV_PELICAN_2DOF_NU; ++i) {
-            double v = amv_pelican_2dof_py_clip(lp.c_const[i], p->cmd_lo[i], p->cmd_hi[i]);
+            double v = amv_pelican_2dof_saturate(lp.c_const[i], p->cmd_lo[i], p->cmd_hi[i]);
             if (v != lp.c_const[i]) {
                 lp.sat_const |= 1UL << i;
                 lp.c_const[i] = v;
@@ -997,7 +991,7 @@ int amv_pelican_2dof_ctrl_step_sc(const amv_pelican_2dof_params* p, amv_pelican_
         if (p->has_q_limits) {
             for (i = 0; i < AMV_PELICAN_2DOF_NJ; ++i) {
                 double q = st->gamma_r[4 + i];
-                double c = amv_pelican_2dof_np_clip(q, p->q_lo[i], p->q_hi[i]);
+                double c = amv_pelican_2dof_saturate(q, p->q_lo[i], p->q_hi[i]);
                 if (c != q) out->saturation |= 1UL << (8 + i);
                 st->gamma_r[4 + i] = c;
             }

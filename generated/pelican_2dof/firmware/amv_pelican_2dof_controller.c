@@ -108,15 +108,9 @@ AMV_REAL amv_pelican_2dof_wrap_angle(AMV_REAL a)
     return (w == -AMV_PELICAN_2DOF_PI) ? AMV_PELICAN_2DOF_PI : w;
 }
 
-/* Python's min(max(x, lo), hi) (a NaN x stays NaN). */
-static AMV_REAL amv_pelican_2dof_py_clip(AMV_REAL x, AMV_REAL lo, AMV_REAL hi)
-{
-    AMV_REAL v = (lo > x) ? lo : x;
-    return (hi < v) ? hi : v;
-}
-
-/* numpy.clip(x, lo, hi) (NaN propagates). */
-static AMV_REAL amv_pelican_2dof_np_clip(AMV_REAL x, AMV_REAL lo, AMV_REAL hi)
+/* x limited to [lo, hi] (lo <= hi, as the parameters guarantee); a NaN x stays NaN.  The
+ * Python controller's min(max(x, lo), hi) and numpy.clip give the same value for every x. */
+static AMV_REAL amv_pelican_2dof_saturate(AMV_REAL x, AMV_REAL lo, AMV_REAL hi)
 {
     if (x != x) return x;
     if (x < lo) return lo;
@@ -653,7 +647,7 @@ void amv_pelican_2dof_ctrl_reset(const amv_pelican_2dof_params* p, amv_pelican_2
     for (i = 0; i < 4; ++i) st->gamma_r[i] = chi0[i];
     for (i = 0; i < AMV_PELICAN_2DOF_NJ; ++i) {
         AMV_REAL q = chi0[6 + i];
-        st->gamma_r[4 + i] = p->has_q_limits ? amv_pelican_2dof_np_clip(q, p->q_lo[i], p->q_hi[i]) : q;
+        st->gamma_r[4 + i] = p->has_q_limits ? amv_pelican_2dof_saturate(q, p->q_lo[i], p->q_hi[i]) : q;
     }
     st->int_xy[0] = AMV_R(0.0);
     st->int_xy[1] = AMV_R(0.0);
@@ -814,7 +808,7 @@ static int amv_pelican_2dof_solve_with_limits(const amv_pelican_2dof_params* p, 
         AMV_REAL cl[3];
         int differs = 0;
         for (i = 0; i < 3; ++i) {
-            cl[i] = amv_pelican_2dof_np_clip(out->commands[i], lo[i], hi[i]);
+            cl[i] = amv_pelican_2dof_saturate(out->commands[i], lo[i], hi[i]);
             if (cl[i] != out->commands[i]) differs = 1;
         }
         if (differs) { /* only without a consistent active set */
@@ -928,7 +922,7 @@ int amv_pelican_2dof_ctrl_step_sc(const amv_pelican_2dof_params* p, amv_pelican_
     lp.sat_const = 0;
     if (p->has_limits) { /* commands that do not depend on the acceleration: clip once */
         for (i = 3; i < AMV_PELICAN_2DOF_NU; ++i) {
-            AMV_REAL v = amv_pelican_2dof_py_clip(lp.c_const[i], p->cmd_lo[i], p->cmd_hi[i]);
+            AMV_REAL v = amv_pelican_2dof_saturate(lp.c_const[i], p->cmd_lo[i], p->cmd_hi[i]);
             if (v != lp.c_const[i]) {
                 lp.sat_const |= 1UL << i;
                 lp.c_const[i] = v;
@@ -1001,7 +995,7 @@ int amv_pelican_2dof_ctrl_step_sc(const amv_pelican_2dof_params* p, amv_pelican_
         if (p->has_q_limits) {
             for (i = 0; i < AMV_PELICAN_2DOF_NJ; ++i) {
                 AMV_REAL q = st->gamma_r[4 + i];
-                AMV_REAL c = amv_pelican_2dof_np_clip(q, p->q_lo[i], p->q_hi[i]);
+                AMV_REAL c = amv_pelican_2dof_saturate(q, p->q_lo[i], p->q_hi[i]);
                 if (c != q) out->saturation |= 1UL << (8 + i);
                 st->gamma_r[4 + i] = c;
             }

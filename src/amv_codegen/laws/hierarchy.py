@@ -42,7 +42,7 @@ from amv_codegen.contract.constants import CRAMER_DET_THRESHOLD, MAX_ACTIVE_SET_
 from amv_codegen.laws.attitude import body_yaw_rate, roll_pitch_pd, yaw_moment, yaw_pid
 from amv_codegen.laws.clik import clik_rate, gamma_from_chi
 from amv_codegen.laws.joint import joint_pd
-from amv_codegen.laws.ops import wrap_to_pi
+from amv_codegen.laws.ops import saturate, wrap_to_pi
 from amv_codegen.laws.position import to_heading_frame, xy_accel_sensitivity, xy_pid, z_accel_sensitivity, z_pid
 
 __all__ = ["Target", "ControllerState", "ControlOutput", "HierarchicalController", "LawTerms", "law_terms", "tracking_errors"]
@@ -496,7 +496,7 @@ class HierarchicalController:
         names = []
         # commands that do not depend on the acceleration: clip once
         for i in range(3, len(c_const)):
-            v = min(max(c_const[i], lo[i]), hi[i])
+            v = saturate(c_const[i], lo[i], hi[i])
             if v != c_const[i]:
                 names.append(self._cmd_names[i])
                 c_const[i] = v

@@ -13,7 +13,7 @@ from __future__ import annotations
 import math
 from numbers import Real
 
-__all__ = ["is_number", "cos", "sin", "wrap_to_pi", "length"]
+__all__ = ["is_number", "cos", "sin", "wrap_to_pi", "saturate", "length"]
 
 
 def is_number(x) -> bool:
@@ -59,6 +59,11 @@ def wrap_to_pi(a):
     import casadi
 
     return casadi.atan2(casadi.sin(a), casadi.cos(a))
+
+
+def saturate(x: float, lo: float, hi: float) -> float:
+    """``x`` limited to ``[lo, hi]`` (``lo <= hi``); a NaN ``x`` stays NaN (as the C's ``amv_<model>_saturate``)."""
+    return min(max(x, lo), hi)
 
 
 def length(v) -> int:
