@@ -1,4 +1,4 @@
-"""The simulator's command line and output layer (issue 3).
+"""The simulator's command line and output layer.
 
 * ``amv_codegen.sim.io`` on a real short run of the benchmark, and on a
   :class:`~amv_codegen.sim.result.Result` built by ``make_result`` from

@@ -1,4 +1,4 @@
-"""Closed loop on the bundled benchmark: the paper's scenario (issue 3 figures), hover, another
+"""Closed loop on the bundled benchmark: the paper's scenario (its figures), hover, another
 target, gravity compensation, the yaw channel's linearised damping, divergence and the Result API.
 
 The two 120 s runs (paper, paper + gravity compensation) are module fixtures shared by the tests.

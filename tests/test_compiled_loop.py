@@ -77,7 +77,7 @@ def test_paper_scenario_first_10_s_matches_python(paper10):
     for t_s in (0.5, 2.5, 5.0, 7.5, 10.0):  # the full state at a few instants
         k = rc.at(t_s)
         assert np.allclose(np.concatenate((rc.chi[k], rc.dchi[k])), np.concatenate((rp.chi[k], rp.dchi[k])), rtol=0, atol=TOL)
-    # and the paper's figures (issue 3): 0.40 m at 5 s, 0.048 m at 10 s
+    # and the paper's figures: 0.40 m at 5 s, 0.048 m at 10 s
     assert rc.ee_pos_err_norm[rc.at(5.0)] == pytest.approx(0.40, rel=0.08)
     assert rc.ee_pos_err_norm[rc.at(10.0)] == pytest.approx(0.048, rel=0.08)
 

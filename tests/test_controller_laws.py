@@ -149,7 +149,7 @@ def test_joint_sag_without_gravity_compensation_is_about_2_9_mrad(model):
     chi, _ = hover_state(model)
     g1 = model.gravity(chi)[6]
     sag = -g1 / (PAPER.joint.kp * PAPER.joint.kp1)
-    assert sag == pytest.approx(2.87e-3, rel=0.02)  # the EE pitch residual of issue 3
+    assert sag == pytest.approx(2.87e-3, rel=0.02)  # the EE pitch residual without gravity compensation (a regression pin)
 
 
 # --------------------------------------------------------------------------- eq. (10)

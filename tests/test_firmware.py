@@ -1,4 +1,4 @@
-"""generated/<model>/firmware/: the embeddable C99 controller and kernels (issue 4).
+"""generated/<model>/firmware/: the embeddable C99 controller and kernels.
 
 * Host: the firmware sources build warning-free with gcc and clang,
   ``-std=c99 -Wall -Wextra -Wpedantic -Wshadow -Werror`` (+ ``-Wdouble-promotion``
@@ -348,8 +348,12 @@ def test_cm4_qemu_replay_matches_python(model, fw_dir, replay, tmp_path):
 
 
 @needs_qemu
-def test_cm4_instructions_per_step_under_20000(model, fw_dir, replay, tmp_path):
-    """The issue's target: one controller step under 20,000 instructions (counted as bench/firmware.py does)."""
+def test_cm4_instructions_per_step_within_budget(model, fw_dir, replay, tmp_path):
+    """The budget: one controller step within 6,000 instructions on Cortex-M4F (counted as bench/firmware.py does).
+
+    Instruction counts under QEMU are deterministic for a given build, so this is a budget,
+    not a timing; the measured figures are in BENCHMARKS.md.
+    """
     from bench.firmware import instructions_per_step
 
     x_ed, chi, dchi, _ = replay
@@ -358,7 +362,7 @@ def test_cm4_instructions_per_step_under_20000(model, fw_dir, replay, tmp_path):
     status, _, err = run_qemu(elf, "-singlestep", "-d", "exec,nochain", "-D", str(log))
     assert status == 0, err
     counts = instructions_per_step(log)
-    assert len(counts) == 10 and 5000 < min(counts) and max(counts) < 20000, counts
+    assert len(counts) == 10 and 5000 < min(counts) and max(counts) <= 6000, counts
 
 
 @pytest.mark.parametrize("double", [False, True], ids=["float", "double"])

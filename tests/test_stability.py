@@ -222,7 +222,7 @@ def test_composite_eq22_check(setup):
     assert c["applicable"] and c["coordinates_condition_number"] < 1e6
     assert c["min_eigenvalue_dVdt_matrix"] <= c["max_eigenvalue_dVdt_matrix"]
     assert isinstance(c["negative_definite"], bool)
-    # the finding of the stability report (issue 6): eq. (22) does not hold on the linearisation
+    # the finding of the stability report: eq. (22) does not hold on the linearisation
     assert c["negative_definite"] is False and c["max_eigenvalue_dVdt_matrix"] > 0
     # with an unstable loop there is no P_i: reported not applicable
     bad = [loop_report(L) for L in loop_systems(cl, x_eq)]
