@@ -220,3 +220,13 @@ def test_tuning_limits_are_the_package_limits_type(model):
     mg = model.total_mass * model.gravity_accel
     assert lim.thrust == pytest.approx((0.5 * mg, 1.5 * mg))
     assert lim.tilt == pytest.approx(math.radians(15.0))
+
+
+def test_searched_parameters_name_gains_of_the_one_layout():
+    """The search space names its parameters by the C fields of spec.gains.GAIN_LAYOUT (no layout of its own)."""
+    from amv_codegen.analysis.tune import PARAMETERS
+    from amv_codegen.spec.gains import GAIN_LAYOUT
+
+    names = {e.c_field for e in GAIN_LAYOUT}
+    assert {p[0] for p in PARAMETERS} <= names
+    assert all(0.0 < lo < hi for _, lo, hi in PARAMETERS)

@@ -138,16 +138,7 @@ class Checks:
 class ConfigError(SpecError):
     """A configuration value is invalid; the message names file, field and value (a :class:`SpecError`).
 
-    Attributes
-    ----------
-    path : str
-        The file (``"<config>"`` when the values did not come from a file).
-    field : str
-        Dotted field name, e.g. ``"gains.xy.kp"``.
-    value : object
-        The offending value.
-    problem : str
-        What is wrong, with the allowed keys or values where that helps.
+    Attributes as :class:`SpecError`; ``path`` is ``"<config>"`` when the values did not come from a file.
     """
 
     placeholder = "<config>"
