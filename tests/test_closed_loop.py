@@ -339,3 +339,25 @@ def test_controller_factory_flies_a_given_controller_and_needs_the_python_loop()
     assert np.array_equal(a.chi, b.chi)
     with pytest.raises(ConfigError, match="backend"):
         sim.run(duration=0.2, controller_factory=factory)
+
+
+def test_paper_run_is_ok_and_converged(paper):
+    s = paper.summary()
+    assert s["status"] == "ok" and s["converged"] is True and paper.converged()
+    assert s["convergence_tolerance"] == {"position_m": 0.01, "attitude_rad": pytest.approx(math.radians(1.0)),
+                                          "window": 0.1}
+
+
+def test_wrong_yaw_gain_sign_is_numerically_ok_but_not_converged(model):
+    """yaw kp = +3 (the paper's is -3): the run stays finite, the yaw error does not decay; the outcome says so."""
+    res = run(model=model, gains=Gains(yaw=YawGains(kp=3.0)))
+    s = res.summary()
+    assert s["status"] == "ok"
+    assert s["converged"] is False
+    assert abs(s["final_ee_euler_err_rad"][0]) > math.radians(1.0)
+    assert any("did not converge" in note for note in s["notes"])
+
+
+def test_a_diverged_run_is_not_converged(model):
+    res = run(model=model, dt=0.01, integrator="rk4", duration=30.0)
+    assert res.status == "diverged" and not res.converged()

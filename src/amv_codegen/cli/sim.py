@@ -271,7 +271,8 @@ def summary_rows(result) -> list[tuple[str, str]]:
         Final EE position error (norm and components, m), final EE attitude
         error (yaw, pitch, roll, mrad), time until the EE position error stays
         under 1 cm and 1 mm, peak tilt of the base, peak joint angles, wall
-        time, real-time factor, and the status.
+        time, real-time factor, the status (numerical health) and the task outcome
+        (converged or not, with the tolerances used).
     """
     summary = result.summary()
     t = np.asarray(result.t, dtype=float)
@@ -301,6 +302,10 @@ def summary_rows(result) -> list[tuple[str, str]]:
         rows.append(("wall time", f"{wall:.3f} s"))
         rows.append(("real-time factor", f"{summary['real_time_factor']:.1f}x (simulated s per wall s)"))
     rows.append(("status", summary["status"]))
+    tol = summary["convergence_tolerance"]
+    rows.append(("task outcome", ("converged" if summary["converged"] else "NOT converged")
+                 + f" (EE within {tol['position_m'] * 100:g} cm and {math.degrees(tol['attitude_rad']):g} deg"
+                 f" over the last {tol['window']:.0%} of the run)"))
     return rows
 
 

@@ -19,7 +19,17 @@ from amv_codegen.contract.constants import MAX_ABS_COORDINATE, MAX_ABS_RATE
 from amv_codegen.laws.rotations import wrap_angle
 from amv_codegen.spec.config import ControllerOptions, Gains, Limits, Scenario, SimConfig
 
-__all__ = ["Result", "make_result", "settling_time", "check_state", "state_names"]
+__all__ = ["Result", "make_result", "settling_time", "check_state", "state_names", "CONVERGENCE_POSITION_TOL",
+           "CONVERGENCE_ATTITUDE_TOL", "CONVERGENCE_WINDOW"]
+
+#: The task is "converged" when, over the last :data:`CONVERGENCE_WINDOW` of the run, the EE position
+#: error stays within this norm (m) ...
+CONVERGENCE_POSITION_TOL = 0.01
+#: ... and every EE attitude error angle (yaw, pitch, roll) within this (rad, 1 deg).  The paper's run
+#: ends at 0.8 mm / 2.9 mrad (the arm's sag without gravity compensation), well inside both.
+CONVERGENCE_ATTITUDE_TOL = math.radians(1.0)
+#: Fraction of the run (at least its last row) over which the tolerances must hold.
+CONVERGENCE_WINDOW = 0.1
 
 
 def state_names(n_joints: int) -> list[str]:
@@ -128,13 +138,31 @@ class Result:
         """Index of the row nearest to ``time_s``."""
         return int(np.argmin(np.abs(self.t - time_s)))
 
+    def converged(self) -> bool:
+        """The task outcome, apart from numerical health: the run is ``ok`` and the EE pose settled.
+
+        True when ``status == "ok"`` and, over the last :data:`CONVERGENCE_WINDOW` of the
+        rows, ``||ee_pos_err|| <= CONVERGENCE_POSITION_TOL`` and every
+        ``|ee_euler_err| <= CONVERGENCE_ATTITUDE_TOL``.  A run that stays finite but
+        misses its target (a wrong gain sign, a saturated actuator) is ``ok`` and not converged.
+        """
+        n = int(self.t.size)
+        if self.status != "ok" or n == 0:
+            return False
+        tail = slice(n - max(1, int(math.ceil(CONVERGENCE_WINDOW * n))), n)
+        pos = np.linalg.norm(self.ee_pos_err[tail], axis=1)
+        att = np.abs(self.ee_euler_err[tail])
+        return bool(np.all(pos <= CONVERGENCE_POSITION_TOL) and np.all(att <= CONVERGENCE_ATTITUDE_TOL))
+
     def summary(self) -> dict:
         """Key figures of the run (plain Python types).
 
         Returns
         -------
         dict
-            ``status``, ``divergence``, ``model``, ``scenario``,
+            ``status`` (numerical health: ``"ok"`` or ``"diverged"``), ``divergence``,
+            ``converged`` (the task outcome, :meth:`converged`) with ``convergence_tolerance``
+            (``position_m``, ``attitude_rad``, ``window`` fraction), ``model``, ``scenario``,
             ``duration_s`` (simulated), ``dt_s``, ``control_period_s``,
             ``integrator``, ``final_time_s``, ``target`` (6,),
             ``final_ee_pos_err_m`` (3,), ``final_ee_pos_err_norm_m``,
@@ -157,6 +185,11 @@ class Result:
             )
         if self.status != "ok":
             notes.append(f"diverged: {self.divergence}")
+        converged = self.converged()
+        if self.status == "ok" and not converged:
+            notes.append(f"the run is numerically ok but the task did not converge: the EE pose is not within "
+                         f"{CONVERGENCE_POSITION_TOL * 100:g} cm and {math.degrees(CONVERGENCE_ATTITUDE_TOL):g} deg "
+                         f"over the last {CONVERGENCE_WINDOW:.0%} of the run (check gain signs, limits, target)")
         if n_rows and bool(self.dls_active.any()):
             notes.append("CLIK switched to damped least squares near a singularity of J_gamma")
         if n_rows and bool(self.saturated.any()):
@@ -164,6 +197,9 @@ class Result:
         return {
             "status": self.status,
             "divergence": self.divergence,
+            "converged": converged,
+            "convergence_tolerance": {"position_m": CONVERGENCE_POSITION_TOL, "attitude_rad": CONVERGENCE_ATTITUDE_TOL,
+                                      "window": CONVERGENCE_WINDOW},
             "model": self.model_name,
             "scenario": self.scenario.name,
             "duration_s": float(self.scenario.duration),
