@@ -30,6 +30,7 @@ from typing import Callable
 
 import numpy as np
 
+from amv_codegen.spec.scenario import check_pose_target
 from amv_codegen.spec.config import ConfigError, ControllerOptions, Gains, Limits, Scenario, SimConfig, config_from_spec, load_config, load_gains
 from amv_codegen.laws.hierarchy import HierarchicalController, Target
 from amv_codegen.contract import layouts
@@ -84,16 +85,21 @@ def _override(scn: Scenario, **kw) -> Scenario:
 
 
 def _target(scn: Scenario, target) -> Target:
+    """The run's target (the scenario's, or ``target``: 3 or 6 numbers or a Target), checked like a scenario's."""
     if target is None:
         return Target(scn.ee_position_desired, scn.ee_euler_desired)
     if isinstance(target, Target):
-        return target
-    arr = np.asarray(target, dtype=float).reshape(-1)
-    if arr.size not in (3, 6) or not np.all(np.isfinite(arr)):
-        raise ConfigError("<arguments>", "target", target, "expected 3 (x y z) or 6 (x y z yaw pitch roll) finite numbers")
-    if arr.size == 3:
-        return Target(arr, scn.ee_euler_desired)
-    return Target(arr[:3], arr[3:])
+        arr = np.concatenate((np.asarray(target.x_ed, dtype=float), [] if target.rate is None else target.rate))
+        if not np.all(np.isfinite(arr)):
+            raise ConfigError("<arguments>", "target", target, "expected finite numbers")
+        tgt = target
+    else:
+        arr = np.asarray(target, dtype=float).reshape(-1)
+        if arr.size not in (3, 6) or not np.all(np.isfinite(arr)):
+            raise ConfigError("<arguments>", "target", target, "expected 3 (x y z) or 6 (x y z yaw pitch roll) finite numbers")
+        tgt = Target(arr, scn.ee_euler_desired) if arr.size == 3 else Target(arr[:3], arr[3:])
+    check_pose_target("<arguments>", "target", tgt.position, tgt.euler)
+    return tgt
 
 
 def _initial_state(scn: Scenario, n: int, src):

@@ -67,6 +67,15 @@ _EE_KEYS = {"parent", "origin_xyz", "origin_rpy"}
 _ENV_KEYS = {"gravity"}
 DEFAULT_GRAVITY = 9.81
 
+#: Physical ranges of a model file (beyond them the numbers cannot describe a flying vehicle and the
+#: derivation would only fail later as NaN): masses in (0, MAX_MASS] kg, every length (joint and
+#: end-effector origins, centres of mass) within MAX_LENGTH m of its frame, inertia entries within
+#: MAX_INERTIA kg m^2, gravity in [0, MAX_GRAVITY] m/s^2.
+MAX_MASS = 1.0e4
+MAX_LENGTH = 100.0
+MAX_INERTIA = 1.0e4
+MAX_GRAVITY = 100.0
+
 
 class ModelFileError(SpecError):
     """A model file is malformed; the message names file, field and value (a :class:`SpecError`)."""
@@ -205,6 +214,14 @@ def _vector(path, name, v, n) -> tuple[float, ...]:
     return validate.vector(ModelFileError, path, name, v, n)
 
 
+def _within(path, name, value, limit: float, unit: str):
+    """``value`` (a number or a tuple) with every entry within ``limit``; ModelFileError otherwise."""
+    entries = value if isinstance(value, tuple) else (value,)
+    if any(abs(x) > limit for x in entries):
+        raise ModelFileError(path, name, value, f"outside the physical range: |value| <= {limit:g} {unit}")
+    return value
+
+
 def _string(path, name, v) -> str:
     return validate.string(ModelFileError, path, name, v)
 
@@ -225,6 +242,7 @@ def _inertia(path, name, v, *, allow_principal: bool) -> tuple[float, ...]:
             want = "3 principal moments or 6 numbers (ixx iyy izz ixy ixz iyz)" if allow_principal else "6 numbers (ixx iyy izz ixy ixz iyz)"
             raise ModelFileError(path, name, v, f"expected {want}")
         six = _vector(path, name, v, 6)
+    _within(path, name, six, MAX_INERTIA, "kg m^2")
     eig = np.linalg.eigvalsh(inertia_matrix(six))
     if eig[0] <= 0.0:
         raise ModelFileError(path, name, v, f"inertia tensor is not positive definite (eigenvalues {eig.tolist()})")
@@ -256,13 +274,14 @@ def parse_model_spec(data: dict, *, source: str | Path = "<model>", default_name
     base_t = _table(p, "base", data["base"])
     _keys(p, "base", base_t, _BASE_KEYS, ("mass", "inertia"))
     base = BaseSpec(
-        mass=_number(p, "base.mass", base_t["mass"], positive=True),
+        mass=_within(p, "base.mass", _number(p, "base.mass", base_t["mass"], positive=True), MAX_MASS, "kg"),
         inertia=_inertia(p, "base.inertia", base_t["inertia"], allow_principal=True),
     )
 
     env_t = _table(p, "environment", data.get("environment", {}))
     _keys(p, "environment", env_t, _ENV_KEYS, ())
-    gravity = _number(p, "environment.gravity", env_t.get("gravity", DEFAULT_GRAVITY))
+    gravity = _within(p, "environment.gravity", _number(p, "environment.gravity", env_t.get("gravity", DEFAULT_GRAVITY)),
+                      MAX_GRAVITY, "m/s^2")
     if gravity < 0.0:
         raise ModelFileError(p, "environment.gravity", gravity, "must be >= 0 (it acts along -z of the world frame)")
 
@@ -293,7 +312,8 @@ def parse_model_spec(data: dict, *, source: str | Path = "<model>", default_name
                 type=jtype,
                 parent=_string(p, f"{f}.parent", jt["parent"]),
                 child=_string(p, f"{f}.child", jt["child"]),
-                origin_xyz=_vector(p, f"{f}.origin_xyz", jt.get("origin_xyz", _JOINT_OPTIONAL["origin_xyz"]), 3),
+                origin_xyz=_within(p, f"{f}.origin_xyz", _vector(p, f"{f}.origin_xyz", jt.get("origin_xyz", _JOINT_OPTIONAL["origin_xyz"]), 3),
+                                   MAX_LENGTH, "m"),
                 origin_rpy=_vector(p, f"{f}.origin_rpy", jt.get("origin_rpy", _JOINT_OPTIONAL["origin_rpy"]), 3),
                 axis=tuple(a / norm for a in axis),
             )
@@ -310,8 +330,8 @@ def parse_model_spec(data: dict, *, source: str | Path = "<model>", default_name
             raise ModelFileError(p, f"{f}.name", lname, "duplicate name ('base' is reserved for the quadrotor)")
         links[lname] = LinkSpec(
             name=lname,
-            mass=_number(p, f"{f}.mass", lt["mass"], positive=True),
-            com=_vector(p, f"{f}.com", lt["com"], 3),
+            mass=_within(p, f"{f}.mass", _number(p, f"{f}.mass", lt["mass"], positive=True), MAX_MASS, "kg"),
+            com=_within(p, f"{f}.com", _vector(p, f"{f}.com", lt["com"], 3), MAX_LENGTH, "m"),
             inertia=_inertia(p, f"{f}.inertia", lt["inertia"], allow_principal=False),
         )
         link_index[lname] = i
@@ -371,7 +391,8 @@ def parse_model_spec(data: dict, *, source: str | Path = "<model>", default_name
         raise ModelFileError(p, "end_effector.parent", ee_parent, f"the end effector must sit on the last link of the chain, '{tip}'")
     ee = EndEffectorSpec(
         parent=ee_parent,
-        origin_xyz=_vector(p, "end_effector.origin_xyz", ee_t.get("origin_xyz", [0.0, 0.0, 0.0]), 3),
+        origin_xyz=_within(p, "end_effector.origin_xyz", _vector(p, "end_effector.origin_xyz", ee_t.get("origin_xyz", [0.0, 0.0, 0.0]), 3),
+                           MAX_LENGTH, "m"),
         origin_rpy=_vector(p, "end_effector.origin_rpy", ee_t.get("origin_rpy", [0.0, 0.0, 0.0]), 3),
     )
 

@@ -12,7 +12,7 @@ from typing import Mapping
 from amv_codegen.spec import integrators
 from amv_codegen.spec.validate import ConfigError, build, check, dataclass_values
 
-__all__ = ["Scenario", "scenario_from_dict"]
+__all__ = ["Scenario", "scenario_from_dict", "check_pose_target", "MAX_POSITION"]
 
 
 @dataclass(frozen=True)
@@ -75,6 +75,24 @@ class Scenario:
         return {k: (list(v) if isinstance(v, tuple) else v) for k, v in dataclass_values(self).items()}
 
 
+#: Positions of a scenario (initial base position, EE target) are within this many metres of the
+#: world origin (the simulator's divergence bound on |chi_i| is 1e3 too).
+MAX_POSITION = 1.0e3
+
+
+def check_pose_target(src, name: str, position, euler) -> None:
+    """A reachable EE target: ``|p| <= MAX_POSITION`` m, the ZYX pitch strictly inside (-pi/2, pi/2).
+
+    ZYX angles cover every attitude with the pitch in [-pi/2, pi/2]; a pitch outside it names
+    an attitude the error of eq. (10) can never reach (it is measured in that range).
+    """
+    if any(abs(x) > MAX_POSITION for x in position):
+        raise ConfigError(src, f"{name}", list(position), f"outside the physical range: |x|, |y|, |z| <= {MAX_POSITION:g} m")
+    if not abs(euler[1]) < math.pi / 2:
+        raise ConfigError(src, f"{name}", list(euler),
+                          "the ZYX pitch must be in (-pi/2, pi/2) rad (yaw and roll may be any angle)")
+
+
 def _validate_scenario(s: Scenario, src) -> None:
     def put(k, v):
         object.__setattr__(s, k, v)
@@ -86,6 +104,9 @@ def _validate_scenario(s: Scenario, src) -> None:
     for k in ("q0", "dchi0"):
         if getattr(s, k) is not None:
             put(k, check.vector_any(src, f"scenario.{k}", getattr(s, k)))
+    check_pose_target(src, "scenario.ee_position_desired", s.ee_position_desired, (0.0, 0.0, 0.0))
+    check_pose_target(src, "scenario.ee_euler_desired", (0.0, 0.0, 0.0), s.ee_euler_desired)
+    check_pose_target(src, "scenario.base_position0", s.base_position0, (0.0, 0.0, 0.0))
     if not isinstance(s.integrator, str) or s.integrator not in integrators.INTEGRATORS:
         raise ConfigError(src, "scenario.integrator", s.integrator, f"unknown integrator (allowed: {', '.join(integrators.NAMES)})")
     ce = s.control_every

@@ -1,0 +1,66 @@
+"""Physically meaningless input is refused at the specification, with one line naming the file and field."""
+
+from __future__ import annotations
+
+import re
+import tomllib
+from pathlib import Path
+
+import pytest
+
+from amv_codegen import sim
+from amv_codegen.spec.config import ConfigError, Scenario, scenario_from_dict
+from amv_codegen.spec.model import ModelFileError, parse_model_spec
+from amv_codegen.spec.validate import SpecError
+
+BENCHMARK = Path(__file__).resolve().parents[1] / "src" / "amv_codegen" / "models" / "pelican_2dof.toml"
+
+
+def _benchmark() -> dict:
+    return tomllib.loads(BENCHMARK.read_text())
+
+
+@pytest.mark.parametrize("edit, field", [
+    (lambda d: d["base"].__setitem__("mass", 1e300), "base.mass"),
+    (lambda d: d["link"][0].__setitem__("mass", 2e4), "link[0].mass"),
+    (lambda d: d["joint"][0].__setitem__("origin_xyz", [1e300, 0.0, 0.0]), "joint[0].origin_xyz"),
+    (lambda d: d["link"][1].__setitem__("com", [0.0, 0.0, -200.0]), "link[1].com"),
+    (lambda d: d["end_effector"].__setitem__("origin_xyz", [0.0, 150.0, 0.0]), "end_effector.origin_xyz"),
+    (lambda d: d.setdefault("environment", {}).__setitem__("gravity", 1e5), "environment.gravity"),
+    (lambda d: d["base"].__setitem__("inertia", [1e6, 1e6, 1e6]), "base.inertia"),
+])
+def test_model_values_outside_the_physical_range_are_refused(edit, field):
+    data = _benchmark()
+    edit(data)
+    with pytest.raises(ModelFileError, match=re.escape(f"m.toml: field '{field}' = ")) as exc:
+        parse_model_spec(data, source="m.toml")
+    assert "outside the physical range" in str(exc.value)
+    assert isinstance(exc.value, SpecError) and "\n" not in str(exc.value)
+
+
+def test_the_benchmark_is_inside_the_ranges():
+    assert parse_model_spec(_benchmark(), source="m.toml").total_mass > 0.0
+
+
+@pytest.mark.parametrize("table, field", [
+    ({"ee_euler_desired": [0.0, 2.5, 0.0]}, "scenario.ee_euler_desired"),
+    ({"ee_euler_desired": [0.0, -1.5708, 0.0]}, "scenario.ee_euler_desired"),
+    ({"ee_position_desired": [0.0, 0.0, 5e3]}, "scenario.ee_position_desired"),
+    ({"base_position0": [2e3, 0.0, 0.0]}, "scenario.base_position0"),
+])
+def test_scenario_targets_outside_zyx_or_the_world_are_refused(table, field):
+    with pytest.raises(ConfigError, match=re.escape(f"s.toml: field '{field}'")):
+        scenario_from_dict(table, source="s.toml")
+
+
+def test_yaw_and_roll_of_a_target_may_be_any_angle():
+    s = scenario_from_dict({"ee_euler_desired": [4.0, 0.3, -3.5]}, source="s.toml")
+    assert isinstance(s, Scenario) and s.ee_euler_desired == (4.0, 0.3, -3.5)
+
+
+@pytest.mark.parametrize("target", [[0.5, 0.5, 1.4, 0.0, 2.5, 0.0], [0.5, 0.5, 2e3]])
+def test_run_and_run_batch_refuse_the_same_targets(model, target):
+    with pytest.raises(ConfigError, match="field 'target'"):
+        sim.run(model=model, target=target, duration=0.01)
+    with pytest.raises(ConfigError, match="field 'target'"):
+        sim.run_batch(model=model, targets=[[0.5, 0.5, 1.4], target], duration=0.01)
