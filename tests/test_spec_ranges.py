@@ -64,3 +64,24 @@ def test_run_and_run_batch_refuse_the_same_targets(model, target):
         sim.run(model=model, target=target, duration=0.01)
     with pytest.raises(ConfigError, match="field 'target'"):
         sim.run_batch(model=model, targets=[[0.5, 0.5, 1.4], target], duration=0.01)
+
+
+def test_a_run_whose_log_exceeds_the_memory_limit_is_refused_before_allocating(model):
+    with pytest.raises(ConfigError, match=r"field 'scenario.duration' = 1000000000.0: .*GiB.*limit 4 GiB"):
+        sim.run(model=model, duration=1e9)
+
+
+def test_deeply_nested_toml_is_one_line_not_a_recursion_error(tmp_path):
+    from amv_codegen.spec.config import load_config
+    from amv_codegen.spec.model import load_model_spec
+
+    f = tmp_path / "deep.toml"
+    f.write_text("a = " + "[" * 5000 + "]" * 5000 + "\n")
+    for load, err in ((load_config, ConfigError), (load_model_spec, ModelFileError)):
+        with pytest.raises(err, match="nested too deeply"):
+            load(f)
+
+
+def test_run_accepts_a_model_directory_path(model):
+    r = sim.run(model=str(model.directory), duration=0.01)
+    assert r.status == "ok" and r.model_name == model.name

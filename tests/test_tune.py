@@ -204,6 +204,7 @@ def test_derived_model_in_the_cache_is_reused(model, tmp_path, monkeypatch):
 
 
 @pytest.mark.parametrize("args, option", [(["--tilt-max-deg", "100"], "--tilt-max-deg"),
+                                          (["--seed", "-1"], "--seed"),
                                           (["--thrust-range", "1.2", "0.8"], "--thrust-range"),
                                           (["--tau-z", "-1"], "--tau-z")])
 def test_cli_rejects_limits_outside_their_range_naming_the_option(tmp_path, args, option):

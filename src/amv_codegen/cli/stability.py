@@ -305,6 +305,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     t0 = time.perf_counter()
     try:
         r = analyse(model, gains, scenario=scn, Q=args.q_scale, stride=args.stride, options=cfg.options)
+    except ConfigError as exc:  # the scenario the analysis simulates (its size, its target)
+        print_error(exc)
+        return EXIT_BAD_INPUT
     except (RuntimeError, np.linalg.LinAlgError) as exc:
         print_error(f"analysis failed: {exc}")
         return EXIT_FAILURE

@@ -242,6 +242,10 @@ def _check_args(args) -> str | None:
         return f"--budget must be >= 1, got {args.budget}"
     if args.popsize < 2:
         return f"--popsize must be >= 2, got {args.popsize}"
+    if not 0 <= args.seed < 2**32:
+        return f"--seed must be in [0, 2^32), got {args.seed}"
+    if not 0.0 < args.tilt_max_deg < 90.0:
+        return f"--tilt-max-deg must be in (0, 90) deg, got {args.tilt_max_deg}"
     if not (math.isfinite(args.settle_weight) and args.settle_weight >= 0):
         return f"--settle-weight must be >= 0, got {args.settle_weight}"
     for name in ("horizon", "margin", "tilt_max_deg", "tau_xy", "tau_z", "tau_joint"):
@@ -340,9 +344,6 @@ def _tune(args, model, pmodel, run_dir) -> int:
     from amv_codegen.cli.stability import write_report
 
     use = pmodel if pmodel is not None else model
-    if not 0.0 < args.tilt_max_deg < 90.0:
-        print_error(f"--tilt-max-deg: must be in (0, 90) deg, got {args.tilt_max_deg!r}")
-        return EXIT_BAD_INPUT
     try:
         limits = tuning_limits(use.total_mass, use.gravity_accel, tilt_deg=args.tilt_max_deg,
                                thrust_factors=tuple(args.thrust_range), tau_xy=args.tau_xy, tau_z=args.tau_z,

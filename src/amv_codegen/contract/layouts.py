@@ -47,6 +47,7 @@ __all__ = [
     "LogField",
     "LOG_WRITE_ORDER",
     "LOG_DTYPES",
+    "log_row_bytes",
     "COMMANDS",
     "saturation_bits",
     "symbolic_sizes",
@@ -331,6 +332,13 @@ LOG_FIELDS = (
 
 #: numpy dtype of each C element type of a log buffer.
 LOG_DTYPES = {"double": np.dtype(np.float64), "int": np.dtype(np.intc), "unsigned long": np.dtype(ctypes.c_ulong)}
+
+def log_row_bytes(n_joints: int, fields=None) -> int:
+    """Bytes of one log row (one control period) of ``fields`` (default every field of :data:`LOG_FIELDS`)."""
+    sizes = symbolic_sizes(n_joints)
+    chosen = [f for f in LOG_FIELDS if fields is None or f.name in fields]
+    return sum(LOG_DTYPES[f.ctype].itemsize * (f.cols if isinstance(f.cols, int) else sizes[f.cols]) for f in chosen)
+
 
 #: The order of the blocks of the rollout's ``write_row`` (fields by name; :data:`COMMANDS` for the actuator's).
 LOG_WRITE_ORDER = ("t", "chi", "dchi", "gamma_r", "integrals", COMMANDS, "ee_pos", "dls_active", "saturation")

@@ -189,8 +189,8 @@ def run_batch(
     RuntimeError
         No C compiler, no generated controller/rollout, or a numerical failure in C.
     """
-    if model is None:
-        model = load_model()
+    if model is None or isinstance(model, (str, Path)):
+        model = load_model(model)
     lists = {"target": _as_list("targets", targets), "gains": _as_list("gains", gains),
              "payload": _as_list("payloads", payloads)}
     scn_list = _as_list("scenarios", scenarios)

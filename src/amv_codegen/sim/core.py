@@ -34,6 +34,7 @@ from amv_codegen.spec.scenario import check_pose_target
 from amv_codegen.spec.config import ConfigError, ControllerOptions, Gains, Limits, Scenario, SimConfig, config_from_spec, load_config, load_gains
 from amv_codegen.laws.hierarchy import HierarchicalController, Target
 from amv_codegen.contract import layouts
+from amv_codegen.contract.constants import MAX_RUN_LOG_BYTES
 from amv_codegen.spec.integrators import get_integrator
 from amv_codegen.runtime.model import load_model
 from amv_codegen.sim import compiled_loop
@@ -115,6 +116,16 @@ def _initial_state(scn: Scenario, n: int, src):
     return chi0, dchi0
 
 
+def _check_log_size(scn: Scenario, n: int, src) -> None:
+    """Refuse, before allocating, a run whose full-rate log exceeds :data:`~amv_codegen.contract.constants.MAX_RUN_LOG_BYTES`."""
+    row = layouts.log_row_bytes(n)
+    need = row * float(scn.n_periods)
+    if need > MAX_RUN_LOG_BYTES:
+        raise ConfigError(src, "scenario.duration", scn.duration,
+                          f"the run's log would take {need / 2**30:.3g} GiB ({row} B per control period; limit "
+                          f"{MAX_RUN_LOG_BYTES / 2**30:g} GiB): shorten the run or raise control_every")
+
+
 def _check_per_joint(cfg: SimConfig, n: int, src) -> None:
     """Per-joint gains and limits must have one value per joint of the model."""
     items = [(f"gains.joint.{k}", getattr(cfg.gains.joint, k)) for k in ("kp", "kp1", "kd")]
@@ -190,8 +201,8 @@ def run(
     ConfigError
         Invalid scenario, gains, limits, options or overrides.
     """
-    if model is None:
-        model = load_model()
+    if model is None or isinstance(model, (str, Path)):
+        model = load_model(model)
     cfg = _resolve_config(model, scenario, gains, limits, options)
     scn = _override(cfg.scenario, duration=duration, dt=dt, integrator=integrator)
     tgt = _target(scn, target)
@@ -201,6 +212,7 @@ def run(
     src = getattr(model.spec, "source", None) if scenario is None else (scenario if isinstance(scenario, (str, Path)) else None)
     chi, dchi = _initial_state(scn, n, src)
     _check_per_joint(cfg, n, src)
+    _check_log_size(scn, n, "<arguments>" if duration is not None or dt is not None else src)
     if backend not in ("c", "python"):
         raise ConfigError("<arguments>", "backend", backend, "expected 'c' or 'python'")
     if controller_factory is not None and backend != "python":

@@ -161,6 +161,8 @@ def _read_toml(path: str | Path) -> dict:
         raise ConfigError(path, "<file>", str(path), f"cannot read: {exc.strerror}") from None
     try:
         return tomllib.loads(raw.decode("utf-8"))
+    except RecursionError:  # tomllib recurses per nesting level
+        raise ConfigError(path, "<toml>", path.name, "not valid TOML: arrays or tables nested too deeply") from None
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
         raise ConfigError(path, "<toml>", path.name, f"not valid TOML: {exc}") from None
 

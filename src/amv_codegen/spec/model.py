@@ -443,6 +443,8 @@ def load_model_spec(path: str | Path, *, default_name: str | None = None) -> Mod
         return replace(hit, extra=copy.deepcopy(hit.extra), actuator=copy.deepcopy(hit.actuator))  # mutable members, not shared
     try:
         data = tomllib.loads(raw.decode("utf-8"))
+    except RecursionError:  # tomllib recurses per nesting level
+        raise ModelFileError(path, "<toml>", path.name, "not valid TOML: arrays or tables nested too deeply") from None
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
         raise ModelFileError(path, "<toml>", path.name, f"not valid TOML: {exc}") from None
     spec = parse_model_spec(data, source=path, default_name=default_name or path.stem.replace(".", "_"), sha256=sha)
