@@ -14,7 +14,9 @@ def _parser() -> argparse.ArgumentParser:
         description=(
             "Derive the coupled quadrotor + arm model (eq. 1-9 of the paper) from a model file and "
             "generate C code, serialized CasADi functions and MANIFEST.json into OUT/<model name>/. "
-            "Invalid model files are reported (file, field, value) with exit status 2 and nothing is written."
+            "Invalid model files are reported (file, field, value) with exit status 2 and nothing is written. "
+            "OUT/<model name> is replaced only if it is absent, empty or a model derive wrote (its MANIFEST.json); "
+            "anything else is refused with exit status 2."
         ),
     )
     p.add_argument("model", help="model TOML file (format: src/amv_codegen/models/pelican_2dof.toml)")
@@ -48,7 +50,7 @@ def main(argv=None) -> int:
         argv = sys.argv[1:] if argv is None else list(argv)
         return __import__("subprocess").run([sys.executable, "-m", "derive", *argv], env=env).returncode
 
-    from .pipeline import derive_model
+    from .pipeline import OutputError, derive_model
 
     log = None if args.quiet else (lambda s: print(s, file=sys.stderr, flush=True))
     t0 = time.perf_counter()
@@ -56,8 +58,11 @@ def main(argv=None) -> int:
         if log:
             log(f"derive: {args.model}")
         target = derive_model(args.model, args.out, parametric_inertia=args.parametric_inertia, bake_zero_payload=args.no_payload, log=log)
-    except ModelFileError as exc:
+    except (ModelFileError, OutputError) as exc:
         print(f"error: {exc}", file=sys.stderr)
+        return 2
+    except OSError as exc:  # the file system failed mid-write (disk full, permissions changed): the old model is kept
+        print(f"error: writing {args.out}: {exc}", file=sys.stderr)
         return 2
     if log:
         log(f"wrote {target} in {time.perf_counter() - t0:.1f} s")

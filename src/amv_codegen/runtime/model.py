@@ -46,7 +46,9 @@ def _resolve(path: str | Path | None) -> Path:
     d = Path(path)
     if (d / "MANIFEST.json").exists():
         return d
-    subs = sorted(p.parent for p in d.glob("*/MANIFEST.json"))
+    # Hidden directories are derive's temporary builds and moved-aside copies (``.<name>.tmp-*``,
+    # ``.<name>.old-*``): never a model to load, and they must not make a single model ambiguous.
+    subs = sorted(p.parent for p in d.glob("*/MANIFEST.json") if not p.parent.name.startswith("."))
     if len(subs) == 1:
         return subs[0]
     if not subs:
