@@ -4,8 +4,11 @@ from __future__ import annotations
 
 import hashlib
 import os
+import shutil
+import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -180,3 +183,189 @@ def test_parametric_inertia_model_equals_baked_model_and_responds_to_parameters(
     assert heavier.gravity(chi)[2] == pytest.approx(heavier.total_mass * 9.81)
     with pytest.raises(ValueError, match="baked"):
         baked.with_inertial(params)
+
+
+# ---------------------------------------------------------------- what derive may overwrite
+
+ARM0 = ROOT / "tests" / "models" / "arm0.toml"
+
+
+@pytest.fixture(scope="module")
+def arm0_model(tmp_path_factory) -> Path:
+    """One derivation of arm0 (``<root>/arm0``), copied by the tests that need a previous model."""
+    root = tmp_path_factory.mktemp("arm0")
+    res = run_derive(ARM0, root, "--quiet")
+    assert res.returncode == 0, res.stderr
+    return root / "arm0"
+
+
+def hidden_entries(root: Path) -> list[str]:
+    return sorted(p.name for p in root.iterdir() if p.name.startswith("."))
+
+
+def one_line_error(res) -> str:
+    """The stderr of a refused ``--quiet`` derive, checked to be exit 2 and a single line (so no traceback)."""
+    assert res.returncode == 2, res.stderr
+    lines = res.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: "), res.stderr
+    return lines[0]
+
+
+def make_user_directory(path: Path) -> None:
+    path.mkdir()
+    (path / "notes.txt").write_text("my notes\n")
+
+
+def make_file(path: Path) -> None:
+    path.write_text("my notes\n")
+
+
+def make_symlink(path: Path) -> None:
+    make_user_directory(path.with_name("elsewhere"))
+    path.symlink_to(path.with_name("elsewhere"))
+
+
+@pytest.mark.parametrize(
+    "make,why",
+    [(make_user_directory, "without derive's MANIFEST.json"), (make_file, "not a directory"), (make_symlink, "symbolic link")],
+    ids=["user-directory", "file", "symlink"],
+)
+def test_something_not_written_by_derive_at_the_model_path_is_refused_and_untouched(tmp_path, make, why):
+    make(tmp_path / "arm0")
+    before = {str(p.relative_to(tmp_path)): p.read_bytes() for p in tmp_path.rglob("*") if p.is_file()}
+    entries = sorted(p.name for p in tmp_path.iterdir())
+    line = one_line_error(run_derive(ARM0, tmp_path, "--quiet"))
+    assert str(tmp_path / "arm0") in line and why in line, line
+    assert sorted(p.name for p in tmp_path.iterdir()) == entries, "nothing may be created beside the refused path"
+    assert {str(p.relative_to(tmp_path)): p.read_bytes() for p in tmp_path.rglob("*") if p.is_file()} == before
+
+
+def test_directory_of_another_models_manifest_is_refused(tmp_path, arm0_model):
+    """A MANIFEST of derive but for a different model name is not this model's: refused."""
+    shutil.copytree(arm0_model, tmp_path / "arm0")
+    shutil.copytree(arm0_model, tmp_path / "other")
+    manifest = (tmp_path / "other" / "MANIFEST.json").read_text()
+    (tmp_path / "arm0" / "MANIFEST.json").write_text(manifest.replace('"model": "arm0"', '"model": "other"'))
+    line = one_line_error(run_derive(ARM0, tmp_path, "--quiet"))
+    assert "for model 'arm0'" in line, line
+
+
+def test_empty_directory_at_the_model_path_is_used(tmp_path):
+    (tmp_path / "arm0").mkdir()
+    res = run_derive(ARM0, tmp_path, "--quiet")
+    assert res.returncode == 0, res.stderr
+    assert (tmp_path / "arm0" / "MANIFEST.json").is_file()
+    assert hidden_entries(tmp_path) == []
+
+
+def test_previous_generated_model_is_replaced(tmp_path, arm0_model):
+    from amv_codegen.runtime.model import load_model
+
+    shutil.copytree(arm0_model, tmp_path / "arm0")
+    (tmp_path / "arm0" / "stale.c").write_text("/* left by an older derive */\n")
+    res = run_derive(ARM0, tmp_path, "--quiet")
+    assert res.returncode == 0, res.stderr
+    assert not (tmp_path / "arm0" / "stale.c").exists()
+    assert tree_digest(tmp_path / "arm0") == tree_digest(arm0_model)
+    assert hidden_entries(tmp_path) == [], "the previous copy must be removed"
+    assert load_model(tmp_path).directory == tmp_path / "arm0"
+
+
+def test_two_rename_swap_replaces_the_model_and_removes_the_old_copy(tmp_path, arm0_model, monkeypatch):
+    """Where the system cannot exchange two paths, the old model is renamed aside, the new one in, the old removed."""
+    from derive import pipeline
+
+    monkeypatch.setattr(pipeline, "_exchange", lambda a, b: False)
+    shutil.copytree(arm0_model, tmp_path / "arm0")
+    (tmp_path / "arm0" / "stale.c").write_text("/* left by an older derive */\n")
+    pipeline.derive_model(ARM0, tmp_path)
+    assert not (tmp_path / "arm0" / "stale.c").exists()
+    assert (tmp_path / "arm0" / "MANIFEST.json").read_text() == (arm0_model / "MANIFEST.json").read_text()
+    assert hidden_entries(tmp_path) == []
+
+
+def test_leftovers_of_an_interrupted_derive_are_cleaned_and_others_kept(tmp_path, arm0_model):
+    shutil.copytree(arm0_model, tmp_path / "arm0")
+    (tmp_path / ".arm0.tmp-x").mkdir()  # a partial build: MANIFEST.json is written last
+    (tmp_path / ".arm0.tmp-x" / "amv_arm0_bias.c").write_text("/* half")
+    shutil.copytree(arm0_model, tmp_path / ".arm0.old-y")  # a previous model not yet removed
+    (tmp_path / ".arm0.old-empty").mkdir()
+    make_user_directory(tmp_path / ".arm0.old-mine")  # not derive's: no MANIFEST
+    shutil.copytree(arm0_model, tmp_path / ".other.tmp-z")  # another model's leftover
+    res = run_derive(ARM0, tmp_path, "--quiet")
+    assert res.returncode == 0, res.stderr
+    assert hidden_entries(tmp_path) == [".arm0.old-mine", ".other.tmp-z"]
+    assert (tmp_path / ".arm0.old-mine" / "notes.txt").read_text() == "my notes\n"
+
+
+def test_model_moved_aside_by_a_kill_between_two_renames_is_put_back(tmp_path, arm0_model):
+    """Only ``.arm0.old-*`` holds the previous model: it is restored, not deleted, before the new build starts."""
+    from derive.pipeline import _clean_leftovers
+
+    shutil.copytree(arm0_model, tmp_path / ".arm0.old-y")
+    shutil.copytree(arm0_model, tmp_path / ".arm0.old-partial")
+    (tmp_path / ".arm0.old-partial" / "amv_arm0_bias.c").unlink()  # a removal killed half-way
+    _clean_leftovers(tmp_path, tmp_path / "arm0", "arm0")
+    assert tree_digest(tmp_path / "arm0") == tree_digest(arm0_model)
+    assert hidden_entries(tmp_path) == []
+
+
+def test_load_model_ignores_hidden_leftovers_beside_the_model(tmp_path, arm0_model):
+    from amv_codegen.runtime.model import load_model
+
+    shutil.copytree(arm0_model, tmp_path / "arm0")
+    shutil.copytree(arm0_model, tmp_path / ".arm0.old-y")
+    shutil.copytree(arm0_model, tmp_path / ".arm0.tmp-x")
+    assert load_model(tmp_path).directory == tmp_path / "arm0"
+
+
+def test_out_that_is_a_file_is_one_line_exit_2(tmp_path):
+    out = tmp_path / "some_file"
+    out.write_text("data\n")
+    line = one_line_error(run_derive(ARM0, out, "--quiet"))
+    assert str(out) in line and "not a directory" in line, line
+    assert out.read_text() == "data\n"
+
+
+def test_out_below_a_file_is_one_line_exit_2(tmp_path):
+    (tmp_path / "some_file").write_text("data\n")
+    line = one_line_error(run_derive(ARM0, tmp_path / "some_file" / "sub", "--quiet"))
+    assert str(tmp_path / "some_file" / "sub") in line and "Not a directory" in line, line
+
+
+@pytest.mark.skipif(hasattr(os, "geteuid") and os.geteuid() == 0, reason="root writes into a read-only directory anyway")
+def test_out_in_a_read_only_directory_is_one_line_exit_2(tmp_path):
+    ro = tmp_path / "ro"
+    ro.mkdir()
+    ro.chmod(0o555)
+    try:
+        line = one_line_error(run_derive(ARM0, ro, "--quiet"))
+        assert str(ro) in line and "Permission denied" in line, line
+        line = one_line_error(run_derive(ARM0, ro / "sub", "--quiet"))
+        assert str(ro / "sub") in line and "Permission denied" in line, line
+        assert list(ro.iterdir()) == []
+    finally:
+        ro.chmod(0o755)
+
+
+def test_derive_killed_mid_write_leaves_the_previous_model_loadable(tmp_path, arm0_model):
+    from amv_codegen.runtime.model import load_model
+
+    shutil.copytree(arm0_model, tmp_path / "arm0")
+    # PYTHONHASHSEED=0: derive runs in this one process (no re-exec), so killing it stops the write
+    env = dict(os.environ, PYTHONHASHSEED="0")
+    proc = subprocess.Popen([sys.executable, "-m", "derive", str(ARM0), "--out", str(tmp_path), "--quiet"], cwd=ROOT, env=env)
+    try:
+        deadline = time.monotonic() + 60
+        while not list(tmp_path.glob(".arm0.tmp-*")) and proc.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.01)
+        time.sleep(0.2)  # into the write of the generated files
+    finally:
+        proc.send_signal(signal.SIGKILL)
+        proc.wait()
+    assert proc.returncode == -signal.SIGKILL, "derive finished before it could be killed"
+    assert load_model(tmp_path).directory == tmp_path / "arm0"
+    assert tree_digest(tmp_path / "arm0") == tree_digest(arm0_model)
+    res = run_derive(ARM0, tmp_path, "--quiet")
+    assert res.returncode == 0, res.stderr
+    assert hidden_entries(tmp_path) == []
