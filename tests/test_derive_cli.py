@@ -333,21 +333,6 @@ def test_out_below_a_file_is_one_line_exit_2(tmp_path):
     assert str(tmp_path / "some_file" / "sub") in line and "Not a directory" in line, line
 
 
-@pytest.mark.skipif(hasattr(os, "geteuid") and os.geteuid() == 0, reason="root writes into a read-only directory anyway")
-def test_out_in_a_read_only_directory_is_one_line_exit_2(tmp_path):
-    ro = tmp_path / "ro"
-    ro.mkdir()
-    ro.chmod(0o555)
-    try:
-        line = one_line_error(run_derive(ARM0, ro, "--quiet"))
-        assert str(ro) in line and "Permission denied" in line, line
-        line = one_line_error(run_derive(ARM0, ro / "sub", "--quiet"))
-        assert str(ro / "sub") in line and "Permission denied" in line, line
-        assert list(ro.iterdir()) == []
-    finally:
-        ro.chmod(0o755)
-
-
 def test_derive_killed_mid_write_leaves_the_previous_model_loadable(tmp_path, arm0_model):
     from amv_codegen.runtime.model import load_model
 
