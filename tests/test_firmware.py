@@ -44,7 +44,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import casadi as ca
 
 from amv_codegen.runtime.model import load_model
-from amv_codegen.contract import layouts
+from amv_codegen.contract import layouts, names
 from cases import LIMIT_SETS, random_case
 from amv_codegen.laws import ControllerState, HierarchicalController, Target
 from amv_codegen.sim import run
@@ -70,7 +70,7 @@ def fw_dir(model):
 
 
 def _prefix(model) -> str:
-    return f"amv_{model.name.replace('-', '_')}_"
+    return names.c_prefix(model.name)
 
 
 def write_harness_model(model, out: Path) -> Path:

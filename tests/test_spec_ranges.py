@@ -85,3 +85,30 @@ def test_deeply_nested_toml_is_one_line_not_a_recursion_error(tmp_path):
 def test_run_accepts_a_model_directory_path(model):
     r = sim.run(model=str(model.directory), duration=0.01)
     assert r.status == "ok" and r.model_name == model.name
+
+
+@pytest.mark.parametrize("name", ["modèle", "模型", "１abc", "a²", "__x", "x" * 300, "a--b", "a_-b", "_a", "a_", "2dof", ""])
+def test_model_names_that_are_not_c_identifier_parts_are_refused(name):
+    data = _benchmark()
+    data["name"] = name
+    with pytest.raises(ModelFileError, match="field 'name'") as exc:
+        parse_model_spec(data, source="m.toml")
+    assert len(str(exc.value)) < 400  # a 300-character name is cut in the message
+
+
+def test_c_names_are_injective_over_valid_model_names():
+    from amv_codegen.contract import names
+
+    assert names.c_prefix("a-b") != names.c_prefix("a_b")
+    assert names.c_prefix("pelican_2dof") == "amv_pelican_2dof_"
+    for name in ("a-b", "a_b", "arm-7_x"):
+        data = _benchmark()
+        data["name"] = name
+        assert parse_model_spec(data, source="m.toml").name == name
+
+
+@pytest.mark.parametrize("stem, expected", [("my arm", "my_arm"), ("2dof.v1", "m2dof_v1"), ("ok_name", "ok_name")])
+def test_default_model_names_from_file_stems_are_valid(stem, expected):
+    from amv_codegen.spec.model import default_model_name
+
+    assert default_model_name(stem) == expected

@@ -51,7 +51,7 @@ def build_firmware_library(model, *, double: bool = False) -> Path:
     cc = find_compiler()
     if cc is None:
         raise RuntimeError("the firmware library needs a C compiler (set CC or install gcc)")
-    macro = f"-DAMV_{model.name.replace('-', '_').upper()}_PACKED_API"
+    macro = f"-D{names.macro_prefix(model.name)}PACKED_API"
     flags = (*FLAGS, macro, *(("-DAMV_USE_DOUBLE",) if double else ()), "-I", str(d))
     return build_cached(cc, srcs, flags, tag=f"{model.name}-firmware-{'double' if double else 'float'}",
                         out_name="libamv_firmware.so", hash_files=sorted(d.glob("*.h")), what="the firmware C")

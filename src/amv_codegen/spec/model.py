@@ -19,6 +19,7 @@ from __future__ import annotations
 import copy
 import hashlib
 import math
+import re
 import tomllib
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -66,6 +67,10 @@ _LINK_KEYS = {"name", "mass", "com", "inertia"}
 _EE_KEYS = {"parent", "origin_xyz", "origin_rpy"}
 _ENV_KEYS = {"gravity"}
 DEFAULT_GRAVITY = 9.81
+
+#: A model name: it becomes part of every C symbol (``amv_<name>_...``, :mod:`amv_codegen.contract.names`).
+NAME_PATTERN = r"[A-Za-z][A-Za-z0-9]*(?:[_-][A-Za-z0-9]+)*"
+MAX_NAME_LENGTH = 64
 
 #: Physical ranges of a model file (beyond them the numbers cannot describe a flying vehicle and the
 #: derivation would only fail later as NaN): masses in (0, MAX_MASS] kg, every length (joint and
@@ -268,8 +273,10 @@ def parse_model_spec(data: dict, *, source: str | Path = "<model>", default_name
 
     name = data.get("name", default_name)
     name = _string(p, "name", name)
-    if not all(ch.isalnum() or ch in "_-" for ch in name):
-        raise ModelFileError(p, "name", name, "use letters, digits, '_' and '-' only")
+    if len(name) > MAX_NAME_LENGTH or not re.fullmatch(NAME_PATTERN, name):
+        raise ModelFileError(p, "name", name[:80], f"a model name becomes part of C identifiers: ASCII letters and "
+                             f"digits, starting with a letter, in runs joined by single '_' or '-', at most "
+                             f"{MAX_NAME_LENGTH} characters (e.g. 'pelican_2dof')")
 
     base_t = _table(p, "base", data["base"])
     _keys(p, "base", base_t, _BASE_KEYS, ("mass", "inertia"))
@@ -417,6 +424,12 @@ def parse_model_spec(data: dict, *, source: str | Path = "<model>", default_name
     )
 
 
+def default_model_name(stem: str) -> str:
+    """A valid model name from a file stem: other characters become ``_``, a leading digit gets ``m``."""
+    name = re.sub(r"[^A-Za-z0-9]+", "_", stem).strip("_")[:MAX_NAME_LENGTH] or "model"
+    return name if name[0].isalpha() else ("m" + name)[:MAX_NAME_LENGTH]
+
+
 def load_model_spec(path: str | Path, *, default_name: str | None = None) -> ModelSpec:
     """Read and validate a model TOML file.
 
@@ -447,7 +460,7 @@ def load_model_spec(path: str | Path, *, default_name: str | None = None) -> Mod
         raise ModelFileError(path, "<toml>", path.name, "not valid TOML: arrays or tables nested too deeply") from None
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
         raise ModelFileError(path, "<toml>", path.name, f"not valid TOML: {exc}") from None
-    spec = parse_model_spec(data, source=path, default_name=default_name or path.stem.replace(".", "_"), sha256=sha)
+    spec = parse_model_spec(data, source=path, default_name=default_name or default_model_name(path.stem), sha256=sha)
     if len(_SPEC_CACHE) >= 64:
         _SPEC_CACHE.clear()
     _SPEC_CACHE[key] = replace(spec, extra=copy.deepcopy(spec.extra), actuator=copy.deepcopy(spec.actuator))
