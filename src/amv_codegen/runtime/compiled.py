@@ -19,13 +19,17 @@ instead of ~5 us for the ctypes path
 
 from __future__ import annotations
 
+import atexit
 import ctypes
 import hashlib
+import json
 import os
 import platform
+import secrets
 import shutil
 import subprocess
 import tempfile
+import time
 import warnings
 from pathlib import Path
 
@@ -99,8 +103,11 @@ def _optional_flags(cc: str) -> tuple[tuple, str]:
                                      capture_output=True)
             ok = res.returncode == 0
             if ok:
-                marker.parent.mkdir(parents=True, exist_ok=True)
-                marker.write_text(" ".join((cc, *want)) + "\n")
+                try:
+                    marker.parent.mkdir(parents=True, exist_ok=True)
+                    marker.write_text(" ".join((cc, *want)) + "\n")
+                except OSError:  # an unwritable cache: the next process probes again
+                    pass
         _PROBED[key] = (want, host or "") if ok else ((), "")
     return _PROBED[key]
 
@@ -163,11 +170,24 @@ def compile_library(sources: list[Path], *, tag: str, extra_flags: tuple = (), h
 
 def build_cached(cc: str, sources, flags: tuple, *, tag: str, out_name: str, key: str = "", hash_files=(),
                  what: str = "the generated model") -> Path:
-    """``cc flags -o <cache>/<tag>-<hash>/<out_name> sources -lm``, once per content.
+    """``cc flags -o <cache>/<tag>-<hash>/<out_name> sources -lm``, once per content; the path of a verified library.
 
     The hash covers the compiler and flags, ``key``, and the names and bytes of
-    ``sources`` and ``hash_files``.  The library is written under a temporary
-    name and renamed, so concurrent loaders see a whole file or none.
+    ``sources`` and ``hash_files``.  Beside the library, ``<out_name>.sha256.json``
+    records its sha256 and this build hash.  A cached library is returned only
+    when its bytes match that record (checked on every call; a file whose size,
+    times and inode are unchanged since it was checked in this process is not
+    hashed again), so call this right before loading it.  A cache entry that
+    does not match (planted, truncated, edited, record missing or unreadable)
+    is rebuilt with a RuntimeWarning saying what was wrong.
+
+    A build runs in its own temporary directory inside the cache, with the
+    record written after the library, and the complete directory is renamed
+    into place: a killed build leaves no entry, and when several processes
+    build the same entry the first rename wins and the others load the
+    winner's files and delete their own.  When the cache cannot be written
+    the build goes to a temporary directory outside it (one warning per cache
+    directory), which is removed at exit.
     """
     h = hashlib.sha256()
     h.update(" ".join((cc, *flags)).encode())
@@ -175,20 +195,155 @@ def build_cached(cc: str, sources, flags: tuple, *, tag: str, out_name: str, key
     for f in (*sorted(sources), *sorted(hash_files)):
         h.update(Path(f).name.encode())
         h.update(Path(f).read_bytes())
-    out_dir = cache_dir() / f"{tag}-{h.hexdigest()[:20]}"
-    lib = out_dir / out_name
-    if lib.exists():
+    build_key = h.hexdigest()
+    entry = f"{tag}-{build_key[:20]}"
+    root = cache_dir()
+    lib = root / entry / out_name
+    problem = _unverified(lib, build_key)
+    if problem is None:
         return lib
-    out_dir.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(suffix=Path(out_name).suffix, dir=out_dir)
-    os.close(fd)
+    fallback = _FALLBACK_ROOTS.get(str(root))
+    if fallback is not None and _unverified(fallback / entry / out_name, build_key) is None:
+        return fallback / entry / out_name
+    if problem:
+        warnings.warn(f"{problem}; rebuilding it", RuntimeWarning, stacklevel=3)
+    command = (cc, *flags)
+    srcs = [str(s) for s in sorted(sources)]
     try:
-        subprocess.run([cc, *flags, "-o", tmp, *[str(s) for s in sorted(sources)], "-lm"], check=True, capture_output=True)
-        os.replace(tmp, lib)
-    except subprocess.CalledProcessError as exc:
-        os.unlink(tmp)
-        raise RuntimeError(f"compiling {what} failed:\n{exc.stderr.decode(errors='replace')}") from None
+        root.mkdir(parents=True, exist_ok=True)
+        _remove_stale(root)
+        tmp = _new_build_dir(root, entry)
+    except OSError as exc:
+        root = _fallback_root(root, exc)
+        tmp = _new_build_dir(root, entry)
+    try:
+        _compile(command, srcs, tmp / out_name, build_key, what)
+        lib = _install(tmp, root / entry, out_name, build_key)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)  # gone already when it was renamed into place
+    problem = _unverified(lib, build_key)
+    if problem is not None:  # someone rewrote the entry between the rename and this check
+        raise RuntimeError(f"{problem or f'{lib} vanished'} right after it was built; refusing to load it")
     return lib
+
+
+#: Prefixes of the cache's temporary directories: builds in progress, and entries moved aside to be deleted.
+_BUILDING, _DISCARDED = ".build-", ".discard-"
+#: Temporary directories older than this are left by killed processes and are removed before a build.  A live
+#: build's directory is older only when one compile takes over an hour; the biggest generated files are built at
+#: -O1/-O0 (LARGE_SOURCE_BYTES) so that they do not.
+STALE_SECONDS = 3600
+#: str(library path) -> stat key of the library and its record when they were last found to match (this process).
+_VERIFIED: dict = {}
+#: str(cache directory) -> the temporary directory built into instead because that cache could not be written.
+_FALLBACK_ROOTS: dict = {}
+
+
+def _record_path(lib: Path) -> Path:
+    return lib.with_name(lib.name + ".sha256.json")
+
+
+def _file_sha256(path: Path) -> str:
+    with open(path, "rb") as f:
+        return hashlib.file_digest(f, "sha256").hexdigest()
+
+
+def _unverified(lib: Path, build_key: str) -> str | None:
+    """None when ``lib`` matches its record; "" when its cache entry does not exist; else what is wrong."""
+    rec = _record_path(lib)
+    try:
+        st = os.stat(lib)
+    except (FileNotFoundError, NotADirectoryError):
+        return f"cached library {lib} is missing" if lib.parent.is_dir() else ""
+    except OSError as exc:
+        return f"cached library {lib} is unreadable ({exc})"
+    try:
+        rst = os.stat(rec)
+    except OSError as exc:
+        return f"cached library {lib} has no readable hash record {rec.name} ({exc.strerror or exc})"
+    stat_key = tuple((s.st_size, s.st_mtime_ns, s.st_ctime_ns, s.st_ino, s.st_dev) for s in (st, rst))
+    if _VERIFIED.get(str(lib)) == stat_key:
+        return None
+    try:
+        record = json.loads(rec.read_text(encoding="utf-8"))
+        recorded, recorded_key = record["sha256"], record["build_key"]
+    except (OSError, ValueError, TypeError, KeyError) as exc:
+        return f"hash record {rec} of cached library {lib.name} is unreadable ({type(exc).__name__}: {exc})"
+    if recorded_key != build_key:
+        return f"hash record {rec} is for another build ({str(recorded_key)[:20]}, not {build_key[:20]})"
+    try:
+        actual = _file_sha256(lib)
+    except OSError as exc:
+        return f"cached library {lib} is unreadable ({exc})"
+    if actual != recorded:
+        return f"cached library {lib} does not match its hash record (sha256 {actual[:16]}..., recorded {str(recorded)[:16]}...)"
+    if len(_VERIFIED) >= 256:
+        _VERIFIED.clear()
+    _VERIFIED[str(lib)] = stat_key
+    return None
+
+
+def _new_build_dir(root: Path, entry: str) -> Path:
+    # os.mkdir, not mkdtemp: the entry keeps the umask's permissions (mkdtemp's 0700 would hide a shared cache).
+    d = root / f"{_BUILDING}{entry}-{secrets.token_hex(8)}"
+    d.mkdir()
+    return d
+
+
+def _compile(command: tuple, srcs: list, out: Path, build_key: str, what: str) -> None:
+    """Compile into ``out``, then write its record beside it (so a record always describes a complete library)."""
+    try:
+        subprocess.run([*command, "-o", str(out), *srcs, "-lm"], check=True, capture_output=True)
+    except subprocess.CalledProcessError as exc:
+        raise RuntimeError(f"compiling {what} failed:\n{exc.stderr.decode(errors='replace')}") from None
+    record = {"library": out.name, "sha256": _file_sha256(out), "build_key": build_key}
+    _record_path(out).write_text(json.dumps(record, indent=1) + "\n", encoding="utf-8")
+
+
+def _install(tmp: Path, final: Path, out_name: str, build_key: str) -> Path:
+    """Rename the complete build directory ``tmp`` to ``final``; the library to load (ours or a concurrent winner's)."""
+    for _ in range(3):
+        try:
+            os.rename(tmp, final)  # fails when final exists (not empty, or a file): a winner or a bad entry
+            return final / out_name
+        except OSError:
+            if _unverified(final / out_name, build_key) is None:
+                return final / out_name  # a concurrent build of the same entry won; ours is deleted
+        # a bad entry: move it aside in one rename (a loader sees the old entry or none), then delete it
+        aside = Path(tempfile.mkdtemp(prefix=f"{_DISCARDED}{final.name}-", dir=final.parent))
+        try:
+            os.rename(final, aside / "entry")
+        except FileNotFoundError:
+            pass  # another process moved it first
+        shutil.rmtree(aside, ignore_errors=True)
+    raise RuntimeError(f"could not install the build of {final}: the entry keeps being replaced")
+
+
+def _remove_stale(root: Path) -> None:
+    """Delete the temporary directories of builds killed over :data:`STALE_SECONDS` ago (never loaded)."""
+    limit = time.time() - STALE_SECONDS
+    with os.scandir(root) as it:
+        for d in it:
+            if not d.name.startswith((_BUILDING, _DISCARDED)):
+                continue
+            try:
+                old = d.stat(follow_symlinks=False).st_mtime < limit
+            except OSError:  # removed meanwhile by another process
+                continue
+            if old:
+                shutil.rmtree(d.path, ignore_errors=True)
+
+
+def _fallback_root(root: Path, exc: OSError) -> Path:
+    """The per-process temporary directory that replaces the unwritable cache ``root`` (warned once per root)."""
+    d = _FALLBACK_ROOTS.get(str(root))
+    if d is None:
+        d = Path(tempfile.mkdtemp(prefix="amv_codegen-cache-"))
+        atexit.register(shutil.rmtree, d, True)
+        _FALLBACK_ROOTS[str(root)] = d
+        warnings.warn(f"cache directory {root} is not writable ({exc.strerror or exc}); building in a temporary "
+                      f"directory ({d}, removed at exit)", RuntimeWarning, stacklevel=4)
+    return d
 
 
 class CFunction:
