@@ -341,8 +341,8 @@ def _fallback_root(root: Path, exc: OSError) -> Path:
         d = Path(tempfile.mkdtemp(prefix="amv_codegen-cache-"))
         atexit.register(shutil.rmtree, d, True)
         _FALLBACK_ROOTS[str(root)] = d
-        warnings.warn(f"cache directory {root} is not writable ({exc.strerror or exc}); building in a temporary "
-                      f"directory ({d}, removed at exit)", RuntimeWarning, stacklevel=4)
+        warnings.warn(f"cache directory {root} is not writable; building in a temporary directory "
+                      f"({d}, removed at exit): {exc.strerror or exc}", RuntimeWarning, stacklevel=4)
     return d
 
 
