@@ -5,7 +5,8 @@ compiler (``-O3``, tuned for the host CPU unless ``AMV_CODEGEN_NATIVE=0``) into 
 shared library cached by content hash and CPU (in
 ``$AMV_CODEGEN_CACHE`` or ``~/.cache/amv_codegen``), then bound directly with
 ctypes and preallocated buffers: CasADi's Python call layer costs tens of
-microseconds per call, a ctypes call a few.  Without a C compiler the
+microseconds per call, a ctypes call a few.  A cached library is loaded only
+when it matches the sha256 recorded when it was built (:func:`build_cached`).  Without a C compiler the
 serialized ``.casadi`` functions are used instead, with one warning.
 
 Calls from Python go through a tiny CPython extension when it builds
@@ -188,6 +189,23 @@ def build_cached(cc: str, sources, flags: tuple, *, tag: str, out_name: str, key
     winner's files and delete their own.  When the cache cannot be written
     the build goes to a temporary directory outside it (one warning per cache
     directory), which is removed at exit.
+
+    Returns
+    -------
+    Path
+        The library, checked against its record just now: load it right away.
+
+    Raises
+    ------
+    RuntimeError
+        The compiler failed (its messages included), or the entry was rewritten
+        between its installation and the check.
+
+    Warns
+    -----
+    RuntimeWarning
+        A cache entry did not match its record and is rebuilt, or the cache
+        directory is not writable.
     """
     h = hashlib.sha256()
     h.update(" ".join((cc, *flags)).encode())
