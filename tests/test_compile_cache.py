@@ -149,12 +149,20 @@ def test_a_cache_path_under_a_regular_file_builds_in_a_temporary_directory(tmp_p
 
 
 def test_a_read_only_cache_directory_builds_in_a_temporary_directory(tmp_path, monkeypatch):
-    if os.geteuid() == 0:
-        pytest.skip("running as root, which writes into a 0o500 directory anyway; "
-                    "test_a_cache_path_under_a_regular_file_builds_in_a_temporary_directory covers the unwritable cache")
     cache = tmp_path / "cache"
     cache.mkdir()
     cache.chmod(0o500)
+    if os.geteuid() == 0:
+        # root writes into a 0o500 directory anyway: refuse creating anything inside it as the kernel
+        # would refuse another user (EACCES), so the same fallback runs as under CI's root
+        real_mkdir = Path.mkdir
+
+        def mkdir(self, *args, **kwargs):
+            if cache in self.parents:
+                raise PermissionError(13, "Permission denied", str(self))
+            return real_mkdir(self, *args, **kwargs)
+
+        monkeypatch.setattr(Path, "mkdir", mkdir)
     try:
         _unwritable_cache_gives_a_working_model(cache, monkeypatch, tmp_path)
         assert not any(cache.iterdir())
