@@ -6,6 +6,8 @@ Correctness only; the per-call time is measured by ``python -m bench`` (bench/ca
 from __future__ import annotations
 
 import ctypes
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -136,3 +138,34 @@ def test_disabled_extension_falls_back_to_ctypes(model, monkeypatch):
     assert np.array_equal(a, model.forward_dynamics(chi, dchi, u))
     with pytest.raises(ValueError, match="shape"):
         m.forward_dynamics(chi[:3], dchi, u)
+
+
+def test_private_construction_of_the_extension_type_cannot_crash(ext):
+    """``Kernel.__new__(Kernel)()`` and a failed re-``__init__`` raise; they never call through a NULL function."""
+    code = (
+        "from amv_codegen.runtime.compiled import fastcall_module\n"
+        "K = fastcall_module().Kernel\n"
+        "k = K.__new__(K)\n"
+        "for call in (lambda: k(), lambda: k.run()):\n"
+        "    try:\n"
+        "        call()\n"
+        "    except RuntimeError as e:\n"
+        "        print('refused:', e)\n"
+        "for bad in ((0, [], [], 0, 0, 0, 0), (1, [-1], [], 0, 0, 0, 0), (1, [], [[-2]], 0, 0, 0, 0), (1, [], [], -1, 0, 0, 0)):\n"
+        "    try:\n"
+        "        K(*bad)\n"
+        "    except ValueError as e:\n"
+        "        print('rejected:', e)\n"
+    )
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.count("refused: Kernel is not initialised") == 2
+    assert proc.stdout.count("rejected:") == 4
+
+
+def test_a_failed_reinit_leaves_the_kernel_refusing_calls(ext):
+    kernel = ext.Kernel.__new__(ext.Kernel)
+    with pytest.raises(ValueError):
+        kernel.__init__(0, [], [], 0, 0, 0, 0)
+    with pytest.raises(RuntimeError, match="not initialised"):
+        kernel()

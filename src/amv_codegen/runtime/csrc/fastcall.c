@@ -61,9 +61,25 @@ static int Kernel_init(Kernel* self, PyObject* args, PyObject* kwds)
     PyObject *ins, *outs, *fast;
     Py_ssize_t sz_arg, sz_res, sz_iw, sz_w, i;
     (void)kwds;
+    /* A second __init__ (or one after a failed first) starts from nothing: the object is unusable
+     * (fn == NULL, every call refused) until this one succeeds. */
+    self->fn = NULL;
+    PyMem_Free((void*)self->arg);
+    PyMem_Free(self->res);
+    PyMem_Free(self->iw);
+    PyMem_Free(self->w);
+    self->arg = NULL;
+    self->res = NULL;
+    self->iw = NULL;
+    self->w = NULL;
+    self->n_in = self->n_out = 0;
     if (!PyArg_ParseTuple(args, "KOOnnnn", &addr, &ins, &outs, &sz_arg, &sz_res, &sz_iw, &sz_w)) return -1;
     if (!addr) {
         PyErr_SetString(PyExc_ValueError, "null function address");
+        return -1;
+    }
+    if (sz_arg < 0 || sz_res < 0 || sz_iw < 0 || sz_w < 0) {
+        PyErr_SetString(PyExc_ValueError, "work sizes must be >= 0");
         return -1;
     }
     fast = PySequence_Fast(ins, "in_sizes must be a sequence");
@@ -79,6 +95,12 @@ static int Kernel_init(Kernel* self, PyObject* args, PyObject* kwds)
     }
     Py_DECREF(fast);
     if (PyErr_Occurred()) return -1;
+    for (i = 0; i < self->n_in; ++i) {
+        if (self->in_size[i] < 0) {
+            PyErr_SetString(PyExc_ValueError, "input sizes must be >= 0");
+            return -1;
+        }
+    }
     fast = PySequence_Fast(outs, "out_shapes must be a sequence");
     if (!fast) return -1;
     if (PySequence_Fast_GET_SIZE(fast) > MAX_ARGS) {
@@ -105,6 +127,9 @@ static int Kernel_init(Kernel* self, PyObject* args, PyObject* kwds)
         self->out_size[i] = 1;
         for (j = 0; j < nd; ++j) {
             self->out_dims[i][j] = PyLong_AsSsize_t(PySequence_Fast_GET_ITEM(shp, j));
+            if (self->out_dims[i][j] < 0 && !PyErr_Occurred()) {
+                PyErr_SetString(PyExc_ValueError, "output dimensions must be >= 0");
+            }
             self->out_size[i] *= self->out_dims[i][j];
         }
         Py_DECREF(shp);
@@ -113,7 +138,6 @@ static int Kernel_init(Kernel* self, PyObject* args, PyObject* kwds)
     if (PyErr_Occurred()) return -1;
     if (sz_arg < self->n_in) sz_arg = self->n_in;
     if (sz_res < self->n_out) sz_res = self->n_out;
-    self->fn = (casadi_fn)(uintptr_t)addr;
     self->arg = (const double**)PyMem_Calloc((size_t)sz_arg + 1, sizeof(double*));
     self->res = (double**)PyMem_Calloc((size_t)sz_res + 1, sizeof(double*));
     self->iw = PyMem_Calloc((size_t)sz_iw + 1, sizeof(long long));
@@ -122,6 +146,7 @@ static int Kernel_init(Kernel* self, PyObject* args, PyObject* kwds)
         PyErr_NoMemory();
         return -1;
     }
+    self->fn = (casadi_fn)(uintptr_t)addr; /* last: a Kernel is callable only when fully set up */
     return 0;
 }
 
@@ -153,6 +178,10 @@ static PyObject* Kernel_call(Kernel* self, PyObject* args, PyObject* kwds)
     PyObject* outs[MAX_ARGS];
     Py_ssize_t nargs = PyTuple_GET_SIZE(args);
     int i, rc;
+    if (!self->fn) {
+        PyErr_SetString(PyExc_RuntimeError, "Kernel is not initialised (created without a successful __init__)");
+        return NULL;
+    }
     if (kwds && PyDict_GET_SIZE(kwds)) {
         PyErr_SetString(PyExc_TypeError, "no keyword arguments");
         return NULL;
@@ -196,6 +225,10 @@ static PyObject* Kernel_run(Kernel* self, PyObject* const* args, Py_ssize_t narg
 {
     int i, rc;
     const int n_in = self->n_in, total = self->n_in + self->n_out;
+    if (!self->fn) {
+        PyErr_SetString(PyExc_RuntimeError, "Kernel is not initialised (created without a successful __init__)");
+        return NULL;
+    }
     if (nargs != total) {
         PyErr_Format(PyExc_TypeError, "run() takes %d arguments (%d inputs, %d outputs), got %zd", total, n_in,
                      self->n_out, nargs);
