@@ -62,7 +62,7 @@ def test_yaw_and_roll_of_a_target_may_be_any_angle():
 def test_run_and_run_batch_refuse_the_same_targets(model, target):
     with pytest.raises(ConfigError, match="field 'target'"):
         sim.run(model=model, target=target, duration=0.01)
-    with pytest.raises(ConfigError, match="field 'target'"):
+    with pytest.raises(ConfigError, match=r"field 'runs\[1\]\.target'"):  # the batch names the run
         sim.run_batch(model=model, targets=[[0.5, 0.5, 1.4], target], duration=0.01)
 
 
@@ -112,3 +112,8 @@ def test_default_model_names_from_file_stems_are_valid(stem, expected):
     from amv_codegen.spec.model import default_model_name
 
     assert default_model_name(stem) == expected
+
+
+def test_run_batch_refuses_absurd_thread_counts(model):
+    with pytest.raises(ValueError, match=r"threads must be an integer in \[1, 1024\], got 4294967296"):
+        sim.run_batch(model=model, targets=[[0.5, 0.5, 1.4]], duration=0.01, threads=4294967296)

@@ -29,10 +29,15 @@ from amv_codegen.contract import layouts
 from amv_codegen.runtime.loop import load_loop, pack_target
 from amv_codegen.runtime.model import load_model
 from amv_codegen.sim import compiled_loop
+from amv_codegen.spec.config import ConfigError
 from amv_codegen.sim.core import _check_per_joint, _initial_state, _override, _resolve_config, _target
 from amv_codegen.runtime.compiled import CSRC, compile_library
 
 __all__ = ["BatchResult", "run_batch", "batch_library"]
+
+#: Most POSIX threads a batch starts (more than the cores only adds switching; the C pool allocates one
+#: work area per thread).
+MAX_THREADS = 1024
 
 #: Largest log a batch allocates without complaint, bytes.
 MAX_LOG_BYTES = 4 * 2**30
@@ -206,8 +211,8 @@ def run_batch(
         raise ValueError("run_batch: no scenarios")
     if threads is None:
         threads = os.cpu_count() or 1
-    if isinstance(threads, bool) or not isinstance(threads, (int, np.integer)) or threads < 1:
-        raise ValueError(f"threads must be an integer >= 1, got {threads!r}")
+    if isinstance(threads, bool) or not isinstance(threads, (int, np.integer)) or not 1 <= threads <= MAX_THREADS:
+        raise ValueError(f"threads must be an integer in [1, {MAX_THREADS}], got {threads!r}")
     if not compiled_loop.available(model):
         raise RuntimeError(f"run_batch needs a C compiler and the generated controller/rollout C in {model.directory}")
     loop = load_loop(model)
@@ -231,40 +236,43 @@ def run_batch(
     P, C, T, S, tgts, periods, Tcs = [], [], [], [], [], [], []
     resolved = {}
     for i in range(N):
-        item = None if scn_list is None else scn_list[i]
-        kw = {k: v[i] for k, v in lists.items() if v is not None}
-        if isinstance(item, dict):
-            unknown = set(item) - set(_SCENARIO_KEYS)
-            if unknown:
-                raise ValueError(f"scenarios[{i}]: unknown key(s) {sorted(unknown)} (allowed: {', '.join(_SCENARIO_KEYS)})")
-            kw.update(item)
-        elif item is not None:
-            kw["scenario"] = item
-        for k, v in common.items():
-            kw.setdefault(k, v)
-        # Runs that differ only in their target share the validated settings: resolve those once
-        # (the inputs are the caller's objects, alive for the whole call, so their ids are stable).
-        key = tuple(id(kw.get(k)) for k in ("payload", "scenario", "gains", "limits", "options", "duration", "dt",
-                                             "integrator"))
-        if key not in resolved:
-            m_i = _payload_model(model, kw.get("payload"))
-            scenario = kw.get("scenario")
-            cfg = _resolve_config(m_i, scenario, kw.get("gains"), kw.get("limits"), kw.get("options"))
-            scn = _override(cfg.scenario, duration=kw.get("duration"), dt=kw.get("dt"), integrator=kw.get("integrator"))
-            src = getattr(m_i.spec, "source", None) if scenario is None else (scenario if isinstance(scenario, (str, Path)) else None)
-            chi0, dchi0 = _initial_state(scn, n, src)
-            _check_per_joint(cfg, n, src)
-            resolved[key] = (scn, *compiled_loop.prepare_run(loop, m_i, cfg.gains, scn, chi0, dchi0, limits=cfg.limits,
-                                                              options=cfg.options))
-        scn, params, config_row, state0, n_periods = resolved[key]
-        tgt = _target(scn, kw.get("target"))
-        P.append(params)
-        C.append(config_row)
-        T.append(pack_target(tgt))
-        S.append(state0)
-        tgts.append(tgt.x_ed)
-        periods.append(n_periods)
-        Tcs.append(scn.control_period)
+        try:
+            item = None if scn_list is None else scn_list[i]
+            kw = {k: v[i] for k, v in lists.items() if v is not None}
+            if isinstance(item, dict):
+                unknown = set(item) - set(_SCENARIO_KEYS)
+                if unknown:
+                    raise ValueError(f"scenarios[{i}]: unknown key(s) {sorted(unknown)} (allowed: {', '.join(_SCENARIO_KEYS)})")
+                kw.update(item)
+            elif item is not None:
+                kw["scenario"] = item
+            for k, v in common.items():
+                kw.setdefault(k, v)
+            # Runs that differ only in their target share the validated settings: resolve those once
+            # (the inputs are the caller's objects, alive for the whole call, so their ids are stable).
+            key = tuple(id(kw.get(k)) for k in ("payload", "scenario", "gains", "limits", "options", "duration", "dt",
+                                                 "integrator"))
+            if key not in resolved:
+                m_i = _payload_model(model, kw.get("payload"))
+                scenario = kw.get("scenario")
+                cfg = _resolve_config(m_i, scenario, kw.get("gains"), kw.get("limits"), kw.get("options"))
+                scn = _override(cfg.scenario, duration=kw.get("duration"), dt=kw.get("dt"), integrator=kw.get("integrator"))
+                src = getattr(m_i.spec, "source", None) if scenario is None else (scenario if isinstance(scenario, (str, Path)) else None)
+                chi0, dchi0 = _initial_state(scn, n, src)
+                _check_per_joint(cfg, n, src)
+                resolved[key] = (scn, *compiled_loop.prepare_run(loop, m_i, cfg.gains, scn, chi0, dchi0, limits=cfg.limits,
+                                                                  options=cfg.options))
+            scn, params, config_row, state0, n_periods = resolved[key]
+            tgt = _target(scn, kw.get("target"))
+            P.append(params)
+            C.append(config_row)
+            T.append(pack_target(tgt))
+            S.append(state0)
+            tgts.append(tgt.x_ed)
+            periods.append(n_periods)
+            Tcs.append(scn.control_period)
+        except ConfigError as exc:  # name the run: "runs[3].scenario.q0" in the batch's one line
+            raise ConfigError(exc.path, f"runs[{i}].{exc.field}", exc.value, exc.problem) from None
 
     max_rows = max(periods)
     one = loop.new_log(0)  # the log buffers' dtypes and columns
