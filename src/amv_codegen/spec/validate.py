@@ -43,7 +43,26 @@ class SpecError(ValueError):
         self.field = field_name
         self.value = value
         self.problem = problem
-        super().__init__(f"{self.path}: field '{field_name}' = {value!r}: {problem}")
+        super().__init__(f"{_printable(self.path)}: field '{_printable(field_name)}' = {_shown(value)}: {problem}")
+
+
+#: Longest value text in a message; a longer one keeps its start and end (a 2-million-element list
+#: must not make a 10 MB line).
+MAX_VALUE_CHARS = 200
+
+
+def _printable(text: str) -> str:
+    """``text`` on one line: control characters (a key with a newline) written as escapes."""
+    text = str(text)
+    return text if text.isprintable() else text.encode("unicode_escape").decode("ascii")
+
+
+def _shown(value) -> str:
+    """``repr(value)`` on one line and at most about :data:`MAX_VALUE_CHARS` characters."""
+    text = _printable(repr(value))
+    if len(text) <= MAX_VALUE_CHARS:
+        return text
+    return f"{text[:MAX_VALUE_CHARS - 40]} ... [{len(text)} characters] ... {text[-20:]}"
 
 
 def is_number(v) -> bool:
