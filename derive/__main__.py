@@ -37,11 +37,13 @@ def _parser() -> argparse.ArgumentParser:
 
 def main(argv=None) -> int:
     args = _parser().parse_args(argv)
-    from amv_codegen.spec.model import ModelFileError, load_model_spec
+    from amv_codegen.spec.config import config_from_spec
+    from amv_codegen.spec.model import load_model_spec
+    from amv_codegen.spec.validate import SpecError
 
-    try:  # validate before anything else, so bad input is reported fast and nothing is written
-        load_model_spec(args.model)
-    except ModelFileError as exc:
+    try:  # validate before anything else (the simulator sections too), so nothing is written on bad input
+        config_from_spec(load_model_spec(args.model))
+    except SpecError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     # SymPy's internal set iteration depends on string hashing; fix it so output is byte-identical.
@@ -58,7 +60,7 @@ def main(argv=None) -> int:
         if log:
             log(f"derive: {args.model}")
         target = derive_model(args.model, args.out, parametric_inertia=args.parametric_inertia, bake_zero_payload=args.no_payload, log=log)
-    except (ModelFileError, OutputError) as exc:
+    except (SpecError, OutputError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     except OSError as exc:  # the file system failed mid-write (disk full, permissions changed): the old model is kept

@@ -117,3 +117,23 @@ def test_default_model_names_from_file_stems_are_valid(stem, expected):
 def test_run_batch_refuses_absurd_thread_counts(model):
     with pytest.raises(ValueError, match=r"threads must be an integer in \[1, 1024\], got 4294967296"):
         sim.run_batch(model=model, targets=[[0.5, 0.5, 1.4]], duration=0.01, threads=4294967296)
+
+
+def test_derive_refuses_invalid_simulator_sections_of_a_model_file_in_one_line(tmp_path):
+    import subprocess
+    import sys
+
+    bad = tmp_path / "bad.toml"
+    bad.write_text(BENCHMARK.read_text().replace("kp = -3.0", 'kp = "x"', 1))
+    proc = subprocess.run([sys.executable, "-m", "derive", str(bad), "--out", str(tmp_path / "out"), "--quiet"],
+                          capture_output=True, text=True, cwd=Path(__file__).resolve().parents[1])
+    assert proc.returncode == 2
+    assert proc.stderr.strip() == f"error: {bad}: field 'gains.yaw.kp' = 'x': expected a number"
+    assert not (tmp_path / "out").exists()
+
+
+def test_errors_found_against_the_model_name_the_scenario_file(model, tmp_path):
+    f = tmp_path / "s.toml"
+    f.write_text("[scenario]\nq0 = [0.1]\n")
+    with pytest.raises(ConfigError, match=re.escape(f"{f}: field 'scenario.q0' = [0.1]: expected 2 joint values")):
+        sim.run(model=model, scenario=f, duration=0.01)

@@ -257,7 +257,7 @@ def run_batch(
                 scenario = kw.get("scenario")
                 cfg = _resolve_config(m_i, scenario, kw.get("gains"), kw.get("limits"), kw.get("options"))
                 scn = _override(cfg.scenario, duration=kw.get("duration"), dt=kw.get("dt"), integrator=kw.get("integrator"))
-                src = getattr(m_i.spec, "source", None) if scenario is None else (scenario if isinstance(scenario, (str, Path)) else None)
+                src = cfg.source if cfg.source is not None else "<arguments>"
                 chi0, dchi0 = _initial_state(scn, n, src)
                 _check_per_joint(cfg, n, src)
                 resolved[key] = (scn, *compiled_loop.prepare_run(loop, m_i, cfg.gains, scn, chi0, dchi0, limits=cfg.limits,

@@ -53,7 +53,7 @@ def _resolve_config(model, scenario, gains, limits, options) -> SimConfig:
     elif isinstance(scenario, SimConfig):
         cfg = scenario
     elif isinstance(scenario, Scenario):
-        cfg = replace(base, scenario=scenario)
+        cfg = replace(base, scenario=scenario, source="<arguments>")
     elif isinstance(scenario, (str, Path)):
         cfg = load_config(scenario, base=base)
     else:
@@ -209,7 +209,8 @@ def run(
     if target is not None:  # the scenario records what was run
         scn = replace(scn, ee_position_desired=tgt.position, ee_euler_desired=tgt.euler)
     n = int(model.n_joints)
-    src = getattr(model.spec, "source", None) if scenario is None else (scenario if isinstance(scenario, (str, Path)) else None)
+    # the file errors found against the model name: the scenario file (or the model file of its sections)
+    src = cfg.source if cfg.source is not None else "<arguments>"
     chi, dchi = _initial_state(scn, n, src)
     _check_per_joint(cfg, n, src)
     _check_log_size(scn, n, "<arguments>" if duration is not None or dt is not None else src)

@@ -95,12 +95,16 @@ class SimConfig:
     gains : Gains
     limits : Limits
     options : ControllerOptions
+    source : str or None
+        The file the sections came from.
     """
 
     scenario: Scenario = field(default_factory=Scenario)
     gains: Gains = field(default_factory=Gains)
     limits: Limits = field(default_factory=Limits)
     options: ControllerOptions = field(default_factory=ControllerOptions)
+    #: the file the sections were read from (errors found later, e.g. against the model, name it)
+    source: str | None = field(default=None, compare=False)
 
 
 def config_from_dict(data: Mapping, *, source: str | Path | None = None, base: SimConfig | None = None) -> SimConfig:
@@ -150,7 +154,7 @@ def config_from_spec(spec, *, base: SimConfig | None = None) -> SimConfig:
     ConfigError
         Names ``spec.source`` as the file.
     """
-    return config_from_dict(dict(spec.extra), source=spec.source, base=base)
+    return replace(config_from_dict(dict(spec.extra), source=spec.source, base=base), source=str(spec.source))
 
 
 def _read_toml(path: str | Path) -> dict:
@@ -191,7 +195,7 @@ def load_config(path: str | Path, *, base: SimConfig | None = None) -> SimConfig
     cfg = config_from_dict(data, source=path, base=base)
     if "scenario" in data and "name" not in data["scenario"]:
         cfg = replace(cfg, scenario=replace(cfg.scenario, name=Path(path).stem))
-    return cfg
+    return replace(cfg, source=str(path))
 
 
 def load_gains(path: str | Path, *, base: Gains | None = None) -> Gains:
