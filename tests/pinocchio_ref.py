@@ -1,6 +1,6 @@
 """Independent reference dynamics of an AMV model, built with Pinocchio.
 
-The multibody chain is the one of ``shared/CONVENTIONS.md``: prismatic
+The multibody chain is the one of ``docs/conventions.md``: prismatic
 joints along world x, y, z, then revolute joints about z, the new y and the
 new x, then the arm.  Its configuration and velocity vectors are therefore
 exactly ``chi = [x, y, z, psi, theta, phi, q_1..q_n]`` and ``dchi`` (all

@@ -2,7 +2,7 @@
 
 These tests use neither ``derive/`` nor the runtime: they check that the
 Pinocchio chain built from a model file is the system of
-``shared/CONVENTIONS.md``, partly against closed forms and an independent
+``docs/conventions.md``, partly against closed forms and an independent
 numpy forward kinematics, so that ``test_crosscheck_pinocchio.py`` compares
 the generated code with the right thing.
 """

@@ -49,7 +49,7 @@
  *    = V diag(s / (s^2 + lambda^2)) U^T, lambda^2 = dls_damping^2 (1 - (s_min /
  *    dls_threshold)^2), and command.dls_active = 1.
  *
- * Frames and units (shared/CONVENTIONS.md): world z up, gravity -g e_z; body x
+ * Frames and units (docs/conventions.md): world z up, gravity -g e_z; body x
  * forward, z up, thrust along +z_B; chi = [x, y, z (m, world), psi, theta, phi
  * (rad, ZYX: R_b = Rz(psi) Ry(theta) Rx(phi)), q_1..q_n (rad)]; dchi = d(chi)/dt
  * (Euler-angle rates); commands c = [thrust (N), tau_x, tau_y, tau_z (N m, body

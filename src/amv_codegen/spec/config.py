@@ -6,7 +6,7 @@ passed through untouched by :mod:`amv_codegen.spec.model` in
 ``ModelSpec.extra``):
 
 * :class:`Gains` -- the paper's gains, eqs. (10)-(15); the defaults are the
-  published values (SIMULATION section, ``shared/benchmark/pelican_2dof.toml``).
+  published values (the paper's SIMULATION section, ``src/amv_codegen/models/pelican_2dof.toml``).
 * :class:`Scenario` -- the task: duration, step, initial state, EE target.
   The defaults are the paper's task.
 * :class:`Limits` -- optional actuator/reference limits; all off by default so
