@@ -189,4 +189,4 @@ def test_cli_batch_default_run_directory(tmp_path, monkeypatch):
     assert main(["--batch", "t.txt", "--duration", "0.05", "--quiet"]) == 0
     (run_dir,) = (tmp_path / "runs").iterdir()
     assert re.fullmatch(r"paper-batch-\d{8}-\d{6}(-\d+)?", run_dir.name)
-    assert sorted(p.name for p in run_dir.iterdir()) == ["batch.npz", "batch_summary.json"]
+    assert sorted(p.name for p in run_dir.iterdir()) == ["RUN.json", "batch.npz", "batch_summary.json"]

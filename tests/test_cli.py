@@ -212,6 +212,89 @@ def test_log_arrays_rejects_missing_array(tmp_path):
     assert not (tmp_path / "never").exists()
 
 
+def _repr_csv(res) -> bytes:
+    """The text of log.csv written the straightforward way: ``repr`` of every float, 0/1 flags, row by row."""
+    arrays = simio.log_arrays(res)
+    lines = [",".join(simio.csv_columns(arrays))]
+    for i in range(res.t.size):
+        cells = [repr(float(v)) for k in simio.FLOAT_ARRAYS for v in np.atleast_1d(arrays[k][i])]
+        cells += [str(int(arrays[k][i])) for k in simio.BOOL_ARRAYS]
+        lines.append(",".join(cells))
+    return ("\n".join(lines) + "\n").encode("ascii")
+
+
+def test_csv_bytes_are_the_repr_formatting_of_a_real_run(real_run, tmp_path):
+    res = copy.deepcopy(real_run)
+    # every layout repr has: 17 digits, tiny and huge exponents, the positional/scientific switches, -0, non-finite
+    res.thrust[:9] = [0.1 + 0.2, 1e-300, 1e16, 1e-5, 1e-4, 123456789012345.6, -0.0, np.nan, -np.inf]
+    res.dls_active[5] = res.saturated[6] = True
+    simio.write_run(res, tmp_path)
+    assert (tmp_path / "log.csv").read_bytes() == _repr_csv(res)
+
+
+def test_csv_written_in_chunks_is_the_same_text(real_run, tmp_path):
+    arrays = simio.log_arrays(real_run)
+    assert arrays["t"].size == 201
+    whole = simio.write_csv(arrays, tmp_path / "whole.csv", chunk_rows=1000).read_bytes()
+    assert whole == _repr_csv(real_run)
+    for chunk_rows in (1, 7, 200, 201):  # many chunks, a short last one, exactly one
+        assert simio.write_csv(arrays, tmp_path / f"c{chunk_rows}.csv", chunk_rows=chunk_rows).read_bytes() == whole
+    with pytest.raises(ValueError, match="chunk_rows"):
+        simio.write_csv(arrays, tmp_path / "never.csv", chunk_rows=0)
+
+
+def test_failed_write_leaves_the_incomplete_marker_and_no_partial_file(real_run, tmp_path, monkeypatch):
+    out = tmp_path / "run"
+    real_write_csv = simio.write_csv
+
+    def disk_full_midway(arrays, path, **kw):
+        real_write_csv({k: v[:10] for k, v in arrays.items()}, path, **kw)  # part of the file is on disk
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(simio, "write_csv", disk_full_midway)
+    with pytest.raises(OSError, match="No space"):
+        simio.write_run(real_run, out, figures=True)
+    assert sorted(p.name for p in out.iterdir()) == ["INCOMPLETE", "log.npz"]  # no log.csv, no RUN.json
+    monkeypatch.undo()
+    # the interrupted directory is this tool's: a new run replaces it and completes it
+    simio.write_run(real_run, out)
+    assert sorted(p.name for p in out.iterdir()) == ["RUN.json", "log.csv", "log.npz", "summary.json"]
+    assert (out / "log.csv").read_bytes() == _repr_csv(real_run)
+
+
+def test_reused_run_directory_keeps_no_file_of_the_previous_run(real_run, tmp_path):
+    out = tmp_path / "run"
+    simio.write_run(real_run, out, figures=True)
+    assert set(json.loads((out / "RUN.json").read_text())["files"]) == {*simio.RUN_FILES, *plots.FIGURE_FILES}
+    simio.write_run(real_run, out)  # no figures this time: the old ones must go
+    assert sorted(p.name for p in out.iterdir()) == ["RUN.json", "log.csv", "log.npz", "summary.json"]
+    assert json.loads((out / "RUN.json").read_text()) == {"tool": "amv-codegen", "files": list(simio.RUN_FILES)}
+
+
+@pytest.mark.parametrize("user_files", [
+    {"notes.txt": "mine"},
+    {"log.csv": "my own table", "summary.json": "{}"},  # the run's names, but no record of this tool
+    {"RUN.json": '{"tool": "someone-else", "files": ["data.bin"]}', "data.bin": "x"},
+])
+def test_directory_with_user_files_is_refused_untouched(real_run, tmp_path, user_files):
+    out = tmp_path / "mine"
+    out.mkdir()
+    for name, text in user_files.items():
+        (out / name).write_text(text)
+    with pytest.raises(simio.RunDirError, match="not a run directory of this tool"):
+        simio.write_run(real_run, out)
+    assert {p.name: p.read_text() for p in out.iterdir()} == user_files
+
+
+def test_run_record_never_names_a_file_outside_the_directory(real_run, tmp_path):
+    out, outside = tmp_path / "run", tmp_path / "precious.txt"
+    outside.write_text("keep")
+    out.mkdir()
+    (out / "RUN.json").write_text(json.dumps({"tool": "amv-codegen", "files": ["../precious.txt", "log.csv"]}))
+    simio.write_run(real_run, out)
+    assert outside.read_text() == "keep"
+
+
 def test_new_run_dir_name_and_collision(tmp_path):
     now = dt.datetime(2025, 3, 4, 5, 6, 7)
     root = tmp_path / "runs"
@@ -643,3 +726,54 @@ def test_divergence_exit_3_still_writes_log(tmp_path):
     assert len((out / "log.csv").read_text().splitlines()) == 1 + n
     for name in plots.FIGURE_FILES:
         assert _is_png(out / name), name
+
+
+def test_cli_reused_out_drops_an_earlier_batch(tmp_path, capsys):
+    out = tmp_path / "run"
+    targets = tmp_path / "t.txt"
+    targets.write_text("0.77587 0.5 1.3816\n")
+    assert cli.main(["--batch", str(targets), "--duration", "0.05", "--quiet", "--out", str(out)]) == 0
+    assert (out / "batch.npz").is_file()
+    assert cli.main(["--duration", "0.05", "--quiet", "--out", str(out)]) == 0
+    assert sorted(p.name for p in out.iterdir()) == sorted(["RUN.json", *simio.RUN_FILES, *plots.FIGURE_FILES])
+    assert capsys.readouterr().err == ""
+
+
+def test_cli_out_with_user_files_exit_2_one_line_nothing_run(tmp_path):
+    out = tmp_path / "mine"
+    out.mkdir()
+    (out / "thesis.tex").write_text("\\documentclass{article}")
+    proc = sim("--duration", "0.05", "--out", out, cwd=tmp_path, timeout=120)
+    assert proc.returncode == 2, proc.stderr
+    err = proc.stderr.strip()
+    assert len(err.splitlines()) == 1 and "Traceback" not in err
+    assert "--out" in err and str(out) in err and "thesis.tex" in err
+    assert [p.name for p in out.iterdir()] == ["thesis.tex"]
+    assert proc.stdout == ""  # refused before the run: no summary table
+
+
+def test_cli_unwritable_out_exit_2_one_line(tmp_path):
+    blocker = tmp_path / "a_file"
+    blocker.write_text("")
+    out = blocker / "run"  # mkdir fails as it does on a read-only or missing parent, also as root
+    proc = sim("--duration", "0.05", "--quiet", "--out", out, cwd=tmp_path, timeout=120)
+    assert proc.returncode == 2, proc.stderr
+    err = proc.stderr.strip()
+    assert len(err.splitlines()) == 1 and "Traceback" not in err
+    assert "cannot write the run directory" in err and str(out) in err
+
+
+def test_cli_disk_full_while_writing_exit_2_leaves_incomplete(tmp_path, monkeypatch, capsys):
+    out = tmp_path / "run"
+
+    def disk_full(result, path):
+        Path(path).write_bytes(PNG_MAGIC)  # a figure half on disk
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setitem(plots.FIGURE_MAKERS, plots.FIGURE_FILES[-1], disk_full)
+    assert cli.main(["--duration", "0.05", "--quiet", "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "No space left on device" in err and str(out) in err
+    names = {p.name for p in out.iterdir()}
+    assert "INCOMPLETE" in names and "RUN.json" not in names and plots.FIGURE_FILES[-1] not in names
+    assert not any(n.startswith(".") for n in names)

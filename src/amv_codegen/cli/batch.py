@@ -6,7 +6,9 @@ other option (``--scenario``, ``--gains``, ``--duration``, ``--dt``,
 ``--integrator``, ``--gravity-compensation``, ``--model``) applies to all
 runs; ``--threads`` sets the thread count.  The run directory receives
 ``batch.npz`` (targets, status, rows, final chi/dchi, final EE position and
-error) and ``batch_summary.json``; no per-run logs or figures.
+error) and ``batch_summary.json``; no per-run logs or figures.  It is
+written as every run directory is (:class:`amv_codegen.sim.io.RunDirectory`):
+complete or marked ``INCOMPLETE``, a previous run's files replaced.
 """
 
 from __future__ import annotations
@@ -65,7 +67,7 @@ def run_batch_cli(targets: list, *, model, setup: dict, threads: int | None, out
         :data:`~amv_codegen.cli.common.EXIT_DIVERGED` when one diverged.
     """
     from amv_codegen.sim.batch import run_batch
-    from amv_codegen.sim.io import new_run_dir
+    from amv_codegen.sim.io import RunDirectory, new_run_dir
 
     scn = setup["scenario"]
     n = len(targets)
@@ -73,9 +75,8 @@ def run_batch_cli(targets: list, *, model, setup: dict, threads: int | None, out
                     limits=setup["limits"], options=setup["options"], threads=threads)
     if out_dir is None:
         out_dir = new_run_dir(f"{scn.name}-batch")
-    out_dir.mkdir(parents=True, exist_ok=True)
-    np.savez_compressed(
-        out_dir / "batch.npz", targets=res.targets, status=np.array(res.status), stop_reason=np.array(res.stop_reason),
+    arrays = dict(
+        targets=res.targets, status=np.array(res.status), stop_reason=np.array(res.stop_reason),
         rows=res.rows, t_final=res.t_final, chi=res.chi, dchi=res.dchi, ee_pos=res.ee_pos, ee_pos_err=res.ee_pos_err,
     )
     err = res.ee_pos_err_norm
@@ -96,7 +97,9 @@ def run_batch_cli(targets: list, *, model, setup: dict, threads: int | None, out
             "max": float(np.max(err[ok])) if ok.any() else None,
         },
     }
-    (out_dir / "batch_summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    with RunDirectory(out_dir, ("batch.npz", "batch_summary.json")) as run_dir:
+        run_dir.write("batch.npz", lambda path: np.savez_compressed(path, **arrays))
+        run_dir.write("batch_summary.json", lambda path: path.write_text(json.dumps(summary, indent=2) + "\n"))
     if not quiet:
         med = summary["final_ee_pos_err_m"]["median"]
         print(f"batch of {len(res)} runs of scenario '{scn.name}' ({scn.duration:g} s each) on {res.threads} threads "

@@ -2,8 +2,11 @@
 
 A thin layer over :func:`amv_codegen.sim.core.run`: parse and check the
 options, load the scenario and gains files, run, write the run directory
-(:func:`amv_codegen.sim.io.write_run`, :func:`amv_codegen.sim.plots.write_plots`)
-and print a summary table.
+(:func:`amv_codegen.sim.io.write_run`, with the figures of
+:mod:`amv_codegen.sim.plots`) and print a summary table.  The run directory
+is complete or holds the marker ``INCOMPLETE``; ``--out`` may name a
+previous run's directory (its files are replaced) but never one with other
+files (see :mod:`amv_codegen.sim.io`).
 
 Exit status (:mod:`amv_codegen.cli.common`)
 -------------------------------------------
@@ -12,8 +15,11 @@ Exit status (:mod:`amv_codegen.cli.common`)
 1
     The bundled model has not been generated (``make derive``).
 2
-    Bad input: an option value, a model, scenario or gains file; a one-line
-    message names the option or field and the value.  Nothing is run.
+    Bad input: an option value, a model, scenario or gains file, an
+    ``--out`` that holds files other than a previous run's; a one-line
+    message names the option or field and the value.  Nothing is run.  Also
+    (after the run) a run directory that cannot be written (permission,
+    disk full): one line; it leaves no directory or one holding ``INCOMPLETE``.
 3
     The simulation diverged; the message says when and which state.  The
     log, summary and figures up to that point are still written.
@@ -104,7 +110,8 @@ def build_parser() -> argparse.ArgumentParser:
             "scenario on the bundled benchmark (pelican_2dof, 120 s at dt = 1 ms, RK4)."
         ),
         epilog=(
-            "Exit status: 0 ok; 2 bad input (the message names the option or field and value); "
+            "Exit status: 0 ok; 2 bad input (the message names the option or field and value; also an --out "
+            "that holds other files or cannot be written); "
             "3 the simulation diverged (the log up to that point is still written)."
         ),
     )
@@ -146,8 +153,11 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--out", metavar="DIR", default=None,
-        help="run directory to write (created if needed). Default: runs/<scenario>-<YYYYmmdd-HHMMSS>/ "
-        "under the current directory.",
+        help="run directory to write (created if needed): a new or empty directory, or one holding a previous "
+        "run of this tool, whose files are then replaced (none of them is kept); a directory holding other "
+        "files is refused (exit 2) and left untouched. While it is written it holds a file INCOMPLETE, "
+        "removed once every file is in place. Default: runs/<scenario>-<YYYYmmdd-HHMMSS>/ under the current "
+        "directory.",
     )
     p.add_argument("--no-plots", action="store_true", help="do not write the PNG figures")
     p.add_argument("--quiet", action="store_true", help="print only errors: no progress bar, no summary table")
@@ -350,6 +360,20 @@ def _check_path(option: str, value: str | None, *, directory: bool | None) -> No
         raise BadInput(f"{option} {value!r}: not a directory")
 
 
+def _check_out(value: str | None) -> None:
+    """Refuse an ``--out`` that cannot be a run directory before anything runs (:func:`~amv_codegen.sim.io.check_run_dir`)."""
+    if value is None:
+        return
+    from amv_codegen.sim.io import RunDirError, check_run_dir
+
+    try:
+        check_run_dir(value)
+    except RunDirError as exc:
+        raise BadInput(f"--out: {exc}") from None
+    except OSError as exc:
+        raise BadInput(f"--out {value!r}: cannot read the directory: {exc.strerror or exc}") from None
+
+
 def _model_dir(value: str) -> Path:
     """The generated model directory named by ``--model`` (a file inside one names its directory)."""
     p = Path(value)
@@ -400,8 +424,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         model_dir = None if args.model is None else _model_dir(args.model)
         _check_path("--scenario", args.scenario, directory=False)
         _check_path("--gains", args.gains, directory=False)
-        if args.out is not None and Path(args.out).exists() and not Path(args.out).is_dir():
-            raise BadInput(f"--out {args.out!r}: exists and is not a directory")
+        _check_out(args.out)
         batch_targets = None
         if args.batch is not None:
             from amv_codegen.cli.batch import read_targets
@@ -424,7 +447,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         _err(str(exc))
         return EXIT_BAD_INPUT
 
-    from amv_codegen.sim.io import RUNS_ROOT, new_run_dir
+    from amv_codegen.sim.io import RUNS_ROOT, RunDirError, new_run_dir
 
     if batch_targets is not None:
         from amv_codegen.cli.batch import run_batch_cli
@@ -432,6 +455,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         try:
             return run_batch_cli(batch_targets, model=model, setup=setup, threads=args.threads,
                                  out_dir=None if args.out is None else Path(args.out), quiet=args.quiet)
+        except RunDirError as exc:  # checked before the run; something else wrote into it meanwhile
+            _err(f"--out: {exc}")
+            return EXIT_BAD_INPUT
         except (cfgmod.ConfigError, ModelFileError, ValueError) as exc:
             _err(str(exc))
             return EXIT_BAD_INPUT
@@ -466,11 +492,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         if out_dir is None:  # made only now: a run that never started leaves no directory behind
             out_dir = new_run_dir(scenario.name)
-        write_run(result, out_dir)
-        if not args.no_plots:
-            from amv_codegen.sim.plots import write_plots
-
-            write_plots(result, out_dir)
+        write_run(result, out_dir, figures=not args.no_plots)
+    except RunDirError as exc:  # checked before the run; something else wrote into it meanwhile
+        _err(f"--out: {exc}")
+        return EXIT_BAD_INPUT
     except OSError as exc:
         _err(f"--out {str(out_dir or RUNS_ROOT)!r}: cannot write the run directory: {exc.strerror or exc}")
         return EXIT_BAD_INPUT

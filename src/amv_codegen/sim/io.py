@@ -14,10 +14,44 @@ A run directory holds
     ``Result.summary()`` made JSON-safe (numpy scalars and arrays become
     numbers and lists, non-finite floats become ``null``).
 
-The figures are written by :mod:`amv_codegen.sim.plots`.  :func:`json_safe`
-is the one JSON sanitiser of the package (the stability and tuning reports
-use it too) and :func:`new_run_dir` the one naming rule of default run
-directories (``runs/<label>-<YYYYmmdd-HHMMSS>[-k]/``) for every command.
+``RUN.json``
+    The record of a finished run directory: ``{"tool": "amv-codegen",
+    "files": [...]}``, the files this run wrote.
+
+The figures are written by :mod:`amv_codegen.sim.plots` (``write_run(...,
+figures=True)`` writes them as part of the run directory).
+
+Complete or marked incomplete
+-----------------------------
+:class:`RunDirectory` writes every run directory (``amv-sim``, also its
+``--batch``) in place, in this order:
+
+1. the marker ``INCOMPLETE`` (which lists every file of this tool that may be
+   in the directory);
+2. the previous run's files are removed (see below);
+3. each file is written to ``.partial-<name>`` and renamed to ``<name>``
+   (so no file is ever seen half-written under its own name);
+4. ``RUN.json``, then ``INCOMPLETE`` is removed.
+
+A write that fails or is killed therefore leaves either no directory or one
+with ``INCOMPLETE`` in it, never one that looks finished.
+
+Reusing a directory
+-------------------
+A run directory may be a new directory, an empty one, or one that holds a
+previous run of this tool: every entry in it is ``RUN.json``, ``INCOMPLETE``,
+a file one of them lists, or the ``.partial-`` name of one.  The previous
+run's files are then removed before the new ones are written, so none of
+them (a ``batch.npz`` of an earlier batch, a figure of a run with plots)
+survives looking current.  A directory holding anything else (user files, or
+a run written before ``RUN.json`` existed) is refused with
+:class:`RunDirError` before anything in it is touched: this module never
+deletes a file it did not record.
+
+:func:`json_safe` is the one JSON sanitiser of the package (the stability
+and tuning reports use it too) and :func:`new_run_dir` the one naming rule
+of default run directories (``runs/<label>-<YYYYmmdd-HHMMSS>[-k]/``) for
+every command.
 """
 
 from __future__ import annotations
@@ -25,9 +59,10 @@ from __future__ import annotations
 import datetime as _dt
 import json
 import math
+import os
 import re
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any, Callable, Iterable, Mapping
 
 import numpy as np
 
@@ -40,11 +75,18 @@ __all__ = [
     "RUNS_ROOT",
     "log_arrays",
     "csv_columns",
+    "CSV_CHUNK_ROWS",
     "write_npz",
     "write_csv",
     "write_summary",
     "json_safe",
     "write_run",
+    "RUN_FILES",
+    "INCOMPLETE",
+    "RUN_RECORD",
+    "RunDirError",
+    "check_run_dir",
+    "RunDirectory",
     "RUN_DIR_TIME_FORMAT",
     "new_run_dir",
 ]
@@ -162,7 +204,13 @@ def write_npz(arrays: Mapping[str, np.ndarray], path: str | Path) -> Path:
     return path
 
 
-def write_csv(arrays: Mapping[str, np.ndarray], path: str | Path) -> Path:
+#: Rows of ``log.csv`` formatted at a time.  The writer's extra memory is one
+#: chunk's Python floats and text (about 25 MB for 10 000 rows of the
+#: benchmark's 55 columns), not the whole log's (270 MB at 120 s).
+CSV_CHUNK_ROWS = 10_000
+
+
+def write_csv(arrays: Mapping[str, np.ndarray], path: str | Path, *, chunk_rows: int = CSV_CHUNK_ROWS) -> Path:
     """Write the arrays as one CSV table (one header row, one row per period).
 
     Floats are written with ``repr`` (round-trip exact; ``nan``/``inf`` as
@@ -173,23 +221,31 @@ def write_csv(arrays: Mapping[str, np.ndarray], path: str | Path) -> Path:
     arrays : mapping of str to numpy.ndarray
         As returned by :func:`log_arrays`.
     path : str or Path
+    chunk_rows : int, optional
+        Rows formatted at a time, :data:`CSV_CHUNK_ROWS` by default; the
+        text does not depend on it.
 
     Returns
     -------
     Path
         ``path``.
     """
+    if chunk_rows < 1:
+        raise ValueError(f"chunk_rows must be >= 1, got {chunk_rows}")
     path = Path(path)
     n = arrays["t"].shape[0]
+    float_names = [k for k in FLOAT_ARRAYS if k in arrays]
     with open(path, "w", encoding="ascii", newline="\n") as fh:
         fh.write(",".join(csv_columns(arrays)) + "\n")
-        if n:
-            floats = np.column_stack([arrays[k].reshape(n, -1) for k in FLOAT_ARRAYS if k in arrays])
-            flags = np.column_stack([arrays[k].reshape(n, -1) for k in BOOL_ARRAYS]).astype(np.int8)
-            frows = floats.tolist()
-            brows = flags.tolist()
+        for start in range(0, n, chunk_rows):
+            rows = slice(start, min(start + chunk_rows, n))
+            m = rows.stop - rows.start
+            floats = np.column_stack([arrays[k][rows].reshape(m, -1) for k in float_names])
+            flags = np.column_stack([arrays[k][rows].reshape(m, -1) for k in BOOL_ARRAYS]).astype(np.int8)
+            # tolist() gives Python floats, whose repr is the shortest round-trip text
             fh.writelines(
-                ",".join(map(repr, fr)) + "," + ",".join(map(str, br)) + "\n" for fr, br in zip(frows, brows)
+                ",".join(map(repr, fr)) + "," + ",".join(map(str, br)) + "\n"
+                for fr, br in zip(floats.tolist(), flags.tolist())
             )
     return path
 
@@ -249,8 +305,160 @@ def write_summary(summary: Mapping[str, Any], path: str | Path) -> Path:
     return path
 
 
-def write_run(result, out_dir: str | Path) -> dict[str, Path]:
-    """Write ``log.npz``, ``log.csv`` and ``summary.json`` of a result.
+#: The files of a run directory written by :func:`write_run` (the figures,
+#: :data:`amv_codegen.sim.plots.FIGURE_FILES`, come after them when asked for).
+RUN_FILES: tuple[str, ...] = ("log.npz", "log.csv", "summary.json")
+#: Marker file present while a run directory is being written (and left by a failed write).
+INCOMPLETE = "INCOMPLETE"
+#: Record of a finished run directory: the tool and the files it wrote.
+RUN_RECORD = "RUN.json"
+#: ``tool`` of :data:`RUN_RECORD` and :data:`INCOMPLETE`: what recognises a directory as one of ours.
+_TOOL = "amv-codegen"
+#: Prefix of a file while it is written (renamed to its own name once complete).
+_PARTIAL = ".partial-"
+
+
+class RunDirError(ValueError):
+    """A path that may not be written as a run directory (a file, or a directory holding other files)."""
+
+
+def _recorded_files(marker: Path) -> list[str] | None:
+    """The files listed by a :data:`RUN_RECORD` or :data:`INCOMPLETE` of this tool; None if it is not one."""
+    try:
+        record = json.loads(marker.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, ValueError):
+        return None
+    if not isinstance(record, dict) or record.get("tool") != _TOOL or not isinstance(record.get("files"), list):
+        return None
+    # only plain names inside the directory: a record can never make us delete elsewhere
+    return [f for f in record["files"] if isinstance(f, str) and f not in ("", ".", "..") and Path(f).name == f]
+
+
+def check_run_dir(path: str | Path) -> list[str]:
+    """Check that a path may be written as a run directory.
+
+    Parameters
+    ----------
+    path : str or Path
+        A new directory, an empty one or one that holds a previous run of this
+        tool (every entry is :data:`RUN_RECORD`, :data:`INCOMPLETE`, a file one
+        of them lists, or the partial name of one).
+
+    Returns
+    -------
+    list of str
+        The previous run's entries in it (empty for a new or empty directory),
+        which :class:`RunDirectory` removes before writing.
+
+    Raises
+    ------
+    RunDirError
+        ``path`` is not a directory, or holds entries this tool did not write.
+    OSError
+        The directory cannot be listed.
+    """
+    path = Path(path)
+    if not path.exists():
+        return []
+    if not path.is_dir():
+        raise RunDirError(f"{str(path)!r} exists and is not a directory")
+    entries = sorted(e.name for e in path.iterdir())
+    ours = {_PARTIAL + INCOMPLETE, _PARTIAL + RUN_RECORD}
+    for marker in (RUN_RECORD, INCOMPLETE):
+        files = _recorded_files(path / marker)
+        if files is not None:
+            ours.update((marker, *files), (_PARTIAL + f for f in files))
+    foreign = [e for e in entries if e not in ours]
+    if foreign:
+        shown = ", ".join(foreign[:3]) + (", ..." if len(foreign) > 3 else "")
+        raise RunDirError(
+            f"{str(path)!r} is not empty and not a run directory of this tool (it holds {shown}); "
+            "choose a new or empty directory, nothing was changed"
+        )
+    return entries
+
+
+def _write_json_atomic(path: Path, data: Any) -> None:
+    tmp = path.with_name(_PARTIAL + path.name)
+    tmp.write_text(json.dumps(data, indent=2) + "\n", encoding="utf-8")
+    os.replace(tmp, path)
+
+
+class RunDirectory:
+    """Write a run directory so that it is complete or marked :data:`INCOMPLETE`.
+
+    Used as a context manager: entering checks the directory
+    (:func:`check_run_dir`), creates it, writes :data:`INCOMPLETE` and removes
+    the previous run's files; :meth:`write` writes each file under a partial
+    name and renames it; a clean exit writes :data:`RUN_RECORD` and removes
+    :data:`INCOMPLETE`.  An exception leaves :data:`INCOMPLETE` in place (and
+    no partial file) and propagates.
+
+    Parameters
+    ----------
+    path : str or Path
+        The run directory; created with its parents if needed.
+    files : iterable of str
+        Every file this run will write (plain names).
+    """
+
+    def __init__(self, path: str | Path, files: Iterable[str]):
+        self.path = Path(path)
+        self.files = tuple(files)
+        self.written: dict[str, Path] = {}
+
+    def __enter__(self) -> "RunDirectory":
+        previous = check_run_dir(self.path)
+        self.path.mkdir(parents=True, exist_ok=True)
+        # the marker lists the previous files too: if this write dies before they are
+        # removed, the next reuse still recognises them as ours
+        kept = {e for e in previous if e not in (INCOMPLETE, RUN_RECORD) and not e.startswith(_PARTIAL)}
+        listed = sorted(set(self.files) | kept)
+        _write_json_atomic(self.path / INCOMPLETE, {"tool": _TOOL, "files": listed})
+        for name in previous:
+            if name != INCOMPLETE:
+                (self.path / name).unlink(missing_ok=True)
+        return self
+
+    def write(self, name: str, writer: Callable[[Path], Any]) -> Path:
+        """Write one file of the run: ``writer(partial_path)``, then rename it to ``name``.
+
+        Parameters
+        ----------
+        name : str
+            One of ``files``.
+        writer : callable
+            Writes the file at the path it is given.
+
+        Returns
+        -------
+        Path
+            The file's path in the run directory.
+        """
+        if name not in self.files:
+            raise ValueError(f"{name!r} is not one of the run's files {self.files}")
+        final, tmp = self.path / name, self.path / (_PARTIAL + name)
+        try:
+            writer(tmp)
+            os.replace(tmp, final)
+        except BaseException:
+            tmp.unlink(missing_ok=True)
+            raise
+        self.written[name] = final
+        return final
+
+    def __exit__(self, exc_type, exc, tb) -> bool:
+        if exc_type is None:
+            _write_json_atomic(self.path / RUN_RECORD, {"tool": _TOOL, "files": list(self.written)})
+            (self.path / INCOMPLETE).unlink()
+        return False
+
+
+def write_run(result, out_dir: str | Path, *, figures: bool = False) -> dict[str, Path]:
+    """Write the run directory of a result: ``log.npz``, ``log.csv``, ``summary.json`` (and the figures).
+
+    The directory is complete or marked incomplete, and a previous run's files
+    in it are replaced, as :class:`RunDirectory` says.
 
     Parameters
     ----------
@@ -258,22 +466,38 @@ def write_run(result, out_dir: str | Path) -> dict[str, Path]:
         A simulation result (also a diverged one: its arrays hold the periods
         up to the divergence).
     out_dir : str or Path
-        The run directory; created with its parents if needed.
+        The run directory: new (created with its parents), empty or holding a
+        previous run of this tool.
+    figures : bool, optional
+        Also write :data:`amv_codegen.sim.plots.FIGURE_FILES`; default False.
 
     Returns
     -------
     dict of str to Path
-        ``{"log.npz": ..., "log.csv": ..., "summary.json": ...}``; ``summary.json``
-        is ``result.summary()``.
+        ``{"log.npz": ..., "log.csv": ..., "summary.json": ...}`` and the
+        figures; ``summary.json`` is ``result.summary()``.
+
+    Raises
+    ------
+    RunDirError
+        ``out_dir`` holds files that are not a previous run's (nothing is changed).
+    OSError
+        The directory cannot be written (it is then left with ``INCOMPLETE``).
     """
-    out_dir = Path(out_dir)
     arrays = log_arrays(result)  # check before creating anything
-    out_dir.mkdir(parents=True, exist_ok=True)
-    return {
-        "log.npz": write_npz(arrays, out_dir / "log.npz"),
-        "log.csv": write_csv(arrays, out_dir / "log.csv"),
-        "summary.json": write_summary(result.summary(), out_dir / "summary.json"),
+    makers: dict[str, Callable[[Path], Any]] = {
+        "log.npz": lambda p: write_npz(arrays, p),
+        "log.csv": lambda p: write_csv(arrays, p),
+        "summary.json": lambda p: write_summary(result.summary(), p),
     }
+    if figures:
+        from amv_codegen.sim import plots
+
+        makers.update((name, lambda p, make=make: make(result, p)) for name, make in plots.FIGURE_MAKERS.items())
+    with RunDirectory(out_dir, makers) as run_dir:
+        for name, make in makers.items():
+            run_dir.write(name, make)
+    return dict(run_dir.written)
 
 
 def _slug(name: str) -> str:

@@ -25,6 +25,7 @@ from matplotlib.figure import Figure
 
 __all__ = [
     "FIGURE_FILES",
+    "FIGURE_MAKERS",
     "MAX_POINTS",
     "figure_ee_position_error",
     "figure_ee_attitude_error",
@@ -233,6 +234,10 @@ def plot_base_and_joints(result, path: str | Path) -> Path:
     return _save(figure_base_and_joints(result), path)
 
 
+#: File name of each figure to the function that writes it (``make(result, path)``), in :data:`FIGURE_FILES` order.
+FIGURE_MAKERS = dict(zip(FIGURE_FILES, (plot_ee_position_error, plot_ee_attitude_error, plot_base_and_joints)))
+
+
 def write_plots(result, out_dir: str | Path) -> dict[str, Path]:
     """Write the three figures of :data:`FIGURE_FILES` into a run directory.
 
@@ -251,5 +256,4 @@ def write_plots(result, out_dir: str | Path) -> dict[str, Path]:
     """
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    makers = (plot_ee_position_error, plot_ee_attitude_error, plot_base_and_joints)
-    return {name: make(result, out_dir / name) for name, make in zip(FIGURE_FILES, makers)}
+    return {name: make(result, out_dir / name) for name, make in FIGURE_MAKERS.items()}
