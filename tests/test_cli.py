@@ -286,6 +286,17 @@ def test_directory_with_user_files_is_refused_untouched(real_run, tmp_path, user
     assert {p.name: p.read_text() for p in out.iterdir()} == user_files
 
 
+def test_subdirectory_under_a_recorded_name_is_refused_untouched(real_run, tmp_path):
+    out = tmp_path / "run"
+    simio.write_run(real_run, out)
+    (out / "log.csv").unlink()
+    (out / "log.csv").mkdir()
+    (out / "log.csv" / "mine.txt").write_text("keep")
+    with pytest.raises(simio.RunDirError, match="log.csv"):
+        simio.write_run(real_run, out)
+    assert (out / "log.csv" / "mine.txt").read_text() == "keep" and (out / "log.npz").is_file()
+
+
 def test_run_record_never_names_a_file_outside_the_directory(real_run, tmp_path):
     out, outside = tmp_path / "run", tmp_path / "precious.txt"
     outside.write_text("keep")

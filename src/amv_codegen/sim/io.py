@@ -342,7 +342,7 @@ def check_run_dir(path: str | Path) -> list[str]:
     path : str or Path
         A new directory, an empty one or one that holds a previous run of this
         tool (every entry is :data:`RUN_RECORD`, :data:`INCOMPLETE`, a file one
-        of them lists, or the partial name of one).
+        of them lists, or the partial name of one; never a subdirectory).
 
     Returns
     -------
@@ -368,7 +368,8 @@ def check_run_dir(path: str | Path) -> list[str]:
         files = _recorded_files(path / marker)
         if files is not None:
             ours.update((marker, *files), (_PARTIAL + f for f in files))
-    foreign = [e for e in entries if e not in ours]
+    # a directory is never ours, even under a recorded name: only files are ever removed
+    foreign = [e for e in entries if e not in ours or (path / e).is_dir()]
     if foreign:
         shown = ", ".join(foreign[:3]) + (", ..." if len(foreign) > 3 else "")
         raise RunDirError(
@@ -412,8 +413,8 @@ class RunDirectory:
         self.path.mkdir(parents=True, exist_ok=True)
         # the marker lists the previous files too: if this write dies before they are
         # removed, the next reuse still recognises them as ours
-        kept = {e for e in previous if e not in (INCOMPLETE, RUN_RECORD) and not e.startswith(_PARTIAL)}
-        listed = sorted(set(self.files) | kept)
+        earlier = {e for e in previous if e not in (INCOMPLETE, RUN_RECORD) and not e.startswith(_PARTIAL)}
+        listed = sorted(set(self.files) | earlier)
         _write_json_atomic(self.path / INCOMPLETE, {"tool": _TOOL, "files": listed})
         for name in previous:
             if name != INCOMPLETE:
