@@ -284,6 +284,7 @@ def render_context(v: SymbolicVehicle, em: Emitter) -> dict:
         "log_writes": _log_writes(v),
         "sat_bits": layouts.saturation_bits(n),
         "stop_reasons": layouts.STOP_REASONS,
+        "ctrl_status": layouts.CTRL_STATUS,
         "integrators": integrators.REGISTRY,
         **CONSTANTS,
         "defaults": _defaults(v),

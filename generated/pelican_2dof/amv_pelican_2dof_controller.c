@@ -32,6 +32,10 @@
 #define AMV_PELICAN_2DOF_PI 3.141592653589793
 #define AMV_PELICAN_2DOF_EPS 2.220446049250313e-16 /* DBL_EPSILON */
 #define AMV_PELICAN_2DOF_MAX_ACTIVE_SET 8
+#define AMV_PELICAN_2DOF_MAX_MEASURED_COORDINATE 1000.0 /* m, rad: input validation (contract/constants.py) */
+#define AMV_PELICAN_2DOF_MAX_MEASURED_RATE 1000.0 /* m/s, rad/s */
+#define AMV_PELICAN_2DOF_MIN_MEASURED_COS_TILT 0.0 /* cos(theta) cos(phi) must exceed it */
+#define AMV_PELICAN_2DOF_MAX_TARGET_PITCH 1.5707963267948966 /* rad, pi/2: |pitch_ed| must stay below it */
 #define AMV_PELICAN_2DOF_MAX_SVD_SWEEPS 60
 #define AMV_PELICAN_2DOF_SVD_ROWS 6
 #define AMV_PELICAN_2DOF_SVD_COLS 6
@@ -354,8 +358,8 @@ static int amv_pelican_2dof_base_columns_are_unit(const double* J)
     return 1;
 }
 
-int amv_pelican_2dof_damped_pinv(const double* J, double threshold, double damping, double* J_inv, int* dls_active,
-                       double* sigma_min)
+static int amv_pelican_2dof_pinv(const double* J, double threshold, double damping, double* J_inv, int* dls_active,
+                      double* sigma_min)
 {
     double y[AMV_PELICAN_2DOF_SVD_ROWS * AMV_PELICAN_2DOF_SVD_COLS], v[AMV_PELICAN_2DOF_SVD_COLS * AMV_PELICAN_2DOF_SVD_COLS], s[AMV_PELICAN_2DOF_SVD_COLS];
     double f[AMV_PELICAN_2DOF_SVD_COLS], s_min, lam2 = 0.0;
@@ -450,6 +454,12 @@ int amv_pelican_2dof_damped_pinv(const double* J, double threshold, double dampi
     return 0;
 }
 
+int amv_pelican_2dof_damped_pinv(const double* J, double threshold, double damping, double* J_inv, int* dls_active,
+                       double* sigma_min)
+{
+    if (!J || !J_inv || !dls_active || !sigma_min) return AMV_PELICAN_2DOF_STATUS_BAD_ARGUMENT;
+    return amv_pelican_2dof_pinv(J, threshold, damping, J_inv, dls_active, sigma_min);
+}
 /* ================================================================ parameters and packing */
 
 amv_pelican_2dof_params* amv_pelican_2dof_params_default(amv_pelican_2dof_params* p)
@@ -843,6 +853,50 @@ void amv_pelican_2dof_angles_sc(const double* chi, double* sc)
     sc[9] = cos(chi[7]);
 }
 
+/* Input validation before anything touches the state (the bounds of contract/constants.py):
+ * 0, AMV_PELICAN_2DOF_STATUS_BAD_MEASUREMENT or AMV_PELICAN_2DOF_STATUS_BAD_TARGET.  One comparison per entry, written
+ * !(|x| <= bound): a NaN fails every comparison, an inf every bound. */
+static int amv_pelican_2dof_input_status(const amv_pelican_2dof_measurement* m, const double* sc, const amv_pelican_2dof_target* t)
+{
+    int i;
+    for (i = 0; i < AMV_PELICAN_2DOF_NQ; ++i) {
+        if (!(fabs(m->chi[i]) <= AMV_PELICAN_2DOF_MAX_MEASURED_COORDINATE) || !(fabs(m->dchi[i]) <= AMV_PELICAN_2DOF_MAX_MEASURED_RATE)) {
+            return AMV_PELICAN_2DOF_STATUS_BAD_MEASUREMENT;
+        }
+    }
+    if (!(sc[3] * sc[5] > AMV_PELICAN_2DOF_MIN_MEASURED_COS_TILT)) return AMV_PELICAN_2DOF_STATUS_BAD_MEASUREMENT; /* cos(theta) cos(phi) */
+    for (i = 0; i < 6; ++i) {
+        if (!(fabs(t->x_ed[i]) <= AMV_PELICAN_2DOF_MAX_MEASURED_COORDINATE)) return AMV_PELICAN_2DOF_STATUS_BAD_TARGET;
+    }
+    if (!(fabs(t->x_ed[4]) < AMV_PELICAN_2DOF_MAX_TARGET_PITCH)) return AMV_PELICAN_2DOF_STATUS_BAD_TARGET;
+    if (t->has_rate) {
+        for (i = 0; i < 6; ++i) {
+            if (!(fabs(t->dx_ed[i]) <= AMV_PELICAN_2DOF_MAX_MEASURED_RATE)) return AMV_PELICAN_2DOF_STATUS_BAD_TARGET;
+        }
+    }
+    return AMV_PELICAN_2DOF_STATUS_OK;
+}
+
+/* The safe command of a refused input (see the header): hover thrust m_total g (clipped to
+ * [cmd_lo, cmd_hi] with limits on, as every command), zero moments and joint torques, the
+ * references of the state, everything else zero.  The state is not touched. */
+static void amv_pelican_2dof_safe_command(const amv_pelican_2dof_params* p, const amv_pelican_2dof_ctrl_state* st, amv_pelican_2dof_command* out)
+{
+    int i;
+    for (i = 0; i < AMV_PELICAN_2DOF_NU; ++i) out->commands[i] = 0.0;
+    out->commands[0] = p->m_total * p->gravity;
+    if (p->has_limits) {
+        for (i = 0; i < AMV_PELICAN_2DOF_NU; ++i) out->commands[i] = amv_pelican_2dof_saturate(out->commands[i], p->cmd_lo[i], p->cmd_hi[i]);
+    }
+    for (i = 0; i < AMV_PELICAN_2DOF_NG; ++i) out->gamma_r[i] = st->gamma_r[i];
+    out->demand[0] = out->demand[1] = 0.0;
+    for (i = 0; i < 3; ++i) out->base_accel[i] = 0.0;
+    for (i = 0; i < AMV_PELICAN_2DOF_NQ; ++i) out->ddchi[i] = 0.0;
+    out->dls_active = 0;
+    out->sigma_min = 0.0;
+    out->saturation = 0;
+}
+
 int amv_pelican_2dof_ctrl_step(const amv_pelican_2dof_params* p, amv_pelican_2dof_ctrl_state* st, const amv_pelican_2dof_measurement* m,
                      const amv_pelican_2dof_target* t, amv_pelican_2dof_command* out)
 {
@@ -858,11 +912,16 @@ int amv_pelican_2dof_ctrl_step_sc(const amv_pelican_2dof_params* p, amv_pelican_
     const double* dchi = m->dchi;
     const double dt = p->dt;
     double gr[AMV_PELICAN_2DOF_NG], chi_r[AMV_PELICAN_2DOF_NQ];
-    double grav[AMV_PELICAN_2DOF_NQ] = {0.0};
+    double grav[AMV_PELICAN_2DOF_NQ]; /* written by model_gravity before any read (gravity_compensation on) */
     amv_pelican_2dof_loop_parts lp;
     double psi, theta, roll, cp, sp, ex, ey, eh[2], vh[2], ez, e_yaw, gx, gy, omega_z, u_yaw;
     int i;
 
+    i = amv_pelican_2dof_input_status(m, sc, t);
+    if (i) { /* refused: the safe command, the state untouched */
+        amv_pelican_2dof_safe_command(p, st, out);
+        return i;
+    }
     for (i = 0; i < AMV_PELICAN_2DOF_NG; ++i) gr[i] = st->gamma_r[i]; /* references of this period (start value) */
     psi = chi[3];
     theta = chi[4];
@@ -970,7 +1029,7 @@ int amv_pelican_2dof_ctrl_step_sc(const amv_pelican_2dof_params* p, amv_pelican_
             w[i] = p->clik_k[i] * e[i];
             if (t->has_rate) w[i] = w[i] + t->dx_ed[i];
         }
-        if (amv_pelican_2dof_damped_pinv(Jg, p->dls_threshold, p->dls_damping, Jinv, &out->dls_active, &out->sigma_min)) return -1;
+        if (amv_pelican_2dof_pinv(Jg, p->dls_threshold, p->dls_damping, Jinv, &out->dls_active, &out->sigma_min)) return -1;
         /* T_A(phi_er) w, eqs. (5)-(6) */
         cs = cos(phi_er[0]);
         ss = sin(phi_er[0]);
@@ -1004,14 +1063,22 @@ int amv_pelican_2dof_ctrl_step_sc(const amv_pelican_2dof_params* p, amv_pelican_
 
 /* ================================================================ packed entry points */
 
+/* steps of a packed state: a finite non-negative integer below LONG_MAX, so the conversion to long is defined
+ * (~0UL >> 1 is LONG_MAX; <limits.h> is not among the firmware's headers). */
+static int amv_pelican_2dof_packed_steps_ok(double v)
+{
+    return v >= 0.0 && v < (double)(~0UL >> 1) && (double)(long)v == v;
+}
+
 int amv_pelican_2dof_ctrl_reset_packed(const double* params, long n_params, double* ctrl_state, const double* chi0)
 {
     amv_pelican_2dof_params p;
     amv_pelican_2dof_ctrl_state st;
-    if (amv_pelican_2dof_params_unpack(&p, params, n_params)) return -2;
+    if (!params || !ctrl_state || !chi0) return AMV_PELICAN_2DOF_STATUS_BAD_ARGUMENT;
+    if (amv_pelican_2dof_params_unpack(&p, params, n_params)) return AMV_PELICAN_2DOF_STATUS_BAD_ARGUMENT;
     amv_pelican_2dof_ctrl_reset(&p, &st, chi0);
     amv_pelican_2dof_ctrl_state_pack(&st, ctrl_state);
-    return 0;
+    return AMV_PELICAN_2DOF_STATUS_OK;
 }
 
 int amv_pelican_2dof_ctrl_step_packed(const double* params, long n_params, double* ctrl_state, const double* chi,
@@ -1023,7 +1090,11 @@ int amv_pelican_2dof_ctrl_step_packed(const double* params, long n_params, doubl
     amv_pelican_2dof_target t;
     amv_pelican_2dof_command c;
     int i, rc;
-    if (amv_pelican_2dof_params_unpack(&p, params, n_params)) return -2;
+    if (!params || !ctrl_state || !chi || !dchi || !target || !out) return AMV_PELICAN_2DOF_STATUS_BAD_ARGUMENT;
+    if (amv_pelican_2dof_params_unpack(&p, params, n_params)) return AMV_PELICAN_2DOF_STATUS_BAD_ARGUMENT;
+    if (!amv_pelican_2dof_packed_steps_ok(ctrl_state[AMV_PELICAN_2DOF_CTRL_STATE_STEPS])) {
+        return AMV_PELICAN_2DOF_STATUS_BAD_ARGUMENT;
+    }
     amv_pelican_2dof_ctrl_state_unpack(&st, ctrl_state);
     amv_pelican_2dof_target_unpack(&t, target);
     for (i = 0; i < AMV_PELICAN_2DOF_NQ; ++i) {
@@ -1031,8 +1102,8 @@ int amv_pelican_2dof_ctrl_step_packed(const double* params, long n_params, doubl
         m.dchi[i] = dchi[i];
     }
     rc = amv_pelican_2dof_ctrl_step(&p, &st, &m, &t, &c);
-    if (rc) return rc;
-    amv_pelican_2dof_ctrl_state_pack(&st, ctrl_state);
+    if (rc < 0) return rc;
+    amv_pelican_2dof_ctrl_state_pack(&st, ctrl_state); /* unchanged when the input was refused (rc > 0) */
     amv_pelican_2dof_command_pack(&c, out);
-    return 0;
+    return rc;
 }

@@ -32,6 +32,10 @@
 #define AMV_PELICAN_2DOF_PI AMV_R(3.141592653589793)
 #define AMV_PELICAN_2DOF_EPS AMV_EPSILON /* machine epsilon of AMV_REAL (amv_real.h) */
 #define AMV_PELICAN_2DOF_MAX_ACTIVE_SET 8
+#define AMV_PELICAN_2DOF_MAX_MEASURED_COORDINATE AMV_R(1000.0) /* m, rad: input validation (contract/constants.py) */
+#define AMV_PELICAN_2DOF_MAX_MEASURED_RATE AMV_R(1000.0) /* m/s, rad/s */
+#define AMV_PELICAN_2DOF_MIN_MEASURED_COS_TILT AMV_R(0.0) /* cos(theta) cos(phi) must exceed it */
+#define AMV_PELICAN_2DOF_MAX_TARGET_PITCH AMV_R(1.5707963267948966) /* rad, pi/2: |pitch_ed| must stay below it */
 #define AMV_PELICAN_2DOF_MAX_SVD_SWEEPS 60
 #define AMV_PELICAN_2DOF_SVD_ROWS 6
 #define AMV_PELICAN_2DOF_SVD_COLS 6
@@ -354,8 +358,8 @@ static int amv_pelican_2dof_base_columns_are_unit(const AMV_REAL* J)
     return 1;
 }
 
-int amv_pelican_2dof_damped_pinv(const AMV_REAL* J, AMV_REAL threshold, AMV_REAL damping, AMV_REAL* J_inv, int* dls_active,
-                       AMV_REAL* sigma_min)
+static int amv_pelican_2dof_pinv(const AMV_REAL* J, AMV_REAL threshold, AMV_REAL damping, AMV_REAL* J_inv, int* dls_active,
+                      AMV_REAL* sigma_min)
 {
     AMV_REAL y[AMV_PELICAN_2DOF_SVD_ROWS * AMV_PELICAN_2DOF_SVD_COLS], v[AMV_PELICAN_2DOF_SVD_COLS * AMV_PELICAN_2DOF_SVD_COLS], s[AMV_PELICAN_2DOF_SVD_COLS];
     AMV_REAL f[AMV_PELICAN_2DOF_SVD_COLS], s_min, lam2 = AMV_R(0.0);
@@ -451,6 +455,12 @@ int amv_pelican_2dof_damped_pinv(const AMV_REAL* J, AMV_REAL threshold, AMV_REAL
     return 0;
 }
 
+int amv_pelican_2dof_damped_pinv(const AMV_REAL* J, AMV_REAL threshold, AMV_REAL damping, AMV_REAL* J_inv, int* dls_active,
+                       AMV_REAL* sigma_min)
+{
+    if (!J || !J_inv || !dls_active || !sigma_min) return AMV_PELICAN_2DOF_STATUS_BAD_ARGUMENT;
+    return amv_pelican_2dof_pinv(J, threshold, damping, J_inv, dls_active, sigma_min);
+}
 /* ================================================================ parameters and packing */
 
 amv_pelican_2dof_params* amv_pelican_2dof_params_default(amv_pelican_2dof_params* p)
@@ -847,6 +857,50 @@ void amv_pelican_2dof_angles_sc(const AMV_REAL* chi, AMV_REAL* sc)
     sc[9] = AMV_COS(chi[7]);
 }
 
+/* Input validation before anything touches the state (the bounds of contract/constants.py):
+ * 0, AMV_PELICAN_2DOF_STATUS_BAD_MEASUREMENT or AMV_PELICAN_2DOF_STATUS_BAD_TARGET.  One comparison per entry, written
+ * !(|x| <= bound): a NaN fails every comparison, an inf every bound. */
+static int amv_pelican_2dof_input_status(const amv_pelican_2dof_measurement* m, const AMV_REAL* sc, const amv_pelican_2dof_target* t)
+{
+    int i;
+    for (i = 0; i < AMV_PELICAN_2DOF_NQ; ++i) {
+        if (!(AMV_FABS(m->chi[i]) <= AMV_PELICAN_2DOF_MAX_MEASURED_COORDINATE) || !(AMV_FABS(m->dchi[i]) <= AMV_PELICAN_2DOF_MAX_MEASURED_RATE)) {
+            return AMV_PELICAN_2DOF_STATUS_BAD_MEASUREMENT;
+        }
+    }
+    if (!(sc[3] * sc[5] > AMV_PELICAN_2DOF_MIN_MEASURED_COS_TILT)) return AMV_PELICAN_2DOF_STATUS_BAD_MEASUREMENT; /* cos(theta) cos(phi) */
+    for (i = 0; i < 6; ++i) {
+        if (!(AMV_FABS(t->x_ed[i]) <= AMV_PELICAN_2DOF_MAX_MEASURED_COORDINATE)) return AMV_PELICAN_2DOF_STATUS_BAD_TARGET;
+    }
+    if (!(AMV_FABS(t->x_ed[4]) < AMV_PELICAN_2DOF_MAX_TARGET_PITCH)) return AMV_PELICAN_2DOF_STATUS_BAD_TARGET;
+    if (t->has_rate) {
+        for (i = 0; i < 6; ++i) {
+            if (!(AMV_FABS(t->dx_ed[i]) <= AMV_PELICAN_2DOF_MAX_MEASURED_RATE)) return AMV_PELICAN_2DOF_STATUS_BAD_TARGET;
+        }
+    }
+    return AMV_PELICAN_2DOF_STATUS_OK;
+}
+
+/* The safe command of a refused input (see the header): hover thrust m_total g (clipped to
+ * [cmd_lo, cmd_hi] with limits on, as every command), zero moments and joint torques, the
+ * references of the state, everything else zero.  The state is not touched. */
+static void amv_pelican_2dof_safe_command(const amv_pelican_2dof_params* p, const amv_pelican_2dof_ctrl_state* st, amv_pelican_2dof_command* out)
+{
+    int i;
+    for (i = 0; i < AMV_PELICAN_2DOF_NU; ++i) out->commands[i] = AMV_R(0.0);
+    out->commands[0] = p->m_total * p->gravity;
+    if (p->has_limits) {
+        for (i = 0; i < AMV_PELICAN_2DOF_NU; ++i) out->commands[i] = amv_pelican_2dof_saturate(out->commands[i], p->cmd_lo[i], p->cmd_hi[i]);
+    }
+    for (i = 0; i < AMV_PELICAN_2DOF_NG; ++i) out->gamma_r[i] = st->gamma_r[i];
+    out->demand[0] = out->demand[1] = AMV_R(0.0);
+    for (i = 0; i < 3; ++i) out->base_accel[i] = AMV_R(0.0);
+    for (i = 0; i < AMV_PELICAN_2DOF_NQ; ++i) out->ddchi[i] = AMV_R(0.0);
+    out->dls_active = 0;
+    out->sigma_min = AMV_R(0.0);
+    out->saturation = 0;
+}
+
 int amv_pelican_2dof_ctrl_step(const amv_pelican_2dof_params* p, amv_pelican_2dof_ctrl_state* st, const amv_pelican_2dof_measurement* m,
                      const amv_pelican_2dof_target* t, amv_pelican_2dof_command* out)
 {
@@ -862,11 +916,16 @@ int amv_pelican_2dof_ctrl_step_sc(const amv_pelican_2dof_params* p, amv_pelican_
     const AMV_REAL* dchi = m->dchi;
     const AMV_REAL dt = p->dt;
     AMV_REAL gr[AMV_PELICAN_2DOF_NG], chi_r[AMV_PELICAN_2DOF_NQ];
-    AMV_REAL grav[AMV_PELICAN_2DOF_NQ] = {AMV_R(0.0)};
+    AMV_REAL grav[AMV_PELICAN_2DOF_NQ]; /* written by model_gravity before any read (gravity_compensation on) */
     amv_pelican_2dof_loop_parts lp;
     AMV_REAL psi, theta, roll, cp, sp, ex, ey, eh[2], vh[2], ez, e_yaw, gx, gy, omega_z, u_yaw;
     int i;
 
+    i = amv_pelican_2dof_input_status(m, sc, t);
+    if (i) { /* refused: the safe command, the state untouched */
+        amv_pelican_2dof_safe_command(p, st, out);
+        return i;
+    }
     for (i = 0; i < AMV_PELICAN_2DOF_NG; ++i) gr[i] = st->gamma_r[i]; /* references of this period (start value) */
     psi = chi[3];
     theta = chi[4];
@@ -974,7 +1033,7 @@ int amv_pelican_2dof_ctrl_step_sc(const amv_pelican_2dof_params* p, amv_pelican_
             w[i] = p->clik_k[i] * e[i];
             if (t->has_rate) w[i] = w[i] + t->dx_ed[i];
         }
-        if (amv_pelican_2dof_damped_pinv(Jg, p->dls_threshold, p->dls_damping, Jinv, &out->dls_active, &out->sigma_min)) return -1;
+        if (amv_pelican_2dof_pinv(Jg, p->dls_threshold, p->dls_damping, Jinv, &out->dls_active, &out->sigma_min)) return -1;
         /* T_A(phi_er) w, eqs. (5)-(6) */
         cs = AMV_COS(phi_er[0]);
         ss = AMV_SIN(phi_er[0]);
@@ -1009,14 +1068,22 @@ int amv_pelican_2dof_ctrl_step_sc(const amv_pelican_2dof_params* p, amv_pelican_
 /* ================================================================ packed entry points */
 #ifdef AMV_PELICAN_2DOF_PACKED_API
 
+/* steps of a packed state: a finite non-negative integer below LONG_MAX, so the conversion to long is defined
+ * (~0UL >> 1 is LONG_MAX; <limits.h> is not among the firmware's headers). */
+static int amv_pelican_2dof_packed_steps_ok(AMV_REAL v)
+{
+    return v >= AMV_R(0.0) && v < (AMV_REAL)(~0UL >> 1) && (AMV_REAL)(long)v == v;
+}
+
 int amv_pelican_2dof_ctrl_reset_packed(const AMV_REAL* params, long n_params, AMV_REAL* ctrl_state, const AMV_REAL* chi0)
 {
     amv_pelican_2dof_params p;
     amv_pelican_2dof_ctrl_state st;
-    if (amv_pelican_2dof_params_unpack(&p, params, n_params)) return -2;
+    if (!params || !ctrl_state || !chi0) return AMV_PELICAN_2DOF_STATUS_BAD_ARGUMENT;
+    if (amv_pelican_2dof_params_unpack(&p, params, n_params)) return AMV_PELICAN_2DOF_STATUS_BAD_ARGUMENT;
     amv_pelican_2dof_ctrl_reset(&p, &st, chi0);
     amv_pelican_2dof_ctrl_state_pack(&st, ctrl_state);
-    return 0;
+    return AMV_PELICAN_2DOF_STATUS_OK;
 }
 
 int amv_pelican_2dof_ctrl_step_packed(const AMV_REAL* params, long n_params, AMV_REAL* ctrl_state, const AMV_REAL* chi,
@@ -1028,7 +1095,11 @@ int amv_pelican_2dof_ctrl_step_packed(const AMV_REAL* params, long n_params, AMV
     amv_pelican_2dof_target t;
     amv_pelican_2dof_command c;
     int i, rc;
-    if (amv_pelican_2dof_params_unpack(&p, params, n_params)) return -2;
+    if (!params || !ctrl_state || !chi || !dchi || !target || !out) return AMV_PELICAN_2DOF_STATUS_BAD_ARGUMENT;
+    if (amv_pelican_2dof_params_unpack(&p, params, n_params)) return AMV_PELICAN_2DOF_STATUS_BAD_ARGUMENT;
+    if (!amv_pelican_2dof_packed_steps_ok(ctrl_state[AMV_PELICAN_2DOF_CTRL_STATE_STEPS])) {
+        return AMV_PELICAN_2DOF_STATUS_BAD_ARGUMENT;
+    }
     amv_pelican_2dof_ctrl_state_unpack(&st, ctrl_state);
     amv_pelican_2dof_target_unpack(&t, target);
     for (i = 0; i < AMV_PELICAN_2DOF_NQ; ++i) {
@@ -1036,9 +1107,9 @@ int amv_pelican_2dof_ctrl_step_packed(const AMV_REAL* params, long n_params, AMV
         m.dchi[i] = dchi[i];
     }
     rc = amv_pelican_2dof_ctrl_step(&p, &st, &m, &t, &c);
-    if (rc) return rc;
-    amv_pelican_2dof_ctrl_state_pack(&st, ctrl_state);
+    if (rc < 0) return rc;
+    amv_pelican_2dof_ctrl_state_pack(&st, ctrl_state); /* unchanged when the input was refused (rc > 0) */
     amv_pelican_2dof_command_pack(&c, out);
-    return 0;
+    return rc;
 }
 #endif /* AMV_PELICAN_2DOF_PACKED_API */

@@ -117,6 +117,29 @@ extern "C" {
 #define AMV_PELICAN_2DOF_FD_COMMANDS_SZ_IW_ALLOC 1
 #define AMV_PELICAN_2DOF_FD_COMMANDS_SZ_W_ALLOC 1
 
+/* What amv_pelican_2dof_ctrl_step (and the packed entry points) return (amv_codegen.contract.layouts.CTRL_STATUS).
+ * > 0: the input was refused before anything touched the state; out holds the SAFE COMMAND and the
+ * state is unchanged, so the next valid period continues as if the refused one never came.
+ * < 0: an error; out is incomplete. */
+#define AMV_PELICAN_2DOF_STATUS_OK (0)  /* the period ran; out holds its commands and the state advanced */
+#define AMV_PELICAN_2DOF_STATUS_BAD_MEASUREMENT (1)  /* chi or dchi refused (an entry NaN or inf, |chi_i| > MAX_MEASURED_COORDINATE, |dchi_i| > MAX_MEASURED_RATE, or cos(theta) cos(phi) <= MIN_MEASURED_COS_TILT): out = the safe command, state unchanged */
+#define AMV_PELICAN_2DOF_STATUS_BAD_TARGET (2)  /* the target refused (x_ed or, with has_rate, dx_ed not finite, |x_ed_i| > MAX_MEASURED_COORDINATE, |pitch_ed| >= MAX_TARGET_PITCH or |dx_ed_i| > MAX_MEASURED_RATE): out = the safe command, state unchanged */
+#define AMV_PELICAN_2DOF_STATUS_NUMERICAL_ERROR (-1)  /* a kernel failed, the mass matrix was exactly singular or the Jacobian not finite; out is incomplete (the struct state may have advanced, the packed state is not written) */
+#define AMV_PELICAN_2DOF_STATUS_BAD_ARGUMENT (-2)  /* a NULL pointer, n_params != PARAMS_SIZE, or a packed state whose steps is not a finite non-negative integer below LONG_MAX; nothing written */
+
+/* Input bounds of every period (amv_codegen.contract.constants; the simulator's divergence bounds, so a
+ * simulated run never meets a refusal): a measurement needs every |chi_i| <= 1000.0 (m, rad),
+ * every |dchi_i| <= 1000.0 (m/s, rad/s) and cos(theta) cos(phi) > 0.0 (tilt below 90 deg);
+ * a target every |x_ed_i| <= 1000.0, |pitch_ed| < pi/2 and, with has_rate, every |dx_ed_i| <= 1000.0.
+ * NaN and inf fail every bound.
+ *
+ * The safe command (a refused input): commands = [m_total g, 0, 0, 0, 0..0] (hover thrust, zero body
+ * moments, zero joint torques; with params.has_limits each clipped to [cmd_lo, cmd_hi]); gamma_r = the
+ * state's references; demand, base_accel, ddchi = 0; dls_active = 0; sigma_min = 0; saturation = 0.
+ * Hover thrust rather than m_total g / (cos theta cos phi) from the last valid attitude: the controller
+ * keeps no attitude in its state, and with the attitude unknown the extra thrust could just as well
+ * push the vehicle sideways; what to do next (land, hold, cut) is the firmware's failsafe(). */
+
 /* Bits of command.saturation (what a limit clipped this period). */
 #define AMV_PELICAN_2DOF_SAT_THRUST (1UL << 0)  /* thrust */
 #define AMV_PELICAN_2DOF_SAT_TAU_X (1UL << 1)  /* tau_x */
@@ -285,9 +308,11 @@ void amv_pelican_2dof_params_pack(const amv_pelican_2dof_params* p, AMV_REAL* v)
 void amv_pelican_2dof_ctrl_reset(const amv_pelican_2dof_params* p, amv_pelican_2dof_ctrl_state* st, const AMV_REAL* chi0);
 
 /* One control period at the measured state m, towards target t; advances st and
- * writes out.  Returns 0, or -1 on a numerical failure (a kernel error, an exactly
- * singular mass matrix, or a non-finite Jacobian whose SVD is undefined); out is
- * then incomplete. */
+ * writes out.  Returns AMV_PELICAN_2DOF_STATUS_OK (0); AMV_PELICAN_2DOF_STATUS_BAD_MEASUREMENT (1) or
+ * AMV_PELICAN_2DOF_STATUS_BAD_TARGET (2) when the input is outside the bounds above (checked first:
+ * out = the safe command, st untouched); or AMV_PELICAN_2DOF_STATUS_NUMERICAL_ERROR (-1) on a numerical
+ * failure (a kernel error, an exactly singular mass matrix, or a non-finite Jacobian whose SVD
+ * is undefined): out is then incomplete and st may have advanced. */
 int amv_pelican_2dof_ctrl_step(const amv_pelican_2dof_params* p, amv_pelican_2dof_ctrl_state* st, const amv_pelican_2dof_measurement* m,
                      const amv_pelican_2dof_target* t, amv_pelican_2dof_command* out);
 
@@ -302,7 +327,7 @@ void amv_pelican_2dof_angles_sc(const AMV_REAL* chi, AMV_REAL* sc);
 
 /* The pseudo-inverse of the CLIK (see above): J is 6 x 6 column-major (J_gamma),
  * J_inv receives 6 x 6 column-major; *dls_active and *sigma_min as in command.
- * Returns 0, or -1 if J is not finite. */
+ * Returns 0, -1 if J is not finite, or AMV_PELICAN_2DOF_STATUS_BAD_ARGUMENT (-2) if a pointer is NULL. */
 int amv_pelican_2dof_damped_pinv(const AMV_REAL* J, AMV_REAL threshold, AMV_REAL damping, AMV_REAL* J_inv,
                        int* dls_active, AMV_REAL* sigma_min);
 
@@ -315,8 +340,11 @@ void amv_pelican_2dof_euler_zyx(const AMV_REAL* R, AMV_REAL* euler);
 
 #ifdef AMV_PELICAN_2DOF_PACKED_API
 /* Packed forms for bindings (ctypes): the same functions on flat double arrays in the
- * layouts above.  ctrl_state and out are updated in place.  They return what the
- * struct functions return, or -2 if n_params != AMV_PELICAN_2DOF_PARAMS_SIZE. */
+ * layouts above.  ctrl_state and out are updated in place (for a status > 0: the state
+ * unchanged, out the safe command; for a status < 0: neither written).  They return what the
+ * struct functions return, or AMV_PELICAN_2DOF_STATUS_BAD_ARGUMENT (-2) for a NULL pointer, n_params !=
+ * AMV_PELICAN_2DOF_PARAMS_SIZE, or (ctrl_step_packed) a state whose steps is not a finite
+ * non-negative integer below LONG_MAX. */
 int amv_pelican_2dof_ctrl_reset_packed(const AMV_REAL* params, long n_params, AMV_REAL* ctrl_state, const AMV_REAL* chi0);
 int amv_pelican_2dof_ctrl_step_packed(const AMV_REAL* params, long n_params, AMV_REAL* ctrl_state, const AMV_REAL* chi,
                             const AMV_REAL* dchi, const AMV_REAL* target, AMV_REAL* out);

@@ -8,14 +8,39 @@ here without a regeneration is caught when a generated directory is loaded.
 
 from __future__ import annotations
 
-__all__ = ["MAX_ABS_COORDINATE", "MAX_ABS_RATE", "MAX_ACTIVE_SET_ITERATIONS", "CRAMER_DET_THRESHOLD", "MAX_RUN_LOG_BYTES",
-           "CONSTANTS"]
+import math
+
+__all__ = ["MAX_ABS_COORDINATE", "MAX_ABS_RATE", "MAX_MEASURED_COORDINATE", "MAX_MEASURED_RATE",
+           "MIN_MEASURED_COS_TILT", "MAX_TARGET_PITCH", "MAX_ACTIVE_SET_ITERATIONS", "CRAMER_DET_THRESHOLD",
+           "MAX_RUN_LOG_BYTES", "CONSTANTS"]
 
 #: Divergence bound on every ``|chi_i|`` (m or rad): a run whose state leaves it has diverged.
 MAX_ABS_COORDINATE = 1.0e3
 
 #: Divergence bound on every ``|dchi_i|`` (m/s or rad/s).
 MAX_ABS_RATE = 1.0e3
+
+# Input validation of one control period (the C ``ctrl_step`` and ``HierarchicalController.step``):
+# a measurement or target outside these bounds is refused before anything touches the controller
+# state, and the period returns the safe command with status AMV_<MODEL>_STATUS_BAD_MEASUREMENT or
+# _BAD_TARGET (contract/layouts.CTRL_STATUS).  The measurement bounds are the simulator's divergence
+# bounds on purpose: the controller accepts exactly the states a run counts as not diverged
+# (sim/result.check_state, the rollout's stop tests), so a simulated run never meets a refusal and
+# valid input keeps the commands of before bit for bit.  NaN and inf fail every bound.
+
+#: Every ``|chi_i|`` of a measurement (m or rad) must be <= this (= ``MAX_ABS_COORDINATE``).
+MAX_MEASURED_COORDINATE = MAX_ABS_COORDINATE
+
+#: Every ``|dchi_i|`` of a measurement (m/s or rad/s) must be <= this (= ``MAX_ABS_RATE``).
+MAX_MEASURED_RATE = MAX_ABS_RATE
+
+#: A measurement needs ``cos(theta) cos(phi) >`` this: a tilt below 90 deg (thrust with an upward
+#: component; the divergence test of the simulator is the same).  Roll 172 deg is refused.
+MIN_MEASURED_COS_TILT = 0.0
+
+#: A target needs ``|pitch_ed| <`` this (rad, pi/2: the ZYX angles are singular at +-pi/2); its other
+#: entries ``|x_ed_i| <= MAX_MEASURED_COORDINATE`` and, with a rate, ``|dx_ed_i| <= MAX_MEASURED_RATE``.
+MAX_TARGET_PITCH = 0.5 * math.pi
 
 #: Iterations of the active-set loop solve of the ``kdd`` terms when limits are on
 #: (eq. 13-14 with the acceleration feedback; a consistent active set is found in
@@ -34,6 +59,10 @@ MAX_RUN_LOG_BYTES = 4 * 2**30
 CONSTANTS = {
     "max_abs_coordinate": MAX_ABS_COORDINATE,
     "max_abs_rate": MAX_ABS_RATE,
+    "max_measured_coordinate": MAX_MEASURED_COORDINATE,
+    "max_measured_rate": MAX_MEASURED_RATE,
+    "min_measured_cos_tilt": MIN_MEASURED_COS_TILT,
+    "max_target_pitch": MAX_TARGET_PITCH,
     "max_active_set_iterations": MAX_ACTIVE_SET_ITERATIONS,
     "cramer_det_threshold": CRAMER_DET_THRESHOLD,
 }

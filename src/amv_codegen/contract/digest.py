@@ -41,6 +41,7 @@ def _content() -> dict:
         "log_fields": [{k: v for k, v in dataclasses.asdict(f).items() if k != "python"} for f in layouts.LOG_FIELDS],
         "log_write_order": list(layouts.LOG_WRITE_ORDER),
         "stop_reasons": [list(r) for r in layouts.STOP_REASONS],
+        "ctrl_status": [list(r) for r in layouts.CTRL_STATUS],
         "kernels": list(layouts.KERNELS),
         "symbolic_sizes": {str(n): layouts.symbolic_sizes(n) for n in n_values},
         "saturation_bits": {str(n): [list(b) for b in layouts.saturation_bits(n)] for n in n_values},

@@ -35,6 +35,7 @@ from amv_codegen.spec.config import GAIN_LAYOUT
 __all__ = [
     "KERNELS",
     "STOP_REASONS",
+    "CTRL_STATUS",
     "Field",
     "Layout",
     "params_layout",
@@ -68,6 +69,24 @@ STOP_REASONS = (
     ("numerical_error", 7, "a generated kernel failed or the mass matrix was exactly singular"),
     ("bad_argument", 8, "an argument is invalid (NULL pointer, n_periods < 1, control_every < 1, dt <= 0, "
                         "unknown integrator, log too short)"),
+)
+
+#: What one control period returned (C ``ctrl_step``, ``ctrl_step_packed``, ``ctrl_reset_packed``;
+#: ``ControlOutput.status`` of the Python controllers): (name, code, meaning).  The header gets
+#: ``AMV_<MODEL>_STATUS_<NAME>``.  Codes > 0: the input was refused, ``out`` holds the safe command and
+#: the state is unchanged; codes < 0: an error, ``out`` is incomplete.
+CTRL_STATUS = (
+    ("ok", 0, "the period ran; out holds its commands and the state advanced"),
+    ("bad_measurement", 1, "chi or dchi refused (an entry NaN or inf, |chi_i| > MAX_MEASURED_COORDINATE, "
+                           "|dchi_i| > MAX_MEASURED_RATE, or cos(theta) cos(phi) <= MIN_MEASURED_COS_TILT): "
+                           "out = the safe command, state unchanged"),
+    ("bad_target", 2, "the target refused (x_ed or, with has_rate, dx_ed not finite, |x_ed_i| > "
+                      "MAX_MEASURED_COORDINATE, |pitch_ed| >= MAX_TARGET_PITCH or |dx_ed_i| > MAX_MEASURED_RATE): "
+                      "out = the safe command, state unchanged"),
+    ("numerical_error", -1, "a kernel failed, the mass matrix was exactly singular or the Jacobian not finite; "
+                            "out is incomplete (the struct state may have advanced, the packed state is not written)"),
+    ("bad_argument", -2, "a NULL pointer, n_params != PARAMS_SIZE, or a packed state whose steps is not a finite "
+                         "non-negative integer below LONG_MAX; nothing written"),
 )
 
 

@@ -38,15 +38,20 @@ from typing import NamedTuple
 import numpy as np
 
 from amv_codegen.spec.config import ControllerOptions, Gains, Limits, per_joint
-from amv_codegen.contract.constants import CRAMER_DET_THRESHOLD, MAX_ACTIVE_SET_ITERATIONS
+from amv_codegen.contract.constants import (CRAMER_DET_THRESHOLD, MAX_ACTIVE_SET_ITERATIONS, MAX_MEASURED_COORDINATE,
+                                            MAX_MEASURED_RATE, MAX_TARGET_PITCH, MIN_MEASURED_COS_TILT)
+from amv_codegen.contract.layouts import CTRL_STATUS
 from amv_codegen.laws.attitude import body_yaw_rate, roll_pitch_pd, yaw_moment, yaw_pid
 from amv_codegen.laws.clik import clik_rate, gamma_from_chi
 from amv_codegen.laws.joint import joint_pd
 from amv_codegen.laws.ops import saturate, wrap_to_pi
 from amv_codegen.laws.position import to_heading_frame, xy_accel_sensitivity, xy_pid, z_accel_sensitivity, z_pid
 
-__all__ = ["Target", "ControllerState", "ControlOutput", "HierarchicalController", "LawTerms", "law_terms", "tracking_errors"]
+__all__ = ["Target", "ControllerState", "ControlOutput", "HierarchicalController", "LawTerms", "law_terms", "tracking_errors",
+           "STATUS", "input_status"]
 
+#: Status name -> code of one period (:data:`amv_codegen.contract.layouts.CTRL_STATUS`; the C's ``AMV_<MODEL>_STATUS_*``).
+STATUS = {name: code for name, code, _ in CTRL_STATUS}
 
 
 @dataclass(frozen=True)
@@ -134,6 +139,9 @@ class ControlOutput:
         A limit clipped something this period.
     saturation : tuple of str
         Names of what was clipped (``"tilt_pitch"``, ``"thrust"``, ``"tau_x"``, ``"tau_1"``, ``"q*_1"``, ...).
+    status : int
+        :data:`STATUS` code: 0 (``ok``), or 1 (``bad_measurement``) / 2 (``bad_target``): the input was
+        refused (:func:`input_status`), the outputs are the safe command and the state did not change.
     """
 
     commands: np.ndarray
@@ -145,6 +153,7 @@ class ControlOutput:
     sigma_min: float
     saturated: bool
     saturation: tuple
+    status: int = 0
 
     @property
     def thrust(self) -> float:
@@ -215,6 +224,28 @@ class LawTerms(NamedTuple):
     demand_slope: list
     thrust_slope: list
     tau_joint: object
+
+
+def input_status(chi, dchi, target: Target) -> int:
+    """The status a period gives this input before it touches the state: 0, or the code of what is refused.
+
+    The measurement (``bad_measurement``): every ``|chi_i| <= MAX_MEASURED_COORDINATE``, every
+    ``|dchi_i| <= MAX_MEASURED_RATE`` and ``cos(theta) cos(phi) > MIN_MEASURED_COS_TILT``; then the target
+    (``bad_target``): every ``|x_ed_i| <= MAX_MEASURED_COORDINATE``, ``|pitch_ed| < MAX_TARGET_PITCH`` and, with a
+    rate, every ``|dx_ed_i| <= MAX_MEASURED_RATE`` (:mod:`amv_codegen.contract.constants`).  NaN and inf fail
+    every bound.  The same tests as the C's ``input_status``.
+    """
+    cl = np.asarray(chi, dtype=float).tolist()
+    dl = np.asarray(dchi, dtype=float).tolist()
+    ok = (all(abs(v) <= MAX_MEASURED_COORDINATE for v in cl) and all(abs(v) <= MAX_MEASURED_RATE for v in dl)
+          and math.cos(cl[4]) * math.cos(cl[5]) > MIN_MEASURED_COS_TILT)  # cos only of finite angles
+    if not ok:
+        return STATUS["bad_measurement"]
+    x = target.x_ed.tolist()
+    ok = all(abs(v) <= MAX_MEASURED_COORDINATE for v in x) and abs(x[4]) < MAX_TARGET_PITCH
+    if target.rate is not None:
+        ok = ok and all(abs(v) <= MAX_MEASURED_RATE for v in target.rate)
+    return STATUS["ok"] if ok else STATUS["bad_target"]
 
 
 def tracking_errors(chi, gamma_r):
@@ -378,13 +409,24 @@ class HierarchicalController:
         Returns
         -------
         ControlOutput
+            With ``status`` 0; or, for an input :func:`input_status` refuses, the safe command
+            (:meth:`safe_output`) with its status, and the state unchanged (not even started by the
+            automatic reset of a first step).
         """
+        chi = np.asarray(chi, dtype=float)
+        dchi = np.asarray(dchi, dtype=float)
+        status = input_status(chi, dchi, target)
+        if status:
+            if self.state is None:  # what the reset would give, without starting the run
+                gamma_r = gamma_from_chi(chi)
+                self._clip_q_ref(gamma_r)
+            else:
+                gamma_r = self.state.gamma_r
+            return self.safe_output(gamma_r, status)
         if self.state is None:
             self.reset(chi)
         st = self.state
         model, gains, dt, n = self.model, self.gains, self.dt, self.n
-        chi = np.asarray(chi, dtype=float)
-        dchi = np.asarray(dchi, dtype=float)
         cl, dl = chi.tolist(), dchi.tolist()
 
         gamma_r = st.gamma_r.copy()  # references of this period (start value)
@@ -443,6 +485,21 @@ class HierarchicalController:
             saturated=bool(saturation),
             saturation=tuple(saturation),
         )
+
+    def safe_output(self, gamma_r, status: int) -> ControlOutput:
+        """The safe command of a refused input (the C's ``safe_command``).
+
+        ``commands = [m_total g, 0, ..., 0]`` (hover thrust, zero body moments and joint torques; with
+        limits on each clipped to its bounds), ``gamma_r`` (a copy), zero demand, base acceleration and
+        ``ddchi``, ``dls_active`` False, ``sigma_min`` 0, nothing saturated, ``status``.
+        """
+        c = np.zeros(len(self._cmd_lo))
+        c[0] = self._m_total * self._g
+        if self._has_limits:
+            c = np.array([saturate(float(v), float(lo), float(hi)) for v, lo, hi in zip(c, self._cmd_lo, self._cmd_hi)])
+        return ControlOutput(commands=c, gamma_r=np.array(gamma_r, dtype=float), demand=(0.0, 0.0),
+                             base_accel=np.zeros(3), ddchi=np.zeros(self.nq), dls_active=False, sigma_min=0.0,
+                             saturated=False, saturation=(), status=int(status))
 
     # ------------------------------------------------------------------ loop solve
     def _affine(self, c_const, T0, tx0, ty0, th0, ph0, S_dem, fixed_dem, fixed_cmd):

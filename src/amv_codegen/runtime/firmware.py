@@ -116,8 +116,13 @@ class FirmwareController:
         return self._sync()
 
     def step(self, chi, dchi, *, target: Target) -> ControlOutput:
-        """One control period of the firmware C (its own state carries over between calls)."""
-        if self.state is None:
+        """One control period of the firmware C (its own state carries over between calls).
+
+        ``status`` of the result is the C's: 0, or > 0 for a refused input (the safe command, the state
+        unchanged, a first step's automatic reset undone); a status < 0 raises ``RuntimeError``.
+        """
+        fresh = self.state is None
+        if fresh:
             self.reset(chi)
         if self._target_key is not target:
             self._target = pack_target(target).astype(self.real)
@@ -126,10 +131,14 @@ class FirmwareController:
         self._dchi[:] = dchi
         rc = self._step(self.params.ctypes.data, self.params.size, self._cstate.ctypes.data, self._chi.ctypes.data,
                         self._dchi.ctypes.data, self._target.ctypes.data, self._out.ctypes.data)
-        if rc:
+        if rc < 0:
             raise RuntimeError(f"the firmware controller failed (status {rc})")
         o = self.output_layout.unpack(self._out.astype(float))
         self._sync()
+        if rc:  # refused input: the safe command as the C wrote it (no plant model at a refused state)
+            if fresh:
+                self.state = None
+            return control_output(o, self._sat_names, status=rc)
         chi = np.asarray(chi, dtype=float)
         dchi = np.asarray(dchi, dtype=float)
         ddchi = self.model.forward_dynamics(chi, dchi, self.model.input_matrix(chi) @ o["commands"])

@@ -84,7 +84,7 @@ def controller_state(d: dict) -> ControllerState:
                            steps=int(d["steps"]))
 
 
-def control_output(o: dict, sat_names, ddchi=None) -> ControlOutput:
+def control_output(o: dict, sat_names, ddchi=None, status: int = 0) -> ControlOutput:
     """A :class:`ControlOutput` from an unpacked ``command`` layout (``ddchi`` replaces the C's when given)."""
     mask = int(o["saturation"])
     return ControlOutput(
@@ -97,6 +97,7 @@ def control_output(o: dict, sat_names, ddchi=None) -> ControlOutput:
         sigma_min=float(o["sigma_min"]),
         saturated=bool(mask),
         saturation=tuple(nm for i, nm in enumerate(sat_names) if mask >> i & 1),
+        status=int(status),
     )
 
 
@@ -328,12 +329,19 @@ class CompiledController:
     def step(self, chi, dchi, *, target: Target) -> ControlOutput:
         """One control period in C (see :meth:`HierarchicalController.step`).
 
+        Returns
+        -------
+        ControlOutput
+            ``status`` is the C's: 0, or > 0 for a refused input (the safe command; the state unchanged,
+            a first step's automatic reset undone).
+
         Raises
         ------
         RuntimeError
-            The C controller reported a numerical failure.
+            The C controller reported an error (a status < 0: a numerical failure or a bad argument).
         """
-        if self.state is None:
+        fresh = self.state is None
+        if fresh:
             self.reset(chi)
         st = self.state
         self._cstate = self.loop.ctrl_layout.pack(
@@ -342,7 +350,9 @@ class CompiledController:
         chi = np.ascontiguousarray(chi, dtype=float)
         dchi = np.ascontiguousarray(dchi, dtype=float)
         rc = self.loop.ctrl_step(self.params, self._cstate, chi, dchi, pack_target(target), self._out)
-        if rc:
+        if rc < 0:
             raise RuntimeError(f"the C controller failed (status {rc})")
         self._sync_from_c()
-        return control_output(self.loop.output_layout.unpack(self._out), self._sat_names)
+        if rc and fresh:
+            self.state = None
+        return control_output(self.loop.output_layout.unpack(self._out), self._sat_names, status=rc)
