@@ -250,6 +250,8 @@ needs_qemu = pytest.mark.tools(fc.ARM_CC, QEMU)
 
 
 def _flit(x: float) -> str:
+    if not math.isfinite(x):  # the failsafe tests inject NaN and inf samples
+        return "((AMV_REAL)NAN)" if math.isnan(x) else f"({'-' if x < 0 else ''}(AMV_REAL)INFINITY)"
     return f"AMV_R({float(np.float32(x))!r})"
 
 
@@ -311,7 +313,7 @@ def parse_qemu_commands(stdout: str) -> tuple[np.ndarray, np.ndarray]:
     lines = stdout.splitlines()
     assert len(lines) >= 2 and lines[-1] == "END" and lines[-2].startswith("S "), stdout[-500:]
     rows = [ln.split() for ln in lines[:-2]]
-    rc = np.array([int(r[0]) for r in rows])
+    rc = np.array([-1 if r[0] == "-" else int(r[0]) for r in rows])
     bits = np.array([[int(x, 16) for x in r[1:]] for r in rows], dtype=np.uint32)
     return rc, bits.view(np.float32).astype(float)
 

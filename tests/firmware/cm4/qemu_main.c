@@ -1,5 +1,5 @@
 /* Bare-metal test program: steps the firmware controller (float) over a recorded
- * closed-loop trajectory and prints, per period, the status and the commands as
+ * closed-loop trajectory and prints, per period, the status ('-' for a negative one) and the commands as
  * the hex bit patterns of the floats (exact, no printf needed), via semihosting.
  * traj.h (written by tests/test_firmware.py) holds TRAJ_N, traj_x_ed[6],
  * traj_chi0[NQ], traj_meas[TRAJ_N][2 NQ] and the h_* names of the model. */
@@ -61,8 +61,8 @@ int main(void)
         step_begin();
         rc = h_ctrl_step(&p, &st, &m, &t, &out);
         step_end();
-        failures += rc != 0;
-        *s++ = rc == 0 ? '0' : '1';
+        failures += rc < 0; /* a refused input (rc > 0) is an answer, not a failure */
+        *s++ = rc < 0 ? '-' : (char)('0' + rc);
         for (i = 0; i < H_NU; ++i) {
             uint32_t bits;
             memcpy(&bits, &out.commands[i], sizeof bits);
