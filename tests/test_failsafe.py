@@ -156,6 +156,36 @@ def test_refused_input_gives_status_and_safe_command_and_leaves_state_unchanged(
 
 
 @pytest.mark.parametrize("kind", CONTROLLERS)
+def test_bounds_are_per_entry_and_inclusive(model, traj, kind):
+    """Entries at the bound are accepted, just beyond refused; many large entries whose sum exceeds the bound are
+    accepted (the C's fast path on the sum falls back to the exact entry-by-entry test)."""
+    res, chi, dchi, tgt = traj
+    bound = 1000.0
+    cases = []
+    c = chi[1].copy()
+    c[0] = c[1] = 900.0
+    d = dchi[1].copy()
+    d[:] = 600.0
+    cases.append((c, d, tgt, 0))
+    c = chi[1].copy()
+    c[2] = bound
+    cases.append((c, dchi[1], tgt, 0))
+    c = chi[1].copy()
+    c[2] = np.nextafter(bound, 2 * bound) if kind != "firmware_float" else 1000.0001
+    cases.append((c, dchi[1], tgt, BAD_MEASUREMENT))
+    d = dchi[1].copy()
+    d[6] = -bound
+    cases.append((chi[1], d, tgt, 0))
+    cases.append((chi[1], dchi[1], Target((bound, -900.0, 900.0), tgt.euler), 0))
+    cases.append((chi[1], dchi[1], Target((bound * 1.0001, 0.0, 0.0), tgt.euler), BAD_TARGET))
+    for i, (cc, dd, tt, want) in enumerate(cases):
+        a = make(kind, model, res, LIMIT_SETS["none"])
+        a.reset(chi[0])
+        assert a.step(cc, dd, target=tt).status == want, i
+        assert input_status(cc, dd, tt) == want, i
+
+
+@pytest.mark.parametrize("kind", CONTROLLERS)
 def test_refused_first_step_does_not_start_the_run(model, traj, kind):
     """Without a reset, a refused first sample leaves the controller unstarted (no reset at a NaN state)."""
     res, chi, dchi, tgt = traj

@@ -858,19 +858,31 @@ void amv_pelican_2dof_angles_sc(const AMV_REAL* chi, AMV_REAL* sc)
 }
 
 /* Input validation before anything touches the state (the bounds of contract/constants.py):
- * 0, AMV_PELICAN_2DOF_STATUS_BAD_MEASUREMENT or AMV_PELICAN_2DOF_STATUS_BAD_TARGET.  One comparison per entry, written
- * !(|x| <= bound): a NaN fails every comparison, an inf every bound. */
+ * 0, AMV_PELICAN_2DOF_STATUS_BAD_MEASUREMENT or AMV_PELICAN_2DOF_STATUS_BAD_TARGET.  Fast path: a sum of |x_i| within a
+ * bound puts every |x_i| within it (a rounded sum of non-negative terms is >= each term); otherwise
+ * (a large, NaN or inf sum) every entry is tested, as !(|x| <= bound): a NaN fails every comparison,
+ * an inf every bound.  So the result is exactly the entry-by-entry test, at about half its cost. */
 static int amv_pelican_2dof_input_status(const amv_pelican_2dof_measurement* m, const AMV_REAL* sc, const amv_pelican_2dof_target* t)
 {
+    AMV_REAL s_chi = AMV_R(0.0), s_dchi = AMV_R(0.0), s_x = AMV_R(0.0);
     int i;
     for (i = 0; i < AMV_PELICAN_2DOF_NQ; ++i) {
-        if (!(AMV_FABS(m->chi[i]) <= AMV_PELICAN_2DOF_MAX_MEASURED_COORDINATE) || !(AMV_FABS(m->dchi[i]) <= AMV_PELICAN_2DOF_MAX_MEASURED_RATE)) {
-            return AMV_PELICAN_2DOF_STATUS_BAD_MEASUREMENT;
+        s_chi += AMV_FABS(m->chi[i]);
+        s_dchi += AMV_FABS(m->dchi[i]);
+    }
+    if (!(s_chi <= AMV_PELICAN_2DOF_MAX_MEASURED_COORDINATE && s_dchi <= AMV_PELICAN_2DOF_MAX_MEASURED_RATE)) {
+        for (i = 0; i < AMV_PELICAN_2DOF_NQ; ++i) {
+            if (!(AMV_FABS(m->chi[i]) <= AMV_PELICAN_2DOF_MAX_MEASURED_COORDINATE) || !(AMV_FABS(m->dchi[i]) <= AMV_PELICAN_2DOF_MAX_MEASURED_RATE)) {
+                return AMV_PELICAN_2DOF_STATUS_BAD_MEASUREMENT;
+            }
         }
     }
     if (!(sc[3] * sc[5] > AMV_PELICAN_2DOF_MIN_MEASURED_COS_TILT)) return AMV_PELICAN_2DOF_STATUS_BAD_MEASUREMENT; /* cos(theta) cos(phi) */
-    for (i = 0; i < 6; ++i) {
-        if (!(AMV_FABS(t->x_ed[i]) <= AMV_PELICAN_2DOF_MAX_MEASURED_COORDINATE)) return AMV_PELICAN_2DOF_STATUS_BAD_TARGET;
+    for (i = 0; i < 6; ++i) s_x += AMV_FABS(t->x_ed[i]);
+    if (!(s_x <= AMV_PELICAN_2DOF_MAX_MEASURED_COORDINATE)) {
+        for (i = 0; i < 6; ++i) {
+            if (!(AMV_FABS(t->x_ed[i]) <= AMV_PELICAN_2DOF_MAX_MEASURED_COORDINATE)) return AMV_PELICAN_2DOF_STATUS_BAD_TARGET;
+        }
     }
     if (!(AMV_FABS(t->x_ed[4]) < AMV_PELICAN_2DOF_MAX_TARGET_PITCH)) return AMV_PELICAN_2DOF_STATUS_BAD_TARGET;
     if (t->has_rate) {
