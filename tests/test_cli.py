@@ -788,3 +788,21 @@ def test_cli_disk_full_while_writing_exit_2_leaves_incomplete(tmp_path, monkeypa
     names = {p.name for p in out.iterdir()}
     assert "INCOMPLETE" in names and "RUN.json" not in names and plots.FIGURE_FILES[-1] not in names
     assert not any(n.startswith(".") for n in names)
+
+
+def test_cli_errors_found_against_the_model_name_the_scenario_file(tmp_path):
+    f = tmp_path / "s.toml"
+    f.write_text("[scenario]\nq0 = [0.1]\n")
+    proc = subprocess.run([sys.executable, "-m", "amv_codegen.sim", "--scenario", str(f), "--duration", "0.01",
+                           "--out", str(tmp_path / "run")], capture_output=True, text=True)
+    assert proc.returncode == 2
+    assert proc.stderr.strip().endswith(f"error: {f}: field 'scenario.q0' = [0.1]: expected 2 joint values "
+                                        "(the model has 2 joints)")
+
+
+def test_cli_reports_a_too_long_run_under_its_option(tmp_path):
+    proc = subprocess.run([sys.executable, "-m", "amv_codegen.sim", "--duration", "1e9", "--out", str(tmp_path / "r")],
+                          capture_output=True, text=True)
+    assert proc.returncode == 2
+    assert "error: --duration 1000000000.0: the run's log would take" in proc.stderr
+    assert not (tmp_path / "r").exists()

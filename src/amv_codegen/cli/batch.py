@@ -71,8 +71,7 @@ def run_batch_cli(targets: list, *, model, setup: dict, threads: int | None, out
 
     scn = setup["scenario"]
     n = len(targets)
-    res = run_batch([scn] * n, targets=targets, gains=[setup["gains"]] * n, model=model,
-                    limits=setup["limits"], options=setup["options"], threads=threads)
+    res = run_batch([setup["config"]] * n, targets=targets, model=model, threads=threads)
     if out_dir is None:
         out_dir = new_run_dir(f"{scn.name}-batch")
     arrays = dict(

@@ -470,17 +470,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     scenario = setup["scenario"]
     bar = None if args.quiet else ProgressBar(scenario.duration)
     try:
-        result = run(
-            scenario,
-            model=model,
-            gains=setup["gains"],
-            limits=setup["limits"],
-            options=setup["options"],
-            progress=bar,
-            backend=args.backend,
-        )
+        result = run(setup["config"], model=model, progress=bar, backend=args.backend)
     except (cfgmod.ConfigError, ModelFileError) as exc:
-        _err(str(exc))
+        # a value the command line set is reported under its option, not the file it overrode
+        given = {"scenario.duration": ("--duration", args.duration), "scenario.dt": ("--dt", args.dt)}
+        option, value = given.get(getattr(exc, "field", ""), (None, None))
+        _err(f"{option} {value!r}: {exc.problem}" if value is not None else str(exc))
         return EXIT_BAD_INPUT
     finally:
         if bar is not None:
@@ -546,7 +541,8 @@ def _prepare(args, model, cfgmod) -> dict:
     Returns
     -------
     dict
-        ``scenario``, ``gains``, ``limits``, ``options``.
+        ``scenario``, ``gains``, ``limits``, ``options`` and ``config`` (all of them as one
+        :class:`~amv_codegen.spec.config.SimConfig`, with the file they came from).
 
     Raises
     ------
@@ -585,7 +581,10 @@ def _prepare(args, model, cfgmod) -> dict:
     options = cfg.options
     if args.gravity_compensation:
         options = dataclasses.replace(options, gravity_compensation=True)
-    return {"scenario": scenario, "gains": gains, "limits": cfg.limits, "options": options}
+    # the whole configuration, remembering the file it came from: errors found against the model
+    # (a q0 of the wrong length, a tilted start) then name that file
+    config = dataclasses.replace(cfg, scenario=scenario, gains=gains, options=options)
+    return {"scenario": scenario, "gains": gains, "limits": cfg.limits, "options": options, "config": config}
 
 
 if __name__ == "__main__":  # pragma: no cover
