@@ -230,3 +230,21 @@ def test_contract_digest_is_the_same_in_two_processes():
     ]
     assert outs[0] == outs[1] == digest.contract_digest()
     assert re.fullmatch(r"[0-9a-f]{64}", outs[0])
+
+
+def test_firmware_build_compiles_only_the_listed_files(tmp_path, monkeypatch):
+    """A C file added to firmware/ (listed nowhere) is not compiled into the library that gets loaded."""
+    import ctypes
+
+    from amv_codegen.runtime.firmware import build_firmware_library
+
+    monkeypatch.setenv("AMV_CODEGEN_CACHE", str(tmp_path / "cache"))
+    copy = tmp_path / "pelican_2dof"
+    shutil.copytree(BUNDLED, copy)
+    marker = tmp_path / "ran"
+    (copy / "firmware" / "zz_extra.c").write_text(
+        "#include <stdio.h>\n"
+        f'__attribute__((constructor)) static void planted(void) {{ FILE* f = fopen("{marker}", "w"); if (f) fclose(f); }}\n')
+    lib = build_firmware_library(load_model(copy))
+    ctypes.CDLL(str(lib))
+    assert not marker.exists()

@@ -137,3 +137,19 @@ def test_errors_found_against_the_model_name_the_scenario_file(model, tmp_path):
     f.write_text("[scenario]\nq0 = [0.1]\n")
     with pytest.raises(ConfigError, match=re.escape(f"{f}: field 'scenario.q0' = [0.1]: expected 2 joint values")):
         sim.run(model=model, scenario=f, duration=0.01)
+
+
+@pytest.mark.parametrize("target", [[0.0, 0.0, 1.0, 2000.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0, 0.0, -1500.0]])
+def test_targets_the_controller_would_refuse_are_refused_first_for_both_backends(model, target):
+    """Yaw/roll beyond the controller's bound: one ConfigError for both backends (they used to disagree)."""
+    for backend in ("python", "c"):
+        with pytest.raises(ConfigError, match="yaw and roll within"):
+            sim.run(model=model, target=target, duration=0.01, backend=backend)
+
+
+def test_target_rates_beyond_the_controller_bound_are_refused(model):
+    from amv_codegen.laws.hierarchy import Target
+
+    tgt = Target((0.5, 0.5, 1.4), (0.0, 0.0, 0.0), rate=(0.0, 0.0, 2e3, 0.0, 0.0, 0.0))
+    with pytest.raises(ConfigError, match="target rates must be within"):
+        sim.run(model=model, target=tgt, duration=0.01)

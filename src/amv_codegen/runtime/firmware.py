@@ -43,9 +43,13 @@ def build_firmware_library(model, *, double: bool = False) -> Path:
     GeneratedModelError
         The model directory (``firmware/`` included) fails :func:`~amv_codegen.runtime.model.verified_manifest`.
     """
-    verified_manifest(model.directory)
+    manifest = verified_manifest(model.directory)
     d = firmware_dir(model)
-    srcs = sorted(d.glob("*.c"))
+    # only the files the verified MANIFEST lists: a C file added to firmware/ (a user's main loop, or
+    # anything planted there) is never compiled into the library loaded here
+    listed = sorted(Path(model.directory) / rel for rel in manifest["files"] if rel.startswith("firmware/"))
+    srcs = [f for f in listed if f.suffix == ".c"]
+    headers = [f for f in listed if f.suffix == ".h"]
     if not srcs:
         raise RuntimeError(f"{d}: no firmware C; run `make firmware`")
     cc = find_compiler()
@@ -54,7 +58,7 @@ def build_firmware_library(model, *, double: bool = False) -> Path:
     macro = f"-D{names.macro_prefix(model.name)}PACKED_API"
     flags = (*FLAGS, macro, *(("-DAMV_USE_DOUBLE",) if double else ()), "-I", str(d))
     return build_cached(cc, srcs, flags, tag=f"{model.name}-firmware-{'double' if double else 'float'}",
-                        out_name="libamv_firmware.so", hash_files=sorted(d.glob("*.h")), what="the firmware C")
+                        out_name="libamv_firmware.so", hash_files=headers, what="the firmware C")
 
 
 class FirmwareController:

@@ -34,7 +34,7 @@ from amv_codegen.spec.scenario import check_pose_target
 from amv_codegen.spec.config import ConfigError, ControllerOptions, Gains, Limits, Scenario, SimConfig, config_from_spec, load_config, load_gains
 from amv_codegen.laws.hierarchy import HierarchicalController, Target
 from amv_codegen.contract import layouts
-from amv_codegen.contract.constants import MAX_RUN_LOG_BYTES
+from amv_codegen.contract.constants import MAX_MEASURED_RATE, MAX_RUN_LOG_BYTES
 from amv_codegen.spec.integrators import get_integrator
 from amv_codegen.runtime.model import load_model
 from amv_codegen.sim import compiled_loop
@@ -100,6 +100,9 @@ def _target(scn: Scenario, target) -> Target:
             raise ConfigError("<arguments>", "target", target, "expected 3 (x y z) or 6 (x y z yaw pitch roll) finite numbers")
         tgt = Target(arr, scn.ee_euler_desired) if arr.size == 3 else Target(arr[:3], arr[3:])
     check_pose_target("<arguments>", "target", tgt.position, tgt.euler)
+    if tgt.rate is not None and any(abs(v) > MAX_MEASURED_RATE for v in tgt.rate):
+        raise ConfigError("<arguments>", "target", list(tgt.rate),
+                          f"target rates must be within +-{MAX_MEASURED_RATE:g} (m/s, rad/s)")
     return tgt
 
 
@@ -253,6 +256,8 @@ def run(
     report_every = max(1, N // 200)
     for k in range(N):
         out = ctrl.step(chi, dchi, target=tgt)
+        if out.status:  # the loop feeds the true state and a checked target: as the C rollout, stop
+            raise RuntimeError(f"the controller refused its input at t = {k * Tc:.4f} s (status {out.status})")
         st = ctrl.state
         for buf, row in per_period:
             buf[k] = row(chi, dchi, out, st)

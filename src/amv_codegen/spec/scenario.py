@@ -84,13 +84,15 @@ def check_pose_target(src, name: str, position, euler) -> None:
     """A reachable EE target: ``|p| <= MAX_POSITION`` m, the ZYX pitch strictly inside (-pi/2, pi/2).
 
     ZYX angles cover every attitude with the pitch in [-pi/2, pi/2]; a pitch outside it names
-    an attitude the error of eq. (10) can never reach (it is measured in that range).
+    an attitude the error of eq. (10) can never reach (it is measured in that range).  Yaw and
+    roll may be any angle within ``MAX_POSITION`` rad: the controller refuses a target entry beyond
+    that bound (``contract.constants``), so the specification refuses it first.
     """
     if any(abs(x) > MAX_POSITION for x in position):
         raise ConfigError(src, f"{name}", list(position), f"outside the physical range: |x|, |y|, |z| <= {MAX_POSITION:g} m")
-    if not abs(euler[1]) < math.pi / 2:
+    if not abs(euler[1]) < math.pi / 2 or any(abs(a) > MAX_POSITION for a in euler):
         raise ConfigError(src, f"{name}", list(euler),
-                          "the ZYX pitch must be in (-pi/2, pi/2) rad (yaw and roll may be any angle)")
+                          f"the ZYX pitch must be in (-pi/2, pi/2) rad, yaw and roll within +-{MAX_POSITION:g} rad")
 
 
 def _validate_scenario(s: Scenario, src) -> None:
