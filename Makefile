@@ -20,6 +20,7 @@ help:
 	@echo "make firmware         derive, incl. generated/<model>/firmware/ (embeddable C99, float/double)"
 	@echo "make check-generated  fail with a diff if generated/ is stale"
 	@echo "make bench            run the benchmarks, write BENCHMARKS.md"
+	@echo "make docs             regenerate docs/model-file.md from the specification code"
 
 venv: $(STAMP)
 
@@ -55,6 +56,9 @@ tune: $(STAMP)
 
 bench: $(STAMP)
 	$(PY) -m bench
+
+docs: $(STAMP)
+	$(PY) -c "from amv_codegen.spec.reference import markdown; open('docs/model-file.md', 'w').write(markdown())"
 
 clean:
 	rm -rf build runs .pytest_cache

@@ -19,7 +19,8 @@ def _parser() -> argparse.ArgumentParser:
             "anything else is refused with exit status 2."
         ),
     )
-    p.add_argument("model", help="model TOML file (format: src/amv_codegen/models/pelican_2dof.toml)")
+    p.add_argument("model", help="model TOML file: every section and key with unit, default and range is in "
+                   "docs/model-file.md (example: src/amv_codegen/models/pelican_2dof.toml)")
     p.add_argument("--out", default="generated", help="output root; files go to OUT/<model name>/ (default: generated)")
     p.add_argument(
         "--parametric-inertia",

@@ -1,0 +1,186 @@
+"""The reference of the model file: every section and key with its type, unit, default and range.
+
+``docs/model-file.md`` is :func:`markdown` (``make docs`` writes it; ``tests/test_model_file_reference.py``
+fails when it is stale, and when a key the validators accept is missing here or a key listed here is
+not accepted).  Defaults of the simulator sections are read from the dataclasses themselves, so they
+cannot drift from the code.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import MISSING, dataclass, fields
+
+from amv_codegen.spec import integrators
+from amv_codegen.spec import model as model_spec
+from amv_codegen.spec.gains import GAIN_LAYOUT, Gains
+from amv_codegen.spec.limits import ControllerOptions, Limits
+from amv_codegen.spec.scenario import MAX_POSITION, Scenario
+
+__all__ = ["Key", "SECTIONS", "markdown"]
+
+_NO_DEFAULT = "required"
+
+
+@dataclass(frozen=True)
+class Key:
+    """One key of a model-file section."""
+
+    name: str
+    type: str
+    unit: str
+    default: str
+    allowed: str
+    doc: str
+
+
+def _fmt(value) -> str:
+    """A default as TOML would spell it."""
+    if value is None:
+        return "off"
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, str):
+        return f'"{value}"'
+    if isinstance(value, tuple):
+        return "[" + ", ".join(_fmt(v) for v in value) + "]"
+    return repr(float(value)) if isinstance(value, float) else repr(value)
+
+
+def _default(cls, name: str) -> str:
+    f = next(f for f in fields(cls) if f.name == name)
+    if f.default is not MISSING:
+        return _fmt(f.default)
+    return _fmt(f.default_factory()) if f.default_factory is not MISSING else _NO_DEFAULT
+
+
+L = model_spec.MAX_LENGTH
+_POS = f"each within +-{MAX_POSITION:g} m"
+
+#: section -> (what it is, its keys); the order of the document
+SECTIONS: dict[str, tuple[str, tuple[Key, ...]]] = {
+    "(top level)": ("The file's own keys and its sections.", (
+        Key("name", "string", "", "the file stem, made valid",
+            f"ASCII letters/digits in runs joined by single '_' or '-', starting with a letter, "
+            f"<= {model_spec.MAX_NAME_LENGTH} characters",
+            "the model's name; it becomes part of every C symbol (`amv_<name>_...`, '-' written as '__')"),
+        Key("base", "table", "", _NO_DEFAULT, "", "the floating base (frame B)"),
+        Key("joint", "array of tables", "", "none (no arm)", f"at most {model_spec.MAX_JOINTS}",
+            "the arm's joints, a serial chain from `base`"),
+        Key("link", "array of tables", "", "none", "one per joint child", "the arm's links"),
+        Key("end_effector", "table", "", _NO_DEFAULT, "", "the end-effector frame E"),
+        Key("environment", "table", "", "defaults below", "", "gravity"),
+        Key("actuator", "table", "", 'kind = "ideal"', "", "what the commands act through"),
+        Key("scenario", "table", "", "the paper's task", "", "the simulated task"),
+        Key("gains", "table", "", "the paper's gains", "", "the controller gains"),
+        Key("limits", "table", "", "all off", "", "command and reference limits"),
+        Key("controller", "table", "", "defaults below", "", "choices the paper leaves open"),
+    )),
+    "base": ("The floating base; frame B at its reference point (x forward, z up).", (
+        Key("mass", "number", "kg", _NO_DEFAULT, f"(0, {model_spec.MAX_MASS:g}]", "base mass"),
+        Key("inertia", "3 or 6 numbers", "kg m^2", _NO_DEFAULT,
+            f"principal moments [ixx, iyy, izz] or [ixx, iyy, izz, ixy, ixz, iyz]; positive definite, "
+            f"I1 + I2 >= I3, entries within +-{model_spec.MAX_INERTIA:g}", "inertia about the base's reference point, in B"),
+    )),
+    "joint": ("One `[[joint]]` per arm joint (URDF-style); together a serial chain from `base`.", (
+        Key("name", "string", "", _NO_DEFAULT, "non-empty", "joint name"),
+        Key("type", "string", "", _NO_DEFAULT, " or ".join(f'"{t}"' for t in model_spec.JOINT_TYPES), "joint type"),
+        Key("parent", "string", "", _NO_DEFAULT, '"base" or a link name', "the link it is attached to"),
+        Key("child", "string", "", _NO_DEFAULT, "a link name", "the link it moves"),
+        Key("origin_xyz", "3 numbers", "m", "[0.0, 0.0, 0.0]", f"each within +-{L:g} m",
+            "joint frame origin in the parent frame"),
+        Key("origin_rpy", "3 numbers", "rad", "[0.0, 0.0, 0.0]", "any", "joint frame orientation (roll, pitch, yaw)"),
+        Key("axis", "3 numbers", "1", _NO_DEFAULT, "non-zero (normalised)", "motion axis in the joint frame"),
+    )),
+    "link": ("One `[[link]]` per joint child.", (
+        Key("name", "string", "", _NO_DEFAULT, "non-empty", "link name"),
+        Key("mass", "number", "kg", _NO_DEFAULT, f"(0, {model_spec.MAX_MASS:g}]", "link mass"),
+        Key("com", "3 numbers", "m", _NO_DEFAULT, f"each within +-{L:g} m", "centre of mass in the link frame"),
+        Key("inertia", "6 numbers", "kg m^2", _NO_DEFAULT,
+            "[ixx, iyy, izz, ixy, ixz, iyz] about the centre of mass; positive definite, I1 + I2 >= I3",
+            "link inertia"),
+    )),
+    "end_effector": ("The end-effector frame E, fixed to the last link (or to `base` without an arm).", (
+        Key("parent", "string", "", _NO_DEFAULT, "the last link of the chain, or \"base\"", "where E is fixed"),
+        Key("origin_xyz", "3 numbers", "m", "[0.0, 0.0, 0.0]", f"each within +-{L:g} m", "E's origin in the parent frame"),
+        Key("origin_rpy", "3 numbers", "rad", "[0.0, 0.0, 0.0]", "any", "E's orientation in the parent frame"),
+    )),
+    "environment": ("The world.", (
+        Key("gravity", "number", "m/s^2", _fmt(model_spec.DEFAULT_GRAVITY), f"[0, {model_spec.MAX_GRAVITY:g}]",
+            "gravitational acceleration, along -z of the world"),
+    )),
+    "actuator": ("What the controller's commands act through (`contract/actuators.py`).", (
+        Key("kind", "string", "", '"ideal"', '"ideal"', "the paper's thrust along +z_B, three body moments and the "
+            "joint torques (eq. 9)"),
+    )),
+    "scenario": ("The simulated task (defaults: the paper's task).", (
+        Key("name", "string", "", _default(Scenario, "name"), "non-empty", "the run's label (run directory name)"),
+        Key("duration", "number", "s", _default(Scenario, "duration"), "> 0", "simulated time"),
+        Key("dt", "number", "s", _default(Scenario, "dt"), "> 0, dt * control_every <= duration", "integration step"),
+        Key("control_every", "integer", "1", _default(Scenario, "control_every"), ">= 1",
+            "integration steps per control period (the commands are held)"),
+        Key("integrator", "string", "", _default(Scenario, "integrator"), ", ".join(f'"{n}"' for n in integrators.NAMES),
+            "fixed-step integrator (`spec/integrators.py`)"),
+        Key("base_position0", "3 numbers", "m", _default(Scenario, "base_position0"), _POS, "initial base position, world"),
+        Key("base_euler0", "3 numbers", "rad", _default(Scenario, "base_euler0"), "initial tilt below 90 deg",
+            "initial base ZYX angles (yaw, pitch, roll)"),
+        Key("q0", "numbers", "rad (m prismatic)", "zeros", "one per joint", "initial joint coordinates"),
+        Key("dchi0", "numbers", "m/s, rad/s", "zeros", "6 + one per joint", "initial rates d(chi)/dt"),
+        Key("ee_position_desired", "3 numbers", "m", _default(Scenario, "ee_position_desired"), _POS,
+            "end-effector target position, world"),
+        Key("ee_euler_desired", "3 numbers", "rad", _default(Scenario, "ee_euler_desired"),
+            f"pitch in (-pi/2, pi/2); yaw, roll within +-{MAX_POSITION:g}", "end-effector target ZYX angles"),
+    )),
+    "gains": ("The gains of eq. (10)-(15), one sub-table per loop (`[gains.xy]`, ...); defaults: the paper's. "
+              "Signs as published: yaw `kp = -3` is stabilizing because the yaw command acts as `tau_z = -U_yaw`; "
+              "x-y `kp = [10, -10]` because the x channel gives the pitch demand and the y channel the roll demand "
+              "(a positive roll tilts the thrust towards -y). Per-joint gains take one number or one per joint.",
+              tuple(Key(f"{e.section}.{e.key}", "number" if e.size == 1 else ("numbers" if e.size == "nj"
+                                                                                else f"{e.size} numbers"),
+                        e.unit, _fmt(getattr(getattr(Gains(), e.section), e.key)), "clik.k > 0" if e.section == "clik"
+                        else "finite", e.doc) for e in GAIN_LAYOUT)),
+    "limits": ("Limits of commands and references; each is off unless given. When a limit clips, the period is "
+               "flagged `saturated`.", (
+        Key("thrust", "[min, max]", "N", _default(Limits, "thrust"), "min < max", "thrust range"),
+        Key("body_moment", "number or 3 numbers", "N m", _default(Limits, "body_moment"), "> 0",
+            "bound on |tau_x|, |tau_y|, |tau_z|"),
+        Key("tilt", "number", "rad", _default(Limits, "tilt"), "(0, pi/2)", "bound on the roll and pitch demands of eq. (13)"),
+        Key("joint_torque", "number or one per joint", "N m (N prismatic)", _default(Limits, "joint_torque"), "> 0",
+            "bound on |tau_i|"),
+        Key("joint_position", "[lower, upper] or one pair per joint", "rad (m prismatic)",
+            _default(Limits, "joint_position"), "lower < upper", "range of the joint references q*"),
+    )),
+    "controller": ("Choices the paper leaves open.", (
+        Key("gravity_compensation", "boolean", "", _default(ControllerOptions, "gravity_compensation"), "true/false",
+            "add the arm rows of g(chi) (eq. 8) to the joint torques of eq. (15)"),
+        Key("dls_threshold", "number", "1", _default(ControllerOptions, "dls_threshold"), "> 0",
+            "CLIK damped least squares below this smallest singular value of J_gamma"),
+        Key("dls_damping", "number", "1", _default(ControllerOptions, "dls_damping"), "> 0",
+            "lambda_max of the damped least squares"),
+    )),
+}
+
+
+def markdown() -> str:
+    """``docs/model-file.md``: the sections and keys as tables, with an example."""
+    out = ["# The model file (TOML)", "",
+           "Generated from `src/amv_codegen/spec/reference.py` by `make docs`; do not edit. A test fails when it is",
+           "stale or when it disagrees with what the validators accept. Units are SI; frames, angles and",
+           "ordering are in `docs/conventions.md`. Every invalid value is refused with one line naming the file,",
+           "the field and the value (exit status 2 from the command-line tools).", "",
+           "The bundled example is `src/amv_codegen/models/pelican_2dof.toml`.", ""]
+    for section, (what, keys) in SECTIONS.items():
+        title = section if section.startswith("(") else (f"[[{section}]]" if section in ("joint", "link") else f"[{section}]")
+        out += [f"## {title}", "", what, "", "| key | type | unit | default | allowed | meaning |",
+                "|---|---|---|---|---|---|"]
+        for k in keys:
+            out.append(f"| `{k.name}` | {k.type} | {k.unit} | {k.default} | {k.allowed} | {k.doc} |")
+        out.append("")
+    out += ["## Example", "", "```toml", 'name = "two_link"', "", "[base]", "mass = 1.5",
+            "inertia = [0.03, 0.03, 0.05]", "", "[[joint]]", 'name = "shoulder"', 'type = "revolute"', 'parent = "base"',
+            'child = "upper"', "origin_xyz = [0.0, 0.0, -0.05]", "axis = [0.0, 1.0, 0.0]", "", "[[link]]", 'name = "upper"',
+            "mass = 0.08", "com = [0.1, 0.0, 0.0]", "inertia = [1e-5, 3e-4, 3e-4, 0.0, 0.0, 0.0]", "", "[end_effector]",
+            'parent = "upper"', "origin_xyz = [0.2, 0.0, 0.0]", "", "[scenario]", "duration = 20.0",
+            "ee_position_desired = [0.5, 0.2, 1.8]", "", "[gains.yaw]", "kp = -3.0", "", "[limits]",
+            f"tilt = {math.radians(30):.4f}", "```", ""]
+    return "\n".join(out)
