@@ -361,3 +361,10 @@ def test_wrong_yaw_gain_sign_is_numerically_ok_but_not_converged(model):
 def test_a_diverged_run_is_not_converged(model):
     res = run(model=model, dt=0.01, integrator="rk4", duration=30.0)
     assert res.status == "diverged" and not res.converged()
+
+
+def test_gains_as_a_mapping_are_merged_over_the_defaults(model):
+    r = run(model=model, gains={"z": {"kp": 12.0}}, duration=0.05)
+    assert r.gains.z.kp == 12.0 and r.gains.z.kd == Gains().z.kd and r.gains.xy == Gains().xy
+    with pytest.raises(ConfigError, match=r"<arguments>: field 'gains.z.kq'"):
+        run(model=model, gains={"z": {"kq": 1.0}}, duration=0.05)

@@ -26,11 +26,12 @@ import math
 import time
 from dataclasses import replace
 from pathlib import Path
-from typing import Callable
+from typing import Callable, Mapping
 
 import numpy as np
 
 from amv_codegen.spec.scenario import check_pose_target
+from amv_codegen.spec.config import gains_from_dict
 from amv_codegen.spec.config import ConfigError, ControllerOptions, Gains, Limits, Scenario, SimConfig, config_from_spec, load_config, load_gains
 from amv_codegen.laws.hierarchy import HierarchicalController, Target
 from amv_codegen.contract import layouts
@@ -61,8 +62,10 @@ def _resolve_config(model, scenario, gains, limits, options) -> SimConfig:
     if gains is not None:
         if isinstance(gains, (str, Path)):
             gains = load_gains(gains, base=cfg.gains)
+        elif isinstance(gains, Mapping):  # {"z": {"kp": 12}}: the [gains] table's shape, over the defaults
+            gains = gains_from_dict(gains, source="<arguments>", base=cfg.gains)
         elif not isinstance(gains, Gains):
-            raise ConfigError(None, "gains", gains, "expected a Gains or a gains file path")
+            raise ConfigError(None, "gains", gains, "expected a Gains, a mapping like {'z': {'kp': 12}} or a gains file path")
         cfg = replace(cfg, gains=gains)
     if limits is not None:
         if not isinstance(limits, Limits):
@@ -176,8 +179,9 @@ def run(
         ``"rk4"``, ``"euler"`` or ``"semi_implicit_euler"``.
     target : array_like (3,) or (6,), or Target, optional
         EE target ``[x, y, z]`` (m) or ``[x, y, z, yaw, pitch, roll]`` (m, rad).
-    gains : Gains, str or Path, optional
-        Gains, or a gains file (:func:`amv_codegen.spec.config.load_gains`).
+    gains : Gains, mapping, str or Path, optional
+        Gains; a mapping of the ``[gains]`` table's shape (``{"z": {"kp": 12}}``) merged over the
+        model's gains; or a gains file (:func:`amv_codegen.spec.config.load_gains`).
     limits : Limits, optional
     options : ControllerOptions, optional
     progress : callable, optional
