@@ -275,8 +275,8 @@ def run_batch(
             raise ConfigError(exc.path, f"runs[{i}].{exc.field}", exc.value, exc.problem) from None
 
     max_rows = max(periods)
+    row_bytes = layouts.log_row_bytes(n, fields)
     one = loop.new_log(0)  # the log buffers' dtypes and columns
-    row_bytes = sum(one[f].dtype.itemsize * int(np.prod(one[f].shape[1:])) for f in fields)
     if row_bytes * max_rows * N > MAX_LOG_BYTES:
         raise ValueError(f"log: {row_bytes * max_rows * N / 2**30:.1f} GiB of logs (limit {MAX_LOG_BYTES / 2**30:.0f} GiB); "
                          "log fewer fields or run fewer/shorter scenarios per batch")

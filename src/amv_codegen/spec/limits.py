@@ -9,7 +9,7 @@ from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Mapping
 
-from amv_codegen.spec.validate import ConfigError, build, check, dataclass_values, is_number
+from amv_codegen.spec.validate import ConfigError, check, dataclass_values, is_number, section_from_dict
 
 __all__ = ["Limits", "ControllerOptions", "limits_from_dict", "options_from_dict"]
 
@@ -113,7 +113,6 @@ def _validate_limits(lim: Limits, src) -> None:
         put("joint_position", pairs[0] if single else pairs)
 
 
-_LIMIT_KEYS = [f.name for f in fields(Limits)]
 
 
 def limits_from_dict(data: Mapping, *, source: str | Path | None = None, base: Limits | None = None) -> Limits:
@@ -123,12 +122,7 @@ def limits_from_dict(data: Mapping, *, source: str | Path | None = None, base: L
     ------
     ConfigError
     """
-    base = base if base is not None else Limits()
-    data = check.table(source, "limits", data)
-    check.keys(source, "limits", data, _LIMIT_KEYS)
-    vals = dataclass_values(base)
-    vals.update(data)
-    return build(Limits, vals, source)
+    return section_from_dict(Limits, "limits", data, source=source, base=base if base is not None else Limits())
 
 
 # --------------------------------------------------------------------------- options
@@ -173,7 +167,6 @@ def _validate_options(o: ControllerOptions, src) -> None:
     object.__setattr__(o, "dls_damping", check.number(src, "controller.dls_damping", o.dls_damping, positive=True))
 
 
-_OPTION_KEYS = [f.name for f in fields(ControllerOptions)]
 
 
 def options_from_dict(
@@ -185,11 +178,6 @@ def options_from_dict(
     ------
     ConfigError
     """
-    base = base if base is not None else ControllerOptions()
-    data = check.table(source, "controller", data)
-    check.keys(source, "controller", data, _OPTION_KEYS)
-    vals = dataclass_values(base)
-    vals.update(data)
-    return build(ControllerOptions, vals, source)
+    return section_from_dict(ControllerOptions, "controller", data, source=source, base=base if base is not None else ControllerOptions())
 
 

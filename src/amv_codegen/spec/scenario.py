@@ -5,12 +5,12 @@ Defaults are the paper's task.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Mapping
 
 from amv_codegen.spec import integrators
-from amv_codegen.spec.validate import ConfigError, build, check, dataclass_values
+from amv_codegen.spec.validate import ConfigError, check, dataclass_values, section_from_dict
 
 __all__ = ["Scenario", "scenario_from_dict", "check_pose_target", "MAX_POSITION"]
 
@@ -123,7 +123,6 @@ def _validate_scenario(s: Scenario, src) -> None:
         raise ConfigError(src, "scenario.dt", s.dt, f"control period dt * control_every exceeds duration = {s.duration}")
 
 
-_SCENARIO_KEYS = [f.name for f in fields(Scenario)]
 
 
 def scenario_from_dict(data: Mapping, *, source: str | Path | None = None, base: Scenario | None = None) -> Scenario:
@@ -142,11 +141,6 @@ def scenario_from_dict(data: Mapping, *, source: str | Path | None = None, base:
     ------
     ConfigError
     """
-    base = base if base is not None else Scenario()
-    data = check.table(source, "scenario", data)
-    check.keys(source, "scenario", data, _SCENARIO_KEYS)
-    vals = dataclass_values(base)
-    vals.update(data)
-    return build(Scenario, vals, source)
+    return section_from_dict(Scenario, "scenario", data, source=source, base=base if base is not None else Scenario())
 
 

@@ -17,7 +17,7 @@ from dataclasses import fields
 from typing import Any, Iterable, Mapping
 
 __all__ = ["SpecError", "ConfigError", "Checks", "is_number", "number", "vector", "string", "table", "check_keys",
-           "per_joint", "dataclass_values", "validate_fields", "build"]
+           "per_joint", "dataclass_values", "validate_fields", "build", "section_from_dict"]
 
 
 class SpecError(ValueError):
@@ -187,6 +187,20 @@ def validate_fields(obj, prefix, check) -> None:
     """Check (and normalise, e.g. list -> tuple) every field of a frozen dataclass."""
     for f in fields(obj):
         object.__setattr__(obj, f.name, check(None, f"{prefix}.{f.name}", getattr(obj, f.name)))
+
+
+def section_from_dict(cls, section: str, data: Mapping, *, source, base):
+    """A section dataclass (``cls``) from its table: known keys only, the rest taken from ``base``.
+
+    The one reader of the flat configuration sections (``[scenario]``, ``[limits]``, ``[controller]``):
+    the table is checked, unknown keys are refused naming the allowed ones, and the values are
+    validated by the dataclass, with errors naming ``source``.
+    """
+    data = check.table(source, section, data)
+    check.keys(source, section, data, [f.name for f in fields(cls)])
+    vals = dataclass_values(base)
+    vals.update(data)
+    return build(cls, vals, source)
 
 
 def build(cls, vals: dict, source):
