@@ -194,7 +194,7 @@ def _defaults(v: SymbolicVehicle) -> list[tuple[str, str]]:
     n = v.n
 
     vals = params_values(
-        n, g, dt=cfg.scenario.control_period, limits=None, options=o, m_total=spec.total_mass,
+        n, g, dt=cfg.scenario.control_period, limits=cfg.limits, options=o, m_total=spec.total_mass,
         gravity=spec.gravity, payload=[0.0] * 4, inertial=inertial_defaults(spec) if v.inertial is not None else [],
         actuator=actuator_for(spec),
     )

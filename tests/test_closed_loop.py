@@ -158,7 +158,7 @@ def test_another_target_converges(model):
 
 def _closed_loop_map(model, gains, target, dt=1e-3):
     """One control period as a map of x = [chi, dchi, gamma_r, int_xy, int_z, int_yaw]."""
-    ctrl = HierarchicalController(model, gains, dt=dt)
+    ctrl = HierarchicalController(model, gains, dt=dt, limits=Limits())
     nq, ng = model.nq, 4 + model.n_joints
 
     def f(x):
@@ -264,10 +264,30 @@ def test_bad_arguments_raise_config_error(model):
 # --------------------------------------------------------------------------- configuration files
 
 
-def test_bundled_model_sections_are_the_paper_defaults(model):
+def test_bundled_model_sections_are_the_paper_defaults_with_the_vehicle_default_limits(model):
     from amv_codegen.spec.config import SimConfig, config_from_spec
+    from amv_codegen.spec.limits import Limits
 
-    assert config_from_spec(model.spec) == SimConfig()
+    cfg = config_from_spec(model.spec)
+    weight = model.spec.total_mass * model.spec.gravity
+    assert cfg == SimConfig(limits=Limits(thrust=(0.0, 2.0 * weight), tilt=math.pi / 4))
+    assert weight == pytest.approx(2.11 * 9.81)
+
+
+def test_default_limits_do_not_change_the_paper_scenario(model):
+    """On by default, the thrust and tilt limits never bind in the paper's task: its flight is bit for bit the unlimited one."""
+    limited = run(model=model, duration=30.0)
+    free = run(model=model, duration=30.0, limits={"thrust": False, "tilt": False})
+    assert limited.limits.thrust == (0.0, 2.0 * model.spec.total_mass * model.spec.gravity) and free.limits.thrust is None
+    assert not limited.saturated.any()
+    assert np.array_equal(limited.chi, free.chi) and np.array_equal(limited.thrust, free.thrust)
+
+
+def test_default_limits_bind_where_the_task_asks_too_much(model):
+    """A target 30 m away asks for more tilt than 45 deg: the default limit clips the demand and flags it."""
+    far = run(model=model, duration=2.0, target=[30.0, 0.5, 1.3816])
+    assert far.saturated.any() and far.status == "ok"
+    assert np.all(far.thrust >= 0.0) and np.all(far.thrust <= 2.0 * model.spec.total_mass * model.spec.gravity + 1e-9)
 
 
 def test_scenario_and_gains_files(tmp_path, model):
@@ -368,3 +388,16 @@ def test_gains_as_a_mapping_are_merged_over_the_defaults(model):
     assert r.gains.z.kp == 12.0 and r.gains.z.kd == Gains().z.kd and r.gains.xy == Gains().xy
     with pytest.raises(ConfigError, match=r"<arguments>: field 'gains.z.kq'"):
         run(model=model, gains={"z": {"kq": 1.0}}, duration=0.05)
+
+
+def test_limits_false_turns_a_default_limit_off_and_true_is_refused(tmp_path, model):
+    from amv_codegen.spec.config import config_from_spec, load_config
+
+    base = config_from_spec(model.spec)
+    f = tmp_path / "no_tilt_limit.toml"
+    f.write_text("[limits]\ntilt = false\nbody_moment = 2.0\n")
+    cfg = load_config(f, base=base)
+    assert cfg.limits.tilt is None and cfg.limits.body_moment == 2.0 and cfg.limits.thrust == base.limits.thrust
+    f.write_text("[limits]\nthrust = true\n")
+    with pytest.raises(ConfigError, match=r"no_tilt_limit\.toml.*limits\.thrust"):
+        load_config(f, base=base)

@@ -248,7 +248,7 @@ def perturbed_state(model, seed=4):
 
 def test_kdd_acceleration_is_forward_dynamics_of_its_commands(model):
     chi, dchi = perturbed_state(model)
-    ctrl = HierarchicalController(model, dt=1e-3)
+    ctrl = HierarchicalController(model, dt=1e-3, limits=Limits())
     ctrl.reset(chi + 0.02)  # gamma_r away from chi: nonzero errors and a large acceleration
     out = ctrl.step(chi, dchi, target=Target((0.8, 0.5, 1.4), (0.0, 0.0, 0.0)))
     u = model.input_matrix(chi) @ out.commands
@@ -261,7 +261,7 @@ def test_kdd_acceleration_is_forward_dynamics_of_its_commands(model):
 def test_hierarchy_commands_equal_laws_at_solved_acceleration(model):
     chi, dchi = perturbed_state(model, seed=5)
     dt = 1e-3
-    ctrl = HierarchicalController(model, dt=dt)
+    ctrl = HierarchicalController(model, dt=dt, limits=Limits())
     ctrl.reset(chi)
     st = ctrl.state
     st.gamma_r = gamma_from_chi(chi) + np.array([0.03, -0.02, 0.01, 0.004, 0.01, -0.02])
@@ -300,10 +300,10 @@ def test_hierarchy_commands_equal_laws_at_solved_acceleration(model):
 def test_kdd_loop_with_zero_kdd_is_plain_law(model):
     chi, dchi = perturbed_state(model, seed=6)
     gains = Gains(xy=XYGains(kdd=(0.0, 0.0)), z=ZGains(kdd=0.0))
-    ctrl = HierarchicalController(model, gains, dt=1e-3)
+    ctrl = HierarchicalController(model, gains, dt=1e-3, limits=Limits())
     ctrl.reset(chi + 0.01)
     out = ctrl.step(chi, dchi, target=Target((0.8, 0.5, 1.4)))
-    ctrl2 = HierarchicalController(model, dt=1e-3)
+    ctrl2 = HierarchicalController(model, dt=1e-3, limits=Limits())
     ctrl2.reset(chi + 0.01)
     out2 = ctrl2.step(chi, dchi, target=Target((0.8, 0.5, 1.4)))
     # the tau_z, joint torques do not involve the acceleration; thrust and tau_x, tau_y do
@@ -317,7 +317,7 @@ def test_kdd_loop_with_zero_kdd_is_plain_law(model):
 
 def test_reset_initialises_gamma_r_and_integrals(model):
     chi, dchi = perturbed_state(model)
-    ctrl = HierarchicalController(model, dt=1e-3)
+    ctrl = HierarchicalController(model, dt=1e-3, limits=Limits())
     ctrl.reset(chi + 0.01)
     ctrl.step(chi, dchi, target=Target((0.8, 0.5, 1.4)))
     assert ctrl.state.steps == 1 and ctrl.state.int_z != 0.0
@@ -331,7 +331,7 @@ def test_gravity_compensation_adds_arm_gravity_rows(model):
     target = Target((0.8, 0.5, 1.4))
     outs = []
     for on in (False, True):
-        ctrl = HierarchicalController(model, dt=1e-3, options=ControllerOptions(gravity_compensation=on))
+        ctrl = HierarchicalController(model, dt=1e-3, options=ControllerOptions(gravity_compensation=on), limits=Limits())
         ctrl.reset(chi)
         outs.append(ctrl.step(chi, dchi, target=target))
     assert np.allclose(outs[1].joint_torque - outs[0].joint_torque, model.gravity(chi)[6:], atol=1e-12)
@@ -340,7 +340,7 @@ def test_gravity_compensation_adds_arm_gravity_rows(model):
 def test_limits_saturate_and_keep_the_loop_exact(model):
     chi, dchi = perturbed_state(model, seed=8)
     target = Target((0.8, 0.5, 1.4))
-    free = HierarchicalController(model, dt=1e-3)
+    free = HierarchicalController(model, dt=1e-3, limits=Limits())
     free.reset(chi + 0.005)
     out_free = free.step(chi, dchi, target=target)
     assert not out_free.saturated

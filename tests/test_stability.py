@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from amv_codegen.runtime.model import load_model
-from amv_codegen.spec.config import Gains, config_from_spec
+from amv_codegen.spec.config import Gains, Limits, config_from_spec
 from amv_codegen.laws import ControllerState, HierarchicalController, Target
 from amv_codegen.spec.integrators import INTEGRATORS
 from amv_codegen.analysis.stability import ClosedLoopCasadi, analyse, find_equilibrium, fit_envelope_rate, loop_report, loop_systems, lyapunov, python_rhs, whole_loop
@@ -98,7 +98,7 @@ def test_sampled_map_matches_python_closed_loop_period(setup, model, integrator,
     cl = ClosedLoopCasadi(model, cfg.gains, target=tgt, dt=dt, control_every=control_every, integrator=integrator)
     rng = np.random.default_rng(3)
     x = x_eq + 0.02 * rng.standard_normal(cl.nx)
-    ctrl = HierarchicalController(model, cfg.gains, dt=dt)
+    ctrl = HierarchicalController(model, cfg.gains, dt=dt, limits=Limits())
     o = 2 * nq + 4 + n
     ctrl.state = ControllerState(gamma_r=x[2 * nq:o].copy(), int_xy=x[o:o + 2].copy(), int_z=x[o + 2], int_yaw=x[o + 3])
     out = ctrl.step(x[:nq], x[nq:2 * nq], target=tgt)

@@ -277,9 +277,10 @@ typedef struct {
 
 /* ------------------------------------------------------------------ controller */
 
-/* Fill p with the defaults: the model file's [gains], [controller] and the control
- * period of its [scenario] over the paper's values; no limits; no payload; m_total
- * and gravity of the model.  Returns p. */
+/* Fill p with the defaults: the model file's [gains], [controller], [limits] and the
+ * control period of its [scenario] over the paper's values; the limits default to
+ * thrust in [0, 2 m_total g] N and tilt demands within 45 deg (spec/limits.py);
+ * no payload; m_total and gravity of the model.  Returns p. */
 amv_pelican_2dof_params* amv_pelican_2dof_params_default(amv_pelican_2dof_params* p);
 
 /* Unpack the flat array v (AMV_PELICAN_2DOF_PARAMS_SIZE doubles, order of the

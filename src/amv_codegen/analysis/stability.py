@@ -43,7 +43,7 @@ The whole closed loop
     EE position error actually shows is compared with the decay rate fitted
     to the simulated EE error envelope.
 
-Limits are not modelled here (the paper's case has none); damped least
+Limits are not modelled here (the default ones do not bind in the paper's case); damped least
 squares in the CLIK is not modelled (the equilibrium is far from a
 singularity; ``sigma_min`` is reported).
 """
@@ -59,7 +59,7 @@ import numpy as np
 import scipy.linalg
 
 from amv_codegen.spec.integrators import get_integrator
-from amv_codegen.spec.config import GAIN_LAYOUT, ControllerOptions, Gains, per_joint
+from amv_codegen.spec.config import GAIN_LAYOUT, ControllerOptions, Gains, Limits, per_joint
 from amv_codegen.laws.clik import T_A_times, pose_error
 from amv_codegen.laws.hierarchy import ControllerState, HierarchicalController, Target, law_terms, tracking_errors
 
@@ -345,7 +345,8 @@ def python_rhs(model, gains: Gains, x, *, target: Target, dt: float = 1e-3,
     ixy, iz, iyaw = x[o:o + 2], x[o + 2], x[o + 3]
     e_h, ez, eyaw = tracking_errors(chi.tolist(), g.tolist())
     e_h = np.array(e_h)
-    ctrl = HierarchicalController(model, gains, dt=dt, options=options)
+    # limits off: this is the right-hand side of the unlimited laws ("Limits are not modelled here")
+    ctrl = HierarchicalController(model, gains, dt=dt, options=options, limits=Limits())
     ctrl.state = ControllerState(gamma_r=g.copy(), int_xy=ixy - e_h * dt, int_z=iz - ez * dt, int_yaw=iyaw - eyaw * dt)
     out = ctrl.step(chi, dchi, target=target)
     dg = (ctrl.state.gamma_r - g) / dt

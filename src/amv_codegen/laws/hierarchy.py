@@ -37,7 +37,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from amv_codegen.spec.config import ControllerOptions, Gains, Limits, per_joint
+from amv_codegen.spec.config import ControllerOptions, Gains, Limits, default_limits, per_joint
 from amv_codegen.contract.constants import (CRAMER_DET_THRESHOLD, MAX_ACTIVE_SET_ITERATIONS, MAX_MEASURED_COORDINATE,
                                             MAX_MEASURED_RATE, MAX_TARGET_PITCH, MIN_MEASURED_COS_TILT)
 from amv_codegen.contract.layouts import CTRL_STATUS
@@ -320,7 +320,8 @@ class HierarchicalController:
     dt : float
         Control period, s (keyword).
     limits : Limits, optional
-        Off when omitted.
+        The model's default limits when omitted (:func:`~amv_codegen.spec.limits.default_limits` of
+        its base + arm mass and gravity); ``Limits()`` turns every limit off.
     options : ControllerOptions, optional
         Defaults when omitted (no gravity compensation).
 
@@ -334,7 +335,7 @@ class HierarchicalController:
                  options: ControllerOptions | None = None):
         self.model = model
         self.gains = gains if gains is not None else Gains()
-        self.limits = limits if limits is not None else Limits()
+        self.limits = limits if limits is not None else default_limits(model.spec.total_mass, model.spec.gravity)
         self.options = options if options is not None else ControllerOptions()
         if not (dt > 0.0 and math.isfinite(dt)):
             raise ValueError(f"dt must be > 0, got {dt!r}")

@@ -44,7 +44,7 @@ from amv_codegen.contract.params import params_values
 from amv_codegen.spec import integrators
 from amv_codegen.runtime.compiled import compile_library, find_compiler
 from amv_codegen.runtime.model import verified_manifest
-from amv_codegen.spec.config import ControllerOptions, Gains, Limits
+from amv_codegen.spec.config import ControllerOptions, Gains, Limits, default_limits
 from amv_codegen.laws.hierarchy import ControllerState, ControlOutput, Target
 
 __all__ = [
@@ -126,7 +126,8 @@ def pack_params(model, gains: Gains | None = None, *, dt: float, limits: Limits 
     dt : float
         Control period, s.
     limits : Limits, optional
-        Off when omitted.
+        The model's default limits when omitted (:func:`~amv_codegen.spec.limits.default_limits` of
+        its base + arm mass and gravity); ``Limits()`` turns every limit off.
     options : ControllerOptions, optional
 
     Returns
@@ -136,6 +137,8 @@ def pack_params(model, gains: Gains | None = None, *, dt: float, limits: Limits 
     """
     n = int(model.n_joints)
     inertial = np.zeros(0) if model.inertial is None else np.asarray(model.inertial, dtype=float)
+    if limits is None:
+        limits = default_limits(model.spec.total_mass, model.spec.gravity)
     values = params_values(
         n, gains, dt=dt, limits=limits, options=options,
         m_total=model.total_mass, gravity=model.gravity_accel, payload=model.payload, inertial=inertial,
@@ -291,6 +294,8 @@ class CompiledController:
     dt : float
         Control period, s (keyword).
     limits : Limits, optional
+        The model's default limits when omitted (:func:`~amv_codegen.spec.limits.default_limits` of
+        its base + arm mass and gravity); ``Limits()`` turns every limit off.
     options : ControllerOptions, optional
 
     Attributes

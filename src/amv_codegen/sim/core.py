@@ -32,7 +32,8 @@ import numpy as np
 
 from amv_codegen.spec.scenario import check_pose_target
 from amv_codegen.spec.config import gains_from_dict
-from amv_codegen.spec.config import ConfigError, ControllerOptions, Gains, Limits, Scenario, SimConfig, config_from_spec, load_config, load_gains
+from amv_codegen.spec.config import (ConfigError, ControllerOptions, Gains, Limits, Scenario, SimConfig, config_from_spec,
+                                     limits_from_dict, load_config, load_gains, options_from_dict)
 from amv_codegen.laws.hierarchy import HierarchicalController, Target
 from amv_codegen.contract import layouts
 from amv_codegen.contract.constants import MAX_MEASURED_RATE, MAX_RUN_LOG_BYTES
@@ -68,12 +69,16 @@ def _resolve_config(model, scenario, gains, limits, options) -> SimConfig:
             raise ConfigError(None, "gains", gains, "expected a Gains, a mapping like {'z': {'kp': 12}} or a gains file path")
         cfg = replace(cfg, gains=gains)
     if limits is not None:
-        if not isinstance(limits, Limits):
-            raise ConfigError(None, "limits", limits, "expected a Limits")
+        if isinstance(limits, Mapping):  # {"tilt": 0.3, "thrust": False}: the [limits] table, over the model's
+            limits = limits_from_dict(limits, source="<arguments>", base=cfg.limits)
+        elif not isinstance(limits, Limits):
+            raise ConfigError(None, "limits", limits, "expected a Limits or a mapping like {'tilt': 0.3}")
         cfg = replace(cfg, limits=limits)
     if options is not None:
-        if not isinstance(options, ControllerOptions):
-            raise ConfigError(None, "options", options, "expected a ControllerOptions")
+        if isinstance(options, Mapping):  # the [controller] table, over the model's
+            options = options_from_dict(options, source="<arguments>", base=cfg.options)
+        elif not isinstance(options, ControllerOptions):
+            raise ConfigError(None, "options", options, "expected a ControllerOptions or a mapping like {'gravity_compensation': True}")
         cfg = replace(cfg, options=options)
     return cfg
 
@@ -182,8 +187,12 @@ def run(
     gains : Gains, mapping, str or Path, optional
         Gains; a mapping of the ``[gains]`` table's shape (``{"z": {"kp": 12}}``) merged over the
         model's gains; or a gains file (:func:`amv_codegen.spec.config.load_gains`).
-    limits : Limits, optional
-    options : ControllerOptions, optional
+    limits : Limits or mapping, optional
+        Replaces the model's limits (default: its ``[limits]`` over
+        :func:`~amv_codegen.spec.limits.default_limits`); a mapping of the ``[limits]`` table's
+        shape (``{"tilt": 0.3, "thrust": False}``) is merged over them.
+    options : ControllerOptions or mapping, optional
+        Likewise for ``[controller]``.
     progress : callable, optional
         ``progress(fraction)`` with fraction in [0, 1], called about 200 times.
     backend : {"c", "python"}

@@ -9,8 +9,10 @@ passed through untouched by :mod:`amv_codegen.spec.model` in
   published values (the paper's SIMULATION section, ``src/amv_codegen/models/pelican_2dof.toml``).
 * :class:`Scenario` -- the task: duration, step, initial state, EE target.
   The defaults are the paper's task.
-* :class:`Limits` -- optional actuator/reference limits; all off by default so
-  that the paper's case is reproduced exactly.
+* :class:`Limits` -- command and reference limits; a model's default is
+  :func:`~amv_codegen.spec.limits.default_limits` (thrust within
+  [0, 2 m_total g], tilt demands within 45 deg), which does not bind in the
+  paper's case, reproduced exactly.
 * :class:`ControllerOptions` -- choices the paper leaves open: arm gravity
   compensation (off, as published) and the CLIK damped-least-squares switch.
 
@@ -46,7 +48,7 @@ from amv_codegen.spec.gains import (
     gains_from_dict,
     gains_to_toml,
 )
-from amv_codegen.spec.limits import ControllerOptions, Limits, limits_from_dict, options_from_dict
+from amv_codegen.spec.limits import ControllerOptions, Limits, default_limits, limits_from_dict, options_from_dict
 from amv_codegen.spec.scenario import Scenario, scenario_from_dict
 from amv_codegen.spec.validate import ConfigError, SpecError, check, per_joint
 
@@ -70,6 +72,7 @@ __all__ = [
     "gains_from_dict",
     "scenario_from_dict",
     "limits_from_dict",
+    "default_limits",
     "options_from_dict",
     "config_from_dict",
     "config_from_spec",
@@ -148,12 +151,16 @@ def config_from_spec(spec, *, base: SimConfig | None = None) -> SimConfig:
     ----------
     spec : amv_codegen.spec.model.ModelSpec
     base : SimConfig, optional
+        Default: the paper's scenario and gains with the model's default limits
+        (:func:`~amv_codegen.spec.limits.default_limits` of its total mass and gravity).
 
     Raises
     ------
     ConfigError
         Names ``spec.source`` as the file.
     """
+    if base is None:
+        base = SimConfig(limits=default_limits(spec.total_mass, spec.gravity))
     return replace(config_from_dict(dict(spec.extra), source=spec.source, base=base), source=str(spec.source))
 
 

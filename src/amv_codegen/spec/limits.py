@@ -1,5 +1,14 @@
-"""Optional limits (``[limits]``, off by default) and the controller options the paper leaves
-open (``[controller]``: gravity compensation, the CLIK's damped least squares).
+"""Limits (``[limits]``) and the controller options the paper leaves open (``[controller]``:
+gravity compensation, the CLIK's damped least squares).
+
+A model's limits default to :func:`default_limits`: the thrust within
+``[0, DEFAULT_THRUST_TO_WEIGHT m_total g]`` and the tilt demands within
+``DEFAULT_TILT``, values every multirotor of this class can honour.  They do
+not bind in the paper's scenario (its thrust stays within 20.1-21.2 N of
+the 41.4 N bound, its base tilt below 0.5 deg), which is therefore flown
+bit for bit as without them.  A ``[limits]`` key set to ``false`` turns
+that limit off.  :class:`Limits` itself holds absolute values, ``None`` for
+off; ``Limits()`` is "everything off".
 """
 
 from __future__ import annotations
@@ -11,12 +20,20 @@ from typing import Mapping
 
 from amv_codegen.spec.validate import ConfigError, check, dataclass_values, is_number, section_from_dict
 
-__all__ = ["Limits", "ControllerOptions", "limits_from_dict", "options_from_dict"]
+__all__ = ["Limits", "ControllerOptions", "default_limits", "limits_from_dict", "options_from_dict",
+           "DEFAULT_THRUST_TO_WEIGHT", "DEFAULT_TILT"]
+
+#: Default thrust bound as a multiple of the vehicle's weight m_total g: rotors only push (minimum 0),
+#: and a thrust-to-weight ratio of 2 is the usual lower end for a multirotor that must manoeuvre
+#: (PX4 assumes hover at half thrust, MPC_THR_HOVER = 0.5).
+DEFAULT_THRUST_TO_WEIGHT = 2.0
+#: Default bound on the roll and pitch demands of eq. (13), rad: PX4's MPC_TILTMAX_AIR default, 45 deg.
+DEFAULT_TILT = math.pi / 4
 
 
 @dataclass(frozen=True)
 class Limits:
-    """Optional limits; every one is ``None`` (off) by default.
+    """Limits; every one is ``None`` (off) unless given (a model's defaults: :func:`default_limits`).
 
     When a limit is on, the command or reference is clipped and the period is
     flagged ``saturated`` in the log.  Limits on commands that enter the
@@ -115,13 +132,40 @@ def _validate_limits(lim: Limits, src) -> None:
 
 
 
+def default_limits(total_mass: float, gravity: float) -> Limits:
+    """The limits a model has unless its ``[limits]`` says otherwise.
+
+    Parameters
+    ----------
+    total_mass : float
+        m_total, kg (base + arm).
+    gravity : float
+        g, m/s^2.
+
+    Returns
+    -------
+    Limits
+        ``thrust = (0, DEFAULT_THRUST_TO_WEIGHT m_total g)`` N (off when ``m_total g`` is 0: there is
+        no weight to scale it by) and ``tilt = DEFAULT_TILT`` rad; the other limits off (their values
+        depend on actuators the ideal wrench does not describe).
+    """
+    weight = float(total_mass) * float(gravity)
+    thrust = (0.0, DEFAULT_THRUST_TO_WEIGHT * weight) if weight > 0.0 and math.isfinite(weight) else None
+    return Limits(thrust=thrust, tilt=DEFAULT_TILT)
+
+
 def limits_from_dict(data: Mapping, *, source: str | Path | None = None, base: Limits | None = None) -> Limits:
-    """Build :class:`Limits` from a ``[limits]`` table (missing keys keep ``base``, default off).
+    """Build :class:`Limits` from a ``[limits]`` table.
+
+    Missing keys keep ``base`` (default: everything off); a key set to ``false`` turns that
+    limit off (TOML has no null).
 
     Raises
     ------
     ConfigError
     """
+    if isinstance(data, Mapping):
+        data = {k: (None if v is False else v) for k, v in data.items()}
     return section_from_dict(Limits, "limits", data, source=source, base=base if base is not None else Limits())
 
 

@@ -14,7 +14,7 @@ from dataclasses import MISSING, dataclass, fields
 from amv_codegen.spec import integrators
 from amv_codegen.spec import model as model_spec
 from amv_codegen.spec.gains import GAIN_LAYOUT, Gains
-from amv_codegen.spec.limits import ControllerOptions, Limits
+from amv_codegen.spec.limits import DEFAULT_THRUST_TO_WEIGHT, DEFAULT_TILT, ControllerOptions, Limits
 from amv_codegen.spec.scenario import MAX_POSITION, Scenario
 
 __all__ = ["Key", "SECTIONS", "markdown"]
@@ -73,7 +73,7 @@ SECTIONS: dict[str, tuple[str, tuple[Key, ...]]] = {
         Key("actuator", "table", "", 'kind = "ideal"', "", "what the commands act through"),
         Key("scenario", "table", "", "the paper's task", "", "the simulated task"),
         Key("gains", "table", "", "the paper's gains", "", "the controller gains"),
-        Key("limits", "table", "", "all off", "", "command and reference limits"),
+        Key("limits", "table", "", "thrust and tilt on", "", "command and reference limits"),
         Key("controller", "table", "", "defaults below", "", "choices the paper leaves open"),
     )),
     "base": ("The floating base; frame B at its reference point (x forward, z up).", (
@@ -139,12 +139,16 @@ SECTIONS: dict[str, tuple[str, tuple[Key, ...]]] = {
                                                                                 else f"{e.size} numbers"),
                         e.unit, _fmt(getattr(getattr(Gains(), e.section), e.key)), "clik.k > 0" if e.section == "clik"
                         else "finite", e.doc) for e in GAIN_LAYOUT)),
-    "limits": ("Limits of commands and references; each is off unless given. When a limit clips, the period is "
-               "flagged `saturated`.", (
-        Key("thrust", "[min, max]", "N", _default(Limits, "thrust"), "min < max", "thrust range"),
+    "limits": ("Limits of commands and references. The thrust and tilt limits are on by default with values scaled "
+               "to the vehicle (`default_limits` in `spec/limits.py`; they do not bind in the paper's scenario); the "
+               "others are off unless given. Any key set to `false` turns that limit off. When a limit clips, the "
+               "period is flagged `saturated`.", (
+        Key("thrust", "[min, max] or false", "N", f"[0, {_fmt(DEFAULT_THRUST_TO_WEIGHT)} m_total g]", "min < max",
+            "thrust range (m_total: base + arm mass)"),
         Key("body_moment", "number or 3 numbers", "N m", _default(Limits, "body_moment"), "> 0",
             "bound on |tau_x|, |tau_y|, |tau_z|"),
-        Key("tilt", "number", "rad", _default(Limits, "tilt"), "(0, pi/2)", "bound on the roll and pitch demands of eq. (13)"),
+        Key("tilt", "number or false", "rad", f"{DEFAULT_TILT:.6g} (45 deg)", "(0, pi/2)",
+            "bound on the roll and pitch demands of eq. (13)"),
         Key("joint_torque", "number or one per joint", "N m (N prismatic)", _default(Limits, "joint_torque"), "> 0",
             "bound on |tau_i|"),
         Key("joint_position", "[lower, upper] or one pair per joint", "rad (m prismatic)",
