@@ -257,6 +257,33 @@ def test_packed_step_refusal_writes_safe_command_and_keeps_state_bytes(model, pa
     assert loop.ctrl_step(params, st, chi, dchi, tgt, out) == BAD_TARGET and st.tobytes() == state.tobytes()
 
 
+@pytest.mark.parametrize("field, index, value", [
+    ("z_kp", 0, NAN), ("xy_kd", 1, math.inf), ("dt", 0, 0.0), ("dt", 0, -1e-3), ("dt", 0, math.inf),
+    ("dls_damping", 0, 0.0), ("m_total", 0, -1.0), ("gravity", 0, -9.81), ("tilt", 0, 0.0), ("tilt", 0, NAN),
+    ("cmd_lo", 0, 50.0), ("cmd_hi", 3, NAN), ("cmd_hi", 0, -math.inf), ("q_lo", 1, math.inf),
+    ("payload", 0, math.inf),
+])
+def test_packed_params_out_of_their_domain_are_a_bad_argument_with_nothing_written(model, packed, field, index, value):
+    loop, params, state, chi, dchi, target = packed
+    bad = params.copy()
+    bad[loop.params_layout.slice(field)][index] = value
+    out = np.full(loop.output_layout.size, 7.0)
+    st = state.copy()
+    assert loop.ctrl_step(bad, st, chi, dchi, target, out) == STATUS["bad_argument"]
+    assert st.tobytes() == state.tobytes() and np.all(out == 7.0)
+    assert loop.ctrl_step(params, st, chi, dchi, target, out) == 0  # the valid parameters still run
+
+
+def test_packed_params_accept_infinite_bounds(model, packed):
+    """Limits off are +-inf bounds: allowed, unlike any other non-finite parameter."""
+    loop, params, state, chi, dchi, target = packed
+    free = params.copy()
+    for name, v in (("cmd_lo", -math.inf), ("cmd_hi", math.inf), ("tilt", math.inf), ("q_lo", -math.inf), ("q_hi", math.inf)):
+        free[loop.params_layout.slice(name)] = v
+    out = np.zeros(loop.output_layout.size)
+    assert loop.ctrl_step(free, state.copy(), chi, dchi, target, out) == 0 and np.all(np.isfinite(out))
+
+
 def test_packed_api_rejects_null_pointers_and_wrong_n_params(model, packed):
     loop, params, state, chi, dchi, target = packed
     bad_arg = STATUS["bad_argument"]

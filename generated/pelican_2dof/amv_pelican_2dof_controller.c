@@ -567,9 +567,73 @@ static void amv_pelican_2dof_params_unpack_all(amv_pelican_2dof_params* d, const
     for (i = 0; i < 4; ++i) d->payload[i] = v[AMV_PELICAN_2DOF_PARAMS_PAYLOAD + i];
 }
 
+/* A range [lo, hi]: lo <= hi, lo finite or -inf (off), hi finite or +inf (off). */
+static int amv_pelican_2dof_bounds_ok(double lo, double hi)
+{
+    return lo <= hi && (isfinite(lo) || lo < 0.0) && (isfinite(hi) || hi > 0.0);
+}
+
+/* Packed parameters can come from anywhere, so they are checked before use: every entry finite
+ * except the bounds that may be +-inf (cmd_lo, cmd_hi, tilt, q_lo, q_hi; not NaN either), dt,
+ * dls_threshold, dls_damping and m_total > 0, gravity >= 0, tilt > 0, each lower bound <= its upper
+ * (a lower bound +inf or an upper -inf refused).
+ * -1 (nothing written) otherwise. */
 int amv_pelican_2dof_params_unpack(amv_pelican_2dof_params* p, const double* v, long n)
 {
+    long i;
     if (n != AMV_PELICAN_2DOF_PARAMS_SIZE) return -1;
+    for (i = 0; i < AMV_PELICAN_2DOF_PARAMS_SIZE; ++i) {
+        if (v[i] != v[i]) return -1;
+    }
+    {
+        /* (offset, count) of the fields that must be finite: all but the bounds */
+        static const long finite[][2] = {
+            {AMV_PELICAN_2DOF_PARAMS_DT, 1},
+            {AMV_PELICAN_2DOF_PARAMS_RP_KP, 1},
+            {AMV_PELICAN_2DOF_PARAMS_RP_KD, 1},
+            {AMV_PELICAN_2DOF_PARAMS_YAW_KP, 1},
+            {AMV_PELICAN_2DOF_PARAMS_YAW_KI, 1},
+            {AMV_PELICAN_2DOF_PARAMS_YAW_KD, 1},
+            {AMV_PELICAN_2DOF_PARAMS_XY_KP, 2},
+            {AMV_PELICAN_2DOF_PARAMS_XY_KI, 2},
+            {AMV_PELICAN_2DOF_PARAMS_XY_KD, 2},
+            {AMV_PELICAN_2DOF_PARAMS_XY_KDD, 2},
+            {AMV_PELICAN_2DOF_PARAMS_Z_KP, 1},
+            {AMV_PELICAN_2DOF_PARAMS_Z_KI, 1},
+            {AMV_PELICAN_2DOF_PARAMS_Z_KD, 1},
+            {AMV_PELICAN_2DOF_PARAMS_Z_KDD, 1},
+            {AMV_PELICAN_2DOF_PARAMS_JOINT_KP, 2},
+            {AMV_PELICAN_2DOF_PARAMS_JOINT_KP1, 2},
+            {AMV_PELICAN_2DOF_PARAMS_JOINT_KD, 2},
+            {AMV_PELICAN_2DOF_PARAMS_CLIK_K, 6},
+            {AMV_PELICAN_2DOF_PARAMS_GRAVITY_COMPENSATION, 1},
+            {AMV_PELICAN_2DOF_PARAMS_DLS_THRESHOLD, 1},
+            {AMV_PELICAN_2DOF_PARAMS_DLS_DAMPING, 1},
+            {AMV_PELICAN_2DOF_PARAMS_HAS_LIMITS, 1},
+            {AMV_PELICAN_2DOF_PARAMS_HAS_Q_LIMITS, 1},
+            {AMV_PELICAN_2DOF_PARAMS_M_TOTAL, 1},
+            {AMV_PELICAN_2DOF_PARAMS_GRAVITY, 1},
+            {AMV_PELICAN_2DOF_PARAMS_PAYLOAD, 4},
+        };
+        unsigned long k;
+        for (k = 0; k < sizeof finite / sizeof finite[0]; ++k) {
+            for (i = finite[k][0]; i < finite[k][0] + finite[k][1]; ++i) {
+                if (!isfinite(v[i])) return -1;
+            }
+        }
+    }
+    if (!(v[AMV_PELICAN_2DOF_PARAMS_DT] > 0.0)) return -1;
+    if (!(v[AMV_PELICAN_2DOF_PARAMS_DLS_THRESHOLD] > 0.0)) return -1;
+    if (!(v[AMV_PELICAN_2DOF_PARAMS_DLS_DAMPING] > 0.0)) return -1;
+    if (!(v[AMV_PELICAN_2DOF_PARAMS_M_TOTAL] > 0.0)) return -1;
+    if (!(v[AMV_PELICAN_2DOF_PARAMS_TILT] > 0.0)) return -1;
+    if (!(v[AMV_PELICAN_2DOF_PARAMS_GRAVITY] >= 0.0)) return -1;
+    for (i = 0; i < AMV_PELICAN_2DOF_NU; ++i) {
+        if (!amv_pelican_2dof_bounds_ok(v[AMV_PELICAN_2DOF_PARAMS_CMD_LO + i], v[AMV_PELICAN_2DOF_PARAMS_CMD_HI + i])) return -1;
+    }
+    for (i = 0; i < AMV_PELICAN_2DOF_NJ; ++i) {
+        if (!amv_pelican_2dof_bounds_ok(v[AMV_PELICAN_2DOF_PARAMS_Q_LO + i], v[AMV_PELICAN_2DOF_PARAMS_Q_HI + i])) return -1;
+    }
     amv_pelican_2dof_params_unpack_all(p, v);
     return 0;
 }

@@ -67,8 +67,8 @@ STOP_REASONS = (
     ("coordinate_bound", 5, "some |chi_i| after the last written period exceeds max_abs_coordinate"),
     ("rate_bound", 6, "some |dchi_i| after the last written period exceeds max_abs_rate"),
     ("numerical_error", 7, "a generated kernel failed or the mass matrix was exactly singular"),
-    ("bad_argument", 8, "an argument is invalid (NULL pointer, n_periods < 1, control_every < 1, dt <= 0, "
-                        "unknown integrator, log too short)"),
+    ("bad_argument", 8, "an argument is invalid (NULL pointer, parameters out of their domain, n_periods < 1, "
+                        "control_every < 1, dt <= 0, unknown integrator, log too short)"),
 )
 
 #: What one control period returned (C ``ctrl_step``, ``ctrl_step_packed``, ``ctrl_reset_packed``;
@@ -85,8 +85,9 @@ CTRL_STATUS = (
                       "out = the safe command, state unchanged"),
     ("numerical_error", -1, "a kernel failed, the mass matrix was exactly singular or the Jacobian not finite; "
                             "out is incomplete (the struct state may have advanced, the packed state is not written)"),
-    ("bad_argument", -2, "a NULL pointer, n_params != PARAMS_SIZE, or a packed state whose steps is not a finite "
-                         "non-negative integer below LONG_MAX; nothing written"),
+    ("bad_argument", -2, "a NULL pointer, n_params != PARAMS_SIZE, packed parameters out of their domain (a NaN, "
+                         "a non-finite gain, dt <= 0, a lower bound above its upper), or a packed state whose steps "
+                         "is not a finite non-negative integer below LONG_MAX; nothing written"),
 )
 
 
