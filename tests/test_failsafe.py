@@ -38,6 +38,7 @@ from amv_codegen.laws.hierarchy import STATUS, input_status  # noqa: E402
 from amv_codegen.runtime.firmware import FirmwareController  # noqa: E402
 from amv_codegen.runtime.loop import CompiledController, load_loop, pack_params, pack_target  # noqa: E402
 from amv_codegen.sim import run  # noqa: E402
+from amv_codegen.spec.config import Gains  # noqa: E402
 
 pytestmark = pytest.mark.tools("gcc")
 
@@ -464,3 +465,22 @@ def test_cm4_refused_samples_leave_the_trajectory_bit_identical(model, fw_dir, t
     for i, case in where.items():
         assert rc[i] == BAD_MEASUREMENT, case
         assert np.array_equal(got[i], want.astype(np.float32).astype(float)), (case, got[i])
+
+
+def test_rollout_stops_input_refused_on_a_target_the_controller_refuses(model):
+    """A packed target past the controller's bounds (sim.run checks its own targets first) stops the
+    rollout with input_refused after one row holding the safe command; nothing diverges silently."""
+    from amv_codegen.sim import compiled_loop
+    from amv_codegen.spec.config import Scenario
+
+    loop = load_loop(model)
+    scn = Scenario(duration=0.01)
+    chi0 = np.zeros(model.nq)
+    chi0[2] = 2.0
+    params, config, sim, n = compiled_loop.prepare_run(loop, model, Gains(), scn, chi0, np.zeros(model.nq))
+    tgt = pack_target(Target([0.5, 0.0, 1.5], [0.0, 0.5 * math.pi, 0.0]))  # pitch +-pi/2: refused
+    log = loop.new_log(n)
+    assert loop.rollout(params, config, tgt, sim, log, n) == "input_refused"
+    rows = int(sim[loop.sim_layout.offsets["k"]])
+    assert rows == 1 and log["thrust"][0] == model.total_mass * model.gravity_accel
+    assert np.all(log["body_moment"][0] == 0.0) and np.all(log["joint_torque"][0] == 0.0)

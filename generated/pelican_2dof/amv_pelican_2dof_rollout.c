@@ -222,9 +222,11 @@ int amv_pelican_2dof_rollout(const amv_pelican_2dof_params* p, const amv_pelican
             m.chi[i] = s->chi[i];
             m.dchi[i] = s->dchi[i];
         }
-        if (amv_pelican_2dof_ctrl_step_sc(p, &s->ctrl, &m, sc, t, &c)) return AMV_PELICAN_2DOF_STOP_NUMERICAL_ERROR;
+        why = amv_pelican_2dof_ctrl_step_sc(p, &s->ctrl, &m, sc, t, &c);
+        if (why < 0) return AMV_PELICAN_2DOF_STOP_NUMERICAL_ERROR;
         amv_pelican_2dof_write_row(p, log, k, (double)k * Tc, s, sc, &c);
         s->k = k + 1;
+        if (why > 0) return AMV_PELICAN_2DOF_STOP_INPUT_REFUSED; /* the row holds the safe command */
         if (k == cfg->n_periods - 1) return AMV_PELICAN_2DOF_STOP_DONE;
         for (i = 0; i < AMV_PELICAN_2DOF_NU; ++i) sum += c.commands[i];
         if (!isfinite(sum)) return AMV_PELICAN_2DOF_STOP_NONFINITE_COMMAND;

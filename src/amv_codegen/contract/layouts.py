@@ -69,6 +69,8 @@ STOP_REASONS = (
     ("numerical_error", 7, "a generated kernel failed or the mass matrix was exactly singular"),
     ("bad_argument", 8, "an argument is invalid (NULL pointer, parameters out of their domain, n_periods < 1, "
                         "control_every < 1, dt <= 0, unknown integrator, log too short)"),
+    ("input_refused", 9, "the controller refused the last written period's input (a CTRL_STATUS > 0: the state "
+                         "or the target outside the controller's bounds); its row holds the safe command"),
 )
 
 #: What one control period returned (C ``ctrl_step``, ``ctrl_step_packed``, ``ctrl_reset_packed``;

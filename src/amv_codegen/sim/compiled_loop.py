@@ -107,6 +107,8 @@ def run_compiled(model, cfg: SimConfig, scn, tgt: Target, chi0: np.ndarray, dchi
         t_last = float(log["t"][rows - 1])
         if reason == "nonfinite_command":
             divergence = f"t = {t_last:.4f} s: non-finite control command"
+        elif reason == "input_refused":
+            divergence = f"t = {t_last:.4f} s: the controller refused its input (state or target outside its bounds)"
         else:
             why = check_state(st["chi"], st["dchi"], state_names(n)) or reason.replace("_", " ")
             divergence = f"t = {t_last + Tc:.4f} s: {why}"

@@ -45,6 +45,9 @@ from amv_codegen.sim.result import Result, check_state, make_result, state_names
 
 __all__ = ["run"]
 
+#: controller status code -> name (contract/layouts.CTRL_STATUS), for the divergence message
+CTRL_STATUS_NAMES = {code: name for name, code, _ in layouts.CTRL_STATUS}
+
 # --------------------------------------------------------------------------- inputs
 
 
@@ -269,13 +272,16 @@ def run(
     report_every = max(1, N // 200)
     for k in range(N):
         out = ctrl.step(chi, dchi, target=tgt)
-        if out.status:  # the loop feeds the true state and a checked target: as the C rollout, stop
-            raise RuntimeError(f"the controller refused its input at t = {k * Tc:.4f} s (status {out.status})")
         st = ctrl.state
         for buf, row in per_period:
             buf[k] = row(chi, dchi, out, st)
         c = out.commands
         cmd_log[k] = c
+        if out.status:  # as the C rollout (stop input_refused): the row holds the safe command
+            status, rows = "diverged", k + 1
+            divergence = (f"t = {t_log[k]:.4f} s: the controller refused its input "
+                          f"({CTRL_STATUS_NAMES.get(out.status, out.status)}: state or target outside its bounds)")
+            break
         if progress is not None and k % report_every == 0:
             progress(k / N)
         if k == N - 1:
