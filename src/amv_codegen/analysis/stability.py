@@ -56,7 +56,6 @@ from pathlib import Path
 
 import casadi as ca
 import numpy as np
-import scipy.linalg
 
 from amv_codegen.spec.integrators import get_integrator
 from amv_codegen.spec.config import GAIN_LAYOUT, ControllerOptions, Gains, per_joint
@@ -375,6 +374,40 @@ def find_equilibrium(cl: ClosedLoopCasadi, x0, *, tol: float = 1e-12, max_iter: 
 # --------------------------------------------------------------------------- Lyapunov
 
 
+def _solve_lyapunov(A: np.ndarray, Q: np.ndarray) -> np.ndarray:
+    """``P`` with ``A^T P + P A = -Q``, by the Kronecker form ``(A^T (x) I + I (x) A^T) vec(P) = -vec(Q)``.
+
+    The loops of eq. (16) have at most six states (a 36 x 36 system), so the
+    dense solve is exact to rounding and keeps SciPy out of the runtime
+    install.  ``A`` Hurwitz makes the system non-singular (no two
+    eigenvalues of ``A`` sum to zero).
+
+    Parameters
+    ----------
+    A, Q : ndarray, shape (n, n)
+
+    Returns
+    -------
+    ndarray, shape (n, n)
+    """
+    n = A.shape[0]
+    eye = np.eye(n)
+    K = np.kron(A.T, eye) + np.kron(eye, A.T)  # row-major vec: vec(X P Y) = (X (x) Y^T) vec(P)
+    return np.linalg.solve(K, -Q.reshape(n * n)).reshape(n, n)
+
+
+def _block_diag(blocks) -> np.ndarray:
+    """The block-diagonal matrix of square ``blocks`` (shapes (m_i, m_i)), shape (sum m_i, sum m_i)."""
+    n = sum(b.shape[0] for b in blocks)
+    out = np.zeros((n, n))
+    k = 0
+    for b in blocks:
+        m = b.shape[0]
+        out[k:k + m, k:k + m] = b
+        k += m
+    return out
+
+
 def lyapunov(A, Q=None) -> dict:
     """``P`` of ``A^T P + P A = -Q`` and the quantities of eqs. (17)-(21).
 
@@ -388,7 +421,7 @@ def lyapunov(A, Q=None) -> dict:
     """
     A = np.asarray(A, dtype=float)
     Q = np.eye(A.shape[0]) if Q is None else np.asarray(Q, dtype=float)
-    P = scipy.linalg.solve_continuous_lyapunov(A.T, -Q)
+    P = _solve_lyapunov(A, Q)
     P = 0.5 * (P + P.T)
     ev = np.linalg.eigvalsh(P)
     lq = float(np.linalg.eigvalsh(0.5 * (Q + Q.T)).min())
@@ -801,7 +834,7 @@ def composite_check(cl: ClosedLoopCasadi, x_eq, reports) -> dict:
     if not np.isfinite(cond) or cond > 1e12:
         return {"applicable": False, "why": f"loop coordinates not independent (cond {cond:.3g})"}
     Az = T @ cl.jac(x_eq) @ np.linalg.inv(T)
-    P = scipy.linalg.block_diag(*[r.lyap["P"] for r in reports])
+    P = _block_diag([r.lyap["P"] for r in reports])
     M = Az.T @ P + P @ Az
     M = 0.5 * (M + M.T)
     ev = np.linalg.eigvalsh(M)

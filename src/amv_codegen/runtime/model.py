@@ -25,23 +25,38 @@ from amv_codegen.contract.signatures import expected_signatures, inertial_count
 from amv_codegen.runtime.compiled import CasadiFunction, bind_c_function, compile_library, find_compiler, warn_no_compiler
 from amv_codegen.spec.model import ModelFileError, ModelSpec, load_model_spec
 
-__all__ = ["load_model", "Model", "GeneratedModelError", "verified_manifest", "default_model_dir", "BUNDLED_MODEL"]
+__all__ = ["load_model", "Model", "GeneratedModelError", "verified_manifest", "default_model_dir", "BUNDLED_MODEL",
+           "BUNDLED_DIR"]
 
 BUNDLED_MODEL = "pelican_2dof"
 
 
+#: The bundled models, inside the package: ``amv_codegen/generated/<model>/``.  In a checkout
+#: (and an editable install) ``src/amv_codegen/generated`` is a symbolic link to the
+#: repository's ``generated/``, where ``make derive`` writes; a wheel carries a copy (package
+#: data), so one path serves both layouts.
+BUNDLED_DIR = Path(__file__).resolve().parent.parent / "generated"
+
+
 def default_model_dir() -> Path:
-    """``generated/pelican_2dof`` of this checkout (override with ``$AMV_CODEGEN_GENERATED``)."""
+    """The bundled benchmark, ``amv_codegen/generated/pelican_2dof`` (override the root with ``$AMV_CODEGEN_GENERATED``).
+
+    In a checkout that is the repository's ``generated/pelican_2dof`` (through
+    the link ``src/amv_codegen/generated``), returned resolved so that
+    messages name the directory ``make derive`` writes; in a regular install
+    it is the copy inside the installed package.
+    """
     root = os.environ.get("AMV_CODEGEN_GENERATED")
-    base = Path(root) if root else Path(__file__).resolve().parents[3] / "generated"
-    return base / BUNDLED_MODEL
+    return (Path(root) if root else BUNDLED_DIR.resolve()) / BUNDLED_MODEL
 
 
 def _resolve(path: str | Path | None) -> Path:
     if path is None:
         d = default_model_dir()
         if not (d / "MANIFEST.json").exists():
-            raise FileNotFoundError(f"bundled model not found at {d}: run `make derive`")
+            hint = ("the link src/amv_codegen/generated -> ../../generated is missing or not a link (a checkout "
+                    "without symbolic links?)" if BUNDLED_DIR.is_file() else "run `make derive`")
+            raise FileNotFoundError(f"bundled model not found at {d}: {hint}")
         return d
     d = Path(path)
     if (d / "MANIFEST.json").exists():
