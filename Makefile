@@ -1,15 +1,22 @@
 # amv-codegen: model file -> derive/ -> generated/ -> src/amv_codegen/ -> run directory.
-# Every target sets up .venv itself (python3 -m venv + pip install -e .[dev]).
+# Every target sets up .venv itself (python3 -m venv + pip install -e), with only what it needs:
+#   the runtime (pip install -e .)           make sim, stability, docs
+#   + derive    (pip install -e '.[derive]') make derive, firmware, check-generated, tune
+#                                            (tune derives the --parametric-inertia model it checks)
+#   + dev       (pip install -e '.[dev]')    make test, bench (dev includes derive)
+# One .venv, one stamp per level; a larger install also stamps the levels it includes.
 
 PYTHON3 ?= python3
 VENV    := .venv
 PY      := $(VENV)/bin/python
-STAMP   := $(VENV)/.installed
+RUNTIME := $(VENV)/.installed-runtime
+DERIVE  := $(VENV)/.installed-derive
+DEV     := $(VENV)/.installed-dev
 MODEL   ?= src/amv_codegen/models/pelican_2dof.toml
 OUT     ?= generated
 PYTEST_ARGS ?=
 
-.PHONY: venv derive firmware check-generated test sim stability tune bench clean help
+.PHONY: venv derive firmware check-generated test sim stability tune bench docs clean help
 
 help:
 	@echo "make sim              run the paper's scenario on the bundled benchmark (amv-sim)"
@@ -22,15 +29,26 @@ help:
 	@echo "make bench            run the benchmarks, write BENCHMARKS.md"
 	@echo "make docs             regenerate docs/model-file.md from the specification code"
 
-venv: $(STAMP)
+venv: $(DEV)
 
-$(STAMP): pyproject.toml
+# $(call install,EXTRAS,STAMP FILES): the editable install with EXTRAS ("" or "[derive]" ...), then the stamps
+define install
 	test -x $(PY) || $(PYTHON3) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
-	$(PY) -m pip install --quiet -e '.[dev]'
-	touch $(STAMP)
+	$(PY) -m pip install --quiet -e '.$(1)'
+	touch $(2)
+endef
 
-derive: $(STAMP)
+$(RUNTIME): pyproject.toml
+	$(call install,,$(RUNTIME))
+
+$(DERIVE): pyproject.toml
+	$(call install,[derive],$(DERIVE) $(RUNTIME))
+
+$(DEV): pyproject.toml
+	$(call install,[dev],$(DEV) $(DERIVE) $(RUNTIME))
+
+derive: $(DERIVE)
 	$(PY) -m derive $(MODEL) --out $(OUT)
 
 # derive writes generated/<model>/firmware/ too; this target also checks that it
@@ -38,26 +56,26 @@ derive: $(STAMP)
 firmware: derive
 	$(PY) -m derive.firmware_check $(OUT)/$$($(PY) -c "from amv_codegen.spec.model import load_model_spec as l; print(l('$(MODEL)').name)")/firmware
 
-check-generated: $(STAMP)
+check-generated: $(DERIVE)
 	$(PY) -m derive.check $(MODEL) --against $(OUT)
 
-test: $(STAMP)
+test: $(DEV)
 	bash scripts/install-system-tools.sh
 	$(PY) -m pytest $(PYTEST_ARGS)
 
-sim: $(STAMP)
+sim: $(RUNTIME)
 	$(PY) -m amv_codegen.sim
 
-stability: $(STAMP)
+stability: $(RUNTIME)
 	$(PY) -m amv_codegen.cli.stability
 
-tune: $(STAMP)
+tune: $(DERIVE)
 	$(PY) -m amv_codegen.cli.tune
 
-bench: $(STAMP)
+bench: $(DEV)
 	$(PY) -m bench
 
-docs: $(STAMP)
+docs: $(RUNTIME)
 	$(PY) -c "from amv_codegen.spec.reference import markdown; open('docs/model-file.md', 'w').write(markdown())"
 
 clean:
