@@ -26,7 +26,8 @@ from pathlib import Path
 import pytest
 
 from amv_codegen import sim
-from amv_codegen.runtime.model import BUNDLED_MODEL
+from amv_codegen.runtime import model as runtime_model
+from amv_codegen.runtime.model import BUNDLED_MODEL, default_model_dir, load_model
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -115,6 +116,26 @@ def _run(installed, *argv, block=True, **kw):
 def _package_files(root: Path) -> dict:
     return {p.relative_to(root).as_posix(): (p.stat().st_size, p.stat().st_mtime_ns)
             for p in sorted(root.rglob("*")) if p.is_file() and "__pycache__" not in p.parts}
+
+
+def test_bundled_model_of_a_checkout_is_generated_through_the_package_link(monkeypatch):
+    monkeypatch.delenv("AMV_CODEGEN_GENERATED", raising=False)
+    link = ROOT / "src" / "amv_codegen" / "generated"
+    assert link.is_symlink() and os.readlink(link) == "../../generated"  # relative: survives a copy or a clone
+    assert default_model_dir() == (ROOT / "generated" / BUNDLED_MODEL).resolve()
+    assert load_model().directory == ROOT.resolve() / "generated" / BUNDLED_MODEL
+
+
+def test_missing_bundled_model_names_the_directory_and_the_remedy(monkeypatch, tmp_path):
+    monkeypatch.setenv("AMV_CODEGEN_GENERATED", str(tmp_path))
+    with pytest.raises(FileNotFoundError, match=f"bundled model not found at {tmp_path / BUNDLED_MODEL}: run `make derive`"):
+        load_model()
+    monkeypatch.delenv("AMV_CODEGEN_GENERATED")
+    stand_in = tmp_path / "generated"  # what a checkout without symbolic links has: a file holding the target
+    stand_in.write_text("../../generated")
+    monkeypatch.setattr(runtime_model, "BUNDLED_DIR", stand_in)
+    with pytest.raises(FileNotFoundError, match="link src/amv_codegen/generated -> ../../generated is missing"):
+        load_model()
 
 
 def test_wheel_holds_the_runtime_c_the_templates_the_generator_and_the_bundled_models(wheel):
