@@ -378,7 +378,7 @@ def _solve_lyapunov(A: np.ndarray, Q: np.ndarray) -> np.ndarray:
     """``P`` with ``A^T P + P A = -Q``, by the Kronecker form ``(A^T (x) I + I (x) A^T) vec(P) = -vec(Q)``.
 
     The loops of eq. (16) have at most six states (a 36 x 36 system), so the
-    dense solve is exact to rounding and keeps SciPy out of the runtime
+    dense solve is accurate to rounding and keeps SciPy out of the runtime
     install.  ``A`` Hurwitz makes the system non-singular (no two
     eigenvalues of ``A`` sum to zero).
 
