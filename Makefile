@@ -20,7 +20,7 @@ help:
 	@echo "make firmware         derive, incl. generated/<model>/firmware/ (embeddable C99, float/double)"
 	@echo "make check-generated  fail with a diff if generated/ is stale"
 	@echo "make bench            run the benchmarks, write BENCHMARKS.md"
-	@echo "make docs             regenerate docs/model-file.md from the specification code"
+	@echo "make docs             regenerate docs/model-file.md and README's log table from the code"
 
 venv: $(STAMP)
 
@@ -59,6 +59,7 @@ bench: $(STAMP)
 
 docs: $(STAMP)
 	$(PY) -c "from amv_codegen.spec.reference import markdown; open('docs/model-file.md', 'w').write(markdown())"
+	$(PY) -c "from amv_codegen.sim.io import readme_with_log_table as r; t = open('README.md').read(); open('README.md', 'w').write(r(t))"
 
 clean:
 	rm -rf build runs .pytest_cache

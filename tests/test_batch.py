@@ -12,13 +12,15 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+from amv_codegen.contract import layouts
 from amv_codegen.spec.config import ConfigError, Gains
 from amv_codegen.sim import BatchResult, run, run_batch
 from amv_codegen.runtime import loop as compiled_loop
 
 pytestmark = pytest.mark.tools("cc")
 
-FIELDS = ("t", "chi", "dchi", "gamma_r", "thrust", "body_moment", "joint_torque", "ee_pos", "ee_euler")
+#: Every array of a run's log, in Result's vocabulary (what log="all" keeps).
+FIELDS = tuple(a.name for a in layouts.LOG_ARRAYS)
 TARGETS = [[0.77587, 0.5, 1.3816], [0.70, 0.45, 1.30], [0.80, 0.55, 1.42, 0.2, 0.0, 0.0], [0.75, 0.48, 1.35]]
 
 
@@ -36,12 +38,42 @@ def test_batch_equals_serial_runs_bit_for_bit(model):
         assert np.array_equal(res.chi[i], r.chi[-1]) and np.array_equal(res.dchi[i], r.dchi[-1])
         assert np.array_equal(res.ee_pos[i], r.ee_pos[-1])
         assert res.t_final[i] == pytest.approx(r.t[-1], abs=1e-12)
-        for name in FIELDS:
+        assert set(res.logs) == set(FIELDS)
+        for name in FIELDS:  # the same names, types and values as the Result (also the derived EE errors)
             got = res.logs[name][i, : res.rows[i]]
             want = getattr(r, name)
-            assert np.array_equal(got.reshape(want.shape), want), name
-        assert np.array_equal(res.logs["dls_active"][i, : res.rows[i]].astype(bool), r.dls_active)
-        assert np.array_equal(res.logs["saturation"][i, : res.rows[i]] != 0, r.saturated)
+            assert got.dtype == want.dtype and np.array_equal(got.reshape(want.shape), want), name
+
+
+def test_log_names_are_the_result_vocabulary(model):
+    res = run_batch(targets=TARGETS[:2], model=model, duration=0.2, log=("ee_pos_err", "saturated"))
+    assert set(res.logs) == {"ee_pos_err", "saturated"}  # the EE pose it is computed from is not returned
+    assert res.logs["saturated"].dtype == bool
+    r = _serial(model, 1, 0.2)
+    assert np.array_equal(res.logs["ee_pos_err"][1, : res.rows[1]], r.ee_pos_err)
+    # the C member's name is not a second vocabulary: refused, with the name to use
+    with pytest.raises(ValueError, match="'saturation' is the array 'saturated'"):
+        run_batch(targets=TARGETS[:1], model=model, duration=0.05, log=("saturation",))
+
+
+def test_settling_times_per_run_equal_the_results(model):
+    # 70 s: the paper's target settles under 1 cm at ~63 s, not yet under 1 mm; the last run diverges (5 ms step)
+    scen = [{"target": TARGETS[0]}, {"target": TARGETS[1]}, {"target": TARGETS[2]}, {"target": TARGETS[3], "dt": 0.005}]
+    res = run_batch(scen, model=model, duration=70.0, log=("ee_pos_err",))
+    assert res.status[3] == "diverged"
+    for threshold in (0.01, 0.001, 0.5):
+        got = res.settling_time(threshold)
+        assert got.shape == (4,)
+        for i, item in enumerate(scen):
+            want = run(model=model, duration=70.0, **item).settling_time(threshold)
+            if want is None:
+                assert np.isnan(got[i]), (threshold, i)
+            else:
+                assert got[i] == want, (threshold, i)
+    t_1cm = res.settling_time(0.01)
+    assert 60.0 < t_1cm[0] < 65.0 and np.isnan(t_1cm[3]) and np.isnan(res.settling_time(0.001)[0])
+    with pytest.raises(ValueError, match="ee_pos_err"):
+        run_batch(targets=TARGETS[:1], model=model, duration=0.05).settling_time(0.01)
 
 
 def test_thread_count_does_not_change_results(model):
@@ -113,7 +145,7 @@ def test_errors(model):
         run_batch(targets=TARGETS[:2], payloads=[0.1], model=model)
     with pytest.raises(ValueError, match="threads"):
         run_batch(targets=TARGETS[:1], model=model, threads=0)
-    with pytest.raises(ValueError, match="unknown field"):
+    with pytest.raises(ValueError, match="unknown array"):
         run_batch(targets=TARGETS[:1], model=model, log=("nope",))
     with pytest.raises(ValueError, match="unknown key"):
         run_batch([{"tagret": [1, 2, 3]}], model=model)

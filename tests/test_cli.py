@@ -98,8 +98,10 @@ def real_run():
 # --------------------------------------------------------------------------- io
 
 
-def test_write_run_writes_the_three_files(real_run, tmp_path):
-    paths = simio.write_run(real_run, tmp_path / "a" / "b")
+def test_write_run_writes_the_log_and_summary_and_csv_only_on_request(real_run, tmp_path):
+    assert set(simio.write_run(real_run, tmp_path / "plain")) == {"log.npz", "summary.json"}
+    assert not (tmp_path / "plain" / "log.csv").exists()
+    paths = simio.write_run(real_run, tmp_path / "a" / "b", csv=True)
     assert set(paths) == {"log.npz", "log.csv", "summary.json"}
     for p in paths.values():
         assert p.is_file() and p.stat().st_size > 0
@@ -112,7 +114,7 @@ def test_npz_has_exact_names_shapes_and_values(real_run, tmp_path):
     assert n == 201
     simio.write_run(res, tmp_path)
     with np.load(tmp_path / "log.npz") as z:
-        assert set(z.files) == set(ARRAY_NAMES)
+        assert set(z.files) == {*ARRAY_NAMES, simio.LOG_METADATA_KEY}
         assert z["t"].shape == (n,)
         assert z["chi"].shape == (n, 8) and z["dchi"].shape == (n, 8)
         assert z["gamma_r"].shape == (n, 6)
@@ -133,7 +135,7 @@ def test_csv_header_and_exact_round_trip(real_run, tmp_path):
     res.thrust[3] = 0.1 + 0.2  # needs all 17 digits
     res.body_moment[4, 1] = 1e-300
     res.dls_active[5] = res.saturated[6] = True  # both flags take both values
-    simio.write_run(res, tmp_path)
+    simio.write_run(res, tmp_path, csv=True)
     lines = (tmp_path / "log.csv").read_text().splitlines()
     header = lines[0].split(",")
     expected = (
@@ -162,7 +164,7 @@ def test_csv_header_and_exact_round_trip(real_run, tmp_path):
 
 def test_csv_without_arm_joints(tmp_path):
     res = synthetic_result(n_rows=10, n_joints=0)
-    simio.write_run(res, tmp_path)
+    simio.write_run(res, tmp_path, csv=True)
     header = (tmp_path / "log.csv").read_text().splitlines()[0].split(",")
     assert not any(h.startswith("joint_torque") for h in header)
     assert "chi_5" in header and "chi_6" not in header
@@ -181,10 +183,12 @@ def test_summary_json_is_the_strict_json_of_the_summary(real_run, tmp_path):
     assert data["status"] == "ok" and data["divergence"] is None
     assert data["final_ee_pos_err_norm_m"] is None and data["final_ee_pos_err_m"][0] is None
     assert data["time_below_1cm_s"] is None
-    assert data["peak_abs_q_rad"] == pytest.approx(np.abs(res.chi[:, 6:]).max(axis=0).tolist())
+    assert data["peak_abs_q"] == pytest.approx(np.abs(res.chi[:, 6:]).max(axis=0).tolist())
+    assert data["joint_units"] == ["rad", "rad"]
     assert data["wall_time_s"] == res.wall_time > 0
     assert data["duration_s"] == 0.2 and data["integrator"] == "rk4"
-    assert any("gravity compensation" in note for note in data["notes"])
+    # 0.2 s into the run the error is the transient: the arm's sag explains nothing yet
+    assert not any("gravity compensation" in note for note in data["notes"])
 
 
 def test_json_safe_nested():
@@ -228,7 +232,7 @@ def test_csv_bytes_are_the_repr_formatting_of_a_real_run(real_run, tmp_path):
     # every layout repr has: 17 digits, tiny and huge exponents, the positional/scientific switches, -0, non-finite
     res.thrust[:9] = [0.1 + 0.2, 1e-300, 1e16, 1e-5, 1e-4, 123456789012345.6, -0.0, np.nan, -np.inf]
     res.dls_active[5] = res.saturated[6] = True
-    simio.write_run(res, tmp_path)
+    simio.write_run(res, tmp_path, csv=True)
     assert (tmp_path / "log.csv").read_bytes() == _repr_csv(res)
 
 
@@ -253,21 +257,23 @@ def test_failed_write_leaves_the_incomplete_marker_and_no_partial_file(real_run,
 
     monkeypatch.setattr(simio, "write_csv", disk_full_midway)
     with pytest.raises(OSError, match="No space"):
-        simio.write_run(real_run, out, figures=True)
-    assert sorted(p.name for p in out.iterdir()) == ["INCOMPLETE", "log.npz"]  # no log.csv, no RUN.json
+        simio.write_run(real_run, out, figures=True, csv=True)
+    # no log.csv, no RUN.json
+    assert sorted(p.name for p in out.iterdir()) == ["INCOMPLETE", "log.npz", "summary.json"]
     monkeypatch.undo()
     # the interrupted directory is this tool's: a new run replaces it and completes it
-    simio.write_run(real_run, out)
+    simio.write_run(real_run, out, csv=True)
     assert sorted(p.name for p in out.iterdir()) == ["RUN.json", "log.csv", "log.npz", "summary.json"]
     assert (out / "log.csv").read_bytes() == _repr_csv(real_run)
 
 
 def test_reused_run_directory_keeps_no_file_of_the_previous_run(real_run, tmp_path):
     out = tmp_path / "run"
-    simio.write_run(real_run, out, figures=True)
-    assert set(json.loads((out / "RUN.json").read_text())["files"]) == {*simio.RUN_FILES, *plots.FIGURE_FILES}
-    simio.write_run(real_run, out)  # no figures this time: the old ones must go
-    assert sorted(p.name for p in out.iterdir()) == ["RUN.json", "log.csv", "log.npz", "summary.json"]
+    simio.write_run(real_run, out, figures=True, csv=True)
+    assert set(json.loads((out / "RUN.json").read_text())["files"]) == {*simio.RUN_FILES, simio.CSV_FILE,
+                                                                         *plots.FIGURE_FILES}
+    simio.write_run(real_run, out)  # no figures and no CSV this time: the old ones must go
+    assert sorted(p.name for p in out.iterdir()) == ["RUN.json", "log.npz", "summary.json"]
     assert json.loads((out / "RUN.json").read_text()) == {"tool": "amv-codegen", "files": list(simio.RUN_FILES)}
 
 
@@ -288,7 +294,7 @@ def test_directory_with_user_files_is_refused_untouched(real_run, tmp_path, user
 
 def test_subdirectory_under_a_recorded_name_is_refused_untouched(real_run, tmp_path):
     out = tmp_path / "run"
-    simio.write_run(real_run, out)
+    simio.write_run(real_run, out, csv=True)
     (out / "log.csv").unlink()
     (out / "log.csv").mkdir()
     (out / "log.csv" / "mine.txt").write_text("keep")
@@ -369,7 +375,7 @@ def test_plot_labels_titles_and_units():
     assert [line.get_label() for line in ax4[0].get_lines()] == ["$e_x$", "$e_y$", "$e_z$", r"$\|e_p\|$"]
 
     f5 = plots.figure_ee_attitude_error(res)
-    (ax5,) = f5.axes
+    ax5, zoom, log5 = f5.axes
     assert "Figure 5" in ax5.get_title()
     assert "[mrad]" in ax5.get_ylabel()  # errors of a few mrad are drawn in mrad
     labels = [line.get_label() for line in ax5.get_lines()]
@@ -377,6 +383,16 @@ def test_plot_labels_titles_and_units():
     # the pitch curve is the error scaled to mrad
     y = ax5.get_lines()[1].get_ydata()
     assert np.min(y) == pytest.approx(1e3 * res.ee_euler_err[:, 1].min())
+    # yaw and roll can lie on each other: yaw is dashed, above a wider solid roll
+    yaw, roll = ax5.get_lines()[0], ax5.get_lines()[2]
+    assert yaw.get_linestyle() != "-" and roll.get_linestyle() == "-"
+    assert roll.get_linewidth() > yaw.get_linewidth() and yaw.get_zorder() > roll.get_zorder()
+    # the transient panel shows the first TRANSIENT_WINDOW seconds, the third the magnitudes on a log scale
+    assert zoom.get_xlim() == pytest.approx((0.0, plots.TRANSIENT_WINDOW))
+    assert zoom.get_lines()[1].get_xdata().max() <= plots.TRANSIENT_WINDOW
+    assert log5.get_yscale() == "log"
+    magnitude = 1e3 * np.abs(res.ee_euler_err[:, 0])  # zero has no logarithm: a gap
+    np.testing.assert_allclose(log5.get_lines()[0].get_ydata(), np.where(magnitude > 0, magnitude, np.nan))
 
     fb = plots.figure_base_and_joints(res)
     axp, axa, axq = fb.axes
@@ -387,8 +403,8 @@ def test_plot_labels_titles_and_units():
 def test_attitude_figure_switches_to_rad_for_large_errors():
     res = synthetic_result()
     res.ee_euler_err = res.ee_euler_err + np.array([0.0, 0.0, 0.5])
-    (ax,) = plots.figure_ee_attitude_error(res).axes
-    assert "[rad]" in ax.get_ylabel()
+    axes = plots.figure_ee_attitude_error(res).axes
+    assert all("[rad]" in ax.get_ylabel() for ax in axes)
 
 
 def test_plots_of_a_diverged_run_without_joints(tmp_path):
@@ -482,7 +498,10 @@ def test_summary_table_from_arrays():
     assert "q1 " in text and "q2 " in text
     rtf = res.t[-1] / res.wall_time
     assert f"{rtf:.1f}x" in text and "0.250 s" in text
-    assert "note: the joint PD (15) has no gravity compensation" in text
+    # the run converged: its final error is partly the arm's sag, and the note says so, with its numbers
+    assert res.converged()
+    assert f"note: part of the final EE error ({1e3 * norm[-1]:.2g} mm" in text
+    assert "no gravity compensation" in text and "--gravity-compensation" in text
 
 
 def test_summary_table_of_a_run_that_does_not_settle(real_run):
@@ -583,8 +602,9 @@ def short_run(tmp_path_factory):
 def test_short_run_exit_and_files(short_run):
     proc, out = short_run
     assert proc.returncode == 0, proc.stderr
-    for name in ("log.npz", "log.csv", "summary.json", *plots.FIGURE_FILES):
+    for name in ("log.npz", "summary.json", *plots.FIGURE_FILES):
         assert (out / name).is_file(), name
+    assert not (out / "log.csv").exists()  # only with --csv
     for name in plots.FIGURE_FILES:
         assert _is_png(out / name), name
     assert "Traceback" not in proc.stderr
@@ -594,8 +614,8 @@ def test_short_run_log_arrays(short_run):
     _, out = short_run
     n = 1001
     with np.load(out / "log.npz") as z:
-        assert set(z.files) == set(ARRAY_NAMES)
-        shapes = {k: z[k].shape for k in z.files}
+        assert set(z.files) == {*ARRAY_NAMES, simio.LOG_METADATA_KEY}
+        shapes = {k: z[k].shape for k in ARRAY_NAMES}
         t = z["t"]
         chi, err, ee_pos = z["chi"], z["ee_pos_err"], z["ee_pos"]
         eul_err = z["ee_euler_err"]
@@ -614,12 +634,6 @@ def test_short_run_log_arrays(short_run):
     norm = np.linalg.norm(err, axis=1)
     assert norm[-1] < norm[0]  # moving towards the target
 
-    header = (out / "log.csv").read_text().splitlines()[0].split(",")
-    assert header[0] == "t" and "chi_7" in header and "gamma_r_5" in header and "joint_torque_1" in header
-    table = np.loadtxt(out / "log.csv", delimiter=",", skiprows=1)
-    assert table.shape == (n, len(header))
-    np.testing.assert_array_equal(table[:, header.index("chi_2")], chi[:, 2])
-
 
 def test_short_run_summary_and_table(short_run):
     proc, out = short_run
@@ -628,12 +642,13 @@ def test_short_run_summary_and_table(short_run):
     assert s["gravity_compensation"] is False
     assert s["final_ee_pos_err_norm_m"] > 0.1  # 1 s into a ~100 s convergence
     assert s["time_below_1cm_s"] is None
-    assert any("gravity compensation" in note for note in s["notes"])
+    # 1 s in, the error is the transient's: the note on the arm's sag would explain nothing
+    assert not any("gravity compensation" in note for note in s["notes"])
     text = proc.stdout
     for label in ("final EE position error", "final EE attitude error", "EE error stays < 1 cm from",
                   "EE error stays < 1 mm from", "peak tilt", "peak |joint angle|", "wall time", "real-time factor"):
         assert label in text, label
-    assert "note: the joint PD (15) has no gravity compensation" in text
+    assert "gravity compensation" not in text
     assert f"{s['final_ee_pos_err_norm_m']:.3e} m" in text
 
 
@@ -731,10 +746,9 @@ def test_divergence_exit_3_still_writes_log(tmp_path):
     with np.load(out / "log.npz") as z:
         n = z["t"].shape[0]
         assert 1 <= n < 201  # stopped early, rows up to the divergence
-        assert set(z.files) == set(ARRAY_NAMES)
+        assert set(z.files) == {*ARRAY_NAMES, simio.LOG_METADATA_KEY}
         assert z["chi"].shape == (n, 8)
         assert np.all(np.isfinite(z["chi"]))
-    assert len((out / "log.csv").read_text().splitlines()) == 1 + n
     for name in plots.FIGURE_FILES:
         assert _is_png(out / name), name
 

@@ -101,9 +101,9 @@ def test_paper_log_consistency(paper, model):
     assert paper.thrust[0] == pytest.approx(model.total_mass * model.gravity_accel, rel=0.05)
     s = paper.summary()
     for key in ("final_ee_pos_err_m", "final_ee_euler_err_rad", "time_below_1cm_s", "time_below_1mm_s",
-                "peak_tilt_rad", "peak_abs_q_rad", "wall_time_s", "real_time_factor", "notes"):
+                "peak_tilt_rad", "peak_abs_q", "joint_units", "wall_time_s", "real_time_factor", "notes"):
         assert key in s
-    assert s["real_time_factor"] > 0 and len(s["peak_abs_q_rad"]) == n
+    assert s["real_time_factor"] > 0 and len(s["peak_abs_q"]) == n and s["joint_units"] == ["rad"] * n
 
 
 def test_gravity_compensation_removes_residual(paper, paper_gc):

@@ -16,7 +16,7 @@ def test_integrals_are_logged_and_agree_between_backends(tmp_path):
     assert rc.integrals[1, 0] > 0 and abs(rc.integrals[1, 0] - 2 * rc.integrals[0, 0]) < 1e-4
     from amv_codegen.sim.io import write_run
 
-    write_run(rc, tmp_path)
+    write_run(rc, tmp_path, csv=True)
     with np.load(tmp_path / "log.npz") as z:
         assert np.array_equal(z["integrals"], rc.integrals)
     header = (tmp_path / "log.csv").read_text().splitlines()[0]

@@ -105,8 +105,8 @@ def build_parser() -> argparse.ArgumentParser:
         prog=PROG,
         description=(
             "Simulate the aerial manipulation vehicle under the paper's hierarchical controller "
-            "(CLIK -> position/attitude PIDs -> joint PD) and write a run directory with log.npz, "
-            "log.csv, summary.json and the paper's Figures 4 and 5. With no options: the paper's "
+            "(CLIK -> position/attitude PIDs -> joint PD) and write a run directory with log.npz (the "
+            "full-rate log), summary.json and the paper's Figures 4 and 5 (log.csv with --csv). With no options: the paper's "
             "scenario on the bundled benchmark (pelican_2dof, 120 s at dt = 1 ms, RK4)."
         ),
         epilog=(
@@ -160,6 +160,17 @@ def build_parser() -> argparse.ArgumentParser:
         "directory.",
     )
     p.add_argument("--no-plots", action="store_true", help="do not write the PNG figures")
+    p.add_argument(
+        "--csv", action="store_true",
+        help="also write log.csv, the log as a text table (one header row; floats as repr, flags 0/1), every "
+        "control period unless --csv-every says otherwise. Off by default: text is slow and large (the 120 s "
+        "run: ~5 s, 115 MB); log.npz always holds the full-rate log.",
+    )
+    p.add_argument(
+        "--csv-every", metavar="N", type=_positive_int, default=None,
+        help="write log.csv (implies --csv) with every N-th control period only (rows 0, N, 2N, ...); "
+        "default 1. log.npz, the figures and the summary still use every period.",
+    )
     p.add_argument("--quiet", action="store_true", help="print only errors: no progress bar, no summary table")
     p.add_argument(
         "--gravity-compensation", action="store_true",
@@ -280,7 +291,8 @@ def summary_rows(result) -> list[tuple[str, str]]:
     list of (label, value text)
         Final EE position error (norm and components, m), final EE attitude
         error (yaw, pitch, roll, mrad), time until the EE position error stays
-        under 1 cm and 1 mm, peak tilt of the base, peak joint angles, wall
+        under 1 cm and 1 mm, peak tilt of the base, peak joint coordinates (rad for
+        revolute joints, m for prismatic ones), wall
         time, real-time factor, the status (numerical health) and the task outcome
         (converged or not, with the tolerances used).
     """
@@ -304,9 +316,10 @@ def summary_rows(result) -> list[tuple[str, str]]:
         rows.append((f"EE error stays < {label} from", "not reached" if ts is None else f"{ts:.2f} s"))
     tilt = summary["peak_tilt_rad"]
     rows.append(("peak tilt", f"{tilt:.4g} rad ({math.degrees(tilt):.3g} deg)"))
-    peaks = summary["peak_abs_q_rad"]
-    if peaks:
-        rows.append(("peak |joint angle|", ", ".join(f"q{j + 1} {p:.4g}" for j, p in enumerate(peaks)) + " rad"))
+    peaks, units = summary["peak_abs_q"], summary["joint_units"]
+    if peaks:  # a prismatic joint's coordinate is a length
+        label = "peak |joint angle|" if set(units) == {"rad"} else "peak |joint coordinate|"
+        rows.append((label, ", ".join(f"q{j + 1} {p:.3g} {u}" for j, (p, u) in enumerate(zip(peaks, units)))))
     wall = summary["wall_time_s"]
     if math.isfinite(wall) and wall > 0:
         rows.append(("wall time", f"{wall:.3f} s"))
@@ -433,6 +446,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             if args.target is not None or args.backend != "c":
                 raise BadInput("--batch runs its own targets in C: do not combine it with --target or --backend python")
             batch_targets = read_targets(args.batch)
+            if args.csv or args.csv_every is not None:
+                raise BadInput("--csv and --csv-every apply to single runs: --batch writes no per-run logs")
         elif args.threads is not None:
             raise BadInput("--threads applies to --batch only")
         model = _load_model(model_dir)
@@ -487,7 +502,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         if out_dir is None:  # made only now: a run that never started leaves no directory behind
             out_dir = new_run_dir(scenario.name)
-        write_run(result, out_dir, figures=not args.no_plots)
+        write_run(result, out_dir, figures=not args.no_plots, csv=args.csv or args.csv_every is not None,
+                  csv_every=args.csv_every or 1)
     except RunDirError as exc:  # checked before the run; something else wrote into it meanwhile
         _err(f"--out: {exc}")
         return EXIT_BAD_INPUT

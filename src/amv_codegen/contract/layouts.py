@@ -47,6 +47,9 @@ __all__ = [
     "LOG_FIELDS",
     "LogField",
     "LOG_WRITE_ORDER",
+    "LogArray",
+    "LOG_ARRAYS",
+    "log_array",
     "LOG_DTYPES",
     "log_row_bytes",
     "COMMANDS",
@@ -348,6 +351,85 @@ LOG_FIELDS = (
              "(the values its law used)", _INTEGRALS_C,
              lambda chi, dchi, out, st: (st.int_xy[0], st.int_xy[1], st.int_z, st.int_yaw)),
 )
+
+@dataclass(frozen=True)
+class LogArray:
+    """One array of a run's log as Python sees it: the one vocabulary of the log.
+
+    Its ``name`` is the :class:`~amv_codegen.sim.result.Result` attribute, the
+    ``log.npz`` key, the name ``run_batch(log=...)`` takes and the prefix of its
+    ``log.csv`` columns.
+
+    Attributes
+    ----------
+    name : str
+    cols : int or str
+        Columns per row (int or symbolic size, as :attr:`LogField.cols`).
+    kind : str
+        ``"float"`` (float64) or ``"bool"`` (a C flag or bit mask, true when non-zero).
+    unit, doc : str
+    field : str
+        The :class:`LogField` it is read from (itself, or the one it is derived from).
+    derived : bool
+        Computed in Python from ``field`` and the target, not logged by C.
+    """
+
+    name: str
+    cols: int | str
+    kind: str
+    unit: str
+    doc: str
+    field: str
+    derived: bool = False
+
+
+#: Python name of a C log member where they differ: the C mask of clipped limits is the bool ``saturated``.
+_PYTHON_NAME = {"saturation": "saturated"}
+_PYTHON_DOC = {"saturation": "a limit clipped a command or reference in the period"}
+#: Arrays derived from a logged field and the target (written after the field they come from).
+_DERIVED = {
+    "ee_euler": (
+        LogArray("ee_pos_err", 3, "float", "m (world)", "end-effector position error p_ed - p_e, the target minus ee_pos",
+                 "ee_pos", True),
+        LogArray("ee_euler_err", 3, "float", "rad", "end-effector attitude error phi_ed - phi_e (yaw, pitch, roll), "
+                 "wrapped to (-pi, pi]", "ee_euler", True),
+    ),
+}
+
+
+def _log_arrays() -> tuple:
+    floats, flags = [], []
+    for f in LOG_FIELDS:
+        if f.ctype == "double":
+            floats.append(LogArray(f.name, f.cols, "float", f.unit, f.doc, f.name))
+            floats.extend(_DERIVED.get(f.name, ()))
+        else:
+            flags.append(LogArray(_PYTHON_NAME.get(f.name, f.name), f.cols, "bool", "bool",
+                                  _PYTHON_DOC.get(f.name, f.doc), f.name))
+    return tuple(floats + flags)
+
+
+#: Every array of a run's log, in ``log.csv`` column order (the float arrays in :data:`LOG_FIELDS`
+#: order, each derived one after its field, then the flags): ``Result`` attributes, ``log.npz`` keys,
+#: ``run_batch(log=...)`` names.
+LOG_ARRAYS: tuple[LogArray, ...] = _log_arrays()
+
+
+def log_array(name: str) -> LogArray:
+    """The :class:`LogArray` called ``name``.
+
+    Raises
+    ------
+    KeyError
+        Unknown name; the message lists the known ones (and says so when ``name`` is
+        the C member of an array with another Python name, ``saturation``).
+    """
+    for a in LOG_ARRAYS:
+        if a.name == name:
+            return a
+    hint = f" (the C log member {name!r} is {_PYTHON_NAME[name]!r})" if name in _PYTHON_NAME else ""
+    raise KeyError(f"unknown log array {name!r}{hint}; known: {', '.join(a.name for a in LOG_ARRAYS)}")
+
 
 #: numpy dtype of each C element type of a log buffer.
 LOG_DTYPES = {"double": np.dtype(np.float64), "int": np.dtype(np.intc), "unsigned long": np.dtype(ctypes.c_ulong)}

@@ -11,8 +11,11 @@ of running the scenarios one after the other with ``sim.run(backend="c")``
 (see ``csrc/batch.c`` and ``tests/test_batch.py``).
 
 By default only the final state of each run is kept (a full log of 1000 runs
-of 10 s at 1 kHz would take ~3 GB); ``log=("ee_pos", ...)`` keeps full-rate
-logs of the named fields of :data:`amv_codegen.contract.layouts.LOG_FIELDS`.
+of 10 s at 1 kHz would take ~3 GB); ``log=("ee_pos_err", ...)`` keeps full-rate
+logs of the named arrays, in the vocabulary of ``Result`` and ``log.npz``
+(:data:`amv_codegen.contract.layouts.LOG_ARRAYS`: ``saturated`` is a bool,
+``ee_pos_err`` and ``ee_euler_err`` are derived from the logged EE pose), and
+:meth:`BatchResult.settling_time` gives every run's settling time from them.
 """
 
 from __future__ import annotations
@@ -32,6 +35,7 @@ from amv_codegen.sim import compiled_loop
 from amv_codegen.spec.config import ConfigError
 from amv_codegen.sim.core import _check_per_joint, _initial_state, _override, _resolve_config, _target
 from amv_codegen.runtime.compiled import CSRC, compile_library
+from amv_codegen.laws.rotations import wrap_angle
 
 __all__ = ["BatchResult", "run_batch", "batch_library"]
 
@@ -83,8 +87,13 @@ class BatchResult:
     targets : ndarray, shape (N, 6)
         ``[x, y, z, yaw, pitch, roll]`` of each run.
     logs : dict
-        ``{field: ndarray (N, max_rows[, cols])}`` for the fields asked with
-        ``log``; row ``k`` of run ``i`` is valid for ``k < rows[i]``.
+        ``{name: ndarray (N, max_rows[, cols])}`` for the arrays asked with
+        ``log`` (names, units and types as the ``Result`` attributes of
+        :data:`amv_codegen.contract.layouts.LOG_ARRAYS`); row ``k`` of run
+        ``i`` is valid for ``k < rows[i]`` (the rows past it are zero).
+    control_period : ndarray, shape (N,)
+        Each run's control period ``Tc``, s; row ``k`` is at ``t = k * Tc``
+        (the same float as ``Result.t[k]``).
     threads : int
         Threads used.
     wall_time : float
@@ -101,6 +110,7 @@ class BatchResult:
     ee_pos_err: np.ndarray
     targets: np.ndarray
     logs: dict = field(default_factory=dict)
+    control_period: np.ndarray = field(default_factory=lambda: np.zeros(0))
     threads: int = 1
     wall_time: float = 0.0
 
@@ -115,6 +125,44 @@ class BatchResult:
     def ee_pos_err_norm(self) -> np.ndarray:
         """``|target - p_e|`` of the final state, m, shape (N,)."""
         return np.linalg.norm(self.ee_pos_err, axis=1)
+
+    def settling_time(self, threshold: float) -> np.ndarray:
+        """Each run's time after which ``||ee_pos_err||`` stays below ``threshold`` (m) to its end.
+
+        The definition of :func:`amv_codegen.sim.result.settling_time` (and
+        ``Result.settling_time``), over each run's valid rows, vectorised: ``t``
+        of the first row of the final stretch of rows below the threshold; a
+        NaN error counts as not below.
+
+        Parameters
+        ----------
+        threshold : float
+            m.
+
+        Returns
+        -------
+        numpy.ndarray, shape (N,)
+            s; NaN for a run whose last row is not below the threshold (where
+            ``Result.settling_time`` says None), e.g. a diverged one.
+
+        Raises
+        ------
+        ValueError
+            The batch did not log ``ee_pos_err`` (``run_batch(..., log=("ee_pos_err",))``).
+        """
+        if "ee_pos_err" not in self.logs:
+            raise ValueError('settling_time needs the EE error log: run_batch(..., log=("ee_pos_err",))')
+        err = self.logs["ee_pos_err"]
+        n_runs, max_rows = err.shape[:2]
+        k = np.arange(max_rows)
+        valid = k[None, :] < self.rows[:, None]
+        above = ~(np.linalg.norm(err, axis=2) < threshold) & valid
+        # last row that is not below the threshold, -1 when every valid row is below
+        any_above = above.any(axis=1)
+        last_above = np.where(any_above, max_rows - 1 - np.argmax(above[:, ::-1], axis=1), -1)
+        settled = (self.rows > 0) & (last_above < self.rows - 1)
+        first = np.where(settled, last_above + 1, 0)
+        return np.where(settled, first * self.control_period, np.nan)
 
 
 def _payload_model(model, payload):
@@ -177,8 +225,11 @@ def run_batch(
     threads : int, optional
         Default ``os.cpu_count()`` (never more than N).
     log : None, "all" or sequence of str, optional
-        Fields of :data:`amv_codegen.contract.layouts.LOG_FIELDS` to keep at full
-        rate; default none (final states only).
+        Arrays to keep at full rate, named as the ``Result`` attributes
+        (:data:`amv_codegen.contract.layouts.LOG_ARRAYS`: ``t``, ``chi``, ...,
+        ``ee_pos_err``, ``ee_euler_err``, ``dls_active``, ``saturated``); default
+        none (final states only).  ``ee_pos_err`` is what
+        :meth:`BatchResult.settling_time` needs.
 
     Returns
     -------
@@ -219,18 +270,23 @@ def run_batch(
     n = int(model.n_joints)
     nq = 6 + n
 
-    names = [f.name for f in layouts.LOG_FIELDS]
+    known = [a.name for a in layouts.LOG_ARRAYS]
     if log is None:
-        fields = []
+        wanted = []
     elif isinstance(log, str):
         if log != "all":
-            raise ValueError(f"log: expected None, 'all' or a sequence of field names, got {log!r}")
-        fields = list(names)
+            raise ValueError(f"log: expected None, 'all' or a sequence of log array names, got {log!r}")
+        wanted = list(known)
     else:
-        fields = list(log)
-        bad = [f for f in fields if f not in names]
+        wanted = list(dict.fromkeys(log))
+        bad = [a for a in wanted if a not in known]
         if bad:
-            raise ValueError(f"log: unknown field(s) {', '.join(map(repr, bad))} (allowed: {', '.join(names)})")
+            hints = "".join(f"; the C log member {b!r} is the array {a.name!r}" for b in bad for a in layouts.LOG_ARRAYS
+                            if a.field == b and a.name != b and not a.derived)
+            raise ValueError(f"log: unknown array(s) {', '.join(map(repr, bad))} (allowed: {', '.join(known)}){hints}")
+    # the C log members they are read from (a derived error from the EE pose it is computed from)
+    fields = list(dict.fromkeys(layouts.log_array(a).field for a in wanted))
+    names = [f.name for f in layouts.LOG_FIELDS]
 
     common = {"duration": duration, "dt": dt, "integrator": integrator, "limits": limits, "options": options}
     P, C, T, S, tgts, periods, Tcs = [], [], [], [], [], [], []
@@ -275,7 +331,8 @@ def run_batch(
             raise ConfigError(exc.path, f"runs[{i}].{exc.field}", exc.value, exc.problem) from None
 
     max_rows = max(periods)
-    row_bytes = layouts.log_row_bytes(n, fields)
+    # the C buffers and the arrays derived from them in Python (the EE errors, 3 doubles a row each)
+    row_bytes = layouts.log_row_bytes(n, fields) + sum(8 * layouts.log_array(a).cols for a in wanted if layouts.log_array(a).derived)
     one = loop.new_log(0)  # the log buffers' dtypes and columns
     if row_bytes * max_rows * N > MAX_LOG_BYTES:
         raise ValueError(f"log: {row_bytes * max_rows * N / 2**30:.1f} GiB of logs (limit {MAX_LOG_BYTES / 2**30:.0f} GiB); "
@@ -332,6 +389,7 @@ def run_batch(
     for i in range(N):
         ee[i] = model.ee_pose(chi[i])[0]
     tg = np.vstack(tgts)
+    logs = _python_logs(logs, wanted, tg, rows)
     return BatchResult(
         status=["ok" if r == "done" else "diverged" for r in reasons],
         stop_reason=reasons,
@@ -343,6 +401,43 @@ def run_batch(
         ee_pos_err=tg[:, :3] - ee,
         targets=tg,
         logs=logs,
+        control_period=np.array(Tcs, dtype=float),
         threads=int(used),
         wall_time=wall,
     )
+
+
+def _python_logs(c_logs: dict, wanted: list, targets: np.ndarray, rows: np.ndarray) -> dict:
+    """The C logs as the arrays asked for: the Result names and types, the derived EE errors.
+
+    Parameters
+    ----------
+    c_logs : dict
+        ``{C log member: ndarray (N, max_rows[, cols])}``.
+    wanted : list of str
+        Names of :data:`~amv_codegen.contract.layouts.LOG_ARRAYS`.
+    targets : numpy.ndarray, shape (N, 6)
+    rows : numpy.ndarray of int, shape (N,)
+        Valid rows of each run.
+
+    Returns
+    -------
+    dict
+        ``{name: ndarray (N, max_rows[, cols])}``, computed as ``make_result`` computes
+        the ``Result`` arrays; the rows past a run's end are zero (False).
+    """
+    out = {}
+    for name in wanted:
+        a = layouts.log_array(name)
+        raw = c_logs[a.field]
+        if a.kind == "bool":
+            out[name] = raw != 0
+        elif name == "ee_pos_err":
+            out[name] = targets[:, None, :3] - raw
+        elif name == "ee_euler_err":
+            out[name] = np.asarray(wrap_angle(targets[:, None, 3:] - raw)).reshape(raw.shape)
+        else:
+            out[name] = raw
+        if a.derived:
+            out[name][np.arange(raw.shape[1])[None, :] >= rows[:, None]] = 0.0
+    return out

@@ -3,16 +3,25 @@
 A run directory holds
 
 ``log.npz``
-    One array per logged quantity, named as the attributes of ``Result``
-    (:data:`LOG_ARRAYS`), one row per control period.
-``log.csv``
-    The same data as one table with a single header row; vector quantities
-    are split into numbered columns (``chi_0 .. chi_{nq-1}``, ...).  Floats
-    are written with ``repr`` (the shortest text that reads back to the same
-    float64), booleans as ``0``/``1``.
+    The full-rate log: one array per quantity of
+    :data:`amv_codegen.contract.layouts.LOG_ARRAYS` (:data:`LOG_ARRAYS`),
+    named as the attributes of ``Result``, one row per control period,
+    float64 or bool, bit for bit the arrays of the ``Result``; and
+    ``metadata``, a JSON text (0-d string array) with the unit, meaning and
+    column names of every array and the run's model, scenario, control period
+    and target.  Uncompressed: ``np.load`` maps it in without decompressing
+    (writing it takes ~0.06 s for the 120 s benchmark run, 43 MB; zlib would
+    save a quarter of that for ~2 s).  :func:`read_log` reads it back.
 ``summary.json``
     ``Result.summary()`` made JSON-safe (numpy scalars and arrays become
     numbers and lists, non-finite floats become ``null``).
+``log.csv`` (only when asked: ``write_run(..., csv=True)``, ``amv-sim --csv``)
+    The same data as one table with a single header row, optionally only
+    every ``csv_every``-th row; vector quantities are split into numbered
+    columns (``chi_0 .. chi_{nq-1}``, ...).  Floats are written with ``repr``
+    (the shortest text that reads back to the same float64), booleans as
+    ``0``/``1``.  Text is slow to write (~5 s for the 120 000 rows of the
+    benchmark run): the binary log is the default.
 
 ``RUN.json``
     The record of a finished run directory: ``{"tool": "amv-codegen",
@@ -70,6 +79,7 @@ from amv_codegen.contract import layouts
 
 __all__ = [
     "LOG_ARRAYS",
+    "LOG_METADATA_KEY",
     "FLOAT_ARRAYS",
     "BOOL_ARRAYS",
     "RUNS_ROOT",
@@ -77,11 +87,17 @@ __all__ = [
     "csv_columns",
     "CSV_CHUNK_ROWS",
     "write_npz",
+    "read_log",
+    "log_metadata",
+    "log_fields_markdown",
+    "readme_with_log_table",
+    "README_TABLE_MARKERS",
     "write_csv",
     "write_summary",
     "json_safe",
     "write_run",
     "RUN_FILES",
+    "CSV_FILE",
     "INCOMPLETE",
     "RUN_RECORD",
     "RunDirError",
@@ -91,29 +107,21 @@ __all__ = [
     "new_run_dir",
 ]
 
-#: What ``Result`` derives from the logged pose: the end-effector errors, written after ``ee_euler``.
-_DERIVED_AFTER = {"ee_euler": ("ee_pos_err", "ee_euler_err")}
-
-
-def _result_name(field: str) -> str:
-    """``Result`` attribute of a log field (the saturation mask is logged as the bool ``saturated``)."""
-    return "saturated" if field == "saturation" else field
-
-
 #: Float arrays, in CSV column order (1-D: one column; 2-D: numbered columns): the
-#: double fields of :data:`amv_codegen.contract.layouts.LOG_FIELDS` and the derived errors.
-FLOAT_ARRAYS: tuple[str, ...] = tuple(
-    name for f in layouts.LOG_FIELDS if f.ctype == "double" for name in (f.name, *_DERIVED_AFTER.get(f.name, ()))
-)
+#: ``"float"`` arrays of :data:`amv_codegen.contract.layouts.LOG_ARRAYS`.
+FLOAT_ARRAYS: tuple[str, ...] = tuple(a.name for a in layouts.LOG_ARRAYS if a.kind == "float")
 #: Boolean flags, one per control period (the integer fields of the log registry).
-BOOL_ARRAYS: tuple[str, ...] = tuple(_result_name(f.name) for f in layouts.LOG_FIELDS if f.ctype != "double")
-#: Every array of ``log.npz``.
+BOOL_ARRAYS: tuple[str, ...] = tuple(a.name for a in layouts.LOG_ARRAYS if a.kind == "bool")
+#: Every array of ``log.npz`` (the names of :data:`amv_codegen.contract.layouts.LOG_ARRAYS`).
 LOG_ARRAYS: tuple[str, ...] = FLOAT_ARRAYS + BOOL_ARRAYS
+#: Key of the JSON metadata in ``log.npz`` (never the name of a log array).
+LOG_METADATA_KEY = "metadata"
+assert LOG_METADATA_KEY not in LOG_ARRAYS
 #: Parent of the default run directories (relative to the working directory).
 RUNS_ROOT = Path("runs")
 
-#: float fields with one value per row (1-D arrays)
-_SCALAR_PER_ROW = {f.name for f in layouts.LOG_FIELDS if f.ctype == "double" and f.cols == 1}
+#: float arrays with one value per row (1-D arrays)
+_SCALAR_PER_ROW = {a.name for a in layouts.LOG_ARRAYS if a.kind == "float" and a.cols == 1}
 
 
 def log_arrays(result) -> dict[str, np.ndarray]:
@@ -185,13 +193,16 @@ def csv_columns(arrays: Mapping[str, np.ndarray]) -> list[str]:
     return cols
 
 
-def write_npz(arrays: Mapping[str, np.ndarray], path: str | Path) -> Path:
+def write_npz(arrays: Mapping[str, np.ndarray], path: str | Path, *, metadata: Mapping[str, Any] | None = None) -> Path:
     """Write the arrays to an uncompressed ``.npz`` file.
 
     Parameters
     ----------
     arrays : mapping of str to numpy.ndarray
     path : str or Path
+    metadata : mapping, optional
+        Stored as JSON text under :data:`LOG_METADATA_KEY` (a 0-d unicode
+        array, loadable without ``allow_pickle``).
 
     Returns
     -------
@@ -199,9 +210,126 @@ def write_npz(arrays: Mapping[str, np.ndarray], path: str | Path) -> Path:
         ``path``.
     """
     path = Path(path)
+    out = {k: np.asarray(v) for k, v in arrays.items()}
+    if metadata is not None:
+        if LOG_METADATA_KEY in out:
+            raise ValueError(f"an array is called {LOG_METADATA_KEY!r}, the metadata's key")
+        out[LOG_METADATA_KEY] = np.array(json.dumps(json_safe(dict(metadata)), allow_nan=False))
     with open(path, "wb") as fh:
-        np.savez(fh, **{k: np.asarray(v) for k, v in arrays.items()})
+        np.savez(fh, **out)
     return path
+
+
+def log_metadata(result, arrays: Mapping[str, np.ndarray]) -> dict[str, Any]:
+    """What ``log.npz`` says about its arrays and the run.
+
+    Parameters
+    ----------
+    result : Result
+    arrays : mapping of str to numpy.ndarray
+        As returned by :func:`log_arrays`.
+
+    Returns
+    -------
+    dict
+        ``format`` (``"amv-codegen log"``), ``version`` (1), ``model``,
+        ``scenario``, ``control_period_s``, ``rows``, ``target`` (6,),
+        ``joint_units`` (n,) and ``arrays``: for each array its ``unit``,
+        ``doc``, ``kind`` (``"float"``/``"bool"``) and ``columns`` (its
+        ``log.csv`` column names).
+    """
+    scenario = getattr(result, "scenario", None)
+    described = {}
+    for a in layouts.LOG_ARRAYS:
+        if a.name in arrays:
+            described[a.name] = {"unit": a.unit, "doc": a.doc, "kind": a.kind, "columns": csv_columns({a.name: arrays[a.name]})}
+    return {
+        "format": "amv-codegen log",
+        "version": 1,
+        "model": str(getattr(result, "model_name", "")),
+        "scenario": getattr(scenario, "name", None),
+        "control_period_s": getattr(scenario, "control_period", None),
+        "rows": int(arrays["t"].shape[0]),
+        "target": [float(v) for v in np.asarray(getattr(result, "target", []), dtype=float).reshape(-1)],
+        "joint_units": list(getattr(result, "joint_units", ())),
+        "arrays": described,
+    }
+
+
+def read_log(path: str | Path) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+    """Read a ``log.npz`` written by :func:`write_run`.
+
+    Parameters
+    ----------
+    path : str or Path
+        The file, or the run directory holding it.
+
+    Returns
+    -------
+    arrays : dict of str to numpy.ndarray
+        The log arrays (:data:`LOG_ARRAYS` names), as the ``Result`` held them.
+    metadata : dict
+        :func:`log_metadata` (empty for a file without it).
+    """
+    path = Path(path)
+    if path.is_dir():
+        path = path / "log.npz"
+    with np.load(path, allow_pickle=False) as z:
+        arrays = {k: z[k] for k in z.files if k != LOG_METADATA_KEY}
+        meta = json.loads(str(z[LOG_METADATA_KEY])) if LOG_METADATA_KEY in z.files else {}
+    return arrays, meta
+
+
+#: The lines around the generated table of the log's arrays in README.md.
+README_TABLE_MARKERS = ("<!-- log-arrays: generated by amv_codegen.sim.io.log_fields_markdown(), `make docs` -->\n",
+                        "<!-- /log-arrays -->\n")
+
+
+def readme_with_log_table(text: str) -> str:
+    """``text`` (README.md) with the table between :data:`README_TABLE_MARKERS` regenerated.
+
+    Parameters
+    ----------
+    text : str
+
+    Returns
+    -------
+    str
+        The same text with :func:`log_fields_markdown` between the markers.
+
+    Raises
+    ------
+    ValueError
+        The markers are missing.
+    """
+    begin, end = README_TABLE_MARKERS
+    i, j = text.find(begin), text.find(end)
+    if i < 0 or j < i:
+        raise ValueError("README.md has no generated log table (its markers are missing)")
+    return text[: i + len(begin)] + log_fields_markdown() + text[j:]
+
+
+def log_fields_markdown(n_joints: int = 2) -> str:
+    """The table of the log's arrays for README.md (generated, so that it cannot drift from the registry).
+
+    Parameters
+    ----------
+    n_joints : int, optional
+        Arm joints for the column counts shown (default 2, the bundled benchmark).
+
+    Returns
+    -------
+    str
+        A Markdown table: array (``log.npz`` key, ``Result`` attribute), columns,
+        unit, meaning; in :data:`LOG_ARRAYS` order (also the order of ``log.csv``).
+    """
+    sizes = layouts.symbolic_sizes(n_joints)
+    lines = ["| array | columns | unit | meaning |", "|---|---|---|---|"]
+    for a in layouts.LOG_ARRAYS:
+        cols = a.cols if isinstance(a.cols, int) else f"{a.cols} ({sizes[a.cols]})"
+        doc = a.doc + ("; computed in Python from the log and the target" if a.derived else "")
+        lines.append(f"| `{a.name}` | {cols} | {a.unit} | {doc} |")
+    return "\n".join(lines) + "\n"
 
 
 #: Rows of ``log.csv`` formatted at a time.  The writer's extra memory is one
@@ -305,9 +433,11 @@ def write_summary(summary: Mapping[str, Any], path: str | Path) -> Path:
     return path
 
 
-#: The files of a run directory written by :func:`write_run` (the figures,
-#: :data:`amv_codegen.sim.plots.FIGURE_FILES`, come after them when asked for).
-RUN_FILES: tuple[str, ...] = ("log.npz", "log.csv", "summary.json")
+#: The files of a run directory written by :func:`write_run` (``log.csv``, :data:`CSV_FILE`, when asked for,
+#: and the figures, :data:`amv_codegen.sim.plots.FIGURE_FILES`, come after them).
+RUN_FILES: tuple[str, ...] = ("log.npz", "summary.json")
+#: The CSV table of the log, written by :func:`write_run` only with ``csv=True``.
+CSV_FILE = "log.csv"
 #: Marker file present while a run directory is being written (and left by a failed write).
 INCOMPLETE = "INCOMPLETE"
 #: Record of a finished run directory: the tool and the files it wrote.
@@ -455,11 +585,14 @@ class RunDirectory:
         return False
 
 
-def write_run(result, out_dir: str | Path, *, figures: bool = False) -> dict[str, Path]:
-    """Write the run directory of a result: ``log.npz``, ``log.csv``, ``summary.json`` (and the figures).
+def write_run(result, out_dir: str | Path, *, figures: bool = False, csv: bool = False,
+              csv_every: int = 1) -> dict[str, Path]:
+    """Write the run directory of a result.
 
-    The directory is complete or marked incomplete, and a previous run's files
-    in it are replaced, as :class:`RunDirectory` says.
+    Writes ``log.npz`` (the full-rate log with its metadata), ``summary.json``
+    and, when asked, ``log.csv`` and the figures.  The directory is complete or
+    marked incomplete, and a previous run's files in it are replaced, as
+    :class:`RunDirectory` says.
 
     Parameters
     ----------
@@ -470,27 +603,48 @@ def write_run(result, out_dir: str | Path, *, figures: bool = False) -> dict[str
         The run directory: new (created with its parents), empty or holding a
         previous run of this tool.
     figures : bool, optional
-        Also write :data:`amv_codegen.sim.plots.FIGURE_FILES`; default False.
+        Also write :data:`amv_codegen.sim.plots.FIGURE_FILES` (drawn from every
+        row of the result); default False.
+    csv : bool, optional
+        Also write ``log.csv`` (:func:`write_csv`); default False.
+    csv_every : int, optional
+        ``log.csv`` keeps rows ``0, csv_every, 2 csv_every, ...`` (every
+        ``csv_every``-th control period; the last row only when it falls on
+        the stride); default 1, every row.  ``log.npz`` always keeps every row.
 
     Returns
     -------
     dict of str to Path
-        ``{"log.npz": ..., "log.csv": ..., "summary.json": ...}`` and the
-        figures; ``summary.json`` is ``result.summary()``.
+        File name to path: ``log.npz``, ``summary.json`` (``result.summary()``),
+        ``log.csv`` and the figures when written.
 
     Raises
     ------
+    ValueError
+        The result's arrays are inconsistent, or ``csv_every`` is not an integer >= 1
+        (nothing is written).
     RunDirError
         ``out_dir`` holds files that are not a previous run's (nothing is changed).
     OSError
         The directory cannot be written (it is then left with ``INCOMPLETE``).
+
+    Examples
+    --------
+    >>> from amv_codegen import sim
+    >>> from amv_codegen.sim import io
+    >>> paths = io.write_run(sim.run(duration=1.0), "runs/short", figures=True)  # doctest: +SKIP
+    >>> arrays, meta = io.read_log("runs/short")  # doctest: +SKIP
     """
+    if isinstance(csv_every, bool) or not isinstance(csv_every, (int, np.integer)) or csv_every < 1:
+        raise ValueError(f"csv_every must be an integer >= 1, got {csv_every!r}")
     arrays = log_arrays(result)  # check before creating anything
     makers: dict[str, Callable[[Path], Any]] = {
-        "log.npz": lambda p: write_npz(arrays, p),
-        "log.csv": lambda p: write_csv(arrays, p),
+        "log.npz": lambda p: write_npz(arrays, p, metadata=log_metadata(result, arrays)),
         "summary.json": lambda p: write_summary(result.summary(), p),
     }
+    if csv:
+        every = int(csv_every)
+        makers[CSV_FILE] = lambda p: write_csv({k: v[::every] for k, v in arrays.items()}, p)
     if figures:
         from amv_codegen.sim import plots
 

@@ -6,13 +6,20 @@
     scale and the 1 cm / 1 mm levels.
 ``fig5_ee_attitude_error.png``
     The paper's Figure 5: the end-effector attitude error ``phi_ed - phi_e``
-    (yaw, pitch, roll; mrad, or rad for large errors).
+    (yaw, pitch, roll; mrad, or rad for large errors) over the run, below it
+    the first seconds enlarged (the transient) and the magnitudes on a log
+    scale (where yaw and roll, both near zero, separate).  Yaw is drawn
+    dashed over a wider roll line, so neither hides the other.
 ``base_and_joints.png``
-    Base position (m), base attitude (ZYX angles) and the arm's joint angles.
+    Base position (m), base attitude (ZYX angles) and the arm's joint
+    coordinates (rad for revolute joints, m for prismatic ones).
 
 The figures are drawn on :class:`matplotlib.figure.Figure` objects with an
 explicit Agg canvas, so importing this module never touches pyplot or the
-global backend.
+global backend.  They are cheap to draw: every curve is thinned to at most
+:data:`MAX_POINTS` points keeping its envelope (:func:`_decimate`, the same
+picture at the figure's resolution), and the axes are placed with fixed
+margins instead of a layout engine (which drew every figure twice).
 """
 
 from __future__ import annotations
@@ -75,9 +82,18 @@ def _decimate(t: np.ndarray, y: np.ndarray, max_points: int | None = None) -> tu
     return t[idx], y[idx]
 
 
+#: Fixed margins of the figures (fractions of the figure), room for the tick and axis labels.
+_MARGINS = {"left": 0.1, "right": 0.98, "bottom": 0.07, "top": 0.94, "hspace": 0.28, "wspace": 0.25}
+#: How much of the start the transient panel of Figure 5 shows, s.
+TRANSIENT_WINDOW = 2.0
+
+
 def _new_figure(rows: int, height: float) -> tuple[Figure, list]:
-    fig = Figure(figsize=(8.0, height), dpi=_DPI, layout="constrained")
+    fig = Figure(figsize=(8.0, height), dpi=_DPI)
     FigureCanvasAgg(fig)
+    # fixed margins scaled to the height: the labels' room in inches stays the same
+    m = dict(_MARGINS, bottom=_MARGINS["bottom"] * 8.0 / height, top=1.0 - (1.0 - _MARGINS["top"]) * 8.0 / height)
+    fig.subplots_adjust(**m)
     axes = [fig.add_subplot(rows, 1, i + 1) for i in range(rows)]
     for ax in axes[1:]:
         ax.sharex(axes[0])
@@ -120,6 +136,12 @@ def _angle_scale(values: np.ndarray) -> tuple[float, str]:
     return (1000.0, "mrad") if peak < 0.2 else (1.0, "rad")
 
 
+def _joint_units(result, n: int) -> tuple[str, ...]:
+    """``"rad"`` or ``"m"`` per arm joint (``Result.joint_units``; revolute when the result does not say)."""
+    units = tuple(getattr(result, "joint_units", ()))
+    return (units + ("rad",) * n)[:n]
+
+
 def figure_ee_position_error(result) -> Figure:
     """Draw the paper's Figure 4, the end-effector position error.
 
@@ -153,8 +175,21 @@ def figure_ee_position_error(result) -> Figure:
     return _decorate(fig, [ax, axlog], result)
 
 
+#: Figure 5's curves: (label, colour, line style, width, z-order).  Yaw and roll both stay near zero on the
+#: benchmark: roll is drawn wide and solid underneath, yaw dashed on top, so both remain visible.
+_ATTITUDE_STYLES = (
+    ("yaw ψ", "C0", (0, (4, 2)), 1.3, 3),
+    ("pitch θ", "C1", "-", 1.2, 2),
+    ("roll φ", "C2", "-", 2.4, 1),
+)
+
+
 def figure_ee_attitude_error(result) -> Figure:
     """Draw the paper's Figure 5, the end-effector attitude error.
+
+    Three panels: the error over the whole run (as in the paper); the first
+    :data:`TRANSIENT_WINDOW` s enlarged; the magnitude of each angle's error
+    on a log scale over the whole run.
 
     Parameters
     ----------
@@ -170,13 +205,35 @@ def figure_ee_attitude_error(result) -> Figure:
     t = np.asarray(result.t, dtype=float)
     err = np.asarray(result.ee_euler_err, dtype=float).reshape(t.size, 3)
     scale, unit = _angle_scale(err)
-    fig, (ax,) = _new_figure(1, 4.5)
-    for k, label in enumerate((r"yaw $e_\psi$", r"pitch $e_\theta$", r"roll $e_\phi$")):
-        ax.plot(*_decimate(t, scale * err[:, k]), linewidth=1.0, label=label)
+    height = 7.0
+    fig = Figure(figsize=(8.0, height), dpi=_DPI)
+    FigureCanvasAgg(fig)
+    fig.subplots_adjust(**dict(_MARGINS, bottom=_MARGINS["bottom"] * 8.0 / height,
+                               top=1.0 - (1.0 - _MARGINS["top"]) * 8.0 / height))
+    grid = fig.add_gridspec(2, 2, height_ratios=(1.2, 1.0))
+    ax = fig.add_subplot(grid[0, :])
+    axz = fig.add_subplot(grid[1, 0])
+    axlog = fig.add_subplot(grid[1, 1], sharex=ax)
+    window = t.size and t <= (t[0] + TRANSIENT_WINDOW)
+    for k, (label, color, style, width, z) in enumerate(_ATTITUDE_STYLES):
+        kw = {"color": color, "linestyle": style, "linewidth": width, "zorder": z}
+        ax.plot(*_decimate(t, scale * err[:, k]), label=label, **kw)
+        if t.size:
+            axz.plot(*_decimate(t[window], scale * err[window, k]), **kw)
+        magnitude = np.abs(scale * err[:, k])
+        axlog.semilogy(*_decimate(t, np.where(magnitude > 0.0, magnitude, np.nan)), **kw)
     ax.set_ylabel(rf"EE attitude error $\phi_{{ed}} - \phi_e$ [{unit}]")
     ax.set_title("End-effector attitude control error (paper, Figure 5)")
     ax.legend(loc="best", ncol=3, fontsize=8)
-    return _decorate(fig, [ax], result)
+    axz.set_title(f"first {TRANSIENT_WINDOW:g} s", fontsize=9)
+    axz.set_ylabel(f"error [{unit}]")
+    axlog.set_title("magnitude, log scale", fontsize=9)
+    axlog.set_ylabel(f"|error| [{unit}]")
+    axz.set_xlabel("time t [s]")
+    _decorate(fig, [ax, axz, axlog], result)
+    if t.size:  # after the divergence marker, which would widen it
+        axz.set_xlim(t[0], min(t[-1], t[0] + TRANSIENT_WINDOW) if t[-1] > t[0] else t[0] + TRANSIENT_WINDOW)
+    return fig
 
 
 def figure_base_and_joints(result) -> Figure:
@@ -209,13 +266,21 @@ def figure_base_and_joints(result) -> Figure:
     axa.legend(loc="upper right", ncol=3, fontsize=8)
 
     n = chi.shape[1] - 6
+    units = _joint_units(result, n)
     if n > 0:
+        mixed = len(set(units)) > 1
         for j in range(n):
-            axq.plot(*_decimate(t, chi[:, 6 + j]), linewidth=1.0, label=f"$q_{{{j + 1}}}$")
+            label = f"$q_{{{j + 1}}}$" + (f" [{units[j]}]" if mixed else "")
+            axq.plot(*_decimate(t, chi[:, 6 + j]), linewidth=1.0, label=label)
         axq.legend(loc="upper right", ncol=min(n, 4), fontsize=8)
     else:
         axq.text(0.5, 0.5, "no arm joints", transform=axq.transAxes, ha="center", va="center")
-    axq.set_ylabel("joint angle [rad]")
+    if not units or set(units) == {"rad"}:
+        axq.set_ylabel("joint angle [rad]")
+    elif set(units) == {"m"}:
+        axq.set_ylabel("joint position [m]")
+    else:
+        axq.set_ylabel("joint coordinate [rad, m]")
     return _decorate(fig, [axp, axa, axq], result)
 
 

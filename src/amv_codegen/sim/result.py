@@ -84,6 +84,10 @@ class Result:
     target : numpy.ndarray, shape (6,)
         ``x_ed = [p_ed; phi_ed]``.
     model_name : str
+    joint_types : tuple of str
+        ``"revolute"`` or ``"prismatic"`` per arm joint (the model's); a joint's
+        ``chi``/``dchi`` entries and peak are in rad (rad/s) or m (m/s), its
+        torque in N m or N.  Empty when unknown (every joint taken as revolute).
     final_state : ControllerState or None
         Controller state after the last logged period.
     """
@@ -111,7 +115,15 @@ class Result:
     options: ControllerOptions = field(default_factory=ControllerOptions)
     target: np.ndarray = field(default_factory=lambda: np.zeros(6))
     model_name: str = ""
+    joint_types: tuple = ()
     final_state: object = None
+
+    @property
+    def joint_units(self) -> tuple[str, ...]:
+        """Unit of each arm joint's coordinate ``q_j``: ``"m"`` (prismatic) or ``"rad"`` (revolute), shape (n,)."""
+        n = int(np.shape(self.chi)[1]) - 6 if np.ndim(self.chi) == 2 else 0
+        types = tuple(self.joint_types) + ("revolute",) * max(0, n - len(self.joint_types))
+        return tuple("m" if kind == "prismatic" else "rad" for kind in types[:max(n, 0)])
 
     @property
     def ee_pos_err_norm(self) -> np.ndarray:
@@ -168,24 +180,33 @@ class Result:
             ``final_ee_pos_err_m`` (3,), ``final_ee_pos_err_norm_m``,
             ``final_ee_euler_err_rad`` (3, yaw/pitch/roll),
             ``time_below_1cm_s`` and ``time_below_1mm_s`` (None: never settles),
-            ``peak_tilt_rad``, ``peak_abs_psi_rad``, ``peak_abs_q_rad`` (n,),
+            ``peak_tilt_rad``, ``peak_abs_psi_rad``, ``peak_abs_q`` (n,) in ``joint_units``
+            (``"rad"`` per revolute joint, ``"m"`` per prismatic one),
             ``dls_active_periods``, ``saturated_periods``,
             ``gravity_compensation``, ``wall_time_s``,
             ``real_time_factor`` (simulated s per wall s), ``notes`` (list of str).
+
+        Notes
+        -----
+        The numbers keep their full precision; the notes are text for people,
+        rounded.  The note on gravity compensation is given only when it
+        explains something: an arm without gravity compensation in a run
+        that converged, whose final error is then partly the arm's sag.
         """
         n_rows = int(self.t.size)
         last = n_rows - 1
         sim_time = float(self.t[-1]) if n_rows else 0.0
         notes = []
-        if not self.options.gravity_compensation and self.joint_torque.shape[1] > 0:
-            notes.append(
-                "the joint PD (15) has no gravity compensation (as in the paper): the arm sags under gravity, "
-                "leaving a small steady EE error (on the benchmark ~0.8 mm position, ~-2.9 mrad pitch); "
-                "set [controller] gravity_compensation = true to remove it"
-            )
         if self.status != "ok":
             notes.append(f"diverged: {self.divergence}")
         converged = self.converged()
+        if converged and not self.options.gravity_compensation and self.joint_torque.shape[1] > 0:
+            pe, ae = np.linalg.norm(self.ee_pos_err[last]), self.ee_euler_err[last]
+            notes.append(
+                f"part of the final EE error ({1e3 * pe:.2g} mm, pitch {1e3 * ae[1]:+.2g} mrad) is the arm's sag: "
+                "the joint PD (15) has no gravity compensation, as in the paper "
+                "(--gravity-compensation or [controller] gravity_compensation = true adds it)"
+            )
         if self.status == "ok" and not converged:
             notes.append(f"the run is numerically ok but the task did not converge: the EE pose is not within "
                          f"{CONVERGENCE_POSITION_TOL * 100:g} cm and {math.degrees(CONVERGENCE_ATTITUDE_TOL):g} deg "
@@ -215,7 +236,8 @@ class Result:
             "time_below_1mm_s": self.settling_time(0.001),
             "peak_tilt_rad": float(self.tilt.max()) if n_rows else None,
             "peak_abs_psi_rad": float(np.abs(self.chi[:, 3]).max()) if n_rows else None,
-            "peak_abs_q_rad": np.abs(self.chi[:, 6:]).max(axis=0).tolist() if n_rows else [],
+            "peak_abs_q": np.abs(self.chi[:, 6:]).max(axis=0).tolist() if n_rows else [],
+            "joint_units": list(self.joint_units),
             "dls_active_periods": int(self.dls_active.sum()),
             "saturated_periods": int(self.saturated.sum()),
             "gravity_compensation": bool(self.options.gravity_compensation),
@@ -279,18 +301,19 @@ def make_result(model, cfg: SimConfig, scn: Scenario, tgt, *, logs: dict, rows: 
     Notes
     -----
     Fields with a per-model number of columns are (rows, columns) even for one
-    column; ``dls_active`` becomes bool and the saturation mask the bool
-    ``saturated``.
+    column; the arrays are named and typed as
+    :data:`~amv_codegen.contract.layouts.LOG_ARRAYS` says (``dls_active`` and
+    the saturation mask become the bools ``dls_active`` and ``saturated``).
     """
     sizes = layouts.symbolic_sizes(int(np.shape(logs["chi"])[1]) - 6)
     arrays = {}
-    for f in layouts.LOG_FIELDS:
-        a = logs[f.name]
-        if not isinstance(f.cols, int):
-            a = a.reshape(rows, sizes[f.cols])
-        arrays[f.name] = a
-    arrays["dls_active"] = arrays["dls_active"].astype(bool)
-    arrays["saturated"] = arrays.pop("saturation") != 0
+    for a in layouts.LOG_ARRAYS:  # the registry's Python names; the flags become bool
+        if a.derived:
+            continue
+        value = logs[a.field]
+        if not isinstance(a.cols, int):
+            value = value.reshape(rows, sizes[a.cols])
+        arrays[a.name] = value != 0 if a.kind == "bool" else value
     x_ed = tgt.x_ed
     ee_pos, ee_euler = arrays["ee_pos"], arrays["ee_euler"]
     return Result(
@@ -305,5 +328,6 @@ def make_result(model, cfg: SimConfig, scn: Scenario, tgt, *, logs: dict, rows: 
         options=cfg.options,
         target=x_ed,
         model_name=str(getattr(model, "name", "")),
+        joint_types=tuple(j.type for j in getattr(getattr(model, "spec", None), "joints", ())),
         final_state=final_state,
     )
