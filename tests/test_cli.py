@@ -28,6 +28,7 @@ import numpy as np
 import pytest
 
 from amv_codegen.cli import common
+from amv_codegen.contract import layouts
 from amv_codegen.cli import sim as cli
 from amv_codegen.laws import Target
 from amv_codegen.sim import plots
@@ -234,6 +235,102 @@ def test_csv_bytes_are_the_repr_formatting_of_a_real_run(real_run, tmp_path):
     res.dls_active[5] = res.saturated[6] = True
     simio.write_run(res, tmp_path, csv=True)
     assert (tmp_path / "log.csv").read_bytes() == _repr_csv(res)
+
+
+def test_csv_every_nth_row_is_the_full_csv_format_of_those_rows(real_run, tmp_path):
+    for every in (1, 3, 200, 500):  # every row, a stride, the last row on the stride (200), only the first row
+        simio.write_run(real_run, tmp_path / str(every), csv=True, csv_every=every)
+        rows = np.arange(0, real_run.t.size, every)
+        thinned = copy.deepcopy(real_run)
+        for name in simio.LOG_ARRAYS:
+            setattr(thinned, name, getattr(real_run, name)[rows])
+        text = (tmp_path / str(every) / "log.csv").read_bytes()
+        assert text == _repr_csv(thinned), every
+        table = np.loadtxt(tmp_path / str(every) / "log.csv", delimiter=",", skiprows=1, ndmin=2)
+        np.testing.assert_array_equal(table[:, 0], real_run.t[::every])
+        # the binary log keeps every row whatever the CSV's stride
+        with np.load(tmp_path / str(every) / "log.npz") as z:
+            assert z["t"].shape == real_run.t.shape
+    for bad in (0, -2, 1.5, True):
+        with pytest.raises(ValueError, match="csv_every"):
+            simio.write_run(real_run, tmp_path / "never", csv=True, csv_every=bad)
+    assert not (tmp_path / "never").exists()
+
+
+def test_read_log_returns_the_result_arrays_and_their_metadata(real_run, tmp_path):
+    simio.write_run(real_run, tmp_path)
+    arrays, meta = simio.read_log(tmp_path)  # the run directory or the file
+    assert list(arrays) == list(simio.LOG_ARRAYS)
+    for name, value in arrays.items():
+        want = getattr(real_run, name)
+        assert value.dtype == want.dtype and np.array_equal(value, want), name
+    assert meta["format"] == "amv-codegen log" and meta["rows"] == real_run.t.size
+    assert meta["model"] == "pelican_2dof" and meta["scenario"] == "paper"
+    assert meta["control_period_s"] == real_run.scenario.control_period
+    assert meta["target"] == real_run.target.tolist() and meta["joint_units"] == ["rad", "rad"]
+    # every array described from the registry, with its CSV columns
+    assert set(meta["arrays"]) == set(simio.LOG_ARRAYS)
+    for a in layouts.LOG_ARRAYS:
+        assert meta["arrays"][a.name]["unit"] == a.unit and meta["arrays"][a.name]["doc"] == a.doc
+    assert meta["arrays"]["chi"]["columns"] == [f"chi_{i}" for i in range(8)]
+    assert sum(len(d["columns"]) for d in meta["arrays"].values()) == len(simio.csv_columns(arrays))
+    # np.load alone reads it without pickles
+    with np.load(tmp_path / "log.npz", allow_pickle=False) as z:
+        assert json.loads(str(z[simio.LOG_METADATA_KEY])) == meta
+
+
+def test_prismatic_joint_is_reported_in_metres():
+    from types import SimpleNamespace
+
+    joints = (SimpleNamespace(type="revolute"), SimpleNamespace(type="prismatic"))
+    model = SimpleNamespace(name="arm", spec=SimpleNamespace(joints=joints))
+    res = synthetic_result()
+    logs = {a.field: getattr(res, a.name) for a in layouts.LOG_ARRAYS if not a.derived}
+    logs["saturation"] = res.saturated.astype(np.uint64)
+    res = make_result(model, SimConfig(scenario=res.scenario), res.scenario, Target(TARGET, (0.0, 0.0, 0.0)),
+                      logs=logs, rows=res.t.size, status="ok", divergence=None, final_state=None)
+    assert res.joint_types == ("revolute", "prismatic") and res.joint_units == ("rad", "m")
+    s = res.summary()
+    assert s["joint_units"] == ["rad", "m"]
+    row = dict(cli.summary_rows(res))["peak |joint coordinate|"]
+    assert re.fullmatch(r"q1 [0-9.e-]+ rad, q2 [0-9.e-]+ m", row), row
+    axq = plots.figure_base_and_joints(res).axes[2]
+    assert axq.get_ylabel() == "joint coordinate [rad, m]"
+    assert [line.get_label() for line in axq.get_lines()] == ["q₁ [rad]", "q₂ [m]"]
+    # a result that does not know its joints takes them as revolute, as before
+    assert synthetic_result().joint_units == ("rad", "rad")
+
+
+@pytest.mark.tools("cc")
+def test_run_and_run_batch_accept_a_model_path(real_run):
+    from amv_codegen.sim import run, run_batch
+
+    directory = REPO / "generated" / "pelican_2dof"
+    for given in (directory, str(directory)):
+        res = run(model=given, duration=0.2)
+        assert res.model_name == "pelican_2dof" and np.array_equal(res.chi, real_run.chi)
+    assert np.array_equal(run_batch(targets=[TARGET], model=str(directory), duration=0.2).chi[0], real_run.chi[-1])
+
+
+def test_readme_lists_exactly_the_log_arrays_of_the_registry():
+    readme = (REPO / "README.md").read_text()
+    assert simio.readme_with_log_table(readme) == readme, "README.md's log table is stale: run `make docs`"
+    begin, end = simio.README_TABLE_MARKERS
+    table = readme[readme.index(begin) + len(begin): readme.index(end)]
+    listed = re.findall(r"^\| `([a-z_]+)` \|", table, flags=re.M)
+    assert listed == list(simio.LOG_ARRAYS) == [a.name for a in layouts.LOG_ARRAYS]
+    assert "dls_active" in listed and "saturated" in listed
+    with pytest.raises(ValueError, match="markers"):
+        simio.readme_with_log_table("no table here")
+
+
+def test_only_sim_io_names_run_directories():
+    """One naming rule (new_run_dir): no other module formats a time stamp or builds a runs/ path itself."""
+    for path in (SRC / "amv_codegen").rglob("*.py"):
+        if path.name == "io.py" and path.parent.name == "sim":
+            continue
+        text = path.read_text()
+        assert "strftime" not in text and "datetime" not in text, path
 
 
 def test_csv_written_in_chunks_is_the_same_text(real_run, tmp_path):
@@ -650,6 +747,30 @@ def test_short_run_summary_and_table(short_run):
         assert label in text, label
     assert "gravity compensation" not in text
     assert f"{s['final_ee_pos_err_norm_m']:.3e} m" in text
+
+
+def test_cli_csv_on_request_and_every_nth_row(tmp_path):
+    out = tmp_path / "r"
+    proc = sim("--duration", "0.2", "--csv-every", "4", "--no-plots", "--quiet", "--out", out, cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    assert sorted(p.name for p in out.iterdir()) == ["RUN.json", "log.csv", "log.npz", "summary.json"]
+    table = np.loadtxt(out / "log.csv", delimiter=",", skiprows=1)
+    with np.load(out / "log.npz") as z:
+        t, chi = z["t"], z["chi"]
+    assert t.size == 201 and table.shape[0] == 51
+    np.testing.assert_array_equal(table[:, 0], t[::4])
+    np.testing.assert_array_equal(table[:, 1:9], chi[::4])
+    proc = sim("--duration", "0.05", "--csv", "--no-plots", "--quiet", "--out", out, cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    assert len((out / "log.csv").read_text().splitlines()) == 1 + 51
+    for bad in (("--csv-every", "0"), ("--csv-every", "x")):
+        proc = sim("--duration", "0.05", *bad, "--out", tmp_path / "never", cwd=tmp_path)
+        assert proc.returncode == 2 and "--csv-every" in proc.stderr and len(proc.stderr.splitlines()) == 1
+    targets = tmp_path / "t.txt"
+    targets.write_text("0.77587 0.5 1.3816\n")
+    proc = sim("--batch", targets, "--csv", "--out", tmp_path / "never", cwd=tmp_path)
+    assert proc.returncode == 2 and "--csv" in proc.stderr
+    assert not (tmp_path / "never").exists()
 
 
 def test_options_reach_the_run(tmp_path):

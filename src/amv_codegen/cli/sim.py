@@ -425,6 +425,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except SystemExit as exc:  # --help
         return int(exc.code or 0)
 
+    if not args.no_plots:
+        _prefetch("amv_codegen.sim.plots")
+
     from amv_codegen.spec import config as cfgmod
     from amv_codegen.spec.model import ModelFileError
 
@@ -520,6 +523,26 @@ def main(argv: Sequence[str] | None = None) -> int:
         _err(f"the simulation diverged: {detail}; log up to that point written to {out_dir}")
         return EXIT_DIVERGED
     return EXIT_OK
+
+
+def _prefetch(module: str) -> None:
+    """Import ``module`` in a background thread (a daemon: it never delays the exit).
+
+    matplotlib takes ~0.4 s to import, as long as the whole 120 s run in C, which
+    releases the GIL: importing it meanwhile on another core takes that time off
+    ``make sim``.  The import lock makes the later ``import`` wait for this one; an
+    error here is ignored, and raised by that import instead.
+    """
+    import importlib
+    import threading
+
+    def load() -> None:
+        try:
+            importlib.import_module(module)
+        except Exception:  # noqa: BLE001 - the foreground import reports it
+            pass
+
+    threading.Thread(target=load, name=f"prefetch-{module}", daemon=True).start()
 
 
 class _NoBundledModel(Exception):

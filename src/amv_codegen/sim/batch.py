@@ -212,8 +212,9 @@ def run_batch(
         dict of per-run settings with keys among ``scenario, target, gains,
         limits, options, duration, dt, integrator, payload``.  When omitted,
         N is the length of ``targets`` / ``gains`` / ``payloads``.
-    model : Model, optional
-        Default the bundled benchmark.  Payload variants share its library.
+    model : Model, str or Path, optional
+        A model or the path of a generated model directory; default the bundled
+        benchmark.  Payload variants share its library.
     targets, gains, payloads : sequence, optional
         Per-run EE targets (3 or 6 numbers, or Target), Gains (or gains
         files), payloads (a mass in kg, or ``[mass, com_x, com_y, com_z]``

@@ -171,8 +171,9 @@ def run(
         ``None``: the model's own ``[scenario]`` (the paper's task on the
         bundled benchmark).  A path: a scenario file read with
         :func:`amv_codegen.spec.config.load_config` over the model's sections.
-    model : Model, optional
-        Runtime model; default ``amv_codegen.load_model()`` (bundled benchmark).
+    model : Model, str or Path, optional
+        Runtime model, or the path of a generated model directory (loaded with
+        :func:`amv_codegen.runtime.model.load_model`); default the bundled benchmark.
     duration, dt : float, optional
         Override the scenario's (s).
     integrator : str, optional

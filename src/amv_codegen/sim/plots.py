@@ -24,11 +24,13 @@ margins instead of a layout engine (which drew every figure twice).
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
+from matplotlib.ticker import LogFormatterSciNotation
 
 __all__ = [
     "FIGURE_FILES",
@@ -48,6 +50,36 @@ FIGURE_FILES: tuple[str, ...] = ("fig4_ee_position_error.png", "fig5_ee_attitude
 #: Longer curves are thinned to about this many points (min and max of each bucket, see :func:`_decimate`).
 MAX_POINTS = 4000
 _DPI = 120
+
+
+_SUBSCRIPT = str.maketrans("0123456789", "\u2080\u2081\u2082\u2083\u2084\u2085\u2086\u2087\u2088\u2089")
+_SUPERSCRIPT = str.maketrans("-0123456789", "\u207b\u2070\u00b9\u00b2\u00b3\u2074\u2075\u2076\u2077\u2078\u2079")
+#: matplotlib's log tick label, ``$\mathdefault{[m\times]b^{e}}$``.
+_MATH_POWER = re.compile(r"^\$\\mathdefault\{(?:([0-9.]+)\\times\s*)?([0-9]+)\^\{(-?[0-9]+)\}\}\$$")
+
+
+class _PlainLogFormatter(LogFormatterSciNotation):
+    """matplotlib's log-axis labels (10⁻³, 2×10⁻¹) as plain Unicode text.
+
+    The same labels on the same ticks, without mathtext: parsing every tick label
+    as mathtext was a third of the time of drawing the figures.  A label of
+    another form stays as matplotlib writes it.
+    """
+
+    def __call__(self, x, pos=None):
+        label = super().__call__(x, pos)
+        m = _MATH_POWER.match(label)
+        if m is None:
+            return label
+        mantissa, base, exponent = m.groups()
+        return (f"{mantissa}\u00d7" if mantissa else "") + base + exponent.translate(_SUPERSCRIPT)
+
+
+def _log_y(ax) -> None:
+    """Log scale on ``ax``'s y axis, its tick labels in plain text (:class:`_PlainLogFormatter`)."""
+    ax.set_yscale("log")
+    ax.yaxis.set_major_formatter(_PlainLogFormatter())
+    ax.yaxis.set_minor_formatter(_PlainLogFormatter(labelOnlyBase=False))  # as matplotlib sets them
 
 
 def _decimate(t: np.ndarray, y: np.ndarray, max_points: int | None = None) -> tuple[np.ndarray, np.ndarray]:
@@ -118,7 +150,8 @@ def _decorate(fig: Figure, axes, result) -> Figure:
 def _save(fig: Figure, path: str | Path) -> Path:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path)
+    # zlib level 3 instead of Pillow's 6: a tenth larger files, written faster
+    fig.savefig(path, pil_kwargs={"compress_level": 3})
     return path
 
 
@@ -167,7 +200,8 @@ def figure_ee_position_error(result) -> Figure:
     ax.legend(loc="upper right", ncol=4, fontsize=8)
 
     positive = np.where(norm > 0.0, norm, np.nan)
-    axlog.semilogy(*_decimate(t, positive), color="k", linewidth=1.0, label=r"$\|e_p\|$")
+    _log_y(axlog)
+    axlog.plot(*_decimate(t, positive), color="k", linewidth=1.0, label=r"$\|e_p\|$")
     axlog.axhline(1e-2, color="C3", linestyle="--", linewidth=0.8, label="1 cm")
     axlog.axhline(1e-3, color="C4", linestyle="--", linewidth=0.8, label="1 mm")
     axlog.set_ylabel(r"$\|p_{ed} - p_e\|$ [m] (log scale)")
@@ -215,13 +249,14 @@ def figure_ee_attitude_error(result) -> Figure:
     axz = fig.add_subplot(grid[1, 0])
     axlog = fig.add_subplot(grid[1, 1], sharex=ax)
     window = t.size and t <= (t[0] + TRANSIENT_WINDOW)
+    _log_y(axlog)
     for k, (label, color, style, width, z) in enumerate(_ATTITUDE_STYLES):
         kw = {"color": color, "linestyle": style, "linewidth": width, "zorder": z}
         ax.plot(*_decimate(t, scale * err[:, k]), label=label, **kw)
         if t.size:
             axz.plot(*_decimate(t[window], scale * err[window, k]), **kw)
         magnitude = np.abs(scale * err[:, k])
-        axlog.semilogy(*_decimate(t, np.where(magnitude > 0.0, magnitude, np.nan)), **kw)
+        axlog.plot(*_decimate(t, np.where(magnitude > 0.0, magnitude, np.nan)), **kw)
     ax.set_ylabel(rf"EE attitude error $\phi_{{ed}} - \phi_e$ [{unit}]")
     ax.set_title("End-effector attitude control error (paper, Figure 5)")
     ax.legend(loc="best", ncol=3, fontsize=8)
@@ -260,7 +295,7 @@ def figure_base_and_joints(result) -> Figure:
     axp.legend(loc="upper right", ncol=3, fontsize=8)
 
     scale, unit = _angle_scale(chi[:, 3:6])
-    for k, label in enumerate((r"yaw $\psi$", r"pitch $\theta$", r"roll $\phi$")):
+    for k, label in enumerate(("yaw ψ", "pitch θ", "roll φ")):  # plain Unicode: no mathtext to parse
         axa.plot(*_decimate(t, scale * chi[:, 3 + k]), linewidth=1.0, label=label)
     axa.set_ylabel(f"base attitude [{unit}]")
     axa.legend(loc="upper right", ncol=3, fontsize=8)
@@ -270,7 +305,7 @@ def figure_base_and_joints(result) -> Figure:
     if n > 0:
         mixed = len(set(units)) > 1
         for j in range(n):
-            label = f"$q_{{{j + 1}}}$" + (f" [{units[j]}]" if mixed else "")
+            label = "q" + str(j + 1).translate(_SUBSCRIPT) + (f" [{units[j]}]" if mixed else "")
             axq.plot(*_decimate(t, chi[:, 6 + j]), linewidth=1.0, label=label)
         axq.legend(loc="upper right", ncol=min(n, 4), fontsize=8)
     else:
