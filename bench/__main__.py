@@ -52,6 +52,31 @@ def sim_wall_time(reps: int = 5) -> dict:
     return out
 
 
+def sim_cli_time(reps: int = 5) -> dict:
+    """``make sim`` after set-up: ``python -m amv_codegen.sim`` end to end (start-up, run, run directory, figures).
+
+    Returns
+    -------
+    dict
+        ``wall_s`` and ``cpu_s`` (user + system of the process) per run, ``dir_bytes`` of the
+        run directory, ``files`` (name to bytes).
+    """
+    import resource
+
+    wall, cpu, sizes = [], [], {}
+    with tempfile.TemporaryDirectory() as tmp:
+        for i in range(reps):
+            out = Path(tmp) / f"run{i}"
+            before = resource.getrusage(resource.RUSAGE_CHILDREN)
+            t = time.perf_counter()
+            subprocess.run([sys.executable, "-m", "amv_codegen.sim", "--quiet", "--out", str(out)], check=True, cwd=tmp)
+            wall.append(time.perf_counter() - t)
+            after = resource.getrusage(resource.RUSAGE_CHILDREN)
+            cpu.append((after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime))
+            sizes = {f.name: f.stat().st_size for f in sorted(out.iterdir())}
+    return {"wall_s": wall, "cpu_s": cpu, "dir_bytes": sum(sizes.values()), "files": sizes}
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m bench", description=__doc__)
     p.add_argument("--max-joints", type=int, default=7, help="largest arm in the cost-growth table (default 7)")
@@ -69,6 +94,7 @@ def main(argv=None) -> int:
     print("cost growth, arms of 0..%d joints ..." % args.max_joints, file=sys.stderr)
     rows = derive_scaling.run(args.max_joints, log=lambda s: print(s, file=sys.stderr))
     sim_times = {} if args.skip_sim else sim_wall_time()
+    sim_cli = None if args.skip_sim else sim_cli_time()
     print("forward-dynamics kernel in a C loop (baked / payload / parametric) ...", file=sys.stderr)
     kernel = fd_kernel.run(log=lambda s: print(s, file=sys.stderr))
     print("per-call overhead of model.forward_dynamics vs pin.aba ...", file=sys.stderr)
@@ -87,7 +113,7 @@ def main(argv=None) -> int:
         except ImportError as exc:
             print(f"MuJoCo comparison skipped: {exc}", file=sys.stderr)
     machine["loadavg_end"] = [round(x, 2) for x in os.getloadavg()]
-    results = {"machine": machine, "derive_wall_s": dt, "scaling": rows, "sim_wall_s": sim_times,
+    results = {"machine": machine, "derive_wall_s": dt, "scaling": rows, "sim_wall_s": sim_times, "sim_cli": sim_cli,
                "fd_kernel": kernel, "call_overhead": calls, "batch": batch_res, "mujoco": mujoco_res}
     (RESULTS / "bench.json").write_text(json.dumps(results, indent=2) + "\n")
 
@@ -119,6 +145,13 @@ def main(argv=None) -> int:
         for b, ts in sim_times.items():
             md.append(f"- backend `{b}`: median {statistics.median(ts):.3f} s wall [{min(ts):.3f}, {max(ts):.3f}] over {len(ts)} run(s), real-time factor {120 / statistics.median(ts):.0f}x")
         md.append("")
+    if sim_cli:
+        w, c = sim_cli["wall_s"], sim_cli["cpu_s"]
+        md += ["## `make sim` after set-up (`python -m amv_codegen.sim`, process start to exit)", "",
+               f"Wall time: median {statistics.median(w):.2f} s [{min(w):.2f}, {max(w):.2f}] over {len(w)} runs "
+               f"(target <= 1.5 s); CPU time (user + system) median {statistics.median(c):.2f} s. "
+               f"Run directory: {sim_cli['dir_bytes'] / 1e6:.1f} MB ("
+               + ", ".join(f"{k} {v / 1e6:.2f} MB" for k, v in sim_cli["files"].items()) + ").", ""]
     md += ["## Forward-dynamics kernel (generated C, plain C loop)", "", fd_kernel.markdown(kernel), ""]
     md += ["## Per-call cost of `model.forward_dynamics` from Python", "", call_overhead.markdown(calls), ""]
     if batch_res is not None:

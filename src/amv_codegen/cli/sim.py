@@ -176,7 +176,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--gravity-compensation", action="store_true",
         help="add the arm joints' gravity torques to the joint PD (15). Off by default so the paper is "
         "reproduced as published (its PD then leaves a small steady EE position and pitch error: the arm "
-        "sags under gravity; the summary's note gives it).",
+        "sags under gravity; when the run converged, a note of the summary says how large).",
     )
     p.add_argument(
         "--backend", choices=("c", "python"), default="c",
