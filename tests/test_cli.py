@@ -257,6 +257,39 @@ def test_csv_every_nth_row_is_the_full_csv_format_of_those_rows(real_run, tmp_pa
     assert not (tmp_path / "never").exists()
 
 
+def test_figures_drawn_in_child_processes_are_the_serial_ones(real_run, tmp_path, monkeypatch):
+    monkeypatch.setattr(simio.os, "cpu_count", lambda: 4)  # the parallel path, also on a one-core machine
+    assert simio._can_fork(), "the parallel figure path needs POSIX fork (not macOS) and no other thread"
+    simio.write_run(real_run, tmp_path / "forked", figures=True)
+    serial = plots.write_plots(real_run, tmp_path / "serial")
+    for name, path in serial.items():
+        assert (tmp_path / "forked" / name).read_bytes() == path.read_bytes(), name
+    assert sorted(p.name for p in (tmp_path / "forked").iterdir()) == sorted(
+        ["RUN.json", *simio.RUN_FILES, *plots.FIGURE_FILES])
+    # a child that fails: the figure is drawn again in the caller, whose error (if any) is the one raised
+    parent = os.getpid()
+    real = plots.FIGURE_MAKERS["fig4_ee_position_error.png"]
+
+    def fails_in_a_child(result, path):
+        if os.getpid() != parent:
+            raise RuntimeError("child")
+        return real(result, path)
+
+    monkeypatch.setitem(plots.FIGURE_MAKERS, "fig4_ee_position_error.png", fails_in_a_child)
+    simio.write_run(real_run, tmp_path / "redrawn", figures=True)
+    assert (tmp_path / "redrawn" / "fig4_ee_position_error.png").read_bytes() == serial[
+        "fig4_ee_position_error.png"].read_bytes()
+
+    def always_fails(result, path):
+        raise RuntimeError("cannot draw")
+
+    monkeypatch.setitem(plots.FIGURE_MAKERS, "fig4_ee_position_error.png", always_fails)
+    with pytest.raises(RuntimeError, match="cannot draw"):
+        simio.write_run(real_run, tmp_path / "failed", figures=True)
+    left = sorted(p.name for p in (tmp_path / "failed").iterdir())
+    assert "INCOMPLETE" in left and "RUN.json" not in left and not any(n.startswith(".partial-") for n in left)
+
+
 def test_read_log_returns_the_result_arrays_and_their_metadata(real_run, tmp_path):
     simio.write_run(real_run, tmp_path)
     arrays, meta = simio.read_log(tmp_path)  # the run directory or the file
@@ -488,6 +521,9 @@ def test_plot_labels_titles_and_units():
     assert zoom.get_xlim() == pytest.approx((0.0, plots.TRANSIENT_WINDOW))
     assert zoom.get_lines()[1].get_xdata().max() <= plots.TRANSIENT_WINDOW
     assert log5.get_yscale() == "log"
+    # log tick labels are plain text (no mathtext to parse), as matplotlib would write them
+    labels = [log5.yaxis.get_major_formatter()(v) for v in (1e-3, 1.0, 100.0)]
+    assert labels == ["10\u207b\u00b3", "10\u2070", "10\u00b2"]
     magnitude = 1e3 * np.abs(res.ee_euler_err[:, 0])  # zero has no logarithm: a gap
     np.testing.assert_allclose(log5.get_lines()[0].get_ydata(), np.where(magnitude > 0, magnitude, np.nan))
 

@@ -425,8 +425,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except SystemExit as exc:  # --help
         return int(exc.code or 0)
 
-    if not args.no_plots:
-        _prefetch("amv_codegen.sim.plots")
+    prefetch = None if args.no_plots else _prefetch("amv_codegen.sim.plots")
 
     from amv_codegen.spec import config as cfgmod
     from amv_codegen.spec.model import ModelFileError
@@ -501,6 +500,8 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     from amv_codegen.sim.io import write_run
 
+    if prefetch is not None:  # done by now; a process without other threads may draw the figures in parallel
+        prefetch.join()
     out_dir = None if args.out is None else Path(args.out)
     try:
         if out_dir is None:  # made only now: a run that never started leaves no directory behind
@@ -525,8 +526,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     return EXIT_OK
 
 
-def _prefetch(module: str) -> None:
-    """Import ``module`` in a background thread (a daemon: it never delays the exit).
+def _prefetch(module: str):
+    """Import ``module`` in a background thread (a daemon: it never delays the exit); returns the thread.
 
     matplotlib takes ~0.4 s to import, as long as the whole 120 s run in C, which
     releases the GIL: importing it meanwhile on another core takes that time off
@@ -542,7 +543,9 @@ def _prefetch(module: str) -> None:
         except Exception:  # noqa: BLE001 - the foreground import reports it
             pass
 
-    threading.Thread(target=load, name=f"prefetch-{module}", daemon=True).start()
+    thread = threading.Thread(target=load, name=f"prefetch-{module}", daemon=True)
+    thread.start()
+    return thread
 
 
 class _NoBundledModel(Exception):

@@ -153,7 +153,7 @@ class BatchResult:
         if "ee_pos_err" not in self.logs:
             raise ValueError('settling_time needs the EE error log: run_batch(..., log=("ee_pos_err",))')
         err = self.logs["ee_pos_err"]
-        n_runs, max_rows = err.shape[:2]
+        max_rows = err.shape[1]
         k = np.arange(max_rows)
         valid = k[None, :] < self.rows[:, None]
         above = ~(np.linalg.norm(err, axis=2) < threshold) & valid

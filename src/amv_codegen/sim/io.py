@@ -551,6 +551,10 @@ class RunDirectory:
                 (self.path / name).unlink(missing_ok=True)
         return self
 
+    def partial(self, name: str) -> Path:
+        """The path ``name`` is written under before it is renamed (``.partial-<name>``)."""
+        return self.path / (_PARTIAL + name)
+
     def write(self, name: str, writer: Callable[[Path], Any]) -> Path:
         """Write one file of the run: ``writer(partial_path)``, then rename it to ``name``.
 
@@ -568,7 +572,7 @@ class RunDirectory:
         """
         if name not in self.files:
             raise ValueError(f"{name!r} is not one of the run's files {self.files}")
-        final, tmp = self.path / name, self.path / (_PARTIAL + name)
+        final, tmp = self.path / name, self.partial(name)
         try:
             writer(tmp)
             os.replace(tmp, final)
@@ -604,7 +608,10 @@ def write_run(result, out_dir: str | Path, *, figures: bool = False, csv: bool =
         previous run of this tool.
     figures : bool, optional
         Also write :data:`amv_codegen.sim.plots.FIGURE_FILES` (drawn from every
-        row of the result); default False.
+        row of the result); default False.  On POSIX (not macOS) with two or
+        more cores and no other thread running, all but the last are drawn by
+        forked child processes meanwhile (a figure whose child fails is drawn
+        again here, raising its error); the files are the same.
     csv : bool, optional
         Also write ``log.csv`` (:func:`write_csv`); default False.
     csv_every : int, optional
@@ -645,14 +652,76 @@ def write_run(result, out_dir: str | Path, *, figures: bool = False, csv: bool =
     if csv:
         every = int(csv_every)
         makers[CSV_FILE] = lambda p: write_csv({k: v[::every] for k, v in arrays.items()}, p)
+    forked: list[str] = []
     if figures:
         from amv_codegen.sim import plots
 
         makers.update((name, lambda p, make=make: make(result, p)) for name, make in plots.FIGURE_MAKERS.items())
+        if _can_fork():  # all figures but the last drawn by children, while this process writes the rest
+            forked = list(plots.FIGURE_FILES[:-1])
     with RunDirectory(out_dir, makers) as run_dir:
-        for name, make in makers.items():
-            run_dir.write(name, make)
+        children: dict[str, int] = {}
+        try:
+            for name in forked:
+                children[name] = _fork(makers[name], run_dir.partial(name))
+            for name, make in makers.items():
+                if name not in children:
+                    run_dir.write(name, make)
+            for name in forked:
+                pid = children.pop(name)
+                run_dir.write(name, lambda p, pid=pid, make=makers[name]: _join(pid, make, p))
+        finally:  # an error or an interrupt: no child outlives the call, no partial file stays
+            for name, pid in children.items():
+                _kill(pid)
+                run_dir.partial(name).unlink(missing_ok=True)
     return dict(run_dir.written)
+
+
+def _can_fork() -> bool:
+    """Whether figures may be drawn in forked children: POSIX fork (not macOS), 2+ cores, one thread.
+
+    With another thread alive, a child could inherit a lock that thread held and
+    never return; the figures are then drawn one after the other here.
+    """
+    import sys
+    import threading
+
+    return (hasattr(os, "fork") and sys.platform != "darwin" and (os.cpu_count() or 1) > 1
+            and threading.active_count() == 1)
+
+
+def _fork(make: Callable[[Path], Any], path: Path) -> int:
+    """Start ``make(path)`` in a forked child; its pid (exit status 0: written, 1: failed)."""
+    pid = os.fork()
+    if pid == 0:  # the child: never return into the caller's code, never run its exit handlers
+        code = 1
+        try:
+            make(path)
+            code = 0
+        finally:
+            os._exit(code)
+    return pid
+
+
+def _join(pid: int, make: Callable[[Path], Any], path: Path) -> None:
+    """Wait for the child writing ``path``; if it failed, write ``path`` here (so its error is raised here)."""
+    _, status = os.waitpid(pid, 0)
+    if os.waitstatus_to_exitcode(status) != 0 or not path.is_file():
+        make(path)
+
+
+def _kill(pid: int) -> None:
+    """Stop a child of :func:`_fork` (if still running) and reap it."""
+    import signal
+
+    try:
+        os.kill(pid, signal.SIGKILL)
+    except ProcessLookupError:
+        pass
+    try:
+        os.waitpid(pid, 0)
+    except ChildProcessError:
+        pass
 
 
 def _slug(name: str) -> str:

@@ -36,6 +36,7 @@ __all__ = [
     "FIGURE_FILES",
     "FIGURE_MAKERS",
     "MAX_POINTS",
+    "TRANSIENT_WINDOW",
     "figure_ee_position_error",
     "figure_ee_attitude_error",
     "figure_base_and_joints",
@@ -120,12 +121,18 @@ _MARGINS = {"left": 0.1, "right": 0.98, "bottom": 0.07, "top": 0.94, "hspace": 0
 TRANSIENT_WINDOW = 2.0
 
 
-def _new_figure(rows: int, height: float) -> tuple[Figure, list]:
+def _blank_figure(height: float) -> Figure:
+    """An 8 in wide figure on an Agg canvas with the fixed :data:`_MARGINS`."""
     fig = Figure(figsize=(8.0, height), dpi=_DPI)
     FigureCanvasAgg(fig)
-    # fixed margins scaled to the height: the labels' room in inches stays the same
-    m = dict(_MARGINS, bottom=_MARGINS["bottom"] * 8.0 / height, top=1.0 - (1.0 - _MARGINS["top"]) * 8.0 / height)
-    fig.subplots_adjust(**m)
+    # margins scaled to the height: the labels' room in inches stays the same
+    fig.subplots_adjust(**dict(_MARGINS, bottom=_MARGINS["bottom"] * 8.0 / height,
+                               top=1.0 - (1.0 - _MARGINS["top"]) * 8.0 / height))
+    return fig
+
+
+def _new_figure(rows: int, height: float) -> tuple[Figure, list]:
+    fig = _blank_figure(height)
     axes = [fig.add_subplot(rows, 1, i + 1) for i in range(rows)]
     for ax in axes[1:]:
         ax.sharex(axes[0])
@@ -239,11 +246,7 @@ def figure_ee_attitude_error(result) -> Figure:
     t = np.asarray(result.t, dtype=float)
     err = np.asarray(result.ee_euler_err, dtype=float).reshape(t.size, 3)
     scale, unit = _angle_scale(err)
-    height = 7.0
-    fig = Figure(figsize=(8.0, height), dpi=_DPI)
-    FigureCanvasAgg(fig)
-    fig.subplots_adjust(**dict(_MARGINS, bottom=_MARGINS["bottom"] * 8.0 / height,
-                               top=1.0 - (1.0 - _MARGINS["top"]) * 8.0 / height))
+    fig = _blank_figure(7.0)
     grid = fig.add_gridspec(2, 2, height_ratios=(1.2, 1.0))
     ax = fig.add_subplot(grid[0, :])
     axz = fig.add_subplot(grid[1, 0])
