@@ -74,6 +74,11 @@ __all__ = [
     "disturbance_along_run",
     "fit_envelope_rate",
     "composite_check",
+    "EXACT_SUBSTEPS",
+    "step_bound",
+    "step_bounds",
+    "step_warning",
+    "check_step",
 ]
 
 
@@ -175,6 +180,7 @@ class ClosedLoopCasadi:
         x = ca.SX.sym("x", self.nx)
         p = ca.SX.sym("p", self.npar)
         self._g = _gains_namespace(p, n)
+        self._sym = (x, p)
         f, aux = self._continuous(x)
         xs = self._discrete(x)
         #: functions of (x, p): p = :func:`gains_vector` of the gains
@@ -288,26 +294,53 @@ class ClosedLoopCasadi:
         e_h, ez, eyaw = self.errors(x)
         return ca.vertcat(dchi, ddchi, dg, e_h, ez, eyaw), (cmd, demand, ddchi, e)
 
-    def _discrete(self, x):
+    def _discrete(self, x, Tc=None, *, integrator=None, control_every=None):
+        """One control period ``x_k -> x_{k+1}``; ``Tc`` (float or CasADi symbol) default ``self.dt``,
+        the integrator and its steps per period default the closed loop's."""
         chi, dchi, g, ixy, iz, iyaw = self.split(x)
         e_h, ez, eyaw = self.errors(x)
-        Tc = self.dt
+        Tc = self.dt if Tc is None else Tc
+        integrator = self.integrator if integrator is None else integrator
+        control_every = self.control_every if control_every is None else int(control_every)
         ixy1, iz1, iyaw1 = ixy + Tc * e_h, iz + Tc * ez, iyaw + Tc * eyaw
         cmd, _, a1 = self._law(chi, dchi, g, ixy1, iz1, iyaw1)
         dg, _ = self._clik(chi, dchi, g)
         g1 = g + Tc * dg
         # the plant exactly as the simulator integrates it: control_every steps of the
         # scenario's integrator with the commands held, the controller's ddchi as the first stage
-        step = self.integrator.step
-        h = Tc / self.control_every
+        step = integrator.step
+        h = Tc / control_every
 
         def accel(c, v):
             return self._fd(c, v, cmd)
 
         state = step(accel, (chi, dchi), h=h, a0=a1)
-        for _ in range(self.control_every - 1):
+        for _ in range(control_every - 1):
             state = step(accel, state, h=h)
         return ca.vertcat(state[0], state[1], g1, ixy1, iz1, iyaw1)
+
+    def period_jac_fn(self, integrator: str | None = None, control_every: int | None = None) -> ca.Function:
+        """``(x, p, T) -> d x_{k+1} / d x_k``: the sampled map's Jacobian with the control period ``T`` (s) a variable.
+
+        Built on first use per ``(integrator, control_every)`` (a fraction of a
+        second) and kept; the map is :meth:`_discrete` with ``T`` symbolic, so
+        :func:`step_bound` can sweep the step without rebuilding the loop.
+        """
+        integ = self.integrator if integrator is None else get_integrator(integrator)
+        ce = self.control_every if control_every is None else int(control_every)
+        key = (integ.name, ce)
+        cache = self.__dict__.setdefault("_period_jac", {})
+        if key not in cache:
+            (x, p), T = self._sym, ca.SX.sym("T")  # the symbols the laws' gains (self._g) are written in
+            xs = self._discrete(x, T, integrator=integ, control_every=ce)
+            cache[key] = ca.Function(f"cl_period_jac_{integ.name}_{ce}", [x, p, T], [ca.jacobian(xs, x)])
+        return cache[key]
+
+    def spectral_radius(self, x, period: float, *, integrator: str | None = None,
+                        control_every: int | None = None) -> float:
+        """Spectral radius of the sampled map at ``x`` for a control period ``period`` s (see :meth:`period_jac_fn`)."""
+        J = np.asarray(self.period_jac_fn(integrator, control_every)(x, self.p0, float(period)))
+        return float(np.max(np.abs(np.linalg.eigvals(J))))
 
     # ---------------------------------------------------------------- numeric
     def state_names(self) -> list[str]:
@@ -644,6 +677,10 @@ def loop_report(L: LoopSystem, Q=None, along=None) -> LoopReport:
         bound = ly["gain"] * nU
         holds = nx >= bound
         fails = ~holds
+        # why the bound fails where it does: it needs ||x|| / ||U|| >= gain, while a loop driven by U
+        # (not decaying from an error of its own) sits near its quasi-static response x ~ -A^-1 U
+        driven = nU > 0
+        ratio = nx[driven] / nU[driven] if driven.any() else np.zeros(0)
         cond = {
             "bound": "||x|| >= 2 lambda_max(P) ||U|| / lambda_min(Q)",
             "paper_eq21": "||U|| <= lambda_min(Q) ||x|| / (2 lambda_max(P))  (eq. 21 is Q = I)",
@@ -659,6 +696,11 @@ def loop_report(L: LoopSystem, Q=None, along=None) -> LoopReport:
             "max_ultimate_bound": float(bound.max()) if t.size else None,
             "final_norm_x": float(nx[-1]) if t.size else None,
             "final_ultimate_bound": float(bound[-1]) if t.size else None,
+            "initial_norm_x": float(nx[0]) if t.size else None,
+            "required_ratio_x_over_U": float(ly["gain"]),
+            "max_ratio_x_over_U": float(ratio.max()) if ratio.size else None,
+            "median_ratio_x_over_U": float(np.median(ratio)) if ratio.size else None,
+            "quasi_static_ratio": float(np.linalg.norm(np.linalg.inv(L.A), 2)),
         }
     return LoopReport(L.name, L.states, L.A, L.equation, ev, hurwitz, ly, cond)
 
@@ -698,6 +740,31 @@ def fit_envelope_rate(t, err, *, lo: float | None = None, hi: float | None = Non
             "t_end": float(tt[-1]), "r2": float(r2)}
 
 
+#: The integral states and the gain ``ki`` (section, key, channel) of the law they belong to.
+_INTEGRAL_GAINS = {"int_x": ("xy", "ki", 0), "int_y": ("xy", "ki", 1), "int_z": ("z", "ki", None),
+                   "int_yaw": ("yaw", "ki", None)}
+
+
+def _integral_gain_of(cl: ClosedLoopCasadi, lam, v, names) -> str | None:
+    """``"yaw.ki = 0.001"`` when a real mode lives in one integral state and sits at ``-ki`` of its law (10 %).
+
+    A PID ``kp (e + ki int e) - ...`` whose PD part is fast compared with ``ki``
+    has a closed-loop pole near the zero at ``s = -ki``: its time constant is ``1/ki``,
+    set by the integral gain alone, and the pole nearly cancels that zero.
+    """
+    if abs(lam.imag) > 1e-9 or lam.real >= 0:
+        return None
+    state = names[int(np.argmax(np.abs(v)))]
+    if state not in _INTEGRAL_GAINS:
+        return None
+    section, key, ch = _INTEGRAL_GAINS[state]
+    ki = getattr(getattr(cl.gains, section), key)
+    ki = float(np.atleast_1d(ki)[0 if ch is None else ch])
+    if ki > 0 and abs(-lam.real - ki) <= 0.1 * ki:
+        return f"{section}.{key} = {ki:g}"
+    return None
+
+
 def whole_loop(cl: ClosedLoopCasadi, x_eq, x0=None) -> dict:
     """Eigen-analysis of the complete closed loop at ``x_eq`` (continuous and sampled)."""
     Ac = cl.jac(x_eq)
@@ -722,18 +789,20 @@ def whole_loop(cl: ClosedLoopCasadi, x_eq, x0=None) -> dict:
         coeff = W @ (np.asarray(x0, float) - x_eq)
     else:
         coeff = np.ones(cl.nx)
+    names = cl.state_names()
     for i in order:
         lam = ev[i]
         contrib = float(np.linalg.norm(C @ V[:, i]) * abs(coeff[i]))
         modes.append({"eigenvalue": [float(lam.real), float(lam.imag)],
                       "time_constant_s": float(-1.0 / lam.real) if lam.real < 0 else None,
                       "damping": float(-lam.real / abs(lam)) if abs(lam) > 0 else None,
-                      "ee_contribution_m": contrib})
+                      "ee_contribution_m": contrib,
+                      "state": names[int(np.argmax(np.abs(V[:, i])))],
+                      "set_by": _integral_gain_of(cl, lam, V[:, i], names)})
     total = sum(m["ee_contribution_m"] for m in modes) or 1.0
     thr = 0.01 * total
     visible = [m for m in modes if m["ee_contribution_m"] >= thr]
     dom_vis = visible[0] if visible else None
-    names = cl.state_names()
     return {
         "n_states": cl.nx,
         "state_names": names,
@@ -742,6 +811,7 @@ def whole_loop(cl: ClosedLoopCasadi, x_eq, x0=None) -> dict:
         "locally_asymptotically_stable": bool(max_re < 0.0),
         "dominant_time_constant_s": float(-1.0 / max_re) if max_re < 0 else None,
         "dominant_eigenvalue": [float(ev[order[0]].real), float(ev[order[0]].imag)],
+        "dominant_mode": modes[0],
         "sampled": {
             "period_s": cl.dt,
             "integrator": cl.integrator.name,
@@ -756,6 +826,159 @@ def whole_loop(cl: ClosedLoopCasadi, x_eq, x0=None) -> dict:
         "_Ac": Ac,
         "_Ad": Ad,
     }
+
+
+# --------------------------------------------------------------------------- stable step
+
+
+#: RK4 steps per control period of the reference sampled-data loop of :func:`step_bounds` (the controller
+#: at its period, the plant integrated almost exactly).  On the benchmark the bound is the same to 1e-4
+#: with 1, 2, 4, 8 and 16 steps (1.600 ms): the ZOH period limits it, not the integration.
+EXACT_SUBSTEPS = 4
+
+
+def step_bound(cl: ClosedLoopCasadi, x_eq, *, integrator: str | None = None, control_every: int | None = None,
+               substeps: int | None = None, dt_min: float = 1e-5, dt_max: float = 0.1, rtol: float = 1e-4) -> dict:
+    """Largest integration step ``dt`` for which the sampled closed loop at ``x_eq`` is stable.
+
+    The sampled map is one control period ``T = control_every dt`` (controller
+    update, ZOH, ``substeps`` steps of ``integrator``, default ``control_every``
+    steps of ``dt``), linearised at the equilibrium; its spectral radius
+    ``rho(dt)`` is scanned from ``dt_min`` upward (factor 1.25) and the first
+    crossing of 1 is bisected (relative width ``rtol``).  Every step below the
+    bound is stable (it is the *first* crossing); the map's eigenvalues move
+    continuously with ``dt``, and ``rho -> 1-`` as ``dt -> 0`` for a Hurwitz
+    continuous loop.
+
+    Parameters
+    ----------
+    cl : ClosedLoopCasadi
+        Its gains, target and model; its own ``dt`` is not used.
+    x_eq : array_like, shape (nx,)
+        The equilibrium (:func:`find_equilibrium`; also a fixed point of the sampled map).
+    integrator, control_every : optional
+        Default the closed loop's (the scenario's).
+    substeps : int, optional
+        Plant steps per control period (default ``control_every``): :data:`EXACT_SUBSTEPS`
+        RK4 steps give the sampled-data loop with the plant integrated almost exactly.
+
+    Returns
+    -------
+    dict
+        ``integrator``, ``control_every``, ``substeps``; ``dt_max_s``: the bound on
+        ``dt`` (s; None when stable over the whole scan, 0.0 when unstable at ``dt_min``);
+        ``control_period_max_s`` (``control_every dt_max_s``); ``rho_below``/``rho_above``:
+        the spectral radius at the bisection's last stable and first unstable step;
+        ``scanned_s``: ``[dt_min, dt_max]``.
+    """
+    integ = cl.integrator.name if integrator is None else get_integrator(integrator).name
+    ce = cl.control_every if control_every is None else int(control_every)
+    sub = ce if substeps is None else int(substeps)
+    x_eq = np.asarray(x_eq, float)
+
+    def rho(dt):
+        return cl.spectral_radius(x_eq, ce * dt, integrator=integ, control_every=sub)
+
+    out = {"integrator": integ, "control_every": ce, "substeps": sub, "scanned_s": [dt_min, dt_max]}
+    a, ra = dt_min, rho(dt_min)
+    if not ra < 1.0:
+        return {**out, "dt_max_s": 0.0, "control_period_max_s": 0.0, "rho_below": None, "rho_above": ra}
+    b = rb = None
+    while a < dt_max:
+        d = min(1.25 * a, dt_max)
+        r = rho(d)
+        if not r < 1.0:
+            b, rb = d, r
+            break
+        a, ra = d, r
+    if b is None:
+        return {**out, "dt_max_s": None, "control_period_max_s": None, "rho_below": ra, "rho_above": None}
+    while (b - a) > rtol * a:
+        m = math.sqrt(a * b)
+        r = rho(m)
+        if r < 1.0:
+            a, ra = m, r
+        else:
+            b, rb = m, r
+    return {**out, "dt_max_s": a, "control_period_max_s": ce * a, "rho_below": ra, "rho_above": rb}
+
+
+def step_bounds(cl: ClosedLoopCasadi, x_eq, *, integrators=None, **kw) -> dict:
+    """:func:`step_bound` for the integrators (default every one of the registry) at the loop's ``control_every``, and for the reference.
+
+    Returns
+    -------
+    dict
+        ``by_integrator``: ``{name: step_bound(...)}``; ``sampled_data``: the
+        controller at its period with the plant integrated almost exactly (RK4,
+        :data:`EXACT_SUBSTEPS` steps per period), its ``dt_max_s`` expressed as the
+        scenario's step (``control_period_max_s / control_every``): a run whose
+        ``dt`` is above it but below its own integrator's bound stays bounded
+        only through that integrator's error (an artefact of the integration).
+    """
+    from amv_codegen.spec.integrators import NAMES
+
+    by = {name: step_bound(cl, x_eq, integrator=name, **kw) for name in (NAMES if integrators is None else integrators)}
+    ref = step_bound(cl, x_eq, integrator="rk4", substeps=EXACT_SUBSTEPS, **kw)
+    return {"control_every": cl.control_every, "by_integrator": by, "sampled_data": ref}
+
+
+def step_warning(bounds: dict, dt: float, integrator: str) -> str | None:
+    """The warning for a run at step ``dt`` with ``integrator`` (None when ``dt`` is below both bounds).
+
+    Parameters
+    ----------
+    bounds : dict
+        :func:`step_bounds` of the run's closed loop (gains, target, ``control_every``).
+    dt : float
+        Integration step, s.
+    integrator : str
+    """
+    own = bounds["by_integrator"][integrator]["dt_max_s"]
+    ref = bounds["sampled_data"]["dt_max_s"]
+    ms = lambda v: f"{1e3 * v:.3g} ms"  # noqa: E731
+    if own is not None and dt > own:
+        return (f"dt = {ms(dt)} is above the stable step of the sampled closed loop with {integrator} "
+                f"({ms(own)}, linearisation at the target): expect the run to diverge")
+    if ref is not None and dt > ref:
+        return (f"dt = {ms(dt)} is above the stable step of the sampled-data loop ({ms(ref)}: the controller at "
+                f"this period with the plant integrated exactly diverges); the {integrator} run stays bounded only "
+                f"through the integrator's error, so its result is an artefact of the integration")
+    return None
+
+
+def check_step(model, gains: Gains, scenario, *, options: ControllerOptions | None = None) -> dict:
+    """The stable step of a run's closed loop and the warning for its ``dt`` (:func:`step_warning`).
+
+    Builds the loop of the run (gains, target, ``control_every``), finds the
+    target equilibrium from the initial hover and bounds the step for the
+    run's integrator and for the sampled-data reference.  About a second (the
+    CasADi expressions are built): callers run it only when needed.
+
+    Returns
+    -------
+    dict
+        ``bounds`` (:func:`step_bounds`, or None when the equilibrium is not
+        found), ``warning`` (str or None), ``why`` (why there are no bounds).
+    """
+    target = Target(scenario.ee_position_desired, scenario.ee_euler_desired)
+    cl = ClosedLoopCasadi(model, gains, target=target, dt=scenario.control_period, control_every=scenario.control_every,
+                          integrator=scenario.integrator, options=options)
+    x0 = _initial_state(cl, scenario)
+    try:
+        x_eq = find_equilibrium(cl, x0)
+    except RuntimeError as exc:
+        return {"bounds": None, "warning": None, "why": str(exc)}
+    b = step_bounds(cl, x_eq, integrators=(cl.integrator.name,))
+    return {"bounds": b, "warning": step_warning(b, scenario.dt, cl.integrator.name), "why": None}
+
+
+def _initial_state(cl: ClosedLoopCasadi, scn) -> np.ndarray:
+    """The closed-loop state at the scenario's start (references at the start pose, integrals zero)."""
+    n = cl.n
+    chi0 = np.concatenate([scn.base_position0, scn.base_euler0, np.zeros(n) if scn.q0 is None else scn.q0])
+    dchi0 = np.zeros(cl.nq) if scn.dchi0 is None else np.asarray(scn.dchi0, float)
+    return cl.pack(chi0, dchi0, np.concatenate([chi0[:4], chi0[6:]]), [0, 0], 0, 0)
 
 
 # --------------------------------------------------------------------------- eq. (22)
@@ -826,7 +1049,7 @@ def composite_check(cl: ClosedLoopCasadi, x_eq, reports) -> dict:
 
 
 def analyse(model=None, gains: Gains | None = None, *, scenario=None, Q=None, stride: int = 1, run=True,
-            options: ControllerOptions | None = None) -> dict:
+            options: ControllerOptions | None = None, with_step_bounds: bool = True) -> dict:
     """Everything: equilibrium, per-loop reports, whole-loop eigen-analysis, run-based checks.
 
     Parameters
@@ -844,12 +1067,16 @@ def analyse(model=None, gains: Gains | None = None, *, scenario=None, Q=None, st
         Rows of the run used for ``U(t)``.
     run : bool
         Simulate the scenario (C backend) for ``U(t)`` and the envelope fit.
+    with_step_bounds : bool
+        Bound the stable integration step (:func:`step_bounds`: every integrator and the
+        sampled-data reference at the scenario's ``control_every``; about 2 s).
 
     Returns
     -------
     dict
         ``equilibrium``, ``loops`` (list of LoopReport), ``whole`` (dict), ``composite`` (eq. 22, dict),
-        ``run`` (Result or None), ``envelope`` (dict), ``cl`` (ClosedLoopCasadi).
+        ``run`` (Result or None), ``envelope`` (dict), ``cl`` (ClosedLoopCasadi),
+        ``step_bounds`` (dict or None).
     """
     from amv_codegen.runtime.model import load_model
     from amv_codegen.spec.config import config_from_spec
@@ -864,10 +1091,7 @@ def analyse(model=None, gains: Gains | None = None, *, scenario=None, Q=None, st
     cl = ClosedLoopCasadi(model, gains, target=target, dt=scn.control_period, control_every=scn.control_every,
                           integrator=scn.integrator, options=options)
     res = None
-    n = cl.n
-    chi0 = np.concatenate([scn.base_position0, scn.base_euler0, np.zeros(n) if scn.q0 is None else scn.q0])
-    dchi0 = np.zeros(cl.nq) if scn.dchi0 is None else np.asarray(scn.dchi0, float)
-    x0 = cl.pack(chi0, dchi0, np.concatenate([chi0[:4], chi0[6:]]), [0, 0], 0, 0)
+    x0 = _initial_state(cl, scn)
     if run:
         res = sim_run(scn, model=model, gains=gains, options=options)
         fs = res.final_state
@@ -891,6 +1115,7 @@ def analyse(model=None, gains: Gains | None = None, *, scenario=None, Q=None, st
         composite = composite_check(cl, x_eq, reports)
     except np.linalg.LinAlgError as exc:  # pragma: no cover
         composite = {"applicable": False, "why": str(exc)}
+    steps = step_bounds(cl, x_eq) if with_step_bounds else None
     env = None
     if res is not None and res.t.size > 10:
         # the EE error settles on the arm-sag offset (no gravity compensation): fit |e - e_inf|
@@ -900,5 +1125,5 @@ def analyse(model=None, gains: Gains | None = None, *, scenario=None, Q=None, st
         env = fit_envelope_rate(res.t, dev)
         env["steady_ee_error_m"] = float(np.linalg.norm(e_inf))
     return {"equilibrium": x_eq, "x0": x0, "loops": reports, "whole": whole, "composite": composite, "run": res,
-            "envelope": env, "cl": cl,
+            "envelope": env, "cl": cl, "step_bounds": steps,
             "gains": gains, "scenario": scn}

@@ -134,7 +134,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--dt", metavar="S", type=_positive_float, default=None,
         help="integration step = control period in s (> 0). Default: the scenario's (0.001 s). "
-        "Too long a step destabilises the sampled closed loop: the run then stops with exit status 3.",
+        "Too long a step destabilises the sampled closed loop: the run then stops with exit status 3. "
+        "A step above the stable bound (see --check-step) is warned about before the run.",
+    )
+    p.add_argument(
+        "--check-step", action="store_true",
+        help="check the step against the stable bound of the sampled closed loop (amv_codegen.cli.stepcheck: "
+        "linearised at the target, for the run's integrator and for the plant integrated exactly; about 1 s) "
+        "and warn when dt is above it. Done without this option whenever the run is not the model file's own "
+        "scenario (gains, target, integrator, control_every) at its own or a shorter step.",
     )
     p.add_argument(
         "--integrator", choices=integrators.NAMES, default=None,
@@ -465,8 +473,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             _err(f"--out {str(args.out or RUNS_ROOT)!r}: cannot write the run directory: {exc.strerror or exc}")
             return EXIT_BAD_INPUT
 
+    from amv_codegen.cli.stepcheck import warn_step
     from amv_codegen.sim.core import run
 
+    warn_step(model, setup, force=args.check_step)
     scenario = setup["scenario"]
     bar = None if args.quiet else ProgressBar(scenario.duration)
     try:

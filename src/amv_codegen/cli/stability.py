@@ -71,11 +71,11 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def _c(z) -> str:
+def _c(z, digits: int = 6) -> str:
     re, im = z
     if abs(im) < 1e-12:
-        return f"{re:.6g}"
-    return f"{re:.6g} {'+' if im >= 0 else '-'} {abs(im):.6g}j"
+        return f"{re:.{digits}g}"
+    return f"{re:.{digits}g} {'+' if im >= 0 else '-'} {abs(im):.{digits}g}j"
 
 
 def report_dict(r: dict) -> dict:
@@ -100,12 +100,115 @@ def report_dict(r: dict) -> dict:
         # whole_loop's private entries (_Ac, _Ad: the Jacobians themselves) are for callers, not the report
         "whole_loop": {k: v for k, v in w.items() if not k.startswith("_")},
         "composite_eq22": r.get("composite"),
+        "step_bounds": r.get("step_bounds"),
         "envelope_fit": env,
         "time_constant_comparison": cmp,
         "run": None if res is None else {k: v for k, v in res.summary().items() if k != "notes"},
         "conventions": "bound ||x|| >= 2 lambda_max(P) ||U|| / lambda_min(Q) (CONVENTIONS.md, Stability); "
                        "eq. (21) of the paper is the Q = I case",
     })
+
+
+def _ms(v) -> str:
+    """A step in ms, 3 significant digits; None: not bounded."""
+    if v is None:
+        return "none found (stable over the scan)"
+    return "unstable at every step" if v == 0 else f"{1e3 * v:#.3g} ms"
+
+
+def _rho(v) -> str:
+    """A spectral radius; close to 1 written as ``1 - 1e-06`` so that the distance to 1 shows."""
+    if v is None:
+        return "-"
+    if 0.99 < v < 1.0:
+        return f"1 - {1.0 - v:.2g}"
+    if 1.0 < v < 1.01:
+        return f"1 + {v - 1.0:.2g}"
+    return f"{v:.4g}"
+
+
+def _g(v, digits: int = 2) -> str:
+    """``v`` rounded to ``digits`` significant digits, written without an exponent from 1e-3 to 1e6 (``1000``, ``0.072``)."""
+    r = float(f"{v:.{digits}g}")
+    if r == 0 or not 1e-3 <= abs(r) < 1e6:
+        return f"{r:.{digits}g}"
+    return f"{r:f}".rstrip("0").rstrip(".")
+
+
+def step_findings(d: dict) -> list[str]:
+    """The step bounds of a :func:`report_dict` as one line, plus a warning line when the scenario's dt exceeds one."""
+    sb = d.get("step_bounds")
+    if not sb:
+        return []
+    from amv_codegen.analysis.stability import step_warning
+
+    scn = d["scenario"]
+    parts = ", ".join(f"{k} {_ms(v['dt_max_s'])}" for k, v in sb["by_integrator"].items())
+    lines = [f"stable step dt, sampled map linearised at the target (control_every {sb['control_every']}): {parts}; sampled-data loop (plant integrated "
+             f"exactly) {_ms(sb['sampled_data']['dt_max_s'])}; this scenario: {scn['integrator']} at "
+             f"{1e3 * scn['dt']:.3g} ms"]
+    if scn["integrator"] in sb["by_integrator"]:
+        w = step_warning(sb, scn["dt"], scn["integrator"])
+        if w:
+            lines.append(f"warning: {w}")
+    return lines
+
+
+def findings(d: dict) -> list[str]:
+    """The report's main findings as a few console lines (whole loop, slow modes, eq. 22, step bound, loops)."""
+    w = d["whole_loop"]
+    s = w["sampled"]
+    out = [f"whole loop: {'locally asymptotically stable' if w['locally_asymptotically_stable'] else 'NOT stable'} "
+           f"(max Re {_g(w['max_real_part'])} 1/s); sampled map {'stable' if s['stable'] else 'NOT stable'} "
+           f"(spectral radius {_rho(s['spectral_radius'])})"]
+    dm = w.get("dominant_mode")
+    vis = w.get("ee_visible_dominant")
+    if dm and dm.get("time_constant_s") and w["locally_asymptotically_stable"]:
+        line = (f"  slowest mode {_c(dm['eigenvalue'], 2)} 1/s (time constant {_g(dm['time_constant_s'])} s) "
+                f"lives in {dm['state']}")
+        if dm.get("set_by"):
+            line += f": it sits at -ki of that loop ({dm['set_by']}), set by the integral gain alone"
+        if vis is not dm:
+            line += f"; the run does not excite it (EE contribution {dm['ee_contribution_m']:.1g} m)"
+        out.append(line)
+    if vis and vis.get("time_constant_s"):
+        cmp = d.get("time_constant_comparison")
+        fit = f" (fitted on the run: {cmp['fitted_time_constant_s']:.3g} s)" if cmp else ""
+        out.append(f"  slowest mode in the EE position error: time constant {vis['time_constant_s']:.3g} s{fit}")
+    cp = d.get("composite_eq22") or {}
+    if cp.get("applicable"):
+        if cp["negative_definite"]:
+            out.append("eq. (22) holds locally: the summed Lyapunov derivative is negative definite")
+        else:
+            out.append(f"eq. (22) FAILS: the summed Lyapunov derivative dV/dt = z^T M z is not negative definite (max "
+                       f"eigenvalue of M {_g(cp['max_eigenvalue_dVdt_matrix'])}, inter-loop coupling "
+                       f"{_g(cp['coupling_norm'])}): the loops' Lyapunov functions do not prove the coupled loop stable; "
+                       f"the eigenvalues above do")
+    else:
+        out.append(f"eq. (22) not checked: {cp.get('why')}")
+    out.extend(step_findings(d))
+    out.append("per loop (eq. 16), bound ||x|| >= 2 lambda_max(P) ||U|| / lambda_min(Q) along the run:")
+    for lp in d["loops"]:
+        c = lp.get("condition") or {}
+        line = f"  {lp['name']:<11} {'Hurwitz' if lp['hurwitz'] else 'NOT Hurwitz'}, max Re {_g(lp['max_real_part'])} 1/s"
+        if c and c.get("fraction_holds") is not None:
+            line += f", bound holds on {c['fraction_holds']:.0%} of the run"
+            why = _why_bound_fails(c)
+            if why:
+                line += f": {why}"
+        out.append(line)
+    return out
+
+
+def _why_bound_fails(c: dict) -> str | None:
+    """Why the eq. (20) bound holds on (almost) none of the run, from the ratios along it; None when it holds somewhere."""
+    if c["fraction_holds"] > 0.01 or c.get("max_ratio_x_over_U") is None:
+        return None
+    start = " and starts at its reference" if (c.get("initial_norm_x") or 0.0) < 1e-9 else ""
+    return (f"it needs ||x|| >= {_g(c['required_ratio_x_over_U'])} ||U|| but the run never exceeds "
+            f"{_g(c['max_ratio_x_over_U'])} ||U||: the loop is fast (its error follows U quasi-statically, "
+            f"||A^-1|| = {_g(c['quasi_static_ratio'])}){start}, so this sufficient condition never applies; "
+            f"the loop itself is Hurwitz")
 
 
 def _markdown(d: dict) -> str:
@@ -148,6 +251,20 @@ def _markdown(d: dict) -> str:
                  f"condition number of the change of coordinates {cp['coordinates_condition_number']:.3g}")
     else:
         L.append(f"- not applicable: {cp.get('why')}")
+    sb = d.get("step_bounds")
+    if sb:
+        L.append("\n## Stable integration step (sampled map linearised at the target)\n")
+        L.append(f"Largest `dt` with spectral radius < 1 (control_every = {sb['control_every']}; every shorter step is stable):\n")
+        L.append("| integrator | dt bound | rho just below | rho just above |\n|---|---|---|---|")
+        rows = [(k, v) for k, v in sb["by_integrator"].items()]
+        rows.append((f"sampled-data loop (plant integrated exactly: rk4 x {sb['sampled_data']['substeps']} per period)",
+                     sb["sampled_data"]))
+        for name, b in rows:
+            L.append(f"| {name} | {_ms(b['dt_max_s'])} | {_rho(b['rho_below'])} | {_rho(b['rho_above'])} |")
+        L.append("\nA step above the sampled-data bound but below an integrator's own bound runs without diverging "
+                 "only through that integrator's error: its result is an artefact.")
+        for line in step_findings(d)[1:]:  # the warning for the scenario's own step
+            L.append(f"\n**{line}**")
     L.append("\n## Loops, eq. (16)\n")
     L.append("| loop | eigenvalues of A | Hurwitz | lambda_max(P) | lambda_min(Q) | Lyapunov residual | "
              "bound holds (fraction of run) | failures |\n|---|---|---|---|---|---|---|---|")
@@ -319,20 +436,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     except OSError as exc:
         print_error(f"--out {str(out or RUNS_ROOT)!r}: cannot write the run directory: {exc.strerror or exc}")
         return EXIT_BAD_INPUT
+    lines = findings(d)
+    for line in lines:  # a warning (the scenario's step above its bound) is shown even with --quiet
+        if line.startswith("warning: "):
+            print(line, file=sys.stderr)
     if not args.quiet:
-        w = d["whole_loop"]
-        print(f"whole loop: max Re = {w['max_real_part']:.4g} 1/s, "
-              f"{'locally asymptotically stable' if w['locally_asymptotically_stable'] else 'NOT stable'}, "
-              f"dominant time constant {w['dominant_time_constant_s']} s; sampled rho = {w['sampled']['spectral_radius']:.9f}")
-        cmp = d.get("time_constant_comparison")
-        if cmp:
-            print(f"EE-visible time constant {cmp['linearised_ee_dominant_time_constant_s']:.4g} s vs fitted "
-                  f"{cmp['fitted_time_constant_s']:.4g} s")
-        for lp in d["loops"]:
-            c = lp.get("condition") or {}
-            extra = f", bound holds on {c['fraction_holds']:.1%} of the run" if c else ""
-            print(f"  {lp['name']:<11} Hurwitz={'yes' if lp['hurwitz'] else 'NO '} max Re={lp['max_real_part']:.4g}{extra}")
-        print(f"wrote {out} ({time.perf_counter() - t0:.1f} s)")
+        for line in lines:
+            if not line.startswith("warning: "):
+                print(line)
+        print(f"wrote {out} (stability.md has the details; {time.perf_counter() - t0:.1f} s)")
     return EXIT_OK
 
 
