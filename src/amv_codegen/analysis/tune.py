@@ -73,6 +73,11 @@ __all__ = [
     "params_from_gains",
     "perturbed_inertial",
     "simulate",
+    "CHECK_TARGETS",
+    "check_targets",
+    "limit_excess",
+    "WEAK_IMPROVEMENT",
+    "weak_result",
 ]
 
 #: (name, lower, upper) magnitudes; searched in log scale.
@@ -99,6 +104,8 @@ _NAMES = [p[0] for p in PARAMETERS]
 STABILITY_PENALTY = 1e6
 #: Stability-rejected candidates allowed per unit of budget before they count (see :meth:`Tuner.search`).
 CHEAP_FACTOR = 50
+#: A tuned cost less than this fraction below the published gains' is reported as a weak result.
+WEAK_IMPROVEMENT = 0.1
 #: ``e_s`` of the cost's log term, m.
 SETTLE_SCALE = 0.01
 _LO = np.log(np.array([p[1] for p in PARAMETERS]))
@@ -247,6 +254,69 @@ def run_figures(run: dict, m_total: float, g: float) -> dict:
         "peak_abs_tau_z_Nm": float(np.abs(c[:, 3]).max()),
         "peak_abs_joint_torque_Nm": np.abs(c[:, 4:]).max(axis=0).tolist(),
     }
+
+
+#: Other end-effector targets the tuned gains are checked at: the tuning target's step from the initial EE
+#: position turned about the vertical (its height change kept) and lengthened.  The search enforces the
+#: limits at the tuning target only; the peak tilt grows with the length of the step.
+#: (label, turn about the vertical in deg, length factor)
+CHECK_TARGETS = (("step turned 90 deg", 90.0, 1.0), ("step turned 180 deg", 180.0, 1.0),
+                 ("step turned 270 deg", 270.0, 1.0), ("step 2x as long", 0.0, 2.0))
+
+
+def check_targets(model, scenario: Scenario) -> list[tuple[str, np.ndarray]]:
+    """``[(label, EE position target (3,), m)]`` of :data:`CHECK_TARGETS` for a scenario."""
+    from amv_codegen.sim.core import _initial_state
+
+    chi0, _ = _initial_state(scenario, int(model.n_joints), None)
+    ee0 = np.asarray(model.ee_pose(chi0)[0], float)
+    d = np.asarray(scenario.ee_position_desired, float) - ee0
+    out = []
+    for label, deg, scale in CHECK_TARGETS:
+        c, s_ = math.cos(math.radians(deg)), math.sin(math.radians(deg))
+        step = np.array([c * d[0] - s_ * d[1], s_ * d[0] + c * d[1], d[2]]) * scale
+        out.append((label, ee0 + step))
+    return out
+
+
+def limit_excess(figures: dict, limits: Limits, lo, hi) -> list[str]:
+    """The limits a run of :func:`run_figures` exceeds, each as ``"peak tilt 19.3 deg > 15 deg"``.
+
+    ``lo``, ``hi``: the command bounds (``actuator.command_bounds(limits, n)``: thrust, tau_x, tau_y, tau_z, joints).
+    """
+    if figures.get("status") != "ok":
+        return [f"the run {figures.get('status')} ({figures.get('reason')})"]
+    out = []
+    tilt = math.degrees(limits.tilt)
+    if figures["peak_tilt_deg"] > tilt:
+        out.append(f"peak tilt {figures['peak_tilt_deg']:.1f} deg > {tilt:.3g} deg")
+    if figures["thrust_max_N"] > hi[0]:
+        out.append(f"thrust {figures['thrust_max_N']:.1f} N > {hi[0]:.1f} N")
+    if figures["thrust_min_N"] < lo[0]:
+        out.append(f"thrust {figures['thrust_min_N']:.1f} N < {lo[0]:.1f} N")
+    for k, name in ((1, "tau_x"), (2, "tau_y"), (3, "tau_z")):
+        v = figures[f"peak_abs_{name}_Nm"]
+        if v > hi[k]:
+            out.append(f"|{name}| {v:.2g} N m > {hi[k]:.2g} N m")
+    for j, tau in enumerate(figures["peak_abs_joint_torque_Nm"]):
+        if np.isfinite(hi[4 + j]) and tau > hi[4 + j]:
+            out.append(f"|tau_{j + 1}| {tau:.2g} N m > {hi[4 + j]:.2g} N m")
+    return out
+
+
+def weak_result(best_cost: float, published_cost: float, *, simulated: int, best_is_published: bool) -> str | None:
+    """Why a search result is weak (nothing better than the published gains, or less than
+    :data:`WEAK_IMPROVEMENT` below their cost), or None."""
+    if best_is_published:
+        return (f"the search found nothing better than the published gains in {simulated} simulated candidates: "
+                "the tuned gains are the published ones; a larger --budget may find better")
+    if math.isfinite(published_cost) and published_cost > 0:
+        gain = (published_cost - best_cost) / published_cost
+        if gain < WEAK_IMPROVEMENT:
+            return (f"weak result: the tuned cost J is only {100 * gain:.0f}% below the published gains' "
+                    f"({best_cost:.3g} vs {published_cost:.3g}) after {simulated} simulated candidates; "
+                    "a larger --budget may find better")
+    return None
 
 
 @dataclass
@@ -445,9 +515,21 @@ class Tuner:
                progress=None) -> Evaluation:
         """(mu/mu, lambda)-ES from the published gains; returns the best *feasible* evaluation.
 
-        ``budget`` counts simulations; candidates rejected by the (cheap,
-        milliseconds) stability check count only once ``CHEAP_FACTOR * budget``
-        of them have been spent.
+        Parameters
+        ----------
+        budget : int
+            At most this many candidates are *simulated* (each one: the
+            nominal run and, with the robust corners, two more runs); the
+            published gains are the first.  Candidates the cheap stability
+            check (milliseconds, no simulation) rejects are counted apart and
+            bounded by ``CHEAP_FACTOR * budget``; the search stops at whichever
+            bound it reaches first.  The counts are in :attr:`search_stats`.
+        progress : callable, optional
+            ``progress(simulated, best, improved)`` after a candidate that improves
+            the best feasible one (``improved`` True), and at the end of each
+            quarter of the search (of the budget or of the rejection bound,
+            whichever is further) in which nothing improved (``improved``
+            False; ``best`` None while nothing is feasible).
 
         The published gains are the first evaluation, so the result is never
         worse than them under the same cost (if they are feasible).
@@ -459,39 +541,60 @@ class Tuner:
         """
         rng = np.random.default_rng(seed)
         p0 = np.clip(params_from_gains(self.published), np.exp(_LO), np.exp(_HI))
+        max_rejected = CHEAP_FACTOR * budget
+        stats = {"budget": int(budget), "simulated": 0, "rejected_by_stability": 0, "max_rejected": max_rejected,
+                 "generations": 0, "stopped_by": "budget"}
+        self.search_stats = stats
+        best = None
+        # progress: the quarter of the search reached (by simulations or by rejections, whichever is
+        # further) and whether anything was reported since the previous quarter
+        mark = {"quarter": 0, "reported": False}
+
+        def record(ev):
+            nonlocal best
+            stats["simulated" if ev.figures else "rejected_by_stability"] += 1
+            improved = ev.feasible and (best is None or ev.cost < best.cost)
+            if improved:
+                best = ev
+                mark["reported"] = True
+                if progress is not None:
+                    progress(stats["simulated"], best, True)
+            q = int(4 * max(stats["simulated"] / budget, stats["rejected_by_stability"] / max_rejected))
+            if q > mark["quarter"]:
+                if not mark["reported"] and progress is not None:
+                    progress(stats["simulated"], best, False)
+                mark.update(quarter=q, reported=False)
+
+        def exhausted() -> bool:
+            if stats["simulated"] >= budget:
+                return True
+            if stats["rejected_by_stability"] >= max_rejected:
+                stats["stopped_by"] = "rejection limit"
+                return True
+            return False
+
         first = self.evaluate(p0)
-        cheap_left = CHEAP_FACTOR * budget  # candidates rejected by the stability check (no simulation) do not count
-
-        def counted(evs):
-            nonlocal cheap_left
-            k = 0
-            for e in evs:
-                if e.figures or cheap_left <= 0:
-                    k += 1
-                else:
-                    cheap_left -= 1
-            return k
-
-        used = counted([first])
-        best = first if first.feasible else None
+        record(first)
         mean = _to_unit(p0)
         score_mean = first.cost
         sigma = sigma0
         mu = max(1, popsize // 3)
         w = np.log(mu + 0.5) - np.log(np.arange(1, mu + 1))
         w /= w.sum()
-        while used < budget:
+        while not exhausted():
             lam = popsize
             Z = rng.standard_normal((lam, mean.size))
             cand = np.clip(mean + sigma * Z, 0.0, 1.0)
-            evs = [self.evaluate(_from_unit(z)) for z in cand]
-            used += counted(evs)
+            evs = []
+            for z in cand:  # one at a time: the budget is never exceeded, even inside a generation
+                if exhausted():
+                    break
+                evs.append(self.evaluate(_from_unit(z)))
+                record(evs[-1])
+            stats["generations"] += 1
+            if len(evs) < lam:
+                break
             order = np.argsort([e.cost for e in evs])
-            for e in evs:
-                if e.feasible and (best is None or e.cost < best.cost):
-                    best = e
-            if progress is not None:
-                progress(used, best)
             top = [i for i in order[:mu] if math.isfinite(evs[i].cost) and (evs[i].feasible or not evs[order[0]].feasible)]
             if not top:
                 sigma *= 0.7
@@ -507,8 +610,20 @@ class Tuner:
             if best is not None:  # pull the mean toward the best so far (elitism)
                 mean = 0.7 * mean + 0.3 * _to_unit(best.params)
         if best is None:
-            raise RuntimeError("no feasible gain set found within the budget")
+            raise RuntimeError(f"no feasible gain set found within the budget ({stats['simulated']} simulated "
+                               f"candidates, {stats['rejected_by_stability']} rejected by the stability check)")
         return best
+
+    def run_cost(self, gains: Gains) -> float:
+        """The search cost ``J`` of a gain set on the search horizon, whatever its feasibility (worst of the cost cases).
+
+        The comparison the command line makes with the published gains, which
+        the search itself may reject without a simulation (stability margin).
+        """
+        J = -math.inf
+        for _, mdl, mt in self.cost_cases:
+            J = max(J, self.cost_of_run(simulate(mdl, gains, self.search_scenario, m_total=mt))[0])
+        return J
 
     # ---------------------------------------------------------------- validation
     def validate(self, gains: Gains) -> dict:
@@ -534,5 +649,16 @@ class Tuner:
                         math.inf if t is None else t)
             worst = max(grid, key=key)
         return {"figures": nominal, "stability": st["cases"]["model"], "robust_grid": grid, "robust_worst": worst,
+                "check_targets": self.check_at_targets(gains),
                 "robust_all_stable": all(c["stability"]["max_real_part"] < 0 and c["stability"]["spectral_radius"] < 1
                                          and c["figures"].get("status") == "ok" for c in grid) if grid else None}
+
+    def check_at_targets(self, gains: Gains) -> list[dict]:
+        """The full scenario at each of :func:`check_targets` (nominal model): figures and the limits exceeded."""
+        out = []
+        for label, pos in check_targets(self.model, self.scenario):
+            scn = dataclasses.replace(self.scenario, ee_position_desired=tuple(float(v) for v in pos))
+            f = run_figures(simulate(self.model, gains, scn), self.m_total, self.g)
+            out.append({"label": label, "ee_position_desired": pos.tolist(), "figures": f,
+                        "limits_exceeded": limit_excess(f, self.limits, self._lo, self._hi)})
+        return out

@@ -31,7 +31,7 @@ import numpy as np
 from amv_codegen.cli.common import EXIT_BAD_INPUT, EXIT_FAILURE, EXIT_OK, BadInput, Parser, print_error
 from amv_codegen.sim.io import RUNS_ROOT, json_safe, new_run_dir
 
-__all__ = ["PROG", "main", "build_parser", "report_dict", "write_report"]
+__all__ = ["PROG", "main", "build_parser", "report_dict", "write_report", "findings", "format_rho"]
 
 PROG = "python -m amv_codegen.cli.stability"
 
@@ -116,7 +116,7 @@ def _ms(v) -> str:
     return "unstable at every step" if v == 0 else f"{1e3 * v:#.3g} ms"
 
 
-def _rho(v) -> str:
+def format_rho(v) -> str:
     """A spectral radius; close to 1 written as ``1 - 1e-06`` so that the distance to 1 shows."""
     if v is None:
         return "-"
@@ -160,7 +160,7 @@ def findings(d: dict) -> list[str]:
     s = w["sampled"]
     out = [f"whole loop: {'locally asymptotically stable' if w['locally_asymptotically_stable'] else 'NOT stable'} "
            f"(max Re {_g(w['max_real_part'])} 1/s); sampled map {'stable' if s['stable'] else 'NOT stable'} "
-           f"(spectral radius {_rho(s['spectral_radius'])})"]
+           f"(spectral radius {format_rho(s['spectral_radius'])})"]
     dm = w.get("dominant_mode")
     vis = w.get("ee_visible_dominant")
     if dm and dm.get("time_constant_s") and w["locally_asymptotically_stable"]:
@@ -260,7 +260,7 @@ def _markdown(d: dict) -> str:
         rows.append((f"sampled-data loop (plant integrated exactly: rk4 x {sb['sampled_data']['substeps']} per period)",
                      sb["sampled_data"]))
         for name, b in rows:
-            L.append(f"| {name} | {_ms(b['dt_max_s'])} | {_rho(b['rho_below'])} | {_rho(b['rho_above'])} |")
+            L.append(f"| {name} | {_ms(b['dt_max_s'])} | {format_rho(b['rho_below'])} | {format_rho(b['rho_above'])} |")
         L.append("\nA step above the sampled-data bound but below an integrator's own bound runs without diverging "
                  "only through that integrator's error: its result is an artefact.")
         for line in step_findings(d)[1:]:  # the warning for the scenario's own step

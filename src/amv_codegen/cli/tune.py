@@ -29,6 +29,7 @@ from typing import Sequence
 from amv_codegen.analysis import tune as tuning
 from amv_codegen.analysis.tune import CHEAP_FACTOR, Tuner, tuning_limits
 from amv_codegen.cli.common import EXIT_BAD_INPUT, EXIT_FAILURE, EXIT_OK, BadInput, Parser, print_error
+from amv_codegen.cli.stability import format_rho
 from amv_codegen.sim.io import RUNS_ROOT, json_safe, new_run_dir
 from amv_codegen.spec.config import ConfigError, gains_to_toml
 
@@ -70,9 +71,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="the same model derived with --parametric-inertia (for the robust checks)")
     p.add_argument("--no-derive", action="store_true", help="do not derive a parametric model automatically")
     p.add_argument("--budget", type=int, default=400,
-                   help="simulated candidates of the search (default 400); with the robust checks each one runs the "
-                   "nominal model and two corners; candidates the stability check rejects without a simulation "
-                   f"count only after {CHEAP_FACTOR} x BUDGET of them")
+                   help="at most this many candidates are simulated (default 400; the published gains are the first); "
+                   "with the robust checks each one runs the nominal model and two corners. Candidates the linear "
+                   "stability check rejects are not simulated and not counted here; they are bounded apart, by "
+                   f"{CHEAP_FACTOR} x BUDGET. The output gives both counts")
     p.add_argument("--horizon", type=float, default=20.0, help="simulated seconds per search evaluation (default 20)")
     p.add_argument("--seed", type=int, default=0, help="seed of the search (default 0; the same seed gives the same search)")
     p.add_argument("--popsize", type=int, default=10, help="candidates per generation (default 10)")
@@ -197,20 +199,36 @@ def _markdown(d: dict) -> str:
             ("peak abs tau_x (N m)", "peak_abs_tau_x_Nm"), ("peak abs tau_y (N m)", "peak_abs_tau_y_Nm"),
             ("peak abs tau_z (N m)", "peak_abs_tau_z_Nm"), ("peak abs joint torques (N m)", "peak_abs_joint_torque_Nm")]
     L = [f"# Gain tuning: {d['model']}\n", d["cost_definition"] + "\n"]
-    L.append(f"search: {d['search']['evaluations']} evaluations, horizon {d['search']['horizon_s']} s, "
-             f"{d['search']['wall_time_s']:.1f} s wall; margin {d['constraints']['margin_per_s']} 1/s; "
+    S = d["search"]
+    L.append(f"search: {S['simulated_candidates']} simulated candidates (budget {S['budget_simulated_candidates']}) "
+             f"+ {S['rejected_by_stability_check']} rejected by the stability check without a simulation, "
+             f"horizon {S['horizon_s']:g} s, {S['wall_time_s']:.1f} s wall; margin {d['constraints']['margin_per_s']} 1/s; "
              f"limits {d['constraints']['actuator_limits']}\n")
+    if d.get("weak_result"):
+        L.append(f"**{d['weak_result']}**\n")
     L.append("| | published | tuned |\n|---|---|---|")
     for label, k in rows:
         L.append(f"| {label} | {f(P['figures'].get(k))} | {f(T['figures'].get(k))} |")
     L.append(f"| max Re(lambda), whole loop (1/s) | {P['stability']['max_real_part']:.4g} | {T['stability']['max_real_part']:.4g} |")
-    L.append(f"| sampled spectral radius | {P['stability']['spectral_radius']:.9f} | {T['stability']['spectral_radius']:.9f} |")
+    L.append(f"| sampled spectral radius | {format_rho(P['stability']['spectral_radius'])} | {format_rho(T['stability']['spectral_radius'])} |")
     L.append(f"| min damping ratio | {P['stability']['min_damping']:.4g} | {T['stability']['min_damping']:.4g} |")
-    pc = "misses the stability margin" if P.get("cost") is None else f(P.get("cost"))
+    pc = (f"{f(P.get('search_cost'))} (infeasible: {P.get('search_reason')})" if P.get("cost") is None
+          else f(P.get("cost")))
     L.append(f"| search cost J (horizon) | {pc} | {f(T.get('cost'))} |")
     sp = d.get("speedup_1cm")
     L.append(f"\n1 cm settling speed-up: **{f(sp)}x**\n")
     L.append("## Tuned gains\n\n```toml\n" + d["tuned_gains_toml"] + "```\n")
+    L.append("## Other targets (full scenario, nominal model)\n")
+    L.append("The search enforces the limits at the tuning target only; these targets turn its step from the "
+             "initial EE position about the vertical or lengthen it.\n")
+    L.append("| target | EE position (m) | peak tilt published (deg) | peak tilt tuned (deg) | 1 cm published | "
+             "1 cm tuned | limits exceeded (tuned) |\n|---|---|---|---|---|---|---|")
+    for c, p in zip(T.get("check_targets") or [], P.get("check_targets") or []):
+        pos = ", ".join(f"{v:.3f}" for v in c["ee_position_desired"])
+        L.append(f"| {c['label']} | {pos} | {f(p['figures'].get('peak_tilt_deg'), '{:.1f}')} | "
+                 f"{f(c['figures'].get('peak_tilt_deg'), '{:.1f}')} | {f(p['figures'].get('time_below_1cm_s'), '{:.1f}')} | "
+                 f"{f(c['figures'].get('time_below_1cm_s'), '{:.1f}')} | {'; '.join(c['limits_exceeded']) or 'none'} |")
+    L.append("")
     rb = d.get("robust")
     if rb:
         L.append(f"## Robustness: arm mass x base inertia, +-{rb['variation']:.0%} (3 x 3 grid)\n")
@@ -219,11 +237,11 @@ def _markdown(d: dict) -> str:
         L.append("| arm mass | base inertia | max Re (1/s) | rho | 1 cm (s) | peak tilt (deg) |\n|---|---|---|---|---|---|")
         for c in rb["grid"]:
             L.append(f"| x{c['arm_mass_scale']:g} | x{c['base_inertia_scale']:g} | {c['stability']['max_real_part']:.4g} | "
-                     f"{c['stability']['spectral_radius']:.9f} | {f(c['figures'].get('time_below_1cm_s'))} | "
+                     f"{format_rho(c['stability']['spectral_radius'])} | {f(c['figures'].get('time_below_1cm_s'))} | "
                      f"{f(c['figures'].get('peak_tilt_deg'))} |")
         w = rb["worst"]
         L.append(f"\nworst case: arm mass x{w['arm_mass_scale']:g}, base inertia x{w['base_inertia_scale']:g}: "
-                 f"1 cm after {f(w['figures'].get('time_below_1cm_s'))} s, max Re {w['stability']['max_real_part']:.4g}; "
+                 f"1 cm after {_s(w['figures'].get('time_below_1cm_s'))}, max Re {w['stability']['max_real_part']:.4g}; "
                  f"all stable: {rb['all_stable']}\n")
     else:
         L.append("## Robustness\n\nnot checked (no --parametric-inertia model)\n")
@@ -338,6 +356,11 @@ _LIMIT_OPTIONS = {"limits.tilt": "--tilt-max-deg", "limits.thrust": "--thrust-ra
                   "limits.body_moment": "--tau-xy/--tau-z", "limits.joint_torque": "--tau-joint"}
 
 
+def _s(t) -> str:
+    """A settling time, rounded to 0.1 s ("never" when the run does not settle)."""
+    return "never (within the run)" if t is None else f"{t:.1f} s"
+
+
 def _tune(args, model, pmodel, run_dir) -> int:
     """Search, validate, write the run directory (``run_dir()`` creates it) and print the summary."""
     from amv_codegen.analysis.stability import analyse
@@ -355,13 +378,30 @@ def _tune(args, model, pmodel, run_dir) -> int:
     tuner = Tuner(use, horizon=args.horizon, margin=args.margin, limits=limits, effort_weight=args.effort_weight,
                   settle_weight=args.settle_weight,
                   robust=args.robust if pmodel is not None else None)
+    say = (lambda *a, **k: None) if args.quiet else (lambda *a, **k: print(*a, **k, flush=True))
+    horizon = tuner.search_scenario.duration
+    runs = "the nominal model and 2 robust corners" if len(tuner.cost_cases) > 1 else "the nominal model"
+    say(f"search: at most {args.budget} simulated candidates (--budget), each {horizon:g} s on {runs}; "
+        f"candidates the stability check rejects are not simulated (at most {CHEAP_FACTOR * args.budget})")
+    width = len(str(args.budget))
     t0 = time.perf_counter()
+    # the published gains' cost on the horizon, even when the search rejects them without a run (margin)
+    pub_cost = tuner.run_cost(tuner.published)
+    say(f"published gains: J {pub_cost:.3g}" + ("" if tuner.stability(tuner.published)["stable_with_margin"] else
+                                               " (infeasible for the search: they miss the stability margin)"))
 
-    def progress(used, best):
-        if not args.quiet:
-            b = "none feasible yet" if best is None else (f"best J {best.cost:.4g}, 1 cm after "
-                                                           f"{best.figures.get('time_below_1cm_s')} s (horizon)")
-            print(f"  {used}/{args.budget}: {b}", flush=True)
+    def progress(used, best, improved):
+        rej = tuner.search_stats["rejected_by_stability"]
+        head = f"  [{used:>{width}}/{args.budget}]"
+        if improved:
+            t1 = best.figures.get("time_below_1cm_s")
+            settle = (f"EE under 1 cm after {t1:.1f} s" if t1 is not None else
+                      f"EE not under 1 cm within the {horizon:g} s horizon")
+            say(f"{head} best J {best.cost:.3g}: {settle} ({rej} rejected by the stability check so far)")
+        elif best is None:
+            say(f"{head} no feasible candidate yet ({rej} rejected by the stability check so far)")
+        else:
+            say(f"{head} no improvement on J {best.cost:.3g} ({rej} rejected by the stability check so far)")
 
     try:
         best = tuner.search(args.budget, seed=args.seed, popsize=args.popsize, progress=progress)
@@ -369,9 +409,20 @@ def _tune(args, model, pmodel, run_dir) -> int:
         print_error(f"tuning failed: {exc}")
         return EXIT_FAILURE
     wall = time.perf_counter() - t0
+    stats = dict(tuner.search_stats)
     pub_eval = tuner.history[0]
+    weak = tuning.weak_result(best.cost, pub_cost, simulated=stats["simulated"], best_is_published=best is pub_eval)
+    if weak:
+        _warn(weak)
+    if stats["stopped_by"] == "rejection limit":
+        _warn(f"the search stopped after {stats['rejected_by_stability']} candidates rejected by the stability "
+              f"check (the limit for --budget {args.budget}), with {stats['simulated']} simulated")
+    n_targets = len(tuning.CHECK_TARGETS)
+    say(f"validating the published and the tuned gains: full {tuner.scenario.duration:g} s scenario"
+        f"{', 3 x 3 robust grid' if tuner.robust else ''}, {n_targets} other targets")
     pub = tuner.validate(tuner.published)
     pub["cost"] = pub_eval.cost if pub_eval.feasible else None
+    pub["search_cost"] = pub_cost
     pub["search_feasible"] = pub_eval.feasible
     pub["search_reason"] = pub_eval.reason
     tuned = tuner.validate(best.gains)
@@ -384,8 +435,13 @@ def _tune(args, model, pmodel, run_dir) -> int:
                            f"(w_s = {args.settle_weight}, w_u = {args.effort_weight}, T = {tuner.search_scenario.duration} s)",
         "constraints": {"margin_per_s": args.margin, "actuator_limits": dataclasses.asdict(limits),
                         "robust_corners_in_search": bool(tuner.robust)},
-        "search": {"evaluations": len(tuner.history), "feasible": int(sum(e.feasible for e in tuner.history)),
+        "search": {"budget_simulated_candidates": args.budget, "simulated_candidates": stats["simulated"],
+                   "rejected_by_stability_check": stats["rejected_by_stability"],
+                   "max_rejected_by_stability_check": stats["max_rejected"], "stopped_by": stats["stopped_by"],
+                   "evaluations": len(tuner.history), "feasible": int(sum(e.feasible for e in tuner.history)),
+                   "generations": stats["generations"],
                    "horizon_s": tuner.search_scenario.duration, "seed": args.seed, "wall_time_s": wall},
+        "weak_result": weak,
         "published": {"gains": tuner.published.as_dict(), **pub},
         "tuned": {"gains": best.gains.as_dict(), **tuned},
         "tuned_gains_toml": gains_to_toml(best.gains, comment="tuned by amv-tune (python -m amv_codegen.cli.tune); "
@@ -395,6 +451,21 @@ def _tune(args, model, pmodel, run_dir) -> int:
                                                          "worst": tuned["robust_worst"],
                                                          "all_stable": tuned["robust_all_stable"]},
     }
+    if t_tun is None or (t_pub is not None and t_tun > t_pub):
+        _warn(f"weak result: on the full {tuner.scenario.duration:g} s scenario the tuned gains bring the EE under "
+              f"1 cm {'never' if t_tun is None else f'after {t_tun:.1f} s'}, the published ones after {_s(t_pub)}: "
+              f"the {horizon:g} s search horizon does not show the settling; a longer --horizon may do better")
+        d["weak_result"] = "; ".join(x for x in (d["weak_result"], "the tuned gains settle later than the published "
+                                                 "ones on the full scenario") if x)
+    over = [(c, p) for c, p in zip(tuned["check_targets"], pub["check_targets"]) if c["limits_exceeded"]]
+    for c, p in over:
+        x = ", ".join(f"{v:.2f}" for v in c["ee_position_desired"])
+        theirs = "; ".join(p["limits_exceeded"]) if p["limits_exceeded"] else "within the limits"
+        _warn(f"the tuned gains exceed the limits at the check target '{c['label']}' (EE at {x} m): "
+              f"{'; '.join(c['limits_exceeded'])} (published gains there: {theirs}); the search enforces the "
+              f"limits at the tuning target only")
+    if not args.no_stability_report:
+        say("stability report of the tuned gains (stability_tuned/)")
     report = None if args.no_stability_report else analyse(use, best.gains, stride=20)
     out = None
     try:
@@ -412,15 +483,22 @@ def _tune(args, model, pmodel, run_dir) -> int:
         (out / "tune.md").write_text(_markdown(d))
     except OSError as exc:
         return _cannot_write(out, exc)
-    if not args.quiet:
-        print(f"published: 1 cm after {t_pub} s; tuned: 1 cm after {t_tun} s "
-              f"(x{d['speedup_1cm'] if d['speedup_1cm'] is None else round(d['speedup_1cm'], 2)}), "
-              f"peak tilt {tuned['figures'].get('peak_tilt_deg')} deg")
-        if d["robust"]:
-            w = d["robust"]["worst"]
-            print(f"robust +-{tuner.robust:.0%}: all stable {d['robust']['all_stable']}, worst 1 cm after "
-                  f"{w['figures'].get('time_below_1cm_s')} s (arm x{w['arm_mass_scale']:g}, inertia x{w['base_inertia_scale']:g})")
-        print(f"wrote {out}")
+    tilt_lim = args.tilt_max_deg
+    sp = d["speedup_1cm"]
+    pace = "" if sp is None else (f" ({sp:.1f}x faster)" if sp >= 1 else f" ({1 / sp:.1f}x slower)")
+    say(f"published: EE under 1 cm after {_s(t_pub)}; tuned: after {_s(t_tun)}{pace}; tuned peak tilt "
+        f"{tuned['figures'].get('peak_tilt_deg', float('nan')):.1f} deg (limit {tilt_lim:g} deg)")
+    tilts = ", ".join(f"{c['label']} {c['figures'].get('peak_tilt_deg', float('nan')):.1f}"
+                      for c in tuned["check_targets"])
+    say(f"tuned peak tilt at the other targets (deg): {tilts}")
+    if d["robust"]:
+        w = d["robust"]["worst"]
+        say(f"robust +-{tuner.robust:.0%}: all stable {d['robust']['all_stable']}, worst: under 1 cm after "
+            f"{_s(w['figures'].get('time_below_1cm_s'))} (arm mass x{w['arm_mass_scale']:g}, "
+            f"base inertia x{w['base_inertia_scale']:g})")
+    say(f"search: {stats['simulated']} simulated candidates (--budget {args.budget}) + "
+        f"{stats['rejected_by_stability']} rejected by the stability check without a simulation; {wall:.1f} s")
+    say(f"wrote {out}")
     return EXIT_OK
 
 
