@@ -228,3 +228,110 @@ def test_composite_eq22_check(setup):
     bad = [loop_report(L) for L in loop_systems(cl, x_eq)]
     bad[1].lyap = None
     assert composite_check(cl, x_eq, bad)["applicable"] is False
+
+
+# --------------------------------------------------------------------------- stable step (issue 12, item 9)
+
+
+@pytest.fixture(scope="module")
+def bounds(setup):
+    from amv_codegen.analysis.stability import step_bounds
+
+    _, _, cl, _, x_eq = setup
+    return step_bounds(cl, x_eq)
+
+
+@pytest.mark.parametrize("integrator", ["rk4", "euler"])
+def test_step_bound_brackets_spectral_radius_one(setup, bounds, integrator):
+    """Just below the bound the sampled map is stable, just above it is not (the scenario's control_every)."""
+    _, _, cl, _, x_eq = setup
+    b = bounds["by_integrator"][integrator]["dt_max_s"]
+    assert b is not None and 1e-4 < b < 0.1
+    assert cl.spectral_radius(x_eq, 0.999 * b, integrator=integrator) < 1.0
+    assert cl.spectral_radius(x_eq, 1.001 * b, integrator=integrator) > 1.0
+    # the map with a variable period is the sampled map of the closed loop at its own period
+    rho = np.max(np.abs(np.linalg.eigvals(np.asarray(cl.step_jac(x_eq)))))
+    assert cl.spectral_radius(x_eq, cl.dt) == pytest.approx(rho, rel=1e-12)
+
+
+def test_euler_bound_lies_above_the_sampled_data_bound(bounds):
+    """The artefact of issue 12: Euler stays stable at steps where the sampled-data loop (plant exact) is not."""
+    ref = bounds["sampled_data"]["dt_max_s"]
+    assert bounds["by_integrator"]["rk4"]["dt_max_s"] == pytest.approx(ref, rel=1e-3)  # rk4 is close to exact here
+    assert bounds["by_integrator"]["euler"]["dt_max_s"] > 1.1 * ref
+    assert 1e-3 < ref < 2e-3  # the published 1 ms step is stable, 2 ms is not
+
+
+def test_step_warning_names_divergence_and_artefact(bounds):
+    from amv_codegen.analysis.stability import step_warning
+
+    ref = bounds["sampled_data"]["dt_max_s"]
+    assert step_warning(bounds, 0.9 * ref, "rk4") is None and step_warning(bounds, 0.9 * ref, "euler") is None
+    assert "expect the run to diverge" in step_warning(bounds, 1.05 * ref, "rk4")
+    assert "artefact" in step_warning(bounds, 1.05 * ref, "euler")
+
+
+def test_sim_cli_warns_above_the_bound_and_not_below(bounds, tmp_path, capsys):
+    from amv_codegen.cli import sim as sim_cli
+
+    b = bounds["by_integrator"]["rk4"]["dt_max_s"]
+    common = ["--duration", "0.2", "--no-plots", "--quiet", "--integrator", "rk4"]
+    sim_cli.main(common + ["--dt", f"{1.01 * b:.9f}", "--out", str(tmp_path / "above")])
+    err = capsys.readouterr().err
+    assert "warning: dt = " in err and "expect the run to diverge" in err
+    assert sim_cli.main(common + ["--dt", f"{0.99 * b:.9f}", "--check-step", "--out", str(tmp_path / "below")]) == 0
+    assert "warning" not in capsys.readouterr().err
+    # clearly above the bound the run does diverge
+    assert sim_cli.main(common + ["--dt", "0.0017", "--out", str(tmp_path / "diverges")]) == sim_cli.EXIT_DIVERGED
+
+
+def test_sim_cli_warns_that_a_stable_euler_run_above_the_sampled_data_bound_is_an_artefact(bounds, tmp_path, capsys):
+    from amv_codegen.cli import sim as sim_cli
+
+    ref, own = bounds["sampled_data"]["dt_max_s"], bounds["by_integrator"]["euler"]["dt_max_s"]
+    dt = 0.5 * (ref + own)
+    assert sim_cli.main(["--duration", "0.5", "--no-plots", "--quiet", "--integrator", "euler", "--dt", f"{dt:.9f}",
+                         "--out", str(tmp_path / "euler")]) == 0
+    err = capsys.readouterr().err
+    assert err.count("warning:") == 1 and "artefact" in err
+
+
+def test_sim_step_check_runs_only_off_the_model_files_scenario(model):
+    """The gate of cli.stepcheck: the model file's closed loop at its own or a shorter step is not re-checked."""
+    from amv_codegen.cli.stepcheck import needs_step_check
+
+    cfg = config_from_spec(model.spec)
+    base = {"scenario": cfg.scenario, "gains": cfg.gains, "options": cfg.options}
+    assert not needs_step_check(model, base)
+    assert not needs_step_check(model, {**base, "scenario": dataclasses.replace(cfg.scenario, dt=0.5 * cfg.scenario.dt)})
+    for change in ({"dt": 1.5 * cfg.scenario.dt}, {"integrator": "euler"}, {"control_every": 2},
+                   {"ee_position_desired": (0.5, 0.5, 1.5)}):
+        assert needs_step_check(model, {**base, "scenario": dataclasses.replace(cfg.scenario, **change)}), change
+    assert needs_step_check(model, {**base, "gains": _with_yaw_kp(cfg.gains, -4.0)})
+
+
+def test_cli_console_shows_the_findings(tmp_path, capsys):
+    import re
+
+    assert main(["--duration", "2", "--stride", "10", "--out", str(tmp_path / "st"), "--no-plot"]) == 0
+    out = capsys.readouterr().out
+    assert "eq. (22) FAILS: the summed Lyapunov derivative" in out and "not negative definite" in out
+    # the 1000 s time constant is the yaw integral's mode, set by yaw.ki
+    assert "time constant 1000 s" in out and "int_yaw" in out and "yaw.ki = 0.001" in out
+    assert re.search(r"stable step dt.*rk4 1\.60 ms.*euler 2\.00 ms.*sampled-data loop .* 1\.60 ms", out)
+    joint = next(line for line in out.splitlines() if line.strip().startswith("joint_1"))
+    assert "bound holds on 0% of the run" in joint and "never exceeds" in joint and "quasi-statically" in joint
+    assert not re.search(r"\d\.\d{5,}", out), out  # numbers rounded to what they mean
+    d = json.loads((tmp_path / "st" / "stability.json").read_text())
+    assert d["step_bounds"]["sampled_data"]["dt_max_s"] == pytest.approx(1.6e-3, rel=0.01)
+    c = next(lp["condition"] for lp in d["loops"] if lp["name"] == "joint_1")
+    assert c["max_ratio_x_over_U"] < c["required_ratio_x_over_U"] / 10
+
+
+def test_cli_warns_when_the_scenarios_step_is_above_the_bound(tmp_path, capsys):
+    f = tmp_path / "s.toml"
+    f.write_text('[scenario]\ndt = 0.0018\nintegrator = "euler"\n')
+    assert main(["--duration", "0.5", "--stride", "10", "--scenario", str(f), "--out", str(tmp_path / "st"),
+                 "--no-plot", "--quiet"]) == 0
+    cap = capsys.readouterr()
+    assert cap.out == "" and cap.err.startswith("warning: dt = 1.8 ms is above the stable step of the sampled-data loop")

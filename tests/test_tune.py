@@ -135,7 +135,9 @@ def test_cli_writes_the_default_run_directory_only_on_success(model, tmp_path, m
     monkeypatch.chdir(tmp_path)
     fast = ["--budget", "1", "--popsize", "2", "--horizon", "1", "--robust", "0", "--no-stability-report", "--quiet"]
     assert main(fast + ["--margin", "1000"]) == 1  # no gain set meets this margin
-    assert capsys.readouterr().err == "error: tuning failed: no feasible gain set found within the budget\n"
+    assert capsys.readouterr().err == ("error: tuning failed: no feasible gain set found within the budget (0 simulated "
+                                       "candidates, 50 rejected by the stability check); a larger --budget or a "
+                                       "smaller --margin may find one\n")
     assert not (tmp_path / "runs").exists()
     assert main(fast + ["--margin", "1e-6"]) == 0
     (run,) = (tmp_path / "runs").iterdir()
@@ -231,3 +233,84 @@ def test_searched_parameters_name_gains_of_the_one_layout():
     names = {e.c_field for e in GAIN_LAYOUT}
     assert {p[0] for p in PARAMETERS} <= names
     assert all(0.0 < lo < hi for _, lo, hi in PARAMETERS)
+
+
+# --------------------------------------------------------------------------- issue 12, item 7: readable, bounded, honest
+
+
+def test_budget_bounds_the_simulated_candidates(model):
+    """--budget is a hard bound on simulations, also when a generation does not divide it; rejections are counted apart."""
+    from amv_codegen.analysis.tune import CHEAP_FACTOR
+
+    tuner = Tuner(model, horizon=0.5, robust=None, margin=1e-4)
+    calls = []
+    tuner.search(budget=7, popsize=4, progress=lambda used, best, improved: calls.append((used, improved)))
+    st = tuner.search_stats
+    simulated = sum(1 for e in tuner.history if e.figures)
+    assert st["simulated"] == simulated == 7
+    assert st["rejected_by_stability"] == len(tuner.history) - simulated <= CHEAP_FACTOR * 7
+    # progress: never past the budget, once per improvement or per quarter without one
+    assert all(used <= 7 for used, _ in calls)
+    assert len(calls) <= sum(1 for e in tuner.history if e.feasible) + 4
+
+
+def test_weak_result_is_named():
+    from amv_codegen.analysis.tune import weak_result
+
+    assert "nothing better" in weak_result(10.0, 10.0, simulated=5, best_is_published=True)
+    assert "only 5% below" in weak_result(9.5, 10.0, simulated=5, best_is_published=False)
+    assert weak_result(5.0, 10.0, simulated=5, best_is_published=False) is None
+
+
+def test_check_targets_turn_and_lengthen_the_step(model):
+    from amv_codegen.analysis.tune import CHECK_TARGETS, check_targets
+
+    scn = config_from_spec(model.spec).scenario
+    chi0 = np.concatenate([scn.base_position0, scn.base_euler0, np.zeros(model.n_joints)])
+    ee0 = model.ee_pose(chi0)[0]
+    d = np.asarray(scn.ee_position_desired) - ee0
+    got = check_targets(model, scn)
+    assert [label for label, _ in got] == [c[0] for c in CHECK_TARGETS]
+    for (label, pos), (_, _, scale) in zip(got, CHECK_TARGETS):
+        step = pos - ee0
+        assert np.linalg.norm(step[:2]) == pytest.approx(scale * np.linalg.norm(d[:2]))
+        assert step[2] == pytest.approx(scale * d[2])
+    assert not np.allclose(got[1][1], scn.ee_position_desired)
+
+
+def test_check_at_targets_reports_the_tilt_over_the_limit(model):
+    tuner = Tuner(model, horizon=0.5, robust=None,
+                  limits=tuning_limits(model.total_mass, model.gravity_accel, tilt_deg=1.0))
+    res = {c["label"]: c for c in tuner.check_at_targets(tuner.published)}
+    # the published gains tilt 0.58 deg at the tuning target, about twice that for a step twice as long
+    assert not res["step turned 180 deg"]["limits_exceeded"]
+    assert res["step 2x as long"]["figures"]["peak_tilt_deg"] > 1.0
+    assert any(x.startswith("peak tilt") and "> 1 deg" in x for x in res["step 2x as long"]["limits_exceeded"])
+
+
+def test_cli_console_is_readable_and_warns(model, tmp_path, monkeypatch, capsys):
+    """One improvement line per improvement, the counts named, a weak result and a limit exceeded elsewhere warned."""
+    import re
+
+    cwd = tmp_path / "cwd"
+    cwd.mkdir()
+    monkeypatch.chdir(cwd)
+    out = tmp_path / "elsewhere"
+    # budget 1: the published gains are the only candidate, so the tuned gains are them (a weak result); a
+    # 1 deg tilt limit holds at the tuning target but not for a step twice as long
+    assert main(["--budget", "1", "--popsize", "2", "--horizon", "1", "--margin", "1e-4", "--robust", "0",
+                 "--no-derive", "--tilt-max-deg", "1", "--out", str(out)]) == 0
+    cap = capsys.readouterr()
+    assert "warning: the search found nothing better than the published gains in 1 simulated candidate:" in cap.err
+    assert "warning: the tuned gains exceed the limits at the check target 'step 2x as long'" in cap.err
+    assert "peak tilt" in cap.err and "(published gains there: peak tilt" in cap.err
+    assert "tuned peak tilt at the other targets (deg): step turned 90 deg" in cap.out
+    assert re.search(r"search: 1 simulated candidate \(--budget 1\) \+ \d+ rejected by the stability check", cap.out)
+    assert "none feasible yet" not in cap.out
+    assert not re.search(r"\d\.\d{5,}", cap.out), cap.out  # numbers rounded to what they mean
+    d = json.loads((out / "tune.json").read_text())
+    assert d["search"]["simulated_candidates"] == 1 and d["weak_result"]
+    assert d["tuned"]["check_targets"][-1]["limits_exceeded"]
+    # nothing was written into the working directory (no runs/, no cache): everything went under --out
+    assert list(cwd.iterdir()) == []
+    assert (out / "stability_tuned" / "stability.json").exists()

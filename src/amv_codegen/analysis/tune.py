@@ -308,13 +308,13 @@ def weak_result(best_cost: float, published_cost: float, *, simulated: int, best
     """Why a search result is weak (nothing better than the published gains, or less than
     :data:`WEAK_IMPROVEMENT` below their cost), or None."""
     if best_is_published:
-        return (f"the search found nothing better than the published gains in {simulated} simulated candidates: "
+        return (f"the search found nothing better than the published gains in {simulated} simulated candidate{'s' * (simulated != 1)}: "
                 "the tuned gains are the published ones; a larger --budget may find better")
     if math.isfinite(published_cost) and published_cost > 0:
         gain = (published_cost - best_cost) / published_cost
         if gain < WEAK_IMPROVEMENT:
             return (f"weak result: the tuned cost J is only {100 * gain:.0f}% below the published gains' "
-                    f"({best_cost:.3g} vs {published_cost:.3g}) after {simulated} simulated candidates; "
+                    f"({best_cost:.3g} vs {published_cost:.3g}) after {simulated} simulated candidate{'s' * (simulated != 1)}; "
                     "a larger --budget may find better")
     return None
 

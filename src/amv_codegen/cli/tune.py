@@ -356,6 +356,18 @@ _LIMIT_OPTIONS = {"limits.tilt": "--tilt-max-deg", "limits.thrust": "--thrust-ra
                   "limits.body_moment": "--tau-xy/--tau-z", "limits.joint_torque": "--tau-joint"}
 
 
+def _infeasible_reasons(history) -> str:
+    """``"7 steady EE error too large, 3 actuator limits exceeded"``: why the simulated candidates were infeasible."""
+    import collections
+
+    kinds = collections.Counter()
+    for e in history:
+        if e.figures and not e.feasible:
+            for part in e.reason.split("; "):
+                kinds["steady EE error too large" if part.startswith("steady") else part.split(" (")[0]] += 1
+    return ", ".join(f"{k} {what}" for what, k in kinds.most_common())
+
+
 def _s(t) -> str:
     """A settling time, rounded to 0.1 s ("never" when the run does not settle)."""
     return "never (within the run)" if t is None else f"{t:.1f} s"
@@ -406,7 +418,9 @@ def _tune(args, model, pmodel, run_dir) -> int:
     try:
         best = tuner.search(args.budget, seed=args.seed, popsize=args.popsize, progress=progress)
     except RuntimeError as exc:
-        print_error(f"tuning failed: {exc}")
+        why = _infeasible_reasons(tuner.history)
+        print_error(f"tuning failed: {exc}{f'; why the simulated ones were infeasible: {why}' if why else ''}; a larger --budget "
+                    f"or a smaller --margin may find one")
         return EXIT_FAILURE
     wall = time.perf_counter() - t0
     stats = dict(tuner.search_stats)
@@ -496,7 +510,7 @@ def _tune(args, model, pmodel, run_dir) -> int:
         say(f"robust +-{tuner.robust:.0%}: all stable {d['robust']['all_stable']}, worst: under 1 cm after "
             f"{_s(w['figures'].get('time_below_1cm_s'))} (arm mass x{w['arm_mass_scale']:g}, "
             f"base inertia x{w['base_inertia_scale']:g})")
-    say(f"search: {stats['simulated']} simulated candidates (--budget {args.budget}) + "
+    say(f"search: {stats['simulated']} simulated candidate{'s' * (stats['simulated'] != 1)} (--budget {args.budget}) + "
         f"{stats['rejected_by_stability']} rejected by the stability check without a simulation; {wall:.1f} s")
     say(f"wrote {out}")
     return EXIT_OK
