@@ -56,7 +56,6 @@ from pathlib import Path
 
 import casadi as ca
 import numpy as np
-import scipy.linalg
 
 from amv_codegen.spec.integrators import get_integrator
 from amv_codegen.spec.config import GAIN_LAYOUT, ControllerOptions, Gains, per_joint
@@ -421,6 +420,8 @@ def lyapunov(A, Q=None) -> dict:
     """
     A = np.asarray(A, dtype=float)
     Q = np.eye(A.shape[0]) if Q is None else np.asarray(Q, dtype=float)
+    import scipy.linalg  # here, not at import: the step check of amv-sim needs no SciPy
+
     P = scipy.linalg.solve_continuous_lyapunov(A.T, -Q)
     P = 0.5 * (P + P.T)
     ev = np.linalg.eigvalsh(P)
@@ -952,8 +953,8 @@ def check_step(model, gains: Gains, scenario, *, options: ControllerOptions | No
 
     Builds the loop of the run (gains, target, ``control_every``), finds the
     target equilibrium from the initial hover and bounds the step for the
-    run's integrator and for the sampled-data reference.  About a second (the
-    CasADi expressions are built): callers run it only when needed.
+    run's integrator and for the sampled-data reference.  More than a second
+    (the CasADi expressions are built): callers run it only when needed.
 
     Returns
     -------
@@ -1024,6 +1025,8 @@ def composite_check(cl: ClosedLoopCasadi, x_eq, reports) -> dict:
     if not np.isfinite(cond) or cond > 1e12:
         return {"applicable": False, "why": f"loop coordinates not independent (cond {cond:.3g})"}
     Az = T @ cl.jac(x_eq) @ np.linalg.inv(T)
+    import scipy.linalg
+
     P = scipy.linalg.block_diag(*[r.lyap["P"] for r in reports])
     M = Az.T @ P + P @ Az
     M = 0.5 * (M + M.T)

@@ -140,7 +140,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--check-step", action="store_true",
         help="check the step against the stable bound of the sampled closed loop (amv_codegen.cli.stepcheck: "
-        "linearised at the target, for the run's integrator and for the plant integrated exactly; about 1 s) "
+        "linearised at the target, for the run's integrator and for the plant integrated exactly; 1-2 s) "
         "and warn when dt is above it. Done without this option whenever the run is not the model file's own "
         "scenario (gains, target, integrator, control_every) at its own or a shorter step.",
     )

@@ -2,13 +2,17 @@
 
 The bound is :func:`amv_codegen.analysis.stability.check_step` (the sampled
 map linearised at the target, for the run's integrator and for the
-sampled-data loop with the plant integrated exactly).  It costs about a
+sampled-data loop with the plant integrated exactly).  It costs more than a
 second (building the CasADi closed loop), so the simulation front end runs it
 only when the run's closed loop is not the model file's own scenario at its
 own step or a shorter one: the model file's ``[scenario]`` is the checked
-reference (``amv-stability`` reports its bound; the test suite checks the
-bundled one), and every step shorter than a stable one is stable because the
-bound is the first crossing of spectral radius 1.  ``--check-step`` forces it.
+reference (``amv-stability`` reports its bound; the test suite checks that the
+bundled one is below it), and a step shorter than the reference's lies below
+the same bound, the first crossing of spectral radius 1 from ``dt = 0``.
+Measured on a contended 2-core machine: the gate 0.4 ms; the check 1.2 s
+(building the CasADi closed loop and its sampled maps) plus 0.1 s of imports,
+so a 2 s run of ``amv-sim`` takes 2.0-2.4 s with it and 0.5-0.7 s without.
+``--check-step`` forces it.
 """
 
 from __future__ import annotations

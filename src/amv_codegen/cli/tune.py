@@ -49,8 +49,11 @@ subject to: the whole closed loop (CasADi linearisation at the target
 equilibrium) Hurwitz with --margin, also sampled, on the nominal model and at
 the corners of +-ROBUST arm mass and base inertia; actuator limits; no
 divergence; a steady EE error at most 1.1 x the published gains'.  Then
-validates the best gain set on the full scenario and on a 3 x 3 grid of arm
-mass x base inertia, runs the stability report on it, and writes into the run
+validates the best gain set on the full scenario, on a 3 x 3 grid of arm
+mass x base inertia and at four other targets (the tuning target's step turned
+by 90, 180, 270 deg and twice as long: the limits are enforced at the tuning
+target only, so an excess there is a warning), runs the stability report on it,
+and writes into the run
 directory (--out, default runs/tune-<YYYYmmdd-HHMMSS>/): tune.json, tune.md,
 tuned_gains.toml and stability_tuned/ (the report of amv-stability for the
 tuned gains).
@@ -59,6 +62,10 @@ The robust checks need a model derived with --parametric-inertia: pass it as
 --model, or give --parametric-model DIR, or let the tool derive one into
 <run directory>/{PARAMETRIC_DIR}/ (needs the derive package); without it they
 are skipped and the report says so.  The published gains are never changed.
+Nothing is written outside the run directory (the compiled-model cache is
+$AMV_CODEGEN_CACHE or ~/.cache/amv_codegen).  A weak result (nothing better than
+the published gains, a cost less than 10 % below theirs, or slower settling on the
+full scenario) is a warning on stderr.
 Exit status: 0 tuned, 1 no feasible gain set within the budget, 2 bad input.
 """
 
