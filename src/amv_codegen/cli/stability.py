@@ -222,7 +222,11 @@ def _markdown(d: dict) -> str:
     L.append(f"- max Re(lambda) = {w['max_real_part']:.6g} 1/s -> "
              f"**{'locally asymptotically stable' if w['locally_asymptotically_stable'] else 'NOT stable'}**")
     if w["dominant_time_constant_s"]:
-        L.append(f"- dominant time constant: {w['dominant_time_constant_s']:.4g} s (eigenvalue {_c(w['dominant_eigenvalue'])})")
+        dm = w.get("dominant_mode") or {}
+        why = (f"; its largest state is {dm['state']}" if dm.get("state") else "") + (
+            f", at -ki of that loop ({dm['set_by']}): the integral gain alone sets it" if dm.get("set_by") else "")
+        L.append(f"- dominant time constant: {w['dominant_time_constant_s']:.4g} s (eigenvalue "
+                 f"{_c(w['dominant_eigenvalue'])}{why})")
     s = w["sampled"]
     L.append(f"- sampled map (period {s['period_s']:g} s, {s['integrator']} x {s['control_every']}, ZOH): spectral radius {s['spectral_radius']:.12f} -> "
              f"{'stable' if s['stable'] else 'NOT stable'}")
@@ -237,11 +241,11 @@ def _markdown(d: dict) -> str:
     cmp = d.get("time_constant_comparison")
     if cmp:
         L.append(f"- fitted / linearised time constant: {cmp['ratio_fitted_over_linearised']:.3f}")
-    L.append("\n| eigenvalue | time constant (s) | damping | EE contribution (m) |\n|---|---|---|---|")
+    L.append("\n| eigenvalue | time constant (s) | damping | EE contribution (m) | largest state |\n|---|---|---|---|---|")
     for m in w["modes"]:
         tc = "-" if m["time_constant_s"] is None else f"{m['time_constant_s']:.4g}"
         dmp = "-" if m["damping"] is None else f"{m['damping']:.4g}"
-        L.append(f"| {_c(m['eigenvalue'])} | {tc} | {dmp} | {m['ee_contribution_m']:.3g} |")
+        L.append(f"| {_c(m['eigenvalue'])} | {tc} | {dmp} | {m['ee_contribution_m']:.3g} | {m.get('state', '-')} |")
     cp = d.get("composite_eq22") or {}
     L.append("\n## Eq. (22): V_cl = sum of the loops' x_i^T P_i x_i on the linearised whole loop\n")
     if cp.get("applicable"):
@@ -285,6 +289,13 @@ def _markdown(d: dict) -> str:
         if c:
             L.append(f"- max ||U|| = {c['max_norm_U']:.4g}, max ||x|| = {c['max_norm_x']:.4g}, "
                      f"max bound 2 lambda_max(P)||U||/lambda_min(Q) = {c['max_ultimate_bound']:.4g}")
+            if c.get("max_ratio_x_over_U") is not None:
+                L.append(f"- ||x|| / ||U|| along the run: at most {_g(c['max_ratio_x_over_U'])} (median "
+                         f"{_g(c['median_ratio_x_over_U'])}); the bound needs >= {_g(c['required_ratio_x_over_U'])}; "
+                         f"quasi-static response ||A^-1|| = {_g(c['quasi_static_ratio'])}")
+                why = _why_bound_fails(c)
+                if why:
+                    L.append(f"- the bound never holds: {why}")
             if c["failure_intervals_s"]:
                 iv = ", ".join(f"[{a:.3f}, {b:.3f}]" for a, b in c["failure_intervals_s"][:8])
                 L.append(f"- fails (V can grow) on: {iv}{' ...' if c['n_failure_intervals'] > 8 else ''}")

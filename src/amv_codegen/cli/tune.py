@@ -209,8 +209,8 @@ def _markdown(d: dict) -> str:
     S = d["search"]
     L.append(f"search: {S['simulated_candidates']} simulated candidates (budget {S['budget_simulated_candidates']}) "
              f"+ {S['rejected_by_stability_check']} rejected by the stability check without a simulation, "
-             f"horizon {S['horizon_s']:g} s, {S['wall_time_s']:.1f} s wall; margin {d['constraints']['margin_per_s']} 1/s; "
-             f"limits {d['constraints']['actuator_limits']}\n")
+             f"horizon {S['horizon_s']:g} s, {S['wall_time_s']:.1f} s wall; margin {d['constraints']['margin_per_s']:g} 1/s; "
+             f"limits {_limits_text(d['constraints']['actuator_limits'])}\n")
     if d.get("weak_result"):
         L.append(f"**{d['weak_result']}**\n")
     L.append("| | published | tuned |\n|---|---|---|")
@@ -361,6 +361,18 @@ def _cannot_write(out: Path | None, exc: OSError) -> int:
 #: the option behind each field of the tuning limits
 _LIMIT_OPTIONS = {"limits.tilt": "--tilt-max-deg", "limits.thrust": "--thrust-range",
                   "limits.body_moment": "--tau-xy/--tau-z", "limits.joint_torque": "--tau-joint"}
+
+
+def _limits_text(lim: dict) -> str:
+    """``peak tilt 15 deg, thrust 10.3-31.0 N, ...`` of the ``Limits`` as a dict (SI units)."""
+    parts = [f"peak tilt {math.degrees(lim['tilt']):.3g} deg", f"thrust {lim['thrust'][0]:.1f}-{lim['thrust'][1]:.1f} N"]
+    bm = lim.get("body_moment")
+    if bm:
+        parts.append(f"|tau_x|, |tau_y| <= {bm[0]:g} N m, |tau_z| <= {bm[2]:g} N m")
+    if lim.get("joint_torque") is not None:
+        jt = lim["joint_torque"]
+        parts.append(f"|tau_i| <= {', '.join(f'{v:g}' for v in jt) if isinstance(jt, list) else f'{jt:g}'} N m")
+    return ", ".join(parts)
 
 
 def _infeasible_reasons(history) -> str:
