@@ -335,3 +335,13 @@ def test_cli_warns_when_the_scenarios_step_is_above_the_bound(tmp_path, capsys):
                  "--no-plot", "--quiet"]) == 0
     cap = capsys.readouterr()
     assert cap.out == "" and cap.err.startswith("warning: dt = 1.8 ms is above the stable step of the sampled-data loop")
+
+
+def test_step_bound_of_an_unstable_loop_is_zero_and_warned(model, setup):
+    from amv_codegen.analysis.stability import check_step
+
+    cfg = config_from_spec(model.spec)
+    res = check_step(model, _with_yaw_kp(cfg.gains, 3.0), cfg.scenario, options=cfg.options)
+    assert res["bounds"]["by_integrator"]["rk4"]["dt_max_s"] == 0.0
+    assert "unstable at every step" in res["warning"]
+    assert check_step(model, cfg.gains, cfg.scenario, options=cfg.options)["warning"] is None

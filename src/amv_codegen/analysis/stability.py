@@ -938,9 +938,14 @@ def step_warning(bounds: dict, dt: float, integrator: str) -> str | None:
     own = bounds["by_integrator"][integrator]["dt_max_s"]
     ref = bounds["sampled_data"]["dt_max_s"]
     ms = lambda v: f"{1e3 * v:.3g} ms"  # noqa: E731
+    if own == 0.0:
+        return (f"the sampled closed loop with {integrator} is unstable at every step down to "
+                f"{ms(bounds['by_integrator'][integrator]['scanned_s'][0])} (linearisation at the target): "
+                "expect the run to diverge")
     if own is not None and dt > own:
         return (f"dt = {ms(dt)} is above the stable step of the sampled closed loop with {integrator} "
-                f"({ms(own)}, linearisation at the target): expect the run to diverge")
+                f"({ms(own)}, linearisation at the target): expect the run to diverge (how soon depends on "
+                "how far above)")
     if ref is not None and dt > ref:
         return (f"dt = {ms(dt)} is above the stable step of the sampled-data loop ({ms(ref)}: the controller at "
                 f"this period with the plant integrated exactly diverges); the {integrator} run stays bounded only "

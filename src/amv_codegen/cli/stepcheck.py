@@ -19,6 +19,8 @@ from __future__ import annotations
 
 import sys
 
+import numpy as np
+
 __all__ = ["needs_step_check", "warn_step"]
 
 
@@ -50,10 +52,21 @@ def warn_step(model, setup: dict, *, force: bool = False, stream=None) -> str | 
         return None
     from amv_codegen.analysis.stability import check_step
 
-    res = check_step(model, setup["gains"], setup["scenario"], options=setup["options"])
+    from amv_codegen.sim.core import _initial_state
+    from amv_codegen.spec.config import ConfigError
+
     stream = sys.stderr if stream is None else stream
+    try:
+        _initial_state(setup["scenario"], int(model.n_joints), None)
+    except ConfigError:  # a q0 or dchi0 of the wrong size: the run refuses it with its own message
+        return None
+    try:
+        res = check_step(model, setup["gains"], setup["scenario"], options=setup["options"])
+    except (RuntimeError, ValueError, np.linalg.LinAlgError) as exc:
+        res = {"bounds": None, "why": str(exc) or type(exc).__name__}
     if res["bounds"] is None:
-        print(f"warning: stable step not checked ({res['why']})", file=stream)
+        why = res["why"].strip().splitlines()[0]
+        print(f"warning: stable step not checked ({why})", file=stream)
         return None
     if res["warning"]:
         print(f"warning: {res['warning']}", file=stream)
