@@ -305,6 +305,7 @@ def test_cli_console_is_readable_and_warns(model, tmp_path, monkeypatch, capsys)
     assert "warning: the tuned gains exceed the limits at the check target 'step 2x as long'" in cap.err
     assert "peak tilt" in cap.err and "(published gains there: peak tilt" in cap.err
     assert "tuned peak tilt at the other targets (deg): step turned 90 deg" in cap.out
+    assert re.search(r"the 1 deg limit is reached for a step about 1\.\dx as long as the tuning step", cap.out)
     assert re.search(r"search: 1 simulated candidate \(--budget 1\) \+ \d+ rejected by the stability check", cap.out)
     assert "none feasible yet" not in cap.out
     assert not re.search(r"\d\.\d{5,}", cap.out), cap.out  # numbers rounded to what they mean

@@ -235,6 +235,11 @@ def _markdown(d: dict) -> str:
         L.append(f"| {c['label']} | {pos} | {f(p['figures'].get('peak_tilt_deg'), '{:.1f}')} | "
                  f"{f(c['figures'].get('peak_tilt_deg'), '{:.1f}')} | {f(p['figures'].get('time_below_1cm_s'), '{:.1f}')} | "
                  f"{f(c['figures'].get('time_below_1cm_s'), '{:.1f}')} | {'; '.join(c['limits_exceeded']) or 'none'} |")
+    reach = d.get("tilt_limit_step_factor") or {}
+    if reach.get("tuned"):
+        L.append(f"\nThe peak tilt grows about linearly with the step: the tilt limit is reached for a step about "
+                 f"{reach['tuned']:.1f}x as long as the tuning step with the tuned gains"
+                 + (f", {reach['published']:.1f}x with the published ones." if reach.get("published") else "."))
     L.append("")
     rb = d.get("robust")
     if rb:
@@ -363,6 +368,17 @@ _LIMIT_OPTIONS = {"limits.tilt": "--tilt-max-deg", "limits.thrust": "--thrust-ra
                   "limits.body_moment": "--tau-xy/--tau-z", "limits.joint_torque": "--tau-joint"}
 
 
+def _tilt_limit_factor(checks: list, tilt_max_deg: float) -> float | None:
+    """The step length (x the tuning step) at which the peak tilt reaches the limit, extrapolated linearly
+    from the longest check target (the PID's tilt demand is linear in the error until the limits act)."""
+    scale = {label: sc for label, _, sc in tuning.CHECK_TARGETS}
+    c = max(checks, key=lambda c: scale.get(c["label"], 0.0))
+    tilt = c["figures"].get("peak_tilt_deg")
+    if not tilt or scale.get(c["label"], 0.0) <= 1.0:
+        return None
+    return scale[c["label"]] * tilt_max_deg / tilt
+
+
 def _limits_text(lim: dict) -> str:
     """``peak tilt 15 deg, thrust 10.3-31.0 N, ...`` of the ``Limits`` as a dict (SI units)."""
     parts = [f"peak tilt {math.degrees(lim['tilt']):.3g} deg", f"thrust {lim['thrust'][0]:.1f}-{lim['thrust'][1]:.1f} N"]
@@ -428,11 +444,11 @@ def _tune(args, model, pmodel, run_dir) -> int:
             t1 = best.figures.get("time_below_1cm_s")
             settle = (f"EE under 1 cm after {t1:.1f} s" if t1 is not None else
                       f"EE not under 1 cm within the {horizon:g} s horizon")
-            say(f"{head} best J {best.cost:.3g}: {settle} ({rej} rejected by the stability check so far)")
+            say(f"{head} best J {best.cost:.4g}: {settle} ({rej} rejected by the stability check so far)")
         elif best is None:
             say(f"{head} no feasible candidate yet ({rej} rejected by the stability check so far)")
         else:
-            say(f"{head} no improvement on J {best.cost:.3g} ({rej} rejected by the stability check so far)")
+            say(f"{head} no improvement on J {best.cost:.4g} ({rej} rejected by the stability check so far)")
 
     try:
         best = tuner.search(args.budget, seed=args.seed, popsize=args.popsize, progress=progress)
@@ -490,6 +506,8 @@ def _tune(args, model, pmodel, run_dir) -> int:
               f"the {horizon:g} s search horizon does not show the settling; a longer --horizon may do better")
         d["weak_result"] = "; ".join(x for x in (d["weak_result"], "the tuned gains settle later than the published "
                                                  "ones on the full scenario") if x)
+    d["tilt_limit_step_factor"] = {k: _tilt_limit_factor(v["check_targets"], args.tilt_max_deg)
+                                   for k, v in (("published", pub), ("tuned", tuned))}
     over = [(c, p) for c, p in zip(tuned["check_targets"], pub["check_targets"]) if c["limits_exceeded"]]
     for c, p in over:
         x = ", ".join(f"{v:.2f}" for v in c["ee_position_desired"])
@@ -524,6 +542,11 @@ def _tune(args, model, pmodel, run_dir) -> int:
     tilts = ", ".join(f"{c['label']} {c['figures'].get('peak_tilt_deg', float('nan')):.1f}"
                       for c in tuned["check_targets"])
     say(f"tuned peak tilt at the other targets (deg): {tilts}")
+    reach = d.get("tilt_limit_step_factor") or {}
+    if reach.get("tuned"):
+        theirs = f" ({reach['published']:.1f}x with the published ones)" if reach.get("published") else ""
+        say(f"the peak tilt grows about linearly with the step: the {tilt_lim:g} deg limit is reached for a step about "
+            f"{reach['tuned']:.1f}x as long as the tuning step with the tuned gains{theirs}")
     if d["robust"]:
         w = d["robust"]["worst"]
         say(f"robust +-{tuner.robust:.0%}: all stable {d['robust']['all_stable']}, worst: under 1 cm after "
