@@ -50,7 +50,14 @@ The complete closed loop (vehicle + arm + all controller states) is linearised
 with CasADi's Jacobians, continuous-time and as the sampled one-period map the
 simulator runs; its eigenvalues give local asymptotic stability and the
 dominant time constant, compared with the decay rate fitted to the simulated
-EE error envelope.
+EE error envelope.  Eq. (22) is checked on the linearisation: is the sum of
+the loops' x^T P x a Lyapunov function of the coupled loop?
+
+The stable integration step: the largest dt for which the sampled map
+(period control_every * dt) has spectral radius < 1, for every integrator and
+for the plant integrated exactly; a scenario whose dt is above it is warned
+about on stderr (also with --quiet).  The console shows the main findings in a
+few lines; stability.md and stability.json have everything.
 """
 
 
@@ -67,7 +74,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--stride", type=int, default=1, metavar="K", help="use every K-th logged row for U(t) (default 1)")
     p.add_argument("--out", metavar="DIR", help="run directory (default runs/stability-<YYYYmmdd-HHMMSS>)")
     p.add_argument("--no-plot", action="store_true", help="skip poles.png")
-    p.add_argument("--quiet", action="store_true", help="print nothing but errors")
+    p.add_argument("--quiet", action="store_true", help="print nothing but errors and warnings")
     return p
 
 
