@@ -140,7 +140,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--check-step", action="store_true",
         help="check the step against the stable bound of the sampled closed loop (amv_codegen.cli.stepcheck: "
-        "linearised at the target, for the run's integrator and for the plant integrated exactly; 1-2 s) "
+        "linearised at the target, for the run's integrator and for the plant integrated exactly) "
         "and warn when dt is above it. Done without this option whenever the run is not the model file's own "
         "scenario (gains, target, integrator, control_every) at its own or a shorter step.",
     )
@@ -179,7 +179,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="write log.csv (implies --csv) with every N-th control period only (rows 0, N, 2N, ...); "
         "default 1. log.npz, the figures and the summary still use every period.",
     )
-    p.add_argument("--quiet", action="store_true", help="print only errors: no progress bar, no summary table")
+    p.add_argument("--quiet", action="store_true", help="print only errors and warnings (e.g. the stable-step warning): no progress bar, no summary table")
     p.add_argument(
         "--gravity-compensation", action="store_true",
         help="add the arm joints' gravity torques to the joint PD (15). Off by default so the paper is "
