@@ -20,7 +20,8 @@ def _parser() -> argparse.ArgumentParser:
         ),
     )
     p.add_argument("model", help="model TOML file: every section and key with unit, default and range is in "
-                   "docs/model-file.md (example: src/amv_codegen/models/pelican_2dof.toml)")
+                   "docs/model-file.md (example: src/amv_codegen/models/pelican_2dof.toml); or a URDF file "
+                   "(ROBOT.urdf: its root link is the floating base, the movable joints to the end effector are q)")
     p.add_argument("--out", default="generated", help="output root; files go to OUT/<model name>/ (default: generated)")
     p.add_argument(
         "--parametric-inertia",
@@ -32,6 +33,11 @@ def _parser() -> argparse.ArgumentParser:
         action="store_true",
         help="bake a zero payload into the dynamics (the 'payload' input is kept but ignored): the fully baked variant",
     )
+    p.add_argument("--name", help="URDF only: the model name (default: the URDF robot name made an identifier)")
+    p.add_argument("--end-effector", metavar="LINK", help="URDF only: the end-effector link, fixed frames included "
+                   "(default: the one leaf of the chain)")
+    p.add_argument("--lock", metavar="JOINT=VALUE", action="append", default=[],
+                   help="URDF only: freeze JOINT at VALUE (rad or m) and merge its subtree (repeatable)")
     p.add_argument("--quiet", action="store_true", help="print nothing but errors")
     return p
 
@@ -39,11 +45,13 @@ def _parser() -> argparse.ArgumentParser:
 def main(argv=None) -> int:
     args = _parser().parse_args(argv)
     from amv_codegen.spec.config import config_from_spec
-    from amv_codegen.spec.model import load_model_spec
     from amv_codegen.spec.validate import SpecError
 
+    from .urdf import load_source, parse_locks
+
     try:  # validate before anything else (the simulator sections too), so nothing is written on bad input
-        config_from_spec(load_model_spec(args.model))
+        lock = parse_locks(args.model, args.lock)
+        config_from_spec(load_source(args.model, name=args.name, end_effector=args.end_effector, lock=lock)[0])
     except SpecError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
@@ -60,7 +68,8 @@ def main(argv=None) -> int:
     try:
         if log:
             log(f"derive: {args.model}")
-        target = derive_model(args.model, args.out, parametric_inertia=args.parametric_inertia, bake_zero_payload=args.no_payload, log=log)
+        target = derive_model(args.model, args.out, parametric_inertia=args.parametric_inertia, bake_zero_payload=args.no_payload, log=log,
+                              name=args.name, end_effector=args.end_effector, lock=lock)
     except (SpecError, OutputError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

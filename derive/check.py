@@ -10,7 +10,7 @@ import sys
 import tempfile
 from pathlib import Path
 
-from amv_codegen.spec.model import load_model_spec
+from derive.urdf import load_source
 
 __all__ = ["compare_trees", "main"]
 
@@ -45,7 +45,7 @@ def main(argv=None) -> int:
     p.add_argument("model", help="model TOML file")
     p.add_argument("--against", default="generated", help="output root holding <model name>/ (default: generated)")
     args = p.parse_args(argv)
-    name = load_model_spec(args.model).name
+    name = load_source(args.model)[0].name
     with tempfile.TemporaryDirectory() as tmp:
         subprocess.run([sys.executable, "-m", "derive", args.model, "--out", tmp, "--quiet"], check=True)
         problems = compare_trees(Path(tmp) / name, Path(args.against) / name)

@@ -69,7 +69,7 @@ def bodies(v: SymbolicVehicle) -> list[dict]:
 
     def build():
         prog = v.prog
-        out = [{"m": v.base.mass, "c": [sp.Integer(0)] * 3, "I": v.base.inertia, "Jc": None, "Jw": None}]
+        out = [{"m": v.base.mass, "c": list(v.base.com), "I": v.base.inertia, "Jc": None, "Jw": None}]
         for i, (frame, link) in enumerate(zip(arm_frames(v), v.links)):
             c = bind(prog, add(frame.p, matvec(frame.R, link.com)), f"c{i + 1}_")
             IB = bind(prog, matmul(matmul(frame.R, link.inertia), transpose(frame.R)), f"I{i + 1}_")

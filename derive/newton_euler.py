@@ -142,10 +142,13 @@ def _rnea(v: SymbolicVehicle) -> tuple[list, list]:
         n_p = add(matvec(Et, n_i), cross(L["r"], f_p))
         n_up, f_up = bind(prog, n_p, f"np{i + 1}_"), bind(prog, f_p, f"fp{i + 1}_")
 
-    I_b = v.base.inertia
-    base = (v.base.mass, [sp.Integer(0)] * 3, I_b)
+    m_b, c_b = v.base.mass, v.base.com
+    if any(c != 0 for c in c_b):  # frame B off the base's CoM: first moment and inertia about B's origin
+        base = (m_b, [m_b * c for c in c_b], _inertia_about_origin(m_b, c_b, v.base.inertia))
+    else:
+        base = (m_b, [sp.Integer(0)] * 3, v.base.inertia)
     if v.n == 0 and m_pl != 0:
-        base = (base[0] + pl[0], pl[1], add(I_b, pl[2]))
+        base = (base[0] + pl[0], add(base[1], pl[1]), add(base[2], pl[2]))
     n_b, f_b = _body_force(prog, *base, w, vlin, dw, alin, "b")
     n_B, f_B = add(n_b, n_up), add(f_b, f_up)
     f_B, n_B = bind(prog, f_B, "fB"), bind(prog, n_B, "nB")

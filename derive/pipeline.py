@@ -17,10 +17,11 @@ import casadi as ca
 import sympy as sp
 
 from amv_codegen.contract.digest import contract_digest
-from amv_codegen.spec.model import ModelSpec, load_model_spec
+from amv_codegen.spec.model import ModelSpec
 
 from . import closed_loop, dynamics, kinematics
 from .emit import CASADI_INT, HEADER_TAG, Emitter
+from .urdf import load_source
 from .vehicle import build_vehicle, inertial_defaults
 
 __all__ = ["GENERATORS", "OutputError", "derive_manifest", "derive_model", "write_model"]
@@ -47,8 +48,13 @@ GENERATORS = (
 )
 
 
-def write_model(spec: ModelSpec, out_dir: Path, *, parametric_inertia: bool = False, bake_zero_payload: bool = False, log=None) -> dict:
+def write_model(spec: ModelSpec, out_dir: Path, *, parametric_inertia: bool = False, bake_zero_payload: bool = False, log=None,
+                model_text: str | None = None) -> dict:
     """Derive ``spec`` and write every file into the existing, empty ``out_dir``.
+
+    ``model.toml`` is a copy of ``spec.source``, or ``model_text`` when given: the
+    resolved model of a URDF source (:func:`derive.urdf.load_source`), whose sha256 is
+    ``spec.sha256``.
 
     ``MANIFEST.json`` is written last: it records the sha256 of every other
     file and the contract digest, which the runtime checks before loading.
@@ -63,7 +69,10 @@ def write_model(spec: ModelSpec, out_dir: Path, *, parametric_inertia: bool = Fa
         gen(v, em)
         if log:
             log(f"  {gen.__name__.removeprefix('generate_'):<20s} {time.perf_counter() - t:6.2f} s")
-    shutil.copyfile(spec.source, out_dir / "model.toml")
+    if model_text is None:
+        shutil.copyfile(spec.source, out_dir / "model.toml")
+    else:
+        (out_dir / "model.toml").write_bytes(model_text.encode())
     manifest = {
         "generator": HEADER_TAG,
         "contract_digest": contract_digest(),
@@ -240,18 +249,21 @@ def _swap_in(new: Path, target: Path) -> Path | None:
 
 
 def derive_model(
-    model_file: str | Path, out_root: str | Path, *, parametric_inertia: bool = False, bake_zero_payload: bool = False, log=None
+    model_file: str | Path, out_root: str | Path, *, parametric_inertia: bool = False, bake_zero_payload: bool = False, log=None,
+    name: str | None = None, end_effector: str | None = None, lock: dict | None = None,
 ) -> Path:
     """Validate ``model_file``, derive it into a temporary directory, then swap it into ``out_root/<name>``.
 
     Parameters
     ----------
     model_file : str or Path
-        The model TOML file.
+        The model TOML file, or a URDF file (``.urdf``).
     out_root : str or Path
         Output root, created if missing; the model goes to ``out_root/<name>``.
     parametric_inertia, bake_zero_payload : bool
         Passed to :func:`write_model`.
+    name, end_effector, lock
+        For a URDF file: :func:`derive.urdf.load_source`.
     log : callable, optional
         Called with one progress line per step.
 
@@ -278,7 +290,7 @@ def derive_model(
     ``<name>`` are cleaned first; a previous model moved aside by a kill
     between two renames is put back rather than deleted (:func:`_clean_leftovers`).
     """
-    spec = load_model_spec(model_file)
+    spec, model_text = load_source(model_file, name=name, end_effector=end_effector, lock=lock)
     out_root = Path(out_root)
     target = out_root / spec.name
     _prepare_root(out_root, target, spec.name)
@@ -288,7 +300,8 @@ def derive_model(
     except OSError as exc:
         raise OutputError(f"cannot write into output directory {out_root}: {exc.strerror}") from None
     try:
-        write_model(spec, tmp, parametric_inertia=parametric_inertia, bake_zero_payload=bake_zero_payload, log=log)
+        write_model(spec, tmp, parametric_inertia=parametric_inertia, bake_zero_payload=bake_zero_payload, log=log,
+                    model_text=model_text)
         os.chmod(tmp, 0o755)
         previous = _swap_in(tmp, target)
     except BaseException:

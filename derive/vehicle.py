@@ -109,7 +109,8 @@ def build_vehicle(spec: ModelSpec, *, parametric_inertia: bool = False, bake_zer
     inertial = None
     if parametric_inertia:
         inertial = [prog.input(nm) for nm in ("m_base", "Ixx_base", "Iyy_base", "Izz_base", "Ixy_base", "Ixz_base", "Iyz_base")]
-        base = Body(inertial[0], [sp.Integer(0)] * 3, _inertia3(inertial[1:7]))
+        # the base CoM is geometry, not an identified parameter: it stays baked
+        base = Body(inertial[0], [num(c) for c in spec.base.com], _inertia3(inertial[1:7]))
         links = []
         for i, link in enumerate(spec.links):
             tag = f"L{i + 1}"
@@ -123,7 +124,7 @@ def build_vehicle(spec: ModelSpec, *, parametric_inertia: bool = False, bake_zer
             inertial += syms
             links.append(Body(syms[0], syms[1:4], _inertia3(syms[4:10])))
     else:
-        base = Body(num(spec.base.mass), [sp.Integer(0)] * 3, _inertia3([num(v) for v in spec.base.inertia]))
+        base = Body(num(spec.base.mass), [num(c) for c in spec.base.com], _inertia3([num(v) for v in spec.base.inertia]))
         links = [Body(num(l.mass), [num(v) for v in l.com], _inertia3([num(v) for v in l.inertia])) for l in spec.links]
 
     sc = {}

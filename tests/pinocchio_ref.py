@@ -415,3 +415,98 @@ def assert_close(actual, desired, rtol: float, what: str = "") -> None:
         raise AssertionError(
             f"{what}: ||a - b|| = {err:.3e} > {rtol:.1e} * max(1, ||b|| = {scale:.3e})\nactual=\n{a}\ndesired=\n{b}"
         )
+
+
+# --------------------------------------------------------------------------- URDF models (Pinocchio's own parser)
+
+
+def example_robot_data_dir() -> Path:
+    """The ``robots/`` folder of the ``example-robot-data`` package (the ``dev`` extra's test URDFs)."""
+    from example_robot_data.robots_loader import getModelPath
+
+    # the package's EXAMPLE_ROBOT_DATA_MODEL_DIR is its build directory; getModelPath searches the installed one
+    probe = "borinot_description/urdf/borinot_flying_arm_2.urdf"
+    return Path(getModelPath(probe)).resolve()
+
+
+def chi_root_joint() -> pin.JointModelComposite:
+    """The free root joint ``PX, PY, PZ, RZ, RY, RX``: its configuration is ``chi[:6]`` (x, y, z, yaw, pitch, roll)."""
+    root = pin.JointModelComposite()
+    for jm in (pin.JointModelPX(), pin.JointModelPY(), pin.JointModelPZ(),
+               pin.JointModelRZ(), pin.JointModelRY(), pin.JointModelRX()):
+        root.addJoint(jm)
+    return root
+
+
+def mounted_urdf(arm_urdf, *, mass, com, inertia, mount_xyz, mount_rpy, base_link="amv_base") -> str:
+    """The URDF text of an arm fixed under a base link (a multirotor body given by its inertial).
+
+    Parameters
+    ----------
+    arm_urdf : path
+    mass : float, kg
+    com : (3,) m, in the base frame
+    inertia : (6,) ``ixx iyy izz ixy ixz iyz`` about the CoM, kg m^2
+    mount_xyz, mount_rpy : (3,)
+        Placement of the arm's root link in the base frame (URDF origin).
+    """
+    import xml.etree.ElementTree as ET
+
+    tree = ET.parse(arm_urdf)
+    robot = tree.getroot()
+    children = {j.find("child").get("link") for j in robot.findall("joint")}
+    (arm_root,) = [l.get("name") for l in robot.findall("link") if l.get("name") not in children]
+    link = ET.SubElement(robot, "link", name=base_link)
+    inertial = ET.SubElement(link, "inertial")
+    ET.SubElement(inertial, "origin", xyz=" ".join(repr(float(c)) for c in com), rpy="0 0 0")
+    ET.SubElement(inertial, "mass", value=repr(float(mass)))
+    keys = ("ixx", "iyy", "izz", "ixy", "ixz", "iyz")
+    ET.SubElement(inertial, "inertia", {k: repr(float(v)) for k, v in zip(keys, inertia)})
+    joint = ET.SubElement(robot, "joint", name="amv_mount", type="fixed")
+    ET.SubElement(joint, "parent", link=base_link)
+    ET.SubElement(joint, "child", link=arm_root)
+    ET.SubElement(joint, "origin", xyz=" ".join(repr(float(c)) for c in mount_xyz), rpy=" ".join(repr(float(c)) for c in mount_rpy))
+    return ET.tostring(robot, encoding="unicode")
+
+
+def build_pinocchio_model_from_urdf(urdf, *, ee_link: str, lock=None, gravity: float = 9.81) -> tuple[pin.Model, int]:
+    """Pinocchio's model of a URDF (a path or the XML text) with the root joint of :func:`chi_root_joint`.
+
+    ``lock`` (``{joint name: value}``) is applied with ``pin.buildReducedModel``. Continuous
+    joints keep Pinocchio's ``(cos, sin)`` configuration: use :func:`q_of_chi`.
+
+    Returns
+    -------
+    model : pinocchio.Model
+        ``model.nv == 6 + n``.
+    ee_frame_id : int
+        The frame of link ``ee_link``.
+    """
+    text = Path(urdf).read_text() if isinstance(urdf, Path) else urdf
+    model = pin.buildModelFromXML(text, chi_root_joint())
+    if lock:
+        q_ref = pin.neutral(model)
+        ids = []
+        for name, value in lock.items():
+            jid = model.getJointId(name)
+            assert jid < model.njoints, f"no joint {name}"
+            ids.append(jid)
+            q_ref[model.joints[jid].idx_q] = value
+        model = pin.buildReducedModel(model, ids, q_ref)
+    model.gravity.linear = np.array([0.0, 0.0, -float(gravity)])
+    assert model.existFrame(ee_link), ee_link
+    return model, model.getFrameId(ee_link)
+
+
+def q_of_chi(model: pin.Model, chi) -> np.ndarray:
+    """Pinocchio's configuration of ``chi``: one-angle continuous joints become ``(cos, sin)``."""
+    chi = np.asarray(chi, dtype=float)
+    q, k = [], 0
+    for j in list(model.joints)[1:]:
+        if j.nq == 2 and j.nv == 1:
+            q += [np.cos(chi[k]), np.sin(chi[k])]
+        else:
+            q += list(chi[k:k + j.nv])
+        k += j.nv
+    assert k == chi.size, (k, chi.size)
+    return np.array(q)

@@ -60,9 +60,11 @@ _TOP_KEYS = {
     "controller",
 }
 _REQUIRED_TOP = ("base", "end_effector")
-_BASE_KEYS = {"mass", "inertia"}
-_JOINT_KEYS = {"name", "type", "parent", "child", "origin_xyz", "origin_rpy", "axis"}
-_JOINT_OPTIONAL = {"origin_xyz": [0.0, 0.0, 0.0], "origin_rpy": [0.0, 0.0, 0.0]}
+_BASE_KEYS = {"mass", "inertia", "com"}
+#: Top-level keys that refer to URDF files; only derive/ resolves them (:func:`load_model_spec`'s ``resolve``).
+URDF_KEYS = ("urdf", "arm")
+_JOINT_KEYS = {"name", "type", "parent", "child", "origin_xyz", "origin_rpy", "axis", "velocity_limit"}
+_JOINT_OPTIONAL = {"origin_xyz": [0.0, 0.0, 0.0], "origin_rpy": [0.0, 0.0, 0.0], "velocity_limit": None}
 _LINK_KEYS = {"name", "mass", "com", "inertia"}
 _EE_KEYS = {"parent", "origin_xyz", "origin_rpy"}
 _ENV_KEYS = {"gravity"}
@@ -119,7 +121,7 @@ def inertia_matrix(six) -> np.ndarray:
 
 @dataclass(frozen=True)
 class BaseSpec:
-    """Quadrotor body; frame B sits at its centre of mass.
+    """Quadrotor body; frame B is its reference frame (the URDF root link's frame).
 
     Attributes
     ----------
@@ -127,10 +129,13 @@ class BaseSpec:
         kg.
     inertia : tuple of 6 floats
         ``ixx iyy izz ixy ixz iyz`` about the CoM in B, kg m^2.
+    com : tuple of 3 floats
+        Centre of mass in B, m; 0 (the default) puts B at the CoM, as the paper does.
     """
 
     mass: float
     inertia: tuple[float, float, float, float, float, float]
+    com: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
 
 @dataclass(frozen=True)
@@ -149,11 +154,17 @@ class JointSpec:
     origin_xyz: tuple[float, float, float]
     origin_rpy: tuple[float, float, float]
     axis: tuple[float, float, float]
+    #: the URDF's ``<limit velocity>`` (rad/s or m/s), recorded only: the controller has no velocity limit
+    velocity_limit: float | None = None
 
 
 @dataclass(frozen=True)
 class LinkSpec:
-    """A rigid arm link; ``com`` and ``inertia`` in the frame of the joint that carries it."""
+    """A rigid arm link; ``com`` and ``inertia`` in the frame of the joint that carries it.
+
+    ``mass = 0`` with a zero ``inertia`` is a massless link (a URDF link without
+    ``<inertial>`` between two joints); some link beyond it must carry mass.
+    """
 
     name: str
     mass: float
@@ -239,7 +250,7 @@ def _keys(path, name, table: dict, allowed: set, required) -> None:
     validate.check_keys(ModelFileError, path, name, table, allowed, required)
 
 
-def _inertia(path, name, v, *, allow_principal: bool) -> tuple[float, ...]:
+def _inertia(path, name, v, *, allow_principal: bool, massless: bool = False) -> tuple[float, ...]:
     if allow_principal and isinstance(v, list) and len(v) == 3:
         six = _vector(path, name, v, 3) + (0.0, 0.0, 0.0)
     else:
@@ -248,6 +259,10 @@ def _inertia(path, name, v, *, allow_principal: bool) -> tuple[float, ...]:
             raise ModelFileError(path, name, v, f"expected {want}")
         six = _vector(path, name, v, 6)
     _within(path, name, six, MAX_INERTIA, "kg m^2")
+    if massless:
+        if any(six):
+            raise ModelFileError(path, name, v, "a massless link (mass = 0) must have a zero inertia")
+        return six
     eig = np.linalg.eigvalsh(inertia_matrix(six))
     if eig[0] <= 0.0:
         raise ModelFileError(path, name, v, f"inertia tensor is not positive definite (eigenvalues {eig.tolist()})")
@@ -269,6 +284,10 @@ def parse_model_spec(data: dict, *, source: str | Path = "<model>", default_name
         On the first problem found.
     """
     p = str(source)
+    for key in URDF_KEYS:
+        if key in data:
+            raise ModelFileError(p, key, data[key], "this model refers to a URDF file, which only derive reads: "
+                                 "derive it (python -m derive) and load the generated directory")
     _keys(p, "", data, _TOP_KEYS, _REQUIRED_TOP)
 
     name = data.get("name", default_name)
@@ -283,6 +302,7 @@ def parse_model_spec(data: dict, *, source: str | Path = "<model>", default_name
     base = BaseSpec(
         mass=_within(p, "base.mass", _number(p, "base.mass", base_t["mass"], positive=True), MAX_MASS, "kg"),
         inertia=_inertia(p, "base.inertia", base_t["inertia"], allow_principal=True),
+        com=_within(p, "base.com", _vector(p, "base.com", base_t.get("com", [0.0, 0.0, 0.0]), 3), MAX_LENGTH, "m"),
     )
 
     env_t = _table(p, "environment", data.get("environment", {}))
@@ -323,6 +343,8 @@ def parse_model_spec(data: dict, *, source: str | Path = "<model>", default_name
                                    MAX_LENGTH, "m"),
                 origin_rpy=_vector(p, f"{f}.origin_rpy", jt.get("origin_rpy", _JOINT_OPTIONAL["origin_rpy"]), 3),
                 axis=tuple(a / norm for a in axis),
+                velocity_limit=None if jt.get("velocity_limit") is None else
+                _number(p, f"{f}.velocity_limit", jt["velocity_limit"], positive=True),
             )
         )
 
@@ -335,11 +357,14 @@ def parse_model_spec(data: dict, *, source: str | Path = "<model>", default_name
         lname = _string(p, f"{f}.name", lt["name"])
         if lname in links or lname == "base":
             raise ModelFileError(p, f"{f}.name", lname, "duplicate name ('base' is reserved for the quadrotor)")
+        mass = _within(p, f"{f}.mass", _number(p, f"{f}.mass", lt["mass"]), MAX_MASS, "kg")
+        if mass < 0.0:
+            raise ModelFileError(p, f"{f}.mass", mass, "must be >= 0 (0 = a massless link, with a zero inertia)")
         links[lname] = LinkSpec(
             name=lname,
-            mass=_within(p, f"{f}.mass", _number(p, f"{f}.mass", lt["mass"], positive=True), MAX_MASS, "kg"),
+            mass=mass,
             com=_within(p, f"{f}.com", _vector(p, f"{f}.com", lt["com"], 3), MAX_LENGTH, "m"),
-            inertia=_inertia(p, f"{f}.inertia", lt["inertia"], allow_principal=False),
+            inertia=_inertia(p, f"{f}.inertia", lt["inertia"], allow_principal=False, massless=mass == 0.0),
         )
         link_index[lname] = i
 
@@ -389,6 +414,12 @@ def parse_model_spec(data: dict, *, source: str | Path = "<model>", default_name
     for lname, i in link_index.items():
         if lname not in child_seen:
             raise ModelFileError(p, f"link[{i}].name", lname, "broken chain: no joint carries this link")
+
+    # A joint that moves no mass makes the inertia matrix singular.
+    for k, i in enumerate(order):
+        if all(links[joints[j].child].mass == 0.0 for j in order[k:]):
+            raise ModelFileError(p, f"joint[{i}].child", joints[i].child, "the links this joint moves are all massless "
+                                 "(the inertia matrix would be singular)")
 
     ee_t = _table(p, "end_effector", data["end_effector"])
     _keys(p, "end_effector", ee_t, _EE_KEYS, ("parent",))
