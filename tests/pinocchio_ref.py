@@ -154,7 +154,7 @@ def build_pinocchio_model(spec: ModelSpec, payload=None) -> tuple[pin.Model, int
     )
     for name, jm in zip(BASE_JOINT_NAMES, base_models):
         parent = model.addJoint(parent, jm, pin.SE3.Identity(), name)
-    base_inertia = pin.Inertia(float(spec.base.mass), np.zeros(3), inertia_matrix(spec.base.inertia))
+    base_inertia = pin.Inertia(float(spec.base.mass), np.asarray(spec.base.com, dtype=float), inertia_matrix(spec.base.inertia))
     model.appendBodyToJoint(parent, base_inertia, pin.SE3.Identity())
 
     for joint, link in zip(spec.joints, spec.links):

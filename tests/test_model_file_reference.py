@@ -35,6 +35,11 @@ def test_the_reference_lists_exactly_the_accepted_keys():
     assert _keys("gains") == {f"{e.section}.{e.key}" for e in GAIN_LAYOUT}
     assert _keys("limits") == {f.name for f in fields(Limits)}
     assert _keys("controller") == {f.name for f in fields(ControllerOptions)}
+    from derive import urdf
+
+    assert _keys("(URDF references)") == set(model_spec.URDF_KEYS) - {"arm"} | {f"arm.{k}" for k in urdf._ARM_KEYS} | {
+        "lock"} | {"end_effector.link"}
+    assert urdf._EE_URDF_KEYS == {"link"} | model_spec._EE_KEYS - {"parent"}
 
 
 def test_the_reference_example_is_a_valid_model_file():

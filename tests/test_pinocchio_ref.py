@@ -61,7 +61,7 @@ def numpy_bodies(spec, chi, payload=None):
     chi = np.asarray(chi, dtype=float)
     R = euler_zyx_to_matrix(chi[3:6])
     p = chi[0:3].copy()
-    bodies = [(spec.base.mass, p.copy(), R.copy(), inertia_matrix(spec.base.inertia))]
+    bodies = [(spec.base.mass, p + R @ np.asarray(spec.base.com), R.copy(), inertia_matrix(spec.base.inertia))]
     for i, (j, link) in enumerate(zip(spec.joints, spec.links)):
         qi = chi[6 + i]
         p = p + R @ np.asarray(j.origin_xyz)

@@ -260,8 +260,6 @@ def _inertia(path, name, v, *, allow_principal: bool, massless: bool = False) ->
         six = _vector(path, name, v, 6)
     _within(path, name, six, MAX_INERTIA, "kg m^2")
     if massless:
-        if any(six):
-            raise ModelFileError(path, name, v, "a massless link (mass = 0) must have a zero inertia")
         return six
     eig = np.linalg.eigvalsh(inertia_matrix(six))
     if eig[0] <= 0.0:
@@ -360,6 +358,8 @@ def parse_model_spec(data: dict, *, source: str | Path = "<model>", default_name
         mass = _within(p, f"{f}.mass", _number(p, f"{f}.mass", lt["mass"]), MAX_MASS, "kg")
         if mass < 0.0:
             raise ModelFileError(p, f"{f}.mass", mass, "must be >= 0 (0 = a massless link, with a zero inertia)")
+        if mass == 0.0 and (not isinstance(lt["inertia"], list) or any(x != 0 for x in lt["inertia"])):
+            raise ModelFileError(p, f"{f}.mass", mass, "a massless link (mass = 0) must have a zero inertia")
         links[lname] = LinkSpec(
             name=lname,
             mass=mass,

@@ -80,7 +80,9 @@ SECTIONS: dict[str, tuple[str, tuple[Key, ...]]] = {
         Key("mass", "number", "kg", _NO_DEFAULT, f"(0, {model_spec.MAX_MASS:g}]", "base mass"),
         Key("inertia", "3 or 6 numbers", "kg m^2", _NO_DEFAULT,
             f"principal moments [ixx, iyy, izz] or [ixx, iyy, izz, ixy, ixz, iyz]; positive definite, "
-            f"I1 + I2 >= I3, entries within +-{model_spec.MAX_INERTIA:g}", "inertia about the base's reference point, in B"),
+            f"I1 + I2 >= I3, entries within +-{model_spec.MAX_INERTIA:g}", "inertia about the base's centre of mass, in B"),
+        Key("com", "3 numbers", "m", "[0.0, 0.0, 0.0]", f"each within +-{L:g} m",
+            "the base's centre of mass in B (0: B is at the CoM, as in the paper)"),
     )),
     "joint": ("One `[[joint]]` per arm joint (URDF-style); together a serial chain from `base`.", (
         Key("name", "string", "", _NO_DEFAULT, "non-empty", "joint name"),
@@ -91,13 +93,16 @@ SECTIONS: dict[str, tuple[str, tuple[Key, ...]]] = {
             "joint frame origin in the parent frame"),
         Key("origin_rpy", "3 numbers", "rad", "[0.0, 0.0, 0.0]", "any", "joint frame orientation (roll, pitch, yaw)"),
         Key("axis", "3 numbers", "1", _NO_DEFAULT, "non-zero (normalised)", "motion axis in the joint frame"),
+        Key("velocity_limit", "number", "rad/s (m/s prismatic)", "off", "> 0",
+            "the URDF's `<limit velocity>`, recorded only: the controller has no joint-rate limit"),
     )),
     "link": ("One `[[link]]` per joint child.", (
         Key("name", "string", "", _NO_DEFAULT, "non-empty", "link name"),
-        Key("mass", "number", "kg", _NO_DEFAULT, f"(0, {model_spec.MAX_MASS:g}]", "link mass"),
+        Key("mass", "number", "kg", _NO_DEFAULT, f"[0, {model_spec.MAX_MASS:g}]; 0 = massless (zero inertia), "
+            "but some link it carries must have mass", "link mass"),
         Key("com", "3 numbers", "m", _NO_DEFAULT, f"each within +-{L:g} m", "centre of mass in the link frame"),
         Key("inertia", "6 numbers", "kg m^2", _NO_DEFAULT,
-            "[ixx, iyy, izz, ixy, ixz, iyz] about the centre of mass; positive definite, I1 + I2 >= I3",
+            "[ixx, iyy, izz, ixy, ixz, iyz] about the centre of mass; positive definite, I1 + I2 >= I3 (zero if massless)",
             "link inertia"),
     )),
     "end_effector": ("The end-effector frame E, fixed to the last link (or to `base` without an arm).", (
@@ -149,6 +154,23 @@ SECTIONS: dict[str, tuple[str, tuple[Key, ...]]] = {
             "bound on |tau_i|"),
         Key("joint_position", "[lower, upper] or one pair per joint", "rad (m prismatic)",
             _default(Limits, "joint_position"), "lower < upper", "range of the joint references q*"),
+    )),
+    "(URDF references)": ("A model file may take the vehicle, or its arm, from a URDF file (only `python -m derive` "
+                          "reads URDF; the generated `model.toml` is the resolved model). The root link is the base, "
+                          "frame B; the movable joints from it to the end-effector link are q; fixed joints and fixed "
+                          "branches are merged into their parent body (Pinocchio's URDF semantics). `[scenario]`, "
+                          "`[gains]`, `[limits]` (its keys win over the URDF's joint limits), `[controller]`, "
+                          "`[environment]`, `[actuator]` and `name` are kept as written.", (
+        Key("urdf", "string", "", "none", "a URDF file, relative to the model file; no [base], [[joint]], [[link]] beside it",
+            "the whole vehicle from a URDF"),
+        Key("arm.urdf", "string", "", "none", "a URDF file, relative to the model file; needs [base]",
+            "an arm URDF whose root link is fixed to [base]"),
+        Key("arm.mount_xyz", "3 numbers", "m", "[0.0, 0.0, 0.0]", "finite", "the arm root link's origin in B"),
+        Key("arm.mount_rpy", "3 numbers", "rad", "[0.0, 0.0, 0.0]", "finite", "the arm root link's orientation in B"),
+        Key("lock", "table of joint = number", "rad (m prismatic)", "none", "URDF joint names",
+            "joints frozen at a value and merged (mimic, floating/planar at 0, branches off the chain)"),
+        Key("end_effector.link", "string", "", "the one leaf of the chain", "a URDF link, fixed frames included",
+            "the end-effector link; `end_effector.origin_xyz`/`origin_rpy` are then an offset from it"),
     )),
     "controller": ("Choices the paper leaves open.", (
         Key("gravity_compensation", "boolean", "", _default(ControllerOptions, "gravity_compensation"), "true/false",
