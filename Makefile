@@ -6,6 +6,7 @@ VENV    := .venv
 PY      := $(VENV)/bin/python
 STAMP   := $(VENV)/.installed
 MODEL   ?= src/amv_codegen/models/pelican_2dof.toml
+MODELS  ?= $(wildcard src/amv_codegen/models/*.toml)
 OUT     ?= generated
 PYTEST_ARGS ?=
 
@@ -18,7 +19,7 @@ help:
 	@echo "make test             run the test suite"
 	@echo "make derive           regenerate generated/<model>/ from MODEL=$(MODEL) (OUT=$(OUT))"
 	@echo "make firmware         derive, incl. generated/<model>/firmware/ (embeddable C99, float/double)"
-	@echo "make check-generated  fail with a diff if generated/ is stale"
+	@echo "make check-generated  fail with a diff if generated/ is stale (every bundled model, MODELS=...)"
 	@echo "make bench            run the benchmarks, write BENCHMARKS.md"
 	@echo "make docs             regenerate docs/model-file.md from the specification code"
 
@@ -36,10 +37,10 @@ derive: $(STAMP)
 # derive writes generated/<model>/firmware/ too; this target also checks that it
 # builds warning-free as C99 (float and double) with the host compiler.
 firmware: derive
-	$(PY) -m derive.firmware_check $(OUT)/$$($(PY) -c "from amv_codegen.spec.model import load_model_spec as l; print(l('$(MODEL)').name)")/firmware
+	$(PY) -m derive.firmware_check $(OUT)/$$($(PY) -c "from derive.urdf import load_source as l; print(l('$(MODEL)')[0].name)")/firmware
 
 check-generated: $(STAMP)
-	$(PY) -m derive.check $(MODEL) --against $(OUT)
+	for m in $(MODELS); do $(PY) -m derive.check $$m --against $(OUT) || exit 1; done
 
 test: $(STAMP)
 	bash scripts/install-system-tools.sh

@@ -116,14 +116,25 @@ def test_missing_model_file_is_reported(tmp_path):
     assert not (tmp_path / "out").exists()
 
 
-def test_generated_directory_is_current(tmp_path):
-    """Golden test: a fresh derivation equals the committed generated/pelican_2dof."""
-    res = run_derive(BENCH, tmp_path, "--quiet")
+BUNDLED = sorted((ROOT / "src" / "amv_codegen" / "models").glob("*.toml"))
+
+
+@pytest.mark.parametrize("model_file", BUNDLED, ids=[p.stem for p in BUNDLED])
+def test_generated_directory_is_current(model_file, tmp_path):
+    """Golden test: a fresh derivation of each bundled model equals the committed generated/<name>."""
+    from derive.urdf import load_source
+
+    name = load_source(model_file)[0].name
+    res = run_derive(model_file, tmp_path, "--quiet")
     assert res.returncode == 0, res.stderr
-    problems = compare_trees(tmp_path / "pelican_2dof", GENERATED / "pelican_2dof")
+    problems = compare_trees(tmp_path / name, GENERATED / name)
     if problems:
         print("\n".join(problems))
-    assert not problems, "generated/pelican_2dof is stale: run make derive (diff printed above)"
+    assert not problems, f"generated/{name} is stale: run make derive MODEL={model_file.relative_to(ROOT)} (diff printed above)"
+
+
+def test_every_bundled_model_is_bundled_and_checked():
+    assert [p.name for p in BUNDLED] == ["borinot.toml", "pelican_2dof.toml"]
 
 
 def test_derivation_is_byte_identical_across_runs_and_hash_seeds(tmp_path):
