@@ -310,3 +310,34 @@ def test_runtime_refuses_a_model_file_that_refers_to_a_urdf(tmp_path):
     toml.write_text('urdf = "robot.urdf"\n')
     with pytest.raises(ModelFileError, match="only derive reads"):
         load_model_spec(toml)
+
+
+# --------------------------------------------------------------------------- the bundled Borinot
+
+
+BORINOT_TOML = REPO_ROOT / "src" / "amv_codegen" / "models" / "borinot.toml"
+
+
+def test_bundled_borinot_is_the_copied_urdf_with_its_base_com():
+    """generated/borinot/model.toml is the resolved URDF (its sha256 recorded), base CoM off B as in the URDF."""
+    import hashlib
+
+    bundled = REPO_ROOT / "src" / "amv_codegen" / "models" / "borinot" / "borinot_flying_arm_2.urdf"
+    assert bundled.read_bytes() == BORINOT.read_bytes()
+    spec = load_model_spec(REPO_ROOT / "generated" / "borinot" / "model.toml")
+    assert spec.base.com == (0.0, 0.00244, 0.0202)
+    assert hashlib.sha256(bundled.read_bytes()).hexdigest() in (REPO_ROOT / "generated" / "borinot" / "model.toml").read_text()
+    assert (bundled.parent / "LICENSE").read_text().startswith("BSD 3-Clause License")
+
+
+def test_bundled_borinot_flies_its_scenario_to_the_target():
+    """The 60 s reach of 0.5 m with its own gains, in C: converged, under 1 cm after 40 s, attitude within 1 mrad."""
+    from amv_codegen import sim
+    from amv_codegen.runtime.model import load_model
+
+    res = sim.run(model=load_model(REPO_ROOT / "generated" / "borinot"))
+    assert res.status == "ok"
+    assert np.linalg.norm(res.ee_pos_err[0]) == pytest.approx(0.5, abs=1e-3)
+    s = res.summary()
+    assert s["converged"] and s["time_below_1cm_s"] < 40.0
+    assert s["final_ee_pos_err_norm_m"] < 2e-3 and max(abs(x) for x in s["final_ee_euler_err_rad"]) < 1e-3

@@ -474,8 +474,8 @@ amv_borinot_params* amv_borinot_params_default(amv_borinot_params* p)
     p->xy_kp[1] = -10.0;
     p->xy_ki[0] = 0.1;
     p->xy_ki[1] = 0.1;
-    p->xy_kd[0] = 7.0;
-    p->xy_kd[1] = 7.0;
+    p->xy_kd[0] = 3.5;
+    p->xy_kd[1] = 3.5;
     p->xy_kdd[0] = 1.0;
     p->xy_kdd[1] = 1.0;
     p->z_kp = 10.0;

@@ -475,8 +475,8 @@ amv_borinot_params* amv_borinot_params_default(amv_borinot_params* p)
     p->xy_kp[1] = -AMV_R(10.0);
     p->xy_ki[0] = AMV_R(0.1);
     p->xy_ki[1] = AMV_R(0.1);
-    p->xy_kd[0] = AMV_R(7.0);
-    p->xy_kd[1] = AMV_R(7.0);
+    p->xy_kd[0] = AMV_R(3.5);
+    p->xy_kd[1] = AMV_R(3.5);
     p->xy_kdd[0] = AMV_R(1.0);
     p->xy_kdd[1] = AMV_R(1.0);
     p->z_kp = AMV_R(10.0);
