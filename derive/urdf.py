@@ -410,7 +410,7 @@ def reduce_tree(tree: UrdfTree, *, end_effector: str | None = None, lock: dict |
                 body_of[j.child] = body_of[link]
                 placement[j.child] = placement[link] @ j.origin @ _motion(j.type, j.axis, value)
             stack.append(j.child)
-    if "base" in body_name.values() and any(body_name[k] == "base" for k in body_name if k):
+    if any(body_name[k] == "base" for k in body_name if k):
         raise ModelFileError(p, "link[base]", "base", "a chain link named 'base' clashes with the floating base's name")
 
     parts: dict[int, list[_Inertial]] = {k: [] for k in body_name}
@@ -452,8 +452,9 @@ def reduce_tree(tree: UrdfTree, *, end_effector: str | None = None, lock: dict |
     return doc
 
 
-def urdf_document(path, *, name: str | None = None, end_effector: str | None = None, lock: dict | None = None) -> dict:
-    """The model document of a URDF file on its own (``python -m derive ROBOT.urdf``)."""
+def urdf_document(path, *, name: str | None = None, end_effector: str | None = None,
+                  lock: dict | None = None) -> tuple[dict, list[UrdfTree]]:
+    """The model document of a URDF file on its own (``python -m derive ROBOT.urdf``), and the tree it came from."""
     tree = read_urdf(path)
     doc = {"name": name or default_model_name(tree.name)}
     doc.update(reduce_tree(tree, end_effector=end_effector, lock=lock))
@@ -468,8 +469,8 @@ _EE_URDF_KEYS = {"link", "origin_xyz", "origin_rpy"}
 _ARM_KEYS = {"urdf", "mount_xyz", "mount_rpy"}
 
 
-def _ee_table(p, data) -> tuple[str | None, np.ndarray]:
-    """``[end_effector] link = ..., origin_xyz/rpy = ...`` of a URDF model file: the link and an offset from it."""
+def _ee_table(p, data) -> tuple[str | None, np.ndarray | None]:
+    """``[end_effector] link = ..., origin_xyz/rpy = ...`` of a URDF model file: the link and an offset from it (None: none)."""
     ee = data.get("end_effector", {})
     if not isinstance(ee, dict):
         raise ModelFileError(p, "end_effector", ee, "expected a table")
@@ -480,6 +481,8 @@ def _ee_table(p, data) -> tuple[str | None, np.ndarray]:
     link = ee.get("link")
     if link is not None and not isinstance(link, str):
         raise ModelFileError(p, "end_effector.link", link, "expected a link name")
+    if "origin_xyz" not in ee and "origin_rpy" not in ee:
+        return link, None
     xyz = _vec3(p, "end_effector.origin_xyz", ee.get("origin_xyz", [0.0, 0.0, 0.0]))
     rpy = _vec3(p, "end_effector.origin_rpy", ee.get("origin_rpy", [0.0, 0.0, 0.0]))
     return link, _transform(xyz, rpy)
@@ -555,7 +558,7 @@ def expand_document(data: dict, *, source: str | Path) -> tuple[dict, list[UrdfT
         tree = UrdfTree(arm_tree.path, arm_tree.name, links, joints, arm_tree.sha256)
     element = "end_effector.link"
     doc = reduce_tree(tree, end_effector=ee_link, lock=lock, ee_element=element, lock_element="lock")
-    if ee_link is not None:
+    if ee_offset is not None:
         ee = doc["end_effector"]
         T = _transform(ee["origin_xyz"], ee["origin_rpy"]) @ ee_offset
         ee["origin_xyz"] = [float(x) for x in T[:3, 3]]

@@ -341,3 +341,18 @@ def test_bundled_borinot_flies_its_scenario_to_the_target():
     s = res.summary()
     assert s["converged"] and s["time_below_1cm_s"] < 40.0
     assert s["final_ee_pos_err_norm_m"] < 2e-3 and max(abs(x) for x in s["final_ee_euler_err_rad"]) < 1e-3
+
+
+def test_model_file_end_effector_offset_composes_after_the_urdf_link():
+    """[end_effector] link + origin_rpy: E = (the link's frame) * offset, the same link frame the plain URDF gives."""
+    from derive.urdf import load_source
+
+    from amv_codegen.spec.model import rpy_to_matrix
+
+    plain, _ = load_source(BORINOT)
+    bundled, _ = load_source(BORINOT_TOML)
+    assert bundled.end_effector.parent == plain.end_effector.parent
+    np.testing.assert_allclose(bundled.end_effector.origin_xyz, plain.end_effector.origin_xyz, atol=1e-16)
+    offset = rpy_to_matrix([np.pi / 2, 0.0, -np.pi / 2])
+    np.testing.assert_allclose(rpy_to_matrix(bundled.end_effector.origin_rpy),
+                               rpy_to_matrix(plain.end_effector.origin_rpy) @ offset, atol=1e-15)
