@@ -309,7 +309,7 @@ def reduce_tree(tree: UrdfTree, *, end_effector: str | None = None, lock: dict |
     tree : UrdfTree
     end_effector : str, optional
         Link (any, fixed frames included) whose frame is the end effector E; default the one
-        leaf of the chain.
+        leaf of the chain (the root link when no joint moves).
     lock : dict, optional
         ``{joint name: value}`` (rad or m): joints frozen at that value and merged.
     ee_element, lock_element : str
@@ -361,7 +361,9 @@ def reduce_tree(tree: UrdfTree, *, end_effector: str | None = None, lock: dict |
         leaves = [name for name in tree.links if name not in children]
         n_movable = sum(movable(j) for j in tree.joints)
         full = [leaf for leaf in leaves if sum(movable(j) for j in path_to(leaf)) == n_movable]
-        if len(leaves) == 1 or len(full) == 1:
+        if n_movable == 0:  # a bare multirotor (rotors, sensors as fixed links): E on the base
+            end_effector = root
+        elif len(leaves) == 1 or len(full) == 1:
             end_effector = leaves[0] if len(leaves) == 1 else full[0]
         else:
             raise ModelFileError(p, ee_element, None, f"the tree has several leaves {full or leaves}: choose the "

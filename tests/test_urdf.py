@@ -1,6 +1,6 @@
 """Models derived from URDF (derive/urdf.py) against Pinocchio's own URDF parser.
 
-For Borinot and hextilt (``python -m derive ROBOT.urdf``) and two arms mounted
+For Borinot, hextilt and the iris quadrotor (``python -m derive ROBOT.urdf``) and two arms mounted
 under a TOML base (``[arm] urdf = ...``: Kinova Jaco2 with continuous joints and
 fixed finger branches; Panda with its wrist and fingers locked), the derived model
 is compared at seeded random states with ``pinocchio.buildModelFromXML`` (root
@@ -36,6 +36,7 @@ BORINOT = ERD / "borinot_description" / "urdf" / "borinot_flying_arm_2.urdf"
 HEXTILT = ERD / "hextilt_description" / "urdf" / "hextilt_flying_arm_5.urdf"
 JACO = ERD / "kinova_description" / "robots" / "kinova.urdf"
 PANDA = ERD / "panda_description" / "urdf" / "panda.urdf"
+IRIS = ERD / "iris_description" / "robots" / "iris_simple.urdf"
 
 #: A multirotor base for the mounted arms, its CoM off frame B (m, kg, kg m^2).
 BASE = {"mass": 2.3, "com": [0.004, -0.003, 0.02], "inertia": [0.03, 0.032, 0.05, 0.001, -0.0005, 0.0002]}
@@ -95,7 +96,7 @@ def mounted_toml(directory: Path, name: str) -> Path:
     return path
 
 
-@pytest.fixture(scope="module", params=["borinot", "hextilt", "jaco", "panda"])
+@pytest.fixture(scope="module", params=["borinot", "hextilt", "jaco", "panda", "iris"])
 def urdf_case(request, tmp_path_factory) -> UrdfCase:
     from amv_codegen.runtime.model import load_model
 
@@ -108,7 +109,8 @@ def urdf_case(request, tmp_path_factory) -> UrdfCase:
                                mount_xyz=m["mount_xyz"], mount_rpy=m["mount_rpy"])
         pin_model, fid = ref.build_pinocchio_model_from_urdf(xml, ee_link=m["ee"], lock=m["lock"])
     else:
-        urdf, ee = {"borinot": (BORINOT, "flying_arm_2__ee"), "hextilt": (HEXTILT, "flying_arm_5__gripper")}[name]
+        urdf, ee = {"borinot": (BORINOT, "flying_arm_2__ee"), "hextilt": (HEXTILT, "flying_arm_5__gripper"),
+                    "iris": (IRIS, "iris__base_link")}[name]  # iris: a quadrotor, rotors and IMU as fixed links
         target = _derive([urdf], tmp / "out")
         pin_model, fid = ref.build_pinocchio_model_from_urdf(urdf, ee_link=ee)
     model = load_model(target, backend="casadi")
