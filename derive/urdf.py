@@ -333,12 +333,15 @@ def reduce_tree(tree: UrdfTree, *, end_effector: str | None = None, lock: dict |
     lock = dict(lock or {})
     root = _check_tree(tree)
     by_name = {j.name: j for j in tree.joints}
+    def lock_field(name):  # "--lock NAME" on the command line, "lock.NAME" in a model file
+        return f"{lock_element} {name}" if lock_element.startswith("-") else f"{lock_element}.{name}"
+
     for name, value in lock.items():
         if name not in by_name:
-            raise ModelFileError(p, f"{lock_element} {name}", value, f"no joint with this name in {Path(p).name}")
+            raise ModelFileError(p, lock_field(name), value, f"no joint with this name in {Path(p).name}")
         j = by_name[name]
         if j.type == "fixed" or (j.type in _REFUSED and value != 0.0):
-            raise ModelFileError(p, f"{lock_element} {name}", value, f"a {j.type} joint can only be locked at 0"
+            raise ModelFileError(p, lock_field(name), value, f"a {j.type} joint can only be locked at 0"
                                  if j.type in _REFUSED else "the joint is fixed already")
     children: dict[str, list[_Joint]] = {}
     for j in tree.joints:

@@ -17,6 +17,9 @@ def test_wheel_holds_the_runtime_c_the_templates_and_the_generator(tmp_path):
     names = set(zipfile.ZipFile(wheel).namelist())
     wanted = {f"amv_codegen/runtime/csrc/{p.name}" for p in (ROOT / "src/amv_codegen/runtime/csrc").glob("*.c")}
     wanted |= {f"amv_codegen/models/{p.name}" for p in (ROOT / "src/amv_codegen/models").glob("*.toml")}
+    # the URDF a bundled model refers to, with its licence and provenance
+    wanted |= {p.relative_to(ROOT / "src").as_posix() for p in (ROOT / "src/amv_codegen/models").glob("*/*") if p.is_file()}
+    assert "amv_codegen/models/borinot/borinot_flying_arm_2.urdf" in wanted
     wanted |= {p.relative_to(ROOT).as_posix() for p in (ROOT / "derive").rglob("*") if p.suffix in (".py", ".j2")}
     assert wanted - names == set()
     entry_points = next(n for n in names if n.endswith("entry_points.txt"))

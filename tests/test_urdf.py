@@ -358,3 +358,28 @@ def test_model_file_end_effector_offset_composes_after_the_urdf_link():
     offset = rpy_to_matrix([np.pi / 2, 0.0, -np.pi / 2])
     np.testing.assert_allclose(rpy_to_matrix(bundled.end_effector.origin_rpy),
                                rpy_to_matrix(plain.end_effector.origin_rpy) @ offset, atol=1e-15)
+
+
+BAD_TOML = {
+    "missing_urdf": ('urdf = "nowhere.urdf"\n', "'urdf'", "no such file"),
+    "urdf_and_base": ('urdf = "robot.urdf"\n[base]\nmass = 1.0\ninertia = [0.1, 0.1, 0.1]\n', "'base'", "the URDF describes the vehicle"),
+    "arm_without_base": ('[arm]\nurdf = "robot.urdf"\n', "'base'", "the [base] table is missing"),
+    "arm_unknown_key": ('[base]\nmass = 1.0\ninertia = [0.1, 0.1, 0.1]\n[arm]\nurdf = "robot.urdf"\nmount = 1\n', "'arm.mount'", "unknown key"),
+    "bad_base_com": ('[base]\nmass = 1.0\ninertia = [0.1, 0.1, 0.1]\ncom = [0.0, 0.0]\n[arm]\nurdf = "robot.urdf"\n', "'base.com'", "3"),
+    "unknown_ee_link": ('urdf = "robot.urdf"\n[end_effector]\nlink = "nowhere"\n', "'end_effector.link'", "unknown end-effector link"),
+    "unknown_lock": ('urdf = "robot.urdf"\n[lock]\nghost = 0.1\n', "'lock.ghost'", "no joint with this name"),
+}
+
+
+@pytest.mark.parametrize("case", list(BAD_TOML), ids=list(BAD_TOML))
+def test_bad_urdf_reference_in_a_model_file_exits_2_naming_the_field(case, tmp_path):
+    text, field, why = BAD_TOML[case]
+    (tmp_path / "robot.urdf").write_text(_robot(CHAIN))
+    toml = tmp_path / "m.toml"
+    toml.write_text(text)
+    out = tmp_path / "out"
+    r = subprocess.run([sys.executable, "-m", "derive", str(toml), "--out", str(out)], capture_output=True, text=True, cwd=REPO_ROOT)
+    assert r.returncode == 2, r.stderr
+    (line,) = r.stderr.strip().splitlines()
+    assert field in line and why in line, line
+    assert not out.exists()
