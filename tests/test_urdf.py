@@ -383,3 +383,19 @@ def test_bad_urdf_reference_in_a_model_file_exits_2_naming_the_field(case, tmp_p
     (line,) = r.stderr.strip().splitlines()
     assert field in line and why in line, line
     assert not out.exists()
+
+
+def test_massless_links_inside_the_chain_are_kept_and_a_massless_tip_is_refused(tmp_path):
+    """A link without <inertial> between two joints is a massless link; a joint that moves only massless links is refused."""
+    from derive.urdf import load_source
+
+    from amv_codegen.spec.model import ModelFileError
+
+    urdf = tmp_path / "robot.urdf"
+    urdf.write_text(_robot(GOOD_LINK.format("b") + '<link name="l1"/>' + GOOD_LINK.format("l2")
+                           + _joint("j1", "revolute", "b", "l1") + _joint("j2", "revolute", "l1", "l2")))
+    spec, _ = load_source(urdf)
+    assert [l.mass for l in spec.links] == [0.0, 1.0] and spec.links[0].inertia == (0.0,) * 6
+    urdf.write_text(_robot(CHAIN + '<link name="tip"/>' + _joint("j2", "revolute", "l1", "tip")))
+    with pytest.raises(ModelFileError, match="all massless"):
+        load_source(urdf)

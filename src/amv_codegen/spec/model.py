@@ -61,7 +61,7 @@ _TOP_KEYS = {
 }
 _REQUIRED_TOP = ("base", "end_effector")
 _BASE_KEYS = {"mass", "inertia", "com"}
-#: Top-level keys that refer to URDF files; only derive/ resolves them (:func:`load_model_spec`'s ``resolve``).
+#: Top-level keys that refer to URDF files; only derive/ resolves them (``derive.urdf.load_source``).
 URDF_KEYS = ("urdf", "arm")
 _JOINT_KEYS = {"name", "type", "parent", "child", "origin_xyz", "origin_rpy", "axis", "velocity_limit"}
 _JOINT_OPTIONAL = {"origin_xyz": [0.0, 0.0, 0.0], "origin_rpy": [0.0, 0.0, 0.0], "velocity_limit": None}
