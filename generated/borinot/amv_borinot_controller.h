@@ -114,7 +114,7 @@ extern "C" {
 #define AMV_BORINOT_STATUS_BAD_MEASUREMENT (1)  /* chi or dchi refused (an entry NaN or inf, |chi_i| > MAX_MEASURED_COORDINATE, |dchi_i| > MAX_MEASURED_RATE, or cos(theta) cos(phi) <= MIN_MEASURED_COS_TILT): out = the safe command, state unchanged */
 #define AMV_BORINOT_STATUS_BAD_TARGET (2)  /* the target refused (x_ed or, with has_rate, dx_ed not finite, |x_ed_i| > MAX_MEASURED_COORDINATE, |pitch_ed| >= MAX_TARGET_PITCH or |dx_ed_i| > MAX_MEASURED_RATE): out = the safe command, state unchanged */
 #define AMV_BORINOT_STATUS_NUMERICAL_ERROR (-1)  /* a kernel failed, the mass matrix was exactly singular or the Jacobian not finite; out is incomplete (the struct state may have advanced, the packed state is not written) */
-#define AMV_BORINOT_STATUS_BAD_ARGUMENT (-2)  /* a NULL pointer, n_params != PARAMS_SIZE, or a packed state whose steps is not a finite non-negative integer below LONG_MAX; nothing written */
+#define AMV_BORINOT_STATUS_BAD_ARGUMENT (-2)  /* a NULL pointer, n_params != PARAMS_SIZE, packed parameters out of their domain (a NaN, a non-finite gain, dt <= 0, a lower bound above its upper), or a packed state whose steps is not a finite non-negative integer below LONG_MAX; nothing written */
 
 /* Input bounds of every period (amv_codegen.contract.constants; the simulator's divergence bounds, so a
  * simulated run never meets a refusal): a measurement needs every |chi_i| <= 1000.0 (m, rad),
@@ -277,14 +277,17 @@ typedef struct {
 
 /* ------------------------------------------------------------------ controller */
 
-/* Fill p with the defaults: the model file's [gains], [controller] and the control
- * period of its [scenario] over the paper's values; no limits; no payload; m_total
- * and gravity of the model.  Returns p. */
+/* Fill p with the defaults: the model file's [gains], [controller], [limits] and the
+ * control period of its [scenario] over the paper's values; the limits default to
+ * thrust in [0, 2 m_total g] N and tilt demands within 45 deg (spec/limits.py);
+ * no payload; m_total and gravity of the model.  Returns p. */
 amv_borinot_params* amv_borinot_params_default(amv_borinot_params* p);
 
 /* Unpack the flat array v (AMV_BORINOT_PARAMS_SIZE doubles, order of the
- * AMV_BORINOT_PARAMS_* offsets) into p.  Returns 0, or -1 if n != AMV_BORINOT_PARAMS_SIZE
- * (p untouched). */
+ * AMV_BORINOT_PARAMS_* offsets) into p.  Returns 0, or -1 (p untouched) if n != AMV_BORINOT_PARAMS_SIZE
+ * or a value is out of its domain: a NaN, a non-finite entry other than the bounds cmd_lo, cmd_hi,
+ * tilt, q_lo, q_hi (+-inf allowed there), dt, dls_threshold, dls_damping, m_total or tilt <= 0,
+ * gravity < 0, or a lower bound above its upper. */
 int amv_borinot_params_unpack(amv_borinot_params* p, const double* v, long n);
 
 /* Pack p into v (AMV_BORINOT_PARAMS_SIZE doubles). */

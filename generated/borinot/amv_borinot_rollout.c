@@ -222,9 +222,11 @@ int amv_borinot_rollout(const amv_borinot_params* p, const amv_borinot_rollout_c
             m.chi[i] = s->chi[i];
             m.dchi[i] = s->dchi[i];
         }
-        if (amv_borinot_ctrl_step_sc(p, &s->ctrl, &m, sc, t, &c)) return AMV_BORINOT_STOP_NUMERICAL_ERROR;
+        why = amv_borinot_ctrl_step_sc(p, &s->ctrl, &m, sc, t, &c);
+        if (why < 0) return AMV_BORINOT_STOP_NUMERICAL_ERROR;
         amv_borinot_write_row(p, log, k, (double)k * Tc, s, sc, &c);
         s->k = k + 1;
+        if (why > 0) return AMV_BORINOT_STOP_INPUT_REFUSED; /* the row holds the safe command */
         if (k == cfg->n_periods - 1) return AMV_BORINOT_STOP_DONE;
         for (i = 0; i < AMV_BORINOT_NU; ++i) sum += c.commands[i];
         if (!isfinite(sum)) return AMV_BORINOT_STOP_NONFINITE_COMMAND;

@@ -57,7 +57,8 @@ extern "C" {
 #define AMV_BORINOT_STOP_COORDINATE_BOUND 5  /* some |chi_i| after the last written period exceeds max_abs_coordinate */
 #define AMV_BORINOT_STOP_RATE_BOUND 6  /* some |dchi_i| after the last written period exceeds max_abs_rate */
 #define AMV_BORINOT_STOP_NUMERICAL_ERROR 7  /* a generated kernel failed or the mass matrix was exactly singular */
-#define AMV_BORINOT_STOP_BAD_ARGUMENT 8  /* an argument is invalid (NULL pointer, n_periods < 1, control_every < 1, dt <= 0, unknown integrator, log too short) */
+#define AMV_BORINOT_STOP_BAD_ARGUMENT 8  /* an argument is invalid (NULL pointer, parameters out of their domain, n_periods < 1, control_every < 1, dt <= 0, unknown integrator, log too short) */
+#define AMV_BORINOT_STOP_INPUT_REFUSED 9  /* the controller refused the last written period's input (a CTRL_STATUS > 0: the state or the target outside the controller's bounds); its row holds the safe command */
 
 /* Packed rollout settings (amv_codegen.contract.layouts.rollout_config_layout). */
 #define AMV_BORINOT_ROLLOUT_CONFIG_SIZE 6

@@ -105,8 +105,11 @@ int amv_borinot_model_fd_commands(const amv_borinot_params* p, const AMV_REAL* c
 
 AMV_REAL amv_borinot_wrap_angle(AMV_REAL a)
 {
-    /* as amv_codegen.laws.ops.wrap_to_pi: fmod, shift to (-pi, pi] */
-    AMV_REAL w = AMV_FMOD(a + AMV_BORINOT_PI, AMV_R(2.0) * AMV_BORINOT_PI);
+    /* as amv_codegen.laws.ops.wrap_to_pi: fmod, shift to (-pi, pi].  fmod(w, 2 pi) is exact and
+     * returns w itself for w in [0, 2 pi), so that call (the costly part on a flight controller)
+     * is skipped there with the same result; NaN and inf take the fmod path. */
+    AMV_REAL w = a + AMV_BORINOT_PI;
+    if (!(w >= AMV_R(0.0) && w < AMV_R(2.0) * AMV_BORINOT_PI)) w = AMV_FMOD(w, AMV_R(2.0) * AMV_BORINOT_PI);
     if (w < AMV_R(0.0)) w += AMV_R(2.0) * AMV_BORINOT_PI;
     w -= AMV_BORINOT_PI;
     return (w == -AMV_BORINOT_PI) ? AMV_BORINOT_PI : w;
@@ -373,7 +376,7 @@ static int amv_borinot_pinv(const AMV_REAL* J, AMV_REAL threshold, AMV_REAL damp
         const AMV_REAL c00 = y11 * y22 - y12 * y21, c01 = y02 * y21 - y01 * y22, c02 = y01 * y12 - y02 * y11;
         const AMV_REAL det = y00 * c00 + y10 * c01 + y20 * c02;
         if (det != AMV_R(0.0)) {
-            AMV_REAL Yi[9], fro = AMV_R(0.0);
+            AMV_REAL Yi[9], fro;
             int c;
             const AMV_REAL rdet = AMV_R(1.0) / det;
             Yi[0] = c00 * rdet;
@@ -385,8 +388,9 @@ static int amv_borinot_pinv(const AMV_REAL* J, AMV_REAL threshold, AMV_REAL damp
             Yi[2] = (y10 * y21 - y11 * y20) * rdet;
             Yi[5] = (y01 * y20 - y00 * y21) * rdet;
             Yi[8] = (y00 * y11 - y01 * y10) * rdet;
-            for (i = 0; i < 36; ++i) J_inv[i] = AMV_R(0.0);
-            for (i = 0; i < 3; ++i) J_inv[i + 6 * i] = AMV_R(1.0);
+            for (c = 0; c < 3; ++c) { /* columns 0..2 of J^-1: [I; 0] */
+                for (i = 0; i < 6; ++i) J_inv[i + 6 * c] = (i == c) ? AMV_R(1.0) : AMV_R(0.0);
+            }
             for (c = 0; c < 3; ++c) { /* column 3 + c of J^-1 */
                 for (i = 0; i < 3; ++i) {
                     J_inv[3 + i + 6 * (3 + c)] = Yi[i + 3 * c];
@@ -394,7 +398,9 @@ static int amv_borinot_pinv(const AMV_REAL* J, AMV_REAL threshold, AMV_REAL damp
                                                J[i + 6 * 5] * Yi[2 + 3 * c]);
                 }
             }
-            for (i = 0; i < 36; ++i) fro += J_inv[i] * J_inv[i];
+            /* the squares of columns 0..2 sum to 3 exactly: the same sum as from entry 0 */
+            fro = AMV_R(3.0);
+            for (i = 18; i < 36; ++i) fro += J_inv[i] * J_inv[i];
             fro = AMV_SQRT(fro);
             if (isfinite(fro) && fro > AMV_R(0.0) && AMV_R(1.0) / fro >= threshold) {
                 *dls_active = 0;
@@ -498,25 +504,25 @@ amv_borinot_params* amv_borinot_params_default(amv_borinot_params* p)
     p->gravity_compensation = 0;
     p->dls_threshold = AMV_R(0.001);
     p->dls_damping = AMV_R(0.01);
-    p->has_limits = 0;
-    p->cmd_lo[0] = (-AMV_HUGE);
+    p->has_limits = 1;
+    p->cmd_lo[0] = AMV_R(0.0);
     p->cmd_lo[1] = (-AMV_HUGE);
     p->cmd_lo[2] = (-AMV_HUGE);
     p->cmd_lo[3] = (-AMV_HUGE);
-    p->cmd_lo[4] = (-AMV_HUGE);
-    p->cmd_lo[5] = (-AMV_HUGE);
-    p->cmd_hi[0] = AMV_HUGE;
+    p->cmd_lo[4] = -AMV_R(2.5);
+    p->cmd_lo[5] = -AMV_R(2.5);
+    p->cmd_hi[0] = AMV_R(57.104764388999996);
     p->cmd_hi[1] = AMV_HUGE;
     p->cmd_hi[2] = AMV_HUGE;
     p->cmd_hi[3] = AMV_HUGE;
-    p->cmd_hi[4] = AMV_HUGE;
-    p->cmd_hi[5] = AMV_HUGE;
-    p->tilt = AMV_HUGE;
-    p->has_q_limits = 0;
-    p->q_lo[0] = (-AMV_HUGE);
-    p->q_lo[1] = (-AMV_HUGE);
-    p->q_hi[0] = AMV_HUGE;
-    p->q_hi[1] = AMV_HUGE;
+    p->cmd_hi[4] = AMV_R(2.5);
+    p->cmd_hi[5] = AMV_R(2.5);
+    p->tilt = AMV_R(0.7853981633974483);
+    p->has_q_limits = 1;
+    p->q_lo[0] = -AMV_R(1.6707963267948966);
+    p->q_lo[1] = -AMV_R(1.6707963267948966);
+    p->q_hi[0] = AMV_R(1.6707963267948966);
+    p->q_hi[1] = AMV_R(1.6707963267948966);
     p->m_total = AMV_R(2.9105384499999998);
     p->gravity = AMV_R(9.81);
     p->payload[0] = AMV_R(0.0);
@@ -563,9 +569,73 @@ static void amv_borinot_params_unpack_all(amv_borinot_params* d, const AMV_REAL*
     for (i = 0; i < 4; ++i) d->payload[i] = v[AMV_BORINOT_PARAMS_PAYLOAD + i];
 }
 
+/* A range [lo, hi]: lo <= hi, lo finite or -inf (off), hi finite or +inf (off). */
+static int amv_borinot_bounds_ok(AMV_REAL lo, AMV_REAL hi)
+{
+    return lo <= hi && (isfinite(lo) || lo < AMV_R(0.0)) && (isfinite(hi) || hi > AMV_R(0.0));
+}
+
+/* Packed parameters can come from anywhere, so they are checked before use: every entry finite
+ * except the bounds that may be +-inf (cmd_lo, cmd_hi, tilt, q_lo, q_hi; not NaN either), dt,
+ * dls_threshold, dls_damping and m_total > 0, gravity >= 0, tilt > 0, each lower bound <= its upper
+ * (a lower bound +inf or an upper -inf refused).
+ * -1 (nothing written) otherwise. */
 int amv_borinot_params_unpack(amv_borinot_params* p, const AMV_REAL* v, long n)
 {
+    long i;
     if (n != AMV_BORINOT_PARAMS_SIZE) return -1;
+    for (i = 0; i < AMV_BORINOT_PARAMS_SIZE; ++i) {
+        if (v[i] != v[i]) return -1;
+    }
+    {
+        /* (offset, count) of the fields that must be finite: all but the bounds */
+        static const long finite[][2] = {
+            {AMV_BORINOT_PARAMS_DT, 1},
+            {AMV_BORINOT_PARAMS_RP_KP, 1},
+            {AMV_BORINOT_PARAMS_RP_KD, 1},
+            {AMV_BORINOT_PARAMS_YAW_KP, 1},
+            {AMV_BORINOT_PARAMS_YAW_KI, 1},
+            {AMV_BORINOT_PARAMS_YAW_KD, 1},
+            {AMV_BORINOT_PARAMS_XY_KP, 2},
+            {AMV_BORINOT_PARAMS_XY_KI, 2},
+            {AMV_BORINOT_PARAMS_XY_KD, 2},
+            {AMV_BORINOT_PARAMS_XY_KDD, 2},
+            {AMV_BORINOT_PARAMS_Z_KP, 1},
+            {AMV_BORINOT_PARAMS_Z_KI, 1},
+            {AMV_BORINOT_PARAMS_Z_KD, 1},
+            {AMV_BORINOT_PARAMS_Z_KDD, 1},
+            {AMV_BORINOT_PARAMS_JOINT_KP, 2},
+            {AMV_BORINOT_PARAMS_JOINT_KP1, 2},
+            {AMV_BORINOT_PARAMS_JOINT_KD, 2},
+            {AMV_BORINOT_PARAMS_CLIK_K, 6},
+            {AMV_BORINOT_PARAMS_GRAVITY_COMPENSATION, 1},
+            {AMV_BORINOT_PARAMS_DLS_THRESHOLD, 1},
+            {AMV_BORINOT_PARAMS_DLS_DAMPING, 1},
+            {AMV_BORINOT_PARAMS_HAS_LIMITS, 1},
+            {AMV_BORINOT_PARAMS_HAS_Q_LIMITS, 1},
+            {AMV_BORINOT_PARAMS_M_TOTAL, 1},
+            {AMV_BORINOT_PARAMS_GRAVITY, 1},
+            {AMV_BORINOT_PARAMS_PAYLOAD, 4},
+        };
+        unsigned long k;
+        for (k = 0; k < sizeof finite / sizeof finite[0]; ++k) {
+            for (i = finite[k][0]; i < finite[k][0] + finite[k][1]; ++i) {
+                if (!isfinite(v[i])) return -1;
+            }
+        }
+    }
+    if (!(v[AMV_BORINOT_PARAMS_DT] > AMV_R(0.0))) return -1;
+    if (!(v[AMV_BORINOT_PARAMS_DLS_THRESHOLD] > AMV_R(0.0))) return -1;
+    if (!(v[AMV_BORINOT_PARAMS_DLS_DAMPING] > AMV_R(0.0))) return -1;
+    if (!(v[AMV_BORINOT_PARAMS_M_TOTAL] > AMV_R(0.0))) return -1;
+    if (!(v[AMV_BORINOT_PARAMS_TILT] > AMV_R(0.0))) return -1;
+    if (!(v[AMV_BORINOT_PARAMS_GRAVITY] >= AMV_R(0.0))) return -1;
+    for (i = 0; i < AMV_BORINOT_NU; ++i) {
+        if (!amv_borinot_bounds_ok(v[AMV_BORINOT_PARAMS_CMD_LO + i], v[AMV_BORINOT_PARAMS_CMD_HI + i])) return -1;
+    }
+    for (i = 0; i < AMV_BORINOT_NJ; ++i) {
+        if (!amv_borinot_bounds_ok(v[AMV_BORINOT_PARAMS_Q_LO + i], v[AMV_BORINOT_PARAMS_Q_HI + i])) return -1;
+    }
     amv_borinot_params_unpack_all(p, v);
     return 0;
 }
@@ -678,9 +748,15 @@ typedef struct {
     AMV_REAL d[AMV_BORINOT_NQ];
 } amv_borinot_loop_parts;
 
-/* Commands c0 + D a (D row-major NU x 3) given fixed (clipped) demands and commands,
- * as HierarchicalController._affine. */
-static void amv_borinot_affine(const amv_borinot_params* p, const amv_borinot_loop_parts* lp, const int* fd_on, const AMV_REAL* fd_val, const int* fc_on, const AMV_REAL* fc_val,
+/* The active set of the loop solve with limits: bit j (j = 0 pitch, 1 roll) when that tilt demand is
+ * fixed at val[j]; bit 2 + i when command i (thrust, tau_x, tau_y) is fixed at val[2 + i].  A bit mask
+ * rather than flag arrays: the common case, nothing active, is one integer test. */
+#define AMV_BORINOT_FIX_DEMAND(j) (1u << (j))
+#define AMV_BORINOT_FIX_COMMAND(i) (4u << (i))
+
+/* Commands c0 + D a (D row-major NU x 3) given fixed (clipped) demands and commands (the bits of
+ * `fixed`, values in val; val is not read when fixed is 0), as HierarchicalController._affine. */
+static void amv_borinot_affine(const amv_borinot_params* p, const amv_borinot_loop_parts* lp, unsigned fixed, const AMV_REAL* val,
                           AMV_REAL* c0, AMV_REAL* D)
 {
     const AMV_REAL kp = p->rp_kp;
@@ -691,21 +767,21 @@ static void amv_borinot_affine(const amv_borinot_params* p, const amv_borinot_lo
     }
     for (j = 0; j < 3; ++j) D[j] = lp->zsens[j];
     c0[0] = lp->T0;
-    if (fd_on[0]) {
-        c0[2] = lp->ty0 + kp * fd_val[0];
+    if (fixed & AMV_BORINOT_FIX_DEMAND(0)) {
+        c0[2] = lp->ty0 + kp * val[0];
     } else {
         c0[2] = lp->ty0 + kp * lp->th0;
         for (j = 0; j < 3; ++j) D[6 + j] = kp * lp->S[0][j];
     }
-    if (fd_on[1]) {
-        c0[1] = lp->tx0 + kp * fd_val[1];
+    if (fixed & AMV_BORINOT_FIX_DEMAND(1)) {
+        c0[1] = lp->tx0 + kp * val[1];
     } else {
         c0[1] = lp->tx0 + kp * lp->ph0;
         for (j = 0; j < 3; ++j) D[3 + j] = kp * lp->S[1][j];
     }
     for (i = 0; i < 3; ++i) {
-        if (fc_on[i]) {
-            c0[i] = fc_val[i];
+        if (fixed & AMV_BORINOT_FIX_COMMAND(i)) {
+            c0[i] = val[2 + i];
             D[3 * i] = D[3 * i + 1] = D[3 * i + 2] = AMV_R(0.0);
         }
     }
@@ -761,62 +837,61 @@ static int amv_borinot_solve_with_limits(const amv_borinot_params* p, const amv_
     const AMV_REAL* lo = p->cmd_lo;
     const AMV_REAL* hi = p->cmd_hi;
     const AMV_REAL kp = p->rp_kp;
-    AMV_REAL c0[AMV_BORINOT_NU], D[3 * AMV_BORINOT_NU];
-    AMV_REAL fd_val[2] = {AMV_R(0.0), AMV_R(0.0)}, fc_val[3] = {AMV_R(0.0), AMV_R(0.0), AMV_R(0.0)};
-    int fd_on[2] = {0, 0}, fc_on[3] = {0, 0, 0};
+    AMV_REAL c0[AMV_BORINOT_NU], D[3 * AMV_BORINOT_NU], val[5], dem_c[2];
+    unsigned fixed = 0; /* the active set: AMV_BORINOT_FIX_DEMAND / AMV_BORINOT_FIX_COMMAND bits, values in val */
     unsigned long sat = lp->sat_const;
-    int i, j, it, converged = 0;
+    int i, j, it, converged = 0, differs = 0;
     AMV_REAL* a = out->base_accel;
     for (it = 0; it < AMV_BORINOT_MAX_ACTIVE_SET; ++it) {
-        AMV_REAL dem[2], dem_c[2], unc[3], nd_val[2] = {AMV_R(0.0), AMV_R(0.0)}, nc_val[3] = {AMV_R(0.0), AMV_R(0.0), AMV_R(0.0)};
-        int nd_on[2] = {0, 0}, nc_on[3] = {0, 0, 0}, same = 1;
-        amv_borinot_affine(p, lp, fd_on, fd_val, fc_on, fc_val, c0, D);
+        AMV_REAL dem[2], unc[3], nval[5];
+        unsigned nfixed = 0;
+        int same;
+        amv_borinot_affine(p, lp, fixed, val, c0, D);
         if (amv_borinot_solve_loop(lp, c0, D, a, out->ddchi)) return -1;
         /* unclipped demands at this acceleration, then clip */
         dem[0] = lp->th0 + amv_borinot_dot3(lp->S[0], a);
         dem[1] = lp->ph0 + amv_borinot_dot3(lp->S[1], a);
         for (j = 0; j < 2; ++j) {
+            dem_c[j] = dem[j];
             if (AMV_FABS(dem[j]) > p->tilt) {
-                nd_on[j] = 1;
-                nd_val[j] = AMV_COPYSIGN(p->tilt, dem[j]);
+                nfixed |= AMV_BORINOT_FIX_DEMAND(j);
+                nval[j] = dem_c[j] = AMV_COPYSIGN(p->tilt, dem[j]);
             }
-            dem_c[j] = nd_on[j] ? nd_val[j] : dem[j];
         }
         unc[0] = lp->T0 + amv_borinot_dot3(lp->zsens, a);
         unc[1] = lp->tx0 + kp * dem_c[1];
         unc[2] = lp->ty0 + kp * dem_c[0];
         for (i = 0; i < 3; ++i) {
             if (unc[i] < lo[i]) {
-                nc_on[i] = 1;
-                nc_val[i] = lo[i];
+                nfixed |= AMV_BORINOT_FIX_COMMAND(i);
+                nval[2 + i] = lo[i];
             } else if (unc[i] > hi[i]) {
-                nc_on[i] = 1;
-                nc_val[i] = hi[i];
+                nfixed |= AMV_BORINOT_FIX_COMMAND(i);
+                nval[2 + i] = hi[i];
             }
         }
-        for (j = 0; j < 2; ++j) same = same && nd_on[j] == fd_on[j] && (!nd_on[j] || nd_val[j] == fd_val[j]);
-        for (i = 0; i < 3; ++i) same = same && nc_on[i] == fc_on[i] && (!nc_on[i] || nc_val[i] == fc_val[i]);
+        same = nfixed == fixed;
+        if (same && nfixed) {
+            for (j = 0; j < 5; ++j) {
+                if ((nfixed >> j) & 1u) same = same && nval[j] == val[j];
+            }
+        }
         if (same) {
             converged = 1;
             break;
         }
-        for (j = 0; j < 2; ++j) {
-            fd_on[j] = nd_on[j];
-            fd_val[j] = nd_val[j];
-        }
-        for (i = 0; i < 3; ++i) {
-            fc_on[i] = nc_on[i];
-            fc_val[i] = nc_val[i];
+        fixed = nfixed;
+        for (j = 0; j < 5; ++j) {
+            if ((nfixed >> j) & 1u) val[j] = nval[j];
         }
     }
     if (!converged) { /* no consistent active set: apply the clipped commands */
-        amv_borinot_affine(p, lp, fd_on, fd_val, fc_on, fc_val, c0, D);
+        amv_borinot_affine(p, lp, fixed, val, c0, D);
         if (amv_borinot_solve_loop(lp, c0, D, a, out->ddchi)) return -1;
     }
     amv_borinot_apply(c0, D, a, out->commands);
     {
         AMV_REAL cl[3];
-        int differs = 0;
         for (i = 0; i < 3; ++i) {
             cl[i] = amv_borinot_saturate(out->commands[i], lo[i], hi[i]);
             if (cl[i] != out->commands[i]) differs = 1;
@@ -832,12 +907,17 @@ static int amv_borinot_solve_with_limits(const amv_borinot_params* p, const amv_
             for (i = 0; i < 3; ++i) a[i] = x[i];
         }
     }
-    out->demand[0] = fd_on[0] ? fd_val[0] : lp->th0 + amv_borinot_dot3(lp->S[0], a);
-    out->demand[1] = fd_on[1] ? fd_val[1] : lp->ph0 + amv_borinot_dot3(lp->S[1], a);
-    if (fd_on[0]) sat |= AMV_BORINOT_SAT_TILT_PITCH;
-    if (fd_on[1]) sat |= AMV_BORINOT_SAT_TILT_ROLL;
+    if (converged && !differs) { /* a is the one the demands were clipped at: dem_c are the demands */
+        out->demand[0] = dem_c[0];
+        out->demand[1] = dem_c[1];
+    } else {
+        out->demand[0] = (fixed & AMV_BORINOT_FIX_DEMAND(0)) ? val[0] : lp->th0 + amv_borinot_dot3(lp->S[0], a);
+        out->demand[1] = (fixed & AMV_BORINOT_FIX_DEMAND(1)) ? val[1] : lp->ph0 + amv_borinot_dot3(lp->S[1], a);
+    }
+    if (fixed & AMV_BORINOT_FIX_DEMAND(0)) sat |= AMV_BORINOT_SAT_TILT_PITCH;
+    if (fixed & AMV_BORINOT_FIX_DEMAND(1)) sat |= AMV_BORINOT_SAT_TILT_ROLL;
     for (i = 0; i < 3; ++i) {
-        if (fc_on[i]) sat |= 1UL << i;
+        if (fixed & AMV_BORINOT_FIX_COMMAND(i)) sat |= 1UL << i;
     }
     out->saturation = sat;
     return 0;
@@ -1006,11 +1086,9 @@ int amv_borinot_ctrl_step_sc(const amv_borinot_params* p, amv_borinot_ctrl_state
 
     out->saturation = 0;
     if (!p->has_limits) {
-        const int off[3] = {0, 0, 0};
-        const AMV_REAL zero[3] = {AMV_R(0.0), AMV_R(0.0), AMV_R(0.0)};
         AMV_REAL c0[AMV_BORINOT_NU], D[3 * AMV_BORINOT_NU];
         AMV_REAL* a = out->base_accel;
-        amv_borinot_affine(p, &lp, off, zero, off, zero, c0, D);
+        amv_borinot_affine(p, &lp, 0u, (const AMV_REAL*)0, c0, D); /* nothing fixed: no values read */
         if (amv_borinot_solve_loop(&lp, c0, D, a, out->ddchi)) return -1;
         amv_borinot_apply(c0, D, a, out->commands);
         out->demand[0] = lp.th0 + lp.S[0][0] * a[0] + lp.S[0][1] * a[1];
