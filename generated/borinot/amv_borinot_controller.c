@@ -516,7 +516,7 @@ amv_borinot_params* amv_borinot_params_default(amv_borinot_params* p)
     p->cmd_hi[3] = HUGE_VAL;
     p->cmd_hi[4] = 2.5;
     p->cmd_hi[5] = 2.5;
-    p->tilt = 0.7853981633974483;
+    p->tilt = HUGE_VAL;
     p->has_q_limits = 1;
     p->q_lo[0] = -1.6707963267948966;
     p->q_lo[1] = -1.6707963267948966;

@@ -517,7 +517,7 @@ amv_borinot_params* amv_borinot_params_default(amv_borinot_params* p)
     p->cmd_hi[3] = AMV_HUGE;
     p->cmd_hi[4] = AMV_R(2.5);
     p->cmd_hi[5] = AMV_R(2.5);
-    p->tilt = AMV_R(0.7853981633974483);
+    p->tilt = AMV_HUGE;
     p->has_q_limits = 1;
     p->q_lo[0] = -AMV_R(1.6707963267948966);
     p->q_lo[1] = -AMV_R(1.6707963267948966);
