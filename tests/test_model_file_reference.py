@@ -31,6 +31,8 @@ def test_the_reference_lists_exactly_the_accepted_keys():
     assert _keys("link") == model_spec._LINK_KEYS
     assert _keys("end_effector") == model_spec._EE_KEYS
     assert _keys("environment") == model_spec._ENV_KEYS
+    assert _keys("rotor") == model_spec._ROTOR_KEYS
+    assert _keys("actuator") == {"kind", "min_rotors"}
     assert _keys("scenario") == {f.name for f in fields(Scenario)}
     assert _keys("gains") == {f"{e.section}.{e.key}" for e in GAIN_LAYOUT}
     assert _keys("limits") == {f.name for f in fields(Limits)}

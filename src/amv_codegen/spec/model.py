@@ -41,6 +41,10 @@ __all__ = [
     "load_model_spec",
     "parse_model_spec",
     "rpy_to_matrix",
+    "ROTOR_SPINS",
+    "DEFAULT_MIN_ROTORS",
+    "RotorSpec",
+    "rotor_wrench_matrix",
 ]
 
 MAX_JOINTS = 7
@@ -58,6 +62,7 @@ _TOP_KEYS = {
     "gains",
     "limits",
     "controller",
+    "rotor",
 }
 _REQUIRED_TOP = ("base", "end_effector")
 _BASE_KEYS = {"mass", "inertia"}
@@ -190,6 +195,8 @@ class ModelSpec:
     #: the ``[actuator]`` table as written (``kind`` and its options); interpreted by
     #: :func:`amv_codegen.contract.actuators.actuator_for`; empty = the paper's ideal wrench
     actuator: dict = field(default_factory=dict, compare=False, hash=False)
+    #: the ``[[rotor]]`` tables in file order (empty: the paper's ideal wrench drives the plant)
+    rotors: tuple = ()
 
     @property
     def n_joints(self) -> int:
@@ -404,7 +411,9 @@ def parse_model_spec(data: dict, *, source: str | Path = "<model>", default_name
     )
 
     extra = {k: data[k] for k in ("scenario", "gains", "limits", "controller") if k in data}
-    actuator = _table(p, "actuator", data.get("actuator", {}))
+    actuator = dict(_table(p, "actuator", data.get("actuator", {})))
+    # min_rotors belongs to the [[rotor]] checks, not to the actuator kind's options
+    rotors = _parse_rotors(p, data.get("rotor", []), actuator.pop("min_rotors", DEFAULT_MIN_ROTORS))
     if "kind" in actuator:
         _string(p, "actuator.kind", actuator["kind"])
     elif actuator:
@@ -421,7 +430,137 @@ def parse_model_spec(data: dict, *, source: str | Path = "<model>", default_name
         sha256=sha256,
         extra=extra,
         actuator=dict(actuator),
+        rotors=rotors,
     )
+
+
+
+# --------------------------------------------------------------------------- rotors
+# A self-contained block: [[rotor]] tables -> RotorSpec, their wrench matrix and its checks.
+
+#: ``spin`` values: the propeller's rotation about ``axis``.  Its drag moment on the body is
+#: ``-kappa f axis`` for ``"ccw"`` and ``+kappa f axis`` for ``"cw"`` (Crocoddyl's Thruster types, PX4's KM sign).
+ROTOR_SPINS = {"ccw": -1.0, "cw": 1.0}
+#: Fewest rotors a model may have unless ``[actuator] min_rotors`` says otherwise.
+DEFAULT_MIN_ROTORS = 4
+_ROTOR_KEYS = {"position", "axis", "spin", "torque_to_thrust", "thrust_min", "thrust_max", "time_constant",
+               "thrust_coefficient"}
+_ROTOR_REQUIRED = ("position", "spin", "torque_to_thrust", "thrust_max")
+_ROTOR_DEFAULTS = {"axis": (0.0, 0.0, 1.0), "thrust_min": 0.0, "time_constant": 0.0}
+#: Largest rotor thrust (N) and motor time constant (s) a model file may give.
+MAX_ROTOR_THRUST = 1.0e4
+MAX_TIME_CONSTANT = 10.0
+#: Smallest singular value of the [fz, mx, my, mz] rows of W, relative to the largest, for the
+#: rotors to command thrust and three moments independently.
+ROTOR_RANK_TOL = 1.0e-9
+
+
+@dataclass(frozen=True)
+class RotorSpec:
+    """One rotor (``[[rotor]]``): a thrust ``f`` in [thrust_min, thrust_max] along ``axis`` at ``position``.
+
+    Attributes
+    ----------
+    position : tuple of 3 floats
+        Rotor centre in B, m.
+    axis : tuple of 3 floats
+        Unit thrust direction in B.
+    spin : str
+        ``"ccw"`` or ``"cw"`` about ``axis`` (:data:`ROTOR_SPINS`).
+    torque_to_thrust : float
+        ``kappa = c_m / c_f``, m: drag moment per newton of thrust.
+    thrust_min, thrust_max : float
+        N, ``0 <= thrust_min < thrust_max``.
+    time_constant : float
+        s, first-order motor lag on the thrust (0: the thrust follows its command at once).
+    thrust_coefficient : float or None
+        ``c_f`` (N s^2/rad^2, ``f = c_f omega^2``), only to report rotor speeds.
+    """
+
+    position: tuple[float, float, float]
+    axis: tuple[float, float, float]
+    spin: str
+    torque_to_thrust: float
+    thrust_min: float
+    thrust_max: float
+    time_constant: float = 0.0
+    thrust_coefficient: float | None = None
+
+    @property
+    def spin_sign(self) -> float:
+        """-1 for ``"ccw"``, +1 for ``"cw"``: the sign of the drag moment along ``axis``."""
+        return ROTOR_SPINS[self.spin]
+
+
+def rotor_wrench_matrix(rotors) -> np.ndarray:
+    """The body wrench per newton of each rotor, ``W``, shape (6, nr).
+
+    Column ``i``: ``[a_i; p_i x a_i + s_i kappa_i a_i]`` with ``a_i`` the axis, ``p_i`` the
+    position in B, ``s_i`` the spin sign (:attr:`RotorSpec.spin_sign`).  Rows: force along
+    ``x_B, y_B, z_B`` (N) and moment about B's origin along them (N m), the rows of
+    :meth:`amv_codegen.contract.actuators.Actuator.wrench_matrix`.  The one home of ``W``:
+    the validation below, the contract's allocation and the runtime read it from here.
+    """
+    W = np.zeros((6, len(rotors)))
+    for i, r in enumerate(rotors):
+        a, pos = np.asarray(r.axis, dtype=float), np.asarray(r.position, dtype=float)
+        W[:3, i] = a
+        W[3:, i] = np.cross(pos, a) + r.spin_sign * r.torque_to_thrust * a
+    return W
+
+
+def _parse_rotors(p: str, raw, min_rotors) -> tuple[RotorSpec, ...]:
+    """The ``[[rotor]]`` tables, validated one by one and then as a set (count, axes, rank of W)."""
+    if not isinstance(raw, list):
+        raise ModelFileError(p, "rotor", raw, "expected an array of tables [[rotor]]")
+    if isinstance(min_rotors, bool) or not isinstance(min_rotors, int) or min_rotors < 1:
+        raise ModelFileError(p, "actuator.min_rotors", min_rotors, "expected an integer >= 1")
+    rotors = []
+    for i, rt in enumerate(raw):
+        f = f"rotor[{i}]"
+        rt = _table(p, f, rt)
+        _keys(p, f, rt, _ROTOR_KEYS, _ROTOR_REQUIRED)
+        pos = _within(p, f"{f}.position", _vector(p, f"{f}.position", rt["position"], 3), MAX_LENGTH, "m")
+        axis = _vector(p, f"{f}.axis", rt.get("axis", list(_ROTOR_DEFAULTS["axis"])), 3)
+        norm = math.sqrt(sum(a * a for a in axis))
+        if norm < 1e-9:
+            raise ModelFileError(p, f"{f}.axis", rt["axis"], "zero-length axis")
+        spin = _string(p, f"{f}.spin", rt["spin"])
+        if spin not in ROTOR_SPINS:
+            raise ModelFileError(p, f"{f}.spin", spin, f"expected {' or '.join(repr(s) for s in ROTOR_SPINS)}")
+        kappa = _within(p, f"{f}.torque_to_thrust", _number(p, f"{f}.torque_to_thrust", rt["torque_to_thrust"]),
+                        MAX_LENGTH, "m")
+        if kappa < 0.0:
+            raise ModelFileError(p, f"{f}.torque_to_thrust", kappa, "must be >= 0 (the spin gives the sign)")
+        tmin = _number(p, f"{f}.thrust_min", rt.get("thrust_min", _ROTOR_DEFAULTS["thrust_min"]))
+        tmax = _within(p, f"{f}.thrust_max", _number(p, f"{f}.thrust_max", rt["thrust_max"], positive=True),
+                       MAX_ROTOR_THRUST, "N")
+        if tmin < 0.0 or tmin >= tmax:
+            raise ModelFileError(p, f"{f}.thrust_min", tmin, f"must be in [0, thrust_max = {tmax:g}) N")
+        tau = _within(p, f"{f}.time_constant", _number(p, f"{f}.time_constant", rt.get("time_constant", 0.0)),
+                      MAX_TIME_CONSTANT, "s")
+        if tau < 0.0:
+            raise ModelFileError(p, f"{f}.time_constant", tau, "must be >= 0 (0: no motor lag)")
+        cf = rt.get("thrust_coefficient")
+        if cf is not None:
+            cf = _number(p, f"{f}.thrust_coefficient", cf, positive=True)
+        rotors.append(RotorSpec(position=pos, axis=tuple(a / norm for a in axis), spin=spin, torque_to_thrust=kappa,
+                                thrust_min=tmin, thrust_max=tmax, time_constant=tau, thrust_coefficient=cf))
+    if not rotors:
+        return ()
+    if len(rotors) < min_rotors:
+        raise ModelFileError(p, "rotor", f"{len(rotors)} rotors",
+                             f"at least {min_rotors} rotors are needed (set [actuator] min_rotors to allow fewer)")
+    if all(abs(r.axis[2]) < 1e-9 for r in rotors):
+        raise ModelFileError(p, "rotor", [list(r.axis) for r in rotors],
+                             "every rotor axis lies in the body x-y plane: no thrust along z_B")
+    sv = np.linalg.svd(rotor_wrench_matrix(rotors)[2:, :], compute_uv=False)
+    if len(sv) < 4 or sv[3] <= ROTOR_RANK_TOL * sv[0]:
+        raise ModelFileError(p, "rotor", f"{len(rotors)} rotors",
+                             "the rotors cannot produce thrust along z_B and three body moments independently "
+                             f"(the [fz, mx, my, mz] rows of their wrench matrix have rank < 4; singular values "
+                             f"{np.round(sv, 6).tolist()})")
+    return tuple(rotors)
 
 
 def default_model_name(stem: str) -> str:

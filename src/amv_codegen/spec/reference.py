@@ -71,6 +71,9 @@ SECTIONS: dict[str, tuple[str, tuple[Key, ...]]] = {
         Key("end_effector", "table", "", _NO_DEFAULT, "", "the end-effector frame E"),
         Key("environment", "table", "", "defaults below", "", "gravity"),
         Key("actuator", "table", "", 'kind = "ideal"', "", "what the commands act through"),
+        Key("rotor", "array of tables", "", "none (the ideal wrench drives the plant)",
+            f"at least `[actuator] min_rotors` (default {model_spec.DEFAULT_MIN_ROTORS})",
+            "the vehicle's rotors: geometry, limits, motor lag (docs/rotors.md)"),
         Key("scenario", "table", "", "the paper's task", "", "the simulated task"),
         Key("gains", "table", "", "the paper's gains", "", "the controller gains"),
         Key("limits", "table", "", "all off", "", "command and reference limits"),
@@ -112,6 +115,26 @@ SECTIONS: dict[str, tuple[str, tuple[Key, ...]]] = {
     "actuator": ("What the controller's commands act through (`contract/actuators.py`).", (
         Key("kind", "string", "", '"ideal"', '"ideal"', "the paper's thrust along +z_B, three body moments and the "
             "joint torques (eq. 9)"),
+        Key("min_rotors", "integer", "1", str(model_spec.DEFAULT_MIN_ROTORS), ">= 1",
+            "fewest `[[rotor]]` tables accepted (with rotors the [fz, mx, my, mz] rows of their wrench matrix must "
+            "have rank 4 in any case, which needs at least 4 rotors: a value below 4 relaxes nothing)"),
+    )),
+    "rotor": ("One `[[rotor]]` per rotor. With rotors the simulator flies them by default (`--actuation rotors`): "
+              "the controller's [thrust, tau_x, tau_y, tau_z] is allocated to rotor thrusts, saturated, lagged and "
+              "applied (docs/rotors.md). Column i of the wrench matrix W is [axis; position x axis + s kappa axis], "
+              "s = -1 for \"ccw\", +1 for \"cw\".", (
+        Key("position", "3 numbers", "m", _NO_DEFAULT, f"each within +-{L:g} m", "rotor centre in B"),
+        Key("axis", "3 numbers", "1", "[0.0, 0.0, 1.0]", "non-zero (normalised); not all in the x-y plane of B",
+            "thrust direction in B"),
+        Key("spin", "string", "", _NO_DEFAULT, " or ".join(f'"{s}"' for s in model_spec.ROTOR_SPINS),
+            "propeller rotation about `axis`; drag moment on the body -kappa f axis (ccw) or +kappa f axis (cw)"),
+        Key("torque_to_thrust", "number", "m", _NO_DEFAULT, ">= 0", "kappa = c_m / c_f, drag moment per newton"),
+        Key("thrust_min", "number", "N", "0.0", "[0, thrust_max)", "smallest thrust"),
+        Key("thrust_max", "number", "N", _NO_DEFAULT, f"(0, {model_spec.MAX_ROTOR_THRUST:g}]", "largest thrust"),
+        Key("time_constant", "number", "s", "0.0", f"[0, {model_spec.MAX_TIME_CONSTANT:g}]",
+            "first-order motor lag on the thrust (0: none)"),
+        Key("thrust_coefficient", "number", "N s^2/rad^2", "off", "> 0",
+            "c_f of f = c_f omega^2, to report rotor speeds"),
     )),
     "scenario": ("The simulated task (defaults: the paper's task).", (
         Key("name", "string", "", _default(Scenario, "name"), "non-empty", "the run's label (run directory name)"),
@@ -170,7 +193,7 @@ def markdown() -> str:
            "the field and the value (exit status 2 from the command-line tools).", "",
            "The bundled example is `src/amv_codegen/models/pelican_2dof.toml`.", ""]
     for section, (what, keys) in SECTIONS.items():
-        title = section if section.startswith("(") else (f"[[{section}]]" if section in ("joint", "link") else f"[{section}]")
+        title = section if section.startswith("(") else (f"[[{section}]]" if section in ("joint", "link", "rotor") else f"[{section}]")
         out += [f"## {title}", "", what, "", "| key | type | unit | default | allowed | meaning |",
                 "|---|---|---|---|---|---|"]
         for k in keys:
