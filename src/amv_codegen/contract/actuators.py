@@ -29,7 +29,8 @@ import numpy as np
 
 from amv_codegen.spec.model import ModelFileError
 
-__all__ = ["CommandGroup", "Actuator", "IdealWrench", "ACTUATORS", "DEFAULT_ACTUATOR", "actuator_for"]
+__all__ = ["CommandGroup", "Actuator", "IdealWrench", "ACTUATORS", "DEFAULT_ACTUATOR", "actuator_for", "RotorSet",
+           "rotors_for", "YAW_HEADROOM"]
 
 
 @dataclass(frozen=True)
@@ -177,3 +178,66 @@ def actuator_for(spec) -> Actuator:
         raise ModelFileError(getattr(spec, "source", None), "actuator.kind", kind,
                              f"unknown actuator (allowed: {', '.join(ACTUATORS)})")
     return ACTUATORS[kind].from_table(table, source=getattr(spec, "source", None))
+
+
+# --------------------------------------------------------------------------- rotors
+# The controller keeps commanding the ideal wrench [T, tau_x, tau_y, tau_z]; with [[rotor]] tables the plant
+# is driven by rotor thrusts allocated from it (laws/allocation.py, docs/rotors.md).  What both sides
+# must agree on -- W, its allocation matrix, the limits -- is fixed here from the specification.
+
+#: Share of (thrust_max - thrust_min) by which the yaw desaturation may overshoot thrust_max before the
+#: thrust is reduced (PX4's mixYaw allows 15 %): some yaw authority at full thrust.
+YAW_HEADROOM = 0.15
+
+
+@dataclass(frozen=True, eq=False)
+class RotorSet:
+    """The rotors of a model as constant arrays (all from :func:`amv_codegen.spec.model.rotor_wrench_matrix`).
+
+    Attributes
+    ----------
+    wrench_matrix : numpy.ndarray, shape (6, nr)
+        ``W``: body force (N) and moment about B's origin (N m) per newton of each rotor.
+    allocation : numpy.ndarray, shape (nr, 4)
+        ``A``: rotor thrusts per unit of ``[T, tau_x, tau_y, tau_z]``; the inverse of the
+        ``[fz, mx, my, mz]`` rows ``W4`` of ``W`` when square, its Moore-Penrose pseudo-inverse
+        otherwise (the least-squares thrusts, ``W4 A = I``).
+    thrust_min, thrust_max, time_constant : numpy.ndarray, shape (nr,)
+        N, N, s.
+    thrust_coefficient : numpy.ndarray, shape (nr,), or None
+        ``c_f`` (N s^2/rad^2) when every rotor gives one.
+    """
+
+    wrench_matrix: np.ndarray
+    allocation: np.ndarray
+    thrust_min: np.ndarray
+    thrust_max: np.ndarray
+    time_constant: np.ndarray
+    thrust_coefficient: np.ndarray | None
+
+    @property
+    def count(self) -> int:
+        """Number of rotors, nr."""
+        return self.wrench_matrix.shape[1]
+
+    def speeds(self, thrust) -> np.ndarray | None:
+        """Rotor speeds ``sqrt(f / c_f)`` (rad/s) of thrusts ``(..., nr)``; None without ``c_f``."""
+        if self.thrust_coefficient is None:
+            return None
+        return np.sqrt(np.maximum(np.asarray(thrust, dtype=float), 0.0) / self.thrust_coefficient)
+
+
+def rotors_for(spec) -> RotorSet | None:
+    """The :class:`RotorSet` of a model specification; None when it has no ``[[rotor]]`` tables."""
+    from amv_codegen.spec.model import rotor_wrench_matrix
+
+    rotors = tuple(getattr(spec, "rotors", ()) or ())
+    if not rotors:
+        return None
+    W = rotor_wrench_matrix(rotors)
+    W4 = W[2:, :]
+    A = np.linalg.inv(W4) if W4.shape[1] == 4 else np.linalg.pinv(W4)
+    cf = [r.thrust_coefficient for r in rotors]
+    arr = lambda name: np.array([getattr(r, name) for r in rotors], dtype=float)  # noqa: E731
+    return RotorSet(W, A, arr("thrust_min"), arr("thrust_max"), arr("time_constant"),
+                    None if any(c is None for c in cf) else np.array(cf, dtype=float))

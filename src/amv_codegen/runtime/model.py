@@ -19,7 +19,7 @@ from pathlib import Path, PurePosixPath
 import numpy as np
 
 from amv_codegen.contract import names
-from amv_codegen.contract.actuators import actuator_for
+from amv_codegen.contract.actuators import actuator_for, rotors_for
 from amv_codegen.contract.digest import contract_digest
 from amv_codegen.contract.signatures import expected_signatures, inertial_count
 from amv_codegen.runtime.compiled import CasadiFunction, bind_c_function, compile_library, find_compiler, warn_no_compiler
@@ -332,6 +332,26 @@ class Model:
         return act
 
     @property
+    def rotors(self):
+        """The model's :class:`~amv_codegen.contract.actuators.RotorSet` (its ``[[rotor]]`` tables), or None."""
+        if "_rotors" not in self.__dict__:
+            self.__dict__["_rotors"] = rotors_for(self.spec)
+        return self.__dict__["_rotors"]
+
+    @property
+    def rotor_count(self) -> int:
+        """Number of rotors, nr (0 when the model has no ``[[rotor]]`` tables)."""
+        return 0 if self.rotors is None else self.rotors.count
+
+    def rotor_wrench_matrix(self) -> np.ndarray:
+        """``W``, shape (6, nr): body force (N) and moment about B's origin (N m) per newton of each rotor.
+
+        Column i is ``[a_i; p_i x a_i + s_i kappa_i a_i]`` (:func:`amv_codegen.spec.model.rotor_wrench_matrix`);
+        shape (6, 0) without rotors.
+        """
+        return np.zeros((6, 0)) if self.rotors is None else self.rotors.wrench_matrix.copy()
+
+    @property
     def total_mass(self) -> float:
         """Base + links + payload, kg."""
         if self.inertial is None:
@@ -556,6 +576,32 @@ class Model:
             _vec(body_moment, 3, "body_moment"),
             _vec(joint_torque, self.n_joints, "joint_torque"),
         )[0]
+
+    def rotor_generalized_force(self, chi, rotor_thrust, joint_torque) -> np.ndarray:
+        """Eq. (9) for the body wrench ``W f`` of rotor thrusts ``f``, shape (nq,).
+
+        The wrench enters as the ideal wrench does (:meth:`generalized_force`): the body force
+        ``F = W[:3] f`` as ``R_b F`` on the position rows, the body moment ``W[3:] f`` through the
+        moment columns of ``G(chi)`` on the Euler-angle rows, the joint torques unchanged.  With
+        vertical rotors ``F = [0, 0, T]``, and this is ``generalized_force(chi, T, W[3:] f, tau)``.
+
+        Parameters
+        ----------
+        chi : array_like, shape (nq,)
+        rotor_thrust : array_like, shape (nr,)
+            N, along each rotor's axis.
+        joint_torque : array_like, shape (n,)
+        """
+        from amv_codegen.laws.rotations import euler_zyx_to_matrix
+
+        if self.rotors is None:
+            raise ValueError(f"model {self.name!r} has no [[rotor]] tables")
+        chi = _vec(chi, self.nq, "chi")
+        w = self.rotors.wrench_matrix @ _vec(rotor_thrust, self.rotor_count, "rotor_thrust")
+        G = self.input_matrix(chi)
+        u = G[:, 1:4] @ w[3:] + np.concatenate((np.zeros(6), _vec(joint_torque, self.n_joints, "joint_torque")))
+        u[:3] += euler_zyx_to_matrix(chi[3:6]) @ w[:3]
+        return u
 
     def __repr__(self) -> str:
         return f"Model({self.name!r}, nq={self.nq}, directory={str(self.directory)!r})"
