@@ -33,6 +33,8 @@ from amv_codegen.contract.actuators import Actuator, IdealWrench
 from amv_codegen.spec.config import GAIN_LAYOUT
 
 __all__ = [
+    "RotorLogField",
+    "ROTOR_LOG_FIELDS",
     "KERNELS",
     "STOP_REASONS",
     "CTRL_STATUS",
@@ -361,6 +363,35 @@ def log_row_bytes(n_joints: int, fields=None) -> int:
 
 #: The order of the blocks of the rollout's ``write_row`` (fields by name; :data:`COMMANDS` for the actuator's).
 LOG_WRITE_ORDER = ("t", "chi", "dchi", "gamma_r", "integrals", COMMANDS, "ee_pos", "dls_active", "saturation")
+
+
+@dataclass(frozen=True)
+class RotorLogField:
+    """One logged rotor quantity, one row per control period (runs with ``actuation="rotors"``).
+
+    ``cols`` is an int or ``"nr"`` (one per rotor).  These are filled by the Python loop
+    (``sim/core.py``) and become ``Result`` attributes of the same name (None without
+    rotors).  They are kept apart from :data:`LOG_FIELDS`, whose entries every generated C
+    rollout carries, until the C rollout flies rotors: adding them there would change the
+    generated code of every model, rotors or not.
+    """
+
+    name: str
+    cols: int | str
+    ctype: str
+    unit: str
+    doc: str
+
+
+#: The rotor log (docs/rotors.md): what was commanded, what was achieved, what saturated.
+ROTOR_LOG_FIELDS: tuple[RotorLogField, ...] = (
+    RotorLogField("rotor_thrust", "nr", "double", "N", "achieved rotor thrusts (the lagged motor states) at t"),
+    RotorLogField("rotor_thrust_cmd", "nr", "double", "N", "allocated thrust commands of the period, within limits"),
+    RotorLogField("rotor_saturation", 1, "int", "1", "bit i: rotor i's unconstrained allocation lay outside its limits"),
+    RotorLogField("achieved_wrench", 6, "double", "N, N m (body frame)",
+                  "W f of the achieved thrusts: [fx, fy, fz, mx, my, mz] about B's origin"),
+    RotorLogField("rotor_speed", "nr", "double", "rad/s", "sqrt(f / c_f) of the achieved thrusts (when c_f is given)"),
+)
 
 
 def params_layout(n_joints: int, n_inertial: int = 0) -> Layout:

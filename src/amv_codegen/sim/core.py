@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import math
 import time
+import warnings
 from dataclasses import replace
 from pathlib import Path
 from typing import Callable, Mapping
@@ -33,6 +34,7 @@ import numpy as np
 from amv_codegen.spec.scenario import check_pose_target
 from amv_codegen.spec.config import gains_from_dict
 from amv_codegen.spec.config import ConfigError, ControllerOptions, Gains, Limits, Scenario, SimConfig, config_from_spec, load_config, load_gains
+from amv_codegen.laws.allocation import allocate
 from amv_codegen.laws.hierarchy import HierarchicalController, Target
 from amv_codegen.contract import layouts
 from amv_codegen.contract.constants import MAX_MEASURED_RATE, MAX_RUN_LOG_BYTES
@@ -43,6 +45,18 @@ from amv_codegen.laws.rotations import matrix_to_euler_zyx
 from amv_codegen.sim.result import Result, check_state, make_result, state_names
 
 __all__ = ["run"]
+
+
+def _rotor_logs(rotors, N: int) -> dict:
+    """Empty buffers of :data:`~amv_codegen.contract.layouts.ROTOR_LOG_FIELDS` filled by the loop (speeds follow)."""
+    sizes = {"nr": rotors.count}
+    out = {}
+    for f in layouts.ROTOR_LOG_FIELDS:
+        if f.name == "rotor_speed":
+            continue
+        cols = sizes.get(f.cols, f.cols)
+        out[f.name] = np.zeros((N,) if cols == 1 else (N, cols), dtype=layouts.LOG_DTYPES[f.ctype])
+    return out
 
 # --------------------------------------------------------------------------- inputs
 
@@ -162,6 +176,7 @@ def run(
     progress: Callable[[float], None] | None = None,
     backend: str = "c",
     controller_factory: Callable | None = None,
+    actuation: str | None = None,
 ) -> Result:
     """Simulate the closed loop of Figure 3 on a model.
 
@@ -197,6 +212,14 @@ def run(
         with the interface of :class:`~amv_codegen.laws.HierarchicalController`
         (``reset``, ``step``, ``state``), flown by the Python loop in its place,
         e.g. :class:`amv_codegen.runtime.firmware.FirmwareController`.  Needs ``backend="python"``.
+    actuation : {"rotors", "ideal"}, optional
+        What drives the plant.  ``"ideal"``: the controller's wrench command (the paper).
+        ``"rotors"``: the command allocated to the model's ``[[rotor]]`` thrusts
+        (:func:`amv_codegen.laws.allocation.allocate`), each a first-order lag towards its
+        command, clipped to its limits and integrated with the state by the same integrator;
+        the plant sees ``W f`` (docs/rotors.md).  Default: ``"rotors"`` when the model has
+        rotors, else ``"ideal"``.  The C rollout has no rotor plant yet: ``"rotors"`` runs the
+        Python loop (with a warning when ``backend="c"`` was asked for).
 
     Returns
     -------
@@ -225,6 +248,17 @@ def run(
         raise ConfigError("<arguments>", "backend", backend, "expected 'c' or 'python'")
     if controller_factory is not None and backend != "python":
         raise ConfigError("<arguments>", "backend", backend, "a controller_factory is flown by the Python loop: use backend='python'")
+    nr = int(getattr(model, "rotor_count", 0))
+    if actuation is None:
+        actuation = "rotors" if nr else "ideal"
+    if actuation not in ("rotors", "ideal"):
+        raise ConfigError("<arguments>", "actuation", actuation, "expected 'rotors' or 'ideal'")
+    if actuation == "rotors" and not nr:
+        raise ConfigError("<arguments>", "actuation", actuation,
+                          f"model {model.name!r} has no [[rotor]] tables: use 'ideal'")
+    if actuation == "rotors" and backend == "c":
+        warnings.warn("the C rollout has no rotor plant yet: actuation='rotors' runs the Python loop", stacklevel=2)
+        backend = "python"
     if backend == "c":
         if compiled_loop.available(model):
             return compiled_loop.run_compiled(model, cfg, scn, tgt, chi, dchi, progress=progress)
@@ -254,6 +288,15 @@ def run(
             logs[f.name] = np.zeros((N,) if cols == 1 else (N, cols), dtype=layouts.LOG_DTYPES[f.ctype])
             per_period.append((logs[f.name], f.python))
     cmd_log = np.empty((N, model.actuator.n_commands(n)))
+    rotors = model.rotors if actuation == "rotors" else None
+    if rotors is not None:
+        rlog = _rotor_logs(rotors, N)
+        tau_m = rotors.time_constant
+        lagged = tau_m > 0.0
+        inv_tau = np.where(lagged, 1.0 / np.where(lagged, tau_m, 1.0), 0.0)
+        f_lo, f_hi = rotors.thrust_min, rotors.thrust_max
+        f_rot = None  # set from the first period's allocation: the motors start at their commanded thrust
+        rgf = model.rotor_generalized_force
 
     status, divergence = "ok", None
     rows = N
@@ -267,6 +310,15 @@ def run(
             buf[k] = row(chi, dchi, out, st)
         c = out.commands
         cmd_log[k] = c
+        if rotors is not None:
+            alloc = allocate(rotors, c[:4])
+            if f_rot is None:
+                f_rot = alloc.thrust.copy()
+            f_rot = np.where(lagged, f_rot, alloc.thrust)  # no lag: the thrust is its command
+            rlog["rotor_thrust"][k] = f_rot
+            rlog["rotor_thrust_cmd"][k] = alloc.thrust
+            rlog["rotor_saturation"][k] = alloc.saturated
+            rlog["achieved_wrench"][k] = rotors.wrench_matrix @ f_rot
         if progress is not None and k % report_every == 0:
             progress(k / N)
         if k == N - 1:
@@ -276,14 +328,28 @@ def run(
             divergence = f"t = {t_log[k]:.4f} s: non-finite control command"
             break
 
-        def accel(x, v, c=c):
-            return fd(x, v, im(x) @ c)
+        if rotors is None:
+            def accel(x, v, c=c):
+                return fd(x, v, im(x) @ c)
 
-        # The controller already solved ddchi at this state under these commands
-        # (the kdd loop): it is the first stage of the first step.
-        chi, dchi = step_fn(accel, (chi, dchi), h=h, a0=out.ddchi)
-        for _ in range(every - 1):
-            chi, dchi = step_fn(accel, (chi, dchi), h=h)
+            # The controller already solved ddchi at this state under these commands
+            # (the kdd loop): it is the first stage of the first step.
+            chi, dchi = step_fn(accel, (chi, dchi), h=h, a0=out.ddchi)
+            for _ in range(every - 1):
+                chi, dchi = step_fn(accel, (chi, dchi), h=h)
+        else:
+            # The rotor thrusts ride in the integrator's rate vector (their integral, unused, in the
+            # position vector), so every registered integrator advances them with the body, stage by stage.
+            fc, tj, nq = alloc.thrust, c[4:], 6 + n
+
+            def accel(x, v, fc=fc, tj=tj):
+                f = v[nq:]
+                return np.concatenate((fd(x[:nq], v[:nq], rgf(x[:nq], f, tj)), (fc - f) * inv_tau))
+
+            for _ in range(every):
+                X, V = step_fn(accel, (np.concatenate((chi, np.zeros(nr))), np.concatenate((dchi, f_rot))), h=h)
+                chi, dchi = X[:nq], V[:nq]
+                f_rot = np.minimum(np.maximum(V[nq:], f_lo), f_hi)
         why = check_state(chi, dchi, names)
         if why is not None:
             status, rows = "diverged", k + 1
@@ -304,6 +370,11 @@ def run(
         progress(1.0)
     res = make_result(model, cfg, scn, tgt, logs=logs, rows=rows, status=status, divergence=divergence,
                       final_state=ctrl.state.copy())
+    if rotors is not None:
+        res.actuation = "rotors"
+        for name, a in rlog.items():
+            setattr(res, name, a[:rows].copy())
+        res.rotor_speed = rotors.speeds(res.rotor_thrust)
     res.wall_time = time.perf_counter() - t_start
     return res
 

@@ -86,6 +86,17 @@ class Result:
     model_name : str
     final_state : ControllerState or None
         Controller state after the last logged period.
+    actuation : str
+        ``"ideal"`` (the paper's wrench drives the plant) or ``"rotors"``.
+    rotor_thrust, rotor_thrust_cmd : numpy.ndarray, shape (N, nr), or None
+        Achieved (lagged) rotor thrusts at ``t`` and the period's allocated commands, N
+        (:data:`~amv_codegen.contract.layouts.ROTOR_LOG_FIELDS`); None with ideal actuation.
+    rotor_saturation : numpy.ndarray of int, shape (N,), or None
+        Bit i: rotor i's unconstrained allocation lay outside its limits.
+    achieved_wrench : numpy.ndarray, shape (N, 6), or None
+        ``W f`` of the achieved thrusts (N, N m, body frame, about B's origin).
+    rotor_speed : numpy.ndarray, shape (N, nr), or None
+        rad/s, when the rotors give ``thrust_coefficient``.
     """
 
     t: np.ndarray
@@ -112,6 +123,17 @@ class Result:
     target: np.ndarray = field(default_factory=lambda: np.zeros(6))
     model_name: str = ""
     final_state: object = None
+    actuation: str = "ideal"
+    rotor_thrust: np.ndarray | None = None
+    rotor_thrust_cmd: np.ndarray | None = None
+    rotor_saturation: np.ndarray | None = None
+    achieved_wrench: np.ndarray | None = None
+    rotor_speed: np.ndarray | None = None
+
+    @property
+    def rotor_saturated(self) -> np.ndarray | None:
+        """Periods in which any rotor saturated, bool shape (N,); None with ideal actuation."""
+        return None if self.rotor_saturation is None else self.rotor_saturation != 0
 
     @property
     def ee_pos_err_norm(self) -> np.ndarray:
