@@ -72,3 +72,20 @@ def test_actuation_is_checked(quadx, model):
         run(model=quadx, duration=0.01, actuation="motors")
     with pytest.warns(UserWarning, match="no rotor plant"):
         assert run(model=quadx, duration=0.01).actuation == "rotors"
+
+
+def test_the_command_line_flies_rotors_and_writes_their_log(quadx, tmp_path):
+    import json
+
+    from amv_codegen.cli import sim as cli
+
+    base = ["--model", str(quadx.directory), "--duration", "0.05", "--quiet", "--backend", "python"]
+    assert cli.main(base + ["--out", str(tmp_path / "rot")]) == 0
+    assert cli.main(base + ["--actuation", "ideal", "--out", str(tmp_path / "ideal")]) == 0
+    rot, ideal = np.load(tmp_path / "rot" / "log.npz"), np.load(tmp_path / "ideal" / "log.npz")
+    assert {"rotor_thrust", "rotor_thrust_cmd", "rotor_saturation", "achieved_wrench", "rotor_speed"} <= set(rot.files)
+    assert not any(k.startswith("rotor") for k in ideal.files)
+    assert rot["rotor_thrust"].shape == (rot["t"].size, 4)
+    summary = json.loads((tmp_path / "rot" / "summary.json").read_text())
+    assert summary["actuation"] == "rotors" and len(summary["rotor_saturated_count"]) == 4
+    assert "actuation" not in json.loads((tmp_path / "ideal" / "summary.json").read_text())

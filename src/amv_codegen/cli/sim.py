@@ -174,6 +174,12 @@ def build_parser() -> argparse.ArgumentParser:
         "trajectory up to floating-point rounding.",
     )
     p.add_argument(
+        "--actuation", choices=("rotors", "ideal"), default=None,
+        help="what drives the plant: rotors (default when the model has [[rotor]] tables: the command "
+        "allocated to rotor thrusts, saturated, lagged; the Python loop) or ideal (the paper's thrust and "
+        "moments). See docs/rotors.md.",
+    )
+    p.add_argument(
         "--batch", metavar="TARGETS", default=None,
         help="run the scenario once per end-effector target listed in TARGETS (one 'x y z [yaw pitch roll]' "
         "per line), all in C over the cores (amv_codegen.sim.run_batch); writes batch.npz and "
@@ -470,7 +476,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     scenario = setup["scenario"]
     bar = None if args.quiet else ProgressBar(scenario.duration)
     try:
-        result = run(setup["config"], model=model, progress=bar, backend=args.backend)
+        result = run(setup["config"], model=model, progress=bar, backend=args.backend, actuation=args.actuation)
     except (cfgmod.ConfigError, ModelFileError) as exc:
         # a value the command line set is reported under its option, not the file it overrode
         given = {"scenario.duration": ("--duration", args.duration), "scenario.dt": ("--dt", args.dt)}

@@ -216,7 +216,7 @@ class Result:
             notes.append("CLIK switched to damped least squares near a singularity of J_gamma")
         if n_rows and bool(self.saturated.any()):
             notes.append("limits were active (saturated periods logged)")
-        return {
+        out = {
             "status": self.status,
             "divergence": self.divergence,
             "converged": converged,
@@ -245,6 +245,16 @@ class Result:
             "real_time_factor": (sim_time / self.wall_time) if self.wall_time > 0 else None,
             "notes": notes,
         }
+        if self.rotor_thrust is not None:  # only runs flown on rotors: the ideal summary stays as it was
+            out["actuation"] = self.actuation
+            out["rotor_saturated_periods"] = int(self.rotor_saturated.sum())
+            out["rotor_saturated_count"] = [int(((self.rotor_saturation >> i) & 1).sum())
+                                            for i in range(self.rotor_thrust.shape[1])]
+            out["rotor_thrust_range_n"] = ([float(self.rotor_thrust.min()), float(self.rotor_thrust.max())]
+                                           if n_rows else None)
+            if self.rotor_saturated.any():
+                notes.append("rotor thrusts saturated (rotor_saturation logged per rotor)")
+        return out
 
 
 def check_state(chi, dchi, names):
