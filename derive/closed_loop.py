@@ -31,7 +31,7 @@ import jinja2
 
 from amv_codegen.contract import layouts, names
 from amv_codegen.spec.config import config_from_spec
-from amv_codegen.contract.actuators import actuator_for
+from amv_codegen.contract.actuators import YAW_HEADROOM, actuator_for, rotors_for
 from amv_codegen.contract.constants import CONSTANTS
 from amv_codegen.contract.params import params_values
 from amv_codegen.spec import integrators
@@ -232,6 +232,40 @@ def _log_writes(v: SymbolicVehicle) -> list[str]:
     return out
 
 
+def _rotor_ctx(v: SymbolicVehicle, M: str, p: str) -> dict | None:
+    """The rotor tables of the templates (``controller/rotors.*.j2``, the rollout's rotor plant); None without rotors.
+
+    The constants are those of :func:`amv_codegen.contract.actuators.rotors_for` (``A``, ``W``,
+    limits), written as shortest round-trip literals; each integrator's C body is rendered a
+    second time for the rotor plant's extended state ``[chi; integral of f]``, ``[dchi; f]``.
+    """
+    rs = rotors_for(v.spec)
+    if rs is None:
+        return None
+    lit = lambda a: [_cnum(x) for x in a]  # noqa: E731
+    lo, hi = rs.thrust_min, rs.thrust_max
+    inv_tau = [0.0 if t == 0.0 else 1.0 / t for t in rs.time_constant.tolist()]
+    env = _environment()
+    bodies = {i.name: env.from_string(i.c_body).render(M=f"{M}ROTOR_", p=f"{p}rotor_").rstrip("\n")
+              for i in integrators.REGISTRY}
+    return {
+        "nr": rs.count,
+        "square": rs.count == 4,
+        "lateral": bool(abs(rs.wrench_matrix[:2]).max() > 0.0),
+        "A": [lit(rs.allocation[:, j]) for j in range(4)],
+        "W": [lit(rs.wrench_matrix[:, i]) for i in range(rs.count)],
+        "lo": lit(lo),
+        "hi": lit(hi),
+        "hi_yaw": lit(hi + YAW_HEADROOM * (hi - lo)),
+        "headroom_pct": f"{100 * YAW_HEADROOM:g}",
+        "inv_tau": lit(inv_tau),
+        "speeds": rs.thrust_coefficient is not None,
+        "cf": lit(rs.thrust_coefficient) if rs.thrust_coefficient is not None else [],
+        "log_fields": [f for f in layouts.ROTOR_LOG_FIELDS if f.name != "rotor_speed"],
+        "integrator_bodies": bodies,
+    }
+
+
 def _banner(v: SymbolicVehicle, em: Emitter, lines: list[str]) -> str:
     out = [
         f"/* {HEADER_TAG}.",
@@ -292,6 +326,7 @@ def render_context(v: SymbolicVehicle, em: Emitter) -> dict:
         "trig_index": trig_index(v),
         "trig_joints": [(k, i - 6) for k, i in enumerate(trig_index(v)) if i >= 6],
         "lu_sizes": sorted({3} | ({6} if 4 + n == 6 else set())),  # the 3x3 fallback, a square J_gamma
+        "rotors": _rotor_ctx(v, M, p),
     }
 
 

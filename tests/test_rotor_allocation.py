@@ -167,3 +167,70 @@ def test_a_lateral_rotor_force_does_the_virtual_work_of_a_body_force(quadx):
     G = quadx.input_matrix(chi)
     omega_B = G[3:6, 1:4].T @ dchi[3:6]  # the moment columns are the map omega_B = W(eta) deta, transposed
     np.testing.assert_allclose(u @ dchi, w[:3] @ (R.T @ dchi[:3]) + w[3:] @ omega_B, rtol=1e-12)
+
+
+# --------------------------------------------------------------------------- the generated C allocation
+
+@pytest.fixture(scope="module")
+def c_rotors(quadx):
+    import ctypes
+
+    from amv_codegen.contract import names
+    from amv_codegen.runtime.loop import load_loop
+
+    lib = ctypes.CDLL(str(load_loop(quadx).library))
+    pre = names.c_prefix(quadx.name)
+    alloc = getattr(lib, pre + "rotor_allocate")
+    alloc.restype = ctypes.c_int
+    alloc.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.POINTER(ctypes.c_ulong)]
+    step = getattr(lib, pre + "ctrl_step_rotors_packed")
+    step.restype = ctypes.c_int
+    step.argtypes = [ctypes.c_void_p, ctypes.c_long] + [ctypes.c_void_p] * 6
+    return alloc, step
+
+
+@pytest.mark.tools("cc")
+def test_the_generated_c_allocation_is_the_python_one(quadx, c_rotors):
+    import ctypes
+
+    alloc, _ = c_rotors
+    rs = quadx.rotors
+    rng = np.random.default_rng(11)
+    f = np.zeros(rs.count)
+    mask = ctypes.c_ulong()
+    saturating = 0
+    for _ in range(2000):
+        c = np.array([rng.uniform(-5, 60), *rng.uniform(-2, 2, 2), rng.uniform(-0.2, 0.2)])
+        assert alloc(c.ctypes.data, f.ctypes.data, ctypes.byref(mask)) == 0
+        ref = allocate(rs, c)
+        np.testing.assert_allclose(f, ref.thrust, rtol=0, atol=1e-12)
+        assert mask.value == ref.saturated
+        saturating += ref.saturated != 0
+    assert 200 < saturating < 1900  # both regimes exercised
+    assert alloc(None, f.ctypes.data, None) == -2
+
+
+@pytest.mark.tools("cc")
+def test_the_fail_safe_applies_to_the_rotor_commands(quadx, c_rotors):
+    from amv_codegen.laws.hierarchy import Target
+    from amv_codegen.runtime.loop import load_loop, pack_params, pack_target
+
+    _, step = c_rotors
+    loop = load_loop(quadx)
+    params = pack_params(quadx, dt=0.001)
+    chi = np.array([0.0, 0.0, 2.0, 0.0, 0.0, 0.0, 0.0, 0.0])
+    state = loop.ctrl_reset(params, chi)
+    out, rotor_out = np.zeros(loop.output_layout.size), np.zeros(quadx.rotor_count + 1)
+    target = pack_target(Target(np.array([0.77587, 0.5, 1.3816]), np.zeros(3)))
+    bad = chi.copy()
+    bad[4] = np.nan  # a refused measurement: the safe command, and the rotors hover
+    rc = step(params.ctypes.data, params.size, state.ctypes.data, bad.ctypes.data, np.zeros(8).ctypes.data,
+              target.ctypes.data, out.ctypes.data, rotor_out.ctypes.data)
+    assert rc == 1
+    hover = quadx.total_mass * quadx.gravity_accel / 4
+    np.testing.assert_allclose(rotor_out[:4], hover, rtol=1e-12)
+    assert rotor_out[4] == 0.0
+    rc = step(params.ctypes.data, params.size, state.ctypes.data, chi.ctypes.data, np.zeros(8).ctypes.data,
+              target.ctypes.data, out.ctypes.data, rotor_out.ctypes.data)
+    assert rc == 0
+    np.testing.assert_allclose(rotor_out[:4], allocate(quadx.rotors, out[:4]).thrust, rtol=0, atol=1e-12)

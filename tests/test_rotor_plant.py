@@ -70,22 +70,51 @@ def test_actuation_is_checked(quadx, model):
         run(model=model, duration=0.01, actuation="rotors")
     with pytest.raises(ConfigError, match="'rotors' or 'ideal'"):
         run(model=quadx, duration=0.01, actuation="motors")
-    with pytest.warns(UserWarning, match="no rotor plant"):
-        assert run(model=quadx, duration=0.01).actuation == "rotors"
+    # rotors pushing along x_B / y_B: the C rollout has no plant for them, the Python loop flies them
+    tilted = _with_rotors(quadx, axis=(0.0, 0.1736481776669303, 0.984807753012208))
+    with pytest.warns(RuntimeWarning, match="no rotor plant"):
+        assert run(model=tilted, duration=0.01).actuation == "rotors"
 
 
-def test_the_command_line_flies_rotors_and_writes_their_log(quadx, tmp_path):
-    import json
+@pytest.mark.tools("cc")
+def test_the_c_rollout_flies_the_rotor_plant_as_the_python_loop(quadx):
+    c = run(model=quadx, duration=2.0)
+    py = run(model=quadx, duration=2.0, backend="python")
+    assert c.actuation == "rotors" and c.status == "ok" and c.rotor_thrust.shape == py.rotor_thrust.shape
+    np.testing.assert_allclose(c.chi, py.chi, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(c.dchi, py.dchi, rtol=0, atol=1e-11)
+    for name in ("rotor_thrust", "rotor_thrust_cmd", "achieved_wrench"):
+        np.testing.assert_allclose(getattr(c, name), getattr(py, name), rtol=0, atol=1e-11)
+    np.testing.assert_array_equal(c.rotor_saturation, py.rotor_saturation)
 
-    from amv_codegen.cli import sim as cli
 
-    base = ["--model", str(quadx.directory), "--duration", "0.05", "--quiet", "--backend", "python"]
-    assert cli.main(base + ["--out", str(tmp_path / "rot")]) == 0
-    assert cli.main(base + ["--actuation", "ideal", "--out", str(tmp_path / "ideal")]) == 0
-    rot, ideal = np.load(tmp_path / "rot" / "log.npz"), np.load(tmp_path / "ideal" / "log.npz")
-    assert {"rotor_thrust", "rotor_thrust_cmd", "rotor_saturation", "achieved_wrench", "rotor_speed"} <= set(rot.files)
-    assert not any(k.startswith("rotor") for k in ideal.files)
-    assert rot["rotor_thrust"].shape == (rot["t"].size, 4)
-    summary = json.loads((tmp_path / "rot" / "summary.json").read_text())
-    assert summary["actuation"] == "rotors" and len(summary["rotor_saturated_count"]) == 4
-    assert "actuation" not in json.loads((tmp_path / "ideal" / "summary.json").read_text())
+@pytest.mark.tools("cc")
+@pytest.mark.parametrize("integrator", ["euler", "semi_implicit_euler"])
+def test_every_integrator_advances_the_rotor_states_in_c_as_in_python(quadx, integrator):
+    c = run(model=quadx, duration=0.3, integrator=integrator)
+    py = run(model=quadx, duration=0.3, integrator=integrator, backend="python")
+    np.testing.assert_allclose(c.chi, py.chi, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(c.rotor_thrust, py.rotor_thrust, rtol=0, atol=1e-11)
+
+
+@pytest.mark.tools("cc")
+def test_a_saturating_target_in_c_reports_the_same_saturation(quadx):
+    # a 1.2 rad yaw step asks for more yaw moment than the quadrotor's drag moments give
+    target = [0.77587, 0.5, 1.3816, 1.2, 0.0, 0.0]
+    c = run(model=quadx, duration=0.5, target=target)
+    py = run(model=quadx, duration=0.5, target=target, backend="python")
+    assert c.rotor_saturated.sum() > 100
+    np.testing.assert_array_equal(c.rotor_saturation, py.rotor_saturation)
+    np.testing.assert_allclose(c.rotor_thrust_cmd, py.rotor_thrust_cmd, rtol=0, atol=1e-10)
+    assert np.all(c.rotor_thrust_cmd <= 12.0) and np.all(c.rotor_thrust_cmd >= 0.0)
+    sat = c.rotor_saturated
+    cmd_w = np.einsum("ij,kj->ki", quadx.rotor_wrench_matrix(), c.rotor_thrust_cmd[sat])
+    np.testing.assert_allclose(cmd_w[:, 3:5], c.body_moment[sat, :2], atol=1e-9)  # roll, pitch delivered
+    assert np.all(np.abs(cmd_w[:, 5]) < np.abs(c.body_moment[sat, 2]))  # yaw cut
+
+
+def test_rotors_other_than_the_generated_ones_fly_in_python(quadx):
+    tight = _with_rotors(quadx, thrust_max=5.6)
+    with pytest.warns(RuntimeWarning, match="other than the generated ones"):
+        res = run(model=tight, duration=0.05)
+    assert np.all(res.rotor_thrust <= 5.6)

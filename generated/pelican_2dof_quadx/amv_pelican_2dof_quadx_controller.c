@@ -1119,3 +1119,145 @@ int amv_pelican_2dof_quadx_ctrl_step_packed(const double* params, long n_params,
     amv_pelican_2dof_quadx_command_pack(&c, out);
     return rc;
 }
+
+/* ------------------------------------------------------------------ rotors (docs/rotors.md) */
+
+/* A (AMV_PELICAN_2DOF_QUADX_NR x 4, column-major): rotor thrusts per unit of [T, tau_x, tau_y, tau_z]. */
+static const double amv_pelican_2dof_quadx_rotor_A[AMV_PELICAN_2DOF_QUADX_NR * 4] = {
+    0.25, 0.25, 0.25, 0.25,
+    -1.6835923820811893, 1.6835923820811893, 1.6835923820811893, -1.6835923820811893,
+    -1.6835923820811893, 1.6835923820811893, -1.6835923820811893, 1.6835923820811893,
+    -15.625, -15.625, 15.625, 15.625,
+};
+/* W (6 x AMV_PELICAN_2DOF_QUADX_NR, column-major): body wrench per newton of each rotor. */
+static const double amv_pelican_2dof_quadx_rotor_W[6 * AMV_PELICAN_2DOF_QUADX_NR] = {
+    0.0, 0.0, 1.0, -0.148492, -0.148492, -0.016,
+    0.0, 0.0, 1.0, 0.148492, 0.148492, -0.016,
+    0.0, 0.0, 1.0, 0.148492, -0.148492, 0.016,
+    0.0, 0.0, 1.0, -0.148492, 0.148492, 0.016,
+};
+static const double amv_pelican_2dof_quadx_rotor_lo[AMV_PELICAN_2DOF_QUADX_NR] = { 0.0, 0.0, 0.0, 0.0 }; /* N, thrust_min */
+static const double amv_pelican_2dof_quadx_rotor_hi[AMV_PELICAN_2DOF_QUADX_NR] = { 12.0, 12.0, 12.0, 12.0 }; /* N, thrust_max */
+/* N, thrust_max + 15 % of the range: the bound of the yaw desaturation */
+static const double amv_pelican_2dof_quadx_rotor_hi_yaw[AMV_PELICAN_2DOF_QUADX_NR] = { 13.8, 13.8, 13.8, 13.8 };
+static const double amv_pelican_2dof_quadx_rotor_cf[AMV_PELICAN_2DOF_QUADX_NR] = { 5.6e-06, 5.6e-06, 5.6e-06, 5.6e-06 }; /* N s^2/rad^2 */
+
+/* The step k along v that brings f towards [lo, hi]: the sum of the most negative and the most
+ * positive of the steps (bound - f_i) / v_i of the rotors out of range (0 when none is). */
+static double amv_pelican_2dof_quadx_rotor_gain(const double* v, const double* f, const double* hi)
+{
+    double k_min = 0.0, k_max = 0.0, k;
+    int i;
+    for (i = 0; i < AMV_PELICAN_2DOF_QUADX_NR; ++i) {
+        if (fabs(v[i]) < 1e-9) continue;
+        if (f[i] < amv_pelican_2dof_quadx_rotor_lo[i]) {
+            k = (amv_pelican_2dof_quadx_rotor_lo[i] - f[i]) / v[i];
+        } else if (f[i] > hi[i]) {
+            k = (hi[i] - f[i]) / v[i];
+        } else {
+            continue;
+        }
+        if (k < k_min) k_min = k;
+        if (k > k_max) k_max = k;
+    }
+    return k_min + k_max;
+}
+
+/* f moved along column j of A by the gain, then by half of the new gain; reduce_only: never a positive step. */
+static void amv_pelican_2dof_quadx_rotor_desaturate(double* f, int j, const double* hi, int reduce_only)
+{
+    const double* v = amv_pelican_2dof_quadx_rotor_A + AMV_PELICAN_2DOF_QUADX_NR * j;
+    double share = 1.0, k;
+    int pass, i;
+    for (pass = 0; pass < 2; ++pass) {
+        k = amv_pelican_2dof_quadx_rotor_gain(v, f, hi);
+        if (reduce_only && k > 0.0) return;
+        k = share * k;
+        for (i = 0; i < AMV_PELICAN_2DOF_QUADX_NR; ++i) f[i] = f[i] + k * v[i];
+        share = 0.5;
+    }
+}
+
+int amv_pelican_2dof_quadx_rotor_allocate(const double* cmd, double* f, unsigned long* saturated)
+{
+    const double* A = amv_pelican_2dof_quadx_rotor_A;
+    unsigned long mask = 0;
+    int i;
+    if (!cmd || !f) return AMV_PELICAN_2DOF_QUADX_STATUS_BAD_ARGUMENT;
+    for (i = 0; i < AMV_PELICAN_2DOF_QUADX_NR; ++i) {
+        const double raw = A[i] * cmd[0] + A[AMV_PELICAN_2DOF_QUADX_NR + i] * cmd[1] + A[2 * AMV_PELICAN_2DOF_QUADX_NR + i] * cmd[2]
+                           + A[3 * AMV_PELICAN_2DOF_QUADX_NR + i] * cmd[3];
+        if (raw < amv_pelican_2dof_quadx_rotor_lo[i] || raw > amv_pelican_2dof_quadx_rotor_hi[i]) mask |= 1UL << i;
+        f[i] = A[i] * cmd[0] + A[AMV_PELICAN_2DOF_QUADX_NR + i] * cmd[1] + A[2 * AMV_PELICAN_2DOF_QUADX_NR + i] * cmd[2]; /* no yaw yet */
+    }
+    amv_pelican_2dof_quadx_rotor_desaturate(f, 0, amv_pelican_2dof_quadx_rotor_hi, 1); /* thrust: reduce only (airmode off) */
+    amv_pelican_2dof_quadx_rotor_desaturate(f, 1, amv_pelican_2dof_quadx_rotor_hi, 0); /* roll */
+    amv_pelican_2dof_quadx_rotor_desaturate(f, 2, amv_pelican_2dof_quadx_rotor_hi, 0); /* pitch */
+    for (i = 0; i < AMV_PELICAN_2DOF_QUADX_NR; ++i) f[i] = f[i] + A[3 * AMV_PELICAN_2DOF_QUADX_NR + i] * cmd[3]; /* yaw, last */
+    amv_pelican_2dof_quadx_rotor_desaturate(f, 3, amv_pelican_2dof_quadx_rotor_hi_yaw, 0);
+    amv_pelican_2dof_quadx_rotor_desaturate(f, 0, amv_pelican_2dof_quadx_rotor_hi, 1); /* the yaw headroom comes out of the thrust */
+    for (i = 0; i < AMV_PELICAN_2DOF_QUADX_NR; ++i) {
+        if (f[i] < amv_pelican_2dof_quadx_rotor_lo[i]) f[i] = amv_pelican_2dof_quadx_rotor_lo[i];
+        if (f[i] > amv_pelican_2dof_quadx_rotor_hi[i]) f[i] = amv_pelican_2dof_quadx_rotor_hi[i];
+    }
+    if (saturated) *saturated = mask;
+    return 0;
+}
+
+void amv_pelican_2dof_quadx_rotor_wrench(const double* f, double* wrench)
+{
+    int r, i;
+    for (r = 0; r < 6; ++r) {
+        double s = 0.0;
+        for (i = 0; i < AMV_PELICAN_2DOF_QUADX_NR; ++i) s += amv_pelican_2dof_quadx_rotor_W[6 * i + r] * f[i];
+        wrench[r] = s;
+    }
+}
+
+void amv_pelican_2dof_quadx_rotor_speed(const double* f, double* omega)
+{
+    int i;
+    for (i = 0; i < AMV_PELICAN_2DOF_QUADX_NR; ++i) omega[i] = sqrt((f[i] > 0.0 ? f[i] : 0.0) / amv_pelican_2dof_quadx_rotor_cf[i]);
+}
+
+int amv_pelican_2dof_quadx_ctrl_step_rotors(const amv_pelican_2dof_quadx_params* p, amv_pelican_2dof_quadx_ctrl_state* st, const amv_pelican_2dof_quadx_measurement* m,
+                            const amv_pelican_2dof_quadx_target* t, amv_pelican_2dof_quadx_command* out, double* f, unsigned long* saturated)
+{
+    int rc;
+    if (!f) return AMV_PELICAN_2DOF_QUADX_STATUS_BAD_ARGUMENT;
+    rc = amv_pelican_2dof_quadx_ctrl_step(p, st, m, t, out);
+    if (rc == AMV_PELICAN_2DOF_QUADX_STATUS_BAD_ARGUMENT) return rc;
+    if (rc < 0) { /* numerical failure: the rotors get the safe command's thrusts, never garbage */
+        amv_pelican_2dof_quadx_command safe;
+        amv_pelican_2dof_quadx_safe_command(p, st, &safe);
+        amv_pelican_2dof_quadx_rotor_allocate(safe.commands, f, saturated);
+        return rc;
+    }
+    amv_pelican_2dof_quadx_rotor_allocate(out->commands, f, saturated);
+    return rc;
+}
+
+int amv_pelican_2dof_quadx_ctrl_step_rotors_packed(const double* params, long n_params, double* ctrl_state, const double* chi,
+                                   const double* dchi, const double* target, double* out, double* rotor_out)
+{
+    double f[AMV_PELICAN_2DOF_QUADX_NR];
+    unsigned long mask = 0;
+    int rc, i;
+    if (!rotor_out) return AMV_PELICAN_2DOF_QUADX_STATUS_BAD_ARGUMENT;
+    rc = amv_pelican_2dof_quadx_ctrl_step_packed(params, n_params, ctrl_state, chi, dchi, target, out);
+    if (rc == AMV_PELICAN_2DOF_QUADX_STATUS_BAD_ARGUMENT) return rc;
+    if (rc < 0) {
+        amv_pelican_2dof_quadx_params p;
+        amv_pelican_2dof_quadx_ctrl_state st;
+        amv_pelican_2dof_quadx_command safe;
+        amv_pelican_2dof_quadx_params_unpack(&p, params, n_params);
+        amv_pelican_2dof_quadx_ctrl_state_unpack(&st, ctrl_state);
+        amv_pelican_2dof_quadx_safe_command(&p, &st, &safe);
+        amv_pelican_2dof_quadx_rotor_allocate(safe.commands, f, &mask);
+    } else {
+        amv_pelican_2dof_quadx_rotor_allocate(out + AMV_PELICAN_2DOF_QUADX_COMMAND_COMMANDS, f, &mask);
+    }
+    for (i = 0; i < AMV_PELICAN_2DOF_QUADX_NR; ++i) rotor_out[i] = f[i];
+    rotor_out[AMV_PELICAN_2DOF_QUADX_NR] = (double)mask;
+    return rc;
+}

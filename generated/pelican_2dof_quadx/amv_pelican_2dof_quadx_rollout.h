@@ -150,6 +150,40 @@ void amv_pelican_2dof_quadx_sim_unpack(amv_pelican_2dof_quadx_sim* d, const doub
 void amv_pelican_2dof_quadx_sim_pack(const amv_pelican_2dof_quadx_sim* d, double* v);
 void amv_pelican_2dof_quadx_rollout_config_unpack(amv_pelican_2dof_quadx_rollout_config* d, const double* v);
 
+/* ------------------------------------------------------------------ rotor plant (docs/rotors.md)
+ * amv_pelican_2dof_quadx_rotor_rollout: the loop above with the commands allocated to the AMV_PELICAN_2DOF_QUADX_NR rotors
+ * (amv_pelican_2dof_quadx_rotor_allocate) and the plant driven by the achieved rotor thrusts f: each a state with
+ * df/dt = (f_cmd - f) / time_constant (f = f_cmd without lag), carried in the integrator's rate
+ * vector so that the chosen integrator advances it with the body, clipped to [thrust_min,
+ * thrust_max] after every step.  At the first period the motors start at their commanded thrust.
+ * Needs AMV_PELICAN_2DOF_QUADX_ROTOR_LATERAL = 0 (STOP_BAD_ARGUMENT otherwise): the wrench enters as the ideal
+ * command [fz, mx, my, mz]; amv_codegen.sim.run flies lateral rotor forces in its Python loop. */
+
+/* Rotor plant state: the achieved thrusts and whether the motors have started; packed as
+ * AMV_PELICAN_2DOF_QUADX_NR + 1 doubles [f; started]. */
+typedef struct {
+    double f[AMV_PELICAN_2DOF_QUADX_NR];  /* N: achieved rotor thrusts */
+    int started;  /* 0 before the first period (f then takes its first command) */
+} amv_pelican_2dof_quadx_rotor_sim;
+
+/* Rotor log buffers (amv_codegen.contract.layouts.ROTOR_LOG_FIELDS), `capacity` rows of the
+ * main log; any pointer may be NULL. */
+typedef struct {
+    double* rotor_thrust;  /* nr per row, N: achieved rotor thrusts (the lagged motor states) at t */
+    double* rotor_thrust_cmd;  /* nr per row, N: allocated thrust commands of the period, within limits */
+    unsigned long* rotor_saturation;  /* 1 per row, 1: bit i: rotor i's unconstrained allocation lay outside its limits */
+    double* achieved_wrench;  /* 6 per row, N, N m (body frame): W f of the achieved thrusts: [fx, fy, fz, mx, my, mz] about B's origin */
+} amv_pelican_2dof_quadx_rotor_log;
+
+int amv_pelican_2dof_quadx_rotor_rollout(const amv_pelican_2dof_quadx_params* p, const amv_pelican_2dof_quadx_rollout_config* cfg, const amv_pelican_2dof_quadx_target* t, amv_pelican_2dof_quadx_sim* s,
+                         amv_pelican_2dof_quadx_rotor_sim* rs, long max_rows, const amv_pelican_2dof_quadx_log* log, const amv_pelican_2dof_quadx_rotor_log* rlog);
+
+/* amv_pelican_2dof_quadx_rotor_rollout on flat arrays: as amv_pelican_2dof_quadx_rollout_packed, plus rotor_sim (AMV_PELICAN_2DOF_QUADX_NR + 1 doubles,
+ * updated in place) and rotor_log (4 pointers in the order of the struct above). */
+int amv_pelican_2dof_quadx_rotor_rollout_packed(const double* params, long n_params, const double* config, const double* target,
+                                double* sim, double* rotor_sim, long max_rows, void* const* log,
+                                void* const* rotor_log, long log_capacity);
+
 #ifdef __cplusplus
 } /* extern "C" */
 #endif

@@ -40,6 +40,10 @@ def _content() -> dict:
         "layouts": fields,
         "log_fields": [{k: v for k, v in dataclasses.asdict(f).items() if k != "python"} for f in layouts.LOG_FIELDS],
         "log_write_order": list(layouts.LOG_WRITE_ORDER),
+        # the rotor rollout's log buffers (generated only for models with [[rotor]] tables) and the
+        # allocation's yaw headroom baked into the generated C
+        "rotor_log_fields": [dataclasses.asdict(f) for f in layouts.ROTOR_LOG_FIELDS],
+        "yaw_headroom": actuators.YAW_HEADROOM,
         "stop_reasons": [list(r) for r in layouts.STOP_REASONS],
         "ctrl_status": [list(r) for r in layouts.CTRL_STATUS],
         "kernels": list(layouts.KERNELS),

@@ -387,7 +387,7 @@ class RotorLogField:
 ROTOR_LOG_FIELDS: tuple[RotorLogField, ...] = (
     RotorLogField("rotor_thrust", "nr", "double", "N", "achieved rotor thrusts (the lagged motor states) at t"),
     RotorLogField("rotor_thrust_cmd", "nr", "double", "N", "allocated thrust commands of the period, within limits"),
-    RotorLogField("rotor_saturation", 1, "int", "1", "bit i: rotor i's unconstrained allocation lay outside its limits"),
+    RotorLogField("rotor_saturation", 1, "unsigned long", "1", "bit i: rotor i's unconstrained allocation lay outside its limits"),
     RotorLogField("achieved_wrench", 6, "double", "N, N m (body frame)",
                   "W f of the achieved thrusts: [fx, fy, fz, mx, my, mz] about B's origin"),
     RotorLogField("rotor_speed", "nr", "double", "rad/s", "sqrt(f / c_f) of the achieved thrusts (when c_f is given)"),

@@ -45,6 +45,7 @@ from amv_codegen.spec import integrators
 from amv_codegen.runtime.compiled import compile_library, find_compiler
 from amv_codegen.runtime.model import verified_manifest
 from amv_codegen.spec.config import ControllerOptions, Gains, Limits
+from amv_codegen.spec.model import load_model_spec
 from amv_codegen.laws.hierarchy import ControllerState, ControlOutput, Target
 
 __all__ = [
@@ -215,6 +216,16 @@ class CompiledLoop:
         self._rollout.argtypes = [dp, lg, dp, dp, dp, lg, ctypes.POINTER(vp), lg]
         self._reset, self._step = bind_controller(lib, pre)
         self._log_ptrs = (vp * len(layouts.LOG_FIELDS))()
+        self.rotor_count = int(getattr(model, "rotor_count", 0))
+        self._rotor_fields = [f for f in layouts.ROTOR_LOG_FIELDS if f.name != "rotor_speed"]  # speeds: from f
+        self._rotor_rollout = getattr(lib, pre + "rotor_rollout_packed", None) if self.rotor_count else None
+        if self._rotor_rollout is not None:
+            # the rotors the C was generated for: those of the verified model.toml beside it
+            self._generated_rotors = load_model_spec(Path(model.directory) / "model.toml",
+                                                     default_name=model.name).rotors
+            self._rotor_rollout.restype = ctypes.c_int
+            self._rotor_rollout.argtypes = [dp, lg, dp, dp, dp, dp, lg, ctypes.POINTER(vp), ctypes.POINTER(vp), lg]
+            self._rotor_log_ptrs = (vp * len(self._rotor_fields))()
         self.stop_reasons = {code: name for name, code, _ in layouts.STOP_REASONS}
 
     # ------------------------------------------------------------------ controller
@@ -254,6 +265,39 @@ class CompiledLoop:
         capacity = int(log["t"].shape[0])
         rc = self._rollout(params.ctypes.data, params.size, config.ctypes.data, target.ctypes.data, sim.ctypes.data,
                            int(max_rows), self._log_ptrs, capacity)
+        return self.stop_reasons.get(rc, f"unknown ({rc})")
+
+
+    # ------------------------------------------------------------------ rotor plant
+    @property
+    def has_rotor_plant(self) -> bool:
+        """The library flies this model's rotors: it has the rotor rollout, the rotors are the ones
+        it was generated for (their constants are baked into the C) and none pushes along x_B or y_B."""
+        if self._rotor_rollout is None:
+            return False
+        if getattr(self.model.spec, "rotors", ()) != self._generated_rotors:
+            return False
+        return not bool(np.abs(self.model.rotor_wrench_matrix()[:2]).max() > 0.0)
+
+    def new_rotor_log(self, rows: int) -> dict:
+        """Buffers of :data:`~amv_codegen.contract.layouts.ROTOR_LOG_FIELDS` (without the speeds) for ``rows`` periods."""
+        out = {}
+        for f in self._rotor_fields:
+            ncols = self.rotor_count if f.cols == "nr" else f.cols
+            out[f.name] = np.zeros((rows,) if ncols == 1 else (rows, ncols), dtype=layouts.LOG_DTYPES[f.ctype])
+        return out
+
+    def rotor_rollout(self, params: np.ndarray, config: np.ndarray, target: np.ndarray, sim: np.ndarray,
+                      rotor_sim: np.ndarray, log: dict, rotor_log: dict, max_rows: int) -> str:
+        """:meth:`rollout` with the rotor plant; ``rotor_sim`` (nr + 1: thrusts, started) is updated in place."""
+        for i, f in enumerate(layouts.LOG_FIELDS):
+            self._log_ptrs[i] = log[f.name].ctypes.data
+        for i, f in enumerate(self._rotor_fields):
+            self._rotor_log_ptrs[i] = rotor_log[f.name].ctypes.data
+        capacity = int(log["t"].shape[0])
+        rc = self._rotor_rollout(params.ctypes.data, params.size, config.ctypes.data, target.ctypes.data,
+                                 sim.ctypes.data, rotor_sim.ctypes.data, int(max_rows), self._log_ptrs,
+                                 self._rotor_log_ptrs, capacity)
         return self.stop_reasons.get(rc, f"unknown ({rc})")
 
 

@@ -53,7 +53,7 @@ def prepare_run(loop, model, gains, scn, chi0, dchi0, *, limits=None, options=No
 
 
 def run_compiled(model, cfg: SimConfig, scn, tgt: Target, chi0: np.ndarray, dchi0: np.ndarray, *,
-                 progress=None, loop: CompiledLoop | None = None):
+                 progress=None, loop: CompiledLoop | None = None, rotors: bool = False):
     """The loop of :func:`amv_codegen.sim.core.run` in C; returns the same :class:`~amv_codegen.sim.result.Result`.
 
     Parameters
@@ -70,6 +70,8 @@ def run_compiled(model, cfg: SimConfig, scn, tgt: Target, chi0: np.ndarray, dchi
         ``progress(fraction)``; the run is then split into about 200 calls.
     loop : CompiledLoop, optional
         Default :func:`load_loop` of ``model``.
+    rotors : bool
+        Fly the rotor plant (``actuation="rotors"``, :attr:`CompiledLoop.has_rotor_plant` must hold).
 
     Returns
     -------
@@ -89,14 +91,23 @@ def run_compiled(model, cfg: SimConfig, scn, tgt: Target, chi0: np.ndarray, dchi
     target = pack_target(tgt)
     log = loop.new_log(N)
     k_off = loop.sim_layout.offsets["k"]
+    if rotors:
+        rotor_sim = np.zeros(loop.rotor_count + 1)
+        rotor_log = loop.new_rotor_log(N)
+
+        def call(rows):
+            return loop.rotor_rollout(params, config, target, sim, rotor_sim, log, rotor_log, rows)
+    else:
+        def call(rows):
+            return loop.rollout(params, config, target, sim, log, rows)
     if progress is None:
-        reason = loop.rollout(params, config, target, sim, log, N)
+        reason = call(N)
     else:
         chunk = max(1, N // 200)
         reason = "paused"
         while reason == "paused":
             progress(int(sim[k_off]) / N)
-            reason = loop.rollout(params, config, target, sim, log, chunk)
+            reason = call(chunk)
     if reason in ("numerical_error", "bad_argument") or reason.startswith("unknown"):
         raise RuntimeError(f"the compiled closed loop stopped: {reason}")
     rows = int(sim[k_off])
@@ -120,8 +131,18 @@ def run_compiled(model, cfg: SimConfig, scn, tgt: Target, chi0: np.ndarray, dchi
         progress(1.0)
     res = make_result(model, cfg, scn, tgt, logs={name: take(name) for name in log}, rows=rows, status=status,
                       divergence=divergence, final_state=controller_state(st))
+    if rotors:
+        res.actuation = "rotors"
+        for name, a in rotor_log.items():
+            setattr(res, name, take_from(a, rows))
+        res.rotor_speed = model.rotors.speeds(res.rotor_thrust)
     res.wall_time = time.perf_counter() - t_start
     return res
+
+
+def take_from(a: np.ndarray, rows: int) -> np.ndarray:
+    """``a``'s first ``rows`` rows: the buffer itself when it is full, else a trimmed copy."""
+    return a if rows == a.shape[0] else a[:rows].copy()
 
 
 def warn_unavailable(model) -> None:

@@ -218,8 +218,8 @@ def run(
         (:func:`amv_codegen.laws.allocation.allocate`), each a first-order lag towards its
         command, clipped to its limits and integrated with the state by the same integrator;
         the plant sees ``W f`` (docs/rotors.md).  Default: ``"rotors"`` when the model has
-        rotors, else ``"ideal"``.  The C rollout has no rotor plant yet: ``"rotors"`` runs the
-        Python loop (with a warning when ``backend="c"`` was asked for).
+        rotors, else ``"ideal"``.  The C rollout flies rotors whose axes have no x_B/y_B
+        component; other rotor sets run the Python loop (with a warning).
 
     Returns
     -------
@@ -256,13 +256,19 @@ def run(
     if actuation == "rotors" and not nr:
         raise ConfigError("<arguments>", "actuation", actuation,
                           f"model {model.name!r} has no [[rotor]] tables: use 'ideal'")
-    if actuation == "rotors" and backend == "c":
-        warnings.warn("the C rollout has no rotor plant yet: actuation='rotors' runs the Python loop", stacklevel=2)
-        backend = "python"
     if backend == "c":
         if compiled_loop.available(model):
-            return compiled_loop.run_compiled(model, cfg, scn, tgt, chi, dchi, progress=progress)
-        compiled_loop.warn_unavailable(model)
+            if actuation == "ideal":
+                return compiled_loop.run_compiled(model, cfg, scn, tgt, chi, dchi, progress=progress)
+            loop = compiled_loop.load_loop(model)
+            if loop.has_rotor_plant:
+                return compiled_loop.run_compiled(model, cfg, scn, tgt, chi, dchi, progress=progress, loop=loop,
+                                                  rotors=True)
+            warnings.warn(f"{model.directory}: the C rollout has no rotor plant for these rotors (a force along "
+                          "x_B or y_B, rotors other than the generated ones, or derived before rotors existed): "
+                          "using the Python loop", RuntimeWarning, stacklevel=2)
+        else:
+            compiled_loop.warn_unavailable(model)
     factory = controller_factory or HierarchicalController
     ctrl = factory(model, cfg.gains, dt=scn.control_period, limits=cfg.limits, options=cfg.options)
     ctrl.reset(chi)
