@@ -1149,10 +1149,11 @@ static double amv_pelican_2dof_quadx_rotor_gain(const double* v, const double* f
     double k_min = 0.0, k_max = 0.0, k;
     int i;
     for (i = 0; i < AMV_PELICAN_2DOF_QUADX_NR; ++i) {
-        if (fabs(v[i]) < 1e-9) continue;
-        if (f[i] < amv_pelican_2dof_quadx_rotor_lo[i]) {
+        if (f[i] < amv_pelican_2dof_quadx_rotor_lo[i]) { /* the range test first: the usual case is within it */
+            if (fabs(v[i]) < 1e-9) continue;
             k = (amv_pelican_2dof_quadx_rotor_lo[i] - f[i]) / v[i];
         } else if (f[i] > hi[i]) {
+            if (fabs(v[i]) < 1e-9) continue;
             k = (hi[i] - f[i]) / v[i];
         } else {
             continue;
@@ -1171,7 +1172,7 @@ static void amv_pelican_2dof_quadx_rotor_desaturate(double* f, int j, const doub
     int pass, i;
     for (pass = 0; pass < 2; ++pass) {
         k = amv_pelican_2dof_quadx_rotor_gain(v, f, hi);
-        if (reduce_only && k > 0.0) return;
+        if (k == 0.0 || (reduce_only && k > 0.0)) return; /* within limits: the second pass would add 0 too */
         k = share * k;
         for (i = 0; i < AMV_PELICAN_2DOF_QUADX_NR; ++i) f[i] = f[i] + k * v[i];
         share = 0.5;

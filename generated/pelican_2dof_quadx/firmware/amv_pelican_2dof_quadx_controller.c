@@ -1155,10 +1155,11 @@ static AMV_REAL amv_pelican_2dof_quadx_rotor_gain(const AMV_REAL* v, const AMV_R
     AMV_REAL k_min = AMV_R(0.0), k_max = AMV_R(0.0), k;
     int i;
     for (i = 0; i < AMV_PELICAN_2DOF_QUADX_NR; ++i) {
-        if (AMV_FABS(v[i]) < AMV_R(1e-9)) continue;
-        if (f[i] < amv_pelican_2dof_quadx_rotor_lo[i]) {
+        if (f[i] < amv_pelican_2dof_quadx_rotor_lo[i]) { /* the range test first: the usual case is within it */
+            if (AMV_FABS(v[i]) < AMV_R(1e-9)) continue;
             k = (amv_pelican_2dof_quadx_rotor_lo[i] - f[i]) / v[i];
         } else if (f[i] > hi[i]) {
+            if (AMV_FABS(v[i]) < AMV_R(1e-9)) continue;
             k = (hi[i] - f[i]) / v[i];
         } else {
             continue;
@@ -1177,7 +1178,7 @@ static void amv_pelican_2dof_quadx_rotor_desaturate(AMV_REAL* f, int j, const AM
     int pass, i;
     for (pass = 0; pass < 2; ++pass) {
         k = amv_pelican_2dof_quadx_rotor_gain(v, f, hi);
-        if (reduce_only && k > AMV_R(0.0)) return;
+        if (k == AMV_R(0.0) || (reduce_only && k > AMV_R(0.0))) return; /* within limits: the second pass would add 0 too */
         k = share * k;
         for (i = 0; i < AMV_PELICAN_2DOF_QUADX_NR; ++i) f[i] = f[i] + k * v[i];
         share = AMV_R(0.5);

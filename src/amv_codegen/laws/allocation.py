@@ -82,7 +82,7 @@ def _desaturate(f, v, lo, hi, *, reduce_only: bool = False):
     """``f`` moved along ``v`` by the desaturation gain, then by half of it again; ``reduce_only``: no positive steps."""
     for share in (1.0, 0.5):
         k = desaturation_gain(v, f, lo, hi)
-        if reduce_only and k > 0.0:
+        if k == 0.0 or (reduce_only and k > 0.0):  # nothing to move (a second pass would add 0 as well)
             return f
         f = f + share * k * v
     return f

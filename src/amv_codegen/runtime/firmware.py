@@ -106,6 +106,39 @@ class FirmwareController:
         self._target = None
         self.state: ControllerState | None = None
 
+    def step_rotors(self, chi, dchi, *, target: Target):
+        """One control period of the firmware's ``ctrl_step_rotors``: ``(output, thrust (nr,) N, saturated mask)``.
+
+        The thrusts are the firmware's allocation of its commands (the fail-safe's hover allocation
+        for a refused input); a status < 0 raises ``RuntimeError``.
+        """
+        nr = int(getattr(self.model, "rotor_count", 0))
+        if not nr:
+            raise ValueError(f"model {self.model.name!r} has no [[rotor]] tables")
+        fn = self.__dict__.get("_step_rotors")
+        if fn is None:
+            fn = getattr(self._lib, names.c_prefix(self.model.name) + "ctrl_step_rotors_packed")
+            fn.restype = ctypes.c_int
+            fn.argtypes = [ctypes.c_void_p, ctypes.c_long] + [ctypes.c_void_p] * 6
+            self._step_rotors = fn
+            self._rotor_out = np.zeros(nr + 1, dtype=self.real)
+        if self.state is None:
+            self.reset(chi)
+        if self._target_key is not target:
+            self._target = pack_target(target).astype(self.real)
+            self._target_key = target
+        self._chi[:] = chi
+        self._dchi[:] = dchi
+        rc = fn(self.params.ctypes.data, self.params.size, self._cstate.ctypes.data, self._chi.ctypes.data,
+                self._dchi.ctypes.data, self._target.ctypes.data, self._out.ctypes.data, self._rotor_out.ctypes.data)
+        if rc < 0:
+            raise RuntimeError(f"the firmware controller failed (status {rc})")
+        o = self.output_layout.unpack(self._out.astype(float))
+        self._sync()
+        out = control_output(o, self._sat_names, status=rc)
+        thrust = self._rotor_out[:nr].astype(float)
+        return out, thrust, int(self._rotor_out[nr])
+
     def _sync(self) -> ControllerState:
         self.state = controller_state(self.ctrl_layout.unpack(self._cstate.astype(float)))
         return self.state

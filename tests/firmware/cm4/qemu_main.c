@@ -2,7 +2,8 @@
  * closed-loop trajectory and prints, per period, the status ('-' for a negative one) and the commands as
  * the hex bit patterns of the floats (exact, no printf needed), via semihosting.
  * traj.h (written by tests/test_firmware.py) holds TRAJ_N, traj_x_ed[6],
- * traj_chi0[NQ], traj_meas[TRAJ_N][2 NQ] and the h_* names of the model. */
+ * traj_chi0[NQ], traj_meas[TRAJ_N][2 NQ] and the h_* names of the model.  With H_NR defined (a model
+ * with rotors) the step is h_ctrl_step_rotors and each line also carries the H_NR rotor thrusts. */
 #include <stdint.h>
 #include <string.h>
 
@@ -39,7 +40,13 @@ int main(void)
     static h_measurement m;
     static h_target t;
     static h_command out;
+#ifdef H_NR
+    static AMV_REAL thrust[H_NR];
+    unsigned long saturated;
+    static char line[16 + 9 * (H_NU + H_NR)];
+#else
     static char line[16 + 9 * H_NU];
+#endif
     long k;
     int i, failures = 0;
     uint32_t *sp0 = stack_here() - 16, *w; /* keep clear of main's own frame */
@@ -59,7 +66,11 @@ int main(void)
             m.dchi[i] = traj_meas[k][H_NQ + i];
         }
         step_begin();
+#ifdef H_NR
+        rc = h_ctrl_step_rotors(&p, &st, &m, &t, &out, thrust, &saturated);
+#else
         rc = h_ctrl_step(&p, &st, &m, &t, &out);
+#endif
         step_end();
         failures += rc < 0; /* a refused input (rc > 0) is an answer, not a failure */
         *s++ = rc < 0 ? '-' : (char)('0' + rc);
@@ -69,6 +80,14 @@ int main(void)
             *s++ = ' ';
             s = put_hex(s, bits);
         }
+#ifdef H_NR
+        for (i = 0; i < H_NR; ++i) {
+            uint32_t bits;
+            memcpy(&bits, &thrust[i], sizeof bits);
+            *s++ = ' ';
+            s = put_hex(s, bits);
+        }
+#endif
         *s++ = '\n';
         *s = '\0';
         semihost_write0(line);
