@@ -128,6 +128,9 @@ def main(argv=None) -> int:
     firmware_md = RESULTS / "firmware.md"
     if firmware_md.exists():  # QEMU-based, ~1 min: refreshed by `python -m bench.firmware`, not by every `make bench`
         md += ["## Firmware (Cortex-M4F under QEMU), from `python -m bench.firmware`", "", firmware_md.read_text(), ""]
+    rotors_md = RESULTS / "rotors.md"
+    if rotors_md.exists():  # refreshed by `python -m bench.rotors`
+        md += ["## Rotors: the quadrotor-X variant, from `python -m bench.rotors`", "", rotors_md.read_text(), ""]
     (ROOT / "BENCHMARKS.md").write_text("\n".join(md))
     print("\n".join(md))
     return 0

@@ -136,6 +136,7 @@ def run_compiled(model, cfg: SimConfig, scn, tgt: Target, chi0: np.ndarray, dchi
         for name, a in rotor_log.items():
             setattr(res, name, take_from(a, rows))
         res.rotor_speed = model.rotors.speeds(res.rotor_thrust)
+        res.rotor_limits = (model.rotors.thrust_min.copy(), model.rotors.thrust_max.copy())
     res.wall_time = time.perf_counter() - t_start
     return res
 

@@ -381,6 +381,7 @@ def run(
         for name, a in rlog.items():
             setattr(res, name, a[:rows].copy())
         res.rotor_speed = rotors.speeds(res.rotor_thrust)
+        res.rotor_limits = (rotors.thrust_min.copy(), rotors.thrust_max.copy())
     res.wall_time = time.perf_counter() - t_start
     return res
 

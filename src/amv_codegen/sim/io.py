@@ -498,7 +498,7 @@ def write_run(result, out_dir: str | Path, *, figures: bool = False) -> dict[str
     if figures:
         from amv_codegen.sim import plots
 
-        makers.update((name, lambda p, make=make: make(result, p)) for name, make in plots.FIGURE_MAKERS.items())
+        makers.update((name, lambda p, make=make: make(result, p)) for name, make in plots.figure_makers(result).items())
     with RunDirectory(out_dir, makers) as run_dir:
         for name, make in makers.items():
             run_dir.write(name, make)

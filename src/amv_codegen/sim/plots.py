@@ -26,6 +26,10 @@ from matplotlib.figure import Figure
 __all__ = [
     "FIGURE_FILES",
     "FIGURE_MAKERS",
+    "ROTOR_FIGURE",
+    "figure_rotor_thrusts",
+    "plot_rotor_thrusts",
+    "figure_makers",
     "MAX_POINTS",
     "figure_ee_position_error",
     "figure_ee_attitude_error",
@@ -219,6 +223,46 @@ def figure_base_and_joints(result) -> Figure:
     return _decorate(fig, [axp, axa, axq], result)
 
 
+def figure_rotor_thrusts(result, *, thrust_min=None, thrust_max=None) -> Figure:
+    """Draw the achieved rotor thrusts against their limits, and the periods in which rotors saturated.
+
+    Parameters
+    ----------
+    result : Result
+        Needs ``t`` (N,), ``rotor_thrust`` (N, nr) and ``rotor_saturation`` (N,) (a run with
+        ``actuation="rotors"``).
+    thrust_min, thrust_max : array_like (nr,), optional
+        Limits to draw (N), e.g. ``result.rotor_limits``; none drawn by default.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        On an Agg canvas.
+    """
+    t = np.asarray(result.t, dtype=float)
+    f = np.asarray(result.rotor_thrust, dtype=float).reshape(t.size, -1)
+    fig, (axf, axs) = _new_figure(2, 6.0)
+    for i in range(f.shape[1]):
+        axf.plot(*_decimate(t, f[:, i]), linewidth=1.0, label=f"rotor {i}")
+    for limit, style in ((thrust_min, ":"), (thrust_max, "--")):
+        if limit is not None:
+            for v in sorted(set(np.atleast_1d(np.asarray(limit, dtype=float)).tolist())):
+                axf.axhline(v, color="k", linestyle=style, linewidth=0.8)
+    axf.set_ylabel("rotor thrust [N]")
+    axf.set_title("Rotor thrusts (achieved) and their limits")
+    axf.legend(loc="upper right", ncol=min(f.shape[1], 6), fontsize=8)
+    sat = np.asarray(result.rotor_saturation).reshape(-1).astype(np.int64)
+    count = sum(((sat >> i) & 1) for i in range(f.shape[1]))
+    axs.plot(*_decimate(t, count.astype(float)), linewidth=1.0, color="tab:red")
+    axs.set_ylabel("saturated rotors")
+    return _decorate(fig, [axf, axs], result)
+
+
+def plot_rotor_thrusts(result, path: str | Path, *, thrust_min=None, thrust_max=None) -> Path:
+    """Write :func:`figure_rotor_thrusts` to a PNG file; returns ``path``."""
+    return _save(figure_rotor_thrusts(result, thrust_min=thrust_min, thrust_max=thrust_max), path)
+
+
 def plot_ee_position_error(result, path: str | Path) -> Path:
     """Write :func:`figure_ee_position_error` (the paper's Figure 4) to a PNG file; returns ``path``."""
     return _save(figure_ee_position_error(result), path)
@@ -236,6 +280,22 @@ def plot_base_and_joints(result, path: str | Path) -> Path:
 
 #: File name of each figure to the function that writes it (``make(result, path)``), in :data:`FIGURE_FILES` order.
 FIGURE_MAKERS = dict(zip(FIGURE_FILES, (plot_ee_position_error, plot_ee_attitude_error, plot_base_and_joints)))
+
+
+#: The figure of a run flown on rotors, after :data:`FIGURE_FILES`.
+ROTOR_FIGURE = "rotor_thrusts.png"
+
+
+def figure_makers(result, *, rotor_limits=None) -> dict:
+    """:data:`FIGURE_MAKERS`, plus :data:`ROTOR_FIGURE` for a result flown on rotors.
+
+    ``rotor_limits`` = ``(thrust_min, thrust_max)`` arrays to draw on the rotor figure.
+    """
+    makers = dict(FIGURE_MAKERS)
+    if getattr(result, "rotor_thrust", None) is not None:
+        lo, hi = rotor_limits if rotor_limits is not None else getattr(result, "rotor_limits", None) or (None, None)
+        makers[ROTOR_FIGURE] = lambda r, p: plot_rotor_thrusts(r, p, thrust_min=lo, thrust_max=hi)
+    return makers
 
 
 def write_plots(result, out_dir: str | Path) -> dict[str, Path]:
@@ -256,4 +316,4 @@ def write_plots(result, out_dir: str | Path) -> dict[str, Path]:
     """
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    return {name: make(result, out_dir / name) for name, make in FIGURE_MAKERS.items()}
+    return {name: make(result, out_dir / name) for name, make in figure_makers(result).items()}

@@ -97,6 +97,8 @@ class Result:
         ``W f`` of the achieved thrusts (N, N m, body frame, about B's origin).
     rotor_speed : numpy.ndarray, shape (N, nr), or None
         rad/s, when the rotors give ``thrust_coefficient``.
+    rotor_limits : tuple of two numpy.ndarray (nr,), or None
+        ``(thrust_min, thrust_max)`` of the rotors flown, N.
     """
 
     t: np.ndarray
@@ -129,6 +131,7 @@ class Result:
     rotor_saturation: np.ndarray | None = None
     achieved_wrench: np.ndarray | None = None
     rotor_speed: np.ndarray | None = None
+    rotor_limits: tuple | None = None
 
     @property
     def rotor_saturated(self) -> np.ndarray | None:

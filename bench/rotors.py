@@ -1,0 +1,107 @@
+"""``python -m bench.rotors``: the paper's 120 s scenario on the quadrotor-X variant, flown on its rotors.
+
+Writes bench/results/rotors.json and bench/results/rotors.md (a section for BENCHMARKS.md).
+
+* Wall time of ``sim.run`` on ``generated/pelican_2dof_quadx`` (backend ``"c"``): with
+  ``actuation="rotors"`` (allocation, desaturation, motor lag as integrator states; the target
+  is 0.30 s) and ``actuation="ideal"`` (the paper's wrench, as the benchmark model); median of
+  ``--reps`` runs each, model loading and compilation excluded (one warm-up run first).
+* Instructions of one ``ctrl_step_rotors`` (controller + allocation) on the Cortex-M4F under QEMU
+  (float, as tests/test_firmware_rotors.py counts them; budget 8,000), when the ARM tools exist.
+
+The machine may be shared: the timings say how loaded it was only through their spread.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import statistics
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+RESULTS = ROOT / "bench" / "results"
+MODEL = ROOT / "generated" / "pelican_2dof_quadx"
+
+
+def sim_times(reps: int) -> dict:
+    from amv_codegen import sim
+    from amv_codegen.runtime.model import load_model
+
+    model = load_model(MODEL)
+    out = {}
+    for actuation in ("rotors", "ideal"):
+        res = sim.run(model=model, actuation=actuation)  # warm-up: compiles and loads the library
+        times = []
+        for _ in range(reps):
+            t = time.perf_counter()
+            res = sim.run(model=model, actuation=actuation)
+            times.append(time.perf_counter() - t)
+        s = res.summary()
+        out[actuation] = {"times_s": times, "median_s": statistics.median(times), "status": s["status"],
+                          "final_ee_pos_err_norm_m": s["final_ee_pos_err_norm_m"],
+                          "rotor_saturated_periods": s.get("rotor_saturated_periods")}
+    return out
+
+
+def cm4_instructions() -> dict | None:
+    from derive import firmware_check as fc
+
+    if not (shutil.which(fc.ARM_CC) and shutil.which("qemu-system-arm")):
+        return None
+    sys.path.insert(0, str(ROOT / "tests"))
+    import test_firmware_rotors as tr
+    from amv_codegen import sim
+    from amv_codegen.runtime.model import load_model
+
+    from bench.firmware import instructions_per_step
+
+    model = load_model(MODEL)
+    res = sim.run(model=model, duration=0.01)
+    with tempfile.TemporaryDirectory() as tmp:
+        elf = tr._build_cm4_rotor_program(model, Path(tmp), res.target, res.chi[:10], res.dchi[:10])
+        log = Path(tmp) / "exec.log"
+        status, _, err = tr.run_qemu(elf, "-singlestep", "-d", "exec,nochain", "-D", str(log))
+        if status != 0:
+            raise RuntimeError(err[-2000:])
+        by_function: dict = {}
+        counts = instructions_per_step(log, by_function)
+    alloc = sum(v for k, v in by_function.items() if "rotor" in k) / len(counts)
+    return {"per_step": counts, "max": max(counts), "allocation_mean": alloc, "budget": tr.ROTOR_STEP_BUDGET}
+
+
+def markdown(res: dict) -> str:
+    lines = ["The paper's 120 s scenario (dt = 1 ms, RK4) on `pelican_2dof_quadx`, backend `c`, in process "
+             "(model loaded and compiled beforehand):", ""]
+    for actuation, r in res["sim"].items():
+        ts = r["times_s"]
+        lines.append(f"- `actuation=\"{actuation}\"`: median {r['median_s']:.3f} s wall [{min(ts):.3f}, {max(ts):.3f}] "
+                     f"over {len(ts)} runs; final EE error {r['final_ee_pos_err_norm_m'] * 1e3:.2f} mm"
+                     + (f", {r['rotor_saturated_periods']} saturated periods" if r["rotor_saturated_periods"] is not None
+                        else ""))
+    cm4 = res.get("cm4")
+    if cm4:
+        lines += ["", f"Cortex-M4F (float, QEMU): `ctrl_step_rotors` takes at most {cm4['max']} instructions per step "
+                  f"(budget {cm4['budget']}), of which the allocation about {cm4['allocation_mean']:.0f}."]
+    return "\n".join(lines) + "\n"
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="python -m bench.rotors", description=__doc__.splitlines()[0])
+    p.add_argument("--reps", type=int, default=5, help="timed runs per actuation (default 5)")
+    args = p.parse_args(argv)
+    res = {"sim": sim_times(args.reps), "cm4": cm4_instructions()}
+    RESULTS.mkdir(parents=True, exist_ok=True)
+    (RESULTS / "rotors.json").write_text(json.dumps(res, indent=2) + "\n")
+    md = markdown(res)
+    (RESULTS / "rotors.md").write_text(md)
+    print(md)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
