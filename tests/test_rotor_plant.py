@@ -131,3 +131,24 @@ def test_a_rotor_run_directory_has_the_rotor_figure(quadx, tmp_path):
     assert plots.ROTOR_FIGURE in written and (tmp_path / "run" / plots.ROTOR_FIGURE).stat().st_size > 10_000
     ideal = run(model=quadx, duration=0.05, actuation="ideal")
     assert plots.ROTOR_FIGURE not in plots.figure_makers(ideal)
+
+
+def test_run_batch_says_it_flies_the_ideal_wrench(quadx):
+    from amv_codegen.sim.batch import run_batch
+
+    with pytest.raises(ConfigError, match="ideal wrench only"):
+        run_batch(targets=[[0.77587, 0.5, 1.3816]], model=quadx, duration=0.01, actuation="rotors")
+    with pytest.warns(RuntimeWarning, match="run_batch flies the ideal wrench"):
+        res = run_batch(targets=[[0.77587, 0.5, 1.3816]], model=quadx, duration=0.01)
+    ideal = run(model=quadx, duration=0.01, actuation="ideal")
+    np.testing.assert_allclose(res.chi[0], ideal.chi[-1], atol=1e-12)
+
+
+def test_the_command_line_refuses_a_rotor_batch(quadx, tmp_path, capsys):
+    from amv_codegen.cli import sim as cli
+
+    targets = tmp_path / "targets.txt"
+    targets.write_text("0.7 0.5 1.4\n")
+    assert cli.main(["--model", str(quadx.directory), "--batch", str(targets), "--actuation", "rotors", "--quiet",
+                     "--out", str(tmp_path / "b")]) == 2
+    assert "ideal wrench only" in capsys.readouterr().err

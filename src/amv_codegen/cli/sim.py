@@ -176,8 +176,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--actuation", choices=("rotors", "ideal"), default=None,
         help="what drives the plant: rotors (default when the model has [[rotor]] tables: the command "
-        "allocated to rotor thrusts, saturated, lagged; the Python loop) or ideal (the paper's thrust and "
-        "moments). See docs/rotors.md.",
+        "allocated to rotor thrusts, saturated and lagged) or ideal (the paper's thrust and moments). "
+        "See docs/rotors.md.",
     )
     p.add_argument(
         "--batch", metavar="TARGETS", default=None,
@@ -438,6 +438,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             _check_path("--batch", args.batch, directory=False)
             if args.target is not None or args.backend != "c":
                 raise BadInput("--batch runs its own targets in C: do not combine it with --target or --backend python")
+            if args.actuation == "rotors":
+                raise BadInput("--batch flies the ideal wrench only (no rotor plant in the batch runner): "
+                               "drop --actuation rotors or run without --batch")
             batch_targets = read_targets(args.batch)
         elif args.threads is not None:
             raise BadInput("--threads applies to --batch only")

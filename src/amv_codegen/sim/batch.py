@@ -20,6 +20,7 @@ from __future__ import annotations
 import ctypes
 import os
 import time
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -153,6 +154,7 @@ def run_batch(
     options=None,
     threads: int | None = None,
     log=None,
+    actuation: str | None = None,
 ) -> BatchResult:
     """Run N closed-loop scenarios in C, spread over ``threads`` threads.
 
@@ -179,6 +181,10 @@ def run_batch(
     log : None, "all" or sequence of str, optional
         Fields of :data:`amv_codegen.contract.layouts.LOG_FIELDS` to keep at full
         rate; default none (final states only).
+    actuation : {"ideal"}, optional
+        The batch runner flies the ideal wrench only (no rotor plant yet, docs/rotors.md):
+        ``"rotors"`` is refused; for a model with rotors, leaving it out warns that the batch
+        flies the ideal wrench, and ``"ideal"`` says so on purpose.
 
     Returns
     -------
@@ -213,6 +219,13 @@ def run_batch(
         threads = os.cpu_count() or 1
     if isinstance(threads, bool) or not isinstance(threads, (int, np.integer)) or not 1 <= threads <= MAX_THREADS:
         raise ValueError(f"threads must be an integer in [1, {MAX_THREADS}], got {threads!r}")
+    if actuation not in (None, "ideal"):
+        raise ConfigError("<arguments>", "actuation", actuation,
+                          "run_batch flies the ideal wrench only (no rotor plant in the batch runner): use 'ideal' "
+                          "or sim.run for rotors")
+    if actuation is None and getattr(model, "rotor_count", 0):
+        warnings.warn(f"model {model.name!r} has rotors, but run_batch flies the ideal wrench (no rotor plant in "
+                      "the batch runner); pass actuation='ideal' to say so", RuntimeWarning, stacklevel=2)
     if not compiled_loop.available(model):
         raise RuntimeError(f"run_batch needs a C compiler and the generated controller/rollout C in {model.directory}")
     loop = load_loop(model)
