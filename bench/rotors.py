@@ -6,6 +6,9 @@ Writes bench/results/rotors.json and bench/results/rotors.md (a section for BENC
   ``actuation="rotors"`` (allocation, desaturation, motor lag as integrator states; the target
   is 0.30 s) and ``actuation="ideal"`` (the paper's wrench, as the benchmark model); median of
   ``--reps`` runs each, model loading and compilation excluded (one warm-up run first).
+* x86 instructions per control period of the C rollout, rotors against ideal, from callgrind
+  (the difference between 3,000 and 1,000 periods, so loading is excluded): a figure that
+  contention does not change, when valgrind exists.
 * Instructions of one ``ctrl_step_rotors`` (controller + allocation) on the Cortex-M4F under QEMU
   (float, as tests/test_firmware_rotors.py counts them; budget 8,000), when the ARM tools exist.
 
@@ -48,6 +51,51 @@ def sim_times(reps: int) -> dict:
     return out
 
 
+def _rollout_child(kind: str, periods: int) -> None:
+    """Run ``periods`` periods of the C rollout (``kind`` "rotors" or "ideal") and nothing else (under callgrind)."""
+    import numpy as np
+
+    from amv_codegen.runtime.loop import pack_target
+    from amv_codegen.runtime.model import load_model
+    from amv_codegen.sim import compiled_loop
+    from amv_codegen.sim.core import _initial_state, _override, _resolve_config, _target
+
+    model = load_model(MODEL)
+    loop = compiled_loop.load_loop(model)
+    cfg = _resolve_config(model, None, None, None, None)
+    scn = _override(cfg.scenario, duration=periods * cfg.scenario.control_period)
+    chi, dchi = _initial_state(scn, model.n_joints, None)
+    target = pack_target(_target(scn, None))
+    params, config, sim, n = compiled_loop.prepare_run(loop, model, cfg.gains, scn, chi, dchi, limits=cfg.limits,
+                                                      options=cfg.options)
+    log = loop.new_log(n)
+    if kind == "rotors":
+        loop.rotor_rollout(params, config, target, sim, np.zeros(model.rotor_count + 1), log, loop.new_rotor_log(n), n)
+    else:
+        loop.rollout(params, config, target, sim, log, n)
+
+
+def callgrind_per_period() -> dict | None:
+    """Instructions per control period (callgrind, 3,000 minus 1,000 periods) of each actuation."""
+    import re
+    import subprocess
+
+    if not shutil.which("valgrind"):
+        return None
+    out = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        for kind in ("rotors", "ideal"):
+            refs = []
+            for periods in (1000, 3000):
+                r = subprocess.run(["valgrind", "--tool=callgrind", f"--callgrind-out-file={tmp}/cg",
+                                    sys.executable, "-m", "bench.rotors", "--child", kind, str(periods)],
+                                   capture_output=True, text=True, check=True, cwd=ROOT)
+                refs.append(int(re.search(r"refs:\s+([\d,]+)", r.stderr).group(1).replace(",", "")))
+            out[kind] = (refs[1] - refs[0]) / 2000
+    out["ratio"] = out["rotors"] / out["ideal"]
+    return out
+
+
 def cm4_instructions() -> dict | None:
     from derive import firmware_check as fc
 
@@ -83,6 +131,13 @@ def markdown(res: dict) -> str:
                      f"over {len(ts)} runs; final EE error {r['final_ee_pos_err_norm_m'] * 1e3:.2f} mm"
                      + (f", {r['rotor_saturated_periods']} saturated periods" if r["rotor_saturated_periods"] is not None
                         else ""))
+    cg = res.get("callgrind")
+    if cg:
+        lines += ["", f"x86 instructions per control period of the C rollout (callgrind, unaffected by load): rotors "
+                  f"{cg['rotors']:.0f}, ideal {cg['ideal']:.0f}, ratio {cg['ratio']:.3f}. The extra cost is one "
+                  "forward-dynamics evaluation per step (the ideal rollout reuses the controller's ddchi for the "
+                  "first RK4 stage; under lagged thrusts it is not the plant's), the allocation and the rotor "
+                  "wrench at each stage."]
     cm4 = res.get("cm4")
     if cm4:
         lines += ["", f"Cortex-M4F (float, QEMU): `ctrl_step_rotors` takes at most {cm4['max']} instructions per step "
@@ -93,8 +148,12 @@ def markdown(res: dict) -> str:
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m bench.rotors", description=__doc__.splitlines()[0])
     p.add_argument("--reps", type=int, default=5, help="timed runs per actuation (default 5)")
+    p.add_argument("--child", nargs=2, metavar=("KIND", "PERIODS"), help=argparse.SUPPRESS)
     args = p.parse_args(argv)
-    res = {"sim": sim_times(args.reps), "cm4": cm4_instructions()}
+    if args.child:
+        _rollout_child(args.child[0], int(args.child[1]))
+        return 0
+    res = {"sim": sim_times(args.reps), "callgrind": callgrind_per_period(), "cm4": cm4_instructions()}
     RESULTS.mkdir(parents=True, exist_ok=True)
     (RESULTS / "rotors.json").write_text(json.dumps(res, indent=2) + "\n")
     md = markdown(res)
