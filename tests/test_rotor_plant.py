@@ -152,3 +152,48 @@ def test_the_command_line_refuses_a_rotor_batch(quadx, tmp_path, capsys):
     assert cli.main(["--model", str(quadx.directory), "--batch", str(targets), "--actuation", "rotors", "--quiet",
                      "--out", str(tmp_path / "b")]) == 2
     assert "ideal wrench only" in capsys.readouterr().err
+
+
+# --------------------------------------------------------------------------- six rotors: the pseudo-inverse path
+
+@pytest.fixture(scope="module")
+def hexa(tmp_path_factory):
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    out = tmp_path_factory.mktemp("hexa")
+    subprocess.run([sys.executable, "-m", "derive", str(root / "tests" / "models" / "hexa_borinot_rotors.toml"),
+                    "--out", str(out), "--quiet"], check=True, cwd=root)
+    return load_model(out)
+
+
+@pytest.mark.tools("cc")
+def test_a_hexarotor_flies_its_pseudo_inverse_allocation_in_c_as_in_python(hexa):
+    rs = hexa.rotors
+    assert hexa.rotor_count == 6 and rs.allocation.shape == (6, 4)
+    np.testing.assert_allclose(rs.wrench_matrix[2:] @ rs.allocation, np.eye(4), atol=1e-12)
+    # the least-squares thrusts: A = W4^+ (the minimum-norm solution), not just any right inverse
+    np.testing.assert_allclose(rs.allocation, np.linalg.pinv(rs.wrench_matrix[2:]), atol=1e-14)
+    target = [0.77587, 0.5, 1.3816, 0.6, 0.0, 0.0]  # with a yaw step that saturates the drag moments
+    c = run(model=hexa, duration=1.0, target=target)
+    py = run(model=hexa, duration=1.0, target=target, backend="python")
+    assert c.status == py.status == "ok" and c.rotor_thrust.shape[1] == 6
+    assert c.rotor_saturated.any()
+    np.testing.assert_allclose(c.chi, py.chi, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(c.rotor_thrust, py.rotor_thrust, rtol=0, atol=1e-11)
+    np.testing.assert_array_equal(c.rotor_saturation, py.rotor_saturation)
+    assert np.all(c.rotor_thrust <= 10.0) and np.all(c.rotor_thrust >= 0.0)
+    np.testing.assert_allclose(c.rotor_speed, np.sqrt(c.rotor_thrust / 4.1384e-6))
+
+
+@pytest.mark.tools("gcc")
+@pytest.mark.parametrize("double", [False, True], ids=["float", "double"])
+def test_the_hexarotor_firmware_builds_warning_free(hexa, tmp_path, double):
+    from amv_codegen.contract import names
+    from derive import firmware_check as fc
+
+    fw = hexa.directory / "firmware"
+    macro = f"-D{names.macro_prefix(hexa.name)}PACKED_API"
+    fc.compile_objects(fw, tmp_path, cc="gcc", flags=(*fc.WARN_FLAGS, "-O2", macro, *fc.scalar_flags(double)))
