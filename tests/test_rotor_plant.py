@@ -133,25 +133,35 @@ def test_a_rotor_run_directory_has_the_rotor_figure(quadx, tmp_path):
     assert plots.ROTOR_FIGURE not in plots.figure_makers(ideal)
 
 
-def test_run_batch_says_it_flies_the_ideal_wrench(quadx):
+@pytest.mark.tools("cc")
+def test_run_batch_flies_the_rotor_plant_as_sim_run(quadx):
     from amv_codegen.sim.batch import run_batch
 
-    with pytest.raises(ConfigError, match="ideal wrench only"):
-        run_batch(targets=[[0.77587, 0.5, 1.3816]], model=quadx, duration=0.01, actuation="rotors")
-    with pytest.warns(RuntimeWarning, match="run_batch flies the ideal wrench"):
-        res = run_batch(targets=[[0.77587, 0.5, 1.3816]], model=quadx, duration=0.01)
-    ideal = run(model=quadx, duration=0.01, actuation="ideal")
-    np.testing.assert_allclose(res.chi[0], ideal.chi[-1], atol=1e-12)
+    targets = [[0.77587, 0.5, 1.3816], [0.6, 0.4, 1.5, 0.8, 0.0, 0.0]]
+    res = run_batch(targets=targets, model=quadx, duration=0.3, threads=2)
+    assert res.actuation == "rotors" and res.rotor_thrust.shape == (2, 4)
+    for i, tgt in enumerate(targets):
+        one = run(model=quadx, duration=0.3, target=tgt)
+        np.testing.assert_array_equal(res.chi[i], one.chi[-1])  # the same C, bit for bit
+        np.testing.assert_array_equal(res.rotor_thrust[i], one.rotor_thrust[-1])
+    ideal = run_batch(targets=targets[:1], model=quadx, duration=0.3, actuation="ideal")
+    assert ideal.rotor_thrust is None
+    np.testing.assert_array_equal(ideal.chi[0], run(model=quadx, duration=0.3, actuation="ideal").chi[-1])
+    with pytest.raises(ConfigError, match="no rotor plant"):
+        run_batch(targets=targets[:1], model=_with_rotors(quadx, thrust_max=5.6), duration=0.01)
 
 
-def test_the_command_line_refuses_a_rotor_batch(quadx, tmp_path, capsys):
+def test_the_command_line_batch_flies_rotors(quadx, tmp_path):
+    import json
+
     from amv_codegen.cli import sim as cli
 
     targets = tmp_path / "targets.txt"
-    targets.write_text("0.7 0.5 1.4\n")
-    assert cli.main(["--model", str(quadx.directory), "--batch", str(targets), "--actuation", "rotors", "--quiet",
-                     "--out", str(tmp_path / "b")]) == 2
-    assert "ideal wrench only" in capsys.readouterr().err
+    targets.write_text("0.7 0.5 1.4\n0.8 0.5 1.4\n")
+    assert cli.main(["--model", str(quadx.directory), "--batch", str(targets), "--duration", "0.05", "--quiet",
+                     "--out", str(tmp_path / "b")]) == 0
+    assert np.load(tmp_path / "b" / "batch.npz")["rotor_thrust"].shape == (2, 4)
+    assert json.loads((tmp_path / "b" / "batch_summary.json").read_text())["actuation"] == "rotors"
 
 
 # --------------------------------------------------------------------------- six rotors: the pseudo-inverse path

@@ -479,3 +479,12 @@ int amv_pelican_2dof_quadx_rotor_rollout_packed(const double* params, long n_par
     rotor_sim[AMV_PELICAN_2DOF_QUADX_NR] = rs.started ? 1.0 : 0.0;
     return rc;
 }
+
+int amv_pelican_2dof_quadx_rotor_rollout_batch(const double* params, long n_params, const double* config, const double* target,
+                               double* sim, long max_rows, void* const* log, long log_capacity)
+{
+    void* rotor_log[4] = { 0 }; /* a batch keeps the final rotor state only */
+    if (!sim) return AMV_PELICAN_2DOF_QUADX_STOP_BAD_ARGUMENT;
+    return amv_pelican_2dof_quadx_rotor_rollout_packed(params, n_params, config, target, sim, sim + AMV_PELICAN_2DOF_QUADX_SIM_SIZE, max_rows,
+                                       log, rotor_log, log_capacity);
+}

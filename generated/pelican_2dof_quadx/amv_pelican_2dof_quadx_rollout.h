@@ -184,6 +184,12 @@ int amv_pelican_2dof_quadx_rotor_rollout_packed(const double* params, long n_par
                                 double* sim, double* rotor_sim, long max_rows, void* const* log,
                                 void* const* rotor_log, long log_capacity);
 
+/* amv_pelican_2dof_quadx_rotor_rollout_packed with the signature of amv_pelican_2dof_quadx_rollout_packed, for the batch runner
+ * (runtime/csrc/batch.c): sim holds AMV_PELICAN_2DOF_QUADX_SIM_SIZE + AMV_PELICAN_2DOF_QUADX_NR + 1 doubles (the
+ * packed sim, then the rotor state); no rotor log. */
+int amv_pelican_2dof_quadx_rotor_rollout_batch(const double* params, long n_params, const double* config, const double* target,
+                               double* sim, long max_rows, void* const* log, long log_capacity);
+
 #ifdef __cplusplus
 } /* extern "C" */
 #endif

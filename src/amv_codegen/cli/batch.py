@@ -44,7 +44,8 @@ def read_targets(path: str | Path) -> list[np.ndarray]:
     return out
 
 
-def run_batch_cli(targets: list, *, model, setup: dict, threads: int | None, out_dir: Path | None, quiet: bool) -> int:
+def run_batch_cli(targets: list, *, model, setup: dict, threads: int | None, out_dir: Path | None, quiet: bool,
+                  actuation: str | None = None) -> int:
     """Run the batch and write the run directory.
 
     Parameters
@@ -55,6 +56,8 @@ def run_batch_cli(targets: list, *, model, setup: dict, threads: int | None, out
     setup : dict
         ``scenario``, ``gains``, ``limits``, ``options`` (of ``amv-sim``'s options).
     threads : int or None
+    actuation : str or None
+        ``--actuation`` (None: rotors when the model has them).
     out_dir : Path or None
         The run directory (``--out``); None: a new ``runs/<scenario>-batch-<YYYYmmdd-HHMMSS>/``
         (:func:`amv_codegen.sim.io.new_run_dir`), made once the batch has run.
@@ -71,13 +74,15 @@ def run_batch_cli(targets: list, *, model, setup: dict, threads: int | None, out
 
     scn = setup["scenario"]
     n = len(targets)
-    res = run_batch([setup["config"]] * n, targets=targets, model=model, threads=threads)
+    res = run_batch([setup["config"]] * n, targets=targets, model=model, threads=threads, actuation=actuation)
     if out_dir is None:
         out_dir = new_run_dir(f"{scn.name}-batch")
     arrays = dict(
         targets=res.targets, status=np.array(res.status), stop_reason=np.array(res.stop_reason),
         rows=res.rows, t_final=res.t_final, chi=res.chi, dchi=res.dchi, ee_pos=res.ee_pos, ee_pos_err=res.ee_pos_err,
     )
+    if res.rotor_thrust is not None:  # rotor runs only: the ideal batch files stay as they were
+        arrays["rotor_thrust"] = res.rotor_thrust
     err = res.ee_pos_err_norm
     ok = np.array([s == "ok" for s in res.status])
     summary = {
@@ -91,6 +96,7 @@ def run_batch_cli(targets: list, *, model, setup: dict, threads: int | None, out
         "integrator": scn.integrator,
         "threads": res.threads,
         "wall_time_s": round(res.wall_time, 4),
+        **({"actuation": res.actuation} if res.rotor_thrust is not None else {}),
         "final_ee_pos_err_m": {
             "median": float(np.median(err[ok])) if ok.any() else None,
             "max": float(np.max(err[ok])) if ok.any() else None,

@@ -438,9 +438,6 @@ def main(argv: Sequence[str] | None = None) -> int:
             _check_path("--batch", args.batch, directory=False)
             if args.target is not None or args.backend != "c":
                 raise BadInput("--batch runs its own targets in C: do not combine it with --target or --backend python")
-            if args.actuation == "rotors":
-                raise BadInput("--batch flies the ideal wrench only (no rotor plant in the batch runner): "
-                               "drop --actuation rotors or run without --batch")
             batch_targets = read_targets(args.batch)
         elif args.threads is not None:
             raise BadInput("--threads applies to --batch only")
@@ -462,7 +459,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         from amv_codegen.cli.batch import run_batch_cli
 
         try:
-            return run_batch_cli(batch_targets, model=model, setup=setup, threads=args.threads,
+            return run_batch_cli(batch_targets, model=model, setup=setup, threads=args.threads, actuation=args.actuation,
                                  out_dir=None if args.out is None else Path(args.out), quiet=args.quiet)
         except RunDirError as exc:  # checked before the run; something else wrote into it meanwhile
             _err(f"--out: {exc}")

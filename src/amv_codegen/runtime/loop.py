@@ -226,6 +226,7 @@ class CompiledLoop:
             self._rotor_rollout.restype = ctypes.c_int
             self._rotor_rollout.argtypes = [dp, lg, dp, dp, dp, dp, lg, ctypes.POINTER(vp), ctypes.POINTER(vp), lg]
             self._rotor_log_ptrs = (vp * len(self._rotor_fields))()
+            self._rotor_batch = getattr(lib, pre + "rotor_rollout_batch")  # the batch runner's entry point
         self.stop_reasons = {code: name for name, code, _ in layouts.STOP_REASONS}
 
     # ------------------------------------------------------------------ controller

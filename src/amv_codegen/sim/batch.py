@@ -20,7 +20,6 @@ from __future__ import annotations
 import ctypes
 import os
 import time
-import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -90,6 +89,10 @@ class BatchResult:
         Threads used.
     wall_time : float
         Seconds spent in the C batch call.
+    actuation : str
+        ``"ideal"`` or ``"rotors"``.
+    rotor_thrust : ndarray, shape (N, nr), or None
+        Achieved rotor thrusts of the final state, N (rotor runs; no per-period rotor log in a batch).
     """
 
     status: list
@@ -104,6 +107,8 @@ class BatchResult:
     logs: dict = field(default_factory=dict)
     threads: int = 1
     wall_time: float = 0.0
+    actuation: str = "ideal"
+    rotor_thrust: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.status)
@@ -181,10 +186,11 @@ def run_batch(
     log : None, "all" or sequence of str, optional
         Fields of :data:`amv_codegen.contract.layouts.LOG_FIELDS` to keep at full
         rate; default none (final states only).
-    actuation : {"ideal"}, optional
-        The batch runner flies the ideal wrench only (no rotor plant yet, docs/rotors.md):
-        ``"rotors"`` is refused; for a model with rotors, leaving it out warns that the batch
-        flies the ideal wrench, and ``"ideal"`` says so on purpose.
+    actuation : {"rotors", "ideal"}, optional
+        As :func:`~amv_codegen.sim.run` (default ``"rotors"`` when the model has rotors), flown by
+        the generated C rotor plant (``amv_<model>_rotor_rollout_batch``); rotors it cannot fly
+        (a force along x_B or y_B) are refused.  No per-period rotor log: the final thrusts are in
+        :attr:`BatchResult.rotor_thrust`.
 
     Returns
     -------
@@ -219,18 +225,23 @@ def run_batch(
         threads = os.cpu_count() or 1
     if isinstance(threads, bool) or not isinstance(threads, (int, np.integer)) or not 1 <= threads <= MAX_THREADS:
         raise ValueError(f"threads must be an integer in [1, {MAX_THREADS}], got {threads!r}")
-    if actuation not in (None, "ideal"):
-        raise ConfigError("<arguments>", "actuation", actuation,
-                          "run_batch flies the ideal wrench only (no rotor plant in the batch runner): use 'ideal' "
-                          "or sim.run for rotors")
-    if actuation is None and getattr(model, "rotor_count", 0):
-        warnings.warn(f"model {model.name!r} has rotors, but run_batch flies the ideal wrench (no rotor plant in "
-                      "the batch runner); pass actuation='ideal' to say so", RuntimeWarning, stacklevel=2)
     if not compiled_loop.available(model):
         raise RuntimeError(f"run_batch needs a C compiler and the generated controller/rollout C in {model.directory}")
     loop = load_loop(model)
     n = int(model.n_joints)
     nq = 6 + n
+    nr = int(getattr(model, "rotor_count", 0))
+    if actuation is None:
+        actuation = "rotors" if nr else "ideal"
+    if actuation not in ("rotors", "ideal"):
+        raise ConfigError("<arguments>", "actuation", actuation, "expected 'rotors' or 'ideal'")
+    if actuation == "rotors" and not nr:
+        raise ConfigError("<arguments>", "actuation", actuation, f"model {model.name!r} has no [[rotor]] tables: use 'ideal'")
+    if actuation == "rotors" and not loop.has_rotor_plant:
+        raise ConfigError("<arguments>", "actuation", actuation,
+                          "the batch runner flies rotors in C only, and this model's C has no rotor plant for them "
+                          "(a force along x_B or y_B, or rotors other than the generated ones): use sim.run")
+    rotors = actuation == "rotors"
 
     names = [f.name for f in layouts.LOG_FIELDS]
     if log is None:
@@ -303,6 +314,8 @@ def run_batch(
     config, c_stride = stack(C)
     target, t_stride = stack(T)
     sim = np.ascontiguousarray(np.vstack(S), dtype=float)
+    if rotors:  # [packed sim; rotor thrusts; started] per run (amv_<model>_rotor_rollout_batch)
+        sim = np.ascontiguousarray(np.hstack((sim, np.zeros((N, nr + 1)))))
 
     log_count = len(layouts.LOG_FIELDS)
     ptrs = (ctypes.c_void_p * (N * log_count))()
@@ -322,7 +335,7 @@ def run_batch(
     lib = batch_library()
     t0 = time.perf_counter()
     used = lib.amv_batch_rollout(
-        ctypes.cast(loop._rollout, ctypes.c_void_p).value, N, int(threads),
+        ctypes.cast(loop._rotor_batch if rotors else loop._rollout, ctypes.c_void_p).value, N, int(threads),
         params.ctypes.data, params.shape[1], p_stride, config.ctypes.data, c_stride,
         target.ctypes.data, t_stride, sim.ctypes.data, sim.shape[1], max_rows,
         ptrs, log_count, max_rows, status.ctypes.data)
@@ -358,4 +371,6 @@ def run_batch(
         logs=logs,
         threads=int(used),
         wall_time=wall,
+        actuation=actuation,
+        rotor_thrust=sim[:, lay.size:lay.size + nr].copy() if rotors else None,
     )
