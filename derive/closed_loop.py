@@ -232,12 +232,14 @@ def _log_writes(v: SymbolicVehicle) -> list[str]:
     return out
 
 
-def _rotor_ctx(v: SymbolicVehicle, M: str, p: str) -> dict | None:
+def _rotor_ctx(v: SymbolicVehicle, em: Emitter, M: str, p: str) -> dict | None:
     """The rotor tables of the templates (``controller/rotors.*.j2``, the rollout's rotor plant); None without rotors.
 
     The constants are those of :func:`amv_codegen.contract.actuators.rotors_for` (``A``, ``W``,
     limits), written as shortest round-trip literals; each integrator's C body is rendered a
     second time for the rotor plant's extended state ``[chi; integral of f]``, ``[dchi; f]``.
+    Rotors with a force along x_B or y_B (``lateral``) drive the plant through the
+    ``forward_dynamics`` kernel (``fd``), whose generalized force takes any body wrench.
     """
     rs = rotors_for(v.spec)
     if rs is None:
@@ -248,10 +250,12 @@ def _rotor_ctx(v: SymbolicVehicle, M: str, p: str) -> dict | None:
     env = _environment()
     bodies = {i.name: env.from_string(i.c_body).render(M=f"{M}ROTOR_", p=f"{p}rotor_").rstrip("\n")
               for i in integrators.REGISTRY}
+    lateral = bool(abs(rs.wrench_matrix[:2]).max() > 0.0)
     return {
         "nr": rs.count,
         "square": rs.count == 4,
-        "lateral": bool(abs(rs.wrench_matrix[:2]).max() > 0.0),
+        "lateral": lateral,
+        "fd": _kernel_ctx(em, "forward_dynamics", M) if lateral else None,
         "A": [lit(rs.allocation[:, j]) for j in range(4)],
         "W": [lit(rs.wrench_matrix[:, i]) for i in range(rs.count)],
         "lo": lit(lo),
@@ -326,7 +330,7 @@ def render_context(v: SymbolicVehicle, em: Emitter) -> dict:
         "trig_index": trig_index(v),
         "trig_joints": [(k, i - 6) for k, i in enumerate(trig_index(v)) if i >= 6],
         "lu_sizes": sorted({3} | ({6} if 4 + n == 6 else set())),  # the 3x3 fallback, a square J_gamma
-        "rotors": _rotor_ctx(v, M, p),
+        "rotors": _rotor_ctx(v, em, M, p),
     }
 
 

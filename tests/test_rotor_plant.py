@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import warnings
 
 import numpy as np
 import pytest
@@ -166,17 +167,26 @@ def test_the_command_line_batch_flies_rotors(quadx, tmp_path):
 
 # --------------------------------------------------------------------------- six rotors: the pseudo-inverse path
 
-@pytest.fixture(scope="module")
-def hexa(tmp_path_factory):
+def _derive(tmp_path_factory, stem: str):
     import subprocess
     import sys
     from pathlib import Path
 
     root = Path(__file__).resolve().parents[1]
-    out = tmp_path_factory.mktemp("hexa")
-    subprocess.run([sys.executable, "-m", "derive", str(root / "tests" / "models" / "hexa_borinot_rotors.toml"),
+    out = tmp_path_factory.mktemp(stem)
+    subprocess.run([sys.executable, "-m", "derive", str(root / "tests" / "models" / f"{stem}.toml"),
                     "--out", str(out), "--quiet"], check=True, cwd=root)
     return load_model(out)
+
+
+@pytest.fixture(scope="module")
+def hexa(tmp_path_factory):
+    return _derive(tmp_path_factory, "hexa_borinot_rotors")
+
+
+@pytest.fixture(scope="module")
+def tilted(tmp_path_factory):
+    return _derive(tmp_path_factory, "hexa_tilted_rotors")
 
 
 @pytest.mark.tools("cc")
@@ -207,3 +217,21 @@ def test_the_hexarotor_firmware_builds_warning_free(hexa, tmp_path, double):
     fw = hexa.directory / "firmware"
     macro = f"-D{names.macro_prefix(hexa.name)}PACKED_API"
     fc.compile_objects(fw, tmp_path, cc="gcc", flags=(*fc.WARN_FLAGS, "-O2", macro, *fc.scalar_flags(double)))
+
+
+@pytest.mark.tools("cc")
+def test_tilted_rotors_push_sideways_in_c_as_in_python(tilted):
+    """A force along x_B enters the C plant through forward_dynamics as R_b F, the moments as W(eta)^T M."""
+    W = tilted.rotor_wrench_matrix()
+    assert np.abs(W[:2]).max() > 0.1
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # flown in C: no fallback warning
+        c = run(model=tilted, duration=2.0)
+    py = run(model=tilted, duration=2.0, backend="python")
+    assert c.status == py.status == "ok"
+    assert np.abs(c.achieved_wrench[:, 0]).min() > 0.2  # the forward tilt: about 2 % of the thrust along x_B
+    np.testing.assert_allclose(c.chi, py.chi, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(c.rotor_thrust, py.rotor_thrust, rtol=0, atol=1e-11)
+    # the controller leans back against the forward push: a lean the ideal wrench would not need
+    ideal = run(model=tilted, duration=2.0, actuation="ideal")
+    assert c.chi[-1, 4] < -0.01 and abs(ideal.chi[-1, 4]) < 0.005

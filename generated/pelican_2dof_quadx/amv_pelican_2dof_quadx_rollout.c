@@ -288,8 +288,8 @@ static void amv_pelican_2dof_quadx_rotor_stage_sc(const double* x0, const double
 }
 
 /* The extended plant: a = [ddchi under the rotor wrench W f, (f_cmd - f) / tau] with f = v[NQ..],
- * c = [f_cmd (AMV_PELICAN_2DOF_QUADX_NR); joint torques (AMV_PELICAN_2DOF_QUADX_NJ)].  W f enters as the ideal command
- * [fz, mx, my, mz] (AMV_PELICAN_2DOF_QUADX_ROTOR_LATERAL = 0: no rotor pushes along x_B or y_B). */
+ * c = [f_cmd (AMV_PELICAN_2DOF_QUADX_NR); joint torques (AMV_PELICAN_2DOF_QUADX_NJ)].  No rotor pushes along x_B or y_B, so W f
+ * enters as the ideal command [fz, mx, my, mz] (the closed loop's fd_commands kernel). */
 static int amv_pelican_2dof_quadx_rotor_model_fd_commands(const amv_pelican_2dof_quadx_params* p, const double* x, const double* sc, const double* v,
                                           const double* c, double* a)
 {
@@ -366,7 +366,7 @@ int amv_pelican_2dof_quadx_rotor_rollout(const amv_pelican_2dof_quadx_params* p,
     double sc[AMV_PELICAN_2DOF_QUADX_NSC];
     if (!p || !cfg || !t || !s || !rs || !log || !rlog || max_rows < 0 || cfg->n_periods < 1 || cfg->control_every < 1 ||
         !(h > 0.0) || method < AMV_PELICAN_2DOF_QUADX_RK4 || method > AMV_PELICAN_2DOF_QUADX_SEMI_IMPLICIT_EULER ||
-        s->k < 0 || AMV_PELICAN_2DOF_QUADX_ROTOR_LATERAL) {
+        s->k < 0) {
         return AMV_PELICAN_2DOF_QUADX_STOP_BAD_ARGUMENT;
     }
     amv_pelican_2dof_quadx_angles_sc(s->chi, sc);

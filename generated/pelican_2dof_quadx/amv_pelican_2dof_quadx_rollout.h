@@ -156,8 +156,9 @@ void amv_pelican_2dof_quadx_rollout_config_unpack(amv_pelican_2dof_quadx_rollout
  * df/dt = (f_cmd - f) / time_constant (f = f_cmd without lag), carried in the integrator's rate
  * vector so that the chosen integrator advances it with the body, clipped to [thrust_min,
  * thrust_max] after every step.  At the first period the motors start at their commanded thrust.
- * Needs AMV_PELICAN_2DOF_QUADX_ROTOR_LATERAL = 0 (STOP_BAD_ARGUMENT otherwise): the wrench enters as the ideal
- * command [fz, mx, my, mz]; amv_codegen.sim.run flies lateral rotor forces in its Python loop. */
+ * The wrench W f enters as the ideal command [fz, mx, my, mz] (AMV_PELICAN_2DOF_QUADX_ROTOR_LATERAL = 0) or, for
+ * rotors pushing along x_B or y_B, as a body wrench through the forward_dynamics kernel (the loop
+ * then links amv_pelican_2dof_quadx_forward_dynamics.c as well). */
 
 /* Rotor plant state: the achieved thrusts and whether the motors have started; packed as
  * AMV_PELICAN_2DOF_QUADX_NR + 1 doubles [f; started]. */

@@ -103,10 +103,14 @@ def control_output(o: dict, sat_names, ddchi=None, status: int = 0) -> ControlOu
 
 
 def loop_sources(model) -> list[Path]:
-    """The C sources of the compiled loop: the kernels of :data:`amv_codegen.contract.layouts.KERNELS`, controller, rollout."""
+    """The C sources of the compiled loop: the kernels of :data:`amv_codegen.contract.layouts.KERNELS`, controller, rollout
+    (and ``forward_dynamics`` for rotors with a force along x_B or y_B)."""
     d = Path(model.directory)
     pre = names.c_prefix(model.name)
-    return [d / f"{pre}{k}.c" for k in layouts.KERNELS] + [d / f"{pre}controller.c", d / f"{pre}rollout.c"]
+    kernels = list(layouts.KERNELS)
+    if int(getattr(model, "rotor_count", 0)) and np.abs(model.rotor_wrench_matrix()[:2]).max() > 0.0:
+        kernels.append("forward_dynamics")  # the rotor plant of rotors pushing along x_B / y_B
+    return [d / f"{pre}{k}.c" for k in kernels] + [d / f"{pre}controller.c", d / f"{pre}rollout.c"]
 
 
 def available(model) -> bool:
@@ -272,13 +276,11 @@ class CompiledLoop:
     # ------------------------------------------------------------------ rotor plant
     @property
     def has_rotor_plant(self) -> bool:
-        """The library flies this model's rotors: it has the rotor rollout, the rotors are the ones
-        it was generated for (their constants are baked into the C) and none pushes along x_B or y_B."""
+        """The library flies this model's rotors: it has the rotor rollout and the rotors are the ones
+        it was generated for (their constants are baked into the C)."""
         if self._rotor_rollout is None:
             return False
-        if getattr(self.model.spec, "rotors", ()) != self._generated_rotors:
-            return False
-        return not bool(np.abs(self.model.rotor_wrench_matrix()[:2]).max() > 0.0)
+        return getattr(self.model.spec, "rotors", ()) == self._generated_rotors
 
     def new_rotor_log(self, rows: int) -> dict:
         """Buffers of :data:`~amv_codegen.contract.layouts.ROTOR_LOG_FIELDS` (without the speeds) for ``rows`` periods."""

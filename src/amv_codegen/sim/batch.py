@@ -188,8 +188,8 @@ def run_batch(
         rate; default none (final states only).
     actuation : {"rotors", "ideal"}, optional
         As :func:`~amv_codegen.sim.run` (default ``"rotors"`` when the model has rotors), flown by
-        the generated C rotor plant (``amv_<model>_rotor_rollout_batch``); rotors it cannot fly
-        (a force along x_B or y_B) are refused.  No per-period rotor log: the final thrusts are in
+        the generated C rotor plant (``amv_<model>_rotor_rollout_batch``); rotors other than the
+        generated ones are refused.  No per-period rotor log: the final thrusts are in
         :attr:`BatchResult.rotor_thrust`.
 
     Returns
@@ -240,7 +240,7 @@ def run_batch(
     if actuation == "rotors" and not loop.has_rotor_plant:
         raise ConfigError("<arguments>", "actuation", actuation,
                           "the batch runner flies rotors in C only, and this model's C has no rotor plant for them "
-                          "(a force along x_B or y_B, or rotors other than the generated ones): use sim.run")
+                          "(rotors other than the generated ones, or derived before rotors existed): use sim.run")
     rotors = actuation == "rotors"
 
     names = [f.name for f in layouts.LOG_FIELDS]

@@ -218,8 +218,8 @@ def run(
         (:func:`amv_codegen.laws.allocation.allocate`), each a first-order lag towards its
         command, clipped to its limits and integrated with the state by the same integrator;
         the plant sees ``W f`` (docs/rotors.md).  Default: ``"rotors"`` when the model has
-        rotors, else ``"ideal"``.  The C rollout flies rotors whose axes have no x_B/y_B
-        component; other rotor sets run the Python loop (with a warning).
+        rotors, else ``"ideal"``.  The C rollout flies the rotors it was generated for; rotors
+        changed in memory run the Python loop (with a warning).
 
     Returns
     -------
@@ -264,9 +264,9 @@ def run(
             if loop.has_rotor_plant:
                 return compiled_loop.run_compiled(model, cfg, scn, tgt, chi, dchi, progress=progress, loop=loop,
                                                   rotors=True)
-            warnings.warn(f"{model.directory}: the C rollout has no rotor plant for these rotors (a force along "
-                          "x_B or y_B, rotors other than the generated ones, or derived before rotors existed): "
-                          "using the Python loop", RuntimeWarning, stacklevel=2)
+            warnings.warn(f"{model.directory}: the C rollout has no rotor plant for these rotors (rotors other "
+                          "than the generated ones, or derived before rotors existed): using the Python loop",
+                          RuntimeWarning, stacklevel=2)
         else:
             compiled_loop.warn_unavailable(model)
     factory = controller_factory or HierarchicalController
