@@ -235,3 +235,20 @@ def test_tilted_rotors_push_sideways_in_c_as_in_python(tilted):
     # the controller leans back against the forward push: a lean the ideal wrench would not need
     ideal = run(model=tilted, duration=2.0, actuation="ideal")
     assert c.chi[-1, 4] < -0.01 and abs(ideal.chi[-1, 4]) < 0.005
+
+
+@pytest.mark.tools("cc")
+def test_commands_held_over_several_steps_lag_the_rotors_alike_in_c_and_python(quadx):
+    from amv_codegen.spec.config import config_from_spec
+
+    scn = dataclasses.replace(config_from_spec(quadx.spec).scenario, control_every=3, dt=0.0005, duration=0.6)
+    c = run(scn, model=quadx)
+    py = run(scn, model=quadx, backend="python")
+    assert c.t.size == 401
+    np.testing.assert_allclose(c.chi, py.chi, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(c.rotor_thrust, py.rotor_thrust, rtol=0, atol=1e-11)
+    # three RK4 steps of h = 0.5 ms per period: f+ = f_cmd + R(h/tau)^3 (f - f_cmd)
+    z = 0.0005 / 0.02
+    R = (1 - z + z**2 / 2 - z**3 / 6 + z**4 / 24) ** 3
+    f, fc = py.rotor_thrust, py.rotor_thrust_cmd
+    np.testing.assert_allclose(f[1:], fc[:-1] + R * (f[:-1] - fc[:-1]), rtol=0, atol=1e-12)
