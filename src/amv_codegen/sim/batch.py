@@ -98,6 +98,10 @@ class BatchResult:
         Threads used.
     wall_time : float
         Seconds spent in the C batch call.
+    actuation : str
+        ``"ideal"`` or ``"rotors"``.
+    rotor_thrust : ndarray, shape (N, nr), or None
+        Achieved rotor thrusts of the final state, N (rotor runs; no per-period rotor log in a batch).
     """
 
     status: list
@@ -113,6 +117,8 @@ class BatchResult:
     control_period: np.ndarray = field(default_factory=lambda: np.zeros(0))
     threads: int = 1
     wall_time: float = 0.0
+    actuation: str = "ideal"
+    rotor_thrust: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.status)
@@ -201,6 +207,7 @@ def run_batch(
     options=None,
     threads: int | None = None,
     log=None,
+    actuation: str | None = None,
 ) -> BatchResult:
     """Run N closed-loop scenarios in C, spread over ``threads`` threads.
 
@@ -231,6 +238,11 @@ def run_batch(
         ``ee_pos_err``, ``ee_euler_err``, ``dls_active``, ``saturated``); default
         none (final states only).  ``ee_pos_err`` is what
         :meth:`BatchResult.settling_time` needs.
+    actuation : {"rotors", "ideal"}, optional
+        As :func:`~amv_codegen.sim.run` (default ``"rotors"`` when the model has rotors), flown by
+        the generated C rotor plant (``amv_<model>_rotor_rollout_batch``); rotors other than the
+        generated ones are refused.  No per-period rotor log: the final thrusts are in
+        :attr:`BatchResult.rotor_thrust`.
 
     Returns
     -------
@@ -270,6 +282,18 @@ def run_batch(
     loop = load_loop(model)
     n = int(model.n_joints)
     nq = 6 + n
+    nr = int(getattr(model, "rotor_count", 0))
+    if actuation is None:
+        actuation = "rotors" if nr else "ideal"
+    if actuation not in ("rotors", "ideal"):
+        raise ConfigError("<arguments>", "actuation", actuation, "expected 'rotors' or 'ideal'")
+    if actuation == "rotors" and not nr:
+        raise ConfigError("<arguments>", "actuation", actuation, f"model {model.name!r} has no [[rotor]] tables: use 'ideal'")
+    if actuation == "rotors" and not loop.has_rotor_plant:
+        raise ConfigError("<arguments>", "actuation", actuation,
+                          "the batch runner flies rotors in C only, and this model's C has no rotor plant for them "
+                          "(rotors other than the generated ones, or derived before rotors existed): use sim.run")
+    rotors = actuation == "rotors"
 
     known = [a.name for a in layouts.LOG_ARRAYS]
     if log is None:
@@ -348,6 +372,8 @@ def run_batch(
     config, c_stride = stack(C)
     target, t_stride = stack(T)
     sim = np.ascontiguousarray(np.vstack(S), dtype=float)
+    if rotors:  # [packed sim; rotor thrusts; started] per run (amv_<model>_rotor_rollout_batch)
+        sim = np.ascontiguousarray(np.hstack((sim, np.zeros((N, nr + 1)))))
 
     log_count = len(layouts.LOG_FIELDS)
     ptrs = (ctypes.c_void_p * (N * log_count))()
@@ -367,7 +393,7 @@ def run_batch(
     lib = batch_library()
     t0 = time.perf_counter()
     used = lib.amv_batch_rollout(
-        ctypes.cast(loop._rollout, ctypes.c_void_p).value, N, int(threads),
+        ctypes.cast(loop._rotor_batch if rotors else loop._rollout, ctypes.c_void_p).value, N, int(threads),
         params.ctypes.data, params.shape[1], p_stride, config.ctypes.data, c_stride,
         target.ctypes.data, t_stride, sim.ctypes.data, sim.shape[1], max_rows,
         ptrs, log_count, max_rows, status.ctypes.data)
@@ -405,6 +431,8 @@ def run_batch(
         control_period=np.array(Tcs, dtype=float),
         threads=int(used),
         wall_time=wall,
+        actuation=actuation,
+        rotor_thrust=sim[:, lay.size:lay.size + nr].copy() if rotors else None,
     )
 
 

@@ -90,6 +90,19 @@ class Result:
         torque in N m or N.  Empty when unknown (every joint taken as revolute).
     final_state : ControllerState or None
         Controller state after the last logged period.
+    actuation : str
+        ``"ideal"`` (the paper's wrench drives the plant) or ``"rotors"``.
+    rotor_thrust, rotor_thrust_cmd : numpy.ndarray, shape (N, nr), or None
+        Achieved (lagged) rotor thrusts at ``t`` and the period's allocated commands, N
+        (:data:`~amv_codegen.contract.layouts.ROTOR_LOG_FIELDS`); None with ideal actuation.
+    rotor_saturation : numpy.ndarray of int, shape (N,), or None
+        Bit i: rotor i's unconstrained allocation lay outside its limits.
+    achieved_wrench : numpy.ndarray, shape (N, 6), or None
+        ``W f`` of the achieved thrusts (N, N m, body frame, about B's origin).
+    rotor_speed : numpy.ndarray, shape (N, nr), or None
+        rad/s, when the rotors give ``thrust_coefficient``.
+    rotor_limits : tuple of two numpy.ndarray (nr,), or None
+        ``(thrust_min, thrust_max)`` of the rotors flown, N.
     """
 
     t: np.ndarray
@@ -117,6 +130,18 @@ class Result:
     model_name: str = ""
     joint_types: tuple = ()
     final_state: object = None
+    actuation: str = "ideal"
+    rotor_thrust: np.ndarray | None = None
+    rotor_thrust_cmd: np.ndarray | None = None
+    rotor_saturation: np.ndarray | None = None
+    achieved_wrench: np.ndarray | None = None
+    rotor_speed: np.ndarray | None = None
+    rotor_limits: tuple | None = None
+
+    @property
+    def rotor_saturated(self) -> np.ndarray | None:
+        """Periods in which any rotor saturated, bool shape (N,); None with ideal actuation."""
+        return None if self.rotor_saturation is None else self.rotor_saturation != 0
 
     @property
     def joint_units(self) -> tuple[str, ...]:
@@ -215,7 +240,7 @@ class Result:
             notes.append("CLIK switched to damped least squares near a singularity of J_gamma")
         if n_rows and bool(self.saturated.any()):
             notes.append("limits were active (saturated periods logged)")
-        return {
+        out = {
             "status": self.status,
             "divergence": self.divergence,
             "converged": converged,
@@ -245,6 +270,16 @@ class Result:
             "real_time_factor": (sim_time / self.wall_time) if self.wall_time > 0 else None,
             "notes": notes,
         }
+        if self.rotor_thrust is not None:  # only runs flown on rotors: the ideal summary stays as it was
+            out["actuation"] = self.actuation
+            out["rotor_saturated_periods"] = int(self.rotor_saturated.sum())
+            out["rotor_saturated_count"] = [int(((self.rotor_saturation >> i) & 1).sum())
+                                            for i in range(self.rotor_thrust.shape[1])]
+            out["rotor_thrust_range_n"] = ([float(self.rotor_thrust.min()), float(self.rotor_thrust.max())]
+                                           if n_rows else None)
+            if self.rotor_saturated.any():
+                notes.append("rotor thrusts saturated (rotor_saturation logged per rotor)")
+        return out
 
 
 def check_state(chi, dchi, names):
