@@ -134,7 +134,12 @@ def test_generated_directory_is_current(model_file, tmp_path):
 
 
 def test_every_bundled_model_is_bundled_and_checked():
-    assert [p.name for p in BUNDLED] == ["borinot.toml", "pelican_2dof.toml"]
+    """Every model file of the package has its committed generated/<name> (which the golden test above checks)."""
+    from derive.urdf import load_source
+
+    assert [p.name for p in BUNDLED] == ["borinot.toml", "pelican_2dof.toml", "pelican_2dof_quadx.toml"]
+    for model_file in BUNDLED:
+        assert (GENERATED / load_source(model_file)[0].name / "MANIFEST.json").is_file(), model_file
 
 
 def test_derivation_is_byte_identical_across_runs_and_hash_seeds(tmp_path):
