@@ -469,7 +469,7 @@ def urdf_document(path, *, name: str | None = None, end_effector: str | None = N
 # --------------------------------------------------------------------------- model files that refer to URDF
 
 #: Sections of a model file with ``urdf = ...`` that are the project's own and kept as written.
-_KEPT = ("name", "environment", "scenario", "gains", "limits", "controller", "actuator")
+_KEPT = ("name", "environment", "scenario", "gains", "limits", "controller", "actuator", "rotor")
 _EE_URDF_KEYS = {"link", "origin_xyz", "origin_rpy"}
 _ARM_KEYS = {"urdf", "mount_xyz", "mount_rpy"}
 

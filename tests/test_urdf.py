@@ -333,12 +333,14 @@ def test_bundled_borinot_is_the_copied_urdf_with_its_base_com():
 
 
 def test_bundled_borinot_flies_its_scenario_to_the_target():
-    """The 60 s reach of 0.5 m with its own gains, in C: converged, under 1 cm after 40 s, attitude within 1 mrad."""
+    """The 60 s reach of 0.5 m with its own gains, in C on its rotors: converged, under 1 cm after 40 s, attitude within 1 mrad."""
     from amv_codegen import sim
     from amv_codegen.runtime.model import load_model
 
-    res = sim.run(model=load_model(REPO_ROOT / "generated" / "borinot"))
-    assert res.status == "ok"
+    model = load_model(REPO_ROOT / "generated" / "borinot")
+    res = sim.run(model=model)  # on its six rotors (the default for a model with [[rotor]] tables)
+    assert res.status == "ok" and model.rotor_count == 6 and res.rotor_thrust.shape == (len(res.t), 6)
+    assert res.rotor_thrust.min() >= 0.0 and res.rotor_thrust.max() <= 10.0
     assert np.linalg.norm(res.ee_pos_err[0]) == pytest.approx(0.5, abs=1e-3)
     s = res.summary()
     assert s["converged"] and s["time_below_1cm_s"] < 40.0

@@ -1197,3 +1197,148 @@ int amv_borinot_ctrl_step_packed(const double* params, long n_params, double* ct
     amv_borinot_command_pack(&c, out);
     return rc;
 }
+
+/* ------------------------------------------------------------------ rotors (docs/rotors.md) */
+
+/* A (AMV_BORINOT_NR x 4, column-major): rotor thrusts per unit of [T, tau_x, tau_y, tau_z]. */
+static const double amv_borinot_rotor_A[AMV_BORINOT_NR * 4] = {
+    0.16666666666666674, 0.1666666666666667, 0.1666666666666667, 0.1666666666666667, 0.1666666666666667, 0.1666666666666667,
+    0.900900900900901, 1.801801801801802, 0.9009009009009007, -0.9009009009009007, -1.801801801801802, -0.9009009009009007,
+    -1.560403208188996, -3.46479113886077e-16, 1.560403208188996, 1.5604032081889956, 1.732395569430385e-16, -1.560403208188996,
+    -9.861932938856018, 9.86193293885602, -9.861932938856018, 9.861932938856018, -9.861932938856018, 9.861932938856013,
+};
+/* W (6 x AMV_BORINOT_NR, column-major): body wrench per newton of each rotor. */
+static const double amv_borinot_rotor_W[6 * AMV_BORINOT_NR] = {
+    0.0, 0.0, 1.0, 0.0925, -0.160215, -0.0169,
+    0.0, 0.0, 1.0, 0.185, 0.0, 0.0169,
+    0.0, 0.0, 1.0, 0.0925, 0.160215, -0.0169,
+    0.0, 0.0, 1.0, -0.0925, 0.160215, 0.0169,
+    0.0, 0.0, 1.0, -0.185, 0.0, -0.0169,
+    0.0, 0.0, 1.0, -0.0925, -0.160215, 0.0169,
+};
+static const double amv_borinot_rotor_lo[AMV_BORINOT_NR] = { 0.0, 0.0, 0.0, 0.0, 0.0, 0.0 }; /* N, thrust_min */
+static const double amv_borinot_rotor_hi[AMV_BORINOT_NR] = { 10.0, 10.0, 10.0, 10.0, 10.0, 10.0 }; /* N, thrust_max */
+/* N, thrust_max + 15 % of the range: the bound of the yaw desaturation */
+static const double amv_borinot_rotor_hi_yaw[AMV_BORINOT_NR] = { 11.5, 11.5, 11.5, 11.5, 11.5, 11.5 };
+static const double amv_borinot_rotor_cf[AMV_BORINOT_NR] = { 4.1384e-06, 4.1384e-06, 4.1384e-06, 4.1384e-06, 4.1384e-06, 4.1384e-06 }; /* N s^2/rad^2 */
+
+/* The step k along v that brings f towards [lo, hi]: the sum of the most negative and the most
+ * positive of the steps (bound - f_i) / v_i of the rotors out of range (0 when none is). */
+static double amv_borinot_rotor_gain(const double* v, const double* f, const double* hi)
+{
+    double k_min = 0.0, k_max = 0.0, k;
+    int i;
+    for (i = 0; i < AMV_BORINOT_NR; ++i) {
+        if (f[i] < amv_borinot_rotor_lo[i]) { /* the range test first: the usual case is within it */
+            if (fabs(v[i]) < 1e-9) continue;
+            k = (amv_borinot_rotor_lo[i] - f[i]) / v[i];
+        } else if (f[i] > hi[i]) {
+            if (fabs(v[i]) < 1e-9) continue;
+            k = (hi[i] - f[i]) / v[i];
+        } else {
+            continue;
+        }
+        if (k < k_min) k_min = k;
+        if (k > k_max) k_max = k;
+    }
+    return k_min + k_max;
+}
+
+/* f moved along column j of A by the gain, then by half of the new gain; reduce_only: never a positive step. */
+static void amv_borinot_rotor_desaturate(double* f, int j, const double* hi, int reduce_only)
+{
+    const double* v = amv_borinot_rotor_A + AMV_BORINOT_NR * j;
+    double share = 1.0, k;
+    int pass, i;
+    for (pass = 0; pass < 2; ++pass) {
+        k = amv_borinot_rotor_gain(v, f, hi);
+        if (k == 0.0 || (reduce_only && k > 0.0)) return; /* within limits: the second pass would add 0 too */
+        k = share * k;
+        for (i = 0; i < AMV_BORINOT_NR; ++i) f[i] = f[i] + k * v[i];
+        share = 0.5;
+    }
+}
+
+int amv_borinot_rotor_allocate(const double* cmd, double* f, unsigned long* saturated)
+{
+    const double* A = amv_borinot_rotor_A;
+    unsigned long mask = 0;
+    int i;
+    if (!cmd || !f) return AMV_BORINOT_STATUS_BAD_ARGUMENT;
+    for (i = 0; i < AMV_BORINOT_NR; ++i) {
+        const double raw = A[i] * cmd[0] + A[AMV_BORINOT_NR + i] * cmd[1] + A[2 * AMV_BORINOT_NR + i] * cmd[2]
+                           + A[3 * AMV_BORINOT_NR + i] * cmd[3];
+        if (raw < amv_borinot_rotor_lo[i] || raw > amv_borinot_rotor_hi[i]) mask |= 1UL << i;
+        f[i] = A[i] * cmd[0] + A[AMV_BORINOT_NR + i] * cmd[1] + A[2 * AMV_BORINOT_NR + i] * cmd[2]; /* no yaw yet */
+    }
+    amv_borinot_rotor_desaturate(f, 0, amv_borinot_rotor_hi, 1); /* thrust: reduce only (airmode off) */
+    amv_borinot_rotor_desaturate(f, 1, amv_borinot_rotor_hi, 0); /* roll */
+    amv_borinot_rotor_desaturate(f, 2, amv_borinot_rotor_hi, 0); /* pitch */
+    for (i = 0; i < AMV_BORINOT_NR; ++i) f[i] = f[i] + A[3 * AMV_BORINOT_NR + i] * cmd[3]; /* yaw, last */
+    amv_borinot_rotor_desaturate(f, 3, amv_borinot_rotor_hi_yaw, 0);
+    amv_borinot_rotor_desaturate(f, 0, amv_borinot_rotor_hi, 1); /* the yaw headroom comes out of the thrust */
+    for (i = 0; i < AMV_BORINOT_NR; ++i) {
+        if (f[i] < amv_borinot_rotor_lo[i]) f[i] = amv_borinot_rotor_lo[i];
+        if (f[i] > amv_borinot_rotor_hi[i]) f[i] = amv_borinot_rotor_hi[i];
+    }
+    if (saturated) *saturated = mask;
+    return 0;
+}
+
+void amv_borinot_rotor_wrench(const double* f, double* wrench)
+{
+    int r, i;
+    for (r = 0; r < 6; ++r) {
+        double s = 0.0;
+        for (i = 0; i < AMV_BORINOT_NR; ++i) s += amv_borinot_rotor_W[6 * i + r] * f[i];
+        wrench[r] = s;
+    }
+}
+
+void amv_borinot_rotor_speed(const double* f, double* omega)
+{
+    int i;
+    for (i = 0; i < AMV_BORINOT_NR; ++i) omega[i] = sqrt((f[i] > 0.0 ? f[i] : 0.0) / amv_borinot_rotor_cf[i]);
+}
+
+int amv_borinot_ctrl_step_rotors(const amv_borinot_params* p, amv_borinot_ctrl_state* st, const amv_borinot_measurement* m,
+                            const amv_borinot_target* t, amv_borinot_command* out, double* f, unsigned long* saturated)
+{
+    int rc;
+    if (!f) return AMV_BORINOT_STATUS_BAD_ARGUMENT;
+    rc = amv_borinot_ctrl_step(p, st, m, t, out);
+    if (rc == AMV_BORINOT_STATUS_BAD_ARGUMENT) return rc;
+    if (rc < 0) { /* numerical failure: the rotors get the safe command's thrusts, never garbage */
+        amv_borinot_command safe;
+        amv_borinot_safe_command(p, st, &safe);
+        amv_borinot_rotor_allocate(safe.commands, f, saturated);
+        return rc;
+    }
+    amv_borinot_rotor_allocate(out->commands, f, saturated);
+    return rc;
+}
+
+int amv_borinot_ctrl_step_rotors_packed(const double* params, long n_params, double* ctrl_state, const double* chi,
+                                   const double* dchi, const double* target, double* out, double* rotor_out)
+{
+    double f[AMV_BORINOT_NR];
+    unsigned long mask = 0;
+    int rc, i;
+    if (!rotor_out) return AMV_BORINOT_STATUS_BAD_ARGUMENT;
+    rc = amv_borinot_ctrl_step_packed(params, n_params, ctrl_state, chi, dchi, target, out);
+    if (rc == AMV_BORINOT_STATUS_BAD_ARGUMENT) return rc;
+    if (rc < 0) {
+        amv_borinot_params p;
+        amv_borinot_ctrl_state st;
+        amv_borinot_command safe;
+        amv_borinot_params_unpack(&p, params, n_params);
+        amv_borinot_ctrl_state_unpack(&st, ctrl_state);
+        amv_borinot_safe_command(&p, &st, &safe);
+        amv_borinot_rotor_allocate(safe.commands, f, &mask);
+    } else {
+        amv_borinot_rotor_allocate(out + AMV_BORINOT_COMMAND_COMMANDS, f, &mask);
+    }
+    for (i = 0; i < AMV_BORINOT_NR; ++i) rotor_out[i] = f[i];
+    rotor_out[AMV_BORINOT_NR] = (double)mask;
+    return rc;
+}

@@ -382,6 +382,41 @@ int amv_borinot_model_gravity(const amv_borinot_params* p, const double* chi, do
  */
 int amv_borinot_model_fd_commands(const amv_borinot_params* p, const double* chi, const double* sc, const double* dchi, const double* c, double* ddchi);
 
+/* ------------------------------------------------------------------ rotors (docs/rotors.md)
+ * The model's 6 [[rotor]] tables.  The controller keeps commanding [T, tau_x, tau_y, tau_z];
+ * amv_borinot_rotor_allocate maps it to rotor thrusts (N, along each rotor's axis): f = A c (A = the
+ * pseudo-inverse of the [fz, mx, my, mz] rows of W, fixed at derive time),
+ * then sequential desaturation as PX4's with airmode off: thrust only reduced, roll, then pitch,
+ * yaw mixed last (with 15 % headroom above thrust_max, then taken from the thrust), and a
+ * final clip: no thrust ever leaves [thrust_min, thrust_max].  The same arithmetic as
+ * amv_codegen.laws.allocation.allocate. */
+#define AMV_BORINOT_NR 6  /* rotors */
+#define AMV_BORINOT_ROTOR_LATERAL 0  /* 1: some rotor axis has a component along x_B or y_B */
+
+/* f (AMV_BORINOT_NR, N) = the allocation of cmd = [T, tau_x, tau_y, tau_z] (N, N m, body frame);
+ * *saturated (may be NULL): bit i set when rotor i's unconstrained thrust (A cmd)_i lay outside
+ * its limits.  Returns 0, or AMV_BORINOT_STATUS_BAD_ARGUMENT (-2) if cmd or f is NULL. */
+int amv_borinot_rotor_allocate(const double* cmd, double* f, unsigned long* saturated);
+
+/* wrench (6) = W f: [fx, fy, fz (N), mx, my, mz (N m)] in B about its origin, of thrusts f (AMV_BORINOT_NR). */
+void amv_borinot_rotor_wrench(const double* f, double* wrench);
+
+/* omega (AMV_BORINOT_NR, rad/s) = sqrt(max(f, 0) / c_f) of thrusts f (AMV_BORINOT_NR, N). */
+void amv_borinot_rotor_speed(const double* f, double* omega);
+
+/* One control period with rotor outputs: amv_borinot_ctrl_step, then f (AMV_BORINOT_NR, N) = the allocation of
+ * out->commands.  The fail-safe applies to the rotors: for a refused input (status > 0) out is the
+ * safe command and f its allocation (hover thrusts within limits); for a numerical failure
+ * (status < 0) f is the allocation of the safe command as well (out is incomplete).  Returns what
+ * amv_borinot_ctrl_step returns, or AMV_BORINOT_STATUS_BAD_ARGUMENT (-2) if f is NULL. */
+int amv_borinot_ctrl_step_rotors(const amv_borinot_params* p, amv_borinot_ctrl_state* st, const amv_borinot_measurement* m,
+                            const amv_borinot_target* t, amv_borinot_command* out, double* f, unsigned long* saturated);
+
+/* amv_borinot_ctrl_step_rotors on packed arrays (as amv_borinot_ctrl_step_packed); rotor_out (AMV_BORINOT_NR + 1):
+ * the thrusts, then the saturation mask as a number. */
+int amv_borinot_ctrl_step_rotors_packed(const double* params, long n_params, double* ctrl_state, const double* chi,
+                                   const double* dchi, const double* target, double* out, double* rotor_out);
+
 #ifdef __cplusplus
 } /* extern "C" */
 #endif

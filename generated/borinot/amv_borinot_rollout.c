@@ -272,3 +272,223 @@ int amv_borinot_rollout_packed(const double* params, long n_params, const double
     amv_borinot_sim_pack(&s, sim);
     return rc;
 }
+
+/* ------------------------------------------------------------------ rotor plant (docs/rotors.md) */
+#define AMV_BORINOT_ROTOR_NQ (AMV_BORINOT_NQ + AMV_BORINOT_NR) /* the integrator's state: [chi; integral of f], [dchi; f] */
+#define AMV_BORINOT_ROTOR_NSC AMV_BORINOT_NSC
+
+/* 1 / time_constant per rotor (0: no lag, the thrust is its command). */
+static const double amv_borinot_rotor_inv_tau[AMV_BORINOT_NR] = { 200.0, 200.0, 200.0, 200.0, 200.0, 200.0 };
+/* N: the thrust limits (as in the controller's allocation), which the lagged thrusts are clipped to. */
+static const double amv_borinot_rotor_f_lo[AMV_BORINOT_NR] = { 0.0, 0.0, 0.0, 0.0, 0.0, 0.0 };
+static const double amv_borinot_rotor_f_hi[AMV_BORINOT_NR] = { 10.0, 10.0, 10.0, 10.0, 10.0, 10.0 };
+
+/* The angles of the extended state are those of chi: the same sines and cosines. */
+static void amv_borinot_rotor_stage_sc(const double* x0, const double* sc0, const double* x, double* sc)
+{
+    amv_borinot_stage_sc(x0, sc0, x, sc);
+}
+
+/* The extended plant: a = [ddchi under the rotor wrench W f, (f_cmd - f) / tau] with f = v[NQ..],
+ * c = [f_cmd (AMV_BORINOT_NR); joint torques (AMV_BORINOT_NJ)].  No rotor pushes along x_B or y_B, so W f
+ * enters as the ideal command [fz, mx, my, mz] (the closed loop's fd_commands kernel). */
+static int amv_borinot_rotor_model_fd_commands(const amv_borinot_params* p, const double* x, const double* sc, const double* v,
+                                          const double* c, double* a)
+{
+    double u[AMV_BORINOT_NU], w[6];
+    int i;
+    amv_borinot_rotor_wrench(v + AMV_BORINOT_NQ, w);
+    for (i = 0; i < 4; ++i) u[i] = w[2 + i];
+    for (i = 0; i < AMV_BORINOT_NJ; ++i) u[4 + i] = c[AMV_BORINOT_NR + i];
+    if (amv_borinot_model_fd_commands(p, x, sc, v, u, a)) return -1;
+    for (i = 0; i < AMV_BORINOT_NR; ++i) a[AMV_BORINOT_NQ + i] = (c[i] - v[AMV_BORINOT_NQ + i]) * amv_borinot_rotor_inv_tau[i];
+    return 0;
+}
+
+/* One integrator step of the extended state (the registry's C bodies on [chi; F], [dchi; f]);
+ * sc0 = amv_borinot_angles_sc(chi) or NULL. */
+static int amv_borinot_rotor_integrate(const amv_borinot_params* p, int method, const double* c, double h, const double* sc0,
+                                  double* chi, double* dchi)
+{
+    double a1[AMV_BORINOT_ROTOR_NQ], sc_own[AMV_BORINOT_NSC];
+    const double* sc = sc0;
+    int i;
+    if (!sc) {
+        amv_borinot_angles_sc(chi, sc_own);
+        sc = sc_own;
+    }
+    if (amv_borinot_rotor_model_fd_commands(p, chi, sc, dchi, c, a1)) return -1;
+    if (method == AMV_BORINOT_RK4) {
+        double c2[AMV_BORINOT_ROTOR_NQ], v2[AMV_BORINOT_ROTOR_NQ], a2[AMV_BORINOT_ROTOR_NQ], c3[AMV_BORINOT_ROTOR_NQ], v3[AMV_BORINOT_ROTOR_NQ], a3[AMV_BORINOT_ROTOR_NQ];
+        double c4[AMV_BORINOT_ROTOR_NQ], v4[AMV_BORINOT_ROTOR_NQ], a4[AMV_BORINOT_ROTOR_NQ], scs[AMV_BORINOT_ROTOR_NSC];
+        const double h2 = 0.5 * h, h6 = h / 6.0;
+        for (i = 0; i < AMV_BORINOT_ROTOR_NQ; ++i) {
+            c2[i] = chi[i] + h2 * dchi[i];
+            v2[i] = dchi[i] + h2 * a1[i];
+        }
+        amv_borinot_rotor_stage_sc(chi, sc, c2, scs);
+        if (amv_borinot_rotor_model_fd_commands(p, c2, scs, v2, c, a2)) return -1;
+        for (i = 0; i < AMV_BORINOT_ROTOR_NQ; ++i) {
+            c3[i] = chi[i] + h2 * v2[i];
+            v3[i] = dchi[i] + h2 * a2[i];
+        }
+        amv_borinot_rotor_stage_sc(chi, sc, c3, scs);
+        if (amv_borinot_rotor_model_fd_commands(p, c3, scs, v3, c, a3)) return -1;
+        for (i = 0; i < AMV_BORINOT_ROTOR_NQ; ++i) {
+            c4[i] = chi[i] + h * v3[i];
+            v4[i] = dchi[i] + h * a3[i];
+        }
+        amv_borinot_rotor_stage_sc(chi, sc, c4, scs);
+        if (amv_borinot_rotor_model_fd_commands(p, c4, scs, v4, c, a4)) return -1;
+        for (i = 0; i < AMV_BORINOT_ROTOR_NQ; ++i) {
+            chi[i] = chi[i] + h6 * (dchi[i] + 2.0 * (v2[i] + v3[i]) + v4[i]);
+            dchi[i] = dchi[i] + h6 * (a1[i] + 2.0 * (a2[i] + a3[i]) + a4[i]);
+        }
+    } else if (method == AMV_BORINOT_EULER) {
+        for (i = 0; i < AMV_BORINOT_ROTOR_NQ; ++i) {
+            chi[i] = chi[i] + h * dchi[i];
+            dchi[i] = dchi[i] + h * a1[i];
+        }
+    } else {
+        for (i = 0; i < AMV_BORINOT_ROTOR_NQ; ++i) {
+            dchi[i] = dchi[i] + h * a1[i];
+            chi[i] = chi[i] + h * dchi[i];
+        }
+    }
+    return 0;
+}
+
+int amv_borinot_rotor_rollout(const amv_borinot_params* p, const amv_borinot_rollout_config* cfg, const amv_borinot_target* t, amv_borinot_sim* s,
+                         amv_borinot_rotor_sim* rs, long max_rows, const amv_borinot_log* log, const amv_borinot_rotor_log* rlog)
+{
+    const int method = (int)cfg->integrator;
+    const double h = cfg->dt;
+    const double Tc = (double)cfg->control_every * cfg->dt;
+    long rows;
+    double sc[AMV_BORINOT_NSC];
+    if (!p || !cfg || !t || !s || !rs || !log || !rlog || max_rows < 0 || cfg->n_periods < 1 || cfg->control_every < 1 ||
+        !(h > 0.0) || method < AMV_BORINOT_RK4 || method > AMV_BORINOT_SEMI_IMPLICIT_EULER ||
+        s->k < 0) {
+        return AMV_BORINOT_STOP_BAD_ARGUMENT;
+    }
+    amv_borinot_angles_sc(s->chi, sc);
+    for (rows = 0; rows < max_rows; ++rows) {
+        amv_borinot_measurement m;
+        amv_borinot_command c;
+        double x[AMV_BORINOT_ROTOR_NQ], v[AMV_BORINOT_ROTOR_NQ], cr[AMV_BORINOT_NR + AMV_BORINOT_NJ], fc[AMV_BORINOT_NR], w[6];
+        unsigned long mask = 0;
+        const long k = s->k;
+        double sum = 0.0;
+        long j;
+        int i, why;
+        if (k >= cfg->n_periods) return AMV_BORINOT_STOP_DONE;
+        if (k >= log->capacity) return AMV_BORINOT_STOP_BAD_ARGUMENT;
+        for (i = 0; i < AMV_BORINOT_NQ; ++i) {
+            m.chi[i] = s->chi[i];
+            m.dchi[i] = s->dchi[i];
+        }
+        why = amv_borinot_ctrl_step_sc(p, &s->ctrl, &m, sc, t, &c);
+        if (why < 0) return AMV_BORINOT_STOP_NUMERICAL_ERROR;
+        amv_borinot_rotor_allocate(c.commands, fc, &mask);
+        if (!rs->started) { /* the motors start at their first commanded thrust */
+            for (i = 0; i < AMV_BORINOT_NR; ++i) rs->f[i] = fc[i];
+            rs->started = 1;
+        }
+        for (i = 0; i < AMV_BORINOT_NR; ++i) {
+            if (amv_borinot_rotor_inv_tau[i] == 0.0) rs->f[i] = fc[i]; /* no lag: the thrust is its command */
+        }
+        amv_borinot_write_row(p, log, k, (double)k * Tc, s, sc, &c);
+        amv_borinot_rotor_wrench(rs->f, w);
+        for (i = 0; i < AMV_BORINOT_NR; ++i) {
+            if (rlog->rotor_thrust) rlog->rotor_thrust[AMV_BORINOT_NR * k + i] = rs->f[i];
+            if (rlog->rotor_thrust_cmd) rlog->rotor_thrust_cmd[AMV_BORINOT_NR * k + i] = fc[i];
+        }
+        if (rlog->rotor_saturation) rlog->rotor_saturation[k] = mask;
+        if (rlog->achieved_wrench) {
+            for (i = 0; i < 6; ++i) rlog->achieved_wrench[6 * k + i] = w[i];
+        }
+        s->k = k + 1;
+        if (why > 0) return AMV_BORINOT_STOP_INPUT_REFUSED; /* the row holds the safe command */
+        if (k == cfg->n_periods - 1) return AMV_BORINOT_STOP_DONE;
+        for (i = 0; i < AMV_BORINOT_NU; ++i) sum += c.commands[i];
+        if (!isfinite(sum)) return AMV_BORINOT_STOP_NONFINITE_COMMAND;
+        for (i = 0; i < AMV_BORINOT_NR; ++i) cr[i] = fc[i];
+        for (i = 0; i < AMV_BORINOT_NJ; ++i) cr[AMV_BORINOT_NR + i] = c.commands[4 + i];
+        for (j = 0; j < cfg->control_every; ++j) {
+            for (i = 0; i < AMV_BORINOT_NQ; ++i) {
+                x[i] = s->chi[i];
+                v[i] = s->dchi[i];
+            }
+            for (i = 0; i < AMV_BORINOT_NR; ++i) {
+                x[AMV_BORINOT_NQ + i] = 0.0;
+                v[AMV_BORINOT_NQ + i] = rs->f[i];
+            }
+            /* the first step starts at the measured state, whose sines and cosines are in sc */
+            if (amv_borinot_rotor_integrate(p, method, cr, h, j == 0 ? sc : 0, x, v)) return AMV_BORINOT_STOP_NUMERICAL_ERROR;
+            for (i = 0; i < AMV_BORINOT_NQ; ++i) {
+                s->chi[i] = x[i];
+                s->dchi[i] = v[i];
+            }
+            for (i = 0; i < AMV_BORINOT_NR; ++i) { /* clipped to the limits after every step */
+                const double f = v[AMV_BORINOT_NQ + i];
+                rs->f[i] = f < amv_borinot_rotor_f_lo[i] ? amv_borinot_rotor_f_lo[i] : (f > amv_borinot_rotor_f_hi[i] ? amv_borinot_rotor_f_hi[i] : f);
+            }
+        }
+        amv_borinot_angles_sc(s->chi, sc);
+        why = amv_borinot_check_state(cfg, s->chi, s->dchi, sc);
+        if (why >= 0) return why;
+    }
+    return (s->k >= cfg->n_periods) ? AMV_BORINOT_STOP_DONE : AMV_BORINOT_STOP_PAUSED;
+}
+
+int amv_borinot_rotor_rollout_packed(const double* params, long n_params, const double* config, const double* target,
+                                double* sim, double* rotor_sim, long max_rows, void* const* log,
+                                void* const* rotor_log, long log_capacity)
+{
+    amv_borinot_params p;
+    amv_borinot_rollout_config cfg;
+    amv_borinot_target t;
+    amv_borinot_sim s;
+    amv_borinot_rotor_sim rs;
+    amv_borinot_log lg;
+    amv_borinot_rotor_log rl;
+    int rc, i;
+    if (!params || !config || !target || !sim || !rotor_sim || !log || !rotor_log) return AMV_BORINOT_STOP_BAD_ARGUMENT;
+    if (amv_borinot_params_unpack(&p, params, n_params)) return AMV_BORINOT_STOP_BAD_ARGUMENT;
+    amv_borinot_rollout_config_unpack(&cfg, config);
+    amv_borinot_target_unpack(&t, target);
+    amv_borinot_sim_unpack(&s, sim);
+    for (i = 0; i < AMV_BORINOT_NR; ++i) rs.f[i] = rotor_sim[i];
+    rs.started = rotor_sim[AMV_BORINOT_NR] != 0.0;
+    lg.t = (double*)log[AMV_BORINOT_LOG_T];
+    lg.chi = (double*)log[AMV_BORINOT_LOG_CHI];
+    lg.dchi = (double*)log[AMV_BORINOT_LOG_DCHI];
+    lg.gamma_r = (double*)log[AMV_BORINOT_LOG_GAMMA_R];
+    lg.thrust = (double*)log[AMV_BORINOT_LOG_THRUST];
+    lg.body_moment = (double*)log[AMV_BORINOT_LOG_BODY_MOMENT];
+    lg.joint_torque = (double*)log[AMV_BORINOT_LOG_JOINT_TORQUE];
+    lg.ee_pos = (double*)log[AMV_BORINOT_LOG_EE_POS];
+    lg.ee_euler = (double*)log[AMV_BORINOT_LOG_EE_EULER];
+    lg.dls_active = (int*)log[AMV_BORINOT_LOG_DLS_ACTIVE];
+    lg.saturation = (unsigned long*)log[AMV_BORINOT_LOG_SATURATION];
+    lg.integrals = (double*)log[AMV_BORINOT_LOG_INTEGRALS];
+    lg.capacity = log_capacity;
+    rl.rotor_thrust = (double*)rotor_log[0];
+    rl.rotor_thrust_cmd = (double*)rotor_log[1];
+    rl.rotor_saturation = (unsigned long*)rotor_log[2];
+    rl.achieved_wrench = (double*)rotor_log[3];
+    rc = amv_borinot_rotor_rollout(&p, &cfg, &t, &s, &rs, max_rows, &lg, &rl);
+    amv_borinot_sim_pack(&s, sim);
+    for (i = 0; i < AMV_BORINOT_NR; ++i) rotor_sim[i] = rs.f[i];
+    rotor_sim[AMV_BORINOT_NR] = rs.started ? 1.0 : 0.0;
+    return rc;
+}
+
+int amv_borinot_rotor_rollout_batch(const double* params, long n_params, const double* config, const double* target,
+                               double* sim, long max_rows, void* const* log, long log_capacity)
+{
+    void* rotor_log[4] = { 0 }; /* a batch keeps the final rotor state only */
+    if (!sim) return AMV_BORINOT_STOP_BAD_ARGUMENT;
+    return amv_borinot_rotor_rollout_packed(params, n_params, config, target, sim, sim + AMV_BORINOT_SIM_SIZE, max_rows,
+                                       log, rotor_log, log_capacity);
+}

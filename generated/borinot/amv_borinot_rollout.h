@@ -151,6 +151,47 @@ void amv_borinot_sim_unpack(amv_borinot_sim* d, const double* v);
 void amv_borinot_sim_pack(const amv_borinot_sim* d, double* v);
 void amv_borinot_rollout_config_unpack(amv_borinot_rollout_config* d, const double* v);
 
+/* ------------------------------------------------------------------ rotor plant (docs/rotors.md)
+ * amv_borinot_rotor_rollout: the loop above with the commands allocated to the AMV_BORINOT_NR rotors
+ * (amv_borinot_rotor_allocate) and the plant driven by the achieved rotor thrusts f: each a state with
+ * df/dt = (f_cmd - f) / time_constant (f = f_cmd without lag), carried in the integrator's rate
+ * vector so that the chosen integrator advances it with the body, clipped to [thrust_min,
+ * thrust_max] after every step.  At the first period the motors start at their commanded thrust.
+ * The wrench W f enters as the ideal command [fz, mx, my, mz] (AMV_BORINOT_ROTOR_LATERAL = 0) or, for
+ * rotors pushing along x_B or y_B, as a body wrench through the forward_dynamics kernel (the loop
+ * then links amv_borinot_forward_dynamics.c as well). */
+
+/* Rotor plant state: the achieved thrusts and whether the motors have started; packed as
+ * AMV_BORINOT_NR + 1 doubles [f; started]. */
+typedef struct {
+    double f[AMV_BORINOT_NR];  /* N: achieved rotor thrusts */
+    int started;  /* 0 before the first period (f then takes its first command) */
+} amv_borinot_rotor_sim;
+
+/* Rotor log buffers (amv_codegen.contract.layouts.ROTOR_LOG_FIELDS), `capacity` rows of the
+ * main log; any pointer may be NULL. */
+typedef struct {
+    double* rotor_thrust;  /* nr per row, N: achieved rotor thrusts (the lagged motor states) at t */
+    double* rotor_thrust_cmd;  /* nr per row, N: allocated thrust commands of the period, within limits */
+    unsigned long* rotor_saturation;  /* 1 per row, 1: bit i: rotor i's unconstrained allocation lay outside its limits */
+    double* achieved_wrench;  /* 6 per row, N, N m (body frame): W f of the achieved thrusts: [fx, fy, fz, mx, my, mz] about B's origin */
+} amv_borinot_rotor_log;
+
+int amv_borinot_rotor_rollout(const amv_borinot_params* p, const amv_borinot_rollout_config* cfg, const amv_borinot_target* t, amv_borinot_sim* s,
+                         amv_borinot_rotor_sim* rs, long max_rows, const amv_borinot_log* log, const amv_borinot_rotor_log* rlog);
+
+/* amv_borinot_rotor_rollout on flat arrays: as amv_borinot_rollout_packed, plus rotor_sim (AMV_BORINOT_NR + 1 doubles,
+ * updated in place) and rotor_log (4 pointers in the order of the struct above). */
+int amv_borinot_rotor_rollout_packed(const double* params, long n_params, const double* config, const double* target,
+                                double* sim, double* rotor_sim, long max_rows, void* const* log,
+                                void* const* rotor_log, long log_capacity);
+
+/* amv_borinot_rotor_rollout_packed with the signature of amv_borinot_rollout_packed, for the batch runner
+ * (runtime/csrc/batch.c): sim holds AMV_BORINOT_SIM_SIZE + AMV_BORINOT_NR + 1 doubles (the
+ * packed sim, then the rotor state); no rotor log. */
+int amv_borinot_rotor_rollout_batch(const double* params, long n_params, const double* config, const double* target,
+                               double* sim, long max_rows, void* const* log, long log_capacity);
+
 #ifdef __cplusplus
 } /* extern "C" */
 #endif

@@ -1203,3 +1203,150 @@ int amv_borinot_ctrl_step_packed(const AMV_REAL* params, long n_params, AMV_REAL
     return rc;
 }
 #endif /* AMV_BORINOT_PACKED_API */
+
+/* ------------------------------------------------------------------ rotors (docs/rotors.md) */
+
+/* A (AMV_BORINOT_NR x 4, column-major): rotor thrusts per unit of [T, tau_x, tau_y, tau_z]. */
+static const AMV_REAL amv_borinot_rotor_A[AMV_BORINOT_NR * 4] = {
+    AMV_R(0.16666666666666674), AMV_R(0.1666666666666667), AMV_R(0.1666666666666667), AMV_R(0.1666666666666667), AMV_R(0.1666666666666667), AMV_R(0.1666666666666667),
+    AMV_R(0.900900900900901), AMV_R(1.801801801801802), AMV_R(0.9009009009009007), -AMV_R(0.9009009009009007), -AMV_R(1.801801801801802), -AMV_R(0.9009009009009007),
+    -AMV_R(1.560403208188996), -AMV_R(3.46479113886077e-16), AMV_R(1.560403208188996), AMV_R(1.5604032081889956), AMV_R(1.732395569430385e-16), -AMV_R(1.560403208188996),
+    -AMV_R(9.861932938856018), AMV_R(9.86193293885602), -AMV_R(9.861932938856018), AMV_R(9.861932938856018), -AMV_R(9.861932938856018), AMV_R(9.861932938856013),
+};
+/* W (6 x AMV_BORINOT_NR, column-major): body wrench per newton of each rotor. */
+static const AMV_REAL amv_borinot_rotor_W[6 * AMV_BORINOT_NR] = {
+    AMV_R(0.0), AMV_R(0.0), AMV_R(1.0), AMV_R(0.0925), -AMV_R(0.160215), -AMV_R(0.0169),
+    AMV_R(0.0), AMV_R(0.0), AMV_R(1.0), AMV_R(0.185), AMV_R(0.0), AMV_R(0.0169),
+    AMV_R(0.0), AMV_R(0.0), AMV_R(1.0), AMV_R(0.0925), AMV_R(0.160215), -AMV_R(0.0169),
+    AMV_R(0.0), AMV_R(0.0), AMV_R(1.0), -AMV_R(0.0925), AMV_R(0.160215), AMV_R(0.0169),
+    AMV_R(0.0), AMV_R(0.0), AMV_R(1.0), -AMV_R(0.185), AMV_R(0.0), -AMV_R(0.0169),
+    AMV_R(0.0), AMV_R(0.0), AMV_R(1.0), -AMV_R(0.0925), -AMV_R(0.160215), AMV_R(0.0169),
+};
+static const AMV_REAL amv_borinot_rotor_lo[AMV_BORINOT_NR] = { AMV_R(0.0), AMV_R(0.0), AMV_R(0.0), AMV_R(0.0), AMV_R(0.0), AMV_R(0.0) }; /* N, thrust_min */
+static const AMV_REAL amv_borinot_rotor_hi[AMV_BORINOT_NR] = { AMV_R(10.0), AMV_R(10.0), AMV_R(10.0), AMV_R(10.0), AMV_R(10.0), AMV_R(10.0) }; /* N, thrust_max */
+/* N, thrust_max + 15 % of the range: the bound of the yaw desaturation */
+static const AMV_REAL amv_borinot_rotor_hi_yaw[AMV_BORINOT_NR] = { AMV_R(11.5), AMV_R(11.5), AMV_R(11.5), AMV_R(11.5), AMV_R(11.5), AMV_R(11.5) };
+static const AMV_REAL amv_borinot_rotor_cf[AMV_BORINOT_NR] = { AMV_R(4.1384e-06), AMV_R(4.1384e-06), AMV_R(4.1384e-06), AMV_R(4.1384e-06), AMV_R(4.1384e-06), AMV_R(4.1384e-06) }; /* N s^2/rad^2 */
+
+/* The step k along v that brings f towards [lo, hi]: the sum of the most negative and the most
+ * positive of the steps (bound - f_i) / v_i of the rotors out of range (0 when none is). */
+static AMV_REAL amv_borinot_rotor_gain(const AMV_REAL* v, const AMV_REAL* f, const AMV_REAL* hi)
+{
+    AMV_REAL k_min = AMV_R(0.0), k_max = AMV_R(0.0), k;
+    int i;
+    for (i = 0; i < AMV_BORINOT_NR; ++i) {
+        if (f[i] < amv_borinot_rotor_lo[i]) { /* the range test first: the usual case is within it */
+            if (AMV_FABS(v[i]) < AMV_R(1e-9)) continue;
+            k = (amv_borinot_rotor_lo[i] - f[i]) / v[i];
+        } else if (f[i] > hi[i]) {
+            if (AMV_FABS(v[i]) < AMV_R(1e-9)) continue;
+            k = (hi[i] - f[i]) / v[i];
+        } else {
+            continue;
+        }
+        if (k < k_min) k_min = k;
+        if (k > k_max) k_max = k;
+    }
+    return k_min + k_max;
+}
+
+/* f moved along column j of A by the gain, then by half of the new gain; reduce_only: never a positive step. */
+static void amv_borinot_rotor_desaturate(AMV_REAL* f, int j, const AMV_REAL* hi, int reduce_only)
+{
+    const AMV_REAL* v = amv_borinot_rotor_A + AMV_BORINOT_NR * j;
+    AMV_REAL share = AMV_R(1.0), k;
+    int pass, i;
+    for (pass = 0; pass < 2; ++pass) {
+        k = amv_borinot_rotor_gain(v, f, hi);
+        if (k == AMV_R(0.0) || (reduce_only && k > AMV_R(0.0))) return; /* within limits: the second pass would add 0 too */
+        k = share * k;
+        for (i = 0; i < AMV_BORINOT_NR; ++i) f[i] = f[i] + k * v[i];
+        share = AMV_R(0.5);
+    }
+}
+
+int amv_borinot_rotor_allocate(const AMV_REAL* cmd, AMV_REAL* f, unsigned long* saturated)
+{
+    const AMV_REAL* A = amv_borinot_rotor_A;
+    unsigned long mask = 0;
+    int i;
+    if (!cmd || !f) return AMV_BORINOT_STATUS_BAD_ARGUMENT;
+    for (i = 0; i < AMV_BORINOT_NR; ++i) {
+        const AMV_REAL raw = A[i] * cmd[0] + A[AMV_BORINOT_NR + i] * cmd[1] + A[2 * AMV_BORINOT_NR + i] * cmd[2]
+                           + A[3 * AMV_BORINOT_NR + i] * cmd[3];
+        if (raw < amv_borinot_rotor_lo[i] || raw > amv_borinot_rotor_hi[i]) mask |= 1UL << i;
+        f[i] = A[i] * cmd[0] + A[AMV_BORINOT_NR + i] * cmd[1] + A[2 * AMV_BORINOT_NR + i] * cmd[2]; /* no yaw yet */
+    }
+    amv_borinot_rotor_desaturate(f, 0, amv_borinot_rotor_hi, 1); /* thrust: reduce only (airmode off) */
+    amv_borinot_rotor_desaturate(f, 1, amv_borinot_rotor_hi, 0); /* roll */
+    amv_borinot_rotor_desaturate(f, 2, amv_borinot_rotor_hi, 0); /* pitch */
+    for (i = 0; i < AMV_BORINOT_NR; ++i) f[i] = f[i] + A[3 * AMV_BORINOT_NR + i] * cmd[3]; /* yaw, last */
+    amv_borinot_rotor_desaturate(f, 3, amv_borinot_rotor_hi_yaw, 0);
+    amv_borinot_rotor_desaturate(f, 0, amv_borinot_rotor_hi, 1); /* the yaw headroom comes out of the thrust */
+    for (i = 0; i < AMV_BORINOT_NR; ++i) {
+        if (f[i] < amv_borinot_rotor_lo[i]) f[i] = amv_borinot_rotor_lo[i];
+        if (f[i] > amv_borinot_rotor_hi[i]) f[i] = amv_borinot_rotor_hi[i];
+    }
+    if (saturated) *saturated = mask;
+    return 0;
+}
+
+void amv_borinot_rotor_wrench(const AMV_REAL* f, AMV_REAL* wrench)
+{
+    int r, i;
+    for (r = 0; r < 6; ++r) {
+        AMV_REAL s = AMV_R(0.0);
+        for (i = 0; i < AMV_BORINOT_NR; ++i) s += amv_borinot_rotor_W[6 * i + r] * f[i];
+        wrench[r] = s;
+    }
+}
+
+void amv_borinot_rotor_speed(const AMV_REAL* f, AMV_REAL* omega)
+{
+    int i;
+    for (i = 0; i < AMV_BORINOT_NR; ++i) omega[i] = AMV_SQRT((f[i] > AMV_R(0.0) ? f[i] : AMV_R(0.0)) / amv_borinot_rotor_cf[i]);
+}
+
+int amv_borinot_ctrl_step_rotors(const amv_borinot_params* p, amv_borinot_ctrl_state* st, const amv_borinot_measurement* m,
+                            const amv_borinot_target* t, amv_borinot_command* out, AMV_REAL* f, unsigned long* saturated)
+{
+    int rc;
+    if (!f) return AMV_BORINOT_STATUS_BAD_ARGUMENT;
+    rc = amv_borinot_ctrl_step(p, st, m, t, out);
+    if (rc == AMV_BORINOT_STATUS_BAD_ARGUMENT) return rc;
+    if (rc < 0) { /* numerical failure: the rotors get the safe command's thrusts, never garbage */
+        amv_borinot_command safe;
+        amv_borinot_safe_command(p, st, &safe);
+        amv_borinot_rotor_allocate(safe.commands, f, saturated);
+        return rc;
+    }
+    amv_borinot_rotor_allocate(out->commands, f, saturated);
+    return rc;
+}
+#ifdef AMV_BORINOT_PACKED_API
+
+int amv_borinot_ctrl_step_rotors_packed(const AMV_REAL* params, long n_params, AMV_REAL* ctrl_state, const AMV_REAL* chi,
+                                   const AMV_REAL* dchi, const AMV_REAL* target, AMV_REAL* out, AMV_REAL* rotor_out)
+{
+    AMV_REAL f[AMV_BORINOT_NR];
+    unsigned long mask = 0;
+    int rc, i;
+    if (!rotor_out) return AMV_BORINOT_STATUS_BAD_ARGUMENT;
+    rc = amv_borinot_ctrl_step_packed(params, n_params, ctrl_state, chi, dchi, target, out);
+    if (rc == AMV_BORINOT_STATUS_BAD_ARGUMENT) return rc;
+    if (rc < 0) {
+        amv_borinot_params p;
+        amv_borinot_ctrl_state st;
+        amv_borinot_command safe;
+        amv_borinot_params_unpack(&p, params, n_params);
+        amv_borinot_ctrl_state_unpack(&st, ctrl_state);
+        amv_borinot_safe_command(&p, &st, &safe);
+        amv_borinot_rotor_allocate(safe.commands, f, &mask);
+    } else {
+        amv_borinot_rotor_allocate(out + AMV_BORINOT_COMMAND_COMMANDS, f, &mask);
+    }
+    for (i = 0; i < AMV_BORINOT_NR; ++i) rotor_out[i] = f[i];
+    rotor_out[AMV_BORINOT_NR] = (AMV_REAL)mask;
+    return rc;
+}
+#endif /* AMV_BORINOT_PACKED_API */
