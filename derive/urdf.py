@@ -515,6 +515,45 @@ def _resolve(p, rel, element) -> Path:
     return target
 
 
+def _frame_in_base(p, tree: UrdfTree, link: str, lock: dict, element: str) -> np.ndarray:
+    """The 4x4 placement of ``link``'s frame in the root link's frame B; the link must be rigidly attached
+    to the root (fixed or locked joints only), as a rotor is."""
+    if link not in tree.links:
+        raise ModelFileError(p, element, link, f"unknown link (links: {sorted(tree.links)})")
+    parent_joint = {j.child: j for j in tree.joints}
+    T = np.eye(4)
+    here = link
+    while here in parent_joint:
+        j = parent_joint[here]
+        if j.type != "fixed" and j.name not in lock:
+            raise ModelFileError(p, element, link, f"the link moves with joint {j.name!r} ({j.type}): a rotor link "
+                                 "must be fixed to the base")
+        T = j.origin @ _motion(j.type, j.axis, lock.get(j.name, 0.0)) @ T
+        here = j.parent
+    return T
+
+
+def _rotor_tables(p, rotors, tree: UrdfTree, lock: dict) -> list:
+    """``[[rotor]]`` tables with ``link = "..."``: position = that link's origin in B, axis = its z axis
+    (unless the table gives one); the other keys as written."""
+    if not isinstance(rotors, list):
+        return rotors  # the specification refuses it with its own message
+    out = []
+    for i, r in enumerate(rotors):
+        if isinstance(r, dict) and "link" in r:
+            element = f"rotor[{i}].link"
+            if not isinstance(r["link"], str):
+                raise ModelFileError(p, element, r["link"], "expected a link name")
+            if "position" in r:
+                raise ModelFileError(p, f"rotor[{i}].position", r["position"], "give either link or position")
+            T = _frame_in_base(p, tree, r["link"], lock, element)
+            r = {k: v for k, v in r.items() if k != "link"}
+            r["position"] = [float(x) for x in T[:3, 3]]
+            r.setdefault("axis", [float(x) for x in T[:3, 2]])
+        out.append(r)
+    return out
+
+
 def expand_document(data: dict, *, source: str | Path) -> tuple[dict, list[UrdfTree]]:
     """A model document with ``urdf = ...`` or ``[arm]`` expanded into base + chain.
 
@@ -573,6 +612,8 @@ def expand_document(data: dict, *, source: str | Path) -> tuple[dict, list[UrdfT
             continue
         if key == "limits" and isinstance(data[key], dict):
             doc["limits"] = {**doc.get("limits", {}), **data[key]}
+        elif key == "rotor":  # rotors may be placed by URDF links (link = "rotor_0")
+            doc["rotor"] = _rotor_tables(p, data["rotor"], tree, lock)
         else:
             doc[key] = data[key]
     return doc, [tree]

@@ -401,3 +401,49 @@ def test_massless_links_inside_the_chain_are_kept_and_a_massless_tip_is_refused(
     urdf.write_text(_robot(CHAIN + '<link name="tip"/>' + _joint("j2", "revolute", "l1", "tip")))
     with pytest.raises(ModelFileError, match="all massless"):
         load_source(urdf)
+
+
+def test_rotor_tables_placed_by_urdf_links_take_the_link_frames(tmp_path):
+    """iris: [[rotor]] link = "iris__rotor_i" gives position = that fixed link's origin in B and axis = its z axis."""
+    from derive.urdf import load_source
+
+    spins = ["ccw", "ccw", "cw", "cw"]
+    text = f'urdf = "{IRIS.as_posix()}"\n' + "".join(
+        f'\n[[rotor]]\nlink = "iris__rotor_{i}"\nspin = "{spins[i]}"\ntorque_to_thrust = 0.016\nthrust_max = 8.0\n'
+        for i in range(4))
+    f = tmp_path / "iris_rotors.toml"
+    f.write_text(text)
+    spec = load_source(f)[0]
+    got = np.array([r.position for r in spec.rotors])
+    want = np.array([[0.13, -0.22, 0.023], [-0.13, 0.2, 0.023], [0.13, 0.22, 0.023], [-0.13, -0.2, 0.023]])
+    assert np.allclose(got, want, rtol=0.0, atol=1e-15)
+    assert all(np.allclose(r.axis, (0.0, 0.0, 1.0)) for r in spec.rotors)
+    from amv_codegen.spec.model import rotor_wrench_matrix
+
+    W = rotor_wrench_matrix(spec.rotors)  # rotor 0 ccw: reaction moment -kappa f axis
+    assert np.allclose(W[3:, 0], np.cross(want[0], [0.0, 0.0, 1.0]) - 0.016 * np.array([0.0, 0.0, 1.0]))
+
+
+@pytest.mark.parametrize("table, match", [
+    ('link = "no_such_link"', r"rotor\[0\]\.link.*unknown link"),
+    ('link = "iris__rotor_0"\nposition = [0.0, 0.0, 0.0]', r"rotor\[0\]\.position.*either link or position"),
+])
+def test_rotor_link_errors_are_one_line(tmp_path, table, match):
+    from derive.urdf import load_source
+    from amv_codegen.spec.model import ModelFileError
+
+    f = tmp_path / "bad_rotor.toml"
+    f.write_text(f'urdf = "{IRIS.as_posix()}"\n\n[[rotor]]\n{table}\nspin = "ccw"\ntorque_to_thrust = 0.016\nthrust_max = 8.0\n')
+    with pytest.raises(ModelFileError, match=match):
+        load_source(f)
+
+
+def test_a_rotor_on_a_moving_link_is_refused(tmp_path):
+    from derive.urdf import load_source
+    from amv_codegen.spec.model import ModelFileError
+
+    f = tmp_path / "borinot_rotor_on_arm.toml"
+    f.write_text(f'urdf = "{BORINOT.as_posix()}"\n\n[[rotor]]\nlink = "flying_arm_2__ee"\nspin = "ccw"\n'
+                 'torque_to_thrust = 0.016\nthrust_max = 8.0\n')
+    with pytest.raises(ModelFileError, match=r"rotor\[0\]\.link.*moves with joint"):
+        load_source(f)

@@ -127,7 +127,9 @@ SECTIONS: dict[str, tuple[str, tuple[Key, ...]]] = {
     "rotor": ("One `[[rotor]]` per rotor. With rotors the simulator flies them by default (`--actuation rotors`): "
               "the controller's [thrust, tau_x, tau_y, tau_z] is allocated to rotor thrusts, saturated, lagged and "
               "applied (docs/rotors.md). Column i of the wrench matrix W is [axis; position x axis + s kappa axis], "
-              "s = -1 for \"ccw\", +1 for \"cw\".", (
+              "s = -1 for \"ccw\", +1 for \"cw\". In a model file with `urdf = ...`, `link = \"NAME\"` "
+              "instead of `position` places the rotor at that link's frame (fixed to the base): position = its origin "
+              "in B, axis = its z axis unless given.", (
         Key("position", "3 numbers", "m", _NO_DEFAULT, f"each within +-{L:g} m", "rotor centre in B"),
         Key("axis", "3 numbers", "1", "[0.0, 0.0, 1.0]", "non-zero (normalised); not all in the x-y plane of B",
             "thrust direction in B"),
