@@ -1,0 +1,163 @@
+"""A sweep resolved against its model: every run's parameters, the chunks, the spec hash (:func:`plan_sweep`).
+
+The plan is made once, in the client: the design's values of every run
+(:mod:`amv_codegen.sweep.design`) and the base configuration (the model's
+sections, then the spec's scenario file, then its duration and dt).  The
+workers get the values of their chunk, never a seed, so a run's parameters
+do not depend on the chunking or the backend.
+
+The spec hash (:attr:`SweepPlan.spec_hash`) covers what decides the results:
+the specification as read, the resolved base configuration, the model's
+``MANIFEST.json`` (which holds the sha256 of every generated file) and the
+format of the output; an output directory is resumed only by a plan of the
+same hash.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import asdict, dataclass, replace
+from pathlib import Path
+
+import numpy as np
+
+from amv_codegen.runtime.model import load_model
+from amv_codegen.spec.config import ConfigError, SimConfig, config_from_spec, load_config
+from amv_codegen.sweep.chunk import ChunkJob, bind, manifest_sha256, run_inputs
+from amv_codegen.sweep.design import design_values
+from amv_codegen.sweep.spec import SweepSpec
+
+__all__ = ["SweepPlan", "plan_sweep", "FORMAT_VERSION"]
+
+#: Version of the output layout (part of the spec hash: a new layout never resumes an old directory).
+FORMAT_VERSION = 1
+
+
+@dataclass(frozen=True)
+class SweepPlan:
+    """Everything needed to run and store a sweep.
+
+    Attributes
+    ----------
+    spec : SweepSpec
+    model : Model
+        Loaded in the client (the workers load their own from ``model_dir``).
+    model_dir : str
+    manifest_sha256 : str
+    config : SimConfig
+        Base configuration of every run.
+    bindings : tuple of Binding
+    values : tuple of ndarray
+        Per parameter, shape (N,) or (N, size).
+    n_runs : int
+    chunk_size : int
+    every_rows : int
+        Rows between kept time-series samples (0: none).
+    n_periods : int
+        Rows of a finished run.
+    spec_hash : str
+    """
+
+    spec: SweepSpec
+    model: object
+    model_dir: str
+    manifest_sha256: str
+    config: SimConfig
+    bindings: tuple
+    values: tuple
+    n_runs: int
+    chunk_size: int
+    every_rows: int
+    n_periods: int
+    spec_hash: str
+
+    @property
+    def n_chunks(self) -> int:
+        return -(-self.n_runs // self.chunk_size)
+
+    def chunk_runs(self, k: int) -> range:
+        """Run indices of chunk ``k``."""
+        return range(k * self.chunk_size, min((k + 1) * self.chunk_size, self.n_runs))
+
+    def job(self, k: int, *, threads: int = 1) -> ChunkJob:
+        """The task of chunk ``k``."""
+        r = self.chunk_runs(k)
+        return ChunkJob(index=k, start=r.start, model_dir=self.model_dir, manifest_sha256=self.manifest_sha256,
+                        config=self.config, bindings=self.bindings,
+                        values=tuple(np.ascontiguousarray(v[r.start:r.stop]) for v in self.values),
+                        metrics=self.spec.metrics, every_rows=self.every_rows, threads=threads)
+
+    def run_parameters(self, i: int) -> dict:
+        """``{path: value}`` of run ``i`` (plain floats or lists)."""
+        return {b.path: (v[i].tolist()) for b, v in zip(self.bindings, self.values)}
+
+
+def _jsonable(obj):
+    if isinstance(obj, dict):
+        return {str(k): _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_jsonable(v) for v in obj]
+    if isinstance(obj, float) and obj != obj:
+        return "nan"
+    return obj
+
+
+def plan_sweep(spec: SweepSpec) -> SweepPlan:
+    """Resolve a specification: load its model, build its base configuration and its design, check both.
+
+    Each parameter is checked at the smallest and the largest value the design gives it (the others
+    at their first run's value), with the same code that prepares the runs, so a value the
+    simulator refuses is reported before anything runs, naming the specification's key.
+
+    Raises
+    ------
+    ConfigError
+        Naming the specification file, the key and the value.
+    GeneratedModelError, FileNotFoundError
+        The model directory is not a valid generated model.
+    """
+    src = spec.source
+    model = load_model(spec.model)
+    cfg = config_from_spec(model.spec)
+    if spec.scenario is not None:
+        cfg = load_config(spec.scenario, base=cfg)
+    over = {k: v for k, v in (("duration", spec.duration), ("dt", spec.dt)) if v is not None}
+    if over:
+        try:
+            cfg = replace(cfg, scenario=replace(cfg.scenario, **over))
+        except ConfigError as exc:
+            raise ConfigError(src, f"sweep.{exc.field.split('.')[-1]}", exc.value, exc.problem) from None
+    n_runs, values = design_values(spec.design, spec.parameters, runs=spec.runs, seed=spec.seed)
+    n = int(model.n_joints)
+    bindings = tuple(bind(src, f"parameter[{j}].path", p.path, cfg, n, p.size) for j, p in enumerate(spec.parameters))
+    # every parameter at its extremes (the others at run 0's values): the checks of Gains/Scenario/Limits
+    for j, (b, v) in enumerate(zip(bindings, values)):
+        flat = v if v.ndim == 1 else v.reshape(len(v), -1)[:, 0]
+        for i in dict.fromkeys((int(np.argmin(flat)), int(np.argmax(flat)))):
+            row = tuple(vv[0:1] if jj != j else vv[i:i + 1] for jj, vv in enumerate(values))
+            try:
+                run_inputs(cfg, bindings, row, 0)
+            except ConfigError as exc:
+                key = spec.parameters[j].kind if spec.parameters[j].kind in ("values", "range") else "distribution"
+                raise ConfigError(src, f"parameter[{j}].{key}", v[i].tolist(),
+                                  f"gives {b.path} = {v[i].tolist()}, refused: {exc.problem}") from None
+    every_rows = 0
+    if spec.metrics.time_series:
+        Tc = cfg.scenario.control_period
+        ratio = spec.metrics.every / Tc
+        every_rows = int(round(ratio))
+        if every_rows < 1 or abs(ratio - every_rows) > 1e-9 * max(1.0, ratio):
+            raise ConfigError(src, "metrics.every", spec.metrics.every,
+                              f"expected a positive multiple of the control period ({Tc:g} s)")
+    sha = manifest_sha256(model.directory)
+    identity = {
+        "format": FORMAT_VERSION,
+        "spec": _jsonable({k: v for k, v in spec.data.items()}),
+        "config": _jsonable(asdict(replace(cfg, source=None))),
+        "manifest_sha256": sha,
+    }
+    spec_hash = hashlib.sha256(json.dumps(identity, sort_keys=True, default=str).encode()).hexdigest()
+    return SweepPlan(spec=spec, model=model, model_dir=str(Path(model.directory).resolve()), manifest_sha256=sha,
+                     config=cfg, bindings=bindings, values=tuple(values), n_runs=n_runs, chunk_size=spec.chunk_size,
+                     every_rows=every_rows, n_periods=int(cfg.scenario.n_periods), spec_hash=spec_hash)
