@@ -25,8 +25,8 @@ import importlib
 __all__ = ["require", "EXTRA_MODULES"]
 
 #: The modules of the ``sweep`` extra (pyproject.toml) and the distribution each comes from.
-EXTRA_MODULES = {"xarray": "xarray", "zarr": "zarr", "pyarrow": "pyarrow", "dask": "dask",
-                 "distributed": "dask[distributed]"}
+EXTRA_MODULES = {"xarray": "xarray", "zarr": "zarr", "pyarrow": "pyarrow", "pyarrow.parquet": "pyarrow",
+                 "dask": "dask", "dask.array": "dask", "distributed": "dask[distributed]"}
 
 
 class MissingExtra(ImportError):

@@ -1,0 +1,289 @@
+"""The output directory of a sweep: Zarr (through xarray) and Parquet, written chunk by chunk, resumable.
+
+Layout of ``DIR``::
+
+    SWEEP.json          what the directory is: tool, spec hash, runs, chunks, state (written first)
+    spec.toml           a copy of the specification
+    results.zarr/       xarray Dataset, dimension ``run`` (one index per run), Zarr chunks of ``chunk_size`` runs
+    metrics.parquet/    part-<chunk>.parquet: the scalar metrics and the parameters, one row per run
+    done/chunk-<k>.json completion marker of chunk k, written after its Zarr region and its Parquet part
+    summary.json, report.md   when every chunk is done
+
+The Zarr store is created in full before any run (metadata, the parameters
+as coordinates, the time axis); data arrays are left unwritten (they read
+as their fill value: NaN, -1 or False).  A chunk writes the region
+``run = k*chunk_size .. (k+1)*chunk_size - 1``: exactly one Zarr chunk of each
+array, so chunks never share a stored object and no lock is needed; its
+Parquet part is one file, written under a hidden name and renamed; its
+marker last.  A chunk without a marker is rerun on ``--resume`` and
+overwrites its own region and part with the same values: nothing is lost
+or duplicated whatever the moment the sweep was killed.  (The guarantee is
+against a killed process; against a power cut the files would also need
+fsync, which is not done.)
+
+A directory is written only if it is new or empty, or if it holds a sweep
+of the same spec hash and ``resume`` is asked for; anything else is refused
+with :class:`OutputDirError` before anything is changed.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+
+from amv_codegen.contract import layouts
+from amv_codegen.sweep import require
+from amv_codegen.sweep.spec import ALWAYS_KEPT, SCALAR_METRICS, SERIES, VECTOR_METRICS
+
+__all__ = ["SweepStore", "OutputDirError", "SWEEP_RECORD", "ZARR", "PARQUET", "DONE", "read_metrics", "open_results"]
+
+SWEEP_RECORD = "SWEEP.json"
+SPEC_COPY = "spec.toml"
+ZARR = "results.zarr"
+PARQUET = "metrics.parquet"
+DONE = "done"
+SUMMARY = "summary.json"
+REPORT = "report.md"
+_TOOL = "amv-codegen"
+_KIND = "sweep"
+#: the entries this tool creates in an output directory (the only ones it ever removes)
+OURS = (SWEEP_RECORD, SPEC_COPY, ZARR, PARQUET, DONE, SUMMARY, REPORT)
+
+#: fill value of the arrays of never-written runs, by dtype kind
+_FILL = {"f": np.nan, "i": -1, "b": False}
+_STOP_NAMES = {code: name for name, code, _ in layouts.STOP_REASONS}
+
+
+class OutputDirError(ValueError):
+    """An output directory that may not be written (not ours, another spec, or no ``--resume``); nothing was changed."""
+
+
+def _atomic_json(path: Path, data) -> None:
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(json.dumps(data, indent=2) + "\n", encoding="utf-8")
+    os.replace(tmp, path)
+
+
+def _record(path: Path):
+    try:
+        rec = json.loads((path / SWEEP_RECORD).read_text(encoding="utf-8"))
+    except (OSError, ValueError, UnicodeDecodeError):
+        return None
+    if not isinstance(rec, dict) or rec.get("tool") != _TOOL or rec.get("kind") != _KIND:
+        return None
+    return rec
+
+
+def _param_columns(plan) -> dict:
+    """Parquet columns of the parameters: a number per column (``path[i]`` for a vector's component)."""
+    cols = {}
+    for b, v in zip(plan.bindings, plan.values):
+        if v.ndim == 1:
+            cols[b.path] = v
+        else:
+            for c in range(v.shape[1]):
+                cols[f"{b.path}[{c}]"] = v[:, c]
+    return cols
+
+
+class SweepStore:
+    """The output directory of one plan; :meth:`open` checks it, creates or reopens it.
+
+    Attributes
+    ----------
+    path : Path
+    plan : SweepPlan
+    """
+
+    def __init__(self, path: Path, plan):
+        self.path = Path(path)
+        self.plan = plan
+        self.zarr_path = self.path / ZARR
+        self.parquet_path = self.path / PARQUET
+        self.done_path = self.path / DONE
+
+    # ------------------------------------------------------------------ opening
+    @classmethod
+    def open(cls, path, plan, *, resume: bool) -> "SweepStore":
+        """Check ``path`` and make it ready for ``plan``.
+
+        Raises
+        ------
+        OutputDirError
+            ``path`` is a file, a non-empty directory that is not a sweep output, a sweep of
+            another spec hash, or this sweep without ``resume``.
+        """
+        path = Path(path)
+        store = cls(path, plan)
+        if path.exists() and not path.is_dir():
+            raise OutputDirError(f"--out {str(path)!r} exists and is not a directory; nothing was changed")
+        entries = sorted(e.name for e in path.iterdir()) if path.exists() else []
+        if not entries:
+            store._create()
+            return store
+        rec = _record(path)
+        if rec is None:
+            shown = ", ".join(entries[:3]) + (", ..." if len(entries) > 3 else "")
+            raise OutputDirError(f"--out {str(path)!r} is not empty and not a sweep output (it holds {shown}); "
+                                 "choose a new or empty directory, nothing was changed")
+        if rec.get("spec_hash") != plan.spec_hash:
+            raise OutputDirError(f"--out {str(path)!r} holds a sweep of another specification (spec hash "
+                                 f"{str(rec.get('spec_hash'))[:12]}, this one {plan.spec_hash[:12]}: the spec, its "
+                                 "scenario or the model changed); choose another directory, nothing was changed")
+        if not resume:
+            done = len(store.done_chunks()) if rec.get("state") == "ready" else 0
+            raise OutputDirError(f"--out {str(path)!r} already holds this sweep ({done} of {plan.n_chunks} chunks done): "
+                                 "pass --resume to continue it, or choose another directory; nothing was changed")
+        if rec.get("state") != "ready":  # killed while the store was being created: create it again
+            store._remove_ours(keep_record=True)
+            store._create()
+        return store
+
+    def _remove_ours(self, *, keep_record: bool) -> None:
+        import shutil
+
+        for name in OURS:
+            if keep_record and name == SWEEP_RECORD:
+                continue
+            p = self.path / name
+            if p.is_dir() and not p.is_symlink():
+                shutil.rmtree(p)
+            elif p.exists() or p.is_symlink():
+                p.unlink()
+
+    def _create(self) -> None:
+        plan = self.plan
+        xr, da = require("xarray", "dask.array")
+        require("zarr", "pyarrow")
+        self.path.mkdir(parents=True, exist_ok=True)
+        rec = {"tool": _TOOL, "kind": _KIND, "state": "creating", "spec_hash": plan.spec_hash, "name": plan.spec.name,
+               "spec": str(plan.spec.source), "runs": plan.n_runs, "chunk_size": plan.chunk_size,
+               "chunks": plan.n_chunks, "model": plan.model_dir, "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
+        _atomic_json(self.path / SWEEP_RECORD, rec)
+        spec_text = Path(plan.spec.source).read_bytes()
+        (self.path / SPEC_COPY).write_bytes(spec_text)
+        ds = self._template(xr, da)
+        enc = {}
+        for name, var in ds.variables.items():
+            if "run" in var.dims and name != "run":
+                enc[name] = {"chunks": tuple(plan.chunk_size if d == "run" else s for d, s in zip(var.dims, var.shape))}
+        ds.to_zarr(self.zarr_path, mode="w-", compute=False, encoding=enc, consolidated=False)
+        self.parquet_path.mkdir()
+        self.done_path.mkdir()
+        rec["state"] = "ready"
+        _atomic_json(self.path / SWEEP_RECORD, rec)
+
+    def _template(self, xr, da):
+        plan = self.plan
+        N, cs = plan.n_runs, plan.chunk_size
+        nq = 6 + int(plan.model.n_joints)
+        coords = {"run": np.arange(N, dtype=np.int64)}
+        for b, v in zip(plan.bindings, plan.values):
+            coords[b.path] = (("run",) if v.ndim == 1 else ("run", f"{b.path}.component")), v
+        metrics = plan.spec.metrics
+        data = {}
+
+        def lazy(name, dims, shape, dtype, unit, doc, **attrs):
+            fill = _FILL[np.dtype(dtype).kind]
+            arr = da.full(shape, fill, dtype=dtype, chunks=(cs,) + shape[1:])
+            data[name] = xr.Variable(dims, arr, attrs={"units": unit, "description": doc, **attrs})
+
+        for name, (unit, doc) in ALWAYS_KEPT.items():
+            dtype = {"ok": bool, "stop_code": np.int16, "rows": np.int64}.get(name, np.float64)
+            extra = {}
+            if name == "stop_code":
+                extra = {"flag_values": [c for _, c, _ in layouts.STOP_REASONS],
+                         "flag_meanings": " ".join(n for n, _, _ in layouts.STOP_REASONS)}
+            lazy(name, ("run",), (N,), dtype, unit, doc, **extra)
+        for name in metrics.keep:
+            if name in SCALAR_METRICS:
+                lazy(name, ("run",), (N,), np.float64, *SCALAR_METRICS[name])
+            else:
+                lazy(name, ("run", "state"), (N, nq), np.float64, *VECTOR_METRICS[name])
+        if metrics.time_series:
+            keep = np.arange(0, plan.n_periods, plan.every_rows)
+            coords["time"] = ("time", keep * plan.config.scenario.control_period, {"units": "s"})
+            for name in metrics.time_series:
+                unit, doc = SERIES[name]
+                cols = {"ee_pos": 3, "chi": nq}.get(name)
+                dims, shape = (("run", "time"), (N, keep.size)) if cols is None else \
+                    (("run", "time", "state" if name == "chi" else "xyz"), (N, keep.size, cols))
+                lazy(f"series.{name}", dims, shape, np.float64, unit, doc)
+        attrs = {"title": f"amv-codegen sweep {plan.spec.name}", "spec_hash": plan.spec_hash,
+                 "design": plan.spec.design, "runs": N, "chunk_size": cs, "model": plan.model_dir,
+                 "manifest_sha256": plan.manifest_sha256, "duration_s": plan.config.scenario.duration,
+                 "dt_s": plan.config.scenario.dt}
+        return xr.Dataset(data, coords=coords, attrs=attrs)
+
+    # ------------------------------------------------------------------ chunks
+    def _marker(self, k: int) -> Path:
+        return self.done_path / f"chunk-{k:06d}.json"
+
+    def done_chunks(self) -> set:
+        """Chunks whose completion marker exists."""
+        out = set()
+        if self.done_path.is_dir():
+            for p in self.done_path.glob("chunk-*.json"):
+                try:
+                    out.add(int(p.stem.split("-")[1]))
+                except ValueError:
+                    continue
+        return out
+
+    def write_chunk(self, k: int, result: dict) -> None:
+        """Write chunk ``k``'s results: its Zarr region, its Parquet part, then its marker."""
+        xr = require("xarray")
+        pa, pq = require("pyarrow", "pyarrow.parquet")
+        plan = self.plan
+        runs = plan.chunk_runs(k)
+        if not np.array_equal(result["run"], np.arange(runs.start, runs.stop)):
+            raise RuntimeError(f"chunk {k}: the task returned runs {result['run'][:1]}.. instead of {runs.start}..")
+        data = {}
+        for name, arr in result.items():
+            if name == "run":
+                continue
+            dims = ("run",) if arr.ndim == 1 else None
+            if dims is None:
+                if name.startswith("series."):
+                    dims = ("run", "time") if arr.ndim == 2 else ("run", "time", "state" if name == "series.chi" else "xyz")
+                else:
+                    dims = ("run", "state")
+            data[name] = (dims, arr)
+        part = xr.Dataset(data, coords={"run": result["run"]})
+        part.to_zarr(self.zarr_path, region={"run": slice(runs.start, runs.stop)}, consolidated=False)
+        cols = {"run": result["run"]}
+        cols.update({c: v[runs.start:runs.stop] for c, v in _param_columns(plan).items()})
+        cols["ok"] = result["ok"]
+        cols["stop_reason"] = np.array([_STOP_NAMES.get(int(c), "unknown") for c in result["stop_code"]], dtype=object)
+        for name in ("stop_code", "rows", "t_final", *SCALAR_METRICS):
+            if name in result:
+                # NaN (time_to_1cm of a run that does not settle) is a null in the table: "no value", equal to itself
+                cols[name] = pa.array(result[name], from_pandas=True) if result[name].dtype.kind == "f" else result[name]
+        table = pa.table(cols)
+        final = self.parquet_path / f"part-{k:06d}.parquet"
+        tmp = self.parquet_path / f".part-{k:06d}.parquet.tmp"  # hidden: readers of the directory skip it
+        pq.write_table(table, tmp)
+        os.replace(tmp, final)
+        _atomic_json(self._marker(k), {"chunk": k, "runs": [runs.start, runs.stop], "ok": int(np.sum(result["ok"]))})
+
+    # ------------------------------------------------------------------ results
+    def read_metrics(self):
+        """The Parquet table of the finished chunks, sorted by run."""
+        return read_metrics(self.path)
+
+
+def read_metrics(path):
+    """The scalar metrics of a sweep output directory as a pyarrow Table sorted by ``run``."""
+    pq = require("pyarrow.parquet")
+    table = pq.read_table(Path(path) / PARQUET)
+    return table.sort_by("run")
+
+
+def open_results(path):
+    """The Zarr store of a sweep output directory as an xarray Dataset (lazy)."""
+    xr = require("xarray")
+    return xr.open_zarr(Path(path) / ZARR, consolidated=False)
