@@ -31,9 +31,12 @@ from amv_codegen.runtime.model import BUNDLED_MODEL, default_model_dir, load_mod
 
 ROOT = Path(__file__).resolve().parents[1]
 
-#: Top-level modules of the packages the runtime must not need: the ``derive`` and ``dev`` extras'
-#: (sympy, jinja2, pytest, pin, mujoco, hypothesis, pyyaml) and SciPy, which nothing needs any more.
-NOT_RUNTIME = ("sympy", "jinja2", "pytest", "_pytest", "pinocchio", "mujoco", "hypothesis", "yaml", "scipy")
+#: Top-level modules of the packages the runtime must not need: the ``derive``, ``dev`` and ``sweep`` extras'
+#: (sympy, jinja2, pytest, pin, mujoco, hypothesis, pyyaml; dask, xarray, zarr, pyarrow) and SciPy, which nothing
+#: needs any more.
+NOT_RUNTIME = ("sympy", "jinja2", "pytest", "_pytest", "pinocchio", "mujoco", "hypothesis", "yaml", "scipy",
+               # the `sweep` extra's
+               "dask", "distributed", "xarray", "zarr", "pyarrow")
 
 #: Installed in the fresh environment, imported by a ``.pth`` line at start-up: refuses the modules
 #: named in ``$AMV_TEST_BLOCK`` (comma-separated), so that a runtime command needing one fails.
@@ -152,7 +155,7 @@ def test_wheel_holds_the_runtime_c_the_templates_the_generator_and_the_bundled_m
     assert sorted(wanted - names) == []
     entry_points = next(n for n in names if n.endswith("entry_points.txt"))
     text = zipfile.ZipFile(wheel).read(entry_points).decode()
-    for script in ("amv-derive", "amv-sim", "amv-stability", "amv-tune"):
+    for script in ("amv-derive", "amv-sim", "amv-stability", "amv-tune", "amv-sweep"):
         assert f"{script} = " in text
 
 
@@ -192,6 +195,14 @@ def test_installed_wheel_runs_the_bundled_model_outside_the_repository_with_the_
     assert mods.returncode == 0, mods.stderr
     tune = _run(installed, installed["bin"] / "amv-tune", "--help")
     assert tune.returncode == 0, tune.stderr
+
+    # a sweep without its extra: one line naming the extra, exit 1, no output directory
+    spec = installed["cwd"] / "sweep.toml"
+    spec.write_text('[sweep]\nduration = 0.1\n[[parameter]]\npath = "payload.mass"\nvalues = [0.0, 0.1]\n')
+    sweep = _run(installed, installed["bin"] / "amv-sweep", spec, "--out", "sweep-out")
+    assert sweep.returncode == 1, sweep.stderr
+    assert len(sweep.stderr.strip().splitlines()) == 1 and "pip install 'amv-codegen[sweep]'" in sweep.stderr
+    assert not (installed["cwd"] / "sweep-out").exists()
 
     # the compiled libraries went to the default cache under HOME, nothing was written into the package
     assert any((installed["home"] / ".cache" / "amv_codegen").rglob("*.so"))
