@@ -16,6 +16,7 @@ from pathlib import Path
 from amv_codegen.runtime.compiled import host_cflags
 
 from . import batch, call_overhead, derive_scaling, fd_kernel
+from . import sweep as sweep_bench
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "bench" / "results"
@@ -59,6 +60,8 @@ def main(argv=None) -> int:
     p.add_argument("--skip-batch", action="store_true", help="skip the run_batch throughput (1000 x 10 s, ~2-3 min)")
     p.add_argument("--skip-mujoco", action="store_true", help="skip the same-run MuJoCo comparison")
     p.add_argument("--batch-reps", type=int, default=5, help="repetitions of the batch benchmark (default 5)")
+    p.add_argument("--skip-sweep", action="store_true", help="skip the sweep benchmark (threads vs Dask, ~5 min)")
+    p.add_argument("--sweep-runs", type=int, default=10_000, help="runs of the sweep benchmark (default 10000)")
     args = p.parse_args(argv)
     RESULTS.mkdir(parents=True, exist_ok=True)
     machine = {"python": platform.python_version(), "machine": platform.machine(), "processor": platform.processor(), "cflags": " ".join(host_cflags()),
@@ -77,6 +80,12 @@ def main(argv=None) -> int:
     if not args.skip_batch:
         print("run_batch throughput, 1000 x 10 s ...", file=sys.stderr)
         batch_res = batch.run(reps=args.batch_reps, log=lambda s: print(s, file=sys.stderr))
+    sweep_res = None
+    if not args.skip_sweep:
+        print(f"sweep throughput, {args.sweep_runs} x 10 s, threads vs Dask LocalCluster ...", file=sys.stderr)
+        sweep_res = sweep_bench.run(runs=args.sweep_runs, log=lambda s: print(s, file=sys.stderr))
+        (RESULTS / "sweep.json").write_text(json.dumps(sweep_res, indent=2) + "\n")
+        (RESULTS / "sweep.md").write_text(sweep_bench.markdown(sweep_res) + "\n")
     mujoco_res = None
     if not args.skip_mujoco:
         try:
@@ -88,7 +97,7 @@ def main(argv=None) -> int:
             print(f"MuJoCo comparison skipped: {exc}", file=sys.stderr)
     machine["loadavg_end"] = [round(x, 2) for x in os.getloadavg()]
     results = {"machine": machine, "derive_wall_s": dt, "scaling": rows, "sim_wall_s": sim_times,
-               "fd_kernel": kernel, "call_overhead": calls, "batch": batch_res, "mujoco": mujoco_res}
+               "fd_kernel": kernel, "call_overhead": calls, "batch": batch_res, "sweep": sweep_res, "mujoco": mujoco_res}
     (RESULTS / "bench.json").write_text(json.dumps(results, indent=2) + "\n")
 
     md = [
@@ -123,6 +132,9 @@ def main(argv=None) -> int:
     md += ["## Per-call cost of `model.forward_dynamics` from Python", "", call_overhead.markdown(calls), ""]
     if batch_res is not None:
         md += ["## Batches: `amv_codegen.sim.run_batch`", "", batch.markdown(batch_res), ""]
+    sweep_md = RESULTS / "sweep.md"
+    if sweep_md.exists():  # this run's, or the last `python -m bench.sweep`'s when skipped
+        md += [sweep_bench.TITLE, "", sweep_md.read_text(), ""]
     if mujoco_res is not None:
         md += ["## Same-run comparison with MuJoCo (120 s at 1 ms)", "", mujoco_compare.markdown(mujoco_res), ""]
     firmware_md = RESULTS / "firmware.md"
