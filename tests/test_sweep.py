@@ -393,3 +393,56 @@ def test_cli_bad_options(tmp_path, capsys, argv, match):
     assert main([str(spec), "--out", str(tmp_path / "o"), *argv]) == 2
     err = capsys.readouterr().err
     assert match in err and len(err.strip().splitlines()) == 1 and not (tmp_path / "o").exists()
+
+
+ROOTS = """
+[sweep]
+duration = 0.6
+chunk_size = 3
+[[parameter]]
+path = "limits.tilt"
+values = [0.002, 0.5]
+[[parameter]]
+path = "scenario.q0[0]"
+values = [0.0, 0.2]
+[[parameter]]
+path = "scenario.ee_euler_desired[0]"
+values = [0.0, 0.3]
+[[parameter]]
+path = "payload.com[2]"
+values = [0.05]
+[[parameter]]
+path = "payload.mass"
+values = [0.2]
+[metrics]
+keep = ["final_chi", "saturated_fraction"]
+"""
+
+
+def test_every_kind_of_path_reaches_the_simulation(tmp_path, model):
+    from amv_codegen.sweep.chunk import run_chunk
+
+    plan = plan_sweep(load_sweep_spec(_spec(tmp_path, ROOTS)))
+    assert plan.n_runs == 8
+    out = {k: np.concatenate([run_chunk(plan.job(c))[k] for c in range(plan.n_chunks)]) for k in ("final_chi", "saturated_fraction")}
+    for i in range(plan.n_runs):
+        kw = run_inputs(plan.config, plan.bindings, plan.values, i)
+        assert kw["scenario"].limits.tilt == plan.values[0][i] and kw["scenario"].scenario.q0[0] == plan.values[1][i]
+        assert kw["payload"] == [0.2, 0.0, 0.0, 0.05]
+        r = sim.run(kw["scenario"], model=model.with_payload(0.2, [0.0, 0.0, 0.05]), target=kw.get("target"))
+        assert np.array_equal(out["final_chi"][i], r.chi[-1])
+        assert out["saturated_fraction"][i] == np.count_nonzero(r.saturated) / r.t.size
+    assert len({tuple(c) for c in out["final_chi"]}) == 8  # every parameter changed the trajectory
+    sat = out["saturated_fraction"]
+    assert sat[:4].min() > sat[4:].max()  # the 0.002 rad tilt bound (runs 0-3) binds more than 0.5 rad
+
+
+def test_readme_example_specification_is_valid(tmp_path):
+    import re
+
+    text = (ROOT / "README.md").read_text()
+    body = re.search(r"## Sweeps.*?```toml\n(.*?)```", text, re.S).group(1)
+    plan = plan_sweep(load_sweep_spec(_spec(tmp_path, body)))
+    assert plan.n_runs == 1000 and plan.n_chunks == 16 and plan.every_rows == 100
+    kp, mass = plan.values
+    assert 5.0 <= kp.min() and kp.max() <= 20.0 and 0.0 <= mass.min() and mass.max() <= 0.3
