@@ -172,6 +172,7 @@ def test_random_design_is_seeded():
     ('[sweep]\n[[parameter]]\npath = "payload.mass"\nvalues = [0.0, -0.5]\n', "parameter[0].values", "-0.5"),
     ('[sweep]\n[[parameter]]\npath = "gains.clik.k[1]"\nvalues = [1.0, 0.0]\n', "parameter[0].values", "0.0"),
     ('[sweep]\n[[parameter]]\npath = "scenario.q0[2]"\nvalues = [0.1]\n', "parameter[0].path", "'scenario.q0[2]'"),
+    ('[sweep]\n[[parameter]]\npath = "scenario.base_euler0[1]"\nvalues = [0.0, 1.6]\n', "parameter[0].values", "1.6"),
     ('[sweep]\n[[parameter]]\npath = "scenario.ee_position_desired"\nvalues = [0.7]\n', "parameter[0].path",
      "'scenario.ee_position_desired'"),
     ('[sweep]\nduration = 1.0\nbogus = 1\n[[parameter]]\npath = "payload.mass"\nvalues = [0.0]\n', "sweep.bogus", "1"),

@@ -212,30 +212,31 @@ N_WORST = 5
 def summarize(store: SweepStore, *, wall_time: float, backend: str, chunks_run: int) -> dict:
     """The summary of a finished sweep, from its Parquet table."""
     plan = store.plan
-    table = store.read_metrics().to_pydict()
-    n = len(table["run"])
-    ok = np.array(table["ok"], dtype=bool)
-    reasons: dict = {}
-    for r in table["stop_reason"]:
-        reasons[r] = reasons.get(r, 0) + 1
+    tab = store.read_metrics()
+    # columns as numpy arrays (a null, the NaN of a run that never settles, becomes NaN again)
+    table = {name: tab.column(name).to_numpy(zero_copy_only=False) for name in tab.column_names}
+    n = tab.num_rows
+    ok = np.asarray(table["ok"], dtype=bool)
+    names, counts = np.unique(np.asarray(table["stop_reason"], dtype=str), return_counts=True)
+    reasons = {str(k): int(c) for k, c in zip(names, counts)}
     stats = {}
     for name in SCALAR_METRICS:
         if name not in table:
             continue
-        v = np.array(table[name], dtype=float)[ok]
+        v = np.asarray(table[name], dtype=float)[ok]
         v = v[np.isfinite(v)]
         stats[name] = None if v.size == 0 else {"min": float(v.min()), "median": float(np.median(v)),
                                                 "max": float(v.max()), "finite_ok_runs": int(v.size)}
     # worst: diverged runs first, then the largest final error
-    key = np.array(table.get("final_ee_pos_err", [0.0] * n), dtype=float)
-    key = np.where(ok, np.nan_to_num(key, nan=np.inf), np.inf)
+    final = np.asarray(table["final_ee_pos_err"], dtype=float) if "final_ee_pos_err" in table else np.zeros(n)
+    key = np.where(ok, np.nan_to_num(final, nan=np.inf), np.inf)
     order = np.lexsort((-key, ok))[:N_WORST]
     spec = str(Path(plan.spec.source))
     worst = []
     for i in order:
         run = int(table["run"][i])
-        worst.append({"run": run, "ok": bool(ok[i]), "stop_reason": table["stop_reason"][i],
-                      "final_ee_pos_err": table.get("final_ee_pos_err", [None] * n)[i],
+        worst.append({"run": run, "ok": bool(ok[i]), "stop_reason": str(table["stop_reason"][i]),
+                      "final_ee_pos_err": float(final[i]) if "final_ee_pos_err" in table else None,
                       "parameters": plan.run_parameters(run),
                       "rerun": f"python -m amv_codegen.sweep {spec} --only {run} --out runs/{plan.spec.name}-run{run}"})
     return {

@@ -23,6 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from amv_codegen.runtime.model import load_model
+from amv_codegen.sim.batch import run_batch
 from amv_codegen.spec.config import ConfigError, SimConfig, config_from_spec, load_config
 from amv_codegen.sweep.chunk import ChunkJob, bind, manifest_sha256, run_inputs
 from amv_codegen.sweep.design import design_values
@@ -131,17 +132,29 @@ def plan_sweep(spec: SweepSpec) -> SweepPlan:
     n_runs, values = design_values(spec.design, spec.parameters, runs=spec.runs, seed=spec.seed)
     n = int(model.n_joints)
     bindings = tuple(bind(src, f"parameter[{j}].path", p.path, cfg, n, p.size) for j, p in enumerate(spec.parameters))
-    # every parameter at its extremes (the others at run 0's values): the checks of Gains/Scenario/Limits
-    for j, (b, v) in enumerate(zip(bindings, values)):
+    # every parameter at its extremes (the others at run 0's values): the checks of Gains/Scenario/Limits, then
+    # run_batch's own (initial tilt, per-joint sizes, the target), on one control period of each such run
+    trials, owners = [], []
+
+    def refused(j, i, exc):
+        key = spec.parameters[j].kind if spec.parameters[j].kind in ("values", "range") else "distribution"
+        return ConfigError(src, f"parameter[{j}].{key}", values[j][i].tolist(),
+                           f"gives {bindings[j].path} = {values[j][i].tolist()}, refused: {exc.problem}")
+
+    for j, v in enumerate(values):
         flat = v if v.ndim == 1 else v.reshape(len(v), -1)[:, 0]
         for i in dict.fromkeys((int(np.argmin(flat)), int(np.argmax(flat)))):
             row = tuple(vv[0:1] if jj != j else vv[i:i + 1] for jj, vv in enumerate(values))
             try:
-                run_inputs(cfg, bindings, row, 0)
+                trials.append(run_inputs(cfg, bindings, row, 0))
             except ConfigError as exc:
-                key = spec.parameters[j].kind if spec.parameters[j].kind in ("values", "range") else "distribution"
-                raise ConfigError(src, f"parameter[{j}].{key}", v[i].tolist(),
-                                  f"gives {b.path} = {v[i].tolist()}, refused: {exc.problem}") from None
+                raise refused(j, i, exc) from None
+            owners.append((j, i))
+    try:
+        run_batch(trials, model=model, duration=cfg.scenario.control_period, threads=1)
+    except ConfigError as exc:
+        t = int(exc.field[5:].partition("]")[0]) if exc.field.startswith("runs[") else 0
+        raise refused(*owners[t], exc) from None
     every_rows = 0
     if spec.metrics.time_series:
         Tc = cfg.scenario.control_period
