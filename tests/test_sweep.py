@@ -266,8 +266,10 @@ def test_cli_dask_local_workers_and_resume_of_a_finished_sweep(tmp_path):
     assert p.returncode == 0, p.stderr
     assert "8 runs, 8 ok" in p.stdout and "(2 workers)" in p.stdout and "8/8 runs (100%)" in p.stderr
     summary = json.loads((tmp_path / "d" / "summary.json").read_text())
-    assert summary["ok"] == 8 and len(summary["worst"]) == 5 and (tmp_path / "d" / "report.md").is_file()
-    p = _cli(spec, "--out", tmp_path / "t", "--quiet")
+    assert summary["ok"] == 8 and len(summary["worst"]) == 5 and summary["figure"] == "sweep.png"
+    assert (tmp_path / "d" / "sweep.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert "sweep.png" in (tmp_path / "d" / "report.md").read_text()
+    p = _cli(spec, "--out", tmp_path / "t", "--quiet", "--no-plot")
     assert p.returncode == 0 and p.stdout == "" and p.stderr == ""
     _same_outputs(tmp_path / "d", tmp_path / "t")
     again = _cli(spec, "--out", tmp_path / "t", "--resume")

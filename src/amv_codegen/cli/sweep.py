@@ -10,8 +10,8 @@ Examples::
 
 The specification format is documented in :mod:`amv_codegen.sweep.spec`; the
 output directory in :mod:`amv_codegen.sweep.store`.  Progress (runs done,
-rate, ETA) goes to stderr, the summary line to stdout, ``summary.json`` and
-``report.md`` into the output directory.
+rate, ETA) goes to stderr, the summary line to stdout, ``summary.json``,
+``report.md`` and ``sweep.png`` (unless ``--no-plot``) into the output directory.
 
 Exit status: 0 done (whatever fraction of the runs diverged: see the
 summary), 1 a failure (a worker's error, the ``sweep`` extra missing), 2 bad
@@ -42,6 +42,7 @@ def build_parser() -> Parser:
     p.add_argument("--scheduler", help="run on the Dask cluster of this scheduler address (tcp://HOST:8786)")
     p.add_argument("--resume", action="store_true", help="continue the sweep in --out: only the unfinished chunks")
     p.add_argument("--only", type=int, metavar="RUN", help="run one run of the sweep alone and write its run directory")
+    p.add_argument("--no-plot", action="store_true", help="no sweep.png (success rate and metrics against each parameter)")
     p.add_argument("--quiet", action="store_true", help="no progress output")
     return p
 
@@ -124,7 +125,8 @@ def main(argv=None) -> int:
 
         backend = "dask" if (args.dask or args.scheduler) else "threads"
         summary = run_sweep(plan, args.out, backend=backend, workers=args.workers, scheduler=args.scheduler or "local",
-                            resume=args.resume, progress=None if args.quiet else _Printer(plan.spec.name))
+                            resume=args.resume, progress=None if args.quiet else _Printer(plan.spec.name),
+                            plot=not args.no_plot)
     except (BadInput, SpecError, OutputDirError) as exc:
         print_error(exc, prog=PROG)
         return EXIT_BAD_INPUT

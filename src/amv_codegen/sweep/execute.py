@@ -131,7 +131,8 @@ def _local_cluster(workers: int):
 
 
 def run_sweep(plan, out_dir, *, backend: str = "threads", workers: int | None = None, scheduler: str | None = None,
-              resume: bool = False, progress: Callable[[Progress], None] | None = None, client=None) -> dict:
+              resume: bool = False, progress: Callable[[Progress], None] | None = None, client=None,
+              plot: bool = False) -> dict:
     """Run the chunks of ``plan`` not yet done in ``out_dir`` and write them; then the summary.
 
     Parameters
@@ -149,6 +150,8 @@ def run_sweep(plan, out_dir, *, backend: str = "threads", workers: int | None = 
         Called with a :class:`Progress` after each chunk.
     client : distributed.Client, optional
         ``dask``: use this client (its cluster is left running).
+    plot : bool
+        Also draw ``sweep.png`` (:mod:`amv_codegen.sweep.plots`).
 
     Returns
     -------
@@ -201,6 +204,12 @@ def run_sweep(plan, out_dir, *, backend: str = "threads", workers: int | None = 
     wall = time.perf_counter() - t0
     summary = summarize(store, wall_time=wall, backend=where, chunks_run=len(todo))
     _atomic_json(store.path / SUMMARY, summary)
+    if plot:
+        from amv_codegen.sweep.plots import FIGURE, plot_sweep
+
+        plot_sweep(plan, store.read_metrics(), store.path / FIGURE)
+        summary["figure"] = FIGURE
+        _atomic_json(store.path / SUMMARY, summary)
     (store.path / REPORT).write_text(report(summary), encoding="utf-8")
     return summary
 
@@ -270,6 +279,8 @@ def report(summary: dict) -> str:
         err = w["final_ee_pos_err"]
         lines.append(f"- run {w['run']}: {w['stop_reason']}, final error "
                      f"{'-' if err is None else f'{err:.4g} m'}, {json.dumps(w['parameters'])}; rerun alone: `{w['rerun']}`")
+    if summary.get("figure"):
+        lines += ["", f"![success rate and metrics against each parameter]({summary['figure']})"]
     lines += ["", f"Last session: {summary['chunks_run_this_session']} chunks on {summary['backend']} in "
               f"{summary['wall_time_s']:.1f} s.", ""]
     return "\n".join(lines)

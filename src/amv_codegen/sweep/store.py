@@ -7,7 +7,7 @@ Layout of ``DIR``::
     results.zarr/       xarray Dataset, dimension ``run`` (one index per run), Zarr chunks of ``chunk_size`` runs
     metrics.parquet/    part-<chunk>.parquet: the scalar metrics and the parameters, one row per run
     done/chunk-<k>.json completion marker of chunk k, written after its Zarr region and its Parquet part
-    summary.json, report.md   when every chunk is done
+    summary.json, report.md, sweep.png   when every chunk is done (the figure unless --no-plot)
 
 The Zarr store is created in full before any run (metadata, the parameters
 as coordinates, the time axis); data arrays are left unwritten (they read
@@ -48,10 +48,11 @@ PARQUET = "metrics.parquet"
 DONE = "done"
 SUMMARY = "summary.json"
 REPORT = "report.md"
+FIGURE = "sweep.png"
 _TOOL = "amv-codegen"
 _KIND = "sweep"
 #: the entries this tool creates in an output directory (the only ones it ever removes)
-OURS = (SWEEP_RECORD, SPEC_COPY, ZARR, PARQUET, DONE, SUMMARY, REPORT)
+OURS = (SWEEP_RECORD, SPEC_COPY, ZARR, PARQUET, DONE, SUMMARY, REPORT, FIGURE)
 
 #: fill value of the arrays of never-written runs, by dtype kind
 _FILL = {"f": np.nan, "i": -1, "b": False}
