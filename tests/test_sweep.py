@@ -258,6 +258,24 @@ def test_local_cluster_of_two_processes_equals_the_thread_backend(tmp_path, dask
     s = run_sweep(plan, tmp_path / "dask", backend="dask", client=dask_client)
     assert "dask" in s["backend"] and s["chunks_run_this_session"] == plan.n_chunks
     _same_outputs(tmp_path / "threads", tmp_path / "dask")
+    # the same cluster by its address, from another process: amv-sweep --scheduler
+    addr = dask_client.scheduler.address
+    p = _cli(plan.spec.source, "--out", tmp_path / "addr", "--scheduler", addr, "--no-plot")
+    assert p.returncode == 0, p.stderr
+    assert f"dask {addr} (2 workers)" in p.stdout
+    _same_outputs(tmp_path / "threads", tmp_path / "addr")
+
+
+def test_unreachable_scheduler_is_one_line_and_leaves_no_output(tmp_path):
+    import socket
+
+    with socket.socket() as s:  # a port nobody listens on
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    spec = _spec(tmp_path, LHS.format(duration=0.5, runs=4, chunk=2))
+    p = _cli(spec, "--out", tmp_path / "o", "--scheduler", f"tcp://127.0.0.1:{port}")
+    assert p.returncode == 1 and "cannot connect" in p.stderr and len(p.stderr.strip().splitlines()) == 1
+    assert not (tmp_path / "o").exists()
 
 
 def test_cli_dask_local_workers_and_resume_of_a_finished_sweep(tmp_path):

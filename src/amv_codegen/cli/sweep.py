@@ -133,6 +133,9 @@ def main(argv=None) -> int:
     except MissingExtra as exc:
         print_error(exc, prog=PROG)
         return EXIT_FAILURE
+    except ConnectionError as exc:  # before anything was written
+        print_error(exc, prog=PROG)
+        return EXIT_FAILURE
     except (RuntimeError, OSError) as exc:
         print_error(f"the sweep failed: {exc} (finished chunks are kept: rerun with --resume)", prog=PROG)
         return EXIT_FAILURE

@@ -44,6 +44,8 @@ from amv_codegen.sweep.store import REPORT, SUMMARY, SweepStore, _atomic_json
 __all__ = ["run_sweep", "BACKENDS", "Progress"]
 
 BACKENDS = ("threads", "dask")
+#: Seconds to wait for a scheduler given by address.
+CONNECT_TIMEOUT = 10
 
 
 class Progress:
@@ -168,25 +170,29 @@ def run_sweep(plan, out_dir, *, backend: str = "threads", workers: int | None = 
     if backend not in BACKENDS:
         raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
     workers = workers or os.cpu_count() or 1
-    store = SweepStore.open(out_dir, plan, resume=resume)
-    done = store.done_chunks()
-    todo = [k for k in range(plan.n_chunks) if k not in done]
-    prog = Progress(plan.n_runs, plan.n_chunks, sum(len(plan.chunk_runs(k)) for k in done), len(done))
-    jobs = (plan.job(k) for k in todo)
+    SweepStore.open(out_dir, plan, resume=resume, check_only=True)  # refuse a directory before starting a cluster
     own = None
     t0 = time.perf_counter()
     try:
+        if backend == "dask" and client is None:
+            if scheduler in (None, "local"):
+                own = _local_cluster(workers)
+                client = own[1]
+            else:
+                try:
+                    client = require("distributed").Client(scheduler, timeout=CONNECT_TIMEOUT)
+                except (OSError, TimeoutError, ValueError) as exc:
+                    raise ConnectionError(f"--scheduler {scheduler}: cannot connect ({exc})") from None
+                own = (None, client)
+        store = SweepStore.open(out_dir, plan, resume=resume)
+        done = store.done_chunks()
+        todo = [k for k in range(plan.n_chunks) if k not in done]
+        prog = Progress(plan.n_runs, plan.n_chunks, sum(len(plan.chunk_runs(k)) for k in done), len(done))
+        jobs = (plan.job(k) for k in todo)
         if backend == "threads":
             results = _threads(jobs, workers)
             where = f"{workers} threads"
         else:
-            if client is None:
-                if scheduler in (None, "local"):
-                    own = _local_cluster(workers)
-                    client = own[1]
-                else:
-                    client = require("distributed").Client(scheduler)
-                    own = (None, client)
             where = f"dask {client.scheduler.address} ({len(client.nthreads())} workers)"
             results = _dask(jobs, client, f"amv-sweep-{plan.spec_hash[:16]}")
         for res in results:

@@ -109,8 +109,8 @@ class SweepStore:
 
     # ------------------------------------------------------------------ opening
     @classmethod
-    def open(cls, path, plan, *, resume: bool) -> "SweepStore":
-        """Check ``path`` and make it ready for ``plan``.
+    def open(cls, path, plan, *, resume: bool, check_only: bool = False) -> "SweepStore":
+        """Check ``path`` and make it ready for ``plan`` (with ``check_only``, check it and change nothing).
 
         Raises
         ------
@@ -124,7 +124,8 @@ class SweepStore:
             raise OutputDirError(f"--out {str(path)!r} exists and is not a directory; nothing was changed")
         entries = sorted(e.name for e in path.iterdir()) if path.exists() else []
         if not entries:
-            store._create()
+            if not check_only:
+                store._create()
             return store
         rec = _record(path)
         if rec is None:
@@ -139,7 +140,7 @@ class SweepStore:
             done = len(store.done_chunks()) if rec.get("state") == "ready" else 0
             raise OutputDirError(f"--out {str(path)!r} already holds this sweep ({done} of {plan.n_chunks} chunks done): "
                                  "pass --resume to continue it, or choose another directory; nothing was changed")
-        if rec.get("state") != "ready":  # killed while the store was being created: create it again
+        if rec.get("state") != "ready" and not check_only:  # killed while the store was being created: again
             store._remove_ours(keep_record=True)
             store._create()
         return store
