@@ -10,7 +10,9 @@ what a worker executes), on local threads or on a Dask cluster
 (:mod:`amv_codegen.sweep.execute`).  Each finished chunk is written at once
 (:mod:`amv_codegen.sweep.store`): its region of a Zarr store (through xarray,
 the parameters as coordinates), its part of a Parquet table of the scalar
-metrics, then its completion marker, so ``--resume`` reruns only unmarked chunks.
+metrics, then its completion marker, so ``--resume`` reruns only unmarked chunks.  At the end, ``summary.json``,
+``report.md`` and ``sweep.png`` (:mod:`amv_codegen.sweep.plots`).  The command
+line is :mod:`amv_codegen.cli.sweep` (``amv-sweep``, ``python -m amv_codegen.sweep``).
 
 This layer sits between the analyses and the command line.  Its storage and
 cluster dependencies (``dask[distributed]``, ``xarray``, ``zarr``,
