@@ -28,6 +28,7 @@ import numpy as np
 import pytest
 
 from amv_codegen.cli import common
+from amv_codegen.contract import layouts
 from amv_codegen.cli import sim as cli
 from amv_codegen.laws import Target
 from amv_codegen.sim import plots
@@ -98,8 +99,10 @@ def real_run():
 # --------------------------------------------------------------------------- io
 
 
-def test_write_run_writes_the_three_files(real_run, tmp_path):
-    paths = simio.write_run(real_run, tmp_path / "a" / "b")
+def test_write_run_writes_the_log_and_summary_and_csv_only_on_request(real_run, tmp_path):
+    assert set(simio.write_run(real_run, tmp_path / "plain")) == {"log.npz", "summary.json"}
+    assert not (tmp_path / "plain" / "log.csv").exists()
+    paths = simio.write_run(real_run, tmp_path / "a" / "b", csv=True)
     assert set(paths) == {"log.npz", "log.csv", "summary.json"}
     for p in paths.values():
         assert p.is_file() and p.stat().st_size > 0
@@ -112,7 +115,7 @@ def test_npz_has_exact_names_shapes_and_values(real_run, tmp_path):
     assert n == 201
     simio.write_run(res, tmp_path)
     with np.load(tmp_path / "log.npz") as z:
-        assert set(z.files) == set(ARRAY_NAMES)
+        assert set(z.files) == {*ARRAY_NAMES, simio.LOG_METADATA_KEY}
         assert z["t"].shape == (n,)
         assert z["chi"].shape == (n, 8) and z["dchi"].shape == (n, 8)
         assert z["gamma_r"].shape == (n, 6)
@@ -133,7 +136,7 @@ def test_csv_header_and_exact_round_trip(real_run, tmp_path):
     res.thrust[3] = 0.1 + 0.2  # needs all 17 digits
     res.body_moment[4, 1] = 1e-300
     res.dls_active[5] = res.saturated[6] = True  # both flags take both values
-    simio.write_run(res, tmp_path)
+    simio.write_run(res, tmp_path, csv=True)
     lines = (tmp_path / "log.csv").read_text().splitlines()
     header = lines[0].split(",")
     expected = (
@@ -162,7 +165,7 @@ def test_csv_header_and_exact_round_trip(real_run, tmp_path):
 
 def test_csv_without_arm_joints(tmp_path):
     res = synthetic_result(n_rows=10, n_joints=0)
-    simio.write_run(res, tmp_path)
+    simio.write_run(res, tmp_path, csv=True)
     header = (tmp_path / "log.csv").read_text().splitlines()[0].split(",")
     assert not any(h.startswith("joint_torque") for h in header)
     assert "chi_5" in header and "chi_6" not in header
@@ -181,10 +184,12 @@ def test_summary_json_is_the_strict_json_of_the_summary(real_run, tmp_path):
     assert data["status"] == "ok" and data["divergence"] is None
     assert data["final_ee_pos_err_norm_m"] is None and data["final_ee_pos_err_m"][0] is None
     assert data["time_below_1cm_s"] is None
-    assert data["peak_abs_q_rad"] == pytest.approx(np.abs(res.chi[:, 6:]).max(axis=0).tolist())
+    assert data["peak_abs_q"] == pytest.approx(np.abs(res.chi[:, 6:]).max(axis=0).tolist())
+    assert data["joint_units"] == ["rad", "rad"]
     assert data["wall_time_s"] == res.wall_time > 0
     assert data["duration_s"] == 0.2 and data["integrator"] == "rk4"
-    assert any("gravity compensation" in note for note in data["notes"])
+    # 0.2 s into the run the error is the transient: the arm's sag explains nothing yet
+    assert not any("gravity compensation" in note for note in data["notes"])
 
 
 def test_json_safe_nested():
@@ -228,8 +233,137 @@ def test_csv_bytes_are_the_repr_formatting_of_a_real_run(real_run, tmp_path):
     # every layout repr has: 17 digits, tiny and huge exponents, the positional/scientific switches, -0, non-finite
     res.thrust[:9] = [0.1 + 0.2, 1e-300, 1e16, 1e-5, 1e-4, 123456789012345.6, -0.0, np.nan, -np.inf]
     res.dls_active[5] = res.saturated[6] = True
-    simio.write_run(res, tmp_path)
+    simio.write_run(res, tmp_path, csv=True)
     assert (tmp_path / "log.csv").read_bytes() == _repr_csv(res)
+
+
+def test_csv_every_nth_row_is_the_full_csv_format_of_those_rows(real_run, tmp_path):
+    for every in (1, 3, 200, 500):  # every row, a stride, the last row on the stride (200), only the first row
+        simio.write_run(real_run, tmp_path / str(every), csv=True, csv_every=every)
+        rows = np.arange(0, real_run.t.size, every)
+        thinned = copy.deepcopy(real_run)
+        for name in simio.LOG_ARRAYS:
+            setattr(thinned, name, getattr(real_run, name)[rows])
+        text = (tmp_path / str(every) / "log.csv").read_bytes()
+        assert text == _repr_csv(thinned), every
+        table = np.loadtxt(tmp_path / str(every) / "log.csv", delimiter=",", skiprows=1, ndmin=2)
+        np.testing.assert_array_equal(table[:, 0], real_run.t[::every])
+        # the binary log keeps every row whatever the CSV's stride
+        with np.load(tmp_path / str(every) / "log.npz") as z:
+            assert z["t"].shape == real_run.t.shape
+    for bad in (0, -2, 1.5, True):
+        with pytest.raises(ValueError, match="csv_every"):
+            simio.write_run(real_run, tmp_path / "never", csv=True, csv_every=bad)
+    assert not (tmp_path / "never").exists()
+
+
+def test_figures_drawn_in_child_processes_are_the_serial_ones(real_run, tmp_path, monkeypatch):
+    monkeypatch.setattr(simio.os, "cpu_count", lambda: 4)  # the parallel path, also on a one-core machine
+    assert simio._can_fork(), "the parallel figure path needs POSIX fork (not macOS) and no other thread"
+    simio.write_run(real_run, tmp_path / "forked", figures=True)
+    serial = plots.write_plots(real_run, tmp_path / "serial")
+    for name, path in serial.items():
+        assert (tmp_path / "forked" / name).read_bytes() == path.read_bytes(), name
+    assert sorted(p.name for p in (tmp_path / "forked").iterdir()) == sorted(
+        ["RUN.json", *simio.RUN_FILES, *plots.FIGURE_FILES])
+    # a child that fails: the figure is drawn again in the caller, whose error (if any) is the one raised
+    parent = os.getpid()
+    real = plots.FIGURE_MAKERS["fig4_ee_position_error.png"]
+
+    def fails_in_a_child(result, path):
+        if os.getpid() != parent:
+            raise RuntimeError("child")
+        return real(result, path)
+
+    monkeypatch.setitem(plots.FIGURE_MAKERS, "fig4_ee_position_error.png", fails_in_a_child)
+    simio.write_run(real_run, tmp_path / "redrawn", figures=True)
+    assert (tmp_path / "redrawn" / "fig4_ee_position_error.png").read_bytes() == serial[
+        "fig4_ee_position_error.png"].read_bytes()
+
+    def always_fails(result, path):
+        raise RuntimeError("cannot draw")
+
+    monkeypatch.setitem(plots.FIGURE_MAKERS, "fig4_ee_position_error.png", always_fails)
+    with pytest.raises(RuntimeError, match="cannot draw"):
+        simio.write_run(real_run, tmp_path / "failed", figures=True)
+    left = sorted(p.name for p in (tmp_path / "failed").iterdir())
+    assert "INCOMPLETE" in left and "RUN.json" not in left and not any(n.startswith(".partial-") for n in left)
+
+
+def test_read_log_returns_the_result_arrays_and_their_metadata(real_run, tmp_path):
+    simio.write_run(real_run, tmp_path)
+    arrays, meta = simio.read_log(tmp_path)  # the run directory or the file
+    assert list(arrays) == list(simio.LOG_ARRAYS)
+    for name, value in arrays.items():
+        want = getattr(real_run, name)
+        assert value.dtype == want.dtype and np.array_equal(value, want), name
+    assert meta["format"] == "amv-codegen log" and meta["rows"] == real_run.t.size
+    assert meta["model"] == "pelican_2dof" and meta["scenario"] == "paper"
+    assert meta["control_period_s"] == real_run.scenario.control_period
+    assert meta["target"] == real_run.target.tolist() and meta["joint_units"] == ["rad", "rad"]
+    # every array described from the registry, with its CSV columns
+    assert set(meta["arrays"]) == set(simio.LOG_ARRAYS)
+    for a in layouts.LOG_ARRAYS:
+        assert meta["arrays"][a.name]["unit"] == a.unit and meta["arrays"][a.name]["doc"] == a.doc
+    assert meta["arrays"]["chi"]["columns"] == [f"chi_{i}" for i in range(8)]
+    assert sum(len(d["columns"]) for d in meta["arrays"].values()) == len(simio.csv_columns(arrays))
+    # np.load alone reads it without pickles
+    with np.load(tmp_path / "log.npz", allow_pickle=False) as z:
+        assert json.loads(str(z[simio.LOG_METADATA_KEY])) == meta
+
+
+def test_prismatic_joint_is_reported_in_metres():
+    from types import SimpleNamespace
+
+    joints = (SimpleNamespace(type="revolute"), SimpleNamespace(type="prismatic"))
+    model = SimpleNamespace(name="arm", spec=SimpleNamespace(joints=joints))
+    res = synthetic_result()
+    logs = {a.field: getattr(res, a.name) for a in layouts.LOG_ARRAYS if not a.derived}
+    logs["saturation"] = res.saturated.astype(np.uint64)
+    res = make_result(model, SimConfig(scenario=res.scenario), res.scenario, Target(TARGET, (0.0, 0.0, 0.0)),
+                      logs=logs, rows=res.t.size, status="ok", divergence=None, final_state=None)
+    assert res.joint_types == ("revolute", "prismatic") and res.joint_units == ("rad", "m")
+    s = res.summary()
+    assert s["joint_units"] == ["rad", "m"]
+    row = dict(cli.summary_rows(res))["peak |joint coordinate|"]
+    assert re.fullmatch(r"q1 [0-9.e-]+ rad, q2 [0-9.e-]+ m", row), row
+    axq = plots.figure_base_and_joints(res).axes[2]
+    assert axq.get_ylabel() == "joint coordinate [rad, m]"
+    assert [line.get_label() for line in axq.get_lines()] == ["q₁ [rad]", "q₂ [m]"]
+    # a result that does not know its joints takes them as revolute, as before
+    assert synthetic_result().joint_units == ("rad", "rad")
+
+
+@pytest.mark.tools("cc")
+def test_run_and_run_batch_accept_a_model_path(real_run):
+    from amv_codegen.sim import run, run_batch
+
+    directory = REPO / "generated" / "pelican_2dof"
+    for given in (directory, str(directory)):
+        res = run(model=given, duration=0.2)
+        assert res.model_name == "pelican_2dof" and np.array_equal(res.chi, real_run.chi)
+    assert np.array_equal(run_batch(targets=[TARGET], model=str(directory), duration=0.2).chi[0], real_run.chi[-1])
+
+
+def test_readme_lists_exactly_the_log_arrays_of_the_registry():
+    readme = (REPO / "README.md").read_text()
+    assert simio.readme_with_log_table(readme) == readme, "README.md's log table is stale: run `make docs`"
+    begin, end = simio.README_TABLE_MARKERS
+    table = readme[readme.index(begin) + len(begin): readme.index(end)]
+    listed = re.findall(r"^\| `([a-z_]+)` \|", table, flags=re.M)
+    assert listed == list(simio.LOG_ARRAYS) == [a.name for a in layouts.LOG_ARRAYS]
+    assert "dls_active" in listed and "saturated" in listed
+    with pytest.raises(ValueError, match="markers"):
+        simio.readme_with_log_table("no table here")
+
+
+def test_only_sim_io_names_run_directories():
+    """One naming rule (new_run_dir): no other module formats a time stamp or builds a runs/ path itself."""
+    for path in (SRC / "amv_codegen").rglob("*.py"):
+        if path.name == "io.py" and path.parent.name == "sim":
+            continue
+        text = path.read_text()
+        assert "strftime" not in text and "datetime" not in text, path
 
 
 def test_csv_written_in_chunks_is_the_same_text(real_run, tmp_path):
@@ -253,21 +387,23 @@ def test_failed_write_leaves_the_incomplete_marker_and_no_partial_file(real_run,
 
     monkeypatch.setattr(simio, "write_csv", disk_full_midway)
     with pytest.raises(OSError, match="No space"):
-        simio.write_run(real_run, out, figures=True)
-    assert sorted(p.name for p in out.iterdir()) == ["INCOMPLETE", "log.npz"]  # no log.csv, no RUN.json
+        simio.write_run(real_run, out, figures=True, csv=True)
+    # no log.csv, no RUN.json
+    assert sorted(p.name for p in out.iterdir()) == ["INCOMPLETE", "log.npz", "summary.json"]
     monkeypatch.undo()
     # the interrupted directory is this tool's: a new run replaces it and completes it
-    simio.write_run(real_run, out)
+    simio.write_run(real_run, out, csv=True)
     assert sorted(p.name for p in out.iterdir()) == ["RUN.json", "log.csv", "log.npz", "summary.json"]
     assert (out / "log.csv").read_bytes() == _repr_csv(real_run)
 
 
 def test_reused_run_directory_keeps_no_file_of_the_previous_run(real_run, tmp_path):
     out = tmp_path / "run"
-    simio.write_run(real_run, out, figures=True)
-    assert set(json.loads((out / "RUN.json").read_text())["files"]) == {*simio.RUN_FILES, *plots.FIGURE_FILES}
-    simio.write_run(real_run, out)  # no figures this time: the old ones must go
-    assert sorted(p.name for p in out.iterdir()) == ["RUN.json", "log.csv", "log.npz", "summary.json"]
+    simio.write_run(real_run, out, figures=True, csv=True)
+    assert set(json.loads((out / "RUN.json").read_text())["files"]) == {*simio.RUN_FILES, simio.CSV_FILE,
+                                                                         *plots.FIGURE_FILES}
+    simio.write_run(real_run, out)  # no figures and no CSV this time: the old ones must go
+    assert sorted(p.name for p in out.iterdir()) == ["RUN.json", "log.npz", "summary.json"]
     assert json.loads((out / "RUN.json").read_text()) == {"tool": "amv-codegen", "files": list(simio.RUN_FILES)}
 
 
@@ -288,7 +424,7 @@ def test_directory_with_user_files_is_refused_untouched(real_run, tmp_path, user
 
 def test_subdirectory_under_a_recorded_name_is_refused_untouched(real_run, tmp_path):
     out = tmp_path / "run"
-    simio.write_run(real_run, out)
+    simio.write_run(real_run, out, csv=True)
     (out / "log.csv").unlink()
     (out / "log.csv").mkdir()
     (out / "log.csv" / "mine.txt").write_text("keep")
@@ -369,7 +505,7 @@ def test_plot_labels_titles_and_units():
     assert [line.get_label() for line in ax4[0].get_lines()] == ["$e_x$", "$e_y$", "$e_z$", r"$\|e_p\|$"]
 
     f5 = plots.figure_ee_attitude_error(res)
-    (ax5,) = f5.axes
+    ax5, zoom, log5 = f5.axes
     assert "Figure 5" in ax5.get_title()
     assert "[mrad]" in ax5.get_ylabel()  # errors of a few mrad are drawn in mrad
     labels = [line.get_label() for line in ax5.get_lines()]
@@ -377,6 +513,19 @@ def test_plot_labels_titles_and_units():
     # the pitch curve is the error scaled to mrad
     y = ax5.get_lines()[1].get_ydata()
     assert np.min(y) == pytest.approx(1e3 * res.ee_euler_err[:, 1].min())
+    # yaw and roll can lie on each other: yaw is dashed, above a wider solid roll
+    yaw, roll = ax5.get_lines()[0], ax5.get_lines()[2]
+    assert yaw.get_linestyle() != "-" and roll.get_linestyle() == "-"
+    assert roll.get_linewidth() > yaw.get_linewidth() and yaw.get_zorder() > roll.get_zorder()
+    # the transient panel shows the first TRANSIENT_WINDOW seconds, the third the magnitudes on a log scale
+    assert zoom.get_xlim() == pytest.approx((0.0, plots.TRANSIENT_WINDOW))
+    assert zoom.get_lines()[1].get_xdata().max() <= plots.TRANSIENT_WINDOW
+    assert log5.get_yscale() == "log"
+    # log tick labels are plain text (no mathtext to parse), as matplotlib would write them
+    labels = [log5.yaxis.get_major_formatter()(v) for v in (1e-3, 1.0, 100.0)]
+    assert labels == ["10\u207b\u00b3", "10\u2070", "10\u00b2"]
+    magnitude = 1e3 * np.abs(res.ee_euler_err[:, 0])  # zero has no logarithm: a gap
+    np.testing.assert_allclose(log5.get_lines()[0].get_ydata(), np.where(magnitude > 0, magnitude, np.nan))
 
     fb = plots.figure_base_and_joints(res)
     axp, axa, axq = fb.axes
@@ -387,8 +536,8 @@ def test_plot_labels_titles_and_units():
 def test_attitude_figure_switches_to_rad_for_large_errors():
     res = synthetic_result()
     res.ee_euler_err = res.ee_euler_err + np.array([0.0, 0.0, 0.5])
-    (ax,) = plots.figure_ee_attitude_error(res).axes
-    assert "[rad]" in ax.get_ylabel()
+    axes = plots.figure_ee_attitude_error(res).axes
+    assert all("[rad]" in ax.get_ylabel() for ax in axes)
 
 
 def test_plots_of_a_diverged_run_without_joints(tmp_path):
@@ -482,7 +631,10 @@ def test_summary_table_from_arrays():
     assert "q1 " in text and "q2 " in text
     rtf = res.t[-1] / res.wall_time
     assert f"{rtf:.1f}x" in text and "0.250 s" in text
-    assert "note: the joint PD (15) has no gravity compensation" in text
+    # the run converged: its final error is partly the arm's sag, and the note says so, with its numbers
+    assert res.converged()
+    assert f"note: part of the final EE error ({1e3 * norm[-1]:.2g} mm" in text
+    assert "no gravity compensation" in text and "--gravity-compensation" in text
 
 
 def test_summary_table_of_a_run_that_does_not_settle(real_run):
@@ -583,8 +735,9 @@ def short_run(tmp_path_factory):
 def test_short_run_exit_and_files(short_run):
     proc, out = short_run
     assert proc.returncode == 0, proc.stderr
-    for name in ("log.npz", "log.csv", "summary.json", *plots.FIGURE_FILES):
+    for name in ("log.npz", "summary.json", *plots.FIGURE_FILES):
         assert (out / name).is_file(), name
+    assert not (out / "log.csv").exists()  # only with --csv
     for name in plots.FIGURE_FILES:
         assert _is_png(out / name), name
     assert "Traceback" not in proc.stderr
@@ -594,8 +747,8 @@ def test_short_run_log_arrays(short_run):
     _, out = short_run
     n = 1001
     with np.load(out / "log.npz") as z:
-        assert set(z.files) == set(ARRAY_NAMES)
-        shapes = {k: z[k].shape for k in z.files}
+        assert set(z.files) == {*ARRAY_NAMES, simio.LOG_METADATA_KEY}
+        shapes = {k: z[k].shape for k in ARRAY_NAMES}
         t = z["t"]
         chi, err, ee_pos = z["chi"], z["ee_pos_err"], z["ee_pos"]
         eul_err = z["ee_euler_err"]
@@ -614,12 +767,6 @@ def test_short_run_log_arrays(short_run):
     norm = np.linalg.norm(err, axis=1)
     assert norm[-1] < norm[0]  # moving towards the target
 
-    header = (out / "log.csv").read_text().splitlines()[0].split(",")
-    assert header[0] == "t" and "chi_7" in header and "gamma_r_5" in header and "joint_torque_1" in header
-    table = np.loadtxt(out / "log.csv", delimiter=",", skiprows=1)
-    assert table.shape == (n, len(header))
-    np.testing.assert_array_equal(table[:, header.index("chi_2")], chi[:, 2])
-
 
 def test_short_run_summary_and_table(short_run):
     proc, out = short_run
@@ -628,13 +775,38 @@ def test_short_run_summary_and_table(short_run):
     assert s["gravity_compensation"] is False
     assert s["final_ee_pos_err_norm_m"] > 0.1  # 1 s into a ~100 s convergence
     assert s["time_below_1cm_s"] is None
-    assert any("gravity compensation" in note for note in s["notes"])
+    # 1 s in, the error is the transient's: the note on the arm's sag would explain nothing
+    assert not any("gravity compensation" in note for note in s["notes"])
     text = proc.stdout
     for label in ("final EE position error", "final EE attitude error", "EE error stays < 1 cm from",
                   "EE error stays < 1 mm from", "peak tilt", "peak |joint angle|", "wall time", "real-time factor"):
         assert label in text, label
-    assert "note: the joint PD (15) has no gravity compensation" in text
+    assert "gravity compensation" not in text
     assert f"{s['final_ee_pos_err_norm_m']:.3e} m" in text
+
+
+def test_cli_csv_on_request_and_every_nth_row(tmp_path):
+    out = tmp_path / "r"
+    proc = sim("--duration", "0.2", "--csv-every", "4", "--no-plots", "--quiet", "--out", out, cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    assert sorted(p.name for p in out.iterdir()) == ["RUN.json", "log.csv", "log.npz", "summary.json"]
+    table = np.loadtxt(out / "log.csv", delimiter=",", skiprows=1)
+    with np.load(out / "log.npz") as z:
+        t, chi = z["t"], z["chi"]
+    assert t.size == 201 and table.shape[0] == 51
+    np.testing.assert_array_equal(table[:, 0], t[::4])
+    np.testing.assert_array_equal(table[:, 1:9], chi[::4])
+    proc = sim("--duration", "0.05", "--csv", "--no-plots", "--quiet", "--out", out, cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    assert len((out / "log.csv").read_text().splitlines()) == 1 + 51
+    for bad in (("--csv-every", "0"), ("--csv-every", "x")):
+        proc = sim("--duration", "0.05", *bad, "--out", tmp_path / "never", cwd=tmp_path)
+        assert proc.returncode == 2 and "--csv-every" in proc.stderr and len(proc.stderr.splitlines()) == 1
+    targets = tmp_path / "t.txt"
+    targets.write_text("0.77587 0.5 1.3816\n")
+    proc = sim("--batch", targets, "--csv", "--out", tmp_path / "never", cwd=tmp_path)
+    assert proc.returncode == 2 and "--csv" in proc.stderr
+    assert not (tmp_path / "never").exists()
 
 
 def test_options_reach_the_run(tmp_path):
@@ -731,10 +903,9 @@ def test_divergence_exit_3_still_writes_log(tmp_path):
     with np.load(out / "log.npz") as z:
         n = z["t"].shape[0]
         assert 1 <= n < 201  # stopped early, rows up to the divergence
-        assert set(z.files) == set(ARRAY_NAMES)
+        assert set(z.files) == {*ARRAY_NAMES, simio.LOG_METADATA_KEY}
         assert z["chi"].shape == (n, 8)
         assert np.all(np.isfinite(z["chi"]))
-    assert len((out / "log.csv").read_text().splitlines()) == 1 + n
     for name in plots.FIGURE_FILES:
         assert _is_png(out / name), name
 

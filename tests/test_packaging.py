@@ -146,6 +146,9 @@ def test_wheel_holds_the_runtime_c_the_templates_the_generator_and_the_bundled_m
     wanted = {f"amv_codegen/runtime/csrc/{p.name}" for p in (ROOT / "src/amv_codegen/runtime/csrc").glob("*.c")}
     wanted |= {f"amv_codegen/models/{p.name}" for p in (ROOT / "src/amv_codegen/models").glob("*.toml")}
     wanted |= {p.relative_to(ROOT / "src").as_posix() for p in (ROOT / "src/amv_codegen").rglob("*.py")}
+    # the URDF a bundled model refers to, with its licence and provenance
+    wanted |= {p.relative_to(ROOT / "src").as_posix() for p in (ROOT / "src/amv_codegen/models").glob("*/*") if p.is_file()}
+    assert "amv_codegen/models/borinot/borinot_flying_arm_2.urdf" in wanted
     wanted |= {p.relative_to(ROOT).as_posix() for p in (ROOT / "derive").rglob("*") if p.suffix in (".py", ".j2")}
     models = sorted(p.parent for p in (ROOT / "generated").glob("*/MANIFEST.json") if not p.parent.name.startswith("."))
     assert BUNDLED_MODEL in [m.name for m in models]

@@ -105,8 +105,8 @@ def build_parser() -> argparse.ArgumentParser:
         prog=PROG,
         description=(
             "Simulate the aerial manipulation vehicle under the paper's hierarchical controller "
-            "(CLIK -> position/attitude PIDs -> joint PD) and write a run directory with log.npz, "
-            "log.csv, summary.json and the paper's Figures 4 and 5. With no options: the paper's "
+            "(CLIK -> position/attitude PIDs -> joint PD) and write a run directory with log.npz (the "
+            "full-rate log), summary.json and the paper's Figures 4 and 5 (log.csv with --csv). With no options: the paper's "
             "scenario on the bundled benchmark (pelican_2dof, 120 s at dt = 1 ms, RK4)."
         ),
         epilog=(
@@ -134,7 +134,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--dt", metavar="S", type=_positive_float, default=None,
         help="integration step = control period in s (> 0). Default: the scenario's (0.001 s). "
-        "Too long a step destabilises the sampled closed loop: the run then stops with exit status 3.",
+        "Too long a step destabilises the sampled closed loop: the run then stops with exit status 3. "
+        "A step above the stable bound (see --check-step) is warned about before the run.",
+    )
+    p.add_argument(
+        "--check-step", action="store_true",
+        help="check the step against the stable bound of the sampled closed loop (amv_codegen.cli.stepcheck: "
+        "linearised at the target, for the run's integrator and for the plant integrated exactly) "
+        "and warn when dt is above it. Done without this option whenever the run is not the model file's own "
+        "scenario (gains, target, integrator, control_every) at its own or a shorter step.",
     )
     p.add_argument(
         "--integrator", choices=integrators.NAMES, default=None,
@@ -160,18 +168,35 @@ def build_parser() -> argparse.ArgumentParser:
         "directory.",
     )
     p.add_argument("--no-plots", action="store_true", help="do not write the PNG figures")
-    p.add_argument("--quiet", action="store_true", help="print only errors: no progress bar, no summary table")
+    p.add_argument(
+        "--csv", action="store_true",
+        help="also write log.csv, the log as a text table (one header row; floats as repr, flags 0/1), every "
+        "control period unless --csv-every says otherwise. Off by default: text is slow and large (the 120 s "
+        "run: ~5 s, 115 MB); log.npz always holds the full-rate log.",
+    )
+    p.add_argument(
+        "--csv-every", metavar="N", type=_positive_int, default=None,
+        help="write log.csv (implies --csv) with every N-th control period only (rows 0, N, 2N, ...); "
+        "default 1. log.npz, the figures and the summary still use every period.",
+    )
+    p.add_argument("--quiet", action="store_true", help="print only errors and warnings (e.g. the stable-step warning): no progress bar, no summary table")
     p.add_argument(
         "--gravity-compensation", action="store_true",
         help="add the arm joints' gravity torques to the joint PD (15). Off by default so the paper is "
         "reproduced as published (its PD then leaves a small steady EE position and pitch error: the arm "
-        "sags under gravity; the summary's note gives it).",
+        "sags under gravity; when the run converged, a note of the summary says how large).",
     )
     p.add_argument(
         "--backend", choices=("c", "python"), default="c",
         help="c (default): the generated C controller and integrator, the whole run inside one C call; "
         "python: the readable reference loop (amv_codegen.laws), much slower. Both compute the same "
         "trajectory up to floating-point rounding.",
+    )
+    p.add_argument(
+        "--actuation", choices=("rotors", "ideal"), default=None,
+        help="what drives the plant: rotors (default when the model has [[rotor]] tables: the command "
+        "allocated to rotor thrusts, saturated and lagged) or ideal (the paper's thrust and moments). "
+        "See docs/rotors.md.",
     )
     p.add_argument(
         "--batch", metavar="TARGETS", default=None,
@@ -280,7 +305,8 @@ def summary_rows(result) -> list[tuple[str, str]]:
     list of (label, value text)
         Final EE position error (norm and components, m), final EE attitude
         error (yaw, pitch, roll, mrad), time until the EE position error stays
-        under 1 cm and 1 mm, peak tilt of the base, peak joint angles, wall
+        under 1 cm and 1 mm, peak tilt of the base, peak joint coordinates (rad for
+        revolute joints, m for prismatic ones), wall
         time, real-time factor, the status (numerical health) and the task outcome
         (converged or not, with the tolerances used).
     """
@@ -304,9 +330,10 @@ def summary_rows(result) -> list[tuple[str, str]]:
         rows.append((f"EE error stays < {label} from", "not reached" if ts is None else f"{ts:.2f} s"))
     tilt = summary["peak_tilt_rad"]
     rows.append(("peak tilt", f"{tilt:.4g} rad ({math.degrees(tilt):.3g} deg)"))
-    peaks = summary["peak_abs_q_rad"]
-    if peaks:
-        rows.append(("peak |joint angle|", ", ".join(f"q{j + 1} {p:.4g}" for j, p in enumerate(peaks)) + " rad"))
+    peaks, units = summary["peak_abs_q"], summary["joint_units"]
+    if peaks:  # a prismatic joint's coordinate is a length
+        label = "peak |joint angle|" if set(units) == {"rad"} else "peak |joint coordinate|"
+        rows.append((label, ", ".join(f"q{j + 1} {p:.3g} {u}" for j, (p, u) in enumerate(zip(peaks, units)))))
     wall = summary["wall_time_s"]
     if math.isfinite(wall) and wall > 0:
         rows.append(("wall time", f"{wall:.3f} s"))
@@ -412,6 +439,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     except SystemExit as exc:  # --help
         return int(exc.code or 0)
 
+    prefetch = None if args.no_plots else _prefetch("amv_codegen.sim.plots")
+
     from amv_codegen.spec import config as cfgmod
     from amv_codegen.spec.model import ModelFileError
 
@@ -433,6 +462,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             if args.target is not None or args.backend != "c":
                 raise BadInput("--batch runs its own targets in C: do not combine it with --target or --backend python")
             batch_targets = read_targets(args.batch)
+            if args.csv or args.csv_every is not None:
+                raise BadInput("--csv and --csv-every apply to single runs: --batch writes no per-run logs")
         elif args.threads is not None:
             raise BadInput("--threads applies to --batch only")
         model = _load_model(model_dir)
@@ -453,7 +484,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         from amv_codegen.cli.batch import run_batch_cli
 
         try:
-            return run_batch_cli(batch_targets, model=model, setup=setup, threads=args.threads,
+            return run_batch_cli(batch_targets, model=model, setup=setup, threads=args.threads, actuation=args.actuation,
                                  out_dir=None if args.out is None else Path(args.out), quiet=args.quiet)
         except RunDirError as exc:  # checked before the run; something else wrote into it meanwhile
             _err(f"--out: {exc}")
@@ -465,12 +496,14 @@ def main(argv: Sequence[str] | None = None) -> int:
             _err(f"--out {str(args.out or RUNS_ROOT)!r}: cannot write the run directory: {exc.strerror or exc}")
             return EXIT_BAD_INPUT
 
+    from amv_codegen.cli.stepcheck import warn_step
     from amv_codegen.sim.core import run
 
+    warn_step(model, setup, force=args.check_step)
     scenario = setup["scenario"]
     bar = None if args.quiet else ProgressBar(scenario.duration)
     try:
-        result = run(setup["config"], model=model, progress=bar, backend=args.backend)
+        result = run(setup["config"], model=model, progress=bar, backend=args.backend, actuation=args.actuation)
     except (cfgmod.ConfigError, ModelFileError) as exc:
         # a value the command line set is reported under its option, not the file it overrode
         given = {"scenario.duration": ("--duration", args.duration), "scenario.dt": ("--dt", args.dt)}
@@ -483,11 +516,14 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     from amv_codegen.sim.io import write_run
 
+    if prefetch is not None:  # done by now; a process without other threads may draw the figures in parallel
+        prefetch.join()
     out_dir = None if args.out is None else Path(args.out)
     try:
         if out_dir is None:  # made only now: a run that never started leaves no directory behind
             out_dir = new_run_dir(scenario.name)
-        write_run(result, out_dir, figures=not args.no_plots)
+        write_run(result, out_dir, figures=not args.no_plots, csv=args.csv or args.csv_every is not None,
+                  csv_every=args.csv_every or 1)
     except RunDirError as exc:  # checked before the run; something else wrote into it meanwhile
         _err(f"--out: {exc}")
         return EXIT_BAD_INPUT
@@ -504,6 +540,28 @@ def main(argv: Sequence[str] | None = None) -> int:
         _err(f"the simulation diverged: {detail}; log up to that point written to {out_dir}")
         return EXIT_DIVERGED
     return EXIT_OK
+
+
+def _prefetch(module: str):
+    """Import ``module`` in a background thread (a daemon: it never delays the exit); returns the thread.
+
+    matplotlib takes ~0.4 s to import, as long as the whole 120 s run in C, which
+    releases the GIL: importing it meanwhile on another core takes that time off
+    ``make sim``.  The import lock makes the later ``import`` wait for this one; an
+    error here is ignored, and raised by that import instead.
+    """
+    import importlib
+    import threading
+
+    def load() -> None:
+        try:
+            importlib.import_module(module)
+        except Exception:  # noqa: BLE001 - the foreground import reports it
+            pass
+
+    thread = threading.Thread(target=load, name=f"prefetch-{module}", daemon=True)
+    thread.start()
+    return thread
 
 
 class _NoBundledModel(Exception):
