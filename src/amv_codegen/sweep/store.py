@@ -30,7 +30,6 @@ from __future__ import annotations
 
 import json
 import os
-import time
 from pathlib import Path
 
 import numpy as np
@@ -164,7 +163,7 @@ class SweepStore:
         self.path.mkdir(parents=True, exist_ok=True)
         rec = {"tool": _TOOL, "kind": _KIND, "state": "creating", "spec_hash": plan.spec_hash, "name": plan.spec.name,
                "spec": str(plan.spec.source), "runs": plan.n_runs, "chunk_size": plan.chunk_size,
-               "chunks": plan.n_chunks, "model": plan.model_dir, "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
+               "chunks": plan.n_chunks, "model": plan.model_dir}
         _atomic_json(self.path / SWEEP_RECORD, rec)
         spec_text = Path(plan.spec.source).read_bytes()
         (self.path / SPEC_COPY).write_bytes(spec_text)
