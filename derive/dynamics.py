@@ -58,6 +58,7 @@ __all__ = [
     "generate_fd_derivatives",
     "generate_fd_commands",
     "generate_command_response",
+    "generate_fd_external",
     "body_solve",
     "generate_mass_matrix_rate",
 ]
@@ -533,6 +534,29 @@ def generate_fd_commands(v: SymbolicVehicle, em: Emitter) -> None:
         "Forward dynamics under the actuator commands: ddchi = A^-1 (G(chi) c - B dchi - g), with "
         "Lambda^-T G c formed in body coordinates (no input matrix, no Lambda^-T); the angles enter as sc.",
         inputs=[et.chi, et.sc, et.dchi, c, *et.model_inputs()],
+        outputs=[("ddchi", ddchi, f"({v.nq},) generalized accelerations")],
+    )
+
+
+def generate_fd_external(v: SymbolicVehicle, em: Emitter) -> None:
+    """Forward dynamics under the commands plus an external wrench on the base at B's origin (wind drag, faults).
+
+    The wrench is given in body coordinates, where it adds to the command wrench
+    ``Lambda^-T G c`` row for row: for a force through B's origin the generalized
+    force is ``[R_b f_b; 0; 0]`` (virtual work: ``p_b = chi[0:3]``), for a moment
+    ``[0; T^T R_b nu_b; 0]`` (``omega_b = T dphi_b``), which is eq. (9)'s form.
+    """
+    et = em.trig_inputs()
+    c = commands_group(v, et)
+    w = et.group("w_ext", 6, "(6,) external wrench on the base at B's origin, body frame B: "
+                 "[f_x f_y f_z (N); m_x m_y m_z (N m)]")
+    ext = ca.vertcat(w.sx, ca.SX.zeros(v.n, 1))
+    ddchi = body_solve(v, et, command_wrench(v, c.sx) + ext - body_bias(v, et))
+    et.function(
+        "fd_external",
+        "Forward dynamics under the actuator commands and an external base wrench: ddchi = A^-1 (G(chi) c + "
+        "u_ext - B dchi - g), u_ext = [R_b f_b; T^T R_b m_b; 0] (both formed in body coordinates); the angles enter as sc.",
+        inputs=[et.chi, et.sc, et.dchi, c, w, *et.model_inputs()],
         outputs=[("ddchi", ddchi, f"({v.nq},) generalized accelerations")],
     )
 

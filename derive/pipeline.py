@@ -43,6 +43,7 @@ GENERATORS = (
     dynamics.generate_fd_derivatives,
     dynamics.generate_fd_commands,
     dynamics.generate_command_response,
+    dynamics.generate_fd_external,
     closed_loop.generate_closed_loop,
 )
 

@@ -229,6 +229,27 @@ def test_fd_commands(case):
         _close(case.model.fd_commands(chi, dchi, c), ref.pin_aba(case.pin_model, chi, dchi, u), "fd_commands vs aba")
 
 
+def test_fd_external_is_aba_with_a_base_wrench(case):
+    """The wind/fault plant kernel: ABA with the external wrench given to Pinocchio on the base joint.
+
+    Pinocchio takes ``fext`` in each joint's local frame; the roll joint's frame is B, so a
+    body-frame force through B's origin and a body moment enter exactly as the model file's
+    conventions say, independently of the closed form ``[R_b f_b; T^T R_b m_b; 0]``.
+    """
+    rng = np.random.default_rng(113)
+    n = case.spec.n_joints
+    jb = ref.base_joint_id(case.pin_model)
+    for chi, dchi in case.states(seed=113):
+        c = _commands(rng, n)
+        w = rng.normal(scale=5.0, size=6)
+        u = ref.pin_generalized_force(case.pin_model, chi, c[0], c[1:4], c[4:])
+        fext = [pin.Force.Zero() for _ in range(case.pin_model.njoints)]
+        fext[jb] = pin.Force(w[:3], w[3:])
+        data = case.pin_model.createData()
+        want = pin.aba(case.pin_model, data, chi, dchi, u, fext).copy()
+        _close(case.model.fd_external(chi, dchi, c, w), want, "fd_external vs aba with fext on B")
+
+
 def test_command_response(case):
     """``R c[0:3] + d`` is the forward dynamics under ``c``; ``R = A^-1 G[:, 0:3]`` column by column."""
     rng = np.random.default_rng(113)

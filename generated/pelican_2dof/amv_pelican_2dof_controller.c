@@ -10,6 +10,7 @@
 #include "amv_pelican_2dof_command_response.h"
 #include "amv_pelican_2dof_gravity.h"
 #include "amv_pelican_2dof_fd_commands.h"
+#include "amv_pelican_2dof_fd_external.h"
 
 /* The work sizes in amv_pelican_2dof_controller.h must cover the kernels' own. */
 #if AMV_PELICAN_2DOF_CLIK_KINEMATICS_SZ_ARG < amv_pelican_2dof_clik_kinematics_SZ_ARG || AMV_PELICAN_2DOF_CLIK_KINEMATICS_SZ_RES < amv_pelican_2dof_clik_kinematics_SZ_RES || \
@@ -27,6 +28,10 @@
 #if AMV_PELICAN_2DOF_FD_COMMANDS_SZ_ARG < amv_pelican_2dof_fd_commands_SZ_ARG || AMV_PELICAN_2DOF_FD_COMMANDS_SZ_RES < amv_pelican_2dof_fd_commands_SZ_RES || \
     AMV_PELICAN_2DOF_FD_COMMANDS_SZ_IW < amv_pelican_2dof_fd_commands_SZ_IW || AMV_PELICAN_2DOF_FD_COMMANDS_SZ_W < amv_pelican_2dof_fd_commands_SZ_W
 #error "amv_pelican_2dof_fd_commands: needs more work than amv_pelican_2dof_controller.h provides; run make derive"
+#endif
+#if AMV_PELICAN_2DOF_FD_EXTERNAL_SZ_ARG < amv_pelican_2dof_fd_external_SZ_ARG || AMV_PELICAN_2DOF_FD_EXTERNAL_SZ_RES < amv_pelican_2dof_fd_external_SZ_RES || \
+    AMV_PELICAN_2DOF_FD_EXTERNAL_SZ_IW < amv_pelican_2dof_fd_external_SZ_IW || AMV_PELICAN_2DOF_FD_EXTERNAL_SZ_W < amv_pelican_2dof_fd_external_SZ_W
+#error "amv_pelican_2dof_fd_external: needs more work than amv_pelican_2dof_controller.h provides; run make derive"
 #endif
 
 #define AMV_PELICAN_2DOF_PI 3.141592653589793
@@ -99,6 +104,22 @@ int amv_pelican_2dof_model_fd_commands(const amv_pelican_2dof_params* p, const d
     arg[4] = p->payload;
     res[0] = ddchi;
     return amv_pelican_2dof_fd_commands(arg, res, iw, w, 0);
+}
+
+int amv_pelican_2dof_model_fd_external(const amv_pelican_2dof_params* p, const double* chi, const double* sc, const double* dchi, const double* c, const double* w_ext, double* ddchi)
+{
+    const casadi_real* arg[AMV_PELICAN_2DOF_FD_EXTERNAL_SZ_ARG];
+    casadi_real* res[AMV_PELICAN_2DOF_FD_EXTERNAL_SZ_RES];
+    casadi_int iw[AMV_PELICAN_2DOF_FD_EXTERNAL_SZ_IW_ALLOC];
+    casadi_real w[AMV_PELICAN_2DOF_FD_EXTERNAL_SZ_W_ALLOC];
+    arg[0] = chi;
+    arg[1] = sc;
+    arg[2] = dchi;
+    arg[3] = c;
+    arg[4] = w_ext;
+    arg[5] = p->payload;
+    res[0] = ddchi;
+    return amv_pelican_2dof_fd_external(arg, res, iw, w, 0);
 }
 
 /* ================================================================ small helpers */

@@ -105,6 +105,12 @@ extern "C" {
 #define AMV_PELICAN_2DOF_FD_COMMANDS_SZ_W 0  /* Function.sz_w() = 130 */
 #define AMV_PELICAN_2DOF_FD_COMMANDS_SZ_IW_ALLOC 1
 #define AMV_PELICAN_2DOF_FD_COMMANDS_SZ_W_ALLOC 1
+#define AMV_PELICAN_2DOF_FD_EXTERNAL_SZ_ARG 6
+#define AMV_PELICAN_2DOF_FD_EXTERNAL_SZ_RES 1
+#define AMV_PELICAN_2DOF_FD_EXTERNAL_SZ_IW 0
+#define AMV_PELICAN_2DOF_FD_EXTERNAL_SZ_W 0  /* Function.sz_w() = 130 */
+#define AMV_PELICAN_2DOF_FD_EXTERNAL_SZ_IW_ALLOC 1
+#define AMV_PELICAN_2DOF_FD_EXTERNAL_SZ_W_ALLOC 1
 
 /* What amv_pelican_2dof_ctrl_step (and the packed entry points) return (amv_codegen.contract.layouts.CTRL_STATUS).
  * > 0: the input was refused before anything touched the state; out holds the SAFE COMMAND and the
@@ -381,6 +387,16 @@ int amv_pelican_2dof_model_gravity(const amv_pelican_2dof_params* p, const doubl
  *   ddchi (8, out): (8,) generalized accelerations
  */
 int amv_pelican_2dof_model_fd_commands(const amv_pelican_2dof_params* p, const double* chi, const double* sc, const double* dchi, const double* c, double* ddchi);
+
+/* amv_pelican_2dof_fd_external: Forward dynamics under the actuator commands and an external base wrench: ddchi = A^-1 (G(chi) c + u_ext - B dchi - g), u_ext = [R_b f_b; T^T R_b m_b; 0] (both formed in body coordinates); the angles enter as sc.
+ *   chi (8): (nq,) generalized coordinates [x y z (m, world); psi theta phi (rad, ZYX); q (rad or m)]
+ *   sc (10): (10,) [sin psi, cos psi, sin theta, cos theta, sin phi, cos phi, sin q1, cos q1, sin q2, cos q2] of chi (rad -> 1)
+ *   dchi (8): (nq,) generalized velocities d(chi)/dt (Euler-angle rates)
+ *   c (6): (6,) actuator commands [T (N, along +z_B); tau_x tau_y tau_z (N m, body frame B); tau_1..n (N m or N)]
+ *   w_ext (6): (6,) external wrench on the base at B's origin, body frame B: [f_x f_y f_z (N); m_x m_y m_z (N m)]
+ *   ddchi (8, out): (8,) generalized accelerations
+ */
+int amv_pelican_2dof_model_fd_external(const amv_pelican_2dof_params* p, const double* chi, const double* sc, const double* dchi, const double* c, const double* w_ext, double* ddchi);
 
 #ifdef __cplusplus
 } /* extern "C" */

@@ -58,7 +58,7 @@ __all__ = [
 ]
 
 #: CasADi-generated kernels the controller and the rollout call (in ``generated/<model>/``).
-KERNELS = ("clik_kinematics", "command_response", "gravity", "fd_commands")
+KERNELS = ("clik_kinematics", "command_response", "gravity", "fd_commands", "fd_external")
 
 #: Why a C rollout returned: (name, code, meaning).  Codes >= 2 end the run.
 STOP_REASONS = (

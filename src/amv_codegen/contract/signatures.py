@@ -80,6 +80,7 @@ SIGNATURES = (
               (("d_ddchi_d_chi", _NQ2), ("d_ddchi_d_dchi", _NQ2), ("d_ddchi_d_u", _NQ2)), True),
     Signature("fd_commands", (_CHI, _SC, _DCHI, ("c", "nu")), (("ddchi", "nq"),), True),
     Signature("command_response", (_CHI, _SC, _DCHI, ("c_rest", "nc_rest")), (("R", ("nq", 3)), ("d", "nq")), True),
+    Signature("fd_external", (_CHI, _SC, _DCHI, ("c", "nu"), ("w_ext", 6)), (("ddchi", "nq"),), True),
 )
 
 

@@ -478,6 +478,24 @@ class Model:
         return self._f["fd_commands"](chi, self.angles_sc(chi), _vec(dchi, self.nq, "dchi"),
                                       _vec(c, 4 + self.n_joints, "c"), *self._p)[0]
 
+    def fd_external(self, chi, dchi, c, w_ext) -> np.ndarray:
+        """``ddchi`` under the commands ``c`` and an external base wrench ``w_ext`` at B's origin, shape (nq,).
+
+        Equals ``forward_dynamics(chi, dchi, input_matrix(chi) @ c + u_ext)`` with
+        ``u_ext = [R_b f_b; T^T R_b m_b; 0]`` (docs/conditions.md).
+
+        Parameters
+        ----------
+        chi, dchi : array_like, shape (nq,)
+        c : array_like, shape (4 + n,)
+            Actuator commands, as :meth:`fd_commands`.
+        w_ext : array_like, shape (6,)
+            ``[f_x, f_y, f_z (N); m_x, m_y, m_z (N m)]`` in the body frame B.
+        """
+        chi = _vec(chi, self.nq, "chi")
+        return self._f["fd_external"](chi, self.angles_sc(chi), _vec(dchi, self.nq, "dchi"),
+                                      _vec(c, 4 + self.n_joints, "c"), _vec(w_ext, 6, "w_ext"), *self._p)[0]
+
     def command_response(self, chi, dchi, c_rest) -> tuple[np.ndarray, np.ndarray]:
         """The forward dynamics as an affine map of ``c_a = [thrust, tau_x, tau_y]``: ``ddchi = R c_a + d``.
 
