@@ -77,11 +77,139 @@ static void amv_pelican_2dof_stage_sc(const double* x0, const double* sc0, const
     }
 }
 
+/* What the plant sees in one control period under real conditions (docs/conditions.md);
+ * NULL in integrate() = still air, no external wrench, no locked joint (the accelerations of
+ * model_fd_commands, bit for bit as without conditions). */
+typedef struct {
+    const double* wind;    /* 3, m/s, world: the air's velocity in the period */
+    const double* drag;    /* 3, N/(m/s)^2, body axes */
+    const double* wrench;  /* 6 or NULL: [force (N, world); moment (N m, world)] on the base at B's origin */
+    const double* locked;  /* NJ or NULL: non-zero = joint locked in the period */
+} amv_pelican_2dof_period_env;
+
+/* R_b = Rz(psi) Ry(theta) Rx(phi) from sc = [s psi, c psi, s theta, c theta, s phi, c phi, ...], row-major. */
+static void amv_pelican_2dof_base_rotation(const double* sc, double* R)
+{
+    const double sy = sc[0], cy = sc[1], sp = sc[2], cp = sc[3], sr = sc[4], cr = sc[5];
+    R[0] = cy * cp;
+    R[1] = cy * sp * sr - sy * cr;
+    R[2] = cy * sp * cr + sy * sr;
+    R[3] = sy * cp;
+    R[4] = sy * sp * sr + cy * cr;
+    R[5] = sy * sp * cr - cy * sr;
+    R[6] = -sp;
+    R[7] = cp * sr;
+    R[8] = cp * cr;
+}
+
+/* Solve the n x n system A x = b in place (A row-major, partial pivoting; b becomes x); -1 if singular. */
+static int amv_pelican_2dof_small_solve(int n, double* A, double* b)
+{
+    int i, j, r, piv;
+    for (i = 0; i < n; ++i) {
+        piv = i;
+        for (r = i + 1; r < n; ++r) {
+            if (fabs(A[r * n + i]) > fabs(A[piv * n + i])) piv = r;
+        }
+        if (A[piv * n + i] == 0.0) return -1;
+        if (piv != i) {
+            double tmp;
+            for (j = 0; j < n; ++j) {
+                tmp = A[i * n + j]; A[i * n + j] = A[piv * n + j]; A[piv * n + j] = tmp;
+            }
+            tmp = b[i]; b[i] = b[piv]; b[piv] = tmp;
+        }
+        for (r = i + 1; r < n; ++r) {
+            const double f = A[r * n + i] / A[i * n + i];
+            for (j = i; j < n; ++j) A[r * n + j] -= f * A[i * n + j];
+            b[r] -= f * b[i];
+        }
+    }
+    for (i = n - 1; i >= 0; --i) {
+        for (j = i + 1; j < n; ++j) b[i] -= A[i * n + j] * b[j];
+        b[i] /= A[i * n + i];
+    }
+    return 0;
+}
+
+/* The columns A^-1 e_(6+j) of the locked joints j (S, NQ x n_locked, column-major) from unit joint torques:
+ * the forward dynamics is affine in the commands, so fd(c + e) - fd(c) is the column. */
+static int amv_pelican_2dof_lock_columns(const amv_pelican_2dof_params* p, const double* chi, const double* sc, const double* dchi,
+                               const double* c, const double* w, const double* a, const double* locked,
+                               int* idx, double* S)
+{
+    double cj[AMV_PELICAN_2DOF_NU], aj[AMV_PELICAN_2DOF_NQ];
+    int i, j, nl = 0;
+    for (j = 0; j < AMV_PELICAN_2DOF_NJ; ++j) {
+        if (!(locked[j] != 0.0)) continue;
+        for (i = 0; i < AMV_PELICAN_2DOF_NU; ++i) cj[i] = c[i];
+        cj[4 + j] += 1.0;
+        if (amv_pelican_2dof_model_fd_external(p, chi, sc, dchi, cj, w, aj)) return -1;
+        for (i = 0; i < AMV_PELICAN_2DOF_NQ; ++i) S[nl * AMV_PELICAN_2DOF_NQ + i] = aj[i] - a[i];
+        idx[nl++] = j;
+    }
+    return nl;
+}
+
+/* x += S lambda with lambda such that x[6 + idx] = 0 (the locked joints' rows): the constraint
+ * torque (x = ddchi) or impulse (x = dchi) of a lock. */
+static int amv_pelican_2dof_lock_project(int nl, const int* idx, const double* S, double* x)
+{
+    double A[AMV_PELICAN_2DOF_NJ * AMV_PELICAN_2DOF_NJ], lam[AMV_PELICAN_2DOF_NJ];
+    int r, l, i;
+    for (r = 0; r < nl; ++r) {
+        for (l = 0; l < nl; ++l) A[r * nl + l] = S[l * AMV_PELICAN_2DOF_NQ + 6 + idx[r]];
+        lam[r] = -x[6 + idx[r]];
+    }
+    if (amv_pelican_2dof_small_solve(nl, A, lam)) return -1;
+    for (l = 0; l < nl; ++l) {
+        for (i = 0; i < AMV_PELICAN_2DOF_NQ; ++i) x[i] += S[l * AMV_PELICAN_2DOF_NQ + i] * lam[l];
+    }
+    for (r = 0; r < nl; ++r) x[6 + idx[r]] = 0.0;
+    return 0;
+}
+
+/* The body-frame external wrench on the base: quadratic drag of the air-relative velocity plus the
+ * period's world-frame force and moment rotated into B. */
+static void amv_pelican_2dof_external_wrench(const amv_pelican_2dof_period_env* e, const double* sc, const double* dchi, double* w)
+{
+    double R[9], vr[3];
+    int i;
+    amv_pelican_2dof_base_rotation(sc, R);
+    for (i = 0; i < 3; ++i) vr[i] = dchi[i] - e->wind[i];
+    for (i = 0; i < 3; ++i) {
+        const double vb = R[i] * vr[0] + R[3 + i] * vr[1] + R[6 + i] * vr[2]; /* (R^T v_rel)_i */
+        w[i] = -e->drag[i] * fabs(vb) * vb;
+        w[3 + i] = 0.0;
+    }
+    if (e->wrench) {
+        for (i = 0; i < 3; ++i) {
+            w[i] += R[i] * e->wrench[0] + R[3 + i] * e->wrench[1] + R[6 + i] * e->wrench[2];
+            w[3 + i] += R[i] * e->wrench[3] + R[3 + i] * e->wrench[4] + R[6 + i] * e->wrench[5];
+        }
+    }
+}
+
+/* The plant's accelerations at one integrator stage. */
+static int amv_pelican_2dof_stage_fd(const amv_pelican_2dof_params* p, const amv_pelican_2dof_period_env* e, const double* chi, const double* sc,
+                           const double* dchi, const double* c, double* a)
+{
+    double w[6], S[AMV_PELICAN_2DOF_NQ * AMV_PELICAN_2DOF_NJ];
+    int idx[AMV_PELICAN_2DOF_NJ], nl;
+    if (!e) return amv_pelican_2dof_model_fd_commands(p, chi, sc, dchi, c, a);
+    amv_pelican_2dof_external_wrench(e, sc, dchi, w);
+    if (amv_pelican_2dof_model_fd_external(p, chi, sc, dchi, c, w, a)) return -1;
+    if (!e->locked) return 0;
+    nl = amv_pelican_2dof_lock_columns(p, chi, sc, dchi, c, w, a, e->locked, idx, S);
+    if (nl < 0) return -1;
+    return nl ? amv_pelican_2dof_lock_project(nl, idx, S, a) : 0;
+}
+
 /* One integrator step of h with the commands c held (the accelerations from model_fd_commands);
  * a0 = the acceleration at (chi, dchi) or NULL, sc0 = the sines and cosines of chi's angles
- * (amv_pelican_2dof_angles_sc) or NULL. */
-static int amv_pelican_2dof_integrate(const amv_pelican_2dof_params* p, int method, const double* c, double h, const double* a0,
-                            const double* sc0, double* chi, double* dchi)
+ * (amv_pelican_2dof_angles_sc) or NULL; e = the period's conditions or NULL (model_fd_commands). */
+static int amv_pelican_2dof_integrate(const amv_pelican_2dof_params* p, const amv_pelican_2dof_period_env* e, int method, const double* c, double h,
+                            const double* a0, const double* sc0, double* chi, double* dchi)
 {
     double a1[AMV_PELICAN_2DOF_NQ], sc_own[AMV_PELICAN_2DOF_NSC];
     const double* sc = sc0;
@@ -92,7 +220,7 @@ static int amv_pelican_2dof_integrate(const amv_pelican_2dof_params* p, int meth
     }
     if (a0) {
         for (i = 0; i < AMV_PELICAN_2DOF_NQ; ++i) a1[i] = a0[i];
-    } else if (amv_pelican_2dof_model_fd_commands(p, chi, sc, dchi, c, a1)) {
+    } else if (amv_pelican_2dof_stage_fd(p, e, chi, sc, dchi, c, a1)) {
         return -1;
     }
     if (method == AMV_PELICAN_2DOF_RK4) {
@@ -104,19 +232,19 @@ static int amv_pelican_2dof_integrate(const amv_pelican_2dof_params* p, int meth
             v2[i] = dchi[i] + h2 * a1[i];
         }
         amv_pelican_2dof_stage_sc(chi, sc, c2, scs);
-        if (amv_pelican_2dof_model_fd_commands(p, c2, scs, v2, c, a2)) return -1;
+        if (amv_pelican_2dof_stage_fd(p, e, c2, scs, v2, c, a2)) return -1;
         for (i = 0; i < AMV_PELICAN_2DOF_NQ; ++i) {
             c3[i] = chi[i] + h2 * v2[i];
             v3[i] = dchi[i] + h2 * a2[i];
         }
         amv_pelican_2dof_stage_sc(chi, sc, c3, scs);
-        if (amv_pelican_2dof_model_fd_commands(p, c3, scs, v3, c, a3)) return -1;
+        if (amv_pelican_2dof_stage_fd(p, e, c3, scs, v3, c, a3)) return -1;
         for (i = 0; i < AMV_PELICAN_2DOF_NQ; ++i) {
             c4[i] = chi[i] + h * v3[i];
             v4[i] = dchi[i] + h * a3[i];
         }
         amv_pelican_2dof_stage_sc(chi, sc, c4, scs);
-        if (amv_pelican_2dof_model_fd_commands(p, c4, scs, v4, c, a4)) return -1;
+        if (amv_pelican_2dof_stage_fd(p, e, c4, scs, v4, c, a4)) return -1;
         for (i = 0; i < AMV_PELICAN_2DOF_NQ; ++i) {
             chi[i] = chi[i] + h6 * (dchi[i] + 2.0 * (v2[i] + v3[i]) + v4[i]);
             dchi[i] = dchi[i] + h6 * (a1[i] + 2.0 * (a2[i] + a3[i]) + a4[i]);
@@ -154,7 +282,7 @@ static int amv_pelican_2dof_check_state(const amv_pelican_2dof_rollout_config* c
 }
 
 static void amv_pelican_2dof_write_row(const amv_pelican_2dof_params* p, const amv_pelican_2dof_log* log, long k, double t, const amv_pelican_2dof_sim* s,
-                             const double* sc, const amv_pelican_2dof_command* c)
+                             const double* sc, const amv_pelican_2dof_command* c, const amv_pelican_2dof_measurement* m)
 {
     int i;
     if (log->t) log->t[k] = t;
@@ -194,10 +322,79 @@ static void amv_pelican_2dof_write_row(const amv_pelican_2dof_params* p, const a
     }
     if (log->dls_active) log->dls_active[k] = c->dls_active;
     if (log->saturation) log->saturation[k] = c->saturation;
+    if (log->chi_measured) {
+        for (i = 0; i < AMV_PELICAN_2DOF_NQ; ++i) log->chi_measured[AMV_PELICAN_2DOF_NQ * k + i] = m->chi[i];
+    }
+    if (log->dchi_measured) {
+        for (i = 0; i < AMV_PELICAN_2DOF_NQ; ++i) log->dchi_measured[AMV_PELICAN_2DOF_NQ * k + i] = m->dchi[i];
+    }
 }
 
-int amv_pelican_2dof_rollout(const amv_pelican_2dof_params* p, const amv_pelican_2dof_rollout_config* cfg, const amv_pelican_2dof_target* t, amv_pelican_2dof_sim* s,
-                   long max_rows, const amv_pelican_2dof_log* log)
+/* The measurement of period k under conditions: the true state delay periods earlier (the
+ * first state before that), plus the period's noise, quantised; history holds the true states. */
+static void amv_pelican_2dof_measure(const amv_pelican_2dof_conditions* e, long k, const amv_pelican_2dof_sim* s, amv_pelican_2dof_measurement* m)
+{
+    const double* src = 0;
+    double y;
+    int i;
+    if (e->history) {
+        double* slot = e->history + 2 * AMV_PELICAN_2DOF_NQ * (k % (e->delay + 1));
+        for (i = 0; i < AMV_PELICAN_2DOF_NQ; ++i) {
+            slot[i] = s->chi[i];
+            slot[AMV_PELICAN_2DOF_NQ + i] = s->dchi[i];
+        }
+        src = e->history + 2 * AMV_PELICAN_2DOF_NQ * ((k >= e->delay ? k - e->delay : 0) % (e->delay + 1));
+    }
+    for (i = 0; i < 2 * AMV_PELICAN_2DOF_NQ; ++i) {
+        y = src ? src[i] : (i < AMV_PELICAN_2DOF_NQ ? s->chi[i] : s->dchi[i - AMV_PELICAN_2DOF_NQ]);
+        if (e->noise) y += e->noise[2 * AMV_PELICAN_2DOF_NQ * k + i];
+        if (e->quantum[i] > 0.0) y = e->quantum[i] * floor(y / e->quantum[i] + 0.5);
+        if (i < AMV_PELICAN_2DOF_NQ) {
+            m->chi[i] = y;
+        } else {
+            m->dchi[i - AMV_PELICAN_2DOF_NQ] = y;
+        }
+    }
+}
+
+/* Period k's plant input under conditions: the commands with the joints' torque limits applied
+ * (c_plant), the period's environment (pe), and at a lock's first period the impulse that stops
+ * the locked joints (dchi updated). */
+static int amv_pelican_2dof_period_plant(const amv_pelican_2dof_params* p, const amv_pelican_2dof_conditions* e, long k, amv_pelican_2dof_sim* s,
+                               const double* sc, const double* c, double* c_plant, amv_pelican_2dof_period_env* pe)
+{
+    int i, j;
+    for (i = 0; i < AMV_PELICAN_2DOF_NU; ++i) c_plant[i] = c[i];
+    if (e->joint_torque_max) {
+        for (j = 0; j < AMV_PELICAN_2DOF_NJ; ++j) {
+            const double lim = e->joint_torque_max[AMV_PELICAN_2DOF_NJ * k + j];
+            if (c_plant[4 + j] > lim) c_plant[4 + j] = lim;
+            if (c_plant[4 + j] < -lim) c_plant[4 + j] = -lim;
+        }
+    }
+    pe->wind = e->wind ? e->wind + 3 * k : e->zero;
+    pe->drag = e->drag;
+    pe->wrench = e->wrench ? e->wrench + 6 * k : 0;
+    pe->locked = e->joint_locked ? e->joint_locked + AMV_PELICAN_2DOF_NJ * k : 0;
+    if (pe->locked) {
+        int engage = 0;
+        for (j = 0; j < AMV_PELICAN_2DOF_NJ; ++j) {
+            if (pe->locked[j] != 0.0 && (k == 0 || !(e->joint_locked[AMV_PELICAN_2DOF_NJ * (k - 1) + j] != 0.0))) engage = 1;
+        }
+        if (engage) {
+            double w[6], a[AMV_PELICAN_2DOF_NQ], S[AMV_PELICAN_2DOF_NQ * AMV_PELICAN_2DOF_NJ];
+            int idx[AMV_PELICAN_2DOF_NJ], nl;
+            amv_pelican_2dof_external_wrench(pe, sc, s->dchi, w);
+            if (amv_pelican_2dof_model_fd_external(p, s->chi, sc, s->dchi, c_plant, w, a)) return -1;
+            nl = amv_pelican_2dof_lock_columns(p, s->chi, sc, s->dchi, c_plant, w, a, pe->locked, idx, S);
+            if (nl < 0 || amv_pelican_2dof_lock_project(nl, idx, S, s->dchi)) return -1;
+        }
+    }
+    return 0;
+}
+
+int amv_pelican_2dof_rollout_conditions(const amv_pelican_2dof_params* p, const amv_pelican_2dof_rollout_config* cfg, const amv_pelican_2dof_target* t,
+                              amv_pelican_2dof_sim* s, long max_rows, const amv_pelican_2dof_log* log, const amv_pelican_2dof_conditions* e)
 {
     const int method = (int)cfg->integrator;
     const double h = cfg->dt;
@@ -208,6 +405,7 @@ int amv_pelican_2dof_rollout(const amv_pelican_2dof_params* p, const amv_pelican
         !(h > 0.0) || method < AMV_PELICAN_2DOF_RK4 || method > AMV_PELICAN_2DOF_SEMI_IMPLICIT_EULER || s->k < 0) {
         return AMV_PELICAN_2DOF_STOP_BAD_ARGUMENT;
     }
+    if (e && (e->delay < 0 || (e->delay > 0 && !e->history))) return AMV_PELICAN_2DOF_STOP_BAD_ARGUMENT;
     amv_pelican_2dof_angles_sc(s->chi, sc);
     for (rows = 0; rows < max_rows; ++rows) {
         amv_pelican_2dof_measurement m;
@@ -218,21 +416,39 @@ int amv_pelican_2dof_rollout(const amv_pelican_2dof_params* p, const amv_pelican
         int i, why;
         if (k >= cfg->n_periods) return AMV_PELICAN_2DOF_STOP_DONE;
         if (k >= log->capacity) return AMV_PELICAN_2DOF_STOP_BAD_ARGUMENT;
-        for (i = 0; i < AMV_PELICAN_2DOF_NQ; ++i) {
-            m.chi[i] = s->chi[i];
-            m.dchi[i] = s->dchi[i];
+        if (!e) {
+            for (i = 0; i < AMV_PELICAN_2DOF_NQ; ++i) {
+                m.chi[i] = s->chi[i];
+                m.dchi[i] = s->dchi[i];
+            }
+            why = amv_pelican_2dof_ctrl_step_sc(p, &s->ctrl, &m, sc, t, &c);
+        } else {
+            double sc_m[AMV_PELICAN_2DOF_NSC];
+            amv_pelican_2dof_measure(e, k, s, &m);
+            amv_pelican_2dof_angles_sc(m.chi, sc_m);
+            why = amv_pelican_2dof_ctrl_step_sc(p, &s->ctrl, &m, sc_m, t, &c);
         }
-        why = amv_pelican_2dof_ctrl_step_sc(p, &s->ctrl, &m, sc, t, &c);
         if (why < 0) return AMV_PELICAN_2DOF_STOP_NUMERICAL_ERROR;
-        amv_pelican_2dof_write_row(p, log, k, (double)k * Tc, s, sc, &c);
+        amv_pelican_2dof_write_row(p, log, k, (double)k * Tc, s, sc, &c, &m);
         s->k = k + 1;
         if (why > 0) return AMV_PELICAN_2DOF_STOP_INPUT_REFUSED; /* the row holds the safe command */
         if (k == cfg->n_periods - 1) return AMV_PELICAN_2DOF_STOP_DONE;
         for (i = 0; i < AMV_PELICAN_2DOF_NU; ++i) sum += c.commands[i];
         if (!isfinite(sum)) return AMV_PELICAN_2DOF_STOP_NONFINITE_COMMAND;
-        if (amv_pelican_2dof_integrate(p, method, c.commands, h, c.ddchi, sc, s->chi, s->dchi)) return AMV_PELICAN_2DOF_STOP_NUMERICAL_ERROR;
-        for (j = 1; j < cfg->control_every; ++j) {
-            if (amv_pelican_2dof_integrate(p, method, c.commands, h, 0, 0, s->chi, s->dchi)) return AMV_PELICAN_2DOF_STOP_NUMERICAL_ERROR;
+        if (!e) {
+            if (amv_pelican_2dof_integrate(p, 0, method, c.commands, h, c.ddchi, sc, s->chi, s->dchi)) return AMV_PELICAN_2DOF_STOP_NUMERICAL_ERROR;
+            for (j = 1; j < cfg->control_every; ++j) {
+                if (amv_pelican_2dof_integrate(p, 0, method, c.commands, h, 0, 0, s->chi, s->dchi)) return AMV_PELICAN_2DOF_STOP_NUMERICAL_ERROR;
+            }
+        } else {
+            /* the controller's ddchi is its model's (no wind, the measured state): not the plant's */
+            double c_plant[AMV_PELICAN_2DOF_NU];
+            amv_pelican_2dof_period_env pe;
+            if (amv_pelican_2dof_period_plant(p, e, k, s, sc, c.commands, c_plant, &pe)) return AMV_PELICAN_2DOF_STOP_NUMERICAL_ERROR;
+            if (amv_pelican_2dof_integrate(p, &pe, method, c_plant, h, 0, sc, s->chi, s->dchi)) return AMV_PELICAN_2DOF_STOP_NUMERICAL_ERROR;
+            for (j = 1; j < cfg->control_every; ++j) {
+                if (amv_pelican_2dof_integrate(p, &pe, method, c_plant, h, 0, 0, s->chi, s->dchi)) return AMV_PELICAN_2DOF_STOP_NUMERICAL_ERROR;
+            }
         }
         amv_pelican_2dof_angles_sc(s->chi, sc);
         why = amv_pelican_2dof_check_state(cfg, s->chi, s->dchi, sc);
@@ -241,15 +457,23 @@ int amv_pelican_2dof_rollout(const amv_pelican_2dof_params* p, const amv_pelican
     return (s->k >= cfg->n_periods) ? AMV_PELICAN_2DOF_STOP_DONE : AMV_PELICAN_2DOF_STOP_PAUSED;
 }
 
-int amv_pelican_2dof_rollout_packed(const double* params, long n_params, const double* config, const double* target,
-                          double* sim, long max_rows, void* const* log, long log_capacity)
+int amv_pelican_2dof_rollout(const amv_pelican_2dof_params* p, const amv_pelican_2dof_rollout_config* cfg, const amv_pelican_2dof_target* t, amv_pelican_2dof_sim* s,
+                   long max_rows, const amv_pelican_2dof_log* log)
+{
+    return amv_pelican_2dof_rollout_conditions(p, cfg, t, s, max_rows, log, 0);
+}
+
+int amv_pelican_2dof_rollout_conditions_packed(const double* params, long n_params, const double* config, const double* target,
+                                     double* sim, long max_rows, void* const* log, long log_capacity,
+                                     const double* scalars, const double* const* arrays)
 {
     amv_pelican_2dof_params p;
     amv_pelican_2dof_rollout_config cfg;
     amv_pelican_2dof_target t;
     amv_pelican_2dof_sim s;
     amv_pelican_2dof_log lg;
-    int rc;
+    amv_pelican_2dof_conditions e;
+    int rc, i;
     if (!params || !config || !target || !sim || !log) return AMV_PELICAN_2DOF_STOP_BAD_ARGUMENT;
     if (amv_pelican_2dof_params_unpack(&p, params, n_params)) return AMV_PELICAN_2DOF_STOP_BAD_ARGUMENT;
     amv_pelican_2dof_rollout_config_unpack(&cfg, config);
@@ -267,8 +491,33 @@ int amv_pelican_2dof_rollout_packed(const double* params, long n_params, const d
     lg.dls_active = (int*)log[AMV_PELICAN_2DOF_LOG_DLS_ACTIVE];
     lg.saturation = (unsigned long*)log[AMV_PELICAN_2DOF_LOG_SATURATION];
     lg.integrals = (double*)log[AMV_PELICAN_2DOF_LOG_INTEGRALS];
+    lg.chi_measured = (double*)log[AMV_PELICAN_2DOF_LOG_CHI_MEASURED];
+    lg.dchi_measured = (double*)log[AMV_PELICAN_2DOF_LOG_DCHI_MEASURED];
     lg.capacity = log_capacity;
-    rc = amv_pelican_2dof_rollout(&p, &cfg, &t, &s, max_rows, &lg);
+    if (scalars && arrays) {
+        for (i = 0; i < 3; ++i) {
+            e.drag[i] = scalars[i];
+            e.zero[i] = 0.0;
+        }
+        for (i = 0; i < 2 * AMV_PELICAN_2DOF_NQ; ++i) e.quantum[i] = scalars[3 + i];
+        if (!(scalars[3 + 2 * AMV_PELICAN_2DOF_NQ] >= 0.0 && scalars[3 + 2 * AMV_PELICAN_2DOF_NQ] < 1e9)) return AMV_PELICAN_2DOF_STOP_BAD_ARGUMENT;
+        e.delay = (long)scalars[3 + 2 * AMV_PELICAN_2DOF_NQ];
+        e.wind = arrays[0];
+        e.wrench = arrays[1];
+        e.noise = arrays[2];
+        e.history = (double*)arrays[3];
+        e.joint_torque_max = arrays[4];
+        e.joint_locked = arrays[5];
+        rc = amv_pelican_2dof_rollout_conditions(&p, &cfg, &t, &s, max_rows, &lg, &e);
+    } else {
+        rc = amv_pelican_2dof_rollout(&p, &cfg, &t, &s, max_rows, &lg);
+    }
     amv_pelican_2dof_sim_pack(&s, sim);
     return rc;
+}
+
+int amv_pelican_2dof_rollout_packed(const double* params, long n_params, const double* config, const double* target,
+                          double* sim, long max_rows, void* const* log, long log_capacity)
+{
+    return amv_pelican_2dof_rollout_conditions_packed(params, n_params, config, target, sim, max_rows, log, log_capacity, 0, 0);
 }

@@ -81,7 +81,7 @@ extern "C" {
 #define AMV_PELICAN_2DOF_SIM_K 27  /* k (1) */
 
 /* Log arrays: index in the pointer array of amv_pelican_2dof_rollout_packed (amv_codegen.contract.layouts.LOG_FIELDS). */
-#define AMV_PELICAN_2DOF_LOG_COUNT 12
+#define AMV_PELICAN_2DOF_LOG_COUNT 14
 #define AMV_PELICAN_2DOF_LOG_T 0  /* double, 1 per row */
 #define AMV_PELICAN_2DOF_LOG_CHI 1  /* double, 8 per row */
 #define AMV_PELICAN_2DOF_LOG_DCHI 2  /* double, 8 per row */
@@ -94,6 +94,8 @@ extern "C" {
 #define AMV_PELICAN_2DOF_LOG_DLS_ACTIVE 9  /* int, 1 per row */
 #define AMV_PELICAN_2DOF_LOG_SATURATION 10  /* unsigned long, 1 per row */
 #define AMV_PELICAN_2DOF_LOG_INTEGRALS 11  /* double, 4 per row */
+#define AMV_PELICAN_2DOF_LOG_CHI_MEASURED 12  /* double, 8 per row */
+#define AMV_PELICAN_2DOF_LOG_DCHI_MEASURED 13  /* double, 8 per row */
 
 /* Rollout settings. */
 typedef struct {
@@ -128,8 +130,27 @@ typedef struct {
     int* dls_active;  /* 1 per row, 0/1: the CLIK used damped least squares */
     unsigned long* saturation;  /* 1 per row, bits: AMV_PELICAN_2DOF_SAT_* bits of what a limit clipped */
     double* integrals;  /* 4 per row, m s, m s, m s, rad s: controller integrals [int_x, int_y (heading frame), int_z, int_yaw] after the period's update (the values its law used) */
+    double* chi_measured;  /* 8 per row, m, rad: the state the controller measured in the period */
+    double* dchi_measured;  /* 8 per row, m/s, rad/s: the rates the controller measured in the period */
     long capacity;  /* rows available in every non-NULL buffer */
 } amv_pelican_2dof_log;
+
+/* Real conditions of a run (docs/conditions.md).  Every per-period array has n_periods rows,
+ * row k used in period k (global index, so a run split into calls reads the right rows); a NULL
+ * array is "none".  amv_pelican_2dof_rollout is amv_pelican_2dof_rollout_conditions with e = NULL (still air, the
+ * true state measured, no fault: the same arithmetic as without this struct). */
+typedef struct {
+    const double* wind;  /* n_periods x 3, m/s, world: the air's velocity, held over the period */
+    double drag[3];  /* N/(m/s)^2, body axes: f_b,i = -drag_i |v_i| v_i, v = R_b^T (dp_b/dt - wind), at B's origin */
+    double zero[3];  /* 0: the wind when wind is NULL */
+    const double* wrench;  /* n_periods x 6, [N (world); N m (world)]: external force and moment on the base at B's origin */
+    const double* noise;  /* n_periods x 2 NQ: added to the measured [chi, dchi] */
+    double quantum[2 * AMV_PELICAN_2DOF_NQ];  /* quantisation step of each measured entry of [chi, dchi] (0 = none) */
+    long delay;  /* the controller measures the state of `delay` periods earlier (the first state before that) */
+    double* history;  /* (delay + 1) x 2 NQ, caller-owned ring of the true states (NULL allowed when delay = 0) */
+    const double* joint_torque_max;  /* n_periods x NJ, N m or N: the torque a joint can apply in the period (inf = any) */
+    const double* joint_locked;  /* n_periods x NJ: non-zero = the joint is locked in the period (its rate held at 0) */
+} amv_pelican_2dof_conditions;
 
 /* Start a run: chi = chi0, dchi = dchi0 (AMV_PELICAN_2DOF_NQ each), controller reset at chi0, k = 0. */
 void amv_pelican_2dof_sim_reset(const amv_pelican_2dof_params* p, amv_pelican_2dof_sim* s, const double* chi0, const double* dchi0);
@@ -138,6 +159,21 @@ void amv_pelican_2dof_sim_reset(const amv_pelican_2dof_params* p, amv_pelican_2d
  * s->k is the number of rows written in total. */
 int amv_pelican_2dof_rollout(const amv_pelican_2dof_params* p, const amv_pelican_2dof_rollout_config* cfg, const amv_pelican_2dof_target* t, amv_pelican_2dof_sim* s,
                    long max_rows, const amv_pelican_2dof_log* log);
+
+/* amv_pelican_2dof_rollout under real conditions e (NULL = amv_pelican_2dof_rollout).  The controller is given the
+ * measurement of e (delay, noise, quantisation); the plant integrates the commands, with the joint
+ * torque limits, under drag in the wind, the external wrench and the locks (a lock's first period
+ * starts with the impulse that stops the locked joints; while locked, the lock's torque keeps
+ * their accelerations at 0). */
+int amv_pelican_2dof_rollout_conditions(const amv_pelican_2dof_params* p, const amv_pelican_2dof_rollout_config* cfg, const amv_pelican_2dof_target* t,
+                              amv_pelican_2dof_sim* s, long max_rows, const amv_pelican_2dof_log* log, const amv_pelican_2dof_conditions* e);
+
+/* amv_pelican_2dof_rollout_conditions on flat arrays: scalars = [drag (3), quantum (2 NQ), delay] (3 + 2 NQ + 1),
+ * arrays = [wind, wrench, noise, history, joint_torque_max, joint_locked] (6 pointers, each may be
+ * NULL); scalars or arrays NULL = amv_pelican_2dof_rollout_packed. */
+int amv_pelican_2dof_rollout_conditions_packed(const double* params, long n_params, const double* config, const double* target,
+                                     double* sim, long max_rows, void* const* log, long log_capacity,
+                                     const double* scalars, const double* const* arrays);
 
 /* amv_pelican_2dof_rollout on flat arrays (for ctypes): params (AMV_PELICAN_2DOF_PARAMS_SIZE = n_params
  * doubles), config (AMV_PELICAN_2DOF_ROLLOUT_CONFIG_SIZE), target (AMV_PELICAN_2DOF_TARGET_SIZE), sim

@@ -353,6 +353,12 @@ LOG_FIELDS = (
              "controller integrals [int_x, int_y (heading frame), int_z, int_yaw] after the period's update "
              "(the values its law used)", _INTEGRALS_C,
              lambda chi, dchi, out, st: (st.int_xy[0], st.int_xy[1], st.int_z, st.int_yaw)),
+    # the controller's input (docs/conditions.md): the true state unless [sensing] delays, adds noise or
+    # quantises; the Python loop fills them from its measurement (no python source here)
+    LogField("chi_measured", "nq", "double", "m, rad", "the state the controller measured in the period",
+             _rows("chi_measured", "NQ", "m->chi")),
+    LogField("dchi_measured", "nq", "double", "m/s, rad/s", "the rates the controller measured in the period",
+             _rows("dchi_measured", "NQ", "m->dchi")),
 )
 
 @dataclass(frozen=True)
@@ -445,7 +451,8 @@ def log_row_bytes(n_joints: int, fields=None) -> int:
 
 
 #: The order of the blocks of the rollout's ``write_row`` (fields by name; :data:`COMMANDS` for the actuator's).
-LOG_WRITE_ORDER = ("t", "chi", "dchi", "gamma_r", "integrals", COMMANDS, "ee_pos", "dls_active", "saturation")
+LOG_WRITE_ORDER = ("t", "chi", "dchi", "gamma_r", "integrals", COMMANDS, "ee_pos", "dls_active", "saturation",
+                   "chi_measured", "dchi_measured")
 
 
 def params_layout(n_joints: int, n_inertial: int = 0) -> Layout:

@@ -216,6 +216,9 @@ class CompiledLoop:
         self._rollout = getattr(lib, pre + "rollout_packed")
         self._rollout.restype = ctypes.c_int
         self._rollout.argtypes = [dp, lg, dp, dp, dp, lg, ctypes.POINTER(vp), lg]
+        self._rollout_cond = getattr(lib, pre + "rollout_conditions_packed")
+        self._rollout_cond.restype = ctypes.c_int
+        self._rollout_cond.argtypes = [dp, lg, dp, dp, dp, lg, ctypes.POINTER(vp), lg, dp, ctypes.POINTER(vp)]
         self._reset, self._step = bind_controller(lib, pre)
         self._log_ptrs = (vp * len(layouts.LOG_FIELDS))()
         self.stop_reasons = {code: name for name, code, _ in layouts.STOP_REASONS}
@@ -247,14 +250,25 @@ class CompiledLoop:
         return out
 
     def rollout(self, params: np.ndarray, config: np.ndarray, target: np.ndarray, sim: np.ndarray,
-                log: dict, max_rows: int) -> str:
+                log: dict, max_rows: int, *, conditions=None) -> str:
         """Run at most ``max_rows`` periods from ``sim`` (updated in place); returns the stop reason's name.
 
         ``log`` is from :meth:`new_log`; rows are written at their global index ``sim.k``.
+        ``conditions``: ``(scalars, arrays, history)`` of
+        :meth:`amv_codegen.sim.conditions.PreparedConditions.c_arguments` (``rollout_conditions_packed``;
+        the arrays must stay alive and unchanged across the calls of one run), or None.
         """
         for i, f in enumerate(layouts.LOG_FIELDS):
             self._log_ptrs[i] = log[f.name].ctypes.data
         capacity = int(log["t"].shape[0])
+        if conditions is not None:
+            scalars, arrays, _ = conditions
+            scalars = np.ascontiguousarray(scalars, dtype=float)  # kept alive by this name through the call
+            ptrs = (ctypes.c_void_p * len(arrays))(*[None if a is None else a.ctypes.data for a in arrays])
+            rc = self._rollout_cond(params.ctypes.data, params.size, config.ctypes.data, target.ctypes.data,
+                                    sim.ctypes.data, int(max_rows), self._log_ptrs, capacity,
+                                    scalars.ctypes.data, ptrs)
+            return self.stop_reasons.get(rc, f"unknown ({rc})")
         rc = self._rollout(params.ctypes.data, params.size, config.ctypes.data, target.ctypes.data, sim.ctypes.data,
                            int(max_rows), self._log_ptrs, capacity)
         return self.stop_reasons.get(rc, f"unknown ({rc})")

@@ -53,7 +53,7 @@ def prepare_run(loop, model, gains, scn, chi0, dchi0, *, limits=None, options=No
 
 
 def run_compiled(model, cfg: SimConfig, scn, tgt: Target, chi0: np.ndarray, dchi0: np.ndarray, *,
-                 progress=None, loop: CompiledLoop | None = None):
+                 progress=None, loop: CompiledLoop | None = None, conditions=None):
     """The loop of :func:`amv_codegen.sim.core.run` in C; returns the same :class:`~amv_codegen.sim.result.Result`.
 
     Parameters
@@ -70,6 +70,9 @@ def run_compiled(model, cfg: SimConfig, scn, tgt: Target, chi0: np.ndarray, dchi
         ``progress(fraction)``; the run is then split into about 200 calls.
     loop : CompiledLoop, optional
         Default :func:`load_loop` of ``model``.
+    conditions : PreparedConditions, optional
+        The run's wind, drag, sensing and fault arrays (:func:`amv_codegen.sim.conditions.prepare`);
+        None flies the ideal loop (``rollout_packed``).
 
     Returns
     -------
@@ -89,14 +92,16 @@ def run_compiled(model, cfg: SimConfig, scn, tgt: Target, chi0: np.ndarray, dchi
     target = pack_target(tgt)
     log = loop.new_log(N)
     k_off = loop.sim_layout.offsets["k"]
+    # the conditions' arrays (and the delay's ring buffer) live across the calls of a split run
+    cond = conditions.c_arguments(loop.nq) if conditions is not None else None
     if progress is None:
-        reason = loop.rollout(params, config, target, sim, log, N)
+        reason = loop.rollout(params, config, target, sim, log, N, conditions=cond)
     else:
         chunk = max(1, N // 200)
         reason = "paused"
         while reason == "paused":
             progress(int(sim[k_off]) / N)
-            reason = loop.rollout(params, config, target, sim, log, chunk)
+            reason = loop.rollout(params, config, target, sim, log, chunk, conditions=cond)
     if reason in ("numerical_error", "bad_argument") or reason.startswith("unknown"):
         raise RuntimeError(f"the compiled closed loop stopped: {reason}")
     rows = int(sim[k_off])

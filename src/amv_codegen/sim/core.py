@@ -40,6 +40,8 @@ from amv_codegen.contract.constants import MAX_MEASURED_RATE, MAX_RUN_LOG_BYTES
 from amv_codegen.spec.integrators import get_integrator
 from amv_codegen.runtime.model import load_model
 from amv_codegen.sim import compiled_loop
+from amv_codegen.sim.conditions import PlantConditions, prepare
+from amv_codegen.spec.conditions import Conditions, conditions_from_dict
 from amv_codegen.laws.rotations import matrix_to_euler_zyx
 from amv_codegen.sim.result import Result, check_state, make_result, state_names
 
@@ -84,6 +86,22 @@ def _resolve_config(model, scenario, gains, limits, options) -> SimConfig:
             raise ConfigError(None, "options", options, "expected a ControllerOptions or a mapping like {'gravity_compensation': True}")
         cfg = replace(cfg, options=options)
     return cfg
+
+
+def _resolve_conditions(cfg: SimConfig, conditions) -> SimConfig:
+    """``conditions``: a Conditions, or a mapping of the scenario file's shape ({"wind": {...}, "fault": [...]})."""
+    if conditions is None:
+        return cfg
+    if isinstance(conditions, Mapping):
+        allowed = ("wind", "drag", "sensing", "fault")
+        for k in conditions:
+            if k not in allowed:
+                raise ConfigError("<arguments>", f"conditions.{k}", conditions[k], f"unknown section (allowed: {', '.join(allowed)})")
+        conditions = conditions_from_dict(conditions, source="<arguments>", base=cfg.conditions)
+    elif not isinstance(conditions, Conditions):
+        raise ConfigError("<arguments>", "conditions", conditions,
+                          "expected a Conditions or a mapping like {'wind': {'kind': 'constant', 'velocity': [3, 0, 0]}}")
+    return replace(cfg, conditions=conditions)
 
 
 def _override(scn: Scenario, **kw) -> Scenario:
@@ -170,6 +188,7 @@ def run(
     progress: Callable[[float], None] | None = None,
     backend: str = "c",
     controller_factory: Callable | None = None,
+    conditions=None,
 ) -> Result:
     """Simulate the closed loop of Figure 3 on a model.
 
@@ -210,6 +229,12 @@ def run(
         with the interface of :class:`~amv_codegen.laws.HierarchicalController`
         (``reset``, ``step``, ``state``), flown by the Python loop in its place,
         e.g. :class:`amv_codegen.runtime.firmware.FirmwareController`.  Needs ``backend="python"``.
+    conditions : Conditions or mapping, optional
+        Wind, drag, sensing and faults (docs/conditions.md): a
+        :class:`~amv_codegen.spec.conditions.Conditions`, or a mapping of the scenario file's
+        sections (``{"wind": {"kind": "dryden", ...}, "drag": {...}, "sensing": {...},
+        "fault": [{...}]}``) merged over the scenario's.  Default the scenario's (off unless its
+        file has them): the ideal loop, bit for bit.
 
     Returns
     -------
@@ -223,7 +248,7 @@ def run(
     """
     if model is None or isinstance(model, (str, Path)):
         model = load_model(model)
-    cfg = _resolve_config(model, scenario, gains, limits, options)
+    cfg = _resolve_conditions(_resolve_config(model, scenario, gains, limits, options), conditions)
     scn = _override(cfg.scenario, duration=duration, dt=dt, integrator=integrator)
     tgt = _target(scn, target)
     if target is not None:  # the scenario records what was run
@@ -238,9 +263,10 @@ def run(
         raise ConfigError("<arguments>", "backend", backend, "expected 'c' or 'python'")
     if controller_factory is not None and backend != "python":
         raise ConfigError("<arguments>", "backend", backend, "a controller_factory is flown by the Python loop: use backend='python'")
+    prep = prepare(cfg.conditions, n_periods=scn.n_periods, control_period=scn.control_period, n_joints=n, source=src)
     if backend == "c":
         if compiled_loop.available(model):
-            return compiled_loop.run_compiled(model, cfg, scn, tgt, chi, dchi, progress=progress)
+            return compiled_loop.run_compiled(model, cfg, scn, tgt, chi, dchi, progress=progress, conditions=prep)
         compiled_loop.warn_unavailable(model)
     factory = controller_factory or HierarchicalController
     ctrl = factory(model, cfg.gains, dt=scn.control_period, limits=cfg.limits, options=cfg.options)
@@ -267,12 +293,21 @@ def run(
             logs[f.name] = np.zeros((N,) if cols == 1 else (N, cols), dtype=layouts.LOG_DTYPES[f.ctype])
             per_period.append((logs[f.name], f.python))
     cmd_log = np.empty((N, model.actuator.n_commands(n)))
+    # the controller's input (the registry's *_measured fields have no per-period python source)
+    meas_log = {"chi_measured": np.zeros((N, 6 + n)), "dchi_measured": np.zeros((N, 6 + n))}
+    plant = PlantConditions(model, prep) if prep is not None else None
 
     status, divergence = "ok", None
     rows = N
     report_every = max(1, N // 200)
     for k in range(N):
-        out = ctrl.step(chi, dchi, target=tgt)
+        if plant is None:
+            chi_m, dchi_m = chi, dchi
+        else:
+            chi_m, dchi_m = plant.measure(k, chi, dchi)
+        meas_log["chi_measured"][k] = chi_m
+        meas_log["dchi_measured"][k] = dchi_m
+        out = ctrl.step(chi_m, dchi_m, target=tgt)
         st = ctrl.state
         for buf, row in per_period:
             buf[k] = row(chi, dchi, out, st)
@@ -292,20 +327,31 @@ def run(
             divergence = f"t = {t_log[k]:.4f} s: non-finite control command"
             break
 
-        def accel(x, v, c=c):
-            return fd(x, v, im(x) @ c)
+        if plant is None:
+            def accel(x, v, c=c):
+                return fd(x, v, im(x) @ c)
 
-        # The controller already solved ddchi at this state under these commands
-        # (the kdd loop): it is the first stage of the first step.
-        chi, dchi = step_fn(accel, (chi, dchi), h=h, a0=out.ddchi)
-        for _ in range(every - 1):
-            chi, dchi = step_fn(accel, (chi, dchi), h=h)
+            # The controller already solved ddchi at this state under these commands
+            # (the kdd loop): it is the first stage of the first step.
+            chi, dchi = step_fn(accel, (chi, dchi), h=h, a0=out.ddchi)
+            for _ in range(every - 1):
+                chi, dchi = step_fn(accel, (chi, dchi), h=h)
+        else:
+            # the controller's ddchi is its model's (still air, the measured state), not the plant's
+            c_plant, dchi = plant.plant_commands(k, chi, dchi, c)
+
+            def accel(x, v, c=c_plant, k=k):
+                return plant.accel(k, x, v, c)
+
+            for _ in range(every):
+                chi, dchi = step_fn(accel, (chi, dchi), h=h)
         why = check_state(chi, dchi, names)
         if why is not None:
             status, rows = "diverged", k + 1
             divergence = f"t = {t_log[k] + Tc:.4f} s: {why}"
             break
 
+    logs.update(meas_log)
     logs = {name: a[:rows].copy() for name, a in logs.items()}
     logs["t"] = t_log[:rows].copy()
     logs.update(model.actuator.split(cmd_log[:rows], n))

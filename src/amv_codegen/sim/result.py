@@ -71,6 +71,9 @@ class Result:
         Controller integrals ``[int_x, int_y, int_z, int_yaw]`` (m s, m s, m s,
         rad s; x-y in the heading frame) after each period's update, i.e. the
         values that period's law used.
+    chi_measured, dchi_measured : numpy.ndarray, shape (N, 6 + n)
+        What the controller measured in the period (m, rad; m/s, rad/s): ``chi``,
+        ``dchi`` unless ``[sensing]`` delays, adds noise or quantises (docs/conditions.md).
     status : str
         ``"ok"`` or ``"diverged"``.
     divergence : str or None
@@ -106,6 +109,8 @@ class Result:
     dls_active: np.ndarray
     saturated: np.ndarray
     integrals: np.ndarray
+    chi_measured: np.ndarray
+    dchi_measured: np.ndarray
     status: str = "ok"
     divergence: str | None = None
     wall_time: float = 0.0

@@ -48,6 +48,7 @@ from amv_codegen.spec.gains import (
     gains_from_dict,
     gains_to_toml,
 )
+from amv_codegen.spec.conditions import Conditions, conditions_from_dict
 from amv_codegen.spec.limits import ControllerOptions, Limits, default_limits, limits_from_dict, options_from_dict
 from amv_codegen.spec.scenario import Scenario, scenario_from_dict
 from amv_codegen.spec.validate import ConfigError, SpecError, check, per_joint
@@ -69,6 +70,7 @@ __all__ = [
     "Limits",
     "ControllerOptions",
     "SimConfig",
+    "Conditions",
     "gains_from_dict",
     "scenario_from_dict",
     "limits_from_dict",
@@ -83,7 +85,7 @@ __all__ = [
 
 
 _MODEL_SECTIONS = {"name", "base", "joint", "link", "end_effector", "environment"}
-_SIM_SECTIONS = ("scenario", "gains", "limits", "controller")
+_SIM_SECTIONS = ("scenario", "gains", "limits", "controller", "wind", "drag", "sensing", "fault")
 
 
 
@@ -98,6 +100,8 @@ class SimConfig:
     gains : Gains
     limits : Limits
     options : ControllerOptions
+    conditions : Conditions
+        ``[wind]``, ``[drag]``, ``[sensing]``, ``[[fault]]`` (docs/conditions.md); default the ideal loop.
     source : str or None
         The file the sections came from.
     """
@@ -106,6 +110,7 @@ class SimConfig:
     gains: Gains = field(default_factory=Gains)
     limits: Limits = field(default_factory=Limits)
     options: ControllerOptions = field(default_factory=ControllerOptions)
+    conditions: Conditions = field(default_factory=Conditions)
     #: the file the sections were read from (errors found later, e.g. against the model, name it)
     source: str | None = field(default=None, compare=False)
 
@@ -141,6 +146,7 @@ def config_from_dict(data: Mapping, *, source: str | Path | None = None, base: S
         gains=gains_from_dict(data.get("gains", {}), source=source, base=base.gains),
         limits=limits_from_dict(data.get("limits", {}), source=source, base=base.limits),
         options=options_from_dict(data.get("controller", {}), source=source, base=base.options),
+        conditions=conditions_from_dict(data, source=source, base=base.conditions),
     )
 
 

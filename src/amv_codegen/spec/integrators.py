@@ -90,7 +90,9 @@ class Integrator:
     c_body : str
         The C body of one step inside ``integrate()`` of ``rollout.c.j2``
         (a Jinja2 snippet: ``chi``, ``dchi``, ``a1`` (the acceleration at the
-        start), ``h``, ``i`` and the template's ``M``/``p`` are in scope).
+        start), ``h``, ``i``, ``e`` (the period's conditions, for ``stage_fd``: a
+        stage's accelerations are ``{{ p }}stage_fd(p, e, chi, sc, dchi, c, a)``)
+        and the template's ``M``/``p`` are in scope).
     """
 
     name: str
@@ -110,19 +112,19 @@ _RK4_C = """\
             v2[i] = dchi[i] + h2 * a1[i];
         }
         {{ p }}stage_sc(chi, sc, c2, scs);
-        if ({{ p }}model_fd_commands(p, c2, scs, v2, c, a2)) return -1;
+        if ({{ p }}stage_fd(p, e, c2, scs, v2, c, a2)) return -1;
         for (i = 0; i < {{ M }}NQ; ++i) {
             c3[i] = chi[i] + h2 * v2[i];
             v3[i] = dchi[i] + h2 * a2[i];
         }
         {{ p }}stage_sc(chi, sc, c3, scs);
-        if ({{ p }}model_fd_commands(p, c3, scs, v3, c, a3)) return -1;
+        if ({{ p }}stage_fd(p, e, c3, scs, v3, c, a3)) return -1;
         for (i = 0; i < {{ M }}NQ; ++i) {
             c4[i] = chi[i] + h * v3[i];
             v4[i] = dchi[i] + h * a3[i];
         }
         {{ p }}stage_sc(chi, sc, c4, scs);
-        if ({{ p }}model_fd_commands(p, c4, scs, v4, c, a4)) return -1;
+        if ({{ p }}stage_fd(p, e, c4, scs, v4, c, a4)) return -1;
         for (i = 0; i < {{ M }}NQ; ++i) {
             chi[i] = chi[i] + h6 * (dchi[i] + 2.0 * (v2[i] + v3[i]) + v4[i]);
             dchi[i] = dchi[i] + h6 * (a1[i] + 2.0 * (a2[i] + a3[i]) + a4[i]);

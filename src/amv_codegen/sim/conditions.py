@@ -1,0 +1,332 @@
+"""The per-period arrays of a run under real conditions, and the Python loop's use of them.
+
+:func:`prepare` turns a :class:`~amv_codegen.spec.conditions.Conditions` into the arrays both loops
+read (the compiled rollout through ``rollout_conditions_packed``, the Python reference through
+:class:`PlantConditions`), so both fly the same numbers:
+
+* ``wind`` (N, 3): the air's velocity at each period's start (world, m/s), held over the period;
+* ``wrench`` (N, 6): external force and moment on the base at B's origin (world; faults);
+* ``noise`` (N, 2 nq): added to the measured ``[chi, dchi]`` (numpy ``default_rng(sensing.seed)``);
+* ``joint_torque_max``, ``joint_locked`` (N, n): the joint faults.
+
+The Dryden gusts are the MIL-F-8785C spectra's shaping filters discretised exactly at the control
+period (docs/conditions.md): the samples have the continuous process's variance and
+autocorrelation at the sample times, for any period.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from amv_codegen.spec.conditions import SENSING_CHANNELS, Conditions, Wind, read_wind_file
+from amv_codegen.spec.validate import ConfigError
+
+__all__ = ["PreparedConditions", "PlantConditions", "prepare", "wind_series", "dryden_scales", "dryden_gusts",
+           "base_rotation", "external_wrench"]
+
+FT = 0.3048
+
+
+@dataclass
+class PreparedConditions:
+    """The arrays of one run (``None`` = none of it); see the module docstring."""
+
+    wind: np.ndarray | None
+    drag: np.ndarray
+    wrench: np.ndarray | None
+    noise: np.ndarray | None
+    quantum: np.ndarray
+    delay: int
+    joint_torque_max: np.ndarray | None
+    joint_locked: np.ndarray | None
+
+    def c_arguments(self, nq: int) -> tuple[np.ndarray, list, np.ndarray | None]:
+        """``(scalars, arrays, history)`` of ``rollout_conditions_packed`` (history: the C's ring buffer)."""
+        scalars = np.concatenate((self.drag, self.quantum, [float(self.delay)]))
+        history = np.zeros((self.delay + 1, 2 * nq)) if self.delay > 0 else None
+        arrays = [self.wind, self.wrench, self.noise, history, self.joint_torque_max, self.joint_locked]
+        return scalars, [None if a is None else np.ascontiguousarray(a, dtype=float) for a in arrays], history
+
+
+# --------------------------------------------------------------------------- wind
+
+
+def dryden_scales(altitude: float) -> tuple[float, float, float]:
+    """MIL-F-8785C low-altitude scale lengths ``(L_u, L_v, L_w)`` in m at ``altitude`` m.
+
+    ``L_w = h``, ``L_u = L_v = h / (0.177 + 0.000823 h)^1.2`` with h in ft (10 ft <= h <= 1000 ft).
+    """
+    h = altitude / FT
+    lu = h / (0.177 + 0.000823 * h) ** 1.2
+    return lu * FT, lu * FT, h * FT
+
+
+def _second_order_filter(tau: float, T: float):
+    """Exact discretisation at ``T`` of the Dryden lateral/vertical filter ``(1 + sqrt(3) tau s) / (1 + tau s)^2``.
+
+    Returns ``(Ad, Ld, P, C)``: ``x+ = Ad x + Ld n`` (n ~ N(0, I2)), output ``C x``, stationary
+    covariance ``P`` (unit-intensity white noise in; the caller scales the output to sigma).
+    """
+    lam = -1.0 / tau
+    A = np.array([[0.0, 1.0], [-1.0 / tau**2, -2.0 / tau]])
+    B = np.array([0.0, 1.0])
+    C = np.array([1.0 / tau**2, math.sqrt(3.0) / tau])
+    Ad = math.exp(lam * T) * (np.eye(2) + (A - lam * np.eye(2)) * T)  # e^{AT}, double eigenvalue lam
+    # A P + P A^T + B B^T = 0, as a 4x4 linear system in vec(P)
+    K = np.kron(np.eye(2), A) + np.kron(A, np.eye(2))
+    P = np.linalg.solve(K, -np.outer(B, B).reshape(-1)).reshape(2, 2)
+    P = 0.5 * (P + P.T)
+    Qd = P - Ad @ P @ Ad.T  # the stationary identity P = Ad P Ad^T + Qd
+    Qd = 0.5 * (Qd + Qd.T)
+    Ld = np.linalg.cholesky(Qd + 1e-300 * np.eye(2))
+    return Ad, Ld, P, C
+
+
+def dryden_gusts(wind: Wind, n: int, T: float) -> np.ndarray:
+    """``n`` samples, ``T`` s apart, of the Dryden gust ``[u, v, w]`` (m/s; longitudinal, lateral, vertical).
+
+    Stationary from the first sample (drawn from the stationary distribution); seeded by ``wind.seed``.
+    """
+    rng = np.random.default_rng(wind.seed)
+    V = wind.turbulence_airspeed
+    out = np.zeros((n, 3))
+    if n == 0 or not any(wind.intensity):
+        return out
+    Lu, Lv, Lw = dryden_scales(wind.altitude)
+    white = rng.standard_normal((n, 5))  # u: 1 column, v and w: 2 each (one draw per period, fixed order)
+    su = wind.intensity[0]
+    a = math.exp(-V * T / Lu)
+    b = math.sqrt(max(0.0, 1.0 - a * a))
+    x = su * white[0, 0]  # stationary start; the innovation of step k -> k + 1 is white[k + 1]
+    for k in range(n):
+        out[k, 0] = x
+        if k + 1 < n:
+            x = a * x + su * b * white[k + 1, 0]
+    for axis, L, cols in ((1, Lv, (1, 2)), (2, Lw, (3, 4))):
+        sigma = wind.intensity[axis]
+        Ad, Ld, P, C = _second_order_filter(L / V, T)
+        g = sigma / math.sqrt(float(C @ P @ C))
+        xs = np.linalg.cholesky(P) @ white[0, list(cols)]
+        for k in range(n):
+            out[k, axis] = g * float(C @ xs)
+            if k + 1 < n:
+                xs = Ad @ xs + Ld @ white[k + 1, list(cols)]
+    return out
+
+
+def wind_series(wind: Wind, t: np.ndarray, *, base_dir: str | None = None) -> np.ndarray:
+    """The wind at the times ``t`` (s, equally spaced control period starts), shape (len(t), 3), m/s world."""
+    N = t.size
+    mean = np.asarray(wind.velocity, dtype=float)
+    if wind.kind in ("none",):
+        return np.zeros((N, 3))
+    if wind.kind == "constant":
+        return np.tile(mean, (N, 1))
+    if wind.kind == "sinusoid":
+        amp, per, ph = (np.asarray(v, dtype=float) for v in (wind.amplitude, wind.period, wind.phase))
+        return mean + amp * np.sin(2.0 * math.pi * t[:, None] / per + ph)
+    if wind.kind == "file":
+        path = Path(wind.file)
+        if not path.is_absolute() and base_dir is not None:
+            path = Path(base_dir) / path
+        tf, wf = read_wind_file(path)
+        return np.stack([np.interp(t, tf, wf[:, i]) for i in range(3)], axis=1)
+    # dryden: the gust in the mean wind's axes (u along its horizontal heading), rotated to world
+    T = float(t[1] - t[0]) if N > 1 else 1.0
+    g = dryden_gusts(wind, N, T)
+    heading = math.atan2(mean[1], mean[0]) if (mean[0] or mean[1]) else 0.0
+    c, s = math.cos(heading), math.sin(heading)
+    world = np.stack([c * g[:, 0] - s * g[:, 1], s * g[:, 0] + c * g[:, 1], g[:, 2]], axis=1)
+    return mean + world
+
+
+# --------------------------------------------------------------------------- prepare
+
+
+def _channel_std(sens, n: int) -> np.ndarray:
+    sizes = {"position": 3, "attitude": 3, "joint": n, "velocity": 3, "angular_rate": 3, "joint_rate": n}
+    parts = []
+    for name, _, _ in SENSING_CHANNELS:
+        v = np.asarray(getattr(sens, name), dtype=float)
+        if v.ndim == 0:
+            v = np.full(sizes[name], float(v))
+        if v.shape != (sizes[name],):
+            raise ConfigError(None, f"sensing.{name}", v.tolist(), f"expected a number or {sizes[name]} values")
+        parts.append(v)
+    return np.concatenate(parts)
+
+
+def _quantum(sens, n: int) -> np.ndarray:
+    sizes = {"position": 3, "attitude": 3, "joint": n, "velocity": 3, "angular_rate": 3, "joint_rate": n}
+    parts = []
+    for name, _, _ in SENSING_CHANNELS:
+        v = np.asarray(sens.quantum.get(name, 0.0), dtype=float)
+        if v.ndim == 0:
+            v = np.full(sizes[name], float(v))
+        if v.shape != (sizes[name],):
+            raise ConfigError(None, f"sensing.quantum.{name}", v.tolist(), f"expected a number or {sizes[name]} values")
+        parts.append(v)
+    return np.concatenate(parts)
+
+
+def _periods(t0: float, duration: float, Tc: float, N: int) -> tuple[int, int]:
+    """Period indices ``[k0, k1)`` of an event from ``t0`` lasting ``duration`` (the periods starting in it)."""
+    k0 = int(math.ceil(t0 / Tc - 1e-9))
+    k1 = N if math.isinf(duration) else int(math.ceil((t0 + duration) / Tc - 1e-9))
+    return min(k0, N), min(max(k1, k0), N)
+
+
+def prepare(cond: Conditions, *, n_periods: int, control_period: float, n_joints: int,
+            source=None) -> PreparedConditions | None:
+    """The arrays of a run of ``n_periods`` periods of ``control_period`` s, or None for the ideal loop.
+
+    Raises
+    ------
+    ConfigError
+        A fault names a joint the model lacks, a channel has the wrong number of values, a wind file is bad.
+    """
+    if not cond.active:
+        return None
+    N, Tc, n = int(n_periods), float(control_period), int(n_joints)
+    nq = 6 + n
+    t = np.arange(N) * Tc
+    try:
+        std = _channel_std(cond.sensing, n)
+        quantum = _quantum(cond.sensing, n)
+    except ConfigError as exc:
+        raise ConfigError(source, exc.field, exc.value, exc.problem) from None
+    wind = wind_series(cond.wind, t, base_dir=cond.base_dir) if cond.wind.kind != "none" else None
+    noise = None
+    if np.any(std > 0):
+        noise = np.random.default_rng(cond.sensing.seed).standard_normal((N, 2 * nq)) * std
+    wrench = torque_max = locked = None
+    for i, f in enumerate(cond.faults):
+        if f.kind in ("joint_lock", "joint_torque_limit") and f.joint > n:
+            raise ConfigError(source, f"fault[{i}].joint", f.joint, f"the model has {n} arm joints (1..{n})")
+        if f.kind == "force":
+            k0, k1 = _periods(f.t, f.duration, Tc, N)
+            wrench = np.zeros((N, 6)) if wrench is None else wrench
+            wrench[k0:k1] += np.concatenate((f.force, f.moment))
+        elif f.kind == "impulse":
+            k0, _ = _periods(f.t, math.inf, Tc, N)
+            wrench = np.zeros((N, 6)) if wrench is None else wrench
+            if k0 < N:
+                wrench[k0] += np.concatenate((f.impulse, f.angular_impulse)) / Tc
+        elif f.kind == "joint_lock":
+            k0, k1 = _periods(f.t, f.duration, Tc, N)
+            locked = np.zeros((N, n)) if locked is None else locked
+            locked[k0:k1, f.joint - 1] = 1.0
+        else:
+            k0, k1 = _periods(f.t, f.duration, Tc, N)
+            torque_max = np.full((N, n), np.inf) if torque_max is None else torque_max
+            torque_max[k0:k1, f.joint - 1] = np.minimum(torque_max[k0:k1, f.joint - 1], f.limit)
+    return PreparedConditions(wind=wind, drag=np.asarray(cond.drag.coefficients, dtype=float), wrench=wrench,
+                              noise=noise, quantum=quantum, delay=int(cond.sensing.delay),
+                              joint_torque_max=torque_max, joint_locked=locked)
+
+
+# --------------------------------------------------------------------------- the Python loop's plant
+
+
+def base_rotation(chi) -> np.ndarray:
+    """``R_b = Rz(psi) Ry(theta) Rx(phi)`` of ``chi``, (3, 3) (the same products as the C's)."""
+    sy, cy = math.sin(chi[3]), math.cos(chi[3])
+    sp, cp = math.sin(chi[4]), math.cos(chi[4])
+    sr, cr = math.sin(chi[5]), math.cos(chi[5])
+    return np.array([[cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+                     [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+                     [-sp, cp * sr, cp * cr]])
+
+
+def external_wrench(chi, dchi, wind, drag, wrench) -> np.ndarray:
+    """Body-frame wrench on the base at B's origin: drag of the air-relative velocity plus ``wrench`` (world) in B, (6,)."""
+    R = base_rotation(chi)
+    vb = R.T @ (np.asarray(dchi[:3]) - wind)
+    w = np.zeros(6)
+    w[:3] = -drag * np.abs(vb) * vb
+    if wrench is not None:
+        w[:3] += R.T @ wrench[:3]
+        w[3:] += R.T @ wrench[3:]
+    return w
+
+
+class PlantConditions:
+    """The Python loop's side of a :class:`PreparedConditions`: measurement and plant of each period."""
+
+    def __init__(self, model, prep: PreparedConditions):
+        self.model = model
+        self.p = prep
+        self.nq = int(model.nq)
+        self.n = self.nq - 6
+        self.history = np.zeros((prep.delay + 1, 2 * self.nq))
+        self.zero = np.zeros(3)
+
+    def measure(self, k: int, chi, dchi) -> tuple[np.ndarray, np.ndarray]:
+        """``(chi_m, dchi_m)`` of period k (call once per period, in order)."""
+        D = self.p.delay
+        self.history[k % (D + 1)] = np.concatenate((chi, dchi))
+        y = self.history[(k - D if k >= D else 0) % (D + 1)].copy()
+        if self.p.noise is not None:
+            y = y + self.p.noise[k]
+        q = self.p.quantum
+        on = q > 0
+        y[on] = q[on] * np.floor(y[on] / q[on] + 0.5)
+        return y[:self.nq], y[self.nq:]
+
+    def _env(self, k):
+        p = self.p
+        wind = p.wind[k] if p.wind is not None else self.zero
+        wrench = p.wrench[k] if p.wrench is not None else None
+        locked = p.joint_locked[k] if p.joint_locked is not None else None
+        return wind, wrench, locked
+
+    def _lock_columns(self, chi, dchi, c, w, a, locked):
+        idx = [j for j in range(self.n) if locked[j] != 0.0]
+        cols = []
+        for j in idx:
+            cj = c.copy()
+            cj[4 + j] += 1.0
+            cols.append(self.model.fd_external(chi, dchi, cj, w) - a)
+        return idx, np.array(cols).T if cols else None
+
+    @staticmethod
+    def _project(idx, S, x):
+        rows = [6 + j for j in idx]
+        lam = np.linalg.solve(S[rows, :], -x[rows])
+        x = x + S @ lam
+        x[rows] = 0.0
+        return x
+
+    def accel(self, k: int, chi, dchi, c) -> np.ndarray:
+        """The plant's ``ddchi`` in period k under commands ``c`` (the C's ``stage_fd``)."""
+        wind, wrench, locked = self._env(k)
+        w = external_wrench(chi, dchi, wind, self.p.drag, wrench)
+        a = self.model.fd_external(chi, dchi, c, w)
+        if locked is not None and np.any(locked != 0.0):
+            idx, S = self._lock_columns(chi, dchi, c, w, a, locked)
+            a = self._project(idx, S, a)
+        return a
+
+    def plant_commands(self, k: int, chi, dchi, c) -> tuple[np.ndarray, np.ndarray]:
+        """``(c_plant, dchi)``: the commands with the torque limits, dchi after a lock's engaging impulse."""
+        c = np.array(c, dtype=float)
+        p = self.p
+        if p.joint_torque_max is not None:
+            lim = p.joint_torque_max[k]
+            tau = c[4:]
+            tau = np.where(tau > lim, lim, tau)
+            c[4:] = np.where(tau < -lim, -lim, tau)
+        if p.joint_locked is not None:
+            row = p.joint_locked[k]
+            prev = p.joint_locked[k - 1] if k > 0 else np.zeros(self.n)
+            if np.any((row != 0.0) & ~(prev != 0.0)):
+                wind, wrench, locked = self._env(k)
+                w = external_wrench(chi, dchi, wind, p.drag, wrench)
+                a = self.model.fd_external(chi, dchi, c, w)
+                idx, S = self._lock_columns(chi, dchi, c, w, a, locked)
+                dchi = self._project(idx, S, np.array(dchi, dtype=float))
+        return c, dchi
