@@ -155,7 +155,7 @@ static int amv_pelican_2dof_lock_columns(const amv_pelican_2dof_params* p, const
  * torque (x = ddchi) or impulse (x = dchi) of a lock. */
 static int amv_pelican_2dof_lock_project(int nl, const int* idx, const double* S, double* x)
 {
-    double A[AMV_PELICAN_2DOF_NJ * AMV_PELICAN_2DOF_NJ], lam[AMV_PELICAN_2DOF_NJ];
+    double A[AMV_PELICAN_2DOF_NJ_ALLOC * AMV_PELICAN_2DOF_NJ_ALLOC], lam[AMV_PELICAN_2DOF_NJ_ALLOC];
     int r, l, i;
     for (r = 0; r < nl; ++r) {
         for (l = 0; l < nl; ++l) A[r * nl + l] = S[l * AMV_PELICAN_2DOF_NQ + 6 + idx[r]];
@@ -194,8 +194,8 @@ static void amv_pelican_2dof_external_wrench(const amv_pelican_2dof_period_env* 
 static int amv_pelican_2dof_stage_fd(const amv_pelican_2dof_params* p, const amv_pelican_2dof_period_env* e, const double* chi, const double* sc,
                            const double* dchi, const double* c, double* a)
 {
-    double w[6], S[AMV_PELICAN_2DOF_NQ * AMV_PELICAN_2DOF_NJ];
-    int idx[AMV_PELICAN_2DOF_NJ], nl;
+    double w[6], S[AMV_PELICAN_2DOF_NQ * AMV_PELICAN_2DOF_NJ_ALLOC];
+    int idx[AMV_PELICAN_2DOF_NJ_ALLOC], nl;
     if (!e) return amv_pelican_2dof_model_fd_commands(p, chi, sc, dchi, c, a);
     amv_pelican_2dof_external_wrench(e, sc, dchi, w);
     if (amv_pelican_2dof_model_fd_external(p, chi, sc, dchi, c, w, a)) return -1;
@@ -382,8 +382,8 @@ static int amv_pelican_2dof_period_plant(const amv_pelican_2dof_params* p, const
             if (pe->locked[j] != 0.0 && (k == 0 || !(e->joint_locked[AMV_PELICAN_2DOF_NJ * (k - 1) + j] != 0.0))) engage = 1;
         }
         if (engage) {
-            double w[6], a[AMV_PELICAN_2DOF_NQ], S[AMV_PELICAN_2DOF_NQ * AMV_PELICAN_2DOF_NJ];
-            int idx[AMV_PELICAN_2DOF_NJ], nl;
+            double w[6], a[AMV_PELICAN_2DOF_NQ], S[AMV_PELICAN_2DOF_NQ * AMV_PELICAN_2DOF_NJ_ALLOC];
+            int idx[AMV_PELICAN_2DOF_NJ_ALLOC], nl;
             amv_pelican_2dof_external_wrench(pe, sc, s->dchi, w);
             if (amv_pelican_2dof_model_fd_external(p, s->chi, sc, s->dchi, c_plant, w, a)) return -1;
             nl = amv_pelican_2dof_lock_columns(p, s->chi, sc, s->dchi, c_plant, w, a, pe->locked, idx, S);

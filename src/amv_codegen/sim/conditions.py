@@ -102,19 +102,31 @@ def dryden_gusts(wind: Wind, n: int, T: float) -> np.ndarray:
     a = math.exp(-V * T / Lu)
     b = math.sqrt(max(0.0, 1.0 - a * a))
     x = su * white[0, 0]  # stationary start; the innovation of step k -> k + 1 is white[k + 1]
-    for k in range(n):
-        out[k, 0] = x
+    col = out[:, 0]
+    wu = (su * b * white[:, 0]).tolist()
+    a_ = a
+    vals = [0.0] * n
+    for k in range(n):  # plain floats: a long series in about a second
+        vals[k] = x
         if k + 1 < n:
-            x = a * x + su * b * white[k + 1, 0]
-    for axis, L, cols in ((1, Lv, (1, 2)), (2, Lw, (3, 4))):
+            x = a_ * x + wu[k + 1]
+    col[:] = vals
+    for axis, L, (c1, c2) in ((1, Lv, (1, 2)), (2, Lw, (3, 4))):
         sigma = wind.intensity[axis]
         Ad, Ld, P, C = _second_order_filter(L / V, T)
-        g = sigma / math.sqrt(float(C @ P @ C))
-        xs = np.linalg.cholesky(P) @ white[0, list(cols)]
+        gain = sigma / math.sqrt(float(C @ P @ C))
+        x0 = np.linalg.cholesky(P) @ white[0, [c1, c2]]
+        # the innovations Ld n_k, precomputed; then the recursion on floats
+        innov = white[:, [c1, c2]] @ Ld.T
+        e1, e2 = innov[:, 0].tolist(), innov[:, 1].tolist()
+        a11, a12, a21, a22 = (float(v) for v in Ad.reshape(-1))
+        g1, g2 = gain * float(C[0]), gain * float(C[1])
+        s1, s2 = float(x0[0]), float(x0[1])
         for k in range(n):
-            out[k, axis] = g * float(C @ xs)
+            vals[k] = g1 * s1 + g2 * s2
             if k + 1 < n:
-                xs = Ad @ xs + Ld @ white[k + 1, list(cols)]
+                s1, s2 = a11 * s1 + a12 * s2 + e1[k + 1], a21 * s1 + a22 * s2 + e2[k + 1]
+        out[:, axis] = vals
     return out
 
 

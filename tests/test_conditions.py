@@ -1,0 +1,294 @@
+"""Real conditions (docs/conditions.md): wind and drag, sensing, faults, in both loops.
+
+The closed forms: the steady tilt in a constant wind with quadratic drag and under a constant
+world force, the Dryden spectra's variances and autocorrelations, the sensing statistics and the
+exact delay, the lock's zero joint rate.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from amv_codegen import sim
+from amv_codegen.sim.conditions import (PlantConditions, base_rotation, dryden_gusts, dryden_scales, external_wrench,
+                                        prepare, wind_series)
+from amv_codegen.spec.conditions import Conditions, Sensing, Wind, conditions_from_dict
+from amv_codegen.spec.config import ConfigError, load_config
+
+pytestmark = pytest.mark.tools("cc")
+
+EVERYTHING = {
+    "wind": {"kind": "dryden", "velocity": [3.0, 1.0, 0.0], "intensity": [1.0, 0.8, 0.5], "altitude": 10.0, "seed": 3},
+    "drag": {"coefficients": [0.1, 0.1, 0.2]},
+    "sensing": {"position": 0.001, "attitude": 0.001, "velocity": 0.01, "angular_rate": 0.01, "seed": 5,
+                "quantum": {"position": 1e-4}},
+    "fault": [{"kind": "impulse", "t": 0.5, "impulse": [0.5, 0.0, 0.0]},
+              {"kind": "force", "t": 1.0, "duration": 0.3, "force": [0.0, 1.0, 0.0], "moment": [0.0, 0.0, 0.1]},
+              {"kind": "joint_lock", "t": 1.2, "joint": 2},
+              {"kind": "joint_torque_limit", "t": 0.2, "joint": 1, "limit": 0.5}],
+}
+
+
+def _mass_gravity(model):
+    return model.spec.total_mass, model.spec.gravity
+
+
+def test_default_conditions_fly_the_ideal_loop_bit_for_bit(model):
+    a = sim.run(model=model, duration=0.5)
+    b = sim.run(model=model, duration=0.5, conditions=Conditions())
+    for name in ("chi", "dchi", "thrust", "body_moment", "joint_torque", "chi_measured"):
+        assert np.array_equal(getattr(a, name), getattr(b, name)), name
+    assert np.array_equal(a.chi_measured, a.chi) and np.array_equal(a.dchi_measured, a.dchi)
+
+
+def test_conditions_path_with_nothing_binding_matches_the_ideal_loop(model):
+    """Still air through the conditions path (zero wind, a torque limit nothing reaches): the same run to 1e-9."""
+    a = sim.run(model=model, duration=1.0)
+    cond = {"wind": {"kind": "constant", "velocity": 0.0},
+            "fault": [{"kind": "joint_torque_limit", "t": 0.0, "joint": 1, "limit": 1e6}]}
+    b = sim.run(model=model, duration=1.0, conditions=cond)
+    assert np.abs(a.chi - b.chi).max() < 1e-9
+    assert np.abs(a.dchi - b.dchi).max() < 1e-9
+
+
+def test_c_and_python_loops_agree_under_every_condition(model):
+    c = sim.run(model=model, duration=2.0, conditions=EVERYTHING)
+    p = sim.run(model=model, duration=2.0, conditions=EVERYTHING, backend="python")
+    assert c.status == p.status == "ok"
+    for name in ("chi", "dchi", "chi_measured", "dchi_measured", "thrust", "body_moment", "joint_torque"):
+        assert np.abs(getattr(c, name) - getattr(p, name)).max() < 1e-9, name
+    # a run split into calls (progress) reads the same rows of the arrays and the delay ring
+    s = sim.run(model=model, duration=2.0, conditions=EVERYTHING, progress=lambda f: None)
+    assert np.array_equal(s.chi, c.chi)
+    # and it is a different flight from the ideal one
+    ideal = sim.run(model=model, duration=2.0)
+    assert np.abs(ideal.chi - c.chi).max() > 1e-3
+
+
+def test_external_wrench_is_the_generalized_force_of_a_force_at_b(model):
+    """Virtual work: a world force F through B's origin (p_b = chi[0:3]) is u = [F; 0; 0]; a world
+    moment M is u = [0; T^T M; 0] (omega_b = T dphi_b).  fd_external with the body-frame wrench equals
+    forward_dynamics with that u."""
+    rng = np.random.default_rng(7)
+    n = model.n_joints
+    for _ in range(20):
+        chi = np.concatenate((rng.normal(size=3), rng.uniform(-0.8, 0.8, size=3), rng.uniform(-1, 1, size=n)))
+        dchi = rng.normal(size=6 + n)
+        c = np.concatenate(([rng.uniform(5, 30)], rng.normal(size=3 + n)))
+        F, M = rng.normal(size=3), rng.normal(size=3)
+        R = base_rotation(chi)
+        psi, th = chi[3], chi[4]
+        # omega = T dphi for ZYX [psi, theta, phi] (docs/conventions.md eq. 6)
+        T = np.array([[0.0, -math.sin(psi), math.cos(psi) * math.cos(th)],
+                      [0.0, math.cos(psi), math.sin(psi) * math.cos(th)],
+                      [1.0, 0.0, -math.sin(th)]])
+        u = model.input_matrix(chi) @ c
+        u[:3] += F
+        u[3:6] += T.T @ M
+        w = external_wrench(chi, dchi, np.zeros(3), np.zeros(3), np.concatenate((F, M)))
+        np.testing.assert_allclose(model.fd_external(chi, dchi, c, w), model.forward_dynamics(chi, dchi, u),
+                                   rtol=1e-9, atol=1e-9)
+
+
+def _steady(res, seconds=1.0):
+    k = int(round(seconds / res.scenario.control_period))
+    return res.chi[-k:].mean(axis=0), np.abs(res.dchi[-k:]).max()
+
+
+def test_steady_tilt_in_constant_wind_matches_the_closed_form(model):
+    """At rest in a wind w e_x the thrust has no body-x component, so the body-x forces balance:
+    c_x w^2 cos^2(theta) = -m g sin(theta) (the air-relative velocity -w e_x seen in B at pitch
+    theta).  With k = c_x w^2 / (m g): sin(theta) = (1 - sqrt(1 + 4 k^2)) / (2 k).  The naive
+    atan(k) differs by 7.5e-4 rad here; the position integrals remove the position error."""
+    m, g = _mass_gravity(model)
+    w, cx = 4.0, 0.15
+    res = sim.run(model=model, duration=150.0,
+                  conditions={"wind": {"kind": "constant", "velocity": [w, 0.0, 0.0]}, "drag": {"coefficients": [cx, 0.15, 0.3]}})
+    assert res.status == "ok"
+    k = cx * w * w / (m * g)
+    theta = math.asin((1.0 - math.sqrt(1.0 + 4.0 * k * k)) / (2.0 * k))
+    chi, rate = _steady(res)
+    assert rate < 1e-3
+    assert abs(chi[4] - theta) < 1e-5, (chi[4], theta)
+    assert abs(chi[4] + math.atan(k)) > 5e-4  # the closed form is the one that holds
+    assert abs(chi[5]) < 1e-5
+    assert np.abs(res.ee_pos_err[-1]).max() < 2e-3
+
+
+def test_steady_tilt_under_a_constant_world_force_is_atan_f_over_mg(model):
+    """A world force F e_y on the base: at rest the thrust axis z_B is parallel to m g e_z - F, so the
+    tilt arccos(cos(theta) cos(phi)) is atan(F / (m g)) whatever the yaw (the force at B turns the
+    vehicle slowly through the yaw integral's 1000 s mode, docs/conventions.md)."""
+    m, g = _mass_gravity(model)
+    F = 2.0
+    res = sim.run(model=model, duration=150.0,
+                  conditions={"fault": [{"kind": "force", "t": 1.0, "force": [0.0, F, 0.0]}]})
+    chi, rate = _steady(res)
+    assert rate < 5e-3
+    R = base_rotation(chi)
+    np.testing.assert_allclose(R[:, 2], np.array([0.0, -F, m * g]) / math.hypot(F, m * g), atol=2e-5)
+    assert abs(math.acos(math.cos(chi[4]) * math.cos(chi[5])) - math.atan(F / (m * g))) < 2e-5
+
+
+def _acf(x, lag):
+    x = x - x.mean()
+    return float(np.dot(x[:-lag], x[lag:]) / (x.size - lag) / x.var())
+
+
+def test_dryden_gusts_have_the_spectra_variance_and_correlation():
+    """MIL-F-8785C: longitudinal R_u = sigma_u^2 exp(-V tau / L_u) (correlation time L_u / V),
+    lateral and vertical R = sigma^2 (1 - r / 2) exp(-r), r = V tau / L.  4e5 samples 0.25 s apart
+    (1e5 s, ~8600 correlation times of u): the sample variance's standard error is about 1.5 %
+    for u, less for v and w; the tolerances are about 4 standard errors."""
+    V, h = 20.0, 20.0
+    wind = Wind(kind="dryden", airspeed=V, intensity=(1.5, 1.0, 0.7), altitude=h, seed=1)
+    T, N = 0.25, 400_000
+    g = dryden_gusts(wind, N, T)
+    L = dryden_scales(h)
+    assert L[2] == pytest.approx(h) and L[0] == pytest.approx(h / 0.3048 / (0.177 + 0.000823 * h / 0.3048) ** 1.2 * 0.3048)
+    for ax, tol_var, tol_acf in ((0, 0.06, 0.04), (1, 0.03, 0.02), (2, 0.03, 0.02)):
+        sigma = wind.intensity[ax]
+        assert abs(g[:, ax].var() / sigma**2 - 1.0) < tol_var, ax
+        assert abs(g[:, ax].mean()) < 4 * sigma * math.sqrt(2 * L[ax] / V / (N * T)), ax
+        tau = L[ax] / V
+        for r in (0.5, 1.0, 2.0):
+            lag = max(1, round(r * tau / T))
+            rr = lag * T / tau
+            want = math.exp(-rr) if ax == 0 else (1.0 - rr / 2.0) * math.exp(-rr)
+            assert abs(_acf(g[:, ax], lag) - want) < tol_acf, (ax, r)
+    # seeded: the same seed reproduces bit for bit, another differs
+    assert np.array_equal(dryden_gusts(wind, 1000, T), g[:1000])
+    other = dryden_gusts(Wind(kind="dryden", airspeed=V, intensity=(1.5, 1.0, 0.7), altitude=h, seed=2), 1000, T)
+    assert not np.allclose(other, g[:1000])
+
+
+def test_dryden_wind_is_the_mean_plus_the_gust_in_the_mean_wind_axes():
+    wind = Wind(kind="dryden", velocity=(0.0, 5.0, 0.0), intensity=(1.0, 0.0, 0.0), altitude=10.0, seed=4)
+    t = np.arange(5000) * 0.01
+    w = wind_series(wind, t)
+    np.testing.assert_allclose(w[:, 0], 0.0, atol=1e-12)  # the u gust runs along +y, the mean wind's heading
+    np.testing.assert_allclose(w[:, 1] - 5.0, dryden_gusts(wind, t.size, 0.01)[:, 0], atol=1e-12)
+
+
+def test_sinusoid_and_file_winds(tmp_path):
+    t = np.arange(11) * 0.1
+    sw = Wind(kind="sinusoid", velocity=(1.0, 0.0, 0.0), amplitude=(0.5, 2.0, 0.0), period=(1.0, 2.0, 1.0),
+              phase=(0.0, 0.5, 0.0))
+    w = wind_series(sw, t)
+    np.testing.assert_allclose(w[:, 1], 2.0 * np.sin(2 * np.pi * t / 2.0 + 0.5), atol=1e-15)
+    np.testing.assert_allclose(w[:, 0], 1.0 + 0.5 * np.sin(2 * np.pi * t), atol=1e-15)
+    csv = tmp_path / "gust.csv"
+    csv.write_text("t, wx, wy, wz\n0, 0, 0, 0\n0.5, 1, -2, 0\n# a comment\n1.0, 1, -2, 0.5\n")
+    scen = tmp_path / "windy.toml"
+    scen.write_text('[wind]\nkind = "file"\nfile = "gust.csv"\n')
+    cfg = load_config(scen)
+    w = wind_series(cfg.conditions.wind, t, base_dir=cfg.conditions.base_dir)
+    np.testing.assert_allclose(w[:, 0], np.interp(t, [0, 0.5, 1.0], [0, 1, 1]))
+    np.testing.assert_allclose(w[:, 2], np.interp(t, [0, 0.5, 1.0], [0, 0, 0.5]))
+
+
+def test_measurement_noise_has_the_given_statistics_and_quantisation(model):
+    sens = {"position": 0.002, "attitude": 0.001, "velocity": 0.005, "angular_rate": 0.003, "seed": 9}
+    res = sim.run(model=model, duration=5.0, conditions={"sensing": sens})
+    assert res.status == "ok"
+    e = np.hstack((res.chi_measured - res.chi, res.dchi_measured - res.dchi))
+    nq = res.chi.shape[1]
+    std = np.concatenate(([0.002] * 3, [0.001] * 3, [0.0] * (nq - 6), [0.005] * 3, [0.003] * 3, [0.0] * (nq - 6)))
+    on = std > 0
+    # 5001 independent draws per entry: the sample std's relative standard error is 1 %
+    np.testing.assert_allclose(e[:, on].std(axis=0) / std[on], 1.0, atol=0.05)
+    assert np.all(np.abs(e[:, on].mean(axis=0)) < 4 * std[on] / math.sqrt(e.shape[0]))
+    assert np.all(e[:, ~on] == 0.0)
+    # the same seed, the same flight; another seed, another
+    again = sim.run(model=model, duration=5.0, conditions={"sensing": sens})
+    assert np.array_equal(again.chi, res.chi)
+    q = sim.run(model=model, duration=1.0, conditions={"sensing": {"quantum": {"position": 1e-3, "joint_rate": 0.01}}})
+    steps = q.chi_measured[:, :3] / 1e-3
+    np.testing.assert_allclose(steps, np.round(steps), atol=1e-6)
+    assert np.abs(q.chi_measured[:, :3] - q.chi[:, :3]).max() <= 0.5e-3 + 1e-12
+
+
+def test_delay_is_exact_in_both_loops(model):
+    """With the paper's gains one period of delay destabilises the fast wrist loop (it diverges in
+    ~0.06 s, docs/conditions.md); the rows it logs show the exact delay."""
+    for backend in ("c", "python"):
+        res = sim.run(model=model, duration=1.0, conditions={"sensing": {"delay": 3}}, backend=backend)
+        rows = res.chi.shape[0]
+        assert rows > 10
+        assert np.array_equal(res.chi_measured[3:], res.chi[:rows - 3])
+        assert np.array_equal(res.dchi_measured[3:], res.dchi[:rows - 3])
+        assert np.array_equal(res.chi_measured[:3], np.tile(res.chi[0], (3, 1)))
+
+
+def test_a_locked_joint_stops_and_stays(model):
+    t_lock = 1.0
+    res = sim.run(model=model, duration=3.0, conditions={"fault": [{"kind": "joint_lock", "t": t_lock, "joint": 1}]})
+    assert res.status == "ok"
+    k = int(round(t_lock / res.scenario.control_period))
+    assert abs(res.dchi[k - 1, 6]) > 1e-4  # it was moving
+    assert np.abs(res.dchi[k + 1:, 6]).max() < 1e-9
+    assert np.ptp(res.chi[k + 1:, 6]) < 1e-9
+    assert np.abs(res.dchi[k + 1:, 7]).max() > 1e-6  # the other joint is free
+
+
+def test_an_impulse_is_delivered_in_one_period(model):
+    """J = 0.5 N s along x: the same flight as a force J / Tc over the period starting at t."""
+    Tc = 0.001
+    a = sim.run(model=model, duration=1.0, conditions={"fault": [{"kind": "impulse", "t": 0.3, "impulse": [0.5, 0, 0]}]})
+    b = sim.run(model=model, duration=1.0,
+                conditions={"fault": [{"kind": "force", "t": 0.3, "duration": Tc, "force": [0.5 / Tc, 0, 0]}]})
+    assert np.array_equal(a.chi, b.chi)
+    k = 300
+    assert abs(a.dchi[k + 1, 0] - a.dchi[k, 0]) > 0.1  # a visible kick (0.5 N s on 2.11 kg, partly the arm's)
+
+
+def test_torque_limit_changes_the_flight(model):
+    free = sim.run(model=model, duration=2.0)
+    weak = sim.run(model=model, duration=2.0,
+                   conditions={"fault": [{"kind": "joint_torque_limit", "t": 0.0, "joint": 1, "limit": 0.01}]})
+    assert np.abs(free.chi[:, 6] - weak.chi[:, 6]).max() > 1e-3
+
+
+def test_conditions_sections_in_a_scenario_file(tmp_path):
+    p = tmp_path / "windy.toml"
+    p.write_text('[scenario]\nduration = 1.0\n[wind]\nkind = "constant"\nvelocity = [2.0, 0.0, 0.0]\n'
+                 '[drag]\ncoefficients = 0.1\n[sensing]\nposition = 0.001\nseed = 3\n'
+                 '[[fault]]\nkind = "force"\nt = 0.5\nforce = [0, 0, -1]\n')
+    cfg = load_config(p)
+    c = cfg.conditions
+    assert c.wind.velocity == (2.0, 0.0, 0.0) and c.drag.coefficients == (0.1, 0.1, 0.1)
+    assert c.sensing.position == 0.001 and c.faults[0].force == (0.0, 0.0, -1.0) and c.active
+    assert not load_config(tmp_path.joinpath("plain.toml").write_text("duration = 1.0\n") and tmp_path / "plain.toml").conditions.active
+
+
+@pytest.mark.parametrize("text, field", [
+    ('[wind]\nkind = "gale"\n', "wind.kind"),
+    ('[drag]\ncoefficients = [0.1, -0.1, 0.1]\n', "drag.coefficients[1]"),
+    ('[sensing]\ndelay = -1\n', "sensing.delay"),
+    ('[sensing]\nquantum = { speed = 0.1 }\n', "sensing.quantum.speed"),
+    ('[wind]\nkind = "dryden"\nintensity = 1.0\n', "wind.airspeed"),
+    ('[wind]\nkind = "dryden"\nvelocity = [3, 0, 0]\naltitude = 1.0\n', "wind.altitude"),
+    ('[[fault]]\nkind = "meteor"\n', "fault[0].kind"),
+    ('[[fault]]\nkind = "force"\nt = -1\n', "fault[0].t"),
+])
+def test_bad_conditions_name_the_file_and_field(tmp_path, text, field):
+    p = tmp_path / "bad.toml"
+    p.write_text(text)
+    with pytest.raises(ConfigError) as exc:
+        load_config(p)
+    assert exc.value.field == field and str(p) in str(exc.value)
+
+
+def test_a_fault_on_a_missing_joint_is_refused(model):
+    with pytest.raises(ConfigError, match="fault\\[0\\].joint"):
+        sim.run(model=model, duration=0.1, conditions={"fault": [{"kind": "joint_lock", "joint": 7}]})
+
+
+def test_prepare_is_none_for_the_ideal_loop():
+    assert prepare(Conditions(), n_periods=10, control_period=0.001, n_joints=2) is None
+    assert prepare(conditions_from_dict({"sensing": {"delay": 1}}), n_periods=10, control_period=0.001,
+                   n_joints=2).delay == 1
+    assert not Sensing().active
