@@ -292,3 +292,34 @@ def test_prepare_is_none_for_the_ideal_loop():
     assert prepare(conditions_from_dict({"sensing": {"delay": 1}}), n_periods=10, control_period=0.001,
                    n_joints=2).delay == 1
     assert not Sensing().active
+
+
+def test_cli_flags_set_the_conditions_and_record_them(tmp_path, capsys):
+    import json
+
+    from amv_codegen.cli import sim as cli
+
+    out = tmp_path / "run"
+    assert cli.main(["--duration", "0.5", "--wind", "3", "0", "0", "--drag", "0.1", "--noise-seed", "4",
+                     "--quiet", "--no-plots", "--out", str(out)]) == 0
+    s = json.loads((out / "summary.json").read_text())
+    assert s["conditions"]["wind"]["velocity"] == [3.0, 0.0, 0.0] and s["conditions"]["drag"]["coefficients"] == [0.1] * 3
+    assert s["conditions"]["sensing"]["seed"] == 4
+    cond = tmp_path / "gusty.toml"
+    cond.write_text('[sensing]\nposition = 0.001\n[[fault]]\nkind = "impulse"\nt = 0.2\nimpulse = [0.1, 0, 0]\n')
+    out2 = tmp_path / "run2"
+    assert cli.main(["--duration", "0.5", "--conditions", str(cond), "--quiet", "--no-plots", "--out", str(out2)]) == 0
+    s2 = json.loads((out2 / "summary.json").read_text())
+    assert s2["conditions"]["sensing"]["position"] == 0.001 and s2["conditions"]["faults"][0]["kind"] == "impulse"
+    out3 = tmp_path / "run3"
+    assert cli.main(["--duration", "0.5", "--quiet", "--no-plots", "--out", str(out3)]) == 0
+    assert json.loads((out3 / "summary.json").read_text())["conditions"] is None
+    capsys.readouterr()
+    assert cli.main(["--duration", "0.5", "--drag", "0.1", "-1", "--quiet", "--out", str(tmp_path / "bad")]) == 2
+    assert "--drag" in capsys.readouterr().err
+    assert not (tmp_path / "bad").exists()
+    bad = tmp_path / "bad.toml"
+    bad.write_text('[wind]\nkind = "gale"\n')
+    assert cli.main(["--duration", "0.5", "--conditions", str(bad), "--quiet", "--out", str(tmp_path / "bad2")]) == 2
+    err = capsys.readouterr().err
+    assert "wind.kind" in err and str(bad) in err and err.count("\n") == 1

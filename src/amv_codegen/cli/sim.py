@@ -187,6 +187,23 @@ def build_parser() -> argparse.ArgumentParser:
         "sags under gravity; when the run converged, a note of the summary says how large).",
     )
     p.add_argument(
+        "--conditions", metavar="FILE", default=None,
+        help="TOML with [wind], [drag], [sensing] and [[fault]] (docs/conditions.md), over the scenario's; "
+        "default: the scenario's (none: still air, the true state measured, no fault).",
+    )
+    p.add_argument(
+        "--wind", metavar="V", nargs=3, type=_finite_float, default=None,
+        help="a constant wind 'vx vy vz' in m/s (world frame): [wind] kind = \"constant\".",
+    )
+    p.add_argument(
+        "--drag", metavar="C", nargs="+", type=_finite_float, default=None,
+        help="quadratic drag of the base in N/(m/s)^2: one coefficient or 'cx cy cz' (body axes): [drag] coefficients.",
+    )
+    p.add_argument(
+        "--noise-seed", metavar="N", type=int, default=None,
+        help="seed of the sensing noise and of the Dryden gusts ([sensing] seed, [wind] seed).",
+    )
+    p.add_argument(
         "--backend", choices=("c", "python"), default="c",
         help="c (default): the generated C controller and integrator, the whole run inside one C call; "
         "python: the readable reference loop (amv_codegen.laws), much slower. Both compute the same "
@@ -635,8 +652,40 @@ def _prepare(args, model, cfgmod) -> dict:
         options = dataclasses.replace(options, gravity_compensation=True)
     # the whole configuration, remembering the file it came from: errors found against the model
     # (a q0 of the wrong length, a tilted start) then name that file
-    config = dataclasses.replace(cfg, scenario=scenario, gains=gains, options=options)
+    config = dataclasses.replace(cfg, scenario=scenario, gains=gains, options=options,
+                                 conditions=_conditions(args, cfg.conditions, cfgmod))
     return {"scenario": scenario, "gains": gains, "limits": cfg.limits, "options": options, "config": config}
+
+
+def _conditions(args, base, cfgmod):
+    """The run's conditions: the scenario's, then --conditions FILE, then --wind, --drag, --noise-seed."""
+    from amv_codegen.spec.conditions import conditions_from_dict
+
+    cond = base
+    if getattr(args, "conditions", None) is not None:
+        data = cfgmod._read_toml(args.conditions)
+        for k in data:
+            if k not in ("wind", "drag", "sensing", "fault"):
+                raise cfgmod.ConfigError(args.conditions, k, data[k], "unknown section (allowed: wind, drag, sensing, fault)")
+        cond = conditions_from_dict(data, source=args.conditions, base=cond)
+    over = {}
+    if getattr(args, "wind", None) is not None:
+        over["wind"] = {"kind": "constant", "velocity": list(args.wind)}
+    if getattr(args, "drag", None) is not None:
+        if len(args.drag) not in (1, 3) or any(c < 0 for c in args.drag):
+            raise BadInput(f"--drag {' '.join(map(str, args.drag))}: expected 1 or 3 coefficients >= 0")
+        over["drag"] = {"coefficients": args.drag[0] if len(args.drag) == 1 else list(args.drag)}
+    if getattr(args, "noise_seed", None) is not None:
+        if args.noise_seed < 0:
+            raise BadInput(f"--noise-seed {args.noise_seed}: expected an integer >= 0")
+        over.setdefault("wind", {})["seed"] = args.noise_seed
+        over["sensing"] = {"seed": args.noise_seed}
+    if over:
+        try:
+            cond = conditions_from_dict(over, source="<arguments>", base=cond)
+        except cfgmod.ConfigError as exc:
+            raise BadInput(f"{exc.field} {exc.value!r}: {exc.problem}") from None
+    return cond
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -93,6 +93,8 @@ class Result:
         torque in N m or N.  Empty when unknown (every joint taken as revolute).
     final_state : ControllerState or None
         Controller state after the last logged period.
+    conditions : Conditions or None
+        The run's wind, drag, sensing and faults (docs/conditions.md).
     """
 
     t: np.ndarray
@@ -122,6 +124,7 @@ class Result:
     model_name: str = ""
     joint_types: tuple = ()
     final_state: object = None
+    conditions: object = None
 
     @property
     def joint_units(self) -> tuple[str, ...]:
@@ -188,7 +191,8 @@ class Result:
             ``peak_tilt_rad``, ``peak_abs_psi_rad``, ``peak_abs_q`` (n,) in ``joint_units``
             (``"rad"`` per revolute joint, ``"m"`` per prismatic one),
             ``dls_active_periods``, ``saturated_periods``,
-            ``gravity_compensation``, ``wall_time_s``,
+            ``gravity_compensation``, ``conditions`` (None, or the run's wind, drag, sensing and
+            faults as plain data), ``wall_time_s``,
             ``real_time_factor`` (simulated s per wall s), ``notes`` (list of str).
 
         Notes
@@ -246,10 +250,22 @@ class Result:
             "dls_active_periods": int(self.dls_active.sum()),
             "saturated_periods": int(self.saturated.sum()),
             "gravity_compensation": bool(self.options.gravity_compensation),
+            "conditions": _conditions_summary(self.conditions),
             "wall_time_s": float(self.wall_time),
             "real_time_factor": (sim_time / self.wall_time) if self.wall_time > 0 else None,
             "notes": notes,
         }
+
+
+def _conditions_summary(cond) -> dict | None:
+    """The run's conditions as plain data (None for the ideal loop)."""
+    if cond is None or not cond.active:
+        return None
+    from dataclasses import asdict
+
+    out = asdict(cond)
+    out.pop("base_dir", None)
+    return out
 
 
 def check_state(chi, dchi, names):
@@ -335,4 +351,5 @@ def make_result(model, cfg: SimConfig, scn: Scenario, tgt, *, logs: dict, rows: 
         model_name=str(getattr(model, "name", "")),
         joint_types=tuple(j.type for j in getattr(getattr(model, "spec", None), "joints", ())),
         final_state=final_state,
+        conditions=getattr(cfg, "conditions", None),
     )
