@@ -8,6 +8,7 @@ from pathlib import Path
 
 from amv_codegen.spec import model as model_spec
 from amv_codegen.spec.config import config_from_spec
+from amv_codegen.spec.conditions import Drag, Fault, Sensing, Wind
 from amv_codegen.spec.gains import GAIN_LAYOUT
 from amv_codegen.spec.limits import ControllerOptions, Limits
 from amv_codegen.spec.reference import SECTIONS, markdown
@@ -35,6 +36,10 @@ def test_the_reference_lists_exactly_the_accepted_keys():
     assert _keys("gains") == {f"{e.section}.{e.key}" for e in GAIN_LAYOUT}
     assert _keys("limits") == {f.name for f in fields(Limits)}
     assert _keys("controller") == {f.name for f in fields(ControllerOptions)}
+    assert _keys("wind") == {f.name for f in fields(Wind)}
+    assert _keys("drag") == {f.name for f in fields(Drag)}
+    assert _keys("sensing") == {f.name for f in fields(Sensing)}
+    assert _keys("fault") == {f.name for f in fields(Fault)}
 
 
 def test_the_reference_example_is_a_valid_model_file():

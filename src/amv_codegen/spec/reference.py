@@ -13,6 +13,8 @@ from dataclasses import MISSING, dataclass, fields
 
 from amv_codegen.spec import integrators
 from amv_codegen.spec import model as model_spec
+from amv_codegen.spec.conditions import (FAULT_KINDS, MAX_DRYDEN_ALTITUDE, MIN_DRYDEN_ALTITUDE, SENSING_CHANNELS, WIND_KINDS,
+                                         Drag, Fault, Sensing, Wind)
 from amv_codegen.spec.gains import GAIN_LAYOUT, Gains
 from amv_codegen.spec.limits import DEFAULT_THRUST_TO_WEIGHT, DEFAULT_TILT, ControllerOptions, Limits
 from amv_codegen.spec.scenario import MAX_POSITION, Scenario
@@ -75,6 +77,11 @@ SECTIONS: dict[str, tuple[str, tuple[Key, ...]]] = {
         Key("gains", "table", "", "the paper's gains", "", "the controller gains"),
         Key("limits", "table", "", "thrust and tilt on", "", "command and reference limits"),
         Key("controller", "table", "", "defaults below", "", "choices the paper leaves open"),
+        Key("wind", "table", "", "none (still air)", "", "the air's velocity (docs/conditions.md)"),
+        Key("drag", "table", "", "none", "", "quadratic parasitic drag of the base"),
+        Key("sensing", "table", "", "the true state", "", "what the controller measures: noise, delay, quantisation"),
+        Key("fault", "array of tables", "", "none", "", "events: external force or impulse on the base, joint lock, "
+            "joint torque limit"),
     )),
     "base": ("The floating base; frame B at its reference point (x forward, z up).", (
         Key("mass", "number", "kg", _NO_DEFAULT, f"(0, {model_spec.MAX_MASS:g}]", "base mass"),
@@ -162,6 +169,62 @@ SECTIONS: dict[str, tuple[str, tuple[Key, ...]]] = {
         Key("dls_damping", "number", "1", _default(ControllerOptions, "dls_damping"), "> 0",
             "lambda_max of the damped least squares"),
     )),
+    "wind": ("The air's velocity in the world frame, sampled at each control period's start and held over it "
+             "(docs/conditions.md). A number where 3 numbers are asked is the same on every axis. Every default "
+             "is off: without `[wind]` the run is the still-air run, bit for bit.", (
+        Key("kind", "string", "", _default(Wind, "kind"), ", ".join(f'"{k}"' for k in WIND_KINDS), "the wind model"),
+        Key("velocity", "3 numbers", "m/s", _default(Wind, "velocity"), "finite",
+            "constant: the wind; sinusoid: its mean; dryden: the mean wind"),
+        Key("amplitude", "3 numbers", "m/s", _default(Wind, "amplitude"), "finite",
+            "sinusoid: w_i = velocity_i + amplitude_i sin(2 pi t / period_i + phase_i)"),
+        Key("period", "3 numbers", "s", _default(Wind, "period"), "> 0", "sinusoid: period per axis"),
+        Key("phase", "3 numbers", "rad", _default(Wind, "phase"), "finite", "sinusoid: phase per axis"),
+        Key("intensity", "3 numbers", "m/s", _default(Wind, "intensity"), ">= 0",
+            "dryden: turbulence intensities sigma_u, sigma_v, sigma_w (longitudinal along the mean wind's heading, "
+            "lateral, vertical)"),
+        Key("altitude", "number", "m", _default(Wind, "altitude"),
+            f"dryden: [{MIN_DRYDEN_ALTITUDE:.4g}, {MAX_DRYDEN_ALTITUDE:.4g}] (10 to 1000 ft)",
+            "height above ground: the MIL-F-8785C scale lengths L_w = h, L_u = L_v = h / (0.177 + 0.000823 h)^1.2 (ft)"),
+        Key("airspeed", "number", "m/s", "the mean wind's speed", "> 0",
+            "dryden: speed at which the frozen turbulence passes the vehicle"),
+        Key("seed", "integer", "", _default(Wind, "seed"), ">= 0", "dryden: seed of the white noise"),
+        Key("file", "string", "", "off", "a CSV path (relative to the scenario file)",
+            "file: rows t, wx, wy, wz (s, m/s), linearly interpolated, held beyond the ends"),
+    )),
+    "drag": ("Quadratic parasitic drag of the base, at B's origin: f_b,i = -c_i |v_i| v_i with v = R_b^T (dp_b/dt - "
+             "wind) the base's velocity relative to the air in body axes (RotorPy's c_Dx, c_Dy, c_Dz).", (
+        Key("coefficients", "number or 3 numbers", "N/(m/s)^2", _default(Drag, "coefficients"), ">= 0",
+            "c_x, c_y, c_z along the body axes of B"),
+    )),
+    "sensing": ("What the controller measures: y_k = Q(x_(max(k - delay, 0)) + n_k) for x = [chi, dchi], n_k Gaussian "
+                "(numpy default_rng(seed), one draw per control period), Q(y) = q floor(y / q + 1/2). The standard "
+                "deviations take a number (every axis or joint) or one per axis or joint. With the paper's gains "
+                "one period of delay already destabilises the wrist joint's loop.", (
+        *(Key(name, "number or numbers", unit, _default(Sensing, name), ">= 0",
+              f"standard deviation of the noise on {what}") for name, what, unit in SENSING_CHANNELS),
+        Key("delay", "integer", "control periods", _default(Sensing, "delay"), "[0, 1e6]",
+            "the controller measures the state of `delay` periods earlier (the first state before that)"),
+        Key("quantum", "table", "as the channel", "none", "keys: " + ", ".join(c for c, _, _ in SENSING_CHANNELS)
+            + "; >= 0", "quantisation step of a channel (a number or one per axis), 0 = none"),
+        Key("seed", "integer", "", _default(Sensing, "seed"), ">= 0", "seed of the noise"),
+    )),
+    "fault": ("One `[[fault]]` per event; an event starts with the first control period starting at or after `t`. "
+              "Rotor faults wait for rotor actuation.", (
+        Key("kind", "string", "", _default(Fault, "kind"), ", ".join(f'"{k}"' for k in FAULT_KINDS),
+            "force: force and moment on the base at B's origin (world) from t for duration; impulse: delivered "
+            "over the period starting at t; joint_lock: the joint stops at t (a plastic impulse) and stays; "
+            "joint_torque_limit: the joint applies at most limit"),
+        Key("t", "number", "s", _default(Fault, "t"), ">= 0", "start"),
+        Key("duration", "number", "s", "the rest of the run", "> 0", "force, joint_lock, joint_torque_limit: how long"),
+        Key("force", "3 numbers", "N", _default(Fault, "force"), "finite", "force: the force (world)"),
+        Key("moment", "3 numbers", "N m", _default(Fault, "moment"), "finite", "force: the moment (world)"),
+        Key("impulse", "3 numbers", "N s", _default(Fault, "impulse"), "finite", "impulse: linear impulse (world)"),
+        Key("angular_impulse", "3 numbers", "N m s", _default(Fault, "angular_impulse"), "finite",
+            "impulse: angular impulse (world)"),
+        Key("joint", "integer", "", _default(Fault, "joint"), "1 .. n", "joint_lock, joint_torque_limit: the arm joint"),
+        Key("limit", "number", "N m (N prismatic)", _default(Fault, "limit"), ">= 0",
+            "joint_torque_limit: the bound on |tau|"),
+    )),
 }
 
 
@@ -174,7 +237,8 @@ def markdown() -> str:
            "the field and the value (exit status 2 from the command-line tools).", "",
            "The bundled example is `src/amv_codegen/models/pelican_2dof.toml`.", ""]
     for section, (what, keys) in SECTIONS.items():
-        title = section if section.startswith("(") else (f"[[{section}]]" if section in ("joint", "link") else f"[{section}]")
+        title = section if section.startswith("(") else (f"[[{section}]]" if section in ("joint", "link", "fault")
+                                                          else f"[{section}]")
         out += [f"## {title}", "", what, "", "| key | type | unit | default | allowed | meaning |",
                 "|---|---|---|---|---|---|"]
         for k in keys:
