@@ -41,6 +41,10 @@ __all__ = [
     "load_model_spec",
     "parse_model_spec",
     "rpy_to_matrix",
+    "ROTOR_SPINS",
+    "DEFAULT_MIN_ROTORS",
+    "RotorSpec",
+    "rotor_wrench_matrix",
 ]
 
 MAX_JOINTS = 7
@@ -58,15 +62,18 @@ _TOP_KEYS = {
     "gains",
     "limits",
     "controller",
+    "rotor",
     "wind",
     "drag",
     "sensing",
     "fault",
 }
 _REQUIRED_TOP = ("base", "end_effector")
-_BASE_KEYS = {"mass", "inertia"}
-_JOINT_KEYS = {"name", "type", "parent", "child", "origin_xyz", "origin_rpy", "axis"}
-_JOINT_OPTIONAL = {"origin_xyz": [0.0, 0.0, 0.0], "origin_rpy": [0.0, 0.0, 0.0]}
+_BASE_KEYS = {"mass", "inertia", "com"}
+#: Top-level keys that refer to URDF files; only derive/ resolves them (``derive.urdf.load_source``).
+URDF_KEYS = ("urdf", "arm")
+_JOINT_KEYS = {"name", "type", "parent", "child", "origin_xyz", "origin_rpy", "axis", "velocity_limit"}
+_JOINT_OPTIONAL = {"origin_xyz": [0.0, 0.0, 0.0], "origin_rpy": [0.0, 0.0, 0.0], "velocity_limit": None}
 _LINK_KEYS = {"name", "mass", "com", "inertia"}
 _EE_KEYS = {"parent", "origin_xyz", "origin_rpy"}
 _ENV_KEYS = {"gravity"}
@@ -123,7 +130,7 @@ def inertia_matrix(six) -> np.ndarray:
 
 @dataclass(frozen=True)
 class BaseSpec:
-    """Quadrotor body; frame B sits at its centre of mass.
+    """Quadrotor body; frame B is its reference frame (the URDF root link's frame).
 
     Attributes
     ----------
@@ -131,10 +138,13 @@ class BaseSpec:
         kg.
     inertia : tuple of 6 floats
         ``ixx iyy izz ixy ixz iyz`` about the CoM in B, kg m^2.
+    com : tuple of 3 floats
+        Centre of mass in B, m; 0 (the default) puts B at the CoM, as the paper does.
     """
 
     mass: float
     inertia: tuple[float, float, float, float, float, float]
+    com: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
 
 @dataclass(frozen=True)
@@ -153,11 +163,17 @@ class JointSpec:
     origin_xyz: tuple[float, float, float]
     origin_rpy: tuple[float, float, float]
     axis: tuple[float, float, float]
+    #: the URDF's ``<limit velocity>`` (rad/s or m/s), recorded only: the controller has no velocity limit
+    velocity_limit: float | None = None
 
 
 @dataclass(frozen=True)
 class LinkSpec:
-    """A rigid arm link; ``com`` and ``inertia`` in the frame of the joint that carries it."""
+    """A rigid arm link; ``com`` and ``inertia`` in the frame of the joint that carries it.
+
+    ``mass = 0`` with a zero ``inertia`` is a massless link (a URDF link without
+    ``<inertial>`` between two joints); some link beyond it must carry mass.
+    """
 
     name: str
     mass: float
@@ -194,6 +210,8 @@ class ModelSpec:
     #: the ``[actuator]`` table as written (``kind`` and its options); interpreted by
     #: :func:`amv_codegen.contract.actuators.actuator_for`; empty = the paper's ideal wrench
     actuator: dict = field(default_factory=dict, compare=False, hash=False)
+    #: the ``[[rotor]]`` tables in file order (empty: the paper's ideal wrench drives the plant)
+    rotors: tuple = ()
 
     @property
     def n_joints(self) -> int:
@@ -243,7 +261,7 @@ def _keys(path, name, table: dict, allowed: set, required) -> None:
     validate.check_keys(ModelFileError, path, name, table, allowed, required)
 
 
-def _inertia(path, name, v, *, allow_principal: bool) -> tuple[float, ...]:
+def _inertia(path, name, v, *, allow_principal: bool, massless: bool = False) -> tuple[float, ...]:
     if allow_principal and isinstance(v, list) and len(v) == 3:
         six = _vector(path, name, v, 3) + (0.0, 0.0, 0.0)
     else:
@@ -252,6 +270,8 @@ def _inertia(path, name, v, *, allow_principal: bool) -> tuple[float, ...]:
             raise ModelFileError(path, name, v, f"expected {want}")
         six = _vector(path, name, v, 6)
     _within(path, name, six, MAX_INERTIA, "kg m^2")
+    if massless:
+        return six
     eig = np.linalg.eigvalsh(inertia_matrix(six))
     if eig[0] <= 0.0:
         raise ModelFileError(path, name, v, f"inertia tensor is not positive definite (eigenvalues {eig.tolist()})")
@@ -273,6 +293,10 @@ def parse_model_spec(data: dict, *, source: str | Path = "<model>", default_name
         On the first problem found.
     """
     p = str(source)
+    for key in URDF_KEYS:
+        if key in data:
+            raise ModelFileError(p, key, data[key], "this model refers to a URDF file, which only derive reads: "
+                                 "derive it (python -m derive) and load the generated directory")
     _keys(p, "", data, _TOP_KEYS, _REQUIRED_TOP)
 
     name = data.get("name", default_name)
@@ -287,6 +311,7 @@ def parse_model_spec(data: dict, *, source: str | Path = "<model>", default_name
     base = BaseSpec(
         mass=_within(p, "base.mass", _number(p, "base.mass", base_t["mass"], positive=True), MAX_MASS, "kg"),
         inertia=_inertia(p, "base.inertia", base_t["inertia"], allow_principal=True),
+        com=_within(p, "base.com", _vector(p, "base.com", base_t.get("com", [0.0, 0.0, 0.0]), 3), MAX_LENGTH, "m"),
     )
 
     env_t = _table(p, "environment", data.get("environment", {}))
@@ -327,6 +352,8 @@ def parse_model_spec(data: dict, *, source: str | Path = "<model>", default_name
                                    MAX_LENGTH, "m"),
                 origin_rpy=_vector(p, f"{f}.origin_rpy", jt.get("origin_rpy", _JOINT_OPTIONAL["origin_rpy"]), 3),
                 axis=tuple(a / norm for a in axis),
+                velocity_limit=None if jt.get("velocity_limit") is None else
+                _number(p, f"{f}.velocity_limit", jt["velocity_limit"], positive=True),
             )
         )
 
@@ -339,11 +366,16 @@ def parse_model_spec(data: dict, *, source: str | Path = "<model>", default_name
         lname = _string(p, f"{f}.name", lt["name"])
         if lname in links or lname == "base":
             raise ModelFileError(p, f"{f}.name", lname, "duplicate name ('base' is reserved for the quadrotor)")
+        mass = _within(p, f"{f}.mass", _number(p, f"{f}.mass", lt["mass"]), MAX_MASS, "kg")
+        if mass < 0.0:
+            raise ModelFileError(p, f"{f}.mass", mass, "must be >= 0 (0 = a massless link, with a zero inertia)")
+        if mass == 0.0 and (not isinstance(lt["inertia"], list) or any(x != 0 for x in lt["inertia"])):
+            raise ModelFileError(p, f"{f}.mass", mass, "a massless link (mass = 0) must have a zero inertia")
         links[lname] = LinkSpec(
             name=lname,
-            mass=_within(p, f"{f}.mass", _number(p, f"{f}.mass", lt["mass"], positive=True), MAX_MASS, "kg"),
+            mass=mass,
             com=_within(p, f"{f}.com", _vector(p, f"{f}.com", lt["com"], 3), MAX_LENGTH, "m"),
-            inertia=_inertia(p, f"{f}.inertia", lt["inertia"], allow_principal=False),
+            inertia=_inertia(p, f"{f}.inertia", lt["inertia"], allow_principal=False, massless=mass == 0.0),
         )
         link_index[lname] = i
 
@@ -394,6 +426,12 @@ def parse_model_spec(data: dict, *, source: str | Path = "<model>", default_name
         if lname not in child_seen:
             raise ModelFileError(p, f"link[{i}].name", lname, "broken chain: no joint carries this link")
 
+    # A joint that moves no mass makes the inertia matrix singular.
+    for k, i in enumerate(order):
+        if all(links[joints[j].child].mass == 0.0 for j in order[k:]):
+            raise ModelFileError(p, f"joint[{i}].child", joints[i].child, "the links this joint moves are all massless "
+                                 "(the inertia matrix would be singular)")
+
     ee_t = _table(p, "end_effector", data["end_effector"])
     _keys(p, "end_effector", ee_t, _EE_KEYS, ("parent",))
     tip = current
@@ -409,7 +447,9 @@ def parse_model_spec(data: dict, *, source: str | Path = "<model>", default_name
 
     extra = {k: data[k] for k in ("scenario", "gains", "limits", "controller", "wind", "drag", "sensing", "fault")
              if k in data}
-    actuator = _table(p, "actuator", data.get("actuator", {}))
+    actuator = dict(_table(p, "actuator", data.get("actuator", {})))
+    # min_rotors belongs to the [[rotor]] checks, not to the actuator kind's options
+    rotors = _parse_rotors(p, data.get("rotor", []), actuator.pop("min_rotors", DEFAULT_MIN_ROTORS))
     if "kind" in actuator:
         _string(p, "actuator.kind", actuator["kind"])
     elif actuator:
@@ -426,7 +466,137 @@ def parse_model_spec(data: dict, *, source: str | Path = "<model>", default_name
         sha256=sha256,
         extra=extra,
         actuator=dict(actuator),
+        rotors=rotors,
     )
+
+
+
+# --------------------------------------------------------------------------- rotors
+# A self-contained block: [[rotor]] tables -> RotorSpec, their wrench matrix and its checks.
+
+#: ``spin`` values: the propeller's rotation about ``axis``.  Its drag moment on the body is
+#: ``-kappa f axis`` for ``"ccw"`` and ``+kappa f axis`` for ``"cw"`` (Crocoddyl's Thruster types, PX4's KM sign).
+ROTOR_SPINS = {"ccw": -1.0, "cw": 1.0}
+#: Fewest rotors a model may have unless ``[actuator] min_rotors`` says otherwise.
+DEFAULT_MIN_ROTORS = 4
+_ROTOR_KEYS = {"position", "axis", "spin", "torque_to_thrust", "thrust_min", "thrust_max", "time_constant",
+               "thrust_coefficient"}
+_ROTOR_REQUIRED = ("position", "spin", "torque_to_thrust", "thrust_max")
+_ROTOR_DEFAULTS = {"axis": (0.0, 0.0, 1.0), "thrust_min": 0.0, "time_constant": 0.0}
+#: Largest rotor thrust (N) and motor time constant (s) a model file may give.
+MAX_ROTOR_THRUST = 1.0e4
+MAX_TIME_CONSTANT = 10.0
+#: Smallest singular value of the [fz, mx, my, mz] rows of W, relative to the largest, for the
+#: rotors to command thrust and three moments independently.
+ROTOR_RANK_TOL = 1.0e-9
+
+
+@dataclass(frozen=True)
+class RotorSpec:
+    """One rotor (``[[rotor]]``): a thrust ``f`` in [thrust_min, thrust_max] along ``axis`` at ``position``.
+
+    Attributes
+    ----------
+    position : tuple of 3 floats
+        Rotor centre in B, m.
+    axis : tuple of 3 floats
+        Unit thrust direction in B.
+    spin : str
+        ``"ccw"`` or ``"cw"`` about ``axis`` (:data:`ROTOR_SPINS`).
+    torque_to_thrust : float
+        ``kappa = c_m / c_f``, m: drag moment per newton of thrust.
+    thrust_min, thrust_max : float
+        N, ``0 <= thrust_min < thrust_max``.
+    time_constant : float
+        s, first-order motor lag on the thrust (0: the thrust follows its command at once).
+    thrust_coefficient : float or None
+        ``c_f`` (N s^2/rad^2, ``f = c_f omega^2``), only to report rotor speeds.
+    """
+
+    position: tuple[float, float, float]
+    axis: tuple[float, float, float]
+    spin: str
+    torque_to_thrust: float
+    thrust_min: float
+    thrust_max: float
+    time_constant: float = 0.0
+    thrust_coefficient: float | None = None
+
+    @property
+    def spin_sign(self) -> float:
+        """-1 for ``"ccw"``, +1 for ``"cw"``: the sign of the drag moment along ``axis``."""
+        return ROTOR_SPINS[self.spin]
+
+
+def rotor_wrench_matrix(rotors) -> np.ndarray:
+    """The body wrench per newton of each rotor, ``W``, shape (6, nr).
+
+    Column ``i``: ``[a_i; p_i x a_i + s_i kappa_i a_i]`` with ``a_i`` the axis, ``p_i`` the
+    position in B, ``s_i`` the spin sign (:attr:`RotorSpec.spin_sign`).  Rows: force along
+    ``x_B, y_B, z_B`` (N) and moment about B's origin along them (N m), the rows of
+    :meth:`amv_codegen.contract.actuators.Actuator.wrench_matrix`.  The one home of ``W``:
+    the validation below, the contract's allocation and the runtime read it from here.
+    """
+    W = np.zeros((6, len(rotors)))
+    for i, r in enumerate(rotors):
+        a, pos = np.asarray(r.axis, dtype=float), np.asarray(r.position, dtype=float)
+        W[:3, i] = a
+        W[3:, i] = np.cross(pos, a) + r.spin_sign * r.torque_to_thrust * a
+    return W
+
+
+def _parse_rotors(p: str, raw, min_rotors) -> tuple[RotorSpec, ...]:
+    """The ``[[rotor]]`` tables, validated one by one and then as a set (count, axes, rank of W)."""
+    if not isinstance(raw, list):
+        raise ModelFileError(p, "rotor", raw, "expected an array of tables [[rotor]]")
+    if isinstance(min_rotors, bool) or not isinstance(min_rotors, int) or min_rotors < 1:
+        raise ModelFileError(p, "actuator.min_rotors", min_rotors, "expected an integer >= 1")
+    rotors = []
+    for i, rt in enumerate(raw):
+        f = f"rotor[{i}]"
+        rt = _table(p, f, rt)
+        _keys(p, f, rt, _ROTOR_KEYS, _ROTOR_REQUIRED)
+        pos = _within(p, f"{f}.position", _vector(p, f"{f}.position", rt["position"], 3), MAX_LENGTH, "m")
+        axis = _vector(p, f"{f}.axis", rt.get("axis", list(_ROTOR_DEFAULTS["axis"])), 3)
+        norm = math.sqrt(sum(a * a for a in axis))
+        if norm < 1e-9:
+            raise ModelFileError(p, f"{f}.axis", rt["axis"], "zero-length axis")
+        spin = _string(p, f"{f}.spin", rt["spin"])
+        if spin not in ROTOR_SPINS:
+            raise ModelFileError(p, f"{f}.spin", spin, f"expected {' or '.join(repr(s) for s in ROTOR_SPINS)}")
+        kappa = _within(p, f"{f}.torque_to_thrust", _number(p, f"{f}.torque_to_thrust", rt["torque_to_thrust"]),
+                        MAX_LENGTH, "m")
+        if kappa < 0.0:
+            raise ModelFileError(p, f"{f}.torque_to_thrust", kappa, "must be >= 0 (the spin gives the sign)")
+        tmin = _number(p, f"{f}.thrust_min", rt.get("thrust_min", _ROTOR_DEFAULTS["thrust_min"]))
+        tmax = _within(p, f"{f}.thrust_max", _number(p, f"{f}.thrust_max", rt["thrust_max"], positive=True),
+                       MAX_ROTOR_THRUST, "N")
+        if tmin < 0.0 or tmin >= tmax:
+            raise ModelFileError(p, f"{f}.thrust_min", tmin, f"must be in [0, thrust_max = {tmax:g}) N")
+        tau = _within(p, f"{f}.time_constant", _number(p, f"{f}.time_constant", rt.get("time_constant", 0.0)),
+                      MAX_TIME_CONSTANT, "s")
+        if tau < 0.0:
+            raise ModelFileError(p, f"{f}.time_constant", tau, "must be >= 0 (0: no motor lag)")
+        cf = rt.get("thrust_coefficient")
+        if cf is not None:
+            cf = _number(p, f"{f}.thrust_coefficient", cf, positive=True)
+        rotors.append(RotorSpec(position=pos, axis=tuple(a / norm for a in axis), spin=spin, torque_to_thrust=kappa,
+                                thrust_min=tmin, thrust_max=tmax, time_constant=tau, thrust_coefficient=cf))
+    if not rotors:
+        return ()
+    if len(rotors) < min_rotors:
+        raise ModelFileError(p, "rotor", f"{len(rotors)} rotors",
+                             f"at least {min_rotors} rotors are needed (set [actuator] min_rotors to allow fewer)")
+    if all(abs(r.axis[2]) < 1e-9 for r in rotors):
+        raise ModelFileError(p, "rotor", [list(r.axis) for r in rotors],
+                             "every rotor axis lies in the body x-y plane: no thrust along z_B")
+    sv = np.linalg.svd(rotor_wrench_matrix(rotors)[2:, :], compute_uv=False)
+    if len(sv) < 4 or sv[3] <= ROTOR_RANK_TOL * sv[0]:
+        raise ModelFileError(p, "rotor", f"{len(rotors)} rotors",
+                             "the rotors cannot produce thrust along z_B and three body moments independently "
+                             f"(the [fz, mx, my, mz] rows of their wrench matrix have rank < 4; singular values "
+                             f"{np.round(sv, 6).tolist()})")
+    return tuple(rotors)
 
 
 def default_model_name(stem: str) -> str:

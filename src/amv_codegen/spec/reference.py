@@ -73,6 +73,9 @@ SECTIONS: dict[str, tuple[str, tuple[Key, ...]]] = {
         Key("end_effector", "table", "", _NO_DEFAULT, "", "the end-effector frame E"),
         Key("environment", "table", "", "defaults below", "", "gravity"),
         Key("actuator", "table", "", 'kind = "ideal"', "", "what the commands act through"),
+        Key("rotor", "array of tables", "", "none (the ideal wrench drives the plant)",
+            f"at least `[actuator] min_rotors` (default {model_spec.DEFAULT_MIN_ROTORS})",
+            "the vehicle's rotors: geometry, limits, motor lag (docs/rotors.md)"),
         Key("scenario", "table", "", "the paper's task", "", "the simulated task"),
         Key("gains", "table", "", "the paper's gains", "", "the controller gains"),
         Key("limits", "table", "", "thrust and tilt on", "", "command and reference limits"),
@@ -87,7 +90,9 @@ SECTIONS: dict[str, tuple[str, tuple[Key, ...]]] = {
         Key("mass", "number", "kg", _NO_DEFAULT, f"(0, {model_spec.MAX_MASS:g}]", "base mass"),
         Key("inertia", "3 or 6 numbers", "kg m^2", _NO_DEFAULT,
             f"principal moments [ixx, iyy, izz] or [ixx, iyy, izz, ixy, ixz, iyz]; positive definite, "
-            f"I1 + I2 >= I3, entries within +-{model_spec.MAX_INERTIA:g}", "inertia about the base's reference point, in B"),
+            f"I1 + I2 >= I3, entries within +-{model_spec.MAX_INERTIA:g}", "inertia about the base's centre of mass, in B"),
+        Key("com", "3 numbers", "m", "[0.0, 0.0, 0.0]", f"each within +-{L:g} m",
+            "the base's centre of mass in B (0: B is at the CoM, as in the paper)"),
     )),
     "joint": ("One `[[joint]]` per arm joint (URDF-style); together a serial chain from `base`.", (
         Key("name", "string", "", _NO_DEFAULT, "non-empty", "joint name"),
@@ -98,13 +103,16 @@ SECTIONS: dict[str, tuple[str, tuple[Key, ...]]] = {
             "joint frame origin in the parent frame"),
         Key("origin_rpy", "3 numbers", "rad", "[0.0, 0.0, 0.0]", "any", "joint frame orientation (roll, pitch, yaw)"),
         Key("axis", "3 numbers", "1", _NO_DEFAULT, "non-zero (normalised)", "motion axis in the joint frame"),
+        Key("velocity_limit", "number", "rad/s (m/s prismatic)", "off", "> 0",
+            "the URDF's `<limit velocity>`, recorded only: the controller has no joint-rate limit"),
     )),
     "link": ("One `[[link]]` per joint child.", (
         Key("name", "string", "", _NO_DEFAULT, "non-empty", "link name"),
-        Key("mass", "number", "kg", _NO_DEFAULT, f"(0, {model_spec.MAX_MASS:g}]", "link mass"),
+        Key("mass", "number", "kg", _NO_DEFAULT, f"[0, {model_spec.MAX_MASS:g}]; 0 = massless (zero inertia), "
+            "but some link it carries must have mass", "link mass"),
         Key("com", "3 numbers", "m", _NO_DEFAULT, f"each within +-{L:g} m", "centre of mass in the link frame"),
         Key("inertia", "6 numbers", "kg m^2", _NO_DEFAULT,
-            "[ixx, iyy, izz, ixy, ixz, iyz] about the centre of mass; positive definite, I1 + I2 >= I3",
+            "[ixx, iyy, izz, ixy, ixz, iyz] about the centre of mass; positive definite, I1 + I2 >= I3 (zero if massless)",
             "link inertia"),
     )),
     "end_effector": ("The end-effector frame E, fixed to the last link (or to `base` without an arm).", (
@@ -119,6 +127,26 @@ SECTIONS: dict[str, tuple[str, tuple[Key, ...]]] = {
     "actuator": ("What the controller's commands act through (`contract/actuators.py`).", (
         Key("kind", "string", "", '"ideal"', '"ideal"', "the paper's thrust along +z_B, three body moments and the "
             "joint torques (eq. 9)"),
+        Key("min_rotors", "integer", "1", str(model_spec.DEFAULT_MIN_ROTORS), ">= 1",
+            "fewest `[[rotor]]` tables accepted (with rotors the [fz, mx, my, mz] rows of their wrench matrix must "
+            "have rank 4 in any case, which needs at least 4 rotors: a value below 4 relaxes nothing)"),
+    )),
+    "rotor": ("One `[[rotor]]` per rotor. With rotors the simulator flies them by default (`--actuation rotors`): "
+              "the controller's [thrust, tau_x, tau_y, tau_z] is allocated to rotor thrusts, saturated, lagged and "
+              "applied (docs/rotors.md). Column i of the wrench matrix W is [axis; position x axis + s kappa axis], "
+              "s = -1 for \"ccw\", +1 for \"cw\".", (
+        Key("position", "3 numbers", "m", _NO_DEFAULT, f"each within +-{L:g} m", "rotor centre in B"),
+        Key("axis", "3 numbers", "1", "[0.0, 0.0, 1.0]", "non-zero (normalised); not all in the x-y plane of B",
+            "thrust direction in B"),
+        Key("spin", "string", "", _NO_DEFAULT, " or ".join(f'"{s}"' for s in model_spec.ROTOR_SPINS),
+            "propeller rotation about `axis`; drag moment on the body -kappa f axis (ccw) or +kappa f axis (cw)"),
+        Key("torque_to_thrust", "number", "m", _NO_DEFAULT, ">= 0", "kappa = c_m / c_f, drag moment per newton"),
+        Key("thrust_min", "number", "N", "0.0", "[0, thrust_max)", "smallest thrust"),
+        Key("thrust_max", "number", "N", _NO_DEFAULT, f"(0, {model_spec.MAX_ROTOR_THRUST:g}]", "largest thrust"),
+        Key("time_constant", "number", "s", "0.0", f"[0, {model_spec.MAX_TIME_CONSTANT:g}]",
+            "first-order motor lag on the thrust (0: none)"),
+        Key("thrust_coefficient", "number", "N s^2/rad^2", "off", "> 0",
+            "c_f of f = c_f omega^2, to report rotor speeds"),
     )),
     "scenario": ("The simulated task (defaults: the paper's task).", (
         Key("name", "string", "", _default(Scenario, "name"), "non-empty", "the run's label (run directory name)"),
@@ -160,6 +188,23 @@ SECTIONS: dict[str, tuple[str, tuple[Key, ...]]] = {
             "bound on |tau_i|"),
         Key("joint_position", "[lower, upper] or one pair per joint", "rad (m prismatic)",
             _default(Limits, "joint_position"), "lower < upper", "range of the joint references q*"),
+    )),
+    "(URDF references)": ("A model file may take the vehicle, or its arm, from a URDF file (only `python -m derive` "
+                          "reads URDF; the generated `model.toml` is the resolved model). The root link is the base, "
+                          "frame B; the movable joints from it to the end-effector link are q; fixed joints and fixed "
+                          "branches are merged into their parent body (Pinocchio's URDF semantics). `[scenario]`, "
+                          "`[gains]`, `[limits]` (its keys win over the URDF's joint limits), `[controller]`, "
+                          "`[environment]`, `[actuator]` and `name` are kept as written.", (
+        Key("urdf", "string", "", "none", "a URDF file, relative to the model file; no [base], [[joint]], [[link]] beside it",
+            "the whole vehicle from a URDF"),
+        Key("arm.urdf", "string", "", "none", "a URDF file, relative to the model file; needs [base]",
+            "an arm URDF whose root link is fixed to [base]"),
+        Key("arm.mount_xyz", "3 numbers", "m", "[0.0, 0.0, 0.0]", "finite", "the arm root link's origin in B"),
+        Key("arm.mount_rpy", "3 numbers", "rad", "[0.0, 0.0, 0.0]", "finite", "the arm root link's orientation in B"),
+        Key("lock", "table of joint = number", "rad (m prismatic)", "none", "URDF joint names",
+            "joints frozen at a value and merged (mimic, floating/planar at 0, branches off the chain)"),
+        Key("end_effector.link", "string", "", "the one leaf of the chain", "a URDF link, fixed frames included",
+            "the end-effector link; `end_effector.origin_xyz`/`origin_rpy` are then an offset from it"),
     )),
     "controller": ("Choices the paper leaves open.", (
         Key("gravity_compensation", "boolean", "", _default(ControllerOptions, "gravity_compensation"), "true/false",
@@ -237,7 +282,7 @@ def markdown() -> str:
            "the field and the value (exit status 2 from the command-line tools).", "",
            "The bundled example is `src/amv_codegen/models/pelican_2dof.toml`.", ""]
     for section, (what, keys) in SECTIONS.items():
-        title = section if section.startswith("(") else (f"[[{section}]]" if section in ("joint", "link", "fault")
+        title = section if section.startswith("(") else (f"[[{section}]]" if section in ("joint", "link", "rotor", "fault")
                                                           else f"[{section}]")
         out += [f"## {title}", "", what, "", "| key | type | unit | default | allowed | meaning |",
                 "|---|---|---|---|---|---|"]
