@@ -8,6 +8,7 @@ exact delay, the lock's zero joint rate.
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -323,3 +324,12 @@ def test_cli_flags_set_the_conditions_and_record_them(tmp_path, capsys):
     assert cli.main(["--duration", "0.5", "--conditions", str(bad), "--quiet", "--out", str(tmp_path / "bad2")]) == 2
     err = capsys.readouterr().err
     assert "wind.kind" in err and str(bad) in err and err.count("\n") == 1
+
+
+def test_conditions_are_refused_with_rotor_actuation():
+    """Rotor faults and the rotor plant under wind wait for the rotor plant's own conditions path."""
+    from amv_codegen.runtime.model import load_model
+
+    quadx = load_model(Path(__file__).resolve().parents[1] / "generated" / "pelican_2dof_quadx")
+    with pytest.raises(ConfigError, match="rotor plant"):
+        sim.run(model=quadx, duration=0.1, conditions={"drag": {"coefficients": 0.1}})
