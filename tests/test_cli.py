@@ -43,6 +43,7 @@ PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 ARRAY_NAMES = (
     "t", "chi", "dchi", "gamma_r", "thrust", "body_moment", "joint_torque",
     "ee_pos", "ee_euler", "ee_pos_err", "ee_euler_err", "dls_active", "saturated", "integrals",
+    "chi_measured", "dchi_measured",
 )
 #: The paper's EE target.
 TARGET = (0.77587, 0.5, 1.3816)
@@ -144,7 +145,8 @@ def test_csv_header_and_exact_round_trip(real_run, tmp_path):
         + ["thrust"] + [f"body_moment_{i}" for i in range(3)] + [f"joint_torque_{i}" for i in range(2)]
         + [f"ee_pos_{i}" for i in range(3)] + [f"ee_euler_{i}" for i in range(3)]
         + [f"ee_pos_err_{i}" for i in range(3)] + [f"ee_euler_err_{i}" for i in range(3)]
-        + [f"integrals_{i}" for i in range(4)] + ["dls_active", "saturated"]
+        + [f"integrals_{i}" for i in range(4)] + [f"chi_measured_{i}" for i in range(8)]
+        + [f"dchi_measured_{i}" for i in range(8)] + ["dls_active", "saturated"]
     )
     assert header == expected
     assert len(lines) == 1 + n
@@ -756,7 +758,7 @@ def test_short_run_log_arrays(short_run):
         "t": (n,), "chi": (n, 8), "dchi": (n, 8), "gamma_r": (n, 6), "thrust": (n,),
         "body_moment": (n, 3), "joint_torque": (n, 2), "ee_pos": (n, 3), "ee_euler": (n, 3),
         "ee_pos_err": (n, 3), "ee_euler_err": (n, 3), "dls_active": (n,), "saturated": (n,),
-        "integrals": (n, 4),
+        "integrals": (n, 4), "chi_measured": (n, 8), "dchi_measured": (n, 8),
     }
     np.testing.assert_allclose(t, np.arange(n) * 1e-3, atol=1e-12)
     # the paper's task: start in hover at (0, 0, 2), EE target (0.77587, 0.5, 1.3816)

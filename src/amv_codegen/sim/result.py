@@ -342,6 +342,10 @@ def settling_time(t: np.ndarray, norm: np.ndarray, threshold: float) -> float | 
     return float(t[0]) if idx.size == 0 else float(t[idx[-1] + 1])
 
 
+#: the measured-state fields a hand-made log may leave out (they then equal the true state)
+_MEASURED_DEFAULTS = {"chi_measured": "chi", "dchi_measured": "dchi"}
+
+
 def make_result(model, cfg: SimConfig, scn: Scenario, tgt, *, logs: dict, rows: int, status, divergence,
                 final_state) -> Result:
     """A :class:`Result` from the logs of either backend, with the end-effector errors against ``tgt``.
@@ -366,7 +370,10 @@ def make_result(model, cfg: SimConfig, scn: Scenario, tgt, *, logs: dict, rows: 
     for a in layouts.LOG_ARRAYS:  # the registry's Python names; the flags become bool
         if a.derived:
             continue
-        value = logs[a.field]
+        if a.field not in logs and a.field in _MEASURED_DEFAULTS:  # logs made by hand: the true state was measured
+            value = logs[_MEASURED_DEFAULTS[a.field]]
+        else:
+            value = logs[a.field]
         if not isinstance(a.cols, int):
             value = value.reshape(rows, sizes[a.cols])
         arrays[a.name] = value != 0 if a.kind == "bool" else value
