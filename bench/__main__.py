@@ -167,6 +167,10 @@ def main(argv=None) -> int:
     rotors_md = RESULTS / "rotors.md"
     if rotors_md.exists():  # refreshed by `python -m bench.rotors`
         md += ["## Rotors: the quadrotor-X variant, from `python -m bench.rotors`", "", rotors_md.read_text(), ""]
+    conditions_md = RESULTS / "conditions.md"
+    if conditions_md.exists():  # ~1 min: refreshed by `python -m bench.conditions`
+        md += ["## Real conditions: wind, drag, sensor noise, from `python -m bench.conditions`", "",
+               conditions_md.read_text(), ""]
     (ROOT / "BENCHMARKS.md").write_text("\n".join(md))
     print("\n".join(md))
     return 0

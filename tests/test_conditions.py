@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from amv_codegen import sim
-from amv_codegen.sim.conditions import (PlantConditions, base_rotation, dryden_gusts, dryden_scales, external_wrench,
+from amv_codegen.sim.conditions import (base_rotation, dryden_gusts, dryden_scales, external_wrench,
                                         prepare, wind_series)
 from amv_codegen.spec.conditions import Conditions, Sensing, Wind, conditions_from_dict
 from amv_codegen.spec.config import ConfigError, load_config
@@ -80,7 +80,6 @@ def test_external_wrench_is_the_generalized_force_of_a_force_at_b(model):
         dchi = rng.normal(size=6 + n)
         c = np.concatenate(([rng.uniform(5, 30)], rng.normal(size=3 + n)))
         F, M = rng.normal(size=3), rng.normal(size=3)
-        R = base_rotation(chi)
         psi, th = chi[3], chi[4]
         # omega = T dphi for ZYX [psi, theta, phi] (docs/conventions.md eq. 6)
         T = np.array([[0.0, -math.sin(psi), math.cos(psi) * math.cos(th)],
@@ -206,6 +205,8 @@ def test_measurement_noise_has_the_given_statistics_and_quantisation(model):
     # the same seed, the same flight; another seed, another
     again = sim.run(model=model, duration=5.0, conditions={"sensing": sens})
     assert np.array_equal(again.chi, res.chi)
+    other = sim.run(model=model, duration=5.0, conditions={"sensing": {**sens, "seed": 10}})
+    assert not np.array_equal(other.chi_measured, res.chi_measured)
     q = sim.run(model=model, duration=1.0, conditions={"sensing": {"quantum": {"position": 1e-3, "joint_rate": 0.01}}})
     steps = q.chi_measured[:, :3] / 1e-3
     np.testing.assert_allclose(steps, np.round(steps), atol=1e-6)

@@ -78,17 +78,19 @@ def read_wind_file(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
     except (OSError, UnicodeDecodeError) as exc:
         raise ConfigError(path, "wind.file", str(path), f"cannot read: {getattr(exc, 'strerror', None) or exc}") from None
     rows = []
+    first = True  # the first non-comment line may be a header
     for lineno, line in enumerate(text.splitlines(), start=1):
         line = line.split("#", 1)[0].strip()
         if not line:
             continue
-        parts = [p.strip() for p in line.split(",")]
         try:
-            vals = [float(p) for p in parts]
+            vals = [float(p) for p in line.split(",")]
         except ValueError:
-            if not rows and lineno == min(i for i, ln in enumerate(text.splitlines(), 1) if ln.split("#", 1)[0].strip()):
-                continue  # the header line
+            if first:
+                first = False
+                continue
             raise ConfigError(path, f"line {lineno}", line, "expected 4 numbers: t, wx, wy, wz") from None
+        first = False
         if len(vals) != 4 or not all(math.isfinite(x) for x in vals):
             raise ConfigError(path, f"line {lineno}", line, "expected 4 finite numbers: t, wx, wy, wz")
         rows.append(vals)
