@@ -334,3 +334,14 @@ def test_conditions_are_refused_with_rotor_actuation():
     quadx = load_model(Path(__file__).resolve().parents[1] / "generated" / "pelican_2dof_quadx")
     with pytest.raises(ConfigError, match="rotor plant"):
         sim.run(model=quadx, duration=0.1, conditions={"drag": {"coefficients": 0.1}})
+
+
+def test_a_bad_wind_file_is_refused_naming_the_file_and_line(tmp_path, model):
+    csv = tmp_path / "gust.csv"
+    csv.write_text("t, wx, wy, wz\n0, 0, 0, 0\n0.5, 1, oops, 0\n")
+    with pytest.raises(ConfigError) as exc:
+        sim.run(model=model, duration=0.1, conditions={"wind": {"kind": "file", "file": str(csv)}})
+    assert exc.value.field == "line 3" and str(csv) in str(exc.value)
+    csv.write_text("0, 0, 0, 0\n0, 1, 1, 0\n")
+    with pytest.raises(ConfigError, match="increase strictly"):
+        sim.run(model=model, duration=0.1, conditions={"wind": {"kind": "file", "file": str(csv)}})
