@@ -57,7 +57,7 @@ FLOAT_TOL = 2e-4
 REPLAY_FLOAT_TOL = 5e-4
 SAN = ("-fsanitize=address,undefined", "-fno-sanitize-recover=all", "-fno-omit-frame-pointer", "-g", "-O1")
 # The harness's u (nq) also serves as the commands c and c_rest (its first 4 + n, 1 + n entries).
-KERNEL_INPUTS = {"chi": "chi", "dchi": "dchi", "u": "u", "c": "u", "c_rest": "u", "sc": "sc"}
+KERNEL_INPUTS = {"chi": "chi", "dchi": "dchi", "u": "u", "c": "u", "c_rest": "u", "w_ext": "u", "sc": "sc"}
 
 pytestmark = pytest.mark.tools("gcc")
 
@@ -213,7 +213,7 @@ def golden_data(model):
                float(sum(1 << b for nm, b in layouts.saturation_bits(n) if nm in o.saturation)),
                *st.gamma_r, *st.int_xy, st.int_z, st.int_yaw]
         for k, f in kernels.items():
-            args = {"chi": chi, "dchi": dchi, "u": u, "c": u[: 4 + n], "c_rest": u[: 1 + n],
+            args = {"chi": chi, "dchi": dchi, "u": u, "c": u[: 4 + n], "c_rest": u[: 1 + n], "w_ext": u[:6],
                     "sc": model.angles_sc(chi), "payload": np.zeros(4)}
             outs = f.call({nm: args[nm] for nm in f.name_in()})
             for nm in f.name_out():
