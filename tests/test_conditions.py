@@ -345,3 +345,17 @@ def test_a_bad_wind_file_is_refused_naming_the_file_and_line(tmp_path, model):
     csv.write_text("0, 0, 0, 0\n0, 1, 1, 0\n")
     with pytest.raises(ConfigError, match="increase strictly"):
         sim.run(model=model, duration=0.1, conditions={"wind": {"kind": "file", "file": str(csv)}})
+
+
+def test_the_blocked_filter_recursion_equals_the_step_by_step_loop():
+    from amv_codegen.sim.conditions import _linear_recursion, _second_order_filter
+
+    rng = np.random.default_rng(5)
+    Ad = _second_order_filter(1.3, 0.01)[0]
+    e = rng.standard_normal((1000, 2))  # not a multiple of the block: the last block is partial
+    x = e[0].copy()
+    want = [x]
+    for k in range(1, e.shape[0]):
+        x = Ad @ x + e[k]
+        want.append(x)
+    np.testing.assert_allclose(_linear_recursion(Ad, e, block=64), np.array(want), rtol=0, atol=1e-12)

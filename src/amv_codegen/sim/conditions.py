@@ -86,6 +86,35 @@ def _second_order_filter(tau: float, T: float):
     return Ad, Ld, P, C
 
 
+def _linear_recursion(Ad: np.ndarray, e: np.ndarray, block: int = 256) -> np.ndarray:
+    """``x_0 = e_0``, ``x_k = Ad x_(k-1) + e_k``: all the ``x_k``, shape (n, m), without a Python loop over k.
+
+    Blocks of ``block`` steps run side by side from a zero start; the block starts are then
+    propagated block by block and added through the powers of ``Ad`` (the same recursion, summed
+    in another order: equal to the step-by-step loop up to rounding).
+    """
+    n, m = e.shape
+    nb = -(-n // block)
+    E = np.zeros((nb * block, m))
+    E[:n] = e
+    E = E.reshape(nb, block, m)
+    Z = np.empty_like(E)
+    z = np.zeros((nb, m))
+    for i in range(block):  # the response of each block to its own inputs
+        z = z @ Ad.T + E[:, i]
+        Z[:, i] = z
+    P = np.empty((block, m, m))  # P[i] = Ad^(i + 1)
+    A = np.eye(m)
+    for i in range(block):
+        A = Ad @ A
+        P[i] = A
+    S = np.zeros((nb, m))  # the state before each block's first step
+    for j in range(1, nb):
+        S[j] = P[-1] @ S[j - 1] + Z[j - 1, -1]
+    X = np.einsum("imn,bn->bim", P, S) + Z
+    return X.reshape(nb * block, m)[:n]
+
+
 def dryden_gusts(wind: Wind, n: int, T: float) -> np.ndarray:
     """``n`` samples, ``T`` s apart, of the Dryden gust ``[u, v, w]`` (m/s; longitudinal, lateral, vertical).
 
@@ -101,32 +130,19 @@ def dryden_gusts(wind: Wind, n: int, T: float) -> np.ndarray:
     su = wind.intensity[0]
     a = math.exp(-V * T / Lu)
     b = math.sqrt(max(0.0, 1.0 - a * a))
-    x = su * white[0, 0]  # stationary start; the innovation of step k -> k + 1 is white[k + 1]
-    col = out[:, 0]
-    wu = (su * b * white[:, 0]).tolist()
-    a_ = a
-    vals = [0.0] * n
-    for k in range(n):  # plain floats: a long series in about a second
-        vals[k] = x
-        if k + 1 < n:
-            x = a_ * x + wu[k + 1]
-    col[:] = vals
+    # u: the AR(1) chain from its stationary start; v, w: the two-state filters, likewise.  The
+    # innovation of step k -> k + 1 is row k + 1 of white; row 0 draws the start.
+    e = np.empty((n, 1))
+    e[0, 0] = su * white[0, 0]
+    e[1:, 0] = su * b * white[1:, 0]
+    out[:, 0] = _linear_recursion(np.array([[a]]), e)[:, 0]
     for axis, L, (c1, c2) in ((1, Lv, (1, 2)), (2, Lw, (3, 4))):
         sigma = wind.intensity[axis]
         Ad, Ld, P, C = _second_order_filter(L / V, T)
         gain = sigma / math.sqrt(float(C @ P @ C))
-        x0 = np.linalg.cholesky(P) @ white[0, [c1, c2]]
-        # the innovations Ld n_k, precomputed; then the recursion on floats
-        innov = white[:, [c1, c2]] @ Ld.T
-        e1, e2 = innov[:, 0].tolist(), innov[:, 1].tolist()
-        a11, a12, a21, a22 = (float(v) for v in Ad.reshape(-1))
-        g1, g2 = gain * float(C[0]), gain * float(C[1])
-        s1, s2 = float(x0[0]), float(x0[1])
-        for k in range(n):
-            vals[k] = g1 * s1 + g2 * s2
-            if k + 1 < n:
-                s1, s2 = a11 * s1 + a12 * s2 + e1[k + 1], a21 * s1 + a22 * s2 + e2[k + 1]
-        out[:, axis] = vals
+        e = white[:, [c1, c2]] @ Ld.T
+        e[0] = np.linalg.cholesky(P) @ white[0, [c1, c2]]
+        out[:, axis] = _linear_recursion(Ad, e) @ (gain * C)
     return out
 
 
