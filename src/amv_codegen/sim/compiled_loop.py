@@ -53,7 +53,7 @@ def prepare_run(loop, model, gains, scn, chi0, dchi0, *, limits=None, options=No
 
 
 def run_compiled(model, cfg: SimConfig, scn, tgt: Target, chi0: np.ndarray, dchi0: np.ndarray, *,
-                 progress=None, loop: CompiledLoop | None = None, rotors: bool = False):
+                 progress=None, loop: CompiledLoop | None = None, rotors: bool = False, conditions=None):
     """The loop of :func:`amv_codegen.sim.core.run` in C; returns the same :class:`~amv_codegen.sim.result.Result`.
 
     Parameters
@@ -72,6 +72,9 @@ def run_compiled(model, cfg: SimConfig, scn, tgt: Target, chi0: np.ndarray, dchi
         Default :func:`load_loop` of ``model``.
     rotors : bool
         Fly the rotor plant (``actuation="rotors"``, :attr:`CompiledLoop.has_rotor_plant` must hold).
+    conditions : PreparedConditions, optional
+        The run's wind, drag, sensing and fault arrays (:func:`amv_codegen.sim.conditions.prepare`);
+        None flies the ideal loop (``rollout_packed``).  Not with ``rotors``.
 
     Returns
     -------
@@ -91,7 +94,11 @@ def run_compiled(model, cfg: SimConfig, scn, tgt: Target, chi0: np.ndarray, dchi
     target = pack_target(tgt)
     log = loop.new_log(N)
     k_off = loop.sim_layout.offsets["k"]
+    # the conditions' arrays (and the delay's ring buffer) live across the calls of a split run
+    cond = conditions.c_arguments(loop.nq) if conditions is not None else None
     if rotors:
+        if cond is not None:
+            raise ValueError("real conditions do not reach the rotor plant yet")
         rotor_sim = np.zeros(loop.rotor_count + 1)
         rotor_log = loop.new_rotor_log(N)
 
@@ -99,7 +106,7 @@ def run_compiled(model, cfg: SimConfig, scn, tgt: Target, chi0: np.ndarray, dchi
             return loop.rotor_rollout(params, config, target, sim, rotor_sim, log, rotor_log, rows)
     else:
         def call(rows):
-            return loop.rollout(params, config, target, sim, log, rows)
+            return loop.rollout(params, config, target, sim, log, rows, conditions=cond)
     if progress is None:
         reason = call(N)
     else:

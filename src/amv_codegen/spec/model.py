@@ -63,6 +63,10 @@ _TOP_KEYS = {
     "limits",
     "controller",
     "rotor",
+    "wind",
+    "drag",
+    "sensing",
+    "fault",
 }
 _REQUIRED_TOP = ("base", "end_effector")
 _BASE_KEYS = {"mass", "inertia", "com"}
@@ -441,7 +445,8 @@ def parse_model_spec(data: dict, *, source: str | Path = "<model>", default_name
         origin_rpy=_vector(p, "end_effector.origin_rpy", ee_t.get("origin_rpy", [0.0, 0.0, 0.0]), 3),
     )
 
-    extra = {k: data[k] for k in ("scenario", "gains", "limits", "controller") if k in data}
+    extra = {k: data[k] for k in ("scenario", "gains", "limits", "controller", "wind", "drag", "sensing", "fault")
+             if k in data}
     actuator = dict(_table(p, "actuator", data.get("actuator", {})))
     # min_rotors belongs to the [[rotor]] checks, not to the actuator kind's options
     rotors = _parse_rotors(p, data.get("rotor", []), actuator.pop("min_rotors", DEFAULT_MIN_ROTORS))
