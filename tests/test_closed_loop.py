@@ -401,3 +401,13 @@ def test_limits_false_turns_a_default_limit_off_and_true_is_refused(tmp_path, mo
     f.write_text("[limits]\nthrust = true\n")
     with pytest.raises(ConfigError, match=r"no_tilt_limit\.toml.*limits\.thrust"):
         load_config(f, base=base)
+
+
+@pytest.mark.parametrize("name", ["pelican_2dof", "pelican_2dof_quadx", "borinot"])
+def test_every_bundled_model_file_is_also_a_scenario_file(name):
+    """Its vehicle sections ([[rotor]], [actuator], urdf = ..., ...) are ignored, its simulator sections read."""
+    from amv_codegen.spec.config import load_config
+
+    path = Path(__file__).resolve().parents[1] / "src" / "amv_codegen" / "models" / f"{name}.toml"
+    cfg = load_config(path)
+    assert cfg.scenario.duration > 0 and cfg.source == str(path)

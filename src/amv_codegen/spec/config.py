@@ -49,6 +49,7 @@ from amv_codegen.spec.gains import (
     gains_to_toml,
 )
 from amv_codegen.spec.conditions import Conditions, conditions_from_dict
+from amv_codegen.spec.model import MODEL_SECTIONS, URDF_KEYS
 from amv_codegen.spec.limits import ControllerOptions, Limits, default_limits, limits_from_dict, options_from_dict
 from amv_codegen.spec.scenario import Scenario, scenario_from_dict
 from amv_codegen.spec.validate import ConfigError, SpecError, check, per_joint
@@ -84,7 +85,8 @@ __all__ = [
 ]
 
 
-_MODEL_SECTIONS = {"name", "base", "joint", "link", "end_effector", "environment"}
+# a model file is also a scenario file: its vehicle sections (URDF references and locks included) are ignored here
+_MODEL_SECTIONS = MODEL_SECTIONS | set(URDF_KEYS) | {"lock"}
 _SIM_SECTIONS = ("scenario", "gains", "limits", "controller", "wind", "drag", "sensing", "fault")
 
 

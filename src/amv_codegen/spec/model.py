@@ -69,6 +69,9 @@ _TOP_KEYS = {
     "fault",
 }
 _REQUIRED_TOP = ("base", "end_effector")
+#: The top-level sections that describe the vehicle (the rest of _TOP_KEYS are the simulator's,
+#: read by spec/config.py, which ignores these in a scenario file).
+MODEL_SECTIONS = frozenset({"name", "base", "joint", "link", "end_effector", "environment", "actuator", "rotor"})
 _BASE_KEYS = {"mass", "inertia", "com"}
 #: Top-level keys that refer to URDF files; only derive/ resolves them (``derive.urdf.load_source``).
 URDF_KEYS = ("urdf", "arm")
