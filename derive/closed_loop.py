@@ -261,6 +261,7 @@ def render_context(v: SymbolicVehicle, em: Emitter) -> dict:
         "sim": _layout_ctx(layouts.sim_state_layout(n), "SIM", M,
                            {f.name: f"ctrl.{f.name}" for f in layouts.CTRL_STATE_FIELDS}),
         "rollout_config": _layout_ctx(layouts.rollout_config_layout(), "ROLLOUT_CONFIG", M),
+        "reference": _layout_ctx(layouts.reference_layout(), "REFERENCE", M),
     }
     log_fields = []
     for f in layouts.LOG_FIELDS:

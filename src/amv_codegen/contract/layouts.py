@@ -42,6 +42,8 @@ __all__ = [
     "ctrl_state_layout",
     "sim_state_layout",
     "target_layout",
+    "reference_layout",
+    "REFERENCE_FIELDS",
     "output_layout",
     "rollout_config_layout",
     "LOG_FIELDS",
@@ -236,6 +238,10 @@ TARGET_FIELDS = (
     Field("has_rate", 1, "flag", "0/1", "add dx_ed in eq. (10) (0: a set point)"),
 )
 
+#: One row of a time-varying reference (the rollout_reference entry point reads row k at period k):
+#: the target's pose and rate, always with the rate (a trajectory's hold is a zero rate).
+REFERENCE_FIELDS = TARGET_FIELDS[:2]
+
 #: What one control period computed (C struct ``amv_<model>_command``).
 OUTPUT_FIELDS = (
     Field("commands", "nu", "real", "N, N m (B), N m",
@@ -384,6 +390,11 @@ def sim_state_layout(n_joints: int) -> Layout:
 def target_layout() -> Layout:
     """Layout of the desired EE pose."""
     return Layout("target", list(TARGET_FIELDS), symbolic_sizes(0))
+
+
+def reference_layout() -> Layout:
+    """Layout of one row of a reference array: ``x_ed[6], dx_ed[6]`` (:data:`REFERENCE_FIELDS`)."""
+    return Layout("reference", list(REFERENCE_FIELDS), symbolic_sizes(0))
 
 
 def output_layout(n_joints: int) -> Layout:

@@ -23,6 +23,8 @@ in :mod:`amv_codegen.contract.layouts` (the generator emits them as C macros):
   integrator (0 rk4, 1 euler, 2 semi_implicit_euler), n_periods,
   max_abs_coordinate, max_abs_rate``;
 * target (:func:`pack_target`): ``x_ed[6], dx_ed[6], has_rate``;
+* reference (:func:`pack_reference`, a time-varying target): one row ``x_ed[6], dx_ed[6]`` per
+  control period, read by :meth:`CompiledLoop.rollout_reference`;
 * simulation state: ``chi[nq], dchi[nq], gamma_r[4+n], int_xy[2], int_z,
   int_yaw, steps, k`` (updated in place by every call).
 
@@ -56,6 +58,7 @@ __all__ = [
     "pack_params",
     "pack_rollout_config",
     "pack_target",
+    "pack_reference",
     "bind_controller",
     "controller_state",
     "control_output",
@@ -176,6 +179,28 @@ def pack_target(target: Target) -> np.ndarray:
     )
 
 
+def pack_reference(x_ed, dx_ed) -> np.ndarray:
+    """A reference sampled at the control instants as the array of ``amv_<model>_rollout_reference``.
+
+    Parameters
+    ----------
+    x_ed, dx_ed : array_like, shape (N, 6)
+        Pose (m, rad) and rate (m/s, rad/s) at ``t_k = k Tc``.
+
+    Returns
+    -------
+    numpy.ndarray, shape (N, 12)
+        C-contiguous, columns of :func:`amv_codegen.contract.layouts.reference_layout`.
+    """
+    x_ed = np.asarray(x_ed, dtype=float)
+    dx_ed = np.asarray(dx_ed, dtype=float)
+    L = layouts.reference_layout()
+    ref = np.empty((x_ed.shape[0], L.size))
+    ref[:, L.offsets["x_ed"]:L.offsets["x_ed"] + 6] = x_ed
+    ref[:, L.offsets["dx_ed"]:L.offsets["dx_ed"] + 6] = dx_ed
+    return ref
+
+
 class CompiledLoop:
     """The compiled controller + rollout of one model directory, bound with ctypes.
 
@@ -216,6 +241,9 @@ class CompiledLoop:
         self._rollout = getattr(lib, pre + "rollout_packed")
         self._rollout.restype = ctypes.c_int
         self._rollout.argtypes = [dp, lg, dp, dp, dp, lg, ctypes.POINTER(vp), lg]
+        self._rollout_ref = getattr(lib, pre + "rollout_reference_packed")
+        self._rollout_ref.restype = ctypes.c_int
+        self._rollout_ref.argtypes = [dp, lg, dp, dp, lg, dp, lg, ctypes.POINTER(vp), lg]
         self._reset, self._step = bind_controller(lib, pre)
         self._log_ptrs = (vp * len(layouts.LOG_FIELDS))()
         self.stop_reasons = {code: name for name, code, _ in layouts.STOP_REASONS}
@@ -257,6 +285,25 @@ class CompiledLoop:
         capacity = int(log["t"].shape[0])
         rc = self._rollout(params.ctypes.data, params.size, config.ctypes.data, target.ctypes.data, sim.ctypes.data,
                            int(max_rows), self._log_ptrs, capacity)
+        return self.stop_reasons.get(rc, f"unknown ({rc})")
+
+
+    def rollout_reference(self, params: np.ndarray, config: np.ndarray, reference: np.ndarray, sim: np.ndarray,
+                          log: dict, max_rows: int) -> str:
+        """:meth:`rollout` towards a time-varying target: period ``k`` flies row ``k`` of ``reference``.
+
+        ``reference`` is from :func:`pack_reference` (C-contiguous, shape (rows, 12)); a period past its
+        last row stops with ``bad_argument``.
+        """
+        if reference.ndim != 2 or reference.shape[1] != layouts.reference_layout().size \
+                or reference.dtype != np.float64 or not reference.flags.c_contiguous:
+            raise ValueError(f"reference must be a C-contiguous float64 array of shape (rows, "
+                             f"{layouts.reference_layout().size}), got {reference.dtype} {reference.shape}")
+        for i, f in enumerate(layouts.LOG_FIELDS):
+            self._log_ptrs[i] = log[f.name].ctypes.data
+        capacity = int(log["t"].shape[0])
+        rc = self._rollout_ref(params.ctypes.data, params.size, config.ctypes.data, reference.ctypes.data,
+                               int(reference.shape[0]), sim.ctypes.data, int(max_rows), self._log_ptrs, capacity)
         return self.stop_reasons.get(rc, f"unknown ({rc})")
 
 

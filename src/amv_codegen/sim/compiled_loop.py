@@ -23,6 +23,7 @@ from amv_codegen.runtime.loop import (
     controller_state,
     load_loop,
     pack_params,
+    pack_reference,
     pack_rollout_config,
     pack_target,
 )
@@ -53,7 +54,7 @@ def prepare_run(loop, model, gains, scn, chi0, dchi0, *, limits=None, options=No
 
 
 def run_compiled(model, cfg: SimConfig, scn, tgt: Target, chi0: np.ndarray, dchi0: np.ndarray, *,
-                 progress=None, loop: CompiledLoop | None = None):
+                 progress=None, loop: CompiledLoop | None = None, reference=None, trajectory=None):
     """The loop of :func:`amv_codegen.sim.core.run` in C; returns the same :class:`~amv_codegen.sim.result.Result`.
 
     Parameters
@@ -70,6 +71,11 @@ def run_compiled(model, cfg: SimConfig, scn, tgt: Target, chi0: np.ndarray, dchi
         ``progress(fraction)``; the run is then split into about 200 calls.
     loop : CompiledLoop, optional
         Default :func:`load_loop` of ``model``.
+    reference : tuple of numpy.ndarray, optional
+        ``(x_ed, dx_ed)``, shape (N, 6) each: a trajectory sampled at the control instants; period
+        ``k`` flies row ``k`` (the rollout_reference entry point) instead of ``tgt``.
+    trajectory : Trajectory, optional
+        Its specification, recorded in the result.
 
     Returns
     -------
@@ -86,17 +92,26 @@ def run_compiled(model, cfg: SimConfig, scn, tgt: Target, chi0: np.ndarray, dchi
     t_start = time.perf_counter()
     params, config, sim, N = prepare_run(loop, model, cfg.gains, scn, chi0, dchi0, limits=cfg.limits,
                                          options=cfg.options)
-    target = pack_target(tgt)
+    if reference is None:
+        target = pack_target(tgt)
+
+        def fly(rows):
+            return loop.rollout(params, config, target, sim, log, rows)
+    else:
+        ref = pack_reference(*reference)
+
+        def fly(rows):
+            return loop.rollout_reference(params, config, ref, sim, log, rows)
     log = loop.new_log(N)
     k_off = loop.sim_layout.offsets["k"]
     if progress is None:
-        reason = loop.rollout(params, config, target, sim, log, N)
+        reason = fly(N)
     else:
         chunk = max(1, N // 200)
         reason = "paused"
         while reason == "paused":
             progress(int(sim[k_off]) / N)
-            reason = loop.rollout(params, config, target, sim, log, chunk)
+            reason = fly(chunk)
     if reason in ("numerical_error", "bad_argument") or reason.startswith("unknown"):
         raise RuntimeError(f"the compiled closed loop stopped: {reason}")
     rows = int(sim[k_off])
@@ -121,7 +136,8 @@ def run_compiled(model, cfg: SimConfig, scn, tgt: Target, chi0: np.ndarray, dchi
     if progress is not None:
         progress(1.0)
     res = make_result(model, cfg, scn, tgt, logs={name: take(name) for name in log}, rows=rows, status=status,
-                      divergence=divergence, final_state=controller_state(st))
+                      divergence=divergence, final_state=controller_state(st), reference=reference,
+                      trajectory=trajectory)
     res.wall_time = time.perf_counter() - t_start
     return res
 

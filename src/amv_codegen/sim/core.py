@@ -30,7 +30,7 @@ from typing import Callable, Mapping
 
 import numpy as np
 
-from amv_codegen.spec.scenario import check_pose_target
+from amv_codegen.spec.scenario import MAX_POSITION, check_pose_target
 from amv_codegen.spec.config import gains_from_dict
 from amv_codegen.spec.config import (ConfigError, ControllerOptions, Gains, Limits, Scenario, SimConfig, config_from_spec,
                                      limits_from_dict, load_config, load_gains, options_from_dict)
@@ -38,6 +38,7 @@ from amv_codegen.laws.hierarchy import HierarchicalController, Target
 from amv_codegen.contract import layouts
 from amv_codegen.contract.constants import MAX_MEASURED_RATE, MAX_RUN_LOG_BYTES
 from amv_codegen.spec.integrators import get_integrator
+from amv_codegen.spec.trajectory import Trajectory, load_trajectory, trajectory_from_dict
 from amv_codegen.runtime.model import load_model
 from amv_codegen.sim import compiled_loop
 from amv_codegen.laws.rotations import matrix_to_euler_zyx
@@ -130,9 +131,40 @@ def _initial_state(scn: Scenario, n: int, src):
     return chi0, dchi0
 
 
-def _check_log_size(scn: Scenario, n: int, src) -> None:
-    """Refuse, before allocating, a run whose full-rate log exceeds :data:`~amv_codegen.contract.constants.MAX_RUN_LOG_BYTES`."""
-    row = layouts.log_row_bytes(n)
+def _trajectory(trajectory, cfg: SimConfig) -> Trajectory | None:
+    """The run's trajectory: ``trajectory`` (a Trajectory, a ``[trajectory]`` mapping, or a CSV/TOML path) or the config's."""
+    if trajectory is None:
+        return cfg.trajectory
+    if isinstance(trajectory, Trajectory):
+        return trajectory
+    if isinstance(trajectory, Mapping):
+        return trajectory_from_dict(trajectory, source="<arguments>")
+    if isinstance(trajectory, (str, Path)):
+        return load_trajectory(trajectory)
+    raise ConfigError("<arguments>", "trajectory", trajectory,
+                      "expected a Trajectory, a mapping of the [trajectory] table, or a CSV or TOML file path")
+
+
+def _reference(traj: Trajectory, scn: Scenario) -> tuple[np.ndarray, np.ndarray]:
+    """``(x_ed, dx_ed)`` at the control instants ``k Tc``, shape (N, 6) each, checked like a target."""
+    x, dx = traj.sample(np.arange(scn.n_periods) * scn.control_period)
+    src = traj.source if traj.source is not None else "<arguments>"
+    bad = ~np.all(np.isfinite(x), axis=1) | ~np.all(np.isfinite(dx), axis=1) | ~(np.abs(x[:, 4]) < 0.5 * math.pi) \
+        | np.any(np.abs(x[:, :3]) > MAX_POSITION, axis=1) | np.any(np.abs(dx) > MAX_MEASURED_RATE, axis=1)
+    if bad.any():
+        k = int(np.flatnonzero(bad)[0])
+        raise ConfigError(src, "trajectory", [*x[k], *dx[k]],
+                          f"the reference at t = {k * scn.control_period:g} s is not a valid target (finite, "
+                          f"|position| <= {MAX_POSITION:g} m, |pitch| < pi/2, |rate| <= {MAX_MEASURED_RATE:g})")
+    return x, dx
+
+
+def _check_log_size(scn: Scenario, n: int, src, *, extra_row_bytes: int = 0) -> None:
+    """Refuse, before allocating, a run whose full-rate log exceeds :data:`~amv_codegen.contract.constants.MAX_RUN_LOG_BYTES`.
+
+    ``extra_row_bytes``: what else the run holds per control period (a trajectory's reference array).
+    """
+    row = layouts.log_row_bytes(n) + extra_row_bytes
     need = row * float(scn.n_periods)
     if need > MAX_RUN_LOG_BYTES:
         raise ConfigError(src, "scenario.duration", scn.duration,
@@ -164,6 +196,7 @@ def run(
     dt: float | None = None,
     integrator: str | None = None,
     target=None,
+    trajectory=None,
     gains=None,
     limits: Limits | None = None,
     options: ControllerOptions | None = None,
@@ -187,6 +220,12 @@ def run(
         ``"rk4"``, ``"euler"`` or ``"semi_implicit_euler"``.
     target : array_like (3,) or (6,), or Target, optional
         EE target ``[x, y, z]`` (m) or ``[x, y, z, yaw, pitch, roll]`` (m, rad).
+    trajectory : Trajectory, mapping, str or Path, optional
+        A time-varying EE reference in place of the set point (:mod:`amv_codegen.spec.trajectory`):
+        a Trajectory, a mapping of the ``[trajectory]`` table, a CSV file or a TOML file with a
+        ``[trajectory]`` table; default the scenario's ``[trajectory]`` if it has one.  It is sampled
+        once at the control instants ``k Tc``; period ``k`` flies ``x_ed(k Tc)`` with the feed-forward
+        ``dx_ed(k Tc)`` of eq. (10), in both backends, and the logged EE errors are against it.
     gains : Gains, mapping, str or Path, optional
         Gains; a mapping of the ``[gains]`` table's shape (``{"z": {"kp": 12}}``) merged over the
         model's gains; or a gains file (:func:`amv_codegen.spec.config.load_gains`).
@@ -224,6 +263,9 @@ def run(
         model = load_model(model)
     cfg = _resolve_config(model, scenario, gains, limits, options)
     scn = _override(cfg.scenario, duration=duration, dt=dt, integrator=integrator)
+    traj = _trajectory(trajectory, cfg)
+    if traj is not None and target is not None:
+        raise ConfigError("<arguments>", "target", target, "give a target or a trajectory, not both")
     tgt = _target(scn, target)
     if target is not None:  # the scenario records what was run
         scn = replace(scn, ee_position_desired=tgt.position, ee_euler_desired=tgt.euler)
@@ -232,14 +274,17 @@ def run(
     src = cfg.source if cfg.source is not None else "<arguments>"
     chi, dchi = _initial_state(scn, n, src)
     _check_per_joint(cfg, n, src)
-    _check_log_size(scn, n, "<arguments>" if duration is not None or dt is not None else src)
+    ref_bytes = 0 if traj is None else layouts.reference_layout().size * 8
+    _check_log_size(scn, n, "<arguments>" if duration is not None or dt is not None else src, extra_row_bytes=ref_bytes)
+    reference = None if traj is None else _reference(traj, scn)
     if backend not in ("c", "python"):
         raise ConfigError("<arguments>", "backend", backend, "expected 'c' or 'python'")
     if controller_factory is not None and backend != "python":
         raise ConfigError("<arguments>", "backend", backend, "a controller_factory is flown by the Python loop: use backend='python'")
     if backend == "c":
         if compiled_loop.available(model):
-            return compiled_loop.run_compiled(model, cfg, scn, tgt, chi, dchi, progress=progress)
+            return compiled_loop.run_compiled(model, cfg, scn, tgt, chi, dchi, progress=progress, reference=reference,
+                                              trajectory=traj)
         compiled_loop.warn_unavailable(model)
     factory = controller_factory or HierarchicalController
     ctrl = factory(model, cfg.gains, dt=scn.control_period, limits=cfg.limits, options=cfg.options)
@@ -271,6 +316,8 @@ def run(
     rows = N
     report_every = max(1, N // 200)
     for k in range(N):
+        if reference is not None:  # row k of the reference, with its rate (eq. 10's feed-forward)
+            tgt = Target(reference[0][k, :3], reference[0][k, 3:], reference[1][k])
         out = ctrl.step(chi, dchi, target=tgt)
         st = ctrl.state
         for buf, row in per_period:
@@ -318,7 +365,7 @@ def run(
     if progress is not None:
         progress(1.0)
     res = make_result(model, cfg, scn, tgt, logs=logs, rows=rows, status=status, divergence=divergence,
-                      final_state=ctrl.state.copy())
+                      final_state=ctrl.state.copy(), reference=reference, trajectory=traj)
     res.wall_time = time.perf_counter() - t_start
     return res
 

@@ -60,7 +60,7 @@ class Result:
     ee_euler : numpy.ndarray, shape (N, 3)
         ``phi_e`` (ZYX yaw, pitch, roll), rad.
     ee_pos_err : numpy.ndarray, shape (N, 3)
-        ``p_ed - p_e``, m.
+        ``p_ed - p_e``, m (against the reference of each period when the run tracks a trajectory).
     ee_euler_err : numpy.ndarray, shape (N, 3)
         ``phi_ed - phi_e`` wrapped to (-pi, pi], rad.
     dls_active : numpy.ndarray of bool, shape (N,)
@@ -86,6 +86,13 @@ class Result:
     model_name : str
     final_state : ControllerState or None
         Controller state after the last logged period.
+    reference : numpy.ndarray, shape (N, 6), or None
+        With a trajectory: ``x_ed`` of each period (m, rad), the pose the errors are taken against;
+        ``None`` for a set point (``target``).
+    reference_rate : numpy.ndarray, shape (N, 6), or None
+        Its ``dx_ed`` (m/s, rad/s), as fed to eq. (10).
+    trajectory : Trajectory or None
+        The reference's specification (:mod:`amv_codegen.spec.trajectory`).
     """
 
     t: np.ndarray
@@ -112,6 +119,9 @@ class Result:
     target: np.ndarray = field(default_factory=lambda: np.zeros(6))
     model_name: str = ""
     final_state: object = None
+    reference: np.ndarray | None = None
+    reference_rate: np.ndarray | None = None
+    trajectory: object = None
 
     @property
     def ee_pos_err_norm(self) -> np.ndarray:
@@ -221,8 +231,44 @@ class Result:
             "gravity_compensation": bool(self.options.gravity_compensation),
             "wall_time_s": float(self.wall_time),
             "real_time_factor": (sim_time / self.wall_time) if self.wall_time > 0 else None,
+            **self.tracking_metrics(),
             "notes": notes,
         }
+
+    def tracking_metrics(self) -> dict:
+        """RMS and maximum EE tracking errors, over the run and per segment of the trajectory.
+
+        Returns
+        -------
+        dict
+            ``trajectory`` (its kind, or None for a set point), ``ee_pos_err_rms_m`` and
+            ``ee_pos_err_max_m`` (of ``||ee_pos_err||``), ``ee_euler_err_rms_rad`` and
+            ``ee_euler_err_max_rad`` (of the norm of the wrapped ZYX angle errors), over every row;
+            ``tracking_segments``: the same four over the rows between consecutive breakpoints of the
+            trajectory (``t_from``, ``t_to`` in s; the first from ``t[0]``, the last to ``t[-1]``;
+            empty for a set point).  None where no row was logged.
+        """
+        pos = np.linalg.norm(self.ee_pos_err, axis=1)
+        att = np.linalg.norm(self.ee_euler_err, axis=1)
+
+        def stats(mask):
+            if not mask.any():
+                return {"ee_pos_err_rms_m": None, "ee_pos_err_max_m": None,
+                        "ee_euler_err_rms_rad": None, "ee_euler_err_max_rad": None}
+            p, a = pos[mask], att[mask]
+            return {"ee_pos_err_rms_m": float(np.sqrt(np.mean(p * p))), "ee_pos_err_max_m": float(p.max()),
+                    "ee_euler_err_rms_rad": float(np.sqrt(np.mean(a * a))), "ee_euler_err_max_rad": float(a.max())}
+
+        out = {"trajectory": None if self.trajectory is None else self.trajectory.kind,
+               **stats(np.ones(self.t.size, dtype=bool)), "tracking_segments": []}
+        if self.trajectory is not None and self.t.size:
+            t0, t1 = float(self.t[0]), float(self.t[-1])
+            cuts = sorted({b for b in self.trajectory.breakpoints() if t0 < b < t1})
+            edges = [t0] + cuts + [t1]
+            for i, (a, b) in enumerate(zip(edges[:-1], edges[1:])):
+                mask = (self.t >= a) & ((self.t < b) if i < len(edges) - 2 else (self.t <= b))
+                out["tracking_segments"].append({"t_from": a, "t_to": b, **stats(mask)})
+        return out
 
 
 def check_state(chi, dchi, names):
@@ -265,8 +311,11 @@ def settling_time(t: np.ndarray, norm: np.ndarray, threshold: float) -> float | 
 
 
 def make_result(model, cfg: SimConfig, scn: Scenario, tgt, *, logs: dict, rows: int, status, divergence,
-                final_state) -> Result:
+                final_state, reference=None, trajectory=None) -> Result:
     """A :class:`Result` from the logs of either backend, with the end-effector errors against ``tgt``.
+
+    With ``reference`` (``(x_ed, dx_ed)``, each (>= rows, 6): the trajectory sampled at the control
+    instants) the errors of row ``k`` are against ``x_ed[k]`` and ``tgt`` is the last row's reference.
 
     Parameters
     ----------
@@ -292,11 +341,20 @@ def make_result(model, cfg: SimConfig, scn: Scenario, tgt, *, logs: dict, rows: 
     arrays["dls_active"] = arrays["dls_active"].astype(bool)
     arrays["saturated"] = arrays.pop("saturation") != 0
     x_ed = tgt.x_ed
+    ref = ref_rate = None
+    if reference is not None:
+        ref, ref_rate = (np.asarray(a, dtype=float)[:rows] for a in reference)
+        x_ed, x_err = (ref[-1] if rows else x_ed), ref
+    else:
+        x_err = x_ed
     ee_pos, ee_euler = arrays["ee_pos"], arrays["ee_euler"]
     return Result(
         **arrays,
-        ee_pos_err=x_ed[:3] - ee_pos,
-        ee_euler_err=np.asarray(wrap_angle(x_ed[3:] - ee_euler)).reshape(ee_euler.shape),
+        ee_pos_err=(x_err[..., :3] - ee_pos).reshape(ee_pos.shape),
+        ee_euler_err=np.asarray(wrap_angle(x_err[..., 3:] - ee_euler)).reshape(ee_euler.shape),
+        reference=ref,
+        reference_rate=ref_rate,
+        trajectory=trajectory,
         status=status,
         divergence=divergence,
         scenario=scn,

@@ -50,6 +50,7 @@ from amv_codegen.spec.gains import (
 )
 from amv_codegen.spec.limits import ControllerOptions, Limits, default_limits, limits_from_dict, options_from_dict
 from amv_codegen.spec.scenario import Scenario, scenario_from_dict
+from amv_codegen.spec.trajectory import Trajectory, trajectory_from_dict
 from amv_codegen.spec.validate import ConfigError, SpecError, check, per_joint
 
 __all__ = [
@@ -83,7 +84,7 @@ __all__ = [
 
 
 _MODEL_SECTIONS = {"name", "base", "joint", "link", "end_effector", "environment"}
-_SIM_SECTIONS = ("scenario", "gains", "limits", "controller")
+_SIM_SECTIONS = ("scenario", "gains", "limits", "controller", "trajectory")
 
 
 
@@ -98,6 +99,9 @@ class SimConfig:
     gains : Gains
     limits : Limits
     options : ControllerOptions
+    trajectory : Trajectory or None
+        The ``[trajectory]`` table (:mod:`amv_codegen.spec.trajectory`): the EE reference as a
+        function of time in place of the scenario's set point; ``None``: the set point.
     source : str or None
         The file the sections came from.
     """
@@ -106,6 +110,7 @@ class SimConfig:
     gains: Gains = field(default_factory=Gains)
     limits: Limits = field(default_factory=Limits)
     options: ControllerOptions = field(default_factory=ControllerOptions)
+    trajectory: Trajectory | None = field(default=None, compare=False)  # holds arrays: not compared
     #: the file the sections were read from (errors found later, e.g. against the model, name it)
     source: str | None = field(default=None, compare=False)
 
@@ -136,11 +141,17 @@ def config_from_dict(data: Mapping, *, source: str | Path | None = None, base: S
             raise ConfigError(
                 source, k, data[k], f"unknown section (allowed: {', '.join(_SIM_SECTIONS)}; model sections are ignored)"
             )
+    if "trajectory" in data:  # a relative CSV path is taken from the file's directory
+        base_dir = Path(source).parent if source is not None else None
+        trajectory = trajectory_from_dict(data["trajectory"], source=source, base_dir=base_dir)
+    else:
+        trajectory = base.trajectory
     return SimConfig(
         scenario=scenario_from_dict(data.get("scenario", {}), source=source, base=base.scenario),
         gains=gains_from_dict(data.get("gains", {}), source=source, base=base.gains),
         limits=limits_from_dict(data.get("limits", {}), source=source, base=base.limits),
         options=options_from_dict(data.get("controller", {}), source=source, base=base.options),
+        trajectory=trajectory,
     )
 
 
