@@ -147,6 +147,13 @@ def build_parser() -> argparse.ArgumentParser:
         "(0.77587 0.5 1.3816, attitude 0 0 0).",
     )
     p.add_argument(
+        "--trajectory", metavar="FILE", default=None,
+        help="fly a time-varying end-effector reference instead of the set point (eq. (10) with its "
+        "feed-forward): a CSV with the header t,x,y,z,yaw,pitch,roll (s, m, rad; optional rate columns "
+        "dx,dy,dz,dyaw,dpitch,droll) or a TOML with a [trajectory] table (kind = file, waypoints, circle or "
+        "lissajous). Default: the scenario's [trajectory], if any.",
+    )
+    p.add_argument(
         "--gains", metavar="FILE", default=None,
         help="gains TOML: a [gains] table or its sub-tables ([roll_pitch], [yaw], [xy], [z], [joint], "
         "[clik]) at top level; keys it leaves out keep the model's (the paper's published) gains.",
@@ -302,6 +309,15 @@ def summary_rows(result) -> list[tuple[str, str]]:
     for _, label, key in SETTLE_THRESHOLDS:
         ts = summary[key]
         rows.append((f"EE error stays < {label} from", "not reached" if ts is None else f"{ts:.2f} s"))
+    if summary["trajectory"] is not None:
+        rows.append((f"EE tracking error ({summary['trajectory']})",
+                     f"position RMS {summary['ee_pos_err_rms_m']:.3e} m, max {summary['ee_pos_err_max_m']:.3e} m; "
+                     f"attitude RMS {1e3 * summary['ee_euler_err_rms_rad']:.3f} mrad, "
+                     f"max {1e3 * summary['ee_euler_err_max_rad']:.3f} mrad"))
+        for seg in summary["tracking_segments"]:
+            if seg["ee_pos_err_rms_m"] is not None and len(summary["tracking_segments"]) > 1:
+                rows.append((f"  {seg['t_from']:.4g}-{seg['t_to']:.4g} s",
+                             f"position RMS {seg['ee_pos_err_rms_m']:.3e} m, max {seg['ee_pos_err_max_m']:.3e} m"))
     tilt = summary["peak_tilt_rad"]
     rows.append(("peak tilt", f"{tilt:.4g} rad ({math.degrees(tilt):.3g} deg)"))
     peaks = summary["peak_abs_q_rad"]
@@ -424,12 +440,17 @@ def main(argv: Sequence[str] | None = None) -> int:
         model_dir = None if args.model is None else _model_dir(args.model)
         _check_path("--scenario", args.scenario, directory=False)
         _check_path("--gains", args.gains, directory=False)
+        _check_path("--trajectory", args.trajectory, directory=False)
+        if args.trajectory is not None and args.target is not None:
+            raise BadInput("--trajectory and --target both give the end-effector reference: use one")
         _check_out(args.out)
         batch_targets = None
         if args.batch is not None:
             from amv_codegen.cli.batch import read_targets
 
             _check_path("--batch", args.batch, directory=False)
+            if args.trajectory is not None:
+                raise BadInput("--batch runs set points: do not combine it with --trajectory")
             if args.target is not None or args.backend != "c":
                 raise BadInput("--batch runs its own targets in C: do not combine it with --target or --backend python")
             batch_targets = read_targets(args.batch)
@@ -584,6 +605,10 @@ def _prepare(args, model, cfgmod) -> dict:
     # the whole configuration, remembering the file it came from: errors found against the model
     # (a q0 of the wrong length, a tilted start) then name that file
     config = dataclasses.replace(cfg, scenario=scenario, gains=gains, options=options)
+    if args.trajectory is not None:
+        from amv_codegen.spec.trajectory import load_trajectory
+
+        config = dataclasses.replace(config, trajectory=load_trajectory(args.trajectory))
     return {"scenario": scenario, "gains": gains, "limits": cfg.limits, "options": options, "config": config}
 
 

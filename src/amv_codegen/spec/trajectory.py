@@ -104,6 +104,7 @@ def _piecewise_quintic(times, t, p, v):
     if M == 1:
         return np.repeat(p, times.size, axis=0), np.zeros((times.size, 6))
     tc, inside = _hold_outside(times, t[0], t[-1])
+    inside &= times < t[-1]  # the curve ends at rest: the last knot's rate is zero, not a rounding of it
     i = np.clip(np.searchsorted(t, tc, side="right") - 1, 0, M - 2)
     T = (t[1:] - t[:-1])[:, None]
     zero = np.zeros_like(v[:-1])
