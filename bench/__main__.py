@@ -158,6 +158,9 @@ def main(argv=None) -> int:
         md += ["## Batches: `amv_codegen.sim.run_batch`", "", batch.markdown(batch_res), ""]
     if mujoco_res is not None:
         md += ["## Same-run comparison with MuJoCo (120 s at 1 ms)", "", mujoco_compare.markdown(mujoco_res), ""]
+    trajectory_md = RESULTS / "trajectory.md"
+    if trajectory_md.exists():  # refreshed by `python -m bench.trajectory`
+        md += ["## Trajectory tracking (issue 15), from `python -m bench.trajectory`", "", trajectory_md.read_text(), ""]
     firmware_md = RESULTS / "firmware.md"
     if firmware_md.exists():  # QEMU-based, ~1 min: refreshed by `python -m bench.firmware`, not by every `make bench`
         md += ["## Firmware (Cortex-M4F under QEMU), from `python -m bench.firmware`", "", firmware_md.read_text(), ""]

@@ -149,13 +149,17 @@ def _reference(traj: Trajectory, scn: Scenario) -> tuple[np.ndarray, np.ndarray]
     """``(x_ed, dx_ed)`` at the control instants ``k Tc``, shape (N, 6) each, checked like a target."""
     x, dx = traj.sample(np.arange(scn.n_periods) * scn.control_period)
     src = traj.source if traj.source is not None else "<arguments>"
-    bad = ~np.all(np.isfinite(x), axis=1) | ~np.all(np.isfinite(dx), axis=1) | ~(np.abs(x[:, 4]) < 0.5 * math.pi) \
-        | np.any(np.abs(x[:, :3]) > MAX_POSITION, axis=1) | np.any(np.abs(dx) > MAX_MEASURED_RATE, axis=1)
-    if bad.any():
+    # one cheap pass when all is well (NaN fails every comparison); the row is looked for only on failure
+    ok = (np.abs(x).max(initial=0.0) <= MAX_POSITION and np.abs(x[:, 4]).max(initial=0.0) < 0.5 * math.pi
+          and np.abs(dx).max(initial=0.0) <= MAX_MEASURED_RATE)
+    if not ok:
+        bad = ~np.all(np.abs(x) <= MAX_POSITION, axis=1) | ~(np.abs(x[:, 4]) < 0.5 * math.pi) \
+            | ~np.all(np.abs(dx) <= MAX_MEASURED_RATE, axis=1)
         k = int(np.flatnonzero(bad)[0])
         raise ConfigError(src, "trajectory", [*x[k], *dx[k]],
-                          f"the reference at t = {k * scn.control_period:g} s is not a valid target (finite, "
-                          f"|position| <= {MAX_POSITION:g} m, |pitch| < pi/2, |rate| <= {MAX_MEASURED_RATE:g})")
+                          f"the reference at t = {k * scn.control_period:g} s is not a valid target (finite, |position| "
+                          f"<= {MAX_POSITION:g} m, |yaw|, |roll| <= {MAX_POSITION:g} rad, |pitch| < pi/2, "
+                          f"|rate| <= {MAX_MEASURED_RATE:g})")
     return x, dx
 
 
@@ -275,7 +279,8 @@ def run(
     src = cfg.source if cfg.source is not None else "<arguments>"
     chi, dchi = _initial_state(scn, n, src)
     _check_per_joint(cfg, n, src)
-    ref_bytes = 0 if traj is None else layouts.reference_layout().size * 8
+    # a trajectory holds its samples (x_ed, dx_ed) and, in C, their packed copy: two reference rows per period
+    ref_bytes = 0 if traj is None else 2 * layouts.reference_layout().size * 8
     _check_log_size(scn, n, "<arguments>" if duration is not None or dt is not None else src, extra_row_bytes=ref_bytes)
     reference = None if traj is None else _reference(traj, scn)
     if backend not in ("c", "python"):

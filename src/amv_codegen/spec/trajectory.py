@@ -297,10 +297,11 @@ class CircleTrajectory(Trajectory):
         i, j = _PLANES[self.plane]
         pos = np.tile(np.array(self.center + self.euler), (times.size, 1))
         rate = np.zeros((times.size, 6))
-        pos[:, i] += self.radius * np.cos(a)
-        pos[:, j] += self.radius * np.sin(a)
-        rate[:, i] = -self.radius * w * np.sin(a)
-        rate[:, j] = self.radius * w * np.cos(a)
+        ca, sa = np.cos(a), np.sin(a)
+        pos[:, i] += self.radius * ca
+        pos[:, j] += self.radius * sa
+        rate[:, i] = (-self.radius * w) * sa
+        rate[:, j] = (self.radius * w) * ca
         rate[~inside] = 0.0
         return pos, rate
 
