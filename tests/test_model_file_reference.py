@@ -12,6 +12,7 @@ from amv_codegen.spec.gains import GAIN_LAYOUT
 from amv_codegen.spec.limits import ControllerOptions, Limits
 from amv_codegen.spec.reference import SECTIONS, markdown
 from amv_codegen.spec.scenario import Scenario
+from amv_codegen.spec import trajectory
 
 DOC = Path(__file__).resolve().parents[1] / "docs" / "model-file.md"
 
@@ -35,6 +36,7 @@ def test_the_reference_lists_exactly_the_accepted_keys():
     assert _keys("gains") == {f"{e.section}.{e.key}" for e in GAIN_LAYOUT}
     assert _keys("limits") == {f.name for f in fields(Limits)}
     assert _keys("controller") == {f.name for f in fields(ControllerOptions)}
+    assert _keys("trajectory") == {k for keys in trajectory._KEYS.values() for k in keys}
 
 
 def test_the_reference_example_is_a_valid_model_file():

@@ -11,7 +11,7 @@ from __future__ import annotations
 import math
 from dataclasses import MISSING, dataclass, fields
 
-from amv_codegen.spec import integrators
+from amv_codegen.spec import integrators, trajectory
 from amv_codegen.spec import model as model_spec
 from amv_codegen.spec.gains import GAIN_LAYOUT, Gains
 from amv_codegen.spec.limits import DEFAULT_THRUST_TO_WEIGHT, DEFAULT_TILT, ControllerOptions, Limits
@@ -75,6 +75,8 @@ SECTIONS: dict[str, tuple[str, tuple[Key, ...]]] = {
         Key("gains", "table", "", "the paper's gains", "", "the controller gains"),
         Key("limits", "table", "", "thrust and tilt on", "", "command and reference limits"),
         Key("controller", "table", "", "defaults below", "", "choices the paper leaves open"),
+        Key("trajectory", "table", "", "none (the scenario's set point)", "",
+            "a time-varying end-effector reference (`spec/trajectory.py`)"),
     )),
     "base": ("The floating base; frame B at its reference point (x forward, z up).", (
         Key("mass", "number", "kg", _NO_DEFAULT, f"(0, {model_spec.MAX_MASS:g}]", "base mass"),
@@ -161,6 +163,34 @@ SECTIONS: dict[str, tuple[str, tuple[Key, ...]]] = {
             "CLIK damped least squares below this smallest singular value of J_gamma"),
         Key("dls_damping", "number", "1", _default(ControllerOptions, "dls_damping"), "> 0",
             "lambda_max of the damped least squares"),
+    )),
+    "trajectory": ("A time-varying end-effector reference in place of the scenario's set point: eq. (10) with its "
+                   "feed-forward `dx_ed`. Sampled at the control instants; before `start` (or the first row or "
+                   "waypoint) and after the end the first or last pose is held with zero rate. Keys by `kind`: "
+                   "`file`: `file`; `waypoints`: `[[trajectory.waypoint]]`; `circle`: `center`, `radius`, `period`, "
+                   "`phase`, `plane`, `euler`, `start`, `turns`; `lissajous`: `center`, `amplitude`, `frequency`, "
+                   "`phase`, `euler`, `start`, `duration`.", (
+        Key("kind", "string", "", _NO_DEFAULT, ", ".join(f'"{k}"' for k in trajectory.KINDS), "the reference's form"),
+        Key("feedforward", "boolean", "", "true", "true/false", "feed dx_ed into eq. (10) (false: zero rates)"),
+        Key("file", "string", "", _NO_DEFAULT + " (file)", "a CSV path, relative to this file",
+            "header `t,x,y,z,yaw,pitch,roll` (s, m, rad), optional `dx,dy,dz,dyaw,dpitch,droll`; the pose linear "
+            "between rows, the rates those columns or the waypoint curve's through the rows"),
+        Key("waypoint", "array of tables", "", _NO_DEFAULT + " (waypoints)", "times increasing",
+            "`t` (s), `position` (3, m), `euler` (3, rad, default zeros); quintic (minimum-jerk) segments, at rest at "
+            "the ends, zero acceleration at every waypoint"),
+        Key("center", "3 numbers", "m", "[0.0, 0.0, 0.0]", _POS, "centre of the circle or the Lissajous curve"),
+        Key("radius", "number", "m", _fmt(trajectory.CircleTrajectory.radius), "> 0", "circle radius"),
+        Key("period", "number", "s", _fmt(trajectory.CircleTrajectory.period), "> 0", "time of one turn"),
+        Key("phase", "number (circle) or 3 numbers", "rad", "0", "finite", "angle at `start`"),
+        Key("plane", "string", "", '"xy"', ", ".join(f'"{k}"' for k in trajectory._PLANES),
+            "the circle's plane (counter-clockwise about the third axis)"),
+        Key("euler", "3 numbers", "rad", "[0.0, 0.0, 0.0]", "pitch in (-pi/2, pi/2)", "the fixed EE attitude (ZYX)"),
+        Key("start", "number", "s", "0.0", ">= 0", "when the motion starts"),
+        Key("turns", "number", "1", "forever", "> 0", "circle turns before it holds"),
+        Key("amplitude", "3 numbers", "m", "[0.1, 0.1, 0.0]", ">= 0", "Lissajous amplitudes A_i"),
+        Key("frequency", "3 numbers", "Hz", "[0.1, 0.2, 0.0]", ">= 0",
+            "Lissajous frequencies f_i: p_i = c_i + A_i sin(2 pi f_i (t - start) + phase_i)"),
+        Key("duration", "number", "s", "forever", "> 0", "Lissajous motion time before it holds"),
     )),
 }
 
