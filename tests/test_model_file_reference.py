@@ -13,6 +13,7 @@ from amv_codegen.spec.limits import ControllerOptions, Limits
 from amv_codegen.spec.reference import SECTIONS, markdown
 from amv_codegen.spec.scenario import Scenario
 from amv_codegen.spec import trajectory
+from amv_codegen.spec.events import PayloadEvent
 
 DOC = Path(__file__).resolve().parents[1] / "docs" / "model-file.md"
 
@@ -37,6 +38,7 @@ def test_the_reference_lists_exactly_the_accepted_keys():
     assert _keys("limits") == {f.name for f in fields(Limits)}
     assert _keys("controller") == {f.name for f in fields(ControllerOptions)}
     assert _keys("trajectory") == {k for keys in trajectory._KEYS.values() for k in keys}
+    assert _keys("event") == {f.name for f in fields(PayloadEvent)} - {"source"}
 
 
 def test_the_reference_example_is_a_valid_model_file():

@@ -54,7 +54,7 @@ def prepare_run(loop, model, gains, scn, chi0, dchi0, *, limits=None, options=No
 
 
 def run_compiled(model, cfg: SimConfig, scn, tgt: Target, chi0: np.ndarray, dchi0: np.ndarray, *,
-                 progress=None, loop: CompiledLoop | None = None, reference=None, trajectory=None):
+                 progress=None, loop: CompiledLoop | None = None, reference=None, trajectory=None, events=()):
     """The loop of :func:`amv_codegen.sim.core.run` in C; returns the same :class:`~amv_codegen.sim.result.Result`.
 
     Parameters
@@ -76,6 +76,10 @@ def run_compiled(model, cfg: SimConfig, scn, tgt: Target, chi0: np.ndarray, dchi
         ``k`` flies row ``k`` (the rollout_reference entry point) instead of ``tgt``.
     trajectory : Trajectory, optional
         Its specification, recorded in the result.
+    events : sequence of (int, PayloadEvent)
+        Payload events and the period each acts from: the rollout pauses before that period and
+        continues with the parameters of the model carrying the new payload (controller and plant
+        share them: the event must be ``known``).
 
     Returns
     -------
@@ -104,14 +108,25 @@ def run_compiled(model, cfg: SimConfig, scn, tgt: Target, chi0: np.ndarray, dchi
             return loop.rollout_reference(params, config, ref, sim, log, rows)
     log = loop.new_log(N)
     k_off = loop.sim_layout.offsets["k"]
-    if progress is None:
-        reason = fly(N)
-    else:
-        chunk = max(1, N // 200)
-        reason = "paused"
-        while reason == "paused":
-            progress(int(sim[k_off]) / N)
-            reason = fly(chunk)
+    # the periods between payload events, each flown with its payload's parameters
+    stages = [(N, None)]
+    for k_ev, ev in reversed(list(events)):
+        if not ev.known:
+            raise ValueError("an event unknown to the controller cannot be flown by the compiled loop")
+        stages.insert(0, (k_ev, None))
+        stages[1] = (stages[1][0], ev)
+    chunk = N if progress is None else max(1, N // 200)
+    reason = "paused"
+    for k_end, ev in stages:
+        if ev is not None:
+            pm = model.with_payload(ev.payload_mass, ev.payload_com)
+            params[:] = pack_params(pm, cfg.gains, dt=scn.control_period, limits=cfg.limits, options=cfg.options)
+        while reason == "paused" and int(sim[k_off]) < k_end:
+            if progress is not None:
+                progress(int(sim[k_off]) / N)
+            reason = fly(min(chunk, k_end - int(sim[k_off])))
+        if reason != "paused":
+            break
     if reason in ("numerical_error", "bad_argument") or reason.startswith("unknown"):
         raise RuntimeError(f"the compiled closed loop stopped: {reason}")
     rows = int(sim[k_off])
@@ -137,7 +152,7 @@ def run_compiled(model, cfg: SimConfig, scn, tgt: Target, chi0: np.ndarray, dchi
         progress(1.0)
     res = make_result(model, cfg, scn, tgt, logs={name: take(name) for name in log}, rows=rows, status=status,
                       divergence=divergence, final_state=controller_state(st), reference=reference,
-                      trajectory=trajectory)
+                      trajectory=trajectory, events=tuple(ev for _, ev in events))
     res.wall_time = time.perf_counter() - t_start
     return res
 

@@ -38,6 +38,7 @@ from amv_codegen.laws.hierarchy import HierarchicalController, Target
 from amv_codegen.contract import layouts
 from amv_codegen.contract.constants import MAX_MEASURED_RATE, MAX_RUN_LOG_BYTES
 from amv_codegen.spec.integrators import get_integrator
+from amv_codegen.spec.events import PayloadEvent, events_from_list
 from amv_codegen.spec.trajectory import Trajectory, load_trajectory, trajectory_from_dict
 from amv_codegen.runtime.model import load_model
 from amv_codegen.sim import compiled_loop
@@ -145,6 +146,20 @@ def _trajectory(trajectory, cfg: SimConfig) -> Trajectory | None:
                       "expected a Trajectory, a mapping of the [trajectory] table, or a CSV or TOML file path")
 
 
+def _event_periods(events, scn: Scenario) -> list[tuple[int, PayloadEvent]]:
+    """``(k, event)``: the first control period ``k`` with ``k Tc >= t`` of each event within the run."""
+    out = []
+    for ev in events:
+        k = int(math.ceil(ev.t / scn.control_period - 1e-9))
+        if k < scn.n_periods:
+            out.append((max(k, 0), ev))
+    for (k1, a), (k2, b) in zip(out, out[1:]):
+        if k1 == k2:
+            raise ConfigError(b.source or "<arguments>", "event.t", b.t,
+                              f"in the same control period as the event at t = {a.t:g} s")
+    return out
+
+
 def _reference(traj: Trajectory, scn: Scenario) -> tuple[np.ndarray, np.ndarray]:
     """``(x_ed, dx_ed)`` at the control instants ``k Tc``, shape (N, 6) each, checked like a target."""
     x, dx = traj.sample(np.arange(scn.n_periods) * scn.control_period)
@@ -201,6 +216,7 @@ def run(
     integrator: str | None = None,
     target=None,
     trajectory=None,
+    events=None,
     gains=None,
     limits: Limits | None = None,
     options: ControllerOptions | None = None,
@@ -231,6 +247,11 @@ def run(
         ``[trajectory]`` table; default the scenario's ``[trajectory]`` if it has one.  It is sampled
         once at the control instants ``k Tc``; period ``k`` flies ``x_ed(k Tc)`` with the feed-forward
         ``dx_ed(k Tc)`` of eq. (10), in both backends, and the logged EE errors are against it.
+    events : sequence of PayloadEvent or of mappings, optional
+        Payload grasps and releases (:mod:`amv_codegen.spec.events`, the ``[[event]]`` tables); default
+        the scenario's.  Each acts from the first control period at or after its ``t``, in both loops
+        (the compiled one splits the rollout there and continues with the new payload's parameters).
+        An event with ``known = false`` (the controller keeps its payload) needs ``backend="python"``.
     gains : Gains, mapping, str or Path, optional
         Gains; a mapping of the ``[gains]`` table's shape (``{"z": {"kp": 12}}``) merged over the
         model's gains; or a gains file (:func:`amv_codegen.spec.config.load_gains`).
@@ -283,14 +304,23 @@ def run(
     ref_bytes = 0 if traj is None else 2 * layouts.reference_layout().size * 8
     _check_log_size(scn, n, "<arguments>" if duration is not None or dt is not None else src, extra_row_bytes=ref_bytes)
     reference = None if traj is None else _reference(traj, scn)
+    evs = cfg.events if events is None else events_from_list(list(events), source="<arguments>")
+    event_periods = _event_periods(evs, scn)
     if backend not in ("c", "python"):
         raise ConfigError("<arguments>", "backend", backend, "expected 'c' or 'python'")
     if controller_factory is not None and backend != "python":
         raise ConfigError("<arguments>", "backend", backend, "a controller_factory is flown by the Python loop: use backend='python'")
+    if event_periods and controller_factory is not None:
+        raise ConfigError("<arguments>", "controller_factory", controller_factory,
+                          "payload events fly the built-in controller (its state carries over a payload change)")
+    if backend == "c" and any(not ev.known for _, ev in event_periods):
+        raise ConfigError(evs[0].source or "<arguments>", "event.known", False,
+                          "an event the controller does not know (known = false) is flown by the Python loop: "
+                          "use backend='python' (--backend python); the C rollout shares the plant's parameters")
     if backend == "c":
         if compiled_loop.available(model):
             return compiled_loop.run_compiled(model, cfg, scn, tgt, chi, dchi, progress=progress, reference=reference,
-                                              trajectory=traj)
+                                              trajectory=traj, events=event_periods)
         compiled_loop.warn_unavailable(model)
     factory = controller_factory or HierarchicalController
     ctrl = factory(model, cfg.gains, dt=scn.control_period, limits=cfg.limits, options=cfg.options)
@@ -303,8 +333,11 @@ def run(
     N = scn.n_periods
     names = state_names(n)
     step_fn = get_integrator(scn.integrator).step
-    fd = model.forward_dynamics
-    im = model.input_matrix
+    plant = model  # the model the integrator flies; payload events replace it (and the controller's, if known)
+    fd = plant.forward_dynamics
+    im = plant.input_matrix
+    pending = list(event_periods)
+    ctrl_knows_plant = True  # the controller's ddchi is the plant's (its first RK4 stage) while it knows the payload
 
     t_log = np.arange(N) * Tc
     sizes = layouts.symbolic_sizes(n)
@@ -322,6 +355,15 @@ def run(
     rows = N
     report_every = max(1, N // 200)
     for k in range(N):
+        while pending and pending[0][0] == k:  # a grasp or release: the plant (and the controller) change here
+            ev = pending.pop(0)[1]
+            plant = model.with_payload(ev.payload_mass, ev.payload_com)
+            fd, im = plant.forward_dynamics, plant.input_matrix
+            if ev.known:
+                st = ctrl.state
+                ctrl = factory(plant, cfg.gains, dt=scn.control_period, limits=cfg.limits, options=cfg.options)
+                ctrl.state = st
+            ctrl_knows_plant = ctrl.model is plant
         if reference is not None:  # row k of the reference, with its rate (eq. 10's feed-forward)
             tgt = Target(reference[0][k, :3], reference[0][k, 3:], reference[1][k])
         out = ctrl.step(chi, dchi, target=tgt)
@@ -344,12 +386,12 @@ def run(
             divergence = f"t = {t_log[k]:.4f} s: non-finite control command"
             break
 
-        def accel(x, v, c=c):
+        def accel(x, v, c=c, fd=fd, im=im):
             return fd(x, v, im(x) @ c)
 
         # The controller already solved ddchi at this state under these commands
         # (the kdd loop): it is the first stage of the first step.
-        chi, dchi = step_fn(accel, (chi, dchi), h=h, a0=out.ddchi)
+        chi, dchi = step_fn(accel, (chi, dchi), h=h, a0=out.ddchi if ctrl_knows_plant else None)
         for _ in range(every - 1):
             chi, dchi = step_fn(accel, (chi, dchi), h=h)
         why = check_state(chi, dchi, names)
@@ -371,7 +413,8 @@ def run(
     if progress is not None:
         progress(1.0)
     res = make_result(model, cfg, scn, tgt, logs=logs, rows=rows, status=status, divergence=divergence,
-                      final_state=ctrl.state.copy(), reference=reference, trajectory=traj)
+                      final_state=ctrl.state.copy(), reference=reference, trajectory=traj,
+                      events=tuple(ev for _, ev in event_periods))
     res.wall_time = time.perf_counter() - t_start
     return res
 

@@ -97,6 +97,8 @@ class Result:
         Its ``dx_ed`` (m/s, rad/s), as fed to eq. (10).
     trajectory : Trajectory or None
         The reference's specification (:mod:`amv_codegen.spec.trajectory`).
+    events : tuple of PayloadEvent
+        The payload events applied during the run (:mod:`amv_codegen.spec.events`).
     """
 
     t: np.ndarray
@@ -127,6 +129,7 @@ class Result:
     reference: np.ndarray | None = None
     reference_rate: np.ndarray | None = None
     trajectory: object = None
+    events: tuple = ()
 
     @property
     def joint_units(self) -> tuple[str, ...]:
@@ -267,8 +270,10 @@ class Result:
             ``ee_pos_err_max_m`` (of ``||ee_pos_err||``), ``ee_euler_err_rms_rad`` and
             ``ee_euler_err_max_rad`` (of the norm of the wrapped ZYX angle errors), over every row;
             ``tracking_segments``: the same four over the rows between consecutive breakpoints of the
-            trajectory (``t_from``, ``t_to`` in s; the first from ``t[0]``, the last to ``t[-1]``;
-            empty for a set point).  None where no row was logged.
+            trajectory and the times of the payload events (``t_from``, ``t_to`` in s; the first from
+            ``t[0]``, the last to ``t[-1]``; empty for a set point without events); ``events``: the
+            payload events (``t``, ``payload_mass``, ``payload_com``, ``known``).  None where no row
+            was logged.
         """
         pos = np.linalg.norm(self.ee_pos_err, axis=1)
         att = np.linalg.norm(self.ee_euler_err, axis=1)
@@ -282,10 +287,12 @@ class Result:
                     "ee_euler_err_rms_rad": float(np.sqrt(np.mean(a * a))), "ee_euler_err_max_rad": float(a.max())}
 
         out = {"trajectory": None if self.trajectory is None else self.trajectory.kind,
-               **stats(np.ones(self.t.size, dtype=bool)), "tracking_segments": []}
-        if self.trajectory is not None and self.t.size:
+               **stats(np.ones(self.t.size, dtype=bool)), "tracking_segments": [],
+               "events": [ev.as_dict() for ev in self.events]}
+        if (self.trajectory is not None or self.events) and self.t.size:
             t0, t1 = float(self.t[0]), float(self.t[-1])
-            cuts = sorted({b for b in self.trajectory.breakpoints() if t0 < b < t1})
+            marks = (() if self.trajectory is None else self.trajectory.breakpoints()) + tuple(ev.t for ev in self.events)
+            cuts = sorted({float(b) for b in marks if t0 < b < t1})
             edges = [t0] + cuts + [t1]
             for i, (a, b) in enumerate(zip(edges[:-1], edges[1:])):
                 mask = (self.t >= a) & ((self.t < b) if i < len(edges) - 2 else (self.t <= b))
@@ -333,7 +340,7 @@ def settling_time(t: np.ndarray, norm: np.ndarray, threshold: float) -> float | 
 
 
 def make_result(model, cfg: SimConfig, scn: Scenario, tgt, *, logs: dict, rows: int, status, divergence,
-                final_state, reference=None, trajectory=None) -> Result:
+                final_state, reference=None, trajectory=None, events=()) -> Result:
     """A :class:`Result` from the logs of either backend, with the end-effector errors against ``tgt``.
 
     With ``reference`` (``(x_ed, dx_ed)``, each (>= rows, 6): the trajectory sampled at the control
@@ -378,6 +385,7 @@ def make_result(model, cfg: SimConfig, scn: Scenario, tgt, *, logs: dict, rows: 
         reference=ref,
         reference_rate=ref_rate,
         trajectory=trajectory,
+        events=tuple(events),
         status=status,
         divergence=divergence,
         scenario=scn,

@@ -50,6 +50,7 @@ from amv_codegen.spec.gains import (
 )
 from amv_codegen.spec.limits import ControllerOptions, Limits, default_limits, limits_from_dict, options_from_dict
 from amv_codegen.spec.scenario import Scenario, scenario_from_dict
+from amv_codegen.spec.events import PayloadEvent, events_from_list
 from amv_codegen.spec.trajectory import Trajectory, trajectory_from_dict
 from amv_codegen.spec.validate import ConfigError, SpecError, check, per_joint
 
@@ -84,7 +85,7 @@ __all__ = [
 
 
 _MODEL_SECTIONS = {"name", "base", "joint", "link", "end_effector", "environment"}
-_SIM_SECTIONS = ("scenario", "gains", "limits", "controller", "trajectory")
+_SIM_SECTIONS = ("scenario", "gains", "limits", "controller", "trajectory", "event")
 
 
 
@@ -102,6 +103,8 @@ class SimConfig:
     trajectory : Trajectory or None
         The ``[trajectory]`` table (:mod:`amv_codegen.spec.trajectory`): the EE reference as a
         function of time in place of the scenario's set point; ``None``: the set point.
+    events : tuple of PayloadEvent
+        The ``[[event]]`` tables (:mod:`amv_codegen.spec.events`): payload grasps and releases.
     source : str or None
         The file the sections came from.
     """
@@ -111,6 +114,7 @@ class SimConfig:
     limits: Limits = field(default_factory=Limits)
     options: ControllerOptions = field(default_factory=ControllerOptions)
     trajectory: Trajectory | None = field(default=None, compare=False)  # holds arrays: not compared
+    events: tuple[PayloadEvent, ...] = ()
     #: the file the sections were read from (errors found later, e.g. against the model, name it)
     source: str | None = field(default=None, compare=False)
 
@@ -152,6 +156,7 @@ def config_from_dict(data: Mapping, *, source: str | Path | None = None, base: S
         limits=limits_from_dict(data.get("limits", {}), source=source, base=base.limits),
         options=options_from_dict(data.get("controller", {}), source=source, base=base.options),
         trajectory=trajectory,
+        events=events_from_list(data["event"], source=source) if "event" in data else base.events,
     )
 
 

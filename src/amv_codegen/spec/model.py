@@ -59,6 +59,7 @@ _TOP_KEYS = {
     "limits",
     "controller",
     "trajectory",
+    "event",
 }
 _REQUIRED_TOP = ("base", "end_effector")
 _BASE_KEYS = {"mass", "inertia"}
@@ -404,7 +405,7 @@ def parse_model_spec(data: dict, *, source: str | Path = "<model>", default_name
         origin_rpy=_vector(p, "end_effector.origin_rpy", ee_t.get("origin_rpy", [0.0, 0.0, 0.0]), 3),
     )
 
-    extra = {k: data[k] for k in ("scenario", "gains", "limits", "controller", "trajectory") if k in data}
+    extra = {k: data[k] for k in ("scenario", "gains", "limits", "controller", "trajectory", "event") if k in data}
     actuator = _table(p, "actuator", data.get("actuator", {}))
     if "kind" in actuator:
         _string(p, "actuator.kind", actuator["kind"])

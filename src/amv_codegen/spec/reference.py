@@ -11,7 +11,7 @@ from __future__ import annotations
 import math
 from dataclasses import MISSING, dataclass, fields
 
-from amv_codegen.spec import integrators, trajectory
+from amv_codegen.spec import events, integrators, trajectory
 from amv_codegen.spec import model as model_spec
 from amv_codegen.spec.gains import GAIN_LAYOUT, Gains
 from amv_codegen.spec.limits import DEFAULT_THRUST_TO_WEIGHT, DEFAULT_TILT, ControllerOptions, Limits
@@ -77,6 +77,8 @@ SECTIONS: dict[str, tuple[str, tuple[Key, ...]]] = {
         Key("controller", "table", "", "defaults below", "", "choices the paper leaves open"),
         Key("trajectory", "table", "", "none (the scenario's set point)", "",
             "a time-varying end-effector reference (`spec/trajectory.py`)"),
+        Key("event", "array of tables", "", "none", "one control period apart at least",
+            "payload grasps and releases (`spec/events.py`)"),
     )),
     "base": ("The floating base; frame B at its reference point (x forward, z up).", (
         Key("mass", "number", "kg", _NO_DEFAULT, f"(0, {model_spec.MAX_MASS:g}]", "base mass"),
@@ -192,6 +194,16 @@ SECTIONS: dict[str, tuple[str, tuple[Key, ...]]] = {
             "Lissajous frequencies f_i: p_i = c_i + A_i sin(2 pi f_i (t - start) + phase_i)"),
         Key("duration", "number", "s", "forever", "> 0", "Lissajous motion time before it holds"),
     )),
+    "event": ("One `[[event]]` per payload change: from the first control period at or after `t` the plant carries "
+              "a point mass at the end effector (its payload input), in both loops.", (
+        Key("t", "number", "s", _NO_DEFAULT, ">= 0", "when it happens"),
+        Key("payload_mass", "number", "kg", _NO_DEFAULT, f"[0, {events.MAX_PAYLOAD_MASS:g}]",
+            "the payload from then on (0: a release)"),
+        Key("payload_com", "3 numbers", "m", "[0.0, 0.0, 0.0]", "each within +-10 m", "its centre of mass in frame E"),
+        Key("known", "boolean", "", "true", "true/false",
+            "the controller's model-based parts (m_total g, the kdd loop solve, gravity compensation) use it too; "
+            "false: only the plant changes (Python loop only)"),
+    )),
 }
 
 
@@ -204,7 +216,8 @@ def markdown() -> str:
            "the field and the value (exit status 2 from the command-line tools).", "",
            "The bundled example is `src/amv_codegen/models/pelican_2dof.toml`.", ""]
     for section, (what, keys) in SECTIONS.items():
-        title = section if section.startswith("(") else (f"[[{section}]]" if section in ("joint", "link") else f"[{section}]")
+        title = section if section.startswith("(") else (f"[[{section}]]" if section in ("joint", "link", "event")
+                                                          else f"[{section}]")
         out += [f"## {title}", "", what, "", "| key | type | unit | default | allowed | meaning |",
                 "|---|---|---|---|---|---|"]
         for k in keys:
