@@ -286,3 +286,80 @@ def test_sim_cli_flies_a_trajectory_file(tmp_path):
     assert main(["--trajectory", str(bad), "--out", str(tmp_path / "r2"), "--quiet"]) == 2
     assert not (tmp_path / "r2").exists()
     assert main(["--trajectory", str(f), "--target", "1", "2", "3", "--out", str(tmp_path / "r3"), "--quiet"]) == 2
+
+
+# --------------------------------------------------------------------------- payload events
+
+GRASP = {"t": 1.0, "payload_mass": 0.3, "payload_com": [0.02, 0.0, 0.0]}
+RELEASE = {"t": 2.0, "payload_mass": 0.0}
+
+
+def test_payload_events_agree_between_the_loops_and_change_the_plant_at_their_period(model):
+    gc = {"gravity_compensation": True}  # the arm holds the payload: its weight reaches the base at once
+    rc = run(model=model, duration=3.0, events=[GRASP, RELEASE], trajectory=_waypoints(), options=gc)
+    rp = run(model=model, duration=3.0, events=[GRASP, RELEASE], trajectory=_waypoints(), options=gc,
+             backend="python")
+    base = run(model=model, duration=3.0, trajectory=_waypoints(), options=gc)
+    for name in ("chi", "dchi", "thrust", "body_moment", "joint_torque"):
+        assert np.abs(getattr(rc, name) - getattr(rp, name)).max() < 1e-9, name
+    k1, k2 = rc.at(1.0), rc.at(2.0)
+    # up to the grasp the run is the one without events, bit for bit; from it on it differs
+    np.testing.assert_array_equal(rc.chi[:k1 + 1], base.chi[:k1 + 1])
+    np.testing.assert_array_equal(rc.thrust[:k1], base.thrust[:k1])
+    # the controller knows the payload: its gravity feed-forward thrust rises by m g at the grasp
+    g = model.gravity_accel
+    assert rc.thrust[k1] - base.thrust[k1] == pytest.approx(0.3 * g, rel=0.02)
+    assert abs(rc.thrust[k2] - base.thrust[k2]) < 0.1 * 0.3 * g < abs(rc.thrust[k2 - 1] - base.thrust[k2 - 1])
+    s = rc.summary()
+    assert [e["t"] for e in s["events"]] == [1.0, 2.0]
+    assert [seg["t_from"] for seg in s["tracking_segments"]] == [0.0, 1.0, 1.5, 2.0]
+
+
+def test_an_unknown_payload_is_a_disturbance_for_the_python_loop_and_refused_in_c(model):
+    unknown = dict(GRASP, known=False)
+    gc = {"gravity_compensation": True}
+    ru = run(model=model, duration=2.0, events=[unknown], backend="python", options=gc)
+    rk = run(model=model, duration=2.0, events=[GRASP], backend="python", options=gc)
+    k1 = ru.at(1.0)
+    base = run(model=model, duration=2.0, backend="python", options=gc)
+    # the controller does not know it: no feed-forward step, the thrust rises only through the z feedback
+    assert abs(ru.thrust[k1] - base.thrust[k1]) < 1e-3 < rk.thrust[k1] - base.thrust[k1]
+    # known, the grasp hardly moves the base; unknown, it is a disturbance the feedback takes time to reject
+    dz_known = np.abs(rk.chi[k1:, 2] - base.chi[k1:, 2]).max()
+    dz_unknown = np.abs(ru.chi[k1:, 2] - base.chi[k1:, 2]).max()
+    assert dz_unknown > 10.0 * dz_known
+    with pytest.raises(ConfigError, match="Python loop") as info:
+        run(model=model, duration=2.0, events=[unknown])
+    assert "\n" not in str(info.value)
+
+
+@pytest.mark.parametrize("events, field", [
+    ({"t": 1.0}, "event"),
+    ([{"t": 1.0}], "event[0].payload_mass"),
+    ([{"t": -1.0, "payload_mass": 0.1}], "event[0].t"),
+    ([{"t": 1.0, "payload_mass": -0.1}], "event[0].payload_mass"),
+    ([{"t": 1.0, "payload_mass": 0.1, "payload_com": [0, 0]}], "event[0].payload_com"),
+    ([{"t": 1.0, "payload_mass": 0.1, "grip": True}], "event[0].grip"),
+    ([{"t": 1.0, "payload_mass": 0.1}, {"t": 1.0, "payload_mass": 0.0}], "event.t"),
+    ([{"t": 1.0001, "payload_mass": 0.1}, {"t": 1.0004, "payload_mass": 0.0}], "event.t"),  # one period
+])
+def test_bad_events_are_one_line_errors(model, events, field):
+    with pytest.raises(ConfigError) as info:
+        run(model=model, duration=2.0, events=events)
+    assert "\n" not in str(info.value) and info.value.field == field
+
+
+def test_the_bundled_pick_and_place_grasps_and_releases_within_a_centimetre(model):
+    from pathlib import Path
+
+    import amv_codegen
+
+    scn = Path(amv_codegen.__file__).parent / "scenarios" / "pick_and_place.toml"
+    r = run(scn, model=model)
+    assert r.status == "ok" and r.trajectory.kind == "waypoints" and [e.t for e in r.events] == [50.0, 115.0]
+    for t_event, place in ((50.0, (0.77587, 0.5, 1.3816)), (115.0, (0.5, -0.3, 1.3816))):
+        k = r.at(t_event)
+        np.testing.assert_array_equal(r.reference[k, :3], place)
+        assert np.linalg.norm(r.ee_pos_err[k]) < 0.01
+    assert np.linalg.norm(r.ee_pos_err[-1]) < 0.01
+    assert r.summary()["saturated_periods"] == 0

@@ -304,7 +304,8 @@ def run(
     ref_bytes = 0 if traj is None else 2 * layouts.reference_layout().size * 8
     _check_log_size(scn, n, "<arguments>" if duration is not None or dt is not None else src, extra_row_bytes=ref_bytes)
     reference = None if traj is None else _reference(traj, scn)
-    evs = cfg.events if events is None else events_from_list(list(events), source="<arguments>")
+    evs = cfg.events if events is None else events_from_list(
+        events if isinstance(events, (list, tuple, Mapping)) else list(events), source="<arguments>")
     event_periods = _event_periods(evs, scn)
     if backend not in ("c", "python"):
         raise ConfigError("<arguments>", "backend", backend, "expected 'c' or 'python'")
