@@ -161,6 +161,9 @@ def main(argv=None) -> int:
     trajectory_md = RESULTS / "trajectory.md"
     if trajectory_md.exists():  # refreshed by `python -m bench.trajectory`
         md += ["## Trajectory tracking (issue 15), from `python -m bench.trajectory`", "", trajectory_md.read_text(), ""]
+    urdf_md = RESULTS / "urdf_arm.md"
+    if urdf_md.exists():  # three 7-joint derivations, ~1 min: refreshed by `python -m bench.urdf_arm`
+        md += ["## Derive from URDF: a 7-joint arm, from `python -m bench.urdf_arm`", "", urdf_md.read_text(), ""]
     firmware_md = RESULTS / "firmware.md"
     if firmware_md.exists():  # QEMU-based, ~1 min: refreshed by `python -m bench.firmware`, not by every `make bench`
         md += ["## Firmware (Cortex-M4F under QEMU), from `python -m bench.firmware`", "", firmware_md.read_text(), ""]

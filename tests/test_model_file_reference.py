@@ -39,6 +39,11 @@ def test_the_reference_lists_exactly_the_accepted_keys():
     assert _keys("controller") == {f.name for f in fields(ControllerOptions)}
     assert _keys("trajectory") == {k for keys in trajectory._KEYS.values() for k in keys}
     assert _keys("event") == {f.name for f in fields(PayloadEvent)} - {"source"}
+    from derive import urdf
+
+    assert _keys("(URDF references)") == set(model_spec.URDF_KEYS) - {"arm"} | {f"arm.{k}" for k in urdf._ARM_KEYS} | {
+        "lock"} | {"end_effector.link"}
+    assert urdf._EE_URDF_KEYS == {"link"} | model_spec._EE_KEYS - {"parent"}
 
 
 def test_the_reference_example_is_a_valid_model_file():
