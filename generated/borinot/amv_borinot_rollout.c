@@ -196,15 +196,18 @@ static void amv_borinot_write_row(const amv_borinot_params* p, const amv_borinot
     if (log->saturation) log->saturation[k] = c->saturation;
 }
 
-int amv_borinot_rollout(const amv_borinot_params* p, const amv_borinot_rollout_config* cfg, const amv_borinot_target* t, amv_borinot_sim* s,
-                   long max_rows, const amv_borinot_log* log)
+/* The loop of amv_borinot_rollout and amv_borinot_rollout_reference: the target of period k is t (a set point), or,
+ * with ref, row k of ref (ref_rows rows of AMV_BORINOT_REFERENCE_SIZE: x_ed, dx_ed, with the rate). */
+static int amv_borinot_rollout_run(const amv_borinot_params* p, const amv_borinot_rollout_config* cfg, const amv_borinot_target* t,
+                              const double* ref, long ref_rows, amv_borinot_sim* s, long max_rows, const amv_borinot_log* log)
 {
     const int method = (int)cfg->integrator;
     const double h = cfg->dt;
     const double Tc = (double)cfg->control_every * cfg->dt;
     long rows;
     double sc[AMV_BORINOT_NSC]; /* sin/cos of the current state's angles, carried from the check to the next period */
-    if (!p || !cfg || !t || !s || !log || max_rows < 0 || cfg->n_periods < 1 || cfg->control_every < 1 ||
+    amv_borinot_target tr; /* period k's row of ref */
+    if (!p || !cfg || (!t && !ref) || !s || !log || max_rows < 0 || cfg->n_periods < 1 || cfg->control_every < 1 ||
         !(h > 0.0) || method < AMV_BORINOT_RK4 || method > AMV_BORINOT_SEMI_IMPLICIT_EULER || s->k < 0) {
         return AMV_BORINOT_STOP_BAD_ARGUMENT;
     }
@@ -221,6 +224,17 @@ int amv_borinot_rollout(const amv_borinot_params* p, const amv_borinot_rollout_c
         for (i = 0; i < AMV_BORINOT_NQ; ++i) {
             m.chi[i] = s->chi[i];
             m.dchi[i] = s->dchi[i];
+        }
+        if (ref) {
+            const double* row;
+            if (k >= ref_rows) return AMV_BORINOT_STOP_BAD_ARGUMENT;
+            row = ref + k * AMV_BORINOT_REFERENCE_SIZE;
+            for (i = 0; i < 6; ++i) {
+                tr.x_ed[i] = row[AMV_BORINOT_REFERENCE_X_ED + i];
+                tr.dx_ed[i] = row[AMV_BORINOT_REFERENCE_DX_ED + i];
+            }
+            tr.has_rate = 1;
+            t = &tr;
         }
         why = amv_borinot_ctrl_step_sc(p, &s->ctrl, &m, sc, t, &c);
         if (why < 0) return AMV_BORINOT_STOP_NUMERICAL_ERROR;
@@ -241,8 +255,24 @@ int amv_borinot_rollout(const amv_borinot_params* p, const amv_borinot_rollout_c
     return (s->k >= cfg->n_periods) ? AMV_BORINOT_STOP_DONE : AMV_BORINOT_STOP_PAUSED;
 }
 
-int amv_borinot_rollout_packed(const double* params, long n_params, const double* config, const double* target,
-                          double* sim, long max_rows, void* const* log, long log_capacity)
+int amv_borinot_rollout(const amv_borinot_params* p, const amv_borinot_rollout_config* cfg, const amv_borinot_target* t, amv_borinot_sim* s,
+                   long max_rows, const amv_borinot_log* log)
+{
+    if (!t) return AMV_BORINOT_STOP_BAD_ARGUMENT;
+    return amv_borinot_rollout_run(p, cfg, t, 0, 0, s, max_rows, log);
+}
+
+int amv_borinot_rollout_reference(const amv_borinot_params* p, const amv_borinot_rollout_config* cfg, const double* ref, long ref_rows,
+                             amv_borinot_sim* s, long max_rows, const amv_borinot_log* log)
+{
+    if (!ref || ref_rows < 0) return AMV_BORINOT_STOP_BAD_ARGUMENT;
+    return amv_borinot_rollout_run(p, cfg, 0, ref, ref_rows, s, max_rows, log);
+}
+
+/* The unpacking of the packed entry points; ref = NULL: the set point of target. */
+static int amv_borinot_rollout_packed_run(const double* params, long n_params, const double* config, const double* target,
+                                     const double* ref, long ref_rows, double* sim, long max_rows, void* const* log,
+                                     long log_capacity)
 {
     amv_borinot_params p;
     amv_borinot_rollout_config cfg;
@@ -250,10 +280,10 @@ int amv_borinot_rollout_packed(const double* params, long n_params, const double
     amv_borinot_sim s;
     amv_borinot_log lg;
     int rc;
-    if (!params || !config || !target || !sim || !log) return AMV_BORINOT_STOP_BAD_ARGUMENT;
+    if (!params || !config || (!target && !ref) || !sim || !log) return AMV_BORINOT_STOP_BAD_ARGUMENT;
     if (amv_borinot_params_unpack(&p, params, n_params)) return AMV_BORINOT_STOP_BAD_ARGUMENT;
     amv_borinot_rollout_config_unpack(&cfg, config);
-    amv_borinot_target_unpack(&t, target);
+    if (target) amv_borinot_target_unpack(&t, target);
     amv_borinot_sim_unpack(&s, sim);
     lg.t = (double*)log[AMV_BORINOT_LOG_T];
     lg.chi = (double*)log[AMV_BORINOT_LOG_CHI];
@@ -268,7 +298,22 @@ int amv_borinot_rollout_packed(const double* params, long n_params, const double
     lg.saturation = (unsigned long*)log[AMV_BORINOT_LOG_SATURATION];
     lg.integrals = (double*)log[AMV_BORINOT_LOG_INTEGRALS];
     lg.capacity = log_capacity;
-    rc = amv_borinot_rollout(&p, &cfg, &t, &s, max_rows, &lg);
+    rc = ref ? amv_borinot_rollout_reference(&p, &cfg, ref, ref_rows, &s, max_rows, &lg)
+             : amv_borinot_rollout(&p, &cfg, &t, &s, max_rows, &lg);
     amv_borinot_sim_pack(&s, sim);
     return rc;
+}
+
+int amv_borinot_rollout_packed(const double* params, long n_params, const double* config, const double* target,
+                          double* sim, long max_rows, void* const* log, long log_capacity)
+{
+    if (!target) return AMV_BORINOT_STOP_BAD_ARGUMENT;
+    return amv_borinot_rollout_packed_run(params, n_params, config, target, 0, 0, sim, max_rows, log, log_capacity);
+}
+
+int amv_borinot_rollout_reference_packed(const double* params, long n_params, const double* config, const double* ref,
+                                    long ref_rows, double* sim, long max_rows, void* const* log, long log_capacity)
+{
+    if (!ref) return AMV_BORINOT_STOP_BAD_ARGUMENT;
+    return amv_borinot_rollout_packed_run(params, n_params, config, 0, ref, ref_rows, sim, max_rows, log, log_capacity);
 }

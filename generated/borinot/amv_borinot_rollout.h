@@ -10,6 +10,7 @@
  *
  *   for k = sim.k, sim.k + 1, ...:
  *       command_k = ctrl_step(chi(t_k), dchi(t_k), target)     full-state feedback
+ *           (target: the set point, or row k of the reference array of rollout_reference)
  *       write log row k (t_k = k Tc, the state, the command, the EE pose at t_k)
  *       stop if k = n_periods - 1 (done: the last row is not integrated past)
  *       stop if a command is not finite
@@ -80,6 +81,11 @@ extern "C" {
 #define AMV_BORINOT_SIM_STEPS 26  /* steps (1) */
 #define AMV_BORINOT_SIM_K 27  /* k (1) */
 
+/* One row of a reference array (amv_borinot_rollout_reference; amv_codegen.contract.layouts.reference_layout). */
+#define AMV_BORINOT_REFERENCE_SIZE 12
+#define AMV_BORINOT_REFERENCE_X_ED 0  /* x_ed (6): desired EE pose [p_ed; phi_ed = (yaw, pitch, roll)] */
+#define AMV_BORINOT_REFERENCE_DX_ED 6  /* dx_ed (6): its rate [dp_ed; dphi_ed] (used only if has_rate) */
+
 /* Log arrays: index in the pointer array of amv_borinot_rollout_packed (amv_codegen.contract.layouts.LOG_FIELDS). */
 #define AMV_BORINOT_LOG_COUNT 12
 #define AMV_BORINOT_LOG_T 0  /* double, 1 per row */
@@ -146,6 +152,17 @@ int amv_borinot_rollout(const amv_borinot_params* p, const amv_borinot_rollout_c
  * logged), log_capacity rows each.  Returns a AMV_BORINOT_STOP_* code. */
 int amv_borinot_rollout_packed(const double* params, long n_params, const double* config, const double* target,
                           double* sim, long max_rows, void* const* log, long log_capacity);
+
+/* amv_borinot_rollout towards a time-varying target (eq. (10) with its feed-forward dx_ed): period k
+ * (global index s->k) flies row k of ref, ref_rows rows of AMV_BORINOT_REFERENCE_SIZE doubles
+ * (x_ed, dx_ed; has_rate = 1), sampled at t_k = k Tc by the caller.  A row k >= ref_rows is a
+ * bad argument (STOP_BAD_ARGUMENT, nothing written for it).  Otherwise as amv_borinot_rollout. */
+int amv_borinot_rollout_reference(const amv_borinot_params* p, const amv_borinot_rollout_config* cfg, const double* ref, long ref_rows,
+                             amv_borinot_sim* s, long max_rows, const amv_borinot_log* log);
+
+/* amv_borinot_rollout_reference on flat arrays (as amv_borinot_rollout_packed, with ref and ref_rows for target). */
+int amv_borinot_rollout_reference_packed(const double* params, long n_params, const double* config, const double* ref,
+                                    long ref_rows, double* sim, long max_rows, void* const* log, long log_capacity);
 
 void amv_borinot_sim_unpack(amv_borinot_sim* d, const double* v);
 void amv_borinot_sim_pack(const amv_borinot_sim* d, double* v);
