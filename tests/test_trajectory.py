@@ -363,3 +363,33 @@ def test_the_bundled_pick_and_place_grasps_and_releases_within_a_centimetre(mode
         assert np.linalg.norm(r.ee_pos_err[k]) < 0.01
     assert np.linalg.norm(r.ee_pos_err[-1]) < 0.01
     assert r.summary()["saturated_periods"] == 0
+
+
+# --------------------------------------------------------------------------- reference rates (beyond the paper)
+
+
+def test_reference_rates_agree_between_the_loops_and_cut_the_tracking_error(model):
+    from pathlib import Path
+
+    tuned = Path(__file__).resolve().parents[1] / "bench" / "results" / "tuned_gains.toml"
+    on = {"reference_rates": True}
+    tr = CircleTrajectory(center=CENTER, radius=0.2, period=20.0, start=20.0)
+    rc = run(model=model, trajectory=tr, duration=22.0, options=on)
+    rp = run(model=model, trajectory=tr, duration=22.0, options=on, backend="python")
+    for name in ("chi", "dchi", "gamma_r", "thrust", "body_moment", "joint_torque"):
+        assert np.abs(getattr(rc, name) - getattr(rp, name)).max() < 1e-9, name
+    rms = {}
+    for opt in (on, {}):
+        r = run(model=model, trajectory=tr, duration=60.0, options=opt, gains=tuned)
+        rms[bool(opt)] = r.summary()["tracking_segments"][-1]["ee_pos_err_rms_m"]
+    assert rms[True] < 0.5 * rms[False]
+
+
+def test_reference_rates_off_is_the_default_and_changes_nothing(model):
+    a = run(model=model, duration=5.0)
+    b = run(model=model, duration=5.0, options={"reference_rates": False})
+    c = run(model=model, duration=5.0, options={"reference_rates": True})
+    np.testing.assert_array_equal(a.chi, b.chi)
+    assert np.abs(a.chi - c.chi).max() > 1e-3
+    with pytest.raises(ConfigError, match="true or false"):
+        run(model=model, duration=1.0, options={"reference_rates": "yes"})

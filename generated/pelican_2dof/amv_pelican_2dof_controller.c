@@ -503,6 +503,7 @@ amv_pelican_2dof_params* amv_pelican_2dof_params_default(amv_pelican_2dof_params
     p->gravity_compensation = 0;
     p->dls_threshold = 0.001;
     p->dls_damping = 0.01;
+    p->reference_rates = 0;
     p->has_limits = 1;
     p->cmd_lo[0] = 0.0;
     p->cmd_lo[1] = (-HUGE_VAL);
@@ -555,6 +556,7 @@ static void amv_pelican_2dof_params_unpack_all(amv_pelican_2dof_params* d, const
     d->gravity_compensation = (v[AMV_PELICAN_2DOF_PARAMS_GRAVITY_COMPENSATION] != 0.0);
     d->dls_threshold = v[AMV_PELICAN_2DOF_PARAMS_DLS_THRESHOLD];
     d->dls_damping = v[AMV_PELICAN_2DOF_PARAMS_DLS_DAMPING];
+    d->reference_rates = (v[AMV_PELICAN_2DOF_PARAMS_REFERENCE_RATES] != 0.0);
     d->has_limits = (v[AMV_PELICAN_2DOF_PARAMS_HAS_LIMITS] != 0.0);
     for (i = 0; i < 6; ++i) d->cmd_lo[i] = v[AMV_PELICAN_2DOF_PARAMS_CMD_LO + i];
     for (i = 0; i < 6; ++i) d->cmd_hi[i] = v[AMV_PELICAN_2DOF_PARAMS_CMD_HI + i];
@@ -609,6 +611,7 @@ int amv_pelican_2dof_params_unpack(amv_pelican_2dof_params* p, const double* v, 
             {AMV_PELICAN_2DOF_PARAMS_GRAVITY_COMPENSATION, 1},
             {AMV_PELICAN_2DOF_PARAMS_DLS_THRESHOLD, 1},
             {AMV_PELICAN_2DOF_PARAMS_DLS_DAMPING, 1},
+            {AMV_PELICAN_2DOF_PARAMS_REFERENCE_RATES, 1},
             {AMV_PELICAN_2DOF_PARAMS_HAS_LIMITS, 1},
             {AMV_PELICAN_2DOF_PARAMS_HAS_Q_LIMITS, 1},
             {AMV_PELICAN_2DOF_PARAMS_M_TOTAL, 1},
@@ -662,6 +665,7 @@ void amv_pelican_2dof_params_pack(const amv_pelican_2dof_params* d, double* v)
     v[AMV_PELICAN_2DOF_PARAMS_GRAVITY_COMPENSATION] = (double)d->gravity_compensation;
     v[AMV_PELICAN_2DOF_PARAMS_DLS_THRESHOLD] = (double)d->dls_threshold;
     v[AMV_PELICAN_2DOF_PARAMS_DLS_DAMPING] = (double)d->dls_damping;
+    v[AMV_PELICAN_2DOF_PARAMS_REFERENCE_RATES] = (double)d->reference_rates;
     v[AMV_PELICAN_2DOF_PARAMS_HAS_LIMITS] = (double)d->has_limits;
     for (i = 0; i < 6; ++i) v[AMV_PELICAN_2DOF_PARAMS_CMD_LO + i] = d->cmd_lo[i];
     for (i = 0; i < 6; ++i) v[AMV_PELICAN_2DOF_PARAMS_CMD_HI + i] = d->cmd_hi[i];
@@ -1007,6 +1011,9 @@ int amv_pelican_2dof_ctrl_step_sc(const amv_pelican_2dof_params* p, amv_pelican_
     double grav[AMV_PELICAN_2DOF_NQ]; /* written by model_gravity before any read (gravity_compensation on) */
     amv_pelican_2dof_loop_parts lp;
     double psi, theta, roll, cp, sp, ex, ey, eh[2], vh[2], ez, e_yaw, gx, gy, omega_z, u_yaw;
+    double dgr[AMV_PELICAN_2DOF_NG]; /* d(gamma_r)/dt of eq. (10) this period */
+    double drate[AMV_PELICAN_2DOF_NQ]; /* the rates the derivative terms act on, with reference_rates */
+    const double* dv = dchi; /* the measured rates (the paper), or drate */
     int i;
 
     i = amv_pelican_2dof_input_status(m, sc, t);
@@ -1019,81 +1026,8 @@ int amv_pelican_2dof_ctrl_step_sc(const amv_pelican_2dof_params* p, amv_pelican_
     theta = chi[4];
     roll = chi[5];
 
-    /* --- errors, heading frame, integrals (updated first, used this period) */
-    cp = sc[1]; /* cos(psi) */
-    sp = sc[0];
-    ex = gr[0] - chi[0];
-    ey = gr[1] - chi[1];
-    eh[0] = cp * ex + sp * ey;
-    eh[1] = -sp * ex + cp * ey;
-    vh[0] = cp * dchi[0] + sp * dchi[1];
-    vh[1] = -sp * dchi[0] + cp * dchi[1];
-    ez = gr[2] - chi[2];
-    e_yaw = amv_pelican_2dof_wrap_angle(gr[3] - psi);
-    st->int_xy[0] += eh[0] * dt;
-    st->int_xy[1] += eh[1] * dt;
-    st->int_z += ez * dt;
-    st->int_yaw += e_yaw * dt;
-
-    /* --- constant parts (a = 0) and slopes in a */
-    lp.th0 = p->xy_kp[0] * (eh[0] + p->xy_ki[0] * st->int_xy[0] - p->xy_kd[0] * vh[0] - p->xy_kdd[0] * 0.0);
-    lp.ph0 = p->xy_kp[1] * (eh[1] + p->xy_ki[1] * st->int_xy[1] - p->xy_kd[1] * vh[1] - p->xy_kdd[1] * 0.0);
-    gx = -p->xy_kp[0] * p->xy_kdd[0];
-    gy = -p->xy_kp[1] * p->xy_kdd[1];
-    lp.S[0][0] = gx * cp;
-    lp.S[0][1] = gx * sp;
-    lp.S[0][2] = 0.0;
-    lp.S[1][0] = -gy * sp;
-    lp.S[1][1] = gy * cp;
-    lp.S[1][2] = 0.0;
-    lp.zsens[0] = 0.0;
-    lp.zsens[1] = 0.0;
-    lp.zsens[2] = -p->z_kp * p->z_kdd;
-    lp.T0 = p->m_total * p->gravity + p->z_kp * (ez + p->z_ki * st->int_z - p->z_kd * dchi[2] - p->z_kdd * 0.0);
-    omega_z = dchi[3] * sc[3] * sc[5] - dchi[4] * sc[4]; /* body yaw rate: cos(theta) cos(phi), sin(phi) */
-    u_yaw = p->yaw_kp * (e_yaw + p->yaw_ki * st->int_yaw - p->yaw_kd * omega_z);
-    /* roll/pitch PD (11) at zero demand; affine in the demand with slope kp */
-    lp.tx0 = p->rp_kp * ((0.0 - roll) - p->rp_kd * dchi[5]);
-    lp.ty0 = p->rp_kp * ((0.0 - theta) - p->rp_kd * dchi[4]);
-    lp.c_const[0] = lp.c_const[1] = lp.c_const[2] = 0.0;
-    lp.c_const[3] = -u_yaw; /* tau_z = -U_yaw */
-    if (p->gravity_compensation && AMV_PELICAN_2DOF_NJ > 0) {
-        if (amv_pelican_2dof_model_gravity(p, chi, grav)) return -1;
-    }
-    for (i = 0; i < AMV_PELICAN_2DOF_NJ; ++i) { /* joint PD (15) */
-        double tau = p->joint_kp[i] * (p->joint_kp1[i] * (gr[4 + i] - chi[6 + i]) - p->joint_kd[i] * dchi[6 + i]);
-        if (p->gravity_compensation) tau = tau + grav[6 + i];
-        lp.c_const[4 + i] = tau;
-    }
-
-    lp.sat_const = 0;
-    if (p->has_limits) { /* commands that do not depend on the acceleration: clip once */
-        for (i = 3; i < AMV_PELICAN_2DOF_NU; ++i) {
-            double v = amv_pelican_2dof_saturate(lp.c_const[i], p->cmd_lo[i], p->cmd_hi[i]);
-            if (v != lp.c_const[i]) {
-                lp.sat_const |= 1UL << i;
-                lp.c_const[i] = v;
-            }
-        }
-    }
-
-    /* --- dynamics at the current state, affine in the commands the kdd loop solves for */
-    if (amv_pelican_2dof_model_command_response(p, chi, sc, dchi, lp.c_const + 3, lp.R, lp.d)) return -1;
-
-    out->saturation = 0;
-    if (!p->has_limits) {
-        double c0[AMV_PELICAN_2DOF_NU], D[3 * AMV_PELICAN_2DOF_NU];
-        double* a = out->base_accel;
-        amv_pelican_2dof_affine(p, &lp, 0u, (const double*)0, c0, D); /* nothing fixed: no values read */
-        if (amv_pelican_2dof_solve_loop(&lp, c0, D, a, out->ddchi)) return -1;
-        amv_pelican_2dof_apply(c0, D, a, out->commands);
-        out->demand[0] = lp.th0 + lp.S[0][0] * a[0] + lp.S[0][1] * a[1];
-        out->demand[1] = lp.ph0 + lp.S[1][0] * a[0] + lp.S[1][1] * a[1];
-    } else {
-        if (amv_pelican_2dof_solve_with_limits(p, &lp, out)) return -1;
-    }
-
-    /* --- CLIK (10): forward Euler, for the next period */
+    /* --- CLIK (10): the references' rate of this period (it only reads the measurement, gamma_r and
+     * the target; the forward-Euler step for the next period is taken at the end) */
     {
         double pe[3], Re[9], phi_er[3], e[6], w[6], tw[6], vv[6], Jg[6 * AMV_PELICAN_2DOF_NG], Js[12];
         double Jinv[AMV_PELICAN_2DOF_NG * 6], sc_r[AMV_PELICAN_2DOF_NSC], cs, ss, ct, stt;
@@ -1135,15 +1069,98 @@ int amv_pelican_2dof_ctrl_step_sc(const amv_pelican_2dof_params* p, amv_pelican_
         for (i = 0; i < AMV_PELICAN_2DOF_NG; ++i) {
             double acc = 0.0;
             for (r = 0; r < 6; ++r) acc += Jinv[i + AMV_PELICAN_2DOF_NG * r] * vv[r];
-            st->gamma_r[i] = gr[i] + dt * acc;
+            dgr[i] = acc;
         }
-        if (p->has_q_limits) {
-            for (i = 0; i < AMV_PELICAN_2DOF_NJ; ++i) {
-                double q = st->gamma_r[4 + i];
-                double c = amv_pelican_2dof_saturate(q, p->q_lo[i], p->q_hi[i]);
-                if (c != q) out->saturation |= 1UL << (8 + i);
-                st->gamma_r[4 + i] = c;
+    }
+    if (p->reference_rates) { /* beyond the paper: derivative terms on d(gamma_r)/dt - d(gamma)/dt */
+        for (i = 0; i < AMV_PELICAN_2DOF_NQ; ++i) drate[i] = dchi[i];
+        for (i = 0; i < 4; ++i) drate[i] = dchi[i] - dgr[i];
+        for (i = 0; i < AMV_PELICAN_2DOF_NJ; ++i) drate[6 + i] = dchi[6 + i] - dgr[4 + i];
+        dv = drate;
+    }
+
+    /* --- errors, heading frame, integrals (updated first, used this period) */
+    cp = sc[1]; /* cos(psi) */
+    sp = sc[0];
+    ex = gr[0] - chi[0];
+    ey = gr[1] - chi[1];
+    eh[0] = cp * ex + sp * ey;
+    eh[1] = -sp * ex + cp * ey;
+    vh[0] = cp * dv[0] + sp * dv[1];
+    vh[1] = -sp * dv[0] + cp * dv[1];
+    ez = gr[2] - chi[2];
+    e_yaw = amv_pelican_2dof_wrap_angle(gr[3] - psi);
+    st->int_xy[0] += eh[0] * dt;
+    st->int_xy[1] += eh[1] * dt;
+    st->int_z += ez * dt;
+    st->int_yaw += e_yaw * dt;
+
+    /* --- constant parts (a = 0) and slopes in a */
+    lp.th0 = p->xy_kp[0] * (eh[0] + p->xy_ki[0] * st->int_xy[0] - p->xy_kd[0] * vh[0] - p->xy_kdd[0] * 0.0);
+    lp.ph0 = p->xy_kp[1] * (eh[1] + p->xy_ki[1] * st->int_xy[1] - p->xy_kd[1] * vh[1] - p->xy_kdd[1] * 0.0);
+    gx = -p->xy_kp[0] * p->xy_kdd[0];
+    gy = -p->xy_kp[1] * p->xy_kdd[1];
+    lp.S[0][0] = gx * cp;
+    lp.S[0][1] = gx * sp;
+    lp.S[0][2] = 0.0;
+    lp.S[1][0] = -gy * sp;
+    lp.S[1][1] = gy * cp;
+    lp.S[1][2] = 0.0;
+    lp.zsens[0] = 0.0;
+    lp.zsens[1] = 0.0;
+    lp.zsens[2] = -p->z_kp * p->z_kdd;
+    lp.T0 = p->m_total * p->gravity + p->z_kp * (ez + p->z_ki * st->int_z - p->z_kd * dv[2] - p->z_kdd * 0.0);
+    omega_z = dv[3] * sc[3] * sc[5] - dv[4] * sc[4]; /* body yaw rate: cos(theta) cos(phi), sin(phi) */
+    u_yaw = p->yaw_kp * (e_yaw + p->yaw_ki * st->int_yaw - p->yaw_kd * omega_z);
+    /* roll/pitch PD (11) at zero demand; affine in the demand with slope kp */
+    lp.tx0 = p->rp_kp * ((0.0 - roll) - p->rp_kd * dchi[5]);
+    lp.ty0 = p->rp_kp * ((0.0 - theta) - p->rp_kd * dchi[4]);
+    lp.c_const[0] = lp.c_const[1] = lp.c_const[2] = 0.0;
+    lp.c_const[3] = -u_yaw; /* tau_z = -U_yaw */
+    if (p->gravity_compensation && AMV_PELICAN_2DOF_NJ > 0) {
+        if (amv_pelican_2dof_model_gravity(p, chi, grav)) return -1;
+    }
+    for (i = 0; i < AMV_PELICAN_2DOF_NJ; ++i) { /* joint PD (15) */
+        double tau = p->joint_kp[i] * (p->joint_kp1[i] * (gr[4 + i] - chi[6 + i]) - p->joint_kd[i] * dv[6 + i]);
+        if (p->gravity_compensation) tau = tau + grav[6 + i];
+        lp.c_const[4 + i] = tau;
+    }
+
+    lp.sat_const = 0;
+    if (p->has_limits) { /* commands that do not depend on the acceleration: clip once */
+        for (i = 3; i < AMV_PELICAN_2DOF_NU; ++i) {
+            double v = amv_pelican_2dof_saturate(lp.c_const[i], p->cmd_lo[i], p->cmd_hi[i]);
+            if (v != lp.c_const[i]) {
+                lp.sat_const |= 1UL << i;
+                lp.c_const[i] = v;
             }
+        }
+    }
+
+    /* --- dynamics at the current state, affine in the commands the kdd loop solves for */
+    if (amv_pelican_2dof_model_command_response(p, chi, sc, dchi, lp.c_const + 3, lp.R, lp.d)) return -1;
+
+    out->saturation = 0;
+    if (!p->has_limits) {
+        double c0[AMV_PELICAN_2DOF_NU], D[3 * AMV_PELICAN_2DOF_NU];
+        double* a = out->base_accel;
+        amv_pelican_2dof_affine(p, &lp, 0u, (const double*)0, c0, D); /* nothing fixed: no values read */
+        if (amv_pelican_2dof_solve_loop(&lp, c0, D, a, out->ddchi)) return -1;
+        amv_pelican_2dof_apply(c0, D, a, out->commands);
+        out->demand[0] = lp.th0 + lp.S[0][0] * a[0] + lp.S[0][1] * a[1];
+        out->demand[1] = lp.ph0 + lp.S[1][0] * a[0] + lp.S[1][1] * a[1];
+    } else {
+        if (amv_pelican_2dof_solve_with_limits(p, &lp, out)) return -1;
+    }
+
+    /* --- CLIK (10): forward Euler, for the next period */
+    for (i = 0; i < AMV_PELICAN_2DOF_NG; ++i) st->gamma_r[i] = gr[i] + dt * dgr[i];
+    if (p->has_q_limits) {
+        for (i = 0; i < AMV_PELICAN_2DOF_NJ; ++i) {
+            double q = st->gamma_r[4 + i];
+            double c = amv_pelican_2dof_saturate(q, p->q_lo[i], p->q_hi[i]);
+            if (c != q) out->saturation |= 1UL << (8 + i);
+            st->gamma_r[4 + i] = c;
         }
     }
     for (i = 0; i < AMV_PELICAN_2DOF_NG; ++i) out->gamma_r[i] = gr[i];

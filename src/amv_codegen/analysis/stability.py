@@ -142,7 +142,7 @@ class ClosedLoopCasadi:
     integrator : str
         Name in :data:`amv_codegen.spec.integrators.INTEGRATORS` (``Scenario.integrator``).
     options : ControllerOptions, optional
-        ``gravity_compensation`` is honoured.
+        ``gravity_compensation`` and ``reference_rates`` are honoured.
     m_total : float, optional
         Mass of the controller's gravity feed-forward (default ``model.total_mass``).
 
@@ -235,7 +235,7 @@ class ClosedLoopCasadi:
         e_h, ez, eyaw = tracking_errors(chi, g)
         return ca.vertcat(*e_h), ez, eyaw
 
-    def _law(self, chi, dchi, g, ixy, iz, iyaw):
+    def _law(self, chi, dchi, g, ixy, iz, iyaw, dg=None):
         """Commands, demands, ddchi of one period (integrals already updated).
 
         The laws are the controller's own (:func:`~amv_codegen.laws.hierarchy.law_terms`,
@@ -247,7 +247,8 @@ class ClosedLoopCasadi:
         grav = None if grav is None else [grav[i] for i in range(n)]
         t = law_terms(chi, dchi, g, tracking_errors(chi, g), ([ixy[0], ixy[1]], iz, iyaw), gains=gn,
                       joint=(gn.joint.kp, gn.joint.kp1, gn.joint.kd), m_total=self.m_total,
-                      g=self.model.gravity_accel, gravity_torque=grav)
+                      g=self.model.gravity_accel, gravity_torque=grav,
+                      reference_rate=[dg[i] for i in range(4 + n)] if self.options.reference_rates else None)
         kp_rp = gn.roll_pitch.kp
         S = ca.vertcat(ca.horzcat(*t.demand_slope[0]), ca.horzcat(*t.demand_slope[1]))
         c0 = ca.vertcat(t.thrust, t.tau_x + kp_rp * t.phi_d, t.tau_y + kp_rp * t.theta_d, t.tau_z, *t.tau_joint)
@@ -288,8 +289,8 @@ class ClosedLoopCasadi:
 
     def _continuous(self, x):
         chi, dchi, g, ixy, iz, iyaw = self.split(x)
-        cmd, demand, ddchi = self._law(chi, dchi, g, ixy, iz, iyaw)
         dg, e = self._clik(chi, dchi, g)
+        cmd, demand, ddchi = self._law(chi, dchi, g, ixy, iz, iyaw, dg)
         e_h, ez, eyaw = self.errors(x)
         return ca.vertcat(dchi, ddchi, dg, e_h, ez, eyaw), (cmd, demand, ddchi, e)
 
@@ -302,8 +303,8 @@ class ClosedLoopCasadi:
         integrator = self.integrator if integrator is None else integrator
         control_every = self.control_every if control_every is None else int(control_every)
         ixy1, iz1, iyaw1 = ixy + Tc * e_h, iz + Tc * ez, iyaw + Tc * eyaw
-        cmd, _, a1 = self._law(chi, dchi, g, ixy1, iz1, iyaw1)
         dg, _ = self._clik(chi, dchi, g)
+        cmd, _, a1 = self._law(chi, dchi, g, ixy1, iz1, iyaw1, dg)
         g1 = g + Tc * dg
         # the plant exactly as the simulator integrates it: control_every steps of the
         # scenario's integrator with the commands held, the controller's ddchi as the first stage

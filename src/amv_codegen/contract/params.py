@@ -54,6 +54,7 @@ def params_values(n: int, gains: Gains | None = None, *, dt: float, limits: Limi
         "gravity_compensation": float(bool(o.gravity_compensation)),
         "dls_threshold": o.dls_threshold,
         "dls_damping": o.dls_damping,
+        "reference_rates": float(bool(o.reference_rates)),
         "has_limits": float(lim.any),
         "cmd_lo": lo,
         "cmd_hi": hi,

@@ -260,7 +260,8 @@ def tracking_errors(chi, gamma_r):
     return e_h, gamma_r[2] - chi[2], wrap_to_pi(gamma_r[3] - psi)
 
 
-def law_terms(chi, dchi, gamma_r, errors, integrals, *, gains, joint, m_total, g, gravity_torque=None) -> LawTerms:
+def law_terms(chi, dchi, gamma_r, errors, integrals, *, gains, joint, m_total, g, gravity_torque=None,
+              reference_rate=None) -> LawTerms:
     """Eq. (11)-(15) of one period, written once for the controller and the stability analysis.
 
     Parameters
@@ -283,11 +284,19 @@ def law_terms(chi, dchi, gamma_r, errors, integrals, *, gains, joint, m_total, g
         Gravity, m/s^2.
     gravity_torque : sequence, shape (n,), optional
         Arm rows of ``g(chi)`` added to eq. (15) (gravity compensation).
+    reference_rate : sequence, shape (4 + n,), optional
+        ``d(gamma_r)/dt`` of the period (``[controller] reference_rates``, beyond the paper): the
+        derivative terms of the x-y, z, yaw and joint loops then act on ``d(gamma)/dt - d(gamma_r)/dt``
+        (the roll/pitch PD (11) keeps the measured rates: its reference is the demand).
 
     Returns
     -------
     LawTerms
     """
+    if reference_rate is not None:
+        r, nj = reference_rate, len(gamma_r) - 4
+        dchi = [dchi[0] - r[0], dchi[1] - r[1], dchi[2] - r[2], dchi[3] - r[3], dchi[4], dchi[5]] \
+            + [dchi[6 + i] - r[4 + i] for i in range(nj)]
     e_h, ez, e_yaw = errors
     ixy, iz, iyaw = integrals
     psi, theta, roll = chi[3], chi[4], chi[5]
@@ -441,11 +450,16 @@ class HierarchicalController:
         st.int_z += ez * dt
         st.int_yaw += e_yaw * dt
 
+        # --- CLIK (10) of this period (its rate integrates gamma_r for the next one, below)
+        ck = clik_rate(model, gamma_r, sigma_b=chi[4:6], dsigma_b=dchi[4:6], x_ed=target.x_ed, dx_ed=target.rate,
+                       k=self._clik_k, threshold=self.options.dls_threshold, damping=self.options.dls_damping)
+
         # --- the laws at zero base acceleration and their slopes in it
         grav = model.gravity(chi)[6:] if (self.options.gravity_compensation and n) else None
         t = law_terms(cl, dl, gl, (e_h, ez, e_yaw), (ixy.tolist(), st.int_z, st.int_yaw), gains=gains,
                       joint=(self._jkp, self._jkp1, self._jkd), m_total=self._m_total, g=self._g,
-                      gravity_torque=grav)
+                      gravity_torque=grav,
+                      reference_rate=ck.dgamma_r.tolist() if self.options.reference_rates else None)
         T0, tx0, ty0, th0, ph0, S_dem = t.thrust, t.tau_x, t.tau_y, t.theta_d, t.phi_d, t.demand_slope
         tau_q = t.tau_joint
 
@@ -468,8 +482,6 @@ class HierarchicalController:
             )
 
         # --- CLIK (10): forward Euler, for the next period
-        ck = clik_rate(model, gamma_r, sigma_b=chi[4:6], dsigma_b=dchi[4:6], x_ed=target.x_ed, dx_ed=target.rate,
-                       k=self._clik_k, threshold=self.options.dls_threshold, damping=self.options.dls_damping)
         new_gamma = gamma_r + dt * ck.dgamma_r
         if self._qlim is not None:
             saturation += self._clip_q_ref(new_gamma)

@@ -190,11 +190,17 @@ class ControllerOptions:
         filtering; continuous at the switch).  Default ``1e-3``.
     dls_damping : float
         ``lambda_max`` (> 0), the damping at an exact singularity; default ``1e-2``.
+    reference_rates : bool
+        Beyond the paper: the derivative terms of eq. (12)-(15) act on the rate error
+        ``d(gamma_r)/dt - d(gamma)/dt`` (the CLIK's own rate, eq. (10), of the period) instead of
+        minus the measured rate, so a moving reference is not damped against.  Off by default (the
+        paper's laws); a set point is unchanged either way only once the references stop moving.
     """
 
     gravity_compensation: bool = False
     dls_threshold: float = 1e-3
     dls_damping: float = 1e-2
+    reference_rates: bool = False
 
     def __post_init__(self):
         _validate_options(self, None)
@@ -209,6 +215,8 @@ def _validate_options(o: ControllerOptions, src) -> None:
         raise ConfigError(src, "controller.gravity_compensation", o.gravity_compensation, "expected true or false")
     object.__setattr__(o, "dls_threshold", check.number(src, "controller.dls_threshold", o.dls_threshold, positive=True))
     object.__setattr__(o, "dls_damping", check.number(src, "controller.dls_damping", o.dls_damping, positive=True))
+    if not isinstance(o.reference_rates, bool):
+        raise ConfigError(src, "controller.reference_rates", o.reference_rates, "expected true or false")
 
 
 

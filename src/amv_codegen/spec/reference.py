@@ -187,6 +187,10 @@ SECTIONS: dict[str, tuple[str, tuple[Key, ...]]] = {
             "CLIK damped least squares below this smallest singular value of J_gamma"),
         Key("dls_damping", "number", "1", _default(ControllerOptions, "dls_damping"), "> 0",
             "lambda_max of the damped least squares"),
+        Key("reference_rates", "boolean", "", _default(ControllerOptions, "reference_rates"), "true/false",
+            "beyond the paper: the derivative terms of eq. (12)-(15) act on d(gamma_r)/dt - d(gamma)/dt (the CLIK's "
+            "rate of the period) instead of the measured rate; tracks a moving reference far better, but with the "
+            "published x-y gains (kp kd = 70 rad per m/s) the tilt demand saturates"),
     )),
     "trajectory": ("A time-varying end-effector reference in place of the scenario's set point: eq. (10) with its "
                    "feed-forward `dx_ed`. Sampled at the control instants; before `start` (or the first row or "
