@@ -11,6 +11,7 @@
   with and without eq. (10)'s feed-forward ``dx_ed``; RMS and maximum EE position error over
   20-120 s, and the CLIK's own error ``x_ed - x_er`` (the references' EE pose), which isolates eq. (10)
   from the inner loops.  With ``--gains``, a second gain set (e.g. amv-tune's ``tuned_gains.toml``).
+  Also with ``[controller] reference_rates = true`` (beyond the paper).
 """
 
 from __future__ import annotations
@@ -81,17 +82,19 @@ def tracking(gain_sets: dict, log=print) -> list[dict]:
     rows = []
     for gname, gains in gain_sets.items():
         for kind, tr in trajectories().items():
-            for ff in (True, False):
-                r = sim.run(model=model, trajectory=replace(tr, feedforward=ff), gains=gains)
+            for ff, rr in ((True, False), (False, False), (True, True)):
+                r = sim.run(model=model, trajectory=replace(tr, feedforward=ff), gains=gains,
+                            options={"reference_rates": rr})
                 seg = r.summary()["tracking_segments"][-1]
                 mask = r.t >= 20.0
                 clik = _clik_error(model, r)[mask]
-                row = {"gains": gname, "trajectory": kind, "feedforward": ff, "status": r.status,
+                row = {"gains": gname, "trajectory": kind, "feedforward": ff, "reference_rates": rr, "status": r.status,
+                       "saturated_periods": r.summary()["saturated_periods"],
                        "ee_pos_err_rms_m": seg["ee_pos_err_rms_m"], "ee_pos_err_max_m": seg["ee_pos_err_max_m"],
                        "ee_euler_err_rms_rad": seg["ee_euler_err_rms_rad"],
                        "clik_pos_err_rms_m": float(np.sqrt(np.mean(clik ** 2))), "clik_pos_err_max_m": float(clik.max())}
                 rows.append(row)
-                log(f"  {gname} {kind} ff={ff}: EE RMS {row['ee_pos_err_rms_m']:.4f} m, max "
+                log(f"  {gname} {kind} ff={ff} rr={rr}: EE RMS {row['ee_pos_err_rms_m']:.4f} m, max "
                     f"{row['ee_pos_err_max_m']:.4f} m; CLIK RMS {row['clik_pos_err_rms_m']:.2e} m")
     return rows
 
@@ -109,15 +112,19 @@ def markdown(res: dict) -> str:
         "Tracking from t = 20 s to 120 s (the references start at 20 s, after the set-point approach; "
         "`python -m bench.trajectory`). *EE*: the end effector's error against the reference; "
         "*CLIK*: the error of eq. (10)'s own state, `p_ed - p_er` (the references' EE pose), which "
-        "the feed-forward drives to `de = -K e`.",
+        "the feed-forward drives to `de = -K e`. *reference rates*: `[controller] reference_rates = true` "
+        "(beyond the paper: the derivative terms of eq. (12)-(15) on the rate error); *saturated*: control "
+        "periods (of 120 001) in which a limit clipped (with the published x-y gains the tilt demand does).",
         "",
-        "| gains | trajectory | feed-forward | EE RMS (m) | EE max (m) | CLIK RMS (m) | CLIK max (m) |",
-        "|---|---|---|---|---|---|---|",
+        "| gains | trajectory | feed-forward | reference rates | EE RMS (m) | EE max (m) | CLIK RMS (m) | CLIK max (m) "
+        "| saturated |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for r in res["tracking"]:
         lines.append(f"| {r['gains']} | {r['trajectory']} | {'yes' if r['feedforward'] else 'no'} | "
+                     f"{'yes' if r.get('reference_rates') else 'no'} | "
                      f"{r['ee_pos_err_rms_m']:.4f} | {r['ee_pos_err_max_m']:.4f} | {r['clik_pos_err_rms_m']:.2e} | "
-                     f"{r['clik_pos_err_max_m']:.2e} |")
+                     f"{r['clik_pos_err_max_m']:.2e} | {r.get('saturated_periods', '')} |")
     return "\n".join(lines) + "\n"
 
 
