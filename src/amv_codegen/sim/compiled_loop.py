@@ -54,7 +54,8 @@ def prepare_run(loop, model, gains, scn, chi0, dchi0, *, limits=None, options=No
 
 
 def run_compiled(model, cfg: SimConfig, scn, tgt: Target, chi0: np.ndarray, dchi0: np.ndarray, *,
-                 progress=None, loop: CompiledLoop | None = None, reference=None, trajectory=None, events=()):
+                 progress=None, loop: CompiledLoop | None = None, rotors: bool = False, reference=None,
+                 trajectory=None, events=()):
     """The loop of :func:`amv_codegen.sim.core.run` in C; returns the same :class:`~amv_codegen.sim.result.Result`.
 
     Parameters
@@ -71,6 +72,8 @@ def run_compiled(model, cfg: SimConfig, scn, tgt: Target, chi0: np.ndarray, dchi
         ``progress(fraction)``; the run is then split into about 200 calls.
     loop : CompiledLoop, optional
         Default :func:`load_loop` of ``model``.
+    rotors : bool
+        Fly the rotor plant (``actuation="rotors"``, :attr:`CompiledLoop.has_rotor_plant` must hold).
     reference : tuple of numpy.ndarray, optional
         ``(x_ed, dx_ed)``, shape (N, 6) each: a trajectory sampled at the control instants; period
         ``k`` flies row ``k`` (the rollout_reference entry point) instead of ``tgt``.
@@ -80,6 +83,7 @@ def run_compiled(model, cfg: SimConfig, scn, tgt: Target, chi0: np.ndarray, dchi
         Payload events and the period each acts from: the rollout pauses before that period and
         continues with the parameters of the model carrying the new payload (controller and plant
         share them: the event must be ``known``).
+        Neither with ``rotors`` (the rotor rollout flies a set point).
 
     Returns
     -------
@@ -96,7 +100,16 @@ def run_compiled(model, cfg: SimConfig, scn, tgt: Target, chi0: np.ndarray, dchi
     t_start = time.perf_counter()
     params, config, sim, N = prepare_run(loop, model, cfg.gains, scn, chi0, dchi0, limits=cfg.limits,
                                          options=cfg.options)
-    if reference is None:
+    if rotors:
+        if reference is not None or events:
+            raise ValueError("the rotor rollout flies a set point without payload events")
+        target = pack_target(tgt)
+        rotor_sim = np.zeros(loop.rotor_count + 1)
+        rotor_log = loop.new_rotor_log(N)
+
+        def fly(rows):
+            return loop.rotor_rollout(params, config, target, sim, rotor_sim, log, rotor_log, rows)
+    elif reference is None:
         target = pack_target(tgt)
 
         def fly(rows):
@@ -153,8 +166,19 @@ def run_compiled(model, cfg: SimConfig, scn, tgt: Target, chi0: np.ndarray, dchi
     res = make_result(model, cfg, scn, tgt, logs={name: take(name) for name in log}, rows=rows, status=status,
                       divergence=divergence, final_state=controller_state(st), reference=reference,
                       trajectory=trajectory, events=tuple(ev for _, ev in events))
+    if rotors:
+        res.actuation = "rotors"
+        for name, a in rotor_log.items():
+            setattr(res, name, take_from(a, rows))
+        res.rotor_speed = model.rotors.speeds(res.rotor_thrust)
+        res.rotor_limits = (model.rotors.thrust_min.copy(), model.rotors.thrust_max.copy())
     res.wall_time = time.perf_counter() - t_start
     return res
+
+
+def take_from(a: np.ndarray, rows: int) -> np.ndarray:
+    """``a``'s first ``rows`` rows: the buffer itself when it is full, else a trimmed copy."""
+    return a if rows == a.shape[0] else a[:rows].copy()
 
 
 def warn_unavailable(model) -> None:

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import math
 import time
+import warnings
 from dataclasses import replace
 from pathlib import Path
 from typing import Callable, Mapping
@@ -34,6 +35,7 @@ from amv_codegen.spec.scenario import MAX_POSITION, check_pose_target
 from amv_codegen.spec.config import gains_from_dict
 from amv_codegen.spec.config import (ConfigError, ControllerOptions, Gains, Limits, Scenario, SimConfig, config_from_spec,
                                      limits_from_dict, load_config, load_gains, options_from_dict)
+from amv_codegen.laws.allocation import allocate
 from amv_codegen.laws.hierarchy import HierarchicalController, Target
 from amv_codegen.contract import layouts
 from amv_codegen.contract.constants import MAX_MEASURED_RATE, MAX_RUN_LOG_BYTES
@@ -49,6 +51,18 @@ __all__ = ["run"]
 
 #: controller status code -> name (contract/layouts.CTRL_STATUS), for the divergence message
 CTRL_STATUS_NAMES = {code: name for name, code, _ in layouts.CTRL_STATUS}
+
+
+def _rotor_logs(rotors, N: int) -> dict:
+    """Empty buffers of :data:`~amv_codegen.contract.layouts.ROTOR_LOG_FIELDS` filled by the loop (speeds follow)."""
+    sizes = {"nr": rotors.count}
+    out = {}
+    for f in layouts.ROTOR_LOG_FIELDS:
+        if f.name == "rotor_speed":
+            continue
+        cols = sizes.get(f.cols, f.cols)
+        out[f.name] = np.zeros((N,) if cols == 1 else (N, cols), dtype=layouts.LOG_DTYPES[f.ctype])
+    return out
 
 # --------------------------------------------------------------------------- inputs
 
@@ -223,6 +237,7 @@ def run(
     progress: Callable[[float], None] | None = None,
     backend: str = "c",
     controller_factory: Callable | None = None,
+    actuation: str | None = None,
 ) -> Result:
     """Simulate the closed loop of Figure 3 on a model.
 
@@ -274,6 +289,14 @@ def run(
         with the interface of :class:`~amv_codegen.laws.HierarchicalController`
         (``reset``, ``step``, ``state``), flown by the Python loop in its place,
         e.g. :class:`amv_codegen.runtime.firmware.FirmwareController`.  Needs ``backend="python"``.
+    actuation : {"rotors", "ideal"}, optional
+        What drives the plant.  ``"ideal"``: the controller's wrench command (the paper).
+        ``"rotors"``: the command allocated to the model's ``[[rotor]]`` thrusts
+        (:func:`amv_codegen.laws.allocation.allocate`), each a first-order lag towards its
+        command, clipped to its limits and integrated with the state by the same integrator;
+        the plant sees ``W f`` (docs/rotors.md).  Default: ``"rotors"`` when the model has
+        rotors, else ``"ideal"``.  The C rollout flies the rotors it was generated for; rotors
+        changed in memory run the Python loop (with a warning).
 
     Returns
     -------
@@ -318,11 +341,31 @@ def run(
         raise ConfigError(evs[0].source or "<arguments>", "event.known", False,
                           "an event the controller does not know (known = false) is flown by the Python loop: "
                           "use backend='python' (--backend python); the C rollout shares the plant's parameters")
+    nr = int(getattr(model, "rotor_count", 0))
+    if actuation is None:
+        actuation = "rotors" if nr else "ideal"
+    if actuation not in ("rotors", "ideal"):
+        raise ConfigError("<arguments>", "actuation", actuation, "expected 'rotors' or 'ideal'")
+    if actuation == "rotors" and not nr:
+        raise ConfigError("<arguments>", "actuation", actuation,
+                          f"model {model.name!r} has no [[rotor]] tables: use 'ideal'")
     if backend == "c":
         if compiled_loop.available(model):
-            return compiled_loop.run_compiled(model, cfg, scn, tgt, chi, dchi, progress=progress, reference=reference,
-                                              trajectory=traj, events=event_periods)
-        compiled_loop.warn_unavailable(model)
+            if actuation == "ideal":
+                return compiled_loop.run_compiled(model, cfg, scn, tgt, chi, dchi, progress=progress,
+                                                  reference=reference, trajectory=traj, events=event_periods)
+            loop = compiled_loop.load_loop(model)
+            if reference is not None or event_periods:  # the rotor rollout flies a set point only
+                warnings.warn("the C rotor rollout flies a constant target without payload events: using the "
+                              "Python loop for this trajectory or these events", RuntimeWarning, stacklevel=2)
+            elif loop.has_rotor_plant:
+                return compiled_loop.run_compiled(model, cfg, scn, tgt, chi, dchi, progress=progress, loop=loop,
+                                                  rotors=True)
+            warnings.warn(f"{model.directory}: the C rollout has no rotor plant for these rotors (rotors other "
+                          "than the generated ones, or derived before rotors existed): using the Python loop",
+                          RuntimeWarning, stacklevel=2)
+        else:
+            compiled_loop.warn_unavailable(model)
     factory = controller_factory or HierarchicalController
     ctrl = factory(model, cfg.gains, dt=scn.control_period, limits=cfg.limits, options=cfg.options)
     ctrl.reset(chi)
@@ -351,6 +394,15 @@ def run(
             logs[f.name] = np.zeros((N,) if cols == 1 else (N, cols), dtype=layouts.LOG_DTYPES[f.ctype])
             per_period.append((logs[f.name], f.python))
     cmd_log = np.empty((N, model.actuator.n_commands(n)))
+    rotors = model.rotors if actuation == "rotors" else None
+    if rotors is not None:
+        rlog = _rotor_logs(rotors, N)
+        tau_m = rotors.time_constant
+        lagged = tau_m > 0.0
+        inv_tau = np.where(lagged, 1.0 / np.where(lagged, tau_m, 1.0), 0.0)
+        f_lo, f_hi = rotors.thrust_min, rotors.thrust_max
+        f_rot = None  # set from the first period's allocation: the motors start at their commanded thrust
+        rgf = model.rotor_generalized_force
 
     status, divergence = "ok", None
     rows = N
@@ -360,6 +412,8 @@ def run(
             ev = pending.pop(0)[1]
             plant = model.with_payload(ev.payload_mass, ev.payload_com)
             fd, im = plant.forward_dynamics, plant.input_matrix
+            if rotors is not None:
+                rgf = plant.rotor_generalized_force
             if ev.known:
                 st = ctrl.state
                 ctrl = factory(plant, cfg.gains, dt=scn.control_period, limits=cfg.limits, options=cfg.options)
@@ -373,6 +427,15 @@ def run(
             buf[k] = row(chi, dchi, out, st)
         c = out.commands
         cmd_log[k] = c
+        if rotors is not None:
+            alloc = allocate(rotors, c[:4])
+            if f_rot is None:
+                f_rot = alloc.thrust.copy()
+            f_rot = np.where(lagged, f_rot, alloc.thrust)  # no lag: the thrust is its command
+            rlog["rotor_thrust"][k] = f_rot
+            rlog["rotor_thrust_cmd"][k] = alloc.thrust
+            rlog["rotor_saturation"][k] = alloc.saturated
+            rlog["achieved_wrench"][k] = rotors.wrench_matrix @ f_rot
         if out.status:  # as the C rollout (stop input_refused): the row holds the safe command
             status, rows = "diverged", k + 1
             divergence = (f"t = {t_log[k]:.4f} s: the controller refused its input "
@@ -387,14 +450,28 @@ def run(
             divergence = f"t = {t_log[k]:.4f} s: non-finite control command"
             break
 
-        def accel(x, v, c=c, fd=fd, im=im):
-            return fd(x, v, im(x) @ c)
+        if rotors is None:
+            def accel(x, v, c=c, fd=fd, im=im):
+                return fd(x, v, im(x) @ c)
 
-        # The controller already solved ddchi at this state under these commands
-        # (the kdd loop): it is the first stage of the first step.
-        chi, dchi = step_fn(accel, (chi, dchi), h=h, a0=out.ddchi if ctrl_knows_plant else None)
-        for _ in range(every - 1):
-            chi, dchi = step_fn(accel, (chi, dchi), h=h)
+            # The controller already solved ddchi at this state under these commands
+            # (the kdd loop): it is the first stage of the first step.
+            chi, dchi = step_fn(accel, (chi, dchi), h=h, a0=out.ddchi if ctrl_knows_plant else None)
+            for _ in range(every - 1):
+                chi, dchi = step_fn(accel, (chi, dchi), h=h)
+        else:
+            # The rotor thrusts ride in the integrator's rate vector (their integral, unused, in the
+            # position vector), so every registered integrator advances them with the body, stage by stage.
+            fc, tj, nq = alloc.thrust, c[4:], 6 + n
+
+            def accel(x, v, fc=fc, tj=tj, fd=fd, rgf=rgf):
+                f = v[nq:]
+                return np.concatenate((fd(x[:nq], v[:nq], rgf(x[:nq], f, tj)), (fc - f) * inv_tau))
+
+            for _ in range(every):
+                X, V = step_fn(accel, (np.concatenate((chi, np.zeros(nr))), np.concatenate((dchi, f_rot))), h=h)
+                chi, dchi = X[:nq], V[:nq]
+                f_rot = np.minimum(np.maximum(V[nq:], f_lo), f_hi)
         why = check_state(chi, dchi, names)
         if why is not None:
             status, rows = "diverged", k + 1
@@ -416,6 +493,12 @@ def run(
     res = make_result(model, cfg, scn, tgt, logs=logs, rows=rows, status=status, divergence=divergence,
                       final_state=ctrl.state.copy(), reference=reference, trajectory=traj,
                       events=tuple(ev for _, ev in event_periods))
+    if rotors is not None:
+        res.actuation = "rotors"
+        for name, a in rlog.items():
+            setattr(res, name, a[:rows].copy())
+        res.rotor_speed = rotors.speeds(res.rotor_thrust)
+        res.rotor_limits = (rotors.thrust_min.copy(), rotors.thrust_max.copy())
     res.wall_time = time.perf_counter() - t_start
     return res
 

@@ -161,6 +161,10 @@ def log_arrays(result) -> dict[str, np.ndarray]:
             elif arr.ndim != 2:
                 raise ValueError(f"result.{name} must be 1-D or 2-D, got shape {arr.shape}")
         out[name] = arr
+    for f in layouts.ROTOR_LOG_FIELDS:  # runs flown on rotors; not in log.csv (its columns are LOG_ARRAYS')
+        value = getattr(result, f.name, None)
+        if value is not None:
+            out[f.name] = np.asarray(value, dtype=np.float64 if f.ctype == "double" else np.int64)
     n = out["t"].shape[0]
     for name, arr in out.items():
         if arr.shape[0] != n:
@@ -656,9 +660,10 @@ def write_run(result, out_dir: str | Path, *, figures: bool = False, csv: bool =
     if figures:
         from amv_codegen.sim import plots
 
-        makers.update((name, lambda p, make=make: make(result, p)) for name, make in plots.FIGURE_MAKERS.items())
+        fig_makers = plots.figure_makers(result)
+        makers.update((name, lambda p, make=make: make(result, p)) for name, make in fig_makers.items())
         if _can_fork():  # all figures but the last drawn by children, while this process writes the rest
-            forked = list(plots.FIGURE_FILES[:-1])
+            forked = list(fig_makers)[:-1]
     with RunDirectory(out_dir, makers) as run_dir:
         children: dict[str, int] = {}
         try:
