@@ -361,9 +361,10 @@ def run(
             elif loop.has_rotor_plant:
                 return compiled_loop.run_compiled(model, cfg, scn, tgt, chi, dchi, progress=progress, loop=loop,
                                                   rotors=True)
-            warnings.warn(f"{model.directory}: the C rollout has no rotor plant for these rotors (rotors other "
-                          "than the generated ones, or derived before rotors existed): using the Python loop",
-                          RuntimeWarning, stacklevel=2)
+            else:
+                warnings.warn(f"{model.directory}: the C rollout has no rotor plant for these rotors (rotors other "
+                              "than the generated ones, or derived before rotors existed): using the Python loop",
+                              RuntimeWarning, stacklevel=2)
         else:
             compiled_loop.warn_unavailable(model)
     factory = controller_factory or HierarchicalController
