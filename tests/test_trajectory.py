@@ -393,3 +393,13 @@ def test_reference_rates_off_is_the_default_and_changes_nothing(model):
     assert np.abs(a.chi - c.chi).max() > 1e-3
     with pytest.raises(ConfigError, match="true or false"):
         run(model=model, duration=1.0, options={"reference_rates": "yes"})
+
+
+def test_run_batch_refuses_a_trajectory_scenario_instead_of_flying_its_set_point(model, tmp_path):
+    from amv_codegen.sim import run_batch
+
+    f = tmp_path / "circle.toml"
+    f.write_text(f'[scenario]\nduration = 1.0\n[trajectory]\nkind = "circle"\ncenter = {list(CENTER)}\n')
+    with pytest.raises(ConfigError, match="run_batch flies set points") as info:
+        run_batch(scenarios=[f, f], model=model)
+    assert info.value.path == str(f)

@@ -339,6 +339,10 @@ def run_batch(
                 cfg = _resolve_config(m_i, scenario, kw.get("gains"), kw.get("limits"), kw.get("options"))
                 scn = _override(cfg.scenario, duration=kw.get("duration"), dt=kw.get("dt"), integrator=kw.get("integrator"))
                 src = cfg.source if cfg.source is not None else "<arguments>"
+                if cfg.trajectory is not None or cfg.events:  # not silently flown as a set point
+                    raise ConfigError(src, "trajectory" if cfg.trajectory is not None else "event",
+                                      cfg.trajectory.kind if cfg.trajectory is not None else len(cfg.events),
+                                      "run_batch flies set points: run a [trajectory] or [[event]] scenario with sim.run")
                 chi0, dchi0 = _initial_state(scn, n, src)
                 _check_per_joint(cfg, n, src)
                 resolved[key] = (scn, *compiled_loop.prepare_run(loop, m_i, cfg.gains, scn, chi0, dchi0, limits=cfg.limits,
