@@ -213,7 +213,10 @@ def load_config(path: str | Path, *, base: SimConfig | None = None) -> SimConfig
     ConfigError
     """
     data = _read_toml(path)
-    if data and not any(isinstance(v, dict) for v in data.values()) and not any(k in data for k in _MODEL_SECTIONS):
+    def is_table(v):  # a table, or an array of tables ([[event]])
+        return isinstance(v, dict) or (isinstance(v, list) and bool(v) and all(isinstance(x, dict) for x in v))
+
+    if data and not any(is_table(v) for v in data.values()) and not any(k in data for k in _MODEL_SECTIONS):
         data = {"scenario": data}
     cfg = config_from_dict(data, source=path, base=base)
     if "scenario" in data and "name" not in data["scenario"]:
