@@ -362,7 +362,7 @@ def test_the_bundled_pick_and_place_grasps_and_releases_within_a_centimetre(mode
         np.testing.assert_array_equal(r.reference[k, :3], place)
         assert np.linalg.norm(r.ee_pos_err[k]) < 0.01
     assert np.linalg.norm(r.ee_pos_err[-1]) < 0.01
-    assert r.summary()["saturated_periods"] == 0
+    assert r.summary()["saturated_periods"] == 0 and r.converged()
 
 
 # --------------------------------------------------------------------------- reference rates (beyond the paper)
