@@ -403,3 +403,18 @@ def test_run_batch_refuses_a_trajectory_scenario_instead_of_flying_its_set_point
     with pytest.raises(ConfigError, match="run_batch flies set points") as info:
         run_batch(scenarios=[f, f], model=model)
     assert info.value.path == str(f)
+
+
+def test_stability_closed_loop_honours_reference_rates(model):
+    """The CasADi closed loop of analysis.stability takes one period as the simulator does, with the option."""
+    from amv_codegen.analysis.stability import ClosedLoopCasadi
+    from amv_codegen.laws.hierarchy import Target
+    from amv_codegen.spec.limits import ControllerOptions
+
+    cl = ClosedLoopCasadi(model, target=Target(CENTER), options=ControllerOptions(reference_rates=True))
+    r = run(model=model, duration=0.002, options={"reference_rates": True}, limits={"thrust": False, "tilt": False},
+            backend="python")
+    x0 = np.concatenate((r.chi[0], r.dchi[0], r.gamma_r[0], np.zeros(4)))
+    x1 = np.asarray(cl.step(x0)).ravel()
+    np.testing.assert_allclose(x1[:16], np.concatenate((r.chi[1], r.dchi[1])), rtol=0, atol=1e-12)
+    np.testing.assert_allclose(x1[16:22], r.gamma_r[1], rtol=0, atol=1e-12)

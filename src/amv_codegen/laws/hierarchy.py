@@ -294,7 +294,7 @@ def law_terms(chi, dchi, gamma_r, errors, integrals, *, gains, joint, m_total, g
     LawTerms
     """
     if reference_rate is not None:
-        r, nj = reference_rate, len(gamma_r) - 4
+        r, nj = reference_rate, len(joint[0])  # len() of the per-joint gains: gamma_r may be a CasADi column
         dchi = [dchi[0] - r[0], dchi[1] - r[1], dchi[2] - r[2], dchi[3] - r[3], dchi[4], dchi[5]] \
             + [dchi[6 + i] - r[4 + i] for i in range(nj)]
     e_h, ez, e_yaw = errors
