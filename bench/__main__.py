@@ -170,6 +170,9 @@ def main(argv=None) -> int:
         md += [sweep_bench.TITLE, "", sweep_md.read_text(), ""]
     if mujoco_res is not None:
         md += ["## Same-run comparison with MuJoCo (120 s at 1 ms)", "", mujoco_compare.markdown(mujoco_res), ""]
+    trajectory_md = RESULTS / "trajectory.md"
+    if trajectory_md.exists():  # refreshed by `python -m bench.trajectory`
+        md += ["## Trajectory tracking (issue 15), from `python -m bench.trajectory`", "", trajectory_md.read_text(), ""]
     urdf_md = RESULTS / "urdf_arm.md"
     if urdf_md.exists():  # three 7-joint derivations, ~1 min: refreshed by `python -m bench.urdf_arm`
         md += ["## Derive from URDF: a 7-joint arm, from `python -m bench.urdf_arm`", "", urdf_md.read_text(), ""]

@@ -13,6 +13,8 @@ from amv_codegen.spec.gains import GAIN_LAYOUT
 from amv_codegen.spec.limits import ControllerOptions, Limits
 from amv_codegen.spec.reference import SECTIONS, markdown
 from amv_codegen.spec.scenario import Scenario
+from amv_codegen.spec import trajectory
+from amv_codegen.spec.events import PayloadEvent
 
 DOC = Path(__file__).resolve().parents[1] / "docs" / "model-file.md"
 
@@ -42,6 +44,8 @@ def test_the_reference_lists_exactly_the_accepted_keys():
     assert _keys("drag") == {f.name for f in fields(Drag)}
     assert _keys("sensing") == {f.name for f in fields(Sensing)}
     assert _keys("fault") == {f.name for f in fields(Fault)}
+    assert _keys("trajectory") == {k for keys in trajectory._KEYS.values() for k in keys}
+    assert _keys("event") == {f.name for f in fields(PayloadEvent)} - {"source"}
     from derive import urdf
 
     assert _keys("(URDF references)") == set(model_spec.URDF_KEYS) - {"arm"} | {f"arm.{k}" for k in urdf._ARM_KEYS} | {

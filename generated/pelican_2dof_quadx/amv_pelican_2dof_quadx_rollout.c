@@ -393,15 +393,20 @@ static int amv_pelican_2dof_quadx_period_plant(const amv_pelican_2dof_quadx_para
     return 0;
 }
 
-int amv_pelican_2dof_quadx_rollout_conditions(const amv_pelican_2dof_quadx_params* p, const amv_pelican_2dof_quadx_rollout_config* cfg, const amv_pelican_2dof_quadx_target* t,
-                              amv_pelican_2dof_quadx_sim* s, long max_rows, const amv_pelican_2dof_quadx_log* log, const amv_pelican_2dof_quadx_conditions* e)
+/* The loop of every rollout entry point: the target of period k is t (a set point), or, with ref,
+ * row k of ref (ref_rows rows of AMV_PELICAN_2DOF_QUADX_REFERENCE_SIZE: x_ed, dx_ed, with the rate); e: the
+ * conditions (wind, drag, sensing, faults) or NULL. */
+static int amv_pelican_2dof_quadx_rollout_run(const amv_pelican_2dof_quadx_params* p, const amv_pelican_2dof_quadx_rollout_config* cfg, const amv_pelican_2dof_quadx_target* t,
+                              const double* ref, long ref_rows, amv_pelican_2dof_quadx_sim* s, long max_rows, const amv_pelican_2dof_quadx_log* log,
+                              const amv_pelican_2dof_quadx_conditions* e)
 {
     const int method = (int)cfg->integrator;
     const double h = cfg->dt;
     const double Tc = (double)cfg->control_every * cfg->dt;
     long rows;
     double sc[AMV_PELICAN_2DOF_QUADX_NSC]; /* sin/cos of the current state's angles, carried from the check to the next period */
-    if (!p || !cfg || !t || !s || !log || max_rows < 0 || cfg->n_periods < 1 || cfg->control_every < 1 ||
+    amv_pelican_2dof_quadx_target tr; /* period k's row of ref */
+    if (!p || !cfg || (!t && !ref) || !s || !log || max_rows < 0 || cfg->n_periods < 1 || cfg->control_every < 1 ||
         !(h > 0.0) || method < AMV_PELICAN_2DOF_QUADX_RK4 || method > AMV_PELICAN_2DOF_QUADX_SEMI_IMPLICIT_EULER || s->k < 0) {
         return AMV_PELICAN_2DOF_QUADX_STOP_BAD_ARGUMENT;
     }
@@ -416,6 +421,17 @@ int amv_pelican_2dof_quadx_rollout_conditions(const amv_pelican_2dof_quadx_param
         int i, why;
         if (k >= cfg->n_periods) return AMV_PELICAN_2DOF_QUADX_STOP_DONE;
         if (k >= log->capacity) return AMV_PELICAN_2DOF_QUADX_STOP_BAD_ARGUMENT;
+        if (ref) {
+            const double* row;
+            if (k >= ref_rows) return AMV_PELICAN_2DOF_QUADX_STOP_BAD_ARGUMENT;
+            row = ref + k * AMV_PELICAN_2DOF_QUADX_REFERENCE_SIZE;
+            for (i = 0; i < 6; ++i) {
+                tr.x_ed[i] = row[AMV_PELICAN_2DOF_QUADX_REFERENCE_X_ED + i];
+                tr.dx_ed[i] = row[AMV_PELICAN_2DOF_QUADX_REFERENCE_DX_ED + i];
+            }
+            tr.has_rate = 1;
+            t = &tr;
+        }
         if (!e) {
             for (i = 0; i < AMV_PELICAN_2DOF_QUADX_NQ; ++i) {
                 m.chi[i] = s->chi[i];
@@ -460,12 +476,29 @@ int amv_pelican_2dof_quadx_rollout_conditions(const amv_pelican_2dof_quadx_param
 int amv_pelican_2dof_quadx_rollout(const amv_pelican_2dof_quadx_params* p, const amv_pelican_2dof_quadx_rollout_config* cfg, const amv_pelican_2dof_quadx_target* t, amv_pelican_2dof_quadx_sim* s,
                    long max_rows, const amv_pelican_2dof_quadx_log* log)
 {
-    return amv_pelican_2dof_quadx_rollout_conditions(p, cfg, t, s, max_rows, log, 0);
+    if (!t) return AMV_PELICAN_2DOF_QUADX_STOP_BAD_ARGUMENT;
+    return amv_pelican_2dof_quadx_rollout_run(p, cfg, t, 0, 0, s, max_rows, log, 0);
 }
 
-int amv_pelican_2dof_quadx_rollout_conditions_packed(const double* params, long n_params, const double* config, const double* target,
-                                     double* sim, long max_rows, void* const* log, long log_capacity,
-                                     const double* scalars, const double* const* arrays)
+int amv_pelican_2dof_quadx_rollout_conditions(const amv_pelican_2dof_quadx_params* p, const amv_pelican_2dof_quadx_rollout_config* cfg, const amv_pelican_2dof_quadx_target* t,
+                              amv_pelican_2dof_quadx_sim* s, long max_rows, const amv_pelican_2dof_quadx_log* log, const amv_pelican_2dof_quadx_conditions* e)
+{
+    if (!t) return AMV_PELICAN_2DOF_QUADX_STOP_BAD_ARGUMENT;
+    return amv_pelican_2dof_quadx_rollout_run(p, cfg, t, 0, 0, s, max_rows, log, e);
+}
+
+int amv_pelican_2dof_quadx_rollout_reference(const amv_pelican_2dof_quadx_params* p, const amv_pelican_2dof_quadx_rollout_config* cfg, const double* ref, long ref_rows,
+                             amv_pelican_2dof_quadx_sim* s, long max_rows, const amv_pelican_2dof_quadx_log* log)
+{
+    if (!ref || ref_rows < 0) return AMV_PELICAN_2DOF_QUADX_STOP_BAD_ARGUMENT;
+    return amv_pelican_2dof_quadx_rollout_run(p, cfg, 0, ref, ref_rows, s, max_rows, log, 0);
+}
+
+/* The unpacking of the packed entry points; ref = NULL: the set point of target; scalars and
+ * arrays = NULL: no conditions. */
+static int amv_pelican_2dof_quadx_rollout_packed_run(const double* params, long n_params, const double* config, const double* target,
+                                     const double* ref, long ref_rows, double* sim, long max_rows, void* const* log,
+                                     long log_capacity, const double* scalars, const double* const* arrays)
 {
     amv_pelican_2dof_quadx_params p;
     amv_pelican_2dof_quadx_rollout_config cfg;
@@ -474,10 +507,11 @@ int amv_pelican_2dof_quadx_rollout_conditions_packed(const double* params, long 
     amv_pelican_2dof_quadx_log lg;
     amv_pelican_2dof_quadx_conditions e;
     int rc, i;
-    if (!params || !config || !target || !sim || !log) return AMV_PELICAN_2DOF_QUADX_STOP_BAD_ARGUMENT;
+    if (!params || !config || (!target && !ref) || !sim || !log) return AMV_PELICAN_2DOF_QUADX_STOP_BAD_ARGUMENT;
+    if (ref && ref_rows < 0) return AMV_PELICAN_2DOF_QUADX_STOP_BAD_ARGUMENT;
     if (amv_pelican_2dof_quadx_params_unpack(&p, params, n_params)) return AMV_PELICAN_2DOF_QUADX_STOP_BAD_ARGUMENT;
     amv_pelican_2dof_quadx_rollout_config_unpack(&cfg, config);
-    amv_pelican_2dof_quadx_target_unpack(&t, target);
+    if (target) amv_pelican_2dof_quadx_target_unpack(&t, target);
     amv_pelican_2dof_quadx_sim_unpack(&s, sim);
     lg.t = (double*)log[AMV_PELICAN_2DOF_QUADX_LOG_T];
     lg.chi = (double*)log[AMV_PELICAN_2DOF_QUADX_LOG_CHI];
@@ -508,9 +542,9 @@ int amv_pelican_2dof_quadx_rollout_conditions_packed(const double* params, long 
         e.history = (double*)arrays[3];
         e.joint_torque_max = arrays[4];
         e.joint_locked = arrays[5];
-        rc = amv_pelican_2dof_quadx_rollout_conditions(&p, &cfg, &t, &s, max_rows, &lg, &e);
+        rc = amv_pelican_2dof_quadx_rollout_run(&p, &cfg, ref ? 0 : &t, ref, ref_rows, &s, max_rows, &lg, &e);
     } else {
-        rc = amv_pelican_2dof_quadx_rollout(&p, &cfg, &t, &s, max_rows, &lg);
+        rc = amv_pelican_2dof_quadx_rollout_run(&p, &cfg, ref ? 0 : &t, ref, ref_rows, &s, max_rows, &lg, 0);
     }
     amv_pelican_2dof_quadx_sim_pack(&s, sim);
     return rc;
@@ -519,7 +553,24 @@ int amv_pelican_2dof_quadx_rollout_conditions_packed(const double* params, long 
 int amv_pelican_2dof_quadx_rollout_packed(const double* params, long n_params, const double* config, const double* target,
                           double* sim, long max_rows, void* const* log, long log_capacity)
 {
-    return amv_pelican_2dof_quadx_rollout_conditions_packed(params, n_params, config, target, sim, max_rows, log, log_capacity, 0, 0);
+    if (!target) return AMV_PELICAN_2DOF_QUADX_STOP_BAD_ARGUMENT;
+    return amv_pelican_2dof_quadx_rollout_packed_run(params, n_params, config, target, 0, 0, sim, max_rows, log, log_capacity, 0, 0);
+}
+
+int amv_pelican_2dof_quadx_rollout_conditions_packed(const double* params, long n_params, const double* config, const double* target,
+                                     double* sim, long max_rows, void* const* log, long log_capacity,
+                                     const double* scalars, const double* const* arrays)
+{
+    if (!target) return AMV_PELICAN_2DOF_QUADX_STOP_BAD_ARGUMENT;
+    return amv_pelican_2dof_quadx_rollout_packed_run(params, n_params, config, target, 0, 0, sim, max_rows, log, log_capacity,
+                                     scalars, arrays);
+}
+
+int amv_pelican_2dof_quadx_rollout_reference_packed(const double* params, long n_params, const double* config, const double* ref,
+                                    long ref_rows, double* sim, long max_rows, void* const* log, long log_capacity)
+{
+    if (!ref) return AMV_PELICAN_2DOF_QUADX_STOP_BAD_ARGUMENT;
+    return amv_pelican_2dof_quadx_rollout_packed_run(params, n_params, config, 0, ref, ref_rows, sim, max_rows, log, log_capacity, 0, 0);
 }
 
 /* ------------------------------------------------------------------ rotor plant (docs/rotors.md) */

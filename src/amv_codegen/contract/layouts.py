@@ -44,6 +44,8 @@ __all__ = [
     "ctrl_state_layout",
     "sim_state_layout",
     "target_layout",
+    "reference_layout",
+    "REFERENCE_FIELDS",
     "output_layout",
     "rollout_config_layout",
     "LOG_FIELDS",
@@ -201,6 +203,8 @@ PARAMS_FIELDS = (
     Field("dls_threshold", 1, "real", "1 (singular value of J_gamma)",
           "epsilon: damped least squares when the smallest singular value of J_gamma is below it"),
     Field("dls_damping", 1, "real", "1", "lambda_max: lambda^2 = lambda_max^2 (1 - (s_min / epsilon)^2)"),
+    Field("reference_rates", 1, "flag", "0/1",
+          "derivative terms of eq. (12)-(15) on the rate error d(gamma_r)/dt - d(gamma)/dt (beyond the paper)"),
     Field("has_limits", 1, "flag", "0/1", "any limit on: use the active-set loop solve (else the plain one)"),
     Field("cmd_lo", "nu", "real", "N, N m (B), N m",
           "lower bounds of [thrust, tau_x, tau_y, tau_z, tau_1..n]; -inf = none"),
@@ -240,6 +244,10 @@ TARGET_FIELDS = (
     Field("dx_ed", 6, "real", "m/s, rad/s", "its rate [dp_ed; dphi_ed] (used only if has_rate)"),
     Field("has_rate", 1, "flag", "0/1", "add dx_ed in eq. (10) (0: a set point)"),
 )
+
+#: One row of a time-varying reference (the rollout_reference entry point reads row k at period k):
+#: the target's pose and rate, always with the rate (a trajectory's hold is a zero rate).
+REFERENCE_FIELDS = TARGET_FIELDS[:2]
 
 #: What one control period computed (C struct ``amv_<model>_command``).
 OUTPUT_FIELDS = (
@@ -504,6 +512,11 @@ def sim_state_layout(n_joints: int) -> Layout:
 def target_layout() -> Layout:
     """Layout of the desired EE pose."""
     return Layout("target", list(TARGET_FIELDS), symbolic_sizes(0))
+
+
+def reference_layout() -> Layout:
+    """Layout of one row of a reference array: ``x_ed[6], dx_ed[6]`` (:data:`REFERENCE_FIELDS`)."""
+    return Layout("reference", list(REFERENCE_FIELDS), symbolic_sizes(0))
 
 
 def output_layout(n_joints: int) -> Layout:

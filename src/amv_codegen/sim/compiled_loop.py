@@ -23,6 +23,7 @@ from amv_codegen.runtime.loop import (
     controller_state,
     load_loop,
     pack_params,
+    pack_reference,
     pack_rollout_config,
     pack_target,
 )
@@ -53,7 +54,8 @@ def prepare_run(loop, model, gains, scn, chi0, dchi0, *, limits=None, options=No
 
 
 def run_compiled(model, cfg: SimConfig, scn, tgt: Target, chi0: np.ndarray, dchi0: np.ndarray, *,
-                 progress=None, loop: CompiledLoop | None = None, rotors: bool = False, conditions=None):
+                 progress=None, loop: CompiledLoop | None = None, rotors: bool = False, conditions=None,
+                 reference=None, trajectory=None, events=()):
     """The loop of :func:`amv_codegen.sim.core.run` in C; returns the same :class:`~amv_codegen.sim.result.Result`.
 
     Parameters
@@ -75,6 +77,16 @@ def run_compiled(model, cfg: SimConfig, scn, tgt: Target, chi0: np.ndarray, dchi
     conditions : PreparedConditions, optional
         The run's wind, drag, sensing and fault arrays (:func:`amv_codegen.sim.conditions.prepare`);
         None flies the ideal loop (``rollout_packed``).  Not with ``rotors``.
+    reference : tuple of numpy.ndarray, optional
+        ``(x_ed, dx_ed)``, shape (N, 6) each: a trajectory sampled at the control instants; period
+        ``k`` flies row ``k`` (the rollout_reference entry point) instead of ``tgt``.
+    trajectory : Trajectory, optional
+        Its specification, recorded in the result.
+    events : sequence of (int, PayloadEvent)
+        Payload events and the period each acts from: the rollout pauses before that period and
+        continues with the parameters of the model carrying the new payload (controller and plant
+        share them: the event must be ``known``).
+        Neither with ``rotors`` (the rotor rollout flies a set point).
 
     Returns
     -------
@@ -91,30 +103,50 @@ def run_compiled(model, cfg: SimConfig, scn, tgt: Target, chi0: np.ndarray, dchi
     t_start = time.perf_counter()
     params, config, sim, N = prepare_run(loop, model, cfg.gains, scn, chi0, dchi0, limits=cfg.limits,
                                          options=cfg.options)
-    target = pack_target(tgt)
-    log = loop.new_log(N)
-    k_off = loop.sim_layout.offsets["k"]
     # the conditions' arrays (and the delay's ring buffer) live across the calls of a split run
     cond = conditions.c_arguments(loop.nq) if conditions is not None else None
     if rotors:
-        if cond is not None:
-            raise ValueError("real conditions do not reach the rotor plant yet")
+        if reference is not None or events or cond is not None:
+            raise ValueError("the rotor rollout flies a set point without payload events or real conditions")
+        target = pack_target(tgt)
         rotor_sim = np.zeros(loop.rotor_count + 1)
         rotor_log = loop.new_rotor_log(N)
 
-        def call(rows):
+        def fly(rows):
             return loop.rotor_rollout(params, config, target, sim, rotor_sim, log, rotor_log, rows)
-    else:
-        def call(rows):
+    elif reference is None:
+        target = pack_target(tgt)
+
+        def fly(rows):
             return loop.rollout(params, config, target, sim, log, rows, conditions=cond)
-    if progress is None:
-        reason = call(N)
     else:
-        chunk = max(1, N // 200)
-        reason = "paused"
-        while reason == "paused":
-            progress(int(sim[k_off]) / N)
-            reason = call(chunk)
+        if cond is not None:
+            raise ValueError("a trajectory under real conditions is not in the compiled loop yet")
+        ref = pack_reference(*reference)
+
+        def fly(rows):
+            return loop.rollout_reference(params, config, ref, sim, log, rows)
+    log = loop.new_log(N)
+    k_off = loop.sim_layout.offsets["k"]
+    # the periods between payload events, each flown with its payload's parameters
+    stages = [(N, None)]
+    for k_ev, ev in reversed(list(events)):
+        if not ev.known:
+            raise ValueError("an event unknown to the controller cannot be flown by the compiled loop")
+        stages.insert(0, (k_ev, None))
+        stages[1] = (stages[1][0], ev)
+    chunk = N if progress is None else max(1, N // 200)
+    reason = "paused"
+    for k_end, ev in stages:
+        if ev is not None:
+            pm = model.with_payload(ev.payload_mass, ev.payload_com)
+            params[:] = pack_params(pm, cfg.gains, dt=scn.control_period, limits=cfg.limits, options=cfg.options)
+        while reason == "paused" and int(sim[k_off]) < k_end:
+            if progress is not None:
+                progress(int(sim[k_off]) / N)
+            reason = fly(min(chunk, k_end - int(sim[k_off])))
+        if reason != "paused":
+            break
     if reason in ("numerical_error", "bad_argument") or reason.startswith("unknown"):
         raise RuntimeError(f"the compiled closed loop stopped: {reason}")
     rows = int(sim[k_off])
@@ -139,7 +171,8 @@ def run_compiled(model, cfg: SimConfig, scn, tgt: Target, chi0: np.ndarray, dchi
     if progress is not None:
         progress(1.0)
     res = make_result(model, cfg, scn, tgt, logs={name: take(name) for name in log}, rows=rows, status=status,
-                      divergence=divergence, final_state=controller_state(st))
+                      divergence=divergence, final_state=controller_state(st), reference=reference,
+                      trajectory=trajectory, events=tuple(ev for _, ev in events))
     if rotors:
         res.actuation = "rotors"
         for name, a in rotor_log.items():

@@ -31,7 +31,7 @@ from typing import Callable, Mapping
 
 import numpy as np
 
-from amv_codegen.spec.scenario import check_pose_target
+from amv_codegen.spec.scenario import MAX_POSITION, check_pose_target
 from amv_codegen.spec.config import gains_from_dict
 from amv_codegen.spec.config import (ConfigError, ControllerOptions, Gains, Limits, Scenario, SimConfig, config_from_spec,
                                      limits_from_dict, load_config, load_gains, options_from_dict)
@@ -40,6 +40,8 @@ from amv_codegen.laws.hierarchy import HierarchicalController, Target
 from amv_codegen.contract import layouts
 from amv_codegen.contract.constants import MAX_MEASURED_RATE, MAX_RUN_LOG_BYTES
 from amv_codegen.spec.integrators import get_integrator
+from amv_codegen.spec.events import PayloadEvent, events_from_list
+from amv_codegen.spec.trajectory import Trajectory, load_trajectory, trajectory_from_dict
 from amv_codegen.runtime.model import load_model
 from amv_codegen.sim import compiled_loop
 from amv_codegen.sim.conditions import PlantConditions, prepare
@@ -162,9 +164,58 @@ def _initial_state(scn: Scenario, n: int, src):
     return chi0, dchi0
 
 
-def _check_log_size(scn: Scenario, n: int, src) -> None:
-    """Refuse, before allocating, a run whose full-rate log exceeds :data:`~amv_codegen.contract.constants.MAX_RUN_LOG_BYTES`."""
-    row = layouts.log_row_bytes(n)
+def _trajectory(trajectory, cfg: SimConfig) -> Trajectory | None:
+    """The run's trajectory: ``trajectory`` (a Trajectory, a ``[trajectory]`` mapping, or a CSV/TOML path) or the config's."""
+    if trajectory is None:
+        return cfg.trajectory
+    if isinstance(trajectory, Trajectory):
+        return trajectory
+    if isinstance(trajectory, Mapping):
+        return trajectory_from_dict(trajectory, source="<arguments>")
+    if isinstance(trajectory, (str, Path)):
+        return load_trajectory(trajectory)
+    raise ConfigError("<arguments>", "trajectory", trajectory,
+                      "expected a Trajectory, a mapping of the [trajectory] table, or a CSV or TOML file path")
+
+
+def _event_periods(events, scn: Scenario) -> list[tuple[int, PayloadEvent]]:
+    """``(k, event)``: the first control period ``k`` with ``k Tc >= t`` of each event within the run."""
+    out = []
+    for ev in events:
+        k = int(math.ceil(ev.t / scn.control_period - 1e-9))
+        if k < scn.n_periods:
+            out.append((max(k, 0), ev))
+    for (k1, a), (k2, b) in zip(out, out[1:]):
+        if k1 == k2:
+            raise ConfigError(b.source or "<arguments>", "event.t", b.t,
+                              f"in the same control period as the event at t = {a.t:g} s")
+    return out
+
+
+def _reference(traj: Trajectory, scn: Scenario) -> tuple[np.ndarray, np.ndarray]:
+    """``(x_ed, dx_ed)`` at the control instants ``k Tc``, shape (N, 6) each, checked like a target."""
+    x, dx = traj.sample(np.arange(scn.n_periods) * scn.control_period)
+    src = traj.source if traj.source is not None else "<arguments>"
+    # one cheap pass when all is well (NaN fails every comparison); the row is looked for only on failure
+    ok = (np.abs(x).max(initial=0.0) <= MAX_POSITION and np.abs(x[:, 4]).max(initial=0.0) < 0.5 * math.pi
+          and np.abs(dx).max(initial=0.0) <= MAX_MEASURED_RATE)
+    if not ok:
+        bad = ~np.all(np.abs(x) <= MAX_POSITION, axis=1) | ~(np.abs(x[:, 4]) < 0.5 * math.pi) \
+            | ~np.all(np.abs(dx) <= MAX_MEASURED_RATE, axis=1)
+        k = int(np.flatnonzero(bad)[0])
+        raise ConfigError(src, "trajectory", [*x[k], *dx[k]],
+                          f"the reference at t = {k * scn.control_period:g} s is not a valid target (finite, |position| "
+                          f"<= {MAX_POSITION:g} m, |yaw|, |roll| <= {MAX_POSITION:g} rad, |pitch| < pi/2, "
+                          f"|rate| <= {MAX_MEASURED_RATE:g})")
+    return x, dx
+
+
+def _check_log_size(scn: Scenario, n: int, src, *, extra_row_bytes: int = 0) -> None:
+    """Refuse, before allocating, a run whose full-rate log exceeds :data:`~amv_codegen.contract.constants.MAX_RUN_LOG_BYTES`.
+
+    ``extra_row_bytes``: what else the run holds per control period (a trajectory's reference array).
+    """
+    row = layouts.log_row_bytes(n) + extra_row_bytes
     need = row * float(scn.n_periods)
     if need > MAX_RUN_LOG_BYTES:
         raise ConfigError(src, "scenario.duration", scn.duration,
@@ -196,6 +247,8 @@ def run(
     dt: float | None = None,
     integrator: str | None = None,
     target=None,
+    trajectory=None,
+    events=None,
     gains=None,
     limits: Limits | None = None,
     options: ControllerOptions | None = None,
@@ -222,6 +275,17 @@ def run(
         ``"rk4"``, ``"euler"`` or ``"semi_implicit_euler"``.
     target : array_like (3,) or (6,), or Target, optional
         EE target ``[x, y, z]`` (m) or ``[x, y, z, yaw, pitch, roll]`` (m, rad).
+    trajectory : Trajectory, mapping, str or Path, optional
+        A time-varying EE reference in place of the set point (:mod:`amv_codegen.spec.trajectory`):
+        a Trajectory, a mapping of the ``[trajectory]`` table, a CSV file or a TOML file with a
+        ``[trajectory]`` table; default the scenario's ``[trajectory]`` if it has one.  It is sampled
+        once at the control instants ``k Tc``; period ``k`` flies ``x_ed(k Tc)`` with the feed-forward
+        ``dx_ed(k Tc)`` of eq. (10), in both backends, and the logged EE errors are against it.
+    events : sequence of PayloadEvent or of mappings, optional
+        Payload grasps and releases (:mod:`amv_codegen.spec.events`, the ``[[event]]`` tables); default
+        the scenario's.  Each acts from the first control period at or after its ``t``, in both loops
+        (the compiled one splits the rollout there and continues with the new payload's parameters).
+        An event with ``known = false`` (the controller keeps its payload) needs ``backend="python"``.
     gains : Gains, mapping, str or Path, optional
         Gains; a mapping of the ``[gains]`` table's shape (``{"z": {"kp": 12}}``) merged over the
         model's gains; or a gains file (:func:`amv_codegen.spec.config.load_gains`).
@@ -273,6 +337,9 @@ def run(
         model = load_model(model)
     cfg = _resolve_conditions(_resolve_config(model, scenario, gains, limits, options), conditions)
     scn = _override(cfg.scenario, duration=duration, dt=dt, integrator=integrator)
+    traj = _trajectory(trajectory, cfg)
+    if traj is not None and target is not None:
+        raise ConfigError("<arguments>", "target", target, "give a target or a trajectory, not both")
     tgt = _target(scn, target)
     if target is not None:  # the scenario records what was run
         scn = replace(scn, ee_position_desired=tgt.position, ee_euler_desired=tgt.euler)
@@ -281,11 +348,24 @@ def run(
     src = cfg.source if cfg.source is not None else "<arguments>"
     chi, dchi = _initial_state(scn, n, src)
     _check_per_joint(cfg, n, src)
-    _check_log_size(scn, n, "<arguments>" if duration is not None or dt is not None else src)
+    # a trajectory holds its samples (x_ed, dx_ed) and, in C, their packed copy: two reference rows per period
+    ref_bytes = 0 if traj is None else 2 * layouts.reference_layout().size * 8
+    _check_log_size(scn, n, "<arguments>" if duration is not None or dt is not None else src, extra_row_bytes=ref_bytes)
+    reference = None if traj is None else _reference(traj, scn)
+    evs = cfg.events if events is None else events_from_list(
+        events if isinstance(events, (list, tuple, Mapping)) else list(events), source="<arguments>")
+    event_periods = _event_periods(evs, scn)
     if backend not in ("c", "python"):
         raise ConfigError("<arguments>", "backend", backend, "expected 'c' or 'python'")
     if controller_factory is not None and backend != "python":
         raise ConfigError("<arguments>", "backend", backend, "a controller_factory is flown by the Python loop: use backend='python'")
+    if event_periods and controller_factory is not None:
+        raise ConfigError("<arguments>", "controller_factory", controller_factory,
+                          "payload events fly the built-in controller (its state carries over a payload change)")
+    if backend == "c" and any(not ev.known for _, ev in event_periods):
+        raise ConfigError(evs[0].source or "<arguments>", "event.known", False,
+                          "an event the controller does not know (known = false) is flown by the Python loop: "
+                          "use backend='python' (--backend python); the C rollout shares the plant's parameters")
     nr = int(getattr(model, "rotor_count", 0))
     if actuation is None:
         actuation = "rotors" if nr else "ideal"
@@ -295,20 +375,29 @@ def run(
         raise ConfigError("<arguments>", "actuation", actuation,
                           f"model {model.name!r} has no [[rotor]] tables: use 'ideal'")
     prep = prepare(cfg.conditions, n_periods=scn.n_periods, control_period=scn.control_period, n_joints=n, source=src)
+    if prep is not None and (reference is not None or event_periods):
+        raise ConfigError(src, "trajectory" if reference is not None else "event", "...",
+                          "[wind], [drag], [sensing] and [[fault]] are not combined with a trajectory or payload "
+                          "events yet: fly them separately")
     if prep is not None and actuation == "rotors":
         raise ConfigError("<arguments>", "actuation", actuation,
                           "[wind], [drag], [sensing] and [[fault]] do not reach the rotor plant yet: use 'ideal'")
     if backend == "c":
         if compiled_loop.available(model):
             if actuation == "ideal":
-                return compiled_loop.run_compiled(model, cfg, scn, tgt, chi, dchi, progress=progress, conditions=prep)
+                return compiled_loop.run_compiled(model, cfg, scn, tgt, chi, dchi, progress=progress, conditions=prep,
+                                                  reference=reference, trajectory=traj, events=event_periods)
             loop = compiled_loop.load_loop(model)
-            if loop.has_rotor_plant:
+            if reference is not None or event_periods:  # the rotor rollout flies a set point only
+                warnings.warn("the C rotor rollout flies a constant target without payload events: using the "
+                              "Python loop for this trajectory or these events", RuntimeWarning, stacklevel=2)
+            elif loop.has_rotor_plant:
                 return compiled_loop.run_compiled(model, cfg, scn, tgt, chi, dchi, progress=progress, loop=loop,
                                                   rotors=True)
-            warnings.warn(f"{model.directory}: the C rollout has no rotor plant for these rotors (rotors other "
-                          "than the generated ones, or derived before rotors existed): using the Python loop",
-                          RuntimeWarning, stacklevel=2)
+            else:
+                warnings.warn(f"{model.directory}: the C rollout has no rotor plant for these rotors (rotors other "
+                              "than the generated ones, or derived before rotors existed): using the Python loop",
+                              RuntimeWarning, stacklevel=2)
         else:
             compiled_loop.warn_unavailable(model)
     factory = controller_factory or HierarchicalController
@@ -322,8 +411,11 @@ def run(
     N = scn.n_periods
     names = state_names(n)
     step_fn = get_integrator(scn.integrator).step
-    fd = model.forward_dynamics
-    im = model.input_matrix
+    plant_model = model  # the model the integrator flies; payload events replace it (and the controller's, if known)
+    fd = plant_model.forward_dynamics
+    im = plant_model.input_matrix
+    pending = list(event_periods)
+    ctrl_knows_plant = True  # the controller's ddchi is the plant's (its first RK4 stage) while it knows the payload
 
     t_log = np.arange(N) * Tc
     sizes = layouts.symbolic_sizes(n)
@@ -338,7 +430,7 @@ def run(
     cmd_log = np.empty((N, model.actuator.n_commands(n)))
     # the controller's input (the registry's *_measured fields have no per-period python source)
     meas_log = {"chi_measured": np.zeros((N, 6 + n)), "dchi_measured": np.zeros((N, 6 + n))}
-    plant = PlantConditions(model, prep) if prep is not None else None
+    plant = PlantConditions(model, prep) if prep is not None else None  # real conditions, or the ideal loop
     rotors = model.rotors if actuation == "rotors" else None
     if rotors is not None:
         rlog = _rotor_logs(rotors, N)
@@ -353,6 +445,19 @@ def run(
     rows = N
     report_every = max(1, N // 200)
     for k in range(N):
+        while pending and pending[0][0] == k:  # a grasp or release: the plant (and the controller) change here
+            ev = pending.pop(0)[1]
+            plant_model = model.with_payload(ev.payload_mass, ev.payload_com)
+            fd, im = plant_model.forward_dynamics, plant_model.input_matrix
+            if rotors is not None:
+                rgf = plant_model.rotor_generalized_force
+            if ev.known:
+                st = ctrl.state
+                ctrl = factory(plant_model, cfg.gains, dt=scn.control_period, limits=cfg.limits, options=cfg.options)
+                ctrl.state = st
+            ctrl_knows_plant = ctrl.model is plant_model
+        if reference is not None:  # row k of the reference, with its rate (eq. 10's feed-forward)
+            tgt = Target(reference[0][k, :3], reference[0][k, 3:], reference[1][k])
         if plant is None:
             chi_m, dchi_m = chi, dchi
         else:
@@ -389,12 +494,12 @@ def run(
             break
 
         if rotors is None and plant is None:
-            def accel(x, v, c=c):
+            def accel(x, v, c=c, fd=fd, im=im):
                 return fd(x, v, im(x) @ c)
 
             # The controller already solved ddchi at this state under these commands
             # (the kdd loop): it is the first stage of the first step.
-            chi, dchi = step_fn(accel, (chi, dchi), h=h, a0=out.ddchi)
+            chi, dchi = step_fn(accel, (chi, dchi), h=h, a0=out.ddchi if ctrl_knows_plant else None)
             for _ in range(every - 1):
                 chi, dchi = step_fn(accel, (chi, dchi), h=h)
         elif plant is not None:
@@ -411,7 +516,7 @@ def run(
             # position vector), so every registered integrator advances them with the body, stage by stage.
             fc, tj, nq = alloc.thrust, c[4:], 6 + n
 
-            def accel(x, v, fc=fc, tj=tj):
+            def accel(x, v, fc=fc, tj=tj, fd=fd, rgf=rgf):
                 f = v[nq:]
                 return np.concatenate((fd(x[:nq], v[:nq], rgf(x[:nq], f, tj)), (fc - f) * inv_tau))
 
@@ -439,7 +544,8 @@ def run(
     if progress is not None:
         progress(1.0)
     res = make_result(model, cfg, scn, tgt, logs=logs, rows=rows, status=status, divergence=divergence,
-                      final_state=ctrl.state.copy())
+                      final_state=ctrl.state.copy(), reference=reference, trajectory=traj,
+                      events=tuple(ev for _, ev in event_periods))
     if rotors is not None:
         res.actuation = "rotors"
         for name, a in rlog.items():

@@ -60,7 +60,7 @@ class Result:
     ee_euler : numpy.ndarray, shape (N, 3)
         ``phi_e`` (ZYX yaw, pitch, roll), rad.
     ee_pos_err : numpy.ndarray, shape (N, 3)
-        ``p_ed - p_e``, m.
+        ``p_ed - p_e``, m (against the reference of each period when the run tracks a trajectory).
     ee_euler_err : numpy.ndarray, shape (N, 3)
         ``phi_ed - phi_e`` wrapped to (-pi, pi], rad.
     dls_active : numpy.ndarray of bool, shape (N,)
@@ -93,6 +93,15 @@ class Result:
         torque in N m or N.  Empty when unknown (every joint taken as revolute).
     final_state : ControllerState or None
         Controller state after the last logged period.
+    reference : numpy.ndarray, shape (N, 6), or None
+        With a trajectory: ``x_ed`` of each period (m, rad), the pose the errors are taken against;
+        ``None`` for a set point (``target``).
+    reference_rate : numpy.ndarray, shape (N, 6), or None
+        Its ``dx_ed`` (m/s, rad/s), as fed to eq. (10).
+    trajectory : Trajectory or None
+        The reference's specification (:mod:`amv_codegen.spec.trajectory`).
+    events : tuple of PayloadEvent
+        The payload events applied during the run (:mod:`amv_codegen.spec.events`).
     actuation : str
         ``"ideal"`` (the paper's wrench drives the plant) or ``"rotors"``.
     rotor_thrust, rotor_thrust_cmd : numpy.ndarray, shape (N, nr), or None
@@ -137,6 +146,10 @@ class Result:
     model_name: str = ""
     joint_types: tuple = ()
     final_state: object = None
+    reference: np.ndarray | None = None
+    reference_rate: np.ndarray | None = None
+    trajectory: object = None
+    events: tuple = ()
     actuation: str = "ideal"
     rotor_thrust: np.ndarray | None = None
     rotor_thrust_cmd: np.ndarray | None = None
@@ -278,6 +291,7 @@ class Result:
             "conditions": _conditions_summary(self.conditions),
             "wall_time_s": float(self.wall_time),
             "real_time_factor": (sim_time / self.wall_time) if self.wall_time > 0 else None,
+            **self.tracking_metrics(),
             "notes": notes,
         }
         if self.rotor_thrust is not None:  # only runs flown on rotors: the ideal summary stays as it was
@@ -289,6 +303,45 @@ class Result:
                                            if n_rows else None)
             if self.rotor_saturated.any():
                 notes.append("rotor thrusts saturated (rotor_saturation logged per rotor)")
+        return out
+
+    def tracking_metrics(self) -> dict:
+        """RMS and maximum EE tracking errors, over the run and per segment of the trajectory.
+
+        Returns
+        -------
+        dict
+            ``trajectory`` (its kind, or None for a set point), ``ee_pos_err_rms_m`` and
+            ``ee_pos_err_max_m`` (of ``||ee_pos_err||``), ``ee_euler_err_rms_rad`` and
+            ``ee_euler_err_max_rad`` (of the norm of the wrapped ZYX angle errors), over every row;
+            ``tracking_segments``: the same four over the rows between consecutive breakpoints of the
+            trajectory and the times of the payload events (``t_from``, ``t_to`` in s; the first from
+            ``t[0]``, the last to ``t[-1]``; empty for a set point without events); ``events``: the
+            payload events (``t``, ``payload_mass``, ``payload_com``, ``known``).  None where no row
+            was logged.
+        """
+        pos = np.linalg.norm(self.ee_pos_err, axis=1)
+        att = np.linalg.norm(self.ee_euler_err, axis=1)
+
+        def stats(mask):
+            if not mask.any():
+                return {"ee_pos_err_rms_m": None, "ee_pos_err_max_m": None,
+                        "ee_euler_err_rms_rad": None, "ee_euler_err_max_rad": None}
+            p, a = pos[mask], att[mask]
+            return {"ee_pos_err_rms_m": float(np.sqrt(np.mean(p * p))), "ee_pos_err_max_m": float(p.max()),
+                    "ee_euler_err_rms_rad": float(np.sqrt(np.mean(a * a))), "ee_euler_err_max_rad": float(a.max())}
+
+        out = {"trajectory": None if self.trajectory is None else self.trajectory.kind,
+               **stats(np.ones(self.t.size, dtype=bool)), "tracking_segments": [],
+               "events": [ev.as_dict() for ev in self.events]}
+        if (self.trajectory is not None or self.events) and self.t.size:
+            t0, t1 = float(self.t[0]), float(self.t[-1])
+            marks = (() if self.trajectory is None else self.trajectory.breakpoints()) + tuple(ev.t for ev in self.events)
+            cuts = sorted({float(b) for b in marks if t0 < b < t1})
+            edges = [t0] + cuts + [t1]
+            for i, (a, b) in enumerate(zip(edges[:-1], edges[1:])):
+                mask = (self.t >= a) & ((self.t < b) if i < len(edges) - 2 else (self.t <= b))
+                out["tracking_segments"].append({"t_from": a, "t_to": b, **stats(mask)})
         return out
 
 
@@ -347,8 +400,11 @@ _MEASURED_DEFAULTS = {"chi_measured": "chi", "dchi_measured": "dchi"}
 
 
 def make_result(model, cfg: SimConfig, scn: Scenario, tgt, *, logs: dict, rows: int, status, divergence,
-                final_state) -> Result:
+                final_state, reference=None, trajectory=None, events=()) -> Result:
     """A :class:`Result` from the logs of either backend, with the end-effector errors against ``tgt``.
+
+    With ``reference`` (``(x_ed, dx_ed)``, each (>= rows, 6): the trajectory sampled at the control
+    instants) the errors of row ``k`` are against ``x_ed[k]`` and ``tgt`` is the last row's reference.
 
     Parameters
     ----------
@@ -378,11 +434,21 @@ def make_result(model, cfg: SimConfig, scn: Scenario, tgt, *, logs: dict, rows: 
             value = value.reshape(rows, sizes[a.cols])
         arrays[a.name] = value != 0 if a.kind == "bool" else value
     x_ed = tgt.x_ed
+    ref = ref_rate = None
+    if reference is not None:
+        ref, ref_rate = (np.asarray(a, dtype=float)[:rows] for a in reference)
+        x_ed, x_err = (ref[-1] if rows else x_ed), ref
+    else:
+        x_err = x_ed
     ee_pos, ee_euler = arrays["ee_pos"], arrays["ee_euler"]
     return Result(
         **arrays,
-        ee_pos_err=x_ed[:3] - ee_pos,
-        ee_euler_err=np.asarray(wrap_angle(x_ed[3:] - ee_euler)).reshape(ee_euler.shape),
+        ee_pos_err=(x_err[..., :3] - ee_pos).reshape(ee_pos.shape),
+        ee_euler_err=np.asarray(wrap_angle(x_err[..., 3:] - ee_euler)).reshape(ee_euler.shape),
+        reference=ref,
+        reference_rate=ref_rate,
+        trajectory=trajectory,
+        events=tuple(events),
         status=status,
         divergence=divergence,
         scenario=scn,

@@ -52,6 +52,8 @@ from amv_codegen.spec.conditions import Conditions, conditions_from_dict
 from amv_codegen.spec.model import MODEL_SECTIONS, URDF_KEYS
 from amv_codegen.spec.limits import ControllerOptions, Limits, default_limits, limits_from_dict, options_from_dict
 from amv_codegen.spec.scenario import Scenario, scenario_from_dict
+from amv_codegen.spec.events import PayloadEvent, events_from_list
+from amv_codegen.spec.trajectory import Trajectory, trajectory_from_dict
 from amv_codegen.spec.validate import ConfigError, SpecError, check, per_joint
 
 __all__ = [
@@ -87,7 +89,7 @@ __all__ = [
 
 # a model file is also a scenario file: its vehicle sections (URDF references and locks included) are ignored here
 _MODEL_SECTIONS = MODEL_SECTIONS | set(URDF_KEYS) | {"lock"}
-_SIM_SECTIONS = ("scenario", "gains", "limits", "controller", "wind", "drag", "sensing", "fault")
+_SIM_SECTIONS = ("scenario", "gains", "limits", "controller", "wind", "drag", "sensing", "fault", "trajectory", "event")
 
 
 
@@ -104,6 +106,11 @@ class SimConfig:
     options : ControllerOptions
     conditions : Conditions
         ``[wind]``, ``[drag]``, ``[sensing]``, ``[[fault]]`` (docs/conditions.md); default the ideal loop.
+    trajectory : Trajectory or None
+        The ``[trajectory]`` table (:mod:`amv_codegen.spec.trajectory`): the EE reference as a
+        function of time in place of the scenario's set point; ``None``: the set point.
+    events : tuple of PayloadEvent
+        The ``[[event]]`` tables (:mod:`amv_codegen.spec.events`): payload grasps and releases.
     source : str or None
         The file the sections came from.
     """
@@ -113,6 +120,8 @@ class SimConfig:
     limits: Limits = field(default_factory=Limits)
     options: ControllerOptions = field(default_factory=ControllerOptions)
     conditions: Conditions = field(default_factory=Conditions)
+    trajectory: Trajectory | None = field(default=None, compare=False)  # holds arrays: not compared
+    events: tuple[PayloadEvent, ...] = ()
     #: the file the sections were read from (errors found later, e.g. against the model, name it)
     source: str | None = field(default=None, compare=False)
 
@@ -143,12 +152,19 @@ def config_from_dict(data: Mapping, *, source: str | Path | None = None, base: S
             raise ConfigError(
                 source, k, data[k], f"unknown section (allowed: {', '.join(_SIM_SECTIONS)}; model sections are ignored)"
             )
+    if "trajectory" in data:  # a relative CSV path is taken from the file's directory
+        base_dir = Path(source).parent if source is not None else None
+        trajectory = trajectory_from_dict(data["trajectory"], source=source, base_dir=base_dir)
+    else:
+        trajectory = base.trajectory
     return SimConfig(
         scenario=scenario_from_dict(data.get("scenario", {}), source=source, base=base.scenario),
         gains=gains_from_dict(data.get("gains", {}), source=source, base=base.gains),
         limits=limits_from_dict(data.get("limits", {}), source=source, base=base.limits),
         options=options_from_dict(data.get("controller", {}), source=source, base=base.options),
         conditions=conditions_from_dict(data, source=source, base=base.conditions),
+        trajectory=trajectory,
+        events=events_from_list(data["event"], source=source) if "event" in data else base.events,
     )
 
 

@@ -67,6 +67,8 @@ _TOP_KEYS = {
     "drag",
     "sensing",
     "fault",
+    "trajectory",
+    "event",
 }
 _REQUIRED_TOP = ("base", "end_effector")
 #: The top-level sections that describe the vehicle (the rest of _TOP_KEYS are the simulator's,
@@ -448,7 +450,8 @@ def parse_model_spec(data: dict, *, source: str | Path = "<model>", default_name
         origin_rpy=_vector(p, "end_effector.origin_rpy", ee_t.get("origin_rpy", [0.0, 0.0, 0.0]), 3),
     )
 
-    extra = {k: data[k] for k in ("scenario", "gains", "limits", "controller", "wind", "drag", "sensing", "fault")
+    extra = {k: data[k] for k in ("scenario", "gains", "limits", "controller", "wind", "drag", "sensing", "fault",
+                               "trajectory", "event")
              if k in data}
     actuator = dict(_table(p, "actuator", data.get("actuator", {})))
     # min_rotors belongs to the [[rotor]] checks, not to the actuator kind's options

@@ -11,7 +11,7 @@ from __future__ import annotations
 import math
 from dataclasses import MISSING, dataclass, fields
 
-from amv_codegen.spec import integrators
+from amv_codegen.spec import events, integrators, trajectory
 from amv_codegen.spec import model as model_spec
 from amv_codegen.spec.conditions import (FAULT_KINDS, MAX_DRYDEN_ALTITUDE, MIN_DRYDEN_ALTITUDE, SENSING_CHANNELS, WIND_KINDS,
                                          Drag, Fault, Sensing, Wind)
@@ -85,6 +85,10 @@ SECTIONS: dict[str, tuple[str, tuple[Key, ...]]] = {
         Key("sensing", "table", "", "the true state", "", "what the controller measures: noise, delay, quantisation"),
         Key("fault", "array of tables", "", "none", "", "events: external force or impulse on the base, joint lock, "
             "joint torque limit"),
+        Key("trajectory", "table", "", "none (the scenario's set point)", "",
+            "a time-varying end-effector reference (`spec/trajectory.py`)"),
+        Key("event", "array of tables", "", "none", "one control period apart at least",
+            "payload grasps and releases (`spec/events.py`)"),
     )),
     "base": ("The floating base; frame B at its reference point (x forward, z up).", (
         Key("mass", "number", "kg", _NO_DEFAULT, f"(0, {model_spec.MAX_MASS:g}]", "base mass"),
@@ -215,6 +219,48 @@ SECTIONS: dict[str, tuple[str, tuple[Key, ...]]] = {
             "CLIK damped least squares below this smallest singular value of J_gamma"),
         Key("dls_damping", "number", "1", _default(ControllerOptions, "dls_damping"), "> 0",
             "lambda_max of the damped least squares"),
+        Key("reference_rates", "boolean", "", _default(ControllerOptions, "reference_rates"), "true/false",
+            "beyond the paper: the derivative terms of eq. (12)-(15) act on d(gamma_r)/dt - d(gamma)/dt (the CLIK's "
+            "rate of the period) instead of the measured rate; tracks a moving reference far better, but with the "
+            "published x-y gains (kp kd = 70 rad per m/s) the tilt demand saturates"),
+    )),
+    "trajectory": ("A time-varying end-effector reference in place of the scenario's set point: eq. (10) with its "
+                   "feed-forward `dx_ed`. Sampled at the control instants; before `start` (or the first row or "
+                   "waypoint) and after the end the first or last pose is held with zero rate. Keys by `kind`: "
+                   "`file`: `file`; `waypoints`: `[[trajectory.waypoint]]`; `circle`: `center`, `radius`, `period`, "
+                   "`phase`, `plane`, `euler`, `start`, `turns`; `lissajous`: `center`, `amplitude`, `frequency`, "
+                   "`phase`, `euler`, `start`, `duration`.", (
+        Key("kind", "string", "", _NO_DEFAULT, ", ".join(f'"{k}"' for k in trajectory.KINDS), "the reference's form"),
+        Key("feedforward", "boolean", "", "true", "true/false", "feed dx_ed into eq. (10) (false: zero rates)"),
+        Key("file", "string", "", _NO_DEFAULT + " (file)", "a CSV path, relative to this file",
+            "header `t,x,y,z,yaw,pitch,roll` (s, m, rad), optional `dx,dy,dz,dyaw,dpitch,droll`; the pose linear "
+            "between rows, the rates those columns or the waypoint curve's through the rows"),
+        Key("waypoint", "array of tables", "", _NO_DEFAULT + " (waypoints)", "times increasing",
+            "`t` (s), `position` (3, m), `euler` (3, rad, default zeros); quintic (minimum-jerk) segments, at rest at "
+            "the ends, zero acceleration at every waypoint"),
+        Key("center", "3 numbers", "m", "[0.0, 0.0, 0.0]", _POS, "centre of the circle or the Lissajous curve"),
+        Key("radius", "number", "m", _fmt(trajectory.CircleTrajectory.radius), "> 0", "circle radius"),
+        Key("period", "number", "s", _fmt(trajectory.CircleTrajectory.period), "> 0", "time of one turn"),
+        Key("phase", "number (circle) or 3 numbers", "rad", "0", "finite", "angle at `start`"),
+        Key("plane", "string", "", '"xy"', ", ".join(f'"{k}"' for k in trajectory._PLANES),
+            "the circle's plane (counter-clockwise about the third axis)"),
+        Key("euler", "3 numbers", "rad", "[0.0, 0.0, 0.0]", "pitch in (-pi/2, pi/2)", "the fixed EE attitude (ZYX)"),
+        Key("start", "number", "s", "0.0", ">= 0", "when the motion starts"),
+        Key("turns", "number", "1", "forever", "> 0", "circle turns before it holds"),
+        Key("amplitude", "3 numbers", "m", "[0.1, 0.1, 0.0]", ">= 0", "Lissajous amplitudes A_i"),
+        Key("frequency", "3 numbers", "Hz", "[0.1, 0.2, 0.0]", ">= 0",
+            "Lissajous frequencies f_i: p_i = c_i + A_i sin(2 pi f_i (t - start) + phase_i)"),
+        Key("duration", "number", "s", "forever", "> 0", "Lissajous motion time before it holds"),
+    )),
+    "event": ("One `[[event]]` per payload change: from the first control period at or after `t` the plant carries "
+              "a point mass at the end effector (its payload input), in both loops.", (
+        Key("t", "number", "s", _NO_DEFAULT, ">= 0", "when it happens"),
+        Key("payload_mass", "number", "kg", _NO_DEFAULT, f"[0, {events.MAX_PAYLOAD_MASS:g}]",
+            "the payload from then on (0: a release)"),
+        Key("payload_com", "3 numbers", "m", "[0.0, 0.0, 0.0]", "each within +-10 m", "its centre of mass in frame E"),
+        Key("known", "boolean", "", "true", "true/false",
+            "the controller's model-based parts (m_total g, the kdd loop solve, gravity compensation) use it too; "
+            "false: only the plant changes (Python loop only)"),
     )),
     "wind": ("The air's velocity in the world frame, sampled at each control period's start and held over it "
              "(docs/conditions.md). A number where 3 numbers are asked is the same on every axis. Every default "
@@ -284,7 +330,8 @@ def markdown() -> str:
            "the field and the value (exit status 2 from the command-line tools).", "",
            "The bundled example is `src/amv_codegen/models/pelican_2dof.toml`.", ""]
     for section, (what, keys) in SECTIONS.items():
-        title = section if section.startswith("(") else (f"[[{section}]]" if section in ("joint", "link", "rotor", "fault")
+        title = section if section.startswith("(") else (f"[[{section}]]" if section in ("joint", "link", "rotor", "fault",
+                                                                                          "event")
                                                           else f"[{section}]")
         out += [f"## {title}", "", what, "", "| key | type | unit | default | allowed | meaning |",
                 "|---|---|---|---|---|---|"]
