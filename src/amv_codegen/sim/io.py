@@ -89,6 +89,7 @@ __all__ = [
     "RunDirectory",
     "RUN_DIR_TIME_FORMAT",
     "new_run_dir",
+    "add_run_file",
 ]
 
 #: What ``Result`` derives from the logged pose: the end-effector errors, written after ``ee_euler``.
@@ -547,3 +548,65 @@ def new_run_dir(label: str, *, root: str | Path = RUNS_ROOT, now: _dt.datetime |
         except FileExistsError:
             path = base.with_name(f"{base.name}-{k}")
             k += 1
+
+
+def add_run_file(path: str | Path, name: str, writer: Callable[[Path], Any], *,
+                 ours: Callable[[Path], bool] | None = None) -> Path:
+    """Write one more file into an existing run directory, recorded as the run's.
+
+    What a later step adds to a finished run (``replay.html``, by
+    :mod:`amv_codegen.replay`, also for runs written before it existed).  In a
+    directory with :data:`RUN_RECORD`, ``name`` is added to the record first,
+    then written under its partial name and renamed: a write that dies leaves
+    only files the record lists, so the directory can still be reused.  A
+    directory without a record (a run of an older version) gets the file
+    without one.  A file ``name`` already there is replaced only when the
+    record lists it or ``ours`` recognises it.
+
+    Parameters
+    ----------
+    path : str or Path
+        The run directory.
+    name : str
+        A plain file name.
+    writer : callable
+        Writes the file at the path it is given.
+    ours : callable, optional
+        ``ours(existing_path)`` is true for a file this tool wrote (e.g. it
+        carries the writer's marker); by default only the record says so.
+
+    Returns
+    -------
+    Path
+        ``path / name``.
+
+    Raises
+    ------
+    RunDirError
+        ``path`` is not a directory, is still being written (:data:`INCOMPLETE`),
+        or holds a ``name`` that is neither listed nor ``ours`` (a user's file: left untouched).
+    OSError
+        The file cannot be written (nothing but the record's entry is changed).
+    """
+    path = Path(path)
+    if name in ("", ".", "..", RUN_RECORD, INCOMPLETE) or Path(name).name != name or name.startswith(_PARTIAL):
+        raise ValueError(f"{name!r} is not a plain file name a run directory may hold")
+    if not path.is_dir():
+        raise RunDirError(f"{str(path)!r} is not a directory")
+    if (path / INCOMPLETE).exists():
+        raise RunDirError(f"{str(path)!r} is an incomplete run directory (it holds {INCOMPLETE}): run it again")
+    record = path / RUN_RECORD
+    files = _recorded_files(record) if record.exists() else None
+    listed = files is not None and name in files
+    if (path / name).exists() and not listed and not (ours is not None and (path / name).is_file() and ours(path / name)):
+        raise RunDirError(f"{str(path / name)!r} exists and is not a file of this run; nothing was changed")
+    if files is not None and name not in files:
+        _write_json_atomic(record, {"tool": _TOOL, "files": [*files, name]})
+    final, tmp = path / name, path / (_PARTIAL + name)
+    try:
+        writer(tmp)
+        os.replace(tmp, final)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    return final
