@@ -160,6 +160,11 @@ def build_parser() -> argparse.ArgumentParser:
         "directory.",
     )
     p.add_argument("--no-plots", action="store_true", help="do not write the PNG figures")
+    p.add_argument(
+        "--no-replay", action="store_true",
+        help="do not write replay.html, the run's 3D replay page (offline, self-contained); "
+        "`python -m amv_codegen.replay RUN_DIR` writes it later",
+    )
     p.add_argument("--quiet", action="store_true", help="print only errors: no progress bar, no summary table")
     p.add_argument(
         "--gravity-compensation", action="store_true",
@@ -494,6 +499,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     except OSError as exc:
         _err(f"--out {str(out_dir or RUNS_ROOT)!r}: cannot write the run directory: {exc.strerror or exc}")
         return EXIT_BAD_INPUT
+    if not args.no_replay:  # the 3D replay page, added to the finished run directory
+        from amv_codegen.replay import write_replay
+
+        try:
+            write_replay(out_dir, result, model=model)
+        except (RunDirError, OSError) as exc:
+            _err(f"{str(out_dir)!r}: cannot write replay.html: {getattr(exc, 'strerror', None) or exc}")
+            return EXIT_BAD_INPUT
 
     if not args.quiet:
         print(f"scenario '{scenario.name}' on model '{getattr(model, 'name', '?')}': run directory {out_dir}")

@@ -1,0 +1,154 @@
+"""``python -m amv_codegen.replay RUN_DIR [--open]``: build (or rebuild) a run directory's ``replay.html``.
+
+The page (:mod:`amv_codegen.replay`) is one self-contained HTML file: a 3D
+animation of the vehicle, the run's plots synchronised with it and the
+summary; it opens from ``file://`` with no network.  ``amv-sim`` writes it
+after every single run (unless ``--no-replay``); this command makes one for an
+older run directory, or again with another ``--fps``.
+
+Exit status (:mod:`amv_codegen.cli.common`)
+-------------------------------------------
+0
+    The page was written; its path and size are printed.
+1
+    The bundled model has not been generated (``make derive``).
+2
+    Bad input, one line: no such run directory, no readable log in it, an
+    incomplete run directory, a model that is not the run's, an ``--out``
+    that is not a replay page, a page that cannot be written.  Nothing is
+    changed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+import webbrowser
+from pathlib import Path
+from typing import Sequence
+
+from amv_codegen.cli.common import EXIT_BAD_INPUT, EXIT_FAILURE, EXIT_OK, BadInput, Parser, print_error
+
+__all__ = ["PROG", "build_parser", "main"]
+
+PROG = "python -m amv_codegen.replay"
+
+
+def _frame_rate(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not math.isfinite(v) or v <= 0.0 or v > 1000.0:
+        raise argparse.ArgumentTypeError(f"must be a number in (0, 1000] frames per simulated second, got {text!r}")
+    return v
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of ``python -m amv_codegen.replay`` (its ``error`` raises :class:`BadInput`)."""
+    from amv_codegen.replay import DEFAULT_FRAME_RATE, MAX_FRAMES, REPLAY_FILE
+
+    p = Parser(
+        prog=PROG,
+        description=(
+            f"Build {REPLAY_FILE} for a run directory of amv-sim: a 3D replay of the flight (base, arm links and "
+            "joints, end-effector frame, target, trail) with play/pause, scrub, speed and camera controls, the "
+            "run's plots synchronised with it and the summary. One self-contained file; it works offline from "
+            "file:// and fetches nothing."
+        ),
+        epilog="Exit status: 0 written; 1 the bundled model is not generated; 2 bad input (one line, nothing changed).",
+    )
+    p.add_argument("run_dir", metavar="RUN_DIR", help="run directory (log.npz or log.csv, summary.json)")
+    p.add_argument("--open", action="store_true", help="open the page in the default web browser afterwards")
+    p.add_argument(
+        "--model", metavar="DIR", default=None,
+        help="generated model directory the run was flown with (default: the bundled benchmark); the page "
+        "is refused if its kinematics do not reproduce the logged end-effector position",
+    )
+    p.add_argument(
+        "--out", metavar="FILE", default=None,
+        help=f"write the page here instead of RUN_DIR/{REPLAY_FILE} (a new file or an earlier replay page)",
+    )
+    p.add_argument(
+        "--fps", metavar="HZ", type=_frame_rate, default=DEFAULT_FRAME_RATE,
+        help=f"frames kept per simulated second (default {DEFAULT_FRAME_RATE:g}; at most {MAX_FRAMES} frames "
+        "in all). The page interpolates between frames; its plots also show the full-rate log's range "
+        "between them.",
+    )
+    return p
+
+
+def _load_model(value: str | None, run_model: str | None):
+    from amv_codegen.runtime.model import GeneratedModelError, load_model
+
+    try:
+        model = load_model(value)
+    except FileNotFoundError as exc:
+        if value is None:
+            raise _NoBundledModel(str(exc)) from None
+        raise BadInput(f"--model {value!r}: {exc}") from None
+    except (GeneratedModelError, ValueError) as exc:
+        raise BadInput(f"--model {value!r}: {exc}") from None
+    if run_model and run_model != model.name:
+        raise BadInput(
+            f"the run was flown with model {run_model!r} (summary.json), "
+            + (f"--model {value!r} is {model.name!r}" if value else f"the bundled model is {model.name!r}: pass its generated directory with --model")
+        )
+    return model
+
+
+class _NoBundledModel(Exception):
+    """The bundled model has not been generated (``make derive``)."""
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the command line.
+
+    Parameters
+    ----------
+    argv : sequence of str, optional
+        Arguments without the program name; ``sys.argv[1:]`` by default.
+
+    Returns
+    -------
+    int
+        :data:`EXIT_OK`, :data:`EXIT_FAILURE` or :data:`EXIT_BAD_INPUT` (``--help``: 0).
+    """
+    from amv_codegen.replay import REPLAY_FILE, RunReadError, build_replay, read_run, write_replay
+    from amv_codegen.sim.io import RunDirError
+
+    try:
+        args = build_parser().parse_args(argv)
+    except BadInput as exc:
+        print_error(exc, prog=PROG)
+        return EXIT_BAD_INPUT
+    except SystemExit as exc:  # --help
+        return int(exc.code or 0)
+
+    try:
+        log = read_run(args.run_dir)
+        model = _load_model(args.model, log.summary.get("model"))
+        if args.out is None:
+            path = write_replay(args.run_dir, log, model=model, frame_rate=args.fps)
+        else:
+            path = build_replay(log, model, args.out, frame_rate=args.fps)
+    except _NoBundledModel as exc:
+        print_error(exc, prog=PROG)
+        return EXIT_FAILURE
+    except (BadInput, RunReadError, RunDirError, FileExistsError, ValueError) as exc:
+        print_error(exc, prog=PROG)
+        return EXIT_BAD_INPUT
+    except OSError as exc:
+        where = args.out or str(Path(args.run_dir) / REPLAY_FILE)
+        print_error(f"{where!r}: cannot write the page: {exc.strerror or exc}", prog=PROG)
+        return EXIT_BAD_INPUT
+
+    print(f"{path} ({path.stat().st_size / 1e6:.2f} MB)")
+    if args.open:
+        webbrowser.open(path.resolve().as_uri())
+    return EXIT_OK
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())
