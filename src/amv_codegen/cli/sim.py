@@ -159,12 +159,12 @@ def build_parser() -> argparse.ArgumentParser:
         "removed once every file is in place. Default: runs/<scenario>-<YYYYmmdd-HHMMSS>/ under the current "
         "directory.",
     )
-    p.add_argument("--no-plots", action="store_true", help="do not write the PNG figures")
     p.add_argument(
         "--no-replay", action="store_true",
         help="do not write replay.html, the run's 3D replay page (offline, self-contained); "
         "`python -m amv_codegen.replay RUN_DIR` writes it later",
     )
+    p.add_argument("--no-plots", action="store_true", help="do not write the PNG figures")
     p.add_argument("--quiet", action="store_true", help="print only errors: no progress bar, no summary table")
     p.add_argument(
         "--gravity-compensation", action="store_true",
