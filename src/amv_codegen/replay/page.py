@@ -352,7 +352,8 @@ def replay_payload(source, model, *, frame_rate: float = DEFAULT_FRAME_RATE, max
         ``format``, ``version``, ``meta`` (the side panel), ``geometry``,
         ``frames`` (``n``, ``t``, ``base_p``, ``base_q``, ``link_p``,
         ``link_q``, ``ee_p``, ``ee_q``, ``thrust``: base64 float32, quaternions
-        ``[x, y, z, w]``), ``target`` (``p``, ``q``) and ``plots``.
+        ``[x, y, z, w]``), ``target`` (``p``, ``q``; None when the run does
+        not say) and ``plots``.
 
     Raises
     ------
@@ -415,7 +416,7 @@ def replay_payload(source, model, *, frame_rate: float = DEFAULT_FRAME_RATE, max
         "geometry": _geometry(spec, total_mass=total_mass, gravity=float(spec.gravity), base_path=frames.base_p[idx],
                               target=target),
         "frames": frames_out,
-        "target": target_out or {"p": [0.0, 0.0, -1e3], "q": [0.0, 0.0, 0.0, 1.0]},
+        "target": target_out,
         "plots": _plots(arrays, idx, spec) if n_rows else [],
     }
 

@@ -201,6 +201,9 @@
 
     resize() {
       const dpr = window.devicePixelRatio || 1;
+      const key = `${this.over.clientWidth}x${this.over.clientHeight}@${dpr}`;
+      if (key === this.sized) return;  // the observer also reports sizes that did not change
+      this.sized = key;
       for (const c of [this.base, this.over]) {
         c.width = Math.max(1, Math.round(c.clientWidth * dpr));
         c.height = Math.max(1, Math.round(c.clientHeight * dpr));
@@ -248,26 +251,27 @@
       }
       const [k0] = locate(state.view[0]);
       const k1 = Math.min(locate(state.view[1])[0] + 1, N - 1);
-      const ok = (v) => Number.isFinite(v) && (!this.spec.log || v > 0);
       for (const s of this.series) {
-        // the envelope (min and max of the full-rate log between two frames), then the frames' samples
-        g.globalAlpha = 0.25; g.strokeStyle = s.color; g.lineWidth = 1;
-        g.beginPath();
-        for (let k = k0; s.envelope && k <= k1; k++) {
-          if (!ok(s.lo[k]) || !ok(s.hi[k])) continue;
-          const px = this.x(T[k]), ylo = this.y(s.lo[k]), yhi = this.y(s.hi[k]);
-          if (ylo - yhi > 1.5) { g.moveTo(px, ylo); g.lineTo(px, yhi); }
+        const cols = this.columns(s, k0, k1);
+        // the envelope (min and max of the full-rate log between two frames) as a band, then the frames' samples
+        if (s.envelope) {
+          g.globalAlpha = 0.22; g.fillStyle = s.color;
+          for (const run of cols) {
+            g.beginPath();
+            run.forEach((c, i) => (i ? g.lineTo(c.px, this.y(c.hi) - 0.5) : g.moveTo(c.px, this.y(c.hi) - 0.5)));
+            for (let i = run.length - 1; i >= 0; i--) g.lineTo(run[i].px, this.y(run[i].lo) + 0.5);
+            g.closePath(); g.fill();
+          }
+          g.globalAlpha = 1;
         }
-        g.stroke();
-        g.globalAlpha = 1; g.lineWidth = 1.3; g.setLineDash(s.dash ? [5, 3] : []);
+        g.strokeStyle = s.color; g.lineWidth = 1.3; g.setLineDash(s.dash ? [5, 3] : []);
         g.beginPath();
-        let pen = false;
-        for (let k = k0; k <= k1; k++) {
-          const v = s.v[k];
-          if (!ok(v)) { pen = false; continue; }
-          const px = this.x(T[k]), py = this.y(v);
-          if (pen) g.lineTo(px, py); else g.moveTo(px, py);
-          pen = true;
+        for (const run of cols) {
+          run.forEach((c, i) => {
+            if (i) g.lineTo(c.px, this.y(c.first)); else g.moveTo(c.px, this.y(c.first));
+            if (c.vmin !== c.vmax) { g.lineTo(c.px, this.y(c.vmin)); g.lineTo(c.px, this.y(c.vmax)); }
+            g.lineTo(c.px, this.y(c.last));
+          });
         }
         g.stroke();
         g.setLineDash([]);
@@ -275,6 +279,29 @@
       g.restore();
       g.strokeStyle = '#8a94a3'; g.strokeRect(m.l + 0.5, m.t + 0.5, w - m.l - m.r - 1, h - m.t - m.b - 1);
       this.drawCursor();
+    }
+
+    // frames k0..k1 of a series reduced to one entry per pixel column (first, last, min and max of the
+    // samples, min and max of the envelope), in runs of finite values: a plot costs its width, not its frames
+    columns(s, k0, k1) {
+      const runs = [];
+      let run = [], c = null;
+      const ok = (v) => Number.isFinite(v) && (!this.spec.log || v > 0);
+      for (let k = k0; k <= k1; k++) {
+        const v = s.v[k];
+        if (!ok(v)) { if (run.length) runs.push(run); run = []; c = null; continue; }
+        const px = Math.round(this.x(T[k]) * 2) / 2;
+        const lo = ok(s.lo[k]) ? Math.min(s.lo[k], v) : v, hi = ok(s.hi[k]) ? Math.max(s.hi[k], v) : v;
+        if (c && c.px === px) {
+          c.last = v; c.vmin = Math.min(c.vmin, v); c.vmax = Math.max(c.vmax, v);
+          c.lo = Math.min(c.lo, lo); c.hi = Math.max(c.hi, hi);
+        } else {
+          c = { px, first: v, last: v, vmin: v, vmax: v, lo, hi };
+          run.push(c);
+        }
+      }
+      if (run.length) runs.push(run);
+      return runs;
     }
 
     drawCursor() {
@@ -495,9 +522,11 @@
     const ball = new THREE.Mesh(new THREE.SphereGeometry(geo.ee_axes * 0.22, 20, 14),
       new THREE.MeshBasicMaterial({ color: geo.colors.target, wireframe: true, transparent: true, opacity: 0.8 }));
     target.add(ball);
-    target.position.set(...data.target.p);
-    target.quaternion.set(...data.target.q);
-    scene.add(target);
+    if (data.target) {  // a run directory of an older version may not say
+      target.position.set(...data.target.p);
+      target.quaternion.set(...data.target.q);
+      scene.add(target);
+    }
 
     // trails: the whole path in one buffer, drawn up to the current frame
     function trail(P, color, opacity) {

@@ -1,0 +1,453 @@
+"""The replay page (``amv_codegen.replay``): kinematics, data, run directories, command line, and a real browser.
+
+* The frames it draws: numpy forward kinematics of the model file against the
+  generated ``ee_pose`` and against a prismatic joint's definition; the
+  quaternions; a model that is not the run's is refused.
+* The page's data: frames at the requested rate (the last row kept), poses
+  equal to the kinematics, plot envelopes that hold the full-rate extremes,
+  summary and gains; the 120 s paper run's page under 5 MB.
+* Run directories: ``log.npz`` and ``log.csv`` read alike; ``replay.html``
+  recorded in ``RUN.json`` so the directory can be reused; user files never
+  overwritten; ``python -m amv_codegen.replay`` and ``amv-sim --no-replay``.
+* In Debian's ``chromium`` (headless, software WebGL): the page loads from
+  ``file://`` with no console message, no error and no request (its CSP
+  blocks any; a page with a request shows that the check sees it); a
+  screenshot shows the vehicle's colours; two times give two pictures; the
+  time (``#t=``) moves the plots' cursors linearly.
+"""
+
+from __future__ import annotations
+
+import base64
+import hashlib
+import html
+import json
+import math
+import os
+import re
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from amv_codegen import replay
+from amv_codegen.replay import kinematics, page
+from amv_codegen.replay.run import RunReadError, read_run
+from amv_codegen.sim import io as simio
+from amv_codegen.spec.model import load_model_spec, parse_model_spec
+
+REPO = Path(__file__).resolve().parents[1]
+SRC = REPO / "src"
+MODEL_FILE = SRC / "amv_codegen" / "models" / "pelican_2dof.toml"
+VENDOR = SRC / "amv_codegen" / "replay" / "vendor" / "three"
+
+
+def _env() -> dict:
+    env = dict(os.environ)
+    env["PYTHONPATH"] = os.pathsep.join([str(SRC), str(REPO)] + ([env["PYTHONPATH"]] if env.get("PYTHONPATH") else []))
+    env["MPLBACKEND"] = "Agg"
+    return env
+
+
+def _cli(module: str, *args, cwd: Path) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", module, *map(str, args)], cwd=cwd, env=_env(),
+                          capture_output=True, text=True, timeout=600)
+
+
+def _payload(text: str) -> dict:
+    m = re.search(r'<script type="application/json" id="replay-data">(.*?)</script>', text, re.S)
+    assert m, "no replay-data element"
+    return json.loads(m.group(1))
+
+
+def _f32(b64: str) -> np.ndarray:
+    return np.frombuffer(base64.b64decode(b64), dtype="<f4").astype(float)
+
+
+@pytest.fixture(scope="module")
+def run20():
+    """The paper's scenario for 20 s on the bundled benchmark (C backend)."""
+    from amv_codegen.sim import run
+
+    return run(duration=20.0)
+
+
+@pytest.fixture(scope="module")
+def run_dir20(run20, model, tmp_path_factory):
+    """``run20`` written as a run directory (log.npz, log.csv, summary.json) with its replay.html."""
+    out = tmp_path_factory.mktemp("replay") / "run20"
+    simio.write_run(run20, out)
+    replay.write_replay(out, run20, model=model)
+    return out
+
+
+# --------------------------------------------------------------------------- kinematics
+
+
+def test_forward_kinematics_is_the_generated_ee_pose(model):
+    rng = np.random.default_rng(18)
+    chi = np.column_stack([rng.uniform(-2, 2, (40, 3)), rng.uniform(-1.4, 1.4, (40, 3)), rng.uniform(-3, 3, (40, 2))])
+    frames = kinematics.vehicle_frames(model.spec, chi)
+    for i in range(chi.shape[0]):
+        p, R = model.ee_pose(chi[i])
+        np.testing.assert_allclose(frames.ee_p[i], p, atol=1e-13)
+        np.testing.assert_allclose(frames.ee_R[i], R, atol=1e-13)
+    # the shoulder's origin is fixed in B, the wrist's moves with the shoulder angle only
+    np.testing.assert_allclose(frames.joint_p[:, 0], chi[:, :3] + frames.base_R @ np.array([0, 0, -0.1184]), atol=1e-13)
+    r = np.linalg.norm(frames.joint_p[:, 1] - frames.joint_p[:, 0], axis=1)
+    np.testing.assert_allclose(r, 0.17587, atol=1e-13)
+
+
+def test_prismatic_joint_slides_its_link_along_the_world_axis():
+    text = MODEL_FILE.read_text().replace('type = "revolute"\nparent = "upper_arm"', 'type = "prismatic"\nparent = "upper_arm"')
+    assert "prismatic" in text
+    import tomllib
+
+    spec = parse_model_spec(tomllib.loads(text), source="prismatic.toml", default_name="slider")
+    chi0 = np.array([[0.3, -0.2, 1.0, 0.4, 0.1, -0.2, 0.5, 0.0]])
+    chi1 = chi0.copy()
+    chi1[0, 7] = 0.05  # m
+    f0, f1 = kinematics.vehicle_frames(spec, chi0), kinematics.vehicle_frames(spec, chi1)
+    np.testing.assert_allclose(f1.ee_p - f0.ee_p, 0.05 * f0.joint_axis[:, 1], atol=1e-14)
+    np.testing.assert_allclose(f1.link_R, f0.link_R, atol=1e-15)
+
+
+@pytest.mark.parametrize("angle", [0.0, 0.3, math.pi / 2, math.pi - 1e-9, math.pi])
+def test_quaternions_round_trip_every_pivot(angle):
+    axes = np.array([[1, 0, 0], [0, 1, 0], [0, 0, 1], [1, 1, 1]]) / np.array([[1], [1], [1], [math.sqrt(3)]])
+    R = np.concatenate([kinematics.axis_rotations(a, np.array([angle, -angle])) for a in axes])
+    q = kinematics.matrices_to_quaternions(R)
+    np.testing.assert_allclose(np.linalg.norm(q, axis=1), 1.0, atol=1e-14)
+    assert np.all(q[:, 3] >= 0)
+    np.testing.assert_allclose(kinematics.quaternions_to_matrices(q), R, atol=1e-12)
+
+
+def test_another_models_kinematics_is_refused(run20):
+    spec = load_model_spec(MODEL_FILE)
+    import tomllib
+
+    longer = tomllib.loads(MODEL_FILE.read_text())
+    longer["end_effector"]["origin_xyz"] = [0.12, 0.0, 0.0]
+    other = parse_model_spec(longer, source="longer.toml", default_name="longer")
+    kinematics.check_against_log(kinematics.vehicle_frames(spec, run20.chi), run20.ee_pos, model_name=spec.name)
+    with pytest.raises(ValueError, match=r"model 'longer' .* 0\.02 m away from the logged ee_pos"):
+        replay.replay_payload(run20, other)
+
+
+# --------------------------------------------------------------------------- the data
+
+
+def test_frame_indices_rate_last_row_and_bound():
+    t = np.arange(12001) * 1e-3
+    idx = page.frame_indices(t, frame_rate=50.0)
+    assert idx[0] == 0 and idx[-1] == 12000 and np.all(np.diff(idx) == 20)
+    t = np.arange(1005) * 1e-3
+    idx = page.frame_indices(t, frame_rate=50.0)
+    assert idx[-1] == 1004 and np.all(np.diff(idx)[:-1] == 20) and np.diff(idx)[-1] == 4
+    idx = page.frame_indices(np.arange(120001) * 1e-3, frame_rate=1000.0, max_frames=5000)
+    assert idx.size <= 5000 and idx[-1] == 120000
+    assert page.frame_indices(np.array([0.0]), frame_rate=50.0).tolist() == [0]
+    with pytest.raises(ValueError, match="frame_rate"):
+        page.frame_indices(t, frame_rate=0.0)
+
+
+def test_payload_frames_are_the_kinematics_at_the_kept_rows(run20, model):
+    data = replay.replay_payload(run20, model, frame_rate=25.0)
+    fr = data["frames"]
+    idx = page.frame_indices(run20.t, frame_rate=25.0)
+    assert fr["n"] == idx.size == 501
+    frames = kinematics.vehicle_frames(model.spec, run20.chi[idx])
+    np.testing.assert_allclose(_f32(fr["t"]), run20.t[idx], atol=1e-5)
+    np.testing.assert_allclose(_f32(fr["base_p"]).reshape(-1, 3), frames.base_p, atol=1e-6)
+    np.testing.assert_allclose(_f32(fr["ee_p"]).reshape(-1, 3), run20.ee_pos[idx], atol=1e-6)
+    np.testing.assert_allclose(_f32(fr["link_p"]).reshape(-1, 2, 3), frames.link_p, atol=1e-6)
+    R = kinematics.quaternions_to_matrices(_f32(fr["link_q"]).reshape(-1, 2, 4))
+    np.testing.assert_allclose(R, frames.link_R, atol=1e-6)
+    np.testing.assert_allclose(_f32(fr["thrust"]), run20.thrust[idx], rtol=1e-6)
+    assert [lk["joint"] for lk in data["geometry"]["links"]] == ["shoulder_pitch", "wrist_roll"]
+    np.testing.assert_allclose(data["target"]["p"], [0.77587, 0.5, 1.3816])
+
+
+def test_plot_envelopes_hold_the_full_rate_extremes(run20, model):
+    data = replay.replay_payload(run20, model, frame_rate=5.0)
+    idx = page.frame_indices(run20.t, frame_rate=5.0)
+    plot = {p["id"]: p for p in data["plots"]}
+    assert list(plot)[:3] == ["ee_pos_err", "ee_pos_err_norm", "ee_euler_err"]
+    assert {"base_position", "base_attitude", "joints", "thrust"} <= set(plot)
+    q2 = run20.chi[:, 7]
+    s = plot["joints"]["series"][1]
+    assert s["name"].startswith("q2")
+    v, lo, hi = _f32(s["v"]), _f32(s["lo"]), _f32(s["hi"])
+    np.testing.assert_allclose(v, q2[idx], atol=1e-7)
+    # the wrist's fast first transient lies between two frames: only the envelope has it
+    assert hi.max() == pytest.approx(q2.max(), rel=1e-6) and lo.min() == pytest.approx(q2.min(), rel=1e-6)
+    assert v.max() < q2.max() - 1e-4 or v.min() > q2.min() + 1e-4
+    assert np.all(lo <= v + 1e-7) and np.all(v <= hi + 1e-7)
+
+
+def test_panel_has_summary_outcome_and_gains(run20, model):
+    meta = replay.replay_payload(run20, model)["meta"]
+    rows = dict(meta["rows"])
+    assert rows["model"].startswith("pelican_2dof") and rows["scenario"] == "paper"
+    assert rows["status"] == "ok" and rows["integration"].startswith("rk4, dt 1 ms")
+    assert meta["outcome"] == {"text": "not converged", "kind": "warn"}  # 20 s of a ~100 s convergence
+    assert meta["gains"]["xy"]["kp"] == [10.0, -10.0] and meta["gains"]["clik"]["k"] == [1.0] * 6
+    assert meta["title"] == "pelican_2dof · paper · replay"
+
+
+def test_paper_run_page_is_under_5_mb_and_self_contained(model, tmp_path):
+    from amv_codegen.sim import run
+
+    result = run()  # the paper's 120 s
+    out = replay.build_replay(result, model, tmp_path / "replay.html")
+    size = out.stat().st_size
+    assert size <= 5_000_000, size
+    text = out.read_text(encoding="utf-8")
+    assert _payload(text)["frames"]["n"] == 6001  # 50 frames per simulated second
+    assert "default-src 'none'" in text
+    # nothing is loaded by address: no src= or href= attribute, no import of a file
+    assert not re.search(r"<(script|link|img|iframe)[^>]+(src|href)=", text, re.I)
+    assert not re.search(r"""\bimport\s*\(\s*['"]""", text)
+
+
+def test_vendored_three_is_the_recorded_release():
+    table = (VENDOR / "VENDOR.md").read_text()
+    recorded = dict(re.findall(r"\| `([^`]+)` \| [^|]+ \| `([0-9a-f]{64})` \|", table))
+    assert set(recorded) == {"three.core.min.js", "three.module.min.js", "OrbitControls.js", "LICENSE"}
+    for name, digest in recorded.items():
+        assert hashlib.sha256((VENDOR / name).read_bytes()).hexdigest() == digest, name
+    assert "MIT License" in (VENDOR / "LICENSE").read_text()
+    assert f"`three` {page.THREE_VERSION}" in table
+    assert f'const t="{page.THREE_VERSION.split(".")[1]}"' in (VENDOR / "three.core.min.js").read_text()[:400]
+
+
+# --------------------------------------------------------------------------- run directories
+
+
+def test_csv_and_npz_logs_give_the_same_page_data(run_dir20, tmp_path):
+    csv_only = tmp_path / "csv_only"
+    csv_only.mkdir()
+    for name in ("log.csv", "summary.json"):
+        shutil.copy(run_dir20 / name, csv_only / name)
+    a, b = read_run(run_dir20), read_run(csv_only)
+    assert a.source.name == "log.npz" and b.source.name == "log.csv"
+    for name in ("t", "chi", "ee_pos", "ee_euler", "ee_pos_err", "thrust", "body_moment"):
+        np.testing.assert_array_equal(a.arrays[name], b.arrays[name])
+    assert b.arrays["thrust"].ndim == 1 and b.arrays["chi"].shape == a.arrays["chi"].shape
+    assert a.summary == b.summary and a.summary["model"] == "pelican_2dof"
+
+
+def test_unreadable_run_directories_name_the_file(tmp_path):
+    with pytest.raises(RunReadError, match="no such run directory"):
+        read_run(tmp_path / "missing")
+    with pytest.raises(RunReadError, match=r"no log.npz or log.csv"):
+        read_run(tmp_path)
+    (tmp_path / "log.csv").write_text("t,chi_0\n0.0,1.0\n")
+    with pytest.raises(RunReadError, match=r"log.csv'.*no ee_pos, ee_euler"):
+        read_run(tmp_path)
+
+
+def test_replay_is_recorded_so_the_run_directory_can_be_reused(run_dir20, run20, tmp_path):
+    out = tmp_path / "r"
+    shutil.copytree(run_dir20, out)
+    assert "replay.html" in json.loads((out / "RUN.json").read_text())["files"]
+    assert replay.is_replay(out / "replay.html")
+    simio.write_run(run20, out)  # a new run into the same directory replaces every file of the old one
+    assert not (out / "replay.html").exists()
+
+
+def test_a_users_replay_html_is_never_overwritten(run20, model, tmp_path):
+    out = tmp_path / "r"
+    simio.write_run(run20, out)
+    (out / "replay.html").write_text("mine")
+    with pytest.raises(simio.RunDirError, match="not a file of this run"):
+        replay.write_replay(out, run20, model=model)
+    assert (out / "replay.html").read_text() == "mine"
+    assert "replay.html" not in json.loads((out / "RUN.json").read_text())["files"]
+    (tmp_path / "notes.html").write_text("mine too")
+    with pytest.raises(FileExistsError):
+        replay.build_replay(run20, model, tmp_path / "notes.html")
+    assert (tmp_path / "notes.html").read_text() == "mine too"
+
+
+def test_replay_of_a_run_directory_without_record(run_dir20, model, tmp_path):
+    out = tmp_path / "old"
+    out.mkdir()
+    shutil.copy(run_dir20 / "log.npz", out / "log.npz")  # an older run: no RUN.json, no summary
+    path = replay.write_replay(out, model=model)
+    data = _payload(path.read_text())
+    assert data["meta"]["outcome"]["kind"] == "none" and data["meta"]["gains"] is None
+    replay.write_replay(out, model=model, frame_rate=10.0)  # ours (its generator tag): replaced
+    assert _payload(path.read_text())["frames"]["n"] == 201
+    assert sorted(p.name for p in out.iterdir()) == ["log.npz", "replay.html"]
+
+
+def test_replay_cli_builds_rebuilds_and_refuses(run_dir20, tmp_path):
+    out = tmp_path / "r"
+    shutil.copytree(run_dir20, out)
+    (out / "replay.html").unlink()
+    proc = _cli("amv_codegen.replay", out, "--fps", "10", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.startswith(str(out / "replay.html")) and "MB" in proc.stdout
+    assert _payload((out / "replay.html").read_text())["frames"]["n"] == 201
+    proc = _cli("amv_codegen.replay", out, "--out", tmp_path / "copy.html", cwd=tmp_path)
+    assert proc.returncode == 0 and (tmp_path / "copy.html").is_file()
+
+    for args, needle in [
+        ((tmp_path / "none",), "no such run directory"),
+        ((out, "--fps", "0"), "argument --fps: must be a number in (0, 1000]"),
+        ((out, "--model", tmp_path / "none"), "--model"),
+    ]:
+        proc = _cli("amv_codegen.replay", *args, cwd=tmp_path)
+        assert proc.returncode == 2, (args, proc.stderr)
+        assert needle in proc.stderr and len(proc.stderr.strip().splitlines()) == 1, proc.stderr
+    summary = json.loads((out / "summary.json").read_text())
+    summary["model"] = "hexa_9dof"
+    (out / "summary.json").write_text(json.dumps(summary))
+    before = (out / "replay.html").read_bytes()
+    proc = _cli("amv_codegen.replay", out, cwd=tmp_path)
+    assert proc.returncode == 2 and "flown with model 'hexa_9dof'" in proc.stderr
+    assert (out / "replay.html").read_bytes() == before
+
+
+def test_sim_writes_the_replay_unless_told_not_to(tmp_path):
+    proc = _cli("amv_codegen.sim", "--duration", "0.5", "--no-plots", "--quiet", "--out", tmp_path / "a", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    assert replay.is_replay(tmp_path / "a" / "replay.html")
+    data = _payload((tmp_path / "a" / "replay.html").read_text())
+    assert data["frames"]["n"] == 26 and data["meta"]["gains"]["z"]["kp"] == 10.0
+    proc = _cli("amv_codegen.sim", "--duration", "0.5", "--no-plots", "--quiet", "--no-replay", "--out", tmp_path / "b",
+                cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    assert not (tmp_path / "b" / "replay.html").exists()
+    # the first directory (with its replay) is reused by the next run without complaint
+    proc = _cli("amv_codegen.sim", "--duration", "0.2", "--no-plots", "--quiet", "--out", tmp_path / "a", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    assert _payload((tmp_path / "a" / "replay.html").read_text())["frames"]["n"] == 11
+
+
+# --------------------------------------------------------------------------- in a browser
+
+#: Headless Chromium with software WebGL (SwiftShader), no profile, no network of its own.
+CHROMIUM_FLAGS = (
+    "--headless", "--no-sandbox", "--enable-unsafe-swiftshader", "--use-angle=swiftshader",
+    "--no-first-run", "--no-default-browser-check", "--disable-extensions", "--disable-background-networking",
+    "--disable-sync", "--metrics-recording-only", "--hide-scrollbars", "--enable-logging=stderr", "--v=0",
+    "--window-size=1280,800", "--virtual-time-budget=8000",
+)
+#: Width of the 3D view in a 1280 px window (the side panel is 470 px, see player.css).
+VIEW_WIDTH = 1280 - 470
+
+
+def _chromium(page_path: Path, fragment: str, tmp_path: Path, *, screenshot: Path | None = None) -> tuple[str, str]:
+    """Load ``page_path#fragment`` in headless Chromium; returns (DOM after the scripts ran, stderr log)."""
+    profile = tmp_path / f"profile-{len(list(tmp_path.glob('profile-*')))}"
+    mode = [f"--screenshot={screenshot}"] if screenshot else ["--dump-dom"]
+    proc = subprocess.run(
+        ["chromium", *CHROMIUM_FLAGS, f"--user-data-dir={profile}", *mode, f"{page_path.resolve().as_uri()}#{fragment}"],
+        capture_output=True, text=True, timeout=300,
+    )
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    return proc.stdout, proc.stderr
+
+
+def _root_attrs(dom: str) -> dict:
+    m = re.search(r"<html([^>]*)>", dom)
+    assert m, dom[:500]
+    return dict(re.findall(r'([a-z0-9-]+)="([^"]*)"', m.group(1)))
+
+
+def _console_lines(log: str) -> list[str]:
+    return [line for line in log.splitlines() if ":CONSOLE" in line]
+
+
+def _image(path: Path) -> np.ndarray:
+    from matplotlib import image
+
+    img = image.imread(path)  # float RGB(A) in [0, 1]
+    return np.round(255 * img[:, :, :3]).astype(int)
+
+
+def _near(img: np.ndarray, hex_color: str, tol: int = 60) -> int:
+    """Pixels whose colour is within ``tol`` (sum of channel differences) of ``hex_color``'s lit shades.
+
+    Lighting scales a surface's colour, so the colour is compared by
+    direction (chromaticity) and required to be saturated like it.
+    """
+    c = np.array([int(hex_color[i:i + 2], 16) for i in (1, 3, 5)], dtype=float)
+    px = img.reshape(-1, 3).astype(float)
+    s = px.sum(axis=1, keepdims=True)
+    chroma = np.where(s > 0, px / np.maximum(s, 1), 0)
+    d = np.abs(chroma - c / c.sum()).sum(axis=1) * 255
+    saturated = (px.max(axis=1) - px.min(axis=1)) > 0.5 * (c.max() - c.min())
+    return int(np.count_nonzero((d < tol / 3) & saturated))
+
+
+@pytest.fixture(scope="module")
+def browser_page(run_dir20, tmp_path_factory):
+    """The 20 s run's page and a scratch directory for the browser."""
+    return run_dir20 / "replay.html", tmp_path_factory.mktemp("browser")
+
+
+@pytest.mark.tools("chromium")
+def test_page_loads_offline_without_errors_or_requests(browser_page):
+    path, scratch = browser_page
+    dom, log = _chromium(path, "t=4", scratch)
+    attrs = _root_attrs(dom)
+    assert attrs.get("data-status") == "ready", attrs
+    assert json.loads(html.unescape(attrs["data-errors"])) == []
+    assert _console_lines(log) == []
+    assert attrs.get("data-time") == "4.0000"
+    assert int(attrs.get("data-frames3d", "0")) >= 1
+
+
+@pytest.mark.tools("chromium")
+def test_a_request_would_be_blocked_and_reported(browser_page):
+    # the same page asking for one image over the network: the check above would see it
+    path, scratch = browser_page
+    probe = scratch / "probe.html"
+    probe.write_text(path.read_text().replace("<body>", '<body><img src="http://127.0.0.1:9/x.png" alt="">', 1))
+    dom, log = _chromium(probe, "t=4", scratch)
+    errors = json.loads(html.unescape(_root_attrs(dom)["data-errors"]))
+    assert any(e.startswith("blocked: img-src http://127.0.0.1:9/x.png") for e in errors), errors
+    assert any("Content Security Policy" in line for line in _console_lines(log))
+
+
+@pytest.mark.tools("chromium")
+def test_screenshots_show_the_vehicle_and_change_with_time(browser_page):
+    path, scratch = browser_page
+    shots = {}
+    for t in ("1", "15"):
+        shots[t] = scratch / f"t{t}.png"
+        _, log = _chromium(path, f"t={t}", scratch, screenshot=shots[t])
+        assert _console_lines(log) == []
+    early, late = (_image(shots[t]) for t in ("1", "15"))
+    assert early.shape == (800, 1280, 3)
+    view = early[:760, :VIEW_WIDTH]  # the 3D view, above the controls
+    assert view.std() > 5  # not blank
+    assert _near(view, page.COLORS["base"]) > 300, "the base's orange"
+    assert _near(view, page.COLORS["link"]) > 100, "the arm links' blue"
+    assert _near(view, page.COLORS["joint"]) > 50, "the joints' yellow"
+    assert _near(view, page.COLORS["base"]) < 0.05 * view.shape[0] * view.shape[1]  # a body, not a tint
+    changed = np.abs(early[:760, :VIEW_WIDTH] - late[:760, :VIEW_WIDTH]).sum(axis=2) > 30
+    assert changed.mean() > 0.002, changed.mean()
+
+
+@pytest.mark.tools("chromium")
+def test_time_moves_the_plot_cursors(browser_page):
+    path, scratch = browser_page
+    cursors = {}
+    for t in (0, 4, 16):
+        dom, _ = _chromium(path, f"t={t}", scratch)
+        assert re.search(rf'id="plots"[^>]*data-cursor-t="{t}\.0000"', dom), "the plots' time"
+        xs = re.findall(r'class="plot-cursor" data-cursor-x="([0-9.]+)"', dom)
+        assert len(xs) >= 8, "one cursor per plot"
+        cursors[t] = np.array([float(x) for x in xs])
+    for xs in cursors.values():
+        assert np.ptp(xs) < 0.2  # every plot shows the same moment
+    x0, x4, x16 = (cursors[t][0] for t in (0, 4, 16))
+    assert x4 > x0 + 20
+    assert (x16 - x0) / (x4 - x0) == pytest.approx(4.0, rel=0.01)  # linear in time
