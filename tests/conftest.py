@@ -4,7 +4,7 @@ Markers
 -------
 tools(*names)
     The test needs these programs on PATH (a C compiler, ``clang``,
-    ``arm-none-eabi-gcc``, ``qemu-system-arm``, ``nm``).  A missing one is a
+    ``arm-none-eabi-gcc``, ``qemu-system-arm``, ``nm``, ``chromium``).  A missing one is a
     failure that says how to install it (``scripts/install-system-tools.sh``,
     which ``make test`` and CI run first), never a silent skip.
 """
