@@ -13,6 +13,7 @@ RUNTIME := $(VENV)/.installed-runtime
 DERIVE  := $(VENV)/.installed-derive
 DEV     := $(VENV)/.installed-dev
 MODEL   ?= src/amv_codegen/models/pelican_2dof.toml
+MODELS  ?= $(wildcard src/amv_codegen/models/*.toml)
 OUT     ?= generated
 PYTEST_ARGS ?=
 
@@ -25,9 +26,9 @@ help:
 	@echo "make test             run the test suite"
 	@echo "make derive           regenerate generated/<model>/ from MODEL=$(MODEL) (OUT=$(OUT))"
 	@echo "make firmware         derive, incl. generated/<model>/firmware/ (embeddable C99, float/double)"
-	@echo "make check-generated  fail with a diff if generated/ is stale"
+	@echo "make check-generated  fail with a diff if generated/ is stale (every bundled model, MODELS=...)"
 	@echo "make bench            run the benchmarks, write BENCHMARKS.md"
-	@echo "make docs             regenerate docs/model-file.md from the specification code"
+	@echo "make docs             regenerate docs/model-file.md and README's log table from the code"
 
 venv: $(DEV)
 
@@ -54,10 +55,10 @@ derive: $(DERIVE)
 # derive writes generated/<model>/firmware/ too; this target also checks that it
 # builds warning-free as C99 (float and double) with the host compiler.
 firmware: derive
-	$(PY) -m derive.firmware_check $(OUT)/$$($(PY) -c "from amv_codegen.spec.model import load_model_spec as l; print(l('$(MODEL)').name)")/firmware
+	$(PY) -m derive.firmware_check $(OUT)/$$($(PY) -c "from derive.urdf import load_source as l; print(l('$(MODEL)')[0].name)")/firmware
 
 check-generated: $(DERIVE)
-	$(PY) -m derive.check $(MODEL) --against $(OUT)
+	for m in $(MODELS); do $(PY) -m derive.check $$m --against $(OUT) || exit 1; done
 
 test: $(DEV)
 	bash scripts/install-system-tools.sh
@@ -77,6 +78,7 @@ bench: $(DEV)
 
 docs: $(RUNTIME)
 	$(PY) -c "from amv_codegen.spec.reference import markdown; open('docs/model-file.md', 'w').write(markdown())"
+	$(PY) -c "from amv_codegen.sim.io import readme_with_log_table as r; t = open('README.md').read(); open('README.md', 'w').write(r(t))"
 
 clean:
 	rm -rf build runs .pytest_cache
