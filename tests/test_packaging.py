@@ -146,6 +146,10 @@ def test_wheel_holds_the_runtime_c_the_templates_the_generator_and_the_bundled_m
     # the URDF a bundled model refers to, with its licence and provenance
     wanted |= {p.relative_to(ROOT / "src").as_posix() for p in (ROOT / "src/amv_codegen/models").glob("*/*") if p.is_file()}
     assert "amv_codegen/models/borinot/borinot_flying_arm_2.urdf" in wanted
+    # the replay page's player and the vendored three.js with its licence, inlined into every replay.html
+    wanted |= {p.relative_to(ROOT / "src").as_posix() for d in ("assets", "vendor/three")
+               for p in (ROOT / "src/amv_codegen/replay" / d).iterdir()}
+    assert "amv_codegen/replay/vendor/three/LICENSE" in wanted
     wanted |= {p.relative_to(ROOT).as_posix() for p in (ROOT / "derive").rglob("*") if p.suffix in (".py", ".j2")}
     models = sorted(p.parent for p in (ROOT / "generated").glob("*/MANIFEST.json") if not p.parent.name.startswith("."))
     assert BUNDLED_MODEL in [m.name for m in models]
@@ -155,7 +159,7 @@ def test_wheel_holds_the_runtime_c_the_templates_the_generator_and_the_bundled_m
     assert sorted(wanted - names) == []
     entry_points = next(n for n in names if n.endswith("entry_points.txt"))
     text = zipfile.ZipFile(wheel).read(entry_points).decode()
-    for script in ("amv-derive", "amv-sim", "amv-stability", "amv-tune"):
+    for script in ("amv-derive", "amv-sim", "amv-stability", "amv-tune", "amv-replay"):
         assert f"{script} = " in text
 
 
@@ -183,6 +187,8 @@ def test_installed_wheel_runs_the_bundled_model_outside_the_repository_with_the_
     assert f"on model '{BUNDLED_MODEL}'" in cli.stdout
     assert json.loads((installed["cwd"] / "run" / "summary.json").read_text())["status"] == "ok"
     assert not (installed["cwd"] / "run" / "INCOMPLETE").exists()
+    # its replay page, three.js inlined from the package data
+    assert (installed["cwd"] / "run" / "replay.html").stat().st_size > 700_000
 
     stab = _run(installed, installed["bin"] / "amv-stability", "--duration", "1", "--no-plot", "--quiet",
                 "--out", "stability")

@@ -79,7 +79,7 @@ def run20():
 def run_dir20(run20, model, tmp_path_factory):
     """``run20`` written as a run directory (log.npz, log.csv, summary.json) with its replay.html."""
     out = tmp_path_factory.mktemp("replay") / "run20"
-    simio.write_run(run20, out)
+    simio.write_run(run20, out, csv=True)
     replay.write_replay(out, run20, model=model)
     return out
 

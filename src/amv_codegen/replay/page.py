@@ -39,7 +39,7 @@ from typing import Any, Mapping
 import numpy as np
 
 from amv_codegen.replay import kinematics
-from amv_codegen.replay.run import RunLog, read_run
+from amv_codegen.replay.run import LOG_FILES, RunLog, read_run
 from amv_codegen.spec.model import ModelSpec
 
 __all__ = [
@@ -327,7 +327,7 @@ def _meta(spec: ModelSpec, arrays: dict, summary: dict, gains: dict | None, *, n
 
 
 def replay_payload(source, model, *, frame_rate: float = DEFAULT_FRAME_RATE, max_frames: int = MAX_FRAMES,
-                   summary: Mapping | None = None, gains: Mapping | None = None) -> dict:
+                   summary: Mapping | None = None, gains: Mapping | None = None, log_name: str | None = None) -> dict:
     """The data of the page (what ``script#replay-data`` holds), as a JSON-ready dict.
 
     Parameters
@@ -345,6 +345,8 @@ def replay_payload(source, model, *, frame_rate: float = DEFAULT_FRAME_RATE, max
         ``Result.summary()`` (``summary.json``); overrides the source's.
     gains : mapping, optional
         ``Gains.as_dict()``; overrides the source's.
+    log_name : str, optional
+        The file holding the full-rate log, for the panel (a ``RunLog`` names its own).
 
     Returns
     -------
@@ -412,7 +414,7 @@ def replay_payload(source, model, *, frame_rate: float = DEFAULT_FRAME_RATE, max
         "format": GENERATOR,
         "version": 1,
         "meta": _meta(spec, arrays, summary, gains, n_frames=int(idx.size), frame_rate=rate,
-                      log_name=context.get("log"), target=target),
+                      log_name=log_name or context.get("log"), target=target),
         "geometry": _geometry(spec, total_mass=total_mass, gravity=float(spec.gravity), base_path=frames.base_p[idx],
                               target=target),
         "frames": frames_out,
@@ -436,7 +438,7 @@ def _inline_safe(name: str, text: str) -> str:
 
 
 def replay_html(source, model, *, frame_rate: float = DEFAULT_FRAME_RATE, max_frames: int = MAX_FRAMES,
-                summary: Mapping | None = None, gains: Mapping | None = None) -> str:
+                summary: Mapping | None = None, gains: Mapping | None = None, log_name: str | None = None) -> str:
     """The replay page of a run, as text (see :func:`replay_payload` for the parameters).
 
     Returns
@@ -445,7 +447,8 @@ def replay_html(source, model, *, frame_rate: float = DEFAULT_FRAME_RATE, max_fr
         One HTML document that needs nothing else: the player, its styles,
         three.js and the data are inline.
     """
-    payload = replay_payload(source, model, frame_rate=frame_rate, max_frames=max_frames, summary=summary, gains=gains)
+    payload = replay_payload(source, model, frame_rate=frame_rate, max_frames=max_frames, summary=summary, gains=gains,
+                             log_name=log_name)
     # "<" never appears in the JSON as such, so no "</script" can end its element early
     data = json.dumps(payload, separators=(",", ":"), allow_nan=False).replace("<", "\\u003c")
     html_escape = {"&": "&amp;", "<": "&lt;", ">": "&gt;", '"': "&quot;"}
@@ -559,5 +562,6 @@ def write_replay(run_dir: str | Path, source=None, *, model=None, frame_rate: fl
         from amv_codegen.runtime.model import load_model
 
         model = load_model()
-    html = replay_html(source, model, frame_rate=frame_rate, max_frames=max_frames)
+    log_name = next((f for f in LOG_FILES if (run_dir / f).is_file()), None)
+    html = replay_html(source, model, frame_rate=frame_rate, max_frames=max_frames, log_name=log_name)
     return io.add_run_file(run_dir, REPLAY_FILE, lambda p: _write_text(p, html), ours=is_replay)

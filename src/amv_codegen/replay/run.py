@@ -2,8 +2,9 @@
 
 A run directory (:mod:`amv_codegen.sim.io`) holds the log as ``log.npz``
 (arrays named as the attributes of ``Result``: ``t``, ``chi``, ``ee_pos``,
-``ee_euler``, ...; possibly a JSON ``metadata`` entry), as ``log.csv`` (one
-header row; a vector quantity is split into numbered columns ``chi_0 ..``),
+``ee_euler``, ...; read by :func:`amv_codegen.sim.io.read_log`), as
+``log.csv`` (one header row; a vector quantity is split into numbered
+columns ``chi_0 ..``; only with ``amv-sim --csv``, or from older versions),
 or both; and ``summary.json`` (``Result.summary()``).  :func:`read_run`
 takes ``log.npz`` when it is there (binary, full rate, fast) and ``log.csv``
 otherwise, so a run directory of any version of the simulator replays.
@@ -60,22 +61,12 @@ class RunLog:
 
 
 def _read_npz(path: Path) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
-    arrays: dict[str, np.ndarray] = {}
-    metadata: dict[str, Any] = {}
+    from amv_codegen.sim.io import read_log
+
     try:
-        with np.load(path, allow_pickle=False) as z:
-            for key in z.files:
-                value = z[key]
-                if value.dtype.kind in "US":  # the JSON metadata text, not a log array
-                    try:
-                        metadata = json.loads(str(value))
-                    except ValueError:
-                        metadata = {}
-                    continue
-                arrays[key] = value
-    except (OSError, ValueError) as exc:
+        return read_log(path)
+    except (OSError, ValueError, KeyError) as exc:
         raise RunReadError(f"{str(path)!r}: not a readable .npz log ({exc})") from None
-    return arrays, metadata
 
 
 _COLUMN = re.compile(r"^(?P<name>.+)_(?P<index>\d+)$")

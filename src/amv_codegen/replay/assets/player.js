@@ -601,7 +601,10 @@
       const w = Math.max(1, host.clientWidth), h = Math.max(1, host.clientHeight);
       renderer.setSize(w, h, false);
       renderer.domElement.style.width = w + 'px'; renderer.domElement.style.height = h + 'px';
-      camera.aspect = w / h; camera.updateProjectionMatrix();
+      // a narrow view keeps the horizontal field of a 40 deg view at aspect 1.2
+      camera.aspect = w / h;
+      camera.fov = camera.aspect >= 1.2 ? 40 : 2 * Math.atan(Math.tan(Math.PI / 9) * 1.2 / camera.aspect) * 180 / Math.PI;
+      camera.updateProjectionMatrix();
       render();
     }
     new ResizeObserver(resize).observe(host);
