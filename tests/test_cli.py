@@ -789,7 +789,7 @@ def test_cli_csv_on_request_and_every_nth_row(tmp_path):
     out = tmp_path / "r"
     proc = sim("--duration", "0.2", "--csv-every", "4", "--no-plots", "--quiet", "--out", out, cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr
-    assert sorted(p.name for p in out.iterdir()) == ["RUN.json", "log.csv", "log.npz", "summary.json"]
+    assert sorted(p.name for p in out.iterdir()) == ["RUN.json", "log.csv", "log.npz", "replay.html", "summary.json"]
     table = np.loadtxt(out / "log.csv", delimiter=",", skiprows=1)
     with np.load(out / "log.npz") as z:
         t, chi = z["t"], z["chi"]
@@ -917,7 +917,7 @@ def test_cli_reused_out_drops_an_earlier_batch(tmp_path, capsys):
     assert cli.main(["--batch", str(targets), "--duration", "0.05", "--quiet", "--out", str(out)]) == 0
     assert (out / "batch.npz").is_file()
     assert cli.main(["--duration", "0.05", "--quiet", "--out", str(out)]) == 0
-    assert sorted(p.name for p in out.iterdir()) == sorted(["RUN.json", *simio.RUN_FILES, *plots.FIGURE_FILES])
+    assert sorted(p.name for p in out.iterdir()) == sorted(["RUN.json", *simio.RUN_FILES, *plots.FIGURE_FILES, "replay.html"])
     assert capsys.readouterr().err == ""
 
 

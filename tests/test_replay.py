@@ -443,7 +443,7 @@ def test_time_moves_the_plot_cursors(browser_page):
     for t in (0, 4, 16):
         dom, _ = _chromium(path, f"t={t}", scratch)
         assert re.search(rf'id="plots"[^>]*data-cursor-t="{t}\.0000"', dom), "the plots' time"
-        xs = re.findall(r'class="plot-cursor" data-cursor-x="([0-9.]+)"', dom)
+        xs = re.findall(r'<canvas class="plot-cursor"[^>]* data-cursor-x="([0-9.]+)"', dom)
         assert len(xs) >= 8, "one cursor per plot"
         cursors[t] = np.array([float(x) for x in xs])
     for xs in cursors.values():
