@@ -198,6 +198,20 @@ def test_panel_has_summary_outcome_and_gains(run20, model):
     assert meta["title"] == "pelican_2dof · paper · replay"
 
 
+def test_pages_of_an_empty_and_a_diverged_log(run20, model):
+    empty = {"t": np.zeros(0), "chi": np.zeros((0, 8)), "ee_pos": np.zeros((0, 3)), "ee_euler": np.zeros((0, 3))}
+    data = _payload(replay.replay_html(empty, model))
+    assert data["frames"]["n"] == 0 and data["plots"] == [] and data["target"] is None
+    cut = {k: np.array(getattr(run20, k)[:3000]) for k in ("t", "chi", "ee_pos", "ee_euler", "thrust")}
+    cut["chi"][-3:] = np.nan  # the last rows of a diverged run
+    cut["ee_pos"][-3:] = np.inf
+    data = replay.replay_payload(cut, model, summary={"status": "diverged", "divergence": "t = 3 s: tilt"})
+    assert np.isnan(_f32(data["frames"]["base_p"])[-3:]).all() and np.isfinite(_f32(data["frames"]["base_p"])[:-3]).all()
+    assert data["meta"]["outcome"] == {"text": "diverged", "kind": "bad"}
+    assert dict(data["meta"]["rows"])["status"] == "diverged: t = 3 s: tilt"
+    json.dumps(data, allow_nan=False)  # strict JSON: the non-finite values live in the float32 arrays only
+
+
 def test_paper_run_page_is_under_5_mb_and_self_contained(model, tmp_path):
     from amv_codegen.sim import run
 
@@ -451,3 +465,20 @@ def test_time_moves_the_plot_cursors(browser_page):
     x0, x4, x16 = (cursors[t][0] for t in (0, 4, 16))
     assert x4 > x0 + 20
     assert (x16 - x0) / (x4 - x0) == pytest.approx(4.0, rel=0.01)  # linear in time
+
+
+@pytest.mark.tools("chromium")
+def test_playing_advances_the_time(browser_page):
+    # real time (no virtual time budget): the animation loop runs, from t = 1 s at 1x (20 s would end the play)
+    path, scratch = browser_page
+    profile = scratch / "profile-play"
+    flags = [f for f in CHROMIUM_FLAGS if not f.startswith("--virtual-time-budget")]
+    proc = subprocess.run(["chromium", *flags, f"--user-data-dir={profile}", "--dump-dom", "--timeout=15000",
+                           f"{path.resolve().as_uri()}#t=1&play=1&speed=1"], capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    attrs = _root_attrs(proc.stdout)
+    assert json.loads(html.unescape(attrs["data-errors"])) == []
+    assert 1.0 < float(attrs["data-time"]) <= 20.0
+    assert re.search(r'<button id="play"[^>]*>Pause<', proc.stdout)
+    t = re.search(r'id="plots"[^>]*data-cursor-t="([0-9.]+)"', proc.stdout)
+    assert t and float(t.group(1)) == pytest.approx(float(attrs["data-time"]), abs=1e-3)

@@ -167,10 +167,11 @@ def _geometry(spec: ModelSpec, *, total_mass: float, gravity: float, base_path: 
     mount = spec.joints[0].origin_xyz if n else spec.end_effector.origin_xyz
     r = 0.75 * L
     struts = [[[0.0, 0.0, 0.0], [r * sx / math.sqrt(2), r * sy / math.sqrt(2), 0.0]] for sx, sy in ((1, 1), (-1, 1), (-1, -1), (1, -1))]
-    pts = [p for p in base_path if np.all(np.isfinite(p))] or [np.zeros(3)]
+    pts = base_path[np.all(np.isfinite(base_path), axis=1)].reshape(-1, 3)
     if target is not None:
-        pts.append(target[:3])
-    pts = np.asarray(pts)
+        pts = np.vstack([pts, target[:3]])
+    if pts.shape[0] == 0:
+        pts = np.zeros((1, 3))
     lo, hi = pts.min(axis=0) - L, pts.max(axis=0) + L
     center = 0.5 * (lo + hi)
     radius = 0.5 * float(np.linalg.norm(hi - lo))
@@ -372,12 +373,19 @@ def replay_payload(source, model, *, frame_rate: float = DEFAULT_FRAME_RATE, max
         raise ValueError(f"the run has no {', '.join(missing)}")
     t = np.asarray(arrays["t"], dtype=float).reshape(-1)
     n_rows = t.size
-    chi = np.asarray(arrays["chi"], dtype=float).reshape(n_rows, -1)
-    arrays = {k: (np.asarray(v, dtype=float).reshape(n_rows, -1) if k not in ("t", "thrust", "target") else np.asarray(v, dtype=float))
-              for k, v in arrays.items()}
-    arrays["t"], arrays["chi"] = t, chi
-    if "thrust" in arrays:
-        arrays["thrust"] = arrays["thrust"].reshape(-1)
+    for name, value in list(arrays.items()):
+        value = np.asarray(value, dtype=float)
+        if name in ("t", "thrust", "target"):
+            arrays[name] = value.reshape(-1)
+        elif value.ndim == 2 and value.shape[0] == n_rows:
+            arrays[name] = value
+        elif value.ndim == 1 and value.shape[0] == n_rows:  # a quantity of one column
+            arrays[name] = value[:, None]
+        else:
+            raise ValueError(f"{name} has shape {value.shape}, expected ({n_rows}, k) for the {n_rows} rows of t")
+    if "thrust" in arrays and arrays["thrust"].shape[0] != n_rows:
+        raise ValueError(f"thrust has {arrays['thrust'].shape[0]} values, t has {n_rows}")
+    chi = arrays["chi"]
     target = arrays.pop("target", None)
     if target is None and summary.get("target") is not None:
         target = np.asarray(summary["target"], dtype=float)
@@ -389,19 +397,20 @@ def replay_payload(source, model, *, frame_rate: float = DEFAULT_FRAME_RATE, max
     if "ee_euler_err" not in arrays and target is not None:
         arrays["ee_euler_err"] = (target[3:] - arrays["ee_euler"] + math.pi) % (2 * math.pi) - math.pi
 
-    frames = kinematics.vehicle_frames(spec, chi)
-    kinematics.check_against_log(frames, arrays["ee_pos"], model_name=spec.name)
     idx = frame_indices(t, frame_rate=frame_rate, max_frames=max_frames) if n_rows else np.zeros(0, dtype=int)
+    # the kinematics at the kept rows only (what is drawn), checked there against the logged end effector
+    frames = kinematics.vehicle_frames(spec, chi[idx])
+    kinematics.check_against_log(frames, arrays["ee_pos"][idx], model_name=spec.name)
     total_mass = float(getattr(model, "total_mass", spec.total_mass))
     frames_out = {
         "n": int(idx.size),
         "t": _b64(t[idx]),
-        "base_p": _b64(frames.base_p[idx]),
-        "base_q": _b64(kinematics.matrices_to_quaternions(frames.base_R[idx])),
-        "link_p": _b64(frames.link_p[idx]),
-        "link_q": _b64(kinematics.matrices_to_quaternions(frames.link_R[idx])),
-        "ee_p": _b64(frames.ee_p[idx]),
-        "ee_q": _b64(kinematics.matrices_to_quaternions(frames.ee_R[idx])),
+        "base_p": _b64(frames.base_p),
+        "base_q": _b64(kinematics.matrices_to_quaternions(frames.base_R)),
+        "link_p": _b64(frames.link_p),
+        "link_q": _b64(kinematics.matrices_to_quaternions(frames.link_R)),
+        "ee_p": _b64(frames.ee_p),
+        "ee_q": _b64(kinematics.matrices_to_quaternions(frames.ee_R)),
         "thrust": _b64(arrays["thrust"][idx]) if "thrust" in arrays else None,
     }
     target_out = None
@@ -415,7 +424,7 @@ def replay_payload(source, model, *, frame_rate: float = DEFAULT_FRAME_RATE, max
         "version": 1,
         "meta": _meta(spec, arrays, summary, gains, n_frames=int(idx.size), frame_rate=rate,
                       log_name=log_name or context.get("log"), target=target),
-        "geometry": _geometry(spec, total_mass=total_mass, gravity=float(spec.gravity), base_path=frames.base_p[idx],
+        "geometry": _geometry(spec, total_mass=total_mass, gravity=float(spec.gravity), base_path=frames.base_p,
                               target=target),
         "frames": frames_out,
         "target": target_out,
