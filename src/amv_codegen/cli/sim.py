@@ -3,7 +3,8 @@
 A thin layer over :func:`amv_codegen.sim.core.run`: parse and check the
 options, load the scenario and gains files, run, write the run directory
 (:func:`amv_codegen.sim.io.write_run`, with the figures of
-:mod:`amv_codegen.sim.plots`) and print a summary table.  The run directory
+:mod:`amv_codegen.sim.plots`, then ``replay.html`` by
+:func:`amv_codegen.replay.write_replay`) and print a summary table.  The run directory
 is complete or holds the marker ``INCOMPLETE``; ``--out`` may name a
 previous run's directory (its files are replaced) but never one with other
 files (see :mod:`amv_codegen.sim.io`).
@@ -106,7 +107,8 @@ def build_parser() -> argparse.ArgumentParser:
         description=(
             "Simulate the aerial manipulation vehicle under the paper's hierarchical controller "
             "(CLIK -> position/attitude PIDs -> joint PD) and write a run directory with log.npz (the "
-            "full-rate log), summary.json and the paper's Figures 4 and 5 (log.csv with --csv). With no options: the paper's "
+            "full-rate log), summary.json, the paper's Figures 4 and 5 (log.csv with --csv) and replay.html (the flight "
+            "in 3D with its plots, offline in a browser). With no options: the paper's "
             "scenario on the bundled benchmark (pelican_2dof, 120 s at dt = 1 ms, RK4)."
         ),
         epilog=(
