@@ -5,7 +5,8 @@
   quaternions; a model that is not the run's is refused.
 * The page's data: frames at the requested rate (the last row kept), poses
   equal to the kinematics, plot envelopes that hold the full-rate extremes,
-  summary and gains; the 120 s paper run's page under 5 MB.
+  summary and gains, a rotor model's rotors and their thrusts, empty and
+  diverged logs; the 120 s paper run's page under 5 MB.
 * Run directories: ``log.npz`` and ``log.csv`` read alike; ``replay.html``
   recorded in ``RUN.json`` so the directory can be reused; user files never
   overwritten; ``python -m amv_codegen.replay`` and ``amv-sim --no-replay``.
@@ -196,6 +197,25 @@ def test_panel_has_summary_outcome_and_gains(run20, model):
     assert meta["outcome"] == {"text": "not converged", "kind": "warn"}  # 20 s of a ~100 s convergence
     assert meta["gains"]["xy"]["kp"] == [10.0, -10.0] and meta["gains"]["clik"]["k"] == [1.0] * 6
     assert meta["title"] == "pelican_2dof · paper · replay"
+
+
+def test_rotor_model_shows_each_rotor_and_its_thrust():
+    from amv_codegen.runtime.model import load_model
+    from amv_codegen.sim import run
+
+    borinot = load_model(REPO / "generated" / "borinot")
+    assert len(borinot.spec.rotors) == 6
+    result = run(model=borinot, duration=0.5)
+    assert result.rotor_thrust is not None
+    data = replay.replay_payload(result, borinot, frame_rate=20.0)
+    pads = data["geometry"]["base"]["pads"]
+    np.testing.assert_allclose([p["position"] for p in pads], [r.position for r in borinot.spec.rotors])
+    assert [p["thrust_max"] for p in pads] == [r.thrust_max for r in borinot.spec.rotors]
+    assert len(data["geometry"]["base"]["struts"]) == 6  # one arm per rotor
+    idx = page.frame_indices(result.t, frame_rate=20.0)
+    np.testing.assert_allclose(_f32(data["frames"]["rotor_thrust"]).reshape(-1, 6), result.rotor_thrust[idx], rtol=1e-6)
+    plot = {p["id"]: p for p in data["plots"]}["rotor_thrust"]
+    assert [s["name"] for s in plot["series"]] == [f"f{i}" for i in range(1, 7)]
 
 
 def test_pages_of_an_empty_and_a_diverged_log(run20, model):

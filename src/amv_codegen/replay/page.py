@@ -96,7 +96,7 @@ def _spec_of(model) -> ModelSpec:
 
 
 _ARRAY_NAMES = ("t", "chi", "ee_pos", "ee_euler", "ee_pos_err", "ee_euler_err", "thrust", "body_moment",
-                "joint_torque", "target")
+                "joint_torque", "rotor_thrust", "target")
 
 
 def _source_parts(source) -> tuple[dict[str, np.ndarray], dict[str, Any], dict | None, dict]:
@@ -165,8 +165,18 @@ def _geometry(spec: ModelSpec, *, total_mass: float, gravity: float, base_path: 
         links.append({"name": spec.links[i].name, "joint": joint.name, "type": joint.type,
                       "axis": [float(a) for a in joint.axis], "end": [float(x) for x in end]})
     mount = spec.joints[0].origin_xyz if n else spec.end_effector.origin_xyz
-    r = 0.75 * L
-    struts = [[[0.0, 0.0, 0.0], [r * sx / math.sqrt(2), r * sy / math.sqrt(2), 0.0]] for sx, sy in ((1, 1), (-1, 1), (-1, -1), (1, -1))]
+    rotors = getattr(spec, "rotors", ()) or ()
+    if rotors:  # the model's rotors: a strut from B's origin to each, a disc per rotor
+        pos = np.array([r.position for r in rotors], dtype=float)
+        gaps = [np.linalg.norm(a - b) for i, a in enumerate(pos) for b in pos[i + 1:]]
+        pad_radius = float(min(0.45 * min(gaps), 0.4 * L) if gaps else 0.3 * L)
+        struts = [[[0.0, 0.0, 0.0], [float(x) for x in p]] for p in pos]
+        pads = [{"position": [float(x) for x in r.position], "axis": [float(a) for a in r.axis],
+                 "thrust_min": float(r.thrust_min), "thrust_max": float(r.thrust_max)} for r in rotors]
+    else:  # no rotors in the model (the paper's ideal wrench): a generic body, its total thrust as one arrow
+        r = 0.75 * L
+        struts = [[[0.0, 0.0, 0.0], [r * sx / math.sqrt(2), r * sy / math.sqrt(2), 0.0]] for sx, sy in ((1, 1), (-1, 1), (-1, -1), (1, -1))]
+        pads, pad_radius = [], 0.0
     pts = base_path[np.all(np.isfinite(base_path), axis=1)].reshape(-1, 3)
     if target is not None:
         pts = np.vstack([pts, target[:3]])
@@ -183,7 +193,7 @@ def _geometry(spec: ModelSpec, *, total_mass: float, gravity: float, base_path: 
     return {
         "scale": L,
         "base": {"size": [0.42 * L, 0.42 * L, 0.13 * L], "struts": struts, "strut_radius": 0.028 * L,
-                 "pads": [], "pad_radius": 0.0},
+                 "pads": pads, "pad_radius": pad_radius},
         "mount": [float(x) for x in mount],
         "links": links,
         "link_radius": 0.035 * L,
@@ -254,6 +264,13 @@ def _plots(arrays: dict, idx: np.ndarray, spec: ModelSpec) -> list[dict]:
     if "thrust" in arrays:
         out.append({"id": "thrust", "title": "thrust command", "unit": "N", "log": False,
                     "series": [_series("thrust", COLORS["thrust"], arrays["thrust"], idx)]})
+    rotors = getattr(spec, "rotors", ()) or ()
+    if "rotor_thrust" in arrays and rotors and arrays["rotor_thrust"].shape[1] == len(rotors):
+        f = arrays["rotor_thrust"]
+        out.append({"id": "rotor_thrust", "title": "rotor thrusts (achieved)", "unit": "N", "log": False,
+                    "refs": [{"value": rotors[0].thrust_max, "label": "max", "color": "#d62728"}]
+                    if len({r.thrust_max for r in rotors}) == 1 else [],
+                    "series": [_series(f"f{i + 1}", (_XYZ + _MORE)[i % 9], f[:, i], idx) for i in range(f.shape[1])]})
     if "body_moment" in arrays and arrays["body_moment"].shape[1] == 3:
         m = arrays["body_moment"]
         out.append({"id": "body_moment", "title": "body moment command", "unit": "N m", "log": False,
@@ -412,6 +429,7 @@ def replay_payload(source, model, *, frame_rate: float = DEFAULT_FRAME_RATE, max
         "ee_p": _b64(frames.ee_p),
         "ee_q": _b64(kinematics.matrices_to_quaternions(frames.ee_R)),
         "thrust": _b64(arrays["thrust"][idx]) if "thrust" in arrays else None,
+        "rotor_thrust": _b64(arrays["rotor_thrust"][idx]) if "rotor_thrust" in arrays else None,
     }
     target_out = None
     if target is not None:

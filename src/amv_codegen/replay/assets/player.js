@@ -31,6 +31,7 @@
   const F = {
     base_p: f32(fr.base_p), base_q: f32(fr.base_q), link_p: f32(fr.link_p), link_q: f32(fr.link_q),
     ee_p: f32(fr.ee_p), ee_q: f32(fr.ee_q), thrust: fr.thrust ? f32(fr.thrust) : null,
+    rotor_thrust: fr.rotor_thrust ? f32(fr.rotor_thrust) : null,
   };
   const t0 = N ? T[0] : 0, t1 = N ? T[N - 1] : 0;
 
@@ -487,18 +488,29 @@
     const body = new THREE.Mesh(new THREE.BoxGeometry(...geo.base.size), mat(geo.colors.base));
     base.add(body);
     for (const [a, b] of geo.base.struts) base.add(rod(a, b, geo.base.strut_radius, mat(geo.colors.base)));
-    for (const c of geo.base.pads) {
-      const pad = new THREE.Mesh(new THREE.CylinderGeometry(geo.base.pad_radius, geo.base.pad_radius, 0.01 * L + 0.004, 28),
-        mat(geo.colors.base_dark));
-      pad.position.set(...c); pad.rotation.x = Math.PI / 2; base.add(pad);
-    }
+    // rotors: a disc normal to its axis, coloured by its thrust (blue at its minimum, red at its maximum),
+    // and an arrow along the axis as long as the thrust (the hover share of the total at hover_length)
+    const Y = new THREE.Vector3(0, 1, 0);
+    const rotors = geo.base.pads.map((r) => {
+      const axis = new THREE.Vector3(...r.axis).normalize();
+      const material = mat(geo.colors.base_dark, { transparent: true, opacity: 0.85 });
+      const disc = new THREE.Mesh(new THREE.CylinderGeometry(geo.base.pad_radius, geo.base.pad_radius, 0.012 * L, 32), material);
+      disc.position.set(...r.position);
+      disc.quaternion.setFromUnitVectors(Y, axis);
+      base.add(disc);
+      const arrow = new THREE.ArrowHelper(axis, new THREE.Vector3(...r.position), geo.thrust.hover_length, geo.colors.thrust);
+      base.add(arrow);
+      return { ...r, disc, arrow, material };
+    });
+    const rotorHover = rotors.length ? geo.thrust.hover / rotors.length : 1;
+    const cold = new THREE.Color(0x2563eb), hot = new THREE.Color(0xdc2626);
     if (geo.mount) base.add(rod([0, 0, 0], geo.mount, geo.link_radius * 0.8, mat(geo.colors.joint)));
     scene.add(base);
     // thrust along +z_B, its length proportional to the command (hover thrust = geo.thrust.hover_length)
     const thrustArrow = new THREE.ArrowHelper(new THREE.Vector3(0, 0, 1), new THREE.Vector3(0, 0, geo.base.size[2] / 2),
       geo.thrust.hover_length, geo.colors.thrust, 0.18 * geo.thrust.hover_length, 0.08 * geo.thrust.hover_length);
     base.add(thrustArrow);
-    thrustArrow.visible = !!F.thrust;
+    thrustArrow.visible = !!F.thrust && !(F.rotor_thrust && rotors.length);
 
     // links: each posed by its child frame; a rod to the next joint (or the end effector) and the joint itself
     const links = geo.links.map((lk) => {
@@ -574,7 +586,20 @@
       const ok = at(F.base_p, F.base_q, 0, 1, k, a, base);
       links.forEach((g, i) => at(F.link_p, F.link_q, i, nl, k, a, g));
       at(F.ee_p, F.ee_q, 0, 1, k, a, ee);
-      if (F.thrust) {
+      if (F.rotor_thrust && rotors.length) {
+        const nr = rotors.length, k1 = a > 0 && k + 1 < N ? k + 1 : k;
+        rotors.forEach((r, i) => {
+          const f = F.rotor_thrust[k * nr + i] + a * (F.rotor_thrust[k1 * nr + i] - F.rotor_thrust[k * nr + i]);
+          const ok = Number.isFinite(f);
+          r.arrow.visible = ok && f > 0;
+          if (r.arrow.visible) {
+            const len = 0.5 * geo.thrust.hover_length * f / rotorHover;
+            r.arrow.setLength(len, 0.2 * Math.min(len, geo.thrust.hover_length), 0.09 * Math.min(len, geo.thrust.hover_length));
+          }
+          const x = ok ? Math.min(Math.max((f - r.thrust_min) / (r.thrust_max - r.thrust_min), 0), 1) : 0;
+          r.material.color.copy(cold).lerp(hot, x);
+        });
+      } else if (F.thrust) {
         const th = F.thrust[k] + (a > 0 && k + 1 < N ? a * (F.thrust[k + 1] - F.thrust[k]) : 0);
         const len = Math.max(1e-4, geo.thrust.hover_length * th / geo.thrust.hover);
         thrustArrow.visible = Number.isFinite(len);
