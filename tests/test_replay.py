@@ -489,16 +489,12 @@ def test_time_moves_the_plot_cursors(browser_page):
 
 @pytest.mark.tools("chromium")
 def test_playing_advances_the_time(browser_page):
-    # real time (no virtual time budget): the animation loop runs, from t = 1 s at 1x (20 s would end the play)
+    # the animation loop runs on the browser's (virtual) clock: from t = 1 s at 1x, some seconds later
     path, scratch = browser_page
-    profile = scratch / "profile-play"
-    flags = [f for f in CHROMIUM_FLAGS if not f.startswith("--virtual-time-budget")]
-    proc = subprocess.run(["chromium", *flags, f"--user-data-dir={profile}", "--dump-dom", "--timeout=15000",
-                           f"{path.resolve().as_uri()}#t=1&play=1&speed=1"], capture_output=True, text=True, timeout=300)
-    assert proc.returncode == 0, proc.stderr[-2000:]
-    attrs = _root_attrs(proc.stdout)
-    assert json.loads(html.unescape(attrs["data-errors"])) == []
-    assert 1.0 < float(attrs["data-time"]) <= 20.0
-    assert re.search(r'<button id="play"[^>]*>Pause<', proc.stdout)
-    t = re.search(r'id="plots"[^>]*data-cursor-t="([0-9.]+)"', proc.stdout)
+    dom, log = _chromium(path, "t=1&play=1&speed=1", scratch)
+    attrs = _root_attrs(dom)
+    assert json.loads(html.unescape(attrs["data-errors"])) == [] and _console_lines(log) == []
+    assert 1.5 < float(attrs["data-time"]) < 20.0, attrs["data-time"]
+    assert re.search(r'<button id="play"[^>]*>Pause<', dom)  # still playing
+    t = re.search(r'id="plots"[^>]*data-cursor-t="([0-9.]+)"', dom)
     assert t and float(t.group(1)) == pytest.approx(float(attrs["data-time"]), abs=1e-3)
