@@ -71,6 +71,9 @@ class Result:
         Controller integrals ``[int_x, int_y, int_z, int_yaw]`` (m s, m s, m s,
         rad s; x-y in the heading frame) after each period's update, i.e. the
         values that period's law used.
+    chi_measured, dchi_measured : numpy.ndarray, shape (N, 6 + n)
+        What the controller measured in the period (m, rad; m/s, rad/s): ``chi``,
+        ``dchi`` unless ``[sensing]`` delays, adds noise or quantises (docs/conditions.md).
     status : str
         ``"ok"`` or ``"diverged"``.
     divergence : str or None
@@ -103,6 +106,8 @@ class Result:
         rad/s, when the rotors give ``thrust_coefficient``.
     rotor_limits : tuple of two numpy.ndarray (nr,), or None
         ``(thrust_min, thrust_max)`` of the rotors flown, N.
+    conditions : Conditions or None
+        The run's wind, drag, sensing and faults (docs/conditions.md).
     """
 
     t: np.ndarray
@@ -119,6 +124,8 @@ class Result:
     dls_active: np.ndarray
     saturated: np.ndarray
     integrals: np.ndarray
+    chi_measured: np.ndarray
+    dchi_measured: np.ndarray
     status: str = "ok"
     divergence: str | None = None
     wall_time: float = 0.0
@@ -137,6 +144,7 @@ class Result:
     achieved_wrench: np.ndarray | None = None
     rotor_speed: np.ndarray | None = None
     rotor_limits: tuple | None = None
+    conditions: object = None
 
     @property
     def rotor_saturated(self) -> np.ndarray | None:
@@ -208,7 +216,8 @@ class Result:
             ``peak_tilt_rad``, ``peak_abs_psi_rad``, ``peak_abs_q`` (n,) in ``joint_units``
             (``"rad"`` per revolute joint, ``"m"`` per prismatic one),
             ``dls_active_periods``, ``saturated_periods``,
-            ``gravity_compensation``, ``wall_time_s``,
+            ``gravity_compensation``, ``conditions`` (None, or the run's wind, drag, sensing and
+            faults as plain data), ``wall_time_s``,
             ``real_time_factor`` (simulated s per wall s), ``notes`` (list of str).
 
         Notes
@@ -266,6 +275,7 @@ class Result:
             "dls_active_periods": int(self.dls_active.sum()),
             "saturated_periods": int(self.saturated.sum()),
             "gravity_compensation": bool(self.options.gravity_compensation),
+            "conditions": _conditions_summary(self.conditions),
             "wall_time_s": float(self.wall_time),
             "real_time_factor": (sim_time / self.wall_time) if self.wall_time > 0 else None,
             "notes": notes,
@@ -280,6 +290,17 @@ class Result:
             if self.rotor_saturated.any():
                 notes.append("rotor thrusts saturated (rotor_saturation logged per rotor)")
         return out
+
+
+def _conditions_summary(cond) -> dict | None:
+    """The run's conditions as plain data (None for the ideal loop)."""
+    if cond is None or not cond.active:
+        return None
+    from dataclasses import asdict
+
+    out = asdict(cond)
+    out.pop("base_dir", None)
+    return out
 
 
 def check_state(chi, dchi, names):
@@ -321,6 +342,10 @@ def settling_time(t: np.ndarray, norm: np.ndarray, threshold: float) -> float | 
     return float(t[0]) if idx.size == 0 else float(t[idx[-1] + 1])
 
 
+#: the measured-state fields a hand-made log may leave out (they then equal the true state)
+_MEASURED_DEFAULTS = {"chi_measured": "chi", "dchi_measured": "dchi"}
+
+
 def make_result(model, cfg: SimConfig, scn: Scenario, tgt, *, logs: dict, rows: int, status, divergence,
                 final_state) -> Result:
     """A :class:`Result` from the logs of either backend, with the end-effector errors against ``tgt``.
@@ -345,7 +370,10 @@ def make_result(model, cfg: SimConfig, scn: Scenario, tgt, *, logs: dict, rows: 
     for a in layouts.LOG_ARRAYS:  # the registry's Python names; the flags become bool
         if a.derived:
             continue
-        value = logs[a.field]
+        if a.field not in logs and a.field in _MEASURED_DEFAULTS:  # logs made by hand: the true state was measured
+            value = logs[_MEASURED_DEFAULTS[a.field]]
+        else:
+            value = logs[a.field]
         if not isinstance(a.cols, int):
             value = value.reshape(rows, sizes[a.cols])
         arrays[a.name] = value != 0 if a.kind == "bool" else value
@@ -365,4 +393,5 @@ def make_result(model, cfg: SimConfig, scn: Scenario, tgt, *, logs: dict, rows: 
         model_name=str(getattr(model, "name", "")),
         joint_types=tuple(j.type for j in getattr(getattr(model, "spec", None), "joints", ())),
         final_state=final_state,
+        conditions=getattr(cfg, "conditions", None),
     )
