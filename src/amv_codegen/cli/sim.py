@@ -3,7 +3,8 @@
 A thin layer over :func:`amv_codegen.sim.core.run`: parse and check the
 options, load the scenario and gains files, run, write the run directory
 (:func:`amv_codegen.sim.io.write_run`, with the figures of
-:mod:`amv_codegen.sim.plots`) and print a summary table.  The run directory
+:mod:`amv_codegen.sim.plots`, then ``replay.html`` by
+:func:`amv_codegen.replay.write_replay`) and print a summary table.  The run directory
 is complete or holds the marker ``INCOMPLETE``; ``--out`` may name a
 previous run's directory (its files are replaced) but never one with other
 files (see :mod:`amv_codegen.sim.io`).
@@ -106,7 +107,8 @@ def build_parser() -> argparse.ArgumentParser:
         description=(
             "Simulate the aerial manipulation vehicle under the paper's hierarchical controller "
             "(CLIK -> position/attitude PIDs -> joint PD) and write a run directory with log.npz (the "
-            "full-rate log), summary.json and the paper's Figures 4 and 5 (log.csv with --csv). With no options: the paper's "
+            "full-rate log), summary.json, the paper's Figures 4 and 5 (log.csv with --csv) and replay.html (the flight "
+            "in 3D with its plots, offline in a browser). With no options: the paper's "
             "scenario on the bundled benchmark (pelican_2dof, 120 s at dt = 1 ms, RK4)."
         ),
         epilog=(
@@ -173,6 +175,11 @@ def build_parser() -> argparse.ArgumentParser:
         "files is refused (exit 2) and left untouched. While it is written it holds a file INCOMPLETE, "
         "removed once every file is in place. Default: runs/<scenario>-<YYYYmmdd-HHMMSS>/ under the current "
         "directory.",
+    )
+    p.add_argument(
+        "--no-replay", action="store_true",
+        help="do not write replay.html, the run's 3D replay page (offline, self-contained); "
+        "`python -m amv_codegen.replay RUN_DIR` writes it later",
     )
     p.add_argument("--no-plots", action="store_true", help="do not write the PNG figures")
     p.add_argument(
@@ -568,6 +575,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     except OSError as exc:
         _err(f"--out {str(out_dir or RUNS_ROOT)!r}: cannot write the run directory: {exc.strerror or exc}")
         return EXIT_BAD_INPUT
+    if not args.no_replay:  # the 3D replay page, added to the finished run directory
+        from amv_codegen.replay import write_replay
+
+        try:
+            write_replay(out_dir, result, model=model)
+        except (RunDirError, OSError) as exc:
+            _err(f"{str(out_dir)!r}: cannot write replay.html: {getattr(exc, 'strerror', None) or exc}")
+            return EXIT_BAD_INPUT
 
     if not args.quiet:
         print(f"scenario '{scenario.name}' on model '{getattr(model, 'name', '?')}': run directory {out_dir}")
