@@ -498,3 +498,158 @@ def test_playing_advances_the_time(browser_page):
     assert re.search(r'<button id="play"[^>]*>Pause<', dom)  # still playing
     t = re.search(r'id="plots"[^>]*data-cursor-t="([0-9.]+)"', dom)
     assert t and float(t.group(1)) == pytest.approx(float(attrs["data-time"]), abs=1e-3)
+
+
+# --------------------------------------------------------------------------- batch entries and sweep worst cases
+
+
+def _page_of(path: Path) -> dict:
+    return _payload(path.read_text(encoding="utf-8"))
+
+
+def _assert_page_is_run(pg: dict, chi: np.ndarray, t: np.ndarray, model_spec) -> None:
+    """The page's frames are the kinematics of ``chi`` (N, nq) at times ``t`` (N,), at the page's kept rows."""
+    idx = page.frame_indices(t)
+    assert pg["frames"]["n"] == idx.size
+    assert np.array_equal(_f32(pg["frames"]["t"]), t[idx].astype("<f4"))
+    want = kinematics.vehicle_frames(model_spec, chi[idx])
+    assert np.array_equal(_f32(pg["frames"]["base_p"]), want.base_p.reshape(-1).astype("<f4"))
+    assert np.array_equal(_f32(pg["frames"]["link_p"]), want.link_p.reshape(-1).astype("<f4"))
+    assert np.array_equal(_f32(pg["frames"]["ee_p"]), want.ee_p.reshape(-1).astype("<f4"))
+
+
+def test_selections_of_batch_entries():
+    from amv_codegen.replay.entries import parse_selection, worst_entries
+
+    assert parse_selection("3, 0,3,worst:2") == ([3, 0], 2)
+    for bad in ("", "x", "worst:0", "worst:2,worst:1", "-1", "1.5"):
+        with pytest.raises(ValueError):
+            parse_selection(bad)
+    # not ok first (the earliest stop first), then the largest final error; NaN is the worst error
+    status = ["ok", "diverged", "ok", "ok", "diverged", "ok"]
+    err = np.array([0.1, 0.0, 0.3, np.nan, 0.0, 0.2])
+    assert worst_entries(status, err, 6, t_final=np.array([5, 4.0, 5, 5, 1.0, 5])) == [4, 1, 3, 2, 5, 0]
+
+
+@pytest.fixture(scope="module")
+def batch_with_entries(model, tmp_path_factory):
+    """A 3-run batch (4 s each) through ``amv-sim --batch --replays 2,worst:1``, and the same batch in Python with its logs."""
+    from amv_codegen.cli.sim import main
+    from amv_codegen.sim import run_batch
+
+    tmp = tmp_path_factory.mktemp("batch")
+    targets = [[0.77587, 0.5, 1.3816], [0.7, 0.45, 1.30], [0.8, 0.55, 1.42, 0.2, 0.0, 0.0]]
+    (tmp / "t.txt").write_text("\n".join(" ".join(map(str, tg)) for tg in targets) + "\n")
+    out = tmp / "b"
+    assert main(["--batch", str(tmp / "t.txt"), "--duration", "4", "--replays", "2,worst:1", "--out", str(out), "--quiet"]) == 0
+    res = run_batch(targets=targets, model=model, duration=4.0, log=("chi",))
+    return out, res, targets
+
+
+def test_batch_entries_get_run_directories_equal_to_the_batch_entry(batch_with_entries, model):
+    from amv_codegen.replay.entries import worst_entries
+    from amv_codegen.sim import run
+
+    out, res, targets = batch_with_entries
+    worst = worst_entries(res.status, res.ee_pos_err_norm, 1)[0]
+    chosen = list(dict.fromkeys([2, worst]))
+    summary = json.loads((out / "batch_summary.json").read_text())
+    assert summary["replays"] == {str(i): f"b-run{i}" for i in chosen}
+    assert sorted(p.name for p in out.parent.iterdir() if p.name.startswith("b-run")) == sorted(f"b-run{i}" for i in chosen)
+    for i in chosen:
+        entry = out.parent / f"b-run{i}"
+        assert {"log.npz", "summary.json", "replay.html", "RUN.json"} <= {p.name for p in entry.iterdir()}
+        rows = int(res.rows[i])
+        t = np.arange(rows) * res.control_period[i]
+        pg = _page_of(entry / "replay.html")
+        # the page shows the batch's own entry (its logged chi) ...
+        _assert_page_is_run(pg, res.logs["chi"][i, :rows], t, model.spec)
+        # ... which is the single run of that target, bit for bit
+        single = run(model=model, target=targets[i], duration=4.0)
+        assert np.array_equal(single.chi, res.logs["chi"][i, :rows])
+        assert pg["frames"] == replay.replay_payload(single, model, log_name="log.npz")["frames"]
+        assert pg["target"]["p"] == pytest.approx(targets[i][:3])
+
+
+def test_batch_replays_bad_selection_is_refused_before_running(tmp_path, capsys):
+    from amv_codegen.cli.sim import EXIT_BAD_INPUT, main
+
+    (tmp_path / "t.txt").write_text("0.77587 0.5 1.3816\n0.7 0.45 1.30\n")
+    for argv, match in ((["--replays", "5"], "run index 5 is outside the batch (runs 0 .. 1"),
+                        (["--replays", "worst:x"], "--replays: 'worst:x'"),
+                        (["--replays", "0", "--no-replay"], "do not combine")):
+        assert main(["--batch", str(tmp_path / "t.txt"), "--duration", "0.1", *argv, "--out", str(tmp_path / "o"),
+                     "--quiet"]) == EXIT_BAD_INPUT
+        assert match in capsys.readouterr().err
+        assert not (tmp_path / "o").exists() and not list(tmp_path.glob("o-run*"))
+    assert main(["--duration", "0.1", "--replays", "0", "--out", str(tmp_path / "o"), "--quiet"]) == EXIT_BAD_INPUT
+    assert "--replays applies to --batch only" in capsys.readouterr().err
+
+
+_SWEEP = """
+[sweep]
+name = "worst"
+duration = 3.0
+chunk_size = 2
+
+[[parameter]]
+path = "gains.z.kp"
+values = [5.0, 15.0]
+[[parameter]]
+path = "scenario.ee_position_desired[0]"
+values = [0.6, 0.9]
+
+[metrics]
+keep = ["final_ee_pos_err", "final_chi"]
+"""
+
+
+@pytest.fixture(scope="module")
+def sweep_with_worst(tmp_path_factory):
+    """A 4-run grid sweep with its worst cases re-run into ``worst/run<i>/``."""
+    from amv_codegen.sweep.execute import run_sweep
+    from amv_codegen.sweep.plan import plan_sweep
+    from amv_codegen.sweep.spec import load_sweep_spec
+
+    tmp = tmp_path_factory.mktemp("sweep")
+    (tmp / "worst.toml").write_text(_SWEEP)
+    plan = plan_sweep(load_sweep_spec(tmp / "worst.toml"))
+    summary = run_sweep(plan, tmp / "out", workers=1, replays=True)
+    return plan, summary, tmp / "out"
+
+
+def test_sweep_worst_cases_get_replays_equal_to_their_single_runs(sweep_with_worst):
+    from amv_codegen.sim import run
+    from amv_codegen.sweep.chunk import run_inputs
+    from amv_codegen.sweep.store import open_results
+
+    plan, summary, out = sweep_with_worst
+    assert len(summary["worst"]) == 4
+    report = (out / "report.md").read_text()
+    ds = open_results(out)
+    for w in summary["worst"]:
+        i = w["run"]
+        assert w["replay"] == f"worst/run{i}/replay.html"
+        assert f"[3D replay](worst/run{i}/replay.html)" in report
+        kw = run_inputs(plan.config, plan.bindings, plan.values, i)
+        single = run(kw["scenario"], model=plan.model, target=kw.get("target"))
+        pg = _page_of(out / w["replay"])
+        _assert_page_is_run(pg, single.chi, single.t, plan.model.spec)
+        assert np.array_equal(single.chi[-1], ds["final_chi"][i].values)  # and that is the sweep's run
+        assert json.loads((out / "worst" / f"run{i}" / "summary.json").read_text())["final_ee_pos_err_norm_m"] == \
+            float(ds["final_ee_pos_err"][i])
+
+
+@pytest.mark.tools("chromium")
+def test_pages_of_a_batch_entry_and_a_sweep_worst_case_load_in_the_browser(batch_with_entries, sweep_with_worst, tmp_path):
+    out, _, _ = batch_with_entries
+    _, summary, sweep_out = sweep_with_worst
+    for path in (out.parent / "b-run2" / "replay.html", sweep_out / summary["worst"][0]["replay"]):
+        shot = tmp_path / f"{len(list(tmp_path.glob('*.png')))}.png"
+        dom, log = _chromium(path, "t=2", tmp_path)
+        attrs = _root_attrs(dom)
+        assert attrs.get("data-status") == "ready" and json.loads(html.unescape(attrs["data-errors"])) == []
+        assert _console_lines(log) == [] and attrs.get("data-time") == "2.0000"
+        _chromium(path, "t=2", tmp_path, screenshot=shot)
+        view = _image(shot)[:760, :VIEW_WIDTH]
+        assert view.std() > 5 and _near(view, page.COLORS["base"]) > 300 and _near(view, page.COLORS["link"]) > 100

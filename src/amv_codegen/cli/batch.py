@@ -9,6 +9,13 @@ runs; ``--threads`` sets the thread count.  The run directory receives
 error) and ``batch_summary.json``; no per-run logs or figures.  It is
 written as every run directory is (:class:`amv_codegen.sim.io.RunDirectory`):
 complete or marked ``INCOMPLETE``, a previous run's files replaced.
+
+``--replays SEL`` (run indices and/or ``worst:N``,
+:func:`amv_codegen.replay.entries.parse_selection`) re-runs the selected runs
+alone (:func:`amv_codegen.sim.run`, the same C rollout, so the same log) and
+writes a run directory for each beside the batch's, ``<OUT>-run<i>``, with
+``log.npz``, ``summary.json`` and ``replay.html``; ``batch_summary.json``
+lists them under ``replays``.
 """
 
 from __future__ import annotations
@@ -45,7 +52,7 @@ def read_targets(path: str | Path) -> list[np.ndarray]:
 
 
 def run_batch_cli(targets: list, *, model, setup: dict, threads: int | None, out_dir: Path | None, quiet: bool,
-                  actuation: str | None = None) -> int:
+                  actuation: str | None = None, replays: str | None = None) -> int:
     """Run the batch and write the run directory.
 
     Parameters
@@ -62,6 +69,9 @@ def run_batch_cli(targets: list, *, model, setup: dict, threads: int | None, out
         The run directory (``--out``); None: a new ``runs/<scenario>-batch-<YYYYmmdd-HHMMSS>/``
         (:func:`amv_codegen.sim.io.new_run_dir`), made once the batch has run.
     quiet : bool
+    replays : str or None
+        ``--replays``: the runs to re-run alone with a replay page each
+        (:func:`amv_codegen.replay.entries.parse_selection`).
 
     Returns
     -------
@@ -69,11 +79,20 @@ def run_batch_cli(targets: list, *, model, setup: dict, threads: int | None, out
         :data:`~amv_codegen.cli.common.EXIT_OK` when every run finished,
         :data:`~amv_codegen.cli.common.EXIT_DIVERGED` when one diverged.
     """
+    from amv_codegen.replay.entries import entry_dir, parse_selection, select_entries, write_entry_run
     from amv_codegen.sim.batch import run_batch
-    from amv_codegen.sim.io import RunDirectory, new_run_dir
+    from amv_codegen.sim.io import RunDirectory, check_run_dir, new_run_dir
 
     scn = setup["scenario"]
     n = len(targets)
+    if replays is not None:  # indices checked before anything runs
+        indices, _ = parse_selection(replays)
+        bad = [i for i in indices if i >= n]
+        if bad:
+            raise ValueError(f"--replays: run index {bad[0]} is outside the batch (runs 0 .. {n - 1}, one per target)")
+        if out_dir is not None:
+            for i in indices:
+                check_run_dir(entry_dir(out_dir, i))
     res = run_batch([setup["config"]] * n, targets=targets, model=model, threads=threads, actuation=actuation)
     if out_dir is None:
         out_dir = new_run_dir(f"{scn.name}-batch")
@@ -102,6 +121,9 @@ def run_batch_cli(targets: list, *, model, setup: dict, threads: int | None, out
             "max": float(np.max(err[ok])) if ok.any() else None,
         },
     }
+    chosen = select_entries(res, replays) if replays is not None else []
+    if chosen:
+        summary["replays"] = {str(i): str(entry_dir(out_dir, i).name) for i in chosen}
     with RunDirectory(out_dir, ("batch.npz", "batch_summary.json")) as run_dir:
         run_dir.write("batch.npz", lambda path: np.savez_compressed(path, **arrays))
         run_dir.write("batch_summary.json", lambda path: path.write_text(json.dumps(summary, indent=2) + "\n"))
@@ -111,4 +133,9 @@ def run_batch_cli(targets: list, *, model, setup: dict, threads: int | None, out
               f"in {res.wall_time:.2f} s: {summary['ok']} ok, {len(summary['diverged'])} diverged; "
               + (f"median final EE error {med * 1e3:.3g} mm; " if med is not None else "")
               + f"run directory {out_dir}")
+    for i in chosen:  # each entry alone: the same rollout as in the batch, now with its full-rate log
+        path, r = write_entry_run(entry_dir(out_dir, i), setup["config"], model=model, target=targets[i],
+                                  actuation=actuation)
+        if not quiet:
+            print(f"run {i} ({r.status}, final EE error {float(r.ee_pos_err_norm[-1]):.4g} m): {path / 'replay.html'}")
     return EXIT_OK if ok.all() else EXIT_DIVERGED

@@ -239,6 +239,13 @@ def build_parser() -> argparse.ArgumentParser:
         "--threads", metavar="N", type=_positive_int, default=None,
         help="threads for --batch (default: one per core)",
     )
+    p.add_argument(
+        "--replays", metavar="SEL", default=None,
+        help="with --batch: re-run the selected runs alone and write a run directory with log.npz, summary.json and "
+        "replay.html for each, beside the batch's (<OUT>-run<i>). SEL is comma-separated run indices (0-based, the "
+        "targets' order) and/or worst:N (the N worst: not finished first, then the largest final EE error), "
+        "e.g. '0,3' or 'worst:3'.",
+    )
     return p
 
 
@@ -511,6 +518,17 @@ def main(argv: Sequence[str] | None = None) -> int:
                 raise BadInput("--csv and --csv-every apply to single runs: --batch writes no per-run logs")
         elif args.threads is not None:
             raise BadInput("--threads applies to --batch only")
+        elif args.replays is not None:
+            raise BadInput("--replays applies to --batch only (a single run writes its replay.html itself)")
+        if args.replays is not None:
+            from amv_codegen.replay.entries import parse_selection
+
+            try:
+                parse_selection(args.replays)
+            except ValueError as exc:
+                raise BadInput(f"--replays: {exc}") from None
+            if args.no_replay:
+                raise BadInput("--replays writes replay pages: do not combine it with --no-replay")
         model = _load_model(model_dir)
         setup = _prepare(args, model, cfgmod)
     except BadInput as exc:
@@ -530,7 +548,8 @@ def main(argv: Sequence[str] | None = None) -> int:
 
         try:
             return run_batch_cli(batch_targets, model=model, setup=setup, threads=args.threads, actuation=args.actuation,
-                                 out_dir=None if args.out is None else Path(args.out), quiet=args.quiet)
+                                 out_dir=None if args.out is None else Path(args.out), quiet=args.quiet,
+                                 replays=args.replays)
         except RunDirError as exc:  # checked before the run; something else wrote into it meanwhile
             _err(f"--out: {exc}")
             return EXIT_BAD_INPUT

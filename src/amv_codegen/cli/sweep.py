@@ -6,12 +6,14 @@ Examples::
     amv-sweep study.toml --out runs/study --dask local --workers 2   # a LocalCluster of 2 worker processes
     amv-sweep study.toml --out runs/study --scheduler tcp://head:8786  # any running Dask cluster
     amv-sweep study.toml --out runs/study --resume             # after a kill: only the unfinished chunks
-    amv-sweep study.toml --only 17 --out runs/run17            # run 17 alone, as amv-sim would (a run directory)
+    amv-sweep study.toml --only 17 --out runs/run17            # run 17 alone, as amv-sim would (with replay.html)
 
 The specification format is documented in :mod:`amv_codegen.sweep.spec`; the
 output directory in :mod:`amv_codegen.sweep.store`.  Progress (runs done,
 rate, ETA) goes to stderr, the summary line to stdout, ``summary.json``,
-``report.md`` and ``sweep.png`` (unless ``--no-plot``) into the output directory.
+``report.md`` and ``sweep.png`` (unless ``--no-plot``) into the output directory,
+and for each worst case of the report a run directory ``worst/run<i>/`` with its
+log and ``replay.html`` (unless ``--no-replays``; :mod:`amv_codegen.sweep.worst`).
 
 Exit status: 0 done (whatever fraction of the runs diverged: see the
 summary), 1 a failure (a worker's error, the ``sweep`` extra missing), 2 bad
@@ -43,6 +45,8 @@ def build_parser() -> Parser:
     p.add_argument("--resume", action="store_true", help="continue the sweep in --out: only the unfinished chunks")
     p.add_argument("--only", type=int, metavar="RUN", help="run one run of the sweep alone and write its run directory")
     p.add_argument("--no-plot", action="store_true", help="no sweep.png (success rate and metrics against each parameter)")
+    p.add_argument("--no-replays", action="store_true",
+                   help="do not re-run the report's worst cases alone into worst/run<i>/ (log.npz, summary.json, replay.html)")
     p.add_argument("--quiet", action="store_true", help="no progress output")
     return p
 
@@ -66,9 +70,8 @@ class _Printer:
 
 
 def _only(plan, run: int, out: str, quiet: bool) -> int:
-    from amv_codegen.sim import run as sim_run
-    from amv_codegen.sim.io import RunDirError, check_run_dir, write_run
-    from amv_codegen.sweep.chunk import run_inputs
+    from amv_codegen.sim.io import RunDirError, check_run_dir
+    from amv_codegen.sweep.worst import run_alone
 
     if not 0 <= run < plan.n_runs:
         raise BadInput(f"--only {run}: the sweep has runs 0 .. {plan.n_runs - 1}")
@@ -76,13 +79,7 @@ def _only(plan, run: int, out: str, quiet: bool) -> int:
         check_run_dir(out)
     except RunDirError as exc:
         raise BadInput(f"--out: {exc}") from None
-    kw = run_inputs(plan.config, plan.bindings, plan.values, run)
-    model = plan.model
-    if "payload" in kw:
-        p = kw["payload"]
-        model = model.with_payload(p[0], p[1:])
-    res = sim_run(kw["scenario"], model=model, target=kw.get("target"))
-    write_run(res, out)
+    _, res = run_alone(plan, run, out)
     if not quiet:
         print(f"run {run} of sweep '{plan.spec.name}' ({plan.run_parameters(run)}): {res.status}, final EE error "
               f"{float(res.ee_pos_err_norm[-1]):.4g} m; run directory {out}")
@@ -126,7 +123,7 @@ def main(argv=None) -> int:
         backend = "dask" if (args.dask or args.scheduler) else "threads"
         summary = run_sweep(plan, args.out, backend=backend, workers=args.workers, scheduler=args.scheduler or "local",
                             resume=args.resume, progress=None if args.quiet else _Printer(plan.spec.name),
-                            plot=not args.no_plot)
+                            plot=not args.no_plot, replays=not args.no_replays)
     except (BadInput, SpecError, OutputDirError) as exc:
         print_error(exc, prog=PROG)
         return EXIT_BAD_INPUT

@@ -134,7 +134,7 @@ def _local_cluster(workers: int):
 
 def run_sweep(plan, out_dir, *, backend: str = "threads", workers: int | None = None, scheduler: str | None = None,
               resume: bool = False, progress: Callable[[Progress], None] | None = None, client=None,
-              plot: bool = False) -> dict:
+              plot: bool = False, replays: bool = False) -> dict:
     """Run the chunks of ``plan`` not yet done in ``out_dir`` and write them; then the summary.
 
     Parameters
@@ -154,6 +154,9 @@ def run_sweep(plan, out_dir, *, backend: str = "threads", workers: int | None = 
         ``dask``: use this client (its cluster is left running).
     plot : bool
         Also draw ``sweep.png`` (:mod:`amv_codegen.sweep.plots`).
+    replays : bool
+        Also re-run each worst case alone into ``worst/run<i>/`` with its log and ``replay.html``
+        (:func:`amv_codegen.sweep.worst.write_worst`), linked from ``report.md``.
 
     Returns
     -------
@@ -215,6 +218,11 @@ def run_sweep(plan, out_dir, *, backend: str = "threads", workers: int | None = 
 
         plot_sweep(plan, store.read_metrics(), store.path / FIGURE)
         summary["figure"] = FIGURE
+        _atomic_json(store.path / SUMMARY, summary)
+    if replays and summary["worst"]:  # each worst case alone, with its log and replay page
+        from amv_codegen.sweep.worst import write_worst
+
+        write_worst(plan, summary, store.path)
         _atomic_json(store.path / SUMMARY, summary)
     (store.path / REPORT).write_text(report(summary), encoding="utf-8")
     return summary
@@ -284,7 +292,8 @@ def report(summary: dict) -> str:
     for w in summary["worst"]:
         err = w["final_ee_pos_err"]
         lines.append(f"- run {w['run']}: {w['stop_reason']}, final error "
-                     f"{'-' if err is None else f'{err:.4g} m'}, {json.dumps(w['parameters'])}; rerun alone: `{w['rerun']}`")
+                     f"{'-' if err is None else f'{err:.4g} m'}, {json.dumps(w['parameters'])}; rerun alone: `{w['rerun']}`"
+                     + (f"; [3D replay]({w['replay']})" if w.get("replay") else ""))
     if summary.get("figure"):
         lines += ["", f"![success rate and metrics against each parameter]({summary['figure']})"]
     lines += ["", f"Last session: {summary['chunks_run_this_session']} chunks on {summary['backend']} in "

@@ -48,10 +48,12 @@ DONE = "done"
 SUMMARY = "summary.json"
 REPORT = "report.md"
 FIGURE = "sweep.png"
+#: the worst cases' run directories (:mod:`amv_codegen.sweep.worst`)
+WORST = "worst"
 _TOOL = "amv-codegen"
 _KIND = "sweep"
 #: the entries this tool creates in an output directory (the only ones it ever removes)
-OURS = (SWEEP_RECORD, SPEC_COPY, ZARR, PARQUET, DONE, SUMMARY, REPORT, FIGURE)
+OURS = (SWEEP_RECORD, SPEC_COPY, ZARR, PARQUET, DONE, SUMMARY, REPORT, FIGURE, WORST)
 
 #: fill value of the arrays of never-written runs, by dtype kind
 _FILL = {"f": np.nan, "i": -1, "b": False}
