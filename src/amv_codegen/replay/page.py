@@ -39,6 +39,7 @@ from typing import Any, Mapping
 import numpy as np
 
 from amv_codegen.replay import kinematics
+from amv_codegen.replay.meshes import mesh_payload, visual_meshes
 from amv_codegen.replay.run import LOG_FILES, RunLog, read_run
 from amv_codegen.spec.model import ModelSpec
 
@@ -153,7 +154,8 @@ def _b64(values: np.ndarray) -> str:
 # --------------------------------------------------------------------------- payload
 
 
-def _geometry(spec: ModelSpec, *, total_mass: float, gravity: float, base_path: np.ndarray, target: np.ndarray | None) -> dict:
+def _geometry(spec: ModelSpec, *, total_mass: float, gravity: float, base_path: np.ndarray, target: np.ndarray | None,
+              meshes: bool = True) -> dict:
     """Shapes and sizes of the scene, in the frames the page poses (link frames, B, world)."""
     rest = kinematics.vehicle_frames(spec, np.zeros((1, spec.nq)))
     # the model gives no base geometry: it is drawn to the arm's scale (its reach at q = 0)
@@ -205,6 +207,9 @@ def _geometry(spec: ModelSpec, *, total_mass: float, gravity: float, base_path: 
         "world_axes": 0.5,
         "view": {"target": center.tolist(), "camera": camera.tolist()},
         "colors": COLORS,
+        # the URDF's visual meshes where the model has bundled ones within the budget (replay.meshes)
+        "meshes": mesh_payload(visual_meshes(spec)) if meshes else {"items": [], "triangles": 0, "bytes": 0,
+                                                                    "note": "visual meshes not asked for"},
     }
 
 
@@ -345,7 +350,8 @@ def _meta(spec: ModelSpec, arrays: dict, summary: dict, gains: dict | None, *, n
 
 
 def replay_payload(source, model, *, frame_rate: float = DEFAULT_FRAME_RATE, max_frames: int = MAX_FRAMES,
-                   summary: Mapping | None = None, gains: Mapping | None = None, log_name: str | None = None) -> dict:
+                   summary: Mapping | None = None, gains: Mapping | None = None, log_name: str | None = None,
+                   meshes: bool = True) -> dict:
     """The data of the page (what ``script#replay-data`` holds), as a JSON-ready dict.
 
     Parameters
@@ -365,6 +371,9 @@ def replay_payload(source, model, *, frame_rate: float = DEFAULT_FRAME_RATE, max
         ``Gains.as_dict()``; overrides the source's.
     log_name : str, optional
         The file holding the full-rate log, for the panel (a ``RunLog`` names its own).
+    meshes : bool, optional
+        Draw the URDF's visual meshes when the model has bundled ones
+        (:mod:`amv_codegen.replay.meshes`); False: the simple shapes only.
 
     Returns
     -------
@@ -437,13 +446,18 @@ def replay_payload(source, model, *, frame_rate: float = DEFAULT_FRAME_RATE, max
         target_out = {"p": target[:3].tolist(), "q": q.tolist()}
     duration = float(t[-1] - t[0]) if n_rows > 1 else 0.0
     rate = (idx.size - 1) / duration if duration > 0 else float(frame_rate)
+    geometry = _geometry(spec, total_mass=total_mass, gravity=float(spec.gravity), base_path=frames.base_p,
+                         target=target, meshes=meshes)
+    meta = _meta(spec, arrays, summary, gains, n_frames=int(idx.size), frame_rate=rate,
+                 log_name=log_name or context.get("log"), target=target)
+    meta["rows"].insert(len(meta["rows"]) - 1, ["3D model", geometry["meshes"]["note"] if geometry["meshes"]["items"]
+                                                else "simple shapes from the kinematics ("
+                                                + geometry["meshes"]["note"] + ")"])
     return {
         "format": GENERATOR,
         "version": 1,
-        "meta": _meta(spec, arrays, summary, gains, n_frames=int(idx.size), frame_rate=rate,
-                      log_name=log_name or context.get("log"), target=target),
-        "geometry": _geometry(spec, total_mass=total_mass, gravity=float(spec.gravity), base_path=frames.base_p,
-                              target=target),
+        "meta": meta,
+        "geometry": geometry,
         "frames": frames_out,
         "target": target_out,
         "plots": _plots(arrays, idx, spec) if n_rows else [],
@@ -465,7 +479,8 @@ def _inline_safe(name: str, text: str) -> str:
 
 
 def replay_html(source, model, *, frame_rate: float = DEFAULT_FRAME_RATE, max_frames: int = MAX_FRAMES,
-                summary: Mapping | None = None, gains: Mapping | None = None, log_name: str | None = None) -> str:
+                summary: Mapping | None = None, gains: Mapping | None = None, log_name: str | None = None,
+                meshes: bool = True) -> str:
     """The replay page of a run, as text (see :func:`replay_payload` for the parameters).
 
     Returns
@@ -475,7 +490,7 @@ def replay_html(source, model, *, frame_rate: float = DEFAULT_FRAME_RATE, max_fr
         three.js and the data are inline.
     """
     payload = replay_payload(source, model, frame_rate=frame_rate, max_frames=max_frames, summary=summary, gains=gains,
-                             log_name=log_name)
+                             log_name=log_name, meshes=meshes)
     # "<" never appears in the JSON as such, so no "</script" can end its element early
     data = json.dumps(payload, separators=(",", ":"), allow_nan=False).replace("<", "\\u003c")
     html_escape = {"&": "&amp;", "<": "&lt;", ">": "&gt;", '"': "&quot;"}
@@ -512,12 +527,13 @@ def _write_text(path: Path, text: str) -> None:
 
 
 def build_replay(source, model, out_path: str | Path, *, frame_rate: float = DEFAULT_FRAME_RATE,
-                 max_frames: int = MAX_FRAMES, summary: Mapping | None = None, gains: Mapping | None = None) -> Path:
+                 max_frames: int = MAX_FRAMES, summary: Mapping | None = None, gains: Mapping | None = None,
+                 meshes: bool = True) -> Path:
     """Write the replay page of a run to a file.
 
     Parameters
     ----------
-    source, model, frame_rate, max_frames, summary, gains
+    source, model, frame_rate, max_frames, summary, gains, meshes
         As :func:`replay_payload`.
     out_path : str or Path
         The file to write: new, or a replay page written before (replaced).
@@ -537,7 +553,8 @@ def build_replay(source, model, out_path: str | Path, *, frame_rate: float = DEF
     out_path = Path(out_path)
     if out_path.exists() and not (out_path.is_file() and is_replay(out_path)):
         raise FileExistsError(f"{str(out_path)!r} exists and is not a replay page; nothing was written")
-    html = replay_html(source, model, frame_rate=frame_rate, max_frames=max_frames, summary=summary, gains=gains)
+    html = replay_html(source, model, frame_rate=frame_rate, max_frames=max_frames, summary=summary, gains=gains,
+                       meshes=meshes)
     tmp = out_path.with_name(f".partial-{out_path.name}")
     try:
         _write_text(tmp, html)
@@ -549,7 +566,7 @@ def build_replay(source, model, out_path: str | Path, *, frame_rate: float = DEF
 
 
 def write_replay(run_dir: str | Path, source=None, *, model=None, frame_rate: float = DEFAULT_FRAME_RATE,
-                 max_frames: int = MAX_FRAMES) -> Path:
+                 max_frames: int = MAX_FRAMES, meshes: bool = True) -> Path:
     """Write ``replay.html`` into a run directory, recorded in its ``RUN.json``.
 
     Parameters
@@ -563,6 +580,8 @@ def write_replay(run_dir: str | Path, source=None, *, model=None, frame_rate: fl
         The run's model; the bundled benchmark by default.
     frame_rate, max_frames : optional
         See :func:`frame_indices`.
+    meshes : bool, optional
+        As :func:`replay_payload`.
 
     Returns
     -------
@@ -590,5 +609,5 @@ def write_replay(run_dir: str | Path, source=None, *, model=None, frame_rate: fl
 
         model = load_model()
     log_name = next((f for f in LOG_FILES if (run_dir / f).is_file()), None)
-    html = replay_html(source, model, frame_rate=frame_rate, max_frames=max_frames, log_name=log_name)
+    html = replay_html(source, model, frame_rate=frame_rate, max_frames=max_frames, log_name=log_name, meshes=meshes)
     return io.add_run_file(run_dir, REPLAY_FILE, lambda p: _write_text(p, html), ours=is_replay)

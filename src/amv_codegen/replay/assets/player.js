@@ -13,15 +13,25 @@
   // --------------------------------------------------------------- data
   const littleEndian = new Uint8Array(new Float32Array([1]).buffer)[3] === 0x3f;
 
-  function f32(b64) {
+  function bytesOf(b64) {
     const bin = atob(b64 || '');
     const bytes = new Uint8Array(bin.length);
     for (let i = 0; i < bin.length; i++) bytes[i] = bin.charCodeAt(i);
-    if (littleEndian) return new Float32Array(bytes.buffer);
-    const view = new DataView(bytes.buffer), out = new Float32Array(bytes.length / 4);
-    for (let i = 0; i < out.length; i++) out[i] = view.getFloat32(4 * i, true);
+    return bytes;
+  }
+
+  // little-endian base64 numbers as a typed array: Float32Array, Int16Array, Uint16Array or Uint32Array
+  const GETTERS = { Float32Array: 'getFloat32', Int16Array: 'getInt16', Uint16Array: 'getUint16', Uint32Array: 'getUint32' };
+  function typed(b64, Type) {
+    const bytes = bytesOf(b64);
+    if (littleEndian) return new Type(bytes.buffer);
+    const view = new DataView(bytes.buffer), size = Type.BYTES_PER_ELEMENT, out = new Type(bytes.length / size);
+    const get = GETTERS[Type.name];
+    for (let i = 0; i < out.length; i++) out[i] = view[get](size * i, true);
     return out;
   }
+
+  const f32 = (b64) => typed(b64, Float32Array);
 
   const data = JSON.parse($('replay-data').textContent);
   const fr = data.frames;
@@ -484,10 +494,31 @@
     }
 
     // base: a body drawn to the arm's scale (the model gives no base geometry), its mast to the first joint
+    // the URDF's visual meshes (decimated, int16 positions on each mesh's box): BufferGeometry, flat shaded
+    const meshItems = (geo.meshes && geo.meshes.items) || [];
+    function visual(item) {
+      const raw = typed(item.positions, Int16Array), pos = new Float32Array(raw.length);
+      for (let i = 0; i < raw.length; i++) pos[i] = item.offset[i % 3] + item.step[i % 3] * raw[i];
+      const g = new THREE.BufferGeometry();
+      g.setAttribute('position', new THREE.BufferAttribute(pos, 3));
+      g.setIndex(new THREE.BufferAttribute(typed(item.index, item.index_type === 'uint16' ? Uint16Array : Uint32Array), 1));
+      g.computeBoundingSphere();
+      const m = new THREE.Mesh(g, mat(item.color, { flatShading: true, side: THREE.DoubleSide }));
+      m.position.set(...item.p);
+      m.quaternion.set(...item.q);
+      return m;
+    }
+    const meshesOf = (frame) => meshItems.filter((it) => it.frame === frame).map(visual);
+    root.dataset.meshes = String(meshItems.length);
+
     const base = new THREE.Group();
-    const body = new THREE.Mesh(new THREE.BoxGeometry(...geo.base.size), mat(geo.colors.base));
-    base.add(body);
-    for (const [a, b] of geo.base.struts) base.add(rod(a, b, geo.base.strut_radius, mat(geo.colors.base)));
+    const baseMeshes = meshesOf('base');
+    // without a mesh of the base: a body and one strut per rotor (or arm), drawn from the kinematics
+    if (baseMeshes.length) baseMeshes.forEach((m) => base.add(m));
+    else {
+      base.add(new THREE.Mesh(new THREE.BoxGeometry(...geo.base.size), mat(geo.colors.base)));
+      for (const [a, b] of geo.base.struts) base.add(rod(a, b, geo.base.strut_radius, mat(geo.colors.base)));
+    }
     // rotors: a disc normal to its axis, coloured by its thrust (blue at its minimum, red at its maximum),
     // and an arrow along the axis as long as the thrust (the hover share of the total at hover_length)
     const Y = new THREE.Vector3(0, 1, 0);
@@ -504,7 +535,7 @@
     });
     const rotorHover = rotors.length ? geo.thrust.hover / rotors.length : 1;
     const cold = new THREE.Color(0x2563eb), hot = new THREE.Color(0xdc2626);
-    if (geo.mount) base.add(rod([0, 0, 0], geo.mount, geo.link_radius * 0.8, mat(geo.colors.joint)));
+    if (geo.mount && !baseMeshes.length) base.add(rod([0, 0, 0], geo.mount, geo.link_radius * 0.8, mat(geo.colors.joint)));
     scene.add(base);
     // thrust along +z_B, its length proportional to the command (hover thrust = geo.thrust.hover_length)
     const thrustArrow = new THREE.ArrowHelper(new THREE.Vector3(0, 0, 1), new THREE.Vector3(0, 0, geo.base.size[2] / 2),
@@ -513,9 +544,11 @@
     thrustArrow.visible = !!F.thrust && !(F.rotor_thrust && rotors.length);
 
     // links: each posed by its child frame; a rod to the next joint (or the end effector) and the joint itself
-    const links = geo.links.map((lk) => {
+    const links = geo.links.map((lk, i) => {
       const g = new THREE.Group();
-      g.add(rod([0, 0, 0], lk.end, geo.link_radius, mat(geo.colors.link)));
+      const own = meshesOf(i);
+      if (own.length) own.forEach((m) => g.add(m));
+      else g.add(rod([0, 0, 0], lk.end, geo.link_radius, mat(geo.colors.link)));
       const ax = lk.axis, jl = geo.joint_length;
       if (lk.type === 'revolute') {
         g.add(rod(ax.map((v) => -v * jl / 2), ax.map((v) => v * jl / 2), geo.joint_radius, mat(geo.colors.joint)));
