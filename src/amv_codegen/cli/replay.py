@@ -4,7 +4,10 @@ The page (:mod:`amv_codegen.replay`) is one self-contained HTML file: a 3D
 animation of the vehicle, the run's plots synchronised with it and the
 summary; it opens from ``file://`` with no network.  ``amv-sim`` writes it
 after every single run (unless ``--no-replay``); this command makes one for an
-older run directory, or again with another ``--fps``.
+older run directory, or again with another ``--fps``; ``--video FILE.mp4|FILE.gif``
+also writes the animation as a video (:mod:`amv_codegen.replay.video`; MP4 needs
+``ffmpeg``, GIF only Pillow), ``--no-meshes`` draws the simple shapes even for a
+model with bundled URDF visual meshes (:mod:`amv_codegen.replay.meshes`).
 
 Exit status (:mod:`amv_codegen.cli.common`)
 -------------------------------------------
@@ -23,6 +26,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import shutil
 import sys
 import webbrowser
 from pathlib import Path
@@ -42,6 +46,16 @@ def _frame_rate(text: str) -> float:
         raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
     if not math.isfinite(v) or v <= 0.0 or v > 1000.0:
         raise argparse.ArgumentTypeError(f"must be a number in (0, 1000] frames per simulated second, got {text!r}")
+    return v
+
+
+def _positive(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not math.isfinite(v) or v <= 0.0 or v > 1000.0:
+        raise argparse.ArgumentTypeError(f"must be a number in (0, 1000], got {text!r}")
     return v
 
 
@@ -75,6 +89,23 @@ def build_parser() -> argparse.ArgumentParser:
         help=f"frames kept per simulated second (default {DEFAULT_FRAME_RATE:g}; at most {MAX_FRAMES} frames "
         "in all). The page interpolates between frames; its plots also show the full-rate log's range "
         "between them.",
+    )
+    p.add_argument(
+        "--no-meshes", action="store_true",
+        help="draw the simple shapes from the kinematics even when the model has bundled URDF visual meshes",
+    )
+    p.add_argument(
+        "--video", metavar="FILE", default=None,
+        help="also write the animation as a video: FILE.mp4 (H.264, needs the ffmpeg program) or FILE.gif "
+        "(Pillow only); drawn with matplotlib from the page's frames",
+    )
+    p.add_argument(
+        "--video-fps", metavar="HZ", type=_positive, default=None,
+        help="video frames per second (default 25)",
+    )
+    p.add_argument(
+        "--video-speed", metavar="X", type=_positive, default=None,
+        help="simulated seconds per video second (default 1, or faster so the video lasts at most 30 s)",
     )
     return p
 
@@ -129,10 +160,18 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         log = read_run(args.run_dir)
         model = _load_model(args.model, log.summary.get("model"))
+        if args.video is not None:
+            from amv_codegen.replay.video import VIDEO_SUFFIXES
+
+            if Path(args.video).suffix.lower() not in VIDEO_SUFFIXES:
+                raise BadInput(f"--video {args.video!r}: expected a file name ending in {' or '.join(VIDEO_SUFFIXES)}")
+            if Path(args.video).suffix.lower() == ".mp4" and shutil.which("ffmpeg") is None:
+                raise BadInput(f"--video {args.video!r}: MP4 needs the ffmpeg program (apt-get install ffmpeg); "
+                               "a .gif needs only Pillow")
         if args.out is None:
-            path = write_replay(args.run_dir, log, model=model, frame_rate=args.fps)
+            path = write_replay(args.run_dir, log, model=model, frame_rate=args.fps, meshes=not args.no_meshes)
         else:
-            path = build_replay(log, model, args.out, frame_rate=args.fps)
+            path = build_replay(log, model, args.out, frame_rate=args.fps, meshes=not args.no_meshes)
     except _NoBundledModel as exc:
         print_error(exc, prog=PROG)
         return EXIT_FAILURE
@@ -145,6 +184,18 @@ def main(argv: Sequence[str] | None = None) -> int:
         return EXIT_BAD_INPUT
 
     print(f"{path} ({path.stat().st_size / 1e6:.2f} MB)")
+    if args.video is not None:
+        from amv_codegen.replay.page import replay_payload
+        from amv_codegen.replay.video import DEFAULT_FPS, write_video
+
+        try:
+            info = write_video(replay_payload(log, model, frame_rate=args.fps, meshes=False), args.video,
+                               fps=args.video_fps or DEFAULT_FPS, speed=args.video_speed)
+        except (OSError, RuntimeError, ValueError) as exc:
+            print_error(f"--video {args.video!r}: cannot write the video: {getattr(exc, 'strerror', None) or exc}", prog=PROG)
+            return EXIT_BAD_INPUT
+        print(f"{info['path']} ({info['frames']} frames, {info['seconds']:.1f} s at {info['speed']:g}x, "
+              f"{Path(info['path']).stat().st_size / 1e6:.2f} MB)")
     if args.open:
         webbrowser.open(path.resolve().as_uri())
     return EXIT_OK
