@@ -653,3 +653,169 @@ def test_pages_of_a_batch_entry_and_a_sweep_worst_case_load_in_the_browser(batch
         _chromium(path, "t=2", tmp_path, screenshot=shot)
         view = _image(shot)[:760, :VIEW_WIDTH]
         assert view.std() > 5 and _near(view, page.COLORS["base"]) > 300 and _near(view, page.COLORS["link"]) > 100
+
+
+# --------------------------------------------------------------------------- URDF visual meshes
+
+MESHES = SRC / "amv_codegen" / "models" / "borinot" / "meshes"
+
+
+def _grid_mesh(n: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """A bumpy square surface of n x n quads (2 n^2 triangles), seeded."""
+    rng = np.random.default_rng(seed)
+    x, y = np.meshgrid(np.linspace(0, 1, n + 1), np.linspace(0, 1, n + 1))
+    v = np.stack([x.ravel(), y.ravel(), 0.05 * rng.standard_normal(x.size)], axis=1)
+    k = np.arange(n * (n + 1)).reshape(n, n + 1)[:, :n].ravel()
+    f = np.concatenate([np.stack([k, k + 1, k + n + 2], 1), np.stack([k, k + n + 2, k + n + 1], 1)])
+    return v, f
+
+
+def test_vertex_clustering_keeps_the_budget_the_shape_and_no_degenerate_triangle():
+    from amv_codegen.replay import meshes
+
+    v, f = _grid_mesh(60)
+    assert f.shape[0] == 7200
+    dv, df = meshes.decimate_to(v, f, 800)
+    assert 200 < df.shape[0] <= 800
+    assert np.all(df[:, 0] != df[:, 1]) and np.all(df[:, 1] != df[:, 2]) and np.all(df[:, 0] != df[:, 2])
+    assert np.all(dv.min(axis=0) >= v.min(axis=0) - 1e-12) and np.all(dv.max(axis=0) <= v.max(axis=0) + 1e-12)
+    assert np.ptp(dv[:, 0]) > 0.9 and np.ptp(dv[:, 1]) > 0.9  # still the whole square
+    again = meshes.decimate_to(v, f, 800)
+    assert np.array_equal(again[0], dv) and np.array_equal(again[1], df)  # deterministic
+    assert meshes.decimate_to(v, f, 10_000)[1] is f or np.array_equal(meshes.decimate_to(v, f, 10_000)[1], f)
+
+
+def test_stl_round_trip(tmp_path):
+    from amv_codegen.replay import meshes
+
+    v, f = _grid_mesh(4)
+    meshes.write_stl(tmp_path / "a.stl", v, f, header="test")
+    rv, rf = meshes.read_stl(tmp_path / "a.stl")
+    np.testing.assert_array_equal(np.sort(rv[rf].reshape(-1, 9), axis=0),
+                                  np.sort(v.astype("<f4").astype(float)[f].reshape(-1, 9), axis=0))
+    (tmp_path / "b.stl").write_bytes(b"not a mesh at all")
+    with pytest.raises(ValueError, match="b.stl"):
+        meshes.read_stl(tmp_path / "b.stl")
+
+
+@pytest.fixture(scope="module")
+def borinot_run():
+    from amv_codegen.runtime.model import load_model
+    from amv_codegen.sim import run
+
+    borinot = load_model(REPO / "generated" / "borinot")
+    return borinot, run(model=borinot, duration=4.0)
+
+
+def test_borinot_page_draws_its_urdf_meshes_as_bundled(borinot_run):
+    from amv_codegen.replay import meshes
+
+    borinot, result = borinot_run
+    geo = replay.replay_payload(result, borinot)["geometry"]["meshes"]
+    items = geo["items"]
+    assert [(it["frame"], it["link"]) for it in items] == [
+        ("base", "borinot__base_link"), (0, "flying_arm_2__link1"), (1, "flying_arm_2__link2")]
+    assert [it["color"] for it in items] == ["#8ea1bf", "#4c4c4c", "#4c4c4c"]  # the URDF's materials
+    assert geo["triangles"] <= meshes.MAX_TRIANGLES and geo["bytes"] <= meshes.MAX_MESH_BYTES
+    for it in items:  # under the budget: the bundled triangles, quantised to int16 on the mesh's box
+        v, f = meshes.read_stl(MESHES / f"{it['link']}.stl")
+        pos = np.frombuffer(base64.b64decode(it["positions"]), dtype="<i2").reshape(-1, 3)
+        idx = np.frombuffer(base64.b64decode(it["index"]), dtype="<u2").reshape(-1, 3)
+        got = np.asarray(it["offset"]) + np.asarray(it["step"]) * pos
+        assert idx.shape == f.shape == (it["source_triangles"], 3)
+        np.testing.assert_allclose(got[idx], v[f], atol=float(max(it["step"])))
+    # over a triangle budget: decimated to it; over a byte budget: none (the simple shapes)
+    vis = meshes.visual_meshes(borinot.spec)
+    assert meshes.mesh_payload(vis, max_triangles=3000)["triangles"] <= 3000
+    small = meshes.mesh_payload(vis, max_bytes=10_000)
+    assert small["items"] == [] and "over the page's budget" in small["note"]
+    assert replay.replay_payload(result, borinot, meshes=False)["geometry"]["meshes"]["items"] == []
+
+
+def test_models_without_matching_meshes_keep_the_simple_shapes(run20, model, tmp_path):
+    from amv_codegen.replay import meshes
+    from amv_codegen.runtime.model import load_model
+
+    assert replay.replay_payload(run20, model)["geometry"]["meshes"]["items"] == []  # pelican: no URDF
+    borinot = load_model(REPO / "generated" / "borinot")
+    urdf = (SRC / "amv_codegen" / "models" / "borinot" / "borinot_flying_arm_2.urdf").read_text()
+    shutil.copytree(MESHES, tmp_path / "meshes")
+    (tmp_path / "same.urdf").write_text(urdf)
+    assert len(meshes.visual_meshes(borinot.spec, urdf=tmp_path / "same.urdf")) == 3
+    (tmp_path / "moved.urdf").write_text(urdf.replace('xyz="0 -0.160 -0.03715"', 'xyz="0 -0.170 -0.03715"'))
+    assert meshes.visual_meshes(borinot.spec, urdf=tmp_path / "moved.urdf") == []  # another arm: not its meshes
+    shutil.rmtree(tmp_path / "meshes")
+    assert meshes.visual_meshes(borinot.spec, urdf=tmp_path / "same.urdf") == []  # no bundled STL
+
+
+def test_borinot_paper_length_page_size(tmp_path):
+    from amv_codegen.runtime.model import load_model
+    from amv_codegen.sim import run
+
+    borinot = load_model(REPO / "generated" / "borinot")
+    out = replay.build_replay(run(model=borinot), borinot, tmp_path / "replay.html")  # its own 60 s scenario
+    assert out.stat().st_size <= 5_000_000, out.stat().st_size
+    assert len(_payload(out.read_text())["geometry"]["meshes"]["items"]) == 3
+
+
+@pytest.mark.tools("chromium")
+def test_mesh_pixels_appear_in_the_browser(borinot_run, tmp_path):
+    borinot, result = borinot_run
+    shots = {}
+    for name, with_meshes in (("meshes", True), ("shapes", False)):
+        path = replay.build_replay(result, borinot, tmp_path / f"{name}.html", meshes=with_meshes)
+        dom, log = _chromium(path, "t=2", tmp_path)
+        attrs = _root_attrs(dom)
+        assert attrs.get("data-status") == "ready" and _console_lines(log) == []
+        assert attrs.get("data-meshes") == ("3" if with_meshes else "0")
+        shots[name] = tmp_path / f"{name}.png"
+        _chromium(path, "t=2", tmp_path, screenshot=shots[name])
+    mesh_view, shape_view = (_image(shots[k])[:760, :VIEW_WIDTH] for k in ("meshes", "shapes"))
+    urdf_blue = "#8ea1bf"  # the base's URDF material (light_blue)
+    assert _near(mesh_view, urdf_blue, tol=30) > 1500
+    assert _near(shape_view, urdf_blue, tol=30) < 0.1 * _near(mesh_view, urdf_blue, tol=30)
+    assert _near(shape_view, page.COLORS["base"]) > 300 > _near(mesh_view, page.COLORS["base"])  # no orange box
+
+
+# --------------------------------------------------------------------------- video export
+
+
+def test_gif_export_is_an_animation_of_distinct_frames(run_dir20, tmp_path):
+    from PIL import Image, ImageSequence
+
+    proc = _cli("amv_codegen.replay", run_dir20, "--out", tmp_path / "page.html", "--video", tmp_path / "run.gif",
+                "--video-fps", "0.5", "--video-speed", "1", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    assert "run.gif (11 frames" in proc.stdout  # 20 s at 1x, 0.5 frame per s: t = 0, 2, .., 20
+    with Image.open(tmp_path / "run.gif") as im:
+        assert im.format == "GIF" and im.n_frames == 11 and im.size == (640, 480)
+        frames = [np.asarray(f.convert("RGB"), dtype=int) for f in ImageSequence.Iterator(im)]
+    distinct = {hashlib.sha256(f.tobytes()).hexdigest() for f in frames}
+    assert len(distinct) >= 10
+    assert np.abs(frames[0] - frames[-1]).sum(axis=2).astype(bool).mean() > 0.002
+
+
+@pytest.mark.tools("ffmpeg", "ffprobe")
+def test_mp4_export_is_h264_with_distinct_frames(run_dir20, tmp_path):
+    proc = _cli("amv_codegen.replay", run_dir20, "--out", tmp_path / "page.html", "--video", tmp_path / "run.mp4",
+                "--video-fps", "1", "--video-speed", "2", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    probe = subprocess.run(["ffprobe", "-v", "error", "-count_frames", "-select_streams", "v:0", "-show_entries",
+                            "stream=codec_name,width,height,nb_read_frames", "-of", "json", str(tmp_path / "run.mp4")],
+                           capture_output=True, text=True, check=True)
+    stream = json.loads(probe.stdout)["streams"][0]
+    assert stream["codec_name"] == "h264" and (stream["width"], stream["height"]) == (640, 480)
+    assert int(stream["nb_read_frames"]) == 11  # 20 s at 2x, 1 frame per s
+    raw = subprocess.run(["ffmpeg", "-v", "error", "-i", str(tmp_path / "run.mp4"), "-f", "rawvideo", "-pix_fmt", "rgb24", "-"],
+                         capture_output=True, check=True).stdout
+    frames = np.frombuffer(raw, dtype=np.uint8).reshape(-1, 480, 640, 3)
+    assert frames.shape[0] == 11
+    assert len({hashlib.sha256(f.tobytes()).hexdigest() for f in frames}) >= 2
+    assert np.abs(frames[0].astype(int) - frames[-1].astype(int)).sum(axis=2).__gt__(30).mean() > 0.002
+
+
+def test_video_bad_input_is_one_line(run_dir20, tmp_path):
+    proc = _cli("amv_codegen.replay", run_dir20, "--out", tmp_path / "page.html", "--video", tmp_path / "run.avi",
+                cwd=tmp_path)
+    assert proc.returncode == 2 and len(proc.stderr.strip().splitlines()) == 1 and ".mp4 or .gif" in proc.stderr
+    assert not (tmp_path / "page.html").exists() and not (tmp_path / "run.avi").exists()
