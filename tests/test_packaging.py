@@ -148,7 +148,9 @@ def test_wheel_holds_the_runtime_c_the_templates_the_generator_and_the_bundled_m
     wanted |= {p.relative_to(ROOT / "src").as_posix() for p in (ROOT / "src/amv_codegen").rglob("*.py")}
     # the URDF a bundled model refers to, with its licence and provenance
     wanted |= {p.relative_to(ROOT / "src").as_posix() for p in (ROOT / "src/amv_codegen/models").glob("*/*") if p.is_file()}
+    wanted |= {p.relative_to(ROOT / "src").as_posix() for p in (ROOT / "src/amv_codegen/models").glob("*/meshes/*")}
     assert "amv_codegen/models/borinot/borinot_flying_arm_2.urdf" in wanted
+    assert "amv_codegen/models/borinot/meshes/borinot__base_link.stl" in wanted
     # the replay page's player and the vendored three.js with its licence, inlined into every replay.html
     wanted |= {p.relative_to(ROOT / "src").as_posix() for d in ("assets", "vendor/three")
                for p in (ROOT / "src/amv_codegen/replay" / d).iterdir()}
