@@ -8,6 +8,8 @@ Layout of ``DIR``::
     metrics.parquet/    part-<chunk>.parquet: the scalar metrics and the parameters, one row per run
     done/chunk-<k>.json completion marker of chunk k, written after its Zarr region and its Parquet part
     summary.json, report.md, sweep.png   when every chunk is done (the figure unless --no-plot)
+    worst/run<i>/       a run directory (log.npz, summary.json, replay.html) per worst case of the report
+                        (unless --no-replays; amv_codegen.sweep.worst)
 
 The Zarr store is created in full before any run (metadata, the parameters
 as coordinates, the time axis); data arrays are left unwritten (they read
