@@ -819,3 +819,20 @@ def test_video_bad_input_is_one_line(run_dir20, tmp_path):
                 cwd=tmp_path)
     assert proc.returncode == 2 and len(proc.stderr.strip().splitlines()) == 1 and ".mp4 or .gif" in proc.stderr
     assert not (tmp_path / "page.html").exists() and not (tmp_path / "run.avi").exists()
+
+
+def test_sweep_cli_writes_the_worst_replays_unless_told_not_to(tmp_path):
+    spec = tmp_path / "w.toml"
+    spec.write_text(_SWEEP.replace("duration = 3.0", "duration = 0.5"))
+    for argv, want in (([], True), (["--no-replays"], False)):
+        out = tmp_path / f"out{len(argv)}"
+        proc = _cli("amv_codegen.sweep", spec, "--out", out, "--quiet", "--no-plot", *argv, cwd=tmp_path)
+        assert proc.returncode == 0, proc.stderr
+        summary = json.loads((out / "summary.json").read_text())
+        pages = [out / "worst" / f"run{w['run']}" / "replay.html" for w in summary["worst"]]
+        assert len(pages) == 4 and all(p.is_file() for p in pages) == want
+        assert ("[3D replay](worst/" in (out / "report.md").read_text()) == want
+    # an interrupted-and-resumed or re-summarised sweep replaces its worst/ (it is one of the sweep's own entries)
+    proc = _cli("amv_codegen.sweep", spec, "--out", tmp_path / "out0", "--quiet", "--no-plot", "--resume", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    assert sorted(p.name for p in (tmp_path / "out0" / "worst").iterdir()) == sorted(f"run{i}" for i in range(4))

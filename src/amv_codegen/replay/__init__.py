@@ -14,6 +14,14 @@ run
 page
     The page: the data (decimated frames, plots with the full-rate envelope,
     summary), three.js (``vendor/three``, MIT) and the player (``assets/``), inline.
+meshes
+    A bundled URDF model's visual meshes (STL beside its URDF), checked against
+    the model, decimated and quantised for the page.
+entries
+    Batch entries chosen by index or as the worst N, re-run alone into run
+    directories with their pages (``amv-sim --batch ... --replays``).
+video
+    The animation as an MP4 (ffmpeg) or a GIF (Pillow), drawn with matplotlib.
 """
 
 from amv_codegen.replay.page import (
@@ -27,7 +35,9 @@ from amv_codegen.replay.page import (
     replay_payload,
     write_replay,
 )
+from amv_codegen.replay.entries import select_entries, write_entry_run
 from amv_codegen.replay.run import RunLog, RunReadError, read_run
+from amv_codegen.replay.video import write_video
 
 __all__ = [
     "DEFAULT_FRAME_RATE",
@@ -41,5 +51,8 @@ __all__ = [
     "read_run",
     "replay_html",
     "replay_payload",
+    "select_entries",
+    "write_entry_run",
     "write_replay",
+    "write_video",
 ]
