@@ -9,11 +9,14 @@ scene transforms and units, decimates it by vertex clustering
 (:func:`amv_codegen.replay.meshes.decimate_to`, deterministic) to at most N
 triangles (default 6000; ``--triangles name=N`` for one file) and writes
 ``OUT_DIR/<stem>.stl``.  The replay page finds them there
-(:func:`amv_codegen.replay.meshes.urdf_visuals`).  Borinot's were made with::
+(:func:`amv_codegen.replay.meshes.urdf_visuals`).  Borinot's were made with
+(``tests/test_replay.py`` checks that this gives the bundled files byte for byte)::
 
+    ROBOTS=$(python -c "from example_robot_data.robots_loader import getModelPath as g; \\
+        print(g('borinot_description/urdf/borinot_flying_arm_2.urdf'))")
     python scripts/bundle_meshes.py src/amv_codegen/models/borinot/borinot_flying_arm_2.urdf \\
-        $(python -c "import example_robot_data, os; print(os.path.join(example_robot_data.getModelPath('borinot_description/urdf/borinot_flying_arm_2.urdf'), 'borinot_description/meshes'))") \\
-        src/amv_codegen/models/borinot/meshes
+        $ROBOTS/borinot_description/meshes src/amv_codegen/models/borinot/meshes \\
+        --triangles 6000 --triangles flying_arm_2__link1.dae=2500 --triangles flying_arm_2__link2.dae=2000
 """
 
 from __future__ import annotations
@@ -51,9 +54,9 @@ def main(argv=None) -> int:
         src = args.mesh_dir / name
         mesh = trimesh.load(src, force="mesh")  # the scene's transforms applied, one mesh
         v, f = np.asarray(mesh.vertices, dtype=float), np.asarray(mesh.faces, dtype=np.int64)
-        dv, df = decimate_to(v, f, budget.get(name, default))
+        dv, df = decimate_to(v, f, max_faces=budget.get(name, default))
         out = args.out_dir / (name.rsplit(".", 1)[0] + ".stl")
-        write_stl(out, dv, df, header=f"{name} decimated from {f.shape[0]} to {df.shape[0]} triangles")
+        write_stl(out, dv, faces=df, header=f"{name} decimated from {f.shape[0]} to {df.shape[0]} triangles")
         print(f"{out}: {f.shape[0]} -> {df.shape[0]} triangles, {out.stat().st_size} bytes")
     return 0
 

@@ -528,7 +528,7 @@ def test_selections_of_batch_entries():
     # not ok first (the earliest stop first), then the largest final error; NaN is the worst error
     status = ["ok", "diverged", "ok", "ok", "diverged", "ok"]
     err = np.array([0.1, 0.0, 0.3, np.nan, 0.0, 0.2])
-    assert worst_entries(status, err, 6, t_final=np.array([5, 4.0, 5, 5, 1.0, 5])) == [4, 1, 3, 2, 5, 0]
+    assert worst_entries(status, err, count=6, t_final=np.array([5, 4.0, 5, 5, 1.0, 5])) == [4, 1, 3, 2, 5, 0]
 
 
 @pytest.fixture(scope="module")
@@ -551,7 +551,7 @@ def test_batch_entries_get_run_directories_equal_to_the_batch_entry(batch_with_e
     from amv_codegen.sim import run
 
     out, res, targets = batch_with_entries
-    worst = worst_entries(res.status, res.ee_pos_err_norm, 1)[0]
+    worst = worst_entries(res.status, res.ee_pos_err_norm, count=1)[0]
     chosen = list(dict.fromkeys([2, worst]))
     summary = json.loads((out / "batch_summary.json").read_text())
     assert summary["replays"] == {str(i): f"b-run{i}" for i in chosen}
@@ -675,21 +675,21 @@ def test_vertex_clustering_keeps_the_budget_the_shape_and_no_degenerate_triangle
 
     v, f = _grid_mesh(60)
     assert f.shape[0] == 7200
-    dv, df = meshes.decimate_to(v, f, 800)
+    dv, df = meshes.decimate_to(v, f, max_faces=800)
     assert 200 < df.shape[0] <= 800
     assert np.all(df[:, 0] != df[:, 1]) and np.all(df[:, 1] != df[:, 2]) and np.all(df[:, 0] != df[:, 2])
     assert np.all(dv.min(axis=0) >= v.min(axis=0) - 1e-12) and np.all(dv.max(axis=0) <= v.max(axis=0) + 1e-12)
     assert np.ptp(dv[:, 0]) > 0.9 and np.ptp(dv[:, 1]) > 0.9  # still the whole square
-    again = meshes.decimate_to(v, f, 800)
+    again = meshes.decimate_to(v, f, max_faces=800)
     assert np.array_equal(again[0], dv) and np.array_equal(again[1], df)  # deterministic
-    assert meshes.decimate_to(v, f, 10_000)[1] is f or np.array_equal(meshes.decimate_to(v, f, 10_000)[1], f)
+    assert np.array_equal(meshes.decimate_to(v, f, max_faces=10_000)[1], f)  # under the budget: itself
 
 
 def test_stl_round_trip(tmp_path):
     from amv_codegen.replay import meshes
 
     v, f = _grid_mesh(4)
-    meshes.write_stl(tmp_path / "a.stl", v, f, header="test")
+    meshes.write_stl(tmp_path / "a.stl", v, faces=f, header="test")
     rv, rf = meshes.read_stl(tmp_path / "a.stl")
     np.testing.assert_array_equal(np.sort(rv[rf].reshape(-1, 9), axis=0),
                                   np.sort(v.astype("<f4").astype(float)[f].reshape(-1, 9), axis=0))
@@ -836,3 +836,20 @@ def test_sweep_cli_writes_the_worst_replays_unless_told_not_to(tmp_path):
     proc = _cli("amv_codegen.sweep", spec, "--out", tmp_path / "out0", "--quiet", "--no-plot", "--resume", cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr
     assert sorted(p.name for p in (tmp_path / "out0" / "worst").iterdir()) == sorted(f"run{i}" for i in range(4))
+
+
+def test_bundled_meshes_are_what_the_script_makes_from_example_robot_data(tmp_path):
+    from example_robot_data.robots_loader import getModelPath
+
+    robots = Path(getModelPath("borinot_description/urdf/borinot_flying_arm_2.urdf"))
+    proc = subprocess.run(
+        [sys.executable, str(REPO / "scripts" / "bundle_meshes.py"), str(MESHES.parent / "borinot_flying_arm_2.urdf"),
+         str(robots / "borinot_description" / "meshes"), str(tmp_path), "--triangles", "6000",
+         "--triangles", "flying_arm_2__link1.dae=2500", "--triangles", "flying_arm_2__link2.dae=2000"],
+        capture_output=True, text=True, env=_env(), timeout=600)
+    assert proc.returncode == 0, proc.stderr
+    made = sorted(p.name for p in tmp_path.glob("*.stl"))
+    assert made == sorted(p.name for p in MESHES.glob("*.stl")) == [
+        "borinot__base_link.stl", "flying_arm_2__link1.stl", "flying_arm_2__link2.stl"]
+    for name in made:
+        assert (tmp_path / name).read_bytes() == (MESHES / name).read_bytes(), name

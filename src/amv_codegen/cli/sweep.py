@@ -79,7 +79,7 @@ def _only(plan, run: int, out: str, quiet: bool) -> int:
         check_run_dir(out)
     except RunDirError as exc:
         raise BadInput(f"--out: {exc}") from None
-    _, res = run_alone(plan, run, out)
+    _, res = run_alone(plan, run, out_dir=out)
     if not quiet:
         print(f"run {run} of sweep '{plan.spec.name}' ({plan.run_parameters(run)}): {res.status}, final EE error "
               f"{float(res.ee_pos_err_norm[-1]):.4g} m; run directory {out}")

@@ -64,7 +64,7 @@ def parse_selection(text: str) -> tuple[list[int], int]:
     return indices, worst
 
 
-def worst_entries(status: Sequence[str], final_error: np.ndarray, count: int, *, t_final: np.ndarray | None = None) -> list[int]:
+def worst_entries(status: Sequence[str], final_error: np.ndarray, *, count: int, t_final: np.ndarray | None = None) -> list[int]:
     """The ``count`` worst runs: not ok first (earliest stop first), then the largest final error.
 
     Parameters
@@ -115,7 +115,7 @@ def select_entries(batch, selection: str | Sequence[int]) -> list[int]:
         raise ValueError(f"run index {bad[0]} is outside the batch (runs 0 .. {n - 1})")
     out = list(dict.fromkeys(indices))
     if worst:
-        out += [i for i in worst_entries(batch.status, batch.ee_pos_err_norm, worst, t_final=batch.t_final) if i not in out]
+        out += [i for i in worst_entries(batch.status, batch.ee_pos_err_norm, count=worst, t_final=batch.t_final) if i not in out]
     return out
 
 

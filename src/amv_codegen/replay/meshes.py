@@ -107,7 +107,7 @@ def read_stl(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
     return verts, inverse.reshape(-1, 3)
 
 
-def write_stl(path: str | Path, vertices: np.ndarray, faces: np.ndarray, *, header: str = "") -> Path:
+def write_stl(path: str | Path, vertices: np.ndarray, *, faces: np.ndarray, header: str = "") -> Path:
     """Write a binary STL (facet normals from the vertex order). Returns ``path``."""
     v = np.asarray(vertices, dtype=float)[np.asarray(faces, dtype=np.int64)]
     normal = np.cross(v[:, 1] - v[:, 0], v[:, 2] - v[:, 0])
@@ -123,7 +123,7 @@ def write_stl(path: str | Path, vertices: np.ndarray, faces: np.ndarray, *, head
 # --------------------------------------------------------------------------- decimation
 
 
-def cluster_decimate(vertices: np.ndarray, faces: np.ndarray, cell: float) -> tuple[np.ndarray, np.ndarray]:
+def cluster_decimate(vertices: np.ndarray, faces: np.ndarray, *, cell: float) -> tuple[np.ndarray, np.ndarray]:
     """Vertex-clustering decimation: the vertices in one cube of side ``cell`` merge into their mean.
 
     Triangles whose corners fall into fewer than three cells disappear, and so do repeated ones.
@@ -158,7 +158,7 @@ def cluster_decimate(vertices: np.ndarray, faces: np.ndarray, cell: float) -> tu
     return merged[used], remap.reshape(-1, 3)
 
 
-def decimate_to(vertices: np.ndarray, faces: np.ndarray, max_faces: int) -> tuple[np.ndarray, np.ndarray]:
+def decimate_to(vertices: np.ndarray, faces: np.ndarray, *, max_faces: int) -> tuple[np.ndarray, np.ndarray]:
     """The finest :func:`cluster_decimate` with at most ``max_faces`` triangles (the mesh itself when it has no more).
 
     The cell is found by bisection on its logarithm (24 steps) between 1e-5 and 1 of the mesh's bounding box diagonal.
@@ -168,10 +168,10 @@ def decimate_to(vertices: np.ndarray, faces: np.ndarray, max_faces: int) -> tupl
         return v, f
     diag = float(np.linalg.norm(np.ptp(v, axis=0))) or 1.0
     lo, hi = math.log(1e-5 * diag), math.log(diag)
-    best = cluster_decimate(v, f, diag)
+    best = cluster_decimate(v, f, cell=diag)
     for _ in range(24):
         mid = 0.5 * (lo + hi)
-        cand = cluster_decimate(v, f, math.exp(mid))
+        cand = cluster_decimate(v, f, cell=math.exp(mid))
         if cand[1].shape[0] <= max_faces:
             best, hi = cand, mid
         else:
@@ -319,7 +319,7 @@ def mesh_payload(visuals: list[Visual], *, max_triangles: int = MAX_TRIANGLES, m
     for vis, v, f in meshes:
         share = max(12, int(max_triangles * f.shape[0] / total)) if total > max_triangles else f.shape[0]
         source = int(f.shape[0])
-        v, f = decimate_to(v, f, share)
+        v, f = decimate_to(v, f, max_faces=share)
         lo, hi = v.min(axis=0), v.max(axis=0)
         step = np.where(hi > lo, (hi - lo) / 65534.0, 1.0)
         q = np.round((v - lo) / step - 32767.0).astype("<i2")

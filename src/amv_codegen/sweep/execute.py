@@ -222,7 +222,7 @@ def run_sweep(plan, out_dir, *, backend: str = "threads", workers: int | None = 
     if replays and summary["worst"]:  # each worst case alone, with its log and replay page
         from amv_codegen.sweep.worst import write_worst
 
-        write_worst(plan, summary, store.path)
+        write_worst(plan, summary, out_dir=store.path)
         _atomic_json(store.path / SUMMARY, summary)
     (store.path / REPORT).write_text(report(summary), encoding="utf-8")
     return summary

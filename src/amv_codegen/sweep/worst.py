@@ -17,7 +17,7 @@ __all__ = ["WORST_DIR", "run_alone", "write_worst"]
 from amv_codegen.sweep.store import WORST as WORST_DIR
 
 
-def run_alone(plan, run: int, out_dir: str | Path, *, figures: bool = False):
+def run_alone(plan, run: int, *, out_dir: str | Path, figures: bool = False):
     """Run ``run`` of ``plan`` alone and write its run directory with ``replay.html``.
 
     Parameters
@@ -54,7 +54,7 @@ def run_alone(plan, run: int, out_dir: str | Path, *, figures: bool = False):
     return write_entry_run(out_dir, kw["scenario"], model=model, target=kw.get("target"), figures=figures)
 
 
-def write_worst(plan, summary: dict, out_dir: str | Path) -> dict:
+def write_worst(plan, summary: dict, *, out_dir: str | Path) -> dict:
     """A run directory with ``replay.html`` for each of ``summary["worst"]``, in ``out_dir / worst / run<i>``.
 
     Each entry of ``summary["worst"]`` gets ``"replay"``: the page's path relative to
@@ -72,6 +72,6 @@ def write_worst(plan, summary: dict, out_dir: str | Path) -> dict:
         shutil.rmtree(root)
     root.mkdir(parents=True, exist_ok=True)
     for w in summary.get("worst", []):
-        path, _ = run_alone(plan, int(w["run"]), root / f"run{int(w['run'])}")
+        path, _ = run_alone(plan, int(w["run"]), out_dir=root / f"run{int(w['run'])}")
         w["replay"] = (path / "replay.html").relative_to(Path(out_dir)).as_posix()
     return summary
