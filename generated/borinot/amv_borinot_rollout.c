@@ -494,9 +494,17 @@ int amv_borinot_rollout_reference(const amv_borinot_params* p, const amv_borinot
     return amv_borinot_rollout_run(p, cfg, 0, ref, ref_rows, s, max_rows, log, 0);
 }
 
+int amv_borinot_rollout_reference_conditions(const amv_borinot_params* p, const amv_borinot_rollout_config* cfg, const double* ref,
+                                        long ref_rows, amv_borinot_sim* s, long max_rows, const amv_borinot_log* log,
+                                        const amv_borinot_conditions* e)
+{
+    if (!ref || ref_rows < 0) return AMV_BORINOT_STOP_BAD_ARGUMENT;
+    return amv_borinot_rollout_run(p, cfg, 0, ref, ref_rows, s, max_rows, log, e);
+}
+
 /* The unpacking of the packed entry points; ref = NULL: the set point of target; scalars and
  * arrays = NULL: no conditions. */
-static int amv_borinot_rollout_packed_run(const double* params, long n_params, const double* config, const double* target,
+int amv_borinot_rollout_general_packed(const double* params, long n_params, const double* config, const double* target,
                                      const double* ref, long ref_rows, double* sim, long max_rows, void* const* log,
                                      long log_capacity, const double* scalars, const double* const* arrays)
 {
@@ -554,7 +562,7 @@ int amv_borinot_rollout_packed(const double* params, long n_params, const double
                           double* sim, long max_rows, void* const* log, long log_capacity)
 {
     if (!target) return AMV_BORINOT_STOP_BAD_ARGUMENT;
-    return amv_borinot_rollout_packed_run(params, n_params, config, target, 0, 0, sim, max_rows, log, log_capacity, 0, 0);
+    return amv_borinot_rollout_general_packed(params, n_params, config, target, 0, 0, sim, max_rows, log, log_capacity, 0, 0);
 }
 
 int amv_borinot_rollout_conditions_packed(const double* params, long n_params, const double* config, const double* target,
@@ -562,7 +570,7 @@ int amv_borinot_rollout_conditions_packed(const double* params, long n_params, c
                                      const double* scalars, const double* const* arrays)
 {
     if (!target) return AMV_BORINOT_STOP_BAD_ARGUMENT;
-    return amv_borinot_rollout_packed_run(params, n_params, config, target, 0, 0, sim, max_rows, log, log_capacity,
+    return amv_borinot_rollout_general_packed(params, n_params, config, target, 0, 0, sim, max_rows, log, log_capacity,
                                      scalars, arrays);
 }
 
@@ -570,7 +578,17 @@ int amv_borinot_rollout_reference_packed(const double* params, long n_params, co
                                     long ref_rows, double* sim, long max_rows, void* const* log, long log_capacity)
 {
     if (!ref) return AMV_BORINOT_STOP_BAD_ARGUMENT;
-    return amv_borinot_rollout_packed_run(params, n_params, config, 0, ref, ref_rows, sim, max_rows, log, log_capacity, 0, 0);
+    return amv_borinot_rollout_general_packed(params, n_params, config, 0, ref, ref_rows, sim, max_rows, log, log_capacity, 0, 0);
+}
+
+int amv_borinot_rollout_reference_conditions_packed(const double* params, long n_params, const double* config,
+                                               const double* ref, long ref_rows, double* sim, long max_rows,
+                                               void* const* log, long log_capacity, const double* scalars,
+                                               const double* const* arrays)
+{
+    if (!ref) return AMV_BORINOT_STOP_BAD_ARGUMENT;
+    return amv_borinot_rollout_general_packed(params, n_params, config, 0, ref, ref_rows, sim, max_rows, log, log_capacity,
+                                         scalars, arrays);
 }
 
 /* ------------------------------------------------------------------ rotor plant (docs/rotors.md) */
@@ -667,15 +685,19 @@ static int amv_borinot_rotor_integrate(const amv_borinot_params* p, int method, 
     return 0;
 }
 
-int amv_borinot_rotor_rollout(const amv_borinot_params* p, const amv_borinot_rollout_config* cfg, const amv_borinot_target* t, amv_borinot_sim* s,
-                         amv_borinot_rotor_sim* rs, long max_rows, const amv_borinot_log* log, const amv_borinot_rotor_log* rlog)
+/* The loop of the rotor entry points: the target of period k is t (a set point), or, with ref,
+ * row k of ref (ref_rows rows of AMV_BORINOT_REFERENCE_SIZE, as amv_borinot_rollout_reference). */
+static int amv_borinot_rotor_rollout_run(const amv_borinot_params* p, const amv_borinot_rollout_config* cfg, const amv_borinot_target* t,
+                                    const double* ref, long ref_rows, amv_borinot_sim* s, amv_borinot_rotor_sim* rs,
+                                    long max_rows, const amv_borinot_log* log, const amv_borinot_rotor_log* rlog)
 {
     const int method = (int)cfg->integrator;
     const double h = cfg->dt;
     const double Tc = (double)cfg->control_every * cfg->dt;
     long rows;
     double sc[AMV_BORINOT_NSC];
-    if (!p || !cfg || !t || !s || !rs || !log || !rlog || max_rows < 0 || cfg->n_periods < 1 || cfg->control_every < 1 ||
+    amv_borinot_target tr; /* period k's row of ref */
+    if (!p || !cfg || (!t && !ref) || !s || !rs || !log || !rlog || max_rows < 0 || cfg->n_periods < 1 || cfg->control_every < 1 ||
         !(h > 0.0) || method < AMV_BORINOT_RK4 || method > AMV_BORINOT_SEMI_IMPLICIT_EULER ||
         s->k < 0) {
         return AMV_BORINOT_STOP_BAD_ARGUMENT;
@@ -692,6 +714,17 @@ int amv_borinot_rotor_rollout(const amv_borinot_params* p, const amv_borinot_rol
         int i, why;
         if (k >= cfg->n_periods) return AMV_BORINOT_STOP_DONE;
         if (k >= log->capacity) return AMV_BORINOT_STOP_BAD_ARGUMENT;
+        if (ref) {
+            const double* row;
+            if (k >= ref_rows) return AMV_BORINOT_STOP_BAD_ARGUMENT;
+            row = ref + k * AMV_BORINOT_REFERENCE_SIZE;
+            for (i = 0; i < 6; ++i) {
+                tr.x_ed[i] = row[AMV_BORINOT_REFERENCE_X_ED + i];
+                tr.dx_ed[i] = row[AMV_BORINOT_REFERENCE_DX_ED + i];
+            }
+            tr.has_rate = 1;
+            t = &tr;
+        }
         for (i = 0; i < AMV_BORINOT_NQ; ++i) {
             m.chi[i] = s->chi[i];
             m.dchi[i] = s->dchi[i];
@@ -750,9 +783,26 @@ int amv_borinot_rotor_rollout(const amv_borinot_params* p, const amv_borinot_rol
     return (s->k >= cfg->n_periods) ? AMV_BORINOT_STOP_DONE : AMV_BORINOT_STOP_PAUSED;
 }
 
-int amv_borinot_rotor_rollout_packed(const double* params, long n_params, const double* config, const double* target,
-                                double* sim, double* rotor_sim, long max_rows, void* const* log,
-                                void* const* rotor_log, long log_capacity)
+int amv_borinot_rotor_rollout(const amv_borinot_params* p, const amv_borinot_rollout_config* cfg, const amv_borinot_target* t, amv_borinot_sim* s,
+                         amv_borinot_rotor_sim* rs, long max_rows, const amv_borinot_log* log, const amv_borinot_rotor_log* rlog)
+{
+    if (!t) return AMV_BORINOT_STOP_BAD_ARGUMENT;
+    return amv_borinot_rotor_rollout_run(p, cfg, t, 0, 0, s, rs, max_rows, log, rlog);
+}
+
+int amv_borinot_rotor_rollout_reference(const amv_borinot_params* p, const amv_borinot_rollout_config* cfg, const double* ref,
+                                   long ref_rows, amv_borinot_sim* s, amv_borinot_rotor_sim* rs, long max_rows,
+                                   const amv_borinot_log* log, const amv_borinot_rotor_log* rlog)
+{
+    if (!ref || ref_rows < 0) return AMV_BORINOT_STOP_BAD_ARGUMENT;
+    return amv_borinot_rotor_rollout_run(p, cfg, 0, ref, ref_rows, s, rs, max_rows, log, rlog);
+}
+
+/* The unpacking of the packed rotor entry points; ref = NULL: the set point of target. */
+static int amv_borinot_rotor_rollout_packed_run(const double* params, long n_params, const double* config,
+                                           const double* target, const double* ref, long ref_rows, double* sim,
+                                           double* rotor_sim, long max_rows, void* const* log,
+                                           void* const* rotor_log, long log_capacity)
 {
     amv_borinot_params p;
     amv_borinot_rollout_config cfg;
@@ -762,10 +812,11 @@ int amv_borinot_rotor_rollout_packed(const double* params, long n_params, const 
     amv_borinot_log lg;
     amv_borinot_rotor_log rl;
     int rc, i;
-    if (!params || !config || !target || !sim || !rotor_sim || !log || !rotor_log) return AMV_BORINOT_STOP_BAD_ARGUMENT;
+    if (!params || !config || (!target && !ref) || !sim || !rotor_sim || !log || !rotor_log) return AMV_BORINOT_STOP_BAD_ARGUMENT;
+    if (ref && ref_rows < 0) return AMV_BORINOT_STOP_BAD_ARGUMENT;
     if (amv_borinot_params_unpack(&p, params, n_params)) return AMV_BORINOT_STOP_BAD_ARGUMENT;
     amv_borinot_rollout_config_unpack(&cfg, config);
-    amv_borinot_target_unpack(&t, target);
+    if (target) amv_borinot_target_unpack(&t, target);
     amv_borinot_sim_unpack(&s, sim);
     for (i = 0; i < AMV_BORINOT_NR; ++i) rs.f[i] = rotor_sim[i];
     rs.started = rotor_sim[AMV_BORINOT_NR] != 0.0;
@@ -788,18 +839,46 @@ int amv_borinot_rotor_rollout_packed(const double* params, long n_params, const 
     rl.rotor_thrust_cmd = (double*)rotor_log[1];
     rl.rotor_saturation = (unsigned long*)rotor_log[2];
     rl.achieved_wrench = (double*)rotor_log[3];
-    rc = amv_borinot_rotor_rollout(&p, &cfg, &t, &s, &rs, max_rows, &lg, &rl);
+    rc = amv_borinot_rotor_rollout_run(&p, &cfg, ref ? 0 : &t, ref, ref_rows, &s, &rs, max_rows, &lg, &rl);
     amv_borinot_sim_pack(&s, sim);
     for (i = 0; i < AMV_BORINOT_NR; ++i) rotor_sim[i] = rs.f[i];
     rotor_sim[AMV_BORINOT_NR] = rs.started ? 1.0 : 0.0;
     return rc;
 }
 
+int amv_borinot_rotor_rollout_packed(const double* params, long n_params, const double* config, const double* target,
+                                double* sim, double* rotor_sim, long max_rows, void* const* log,
+                                void* const* rotor_log, long log_capacity)
+{
+    if (!target) return AMV_BORINOT_STOP_BAD_ARGUMENT;
+    return amv_borinot_rotor_rollout_packed_run(params, n_params, config, target, 0, 0, sim, rotor_sim, max_rows, log,
+                                           rotor_log, log_capacity);
+}
+
+int amv_borinot_rotor_rollout_reference_packed(const double* params, long n_params, const double* config, const double* ref,
+                                          long ref_rows, double* sim, double* rotor_sim, long max_rows,
+                                          void* const* log, void* const* rotor_log, long log_capacity)
+{
+    if (!ref) return AMV_BORINOT_STOP_BAD_ARGUMENT;
+    return amv_borinot_rotor_rollout_packed_run(params, n_params, config, 0, ref, ref_rows, sim, rotor_sim, max_rows, log,
+                                           rotor_log, log_capacity);
+}
+
 int amv_borinot_rotor_rollout_batch(const double* params, long n_params, const double* config, const double* target,
                                double* sim, long max_rows, void* const* log, long log_capacity)
 {
     void* rotor_log[4] = { 0 }; /* a batch keeps the final rotor state only */
-    if (!sim) return AMV_BORINOT_STOP_BAD_ARGUMENT;
-    return amv_borinot_rotor_rollout_packed(params, n_params, config, target, sim, sim + AMV_BORINOT_SIM_SIZE, max_rows,
-                                       log, rotor_log, log_capacity);
+    if (!sim || !target) return AMV_BORINOT_STOP_BAD_ARGUMENT;
+    return amv_borinot_rotor_rollout_packed_run(params, n_params, config, target, 0, 0, sim, sim + AMV_BORINOT_SIM_SIZE,
+                                           max_rows, log, rotor_log, log_capacity);
+}
+
+int amv_borinot_rotor_rollout_general_batch(const double* params, long n_params, const double* config, const double* target,
+                                       const double* ref, long ref_rows, double* sim, long max_rows, void* const* log,
+                                       long log_capacity, const double* scalars, const double* const* arrays)
+{
+    void* rotor_log[4] = { 0 };
+    if (!sim || scalars || arrays) return AMV_BORINOT_STOP_BAD_ARGUMENT; /* no real conditions on the rotor plant yet */
+    return amv_borinot_rotor_rollout_packed_run(params, n_params, config, target, ref, ref_rows, sim,
+                                           sim + AMV_BORINOT_SIM_SIZE, max_rows, log, rotor_log, log_capacity);
 }

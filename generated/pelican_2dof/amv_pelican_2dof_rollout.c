@@ -494,9 +494,17 @@ int amv_pelican_2dof_rollout_reference(const amv_pelican_2dof_params* p, const a
     return amv_pelican_2dof_rollout_run(p, cfg, 0, ref, ref_rows, s, max_rows, log, 0);
 }
 
+int amv_pelican_2dof_rollout_reference_conditions(const amv_pelican_2dof_params* p, const amv_pelican_2dof_rollout_config* cfg, const double* ref,
+                                        long ref_rows, amv_pelican_2dof_sim* s, long max_rows, const amv_pelican_2dof_log* log,
+                                        const amv_pelican_2dof_conditions* e)
+{
+    if (!ref || ref_rows < 0) return AMV_PELICAN_2DOF_STOP_BAD_ARGUMENT;
+    return amv_pelican_2dof_rollout_run(p, cfg, 0, ref, ref_rows, s, max_rows, log, e);
+}
+
 /* The unpacking of the packed entry points; ref = NULL: the set point of target; scalars and
  * arrays = NULL: no conditions. */
-static int amv_pelican_2dof_rollout_packed_run(const double* params, long n_params, const double* config, const double* target,
+int amv_pelican_2dof_rollout_general_packed(const double* params, long n_params, const double* config, const double* target,
                                      const double* ref, long ref_rows, double* sim, long max_rows, void* const* log,
                                      long log_capacity, const double* scalars, const double* const* arrays)
 {
@@ -554,7 +562,7 @@ int amv_pelican_2dof_rollout_packed(const double* params, long n_params, const d
                           double* sim, long max_rows, void* const* log, long log_capacity)
 {
     if (!target) return AMV_PELICAN_2DOF_STOP_BAD_ARGUMENT;
-    return amv_pelican_2dof_rollout_packed_run(params, n_params, config, target, 0, 0, sim, max_rows, log, log_capacity, 0, 0);
+    return amv_pelican_2dof_rollout_general_packed(params, n_params, config, target, 0, 0, sim, max_rows, log, log_capacity, 0, 0);
 }
 
 int amv_pelican_2dof_rollout_conditions_packed(const double* params, long n_params, const double* config, const double* target,
@@ -562,7 +570,7 @@ int amv_pelican_2dof_rollout_conditions_packed(const double* params, long n_para
                                      const double* scalars, const double* const* arrays)
 {
     if (!target) return AMV_PELICAN_2DOF_STOP_BAD_ARGUMENT;
-    return amv_pelican_2dof_rollout_packed_run(params, n_params, config, target, 0, 0, sim, max_rows, log, log_capacity,
+    return amv_pelican_2dof_rollout_general_packed(params, n_params, config, target, 0, 0, sim, max_rows, log, log_capacity,
                                      scalars, arrays);
 }
 
@@ -570,5 +578,15 @@ int amv_pelican_2dof_rollout_reference_packed(const double* params, long n_param
                                     long ref_rows, double* sim, long max_rows, void* const* log, long log_capacity)
 {
     if (!ref) return AMV_PELICAN_2DOF_STOP_BAD_ARGUMENT;
-    return amv_pelican_2dof_rollout_packed_run(params, n_params, config, 0, ref, ref_rows, sim, max_rows, log, log_capacity, 0, 0);
+    return amv_pelican_2dof_rollout_general_packed(params, n_params, config, 0, ref, ref_rows, sim, max_rows, log, log_capacity, 0, 0);
+}
+
+int amv_pelican_2dof_rollout_reference_conditions_packed(const double* params, long n_params, const double* config,
+                                               const double* ref, long ref_rows, double* sim, long max_rows,
+                                               void* const* log, long log_capacity, const double* scalars,
+                                               const double* const* arrays)
+{
+    if (!ref) return AMV_PELICAN_2DOF_STOP_BAD_ARGUMENT;
+    return amv_pelican_2dof_rollout_general_packed(params, n_params, config, 0, ref, ref_rows, sim, max_rows, log, log_capacity,
+                                         scalars, arrays);
 }

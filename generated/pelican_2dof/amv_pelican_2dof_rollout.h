@@ -200,6 +200,26 @@ int amv_pelican_2dof_rollout_reference(const amv_pelican_2dof_params* p, const a
 int amv_pelican_2dof_rollout_reference_packed(const double* params, long n_params, const double* config, const double* ref,
                                     long ref_rows, double* sim, long max_rows, void* const* log, long log_capacity);
 
+/* amv_pelican_2dof_rollout_reference under real conditions e (NULL = amv_pelican_2dof_rollout_reference): the
+ * reference of amv_pelican_2dof_rollout_reference with the measurement and plant of amv_pelican_2dof_rollout_conditions. */
+int amv_pelican_2dof_rollout_reference_conditions(const amv_pelican_2dof_params* p, const amv_pelican_2dof_rollout_config* cfg, const double* ref,
+                                        long ref_rows, amv_pelican_2dof_sim* s, long max_rows, const amv_pelican_2dof_log* log,
+                                        const amv_pelican_2dof_conditions* e);
+
+/* amv_pelican_2dof_rollout_reference_conditions on flat arrays (ref and ref_rows as amv_pelican_2dof_rollout_reference_packed,
+ * scalars and arrays as amv_pelican_2dof_rollout_conditions_packed). */
+int amv_pelican_2dof_rollout_reference_conditions_packed(const double* params, long n_params, const double* config,
+                                               const double* ref, long ref_rows, double* sim, long max_rows,
+                                               void* const* log, long log_capacity, const double* scalars,
+                                               const double* const* arrays);
+
+/* Every packed entry point in one signature (the batch runner's, runtime/csrc/batch.c): ref = NULL
+ * flies the set point target, else row k of ref (ref_rows rows); scalars or arrays NULL = no
+ * conditions.  Each packed entry point above is this call with some arguments NULL. */
+int amv_pelican_2dof_rollout_general_packed(const double* params, long n_params, const double* config, const double* target,
+                                  const double* ref, long ref_rows, double* sim, long max_rows, void* const* log,
+                                  long log_capacity, const double* scalars, const double* const* arrays);
+
 void amv_pelican_2dof_sim_unpack(amv_pelican_2dof_sim* d, const double* v);
 void amv_pelican_2dof_sim_pack(const amv_pelican_2dof_sim* d, double* v);
 void amv_pelican_2dof_rollout_config_unpack(amv_pelican_2dof_rollout_config* d, const double* v);

@@ -200,6 +200,26 @@ int amv_pelican_2dof_quadx_rollout_reference(const amv_pelican_2dof_quadx_params
 int amv_pelican_2dof_quadx_rollout_reference_packed(const double* params, long n_params, const double* config, const double* ref,
                                     long ref_rows, double* sim, long max_rows, void* const* log, long log_capacity);
 
+/* amv_pelican_2dof_quadx_rollout_reference under real conditions e (NULL = amv_pelican_2dof_quadx_rollout_reference): the
+ * reference of amv_pelican_2dof_quadx_rollout_reference with the measurement and plant of amv_pelican_2dof_quadx_rollout_conditions. */
+int amv_pelican_2dof_quadx_rollout_reference_conditions(const amv_pelican_2dof_quadx_params* p, const amv_pelican_2dof_quadx_rollout_config* cfg, const double* ref,
+                                        long ref_rows, amv_pelican_2dof_quadx_sim* s, long max_rows, const amv_pelican_2dof_quadx_log* log,
+                                        const amv_pelican_2dof_quadx_conditions* e);
+
+/* amv_pelican_2dof_quadx_rollout_reference_conditions on flat arrays (ref and ref_rows as amv_pelican_2dof_quadx_rollout_reference_packed,
+ * scalars and arrays as amv_pelican_2dof_quadx_rollout_conditions_packed). */
+int amv_pelican_2dof_quadx_rollout_reference_conditions_packed(const double* params, long n_params, const double* config,
+                                               const double* ref, long ref_rows, double* sim, long max_rows,
+                                               void* const* log, long log_capacity, const double* scalars,
+                                               const double* const* arrays);
+
+/* Every packed entry point in one signature (the batch runner's, runtime/csrc/batch.c): ref = NULL
+ * flies the set point target, else row k of ref (ref_rows rows); scalars or arrays NULL = no
+ * conditions.  Each packed entry point above is this call with some arguments NULL. */
+int amv_pelican_2dof_quadx_rollout_general_packed(const double* params, long n_params, const double* config, const double* target,
+                                  const double* ref, long ref_rows, double* sim, long max_rows, void* const* log,
+                                  long log_capacity, const double* scalars, const double* const* arrays);
+
 void amv_pelican_2dof_quadx_sim_unpack(amv_pelican_2dof_quadx_sim* d, const double* v);
 void amv_pelican_2dof_quadx_sim_pack(const amv_pelican_2dof_quadx_sim* d, double* v);
 void amv_pelican_2dof_quadx_rollout_config_unpack(amv_pelican_2dof_quadx_rollout_config* d, const double* v);
@@ -233,6 +253,12 @@ typedef struct {
 int amv_pelican_2dof_quadx_rotor_rollout(const amv_pelican_2dof_quadx_params* p, const amv_pelican_2dof_quadx_rollout_config* cfg, const amv_pelican_2dof_quadx_target* t, amv_pelican_2dof_quadx_sim* s,
                          amv_pelican_2dof_quadx_rotor_sim* rs, long max_rows, const amv_pelican_2dof_quadx_log* log, const amv_pelican_2dof_quadx_rotor_log* rlog);
 
+/* amv_pelican_2dof_quadx_rotor_rollout towards a time-varying target: period k flies row k of ref (ref_rows rows,
+ * as amv_pelican_2dof_quadx_rollout_reference). */
+int amv_pelican_2dof_quadx_rotor_rollout_reference(const amv_pelican_2dof_quadx_params* p, const amv_pelican_2dof_quadx_rollout_config* cfg, const double* ref,
+                                   long ref_rows, amv_pelican_2dof_quadx_sim* s, amv_pelican_2dof_quadx_rotor_sim* rs, long max_rows,
+                                   const amv_pelican_2dof_quadx_log* log, const amv_pelican_2dof_quadx_rotor_log* rlog);
+
 /* amv_pelican_2dof_quadx_rotor_rollout on flat arrays: as amv_pelican_2dof_quadx_rollout_packed, plus rotor_sim (AMV_PELICAN_2DOF_QUADX_NR + 1 doubles,
  * updated in place) and rotor_log (4 pointers in the order of the struct above). */
 int amv_pelican_2dof_quadx_rotor_rollout_packed(const double* params, long n_params, const double* config, const double* target,
@@ -244,6 +270,18 @@ int amv_pelican_2dof_quadx_rotor_rollout_packed(const double* params, long n_par
  * packed sim, then the rotor state); no rotor log. */
 int amv_pelican_2dof_quadx_rotor_rollout_batch(const double* params, long n_params, const double* config, const double* target,
                                double* sim, long max_rows, void* const* log, long log_capacity);
+
+/* amv_pelican_2dof_quadx_rotor_rollout_reference on flat arrays (as amv_pelican_2dof_quadx_rotor_rollout_packed, with ref and ref_rows for target). */
+int amv_pelican_2dof_quadx_rotor_rollout_reference_packed(const double* params, long n_params, const double* config, const double* ref,
+                                          long ref_rows, double* sim, double* rotor_sim, long max_rows,
+                                          void* const* log, void* const* rotor_log, long log_capacity);
+
+/* amv_pelican_2dof_quadx_rotor_rollout_batch with the signature of amv_pelican_2dof_quadx_rollout_general_packed (the batch runner's
+ * trajectories): ref = NULL flies target; scalars and arrays must be NULL (real conditions do not
+ * reach the rotor plant yet: STOP_BAD_ARGUMENT). */
+int amv_pelican_2dof_quadx_rotor_rollout_general_batch(const double* params, long n_params, const double* config, const double* target,
+                                       const double* ref, long ref_rows, double* sim, long max_rows, void* const* log,
+                                       long log_capacity, const double* scalars, const double* const* arrays);
 
 #ifdef __cplusplus
 } /* extern "C" */

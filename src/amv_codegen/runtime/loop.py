@@ -206,6 +206,15 @@ def pack_reference(x_ed, dx_ed) -> np.ndarray:
     return ref
 
 
+def check_reference(reference) -> None:
+    """ValueError unless ``reference`` is what the C reads: C-contiguous float64, shape (rows, 12)."""
+    size = layouts.reference_layout().size
+    if not isinstance(reference, np.ndarray) or reference.ndim != 2 or reference.shape[1] != size \
+            or reference.dtype != np.float64 or not reference.flags.c_contiguous:
+        raise ValueError(f"reference must be a C-contiguous float64 array of shape (rows, {size}), got "
+                         f"{getattr(reference, 'dtype', type(reference).__name__)} {getattr(reference, 'shape', '')}")
+
+
 class CompiledLoop:
     """The compiled controller + rollout of one model directory, bound with ctypes.
 
@@ -252,6 +261,10 @@ class CompiledLoop:
         self._rollout_ref = getattr(lib, pre + "rollout_reference_packed")
         self._rollout_ref.restype = ctypes.c_int
         self._rollout_ref.argtypes = [dp, lg, dp, dp, lg, dp, lg, ctypes.POINTER(vp), lg]
+        self._rollout_ref_cond = getattr(lib, pre + "rollout_reference_conditions_packed")
+        self._rollout_ref_cond.restype = ctypes.c_int
+        self._rollout_ref_cond.argtypes = [dp, lg, dp, dp, lg, dp, lg, ctypes.POINTER(vp), lg, dp, ctypes.POINTER(vp)]
+        self._general = getattr(lib, pre + "rollout_general_packed")  # the batch runner's entry point
         self._reset, self._step = bind_controller(lib, pre)
         self._log_ptrs = (vp * len(layouts.LOG_FIELDS))()
         self.rotor_count = int(getattr(model, "rotor_count", 0))
@@ -264,7 +277,12 @@ class CompiledLoop:
             self._rotor_rollout.restype = ctypes.c_int
             self._rotor_rollout.argtypes = [dp, lg, dp, dp, dp, dp, lg, ctypes.POINTER(vp), ctypes.POINTER(vp), lg]
             self._rotor_log_ptrs = (vp * len(self._rotor_fields))()
-            self._rotor_batch = getattr(lib, pre + "rotor_rollout_batch")  # the batch runner's entry point
+            self._rotor_batch = getattr(lib, pre + "rotor_rollout_batch")  # the batch runner's entry points
+            self._rotor_general = getattr(lib, pre + "rotor_rollout_general_batch")
+            self._rotor_rollout_ref = getattr(lib, pre + "rotor_rollout_reference_packed")
+            self._rotor_rollout_ref.restype = ctypes.c_int
+            self._rotor_rollout_ref.argtypes = [dp, lg, dp, dp, lg, dp, dp, lg, ctypes.POINTER(vp), ctypes.POINTER(vp),
+                                                lg]
         self.stop_reasons = {code: name for name, code, _ in layouts.STOP_REASONS}
 
     # ------------------------------------------------------------------ controller
@@ -319,19 +337,25 @@ class CompiledLoop:
 
 
     def rollout_reference(self, params: np.ndarray, config: np.ndarray, reference: np.ndarray, sim: np.ndarray,
-                          log: dict, max_rows: int) -> str:
+                          log: dict, max_rows: int, *, conditions=None) -> str:
         """:meth:`rollout` towards a time-varying target: period ``k`` flies row ``k`` of ``reference``.
 
         ``reference`` is from :func:`pack_reference` (C-contiguous, shape (rows, 12)); a period past its
-        last row stops with ``bad_argument``.
+        last row stops with ``bad_argument``.  ``conditions`` as in :meth:`rollout`
+        (``rollout_reference_conditions_packed``).
         """
-        if reference.ndim != 2 or reference.shape[1] != layouts.reference_layout().size \
-                or reference.dtype != np.float64 or not reference.flags.c_contiguous:
-            raise ValueError(f"reference must be a C-contiguous float64 array of shape (rows, "
-                             f"{layouts.reference_layout().size}), got {reference.dtype} {reference.shape}")
+        check_reference(reference)
         for i, f in enumerate(layouts.LOG_FIELDS):
             self._log_ptrs[i] = log[f.name].ctypes.data
         capacity = int(log["t"].shape[0])
+        if conditions is not None:
+            scalars, arrays, _ = conditions
+            scalars = np.ascontiguousarray(scalars, dtype=float)  # kept alive by this name through the call
+            ptrs = (ctypes.c_void_p * len(arrays))(*[None if a is None else a.ctypes.data for a in arrays])
+            rc = self._rollout_ref_cond(params.ctypes.data, params.size, config.ctypes.data, reference.ctypes.data,
+                                        int(reference.shape[0]), sim.ctypes.data, int(max_rows), self._log_ptrs,
+                                        capacity, scalars.ctypes.data, ptrs)
+            return self.stop_reasons.get(rc, f"unknown ({rc})")
         rc = self._rollout_ref(params.ctypes.data, params.size, config.ctypes.data, reference.ctypes.data,
                                int(reference.shape[0]), sim.ctypes.data, int(max_rows), self._log_ptrs, capacity)
         return self.stop_reasons.get(rc, f"unknown ({rc})")
@@ -354,13 +378,24 @@ class CompiledLoop:
         return out
 
     def rotor_rollout(self, params: np.ndarray, config: np.ndarray, target: np.ndarray, sim: np.ndarray,
-                      rotor_sim: np.ndarray, log: dict, rotor_log: dict, max_rows: int) -> str:
-        """:meth:`rollout` with the rotor plant; ``rotor_sim`` (nr + 1: thrusts, started) is updated in place."""
+                      rotor_sim: np.ndarray, log: dict, rotor_log: dict, max_rows: int, *,
+                      reference: np.ndarray | None = None) -> str:
+        """:meth:`rollout` with the rotor plant; ``rotor_sim`` (nr + 1: thrusts, started) is updated in place.
+
+        ``reference`` (from :func:`pack_reference`): fly its row ``k`` at period ``k`` instead of
+        ``target`` (``rotor_rollout_reference_packed``; ``target`` is then unused and may be None).
+        """
         for i, f in enumerate(layouts.LOG_FIELDS):
             self._log_ptrs[i] = log[f.name].ctypes.data
         for i, f in enumerate(self._rotor_fields):
             self._rotor_log_ptrs[i] = rotor_log[f.name].ctypes.data
         capacity = int(log["t"].shape[0])
+        if reference is not None:
+            check_reference(reference)
+            rc = self._rotor_rollout_ref(params.ctypes.data, params.size, config.ctypes.data, reference.ctypes.data,
+                                         int(reference.shape[0]), sim.ctypes.data, rotor_sim.ctypes.data,
+                                         int(max_rows), self._log_ptrs, self._rotor_log_ptrs, capacity)
+            return self.stop_reasons.get(rc, f"unknown ({rc})")
         rc = self._rotor_rollout(params.ctypes.data, params.size, config.ctypes.data, target.ctypes.data,
                                  sim.ctypes.data, rotor_sim.ctypes.data, int(max_rows), self._log_ptrs,
                                  self._rotor_log_ptrs, capacity)

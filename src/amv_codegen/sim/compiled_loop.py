@@ -76,7 +76,9 @@ def run_compiled(model, cfg: SimConfig, scn, tgt: Target, chi0: np.ndarray, dchi
         Fly the rotor plant (``actuation="rotors"``, :attr:`CompiledLoop.has_rotor_plant` must hold).
     conditions : PreparedConditions, optional
         The run's wind, drag, sensing and fault arrays (:func:`amv_codegen.sim.conditions.prepare`);
-        None flies the ideal loop (``rollout_packed``).  Not with ``rotors``.
+        None flies the ideal loop (``rollout_packed``).  Not with ``rotors``; with ``reference``
+        and ``events`` alike (the arrays are indexed by the global period, the delay ring carries
+        over the pauses).
     reference : tuple of numpy.ndarray, optional
         ``(x_ed, dx_ed)``, shape (N, 6) each: a trajectory sampled at the control instants; period
         ``k`` flies row ``k`` (the rollout_reference entry point) instead of ``tgt``.
@@ -86,7 +88,8 @@ def run_compiled(model, cfg: SimConfig, scn, tgt: Target, chi0: np.ndarray, dchi
         Payload events and the period each acts from: the rollout pauses before that period and
         continues with the parameters of the model carrying the new payload (controller and plant
         share them: the event must be ``known``).
-        Neither with ``rotors`` (the rotor rollout flies a set point).
+        With ``rotors`` too (the rotor state carries over the pause; the rotors' constants are the
+        generated ones, the payload changes the parameters only).
 
     Returns
     -------
@@ -105,27 +108,24 @@ def run_compiled(model, cfg: SimConfig, scn, tgt: Target, chi0: np.ndarray, dchi
                                          options=cfg.options)
     # the conditions' arrays (and the delay's ring buffer) live across the calls of a split run
     cond = conditions.c_arguments(loop.nq) if conditions is not None else None
+    ref = None if reference is None else pack_reference(*reference)
     if rotors:
-        if reference is not None or events or cond is not None:
-            raise ValueError("the rotor rollout flies a set point without payload events or real conditions")
+        if cond is not None:
+            raise ValueError("the rotor rollout flies without real conditions")
         target = pack_target(tgt)
         rotor_sim = np.zeros(loop.rotor_count + 1)
         rotor_log = loop.new_rotor_log(N)
 
         def fly(rows):
-            return loop.rotor_rollout(params, config, target, sim, rotor_sim, log, rotor_log, rows)
-    elif reference is None:
+            return loop.rotor_rollout(params, config, target, sim, rotor_sim, log, rotor_log, rows, reference=ref)
+    elif ref is None:
         target = pack_target(tgt)
 
         def fly(rows):
             return loop.rollout(params, config, target, sim, log, rows, conditions=cond)
     else:
-        if cond is not None:
-            raise ValueError("a trajectory under real conditions is not in the compiled loop yet")
-        ref = pack_reference(*reference)
-
         def fly(rows):
-            return loop.rollout_reference(params, config, ref, sim, log, rows)
+            return loop.rollout_reference(params, config, ref, sim, log, rows, conditions=cond)
     log = loop.new_log(N)
     k_off = loop.sim_layout.offsets["k"]
     # the periods between payload events, each flown with its payload's parameters

@@ -375,10 +375,6 @@ def run(
         raise ConfigError("<arguments>", "actuation", actuation,
                           f"model {model.name!r} has no [[rotor]] tables: use 'ideal'")
     prep = prepare(cfg.conditions, n_periods=scn.n_periods, control_period=scn.control_period, n_joints=n, source=src)
-    if prep is not None and (reference is not None or event_periods):
-        raise ConfigError(src, "trajectory" if reference is not None else "event", "...",
-                          "[wind], [drag], [sensing] and [[fault]] are not combined with a trajectory or payload "
-                          "events yet: fly them separately")
     if prep is not None and actuation == "rotors":
         raise ConfigError("<arguments>", "actuation", actuation,
                           "[wind], [drag], [sensing] and [[fault]] do not reach the rotor plant yet: use 'ideal'")
@@ -388,12 +384,10 @@ def run(
                 return compiled_loop.run_compiled(model, cfg, scn, tgt, chi, dchi, progress=progress, conditions=prep,
                                                   reference=reference, trajectory=traj, events=event_periods)
             loop = compiled_loop.load_loop(model)
-            if reference is not None or event_periods:  # the rotor rollout flies a set point only
-                warnings.warn("the C rotor rollout flies a constant target without payload events: using the "
-                              "Python loop for this trajectory or these events", RuntimeWarning, stacklevel=2)
-            elif loop.has_rotor_plant:
+            if loop.has_rotor_plant:
                 return compiled_loop.run_compiled(model, cfg, scn, tgt, chi, dchi, progress=progress, loop=loop,
-                                                  rotors=True)
+                                                  rotors=True, reference=reference, trajectory=traj,
+                                                  events=event_periods)
             else:
                 warnings.warn(f"{model.directory}: the C rollout has no rotor plant for these rotors (rotors other "
                               "than the generated ones, or derived before rotors existed): using the Python loop",
@@ -449,6 +443,8 @@ def run(
             ev = pending.pop(0)[1]
             plant_model = model.with_payload(ev.payload_mass, ev.payload_com)
             fd, im = plant_model.forward_dynamics, plant_model.input_matrix
+            if plant is not None:  # the conditions' plant carries the payload too
+                plant.model = plant_model
             if rotors is not None:
                 rgf = plant_model.rotor_generalized_force
             if ev.known:
