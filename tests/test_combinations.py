@@ -154,3 +154,85 @@ def test_an_unknown_payload_on_the_rotor_plant_still_needs_the_python_loop(rotor
 
     with pytest.raises(ConfigError, match="Python loop"):
         sim.run(model=rotor_model, duration=1.0, events=[dict(EVENTS[0], known=False)])
+
+
+# --------------------------------------------------------------------------- run_batch
+
+
+def _same_as_run(b, i, r, names):
+    assert b.status[i] == r.status and b.rows[i] == r.t.size
+    for name in names:
+        np.testing.assert_array_equal(b.logs[name][i][:b.rows[i]], getattr(r, name), err_msg=f"run {i}: {name}")
+    np.testing.assert_array_equal(b.chi[i], r.chi[-1])
+    np.testing.assert_array_equal(b.targets[i], r.target if r.reference is None else r.reference[-1])
+
+
+BATCH_LOGS = ("chi", "dchi", "thrust", "joint_torque", "chi_measured", "dchi_measured", "ee_pos_err", "ee_euler_err")
+
+
+def test_run_batch_flies_per_run_trajectories_and_conditions_as_sim_run(model):
+    """Each entry bit for bit the single run: per-run lists (None = none), one for all, scenario-dict keys."""
+    circles = [dict(CIRCLE, radius=r) for r in (0.05, 0.1)]
+    trajectories = [circles[0], None, circles[1], circles[1]]
+    winds = [None, {"wind": {"kind": "constant", "velocity": [2.0, 0.0, 0.0]}, "drag": {"coefficients": 0.1}},
+             {"sensing": {"position": 0.001, "seed": 1}}, {"sensing": {"position": 0.001, "seed": 2}}]
+    b = sim.run_batch(model=model, trajectories=trajectories, conditions=winds, duration=1.0, threads=2,
+                      log=BATCH_LOGS)
+    for i in range(4):
+        _same_as_run(b, i, sim.run(model=model, duration=1.0, trajectory=trajectories[i], conditions=winds[i]),
+                     BATCH_LOGS)
+    # the seeds differ: so do the runs
+    assert not np.array_equal(b.logs["chi_measured"][2], b.logs["chi_measured"][3])
+    # one Dryden wind for all, the runs differing in their targets; per-run settings in scenario dicts
+    gust = {"wind": {"kind": "dryden", "velocity": [2.0, 0.0, 0.0], "intensity": [0.5, 0.5, 0.3], "seed": 4},
+            "drag": {"coefficients": 0.1}}
+    targets = [[0.7, 0.5, 1.4], [0.8, 0.45, 1.35]]
+    b2 = sim.run_batch(model=model, targets=targets, conditions=gust, duration=0.5, log=BATCH_LOGS)
+    for i in range(2):
+        _same_as_run(b2, i, sim.run(model=model, duration=0.5, target=targets[i], conditions=gust), BATCH_LOGS)
+    b3 = sim.run_batch([{"trajectory": CIRCLE, "conditions": gust}, {"target": targets[0]}], model=model,
+                       duration=0.5, log=BATCH_LOGS)
+    _same_as_run(b3, 0, sim.run(model=model, duration=0.5, trajectory=CIRCLE, conditions=gust), BATCH_LOGS)
+    _same_as_run(b3, 1, sim.run(model=model, duration=0.5, target=targets[0]), BATCH_LOGS)
+    # a run of b3 without either is the plain batch's, bit for bit
+    plain = sim.run_batch(targets=targets[:1], model=model, duration=0.5, log=BATCH_LOGS)
+    np.testing.assert_array_equal(plain.logs["chi"][0], b3.logs["chi"][1])
+
+
+def test_run_batch_flies_a_scenario_files_trajectory_and_conditions(model, tmp_path):
+    f = tmp_path / "circle.toml"
+    f.write_text(f'[scenario]\nduration = 0.5\n[trajectory]\nkind = "circle"\ncenter = {list(CENTER)}\n'
+                 '[wind]\nkind = "constant"\nvelocity = [1.0, 0.0, 0.0]\n[drag]\ncoefficients = 0.2\n')
+    b = sim.run_batch(scenarios=[f, f], model=model, log=BATCH_LOGS)
+    r = sim.run(f, model=model)
+    for i in range(2):
+        _same_as_run(b, i, r, BATCH_LOGS)
+
+
+def test_run_batch_refuses_what_it_cannot_fly(model, tmp_path):
+    from amv_codegen.spec.config import ConfigError
+
+    f = tmp_path / "grasp.toml"
+    f.write_text("[scenario]\nduration = 0.5\n[[event]]\nt = 0.2\npayload_mass = 0.3\n")
+    with pytest.raises(ConfigError, match="payload events") as info:
+        sim.run_batch(scenarios=[f, f], model=model)
+    assert info.value.path == str(f)
+    with pytest.raises(ConfigError, match="runs\\[1\\].target.*not both"):
+        sim.run_batch(targets=[None, [0.7, 0.5, 1.4]], trajectories=CIRCLE, model=model, duration=0.1)
+    with pytest.raises(ValueError, match="different lengths"):
+        sim.run_batch(targets=[[0.7, 0.5, 1.4]] * 2, conditions=[None] * 3, model=model, duration=0.1)
+    quadx = load_model(GENERATED / "pelican_2dof_quadx")
+    with pytest.raises(ConfigError, match="rotor plant"):
+        sim.run_batch(targets=[[0.7, 0.5, 1.4]], conditions={"drag": {"coefficients": 0.1}}, model=quadx,
+                      duration=0.1)
+
+
+def test_run_batch_flies_trajectories_on_the_rotor_plant_as_sim_run(rotor_model):
+    trajectories = [CIRCLE, None, dict(CIRCLE, radius=0.05)]
+    b = sim.run_batch(model=rotor_model, trajectories=trajectories, duration=1.0, threads=2,
+                      log=("chi", "dchi", "thrust", "ee_pos_err"))
+    assert b.actuation == "rotors"
+    for i in range(3):
+        r = sim.run(model=rotor_model, duration=1.0, trajectory=trajectories[i])
+        _same_as_run(b, i, r, ("chi", "dchi", "thrust", "ee_pos_err"))
+        np.testing.assert_array_equal(b.rotor_thrust[i], r.rotor_thrust[-1])

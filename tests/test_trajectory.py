@@ -395,14 +395,16 @@ def test_reference_rates_off_is_the_default_and_changes_nothing(model):
         run(model=model, duration=1.0, options={"reference_rates": "yes"})
 
 
-def test_run_batch_refuses_a_trajectory_scenario_instead_of_flying_its_set_point(model, tmp_path):
+def test_run_batch_flies_a_trajectory_scenario_as_sim_run(model, tmp_path):
     from amv_codegen.sim import run_batch
 
     f = tmp_path / "circle.toml"
     f.write_text(f'[scenario]\nduration = 1.0\n[trajectory]\nkind = "circle"\ncenter = {list(CENTER)}\n')
-    with pytest.raises(ConfigError, match="run_batch flies set points") as info:
-        run_batch(scenarios=[f, f], model=model)
-    assert info.value.path == str(f)
+    b = run_batch(scenarios=[f, f], model=model, log=("chi", "ee_pos_err"))
+    r = run(f, model=model)
+    for i in range(2):
+        np.testing.assert_array_equal(b.logs["chi"][i], r.chi)
+        np.testing.assert_array_equal(b.logs["ee_pos_err"][i], r.ee_pos_err)
 
 
 def test_stability_closed_loop_honours_reference_rates(model):

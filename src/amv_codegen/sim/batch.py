@@ -29,11 +29,17 @@ from pathlib import Path
 import numpy as np
 
 from amv_codegen.contract import layouts
-from amv_codegen.runtime.loop import load_loop, pack_target
+from collections.abc import Mapping
+
+from amv_codegen.runtime.loop import load_loop, pack_reference, pack_target
 from amv_codegen.runtime.model import load_model
 from amv_codegen.sim import compiled_loop
+from amv_codegen.sim.conditions import prepare
+from amv_codegen.spec.conditions import Conditions
 from amv_codegen.spec.config import ConfigError
-from amv_codegen.sim.core import _check_per_joint, _initial_state, _override, _resolve_config, _target
+from amv_codegen.spec.trajectory import Trajectory
+from amv_codegen.sim.core import (_check_per_joint, _initial_state, _override, _reference, _resolve_conditions,
+                                  _resolve_config, _target, _trajectory)
 from amv_codegen.runtime.compiled import CSRC, compile_library
 from amv_codegen.laws.rotations import wrap_angle
 
@@ -47,7 +53,8 @@ MAX_THREADS = 1024
 MAX_LOG_BYTES = 4 * 2**30
 
 _BATCH_LIB: list = []
-_SCENARIO_KEYS = ("scenario", "target", "gains", "limits", "options", "duration", "dt", "integrator", "payload")
+_SCENARIO_KEYS = ("scenario", "target", "gains", "limits", "options", "duration", "dt", "integrator", "payload",
+                  "trajectory", "conditions")
 
 
 def batch_library() -> ctypes.CDLL:
@@ -62,6 +69,9 @@ def batch_library() -> ctypes.CDLL:
     vp, lg = ctypes.c_void_p, ctypes.c_long
     f.restype = ctypes.c_int
     f.argtypes = [vp, lg, ctypes.c_int, vp, lg, lg, vp, lg, vp, lg, vp, lg, lg, vp, lg, lg, vp]
+    g = lib.amv_batch_rollout_general
+    g.restype = ctypes.c_int
+    g.argtypes = [vp, lg, ctypes.c_int, vp, lg, lg, vp, lg, vp, lg, vp, vp, vp, vp, vp, lg, lg, vp, lg, lg, vp]
     _BATCH_LIB.append(lib)
     return lib
 
@@ -85,7 +95,8 @@ class BatchResult:
     ee_pos, ee_pos_err : ndarray, shape (N, 3)
         End-effector position of the final state and ``target - ee_pos``, m.
     targets : ndarray, shape (N, 6)
-        ``[x, y, z, yaw, pitch, roll]`` of each run.
+        ``[x, y, z, yaw, pitch, roll]`` of each run; for a run on a trajectory, its reference at
+        the run's last row (``ee_pos_err`` is against it, as ``Result.ee_pos_err[-1]``).
     logs : dict
         ``{name: ndarray (N, max_rows[, cols])}`` for the arrays asked with
         ``log`` (names, units and types as the ``Result`` attributes of
@@ -182,6 +193,15 @@ def _payload_model(model, payload):
     raise ValueError(f"payload: expected a mass or [mass, com_x, com_y, com_z], got {np.asarray(payload).tolist()}")
 
 
+def _per_run(name: str, value, one_types: tuple, n: int | None) -> list | None:
+    """``value`` as one entry per run: a list or tuple as given, a single ``one_types`` object for all."""
+    if value is None:
+        return None
+    if isinstance(value, one_types):
+        return None if n is None else [value] * n
+    return _as_list(name, value)
+
+
 def _as_list(name: str, value) -> list | None:
     # A real list: it keeps every entry alive for the whole call (run_batch's cache is keyed by id()).
     if value is None:
@@ -208,6 +228,8 @@ def run_batch(
     threads: int | None = None,
     log=None,
     actuation: str | None = None,
+    trajectories=None,
+    conditions=None,
 ) -> BatchResult:
     """Run N closed-loop scenarios in C, spread over ``threads`` threads.
 
@@ -243,6 +265,17 @@ def run_batch(
         the generated C rotor plant (``amv_<model>_rotor_rollout_batch``); rotors other than the
         generated ones are refused.  No per-period rotor log: the final thrusts are in
         :attr:`BatchResult.rotor_thrust`.
+    trajectories : sequence, or one Trajectory, mapping, str or Path, optional
+        Per-run EE references, each what :func:`~amv_codegen.sim.run` takes as ``trajectory``
+        (a Trajectory, a ``[trajectory]`` mapping, a CSV or TOML path; None: that run's set point
+        or its scenario's ``[trajectory]``), or a single one for every run.  Not with a target
+        for the same run.  Flown by the C reference rollout (the rotor plant's too).
+    conditions : sequence, or one Conditions or mapping, optional
+        Per-run real conditions (wind, drag, sensing, faults; docs/conditions.md), each what
+        :func:`~amv_codegen.sim.run` takes as ``conditions`` (merged over that run's scenario's),
+        or a single one for every run; e.g. ``[{"wind": {...}, "sensing": {"seed": s}} for s in
+        seeds]``.  Not with ``actuation="rotors"``.  Every run is bit for bit ``sim.run`` of the
+        same settings.  A scenario's ``[[event]]`` payload events are refused (use ``sim.run``).
 
     Returns
     -------
@@ -260,17 +293,25 @@ def run_batch(
     """
     if model is None or isinstance(model, (str, Path)):
         model = load_model(model)
+    one_traj = (Trajectory, Mapping, str, Path)
+    one_cond = (Conditions, Mapping)
     lists = {"target": _as_list("targets", targets), "gains": _as_list("gains", gains),
-             "payload": _as_list("payloads", payloads)}
+             "payload": _as_list("payloads", payloads),
+             "trajectory": _per_run("trajectories", trajectories, one_traj, None),
+             "conditions": _per_run("conditions", conditions, one_cond, None)}
     scn_list = _as_list("scenarios", scenarios)
     lengths = {k: len(v) for k, v in lists.items() if v is not None}
     if scn_list is not None:
         lengths["scenarios"] = len(scn_list)
     if not lengths:
-        raise ValueError("run_batch: give scenarios, targets, gains or payloads (one entry per run)")
+        raise ValueError("run_batch: give scenarios, targets, gains, payloads, trajectories or conditions "
+                         "(one entry per run)")
     if len(set(lengths.values())) != 1:
         raise ValueError(f"run_batch: sequences of different lengths: {lengths}")
     N = next(iter(lengths.values()))
+    # one trajectory or one set of conditions for all: the same object for every run
+    lists["trajectory"] = _per_run("trajectories", trajectories, one_traj, N)
+    lists["conditions"] = _per_run("conditions", conditions, one_cond, N)
     if N < 1:
         raise ValueError("run_batch: no scenarios")
     if threads is None:
@@ -315,7 +356,8 @@ def run_batch(
 
     common = {"duration": duration, "dt": dt, "integrator": integrator, "limits": limits, "options": options}
     P, C, T, S, tgts, periods, Tcs = [], [], [], [], [], [], []
-    resolved = {}
+    REFS, CONDS = [], []  # per run: the packed reference or None, the conditions' C arguments or None
+    resolved, references, prepared = {}, {}, {}
     for i in range(N):
         try:
             item = None if scn_list is None else scn_list[i]
@@ -339,21 +381,43 @@ def run_batch(
                 cfg = _resolve_config(m_i, scenario, kw.get("gains"), kw.get("limits"), kw.get("options"))
                 scn = _override(cfg.scenario, duration=kw.get("duration"), dt=kw.get("dt"), integrator=kw.get("integrator"))
                 src = cfg.source if cfg.source is not None else "<arguments>"
-                if cfg.trajectory is not None or cfg.events:  # not silently flown as a set point
-                    raise ConfigError(src, "trajectory" if cfg.trajectory is not None else "event",
-                                      cfg.trajectory.kind if cfg.trajectory is not None else len(cfg.events),
-                                      "run_batch flies set points: run a [trajectory] or [[event]] scenario with sim.run")
+                if cfg.events:  # not silently flown without them
+                    raise ConfigError(src, "event", len(cfg.events),
+                                      "run_batch flies no payload events: run an [[event]] scenario with sim.run")
                 chi0, dchi0 = _initial_state(scn, n, src)
                 _check_per_joint(cfg, n, src)
-                resolved[key] = (scn, *compiled_loop.prepare_run(loop, m_i, cfg.gains, scn, chi0, dchi0, limits=cfg.limits,
-                                                                  options=cfg.options))
-            scn, params, config_row, state0, n_periods = resolved[key]
+                resolved[key] = (cfg, scn, src, *compiled_loop.prepare_run(loop, m_i, cfg.gains, scn, chi0, dchi0,
+                                                                            limits=cfg.limits, options=cfg.options))
+            cfg, scn, src, params, config_row, state0, n_periods = resolved[key]
+            traj_in = kw.get("trajectory")
+            traj = _trajectory(traj_in, cfg)
+            if traj is not None and kw.get("target") is not None:
+                raise ConfigError("<arguments>", "target", kw["target"], "give a target or a trajectory, not both")
             tgt = _target(scn, kw.get("target"))
+            ref = None
+            if traj is not None:  # sampled once per distinct trajectory and horizon
+                rkey = (id(traj_in) if traj_in is not None else None, key)
+                if rkey not in references:
+                    x_ed, dx_ed = _reference(traj, scn)
+                    references[rkey] = (pack_reference(x_ed, dx_ed), x_ed)
+                ref = references[rkey]
+            cond_in = kw.get("conditions")
+            ckey = (id(cond_in) if cond_in is not None else None, key)
+            if ckey not in prepared:
+                cond = _resolve_conditions(cfg, cond_in).conditions
+                prepared[ckey] = prepare(cond, n_periods=scn.n_periods, control_period=scn.control_period, n_joints=n,
+                                         source=src)
+            prep = prepared[ckey]
+            if prep is not None and rotors:
+                raise ConfigError("<arguments>", "actuation", actuation,
+                                  "[wind], [drag], [sensing] and [[fault]] do not reach the rotor plant yet: use 'ideal'")
+            REFS.append(ref)
+            CONDS.append(None if prep is None else prep.c_arguments(nq))  # its own delay ring
             P.append(params)
             C.append(config_row)
             T.append(pack_target(tgt))
             S.append(state0)
-            tgts.append(tgt.x_ed)
+            tgts.append(tgt.x_ed if ref is None else None)  # a trajectory's: its row at the run's end
             periods.append(n_periods)
             Tcs.append(scn.control_period)
         except ConfigError as exc:  # name the run: "runs[3].scenario.q0" in the batch's one line
@@ -363,9 +427,13 @@ def run_batch(
     # the C buffers and the arrays derived from them in Python (the EE errors, 3 doubles a row each)
     row_bytes = layouts.log_row_bytes(n, fields) + sum(8 * layouts.log_array(a).cols for a in wanted if layouts.log_array(a).derived)
     one = loop.new_log(0)  # the log buffers' dtypes and columns
-    if row_bytes * max_rows * N > MAX_LOG_BYTES:
-        raise ValueError(f"log: {row_bytes * max_rows * N / 2**30:.1f} GiB of logs (limit {MAX_LOG_BYTES / 2**30:.0f} GiB); "
-                         "log fewer fields or run fewer/shorter scenarios per batch")
+    # the references and conditions arrays the runs hold (shared ones counted once)
+    held = {id(a): a.nbytes for r in REFS if r is not None for a in r}
+    held.update({id(a): a.nbytes for c in CONDS if c is not None for a in c[1] if a is not None})
+    need = row_bytes * max_rows * N + sum(held.values())
+    if need > MAX_LOG_BYTES:
+        raise ValueError(f"log: {need / 2**30:.1f} GiB of logs, references and conditions (limit "
+                         f"{MAX_LOG_BYTES / 2**30:.0f} GiB); log fewer fields or run fewer/shorter scenarios per batch")
 
     def stack(rows):
         if all(r is rows[0] for r in rows[1:]) or all(np.array_equal(r, rows[0]) for r in rows[1:]):
@@ -395,12 +463,29 @@ def run_batch(
                 ptrs[i * log_count + j] = base + i * stride
     status = np.zeros(N, dtype=np.intc)
     lib = batch_library()
+    general = any(r is not None for r in REFS) or any(c is not None for c in CONDS)
+    if general:  # per-run references and conditions (rollout_general_packed); the arrays stay alive in REFS, CONDS
+        ref_ptrs = (ctypes.c_void_p * N)(*[None if r is None else r[0].ctypes.data for r in REFS])
+        ref_rows = np.array([0 if r is None else r[0].shape[0] for r in REFS], dtype=np.int_)
+        scalars = [None if c is None else np.ascontiguousarray(c[0], dtype=float) for c in CONDS]
+        scalar_ptrs = (ctypes.c_void_p * N)(*[None if a is None else a.ctypes.data for a in scalars])
+        array_ptrs = (ctypes.c_void_p * (6 * N))()
+        for i, c in enumerate(CONDS):
+            for j, a in enumerate(() if c is None else c[1]):
+                array_ptrs[6 * i + j] = None if a is None else a.ctypes.data
     t0 = time.perf_counter()
-    used = lib.amv_batch_rollout(
-        ctypes.cast(loop._rotor_batch if rotors else loop._rollout, ctypes.c_void_p).value, N, int(threads),
-        params.ctypes.data, params.shape[1], p_stride, config.ctypes.data, c_stride,
-        target.ctypes.data, t_stride, sim.ctypes.data, sim.shape[1], max_rows,
-        ptrs, log_count, max_rows, status.ctypes.data)
+    if general:
+        used = lib.amv_batch_rollout_general(
+            ctypes.cast(loop._rotor_general if rotors else loop._general, ctypes.c_void_p).value, N, int(threads),
+            params.ctypes.data, params.shape[1], p_stride, config.ctypes.data, c_stride,
+            target.ctypes.data, t_stride, ref_ptrs, ref_rows.ctypes.data, scalar_ptrs, array_ptrs,
+            sim.ctypes.data, sim.shape[1], max_rows, ptrs, log_count, max_rows, status.ctypes.data)
+    else:
+        used = lib.amv_batch_rollout(
+            ctypes.cast(loop._rotor_batch if rotors else loop._rollout, ctypes.c_void_p).value, N, int(threads),
+            params.ctypes.data, params.shape[1], p_stride, config.ctypes.data, c_stride,
+            target.ctypes.data, t_stride, sim.ctypes.data, sim.shape[1], max_rows,
+            ptrs, log_count, max_rows, status.ctypes.data)
     wall = time.perf_counter() - t0
     if used < 1:
         raise RuntimeError("amv_batch_rollout rejected its arguments (a bug)")
@@ -419,8 +504,18 @@ def run_batch(
     ee = np.empty((N, 3))
     for i in range(N):
         ee[i] = model.ee_pose(chi[i])[0]
-    tg = np.vstack(tgts)
-    logs = _python_logs(logs, wanted, tg, rows)
+    # a trajectory run's target: its reference at its last row; the logged errors are against each row's
+    tg = np.vstack([t if r is None else r[1][max(int(k) - 1, 0)] for t, r, k in zip(tgts, REFS, rows)])
+    per_row = None
+    if any(r is not None for r in REFS) and any(layouts.log_array(a).derived for a in wanted):
+        per_row = np.empty((N, max_rows, 6))
+        for i, r in enumerate(REFS):
+            if r is None:
+                per_row[i] = tg[i]
+            else:
+                per_row[i, :r[1].shape[0]] = r[1][:max_rows]
+                per_row[i, r[1].shape[0]:] = r[1][-1]
+    logs = _python_logs(logs, wanted, tg if per_row is None else per_row, rows)
     return BatchResult(
         status=["ok" if r == "done" else "diverged" for r in reasons],
         stop_reason=reasons,
@@ -449,7 +544,8 @@ def _python_logs(c_logs: dict, wanted: list, targets: np.ndarray, rows: np.ndarr
         ``{C log member: ndarray (N, max_rows[, cols])}``.
     wanted : list of str
         Names of :data:`~amv_codegen.contract.layouts.LOG_ARRAYS`.
-    targets : numpy.ndarray, shape (N, 6)
+    targets : numpy.ndarray, shape (N, 6) or (N, max_rows, 6)
+        Each run's target, or each row's (runs on a trajectory).
     rows : numpy.ndarray of int, shape (N,)
         Valid rows of each run.
 
@@ -463,12 +559,13 @@ def _python_logs(c_logs: dict, wanted: list, targets: np.ndarray, rows: np.ndarr
     for name in wanted:
         a = layouts.log_array(name)
         raw = c_logs[a.field]
+        tgt = targets if targets.ndim == 3 else targets[:, None, :]
         if a.kind == "bool":
             out[name] = raw != 0
         elif name == "ee_pos_err":
-            out[name] = targets[:, None, :3] - raw
+            out[name] = tgt[:, :, :3] - raw
         elif name == "ee_euler_err":
-            out[name] = np.asarray(wrap_angle(targets[:, None, 3:] - raw)).reshape(raw.shape)
+            out[name] = np.asarray(wrap_angle(tgt[:, :, 3:] - raw)).reshape(raw.shape)
         else:
             out[name] = raw
         if a.derived:

@@ -8,7 +8,9 @@
  *     params + i * params_stride,  config + i * config_stride,  target + i * target_stride,
  *     sim + i * sim_stride (updated in place),  logs + i * log_count (log_count pointers, NULL = not logged)
  *
- * (a stride of 0 shares one array among all scenarios; only sim and the logs are written).  Threads
+ * (a stride of 0 shares one array among all scenarios; only sim and the logs are written).
+ * amv_batch_rollout_general does the same with a generated `amv_<model>_rollout_general_packed`, which
+ * also takes each scenario's reference (a trajectory) and real conditions.  Threads
  * take the next scenario from a shared atomic counter; status[i] receives the STOP_* code of scenario i.
  *
  * Thread safety.  CasADi's generated functions can keep per-call memory that is checked out of static
@@ -27,8 +29,18 @@
 typedef int (*amv_rollout_packed_fn)(const double* params, long n_params, const double* config, const double* target,
                                      double* sim, long max_rows, void* const* log, long log_capacity);
 
+/* The generated amv_<model>_rollout_general_packed (or rotor_rollout_general_batch): a reference and conditions. */
+typedef int (*amv_rollout_general_fn)(const double* params, long n_params, const double* config, const double* target,
+                                      const double* ref, long ref_rows, double* sim, long max_rows, void* const* log,
+                                      long log_capacity, const double* scalars, const double* const* arrays);
+
 typedef struct {
     amv_rollout_packed_fn fn;
+    amv_rollout_general_fn general; /* used instead of fn when non-NULL, with the per-scenario arrays below */
+    const double* const* refs;      /* n: scenario i's reference (NULL = its set point target) */
+    const long* ref_rows;           /* n */
+    const double* const* scalars;   /* n: scenario i's conditions scalars (NULL = no conditions) */
+    const double* const* arrays;    /* 6 n: scenario i's 6 conditions arrays at arrays + 6 i */
     long n;
     const double* params;
     long n_params, params_stride;
@@ -51,12 +63,21 @@ static void* amv_batch_worker(void* arg)
     for (;;) {
         const long i = __atomic_fetch_add(&j->next, 1, __ATOMIC_RELAXED);
         if (i >= j->n) break;
-        j->status[i] = j->fn(j->params + i * j->params_stride, j->n_params, j->config + i * j->config_stride,
-                             j->target + i * j->target_stride, j->sim + i * j->sim_stride, j->max_rows,
-                             j->logs + i * j->log_count, j->log_capacity);
+        if (j->general) {
+            j->status[i] = j->general(j->params + i * j->params_stride, j->n_params, j->config + i * j->config_stride,
+                                      j->target + i * j->target_stride, j->refs[i], j->ref_rows[i],
+                                      j->sim + i * j->sim_stride, j->max_rows, j->logs + i * j->log_count,
+                                      j->log_capacity, j->scalars[i], j->scalars[i] ? j->arrays + 6 * i : NULL);
+        } else {
+            j->status[i] = j->fn(j->params + i * j->params_stride, j->n_params, j->config + i * j->config_stride,
+                                 j->target + i * j->target_stride, j->sim + i * j->sim_stride, j->max_rows,
+                                 j->logs + i * j->log_count, j->log_capacity);
+        }
     }
     return NULL;
 }
+
+static int amv_batch_run(amv_batch_job* job, int threads);
 
 /* Returns the number of threads used (>= 1), or -1 on a bad argument. */
 int amv_batch_rollout(void* rollout_packed, long n, int threads, const double* params, long n_params,
@@ -64,17 +85,17 @@ int amv_batch_rollout(void* rollout_packed, long n, int threads, const double* p
                       long target_stride, double* sim, long sim_stride, long max_rows, void* const* logs,
                       long log_count, long log_capacity, int* status)
 {
-    enum { MAX_THREADS = 256 };
-    pthread_t tid[MAX_THREADS];
     amv_batch_job job;
-    int t, started = 0;
     if (!rollout_packed || n < 0 || threads < 1 || !params || !config || !target || !sim || !logs || !status ||
         params_stride < 0 || config_stride < 0 || target_stride < 0 || sim_stride < 0 || log_count < 0) {
         return -1;
     }
-    if (threads > MAX_THREADS) threads = MAX_THREADS;
-    if (n < threads) threads = n > 0 ? (int)n : 1;
     job.fn = (amv_rollout_packed_fn)rollout_packed;
+    job.general = NULL;
+    job.refs = NULL;
+    job.ref_rows = NULL;
+    job.scalars = NULL;
+    job.arrays = NULL;
     job.n = n;
     job.params = params;
     job.n_params = n_params;
@@ -90,12 +111,63 @@ int amv_batch_rollout(void* rollout_packed, long n, int threads, const double* p
     job.log_count = log_count;
     job.log_capacity = log_capacity;
     job.status = status;
-    job.next = 0;
+    return amv_batch_run(&job, threads);
+}
+
+/* amv_batch_rollout with a reference and real conditions per scenario: rollout_general is the address of
+ * a generated amv_<model>_rollout_general_packed (or rotor_rollout_general_batch); refs, ref_rows and
+ * scalars hold n entries, arrays 6 n (the conditions arrays of scenario i at arrays + 6 i, read only when
+ * scalars[i] is non-NULL).  Each scenario's arrays are its own (the delay ring is written). */
+int amv_batch_rollout_general(void* rollout_general, long n, int threads, const double* params, long n_params,
+                              long params_stride, const double* config, long config_stride, const double* target,
+                              long target_stride, const double* const* refs, const long* ref_rows,
+                              const double* const* scalars, const double* const* arrays, double* sim, long sim_stride,
+                              long max_rows, void* const* logs, long log_count, long log_capacity, int* status)
+{
+    amv_batch_job job;
+    if (!rollout_general || n < 0 || threads < 1 || !params || !config || !target || !refs || !ref_rows || !scalars ||
+        !arrays || !sim || !logs || !status || params_stride < 0 || config_stride < 0 || target_stride < 0 ||
+        sim_stride < 0 || log_count < 0) {
+        return -1;
+    }
+    job.fn = NULL;
+    job.general = (amv_rollout_general_fn)rollout_general;
+    job.refs = refs;
+    job.ref_rows = ref_rows;
+    job.scalars = scalars;
+    job.arrays = arrays;
+    job.n = n;
+    job.params = params;
+    job.n_params = n_params;
+    job.params_stride = params_stride;
+    job.config = config;
+    job.config_stride = config_stride;
+    job.target = target;
+    job.target_stride = target_stride;
+    job.sim = sim;
+    job.sim_stride = sim_stride;
+    job.max_rows = max_rows;
+    job.logs = logs;
+    job.log_count = log_count;
+    job.log_capacity = log_capacity;
+    job.status = status;
+    return amv_batch_run(&job, threads);
+}
+
+static int amv_batch_run(amv_batch_job* job, int threads)
+{
+    enum { MAX_THREADS = 256 };
+    pthread_t tid[MAX_THREADS];
+    int t, started = 0;
+    const long n = job->n;
+    if (threads > MAX_THREADS) threads = MAX_THREADS;
+    if (n < threads) threads = n > 0 ? (int)n : 1;
+    job->next = 0;
     for (t = 1; t < threads; ++t) {
-        if (pthread_create(&tid[started], NULL, amv_batch_worker, &job) != 0) break;
+        if (pthread_create(&tid[started], NULL, amv_batch_worker, job) != 0) break;
         ++started;
     }
-    amv_batch_worker(&job); /* the calling thread works too */
+    amv_batch_worker(job); /* the calling thread works too */
     for (t = 0; t < started; ++t) pthread_join(tid[t], NULL);
     return started + 1;
 }
