@@ -314,14 +314,16 @@ def run(
         (:func:`amv_codegen.laws.allocation.allocate`), each a first-order lag towards its
         command, clipped to its limits and integrated with the state by the same integrator;
         the plant sees ``W f`` (docs/rotors.md).  Default: ``"rotors"`` when the model has
-        rotors, else ``"ideal"``.  The C rollout flies the rotors it was generated for; rotors
-        changed in memory run the Python loop (with a warning).
+        rotors, else ``"ideal"``.  The C rollout flies the rotors it was generated for (set
+        points, trajectories and payload events); rotors changed in memory run the Python loop
+        (with a warning).
     conditions : Conditions or mapping, optional
         Wind, drag, sensing and faults (docs/conditions.md): a
         :class:`~amv_codegen.spec.conditions.Conditions`, or a mapping of the scenario file's
         sections (``{"wind": {"kind": "dryden", ...}, "drag": {...}, "sensing": {...},
         "fault": [{...}]}``) merged over the scenario's.  Default the scenario's (off unless its
-        file has them): the ideal loop, bit for bit.
+        file has them): the ideal loop, bit for bit.  They combine with a ``trajectory`` and
+        ``events`` in both loops; not with ``actuation="rotors"`` yet.
 
     Returns
     -------
