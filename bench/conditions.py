@@ -7,8 +7,9 @@ Writes bench/results/conditions.json and bench/results/conditions.md (a section 
   sensor noise (1 mm, 1 mrad, 1 cm/s, 10 mrad/s): the whole ``sim.run`` (which includes
   drawing the gusts and the noise in Python) and the drawing alone (``sim.conditions.prepare``);
   median of ``--reps`` runs, one warm-up first.  The issue's goal is <= 1.3x the clean run.
-* A robustness table: the paper's gains at wind and noise levels (final error, peak error after
-  the first 10 s, time to 1 cm, divergence), 120 s runs.
+* A robustness table: the paper's and amv-tune's gains (bench/results/tuned_gains.toml) at wind
+  and noise levels (final error, peak error after the first 10 s, time to 1 cm, divergence),
+  120 s runs, one ``run_batch`` call per gain set (per-run ``conditions``).
 
 The machine may be shared: the timings say how loaded it was only through their spread.
 """
@@ -21,6 +22,7 @@ import statistics
 import time
 from pathlib import Path
 
+import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "bench" / "results"
@@ -57,10 +59,12 @@ def cost(reps: int) -> dict:
             "ratio_without_prepare": (windy - prep) / clean, "clean_times_s": clean_t, "conditions_times_s": windy_t}
 
 
-def robustness(duration: float = 120.0) -> list[dict]:
-    from amv_codegen import sim
+#: amv-tune's gains on the set-point task (bench/results/tuned_gains.toml), the second gain set of the table
+TUNED = ROOT / "bench" / "results" / "tuned_gains.toml"
 
-    rows = []
+
+def robustness_cases() -> list[tuple[str, dict]]:
+    """``(label, conditions)`` of the robustness table: still air, wind levels, noise levels, a delay."""
     cases = [("still air", {})]
     for w in (2.0, 4.0, 6.0):
         cases.append((f"constant {w:g} m/s + drag", {"wind": {"kind": "constant", "velocity": [w, 0.0, 0.0]},
@@ -74,32 +78,57 @@ def robustness(duration: float = 120.0) -> list[dict]:
                       {"sensing": {"position": 0.001 * scale, "attitude": 0.001 * scale, "velocity": 0.01 * scale,
                                    "angular_rate": 0.01 * scale, "seed": 2}}))
     cases.append(("delay 1 period", {"sensing": {"delay": 1}}))
-    for label, cond in cases:
-        r = sim.run(duration=duration, conditions=cond)
-        s = r.summary()
-        err = r.ee_pos_err_norm
-        k10 = int(10.0 / r.scenario.control_period)
-        rows.append({"case": label, "status": s["status"], "divergence": s["divergence"],
-                     "final_err_m": float(err[-1]), "peak_err_after_10s_m": float(err[k10:].max()) if err.size > k10 else None,
-                     "time_below_1cm_s": s["time_below_1cm_s"]})
-    return rows
+    return cases
 
 
-def markdown(c: dict, rows: list[dict], reps: int) -> str:
+def robustness(duration: float = 120.0, *, threads: int | None = None) -> tuple[list[dict], float]:
+    """The table's rows for the paper's and the tuned gains, each gain set one ``run_batch`` call.
+
+    Returns the rows and the seconds the batches took (C only).
+    """
+    from amv_codegen import sim
+    from amv_codegen.runtime.model import load_model
+
+    model = load_model()
+    cases = robustness_cases()
+    gain_sets = [("paper", None)] + ([("tuned", TUNED)] if TUNED.exists() else [])
+    rows, wall = [], 0.0
+    for gname, gains in gain_sets:
+        b = sim.run_batch(model=model, conditions=[c for _, c in cases], gains=[gains] * len(cases), duration=duration,
+                          log=("ee_pos_err",), threads=threads)
+        wall += b.wall_time
+        err = np.linalg.norm(b.logs["ee_pos_err"], axis=2)
+        t1 = b.settling_time(0.01)
+        for i, (label, _) in enumerate(cases):
+            k10 = int(round(10.0 / b.control_period[i]))
+            valid = err[i, :b.rows[i]]
+            ok = b.status[i] == "ok"
+            rows.append({"gains": gname, "case": label, "status": b.status[i], "stop_reason": b.stop_reason[i],
+                         "t_final_s": float(b.t_final[i]),
+                         "final_err_m": float(valid[-1]),
+                         "peak_err_after_10s_m": float(valid[k10:].max()) if ok and valid.size > k10 else None,
+                         "time_below_1cm_s": None if np.isnan(t1[i]) else float(t1[i])})
+    return rows, wall
+
+
+def markdown(c: dict, rows: list[dict], reps: int, wall: float) -> str:
     out = [f"Paper scenario, 120 s, backend c, median of {reps} (contended 2-core machine):", "",
            "| run | wall time |", "|---|---|",
            f"| clean | {c['clean_s']:.3f} s |",
            f"| Dryden wind + drag + sensor noise | {c['conditions_s']:.3f} s ({c['ratio']:.2f}x) |",
            f"| of which drawing the gusts and noise in Python | {c['prepare_s']:.3f} s |",
            f"| the loop alone | {c['conditions_s'] - c['prepare_s']:.3f} s ({c['ratio_without_prepare']:.2f}x) |", "",
-           "The paper's gains under conditions (120 s runs, `python -m bench.conditions`):", "",
-           "| case | status | final EE error | peak EE error after 10 s | time to 1 cm |", "|---|---|---|---|---|"]
+           "The paper's gains and amv-tune's (`bench/results/tuned_gains.toml`) under conditions: 120 s runs, "
+           f"one `run_batch(conditions=[...], gains=[...])` per gain set ({wall:.1f} s of C for all of them; "
+           "`python -m bench.conditions`).  Divergence: the stop reason and its time.", "",
+           "| gains | case | status | final EE error | peak EE error after 10 s | time to 1 cm |",
+           "|---|---|---|---|---|---|"]
     for r in rows:
         fin = f"{r['final_err_m'] * 1e3:.2f} mm"
         peak = "-" if r["peak_err_after_10s_m"] is None else f"{r['peak_err_after_10s_m'] * 1e3:.2f} mm"
         t1 = "never" if r["time_below_1cm_s"] is None else f"{r['time_below_1cm_s']:.2f} s"
-        status = r["status"] if r["status"] == "ok" else f"diverged ({r['divergence']})"
-        out.append(f"| {r['case']} | {status} | {fin} | {peak} | {t1} |")
+        status = r["status"] if r["status"] == "ok" else f"diverged ({r['stop_reason']} at t = {r['t_final_s']:.3f} s)"
+        out.append(f"| {r['gains']} | {r['case']} | {status} | {fin} | {peak} | {t1} |")
     return "\n".join(out) + "\n"
 
 
@@ -108,10 +137,11 @@ def main(argv=None) -> int:
     ap.add_argument("--reps", type=int, default=3)
     args = ap.parse_args(argv)
     c = cost(args.reps)
-    rows = robustness()
+    rows, wall = robustness()
     RESULTS.mkdir(parents=True, exist_ok=True)
-    (RESULTS / "conditions.json").write_text(json.dumps({"cost": c, "robustness": rows}, indent=2))
-    md = markdown(c, rows, args.reps)
+    (RESULTS / "conditions.json").write_text(json.dumps({"cost": c, "robustness": rows, "robustness_batch_s": wall},
+                                                        indent=2))
+    md = markdown(c, rows, args.reps, wall)
     (RESULTS / "conditions.md").write_text(md)
     print(md)
     return 0

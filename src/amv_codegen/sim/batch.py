@@ -8,7 +8,10 @@ of them are handed to ``csrc/batch.c``, which calls the generated
 and log buffers; the generated kernels run with ``mem = 0`` and stack work
 arrays, and keep no writable static data, so the results are bit for bit those
 of running the scenarios one after the other with ``sim.run(backend="c")``
-(see ``csrc/batch.c`` and ``tests/test_batch.py``).
+(see ``csrc/batch.c`` and ``tests/test_batch.py``).  Runs given a trajectory or real
+conditions (``trajectories=``, ``conditions=``, or their scenario's ``[trajectory]`` and
+``[wind]``/``[drag]``/``[sensing]``/``[[fault]]``) go through ``amv_<model>_rollout_general_packed``
+instead, each with its own sampled reference and conditions arrays (``tests/test_combinations.py``).
 
 By default only the final state of each run is kept (a full log of 1000 runs
 of 10 s at 1 kHz would take ~3 GB); ``log=("ee_pos_err", ...)`` keeps full-rate
