@@ -105,3 +105,106 @@ def test_host_closed_loop_and_batch_runner_are_clean_under_asan_and_ubsan(model,
     nq = model.nq
     np.testing.assert_allclose(states[:, :nq], ref.chi, rtol=0, atol=1e-12)
     np.testing.assert_allclose(states[:, nq:2 * nq], ref.dchi, rtol=0, atol=1e-12)
+
+
+GENERAL_PERIODS = 500
+CIRCLE = {"kind": "circle", "center": [0.77587, 0.5, 1.3816], "radius": 0.1, "period": 0.5}
+WINDY = {"wind": {"kind": "dryden", "velocity": [3.0, 0.0, 0.0], "intensity": [1.0, 0.8, 0.5], "seed": 1},
+         "drag": {"coefficients": [0.1, 0.1, 0.2]},
+         "sensing": {"position": 0.001, "velocity": 0.01, "seed": 2, "quantum": {"position": 1e-4}},
+         "fault": [{"kind": "force", "t": 0.1, "duration": 0.2, "force": [0.0, 1.0, 0.0]}]}
+
+
+def _general_driver(model) -> tuple[str, list, list]:
+    """A driver of ``amv_batch_rollout_general``: run 0 on a trajectory, run 1 under conditions, run 2 both.
+
+    Every per-run array is a static array of exactly its size (ASan instruments globals).
+    """
+    from amv_codegen.runtime.loop import pack_reference
+    from amv_codegen.sim.conditions import prepare
+    from amv_codegen.spec.conditions import conditions_from_dict
+    from amv_codegen.spec.trajectory import trajectory_from_dict
+
+    cfg = config_from_spec(model.spec)
+    scn = cfg.scenario.__class__(**{**cfg.scenario.as_dict(),
+                                    "duration": (GENERAL_PERIODS - 1) * cfg.scenario.control_period})
+    loop = load_loop(model)
+    chi0, dchi0 = _initial_state(scn, model.n_joints, None)
+    params, config, sim0, n_periods = prepare_run(loop, model, cfg.gains, scn, chi0, dchi0)
+    target = pack_target(Target(scn.ee_position_desired, scn.ee_euler_desired))
+    x, dx = trajectory_from_dict(CIRCLE).sample(np.arange(n_periods) * scn.control_period)
+    ref = pack_reference(x, dx)
+    scalars, arrays, _ = prepare(conditions_from_dict(WINDY), n_periods=n_periods, control_period=scn.control_period,
+                                 n_joints=model.n_joints).c_arguments(model.nq)
+    sizes = layouts.symbolic_sizes(model.n_joints)
+    cols = [f.cols if isinstance(f.cols, int) else sizes[f.cols] for f in layouts.LOG_FIELDS]
+    elem = {"double": "sizeof(double)", "int": "sizeof(int)", "unsigned long": "sizeof(unsigned long)"}
+    src = ["#include <math.h>\n#include <stdio.h>\n#include <stdlib.h>\n",
+           f'#include "{names.c_prefix(model.name)}rollout.h"\n',
+           "int amv_batch_rollout_general(void*, long, int, const double*, long, long, const double*, long, "
+           "const double*, long, const double* const*, const long*, const double* const*, const double* const*, "
+           "double*, long, long, void* const*, long, long, int*);\n",
+           _c_array("params", params), _c_array("config", config), _c_array("target", target),
+           _c_array("sim0", sim0), _c_array("ref", ref.ravel()), _c_array("scalars", scalars)]
+    names_c = []
+    for j, a in enumerate(arrays):
+        if a is None:
+            names_c.append("0")
+        else:
+            src.append(_c_array(f"cond{j}", a.ravel()))
+            names_c.append(f"cond{j}")
+    n_log = len(layouts.LOG_FIELDS)
+    src.append(f"""
+int main(void)
+{{
+    enum {{ N = 3, NSIM = {sim0.size}, NLOG = {n_log}, ROWS = {n_periods} }};
+    static const long cols[NLOG] = {{{", ".join(map(str, cols))}}};
+    static const size_t elem[NLOG] = {{{", ".join(elem[f.ctype] for f in layouts.LOG_FIELDS)}}};
+    const double* refs[N] = {{ ref, 0, ref }};
+    const long ref_rows[N] = {{ ROWS, 0, ROWS }};
+    const double* sc[N] = {{ 0, scalars, scalars }};
+    const double* arr[6 * N] = {{ 0, 0, 0, 0, 0, 0, {", ".join(names_c)}, {", ".join(names_c)} }};
+    double sim[N * NSIM];
+    void* logs[N * NLOG];
+    int status[N], i, j, rc;
+    for (i = 0; i < N; ++i) {{
+        for (j = 0; j < NSIM; ++j) sim[i * NSIM + j] = sim0[j];
+        for (j = 0; j < NLOG; ++j) logs[i * NLOG + j] = calloc((size_t)ROWS * (size_t)(cols[j] ? cols[j] : 1), elem[j]);
+    }}
+    rc = amv_batch_rollout_general((void*){names.c_prefix(model.name)}rollout_general_packed, N, 2, params,
+                                   (long)(sizeof params / sizeof *params), 0, config, 0, target, 0, refs, ref_rows,
+                                   sc, arr, sim, NSIM, ROWS, logs, NLOG, ROWS, status);
+    if (rc < 1) return 10;
+    for (i = 0; i < N; ++i) {{
+        if (status[i] != 0) return 20 + i;
+        for (j = 0; j < NSIM; ++j) printf("%.17g%c", sim[i * NSIM + j], j + 1 < NSIM ? ' ' : '\\n');
+        for (j = 0; j < NLOG; ++j) free(logs[i * NLOG + j]);
+    }}
+    return 0;
+}}
+""")
+    return "".join(src), [CIRCLE, None, CIRCLE], [None, WINDY, WINDY]
+
+
+@pytest.mark.parametrize("cc", [pytest.param("gcc", marks=pytest.mark.tools("gcc")),
+                                pytest.param("clang", marks=pytest.mark.tools("clang"))])
+def test_batch_runner_with_references_and_conditions_is_clean_under_asan_and_ubsan(model, tmp_path, cc):
+    text, trajectories, conditions = _general_driver(model)
+    driver = tmp_path / "driver.c"
+    driver.write_text(text)
+    exe = tmp_path / "driver"
+    subprocess.run([cc, "-std=c99", *SAN, f"-I{model.directory}", str(driver), str(CSRC / "batch.c"),
+                    *map(str, loop_sources(model)), "-lm", "-lpthread", "-o", str(exe)], check=True,
+                   capture_output=True, text=True)
+    proc = subprocess.run([str(exe)], capture_output=True, text=True, timeout=600,
+                          env={"ASAN_OPTIONS": "detect_leaks=1:abort_on_error=0", "UBSAN_OPTIONS": "print_stacktrace=1"})
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert "runtime error" not in proc.stderr and "ERROR: AddressSanitizer" not in proc.stderr
+    states = np.array([[float(x) for x in line.split()] for line in proc.stdout.splitlines()])
+    cfg = config_from_spec(model.spec)
+    ref = run_batch(model=model, targets=[None] * 3, trajectories=trajectories, conditions=conditions,
+                    duration=(GENERAL_PERIODS - 1) * cfg.scenario.control_period, threads=2)
+    nq = model.nq
+    assert len({tuple(r) for r in ref.chi}) == 3  # three different flights
+    np.testing.assert_allclose(states[:, :nq], ref.chi, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(states[:, nq:2 * nq], ref.dchi, rtol=0, atol=1e-12)
