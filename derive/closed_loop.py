@@ -28,6 +28,7 @@ import re
 from pathlib import Path
 
 import jinja2
+import numpy as np
 
 from amv_codegen.contract import layouts, names
 from amv_codegen.spec.config import config_from_spec
@@ -263,6 +264,9 @@ def _rotor_ctx(v: SymbolicVehicle, em: Emitter, M: str, p: str) -> dict | None:
         "hi_yaw": lit(hi + YAW_HEADROOM * (hi - lo)),
         "headroom_pct": f"{100 * YAW_HEADROOM:g}",
         "inv_tau": lit(inv_tau),
+        "hub": lit(np.concatenate([np.asarray(r.position, dtype=float) for r in v.spec.rotors])),
+        "axis": lit(np.concatenate([np.asarray(r.axis, dtype=float) / np.linalg.norm(np.asarray(r.axis, dtype=float))
+                                    for r in v.spec.rotors])),
         "speeds": rs.thrust_coefficient is not None,
         "cf": lit(rs.thrust_coefficient) if rs.thrust_coefficient is not None else [],
         "log_fields": [f for f in layouts.ROTOR_LOG_FIELDS if f.name != "rotor_speed"],

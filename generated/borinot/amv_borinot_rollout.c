@@ -85,7 +85,41 @@ typedef struct {
     const double* drag;    /* 3, N/(m/s)^2, body axes */
     const double* wrench;  /* 6 or NULL: [force (N, world); moment (N m, world)] on the base at B's origin */
     const double* locked;  /* NJ or NULL: non-zero = joint locked in the period */
+    double rotor_drag;     /* N/(m/s): linear rotor drag at the hubs (rotor models), 0 = none */
+    const double* eff;     /* NR or NULL (rotor plant): the share of its thrust each rotor produces */
 } amv_borinot_period_env;
+
+/* The rotors' hubs (m, B) and unit axes, for the rotor drag. */
+static const double amv_borinot_rotor_hub[3 * AMV_BORINOT_NR] = { 0.160215, 0.0925, 0.0, 0.0, 0.185, 0.0, -0.160215, 0.0925, 0.0, -0.160215, -0.0925, 0.0, -0.0, -0.185, 0.0, 0.160215, -0.0925, 0.0 };
+static const double amv_borinot_rotor_axis[3 * AMV_BORINOT_NR] = { 0.0, 0.0, 1.0, 0.0, 0.0, 1.0, 0.0, 0.0, 1.0, 0.0, 0.0, 1.0, 0.0, 0.0, 1.0, 0.0, 0.0, 1.0 };
+
+/* Adds to w (body wrench about B's origin) the linear rotor drag F_i = -k (v_i - (v_i . a_i) a_i),
+ * v_i = vb + omega_B x p_i the air-relative velocity of hub i in B (omega_B = W(eta) deta). */
+static void amv_borinot_rotor_drag_wrench(double k, const double* sc, const double* dchi, const double* vb, double* w)
+{
+    const double sth = sc[2], cth = sc[3], sph = sc[4], cph = sc[5];
+    const double om[3] = { dchi[5] - sth * dchi[3], cph * dchi[4] + sph * cth * dchi[3],
+                           cph * cth * dchi[3] - sph * dchi[4] };
+    int r;
+    for (r = 0; r < AMV_BORINOT_NR; ++r) {
+        const double* q = amv_borinot_rotor_hub + 3 * r;
+        const double* a = amv_borinot_rotor_axis + 3 * r;
+        double v[3], F[3], d;
+        v[0] = vb[0] + om[1] * q[2] - om[2] * q[1];
+        v[1] = vb[1] + om[2] * q[0] - om[0] * q[2];
+        v[2] = vb[2] + om[0] * q[1] - om[1] * q[0];
+        d = v[0] * a[0] + v[1] * a[1] + v[2] * a[2];
+        F[0] = -k * (v[0] - d * a[0]);
+        F[1] = -k * (v[1] - d * a[1]);
+        F[2] = -k * (v[2] - d * a[2]);
+        w[0] += F[0];
+        w[1] += F[1];
+        w[2] += F[2];
+        w[3] += q[1] * F[2] - q[2] * F[1];
+        w[4] += q[2] * F[0] - q[0] * F[2];
+        w[5] += q[0] * F[1] - q[1] * F[0];
+    }
+}
 
 /* R_b = Rz(psi) Ry(theta) Rx(phi) from sc = [s psi, c psi, s theta, c theta, s phi, c phi, ...], row-major. */
 static void amv_borinot_base_rotation(const double* sc, double* R)
@@ -173,15 +207,16 @@ static int amv_borinot_lock_project(int nl, const int* idx, const double* S, dou
  * period's world-frame force and moment rotated into B. */
 static void amv_borinot_external_wrench(const amv_borinot_period_env* e, const double* sc, const double* dchi, double* w)
 {
-    double R[9], vr[3];
+    double R[9], vr[3], vb[3];
     int i;
     amv_borinot_base_rotation(sc, R);
     for (i = 0; i < 3; ++i) vr[i] = dchi[i] - e->wind[i];
     for (i = 0; i < 3; ++i) {
-        const double vb = R[i] * vr[0] + R[3 + i] * vr[1] + R[6 + i] * vr[2]; /* (R^T v_rel)_i */
-        w[i] = -e->drag[i] * fabs(vb) * vb;
+        vb[i] = R[i] * vr[0] + R[3 + i] * vr[1] + R[6 + i] * vr[2]; /* (R^T v_rel)_i */
+        w[i] = -e->drag[i] * fabs(vb[i]) * vb[i];
         w[3 + i] = 0.0;
     }
+    if (e->rotor_drag > 0.0) amv_borinot_rotor_drag_wrench(e->rotor_drag, sc, dchi, vb, w);
     if (e->wrench) {
         for (i = 0; i < 3; ++i) {
             w[i] += R[i] * e->wrench[0] + R[3 + i] * e->wrench[1] + R[6 + i] * e->wrench[2];
@@ -376,6 +411,8 @@ static int amv_borinot_period_plant(const amv_borinot_params* p, const amv_borin
     pe->drag = e->drag;
     pe->wrench = e->wrench ? e->wrench + 6 * k : 0;
     pe->locked = e->joint_locked ? e->joint_locked + AMV_BORINOT_NJ * k : 0;
+    pe->rotor_drag = e->rotor_drag;
+    pe->eff = 0;
     if (pe->locked) {
         int engage = 0;
         for (j = 0; j < AMV_BORINOT_NJ; ++j) {
@@ -494,6 +531,29 @@ int amv_borinot_rollout_reference(const amv_borinot_params* p, const amv_borinot
     return amv_borinot_rollout_run(p, cfg, 0, ref, ref_rows, s, max_rows, log, 0);
 }
 
+/* The conditions of the packed entry points (scalars and arrays: see rollout_conditions_packed); -1 if bad. */
+static int amv_borinot_conditions_unpack(amv_borinot_conditions* e, const double* scalars, const double* const* arrays)
+{
+    int i;
+    for (i = 0; i < 3; ++i) {
+        e->drag[i] = scalars[i];
+        e->zero[i] = 0.0;
+    }
+    for (i = 0; i < 2 * AMV_BORINOT_NQ; ++i) e->quantum[i] = scalars[3 + i];
+    if (!(scalars[3 + 2 * AMV_BORINOT_NQ] >= 0.0 && scalars[3 + 2 * AMV_BORINOT_NQ] < 1e9)) return -1;
+    e->delay = (long)scalars[3 + 2 * AMV_BORINOT_NQ];
+    e->rotor_drag = scalars[4 + 2 * AMV_BORINOT_NQ];
+    if (!(e->rotor_drag >= 0.0)) return -1;
+    e->wind = arrays[0];
+    e->wrench = arrays[1];
+    e->noise = arrays[2];
+    e->history = (double*)arrays[3];
+    e->joint_torque_max = arrays[4];
+    e->joint_locked = arrays[5];
+    e->rotor_effectiveness = arrays[6];
+    return 0;
+}
+
 /* The unpacking of the packed entry points; ref = NULL: the set point of target; scalars and
  * arrays = NULL: no conditions. */
 static int amv_borinot_rollout_packed_run(const double* params, long n_params, const double* config, const double* target,
@@ -529,19 +589,7 @@ static int amv_borinot_rollout_packed_run(const double* params, long n_params, c
     lg.dchi_measured = (double*)log[AMV_BORINOT_LOG_DCHI_MEASURED];
     lg.capacity = log_capacity;
     if (scalars && arrays) {
-        for (i = 0; i < 3; ++i) {
-            e.drag[i] = scalars[i];
-            e.zero[i] = 0.0;
-        }
-        for (i = 0; i < 2 * AMV_BORINOT_NQ; ++i) e.quantum[i] = scalars[3 + i];
-        if (!(scalars[3 + 2 * AMV_BORINOT_NQ] >= 0.0 && scalars[3 + 2 * AMV_BORINOT_NQ] < 1e9)) return AMV_BORINOT_STOP_BAD_ARGUMENT;
-        e.delay = (long)scalars[3 + 2 * AMV_BORINOT_NQ];
-        e.wind = arrays[0];
-        e.wrench = arrays[1];
-        e.noise = arrays[2];
-        e.history = (double*)arrays[3];
-        e.joint_torque_max = arrays[4];
-        e.joint_locked = arrays[5];
+        if (amv_borinot_conditions_unpack(&e, scalars, arrays)) return AMV_BORINOT_STOP_BAD_ARGUMENT;
         rc = amv_borinot_rollout_run(&p, &cfg, ref ? 0 : &t, ref, ref_rows, &s, max_rows, &lg, &e);
     } else {
         rc = amv_borinot_rollout_run(&p, &cfg, ref ? 0 : &t, ref, ref_rows, &s, max_rows, &lg, 0);
@@ -605,28 +653,52 @@ static int amv_borinot_rotor_model_fd_commands(const amv_borinot_params* p, cons
     return 0;
 }
 
-/* The registry's stage call on the extended state (real conditions do not reach the rotor plant yet: e unused). */
-static int amv_borinot_rotor_stage_fd(const amv_borinot_params* p, const void* e, const double* x, const double* sc, const double* v,
-                                 const double* c, double* a)
+/* The extended plant under real conditions e (docs/conditions.md): the produced thrusts eff f give the
+ * rotor wrench W (eff f); its [fz, mx, my, mz] enter as the commands, its x_B, y_B force beside the
+ * external wrench (drag, rotor drag, the faults' force), through the fd_external kernel, with the
+ * locks' constraint torque as in stage_fd. */
+static int amv_borinot_rotor_fd_conditions(const amv_borinot_params* p, const amv_borinot_period_env* e, const double* x, const double* sc,
+                                      const double* v, const double* c, double* a)
 {
-    (void)e;
-    return amv_borinot_rotor_model_fd_commands(p, x, sc, v, c, a);
+    double fe[AMV_BORINOT_NR], wr[6], w[6], u[AMV_BORINOT_NU], S[AMV_BORINOT_NQ * AMV_BORINOT_NJ_ALLOC];
+    int idx[AMV_BORINOT_NJ_ALLOC], nl, i;
+    for (i = 0; i < AMV_BORINOT_NR; ++i) fe[i] = e->eff ? e->eff[i] * v[AMV_BORINOT_NQ + i] : v[AMV_BORINOT_NQ + i];
+    amv_borinot_rotor_wrench(fe, wr);
+    amv_borinot_external_wrench(e, sc, v, w);
+    w[0] += wr[0];
+    w[1] += wr[1];
+    for (i = 0; i < 4; ++i) u[i] = wr[2 + i];
+    for (i = 0; i < AMV_BORINOT_NJ; ++i) u[4 + i] = c[AMV_BORINOT_NR + i];
+    if (amv_borinot_model_fd_external(p, x, sc, v, u, w, a)) return -1;
+    if (e->locked) {
+        nl = amv_borinot_lock_columns(p, x, sc, v, u, w, a, e->locked, idx, S);
+        if (nl < 0 || (nl && amv_borinot_lock_project(nl, idx, S, a))) return -1;
+    }
+    for (i = 0; i < AMV_BORINOT_NR; ++i) a[AMV_BORINOT_NQ + i] = (c[i] - v[AMV_BORINOT_NQ + i]) * amv_borinot_rotor_inv_tau[i];
+    return 0;
+}
+
+/* The registry's stage call on the extended state; e = NULL: no conditions (rotor_model_fd_commands). */
+static int amv_borinot_rotor_stage_fd(const amv_borinot_params* p, const amv_borinot_period_env* e, const double* x, const double* sc,
+                                 const double* v, const double* c, double* a)
+{
+    if (!e) return amv_borinot_rotor_model_fd_commands(p, x, sc, v, c, a);
+    return amv_borinot_rotor_fd_conditions(p, e, x, sc, v, c, a);
 }
 
 /* One integrator step of the extended state (the registry's C bodies on [chi; F], [dchi; f]);
- * sc0 = amv_borinot_angles_sc(chi) or NULL. */
-static int amv_borinot_rotor_integrate(const amv_borinot_params* p, int method, const double* c, double h, const double* sc0,
-                                  double* chi, double* dchi)
+ * sc0 = amv_borinot_angles_sc(chi) or NULL; e = the period's conditions or NULL. */
+static int amv_borinot_rotor_integrate(const amv_borinot_params* p, const amv_borinot_period_env* e, int method, const double* c, double h,
+                                  const double* sc0, double* chi, double* dchi)
 {
     double a1[AMV_BORINOT_ROTOR_NQ], sc_own[AMV_BORINOT_NSC];
     const double* sc = sc0;
-    const void* e = 0; /* the registry's bodies pass it to rotor_stage_fd */
     int i;
     if (!sc) {
         amv_borinot_angles_sc(chi, sc_own);
         sc = sc_own;
     }
-    if (amv_borinot_rotor_model_fd_commands(p, chi, sc, dchi, c, a1)) return -1;
+    if (amv_borinot_rotor_stage_fd(p, e, chi, sc, dchi, c, a1)) return -1;
     if (method == AMV_BORINOT_RK4) {
         double c2[AMV_BORINOT_ROTOR_NQ], v2[AMV_BORINOT_ROTOR_NQ], a2[AMV_BORINOT_ROTOR_NQ], c3[AMV_BORINOT_ROTOR_NQ], v3[AMV_BORINOT_ROTOR_NQ], a3[AMV_BORINOT_ROTOR_NQ];
         double c4[AMV_BORINOT_ROTOR_NQ], v4[AMV_BORINOT_ROTOR_NQ], a4[AMV_BORINOT_ROTOR_NQ], scs[AMV_BORINOT_ROTOR_NSC];
@@ -667,8 +739,10 @@ static int amv_borinot_rotor_integrate(const amv_borinot_params* p, int method, 
     return 0;
 }
 
-int amv_borinot_rotor_rollout(const amv_borinot_params* p, const amv_borinot_rollout_config* cfg, const amv_borinot_target* t, amv_borinot_sim* s,
-                         amv_borinot_rotor_sim* rs, long max_rows, const amv_borinot_log* log, const amv_borinot_rotor_log* rlog)
+/* The rotor rollout; e = the conditions or NULL (the loop without them, bit for bit). */
+static int amv_borinot_rotor_rollout_run(const amv_borinot_params* p, const amv_borinot_rollout_config* cfg, const amv_borinot_target* t,
+                                    amv_borinot_sim* s, amv_borinot_rotor_sim* rs, long max_rows, const amv_borinot_log* log,
+                                    const amv_borinot_rotor_log* rlog, const amv_borinot_conditions* e)
 {
     const int method = (int)cfg->integrator;
     const double h = cfg->dt;
@@ -680,11 +754,14 @@ int amv_borinot_rotor_rollout(const amv_borinot_params* p, const amv_borinot_rol
         s->k < 0) {
         return AMV_BORINOT_STOP_BAD_ARGUMENT;
     }
+    if (e && (e->delay < 0 || (e->delay > 0 && !e->history))) return AMV_BORINOT_STOP_BAD_ARGUMENT;
     amv_borinot_angles_sc(s->chi, sc);
     for (rows = 0; rows < max_rows; ++rows) {
         amv_borinot_measurement m;
         amv_borinot_command c;
-        double x[AMV_BORINOT_ROTOR_NQ], v[AMV_BORINOT_ROTOR_NQ], cr[AMV_BORINOT_NR + AMV_BORINOT_NJ], fc[AMV_BORINOT_NR], w[6];
+        amv_borinot_period_env pe;
+        double x[AMV_BORINOT_ROTOR_NQ], v[AMV_BORINOT_ROTOR_NQ], cr[AMV_BORINOT_NR + AMV_BORINOT_NJ], fc[AMV_BORINOT_NR], w[6], fo[AMV_BORINOT_NR];
+        const double* eff = 0;
         unsigned long mask = 0;
         const long k = s->k;
         double sum = 0.0;
@@ -692,13 +769,21 @@ int amv_borinot_rotor_rollout(const amv_borinot_params* p, const amv_borinot_rol
         int i, why;
         if (k >= cfg->n_periods) return AMV_BORINOT_STOP_DONE;
         if (k >= log->capacity) return AMV_BORINOT_STOP_BAD_ARGUMENT;
-        for (i = 0; i < AMV_BORINOT_NQ; ++i) {
-            m.chi[i] = s->chi[i];
-            m.dchi[i] = s->dchi[i];
+        if (!e) {
+            for (i = 0; i < AMV_BORINOT_NQ; ++i) {
+                m.chi[i] = s->chi[i];
+                m.dchi[i] = s->dchi[i];
+            }
+            why = amv_borinot_ctrl_step_sc(p, &s->ctrl, &m, sc, t, &c);
+        } else {
+            double sc_m[AMV_BORINOT_NSC];
+            amv_borinot_measure(e, k, s, &m);
+            amv_borinot_angles_sc(m.chi, sc_m);
+            why = amv_borinot_ctrl_step_sc(p, &s->ctrl, &m, sc_m, t, &c);
+            if (e->rotor_effectiveness) eff = e->rotor_effectiveness + AMV_BORINOT_NR * k;
         }
-        why = amv_borinot_ctrl_step_sc(p, &s->ctrl, &m, sc, t, &c);
         if (why < 0) return AMV_BORINOT_STOP_NUMERICAL_ERROR;
-        amv_borinot_rotor_allocate(c.commands, fc, &mask);
+        amv_borinot_rotor_allocate(c.commands, fc, &mask); /* the allocation does not know of a rotor fault */
         if (!rs->started) { /* the motors start at their first commanded thrust */
             for (i = 0; i < AMV_BORINOT_NR; ++i) rs->f[i] = fc[i];
             rs->started = 1;
@@ -707,9 +792,10 @@ int amv_borinot_rotor_rollout(const amv_borinot_params* p, const amv_borinot_rol
             if (amv_borinot_rotor_inv_tau[i] == 0.0) rs->f[i] = fc[i]; /* no lag: the thrust is its command */
         }
         amv_borinot_write_row(p, log, k, (double)k * Tc, s, sc, &c, &m);
-        amv_borinot_rotor_wrench(rs->f, w);
+        for (i = 0; i < AMV_BORINOT_NR; ++i) fo[i] = eff ? eff[i] * rs->f[i] : rs->f[i]; /* the thrust produced */
+        amv_borinot_rotor_wrench(fo, w);
         for (i = 0; i < AMV_BORINOT_NR; ++i) {
-            if (rlog->rotor_thrust) rlog->rotor_thrust[AMV_BORINOT_NR * k + i] = rs->f[i];
+            if (rlog->rotor_thrust) rlog->rotor_thrust[AMV_BORINOT_NR * k + i] = fo[i];
             if (rlog->rotor_thrust_cmd) rlog->rotor_thrust_cmd[AMV_BORINOT_NR * k + i] = fc[i];
         }
         if (rlog->rotor_saturation) rlog->rotor_saturation[k] = mask;
@@ -722,7 +808,14 @@ int amv_borinot_rotor_rollout(const amv_borinot_params* p, const amv_borinot_rol
         for (i = 0; i < AMV_BORINOT_NU; ++i) sum += c.commands[i];
         if (!isfinite(sum)) return AMV_BORINOT_STOP_NONFINITE_COMMAND;
         for (i = 0; i < AMV_BORINOT_NR; ++i) cr[i] = fc[i];
-        for (i = 0; i < AMV_BORINOT_NJ; ++i) cr[AMV_BORINOT_NR + i] = c.commands[4 + i];
+        if (!e) {
+            for (i = 0; i < AMV_BORINOT_NJ; ++i) cr[AMV_BORINOT_NR + i] = c.commands[4 + i];
+        } else { /* the joints' torque limits, the period's environment, a lock's engaging impulse */
+            double c_plant[AMV_BORINOT_NU];
+            if (amv_borinot_period_plant(p, e, k, s, sc, c.commands, c_plant, &pe)) return AMV_BORINOT_STOP_NUMERICAL_ERROR;
+            pe.eff = eff;
+            for (i = 0; i < AMV_BORINOT_NJ; ++i) cr[AMV_BORINOT_NR + i] = c_plant[4 + i];
+        }
         for (j = 0; j < cfg->control_every; ++j) {
             for (i = 0; i < AMV_BORINOT_NQ; ++i) {
                 x[i] = s->chi[i];
@@ -733,7 +826,7 @@ int amv_borinot_rotor_rollout(const amv_borinot_params* p, const amv_borinot_rol
                 v[AMV_BORINOT_NQ + i] = rs->f[i];
             }
             /* the first step starts at the measured state, whose sines and cosines are in sc */
-            if (amv_borinot_rotor_integrate(p, method, cr, h, j == 0 ? sc : 0, x, v)) return AMV_BORINOT_STOP_NUMERICAL_ERROR;
+            if (amv_borinot_rotor_integrate(p, e ? &pe : 0, method, cr, h, j == 0 ? sc : 0, x, v)) return AMV_BORINOT_STOP_NUMERICAL_ERROR;
             for (i = 0; i < AMV_BORINOT_NQ; ++i) {
                 s->chi[i] = x[i];
                 s->dchi[i] = v[i];
@@ -750,9 +843,31 @@ int amv_borinot_rotor_rollout(const amv_borinot_params* p, const amv_borinot_rol
     return (s->k >= cfg->n_periods) ? AMV_BORINOT_STOP_DONE : AMV_BORINOT_STOP_PAUSED;
 }
 
+int amv_borinot_rotor_rollout(const amv_borinot_params* p, const amv_borinot_rollout_config* cfg, const amv_borinot_target* t, amv_borinot_sim* s,
+                         amv_borinot_rotor_sim* rs, long max_rows, const amv_borinot_log* log, const amv_borinot_rotor_log* rlog)
+{
+    return amv_borinot_rotor_rollout_run(p, cfg, t, s, rs, max_rows, log, rlog, 0);
+}
+
+int amv_borinot_rotor_rollout_conditions(const amv_borinot_params* p, const amv_borinot_rollout_config* cfg, const amv_borinot_target* t,
+                                    amv_borinot_sim* s, amv_borinot_rotor_sim* rs, long max_rows, const amv_borinot_log* log,
+                                    const amv_borinot_rotor_log* rlog, const amv_borinot_conditions* e)
+{
+    return amv_borinot_rotor_rollout_run(p, cfg, t, s, rs, max_rows, log, rlog, e);
+}
+
 int amv_borinot_rotor_rollout_packed(const double* params, long n_params, const double* config, const double* target,
                                 double* sim, double* rotor_sim, long max_rows, void* const* log,
                                 void* const* rotor_log, long log_capacity)
+{
+    return amv_borinot_rotor_rollout_conditions_packed(params, n_params, config, target, sim, rotor_sim, max_rows, log,
+                                                  rotor_log, log_capacity, 0, 0);
+}
+
+int amv_borinot_rotor_rollout_conditions_packed(const double* params, long n_params, const double* config,
+                                           const double* target, double* sim, double* rotor_sim, long max_rows,
+                                           void* const* log, void* const* rotor_log, long log_capacity,
+                                           const double* scalars, const double* const* arrays)
 {
     amv_borinot_params p;
     amv_borinot_rollout_config cfg;
@@ -761,6 +876,7 @@ int amv_borinot_rotor_rollout_packed(const double* params, long n_params, const 
     amv_borinot_rotor_sim rs;
     amv_borinot_log lg;
     amv_borinot_rotor_log rl;
+    amv_borinot_conditions e;
     int rc, i;
     if (!params || !config || !target || !sim || !rotor_sim || !log || !rotor_log) return AMV_BORINOT_STOP_BAD_ARGUMENT;
     if (amv_borinot_params_unpack(&p, params, n_params)) return AMV_BORINOT_STOP_BAD_ARGUMENT;
@@ -788,7 +904,12 @@ int amv_borinot_rotor_rollout_packed(const double* params, long n_params, const 
     rl.rotor_thrust_cmd = (double*)rotor_log[1];
     rl.rotor_saturation = (unsigned long*)rotor_log[2];
     rl.achieved_wrench = (double*)rotor_log[3];
-    rc = amv_borinot_rotor_rollout(&p, &cfg, &t, &s, &rs, max_rows, &lg, &rl);
+    if (scalars && arrays) {
+        if (amv_borinot_conditions_unpack(&e, scalars, arrays)) return AMV_BORINOT_STOP_BAD_ARGUMENT;
+        rc = amv_borinot_rotor_rollout_run(&p, &cfg, &t, &s, &rs, max_rows, &lg, &rl, &e);
+    } else {
+        rc = amv_borinot_rotor_rollout_run(&p, &cfg, &t, &s, &rs, max_rows, &lg, &rl, 0);
+    }
     amv_borinot_sim_pack(&s, sim);
     for (i = 0; i < AMV_BORINOT_NR; ++i) rotor_sim[i] = rs.f[i];
     rotor_sim[AMV_BORINOT_NR] = rs.started ? 1.0 : 0.0;

@@ -85,6 +85,8 @@ typedef struct {
     const double* drag;    /* 3, N/(m/s)^2, body axes */
     const double* wrench;  /* 6 or NULL: [force (N, world); moment (N m, world)] on the base at B's origin */
     const double* locked;  /* NJ or NULL: non-zero = joint locked in the period */
+    double rotor_drag;     /* N/(m/s): linear rotor drag at the hubs (rotor models), 0 = none */
+    const double* eff;     /* NR or NULL (rotor plant): the share of its thrust each rotor produces */
 } amv_pelican_2dof_period_env;
 
 /* R_b = Rz(psi) Ry(theta) Rx(phi) from sc = [s psi, c psi, s theta, c theta, s phi, c phi, ...], row-major. */
@@ -173,13 +175,13 @@ static int amv_pelican_2dof_lock_project(int nl, const int* idx, const double* S
  * period's world-frame force and moment rotated into B. */
 static void amv_pelican_2dof_external_wrench(const amv_pelican_2dof_period_env* e, const double* sc, const double* dchi, double* w)
 {
-    double R[9], vr[3];
+    double R[9], vr[3], vb[3];
     int i;
     amv_pelican_2dof_base_rotation(sc, R);
     for (i = 0; i < 3; ++i) vr[i] = dchi[i] - e->wind[i];
     for (i = 0; i < 3; ++i) {
-        const double vb = R[i] * vr[0] + R[3 + i] * vr[1] + R[6 + i] * vr[2]; /* (R^T v_rel)_i */
-        w[i] = -e->drag[i] * fabs(vb) * vb;
+        vb[i] = R[i] * vr[0] + R[3 + i] * vr[1] + R[6 + i] * vr[2]; /* (R^T v_rel)_i */
+        w[i] = -e->drag[i] * fabs(vb[i]) * vb[i];
         w[3 + i] = 0.0;
     }
     if (e->wrench) {
@@ -376,6 +378,8 @@ static int amv_pelican_2dof_period_plant(const amv_pelican_2dof_params* p, const
     pe->drag = e->drag;
     pe->wrench = e->wrench ? e->wrench + 6 * k : 0;
     pe->locked = e->joint_locked ? e->joint_locked + AMV_PELICAN_2DOF_NJ * k : 0;
+    pe->rotor_drag = e->rotor_drag;
+    pe->eff = 0;
     if (pe->locked) {
         int engage = 0;
         for (j = 0; j < AMV_PELICAN_2DOF_NJ; ++j) {
@@ -494,6 +498,29 @@ int amv_pelican_2dof_rollout_reference(const amv_pelican_2dof_params* p, const a
     return amv_pelican_2dof_rollout_run(p, cfg, 0, ref, ref_rows, s, max_rows, log, 0);
 }
 
+/* The conditions of the packed entry points (scalars and arrays: see rollout_conditions_packed); -1 if bad. */
+static int amv_pelican_2dof_conditions_unpack(amv_pelican_2dof_conditions* e, const double* scalars, const double* const* arrays)
+{
+    int i;
+    for (i = 0; i < 3; ++i) {
+        e->drag[i] = scalars[i];
+        e->zero[i] = 0.0;
+    }
+    for (i = 0; i < 2 * AMV_PELICAN_2DOF_NQ; ++i) e->quantum[i] = scalars[3 + i];
+    if (!(scalars[3 + 2 * AMV_PELICAN_2DOF_NQ] >= 0.0 && scalars[3 + 2 * AMV_PELICAN_2DOF_NQ] < 1e9)) return -1;
+    e->delay = (long)scalars[3 + 2 * AMV_PELICAN_2DOF_NQ];
+    e->rotor_drag = scalars[4 + 2 * AMV_PELICAN_2DOF_NQ];
+    if (!(e->rotor_drag >= 0.0)) return -1;
+    e->wind = arrays[0];
+    e->wrench = arrays[1];
+    e->noise = arrays[2];
+    e->history = (double*)arrays[3];
+    e->joint_torque_max = arrays[4];
+    e->joint_locked = arrays[5];
+    e->rotor_effectiveness = arrays[6];
+    return 0;
+}
+
 /* The unpacking of the packed entry points; ref = NULL: the set point of target; scalars and
  * arrays = NULL: no conditions. */
 static int amv_pelican_2dof_rollout_packed_run(const double* params, long n_params, const double* config, const double* target,
@@ -529,19 +556,7 @@ static int amv_pelican_2dof_rollout_packed_run(const double* params, long n_para
     lg.dchi_measured = (double*)log[AMV_PELICAN_2DOF_LOG_DCHI_MEASURED];
     lg.capacity = log_capacity;
     if (scalars && arrays) {
-        for (i = 0; i < 3; ++i) {
-            e.drag[i] = scalars[i];
-            e.zero[i] = 0.0;
-        }
-        for (i = 0; i < 2 * AMV_PELICAN_2DOF_NQ; ++i) e.quantum[i] = scalars[3 + i];
-        if (!(scalars[3 + 2 * AMV_PELICAN_2DOF_NQ] >= 0.0 && scalars[3 + 2 * AMV_PELICAN_2DOF_NQ] < 1e9)) return AMV_PELICAN_2DOF_STOP_BAD_ARGUMENT;
-        e.delay = (long)scalars[3 + 2 * AMV_PELICAN_2DOF_NQ];
-        e.wind = arrays[0];
-        e.wrench = arrays[1];
-        e.noise = arrays[2];
-        e.history = (double*)arrays[3];
-        e.joint_torque_max = arrays[4];
-        e.joint_locked = arrays[5];
+        if (amv_pelican_2dof_conditions_unpack(&e, scalars, arrays)) return AMV_PELICAN_2DOF_STOP_BAD_ARGUMENT;
         rc = amv_pelican_2dof_rollout_run(&p, &cfg, ref ? 0 : &t, ref, ref_rows, &s, max_rows, &lg, &e);
     } else {
         rc = amv_pelican_2dof_rollout_run(&p, &cfg, ref ? 0 : &t, ref, ref_rows, &s, max_rows, &lg, 0);

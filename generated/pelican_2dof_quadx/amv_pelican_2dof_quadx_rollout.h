@@ -156,6 +156,8 @@ typedef struct {
     double* history;  /* (delay + 1) x 2 NQ, caller-owned ring of the true states (NULL allowed when delay = 0) */
     const double* joint_torque_max;  /* n_periods x NJ, N m or N: the torque a joint can apply in the period (inf = any) */
     const double* joint_locked;  /* n_periods x NJ: non-zero = the joint is locked in the period (its rate held at 0) */
+    double rotor_drag;  /* N/(m/s), rotor models: linear rotor drag (H-force) at every hub, 0 = none */
+    const double* rotor_effectiveness;  /* n_periods x NR, rotor plant: the share of its thrust each rotor produces (NULL = 1) */
 } amv_pelican_2dof_quadx_conditions;
 
 /* Start a run: chi = chi0, dchi = dchi0 (AMV_PELICAN_2DOF_QUADX_NQ each), controller reset at chi0, k = 0. */
@@ -174,9 +176,10 @@ int amv_pelican_2dof_quadx_rollout(const amv_pelican_2dof_quadx_params* p, const
 int amv_pelican_2dof_quadx_rollout_conditions(const amv_pelican_2dof_quadx_params* p, const amv_pelican_2dof_quadx_rollout_config* cfg, const amv_pelican_2dof_quadx_target* t,
                               amv_pelican_2dof_quadx_sim* s, long max_rows, const amv_pelican_2dof_quadx_log* log, const amv_pelican_2dof_quadx_conditions* e);
 
-/* amv_pelican_2dof_quadx_rollout_conditions on flat arrays: scalars = [drag (3), quantum (2 NQ), delay] (3 + 2 NQ + 1),
- * arrays = [wind, wrench, noise, history, joint_torque_max, joint_locked] (6 pointers, each may be
- * NULL); scalars or arrays NULL = amv_pelican_2dof_quadx_rollout_packed. */
+/* amv_pelican_2dof_quadx_rollout_conditions on flat arrays: scalars = [drag (3), quantum (2 NQ), delay, rotor_drag]
+ * (3 + 2 NQ + 2), arrays = [wind, wrench, noise, history, joint_torque_max, joint_locked,
+ * rotor_effectiveness] (7 pointers, each may be NULL; the last is read by the rotor plant only);
+ * scalars or arrays NULL = amv_pelican_2dof_quadx_rollout_packed. */
 int amv_pelican_2dof_quadx_rollout_conditions_packed(const double* params, long n_params, const double* config, const double* target,
                                      double* sim, long max_rows, void* const* log, long log_capacity,
                                      const double* scalars, const double* const* arrays);
@@ -232,6 +235,20 @@ typedef struct {
 
 int amv_pelican_2dof_quadx_rotor_rollout(const amv_pelican_2dof_quadx_params* p, const amv_pelican_2dof_quadx_rollout_config* cfg, const amv_pelican_2dof_quadx_target* t, amv_pelican_2dof_quadx_sim* s,
                          amv_pelican_2dof_quadx_rotor_sim* rs, long max_rows, const amv_pelican_2dof_quadx_log* log, const amv_pelican_2dof_quadx_rotor_log* rlog);
+
+/* amv_pelican_2dof_quadx_rotor_rollout under real conditions e (NULL = amv_pelican_2dof_quadx_rotor_rollout), as amv_pelican_2dof_quadx_rollout_conditions;
+ * e->rotor_effectiveness scales each rotor's achieved thrust into the thrust it produces (a rotor
+ * fault: the allocation is not told), which the rotor log's rotor_thrust and achieved_wrench show. */
+int amv_pelican_2dof_quadx_rotor_rollout_conditions(const amv_pelican_2dof_quadx_params* p, const amv_pelican_2dof_quadx_rollout_config* cfg, const amv_pelican_2dof_quadx_target* t,
+                                    amv_pelican_2dof_quadx_sim* s, amv_pelican_2dof_quadx_rotor_sim* rs, long max_rows, const amv_pelican_2dof_quadx_log* log,
+                                    const amv_pelican_2dof_quadx_rotor_log* rlog, const amv_pelican_2dof_quadx_conditions* e);
+
+/* amv_pelican_2dof_quadx_rotor_rollout_conditions on flat arrays: amv_pelican_2dof_quadx_rotor_rollout_packed plus scalars and arrays as in
+ * amv_pelican_2dof_quadx_rollout_conditions_packed (NULL = amv_pelican_2dof_quadx_rotor_rollout_packed). */
+int amv_pelican_2dof_quadx_rotor_rollout_conditions_packed(const double* params, long n_params, const double* config,
+                                           const double* target, double* sim, double* rotor_sim, long max_rows,
+                                           void* const* log, void* const* rotor_log, long log_capacity,
+                                           const double* scalars, const double* const* arrays);
 
 /* amv_pelican_2dof_quadx_rotor_rollout on flat arrays: as amv_pelican_2dof_quadx_rollout_packed, plus rotor_sim (AMV_PELICAN_2DOF_QUADX_NR + 1 doubles,
  * updated in place) and rotor_log (4 pointers in the order of the struct above). */

@@ -264,6 +264,11 @@ class CompiledLoop:
             self._rotor_rollout.restype = ctypes.c_int
             self._rotor_rollout.argtypes = [dp, lg, dp, dp, dp, dp, lg, ctypes.POINTER(vp), ctypes.POINTER(vp), lg]
             self._rotor_log_ptrs = (vp * len(self._rotor_fields))()
+            self._rotor_rollout_cond = getattr(lib, pre + "rotor_rollout_conditions_packed", None)
+            if self._rotor_rollout_cond is not None:
+                self._rotor_rollout_cond.restype = ctypes.c_int
+                self._rotor_rollout_cond.argtypes = [dp, lg, dp, dp, dp, dp, lg, ctypes.POINTER(vp),
+                                                     ctypes.POINTER(vp), lg, dp, ctypes.POINTER(vp)]
             self._rotor_batch = getattr(lib, pre + "rotor_rollout_batch")  # the batch runner's entry point
         self.stop_reasons = {code: name for name, code, _ in layouts.STOP_REASONS}
 
@@ -354,13 +359,26 @@ class CompiledLoop:
         return out
 
     def rotor_rollout(self, params: np.ndarray, config: np.ndarray, target: np.ndarray, sim: np.ndarray,
-                      rotor_sim: np.ndarray, log: dict, rotor_log: dict, max_rows: int) -> str:
-        """:meth:`rollout` with the rotor plant; ``rotor_sim`` (nr + 1: thrusts, started) is updated in place."""
+                      rotor_sim: np.ndarray, log: dict, rotor_log: dict, max_rows: int, *, conditions=None) -> str:
+        """:meth:`rollout` with the rotor plant; ``rotor_sim`` (nr + 1: thrusts, started) is updated in place.
+
+        ``conditions``: as :meth:`rollout`'s (``rotor_rollout_conditions_packed``), or None.
+        """
         for i, f in enumerate(layouts.LOG_FIELDS):
             self._log_ptrs[i] = log[f.name].ctypes.data
         for i, f in enumerate(self._rotor_fields):
             self._rotor_log_ptrs[i] = rotor_log[f.name].ctypes.data
         capacity = int(log["t"].shape[0])
+        if conditions is not None:
+            if self._rotor_rollout_cond is None:
+                raise RuntimeError(f"{self.model.directory}: the C rotor rollout predates real conditions; run make derive")
+            scalars, arrays, _ = conditions
+            scalars = np.ascontiguousarray(scalars, dtype=float)
+            ptrs = (ctypes.c_void_p * len(arrays))(*[None if a is None else a.ctypes.data for a in arrays])
+            rc = self._rotor_rollout_cond(params.ctypes.data, params.size, config.ctypes.data, target.ctypes.data,
+                                          sim.ctypes.data, rotor_sim.ctypes.data, int(max_rows), self._log_ptrs,
+                                          self._rotor_log_ptrs, capacity, scalars.ctypes.data, ptrs)
+            return self.stop_reasons.get(rc, f"unknown ({rc})")
         rc = self._rotor_rollout(params.ctypes.data, params.size, config.ctypes.data, target.ctypes.data,
                                  sim.ctypes.data, rotor_sim.ctypes.data, int(max_rows), self._log_ptrs,
                                  self._rotor_log_ptrs, capacity)

@@ -76,7 +76,7 @@ def run_compiled(model, cfg: SimConfig, scn, tgt: Target, chi0: np.ndarray, dchi
         Fly the rotor plant (``actuation="rotors"``, :attr:`CompiledLoop.has_rotor_plant` must hold).
     conditions : PreparedConditions, optional
         The run's wind, drag, sensing and fault arrays (:func:`amv_codegen.sim.conditions.prepare`);
-        None flies the ideal loop (``rollout_packed``).  Not with ``rotors``.
+        None flies the loop without them (``rollout_packed``, ``rotor_rollout_packed``).
     reference : tuple of numpy.ndarray, optional
         ``(x_ed, dx_ed)``, shape (N, 6) each: a trajectory sampled at the control instants; period
         ``k`` flies row ``k`` (the rollout_reference entry point) instead of ``tgt``.
@@ -106,14 +106,14 @@ def run_compiled(model, cfg: SimConfig, scn, tgt: Target, chi0: np.ndarray, dchi
     # the conditions' arrays (and the delay's ring buffer) live across the calls of a split run
     cond = conditions.c_arguments(loop.nq) if conditions is not None else None
     if rotors:
-        if reference is not None or events or cond is not None:
-            raise ValueError("the rotor rollout flies a set point without payload events or real conditions")
+        if reference is not None or events:
+            raise ValueError("the rotor rollout flies a set point without payload events")
         target = pack_target(tgt)
         rotor_sim = np.zeros(loop.rotor_count + 1)
         rotor_log = loop.new_rotor_log(N)
 
         def fly(rows):
-            return loop.rotor_rollout(params, config, target, sim, rotor_sim, log, rotor_log, rows)
+            return loop.rotor_rollout(params, config, target, sim, rotor_sim, log, rotor_log, rows, conditions=cond)
     elif reference is None:
         target = pack_target(tgt)
 

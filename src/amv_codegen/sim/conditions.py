@@ -7,7 +7,10 @@ read (the compiled rollout through ``rollout_conditions_packed``, the Python ref
 * ``wind`` (N, 3): the air's velocity at each period's start (world, m/s), held over the period;
 * ``wrench`` (N, 6): external force and moment on the base at B's origin (world; faults);
 * ``noise`` (N, 2 nq): added to the measured ``[chi, dchi]`` (numpy ``default_rng(sensing.seed)``);
-* ``joint_torque_max``, ``joint_locked`` (N, n): the joint faults.
+* ``joint_torque_max``, ``joint_locked`` (N, n): the joint faults;
+* ``rotor_effectiveness`` (N, nr): the share of its thrust each rotor produces (rotor faults; rotor actuation);
+* ``rotor_drag`` with ``rotor_position``, ``rotor_axis`` (nr, 3): the linear rotor drag (H-force) and the
+  rotor geometry it acts at.
 
 The Dryden gusts are the MIL-F-8785C spectra's shaping filters discretised exactly at the control
 period (docs/conditions.md): the samples have the continuous process's variance and
@@ -26,7 +29,7 @@ from amv_codegen.spec.conditions import SENSING_CHANNELS, Conditions, Wind, read
 from amv_codegen.spec.validate import ConfigError
 
 __all__ = ["PreparedConditions", "PlantConditions", "prepare", "wind_series", "dryden_scales", "dryden_gusts",
-           "base_rotation", "external_wrench"]
+           "base_rotation", "external_wrench", "body_rates", "rotor_drag_wrench"]
 
 FT = 0.3048
 
@@ -43,12 +46,17 @@ class PreparedConditions:
     delay: int
     joint_torque_max: np.ndarray | None
     joint_locked: np.ndarray | None
+    rotor_effectiveness: np.ndarray | None = None
+    rotor_drag: float = 0.0
+    rotor_position: np.ndarray | None = None
+    rotor_axis: np.ndarray | None = None
 
     def c_arguments(self, nq: int) -> tuple[np.ndarray, list, np.ndarray | None]:
         """``(scalars, arrays, history)`` of ``rollout_conditions_packed`` (history: the C's ring buffer)."""
-        scalars = np.concatenate((self.drag, self.quantum, [float(self.delay)]))
+        scalars = np.concatenate((self.drag, self.quantum, [float(self.delay), float(self.rotor_drag)]))
         history = np.zeros((self.delay + 1, 2 * nq)) if self.delay > 0 else None
-        arrays = [self.wind, self.wrench, self.noise, history, self.joint_torque_max, self.joint_locked]
+        arrays = [self.wind, self.wrench, self.noise, history, self.joint_torque_max, self.joint_locked,
+                  self.rotor_effectiveness]
         return scalars, [None if a is None else np.ascontiguousarray(a, dtype=float) for a in arrays], history
 
 
@@ -175,16 +183,21 @@ def wind_series(wind: Wind, t: np.ndarray, *, base_dir: str | None = None) -> np
 # --------------------------------------------------------------------------- prepare
 
 
-def _channel_std(sens, n: int) -> np.ndarray:
+def _channel_std(sens, n: int, control_period: float) -> np.ndarray:
+    """The noise's standard deviation per measured entry: the channel's, or its density / sqrt(Tc)."""
     sizes = {"position": 3, "attitude": 3, "joint": n, "velocity": 3, "angular_rate": 3, "joint_rate": n}
     parts = []
     for name, _, _ in SENSING_CHANNELS:
+        key = name
         v = np.asarray(getattr(sens, name), dtype=float)
+        if name in sens.density:
+            key = f"{name}_density"
+            v = np.asarray(sens.density[name], dtype=float)
         if v.ndim == 0:
             v = np.full(sizes[name], float(v))
         if v.shape != (sizes[name],):
-            raise ConfigError(None, f"sensing.{name}", v.tolist(), f"expected a number or {sizes[name]} values")
-        parts.append(v)
+            raise ConfigError(None, f"sensing.{key}", v.tolist(), f"expected a number or {sizes[name]} values")
+        parts.append(v / math.sqrt(control_period) if key != name else v)
     return np.concatenate(parts)
 
 
@@ -209,13 +222,17 @@ def _periods(t0: float, duration: float, Tc: float, N: int) -> tuple[int, int]:
 
 
 def prepare(cond: Conditions, *, n_periods: int, control_period: float, n_joints: int,
-            source=None) -> PreparedConditions | None:
+            source=None, rotors=(), rotor_actuation: bool = False) -> PreparedConditions | None:
     """The arrays of a run of ``n_periods`` periods of ``control_period`` s, or None for the ideal loop.
+
+    ``rotors``: the model's ``[[rotor]]`` specifications (the geometry of the rotor drag, the rotor
+    numbers of rotor faults); ``rotor_actuation``: the run flies them (rotor faults need it).
 
     Raises
     ------
     ConfigError
-        A fault names a joint the model lacks, a channel has the wrong number of values, a wind file is bad.
+        A fault names a joint or rotor the model lacks, a rotor fault without rotor actuation, rotor
+        drag without rotors, a channel has the wrong number of values, a wind file is bad.
     """
     if not cond.active:
         return None
@@ -223,7 +240,7 @@ def prepare(cond: Conditions, *, n_periods: int, control_period: float, n_joints
     nq = 6 + n
     t = np.arange(N) * Tc
     try:
-        std = _channel_std(cond.sensing, n)
+        std = _channel_std(cond.sensing, n, Tc)
         quantum = _quantum(cond.sensing, n)
     except ConfigError as exc:
         raise ConfigError(source, exc.field, exc.value, exc.problem) from None
@@ -231,10 +248,24 @@ def prepare(cond: Conditions, *, n_periods: int, control_period: float, n_joints
     noise = None
     if np.any(std > 0):
         noise = np.random.default_rng(cond.sensing.seed).standard_normal((N, 2 * nq)) * std
-    wrench = torque_max = locked = None
+    wrench = torque_max = locked = effectiveness = None
+    rotors = tuple(rotors or ())
+    nr = len(rotors)
+    if cond.drag.rotor > 0.0 and not nr:
+        raise ConfigError(source, "drag.rotor", cond.drag.rotor, "the model has no [[rotor]] tables (rotor drag acts at the rotors)")
     for i, f in enumerate(cond.faults):
         if f.kind in ("joint_lock", "joint_torque_limit") and f.joint > n:
             raise ConfigError(source, f"fault[{i}].joint", f.joint, f"the model has {n} arm joints (1..{n})")
+        if f.kind == "rotor":
+            if not rotor_actuation:
+                raise ConfigError(source, f"fault[{i}].kind", f.kind,
+                                  "a rotor fault needs rotor actuation (a model with [[rotor]] tables, actuation 'rotors')")
+            if f.rotor > nr:
+                raise ConfigError(source, f"fault[{i}].rotor", f.rotor, f"the model has {nr} rotors (1..{nr})")
+            k0, k1 = _periods(f.t, f.duration, Tc, N)
+            effectiveness = np.ones((N, nr)) if effectiveness is None else effectiveness
+            effectiveness[k0:k1, f.rotor - 1] = np.minimum(effectiveness[k0:k1, f.rotor - 1], f.effectiveness)
+            continue
         if f.kind == "force":
             k0, k1 = _periods(f.t, f.duration, Tc, N)
             wrench = np.zeros((N, 6)) if wrench is None else wrench
@@ -252,9 +283,15 @@ def prepare(cond: Conditions, *, n_periods: int, control_period: float, n_joints
             k0, k1 = _periods(f.t, f.duration, Tc, N)
             torque_max = np.full((N, n), np.inf) if torque_max is None else torque_max
             torque_max[k0:k1, f.joint - 1] = np.minimum(torque_max[k0:k1, f.joint - 1], f.limit)
+    pos = axis = None
+    if nr:
+        pos = np.array([r.position for r in rotors], dtype=float)
+        axis = np.array([r.axis for r in rotors], dtype=float)
+        axis = axis / np.linalg.norm(axis, axis=1, keepdims=True)
     return PreparedConditions(wind=wind, drag=np.asarray(cond.drag.coefficients, dtype=float), wrench=wrench,
                               noise=noise, quantum=quantum, delay=int(cond.sensing.delay),
-                              joint_torque_max=torque_max, joint_locked=locked)
+                              joint_torque_max=torque_max, joint_locked=locked, rotor_effectiveness=effectiveness,
+                              rotor_drag=float(cond.drag.rotor), rotor_position=pos, rotor_axis=axis)
 
 
 # --------------------------------------------------------------------------- the Python loop's plant
@@ -270,12 +307,38 @@ def base_rotation(chi) -> np.ndarray:
                      [-sp, cp * sr, cp * cr]])
 
 
-def external_wrench(chi, dchi, wind, drag, wrench) -> np.ndarray:
-    """Body-frame wrench on the base at B's origin: drag of the air-relative velocity plus ``wrench`` (world) in B, (6,)."""
+def body_rates(chi, dchi) -> np.ndarray:
+    """``omega_B = W(eta) deta`` (rad/s, body axes) from the Euler-angle rates ``[dpsi, dtheta, dphi]``."""
+    sth, cth = math.sin(chi[4]), math.cos(chi[4])
+    sph, cph = math.sin(chi[5]), math.cos(chi[5])
+    dpsi, dth, dph = dchi[3], dchi[4], dchi[5]
+    return np.array([dph - sth * dpsi, cph * dth + sph * cth * dpsi, cph * cth * dpsi - sph * dth])
+
+
+def rotor_drag_wrench(vb, omega, k_h, position, axis) -> np.ndarray:
+    """Body wrench (6,) about B's origin of the linear rotor drag ``F_i = -k_h (v_i - (v_i . a_i) a_i)``.
+
+    ``v_i = vb + omega x p_i``: the air-relative velocity of rotor i's hub (B axes); ``position``,
+    ``axis``: (nr, 3) hub positions (m, B) and unit axes.
+    """
+    v = vb + np.cross(omega, position)
+    vp = v - np.sum(v * axis, axis=1, keepdims=True) * axis
+    F = -k_h * vp
+    return np.concatenate((F.sum(axis=0), np.cross(position, F).sum(axis=0)))
+
+
+def external_wrench(chi, dchi, wind, drag, wrench, *, rotor_drag: float = 0.0, rotor_position=None,
+                    rotor_axis=None) -> np.ndarray:
+    """Body-frame wrench on the base at B's origin: drag of the air-relative velocity plus ``wrench`` (world) in B, (6,).
+
+    With ``rotor_drag > 0`` the rotors' linear drag (:func:`rotor_drag_wrench`) is added.
+    """
     R = base_rotation(chi)
     vb = R.T @ (np.asarray(dchi[:3]) - wind)
     w = np.zeros(6)
     w[:3] = -drag * np.abs(vb) * vb
+    if rotor_drag > 0.0:
+        w += rotor_drag_wrench(vb, body_rates(chi, dchi), rotor_drag, rotor_position, rotor_axis)
     if wrench is not None:
         w[:3] += R.T @ wrench[:3]
         w[3:] += R.T @ wrench[3:]
@@ -312,6 +375,18 @@ class PlantConditions:
         locked = p.joint_locked[k] if p.joint_locked is not None else None
         return wind, wrench, locked
 
+    def wrench(self, k: int, chi, dchi) -> np.ndarray:
+        """The body wrench of period k at this state (drag, rotor drag, the faults' force)."""
+        p = self.p
+        wind, wrench, _ = self._env(k)
+        return external_wrench(chi, dchi, wind, p.drag, wrench, rotor_drag=p.rotor_drag,
+                               rotor_position=p.rotor_position, rotor_axis=p.rotor_axis)
+
+    def effectiveness(self, k: int):
+        """The rotors' shares of their thrust in period k (nr,), or None (all whole)."""
+        e = self.p.rotor_effectiveness
+        return None if e is None else e[k]
+
     def _lock_columns(self, chi, dchi, c, w, a, locked):
         idx = [j for j in range(self.n) if locked[j] != 0.0]
         cols = []
@@ -329,10 +404,15 @@ class PlantConditions:
         x[rows] = 0.0
         return x
 
-    def accel(self, k: int, chi, dchi, c) -> np.ndarray:
-        """The plant's ``ddchi`` in period k under commands ``c`` (the C's ``stage_fd``)."""
-        wind, wrench, locked = self._env(k)
-        w = external_wrench(chi, dchi, wind, self.p.drag, wrench)
+    def accel(self, k: int, chi, dchi, c, extra=None) -> np.ndarray:
+        """The plant's ``ddchi`` in period k under commands ``c`` (the C's ``stage_fd``).
+
+        ``extra``: a body wrench (6,) added to the external one (the rotors' lateral force).
+        """
+        _, _, locked = self._env(k)
+        w = self.wrench(k, chi, dchi)
+        if extra is not None:
+            w = w + extra
         a = self.model.fd_external(chi, dchi, c, w)
         if locked is not None and np.any(locked != 0.0):
             idx, S = self._lock_columns(chi, dchi, c, w, a, locked)
@@ -352,8 +432,8 @@ class PlantConditions:
             row = p.joint_locked[k]
             prev = p.joint_locked[k - 1] if k > 0 else np.zeros(self.n)
             if np.any((row != 0.0) & ~(prev != 0.0)):
-                wind, wrench, locked = self._env(k)
-                w = external_wrench(chi, dchi, wind, p.drag, wrench)
+                locked = self._env(k)[2]
+                w = self.wrench(k, chi, dchi)
                 a = self.model.fd_external(chi, dchi, c, w)
                 idx, S = self._lock_columns(chi, dchi, c, w, a, locked)
                 dchi = self._project(idx, S, np.array(dchi, dtype=float))

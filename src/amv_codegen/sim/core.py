@@ -374,14 +374,12 @@ def run(
     if actuation == "rotors" and not nr:
         raise ConfigError("<arguments>", "actuation", actuation,
                           f"model {model.name!r} has no [[rotor]] tables: use 'ideal'")
-    prep = prepare(cfg.conditions, n_periods=scn.n_periods, control_period=scn.control_period, n_joints=n, source=src)
+    prep = prepare(cfg.conditions, n_periods=scn.n_periods, control_period=scn.control_period, n_joints=n, source=src,
+                   rotors=getattr(model.spec, "rotors", ()) if nr else (), rotor_actuation=actuation == "rotors")
     if prep is not None and (reference is not None or event_periods):
         raise ConfigError(src, "trajectory" if reference is not None else "event", "...",
                           "[wind], [drag], [sensing] and [[fault]] are not combined with a trajectory or payload "
                           "events yet: fly them separately")
-    if prep is not None and actuation == "rotors":
-        raise ConfigError("<arguments>", "actuation", actuation,
-                          "[wind], [drag], [sensing] and [[fault]] do not reach the rotor plant yet: use 'ideal'")
     if backend == "c":
         if compiled_loop.available(model):
             if actuation == "ideal":
@@ -393,7 +391,7 @@ def run(
                               "Python loop for this trajectory or these events", RuntimeWarning, stacklevel=2)
             elif loop.has_rotor_plant:
                 return compiled_loop.run_compiled(model, cfg, scn, tgt, chi, dchi, progress=progress, loop=loop,
-                                                  rotors=True)
+                                                  rotors=True, conditions=prep)
             else:
                 warnings.warn(f"{model.directory}: the C rollout has no rotor plant for these rotors (rotors other "
                               "than the generated ones, or derived before rotors existed): using the Python loop",
@@ -475,10 +473,12 @@ def run(
             if f_rot is None:
                 f_rot = alloc.thrust.copy()
             f_rot = np.where(lagged, f_rot, alloc.thrust)  # no lag: the thrust is its command
-            rlog["rotor_thrust"][k] = f_rot
+            eff = plant.effectiveness(k) if plant is not None else None  # rotor faults: the share each produces
+            f_out = f_rot if eff is None else eff * f_rot
+            rlog["rotor_thrust"][k] = f_out
             rlog["rotor_thrust_cmd"][k] = alloc.thrust
             rlog["rotor_saturation"][k] = alloc.saturated
-            rlog["achieved_wrench"][k] = rotors.wrench_matrix @ f_rot
+            rlog["achieved_wrench"][k] = rotors.wrench_matrix @ f_out
         if out.status:  # as the C rollout (stop input_refused): the row holds the safe command
             status, rows = "diverged", k + 1
             divergence = (f"t = {t_log[k]:.4f} s: the controller refused its input "
@@ -502,6 +502,23 @@ def run(
             chi, dchi = step_fn(accel, (chi, dchi), h=h, a0=out.ddchi if ctrl_knows_plant else None)
             for _ in range(every - 1):
                 chi, dchi = step_fn(accel, (chi, dchi), h=h)
+        elif plant is not None and rotors is not None:
+            # rotors under conditions: the rotor wrench W (eff f) enters as the commands [fz, mx, my, mz]
+            # plus a body force along x_B, y_B, beside the external wrench (the C's rotor_stage_fd)
+            c_plant, dchi = plant.plant_commands(k, chi, dchi, c)
+            fc, tj, nq, Wr = alloc.thrust, c_plant[4:], 6 + n, rotors.wrench_matrix
+
+            def accel(x, v, fc=fc, tj=tj, k=k, eff=eff):
+                f = v[nq:]
+                wr = Wr @ (f if eff is None else eff * f)
+                extra = np.array([wr[0], wr[1], 0.0, 0.0, 0.0, 0.0])
+                a = plant.accel(k, x[:nq], v[:nq], np.concatenate((wr[2:], tj)), extra)
+                return np.concatenate((a, (fc - f) * inv_tau))
+
+            for _ in range(every):
+                X, V = step_fn(accel, (np.concatenate((chi, np.zeros(nr))), np.concatenate((dchi, f_rot))), h=h)
+                chi, dchi = X[:nq], V[:nq]
+                f_rot = np.minimum(np.maximum(V[nq:], f_lo), f_hi)
         elif plant is not None:
             # the controller's ddchi is its model's (still air, the measured state), not the plant's
             c_plant, dchi = plant.plant_commands(k, chi, dchi, c)

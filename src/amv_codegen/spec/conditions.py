@@ -37,7 +37,7 @@ __all__ = [
 #: ``[wind] kind`` values
 WIND_KINDS = ("none", "constant", "sinusoid", "dryden", "file")
 #: ``[[fault]] kind`` values
-FAULT_KINDS = ("force", "impulse", "joint_lock", "joint_torque_limit")
+FAULT_KINDS = ("force", "impulse", "joint_lock", "joint_torque_limit", "rotor")
 #: ``[sensing]`` noise channels: (key, what it perturbs in [chi, dchi], unit)
 SENSING_CHANNELS = (
     ("position", "x, y, z", "m"),
@@ -185,12 +185,22 @@ class Drag:
     ----------
     coefficients : tuple of 3 float
         N/(m/s)^2, body axes x, y, z of B (>= 0).
+    rotor : float
+        N/(m/s), >= 0: linear rotor drag (the H-force) of every ``[[rotor]]``, ``F_i = -rotor v_i,perp``
+        with ``v_i,perp`` the air-relative velocity of the rotor's hub projected on its rotor plane, at
+        the hub (models with rotors only; 0 = none).
     """
 
     coefficients: tuple = _Z3
+    rotor: float = 0.0
 
     def __post_init__(self):
         object.__setattr__(self, "coefficients", _vec3(None, "drag.coefficients", self.coefficients, nonneg=True))
+        object.__setattr__(self, "rotor", check.number(None, "drag.rotor", self.rotor, nonneg=True))
+
+    @property
+    def active(self) -> bool:
+        return any(self.coefficients) or self.rotor > 0.0
 
 
 @dataclass(frozen=True)
@@ -205,6 +215,10 @@ class Sensing:
     position, attitude, joint, velocity, angular_rate, joint_rate : float or tuple
         Standard deviations of the channels of :data:`SENSING_CHANNELS` (a number for every axis,
         or one per axis / joint).
+    density : mapping
+        Channel -> continuous-time noise density (the channel's unit / sqrt(Hz)), given in a scenario
+        as ``<channel>_density`` keys: the standard deviation per control period is then
+        ``density / sqrt(T_control)``.  A channel takes a standard deviation or a density, not both.
     delay : int
         Control periods (>= 0).
     quantum : mapping
@@ -221,12 +235,21 @@ class Sensing:
     delay: int = 0
     quantum: Mapping = field(default_factory=dict)
     seed: int = 0
+    density: Mapping = field(default_factory=dict)
 
     def __post_init__(self):
         src = None
         for name, _, _ in SENSING_CHANNELS:
             object.__setattr__(self, name, check.number_or_vector(src, f"sensing.{name}", getattr(self, name),
                                                                   nonneg=True))
+        dens = check.table(src, "sensing.density", self.density)
+        check.keys(src, "sensing.density", dens, [c for c, _, _ in SENSING_CHANNELS])
+        dens = {k: check.number_or_vector(src, f"sensing.{k}_density", v, nonneg=True) for k, v in dens.items()}
+        for k, v in dens.items():
+            if np.any(np.asarray(getattr(self, k)) > 0):
+                raise ConfigError(src, f"sensing.{k}_density", v,
+                                  f"sensing.{k} already gives this channel's standard deviation: give one of the two")
+        object.__setattr__(self, "density", dens)
         d = self.delay
         if isinstance(d, float) and d.is_integer():
             d = int(d)
@@ -243,6 +266,7 @@ class Sensing:
     @property
     def active(self) -> bool:
         noisy = any(np.any(np.asarray(getattr(self, c)) > 0) for c, _, _ in SENSING_CHANNELS)
+        noisy = noisy or any(np.any(np.asarray(v) > 0) for v in self.density.values())
         return noisy or self.delay > 0 or any(np.any(np.asarray(v) > 0) for v in self.quantum.values())
 
 
@@ -257,7 +281,9 @@ class Fault:
         ``t`` for ``duration``; ``"impulse"``: ``impulse`` (N s) and ``angular_impulse`` (N m s)
         delivered over the one control period starting at ``t``; ``"joint_lock"``: ``joint`` stops
         at ``t`` and stays locked (for ``duration``); ``"joint_torque_limit"``: from ``t`` the joint
-        applies at most ``limit`` in magnitude.
+        applies at most ``limit`` in magnitude; ``"rotor"``: from ``t`` (for ``duration``) rotor
+        ``rotor`` gives ``effectiveness`` times its thrust (0: stopped; rotor actuation only; the
+        allocation is not told).
     t : float
         s; the event starts with the first control period starting at or after ``t``.
     duration : float
@@ -270,6 +296,10 @@ class Fault:
         1-based arm joint (``joint_lock``, ``joint_torque_limit``).
     limit : float
         N m (or N), ``joint_torque_limit``.
+    rotor : int
+        1-based rotor (the order of the ``[[rotor]]`` tables; column ``rotor - 1`` of the rotor logs), ``rotor``.
+    effectiveness : float
+        In [0, 1], ``rotor``: the share of its thrust the rotor still produces (0: stopped).
     """
 
     kind: str = "force"
@@ -281,6 +311,8 @@ class Fault:
     angular_impulse: tuple = _Z3
     joint: int = 1
     limit: float = 0.0
+    rotor: int = 1
+    effectiveness: float = 0.0
 
     def __post_init__(self):
         src = None
@@ -297,6 +329,12 @@ class Fault:
         if isinstance(self.joint, bool) or not isinstance(self.joint, int) or self.joint < 1:
             raise ConfigError(src, "fault.joint", self.joint, "expected an arm joint number >= 1")
         put("limit", check.number(src, "fault.limit", self.limit, nonneg=True))
+        if isinstance(self.rotor, bool) or not isinstance(self.rotor, int) or self.rotor < 1:
+            raise ConfigError(src, "fault.rotor", self.rotor, "expected a rotor number >= 1 (the order of the [[rotor]] tables)")
+        put("effectiveness", check.number(src, "fault.effectiveness", self.effectiveness, nonneg=True))
+        if self.effectiveness > 1.0:
+            raise ConfigError(src, "fault.effectiveness", self.effectiveness,
+                              "expected a share of the rotor's thrust in [0, 1] (0: stopped)")
 
 
 @dataclass(frozen=True)
@@ -322,18 +360,35 @@ class Conditions:
     @property
     def active(self) -> bool:
         """Anything off the ideal loop: the loops then take their conditions path."""
-        return (self.wind.kind != "none" or any(self.drag.coefficients) or self.sensing.active
+        return (self.wind.kind != "none" or self.drag.active or self.sensing.active
                 or bool(self.faults))
 
 
 _SECTION_KEYS = {"wind": Wind, "drag": Drag, "sensing": Sensing}
 
 
+_DENSITY_KEYS = {f"{c}_density": c for c, _, _ in SENSING_CHANNELS}
+
+
 def _section(cls, name, data, source, base):
     data = check.table(source, name, data)
-    check.keys(source, name, data, [f.name for f in fields(cls)])
+    if cls is not Sensing:
+        check.keys(source, name, data, [f.name for f in fields(cls)])
+        vals = dataclass_values(base)
+        vals.update(data)
+        return build(cls, vals, source)
+    # [sensing]: <channel>_density keys fill the density table; within one layer a channel takes a
+    # standard deviation or a density, and a density here replaces the base's standard deviation
+    check.keys(source, name, data, [f.name for f in fields(cls) if f.name != "density"] + list(_DENSITY_KEYS))
+    data = dict(data)
+    dens = {_DENSITY_KEYS[k]: data.pop(k) for k in list(data) if k in _DENSITY_KEYS}
     vals = dataclass_values(base)
+    vals["density"] = {k: v for k, v in dict(base.density).items() if k not in data}
+    for c in dens:
+        if c not in data:
+            vals[c] = 0.0
     vals.update(data)
+    vals["density"].update(dens)
     return build(cls, vals, source)
 
 
