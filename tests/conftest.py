@@ -43,3 +43,19 @@ def pytest_runtest_setup(item):
 def model():
     """The bundled benchmark model (generated/pelican_2dof), loaded once for the session."""
     return load_model()
+
+
+@pytest.fixture(scope="session")
+def quadx():
+    """The quadrotor-X variant of the benchmark with its rotors (generated/pelican_2dof_quadx)."""
+    from amv_codegen.runtime.model import default_model_dir
+
+    return load_model(default_model_dir().parent / "pelican_2dof_quadx")
+
+
+@pytest.fixture(scope="session")
+def borinot():
+    """Borinot on its hexarotor (generated/borinot), loaded once for the session."""
+    from amv_codegen.runtime.model import default_model_dir
+
+    return load_model(default_model_dir().parent / "borinot")

@@ -327,15 +327,6 @@ def test_cli_flags_set_the_conditions_and_record_them(tmp_path, capsys):
     assert "wind.kind" in err and str(bad) in err and err.count("\n") == 1
 
 
-def test_conditions_are_refused_with_rotor_actuation():
-    """Rotor faults and the rotor plant under wind wait for the rotor plant's own conditions path."""
-    from amv_codegen.runtime.model import load_model
-
-    quadx = load_model(Path(__file__).resolve().parents[1] / "generated" / "pelican_2dof_quadx")
-    with pytest.raises(ConfigError, match="rotor plant"):
-        sim.run(model=quadx, duration=0.1, conditions={"drag": {"coefficients": 0.1}})
-
-
 def test_a_bad_wind_file_is_refused_naming_the_file_and_line(tmp_path, model):
     csv = tmp_path / "gust.csv"
     csv.write_text("t, wx, wy, wz\n0, 0, 0, 0\n0.5, 1, oops, 0\n")

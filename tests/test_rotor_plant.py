@@ -13,11 +13,6 @@ from amv_codegen.sim.core import run
 from amv_codegen.spec.config import ConfigError
 
 
-@pytest.fixture(scope="module")
-def quadx():
-    return load_model(default_model_dir().parent / "pelican_2dof_quadx")
-
-
 def _with_rotors(m, **change):
     """The same generated model with every rotor's fields changed (the plant is not generated code)."""
     spec = dataclasses.replace(m.spec, rotors=tuple(dataclasses.replace(r, **change) for r in m.spec.rotors))
