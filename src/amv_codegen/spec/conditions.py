@@ -23,6 +23,7 @@ __all__ = [
     "WIND_KINDS",
     "FAULT_KINDS",
     "SENSING_CHANNELS",
+    "SENSING_KEYS",
     "Wind",
     "Drag",
     "Sensing",
@@ -368,6 +369,8 @@ _SECTION_KEYS = {"wind": Wind, "drag": Drag, "sensing": Sensing}
 
 
 _DENSITY_KEYS = {f"{c}_density": c for c, _, _ in SENSING_CHANNELS}
+#: the keys a ``[sensing]`` table accepts (the density table is given as ``<channel>_density`` keys)
+SENSING_KEYS = tuple(f.name for f in fields(Sensing) if f.name != "density") + tuple(_DENSITY_KEYS)
 
 
 def _section(cls, name, data, source, base):
@@ -379,7 +382,7 @@ def _section(cls, name, data, source, base):
         return build(cls, vals, source)
     # [sensing]: <channel>_density keys fill the density table; within one layer a channel takes a
     # standard deviation or a density, and a density here replaces the base's standard deviation
-    check.keys(source, name, data, [f.name for f in fields(cls) if f.name != "density"] + list(_DENSITY_KEYS))
+    check.keys(source, name, data, SENSING_KEYS)
     data = dict(data)
     dens = {_DENSITY_KEYS[k]: data.pop(k) for k in list(data) if k in _DENSITY_KEYS}
     vals = dataclass_values(base)

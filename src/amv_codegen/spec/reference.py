@@ -81,10 +81,10 @@ SECTIONS: dict[str, tuple[str, tuple[Key, ...]]] = {
         Key("limits", "table", "", "thrust and tilt on", "", "command and reference limits"),
         Key("controller", "table", "", "defaults below", "", "choices the paper leaves open"),
         Key("wind", "table", "", "none (still air)", "", "the air's velocity (docs/conditions.md)"),
-        Key("drag", "table", "", "none", "", "quadratic parasitic drag of the base"),
+        Key("drag", "table", "", "none", "", "quadratic parasitic drag of the base, linear rotor drag"),
         Key("sensing", "table", "", "the true state", "", "what the controller measures: noise, delay, quantisation"),
         Key("fault", "array of tables", "", "none", "", "events: external force or impulse on the base, joint lock, "
-            "joint torque limit"),
+            "joint torque limit, rotor loss"),
         Key("trajectory", "table", "", "none (the scenario's set point)", "",
             "a time-varying end-effector reference (`spec/trajectory.py`)"),
         Key("event", "array of tables", "", "none", "one control period apart at least",
@@ -288,6 +288,9 @@ SECTIONS: dict[str, tuple[str, tuple[Key, ...]]] = {
              "wind) the base's velocity relative to the air in body axes (RotorPy's c_Dx, c_Dy, c_Dz).", (
         Key("coefficients", "number or 3 numbers", "N/(m/s)^2", _default(Drag, "coefficients"), ">= 0",
             "c_x, c_y, c_z along the body axes of B"),
+        Key("rotor", "number", "N/(m/s)", _default(Drag, "rotor"), ">= 0; models with [[rotor]]",
+            "linear rotor drag (H-force) of each rotor at its hub: F_i = -rotor (v_i - (v_i . a_i) a_i), v_i the "
+            "hub's air-relative velocity (v_B + omega_B x p_i), a_i its axis"),
     )),
     "sensing": ("What the controller measures: y_k = Q(x_(max(k - delay, 0)) + n_k) for x = [chi, dchi], n_k Gaussian "
                 "(numpy default_rng(seed), one draw per control period), Q(y) = q floor(y / q + 1/2). The standard "
@@ -295,6 +298,9 @@ SECTIONS: dict[str, tuple[str, tuple[Key, ...]]] = {
                 "one period of delay already destabilises the wrist joint's loop.", (
         *(Key(name, "number or numbers", unit, _default(Sensing, name), ">= 0",
               f"standard deviation of the noise on {what}") for name, what, unit in SENSING_CHANNELS),
+        *(Key(f"{name}_density", "number or numbers", f"{unit}/sqrt(Hz)", "off", f">= 0; not with `{name}`",
+              f"noise density on {name}: the standard deviation is {name}_density / sqrt(T_control)")
+          for name, what, unit in SENSING_CHANNELS),
         Key("delay", "integer", "control periods", _default(Sensing, "delay"), "[0, 1e6]",
             "the controller measures the state of `delay` periods earlier (the first state before that)"),
         Key("quantum", "table", "as the channel", "none", "keys: " + ", ".join(c for c, _, _ in SENSING_CHANNELS)
@@ -302,13 +308,14 @@ SECTIONS: dict[str, tuple[str, tuple[Key, ...]]] = {
         Key("seed", "integer", "", _default(Sensing, "seed"), ">= 0", "seed of the noise"),
     )),
     "fault": ("One `[[fault]]` per event; an event starts with the first control period starting at or after `t`. "
-              "Rotor faults wait for rotor actuation.", (
+              "Faults of the same joint or rotor that overlap: the smallest limit or effectiveness holds.", (
         Key("kind", "string", "", _default(Fault, "kind"), ", ".join(f'"{k}"' for k in FAULT_KINDS),
             "force: force and moment on the base at B's origin (world) from t for duration; impulse: delivered "
             "over the period starting at t; joint_lock: the joint stops at t (a plastic impulse) and stays; "
-            "joint_torque_limit: the joint applies at most limit"),
+            "joint_torque_limit: the joint applies at most limit; rotor: the rotor produces effectiveness times "
+            "its thrust (rotor actuation; the allocation is not told)"),
         Key("t", "number", "s", _default(Fault, "t"), ">= 0", "start"),
-        Key("duration", "number", "s", "the rest of the run", "> 0", "force, joint_lock, joint_torque_limit: how long"),
+        Key("duration", "number", "s", "the rest of the run", "> 0", "force, joint_lock, joint_torque_limit, rotor: how long"),
         Key("force", "3 numbers", "N", _default(Fault, "force"), "finite", "force: the force (world)"),
         Key("moment", "3 numbers", "N m", _default(Fault, "moment"), "finite", "force: the moment (world)"),
         Key("impulse", "3 numbers", "N s", _default(Fault, "impulse"), "finite", "impulse: linear impulse (world)"),
@@ -317,6 +324,10 @@ SECTIONS: dict[str, tuple[str, tuple[Key, ...]]] = {
         Key("joint", "integer", "", _default(Fault, "joint"), "1 .. n", "joint_lock, joint_torque_limit: the arm joint"),
         Key("limit", "number", "N m (N prismatic)", _default(Fault, "limit"), ">= 0",
             "joint_torque_limit: the bound on |tau|"),
+        Key("rotor", "integer", "", _default(Fault, "rotor"), "1 .. nr",
+            "rotor: the rotor, in the order of the [[rotor]] tables (column rotor - 1 of rotor_thrust)"),
+        Key("effectiveness", "number", "", _default(Fault, "effectiveness"), "[0, 1]",
+            "rotor: the share of its thrust it still produces (0: stopped)"),
     )),
 }
 
