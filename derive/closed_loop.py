@@ -336,6 +336,7 @@ def render_context(v: SymbolicVehicle, em: Emitter) -> dict:
         "trig_joints": [(k, i - 6) for k, i in enumerate(trig_index(v)) if i >= 6],
         "lu_sizes": sorted({3} | ({6} if 4 + n == 6 else set())),  # the 3x3 fallback, a square J_gamma
         "rotors": _rotor_ctx(v, em, M, p),
+        "link_points": _kernel_ctx(em, "link_points", M) if "link_points" in em.sx_functions else None,
     }
 
 

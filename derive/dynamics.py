@@ -57,6 +57,7 @@ __all__ = [
     "generate_inverse_dynamics",
     "generate_fd_derivatives",
     "generate_fd_commands",
+    "generate_link_points",
     "generate_command_response",
     "generate_fd_external",
     "body_solve",
@@ -558,6 +559,31 @@ def generate_fd_external(v: SymbolicVehicle, em: Emitter) -> None:
         "u_ext - B dchi - g), u_ext = [R_b f_b; T^T R_b m_b; 0] (both formed in body coordinates); the angles enter as sc.",
         inputs=[et.chi, et.sc, et.dchi, c, w, *et.model_inputs()],
         outputs=[("ddchi", ddchi, f"({v.nq},) generalized accelerations")],
+    )
+
+
+def generate_link_points(v: SymbolicVehicle, em: Emitter) -> None:
+    """Each arm link's centre of mass in B and its point Jacobian w.r.t. ``dq`` (for the link drag).
+
+    The base is rigid, so a link CoM's velocity in B axes is ``R_b^T dp_b + omega_B x c_i + Jc_i dq``
+    and a force ``F`` (B axes) there is the body wrench ``[F; c_i x F]`` at B's origin plus the
+    joint torques ``Jc_i^T F`` (virtual work).  Both depend on ``q`` only.  Models without arm
+    joints have no links: nothing is emitted.
+    """
+    n = v.n
+    if n == 0:
+        return
+    links = bodies(v)[1:1 + n]
+    et = em.trig_inputs()
+    C = [[links[i]["c"][k] for i in range(n)] for k in range(3)]
+    J = [[links[i]["Jc"][k][j] for j in range(n)] for i in range(n) for k in range(3)]
+    et.function(
+        "link_points",
+        "Arm link centres of mass c_i in B and their point Jacobians Jc_i = d(c_i)/dq in B axes (the link drag); "
+        "the angles enter as sc.",
+        inputs=[et.chi, et.sc, *et.model_inputs()],
+        outputs=[("c", C, f"(3, {n}) m, B: column i is link i + 1's centre of mass"),
+                 ("Jc", J, f"({3 * n}, {n}) m/rad or 1, B axes: rows 3 i .. 3 i + 2 are link i + 1's d(c_i)/dq")],
     )
 
 

@@ -45,6 +45,7 @@ GENERATORS = (
     dynamics.generate_fd_commands,
     dynamics.generate_command_response,
     dynamics.generate_fd_external,
+    dynamics.generate_link_points,
     closed_loop.generate_closed_loop,
 )
 

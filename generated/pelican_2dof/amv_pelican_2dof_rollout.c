@@ -87,6 +87,7 @@ typedef struct {
     const double* locked;  /* NJ or NULL: non-zero = joint locked in the period */
     double rotor_drag;     /* N/(m/s): linear rotor drag at the hubs (rotor models), 0 = none */
     const double* eff;     /* NR or NULL (rotor plant): the share of its thrust each rotor produces */
+    const double* link_drag; /* NJ or NULL: the links' quadratic drag coefficients, N/(m/s)^2 */
 } amv_pelican_2dof_period_env;
 
 /* R_b = Rz(psi) Ry(theta) Rx(phi) from sc = [s psi, c psi, s theta, c theta, s phi, c phi, ...], row-major. */
@@ -192,14 +193,78 @@ static void amv_pelican_2dof_external_wrench(const amv_pelican_2dof_period_env* 
     }
 }
 
+#include "amv_pelican_2dof_link_points.h"
+
+/* Adds the quadratic drag of the arm links to the body wrench w and the joint torques tau (NJ):
+ * F_i = -c_i |v_i| v_i at link i's centre of mass r_i (B), v_i = R_b^T (dp_b - wind) + omega_B x r_i
+ * + Jc_i dq in B axes (amv_pelican_2dof_link_points: r_i, Jc_i); w += [F_i; r_i x F_i], tau += Jc_i^T F_i. */
+static int amv_pelican_2dof_link_drag(const amv_pelican_2dof_params* p, const amv_pelican_2dof_period_env* e, const double* chi, const double* sc,
+                            const double* dchi, double* w, double* tau)
+{
+    const casadi_real* arg[3];
+    casadi_real* res[2];
+    casadi_int iw[1];
+    casadi_real wk[1];
+    double r[3 * AMV_PELICAN_2DOF_NJ], J[3 * AMV_PELICAN_2DOF_NJ * AMV_PELICAN_2DOF_NJ], R[9], vr[3], vb[3], om[3];
+    int i, j, l;
+    arg[0] = chi;
+    arg[1] = sc;
+    arg[2] = p->payload;
+    res[0] = r;
+    res[1] = J;
+    if (amv_pelican_2dof_link_points(arg, res, iw, wk, 0)) return -1;
+    amv_pelican_2dof_base_rotation(sc, R);
+    for (i = 0; i < 3; ++i) vr[i] = dchi[i] - e->wind[i];
+    for (i = 0; i < 3; ++i) vb[i] = R[i] * vr[0] + R[3 + i] * vr[1] + R[6 + i] * vr[2];
+    om[0] = dchi[5] - sc[2] * dchi[3];
+    om[1] = sc[5] * dchi[4] + sc[4] * sc[3] * dchi[3];
+    om[2] = sc[5] * sc[3] * dchi[3] - sc[4] * dchi[4];
+    for (l = 0; l < AMV_PELICAN_2DOF_NJ; ++l) {
+        const double cd = e->link_drag[l];
+        const double* q = r + 3 * l;
+        double v[3], F[3], sp;
+        if (!(cd > 0.0)) continue;
+        v[0] = vb[0] + om[1] * q[2] - om[2] * q[1];
+        v[1] = vb[1] + om[2] * q[0] - om[0] * q[2];
+        v[2] = vb[2] + om[0] * q[1] - om[1] * q[0];
+        for (i = 0; i < 3; ++i) {
+            for (j = 0; j < AMV_PELICAN_2DOF_NJ; ++j) v[i] += J[(3 * l + i) + 3 * AMV_PELICAN_2DOF_NJ * j] * dchi[6 + j];
+        }
+        sp = sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2]);
+        for (i = 0; i < 3; ++i) F[i] = -cd * sp * v[i];
+        w[0] += F[0];
+        w[1] += F[1];
+        w[2] += F[2];
+        w[3] += q[1] * F[2] - q[2] * F[1];
+        w[4] += q[2] * F[0] - q[0] * F[2];
+        w[5] += q[0] * F[1] - q[1] * F[0];
+        for (j = 0; j < AMV_PELICAN_2DOF_NJ; ++j) {
+            tau[j] += J[3 * l + 3 * AMV_PELICAN_2DOF_NJ * j] * F[0] + J[3 * l + 1 + 3 * AMV_PELICAN_2DOF_NJ * j] * F[1] +
+                      J[3 * l + 2 + 3 * AMV_PELICAN_2DOF_NJ * j] * F[2];
+        }
+    }
+    return 0;
+}
+#if amv_pelican_2dof_link_points_SZ_ARG > 3 || amv_pelican_2dof_link_points_SZ_RES > 2 || \
+    amv_pelican_2dof_link_points_SZ_IW > 1 || amv_pelican_2dof_link_points_SZ_W > 1
+#error "amv_pelican_2dof_link_points: needs more work than the link drag provides; run make derive"
+#endif
+
 /* The plant's accelerations at one integrator stage. */
 static int amv_pelican_2dof_stage_fd(const amv_pelican_2dof_params* p, const amv_pelican_2dof_period_env* e, const double* chi, const double* sc,
                            const double* dchi, const double* c, double* a)
 {
     double w[6], S[AMV_PELICAN_2DOF_NQ * AMV_PELICAN_2DOF_NJ_ALLOC];
+    double cl[AMV_PELICAN_2DOF_NU];
     int idx[AMV_PELICAN_2DOF_NJ_ALLOC], nl;
     if (!e) return amv_pelican_2dof_model_fd_commands(p, chi, sc, dchi, c, a);
     amv_pelican_2dof_external_wrench(e, sc, dchi, w);
+    if (e->link_drag) {
+        int i;
+        for (i = 0; i < AMV_PELICAN_2DOF_NU; ++i) cl[i] = c[i];
+        if (amv_pelican_2dof_link_drag(p, e, chi, sc, dchi, w, cl + 4)) return -1;
+        c = cl;
+    }
     if (amv_pelican_2dof_model_fd_external(p, chi, sc, dchi, c, w, a)) return -1;
     if (!e->locked) return 0;
     nl = amv_pelican_2dof_lock_columns(p, chi, sc, dchi, c, w, a, e->locked, idx, S);
@@ -380,6 +445,7 @@ static int amv_pelican_2dof_period_plant(const amv_pelican_2dof_params* p, const
     pe->locked = e->joint_locked ? e->joint_locked + AMV_PELICAN_2DOF_NJ * k : 0;
     pe->rotor_drag = e->rotor_drag;
     pe->eff = 0;
+    pe->link_drag = e->link_drag_on ? e->link_drag : 0;
     if (pe->locked) {
         int engage = 0;
         for (j = 0; j < AMV_PELICAN_2DOF_NJ; ++j) {
@@ -518,6 +584,12 @@ static int amv_pelican_2dof_conditions_unpack(amv_pelican_2dof_conditions* e, co
     e->joint_torque_max = arrays[4];
     e->joint_locked = arrays[5];
     e->rotor_effectiveness = arrays[6];
+    for (i = 0; i < AMV_PELICAN_2DOF_NJ_ALLOC; ++i) e->link_drag[i] = 0.0;
+    for (i = 0; i < AMV_PELICAN_2DOF_NJ; ++i) {
+        e->link_drag[i] = scalars[5 + 2 * AMV_PELICAN_2DOF_NQ + i];
+        if (!(e->link_drag[i] >= 0.0)) return -1;
+    }
+    e->link_drag_on = scalars[5 + 2 * AMV_PELICAN_2DOF_NQ + AMV_PELICAN_2DOF_NJ] != 0.0;
     return 0;
 }
 

@@ -158,6 +158,8 @@ typedef struct {
     const double* joint_locked;  /* n_periods x NJ: non-zero = the joint is locked in the period (its rate held at 0) */
     double rotor_drag;  /* N/(m/s), rotor models: linear rotor drag (H-force) at every hub, 0 = none */
     const double* rotor_effectiveness;  /* n_periods x NR, rotor plant: the share of its thrust each rotor produces (NULL = 1) */
+    double link_drag[AMV_PELICAN_2DOF_QUADX_NJ_ALLOC];  /* N/(m/s)^2: quadratic drag of each arm link at its centre of mass */
+    int link_drag_on;  /* 0: no link drag (link_drag unused) */
 } amv_pelican_2dof_quadx_conditions;
 
 /* Start a run: chi = chi0, dchi = dchi0 (AMV_PELICAN_2DOF_QUADX_NQ each), controller reset at chi0, k = 0. */
@@ -176,8 +178,8 @@ int amv_pelican_2dof_quadx_rollout(const amv_pelican_2dof_quadx_params* p, const
 int amv_pelican_2dof_quadx_rollout_conditions(const amv_pelican_2dof_quadx_params* p, const amv_pelican_2dof_quadx_rollout_config* cfg, const amv_pelican_2dof_quadx_target* t,
                               amv_pelican_2dof_quadx_sim* s, long max_rows, const amv_pelican_2dof_quadx_log* log, const amv_pelican_2dof_quadx_conditions* e);
 
-/* amv_pelican_2dof_quadx_rollout_conditions on flat arrays: scalars = [drag (3), quantum (2 NQ), delay, rotor_drag]
- * (3 + 2 NQ + 2), arrays = [wind, wrench, noise, history, joint_torque_max, joint_locked,
+/* amv_pelican_2dof_quadx_rollout_conditions on flat arrays: scalars = [drag (3), quantum (2 NQ), delay, rotor_drag,
+ * link_drag (NJ), link_drag_on] (3 + 2 NQ + 3 + NJ), arrays = [wind, wrench, noise, history, joint_torque_max, joint_locked,
  * rotor_effectiveness] (7 pointers, each may be NULL; the last is read by the rotor plant only);
  * scalars or arrays NULL = amv_pelican_2dof_quadx_rollout_packed. */
 int amv_pelican_2dof_quadx_rollout_conditions_packed(const double* params, long n_params, const double* config, const double* target,

@@ -10,7 +10,7 @@ A size is an int or a symbolic size of :func:`signature_sizes`: those of
 :func:`amv_codegen.contract.layouts.symbolic_sizes` (``nq``, ``nj``,
 ``ng``, ``nu``, ``ni``) plus ``nsc`` (``sc``: sine and cosine of psi,
 theta, phi and each revolute joint) and ``nc_rest`` (``1 + n``, the
-commands held in the kdd loop).  An output shape is a size (a column) or
+commands held in the kdd loop) and ``n3j`` (``3 n``).  An output shape is a size (a column) or
 ``(rows, cols)``.  MANIFEST writes a column ``[rows]`` and a matrix
 ``[rows, cols]``, a matrix with one column as a column (CasADi's dense
 ``n x 1``).
@@ -44,12 +44,15 @@ class Signature:
         Name and shape: a length (a column) or ``(rows, cols)``.
     model_inputs : bool
         Whether :data:`MODEL_INPUTS` follow ``inputs``.
+    needs_joints : bool
+        Generated only for a model with arm joints (a quantity of the links).
     """
 
     name: str
     inputs: tuple
     outputs: tuple
     model_inputs: bool
+    needs_joints: bool = False
 
 
 _CHI = ("chi", "nq")
@@ -81,6 +84,7 @@ SIGNATURES = (
     Signature("fd_commands", (_CHI, _SC, _DCHI, ("c", "nu")), (("ddchi", "nq"),), True),
     Signature("command_response", (_CHI, _SC, _DCHI, ("c_rest", "nc_rest")), (("R", ("nq", 3)), ("d", "nq")), True),
     Signature("fd_external", (_CHI, _SC, _DCHI, ("c", "nu"), ("w_ext", 6)), (("ddchi", "nq"),), True),
+    Signature("link_points", (_CHI, _SC), (("c", (3, "nj")), ("Jc", ("n3j", "nj"))), True, needs_joints=True),
 )
 
 
@@ -93,7 +97,7 @@ def signature_sizes(n_joints: int, n_revolute: int, parametric_inertia: bool) ->
     """Values of the symbolic sizes of :data:`SIGNATURES` for an arm of ``n_joints`` joints, ``n_revolute`` of them revolute."""
     n = int(n_joints)
     sizes = symbolic_sizes(n, inertial_count(n) if parametric_inertia else 0)
-    sizes.update(nsc=2 * (3 + int(n_revolute)), nc_rest=1 + n)
+    sizes.update(nsc=2 * (3 + int(n_revolute)), nc_rest=1 + n, n3j=3 * n)
     return sizes
 
 
@@ -125,6 +129,8 @@ def expected_signatures(n_joints: int, n_revolute: int, parametric_inertia: bool
     extra = MODEL_INPUTS if parametric_inertia else MODEL_INPUTS[:1]
     out = {}
     for s in SIGNATURES:
+        if s.needs_joints and not n_joints:
+            continue
         inputs = (*s.inputs, *extra) if s.model_inputs else s.inputs
         out[s.name] = {
             "inputs": [[nm, _dims(size, sizes)] for nm, size in inputs],

@@ -107,12 +107,14 @@ def control_output(o: dict, sat_names, ddchi=None, status: int = 0) -> ControlOu
 
 def loop_sources(model) -> list[Path]:
     """The C sources of the compiled loop: the kernels of :data:`amv_codegen.contract.layouts.KERNELS`, controller, rollout
-    (and ``forward_dynamics`` for rotors with a force along x_B or y_B)."""
+    (and ``forward_dynamics`` for rotors with a force along x_B or y_B, ``link_points`` for the link drag)."""
     d = Path(model.directory)
     pre = names.c_prefix(model.name)
     kernels = list(layouts.KERNELS)
     if int(getattr(model, "rotor_count", 0)) and np.abs(model.rotor_wrench_matrix()[:2]).max() > 0.0:
         kernels.append("forward_dynamics")  # the rotor plant of rotors pushing along x_B / y_B
+    if any(e["name"] == "link_points" for e in model.manifest.get("functions", ())):
+        kernels.append("link_points")  # the link drag of real conditions
     return [d / f"{pre}{k}.c" for k in kernels] + [d / f"{pre}controller.c", d / f"{pre}rollout.c"]
 
 

@@ -516,6 +516,20 @@ class Model:
         return self._f["fd_external"](chi, self.angles_sc(chi), _vec(dchi, self.nq, "dchi"),
                                       _vec(c, 4 + self.n_joints, "c"), _vec(w_ext, 6, "w_ext"), *self._p)[0]
 
+    def link_points(self, chi) -> tuple[np.ndarray, np.ndarray]:
+        """The arm links' centres of mass in B, shape (3, n) (m), and their point Jacobians w.r.t. ``dq``
+        in B axes, shape (3 n, n) (rows ``3 i .. 3 i + 2``: link ``i + 1``), from the ``link_points`` kernel.
+
+        Raises
+        ------
+        KeyError
+            The model has no arm joints, or was derived before the kernel existed.
+        """
+        chi = _vec(chi, self.nq, "chi")
+        c, J = self._f["link_points"](chi, self.angles_sc(chi), *self._p)
+        n = self.n_joints
+        return np.asarray(c).reshape(3, n), np.asarray(J).reshape(3 * n, n)
+
     def command_response(self, chi, dchi, c_rest) -> tuple[np.ndarray, np.ndarray]:
         """The forward dynamics as an affine map of ``c_a = [thrust, tau_x, tau_y]``: ``ddchi = R c_a + d``.
 

@@ -29,7 +29,7 @@ from amv_codegen.spec.conditions import SENSING_CHANNELS, Conditions, Wind, read
 from amv_codegen.spec.validate import ConfigError
 
 __all__ = ["PreparedConditions", "PlantConditions", "prepare", "wind_series", "dryden_scales", "dryden_gusts",
-           "base_rotation", "external_wrench", "body_rates", "rotor_drag_wrench"]
+           "base_rotation", "external_wrench", "body_rates", "rotor_drag_wrench", "link_drag_loads"]
 
 FT = 0.3048
 
@@ -50,10 +50,14 @@ class PreparedConditions:
     rotor_drag: float = 0.0
     rotor_position: np.ndarray | None = None
     rotor_axis: np.ndarray | None = None
+    link_drag: np.ndarray | None = None
 
     def c_arguments(self, nq: int) -> tuple[np.ndarray, list, np.ndarray | None]:
         """``(scalars, arrays, history)`` of ``rollout_conditions_packed`` (history: the C's ring buffer)."""
-        scalars = np.concatenate((self.drag, self.quantum, [float(self.delay), float(self.rotor_drag)]))
+        n = nq - 6
+        links = self.link_drag if self.link_drag is not None else np.zeros(n)
+        scalars = np.concatenate((self.drag, self.quantum, [float(self.delay), float(self.rotor_drag)], links,
+                                  [1.0 if self.link_drag is not None else 0.0]))
         history = np.zeros((self.delay + 1, 2 * nq)) if self.delay > 0 else None
         arrays = [self.wind, self.wrench, self.noise, history, self.joint_torque_max, self.joint_locked,
                   self.rotor_effectiveness]
@@ -283,6 +287,12 @@ def prepare(cond: Conditions, *, n_periods: int, control_period: float, n_joints
             k0, k1 = _periods(f.t, f.duration, Tc, N)
             torque_max = np.full((N, n), np.inf) if torque_max is None else torque_max
             torque_max[k0:k1, f.joint - 1] = np.minimum(torque_max[k0:k1, f.joint - 1], f.limit)
+    links = np.asarray(cond.drag.links, dtype=float)
+    if links.ndim == 0:
+        links = np.full(n, float(links))
+    if links.shape != (n,):
+        raise ConfigError(source, "drag.links", links.tolist(), f"expected a number or {n} values (one per arm link)")
+    link_drag = links if np.any(links > 0.0) else None
     pos = axis = None
     if nr:
         pos = np.array([r.position for r in rotors], dtype=float)
@@ -291,7 +301,8 @@ def prepare(cond: Conditions, *, n_periods: int, control_period: float, n_joints
     return PreparedConditions(wind=wind, drag=np.asarray(cond.drag.coefficients, dtype=float), wrench=wrench,
                               noise=noise, quantum=quantum, delay=int(cond.sensing.delay),
                               joint_torque_max=torque_max, joint_locked=locked, rotor_effectiveness=effectiveness,
-                              rotor_drag=float(cond.drag.rotor), rotor_position=pos, rotor_axis=axis)
+                              rotor_drag=float(cond.drag.rotor), rotor_position=pos, rotor_axis=axis,
+                              link_drag=link_drag)
 
 
 # --------------------------------------------------------------------------- the Python loop's plant
@@ -345,6 +356,34 @@ def external_wrench(chi, dchi, wind, drag, wrench, *, rotor_drag: float = 0.0, r
     return w
 
 
+def link_drag_loads(model, chi, dchi, wind, coefficients) -> tuple[np.ndarray, np.ndarray]:
+    """The quadratic drag of the arm links at their centres of mass: ``(body wrench (6,), joint torques (n,))``.
+
+    ``v_i = R_b^T (dp_b/dt - wind) + omega_B x c_i + Jc_i dq`` (B axes; ``c_i``, ``Jc_i`` from the
+    ``link_points`` kernel), ``F_i = -coefficients_i |v_i| v_i``; it enters as ``[F_i; c_i x F_i]`` on
+    the base at B's origin and ``Jc_i^T F_i`` on the joints (virtual work).
+    """
+    n = len(coefficients)
+    c, J = model.link_points(chi)
+    R = base_rotation(chi)
+    vb = R.T @ (np.asarray(dchi[:3]) - wind)
+    om = body_rates(chi, dchi)
+    dq = np.asarray(dchi[6:], dtype=float)
+    w = np.zeros(6)
+    tau = np.zeros(n)
+    for i in range(n):
+        if not coefficients[i] > 0.0:
+            continue
+        r = c[:, i]
+        Ji = J[3 * i:3 * i + 3]
+        v = vb + np.cross(om, r) + Ji @ dq
+        F = -coefficients[i] * math.sqrt(float(v @ v)) * v
+        w[:3] += F
+        w[3:] += np.cross(r, F)
+        tau += Ji.T @ F
+    return w, tau
+
+
 class PlantConditions:
     """The Python loop's side of a :class:`PreparedConditions`: measurement and plant of each period."""
 
@@ -382,6 +421,17 @@ class PlantConditions:
         return external_wrench(chi, dchi, wind, p.drag, wrench, rotor_drag=p.rotor_drag,
                                rotor_position=p.rotor_position, rotor_axis=p.rotor_axis)
 
+    def loads(self, k: int, chi, dchi, c) -> tuple[np.ndarray, np.ndarray]:
+        """``(w, c)``: the body wrench of period k and the commands with the link drag's joint torques added."""
+        w = self.wrench(k, chi, dchi)
+        if self.p.link_drag is None:
+            return w, c
+        wind = self._env(k)[0]
+        lw, tau = link_drag_loads(self.model, chi, dchi, wind, self.p.link_drag)
+        c = np.array(c, dtype=float)
+        c[4:] += tau
+        return w + lw, c
+
     def effectiveness(self, k: int):
         """The rotors' shares of their thrust in period k (nr,), or None (all whole)."""
         e = self.p.rotor_effectiveness
@@ -410,7 +460,7 @@ class PlantConditions:
         ``extra``: a body wrench (6,) added to the external one (the rotors' lateral force).
         """
         _, _, locked = self._env(k)
-        w = self.wrench(k, chi, dchi)
+        w, c = self.loads(k, chi, dchi, c)
         if extra is not None:
             w = w + extra
         a = self.model.fd_external(chi, dchi, c, w)

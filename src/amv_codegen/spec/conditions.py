@@ -190,18 +190,23 @@ class Drag:
         N/(m/s), >= 0: linear rotor drag (the H-force) of every ``[[rotor]]``, ``F_i = -rotor v_i,perp``
         with ``v_i,perp`` the air-relative velocity of the rotor's hub projected on its rotor plane, at
         the hub (models with rotors only; 0 = none).
+    links : float or tuple
+        N/(m/s)^2, >= 0: quadratic drag of each arm link at its centre of mass, ``F_i = -c_i |v_i| v_i``
+        with ``v_i`` the CoM's velocity relative to the air (a number for every link, or one per link).
     """
 
     coefficients: tuple = _Z3
     rotor: float = 0.0
+    links: float | tuple = 0.0
 
     def __post_init__(self):
         object.__setattr__(self, "coefficients", _vec3(None, "drag.coefficients", self.coefficients, nonneg=True))
         object.__setattr__(self, "rotor", check.number(None, "drag.rotor", self.rotor, nonneg=True))
+        object.__setattr__(self, "links", check.number_or_vector(None, "drag.links", self.links, nonneg=True))
 
     @property
     def active(self) -> bool:
-        return any(self.coefficients) or self.rotor > 0.0
+        return any(self.coefficients) or self.rotor > 0.0 or bool(np.any(np.asarray(self.links) > 0.0))
 
 
 @dataclass(frozen=True)
