@@ -210,3 +210,73 @@ def test_rotor_faults_and_rotor_drag_need_rotors(model, borinot):
         sim.run(model=borinot, duration=0.1, conditions={"fault": [{"kind": "rotor", "rotor": 7}]})
     with pytest.raises(ConfigError, match=r"drag\.rotor"):
         sim.run(model=model, duration=0.1, conditions={"drag": {"rotor": 0.1}})
+
+
+def _link_com_world(model, chi):
+    c, _ = model.link_points(chi)
+    return np.asarray(chi[:3])[:, None] + base_rotation(chi) @ c  # (3, n)
+
+
+def test_link_points_jacobians_are_the_derivatives_of_the_link_centres(borinot):
+    rng = np.random.default_rng(1)
+    n = borinot.n_joints
+    q = rng.uniform(-1.0, 1.0, n)
+    chi = np.concatenate(([0.1, -0.2, 1.0, 0.3, -0.1, 0.2], q))
+    c, J = borinot.link_points(chi)
+    assert c.shape == (3, n) and J.shape == (3 * n, n)
+    eps = 1e-6
+    for j in range(n):
+        d = np.zeros(6 + n)
+        d[6 + j] = eps
+        fd = (borinot.link_points(chi + d)[0] - borinot.link_points(chi - d)[0]) / (2 * eps)
+        for i in range(n):
+            np.testing.assert_allclose(J[3 * i:3 * i + 3, j], fd[:, i], atol=1e-8)
+
+
+def test_link_drag_is_the_generalized_force_of_the_drag_at_each_link_centre(model):
+    """Virtual work, independently: with P_i(chi) the world position of link i's CoM and Jw_i = dP_i/dchi
+    (finite differences), the drag F_i = -c_i |v_i| v_i, v_i = Jw_i dchi - wind, has the generalized force
+    sum Jw_i^T F_i; the loops' body wrench and joint torques must give the same accelerations."""
+    from amv_codegen.sim.conditions import link_drag_loads
+
+    rng = np.random.default_rng(7)
+    n = model.n_joints
+    chi = np.concatenate(([0.2, 0.1, 1.0, 0.4, 0.15, -0.2], rng.uniform(-1, 1, n)))
+    dchi = rng.normal(0.0, 1.0, 6 + n)
+    cmd = np.concatenate(([model.spec.total_mass * model.spec.gravity, 0.01, -0.02, 0.005], rng.normal(0, 0.1, n)))
+    wind = np.array([2.0, -1.0, 0.5])
+    coef = np.array([0.3, 0.7] + [0.2] * (n - 2))
+    eps = 1e-6
+    u = np.zeros(6 + n)
+    P = _link_com_world(model, chi)
+    Jw = np.zeros((n, 3, 6 + n))
+    for k in range(6 + n):
+        d = np.zeros(6 + n)
+        d[k] = eps
+        Jw[:, :, k] = ((_link_com_world(model, chi + d) - _link_com_world(model, chi - d)) / (2 * eps)).T
+    for i in range(n):
+        v = Jw[i] @ dchi - wind
+        u += Jw[i].T @ (-coef[i] * np.linalg.norm(v) * v)
+    expected = model.forward_dynamics(chi, dchi, model.input_matrix(chi) @ cmd + u)
+    w, tau = link_drag_loads(model, chi, dchi, wind, coef)
+    got = model.fd_external(chi, dchi, cmd + np.concatenate((np.zeros(4), tau)), w)
+    np.testing.assert_allclose(got, expected, atol=1e-7)
+    assert np.abs(u).max() > 0.1 and P.shape == (3, n)
+
+
+@pytest.mark.parametrize("name", ["model", "borinot"])
+def test_link_drag_flies_alike_in_c_and_python_and_changes_the_flight(name, model, borinot):
+    m = {"model": model, "borinot": borinot}[name]
+    cond = {"drag": {"links": 0.4}, "wind": {"kind": "sinusoid", "velocity": [2.0, 0.0, 0.0],
+                                             "amplitude": [1.0, 1.0, 0.0], "period": [0.7, 1.1, 1.0]}}
+    c = sim.run(model=m, duration=1.5, conditions=cond)
+    p = sim.run(model=m, duration=1.5, conditions=cond, backend="python")
+    assert c.status == p.status == "ok"
+    assert np.abs(c.chi - p.chi).max() < 1e-9 and np.abs(c.dchi - p.dchi).max() < 1e-9
+    base_only = sim.run(model=m, duration=1.5, conditions={**cond, "drag": {"links": 0.0}})
+    assert np.abs(base_only.chi[:, 6:] - c.chi[:, 6:]).max() > 1e-4  # the wind pushes the arm
+
+
+def test_link_drag_needs_one_coefficient_per_link(model):
+    with pytest.raises(ConfigError, match=r"drag\.links.*one per arm link"):
+        sim.run(model=model, duration=0.1, conditions={"drag": {"links": [0.1, 0.2, 0.3]}})
