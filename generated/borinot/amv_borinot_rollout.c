@@ -638,7 +638,7 @@ static int amv_borinot_rollout_packed_run(const double* params, long n_params, c
     amv_borinot_sim s;
     amv_borinot_log lg;
     amv_borinot_conditions e;
-    int rc, i;
+    int rc;
     if (!params || !config || (!target && !ref) || !sim || !log) return AMV_BORINOT_STOP_BAD_ARGUMENT;
     if (ref && ref_rows < 0) return AMV_BORINOT_STOP_BAD_ARGUMENT;
     if (amv_borinot_params_unpack(&p, params, n_params)) return AMV_BORINOT_STOP_BAD_ARGUMENT;

@@ -605,7 +605,7 @@ static int amv_pelican_2dof_rollout_packed_run(const double* params, long n_para
     amv_pelican_2dof_sim s;
     amv_pelican_2dof_log lg;
     amv_pelican_2dof_conditions e;
-    int rc, i;
+    int rc;
     if (!params || !config || (!target && !ref) || !sim || !log) return AMV_PELICAN_2DOF_STOP_BAD_ARGUMENT;
     if (ref && ref_rows < 0) return AMV_PELICAN_2DOF_STOP_BAD_ARGUMENT;
     if (amv_pelican_2dof_params_unpack(&p, params, n_params)) return AMV_PELICAN_2DOF_STOP_BAD_ARGUMENT;
