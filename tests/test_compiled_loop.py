@@ -317,9 +317,13 @@ def test_generated_c_builds_warning_free_and_runs(model, tmp_path):
         obj = tmp_path / f"{name}.o"
         subprocess.run([cc, *STRICT, "-O2", "-c", str(src), "-o", str(obj)], check=True, capture_output=True, text=True)
         objs.append(obj)
-    for k in layouts.KERNELS:  # CasADi's own code: its unused iw/w parameters are its business
-        obj = tmp_path / f"{k}.o"
-        subprocess.run([cc, *STRICT, "-Wno-unused-parameter", "-O2", "-c", str(d / f"amv_pelican_2dof_{k}.c"), "-o", str(obj)],
+    from amv_codegen.runtime.loop import loop_sources
+
+    kernels = [p for p in loop_sources(model) if p.stem not in ("amv_pelican_2dof_controller", "amv_pelican_2dof_rollout")]
+    assert {f"amv_pelican_2dof_{k}" for k in layouts.KERNELS} <= {p.stem for p in kernels}
+    for src in kernels:  # CasADi's own code: its unused iw/w parameters are its business
+        obj = tmp_path / f"{src.stem}.o"
+        subprocess.run([cc, *STRICT, "-Wno-unused-parameter", "-O2", "-c", str(src), "-o", str(obj)],
                        check=True, capture_output=True, text=True)
         objs.append(obj)
     main = tmp_path / "main.c"
@@ -377,7 +381,9 @@ def test_stage_angle_addition_is_within_a_few_ulp(model, tmp_path):
     src = tmp_path / "stage_sc.c"
     src.write_text(STAGE_SC_C)
     exe = tmp_path / "stage_sc"
-    srcs = [str(d / f"amv_pelican_2dof_{k}.c") for k in (*layouts.KERNELS, "controller")]
+    from amv_codegen.runtime.loop import loop_sources
+
+    srcs = [str(p) for p in loop_sources(model) if p.stem != "amv_pelican_2dof_rollout"]  # it includes rollout.c
     subprocess.run([cc, "-std=c99", "-O2", f"-I{d}", str(src), *srcs, "-lm", "-o", str(exe)], check=True,
                    capture_output=True, text=True)
     worst = float(subprocess.run([str(exe)], check=True, capture_output=True, text=True).stdout)

@@ -288,6 +288,8 @@ def prepare(cond: Conditions, *, n_periods: int, control_period: float, n_joints
             torque_max = np.full((N, n), np.inf) if torque_max is None else torque_max
             torque_max[k0:k1, f.joint - 1] = np.minimum(torque_max[k0:k1, f.joint - 1], f.limit)
     links = np.asarray(cond.drag.links, dtype=float)
+    if n == 0 and np.any(links > 0.0):
+        raise ConfigError(source, "drag.links", links.tolist(), "the model has no arm links")
     if links.ndim == 0:
         links = np.full(n, float(links))
     if links.shape != (n,):
