@@ -353,6 +353,8 @@ def _conditions_summary(cond) -> dict | None:
 
     out = asdict(cond)
     out.pop("base_dir", None)
+    for k, v in out["sensing"].pop("density", {}).items():  # as the [sensing] table writes them
+        out["sensing"][f"{k}_density"] = v
     return out
 
 
