@@ -159,6 +159,34 @@ def test_an_unknown_payload_on_the_rotor_plant_still_needs_the_python_loop(rotor
 # --------------------------------------------------------------------------- run_batch
 
 
+#: conditions of the rotor plant: wind, base and rotor drag, noise and a partial rotor fault
+ROTOR_CONDITIONS = {
+    "wind": {"kind": "dryden", "velocity": [2.0, 1.0, 0.0], "intensity": [0.8, 0.6, 0.4], "altitude": 10.0, "seed": 7},
+    "drag": {"coefficients": [0.1, 0.1, 0.2], "rotor": 0.01},
+    "sensing": {"position": 0.001, "velocity": 0.01, "seed": 8},
+    "fault": [{"kind": "rotor", "t": 0.8, "rotor": 1, "effectiveness": 0.8},
+              {"kind": "force", "t": 0.3, "duration": 0.2, "force": [0.5, 0.0, 0.0]}],
+}
+
+
+@pytest.mark.parametrize("kw", [dict(trajectory=CIRCLE), dict(trajectory=CIRCLE, events=EVENTS)],
+                         ids=["trajectory", "trajectory+events"])
+def test_the_c_rotor_rollout_flies_conditions_with_trajectories_and_events_as_the_python_loop(rotor_model, kw,
+                                                                                              recwarn):
+    c = sim.run(model=rotor_model, duration=2.0, conditions=ROTOR_CONDITIONS, **kw)
+    assert c.actuation == "rotors"
+    assert not [w for w in recwarn if "Python loop" in str(w.message)]  # no fallback
+    p = sim.run(model=rotor_model, duration=2.0, backend="python", conditions=ROTOR_CONDITIONS, **kw)
+    _agree(c, p, ROTOR_FIELDS + ("chi_measured", "dchi_measured"))
+    # the conditions act: the same task without them flies otherwise
+    clean = sim.run(model=rotor_model, duration=2.0, **kw)
+    assert np.abs(clean.chi - c.chi).max() > 1e-4
+    # the fault: rotor 1 (column 0) produces 0.8 of its (lagged, clipped) thrust from t = 0.8 s
+    k = int(np.searchsorted(c.t, 0.8))
+    ratio = c.rotor_thrust[k + 20:, 0].sum() / c.rotor_thrust_cmd[k + 20:, 0].sum()
+    assert abs(ratio - 0.8) < 0.05
+
+
 def _same_as_run(b, i, r, names):
     assert b.status[i] == r.status and b.rows[i] == r.t.size
     for name in names:
@@ -221,10 +249,18 @@ def test_run_batch_refuses_what_it_cannot_fly(model, tmp_path):
         sim.run_batch(targets=[None, [0.7, 0.5, 1.4]], trajectories=CIRCLE, model=model, duration=0.1)
     with pytest.raises(ValueError, match="different lengths"):
         sim.run_batch(targets=[[0.7, 0.5, 1.4]] * 2, conditions=[None] * 3, model=model, duration=0.1)
-    quadx = load_model(GENERATED / "pelican_2dof_quadx")
-    with pytest.raises(ConfigError, match="rotor plant"):
-        sim.run_batch(targets=[[0.7, 0.5, 1.4]], conditions={"drag": {"coefficients": 0.1}}, model=quadx,
-                      duration=0.1)
+
+
+def test_run_batch_flies_conditions_and_trajectories_on_the_rotor_plant_as_sim_run(rotor_model):
+    trajectories = [CIRCLE, None, CIRCLE]
+    conditions = [ROTOR_CONDITIONS, ROTOR_CONDITIONS, None]
+    logs = ("chi", "dchi", "thrust", "chi_measured", "ee_pos_err")
+    b = sim.run_batch(model=rotor_model, trajectories=trajectories, conditions=conditions, duration=1.0, threads=2,
+                      log=logs)
+    for i in range(3):
+        r = sim.run(model=rotor_model, duration=1.0, trajectory=trajectories[i], conditions=conditions[i])
+        _same_as_run(b, i, r, logs)
+        np.testing.assert_array_equal(b.rotor_thrust[i], r.rotor_thrust[-1])
 
 
 def test_run_batch_flies_trajectories_on_the_rotor_plant_as_sim_run(rotor_model):

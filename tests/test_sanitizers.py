@@ -143,7 +143,7 @@ def _general_driver(model) -> tuple[str, list, list]:
            f'#include "{names.c_prefix(model.name)}rollout.h"\n',
            "int amv_batch_rollout_general(void*, long, int, const double*, long, long, const double*, long, "
            "const double*, long, const double* const*, const long*, const double* const*, const double* const*, "
-           "double*, long, long, void* const*, long, long, int*);\n",
+           "long, double*, long, long, void* const*, long, long, int*);\n",
            _c_array("params", params), _c_array("config", config), _c_array("target", target),
            _c_array("sim0", sim0), _c_array("ref", ref.ravel()), _c_array("scalars", scalars)]
     names_c = []
@@ -157,13 +157,13 @@ def _general_driver(model) -> tuple[str, list, list]:
     src.append(f"""
 int main(void)
 {{
-    enum {{ N = 3, NSIM = {sim0.size}, NLOG = {n_log}, ROWS = {n_periods} }};
+    enum {{ N = 3, NSIM = {sim0.size}, NLOG = {n_log}, ROWS = {n_periods}, NARR = {len(arrays)} }};
     static const long cols[NLOG] = {{{", ".join(map(str, cols))}}};
     static const size_t elem[NLOG] = {{{", ".join(elem[f.ctype] for f in layouts.LOG_FIELDS)}}};
     const double* refs[N] = {{ ref, 0, ref }};
     const long ref_rows[N] = {{ ROWS, 0, ROWS }};
     const double* sc[N] = {{ 0, scalars, scalars }};
-    const double* arr[6 * N] = {{ 0, 0, 0, 0, 0, 0, {", ".join(names_c)}, {", ".join(names_c)} }};
+    const double* arr[NARR * N] = {{ {", ".join(["0"] * len(arrays))}, {", ".join(names_c)}, {", ".join(names_c)} }};
     double sim[N * NSIM];
     void* logs[N * NLOG];
     int status[N], i, j, rc;
@@ -173,7 +173,7 @@ int main(void)
     }}
     rc = amv_batch_rollout_general((void*){names.c_prefix(model.name)}rollout_general_packed, N, 2, params,
                                    (long)(sizeof params / sizeof *params), 0, config, 0, target, 0, refs, ref_rows,
-                                   sc, arr, sim, NSIM, ROWS, logs, NLOG, ROWS, status);
+                                   sc, arr, NARR, sim, NSIM, ROWS, logs, NLOG, ROWS, status);
     if (rc < 1) return 10;
     for (i = 0; i < N; ++i) {{
         if (status[i] != 0) return 20 + i;

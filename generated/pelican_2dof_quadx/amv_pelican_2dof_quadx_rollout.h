@@ -156,6 +156,10 @@ typedef struct {
     double* history;  /* (delay + 1) x 2 NQ, caller-owned ring of the true states (NULL allowed when delay = 0) */
     const double* joint_torque_max;  /* n_periods x NJ, N m or N: the torque a joint can apply in the period (inf = any) */
     const double* joint_locked;  /* n_periods x NJ: non-zero = the joint is locked in the period (its rate held at 0) */
+    double rotor_drag;  /* N/(m/s), rotor models: linear rotor drag (H-force) at every hub, 0 = none */
+    const double* rotor_effectiveness;  /* n_periods x NR, rotor plant: the share of its thrust each rotor produces (NULL = 1) */
+    double link_drag[AMV_PELICAN_2DOF_QUADX_NJ_ALLOC];  /* N/(m/s)^2: quadratic drag of each arm link at its centre of mass */
+    int link_drag_on;  /* 0: no link drag (link_drag unused) */
 } amv_pelican_2dof_quadx_conditions;
 
 /* Start a run: chi = chi0, dchi = dchi0 (AMV_PELICAN_2DOF_QUADX_NQ each), controller reset at chi0, k = 0. */
@@ -174,9 +178,10 @@ int amv_pelican_2dof_quadx_rollout(const amv_pelican_2dof_quadx_params* p, const
 int amv_pelican_2dof_quadx_rollout_conditions(const amv_pelican_2dof_quadx_params* p, const amv_pelican_2dof_quadx_rollout_config* cfg, const amv_pelican_2dof_quadx_target* t,
                               amv_pelican_2dof_quadx_sim* s, long max_rows, const amv_pelican_2dof_quadx_log* log, const amv_pelican_2dof_quadx_conditions* e);
 
-/* amv_pelican_2dof_quadx_rollout_conditions on flat arrays: scalars = [drag (3), quantum (2 NQ), delay] (3 + 2 NQ + 1),
- * arrays = [wind, wrench, noise, history, joint_torque_max, joint_locked] (6 pointers, each may be
- * NULL); scalars or arrays NULL = amv_pelican_2dof_quadx_rollout_packed. */
+/* amv_pelican_2dof_quadx_rollout_conditions on flat arrays: scalars = [drag (3), quantum (2 NQ), delay, rotor_drag,
+ * link_drag (NJ), link_drag_on] (3 + 2 NQ + 3 + NJ), arrays = [wind, wrench, noise, history, joint_torque_max, joint_locked,
+ * rotor_effectiveness] (7 pointers, each may be NULL; the last is read by the rotor plant only);
+ * scalars or arrays NULL = amv_pelican_2dof_quadx_rollout_packed. */
 int amv_pelican_2dof_quadx_rollout_conditions_packed(const double* params, long n_params, const double* config, const double* target,
                                      double* sim, long max_rows, void* const* log, long log_capacity,
                                      const double* scalars, const double* const* arrays);
@@ -259,6 +264,35 @@ int amv_pelican_2dof_quadx_rotor_rollout_reference(const amv_pelican_2dof_quadx_
                                    long ref_rows, amv_pelican_2dof_quadx_sim* s, amv_pelican_2dof_quadx_rotor_sim* rs, long max_rows,
                                    const amv_pelican_2dof_quadx_log* log, const amv_pelican_2dof_quadx_rotor_log* rlog);
 
+/* amv_pelican_2dof_quadx_rotor_rollout under real conditions e (NULL = amv_pelican_2dof_quadx_rotor_rollout), as amv_pelican_2dof_quadx_rollout_conditions;
+ * e->rotor_effectiveness scales each rotor's achieved thrust into the thrust it produces (a rotor
+ * fault: the allocation is not told), which the rotor log's rotor_thrust and achieved_wrench show. */
+int amv_pelican_2dof_quadx_rotor_rollout_conditions(const amv_pelican_2dof_quadx_params* p, const amv_pelican_2dof_quadx_rollout_config* cfg, const amv_pelican_2dof_quadx_target* t,
+                                    amv_pelican_2dof_quadx_sim* s, amv_pelican_2dof_quadx_rotor_sim* rs, long max_rows, const amv_pelican_2dof_quadx_log* log,
+                                    const amv_pelican_2dof_quadx_rotor_log* rlog, const amv_pelican_2dof_quadx_conditions* e);
+
+/* amv_pelican_2dof_quadx_rotor_rollout_reference under real conditions e (NULL = amv_pelican_2dof_quadx_rotor_rollout_reference). */
+int amv_pelican_2dof_quadx_rotor_rollout_reference_conditions(const amv_pelican_2dof_quadx_params* p, const amv_pelican_2dof_quadx_rollout_config* cfg,
+                                              const double* ref, long ref_rows, amv_pelican_2dof_quadx_sim* s, amv_pelican_2dof_quadx_rotor_sim* rs,
+                                              long max_rows, const amv_pelican_2dof_quadx_log* log, const amv_pelican_2dof_quadx_rotor_log* rlog,
+                                              const amv_pelican_2dof_quadx_conditions* e);
+
+/* amv_pelican_2dof_quadx_rotor_rollout_conditions on flat arrays: amv_pelican_2dof_quadx_rotor_rollout_packed plus scalars and arrays as in
+ * amv_pelican_2dof_quadx_rollout_conditions_packed (NULL = amv_pelican_2dof_quadx_rotor_rollout_packed). */
+int amv_pelican_2dof_quadx_rotor_rollout_conditions_packed(const double* params, long n_params, const double* config,
+                                           const double* target, double* sim, double* rotor_sim, long max_rows,
+                                           void* const* log, void* const* rotor_log, long log_capacity,
+                                           const double* scalars, const double* const* arrays);
+
+/* Every packed rotor entry point in one: amv_pelican_2dof_quadx_rotor_rollout_packed plus ref and ref_rows (ref = NULL:
+ * fly target; target = NULL: fly ref, as amv_pelican_2dof_quadx_rollout_reference) and scalars and arrays as in
+ * amv_pelican_2dof_quadx_rollout_conditions_packed (NULL: no conditions), as amv_pelican_2dof_quadx_rollout_general_packed. */
+int amv_pelican_2dof_quadx_rotor_rollout_general_packed(const double* params, long n_params, const double* config,
+                                        const double* target, const double* ref, long ref_rows, double* sim,
+                                        double* rotor_sim, long max_rows, void* const* log,
+                                        void* const* rotor_log, long log_capacity, const double* scalars,
+                                        const double* const* arrays);
+
 /* amv_pelican_2dof_quadx_rotor_rollout on flat arrays: as amv_pelican_2dof_quadx_rollout_packed, plus rotor_sim (AMV_PELICAN_2DOF_QUADX_NR + 1 doubles,
  * updated in place) and rotor_log (4 pointers in the order of the struct above). */
 int amv_pelican_2dof_quadx_rotor_rollout_packed(const double* params, long n_params, const double* config, const double* target,
@@ -277,8 +311,7 @@ int amv_pelican_2dof_quadx_rotor_rollout_reference_packed(const double* params, 
                                           void* const* log, void* const* rotor_log, long log_capacity);
 
 /* amv_pelican_2dof_quadx_rotor_rollout_batch with the signature of amv_pelican_2dof_quadx_rollout_general_packed (the batch runner's
- * trajectories): ref = NULL flies target; scalars and arrays must be NULL (real conditions do not
- * reach the rotor plant yet: STOP_BAD_ARGUMENT). */
+ * trajectories and conditions): ref = NULL flies target; scalars and arrays = NULL: no conditions. */
 int amv_pelican_2dof_quadx_rotor_rollout_general_batch(const double* params, long n_params, const double* config, const double* target,
                                        const double* ref, long ref_rows, double* sim, long max_rows, void* const* log,
                                        long log_capacity, const double* scalars, const double* const* arrays);

@@ -107,12 +107,14 @@ def control_output(o: dict, sat_names, ddchi=None, status: int = 0) -> ControlOu
 
 def loop_sources(model) -> list[Path]:
     """The C sources of the compiled loop: the kernels of :data:`amv_codegen.contract.layouts.KERNELS`, controller, rollout
-    (and ``forward_dynamics`` for rotors with a force along x_B or y_B)."""
+    (and ``forward_dynamics`` for rotors with a force along x_B or y_B, ``link_points`` for the link drag)."""
     d = Path(model.directory)
     pre = names.c_prefix(model.name)
     kernels = list(layouts.KERNELS)
     if int(getattr(model, "rotor_count", 0)) and np.abs(model.rotor_wrench_matrix()[:2]).max() > 0.0:
         kernels.append("forward_dynamics")  # the rotor plant of rotors pushing along x_B / y_B
+    if any(e["name"] == "link_points" for e in model.manifest.get("functions", ())):
+        kernels.append("link_points")  # the link drag of real conditions
     return [d / f"{pre}{k}.c" for k in kernels] + [d / f"{pre}controller.c", d / f"{pre}rollout.c"]
 
 
@@ -279,10 +281,12 @@ class CompiledLoop:
             self._rotor_log_ptrs = (vp * len(self._rotor_fields))()
             self._rotor_batch = getattr(lib, pre + "rotor_rollout_batch")  # the batch runner's entry points
             self._rotor_general = getattr(lib, pre + "rotor_rollout_general_batch")
-            self._rotor_rollout_ref = getattr(lib, pre + "rotor_rollout_reference_packed")
-            self._rotor_rollout_ref.restype = ctypes.c_int
-            self._rotor_rollout_ref.argtypes = [dp, lg, dp, dp, lg, dp, dp, lg, ctypes.POINTER(vp), ctypes.POINTER(vp),
-                                                lg]
+            # every other case (a reference, conditions, both) through the one general entry point
+            self._rotor_rollout_any = getattr(lib, pre + "rotor_rollout_general_packed", None)
+            if self._rotor_rollout_any is not None:
+                self._rotor_rollout_any.restype = ctypes.c_int
+                self._rotor_rollout_any.argtypes = [dp, lg, dp, dp, dp, lg, dp, dp, lg, ctypes.POINTER(vp),
+                                                    ctypes.POINTER(vp), lg, dp, ctypes.POINTER(vp)]
         self.stop_reasons = {code: name for name, code, _ in layouts.STOP_REASONS}
 
     # ------------------------------------------------------------------ controller
@@ -379,22 +383,37 @@ class CompiledLoop:
 
     def rotor_rollout(self, params: np.ndarray, config: np.ndarray, target: np.ndarray, sim: np.ndarray,
                       rotor_sim: np.ndarray, log: dict, rotor_log: dict, max_rows: int, *,
-                      reference: np.ndarray | None = None) -> str:
+                      reference: np.ndarray | None = None, conditions=None) -> str:
         """:meth:`rollout` with the rotor plant; ``rotor_sim`` (nr + 1: thrusts, started) is updated in place.
 
         ``reference`` (from :func:`pack_reference`): fly its row ``k`` at period ``k`` instead of
-        ``target`` (``rotor_rollout_reference_packed``; ``target`` is then unused and may be None).
+        ``target`` (``target`` is then unused and may be None).  ``conditions``: as :meth:`rollout`'s,
+        or None.  Either goes through ``rotor_rollout_general_packed``.
         """
         for i, f in enumerate(layouts.LOG_FIELDS):
             self._log_ptrs[i] = log[f.name].ctypes.data
         for i, f in enumerate(self._rotor_fields):
             self._rotor_log_ptrs[i] = rotor_log[f.name].ctypes.data
         capacity = int(log["t"].shape[0])
-        if reference is not None:
-            check_reference(reference)
-            rc = self._rotor_rollout_ref(params.ctypes.data, params.size, config.ctypes.data, reference.ctypes.data,
-                                         int(reference.shape[0]), sim.ctypes.data, rotor_sim.ctypes.data,
-                                         int(max_rows), self._log_ptrs, self._rotor_log_ptrs, capacity)
+        if reference is not None or conditions is not None:
+            if self._rotor_rollout_any is None:
+                raise RuntimeError(f"{self.model.directory}: the C rotor rollout predates trajectories and real "
+                                   "conditions; run make derive")
+            if reference is not None:
+                check_reference(reference)
+            if conditions is not None:
+                scalars, arrays, _ = conditions
+                scalars = np.ascontiguousarray(scalars, dtype=float)  # kept alive by this name through the call
+                ptrs = (ctypes.c_void_p * len(arrays))(*[None if a is None else a.ctypes.data for a in arrays])
+            else:
+                scalars, ptrs = None, None
+            rc = self._rotor_rollout_any(
+                params.ctypes.data, params.size, config.ctypes.data,
+                None if reference is not None else target.ctypes.data,
+                None if reference is None else reference.ctypes.data,
+                0 if reference is None else int(reference.shape[0]),
+                sim.ctypes.data, rotor_sim.ctypes.data, int(max_rows), self._log_ptrs, self._rotor_log_ptrs,
+                capacity, None if scalars is None else scalars.ctypes.data, ptrs)
             return self.stop_reasons.get(rc, f"unknown ({rc})")
         rc = self._rotor_rollout(params.ctypes.data, params.size, config.ctypes.data, target.ctypes.data,
                                  sim.ctypes.data, rotor_sim.ctypes.data, int(max_rows), self._log_ptrs,

@@ -37,7 +37,7 @@ from collections.abc import Mapping
 from amv_codegen.runtime.loop import load_loop, pack_reference, pack_target
 from amv_codegen.runtime.model import load_model
 from amv_codegen.sim import compiled_loop
-from amv_codegen.sim.conditions import prepare
+from amv_codegen.sim.conditions import C_ARRAYS, prepare
 from amv_codegen.spec.conditions import Conditions
 from amv_codegen.spec.config import ConfigError
 from amv_codegen.spec.trajectory import Trajectory
@@ -74,7 +74,7 @@ def batch_library() -> ctypes.CDLL:
     f.argtypes = [vp, lg, ctypes.c_int, vp, lg, lg, vp, lg, vp, lg, vp, lg, lg, vp, lg, lg, vp]
     g = lib.amv_batch_rollout_general
     g.restype = ctypes.c_int
-    g.argtypes = [vp, lg, ctypes.c_int, vp, lg, lg, vp, lg, vp, lg, vp, vp, vp, vp, vp, lg, lg, vp, lg, lg, vp]
+    g.argtypes = [vp, lg, ctypes.c_int, vp, lg, lg, vp, lg, vp, lg, vp, vp, vp, vp, lg, vp, lg, lg, vp, lg, lg, vp]
     _BATCH_LIB.append(lib)
     return lib
 
@@ -115,7 +115,8 @@ class BatchResult:
     actuation : str
         ``"ideal"`` or ``"rotors"``.
     rotor_thrust : ndarray, shape (N, nr), or None
-        Achieved rotor thrusts of the final state, N (rotor runs; no per-period rotor log in a batch).
+        Rotor thrusts produced at the last row, N, as ``sim.run``'s ``rotor_thrust[-1]`` (rotor
+        runs; no per-period rotor log in a batch).
     """
 
     status: list
@@ -277,7 +278,7 @@ def run_batch(
         Per-run real conditions (wind, drag, sensing, faults; docs/conditions.md), each what
         :func:`~amv_codegen.sim.run` takes as ``conditions`` (merged over that run's scenario's),
         or a single one for every run; e.g. ``[{"wind": {...}, "sensing": {"seed": s}} for s in
-        seeds]``.  Not with ``actuation="rotors"``.  Every run is bit for bit ``sim.run`` of the
+        seeds]``, on the ideal or the rotor plant.  Every run is bit for bit ``sim.run`` of the
         same settings.  A scenario's ``[[event]]`` payload events are refused (use ``sim.run``).
 
     Returns
@@ -409,11 +410,9 @@ def run_batch(
             if ckey not in prepared:
                 cond = _resolve_conditions(cfg, cond_in).conditions
                 prepared[ckey] = prepare(cond, n_periods=scn.n_periods, control_period=scn.control_period, n_joints=n,
-                                         source=src)
+                                         source=src, rotors=model.spec.rotors if rotors else (),
+                                         rotor_actuation=rotors)
             prep = prepared[ckey]
-            if prep is not None and rotors:
-                raise ConfigError("<arguments>", "actuation", actuation,
-                                  "[wind], [drag], [sensing] and [[fault]] do not reach the rotor plant yet: use 'ideal'")
             REFS.append(ref)
             CONDS.append(None if prep is None else prep.c_arguments(nq))  # its own delay ring
             P.append(params)
@@ -472,16 +471,17 @@ def run_batch(
         ref_rows = np.array([0 if r is None else r[0].shape[0] for r in REFS], dtype=np.int_)
         scalars = [None if c is None else np.ascontiguousarray(c[0], dtype=float) for c in CONDS]
         scalar_ptrs = (ctypes.c_void_p * N)(*[None if a is None else a.ctypes.data for a in scalars])
-        array_ptrs = (ctypes.c_void_p * (6 * N))()
+        n_arr = len(C_ARRAYS)
+        array_ptrs = (ctypes.c_void_p * (n_arr * N))()
         for i, c in enumerate(CONDS):
             for j, a in enumerate(() if c is None else c[1]):
-                array_ptrs[6 * i + j] = None if a is None else a.ctypes.data
+                array_ptrs[n_arr * i + j] = None if a is None else a.ctypes.data
     t0 = time.perf_counter()
     if general:
         used = lib.amv_batch_rollout_general(
             ctypes.cast(loop._rotor_general if rotors else loop._general, ctypes.c_void_p).value, N, int(threads),
             params.ctypes.data, params.shape[1], p_stride, config.ctypes.data, c_stride,
-            target.ctypes.data, t_stride, ref_ptrs, ref_rows.ctypes.data, scalar_ptrs, array_ptrs,
+            target.ctypes.data, t_stride, ref_ptrs, ref_rows.ctypes.data, scalar_ptrs, array_ptrs, n_arr,
             sim.ctypes.data, sim.shape[1], max_rows, ptrs, log_count, max_rows, status.ctypes.data)
     else:
         used = lib.amv_batch_rollout(
@@ -519,6 +519,14 @@ def run_batch(
                 per_row[i, :r[1].shape[0]] = r[1][:max_rows]
                 per_row[i, r[1].shape[0]:] = r[1][-1]
     logs = _python_logs(logs, wanted, tg if per_row is None else per_row, rows)
+    thrust = None
+    if rotors:  # the thrusts produced at the last row (a rotor fault scales the motors' thrust, as sim.run logs)
+        thrust = sim[:, lay.size:lay.size + nr].copy()
+        eff_col = C_ARRAYS.index("rotor_effectiveness")
+        for i, c in enumerate(CONDS):
+            eff = None if c is None else c[1][eff_col]
+            if eff is not None:
+                thrust[i] *= eff[max(int(rows[i]) - 1, 0)]
     return BatchResult(
         status=["ok" if r == "done" else "diverged" for r in reasons],
         stop_reason=reasons,
@@ -534,7 +542,7 @@ def run_batch(
         threads=int(used),
         wall_time=wall,
         actuation=actuation,
-        rotor_thrust=sim[:, lay.size:lay.size + nr].copy() if rotors else None,
+        rotor_thrust=thrust,
     )
 
 

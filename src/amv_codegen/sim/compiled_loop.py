@@ -76,9 +76,9 @@ def run_compiled(model, cfg: SimConfig, scn, tgt: Target, chi0: np.ndarray, dchi
         Fly the rotor plant (``actuation="rotors"``, :attr:`CompiledLoop.has_rotor_plant` must hold).
     conditions : PreparedConditions, optional
         The run's wind, drag, sensing and fault arrays (:func:`amv_codegen.sim.conditions.prepare`);
-        None flies the ideal loop (``rollout_packed``).  Not with ``rotors``; with ``reference``
-        and ``events`` alike (the arrays are indexed by the global period, the delay ring carries
-        over the pauses).
+        None flies the loop without them (``rollout_packed``, ``rotor_rollout_packed``).  With
+        ``rotors``, ``reference`` and ``events`` alike (the arrays are indexed by the global period,
+        the delay ring carries over the pauses).
     reference : tuple of numpy.ndarray, optional
         ``(x_ed, dx_ed)``, shape (N, 6) each: a trajectory sampled at the control instants; period
         ``k`` flies row ``k`` (the rollout_reference entry point) instead of ``tgt``.
@@ -110,14 +110,13 @@ def run_compiled(model, cfg: SimConfig, scn, tgt: Target, chi0: np.ndarray, dchi
     cond = conditions.c_arguments(loop.nq) if conditions is not None else None
     ref = None if reference is None else pack_reference(*reference)
     if rotors:
-        if cond is not None:
-            raise ValueError("the rotor rollout flies without real conditions")
         target = pack_target(tgt)
         rotor_sim = np.zeros(loop.rotor_count + 1)
         rotor_log = loop.new_rotor_log(N)
 
         def fly(rows):
-            return loop.rotor_rollout(params, config, target, sim, rotor_sim, log, rotor_log, rows, reference=ref)
+            return loop.rotor_rollout(params, config, target, sim, rotor_sim, log, rotor_log, rows, reference=ref,
+                                      conditions=cond)
     elif ref is None:
         target = pack_target(tgt)
 

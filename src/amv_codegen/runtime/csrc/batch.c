@@ -40,7 +40,8 @@ typedef struct {
     const double* const* refs;      /* n: scenario i's reference (NULL = its set point target) */
     const long* ref_rows;           /* n */
     const double* const* scalars;   /* n: scenario i's conditions scalars (NULL = no conditions) */
-    const double* const* arrays;    /* 6 n: scenario i's 6 conditions arrays at arrays + 6 i */
+    const double* const* arrays;    /* arrays_stride n: scenario i's conditions arrays at arrays + arrays_stride i */
+    long arrays_stride;
     long n;
     const double* params;
     long n_params, params_stride;
@@ -67,7 +68,7 @@ static void* amv_batch_worker(void* arg)
             j->status[i] = j->general(j->params + i * j->params_stride, j->n_params, j->config + i * j->config_stride,
                                       j->target + i * j->target_stride, j->refs[i], j->ref_rows[i],
                                       j->sim + i * j->sim_stride, j->max_rows, j->logs + i * j->log_count,
-                                      j->log_capacity, j->scalars[i], j->scalars[i] ? j->arrays + 6 * i : NULL);
+                                      j->log_capacity, j->scalars[i], j->scalars[i] ? j->arrays + j->arrays_stride * i : NULL);
         } else {
             j->status[i] = j->fn(j->params + i * j->params_stride, j->n_params, j->config + i * j->config_stride,
                                  j->target + i * j->target_stride, j->sim + i * j->sim_stride, j->max_rows,
@@ -96,6 +97,7 @@ int amv_batch_rollout(void* rollout_packed, long n, int threads, const double* p
     job.ref_rows = NULL;
     job.scalars = NULL;
     job.arrays = NULL;
+    job.arrays_stride = 0;
     job.n = n;
     job.params = params;
     job.n_params = n_params;
@@ -116,18 +118,19 @@ int amv_batch_rollout(void* rollout_packed, long n, int threads, const double* p
 
 /* amv_batch_rollout with a reference and real conditions per scenario: rollout_general is the address of
  * a generated amv_<model>_rollout_general_packed (or rotor_rollout_general_batch); refs, ref_rows and
- * scalars hold n entries, arrays 6 n (the conditions arrays of scenario i at arrays + 6 i, read only when
- * scalars[i] is non-NULL).  Each scenario's arrays are its own (the delay ring is written). */
+ * scalars hold n entries, arrays arrays_stride n (the conditions arrays of scenario i at
+ * arrays + arrays_stride i, read only when scalars[i] is non-NULL; arrays_stride = the count of
+ * sim/conditions.C_ARRAYS).  Each scenario's arrays are its own (the delay ring is written). */
 int amv_batch_rollout_general(void* rollout_general, long n, int threads, const double* params, long n_params,
                               long params_stride, const double* config, long config_stride, const double* target,
                               long target_stride, const double* const* refs, const long* ref_rows,
-                              const double* const* scalars, const double* const* arrays, double* sim, long sim_stride,
-                              long max_rows, void* const* logs, long log_count, long log_capacity, int* status)
+                              const double* const* scalars, const double* const* arrays, long arrays_stride,
+                              double* sim, long sim_stride, long max_rows, void* const* logs, long log_count, long log_capacity, int* status)
 {
     amv_batch_job job;
     if (!rollout_general || n < 0 || threads < 1 || !params || !config || !target || !refs || !ref_rows || !scalars ||
         !arrays || !sim || !logs || !status || params_stride < 0 || config_stride < 0 || target_stride < 0 ||
-        sim_stride < 0 || log_count < 0) {
+        sim_stride < 0 || log_count < 0 || arrays_stride < 0) {
         return -1;
     }
     job.fn = NULL;
@@ -136,6 +139,7 @@ int amv_batch_rollout_general(void* rollout_general, long n, int threads, const 
     job.ref_rows = ref_rows;
     job.scalars = scalars;
     job.arrays = arrays;
+    job.arrays_stride = arrays_stride;
     job.n = n;
     job.params = params;
     job.n_params = n_params;
