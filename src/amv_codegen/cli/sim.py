@@ -193,6 +193,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="write log.csv (implies --csv) with every N-th control period only (rows 0, N, 2N, ...); "
         "default 1. log.npz, the figures and the summary still use every period.",
     )
+    p.add_argument(
+        "--log-format", choices=("encoded", "plain"), default="encoded",
+        help="log.npz's format: encoded (default; lossless, ~7 MB for the 120 s run: integer deltas, byte planes "
+        "and zlib, see amv_codegen.sim.logcodec; read it with amv_codegen.sim.read_log) or plain (every array "
+        "as it is, ~60 MB, for np.load alone).",
+    )
     p.add_argument("--quiet", action="store_true", help="print only errors and warnings (e.g. the stable-step warning): no progress bar, no summary table")
     p.add_argument(
         "--gravity-compensation", action="store_true",
@@ -507,8 +513,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             if args.target is not None or args.backend != "c":
                 raise BadInput("--batch runs its own targets in C: do not combine it with --target or --backend python")
             batch_targets = read_targets(args.batch)
-            if args.csv or args.csv_every is not None:
-                raise BadInput("--csv and --csv-every apply to single runs: --batch writes no per-run logs")
+            if args.csv or args.csv_every is not None or args.log_format != "encoded":
+                raise BadInput("--csv, --csv-every and --log-format apply to single runs: --batch writes no per-run logs")
         elif args.threads is not None:
             raise BadInput("--threads applies to --batch only")
         model = _load_model(model_dir)
@@ -568,7 +574,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         if out_dir is None:  # made only now: a run that never started leaves no directory behind
             out_dir = new_run_dir(scenario.name)
         write_run(result, out_dir, figures=not args.no_plots, csv=args.csv or args.csv_every is not None,
-                  csv_every=args.csv_every or 1)
+                  csv_every=args.csv_every or 1, log_format=args.log_format)
     except RunDirError as exc:  # checked before the run; something else wrote into it meanwhile
         _err(f"--out: {exc}")
         return EXIT_BAD_INPUT

@@ -390,7 +390,7 @@ class LogArray:
     field : str
         The :class:`LogField` it is read from (itself, or the one it is derived from).
     derived : bool
-        Computed in Python from ``field`` and the target, not logged by C.
+        Computed in Python from ``field`` and the reference (the target or the trajectory), not logged by C.
     """
 
     name: str
@@ -405,9 +405,14 @@ class LogArray:
 #: Python name of a C log member where they differ: the C mask of clipped limits is the bool ``saturated``.
 _PYTHON_NAME = {"saturation": "saturated"}
 _PYTHON_DOC = {"saturation": "a limit clipped a command or reference in the period"}
-#: Arrays derived from a logged field and the target (written after the field they come from).
+#: Arrays derived from a logged field and the reference (the target, or a trajectory's pose of each period),
+#: written after the field they come from: the reference itself, then the errors against it.
 _DERIVED = {
     "ee_euler": (
+        LogArray("ee_pos_ref", 3, "float", "m (world)", "desired end-effector position p_ed at t: the target, or the "
+                 "trajectory's reference of the period", "ee_pos", True),
+        LogArray("ee_euler_ref", 3, "float", "rad", "desired end-effector ZYX angles phi_ed (yaw, pitch, roll) at t: "
+                 "the target, or the trajectory's reference of the period", "ee_euler", True),
         LogArray("ee_pos_err", 3, "float", "m (world)", "end-effector position error p_ed - p_e, the target minus ee_pos",
                  "ee_pos", True),
         LogArray("ee_euler_err", 3, "float", "rad", "end-effector attitude error phi_ed - phi_e (yaw, pitch, roll), "

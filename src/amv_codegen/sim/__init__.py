@@ -3,11 +3,14 @@
 ``run(scenario=None, *, model=None, ...) -> Result``; see :mod:`.core`.
 ``run_batch(scenarios, *, threads=None, ...) -> BatchResult``: many runs in
 one call over the cores; see :mod:`.batch`.
+``read_log(run_dir) -> (arrays, metadata)``: a run directory's ``log.npz``
+(either format); see :mod:`.io`.
 """
 
 from amv_codegen.contract.constants import MAX_ABS_COORDINATE, MAX_ABS_RATE
 from amv_codegen.sim.batch import BatchResult, run_batch
 from amv_codegen.sim.core import run
+from amv_codegen.sim.io import read_log
 from amv_codegen.sim.result import Result, state_names
 
-__all__ = ["run", "run_batch", "Result", "BatchResult", "MAX_ABS_COORDINATE", "MAX_ABS_RATE", "state_names"]
+__all__ = ["run", "run_batch", "read_log", "Result", "BatchResult", "MAX_ABS_COORDINATE", "MAX_ABS_RATE", "state_names"]

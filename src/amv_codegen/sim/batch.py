@@ -465,6 +465,9 @@ def _python_logs(c_logs: dict, wanted: list, targets: np.ndarray, rows: np.ndarr
         raw = c_logs[a.field]
         if a.kind == "bool":
             out[name] = raw != 0
+        elif name in ("ee_pos_ref", "ee_euler_ref"):
+            cols = slice(0, 3) if name == "ee_pos_ref" else slice(3, 6)
+            out[name] = np.broadcast_to(targets[:, None, cols], raw.shape).copy()
         elif name == "ee_pos_err":
             out[name] = targets[:, None, :3] - raw
         elif name == "ee_euler_err":

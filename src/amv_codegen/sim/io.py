@@ -3,15 +3,32 @@
 A run directory holds
 
 ``log.npz``
-    The full-rate log: one array per quantity of
+    The full-rate log, lossless: one array per quantity of
     :data:`amv_codegen.contract.layouts.LOG_ARRAYS` (:data:`LOG_ARRAYS`),
     named as the attributes of ``Result``, one row per control period,
     float64 or bool, bit for bit the arrays of the ``Result``; and
     ``metadata``, a JSON text (0-d string array) with the unit, meaning and
     column names of every array and the run's model, scenario, control period
-    and target.  Uncompressed: ``np.load`` maps it in without decompressing
-    (writing it takes ~0.06 s for the 120 s benchmark run, 43 MB; zlib would
-    save a quarter of that for ~2 s).  :func:`read_log` reads it back.
+    and target.  Read it with :func:`read_log` (``amv_codegen.sim.read_log``),
+    which decodes either format:
+
+    * **encoded** (the default; metadata ``version`` 2, about 7 MB for the
+      paper's 120 s run instead of 59 MB): each stored array is the member
+      ``<name>.enc``, a uint8 vector of the column streams of
+      :mod:`amv_codegen.sim.logcodec` (integer deltas of the bit patterns,
+      byte planes, zlib), described under the metadata's ``storage``;
+      ``chi_measured``/``dchi_measured`` equal to ``chi``/``dchi`` (no
+      ``[sensing]``) are stored once (``"same"``), and ``ee_pos_err``,
+      ``ee_euler_err`` are recomputed from ``ee_pos_ref``/``ee_euler_ref`` and
+      ``ee_pos``/``ee_euler`` (``"derived"``, with a CRC-32 of the values to
+      check).  The writer falls back to encoding an array whenever the
+      shortcut would not give it back bit for bit.
+    * **plain** (``write_run(..., log_format="plain")``, ``amv-sim
+      --log-format plain``; metadata ``version`` 1): every array as a plain
+      ``.npy`` member, uncompressed, for ``np.load`` alone.
+
+    A damaged or edited file is refused by :func:`read_log` with one
+    :class:`LogFormatError` naming the file and the array.
 ``summary.json``
     ``Result.summary()`` made JSON-safe (numpy scalars and arrays become
     numbers and lists, non-finite floats become ``null``).
@@ -70,12 +87,14 @@ import json
 import math
 import os
 import re
+import zlib
 from pathlib import Path
 from typing import Any, Callable, Iterable, Mapping
 
 import numpy as np
 
 from amv_codegen.contract import layouts
+from amv_codegen.sim import logcodec
 
 __all__ = [
     "LOG_ARRAYS",
@@ -88,6 +107,10 @@ __all__ = [
     "CSV_CHUNK_ROWS",
     "write_npz",
     "read_log",
+    "LogFormatError",
+    "LOG_FORMATS",
+    "LOG_FORMAT_VERSIONS",
+    "ENCODED_SUFFIX",
     "log_metadata",
     "log_fields_markdown",
     "readme_with_log_table",
@@ -198,8 +221,53 @@ def csv_columns(arrays: Mapping[str, np.ndarray]) -> list[str]:
     return cols
 
 
-def write_npz(arrays: Mapping[str, np.ndarray], path: str | Path, *, metadata: Mapping[str, Any] | None = None) -> Path:
-    """Write the arrays to an uncompressed ``.npz`` file.
+#: The formats of ``log.npz``: ``"encoded"`` (the default) and ``"plain"`` (``np.load`` alone reads it).
+LOG_FORMATS = ("encoded", "plain")
+#: The metadata's ``version`` of each format.
+LOG_FORMAT_VERSIONS = {"plain": 1, "encoded": 2}
+#: Suffix of the member holding an encoded array (``chi.enc``): never a plain array's name.
+ENCODED_SUFFIX = ".enc"
+
+
+class LogFormatError(ValueError):
+    """A ``log.npz`` that cannot be read back as written: not an npz, damaged, edited, or of a newer format."""
+
+
+def _same_bits(a: np.ndarray, b: np.ndarray) -> bool:
+    """``a`` and ``b`` hold the same bytes (NaNs and signed zeros included)."""
+    return (a.shape == b.shape and a.dtype == b.dtype
+            and np.array_equal(np.ascontiguousarray(a).view(np.uint8), np.ascontiguousarray(b).view(np.uint8)))
+
+
+def _derived(name: str, arrays: Mapping[str, np.ndarray]) -> np.ndarray | None:
+    """``ee_pos_err``/``ee_euler_err`` recomputed from the reference and the EE pose in ``arrays`` (else None)."""
+    from amv_codegen.sim.result import ee_errors
+
+    need = ("ee_pos_ref", "ee_euler_ref", "ee_pos", "ee_euler")
+    if name not in ("ee_pos_err", "ee_euler_err") or any(k not in arrays for k in need):
+        return None
+    pos_err, euler_err = ee_errors(*(arrays[k] for k in need))
+    return pos_err if name == "ee_pos_err" else euler_err
+
+
+def _storage_plan(arrays: Mapping[str, np.ndarray]) -> dict[str, str]:
+    """How each array is stored in the encoded format: ``"same"`` (as its source), ``"derived"`` or ``"encoded"``."""
+    from amv_codegen.sim.result import MEASURED_FROM
+
+    plan = {}
+    for name, arr in arrays.items():
+        source = MEASURED_FROM.get(name)
+        if source in arrays and _same_bits(arr, arrays[source]):
+            plan[name] = "same"
+            continue
+        again = _derived(name, arrays)
+        plan[name] = "derived" if again is not None and _same_bits(arr, again) else "encoded"
+    return plan
+
+
+def write_npz(arrays: Mapping[str, np.ndarray], path: str | Path, *, metadata: Mapping[str, Any] | None = None,
+              log_format: str = "plain") -> Path:
+    """Write the arrays to an ``.npz`` file, plain or encoded (see the module's ``log.npz``).
 
     Parameters
     ----------
@@ -207,19 +275,46 @@ def write_npz(arrays: Mapping[str, np.ndarray], path: str | Path, *, metadata: M
     path : str or Path
     metadata : mapping, optional
         Stored as JSON text under :data:`LOG_METADATA_KEY` (a 0-d unicode
-        array, loadable without ``allow_pickle``).
+        array, loadable without ``allow_pickle``); with ``log_format="encoded"``
+        its ``version`` becomes 2 and ``storage`` says how each array is stored.
+    log_format : {"plain", "encoded"}, optional
+        ``"plain"`` (default here; :func:`write_run` defaults to ``"encoded"``):
+        every array as an ``.npy`` member, uncompressed.  ``"encoded"``: the
+        lossless codec of :mod:`amv_codegen.sim.logcodec`, the redundant arrays
+        stored once; read it with :func:`read_log`.
 
     Returns
     -------
     Path
         ``path``.
     """
+    if log_format not in LOG_FORMATS:
+        raise ValueError(f"log_format must be one of {', '.join(LOG_FORMATS)}, got {log_format!r}")
     path = Path(path)
     out = {k: np.asarray(v) for k, v in arrays.items()}
-    if metadata is not None:
-        if LOG_METADATA_KEY in out:
-            raise ValueError(f"an array is called {LOG_METADATA_KEY!r}, the metadata's key")
-        out[LOG_METADATA_KEY] = np.array(json.dumps(json_safe(dict(metadata)), allow_nan=False))
+    if LOG_METADATA_KEY in out:
+        raise ValueError(f"an array is called {LOG_METADATA_KEY!r}, the metadata's key")
+    meta = None if metadata is None else dict(metadata)
+    if log_format == "encoded":
+        meta = dict(meta or {})
+        meta["version"] = LOG_FORMAT_VERSIONS["encoded"]
+        storage: dict[str, dict[str, Any]] = {}
+        members: dict[str, np.ndarray] = {}
+        for name, how in _storage_plan(out).items():
+            if how == "same":
+                from amv_codegen.sim.result import MEASURED_FROM
+
+                storage[name] = {"stored": "same", "as": MEASURED_FROM[name]}
+            elif how == "derived":
+                storage[name] = {"stored": "derived", "crc32": logcodec.raw_crc32(out[name])}
+            else:
+                data, info = logcodec.encode(out[name])
+                storage[name] = {"stored": "encoded", **info}
+                members[name + ENCODED_SUFFIX] = np.frombuffer(data, dtype=np.uint8)
+        meta["storage"] = storage
+        out = members
+    if meta is not None:
+        out[LOG_METADATA_KEY] = np.array(json.dumps(json_safe(meta), allow_nan=False))
     with open(path, "wb") as fh:
         np.savez(fh, **out)
     return path
@@ -237,7 +332,8 @@ def log_metadata(result, arrays: Mapping[str, np.ndarray]) -> dict[str, Any]:
     Returns
     -------
     dict
-        ``format`` (``"amv-codegen log"``), ``version`` (1), ``model``,
+        ``format`` (``"amv-codegen log"``), ``version`` (1, the plain format; :func:`write_npz`
+        makes it 2 for the encoded one), ``model``,
         ``scenario``, ``control_period_s``, ``rows``, ``target`` (6,),
         ``joint_units`` (n,) and ``arrays``: for each array its ``unit``,
         ``doc``, ``kind`` (``"float"``/``"bool"``) and ``columns`` (its
@@ -262,7 +358,7 @@ def log_metadata(result, arrays: Mapping[str, np.ndarray]) -> dict[str, Any]:
 
 
 def read_log(path: str | Path) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
-    """Read a ``log.npz`` written by :func:`write_run`.
+    """Read a ``log.npz`` written by :func:`write_run`, in either format (``amv_codegen.sim.read_log``).
 
     Parameters
     ----------
@@ -272,17 +368,86 @@ def read_log(path: str | Path) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
     Returns
     -------
     arrays : dict of str to numpy.ndarray
-        The log arrays (:data:`LOG_ARRAYS` names), as the ``Result`` held them.
+        The log arrays (:data:`LOG_ARRAYS` names, then any rotor arrays), as the
+        ``Result`` held them, bit for bit.
     metadata : dict
-        :func:`log_metadata` (empty for a file without it).
+        :func:`log_metadata` (empty for a plain file without it); an encoded
+        file's also has ``storage``.
+
+    Raises
+    ------
+    FileNotFoundError
+        No such file.
+    LogFormatError
+        Not an npz file, a damaged one (a zip or zlib check fails), an edited
+        one (a decoded array differs from its CRC-32, a member or description
+        is missing), or a format newer than this version reads; one line
+        naming the file and the array.
     """
+    import zipfile
+
     path = Path(path)
     if path.is_dir():
         path = path / "log.npz"
-    with np.load(path, allow_pickle=False) as z:
-        arrays = {k: z[k] for k in z.files if k != LOG_METADATA_KEY}
-        meta = json.loads(str(z[LOG_METADATA_KEY])) if LOG_METADATA_KEY in z.files else {}
+    where = str(path)
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            meta = json.loads(str(z[LOG_METADATA_KEY])) if LOG_METADATA_KEY in z.files else {}
+            if not isinstance(meta, dict):
+                raise LogFormatError(f"{where!r}: the metadata is not a JSON object")
+            version = meta.get("version", 1)
+            if version == LOG_FORMAT_VERSIONS["plain"]:
+                arrays = {k: z[k] for k in z.files if k != LOG_METADATA_KEY}
+            elif version == LOG_FORMAT_VERSIONS["encoded"]:
+                arrays = _decode_members(z, meta, where)
+            else:
+                raise LogFormatError(f"{where!r}: log format version {version!r} (this version of amv-codegen reads "
+                                     f"{', '.join(map(str, sorted(LOG_FORMAT_VERSIONS.values())))})")
+    except FileNotFoundError:
+        raise
+    except LogFormatError:
+        raise
+    except (zipfile.BadZipFile, zlib.error, ValueError, KeyError, TypeError, EOFError, OSError) as exc:
+        raise LogFormatError(f"{where!r}: not a readable log.npz, damaged or modified ({type(exc).__name__}: {exc})") from None
     return arrays, meta
+
+
+def _decode_members(z, meta: Mapping[str, Any], where: str) -> dict[str, np.ndarray]:
+    """The arrays of an encoded ``log.npz`` (open as ``z``), in the order of its ``storage``."""
+    storage = meta.get("storage")
+    if not isinstance(storage, dict):
+        raise LogFormatError(f"{where!r}: an encoded log without its storage description")
+    arrays: dict[str, np.ndarray] = {}
+    later = []
+    for name, how in storage.items():
+        kind = how.get("stored") if isinstance(how, dict) else None
+        if kind == "encoded":
+            member = name + ENCODED_SUFFIX
+            if member not in z.files:
+                raise LogFormatError(f"{where!r}: array {name!r}: its member {member!r} is missing")
+            try:
+                arrays[name] = logcodec.decode(z[member], how)
+            except logcodec.CodecError as exc:
+                raise LogFormatError(f"{where!r}: array {name!r}: {exc} (the file is damaged or was modified)") from None
+        elif kind in ("same", "derived"):
+            later.append((name, how))
+        else:
+            raise LogFormatError(f"{where!r}: array {name!r}: unknown storage {kind!r}")
+    for name, how in later:
+        if how["stored"] == "same":
+            source = how.get("as")
+            if source not in arrays:
+                raise LogFormatError(f"{where!r}: array {name!r} is stored as {source!r}, which the file does not hold")
+            arrays[name] = arrays[source].copy()
+        else:
+            value = _derived(name, arrays)
+            if value is None:
+                raise LogFormatError(f"{where!r}: array {name!r} cannot be derived from the arrays the file holds")
+            if logcodec.raw_crc32(value) != how.get("crc32"):
+                raise LogFormatError(f"{where!r}: array {name!r}: the values derived from the log do not match "
+                                     "their CRC-32 (the file is damaged or was modified)")
+            arrays[name] = value
+    return {name: arrays[name] for name in storage}
 
 
 #: The lines around the generated table of the log's arrays in README.md.
@@ -595,7 +760,7 @@ class RunDirectory:
 
 
 def write_run(result, out_dir: str | Path, *, figures: bool = False, csv: bool = False,
-              csv_every: int = 1) -> dict[str, Path]:
+              csv_every: int = 1, log_format: str = "encoded") -> dict[str, Path]:
     """Write the run directory of a result.
 
     Writes ``log.npz`` (the full-rate log with its metadata), ``summary.json``
@@ -614,15 +779,20 @@ def write_run(result, out_dir: str | Path, *, figures: bool = False, csv: bool =
     figures : bool, optional
         Also write :data:`amv_codegen.sim.plots.FIGURE_FILES` (drawn from every
         row of the result); default False.  On POSIX (not macOS) with two or
-        more cores and no other thread running, all but the last are drawn by
-        forked child processes meanwhile (a figure whose child fails is drawn
-        again here, raising its error); the files are the same.
+        more cores and no other thread running, ``log.npz`` and all figures but
+        the last are written by forked child processes meanwhile (a file whose
+        child fails is written again here, raising its error); the files are
+        the same.
     csv : bool, optional
         Also write ``log.csv`` (:func:`write_csv`); default False.
     csv_every : int, optional
         ``log.csv`` keeps rows ``0, csv_every, 2 csv_every, ...`` (every
         ``csv_every``-th control period; the last row only when it falls on
         the stride); default 1, every row.  ``log.npz`` always keeps every row.
+    log_format : {"encoded", "plain"}, optional
+        The format of ``log.npz`` (module docstring): ``"encoded"`` (default,
+        lossless, about an eighth of the size) or ``"plain"`` (``np.load``
+        reads it alone).  :func:`read_log` reads both.
 
     Returns
     -------
@@ -633,8 +803,8 @@ def write_run(result, out_dir: str | Path, *, figures: bool = False, csv: bool =
     Raises
     ------
     ValueError
-        The result's arrays are inconsistent, or ``csv_every`` is not an integer >= 1
-        (nothing is written).
+        The result's arrays are inconsistent, ``csv_every`` is not an integer >= 1 or
+        ``log_format`` is unknown (nothing is written).
     RunDirError
         ``out_dir`` holds files that are not a previous run's (nothing is changed).
     OSError
@@ -649,9 +819,11 @@ def write_run(result, out_dir: str | Path, *, figures: bool = False, csv: bool =
     """
     if isinstance(csv_every, bool) or not isinstance(csv_every, (int, np.integer)) or csv_every < 1:
         raise ValueError(f"csv_every must be an integer >= 1, got {csv_every!r}")
+    if log_format not in LOG_FORMATS:
+        raise ValueError(f"log_format must be one of {', '.join(LOG_FORMATS)}, got {log_format!r}")
     arrays = log_arrays(result)  # check before creating anything
     makers: dict[str, Callable[[Path], Any]] = {
-        "log.npz": lambda p: write_npz(arrays, p, metadata=log_metadata(result, arrays)),
+        "log.npz": lambda p: write_npz(arrays, p, metadata=log_metadata(result, arrays), log_format=log_format),
         "summary.json": lambda p: write_summary(result.summary(), p),
     }
     if csv:
@@ -663,8 +835,8 @@ def write_run(result, out_dir: str | Path, *, figures: bool = False, csv: bool =
 
         fig_makers = plots.figure_makers(result)
         makers.update((name, lambda p, make=make: make(result, p)) for name, make in fig_makers.items())
-        if _can_fork():  # all figures but the last drawn by children, while this process writes the rest
-            forked = list(fig_makers)[:-1]
+        if _can_fork():  # the log and all figures but the last written by children, while this process draws the last
+            forked = ["log.npz", *list(fig_makers)[:-1]]
     with RunDirectory(out_dir, makers) as run_dir:
         children: dict[str, int] = {}
         try:

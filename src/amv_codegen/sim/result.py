@@ -19,7 +19,7 @@ from amv_codegen.contract.constants import MAX_ABS_COORDINATE, MAX_ABS_RATE
 from amv_codegen.laws.rotations import wrap_angle
 from amv_codegen.spec.config import ControllerOptions, Gains, Limits, Scenario, SimConfig
 
-__all__ = ["Result", "make_result", "settling_time", "check_state", "state_names", "CONVERGENCE_POSITION_TOL",
+__all__ = ["Result", "make_result", "ee_errors", "MEASURED_FROM", "settling_time", "check_state", "state_names", "CONVERGENCE_POSITION_TOL",
            "CONVERGENCE_ATTITUDE_TOL", "CONVERGENCE_WINDOW"]
 
 #: The task is "converged" when, over the last :data:`CONVERGENCE_WINDOW` of the run, the EE position
@@ -63,6 +63,9 @@ class Result:
         ``p_ed - p_e``, m (against the reference of each period when the run tracks a trajectory).
     ee_euler_err : numpy.ndarray, shape (N, 3)
         ``phi_ed - phi_e`` wrapped to (-pi, pi], rad.
+    ee_pos_ref, ee_euler_ref : numpy.ndarray, shape (N, 3)
+        (Properties.) ``p_ed`` (m, world) and ``phi_ed`` (rad) of each row: ``reference`` with a
+        trajectory, else ``target`` repeated; the errors are :func:`ee_errors` of these.
     dls_active : numpy.ndarray of bool, shape (N,)
         CLIK used damped least squares.
     saturated : numpy.ndarray of bool, shape (N,)
@@ -170,6 +173,16 @@ class Result:
         n = int(np.shape(self.chi)[1]) - 6 if np.ndim(self.chi) == 2 else 0
         types = tuple(self.joint_types) + ("revolute",) * max(0, n - len(self.joint_types))
         return tuple("m" if kind == "prismatic" else "rad" for kind in types[:max(n, 0)])
+
+    @property
+    def ee_pos_ref(self) -> np.ndarray:
+        """``p_ed`` of each row, shape (N, 3), m (world): the trajectory's reference, or the target repeated."""
+        return _reference_rows(self.reference, self.target, np.shape(self.t)[0], slice(0, 3))
+
+    @property
+    def ee_euler_ref(self) -> np.ndarray:
+        """``phi_ed`` (ZYX yaw, pitch, roll) of each row, shape (N, 3), rad: the trajectory's, or the target's."""
+        return _reference_rows(self.reference, self.target, np.shape(self.t)[0], slice(3, 6))
 
     @property
     def ee_pos_err_norm(self) -> np.ndarray:
@@ -395,8 +408,36 @@ def settling_time(t: np.ndarray, norm: np.ndarray, threshold: float) -> float | 
     return float(t[0]) if idx.size == 0 else float(t[idx[-1] + 1])
 
 
-#: the measured-state fields a hand-made log may leave out (they then equal the true state)
-_MEASURED_DEFAULTS = {"chi_measured": "chi", "dchi_measured": "dchi"}
+#: the measured state and the true state it equals without [sensing] (a hand-made log may leave the former out;
+#: ``log.npz`` stores it once when they are equal)
+MEASURED_FROM = {"chi_measured": "chi", "dchi_measured": "dchi"}
+
+
+def _reference_rows(reference, target, rows: int, cols: slice) -> np.ndarray:
+    if reference is not None:
+        return np.asarray(reference, dtype=float)[:rows, cols]
+    return np.broadcast_to(np.asarray(target, dtype=float).reshape(6)[cols], (rows, cols.stop - cols.start)).copy()
+
+
+def ee_errors(pos_ref, euler_ref, ee_pos, ee_euler) -> tuple[np.ndarray, np.ndarray]:
+    """The end-effector errors against a reference: the one definition of ``ee_pos_err`` and ``ee_euler_err``.
+
+    Parameters
+    ----------
+    pos_ref, euler_ref : array_like, shape (3,) or (N, 3)
+        ``p_ed`` (m, world) and ``phi_ed`` (ZYX, rad): a set point or one row per period.
+    ee_pos, ee_euler : numpy.ndarray, shape (N, 3)
+        The logged ``p_e`` and ``phi_e``.
+
+    Returns
+    -------
+    pos_err, euler_err : numpy.ndarray, shape (N, 3)
+        ``p_ed - p_e`` and ``wrap(phi_ed - phi_e)`` into (-pi, pi], elementwise (so a set point and the
+        same value repeated per row give the same bits).
+    """
+    pos_err = (np.asarray(pos_ref, dtype=float) - ee_pos).reshape(ee_pos.shape)
+    euler_err = np.asarray(wrap_angle(np.asarray(euler_ref, dtype=float) - ee_euler)).reshape(ee_euler.shape)
+    return pos_err, euler_err
 
 
 def make_result(model, cfg: SimConfig, scn: Scenario, tgt, *, logs: dict, rows: int, status, divergence,
@@ -426,8 +467,8 @@ def make_result(model, cfg: SimConfig, scn: Scenario, tgt, *, logs: dict, rows: 
     for a in layouts.LOG_ARRAYS:  # the registry's Python names; the flags become bool
         if a.derived:
             continue
-        if a.field not in logs and a.field in _MEASURED_DEFAULTS:  # logs made by hand: the true state was measured
-            value = logs[_MEASURED_DEFAULTS[a.field]]
+        if a.field not in logs and a.field in MEASURED_FROM:  # logs made by hand: the true state was measured
+            value = logs[MEASURED_FROM[a.field]]
         else:
             value = logs[a.field]
         if not isinstance(a.cols, int):
@@ -440,11 +481,11 @@ def make_result(model, cfg: SimConfig, scn: Scenario, tgt, *, logs: dict, rows: 
         x_ed, x_err = (ref[-1] if rows else x_ed), ref
     else:
         x_err = x_ed
-    ee_pos, ee_euler = arrays["ee_pos"], arrays["ee_euler"]
+    pos_err, euler_err = ee_errors(x_err[..., :3], x_err[..., 3:], arrays["ee_pos"], arrays["ee_euler"])
     return Result(
         **arrays,
-        ee_pos_err=(x_err[..., :3] - ee_pos).reshape(ee_pos.shape),
-        ee_euler_err=np.asarray(wrap_angle(x_err[..., 3:] - ee_euler)).reshape(ee_euler.shape),
+        ee_pos_err=pos_err,
+        ee_euler_err=euler_err,
         reference=ref,
         reference_rate=ref_rate,
         trajectory=trajectory,
