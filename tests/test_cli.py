@@ -42,7 +42,8 @@ PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 #: Every array of a run's log.npz.
 ARRAY_NAMES = (
     "t", "chi", "dchi", "gamma_r", "thrust", "body_moment", "joint_torque",
-    "ee_pos", "ee_euler", "ee_pos_err", "ee_euler_err", "dls_active", "saturated", "integrals",
+    "ee_pos", "ee_euler", "ee_pos_ref", "ee_euler_ref", "ee_pos_err", "ee_euler_err", "dls_active", "saturated",
+    "integrals",
     "chi_measured", "dchi_measured",
 )
 #: The paper's EE target.
@@ -115,20 +116,20 @@ def test_npz_has_exact_names_shapes_and_values(real_run, tmp_path):
     n = res.t.size
     assert n == 201
     simio.write_run(res, tmp_path)
-    with np.load(tmp_path / "log.npz") as z:
-        assert set(z.files) == {*ARRAY_NAMES, simio.LOG_METADATA_KEY}
-        assert z["t"].shape == (n,)
-        assert z["chi"].shape == (n, 8) and z["dchi"].shape == (n, 8)
-        assert z["gamma_r"].shape == (n, 6)
-        assert z["thrust"].shape == (n,)
-        assert z["body_moment"].shape == (n, 3)
-        assert z["joint_torque"].shape == (n, 2)
-        assert z["integrals"].shape == (n, 4)
-        for name in ("ee_pos", "ee_euler", "ee_pos_err", "ee_euler_err"):
-            assert z[name].shape == (n, 3)
-        assert z["dls_active"].dtype == bool and z["saturated"].dtype == bool
-        for name in ARRAY_NAMES:
-            np.testing.assert_array_equal(z[name], np.asarray(getattr(res, name)))
+    z = simio.read_log(tmp_path / "log.npz")[0]
+    assert set(z) == set(ARRAY_NAMES)
+    assert z["t"].shape == (n,)
+    assert z["chi"].shape == (n, 8) and z["dchi"].shape == (n, 8)
+    assert z["gamma_r"].shape == (n, 6)
+    assert z["thrust"].shape == (n,)
+    assert z["body_moment"].shape == (n, 3)
+    assert z["joint_torque"].shape == (n, 2)
+    assert z["integrals"].shape == (n, 4)
+    for name in ("ee_pos", "ee_euler", "ee_pos_ref", "ee_euler_ref", "ee_pos_err", "ee_euler_err"):
+        assert z[name].shape == (n, 3)
+    assert z["dls_active"].dtype == bool and z["saturated"].dtype == bool
+    for name in ARRAY_NAMES:
+        np.testing.assert_array_equal(z[name], np.asarray(getattr(res, name)))
 
 
 def test_csv_header_and_exact_round_trip(real_run, tmp_path):
@@ -144,6 +145,7 @@ def test_csv_header_and_exact_round_trip(real_run, tmp_path):
         ["t"] + [f"chi_{i}" for i in range(8)] + [f"dchi_{i}" for i in range(8)] + [f"gamma_r_{i}" for i in range(6)]
         + ["thrust"] + [f"body_moment_{i}" for i in range(3)] + [f"joint_torque_{i}" for i in range(2)]
         + [f"ee_pos_{i}" for i in range(3)] + [f"ee_euler_{i}" for i in range(3)]
+        + [f"ee_pos_ref_{i}" for i in range(3)] + [f"ee_euler_ref_{i}" for i in range(3)]
         + [f"ee_pos_err_{i}" for i in range(3)] + [f"ee_euler_err_{i}" for i in range(3)]
         + [f"integrals_{i}" for i in range(4)] + [f"chi_measured_{i}" for i in range(8)]
         + [f"dchi_measured_{i}" for i in range(8)] + ["dls_active", "saturated"]
@@ -171,8 +173,8 @@ def test_csv_without_arm_joints(tmp_path):
     header = (tmp_path / "log.csv").read_text().splitlines()[0].split(",")
     assert not any(h.startswith("joint_torque") for h in header)
     assert "chi_5" in header and "chi_6" not in header
-    with np.load(tmp_path / "log.npz") as z:
-        assert z["joint_torque"].shape == (10, 0)
+    z = simio.read_log(tmp_path / "log.npz")[0]
+    assert z["joint_torque"].shape == (10, 0)
 
 
 def test_summary_json_is_the_strict_json_of_the_summary(real_run, tmp_path):
@@ -245,14 +247,15 @@ def test_csv_every_nth_row_is_the_full_csv_format_of_those_rows(real_run, tmp_pa
         rows = np.arange(0, real_run.t.size, every)
         thinned = copy.deepcopy(real_run)
         for name in simio.LOG_ARRAYS:
-            setattr(thinned, name, getattr(real_run, name)[rows])
+            if name not in ("ee_pos_ref", "ee_euler_ref"):  # properties: the target repeated for the rows of t
+                setattr(thinned, name, getattr(real_run, name)[rows])
         text = (tmp_path / str(every) / "log.csv").read_bytes()
         assert text == _repr_csv(thinned), every
         table = np.loadtxt(tmp_path / str(every) / "log.csv", delimiter=",", skiprows=1, ndmin=2)
         np.testing.assert_array_equal(table[:, 0], real_run.t[::every])
         # the binary log keeps every row whatever the CSV's stride
-        with np.load(tmp_path / str(every) / "log.npz") as z:
-            assert z["t"].shape == real_run.t.shape
+        z = simio.read_log(tmp_path / str(every) / "log.npz")[0]
+        assert z["t"].shape == real_run.t.shape
     for bad in (0, -2, 1.5, True):
         with pytest.raises(ValueError, match="csv_every"):
             simio.write_run(real_run, tmp_path / "never", csv=True, csv_every=bad)
@@ -390,8 +393,9 @@ def test_failed_write_leaves_the_incomplete_marker_and_no_partial_file(real_run,
     monkeypatch.setattr(simio, "write_csv", disk_full_midway)
     with pytest.raises(OSError, match="No space"):
         simio.write_run(real_run, out, figures=True, csv=True)
-    # no log.csv, no RUN.json
-    assert sorted(p.name for p in out.iterdir()) == ["INCOMPLETE", "log.npz", "summary.json"]
+    # no log.csv, no RUN.json, no partial file (log.npz, written by a child meanwhile, may or may not be there)
+    left = sorted(p.name for p in out.iterdir())
+    assert left in (["INCOMPLETE", "log.npz", "summary.json"], ["INCOMPLETE", "summary.json"]), left
     monkeypatch.undo()
     # the interrupted directory is this tool's: a new run replaces it and completes it
     simio.write_run(real_run, out, csv=True)
@@ -748,16 +752,16 @@ def test_short_run_exit_and_files(short_run):
 def test_short_run_log_arrays(short_run):
     _, out = short_run
     n = 1001
-    with np.load(out / "log.npz") as z:
-        assert set(z.files) == {*ARRAY_NAMES, simio.LOG_METADATA_KEY}
-        shapes = {k: z[k].shape for k in ARRAY_NAMES}
-        t = z["t"]
-        chi, err, ee_pos = z["chi"], z["ee_pos_err"], z["ee_pos"]
-        eul_err = z["ee_euler_err"]
+    z = simio.read_log(out / "log.npz")[0]
+    assert set(z) == set(ARRAY_NAMES)
+    shapes = {k: z[k].shape for k in ARRAY_NAMES}
+    t = z["t"]
+    chi, err, ee_pos = z["chi"], z["ee_pos_err"], z["ee_pos"]
+    eul_err = z["ee_euler_err"]
     assert shapes == {
         "t": (n,), "chi": (n, 8), "dchi": (n, 8), "gamma_r": (n, 6), "thrust": (n,),
         "body_moment": (n, 3), "joint_torque": (n, 2), "ee_pos": (n, 3), "ee_euler": (n, 3),
-        "ee_pos_err": (n, 3), "ee_euler_err": (n, 3), "dls_active": (n,), "saturated": (n,),
+        "ee_pos_ref": (n, 3), "ee_euler_ref": (n, 3), "ee_pos_err": (n, 3), "ee_euler_err": (n, 3), "dls_active": (n,), "saturated": (n,),
         "integrals": (n, 4), "chi_measured": (n, 8), "dchi_measured": (n, 8),
     }
     np.testing.assert_allclose(t, np.arange(n) * 1e-3, atol=1e-12)
@@ -793,8 +797,8 @@ def test_cli_csv_on_request_and_every_nth_row(tmp_path):
     assert proc.returncode == 0, proc.stderr
     assert sorted(p.name for p in out.iterdir()) == ["RUN.json", "log.csv", "log.npz", "replay.html", "summary.json"]
     table = np.loadtxt(out / "log.csv", delimiter=",", skiprows=1)
-    with np.load(out / "log.npz") as z:
-        t, chi = z["t"], z["chi"]
+    z = simio.read_log(out / "log.npz")[0]
+    t, chi = z["t"], z["chi"]
     assert t.size == 201 and table.shape[0] == 51
     np.testing.assert_array_equal(table[:, 0], t[::4])
     np.testing.assert_array_equal(table[:, 1:9], chi[::4])
@@ -825,10 +829,10 @@ def test_options_reach_the_run(tmp_path):
     assert s["integrator"] == "euler"
     assert s["duration_s"] == 0.2
     assert not any("no gravity compensation" in note for note in s["notes"])
-    with np.load(out / "log.npz") as z:
-        assert z["t"].shape == (201,)
-        np.testing.assert_allclose(z["ee_pos_err"] + z["ee_pos"], np.tile([0.5, 0.2, 1.9], (201, 1)), atol=1e-12)
-        np.testing.assert_allclose(z["ee_euler_err"][0], [0.1, 0.0, 0.0], atol=1e-9)
+    z = simio.read_log(out / "log.npz")[0]
+    assert z["t"].shape == (201,)
+    np.testing.assert_allclose(z["ee_pos_err"] + z["ee_pos"], np.tile([0.5, 0.2, 1.9], (201, 1)), atol=1e-12)
+    np.testing.assert_allclose(z["ee_euler_err"][0], [0.1, 0.0, 0.0], atol=1e-9)
 
 
 def test_scenario_file_and_default_run_dir(tmp_path):
@@ -842,12 +846,12 @@ def test_scenario_file_and_default_run_dir(tmp_path):
     dirs = list((tmp_path / "runs").iterdir())
     assert len(dirs) == 1 and re.fullmatch(r"hover-\d{8}-\d{6}(-\d+)?", dirs[0].name)
     assert str(dirs[0].name) in proc.stdout
-    with np.load(dirs[0] / "log.npz") as z:
-        assert z["t"].shape == (101,)
-        np.testing.assert_allclose(z["ee_pos_err"][0], 0.0, atol=1e-12)  # the file's target is the start
-        # hover at the target stays put (within the arm's ~1 mm sag: no gravity compensation by default)
-        assert np.abs(z["ee_pos_err"]).max() < 3e-3
-        assert np.abs(z["chi"][:, :3] - [0.0, 0.0, 2.0]).max() < 1e-3
+    z = simio.read_log(dirs[0] / "log.npz")[0]
+    assert z["t"].shape == (101,)
+    np.testing.assert_allclose(z["ee_pos_err"][0], 0.0, atol=1e-12)  # the file's target is the start
+    # hover at the target stays put (within the arm's ~1 mm sag: no gravity compensation by default)
+    assert np.abs(z["ee_pos_err"]).max() < 3e-3
+    assert np.abs(z["chi"][:, :3] - [0.0, 0.0, 2.0]).max() < 1e-3
 
 
 @pytest.fixture()
@@ -902,12 +906,12 @@ def test_divergence_exit_3_still_writes_log(tmp_path):
     s = json.loads((out / "summary.json").read_text())
     assert s["status"] == "diverged" and s["divergence"]
     assert s["divergence"] in proc.stderr
-    with np.load(out / "log.npz") as z:
-        n = z["t"].shape[0]
-        assert 1 <= n < 201  # stopped early, rows up to the divergence
-        assert set(z.files) == {*ARRAY_NAMES, simio.LOG_METADATA_KEY}
-        assert z["chi"].shape == (n, 8)
-        assert np.all(np.isfinite(z["chi"]))
+    z = simio.read_log(out / "log.npz")[0]
+    n = z["t"].shape[0]
+    assert 1 <= n < 201  # stopped early, rows up to the divergence
+    assert set(z) == set(ARRAY_NAMES)
+    assert z["chi"].shape == (n, 8)
+    assert np.all(np.isfinite(z["chi"]))
     for name in plots.FIGURE_FILES:
         assert _is_png(out / name), name
 

@@ -497,7 +497,7 @@ def log_fields_markdown(n_joints: int = 2) -> str:
     lines = ["| array | columns | unit | meaning |", "|---|---|---|---|"]
     for a in layouts.LOG_ARRAYS:
         cols = a.cols if isinstance(a.cols, int) else f"{a.cols} ({sizes[a.cols]})"
-        doc = a.doc + ("; computed in Python from the log and the target" if a.derived else "")
+        doc = a.doc + ("; computed in Python (not logged by C)" if a.derived else "")
         lines.append(f"| `{a.name}` | {cols} | {a.unit} | {doc} |")
     return "\n".join(lines) + "\n"
 
