@@ -13,6 +13,7 @@
 from __future__ import annotations
 
 import copy
+import dataclasses
 import datetime as dt
 import io as _io
 import json
@@ -537,6 +538,33 @@ def test_plot_labels_titles_and_units():
     axp, axa, axq = fb.axes
     assert "[m]" in axp.get_ylabel() and "rad" in axa.get_ylabel() and "[rad]" in axq.get_ylabel()
     assert len(axq.get_lines()) == 2
+
+
+def test_figures_of_a_trajectory_run_show_desired_and_actual_and_set_points_keep_theirs():
+    res = synthetic_result()
+    n = res.t.size
+    assert len(plots.figure_ee_position_error(res).axes) == 2  # a set point: the error panels only
+    assert len(plots.figure_ee_attitude_error(res).axes) == 3
+    # the same run against a moving reference: p_ed(t), phi_ed(t), the errors against them
+    ref = np.tile(res.target, (n, 1))
+    ref[:, 1] += 0.1 * np.sin(res.t)
+    ref[:, 3] += 0.2 * res.t / res.t[-1]
+    res = dataclasses.replace(res, reference=ref, ee_pos_err=ref[:, :3] - res.ee_pos, ee_euler_err=ref[:, 3:] - res.ee_euler)
+    top, err, log = plots.figure_ee_position_error(res).axes
+    assert "desired" in top.get_title() and "Figure 4" in top.get_title() and log.get_yscale() == "log"
+    lines = {line.get_label(): line for line in top.get_lines()}
+    assert set(lines) == {f"{a} {w}" for a in "xyz" for w in ("desired", "actual")}
+    np.testing.assert_array_equal(lines["y desired"].get_ydata(), ref[:, 1])  # 501 rows: drawn undecimated
+    np.testing.assert_array_equal(lines["z actual"].get_ydata(), res.ee_pos[:, 2])
+    assert lines["y desired"].get_color() == lines["y actual"].get_color()
+    np.testing.assert_array_equal(err.get_lines()[1].get_ydata(), res.ee_pos_err[:, 1])
+    top5, err5, zoom, log5 = plots.figure_ee_attitude_error(res).axes
+    assert "desired" in top5.get_title() and "Figure 5" in top5.get_title() and "[rad]" in top5.get_ylabel()
+    lines = {line.get_label(): line for line in top5.get_lines()}
+    assert {"yaw ψ desired", "yaw ψ actual", "roll φ desired"} <= set(lines)
+    np.testing.assert_array_equal(lines["yaw ψ desired"].get_ydata(), ref[:, 3])
+    np.testing.assert_array_equal(lines["pitch θ actual"].get_ydata(), res.ee_euler[:, 1])
+    assert log5.get_yscale() == "log" and zoom.get_xlim() == pytest.approx((0.0, plots.TRANSIENT_WINDOW))
 
 
 def test_attitude_figure_switches_to_rad_for_large_errors():

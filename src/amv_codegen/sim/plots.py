@@ -3,13 +3,17 @@
 ``fig4_ee_position_error.png``
     The paper's Figure 4: the end-effector position error ``p_ed - p_e``
     (x, y, z and the norm, m), with a second panel of the norm on a log
-    scale and the 1 cm / 1 mm levels.
+    scale and the 1 cm / 1 mm levels.  A run that tracks a trajectory
+    (``Result.reference``) gets a first panel more: the desired position
+    ``p_ed`` (dashed) and the actual ``p_e`` (solid) per axis.
 ``fig5_ee_attitude_error.png``
     The paper's Figure 5: the end-effector attitude error ``phi_ed - phi_e``
     (yaw, pitch, roll; mrad, or rad for large errors) over the run, below it
     the first seconds enlarged (the transient) and the magnitudes on a log
     scale (where yaw and roll, both near zero, separate).  Yaw is drawn
-    dashed over a wider roll line, so neither hides the other.
+    dashed over a wider roll line, so neither hides the other.  A trajectory
+    run gets a first panel more: desired ``phi_ed`` (dashed) and actual
+    ``phi_e`` (solid) angles.  Set-point runs keep the figures as they were.
 ``base_and_joints.png``
     Base position (m), base attitude (ZYX angles) and the arm's joint
     coordinates (rad for revolute joints, m for prismatic ones).
@@ -192,7 +196,9 @@ def figure_ee_position_error(result) -> Figure:
     Parameters
     ----------
     result : Result
-        Needs ``t`` (N,) and ``ee_pos_err`` (N, 3) (``p_ed - p_e``, m).
+        Needs ``t`` (N,) and ``ee_pos_err`` (N, 3) (``p_ed - p_e``, m); with a
+        ``reference`` (a trajectory run) also ``ee_pos_ref`` and ``ee_pos`` (N, 3), m,
+        drawn in a first panel.
 
     Returns
     -------
@@ -202,12 +208,22 @@ def figure_ee_position_error(result) -> Figure:
     t = np.asarray(result.t, dtype=float)
     err = np.asarray(result.ee_pos_err, dtype=float).reshape(t.size, 3)
     norm = np.linalg.norm(err, axis=1)
-    fig, (ax, axlog) = _new_figure(2, 6.5)
+    if _tracks(result):
+        fig, (axr, ax, axlog) = _new_figure(3, 9.0)
+        _desired_and_actual(axr, t, np.asarray(result.ee_pos_ref, dtype=float).reshape(t.size, 3),
+                            np.asarray(result.ee_pos, dtype=float).reshape(t.size, 3), ("x", "y", "z"), 1.0)
+        axr.set_ylabel("EE position [m]")
+        axr.set_title("End-effector position, desired (dashed) and actual, and its error (paper, Figure 4)")
+        axes = [axr, ax, axlog]
+    else:
+        fig, (ax, axlog) = _new_figure(2, 6.5)
+        axes = [ax, axlog]
     for k, (label, style) in enumerate(zip(("$e_x$", "$e_y$", "$e_z$"), ("-", (0, (5, 3)), "-"))):
         ax.plot(*_decimate(t, err[:, k]), color=f"C{k}", linestyle=style, linewidth=1.2, label=label)
     ax.plot(*_decimate(t, norm), color="k", linewidth=1.2, linestyle="--", label=r"$\|e_p\|$")
     ax.set_ylabel("EE position error $p_{ed} - p_e$ [m]")
-    ax.set_title("End-effector position control error (paper, Figure 4)")
+    if len(axes) == 2:
+        ax.set_title("End-effector position control error (paper, Figure 4)")
     ax.legend(loc="upper right", ncol=4, fontsize=8)
 
     positive = np.where(norm > 0.0, norm, np.nan)
@@ -217,7 +233,23 @@ def figure_ee_position_error(result) -> Figure:
     axlog.axhline(1e-3, color="C4", linestyle="--", linewidth=0.8, label="1 mm")
     axlog.set_ylabel(r"$\|p_{ed} - p_e\|$ [m] (log scale)")
     axlog.legend(loc="upper right", ncol=3, fontsize=8)
-    return _decorate(fig, [ax, axlog], result)
+    return _decorate(fig, axes, result)
+
+
+def _tracks(result) -> bool:
+    """The run flew a trajectory (its errors are against a reference per period, ``Result.reference``)."""
+    return getattr(result, "reference", None) is not None
+
+
+def _desired_and_actual(ax, t, desired, actual, names, scale, styles=None) -> None:
+    """Each component's desired (dashed, thin) and actual (solid) curve in one colour per component."""
+    for k, name in enumerate(names):
+        color = f"C{k}" if styles is None else styles[k][1]
+        ax.plot(*_decimate(t, scale * desired[:, k]), color=color, linestyle=(0, (4, 2)), linewidth=1.0,
+                zorder=3, label=f"{name} desired")
+        ax.plot(*_decimate(t, scale * actual[:, k]), color=color, linestyle="-", linewidth=1.6, alpha=0.8,
+                zorder=2, label=f"{name} actual")
+    ax.legend(loc="upper right", ncol=len(names), fontsize=8)
 
 
 #: Figure 5's curves: (label, colour, line style, width, z-order).  Yaw and roll both stay near zero on the
@@ -234,13 +266,16 @@ def figure_ee_attitude_error(result) -> Figure:
 
     Three panels: the error over the whole run (as in the paper); the first
     :data:`TRANSIENT_WINDOW` s enlarged; the magnitude of each angle's error
-    on a log scale over the whole run.
+    on a log scale over the whole run.  A trajectory run has a fourth on top:
+    the desired and the actual angles.
 
     Parameters
     ----------
     result : Result
         Needs ``t`` (N,) and ``ee_euler_err`` (N, 3) (``phi_ed - phi_e``
-        wrapped, ZYX order yaw, pitch, roll; rad).
+        wrapped, ZYX order yaw, pitch, roll; rad); with a ``reference`` (a
+        trajectory run) also ``ee_euler_ref`` and ``ee_euler`` (N, 3), rad, drawn
+        in a first panel.
 
     Returns
     -------
@@ -250,11 +285,26 @@ def figure_ee_attitude_error(result) -> Figure:
     t = np.asarray(result.t, dtype=float)
     err = np.asarray(result.ee_euler_err, dtype=float).reshape(t.size, 3)
     scale, unit = _angle_scale(err)
-    fig = _blank_figure(7.0)
-    grid = fig.add_gridspec(2, 2, height_ratios=(1.2, 1.0))
-    ax = fig.add_subplot(grid[0, :])
-    axz = fig.add_subplot(grid[1, 0])
-    axlog = fig.add_subplot(grid[1, 1], sharex=ax)
+    tracking = _tracks(result)
+    if tracking:
+        fig = _blank_figure(10.0)
+        grid = fig.add_gridspec(3, 2, height_ratios=(1.2, 1.2, 1.0))
+        axr = fig.add_subplot(grid[0, :])
+        ax = fig.add_subplot(grid[1, :], sharex=axr)
+        axz = fig.add_subplot(grid[2, 0])
+        axlog = fig.add_subplot(grid[2, 1], sharex=axr)
+        desired = np.asarray(result.ee_euler_ref, dtype=float).reshape(t.size, 3)
+        actual = np.asarray(result.ee_euler, dtype=float).reshape(t.size, 3)
+        rscale, runit = _angle_scale(np.concatenate((desired, actual)))
+        _desired_and_actual(axr, t, desired, actual, [s[0] for s in _ATTITUDE_STYLES], rscale, _ATTITUDE_STYLES)
+        axr.set_ylabel(f"EE attitude [{runit}]")
+        axr.set_title("End-effector attitude, desired (dashed) and actual, and its error (paper, Figure 5)")
+    else:
+        fig = _blank_figure(7.0)
+        grid = fig.add_gridspec(2, 2, height_ratios=(1.2, 1.0))
+        ax = fig.add_subplot(grid[0, :])
+        axz = fig.add_subplot(grid[1, 0])
+        axlog = fig.add_subplot(grid[1, 1], sharex=ax)
     window = t.size and t <= (t[0] + TRANSIENT_WINDOW)
     _log_y(axlog)
     for k, (label, color, style, width, z) in enumerate(_ATTITUDE_STYLES):
@@ -265,14 +315,15 @@ def figure_ee_attitude_error(result) -> Figure:
         magnitude = np.abs(scale * err[:, k])
         axlog.plot(*_decimate(t, np.where(magnitude > 0.0, magnitude, np.nan)), **kw)
     ax.set_ylabel(rf"EE attitude error $\phi_{{ed}} - \phi_e$ [{unit}]")
-    ax.set_title("End-effector attitude control error (paper, Figure 5)")
+    if not tracking:
+        ax.set_title("End-effector attitude control error (paper, Figure 5)")
     ax.legend(loc="best", ncol=3, fontsize=8)
     axz.set_title(f"first {TRANSIENT_WINDOW:g} s", fontsize=9)
     axz.set_ylabel(f"error [{unit}]")
     axlog.set_title("magnitude, log scale", fontsize=9)
     axlog.set_ylabel(f"|error| [{unit}]")
     axz.set_xlabel("time t [s]")
-    _decorate(fig, [ax, axz, axlog], result)
+    _decorate(fig, ([axr] if tracking else []) + [ax, axz, axlog], result)
     if t.size:  # after the divergence marker, which would widen it
         axz.set_xlim(t[0], min(t[-1], t[0] + TRANSIENT_WINDOW) if t[-1] > t[0] else t[0] + TRANSIENT_WINDOW)
     return fig
