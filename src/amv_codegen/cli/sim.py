@@ -468,7 +468,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     Parameters
     ----------
     argv : sequence of str, optional
-        Arguments without the program name; ``sys.argv[1:]`` by default.
+        Arguments without the program name; ``sys.argv[1:]`` by default, which
+        also means "called as the program" (``amv-sim``, ``python -m``): the
+        process exits next, so the objects left are frozen for the garbage
+        collector (:func:`gc.freeze`) before returning.  The interpreter's
+        last collections would otherwise walk matplotlib's figures and every
+        module's objects again, ~0.2 s of the 1.5 s of ``make sim``.
 
     Returns
     -------
@@ -476,6 +481,16 @@ def main(argv: Sequence[str] | None = None) -> int:
         :data:`EXIT_OK`, :data:`EXIT_BAD_INPUT` or :data:`EXIT_DIVERGED`
         (``--help`` returns 0; a missing bundled model :data:`EXIT_FAILURE`).
     """
+    try:
+        return _main(argv)
+    finally:
+        if argv is None:
+            import gc
+
+            gc.freeze()
+
+
+def _main(argv: Sequence[str] | None) -> int:
     parser = build_parser()
     try:
         args = parser.parse_args(argv)

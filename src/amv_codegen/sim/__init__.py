@@ -10,7 +10,16 @@ one call over the cores; see :mod:`.batch`.
 from amv_codegen.contract.constants import MAX_ABS_COORDINATE, MAX_ABS_RATE
 from amv_codegen.sim.batch import BatchResult, run_batch
 from amv_codegen.sim.core import run
-from amv_codegen.sim.io import read_log
 from amv_codegen.sim.result import Result, state_names
 
 __all__ = ["run", "run_batch", "read_log", "Result", "BatchResult", "MAX_ABS_COORDINATE", "MAX_ABS_RATE", "state_names"]
+
+
+def __getattr__(name: str):
+    # ``read_log`` is sim.io's, imported on first use: io is imported by itself too (the CLI checks --out with it
+    # while another thread may still be importing this package), and must not need this package's __init__
+    if name == "read_log":
+        from amv_codegen.sim.io import read_log
+
+        return read_log
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -55,9 +55,9 @@ ZLIB_LEVEL = 1
 #: Highest delta order tried.
 MAX_ORDER = 3
 #: The order of a column is chosen on this many chunks ...
-SAMPLE_CHUNKS = 8
+SAMPLE_CHUNKS = 4
 #: ... of this many consecutive rows (a column of at most ``SAMPLE_CHUNKS * SAMPLE_ROWS`` rows is tried whole).
-SAMPLE_ROWS = 1024
+SAMPLE_ROWS = 512
 
 
 class CodecError(ValueError):
