@@ -53,29 +53,60 @@ def sim_wall_time(reps: int = 5) -> dict:
     return out
 
 
-def sim_cli_time(reps: int = 5) -> dict:
+def sim_cli_time(reps: int = 5, variants: dict | None = None) -> dict:
     """``make sim`` after set-up: ``python -m amv_codegen.sim`` end to end (start-up, run, run directory, figures).
+
+    Parameters
+    ----------
+    reps : int
+        Runs of each variant, interleaved (variant a, b, a, b, ...) so that a change of the
+        machine's load touches all alike.
+    variants : dict of str to list of str, optional
+        Extra options per variant; default ``{"default": [], "plain log": ["--log-format", "plain"]}``
+        (the log as written before issue 12's codec, for comparison).
 
     Returns
     -------
     dict
-        ``wall_s`` and ``cpu_s`` (user + system of the process) per run, ``dir_bytes`` of the
-        run directory, ``files`` (name to bytes).
+        Per variant: ``wall_s`` and ``cpu_s`` (user + system of the process and its children)
+        per run, ``dir_bytes`` of the run directory, ``files`` (name to bytes).  The default
+        variant's at the top level too.
     """
     import resource
 
-    wall, cpu, sizes = [], [], {}
+    variants = {"default": [], "plain log": ["--log-format", "plain"]} if variants is None else variants
+    out_all = {name: {"wall_s": [], "cpu_s": [], "dir_bytes": 0, "files": {}, "options": opts}
+               for name, opts in variants.items()}
     with tempfile.TemporaryDirectory() as tmp:
         for i in range(reps):
-            out = Path(tmp) / f"run{i}"
-            before = resource.getrusage(resource.RUSAGE_CHILDREN)
-            t = time.perf_counter()
-            subprocess.run([sys.executable, "-m", "amv_codegen.sim", "--quiet", "--out", str(out)], check=True, cwd=tmp)
-            wall.append(time.perf_counter() - t)
-            after = resource.getrusage(resource.RUSAGE_CHILDREN)
-            cpu.append((after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime))
-            sizes = {f.name: f.stat().st_size for f in sorted(out.iterdir())}
-    return {"wall_s": wall, "cpu_s": cpu, "dir_bytes": sum(sizes.values()), "files": sizes}
+            for name, opts in variants.items():
+                res = out_all[name]
+                out = Path(tmp) / f"run{i}-{len(res['wall_s'])}-{abs(hash(name))}"
+                before = resource.getrusage(resource.RUSAGE_CHILDREN)
+                t = time.perf_counter()
+                subprocess.run([sys.executable, "-m", "amv_codegen.sim", "--quiet", "--out", str(out), *opts],
+                               check=True, cwd=tmp)
+                res["wall_s"].append(time.perf_counter() - t)
+                after = resource.getrusage(resource.RUSAGE_CHILDREN)
+                res["cpu_s"].append((after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime))
+                res["files"] = {f.name: f.stat().st_size for f in sorted(out.iterdir())}
+                res["dir_bytes"] = sum(res["files"].values())
+    first = next(iter(out_all.values()))
+    return {**{k: first[k] for k in ("wall_s", "cpu_s", "dir_bytes", "files")}, "variants": out_all}
+
+
+def sim_cli_markdown(sim_cli: dict) -> str:
+    """The ``make sim`` section: one paragraph per variant of :func:`sim_cli_time` (targets: 1.5 s, 15 MB)."""
+    out = []
+    for name, v in sim_cli.get("variants", {"default": sim_cli}).items():
+        w, c = v["wall_s"], v["cpu_s"]
+        opts = " ".join(v.get("options", ()))
+        out.append(f"{'Default' if name == 'default' else name.capitalize()}"
+                   f"{f' (`{opts}`)' if opts else ''}: wall time median {statistics.median(w):.2f} s "
+                   f"[{min(w):.2f}, {max(w):.2f}] over {len(w)} runs (target <= 1.5 s); CPU time (user + system) "
+                   f"median {statistics.median(c):.2f} s. Run directory: {v['dir_bytes'] / 1e6:.1f} MB "
+                   f"(target <= 15 MB; " + ", ".join(f"{k} {b / 1e6:.2f} MB" for k, b in v["files"].items()) + ").")
+    return "\n\n".join(out)
 
 
 def main(argv=None) -> int:
@@ -155,12 +186,8 @@ def main(argv=None) -> int:
             md.append(f"- backend `{b}`: median {statistics.median(ts):.3f} s wall [{min(ts):.3f}, {max(ts):.3f}] over {len(ts)} run(s), real-time factor {120 / statistics.median(ts):.0f}x")
         md.append("")
     if sim_cli:
-        w, c = sim_cli["wall_s"], sim_cli["cpu_s"]
         md += ["## `make sim` after set-up (`python -m amv_codegen.sim`, process start to exit)", "",
-               f"Wall time: median {statistics.median(w):.2f} s [{min(w):.2f}, {max(w):.2f}] over {len(w)} runs "
-               f"(target <= 1.5 s); CPU time (user + system) median {statistics.median(c):.2f} s. "
-               f"Run directory: {sim_cli['dir_bytes'] / 1e6:.1f} MB ("
-               + ", ".join(f"{k} {v / 1e6:.2f} MB" for k, v in sim_cli["files"].items()) + ").", ""]
+               sim_cli_markdown(sim_cli), ""]
     md += ["## Forward-dynamics kernel (generated C, plain C loop)", "", fd_kernel.markdown(kernel), ""]
     md += ["## Per-call cost of `model.forward_dynamics` from Python", "", call_overhead.markdown(calls), ""]
     if batch_res is not None:
