@@ -621,7 +621,8 @@ def _prefetch(module: str):
 
     matplotlib takes ~0.4 s to import, as long as the whole 120 s run in C, which
     releases the GIL: importing it meanwhile on another core takes that time off
-    ``make sim``.  The import lock makes the later ``import`` wait for this one; an
+    ``make sim``.  A module's ``warm_up()``, if it has one, is called too
+    (:func:`amv_codegen.sim.plots.warm_up`).  The import lock makes the later ``import`` wait for this one; an
     error here is ignored, and raised by that import instead.
     """
     import importlib
@@ -629,7 +630,10 @@ def _prefetch(module: str):
 
     def load() -> None:
         try:
-            importlib.import_module(module)
+            loaded = importlib.import_module(module)
+            warm = getattr(loaded, "warm_up", None)  # plots: the mathtext parser, once for every forked figure
+            if warm is not None:
+                warm()
         except Exception:  # noqa: BLE001 - the foreground import reports it
             pass
 

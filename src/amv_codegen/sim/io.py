@@ -837,6 +837,7 @@ def write_run(result, out_dir: str | Path, *, figures: bool = False, csv: bool =
         makers.update((name, lambda p, make=make: make(result, p)) for name, make in fig_makers.items())
         if _can_fork():  # the log and all figures but the last written by children, while this process draws the last
             forked = ["log.npz", *list(fig_makers)[:-1]]
+            plots.warm_up()  # once here (a few ms when done already), not once per child
     with RunDirectory(out_dir, makers) as run_dir:
         children: dict[str, int] = {}
         try:

@@ -52,6 +52,7 @@ __all__ = [
     "plot_ee_attitude_error",
     "plot_base_and_joints",
     "write_plots",
+    "warm_up",
 ]
 
 #: The files :func:`write_plots` writes.
@@ -127,6 +128,19 @@ def _decimate(t: np.ndarray, y: np.ndarray, max_points: int | None = None) -> tu
 _MARGINS = {"left": 0.1, "right": 0.98, "bottom": 0.07, "top": 0.94, "hspace": 0.28, "wspace": 0.25}
 #: How much of the start the transient panel of Figure 5 shows, s.
 TRANSIENT_WINDOW = 2.0
+
+
+def warm_up() -> None:
+    """Build matplotlib's mathtext parser and load its fonts now (~0.05-0.1 s of CPU), e.g. before forking.
+
+    The first mathtext label of a process pays for both; processes forked afterwards
+    (:func:`amv_codegen.sim.io.write_run` draws figures in children) inherit them instead
+    of each paying again.  The figures are the same with or without it.
+    """
+    from matplotlib.font_manager import FontProperties
+    from matplotlib.mathtext import MathTextParser
+
+    MathTextParser("agg").parse(r"$\|p_{ed} - p_e\|$", dpi=_DPI, prop=FontProperties())
 
 
 def _blank_figure(height: float) -> Figure:
