@@ -47,6 +47,8 @@ ARRAY_NAMES = (
     "integrals",
     "chi_measured", "dchi_measured",
 )
+#: ... in the order of the registry (read_log's order).
+ARRAY_NAMES_IN_ORDER = tuple(a.name for a in layouts.LOG_ARRAYS)
 #: The paper's EE target.
 TARGET = (0.77587, 0.5, 1.3816)
 
@@ -817,6 +819,25 @@ def test_short_run_summary_and_table(short_run):
         assert label in text, label
     assert "gravity compensation" not in text
     assert f"{s['final_ee_pos_err_norm_m']:.3e} m" in text
+
+
+def test_cli_log_format_plain_is_np_load_s_and_encoded_the_default(tmp_path):
+    proc = sim("--duration", "0.05", "--no-plots", "--no-replay", "--quiet", "--log-format", "plain",
+               "--out", tmp_path / "plain", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    proc = sim("--duration", "0.05", "--no-plots", "--no-replay", "--quiet", "--out", tmp_path / "enc", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    with np.load(tmp_path / "plain" / "log.npz") as z:
+        plain = {k: z[k] for k in z.files if k != simio.LOG_METADATA_KEY}
+    encoded, meta = simio.read_log(tmp_path / "enc")
+    assert meta["version"] == 2 and list(plain) == list(encoded) == list(ARRAY_NAMES_IN_ORDER)
+    for name in ARRAY_NAMES:
+        np.testing.assert_array_equal(encoded[name], plain[name])
+    for bad in (("--log-format", "parquet"), ("--batch", tmp_path / "t.txt", "--log-format", "plain")):
+        (tmp_path / "t.txt").write_text("0.5 0.2 1.9\n")
+        proc = sim("--duration", "0.05", "--quiet", *bad, "--out", tmp_path / "never", cwd=tmp_path)
+        assert proc.returncode == 2 and "--log-format" in proc.stderr and len(proc.stderr.splitlines()) == 1, proc.stderr
+    assert not (tmp_path / "never").exists()
 
 
 def test_cli_csv_on_request_and_every_nth_row(tmp_path):
