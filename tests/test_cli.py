@@ -22,6 +22,7 @@ import os
 import re
 import subprocess
 import sys
+import tempfile
 import threading
 from pathlib import Path
 
@@ -294,6 +295,41 @@ def test_figures_drawn_in_child_processes_are_the_serial_ones(real_run, tmp_path
     monkeypatch.setitem(plots.FIGURE_MAKERS, "fig4_ee_position_error.png", always_fails)
     with pytest.raises(RuntimeError, match="cannot draw"):
         simio.write_run(real_run, tmp_path / "failed", figures=True)
+    left = sorted(p.name for p in (tmp_path / "failed").iterdir())
+    assert "INCOMPLETE" in left and "RUN.json" not in left and not any(n.startswith(".partial-") for n in left)
+
+
+def test_figures_drawn_by_a_figure_worker_are_the_serial_ones(real_run, tmp_path, monkeypatch):
+    monkeypatch.setattr(simio.os, "cpu_count", lambda: 4)  # the parallel path, also on a one-core machine
+    serial = plots.write_plots(real_run, tmp_path / "serial")
+    payloads = set(Path(tempfile.gettempdir()).glob("amv-figures-*"))
+    worker = simio.FigureWorker()
+    assert worker.alive, "the figure worker needs POSIX fork (not macOS) and no other thread"
+    run_dir = tmp_path / "worker"
+    run_dir.mkdir()
+    assert worker.submit(real_run, {n: run_dir / n for n in plots.FIGURE_FILES})
+    assert worker.wait() == {n: True for n in plots.FIGURE_FILES}  # every figure drawn by the worker, none here
+    worker.close()
+    assert not worker.alive and set(Path(tempfile.gettempdir()).glob("amv-figures-*")) == payloads  # removed
+    for name, path in serial.items():
+        assert (run_dir / name).read_bytes() == path.read_bytes(), name
+    # through write_run: the same files; a worker that died before the run: drawn here instead
+    simio.write_run(real_run, tmp_path / "a", figures=True, figure_worker=simio.FigureWorker())
+    dead = simio.FigureWorker()
+    os.kill(dead.pid, 9)
+    simio.write_run(real_run, tmp_path / "b", figures=True, figure_worker=dead)
+    assert not dead.alive  # closed (and reaped) by write_run
+    for d in ("a", "b"):
+        for name, path in serial.items():
+            assert (tmp_path / d / name).read_bytes() == path.read_bytes(), (d, name)
+        assert sorted(p.name for p in (tmp_path / d).iterdir()) == sorted(["RUN.json", *simio.RUN_FILES, *plots.FIGURE_FILES])
+    # a figure the worker fails is drawn again here, whose error is the one raised; no partial file stays
+    def always_fails(result, path):
+        raise RuntimeError("cannot draw")
+
+    monkeypatch.setitem(plots.FIGURE_MAKERS, "fig5_ee_attitude_error.png", always_fails)
+    with pytest.raises(RuntimeError, match="cannot draw"):
+        simio.write_run(real_run, tmp_path / "failed", figures=True, figure_worker=simio.FigureWorker())
     left = sorted(p.name for p in (tmp_path / "failed").iterdir())
     assert "INCOMPLETE" in left and "RUN.json" not in left and not any(n.startswith(".partial-") for n in left)
 

@@ -481,16 +481,19 @@ def main(argv: Sequence[str] | None = None) -> int:
         :data:`EXIT_OK`, :data:`EXIT_BAD_INPUT` or :data:`EXIT_DIVERGED`
         (``--help`` returns 0; a missing bundled model :data:`EXIT_FAILURE`).
     """
+    started: list = []  # the figure worker, if one was started: stopped on every way out
     try:
-        return _main(argv)
+        return _main(argv, started)
     finally:
+        for worker in started:
+            worker.close()
         if argv is None:
             import gc
 
             gc.freeze()
 
 
-def _main(argv: Sequence[str] | None) -> int:
+def _main(argv: Sequence[str] | None, started: list) -> int:
     parser = build_parser()
     try:
         args = parser.parse_args(argv)
@@ -500,7 +503,16 @@ def _main(argv: Sequence[str] | None) -> int:
     except SystemExit as exc:  # --help
         return int(exc.code or 0)
 
-    prefetch = None if args.no_plots else _prefetch("amv_codegen.sim.plots")
+    worker = prefetch = None
+    if not args.no_plots and args.batch is None:
+        # matplotlib (~0.3 s) is imported by a forked worker on the other core while this process runs
+        # (io.FigureWorker; it draws the figures later); where it cannot fork, by a thread meanwhile
+        from amv_codegen.sim.io import FigureWorker
+
+        worker = FigureWorker()
+        started.append(worker)
+        if not worker.alive:
+            prefetch = _prefetch("amv_codegen.sim.plots")
 
     from amv_codegen.spec import config as cfgmod
     from amv_codegen.spec.model import ModelFileError
@@ -589,7 +601,7 @@ def _main(argv: Sequence[str] | None) -> int:
         if out_dir is None:  # made only now: a run that never started leaves no directory behind
             out_dir = new_run_dir(scenario.name)
         write_run(result, out_dir, figures=not args.no_plots, csv=args.csv or args.csv_every is not None,
-                  csv_every=args.csv_every or 1, log_format=args.log_format)
+                  csv_every=args.csv_every or 1, log_format=args.log_format, figure_worker=worker)
     except RunDirError as exc:  # checked before the run; something else wrote into it meanwhile
         _err(f"--out: {exc}")
         return EXIT_BAD_INPUT

@@ -126,6 +126,11 @@ __all__ = [
     "RunDirError",
     "check_run_dir",
     "RunDirectory",
+    "FigureWorker",
+    "FIGURE_FILES",
+    "ROTOR_FIGURE",
+    "FIGURE_INPUTS",
+    "figure_files",
     "RUN_DIR_TIME_FORMAT",
     "new_run_dir",
     "add_run_file",
@@ -608,6 +613,20 @@ def write_summary(summary: Mapping[str, Any], path: str | Path) -> Path:
 RUN_FILES: tuple[str, ...] = ("log.npz", "summary.json")
 #: The CSV table of the log, written by :func:`write_run` only with ``csv=True``.
 CSV_FILE = "log.csv"
+#: The figures of a run directory (drawn by :mod:`amv_codegen.sim.plots`, named here so that
+#: a run directory's files are known without importing matplotlib).
+FIGURE_FILES: tuple[str, ...] = ("fig4_ee_position_error.png", "fig5_ee_attitude_error.png", "base_and_joints.png")
+#: The figure of a run flown on rotors, after :data:`FIGURE_FILES`.
+ROTOR_FIGURE = "rotor_thrusts.png"
+#: What the figures read of a result (:class:`FigureWorker` sends only these to the process drawing them).
+FIGURE_INPUTS = ("t", "chi", "ee_pos", "ee_euler", "ee_pos_err", "ee_euler_err", "ee_pos_ref", "ee_euler_ref",
+                 "reference", "target", "status", "divergence", "joint_units", "rotor_thrust", "rotor_saturation",
+                 "rotor_limits")
+
+
+def figure_files(result) -> tuple[str, ...]:
+    """The figures of ``result``'s run directory: :data:`FIGURE_FILES`, and :data:`ROTOR_FIGURE` for a run on rotors."""
+    return FIGURE_FILES + ((ROTOR_FIGURE,) if getattr(result, "rotor_thrust", None) is not None else ())
 #: Marker file present while a run directory is being written (and left by a failed write).
 INCOMPLETE = "INCOMPLETE"
 #: Record of a finished run directory: the tool and the files it wrote.
@@ -760,7 +779,8 @@ class RunDirectory:
 
 
 def write_run(result, out_dir: str | Path, *, figures: bool = False, csv: bool = False,
-              csv_every: int = 1, log_format: str = "encoded") -> dict[str, Path]:
+              csv_every: int = 1, log_format: str = "encoded", figure_worker: "FigureWorker | None" = None
+              ) -> dict[str, Path]:
     """Write the run directory of a result.
 
     Writes ``log.npz`` (the full-rate log with its metadata), ``summary.json``
@@ -793,6 +813,11 @@ def write_run(result, out_dir: str | Path, *, figures: bool = False, csv: bool =
         The format of ``log.npz`` (module docstring): ``"encoded"`` (default,
         lossless, about an eighth of the size) or ``"plain"`` (``np.load``
         reads it alone).  :func:`read_log` reads both.
+    figure_worker : FigureWorker, optional
+        A :class:`FigureWorker` started earlier (it imported matplotlib
+        meanwhile): it draws the figures while this process writes the rest,
+        and this process never imports matplotlib (unless a figure fails
+        there: it is then drawn here, raising its error).  Closed on return.
 
     Returns
     -------
@@ -830,30 +855,204 @@ def write_run(result, out_dir: str | Path, *, figures: bool = False, csv: bool =
         every = int(csv_every)
         makers[CSV_FILE] = lambda p: write_csv({k: v[::every] for k, v in arrays.items()}, p)
     forked: list[str] = []
-    if figures:
+    names: tuple[str, ...] = figure_files(result) if figures else ()
+
+    def draw(name: str) -> Callable[[Path], Any]:  # a figure drawn in this process (matplotlib imported only then)
+        def make(path: Path) -> Any:
+            from amv_codegen.sim import plots
+
+            return plots.figure_makers(result)[name](result, path)
+        return make
+
+    makers.update((name, draw(name)) for name in names)
+    worker = figure_worker if names and figure_worker is not None and figure_worker.alive else None
+    if names and worker is None and _can_fork():
+        # the log and all figures but the last written by children, while this process draws the last
         from amv_codegen.sim import plots
 
-        fig_makers = plots.figure_makers(result)
-        makers.update((name, lambda p, make=make: make(result, p)) for name, make in fig_makers.items())
-        if _can_fork():  # the log and all figures but the last written by children, while this process draws the last
-            forked = ["log.npz", *list(fig_makers)[:-1]]
-            plots.warm_up()  # once here (a few ms when done already), not once per child
-    with RunDirectory(out_dir, makers) as run_dir:
-        children: dict[str, int] = {}
-        try:
-            for name in forked:
-                children[name] = _fork(makers[name], run_dir.partial(name))
-            for name, make in makers.items():
-                if name not in children:
-                    run_dir.write(name, make)
-            for name in forked:
-                pid = children.pop(name)
-                run_dir.write(name, lambda p, pid=pid, make=makers[name]: _join(pid, make, p))
-        finally:  # an error or an interrupt: no child outlives the call, no partial file stays
-            for name, pid in children.items():
-                _kill(pid)
-                run_dir.partial(name).unlink(missing_ok=True)
+        forked = ["log.npz", *names[:-1]]
+        plots.warm_up()  # once here (a few ms when done already), not once per child
+    try:
+        with RunDirectory(out_dir, makers) as run_dir:
+            children: dict[str, int] = {}
+            sent = worker is not None and worker.submit(result, {n: run_dir.partial(n) for n in names})
+            try:
+                for name in forked:
+                    children[name] = _fork(makers[name], run_dir.partial(name))
+                for name, make in makers.items():
+                    if name not in children and not (sent and name in names):
+                        run_dir.write(name, make)
+                for name in forked:
+                    pid = children.pop(name)
+                    run_dir.write(name, lambda p, pid=pid, make=makers[name]: _join(pid, make, p))
+                if sent:
+                    drawn = worker.wait()
+                    for name in names:  # a figure the worker did not write is drawn here (raising its error)
+                        run_dir.write(name, lambda p, ok=drawn.get(name): None if ok and p.is_file() else makers[name](p))
+            finally:  # an error or an interrupt: no child outlives the call, no partial file stays
+                for name, pid in children.items():
+                    _kill(pid)
+                    run_dir.partial(name).unlink(missing_ok=True)
+                if sent:
+                    worker.close()
+                    for name in names:
+                        if name not in run_dir.written:
+                            run_dir.partial(name).unlink(missing_ok=True)
+    finally:
+        if figure_worker is not None:
+            figure_worker.close()
     return dict(run_dir.written)
+
+
+class FigureWorker:
+    """A process forked early that imports matplotlib while this one runs, then draws a run's figures.
+
+    ``amv-sim`` starts one before it loads the model: the child imports
+    :mod:`amv_codegen.sim.plots` (~0.3 s of CPU, matplotlib) and warms up its
+    mathtext parser on the other core while this process imports the simulator
+    and runs; :func:`write_run` then sends it the arrays the figures read
+    (:data:`FIGURE_INPUTS`, pickled to a temporary file whose name goes
+    through a pipe) and the partial paths to write, and writes ``log.npz``
+    meanwhile.  The worker draws the last figure
+    itself and the others in forked children of its own, and answers which
+    files it wrote.  It runs in its own process group, so that :meth:`close`
+    stops it with its children; it exits by itself when this process closes
+    the pipe (or exits) without sending anything.
+
+    Only started where :func:`_can_fork` (POSIX fork, not macOS, two or more
+    cores, no other thread); otherwise :attr:`alive` is False and
+    :func:`write_run` draws the figures as without a worker.
+    """
+
+    def __init__(self) -> None:
+        self.pid: int | None = None
+        self._to_child = self._from_child = -1
+        self._payload: str | None = None
+        if not _can_fork():
+            return
+        r_req, w_req = os.pipe()
+        r_ans, w_ans = os.pipe()
+        pid = os.fork()
+        if pid == 0:  # the worker: never return into the caller's code
+            code = 1
+            try:
+                os.close(w_req)
+                os.close(r_ans)
+                os.setpgid(0, 0)
+                code = _figure_worker(r_req, w_ans)
+            finally:
+                os._exit(code)
+        os.close(r_req)
+        os.close(w_ans)
+        self.pid, self._to_child, self._from_child = pid, w_req, r_ans
+
+    @property
+    def alive(self) -> bool:
+        """The worker was started and has not been closed."""
+        return self.pid is not None
+
+    def submit(self, result, paths: Mapping[str, Path]) -> bool:
+        """Send the figures to draw: ``result``'s :data:`FIGURE_INPUTS` and ``{figure file: partial path}``.
+
+        Returns False (nothing sent) when the worker is gone.
+        """
+        import pickle
+        from types import SimpleNamespace
+
+        if not self.alive:
+            return False
+        tracks = getattr(result, "reference", None) is not None
+        view = SimpleNamespace(**{k: (getattr(result, k, None) if tracks or not k.endswith("_ref") else None)
+                                  for k in FIGURE_INPUTS})
+        import tempfile
+
+        # through a file, so that this process goes on at once even while the worker still imports
+        # matplotlib (a pipe takes 64 KB before it blocks); the worker removes it once read
+        try:
+            fd, name = tempfile.mkstemp(prefix="amv-figures-", suffix=".pickle")
+            self._payload = name
+            with os.fdopen(fd, "wb") as fh:
+                pickle.dump((view, {k: str(v) for k, v in paths.items()}), fh, protocol=pickle.HIGHEST_PROTOCOL)
+            with os.fdopen(self._to_child, "wb", closefd=True) as fh:
+                self._to_child = -1
+                fh.write(name.encode("utf-8"))
+        except OSError:  # no temporary file, or the worker died: the figures are drawn here
+            self.close()
+            return False
+        return True
+
+    def wait(self) -> dict[str, bool]:
+        """Wait for the worker's answer: ``{figure file: written}`` (empty if it died)."""
+        if not self.alive:
+            return {}
+        try:
+            with os.fdopen(self._from_child, "rb", closefd=True) as fh:
+                self._from_child = -1
+                answer = fh.read()
+            pid, self.pid = self.pid, None
+            os.waitpid(pid, 0)
+            drawn = json.loads(answer.decode("utf-8")) if answer else {}
+        except (OSError, ValueError):
+            self.close()
+            return {}
+        return {str(k): bool(v) for k, v in drawn.items()} if isinstance(drawn, dict) else {}
+
+    def close(self) -> None:
+        """Stop the worker and its children if still running, reap it, close the pipes (idempotent)."""
+        import signal
+
+        if self._payload is not None:
+            Path(self._payload).unlink(missing_ok=True)
+            self._payload = None
+        for fd in (self._to_child, self._from_child):
+            if fd >= 0:
+                try:
+                    os.close(fd)
+                except OSError:
+                    pass
+        self._to_child = self._from_child = -1
+        if self.pid is not None:
+            pid, self.pid = self.pid, None
+            try:
+                os.killpg(pid, signal.SIGKILL)
+            except (ProcessLookupError, PermissionError):
+                _kill(pid)
+            try:
+                os.waitpid(pid, 0)
+            except ChildProcessError:
+                pass
+
+
+def _figure_worker(request_fd: int, answer_fd: int) -> int:
+    """The worker's life: import and warm up plots, read one request, draw, answer; its exit status."""
+    import pickle
+
+    from amv_codegen.sim import plots
+
+    plots.warm_up()
+    with os.fdopen(request_fd, "rb") as fh:
+        payload = fh.read().decode("utf-8")
+    if not payload:  # closed without a request: nothing to draw
+        return 0
+    with open(payload, "rb") as fh:
+        view, paths = pickle.load(fh)
+    os.unlink(payload)
+    makers = plots.figure_makers(view)
+    names = [n for n in paths if n in makers]
+    children = {n: _fork(lambda p, make=makers[n]: make(view, p), Path(paths[n])) for n in names[:-1]}
+    drawn = {}
+    for name in names[-1:]:
+        try:
+            makers[name](view, Path(paths[name]))
+            drawn[name] = True
+        except Exception:  # noqa: BLE001 - the caller draws it again and reports its error
+            drawn[name] = False
+    for name, pid in children.items():
+        _, status = os.waitpid(pid, 0)
+        drawn[name] = os.waitstatus_to_exitcode(status) == 0 and Path(paths[name]).is_file()
+    with os.fdopen(answer_fd, "wb") as fh:
+        fh.write(json.dumps(drawn).encode("utf-8"))
+    return 0
 
 
 def _can_fork() -> bool:

@@ -36,6 +36,9 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from matplotlib.ticker import LogFormatterSciNotation
 
+# the figures' file names (FIGURE_FILES, ROTOR_FIGURE) live with the run directory, importable without matplotlib
+from amv_codegen.sim.io import FIGURE_FILES, ROTOR_FIGURE, figure_files
+
 __all__ = [
     "FIGURE_FILES",
     "FIGURE_MAKERS",
@@ -55,8 +58,6 @@ __all__ = [
     "warm_up",
 ]
 
-#: The files :func:`write_plots` writes.
-FIGURE_FILES: tuple[str, ...] = ("fig4_ee_position_error.png", "fig5_ee_attitude_error.png", "base_and_joints.png")
 #: Longer curves are thinned to about this many points (min and max of each bucket, see :func:`_decimate`).
 MAX_POINTS = 4000
 _DPI = 120
@@ -450,8 +451,6 @@ def plot_base_and_joints(result, path: str | Path) -> Path:
 FIGURE_MAKERS = dict(zip(FIGURE_FILES, (plot_ee_position_error, plot_ee_attitude_error, plot_base_and_joints)))
 
 
-#: The figure of a run flown on rotors, after :data:`FIGURE_FILES`.
-ROTOR_FIGURE = "rotor_thrusts.png"
 
 
 def figure_makers(result, *, rotor_limits=None) -> dict:
@@ -460,7 +459,7 @@ def figure_makers(result, *, rotor_limits=None) -> dict:
     ``rotor_limits`` = ``(thrust_min, thrust_max)`` arrays to draw on the rotor figure.
     """
     makers = dict(FIGURE_MAKERS)
-    if getattr(result, "rotor_thrust", None) is not None:
+    if ROTOR_FIGURE in figure_files(result):
         lo, hi = rotor_limits if rotor_limits is not None else getattr(result, "rotor_limits", None) or (None, None)
         makers[ROTOR_FIGURE] = lambda r, p: plot_rotor_thrusts(r, p, thrust_min=lo, thrust_max=hi)
     return makers
