@@ -8,6 +8,8 @@ Layout of ``DIR``::
     metrics.parquet/    part-<chunk>.parquet: the scalar metrics and the parameters, one row per run
     done/chunk-<k>.json completion marker of chunk k, written after its Zarr region and its Parquet part
     summary.json, report.md, sweep.png   when every chunk is done (the figure unless --no-plot)
+    worst/run<i>/       a run directory (log.npz, summary.json, replay.html) per worst case of the report
+                        (unless --no-replays; amv_codegen.sweep.worst)
 
 The Zarr store is created in full before any run (metadata, the parameters
 as coordinates, the time axis); data arrays are left unwritten (they read
@@ -48,10 +50,12 @@ DONE = "done"
 SUMMARY = "summary.json"
 REPORT = "report.md"
 FIGURE = "sweep.png"
+#: the worst cases' run directories (:mod:`amv_codegen.sweep.worst`)
+WORST = "worst"
 _TOOL = "amv-codegen"
 _KIND = "sweep"
 #: the entries this tool creates in an output directory (the only ones it ever removes)
-OURS = (SWEEP_RECORD, SPEC_COPY, ZARR, PARQUET, DONE, SUMMARY, REPORT, FIGURE)
+OURS = (SWEEP_RECORD, SPEC_COPY, ZARR, PARQUET, DONE, SUMMARY, REPORT, FIGURE, WORST)
 
 #: fill value of the arrays of never-written runs, by dtype kind
 _FILL = {"f": np.nan, "i": -1, "b": False}
