@@ -193,6 +193,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="write log.csv (implies --csv) with every N-th control period only (rows 0, N, 2N, ...); "
         "default 1. log.npz, the figures and the summary still use every period.",
     )
+    p.add_argument(
+        "--log-format", choices=("encoded", "plain"), default="encoded",
+        help="log.npz's format: encoded (default; lossless, ~7 MB for the 120 s run: integer deltas, byte planes "
+        "and zlib, see amv_codegen.sim.logcodec; read it with amv_codegen.sim.read_log) or plain (every array "
+        "as it is, ~60 MB, for np.load alone).",
+    )
     p.add_argument("--quiet", action="store_true", help="print only errors and warnings (e.g. the stable-step warning): no progress bar, no summary table")
     p.add_argument(
         "--gravity-compensation", action="store_true",
@@ -469,7 +475,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     Parameters
     ----------
     argv : sequence of str, optional
-        Arguments without the program name; ``sys.argv[1:]`` by default.
+        Arguments without the program name; ``sys.argv[1:]`` by default, which
+        also means "called as the program" (``amv-sim``, ``python -m``): the
+        process exits next, so the objects left are frozen for the garbage
+        collector (:func:`gc.freeze`) before returning.  The interpreter's
+        last collections would otherwise walk matplotlib's figures and every
+        module's objects again, ~0.2 s of the 1.5 s of ``make sim``.
 
     Returns
     -------
@@ -477,6 +488,19 @@ def main(argv: Sequence[str] | None = None) -> int:
         :data:`EXIT_OK`, :data:`EXIT_BAD_INPUT` or :data:`EXIT_DIVERGED`
         (``--help`` returns 0; a missing bundled model :data:`EXIT_FAILURE`).
     """
+    started: list = []  # the figure worker, if one was started: stopped on every way out
+    try:
+        return _main(argv, started)
+    finally:
+        for worker in started:
+            worker.close()
+        if argv is None:
+            import gc
+
+            gc.freeze()
+
+
+def _main(argv: Sequence[str] | None, started: list) -> int:
     parser = build_parser()
     try:
         args = parser.parse_args(argv)
@@ -486,7 +510,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     except SystemExit as exc:  # --help
         return int(exc.code or 0)
 
-    prefetch = None if args.no_plots else _prefetch("amv_codegen.sim.plots")
+    worker = prefetch = None
+    if not args.no_plots and args.batch is None:
+        # matplotlib (~0.3 s) is imported by a forked worker on the other core while this process runs
+        # (io.FigureWorker; it draws the figures later); where it cannot fork, by a thread meanwhile
+        from amv_codegen.sim.io import FigureWorker
+
+        worker = FigureWorker()
+        started.append(worker)
+        if not worker.alive:
+            prefetch = _prefetch("amv_codegen.sim.plots")
 
     from amv_codegen.spec import config as cfgmod
     from amv_codegen.spec.model import ModelFileError
@@ -514,8 +547,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             if args.target is not None or args.backend != "c":
                 raise BadInput("--batch runs its own targets in C: do not combine it with --target or --backend python")
             batch_targets = read_targets(args.batch)
-            if args.csv or args.csv_every is not None:
-                raise BadInput("--csv and --csv-every apply to single runs: --batch writes no per-run logs")
+            if args.csv or args.csv_every is not None or args.log_format != "encoded":
+                raise BadInput("--csv, --csv-every and --log-format apply to single runs: --batch writes no per-run logs")
         elif args.threads is not None:
             raise BadInput("--threads applies to --batch only")
         elif args.replays is not None:
@@ -587,7 +620,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         if out_dir is None:  # made only now: a run that never started leaves no directory behind
             out_dir = new_run_dir(scenario.name)
         write_run(result, out_dir, figures=not args.no_plots, csv=args.csv or args.csv_every is not None,
-                  csv_every=args.csv_every or 1)
+                  csv_every=args.csv_every or 1, log_format=args.log_format, figure_worker=worker)
     except RunDirError as exc:  # checked before the run; something else wrote into it meanwhile
         _err(f"--out: {exc}")
         return EXIT_BAD_INPUT
@@ -619,7 +652,8 @@ def _prefetch(module: str):
 
     matplotlib takes ~0.4 s to import, as long as the whole 120 s run in C, which
     releases the GIL: importing it meanwhile on another core takes that time off
-    ``make sim``.  The import lock makes the later ``import`` wait for this one; an
+    ``make sim``.  A module's ``warm_up()``, if it has one, is called too
+    (:func:`amv_codegen.sim.plots.warm_up`).  The import lock makes the later ``import`` wait for this one; an
     error here is ignored, and raised by that import instead.
     """
     import importlib
@@ -627,7 +661,10 @@ def _prefetch(module: str):
 
     def load() -> None:
         try:
-            importlib.import_module(module)
+            loaded = importlib.import_module(module)
+            warm = getattr(loaded, "warm_up", None)  # plots: the mathtext parser, once for every forked figure
+            if warm is not None:
+                warm()
         except Exception:  # noqa: BLE001 - the foreground import reports it
             pass
 

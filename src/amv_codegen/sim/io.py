@@ -3,15 +3,32 @@
 A run directory holds
 
 ``log.npz``
-    The full-rate log: one array per quantity of
+    The full-rate log, lossless: one array per quantity of
     :data:`amv_codegen.contract.layouts.LOG_ARRAYS` (:data:`LOG_ARRAYS`),
     named as the attributes of ``Result``, one row per control period,
     float64 or bool, bit for bit the arrays of the ``Result``; and
     ``metadata``, a JSON text (0-d string array) with the unit, meaning and
     column names of every array and the run's model, scenario, control period
-    and target.  Uncompressed: ``np.load`` maps it in without decompressing
-    (writing it takes ~0.06 s for the 120 s benchmark run, 43 MB; zlib would
-    save a quarter of that for ~2 s).  :func:`read_log` reads it back.
+    and target.  Read it with :func:`read_log` (``amv_codegen.sim.read_log``),
+    which decodes either format:
+
+    * **encoded** (the default; metadata ``version`` 2, about 7 MB for the
+      paper's 120 s run instead of 59 MB): each stored array is the member
+      ``<name>.enc``, a uint8 vector of the column streams of
+      :mod:`amv_codegen.sim.logcodec` (integer deltas of the bit patterns,
+      byte planes, zlib), described under the metadata's ``storage``;
+      ``chi_measured``/``dchi_measured`` equal to ``chi``/``dchi`` (no
+      ``[sensing]``) are stored once (``"same"``), and ``ee_pos_err``,
+      ``ee_euler_err`` are recomputed from ``ee_pos_ref``/``ee_euler_ref`` and
+      ``ee_pos``/``ee_euler`` (``"derived"``, with a CRC-32 of the values to
+      check).  The writer falls back to encoding an array whenever the
+      shortcut would not give it back bit for bit.
+    * **plain** (``write_run(..., log_format="plain")``, ``amv-sim
+      --log-format plain``; metadata ``version`` 1): every array as a plain
+      ``.npy`` member, uncompressed, for ``np.load`` alone.
+
+    A damaged or edited file is refused by :func:`read_log` with one
+    :class:`LogFormatError` naming the file and the array.
 ``summary.json``
     ``Result.summary()`` made JSON-safe (numpy scalars and arrays become
     numbers and lists, non-finite floats become ``null``).
@@ -70,12 +87,14 @@ import json
 import math
 import os
 import re
+import zlib
 from pathlib import Path
 from typing import Any, Callable, Iterable, Mapping
 
 import numpy as np
 
 from amv_codegen.contract import layouts
+from amv_codegen.sim import logcodec
 
 __all__ = [
     "LOG_ARRAYS",
@@ -88,6 +107,10 @@ __all__ = [
     "CSV_CHUNK_ROWS",
     "write_npz",
     "read_log",
+    "LogFormatError",
+    "LOG_FORMATS",
+    "LOG_FORMAT_VERSIONS",
+    "ENCODED_SUFFIX",
     "log_metadata",
     "log_fields_markdown",
     "readme_with_log_table",
@@ -103,6 +126,11 @@ __all__ = [
     "RunDirError",
     "check_run_dir",
     "RunDirectory",
+    "FigureWorker",
+    "FIGURE_FILES",
+    "ROTOR_FIGURE",
+    "FIGURE_INPUTS",
+    "figure_files",
     "RUN_DIR_TIME_FORMAT",
     "new_run_dir",
     "add_run_file",
@@ -198,8 +226,53 @@ def csv_columns(arrays: Mapping[str, np.ndarray]) -> list[str]:
     return cols
 
 
-def write_npz(arrays: Mapping[str, np.ndarray], path: str | Path, *, metadata: Mapping[str, Any] | None = None) -> Path:
-    """Write the arrays to an uncompressed ``.npz`` file.
+#: The formats of ``log.npz``: ``"encoded"`` (the default) and ``"plain"`` (``np.load`` alone reads it).
+LOG_FORMATS = ("encoded", "plain")
+#: The metadata's ``version`` of each format.
+LOG_FORMAT_VERSIONS = {"plain": 1, "encoded": 2}
+#: Suffix of the member holding an encoded array (``chi.enc``): never a plain array's name.
+ENCODED_SUFFIX = ".enc"
+
+
+class LogFormatError(ValueError):
+    """A ``log.npz`` that cannot be read back as written: not an npz, damaged, edited, or of a newer format."""
+
+
+def _same_bits(a: np.ndarray, b: np.ndarray) -> bool:
+    """``a`` and ``b`` hold the same bytes (NaNs and signed zeros included)."""
+    return (a.shape == b.shape and a.dtype == b.dtype
+            and np.array_equal(np.ascontiguousarray(a).view(np.uint8), np.ascontiguousarray(b).view(np.uint8)))
+
+
+def _derived(name: str, arrays: Mapping[str, np.ndarray]) -> np.ndarray | None:
+    """``ee_pos_err``/``ee_euler_err`` recomputed from the reference and the EE pose in ``arrays`` (else None)."""
+    from amv_codegen.sim.result import ee_errors
+
+    need = ("ee_pos_ref", "ee_euler_ref", "ee_pos", "ee_euler")
+    if name not in ("ee_pos_err", "ee_euler_err") or any(k not in arrays for k in need):
+        return None
+    pos_err, euler_err = ee_errors(*(arrays[k] for k in need))
+    return pos_err if name == "ee_pos_err" else euler_err
+
+
+def _storage_plan(arrays: Mapping[str, np.ndarray]) -> dict[str, str]:
+    """How each array is stored in the encoded format: ``"same"`` (as its source), ``"derived"`` or ``"encoded"``."""
+    from amv_codegen.sim.result import MEASURED_FROM
+
+    plan = {}
+    for name, arr in arrays.items():
+        source = MEASURED_FROM.get(name)
+        if source in arrays and _same_bits(arr, arrays[source]):
+            plan[name] = "same"
+            continue
+        again = _derived(name, arrays)
+        plan[name] = "derived" if again is not None and _same_bits(arr, again) else "encoded"
+    return plan
+
+
+def write_npz(arrays: Mapping[str, np.ndarray], path: str | Path, *, metadata: Mapping[str, Any] | None = None,
+              log_format: str = "plain") -> Path:
+    """Write the arrays to an ``.npz`` file, plain or encoded (see the module's ``log.npz``).
 
     Parameters
     ----------
@@ -207,19 +280,46 @@ def write_npz(arrays: Mapping[str, np.ndarray], path: str | Path, *, metadata: M
     path : str or Path
     metadata : mapping, optional
         Stored as JSON text under :data:`LOG_METADATA_KEY` (a 0-d unicode
-        array, loadable without ``allow_pickle``).
+        array, loadable without ``allow_pickle``); with ``log_format="encoded"``
+        its ``version`` becomes 2 and ``storage`` says how each array is stored.
+    log_format : {"plain", "encoded"}, optional
+        ``"plain"`` (default here; :func:`write_run` defaults to ``"encoded"``):
+        every array as an ``.npy`` member, uncompressed.  ``"encoded"``: the
+        lossless codec of :mod:`amv_codegen.sim.logcodec`, the redundant arrays
+        stored once; read it with :func:`read_log`.
 
     Returns
     -------
     Path
         ``path``.
     """
+    if log_format not in LOG_FORMATS:
+        raise ValueError(f"log_format must be one of {', '.join(LOG_FORMATS)}, got {log_format!r}")
     path = Path(path)
     out = {k: np.asarray(v) for k, v in arrays.items()}
-    if metadata is not None:
-        if LOG_METADATA_KEY in out:
-            raise ValueError(f"an array is called {LOG_METADATA_KEY!r}, the metadata's key")
-        out[LOG_METADATA_KEY] = np.array(json.dumps(json_safe(dict(metadata)), allow_nan=False))
+    if LOG_METADATA_KEY in out:
+        raise ValueError(f"an array is called {LOG_METADATA_KEY!r}, the metadata's key")
+    meta = None if metadata is None else dict(metadata)
+    if log_format == "encoded":
+        meta = dict(meta or {})
+        meta["version"] = LOG_FORMAT_VERSIONS["encoded"]
+        storage: dict[str, dict[str, Any]] = {}
+        members: dict[str, np.ndarray] = {}
+        for name, how in _storage_plan(out).items():
+            if how == "same":
+                from amv_codegen.sim.result import MEASURED_FROM
+
+                storage[name] = {"stored": "same", "as": MEASURED_FROM[name]}
+            elif how == "derived":
+                storage[name] = {"stored": "derived", "crc32": logcodec.raw_crc32(out[name])}
+            else:
+                data, info = logcodec.encode(out[name])
+                storage[name] = {"stored": "encoded", **info}
+                members[name + ENCODED_SUFFIX] = np.frombuffer(data, dtype=np.uint8)
+        meta["storage"] = storage
+        out = members
+    if meta is not None:
+        out[LOG_METADATA_KEY] = np.array(json.dumps(json_safe(meta), allow_nan=False))
     with open(path, "wb") as fh:
         np.savez(fh, **out)
     return path
@@ -237,7 +337,8 @@ def log_metadata(result, arrays: Mapping[str, np.ndarray]) -> dict[str, Any]:
     Returns
     -------
     dict
-        ``format`` (``"amv-codegen log"``), ``version`` (1), ``model``,
+        ``format`` (``"amv-codegen log"``), ``version`` (1, the plain format; :func:`write_npz`
+        makes it 2 for the encoded one), ``model``,
         ``scenario``, ``control_period_s``, ``rows``, ``target`` (6,),
         ``joint_units`` (n,) and ``arrays``: for each array its ``unit``,
         ``doc``, ``kind`` (``"float"``/``"bool"``) and ``columns`` (its
@@ -262,7 +363,7 @@ def log_metadata(result, arrays: Mapping[str, np.ndarray]) -> dict[str, Any]:
 
 
 def read_log(path: str | Path) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
-    """Read a ``log.npz`` written by :func:`write_run`.
+    """Read a ``log.npz`` written by :func:`write_run`, in either format (``amv_codegen.sim.read_log``).
 
     Parameters
     ----------
@@ -272,17 +373,86 @@ def read_log(path: str | Path) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
     Returns
     -------
     arrays : dict of str to numpy.ndarray
-        The log arrays (:data:`LOG_ARRAYS` names), as the ``Result`` held them.
+        The log arrays (:data:`LOG_ARRAYS` names, then any rotor arrays), as the
+        ``Result`` held them, bit for bit.
     metadata : dict
-        :func:`log_metadata` (empty for a file without it).
+        :func:`log_metadata` (empty for a plain file without it); an encoded
+        file's also has ``storage``.
+
+    Raises
+    ------
+    FileNotFoundError
+        No such file.
+    LogFormatError
+        Not an npz file, a damaged one (a zip or zlib check fails), an edited
+        one (a decoded array differs from its CRC-32, a member or description
+        is missing), or a format newer than this version reads; one line
+        naming the file and the array.
     """
+    import zipfile
+
     path = Path(path)
     if path.is_dir():
         path = path / "log.npz"
-    with np.load(path, allow_pickle=False) as z:
-        arrays = {k: z[k] for k in z.files if k != LOG_METADATA_KEY}
-        meta = json.loads(str(z[LOG_METADATA_KEY])) if LOG_METADATA_KEY in z.files else {}
+    where = str(path)
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            meta = json.loads(str(z[LOG_METADATA_KEY])) if LOG_METADATA_KEY in z.files else {}
+            if not isinstance(meta, dict):
+                raise LogFormatError(f"{where!r}: the metadata is not a JSON object")
+            version = meta.get("version", 1)
+            if version == LOG_FORMAT_VERSIONS["plain"]:
+                arrays = {k: z[k] for k in z.files if k != LOG_METADATA_KEY}
+            elif version == LOG_FORMAT_VERSIONS["encoded"]:
+                arrays = _decode_members(z, meta, where)
+            else:
+                raise LogFormatError(f"{where!r}: log format version {version!r} (this version of amv-codegen reads "
+                                     f"{', '.join(map(str, sorted(LOG_FORMAT_VERSIONS.values())))})")
+    except FileNotFoundError:
+        raise
+    except LogFormatError:
+        raise
+    except (zipfile.BadZipFile, zlib.error, ValueError, KeyError, TypeError, EOFError, OSError) as exc:
+        raise LogFormatError(f"{where!r}: not a readable log.npz, damaged or modified ({type(exc).__name__}: {exc})") from None
     return arrays, meta
+
+
+def _decode_members(z, meta: Mapping[str, Any], where: str) -> dict[str, np.ndarray]:
+    """The arrays of an encoded ``log.npz`` (open as ``z``), in the order of its ``storage``."""
+    storage = meta.get("storage")
+    if not isinstance(storage, dict):
+        raise LogFormatError(f"{where!r}: an encoded log without its storage description")
+    arrays: dict[str, np.ndarray] = {}
+    later = []
+    for name, how in storage.items():
+        kind = how.get("stored") if isinstance(how, dict) else None
+        if kind == "encoded":
+            member = name + ENCODED_SUFFIX
+            if member not in z.files:
+                raise LogFormatError(f"{where!r}: array {name!r}: its member {member!r} is missing")
+            try:
+                arrays[name] = logcodec.decode(z[member], how)
+            except logcodec.CodecError as exc:
+                raise LogFormatError(f"{where!r}: array {name!r}: {exc} (the file is damaged or was modified)") from None
+        elif kind in ("same", "derived"):
+            later.append((name, how))
+        else:
+            raise LogFormatError(f"{where!r}: array {name!r}: unknown storage {kind!r}")
+    for name, how in later:
+        if how["stored"] == "same":
+            source = how.get("as")
+            if source not in arrays:
+                raise LogFormatError(f"{where!r}: array {name!r} is stored as {source!r}, which the file does not hold")
+            arrays[name] = arrays[source].copy()
+        else:
+            value = _derived(name, arrays)
+            if value is None:
+                raise LogFormatError(f"{where!r}: array {name!r} cannot be derived from the arrays the file holds")
+            if logcodec.raw_crc32(value) != how.get("crc32"):
+                raise LogFormatError(f"{where!r}: array {name!r}: the values derived from the log do not match "
+                                     "their CRC-32 (the file is damaged or was modified)")
+            arrays[name] = value
+    return {name: arrays[name] for name in storage}
 
 
 #: The lines around the generated table of the log's arrays in README.md.
@@ -332,7 +502,7 @@ def log_fields_markdown(n_joints: int = 2) -> str:
     lines = ["| array | columns | unit | meaning |", "|---|---|---|---|"]
     for a in layouts.LOG_ARRAYS:
         cols = a.cols if isinstance(a.cols, int) else f"{a.cols} ({sizes[a.cols]})"
-        doc = a.doc + ("; computed in Python from the log and the target" if a.derived else "")
+        doc = a.doc + ("; computed in Python (not logged by C)" if a.derived else "")
         lines.append(f"| `{a.name}` | {cols} | {a.unit} | {doc} |")
     return "\n".join(lines) + "\n"
 
@@ -443,6 +613,20 @@ def write_summary(summary: Mapping[str, Any], path: str | Path) -> Path:
 RUN_FILES: tuple[str, ...] = ("log.npz", "summary.json")
 #: The CSV table of the log, written by :func:`write_run` only with ``csv=True``.
 CSV_FILE = "log.csv"
+#: The figures of a run directory (drawn by :mod:`amv_codegen.sim.plots`, named here so that
+#: a run directory's files are known without importing matplotlib).
+FIGURE_FILES: tuple[str, ...] = ("fig4_ee_position_error.png", "fig5_ee_attitude_error.png", "base_and_joints.png")
+#: The figure of a run flown on rotors, after :data:`FIGURE_FILES`.
+ROTOR_FIGURE = "rotor_thrusts.png"
+#: What the figures read of a result (:class:`FigureWorker` sends only these to the process drawing them).
+FIGURE_INPUTS = ("t", "chi", "ee_pos", "ee_euler", "ee_pos_err", "ee_euler_err", "ee_pos_ref", "ee_euler_ref",
+                 "reference", "target", "status", "divergence", "joint_units", "rotor_thrust", "rotor_saturation",
+                 "rotor_limits")
+
+
+def figure_files(result) -> tuple[str, ...]:
+    """The figures of ``result``'s run directory: :data:`FIGURE_FILES`, and :data:`ROTOR_FIGURE` for a run on rotors."""
+    return FIGURE_FILES + ((ROTOR_FIGURE,) if getattr(result, "rotor_thrust", None) is not None else ())
 #: Marker file present while a run directory is being written (and left by a failed write).
 INCOMPLETE = "INCOMPLETE"
 #: Record of a finished run directory: the tool and the files it wrote.
@@ -595,7 +779,8 @@ class RunDirectory:
 
 
 def write_run(result, out_dir: str | Path, *, figures: bool = False, csv: bool = False,
-              csv_every: int = 1) -> dict[str, Path]:
+              csv_every: int = 1, log_format: str = "encoded", figure_worker: "FigureWorker | None" = None
+              ) -> dict[str, Path]:
     """Write the run directory of a result.
 
     Writes ``log.npz`` (the full-rate log with its metadata), ``summary.json``
@@ -614,15 +799,25 @@ def write_run(result, out_dir: str | Path, *, figures: bool = False, csv: bool =
     figures : bool, optional
         Also write :data:`amv_codegen.sim.plots.FIGURE_FILES` (drawn from every
         row of the result); default False.  On POSIX (not macOS) with two or
-        more cores and no other thread running, all but the last are drawn by
-        forked child processes meanwhile (a figure whose child fails is drawn
-        again here, raising its error); the files are the same.
+        more cores and no other thread running, ``log.npz`` and all figures but
+        the last are written by forked child processes meanwhile (a file whose
+        child fails is written again here, raising its error); the files are
+        the same.
     csv : bool, optional
         Also write ``log.csv`` (:func:`write_csv`); default False.
     csv_every : int, optional
         ``log.csv`` keeps rows ``0, csv_every, 2 csv_every, ...`` (every
         ``csv_every``-th control period; the last row only when it falls on
         the stride); default 1, every row.  ``log.npz`` always keeps every row.
+    log_format : {"encoded", "plain"}, optional
+        The format of ``log.npz`` (module docstring): ``"encoded"`` (default,
+        lossless, about an eighth of the size) or ``"plain"`` (``np.load``
+        reads it alone).  :func:`read_log` reads both.
+    figure_worker : FigureWorker, optional
+        A :class:`FigureWorker` started earlier (it imported matplotlib
+        meanwhile): it draws the figures while this process writes the rest,
+        and this process never imports matplotlib (unless a figure fails
+        there: it is then drawn here, raising its error).  Closed on return.
 
     Returns
     -------
@@ -633,8 +828,8 @@ def write_run(result, out_dir: str | Path, *, figures: bool = False, csv: bool =
     Raises
     ------
     ValueError
-        The result's arrays are inconsistent, or ``csv_every`` is not an integer >= 1
-        (nothing is written).
+        The result's arrays are inconsistent, ``csv_every`` is not an integer >= 1 or
+        ``log_format`` is unknown (nothing is written).
     RunDirError
         ``out_dir`` holds files that are not a previous run's (nothing is changed).
     OSError
@@ -649,38 +844,215 @@ def write_run(result, out_dir: str | Path, *, figures: bool = False, csv: bool =
     """
     if isinstance(csv_every, bool) or not isinstance(csv_every, (int, np.integer)) or csv_every < 1:
         raise ValueError(f"csv_every must be an integer >= 1, got {csv_every!r}")
+    if log_format not in LOG_FORMATS:
+        raise ValueError(f"log_format must be one of {', '.join(LOG_FORMATS)}, got {log_format!r}")
     arrays = log_arrays(result)  # check before creating anything
     makers: dict[str, Callable[[Path], Any]] = {
-        "log.npz": lambda p: write_npz(arrays, p, metadata=log_metadata(result, arrays)),
+        "log.npz": lambda p: write_npz(arrays, p, metadata=log_metadata(result, arrays), log_format=log_format),
         "summary.json": lambda p: write_summary(result.summary(), p),
     }
     if csv:
         every = int(csv_every)
         makers[CSV_FILE] = lambda p: write_csv({k: v[::every] for k, v in arrays.items()}, p)
     forked: list[str] = []
-    if figures:
+    names: tuple[str, ...] = figure_files(result) if figures else ()
+
+    def draw(name: str) -> Callable[[Path], Any]:  # a figure drawn in this process (matplotlib imported only then)
+        def make(path: Path) -> Any:
+            from amv_codegen.sim import plots
+
+            return plots.figure_makers(result)[name](result, path)
+        return make
+
+    makers.update((name, draw(name)) for name in names)
+    worker = figure_worker if names and figure_worker is not None and figure_worker.alive else None
+    if names and worker is None and _can_fork():
+        # the log and all figures but the last written by children, while this process draws the last
         from amv_codegen.sim import plots
 
-        fig_makers = plots.figure_makers(result)
-        makers.update((name, lambda p, make=make: make(result, p)) for name, make in fig_makers.items())
-        if _can_fork():  # all figures but the last drawn by children, while this process writes the rest
-            forked = list(fig_makers)[:-1]
-    with RunDirectory(out_dir, makers) as run_dir:
-        children: dict[str, int] = {}
-        try:
-            for name in forked:
-                children[name] = _fork(makers[name], run_dir.partial(name))
-            for name, make in makers.items():
-                if name not in children:
-                    run_dir.write(name, make)
-            for name in forked:
-                pid = children.pop(name)
-                run_dir.write(name, lambda p, pid=pid, make=makers[name]: _join(pid, make, p))
-        finally:  # an error or an interrupt: no child outlives the call, no partial file stays
-            for name, pid in children.items():
-                _kill(pid)
-                run_dir.partial(name).unlink(missing_ok=True)
+        forked = ["log.npz", *names[:-1]]
+        plots.warm_up()  # once here (a few ms when done already), not once per child
+    try:
+        with RunDirectory(out_dir, makers) as run_dir:
+            children: dict[str, int] = {}
+            sent = worker is not None and worker.submit(result, {n: run_dir.partial(n) for n in names})
+            try:
+                for name in forked:
+                    children[name] = _fork(makers[name], run_dir.partial(name))
+                for name, make in makers.items():
+                    if name not in children and not (sent and name in names):
+                        run_dir.write(name, make)
+                for name in forked:
+                    pid = children.pop(name)
+                    run_dir.write(name, lambda p, pid=pid, make=makers[name]: _join(pid, make, p))
+                if sent:
+                    drawn = worker.wait()
+                    for name in names:  # a figure the worker did not write is drawn here (raising its error)
+                        run_dir.write(name, lambda p, ok=drawn.get(name): None if ok and p.is_file() else makers[name](p))
+            finally:  # an error or an interrupt: no child outlives the call, no partial file stays
+                for name, pid in children.items():
+                    _kill(pid)
+                    run_dir.partial(name).unlink(missing_ok=True)
+                if sent:
+                    worker.close()
+                    for name in names:
+                        if name not in run_dir.written:
+                            run_dir.partial(name).unlink(missing_ok=True)
+    finally:
+        if figure_worker is not None:
+            figure_worker.close()
     return dict(run_dir.written)
+
+
+class FigureWorker:
+    """A process forked early that imports matplotlib while this one runs, then draws a run's figures.
+
+    ``amv-sim`` starts one before it loads the model: the child imports
+    :mod:`amv_codegen.sim.plots` (~0.3 s of CPU, matplotlib) and warms up its
+    mathtext parser on the other core while this process imports the simulator
+    and runs; :func:`write_run` then sends it the arrays the figures read
+    (:data:`FIGURE_INPUTS`, pickled to a temporary file whose name goes
+    through a pipe) and the partial paths to write, and writes ``log.npz``
+    meanwhile.  The worker draws the last figure
+    itself and the others in forked children of its own, and answers which
+    files it wrote.  It runs in its own process group, so that :meth:`close`
+    stops it with its children; it exits by itself when this process closes
+    the pipe (or exits) without sending anything.
+
+    Only started where :func:`_can_fork` (POSIX fork, not macOS, two or more
+    cores, no other thread); otherwise :attr:`alive` is False and
+    :func:`write_run` draws the figures as without a worker.
+    """
+
+    def __init__(self) -> None:
+        self.pid: int | None = None
+        self._to_child = self._from_child = -1
+        self._payload: str | None = None
+        if not _can_fork():
+            return
+        r_req, w_req = os.pipe()
+        r_ans, w_ans = os.pipe()
+        pid = os.fork()
+        if pid == 0:  # the worker: never return into the caller's code
+            code = 1
+            try:
+                os.close(w_req)
+                os.close(r_ans)
+                os.setpgid(0, 0)
+                code = _figure_worker(r_req, w_ans)
+            finally:
+                os._exit(code)
+        os.close(r_req)
+        os.close(w_ans)
+        self.pid, self._to_child, self._from_child = pid, w_req, r_ans
+
+    @property
+    def alive(self) -> bool:
+        """The worker was started and has not been closed."""
+        return self.pid is not None
+
+    def submit(self, result, paths: Mapping[str, Path]) -> bool:
+        """Send the figures to draw: ``result``'s :data:`FIGURE_INPUTS` and ``{figure file: partial path}``.
+
+        Returns False (nothing sent) when the worker is gone.
+        """
+        import pickle
+        from types import SimpleNamespace
+
+        if not self.alive:
+            return False
+        tracks = getattr(result, "reference", None) is not None
+        view = SimpleNamespace(**{k: (getattr(result, k, None) if tracks or not k.endswith("_ref") else None)
+                                  for k in FIGURE_INPUTS})
+        import tempfile
+
+        # through a file, so that this process goes on at once even while the worker still imports
+        # matplotlib (a pipe takes 64 KB before it blocks); the worker removes it once read
+        try:
+            fd, name = tempfile.mkstemp(prefix="amv-figures-", suffix=".pickle")
+            self._payload = name
+            with os.fdopen(fd, "wb") as fh:
+                pickle.dump((view, {k: str(v) for k, v in paths.items()}), fh, protocol=pickle.HIGHEST_PROTOCOL)
+            with os.fdopen(self._to_child, "wb", closefd=True) as fh:
+                self._to_child = -1
+                fh.write(name.encode("utf-8"))
+        except OSError:  # no temporary file, or the worker died: the figures are drawn here
+            self.close()
+            return False
+        return True
+
+    def wait(self) -> dict[str, bool]:
+        """Wait for the worker's answer: ``{figure file: written}`` (empty if it died)."""
+        if not self.alive:
+            return {}
+        try:
+            with os.fdopen(self._from_child, "rb", closefd=True) as fh:
+                self._from_child = -1
+                answer = fh.read()
+            pid, self.pid = self.pid, None
+            os.waitpid(pid, 0)
+            drawn = json.loads(answer.decode("utf-8")) if answer else {}
+        except (OSError, ValueError):
+            self.close()
+            return {}
+        return {str(k): bool(v) for k, v in drawn.items()} if isinstance(drawn, dict) else {}
+
+    def close(self) -> None:
+        """Stop the worker and its children if still running, reap it, close the pipes (idempotent)."""
+        import signal
+
+        if self._payload is not None:
+            Path(self._payload).unlink(missing_ok=True)
+            self._payload = None
+        for fd in (self._to_child, self._from_child):
+            if fd >= 0:
+                try:
+                    os.close(fd)
+                except OSError:
+                    pass
+        self._to_child = self._from_child = -1
+        if self.pid is not None:
+            pid, self.pid = self.pid, None
+            try:
+                os.killpg(pid, signal.SIGKILL)
+            except (ProcessLookupError, PermissionError):
+                _kill(pid)
+            try:
+                os.waitpid(pid, 0)
+            except ChildProcessError:
+                pass
+
+
+def _figure_worker(request_fd: int, answer_fd: int) -> int:
+    """The worker's life: import and warm up plots, read one request, draw, answer; its exit status."""
+    import pickle
+
+    from amv_codegen.sim import plots
+
+    plots.warm_up()
+    with os.fdopen(request_fd, "rb") as fh:
+        payload = fh.read().decode("utf-8")
+    if not payload:  # closed without a request: nothing to draw
+        return 0
+    with open(payload, "rb") as fh:
+        view, paths = pickle.load(fh)
+    os.unlink(payload)
+    makers = plots.figure_makers(view)
+    names = [n for n in paths if n in makers]
+    children = {n: _fork(lambda p, make=makers[n]: make(view, p), Path(paths[n])) for n in names[:-1]}
+    drawn = {}
+    for name in names[-1:]:
+        try:
+            makers[name](view, Path(paths[name]))
+            drawn[name] = True
+        except Exception:  # noqa: BLE001 - the caller draws it again and reports its error
+            drawn[name] = False
+    for name, pid in children.items():
+        _, status = os.waitpid(pid, 0)
+        drawn[name] = os.waitstatus_to_exitcode(status) == 0 and Path(paths[name]).is_file()
+    with os.fdopen(answer_fd, "wb") as fh:
+        fh.write(json.dumps(drawn).encode("utf-8"))
+    return 0
 
 
 def _can_fork() -> bool:
