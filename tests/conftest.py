@@ -12,6 +12,9 @@ tools(*names)
 from __future__ import annotations
 
 import shutil
+import subprocess
+import sys
+from pathlib import Path
 
 import pytest
 
@@ -43,3 +46,13 @@ def pytest_runtest_setup(item):
 def model():
     """The bundled benchmark model (generated/pelican_2dof), loaded once for the session."""
     return load_model()
+
+
+@pytest.fixture(scope="session")
+def parametric_model(tmp_path_factory):
+    """The benchmark model derived with ``--parametric-inertia`` (its inertial parameters are a run input), loaded once."""
+    root = Path(__file__).resolve().parents[1]
+    out = tmp_path_factory.mktemp("parametric")
+    subprocess.run([sys.executable, "-m", "derive", str(root / "src" / "amv_codegen" / "models" / "pelican_2dof.toml"),
+                    "--out", str(out), "--parametric-inertia", "--quiet"], cwd=root, check=True, capture_output=True, text=True)
+    return load_model(out / "pelican_2dof")

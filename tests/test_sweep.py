@@ -467,3 +467,101 @@ def test_readme_example_specification_is_valid(tmp_path):
     assert plan.n_runs == 1000 and plan.n_chunks == 16 and plan.every_rows == 100
     kp, mass = plan.values
     assert 5.0 <= kp.min() and kp.max() <= 20.0 and 0.0 <= mass.min() and mass.max() <= 0.3
+
+
+# --------------------------------------------------------------------------- inertial parameters (--parametric-inertia)
+
+INERTIA = """
+[sweep]
+model = "{model}"
+duration = 1.0
+design = "lhs"
+runs = 6
+seed = 3
+chunk_size = 4
+[[parameter]]
+path = "inertia.upper_arm.mass"
+range = [0.05, 0.09]
+[[parameter]]
+path = "inertia.base.inertia[2]"
+distribution = "uniform"
+low = 2.0
+high = 2.48
+[[parameter]]
+path = "inertia.gripper.com[0]"
+range = [0.04, 0.07]
+[[parameter]]
+path = "inertia.base.mass"
+distribution = "normal"
+mean = 2.0
+std = 0.1
+low = 1.8
+high = 2.2
+[[parameter]]
+path = "payload.mass"
+range = [0.0, 0.1]
+[metrics]
+keep = ["final_ee_pos_err", "peak_ee_pos_err", "rms_ee_pos_err", "time_to_1cm", "peak_tilt", "saturated_fraction",
+        "final_chi", "final_dchi"]
+"""
+
+
+def test_inertia_sweep_equals_single_runs_of_the_parametric_model_bit_for_bit(tmp_path, parametric_model, dask_client):
+    from amv_codegen.sweep.chunk import run_model
+
+    spec = _spec(tmp_path, INERTIA.format(model=parametric_model.directory))
+    plan = plan_sweep(load_sweep_spec(spec))
+    run_sweep(plan, tmp_path / "threads", workers=2)
+    ds = open_results(tmp_path / "threads").load()
+    table = read_metrics(tmp_path / "threads").to_pydict()
+    defaults = np.asarray(parametric_model.manifest["inertial_defaults"])
+    for i in range(plan.n_runs):
+        kw = run_inputs(plan.config, plan.bindings, plan.values, i)
+        # offsets in the inertial vector: base [m, I6] (0..6), upper_arm [m, com3, I6] (7..16), gripper (17..26)
+        want = defaults.copy()
+        want[[7, 3, 18, 0]] = [plan.values[j][i] for j in range(4)]
+        assert np.array_equal(kw["inertial"], want)
+        m = parametric_model.with_payload(float(plan.values[4][i])).with_inertial(want)
+        r = sim.run(kw["scenario"], model=m, target=kw.get("target"))
+        assert run_model(parametric_model, kw).total_mass == m.total_mass
+        metrics = run_metrics(r.t, r.ee_pos, r.target, r.chi, r.saturated)
+        for name in SCALAR_METRICS:
+            got = float(ds[name][i])
+            assert got == metrics[name] or (np.isnan(got) and np.isnan(metrics[name])), name
+        assert np.array_equal(ds["final_chi"][i].values, r.chi[-1]) and np.array_equal(ds["final_dchi"][i].values, r.dchi[-1])
+        assert table["inertia.upper_arm.mass"][i] == float(ds["inertia.upper_arm.mass"][i]) == want[7]
+    assert len({tuple(c) for c in ds["final_chi"].values}) == plan.n_runs  # the inertial parameters moved every run
+    run_sweep(plan, tmp_path / "dask", backend="dask", client=dask_client)
+    _same_outputs(tmp_path / "threads", tmp_path / "dask")
+
+
+def test_inertia_path_on_a_model_with_baked_inertia_is_one_line_naming_the_key(tmp_path, capsys):
+    from amv_codegen.cli.sweep import main
+
+    spec = _spec(tmp_path, '[sweep]\nduration = 0.5\n[[parameter]]\npath = "inertia.upper_arm.mass"\nvalues = [0.05, 0.08]\n')
+    out = tmp_path / "out"
+    assert main([str(spec), "--out", str(out), "--quiet"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and not out.exists()
+    assert f"{spec}: field 'parameter[0].path' = 'inertia.upper_arm.mass'" in err[0]
+    assert "baked inertial parameters" in err[0] and "--parametric-inertia" in err[0]
+
+
+@pytest.mark.parametrize("parameter, field, words", [
+    ('path = "inertia.forearm.mass"\nvalues = [0.05]', "parameter[0].path", "unknown body 'forearm' (allowed: base, upper_arm, gripper)"),
+    ('path = "inertia.base.com"\nvalues = [[0.0, 0.0, 0.0]]', "parameter[0].path", "inertia.base.<mass|inertia>"),
+    ('path = "inertia.gripper.mass"\nvalues = [0.04, 0.0]', "parameter[0].values", "gives inertia.gripper.mass = 0.0"),
+    ('path = "inertia.base.inertia[2]"\nrange = [2.0, 3.0]\nnum = 2', "parameter[0].range", "triangle inequality"),
+    ('path = "inertia.upper_arm.inertia"\nvalues = [[5e-6, 1.8e-4, 1.8e-4, 1e-3, 0.0, 0.0]]', "parameter[0].values",
+     "positive definite"),
+])
+def test_bad_inertial_parameter_is_one_line_naming_the_key(tmp_path, parametric_model, parameter, field, words):
+    spec = _spec(tmp_path, f'[sweep]\nmodel = "{parametric_model.directory}"\nduration = 0.5\n[[parameter]]\n{parameter}\n')
+    with pytest.raises(ConfigError) as exc:
+        plan_sweep(load_sweep_spec(spec))
+    assert exc.value.field == field and words in str(exc.value) and len(str(exc.value).splitlines()) == 1
+
+
+def test_run_batch_inertial_per_run_refused_for_a_baked_model(model):
+    with pytest.raises(ConfigError, match=r"runs\[0\]\.inertial.*baked inertial parameters"):
+        sim.run_batch([{"inertial": [1.0] * 27}], model=model, duration=0.01)

@@ -68,7 +68,7 @@ class _Printer:
 def _only(plan, run: int, out: str, quiet: bool) -> int:
     from amv_codegen.sim import run as sim_run
     from amv_codegen.sim.io import RunDirError, check_run_dir, write_run
-    from amv_codegen.sweep.chunk import run_inputs
+    from amv_codegen.sweep.chunk import run_inputs, run_model
 
     if not 0 <= run < plan.n_runs:
         raise BadInput(f"--only {run}: the sweep has runs 0 .. {plan.n_runs - 1}")
@@ -77,11 +77,7 @@ def _only(plan, run: int, out: str, quiet: bool) -> int:
     except RunDirError as exc:
         raise BadInput(f"--out: {exc}") from None
     kw = run_inputs(plan.config, plan.bindings, plan.values, run)
-    model = plan.model
-    if "payload" in kw:
-        p = kw["payload"]
-        model = model.with_payload(p[0], p[1:])
-    res = sim_run(kw["scenario"], model=model, target=kw.get("target"))
+    res = sim_run(kw["scenario"], model=run_model(plan.model, kw), target=kw.get("target"))
     write_run(res, out)
     if not quiet:
         print(f"run {run} of sweep '{plan.spec.name}' ({plan.run_parameters(run)}): {res.status}, final EE error "

@@ -47,7 +47,7 @@ MAX_THREADS = 1024
 MAX_LOG_BYTES = 4 * 2**30
 
 _BATCH_LIB: list = []
-_SCENARIO_KEYS = ("scenario", "target", "gains", "limits", "options", "duration", "dt", "integrator", "payload")
+_SCENARIO_KEYS = ("scenario", "target", "gains", "limits", "options", "duration", "dt", "integrator", "payload", "inertial")
 
 
 def batch_library() -> ctypes.CDLL:
@@ -182,6 +182,21 @@ def _payload_model(model, payload):
     raise ValueError(f"payload: expected a mass or [mass, com_x, com_y, com_z], got {np.asarray(payload).tolist()}")
 
 
+def _inertial_model(model, inertial):
+    """``model`` with the inertial parameters ``inertial`` (None: as it is); ConfigError for a baked model or a bad vector."""
+    if inertial is None:
+        return model
+    if model.inertial is None:
+        raise ConfigError("<arguments>", "inertial", "[...]",
+                          f"model {model.name!r} ({model.directory}) was derived with baked inertial parameters: "
+                          "derive it with --parametric-inertia")
+    arr = np.asarray(inertial, dtype=float).reshape(-1)
+    if arr.size != model.inertial.size or not np.all(np.isfinite(arr)):
+        raise ConfigError("<arguments>", "inertial", np.asarray(inertial).tolist(),
+                          f"expected {model.inertial.size} finite numbers (base [m, I6], per link [m, com3, I6])")
+    return model.with_inertial(arr)
+
+
 def _as_list(name: str, value) -> list | None:
     # A real list: it keeps every entry alive for the whole call (run_batch's cache is keyed by id()).
     if value is None:
@@ -217,7 +232,9 @@ def run_batch(
         One entry per run: what :func:`amv_codegen.sim.run` takes as
         ``scenario`` (None, a Scenario, a SimConfig or a scenario file), or a
         dict of per-run settings with keys among ``scenario, target, gains,
-        limits, options, duration, dt, integrator, payload``.  When omitted,
+        limits, options, duration, dt, integrator, payload, inertial``
+        (``inertial``: the inertial parameters of a ``--parametric-inertia``
+        model, as :meth:`~amv_codegen.runtime.model.Model.with_inertial` takes them).  When omitted,
         N is the length of ``targets`` / ``gains`` / ``payloads``.
     model : Model, str or Path, optional
         A model or the path of a generated model directory; default the bundled
@@ -331,10 +348,10 @@ def run_batch(
                 kw.setdefault(k, v)
             # Runs that differ only in their target share the validated settings: resolve those once
             # (the inputs are the caller's objects, alive for the whole call, so their ids are stable).
-            key = tuple(id(kw.get(k)) for k in ("payload", "scenario", "gains", "limits", "options", "duration", "dt",
-                                                 "integrator"))
+            key = tuple(id(kw.get(k)) for k in ("payload", "inertial", "scenario", "gains", "limits", "options", "duration",
+                                                 "dt", "integrator"))
             if key not in resolved:
-                m_i = _payload_model(model, kw.get("payload"))
+                m_i = _inertial_model(_payload_model(model, kw.get("payload")), kw.get("inertial"))
                 scenario = kw.get("scenario")
                 cfg = _resolve_config(m_i, scenario, kw.get("gains"), kw.get("limits"), kw.get("options"))
                 scn = _override(cfg.scenario, duration=kw.get("duration"), dt=kw.get("dt"), integrator=kw.get("integrator"))

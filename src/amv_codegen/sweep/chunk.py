@@ -33,9 +33,9 @@ from amv_codegen.runtime.model import load_model
 from amv_codegen.sim.batch import run_batch
 from amv_codegen.sim.result import settling_time
 from amv_codegen.spec.config import ConfigError, SimConfig
-from amv_codegen.sweep.spec import ALWAYS_KEPT, SCALAR_METRICS, MetricsSpec, parse_path
+from amv_codegen.sweep.spec import ALWAYS_KEPT, INERTIA_KEYS, SCALAR_METRICS, MetricsSpec, parse_path
 
-__all__ = ["ChunkJob", "Binding", "bind", "run_inputs", "run_chunk", "run_metrics", "run_series", "series_rows",
+__all__ = ["ChunkJob", "Binding", "bind", "run_inputs", "run_model", "check_inertial", "run_chunk", "run_metrics", "run_series", "series_rows",
            "manifest_sha256", "STOP_CODES", "SATURATION_LOG"]
 
 #: The threshold of ``time_to_1cm``, m.
@@ -67,10 +67,12 @@ def manifest_sha256(model_dir: str | Path) -> str:
 
 @dataclass(frozen=True)
 class Binding:
-    """Where a parameter goes: ``root`` (gains, scenario, payload, limits), ``section``, ``key``, ``index``, ``length``.
+    """Where a parameter goes: ``root`` (gains, scenario, payload, limits, inertia), ``section``, ``key``, ``index``, ``length``.
 
     ``length`` is the number of components of the target field when ``index`` is given (per-joint values
-    given as one number are expanded to it), else None.
+    given as one number are expanded to it), else None.  An ``inertia`` parameter (``section``: the body,
+    ``base`` or a link name) also has ``offset``, the position of its first component in the model's
+    ``inertial`` vector, and ``inertial0``, that whole vector as the model has it (the base of every run).
     """
 
     path: str
@@ -79,6 +81,13 @@ class Binding:
     key: str
     index: int | None
     length: int | None
+    offset: int | None = None
+    inertial0: tuple | None = None
+
+    @property
+    def count(self) -> int:
+        """Components of an inertia parameter's field (1: a mass)."""
+        return INERTIA_KEYS["base" if self.section == "base" else "link"][self.key]
 
 
 def _field_value(cfg: SimConfig, b: Binding):
@@ -88,13 +97,39 @@ def _field_value(cfg: SimConfig, b: Binding):
         return getattr(cfg.scenario, b.key)
     if b.root == "limits":
         return getattr(cfg.limits, b.key)
+    if b.root == "inertia":
+        seg = b.inertial0[b.offset:b.offset + b.count]
+        return seg[0] if b.count == 1 else tuple(seg)
     return 0.0 if b.key == "mass" else (0.0, 0.0, 0.0)
 
 
-def bind(src, field: str, path: str, cfg: SimConfig, n_joints: int, size: int) -> Binding:
-    """Resolve a parameter path against the base configuration and the model; ConfigError naming ``field``."""
+def _inertia_binding(src, field: str, b: Binding, model) -> Binding:
+    """``b`` with its offset in the model's ``inertial`` vector; ConfigError for a baked model or an unknown body."""
+    if model is None or getattr(model, "inertial", None) is None:
+        where = "" if model is None else f" '{model.name}' ({model.directory})"
+        raise ConfigError(src, field, b.path, f"the model{where} has baked inertial parameters: derive it with "
+                          "`python -m derive MODEL.toml --out DIR --parametric-inertia` and set sweep.model = "
+                          "\"DIR/<name>\" to sweep inertia.* paths")
+    links = [link.name for link in model.spec.links]
+    if b.section == "base":
+        start = 0
+    elif b.section in links:
+        start = 7 + 10 * links.index(b.section)
+    else:
+        raise ConfigError(src, field, b.path, f"unknown body {b.section!r} (allowed: base, {', '.join(links)})")
+    within = {"mass": 0, "com": 1, "inertia": 1 if b.section == "base" else 4}[b.key]
+    return replace(b, offset=start + within, inertial0=tuple(float(x) for x in model.inertial))
+
+
+def bind(src, field: str, path: str, cfg: SimConfig, n_joints: int, size: int, *, model=None) -> Binding:
+    """Resolve a parameter path against the base configuration and the model; ConfigError naming ``field``.
+
+    ``model`` (a :class:`~amv_codegen.runtime.model.Model`) is needed by ``inertia.*`` paths only.
+    """
     root, key, section, index = parse_path(src, field, path)
     b = Binding(path, root, section, key, index, None)
+    if root == "inertia":
+        b = _inertia_binding(src, field, b, model)
     cur = _field_value(cfg, b)
     lengths = {"q0": n_joints, "dchi0": 6 + n_joints}
     per_joint = (root == "gains" and section == "joint") or (root == "limits" and key == "joint_torque")
@@ -156,7 +191,8 @@ def run_inputs(cfg: SimConfig, bindings: tuple, values: tuple, i: int) -> dict:
         The values make an invalid gain, scenario or limit (named with the dataclass' field).
     """
     gains, scn, limits = {}, {}, {}
-    payload = None
+    payload = inertial = None
+    bodies = {}
     for b, v in zip(bindings, values):
         row = v[i]
         val = float(row) if np.ndim(row) == 0 else tuple(float(x) for x in row)
@@ -167,6 +203,15 @@ def run_inputs(cfg: SimConfig, bindings: tuple, values: tuple, i: int) -> dict:
             scn[b.key] = _put(scn.get(b.key, getattr(cfg.scenario, b.key)), b, val)
         elif b.root == "limits":
             limits[b.key] = _put(limits.get(b.key, getattr(cfg.limits, b.key)), b, val)
+        elif b.root == "inertia":
+            inertial = list(b.inertial0) if inertial is None else inertial
+            bodies[b.section] = b.offset - {"mass": 0, "com": 1, "inertia": 1 if b.section == "base" else 4}[b.key]
+            if b.index is not None:
+                inertial[b.offset + b.index] = val
+            elif b.count == 1:
+                inertial[b.offset] = val
+            else:
+                inertial[b.offset:b.offset + b.count] = list(val)
         else:
             payload = [0.0, 0.0, 0.0, 0.0] if payload is None else payload
             if b.key == "mass":
@@ -195,7 +240,52 @@ def run_inputs(cfg: SimConfig, bindings: tuple, values: tuple, i: int) -> dict:
         if not (math.isfinite(payload[0]) and payload[0] >= 0):
             raise ConfigError(None, "payload.mass", payload[0], "expected a mass >= 0 kg")
         out["payload"] = payload
+    if inertial is not None:
+        for body, start in bodies.items():
+            check_inertial(body, inertial[start], inertial[start + (1 if body == "base" else 4):][:6])
+        out["inertial"] = inertial
     return out
+
+
+def check_inertial(body: str, mass: float, inertia) -> None:
+    """Refuse a body's inertial parameters that no rigid body has.
+
+    Parameters
+    ----------
+    body : str
+        ``base`` or a link name (the error names ``inertia.<body>.mass`` / ``.inertia``).
+    mass : float
+        kg, must be > 0.
+    inertia : sequence of 6 float
+        ``ixx iyy izz ixy ixz iyz`` about the CoM, kg m^2: the tensor must be positive definite and its
+        principal moments must satisfy the triangle inequality (``I1 + I2 >= I3``, to a relative 1e-9).
+
+    Raises
+    ------
+    ConfigError
+    """
+    if not (math.isfinite(mass) and mass > 0.0):
+        raise ConfigError(None, f"inertia.{body}.mass", mass, "expected a mass > 0 kg")
+    ixx, iyy, izz, ixy, ixz, iyz = (float(x) for x in inertia)
+    J = np.array([[ixx, ixy, ixz], [ixy, iyy, iyz], [ixz, iyz, izz]])
+    ev = np.linalg.eigvalsh(J) if np.all(np.isfinite(J)) else np.array([np.nan] * 3)
+    if not np.all(ev > 0.0):
+        raise ConfigError(None, f"inertia.{body}.inertia", [ixx, iyy, izz, ixy, ixz, iyz],
+                          "expected a positive definite inertia tensor (ixx iyy izz ixy ixz iyz, kg m^2)")
+    if ev[0] + ev[1] < ev[2] * (1.0 - 1e-9):
+        raise ConfigError(None, f"inertia.{body}.inertia", [ixx, iyy, izz, ixy, ixz, iyz],
+                          f"principal moments {ev.tolist()} break the triangle inequality I1 + I2 >= I3 (no rigid body has them)")
+
+
+def run_model(model, inputs: dict):
+    """The model a single run of ``inputs`` (:func:`run_inputs`) flies: ``model`` with its payload and inertial
+    parameters (what :func:`~amv_codegen.sim.run_batch` applies per run), for :func:`~amv_codegen.sim.run`."""
+    if "payload" in inputs:
+        p = inputs["payload"]
+        model = model.with_payload(p[0], p[1:])
+    if "inertial" in inputs:
+        model = model.with_inertial(inputs["inertial"])
+    return model
 
 
 # --------------------------------------------------------------------------- metrics

@@ -131,7 +131,8 @@ def plan_sweep(spec: SweepSpec) -> SweepPlan:
             raise ConfigError(src, f"sweep.{exc.field.split('.')[-1]}", exc.value, exc.problem) from None
     n_runs, values = design_values(spec.design, spec.parameters, runs=spec.runs, seed=spec.seed)
     n = int(model.n_joints)
-    bindings = tuple(bind(src, f"parameter[{j}].path", p.path, cfg, n, p.size) for j, p in enumerate(spec.parameters))
+    bindings = tuple(bind(src, f"parameter[{j}].path", p.path, cfg, n, p.size, model=model)
+                     for j, p in enumerate(spec.parameters))
     # every parameter at its extremes (the others at run 0's values): the checks of Gains/Scenario/Limits, then
     # run_batch's own (initial tilt, per-joint sizes, the target), on one control period of each such run
     trials, owners = [], []

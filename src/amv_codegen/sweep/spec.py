@@ -35,7 +35,12 @@ Paths (:data:`ROOTS`): ``gains.<section>.<key>`` (the ``[gains]`` table),
 ``scenario.<key>`` for the target (``ee_position_desired``,
 ``ee_euler_desired``) and the initial state (``base_position0``,
 ``base_euler0``, ``q0``, ``dchi0``), ``payload.mass`` and ``payload.com``
-(kg; m in the end-effector frame), ``limits.<key>`` (absolute values).  A
+(kg; m in the end-effector frame), ``limits.<key>`` (absolute values) and,
+for a model derived with ``--parametric-inertia`` (:data:`INERTIA_KEYS`), its
+inertial parameters: ``inertia.base.mass`` (kg), ``inertia.base.inertia``
+and ``inertia.<link>.mass``, ``inertia.<link>.com`` (m, the link's frame),
+``inertia.<link>.inertia`` (kg m^2 about the CoM: ``ixx iyy izz ixy ixz
+iyz``), ``<link>`` a ``[[link]]`` name of the model file.  A
 component is selected with ``[i]``; a vector path without an index takes
 ``values`` that are lists of that length.  Every problem is a
 :class:`~amv_codegen.spec.validate.ConfigError` naming the file, the key and
@@ -55,7 +60,7 @@ from amv_codegen.spec.validate import check, is_number
 from amv_codegen.sweep.design import DESIGNS, Parameter
 
 __all__ = ["SweepSpec", "MetricsSpec", "load_sweep_spec", "sweep_spec_from_dict", "ROOTS", "DEFAULT_CHUNK_SIZE",
-           "parse_path", "SCALAR_METRICS", "SERIES", "ALWAYS_KEPT"]
+           "parse_path", "SCALAR_METRICS", "SERIES", "ALWAYS_KEPT", "INERTIA_KEYS"]
 
 #: Runs per chunk when the specification does not say: a chunk of 10 s runs lasts about a second on one core.
 DEFAULT_CHUNK_SIZE = 64
@@ -69,7 +74,11 @@ ROOTS = {
     "scenario": _SCENARIO_KEYS,
     "payload": ("mass", "com"),
     "limits": ("thrust", "body_moment", "tilt", "joint_torque"),
+    "inertia": ("base", "<link>"),
 }
+#: ``inertia.<body>.<key>``: the keys of each body, with their components (the order of the model's
+#: ``inertial`` input, contract.signatures.inertial_count: base ``[m, I6]``, per link ``[m, com3, I6]``).
+INERTIA_KEYS = {"base": {"mass": 1, "inertia": 6}, "link": {"mass": 1, "com": 3, "inertia": 6}}
 
 #: Scalar metrics of a run (Parquet columns and Zarr variables), with their unit and meaning.
 SCALAR_METRICS = {
@@ -98,7 +107,7 @@ SERIES = {
     "chi": ("m, rad", "state chi"),
 }
 
-_PATH = re.compile(r"^([a-z_]+(?:\.[a-z_0-9]+)+)(?:\[(\d+)\])?$")
+_PATH = re.compile(r"^([a-z_]+(?:\.[A-Za-z_0-9-]+)+)(?:\[(\d+)\])?$")
 
 
 @dataclass(frozen=True)
@@ -178,6 +187,11 @@ def parse_path(src, field: str, path) -> tuple[str, str, str | None, int | None]
         if len(parts) != 3 or parts[1] not in ROOTS["gains"] or parts[2] not in ROOTS["gains"][parts[1]]:
             allowed = ", ".join(f"gains.{s}.{k}" for s, ks in ROOTS["gains"].items() for k in ks)
             raise ConfigError(src, field, path, f"unknown gain (allowed: {allowed})")
+        return root, parts[2], parts[1], index
+    if root == "inertia":  # the body (base or a link name) is checked against the model (sweep.chunk.bind)
+        keys = INERTIA_KEYS["base" if len(parts) == 3 and parts[1] == "base" else "link"]
+        if len(parts) != 3 or parts[2] not in keys:
+            raise ConfigError(src, field, path, "expected inertia.base.<mass|inertia> or inertia.<link>.<mass|com|inertia>")
         return root, parts[2], parts[1], index
     if len(parts) != 2 or parts[1] not in ROOTS[root]:
         raise ConfigError(src, field, path, f"unknown key (allowed: {', '.join(f'{root}.{k}' for k in ROOTS[root])})")
