@@ -3,7 +3,9 @@
 The sweep: a random design of N runs (seed 0) moving the paper's EE target
 uniformly within +-0.1 m per axis, published gains, RK4 at 1 ms, 10 s per
 run, chunks of 64 runs, the default scalar metrics (no time series), written
-to Zarr + Parquet in a temporary directory.  Measured, interleaved per repetition:
+to Zarr + Parquet in a temporary directory.  Measured ``reps`` times (default 3), interleaved
+(each repetition runs the three in turn; the two sweeps swap places every other repetition, so a
+drift in the machine's load does not favour one), reported as medians with min and max:
 
 * ``run_batch`` alone on the same N runs (2 C threads, final states only): the floor;
 * the sweep on 2 local threads (each chunk one ``run_batch`` with 1 C thread, then its metrics and writes);
@@ -15,8 +17,10 @@ the per-worker throughput (runs/s of one worker process) gives the projection
 for 1e6 runs on M machines of c cores; memory per worker is the peak RSS
 (``ru_maxrss``) of each worker process after the sweep.
 
-``python -m bench.sweep [--runs N] [--reps R]`` writes ``bench/results/sweep.json`` and
-``bench/results/sweep.md`` and updates the section in ``BENCHMARKS.md``; ``make bench`` runs it too.
+``python -m bench.sweep [--runs N] [--reps R]`` (default the issue's 10,000 runs, 3 repetitions: ~15 min
+on 2 idle cores) writes ``bench/results/sweep.json`` and ``bench/results/sweep.md`` and updates the
+section in ``BENCHMARKS.md``; ``make bench`` runs it too.  ``--quick`` (1000 runs, 2 repetitions, ~1.5 min)
+is a check of the machinery: it writes ``bench/results/sweep-quick.json`` only.
 """
 
 from __future__ import annotations
@@ -24,6 +28,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import shutil
 import statistics
 import sys
 import tempfile
@@ -63,7 +68,7 @@ def _worker_peak_rss():
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024  # Linux: KiB
 
 
-def run(runs: int = 10_000, duration: float = 10.0, chunk: int = 64, reps: int = 1, workers: int = 2, log=print) -> dict:
+def run(runs: int = 10_000, duration: float = 10.0, chunk: int = 64, reps: int = 3, workers: int = 2, log=print) -> dict:
     import distributed
 
     from amv_codegen import sim
@@ -85,29 +90,39 @@ def run(runs: int = 10_000, duration: float = 10.0, chunk: int = 64, reps: int =
     startup = time.perf_counter() - t
     rss_idle = list(client.run(_worker_peak_rss).values())
     floor, thr, dsk = [], [], []
+    load = []
     same = True
+
+    def threads(r):
+        t = time.perf_counter()
+        run_sweep(plan, tmp / f"threads-{r}", workers=workers)
+        thr.append(time.perf_counter() - t)
+        log(f"  [{r + 1}/{reps}] sweep, {workers} threads: {thr[-1]:.2f} s")
+
+    def dask(r):
+        t = time.perf_counter()
+        run_sweep(plan, tmp / f"dask-{r}", backend="dask", client=client)
+        dsk.append(time.perf_counter() - t)
+        log(f"  [{r + 1}/{reps}] sweep, LocalCluster of {workers} processes: {dsk[-1]:.2f} s")
+
     try:
         for r in range(reps):
+            load.append(round(os.getloadavg()[0], 2))
             t = time.perf_counter()
             sim.run_batch(targets=targets, model=plan.model, duration=duration, threads=workers)
             floor.append(time.perf_counter() - t)
-            log(f"  run_batch alone: {floor[-1]:.2f} s")
-            t = time.perf_counter()
-            run_sweep(plan, tmp / f"threads-{r}", workers=workers)
-            thr.append(time.perf_counter() - t)
-            log(f"  sweep, {workers} threads: {thr[-1]:.2f} s")
-            t = time.perf_counter()
-            run_sweep(plan, tmp / f"dask-{r}", backend="dask", client=client)
-            dsk.append(time.perf_counter() - t)
-            log(f"  sweep, LocalCluster of {workers} processes: {dsk[-1]:.2f} s")
+            log(f"  [{r + 1}/{reps}] run_batch alone: {floor[-1]:.2f} s")
+            for f in ((threads, dask) if r % 2 == 0 else (dask, threads)):
+                f(r)
             same &= read_metrics(tmp / f"threads-{r}").equals(read_metrics(tmp / f"dask-{r}"))
+            if r:  # the previous repetition's outputs are checked: free the disk
+                for old in (tmp / f"threads-{r - 1}", tmp / f"dask-{r - 1}"):
+                    shutil.rmtree(old, ignore_errors=True)
         rss = list(client.run(_worker_peak_rss).values())
     finally:
         client.close()
         cluster.close()
-    store_bytes = sum(p.stat().st_size for p in (tmp / "dask-0").rglob("*") if p.is_file())
-    import shutil
-
+    store_bytes = sum(p.stat().st_size for p in (tmp / f"dask-{reps - 1}").rglob("*") if p.is_file())
     shutil.rmtree(tmp, ignore_errors=True)
 
     def st(xs):
@@ -119,6 +134,7 @@ def run(runs: int = 10_000, duration: float = 10.0, chunk: int = 64, reps: int =
     return {
         "runs": runs, "duration_s": duration, "chunk_size": chunk, "chunks": plan.n_chunks, "reps": reps,
         "workers": workers, "cpu_count": os.cpu_count(), "loadavg": [round(x, 2) for x in os.getloadavg()],
+        "loadavg_1min_at_each_repetition": load,
         "run_batch_alone_s": st(floor), "sweep_threads_s": st(thr), "sweep_dask_s": st(dsk),
         "cluster_startup_s": round(startup, 2),
         "dask_overhead_vs_threads": round(d / th - 1.0, 4),
@@ -139,7 +155,9 @@ def markdown(r: dict) -> str:
         f"`python -m bench.sweep`: {r['runs']} runs x {r['duration_s']:g} s at 1 kHz (random design, EE target within "
         f"+-0.1 m per axis, RK4, paper gains), chunks of {r['chunk_size']} ({r['chunks']} tasks), default scalar metrics "
         f"to Zarr + Parquet; {r['workers']} threads vs a LocalCluster of {r['workers']} worker processes (1 thread each) "
-        f"on {r['cpu_count']} cores, {r['reps']} repetition(s), interleaved; load average at the end {r['loadavg']}.",
+        f"on {r['cpu_count']} cores, {r['reps']} repetitions, interleaved (the two sweeps swap order every other "
+        f"repetition), medians [min, max]; 1-min load average at the start of each repetition "
+        f"{r.get('loadavg_1min_at_each_repetition', '?')}, load average (1, 5, 15 min) at the end {r['loadavg']}.",
         "",
         "| measure | value |",
         "| --- | --- |",
@@ -179,14 +197,24 @@ def update_benchmarks_md(text: str) -> None:
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m bench.sweep", description=__doc__.split("\n\n")[0])
-    p.add_argument("--runs", type=int, default=10_000)
+    p.add_argument("--runs", type=int, default=None, help="runs per sweep (default 10000; 1000 with --quick)")
     p.add_argument("--duration", type=float, default=10.0)
     p.add_argument("--chunk", type=int, default=64)
-    p.add_argument("--reps", type=int, default=1)
+    p.add_argument("--reps", type=int, default=None, help="repetitions, >= 2 (default 3; 2 with --quick)")
     p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--quick", action="store_true",
+                   help="a check of the machinery: 1000 runs, 2 repetitions, written to bench/results/sweep-quick.json only")
     a = p.parse_args(argv)
-    r = run(a.runs, a.duration, a.chunk, a.reps, a.workers, log=lambda s: print(s, file=sys.stderr))
+    runs = a.runs if a.runs is not None else (1000 if a.quick else 10_000)
+    reps = a.reps if a.reps is not None else (2 if a.quick else 3)
+    if reps < 2:
+        p.error("--reps must be >= 2 (medians of interleaved repetitions)")
+    r = run(runs, a.duration, a.chunk, reps, a.workers, log=lambda s: print(s, file=sys.stderr))
     RESULTS.mkdir(parents=True, exist_ok=True)
+    if a.quick:
+        (RESULTS / "sweep-quick.json").write_text(json.dumps(r, indent=2) + "\n")
+        print(markdown(r))
+        return 0
     (RESULTS / "sweep.json").write_text(json.dumps(r, indent=2) + "\n")
     md = markdown(r)
     (RESULTS / "sweep.md").write_text(md + "\n")
