@@ -565,3 +565,63 @@ def test_bad_inertial_parameter_is_one_line_naming_the_key(tmp_path, parametric_
 def test_run_batch_inertial_per_run_refused_for_a_baked_model(model):
     with pytest.raises(ConfigError, match=r"runs\[0\]\.inertial.*baked inertial parameters"):
         sim.run_batch([{"inertial": [1.0] * 27}], model=model, duration=0.01)
+
+
+# --------------------------------------------------------------------------- Parquet compaction
+
+
+def _parquet_files(out: Path) -> list:
+    return sorted(p.name for p in (out / "metrics.parquet").iterdir())
+
+
+def test_compaction_merges_the_parts_into_one_file_with_the_same_rows(tmp_path):
+    import pyarrow.parquet as pq
+
+    plan = plan_sweep(load_sweep_spec(_spec(tmp_path, LHS.format(duration=0.5, runs=12, chunk=3))))
+    s_parts = run_sweep(plan, tmp_path / "parts", workers=2, compact=False)
+    s_one = run_sweep(plan, tmp_path / "one", workers=2)
+    assert _parquet_files(tmp_path / "parts") == [f"part-{k:06d}.parquet" for k in range(4)] and s_parts["parquet_files"] == 4
+    assert _parquet_files(tmp_path / "one") == ["compacted.parquet"] and s_one["parquet_files"] == 1
+    _same_outputs(tmp_path / "parts", tmp_path / "one")
+    raw = pq.read_table(tmp_path / "one" / "metrics.parquet")  # as a reader of the directory sees it: sorted, once each
+    assert raw.column("run").to_pylist() == list(range(12))
+
+
+class _Killed(Exception):
+    pass
+
+
+@pytest.mark.parametrize("step", [1, 2, 3, 4])
+def test_sweep_killed_during_a_compaction_is_repaired_by_resume_without_duplicates(tmp_path, monkeypatch, step):
+    """Killed before the k-th rename of the compaction (4: after the last one, before the old directory is removed)."""
+    import shutil
+
+    from amv_codegen.sweep import store as store_mod
+
+    plan = plan_sweep(load_sweep_spec(_spec(tmp_path, LHS.format(duration=0.5, runs=12, chunk=3))))
+    run_sweep(plan, tmp_path / "ref", workers=2, compact=False)
+    out = tmp_path / "out"
+    shutil.copytree(tmp_path / "ref", out)
+    (out / "done" / "chunk-000001.json").unlink()  # chunk 1 killed after its part, before its marker
+    real, calls = os.replace, []
+
+    def replace(a, b):
+        calls.append(a)
+        if len(calls) == step:
+            raise _Killed
+        real(a, b)
+        if step == 4 and len(calls) == 3:
+            raise _Killed
+
+    st = store_mod.SweepStore.open(out, plan, resume=True)
+    monkeypatch.setattr(store_mod.os, "replace", replace)
+    with pytest.raises(_Killed):
+        st.compact()
+    monkeypatch.undo()
+    hidden = {1: ".metrics.parquet.tmp", 2: ".metrics.parquet.new", 3: ".metrics.parquet.old", 4: ".metrics.parquet.old"}
+    assert (out / hidden[step]).exists() and (out / "metrics.parquet").exists() == (step != 3)
+    s = run_sweep(plan, out, workers=2, resume=True)
+    assert s["chunks_run_this_session"] == 1 and s["runs_stored"] == 12
+    assert _parquet_files(out) == ["compacted.parquet"]
+    assert not any(p.name.startswith(".metrics") for p in out.iterdir())
+    _same_outputs(tmp_path / "ref", out)

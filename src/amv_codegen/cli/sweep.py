@@ -43,6 +43,8 @@ def build_parser() -> Parser:
     p.add_argument("--resume", action="store_true", help="continue the sweep in --out: only the unfinished chunks")
     p.add_argument("--only", type=int, metavar="RUN", help="run one run of the sweep alone and write its run directory")
     p.add_argument("--no-plot", action="store_true", help="no sweep.png (success rate and metrics against each parameter)")
+    p.add_argument("--no-compact", action="store_true",
+                   help="keep metrics.parquet/ as one part per chunk (default: merged into one file at the end and on --resume)")
     p.add_argument("--quiet", action="store_true", help="no progress output")
     return p
 
@@ -122,7 +124,7 @@ def main(argv=None) -> int:
         backend = "dask" if (args.dask or args.scheduler) else "threads"
         summary = run_sweep(plan, args.out, backend=backend, workers=args.workers, scheduler=args.scheduler or "local",
                             resume=args.resume, progress=None if args.quiet else _Printer(plan.spec.name),
-                            plot=not args.no_plot)
+                            plot=not args.no_plot, compact=not args.no_compact)
     except (BadInput, SpecError, OutputDirError) as exc:
         print_error(exc, prog=PROG)
         return EXIT_BAD_INPUT

@@ -134,7 +134,7 @@ def _local_cluster(workers: int):
 
 def run_sweep(plan, out_dir, *, backend: str = "threads", workers: int | None = None, scheduler: str | None = None,
               resume: bool = False, progress: Callable[[Progress], None] | None = None, client=None,
-              plot: bool = False) -> dict:
+              plot: bool = False, compact: bool = True) -> dict:
     """Run the chunks of ``plan`` not yet done in ``out_dir`` and write them; then the summary.
 
     Parameters
@@ -154,6 +154,9 @@ def run_sweep(plan, out_dir, *, backend: str = "threads", workers: int | None = 
         ``dask``: use this client (its cluster is left running).
     plot : bool
         Also draw ``sweep.png`` (:mod:`amv_codegen.sweep.plots`).
+    compact : bool
+        Merge the Parquet parts into one file (:meth:`~amv_codegen.sweep.store.SweepStore.compact`) at the end,
+        and, with ``resume``, before running: the table of a large sweep is then one file, not one per chunk.
 
     Returns
     -------
@@ -185,6 +188,8 @@ def run_sweep(plan, out_dir, *, backend: str = "threads", workers: int | None = 
                     raise ConnectionError(f"--scheduler {scheduler}: cannot connect ({exc})") from None
                 own = (None, client)
         store = SweepStore.open(out_dir, plan, resume=resume)
+        if resume and compact:
+            store.compact()
         done = store.done_chunks()
         todo = [k for k in range(plan.n_chunks) if k not in done]
         prog = Progress(plan.n_runs, plan.n_chunks, sum(len(plan.chunk_runs(k)) for k in done), len(done))
@@ -207,6 +212,8 @@ def run_sweep(plan, out_dir, *, backend: str = "threads", workers: int | None = 
             own[1].close()
             if own[0] is not None:
                 own[0].close()
+    if compact:
+        store.compact()
     wall = time.perf_counter() - t0
     summary = summarize(store, wall_time=wall, backend=where, chunks_run=len(todo))
     _atomic_json(store.path / SUMMARY, summary)
@@ -262,6 +269,7 @@ def summarize(store: SweepStore, *, wall_time: float, backend: str, chunks_run: 
         "duration_s": plan.config.scenario.duration, "dt_s": plan.config.scenario.dt,
         "parameters": [b.path for b in plan.bindings], "metrics": stats, "worst": worst,
         "backend": backend, "wall_time_s": round(wall_time, 3),
+        "parquet_files": len(store.parquet_files()),
     }
 
 

@@ -5,7 +5,9 @@ Layout of ``DIR``::
     SWEEP.json          what the directory is: tool, spec hash, runs, chunks, state (written first)
     spec.toml           a copy of the specification
     results.zarr/       xarray Dataset, dimension ``run`` (one index per run), Zarr chunks of ``chunk_size`` runs
-    metrics.parquet/    part-<chunk>.parquet: the scalar metrics and the parameters, one row per run
+    metrics.parquet/    part-<chunk>.parquet: the scalar metrics and the parameters, one row per run;
+                        after compaction, compacted.parquet (the finished chunks, sorted by run) and the
+                        parts of the chunks finished since
     done/chunk-<k>.json completion marker of chunk k, written after its Zarr region and its Parquet part
     summary.json, report.md, sweep.png   when every chunk is done (the figure unless --no-plot)
 
@@ -20,6 +22,20 @@ overwrites its own region and part with the same values: nothing is lost
 or duplicated whatever the moment the sweep was killed.  (The guarantee is
 against a killed process; against a power cut the files would also need
 fsync, which is not done.)
+
+Compaction (:meth:`SweepStore.compact`, at the end of a sweep and at the
+start of ``--resume``) merges the parts of the *marked* chunks (and an
+earlier ``compacted.parquet``) into one ``compacted.parquet``: 10,000 runs in
+chunks of 64 are 157 small files, 1e6 runs 15,625.  It never runs while a
+chunk is in flight.  The new directory is written as
+``.metrics.parquet.tmp``, renamed ``.metrics.parquet.new`` once complete,
+then swapped in (``metrics.parquet`` -> ``.metrics.parquet.old``,
+``.new`` -> ``metrics.parquet``, the old one removed); parts of unmarked
+chunks are left out (those chunks rerun and write them again).  Each run's
+row is in exactly one file at every moment a reader can see, and a sweep
+killed during a compaction is repaired when reopened
+(:meth:`SweepStore.recover`): a complete ``.new`` replaces a missing
+``metrics.parquet``, otherwise it is dropped and the parts are intact.
 
 A directory is written only if it is new or empty, or if it holds a sweep
 of the same spec hash and ``resume`` is asked for; anything else is refused
@@ -38,12 +54,16 @@ from amv_codegen.contract import layouts
 from amv_codegen.sweep import require
 from amv_codegen.sweep.spec import ALWAYS_KEPT, SCALAR_METRICS, SERIES, VECTOR_METRICS
 
-__all__ = ["SweepStore", "OutputDirError", "SWEEP_RECORD", "ZARR", "PARQUET", "DONE", "read_metrics", "open_results"]
+__all__ = ["SweepStore", "OutputDirError", "SWEEP_RECORD", "ZARR", "PARQUET", "COMPACTED", "DONE", "read_metrics",
+           "open_results"]
 
 SWEEP_RECORD = "SWEEP.json"
 SPEC_COPY = "spec.toml"
 ZARR = "results.zarr"
 PARQUET = "metrics.parquet"
+#: the one file a compaction leaves in ``metrics.parquet/``
+COMPACTED = "compacted.parquet"
+_COMPACT_TMP, _COMPACT_NEW, _COMPACT_OLD = (f".{PARQUET}.{x}" for x in ("tmp", "new", "old"))
 DONE = "done"
 SUMMARY = "summary.json"
 REPORT = "report.md"
@@ -51,7 +71,7 @@ FIGURE = "sweep.png"
 _TOOL = "amv-codegen"
 _KIND = "sweep"
 #: the entries this tool creates in an output directory (the only ones it ever removes)
-OURS = (SWEEP_RECORD, SPEC_COPY, ZARR, PARQUET, DONE, SUMMARY, REPORT, FIGURE)
+OURS = (SWEEP_RECORD, SPEC_COPY, ZARR, PARQUET, DONE, SUMMARY, REPORT, FIGURE, _COMPACT_TMP, _COMPACT_NEW, _COMPACT_OLD)
 
 #: fill value of the arrays of never-written runs, by dtype kind
 _FILL = {"f": np.nan, "i": -1, "b": False}
@@ -142,7 +162,75 @@ class SweepStore:
         if rec.get("state") != "ready" and not check_only:  # killed while the store was being created: again
             store._remove_ours(keep_record=True)
             store._create()
+        elif not check_only:
+            store.recover()
         return store
+
+    # ------------------------------------------------------------------ compaction
+    def recover(self) -> None:
+        """Finish or undo a compaction that was killed (see the module's docstring); a no-op otherwise."""
+        import shutil
+
+        tmp, new, old = (self.path / n for n in (_COMPACT_TMP, _COMPACT_NEW, _COMPACT_OLD))
+        if tmp.exists():
+            shutil.rmtree(tmp)
+        if new.exists():
+            if self.parquet_path.exists():  # killed before the swap: the parts are all there
+                shutil.rmtree(new)
+            else:  # killed between the two renames: the complete compacted directory goes in
+                os.replace(new, self.parquet_path)
+        if old.exists():
+            shutil.rmtree(old)
+
+    def parquet_files(self) -> list:
+        """The Parquet files of ``metrics.parquet/`` (hidden files being written excluded)."""
+        return sorted(p for p in self.parquet_path.glob("*.parquet") if not p.name.startswith("."))
+
+    def compact(self) -> int:
+        """Merge the finished chunks' rows into one ``compacted.parquet``; never call it with a chunk in flight.
+
+        Returns
+        -------
+        int
+            Files merged (0: nothing to do, the table is already one file with no stray part).
+
+        Raises
+        ------
+        RuntimeError
+            The files hold a run twice (a broken directory: it is left as it is).
+        """
+        import shutil
+
+        pa, pq = require("pyarrow", "pyarrow.parquet")
+        done = self.done_chunks()
+        files = self.parquet_files()
+
+        def marked(f: Path) -> bool:
+            if f.name == COMPACTED:
+                return True  # it only ever holds marked chunks
+            try:
+                return f.name.startswith("part-") and int(f.stem.split("-")[1]) in done
+            except ValueError:
+                return False
+
+        keep = [f for f in files if marked(f)]
+        if len(keep) == len(files) and (len(keep) <= 1):
+            return 0
+        tmp, new, old = (self.path / n for n in (_COMPACT_TMP, _COMPACT_NEW, _COMPACT_OLD))
+        self.recover()
+        tmp.mkdir()
+        if keep:
+            table = pa.concat_tables([pq.read_table(f) for f in keep]).sort_by("run")
+            runs = table.column("run").to_numpy()
+            if np.unique(runs).size != runs.size:
+                shutil.rmtree(tmp)
+                raise RuntimeError(f"{self.parquet_path}: a run is in two files; the directory is left as it is")
+            pq.write_table(table, tmp / COMPACTED)
+        os.replace(tmp, new)
+        os.replace(self.parquet_path, old)
+        os.replace(new, self.parquet_path)
+        shutil.rmtree(old)
+        return len(keep)
 
     def _remove_ours(self, *, keep_record: bool) -> None:
         import shutil
