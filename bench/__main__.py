@@ -85,7 +85,7 @@ def main(argv=None) -> int:
     p.add_argument("--skip-batch", action="store_true", help="skip the run_batch throughput (1000 x 10 s, ~2-3 min)")
     p.add_argument("--skip-mujoco", action="store_true", help="skip the same-run MuJoCo comparison")
     p.add_argument("--batch-reps", type=int, default=5, help="repetitions of the batch benchmark (default 5)")
-    p.add_argument("--skip-sweep", action="store_true", help="skip the sweep benchmark (threads vs Dask, ~5 min)")
+    p.add_argument("--skip-sweep", action="store_true", help="skip the sweep benchmark (threads vs Dask, 3 interleaved repetitions, ~15 min)")
     p.add_argument("--sweep-runs", type=int, default=10_000, help="runs of the sweep benchmark (default 10000)")
     args = p.parse_args(argv)
     RESULTS.mkdir(parents=True, exist_ok=True)
