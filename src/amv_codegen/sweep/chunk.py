@@ -35,8 +35,8 @@ from amv_codegen.sim.result import settling_time
 from amv_codegen.spec.config import ConfigError, SimConfig
 from amv_codegen.sweep.spec import ALWAYS_KEPT, INERTIA_KEYS, SCALAR_METRICS, MetricsSpec, parse_path
 
-__all__ = ["ChunkJob", "Binding", "bind", "run_inputs", "run_model", "check_inertial", "run_chunk", "run_metrics", "run_series", "series_rows",
-           "manifest_sha256", "STOP_CODES", "SATURATION_LOG"]
+__all__ = ["ChunkJob", "Binding", "bind", "run_inputs", "run_model", "check_inertial", "run_chunk", "run_metrics",
+           "run_series", "series_rows", "manifest_sha256", "STOP_CODES", "SATURATION_LOG"]
 
 #: The threshold of ``time_to_1cm``, m.
 ONE_CM = 0.01
@@ -103,6 +103,11 @@ def _field_value(cfg: SimConfig, b: Binding):
     return 0.0 if b.key == "mass" else (0.0, 0.0, 0.0)
 
 
+def _within(body: str, key: str) -> int:
+    """Position of ``key`` in a body's block of the ``inertial`` vector: base ``[m, I6]``, a link ``[m, com3, I6]``."""
+    return {"mass": 0, "com": 1, "inertia": 1 if body == "base" else 4}[key]
+
+
 def _inertia_binding(src, field: str, b: Binding, model) -> Binding:
     """``b`` with its offset in the model's ``inertial`` vector; ConfigError for a baked model or an unknown body."""
     if model is None or getattr(model, "inertial", None) is None:
@@ -117,8 +122,7 @@ def _inertia_binding(src, field: str, b: Binding, model) -> Binding:
         start = 7 + 10 * links.index(b.section)
     else:
         raise ConfigError(src, field, b.path, f"unknown body {b.section!r} (allowed: base, {', '.join(links)})")
-    within = {"mass": 0, "com": 1, "inertia": 1 if b.section == "base" else 4}[b.key]
-    return replace(b, offset=start + within, inertial0=tuple(float(x) for x in model.inertial))
+    return replace(b, offset=start + _within(b.section, b.key), inertial0=tuple(float(x) for x in model.inertial))
 
 
 def bind(src, field: str, path: str, cfg: SimConfig, n_joints: int, size: int, *, model=None) -> Binding:
@@ -205,7 +209,7 @@ def run_inputs(cfg: SimConfig, bindings: tuple, values: tuple, i: int) -> dict:
             limits[b.key] = _put(limits.get(b.key, getattr(cfg.limits, b.key)), b, val)
         elif b.root == "inertia":
             inertial = list(b.inertial0) if inertial is None else inertial
-            bodies[b.section] = b.offset - {"mass": 0, "com": 1, "inertia": 1 if b.section == "base" else 4}[b.key]
+            bodies[b.section] = b.offset - _within(b.section, b.key)  # the body's block, checked below
             if b.index is not None:
                 inertial[b.offset + b.index] = val
             elif b.count == 1:
@@ -242,7 +246,8 @@ def run_inputs(cfg: SimConfig, bindings: tuple, values: tuple, i: int) -> dict:
         out["payload"] = payload
     if inertial is not None:
         for body, start in bodies.items():
-            check_inertial(body, inertial[start], inertial[start + (1 if body == "base" else 4):][:6])
+            i0 = start + _within(body, "inertia")
+            check_inertial(body, inertial[start], inertial[i0:i0 + 6])
         out["inertial"] = inertial
     return out
 
