@@ -498,3 +498,358 @@ def test_playing_advances_the_time(browser_page):
     assert re.search(r'<button id="play"[^>]*>Pause<', dom)  # still playing
     t = re.search(r'id="plots"[^>]*data-cursor-t="([0-9.]+)"', dom)
     assert t and float(t.group(1)) == pytest.approx(float(attrs["data-time"]), abs=1e-3)
+
+
+# --------------------------------------------------------------------------- batch entries and sweep worst cases
+
+
+def _page_of(path: Path) -> dict:
+    return _payload(path.read_text(encoding="utf-8"))
+
+
+def _assert_page_is_run(pg: dict, chi: np.ndarray, t: np.ndarray, model_spec) -> None:
+    """The page's frames are the kinematics of ``chi`` (N, nq) at times ``t`` (N,), at the page's kept rows."""
+    idx = page.frame_indices(t)
+    assert pg["frames"]["n"] == idx.size
+    assert np.array_equal(_f32(pg["frames"]["t"]), t[idx].astype("<f4"))
+    want = kinematics.vehicle_frames(model_spec, chi[idx])
+    assert np.array_equal(_f32(pg["frames"]["base_p"]), want.base_p.reshape(-1).astype("<f4"))
+    assert np.array_equal(_f32(pg["frames"]["link_p"]), want.link_p.reshape(-1).astype("<f4"))
+    assert np.array_equal(_f32(pg["frames"]["ee_p"]), want.ee_p.reshape(-1).astype("<f4"))
+
+
+def test_selections_of_batch_entries():
+    from amv_codegen.replay.entries import parse_selection, worst_entries
+
+    assert parse_selection("3, 0,3,worst:2") == ([3, 0], 2)
+    for bad in ("", "x", "worst:0", "worst:2,worst:1", "-1", "1.5"):
+        with pytest.raises(ValueError):
+            parse_selection(bad)
+    # not ok first (the earliest stop first), then the largest final error; NaN is the worst error
+    status = ["ok", "diverged", "ok", "ok", "diverged", "ok"]
+    err = np.array([0.1, 0.0, 0.3, np.nan, 0.0, 0.2])
+    assert worst_entries(status, err, count=6, t_final=np.array([5, 4.0, 5, 5, 1.0, 5])) == [4, 1, 3, 2, 5, 0]
+
+
+@pytest.fixture(scope="module")
+def batch_with_entries(model, tmp_path_factory):
+    """A 3-run batch (4 s each) through ``amv-sim --batch --replays 2,worst:1``, and the same batch in Python with its logs."""
+    from amv_codegen.cli.sim import main
+    from amv_codegen.sim import run_batch
+
+    tmp = tmp_path_factory.mktemp("batch")
+    targets = [[0.77587, 0.5, 1.3816], [0.7, 0.45, 1.30], [0.8, 0.55, 1.42, 0.2, 0.0, 0.0]]
+    (tmp / "t.txt").write_text("\n".join(" ".join(map(str, tg)) for tg in targets) + "\n")
+    out = tmp / "b"
+    assert main(["--batch", str(tmp / "t.txt"), "--duration", "4", "--replays", "2,worst:1", "--out", str(out), "--quiet"]) == 0
+    res = run_batch(targets=targets, model=model, duration=4.0, log=("chi",))
+    return out, res, targets
+
+
+def test_batch_entries_get_run_directories_equal_to_the_batch_entry(batch_with_entries, model):
+    from amv_codegen.replay.entries import worst_entries
+    from amv_codegen.sim import run
+
+    out, res, targets = batch_with_entries
+    worst = worst_entries(res.status, res.ee_pos_err_norm, count=1)[0]
+    chosen = list(dict.fromkeys([2, worst]))
+    summary = json.loads((out / "batch_summary.json").read_text())
+    assert summary["replays"] == {str(i): f"b-run{i}" for i in chosen}
+    assert sorted(p.name for p in out.parent.iterdir() if p.name.startswith("b-run")) == sorted(f"b-run{i}" for i in chosen)
+    for i in chosen:
+        entry = out.parent / f"b-run{i}"
+        assert {"log.npz", "summary.json", "replay.html", "RUN.json"} <= {p.name for p in entry.iterdir()}
+        rows = int(res.rows[i])
+        t = np.arange(rows) * res.control_period[i]
+        pg = _page_of(entry / "replay.html")
+        # the page shows the batch's own entry (its logged chi) ...
+        _assert_page_is_run(pg, res.logs["chi"][i, :rows], t, model.spec)
+        # ... which is the single run of that target, bit for bit
+        single = run(model=model, target=targets[i], duration=4.0)
+        assert np.array_equal(single.chi, res.logs["chi"][i, :rows])
+        assert pg["frames"] == replay.replay_payload(single, model, log_name="log.npz")["frames"]
+        assert pg["target"]["p"] == pytest.approx(targets[i][:3])
+
+
+def test_batch_replays_bad_selection_is_refused_before_running(tmp_path, capsys):
+    from amv_codegen.cli.sim import EXIT_BAD_INPUT, main
+
+    (tmp_path / "t.txt").write_text("0.77587 0.5 1.3816\n0.7 0.45 1.30\n")
+    for argv, match in ((["--replays", "5"], "run index 5 is outside the batch (runs 0 .. 1"),
+                        (["--replays", "worst:x"], "--replays: 'worst:x'"),
+                        (["--replays", "0", "--no-replay"], "do not combine")):
+        assert main(["--batch", str(tmp_path / "t.txt"), "--duration", "0.1", *argv, "--out", str(tmp_path / "o"),
+                     "--quiet"]) == EXIT_BAD_INPUT
+        assert match in capsys.readouterr().err
+        assert not (tmp_path / "o").exists() and not list(tmp_path.glob("o-run*"))
+    assert main(["--duration", "0.1", "--replays", "0", "--out", str(tmp_path / "o"), "--quiet"]) == EXIT_BAD_INPUT
+    assert "--replays applies to --batch only" in capsys.readouterr().err
+
+
+_SWEEP = """
+[sweep]
+name = "worst"
+duration = 3.0
+chunk_size = 2
+
+[[parameter]]
+path = "gains.z.kp"
+values = [5.0, 15.0]
+[[parameter]]
+path = "scenario.ee_position_desired[0]"
+values = [0.6, 0.9]
+
+[metrics]
+keep = ["final_ee_pos_err", "final_chi"]
+"""
+
+
+@pytest.fixture(scope="module")
+def sweep_with_worst(tmp_path_factory):
+    """A 4-run grid sweep with its worst cases re-run into ``worst/run<i>/``."""
+    from amv_codegen.sweep.execute import run_sweep
+    from amv_codegen.sweep.plan import plan_sweep
+    from amv_codegen.sweep.spec import load_sweep_spec
+
+    tmp = tmp_path_factory.mktemp("sweep")
+    (tmp / "worst.toml").write_text(_SWEEP)
+    plan = plan_sweep(load_sweep_spec(tmp / "worst.toml"))
+    summary = run_sweep(plan, tmp / "out", workers=1, replays=True)
+    return plan, summary, tmp / "out"
+
+
+def test_sweep_worst_cases_get_replays_equal_to_their_single_runs(sweep_with_worst):
+    from amv_codegen.sim import run
+    from amv_codegen.sweep.chunk import run_inputs
+    from amv_codegen.sweep.store import open_results
+
+    plan, summary, out = sweep_with_worst
+    assert len(summary["worst"]) == 4
+    report = (out / "report.md").read_text()
+    ds = open_results(out)
+    for w in summary["worst"]:
+        i = w["run"]
+        assert w["replay"] == f"worst/run{i}/replay.html"
+        assert f"[3D replay](worst/run{i}/replay.html)" in report
+        kw = run_inputs(plan.config, plan.bindings, plan.values, i)
+        single = run(kw["scenario"], model=plan.model, target=kw.get("target"))
+        pg = _page_of(out / w["replay"])
+        _assert_page_is_run(pg, single.chi, single.t, plan.model.spec)
+        assert np.array_equal(single.chi[-1], ds["final_chi"][i].values)  # and that is the sweep's run
+        assert json.loads((out / "worst" / f"run{i}" / "summary.json").read_text())["final_ee_pos_err_norm_m"] == \
+            float(ds["final_ee_pos_err"][i])
+
+
+@pytest.mark.tools("chromium")
+def test_pages_of_a_batch_entry_and_a_sweep_worst_case_load_in_the_browser(batch_with_entries, sweep_with_worst, tmp_path):
+    out, _, _ = batch_with_entries
+    _, summary, sweep_out = sweep_with_worst
+    for path in (out.parent / "b-run2" / "replay.html", sweep_out / summary["worst"][0]["replay"]):
+        shot = tmp_path / f"{len(list(tmp_path.glob('*.png')))}.png"
+        dom, log = _chromium(path, "t=2", tmp_path)
+        attrs = _root_attrs(dom)
+        assert attrs.get("data-status") == "ready" and json.loads(html.unescape(attrs["data-errors"])) == []
+        assert _console_lines(log) == [] and attrs.get("data-time") == "2.0000"
+        _chromium(path, "t=2", tmp_path, screenshot=shot)
+        view = _image(shot)[:760, :VIEW_WIDTH]
+        assert view.std() > 5 and _near(view, page.COLORS["base"]) > 300 and _near(view, page.COLORS["link"]) > 100
+
+
+# --------------------------------------------------------------------------- URDF visual meshes
+
+MESHES = SRC / "amv_codegen" / "models" / "borinot" / "meshes"
+
+
+def _grid_mesh(n: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """A bumpy square surface of n x n quads (2 n^2 triangles), seeded."""
+    rng = np.random.default_rng(seed)
+    x, y = np.meshgrid(np.linspace(0, 1, n + 1), np.linspace(0, 1, n + 1))
+    v = np.stack([x.ravel(), y.ravel(), 0.05 * rng.standard_normal(x.size)], axis=1)
+    k = np.arange(n * (n + 1)).reshape(n, n + 1)[:, :n].ravel()
+    f = np.concatenate([np.stack([k, k + 1, k + n + 2], 1), np.stack([k, k + n + 2, k + n + 1], 1)])
+    return v, f
+
+
+def test_vertex_clustering_keeps_the_budget_the_shape_and_no_degenerate_triangle():
+    from amv_codegen.replay import meshes
+
+    v, f = _grid_mesh(60)
+    assert f.shape[0] == 7200
+    dv, df = meshes.decimate_to(v, f, max_faces=800)
+    assert 200 < df.shape[0] <= 800
+    assert np.all(df[:, 0] != df[:, 1]) and np.all(df[:, 1] != df[:, 2]) and np.all(df[:, 0] != df[:, 2])
+    assert np.all(dv.min(axis=0) >= v.min(axis=0) - 1e-12) and np.all(dv.max(axis=0) <= v.max(axis=0) + 1e-12)
+    assert np.ptp(dv[:, 0]) > 0.9 and np.ptp(dv[:, 1]) > 0.9  # still the whole square
+    again = meshes.decimate_to(v, f, max_faces=800)
+    assert np.array_equal(again[0], dv) and np.array_equal(again[1], df)  # deterministic
+    assert np.array_equal(meshes.decimate_to(v, f, max_faces=10_000)[1], f)  # under the budget: itself
+
+
+def test_stl_round_trip(tmp_path):
+    from amv_codegen.replay import meshes
+
+    v, f = _grid_mesh(4)
+    meshes.write_stl(tmp_path / "a.stl", v, faces=f, header="test")
+    rv, rf = meshes.read_stl(tmp_path / "a.stl")
+    np.testing.assert_array_equal(np.sort(rv[rf].reshape(-1, 9), axis=0),
+                                  np.sort(v.astype("<f4").astype(float)[f].reshape(-1, 9), axis=0))
+    (tmp_path / "b.stl").write_bytes(b"not a mesh at all")
+    with pytest.raises(ValueError, match="b.stl"):
+        meshes.read_stl(tmp_path / "b.stl")
+
+
+@pytest.fixture(scope="module")
+def borinot_run():
+    from amv_codegen.runtime.model import load_model
+    from amv_codegen.sim import run
+
+    borinot = load_model(REPO / "generated" / "borinot")
+    return borinot, run(model=borinot, duration=4.0)
+
+
+def test_borinot_page_draws_its_urdf_meshes_as_bundled(borinot_run):
+    from amv_codegen.replay import meshes
+
+    borinot, result = borinot_run
+    geo = replay.replay_payload(result, borinot)["geometry"]["meshes"]
+    items = geo["items"]
+    assert [(it["frame"], it["link"]) for it in items] == [
+        ("base", "borinot__base_link"), (0, "flying_arm_2__link1"), (1, "flying_arm_2__link2")]
+    assert [it["color"] for it in items] == ["#8ea1bf", "#4c4c4c", "#4c4c4c"]  # the URDF's materials
+    assert geo["triangles"] <= meshes.MAX_TRIANGLES and geo["bytes"] <= meshes.MAX_MESH_BYTES
+    for it in items:  # under the budget: the bundled triangles, quantised to int16 on the mesh's box
+        v, f = meshes.read_stl(MESHES / f"{it['link']}.stl")
+        pos = np.frombuffer(base64.b64decode(it["positions"]), dtype="<i2").reshape(-1, 3)
+        idx = np.frombuffer(base64.b64decode(it["index"]), dtype="<u2").reshape(-1, 3)
+        got = np.asarray(it["offset"]) + np.asarray(it["step"]) * pos
+        assert idx.shape == f.shape == (it["source_triangles"], 3)
+        np.testing.assert_allclose(got[idx], v[f], atol=float(max(it["step"])))
+    # over a triangle budget: decimated to it; over a byte budget: none (the simple shapes)
+    vis = meshes.visual_meshes(borinot.spec)
+    assert meshes.mesh_payload(vis, max_triangles=3000)["triangles"] <= 3000
+    small = meshes.mesh_payload(vis, max_bytes=10_000)
+    assert small["items"] == [] and "over the page's budget" in small["note"]
+    assert replay.replay_payload(result, borinot, meshes=False)["geometry"]["meshes"]["items"] == []
+
+
+def test_models_without_matching_meshes_keep_the_simple_shapes(run20, model, tmp_path):
+    from amv_codegen.replay import meshes
+    from amv_codegen.runtime.model import load_model
+
+    assert replay.replay_payload(run20, model)["geometry"]["meshes"]["items"] == []  # pelican: no URDF
+    borinot = load_model(REPO / "generated" / "borinot")
+    urdf = (SRC / "amv_codegen" / "models" / "borinot" / "borinot_flying_arm_2.urdf").read_text()
+    shutil.copytree(MESHES, tmp_path / "meshes")
+    (tmp_path / "same.urdf").write_text(urdf)
+    assert len(meshes.visual_meshes(borinot.spec, urdf=tmp_path / "same.urdf")) == 3
+    (tmp_path / "moved.urdf").write_text(urdf.replace('xyz="0 -0.160 -0.03715"', 'xyz="0 -0.170 -0.03715"'))
+    assert meshes.visual_meshes(borinot.spec, urdf=tmp_path / "moved.urdf") == []  # another arm: not its meshes
+    shutil.rmtree(tmp_path / "meshes")
+    assert meshes.visual_meshes(borinot.spec, urdf=tmp_path / "same.urdf") == []  # no bundled STL
+
+
+def test_borinot_paper_length_page_size(tmp_path):
+    from amv_codegen.runtime.model import load_model
+    from amv_codegen.sim import run
+
+    borinot = load_model(REPO / "generated" / "borinot")
+    out = replay.build_replay(run(model=borinot), borinot, tmp_path / "replay.html")  # its own 60 s scenario
+    assert out.stat().st_size <= 5_000_000, out.stat().st_size
+    assert len(_payload(out.read_text())["geometry"]["meshes"]["items"]) == 3
+
+
+@pytest.mark.tools("chromium")
+def test_mesh_pixels_appear_in_the_browser(borinot_run, tmp_path):
+    borinot, result = borinot_run
+    shots = {}
+    for name, with_meshes in (("meshes", True), ("shapes", False)):
+        path = replay.build_replay(result, borinot, tmp_path / f"{name}.html", meshes=with_meshes)
+        dom, log = _chromium(path, "t=2", tmp_path)
+        attrs = _root_attrs(dom)
+        assert attrs.get("data-status") == "ready" and _console_lines(log) == []
+        assert attrs.get("data-meshes") == ("3" if with_meshes else "0")
+        shots[name] = tmp_path / f"{name}.png"
+        _chromium(path, "t=2", tmp_path, screenshot=shots[name])
+    mesh_view, shape_view = (_image(shots[k])[:760, :VIEW_WIDTH] for k in ("meshes", "shapes"))
+    urdf_blue = "#8ea1bf"  # the base's URDF material (light_blue)
+    assert _near(mesh_view, urdf_blue, tol=30) > 1500
+    assert _near(shape_view, urdf_blue, tol=30) < 0.1 * _near(mesh_view, urdf_blue, tol=30)
+    assert _near(shape_view, page.COLORS["base"]) > 300 > _near(mesh_view, page.COLORS["base"])  # no orange box
+
+
+# --------------------------------------------------------------------------- video export
+
+
+def test_gif_export_is_an_animation_of_distinct_frames(run_dir20, tmp_path):
+    from PIL import Image, ImageSequence
+
+    proc = _cli("amv_codegen.replay", run_dir20, "--out", tmp_path / "page.html", "--video", tmp_path / "run.gif",
+                "--video-fps", "0.5", "--video-speed", "1", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    assert "run.gif (11 frames" in proc.stdout  # 20 s at 1x, 0.5 frame per s: t = 0, 2, .., 20
+    with Image.open(tmp_path / "run.gif") as im:
+        assert im.format == "GIF" and im.n_frames == 11 and im.size == (640, 480)
+        frames = [np.asarray(f.convert("RGB"), dtype=int) for f in ImageSequence.Iterator(im)]
+    distinct = {hashlib.sha256(f.tobytes()).hexdigest() for f in frames}
+    assert len(distinct) >= 10
+    assert np.abs(frames[0] - frames[-1]).sum(axis=2).astype(bool).mean() > 0.002
+
+
+@pytest.mark.tools("ffmpeg", "ffprobe")
+def test_mp4_export_is_h264_with_distinct_frames(run_dir20, tmp_path):
+    proc = _cli("amv_codegen.replay", run_dir20, "--out", tmp_path / "page.html", "--video", tmp_path / "run.mp4",
+                "--video-fps", "1", "--video-speed", "2", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    probe = subprocess.run(["ffprobe", "-v", "error", "-count_frames", "-select_streams", "v:0", "-show_entries",
+                            "stream=codec_name,width,height,nb_read_frames", "-of", "json", str(tmp_path / "run.mp4")],
+                           capture_output=True, text=True, check=True)
+    stream = json.loads(probe.stdout)["streams"][0]
+    assert stream["codec_name"] == "h264" and (stream["width"], stream["height"]) == (640, 480)
+    assert int(stream["nb_read_frames"]) == 11  # 20 s at 2x, 1 frame per s
+    raw = subprocess.run(["ffmpeg", "-v", "error", "-i", str(tmp_path / "run.mp4"), "-f", "rawvideo", "-pix_fmt", "rgb24", "-"],
+                         capture_output=True, check=True).stdout
+    frames = np.frombuffer(raw, dtype=np.uint8).reshape(-1, 480, 640, 3)
+    assert frames.shape[0] == 11
+    assert len({hashlib.sha256(f.tobytes()).hexdigest() for f in frames}) >= 2
+    assert np.abs(frames[0].astype(int) - frames[-1].astype(int)).sum(axis=2).__gt__(30).mean() > 0.002
+
+
+def test_video_bad_input_is_one_line(run_dir20, tmp_path):
+    proc = _cli("amv_codegen.replay", run_dir20, "--out", tmp_path / "page.html", "--video", tmp_path / "run.avi",
+                cwd=tmp_path)
+    assert proc.returncode == 2 and len(proc.stderr.strip().splitlines()) == 1 and ".mp4 or .gif" in proc.stderr
+    assert not (tmp_path / "page.html").exists() and not (tmp_path / "run.avi").exists()
+
+
+def test_sweep_cli_writes_the_worst_replays_unless_told_not_to(tmp_path):
+    spec = tmp_path / "w.toml"
+    spec.write_text(_SWEEP.replace("duration = 3.0", "duration = 0.5"))
+    for argv, want in (([], True), (["--no-replays"], False)):
+        out = tmp_path / f"out{len(argv)}"
+        proc = _cli("amv_codegen.sweep", spec, "--out", out, "--quiet", "--no-plot", *argv, cwd=tmp_path)
+        assert proc.returncode == 0, proc.stderr
+        summary = json.loads((out / "summary.json").read_text())
+        pages = [out / "worst" / f"run{w['run']}" / "replay.html" for w in summary["worst"]]
+        assert len(pages) == 4 and all(p.is_file() for p in pages) == want
+        assert ("[3D replay](worst/" in (out / "report.md").read_text()) == want
+    # an interrupted-and-resumed or re-summarised sweep replaces its worst/ (it is one of the sweep's own entries)
+    proc = _cli("amv_codegen.sweep", spec, "--out", tmp_path / "out0", "--quiet", "--no-plot", "--resume", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    assert sorted(p.name for p in (tmp_path / "out0" / "worst").iterdir()) == sorted(f"run{i}" for i in range(4))
+
+
+def test_bundled_meshes_are_what_the_script_makes_from_example_robot_data(tmp_path):
+    from example_robot_data.robots_loader import getModelPath
+
+    robots = Path(getModelPath("borinot_description/urdf/borinot_flying_arm_2.urdf"))
+    proc = subprocess.run(
+        [sys.executable, str(REPO / "scripts" / "bundle_meshes.py"), str(MESHES.parent / "borinot_flying_arm_2.urdf"),
+         str(robots / "borinot_description" / "meshes"), str(tmp_path), "--triangles", "6000",
+         "--triangles", "flying_arm_2__link1.dae=2500", "--triangles", "flying_arm_2__link2.dae=2000"],
+        capture_output=True, text=True, env=_env(), timeout=600)
+    assert proc.returncode == 0, proc.stderr
+    made = sorted(p.name for p in tmp_path.glob("*.stl"))
+    assert made == sorted(p.name for p in MESHES.glob("*.stl")) == [
+        "borinot__base_link.stl", "flying_arm_2__link1.stl", "flying_arm_2__link2.stl"]
+    for name in made:
+        assert (tmp_path / name).read_bytes() == (MESHES / name).read_bytes(), name

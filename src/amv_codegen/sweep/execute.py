@@ -134,7 +134,7 @@ def _local_cluster(workers: int):
 
 def run_sweep(plan, out_dir, *, backend: str = "threads", workers: int | None = None, scheduler: str | None = None,
               resume: bool = False, progress: Callable[[Progress], None] | None = None, client=None,
-              plot: bool = False, compact: bool = True) -> dict:
+              plot: bool = False, replays: bool = False, compact: bool = True) -> dict:
     """Run the chunks of ``plan`` not yet done in ``out_dir`` and write them; then the summary.
 
     Parameters
@@ -157,6 +157,9 @@ def run_sweep(plan, out_dir, *, backend: str = "threads", workers: int | None = 
     compact : bool
         Merge the Parquet parts into one file (:meth:`~amv_codegen.sweep.store.SweepStore.compact`) at the end,
         and, with ``resume``, before running: the table of a large sweep is then one file, not one per chunk.
+    replays : bool
+        Also re-run each worst case alone into ``worst/run<i>/`` with its log and ``replay.html``
+        (:func:`amv_codegen.sweep.worst.write_worst`), linked from ``report.md``.
 
     Returns
     -------
@@ -222,6 +225,11 @@ def run_sweep(plan, out_dir, *, backend: str = "threads", workers: int | None = 
 
         plot_sweep(plan, store.read_metrics(), store.path / FIGURE)
         summary["figure"] = FIGURE
+        _atomic_json(store.path / SUMMARY, summary)
+    if replays and summary["worst"]:  # each worst case alone, with its log and replay page
+        from amv_codegen.sweep.worst import write_worst
+
+        write_worst(plan, summary, out_dir=store.path)
         _atomic_json(store.path / SUMMARY, summary)
     (store.path / REPORT).write_text(report(summary), encoding="utf-8")
     return summary
@@ -292,7 +300,8 @@ def report(summary: dict) -> str:
     for w in summary["worst"]:
         err = w["final_ee_pos_err"]
         lines.append(f"- run {w['run']}: {w['stop_reason']}, final error "
-                     f"{'-' if err is None else f'{err:.4g} m'}, {json.dumps(w['parameters'])}; rerun alone: `{w['rerun']}`")
+                     f"{'-' if err is None else f'{err:.4g} m'}, {json.dumps(w['parameters'])}; rerun alone: `{w['rerun']}`"
+                     + (f"; [3D replay]({w['replay']})" if w.get("replay") else ""))
     if summary.get("figure"):
         lines += ["", f"![success rate and metrics against each parameter]({summary['figure']})"]
     lines += ["", f"Last session: {summary['chunks_run_this_session']} chunks on {summary['backend']} in "

@@ -10,6 +10,8 @@ Layout of ``DIR``::
                         parts of the chunks finished since
     done/chunk-<k>.json completion marker of chunk k, written after its Zarr region and its Parquet part
     summary.json, report.md, sweep.png   when every chunk is done (the figure unless --no-plot)
+    worst/run<i>/       a run directory (log.npz, summary.json, replay.html) per worst case of the report
+                        (unless --no-replays; amv_codegen.sweep.worst)
 
 The Zarr store is created in full before any run (metadata, the parameters
 as coordinates, the time axis); data arrays are left unwritten (they read
@@ -68,10 +70,13 @@ DONE = "done"
 SUMMARY = "summary.json"
 REPORT = "report.md"
 FIGURE = "sweep.png"
+#: the worst cases' run directories (:mod:`amv_codegen.sweep.worst`)
+WORST = "worst"
 _TOOL = "amv-codegen"
 _KIND = "sweep"
 #: the entries this tool creates in an output directory (the only ones it ever removes)
-OURS = (SWEEP_RECORD, SPEC_COPY, ZARR, PARQUET, DONE, SUMMARY, REPORT, FIGURE, _COMPACT_TMP, _COMPACT_NEW, _COMPACT_OLD)
+OURS = (SWEEP_RECORD, SPEC_COPY, ZARR, PARQUET, DONE, SUMMARY, REPORT, FIGURE, WORST, _COMPACT_TMP, _COMPACT_NEW,
+        _COMPACT_OLD)
 
 #: fill value of the arrays of never-written runs, by dtype kind
 _FILL = {"f": np.nan, "i": -1, "b": False}
