@@ -2,7 +2,7 @@
 
 A sweep stores metrics, not logs.  Run ``i`` re-run alone through
 :func:`amv_codegen.sim.run` with its inputs (:func:`amv_codegen.sweep.chunk.run_inputs`:
-scenario, target, payload) is the same C rollout as its chunk's batch, so its log
+scenario, target, payload, inertial parameters) is the same C rollout as its chunk's batch, so its log
 is that run's, and its run directory (``log.npz``, ``summary.json``,
 ``replay.html``) shows it.  At the end of a sweep, :func:`write_worst` writes one
 for each worst case of the summary, under ``worst/run<i>/`` of the output directory.
@@ -42,16 +42,13 @@ def run_alone(plan, run: int, *, out_dir: str | Path, figures: bool = False):
         ``out_dir`` holds files this tool did not write (nothing is run).
     """
     from amv_codegen.replay.entries import write_entry_run
-    from amv_codegen.sweep.chunk import run_inputs
+    from amv_codegen.sweep.chunk import run_inputs, run_model
 
     if not 0 <= run < plan.n_runs:
         raise ValueError(f"run {run} is outside the sweep (runs 0 .. {plan.n_runs - 1})")
     kw = run_inputs(plan.config, plan.bindings, plan.values, run)
-    model = plan.model
-    if "payload" in kw:
-        p = kw["payload"]
-        model = model.with_payload(p[0], p[1:])
-    return write_entry_run(out_dir, kw["scenario"], model=model, target=kw.get("target"), figures=figures)
+    return write_entry_run(out_dir, kw["scenario"], model=run_model(plan.model, kw), target=kw.get("target"),
+                           figures=figures)
 
 
 def write_worst(plan, summary: dict, *, out_dir: str | Path) -> dict:
