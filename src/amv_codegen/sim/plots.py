@@ -36,8 +36,8 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from matplotlib.ticker import LogFormatterSciNotation
 
-# the figures' file names (FIGURE_FILES, ROTOR_FIGURE) live with the run directory, importable without matplotlib
-from amv_codegen.sim.io import FIGURE_FILES, ROTOR_FIGURE, figure_files
+# the figures' file names (FIGURE_FILES, ROTOR_FIGURE) live with the run directory's, importable without matplotlib
+from amv_codegen.sim.runfiles import FIGURE_FILES, ROTOR_FIGURE, figure_files
 
 __all__ = [
     "FIGURE_FILES",
