@@ -79,7 +79,7 @@ def _only(plan, run: int, out: str, quiet: bool) -> int:
     except RunDirError as exc:
         raise BadInput(f"--out: {exc}") from None
     kw = run_inputs(plan.config, plan.bindings, plan.values, run)
-    res = sim_run(kw["scenario"], model=run_model(plan.model, kw), target=kw.get("target"))
+    res = sim_run(kw["scenario"], model=run_model(plan.model, kw), target=kw.get("target"), conditions=kw.get("conditions"))
     write_run(res, out)
     if not quiet:
         print(f"run {run} of sweep '{plan.spec.name}' ({plan.run_parameters(run)}): {res.status}, final EE error "

@@ -33,7 +33,7 @@ from amv_codegen.runtime.model import load_model
 from amv_codegen.sim.batch import run_batch
 from amv_codegen.sim.result import settling_time
 from amv_codegen.spec.config import ConfigError, SimConfig
-from amv_codegen.sweep.spec import ALWAYS_KEPT, INERTIA_KEYS, SCALAR_METRICS, MetricsSpec, parse_path
+from amv_codegen.sweep.spec import ALWAYS_KEPT, CONDITIONS_KEYS, INERTIA_KEYS, SCALAR_METRICS, MetricsSpec, parse_path
 
 __all__ = ["ChunkJob", "Binding", "bind", "run_inputs", "run_model", "check_inertial", "run_chunk", "run_metrics", "run_series", "series_rows",
            "manifest_sha256", "STOP_CODES", "SATURATION_LOG"]
@@ -97,6 +97,8 @@ def _field_value(cfg: SimConfig, b: Binding):
         return getattr(cfg.scenario, b.key)
     if b.root == "limits":
         return getattr(cfg.limits, b.key)
+    if b.root == "conditions":
+        return getattr(getattr(cfg.conditions, b.section), b.key)
     if b.root == "inertia":
         seg = b.inertial0[b.offset:b.offset + b.count]
         return seg[0] if b.count == 1 else tuple(seg)
@@ -121,6 +123,34 @@ def _inertia_binding(src, field: str, b: Binding, model) -> Binding:
     return replace(b, offset=start + within, inertial0=tuple(float(x) for x in model.inertial))
 
 
+def _conditions_binding(src, field: str, b: Binding, n_joints: int, size: int) -> Binding:
+    comps, kind = CONDITIONS_KEYS[b.section][b.key]
+    length = n_joints if comps == "joints" else comps
+    name = b.path.split("[")[0]
+    if b.index is not None:
+        if length == 1:
+            raise ConfigError(src, field, b.path, f"'{name}' is a number: no [index]")
+        if b.index >= length:
+            raise ConfigError(src, field, b.path, f"index out of range: '{name}' has {length} components")
+        if size != 1:
+            raise ConfigError(src, field, b.path, "a component takes numbers, not lists")
+        return replace(b, length=length)
+    if length == 1 and size != 1:
+        raise ConfigError(src, field, b.path, f"'{name}' is a number: give numbers, not lists")
+    if length > 1 and size != length and not (kind == "level" and size == 1):
+        what = "numbers" if size == 1 else f"lists of {size}"
+        raise ConfigError(src, field, b.path, f"'{name}' has {length} components: give lists of {length} (got {what}) "
+                          f"or sweep one component, '{name}[0]'")
+    return b
+
+
+def _integer(path: str, val):
+    """A seed's or a delay's value as an int; ConfigError naming ``path`` otherwise."""
+    if not (math.isfinite(val) and float(val).is_integer()):
+        raise ConfigError(None, path, val, "expected an integer (give values, or a grid range with integer steps)")
+    return int(val)
+
+
 def bind(src, field: str, path: str, cfg: SimConfig, n_joints: int, size: int, *, model=None) -> Binding:
     """Resolve a parameter path against the base configuration and the model; ConfigError naming ``field``.
 
@@ -130,6 +160,8 @@ def bind(src, field: str, path: str, cfg: SimConfig, n_joints: int, size: int, *
     b = Binding(path, root, section, key, index, None)
     if root == "inertia":
         b = _inertia_binding(src, field, b, model)
+    if root == "conditions":
+        return _conditions_binding(src, field, b, n_joints, size)
     cur = _field_value(cfg, b)
     lengths = {"q0": n_joints, "dchi0": 6 + n_joints}
     per_joint = (root == "gains" and section == "joint") or (root == "limits" and key == "joint_torque")
@@ -173,7 +205,10 @@ def _put(cur, b: Binding, value):
 
 
 def run_inputs(cfg: SimConfig, bindings: tuple, values: tuple, i: int) -> dict:
-    """The run_batch scenario of run ``i``: ``{"scenario": SimConfig, "target": ..., "payload": ...}``.
+    """The run_batch scenario of run ``i``: ``{"scenario": SimConfig, "target", "payload", "inertial", "conditions"}``.
+
+    The keys past ``scenario`` are there when a parameter sets them; ``conditions`` is a whole
+    :class:`~amv_codegen.spec.conditions.Conditions` (the base configuration's with the swept keys replaced).
 
     Parameters
     ----------
@@ -192,7 +227,7 @@ def run_inputs(cfg: SimConfig, bindings: tuple, values: tuple, i: int) -> dict:
     """
     gains, scn, limits = {}, {}, {}
     payload = inertial = None
-    bodies = {}
+    bodies, cond = {}, {}
     for b, v in zip(bindings, values):
         row = v[i]
         val = float(row) if np.ndim(row) == 0 else tuple(float(x) for x in row)
@@ -203,6 +238,11 @@ def run_inputs(cfg: SimConfig, bindings: tuple, values: tuple, i: int) -> dict:
             scn[b.key] = _put(scn.get(b.key, getattr(cfg.scenario, b.key)), b, val)
         elif b.root == "limits":
             limits[b.key] = _put(limits.get(b.key, getattr(cfg.limits, b.key)), b, val)
+        elif b.root == "conditions":
+            sect = cond.setdefault(b.section, {})
+            if CONDITIONS_KEYS[b.section][b.key][1] == "int":
+                val = _integer(f"conditions.{b.section}.{b.key}", val)
+            sect[b.key] = _put(sect.get(b.key, _field_value(cfg, b)), b, val)
         elif b.root == "inertia":
             inertial = list(b.inertial0) if inertial is None else inertial
             bodies[b.section] = b.offset - {"mass": 0, "com": 1, "inertia": 1 if b.section == "base" else 4}[b.key]
@@ -240,6 +280,12 @@ def run_inputs(cfg: SimConfig, bindings: tuple, values: tuple, i: int) -> dict:
         if not (math.isfinite(payload[0]) and payload[0] >= 0):
             raise ConfigError(None, "payload.mass", payload[0], "expected a mass >= 0 kg")
         out["payload"] = payload
+    if cond:
+        c = cfg.conditions
+        try:
+            out["conditions"] = replace(c, **{s: replace(getattr(c, s), **kv) for s, kv in cond.items()})
+        except ConfigError as exc:  # the dataclass names "wind.seed": the path is "conditions.wind.seed"
+            raise ConfigError(None, f"conditions.{exc.field}", exc.value, exc.problem) from None
     if inertial is not None:
         for body, start in bodies.items():
             check_inertial(body, inertial[start], inertial[start + (1 if body == "base" else 4):][:6])

@@ -27,7 +27,7 @@ from amv_codegen.sim.batch import run_batch
 from amv_codegen.spec.config import ConfigError, SimConfig, config_from_spec, load_config
 from amv_codegen.sweep.chunk import ChunkJob, bind, manifest_sha256, run_inputs
 from amv_codegen.sweep.design import design_values
-from amv_codegen.sweep.spec import SweepSpec
+from amv_codegen.sweep.spec import CONDITIONS_KEYS, SweepSpec
 
 __all__ = ["SweepPlan", "plan_sweep", "FORMAT_VERSION"]
 
@@ -142,6 +142,12 @@ def plan_sweep(spec: SweepSpec) -> SweepPlan:
         return ConfigError(src, f"parameter[{j}].{key}", values[j][i].tolist(),
                            f"gives {bindings[j].path} = {values[j][i].tolist()}, refused: {exc.problem}")
 
+    for j, (b, v) in enumerate(zip(bindings, values)):  # seeds and delays: every value, not only the extremes
+        if b.root == "conditions" and CONDITIONS_KEYS[b.section][b.key][1] == "int":
+            bad = np.flatnonzero(~np.isfinite(v) | (v != np.round(v)))
+            if bad.size:
+                raise refused(j, int(bad[0]), ConfigError(src, b.path, float(v[bad[0]]),
+                                                          "expected integers (give values, or a grid range with integer steps)"))
     for j, v in enumerate(values):
         flat = v if v.ndim == 1 else v.reshape(len(v), -1)[:, 0]
         for i in dict.fromkeys((int(np.argmin(flat)), int(np.argmax(flat)))):

@@ -40,7 +40,15 @@ for a model derived with ``--parametric-inertia`` (:data:`INERTIA_KEYS`), its
 inertial parameters: ``inertia.base.mass`` (kg), ``inertia.base.inertia``
 and ``inertia.<link>.mass``, ``inertia.<link>.com`` (m, the link's frame),
 ``inertia.<link>.inertia`` (kg m^2 about the CoM: ``ixx iyy izz ixy ixz
-iyz``), ``<link>`` a ``[[link]]`` name of the model file.  A
+iyz``), ``<link>`` a ``[[link]]`` name of the model file; the real
+conditions of docs/conditions.md (:data:`CONDITIONS_KEYS`), over the
+scenario's own: ``conditions.wind.<key>`` (``velocity``, ``amplitude``,
+``period``, ``phase``, ``intensity``, ``altitude``, ``airspeed``, ``seed``;
+the kind is the scenario's ``[wind]``), ``conditions.drag.coefficients`` and
+``conditions.sensing.<key>`` (the noise levels ``position``, ``attitude``,
+``joint``, ``velocity``, ``angular_rate``, ``joint_rate``: a number for every
+axis, a list of one per axis, or ``[i]``; ``delay``; ``seed``).  Seeds and
+``delay`` take integers (``values``, or a grid ``range`` of integer steps).  A
 component is selected with ``[i]``; a vector path without an index takes
 ``values`` that are lists of that length.  Every problem is a
 :class:`~amv_codegen.spec.validate.ConfigError` naming the file, the key and
@@ -60,7 +68,7 @@ from amv_codegen.spec.validate import check, is_number
 from amv_codegen.sweep.design import DESIGNS, Parameter
 
 __all__ = ["SweepSpec", "MetricsSpec", "load_sweep_spec", "sweep_spec_from_dict", "ROOTS", "DEFAULT_CHUNK_SIZE",
-           "parse_path", "SCALAR_METRICS", "SERIES", "ALWAYS_KEPT", "INERTIA_KEYS"]
+           "parse_path", "SCALAR_METRICS", "SERIES", "ALWAYS_KEPT", "INERTIA_KEYS", "CONDITIONS_KEYS"]
 
 #: Runs per chunk when the specification does not say: a chunk of 10 s runs lasts about a second on one core.
 DEFAULT_CHUNK_SIZE = 64
@@ -75,6 +83,17 @@ ROOTS = {
     "payload": ("mass", "com"),
     "limits": ("thrust", "body_moment", "tilt", "joint_torque"),
     "inertia": ("base", "<link>"),
+    "conditions": ("wind", "drag", "sensing"),
+}
+#: ``conditions.<section>.<key>`` (spec.conditions Wind, Drag, Sensing): components (3, 1, or "joints") and kind:
+#: "real", "int" (a seed, a delay) or "level" (a noise standard deviation: one number for every axis, or one per axis).
+CONDITIONS_KEYS = {
+    "wind": {"velocity": (3, "real"), "amplitude": (3, "real"), "period": (3, "real"), "phase": (3, "real"),
+             "intensity": (3, "real"), "altitude": (1, "real"), "airspeed": (1, "real"), "seed": (1, "int")},
+    "drag": {"coefficients": (3, "real")},
+    "sensing": {"position": (3, "level"), "attitude": (3, "level"), "joint": ("joints", "level"),
+                "velocity": (3, "level"), "angular_rate": (3, "level"), "joint_rate": ("joints", "level"),
+                "delay": (1, "int"), "seed": (1, "int")},
 }
 #: ``inertia.<body>.<key>``: the keys of each body, with their components (the order of the model's
 #: ``inertial`` input, contract.signatures.inertial_count: base ``[m, I6]``, per link ``[m, com3, I6]``).
@@ -187,6 +206,11 @@ def parse_path(src, field: str, path) -> tuple[str, str, str | None, int | None]
         if len(parts) != 3 or parts[1] not in ROOTS["gains"] or parts[2] not in ROOTS["gains"][parts[1]]:
             allowed = ", ".join(f"gains.{s}.{k}" for s, ks in ROOTS["gains"].items() for k in ks)
             raise ConfigError(src, field, path, f"unknown gain (allowed: {allowed})")
+        return root, parts[2], parts[1], index
+    if root == "conditions":
+        if len(parts) != 3 or parts[1] not in CONDITIONS_KEYS or parts[2] not in CONDITIONS_KEYS[parts[1]]:
+            allowed = ", ".join(f"conditions.{s}.{k}" for s, ks in CONDITIONS_KEYS.items() for k in ks)
+            raise ConfigError(src, field, path, f"unknown condition (allowed: {allowed})")
         return root, parts[2], parts[1], index
     if root == "inertia":  # the body (base or a link name) is checked against the model (sweep.chunk.bind)
         keys = INERTIA_KEYS["base" if len(parts) == 3 and parts[1] == "base" else "link"]
