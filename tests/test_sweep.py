@@ -625,3 +625,83 @@ def test_sweep_killed_during_a_compaction_is_repaired_by_resume_without_duplicat
     assert _parquet_files(out) == ["compacted.parquet"]
     assert not any(p.name.startswith(".metrics") for p in out.iterdir())
     _same_outputs(tmp_path / "ref", out)
+
+
+# --------------------------------------------------------------------------- real conditions (wind, drag, noise)
+
+WINDY = """
+[wind]
+kind = "dryden"
+velocity = [2.0, 0.0, 0.0]
+intensity = [0.5, 0.5, 0.3]
+[drag]
+coefficients = [0.3, 0.3, 0.5]
+[sensing]
+seed = 4
+"""
+
+CONDITIONS = """
+[sweep]
+scenario = "windy.toml"
+duration = 1.0
+chunk_size = 5
+[[parameter]]
+path = "conditions.wind.seed"
+range = [0, 2]
+num = 3
+[[parameter]]
+path = "conditions.sensing.position"
+values = [0.0, 0.002]
+[[parameter]]
+path = "conditions.sensing.seed"
+values = [4, 9]
+[[parameter]]
+path = "conditions.wind.velocity[0]"
+values = [1.0, 3.0]
+[metrics]
+keep = ["final_ee_pos_err", "peak_ee_pos_err", "rms_ee_pos_err", "time_to_1cm", "peak_tilt", "saturated_fraction",
+        "final_chi", "final_dchi"]
+"""
+
+
+def test_conditions_sweep_equals_single_runs_with_those_conditions_bit_for_bit(tmp_path, model, dask_client):
+    (tmp_path / "windy.toml").write_text(WINDY)
+    plan = plan_sweep(load_sweep_spec(_spec(tmp_path, CONDITIONS)))
+    assert plan.n_runs == 24
+    run_sweep(plan, tmp_path / "threads", workers=2)
+    ds = open_results(tmp_path / "threads").load()
+    table = read_metrics(tmp_path / "threads").to_pydict()
+    for i in range(plan.n_runs):
+        kw = run_inputs(plan.config, plan.bindings, plan.values, i)
+        c = kw["conditions"]
+        assert (c.wind.seed, c.sensing.position, c.sensing.seed, c.wind.velocity) == \
+            (int(plan.values[0][i]), plan.values[1][i], int(plan.values[2][i]), (plan.values[3][i], 0.0, 0.0))
+        assert c.wind.kind == "dryden" and c.drag.coefficients == (0.3, 0.3, 0.5)  # the scenario's, not swept
+        r = sim.run(kw["scenario"], model=model, target=kw.get("target"), conditions=c)
+        want = run_metrics(r.t, r.ee_pos, r.target, r.chi, r.saturated)
+        for name in SCALAR_METRICS:
+            got = float(ds[name][i])
+            assert got == want[name] or (np.isnan(got) and np.isnan(want[name])), name
+        assert np.array_equal(ds["final_chi"][i].values, r.chi[-1]) and np.array_equal(ds["final_dchi"][i].values, r.dchi[-1])
+        assert table["conditions.wind.seed"][i] == plan.values[0][i]
+    # every parameter changes the flight, the sensing seed only where there is noise (position std > 0)
+    chi = {tuple(c) for c, sd in zip(ds["final_chi"].values, plan.values[1]) if sd > 0}
+    assert len(chi) == 12 and len({tuple(c) for c in ds["final_chi"].values}) == 18
+    run_sweep(plan, tmp_path / "dask", backend="dask", client=dask_client)
+    _same_outputs(tmp_path / "threads", tmp_path / "dask")
+
+
+@pytest.mark.parametrize("parameter, field, words", [
+    ('path = "conditions.wind.seed"\nrange = [0, 10]\nnum = 4', "parameter[0].range", "= 3.33"),
+    ('path = "conditions.sensing.delay"\nvalues = [0, 2.5]', "parameter[0].values", "expected integers"),
+    ('path = "conditions.wind.intensity[1]"\nvalues = [0.1, -0.2]', "parameter[0].values", "gives conditions.wind.intensity[1] = -0.2"),
+    ('path = "conditions.wind.kind"\nvalues = [1.0]', "parameter[0].path", "unknown condition"),
+    ('path = "conditions.sensing.joint"\nvalues = [[0.1, 0.1, 0.1]]', "parameter[0].path", "has 2 components"),
+    ('path = "conditions.sensing.seed[0]"\nvalues = [1]', "parameter[0].path", "is a number: no [index]"),
+])
+def test_bad_conditions_parameter_is_one_line_naming_the_key(tmp_path, parameter, field, words):
+    (tmp_path / "windy.toml").write_text(WINDY)
+    spec = _spec(tmp_path, f'[sweep]\nscenario = "windy.toml"\nduration = 0.5\n[[parameter]]\n{parameter}\n')
+    with pytest.raises(ConfigError) as exc:
+        plan_sweep(load_sweep_spec(spec))
+    assert exc.value.field == field and words in str(exc.value) and len(str(exc.value).splitlines()) == 1
