@@ -130,7 +130,7 @@ def entry_dir(batch_dir: str | Path, index: int) -> Path:
 
 
 def write_entry_run(out_dir: str | Path, scenario=None, *, model=None, target=None, actuation: str | None = None,
-                    figures: bool = False, gains=None):
+                    figures: bool = False, gains=None, conditions=None):
     """Run one scenario alone (:func:`amv_codegen.sim.run`, C backend) and write its run directory with ``replay.html``.
 
     Parameters
@@ -149,6 +149,8 @@ def write_entry_run(out_dir: str | Path, scenario=None, *, model=None, target=No
         Also draw the PNG figures.
     gains : Gains or mapping, optional
         As :func:`amv_codegen.sim.run`.
+    conditions : Conditions or mapping, optional
+        Wind, drag, sensing and faults, as :func:`amv_codegen.sim.run`; default the scenario's.
 
     Returns
     -------
@@ -168,7 +170,7 @@ def write_entry_run(out_dir: str | Path, scenario=None, *, model=None, target=No
     out_dir = Path(out_dir)
     check_run_dir(out_dir)
     model = load_model() if model is None else model
-    result = run(scenario, model=model, target=target, actuation=actuation, gains=gains)
+    result = run(scenario, model=model, target=target, actuation=actuation, gains=gains, conditions=conditions)
     write_run(result, out_dir, figures=figures)
     write_replay(out_dir, result, model=model)
     return out_dir, result

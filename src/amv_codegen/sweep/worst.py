@@ -48,7 +48,7 @@ def run_alone(plan, run: int, *, out_dir: str | Path, figures: bool = False):
         raise ValueError(f"run {run} is outside the sweep (runs 0 .. {plan.n_runs - 1})")
     kw = run_inputs(plan.config, plan.bindings, plan.values, run)
     return write_entry_run(out_dir, kw["scenario"], model=run_model(plan.model, kw), target=kw.get("target"),
-                           figures=figures)
+                           conditions=kw.get("conditions"), figures=figures)
 
 
 def write_worst(plan, summary: dict, *, out_dir: str | Path) -> dict:
