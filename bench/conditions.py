@@ -7,6 +7,8 @@ Writes bench/results/conditions.json and bench/results/conditions.md (a section 
   sensor noise (1 mm, 1 mrad, 1 cm/s, 10 mrad/s): the whole ``sim.run`` (which includes
   drawing the gusts and the noise in Python) and the drawing alone (``sim.conditions.prepare``);
   median of ``--reps`` runs, one warm-up first.  The issue's goal is <= 1.3x the clean run.
+* x86 instructions per control period inside the C loop, clean and under those conditions
+  (callgrind on the loop library's entry point, as ``bench.rotors``), when valgrind exists.
 * A robustness table: the paper's and amv-tune's gains (bench/results/tuned_gains.toml) at wind
   and noise levels (final error, peak error after the first 10 s, time to 1 cm, divergence),
   120 s runs, one ``run_batch`` call per gain set (per-run ``conditions``).
@@ -63,6 +65,27 @@ def cost(reps: int) -> dict:
 TUNED = ROOT / "bench" / "results" / "tuned_gains.toml"
 
 
+def _child(kind: str, periods: int) -> None:
+    """Fly ``periods`` periods of the paper's scenario, clean or windy (under callgrind)."""
+    from amv_codegen import sim
+    from amv_codegen.runtime.model import load_model
+
+    sim.run(model=load_model(), duration=periods * 0.001, conditions=WINDY if kind == "windy" else None)
+
+
+def loop_instructions() -> dict | None:
+    from bench.rotors import loop_instructions as per_period
+
+    out = {}
+    for kind in ("clean", "windy"):
+        n = per_period(["bench.conditions", "--child", kind])
+        if n is None:
+            return None
+        out[kind] = n
+    out["ratio"] = out["windy"] / out["clean"]
+    return out
+
+
 def robustness_cases() -> list[tuple[str, dict]]:
     """``(label, conditions)`` of the robustness table: still air, wind levels, noise levels, a delay."""
     cases = [("still air", {})]
@@ -111,13 +134,20 @@ def robustness(duration: float = 120.0, *, threads: int | None = None) -> tuple[
     return rows, wall
 
 
-def markdown(c: dict, rows: list[dict], reps: int, wall: float) -> str:
-    out = [f"Paper scenario, 120 s, backend c, median of {reps} (contended 2-core machine):", "",
+def markdown(c: dict, rows: list[dict], reps: int, wall: float, load: str = "") -> str:
+    out = [f"Paper scenario, 120 s, backend c, median of {reps} (2-core machine{load}):", "",
            "| run | wall time |", "|---|---|",
            f"| clean | {c['clean_s']:.3f} s |",
            f"| Dryden wind + drag + sensor noise | {c['conditions_s']:.3f} s ({c['ratio']:.2f}x) |",
            f"| of which drawing the gusts and noise in Python | {c['prepare_s']:.3f} s |",
-           f"| the loop alone | {c['conditions_s'] - c['prepare_s']:.3f} s ({c['ratio_without_prepare']:.2f}x) |", "",
+           f"| the loop alone | {c['conditions_s'] - c['prepare_s']:.3f} s ({c['ratio_without_prepare']:.2f}x) |", ""]
+    cg = c.get("callgrind")
+    if cg:
+        out += [f"x86 instructions per control period inside the C loop (callgrind, portable build, unaffected by "
+                f"load): clean {cg['clean']:.0f}, conditions {cg['windy']:.0f} ({cg['ratio']:.3f}x): one more "
+                "forward-dynamics evaluation per step (the controller's ddchi is its model's at the measured state, "
+                "not the plant's), the drag at every stage and the measurement.", ""]
+    out += [
            "The paper's gains and amv-tune's (`bench/results/tuned_gains.toml`) under conditions: 120 s runs, "
            f"one `run_batch(conditions=[...], gains=[...])` per gain set ({wall:.1f} s of C for all of them; "
            "`python -m bench.conditions`).  Divergence: the stop reason and its time.", "",
@@ -135,13 +165,22 @@ def markdown(c: dict, rows: list[dict], reps: int, wall: float) -> str:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m bench.conditions", description=__doc__.splitlines()[0])
     ap.add_argument("--reps", type=int, default=3)
+    ap.add_argument("--child", nargs=2, metavar=("KIND", "PERIODS"), help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
+    if args.child:
+        _child(args.child[0], int(args.child[1]))
+        return 0
+    import os
+
+    load = os.getloadavg()
     c = cost(args.reps)
+    c["load_average"] = [load, os.getloadavg()]
+    c["callgrind"] = loop_instructions()
     rows, wall = robustness()
     RESULTS.mkdir(parents=True, exist_ok=True)
     (RESULTS / "conditions.json").write_text(json.dumps({"cost": c, "robustness": rows, "robustness_batch_s": wall},
                                                         indent=2))
-    md = markdown(c, rows, args.reps, wall)
+    md = markdown(c, rows, args.reps, wall, f"; load average {load[0]:.2f} before, {c['load_average'][1][0]:.2f} after")
     (RESULTS / "conditions.md").write_text(md)
     print(md)
     return 0

@@ -7,7 +7,7 @@ Writes bench/results/rotors.json and bench/results/rotors.md (a section for BENC
   is 0.30 s) and ``actuation="ideal"`` (the paper's wrench, as the benchmark model); median of
   ``--reps`` runs each, model loading and compilation excluded (one warm-up run first).
 * x86 instructions per control period of the C rollout, rotors against ideal, from callgrind
-  (the difference between 3,000 and 1,000 periods, so loading is excluded): a figure that
+  (the library's entry point only, 3,000 minus 1,000 periods, portable build): a figure that
   contention does not change, when valgrind exists.
 * Instructions of one ``ctrl_step_rotors`` (controller + allocation) on the Cortex-M4F under QEMU
   (float, as tests/test_firmware_rotors.py counts them; budget 8,000), when the ARM tools exist.
@@ -75,23 +75,48 @@ def _rollout_child(kind: str, periods: int) -> None:
         loop.rollout(params, config, target, sim, log, n)
 
 
-def callgrind_per_period() -> dict | None:
-    """Instructions per control period (callgrind, 3,000 minus 1,000 periods) of each actuation."""
+def loop_instructions(argv: list[str], periods: tuple[int, int] = (1000, 3000)) -> float | None:
+    """x86 instructions per control period inside the compiled loop library, from callgrind.
+
+    ``argv`` (run with ``python -m``, then a period count appended) flies that many periods; the
+    inclusive cost of the library's entry point (the costliest function of ``libamv_model.so``) is
+    read with ``callgrind_annotate``, so the Python around the call (imports, allocation, the
+    garbage collector) does not enter, and the difference of two run lengths removes the per-call
+    set-up.  The library is built portable (``AMV_CODEGEN_NATIVE=0``): valgrind cannot decode the
+    AVX-512 of a ``-march=native`` build.  None without valgrind.
+    """
+    import os
     import re
     import subprocess
 
-    if not shutil.which("valgrind"):
+    if not (shutil.which("valgrind") and shutil.which("callgrind_annotate")):
         return None
-    out = {}
+    env = {**os.environ, "AMV_CODEGEN_NATIVE": "0"}
+    costs = []
     with tempfile.TemporaryDirectory() as tmp:
-        for kind in ("rotors", "ideal"):
-            refs = []
-            for periods in (1000, 3000):
-                r = subprocess.run(["valgrind", "--tool=callgrind", f"--callgrind-out-file={tmp}/cg",
-                                    sys.executable, "-m", "bench.rotors", "--child", kind, str(periods)],
-                                   capture_output=True, text=True, check=True, cwd=ROOT)
-                refs.append(int(re.search(r"refs:\s+([\d,]+)", r.stderr).group(1).replace(",", "")))
-            out[kind] = (refs[1] - refs[0]) / 2000
+        subprocess.run([sys.executable, "-m", *argv, "10"], capture_output=True, check=True, cwd=ROOT, env=env)
+        for n in periods:  # (the build above is outside valgrind)
+            out = f"{tmp}/cg.{n}"
+            subprocess.run(["valgrind", "--tool=callgrind", f"--callgrind-out-file={out}", sys.executable, "-m",
+                            *argv, str(n)], capture_output=True, text=True, check=True, cwd=ROOT, env=env)
+            ann = subprocess.run(["callgrind_annotate", "--inclusive=yes", "--threshold=100", out],
+                                 capture_output=True, text=True, check=True).stdout
+            hits = [int(m.group(1).replace(",", "")) for m in
+                    re.finditer(r"^\s*([\d,]+) \([^)]*\)\s+\S*:\S+ \[\S*libamv_model\.so\]", ann, re.M)]
+            if not hits:
+                raise RuntimeError("callgrind saw no call into libamv_model.so")
+            costs.append(max(hits))
+    return (costs[1] - costs[0]) / (periods[1] - periods[0])
+
+
+def callgrind_per_period() -> dict | None:
+    """Instructions per control period (callgrind, 3,000 minus 1,000 periods) of each actuation, in the C loop only."""
+    out = {}
+    for kind in ("rotors", "ideal"):
+        n = loop_instructions(["bench.rotors", "--child", kind])
+        if n is None:
+            return None
+        out[kind] = n
     out["ratio"] = out["rotors"] / out["ideal"]
     return out
 
@@ -133,11 +158,11 @@ def markdown(res: dict) -> str:
                         else ""))
     cg = res.get("callgrind")
     if cg:
-        lines += ["", f"x86 instructions per control period of the C rollout (callgrind, unaffected by load): rotors "
-                  f"{cg['rotors']:.0f}, ideal {cg['ideal']:.0f}, ratio {cg['ratio']:.3f}. The extra cost is one "
-                  "forward-dynamics evaluation per step (the ideal rollout reuses the controller's ddchi for the "
-                  "first RK4 stage; under lagged thrusts it is not the plant's), the allocation and the rotor "
-                  "wrench at each stage."]
+        lines += ["", f"x86 instructions per control period inside the C rollout (callgrind on the loop library's "
+                  f"entry point, portable build, unaffected by load): rotors {cg['rotors']:.0f}, ideal "
+                  f"{cg['ideal']:.0f}, ratio {cg['ratio']:.3f}. The extra cost is one forward-dynamics evaluation "
+                  "per step (the ideal rollout reuses the controller's ddchi for the first RK4 stage; under lagged "
+                  "thrusts it is not the plant's), the allocation and the rotor wrench at each stage."]
     cm4 = res.get("cm4")
     if cm4:
         lines += ["", f"Cortex-M4F (float, QEMU): `ctrl_step_rotors` takes at most {cm4['max']} instructions per step "

@@ -105,7 +105,7 @@ def test_a_scenario_file_combines_trajectory_events_and_conditions_in_the_cli(tm
     r = sim.run(f, model=model)
     p = sim.run(f, model=model, backend="python")
     _agree(r, p, FIELDS)
-    log = np.load(out / "log.npz")
+    log, _ = sim.read_log(out / "log.npz")
     np.testing.assert_array_equal(log["chi"], r.chi)
 
 

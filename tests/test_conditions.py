@@ -350,3 +350,39 @@ def test_the_blocked_filter_recursion_equals_the_step_by_step_loop():
         x = Ad @ x + e[k]
         want.append(x)
     np.testing.assert_allclose(_linear_recursion(Ad, e, block=64), np.array(want), rtol=0, atol=1e-12)
+
+
+def test_the_blocked_recursion_of_the_three_dryden_filters_at_once_equals_the_step_by_step_loop():
+    """The five-state block-diagonal recursion dryden_gusts runs (u: AR(1); v, w: two states each), for block
+    sizes from one step to more than the run (the powers of Ad come by doubling, up to any block length)."""
+    from amv_codegen.sim.conditions import _linear_recursion, _second_order_filter
+
+    Ad = np.zeros((5, 5))
+    Ad[0, 0] = 0.97
+    Ad[1:3, 1:3] = _second_order_filter(1.3, 0.01)[0]
+    Ad[3:5, 3:5] = _second_order_filter(0.4, 0.01)[0]
+    e = np.random.default_rng(11).standard_normal((777, 5))
+    x = e[0].copy()
+    want = [x]
+    for k in range(1, e.shape[0]):
+        x = Ad @ x + e[k]
+        want.append(x)
+    for block in (1, 2, 3, 100, 256, 1000):
+        np.testing.assert_allclose(_linear_recursion(Ad, e, block=block), np.array(want), rtol=0, atol=1e-12,
+                                   err_msg=f"block {block}")
+
+
+def test_the_noise_is_drawn_for_the_noisy_entries_only_in_their_order():
+    """n_k: default_rng(seed) draws (N, number of noisy entries), scaled by their standard deviations; the
+    entries without noise are zero and take no draw (docs/conditions.md)."""
+    n, N = 2, 50
+    cond = conditions_from_dict({"sensing": {"position": 0.001, "velocity": [0.01, 0.0, 0.02], "seed": 4}})
+    noise = prepare(cond, n_periods=N, control_period=0.001, n_joints=n).noise
+    nq = 6 + n
+    std = np.zeros(2 * nq)
+    std[0:3] = 0.001
+    std[nq:nq + 3] = [0.01, 0.0, 0.02]
+    on = std > 0
+    want = np.zeros((N, 2 * nq))
+    want[:, on] = np.random.default_rng(4).standard_normal((N, int(on.sum()))) * std[on]
+    assert np.array_equal(noise, want)

@@ -544,7 +544,10 @@ static int amv_borinot_rollout_run(const amv_borinot_params* p, const amv_borino
         } else {
             double sc_m[AMV_BORINOT_NSC];
             amv_borinot_measure(e, k, s, &m);
-            amv_borinot_angles_sc(m.chi, sc_m);
+            /* the measured angles are the true ones plus noise (and a delay's change): their sines and
+             * cosines by angle addition from the true state's, as at an integrator stage (sc_m = sc
+             * exactly when the measurement is the state) */
+            amv_borinot_stage_sc(s->chi, sc, m.chi, sc_m);
             why = amv_borinot_ctrl_step_sc(p, &s->ctrl, &m, sc_m, t, &c);
         }
         if (why < 0) return AMV_BORINOT_STOP_NUMERICAL_ERROR;

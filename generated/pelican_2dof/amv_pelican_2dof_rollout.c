@@ -511,7 +511,10 @@ static int amv_pelican_2dof_rollout_run(const amv_pelican_2dof_params* p, const 
         } else {
             double sc_m[AMV_PELICAN_2DOF_NSC];
             amv_pelican_2dof_measure(e, k, s, &m);
-            amv_pelican_2dof_angles_sc(m.chi, sc_m);
+            /* the measured angles are the true ones plus noise (and a delay's change): their sines and
+             * cosines by angle addition from the true state's, as at an integrator stage (sc_m = sc
+             * exactly when the measurement is the state) */
+            amv_pelican_2dof_stage_sc(s->chi, sc, m.chi, sc_m);
             why = amv_pelican_2dof_ctrl_step_sc(p, &s->ctrl, &m, sc_m, t, &c);
         }
         if (why < 0) return AMV_PELICAN_2DOF_STOP_NUMERICAL_ERROR;

@@ -1299,13 +1299,21 @@ int amv_pelican_2dof_quadx_rotor_allocate(const double* cmd, double* f, unsigned
 {
     const double* A = amv_pelican_2dof_quadx_rotor_A;
     unsigned long mask = 0;
-    int i;
+    int i, inside = 1;
     if (!cmd || !f) return AMV_PELICAN_2DOF_QUADX_STATUS_BAD_ARGUMENT;
     for (i = 0; i < AMV_PELICAN_2DOF_QUADX_NR; ++i) {
-        const double raw = A[i] * cmd[0] + A[AMV_PELICAN_2DOF_QUADX_NR + i] * cmd[1] + A[2 * AMV_PELICAN_2DOF_QUADX_NR + i] * cmd[2]
-                           + A[3 * AMV_PELICAN_2DOF_QUADX_NR + i] * cmd[3];
+        const double no_yaw = A[i] * cmd[0] + A[AMV_PELICAN_2DOF_QUADX_NR + i] * cmd[1] + A[2 * AMV_PELICAN_2DOF_QUADX_NR + i] * cmd[2];
+        const double raw = no_yaw + A[3 * AMV_PELICAN_2DOF_QUADX_NR + i] * cmd[3];
         if (raw < amv_pelican_2dof_quadx_rotor_lo[i] || raw > amv_pelican_2dof_quadx_rotor_hi[i]) mask |= 1UL << i;
-        f[i] = A[i] * cmd[0] + A[AMV_PELICAN_2DOF_QUADX_NR + i] * cmd[1] + A[2 * AMV_PELICAN_2DOF_QUADX_NR + i] * cmd[2]; /* no yaw yet */
+        if (no_yaw < amv_pelican_2dof_quadx_rotor_lo[i] || no_yaw > amv_pelican_2dof_quadx_rotor_hi[i]) inside = 0;
+        f[i] = no_yaw; /* no yaw yet */
+    }
+    if (!mask && inside) {
+        /* every rotor within its limits with and without yaw: each desaturation below moves nothing
+         * and the clip keeps raw, so the result is raw (bit for bit: the same sums, in the same order) */
+        for (i = 0; i < AMV_PELICAN_2DOF_QUADX_NR; ++i) f[i] = f[i] + A[3 * AMV_PELICAN_2DOF_QUADX_NR + i] * cmd[3];
+        if (saturated) *saturated = 0;
+        return 0;
     }
     amv_pelican_2dof_quadx_rotor_desaturate(f, 0, amv_pelican_2dof_quadx_rotor_hi, 1); /* thrust: reduce only (airmode off) */
     amv_pelican_2dof_quadx_rotor_desaturate(f, 1, amv_pelican_2dof_quadx_rotor_hi, 0); /* roll */

@@ -544,7 +544,10 @@ static int amv_pelican_2dof_quadx_rollout_run(const amv_pelican_2dof_quadx_param
         } else {
             double sc_m[AMV_PELICAN_2DOF_QUADX_NSC];
             amv_pelican_2dof_quadx_measure(e, k, s, &m);
-            amv_pelican_2dof_quadx_angles_sc(m.chi, sc_m);
+            /* the measured angles are the true ones plus noise (and a delay's change): their sines and
+             * cosines by angle addition from the true state's, as at an integrator stage (sc_m = sc
+             * exactly when the measurement is the state) */
+            amv_pelican_2dof_quadx_stage_sc(s->chi, sc, m.chi, sc_m);
             why = amv_pelican_2dof_quadx_ctrl_step_sc(p, &s->ctrl, &m, sc_m, t, &c);
         }
         if (why < 0) return AMV_PELICAN_2DOF_QUADX_STOP_NUMERICAL_ERROR;

@@ -1307,13 +1307,21 @@ int amv_borinot_rotor_allocate(const AMV_REAL* cmd, AMV_REAL* f, unsigned long* 
 {
     const AMV_REAL* A = amv_borinot_rotor_A;
     unsigned long mask = 0;
-    int i;
+    int i, inside = 1;
     if (!cmd || !f) return AMV_BORINOT_STATUS_BAD_ARGUMENT;
     for (i = 0; i < AMV_BORINOT_NR; ++i) {
-        const AMV_REAL raw = A[i] * cmd[0] + A[AMV_BORINOT_NR + i] * cmd[1] + A[2 * AMV_BORINOT_NR + i] * cmd[2]
-                           + A[3 * AMV_BORINOT_NR + i] * cmd[3];
+        const AMV_REAL no_yaw = A[i] * cmd[0] + A[AMV_BORINOT_NR + i] * cmd[1] + A[2 * AMV_BORINOT_NR + i] * cmd[2];
+        const AMV_REAL raw = no_yaw + A[3 * AMV_BORINOT_NR + i] * cmd[3];
         if (raw < amv_borinot_rotor_lo[i] || raw > amv_borinot_rotor_hi[i]) mask |= 1UL << i;
-        f[i] = A[i] * cmd[0] + A[AMV_BORINOT_NR + i] * cmd[1] + A[2 * AMV_BORINOT_NR + i] * cmd[2]; /* no yaw yet */
+        if (no_yaw < amv_borinot_rotor_lo[i] || no_yaw > amv_borinot_rotor_hi[i]) inside = 0;
+        f[i] = no_yaw; /* no yaw yet */
+    }
+    if (!mask && inside) {
+        /* every rotor within its limits with and without yaw: each desaturation below moves nothing
+         * and the clip keeps raw, so the result is raw (bit for bit: the same sums, in the same order) */
+        for (i = 0; i < AMV_BORINOT_NR; ++i) f[i] = f[i] + A[3 * AMV_BORINOT_NR + i] * cmd[3];
+        if (saturated) *saturated = 0;
+        return 0;
     }
     amv_borinot_rotor_desaturate(f, 0, amv_borinot_rotor_hi, 1); /* thrust: reduce only (airmode off) */
     amv_borinot_rotor_desaturate(f, 1, amv_borinot_rotor_hi, 0); /* roll */

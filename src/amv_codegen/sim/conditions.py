@@ -6,7 +6,8 @@ read (the compiled rollout through ``rollout_conditions_packed``, the Python ref
 
 * ``wind`` (N, 3): the air's velocity at each period's start (world, m/s), held over the period;
 * ``wrench`` (N, 6): external force and moment on the base at B's origin (world; faults);
-* ``noise`` (N, 2 nq): added to the measured ``[chi, dchi]`` (numpy ``default_rng(sensing.seed)``);
+* ``noise`` (N, 2 nq): added to the measured ``[chi, dchi]`` (numpy ``default_rng(sensing.seed)``, drawn
+  for the entries with a standard deviation only);
 * ``joint_torque_max``, ``joint_locked`` (N, n): the joint faults;
 * ``rotor_effectiveness`` (N, nr): the share of its thrust each rotor produces (rotor faults; rotor actuation);
 * ``rotor_drag`` with ``rotor_position``, ``rotor_axis`` (nr, 3): the linear rotor drag (H-force) and the
@@ -107,34 +108,42 @@ def _linear_recursion(Ad: np.ndarray, e: np.ndarray, block: int = 256) -> np.nda
 
     Blocks of ``block`` steps run side by side from a zero start; the block starts are then
     propagated block by block and added through the powers of ``Ad`` (the same recursion, summed
-    in another order: equal to the step-by-step loop up to rounding).
+    in another order: equal to the step-by-step loop up to rounding).  The steps are the leading
+    axis of the work arrays (each step reads and writes contiguous rows) and the powers come by
+    doubling, so the Python-level work is about ``block + n / block`` small products.
     """
     n, m = e.shape
     nb = -(-n // block)
     E = np.zeros((nb * block, m))
     E[:n] = e
-    E = E.reshape(nb, block, m)
+    E = np.ascontiguousarray(E.reshape(nb, block, m).transpose(1, 0, 2))  # (step in block, block, m)
+    AdT = np.ascontiguousarray(Ad.T)
     Z = np.empty_like(E)
-    z = np.zeros((nb, m))
-    for i in range(block):  # the response of each block to its own inputs
-        z = z @ Ad.T + E[:, i]
-        Z[:, i] = z
-    P = np.empty((block, m, m))  # P[i] = Ad^(i + 1)
-    A = np.eye(m)
-    for i in range(block):
-        A = Ad @ A
-        P[i] = A
+    Z[0] = E[0]
+    for i in range(1, block):  # the response of each block to its own inputs
+        np.matmul(Z[i - 1], AdT, out=Z[i])
+        Z[i] += E[i]
+    P = np.empty((block, m, m))  # P[i] = Ad^(i + 1), by doubling: P[L + i] = Ad^L P[i]
+    P[0] = Ad
+    size = 1
+    while size < block:
+        take = min(size, block - size)
+        np.matmul(P[size - 1], P[:take], out=P[size:size + take])
+        size += take
     S = np.zeros((nb, m))  # the state before each block's first step
+    last = P[-1]
     for j in range(1, nb):
-        S[j] = P[-1] @ S[j - 1] + Z[j - 1, -1]
-    X = np.einsum("imn,bn->bim", P, S) + Z
-    return X.reshape(nb * block, m)[:n]
+        S[j] = last @ S[j - 1] + Z[-1, j - 1]
+    X = np.matmul(S, P.transpose(0, 2, 1)) + Z  # X[i, b] = Ad^(i + 1) S[b] + Z[i, b]
+    return X.transpose(1, 0, 2).reshape(nb * block, m)[:n]
 
 
 def dryden_gusts(wind: Wind, n: int, T: float) -> np.ndarray:
     """``n`` samples, ``T`` s apart, of the Dryden gust ``[u, v, w]`` (m/s; longitudinal, lateral, vertical).
 
     Stationary from the first sample (drawn from the stationary distribution); seeded by ``wind.seed``.
+    The three filters (u: one state, v and w: two each) run as one five-state recursion whose
+    matrix is block diagonal.
     """
     rng = np.random.default_rng(wind.seed)
     V = wind.turbulence_airspeed
@@ -148,17 +157,22 @@ def dryden_gusts(wind: Wind, n: int, T: float) -> np.ndarray:
     b = math.sqrt(max(0.0, 1.0 - a * a))
     # u: the AR(1) chain from its stationary start; v, w: the two-state filters, likewise.  The
     # innovation of step k -> k + 1 is row k + 1 of white; row 0 draws the start.
-    e = np.empty((n, 1))
+    Ad = np.zeros((5, 5))
+    e = np.empty((n, 5))
+    Ad[0, 0] = a
     e[0, 0] = su * white[0, 0]
-    e[1:, 0] = su * b * white[1:, 0]
-    out[:, 0] = _linear_recursion(np.array([[a]]), e)[:, 0]
-    for axis, L, (c1, c2) in ((1, Lv, (1, 2)), (2, Lw, (3, 4))):
-        sigma = wind.intensity[axis]
-        Ad, Ld, P, C = _second_order_filter(L / V, T)
-        gain = sigma / math.sqrt(float(C @ P @ C))
-        e = white[:, [c1, c2]] @ Ld.T
-        e[0] = np.linalg.cholesky(P) @ white[0, [c1, c2]]
-        out[:, axis] = _linear_recursion(Ad, e) @ (gain * C)
+    e[1:, 0] = (su * b) * white[1:, 0]
+    outputs = []
+    for axis, L, cols in ((1, Lv, slice(1, 3)), (2, Lw, slice(3, 5))):
+        Adi, Ld, P, C = _second_order_filter(L / V, T)
+        Ad[cols, cols] = Adi
+        e[:, cols] = white[:, cols] @ Ld.T
+        e[0, cols] = np.linalg.cholesky(P) @ white[0, cols]
+        outputs.append((axis, cols, (wind.intensity[axis] / math.sqrt(float(C @ P @ C))) * C))
+    x = _linear_recursion(Ad, e)
+    out[:, 0] = x[:, 0]
+    for axis, cols, c in outputs:
+        out[:, axis] = x[:, cols] @ c
     return out
 
 
@@ -254,8 +268,16 @@ def prepare(cond: Conditions, *, n_periods: int, control_period: float, n_joints
         raise ConfigError(source, exc.field, exc.value, exc.problem) from None
     wind = wind_series(cond.wind, t, base_dir=cond.base_dir) if cond.wind.kind != "none" else None
     noise = None
-    if np.any(std > 0):
-        noise = np.random.default_rng(cond.sensing.seed).standard_normal((N, 2 * nq)) * std
+    on = std > 0
+    if np.any(on):
+        # one draw per period and per noisy entry, in the entries' order (a channel without noise draws none)
+        drawn = np.random.default_rng(cond.sensing.seed).standard_normal((N, int(on.sum())))
+        drawn *= std[on]
+        if on.all():
+            noise = drawn
+        else:
+            noise = np.zeros((N, 2 * nq))
+            noise[:, on] = drawn
     wrench = torque_max = locked = effectiveness = None
     rotors = tuple(rotors or ())
     nr = len(rotors)
