@@ -147,9 +147,8 @@ def dryden_gusts(wind: Wind, n: int, T: float) -> np.ndarray:
     """
     rng = np.random.default_rng(wind.seed)
     V = wind.turbulence_airspeed
-    out = np.zeros((n, 3))
     if n == 0 or not any(wind.intensity):
-        return out
+        return np.zeros((n, 3))
     Lu, Lv, Lw = dryden_scales(wind.altitude)
     white = rng.standard_normal((n, 5))  # u: 1 column, v and w: 2 each (one draw per period, fixed order)
     su = wind.intensity[0]
@@ -162,18 +161,15 @@ def dryden_gusts(wind: Wind, n: int, T: float) -> np.ndarray:
     Ad[0, 0] = a
     e[0, 0] = su * white[0, 0]
     e[1:, 0] = (su * b) * white[1:, 0]
-    outputs = []
+    G = np.zeros((5, 3))  # the outputs: gust = x @ G
+    G[0, 0] = 1.0
     for axis, L, cols in ((1, Lv, slice(1, 3)), (2, Lw, slice(3, 5))):
         Adi, Ld, P, C = _second_order_filter(L / V, T)
         Ad[cols, cols] = Adi
         e[:, cols] = white[:, cols] @ Ld.T
         e[0, cols] = np.linalg.cholesky(P) @ white[0, cols]
-        outputs.append((axis, cols, (wind.intensity[axis] / math.sqrt(float(C @ P @ C))) * C))
-    x = _linear_recursion(Ad, e)
-    out[:, 0] = x[:, 0]
-    for axis, cols, c in outputs:
-        out[:, axis] = x[:, cols] @ c
-    return out
+        G[cols, axis] = (wind.intensity[axis] / math.sqrt(float(C @ P @ C))) * C
+    return _linear_recursion(Ad, e) @ G
 
 
 def wind_series(wind: Wind, t: np.ndarray, *, base_dir: str | None = None) -> np.ndarray:
@@ -198,8 +194,9 @@ def wind_series(wind: Wind, t: np.ndarray, *, base_dir: str | None = None) -> np
     g = dryden_gusts(wind, N, T)
     heading = math.atan2(mean[1], mean[0]) if (mean[0] or mean[1]) else 0.0
     c, s = math.cos(heading), math.sin(heading)
-    world = np.stack([c * g[:, 0] - s * g[:, 1], s * g[:, 0] + c * g[:, 1], g[:, 2]], axis=1)
-    return mean + world
+    world = g @ np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])  # rows: Rz(heading) g_k
+    world += mean
+    return world
 
 
 # --------------------------------------------------------------------------- prepare
@@ -243,6 +240,11 @@ def _periods(t0: float, duration: float, Tc: float, N: int) -> tuple[int, int]:
     return min(k0, N), min(max(k1, k0), N)
 
 
+#: Runs of at least this many periods draw the wind and the sensing noise on two threads (below it the
+#: thread costs more than it saves).
+_CONCURRENT_PERIODS = 20_000
+
+
 def prepare(cond: Conditions, *, n_periods: int, control_period: float, n_joints: int,
             source=None, rotors=(), rotor_actuation: bool = False) -> PreparedConditions | None:
     """The arrays of a run of ``n_periods`` periods of ``control_period`` s, or None for the ideal loop.
@@ -266,9 +268,17 @@ def prepare(cond: Conditions, *, n_periods: int, control_period: float, n_joints
         quantum = _quantum(cond.sensing, n)
     except ConfigError as exc:
         raise ConfigError(source, exc.field, exc.value, exc.problem) from None
-    wind = wind_series(cond.wind, t, base_dir=cond.base_dir) if cond.wind.kind != "none" else None
-    noise = None
     on = std > 0
+    gusts = None
+    if cond.wind.kind != "none" and np.any(on) and N >= _CONCURRENT_PERIODS:
+        # Two independent seeded streams: the wind series on a second thread while this one draws
+        # the noise (numpy fills and matrix products release the GIL), the same arrays either way.
+        from concurrent.futures import ThreadPoolExecutor
+
+        pool = ThreadPoolExecutor(max_workers=1)
+        gusts = pool.submit(wind_series, cond.wind, t, base_dir=cond.base_dir)
+        pool.shutdown(wait=False)
+    noise = None
     if np.any(on):
         # one draw per period and per noisy entry, in the entries' order (a channel without noise draws none)
         drawn = np.random.default_rng(cond.sensing.seed).standard_normal((N, int(on.sum())))
@@ -278,6 +288,10 @@ def prepare(cond: Conditions, *, n_periods: int, control_period: float, n_joints
         else:
             noise = np.zeros((N, 2 * nq))
             noise[:, on] = drawn
+    if gusts is not None:
+        wind = gusts.result()  # re-raises the wind's ConfigError here
+    else:
+        wind = wind_series(cond.wind, t, base_dir=cond.base_dir) if cond.wind.kind != "none" else None
     wrench = torque_max = locked = effectiveness = None
     rotors = tuple(rotors or ())
     nr = len(rotors)
