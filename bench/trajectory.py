@@ -107,7 +107,7 @@ def markdown(res: dict) -> str:
         f"interleaved, {len(sp)} runs each: set point median {statistics.median(sp):.3f} s "
         f"[{min(sp):.3f}, {max(sp):.3f}], 0.2 m circle median {statistics.median(cc):.3f} s "
         f"[{min(cc):.3f}, {max(cc):.3f}]; ratio (median of per-pair ratios) {t['ratio_median']:.2f}x (target <= 1.2x). "
-        f"Load average at start {res['loadavg_start']}, at end {res['loadavg_end']} (2 cores, shared: contended).",
+        f"Load average at start {res['loadavg_start']}, at end {res['loadavg_end']} (2 cores" + ("; above 2: contended)." if max(res['loadavg_start'][0], res['loadavg_end'][0]) > 2.0 else "; quiet)."),
         "",
         "Tracking from t = 20 s to 120 s (the references start at 20 s, after the set-point approach; "
         "`python -m bench.trajectory`). *EE*: the end effector's error against the reference; "
