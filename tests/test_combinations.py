@@ -263,6 +263,19 @@ def test_run_batch_flies_conditions_and_trajectories_on_the_rotor_plant_as_sim_r
         np.testing.assert_array_equal(b.rotor_thrust[i], r.rotor_thrust[-1])
 
 
+def test_run_batch_flies_rotor_drag_on_the_ideal_plant_of_a_rotor_model_as_sim_run(rotor_model):
+    """Rotor drag acts at the rotors with either actuation: an ideal-plant batch of a model with rotors flies it too."""
+    conditions = [{"wind": {"kind": "constant", "velocity": [3.0, 0.0, 0.0]}, "drag": {"rotor": 0.05}}, None]
+    logs = ("chi", "dchi", "thrust")
+    b = sim.run_batch(model=rotor_model, conditions=conditions, duration=0.5, threads=2, log=logs, actuation="ideal")
+    assert b.actuation == "ideal" and b.rotor_thrust is None
+    for i in range(2):
+        r = sim.run(model=rotor_model, duration=0.5, conditions=conditions[i], actuation="ideal")
+        _same_as_run(b, i, r, logs)
+    # the drag moved the flight
+    assert np.abs(b.logs["chi"][0, :b.rows[0]] - b.logs["chi"][1, :b.rows[1]]).max() > 1e-6
+
+
 def test_run_batch_flies_trajectories_on_the_rotor_plant_as_sim_run(rotor_model):
     trajectories = [CIRCLE, None, dict(CIRCLE, radius=0.05)]
     b = sim.run_batch(model=rotor_model, trajectories=trajectories, duration=1.0, threads=2,

@@ -887,7 +887,9 @@ static int amv_borinot_rotor_rollout_run(const amv_borinot_params* p, const amv_
         } else {
             double sc_m[AMV_BORINOT_NSC];
             amv_borinot_measure(e, k, s, &m);
-            amv_borinot_angles_sc(m.chi, sc_m);
+            /* as in the ideal loop: the measured angles' sines and cosines by angle addition from
+             * the true state's (sc_m = sc exactly when the measurement is the state) */
+            amv_borinot_stage_sc(s->chi, sc, m.chi, sc_m);
             why = amv_borinot_ctrl_step_sc(p, &s->ctrl, &m, sc_m, t, &c);
             if (e->rotor_effectiveness) eff = e->rotor_effectiveness + AMV_BORINOT_NR * k;
         }

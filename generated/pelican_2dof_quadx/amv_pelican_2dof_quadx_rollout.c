@@ -887,7 +887,9 @@ static int amv_pelican_2dof_quadx_rotor_rollout_run(const amv_pelican_2dof_quadx
         } else {
             double sc_m[AMV_PELICAN_2DOF_QUADX_NSC];
             amv_pelican_2dof_quadx_measure(e, k, s, &m);
-            amv_pelican_2dof_quadx_angles_sc(m.chi, sc_m);
+            /* as in the ideal loop: the measured angles' sines and cosines by angle addition from
+             * the true state's (sc_m = sc exactly when the measurement is the state) */
+            amv_pelican_2dof_quadx_stage_sc(s->chi, sc, m.chi, sc_m);
             why = amv_pelican_2dof_quadx_ctrl_step_sc(p, &s->ctrl, &m, sc_m, t, &c);
             if (e->rotor_effectiveness) eff = e->rotor_effectiveness + AMV_PELICAN_2DOF_QUADX_NR * k;
         }

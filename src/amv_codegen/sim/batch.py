@@ -115,8 +115,9 @@ class BatchResult:
     actuation : str
         ``"ideal"`` or ``"rotors"``.
     rotor_thrust : ndarray, shape (N, nr), or None
-        Rotor thrusts produced at the last row, N, as ``sim.run``'s ``rotor_thrust[-1]`` (rotor
-        runs; no per-period rotor log in a batch).
+        Rotor thrusts produced at the last row, N, as ``sim.run``'s ``rotor_thrust[-1]`` for a run
+        that finished or was refused (rotor runs; no per-period rotor log in a batch).  A diverged
+        run stops after the step that diverged: its entry holds the motors' thrusts after that step.
     """
 
     status: list
@@ -427,7 +428,7 @@ def run_batch(
             if ckey not in prepared:
                 cond = _resolve_conditions(cfg, cond_in).conditions
                 prepared[ckey] = prepare(cond, n_periods=scn.n_periods, control_period=scn.control_period, n_joints=n,
-                                         source=src, rotors=model.spec.rotors if rotors else (),
+                                         source=src, rotors=getattr(model.spec, "rotors", ()) if nr else (),
                                          rotor_actuation=rotors)
             prep = prepared[ckey]
             REFS.append(ref)

@@ -240,6 +240,24 @@ def _periods(t0: float, duration: float, Tc: float, N: int) -> tuple[int, int]:
     return min(k0, N), min(max(k1, k0), N)
 
 
+def _sensing_noise(seed: int, std: np.ndarray, N: int) -> np.ndarray | None:
+    """The noise added to the measured ``[chi, dchi]``, shape (N, 2 nq), or None when every ``std`` is 0.
+
+    One draw of ``default_rng(seed)`` per period and per noisy entry, in the entries' order (a
+    channel without noise draws none), times the entry's standard deviation.
+    """
+    on = std > 0
+    if not np.any(on):
+        return None
+    drawn = np.random.default_rng(seed).standard_normal((N, int(on.sum())))
+    drawn *= std[on]
+    if on.all():
+        return drawn
+    noise = np.zeros((N, std.size))
+    noise[:, on] = drawn
+    return noise
+
+
 #: Runs of at least this many periods draw the wind and the sensing noise on two threads (below it the
 #: thread costs more than it saves).
 _CONCURRENT_PERIODS = 20_000
@@ -261,7 +279,6 @@ def prepare(cond: Conditions, *, n_periods: int, control_period: float, n_joints
     if not cond.active:
         return None
     N, Tc, n = int(n_periods), float(control_period), int(n_joints)
-    nq = 6 + n
     t = np.arange(N) * Tc
     try:
         std = _channel_std(cond.sensing, n, Tc)
@@ -269,29 +286,19 @@ def prepare(cond: Conditions, *, n_periods: int, control_period: float, n_joints
     except ConfigError as exc:
         raise ConfigError(source, exc.field, exc.value, exc.problem) from None
     on = std > 0
-    gusts = None
     if cond.wind.kind != "none" and np.any(on) and N >= _CONCURRENT_PERIODS:
         # Two independent seeded streams: the wind series on a second thread while this one draws
         # the noise (numpy fills and matrix products release the GIL), the same arrays either way.
+        # The pool's exit joins the thread on every path; result() re-raises the wind's ConfigError.
         from concurrent.futures import ThreadPoolExecutor
 
-        pool = ThreadPoolExecutor(max_workers=1)
-        gusts = pool.submit(wind_series, cond.wind, t, base_dir=cond.base_dir)
-        pool.shutdown(wait=False)
-    noise = None
-    if np.any(on):
-        # one draw per period and per noisy entry, in the entries' order (a channel without noise draws none)
-        drawn = np.random.default_rng(cond.sensing.seed).standard_normal((N, int(on.sum())))
-        drawn *= std[on]
-        if on.all():
-            noise = drawn
-        else:
-            noise = np.zeros((N, 2 * nq))
-            noise[:, on] = drawn
-    if gusts is not None:
-        wind = gusts.result()  # re-raises the wind's ConfigError here
+        with ThreadPoolExecutor(max_workers=1) as pool:
+            gusts = pool.submit(wind_series, cond.wind, t, base_dir=cond.base_dir)
+            noise = _sensing_noise(cond.sensing.seed, std, N)
+            wind = gusts.result()
     else:
         wind = wind_series(cond.wind, t, base_dir=cond.base_dir) if cond.wind.kind != "none" else None
+        noise = _sensing_noise(cond.sensing.seed, std, N)
     wrench = torque_max = locked = effectiveness = None
     rotors = tuple(rotors or ())
     nr = len(rotors)

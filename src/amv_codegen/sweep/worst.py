@@ -2,7 +2,7 @@
 
 A sweep stores metrics, not logs.  Run ``i`` re-run alone through
 :func:`amv_codegen.sim.run` with its inputs (:func:`amv_codegen.sweep.chunk.run_inputs`:
-scenario, target, payload, inertial parameters) is the same C rollout as its chunk's batch, so its log
+scenario, target, payload, inertial parameters, conditions) is the same C rollout as its chunk's batch, so its log
 is that run's, and its run directory (``log.npz``, ``summary.json``,
 ``replay.html``) shows it.  At the end of a sweep, :func:`write_worst` writes one
 for each worst case of the summary, under ``worst/run<i>/`` of the output directory.
