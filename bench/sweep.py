@@ -177,7 +177,8 @@ def markdown(r: dict) -> str:
         "",
         "A worker's memory is bounded by one chunk's full-rate logs (t, chi, ee_pos, saturation: ~1 MB per 10 s run, "
         "so ~65 MB per chunk of 64) plus the loaded model; it does not grow with the number of runs. "
-        "On this shared 2-core machine the figures are contended (other jobs run); rerun on an idle machine.",
+        "The sweep itself keeps both cores busy (a 1-min load of about 2 is its own); a load well above 2 at the "
+        "start of a repetition means other jobs shared the machine.",
     ])
 
 
