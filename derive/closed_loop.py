@@ -337,6 +337,7 @@ def render_context(v: SymbolicVehicle, em: Emitter) -> dict:
         "lu_sizes": sorted({3} | ({6} if 4 + n == 6 else set())),  # the 3x3 fallback, a square J_gamma
         "rotors": _rotor_ctx(v, em, M, p),
         "link_points": _kernel_ctx(em, "link_points", M) if "link_points" in em.sx_functions else None,
+        "clik": _kernel_ctx(em, "clik_kinematics", M),
     }
 
 

@@ -93,6 +93,66 @@ def test_external_wrench_is_the_generalized_force_of_a_force_at_b(model):
                                    rtol=1e-9, atol=1e-9)
 
 
+def test_an_end_effector_wrench_does_the_virtual_work_of_a_force_at_e_and_a_moment_on_e(model):
+    """ee_wrench_loads: for any velocity, the power of the base wrench and the joint torques equals
+    F . v_e + M . omega_e, with v_e and omega_e of E by finite differences of its pose (p_e, R_e)."""
+    from amv_codegen.sim.conditions import body_rates, ee_wrench_loads
+
+    rng = np.random.default_rng(11)
+    n = model.n_joints
+    h = 1e-6
+    for _ in range(10):
+        chi = np.concatenate((rng.normal(size=3), rng.uniform(-0.8, 0.8, size=3), rng.uniform(-1, 1, size=n)))
+        dchi = rng.normal(size=6 + n)
+        F, M = rng.normal(size=3), rng.normal(size=3)
+        w, tau = ee_wrench_loads(model, chi, np.concatenate((F, M)))
+        p1, R1 = model.clik_kinematics(chi + h * dchi)[:2]
+        p0, R0 = model.clik_kinematics(chi - h * dchi)[:2]
+        v_e = (np.asarray(p1) - np.asarray(p0)) / (2 * h)
+        S = (np.asarray(R1) - np.asarray(R0)) / (2 * h) @ model.clik_kinematics(chi)[1].T  # skew(omega_e), world
+        om_e = np.array([S[2, 1], S[0, 2], S[1, 0]])
+        R = base_rotation(chi)
+        power_b = w[:3] @ (R.T @ dchi[:3]) + w[3:] @ body_rates(chi, dchi) + tau @ dchi[6:]
+        assert abs(power_b - (F @ v_e + M @ om_e)) < 1e-6 * (1.0 + abs(power_b))
+        assert tau.shape == (n,) and (n == 0 or np.abs(tau).max() > 1e-6)
+
+
+def test_c_and_python_loops_agree_under_end_effector_forces_and_impulses(model):
+    cond = {"fault": [{"kind": "force", "at": "end_effector", "t": 0.2, "duration": 0.5, "force": [1.0, -2.0, 3.0],
+                       "moment": [0.05, 0.0, -0.1]},
+                      {"kind": "impulse", "at": "end_effector", "t": 0.9, "impulse": [0.2, 0.1, 0.0],
+                       "angular_impulse": [0.0, 0.01, 0.0]},
+                      {"kind": "force", "t": 0.4, "duration": 0.2, "force": [0.0, 0.5, 0.0]}]}
+    c = sim.run(model=model, duration=1.5, conditions=cond)
+    p = sim.run(model=model, duration=1.5, conditions=cond, backend="python")
+    assert c.status == p.status == "ok"
+    for name in ("chi", "dchi", "thrust", "body_moment", "joint_torque"):
+        assert np.abs(getattr(c, name) - getattr(p, name)).max() < 1e-9, name
+    at_base = {"fault": [dict(f, at="base") for f in cond["fault"]]}
+    b = sim.run(model=model, duration=1.5, conditions=at_base)
+    assert np.abs(b.chi[:, 6:] - c.chi[:, 6:]).max() > 1e-4  # at E the arm feels it, at B it does not the same way
+
+
+def test_a_steady_downward_end_effector_force_balances_as_the_thrust_says(model):
+    """A constant world force -f e_z at E: at rest the thrust carries (m_total g + f) / (cos theta cos phi)."""
+    m, g = _mass_gravity(model)
+    f = 2.0
+    res = sim.run(model=model, duration=60.0,
+                  conditions={"fault": [{"kind": "force", "at": "end_effector", "force": [0.0, 0.0, -f]}]})
+    assert res.status == "ok"
+    chi, rate = _steady(res)
+    assert rate < 1e-3
+    thrust = float(np.mean(res.thrust[-200:]))
+    assert abs(thrust * math.cos(chi[4]) * math.cos(chi[5]) - (m * g + f)) < 1e-3 * (m * g)
+
+
+def test_a_moment_fault_away_from_the_base_is_refused_for_other_kinds():
+    with pytest.raises(ConfigError, match=r"fault\[0\]\.at"):
+        conditions_from_dict({"fault": [{"kind": "joint_lock", "at": "end_effector", "joint": 1}]})
+    with pytest.raises(ConfigError, match=r"fault\[0\]\.at.*base, end_effector"):
+        conditions_from_dict({"fault": [{"kind": "force", "at": "tip"}]})
+
+
 def _steady(res, seconds=1.0):
     k = int(round(seconds / res.scenario.control_period))
     return res.chi[-k:].mean(axis=0), np.abs(res.dchi[-k:]).max()

@@ -22,13 +22,15 @@ from amv_codegen.spec.config import ConfigError, load_config
 
 pytestmark = pytest.mark.tools("cc")
 
-#: everything at once on the rotor plant (rotor 1 partly fails, rotor drag on, a joint locks)
+#: everything at once on the rotor plant (rotor 1 partly fails, rotor drag on, a force on the end effector, a joint locks)
 ROTOR_EVERYTHING = {
     "wind": {"kind": "dryden", "velocity": [2.0, 1.0, 0.0], "intensity": [0.5, 0.4, 0.2], "altitude": 10.0, "seed": 4},
     "drag": {"coefficients": [0.05, 0.05, 0.1], "rotor": 0.2},
     "sensing": {"position": 1e-4, "velocity_density": 1e-4, "seed": 2},
     "fault": [{"kind": "rotor", "rotor": 1, "effectiveness": 0.8, "t": 0.4},
               {"kind": "force", "t": 0.6, "duration": 0.2, "force": [0.0, 0.5, 0.0]},
+              {"kind": "force", "at": "end_effector", "t": 0.3, "duration": 0.5, "force": [0.3, 0.0, -0.5],
+               "moment": [0.0, 0.02, 0.0]},
               {"kind": "joint_torque_limit", "t": 0.2, "joint": 1, "limit": 5.0},
               {"kind": "joint_lock", "t": 1.0, "joint": 2}],
 }

@@ -160,6 +160,7 @@ typedef struct {
     const double* rotor_effectiveness;  /* n_periods x NR, rotor plant: the share of its thrust each rotor produces (NULL = 1) */
     double link_drag[AMV_BORINOT_NJ_ALLOC];  /* N/(m/s)^2: quadratic drag of each arm link at its centre of mass */
     int link_drag_on;  /* 0: no link drag (link_drag unused) */
+    const double* ee_wrench;  /* n_periods x 6, [N (world); N m (world)]: external force at E's origin and moment on E */
 } amv_borinot_conditions;
 
 /* Start a run: chi = chi0, dchi = dchi0 (AMV_BORINOT_NQ each), controller reset at chi0, k = 0. */
@@ -180,7 +181,7 @@ int amv_borinot_rollout_conditions(const amv_borinot_params* p, const amv_borino
 
 /* amv_borinot_rollout_conditions on flat arrays: scalars = [drag (3), quantum (2 NQ), delay, rotor_drag,
  * link_drag (NJ), link_drag_on] (3 + 2 NQ + 3 + NJ), arrays = [wind, wrench, noise, history, joint_torque_max, joint_locked,
- * rotor_effectiveness] (7 pointers, each may be NULL; the last is read by the rotor plant only);
+ * rotor_effectiveness, ee_wrench] (8 pointers, each may be NULL; rotor_effectiveness is read by the rotor plant only);
  * scalars or arrays NULL = amv_borinot_rollout_packed. */
 int amv_borinot_rollout_conditions_packed(const double* params, long n_params, const double* config, const double* target,
                                      double* sim, long max_rows, void* const* log, long log_capacity,

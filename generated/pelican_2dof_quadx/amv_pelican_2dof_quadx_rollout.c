@@ -88,6 +88,7 @@ typedef struct {
     double rotor_drag;     /* N/(m/s): linear rotor drag at the hubs (rotor models), 0 = none */
     const double* eff;     /* NR or NULL (rotor plant): the share of its thrust each rotor produces */
     const double* link_drag; /* NJ or NULL: the links' quadratic drag coefficients, N/(m/s)^2 */
+    const double* ee_wrench; /* 6 or NULL: [force (N, world) at E's origin; moment (N m, world) on E] */
 } amv_pelican_2dof_quadx_period_env;
 
 /* The rotors' hubs (m, B) and unit axes, for the rotor drag. */
@@ -283,19 +284,63 @@ static int amv_pelican_2dof_quadx_link_drag(const amv_pelican_2dof_quadx_params*
 #error "amv_pelican_2dof_quadx_link_points: needs more work than the link drag provides; run make derive"
 #endif
 
+#include "amv_pelican_2dof_quadx_clik_kinematics.h"
+
+/* Adds a wrench [F; M] (world) on the end effector at E's origin to the body wrench w and the joint
+ * torques tau (NJ): the base feels [F; r x F + M] at B's origin (r = p_e - p_b, rotated into B), the
+ * joints J_eb^T [F; M], J_eb = the last NJ columns of J_gamma (eq. (3)-(4), world) (amv_pelican_2dof_quadx_clik_kinematics). */
+static int amv_pelican_2dof_quadx_ee_loads(const amv_pelican_2dof_quadx_period_env* e, const double* chi, const double* sc, double* w, double* tau)
+{
+    const casadi_real* arg[2];
+    casadi_real* res[4];
+    casadi_int iw[1];
+    casadi_real wk[1];
+    double pe[3], Re[9], Jg[6 * (4 + AMV_PELICAN_2DOF_QUADX_NJ)], Js[12], R[9], r[3], m[3];
+    const double* F = e->ee_wrench;
+    const double* Mo = e->ee_wrench + 3;
+    int i, j;
+    arg[0] = chi;
+    arg[1] = sc;
+    res[0] = pe;
+    res[1] = Re;
+    res[2] = Jg;
+    res[3] = Js;
+    if (amv_pelican_2dof_quadx_clik_kinematics(arg, res, iw, wk, 0)) return -1;
+    amv_pelican_2dof_quadx_base_rotation(sc, R);
+    for (i = 0; i < 3; ++i) r[i] = pe[i] - chi[i];
+    m[0] = r[1] * F[2] - r[2] * F[1] + Mo[0];
+    m[1] = r[2] * F[0] - r[0] * F[2] + Mo[1];
+    m[2] = r[0] * F[1] - r[1] * F[0] + Mo[2];
+    for (i = 0; i < 3; ++i) { /* R^T (world -> B) */
+        w[i] += R[i] * F[0] + R[3 + i] * F[1] + R[6 + i] * F[2];
+        w[3 + i] += R[i] * m[0] + R[3 + i] * m[1] + R[6 + i] * m[2];
+    }
+    for (j = 0; j < AMV_PELICAN_2DOF_QUADX_NJ; ++j) {
+        const double* col = Jg + 6 * (4 + j); /* column-major: J_gamma(i, 4 + j) */
+        double t = 0.0;
+        for (i = 0; i < 3; ++i) t += col[i] * F[i] + col[3 + i] * Mo[i];
+        tau[j] += t;
+    }
+    return 0;
+}
+#if amv_pelican_2dof_quadx_clik_kinematics_SZ_ARG > 2 || amv_pelican_2dof_quadx_clik_kinematics_SZ_RES > 4 || \
+    amv_pelican_2dof_quadx_clik_kinematics_SZ_IW > 1 || amv_pelican_2dof_quadx_clik_kinematics_SZ_W > 1
+#error "amv_pelican_2dof_quadx_clik_kinematics: needs more work than the end-effector loads provide; run make derive"
+#endif
+
 /* The plant's accelerations at one integrator stage. */
 static int amv_pelican_2dof_quadx_stage_fd(const amv_pelican_2dof_quadx_params* p, const amv_pelican_2dof_quadx_period_env* e, const double* chi, const double* sc,
                            const double* dchi, const double* c, double* a)
 {
-    double w[6], S[AMV_PELICAN_2DOF_QUADX_NQ * AMV_PELICAN_2DOF_QUADX_NJ_ALLOC];
-    double cl[AMV_PELICAN_2DOF_QUADX_NU];
+    double w[6], S[AMV_PELICAN_2DOF_QUADX_NQ * AMV_PELICAN_2DOF_QUADX_NJ_ALLOC], cl[AMV_PELICAN_2DOF_QUADX_NU];
     int idx[AMV_PELICAN_2DOF_QUADX_NJ_ALLOC], nl;
     if (!e) return amv_pelican_2dof_quadx_model_fd_commands(p, chi, sc, dchi, c, a);
     amv_pelican_2dof_quadx_external_wrench(e, sc, dchi, w);
-    if (e->link_drag) {
+    if (e->ee_wrench || e->link_drag) {
         int i;
         for (i = 0; i < AMV_PELICAN_2DOF_QUADX_NU; ++i) cl[i] = c[i];
-        if (amv_pelican_2dof_quadx_link_drag(p, e, chi, sc, dchi, w, cl + 4)) return -1;
+        if (e->ee_wrench && amv_pelican_2dof_quadx_ee_loads(e, chi, sc, w, cl + 4)) return -1;
+        if (e->link_drag && amv_pelican_2dof_quadx_link_drag(p, e, chi, sc, dchi, w, cl + 4)) return -1;
         c = cl;
     }
     if (amv_pelican_2dof_quadx_model_fd_external(p, chi, sc, dchi, c, w, a)) return -1;
@@ -479,6 +524,7 @@ static int amv_pelican_2dof_quadx_period_plant(const amv_pelican_2dof_quadx_para
     pe->rotor_drag = e->rotor_drag;
     pe->eff = 0;
     pe->link_drag = e->link_drag_on ? e->link_drag : 0;
+    pe->ee_wrench = e->ee_wrench ? e->ee_wrench + 6 * k : 0;
     if (pe->locked) {
         int engage = 0;
         for (j = 0; j < AMV_PELICAN_2DOF_QUADX_NJ; ++j) {
@@ -628,6 +674,7 @@ static int amv_pelican_2dof_quadx_conditions_unpack(amv_pelican_2dof_quadx_condi
     e->joint_torque_max = arrays[4];
     e->joint_locked = arrays[5];
     e->rotor_effectiveness = arrays[6];
+    e->ee_wrench = arrays[7];
     for (i = 0; i < AMV_PELICAN_2DOF_QUADX_NJ_ALLOC; ++i) e->link_drag[i] = 0.0;
     for (i = 0; i < AMV_PELICAN_2DOF_QUADX_NJ; ++i) {
         e->link_drag[i] = scalars[5 + 2 * AMV_PELICAN_2DOF_QUADX_NQ + i];
@@ -762,6 +809,7 @@ static int amv_pelican_2dof_quadx_rotor_fd_conditions(const amv_pelican_2dof_qua
     w[1] += wr[1];
     for (i = 0; i < 4; ++i) u[i] = wr[2 + i];
     for (i = 0; i < AMV_PELICAN_2DOF_QUADX_NJ; ++i) u[4 + i] = c[AMV_PELICAN_2DOF_QUADX_NR + i];
+    if (e->ee_wrench && amv_pelican_2dof_quadx_ee_loads(e, x, sc, w, u + 4)) return -1;
     if (e->link_drag && amv_pelican_2dof_quadx_link_drag(p, e, x, sc, v, w, u + 4)) return -1;
     if (amv_pelican_2dof_quadx_model_fd_external(p, x, sc, v, u, w, a)) return -1;
     if (e->locked) {

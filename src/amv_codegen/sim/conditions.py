@@ -6,6 +6,7 @@ read (the compiled rollout through ``rollout_conditions_packed``, the Python ref
 
 * ``wind`` (N, 3): the air's velocity at each period's start (world, m/s), held over the period;
 * ``wrench`` (N, 6): external force and moment on the base at B's origin (world; faults);
+* ``ee_wrench`` (N, 6): external force at E's origin and moment on E (world; faults ``at = "end_effector"``);
 * ``noise`` (N, 2 nq): added to the measured ``[chi, dchi]`` (numpy ``default_rng(sensing.seed)``, drawn
   for the entries with a standard deviation only);
 * ``joint_torque_max``, ``joint_locked`` (N, n): the joint faults;
@@ -30,14 +31,15 @@ from amv_codegen.spec.conditions import SENSING_CHANNELS, Conditions, Wind, read
 from amv_codegen.spec.validate import ConfigError
 
 __all__ = ["C_ARRAYS", "PreparedConditions", "PlantConditions", "prepare", "wind_series", "dryden_scales", "dryden_gusts",
-           "base_rotation", "external_wrench", "body_rates", "rotor_drag_wrench", "link_drag_loads"]
+           "base_rotation", "external_wrench", "body_rates", "rotor_drag_wrench", "link_drag_loads", "ee_wrench_loads"]
 
 FT = 0.3048
 
 
 # The conditions arrays of the C entry points, in the order of their `arrays` argument (the
 # generated conditions_unpack reads them in this order; the batch runner strides by their count).
-C_ARRAYS = ("wind", "wrench", "noise", "history", "joint_torque_max", "joint_locked", "rotor_effectiveness")
+C_ARRAYS = ("wind", "wrench", "noise", "history", "joint_torque_max", "joint_locked", "rotor_effectiveness",
+            "ee_wrench")
 
 
 @dataclass
@@ -57,6 +59,7 @@ class PreparedConditions:
     rotor_position: np.ndarray | None = None
     rotor_axis: np.ndarray | None = None
     link_drag: np.ndarray | None = None
+    ee_wrench: np.ndarray | None = None
 
     def c_arguments(self, nq: int) -> tuple[np.ndarray, list, np.ndarray | None]:
         """``(scalars, arrays, history)`` of ``rollout_conditions_packed`` (history: the C's ring buffer)."""
@@ -299,7 +302,7 @@ def prepare(cond: Conditions, *, n_periods: int, control_period: float, n_joints
     else:
         wind = wind_series(cond.wind, t, base_dir=cond.base_dir) if cond.wind.kind != "none" else None
         noise = _sensing_noise(cond.sensing.seed, std, N)
-    wrench = torque_max = locked = effectiveness = None
+    wrench = ee_wrench = torque_max = locked = effectiveness = None
     rotors = tuple(rotors or ())
     nr = len(rotors)
     if cond.drag.rotor > 0.0 and not nr:
@@ -317,15 +320,20 @@ def prepare(cond: Conditions, *, n_periods: int, control_period: float, n_joints
             effectiveness = np.ones((N, nr)) if effectiveness is None else effectiveness
             effectiveness[k0:k1, f.rotor - 1] = np.minimum(effectiveness[k0:k1, f.rotor - 1], f.effectiveness)
             continue
-        if f.kind == "force":
-            k0, k1 = _periods(f.t, f.duration, Tc, N)
-            wrench = np.zeros((N, 6)) if wrench is None else wrench
-            wrench[k0:k1] += np.concatenate((f.force, f.moment))
-        elif f.kind == "impulse":
-            k0, _ = _periods(f.t, math.inf, Tc, N)
-            wrench = np.zeros((N, 6)) if wrench is None else wrench
-            if k0 < N:
-                wrench[k0] += np.concatenate((f.impulse, f.angular_impulse)) / Tc
+        if f.kind in ("force", "impulse"):
+            if f.at == "end_effector":
+                ee_wrench = np.zeros((N, 6)) if ee_wrench is None else ee_wrench
+                into = ee_wrench
+            else:
+                wrench = np.zeros((N, 6)) if wrench is None else wrench
+                into = wrench
+            if f.kind == "force":
+                k0, k1 = _periods(f.t, f.duration, Tc, N)
+                into[k0:k1] += np.concatenate((f.force, f.moment))
+            else:
+                k0, _ = _periods(f.t, math.inf, Tc, N)
+                if k0 < N:
+                    into[k0] += np.concatenate((f.impulse, f.angular_impulse)) / Tc
         elif f.kind == "joint_lock":
             k0, k1 = _periods(f.t, f.duration, Tc, N)
             locked = np.zeros((N, n)) if locked is None else locked
@@ -351,7 +359,7 @@ def prepare(cond: Conditions, *, n_periods: int, control_period: float, n_joints
                               noise=noise, quantum=quantum, delay=int(cond.sensing.delay),
                               joint_torque_max=torque_max, joint_locked=locked, rotor_effectiveness=effectiveness,
                               rotor_drag=float(cond.drag.rotor), rotor_position=pos, rotor_axis=axis,
-                              link_drag=link_drag)
+                              link_drag=link_drag, ee_wrench=ee_wrench)
 
 
 # --------------------------------------------------------------------------- the Python loop's plant
@@ -403,6 +411,23 @@ def external_wrench(chi, dchi, wind, drag, wrench, *, rotor_drag: float = 0.0, r
         w[:3] += R.T @ wrench[:3]
         w[3:] += R.T @ wrench[3:]
     return w
+
+
+def ee_wrench_loads(model, chi, wrench) -> tuple[np.ndarray, np.ndarray]:
+    """A wrench ``[F (N); M (N m)]`` (world) on the end effector at E's origin: ``(body wrench (6,), joint torques (n,))``.
+
+    The base feels ``[F; r x F + M]`` at B's origin, ``r = p_e - p_b`` (rotated into B), and the joints
+    ``J_eb^T [F; M]``, with ``J_eb`` the last ``n`` columns of ``J_gamma`` (eq. (3)-(4): the arm's
+    geometric Jacobian in world axes) (virtual work).
+    """
+    p_e, _, J_gamma, _ = model.clik_kinematics(chi)
+    R = base_rotation(chi)
+    F = np.asarray(wrench[:3], dtype=float)
+    M = np.asarray(wrench[3:], dtype=float)
+    r = np.asarray(p_e) - np.asarray(chi[:3])
+    w = np.concatenate((R.T @ F, R.T @ (np.cross(r, F) + M)))
+    tau = np.asarray(J_gamma)[:, 4:].T @ np.concatenate((F, M))
+    return w, tau
 
 
 def link_drag_loads(model, chi, dchi, wind, coefficients) -> tuple[np.ndarray, np.ndarray]:
@@ -473,6 +498,11 @@ class PlantConditions:
     def loads(self, k: int, chi, dchi, c) -> tuple[np.ndarray, np.ndarray]:
         """``(w, c)``: the body wrench of period k and the commands with the link drag's joint torques added."""
         w = self.wrench(k, chi, dchi)
+        if self.p.ee_wrench is not None:
+            ew, tau = ee_wrench_loads(self.model, chi, self.p.ee_wrench[k])
+            c = np.array(c, dtype=float)
+            c[4:] += tau
+            w = w + ew
         if self.p.link_drag is None:
             return w, c
         wind = self._env(k)[0]

@@ -22,6 +22,7 @@ from amv_codegen.spec.validate import ConfigError, build, check, dataclass_value
 __all__ = [
     "WIND_KINDS",
     "FAULT_KINDS",
+    "FAULT_POINTS",
     "SENSING_CHANNELS",
     "SENSING_KEYS",
     "Wind",
@@ -39,6 +40,8 @@ __all__ = [
 WIND_KINDS = ("none", "constant", "sinusoid", "dryden", "file")
 #: ``[[fault]] kind`` values
 FAULT_KINDS = ("force", "impulse", "joint_lock", "joint_torque_limit", "rotor")
+#: Where a ``force`` or ``impulse`` fault acts: the base at B's origin, or the end effector at E's origin.
+FAULT_POINTS = ("base", "end_effector")
 #: ``[sensing]`` noise channels: (key, what it perturbs in [chi, dchi], unit)
 SENSING_CHANNELS = (
     ("position", "x, y, z", "m"),
@@ -290,6 +293,10 @@ class Fault:
         applies at most ``limit`` in magnitude; ``"rotor"``: from ``t`` (for ``duration``) rotor
         ``rotor`` gives ``effectiveness`` times its thrust (0: stopped; rotor actuation only; the
         allocation is not told).
+    at : str
+        ``"base"`` (default) or ``"end_effector"``: where a ``force`` or ``impulse`` acts.  At the end
+        effector the force acts at E's origin and the moment on E (world frame); the base feels
+        ``[F; (p_e - p_b) x F + M]`` and the joints ``J_eb^T [F; M]`` (virtual work).
     t : float
         s; the event starts with the first control period starting at or after ``t``.
     duration : float
@@ -309,6 +316,7 @@ class Fault:
     """
 
     kind: str = "force"
+    at: str = "base"
     t: float = 0.0
     duration: float = math.inf
     force: tuple = _Z3
@@ -325,6 +333,10 @@ class Fault:
         put = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731
         if self.kind not in FAULT_KINDS:
             raise ConfigError(src, "fault.kind", self.kind, f"unknown fault (allowed: {', '.join(FAULT_KINDS)})")
+        if self.at not in FAULT_POINTS:
+            raise ConfigError(src, "fault.at", self.at, f"expected one of {', '.join(FAULT_POINTS)}")
+        if self.at != "base" and self.kind not in ("force", "impulse"):
+            raise ConfigError(src, "fault.at", self.at, f"only a force or an impulse acts at a point (kind {self.kind!r})")
         put("t", check.number(src, "fault.t", self.t, nonneg=True))
         if not (isinstance(self.duration, (int, float)) and not isinstance(self.duration, bool)
                 and self.duration > 0 and not math.isnan(self.duration)):

@@ -13,7 +13,7 @@ from dataclasses import MISSING, dataclass, fields
 
 from amv_codegen.spec import events, integrators, trajectory
 from amv_codegen.spec import model as model_spec
-from amv_codegen.spec.conditions import (FAULT_KINDS, MAX_DRYDEN_ALTITUDE, MIN_DRYDEN_ALTITUDE, SENSING_CHANNELS, WIND_KINDS,
+from amv_codegen.spec.conditions import (FAULT_KINDS, FAULT_POINTS, MAX_DRYDEN_ALTITUDE, MIN_DRYDEN_ALTITUDE, SENSING_CHANNELS, WIND_KINDS,
                                          Drag, Fault, Sensing, Wind)
 from amv_codegen.spec.gains import GAIN_LAYOUT, Gains
 from amv_codegen.spec.limits import DEFAULT_THRUST_TO_WEIGHT, DEFAULT_TILT, ControllerOptions, Limits
@@ -83,7 +83,7 @@ SECTIONS: dict[str, tuple[str, tuple[Key, ...]]] = {
         Key("wind", "table", "", "none (still air)", "", "the air's velocity (docs/conditions.md)"),
         Key("drag", "table", "", "none", "", "quadratic parasitic drag of the base and the links, linear rotor drag"),
         Key("sensing", "table", "", "the true state", "", "what the controller measures: noise, delay, quantisation"),
-        Key("fault", "array of tables", "", "none", "", "events: external force or impulse on the base, joint lock, "
+        Key("fault", "array of tables", "", "none", "", "events: external force or impulse on the base or the end effector, joint lock, "
             "joint torque limit, rotor loss"),
         Key("trajectory", "table", "", "none (the scenario's set point)", "",
             "a time-varying end-effector reference (`spec/trajectory.py`)"),
@@ -317,6 +317,9 @@ SECTIONS: dict[str, tuple[str, tuple[Key, ...]]] = {
             "over the period starting at t; joint_lock: the joint stops at t (a plastic impulse) and stays; "
             "joint_torque_limit: the joint applies at most limit; rotor: the rotor produces effectiveness times "
             "its thrust (rotor actuation; the allocation is not told)"),
+        Key("at", "string", "", _default(Fault, "at"), ", ".join(f'"{a}"' for a in FAULT_POINTS),
+            "force, impulse: where they act: the base at B's origin, or the end effector at its origin (the "
+            "moment on E; the arm's joints feel it through J_eb^T)"),
         Key("t", "number", "s", _default(Fault, "t"), ">= 0", "start"),
         Key("duration", "number", "s", "the rest of the run", "> 0", "force, joint_lock, joint_torque_limit, rotor: how long"),
         Key("force", "3 numbers", "N", _default(Fault, "force"), "finite", "force: the force (world)"),
