@@ -53,12 +53,22 @@ def cost(reps: int) -> dict:
     from amv_codegen.spec.conditions import conditions_from_dict
 
     model = load_model()
-    clean, clean_t = _median_time(lambda: sim.run(model=model), reps)
-    windy, windy_t = _median_time(lambda: sim.run(model=model, conditions=WINDY), reps)
+    sim.run(model=model)
+    sim.run(model=model, conditions=WINDY)
+    clean_t, windy_t = [], []
+    for _ in range(reps):  # interleaved: a drift of the machine's speed hits both alike
+        t = time.perf_counter()
+        sim.run(model=model)
+        clean_t.append(time.perf_counter() - t)
+        t = time.perf_counter()
+        sim.run(model=model, conditions=WINDY)
+        windy_t.append(time.perf_counter() - t)
+    clean, windy = statistics.median(clean_t), statistics.median(windy_t)
     cond = conditions_from_dict(WINDY)
     prep, prep_t = _median_time(lambda: prepare(cond, n_periods=120_001, control_period=0.001, n_joints=2), reps)
-    return {"clean_s": clean, "conditions_s": windy, "prepare_s": prep, "ratio": windy / clean,
-            "ratio_without_prepare": (windy - prep) / clean, "clean_times_s": clean_t, "conditions_times_s": windy_t}
+    return {"clean_s": clean, "conditions_s": windy, "prepare_s": prep,
+            "ratio": statistics.median([w / c for c, w in zip(clean_t, windy_t)]),
+            "clean_times_s": clean_t, "conditions_times_s": windy_t}
 
 
 #: amv-tune's gains on the set-point task (bench/results/tuned_gains.toml), the second gain set of the table
@@ -135,12 +145,13 @@ def robustness(duration: float = 120.0, *, threads: int | None = None) -> tuple[
 
 
 def markdown(c: dict, rows: list[dict], reps: int, wall: float, load: str = "") -> str:
-    out = [f"Paper scenario, 120 s, backend c, median of {reps} (2-core machine{load}):", "",
+    out = [f"Paper scenario, 120 s, backend c, {reps} interleaved pairs, medians; the ratio is the median of the "
+           f"per-pair ratios (2-core machine{load}):", "",
            "| run | wall time |", "|---|---|",
            f"| clean | {c['clean_s']:.3f} s |",
            f"| Dryden wind + drag + sensor noise | {c['conditions_s']:.3f} s ({c['ratio']:.2f}x) |",
-           f"| of which drawing the gusts and noise in Python | {c['prepare_s']:.3f} s |",
-           f"| the loop alone | {c['conditions_s'] - c['prepare_s']:.3f} s ({c['ratio_without_prepare']:.2f}x) |", ""]
+           f"| drawing the gusts and noise alone (`prepare`, serial; `sim.run` draws them on a background "
+           f"thread while the C loop flies the rows already drawn) | {c['prepare_s']:.3f} s |", ""]
     cg = c.get("callgrind")
     if cg:
         out += [f"x86 instructions per control period inside the C loop (callgrind, portable build, unaffected by "

@@ -432,6 +432,43 @@ def test_the_blocked_recursion_of_the_three_dryden_filters_at_once_equals_the_st
                                    err_msg=f"block {block}")
 
 
+def test_the_recursion_from_a_start_state_continues_the_step_by_step_loop():
+    """Chunks of the gust recursion carry the last state: x_0 = Ad x_start + e_0."""
+    from amv_codegen.sim.conditions import _linear_recursion, _second_order_filter
+
+    Ad = _second_order_filter(0.7, 0.001)[0]
+    rng = np.random.default_rng(3)
+    e, x = rng.standard_normal((300, 2)), rng.standard_normal(2)
+    x0 = x.copy()
+    want = []
+    for k in range(e.shape[0]):
+        x = Ad @ x + e[k]
+        want.append(x)
+    np.testing.assert_allclose(_linear_recursion(Ad, e, block=64, x0=x0), np.array(want), rtol=0, atol=1e-12)
+
+
+def test_arrays_drawn_beside_the_c_loop_are_the_arrays_drawn_at_once(model):
+    """prepare(background=True) (what sim.run does for long C runs) fills the same chunks in the same order as
+    prepare(); so a long windy, noisy sim.run is bit for bit its run_batch entry (which draws first)."""
+    from amv_codegen.sim.conditions import DRAW_CHUNK
+
+    cond = conditions_from_dict({"wind": EVERYTHING["wind"], "sensing": EVERYTHING["sensing"], "drag": EVERYTHING["drag"]})
+    N = 3 * DRAW_CHUNK + 5
+    a = prepare(cond, n_periods=N, control_period=0.001, n_joints=model.n_joints)
+    b = prepare(cond, n_periods=N, control_period=0.001, n_joints=model.n_joints, background=True)
+    assert b.rows_ready(1) >= 1
+    assert b.rows_ready(N) == N
+    b.close()
+    assert np.array_equal(a.wind, b.wind) and np.array_equal(a.noise, b.noise)
+    # the wind series alone is the same chunked recursion
+    np.testing.assert_array_equal(wind_series(cond.wind, np.arange(N) * 0.001), a.wind)
+    duration = 25.0  # 25,001 periods: drawn in the background
+    r = sim.run(model=model, duration=duration, conditions=cond)
+    batch = sim.run_batch(model=model, duration=duration, conditions=[cond], log=("chi",))
+    assert r.status == "ok" and batch.status[0] == "ok"
+    assert np.array_equal(batch.logs["chi"][0, :batch.rows[0]], r.chi)
+
+
 def test_the_noise_is_drawn_for_the_noisy_entries_only_in_their_order():
     """n_k: default_rng(seed) draws (N, number of noisy entries), scaled by their standard deviations; the
     entries without noise are zero and take no draw (docs/conditions.md)."""

@@ -141,9 +141,13 @@ def run_compiled(model, cfg: SimConfig, scn, tgt: Target, chi0: np.ndarray, dchi
             pm = model.with_payload(ev.payload_mass, ev.payload_com)
             params[:] = pack_params(pm, cfg.gains, dt=scn.control_period, limits=cfg.limits, options=cfg.options)
         while reason == "paused" and int(sim[k_off]) < k_end:
+            k = int(sim[k_off])
             if progress is not None:
-                progress(int(sim[k_off]) / N)
-            reason = fly(min(chunk, k_end - int(sim[k_off])))
+                progress(k / N)
+            rows = min(chunk, k_end - k)
+            if conditions is not None:  # only the rows of the random arrays already drawn (prepare(background=True))
+                rows = min(rows, conditions.rows_ready(k + 1) - k)
+            reason = fly(rows)
         if reason != "paused":
             break
     if reason in ("numerical_error", "bad_argument") or reason.startswith("unknown"):

@@ -22,6 +22,7 @@ autocorrelation at the sample times, for any period.
 from __future__ import annotations
 
 import math
+import threading
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -60,6 +61,17 @@ class PreparedConditions:
     rotor_axis: np.ndarray | None = None
     link_drag: np.ndarray | None = None
     ee_wrench: np.ndarray | None = None
+    #: the drawn arrays (wind, noise) still being filled on a background thread, or None (all filled)
+    draws: "_Draws | None" = None
+
+    def rows_ready(self, need: int) -> int:
+        """Wait until the first ``need`` rows of every array are filled; the rows filled (>= need, or all)."""
+        return self.draws.wait(need) if self.draws is not None else np.iinfo(np.int64).max
+
+    def close(self) -> None:
+        """Stop the background drawing (a run that ended early) and join its thread."""
+        if self.draws is not None:
+            self.draws.close()
 
     def c_arguments(self, nq: int) -> tuple[np.ndarray, list, np.ndarray | None]:
         """``(scalars, arrays, history)`` of ``rollout_conditions_packed`` (history: the C's ring buffer)."""
@@ -106,8 +118,9 @@ def _second_order_filter(tau: float, T: float):
     return Ad, Ld, P, C
 
 
-def _linear_recursion(Ad: np.ndarray, e: np.ndarray, block: int = 256) -> np.ndarray:
-    """``x_0 = e_0``, ``x_k = Ad x_(k-1) + e_k``: all the ``x_k``, shape (n, m), without a Python loop over k.
+def _linear_recursion(Ad: np.ndarray, e: np.ndarray, block: int = 256, x0: np.ndarray | None = None) -> np.ndarray:
+    """``x_0 = e_0`` (``Ad x0 + e_0`` with a start state ``x0``), ``x_k = Ad x_(k-1) + e_k``: all the ``x_k``,
+    shape (n, m), without a Python loop over k.
 
     Blocks of ``block`` steps run side by side from a zero start; the block starts are then
     propagated block by block and added through the powers of ``Ad`` (the same recursion, summed
@@ -119,6 +132,8 @@ def _linear_recursion(Ad: np.ndarray, e: np.ndarray, block: int = 256) -> np.nda
     nb = -(-n // block)
     E = np.zeros((nb * block, m))
     E[:n] = e
+    if x0 is not None:
+        E[0] += Ad @ x0
     E = np.ascontiguousarray(E.reshape(nb, block, m).transpose(1, 0, 2))  # (step in block, block, m)
     AdT = np.ascontiguousarray(Ad.T)
     Z = np.empty_like(E)
@@ -141,38 +156,71 @@ def _linear_recursion(Ad: np.ndarray, e: np.ndarray, block: int = 256) -> np.nda
     return X.transpose(1, 0, 2).reshape(nb * block, m)[:n]
 
 
+#: Periods per chunk of the drawn arrays (the Dryden gusts, the sensing noise).  The chunks are part
+#: of the arrays' definition (the gust recursion restarts from the last state at each chunk), so a run
+#: prepared at once and one whose arrays are drawn chunk by chunk beside the C loop fly the same arrays.
+DRAW_CHUNK = 8192
+
+
+class _DrydenDraw:
+    """The Dryden gusts of one run, drawn chunk by chunk in order (:meth:`next`)."""
+
+    def __init__(self, wind: Wind, T: float):
+        self.rng = np.random.default_rng(wind.seed)
+        V = wind.turbulence_airspeed
+        Lu, Lv, Lw = dryden_scales(wind.altitude)
+        self.su = wind.intensity[0]
+        a = math.exp(-V * T / Lu)
+        self.b = math.sqrt(max(0.0, 1.0 - a * a))
+        self.Ad = np.zeros((5, 5))
+        self.Ad[0, 0] = a
+        self.G = np.zeros((5, 3))  # the outputs: gust = x @ G
+        self.G[0, 0] = 1.0
+        self.filters = []
+        for axis, L, cols in ((1, Lv, slice(1, 3)), (2, Lw, slice(3, 5))):
+            Adi, Ld, P, C = _second_order_filter(L / V, T)
+            self.Ad[cols, cols] = Adi
+            self.filters.append((cols, Ld, np.linalg.cholesky(P)))
+            self.G[cols, axis] = (wind.intensity[axis] / math.sqrt(float(C @ P @ C))) * C
+        self.x = None  # the state at the last sample drawn
+
+    def next(self, n: int) -> np.ndarray:
+        """The next ``n`` samples, shape (n, 3)."""
+        white = self.rng.standard_normal((n, 5))  # u: 1 column, v and w: 2 each (one draw per period, fixed order)
+        # u: the AR(1) chain; v, w: the two-state filters.  The innovation of step k -> k + 1 is row
+        # k + 1 of white; row 0 of the first chunk draws the stationary start.
+        e = np.empty((n, 5))
+        e[:, 0] = (self.su * self.b) * white[:, 0]
+        for cols, Ld, Lp in self.filters:
+            e[:, cols] = white[:, cols] @ Ld.T
+        if self.x is None:
+            e[0, 0] = self.su * white[0, 0]
+            for cols, Ld, Lp in self.filters:
+                e[0, cols] = Lp @ white[0, cols]
+        x = _linear_recursion(self.Ad, e, x0=self.x)
+        self.x = x[-1].copy()
+        return x @ self.G
+
+
 def dryden_gusts(wind: Wind, n: int, T: float) -> np.ndarray:
     """``n`` samples, ``T`` s apart, of the Dryden gust ``[u, v, w]`` (m/s; longitudinal, lateral, vertical).
 
     Stationary from the first sample (drawn from the stationary distribution); seeded by ``wind.seed``.
     The three filters (u: one state, v and w: two each) run as one five-state recursion whose
-    matrix is block diagonal.
+    matrix is block diagonal, in chunks of :data:`DRAW_CHUNK` samples.
     """
-    rng = np.random.default_rng(wind.seed)
-    V = wind.turbulence_airspeed
     if n == 0 or not any(wind.intensity):
         return np.zeros((n, 3))
-    Lu, Lv, Lw = dryden_scales(wind.altitude)
-    white = rng.standard_normal((n, 5))  # u: 1 column, v and w: 2 each (one draw per period, fixed order)
-    su = wind.intensity[0]
-    a = math.exp(-V * T / Lu)
-    b = math.sqrt(max(0.0, 1.0 - a * a))
-    # u: the AR(1) chain from its stationary start; v, w: the two-state filters, likewise.  The
-    # innovation of step k -> k + 1 is row k + 1 of white; row 0 draws the start.
-    Ad = np.zeros((5, 5))
-    e = np.empty((n, 5))
-    Ad[0, 0] = a
-    e[0, 0] = su * white[0, 0]
-    e[1:, 0] = (su * b) * white[1:, 0]
-    G = np.zeros((5, 3))  # the outputs: gust = x @ G
-    G[0, 0] = 1.0
-    for axis, L, cols in ((1, Lv, slice(1, 3)), (2, Lw, slice(3, 5))):
-        Adi, Ld, P, C = _second_order_filter(L / V, T)
-        Ad[cols, cols] = Adi
-        e[:, cols] = white[:, cols] @ Ld.T
-        e[0, cols] = np.linalg.cholesky(P) @ white[0, cols]
-        G[cols, axis] = (wind.intensity[axis] / math.sqrt(float(C @ P @ C))) * C
-    return _linear_recursion(Ad, e) @ G
+    d = _DrydenDraw(wind, T)
+    return np.concatenate([d.next(min(DRAW_CHUNK, n - k)) for k in range(0, n, DRAW_CHUNK)])
+
+
+def _heading_rotation(wind: Wind) -> np.ndarray:
+    """``Rz(heading)^T``: a row of gusts in the mean wind's axes times it is the row in world axes."""
+    mean = wind.velocity
+    heading = math.atan2(mean[1], mean[0]) if (mean[0] or mean[1]) else 0.0
+    c, s = math.cos(heading), math.sin(heading)
+    return np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
 def wind_series(wind: Wind, t: np.ndarray, *, base_dir: str | None = None) -> np.ndarray:
@@ -194,12 +242,22 @@ def wind_series(wind: Wind, t: np.ndarray, *, base_dir: str | None = None) -> np
         return np.stack([np.interp(t, tf, wf[:, i]) for i in range(3)], axis=1)
     # dryden: the gust in the mean wind's axes (u along its horizontal heading), rotated to world
     T = float(t[1] - t[0]) if N > 1 else 1.0
-    g = dryden_gusts(wind, N, T)
-    heading = math.atan2(mean[1], mean[0]) if (mean[0] or mean[1]) else 0.0
-    c, s = math.cos(heading), math.sin(heading)
-    world = g @ np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])  # rows: Rz(heading) g_k
-    world += mean
-    return world
+    out = np.empty((N, 3))
+    for k0, k1, rows in _dryden_world(wind, N, T):
+        out[k0:k1] = rows
+    return out
+
+
+def _dryden_world(wind: Wind, N: int, T: float):
+    """The Dryden wind in world axes (mean + rotated gust), chunk by chunk: ``(k0, k1, rows)``."""
+    mean = np.asarray(wind.velocity, dtype=float)
+    rot = _heading_rotation(wind)
+    d = _DrydenDraw(wind, T) if any(wind.intensity) else None
+    for k0 in range(0, N, DRAW_CHUNK):
+        k1 = min(N, k0 + DRAW_CHUNK)
+        rows = d.next(k1 - k0) @ rot if d is not None else np.zeros((k1 - k0, 3))
+        rows += mean
+        yield k0, k1, rows
 
 
 # --------------------------------------------------------------------------- prepare
@@ -243,35 +301,92 @@ def _periods(t0: float, duration: float, Tc: float, N: int) -> tuple[int, int]:
     return min(k0, N), min(max(k1, k0), N)
 
 
-def _sensing_noise(seed: int, std: np.ndarray, N: int) -> np.ndarray | None:
-    """The noise added to the measured ``[chi, dchi]``, shape (N, 2 nq), or None when every ``std`` is 0.
+class _Draws:
+    """The random arrays of one run, the Dryden wind (N, 3) and the sensing noise (N, 2 nq), filled in
+    chunks of :data:`DRAW_CHUNK` rows, in order: all at once (:meth:`fill`) or on a background thread
+    (:meth:`start`) that the C loop follows (:meth:`wait`).  The same arrays either way."""
 
-    One draw of ``default_rng(seed)`` per period and per noisy entry, in the entries' order (a
-    channel without noise draws none), times the entry's standard deviation.
-    """
-    on = std > 0
-    if not np.any(on):
-        return None
-    drawn = np.random.default_rng(seed).standard_normal((N, int(on.sum())))
-    drawn *= std[on]
-    if on.all():
-        return drawn
-    noise = np.zeros((N, std.size))
-    noise[:, on] = drawn
-    return noise
+    def __init__(self, N: int, wind: Wind | None, T: float, seed: int, std: np.ndarray):
+        self.N = N
+        self.wind = np.empty((N, 3)) if wind is not None else None
+        self._wind = _dryden_world(wind, N, T) if wind is not None else None
+        on = std > 0
+        self.noise = None
+        if np.any(on):
+            self._rng = np.random.default_rng(seed)
+            self._on, self._std = (None if on.all() else on), std[on]
+            self.noise = np.empty((N, int(on.sum()))) if on.all() else np.zeros((N, std.size))
+        self.rows = 0
+        self._cv = threading.Condition()
+        self._error: BaseException | None = None
+        self._stop = False
+        self._thread: threading.Thread | None = None
+
+    def _chunk(self) -> None:
+        k0 = self.rows
+        k1 = min(self.N, k0 + DRAW_CHUNK)
+        if self._wind is not None:
+            _, _, rows = next(self._wind)
+            self.wind[k0:k1] = rows
+        if self.noise is not None:
+            # one draw per period and per noisy entry, in the entries' order (a channel without noise draws none)
+            drawn = self._rng.standard_normal((k1 - k0, self._std.size))
+            drawn *= self._std
+            if self._on is None:
+                self.noise[k0:k1] = drawn
+            else:
+                self.noise[k0:k1, self._on] = drawn
+        with self._cv:
+            self.rows = k1
+            self._cv.notify_all()
+
+    def fill(self) -> None:
+        while self.rows < self.N:
+            self._chunk()
+
+    def start(self) -> None:
+        def work():
+            try:
+                while self.rows < self.N and not self._stop:
+                    self._chunk()
+            except BaseException as exc:  # handed to the waiting thread
+                with self._cv:
+                    self._error = exc
+                    self._cv.notify_all()
+
+        self._thread = threading.Thread(target=work, name="amv-conditions-draws", daemon=True)
+        self._thread.start()
+
+    def wait(self, need: int) -> int:
+        need = min(int(need), self.N)
+        with self._cv:
+            while self.rows < need and self._error is None:
+                self._cv.wait()
+            if self._error is not None:
+                raise RuntimeError(f"drawing the conditions' arrays failed: {self._error!r}") from self._error
+            return self.rows
+
+    def close(self) -> None:
+        self._stop = True
+        if self._thread is not None:
+            self._thread.join()
 
 
-#: Runs of at least this many periods draw the wind and the sensing noise on two threads (below it the
-#: thread costs more than it saves).
+#: Runs of at least this many periods may draw their wind and sensing noise on a background thread
+#: (``prepare(background=True)``; below it the thread costs more than it saves).
 _CONCURRENT_PERIODS = 20_000
 
 
 def prepare(cond: Conditions, *, n_periods: int, control_period: float, n_joints: int,
-            source=None, rotors=(), rotor_actuation: bool = False) -> PreparedConditions | None:
+            source=None, rotors=(), rotor_actuation: bool = False, background: bool = False) -> PreparedConditions | None:
     """The arrays of a run of ``n_periods`` periods of ``control_period`` s, or None for the ideal loop.
 
     ``rotors``: the model's ``[[rotor]]`` specifications (the geometry of the rotor drag, the rotor
     numbers of rotor faults); ``rotor_actuation``: the run flies them (rotor faults need it).
+    ``background``: a run of :data:`_CONCURRENT_PERIODS` periods or more draws its Dryden wind and
+    sensing noise on a background thread, chunk by chunk, while the C loop flies the rows already
+    drawn (:meth:`PreparedConditions.rows_ready`; the caller ends with :meth:`PreparedConditions.close`).
+    The arrays are the same as without it.
 
     Raises
     ------
@@ -288,20 +403,12 @@ def prepare(cond: Conditions, *, n_periods: int, control_period: float, n_joints
         quantum = _quantum(cond.sensing, n)
     except ConfigError as exc:
         raise ConfigError(source, exc.field, exc.value, exc.problem) from None
-    on = std > 0
-    if cond.wind.kind != "none" and np.any(on) and N >= _CONCURRENT_PERIODS:
-        # Two independent seeded streams: the wind series on a second thread while this one draws
-        # the noise (numpy fills and matrix products release the GIL), the same arrays either way.
-        # The pool's exit joins the thread on every path; result() re-raises the wind's ConfigError.
-        from concurrent.futures import ThreadPoolExecutor
-
-        with ThreadPoolExecutor(max_workers=1) as pool:
-            gusts = pool.submit(wind_series, cond.wind, t, base_dir=cond.base_dir)
-            noise = _sensing_noise(cond.sensing.seed, std, N)
-            wind = gusts.result()
-    else:
-        wind = wind_series(cond.wind, t, base_dir=cond.base_dir) if cond.wind.kind != "none" else None
-        noise = _sensing_noise(cond.sensing.seed, std, N)
+    # the random arrays (Dryden wind, noise) in chunks; the other winds at once (a file's errors here)
+    dryden = cond.wind.kind == "dryden"
+    draws = _Draws(N, cond.wind if dryden else None, Tc, cond.sensing.seed, std)
+    wind = draws.wind if dryden else (wind_series(cond.wind, t, base_dir=cond.base_dir)
+                                      if cond.wind.kind != "none" else None)
+    noise = draws.noise
     wrench = ee_wrench = torque_max = locked = effectiveness = None
     rotors = tuple(rotors or ())
     nr = len(rotors)
@@ -359,7 +466,19 @@ def prepare(cond: Conditions, *, n_periods: int, control_period: float, n_joints
                               noise=noise, quantum=quantum, delay=int(cond.sensing.delay),
                               joint_torque_max=torque_max, joint_locked=locked, rotor_effectiveness=effectiveness,
                               rotor_drag=float(cond.drag.rotor), rotor_position=pos, rotor_axis=axis,
-                              link_drag=link_drag, ee_wrench=ee_wrench)
+                              link_drag=link_drag, ee_wrench=ee_wrench,
+                              draws=_start_draws(draws, background and N >= _CONCURRENT_PERIODS))
+
+
+def _start_draws(draws: _Draws, background: bool) -> _Draws | None:
+    """Fill ``draws`` now, or start its thread (returned, for the waits)."""
+    if draws.wind is None and draws.noise is None:
+        return None
+    if not background:
+        draws.fill()
+        return None
+    draws.start()
+    return draws
 
 
 # --------------------------------------------------------------------------- the Python loop's plant

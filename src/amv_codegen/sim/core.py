@@ -376,8 +376,24 @@ def run(
     if actuation == "rotors" and not nr:
         raise ConfigError("<arguments>", "actuation", actuation,
                           f"model {model.name!r} has no [[rotor]] tables: use 'ideal'")
+    # the C loop flies the rows of the random arrays already drawn while a thread draws the rest
     prep = prepare(cfg.conditions, n_periods=scn.n_periods, control_period=scn.control_period, n_joints=n, source=src,
-                   rotors=getattr(model.spec, "rotors", ()) if nr else (), rotor_actuation=actuation == "rotors")
+                   rotors=getattr(model.spec, "rotors", ()) if nr else (), rotor_actuation=actuation == "rotors",
+                   background=backend == "c" and compiled_loop.available(model))
+    try:
+        return _run_prepared(model, cfg, scn, tgt, chi, dchi, prep, backend=backend, actuation=actuation,
+                             progress=progress, reference=reference, traj=traj, event_periods=event_periods,
+                             controller_factory=controller_factory)
+    finally:
+        if prep is not None:
+            prep.close()
+
+
+def _run_prepared(model, cfg, scn, tgt, chi, dchi, prep, *, backend, actuation, progress, reference, traj,
+                  event_periods, controller_factory):
+    """:func:`run` once its inputs are resolved and its conditions prepared."""
+    n = int(model.n_joints)
+    nr = int(getattr(model, "rotor_count", 0))
     if backend == "c":
         if compiled_loop.available(model):
             if actuation == "ideal":
@@ -424,6 +440,8 @@ def run(
     cmd_log = np.empty((N, model.actuator.n_commands(n)))
     # the controller's input (the registry's *_measured fields have no per-period python source)
     meas_log = {"chi_measured": np.zeros((N, 6 + n)), "dchi_measured": np.zeros((N, 6 + n))}
+    if prep is not None:
+        prep.rows_ready(scn.n_periods)  # the Python loop reads any row: every row drawn first
     plant = PlantConditions(model, prep) if prep is not None else None  # real conditions, or the ideal loop
     rotors = model.rotors if actuation == "rotors" else None
     if rotors is not None:
