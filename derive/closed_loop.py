@@ -338,6 +338,7 @@ def render_context(v: SymbolicVehicle, em: Emitter) -> dict:
         "rotors": _rotor_ctx(v, em, M, p),
         "link_points": _kernel_ctx(em, "link_points", M) if "link_points" in em.sx_functions else None,
         "clik": _kernel_ctx(em, "clik_kinematics", M),
+        "conditions_arrays": layouts.CONDITIONS_ARRAYS,
     }
 
 

@@ -221,6 +221,13 @@ def test_contract_digest_changes_when_a_layout_field_changes(monkeypatch):
     assert digest.contract_digest() == before
 
 
+def test_contract_digest_changes_with_the_conditions_arrays(monkeypatch):
+    """A rollout generated for another list of conditions arrays would ignore (or misread) one: stale."""
+    before = digest.contract_digest()
+    monkeypatch.setattr(layouts, "CONDITIONS_ARRAYS", layouts.CONDITIONS_ARRAYS[:-1])
+    assert digest.contract_digest() != before
+
+
 def test_contract_digest_is_the_same_in_two_processes():
     code = "from amv_codegen.contract.digest import contract_digest; print(contract_digest())"
     outs = [

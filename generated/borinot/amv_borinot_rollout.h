@@ -141,7 +141,8 @@ typedef struct {
     long capacity;  /* rows available in every non-NULL buffer */
 } amv_borinot_log;
 
-/* Real conditions of a run (docs/conditions.md).  Every per-period array has n_periods rows,
+/* Real conditions of a run (docs/conditions.md).  Zero-initialise it ({0}) and set what applies: every
+ * pointer the loops read must be a valid array or NULL.  Every per-period array has n_periods rows,
  * row k used in period k (global index, so a run split into calls reads the right rows); a NULL
  * array is "none".  amv_borinot_rollout is amv_borinot_rollout_conditions with e = NULL (still air, the
  * true state measured, no fault: the same arithmetic as without this struct). */

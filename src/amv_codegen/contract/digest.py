@@ -47,6 +47,7 @@ def _content() -> dict:
         "stop_reasons": [list(r) for r in layouts.STOP_REASONS],
         "ctrl_status": [list(r) for r in layouts.CTRL_STATUS],
         "kernels": list(layouts.KERNELS),
+        "conditions_arrays": list(layouts.CONDITIONS_ARRAYS),
         "symbolic_sizes": {str(n): layouts.symbolic_sizes(n) for n in n_values},
         "saturation_bits": {str(n): [list(b) for b in layouts.saturation_bits(n)] for n in n_values},
         "integrators": [

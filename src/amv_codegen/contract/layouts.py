@@ -36,6 +36,7 @@ __all__ = [
     "RotorLogField",
     "ROTOR_LOG_FIELDS",
     "KERNELS",
+    "CONDITIONS_ARRAYS",
     "STOP_REASONS",
     "CTRL_STATUS",
     "Field",
@@ -63,6 +64,13 @@ __all__ = [
 
 #: CasADi-generated kernels the controller and the rollout call (in ``generated/<model>/``).
 KERNELS = ("clik_kinematics", "command_response", "gravity", "fd_commands", "fd_external")
+
+#: The per-period arrays of real conditions that the C entry points take, in the order of their
+#: ``arrays`` argument: the generated ``conditions_unpack`` assigns ``e-><name> = arrays[i]`` from this
+#: tuple, ``sim/conditions.py`` passes them in this order and the batch runner strides by their count.
+#: Part of the contract digest: a directory generated for another list is stale.
+CONDITIONS_ARRAYS = ("wind", "wrench", "noise", "history", "joint_torque_max", "joint_locked", "rotor_effectiveness",
+                     "ee_wrench")
 
 #: Why a C rollout returned: (name, code, meaning).  Codes >= 2 end the run.
 STOP_REASONS = (

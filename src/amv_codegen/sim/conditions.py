@@ -28,6 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
+from amv_codegen.contract import layouts
 from amv_codegen.spec.conditions import SENSING_CHANNELS, Conditions, Wind, read_wind_file
 from amv_codegen.spec.validate import ConfigError
 
@@ -37,10 +38,9 @@ __all__ = ["C_ARRAYS", "PreparedConditions", "PlantConditions", "prepare", "wind
 FT = 0.3048
 
 
-# The conditions arrays of the C entry points, in the order of their `arrays` argument (the
-# generated conditions_unpack reads them in this order; the batch runner strides by their count).
-C_ARRAYS = ("wind", "wrench", "noise", "history", "joint_torque_max", "joint_locked", "rotor_effectiveness",
-            "ee_wrench")
+#: The conditions arrays of the C entry points, in the order of their ``arrays`` argument
+#: (:data:`amv_codegen.contract.layouts.CONDITIONS_ARRAYS`, their one home).
+C_ARRAYS = layouts.CONDITIONS_ARRAYS
 
 
 @dataclass
