@@ -146,7 +146,7 @@ def test_a_steady_downward_end_effector_force_balances_as_the_thrust_says(model)
     assert abs(thrust * math.cos(chi[4]) * math.cos(chi[5]) - (m * g + f)) < 1e-3 * (m * g)
 
 
-def test_a_moment_fault_away_from_the_base_is_refused_for_other_kinds():
+def test_a_point_other_than_the_base_is_refused_for_other_kinds_and_unknown_points_are_named():
     with pytest.raises(ConfigError, match=r"fault\[0\]\.at"):
         conditions_from_dict({"fault": [{"kind": "joint_lock", "at": "end_effector", "joint": 1}]})
     with pytest.raises(ConfigError, match=r"fault\[0\]\.at.*base, end_effector"):

@@ -542,6 +542,40 @@ static int amv_borinot_period_plant(const amv_borinot_params* p, const amv_borin
     return 0;
 }
 
+/* Period k's target from row k of ref (ref_rows >= k + 1 rows of AMV_BORINOT_REFERENCE_SIZE). */
+static void amv_borinot_reference_row(const double* ref, long k, amv_borinot_target* tr)
+{
+    const double* row = ref + k * AMV_BORINOT_REFERENCE_SIZE;
+    int i;
+    for (i = 0; i < 6; ++i) {
+        tr->x_ed[i] = row[AMV_BORINOT_REFERENCE_X_ED + i];
+        tr->dx_ed[i] = row[AMV_BORINOT_REFERENCE_DX_ED + i];
+    }
+    tr->has_rate = 1;
+}
+
+/* Period k's control step of both loops: the controller measures the state (e = NULL) or e's
+ * measurement of it; sc = the true state's sines and cosines.  Returns ctrl_step_sc's status. */
+static int amv_borinot_period_control(const amv_borinot_params* p, const amv_borinot_conditions* e, long k, amv_borinot_sim* s,
+                                 const double* sc, const amv_borinot_target* t, amv_borinot_measurement* m, amv_borinot_command* c)
+{
+    double sc_m[AMV_BORINOT_NSC];
+    int i;
+    if (!e) {
+        for (i = 0; i < AMV_BORINOT_NQ; ++i) {
+            m->chi[i] = s->chi[i];
+            m->dchi[i] = s->dchi[i];
+        }
+        return amv_borinot_ctrl_step_sc(p, &s->ctrl, m, sc, t, c);
+    }
+    amv_borinot_measure(e, k, s, m);
+    /* the measured angles are the true ones plus noise (and a delay's change): their sines and
+     * cosines by angle addition from the true state's, as at an integrator stage (sc_m = sc
+     * exactly when the measurement is the state) */
+    amv_borinot_stage_sc(s->chi, sc, m->chi, sc_m);
+    return amv_borinot_ctrl_step_sc(p, &s->ctrl, m, sc_m, t, c);
+}
+
 /* The loop of every rollout entry point: the target of period k is t (a set point), or, with ref,
  * row k of ref (ref_rows rows of AMV_BORINOT_REFERENCE_SIZE: x_ed, dx_ed, with the rate); e: the
  * conditions (wind, drag, sensing, faults) or NULL. */
@@ -571,31 +605,11 @@ static int amv_borinot_rollout_run(const amv_borinot_params* p, const amv_borino
         if (k >= cfg->n_periods) return AMV_BORINOT_STOP_DONE;
         if (k >= log->capacity) return AMV_BORINOT_STOP_BAD_ARGUMENT;
         if (ref) {
-            const double* row;
             if (k >= ref_rows) return AMV_BORINOT_STOP_BAD_ARGUMENT;
-            row = ref + k * AMV_BORINOT_REFERENCE_SIZE;
-            for (i = 0; i < 6; ++i) {
-                tr.x_ed[i] = row[AMV_BORINOT_REFERENCE_X_ED + i];
-                tr.dx_ed[i] = row[AMV_BORINOT_REFERENCE_DX_ED + i];
-            }
-            tr.has_rate = 1;
+            amv_borinot_reference_row(ref, k, &tr);
             t = &tr;
         }
-        if (!e) {
-            for (i = 0; i < AMV_BORINOT_NQ; ++i) {
-                m.chi[i] = s->chi[i];
-                m.dchi[i] = s->dchi[i];
-            }
-            why = amv_borinot_ctrl_step_sc(p, &s->ctrl, &m, sc, t, &c);
-        } else {
-            double sc_m[AMV_BORINOT_NSC];
-            amv_borinot_measure(e, k, s, &m);
-            /* the measured angles are the true ones plus noise (and a delay's change): their sines and
-             * cosines by angle addition from the true state's, as at an integrator stage (sc_m = sc
-             * exactly when the measurement is the state) */
-            amv_borinot_stage_sc(s->chi, sc, m.chi, sc_m);
-            why = amv_borinot_ctrl_step_sc(p, &s->ctrl, &m, sc_m, t, &c);
-        }
+        why = amv_borinot_period_control(p, e, k, s, sc, t, &m, &c);
         if (why < 0) return AMV_BORINOT_STOP_NUMERICAL_ERROR;
         amv_borinot_write_row(p, log, k, (double)k * Tc, s, sc, &c, &m);
         s->k = k + 1;
@@ -916,31 +930,12 @@ static int amv_borinot_rotor_rollout_run(const amv_borinot_params* p, const amv_
         if (k >= cfg->n_periods) return AMV_BORINOT_STOP_DONE;
         if (k >= log->capacity) return AMV_BORINOT_STOP_BAD_ARGUMENT;
         if (ref) {
-            const double* row;
             if (k >= ref_rows) return AMV_BORINOT_STOP_BAD_ARGUMENT;
-            row = ref + k * AMV_BORINOT_REFERENCE_SIZE;
-            for (i = 0; i < 6; ++i) {
-                tr.x_ed[i] = row[AMV_BORINOT_REFERENCE_X_ED + i];
-                tr.dx_ed[i] = row[AMV_BORINOT_REFERENCE_DX_ED + i];
-            }
-            tr.has_rate = 1;
+            amv_borinot_reference_row(ref, k, &tr);
             t = &tr;
         }
-        if (!e) {
-            for (i = 0; i < AMV_BORINOT_NQ; ++i) {
-                m.chi[i] = s->chi[i];
-                m.dchi[i] = s->dchi[i];
-            }
-            why = amv_borinot_ctrl_step_sc(p, &s->ctrl, &m, sc, t, &c);
-        } else {
-            double sc_m[AMV_BORINOT_NSC];
-            amv_borinot_measure(e, k, s, &m);
-            /* as in the ideal loop: the measured angles' sines and cosines by angle addition from
-             * the true state's (sc_m = sc exactly when the measurement is the state) */
-            amv_borinot_stage_sc(s->chi, sc, m.chi, sc_m);
-            why = amv_borinot_ctrl_step_sc(p, &s->ctrl, &m, sc_m, t, &c);
-            if (e->rotor_effectiveness) eff = e->rotor_effectiveness + AMV_BORINOT_NR * k;
-        }
+        why = amv_borinot_period_control(p, e, k, s, sc, t, &m, &c);
+        if (e && e->rotor_effectiveness) eff = e->rotor_effectiveness + AMV_BORINOT_NR * k;
         if (why < 0) return AMV_BORINOT_STOP_NUMERICAL_ERROR;
         amv_borinot_rotor_allocate(c.commands, fc, &mask); /* the allocation does not know of a rotor fault */
         if (!rs->started) { /* the motors start at their first commanded thrust */
