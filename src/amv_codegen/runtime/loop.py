@@ -60,6 +60,7 @@ __all__ = [
     "pack_rollout_config",
     "pack_target",
     "pack_reference",
+    "conditions_pointers",
     "bind_controller",
     "controller_state",
     "control_output",
@@ -217,6 +218,15 @@ def check_reference(reference) -> None:
                          f"{getattr(reference, 'dtype', type(reference).__name__)} {getattr(reference, 'shape', '')}")
 
 
+def conditions_pointers(conditions) -> tuple[np.ndarray, ctypes.Array]:
+    """``(scalars, arrays)`` of a ``*_conditions_packed`` call from ``PreparedConditions.c_arguments``'s
+    ``(scalars, arrays, history)``: the scalars as a float64 array (keep it alive through the call) and
+    the arrays as C pointers (NULL for none)."""
+    scalars, arrays, _ = conditions
+    scalars = np.ascontiguousarray(scalars, dtype=float)
+    return scalars, (ctypes.c_void_p * len(arrays))(*[None if a is None else a.ctypes.data for a in arrays])
+
+
 class CompiledLoop:
     """The compiled controller + rollout of one model directory, bound with ctypes.
 
@@ -328,9 +338,7 @@ class CompiledLoop:
             self._log_ptrs[i] = log[f.name].ctypes.data
         capacity = int(log["t"].shape[0])
         if conditions is not None:
-            scalars, arrays, _ = conditions
-            scalars = np.ascontiguousarray(scalars, dtype=float)  # kept alive by this name through the call
-            ptrs = (ctypes.c_void_p * len(arrays))(*[None if a is None else a.ctypes.data for a in arrays])
+            scalars, ptrs = conditions_pointers(conditions)  # scalars kept alive by this name through the call
             rc = self._rollout_cond(params.ctypes.data, params.size, config.ctypes.data, target.ctypes.data,
                                     sim.ctypes.data, int(max_rows), self._log_ptrs, capacity,
                                     scalars.ctypes.data, ptrs)
@@ -353,9 +361,7 @@ class CompiledLoop:
             self._log_ptrs[i] = log[f.name].ctypes.data
         capacity = int(log["t"].shape[0])
         if conditions is not None:
-            scalars, arrays, _ = conditions
-            scalars = np.ascontiguousarray(scalars, dtype=float)  # kept alive by this name through the call
-            ptrs = (ctypes.c_void_p * len(arrays))(*[None if a is None else a.ctypes.data for a in arrays])
+            scalars, ptrs = conditions_pointers(conditions)  # scalars kept alive by this name through the call
             rc = self._rollout_ref_cond(params.ctypes.data, params.size, config.ctypes.data, reference.ctypes.data,
                                         int(reference.shape[0]), sim.ctypes.data, int(max_rows), self._log_ptrs,
                                         capacity, scalars.ctypes.data, ptrs)
@@ -402,9 +408,7 @@ class CompiledLoop:
             if reference is not None:
                 check_reference(reference)
             if conditions is not None:
-                scalars, arrays, _ = conditions
-                scalars = np.ascontiguousarray(scalars, dtype=float)  # kept alive by this name through the call
-                ptrs = (ctypes.c_void_p * len(arrays))(*[None if a is None else a.ctypes.data for a in arrays])
+                scalars, ptrs = conditions_pointers(conditions)  # scalars kept alive by this name through the call
             else:
                 scalars, ptrs = None, None
             rc = self._rotor_rollout_any(
