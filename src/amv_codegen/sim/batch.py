@@ -26,14 +26,13 @@ from __future__ import annotations
 import ctypes
 import os
 import time
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from amv_codegen.contract import layouts
-from collections.abc import Mapping
-
 from amv_codegen.runtime.loop import load_loop, pack_reference, pack_target
 from amv_codegen.runtime.model import load_model
 from amv_codegen.sim import compiled_loop
