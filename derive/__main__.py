@@ -42,8 +42,32 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
+#: import name -> distribution of the modules derive needs beyond the runtime (the ``derive`` extra).
+EXTRA_MODULES = {"sympy": "sympy", "jinja2": "jinja2", "yourdfpy": "yourdfpy", "tomli_w": "tomli-w"}
+
+
+def missing_extra() -> list[str]:
+    """The distributions of the ``derive`` extra that are not installed (found without importing them)."""
+    import importlib.util
+
+    missing = []
+    for mod, dist in EXTRA_MODULES.items():
+        try:
+            found = importlib.util.find_spec(mod) is not None
+        except ImportError:  # an import hook that refuses the module counts as missing too
+            found = False
+        if not found:
+            missing.append(dist)
+    return missing
+
+
 def main(argv=None) -> int:
     args = _parser().parse_args(argv)
+    missing = missing_extra()
+    if missing:  # one line naming the extra, not a ModuleNotFoundError traceback from deep inside derive
+        print(f"error: amv-derive needs the optional dependencies of the 'derive' extra (missing: {', '.join(missing)}): "
+              "pip install 'amv-codegen[derive]'", file=sys.stderr)
+        return 1
     from amv_codegen.spec.config import config_from_spec
     from amv_codegen.spec.validate import SpecError
 

@@ -1068,3 +1068,15 @@ def test_cli_reports_a_too_long_run_under_its_option(tmp_path):
     assert proc.returncode == 2
     assert "error: --duration 1000000000.0: the run's log would take" in proc.stderr
     assert not (tmp_path / "r").exists()
+
+
+def test_cli_model_option_takes_a_bundled_models_name(tmp_path):
+    res = sim("--model", "pelican_2dof_quadx", "--duration", "0.2", "--no-plots", "--no-replay", "--out", "run",
+              cwd=tmp_path)  # tmp_path has no generated/: the name resolves inside the package
+    assert res.returncode == 0, res.stderr
+    assert "on model 'pelican_2dof_quadx'" in res.stdout
+    bad = sim("--model", "nope", "--duration", "0.2", cwd=tmp_path)
+    assert bad.returncode == 2
+    (line,) = bad.stderr.strip().splitlines()
+    assert line.endswith("error: --model 'nope': nope: no such directory and no bundled model of that name "
+                         "(bundled: borinot, pelican_2dof, pelican_2dof_quadx)"), line

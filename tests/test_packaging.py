@@ -207,6 +207,21 @@ def test_installed_wheel_runs_the_bundled_model_outside_the_repository_with_the_
     tune = _run(installed, installed["bin"] / "amv-tune", "--help")
     assert tune.returncode == 0, tune.stderr
 
+    # a bundled model by name, from a directory that has no generated/ of its own
+    named = _run(installed, installed["bin"] / "amv-sim", "--model", "borinot", "--duration", "5", "--no-plots",
+                 "--no-replay", "--out", "run-borinot")
+    assert named.returncode == 0, named.stderr
+    assert "on model 'borinot'" in named.stdout
+    assert json.loads((installed["cwd"] / "run-borinot" / "summary.json").read_text())["status"] == "ok"
+
+    # derive without its extra: one line naming the extra, exit 1, nothing written
+    model_file = ROOT / "src" / "amv_codegen" / "models" / f"{BUNDLED_MODEL}.toml"
+    derive = _run(installed, installed["bin"] / "amv-derive", model_file, "--out", "derived")
+    assert derive.returncode == 1, derive.stderr
+    assert len(derive.stderr.strip().splitlines()) == 1, derive.stderr
+    assert "pip install 'amv-codegen[derive]'" in derive.stderr and "sympy" in derive.stderr
+    assert not (installed["cwd"] / "derived").exists()
+
     # a sweep without its extra: one line naming the extra, exit 1, no output directory
     spec = installed["cwd"] / "sweep.toml"
     spec.write_text('[sweep]\nduration = 0.1\n[[parameter]]\npath = "payload.mass"\nvalues = [0.0, 0.1]\n')
@@ -232,3 +247,25 @@ def test_installed_derive_runs_outside_the_repository_with_its_extra(installed):
     assert "usage" in res.stdout.lower()
     mod = _run(installed, installed["python"], "-m", "derive", "--help", block=False)
     assert mod.returncode == 0, mod.stderr
+
+
+def test_a_bare_name_loads_the_bundled_model_of_that_name_from_any_directory(monkeypatch, tmp_path):
+    monkeypatch.delenv("AMV_CODEGEN_GENERATED", raising=False)
+    monkeypatch.chdir(tmp_path)  # no generated/ here: the name resolves inside the package
+    m = load_model("borinot")
+    assert m.name == "borinot" and m.directory == (ROOT / "generated" / "borinot").resolve()
+    assert runtime_model.bundled_models() == ["borinot", "pelican_2dof", "pelican_2dof_quadx"]
+
+
+def test_an_existing_directory_wins_over_a_bundled_name(monkeypatch, tmp_path):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "borinot").mkdir()  # a local directory of that name is what the user means, and it holds no model
+    with pytest.raises(FileNotFoundError, match="no MANIFEST.json here"):
+        load_model("borinot")
+
+
+def test_an_unknown_bare_name_lists_the_bundled_models(monkeypatch, tmp_path):
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(FileNotFoundError, match=r"nope: no such directory and no bundled model of that name "
+                                                r"\(bundled: borinot, pelican_2dof, pelican_2dof_quadx\)"):
+        load_model("nope")

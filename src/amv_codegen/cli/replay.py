@@ -186,14 +186,20 @@ def main(argv: Sequence[str] | None = None) -> int:
     print(f"{path} ({path.stat().st_size / 1e6:.2f} MB)")
     if args.video is not None:
         from amv_codegen.replay.page import replay_payload
-        from amv_codegen.replay.video import DEFAULT_FPS, write_video
+        from amv_codegen.replay.video import DEFAULT_FPS, run_span, write_video
 
+        from amv_codegen.cli.sim import ProgressBar
+
+        payload = replay_payload(log, model, frame_rate=args.fps, meshes=False)
+        bar = ProgressBar(run_span(payload), delay=1.0)  # a frame takes 50-100 ms: a long video takes minutes
         try:
-            info = write_video(replay_payload(log, model, frame_rate=args.fps, meshes=False), args.video,
-                               fps=args.video_fps or DEFAULT_FPS, speed=args.video_speed)
+            info = write_video(payload, args.video, fps=args.video_fps or DEFAULT_FPS, speed=args.video_speed,
+                               progress=bar)
         except (OSError, RuntimeError, ValueError) as exc:
+            bar.close()
             print_error(f"--video {args.video!r}: cannot write the video: {getattr(exc, 'strerror', None) or exc}", prog=PROG)
             return EXIT_BAD_INPUT
+        bar.close()
         print(f"{info['path']} ({info['frames']} frames, {info['seconds']:.1f} s at {info['speed']:g}x, "
               f"{Path(info['path']).stat().st_size / 1e6:.2f} MB)")
     if args.open:

@@ -118,9 +118,9 @@ def build_parser() -> argparse.ArgumentParser:
         ),
     )
     p.add_argument(
-        "--model", metavar="DIR", default=None,
+        "--model", metavar="DIR|NAME", default=None,
         help="generated model directory (written by `python -m derive MODEL.toml --out DIR`; DIR or "
-        "DIR/<name>). Default: the bundled benchmark generated/pelican_2dof. Its [scenario], [gains], "
+        "DIR/<name>), or a bundled model's name (pelican_2dof, pelican_2dof_quadx, borinot). Default: the bundled benchmark generated/pelican_2dof. Its [scenario], [gains], "
         "[limits] and [controller] sections are the defaults of the run.",
     )
     p.add_argument(
@@ -455,8 +455,10 @@ def _check_out(value: str | None) -> None:
 
 
 def _model_dir(value: str) -> Path:
-    """The generated model directory named by ``--model`` (a file inside one names its directory)."""
+    """The generated model directory named by ``--model`` (a file inside one names its directory; a bare name a bundled model)."""
     p = Path(value)
+    if len(p.parts) == 1 and not p.exists():
+        return p  # a bundled model's name (``--model borinot``): load_model resolves it, or names the bundled ones
     if not p.exists():
         raise BadInput(f"--model {value!r}: no such directory")
     if p.is_file():

@@ -161,6 +161,10 @@ def _run_derive(model, cache: Path) -> bool:
         _warn("the derive package is not importable, so no --parametric-inertia model can be derived; "
               "robust checks skipped (give --parametric-model DIR)")
         return False
+    if importlib.util.find_spec("sympy") is None:
+        _warn("deriving the --parametric-inertia model needs the 'derive' extra (pip install 'amv-codegen[derive]'); "
+              "robust checks skipped (give --parametric-model DIR)")
+        return False
     src = Path(model.directory) / "model.toml"
     if not src.exists():
         _warn(f"{model.directory} has no model.toml to derive a --parametric-inertia model from; robust checks skipped")
@@ -408,6 +412,20 @@ def _s(t) -> str:
     return "never (within the run)" if t is None else f"{t:.1f} s"
 
 
+def _expected_seconds(tuner, budget: int, t_run: float, t_stab: float) -> float:
+    """The search's and validation's wall time estimated from one measured candidate (s).
+
+    An upper estimate: ``budget`` simulated candidates, each a run of every cost
+    case (``t_run``) and a stability check (``t_stab``); the stability rejects, at
+    most ``CHEAP_FACTOR`` per budgeted candidate, a check each; and the validation
+    of two gain sets (the full scenario, the robust grid and the check targets,
+    scaled from the search horizon to the scenario's duration).
+    """
+    per_case = t_run / max(len(tuner.cost_cases), 1) * tuner.scenario.duration / tuner.search_scenario.duration
+    validation_runs = 1 + (9 if tuner.robust else 0) + len(tuning.CHECK_TARGETS)
+    return budget * (t_run + (1 + CHEAP_FACTOR) * t_stab) + 2 * validation_runs * per_case
+
+
 def _tune(args, model, pmodel, run_dir) -> int:
     """Search, validate, write the run directory (``run_dir()`` creates it) and print the summary."""
     from amv_codegen.analysis.stability import analyse
@@ -434,8 +452,13 @@ def _tune(args, model, pmodel, run_dir) -> int:
     t0 = time.perf_counter()
     # the published gains' cost on the horizon, even when the search rejects them without a run (margin)
     pub_cost = tuner.run_cost(tuner.published)
-    say(f"published gains: J {pub_cost:.3g}" + ("" if tuner.stability(tuner.published)["stable_with_margin"] else
+    t_run = time.perf_counter() - t0
+    pub_stable = tuner.stability(tuner.published)["stable_with_margin"]
+    t_stab = time.perf_counter() - t0 - t_run
+    say(f"published gains: J {pub_cost:.3g}" + ("" if pub_stable else
                                                " (infeasible for the search: they miss the stability margin)"))
+    say(f"expected run time: at most about {_expected_seconds(tuner, args.budget, t_run, t_stab):.0f} s "
+        f"(measured on the published gains: {t_run:.2f} s a simulated candidate, {t_stab:.2f} s a stability check)")
 
     def progress(used, best, improved):
         rej = tuner.search_stats["rejected_by_stability"]

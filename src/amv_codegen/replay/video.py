@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["VIDEO_SUFFIXES", "DEFAULT_FPS", "MAX_SECONDS", "write_video", "video_times"]
+__all__ = ["VIDEO_SUFFIXES", "DEFAULT_FPS", "MAX_SECONDS", "write_video", "video_times", "run_span"]
 
 #: File suffixes :func:`write_video` writes.
 VIDEO_SUFFIXES = (".mp4", ".gif")
@@ -35,6 +35,12 @@ MAX_SECONDS = 30.0
 
 def _f32(b64: str | None) -> np.ndarray:
     return np.frombuffer(base64.b64decode(b64 or ""), dtype="<f4").astype(float)
+
+
+def run_span(payload: dict) -> float:
+    """The simulated time the page's frames cover, s (the last frame's time minus the first's)."""
+    T = _f32(payload["frames"]["t"])
+    return float(T[-1] - T[0]) if T.size else 0.0
 
 
 def video_times(t0: float, t1: float, *, fps: float = DEFAULT_FPS, speed: float | None = None) -> tuple[np.ndarray, float]:
@@ -85,7 +91,7 @@ def _interp(T: np.ndarray, X: np.ndarray, t: float, *, quaternion: bool = False)
 
 
 def write_video(payload: dict, out_path: str | Path, *, fps: float = DEFAULT_FPS, speed: float | None = None,
-                size: tuple[float, float] = (6.4, 4.8), dpi: int = 100) -> dict:
+                size: tuple[float, float] = (6.4, 4.8), dpi: int = 100, progress=None) -> dict:
     """Write the animation of a replay page's data as an MP4 or a GIF.
 
     Parameters
@@ -100,6 +106,10 @@ def write_video(payload: dict, out_path: str | Path, *, fps: float = DEFAULT_FPS
         Figure size, inches.
     dpi : int
         Pixels per inch (640 x 480 by default).
+    progress : callable, optional
+        Called as ``progress(fraction)`` after each frame (fraction of the frames
+        drawn, in (0, 1]): drawing a frame with matplotlib takes 50-100 ms, so a
+        30 s video of 750 frames takes minutes (e.g. :class:`amv_codegen.cli.sim.ProgressBar`).
 
     Returns
     -------
@@ -208,9 +218,11 @@ def write_video(payload: dict, out_path: str | Path, *, fps: float = DEFAULT_FPS
     tmp = out_path.with_name(f".partial-{out_path.name}")
     try:
         with writer.saving(fig, str(tmp), dpi):
-            for t in times:
+            for i, t in enumerate(times):
                 draw(float(t))
                 writer.grab_frame()
+                if progress is not None:
+                    progress((i + 1) / times.size)
         os.replace(tmp, out_path)
     except BaseException:
         tmp.unlink(missing_ok=True)

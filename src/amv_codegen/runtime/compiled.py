@@ -30,6 +30,7 @@ import secrets
 import shutil
 import subprocess
 import tempfile
+import sys
 import time
 import warnings
 from pathlib import Path
@@ -169,6 +170,17 @@ def compile_library(sources: list[Path], *, tag: str, extra_flags: tuple = (), h
                         key=host, hash_files=headers)
 
 
+#: Compile throughput of the generated C (bytes of source per CPU second), measured with gcc 12 on
+#: x86_64: the pelican_2dof loop (208 kB) takes ~7 s at -O3; -O1 and -O0 are about 3x faster.
+_BUILD_BYTES_PER_SECOND = {"-O3": 30_000.0, "-O1": 90_000.0, "-O0": 150_000.0}
+
+
+def _expected_build_seconds(sources, flags: tuple) -> float:
+    """The rough CPU time of compiling ``sources`` with ``flags`` (s), for the first-run message."""
+    rate = next((_BUILD_BYTES_PER_SECOND[f] for f in flags if f in _BUILD_BYTES_PER_SECOND), _BUILD_BYTES_PER_SECOND["-O3"])
+    return sum(Path(f).stat().st_size for f in sources) / rate
+
+
 def build_cached(cc: str, sources, flags: tuple, *, tag: str, out_name: str, key: str = "", hash_files=(),
                  what: str = "the generated model") -> Path:
     """``cc flags -o <cache>/<tag>-<hash>/<out_name> sources -lm``, once per content; the path of a verified library.
@@ -227,6 +239,9 @@ def build_cached(cc: str, sources, flags: tuple, *, tag: str, out_name: str, key
         warnings.warn(f"{problem}; rebuilding it", RuntimeWarning, stacklevel=3)
     command = (cc, *flags)
     srcs = [str(s) for s in sorted(sources)]
+    seconds = _expected_build_seconds(sources, flags)
+    if seconds >= 1.0:  # a first run otherwise sits silent for tens of seconds while a progress bar predicts minutes
+        print(f"compiling {tag} (first run, ~{seconds:.0f} s; cached in {root} for later runs)", file=sys.stderr, flush=True)
     try:
         root.mkdir(parents=True, exist_ok=True)
         _remove_stale(root)

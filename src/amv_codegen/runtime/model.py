@@ -25,7 +25,7 @@ from amv_codegen.contract.signatures import expected_signatures, inertial_count
 from amv_codegen.runtime.compiled import CasadiFunction, bind_c_function, compile_library, find_compiler, warn_no_compiler
 from amv_codegen.spec.model import ModelFileError, ModelSpec, load_model_spec
 
-__all__ = ["load_model", "Model", "GeneratedModelError", "verified_manifest", "default_model_dir", "BUNDLED_MODEL",
+__all__ = ["load_model", "Model", "GeneratedModelError", "verified_manifest", "default_model_dir", "bundled_models", "BUNDLED_MODEL",
            "BUNDLED_DIR"]
 
 BUNDLED_MODEL = "pelican_2dof"
@@ -50,6 +50,23 @@ def default_model_dir() -> Path:
     return (Path(root) if root else BUNDLED_DIR.resolve()) / BUNDLED_MODEL
 
 
+def bundled_models() -> list[str]:
+    """The names of the bundled models (``amv_codegen/generated/<name>/`` with a ``MANIFEST.json``), sorted."""
+    root = os.environ.get("AMV_CODEGEN_GENERATED")
+    base = Path(root) if root else BUNDLED_DIR.resolve()
+    return sorted(p.parent.name for p in base.glob("*/MANIFEST.json") if not p.parent.name.startswith("."))
+
+
+def _bundled(name: str) -> Path:
+    """The bundled model called ``name`` (a bare name that is no existing directory: ``load_model("borinot")``)."""
+    root = os.environ.get("AMV_CODEGEN_GENERATED")
+    d = (Path(root) if root else BUNDLED_DIR.resolve()) / name
+    if not name.startswith(".") and (d / "MANIFEST.json").exists():
+        return d
+    known = ", ".join(bundled_models()) or "none"
+    raise FileNotFoundError(f"{name}: no such directory and no bundled model of that name (bundled: {known})")
+
+
 def _resolve(path: str | Path | None) -> Path:
     if path is None:
         d = default_model_dir()
@@ -59,6 +76,8 @@ def _resolve(path: str | Path | None) -> Path:
             raise FileNotFoundError(f"bundled model not found at {d}: {hint}")
         return d
     d = Path(path)
+    if len(d.parts) == 1 and d.name not in (".", "..") and not d.exists():
+        return _bundled(d.name)
     if (d / "MANIFEST.json").exists():
         return d
     # Hidden directories are derive's temporary builds and moved-aside copies (``.<name>.tmp-*``,
@@ -660,8 +679,10 @@ def load_model(path: str | Path | None = None, *, backend: str = "auto") -> Mode
     Parameters
     ----------
     path : str or Path, optional
-        A directory written by ``make derive`` (``DIR/<name>`` or ``DIR`` holding one model);
-        default the bundled benchmark ``generated/pelican_2dof``.
+        A directory written by ``make derive`` (``DIR/<name>`` or ``DIR`` holding one model), or
+        the name of a bundled model (``"borinot"``, ``"pelican_2dof_quadx"``: a name without a path
+        separator that is not an existing directory names ``amv_codegen/generated/<name>/``, see
+        :func:`bundled_models`); default the bundled benchmark ``generated/pelican_2dof``.
     backend : {"auto", "c", "casadi"}
         ``"c"`` compiles the C sources (cached) and binds them with ctypes;
         ``"casadi"`` loads the serialized functions; ``"auto"`` prefers C and
