@@ -1,9 +1,9 @@
 # amv-codegen: model file -> derive/ -> generated/ -> src/amv_codegen/ -> run directory.
 # Every target sets up .venv itself (python3 -m venv + pip install -e), with only what it needs:
-#   the runtime (pip install -e .)           make sim, stability, docs
+#   the runtime (pip install -e .)           make sim, stability
 #   + derive    (pip install -e '.[derive]') make derive, firmware, check-generated, tune
 #                                            (tune derives the --parametric-inertia model it checks)
-#   + dev       (pip install -e '.[dev]')    make test, bench (dev includes derive)
+#   + dev       (pip install -e '.[dev]')    make test, bench, examples, docs (dev includes derive, sweep, docs)
 # One .venv, one stamp per level; a larger install also stamps the levels it includes.
 
 PYTHON3 ?= python3
@@ -17,7 +17,7 @@ MODELS  ?= $(wildcard src/amv_codegen/models/*.toml)
 OUT     ?= generated
 PYTEST_ARGS ?=
 
-.PHONY: venv derive firmware check-generated test sim stability tune bench docs clean help
+.PHONY: venv derive firmware check-generated test sim stability tune bench docs examples clean help
 
 help:
 	@echo "make sim              run the paper's scenario on the bundled benchmark (amv-sim)"
@@ -28,7 +28,8 @@ help:
 	@echo "make firmware         derive, incl. generated/<model>/firmware/ (embeddable C99, float/double)"
 	@echo "make check-generated  fail with a diff if generated/ is stale (every bundled model, MODELS=...)"
 	@echo "make bench            run the benchmarks, write BENCHMARKS.md"
-	@echo "make docs             regenerate docs/model-file.md and README's log table from the code"
+	@echo "make examples         run every tutorial's script in examples/ (figures into docs/figures/, EXAMPLES_OUT=...)"
+	@echo "make docs             regenerate the generated pages, run the examples, build the site into site/ (mkdocs --strict)"
 
 venv: $(DEV)
 
@@ -76,9 +77,16 @@ tune: $(DERIVE)
 bench: $(DEV)
 	$(PY) -m bench
 
-docs: $(RUNTIME)
+# The examples' figures are what the tutorials show: docs/figures/<example>/ (gitignored), or EXAMPLES_OUT.
+EXAMPLES_OUT ?= docs/figures
+examples: $(DEV)
+	for f in examples/[a-z]*.py; do MPLBACKEND=Agg $(PY) $$f --out $(EXAMPLES_OUT)/$$(basename $$f .py) || exit 1; done
+
+docs: $(DEV)
 	$(PY) -c "from amv_codegen.spec.reference import markdown; open('docs/model-file.md', 'w').write(markdown())"
-	$(PY) -c "from amv_codegen.sim.io import readme_with_log_table as r; t = open('README.md').read(); open('README.md', 'w').write(r(t))"
+	$(PY) -c "from amv_codegen.sim.io import readme_with_log_table as r; t = open('docs/simulation.md').read(); open('docs/simulation.md', 'w').write(r(t))"
+	$(MAKE) examples EXAMPLES_OUT=docs/figures
+	$(PY) -m mkdocs build --strict --site-dir site
 
 clean:
 	rm -rf build runs .pytest_cache

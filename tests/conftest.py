@@ -7,6 +7,9 @@ tools(*names)
     ``arm-none-eabi-gcc``, ``qemu-system-arm``, ``nm``, ``chromium``).  A missing one is a
     failure that says how to install it (``scripts/install-system-tools.sh``,
     which ``make test`` and CI run first), never a silent skip.
+docs
+    The test builds the documentation site (MkDocs) or checks what its pages quote; it runs in
+    the default ``make test`` (the ``dev`` extra includes the ``docs`` extra).
 """
 
 from __future__ import annotations
@@ -26,6 +29,7 @@ _C_COMPILERS = ("cc", "gcc", "clang")
 
 def pytest_configure(config):
     config.addinivalue_line("markers", "tools(*names): programs the test needs on PATH (missing = failure)")
+    config.addinivalue_line("markers", "docs: builds the documentation site or checks the numbers its pages quote")
 
 
 def _missing(name: str) -> bool:
@@ -72,3 +76,35 @@ def parametric_model(tmp_path_factory):
     subprocess.run([sys.executable, "-m", "derive", str(root / "src" / "amv_codegen" / "models" / "pelican_2dof.toml"),
                     "--out", str(out), "--parametric-inertia", "--quiet"], cwd=root, check=True, capture_output=True, text=True)
     return load_model(out / "pelican_2dof")
+
+
+#: The example scripts (examples/<name>.py, one per tutorial) and whether the tests run them in quick mode:
+#: the cheap ones run as the tutorials show them (so their numbers can be checked), the long ones shortened.
+EXAMPLES = {"reach": False, "trajectory": False, "rotors": False, "wind_and_faults": False, "urdf_import": False,
+            "firmware": True, "sweep_dask": True, "stability_tuning": True}
+
+
+@pytest.fixture(scope="session")
+def example_runs(tmp_path_factory):
+    """Every example run once into ``<tmp>/figures/<name>/``: name -> (output directory, its numbers.json, the process).
+
+    The examples' figures are what the tutorials show; the documentation build uses this
+    directory as its ``docs/figures/``.
+    """
+    import json
+    import os
+
+    root = Path(__file__).resolve().parents[1]
+    figures = tmp_path_factory.mktemp("examples") / "figures"
+    env = dict(os.environ, MPLBACKEND="Agg", PYTHONPATH=os.pathsep.join(
+        [str(root / "src"), str(root)] + [p for p in [os.environ.get("PYTHONPATH")] if p]))
+    env.pop("AMV_EXAMPLES_QUICK", None)
+    runs = {}
+    for name, quick in EXAMPLES.items():
+        out = figures / name
+        proc = subprocess.run([sys.executable, str(root / "examples" / f"{name}.py"), "--out", str(out),
+                               *(["--quick"] if quick else [])], cwd=figures.parent, env=env, capture_output=True,
+                              text=True, timeout=1200)
+        numbers = json.loads((out / "numbers.json").read_text()) if (out / "numbers.json").exists() else None
+        runs[name] = (out, numbers, proc)
+    return runs

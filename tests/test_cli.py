@@ -389,9 +389,9 @@ def test_run_and_run_batch_accept_a_model_path(real_run):
     assert np.array_equal(run_batch(targets=[TARGET], model=str(directory), duration=0.2).chi[0], real_run.chi[-1])
 
 
-def test_readme_lists_exactly_the_log_arrays_of_the_registry():
-    readme = (REPO / "README.md").read_text()
-    assert simio.readme_with_log_table(readme) == readme, "README.md's log table is stale: run `make docs`"
+def test_simulation_page_lists_exactly_the_log_arrays_of_the_registry():
+    readme = (REPO / "docs" / "simulation.md").read_text()
+    assert simio.readme_with_log_table(readme) == readme, "docs/simulation.md's log table is stale: run `make docs`"
     begin, end = simio.README_TABLE_MARKERS
     table = readme[readme.index(begin) + len(begin): readme.index(end)]
     listed = re.findall(r"^\| `([a-z_]+)` \|", table, flags=re.M)

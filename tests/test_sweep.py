@@ -458,11 +458,11 @@ def test_every_kind_of_path_reaches_the_simulation(tmp_path, model):
     assert sat[:4].min() > sat[4:].max()  # the 0.002 rad tilt bound (runs 0-3) binds more than 0.5 rad
 
 
-def test_readme_example_specification_is_valid(tmp_path):
+def test_sweeps_page_example_specification_is_valid(tmp_path):
     import re
 
-    text = (ROOT / "README.md").read_text()
-    body = re.search(r"## Sweeps.*?```toml\n(.*?)```", text, re.S).group(1)
+    text = (ROOT / "docs" / "sweeps.md").read_text()
+    body = re.search(r"```toml\n(.*?)```", text, re.S).group(1)
     plan = plan_sweep(load_sweep_spec(_spec(tmp_path, body)))
     assert plan.n_runs == 1000 and plan.n_chunks == 16 and plan.every_rows == 100
     kp, mass = plan.values

@@ -531,13 +531,15 @@ class Tuner:
             whichever is further) in which nothing improved (``improved``
             False; ``best`` None while nothing is feasible).
 
-        The published gains are the first evaluation, so the result is never
-        worse than them under the same cost (if they are feasible).
-
         Raises
         ------
         RuntimeError
             No feasible candidate within the budget.
+
+        Notes
+        -----
+        The published gains are the first evaluation, so the result is never
+        worse than them under the same cost (if they are feasible).
         """
         rng = np.random.default_rng(seed)
         p0 = np.clip(params_from_gains(self.published), np.exp(_LO), np.exp(_HI))
