@@ -182,3 +182,15 @@ def test_every_page_of_docs_is_in_the_site_navigation():
     listed = set(pages(nav))
     docs = {p.relative_to(ROOT / "docs").as_posix() for p in _pages()[1:]}
     assert docs == listed
+
+
+def test_the_model_file_reference_example_converges(tmp_path):
+    """The example of docs/model-file.md, derived and flown as written: its run ends converged."""
+    example = (ROOT / "docs" / "model-file.md").read_text().split("```toml\n")[1].split("```")[0]
+    (tmp_path / "two_link.toml").write_text(example)
+    subprocess.run([sys.executable, "-m", "derive", str(tmp_path / "two_link.toml"), "--out", str(tmp_path / "gen"),
+                    "--quiet"], check=True, capture_output=True, text=True, cwd=ROOT)
+    from amv_codegen import load_model, sim
+
+    result = sim.run(model=load_model(tmp_path / "gen" / "two_link"))
+    assert result.status == "ok" and result.converged(), result.summary()["notes"]

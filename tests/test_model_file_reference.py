@@ -57,4 +57,4 @@ def test_the_reference_example_is_a_valid_model_file():
     example = DOC.read_text().split("```toml\n")[1].split("```")[0]
     spec = model_spec.parse_model_spec(tomllib.loads(example), source="model-file.md")
     cfg = config_from_spec(spec)
-    assert spec.n_joints == 1 and cfg.scenario.duration == 20.0 and cfg.limits.tilt is not None
+    assert spec.n_joints == 1 and cfg.scenario.duration == 60.0 and cfg.limits.tilt is not None

@@ -359,7 +359,7 @@ def markdown() -> str:
             "inertia = [0.03, 0.03, 0.05]", "", "[[joint]]", 'name = "shoulder"', 'type = "revolute"', 'parent = "base"',
             'child = "upper"', "origin_xyz = [0.0, 0.0, -0.05]", "axis = [0.0, 1.0, 0.0]", "", "[[link]]", 'name = "upper"',
             "mass = 0.08", "com = [0.1, 0.0, 0.0]", "inertia = [1e-5, 3e-4, 3e-4, 0.0, 0.0, 0.0]", "", "[end_effector]",
-            'parent = "upper"', "origin_xyz = [0.2, 0.0, 0.0]", "", "[scenario]", "duration = 20.0",
+            'parent = "upper"', "origin_xyz = [0.2, 0.0, 0.0]", "", "[scenario]", "duration = 60.0  # s: within 1 cm after ~40 s (converged)",
             "ee_position_desired = [0.5, 0.2, 1.8]", "", "[gains.yaw]", "kp = -3.0", "", "[limits]",
             f"tilt = {math.radians(30):.4f}", "```", ""]
     return "\n".join(out)
