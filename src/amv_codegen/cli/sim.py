@@ -617,6 +617,11 @@ def _main(argv: Sequence[str] | None, started: list) -> int:
 
     if prefetch is not None:  # done by now; a process without other threads may draw the figures in parallel
         prefetch.join()
+    # The replay page's text is built on a thread while write_run encodes the log (zlib releases the GIL) and
+    # waits for the figure worker, instead of after them; only with the worker, since write_run forks its own
+    # figure children only in a process without other threads.
+    page = None if args.no_replay else _ReplayPage(result, model, csv=args.csv or args.csv_every is not None,
+                                                   background=worker is not None and worker.alive)
     out_dir = None if args.out is None else Path(args.out)
     try:
         if out_dir is None:  # made only now: a run that never started leaves no directory behind
@@ -629,11 +634,9 @@ def _main(argv: Sequence[str] | None, started: list) -> int:
     except OSError as exc:
         _err(f"--out {str(out_dir or RUNS_ROOT)!r}: cannot write the run directory: {exc.strerror or exc}")
         return EXIT_BAD_INPUT
-    if not args.no_replay:  # the 3D replay page, added to the finished run directory
-        from amv_codegen.replay import write_replay
-
+    if page is not None:  # the 3D replay page, added to the finished run directory
         try:
-            write_replay(out_dir, result, model=model)
+            page.write(out_dir)
         except (RunDirError, OSError) as exc:
             _err(f"{str(out_dir)!r}: cannot write replay.html: {getattr(exc, 'strerror', None) or exc}")
             return EXIT_BAD_INPUT
@@ -647,6 +650,57 @@ def _main(argv: Sequence[str] | None, started: list) -> int:
         _err(f"the simulation diverged: {detail}; log up to that point written to {out_dir}")
         return EXIT_DIVERGED
     return EXIT_OK
+
+
+class _ReplayPage:
+    """``replay.html`` of a run just simulated, its text built on a thread (``background``) or when written.
+
+    What :func:`amv_codegen.replay.write_replay` does, split so that the page's
+    text (~0.1 s of numpy, base64 and JSON for the 120 s run) is made while
+    :func:`~amv_codegen.sim.io.write_run` runs; the page names the log file
+    ``write_run`` writes (``log.npz``, always).
+    """
+
+    def __init__(self, result, model, *, csv: bool, background: bool):
+        import threading
+
+        from amv_codegen.replay.run import LOG_FILES
+
+        written = {"log.npz", "log.csv"} if csv else {"log.npz"}
+        self._args = (result, model)
+        self._log_name = next(f for f in LOG_FILES if f in written)
+        self._html: str | None = None
+        self._error: BaseException | None = None
+        self._thread = threading.Thread(target=self._build, daemon=True) if background else None
+        if self._thread is not None:
+            self._thread.start()
+
+    def _build(self) -> None:
+        from amv_codegen.replay.page import replay_html
+
+        try:
+            self._html = replay_html(*self._args, log_name=self._log_name)
+        except BaseException as exc:  # raised again in write(), in the main thread
+            self._error = exc
+
+    def write(self, out_dir: Path) -> Path:
+        """Write the page into the finished run directory ``out_dir``, recorded in its ``RUN.json``."""
+        from amv_codegen.replay.page import REPLAY_FILE, is_replay
+        from amv_codegen.sim.io import add_run_file
+
+        if self._thread is not None:
+            self._thread.join()
+        else:
+            self._build()
+        if self._error is not None:
+            raise self._error
+        html = self._html
+
+        def writer(path: Path) -> None:
+            with open(path, "w", encoding="utf-8", newline="\n") as fh:
+                fh.write(html)
+
+        return add_run_file(out_dir, REPLAY_FILE, writer, ours=is_replay)
 
 
 def _prefetch(module: str):
