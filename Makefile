@@ -89,4 +89,4 @@ docs: $(DEV)
 	$(PY) -m mkdocs build --strict --site-dir site
 
 clean:
-	rm -rf build runs .pytest_cache
+	rm -rf build runs .pytest_cache site docs/figures
