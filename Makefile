@@ -17,10 +17,11 @@ MODELS  ?= $(wildcard src/amv_codegen/models/*.toml)
 OUT     ?= generated
 PYTEST_ARGS ?=
 
-.PHONY: venv derive firmware check-generated test sim stability tune bench docs clean help
+.PHONY: venv derive firmware check-generated test sim pil stability tune bench docs clean help
 
 help:
 	@echo "make sim              run the paper's scenario on the bundled benchmark (amv-sim)"
+	@echo "make pil              the paper's scenario with the firmware on the emulated Cortex-M4F (amv-pil, QEMU)"
 	@echo "make stability        stability report of the bundled benchmark (amv-stability)"
 	@echo "make tune             tune its gains (amv-tune)"
 	@echo "make test             run the test suite"
@@ -66,6 +67,10 @@ test: $(DEV)
 
 sim: $(RUNTIME)
 	$(PY) -m amv_codegen.sim
+
+pil: $(RUNTIME)
+	bash scripts/install-system-tools.sh
+	$(PY) -m amv_codegen.pil
 
 stability: $(RUNTIME)
 	$(PY) -m amv_codegen.cli.stability

@@ -485,7 +485,8 @@ def _run_prepared(model, cfg, scn, tgt, chi, dchi, prep, *, backend, actuation, 
         c = out.commands
         cmd_log[k] = c
         if rotors is not None:
-            alloc = allocate(rotors, c[:4])
+            # a controller with rotor outputs (the firmware's ctrl_step_rotors) brings its allocation
+            alloc = getattr(out, "allocation", None) or allocate(rotors, c[:4])
             if f_rot is None:
                 f_rot = alloc.thrust.copy()
             f_rot = np.where(lagged, f_rot, alloc.thrust)  # no lag: the thrust is its command
