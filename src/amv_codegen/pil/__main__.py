@@ -10,6 +10,7 @@ period.  Exit status: 0 ok, 1 the link or the tools failed (one line says why), 
 
 from __future__ import annotations
 
+import argparse
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -23,9 +24,9 @@ def _probability(text: str) -> float:
     try:
         v = float(text)
     except ValueError:
-        raise BadInput(f"expected a probability in [0, 1), got {text!r}") from None
+        raise argparse.ArgumentTypeError(f"expected a probability in [0, 1), got {text!r}") from None
     if not 0.0 <= v < 1.0:
-        raise BadInput(f"expected a probability in [0, 1), got {text!r}")
+        raise argparse.ArgumentTypeError(f"expected a probability in [0, 1), got {text!r}")
     return v
 
 
@@ -33,9 +34,9 @@ def _positive(text: str) -> float:
     try:
         v = float(text)
     except ValueError:
-        raise BadInput(f"expected a number > 0, got {text!r}") from None
+        raise argparse.ArgumentTypeError(f"expected a number > 0, got {text!r}") from None
     if not (v > 0.0 and v < float("inf")):
-        raise BadInput(f"expected a number > 0, got {text!r}")
+        raise argparse.ArgumentTypeError(f"expected a number > 0, got {text!r}")
     return v
 
 
@@ -43,9 +44,9 @@ def _count(text: str) -> int:
     try:
         v = int(text)
     except ValueError:
-        raise BadInput(f"expected an integer >= 1, got {text!r}") from None
+        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {text!r}") from None
     if v < 1:
-        raise BadInput(f"expected an integer >= 1, got {text!r}")
+        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {text!r}")
     return v
 
 
