@@ -139,6 +139,16 @@ def test_lost_and_corrupted_frames_are_flagged_and_fly_the_safe_command(model):
 
 
 @needs_target
+def test_a_late_reply_is_discarded_as_stale_and_its_period_flies_the_safe_command(model):
+    r = run_pil(model=model, duration=0.02, faults=LinkFaults(late_periods=(7,)), timeout=1.0)
+    flags = r.pil["link_flags"]
+    assert r.status == "ok" and flags[7] == LINK_FLAGS["LOST"] and flags[8] == LINK_FLAGS["STALE"]
+    assert np.count_nonzero(flags) == 2
+    assert r.thrust[7] == pytest.approx(model.total_mass * model.gravity_accel, rel=1e-6)
+    assert r.thrust[8] != pytest.approx(model.total_mass * model.gravity_accel, rel=1e-6)  # its own reply flew
+
+
+@needs_target
 def test_a_target_that_stops_answering_stops_the_run(model):
     with pytest.raises(PILLinkError, match="no reply from the target for 2 control periods"):
         run_pil(model=model, duration=0.05, faults=LinkFaults(drop_periods=(3, 4)), timeout=0.2, max_lost=2)

@@ -63,6 +63,7 @@ def build_parser() -> Parser:
     p.add_argument("--drop", type=_probability, default=0.0, help="fault injection: P(a measurement frame is lost)")
     p.add_argument("--corrupt", type=_probability, default=0.0, help="fault injection: P(a measurement frame is corrupted)")
     p.add_argument("--corrupt-reply", type=_probability, default=0.0, help="fault injection: P(a reply is corrupted)")
+    p.add_argument("--late", type=_probability, default=0.0, help="fault injection: P(a reply misses its deadline)")
     p.add_argument("--fault-seed", type=int, default=0, help="seed of the fault draws (default 0)")
     p.add_argument("--no-plots", action="store_true", help="no figures")
     p.add_argument("--no-replay", action="store_true", help="no replay.html")
@@ -96,7 +97,8 @@ def _main(argv) -> int:
         model = load_model(args.model)
     except (FileNotFoundError, ValueError, GeneratedModelError) as exc:
         raise BadInput(f"--model {args.model!r}: {exc}") from None
-    faults = LinkFaults(drop=args.drop, corrupt=args.corrupt, corrupt_reply=args.corrupt_reply, seed=args.fault_seed)
+    faults = LinkFaults(drop=args.drop, corrupt=args.corrupt, corrupt_reply=args.corrupt_reply,
+                        late=args.late, seed=args.fault_seed)
     try:
         res = run_pil(args.scenario, model=model, duration=args.duration, faults=faults, timeout=args.timeout,
                       max_lost=args.max_lost)

@@ -35,11 +35,13 @@ class LinkFaults:
 
     Attributes
     ----------
-    drop, corrupt, corrupt_reply : float
+    drop, corrupt, corrupt_reply, late : float
         Probability per control period that the measurement frame is not sent (lost on the
-        wire), that one of its payload bytes is flipped (the target's CRC check fails), or that
-        a byte of the reply is flipped (the host's CRC check fails); each in [0, 1).
-    drop_periods, corrupt_periods, corrupt_reply_periods : tuple of int
+        wire), that one of its payload bytes is flipped (the target's CRC check fails), that
+        a byte of the reply is flipped (the host's CRC check fails), or that the reply misses
+        its deadline (the host stops waiting at once: the period is lost, and the reply, when
+        it comes, is discarded as stale); each in [0, 1).
+    drop_periods, corrupt_periods, corrupt_reply_periods, late_periods : tuple of int
         Control periods that get the fault whatever the rates.
     seed : int
         Seed of the draws.
@@ -48,17 +50,19 @@ class LinkFaults:
     drop: float = 0.0
     corrupt: float = 0.0
     corrupt_reply: float = 0.0
+    late: float = 0.0
     drop_periods: tuple = ()
     corrupt_periods: tuple = ()
     corrupt_reply_periods: tuple = ()
+    late_periods: tuple = ()
     seed: int = 0
 
     def __post_init__(self):
-        for name in ("drop", "corrupt", "corrupt_reply"):
+        for name in ("drop", "corrupt", "corrupt_reply", "late"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not (0.0 <= v < 1.0):
                 raise ValueError(f"LinkFaults.{name} must be a probability in [0, 1), got {v!r}")
-        for name in ("drop_periods", "corrupt_periods", "corrupt_reply_periods"):
+        for name in ("drop_periods", "corrupt_periods", "corrupt_reply_periods", "late_periods"):
             v = tuple(getattr(self, name))
             if any(isinstance(k, bool) or not isinstance(k, (int, np.integer)) or k < 0 for k in v):
                 raise ValueError(f"LinkFaults.{name} must hold control periods (integers >= 0), got {v!r}")
@@ -68,18 +72,19 @@ class LinkFaults:
 
     @property
     def any(self) -> bool:
-        return bool(self.drop or self.corrupt or self.corrupt_reply or self.drop_periods or self.corrupt_periods
-                     or self.corrupt_reply_periods)
+        return bool(self.drop or self.corrupt or self.corrupt_reply or self.late or self.drop_periods
+                    or self.corrupt_periods or self.corrupt_reply_periods or self.late_periods)
 
     def as_dict(self) -> dict:
-        return {"drop": self.drop, "corrupt": self.corrupt, "corrupt_reply": self.corrupt_reply,
+        return {"drop": self.drop, "corrupt": self.corrupt, "corrupt_reply": self.corrupt_reply, "late": self.late,
                 "drop_periods": list(self.drop_periods), "corrupt_periods": list(self.corrupt_periods),
-                "corrupt_reply_periods": list(self.corrupt_reply_periods), "seed": int(self.seed)}
+                "corrupt_reply_periods": list(self.corrupt_reply_periods), "late_periods": list(self.late_periods),
+                "seed": int(self.seed)}
 
 
 @dataclass
 class _Faults:
-    """The per-period draws of a :class:`LinkFaults` (one uniform triple per period, in order)."""
+    """The per-period draws of a :class:`LinkFaults` (four uniforms per period, in order)."""
 
     spec: LinkFaults
     rng: np.random.Generator = field(init=False)
@@ -88,10 +93,10 @@ class _Faults:
         self.rng = np.random.default_rng(self.spec.seed)
 
     def draw(self, k: int) -> tuple:
-        u = self.rng.random(3)
+        u = self.rng.random(4)
         s = self.spec
         return (u[0] < s.drop or k in s.drop_periods, u[1] < s.corrupt or k in s.corrupt_periods,
-                u[2] < s.corrupt_reply or k in s.corrupt_reply_periods)
+                u[2] < s.corrupt_reply or k in s.corrupt_reply_periods, u[3] < s.late or k in s.late_periods)
 
 
 class PILController:
@@ -232,11 +237,11 @@ class PILController:
             self._target_key = target
         k = self.k
         self.k += 1
-        drop, corrupt, corrupt_reply = self.faults.draw(k)
+        drop, corrupt, corrupt_reply, late = self.faults.draw(k)
         payload = self.lay.meas.pack({"chi": chi, "dchi": dchi, "target": self._target})
         t0 = time.perf_counter()
         got, flags = self._exchange("MEAS", payload, seq=k + 1, drop=drop, corrupt=corrupt,
-                                    corrupt_reply=corrupt_reply, timeout=self.timeout)
+                                    corrupt_reply=corrupt_reply, timeout=0.0 if late else self.timeout)
         wall = time.perf_counter() - t0
         if got is not None and got[0] != "CMD":
             got, flags = None, flags | REPLY_CRC
