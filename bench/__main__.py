@@ -23,6 +23,9 @@ RESULTS = ROOT / "bench" / "results"
 BENCH_MODEL = ROOT / "src" / "amv_codegen" / "models" / "pelican_2dof.toml"
 
 
+PIL_TITLE = "## Processor-in-the-loop (the firmware on the emulated Cortex-M4F), from `python -m bench.pil`"
+
+
 def derive_wall_time(reps: int = 5) -> list[float]:
     times = []
     with tempfile.TemporaryDirectory() as tmp:
@@ -213,6 +216,9 @@ def main(argv=None) -> int:
     if conditions_md.exists():  # ~1 min: refreshed by `python -m bench.conditions`
         md += ["## Real conditions: wind, drag, sensor noise, from `python -m bench.conditions`", "",
                conditions_md.read_text(), ""]
+    pil_md = RESULTS / "pil.md"
+    if pil_md.exists():  # two 20 s lockstep runs through QEMU, ~30 min: refreshed by `python -m bench.pil`
+        md += [PIL_TITLE, "", pil_md.read_text(), ""]
     (ROOT / "BENCHMARKS.md").write_text("\n".join(md))
     print("\n".join(md))
     return 0

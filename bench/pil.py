@@ -45,7 +45,17 @@ def measure(name: str, duration: float) -> dict:
 
 
 def render_md(results: list) -> str:
-    lines = ["| model | step | EE dev. vs host float firmware | EE dev. vs double simulator | instructions/step (min / mean / max) "
+    r0 = results[0]
+    lines = [f"The paper's scenario for {r0['duration_s']:g} s at 1 kHz: the float firmware on the emulated Cortex-M4F "
+             "(`qemu-system-arm -M mps2-an386`, `-icount shift=0`) in lockstep with the double plant over UART0 "
+             "(docs/pil.md), against the host build of the same float firmware in the same plant loop "
+             "(`run_with_firmware`; with rotors, `rotor_outputs=True`) and the double-precision simulator (C backend). "
+             "Instructions per step: SysTick ticks on the target x 40 (resolution 40; QEMU 7.2 has no DWT cycle counter), "
+             "every period of the run. Load: max instructions / 168,000 cycles (STM32F407 at 168 MHz, 1 kHz), "
+             "CPI 1 (a lower bound). Stack: painted-stack high-water mark over the whole run. Wall time per period: "
+             "the UART round trip (the emulated UART has no FIFO: one byte per emulator main-loop iteration) on this "
+             "shared 2-core machine.", "",
+             "| model | step | EE dev. vs host float firmware | EE dev. vs double simulator | instructions/step (min / mean / max) "
              "| load at 168 MHz, 1 kHz | stack high-water | wall per period |", "|---|---|---|---|---|---|---|---|"]
     for r in results:
         t = r["instructions_per_step"]
@@ -57,10 +67,14 @@ def render_md(results: list) -> str:
 
 
 def main() -> int:
-    duration = float(sys.argv[1]) if len(sys.argv) > 1 else 20.0
-    results = [measure(m, duration) for m in MODELS]
-    OUT.mkdir(parents=True, exist_ok=True)
-    (OUT / "pil.json").write_text(json.dumps(results, indent=2) + "\n")
+    """``python -m bench.pil [DURATION]`` (default 20 s); ``--render``: pil.md again from pil.json."""
+    if sys.argv[1:] == ["--render"]:
+        results = json.loads((OUT / "pil.json").read_text())
+    else:
+        duration = float(sys.argv[1]) if len(sys.argv) > 1 else 20.0
+        results = [measure(m, duration) for m in MODELS]
+        OUT.mkdir(parents=True, exist_ok=True)
+        (OUT / "pil.json").write_text(json.dumps(results, indent=2) + "\n")
     (OUT / "pil.md").write_text(render_md(results))
     print(render_md(results))
     return 0

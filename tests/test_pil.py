@@ -107,6 +107,19 @@ def test_the_firmware_rotor_thrusts_fly_the_rotor_plant(quadx):
     assert pil["step"] == "ctrl_step_rotors" and pil["timing"]["instructions_per_step_max"] <= 8000
 
 
+@needs_target
+def test_pil_flies_the_runs_conditions(model):
+    """Wind, drag and seeded sensor noise act on the PIL run's plant as on the host firmware run's (the one plant loop)."""
+    cond = {"wind": {"kind": "constant", "velocity": [3.0, 0.0, 0.0]}, "drag": {"coefficients": [0.3, 0.3, 0.3]},
+            "sensing": {"position": 0.002, "attitude": 0.001, "velocity": 0.005, "angular_rate": 0.003, "seed": 4}}
+    rp = run_pil(model=model, duration=0.1, conditions=cond)
+    rf = run_with_firmware(model=model, duration=0.1, conditions=cond)
+    ideal = run_with_firmware(model=model, duration=0.1)
+    assert rp.status == "ok" and np.abs(rp.chi_measured - rp.chi).max() > 1e-4  # the noise is there
+    assert np.linalg.norm(rp.ee_pos - rf.ee_pos, axis=1).max() <= 1e-6
+    assert np.abs(rp.chi - ideal.chi).max() > 1e-6  # and the wind
+
+
 def test_host_rotor_outputs_are_the_firmware_allocation(quadx):
     """run_with_firmware(rotor_outputs=True): the plant's thrust commands are ctrl_step_rotors' (float), not Python's."""
     rf = run_with_firmware(model=quadx, duration=0.05, rotor_outputs=True)
