@@ -21,7 +21,7 @@ PYTEST_ARGS ?=
 
 help:
 	@echo "make sim              run the paper's scenario on the bundled benchmark (amv-sim)"
-	@echo "make pil              the paper's scenario with the firmware on the emulated Cortex-M4F (amv-pil, QEMU)"
+	@echo "make pil              20 s of the paper's scenario with the firmware on the emulated Cortex-M4F (amv-pil, QEMU)"
 	@echo "make stability        stability report of the bundled benchmark (amv-stability)"
 	@echo "make tune             tune its gains (amv-tune)"
 	@echo "make test             run the test suite"
@@ -70,7 +70,7 @@ sim: $(RUNTIME)
 
 pil: $(RUNTIME)
 	bash scripts/install-system-tools.sh
-	$(PY) -m amv_codegen.pil
+	$(PY) -m amv_codegen.pil --duration 20
 
 stability: $(RUNTIME)
 	$(PY) -m amv_codegen.cli.stability

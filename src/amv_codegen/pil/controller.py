@@ -70,11 +70,6 @@ class LinkFaults:
         if isinstance(self.seed, bool) or not isinstance(self.seed, (int, np.integer)):
             raise ValueError(f"LinkFaults.seed must be an integer, got {self.seed!r}")
 
-    @property
-    def any(self) -> bool:
-        return bool(self.drop or self.corrupt or self.corrupt_reply or self.late or self.drop_periods
-                    or self.corrupt_periods or self.corrupt_reply_periods or self.late_periods)
-
     def as_dict(self) -> dict:
         return {"drop": self.drop, "corrupt": self.corrupt, "corrupt_reply": self.corrupt_reply, "late": self.late,
                 "drop_periods": list(self.drop_periods), "corrupt_periods": list(self.corrupt_periods),
