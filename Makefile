@@ -17,7 +17,7 @@ MODELS  ?= $(wildcard src/amv_codegen/models/*.toml)
 OUT     ?= generated
 PYTEST_ARGS ?=
 
-.PHONY: venv derive firmware check-generated test sim pil stability tune bench docs clean help
+.PHONY: venv derive firmware check-generated test sim stability tune bench docs clean help
 
 help:
 	@echo "make sim              run the paper's scenario on the bundled benchmark (amv-sim)"
@@ -68,6 +68,7 @@ test: $(DEV)
 sim: $(RUNTIME)
 	$(PY) -m amv_codegen.sim
 
+.PHONY: pil
 pil: $(RUNTIME)
 	bash scripts/install-system-tools.sh
 	$(PY) -m amv_codegen.pil --duration 20
