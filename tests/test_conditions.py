@@ -225,6 +225,29 @@ def test_dryden_gusts_have_the_spectra_variance_and_correlation():
     assert not np.allclose(other, g[:1000])
 
 
+@pytest.mark.parametrize("mean", [0.0, 0.05, 0.3, 0.52, 1.0, 2.0, 5.0, 10.0, 20.0])
+def test_dryden_gusts_at_any_mean_wind_keep_the_stationary_covariance(mean):
+    """Mean winds 0..20 m/s at a 1 ms period (a slow wind made the innovation covariance P - Ad P Ad^T
+    cancel to a non-positive matrix below about 0.52 m/s).  The exact innovation covariance keeps the
+    stationary one, P = Ad P Ad^T + Ld Ld^T, and the gusts are finite; a zero mean without an
+    airspeed is refused in one line (frozen turbulence needs the air to move past the vehicle)."""
+    from amv_codegen.sim.conditions import _second_order_filter
+
+    T = 0.001
+    if mean == 0.0:
+        with pytest.raises(ConfigError) as exc:
+            Wind(kind="dryden", velocity=(0.0, 0.0, 0.0), intensity=(1.0, 1.0, 1.0))
+        assert exc.value.field == "wind.airspeed"
+        return
+    wind = Wind(kind="dryden", velocity=(mean * 0.6, mean * 0.8, 0.0), intensity=(1.0, 0.8, 0.5), altitude=10.0, seed=2)
+    g = wind_series(wind, np.arange(20_000) * T)
+    assert np.all(np.isfinite(g))
+    for L in dryden_scales(wind.altitude)[1:]:
+        Ad, Ld, P, C = _second_order_filter(L / mean, T)
+        np.testing.assert_allclose(Ad @ P @ Ad.T + Ld @ Ld.T, P, rtol=1e-12, atol=1e-12 * np.abs(P).max())
+        assert float(C @ P @ C) == pytest.approx(mean / L, rel=1e-12)  # the output variance 1/tau, then scaled to sigma
+
+
 def test_dryden_wind_is_the_mean_plus_the_gust_in_the_mean_wind_axes():
     wind = Wind(kind="dryden", velocity=(0.0, 5.0, 0.0), intensity=(1.0, 0.0, 0.0), altitude=10.0, seed=4)
     t = np.arange(5000) * 0.01

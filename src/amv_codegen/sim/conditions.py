@@ -97,25 +97,70 @@ def dryden_scales(altitude: float) -> tuple[float, float, float]:
     return lu * FT, lu * FT, h * FT
 
 
+def _exp_moments(a: float, T: float) -> tuple[float, float, float]:
+    """``I_k = int_0^T s^k e^(-a s) ds`` for k = 0, 1, 2 (a >= 0), without cancellation for any ``a T``.
+
+    For ``a T <= 1`` the series ``I_k = T^(k+1) sum_j (-a T)^j / (j! (k + 1 + j))`` (terms fall by
+    about ``a T / j``); beyond, the closed forms ``I_k = k! / a^(k+1) (1 - e^(-a T) sum_(i<=k) (a T)^i / i!)``,
+    whose bracket is then >= 1 - 2/e (no cancellation).
+    """
+    x = a * T
+    if x <= 1.0:
+        out = []
+        for k in range(3):
+            total, term, j = 0.0, 1.0, 0
+            while True:
+                add = term / (k + 1 + j)
+                total += add
+                if abs(add) <= 1e-17 * abs(total):
+                    break
+                j += 1
+                term *= -x / j
+            out.append(T ** (k + 1) * total)
+        return out[0], out[1], out[2]
+    e = math.exp(-x)
+    return ((1.0 - e) / a, (1.0 - e * (1.0 + x)) / a**2, 2.0 * (1.0 - e * (1.0 + x + 0.5 * x * x)) / a**3)
+
+
+def _factor_psd(Q: np.ndarray) -> np.ndarray:
+    """A factor ``L`` with ``L L^T = Q`` for a symmetric positive semi-definite ``Q`` (2, 2).
+
+    Cholesky when ``Q`` is numerically positive definite; otherwise the eigen-decomposition with the
+    eigenvalues below rounding clipped to 0 (a rank-deficient covariance: the noise then drives only
+    its range).
+    """
+    try:
+        return np.linalg.cholesky(Q)
+    except np.linalg.LinAlgError:
+        lam, V = np.linalg.eigh(Q)
+        return V * np.sqrt(np.clip(lam, 0.0, None))
+
+
 def _second_order_filter(tau: float, T: float):
     """Exact discretisation at ``T`` of the Dryden lateral/vertical filter ``(1 + sqrt(3) tau s) / (1 + tau s)^2``.
 
     Returns ``(Ad, Ld, P, C)``: ``x+ = Ad x + Ld n`` (n ~ N(0, I2)), output ``C x``, stationary
     covariance ``P`` (unit-intensity white noise in; the caller scales the output to sigma).
+
+    The state is ``x1' = x2``, ``x2' = -x1 / tau^2 - 2 x2 / tau + n``: a double eigenvalue
+    ``lam = -1/tau``, so ``e^(A s) B = e^(lam s) [s, 1 - s/tau]`` and the exact innovation covariance
+    ``Qd = int_0^T e^(A s) B B^T e^(A^T s) ds`` is a combination of the moments
+    ``I_k = int_0^T s^k e^(-2 s / tau) ds`` (:func:`_exp_moments`).  Computing ``Qd`` as
+    ``P - Ad P Ad^T`` instead cancels catastrophically when ``T << tau`` (a slow airspeed: the
+    Cholesky factorisation failed for mean winds below about 0.52 m/s at a 1 ms period).  The
+    stationary covariance is ``P = diag(tau^3 / 4, tau / 4)`` (the Lyapunov equation
+    ``A P + P A^T + B B^T = 0`` solved by hand).
     """
     lam = -1.0 / tau
     A = np.array([[0.0, 1.0], [-1.0 / tau**2, -2.0 / tau]])
-    B = np.array([0.0, 1.0])
     C = np.array([1.0 / tau**2, math.sqrt(3.0) / tau])
     Ad = math.exp(lam * T) * (np.eye(2) + (A - lam * np.eye(2)) * T)  # e^{AT}, double eigenvalue lam
-    # A P + P A^T + B B^T = 0, as a 4x4 linear system in vec(P)
-    K = np.kron(np.eye(2), A) + np.kron(A, np.eye(2))
-    P = np.linalg.solve(K, -np.outer(B, B).reshape(-1)).reshape(2, 2)
-    P = 0.5 * (P + P.T)
-    Qd = P - Ad @ P @ Ad.T  # the stationary identity P = Ad P Ad^T + Qd
-    Qd = 0.5 * (Qd + Qd.T)
-    Ld = np.linalg.cholesky(Qd + 1e-300 * np.eye(2))
-    return Ad, Ld, P, C
+    P = np.diag([tau**3 / 4.0, tau / 4.0])
+    I0, I1, I2 = _exp_moments(2.0 / tau, T)
+    q12 = I1 - I2 / tau
+    q22 = I0 - 2.0 * I1 / tau + I2 / tau**2
+    Qd = np.array([[I2, q12], [q12, q22]])
+    return Ad, _factor_psd(Qd), P, C
 
 
 def _linear_recursion(Ad: np.ndarray, e: np.ndarray, block: int = 256, x0: np.ndarray | None = None) -> np.ndarray:
@@ -171,7 +216,7 @@ class _DrydenDraw:
         Lu, Lv, Lw = dryden_scales(wind.altitude)
         self.su = wind.intensity[0]
         a = math.exp(-V * T / Lu)
-        self.b = math.sqrt(max(0.0, 1.0 - a * a))
+        self.b = math.sqrt(-math.expm1(-2.0 * V * T / Lu))  # sqrt(1 - a^2) without cancellation at a slow airspeed
         self.Ad = np.zeros((5, 5))
         self.Ad[0, 0] = a
         self.G = np.zeros((5, 3))  # the outputs: gust = x @ G
@@ -180,7 +225,7 @@ class _DrydenDraw:
         for axis, L, cols in ((1, Lv, slice(1, 3)), (2, Lw, slice(3, 5))):
             Adi, Ld, P, C = _second_order_filter(L / V, T)
             self.Ad[cols, cols] = Adi
-            self.filters.append((cols, Ld, np.linalg.cholesky(P)))
+            self.filters.append((cols, Ld, np.sqrt(P)))  # P is diagonal
             self.G[cols, axis] = (wind.intensity[axis] / math.sqrt(float(C @ P @ C))) * C
         self.x = None  # the state at the last sample drawn
 
