@@ -158,24 +158,54 @@ def _steady(res, seconds=1.0):
     return res.chi[-k:].mean(axis=0), np.abs(res.dchi[-k:]).max()
 
 
-def test_steady_tilt_in_constant_wind_matches_the_closed_form(model):
-    """At rest in a wind w e_x the thrust has no body-x component, so the body-x forces balance:
-    c_x w^2 cos^2(theta) = -m g sin(theta) (the air-relative velocity -w e_x seen in B at pitch
-    theta).  With k = c_x w^2 / (m g): sin(theta) = (1 - sqrt(1 + 4 k^2)) / (2 k).  The naive
-    atan(k) differs by 7.5e-4 rad here; the position integrals remove the position error."""
+def test_isotropic_drag_is_along_the_air_relative_velocity_at_any_attitude(model):
+    """RotorPy's law D = -|v| C v: with C = c I the world force R_b D(R_b^T v_rel) is -c |v_rel| v_rel for
+    any attitude (the per-axis law -c_i |v_i| v_i was not: 2.5 mrad off the wind's plane at 5 m/s)."""
+    rng = np.random.default_rng(3)
+    c = 0.2
+    for _ in range(50):
+        chi = np.concatenate((rng.normal(size=3), rng.uniform(-1.0, 1.0, size=3), np.zeros(model.n_joints)))
+        dchi = np.concatenate((rng.normal(size=3), np.zeros(3 + model.n_joints)))
+        wind = rng.normal(scale=5.0, size=3)
+        R = base_rotation(chi)
+        w = external_wrench(chi, dchi, wind, np.full(3, c), None)
+        v = dchi[:3] - wind
+        np.testing.assert_allclose(R @ w[:3], -c * np.linalg.norm(v) * v, rtol=1e-13, atol=1e-13)
+        assert np.array_equal(w[3:], np.zeros(3))
+
+
+@pytest.mark.parametrize("speed", [3.0, 5.0])
+def test_steady_tilt_in_constant_wind_is_atan_of_drag_over_weight_in_every_direction(model, speed):
+    """At rest in a constant horizontal wind w the air-relative velocity is -w, the drag c |w| w (world,
+    isotropic C = c I, at B), so the thrust axis z_B is parallel to m g e_z - c |w| w: it lies in the
+    wind's vertical plane and tan(tilt) = c |w|^2 / (m_total g), whatever the attitude's yaw
+    (docs/conditions.md).  The wind along the arm (x) gives no yaw moment about the centre of mass and
+    settles to the plane within 1e-6 rad in 300 s; across the arm the drag at B turns the vehicle through
+    the yaw integral's 1000 s mode (docs/conventions.md), which still leaves up to ~1e-4 rad after 300 s
+    (the per-axis law's error in the plane is 2.5e-3 rad and in the tilt 2.6 %)."""
     m, g = _mass_gravity(model)
-    w, cx = 4.0, 0.15
-    res = sim.run(model=model, duration=150.0,
-                  conditions={"wind": {"kind": "constant", "velocity": [w, 0.0, 0.0]}, "drag": {"coefficients": [cx, 0.15, 0.3]}})
-    assert res.status == "ok"
-    k = cx * w * w / (m * g)
-    theta = math.asin((1.0 - math.sqrt(1.0 + 4.0 * k * k)) / (2.0 * k))
-    chi, rate = _steady(res)
-    assert rate < 1e-3
-    assert abs(chi[4] - theta) < 1e-5, (chi[4], theta)
-    assert abs(chi[4] + math.atan(k)) > 5e-4  # the closed form is the one that holds
-    assert abs(chi[5]) < 1e-5
-    assert np.abs(res.ee_pos_err[-1]).max() < 2e-3
+    c = 0.2
+    want = math.atan(c * speed * speed / (m * g))
+    for heading, plane_tol in ((0.0, 1e-6), (math.pi, 1e-6), (-math.pi / 2, 5e-5), (math.pi / 4, 5e-4)):
+        d = np.array([math.cos(heading), math.sin(heading), 0.0])
+        res = sim.run(model=model, duration=300.0,
+                      conditions={"wind": {"kind": "constant", "velocity": (speed * d).tolist()}, "drag": {"coefficients": c}})
+        assert res.status == "ok"
+        z = base_rotation(res.chi[-1])[:, 2]
+        assert abs(math.acos(z[2]) / want - 1.0) < 0.005, (heading, math.acos(z[2]), want)
+        assert abs(math.asin(float(z @ np.cross([0.0, 0.0, 1.0], d)))) < plane_tol, heading
+        assert float(z @ d) < 0.0  # leaning into the wind
+
+
+def test_c_and_python_fly_the_same_drag_in_a_wind_across_the_arm(model):
+    """The new law in both loops: a -y wind of 5 m/s, anisotropic C, 3 s."""
+    cond = {"wind": {"kind": "constant", "velocity": [0.0, -5.0, 0.0]}, "drag": {"coefficients": [0.2, 0.15, 0.3]}}
+    c = sim.run(model=model, duration=3.0, conditions=cond)
+    p = sim.run(model=model, duration=3.0, conditions=cond, backend="python")
+    assert c.status == p.status == "ok"
+    for name in ("chi", "dchi", "thrust", "body_moment"):
+        assert np.abs(getattr(c, name) - getattr(p, name)).max() < 1e-9, name
+    assert np.abs(c.chi[-1, 5]) > 0.05  # it does lean
 
 
 def test_steady_tilt_under_a_constant_world_force_is_atan_f_over_mg(model):

@@ -205,6 +205,17 @@ static int amv_borinot_lock_project(int nl, const int* idx, const double* S, dou
     return 0;
 }
 
+/* RotorPy's parasitic drag D = -|v| C v, C = diag(C[0], C[1], C[2]) (N/(m/s)^2), v the air-relative
+ * velocity of the point (m/s) in the axes of C (docs/conditions.md): along -v when the three
+ * coefficients are equal, whatever the attitude. The same products as sim.conditions.drag_force. */
+static void amv_borinot_drag_force(const double C[3], const double v[3], double out[3])
+{
+    const double speed = sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2]);
+    out[0] = -C[0] * speed * v[0];
+    out[1] = -C[1] * speed * v[1];
+    out[2] = -C[2] * speed * v[2];
+}
+
 /* The body-frame external wrench on the base: quadratic drag of the air-relative velocity plus the
  * period's world-frame force and moment rotated into B. */
 static void amv_borinot_external_wrench(const amv_borinot_period_env* e, const double* sc, const double* dchi, double* w)
@@ -215,9 +226,9 @@ static void amv_borinot_external_wrench(const amv_borinot_period_env* e, const d
     for (i = 0; i < 3; ++i) vr[i] = dchi[i] - e->wind[i];
     for (i = 0; i < 3; ++i) {
         vb[i] = R[i] * vr[0] + R[3 + i] * vr[1] + R[6 + i] * vr[2]; /* (R^T v_rel)_i */
-        w[i] = -e->drag[i] * fabs(vb[i]) * vb[i];
         w[3 + i] = 0.0;
     }
+    amv_borinot_drag_force(e->drag, vb, w);
     if (e->rotor_drag > 0.0) amv_borinot_rotor_drag_wrench(e->rotor_drag, sc, dchi, vb, w);
     if (e->wrench) {
         for (i = 0; i < 3; ++i) {

@@ -33,7 +33,7 @@ from amv_codegen.spec.conditions import SENSING_CHANNELS, Conditions, Wind, read
 from amv_codegen.spec.validate import ConfigError
 
 __all__ = ["C_ARRAYS", "PreparedConditions", "PlantConditions", "prepare", "wind_series", "dryden_scales", "dryden_gusts",
-           "base_rotation", "external_wrench", "body_rates", "rotor_drag_wrench", "link_drag_loads", "ee_wrench_loads"]
+           "base_rotation", "drag_force", "external_wrench", "body_rates", "rotor_drag_wrench", "link_drag_loads", "ee_wrench_loads"]
 
 FT = 0.3048
 
@@ -559,16 +559,30 @@ def rotor_drag_wrench(vb, omega, k_h, position, axis) -> np.ndarray:
     return np.concatenate((F.sum(axis=0), np.cross(position, F).sum(axis=0)))
 
 
+def drag_force(coefficients, v) -> np.ndarray:
+    """RotorPy's parasitic drag ``D = -|v| C v``, C = diag(coefficients), (3,) N.
+
+    ``v``: the air-relative velocity of the point (3,), m/s, in the axes of C (B's).  The force lies
+    along ``-v`` when the coefficients are equal, whatever the attitude (a per-axis law
+    ``-c_i |v_i| v_i`` would not: docs/conditions.md).  The same products as the C's ``drag_force``.
+    """
+    speed = math.sqrt(float(v[0] * v[0] + v[1] * v[1] + v[2] * v[2]))
+    return np.array([-coefficients[0] * speed * v[0], -coefficients[1] * speed * v[1],
+                     -coefficients[2] * speed * v[2]])
+
+
 def external_wrench(chi, dchi, wind, drag, wrench, *, rotor_drag: float = 0.0, rotor_position=None,
                     rotor_axis=None) -> np.ndarray:
     """Body-frame wrench on the base at B's origin: drag of the air-relative velocity plus ``wrench`` (world) in B, (6,).
+
+    The drag is :func:`drag_force` of ``v_b = R_b^T (dp_b/dt - wind)`` with ``C = diag(drag)``.
 
     With ``rotor_drag > 0`` the rotors' linear drag (:func:`rotor_drag_wrench`) is added.
     """
     R = base_rotation(chi)
     vb = R.T @ (np.asarray(dchi[:3]) - wind)
     w = np.zeros(6)
-    w[:3] = -drag * np.abs(vb) * vb
+    w[:3] = drag_force(drag, vb)
     if rotor_drag > 0.0:
         w += rotor_drag_wrench(vb, body_rates(chi, dchi), rotor_drag, rotor_position, rotor_axis)
     if wrench is not None:

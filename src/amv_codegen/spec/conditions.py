@@ -182,7 +182,7 @@ class Wind:
 class Drag:
     """Quadratic parasitic drag of the base (RotorPy's ``c_Dx, c_Dy, c_Dz``).
 
-    ``f_b,i = -c_i |v_i| v_i`` with ``v = R_b^T (dp_b/dt - wind)`` the base's velocity relative to the
+    ``f_b = -|v| C v`` (RotorPy's law), ``C = diag(coefficients)``, with ``v = R_b^T (dp_b/dt - wind)`` the base's velocity relative to the
     air in body axes; the force acts at B's origin.
 
     Attributes

@@ -284,7 +284,7 @@ SECTIONS: dict[str, tuple[str, tuple[Key, ...]]] = {
         Key("file", "string", "", "off", "a CSV path (relative to the scenario file)",
             "file: rows t, wx, wy, wz (s, m/s), linearly interpolated, held beyond the ends"),
     )),
-    "drag": ("Quadratic parasitic drag of the base, at B's origin: f_b,i = -c_i |v_i| v_i with v = R_b^T (dp_b/dt - "
+    "drag": ("Quadratic parasitic drag of the base, at B's origin: f_b = -|v| C v, C = diag(c_x, c_y, c_z), with v = R_b^T (dp_b/dt - "
              "wind) the base's velocity relative to the air in body axes (RotorPy's c_Dx, c_Dy, c_Dz).", (
         Key("coefficients", "number or 3 numbers", "N/(m/s)^2", _default(Drag, "coefficients"), ">= 0",
             "c_x, c_y, c_z along the body axes of B"),
