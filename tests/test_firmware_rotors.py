@@ -74,12 +74,18 @@ def test_the_fail_safe_gives_the_rotors_the_hover_allocation(quadx, double):
     np.testing.assert_allclose(thrust, hover, rtol=1e-12 if double else 1e-6)
 
 
-def _build_cm4_rotor_program(model, out, x_ed, chi, dchi):
-    """The QEMU test program of tests/firmware/cm4 with H_NR set: it steps ctrl_step_rotors."""
+def _build_cm4_rotor_program(model, out, x_ed, chi, dchi, known=None):
+    """The QEMU test program of tests/firmware/cm4 with H_NR set: it steps ctrl_step_rotors
+    (``known``: ctrl_step_rotors_known with these rotor effectivenesses, the fault-aware allocation)."""
     out.mkdir(parents=True, exist_ok=True)
     traj = write_traj_header(model, out, x_ed, chi, dchi)
     p = names.c_prefix(model.name)
-    traj.write_text(traj.read_text() + f"#define H_NR {p.upper()}NR\n#define h_ctrl_step_rotors {p}ctrl_step_rotors\n")
+    if known is None:
+        step = f"#define h_ctrl_step_rotors {p}ctrl_step_rotors\n"
+    else:
+        step = (f"static const AMV_REAL h_known[{len(known)}] = {{ {', '.join(f'AMV_R({float(e)!r})' for e in known)} }};\n"
+                f"#define h_ctrl_step_rotors(p, st, m, t, out, f, sat) {p}ctrl_step_rotors_known(p, st, m, t, h_known, out, f, sat)\n")
+    traj.write_text(traj.read_text() + f"#define H_NR {p.upper()}NR\n" + step)
     fw = model.directory / "firmware"
     elf = out / "prog.elf"
     srcs = [*map(str, sorted(fw.glob("*.c"))), str(CM4 / "startup.c"), str(CM4 / "qemu_main.c")]
@@ -121,3 +127,21 @@ def test_cm4_instructions_per_rotor_step_within_budget(quadx, trajectory, tmp_pa
     alloc = sum(v for k, v in by_function.items() if "rotor" in k) / len(counts)
     assert len(counts) == 10 and max(counts) <= ROTOR_STEP_BUDGET, counts
     assert 50 < alloc < 1000, by_function  # the allocation is there, and small (~640 measured)
+
+
+@needs_qemu
+def test_cm4_instructions_per_fault_aware_rotor_step_within_budget(quadx, trajectory, tmp_path):
+    """ctrl_step_rotors_known with a rotor at half effectiveness (the allocation re-solved every step:
+    the 3 x 3 inverse, the null-space yaw column, the desaturation) within ROTOR_STEP_BUDGET instructions."""
+    from bench.firmware import instructions_per_step
+
+    res = trajectory[0]
+    elf = _build_cm4_rotor_program(quadx, tmp_path, res.target, res.chi[:10], res.dchi[:10], known=[1.0, 0.5, 1.0, 1.0])
+    log = tmp_path / "exec.log"
+    status, _, err = run_qemu(elf, "-singlestep", "-d", "exec,nochain", "-D", str(log))
+    assert status == 0, err
+    by_function: dict = {}
+    counts = instructions_per_step(log, by_function)
+    alloc = sum(v for k, v in by_function.items() if "rotor" in k) / len(counts)
+    assert len(counts) == 10 and max(counts) <= ROTOR_STEP_BUDGET, counts
+    assert 300 < alloc < 3000, by_function  # the re-solved allocation is there

@@ -234,3 +234,84 @@ def test_the_fail_safe_applies_to_the_rotor_commands(quadx, c_rotors):
               target.ctypes.data, out.ctypes.data, rotor_out.ctypes.data)
     assert rc == 0
     np.testing.assert_allclose(rotor_out[:4], allocate(quadx.rotors, out[:4]).thrust, rtol=0, atol=1e-12)
+
+
+# --------------------------------------------------------------------------- fault-aware allocation (known rotor faults)
+
+def test_told_of_no_fault_the_allocation_is_the_fixed_one_bit_for_bit():
+    rs = rotors_for(_spec(VEHICLES["hexarotor"]))
+    rng = np.random.default_rng(3)
+    for _ in range(200):
+        c = np.array([rng.uniform(-5, 70), *rng.uniform(-3, 3, 3)])
+        a, b = allocate(rs, c), allocate(rs, c, known=np.ones(6))
+        assert np.array_equal(a.thrust, b.thrust) and a.saturated == b.saturated
+
+
+@pytest.mark.parametrize("vehicle", ["hexarotor", "tilted_hexarotor"])
+def test_within_limits_the_fault_aware_allocation_is_the_pseudo_inverse_of_the_working_rotors(vehicle):
+    """W4 diag(e) f = c exactly, f = pinv(W4 diag(e)) c (least norm), a stopped rotor commanded nothing."""
+    rs = rotors_for(_spec(VEHICLES[vehicle]))
+    W4 = rs.wrench_matrix[2:]
+    rng = np.random.default_rng(21)
+    for _ in range(40):
+        e = np.ones(6)
+        e[rng.integers(6)] = 0.0
+        e[rng.integers(6)] *= rng.choice([1.0, 0.6])
+        We = W4 * e
+        c = np.array([rng.uniform(18, 26), *rng.uniform(-0.05, 0.05, 2), rng.uniform(-0.01, 0.01)])
+        out = allocate(rs, c, known=e)
+        if out.saturated:
+            continue
+        np.testing.assert_allclose(We @ out.thrust, c, atol=1e-10)
+        np.testing.assert_allclose(out.thrust, np.linalg.pinv(We) @ c, atol=1e-9)
+        assert np.all(out.thrust[e == 0.0] == 0.0)
+        np.testing.assert_allclose(out.wrench, rs.wrench_matrix @ (e * out.thrust), atol=1e-12)
+
+
+def test_the_fault_aware_allocation_gives_up_yaw_before_thrust_roll_and_pitch(borinot):
+    """Borinot without rotor 1 at hover: the LP says the heading cannot be held (margin -0.36 N) but the
+    hover can (yaw given up).  The allocation keeps [fz, mx, my] exact and leaves the yaw moment short."""
+    from amv_codegen.analysis.feasibility import hover_wrench
+
+    rs = borinot.rotors
+    w = hover_wrench(borinot)
+    c = np.array([w[2], w[3], w[4], 0.0])
+    e = np.array([0.0, 1, 1, 1, 1, 1])
+    out = allocate(rs, c, known=e)
+    assert out.saturated != 0 and np.all(out.thrust >= rs.thrust_min) and np.all(out.thrust <= rs.thrust_max)
+    np.testing.assert_allclose(out.wrench[2:5], c[:3], atol=1e-9)
+    assert abs(out.wrench[5]) > 1e-3  # the yaw it could not hold
+    held = allocate(rs, c, known=np.array([1.0, 0, 1, 1, 1, 1]))  # rotor 2: the heading is held too
+    assert held.saturated == 0
+    np.testing.assert_allclose(held.wrench[2:], c, atol=1e-9)
+
+
+@pytest.mark.tools("cc")
+def test_the_generated_c_fault_aware_allocation_is_the_python_one(quadx, borinot):
+    import ctypes
+
+    from amv_codegen.contract import names
+    from amv_codegen.runtime.loop import load_loop
+
+    for m in (quadx, borinot):
+        lib = ctypes.CDLL(str(load_loop(m).library))
+        alloc = getattr(lib, names.c_prefix(m.name) + "rotor_allocate_known")
+        alloc.restype = ctypes.c_int
+        alloc.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p, ctypes.POINTER(ctypes.c_ulong)]
+        rs, nr = m.rotors, m.rotor_count
+        rng = np.random.default_rng(5)
+        f = np.zeros(nr)
+        mask = ctypes.c_ulong()
+        saturating = 0
+        for _ in range(1000):
+            e = np.ones(nr)
+            e[rng.integers(nr)] = rng.choice([0.0, 0.3, 1.0])
+            c = np.array([rng.uniform(0, 1.2) * m.total_mass * 9.81, *rng.uniform(-0.5, 0.5, 2), rng.uniform(-0.1, 0.1)])
+            assert alloc(e.ctypes.data, c.ctypes.data, f.ctypes.data, ctypes.byref(mask)) == 0
+            ref = allocate(rs, c, known=e)
+            np.testing.assert_allclose(f, ref.thrust, rtol=0, atol=1e-11)
+            assert mask.value == ref.saturated
+            saturating += ref.saturated != 0
+        assert 50 < saturating < 950
+        assert alloc(None, c.ctypes.data, f.ctypes.data, None) == 0
+        np.testing.assert_array_equal(f, allocate(rs, c).thrust)

@@ -1,8 +1,9 @@
 """Real conditions on the rotor plant (docs/conditions.md): rotor faults, the linear rotor drag
 (H-force), and sensing noise given as densities.
 
-The physics checks: a rotor fault on Borinot's hexarotor is survived or lost as the wrench
-margin of the remaining rotors says (a linear programme over the thrusts within their limits);
+The physics checks: a known rotor stop on Borinot's hexarotor is survived or lost as the hover
+margin of the remaining rotors says (analysis.feasibility: a linear programme over the thrusts within
+their limits, with the moment of gravity about B);
 the steady tilt in a constant wind under rotor drag alone is atan(k nr w / (m g)); the measured
 noise of a density has the standard deviation density / sqrt(T_control).
 """
@@ -13,7 +14,6 @@ import math
 
 import numpy as np
 import pytest
-from scipy.optimize import linprog
 
 from amv_codegen import sim
 from amv_codegen.sim.conditions import base_rotation, body_rates, rotor_drag_wrench
@@ -79,45 +79,64 @@ def test_a_rotor_fault_shows_in_the_rotor_log_and_the_allocation_is_not_told(bor
     assert np.abs(res.rotor_thrust[k1 + 20:, 1] - res.rotor_thrust_cmd[k1 + 20:, 1]).max() < 0.5
 
 
-def _wrench_margins(rotors, W, hover, lost_rotor: int, eff: float) -> np.ndarray:
-    """How far the rotors within [thrust_min, eff-scaled thrust_max] can push [fz, mx, my, mz] from the
-    hover wrench along +-mx, +-my, +-mz (N m): max s with W4 f = hover + s d, by linear programming."""
-    hi = rotors.thrust_max.copy()
-    hi[lost_rotor] *= eff
-    A = W[2:]
-    out = []
-    for j in (1, 2, 3):
-        for sgn in (1.0, -1.0):
-            d = np.zeros(4)
-            d[j] = sgn
-            lp = linprog(np.r_[np.zeros(A.shape[1]), -1.0], A_eq=np.c_[A, -d], b_eq=hover,
-                         bounds=list(zip(rotors.thrust_min, hi)) + [(0.0, None)], method="highs")
-            out.append(lp.x[-1] if lp.status == 0 else -1.0)
-    return np.array(out)
+#: Borinot holding its start: the end effector where it starts (model file, [scenario]), level.
+BORINOT_HOLD = [0.06470, -0.05933, 1.65925, 0.0, 0.0, 0.0]
 
 
-def test_borinot_survives_a_partial_rotor_loss_and_is_lost_with_a_stopped_rotor_as_the_wrench_margin_says(borinot):
-    """Hover needs [fz, mx, my, mz] = [m g, 0, 0, 0] with room to correct in every moment direction.
-    Borinot's hexarotor alternates its spins (PNPNPN): with rotor 2 stopped the hover wrench lies on
-    the boundary of what the other five can give (zero margin along +mx and +mz), so no controller
-    holds it; at half effectiveness every margin is positive.  The fault-unaware loop agrees."""
-    W, rs = borinot.rotor_wrench_matrix(), borinot.rotors
-    hover = np.array([borinot.spec.total_mass * borinot.spec.gravity, 0.0, 0.0, 0.0])
+def test_each_known_single_rotor_stop_on_borinot_flies_as_the_hover_margin_says(borinot):
+    """The hover-margin LP with the true centre of mass (analysis.feasibility) decides before the run:
+    rotors 2, 3, 4 hold the heading (margins +0.32, +0.68, +0.36 N), 1, 5, 6 do not.  Told of the stop
+    (known = true), the allocation re-solves over the five others: 2, 3, 4 fly (finite, EE within 5 cm
+    of its hold point 19 s after the stop, about 3 cm measured); 1, 5, 6 give the yaw up, as the
+    analysis says, and spin up (or tip over) instead of holding."""
+    from amv_codegen.analysis.feasibility import failure_table
+
+    verdict = {c.lost[0]: c.verdict for c in failure_table(borinot, max_failures=1) if len(c.lost) == 1}
+    assert verdict == {1: "spins", 2: "holds", 3: "holds", 4: "holds", 5: "spins", 6: "spins"}
+    for r in range(1, 7):
+        res = sim.run(model=borinot, duration=20.0, target=BORINOT_HOLD,
+                      conditions={"fault": [{"kind": "rotor", "rotor": r, "t": 1.0, "known": True}]})
+        k = int(round(1.0 / res.scenario.control_period))
+        assert np.all(res.rotor_thrust[k + 1:, r - 1] == 0.0)
+        assert np.all(res.rotor_thrust_cmd[k + 1:, r - 1] <= borinot.rotors.thrust_min[r - 1])  # not asked for any
+        if verdict[r] == "holds":
+            assert res.status == "ok" and np.all(np.isfinite(res.chi)), r
+            assert np.linalg.norm(res.ee_pos_err[-1]) < 0.05, (r, res.ee_pos_err[-1])
+            assert abs(res.dchi[-1, 3]) < 0.01, r  # the heading is held
+        else:
+            assert res.status == "diverged" or abs(res.dchi[-1, 3]) > 5.0, (r, res.status, res.dchi[-1, 3])
+
+
+def test_a_stopped_rotor_the_allocation_is_not_told_of_is_lost_though_the_margin_is_positive(borinot):
+    """Rotor 2 has a hover margin of +0.32 N with the CoM moment, but an allocation that keeps asking it for
+    thrust (known = false, the default) loses the vehicle; told after a 50 ms detection delay, it flies.
+    A rotor at half effectiveness is survived even untold (the integrators absorb it)."""
     runs = {}
-    for eff in (0.0, 0.5):
-        margin = _wrench_margins(rs, W, hover, 1, eff)
-        runs[eff] = (margin.min(), sim.run(model=borinot, duration=15.0,
-                                           conditions={"fault": [{"kind": "rotor", "rotor": 2, "effectiveness": eff,
-                                                                  "t": 1.0}]}))
-    m0, stopped = runs[0.0]
-    m5, half = runs[0.5]
-    assert abs(m0) < 1e-9 and m5 > 0.1
-    assert stopped.status == "diverged" and "tilt" in stopped.divergence
-    assert np.all(stopped.rotor_thrust[1001:, 1] == 0.0)
-    assert half.status == "ok"
-    k = int(round(1.0 / half.scenario.control_period))
-    assert half.tilt[k:].max() < 0.15
-    assert np.all(half.rotor_thrust[k:] <= rs.thrust_max + 1e-12) and half.rotor_saturation[-1] == 0
+    for name, fault in (("untold", {}), ("told", {"known": True, "detection_delay": 0.05}),
+                        ("half", {"effectiveness": 0.5})):
+        runs[name] = sim.run(model=borinot, duration=20.0, target=BORINOT_HOLD,
+                             conditions={"fault": [{"kind": "rotor", "rotor": 2, "t": 1.0, **fault}]})
+    assert runs["untold"].status == "diverged"
+    assert runs["told"].status == "ok" and np.linalg.norm(runs["told"].ee_pos_err[-1]) < 0.05
+    assert runs["half"].status == "ok"
+    k, d = 1000, 50  # the fault's period, the detection delay in periods
+    told = runs["told"]
+    assert np.all(told.rotor_thrust_cmd[k + 2:k + d - 1, 1] > 1.0)  # still commanded before the detection
+    assert np.all(told.rotor_thrust_cmd[k + d + 1:, 1] == 0.0)  # then not
+
+
+def test_known_rotor_faults_fly_alike_in_c_and_python(borinot):
+    cond = {"fault": [{"kind": "rotor", "rotor": 1, "t": 0.3, "known": True, "detection_delay": 0.05},
+                      {"kind": "rotor", "rotor": 3, "effectiveness": 0.7, "t": 0.8, "duration": 0.4, "known": True}]}
+    c = sim.run(model=borinot, duration=1.5, conditions=cond)
+    p = sim.run(model=borinot, duration=1.5, conditions=cond, backend="python")
+    assert c.status == p.status == "ok"
+    for f in ("chi", "dchi", "rotor_thrust", "rotor_thrust_cmd", "achieved_wrench"):
+        assert np.abs(getattr(c, f) - getattr(p, f)).max() < 1e-9, f
+    assert np.array_equal(c.rotor_saturation, p.rotor_saturation)
+    untold = sim.run(model=borinot, duration=1.5, conditions={"fault": [dict(f, known=False, detection_delay=0.0)
+                                                                        for f in cond["fault"]]})
+    assert np.abs(untold.rotor_thrust_cmd - c.rotor_thrust_cmd).max() > 1.0
 
 
 def test_rotor_drag_is_minus_k_times_the_in_plane_hub_velocity():
@@ -194,6 +213,10 @@ def test_a_density_in_the_scenario_replaces_the_model_files_standard_deviation(t
     ('[drag]\nrotor = -0.1\n', "drag.rotor"),
     ('[[fault]]\nkind = "rotor"\nrotor = 0\n', "fault[0].rotor"),
     ('[[fault]]\nkind = "rotor"\neffectiveness = 1.5\n', "fault[0].effectiveness"),
+    ('[[fault]]\nkind = "force"\nknown = true\n', "fault[0].known"),
+    ('[[fault]]\nkind = "rotor"\nknown = 1\n', "fault[0].known"),
+    ('[[fault]]\nkind = "rotor"\ndetection_delay = 0.1\n', "fault[0].detection_delay"),
+    ('[[fault]]\nkind = "rotor"\nknown = true\ndetection_delay = -1\n', "fault[0].detection_delay"),
 ])
 def test_bad_rotor_conditions_and_densities_name_the_file_and_field(tmp_path, text, field):
     p = tmp_path / "bad.toml"

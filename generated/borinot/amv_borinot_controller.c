@@ -1282,10 +1282,9 @@ static double amv_borinot_rotor_gain(const double* v, const double* f, const dou
     return k_min + k_max;
 }
 
-/* f moved along column j of A by the gain, then by half of the new gain; reduce_only: never a positive step. */
-static void amv_borinot_rotor_desaturate(double* f, int j, const double* hi, int reduce_only)
+/* f moved along v by the gain, then by half of the new gain; reduce_only: never a positive step. */
+static void amv_borinot_rotor_desaturate_along(double* f, const double* v, const double* hi, int reduce_only)
 {
-    const double* v = amv_borinot_rotor_A + AMV_BORINOT_NR * j;
     double share = 1.0, k;
     int pass, i;
     for (pass = 0; pass < 2; ++pass) {
@@ -1295,6 +1294,12 @@ static void amv_borinot_rotor_desaturate(double* f, int j, const double* hi, int
         for (i = 0; i < AMV_BORINOT_NR; ++i) f[i] = f[i] + k * v[i];
         share = 0.5;
     }
+}
+
+/* f moved along column j of A (the fixed allocation). */
+static void amv_borinot_rotor_desaturate(double* f, int j, const double* hi, int reduce_only)
+{
+    amv_borinot_rotor_desaturate_along(f, amv_borinot_rotor_A + AMV_BORINOT_NR * j, hi, reduce_only);
 }
 
 int amv_borinot_rotor_allocate(const double* cmd, double* f, unsigned long* saturated)
@@ -1331,6 +1336,104 @@ int amv_borinot_rotor_allocate(const double* cmd, double* f, unsigned long* satu
     return 0;
 }
 
+/* The allocation's columns for rotors of known effectiveness e (docs/rotors.md; the same arithmetic as
+ * amv_codegen.laws.allocation.fault_aware_columns): with W_e = W4 diag(e), W3 and m its [fz, mx, my]
+ * rows and its yaw row, A3 = W3^T (W3 W3^T)^-1 (NR x 3, column-major: least-norm thrust, roll, pitch)
+ * and v = N m^T / (m N m^T), N = I - A3 W3 (yaw in the null space of W3; 0 without yaw authority). */
+static void amv_borinot_rotor_known_columns(const double* e, double* A3, double* v, double* m)
+{
+    double We[4 * AMV_BORINOT_NR], G[9], adj[9], Wm[3], det, eps, mn = 0.0, mm = 0.0;
+    int a, b, i;
+    for (i = 0; i < AMV_BORINOT_NR; ++i) {
+        for (a = 0; a < 4; ++a) We[4 * i + a] = amv_borinot_rotor_W[6 * i + 2 + a] * e[i];
+        m[i] = amv_borinot_rotor_W[6 * i + 5] * e[i];
+    }
+    for (a = 0; a < 3; ++a) {
+        for (b = a; b < 3; ++b) { /* symmetric: the lower triangle is the same sums */
+            double sum = 0.0;
+            for (i = 0; i < AMV_BORINOT_NR; ++i) sum += We[4 * i + a] * We[4 * i + b];
+            G[3 * a + b] = sum;
+            G[3 * b + a] = sum;
+        }
+    }
+    eps = 1e-12 * (G[0] + G[4] + G[8]); /* fewer than 3 independent rotors: regularised */
+    G[0] += eps;
+    G[4] += eps;
+    G[8] += eps;
+    adj[0] = G[4] * G[8] - G[5] * G[7];
+    adj[1] = G[2] * G[7] - G[1] * G[8];
+    adj[2] = G[1] * G[5] - G[2] * G[4];
+    adj[3] = G[5] * G[6] - G[3] * G[8];
+    adj[4] = G[0] * G[8] - G[2] * G[6];
+    adj[5] = G[2] * G[3] - G[0] * G[5];
+    adj[6] = G[3] * G[7] - G[4] * G[6];
+    adj[7] = G[1] * G[6] - G[0] * G[7];
+    adj[8] = G[0] * G[4] - G[1] * G[3];
+    det = G[0] * adj[0] + G[1] * adj[3] + G[2] * adj[6];
+    for (i = 0; i < AMV_BORINOT_NR; ++i) {
+        for (b = 0; b < 3; ++b) {
+            A3[AMV_BORINOT_NR * b + i] = (We[4 * i] * adj[b] + We[4 * i + 1] * adj[3 + b] + We[4 * i + 2] * adj[6 + b]) / det;
+        }
+    }
+    for (a = 0; a < 3; ++a) {
+        double sum = 0.0;
+        for (i = 0; i < AMV_BORINOT_NR; ++i) sum += We[4 * i + a] * We[4 * i + 3];
+        Wm[a] = sum;
+    }
+    for (i = 0; i < AMV_BORINOT_NR; ++i) {
+        v[i] = We[4 * i + 3] - (A3[i] * Wm[0] + A3[AMV_BORINOT_NR + i] * Wm[1] + A3[2 * AMV_BORINOT_NR + i] * Wm[2]);
+    }
+    for (i = 0; i < AMV_BORINOT_NR; ++i) mn += We[4 * i + 3] * v[i];
+    for (i = 0; i < AMV_BORINOT_NR; ++i) mm += We[4 * i + 3] * We[4 * i + 3];
+    for (i = 0; i < AMV_BORINOT_NR; ++i) v[i] = mn > 1e-12 * mm ? v[i] / mn : 0.0;
+}
+
+int amv_borinot_rotor_allocate_known(const double* known, const double* cmd, double* f, unsigned long* saturated)
+{
+    double A3[3 * AMV_BORINOT_NR], v[AMV_BORINOT_NR], m[AMV_BORINOT_NR], y;
+    unsigned long mask = 0;
+    int i, whole = 1, inside = 1;
+    if (!cmd || !f) return AMV_BORINOT_STATUS_BAD_ARGUMENT;
+    if (known) {
+        for (i = 0; i < AMV_BORINOT_NR; ++i) {
+            if (known[i] != 1.0) whole = 0;
+        }
+    }
+    if (whole) return amv_borinot_rotor_allocate(cmd, f, saturated); /* told of no fault: the fixed allocation */
+    amv_borinot_rotor_known_columns(known, A3, v, m);
+    y = 0.0;
+    for (i = 0; i < AMV_BORINOT_NR; ++i) {
+        f[i] = A3[i] * cmd[0] + A3[AMV_BORINOT_NR + i] * cmd[1] + A3[2 * AMV_BORINOT_NR + i] * cmd[2]; /* no yaw yet */
+        y += m[i] * f[i];
+    }
+    y = cmd[3] - y;
+    for (i = 0; i < AMV_BORINOT_NR; ++i) {
+        const double raw = f[i] + v[i] * y;
+        if (raw < amv_borinot_rotor_lo[i] || raw > amv_borinot_rotor_hi[i]) mask |= 1UL << i;
+        if (f[i] < amv_borinot_rotor_lo[i] || f[i] > amv_borinot_rotor_hi[i]) inside = 0;
+    }
+    if (!mask && inside) { /* within limits with and without yaw: the desaturations move nothing (raw, bit for bit) */
+        for (i = 0; i < AMV_BORINOT_NR; ++i) f[i] = f[i] + v[i] * y;
+        if (saturated) *saturated = 0;
+        return 0;
+    }
+    amv_borinot_rotor_desaturate_along(f, A3, amv_borinot_rotor_hi, 1); /* thrust: reduce only (airmode off) */
+    amv_borinot_rotor_desaturate_along(f, A3 + AMV_BORINOT_NR, amv_borinot_rotor_hi, 0); /* roll */
+    amv_borinot_rotor_desaturate_along(f, A3 + 2 * AMV_BORINOT_NR, amv_borinot_rotor_hi, 0); /* pitch */
+    y = 0.0; /* the yaw the desaturated thrust, roll and pitch leave to correct, last: it gives way first */
+    for (i = 0; i < AMV_BORINOT_NR; ++i) y += m[i] * f[i];
+    y = cmd[3] - y;
+    for (i = 0; i < AMV_BORINOT_NR; ++i) f[i] = f[i] + v[i] * y;
+    amv_borinot_rotor_desaturate_along(f, v, amv_borinot_rotor_hi_yaw, 0);
+    amv_borinot_rotor_desaturate_along(f, A3, amv_borinot_rotor_hi, 1); /* the yaw headroom comes out of the thrust */
+    for (i = 0; i < AMV_BORINOT_NR; ++i) {
+        if (f[i] < amv_borinot_rotor_lo[i]) f[i] = amv_borinot_rotor_lo[i];
+        if (f[i] > amv_borinot_rotor_hi[i]) f[i] = amv_borinot_rotor_hi[i];
+    }
+    if (saturated) *saturated = mask;
+    return 0;
+}
+
 void amv_borinot_rotor_wrench(const double* f, double* wrench)
 {
     int r, i;
@@ -1347,8 +1450,9 @@ void amv_borinot_rotor_speed(const double* f, double* omega)
     for (i = 0; i < AMV_BORINOT_NR; ++i) omega[i] = sqrt((f[i] > 0.0 ? f[i] : 0.0) / amv_borinot_rotor_cf[i]);
 }
 
-int amv_borinot_ctrl_step_rotors(const amv_borinot_params* p, amv_borinot_ctrl_state* st, const amv_borinot_measurement* m,
-                            const amv_borinot_target* t, amv_borinot_command* out, double* f, unsigned long* saturated)
+int amv_borinot_ctrl_step_rotors_known(const amv_borinot_params* p, amv_borinot_ctrl_state* st, const amv_borinot_measurement* m,
+                                  const amv_borinot_target* t, const double* known, amv_borinot_command* out, double* f,
+                                  unsigned long* saturated)
 {
     int rc;
     if (!f) return AMV_BORINOT_STATUS_BAD_ARGUMENT;
@@ -1357,11 +1461,17 @@ int amv_borinot_ctrl_step_rotors(const amv_borinot_params* p, amv_borinot_ctrl_s
     if (rc < 0) { /* numerical failure: the rotors get the safe command's thrusts, never garbage */
         amv_borinot_command safe;
         amv_borinot_safe_command(p, st, &safe);
-        amv_borinot_rotor_allocate(safe.commands, f, saturated);
+        amv_borinot_rotor_allocate_known(known, safe.commands, f, saturated);
         return rc;
     }
-    amv_borinot_rotor_allocate(out->commands, f, saturated);
+    amv_borinot_rotor_allocate_known(known, out->commands, f, saturated);
     return rc;
+}
+
+int amv_borinot_ctrl_step_rotors(const amv_borinot_params* p, amv_borinot_ctrl_state* st, const amv_borinot_measurement* m,
+                            const amv_borinot_target* t, amv_borinot_command* out, double* f, unsigned long* saturated)
+{
+    return amv_borinot_ctrl_step_rotors_known(p, st, m, t, 0, out, f, saturated);
 }
 
 int amv_borinot_ctrl_step_rotors_packed(const double* params, long n_params, double* ctrl_state, const double* chi,

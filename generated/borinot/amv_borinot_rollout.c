@@ -700,6 +700,7 @@ static int amv_borinot_conditions_unpack(amv_borinot_conditions* e, const double
     e->joint_locked = arrays[5];
     e->rotor_effectiveness = arrays[6];
     e->ee_wrench = arrays[7];
+    e->rotor_known = arrays[8];
     for (i = 0; i < AMV_BORINOT_NJ_ALLOC; ++i) e->link_drag[i] = 0.0;
     for (i = 0; i < AMV_BORINOT_NJ; ++i) {
         e->link_drag[i] = scalars[5 + 2 * AMV_BORINOT_NQ + i];
@@ -933,6 +934,7 @@ static int amv_borinot_rotor_rollout_run(const amv_borinot_params* p, const amv_
         amv_borinot_period_env pe;
         double x[AMV_BORINOT_ROTOR_NQ], v[AMV_BORINOT_ROTOR_NQ], cr[AMV_BORINOT_NR + AMV_BORINOT_NJ], fc[AMV_BORINOT_NR], w[6], fo[AMV_BORINOT_NR];
         const double* eff = 0;
+        const double* known = 0; /* the effectiveness the controller is told ([[fault]] known = true), NULL = whole */
         unsigned long mask = 0;
         const long k = s->k;
         double sum = 0.0;
@@ -947,8 +949,9 @@ static int amv_borinot_rotor_rollout_run(const amv_borinot_params* p, const amv_
         }
         why = amv_borinot_period_control(p, e, k, s, sc, t, &m, &c);
         if (e && e->rotor_effectiveness) eff = e->rotor_effectiveness + AMV_BORINOT_NR * k;
+        if (e && e->rotor_known) known = e->rotor_known + AMV_BORINOT_NR * k;
         if (why < 0) return AMV_BORINOT_STOP_NUMERICAL_ERROR;
-        amv_borinot_rotor_allocate(c.commands, fc, &mask); /* the allocation does not know of a rotor fault */
+        amv_borinot_rotor_allocate_known(known, c.commands, fc, &mask); /* re-solved for the rotors it is told of */
         if (!rs->started) { /* the motors start at their first commanded thrust */
             for (i = 0; i < AMV_BORINOT_NR; ++i) rs->f[i] = fc[i];
             rs->started = 1;

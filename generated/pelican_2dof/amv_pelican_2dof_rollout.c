@@ -667,6 +667,7 @@ static int amv_pelican_2dof_conditions_unpack(amv_pelican_2dof_conditions* e, co
     e->joint_locked = arrays[5];
     e->rotor_effectiveness = arrays[6];
     e->ee_wrench = arrays[7];
+    e->rotor_known = arrays[8];
     for (i = 0; i < AMV_PELICAN_2DOF_NJ_ALLOC; ++i) e->link_drag[i] = 0.0;
     for (i = 0; i < AMV_PELICAN_2DOF_NJ; ++i) {
         e->link_drag[i] = scalars[5 + 2 * AMV_PELICAN_2DOF_NQ + i];

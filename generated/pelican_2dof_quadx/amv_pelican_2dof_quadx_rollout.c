@@ -700,6 +700,7 @@ static int amv_pelican_2dof_quadx_conditions_unpack(amv_pelican_2dof_quadx_condi
     e->joint_locked = arrays[5];
     e->rotor_effectiveness = arrays[6];
     e->ee_wrench = arrays[7];
+    e->rotor_known = arrays[8];
     for (i = 0; i < AMV_PELICAN_2DOF_QUADX_NJ_ALLOC; ++i) e->link_drag[i] = 0.0;
     for (i = 0; i < AMV_PELICAN_2DOF_QUADX_NJ; ++i) {
         e->link_drag[i] = scalars[5 + 2 * AMV_PELICAN_2DOF_QUADX_NQ + i];
@@ -933,6 +934,7 @@ static int amv_pelican_2dof_quadx_rotor_rollout_run(const amv_pelican_2dof_quadx
         amv_pelican_2dof_quadx_period_env pe;
         double x[AMV_PELICAN_2DOF_QUADX_ROTOR_NQ], v[AMV_PELICAN_2DOF_QUADX_ROTOR_NQ], cr[AMV_PELICAN_2DOF_QUADX_NR + AMV_PELICAN_2DOF_QUADX_NJ], fc[AMV_PELICAN_2DOF_QUADX_NR], w[6], fo[AMV_PELICAN_2DOF_QUADX_NR];
         const double* eff = 0;
+        const double* known = 0; /* the effectiveness the controller is told ([[fault]] known = true), NULL = whole */
         unsigned long mask = 0;
         const long k = s->k;
         double sum = 0.0;
@@ -947,8 +949,9 @@ static int amv_pelican_2dof_quadx_rotor_rollout_run(const amv_pelican_2dof_quadx
         }
         why = amv_pelican_2dof_quadx_period_control(p, e, k, s, sc, t, &m, &c);
         if (e && e->rotor_effectiveness) eff = e->rotor_effectiveness + AMV_PELICAN_2DOF_QUADX_NR * k;
+        if (e && e->rotor_known) known = e->rotor_known + AMV_PELICAN_2DOF_QUADX_NR * k;
         if (why < 0) return AMV_PELICAN_2DOF_QUADX_STOP_NUMERICAL_ERROR;
-        amv_pelican_2dof_quadx_rotor_allocate(c.commands, fc, &mask); /* the allocation does not know of a rotor fault */
+        amv_pelican_2dof_quadx_rotor_allocate_known(known, c.commands, fc, &mask); /* re-solved for the rotors it is told of */
         if (!rs->started) { /* the motors start at their first commanded thrust */
             for (i = 0; i < AMV_PELICAN_2DOF_QUADX_NR; ++i) rs->f[i] = fc[i];
             rs->started = 1;

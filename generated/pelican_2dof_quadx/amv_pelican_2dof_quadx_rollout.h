@@ -148,7 +148,7 @@ typedef struct {
  * true state measured, no fault: the same arithmetic as without this struct). */
 typedef struct {
     const double* wind;  /* n_periods x 3, m/s, world: the air's velocity, held over the period */
-    double drag[3];  /* N/(m/s)^2, body axes: f_b,i = -drag_i |v_i| v_i, v = R_b^T (dp_b/dt - wind), at B's origin */
+    double drag[3];  /* N/(m/s)^2, body axes: f_b = -|v| diag(drag) v, v = R_b^T (dp_b/dt - wind), at B's origin */
     double zero[3];  /* 0: the wind when wind is NULL */
     const double* wrench;  /* n_periods x 6, [N (world); N m (world)]: external force and moment on the base at B's origin */
     const double* noise;  /* n_periods x 2 NQ: added to the measured [chi, dchi] */
@@ -159,6 +159,7 @@ typedef struct {
     const double* joint_locked;  /* n_periods x NJ: non-zero = the joint is locked in the period (its rate held at 0) */
     double rotor_drag;  /* N/(m/s), rotor models: linear rotor drag (H-force) at every hub, 0 = none */
     const double* rotor_effectiveness;  /* n_periods x NR, rotor plant: the share of its thrust each rotor produces (NULL = 1) */
+    const double* rotor_known;  /* n_periods x NR, rotor plant: the effectiveness the allocation is told (NULL = 1) */
     double link_drag[AMV_PELICAN_2DOF_QUADX_NJ_ALLOC];  /* N/(m/s)^2: quadratic drag of each arm link at its centre of mass */
     int link_drag_on;  /* 0: no link drag (link_drag unused) */
     const double* ee_wrench;  /* n_periods x 6, [N (world); N m (world)]: external force at E's origin and moment on E */
@@ -182,7 +183,7 @@ int amv_pelican_2dof_quadx_rollout_conditions(const amv_pelican_2dof_quadx_param
 
 /* amv_pelican_2dof_quadx_rollout_conditions on flat arrays: scalars = [drag (3), quantum (2 NQ), delay, rotor_drag,
  * link_drag (NJ), link_drag_on] (3 + 2 NQ + 3 + NJ), arrays = [wind, wrench, noise, history, joint_torque_max, joint_locked,
- * rotor_effectiveness, ee_wrench] (8 pointers, each may be NULL; rotor_effectiveness is read by the rotor plant only);
+ * rotor_effectiveness, ee_wrench, rotor_known] (9 pointers, each may be NULL; the rotor arrays are read by the rotor plant only);
  * scalars or arrays NULL = amv_pelican_2dof_quadx_rollout_packed. */
 int amv_pelican_2dof_quadx_rollout_conditions_packed(const double* params, long n_params, const double* config, const double* target,
                                      double* sim, long max_rows, void* const* log, long log_capacity,

@@ -431,6 +431,12 @@ int amv_borinot_model_fd_external(const amv_borinot_params* p, const AMV_REAL* c
  * its limits.  Returns 0, or AMV_BORINOT_STATUS_BAD_ARGUMENT (-2) if cmd or f is NULL. */
 int amv_borinot_rotor_allocate(const AMV_REAL* cmd, AMV_REAL* f, unsigned long* saturated);
 
+/* amv_borinot_rotor_allocate for rotors of known effectiveness known (AMV_BORINOT_NR; 0 = stopped; NULL or all 1 =
+ * amv_borinot_rotor_allocate itself): the allocation re-solved for the working rotors, thrust, roll and
+ * pitch by their least-norm thrusts, yaw in their null space and desaturated last, so yaw gives way
+ * first (docs/rotors.md).  f are motor thrusts (a rotor produces known_i f_i). */
+int amv_borinot_rotor_allocate_known(const AMV_REAL* known, const AMV_REAL* cmd, AMV_REAL* f, unsigned long* saturated);
+
 /* wrench (6) = W f: [fx, fy, fz (N), mx, my, mz (N m)] in B about its origin, of thrusts f (AMV_BORINOT_NR). */
 void amv_borinot_rotor_wrench(const AMV_REAL* f, AMV_REAL* wrench);
 
@@ -444,6 +450,11 @@ void amv_borinot_rotor_speed(const AMV_REAL* f, AMV_REAL* omega);
  * amv_borinot_ctrl_step returns, or AMV_BORINOT_STATUS_BAD_ARGUMENT (-2) if f is NULL. */
 int amv_borinot_ctrl_step_rotors(const amv_borinot_params* p, amv_borinot_ctrl_state* st, const amv_borinot_measurement* m,
                             const amv_borinot_target* t, amv_borinot_command* out, AMV_REAL* f, unsigned long* saturated);
+
+/* amv_borinot_ctrl_step_rotors with the rotors' known effectiveness (amv_borinot_rotor_allocate_known; NULL = whole). */
+int amv_borinot_ctrl_step_rotors_known(const amv_borinot_params* p, amv_borinot_ctrl_state* st, const amv_borinot_measurement* m,
+                                  const amv_borinot_target* t, const AMV_REAL* known, amv_borinot_command* out, AMV_REAL* f,
+                                  unsigned long* saturated);
 #ifdef AMV_BORINOT_PACKED_API
 
 /* amv_borinot_ctrl_step_rotors on packed arrays (as amv_borinot_ctrl_step_packed); rotor_out (AMV_BORINOT_NR + 1):

@@ -431,6 +431,12 @@ int amv_pelican_2dof_quadx_model_fd_external(const amv_pelican_2dof_quadx_params
  * its limits.  Returns 0, or AMV_PELICAN_2DOF_QUADX_STATUS_BAD_ARGUMENT (-2) if cmd or f is NULL. */
 int amv_pelican_2dof_quadx_rotor_allocate(const AMV_REAL* cmd, AMV_REAL* f, unsigned long* saturated);
 
+/* amv_pelican_2dof_quadx_rotor_allocate for rotors of known effectiveness known (AMV_PELICAN_2DOF_QUADX_NR; 0 = stopped; NULL or all 1 =
+ * amv_pelican_2dof_quadx_rotor_allocate itself): the allocation re-solved for the working rotors, thrust, roll and
+ * pitch by their least-norm thrusts, yaw in their null space and desaturated last, so yaw gives way
+ * first (docs/rotors.md).  f are motor thrusts (a rotor produces known_i f_i). */
+int amv_pelican_2dof_quadx_rotor_allocate_known(const AMV_REAL* known, const AMV_REAL* cmd, AMV_REAL* f, unsigned long* saturated);
+
 /* wrench (6) = W f: [fx, fy, fz (N), mx, my, mz (N m)] in B about its origin, of thrusts f (AMV_PELICAN_2DOF_QUADX_NR). */
 void amv_pelican_2dof_quadx_rotor_wrench(const AMV_REAL* f, AMV_REAL* wrench);
 
@@ -444,6 +450,11 @@ void amv_pelican_2dof_quadx_rotor_speed(const AMV_REAL* f, AMV_REAL* omega);
  * amv_pelican_2dof_quadx_ctrl_step returns, or AMV_PELICAN_2DOF_QUADX_STATUS_BAD_ARGUMENT (-2) if f is NULL. */
 int amv_pelican_2dof_quadx_ctrl_step_rotors(const amv_pelican_2dof_quadx_params* p, amv_pelican_2dof_quadx_ctrl_state* st, const amv_pelican_2dof_quadx_measurement* m,
                             const amv_pelican_2dof_quadx_target* t, amv_pelican_2dof_quadx_command* out, AMV_REAL* f, unsigned long* saturated);
+
+/* amv_pelican_2dof_quadx_ctrl_step_rotors with the rotors' known effectiveness (amv_pelican_2dof_quadx_rotor_allocate_known; NULL = whole). */
+int amv_pelican_2dof_quadx_ctrl_step_rotors_known(const amv_pelican_2dof_quadx_params* p, amv_pelican_2dof_quadx_ctrl_state* st, const amv_pelican_2dof_quadx_measurement* m,
+                                  const amv_pelican_2dof_quadx_target* t, const AMV_REAL* known, amv_pelican_2dof_quadx_command* out, AMV_REAL* f,
+                                  unsigned long* saturated);
 #ifdef AMV_PELICAN_2DOF_QUADX_PACKED_API
 
 /* amv_pelican_2dof_quadx_ctrl_step_rotors on packed arrays (as amv_pelican_2dof_quadx_ctrl_step_packed); rotor_out (AMV_PELICAN_2DOF_QUADX_NR + 1):

@@ -70,7 +70,7 @@ KERNELS = ("clik_kinematics", "command_response", "gravity", "fd_commands", "fd_
 #: tuple, ``sim/conditions.py`` passes them in this order and the batch runner strides by their count.
 #: Part of the contract digest: a directory generated for another list is stale.
 CONDITIONS_ARRAYS = ("wind", "wrench", "noise", "history", "joint_torque_max", "joint_locked", "rotor_effectiveness",
-                     "ee_wrench")
+                     "ee_wrench", "rotor_known")
 
 #: Why a C rollout returned: (name, code, meaning).  Codes >= 2 end the run.
 STOP_REASONS = (

@@ -33,7 +33,7 @@ import numpy as np
 
 from amv_codegen.contract.actuators import YAW_HEADROOM, RotorSet
 
-__all__ = ["Allocation", "allocate", "desaturation_gain"]
+__all__ = ["Allocation", "allocate", "desaturation_gain", "fault_aware_columns"]
 
 #: Column entries below this magnitude do not move a rotor (PX4 uses the same guard).
 _EPS = 1e-9
@@ -88,29 +88,98 @@ def _desaturate(f, v, lo, hi, *, reduce_only: bool = False):
     return f
 
 
-def allocate(rotors: RotorSet, command) -> Allocation:
+def fault_aware_columns(rotors: RotorSet, known) -> tuple[np.ndarray, np.ndarray]:
+    """The allocation's columns for rotors of known effectiveness ``known`` (nr,; 0: stopped).
+
+    With ``W_e = W4 diag(known)`` (the ``[fz, mx, my, mz]`` rows of the produced wrench per motor
+    newton) and ``W3``, ``m`` its ``[fz, mx, my]`` rows and its yaw row:
+
+    * ``A3 = W3^T (W3 W3^T)^-1`` (nr, 3): the least-norm thrusts of ``[T, tau_x, tau_y]``, whatever
+      yaw moment they make as a by-product (the 3 x 3 inverse by its adjugate; a singular ``W3 W3^T``,
+      fewer than 3 independent rotors, is regularised by 1e-12 of its trace);
+    * ``v = N m^T / (m N m^T)``, ``N = I - A3 W3``: per N m of yaw, in the null space of ``W3`` (no
+      thrust, roll or pitch), zero when the working rotors have no yaw authority left.
+
+    ``A3 c3 + v (tau_z - m A3 c3)`` is the least-norm solution of ``W_e f = c`` (the pseudo-inverse),
+    and the desaturation can give the yaw up along ``v`` without touching thrust, roll or pitch.
+    The stopped rotors' rows are 0.  Returns ``(A3, v)``.  The same arithmetic as the C's
+    ``rotor_known_columns``.
+    """
+    W = rotors.wrench_matrix
+    e = np.asarray(known, dtype=float)
+    nr = e.size
+    We = [[W[2 + r, i] * e[i] for i in range(nr)] for r in range(4)]
+    G = [[sum(We[a][i] * We[b][i] for i in range(nr)) for b in range(3)] for a in range(3)]
+    eps = 1e-12 * (G[0][0] + G[1][1] + G[2][2])
+    for a in range(3):
+        G[a][a] += eps
+    adj = [[G[1][1] * G[2][2] - G[1][2] * G[2][1], G[0][2] * G[2][1] - G[0][1] * G[2][2], G[0][1] * G[1][2] - G[0][2] * G[1][1]],
+           [G[1][2] * G[2][0] - G[1][0] * G[2][2], G[0][0] * G[2][2] - G[0][2] * G[2][0], G[0][2] * G[1][0] - G[0][0] * G[1][2]],
+           [G[1][0] * G[2][1] - G[1][1] * G[2][0], G[0][1] * G[2][0] - G[0][0] * G[2][1], G[0][0] * G[1][1] - G[0][1] * G[1][0]]]
+    det = G[0][0] * adj[0][0] + G[0][1] * adj[1][0] + G[0][2] * adj[2][0]
+    A3 = np.zeros((nr, 3))
+    for i in range(nr):
+        for b in range(3):
+            A3[i, b] = (We[0][i] * adj[0][b] + We[1][i] * adj[1][b] + We[2][i] * adj[2][b]) / det
+    # n = N m^T = m^T - A3 (W3 m^T)
+    Wm = [sum(We[a][i] * We[3][i] for i in range(nr)) for a in range(3)]
+    n = np.array([We[3][i] - (A3[i, 0] * Wm[0] + A3[i, 1] * Wm[1] + A3[i, 2] * Wm[2]) for i in range(nr)])
+    mn = sum(We[3][i] * n[i] for i in range(nr))
+    yaw_eps = 1e-12 * sum(We[3][i] * We[3][i] for i in range(nr))
+    v = n / mn if mn > yaw_eps else np.zeros(nr)
+    return A3, v
+
+
+def _is_whole(known) -> bool:
+    return known is None or all(x == 1.0 for x in np.asarray(known, dtype=float).tolist())
+
+
+def allocate(rotors: RotorSet, command, *, known=None) -> Allocation:
     """Rotor thrusts for the command ``[T, tau_x, tau_y, tau_z]`` (N, N m in B); see the module docstring.
 
     Parameters
     ----------
     rotors : RotorSet
     command : array_like, shape (4,)
+    known : array_like, shape (nr,), optional
+        The effectiveness of each rotor the controller is told (``[[fault]] known = true``; 0: stopped).
+        ``None`` or all 1: the fixed allocation ``A``.  Otherwise the allocation re-solves for the
+        working rotors (:func:`fault_aware_columns`): thrust, roll and pitch by their least-norm
+        thrusts, then yaw in their null space, so the desaturation gives the yaw up first
+        (docs/rotors.md).  The thrusts returned are motor commands (a rotor produces ``known`` times
+        its motor's thrust); ``wrench`` is then ``W (known * thrust)``.
 
     Returns
     -------
     Allocation
     """
     c = np.asarray(command, dtype=float).reshape(4)
-    A, lo, hi = rotors.allocation, rotors.thrust_min, rotors.thrust_max
-    raw = A @ c
+    lo, hi = rotors.thrust_min, rotors.thrust_max
+    if _is_whole(known):
+        A = rotors.allocation
+        aT, ar, ap, ay = A[:, 0], A[:, 1], A[:, 2], A[:, 3]
+        no_yaw = aT * c[0] + ar * c[1] + ap * c[2]
+        yaw = ay * c[3]
+        raw = A @ c
+        e = None
+    else:
+        e = np.asarray(known, dtype=float)
+        A3, ay = fault_aware_columns(rotors, e)
+        aT, ar, ap = A3[:, 0], A3[:, 1], A3[:, 2]
+        no_yaw = aT * c[0] + ar * c[1] + ap * c[2]
+        m = rotors.wrench_matrix[5] * e
+        yaw = ay * (c[3] - float(sum((m * no_yaw).tolist())))
+        raw = no_yaw + yaw
     saturated = sum(1 << i for i, (x, l, h) in enumerate(zip(raw.tolist(), lo.tolist(), hi.tolist())) if x < l or x > h)
-    aT, ar, ap, ay = A[:, 0], A[:, 1], A[:, 2], A[:, 3]
-    f = aT * c[0] + ar * c[1] + ap * c[2]
-    f = _desaturate(f, aT, lo, hi, reduce_only=True)
+    f = _desaturate(no_yaw, aT, lo, hi, reduce_only=True)
     f = _desaturate(f, ar, lo, hi)
     f = _desaturate(f, ap, lo, hi)
-    f = f + ay * c[3]
+    if e is None:
+        f = f + yaw
+    else:  # the yaw that the desaturated thrust, roll and pitch leave to correct
+        f = f + ay * (c[3] - float(sum((m * f).tolist())))
     f = _desaturate(f, ay, lo, hi + YAW_HEADROOM * (hi - lo))
     f = _desaturate(f, aT, lo, hi, reduce_only=True)
     f = np.minimum(np.maximum(f, lo), hi)
-    return Allocation(f, saturated, rotors.wrench_matrix @ f)
+    produced = f if e is None else e * f
+    return Allocation(f, saturated, rotors.wrench_matrix @ produced)

@@ -61,6 +61,8 @@ class PreparedConditions:
     rotor_axis: np.ndarray | None = None
     link_drag: np.ndarray | None = None
     ee_wrench: np.ndarray | None = None
+    #: (N, nr) the effectiveness the allocation is told (``[[fault]] known = true``), or None (whole)
+    rotor_known: np.ndarray | None = None
     #: the drawn arrays (wind, noise) still being filled on a background thread, or None (all filled)
     draws: "_Draws | None" = None
 
@@ -454,7 +456,7 @@ def prepare(cond: Conditions, *, n_periods: int, control_period: float, n_joints
     wind = draws.wind if dryden else (wind_series(cond.wind, t, base_dir=cond.base_dir)
                                       if cond.wind.kind != "none" else None)
     noise = draws.noise
-    wrench = ee_wrench = torque_max = locked = effectiveness = None
+    wrench = ee_wrench = torque_max = locked = effectiveness = known = None
     rotors = tuple(rotors or ())
     nr = len(rotors)
     if cond.drag.rotor > 0.0 and not nr:
@@ -471,6 +473,10 @@ def prepare(cond: Conditions, *, n_periods: int, control_period: float, n_joints
             k0, k1 = _periods(f.t, f.duration, Tc, N)
             effectiveness = np.ones((N, nr)) if effectiveness is None else effectiveness
             effectiveness[k0:k1, f.rotor - 1] = np.minimum(effectiveness[k0:k1, f.rotor - 1], f.effectiveness)
+            if f.known:  # told from t + detection_delay until the fault's end plus the same delay
+                j0, j1 = _periods(f.t + f.detection_delay, f.duration, Tc, N)
+                known = np.ones((N, nr)) if known is None else known
+                known[j0:j1, f.rotor - 1] = np.minimum(known[j0:j1, f.rotor - 1], f.effectiveness)
             continue
         if f.kind in ("force", "impulse"):
             if f.at == "end_effector":
@@ -511,7 +517,7 @@ def prepare(cond: Conditions, *, n_periods: int, control_period: float, n_joints
                               noise=noise, quantum=quantum, delay=int(cond.sensing.delay),
                               joint_torque_max=torque_max, joint_locked=locked, rotor_effectiveness=effectiveness,
                               rotor_drag=float(cond.drag.rotor), rotor_position=pos, rotor_axis=axis,
-                              link_drag=link_drag, ee_wrench=ee_wrench,
+                              link_drag=link_drag, ee_wrench=ee_wrench, rotor_known=known,
                               draws=_start_draws(draws, background and N >= _CONCURRENT_PERIODS))
 
 
@@ -688,6 +694,11 @@ class PlantConditions:
         c = np.array(c, dtype=float)
         c[4:] += tau
         return w + lw, c
+
+    def known(self, k: int):
+        """The rotors' effectiveness the allocation is told in period k (nr,), or None (all whole)."""
+        e = self.p.rotor_known
+        return None if e is None else e[k]
 
     def effectiveness(self, k: int):
         """The rotors' shares of their thrust in period k (nr,), or None (all whole)."""

@@ -485,7 +485,7 @@ def _run_prepared(model, cfg, scn, tgt, chi, dchi, prep, *, backend, actuation, 
         c = out.commands
         cmd_log[k] = c
         if rotors is not None:
-            alloc = allocate(rotors, c[:4])
+            alloc = allocate(rotors, c[:4], known=plant.known(k) if plant is not None else None)
             if f_rot is None:
                 f_rot = alloc.thrust.copy()
             f_rot = np.where(lagged, f_rot, alloc.thrust)  # no lag: the thrust is its command

@@ -292,7 +292,7 @@ class Fault:
         at ``t`` and stays locked (for ``duration``); ``"joint_torque_limit"``: from ``t`` the joint
         applies at most ``limit`` in magnitude; ``"rotor"``: from ``t`` (for ``duration``) rotor
         ``rotor`` gives ``effectiveness`` times its thrust (0: stopped; rotor actuation only; the
-        allocation is not told).
+        allocation is not told unless ``known``).
     at : str
         ``"base"`` (default) or ``"end_effector"``: where a ``force`` or ``impulse`` acts.  At the end
         effector the force acts at E's origin and the moment on E (world frame); the base feels
@@ -313,6 +313,12 @@ class Fault:
         1-based rotor (the order of the ``[[rotor]]`` tables; column ``rotor - 1`` of the rotor logs), ``rotor``.
     effectiveness : float
         In [0, 1], ``rotor``: the share of its thrust the rotor still produces (0: stopped).
+    known : bool
+        ``rotor``: the controller is told (fault detection): from ``t + detection_delay`` to the end
+        of the fault plus the same delay, the allocation re-solves with the rotor's effectiveness
+        (docs/rotors.md).  Default False: the allocation is never told.
+    detection_delay : float
+        s, >= 0, ``known`` faults: how long the detection takes (0: told at once).
     """
 
     kind: str = "force"
@@ -327,6 +333,8 @@ class Fault:
     limit: float = 0.0
     rotor: int = 1
     effectiveness: float = 0.0
+    known: bool = False
+    detection_delay: float = 0.0
 
     def __post_init__(self):
         src = None
@@ -353,6 +361,14 @@ class Fault:
         if self.effectiveness > 1.0:
             raise ConfigError(src, "fault.effectiveness", self.effectiveness,
                               "expected a share of the rotor's thrust in [0, 1] (0: stopped)")
+        if not isinstance(self.known, bool):
+            raise ConfigError(src, "fault.known", self.known, "expected true or false")
+        if self.known and self.kind != "rotor":
+            raise ConfigError(src, "fault.known", self.known, f"only a rotor fault can be known to the allocation (kind {self.kind!r})")
+        put("detection_delay", check.number(src, "fault.detection_delay", self.detection_delay, nonneg=True))
+        if self.detection_delay > 0.0 and not self.known:
+            raise ConfigError(src, "fault.detection_delay", self.detection_delay,
+                              "a detection delay needs known = true (an unknown fault is never detected)")
 
 
 @dataclass(frozen=True)

@@ -316,7 +316,7 @@ SECTIONS: dict[str, tuple[str, tuple[Key, ...]]] = {
             "force: force and moment on the base at B's origin (world) from t for duration; impulse: delivered "
             "over the period starting at t; joint_lock: the joint stops at t (a plastic impulse) and stays; "
             "joint_torque_limit: the joint applies at most limit; rotor: the rotor produces effectiveness times "
-            "its thrust (rotor actuation; the allocation is not told)"),
+            "its thrust (rotor actuation; the allocation is told only with known = true)"),
         Key("at", "string", "", _default(Fault, "at"), ", ".join(f'"{a}"' for a in FAULT_POINTS),
             "force, impulse: where they act: the base at B's origin, or the end effector at its origin (the "
             "moment on E; the arm's joints feel it through J_eb^T)"),
@@ -334,6 +334,11 @@ SECTIONS: dict[str, tuple[str, tuple[Key, ...]]] = {
             "rotor: the rotor, in the order of the [[rotor]] tables (column rotor - 1 of rotor_thrust)"),
         Key("effectiveness", "number", "", _default(Fault, "effectiveness"), "[0, 1]",
             "rotor: the share of its thrust it still produces (0: stopped)"),
+        Key("known", "boolean", "", _default(Fault, "known"), "true, false",
+            "rotor: the controller is told (fault detection); the allocation re-solves with the remaining rotors, "
+            "yaw given up first (docs/rotors.md)"),
+        Key("detection_delay", "number", "s", _default(Fault, "detection_delay"), ">= 0; needs known = true",
+            "rotor, known: the allocation is told this long after t (and after the fault's end)"),
     )),
 }
 
