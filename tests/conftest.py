@@ -57,6 +57,16 @@ def quadx():
 
 
 @pytest.fixture(scope="session")
+def tilted_hexa(tmp_path_factory):
+    """tests/models/hexa_tilted_rotors.toml (six rotors tilted +-20 deg), derived once for the session."""
+    root = Path(__file__).resolve().parents[1]
+    out = tmp_path_factory.mktemp("tilted_hexa")
+    subprocess.run([sys.executable, "-m", "derive", str(root / "tests" / "models" / "hexa_tilted_rotors.toml"),
+                    "--out", str(out), "--quiet"], check=True, cwd=root)
+    return load_model(out / "hexa_tilted_rotors")
+
+
+@pytest.fixture(scope="session")
 def borinot():
     """Borinot on its hexarotor (generated/borinot), loaded once for the session."""
     from amv_codegen.runtime.model import default_model_dir

@@ -107,6 +107,22 @@ def test_each_known_single_rotor_stop_on_borinot_flies_as_the_hover_margin_says(
             assert res.status == "diverged" or abs(res.dchi[-1, 3]) > 5.0, (r, res.status, res.dchi[-1, 3])
 
 
+def test_no_known_single_rotor_stop_of_the_tilted_hexarotor_holds_as_the_level_hover_lp_says(tilted_hexa):
+    """Six rotors tilted +-20 deg: after a stop the five others cannot give the level hover wrench with
+    no x_B, y_B force (rank: six rows, five thrusts), so the analysis says no single stop holds the
+    level hover with its heading.  Told of the stop, none holds the end effector within 5 cm after 20 s:
+    the by-product lateral force (about 4 N) tips the vehicle over or drags it off (20 cm at best)."""
+    from amv_codegen.analysis.feasibility import failure_table
+
+    cases = [c for c in failure_table(tilted_hexa, max_failures=1) if len(c.lost) == 1]
+    assert all(c.with_yaw.s == -math.inf and c.verdict != "holds" for c in cases)
+    hold = list(sim.run(model=tilted_hexa, duration=0.01).ee_pos[0]) + [0.0, 0.0, 0.0]
+    for r in range(1, 7):
+        res = sim.run(model=tilted_hexa, duration=20.0, target=hold,
+                      conditions={"fault": [{"kind": "rotor", "rotor": r, "t": 1.0, "known": True}]})
+        assert res.status == "diverged" or np.linalg.norm(res.ee_pos_err[-1]) > 0.05, r
+
+
 def test_a_stopped_rotor_the_allocation_is_not_told_of_is_lost_though_the_margin_is_positive(borinot):
     """Rotor 2 has a hover margin of +0.32 N with the CoM moment, but an allocation that keeps asking it for
     thrust (known = false, the default) loses the vehicle; told after a 50 ms detection delay, it flies.
