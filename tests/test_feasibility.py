@@ -84,7 +84,8 @@ def test_the_margin_programme_equals_scipys_on_borinot_and_a_tilted_hexarotor(bo
                 if k == 1:
                     e[rng.integers(6)] = rng.choice([1.0, 0.5])  # now and then a partial rotor as well
                 for yaw in (True, False):
-                    got = hover_margin(Wm, wm, rs.thrust_min, rs.thrust_max, effectiveness=e, yaw=yaw)
+                    got = hover_margin(Wm, wm, thrust_min=rs.thrust_min, thrust_max=rs.thrust_max, effectiveness=e,
+                                       yaw=yaw)
                     want = _linprog_margin(Wm, wm, rs.thrust_min, rs.thrust_max, e, yaw)
                     if want == -math.inf:
                         assert got.s == -math.inf, (lost, yaw)
@@ -111,7 +112,8 @@ def test_borinot_hovers_after_losing_rotor_2_3_or_4_and_not_1_5_or_6(borinot):
     for r in range(6):
         e = np.ones(6)
         e[r] = 0.0
-        s = hover_margin(borinot.rotor_wrench_matrix(), flat, rs.thrust_min, rs.thrust_max, effectiveness=e).s
+        s = hover_margin(borinot.rotor_wrench_matrix(), flat, thrust_min=rs.thrust_min, thrust_max=rs.thrust_max,
+                         effectiveness=e).s
         assert abs(s) < 1e-9, r
 
 

@@ -127,7 +127,7 @@ def _solve_lp(c, A, lba, uba, lbx, ubx):
     return np.asarray(sol["x"], dtype=float).reshape(-1)
 
 
-def hover_margin(W, wrench, thrust_min, thrust_max, *, effectiveness=None, yaw: bool = True) -> Margin:
+def hover_margin(W, wrench, *, thrust_min, thrust_max, effectiveness=None, yaw: bool = True) -> Margin:
     """The thrust margin ``s`` (N) of rotors with wrench matrix ``W`` (6, nr) producing ``wrench`` (6,).
 
     Parameters
@@ -203,9 +203,9 @@ def failure_table(model, q=None, *, max_failures: int = 2) -> list[FailureCase]:
         for lost in itertools.combinations(range(nr), k):
             e = np.ones(nr)
             e[list(lost)] = 0.0
-            out.append(FailureCase(tuple(i + 1 for i in lost),
-                                   hover_margin(W, w, rotors.thrust_min, rotors.thrust_max, effectiveness=e, yaw=True),
-                                   hover_margin(W, w, rotors.thrust_min, rotors.thrust_max, effectiveness=e, yaw=False)))
+            limits = {"thrust_min": rotors.thrust_min, "thrust_max": rotors.thrust_max, "effectiveness": e}
+            out.append(FailureCase(tuple(i + 1 for i in lost), hover_margin(W, w, yaw=True, **limits),
+                                   hover_margin(W, w, yaw=False, **limits)))
     return out
 
 
