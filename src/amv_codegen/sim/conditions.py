@@ -11,6 +11,8 @@ read (the compiled rollout through ``rollout_conditions_packed``, the Python ref
   for the entries with a standard deviation only);
 * ``joint_torque_max``, ``joint_locked`` (N, n): the joint faults;
 * ``rotor_effectiveness`` (N, nr): the share of its thrust each rotor produces (rotor faults; rotor actuation);
+* ``rotor_known`` (N, nr): the effectiveness the allocation is told (``[[fault]] known = true``, from
+  ``t + detection_delay``); None when no fault is known;
 * ``rotor_drag`` with ``rotor_position``, ``rotor_axis`` (nr, 3): the linear rotor drag (H-force) and the
   rotor geometry it acts at.
 
