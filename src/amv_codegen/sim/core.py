@@ -486,7 +486,8 @@ def _run_prepared(model, cfg, scn, tgt, chi, dchi, prep, *, backend, actuation, 
         cmd_log[k] = c
         if rotors is not None:
             # a controller with rotor outputs (the firmware's ctrl_step_rotors) brings its allocation
-            alloc = getattr(out, "allocation", None) or allocate(rotors, c[:4])
+            alloc = getattr(out, "allocation", None) or allocate(
+                rotors, c[:4], known=plant.known(k) if plant is not None else None)
             if f_rot is None:
                 f_rot = alloc.thrust.copy()
             f_rot = np.where(lagged, f_rot, alloc.thrust)  # no lag: the thrust is its command

@@ -284,7 +284,7 @@ SECTIONS: dict[str, tuple[str, tuple[Key, ...]]] = {
         Key("file", "string", "", "off", "a CSV path (relative to the scenario file)",
             "file: rows t, wx, wy, wz (s, m/s), linearly interpolated, held beyond the ends"),
     )),
-    "drag": ("Quadratic parasitic drag of the base, at B's origin: f_b,i = -c_i |v_i| v_i with v = R_b^T (dp_b/dt - "
+    "drag": ("Quadratic parasitic drag of the base, at B's origin: f_b = -|v| C v, C = diag(c_x, c_y, c_z), with v = R_b^T (dp_b/dt - "
              "wind) the base's velocity relative to the air in body axes (RotorPy's c_Dx, c_Dy, c_Dz).", (
         Key("coefficients", "number or 3 numbers", "N/(m/s)^2", _default(Drag, "coefficients"), ">= 0",
             "c_x, c_y, c_z along the body axes of B"),
@@ -316,7 +316,7 @@ SECTIONS: dict[str, tuple[str, tuple[Key, ...]]] = {
             "force: force and moment on the base at B's origin (world) from t for duration; impulse: delivered "
             "over the period starting at t; joint_lock: the joint stops at t (a plastic impulse) and stays; "
             "joint_torque_limit: the joint applies at most limit; rotor: the rotor produces effectiveness times "
-            "its thrust (rotor actuation; the allocation is not told)"),
+            "its thrust (rotor actuation; the allocation is told only with known = true)"),
         Key("at", "string", "", _default(Fault, "at"), ", ".join(f'"{a}"' for a in FAULT_POINTS),
             "force, impulse: where they act: the base at B's origin, or the end effector at its origin (the "
             "moment on E; the arm's joints feel it through J_eb^T)"),
@@ -334,6 +334,11 @@ SECTIONS: dict[str, tuple[str, tuple[Key, ...]]] = {
             "rotor: the rotor, in the order of the [[rotor]] tables (column rotor - 1 of rotor_thrust)"),
         Key("effectiveness", "number", "", _default(Fault, "effectiveness"), "[0, 1]",
             "rotor: the share of its thrust it still produces (0: stopped)"),
+        Key("known", "boolean", "", _default(Fault, "known"), "true, false",
+            "rotor: the controller is told (fault detection); the allocation re-solves with the remaining rotors, "
+            "yaw given up first (docs/rotors.md)"),
+        Key("detection_delay", "number", "s", _default(Fault, "detection_delay"), ">= 0; needs known = true",
+            "rotor, known: the allocation is told this long after t (and after the fault's end)"),
     )),
 }
 
