@@ -35,7 +35,11 @@ def _sources():
 
 
 def _imports(mod: str, path: Path, known: set) -> set:
-    """Modules of the project that ``mod`` imports (``from pkg import sub`` resolves to ``pkg.sub``)."""
+    """Modules of the project that ``mod`` imports.
+
+    ``from pkg import sub`` is an edge to ``pkg.sub`` and to ``pkg`` (its ``__init__`` runs first and ``sub`` is
+    read from its namespace); ``import pkg.sub`` and ``from pkg.sub import x`` are edges to ``pkg.sub`` only.
+    """
     tree = ast.parse(path.read_text(), filename=str(path))
     is_pkg = path.name == "__init__.py"
     out = set()
@@ -49,6 +53,8 @@ def _imports(mod: str, path: Path, known: set) -> set:
                 parts = parts[: len(parts) - (node.level - 1)]
                 base = ".".join(parts + ([base] if base else []))
             names = [f"{base}.{a.name}" if f"{base}.{a.name}" in known else base for a in node.names]
+            # `from pkg import sub` runs pkg/__init__.py and reads sub from its namespace: an edge to pkg as well
+            names.append(base)
         else:
             continue
         for name in names:
@@ -108,7 +114,8 @@ def test_derive_imports_only_the_specification_and_the_contract():
 
 def test_import_graph_has_no_cycles():
     graph = _graph()
-    # package __init__ modules that re-export their submodules are edges too; a cycle is a back edge in a DFS
+    # package __init__ modules that re-export their submodules are nodes too (`from pkg import sub` is an edge to
+    # pkg, see _imports), so a cycle through a re-export fails here; a cycle is a back edge in a DFS
     color: dict[str, int] = {}
     cycles = []
 
@@ -127,6 +134,14 @@ def test_import_graph_has_no_cycles():
         if m not in color:
             visit(m, [])
     assert cycles == []
+
+
+def test_from_package_import_is_an_edge_to_the_package_init(tmp_path):
+    """``from pkg import sub`` depends on ``pkg/__init__.py``: a cycle through a package re-export is seen."""
+    mod = tmp_path / "mod.py"
+    mod.write_text("from amv_codegen.sim import compiled_loop\nimport amv_codegen.sim.result as result\n")
+    known = {"amv_codegen.sim", "amv_codegen.sim.compiled_loop", "amv_codegen.sim.result"}
+    assert _imports("amv_codegen.sim.mod", mod, known) == known
 
 
 def test_lower_layers_never_run_derive():

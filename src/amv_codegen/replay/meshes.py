@@ -302,7 +302,7 @@ def mesh_payload(visuals: list[Visual], *, max_triangles: int = MAX_TRIANGLES, m
         triangle), ``index_type`` and ``source_triangles``.  ``items`` is empty when there is no
         mesh or they exceed ``max_bytes`` (the note says which).
     """
-    from amv_codegen.replay import kinematics
+    import amv_codegen.replay.kinematics as kinematics
 
     meshes = []
     for vis in visuals:

@@ -38,7 +38,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from amv_codegen.replay import kinematics
+import amv_codegen.replay.kinematics as kinematics
 from amv_codegen.replay.meshes import mesh_payload, visual_meshes
 from amv_codegen.replay.run import LOG_FILES, RunLog, read_run
 from amv_codegen.spec.model import ModelSpec
@@ -599,7 +599,7 @@ def write_replay(run_dir: str | Path, source=None, *, model=None, frame_rate: fl
     OSError
         The page cannot be written.
     """
-    from amv_codegen.sim import io
+    import amv_codegen.sim.io as io
 
     run_dir = Path(run_dir)
     if source is None:

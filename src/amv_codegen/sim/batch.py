@@ -35,7 +35,7 @@ import numpy as np
 from amv_codegen.contract import layouts
 from amv_codegen.runtime.loop import load_loop, pack_reference, pack_target
 from amv_codegen.runtime.model import load_model
-from amv_codegen.sim import compiled_loop
+import amv_codegen.sim.compiled_loop as compiled_loop
 from amv_codegen.sim.conditions import C_ARRAYS, prepare
 from amv_codegen.spec.conditions import Conditions
 from amv_codegen.spec.config import ConfigError

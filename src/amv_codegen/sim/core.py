@@ -43,7 +43,7 @@ from amv_codegen.spec.integrators import get_integrator
 from amv_codegen.spec.events import PayloadEvent, events_from_list
 from amv_codegen.spec.trajectory import Trajectory, load_trajectory, trajectory_from_dict
 from amv_codegen.runtime.model import load_model
-from amv_codegen.sim import compiled_loop
+import amv_codegen.sim.compiled_loop as compiled_loop
 from amv_codegen.sim.conditions import PlantConditions, prepare
 from amv_codegen.spec.conditions import Conditions, conditions_from_dict
 from amv_codegen.laws.rotations import matrix_to_euler_zyx

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from amv_codegen.runtime.firmware import FirmwareController
-from amv_codegen.sim import core
+import amv_codegen.sim.core as core
 
 __all__ = ["run_with_firmware"]
 

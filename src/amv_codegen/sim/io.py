@@ -94,7 +94,7 @@ from typing import Any, Callable, Iterable, Mapping
 import numpy as np
 
 from amv_codegen.contract import layouts
-from amv_codegen.sim import logcodec
+import amv_codegen.sim.logcodec as logcodec
 from amv_codegen.sim.runfiles import CSV_FILE, FIGURE_FILES, FIGURE_INPUTS, ROTOR_FIGURE, RUN_FILES, figure_files
 
 __all__ = [
@@ -841,7 +841,7 @@ def write_run(result, out_dir: str | Path, *, figures: bool = False, csv: bool =
 
     def draw(name: str) -> Callable[[Path], Any]:  # a figure drawn in this process (matplotlib imported only then)
         def make(path: Path) -> Any:
-            from amv_codegen.sim import plots
+            import amv_codegen.sim.plots as plots
 
             return plots.figure_makers(result)[name](result, path)
         return make
@@ -850,7 +850,7 @@ def write_run(result, out_dir: str | Path, *, figures: bool = False, csv: bool =
     worker = figure_worker if names and figure_worker is not None and figure_worker.alive else None
     if names and worker is None and _can_fork():
         # the log and all figures but the last written by children, while this process draws the last
-        from amv_codegen.sim import plots
+        import amv_codegen.sim.plots as plots
 
         forked = ["log.npz", *names[:-1]]
         plots.warm_up()  # once here (a few ms when done already), not once per child
@@ -1009,7 +1009,7 @@ def _figure_worker(request_fd: int, answer_fd: int) -> int:
     """The worker's life: import and warm up plots, read one request, draw, answer; its exit status."""
     import pickle
 
-    from amv_codegen.sim import plots
+    import amv_codegen.sim.plots as plots
 
     plots.warm_up()
     with os.fdopen(request_fd, "rb") as fh:
