@@ -78,7 +78,7 @@ bench: $(DEV)
 
 docs: $(RUNTIME)
 	$(PY) -c "from amv_codegen.spec.reference import markdown; open('docs/model-file.md', 'w').write(markdown())"
-	$(PY) -c "from amv_codegen.sim.io import readme_with_log_table as r; t = open('README.md').read(); open('README.md', 'w').write(r(t))"
+	$(PY) -c "from amv_codegen.sim.reports import readme_with_log_table as r; t = open('README.md').read(); open('README.md', 'w').write(r(t))"
 
 clean:
 	rm -rf build runs .pytest_cache

@@ -1,6 +1,6 @@
 """The simulator's command line and output layer.
 
-* ``amv_codegen.sim.io`` on a real short run of the benchmark, and on a
+* ``amv_codegen.sim.rundir`` (and logfile, reports) on a real short run of the benchmark, and on a
   :class:`~amv_codegen.sim.result.Result` built by ``make_result`` from
   synthetic logs (decaying sinusoid errors, any number of joints);
   ``amv_codegen.sim.plots`` on the latter.
@@ -34,7 +34,7 @@ from amv_codegen.contract import layouts
 from amv_codegen.cli import sim as cli
 from amv_codegen.laws import Target
 from amv_codegen.sim import plots
-from amv_codegen.sim import io as simio
+from amv_codegen.sim import figures, logfile, reports, rundir, runfiles
 from amv_codegen.sim.result import Result, make_result, settling_time
 from amv_codegen.spec.config import Scenario, SimConfig
 
@@ -106,9 +106,9 @@ def real_run():
 
 
 def test_write_run_writes_the_log_and_summary_and_csv_only_on_request(real_run, tmp_path):
-    assert set(simio.write_run(real_run, tmp_path / "plain")) == {"log.npz", "summary.json"}
+    assert set(rundir.write_run(real_run, tmp_path / "plain")) == {"log.npz", "summary.json"}
     assert not (tmp_path / "plain" / "log.csv").exists()
-    paths = simio.write_run(real_run, tmp_path / "a" / "b", csv=True)
+    paths = rundir.write_run(real_run, tmp_path / "a" / "b", csv=True)
     assert set(paths) == {"log.npz", "log.csv", "summary.json"}
     for p in paths.values():
         assert p.is_file() and p.stat().st_size > 0
@@ -119,8 +119,8 @@ def test_npz_has_exact_names_shapes_and_values(real_run, tmp_path):
     res = real_run
     n = res.t.size
     assert n == 201
-    simio.write_run(res, tmp_path)
-    z = simio.read_log(tmp_path / "log.npz")[0]
+    rundir.write_run(res, tmp_path)
+    z = logfile.read_log(tmp_path / "log.npz")[0]
     assert set(z) == set(ARRAY_NAMES)
     assert z["t"].shape == (n,)
     assert z["chi"].shape == (n, 8) and z["dchi"].shape == (n, 8)
@@ -142,7 +142,7 @@ def test_csv_header_and_exact_round_trip(real_run, tmp_path):
     res.thrust[3] = 0.1 + 0.2  # needs all 17 digits
     res.body_moment[4, 1] = 1e-300
     res.dls_active[5] = res.saturated[6] = True  # both flags take both values
-    simio.write_run(res, tmp_path, csv=True)
+    rundir.write_run(res, tmp_path, csv=True)
     lines = (tmp_path / "log.csv").read_text().splitlines()
     header = lines[0].split(",")
     expected = (
@@ -173,22 +173,22 @@ def test_csv_header_and_exact_round_trip(real_run, tmp_path):
 
 def test_csv_without_arm_joints(tmp_path):
     res = synthetic_result(n_rows=10, n_joints=0)
-    simio.write_run(res, tmp_path, csv=True)
+    rundir.write_run(res, tmp_path, csv=True)
     header = (tmp_path / "log.csv").read_text().splitlines()[0].split(",")
     assert not any(h.startswith("joint_torque") for h in header)
     assert "chi_5" in header and "chi_6" not in header
-    z = simio.read_log(tmp_path / "log.npz")[0]
+    z = logfile.read_log(tmp_path / "log.npz")[0]
     assert z["joint_torque"].shape == (10, 0)
 
 
 def test_summary_json_is_the_strict_json_of_the_summary(real_run, tmp_path):
     res = copy.deepcopy(real_run)
     res.ee_pos_err[-1, 0] = np.nan  # a non-finite figure becomes null
-    simio.write_run(res, tmp_path)
+    rundir.write_run(res, tmp_path)
     text = (tmp_path / "summary.json").read_text()
     assert "NaN" not in text and "Infinity" not in text
     data = json.loads(text)
-    assert data == simio.json_safe(res.summary())
+    assert data == reports.json_safe(res.summary())
     assert data["status"] == "ok" and data["divergence"] is None
     assert data["final_ee_pos_err_norm_m"] is None and data["final_ee_pos_err_m"][0] is None
     assert data["time_below_1cm_s"] is None
@@ -201,7 +201,7 @@ def test_summary_json_is_the_strict_json_of_the_summary(real_run, tmp_path):
 
 
 def test_json_safe_nested():
-    out = simio.json_safe({1: [np.arange(3), {"a": np.float64(-np.inf)}], "b": (None, "s"),
+    out = reports.json_safe({1: [np.arange(3), {"a": np.float64(-np.inf)}], "b": (None, "s"),
                            "path": Path("/x/y"), "pair": (np.float32(1.5), np.inf), "flag": np.bool_(True),
                            "n": np.int64(7), "arr": np.array([1.0, np.nan])})
     assert out == {"1": [[0, 1, 2], {"a": None}], "b": [None, "s"], "path": "/x/y", "pair": [1.5, None],
@@ -214,24 +214,24 @@ def test_log_arrays_rejects_mismatched_rows():
     res = synthetic_result(n_rows=20)
     res.thrust = res.thrust[:-1]
     with pytest.raises(ValueError, match="thrust"):
-        simio.log_arrays(res)
+        logfile.log_arrays(res)
 
 
 def test_log_arrays_rejects_missing_array(tmp_path):
     res = synthetic_result(n_rows=5)
     del res.saturated
     with pytest.raises(ValueError, match="saturated"):
-        simio.write_run(res, tmp_path / "never")
+        rundir.write_run(res, tmp_path / "never")
     assert not (tmp_path / "never").exists()
 
 
 def _repr_csv(res) -> bytes:
     """The text of log.csv written the straightforward way: ``repr`` of every float, 0/1 flags, row by row."""
-    arrays = simio.log_arrays(res)
-    lines = [",".join(simio.csv_columns(arrays))]
+    arrays = logfile.log_arrays(res)
+    lines = [",".join(logfile.csv_columns(arrays))]
     for i in range(res.t.size):
-        cells = [repr(float(v)) for k in simio.FLOAT_ARRAYS for v in np.atleast_1d(arrays[k][i])]
-        cells += [str(int(arrays[k][i])) for k in simio.BOOL_ARRAYS]
+        cells = [repr(float(v)) for k in logfile.FLOAT_ARRAYS for v in np.atleast_1d(arrays[k][i])]
+        cells += [str(int(arrays[k][i])) for k in logfile.BOOL_ARRAYS]
         lines.append(",".join(cells))
     return ("\n".join(lines) + "\n").encode("ascii")
 
@@ -241,16 +241,16 @@ def test_csv_bytes_are_the_repr_formatting_of_a_real_run(real_run, tmp_path):
     # every layout repr has: 17 digits, tiny and huge exponents, the positional/scientific switches, -0, non-finite
     res.thrust[:9] = [0.1 + 0.2, 1e-300, 1e16, 1e-5, 1e-4, 123456789012345.6, -0.0, np.nan, -np.inf]
     res.dls_active[5] = res.saturated[6] = True
-    simio.write_run(res, tmp_path, csv=True)
+    rundir.write_run(res, tmp_path, csv=True)
     assert (tmp_path / "log.csv").read_bytes() == _repr_csv(res)
 
 
 def test_csv_every_nth_row_is_the_full_csv_format_of_those_rows(real_run, tmp_path):
     for every in (1, 3, 200, 500):  # every row, a stride, the last row on the stride (200), only the first row
-        simio.write_run(real_run, tmp_path / str(every), csv=True, csv_every=every)
+        rundir.write_run(real_run, tmp_path / str(every), csv=True, csv_every=every)
         rows = np.arange(0, real_run.t.size, every)
         thinned = copy.deepcopy(real_run)
-        for name in simio.LOG_ARRAYS:
+        for name in logfile.LOG_ARRAYS:
             if name not in ("ee_pos_ref", "ee_euler_ref"):  # properties: the target repeated for the rows of t
                 setattr(thinned, name, getattr(real_run, name)[rows])
         text = (tmp_path / str(every) / "log.csv").read_bytes()
@@ -258,23 +258,23 @@ def test_csv_every_nth_row_is_the_full_csv_format_of_those_rows(real_run, tmp_pa
         table = np.loadtxt(tmp_path / str(every) / "log.csv", delimiter=",", skiprows=1, ndmin=2)
         np.testing.assert_array_equal(table[:, 0], real_run.t[::every])
         # the binary log keeps every row whatever the CSV's stride
-        z = simio.read_log(tmp_path / str(every) / "log.npz")[0]
+        z = logfile.read_log(tmp_path / str(every) / "log.npz")[0]
         assert z["t"].shape == real_run.t.shape
     for bad in (0, -2, 1.5, True):
         with pytest.raises(ValueError, match="csv_every"):
-            simio.write_run(real_run, tmp_path / "never", csv=True, csv_every=bad)
+            rundir.write_run(real_run, tmp_path / "never", csv=True, csv_every=bad)
     assert not (tmp_path / "never").exists()
 
 
 def test_figures_drawn_in_child_processes_are_the_serial_ones(real_run, tmp_path, monkeypatch):
-    monkeypatch.setattr(simio.os, "cpu_count", lambda: 4)  # the parallel path, also on a one-core machine
-    assert simio._can_fork(), "the parallel figure path needs POSIX fork (not macOS) and no other thread"
-    simio.write_run(real_run, tmp_path / "forked", figures=True)
+    monkeypatch.setattr(figures.os, "cpu_count", lambda: 4)  # the parallel path, also on a one-core machine
+    assert figures._can_fork(), "the parallel figure path needs POSIX fork (not macOS) and no other thread"
+    rundir.write_run(real_run, tmp_path / "forked", figures=True)
     serial = plots.write_plots(real_run, tmp_path / "serial")
     for name, path in serial.items():
         assert (tmp_path / "forked" / name).read_bytes() == path.read_bytes(), name
     assert sorted(p.name for p in (tmp_path / "forked").iterdir()) == sorted(
-        ["RUN.json", *simio.RUN_FILES, *plots.FIGURE_FILES])
+        ["RUN.json", *runfiles.RUN_FILES, *plots.FIGURE_FILES])
     # a child that fails: the figure is drawn again in the caller, whose error (if any) is the one raised
     parent = os.getpid()
     real = plots.FIGURE_MAKERS["fig4_ee_position_error.png"]
@@ -285,7 +285,7 @@ def test_figures_drawn_in_child_processes_are_the_serial_ones(real_run, tmp_path
         return real(result, path)
 
     monkeypatch.setitem(plots.FIGURE_MAKERS, "fig4_ee_position_error.png", fails_in_a_child)
-    simio.write_run(real_run, tmp_path / "redrawn", figures=True)
+    rundir.write_run(real_run, tmp_path / "redrawn", figures=True)
     assert (tmp_path / "redrawn" / "fig4_ee_position_error.png").read_bytes() == serial[
         "fig4_ee_position_error.png"].read_bytes()
 
@@ -294,16 +294,16 @@ def test_figures_drawn_in_child_processes_are_the_serial_ones(real_run, tmp_path
 
     monkeypatch.setitem(plots.FIGURE_MAKERS, "fig4_ee_position_error.png", always_fails)
     with pytest.raises(RuntimeError, match="cannot draw"):
-        simio.write_run(real_run, tmp_path / "failed", figures=True)
+        rundir.write_run(real_run, tmp_path / "failed", figures=True)
     left = sorted(p.name for p in (tmp_path / "failed").iterdir())
     assert "INCOMPLETE" in left and "RUN.json" not in left and not any(n.startswith(".partial-") for n in left)
 
 
 def test_figures_drawn_by_a_figure_worker_are_the_serial_ones(real_run, tmp_path, monkeypatch):
-    monkeypatch.setattr(simio.os, "cpu_count", lambda: 4)  # the parallel path, also on a one-core machine
+    monkeypatch.setattr(figures.os, "cpu_count", lambda: 4)  # the parallel path, also on a one-core machine
     serial = plots.write_plots(real_run, tmp_path / "serial")
     payloads = set(Path(tempfile.gettempdir()).glob("amv-figures-*"))
-    worker = simio.FigureWorker()
+    worker = figures.FigureWorker()
     assert worker.alive, "the figure worker needs POSIX fork (not macOS) and no other thread"
     run_dir = tmp_path / "worker"
     run_dir.mkdir()
@@ -314,30 +314,30 @@ def test_figures_drawn_by_a_figure_worker_are_the_serial_ones(real_run, tmp_path
     for name, path in serial.items():
         assert (run_dir / name).read_bytes() == path.read_bytes(), name
     # through write_run: the same files; a worker that died before the run: drawn here instead
-    simio.write_run(real_run, tmp_path / "a", figures=True, figure_worker=simio.FigureWorker())
-    dead = simio.FigureWorker()
+    rundir.write_run(real_run, tmp_path / "a", figures=True, figure_worker=figures.FigureWorker())
+    dead = figures.FigureWorker()
     os.kill(dead.pid, 9)
-    simio.write_run(real_run, tmp_path / "b", figures=True, figure_worker=dead)
+    rundir.write_run(real_run, tmp_path / "b", figures=True, figure_worker=dead)
     assert not dead.alive  # closed (and reaped) by write_run
     for d in ("a", "b"):
         for name, path in serial.items():
             assert (tmp_path / d / name).read_bytes() == path.read_bytes(), (d, name)
-        assert sorted(p.name for p in (tmp_path / d).iterdir()) == sorted(["RUN.json", *simio.RUN_FILES, *plots.FIGURE_FILES])
+        assert sorted(p.name for p in (tmp_path / d).iterdir()) == sorted(["RUN.json", *runfiles.RUN_FILES, *plots.FIGURE_FILES])
     # a figure the worker fails is drawn again here, whose error is the one raised; no partial file stays
     def always_fails(result, path):
         raise RuntimeError("cannot draw")
 
     monkeypatch.setitem(plots.FIGURE_MAKERS, "fig5_ee_attitude_error.png", always_fails)
     with pytest.raises(RuntimeError, match="cannot draw"):
-        simio.write_run(real_run, tmp_path / "failed", figures=True, figure_worker=simio.FigureWorker())
+        rundir.write_run(real_run, tmp_path / "failed", figures=True, figure_worker=figures.FigureWorker())
     left = sorted(p.name for p in (tmp_path / "failed").iterdir())
     assert "INCOMPLETE" in left and "RUN.json" not in left and not any(n.startswith(".partial-") for n in left)
 
 
 def test_read_log_returns_the_result_arrays_and_their_metadata(real_run, tmp_path):
-    simio.write_run(real_run, tmp_path)
-    arrays, meta = simio.read_log(tmp_path)  # the run directory or the file
-    assert list(arrays) == list(simio.LOG_ARRAYS)
+    rundir.write_run(real_run, tmp_path)
+    arrays, meta = logfile.read_log(tmp_path)  # the run directory or the file
+    assert list(arrays) == list(logfile.LOG_ARRAYS)
     for name, value in arrays.items():
         want = getattr(real_run, name)
         assert value.dtype == want.dtype and np.array_equal(value, want), name
@@ -346,14 +346,14 @@ def test_read_log_returns_the_result_arrays_and_their_metadata(real_run, tmp_pat
     assert meta["control_period_s"] == real_run.scenario.control_period
     assert meta["target"] == real_run.target.tolist() and meta["joint_units"] == ["rad", "rad"]
     # every array described from the registry, with its CSV columns
-    assert set(meta["arrays"]) == set(simio.LOG_ARRAYS)
+    assert set(meta["arrays"]) == set(logfile.LOG_ARRAYS)
     for a in layouts.LOG_ARRAYS:
         assert meta["arrays"][a.name]["unit"] == a.unit and meta["arrays"][a.name]["doc"] == a.doc
     assert meta["arrays"]["chi"]["columns"] == [f"chi_{i}" for i in range(8)]
-    assert sum(len(d["columns"]) for d in meta["arrays"].values()) == len(simio.csv_columns(arrays))
+    assert sum(len(d["columns"]) for d in meta["arrays"].values()) == len(logfile.csv_columns(arrays))
     # np.load alone reads it without pickles
     with np.load(tmp_path / "log.npz", allow_pickle=False) as z:
-        assert json.loads(str(z[simio.LOG_METADATA_KEY])) == meta
+        assert json.loads(str(z[logfile.LOG_METADATA_KEY])) == meta
 
 
 def test_prismatic_joint_is_reported_in_metres():
@@ -391,65 +391,65 @@ def test_run_and_run_batch_accept_a_model_path(real_run):
 
 def test_readme_lists_exactly_the_log_arrays_of_the_registry():
     readme = (REPO / "README.md").read_text()
-    assert simio.readme_with_log_table(readme) == readme, "README.md's log table is stale: run `make docs`"
-    begin, end = simio.README_TABLE_MARKERS
+    assert reports.readme_with_log_table(readme) == readme, "README.md's log table is stale: run `make docs`"
+    begin, end = reports.README_TABLE_MARKERS
     table = readme[readme.index(begin) + len(begin): readme.index(end)]
     listed = re.findall(r"^\| `([a-z_]+)` \|", table, flags=re.M)
-    assert listed == list(simio.LOG_ARRAYS) == [a.name for a in layouts.LOG_ARRAYS]
+    assert listed == list(logfile.LOG_ARRAYS) == [a.name for a in layouts.LOG_ARRAYS]
     assert "dls_active" in listed and "saturated" in listed
     with pytest.raises(ValueError, match="markers"):
-        simio.readme_with_log_table("no table here")
+        reports.readme_with_log_table("no table here")
 
 
-def test_only_sim_io_names_run_directories():
+def test_only_sim_rundir_names_run_directories():
     """One naming rule (new_run_dir): no other module formats a time stamp or builds a runs/ path itself."""
     for path in (SRC / "amv_codegen").rglob("*.py"):
-        if path.name == "io.py" and path.parent.name == "sim":
+        if path.name == "rundir.py" and path.parent.name == "sim":
             continue
         text = path.read_text()
         assert "strftime" not in text and "datetime" not in text, path
 
 
 def test_csv_written_in_chunks_is_the_same_text(real_run, tmp_path):
-    arrays = simio.log_arrays(real_run)
+    arrays = logfile.log_arrays(real_run)
     assert arrays["t"].size == 201
-    whole = simio.write_csv(arrays, tmp_path / "whole.csv", chunk_rows=1000).read_bytes()
+    whole = logfile.write_csv(arrays, tmp_path / "whole.csv", chunk_rows=1000).read_bytes()
     assert whole == _repr_csv(real_run)
     for chunk_rows in (1, 7, 200, 201):  # many chunks, a short last one, exactly one
-        assert simio.write_csv(arrays, tmp_path / f"c{chunk_rows}.csv", chunk_rows=chunk_rows).read_bytes() == whole
+        assert logfile.write_csv(arrays, tmp_path / f"c{chunk_rows}.csv", chunk_rows=chunk_rows).read_bytes() == whole
     with pytest.raises(ValueError, match="chunk_rows"):
-        simio.write_csv(arrays, tmp_path / "never.csv", chunk_rows=0)
+        logfile.write_csv(arrays, tmp_path / "never.csv", chunk_rows=0)
 
 
 def test_failed_write_leaves_the_incomplete_marker_and_no_partial_file(real_run, tmp_path, monkeypatch):
     out = tmp_path / "run"
-    real_write_csv = simio.write_csv
+    real_write_csv = logfile.write_csv
 
     def disk_full_midway(arrays, path, **kw):
         real_write_csv({k: v[:10] for k, v in arrays.items()}, path, **kw)  # part of the file is on disk
         raise OSError(28, "No space left on device")
 
-    monkeypatch.setattr(simio, "write_csv", disk_full_midway)
+    monkeypatch.setattr(rundir, "write_csv", disk_full_midway)
     with pytest.raises(OSError, match="No space"):
-        simio.write_run(real_run, out, figures=True, csv=True)
+        rundir.write_run(real_run, out, figures=True, csv=True)
     # no log.csv, no RUN.json, no partial file (log.npz, written by a child meanwhile, may or may not be there)
     left = sorted(p.name for p in out.iterdir())
     assert left in (["INCOMPLETE", "log.npz", "summary.json"], ["INCOMPLETE", "summary.json"]), left
     monkeypatch.undo()
     # the interrupted directory is this tool's: a new run replaces it and completes it
-    simio.write_run(real_run, out, csv=True)
+    rundir.write_run(real_run, out, csv=True)
     assert sorted(p.name for p in out.iterdir()) == ["RUN.json", "log.csv", "log.npz", "summary.json"]
     assert (out / "log.csv").read_bytes() == _repr_csv(real_run)
 
 
 def test_reused_run_directory_keeps_no_file_of_the_previous_run(real_run, tmp_path):
     out = tmp_path / "run"
-    simio.write_run(real_run, out, figures=True, csv=True)
-    assert set(json.loads((out / "RUN.json").read_text())["files"]) == {*simio.RUN_FILES, simio.CSV_FILE,
+    rundir.write_run(real_run, out, figures=True, csv=True)
+    assert set(json.loads((out / "RUN.json").read_text())["files"]) == {*runfiles.RUN_FILES, runfiles.CSV_FILE,
                                                                          *plots.FIGURE_FILES}
-    simio.write_run(real_run, out)  # no figures and no CSV this time: the old ones must go
+    rundir.write_run(real_run, out)  # no figures and no CSV this time: the old ones must go
     assert sorted(p.name for p in out.iterdir()) == ["RUN.json", "log.npz", "summary.json"]
-    assert json.loads((out / "RUN.json").read_text()) == {"tool": "amv-codegen", "files": list(simio.RUN_FILES)}
+    assert json.loads((out / "RUN.json").read_text()) == {"tool": "amv-codegen", "files": list(runfiles.RUN_FILES)}
 
 
 @pytest.mark.parametrize("user_files", [
@@ -462,19 +462,19 @@ def test_directory_with_user_files_is_refused_untouched(real_run, tmp_path, user
     out.mkdir()
     for name, text in user_files.items():
         (out / name).write_text(text)
-    with pytest.raises(simio.RunDirError, match="not a run directory of this tool"):
-        simio.write_run(real_run, out)
+    with pytest.raises(rundir.RunDirError, match="not a run directory of this tool"):
+        rundir.write_run(real_run, out)
     assert {p.name: p.read_text() for p in out.iterdir()} == user_files
 
 
 def test_subdirectory_under_a_recorded_name_is_refused_untouched(real_run, tmp_path):
     out = tmp_path / "run"
-    simio.write_run(real_run, out, csv=True)
+    rundir.write_run(real_run, out, csv=True)
     (out / "log.csv").unlink()
     (out / "log.csv").mkdir()
     (out / "log.csv" / "mine.txt").write_text("keep")
-    with pytest.raises(simio.RunDirError, match="log.csv"):
-        simio.write_run(real_run, out)
+    with pytest.raises(rundir.RunDirError, match="log.csv"):
+        rundir.write_run(real_run, out)
     assert (out / "log.csv" / "mine.txt").read_text() == "keep" and (out / "log.npz").is_file()
 
 
@@ -483,27 +483,27 @@ def test_run_record_never_names_a_file_outside_the_directory(real_run, tmp_path)
     outside.write_text("keep")
     out.mkdir()
     (out / "RUN.json").write_text(json.dumps({"tool": "amv-codegen", "files": ["../precious.txt", "log.csv"]}))
-    simio.write_run(real_run, out)
+    rundir.write_run(real_run, out)
     assert outside.read_text() == "keep"
 
 
 def test_new_run_dir_name_and_collision(tmp_path):
     now = dt.datetime(2025, 3, 4, 5, 6, 7)
     root = tmp_path / "runs"
-    p = simio.new_run_dir("paper", root=root, now=now)
+    p = rundir.new_run_dir("paper", root=root, now=now)
     assert p == root / "paper-20250304-050607"
     assert p.is_dir() and not any(p.iterdir())  # created, empty
     (p / "log.npz").write_text("x")
-    q = simio.new_run_dir("paper", root=root, now=now)  # the same second: a new directory, the first untouched
+    q = rundir.new_run_dir("paper", root=root, now=now)  # the same second: a new directory, the first untouched
     assert q == root / "paper-20250304-050607-2" and q.is_dir()
-    assert simio.new_run_dir("paper", root=root, now=now).name == "paper-20250304-050607-3"
+    assert rundir.new_run_dir("paper", root=root, now=now).name == "paper-20250304-050607-3"
     assert (p / "log.npz").read_text() == "x"
-    assert simio.new_run_dir("my scen/ario", root=root, now=now).name == "my_scen_ario-20250304-050607"
+    assert rundir.new_run_dir("my scen/ario", root=root, now=now).name == "my_scen_ario-20250304-050607"
 
 
 def test_new_run_dir_defaults_to_runs_in_the_working_directory(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
-    default = simio.new_run_dir("paper")
+    default = rundir.new_run_dir("paper")
     assert default.parent == Path("runs") and default.is_dir()
     assert re.fullmatch(r"paper-\d{8}-\d{6}(-\d+)?", default.name)
 
@@ -514,7 +514,7 @@ def test_new_run_dir_is_distinct_for_concurrent_callers(tmp_path):
 
     def make():
         barrier.wait()
-        got.append(simio.new_run_dir("tune", root=tmp_path, now=now))
+        got.append(rundir.new_run_dir("tune", root=tmp_path, now=now))
 
     threads = [threading.Thread(target=make) for _ in range(8)]
     for th in threads:
@@ -818,7 +818,7 @@ def test_short_run_exit_and_files(short_run):
 def test_short_run_log_arrays(short_run):
     _, out = short_run
     n = 1001
-    z = simio.read_log(out / "log.npz")[0]
+    z = logfile.read_log(out / "log.npz")[0]
     assert set(z) == set(ARRAY_NAMES)
     shapes = {k: z[k].shape for k in ARRAY_NAMES}
     t = z["t"]
@@ -864,8 +864,8 @@ def test_cli_log_format_plain_is_np_load_s_and_encoded_the_default(tmp_path):
     proc = sim("--duration", "0.05", "--no-plots", "--no-replay", "--quiet", "--out", tmp_path / "enc", cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr
     with np.load(tmp_path / "plain" / "log.npz") as z:
-        plain = {k: z[k] for k in z.files if k != simio.LOG_METADATA_KEY}
-    encoded, meta = simio.read_log(tmp_path / "enc")
+        plain = {k: z[k] for k in z.files if k != logfile.LOG_METADATA_KEY}
+    encoded, meta = logfile.read_log(tmp_path / "enc")
     assert meta["version"] == 2 and list(plain) == list(encoded) == list(ARRAY_NAMES_IN_ORDER)
     for name in ARRAY_NAMES:
         np.testing.assert_array_equal(encoded[name], plain[name])
@@ -882,7 +882,7 @@ def test_cli_csv_on_request_and_every_nth_row(tmp_path):
     assert proc.returncode == 0, proc.stderr
     assert sorted(p.name for p in out.iterdir()) == ["RUN.json", "log.csv", "log.npz", "replay.html", "summary.json"]
     table = np.loadtxt(out / "log.csv", delimiter=",", skiprows=1)
-    z = simio.read_log(out / "log.npz")[0]
+    z = logfile.read_log(out / "log.npz")[0]
     t, chi = z["t"], z["chi"]
     assert t.size == 201 and table.shape[0] == 51
     np.testing.assert_array_equal(table[:, 0], t[::4])
@@ -914,7 +914,7 @@ def test_options_reach_the_run(tmp_path):
     assert s["integrator"] == "euler"
     assert s["duration_s"] == 0.2
     assert not any("no gravity compensation" in note for note in s["notes"])
-    z = simio.read_log(out / "log.npz")[0]
+    z = logfile.read_log(out / "log.npz")[0]
     assert z["t"].shape == (201,)
     np.testing.assert_allclose(z["ee_pos_err"] + z["ee_pos"], np.tile([0.5, 0.2, 1.9], (201, 1)), atol=1e-12)
     np.testing.assert_allclose(z["ee_euler_err"][0], [0.1, 0.0, 0.0], atol=1e-9)
@@ -931,7 +931,7 @@ def test_scenario_file_and_default_run_dir(tmp_path):
     dirs = list((tmp_path / "runs").iterdir())
     assert len(dirs) == 1 and re.fullmatch(r"hover-\d{8}-\d{6}(-\d+)?", dirs[0].name)
     assert str(dirs[0].name) in proc.stdout
-    z = simio.read_log(dirs[0] / "log.npz")[0]
+    z = logfile.read_log(dirs[0] / "log.npz")[0]
     assert z["t"].shape == (101,)
     np.testing.assert_allclose(z["ee_pos_err"][0], 0.0, atol=1e-12)  # the file's target is the start
     # hover at the target stays put (within the arm's ~1 mm sag: no gravity compensation by default)
@@ -991,7 +991,7 @@ def test_divergence_exit_3_still_writes_log(tmp_path):
     s = json.loads((out / "summary.json").read_text())
     assert s["status"] == "diverged" and s["divergence"]
     assert s["divergence"] in proc.stderr
-    z = simio.read_log(out / "log.npz")[0]
+    z = logfile.read_log(out / "log.npz")[0]
     n = z["t"].shape[0]
     assert 1 <= n < 201  # stopped early, rows up to the divergence
     assert set(z) == set(ARRAY_NAMES)
@@ -1008,7 +1008,7 @@ def test_cli_reused_out_drops_an_earlier_batch(tmp_path, capsys):
     assert cli.main(["--batch", str(targets), "--duration", "0.05", "--quiet", "--out", str(out)]) == 0
     assert (out / "batch.npz").is_file()
     assert cli.main(["--duration", "0.05", "--quiet", "--out", str(out)]) == 0
-    assert sorted(p.name for p in out.iterdir()) == sorted(["RUN.json", *simio.RUN_FILES, *plots.FIGURE_FILES, "replay.html"])
+    assert sorted(p.name for p in out.iterdir()) == sorted(["RUN.json", *runfiles.RUN_FILES, *plots.FIGURE_FILES, "replay.html"])
     assert capsys.readouterr().err == ""
 
 

@@ -14,7 +14,8 @@ def test_integrals_are_logged_and_agree_between_backends(tmp_path):
     assert np.allclose(rc.integrals[-1], [st.int_xy[0], st.int_xy[1], st.int_z, st.int_yaw], rtol=0, atol=1e-15)
     # the x-y integral accumulates error * dt: positive x error at the start (target ahead)
     assert rc.integrals[1, 0] > 0 and abs(rc.integrals[1, 0] - 2 * rc.integrals[0, 0]) < 1e-4
-    from amv_codegen.sim.io import read_log, write_run
+    from amv_codegen.sim.logfile import read_log
+    from amv_codegen.sim.rundir import write_run
 
     write_run(rc, tmp_path, csv=True)
     z = read_log(tmp_path / "log.npz")[0]

@@ -1,4 +1,4 @@
-"""log.npz: the lossless codec (sim/logcodec.py) and the two formats of sim/io.py.
+"""log.npz: the lossless codec (sim/logcodec.py) and the two formats of sim/logfile.py.
 
 * The codec gives every array back bit for bit (NaN, -0.0, inf, integers, bools, empty shapes), picks
   a high delta order for smooth data and order 0 for white noise, and refuses damaged or edited data.
@@ -17,7 +17,7 @@ import zipfile
 import numpy as np
 import pytest
 
-from amv_codegen.sim import io as simio
+from amv_codegen.sim import logfile, rundir
 from amv_codegen.sim import logcodec
 from amv_codegen.sim import run
 from amv_codegen.spec.trajectory import CircleTrajectory
@@ -86,12 +86,12 @@ def test_codec_refuses_damaged_and_edited_streams():
 
 
 def test_encoded_log_reads_back_as_the_result_and_stores_the_redundant_arrays_once(short_run, tmp_path):
-    simio.write_run(short_run, tmp_path / "enc")
-    simio.write_run(short_run, tmp_path / "plain", log_format="plain")
-    enc, meta = simio.read_log(tmp_path / "enc")
-    plain, meta_plain = simio.read_log(tmp_path / "plain")
-    assert list(enc) == list(plain) == list(simio.LOG_ARRAYS)
-    for name in simio.LOG_ARRAYS:
+    rundir.write_run(short_run, tmp_path / "enc")
+    rundir.write_run(short_run, tmp_path / "plain", log_format="plain")
+    enc, meta = logfile.read_log(tmp_path / "enc")
+    plain, meta_plain = logfile.read_log(tmp_path / "plain")
+    assert list(enc) == list(plain) == list(logfile.LOG_ARRAYS)
+    for name in logfile.LOG_ARRAYS:
         want = np.asarray(getattr(short_run, name))
         assert enc[name].dtype == want.dtype and _bits(enc[name]) == _bits(want), name
         assert _bits(plain[name]) == _bits(want), name
@@ -104,12 +104,12 @@ def test_encoded_log_reads_back_as_the_result_and_stores_the_redundant_arrays_on
     assert meta["arrays"] == meta_plain["arrays"] and meta["target"] == meta_plain["target"]
     # the plain file is np.load's alone; the encoded one holds no array under a log array's name
     with np.load(tmp_path / "plain" / "log.npz") as z:
-        assert set(z.files) == {*simio.LOG_ARRAYS, simio.LOG_METADATA_KEY}
+        assert set(z.files) == {*logfile.LOG_ARRAYS, logfile.LOG_METADATA_KEY}
         assert _bits(z["chi"]) == _bits(short_run.chi)
     with np.load(tmp_path / "enc" / "log.npz") as z:
-        assert not set(z.files) & set(simio.LOG_ARRAYS)
-        assert {f for f in z.files if f != simio.LOG_METADATA_KEY} == {
-            n + simio.ENCODED_SUFFIX for n, s in stored.items() if s == "encoded"}
+        assert not set(z.files) & set(logfile.LOG_ARRAYS)
+        assert {f for f in z.files if f != logfile.LOG_METADATA_KEY} == {
+            n + logfile.ENCODED_SUFFIX for n, s in stored.items() if s == "encoded"}
     # (0.3 s only: the 120 s log shrinks 8-fold, BENCHMARKS.md)
     assert (tmp_path / "enc" / "log.npz").stat().st_size < 0.6 * (tmp_path / "plain" / "log.npz").stat().st_size
 
@@ -121,8 +121,8 @@ def test_arrays_that_are_not_redundant_are_encoded_not_recomputed(short_run, tmp
     res.ee_pos_err = res.ee_pos_err.copy()
     res.ee_pos_err[5, 0] = np.nan  # not what the reference and the EE pose give
     res.ee_euler_err = -0.0 * res.ee_euler_err  # signed zeros must survive too
-    simio.write_run(res, tmp_path)
-    arrays, meta = simio.read_log(tmp_path)
+    rundir.write_run(res, tmp_path)
+    arrays, meta = logfile.read_log(tmp_path)
     for name in ("chi_measured", "ee_pos_err", "ee_euler_err"):
         assert meta["storage"][name]["stored"] == "encoded", name
         assert _bits(arrays[name]) == _bits(getattr(res, name)), name
@@ -135,8 +135,8 @@ def test_a_trajectory_run_logs_its_reference_and_the_errors_against_it(model, tm
     np.testing.assert_array_equal(res.ee_pos_ref, res.reference[:, :3])
     np.testing.assert_array_equal(res.ee_euler_ref, res.reference[:, 3:])
     assert np.ptp(res.ee_pos_ref[:, 1]) > 0.01  # the reference moves
-    simio.write_run(res, tmp_path)
-    arrays, meta = simio.read_log(tmp_path)
+    rundir.write_run(res, tmp_path)
+    arrays, meta = logfile.read_log(tmp_path)
     for name in ("ee_pos_ref", "ee_euler_ref", "ee_pos_err", "ee_euler_err"):
         assert _bits(arrays[name]) == _bits(getattr(res, name)), name
     assert meta["storage"]["ee_pos_err"]["stored"] == "derived"
@@ -151,12 +151,12 @@ def test_a_set_point_run_logs_its_target_as_the_reference(short_run):
 
 def _corrupt(tmp_path, short_run, how) -> str:
     out = tmp_path / how
-    simio.write_run(short_run, out)
+    rundir.write_run(short_run, out)
     path = out / "log.npz"
     raw = bytearray(path.read_bytes())
     if how == "flipped":  # a bit inside chi's member: the zip CRC (or zlib, or the values' CRC) notices
         with zipfile.ZipFile(path) as zf:
-            info = zf.getinfo("chi" + simio.ENCODED_SUFFIX + ".npy")
+            info = zf.getinfo("chi" + logfile.ENCODED_SUFFIX + ".npy")
         raw[info.header_offset + 30 + len(info.filename) + 200] ^= 0x10
         path.write_bytes(bytes(raw))
     elif how == "truncated":
@@ -164,18 +164,18 @@ def _corrupt(tmp_path, short_run, how) -> str:
     elif how == "not_a_zip":
         path.write_text("hello")
     else:  # the metadata rewritten: a consistent zip whose description no longer fits its data
-        arrays, meta = simio.read_log(path)
+        arrays, meta = logfile.read_log(path)
         with np.load(path) as z:
-            members = {k: z[k] for k in z.files if k != simio.LOG_METADATA_KEY}
+            members = {k: z[k] for k in z.files if k != logfile.LOG_METADATA_KEY}
         if how == "edited_order":
             meta["storage"]["chi"]["orders"][0] = (meta["storage"]["chi"]["orders"][0] + 1) % 4
         elif how == "edited_derived":
             meta["storage"]["ee_pos_err"]["crc32"] ^= 1
         elif how == "missing_member":
-            members.pop("dchi" + simio.ENCODED_SUFFIX)
+            members.pop("dchi" + logfile.ENCODED_SUFFIX)
         elif how == "newer":
             meta["version"] = 3
-        members[simio.LOG_METADATA_KEY] = np.array(json.dumps(meta))
+        members[logfile.LOG_METADATA_KEY] = np.array(json.dumps(meta))
         with open(path, "wb") as fh:
             np.savez(fh, **members)
     return str(path)
@@ -185,8 +185,8 @@ def _corrupt(tmp_path, short_run, how) -> str:
                                  "missing_member", "newer"])
 def test_a_damaged_or_edited_log_is_refused_in_one_line(short_run, tmp_path, how):
     path = _corrupt(tmp_path, short_run, how)
-    with pytest.raises(simio.LogFormatError) as info:
-        simio.read_log(path)
+    with pytest.raises(logfile.LogFormatError) as info:
+        logfile.read_log(path)
     message = str(info.value)
     assert "\n" not in message and repr(path) in message
     if how == "newer":
@@ -197,7 +197,7 @@ def test_a_damaged_or_edited_log_is_refused_in_one_line(short_run, tmp_path, how
 
 def test_write_run_refuses_an_unknown_log_format_before_writing(short_run, tmp_path):
     with pytest.raises(ValueError, match="log_format"):
-        simio.write_run(short_run, tmp_path / "never", log_format="parquet")
+        rundir.write_run(short_run, tmp_path / "never", log_format="parquet")
     assert not (tmp_path / "never").exists()
 
 
@@ -207,6 +207,6 @@ def test_encoded_log_of_a_run_with_no_rows(tmp_path, short_run):
         value = getattr(res, f.name)
         if isinstance(value, np.ndarray) and value.ndim >= 1 and value.shape[0] == short_run.t.size:
             setattr(res, f.name, value[:0])
-    simio.write_run(res, tmp_path)
-    arrays, _ = simio.read_log(tmp_path)
+    rundir.write_run(res, tmp_path)
+    arrays, _ = logfile.read_log(tmp_path)
     assert arrays["t"].shape == (0,) and arrays["chi"].shape == (0, 8) and arrays["ee_pos_ref"].shape == (0, 3)

@@ -37,7 +37,7 @@ import pytest
 from amv_codegen import replay
 from amv_codegen.replay import kinematics, page
 from amv_codegen.replay.run import RunReadError, read_run
-from amv_codegen.sim import io as simio
+from amv_codegen.sim import rundir
 from amv_codegen.spec.model import load_model_spec, parse_model_spec
 
 REPO = Path(__file__).resolve().parents[1]
@@ -80,7 +80,7 @@ def run20():
 def run_dir20(run20, model, tmp_path_factory):
     """``run20`` written as a run directory (log.npz, log.csv, summary.json) with its replay.html."""
     out = tmp_path_factory.mktemp("replay") / "run20"
-    simio.write_run(run20, out, csv=True)
+    rundir.write_run(run20, out, csv=True)
     replay.write_replay(out, run20, model=model)
     return out
 
@@ -289,15 +289,15 @@ def test_replay_is_recorded_so_the_run_directory_can_be_reused(run_dir20, run20,
     shutil.copytree(run_dir20, out)
     assert "replay.html" in json.loads((out / "RUN.json").read_text())["files"]
     assert replay.is_replay(out / "replay.html")
-    simio.write_run(run20, out)  # a new run into the same directory replaces every file of the old one
+    rundir.write_run(run20, out)  # a new run into the same directory replaces every file of the old one
     assert not (out / "replay.html").exists()
 
 
 def test_a_users_replay_html_is_never_overwritten(run20, model, tmp_path):
     out = tmp_path / "r"
-    simio.write_run(run20, out)
+    rundir.write_run(run20, out)
     (out / "replay.html").write_text("mine")
-    with pytest.raises(simio.RunDirError, match="not a file of this run"):
+    with pytest.raises(rundir.RunDirError, match="not a file of this run"):
         replay.write_replay(out, run20, model=model)
     assert (out / "replay.html").read_text() == "mine"
     assert "replay.html" not in json.loads((out / "RUN.json").read_text())["files"]

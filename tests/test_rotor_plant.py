@@ -117,13 +117,13 @@ def test_rotors_other_than_the_generated_ones_fly_in_python(quadx):
 
 
 def test_a_rotor_run_directory_has_the_rotor_figure(quadx, tmp_path):
-    from amv_codegen.sim import io as simio
+    from amv_codegen.sim import rundir
     from amv_codegen.sim import plots
 
     res = run(model=quadx, duration=0.2, target=[0.77587, 0.5, 1.3816, 1.2, 0.0, 0.0])
     lo, hi = res.rotor_limits
     assert np.all(lo == 0.0) and np.all(hi == 12.0)
-    written = simio.write_run(res, tmp_path / "run", figures=True)
+    written = rundir.write_run(res, tmp_path / "run", figures=True)
     assert plots.ROTOR_FIGURE in written and (tmp_path / "run" / plots.ROTOR_FIGURE).stat().st_size > 10_000
     ideal = run(model=quadx, duration=0.05, actuation="ideal")
     assert plots.ROTOR_FIGURE not in plots.figure_makers(ideal)

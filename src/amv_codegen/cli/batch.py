@@ -7,7 +7,7 @@ other option (``--scenario``, ``--gains``, ``--duration``, ``--dt``,
 runs; ``--threads`` sets the thread count.  The run directory receives
 ``batch.npz`` (targets, status, rows, final chi/dchi, final EE position and
 error) and ``batch_summary.json``; no per-run logs or figures.  It is
-written as every run directory is (:class:`amv_codegen.sim.io.RunDirectory`):
+written as every run directory is (:class:`amv_codegen.sim.rundir.RunDirectory`):
 complete or marked ``INCOMPLETE``, a previous run's files replaced.
 
 ``--replays SEL`` (run indices and/or ``worst:N``,
@@ -67,7 +67,7 @@ def run_batch_cli(targets: list, *, model, setup: dict, threads: int | None, out
         ``--actuation`` (None: rotors when the model has them).
     out_dir : Path or None
         The run directory (``--out``); None: a new ``runs/<scenario>-batch-<YYYYmmdd-HHMMSS>/``
-        (:func:`amv_codegen.sim.io.new_run_dir`), made once the batch has run.
+        (:func:`amv_codegen.sim.rundir.new_run_dir`), made once the batch has run.
     quiet : bool
     replays : str or None
         ``--replays``: the runs to re-run alone with a replay page each
@@ -81,7 +81,7 @@ def run_batch_cli(targets: list, *, model, setup: dict, threads: int | None, out
     """
     from amv_codegen.replay.entries import entry_dir, parse_selection, select_entries, write_entry_run
     from amv_codegen.sim.batch import run_batch
-    from amv_codegen.sim.io import RunDirectory, check_run_dir, new_run_dir
+    from amv_codegen.sim.rundir import RunDirectory, check_run_dir, new_run_dir
 
     scn = setup["scenario"]
     n = len(targets)

@@ -147,7 +147,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         :data:`EXIT_OK`, :data:`EXIT_FAILURE` or :data:`EXIT_BAD_INPUT` (``--help``: 0).
     """
     from amv_codegen.replay import REPLAY_FILE, RunReadError, build_replay, read_run, write_replay
-    from amv_codegen.sim.io import RunDirError
+    from amv_codegen.sim.rundir import RunDirError
 
     try:
         args = build_parser().parse_args(argv)

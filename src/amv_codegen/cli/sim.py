@@ -2,12 +2,12 @@
 
 A thin layer over :func:`amv_codegen.sim.core.run`: parse and check the
 options, load the scenario and gains files, run, write the run directory
-(:func:`amv_codegen.sim.io.write_run`, with the figures of
+(:func:`amv_codegen.sim.rundir.write_run`, with the figures of
 :mod:`amv_codegen.sim.plots`, then ``replay.html`` by
 :func:`amv_codegen.replay.write_replay`) and print a summary table.  The run directory
 is complete or holds the marker ``INCOMPLETE``; ``--out`` may name a
 previous run's directory (its files are replaced) but never one with other
-files (see :mod:`amv_codegen.sim.io`).
+files (see :mod:`amv_codegen.sim.rundir`).
 
 Exit status (:mod:`amv_codegen.cli.common`)
 -------------------------------------------
@@ -441,10 +441,10 @@ def _check_path(option: str, value: str | None, *, directory: bool | None) -> No
 
 
 def _check_out(value: str | None) -> None:
-    """Refuse an ``--out`` that cannot be a run directory before anything runs (:func:`~amv_codegen.sim.io.check_run_dir`)."""
+    """Refuse an ``--out`` that cannot be a run directory before anything runs (:func:`~amv_codegen.sim.rundir.check_run_dir`)."""
     if value is None:
         return
-    from amv_codegen.sim.io import RunDirError, check_run_dir
+    from amv_codegen.sim.rundir import RunDirError, check_run_dir
 
     try:
         check_run_dir(value)
@@ -513,8 +513,8 @@ def _main(argv: Sequence[str] | None, started: list) -> int:
     worker = prefetch = None
     if not args.no_plots and args.batch is None:
         # matplotlib (~0.3 s) is imported by a forked worker on the other core while this process runs
-        # (io.FigureWorker; it draws the figures later); where it cannot fork, by a thread meanwhile
-        from amv_codegen.sim.io import FigureWorker
+        # (figures.FigureWorker; it draws the figures later); where it cannot fork, by a thread meanwhile
+        from amv_codegen.sim.figures import FigureWorker
 
         worker = FigureWorker()
         started.append(worker)
@@ -574,7 +574,7 @@ def _main(argv: Sequence[str] | None, started: list) -> int:
         _err(str(exc))
         return EXIT_BAD_INPUT
 
-    from amv_codegen.sim.io import RUNS_ROOT, RunDirError, new_run_dir
+    from amv_codegen.sim.rundir import RUNS_ROOT, RunDirError, new_run_dir
 
     if batch_targets is not None:
         from amv_codegen.cli.batch import run_batch_cli
@@ -611,7 +611,7 @@ def _main(argv: Sequence[str] | None, started: list) -> int:
         if bar is not None:
             bar.close()
 
-    from amv_codegen.sim.io import write_run
+    from amv_codegen.sim.rundir import write_run
 
     if prefetch is not None:  # done by now; a process without other threads may draw the figures in parallel
         prefetch.join()

@@ -2,7 +2,7 @@
 
 The analysis is :mod:`amv_codegen.analysis.stability`; this module checks the
 options, runs it and writes into the run directory (``--out``, default
-``runs/stability-<YYYYmmdd-HHMMSS>/``, :func:`amv_codegen.sim.io.new_run_dir`):
+``runs/stability-<YYYYmmdd-HHMMSS>/``, :func:`amv_codegen.sim.rundir.new_run_dir`):
 
 * ``stability.json`` -- everything (per-loop A, eigenvalues, P, lambda_max(P),
   lambda_min(Q), the eq. (20)/(21) check along the run; the whole loop's
@@ -29,7 +29,8 @@ from typing import Sequence
 import numpy as np
 
 from amv_codegen.cli.common import EXIT_BAD_INPUT, EXIT_FAILURE, EXIT_OK, BadInput, Parser, print_error
-from amv_codegen.sim.io import RUNS_ROOT, json_safe, new_run_dir
+from amv_codegen.sim.reports import json_safe
+from amv_codegen.sim.rundir import RUNS_ROOT, new_run_dir
 
 __all__ = ["PROG", "main", "build_parser", "report_dict", "write_report", "findings", "format_rho"]
 

@@ -72,7 +72,7 @@ class _Printer:
 
 
 def _only(plan, run: int, out: str, quiet: bool) -> int:
-    from amv_codegen.sim.io import RunDirError, check_run_dir
+    from amv_codegen.sim.rundir import RunDirError, check_run_dir
     from amv_codegen.sweep.worst import run_alone
 
     if not 0 <= run < plan.n_runs:

@@ -30,7 +30,8 @@ from amv_codegen.analysis import tune as tuning
 from amv_codegen.analysis.tune import CHEAP_FACTOR, Tuner, tuning_limits
 from amv_codegen.cli.common import EXIT_BAD_INPUT, EXIT_FAILURE, EXIT_OK, BadInput, Parser, print_error
 from amv_codegen.cli.stability import format_rho
-from amv_codegen.sim.io import RUNS_ROOT, json_safe, new_run_dir
+from amv_codegen.sim.reports import json_safe
+from amv_codegen.sim.rundir import RUNS_ROOT, new_run_dir
 from amv_codegen.spec.config import ConfigError, gains_to_toml
 
 __all__ = ["PROG", "build_parser", "main"]

@@ -122,7 +122,7 @@ def select_entries(batch, selection: str | Sequence[int]) -> list[int]:
 def entry_dir(batch_dir: str | Path, index: int) -> Path:
     """The run directory of entry ``index`` of the batch in ``batch_dir``: ``<batch_dir>-run<index>`` beside it.
 
-    A run directory holds no subdirectories (:func:`amv_codegen.sim.io.check_run_dir`), so
+    A run directory holds no subdirectories (:func:`amv_codegen.sim.rundir.check_run_dir`), so
     an entry's is a sibling of the batch's.
     """
     batch_dir = Path(batch_dir)
@@ -136,7 +136,7 @@ def write_entry_run(out_dir: str | Path, scenario=None, *, model=None, target=No
     Parameters
     ----------
     out_dir : str or Path
-        The run directory (new, empty or a previous run's: :func:`amv_codegen.sim.io.check_run_dir`).
+        The run directory (new, empty or a previous run's: :func:`amv_codegen.sim.rundir.check_run_dir`).
     scenario : SimConfig, Scenario or path, optional
         As :func:`amv_codegen.sim.run`.
     model : Model, optional
@@ -165,7 +165,7 @@ def write_entry_run(out_dir: str | Path, scenario=None, *, model=None, target=No
     from amv_codegen.replay.page import write_replay
     from amv_codegen.runtime.model import load_model
     from amv_codegen.sim import run
-    from amv_codegen.sim.io import check_run_dir, write_run
+    from amv_codegen.sim.rundir import check_run_dir, write_run
 
     out_dir = Path(out_dir)
     check_run_dir(out_dir)

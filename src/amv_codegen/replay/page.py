@@ -599,7 +599,7 @@ def write_replay(run_dir: str | Path, source=None, *, model=None, frame_rate: fl
     OSError
         The page cannot be written.
     """
-    import amv_codegen.sim.io as io
+    from amv_codegen.sim.rundir import add_run_file
 
     run_dir = Path(run_dir)
     if source is None:
@@ -610,4 +610,4 @@ def write_replay(run_dir: str | Path, source=None, *, model=None, frame_rate: fl
         model = load_model()
     log_name = next((f for f in LOG_FILES if (run_dir / f).is_file()), None)
     html = replay_html(source, model, frame_rate=frame_rate, max_frames=max_frames, log_name=log_name, meshes=meshes)
-    return io.add_run_file(run_dir, REPLAY_FILE, lambda p: _write_text(p, html), ours=is_replay)
+    return add_run_file(run_dir, REPLAY_FILE, lambda p: _write_text(p, html), ours=is_replay)

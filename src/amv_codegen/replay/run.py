@@ -1,8 +1,8 @@
 """Read what a replay needs from a run directory: its log and its summary.
 
-A run directory (:mod:`amv_codegen.sim.io`) holds the log as ``log.npz``
+A run directory (:mod:`amv_codegen.sim.rundir`) holds the log as ``log.npz``
 (arrays named as the attributes of ``Result``: ``t``, ``chi``, ``ee_pos``,
-``ee_euler``, ...; read by :func:`amv_codegen.sim.io.read_log`), as
+``ee_euler``, ...; read by :func:`amv_codegen.sim.logfile.read_log`), as
 ``log.csv`` (one header row; a vector quantity is split into numbered
 columns ``chi_0 ..``; only with ``amv-sim --csv``, or from older versions),
 or both; and ``summary.json`` (``Result.summary()``).  :func:`read_run`
@@ -61,7 +61,7 @@ class RunLog:
 
 
 def _read_npz(path: Path) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
-    from amv_codegen.sim.io import read_log
+    from amv_codegen.sim.logfile import read_log
 
     try:
         return read_log(path)

@@ -4,7 +4,7 @@
 ``run_batch(scenarios, *, threads=None, ...) -> BatchResult``: many runs in
 one call over the cores; see :mod:`.batch`.
 ``read_log(run_dir) -> (arrays, metadata)``: a run directory's ``log.npz``
-(either format); see :mod:`.io`.
+(either format); see :mod:`.logfile`.
 """
 
 from amv_codegen.contract.constants import MAX_ABS_COORDINATE, MAX_ABS_RATE
@@ -16,10 +16,10 @@ __all__ = ["run", "run_batch", "read_log", "Result", "BatchResult", "MAX_ABS_COO
 
 
 def __getattr__(name: str):
-    # ``read_log`` is sim.io's, imported on first use: io is imported by itself too (the CLI checks --out with it
+    # ``read_log`` is sim.logfile's, imported on first use: logfile is imported by itself too (the CLI checks --out with it
     # while another thread may still be importing this package), and must not need this package's __init__
     if name == "read_log":
-        from amv_codegen.sim.io import read_log
+        from amv_codegen.sim.logfile import read_log
 
         return read_log
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

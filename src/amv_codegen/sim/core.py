@@ -17,7 +17,7 @@ state is non-finite, or the tilt ``arccos(cos theta cos phi)`` reaches
 ``|dchi_i| <= MAX_ABS_RATE``; also a non-finite command.  The run stops and
 the log keeps every row up to the last good state.
 
-No files are written here (``amv_codegen.sim.io`` writes run directories).
+No files are written here (``amv_codegen.sim.rundir`` writes run directories).
 """
 
 from __future__ import annotations

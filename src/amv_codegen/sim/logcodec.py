@@ -35,7 +35,7 @@ their description (``dtype``, ``shape``, per-column ``orders`` and
 ``sizes``, the ``crc32`` of the array's raw little-endian bytes);
 :func:`decode` inverts it and checks the sizes and the CRC, so a damaged or
 edited file is refused with :class:`CodecError` instead of giving other
-numbers.  :mod:`amv_codegen.sim.io` stores these streams in ``log.npz``.
+numbers.  :mod:`amv_codegen.sim.logfile` stores these streams in ``log.npz``.
 """
 
 from __future__ import annotations

@@ -135,7 +135,7 @@ def warm_up() -> None:
     """Build matplotlib's mathtext parser and load its fonts now (~0.05-0.1 s of CPU), e.g. before forking.
 
     The first mathtext label of a process pays for both; processes forked afterwards
-    (:func:`amv_codegen.sim.io.write_run` draws figures in children) inherit them instead
+    (:func:`amv_codegen.sim.rundir.write_run` draws figures in children) inherit them instead
     of each paying again.  The figures are the same with or without it.
     """
     from matplotlib.font_manager import FontProperties
