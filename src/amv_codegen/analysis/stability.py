@@ -248,7 +248,8 @@ class ClosedLoopCasadi:
         t = law_terms(chi, dchi, g, tracking_errors(chi, g), ([ixy[0], ixy[1]], iz, iyaw), gains=gn,
                       joint=(gn.joint.kp, gn.joint.kp1, gn.joint.kd), m_total=self.m_total,
                       g=self.model.gravity_accel, gravity_torque=grav,
-                      reference_rate=[dg[i] for i in range(4 + n)] if self.options.reference_rates else None)
+                      reference_rate=[dg[i] for i in range(4 + n)] if self.options.reference_rates else None,
+                      options=self.options)
         kp_rp = gn.roll_pitch.kp
         S = ca.vertcat(ca.horzcat(*t.demand_slope[0]), ca.horzcat(*t.demand_slope[1]))
         c0 = ca.vertcat(t.thrust, t.tau_x + kp_rp * t.phi_d, t.tau_y + kp_rp * t.theta_d, t.tau_z, *t.tau_joint)

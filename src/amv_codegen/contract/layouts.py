@@ -31,6 +31,7 @@ import numpy as np
 
 from amv_codegen.contract.actuators import Actuator, IdealWrench
 from amv_codegen.spec.config import GAIN_LAYOUT
+from amv_codegen.spec.limits import CONTROLLER_OPTIONS, OPTION_KINDS
 
 __all__ = [
     "RotorLogField",
@@ -207,12 +208,8 @@ def symbolic_sizes(n_joints: int, n_inertial: int = 0) -> dict:
 PARAMS_FIELDS = (
     Field("dt", 1, "real", "s", "control period: the CLIK forward-Euler step and the integral increment"),
     *(Field(e.c_field, e.size, "real", e.unit, e.doc) for e in GAIN_LAYOUT),
-    Field("gravity_compensation", 1, "flag", "0/1", "add the arm rows of g(chi) (eq. 8) to the joint torques"),
-    Field("dls_threshold", 1, "real", "1 (singular value of J_gamma)",
-          "epsilon: damped least squares when the smallest singular value of J_gamma is below it"),
-    Field("dls_damping", 1, "real", "1", "lambda_max: lambda^2 = lambda_max^2 (1 - (s_min / epsilon)^2)"),
-    Field("reference_rates", 1, "flag", "0/1",
-          "derivative terms of eq. (12)-(15) on the rate error d(gamma_r)/dt - d(gamma)/dt (beyond the paper)"),
+    *(Field(e.name, OPTION_KINDS[e.kind].c_size, OPTION_KINDS[e.kind].c_kind, OPTION_KINDS[e.kind].c_unit or e.unit, e.doc)
+      for e in CONTROLLER_OPTIONS),
     Field("has_limits", 1, "flag", "0/1", "any limit on: use the active-set loop solve (else the plain one)"),
     Field("cmd_lo", "nu", "real", "N, N m (B), N m",
           "lower bounds of [thrust, tau_x, tau_y, tau_z, tau_1..n]; -inf = none"),

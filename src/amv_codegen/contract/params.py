@@ -12,6 +12,7 @@ import numpy as np
 
 from amv_codegen.contract.actuators import IdealWrench
 from amv_codegen.spec.config import GAIN_LAYOUT, ControllerOptions, Gains, Limits
+from amv_codegen.spec.limits import CONTROLLER_OPTIONS
 
 __all__ = ["params_values"]
 
@@ -22,7 +23,8 @@ def params_values(n: int, gains: Gains | None = None, *, dt: float, limits: Limi
     """The controller parameters by field name of :data:`amv_codegen.contract.layouts.PARAMS_FIELDS`.
 
     The one mapping from gains, limits and options to the C controller's
-    parameters: :func:`pack_params` packs it for a run, ``derive/closed_loop.py``
+    parameters (the gains by :data:`~amv_codegen.spec.gains.GAIN_LAYOUT`, the options by
+    :data:`~amv_codegen.spec.limits.CONTROLLER_OPTIONS`): :func:`pack_params` packs it for a run, ``derive/closed_loop.py``
     writes it as ``amv_<model>_params_default``.
 
     Parameters
@@ -51,10 +53,7 @@ def params_values(n: int, gains: Gains | None = None, *, dt: float, limits: Limi
     values = {
         "dt": dt,
         **{e.c_field: e.value(gains, n) for e in GAIN_LAYOUT},
-        "gravity_compensation": float(bool(o.gravity_compensation)),
-        "dls_threshold": o.dls_threshold,
-        "dls_damping": o.dls_damping,
-        "reference_rates": float(bool(o.reference_rates)),
+        **{e.name: e.c_value(o) for e in CONTROLLER_OPTIONS},
         "has_limits": float(lim.any),
         "cmd_lo": lo,
         "cmd_hi": hi,

@@ -261,7 +261,7 @@ def tracking_errors(chi, gamma_r):
 
 
 def law_terms(chi, dchi, gamma_r, errors, integrals, *, gains, joint, m_total, g, gravity_torque=None,
-              reference_rate=None) -> LawTerms:
+              reference_rate=None, options=None) -> LawTerms:
     """Eq. (11)-(15) of one period, written once for the controller and the stability analysis.
 
     Parameters
@@ -288,6 +288,9 @@ def law_terms(chi, dchi, gamma_r, errors, integrals, *, gains, joint, m_total, g
         ``d(gamma_r)/dt`` of the period (``[controller] reference_rates``, beyond the paper): the
         derivative terms of the x-y, z, yaw and joint loops then act on ``d(gamma)/dt - d(gamma_r)/dt``
         (the roll/pitch PD (11) keeps the measured rates: its reference is the demand).
+    options : ControllerOptions, optional
+        The ``[controller]`` options, for a law variant that reads one here (both callers, the
+        controller and the stability analysis, pass theirs, so a variant needs no new argument).
 
     Returns
     -------
@@ -459,9 +462,11 @@ class HierarchicalController:
         t = law_terms(cl, dl, gl, (e_h, ez, e_yaw), (ixy.tolist(), st.int_z, st.int_yaw), gains=gains,
                       joint=(self._jkp, self._jkp1, self._jkd), m_total=self._m_total, g=self._g,
                       gravity_torque=grav,
-                      reference_rate=ck.dgamma_r.tolist() if self.options.reference_rates else None)
+                      reference_rate=ck.dgamma_r.tolist() if self.options.reference_rates else None,
+                      options=self.options)
         T0, tx0, ty0, th0, ph0, S_dem = t.thrust, t.tau_x, t.tau_y, t.theta_d, t.phi_d, t.demand_slope
         tau_q = t.tau_joint
+        self._zsens = t.thrust_slope  # the law's slope of this period (a law variant may scale it)
 
         # --- dynamics at the current state
         A = model.mass_matrix(chi)

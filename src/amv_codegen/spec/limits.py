@@ -9,19 +9,24 @@ the 41.4 N bound, its base tilt below 0.5 deg), which is therefore flown
 bit for bit as without them.  A ``[limits]`` key set to ``false`` turns
 that limit off.  :class:`Limits` itself holds absolute values, ``None`` for
 off; ``Limits()`` is "everything off".
+
+The options are the registry :data:`CONTROLLER_OPTIONS`, one :class:`OptionEntry` per
+``[controller]`` key; :class:`ControllerOptions` is made from it (docs/architecture.md,
+"A new law variant").
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields
+import textwrap
+from dataclasses import dataclass, field, fields, make_dataclass
 from pathlib import Path
-from typing import Mapping
+from typing import Callable, Mapping
 
 from amv_codegen.spec.validate import ConfigError, check, dataclass_values, is_number, section_from_dict
 
-__all__ = ["Limits", "ControllerOptions", "default_limits", "limits_from_dict", "options_from_dict",
-           "DEFAULT_THRUST_TO_WEIGHT", "DEFAULT_TILT"]
+__all__ = ["Limits", "ControllerOptions", "OptionEntry", "OptionKind", "CONTROLLER_OPTIONS", "OPTION_KINDS",
+           "default_limits", "limits_from_dict", "options_from_dict", "DEFAULT_THRUST_TO_WEIGHT", "DEFAULT_TILT"]
 
 #: Default thrust bound as a multiple of the vehicle's weight m_total g: rotors only push (minimum 0),
 #: and a thrust-to-weight ratio of 2 is the usual lower end for a multirotor that must manoeuvre
@@ -173,52 +178,163 @@ def limits_from_dict(data: Mapping, *, source: str | Path | None = None, base: L
 
 
 @dataclass(frozen=True)
-class ControllerOptions:
-    """Controller choices that the paper leaves open.
+class OptionEntry:
+    """One key of ``[controller]``, described once: read by validation, the C parameters and the docs.
+
+    :data:`CONTROLLER_OPTIONS` holds the entries; :class:`ControllerOptions` (its fields, defaults,
+    validation and docstring), :func:`options_from_dict`, the C parameter struct
+    (:data:`amv_codegen.contract.layouts.PARAMS_FIELDS`), its values
+    (:func:`amv_codegen.contract.params.params_values`) and the model-file reference
+    (:mod:`amv_codegen.spec.reference`, ``docs/model-file.md``) are made from them.
 
     Attributes
     ----------
-    gravity_compensation : bool
-        Add the arm rows of ``g(chi)`` (eq. 8) to the joint torques of eq. (15).
-        Off by default: the paper's PD (15) has none, which leaves a steady
-        joint sag (on the benchmark ~0.8 mm EE position, ~-2.9 mrad EE pitch).
-    dls_threshold : float
-        ``epsilon`` (> 0): when the smallest singular value ``s_min`` of
-        ``J_gamma`` is below it, the CLIK (10) replaces the pseudo-inverse by
-        damped least squares ``J^T (J J^T + lambda^2 I)^-1`` with
-        ``lambda^2 = dls_damping^2 (1 - (s_min / epsilon)^2)`` (numerical
-        filtering; continuous at the switch).  Default ``1e-3``.
-    dls_damping : float
-        ``lambda_max`` (> 0), the damping at an exact singularity; default ``1e-2``.
-    reference_rates : bool
-        Beyond the paper: the derivative terms of eq. (12)-(15) act on the rate error
-        ``d(gamma_r)/dt - d(gamma)/dt`` (the CLIK's own rate, eq. (10), of the period) instead of
-        minus the measured rate, so a moving reference is not damped against.  Off by default (the
-        paper's laws); a set point is unchanged either way only once the references stop moving.
+    name : str
+        The key in ``[controller]``, the attribute of :class:`ControllerOptions` and the C
+        parameter (``p-><name>`` in ``derive/templates/controller/laws.c.j2``).
+    kind : str
+        A key of :data:`OPTION_KINDS`: ``"flag"`` (true/false; C ``0/1``) or ``"number"`` (a
+        finite float > 0).
+    default : bool or float
+        The value when the model file does not set it (the paper's law, where the paper has one).
+    unit : str
+        Unit of a ``"number"`` (``""`` for a flag; its C unit is ``0/1``).
+    doc : str
+        One line with the paper's equation numbers: the comment of the C parameter in the
+        generated header (covered by the contract digest).
+    detail : str
+        What the option does, for :class:`ControllerOptions`'s docstring and ``docs/model-file.md``.
     """
 
-    gravity_compensation: bool = False
-    dls_threshold: float = 1e-3
-    dls_damping: float = 1e-2
-    reference_rates: bool = False
+    name: str
+    kind: str
+    default: bool | float
+    unit: str
+    doc: str
+    detail: str
 
     def __post_init__(self):
-        _validate_options(self, None)
+        if self.kind not in OPTION_KINDS:
+            raise ValueError(f"controller option {self.name!r}: kind {self.kind!r} is not one of {sorted(OPTION_KINDS)}")
 
-    def as_dict(self) -> dict:
-        """Plain-dict form (``[controller]`` layout)."""
-        return dataclass_values(self)
+    @property
+    def path(self) -> str:
+        """Dotted name in a model file (``controller.dls_damping``)."""
+        return f"controller.{self.name}"
+
+    def validated(self, src, value):
+        """``value`` checked (and normalised) for this key; :class:`ConfigError` naming ``src`` otherwise."""
+        return OPTION_KINDS[self.kind].check(src, self.path, value)
+
+    def c_value(self, options) -> float:
+        """This option of ``options`` as the C parameter's value (a flag as 0.0/1.0)."""
+        return OPTION_KINDS[self.kind].pack(getattr(options, self.name))
 
 
-def _validate_options(o: ControllerOptions, src) -> None:
-    if not isinstance(o.gravity_compensation, bool):
-        raise ConfigError(src, "controller.gravity_compensation", o.gravity_compensation, "expected true or false")
-    object.__setattr__(o, "dls_threshold", check.number(src, "controller.dls_threshold", o.dls_threshold, positive=True))
-    object.__setattr__(o, "dls_damping", check.number(src, "controller.dls_damping", o.dls_damping, positive=True))
-    if not isinstance(o.reference_rates, bool):
-        raise ConfigError(src, "controller.reference_rates", o.reference_rates, "expected true or false")
+def _check_flag(src, name, value):
+    if not isinstance(value, bool):
+        raise ConfigError(src, name, value, "expected true or false")
+    return value
 
 
+@dataclass(frozen=True)
+class OptionKind:
+    """How the options of one kind are typed, checked, packed for C and documented.
+
+    Attributes
+    ----------
+    python_type : type
+        The :class:`ControllerOptions` field's type.
+    check : callable
+        ``check(src, dotted_name, value) -> value``, validated (and normalised); raises
+        :class:`ConfigError` naming ``src``, the key and the value.
+    pack : callable
+        ``pack(value) -> float`` (or ``c_size`` floats): the C parameter's value.
+    c_kind : str
+        The C parameter's :class:`~amv_codegen.contract.layouts.Field` kind (``"flag"``, ``"real"``).
+    c_unit : str or None
+        The C parameter's unit, or None for the entry's own.
+    toml_type, allowed : str
+        The "type" and "allowed" columns of docs/model-file.md.
+    c_size : int
+        Doubles of the C parameter (1; a kind packing a vector, say a mask of task coordinates,
+        gives its length and ``pack`` returns that many values).
+    """
+
+    python_type: type
+    check: Callable
+    pack: Callable
+    c_kind: str
+    c_unit: str | None
+    toml_type: str
+    allowed: str
+    c_size: int = 1
+
+
+#: The kinds a ``[controller]`` key can have.
+OPTION_KINDS = {
+    "flag": OptionKind(bool, _check_flag, lambda v: float(bool(v)), "flag", "0/1", "boolean", "true/false"),
+    "number": OptionKind(float, lambda src, name, v: check.number(src, name, v, positive=True), float, "real", None,
+                         "number", "> 0"),
+}
+
+#: Every ``[controller]`` key, in the order of the C parameters (after the gains).
+CONTROLLER_OPTIONS = (
+    OptionEntry("gravity_compensation", "flag", False, "",
+                "add the arm rows of g(chi) (eq. 8) to the joint torques",
+                "Add the arm rows of ``g(chi)`` (eq. 8) to the joint torques of eq. (15). Off by default: the "
+                "paper's PD (15) has none, which leaves a steady joint sag (on the benchmark ~0.8 mm EE "
+                "position, ~-2.9 mrad EE pitch)."),
+    OptionEntry("dls_threshold", "number", 1e-3, "1 (singular value of J_gamma)",
+                "epsilon: damped least squares when the smallest singular value of J_gamma is below it",
+                "``epsilon``: when the smallest singular value ``s_min`` of ``J_gamma`` is below it, the CLIK (10) "
+                "replaces the pseudo-inverse by damped least squares ``J^T (J J^T + lambda^2 I)^-1`` with "
+                "``lambda^2 = dls_damping^2 (1 - (s_min / epsilon)^2)`` (numerical filtering; continuous at "
+                "the switch)."),
+    OptionEntry("dls_damping", "number", 1e-2, "1",
+                "lambda_max: lambda^2 = lambda_max^2 (1 - (s_min / epsilon)^2)",
+                "``lambda_max``, the damping of the CLIK's damped least squares at an exact singularity."),
+    OptionEntry("reference_rates", "flag", False, "",
+                "derivative terms of eq. (12)-(15) on the rate error d(gamma_r)/dt - d(gamma)/dt (beyond the paper)",
+                "Beyond the paper: the derivative terms of eq. (12)-(15) act on the rate error "
+                "``d(gamma_r)/dt - d(gamma)/dt`` (the CLIK's own rate, eq. (10), of the period) instead of minus "
+                "the measured rate, so a moving reference is not damped against; tracks a moving reference far "
+                "better, but with the published x-y gains (kp kd = 70 rad per m/s) the tilt demand saturates. "
+                "Off by default (the paper's laws); a set point is unchanged either way only once the "
+                "references stop moving."),
+)
+
+
+def _validate_options(o, src) -> None:
+    for e in CONTROLLER_OPTIONS:
+        object.__setattr__(o, e.name, e.validated(src, getattr(o, e.name)))
+
+
+def _options_doc() -> str:
+    lines = ["Controller choices that the paper leaves open (``[controller]``).", "",
+             "One field per entry of :data:`CONTROLLER_OPTIONS` (made from it: name, type, default,",
+             "validation); validated on construction.", "", "Attributes", "----------"]
+    for e in CONTROLLER_OPTIONS:
+        lines += [f"{e.name} : {OPTION_KINDS[e.kind].python_type.__name__}",
+                  *textwrap.wrap(f"{e.detail} Default ``{e.default!r}``.", 92, initial_indent="    ",
+                                 subsequent_indent="    ")]
+    return "\n".join(lines) + "\n"
+
+
+def _as_dict(self) -> dict:
+    """Plain-dict form (``[controller]`` layout)."""
+    return dataclass_values(self)
+
+
+# made from the registry so that a new option is one entry: fields in registry order (the C order)
+ControllerOptions = make_dataclass(
+    "ControllerOptions",
+    [(e.name, OPTION_KINDS[e.kind].python_type, field(default=e.default)) for e in CONTROLLER_OPTIONS],
+    frozen=True,
+    namespace={"__doc__": _options_doc(), "__post_init__": lambda self: _validate_options(self, None), "as_dict": _as_dict},
+)
+# where pickle and the docs find it (make_dataclass would name its own module)
+ControllerOptions.__module__ = __name__
 
 
 def options_from_dict(

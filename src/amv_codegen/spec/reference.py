@@ -16,7 +16,7 @@ from amv_codegen.spec import model as model_spec
 from amv_codegen.spec.conditions import (FAULT_KINDS, FAULT_POINTS, MAX_DRYDEN_ALTITUDE, MIN_DRYDEN_ALTITUDE, SENSING_CHANNELS, WIND_KINDS,
                                          Drag, Fault, Sensing, Wind)
 from amv_codegen.spec.gains import GAIN_LAYOUT, Gains
-from amv_codegen.spec.limits import DEFAULT_THRUST_TO_WEIGHT, DEFAULT_TILT, ControllerOptions, Limits
+from amv_codegen.spec.limits import CONTROLLER_OPTIONS, DEFAULT_THRUST_TO_WEIGHT, DEFAULT_TILT, OPTION_KINDS, Limits
 from amv_codegen.spec.scenario import MAX_POSITION, Scenario
 
 __all__ = ["Key", "SECTIONS", "markdown"]
@@ -128,14 +128,18 @@ SECTIONS: dict[str, tuple[str, tuple[Key, ...]]] = {
         Key("gravity", "number", "m/s^2", _fmt(model_spec.DEFAULT_GRAVITY), f"[0, {model_spec.MAX_GRAVITY:g}]",
             "gravitational acceleration, along -z of the world"),
     )),
-    "actuator": ("What the controller's commands act through (`contract/actuators.py`).", (
-        Key("kind", "string", "", '"ideal"', '"ideal"', "the paper's thrust along +z_B, three body moments and the "
-            "joint torques (eq. 9)"),
+    "actuator": ("The controller's command model: what its commands are and the body wrench they stand for "
+                 "(`contract/actuators.py`). How the simulated plant produces them is the run's actuation "
+                 "(`--actuation`, `sim.run(actuation=...)`): \"ideal\" applies the commanded wrench exactly, "
+                 "\"rotors\" produces it with the `[[rotor]]` tables. A rotor vehicle keeps `kind = \"ideal\"`.", (
+        Key("kind", "string", "", '"ideal"', '"ideal"', "the ideal wrench: the paper's thrust along +z_B, three body "
+            "moments and the joint torques (eq. 9)"),
         Key("min_rotors", "integer", "1", str(model_spec.DEFAULT_MIN_ROTORS), ">= 1",
             "fewest `[[rotor]]` tables accepted (with rotors the [fz, mx, my, mz] rows of their wrench matrix must "
             "have rank 4 in any case, which needs at least 4 rotors: a value below 4 relaxes nothing)"),
     )),
-    "rotor": ("One `[[rotor]]` per rotor. With rotors the simulator flies them by default (`--actuation rotors`): "
+    "rotor": ("One `[[rotor]]` per rotor. With rotors the simulator flies them by default (the rotor actuation, "
+              "`--actuation rotors`; `--actuation ideal` applies the commanded wrench instead): "
               "the controller's [thrust, tau_x, tau_y, tau_z] is allocated to rotor thrusts, saturated, lagged and "
               "applied (docs/rotors.md). Column i of the wrench matrix W is [axis; position x axis + s kappa axis], "
               "s = -1 for \"ccw\", +1 for \"cw\". In a model file with `urdf = ...`, `link = \"NAME\"` "
@@ -212,18 +216,10 @@ SECTIONS: dict[str, tuple[str, tuple[Key, ...]]] = {
         Key("end_effector.link", "string", "", "the one leaf of the chain", "a URDF link, fixed frames included",
             "the end-effector link; `end_effector.origin_xyz`/`origin_rpy` are then an offset from it"),
     )),
-    "controller": ("Choices the paper leaves open.", (
-        Key("gravity_compensation", "boolean", "", _default(ControllerOptions, "gravity_compensation"), "true/false",
-            "add the arm rows of g(chi) (eq. 8) to the joint torques of eq. (15)"),
-        Key("dls_threshold", "number", "1", _default(ControllerOptions, "dls_threshold"), "> 0",
-            "CLIK damped least squares below this smallest singular value of J_gamma"),
-        Key("dls_damping", "number", "1", _default(ControllerOptions, "dls_damping"), "> 0",
-            "lambda_max of the damped least squares"),
-        Key("reference_rates", "boolean", "", _default(ControllerOptions, "reference_rates"), "true/false",
-            "beyond the paper: the derivative terms of eq. (12)-(15) act on d(gamma_r)/dt - d(gamma)/dt (the CLIK's "
-            "rate of the period) instead of the measured rate; tracks a moving reference far better, but with the "
-            "published x-y gains (kp kd = 70 rad per m/s) the tilt demand saturates"),
-    )),
+    "controller": ("Choices the paper leaves open (`spec/limits.py` `CONTROLLER_OPTIONS`).", tuple(
+        Key(e.name, OPTION_KINDS[e.kind].toml_type, e.unit, _fmt(e.default), OPTION_KINDS[e.kind].allowed,
+            e.detail.replace("``", "`"))
+        for e in CONTROLLER_OPTIONS)),
     "trajectory": ("A time-varying end-effector reference in place of the scenario's set point: eq. (10) with its "
                    "feed-forward `dx_ed`. Sampled at the control instants; before `start` (or the first row or "
                    "waypoint) and after the end the first or last pose is held with zero rate. Keys by `kind`: "
