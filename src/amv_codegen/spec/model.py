@@ -212,8 +212,9 @@ class ModelSpec:
     source: str = "<model>"
     sha256: str = ""
     extra: dict = field(default_factory=dict, compare=False, hash=False)
-    #: the ``[actuator]`` table as written (``kind`` and its options); interpreted by
-    #: :func:`amv_codegen.contract.actuators.actuator_for`; empty = the paper's ideal wrench
+    #: the ``[actuator]`` table as written (``kind`` and its options): the controller's command model, interpreted
+    #: by :func:`amv_codegen.contract.actuators.actuator_for`; empty = the paper's ideal wrench (how the plant
+    #: produces the commands is the run's actuation, "ideal" or "rotors": docs/architecture.md, Names)
     actuator: dict = field(default_factory=dict, compare=False, hash=False)
     #: the ``[[rotor]]`` tables in file order (empty: the paper's ideal wrench drives the plant)
     rotors: tuple = ()
