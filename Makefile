@@ -90,7 +90,7 @@ examples: $(DEV)
 
 docs: $(DEV)
 	$(PY) -c "from amv_codegen.spec.reference import markdown; open('docs/model-file.md', 'w').write(markdown())"
-	$(PY) -c "from amv_codegen.sim.io import readme_with_log_table as r; t = open('docs/simulation.md').read(); open('docs/simulation.md', 'w').write(r(t))"
+	$(PY) -c "from amv_codegen.sim.reports import readme_with_log_table as r; t = open('docs/simulation.md').read(); open('docs/simulation.md', 'w').write(r(t))"
 	$(MAKE) examples EXAMPLES_OUT=docs/figures
 	$(PY) -m mkdocs build --strict --site-dir site
 

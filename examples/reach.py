@@ -11,11 +11,11 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from amv_codegen import sim
-from amv_codegen.sim import io
+from amv_codegen.sim import rundir
 
 result = sim.run(duration=20.0 if quick else None)  # the paper's 120 s task at 1 kHz, in generated C
 s = result.summary()
-io.write_run(result, out / "run", figures=True)  # log.npz, summary.json, the paper's figures 4 and 5
+rundir.write_run(result, out / "run", figures=True)  # log.npz, summary.json, the paper's figures 4 and 5
 
 err = np.linalg.norm(result.ee_pos_err, axis=1)
 fig, ax = plt.subplots(figsize=(6.4, 3.6))

@@ -21,7 +21,7 @@ import numpy as np
 import amv_codegen
 from amv_codegen import load_model, sim
 from amv_codegen.replay import write_replay
-from amv_codegen.sim import io
+from amv_codegen.sim import rundir
 
 model_file = Path(amv_codegen.__file__).parent / "models" / "borinot.toml"  # urdf = "borinot/borinot_flying_arm_2.urdf"
 t0 = time.perf_counter()
@@ -37,7 +37,7 @@ same = all(filecmp.cmp(bundled.directory / f, model.directory / f, shallow=False
 result = sim.run(model=model, duration=10.0 if quick else None)  # the model file's task: 0.5 m in 60 s
 s = result.summary()
 run_dir = out / "run"
-io.write_run(result, run_dir)
+rundir.write_run(result, run_dir)
 write_replay(run_dir, result, model=model)  # drawn with the URDF's visual meshes
 
 fig, ax = plt.subplots(figsize=(6.4, 3.6))

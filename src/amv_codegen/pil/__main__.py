@@ -83,7 +83,7 @@ def _main(argv) -> int:
     args = build_parser().parse_args(argv)
     from amv_codegen.pil import LinkFaults, PILLinkError, run_pil, write_pil_run
     from amv_codegen.runtime.model import GeneratedModelError, load_model
-    from amv_codegen.sim.io import RunDirError, check_run_dir, new_run_dir
+    from amv_codegen.sim.rundir import RunDirError, check_run_dir, new_run_dir
     from amv_codegen.spec.validate import SpecError
 
     if args.scenario is not None and not Path(args.scenario).is_file():

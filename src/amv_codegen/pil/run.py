@@ -5,7 +5,7 @@
 with a :class:`~amv_codegen.pil.controller.PILController` as the controller: the same plant loop
 (model, integrator, wind, drag, sensing noise and delay, faults) as every Python run, the
 controller call replaced by one measurement frame out and one command frame back per period.
-:func:`write_pil_run` writes the normal run directory (``sim.io.write_run``: log, summary,
+:func:`write_pil_run` writes the normal run directory (``sim.rundir.write_run``: log, summary,
 figures; the replay page) with the per-period link log ``pil.npz`` and the summary's
 ``processor_in_the_loop`` section.
 """
@@ -142,11 +142,11 @@ def _summary_with_pil(res) -> dict:
 
 
 def write_pil_run(res, out_dir, *, model=None, figures: bool = True, replay: bool = True) -> dict:
-    """The run directory of a PIL result: ``sim.io.write_run`` (log, summary, figures), ``pil.npz``, ``replay.html``."""
-    from amv_codegen.sim import io
+    """The run directory of a PIL result: ``sim.rundir.write_run`` (log, summary, figures), ``pil.npz``, ``replay.html``."""
+    from amv_codegen.sim import rundir
 
-    paths = io.write_run(res, out_dir, figures=figures)
-    paths[PIL_LOG_FILE] = io.add_run_file(out_dir, PIL_LOG_FILE, lambda p: _write_pil_log(res.pil, p))
+    paths = rundir.write_run(res, out_dir, figures=figures)
+    paths[PIL_LOG_FILE] = rundir.add_run_file(out_dir, PIL_LOG_FILE, lambda p: _write_pil_log(res.pil, p))
     if replay:
         from amv_codegen.replay import write_replay
 

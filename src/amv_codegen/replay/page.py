@@ -38,7 +38,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from amv_codegen.replay import kinematics
+import amv_codegen.replay.kinematics as kinematics
 from amv_codegen.replay.meshes import mesh_payload, visual_meshes
 from amv_codegen.replay.run import LOG_FILES, RunLog, read_run
 from amv_codegen.spec.model import ModelSpec
@@ -599,7 +599,7 @@ def write_replay(run_dir: str | Path, source=None, *, model=None, frame_rate: fl
     OSError
         The page cannot be written.
     """
-    from amv_codegen.sim import io
+    from amv_codegen.sim.rundir import add_run_file
 
     run_dir = Path(run_dir)
     if source is None:
@@ -610,4 +610,4 @@ def write_replay(run_dir: str | Path, source=None, *, model=None, frame_rate: fl
         model = load_model()
     log_name = next((f for f in LOG_FILES if (run_dir / f).is_file()), None)
     html = replay_html(source, model, frame_rate=frame_rate, max_frames=max_frames, log_name=log_name, meshes=meshes)
-    return io.add_run_file(run_dir, REPLAY_FILE, lambda p: _write_text(p, html), ours=is_replay)
+    return add_run_file(run_dir, REPLAY_FILE, lambda p: _write_text(p, html), ours=is_replay)

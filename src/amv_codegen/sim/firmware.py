@@ -11,7 +11,7 @@ import numpy as np
 
 from amv_codegen.laws.allocation import Allocation
 from amv_codegen.runtime.firmware import FirmwareController
-from amv_codegen.sim import core
+import amv_codegen.sim.core as core
 
 __all__ = ["run_with_firmware", "run_with_controller"]
 
