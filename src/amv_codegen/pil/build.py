@@ -15,7 +15,7 @@ import shutil
 from pathlib import Path
 
 from amv_codegen.contract import names
-from amv_codegen.pil import frame
+import amv_codegen.pil.frame as frame
 from amv_codegen.runtime.compiled import build_cached, cache_dir
 from amv_codegen.runtime.model import verified_manifest
 

@@ -18,7 +18,7 @@ import numpy as np
 from amv_codegen.contract import layouts
 from amv_codegen.laws.allocation import Allocation
 from amv_codegen.laws.hierarchy import ControllerState, ControlOutput, Target
-from amv_codegen.pil import frame
+import amv_codegen.pil.frame as frame
 from amv_codegen.pil.link import PILLinkError, TargetLink
 from amv_codegen.runtime.loop import control_output, controller_state, pack_params, pack_target
 

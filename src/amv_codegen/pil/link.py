@@ -18,7 +18,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from amv_codegen.pil import frame
+import amv_codegen.pil.frame as frame
 
 __all__ = ["QEMU", "SYSCLK_HZ", "ICOUNT_SHIFT", "INSTRUCTIONS_PER_TICK", "PILLinkError", "TargetLink"]
 

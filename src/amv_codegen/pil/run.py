@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from amv_codegen.pil import frame
+import amv_codegen.pil.frame as frame
 from amv_codegen.pil.build import build_program
 from amv_codegen.pil.controller import LinkFaults, PILController
 from amv_codegen.pil.link import ICOUNT_SHIFT, INSTRUCTIONS_PER_TICK, QEMU, SYSCLK_HZ, TargetLink
