@@ -147,8 +147,8 @@ extern "C" {
 #define AMV_BORINOT_SAT_Q_REF_1 (1UL << 8)  /* q*_1 */
 #define AMV_BORINOT_SAT_Q_REF_2 (1UL << 9)  /* q*_2 */
 
-/* Packed parameters (amv_codegen.contract.layouts.params_layout): 59 doubles, offsets (flags, counts and masks stored as doubles). */
-#define AMV_BORINOT_PARAMS_SIZE 59
+/* Packed parameters (amv_codegen.contract.layouts.params_layout): 65 doubles, offsets (flags, counts and masks stored as doubles). */
+#define AMV_BORINOT_PARAMS_SIZE 65
 #define AMV_BORINOT_PARAMS_DT 0  /* dt (1) */
 #define AMV_BORINOT_PARAMS_RP_KP 1  /* rp_kp (1) */
 #define AMV_BORINOT_PARAMS_RP_KD 2  /* rp_kd (1) */
@@ -171,17 +171,18 @@ extern "C" {
 #define AMV_BORINOT_PARAMS_DLS_THRESHOLD 31  /* dls_threshold (1) */
 #define AMV_BORINOT_PARAMS_DLS_DAMPING 32  /* dls_damping (1) */
 #define AMV_BORINOT_PARAMS_REFERENCE_RATES 33  /* reference_rates (1) */
-#define AMV_BORINOT_PARAMS_HAS_LIMITS 34  /* has_limits (1) */
-#define AMV_BORINOT_PARAMS_CMD_LO 35  /* cmd_lo (nu = 6) */
-#define AMV_BORINOT_PARAMS_CMD_HI 41  /* cmd_hi (nu = 6) */
-#define AMV_BORINOT_PARAMS_TILT 47  /* tilt (1) */
-#define AMV_BORINOT_PARAMS_HAS_Q_LIMITS 48  /* has_q_limits (1) */
-#define AMV_BORINOT_PARAMS_Q_LO 49  /* q_lo (nj = 2) */
-#define AMV_BORINOT_PARAMS_Q_HI 51  /* q_hi (nj = 2) */
-#define AMV_BORINOT_PARAMS_M_TOTAL 53  /* m_total (1) */
-#define AMV_BORINOT_PARAMS_GRAVITY 54  /* gravity (1) */
-#define AMV_BORINOT_PARAMS_PAYLOAD 55  /* payload (4) */
-#define AMV_BORINOT_PARAMS_INERTIAL 59  /* inertial (ni = 0) */
+#define AMV_BORINOT_PARAMS_TASK 34  /* task (6) */
+#define AMV_BORINOT_PARAMS_HAS_LIMITS 40  /* has_limits (1) */
+#define AMV_BORINOT_PARAMS_CMD_LO 41  /* cmd_lo (nu = 6) */
+#define AMV_BORINOT_PARAMS_CMD_HI 47  /* cmd_hi (nu = 6) */
+#define AMV_BORINOT_PARAMS_TILT 53  /* tilt (1) */
+#define AMV_BORINOT_PARAMS_HAS_Q_LIMITS 54  /* has_q_limits (1) */
+#define AMV_BORINOT_PARAMS_Q_LO 55  /* q_lo (nj = 2) */
+#define AMV_BORINOT_PARAMS_Q_HI 57  /* q_hi (nj = 2) */
+#define AMV_BORINOT_PARAMS_M_TOTAL 59  /* m_total (1) */
+#define AMV_BORINOT_PARAMS_GRAVITY 60  /* gravity (1) */
+#define AMV_BORINOT_PARAMS_PAYLOAD 61  /* payload (4) */
+#define AMV_BORINOT_PARAMS_INERTIAL 65  /* inertial (ni = 0) */
 
 /* Packed controller state (amv_codegen.contract.layouts.ctrl_state_layout): 11 doubles, offsets (flags, counts and masks stored as doubles). */
 #define AMV_BORINOT_CTRL_STATE_SIZE 11
@@ -236,6 +237,7 @@ typedef struct {
     double dls_threshold;  /* 1 (singular value of J_gamma): epsilon: damped least squares when the smallest singular value of J_gamma is below it */
     double dls_damping;  /* 1: lambda_max: lambda^2 = lambda_max^2 (1 - (s_min / epsilon)^2) */
     int reference_rates;  /* 0/1: derivative terms of eq. (12)-(15) on the rate error d(gamma_r)/dt - d(gamma)/dt (beyond the paper) */
+    int task[6];  /* 0/1: the EE coordinates [x, y, z, yaw, pitch, roll] the CLIK (10) controls */
     int has_limits;  /* 0/1: any limit on: use the active-set loop solve (else the plain one) */
     double cmd_lo[AMV_BORINOT_NU];  /* N, N m (B), N m: lower bounds of [thrust, tau_x, tau_y, tau_z, tau_1..n]; -inf = none */
     double cmd_hi[AMV_BORINOT_NU];  /* N, N m (B), N m: upper bounds of the commands; +inf = none */

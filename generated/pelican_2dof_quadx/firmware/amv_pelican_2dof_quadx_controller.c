@@ -382,13 +382,17 @@ static int amv_pelican_2dof_quadx_base_columns_are_unit(const AMV_REAL* J)
     return 1;
 }
 
-static int amv_pelican_2dof_quadx_pinv(const AMV_REAL* J, AMV_REAL threshold, AMV_REAL damping, AMV_REAL* J_inv, int* dls_active,
-                      AMV_REAL* sigma_min)
+/* rows: NULL for all six rows of J; else the 0/1 task flags of a J whose unselected rows are zero, whose
+ * pseudo-inverse is then that of the selected rows alone (their singular values; zero columns of J^+). */
+static int amv_pelican_2dof_quadx_pinv(const AMV_REAL* J, const int* rows, AMV_REAL threshold, AMV_REAL damping, AMV_REAL* J_inv,
+                      int* dls_active, AMV_REAL* sigma_min)
 {
     AMV_REAL y[AMV_PELICAN_2DOF_QUADX_SVD_ROWS * AMV_PELICAN_2DOF_QUADX_SVD_COLS], v[AMV_PELICAN_2DOF_QUADX_SVD_COLS * AMV_PELICAN_2DOF_QUADX_SVD_COLS], s[AMV_PELICAN_2DOF_QUADX_SVD_COLS];
     AMV_REAL f[AMV_PELICAN_2DOF_QUADX_SVD_COLS], s_min, lam2 = AMV_R(0.0);
     int i, r, k;
-    if (amv_pelican_2dof_quadx_base_columns_are_unit(J)) {
+    if (rows) {
+        /* a selection: its zero rows make J singular, the SVD below handles it */
+    } else if (amv_pelican_2dof_quadx_base_columns_are_unit(J)) {
         /* Square J = [[I, X], [0, Y]] (J_gamma's base-position columns, eq. (3)), so
          * J^-1 = [[I, -X Y^-1], [0, Y^-1]]: J^-1 when the bound 1/||J^-1||_F (<= s_min) clears the threshold. */
         const AMV_REAL y00 = J[3 + 6 * 3], y10 = J[4 + 6 * 3], y20 = J[5 + 6 * 3];
@@ -455,9 +459,10 @@ static int amv_pelican_2dof_quadx_pinv(const AMV_REAL* J, AMV_REAL threshold, AM
         for (i = 0; i < AMV_PELICAN_2DOF_QUADX_NG; ++i) y[i + AMV_PELICAN_2DOF_QUADX_SVD_ROWS * r] = J[r + 6 * i];
     }
     amv_pelican_2dof_quadx_svd_jacobi(y, AMV_PELICAN_2DOF_QUADX_SVD_ROWS, AMV_PELICAN_2DOF_QUADX_SVD_COLS, v, s);
-    s_min = s[0];
-    for (k = 1; k < AMV_PELICAN_2DOF_QUADX_SVD_COLS; ++k) {
-        if (s[k] < s_min) s_min = s[k];
+    /* B's column k is row k of J: a zero row stays a zero column of y (no rotation touches it), s[k] = 0 */
+    s_min = AMV_HUGE;
+    for (k = 0; k < AMV_PELICAN_2DOF_QUADX_SVD_COLS; ++k) {
+        if ((!rows || rows[k]) && s[k] < s_min) s_min = s[k];
     }
     *sigma_min = s_min;
     if (s_min >= threshold) {
@@ -469,7 +474,7 @@ static int amv_pelican_2dof_quadx_pinv(const AMV_REAL* J, AMV_REAL threshold, AM
     }
     /* J^+ = sum_k (right singular vector k) g_k (left singular vector k)^T with
      * g_k = 1/s_k or s_k/(s_k^2 + lam2); y_k = s_k u_k, hence the factor f_k = g_k/s_k. */
-    for (k = 0; k < AMV_PELICAN_2DOF_QUADX_SVD_COLS; ++k) f[k] = AMV_R(1.0) / (s[k] * s[k] + lam2);
+    for (k = 0; k < AMV_PELICAN_2DOF_QUADX_SVD_COLS; ++k) f[k] = (!rows || rows[k]) ? AMV_R(1.0) / (s[k] * s[k] + lam2) : AMV_R(0.0);
     for (r = 0; r < 6; ++r) {
         for (i = 0; i < AMV_PELICAN_2DOF_QUADX_NG; ++i) {
             AMV_REAL acc = AMV_R(0.0);
@@ -486,7 +491,7 @@ int amv_pelican_2dof_quadx_damped_pinv(const AMV_REAL* J, AMV_REAL threshold, AM
                        AMV_REAL* sigma_min)
 {
     if (!J || !J_inv || !dls_active || !sigma_min) return AMV_PELICAN_2DOF_QUADX_STATUS_BAD_ARGUMENT;
-    return amv_pelican_2dof_quadx_pinv(J, threshold, damping, J_inv, dls_active, sigma_min);
+    return amv_pelican_2dof_quadx_pinv(J, 0, threshold, damping, J_inv, dls_active, sigma_min);
 }
 /* ================================================================ parameters and packing */
 
@@ -526,6 +531,12 @@ amv_pelican_2dof_quadx_params* amv_pelican_2dof_quadx_params_default(amv_pelican
     p->dls_threshold = AMV_R(0.001);
     p->dls_damping = AMV_R(0.01);
     p->reference_rates = 0;
+    p->task[0] = AMV_R(1.0);
+    p->task[1] = AMV_R(1.0);
+    p->task[2] = AMV_R(1.0);
+    p->task[3] = AMV_R(1.0);
+    p->task[4] = AMV_R(1.0);
+    p->task[5] = AMV_R(1.0);
     p->has_limits = 1;
     p->cmd_lo[0] = AMV_R(0.0);
     p->cmd_lo[1] = (-AMV_HUGE);
@@ -580,6 +591,7 @@ static void amv_pelican_2dof_quadx_params_unpack_all(amv_pelican_2dof_quadx_para
     d->dls_threshold = v[AMV_PELICAN_2DOF_QUADX_PARAMS_DLS_THRESHOLD];
     d->dls_damping = v[AMV_PELICAN_2DOF_QUADX_PARAMS_DLS_DAMPING];
     d->reference_rates = (v[AMV_PELICAN_2DOF_QUADX_PARAMS_REFERENCE_RATES] != AMV_R(0.0));
+    for (i = 0; i < 6; ++i) d->task[i] = v[AMV_PELICAN_2DOF_QUADX_PARAMS_TASK + i];
     d->has_limits = (v[AMV_PELICAN_2DOF_QUADX_PARAMS_HAS_LIMITS] != AMV_R(0.0));
     for (i = 0; i < 6; ++i) d->cmd_lo[i] = v[AMV_PELICAN_2DOF_QUADX_PARAMS_CMD_LO + i];
     for (i = 0; i < 6; ++i) d->cmd_hi[i] = v[AMV_PELICAN_2DOF_QUADX_PARAMS_CMD_HI + i];
@@ -601,7 +613,7 @@ static int amv_pelican_2dof_quadx_bounds_ok(AMV_REAL lo, AMV_REAL hi)
 /* Packed parameters can come from anywhere, so they are checked before use: every entry finite
  * except the bounds that may be +-inf (cmd_lo, cmd_hi, tilt, q_lo, q_hi; not NaN either), dt,
  * dls_threshold, dls_damping and m_total > 0, gravity >= 0, tilt > 0, each lower bound <= its upper
- * (a lower bound +inf or an upper -inf refused).
+ * (a lower bound +inf or an upper -inf refused), a task with at least one coordinate.
  * -1 (nothing written) otherwise. */
 int amv_pelican_2dof_quadx_params_unpack(amv_pelican_2dof_quadx_params* p, const AMV_REAL* v, long n)
 {
@@ -635,6 +647,7 @@ int amv_pelican_2dof_quadx_params_unpack(amv_pelican_2dof_quadx_params* p, const
             {AMV_PELICAN_2DOF_QUADX_PARAMS_DLS_THRESHOLD, 1},
             {AMV_PELICAN_2DOF_QUADX_PARAMS_DLS_DAMPING, 1},
             {AMV_PELICAN_2DOF_QUADX_PARAMS_REFERENCE_RATES, 1},
+            {AMV_PELICAN_2DOF_QUADX_PARAMS_TASK, 6},
             {AMV_PELICAN_2DOF_QUADX_PARAMS_HAS_LIMITS, 1},
             {AMV_PELICAN_2DOF_QUADX_PARAMS_HAS_Q_LIMITS, 1},
             {AMV_PELICAN_2DOF_QUADX_PARAMS_M_TOTAL, 1},
@@ -654,6 +667,11 @@ int amv_pelican_2dof_quadx_params_unpack(amv_pelican_2dof_quadx_params* p, const
     if (!(v[AMV_PELICAN_2DOF_QUADX_PARAMS_M_TOTAL] > AMV_R(0.0))) return -1;
     if (!(v[AMV_PELICAN_2DOF_QUADX_PARAMS_TILT] > AMV_R(0.0))) return -1;
     if (!(v[AMV_PELICAN_2DOF_QUADX_PARAMS_GRAVITY] >= AMV_R(0.0))) return -1;
+    { /* the CLIK task controls at least one EE coordinate */
+        int any = 0;
+        for (i = 0; i < 6; ++i) any |= v[AMV_PELICAN_2DOF_QUADX_PARAMS_TASK + i] != AMV_R(0.0);
+        if (!any) return -1;
+    }
     for (i = 0; i < AMV_PELICAN_2DOF_QUADX_NU; ++i) {
         if (!amv_pelican_2dof_quadx_bounds_ok(v[AMV_PELICAN_2DOF_QUADX_PARAMS_CMD_LO + i], v[AMV_PELICAN_2DOF_QUADX_PARAMS_CMD_HI + i])) return -1;
     }
@@ -689,6 +707,7 @@ void amv_pelican_2dof_quadx_params_pack(const amv_pelican_2dof_quadx_params* d, 
     v[AMV_PELICAN_2DOF_QUADX_PARAMS_DLS_THRESHOLD] = (AMV_REAL)d->dls_threshold;
     v[AMV_PELICAN_2DOF_QUADX_PARAMS_DLS_DAMPING] = (AMV_REAL)d->dls_damping;
     v[AMV_PELICAN_2DOF_QUADX_PARAMS_REFERENCE_RATES] = (AMV_REAL)d->reference_rates;
+    for (i = 0; i < 6; ++i) v[AMV_PELICAN_2DOF_QUADX_PARAMS_TASK + i] = d->task[i];
     v[AMV_PELICAN_2DOF_QUADX_PARAMS_HAS_LIMITS] = (AMV_REAL)d->has_limits;
     for (i = 0; i < 6; ++i) v[AMV_PELICAN_2DOF_QUADX_PARAMS_CMD_LO + i] = d->cmd_lo[i];
     for (i = 0; i < 6; ++i) v[AMV_PELICAN_2DOF_QUADX_PARAMS_CMD_HI + i] = d->cmd_hi[i];
@@ -1056,7 +1075,7 @@ int amv_pelican_2dof_quadx_ctrl_step_sc(const amv_pelican_2dof_quadx_params* p, 
     {
         AMV_REAL pe[3], Re[9], phi_er[3], e[6], w[6], tw[6], vv[6], Jg[6 * AMV_PELICAN_2DOF_QUADX_NG], Js[12];
         AMV_REAL Jinv[AMV_PELICAN_2DOF_QUADX_NG * 6], sc_r[AMV_PELICAN_2DOF_QUADX_NSC], cs, ss, ct, stt;
-        int r;
+        int r, full;
         for (i = 0; i < 4; ++i) chi_r[i] = gr[i];
         chi_r[4] = chi[4];
         chi_r[5] = chi[5];
@@ -1078,23 +1097,57 @@ int amv_pelican_2dof_quadx_ctrl_step_sc(const amv_pelican_2dof_quadx_params* p, 
             w[i] = p->clik_k[i] * e[i];
             if (t->has_rate) w[i] = w[i] + t->dx_ed[i];
         }
-        if (amv_pelican_2dof_quadx_pinv(Jg, p->dls_threshold, p->dls_damping, Jinv, &out->dls_active, &out->sigma_min)) return -1;
-        /* T_A(phi_er) w, eqs. (5)-(6) */
+        full = 1;
+        for (i = 0; i < 6; ++i) {
+            if (!p->task[i]) full = 0;
+        }
         cs = AMV_COS(phi_er[0]);
         ss = AMV_SIN(phi_er[0]);
         ct = AMV_COS(phi_er[1]);
         stt = AMV_SIN(phi_er[1]);
-        tw[0] = w[0];
-        tw[1] = w[1];
-        tw[2] = w[2];
-        tw[3] = -ss * w[4] + cs * ct * w[5];
-        tw[4] = cs * w[4] + ss * ct * w[5];
-        tw[5] = w[3] - stt * w[5];
-        for (r = 0; r < 6; ++r) vv[r] = tw[r] - (Js[r] * dchi[4] + Js[r + 6] * dchi[5]);
-        for (i = 0; i < AMV_PELICAN_2DOF_QUADX_NG; ++i) {
-            AMV_REAL acc = AMV_R(0.0);
-            for (r = 0; r < 6; ++r) acc += Jinv[i + AMV_PELICAN_2DOF_QUADX_NG * r] * vv[r];
-            dgr[i] = acc;
+        if (!full) {
+            /* [controller] task: the selected rows of the analytic Jacobian J_A = T_A^-1 J_gamma and of
+             * w - T_A^-1 J_sigma dsigma_b (ZYX-angle rates), the others zero: dgamma_r = (S J_A)^+ S (...) */
+            AMV_REAL Ja[6 * AMV_PELICAN_2DOF_QUADX_NG], va[6], jo[3];
+            int c;
+            for (c = 0; c <= AMV_PELICAN_2DOF_QUADX_NG; ++c) { /* columns of J_gamma, then J_sigma dsigma_b */
+                AMV_REAL* dst = (c < AMV_PELICAN_2DOF_QUADX_NG) ? Ja + 6 * c : va;
+                for (r = 0; r < 6; ++r) {
+                    dst[r] = (c < AMV_PELICAN_2DOF_QUADX_NG) ? Jg[r + 6 * c] : Js[r] * dchi[4] + Js[r + 6] * dchi[5];
+                }
+                jo[0] = dst[3];
+                jo[1] = dst[4];
+                jo[2] = dst[5];
+                dst[5] = (cs * jo[0] + ss * jo[1]) / ct; /* roll rate */
+                dst[4] = -ss * jo[0] + cs * jo[1];       /* pitch rate */
+                dst[3] = jo[2] + stt * dst[5];           /* yaw rate */
+                for (r = 0; r < 6; ++r) {
+                    if (!p->task[r]) dst[r] = AMV_R(0.0);
+                }
+            }
+            for (r = 0; r < 6; ++r) va[r] = p->task[r] ? w[r] - va[r] : AMV_R(0.0);
+            if (amv_pelican_2dof_quadx_pinv(Ja, p->task, p->dls_threshold, p->dls_damping, Jinv, &out->dls_active, &out->sigma_min))
+                return -1;
+            for (i = 0; i < AMV_PELICAN_2DOF_QUADX_NG; ++i) {
+                AMV_REAL acc = AMV_R(0.0);
+                for (r = 0; r < 6; ++r) acc += Jinv[i + AMV_PELICAN_2DOF_QUADX_NG * r] * va[r];
+                dgr[i] = acc;
+            }
+        } else {
+            if (amv_pelican_2dof_quadx_pinv(Jg, 0, p->dls_threshold, p->dls_damping, Jinv, &out->dls_active, &out->sigma_min)) return -1;
+            /* T_A(phi_er) w, eqs. (5)-(6) */
+            tw[0] = w[0];
+            tw[1] = w[1];
+            tw[2] = w[2];
+            tw[3] = -ss * w[4] + cs * ct * w[5];
+            tw[4] = cs * w[4] + ss * ct * w[5];
+            tw[5] = w[3] - stt * w[5];
+            for (r = 0; r < 6; ++r) vv[r] = tw[r] - (Js[r] * dchi[4] + Js[r + 6] * dchi[5]);
+            for (i = 0; i < AMV_PELICAN_2DOF_QUADX_NG; ++i) {
+                AMV_REAL acc = AMV_R(0.0);
+                for (r = 0; r < 6; ++r) acc += Jinv[i + AMV_PELICAN_2DOF_QUADX_NG * r] * vv[r];
+                dgr[i] = acc;
+            }
         }
     }
     if (p->reference_rates) { /* beyond the paper: derivative terms on d(gamma_r)/dt - d(gamma)/dt */

@@ -59,8 +59,9 @@ import numpy as np
 
 from amv_codegen.spec.integrators import get_integrator
 from amv_codegen.spec.config import GAIN_LAYOUT, ControllerOptions, Gains, Limits, per_joint
-from amv_codegen.laws.clik import T_A_times, pose_error
+from amv_codegen.laws.clik import T_A_inv_times, T_A_times, pose_error, task_rows
 from amv_codegen.laws.hierarchy import ControllerState, HierarchicalController, Target, law_terms, tracking_errors
+from amv_codegen.laws.rotations import matrix_to_euler_zyx
 
 __all__ = [
     "ClosedLoopCasadi",
@@ -127,7 +128,17 @@ class ClosedLoopCasadi:
     """The closed loop of Figure 3 as CasADi expressions (no limits, pseudo-inverse CLIK).
 
     State ``x = [chi (nq), dchi (nq), gamma_r (4+n), int_xy (2), int_z, int_yaw]``
-    (``nx = 2 nq + 4 + n + 4``).
+    (``nx = 2 nq + 4 + n + 4``), and with ``actuation="rotors"`` the thrusts ``f`` of the rotors
+    that have a motor lag after it (``nx + nl``).
+
+    ``actuation="rotors"`` closes the loop through the rotor plant as the simulator flies it
+    (``sim.core.run``, docs/rotors.md): the controller's ``[T, tau_x, tau_y, tau_z]`` allocated to
+    thrust commands ``f_c = A c`` (``RotorSet.allocation``; the desaturation is the identity within
+    the thrust limits, where the equilibrium lies), each thrust a first-order lag
+    ``df/dt = (f_c - f) / tau_m`` (a rotor without lag: ``f = f_c``), the body wrench ``W f``
+    (tilted rotors push along x_B, y_B too) entering as :meth:`Model.rotor_generalized_force`; the
+    sampled map holds ``f_c`` over the period (zero-order hold) and integrates ``f`` with the body.
+    The controller is unchanged: it still solves its ``kdd`` loop with the ideal-wrench model.
 
     Parameters
     ----------
@@ -145,6 +156,12 @@ class ClosedLoopCasadi:
         ``gravity_compensation`` and ``reference_rates`` are honoured.
     m_total : float, optional
         Mass of the controller's gravity feed-forward (default ``model.total_mass``).
+    actuation : {"ideal", "rotors"}
+        The plant's input: the ideal wrench of eq. (9) (default), or the model's ``[[rotor]]``
+        tables with their motor lag (above).
+    time_constant_scale : float
+        ``actuation="rotors"``: every motor time constant times this (> 0; 1 = the model's);
+        :meth:`set_time_constant_scale` changes it without rebuilding.
 
     Attributes
     ----------
@@ -158,7 +175,7 @@ class ClosedLoopCasadi:
 
     def __init__(self, model, gains: Gains | None = None, *, target: Target, dt: float = 1e-3,
                  control_every: int = 1, integrator: str = "rk4", options: ControllerOptions | None = None,
-                 m_total: float | None = None):
+                 m_total: float | None = None, actuation: str = "ideal", time_constant_scale: float = 1.0):
         self.model = model
         self.gains = gains if gains is not None else Gains()
         self.options = options if options is not None else ControllerOptions()
@@ -171,14 +188,28 @@ class ClosedLoopCasadi:
         self.n = n = int(model.n_joints)
         self.nq = nq = 6 + n
         self.nx = 2 * nq + 4 + n + 4
+        self.nx_loop = self.nx  # the controller's and the body's states; the rotors' follow
+        if actuation not in ("ideal", "rotors"):
+            raise ValueError(f"actuation must be 'ideal' or 'rotors', got {actuation!r}")
+        self.actuation = actuation
+        self.rotors = model.rotors if actuation == "rotors" else None
+        if actuation == "rotors" and self.rotors is None:
+            raise ValueError(f"model {model.name!r} has no [[rotor]] tables: actuation 'rotors' needs them")
+        #: indices of the rotors with a motor lag (their thrusts are states)
+        self.lagged = [] if self.rotors is None else [i for i, t in enumerate(self.rotors.time_constant) if t > 0.0]
+        self.nx += len(self.lagged)
         self.m_total = float(model.total_mass if m_total is None else m_total)
         self._fns = {k: _load_casadi(model, k) for k in
                      ("mass_matrix", "bias", "input_matrix", "ee_pose", "jacobians", "gravity", "forward_dynamics")}
-        self.npar = gains_vector_size(n)
+        # the parameters: the gains, then 1 / tau_m of each lagged rotor
+        self.npar = gains_vector_size(n) + len(self.lagged)
+        self.time_constant_scale = 1.0
         self.p0 = gains_vector(self.gains, n)
+        self.set_time_constant_scale(time_constant_scale)
         x = ca.SX.sym("x", self.nx)
         p = ca.SX.sym("p", self.npar)
         self._g = _gains_namespace(p, n)
+        self._inv_tau = p[gains_vector_size(n):]
         self._sym = (x, p)
         f, aux = self._continuous(x)
         xs = self._discrete(x)
@@ -205,7 +236,19 @@ class ClosedLoopCasadi:
     def set_gains(self, gains: Gains) -> "ClosedLoopCasadi":
         """Use other gains (same structure) without rebuilding the expressions; returns self."""
         self.gains = gains
-        self.p0 = gains_vector(gains, self.n)
+        self.p0 = np.concatenate([gains_vector(gains, self.n), self.p0[gains_vector_size(self.n):]])
+        self.__dict__.pop("_family", None)
+        return self
+
+    def set_time_constant_scale(self, scale: float) -> "ClosedLoopCasadi":
+        """Motor time constants ``scale tau_m`` (``actuation="rotors"``; > 0) without rebuilding; returns self."""
+        scale = float(scale)
+        if not (scale > 0.0 and math.isfinite(scale)):
+            raise ValueError(f"time_constant_scale must be > 0, got {scale!r}")
+        self.time_constant_scale = scale
+        inv_tau = [] if self.rotors is None else [1.0 / (scale * self.rotors.time_constant[i]) for i in self.lagged]
+        self.p0 = np.concatenate([self.p0[:gains_vector_size(self.n)], inv_tau])
+        self.__dict__.pop("_family", None)
         return self
 
     # ---------------------------------------------------------------- helpers
@@ -221,6 +264,34 @@ class ClosedLoopCasadi:
     def _fd(self, chi, dchi, c):
         G = self._call("input_matrix", chi=chi)
         return self._call("forward_dynamics", chi=chi, dchi=dchi, u=ca.mtimes(G, c))
+
+    def _rotor_thrusts(self, f_lag, f_cmd):
+        """All rotor thrusts: the lagged ones' states, the others their commands (nr column)."""
+        f = [f_cmd[i] for i in range(self.rotors.count)]
+        for j, i in enumerate(self.lagged):
+            f[i] = f_lag[j]
+        return ca.vertcat(*f)
+
+    def _fd_rotors(self, chi, dchi, f, tau_joint):
+        """``ddchi`` under rotor thrusts ``f`` (nr) and joint torques: :meth:`Model.rotor_generalized_force`."""
+        w = ca.mtimes(ca.DM(self.rotors.wrench_matrix), f)
+        G = self._call("input_matrix", chi=chi)
+        u = ca.mtimes(G[:, 1:4], w[3:6]) + ca.vertcat(ca.SX.zeros(6), tau_joint)
+        psi, theta, roll = chi[3], chi[4], chi[5]
+        cs, ss, ct, st, cr, sr = ca.cos(psi), ca.sin(psi), ca.cos(theta), ca.sin(theta), ca.cos(roll), ca.sin(roll)
+        R = ca.vertcat(ca.horzcat(cs * ct, cs * st * sr - ss * cr, cs * st * cr + ss * sr),
+                       ca.horzcat(ss * ct, ss * st * sr + cs * cr, ss * st * cr - cs * sr),
+                       ca.horzcat(-st, ct * sr, ct * cr))  # Rz(psi) Ry(theta) Rx(phi), as laws.rotations
+        u = u + ca.vertcat(ca.mtimes(R, w[0:3]), ca.SX.zeros(self.nq - 3))
+        return self._call("forward_dynamics", chi=chi, dchi=dchi, u=u)
+
+    def _thrust_commands(self, cmd):
+        """``f_c = A [T, tau_x, tau_y, tau_z]``: the allocation within the thrust limits (nr column)."""
+        return ca.mtimes(ca.DM(self.rotors.allocation), cmd[0:4])
+
+    def thrusts(self, x):
+        """The lagged rotors' thrust states of ``x`` (N; empty with ``actuation="ideal"``)."""
+        return x[self.nx_loop:self.nx]
 
     def split(self, x):
         nq, n = self.nq, self.n
@@ -279,8 +350,16 @@ class ClosedLoopCasadi:
             w = [w[i] + self.target.rate[i] for i in range(6)]
         tw = ca.vertcat(*T_A_times(phi, w))
         Jg, Js, _, _ = self._call("jacobians", chi=chi_r)
-        v = tw - ca.mtimes(Js, dchi[4:6])
-        m, kk = 6, 4 + n
+        rows = task_rows(self.options.task)
+        if rows is not None:  # the task's rows of J_A = T_A^-1 J_gamma (laws.clik.clik_rate)
+            Ja = ca.vertcat(*T_A_inv_times(phi, [Jg[i, :] for i in range(6)]))
+            jsd = ca.mtimes(Js, dchi[4:6])
+            va = ca.vertcat(*T_A_inv_times(phi, [jsd[i] for i in range(6)]))
+            Jg = ca.vertcat(*[Ja[i, :] for i in rows])
+            v = ca.vertcat(*[w[i] - va[i] for i in rows])
+        else:
+            v = tw - ca.mtimes(Js, dchi[4:6])
+        m, kk = Jg.shape[0], 4 + n
         if kk == m:
             return ca.solve(Jg, v), ca.vertcat(*e)
         if kk > m:
@@ -292,7 +371,12 @@ class ClosedLoopCasadi:
         dg, e = self._clik(chi, dchi, g)
         cmd, demand, ddchi = self._law(chi, dchi, g, ixy, iz, iyaw, dg)
         e_h, ez, eyaw = self.errors(x)
-        return ca.vertcat(dchi, ddchi, dg, e_h, ez, eyaw), (cmd, demand, ddchi, e)
+        if self.rotors is None:
+            return ca.vertcat(dchi, ddchi, dg, e_h, ez, eyaw), (cmd, demand, ddchi, e)
+        fc, fl = self._thrust_commands(cmd), self.thrusts(x)
+        ddchi = self._fd_rotors(chi, dchi, self._rotor_thrusts(fl, fc), cmd[4:])
+        df = ca.vertcat(*[(fc[i] - fl[j]) * self._inv_tau[j] for j, i in enumerate(self.lagged)])
+        return ca.vertcat(dchi, ddchi, dg, e_h, ez, eyaw, df), (cmd, demand, ddchi, e)
 
     def _discrete(self, x, Tc=None, *, integrator=None, control_every=None):
         """One control period ``x_k -> x_{k+1}``; ``Tc`` (float or CasADi symbol) default ``self.dt``,
@@ -310,6 +394,20 @@ class ClosedLoopCasadi:
         # scenario's integrator with the commands held, the controller's ddchi as the first stage
         step = integrator.step
         h = Tc / control_every
+        if self.rotors is not None:
+            # the thrust commands held over the period; the thrusts ride in the rate vector (their
+            # unused integral in the position vector), as the simulator's rotor plant integrates them
+            nq, nl, fc = self.nq, len(self.lagged), self._thrust_commands(cmd)
+
+            def accel_r(X, V):
+                fl = V[nq:]
+                dd = self._fd_rotors(X[:nq], V[:nq], self._rotor_thrusts(fl, fc), cmd[4:])
+                return ca.vertcat(dd, *[(fc[i] - fl[j]) * self._inv_tau[j] for j, i in enumerate(self.lagged)])
+
+            state = (ca.vertcat(chi, ca.SX.zeros(nl)), ca.vertcat(dchi, self.thrusts(x)))
+            for _ in range(control_every):
+                state = step(accel_r, state, h=h)
+            return ca.vertcat(state[0][:nq], state[1][:nq], g1, ixy1, iz1, iyaw1, state[1][nq:])
 
         def accel(c, v):
             return self._fd(c, v, cmd)
@@ -338,9 +436,40 @@ class ClosedLoopCasadi:
 
     def spectral_radius(self, x, period: float, *, integrator: str | None = None,
                         control_every: int | None = None) -> float:
-        """Spectral radius of the sampled map at ``x`` for a control period ``period`` s (see :meth:`period_jac_fn`)."""
+        """Spectral radius of the sampled map at ``x`` for a control period ``period`` s (see :meth:`period_jac_fn`),
+        without the eigenvalues 1 of the equilibrium family (:meth:`equilibrium_family`)."""
         J = np.asarray(self.period_jac_fn(integrator, control_every)(x, self.p0, float(period)))
-        return float(np.max(np.abs(np.linalg.eigvals(J))))
+        return float(np.max(np.abs(np.linalg.eigvals(off_family(J, self.equilibrium_family(x))))))
+
+    def equilibrium_family(self, x_eq) -> np.ndarray:
+        """An orthonormal basis ``N`` (nx, r) of the directions along which ``x_eq`` is one of a family of equilibria.
+
+        With a ``[controller] task`` of fewer coordinates than ``gamma`` (``r = 4 + n - rank`` of the task's
+        rows of ``J_A``, :func:`amv_codegen.laws.clik.clik_rate`), the CLIK's minimum-norm rate leaves
+        ``gamma_r`` free in the Jacobian's null space: every nearby point of that ``r``-dimensional family
+        is an equilibrium too (of the flow and of the sampled map), so the linearisation has ``r``
+        eigenvalues 0 (map: 1) that say nothing about stability.  ``N`` spans the kernel of the flow's
+        Jacobian there; ``r = 0`` (the paper's square task) gives an empty basis.
+        """
+        x_eq = np.asarray(x_eq, float)
+        key = x_eq.tobytes()
+        cache = self.__dict__.setdefault("_family", {})
+        if key not in cache:
+            r = 0
+            rows = task_rows(self.options.task)
+            if rows is not None:
+                chi, g = x_eq[:self.nq], x_eq[2 * self.nq:2 * self.nq + 4 + self.n]
+                chi_r = np.concatenate([g[:4], chi[4:6], g[4:]])
+                Jg, _ = self.model.jacobians(chi_r)
+                phi = matrix_to_euler_zyx(self.model.ee_pose(chi_r)[1])
+                Ja = np.array(T_A_inv_times(list(phi), Jg)).reshape(6, -1)[list(rows)]
+                r = Ja.shape[1] - int(np.linalg.matrix_rank(Ja))
+            if r:
+                _, _, Vt = np.linalg.svd(self.jac(x_eq))
+                cache[key] = Vt[-r:].T.copy()
+            else:
+                cache[key] = np.zeros((self.nx, 0))
+        return cache[key]
 
     # ---------------------------------------------------------------- numeric
     def state_names(self) -> list[str]:
@@ -348,11 +477,18 @@ class ClosedLoopCasadi:
         q = [f"q{i + 1}" for i in range(n)]
         chi = ["x", "y", "z", "psi", "theta", "phi"] + q
         return (chi + ["d" + s for s in chi] + [s + "*" for s in ["x", "y", "z", "psi"] + q]
-                + ["int_x", "int_y", "int_z", "int_yaw"])
+                + ["int_x", "int_y", "int_z", "int_yaw"] + [f"f{i + 1}" for i in self.lagged])
 
-    def pack(self, chi, dchi, gamma_r, int_xy, int_z, int_yaw) -> np.ndarray:
-        return np.concatenate([np.asarray(chi, float), np.asarray(dchi, float), np.asarray(gamma_r, float),
-                               np.asarray(int_xy, float), [float(int_z), float(int_yaw)]])
+    def pack(self, chi, dchi, gamma_r, int_xy, int_z, int_yaw, thrust=None) -> np.ndarray:
+        """The state vector; ``thrust`` (nr, N) the rotor thrusts (``actuation="rotors"``; default the
+        allocation of the hover thrust ``m_total g``)."""
+        x = [np.asarray(chi, float), np.asarray(dchi, float), np.asarray(gamma_r, float),
+             np.asarray(int_xy, float), [float(int_z), float(int_yaw)]]
+        if self.rotors is not None:
+            if thrust is None:
+                thrust = self.rotors.allocation[:, 0] * self.m_total * self.model.gravity_accel
+            x.append(np.asarray(thrust, float)[self.lagged])
+        return np.concatenate(x)
 
     def f(self, x) -> np.ndarray:
         return np.asarray(self.rhs(x)).ravel()
@@ -384,6 +520,20 @@ def python_rhs(model, gains: Gains, x, *, target: Target, dt: float = 1e-3,
     out = ctrl.step(chi, dchi, target=target)
     dg = (ctrl.state.gamma_r - g) / dt
     return np.concatenate([dchi, out.ddchi, dg, e_h, [ez, eyaw]])
+
+
+def off_family(A: np.ndarray, N: np.ndarray) -> np.ndarray:
+    """``A`` restricted to the complement of the equilibrium family ``N`` (:meth:`ClosedLoopCasadi.equilibrium_family`).
+
+    ``A N = 0`` (flow) or ``A N = N`` (sampled map), so in the orthonormal basis ``[N W]`` the matrix is
+    block upper triangular and its eigenvalues are those of the family (0 or 1) and of ``W^T A W``,
+    which this returns, (nx - r, nx - r).  ``A`` itself when ``N`` is empty.
+    """
+    if N.shape[1] == 0:
+        return A
+    Q, _ = np.linalg.qr(np.hstack([N, np.eye(A.shape[0])]))
+    W = Q[:, N.shape[1]:A.shape[0]]
+    return W.T @ A @ W
 
 
 def find_equilibrium(cl: ClosedLoopCasadi, x0, *, tol: float = 1e-12, max_iter: int = 50) -> np.ndarray:
@@ -560,17 +710,26 @@ def loop_systems(cl: ClosedLoopCasadi, x_eq) -> list[LoopSystem]:
     from amv_codegen.laws.rotations import T_A, matrix_to_euler_zyx
 
     TA = T_A(matrix_to_euler_zyx(cl.model.ee_pose(chi_r)[1]))
-    A = -np.linalg.solve(TA, Jg @ np.linalg.pinv(Jg) @ TA @ np.diag(gn.clik.k))
-    out.append(LoopSystem("clik", ["e_x", "e_y", "e_z", "e_yaw", "e_pitch", "e_roll"], A,
-                          "eq. (10): de/dt = -K e for a square J_gamma; discretisation and wrap in U"))
+    rows = task_rows(cl.options.task)
+    if rows is None:
+        A = -np.linalg.solve(TA, Jg @ np.linalg.pinv(Jg) @ TA @ np.diag(gn.clik.k))
+        out.append(LoopSystem("clik", ["e_x", "e_y", "e_z", "e_yaw", "e_pitch", "e_roll"], A,
+                              "eq. (10): de/dt = -K e for a square J_gamma; discretisation and wrap in U"))
+    else:  # the task's rows S of J_A = T_A^-1 J_gamma: de_S/dt = -S J_A (S J_A)^+ K_S e_S (= -K_S, full rank)
+        Js = np.linalg.solve(TA, Jg)[list(rows)]
+        A = -Js @ np.linalg.pinv(Js) @ np.diag(np.asarray(gn.clik.k, float)[list(rows)])
+        names = ["e_x", "e_y", "e_z", "e_yaw", "e_pitch", "e_roll"]
+        out.append(LoopSystem("clik", [names[i] for i in rows], A,
+                              "eq. (10) on the task's rows: de/dt = -K e for full-rank rows; discretisation and wrap in U"))
     return out
 
 
 # --------------------------------------------------------------------------- along a run
 
 
-def _run_states(res, stride: int = 1):
-    """Full closed-loop states at the logged rows (with the logged integrals) and the integrals' rates."""
+def _run_states(res, stride: int = 1, lagged=None):
+    """Full closed-loop states at the logged rows (with the logged integrals; ``lagged``: the rotors whose
+    logged thrusts are states too) and the integrals' rates."""
     chi, dchi, gamma_r = res.chi, res.dchi, res.gamma_r
     psi = chi[:, 3]
     ex, ey = gamma_r[:, 0] - chi[:, 0], gamma_r[:, 1] - chi[:, 1]
@@ -578,7 +737,7 @@ def _run_states(res, stride: int = 1):
     ez = gamma_r[:, 2] - chi[:, 2]
     eyaw = np.arctan2(np.sin(gamma_r[:, 3] - psi), np.cos(gamma_r[:, 3] - psi))
     E = np.column_stack([eh, ez, eyaw])
-    X = np.hstack([chi, dchi, gamma_r, res.integrals])
+    X = np.hstack([chi, dchi, gamma_r, res.integrals] + ([res.rotor_thrust[:, lagged]] if lagged else []))
     sl = slice(None, None, stride)
     return res.t[sl], X[sl], E[sl]
 
@@ -592,7 +751,7 @@ def disturbance_along_run(cl: ClosedLoopCasadi, loops, x_eq, res, *, stride: int
     difference for the demands' and the CLIK error's rates.
     """
     nq, n, model = cl.nq, cl.n, cl.model
-    t, X, E = _run_states(res, stride)
+    t, X, E = _run_states(res, stride, cl.lagged if cl.rotors is not None else None)
     rows = t.size
     cmd = np.hstack([res.thrust[:, None], res.body_moment, res.joint_torque])[::stride]
     dd = np.empty((rows, nq))
@@ -652,8 +811,9 @@ def disturbance_along_run(cl: ClosedLoopCasadi, loops, x_eq, res, *, stride: int
                 e[k, :3] = xed[:3] - p
                 d = xed[3:] - ph
                 e[k, 3:] = np.arctan2(np.sin(d), np.cos(d))
-            x = e
-            xd = np.gradient(e, t, axis=0) if rows > 2 else np.zeros_like(e)
+            sel = task_rows(cl.options.task)
+            x = e if sel is None else e[:, list(sel)]
+            xd = np.gradient(x, t, axis=0) if rows > 2 else np.zeros_like(x)
         else:  # pragma: no cover
             continue
         U = xd - x @ L.A.T
@@ -804,8 +964,12 @@ def whole_loop(cl: ClosedLoopCasadi, x_eq, x0=None) -> dict:
     """Eigen-analysis of the complete closed loop at ``x_eq`` (continuous and sampled)."""
     Ac = cl.jac(x_eq)
     Ad = np.asarray(cl.step_jac(x_eq))
+    N = cl.equilibrium_family(x_eq)
     ev, V = np.linalg.eig(Ac)
-    evd = np.linalg.eigvals(Ad)
+    if N.shape[1]:  # drop the family's eigenvalues 0 (the r closest to 0: off_family's spectrum is the rest)
+        keep = np.sort(np.argsort(np.abs(ev))[N.shape[1]:])
+        ev, V = ev[keep], V[:, keep]
+    evd = np.linalg.eigvals(off_family(Ad, N))
     max_re = float(np.max(ev.real))
     rho = float(np.max(np.abs(evd)))
     order = np.argsort(-ev.real)
@@ -819,11 +983,11 @@ def whole_loop(cl: ClosedLoopCasadi, x_eq, x0=None) -> dict:
         dp[j] = h
         C[:, j] = (cl.model.ee_pose(chi_e + dp)[0] - cl.model.ee_pose(chi_e - dp)[0]) / (2 * h)
     modes = []
-    W = np.linalg.inv(V)
     if x0 is not None:
-        coeff = W @ (np.asarray(x0, float) - x_eq)
+        coeff = np.linalg.lstsq(V, np.asarray(x0, float) - x_eq, rcond=None)[0] if N.shape[1] else \
+            np.linalg.inv(V) @ (np.asarray(x0, float) - x_eq)
     else:
-        coeff = np.ones(cl.nx)
+        coeff = np.ones(V.shape[1])
     names = cl.state_names()
     for i in order:
         lam = ev[i]
@@ -840,6 +1004,7 @@ def whole_loop(cl: ClosedLoopCasadi, x_eq, x0=None) -> dict:
     dom_vis = visible[0] if visible else None
     return {
         "n_states": cl.nx,
+        "equilibrium_family_dim": int(N.shape[1]),
         "state_names": names,
         "eigenvalues": [[float(z.real), float(z.imag)] for z in ev[order]],
         "max_real_part": max_re,
@@ -1056,7 +1221,8 @@ def composite_check(cl: ClosedLoopCasadi, x_eq, reports) -> dict:
     rows["z"] = [unit(iI["z"]), unit(2) - unit(ig(2)), unit(iv(2))]
     for i in range(n):
         rows[f"joint_{i + 1}"] = [unit(6 + i) - unit(ig(4 + i)), unit(iv(6 + i))]
-    rows["clik"] = list(De)
+    sel = task_rows(cl.options.task)
+    rows["clik"] = list(De) if sel is None else [De[i] for i in sel]
     T = np.vstack([np.vstack(rows[r.name]) for r in reports])
     if T.shape[0] != nx:
         return {"applicable": False, "why": f"the loops have {T.shape[0]} states, the closed loop {nx}: no change of coordinates"}
@@ -1089,7 +1255,8 @@ def composite_check(cl: ClosedLoopCasadi, x_eq, reports) -> dict:
 
 
 def analyse(model=None, gains: Gains | None = None, *, scenario=None, Q=None, stride: int = 1, run=True,
-            options: ControllerOptions | None = None, with_step_bounds: bool = True) -> dict:
+            options: ControllerOptions | None = None, with_step_bounds: bool = True, actuation: str | None = None,
+            time_constant_scale: float = 1.0) -> dict:
     """Everything: equilibrium, per-loop reports, whole-loop eigen-analysis, run-based checks.
 
     Parameters
@@ -1110,6 +1277,12 @@ def analyse(model=None, gains: Gains | None = None, *, scenario=None, Q=None, st
     with_step_bounds : bool
         Bound the stable integration step (:func:`step_bounds`: every integrator and the
         sampled-data reference at the scenario's ``control_every``; about 2 s).
+    actuation : {"ideal", "rotors"}, optional
+        The plant of the linearised loop (:class:`ClosedLoopCasadi`) and of the run.  Default: the
+        ideal wrench in the linearisation, the simulator's default in the run (rotors when the model
+        has them).
+    time_constant_scale : float
+        Motor time constants times this, in the linearisation (``actuation="rotors"``).
 
     Returns
     -------
@@ -1129,13 +1302,15 @@ def analyse(model=None, gains: Gains | None = None, *, scenario=None, Q=None, st
     options = cfg.options if options is None else options
     target = Target(scn.ee_position_desired, scn.ee_euler_desired)
     cl = ClosedLoopCasadi(model, gains, target=target, dt=scn.control_period, control_every=scn.control_every,
-                          integrator=scn.integrator, options=options)
+                          integrator=scn.integrator, options=options, actuation=actuation or "ideal",
+                          time_constant_scale=time_constant_scale)
     res = None
     x0 = _initial_state(cl, scn)
     if run:
-        res = sim_run(scn, model=model, gains=gains, options=options)
+        res = sim_run(scn, model=model, gains=gains, options=options, actuation=actuation)
         fs = res.final_state
-        guess = cl.pack(res.chi[-1], res.dchi[-1], fs.gamma_r, fs.int_xy, fs.int_z, fs.int_yaw)
+        thrust = res.rotor_thrust[-1] if cl.rotors is not None and res.rotor_thrust is not None else None
+        guess = cl.pack(res.chi[-1], res.dchi[-1], fs.gamma_r, fs.int_xy, fs.int_z, fs.int_yaw, thrust)
         if res.status != "ok" or not np.all(np.isfinite(guess)):
             guess = None
     else:

@@ -213,6 +213,7 @@ PARAMS_FIELDS = (
     Field("dls_damping", 1, "real", "1", "lambda_max: lambda^2 = lambda_max^2 (1 - (s_min / epsilon)^2)"),
     Field("reference_rates", 1, "flag", "0/1",
           "derivative terms of eq. (12)-(15) on the rate error d(gamma_r)/dt - d(gamma)/dt (beyond the paper)"),
+    Field("task", 6, "flag", "0/1", "the EE coordinates [x, y, z, yaw, pitch, roll] the CLIK (10) controls"),
     Field("has_limits", 1, "flag", "0/1", "any limit on: use the active-set loop solve (else the plain one)"),
     Field("cmd_lo", "nu", "real", "N, N m (B), N m",
           "lower bounds of [thrust, tau_x, tau_y, tau_z, tau_1..n]; -inf = none"),

@@ -12,6 +12,7 @@ import numpy as np
 
 from amv_codegen.contract.actuators import IdealWrench
 from amv_codegen.spec.config import GAIN_LAYOUT, ControllerOptions, Gains, Limits
+from amv_codegen.spec.limits import TASK_COORDINATES
 
 __all__ = ["params_values"]
 
@@ -55,6 +56,7 @@ def params_values(n: int, gains: Gains | None = None, *, dt: float, limits: Limi
         "dls_threshold": o.dls_threshold,
         "dls_damping": o.dls_damping,
         "reference_rates": float(bool(o.reference_rates)),
+        "task": np.array([float(c in o.task) for c in TASK_COORDINATES]),
         "has_limits": float(lim.any),
         "cmd_lo": lo,
         "cmd_hi": hi,

@@ -23,12 +23,14 @@ from typing import NamedTuple
 import numpy as np
 
 from amv_codegen.laws.ops import cos, sin, wrap_to_pi
+from amv_codegen.spec.limits import TASK_COORDINATES
 
 
 #: Compute the exact smallest singular value even on the fast path (slower; for diagnostics).
 _EXACT_SIGMA = False
 
-__all__ = ["ClikResult", "damped_pinv", "chi_from_gamma", "gamma_from_chi", "clik_rate", "pose_error", "T_A_times"]
+__all__ = ["ClikResult", "damped_pinv", "chi_from_gamma", "gamma_from_chi", "clik_rate", "pose_error", "T_A_times",
+           "T_A_inv_times", "task_rows"]
 
 
 class ClikResult(NamedTuple):
@@ -118,6 +120,26 @@ def T_A_times(phi, w) -> list:
     return [w[0], w[1], w[2], -ss * w4 + cs * ct * w5, cs * w4 + ss * ct * w5, w3 - st * w5]
 
 
+def T_A_inv_times(phi, omega) -> list:
+    """``T_A(phi)^-1 [v; omega]`` of eqs. (5)-(6): the ZYX angle rates ``(yaw, pitch, roll)`` of the angular
+    velocity ``omega`` (world), after the 3 linear entries unchanged (6 entries, floats or CasADi expressions).
+
+    Singular at ``cos(pitch) = 0``, as the ZYX angles themselves.
+    """
+    cs, ss = cos(phi[0]), sin(phi[0])
+    ct, st = cos(phi[1]), sin(phi[1])
+    ox, oy, oz = omega[3], omega[4], omega[5]
+    droll = (cs * ox + ss * oy) / ct
+    return [omega[0], omega[1], omega[2], oz + st * droll, -ss * ox + cs * oy, droll]
+
+
+def task_rows(task) -> tuple | None:
+    """The rows of ``x_ed`` a ``[controller] task`` selects (indices into ``x, y, z, yaw, pitch, roll``),
+    or ``None`` for all six (the paper's CLIK, computed as before)."""
+    rows = tuple(i for i, c in enumerate(TASK_COORDINATES) if c in task)
+    return None if len(rows) == 6 else rows
+
+
 def _euler_zyx(R) -> list:
     """ZYX angles of a rotation matrix (as :func:`amv_codegen.laws.rotations.matrix_to_euler_zyx`), list of 3."""
     (r00, _, _), (r10, _, _), (r20, r21, r22) = R.tolist()
@@ -147,7 +169,7 @@ def gamma_from_chi(chi) -> np.ndarray:
 
 
 def clik_rate(model, gamma_r, *, sigma_b, dsigma_b, x_ed, dx_ed=None, k=(1.0,) * 6,
-              threshold: float = 1e-3, damping: float = 1e-2) -> ClikResult:
+              threshold: float = 1e-3, damping: float = 1e-2, rows: tuple | None = None) -> ClikResult:
     """Eq. (10): the rate of the CLIK references.
 
     Parameters
@@ -168,10 +190,16 @@ def clik_rate(model, gamma_r, *, sigma_b, dsigma_b, x_ed, dx_ed=None, k=(1.0,) *
         Diagonal of ``K`` (1/s).
     threshold, damping : float
         See :func:`damped_pinv`.
+    rows : tuple of int, optional
+        The task's rows of ``x_ed`` (:func:`task_rows`); ``None``: all six, ``J_gamma^+ (T_A w - J_sigma
+        dsigma_b)`` as eq. (10).  With a selection the CLIK works in the analytic (ZYX-rate) coordinates:
+        ``dgamma_r = (S J_A)^+ S (w - T_A^-1 J_sigma dsigma_b)``, ``J_A = T_A^-1 J_gamma`` (6, 4 + n) and
+        ``S`` the selected rows, so an EE coordinate left out is neither controlled nor a singular row.
 
     Returns
     -------
     ClikResult
+        ``sigma_min`` is that of the selected rows' Jacobian.
     """
     gamma_r = np.asarray(gamma_r, dtype=float)
     chi_r = np.concatenate((gamma_r[:4], np.asarray(sigma_b, dtype=float), gamma_r[4:]))
@@ -186,6 +214,12 @@ def clik_rate(model, gamma_r, *, sigma_b, dsigma_b, x_ed, dx_ed=None, k=(1.0,) *
         dl = np.asarray(dx_ed, dtype=float).tolist()
         w = [w[i] + dl[i] for i in range(6)]
     J_g, J_s = model.jacobians(chi_r)
+    if rows is not None:
+        J_a = np.array(T_A_inv_times(phi_er, J_g)).reshape(6, -1)
+        v = np.asarray(w) - np.array(T_A_inv_times(phi_er, (J_s @ np.asarray(dsigma_b, dtype=float)).tolist()))
+        sel = list(rows)
+        J_inv, active, s_min = damped_pinv(J_a[sel], threshold=threshold, damping=damping)
+        return ClikResult(J_inv @ v[sel], active, s_min, np.array(e))
     J_inv, active, s_min = damped_pinv(J_g, threshold=threshold, damping=damping)
     v = np.array(T_A_times(phi_er, w)) - J_s @ np.asarray(dsigma_b, dtype=float)
     return ClikResult(J_inv @ v, active, s_min, np.array(e))

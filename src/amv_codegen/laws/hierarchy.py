@@ -42,7 +42,7 @@ from amv_codegen.contract.constants import (CRAMER_DET_THRESHOLD, MAX_ACTIVE_SET
                                             MAX_MEASURED_RATE, MAX_TARGET_PITCH, MIN_MEASURED_COS_TILT)
 from amv_codegen.contract.layouts import CTRL_STATUS
 from amv_codegen.laws.attitude import body_yaw_rate, roll_pitch_pd, yaw_moment, yaw_pid
-from amv_codegen.laws.clik import clik_rate, gamma_from_chi
+from amv_codegen.laws.clik import clik_rate, gamma_from_chi, task_rows
 from amv_codegen.laws.joint import joint_pd
 from amv_codegen.laws.ops import saturate, wrap_to_pi
 from amv_codegen.laws.position import to_heading_frame, xy_accel_sensitivity, xy_pid, z_accel_sensitivity, z_pid
@@ -357,6 +357,7 @@ class HierarchicalController:
         self._jkp1 = per_joint(gains.joint.kp1, n, "gains.joint.kp1")
         self._jkd = per_joint(gains.joint.kd, n, "gains.joint.kd")
         self._clik_k = np.asarray(gains.clik.k, dtype=float)
+        self._task_rows = task_rows(self.options.task)  # None: all six, eq. (10) as the paper's
         self._m_total = float(model.total_mass)
         self._g = float(model.gravity_accel)  # gravity, m/s^2
         self._zsens = z_accel_sensitivity(kp=gains.z.kp, kdd=gains.z.kdd)
@@ -452,7 +453,8 @@ class HierarchicalController:
 
         # --- CLIK (10) of this period (its rate integrates gamma_r for the next one, below)
         ck = clik_rate(model, gamma_r, sigma_b=chi[4:6], dsigma_b=dchi[4:6], x_ed=target.x_ed, dx_ed=target.rate,
-                       k=self._clik_k, threshold=self.options.dls_threshold, damping=self.options.dls_damping)
+                       k=self._clik_k, threshold=self.options.dls_threshold, damping=self.options.dls_damping,
+                       rows=self._task_rows)
 
         # --- the laws at zero base acceleration and their slopes in it
         grav = model.gravity(chi)[6:] if (self.options.gravity_compensation and n) else None

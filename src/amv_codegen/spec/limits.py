@@ -21,7 +21,7 @@ from typing import Mapping
 from amv_codegen.spec.validate import ConfigError, check, dataclass_values, is_number, section_from_dict
 
 __all__ = ["Limits", "ControllerOptions", "default_limits", "limits_from_dict", "options_from_dict",
-           "DEFAULT_THRUST_TO_WEIGHT", "DEFAULT_TILT"]
+           "DEFAULT_THRUST_TO_WEIGHT", "DEFAULT_TILT", "TASK_COORDINATES"]
 
 #: Default thrust bound as a multiple of the vehicle's weight m_total g: rotors only push (minimum 0),
 #: and a thrust-to-weight ratio of 2 is the usual lower end for a multirotor that must manoeuvre
@@ -29,6 +29,8 @@ __all__ = ["Limits", "ControllerOptions", "default_limits", "limits_from_dict", 
 DEFAULT_THRUST_TO_WEIGHT = 2.0
 #: Default bound on the roll and pitch demands of eq. (13), rad: PX4's MPC_TILTMAX_AIR default, 45 deg.
 DEFAULT_TILT = math.pi / 4
+#: The EE coordinates of ``[controller] task``, in the order of ``x_ed = [p_ed; phi_ed (ZYX)]``.
+TASK_COORDINATES = ("x", "y", "z", "yaw", "pitch", "roll")
 
 
 @dataclass(frozen=True)
@@ -195,12 +197,19 @@ class ControllerOptions:
         ``d(gamma_r)/dt - d(gamma)/dt`` (the CLIK's own rate, eq. (10), of the period) instead of
         minus the measured rate, so a moving reference is not damped against.  Off by default (the
         paper's laws); a set point is unchanged either way only once the references stop moving.
+    task : tuple of str
+        The EE coordinates the CLIK (10) controls, a non-empty subset of :data:`TASK_COORDINATES`
+        (``x, y, z`` m; ``yaw, pitch, roll`` the ZYX angles, rad), kept in that order.  Default all six
+        (the paper's).  A vehicle whose ``J_gamma`` has rank < 6 (Borinot: parallel joint axes, no EE
+        roll) selects the coordinates it can move, so the selected rows of the analytic Jacobian
+        ``[J_p; T_A^-1 J_o]`` have full rank and the CLIK needs no damped least squares.
     """
 
     gravity_compensation: bool = False
     dls_threshold: float = 1e-3
     dls_damping: float = 1e-2
     reference_rates: bool = False
+    task: tuple = TASK_COORDINATES
 
     def __post_init__(self):
         _validate_options(self, None)
@@ -217,6 +226,10 @@ def _validate_options(o: ControllerOptions, src) -> None:
     object.__setattr__(o, "dls_damping", check.number(src, "controller.dls_damping", o.dls_damping, positive=True))
     if not isinstance(o.reference_rates, bool):
         raise ConfigError(src, "controller.reference_rates", o.reference_rates, "expected true or false")
+    if (not isinstance(o.task, (list, tuple)) or not o.task or len(set(o.task)) != len(o.task)
+            or not all(isinstance(c, str) and c in TASK_COORDINATES for c in o.task)):
+        raise ConfigError(src, "controller.task", o.task, f"expected distinct names among {list(TASK_COORDINATES)}")
+    object.__setattr__(o, "task", tuple(c for c in TASK_COORDINATES if c in o.task))
 
 
 

@@ -223,6 +223,8 @@ SECTIONS: dict[str, tuple[str, tuple[Key, ...]]] = {
             "beyond the paper: the derivative terms of eq. (12)-(15) act on d(gamma_r)/dt - d(gamma)/dt (the CLIK's "
             "rate of the period) instead of the measured rate; tracks a moving reference far better, but with the "
             "published x-y gains (kp kd = 70 rad per m/s) the tilt demand saturates"),
+        Key("task", "array of strings", "", "all six", '"x", "y", "z", "yaw", "pitch", "roll", distinct',
+            "the EE coordinates the CLIK (10) controls (rows of [J_p; T_A^-1 J_o]); fewer for a J_gamma of rank < 6"),
     )),
     "trajectory": ("A time-varying end-effector reference in place of the scenario's set point: eq. (10) with its "
                    "feed-forward `dx_ed`. Sampled at the control instants; before `start` (or the first row or "
