@@ -1028,6 +1028,71 @@ def whole_loop(cl: ClosedLoopCasadi, x_eq, x0=None) -> dict:
     }
 
 
+# --------------------------------------------------------------------------- motor lag
+
+
+def lag_margin(cl: ClosedLoopCasadi, x_eq, *, scale_min: float | None = None, scale_max: float = 100.0,
+               rtol: float = 1e-3) -> dict:
+    """How much motor lag the sampled loop tolerates: the largest time-constant scale with spectral radius < 1.
+
+    The loop's thrust commands are held over the period and each thrust lags its command with
+    ``scale tau_m`` (:meth:`ClosedLoopCasadi.set_time_constant_scale`); the equilibrium does not
+    depend on ``tau_m`` (there ``f = A c``), so only the Jacobian is re-evaluated.  The spectral
+    radius grows with the lag on the usual vehicle (its phase lag eats the attitude loops' damping),
+    so a bisection in the scale finds the boundary; the scale is restored afterwards.
+
+    Parameters
+    ----------
+    cl : ClosedLoopCasadi
+        With ``actuation="rotors"``.
+    x_eq : array_like, shape (nx,)
+    scale_min, scale_max : float
+        Scanned scales of the model's time constants; ``scale_min`` defaults to the one that makes the
+        shortest lag one integration step (a shorter lag is stiff for the explicit integrators: the
+        sampled map, like the simulator, then diverges through the integration of the lag itself).
+    rtol : float
+        Relative width of the final bracket.
+
+    Returns
+    -------
+    dict
+        ``scale_max_stable`` (None: unstable at ``scale_min``; ``scale_max`` when stable over the scan),
+        ``time_constant_max_s`` (the largest lag of the model's rotors times that scale),
+        ``time_constant_s`` (the model's largest), ``rho`` (spectral radius at the model's lag),
+        ``growth_rate_1_s`` (``ln(rho) / T``: > 0 unstable).
+    """
+    if cl.rotors is None or not cl.lagged:
+        raise ValueError("lag_margin needs a closed loop with actuation='rotors' and lagged rotors")
+    x_eq = np.asarray(x_eq, float)
+    keep = cl.time_constant_scale
+    tau = float(np.max(cl.rotors.time_constant))
+    if scale_min is None:
+        scale_min = min(1.0, (cl.dt / cl.control_every) / float(np.min(cl.rotors.time_constant[cl.lagged])))
+
+    def rho(scale):
+        cl.set_time_constant_scale(scale)
+        return float(np.max(np.abs(np.linalg.eigvals(off_family(np.asarray(cl.step_jac(x_eq)),
+                                                                  cl.equilibrium_family(x_eq))))))
+
+    try:
+        r1 = rho(1.0)
+        if not rho(scale_min) < 1.0:
+            best = None
+        elif rho(scale_max) < 1.0:
+            best = scale_max
+        else:
+            a, b = scale_min, scale_max
+            while b - a > rtol * a:
+                m = math.sqrt(a * b)
+                a, b = (m, b) if rho(m) < 1.0 else (a, m)
+            best = a
+    finally:
+        cl.set_time_constant_scale(keep)
+    return {"scale_max_stable": best, "time_constant_max_s": None if best is None else best * tau,
+            "time_constant_s": tau, "rho": r1, "growth_rate_1_s": math.log(r1) / cl.dt,
+            "scanned_scales": [scale_min, scale_max]}
+
+
 # --------------------------------------------------------------------------- stable step
 
 
@@ -1289,7 +1354,7 @@ def analyse(model=None, gains: Gains | None = None, *, scenario=None, Q=None, st
     dict
         ``equilibrium``, ``loops`` (list of LoopReport), ``whole`` (dict), ``composite`` (eq. 22, dict),
         ``run`` (Result or None), ``envelope`` (dict), ``cl`` (ClosedLoopCasadi),
-        ``step_bounds`` (dict or None).
+        ``step_bounds`` (dict or None), ``lag_margin`` (:func:`lag_margin`, with lagged rotors; else None).
     """
     from amv_codegen.runtime.model import load_model
     from amv_codegen.spec.config import config_from_spec
@@ -1331,6 +1396,7 @@ def analyse(model=None, gains: Gains | None = None, *, scenario=None, Q=None, st
     except np.linalg.LinAlgError as exc:  # pragma: no cover
         composite = {"applicable": False, "why": str(exc)}
     steps = step_bounds(cl, x_eq) if with_step_bounds else None
+    lag = lag_margin(cl, x_eq) if cl.lagged else None
     env = None
     if res is not None and res.t.size > 10:
         # the EE error settles on the arm-sag offset (no gravity compensation): fit |e - e_inf|
@@ -1340,5 +1406,5 @@ def analyse(model=None, gains: Gains | None = None, *, scenario=None, Q=None, st
         env = fit_envelope_rate(res.t, dev)
         env["steady_ee_error_m"] = float(np.linalg.norm(e_inf))
     return {"equilibrium": x_eq, "x0": x0, "loops": reports, "whole": whole, "composite": composite, "run": res,
-            "envelope": env, "cl": cl, "step_bounds": steps,
+            "envelope": env, "cl": cl, "step_bounds": steps, "lag_margin": lag,
             "gains": gains, "scenario": scn}

@@ -73,6 +73,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="Q = Q_SCALE * I in every Lyapunov equation (default 1: the paper's eq. 21)")
     p.add_argument("--stride", type=int, default=1, metavar="K", help="use every K-th logged row for U(t) (default 1)")
     p.add_argument("--out", metavar="DIR", help="run directory (default runs/stability-<YYYYmmdd-HHMMSS>)")
+    p.add_argument("--actuation", choices=("ideal", "rotors"), default="ideal",
+                   help="the plant of the linearised loop and of the run: the ideal wrench of eq. (9) (default), or "
+                        "the model's [[rotor]] tables: the controller's allocation to rotor thrusts, each a first-order "
+                        "lag with the model's motor time constant, held over the control period; the report then "
+                        "gives the largest motor time constant the loop tolerates")
     p.add_argument("--no-plot", action="store_true", help="skip poles.png")
     p.add_argument("--quiet", action="store_true", help="print nothing but errors and warnings")
     return p
@@ -99,6 +104,7 @@ def report_dict(r: dict) -> dict:
     cl = r["cl"]
     return json_safe({
         "model": cl.model.name,
+        "actuation": cl.actuation,
         "gains": r["gains"].as_dict(),
         "scenario": r["scenario"].as_dict(),
         "equilibrium": dict(zip(cl.state_names(), r["equilibrium"].tolist())),
@@ -108,6 +114,7 @@ def report_dict(r: dict) -> dict:
         "whole_loop": {k: v for k, v in w.items() if not k.startswith("_")},
         "composite_eq22": r.get("composite"),
         "step_bounds": r.get("step_bounds"),
+        "lag_margin": r.get("lag_margin"),
         "envelope_fit": env,
         "time_constant_comparison": cmp,
         "run": None if res is None else {k: v for k, v in res.summary().items() if k != "notes"},
@@ -194,6 +201,7 @@ def findings(d: dict) -> list[str]:
     else:
         out.append(f"eq. (22) not checked: {cp.get('why')}")
     out.extend(step_findings(d))
+    out.extend(lag_findings(d))
     out.append("per loop (eq. 16), bound ||x|| >= 2 lambda_max(P) ||U|| / lambda_min(Q) along the run:")
     for lp in d["loops"]:
         c = lp.get("condition") or {}
@@ -205,6 +213,31 @@ def findings(d: dict) -> list[str]:
                 line += f": {why}"
         out.append(line)
     return out
+
+
+def lag_findings(d: dict) -> list[str]:
+    """The motor-lag margin and the rotor run's outcome of a :func:`report_dict` (``--actuation rotors``) as lines."""
+    lm = d.get("lag_margin")
+    if not lm:
+        return []
+    ms = lambda v: f"{1e3 * v:#.3g} ms"  # noqa: E731
+    verdict = "stable" if lm["rho"] < 1.0 else "UNSTABLE"
+    if lm["scale_max_stable"] is None:
+        bound = f"unstable at every lag down to {lm['scanned_scales'][0]:g} x the model's"
+    elif lm["scale_max_stable"] >= lm["scanned_scales"][1]:
+        bound = f"stable up to {lm['scanned_scales'][1]:g} x the model's lag (the end of the scan)"
+    else:
+        bound = f"stable for motor time constants up to {ms(lm['time_constant_max_s'])}"
+    lines = [f"motor lag ({ms(lm['time_constant_s'])}, allocation, thrusts held over the period): sampled loop {verdict} "
+             f"(growth rate {_g(lm['growth_rate_1_s'])} 1/s); {bound}"]
+    run = d.get("run")
+    if run and run.get("actuation") == "rotors":
+        if run["status"] != "ok":
+            lines.append(f"  the simulated run on the rotors diverged: {run.get('divergence')}")
+        elif lm["rho"] >= 1.0:
+            lines.append(f"  the simulated run on the rotors stayed bounded over its {run['final_time_s']:g} s: the "
+                         f"instability grows by e in {_g(1.0 / lm['growth_rate_1_s'])} s")
+    return lines
 
 
 def _why_bound_fails(c: dict) -> str | None:
@@ -225,7 +258,12 @@ def _markdown(d: dict) -> str:
     L.append("Paper eqs. (16)-(22); bound in its correct form `||x|| >= 2 lambda_max(P) ||U|| / lambda_min(Q)` "
              "(eq. 21 is `Q = I`). `U = dx/dt - A x` along the simulated run.\n")
     L.append("## Whole closed loop (CasADi Jacobian at the target equilibrium)\n")
-    L.append(f"- states: {w['n_states']} (chi, dchi, gamma_r, int_xy, int_z, int_yaw)")
+    L.append(f"- actuation: {d.get('actuation', 'ideal')}")
+    L.append(f"- states: {w['n_states']} (chi, dchi, gamma_r, int_xy, int_z, int_yaw"
+             f"{', the lagged rotor thrusts' if d.get('lag_margin') else ''})")
+    if w.get("equilibrium_family_dim"):
+        L.append(f"- the task leaves a {w['equilibrium_family_dim']}-dimensional family of equilibria (the CLIK's null "
+                 f"space): its eigenvalues 0 (sampled: 1) are left out of the verdicts")
     L.append(f"- max Re(lambda) = {w['max_real_part']:.6g} 1/s -> "
              f"**{'locally asymptotically stable' if w['locally_asymptotically_stable'] else 'NOT stable'}**")
     if w["dominant_time_constant_s"]:
@@ -276,6 +314,8 @@ def _markdown(d: dict) -> str:
                  "only through that integrator's error: its result is an artefact.")
         for line in step_findings(d)[1:]:  # the warning for the scenario's own step
             L.append(f"\n**{line}**")
+    for line in lag_findings(d):
+        L.append(f"\n**{line.strip()}**")
     L.append("\n## Loops, eq. (16)\n")
     L.append("| loop | eigenvalues of A | Hurwitz | lambda_max(P) | lambda_min(Q) | Lyapunov residual | "
              "bound holds (fraction of run) | failures |\n|---|---|---|---|---|---|---|---|")
@@ -422,6 +462,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             model = load_model(args.model)
         except (FileNotFoundError, NotADirectoryError, ValueError, KeyError, OSError) as exc:
             raise BadInput(f"--model {args.model}: {exc}") from None
+        if args.actuation == "rotors" and model.rotors is None:
+            raise BadInput(f"--actuation rotors: model {model.name!r} has no [[rotor]] tables (use ideal)")
         try:
             cfg = config_from_spec(model.spec)
             if args.scenario:
@@ -439,7 +481,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         return EXIT_BAD_INPUT
     t0 = time.perf_counter()
     try:
-        r = analyse(model, gains, scenario=scn, Q=args.q_scale, stride=args.stride, options=cfg.options)
+        r = analyse(model, gains, scenario=scn, Q=args.q_scale, stride=args.stride, options=cfg.options,
+                    actuation=args.actuation)
     except ConfigError as exc:  # the scenario the analysis simulates (its size, its target)
         print_error(exc)
         return EXIT_BAD_INPUT
