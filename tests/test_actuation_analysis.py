@@ -128,3 +128,51 @@ def test_cli_actuation_rotors_refuses_a_model_without_rotors(tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert code == 2 and len(err) == 1 and err[0].startswith("error: --actuation rotors")
     assert not (tmp_path / "st").exists()
+
+
+#: The gains `amv-tune --actuation rotors --robust 0 --budget 30 --horizon 20` found for the 30 ms vehicle
+#: (seed 0; docs/rotors.md, "Motor lag in the analysis"), rounded.
+TUNED_30MS = {
+    "roll_pitch": {"kp": 30.065, "kd": 6.0426},
+    "yaw": {"kp": -0.91565, "ki": 0.62732, "kd": 3.4013},
+    "xy": {"kp": [0.86920, -0.86920], "ki": [0.14225, 0.14225], "kd": [3.5731, 3.5731], "kdd": [0.74025, 0.74025]},
+    "z": {"kp": 2.4362, "ki": 0.088184, "kd": 0.69550, "kdd": 0.11422},
+    "joint": {"kp": 1.0, "kp1": 62.065, "kd": 0.11598},
+    "clik": {"k": [1.1470] * 6},
+}
+
+
+def test_tuner_with_rotors_checks_the_lag_corners_and_flies_the_rotor_plant(lag30):
+    from amv_codegen.analysis.tune import Tuner, simulate
+    from amv_codegen.spec.config import gains_from_dict
+
+    tuner = Tuner(lag30, horizon=2.0, robust=None, actuation="rotors", lag_robust=0.3)
+    assert [name for name, _ in tuner.checks] == ["nominal", "motor lag x0.7", "motor lag x1.3"]
+    assert [c.time_constant_scale for _, c in tuner.checks] == [1.0, 0.7, 1.3]
+    published = tuner.stability(tuner.published)
+    assert not published["stable_with_margin"] and published["max_real_part"] > 0.0  # the yaw mode
+    tuned = gains_from_dict(TUNED_30MS)
+    st = tuner.stability(tuned)
+    assert st["stable_with_margin"] and all(c["max_real_part"] < -0.05 for c in st["cases"].values())
+    run = tuner._simulate(lag30, tuned, tuner.search_scenario)
+    ideal = simulate(lag30, tuned, tuner.search_scenario, rotors=False)
+    assert run["status"] == ideal["status"] == "ok" and run["t"].size == 2001
+    assert np.abs(run["ee_err"] - ideal["ee_err"]).max() > 1e-4  # the runs fly the rotor plant
+
+
+def test_the_tuned_gains_fly_the_30ms_vehicle_to_1cm(lag30):
+    from amv_codegen.spec.config import gains_from_dict
+
+    r = sim.run(model=lag30, gains=gains_from_dict(TUNED_30MS), duration=30.0)
+    assert r.status == "ok" and r.actuation == "rotors"
+    t = r.settling_time(0.01)
+    assert t is not None and t < 30.0
+
+
+def test_cli_tune_actuation_rotors_refuses_a_model_without_rotors(tmp_path, capsys):
+    from amv_codegen.cli import tune
+
+    code = tune.main(["--actuation", "rotors", "--budget", "1", "--out", str(tmp_path / "t")])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1 and err[0].startswith("error: --actuation rotors")
+    assert not (tmp_path / "t").exists()

@@ -60,7 +60,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from amv_codegen.spec.config import ClikGains, Gains, JointGains, Limits, RollPitchGains, Scenario, XYGains, YawGains, ZGains, config_from_spec
+from amv_codegen.spec.config import ClikGains, ControllerOptions, Gains, JointGains, Limits, RollPitchGains, Scenario, XYGains, YawGains, ZGains, config_from_spec
 from amv_codegen.laws.hierarchy import Target
 from amv_codegen.sim.result import settling_time
 
@@ -197,8 +197,13 @@ def perturbed_inertial(model, arm_mass_scale: float = 1.0, base_inertia_scale: f
     return p
 
 
-def simulate(model, gains: Gains, scenario: Scenario, *, m_total: float | None = None) -> dict:
+def simulate(model, gains: Gains, scenario: Scenario, *, m_total: float | None = None,
+             options: ControllerOptions | None = None, rotors: bool = False, limits: Limits | None = None) -> dict:
     """One run of the compiled closed loop; the controller's gravity feed-forward mass may differ from the plant's.
+
+    ``options``, ``limits``: the controller's (``[controller]``, e.g. its CLIK task, and ``[limits]``; default
+    the defaults, :func:`~amv_codegen.spec.limits.default_limits`);
+    ``rotors``: fly the model's rotor plant (allocation, motor lag; the generated rotor rollout).
 
     Returns
     -------
@@ -216,9 +221,16 @@ def simulate(model, gains: Gains, scenario: Scenario, *, m_total: float | None =
     scn = scenario
     tgt = Target(scn.ee_position_desired, scn.ee_euler_desired)
     chi0, dchi0 = _initial_state(scn, n, None)
-    params, config, sim, N = prepare_run(loop, model, gains, scn, chi0, dchi0, m_total=m_total)
+    params, config, sim, N = prepare_run(loop, model, gains, scn, chi0, dchi0, m_total=m_total, options=options,
+                                         limits=limits)
     log = loop.new_log(N)
-    reason = loop.rollout(params, config, pack_target(tgt), sim, log, N)
+    if rotors:
+        if not loop.has_rotor_plant:
+            raise RuntimeError(f"{model.directory}: the generated C has no rotor plant")
+        reason = loop.rotor_rollout(params, config, pack_target(tgt), sim, np.zeros(loop.rotor_count + 1), log,
+                                    loop.new_rotor_log(N), N)
+    else:
+        reason = loop.rollout(params, config, pack_target(tgt), sim, log, N)
     if reason in ("numerical_error", "bad_argument") or reason.startswith("unknown"):
         return {"status": "diverged", "reason": reason, "t": np.zeros(0)}
     rows = int(sim[loop.sim_layout.offsets["k"]])
@@ -360,16 +372,31 @@ class Tuner:
         ``w_s`` of the cost.
     robust_cost : bool
         Minimise the worst cost over nominal and the two diagonal corners.
+    actuation : {"ideal", "rotors"}
+        The plant of the stability checks and of the runs: the ideal wrench, or the model's rotors
+        (allocation, motor lag, held thrust commands; :class:`~amv_codegen.analysis.stability.ClosedLoopCasadi`).
+    lag_robust : float
+        With ``actuation="rotors"``: the stability checks (margin included) also at motor time constants
+        ``1 -+ lag_robust`` times the model's, and the mass/inertia corners at ``1 + lag_robust`` (the
+        longer lag is the harder case).  The runs fly the model's own time constants: the generated
+        rotor rollout bakes them in.
     """
 
     def __init__(self, model, scenario: Scenario | None = None, *, horizon: float = 20.0, margin: float = 0.05,
                  limits: Limits | None = None, effort_weight: float = 0.1, robust: float | None = 0.2,
-                 settle_weight: float = 0.1, robust_cost: bool = True, steady_factor: float = 1.1):
+                 settle_weight: float = 0.1, robust_cost: bool = True, steady_factor: float = 1.1,
+                 actuation: str = "ideal", lag_robust: float = 0.3):
         from amv_codegen.analysis.stability import ClosedLoopCasadi
 
         self.model = model
         cfg = config_from_spec(model.spec)
         self.published = cfg.gains
+        self.options = cfg.options
+        self.controller_limits = cfg.limits  # what the controller clips (the model's [limits]), not self.limits
+        self.actuation = actuation
+        self.lag_robust = float(lag_robust) if actuation == "rotors" else 0.0
+        #: what every closed loop of the checks shares beside its model and gains
+        self._cl_kw = {"options": self.options, "actuation": actuation}
         self.scenario = cfg.scenario if scenario is None else scenario
         self.horizon = float(horizon)
         self.margin = float(margin)
@@ -387,13 +414,18 @@ class Tuner:
         self.sampling = {"dt": self.scenario.control_period, "control_every": self.scenario.control_every,
                          "integrator": self.scenario.integrator}
         self.robust = float(robust) if (robust and model.inertial is not None) else 0.0
-        self.checks = [("nominal", ClosedLoopCasadi(model, self.published, target=tgt, **self.sampling))]
+        self.checks = [("nominal", ClosedLoopCasadi(model, self.published, target=tgt, **self.sampling, **self._cl_kw))]
+        lag_hi = 1.0 + self.lag_robust
+        for sc in ((1.0 - self.lag_robust, lag_hi) if self.lag_robust else ()):
+            self.checks.append((f"motor lag x{sc:g}", ClosedLoopCasadi(model, self.published, target=tgt, **self.sampling,
+                                                                      **self._cl_kw, time_constant_scale=sc)))
         if self.robust:
             for am in (1 - self.robust, 1 + self.robust):
                 for bi in (1 - self.robust, 1 + self.robust):
                     mp = model.with_inertial(perturbed_inertial(model, am, bi))
-                    self.checks.append((f"arm_mass x{am:g}, base_inertia x{bi:g}",
-                                        ClosedLoopCasadi(mp, self.published, target=tgt, m_total=self.m_total, **self.sampling)))
+                    self.checks.append((f"arm_mass x{am:g}, base_inertia x{bi:g}" + (f", motor lag x{lag_hi:g}" if self.lag_robust else ""),
+                                        ClosedLoopCasadi(mp, self.published, target=tgt, m_total=self.m_total, **self.sampling,
+                                                         **self._cl_kw, time_constant_scale=lag_hi)))
         #: (name, model, controller feed-forward mass) of the runs whose worst cost is minimised
         self.cost_cases = [("nominal", model, None)]
         if self.robust and robust_cost:
@@ -402,7 +434,8 @@ class Tuner:
                                         model.with_inertial(perturbed_inertial(model, am, bi)), self.m_total))
         n = int(model.n_joints)
         chi0 = np.concatenate([self.scenario.base_position0, self.scenario.base_euler0, np.zeros(n)])
-        self._x0 = self.checks[0][1].pack(chi0, np.zeros(6 + n), np.concatenate([chi0[:4], chi0[6:]]), [0, 0], 0, 0)
+        self._x0_parts = (chi0, np.zeros(6 + n), np.concatenate([chi0[:4], chi0[6:]]), [0, 0], 0, 0)
+        self._x0 = self.checks[0][1].pack(*self._x0_parts)
         self._lo, self._hi = model.actuator.command_bounds(self.limits, n)
         self._cmax = self._hi.copy()
         self._cmax[0] -= self.m_total * self.g  # the effort is measured from hover
@@ -415,17 +448,23 @@ class Tuner:
             st_pub["steady_ee_error_m"]) and st_pub["steady_ee_error_m"] > 0 else 1e-3
 
     # ---------------------------------------------------------------- pieces
+    def _simulate(self, model, gains: Gains, scenario: Scenario, *, m_total: float | None = None) -> dict:
+        """:func:`simulate` with the tuner's controller options and actuation."""
+        return simulate(model, gains, scenario, m_total=m_total, options=self.options, rotors=self.actuation == "rotors",
+                        limits=self.controller_limits)
+
     def stability(self, gains: Gains, cl=None) -> dict:
         """Whole-loop margins on the nominal model and the robust corners."""
-        from amv_codegen.analysis.stability import find_equilibrium
+        from amv_codegen.analysis.stability import find_equilibrium, off_family
 
         out = {"max_real_part": -math.inf, "spectral_radius": 0.0, "cases": {}}
         for name, c in (self.checks if cl is None else [("model", cl)]):
             c.set_gains(gains)
             try:
-                xe = find_equilibrium(c, self._x0)
-                ev = np.linalg.eigvals(c.jac(xe))
-                rho = float(np.max(np.abs(np.linalg.eigvals(np.asarray(c.step_jac(xe))))))
+                xe = find_equilibrium(c, self._x0 if c.nx == self._x0.size else c.pack(*self._x0_parts))
+                N = c.equilibrium_family(xe)  # a task's null space: its modes 0 (sampled: 1) are not margins
+                ev = np.linalg.eigvals(off_family(c.jac(xe), N))
+                rho = float(np.max(np.abs(np.linalg.eigvals(off_family(np.asarray(c.step_jac(xe)), N)))))
                 mr = float(np.max(ev.real))
                 p_e = c.model.ee_pose(xe[:c.nq])[0]
                 steady = float(np.linalg.norm(np.asarray(self.target.x_ed[:3]) - p_e))
@@ -488,7 +527,7 @@ class Tuner:
         scn = self.search_scenario if scenario is None else scenario
         J, viol, figs = -math.inf, 0.0, {}
         for name, mdl, mt in self.cost_cases:
-            run = simulate(mdl, gains, scn, m_total=mt)
+            run = self._simulate(mdl, gains, scn, m_total=mt)
             Ji, vi = self.cost_of_run(run)
             J, viol = max(J, Ji), max(viol, vi)
             if name == "nominal":
@@ -622,7 +661,7 @@ class Tuner:
         """
         J = -math.inf
         for _, mdl, mt in self.cost_cases:
-            J = max(J, self.cost_of_run(simulate(mdl, gains, self.search_scenario, m_total=mt))[0])
+            J = max(J, self.cost_of_run(self._simulate(mdl, gains, self.search_scenario, m_total=mt))[0])
         return J
 
     # ---------------------------------------------------------------- validation
@@ -630,16 +669,17 @@ class Tuner:
         """Full-scenario figures, stability margins and the +-robust grid (3 x 3) of a gain set."""
         from amv_codegen.analysis.stability import ClosedLoopCasadi
 
-        nominal = run_figures(simulate(self.model, gains, self.scenario), self.m_total, self.g)
+        nominal = run_figures(self._simulate(self.model, gains, self.scenario), self.m_total, self.g)
         st = self.stability(gains, cl=self.checks[0][1])
         grid = []
         if self.robust:
             for am in (1 - self.robust, 1.0, 1 + self.robust):
                 for bi in (1 - self.robust, 1.0, 1 + self.robust):
                     mp = self.model.with_inertial(perturbed_inertial(self.model, am, bi))
-                    cl = ClosedLoopCasadi(mp, gains, target=self.target, m_total=self.m_total, **self.sampling)
+                    cl = ClosedLoopCasadi(mp, gains, target=self.target, m_total=self.m_total, **self.sampling,
+                                          **self._cl_kw, time_constant_scale=1.0 + self.lag_robust)
                     s = self.stability(gains, cl=cl)["cases"]["model"]
-                    f = run_figures(simulate(mp, gains, self.scenario, m_total=self.m_total), self.m_total, self.g)
+                    f = run_figures(self._simulate(mp, gains, self.scenario, m_total=self.m_total), self.m_total, self.g)
                     grid.append({"arm_mass_scale": am, "base_inertia_scale": bi, "stability": s, "figures": f})
         worst = None
         if grid:
@@ -658,7 +698,7 @@ class Tuner:
         out = []
         for label, pos in check_targets(self.model, self.scenario):
             scn = dataclasses.replace(self.scenario, ee_position_desired=tuple(float(v) for v in pos))
-            f = run_figures(simulate(self.model, gains, scn), self.m_total, self.g)
+            f = run_figures(self._simulate(self.model, gains, scn), self.m_total, self.g)
             out.append({"label": label, "ee_position_desired": pos.tolist(), "figures": f,
                         "limits_exceeded": limit_excess(f, self.limits, self._lo, self._hi)})
         return out

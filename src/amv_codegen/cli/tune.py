@@ -98,6 +98,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--tau-xy", type=float, default=tuning.DEFAULT_TAU_XY, help="|tau_x|, |tau_y| limit, N m")
     p.add_argument("--tau-z", type=float, default=tuning.DEFAULT_TAU_Z, help="|tau_z| limit, N m")
     p.add_argument("--tau-joint", type=float, default=tuning.DEFAULT_TAU_JOINT, help="|joint torque| limit, N m")
+    p.add_argument("--actuation", choices=("ideal", "rotors"), default="ideal",
+                   help="the plant of the stability checks and the runs: the ideal wrench (default) or the model's "
+                        "[[rotor]] tables (allocation, first-order motor lag, thrusts held over the period)")
+    p.add_argument("--lag-robust", type=float, default=0.3,
+                   help="with --actuation rotors: +- relative motor time constant of the stability checks (default 0.3)")
     p.add_argument("--out", metavar="DIR", help="run directory (default runs/tune-<YYYYmmdd-HHMMSS>)")
     p.add_argument("--no-stability-report", action="store_true", help="skip stability_tuned/")
     p.add_argument("--quiet", action="store_true", help="print nothing but errors and warnings")
@@ -286,6 +291,8 @@ def _check_args(args) -> str | None:
         return f"--effort-weight must be >= 0, got {args.effort_weight}"
     if not (0 <= args.robust < 1):
         return f"--robust must be in [0, 1), got {args.robust}"
+    if not (0 <= args.lag_robust < 1):
+        return f"--lag-robust must be in [0, 1), got {args.lag_robust}"
     lo, hi = args.thrust_range
     if not (0 <= lo < 1 < hi and math.isfinite(hi)):
         return f"--thrust-range must satisfy 0 <= MIN < 1 < MAX, got {lo} {hi}"
@@ -326,6 +333,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         model = load_model(args.model)
     except (FileNotFoundError, NotADirectoryError, ValueError, KeyError, OSError) as exc:
         print_error(f"--model {args.model}: {exc}")
+        return EXIT_BAD_INPUT
+    if args.actuation == "rotors" and model.rotors is None:
+        print_error(f"--actuation rotors: model {model.name!r} has no [[rotor]] tables (use ideal)")
         return EXIT_BAD_INPUT
     pmodel = model if model.inertial is not None else None
     if pmodel is None and args.parametric_model:
@@ -424,7 +434,8 @@ def _tune(args, model, pmodel, run_dir) -> int:
         return EXIT_BAD_INPUT
     tuner = Tuner(use, horizon=args.horizon, margin=args.margin, limits=limits, effort_weight=args.effort_weight,
                   settle_weight=args.settle_weight,
-                  robust=args.robust if pmodel is not None else None)
+                  robust=args.robust if pmodel is not None else None, actuation=args.actuation,
+                  lag_robust=args.lag_robust)
     say = (lambda *a, **k: None) if args.quiet else (lambda *a, **k: print(*a, **k, flush=True))
     horizon = tuner.search_scenario.duration
     runs = "the nominal model and 2 robust corners" if len(tuner.cost_cases) > 1 else "the nominal model"
@@ -517,7 +528,7 @@ def _tune(args, model, pmodel, run_dir) -> int:
               f"limits at the tuning target only")
     if not args.no_stability_report:
         say("stability report of the tuned gains (stability_tuned/)")
-    report = None if args.no_stability_report else analyse(use, best.gains, stride=20)
+    report = None if args.no_stability_report else analyse(use, best.gains, stride=20, actuation=args.actuation)
     out = None
     try:
         out = run_dir()
