@@ -80,7 +80,23 @@ def test_c_controller_equals_python_with_a_task(borinot):
             chi = chi + 1e-3 * dchi
 
 
-def test_borinot_bundled_scenario_runs_no_damped_least_squares(borinot):
+def test_borinot_bundled_scenario_converges_without_damped_least_squares(borinot):
     assert config_from_spec(borinot.spec).options.task == NO_ROLL  # the bundled model file's task
-    r = sim.run(model=borinot, duration=2.0)
-    assert r.status == "ok" and not r.dls_active.any()
+    r = sim.run(model=borinot)  # reach_0.5m, 60 s on the rotors
+    assert r.status == "ok" and r.summary()["converged"] and not r.dls_active.any()
+    t = r.settling_time(0.01)
+    assert t is not None and t < 15.0  # 13.0 s; 33.4 s with all six coordinates and the former gains
+
+
+def test_stability_and_tuner_checks_run_on_borinot(borinot):
+    from amv_codegen.analysis.stability import analyse
+    from amv_codegen.analysis.tune import Tuner
+
+    r = analyse(borinot, run=False, with_step_bounds=False)
+    w = r["whole"]
+    assert w["equilibrium_family_dim"] == 1  # the CLIK's null space: the planar arm's elbow motion
+    assert w["locally_asymptotically_stable"] and w["sampled"]["stable"]
+    assert w["n_states"] - len(w["eigenvalues"]) == 1
+    tuner = Tuner(borinot, horizon=1.0, robust=None)
+    st = tuner.stability(tuner.published)
+    assert np.isfinite(st["max_real_part"]) and st["max_real_part"] < 0.0
