@@ -26,7 +26,8 @@ from typing import Callable, Mapping
 from amv_codegen.spec.validate import ConfigError, check, dataclass_values, is_number, section_from_dict
 
 __all__ = ["Limits", "ControllerOptions", "OptionEntry", "OptionKind", "CONTROLLER_OPTIONS", "OPTION_KINDS",
-           "default_limits", "limits_from_dict", "options_from_dict", "DEFAULT_THRUST_TO_WEIGHT", "DEFAULT_TILT"]
+           "default_limits", "limits_from_dict", "options_from_dict", "DEFAULT_THRUST_TO_WEIGHT", "DEFAULT_TILT",
+           "TASK_COORDINATES"]
 
 #: Default thrust bound as a multiple of the vehicle's weight m_total g: rotors only push (minimum 0),
 #: and a thrust-to-weight ratio of 2 is the usual lower end for a multirotor that must manoeuvre
@@ -34,6 +35,10 @@ __all__ = ["Limits", "ControllerOptions", "OptionEntry", "OptionKind", "CONTROLL
 DEFAULT_THRUST_TO_WEIGHT = 2.0
 #: Default bound on the roll and pitch demands of eq. (13), rad: PX4's MPC_TILTMAX_AIR default, 45 deg.
 DEFAULT_TILT = math.pi / 4
+#: The EE coordinates of ``[controller] task``, in the order of ``x_ed = [p_ed; phi_ed (ZYX)]``.
+TASK_COORDINATES = ("x", "y", "z", "yaw", "pitch", "roll")
+#: The EE coordinates of ``[controller] task``, in the order of ``x_ed = [p_ed; phi_ed (ZYX)]``.
+TASK_COORDINATES = ("x", "y", "z", "yaw", "pitch", "roll")
 
 
 @dataclass(frozen=True)
@@ -237,6 +242,14 @@ def _check_flag(src, name, value):
     return value
 
 
+def _check_coordinates(src, name, value):
+    # a non-empty set of distinct EE coordinates, normalised to the order of TASK_COORDINATES
+    if (not isinstance(value, (list, tuple)) or not value or len(set(value)) != len(value)
+            or not all(isinstance(c, str) and c in TASK_COORDINATES for c in value)):
+        raise ConfigError(src, name, value, f"expected distinct names among {list(TASK_COORDINATES)}")
+    return tuple(c for c in TASK_COORDINATES if c in value)
+
+
 @dataclass(frozen=True)
 class OptionKind:
     """How the options of one kind are typed, checked, packed for C and documented.
@@ -276,6 +289,11 @@ OPTION_KINDS = {
     "flag": OptionKind(bool, _check_flag, lambda v: float(bool(v)), "flag", "0/1", "boolean", "true/false"),
     "number": OptionKind(float, lambda src, name, v: check.number(src, name, v, positive=True), float, "real", None,
                          "number", "> 0"),
+    # a selection of EE coordinates, packed as a 0/1 mask over TASK_COORDINATES
+    "coordinates": OptionKind(tuple, _check_coordinates,
+                              lambda v: [float(c in v) for c in TASK_COORDINATES], "flag", "0/1",
+                              "array of strings", ", ".join(f'"{c}"' for c in TASK_COORDINATES) + ", distinct",
+                              c_size=len(TASK_COORDINATES)),
 }
 
 #: Every ``[controller]`` key, in the order of the C parameters (after the gains).
@@ -302,6 +320,13 @@ CONTROLLER_OPTIONS = (
                 "better, but with the published x-y gains (kp kd = 70 rad per m/s) the tilt demand saturates. "
                 "Off by default (the paper's laws); a set point is unchanged either way only once the "
                 "references stop moving."),
+    OptionEntry("task", "coordinates", TASK_COORDINATES, "",
+                "the EE coordinates [x, y, z, yaw, pitch, roll] the CLIK (10) controls",
+                "The EE coordinates the CLIK (10) controls, a non-empty subset of ``x, y, z`` (m) and "
+                "``yaw, pitch, roll`` (the ZYX angles, rad), kept in that order. Default all six (the paper's). "
+                "A vehicle whose ``J_gamma`` has rank < 6 (Borinot: parallel joint axes, no EE roll) selects the "
+                "coordinates it can move, so the selected rows of the analytic Jacobian ``[J_p; T_A^-1 J_o]`` "
+                "have full rank and the CLIK needs no damped least squares."),
 )
 
 
