@@ -110,7 +110,15 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def _load_model(value: str | None, run_model: str | None):
+def _run_model(log) -> tuple[str | None, str]:
+    """The model a run was flown with, and what says so: ``summary.json``, else ``log.npz``'s own metadata."""
+    for name, where in ((log.summary.get("model"), "summary.json"), (log.metadata.get("model"), log.source.name)):
+        if isinstance(name, str) and name:
+            return name, where
+    return None, ""
+
+
+def _load_model(value: str | None, run_model: str | None, where: str = "summary.json"):
     from amv_codegen.runtime.model import GeneratedModelError, load_model
 
     try:
@@ -123,7 +131,7 @@ def _load_model(value: str | None, run_model: str | None):
         raise BadInput(f"--model {value!r}: {exc}") from None
     if run_model and run_model != model.name:
         raise BadInput(
-            f"the run was flown with model {run_model!r} (summary.json), "
+            f"the run was flown with model {run_model!r} ({where}), "
             + (f"--model {value!r} is {model.name!r}" if value else f"the bundled model is {model.name!r}: pass its generated directory with --model")
         )
     return model
@@ -159,7 +167,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     try:
         log = read_run(args.run_dir)
-        model = _load_model(args.model, log.summary.get("model"))
+        model = _load_model(args.model, *_run_model(log))
         if args.video is not None:
             from amv_codegen.replay.video import VIDEO_SUFFIXES
 

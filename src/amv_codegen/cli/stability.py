@@ -30,6 +30,7 @@ import numpy as np
 
 from amv_codegen.cli.common import EXIT_BAD_INPUT, EXIT_FAILURE, EXIT_OK, BadInput, Parser, print_error
 from amv_codegen.sim.io import RUNS_ROOT, json_safe, new_run_dir
+from amv_codegen.spec import files
 
 __all__ = ["PROG", "main", "build_parser", "report_dict", "write_report", "findings", "format_rho"]
 
@@ -350,7 +351,7 @@ def _plot(r: dict, path: Path) -> None:
     ax[2].grid(True, alpha=0.3)
     ax[2].set_title(f"sampled map (T = {w['sampled']['period_s']:g} s), rho = {w['sampled']['spectral_radius']:.9f}")
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    files.write_atomic(path, lambda tmp: fig.savefig(tmp, dpi=110, format="png"))
     plt.close(fig)
 
 
@@ -373,8 +374,8 @@ def write_report(r: dict, out: Path, *, plot: bool = True) -> dict:
     """
     out.mkdir(parents=True, exist_ok=True)
     d = report_dict(r)
-    (out / "stability.json").write_text(json.dumps(d, indent=1, allow_nan=False))
-    (out / "stability.md").write_text(_markdown(d))
+    files.write_text(out / "stability.json", json.dumps(d, indent=1, allow_nan=False))
+    files.write_text(out / "stability.md", _markdown(d))
     if plot:
         _plot(r, out / "poles.png")
     return d

@@ -32,6 +32,7 @@ from amv_codegen.cli.common import EXIT_BAD_INPUT, EXIT_FAILURE, EXIT_OK, BadInp
 from amv_codegen.cli.stability import format_rho
 from amv_codegen.sim.io import RUNS_ROOT, json_safe, new_run_dir
 from amv_codegen.spec.config import ConfigError, gains_to_toml
+from amv_codegen.spec import files
 
 __all__ = ["PROG", "build_parser", "main"]
 
@@ -521,7 +522,7 @@ def _tune(args, model, pmodel, run_dir) -> int:
     out = None
     try:
         out = run_dir()
-        (out / "tuned_gains.toml").write_text(d["tuned_gains_toml"])
+        files.write_text(out / "tuned_gains.toml", d["tuned_gains_toml"])
         if report is not None:
             sd = write_report(report, out / "stability_tuned")
             w = sd["whole_loop"]
@@ -530,8 +531,8 @@ def _tune(args, model, pmodel, run_dir) -> int:
                                      "dominant_time_constant_s": w["dominant_time_constant_s"],
                                      "sampled_spectral_radius": w["sampled"]["spectral_radius"]}
         d = json_safe(d)
-        (out / "tune.json").write_text(json.dumps(d, indent=1, allow_nan=False))
-        (out / "tune.md").write_text(_markdown(d))
+        files.write_text(out / "tune.json", json.dumps(d, indent=1, allow_nan=False))
+        files.write_text(out / "tune.md", _markdown(d))
     except OSError as exc:
         return _cannot_write(out, exc)
     tilt_lim = args.tilt_max_deg

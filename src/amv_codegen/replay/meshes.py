@@ -29,6 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from amv_codegen.spec.model import ModelSpec, rpy_to_matrix
+from amv_codegen.spec import files
 
 __all__ = ["MAX_TRIANGLES", "MAX_MESH_BYTES", "Visual", "read_stl", "write_stl", "cluster_decimate", "decimate_to",
            "urdf_visuals", "bundled_urdf", "visual_meshes", "mesh_payload"]
@@ -116,7 +117,7 @@ def write_stl(path: str | Path, vertices: np.ndarray, *, faces: np.ndarray, head
     rec = np.zeros(v.shape[0], dtype=np.dtype([("n", "<f4", 3), ("v", "<f4", (3, 3)), ("a", "<u2")]))
     rec["n"], rec["v"] = normal, v
     head = header.encode("ascii", "replace")[:80].ljust(80, b" ")
-    Path(path).write_bytes(head + np.array([v.shape[0]], dtype="<u4").tobytes() + rec.tobytes())
+    files.write_bytes(path, head + np.array([v.shape[0]], dtype="<u4").tobytes() + rec.tobytes())
     return Path(path)
 
 

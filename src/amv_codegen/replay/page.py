@@ -41,6 +41,7 @@ import numpy as np
 from amv_codegen.replay import kinematics
 from amv_codegen.replay.meshes import mesh_payload, visual_meshes
 from amv_codegen.replay.run import LOG_FILES, RunLog, read_run
+from amv_codegen.spec import files
 from amv_codegen.spec.model import ModelSpec
 
 __all__ = [
@@ -555,14 +556,8 @@ def build_replay(source, model, out_path: str | Path, *, frame_rate: float = DEF
         raise FileExistsError(f"{str(out_path)!r} exists and is not a replay page; nothing was written")
     html = replay_html(source, model, frame_rate=frame_rate, max_frames=max_frames, summary=summary, gains=gains,
                        meshes=meshes)
-    tmp = out_path.with_name(f".partial-{out_path.name}")
-    try:
-        _write_text(tmp, html)
-        os.replace(tmp, out_path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
-    return out_path
+    # a fresh temporary created exclusively, then renamed: never written through a planted link
+    return files.write_text(out_path, html)
 
 
 def write_replay(run_dir: str | Path, source=None, *, model=None, frame_rate: float = DEFAULT_FRAME_RATE,

@@ -23,6 +23,8 @@ from pathlib import Path
 
 import numpy as np
 
+from amv_codegen.spec import files
+
 __all__ = ["VIDEO_SUFFIXES", "DEFAULT_FPS", "MAX_SECONDS", "write_video", "video_times"]
 
 #: File suffixes :func:`write_video` writes.
@@ -207,11 +209,12 @@ def write_video(payload: dict, out_path: str | Path, *, fps: float = DEFAULT_FPS
         writer = animation.PillowWriter(fps=fps)
     tmp = out_path.with_name(f".partial-{out_path.name}")
     try:
+        files.claim(tmp)  # a link planted at the temporary name is removed, never written through
         with writer.saving(fig, str(tmp), dpi):
             for t in times:
                 draw(float(t))
                 writer.grab_frame()
-        os.replace(tmp, out_path)
+        files.commit(tmp, out_path)
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise

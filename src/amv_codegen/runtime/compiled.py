@@ -36,6 +36,8 @@ from pathlib import Path
 
 import numpy as np
 
+from amv_codegen.spec import files
+
 __all__ = [
     "CFLAGS",
     "NATIVE_FLAGS",
@@ -106,7 +108,7 @@ def _optional_flags(cc: str) -> tuple[tuple, str]:
             if ok:
                 try:
                     marker.parent.mkdir(parents=True, exist_ok=True)
-                    marker.write_text(" ".join((cc, *want)) + "\n")
+                    files.write_text(marker, " ".join((cc, *want)) + "\n")  # never through a planted link
                 except OSError:  # an unwritable cache: the next process probes again
                     pass
         _PROBED[key] = (want, host or "") if ok else ((), "")
@@ -315,7 +317,7 @@ def _compile(command: tuple, srcs: list, out: Path, build_key: str, what: str) -
     except subprocess.CalledProcessError as exc:
         raise RuntimeError(f"compiling {what} failed:\n{exc.stderr.decode(errors='replace')}") from None
     record = {"library": out.name, "sha256": _file_sha256(out), "build_key": build_key}
-    _record_path(out).write_text(json.dumps(record, indent=1) + "\n", encoding="utf-8")
+    files.write_text(_record_path(out), json.dumps(record, indent=1) + "\n")
 
 
 def _install(tmp: Path, final: Path, out_name: str, build_key: str) -> Path:

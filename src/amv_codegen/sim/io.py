@@ -94,6 +94,7 @@ from typing import Any, Callable, Iterable, Mapping
 import numpy as np
 
 from amv_codegen.contract import layouts
+from amv_codegen.spec import files as _files
 from amv_codegen.sim import logcodec
 from amv_codegen.sim.runfiles import CSV_FILE, FIGURE_FILES, FIGURE_INPUTS, ROTOR_FIGURE, RUN_FILES, figure_files
 
@@ -681,9 +682,9 @@ def check_run_dir(path: str | Path) -> list[str]:
 
 
 def _write_json_atomic(path: Path, data: Any) -> None:
-    tmp = path.with_name(_PARTIAL + path.name)
+    tmp = _files.claim(path.with_name(_PARTIAL + path.name))  # a link planted at the name is removed, not followed
     tmp.write_text(json.dumps(data, indent=2) + "\n", encoding="utf-8")
-    os.replace(tmp, path)
+    _files.commit(tmp, path)
 
 
 class RunDirectory:
@@ -708,6 +709,7 @@ class RunDirectory:
         self.path = Path(path)
         self.files = tuple(files)
         self.written: dict[str, Path] = {}
+        self._claimed: set[str] = set()
 
     def __enter__(self) -> "RunDirectory":
         previous = check_run_dir(self.path)
@@ -725,6 +727,11 @@ class RunDirectory:
     def partial(self, name: str) -> Path:
         """The path ``name`` is written under before it is renamed (``.partial-<name>``)."""
         return self.path / (_PARTIAL + name)
+
+    def claim(self, name: str) -> Path:
+        """:meth:`partial`, created afresh and exclusively (:func:`~amv_codegen.spec.files.claim`), for another writer."""
+        self._claimed.add(name)
+        return _files.claim(self.partial(name))
 
     def write(self, name: str, writer: Callable[[Path], Any]) -> Path:
         """Write one file of the run: ``writer(partial_path)``, then rename it to ``name``.
@@ -745,8 +752,10 @@ class RunDirectory:
             raise ValueError(f"{name!r} is not one of the run's files {self.files}")
         final, tmp = self.path / name, self.partial(name)
         try:
+            if name not in self._claimed:  # never write through a link planted at the partial name
+                _files.claim(tmp)
             writer(tmp)
-            os.replace(tmp, final)
+            _files.commit(tmp, final)
         except BaseException:
             tmp.unlink(missing_ok=True)
             raise
@@ -857,10 +866,10 @@ def write_run(result, out_dir: str | Path, *, figures: bool = False, csv: bool =
     try:
         with RunDirectory(out_dir, makers) as run_dir:
             children: dict[str, int] = {}
-            sent = worker is not None and worker.submit(result, {n: run_dir.partial(n) for n in names})
+            sent = worker is not None and worker.submit(result, {n: run_dir.claim(n) for n in names})
             try:
                 for name in forked:
-                    children[name] = _fork(makers[name], run_dir.partial(name))
+                    children[name] = _fork(makers[name], run_dir.claim(name))
                 for name, make in makers.items():
                     if name not in children and not (sent and name in names):
                         run_dir.write(name, make)
@@ -1186,8 +1195,8 @@ def add_run_file(path: str | Path, name: str, writer: Callable[[Path], Any], *,
         _write_json_atomic(record, {"tool": _TOOL, "files": [*files, name]})
     final, tmp = path / name, path / (_PARTIAL + name)
     try:
-        writer(tmp)
-        os.replace(tmp, final)
+        writer(_files.claim(tmp))  # a link planted at the partial name is removed, never written through
+        _files.commit(tmp, final)
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise

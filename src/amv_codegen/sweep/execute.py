@@ -36,6 +36,7 @@ from typing import Callable
 
 import numpy as np
 
+from amv_codegen.spec import files
 from amv_codegen.sweep import require
 from amv_codegen.sweep.chunk import run_chunk
 from amv_codegen.sweep.spec import SCALAR_METRICS
@@ -231,7 +232,7 @@ def run_sweep(plan, out_dir, *, backend: str = "threads", workers: int | None = 
 
         write_worst(plan, summary, out_dir=store.path)
         _atomic_json(store.path / SUMMARY, summary)
-    (store.path / REPORT).write_text(report(summary), encoding="utf-8")
+    files.write_text(store.path / REPORT, report(summary))
     return summary
 
 

@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
+from amv_codegen.spec import files
 from amv_codegen.sweep.spec import SCALAR_METRICS
 
 __all__ = ["plot_sweep", "PLOTTED", "FIGURE"]
@@ -61,8 +62,8 @@ def plot_sweep(plan, table, path: str | Path) -> Path:
     fig.suptitle(f"sweep {plan.spec.name}: {int(ok.sum())} of {ok.size} runs ok", fontsize=10)
     fig.tight_layout()
     path = Path(path)
-    tmp = path.with_name(f".{path.name}.tmp.png")
-    fig.savefig(tmp, dpi=90)
-    plt.close(fig)
-    tmp.replace(path)
+    try:  # an exclusive fresh temporary, renamed: never written through a planted link
+        files.write_atomic(path, lambda tmp: fig.savefig(tmp, dpi=90, format="png"))
+    finally:
+        plt.close(fig)
     return path

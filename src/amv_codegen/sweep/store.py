@@ -53,6 +53,7 @@ from pathlib import Path
 import numpy as np
 
 from amv_codegen.contract import layouts
+from amv_codegen.spec import files as _files
 from amv_codegen.sweep import require
 from amv_codegen.sweep.spec import ALWAYS_KEPT, SCALAR_METRICS, SERIES, VECTOR_METRICS
 
@@ -88,9 +89,7 @@ class OutputDirError(ValueError):
 
 
 def _atomic_json(path: Path, data) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(json.dumps(data, indent=2) + "\n", encoding="utf-8")
-    os.replace(tmp, path)
+    _files.write_text(path, json.dumps(data, indent=2) + "\n")  # exclusive temporary, fsync, rename
 
 
 def _record(path: Path):
@@ -259,7 +258,7 @@ class SweepStore:
                "chunks": plan.n_chunks, "model": plan.model_dir}
         _atomic_json(self.path / SWEEP_RECORD, rec)
         spec_text = Path(plan.spec.source).read_bytes()
-        (self.path / SPEC_COPY).write_bytes(spec_text)
+        _files.write_bytes(self.path / SPEC_COPY, spec_text)
         ds = self._template(xr, da)
         enc = {}
         for name, var in ds.variables.items():
@@ -359,9 +358,8 @@ class SweepStore:
                 cols[name] = pa.array(result[name], from_pandas=True) if result[name].dtype.kind == "f" else result[name]
         table = pa.table(cols)
         final = self.parquet_path / f"part-{k:06d}.parquet"
-        tmp = self.parquet_path / f".part-{k:06d}.parquet.tmp"  # hidden: readers of the directory skip it
-        pq.write_table(table, tmp)
-        os.replace(tmp, final)
+        # the temporary is hidden (".partial-..."): readers of the directory skip it
+        _files.write_atomic(final, lambda tmp: pq.write_table(table, tmp))
         _atomic_json(self._marker(k), {"chunk": k, "runs": [runs.start, runs.stop], "ok": int(np.sum(result["ok"]))})
 
     # ------------------------------------------------------------------ results

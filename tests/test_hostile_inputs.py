@@ -1,0 +1,178 @@
+"""Hostile files and environments (issue 28): no write through a planted link, no allocation from a
+file's own claims, input files that are regular and bounded, stores checked before they are continued.
+
+Every hostile file is made here, in ``tmp_path``; whatever could allocate what it claims runs in a
+subprocess whose address space is capped with ``resource.setrlimit(RLIMIT_AS, ...)``, so that a
+regression fails the test instead of the machine.  A refusal is exactly one ``error:`` line of at
+most 500 characters, exit status 2, nothing written and no user file changed.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from amv_codegen.spec import files
+
+REPO = Path(__file__).resolve().parents[1]
+SRC = REPO / "src"
+MODELS = SRC / "amv_codegen" / "models"
+#: Address-space cap of the subprocesses fed hostile files (the interpreter, numpy and the model fit in it).
+MEMORY_CAP = 1536 * 2**20
+
+
+def _env() -> dict:
+    env = dict(os.environ)
+    env["PYTHONPATH"] = os.pathsep.join([str(SRC), str(REPO)] + ([env["PYTHONPATH"]] if env.get("PYTHONPATH") else []))
+    env["MPLBACKEND"] = "Agg"
+    return env
+
+
+def _bounded(args, *, cwd: Path, cap: int = MEMORY_CAP, timeout: float = 300) -> subprocess.CompletedProcess:
+    """``python -m ...args`` with its address space capped at ``cap`` bytes."""
+    code = textwrap.dedent(f"""
+        import resource, runpy, sys
+        resource.setrlimit(resource.RLIMIT_AS, ({cap}, {cap}))
+        sys.argv = {['-m', *map(str, args[1:])]!r}
+        runpy.run_module({str(args[0])!r}, run_name="__main__", alter_sys=True)
+    """)
+    return subprocess.run([sys.executable, "-c", code], cwd=cwd, env=_env(), capture_output=True, text=True,
+                          timeout=timeout)
+
+
+def _cli(*args, cwd: Path, timeout: float = 300) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", *map(str, args)], cwd=cwd, env=_env(), capture_output=True,
+                          text=True, timeout=timeout)
+
+
+def _refused(proc: subprocess.CompletedProcess, *words: str) -> str:
+    """The one error line of a refusal (exit 2, no traceback), checked to name ``words``."""
+    lines = [line for line in proc.stderr.splitlines() if line.strip()]
+    assert proc.returncode == 2, (proc.returncode, proc.stderr[-3000:])
+    assert len(lines) == 1, proc.stderr[-3000:]
+    assert "error: " in lines[0] and len(lines[0]) <= 500, lines[0]
+    for w in words:
+        assert w in lines[0], (w, lines[0])
+    return lines[0]
+
+
+def _tree(path: Path) -> dict:
+    """Every entry under ``path`` with its type and content hash (what "nothing written" compares)."""
+    out = {}
+    for p in sorted(path.rglob("*")):
+        if p.is_symlink():
+            out[str(p.relative_to(path))] = ("link", os.readlink(p))
+        elif p.is_file():
+            out[str(p.relative_to(path))] = ("file", p.read_bytes())
+        else:
+            out[str(p.relative_to(path))] = ("dir",)
+    return out
+
+
+@pytest.fixture(scope="module")
+def short_run():
+    """Two seconds of the paper's scenario on the bundled benchmark."""
+    from amv_codegen.sim import run
+
+    return run(duration=2.0)
+
+
+@pytest.fixture
+def victim(tmp_path):
+    """A user's file a planted link points at: it must keep its content."""
+    v = tmp_path / "victim.txt"
+    v.write_text("the user's own file\n")
+    return v
+
+
+# --------------------------------------------------------------------------- 1. planted links
+
+
+def test_claim_removes_a_planted_link_and_never_writes_its_target(tmp_path, victim):
+    tmp = tmp_path / ".partial-x"
+    tmp.symlink_to(victim)
+    files.claim(tmp)
+    assert not tmp.is_symlink() and tmp.is_file() and tmp.stat().st_size == 0
+    assert victim.read_text() == "the user's own file\n"
+
+
+def test_write_atomic_replaces_a_link_at_the_destination_instead_of_writing_through_it(tmp_path, victim):
+    dest = tmp_path / "out.txt"
+    dest.symlink_to(victim)
+    files.write_text(dest, "ours")
+    assert not dest.is_symlink() and dest.read_text() == "ours"
+    assert victim.read_text() == "the user's own file\n"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out.txt", "victim.txt"]  # no temporary left
+
+
+def test_write_atomic_leaves_nothing_when_the_writer_fails(tmp_path):
+    def broken(path: Path) -> None:
+        path.write_text("half")
+        raise RuntimeError("disk full")
+
+    with pytest.raises(RuntimeError):
+        files.write_atomic(tmp_path / "a.txt", broken)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_replay_never_writes_through_a_link_planted_at_its_temporary_name(short_run, model, tmp_path, victim):
+    from amv_codegen import replay
+    from amv_codegen.sim import io as simio
+
+    run_dir = tmp_path / "run"
+    simio.write_run(short_run, run_dir)
+    (run_dir / ".partial-replay.html").symlink_to(victim)
+    replay.write_replay(run_dir, short_run, model=model)
+    assert victim.read_text() == "the user's own file\n"
+    page = run_dir / "replay.html"
+    assert page.is_file() and not page.is_symlink() and replay.is_replay(page)
+    assert not (run_dir / ".partial-replay.html").exists()
+    # --out with a planted temporary beside it: the page is written under a fresh name, the link unused
+    out_dir = tmp_path / "pages"
+    out_dir.mkdir()
+    (out_dir / ".partial-page.html").symlink_to(victim)
+    proc = _cli("amv_codegen.replay", run_dir, "--out", out_dir / "page.html", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    assert victim.read_text() == "the user's own file\n"
+    assert replay.is_replay(out_dir / "page.html")
+
+
+def test_run_directory_files_are_never_written_through_planted_partial_links(short_run, tmp_path, victim):
+    from amv_codegen.sim import io as simio
+
+    run_dir = tmp_path / "run"
+    simio.write_run(short_run, run_dir, csv=True)
+    # a previous run of ours, with links planted at the partial names its record makes "ours"
+    for name in ("log.npz", "summary.json", "log.csv", "RUN.json", "INCOMPLETE"):
+        (run_dir / f".partial-{name}").symlink_to(victim)
+    simio.write_run(short_run, run_dir, csv=True)
+    assert victim.read_text() == "the user's own file\n"
+    assert not any(p.is_symlink() for p in run_dir.iterdir())
+    arrays, meta = simio.read_log(run_dir)
+    assert np.array_equal(arrays["chi"], short_run.chi)
+
+
+# --------------------------------------------------------------------------- 7. the log names its model
+
+
+def test_replay_of_a_log_only_directory_refuses_another_model(short_run, tmp_path):
+    from amv_codegen.runtime.model import default_model_dir
+    from amv_codegen.sim import io as simio
+
+    run_dir = tmp_path / "run"
+    simio.write_run(short_run, run_dir)
+    (run_dir / "summary.json").unlink()  # only log.npz says which model flew
+    meta = simio.read_log(run_dir)[1]
+    assert meta["model"] == "pelican_2dof"
+    before = _tree(run_dir)
+    quadx = default_model_dir().parent / "pelican_2dof_quadx"
+    proc = _cli("amv_codegen.replay", run_dir, "--model", quadx, cwd=tmp_path)
+    _refused(proc, "'pelican_2dof' (log.npz)", "'pelican_2dof_quadx'")
+    assert _tree(run_dir) == before
