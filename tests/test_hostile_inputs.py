@@ -176,3 +176,84 @@ def test_replay_of_a_log_only_directory_refuses_another_model(short_run, tmp_pat
     proc = _cli("amv_codegen.replay", run_dir, "--model", quadx, cwd=tmp_path)
     _refused(proc, "'pelican_2dof' (log.npz)", "'pelican_2dof_quadx'")
     assert _tree(run_dir) == before
+
+
+# --------------------------------------------------------------------------- 2. logs that claim more than they hold
+
+
+def _npy_header(shape, dtype="<f8") -> bytes:
+    import io
+
+    buf = io.BytesIO()
+    np.lib.format.write_array_header_1_0(buf, {"descr": dtype, "fortran_order": False, "shape": tuple(shape)})
+    return buf.getvalue()
+
+
+def _log_dir(tmp_path: Path, name: str) -> Path:
+    d = tmp_path / name
+    d.mkdir()
+    return d
+
+
+def test_npz_member_claiming_petabytes_is_refused_in_one_line(tmp_path):
+    import zipfile
+
+    run_dir = _log_dir(tmp_path, "claims")
+    with zipfile.ZipFile(run_dir / "log.npz", "w") as zf:
+        zf.writestr("t.npy", _npy_header((10**15,)) + b"\0" * 16)
+    assert (run_dir / "log.npz").stat().st_size < 400
+    before = _tree(tmp_path)
+    proc = _bounded(["amv_codegen.replay", run_dir], cwd=tmp_path)
+    _refused(proc, "log.npz", "'t'", "(1000000000000000,)")
+    assert _tree(tmp_path) == before
+
+
+def test_encoded_log_with_an_edited_shape_is_refused_before_allocating(short_run, tmp_path):
+    import zipfile
+
+    from amv_codegen.sim import io as simio
+
+    run_dir = tmp_path / "run"
+    simio.write_run(short_run, run_dir)
+    log = run_dir / "log.npz"
+    with zipfile.ZipFile(log) as zf:
+        members = {i.filename: zf.read(i) for i in zf.infolist()}
+    meta_member = simio.LOG_METADATA_KEY + ".npy"
+    import io
+
+    meta = json.loads(str(np.load(io.BytesIO(members[meta_member]))))
+    meta["storage"]["chi"]["shape"] = [10**9, meta["storage"]["chi"]["shape"][1]]
+    buf = io.BytesIO()
+    np.save(buf, np.array(json.dumps(meta)))
+    members[meta_member] = buf.getvalue()
+    with zipfile.ZipFile(log, "w") as zf:
+        for name, data in members.items():
+            zf.writestr(name, data)
+    before = _tree(tmp_path)
+    proc = _bounded(["amv_codegen.replay", run_dir], cwd=tmp_path)
+    _refused(proc, "log.npz", "'chi'", "1000000000")
+    assert _tree(tmp_path) == before
+
+
+def test_deflate_bomb_log_is_refused_without_inflating_it(tmp_path):
+    import zipfile
+    import zlib
+
+    run_dir = _log_dir(tmp_path, "bomb")
+    n = 2**28  # 2 GiB of float64 zeros, honestly declared, deflated to about 2 MB
+    with zipfile.ZipFile(run_dir / "log.npz", "w", compression=zipfile.ZIP_DEFLATED, compresslevel=1) as zf:
+        with zf.open("t.npy", "w", force_zip64=True) as fh:
+            fh.write(_npy_header((n,)))
+            zeros = bytes(1 << 24)
+            for _ in range(n * 8 // len(zeros)):
+                fh.write(zeros)
+    assert (run_dir / "log.npz").stat().st_size < 64 * 2**20
+    proc = _bounded(["amv_codegen.replay", run_dir], cwd=tmp_path, cap=1024 * 2**20)
+    _refused(proc, "log.npz", "'t'", "decompression bomb")
+    # the codec's own streams are inflated in bounded steps too: a column that inflates past its rows
+    from amv_codegen.sim import logcodec
+
+    data, info = logcodec.encode(np.zeros(1000))
+    bomb = zlib.compress(bytes(8 * 10**6), 9)
+    with pytest.raises(logcodec.CodecError, match="expected 8000"):
+        logcodec.decode(bomb, {**info, "sizes": [len(bomb)]})

@@ -398,7 +398,7 @@ def read_log(path: str | Path) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
         path = path / "log.npz"
     where = str(path)
     try:
-        with np.load(path, allow_pickle=False) as z:
+        with _BoundedNpz(path, where) as z:
             meta = json.loads(str(z[LOG_METADATA_KEY])) if LOG_METADATA_KEY in z.files else {}
             if not isinstance(meta, dict):
                 raise LogFormatError(f"{where!r}: the metadata is not a JSON object")
@@ -419,6 +419,86 @@ def read_log(path: str | Path) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
     return arrays, meta
 
 
+#: A deflated ``log.npz`` member inflating to more than this many times its size ...
+BOMB_RATIO = 100
+#: ... and more than this many bytes is refused as a decompression bomb (float logs compress about 1.1-5x).
+BOMB_BYTES = 64 * 2**20
+
+
+class _BoundedNpz:
+    """The members of an ``.npz`` file, each read only after its claims are checked (no allocation from a lie).
+
+    What ``np.load`` does, less its trust: a member's ``.npy`` header declares a shape and dtype,
+    and ``np.load`` allocates them.  Here the declared bytes must equal what the zip directory
+    says the member holds, a deflated member may not claim more than deflate can inflate
+    (:data:`~amv_codegen.spec.files.DEFLATE_MAX_RATIO`, a decompression bomb), and all members
+    (and the arrays decoded from them) together stay under
+    :func:`~amv_codegen.spec.files.memory_budget`; a member is then inflated in bounded steps, never
+    past its declared size.  Object arrays are refused (no pickle).
+    """
+
+    def __init__(self, path: Path, where: str):
+        import zipfile
+
+        self.where, self.left = where, _files.memory_budget()
+        size = path.stat().st_size  # FileNotFoundError propagates
+        if not path.is_file():
+            raise LogFormatError(f"{where!r}: not a regular file")
+        self._zip = zipfile.ZipFile(path)
+        self._infos = {i.filename[:-4]: i for i in self._zip.infolist() if i.filename.endswith(".npy")}
+        self.files = list(self._infos)
+        for name, info in self._infos.items():
+            # this package stores its members uncompressed; a deflated one (np.savez_compressed) inflating
+            # beyond BOMB_RATIO x its size and BOMB_BYTES is a decompression bomb: no log compresses so
+            inflated = info.compress_type != zipfile.ZIP_STORED and (
+                info.file_size > _files.DEFLATE_MAX_RATIO * info.compress_size + 1024
+                or (info.file_size > BOMB_RATIO * info.compress_size and info.file_size > BOMB_BYTES))
+            if info.compress_size > size or inflated:
+                raise LogFormatError(f"{where!r}: member {name!r} claims {info.file_size} bytes from "
+                                     f"{info.compress_size} compressed (a decompression bomb, or a damaged file)")
+
+    def __enter__(self) -> "_BoundedNpz":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self._zip.close()
+
+    def __contains__(self, name: str) -> bool:
+        return name in self._infos
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        info = self._infos[name]
+        with self._zip.open(info) as fh:
+            version = np.lib.format.read_magic(fh)
+            if version == (1, 0):
+                shape, fortran, dtype = np.lib.format.read_array_header_1_0(fh, max_header_size=10000)
+            else:
+                shape, fortran, dtype = np.lib.format.read_array_header_2_0(fh, max_header_size=10000)
+            if dtype.hasobject:
+                raise LogFormatError(f"{self.where!r}: member {name!r} holds Python objects (refused, no pickle)")
+            count = math.prod(int(s) for s in shape)
+            nbytes = count * dtype.itemsize
+            if nbytes != info.file_size - fh.tell():
+                raise LogFormatError(f"{self.where!r}: member {name!r} declares shape {tuple(shape)} of {dtype.str} "
+                                     f"({nbytes} bytes), the file holds {info.file_size - fh.tell()}")
+            if nbytes > self.left:
+                raise LogFormatError(f"{self.where!r}: member {name!r} is {_files.format_size(nbytes)}, more than "
+                                     f"the {_files.format_size(self.left)} a log may take in memory")
+            buf = bytearray(nbytes)
+            view, pos = memoryview(buf), 0
+            while pos < nbytes:  # bounded steps: never inflates past the declared size
+                chunk = fh.read(min(1 << 24, nbytes - pos))
+                if not chunk:
+                    raise LogFormatError(f"{self.where!r}: member {name!r} is truncated")
+                view[pos:pos + len(chunk)] = chunk
+                pos += len(chunk)
+            if fh.read(1):
+                raise LogFormatError(f"{self.where!r}: member {name!r} holds more than its header declares")
+        self.left -= nbytes
+        arr = np.frombuffer(buf, dtype=dtype, count=count)
+        return arr.reshape(shape, order="F" if fortran else "C")
+
+
 def _decode_members(z, meta: Mapping[str, Any], where: str) -> dict[str, np.ndarray]:
     """The arrays of an encoded ``log.npz`` (open as ``z``), in the order of its ``storage``."""
     storage = meta.get("storage")
@@ -433,7 +513,8 @@ def _decode_members(z, meta: Mapping[str, Any], where: str) -> dict[str, np.ndar
             if member not in z.files:
                 raise LogFormatError(f"{where!r}: array {name!r}: its member {member!r} is missing")
             try:
-                arrays[name] = logcodec.decode(z[member], how)
+                arrays[name] = logcodec.decode(z[member], how, limit=z.left)
+                z.left -= arrays[name].nbytes
             except logcodec.CodecError as exc:
                 raise LogFormatError(f"{where!r}: array {name!r}: {exc} (the file is damaged or was modified)") from None
         elif kind in ("same", "derived"):

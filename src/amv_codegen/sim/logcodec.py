@@ -52,6 +52,9 @@ __all__ = ["CODEC", "ZLIB_LEVEL", "MAX_ORDER", "SAMPLE_CHUNKS", "SAMPLE_ROWS", "
 CODEC = "delta-planes-zlib"
 #: zlib level of the streams (1: fastest; higher levels gain little on these bytes for several times the time).
 ZLIB_LEVEL = 1
+#: Largest ratio of inflated to deflated size zlib can reach (1032:1, with a margin): what bounds a
+#: column's rows before its stream is inflated.
+DEFLATE_MAX_RATIO = 1040
 #: Highest delta order tried.
 MAX_ORDER = 3
 #: The order of a column is chosen on this many chunks ...
@@ -158,7 +161,7 @@ def encode(a: np.ndarray) -> tuple[bytes, dict[str, Any]]:
     return b"".join(streams), info
 
 
-def decode(data: bytes | np.ndarray, info: dict[str, Any]) -> np.ndarray:
+def decode(data: bytes | np.ndarray, info: dict[str, Any], *, limit: int | None = None) -> np.ndarray:
     """Invert :func:`encode`.
 
     Parameters
@@ -166,6 +169,10 @@ def decode(data: bytes | np.ndarray, info: dict[str, Any]) -> np.ndarray:
     data : bytes or numpy.ndarray of uint8
     info : dict
         As :func:`encode` returned it.
+    limit : int, optional
+        Largest decoded size accepted (bytes); none by default.  Checked, with the streams'
+        own bound (no zlib stream inflates more than :data:`DEFLATE_MAX_RATIO` times its
+        size), before anything is allocated: a description that claims more is refused.
 
     Returns
     -------
@@ -176,7 +183,8 @@ def decode(data: bytes | np.ndarray, info: dict[str, Any]) -> np.ndarray:
     ------
     CodecError
         ``info`` is incomplete or inconsistent, a stream does not inflate to
-        its column, or the result's CRC-32 differs from ``info["crc32"]``.
+        its column, or the result's CRC-32 differs from ``info["crc32"]``; a shape larger
+        than ``limit`` or than its streams can hold.
     """
     try:
         if info.get("codec") != CODEC:
@@ -200,14 +208,23 @@ def decode(data: bytes | np.ndarray, info: dict[str, Any]) -> np.ndarray:
     if sum(sizes) != len(buf):
         raise CodecError(f"{len(buf)} bytes of streams, the description says {sum(sizes)}")
     width = dtype.itemsize
+    # the description is the file's own claim: bound it by the streams and the caller's limit first
+    if k and n * width > DEFLATE_MAX_RATIO * min(sizes) + 64:
+        raise CodecError(f"shape {list(shape)} claims {n * width} bytes per column, more than a "
+                         f"{min(sizes)}-byte zlib stream can hold")
+    if limit is not None and n * k * width > limit:
+        raise CodecError(f"shape {list(shape)} is {n * k * width} bytes decoded, more than the {limit} allowed")
     itype = np.dtype(f"<i{width}")
     out = np.empty((n, k), dtype=itype)
     pos = 0
     for j, (order, size) in enumerate(zip(orders, sizes)):
-        try:
-            raw = zlib.decompress(buf[pos:pos + size])
+        try:  # bounded: a stream that inflates beyond its column is refused, never inflated whole
+            inflater = zlib.decompressobj()
+            raw = inflater.decompress(buf[pos:pos + size], n * width + 1)
         except zlib.error as exc:
             raise CodecError(f"column {j}: damaged stream ({exc})") from None
+        if not inflater.eof and len(raw) <= n * width:
+            raise CodecError(f"column {j}: truncated stream")
         pos += size
         if len(raw) != n * width:
             raise CodecError(f"column {j}: {len(raw)} bytes, expected {n * width}")

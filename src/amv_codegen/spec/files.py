@@ -54,7 +54,18 @@ __all__ = [
     "write_text",
     "read_input",
     "format_size",
+    "physical_memory",
+    "MEMORY_FRACTION",
+    "memory_budget",
+    "DEFLATE_MAX_RATIO",
 ]
+
+#: Fraction of the machine's physical memory one in-memory allocation driven by a file may take
+#: (a log read whole, a sweep's design and result arrays).
+MEMORY_FRACTION = 0.5
+#: Largest ratio of inflated to deflated size deflate can reach (1032:1; a little margin): a member
+#: that claims more is a decompression bomb, refused before it is inflated.
+DEFLATE_MAX_RATIO = 1040
 
 #: Largest TOML or URDF input accepted (bytes).
 TEXT_FILE_LIMIT = 16 * 2**20
@@ -77,6 +88,19 @@ class InputFileError(SpecError):
     """
 
     placeholder = "<input>"
+
+
+def physical_memory() -> int:
+    """The machine's physical memory in bytes (``sysconf``; 8 GiB where it cannot be read)."""
+    try:
+        return int(os.sysconf("SC_PAGE_SIZE")) * int(os.sysconf("SC_PHYS_PAGES"))
+    except (AttributeError, ValueError, OSError):  # pragma: no cover - not POSIX
+        return 8 * 2**30
+
+
+def memory_budget() -> int:
+    """Bytes one file-driven allocation may take: :data:`MEMORY_FRACTION` of :func:`physical_memory`."""
+    return int(MEMORY_FRACTION * physical_memory())
 
 
 def format_size(n: float) -> str:
