@@ -17,6 +17,7 @@ from typing import Mapping
 
 import numpy as np
 
+from amv_codegen.spec import files
 from amv_codegen.spec.validate import ConfigError, build, check, dataclass_values
 
 __all__ = [
@@ -69,22 +70,57 @@ def _vec3(src, name, v, **kw):
 def read_wind_file(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
     """A wind CSV: rows ``t, wx, wy, wz`` (s, m/s world), ``#`` comments and one header line allowed.
 
-    Returns ``(t (M,), w (M, 3))``; the times must increase strictly.
+    Returns ``(t (M,), w (M, 3))``; the times must increase strictly.  A regular file of at most
+    :data:`~amv_codegen.spec.files.TABLE_FILE_LIMIT` bytes, parsed in C a chunk at a time (a
+    chunk with a bad row is read again line by line, to name it).
 
     Raises
     ------
     ConfigError
-        Unreadable file, a bad row, fewer than 1 row, non-increasing or non-finite times.
+        Unreadable file, not a regular file or too large, a bad row, fewer than 1 row,
+        non-increasing or non-finite times.
     """
     path = Path(path)
     try:
-        text = path.read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as exc:
+        raw = files.read_input(path, field="wind.file", limit=files.TABLE_FILE_LIMIT)
+    except files.InputFileError as exc:
+        raise ConfigError(path, "wind.file", str(path), exc.problem) from None
+    except OSError as exc:
         raise ConfigError(path, "wind.file", str(path), f"cannot read: {getattr(exc, 'strerror', None) or exc}") from None
-    rows = []
+    blocks = []
     first = True  # the first non-comment line may be a header
-    for lineno, line in enumerate(text.splitlines(), start=1):
-        line = line.split("#", 1)[0].strip()
+    comments = b"#" in raw
+    for start, lines in files.line_chunks(raw):
+        kept = [line.split(b"#", 1)[0] for line in lines] if comments else lines
+        kept = [line for line in kept if line.strip()]
+        header = first and bool(kept)
+        if header:
+            first = False
+            try:
+                [float(p) for p in kept[0].split(b",")]
+            except ValueError:
+                kept = kept[1:]
+        block = files.numeric_rows(kept, 4)
+        if block is None or not np.isfinite(block).all():
+            block = _wind_rows(path, start, lines, header=header)
+        blocks.append(block)
+    a = np.concatenate(blocks) if blocks else np.empty((0, 4))
+    if not a.shape[0]:
+        raise ConfigError(path, "wind.file", str(path), "no data rows (expected lines t, wx, wy, wz)")
+    if np.any(np.diff(a[:, 0]) <= 0.0):
+        raise ConfigError(path, "wind.file", str(path), "the times (first column) must increase strictly")
+    return a[:, 0].copy(), a[:, 1:].copy()
+
+
+def _wind_rows(path: Path, start: int, lines: list, *, header: bool) -> np.ndarray:
+    """The rows of one chunk of a wind file, line by line: what names the first bad line (ConfigError)."""
+    rows = []
+    first = header  # the file's first non-comment line may be a header
+    for lineno, raw in enumerate(lines, start=start):
+        try:
+            line = raw.decode("utf-8").split("#", 1)[0].strip()
+        except UnicodeDecodeError:
+            raise ConfigError(path, f"line {lineno}", raw[:80], "not UTF-8 text") from None
         if not line:
             continue
         try:
@@ -98,12 +134,7 @@ def read_wind_file(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
         if len(vals) != 4 or not all(math.isfinite(x) for x in vals):
             raise ConfigError(path, f"line {lineno}", line, "expected 4 finite numbers: t, wx, wy, wz")
         rows.append(vals)
-    if not rows:
-        raise ConfigError(path, "wind.file", str(path), "no data rows (expected lines t, wx, wy, wz)")
-    a = np.array(rows)
-    if np.any(np.diff(a[:, 0]) <= 0.0):
-        raise ConfigError(path, "wind.file", str(path), "the times (first column) must increase strictly")
-    return a[:, 0].copy(), a[:, 1:].copy()
+    return np.array(rows, dtype=float).reshape(-1, 4)
 
 
 @dataclass(frozen=True)

@@ -29,8 +29,10 @@ Default caps (bytes), documented in docs/model-file.md:
 
 :data:`TEXT_FILE_LIMIT` (16 MiB)
     TOML files (model, configuration, scenario, gains, sweep specification), URDF.
-:data:`TABLE_FILE_LIMIT` (256 MiB)
+:data:`TABLE_FILE_LIMIT` (512 MiB)
     The numeric CSV tables: ``[wind] file``, ``[trajectory] file``, a run's ``log.csv``.
+    They are parsed in C, :data:`CHUNK_BYTES` at a time (:func:`line_chunks`,
+    :func:`numeric_rows`): a valid table costs about its size again in memory.
 """
 
 from __future__ import annotations
@@ -39,7 +41,10 @@ import os
 import stat
 import tempfile
 from pathlib import Path
-from typing import Any, Callable
+from itertools import repeat
+from typing import Any, Callable, Iterator, Sequence
+
+import numpy as np
 
 from amv_codegen.spec.validate import SpecError
 
@@ -53,6 +58,9 @@ __all__ = [
     "write_bytes",
     "write_text",
     "read_input",
+    "line_chunks",
+    "numeric_rows",
+    "CHUNK_BYTES",
     "format_size",
     "physical_memory",
     "MEMORY_FRACTION",
@@ -70,7 +78,9 @@ DEFLATE_MAX_RATIO = 1040
 #: Largest TOML or URDF input accepted (bytes).
 TEXT_FILE_LIMIT = 16 * 2**20
 #: Largest numeric CSV table accepted (bytes): wind and trajectory files, ``log.csv``.
-TABLE_FILE_LIMIT = 256 * 2**20
+TABLE_FILE_LIMIT = 512 * 2**20
+#: Bytes of a table parsed at a time by :func:`line_chunks` (whole lines).
+CHUNK_BYTES = 1 << 24
 
 _NOFOLLOW = getattr(os, "O_NOFOLLOW", 0)
 #: the process's umask, read once at import (os.umask can only be read by setting it, which is not thread-safe)
@@ -325,3 +335,41 @@ def read_input(path: str | Path, *, field: str, source: str | Path | None = None
         raise refuse(f"cannot be read ({exc.strerror or exc})") from None
     finally:
         os.close(fd)
+
+
+def line_chunks(raw: bytes, *, chunk_bytes: int = CHUNK_BYTES) -> Iterator[tuple[int, list[bytes]]]:
+    """The lines of ``raw`` in chunks of about ``chunk_bytes``: ``(number of the chunk's first line, lines)``.
+
+    Lines are split at ``\\n`` (a ``\\r`` before it stays, as whitespace); numbered from 1.  Only one
+    chunk's line objects exist at a time.
+    """
+    pos, lineno, n = 0, 1, len(raw)
+    while pos < n:
+        end = raw.find(b"\n", min(pos + chunk_bytes, n))
+        end = n if end < 0 else end + 1
+        lines = raw[pos:end].split(b"\n")
+        if raw[end - 1:end] == b"\n":
+            lines.pop()  # the empty remainder after the chunk's last newline
+        yield lineno, lines
+        lineno += len(lines)
+        pos = end
+
+
+def numeric_rows(lines: Sequence[bytes], columns: int) -> np.ndarray | None:
+    """Lines of exactly ``columns`` comma-separated numbers as an array (M, columns), parsed in C.
+
+    Returns None when any line is not such a line (the caller's per-line check then finds it
+    and words the error); blank and comment lines must be removed first.
+    """
+    if not lines:
+        return np.empty((0, columns))
+    commas = np.fromiter(map(bytes.count, lines, repeat(b",")), dtype=np.int64, count=len(lines))
+    if np.any(commas != columns - 1):
+        return None
+    try:
+        values = np.fromstring(b",".join(lines), sep=",")
+    except ValueError:  # a cell that is not a number
+        return None
+    if values.size != len(lines) * columns:
+        return None
+    return values.reshape(len(lines), columns)

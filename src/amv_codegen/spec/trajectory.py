@@ -44,6 +44,7 @@ from typing import Mapping
 
 import numpy as np
 
+from amv_codegen.spec import files
 from amv_codegen.spec.scenario import MAX_POSITION, check_pose_target
 from amv_codegen.spec.validate import ConfigError, check
 
@@ -417,6 +418,10 @@ def _check_rates(src, name, rate):
 def load_csv(path, *, feedforward: bool = True) -> SampledTrajectory:
     """Read a reference CSV (see the module notes): one line per row, ``#`` comment lines and blank lines skipped.
 
+    A regular file of at most :data:`~amv_codegen.spec.files.TABLE_FILE_LIMIT` bytes; the rows are
+    parsed in C a chunk at a time and checked as arrays (a chunk with a bad row is read again line
+    by line, to name it).
+
     Raises
     ------
     ConfigError
@@ -424,16 +429,63 @@ def load_csv(path, *, feedforward: bool = True) -> SampledTrajectory:
     """
     path = Path(path)
     try:
-        text = path.read_text(encoding="utf-8")
+        raw = files.read_input(path, field="trajectory.file", limit=files.TABLE_FILE_LIMIT)
+    except files.InputFileError as exc:
+        raise ConfigError(path, "<file>", str(path), exc.problem) from None
     except OSError as exc:
         raise ConfigError(path, "<file>", str(path), f"cannot read: {exc.strerror}") from None
-    except UnicodeDecodeError:
-        raise ConfigError(path, "<file>", path.name, "not a UTF-8 text file") from None
-    lines = [(i + 1, ln.strip()) for i, ln in enumerate(text.splitlines())]
-    lines = [(i, ln) for i, ln in lines if ln and not ln.startswith("#")]
-    if not lines:
+    cols: list[str] | None = None
+    blocks, numbers = [], []
+    for start, chunk in files.line_chunks(raw):
+        keep = [(start + i, ln) for i, ln in enumerate(map(bytes.strip, chunk)) if ln and not ln.startswith(b"#")]
+        if cols is None:
+            if not keep:
+                continue
+            (hline, hraw), keep = keep[0], keep[1:]
+            try:
+                header = hraw.decode("utf-8")
+            except UnicodeDecodeError:
+                raise ConfigError(path, "<file>", path.name, "not a UTF-8 text file") from None
+            cols = _csv_columns(path, hline, header)
+        block = files.numeric_rows([ln for _, ln in keep], len(cols))
+        if block is None or not np.isfinite(block).all():
+            block = _csv_rows(path, keep, cols)
+        blocks.append(block)
+        numbers.append(np.fromiter((i for i, _ in keep), dtype=np.int64, count=len(keep)))
+    if cols is None:
         raise ConfigError(path, "<header>", "", f"empty file: expected the header {','.join(CSV_POSE_COLUMNS)}")
-    hline, header = lines[0]
+    data = np.concatenate(blocks)
+    linenos = np.concatenate(numbers)
+    if not data.shape[0]:
+        raise ConfigError(path, "<rows>", 0, "expected at least one row after the header")
+    has_rate = CSV_RATE_COLUMNS[0] in cols
+    idx = {c: i for i, c in enumerate(cols)}
+    t = data[:, idx["t"]]
+    d = np.diff(t)
+    if d.size and not np.all(d > 0.0):
+        r = int(np.flatnonzero(~(d > 0.0))[0]) + 1
+        raise ConfigError(path, f"line {linenos[r]}, column t", float(t[r]), f"times must increase (previous {t[r - 1]:g})")
+    pose = data[:, [idx[c] for c in CSV_POSE_COLUMNS[1:]]]
+    # the rows checked as arrays; the first bad one (if any) again alone, for its message
+    bad = ((np.abs(pose[:, :3]) > MAX_POSITION).any(axis=1) | ~(np.abs(pose[:, 4]) < math.pi / 2)
+           | (np.abs(pose[:, 3:]) > MAX_POSITION).any(axis=1))
+    for r in np.flatnonzero(bad)[:1]:
+        try:
+            _check_poses(path, f"line {linenos[r]}", pose[r:r + 1])
+        except ConfigError as exc:
+            raise ConfigError(path, f"line {linenos[r]}", pose[r].tolist(), exc.problem) from None
+    rate = data[:, [idx[c] for c in CSV_RATE_COLUMNS]] if has_rate else None
+    if rate is not None:
+        bad = ~(np.abs(rate) <= MAX_REFERENCE_RATE)
+        if bad.any():
+            r = int(np.flatnonzero(bad.any(axis=1))[0])
+            raise ConfigError(path, f"line {linenos[r]}", rate[r].tolist(),
+                              f"rates must be within +-{MAX_REFERENCE_RATE:g} (m/s, rad/s)")
+    return SampledTrajectory(t=t, pose=pose, rate=rate, path=str(path), feedforward=feedforward, source=str(path))
+
+
+def _csv_columns(path: Path, hline: int, header: str) -> list[str]:
+    """The columns of a reference CSV's header line (ConfigError naming the line otherwise)."""
     cols = [c.strip() for c in header.split(",")]
     allowed = CSV_POSE_COLUMNS + CSV_RATE_COLUMNS
     for c in cols:
@@ -449,10 +501,17 @@ def load_csv(path, *, feedforward: bool = True) -> SampledTrajectory:
     if has_rate and len(has_rate) != len(CSV_RATE_COLUMNS):
         raise ConfigError(path, f"line {hline} (header)", header,
                           f"rate columns are all or none: missing {', '.join(c for c in CSV_RATE_COLUMNS if c not in cols)}")
-    if len(lines) < 2:
-        raise ConfigError(path, "<rows>", 0, "expected at least one row after the header")
-    data = np.empty((len(lines) - 1, len(cols)))
-    for r, (lineno, ln) in enumerate(lines[1:]):
+    return cols
+
+
+def _csv_rows(path: Path, lines: list, cols: list[str]) -> np.ndarray:
+    """Rows ``[(line number, bytes), ...]`` of a reference CSV one by one: what names the first bad cell."""
+    data = np.empty((len(lines), len(cols)))
+    for r, (lineno, raw) in enumerate(lines):
+        try:
+            ln = raw.decode("utf-8")
+        except UnicodeDecodeError:
+            raise ConfigError(path, f"line {lineno}", raw[:80], "not UTF-8 text") from None
         cells = ln.split(",")
         if len(cells) != len(cols):
             raise ConfigError(path, f"line {lineno}", ln, f"expected {len(cols)} values ({','.join(cols)}), got {len(cells)}")
@@ -464,26 +523,7 @@ def load_csv(path, *, feedforward: bool = True) -> SampledTrajectory:
             if not math.isfinite(v):
                 raise ConfigError(path, f"line {lineno}, column {cols[c]}", cell.strip(), "must be finite")
             data[r, c] = v
-    idx = {c: i for i, c in enumerate(cols)}
-    t = data[:, idx["t"]]
-    d = np.diff(t)
-    if d.size and not np.all(d > 0.0):
-        r = int(np.flatnonzero(d <= 0.0)[0]) + 1
-        raise ConfigError(path, f"line {lines[r + 1][0]}, column t", float(t[r]), f"times must increase (previous {t[r - 1]:g})")
-    pose = data[:, [idx[c] for c in CSV_POSE_COLUMNS[1:]]]
-    for r in range(pose.shape[0]):
-        try:
-            _check_poses(path, f"line {lines[r + 1][0]}", pose[r:r + 1])
-        except ConfigError as exc:
-            raise ConfigError(path, f"line {lines[r + 1][0]}", pose[r].tolist(), exc.problem) from None
-    rate = data[:, [idx[c] for c in CSV_RATE_COLUMNS]] if has_rate else None
-    if rate is not None:
-        bad = ~(np.abs(rate) <= MAX_REFERENCE_RATE)
-        if bad.any():
-            r = int(np.flatnonzero(bad.any(axis=1))[0])
-            raise ConfigError(path, f"line {lines[r + 1][0]}", rate[r].tolist(),
-                              f"rates must be within +-{MAX_REFERENCE_RATE:g} (m/s, rad/s)")
-    return SampledTrajectory(t=t, pose=pose, rate=rate, path=str(path), feedforward=feedforward, source=str(path))
+    return data
 
 
 _COMMON = ("kind", "feedforward")
@@ -567,7 +607,9 @@ def load_trajectory(path, *, feedforward: bool | None = None) -> Trajectory:
     if path.suffix.lower() == ".csv":
         return load_csv(path, feedforward=True if feedforward is None else feedforward)
     try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
+        data = tomllib.loads(files.read_input(path, field="--trajectory").decode("utf-8"))
+    except files.InputFileError as exc:
+        raise ConfigError(path, "<file>", str(path), exc.problem) from None
     except OSError as exc:
         raise ConfigError(path, "<file>", str(path), f"cannot read: {exc.strerror}") from None
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
