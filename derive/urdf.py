@@ -40,6 +40,7 @@ from pathlib import Path
 
 import numpy as np
 
+from amv_codegen.spec.files import InputFileError, read_input
 from amv_codegen.spec.model import (
     MAX_JOINTS,
     URDF_KEYS,
@@ -181,7 +182,9 @@ def read_urdf(path: str | Path) -> UrdfTree:
     path = Path(path)
     p = str(path)
     try:
-        raw = path.read_bytes()
+        raw = read_input(path, field="<file>")  # a regular file (not a link to /dev/zero) of at most 16 MiB
+    except InputFileError as exc:
+        raise ModelFileError(p, "<file>", p, exc.problem) from None
     except OSError as exc:
         raise ModelFileError(p, "<file>", p, f"cannot read: {exc.strerror}") from None
     from lxml import etree  # yourdfpy's own XML parser, strict here
@@ -658,7 +661,9 @@ def load_source(path: str | Path, *, name: str | None = None, end_effector: str 
             raise ModelFileError(path, "--name/--end-effector/--lock", str(path), "these options are for a .urdf file; "
                                  "a model file sets name, [end_effector] link and [lock] itself")
         try:
-            data = tomllib.loads(path.read_bytes().decode("utf-8"))
+            data = tomllib.loads(read_input(path, field="<file>").decode("utf-8"))
+        except InputFileError as exc:
+            raise ModelFileError(path, "<file>", str(path), exc.problem) from None
         except OSError as exc:
             raise ModelFileError(path, "<file>", str(path), f"cannot read: {exc.strerror}") from None
         except (tomllib.TOMLDecodeError, UnicodeDecodeError, RecursionError) as exc:

@@ -257,3 +257,102 @@ def test_deflate_bomb_log_is_refused_without_inflating_it(tmp_path):
     bomb = zlib.compress(bytes(8 * 10**6), 9)
     with pytest.raises(logcodec.CodecError, match="expected 8000"):
         logcodec.decode(bomb, {**info, "sizes": [len(bomb)]})
+
+
+# --------------------------------------------------------------------------- 3. input files: regular and bounded
+
+
+def test_read_input_refuses_devices_fifos_directories_and_oversized_files(tmp_path):
+    fifo = tmp_path / "fifo"
+    os.mkfifo(fifo)
+    big = tmp_path / "big.toml"
+    with open(big, "wb") as fh:  # sparse: the size is checked before a byte is read
+        fh.truncate(files.TEXT_FILE_LIMIT + 1)
+    link = tmp_path / "zero.toml"
+    link.symlink_to("/dev/zero")
+    for path, problem in ((Path("/dev/zero"), "is a device"), (link, "is a device"), (fifo, "is a FIFO"),
+                          (tmp_path, "is a directory"), (big, "more than the 16 MiB")):
+        with pytest.raises(files.InputFileError, match=problem) as info:
+            files.read_input(path, field="scenario", source="sweep.toml")
+        assert str(info.value).startswith("sweep.toml: field 'scenario' = ")
+
+
+def _sim(tmp_path, *args):
+    return _bounded(["amv_codegen.sim", "--duration", "0.05", "--no-plots", "--no-replay", "--out", tmp_path / "out",
+                     *args], cwd=tmp_path, timeout=600)
+
+
+def test_sim_refuses_device_inputs_in_one_line_and_writes_nothing(tmp_path):
+    (tmp_path / "wind.toml").write_text('[wind]\nkind = "file"\nfile = "/dev/zero"\n')
+    zero_csv = tmp_path / "zero.csv"
+    zero_csv.symlink_to("/dev/zero")
+    (tmp_path / "traj.toml").write_text('[trajectory]\nkind = "file"\nfile = "zero.csv"\n')
+    cases = [(("--conditions", "/dev/zero"), "/dev/zero"), (("--conditions", tmp_path / "wind.toml"), "is a device"),
+             (("--trajectory", zero_csv), "not a file"), (("--trajectory", tmp_path / "traj.toml"), "is a device"),
+             (("--scenario", "/dev/zero"), "/dev/zero"), (("--gains", "/dev/zero"), "/dev/zero")]
+    for args, word in cases:
+        before = _tree(tmp_path)
+        _refused(_sim(tmp_path, *args), word)
+        assert _tree(tmp_path) == before, args
+
+
+def test_oversized_wind_file_is_refused_by_its_size(tmp_path):
+    big = tmp_path / "wind.csv"
+    with open(big, "wb") as fh:
+        fh.truncate(files.TABLE_FILE_LIMIT + 1)
+    (tmp_path / "wind.toml").write_text('[wind]\nkind = "file"\nfile = "wind.csv"\n')
+    before = _tree(tmp_path)
+    _refused(_sim(tmp_path, "--conditions", tmp_path / "wind.toml"), "wind.csv", "more than the 512 MiB")
+    assert _tree(tmp_path) == before
+
+
+def test_large_valid_tables_parse_in_c_to_the_same_values_as_line_by_line(tmp_path):
+    from amv_codegen.spec.conditions import _wind_rows, read_wind_file
+    from amv_codegen.spec.trajectory import load_csv
+
+    rng = np.random.default_rng(7)
+    n = 300_000  # several chunks at a small chunk size below
+    rows = np.column_stack([np.arange(n) * 1e-3, rng.normal(size=(n, 3))])
+    text = "t,wx,wy,wz\n# a comment\n" + "\n".join(",".join(map(repr, r)) for r in rows.tolist()) + "\n"
+    (tmp_path / "wind.csv").write_text(text)
+    t, w = read_wind_file(tmp_path / "wind.csv")
+    assert np.array_equal(t, rows[:, 0]) and np.array_equal(w, rows[:, 1:])
+    slow = _wind_rows(tmp_path / "wind.csv", 1, text.encode().split(b"\n"), header=True)
+    assert np.array_equal(slow, rows)
+    pose = np.column_stack([rows[:, 0], rng.uniform(-1, 1, size=(n, 6))])
+    (tmp_path / "ref.csv").write_text("t,x,y,z,yaw,pitch,roll\n" + "\n".join(",".join(map(repr, r)) for r in pose.tolist()))
+    tr = load_csv(tmp_path / "ref.csv")
+    assert np.array_equal(tr.t, pose[:, 0]) and np.array_equal(tr.pose, pose[:, 1:])
+    # a bad cell deep in the file is still named by its line
+    bad = text.replace(repr(float(rows[200_000, 2])), "x", 1)
+    (tmp_path / "bad.csv").write_text(bad)
+    from amv_codegen.spec.validate import SpecError
+
+    with pytest.raises(SpecError, match="line 200003"):
+        read_wind_file(tmp_path / "bad.csv")
+
+
+def test_chunks_split_at_line_ends_only():
+    raw = b"".join(b"%d,%d\n" % (i, i) for i in range(1000))
+    got = [(start, lines) for start, lines in files.line_chunks(raw, chunk_bytes=37)]
+    assert [ln for _, lines in got for ln in lines] == raw.split(b"\n")[:-1]
+    assert all(start == 1 + sum(len(x) for _, x in got[:k]) for k, (start, _) in enumerate(got))
+
+
+@pytest.mark.tools("cc")
+def test_derive_refuses_a_urdf_linked_to_dev_zero(tmp_path):
+    link = tmp_path / "robot.urdf"
+    link.symlink_to("/dev/zero")
+    before = _tree(tmp_path)
+    proc = _bounded(["derive", link, "--out", tmp_path / "gen"], cwd=REPO)
+    _refused(proc, "robot.urdf", "is a device")
+    assert _tree(tmp_path) == before
+
+
+def test_sweep_refuses_a_scenario_that_is_a_device(tmp_path):
+    spec = tmp_path / "sweep.toml"
+    spec.write_text('[sweep]\nscenario = "/dev/zero"\nduration = 0.5\n[[parameter]]\npath = "gains.z.kp"\nvalues = [8.0]\n')
+    before = _tree(tmp_path)
+    proc = _bounded(["amv_codegen.sweep", spec, "--out", tmp_path / "out"], cwd=tmp_path)
+    _refused(proc, "/dev/zero", "is a device")
+    assert _tree(tmp_path) == before

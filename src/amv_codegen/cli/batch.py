@@ -26,6 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from amv_codegen.cli.common import EXIT_DIVERGED, EXIT_OK
+from amv_codegen.spec.files import TABLE_FILE_LIMIT, InputFileError, read_input
 
 __all__ = ["read_targets", "run_batch_cli"]
 
@@ -33,7 +34,12 @@ __all__ = ["read_targets", "run_batch_cli"]
 def read_targets(path: str | Path) -> list[np.ndarray]:
     """The targets of a targets file; ValueError naming the line on a bad one."""
     out = []
-    text = Path(path).read_text()
+    try:
+        text = read_input(path, field="--batch", limit=TABLE_FILE_LIMIT).decode("utf-8")
+    except InputFileError as exc:
+        raise ValueError(f"--batch {str(path)!r}: {exc.problem}") from None
+    except UnicodeDecodeError:
+        raise ValueError(f"--batch {str(path)!r}: not a UTF-8 text file") from None
     for no, line in enumerate(text.splitlines(), 1):
         body = line.split("#", 1)[0].replace(",", " ").split()
         if not body:

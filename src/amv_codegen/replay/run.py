@@ -20,6 +20,8 @@ from typing import Any
 
 import numpy as np
 
+from amv_codegen.spec import files
+
 __all__ = ["RunLog", "RunReadError", "read_run", "LOG_FILES", "REQUIRED_ARRAYS", "SUMMARY_FILE"]
 
 #: Log files looked for, in order of preference.
@@ -73,15 +75,32 @@ _COLUMN = re.compile(r"^(?P<name>.+)_(?P<index>\d+)$")
 
 
 def _read_csv(path: Path) -> dict[str, np.ndarray]:
+    """A ``log.csv``: a regular file of at most TABLE_FILE_LIMIT bytes, parsed in C a chunk at a time."""
     try:
-        with open(path, encoding="ascii") as fh:
-            header = fh.readline().strip().split(",")
-            data = np.loadtxt(fh, delimiter=",", dtype=float, ndmin=2)
+        raw = files.read_input(path, field="log.csv", limit=files.TABLE_FILE_LIMIT)
+        header: list[str] | None = None
+        blocks = []
+        for start, lines in files.line_chunks(raw):
+            lines = [ln for ln in lines if ln.strip()]
+            if header is None and lines:
+                header, lines = lines[0].decode("ascii").strip().split(","), lines[1:]
+            if header is None:
+                continue
+            block = files.numeric_rows(lines, len(header))
+            if block is None:  # loadtxt names the bad line (numbered within this chunk)
+                import io
+
+                block = np.loadtxt(io.BytesIO(b"\n".join(lines)), delimiter=",", dtype=float, ndmin=2)
+                if block.size and block.shape[1] != len(header):
+                    raise RunReadError(f"{str(path)!r}: {block.shape[1]} columns per row, the header names {len(header)}")
+            blocks.append(block.reshape(-1, len(header)))
     except (OSError, UnicodeDecodeError, ValueError) as exc:
-        raise RunReadError(f"{str(path)!r}: not a readable CSV log ({exc})") from None
-    if data.size and data.shape[1] != len(header):
-        raise RunReadError(f"{str(path)!r}: {data.shape[1]} columns per row, the header names {len(header)}")
-    data = data.reshape(-1, len(header))
+        if isinstance(exc, RunReadError):
+            raise
+        raise RunReadError(f"{str(path)!r}: not a readable CSV log ({getattr(exc, 'problem', None) or exc})") from None
+    if header is None:
+        raise RunReadError(f"{str(path)!r}: not a readable CSV log (empty file)")
+    data = np.concatenate(blocks) if blocks else np.empty((0, len(header)))
     groups: dict[str, list[tuple[int, int]]] = {}
     for col, name in enumerate(header):
         m = _COLUMN.match(name)
@@ -151,9 +170,9 @@ def read_run(run_dir: str | Path) -> RunLog:
     summary_path = run_dir / SUMMARY_FILE
     if summary_path.is_file():
         try:
-            summary = json.loads(summary_path.read_text(encoding="utf-8"))
+            summary = json.loads(files.read_input(summary_path, field=SUMMARY_FILE).decode("utf-8"))
         except (OSError, UnicodeDecodeError, ValueError) as exc:
-            raise RunReadError(f"{str(summary_path)!r}: not readable JSON ({exc})") from None
+            raise RunReadError(f"{str(summary_path)!r}: not readable JSON ({getattr(exc, 'problem', None) or exc})") from None
         if not isinstance(summary, dict):
             raise RunReadError(f"{str(summary_path)!r}: expected a JSON object, got {type(summary).__name__}")
     return RunLog(arrays=out, summary=summary, source=log, metadata=metadata)

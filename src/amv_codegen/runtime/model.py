@@ -24,6 +24,7 @@ from amv_codegen.contract.digest import contract_digest
 from amv_codegen.contract.signatures import expected_signatures, inertial_count
 from amv_codegen.runtime.compiled import CasadiFunction, bind_c_function, compile_library, find_compiler, warn_no_compiler
 from amv_codegen.spec.model import ModelFileError, ModelSpec, load_model_spec
+from amv_codegen.spec.files import TABLE_FILE_LIMIT, InputFileError, read_input
 
 __all__ = ["load_model", "Model", "GeneratedModelError", "verified_manifest", "default_model_dir", "BUNDLED_MODEL",
            "BUNDLED_DIR"]
@@ -150,7 +151,9 @@ def _check_files(d: Path, m: dict) -> None:
     """model.toml is the file derive read; every file the runtime reads is listed; every listed file is intact."""
     files = m["files"]
     try:
-        toml_sha = _sha256((d / "model.toml").read_bytes())
+        toml_sha = _sha256(read_input(d / "model.toml", field="model.toml"))
+    except InputFileError as exc:
+        raise _refuse(d, f"model.toml {exc.problem}", m) from None
     except OSError:
         raise _refuse(d, "model.toml is missing", m) from None
     if toml_sha != m["source_sha256"]:
@@ -164,9 +167,11 @@ def _check_files(d: Path, m: dict) -> None:
         raise _refuse(d, f"MANIFEST.json 'files' does not list {unlisted[0]}{more}", m)
     for rel in sorted(files):
         try:
-            data = (d / rel).read_bytes()
+            data = read_input(d / rel, field=rel, limit=TABLE_FILE_LIMIT)  # not a link to /dev/zero
         except FileNotFoundError:
             raise _refuse(d, f"{rel} is missing", m) from None
+        except InputFileError as exc:
+            raise _refuse(d, f"{rel} {exc.problem}", m) from None
         except OSError as exc:
             raise _refuse(d, f"{rel} cannot be read ({exc.strerror})", m) from None
         if _sha256(data) != files[rel]:
@@ -246,7 +251,9 @@ def verified_manifest(directory: str | Path) -> dict:
     """
     d = Path(directory)
     try:
-        text = (d / "MANIFEST.json").read_bytes()
+        text = read_input(d / "MANIFEST.json", field="MANIFEST.json")
+    except InputFileError as exc:
+        raise _refuse(d, f"MANIFEST.json {exc.problem}") from None
     except OSError as exc:
         raise _refuse(d, f"cannot read MANIFEST.json ({exc.strerror})") from None
     try:

@@ -55,6 +55,7 @@ from amv_codegen.spec.scenario import Scenario, scenario_from_dict
 from amv_codegen.spec.events import PayloadEvent, events_from_list
 from amv_codegen.spec.trajectory import Trajectory, trajectory_from_dict
 from amv_codegen.spec.validate import ConfigError, SpecError, check, per_joint
+from amv_codegen.spec.files import InputFileError, read_input
 
 __all__ = [
     "ConfigError",
@@ -191,7 +192,9 @@ def config_from_spec(spec, *, base: SimConfig | None = None) -> SimConfig:
 def _read_toml(path: str | Path) -> dict:
     path = Path(path)
     try:
-        raw = path.read_bytes()
+        raw = read_input(path, field="<file>")  # a regular file of at most TEXT_FILE_LIMIT bytes
+    except InputFileError as exc:
+        raise ConfigError(path, "<file>", str(path), exc.problem) from None
     except OSError as exc:
         raise ConfigError(path, "<file>", str(path), f"cannot read: {exc.strerror}") from None
     try:

@@ -28,6 +28,7 @@ import numpy as np
 
 from amv_codegen.spec import validate
 from amv_codegen.spec.validate import SpecError
+from amv_codegen.spec.files import InputFileError, read_input
 
 __all__ = [
     "MAX_JOINTS",
@@ -627,7 +628,9 @@ def load_model_spec(path: str | Path, *, default_name: str | None = None) -> Mod
     """
     path = Path(path)
     try:
-        raw = path.read_bytes()
+        raw = read_input(path, field="<file>")  # a regular file of at most TEXT_FILE_LIMIT bytes
+    except InputFileError as exc:
+        raise ModelFileError(path, "<file>", str(path), exc.problem) from None
     except OSError as exc:
         raise ModelFileError(path, "<file>", str(path), f"cannot read: {exc.strerror}") from None
     sha = hashlib.sha256(raw).hexdigest()

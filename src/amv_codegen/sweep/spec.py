@@ -64,6 +64,7 @@ from dataclasses import dataclass, fields
 from pathlib import Path
 
 from amv_codegen.spec.config import ConfigError, Gains
+from amv_codegen.spec.files import InputFileError, read_input
 from amv_codegen.spec.validate import check, is_number
 from amv_codegen.sweep.design import DESIGNS, Parameter
 
@@ -387,7 +388,9 @@ def load_sweep_spec(path: str | Path) -> SweepSpec:
     """Read and validate a sweep specification; ConfigError naming the file, the key and the value."""
     path = Path(path)
     try:
-        raw = path.read_bytes()
+        raw = read_input(path, field="<file>")  # a regular file of at most TEXT_FILE_LIMIT bytes
+    except InputFileError as exc:
+        raise ConfigError(path, "<file>", str(path), exc.problem) from None
     except OSError as exc:
         raise ConfigError(path, "<file>", str(path), f"cannot read: {exc.strerror}") from None
     try:
