@@ -356,3 +356,75 @@ def test_sweep_refuses_a_scenario_that_is_a_device(tmp_path):
     proc = _bounded(["amv_codegen.sweep", spec, "--out", tmp_path / "out"], cwd=tmp_path)
     _refused(proc, "/dev/zero", "is a device")
     assert _tree(tmp_path) == before
+
+
+# --------------------------------------------------------------------------- 5. --resume checks the store
+
+TINY_SWEEP = """
+[sweep]
+name = "tiny"
+duration = 0.2
+chunk_size = 1
+[[parameter]]
+path = "gains.z.kp"
+values = [8.0, 9.0, 10.0, 11.0]
+[metrics]
+keep = ["final_ee_pos_err"]
+time_series = ["chi"]
+every = 0.1
+"""
+
+
+def _sweep(spec: Path, out: Path, *args) -> subprocess.CompletedProcess:
+    return _cli("amv_codegen.sweep", spec, "--out", out, "--no-plot", "--no-replays", "--quiet", "--workers", "1",
+                *args, cwd=spec.parent, timeout=900)
+
+
+def _table(out: Path) -> dict:
+    from amv_codegen.sweep.store import read_metrics
+
+    t = read_metrics(out).to_pydict()
+    return {k: t[k] for k in ("run", "final_ee_pos_err", "ok")}
+
+
+@pytest.mark.tools("cc")
+def test_resume_reruns_missing_or_damaged_chunks_and_refuses_a_missing_zarr(tmp_path):
+    pytest.importorskip("zarr")  # the sweep extra is installed by make test
+    spec = tmp_path / "sweep.toml"
+    spec.write_text(TINY_SWEEP)
+    out = tmp_path / "out"
+    proc = _sweep(spec, out, "--no-compact")
+    assert proc.returncode == 0, proc.stderr
+    full = _table(out)
+    assert full["run"] == [0, 1, 2, 3]
+    parts = out / "metrics.parquet"
+    (parts / "part-000001.parquet").unlink()
+    damaged = parts / "part-000002.parquet"
+    damaged.write_bytes(damaged.read_bytes()[:40])
+    proc = _sweep(spec, out, "--resume", "--no-compact")
+    assert proc.returncode == 0, proc.stderr
+    assert "chunk 1: its Parquet part is missing" in proc.stderr and "chunk 2: its Parquet part is damaged" in proc.stderr
+    assert "Traceback" not in proc.stderr
+    assert _table(out) == full
+    # a Zarr object a marker lists, gone: that chunk runs again
+    obj = next(p for p in (out / "results.zarr" / "series.chi").rglob("*") if p.is_file() and p.name != "zarr.json")
+    obj.unlink()
+    proc = _sweep(spec, out, "--resume", "--no-compact")
+    assert proc.returncode == 0 and "its Zarr object series.chi/" in proc.stderr, proc.stderr
+    assert obj.is_file()
+    # compacted, then damaged: every chunk in it runs again
+    proc = _sweep(spec, out, "--resume")
+    assert proc.returncode == 0, proc.stderr
+    compacted = parts / "compacted.parquet"
+    assert compacted.is_file() and not list(parts.glob("part-*"))
+    compacted.write_bytes(compacted.read_bytes()[:-30] + bytes(30))
+    proc = _sweep(spec, out, "--resume")
+    assert proc.returncode == 0 and "compacted.parquet is damaged" in proc.stderr, proc.stderr
+    assert _table(out) == full
+    # results.zarr gone: refused, nothing changed
+    import shutil
+
+    shutil.rmtree(out / "results.zarr")
+    before = _tree(tmp_path)
+    _refused(_sweep(spec, out, "--resume"), "results.zarr is missing or damaged")
+    assert _tree(tmp_path) == before

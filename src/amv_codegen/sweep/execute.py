@@ -29,6 +29,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import sys
 import time
 from concurrent.futures import FIRST_COMPLETED, ThreadPoolExecutor, wait
 from pathlib import Path
@@ -192,6 +193,8 @@ def run_sweep(plan, out_dir, *, backend: str = "threads", workers: int | None = 
                     raise ConnectionError(f"--scheduler {scheduler}: cannot connect ({exc})") from None
                 own = (None, client)
         store = SweepStore.open(out_dir, plan, resume=resume)
+        for note in store.notes:  # chunks whose files were missing or damaged: run again, said on stderr
+            print(f"amv-sweep: --resume: {note}", file=sys.stderr)
         if resume and compact:
             store.compact()
         done = store.done_chunks()

@@ -66,6 +66,8 @@ ZARR = "results.zarr"
 PARQUET = "metrics.parquet"
 #: the one file a compaction leaves in ``metrics.parquet/``
 COMPACTED = "compacted.parquet"
+#: The record of :data:`COMPACTED` beside it (its sha256, size and chunks; hidden from Parquet readers by its "_").
+COMPACTED_RECORD = "_compacted.json"
 _COMPACT_TMP, _COMPACT_NEW, _COMPACT_OLD = (f".{PARQUET}.{x}" for x in ("tmp", "new", "old"))
 DONE = "done"
 SUMMARY = "summary.json"
@@ -90,6 +92,45 @@ class OutputDirError(ValueError):
 
 def _atomic_json(path: Path, data) -> None:
     _files.write_text(path, json.dumps(data, indent=2) + "\n")  # exclusive temporary, fsync, rename
+
+
+def _digest(path: Path) -> dict:
+    """``{"sha256": ..., "bytes": ...}`` of a file."""
+    import hashlib
+
+    h, n = hashlib.sha256(), 0
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            h.update(block)
+            n += len(block)
+    return {"sha256": h.hexdigest(), "bytes": n}
+
+
+def _json_or_none(path: Path):
+    try:
+        return json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError, UnicodeDecodeError):
+        return None
+
+
+def _part_problem(path: Path, recorded) -> str | None:
+    """What is wrong with a Parquet file against its record (``{"sha256", "bytes"}``); None if intact.
+
+    A record without a hash (a marker of an earlier version) is checked by reading the file's footer.
+    """
+    if not path.is_file():
+        return "is missing"
+    if isinstance(recorded, dict) and "sha256" in recorded:
+        got = _digest(path)
+        if got["bytes"] != recorded.get("bytes") or got["sha256"] != recorded["sha256"]:
+            return "is damaged (its sha256 is not the one recorded)"
+        return None
+    pq = require("pyarrow.parquet")
+    try:
+        pq.read_metadata(path)
+    except Exception as exc:  # noqa: BLE001 - pyarrow's ArrowInvalid, OSError ...
+        return f"is damaged ({type(exc).__name__})"
+    return None
 
 
 def _record(path: Path):
@@ -129,6 +170,8 @@ class SweepStore:
         self.zarr_path = self.path / ZARR
         self.parquet_path = self.path / PARQUET
         self.done_path = self.path / DONE
+        #: what :meth:`verify` found on opening with ``resume`` (one line per chunk run again)
+        self.notes: list[str] = []
 
     # ------------------------------------------------------------------ opening
     @classmethod
@@ -163,11 +206,15 @@ class SweepStore:
             done = len(store.done_chunks()) if rec.get("state") == "ready" else 0
             raise OutputDirError(f"--out {str(path)!r} already holds this sweep ({done} of {plan.n_chunks} chunks done): "
                                  "pass --resume to continue it, or choose another directory; nothing was changed")
+        store.notes = []
         if rec.get("state") != "ready" and not check_only:  # killed while the store was being created: again
             store._remove_ours(keep_record=True)
             store._create()
-        elif not check_only:
-            store.recover()
+        elif rec.get("state") == "ready":
+            store.check_zarr()  # before anything is changed, also with check_only
+            if not check_only:
+                store.recover()
+                store.notes = store.verify()
         return store
 
     # ------------------------------------------------------------------ compaction
@@ -230,6 +277,10 @@ class SweepStore:
                 shutil.rmtree(tmp)
                 raise RuntimeError(f"{self.parquet_path}: a run is in two files; the directory is left as it is")
             pq.write_table(table, tmp / COMPACTED)
+            runs_per_chunk = self.plan.chunk_size
+            chunks = sorted({int(r) // runs_per_chunk for r in runs})
+            # hidden from readers of the directory (pyarrow skips "_" names); what verify() checks
+            _files.write_text(tmp / COMPACTED_RECORD, json.dumps({"chunks": chunks, **_digest(tmp / COMPACTED)}) + "\n")
         os.replace(tmp, new)
         os.replace(self.parquet_path, old)
         os.replace(new, self.parquet_path)
@@ -360,7 +411,93 @@ class SweepStore:
         final = self.parquet_path / f"part-{k:06d}.parquet"
         # the temporary is hidden (".partial-..."): readers of the directory skip it
         _files.write_atomic(final, lambda tmp: pq.write_table(table, tmp))
-        _atomic_json(self._marker(k), {"chunk": k, "runs": [runs.start, runs.stop], "ok": int(np.sum(result["ok"]))})
+        # the marker records what the chunk wrote, so that --resume can check it (verify)
+        _atomic_json(self._marker(k), {"chunk": k, "runs": [runs.start, runs.stop], "ok": int(np.sum(result["ok"])),
+                                       "part": {"file": final.name, **_digest(final)},
+                                       "zarr": {rel: _digest(self.zarr_path / rel)["sha256"]
+                                                for rel in self._zarr_objects(k, data)}})
+
+    def _zarr_objects(self, k: int, names) -> list[str]:
+        """The stored Zarr objects of chunk ``k``'s region (relative paths; a chunk equal to the fill value is not stored)."""
+        zarr = require("zarr")
+        group = zarr.open_group(str(self.zarr_path), mode="r")
+        out = []
+        for name in names:
+            arr = group[name]
+            rel = f"{name}/{arr.metadata.encode_chunk_key((k,) + (0,) * (arr.ndim - 1))}"
+            if (self.zarr_path / rel).is_file():
+                out.append(rel)
+        return out
+
+    # ------------------------------------------------------------------ verification (--resume)
+    def check_zarr(self) -> None:
+        """``results.zarr`` opens as a Zarr group with the plan's arrays; :class:`OutputDirError` otherwise."""
+        zarr = require("zarr")
+        try:
+            group = zarr.open_group(str(self.zarr_path), mode="r")
+            missing = [n for n in ("ok", "stop_code", "run") if n not in group]
+            if missing:
+                raise KeyError(f"no array {missing[0]!r}")
+        except Exception as exc:  # noqa: BLE001 - zarr raises many kinds for a missing or damaged store
+            text = " ".join(str(exc).split())[:120]
+            raise OutputDirError(f"--out {str(self.path)!r}: {ZARR} is missing or damaged ({type(exc).__name__}: "
+                                 f"{text}); this sweep cannot be continued: run it in a new directory; nothing "
+                                 "was changed") from None
+
+    def verify(self) -> list[str]:
+        """Check every done chunk's files before a sweep is continued; the chunks to rerun lose their marker.
+
+        ``results.zarr`` must open (else :class:`OutputDirError`: nothing can be continued).  A
+        done chunk's Parquet part must hold the sha256 and size its marker records (or be in
+        ``compacted.parquet``, whose own record is checked the same way), and the Zarr objects
+        its marker lists must still hold their sha256.  A chunk that fails is made not done (its
+        marker and part removed): it runs again.
+
+        Returns
+        -------
+        list of str
+            One line per chunk made to run again (what was wrong), for stderr.
+        """
+        self.check_zarr()
+        notes: list[str] = []
+        compacted = self.parquet_path / COMPACTED
+        in_compacted: set = set()
+        if compacted.exists() or (self.parquet_path / COMPACTED_RECORD).exists():
+            rec = _json_or_none(self.parquet_path / COMPACTED_RECORD)
+            chunks = set(rec.get("chunks", [])) if isinstance(rec, dict) else set()
+            problem = _part_problem(compacted, rec if isinstance(rec, dict) else None)
+            if problem is None and not isinstance(rec, dict):  # compacted by an earlier version: its runs say
+                pq = require("pyarrow.parquet")
+                runs = pq.read_table(compacted, columns=["run"]).column("run").to_numpy()
+                in_compacted = {int(r) // self.plan.chunk_size for r in runs}
+            elif problem is None:
+                in_compacted = chunks
+            else:  # its chunks run again: the file and its record go
+                compacted.unlink(missing_ok=True)
+                (self.parquet_path / COMPACTED_RECORD).unlink(missing_ok=True)
+                for k in sorted(chunks & self.done_chunks()):
+                    self._marker(k).unlink(missing_ok=True)
+                notes.append(f"{COMPACTED} {problem}: its {len(chunks)} chunks run again")
+        for k in sorted(self.done_chunks()):
+            marker = _json_or_none(self._marker(k))
+            part = self.parquet_path / f"part-{k:06d}.parquet"
+            problem = None
+            if not isinstance(marker, dict):
+                problem = "its completion marker is damaged"
+            elif k not in in_compacted or part.exists():
+                problem = _part_problem(part, marker.get("part"))
+                problem = None if problem is None else f"its Parquet part {problem}"
+            if problem is None and isinstance(marker.get("zarr"), dict):
+                for rel, sha in marker["zarr"].items():
+                    obj = self.zarr_path / rel
+                    if not obj.is_file() or _digest(obj)["sha256"] != sha:
+                        problem = f"its Zarr object {rel} is {'damaged' if obj.is_file() else 'missing'}"
+                        break
+            if problem is not None:
+                self._marker(k).unlink(missing_ok=True)
+                part.unlink(missing_ok=True)
+                notes.append(f"chunk {k}: {problem}; it runs again")
+        return notes
 
     # ------------------------------------------------------------------ results
     def read_metrics(self):
