@@ -428,3 +428,35 @@ def test_resume_reruns_missing_or_damaged_chunks_and_refuses_a_missing_zarr(tmp_
     before = _tree(tmp_path)
     _refused(_sweep(spec, out, "--resume"), "results.zarr is missing or damaged")
     assert _tree(tmp_path) == before
+
+
+# --------------------------------------------------------------------------- 4. sweep memory and disk estimated first
+
+HUGE_SWEEPS = {
+    "long runs": ('[sweep]\nduration = 1e6\nruns = 2\ndesign = "random"\n[[parameter]]\npath = "gains.z.kp"\n'
+                  'range = [8.0, 12.0]\n[metrics]\ntime_series = ["chi"]\nevery = 0.001\n', "sweep.duration"),
+    "lhs 1e8": ('[sweep]\nruns = 100000000\ndesign = "lhs"\n[[parameter]]\npath = "gains.z.kp"\nrange = [8.0, 12.0]\n',
+                "sweep.runs"),
+    "normal 1e8": ('[sweep]\nruns = 100000000\ndesign = "random"\n[[parameter]]\npath = "gains.z.kp"\n'
+                   'distribution = "normal"\nmean = 10.0\nstd = 1.0\n', "sweep.runs"),
+    "grid 1e4 x 1e4": ('[sweep]\n[[parameter]]\npath = "gains.z.kp"\nrange = [8.0, 12.0]\nnum = 10000\n'
+                       '[[parameter]]\npath = "gains.z.kd"\nrange = [1.0, 5.0]\nnum = 10000\n', "field 'parameter'"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(HUGE_SWEEPS))
+def test_sweeps_too_large_for_memory_are_refused_before_anything_is_written(tmp_path, case):
+    text, field = HUGE_SWEEPS[case]
+    spec = tmp_path / "sweep.toml"
+    spec.write_text(text)
+    before = _tree(tmp_path)
+    proc = _bounded(["amv_codegen.sweep", spec, "--out", tmp_path / "out", "--no-plot", "--no-replays"], cwd=tmp_path)
+    _refused(proc, field, "of memory", "allowed (half the memory)")
+    assert _tree(tmp_path) == before  # no SWEEP.json, no spec.toml
+
+
+def test_memory_budget_follows_the_address_space_limit():
+    code = ("import resource; resource.setrlimit(resource.RLIMIT_AS, (2**31, 2**31)); "
+            "from amv_codegen.spec import files; print(files.memory_budget())")
+    out = subprocess.run([sys.executable, "-c", code], env=_env(), capture_output=True, text=True, check=True)
+    assert int(out.stdout) == 2**30

@@ -109,8 +109,20 @@ def physical_memory() -> int:
 
 
 def memory_budget() -> int:
-    """Bytes one file-driven allocation may take: :data:`MEMORY_FRACTION` of :func:`physical_memory`."""
-    return int(MEMORY_FRACTION * physical_memory())
+    """Bytes one file-driven allocation may take: :data:`MEMORY_FRACTION` of the memory this process may use.
+
+    That is the physical memory, or the address-space limit (``ulimit -v``, ``RLIMIT_AS``) when lower.
+    """
+    usable = physical_memory()
+    try:
+        import resource
+
+        soft = resource.getrlimit(resource.RLIMIT_AS)[0]
+        if soft != resource.RLIM_INFINITY and soft > 0:
+            usable = min(usable, int(soft))
+    except (ImportError, ValueError, OSError):  # pragma: no cover - not POSIX
+        pass
+    return int(MEMORY_FRACTION * usable)
 
 
 def format_size(n: float) -> str:

@@ -16,6 +16,7 @@ same hash.
 from __future__ import annotations
 
 import hashlib
+import math
 import json
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
@@ -27,9 +28,9 @@ from amv_codegen.sim.batch import run_batch
 from amv_codegen.spec.config import ConfigError, SimConfig, config_from_spec, load_config
 from amv_codegen.sweep.chunk import ChunkJob, bind, manifest_sha256, run_inputs
 from amv_codegen.sweep.design import design_values
-from amv_codegen.sweep.spec import CONDITIONS_KEYS, SweepSpec
+from amv_codegen.sweep.spec import CONDITIONS_KEYS, SCALAR_METRICS, SweepSpec
 
-__all__ = ["SweepPlan", "plan_sweep", "FORMAT_VERSION"]
+__all__ = ["SweepPlan", "plan_sweep", "FORMAT_VERSION", "design_runs", "store_bytes"]
 
 #: Version of the output layout (part of the spec hash: a new layout never resumes an old directory).
 FORMAT_VERSION = 1
@@ -104,6 +105,71 @@ def _jsonable(obj):
     return obj
 
 
+#: Bytes per run and design coordinate that making the design costs at its peak (the unit samples or grid
+#: indices, a permutation, the quantiles' temporaries; measured on the LHS with a normal distribution).
+DESIGN_BYTES_PER_VALUE = 48
+#: Bytes per run of the tables the client holds (the Parquet columns, the summary's reads), per column.
+TABLE_BYTES_PER_VALUE = 16
+#: Bytes per logged row and column of a run while its chunk runs (the four arrays of the sweep's log,
+#: float64, and the C rollout's buffers beside them).
+LOG_BYTES_PER_VALUE = 16
+
+
+def design_runs(spec: SweepSpec) -> int:
+    """Runs of the design, computed from the specification alone (nothing allocated)."""
+    if spec.design == "grid":
+        return math.prod(p.num if p.kind == "range" else len(p.values) for p in spec.parameters)
+    return int(spec.runs)
+
+
+def _check_design_memory(spec: SweepSpec, cfg: SimConfig, model) -> None:
+    """Refuse a design, its tables or one chunk's logs that would not fit in memory (ConfigError, nothing allocated).
+
+    The cap is :func:`amv_codegen.spec.files.memory_budget` (half the physical memory, or of
+    ``ulimit -v``): a sweep that needs more would end in a MemoryError or the system's OOM killer.
+    """
+    from amv_codegen.spec.files import format_size, memory_budget
+
+    budget = memory_budget()
+    n_runs = design_runs(spec)
+    coords = sum(p.size for p in spec.parameters) + len(spec.parameters)
+    columns = coords + 16  # the parameters, ok, stop_code, rows, t_final and the scalar metrics
+    need = n_runs * (DESIGN_BYTES_PER_VALUE * coords + TABLE_BYTES_PER_VALUE * columns)
+    field = "parameter" if spec.design == "grid" else "sweep.runs"
+    if need > budget:
+        raise ConfigError(spec.source, field, n_runs, f"{n_runs} runs need about {format_size(need)} of memory for the "
+                          f"design and its tables, more than the {format_size(budget)} allowed (half the memory)")
+    nq = 6 + int(model.n_joints)
+    rows = int(cfg.scenario.n_periods) + 1
+    chunk = min(int(spec.chunk_size), n_runs)
+    logs = chunk * rows * (1 + nq + 3 + 1) * LOG_BYTES_PER_VALUE
+    if logs > budget:
+        raise ConfigError(spec.source, "sweep.duration", cfg.scenario.duration,
+                          f"a chunk of {chunk} runs of {rows} periods needs about {format_size(logs)} of memory for "
+                          f"their logs, more than the {format_size(budget)} allowed (half the memory): shorten the "
+                          "runs or lower sweep.chunk_size")
+    if spec.metrics.time_series:
+        kept = rows // max(1, int(round(spec.metrics.every / cfg.scenario.control_period)))
+        width = sum({"chi": nq, "ee_pos": 3}.get(n, 1) for n in spec.metrics.time_series)
+        series = kept * 8 * (1 + chunk * width * 2)  # the time axis, then one chunk's series and their copy
+        if series > budget:
+            raise ConfigError(spec.source, "metrics.every", spec.metrics.every,
+                              f"{kept} kept samples per run need about {format_size(series)} of memory, more than "
+                              f"the {format_size(budget)} allowed (half the memory): raise metrics.every")
+
+
+def store_bytes(plan: "SweepPlan") -> int:
+    """Upper bound of the output directory's size in bytes (uncompressed Zarr arrays and Parquet columns)."""
+    nq = 6 + int(plan.model.n_joints)
+    metrics = plan.spec.metrics
+    per_run = 8 * (len(plan.bindings) + sum(int(np.prod(v.shape[1:])) for v in plan.values) + 16)
+    per_run += 8 * sum(nq for name in metrics.keep if name not in SCALAR_METRICS)
+    if metrics.time_series:
+        kept = -(-plan.n_periods // plan.every_rows) if plan.every_rows else 0
+        per_run += 8 * kept * sum({"chi": nq, "ee_pos": 3}.get(n, 1) for n in metrics.time_series)
+    return 2 * plan.n_runs * per_run  # the Zarr store and the Parquet table
+
+
 def plan_sweep(spec: SweepSpec) -> SweepPlan:
     """Resolve a specification: load its model, build its base configuration and its design, check both.
 
@@ -129,6 +195,7 @@ def plan_sweep(spec: SweepSpec) -> SweepPlan:
             cfg = replace(cfg, scenario=replace(cfg.scenario, **over))
         except ConfigError as exc:
             raise ConfigError(src, f"sweep.{exc.field.split('.')[-1]}", exc.value, exc.problem) from None
+    _check_design_memory(spec, cfg, model)  # before the design or anything else is allocated
     n_runs, values = design_values(spec.design, spec.parameters, runs=spec.runs, seed=spec.seed)
     n = int(model.n_joints)
     bindings = tuple(bind(src, f"parameter[{j}].path", p.path, cfg, n, p.size, model=model)

@@ -190,6 +190,7 @@ class SweepStore:
             raise OutputDirError(f"--out {str(path)!r} exists and is not a directory; nothing was changed")
         entries = sorted(e.name for e in path.iterdir()) if path.exists() else []
         if not entries:
+            store.check_disk()  # before anything is written
             if not check_only:
                 store._create()
             return store
@@ -428,6 +429,28 @@ class SweepStore:
             if (self.zarr_path / rel).is_file():
                 out.append(rel)
         return out
+
+    def check_disk(self) -> None:
+        """Refuse a store larger than the free space of its file system (:class:`OutputDirError`, nothing written).
+
+        The size is an upper bound (:func:`amv_codegen.sweep.plan.store_bytes`: every array uncompressed).
+        """
+        import shutil
+
+        from amv_codegen.sweep.plan import store_bytes
+
+        need = store_bytes(self.plan)
+        where = self.path
+        while not where.exists() and where != where.parent:
+            where = where.parent
+        try:
+            free = shutil.disk_usage(where).free
+        except OSError:
+            return
+        if need > free:
+            raise OutputDirError(f"--out {str(self.path)!r}: the sweep's results need up to "
+                                 f"{_files.format_size(need)}, the file system has {_files.format_size(free)} free; "
+                                 "nothing was written")
 
     # ------------------------------------------------------------------ verification (--resume)
     def check_zarr(self) -> None:
