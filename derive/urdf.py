@@ -231,6 +231,9 @@ def read_urdf(path: str | Path) -> UrdfTree:
         if j.limit is not None:
             lim = tuple(None if x is None else _float(p, f"{el}.limit", x)
                         for x in (j.limit.lower, j.limit.upper, j.limit.effort, j.limit.velocity))
+            if j.type in _MOVABLE and j.type != "continuous" and None not in lim[:2] and lim[0] > lim[1]:
+                # an inverted range is an error, as limits.joint_position's in a model file (never dropped)
+                raise ModelFileError(p, f"{el}.limit", [lim[0], lim[1]], "expected lower <= upper (the range is inverted)")
         joints.append(_Joint(j.name, j.type, j.parent, j.child, origin, axis, lim, j.mimic is not None))
     return UrdfTree(p, robot.name or path.stem, links, joints, hashlib.sha256(raw).hexdigest())
 

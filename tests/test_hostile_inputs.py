@@ -460,3 +460,20 @@ def test_memory_budget_follows_the_address_space_limit():
             "from amv_codegen.spec import files; print(files.memory_budget())")
     out = subprocess.run([sys.executable, "-c", code], env=_env(), capture_output=True, text=True, check=True)
     assert int(out.stdout) == 2**30
+
+
+# --------------------------------------------------------------------------- 6. inverted URDF joint limits
+
+_LINK = ('<link name="{0}"><inertial><mass value="1"/><inertia ixx="0.01" iyy="0.01" izz="0.01" ixy="0" ixz="0" '
+         'iyz="0"/></inertial></link>')
+
+
+def test_inverted_urdf_joint_limits_are_refused_like_the_model_files(tmp_path):
+    urdf = tmp_path / "robot.urdf"
+    urdf.write_text('<?xml version="1.0"?>\n<robot name="r">' + _LINK.format("b") + _LINK.format("l1")
+                    + '<joint name="j1" type="revolute"><parent link="b"/><child link="l1"/><axis xyz="0 1 0"/>'
+                    '<limit lower="2" upper="-2" effort="1" velocity="1"/></joint></robot>\n')
+    before = _tree(tmp_path)
+    proc = _cli("derive", urdf, "--out", tmp_path / "out", cwd=REPO)
+    _refused(proc, str(urdf), "'joint[j1].limit'", "[2.0, -2.0]", "lower <= upper")
+    assert _tree(tmp_path) == before

@@ -8,7 +8,9 @@ Layout of ``DIR``::
     metrics.parquet/    part-<chunk>.parquet: the scalar metrics and the parameters, one row per run;
                         after compaction, compacted.parquet (the finished chunks, sorted by run) and the
                         parts of the chunks finished since
-    done/chunk-<k>.json completion marker of chunk k, written after its Zarr region and its Parquet part
+    done/chunk-<k>.json completion marker of chunk k, written after its Zarr region and its Parquet part;
+                        it records their sha256 (the part's size too), which --resume checks
+    done/compacted.json the sha256, size and chunks of compacted.parquet (after a compaction)
     summary.json, report.md, sweep.png   when every chunk is done (the figure unless --no-plot)
     worst/run<i>/       a run directory (log.npz, summary.json, replay.html) per worst case of the report
                         (unless --no-replays; amv_codegen.sweep.worst)
@@ -39,6 +41,15 @@ killed during a compaction is repaired when reopened
 (:meth:`SweepStore.recover`): a complete ``.new`` replaces a missing
 ``metrics.parquet``, otherwise it is dropped and the parts are intact.
 
+Before a sweep is continued (``--resume``, :meth:`SweepStore.verify`), ``results.zarr`` must open
+(else the directory is refused: :class:`OutputDirError`), and every done chunk's part (or
+``compacted.parquet``) and the Zarr objects its marker lists must hold their recorded sha256; a
+chunk whose files are missing or damaged loses its marker and runs again (said on stderr).
+
+Before a new store is written its size is bounded (every array uncompressed) and refused when
+larger than the free space of its file system (:meth:`SweepStore.check_disk`); the memory a design
+needs is checked earlier, by :func:`amv_codegen.sweep.plan.plan_sweep`.
+
 A directory is written only if it is new or empty, or if it holds a sweep
 of the same spec hash and ``resume`` is asked for; anything else is refused
 with :class:`OutputDirError` before anything is changed.
@@ -66,8 +77,9 @@ ZARR = "results.zarr"
 PARQUET = "metrics.parquet"
 #: the one file a compaction leaves in ``metrics.parquet/``
 COMPACTED = "compacted.parquet"
-#: The record of :data:`COMPACTED` beside it (its sha256, size and chunks; hidden from Parquet readers by its "_").
-COMPACTED_RECORD = "_compacted.json"
+#: The record of :data:`COMPACTED` in ``done/`` (its sha256, size and chunks), written after the swap; a kill
+#: before it leaves a record that does not match, and the compacted chunks run again on ``--resume``.
+COMPACTED_RECORD = "compacted.json"
 _COMPACT_TMP, _COMPACT_NEW, _COMPACT_OLD = (f".{PARQUET}.{x}" for x in ("tmp", "new", "old"))
 DONE = "done"
 SUMMARY = "summary.json"
@@ -278,14 +290,15 @@ class SweepStore:
                 shutil.rmtree(tmp)
                 raise RuntimeError(f"{self.parquet_path}: a run is in two files; the directory is left as it is")
             pq.write_table(table, tmp / COMPACTED)
-            runs_per_chunk = self.plan.chunk_size
-            chunks = sorted({int(r) // runs_per_chunk for r in runs})
-            # hidden from readers of the directory (pyarrow skips "_" names); what verify() checks
-            _files.write_text(tmp / COMPACTED_RECORD, json.dumps({"chunks": chunks, **_digest(tmp / COMPACTED)}) + "\n")
+            record = {"chunks": sorted({int(r) // self.plan.chunk_size for r in runs}), **_digest(tmp / COMPACTED)}
         os.replace(tmp, new)
         os.replace(self.parquet_path, old)
         os.replace(new, self.parquet_path)
         shutil.rmtree(old)
+        if keep:  # what verify() checks on --resume
+            _atomic_json(self.done_path / COMPACTED_RECORD, record)
+        else:
+            (self.done_path / COMPACTED_RECORD).unlink(missing_ok=True)
         return len(keep)
 
     def _remove_ours(self, *, keep_record: bool) -> None:
@@ -485,8 +498,8 @@ class SweepStore:
         notes: list[str] = []
         compacted = self.parquet_path / COMPACTED
         in_compacted: set = set()
-        if compacted.exists() or (self.parquet_path / COMPACTED_RECORD).exists():
-            rec = _json_or_none(self.parquet_path / COMPACTED_RECORD)
+        if compacted.exists() or (self.done_path / COMPACTED_RECORD).exists():
+            rec = _json_or_none(self.done_path / COMPACTED_RECORD)
             chunks = set(rec.get("chunks", [])) if isinstance(rec, dict) else set()
             problem = _part_problem(compacted, rec if isinstance(rec, dict) else None)
             if problem is None and not isinstance(rec, dict):  # compacted by an earlier version: its runs say
@@ -497,7 +510,7 @@ class SweepStore:
                 in_compacted = chunks
             else:  # its chunks run again: the file and its record go
                 compacted.unlink(missing_ok=True)
-                (self.parquet_path / COMPACTED_RECORD).unlink(missing_ok=True)
+                (self.done_path / COMPACTED_RECORD).unlink(missing_ok=True)
                 for k in sorted(chunks & self.done_chunks()):
                     self._marker(k).unlink(missing_ok=True)
                 notes.append(f"{COMPACTED} {problem}: its {len(chunks)} chunks run again")
