@@ -489,15 +489,19 @@ def test_time_moves_the_plot_cursors(browser_page):
 
 @pytest.mark.tools("chromium")
 def test_playing_advances_the_time(browser_page):
-    # the animation loop runs on the browser's (virtual) clock: from t = 1 s at 1x, some seconds later
+    # the animation loop runs on the page's clock (virtual under --virtual-time-budget): from t = 1 s at 1x
+    # it has advanced; on a loaded machine it may have reached the end of the 20 s run, and then it has
+    # stopped there (the button says Play again) -- both hold at any speed of the machine
     path, scratch = browser_page
     dom, log = _chromium(path, "t=1&play=1&speed=1", scratch)
     attrs = _root_attrs(dom)
     assert json.loads(html.unescape(attrs["data-errors"])) == [] and _console_lines(log) == []
-    assert 1.5 < float(attrs["data-time"]) < 20.0, attrs["data-time"]
-    assert re.search(r'<button id="play"[^>]*>Pause<', dom)  # still playing
-    t = re.search(r'id="plots"[^>]*data-cursor-t="([0-9.]+)"', dom)
-    assert t and float(t.group(1)) == pytest.approx(float(attrs["data-time"]), abs=1e-3)
+    t = float(attrs["data-time"])
+    assert 1.5 < t <= 20.0, attrs["data-time"]
+    button = "Play" if t == 20.0 else "Pause"  # at the end: paused; before it: still playing
+    assert re.search(rf'<button id="play"[^>]*>{button}<', dom), (t, re.findall(r'<button id="play"[^>]*>\w+<', dom))
+    cursor = re.search(r'id="plots"[^>]*data-cursor-t="([0-9.]+)"', dom)
+    assert cursor and float(cursor.group(1)) == pytest.approx(t, abs=1e-3)
 
 
 # --------------------------------------------------------------------------- batch entries and sweep worst cases

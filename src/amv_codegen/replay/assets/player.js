@@ -401,8 +401,11 @@
     $('play').textContent = 'Play';
   }
 
-  function tick(now) {
+  function tick() {
     if (!state.playing) return;
+    // the page's clock, not the frame's time stamp: under a headless browser's virtual time it is the
+    // virtual clock, so a test of playing does not depend on how fast the machine draws
+    const now = performance.now();
     if (lastWall !== null) {
       const t = state.t + (now - lastWall) / 1000 * state.speed;
       setTime(t);
