@@ -477,3 +477,52 @@ def test_inverted_urdf_joint_limits_are_refused_like_the_model_files(tmp_path):
     proc = _cli("derive", urdf, "--out", tmp_path / "out", cwd=REPO)
     _refused(proc, str(urdf), "'joint[j1].limit'", "[2.0, -2.0]", "lower <= upper")
     assert _tree(tmp_path) == before
+
+
+# --------------------------------------------------------------------------- 8. minor: warnings, numbers, signals
+
+
+def test_waypoints_too_close_give_one_line_without_warnings_or_numpy_reprs(tmp_path):
+    wp = tmp_path / "wp.toml"
+    wp.write_text('[trajectory]\nkind = "waypoints"\n[[trajectory.waypoint]]\nt = 0.0\nposition = [0.7, 0.5, 1.4]\n'
+                  'euler = [0.0, 0.0, 0.0]\n[[trajectory.waypoint]]\nt = 1e-300\nposition = [0.8, 0.5, 1.4]\n'
+                  'euler = [0.0, 0.0, 0.0]\n')
+    line = _refused(_sim(tmp_path, "--trajectory", wp), "wp.toml", "not a valid target")
+    assert "np.float64" not in line and "RuntimeWarning" not in line
+
+
+def test_spec_errors_print_numpy_values_as_numbers():
+    from amv_codegen.spec.validate import SpecError
+
+    text = str(SpecError("f.toml", "x", [np.float64(1.5), np.float64("nan")], "bad"))
+    assert text == "f.toml: field 'x' = [1.5, nan]: bad"
+
+
+def _signalled(tmp_path: Path, signum: int) -> tuple[subprocess.CompletedProcess, Path]:
+    """amv-sim with figures, sent ``signum`` once its run directory is being written; then 3 s of quiet."""
+    import signal  # noqa: F401 - the caller's constants
+    import time
+
+    out = tmp_path / "out"
+    proc = subprocess.Popen([sys.executable, "-m", "amv_codegen.sim", "--duration", "20", "--no-replay", "--out", out],
+                            cwd=tmp_path, env=_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 600
+    while not (out / "INCOMPLETE").exists() and proc.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.005)
+    os.kill(proc.pid, signum)
+    stdout, stderr = proc.communicate(timeout=600)
+    time.sleep(3.0)  # a child that outlived the process would write meanwhile
+    return subprocess.CompletedProcess(proc.args, proc.returncode, stdout, stderr), out
+
+
+@pytest.mark.tools("cc")
+@pytest.mark.parametrize("signame, status, word", [("SIGTERM", 143, "terminated"), ("SIGINT", 130, "interrupted")])
+def test_a_signal_ends_the_sim_in_one_line_and_no_child_writes_afterwards(tmp_path, signame, status, word):
+    import signal
+
+    proc, out = _signalled(tmp_path, getattr(signal, signame))
+    lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
+    assert proc.returncode == status, proc.stderr[-2000:]
+    assert len(lines) == 1 and f"error: {word}" in lines[0], proc.stderr[-2000:]
+    assert (out / "INCOMPLETE").exists()
+    assert not list(out.glob(".partial-*")), sorted(p.name for p in out.iterdir())

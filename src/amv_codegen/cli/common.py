@@ -30,6 +30,10 @@ __all__ = [
     "EXIT_FAILURE",
     "EXIT_BAD_INPUT",
     "EXIT_DIVERGED",
+    "EXIT_INTERRUPTED",
+    "EXIT_TERMINATED",
+    "Terminated",
+    "interruptible",
     "MAX_ERROR_CHARS",
     "BadInput",
     "Parser",
@@ -41,6 +45,18 @@ EXIT_OK = 0
 EXIT_FAILURE = 1
 EXIT_BAD_INPUT = 2
 EXIT_DIVERGED = 3
+#: Interrupted (Ctrl-C, SIGINT): 128 + 2, as a shell reports it.
+EXIT_INTERRUPTED = 130
+#: Terminated (SIGTERM): 128 + 15.
+EXIT_TERMINATED = 143
+
+
+class Terminated(BaseException):
+    """SIGTERM, raised in the main thread so that every ``finally`` runs (children stopped, partial files removed)."""
+
+
+def _on_sigterm(signum, frame):
+    raise Terminated()
 
 #: Longest error line printed (prefix included).  Messages name the offending value with its
 #: ``repr``; a bad field holding a large array would otherwise print megabytes on one line.
@@ -89,6 +105,41 @@ def error_line(message: object, *, prog: str | None = None, limit: int = MAX_ERR
     head, tail = line[: room * 2 // 3], line[len(line) - (room - room * 2 // 3):]
     omitted = len(line) - len(head) - len(tail)
     return f"{head} ... [{omitted} characters omitted] ... {tail}"
+
+
+def interruptible(prog: str):
+    """Decorate a command line's ``main``: Ctrl-C and SIGTERM end it with one line, no traceback.
+
+    Exit status :data:`EXIT_INTERRUPTED` (130) for Ctrl-C, :data:`EXIT_TERMINATED` (143) for
+    SIGTERM.  SIGTERM is turned into an exception in the main thread for the call, so the
+    writers' ``finally`` blocks run as for Ctrl-C: the figure workers and other forked children
+    are stopped and reaped before the process exits, and write nothing afterwards.  What was
+    being written is left as its own protocol says (a run directory marked ``INCOMPLETE``, a
+    sweep that ``--resume`` continues).
+    """
+    import functools
+    import signal
+    import threading
+
+    def wrap(main):
+        @functools.wraps(main)
+        def run(*args, **kwargs):
+            previous = None
+            if threading.current_thread() is threading.main_thread():
+                previous = signal.signal(signal.SIGTERM, _on_sigterm)
+            try:
+                return main(*args, **kwargs)
+            except KeyboardInterrupt:
+                print_error("interrupted (Ctrl-C); what was being written is left marked incomplete", prog=prog)
+                return EXIT_INTERRUPTED
+            except Terminated:
+                print_error("terminated (SIGTERM); what was being written is left marked incomplete", prog=prog)
+                return EXIT_TERMINATED
+            finally:
+                if previous is not None:
+                    signal.signal(signal.SIGTERM, previous)
+        return run
+    return wrap
 
 
 def print_error(message: object, *, prog: str | None = None, stream: IO[str] | None = None) -> None:

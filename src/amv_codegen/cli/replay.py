@@ -32,7 +32,7 @@ import webbrowser
 from pathlib import Path
 from typing import Sequence
 
-from amv_codegen.cli.common import EXIT_BAD_INPUT, EXIT_FAILURE, EXIT_OK, BadInput, Parser, print_error
+from amv_codegen.cli.common import EXIT_BAD_INPUT, EXIT_FAILURE, EXIT_OK, BadInput, Parser, interruptible, print_error
 
 __all__ = ["PROG", "build_parser", "main"]
 
@@ -141,6 +141,7 @@ class _NoBundledModel(Exception):
     """The bundled model has not been generated (``make derive``)."""
 
 
+@interruptible(PROG)
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the command line.
 

@@ -38,7 +38,7 @@ from typing import IO, Sequence
 
 import numpy as np
 
-from amv_codegen.cli.common import EXIT_BAD_INPUT, EXIT_DIVERGED, EXIT_FAILURE, EXIT_OK, BadInput, Parser, print_error
+from amv_codegen.cli.common import EXIT_BAD_INPUT, EXIT_DIVERGED, EXIT_FAILURE, EXIT_OK, BadInput, Parser, interruptible, print_error
 from amv_codegen.spec import integrators
 
 __all__ = [
@@ -469,6 +469,7 @@ def _model_dir(value: str) -> Path:
     return p
 
 
+@interruptible(PROG)
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the command line.
 

@@ -28,7 +28,7 @@ from typing import Sequence
 
 import numpy as np
 
-from amv_codegen.cli.common import EXIT_BAD_INPUT, EXIT_FAILURE, EXIT_OK, BadInput, Parser, print_error
+from amv_codegen.cli.common import EXIT_BAD_INPUT, EXIT_FAILURE, EXIT_OK, BadInput, Parser, interruptible, print_error
 from amv_codegen.sim.io import RUNS_ROOT, json_safe, new_run_dir
 from amv_codegen.spec import files
 
@@ -381,6 +381,7 @@ def write_report(r: dict, out: Path, *, plot: bool = True) -> dict:
     return d
 
 
+@interruptible(PROG)
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the command line.
 

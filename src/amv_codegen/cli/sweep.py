@@ -28,7 +28,7 @@ import sys
 import time
 from pathlib import Path
 
-from amv_codegen.cli.common import EXIT_BAD_INPUT, EXIT_DIVERGED, EXIT_FAILURE, EXIT_OK, BadInput, Parser, print_error
+from amv_codegen.cli.common import EXIT_BAD_INPUT, EXIT_DIVERGED, EXIT_FAILURE, EXIT_OK, BadInput, Parser, interruptible, print_error
 
 __all__ = ["main", "build_parser"]
 
@@ -88,6 +88,7 @@ def _only(plan, run: int, out: str, quiet: bool) -> int:
     return EXIT_OK if res.status == "ok" else EXIT_DIVERGED
 
 
+@interruptible(PROG)
 def main(argv=None) -> int:
     """Entry point of ``amv-sweep``; returns the exit status."""
     parser = build_parser()

@@ -28,7 +28,7 @@ from typing import Sequence
 
 from amv_codegen.analysis import tune as tuning
 from amv_codegen.analysis.tune import CHEAP_FACTOR, Tuner, tuning_limits
-from amv_codegen.cli.common import EXIT_BAD_INPUT, EXIT_FAILURE, EXIT_OK, BadInput, Parser, print_error
+from amv_codegen.cli.common import EXIT_BAD_INPUT, EXIT_FAILURE, EXIT_OK, BadInput, Parser, interruptible, print_error
 from amv_codegen.cli.stability import format_rho
 from amv_codegen.sim.io import RUNS_ROOT, json_safe, new_run_dir
 from amv_codegen.spec.config import ConfigError, gains_to_toml
@@ -295,6 +295,7 @@ def _check_args(args) -> str | None:
     return None
 
 
+@interruptible(PROG)
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the command line.
 

@@ -947,16 +947,17 @@ def write_run(result, out_dir: str | Path, *, figures: bool = False, csv: bool =
     try:
         with RunDirectory(out_dir, makers) as run_dir:
             children: dict[str, int] = {}
-            sent = worker is not None and worker.submit(result, {n: run_dir.claim(n) for n in names})
-            try:
+            sent = False
+            try:  # the claims and the request inside: a signal meanwhile still stops the worker, removes them
+                sent = worker is not None and worker.submit(result, {n: run_dir.claim(n) for n in names})
                 for name in forked:
                     children[name] = _fork(makers[name], run_dir.claim(name))
                 for name, make in makers.items():
                     if name not in children and not (sent and name in names):
                         run_dir.write(name, make)
-                for name in forked:
-                    pid = children.pop(name)
-                    run_dir.write(name, lambda p, pid=pid, make=makers[name]: _join(pid, make, p))
+                for name in forked:  # a child stays listed until reaped: an interrupt in the wait still stops it
+                    run_dir.write(name, lambda p, pid=children[name], make=makers[name]: _join(pid, make, p))
+                    del children[name]
                 if sent:
                     drawn = worker.wait()
                     for name in names:  # a figure the worker did not write is drawn here (raising its error)
@@ -965,7 +966,7 @@ def write_run(result, out_dir: str | Path, *, figures: bool = False, csv: bool =
                 for name, pid in children.items():
                     _kill(pid)
                     run_dir.partial(name).unlink(missing_ok=True)
-                if sent:
+                if worker is not None:
                     worker.close()
                     for name in names:
                         if name not in run_dir.written:

@@ -157,7 +157,10 @@ class Trajectory:
             Its time derivative (m/s, rad/s); zeros with ``feedforward = False``.
         """
         times = np.asarray(times, dtype=float).reshape(-1)
-        x, dx = self._sample(times)
+        # waypoints too close (1e-300 s apart) overflow to inf/NaN: the caller's finite-rate check reports
+        # them in one line, without numpy's RuntimeWarnings before it
+        with np.errstate(divide="ignore", over="ignore", invalid="ignore"):
+            x, dx = self._sample(times)
         if not self.feedforward:
             dx = np.zeros_like(dx)
         return x, dx

@@ -57,9 +57,18 @@ def _printable(text: str) -> str:
     return text if text.isprintable() else text.encode("unicode_escape").decode("ascii")
 
 
+def _plain(value):
+    """numpy scalars and arrays (also inside a short list or tuple) as Python numbers: ``nan``, not ``np.float64(nan)``."""
+    if isinstance(value, (list, tuple)) and len(value) <= 10_000:
+        return type(value)(_plain(v) for v in value)
+    if type(value).__module__ == "numpy" and hasattr(value, "tolist"):
+        return value.tolist()
+    return value
+
+
 def _shown(value) -> str:
     """``repr(value)`` on one line and at most about :data:`MAX_VALUE_CHARS` characters."""
-    text = _printable(repr(value))
+    text = _printable(repr(_plain(value)))
     if len(text) <= MAX_VALUE_CHARS:
         return text
     return f"{text[:MAX_VALUE_CHARS - 40]} ... [{len(text)} characters] ... {text[-20:]}"
