@@ -25,7 +25,7 @@ directory or a link to one of them is refused before a byte is read), at most ``
 bytes (the caps below), as one ``bytes``.  It raises :class:`InputFileError`, one line
 naming the file, the field that named it and what is wrong.
 
-Default caps (bytes), documented in docs/model-file.md:
+Default caps (bytes), documented in README.md (Command line):
 
 :data:`TEXT_FILE_LIMIT` (16 MiB)
     TOML files (model, configuration, scenario, gains, sweep specification), URDF.
