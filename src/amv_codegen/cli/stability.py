@@ -28,9 +28,10 @@ from typing import Sequence
 
 import numpy as np
 
-from amv_codegen.cli.common import EXIT_BAD_INPUT, EXIT_FAILURE, EXIT_OK, BadInput, Parser, print_error
+from amv_codegen.cli.common import EXIT_BAD_INPUT, EXIT_FAILURE, EXIT_OK, BadInput, Parser, interruptible, print_error
 from amv_codegen.sim.reports import json_safe
 from amv_codegen.sim.rundir import RUNS_ROOT, new_run_dir
+from amv_codegen.spec import files
 
 __all__ = ["PROG", "main", "build_parser", "report_dict", "write_report", "findings", "format_rho"]
 
@@ -391,7 +392,7 @@ def _plot(r: dict, path: Path) -> None:
     ax[2].grid(True, alpha=0.3)
     ax[2].set_title(f"sampled map (T = {w['sampled']['period_s']:g} s), rho = {w['sampled']['spectral_radius']:.9f}")
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    files.write_atomic(path, lambda tmp: fig.savefig(tmp, dpi=110, format="png"))
     plt.close(fig)
 
 
@@ -414,13 +415,14 @@ def write_report(r: dict, out: Path, *, plot: bool = True) -> dict:
     """
     out.mkdir(parents=True, exist_ok=True)
     d = report_dict(r)
-    (out / "stability.json").write_text(json.dumps(d, indent=1, allow_nan=False))
-    (out / "stability.md").write_text(_markdown(d))
+    files.write_text(out / "stability.json", json.dumps(d, indent=1, allow_nan=False))
+    files.write_text(out / "stability.md", _markdown(d))
     if plot:
         _plot(r, out / "poles.png")
     return d
 
 
+@interruptible(PROG)
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the command line.
 

@@ -28,11 +28,12 @@ from typing import Sequence
 
 from amv_codegen.analysis import tune as tuning
 from amv_codegen.analysis.tune import CHEAP_FACTOR, Tuner, tuning_limits
-from amv_codegen.cli.common import EXIT_BAD_INPUT, EXIT_FAILURE, EXIT_OK, BadInput, Parser, print_error
+from amv_codegen.cli.common import EXIT_BAD_INPUT, EXIT_FAILURE, EXIT_OK, BadInput, Parser, interruptible, print_error
 from amv_codegen.cli.stability import format_rho
 from amv_codegen.sim.reports import json_safe
 from amv_codegen.sim.rundir import RUNS_ROOT, new_run_dir
 from amv_codegen.spec.config import ConfigError, gains_to_toml
+from amv_codegen.spec import files
 
 __all__ = ["PROG", "build_parser", "main"]
 
@@ -306,6 +307,7 @@ def _check_args(args) -> str | None:
     return None
 
 
+@interruptible(PROG)
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the command line.
 
@@ -556,7 +558,7 @@ def _tune(args, model, pmodel, run_dir) -> int:
     out = None
     try:
         out = run_dir()
-        (out / "tuned_gains.toml").write_text(d["tuned_gains_toml"])
+        files.write_text(out / "tuned_gains.toml", d["tuned_gains_toml"])
         if report is not None:
             sd = write_report(report, out / "stability_tuned")
             w = sd["whole_loop"]
@@ -565,8 +567,8 @@ def _tune(args, model, pmodel, run_dir) -> int:
                                      "dominant_time_constant_s": w["dominant_time_constant_s"],
                                      "sampled_spectral_radius": w["sampled"]["spectral_radius"]}
         d = json_safe(d)
-        (out / "tune.json").write_text(json.dumps(d, indent=1, allow_nan=False))
-        (out / "tune.md").write_text(_markdown(d))
+        files.write_text(out / "tune.json", json.dumps(d, indent=1, allow_nan=False))
+        files.write_text(out / "tune.md", _markdown(d))
     except OSError as exc:
         return _cannot_write(out, exc)
     tilt_lim = args.tilt_max_deg

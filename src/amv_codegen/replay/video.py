@@ -23,6 +23,8 @@ from pathlib import Path
 
 import numpy as np
 
+from amv_codegen.spec import files
+
 __all__ = ["VIDEO_SUFFIXES", "DEFAULT_FPS", "MAX_SECONDS", "write_video", "video_times", "run_span"]
 
 #: File suffixes :func:`write_video` writes.
@@ -217,13 +219,14 @@ def write_video(payload: dict, out_path: str | Path, *, fps: float = DEFAULT_FPS
         writer = animation.PillowWriter(fps=fps)
     tmp = out_path.with_name(f".partial-{out_path.name}")
     try:
+        files.claim(tmp)  # a link planted at the temporary name is removed, never written through
         with writer.saving(fig, str(tmp), dpi):
             for i, t in enumerate(times):
                 draw(float(t))
                 writer.grab_frame()
                 if progress is not None:
                     progress((i + 1) / times.size)
-        os.replace(tmp, out_path)
+        files.commit(tmp, out_path)
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise

@@ -52,6 +52,7 @@ from typing import Any, Callable, Iterable
 
 import numpy as np
 
+from amv_codegen.spec import files as _files
 # the figure worker and the fork helpers it shares with write_run (which forks the log and figures)
 from amv_codegen.sim.figures import FigureWorker, _can_fork, _fork, _join, _kill
 from amv_codegen.sim.logfile import LOG_FORMATS, log_arrays, log_metadata, write_csv, write_npz
@@ -147,9 +148,9 @@ def check_run_dir(path: str | Path) -> list[str]:
 
 
 def _write_json_atomic(path: Path, data: Any) -> None:
-    tmp = path.with_name(_PARTIAL + path.name)
+    tmp = _files.claim(path.with_name(_PARTIAL + path.name))  # a link planted at the name is removed, not followed
     tmp.write_text(json.dumps(data, indent=2) + "\n", encoding="utf-8")
-    os.replace(tmp, path)
+    _files.commit(tmp, path)
 
 
 class RunDirectory:
@@ -174,6 +175,7 @@ class RunDirectory:
         self.path = Path(path)
         self.files = tuple(files)
         self.written: dict[str, Path] = {}
+        self._claimed: set[str] = set()
 
     def __enter__(self) -> "RunDirectory":
         previous = check_run_dir(self.path)
@@ -191,6 +193,11 @@ class RunDirectory:
     def partial(self, name: str) -> Path:
         """The path ``name`` is written under before it is renamed (``.partial-<name>``)."""
         return self.path / (_PARTIAL + name)
+
+    def claim(self, name: str) -> Path:
+        """:meth:`partial`, created afresh and exclusively (:func:`~amv_codegen.spec.files.claim`), for another writer."""
+        self._claimed.add(name)
+        return _files.claim(self.partial(name))
 
     def write(self, name: str, writer: Callable[[Path], Any]) -> Path:
         """Write one file of the run: ``writer(partial_path)``, then rename it to ``name``.
@@ -211,8 +218,10 @@ class RunDirectory:
             raise ValueError(f"{name!r} is not one of the run's files {self.files}")
         final, tmp = self.path / name, self.partial(name)
         try:
+            if name not in self._claimed:  # never write through a link planted at the partial name
+                _files.claim(tmp)
             writer(tmp)
-            os.replace(tmp, final)
+            _files.commit(tmp, final)
         except BaseException:
             tmp.unlink(missing_ok=True)
             raise
@@ -323,16 +332,17 @@ def write_run(result, out_dir: str | Path, *, figures: bool = False, csv: bool =
     try:
         with RunDirectory(out_dir, makers) as run_dir:
             children: dict[str, int] = {}
-            sent = worker is not None and worker.submit(result, {n: run_dir.partial(n) for n in names})
-            try:
+            sent = False
+            try:  # the claims and the request inside: a signal meanwhile still stops the worker, removes them
+                sent = worker is not None and worker.submit(result, {n: run_dir.claim(n) for n in names})
                 for name in forked:
-                    children[name] = _fork(makers[name], run_dir.partial(name))
+                    children[name] = _fork(makers[name], run_dir.claim(name))
                 for name, make in makers.items():
                     if name not in children and not (sent and name in names):
                         run_dir.write(name, make)
-                for name in forked:
-                    pid = children.pop(name)
-                    run_dir.write(name, lambda p, pid=pid, make=makers[name]: _join(pid, make, p))
+                for name in forked:  # a child stays listed until reaped: an interrupt in the wait still stops it
+                    run_dir.write(name, lambda p, pid=children[name], make=makers[name]: _join(pid, make, p))
+                    del children[name]
                 if sent:
                     drawn = worker.wait()
                     for name in names:  # a figure the worker did not write is drawn here (raising its error)
@@ -341,7 +351,7 @@ def write_run(result, out_dir: str | Path, *, figures: bool = False, csv: bool =
                 for name, pid in children.items():
                     _kill(pid)
                     run_dir.partial(name).unlink(missing_ok=True)
-                if sent:
+                if worker is not None:
                     worker.close()
                     for name in names:
                         if name not in run_dir.written:
@@ -454,8 +464,8 @@ def add_run_file(path: str | Path, name: str, writer: Callable[[Path], Any], *,
         _write_json_atomic(record, {"tool": _TOOL, "files": [*files, name]})
     final, tmp = path / name, path / (_PARTIAL + name)
     try:
-        writer(tmp)
-        os.replace(tmp, final)
+        writer(_files.claim(tmp))  # a link planted at the partial name is removed, never written through
+        _files.commit(tmp, final)
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise

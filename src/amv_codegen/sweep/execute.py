@@ -29,6 +29,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import sys
 import time
 from concurrent.futures import FIRST_COMPLETED, ThreadPoolExecutor, wait
 from pathlib import Path
@@ -36,6 +37,7 @@ from typing import Callable
 
 import numpy as np
 
+from amv_codegen.spec import files
 from amv_codegen.sweep import require
 from amv_codegen.sweep.chunk import run_chunk
 from amv_codegen.sweep.spec import SCALAR_METRICS
@@ -191,6 +193,8 @@ def run_sweep(plan, out_dir, *, backend: str = "threads", workers: int | None = 
                     raise ConnectionError(f"--scheduler {scheduler}: cannot connect ({exc})") from None
                 own = (None, client)
         store = SweepStore.open(out_dir, plan, resume=resume)
+        for note in store.notes:  # chunks whose files were missing or damaged: run again, said on stderr
+            print(f"amv-sweep: --resume: {note}", file=sys.stderr)
         if resume and compact:
             store.compact()
         done = store.done_chunks()
@@ -231,7 +235,7 @@ def run_sweep(plan, out_dir, *, backend: str = "threads", workers: int | None = 
 
         write_worst(plan, summary, out_dir=store.path)
         _atomic_json(store.path / SUMMARY, summary)
-    (store.path / REPORT).write_text(report(summary), encoding="utf-8")
+    files.write_text(store.path / REPORT, report(summary))
     return summary
 
 
