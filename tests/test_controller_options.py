@@ -6,13 +6,15 @@ from __future__ import annotations
 import dataclasses
 import pickle
 
+import numpy as np
 import pytest
 
 from amv_codegen.contract import layouts
 from amv_codegen.contract.params import params_values
 from amv_codegen.spec.config import ConfigError
 from amv_codegen.spec.gains import GAIN_LAYOUT
-from amv_codegen.spec.limits import CONTROLLER_OPTIONS, OPTION_KINDS, ControllerOptions, OptionEntry, options_from_dict
+from amv_codegen.spec.limits import (CONTROLLER_OPTIONS, OPTION_KINDS, TASK_COORDINATES, ControllerOptions, OptionEntry,
+                                     options_from_dict)
 from amv_codegen.spec.reference import SECTIONS
 
 
@@ -33,13 +35,20 @@ def test_the_c_parameters_follow_the_gains_in_registry_order():
         assert by_name[e.name].kind == OPTION_KINDS[e.kind].c_kind and by_name[e.name].size == OPTION_KINDS[e.kind].c_size
 
 
+# a value other than the default, per kind: the flag flipped, the number scaled, a task without roll
+_CHANGED = {"flag": lambda d: not d, "number": lambda d: 2.5 * d, "coordinates": lambda d: d[:-1]}
+# what the C parameter must hold for it
+_PACKED = {"flag": lambda v: [1.0 if v else 0.0], "number": lambda v: [float(v)],
+           "coordinates": lambda v: [float(c in v) for c in TASK_COORDINATES]}
+
+
 def test_params_values_packs_every_option_from_its_entry():
-    changed = {e.name: (not e.default) if e.kind == "flag" else 2.5 * e.default for e in CONTROLLER_OPTIONS}
+    changed = {e.name: _CHANGED[e.kind](e.default) for e in CONTROLLER_OPTIONS}
     o = ControllerOptions(**changed)
     v = params_values(2, dt=1e-3, options=o, m_total=2.0, gravity=9.81, payload=[0.0] * 4)
     for e in CONTROLLER_OPTIONS:
-        expected = float(changed[e.name]) if e.kind == "number" else (1.0 if changed[e.name] else 0.0)
-        assert v[e.name] == expected
+        assert list(np.atleast_1d(v[e.name])) == _PACKED[e.kind](changed[e.name])
+    assert set(_CHANGED) == set(_PACKED) == set(OPTION_KINDS)
 
 
 @pytest.mark.parametrize("entry", CONTROLLER_OPTIONS, ids=lambda e: e.name)
