@@ -53,8 +53,6 @@ def sim_times(reps: int) -> dict:
 
 def _rollout_child(kind: str, periods: int) -> None:
     """Run ``periods`` periods of the C rollout (``kind`` "rotors" or "ideal") and nothing else (under callgrind)."""
-    import numpy as np
-
     from amv_codegen.runtime.loop import pack_target
     from amv_codegen.runtime.model import load_model
     from amv_codegen.sim import compiled_loop
@@ -67,12 +65,8 @@ def _rollout_child(kind: str, periods: int) -> None:
     chi, dchi = _initial_state(scn, model.n_joints, None)
     target = pack_target(_target(scn, None))
     params, config, sim, n = compiled_loop.prepare_run(loop, model, cfg.gains, scn, chi, dchi, limits=cfg.limits,
-                                                      options=cfg.options)
-    log = loop.new_log(n)
-    if kind == "rotors":
-        loop.rotor_rollout(params, config, target, sim, np.zeros(model.rotor_count + 1), log, loop.new_rotor_log(n), n)
-    else:
-        loop.rollout(params, config, target, sim, log, n)
+                                                      options=cfg.options, plant=kind)
+    loop.rollout(params, config, target, sim, loop.new_log(n, kind), n)
 
 
 def loop_instructions(argv: list[str], periods: tuple[int, int] = (1000, 3000)) -> float | None:

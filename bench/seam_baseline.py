@@ -57,7 +57,7 @@ def _arrays(prefix, res, out):
     out[f"{prefix}/status"] = np.array(str(getattr(res, "status", "")))
 
 
-def cases() -> dict:
+def cases(backends=("c", "python")) -> dict:
     gen = default_model_dir().parent
     ideal = load_model()
     quadx = load_model(gen / "pelican_2dof_quadx")
@@ -66,18 +66,19 @@ def cases() -> dict:
     for mname, m, cond, kw0 in (("ideal", ideal, CONDITIONS, {}), ("quadx", quadx, ROTOR_CONDITIONS, {}),
                                 ("quadx_ideal", quadx, CONDITIONS, {"actuation": "ideal"})):
         for vname, kw in _variants(cond).items():
-            for backend in ("c", "python"):
+            for backend in backends:
                 res = sim.run(model=m, duration=2.0, backend=backend, **kw0, **kw)
                 _arrays(f"{mname}/{vname}/{backend}", res, out)
-        res = sim.run(model=m, duration=2.0, progress=lambda f: None, **kw0, **_variants(cond)["all"])
-        _arrays(f"{mname}/all/c_split", res, out)
-    for backend in ("c", "python"):
+        if "c" in backends:
+            res = sim.run(model=m, duration=2.0, progress=lambda f: None, **kw0, **_variants(cond)["all"])
+            _arrays(f"{mname}/all/c_split", res, out)
+    for backend in backends:
         res = sim.run(model=borinot, duration=1.0, backend=backend)
         _arrays(f"borinot/plain/{backend}", res, out)
         res = sim.run(model=borinot, duration=1.0, backend=backend, trajectory=CIRCLE)
         _arrays(f"borinot/traj/{backend}", res, out)
     targets = [CENTER, (0.8, 0.5, 1.4), (0.7, 0.45, 1.35)]
-    for mname, m, cond in (("ideal", ideal, CONDITIONS), ("quadx", quadx, ROTOR_CONDITIONS)):
+    for mname, m, cond in (("ideal", ideal, CONDITIONS), ("quadx", quadx, ROTOR_CONDITIONS))[:2 if "c" in backends else 0]:
         b = sim.run_batch(model=m, targets=targets, duration=1.0, threads=2, log=("chi", "dchi", "thrust", "ee_pos_err"))
         _batch(f"batch/{mname}/plain", b, out)
         b = sim.run_batch(model=m, targets=[None, None, CENTER], duration=1.0, threads=2,
@@ -99,17 +100,23 @@ def _batch(prefix, b, out):
 
 def main(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else argv
-    if len(argv) != 2 or argv[0] not in ("record", "compare"):
-        print("usage: python -m bench.seam_baseline record|compare FILE.npz", file=sys.stderr)
+    if len(argv) not in (2, 3) or argv[0] not in ("record", "compare") or argv[2:] not in ([], ["c"], ["python"]):
+        print("usage: python -m bench.seam_baseline record|compare FILE.npz [c|python]  (c, python: that backend only)",
+              file=sys.stderr)
         return 2
     mode, path = argv[0], Path(argv[1])
     t0 = time.perf_counter()
-    now = cases()
+    now = cases(tuple(argv[2:]) or ("c", "python"))
     if mode == "record":
         np.savez_compressed(path, **now)
         print(f"recorded {len(now)} arrays in {path} ({time.perf_counter() - t0:.1f} s)")
         return 0
     old = dict(np.load(path))
+    if argv[2:]:  # one backend: the stored cases of the other are not flown
+        def backend(key):
+            parts = key.split("/")
+            return "c" if parts[0] == "batch" or parts[2] == "c_split" else parts[2]
+        old = {k: v for k, v in old.items() if backend(k) == argv[2]}
     bad = [k for k in sorted(set(old) | set(now))
            if k not in old or k not in now or old[k].shape != now[k].shape or not np.array_equal(old[k], now[k])]
     for k in bad[:40]:

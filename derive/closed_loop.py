@@ -97,7 +97,7 @@ def _layout_ctx(layout: layouts.Layout, tag: str, M: str, members: dict | None =
         elif isinstance(f.size, int):
             decl = f"{ctype} {f.name}[{f.size}];"
         else:
-            dim = {"nq": "NQ", "ng": "NG", "nu": "NU", "nj": "NJ_ALLOC", "ni": "NI_ALLOC"}[f.size]
+            dim = {"nq": "NQ", "ng": "NG", "nu": "NU", "nj": "NJ_ALLOC", "ni": "NI_ALLOC", "nr": "NR"}[f.size]
             decl = f"{ctype} {f.name}[{M}{dim}];"
         off = f"{M}{tag}_{f.name.upper()}"
         if f.size == 1:
@@ -339,7 +339,24 @@ def render_context(v: SymbolicVehicle, em: Emitter) -> dict:
         "link_points": _kernel_ctx(em, "link_points", M) if "link_points" in em.sx_functions else None,
         "clik": _kernel_ctx(em, "clik_kinematics", M),
         "conditions_arrays": layouts.CONDITIONS_ARRAYS,
+        **_plants_ctx(v, M),
     }
+
+
+def _plants_ctx(v: SymbolicVehicle, M: str) -> dict:
+    """The plants this model's rollout flies (``plants/<name>.c.j2`` each, :data:`~amv_codegen.contract.layouts.PLANTS`):
+    ``plants`` (names), ``plant_codes``, ``plant_states`` (those with a state of their own: its layout and log)."""
+    rs = rotors_for(v.spec)
+    plants = ["ideal"] + (["rotors"] if rs is not None else [])
+    states = []
+    for name in plants:
+        if not layouts.PLANT_STATE_FIELDS[name]:
+            continue
+        lay = _layout_ctx(layouts.plant_state_layout(name, rs.count if rs is not None else 0), f"{name.upper()}_STATE", M)
+        states.append({"name": name, "layout": lay, "log_fields": [
+            {"name": f.name, "ctype": f.ctype, "unit": f.unit, "doc": f.doc, "cols": rs.count if f.cols == "nr" else f.cols}
+            for f in layouts.PLANT_LOG_FIELDS[name]]})
+    return {"plants": plants, "plant_codes": layouts.PLANTS, "plant_states": states}
 
 
 _FILES = (

@@ -290,6 +290,7 @@ int main(void)
     cfg.n_periods = ROWS;
     cfg.max_abs_coordinate = 1e3;
     cfg.max_abs_rate = 1e3;
+    cfg.plant = AMV_PELICAN_2DOF_PLANT_IDEAL;
     lg.t = t;
     lg.chi = chi;
     lg.thrust = thrust;
@@ -297,9 +298,9 @@ int main(void)
     lg.saturation = sat;
     lg.capacity = ROWS;
     amv_pelican_2dof_sim_reset(&p, &s, chi0, dchi0);
-    rc = amv_pelican_2dof_rollout(&p, &cfg, &tgt, &s, 400, &lg); /* two calls: the run continues */
+    rc = amv_pelican_2dof_rollout(&p, &cfg, &tgt, 0, 0, &s, 400, &lg, 0); /* two calls: the run continues */
     if (rc != AMV_PELICAN_2DOF_STOP_PAUSED) return 10 + rc;
-    rc = amv_pelican_2dof_rollout(&p, &cfg, &tgt, &s, ROWS, &lg);
+    rc = amv_pelican_2dof_rollout(&p, &cfg, &tgt, 0, 0, &s, ROWS, &lg, 0);
     if (rc != AMV_PELICAN_2DOF_STOP_DONE || s.k != ROWS) return 20 + rc;
     for (i = 0; i < AMV_PELICAN_2DOF_NQ; ++i) printf("%.17g\n", chi[(ROWS - 1) * AMV_PELICAN_2DOF_NQ + i]);
     printf("%.17g\n", thrust[ROWS - 1]);

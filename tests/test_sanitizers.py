@@ -48,7 +48,8 @@ def _driver(model) -> tuple[str, np.ndarray]:
     elem = {"double": "sizeof(double)", "int": "sizeof(int)", "unsigned long": "sizeof(unsigned long)"}
     src = ["#include <math.h>\n#include <stdio.h>\n#include <stdlib.h>\n",
            f'#include "{names.c_prefix(model.name)}rollout.h"\n',
-           "int amv_batch_rollout(void*, long, int, const double*, long, long, const double*, long, const double*, "
+           "int amv_batch_rollout(void*, long, int, const double*, long, long, const double*, long, "
+           "const double*, long, const double* const*, const long*, const double* const*, const double* const*, "
            "long, double*, long, long, void* const*, long, long, int*);\n",
            _c_array("params", params), _c_array("config", config), _c_array("targets", targets.ravel()),
            _c_array("sim0", sim0)]
@@ -67,7 +68,7 @@ int main(void)
         for (j = 0; j < NLOG; ++j) logs[i * NLOG + j] = calloc((size_t)ROWS * (size_t)(cols[j] ? cols[j] : 1), elem[j]);
     }}
     rc = amv_batch_rollout((void*){names.c_prefix(model.name)}rollout_packed, N, 2, params, (long)(sizeof params / sizeof *params), 0,
-                           config, 0, targets, NT, sim, NSIM, ROWS, logs, NLOG, ROWS, status);
+                           config, 0, targets, NT, 0, 0, 0, 0, 0, sim, NSIM, ROWS, logs, NLOG, ROWS, status);
     if (rc < 1) return 10;
     for (i = 0; i < N; ++i) {{
         if (status[i] != 0) return 20 + i;
@@ -116,7 +117,7 @@ WINDY = {"wind": {"kind": "dryden", "velocity": [3.0, 0.0, 0.0], "intensity": [1
 
 
 def _general_driver(model) -> tuple[str, list, list]:
-    """A driver of ``amv_batch_rollout_general``: run 0 on a trajectory, run 1 under conditions, run 2 both.
+    """A driver of ``amv_batch_rollout`` with per-run references and conditions: run 0 on a trajectory, run 1 under conditions, run 2 both.
 
     Every per-run array is a static array of exactly its size (ASan instruments globals).
     """
@@ -141,7 +142,7 @@ def _general_driver(model) -> tuple[str, list, list]:
     elem = {"double": "sizeof(double)", "int": "sizeof(int)", "unsigned long": "sizeof(unsigned long)"}
     src = ["#include <math.h>\n#include <stdio.h>\n#include <stdlib.h>\n",
            f'#include "{names.c_prefix(model.name)}rollout.h"\n',
-           "int amv_batch_rollout_general(void*, long, int, const double*, long, long, const double*, long, "
+           "int amv_batch_rollout(void*, long, int, const double*, long, long, const double*, long, "
            "const double*, long, const double* const*, const long*, const double* const*, const double* const*, "
            "long, double*, long, long, void* const*, long, long, int*);\n",
            _c_array("params", params), _c_array("config", config), _c_array("target", target),
@@ -171,9 +172,9 @@ int main(void)
         for (j = 0; j < NSIM; ++j) sim[i * NSIM + j] = sim0[j];
         for (j = 0; j < NLOG; ++j) logs[i * NLOG + j] = calloc((size_t)ROWS * (size_t)(cols[j] ? cols[j] : 1), elem[j]);
     }}
-    rc = amv_batch_rollout_general((void*){names.c_prefix(model.name)}rollout_general_packed, N, 2, params,
-                                   (long)(sizeof params / sizeof *params), 0, config, 0, target, 0, refs, ref_rows,
-                                   sc, arr, NARR, sim, NSIM, ROWS, logs, NLOG, ROWS, status);
+    rc = amv_batch_rollout((void*){names.c_prefix(model.name)}rollout_packed, N, 2, params,
+                           (long)(sizeof params / sizeof *params), 0, config, 0, target, 0, refs, ref_rows,
+                           sc, arr, NARR, sim, NSIM, ROWS, logs, NLOG, ROWS, status);
     if (rc < 1) return 10;
     for (i = 0; i < N; ++i) {{
         if (status[i] != 0) return 20 + i;

@@ -238,10 +238,10 @@ def test_rollout_reference_refuses_a_period_past_the_reference(model):
     x, dx = _waypoints().sample(np.arange(N) * scn.control_period)
     log = loop.new_log(N)
     short = pack_reference(x[:4], dx[:4])
-    assert loop.rollout_reference(params, config, short, sim, log, N) == "bad_argument"
+    assert loop.rollout(params, config, None, sim, log, N, reference=short) == "bad_argument"
     assert int(sim[loop.sim_layout.offsets["k"]]) == 4
     with pytest.raises(ValueError, match="C-contiguous"):
-        loop.rollout_reference(params, config, pack_reference(x, dx)[:, :6], sim, log, N)
+        loop.rollout(params, config, None, sim, log, N, reference=pack_reference(x, dx)[:, :6])
 
 
 @pytest.mark.parametrize("kind", ["circle", "lissajous"])

@@ -33,7 +33,7 @@ void amv_borinot_sim_pack(const amv_borinot_sim* d, double* v)
     v[AMV_BORINOT_SIM_K] = (double)d->k;
 }
 
-void amv_borinot_rollout_config_unpack(amv_borinot_rollout_config* d, const double* v)
+static void amv_borinot_rollout_config_unpack(amv_borinot_rollout_config* d, const double* v)
 {
     d->dt = v[AMV_BORINOT_ROLLOUT_CONFIG_DT];
     d->control_every = (long)v[AMV_BORINOT_ROLLOUT_CONFIG_CONTROL_EVERY];
@@ -41,10 +41,26 @@ void amv_borinot_rollout_config_unpack(amv_borinot_rollout_config* d, const doub
     d->n_periods = (long)v[AMV_BORINOT_ROLLOUT_CONFIG_N_PERIODS];
     d->max_abs_coordinate = v[AMV_BORINOT_ROLLOUT_CONFIG_MAX_ABS_COORDINATE];
     d->max_abs_rate = v[AMV_BORINOT_ROLLOUT_CONFIG_MAX_ABS_RATE];
+    d->plant = (long)v[AMV_BORINOT_ROLLOUT_CONFIG_PLANT];
+}
+
+static void amv_borinot_rotors_state_unpack(amv_borinot_rotors_state* d, const double* v)
+{
+    int i;
+    for (i = 0; i < 6; ++i) d->f[i] = v[AMV_BORINOT_ROTORS_STATE_F + i];
+    d->started = (v[AMV_BORINOT_ROTORS_STATE_STARTED] != 0.0);
+}
+
+static void amv_borinot_rotors_state_pack(const amv_borinot_rotors_state* d, double* v)
+{
+    int i;
+    for (i = 0; i < 6; ++i) v[AMV_BORINOT_ROTORS_STATE_F + i] = d->f[i];
+    v[AMV_BORINOT_ROTORS_STATE_STARTED] = (double)d->started;
 }
 
 void amv_borinot_sim_reset(const amv_borinot_params* p, amv_borinot_sim* s, const double* chi0, const double* dchi0)
 {
+    static const double rotors0[AMV_BORINOT_ROTORS_STATE_SIZE] = { 0.0 }; /* the rotors plant's state before its first period */
     int i;
     for (i = 0; i < AMV_BORINOT_NQ; ++i) {
         s->chi[i] = chi0[i];
@@ -52,6 +68,7 @@ void amv_borinot_sim_reset(const amv_borinot_params* p, amv_borinot_sim* s, cons
     }
     amv_borinot_ctrl_reset(p, &s->ctrl, chi0);
     s->k = 0;
+    amv_borinot_rotors_state_unpack(&s->rotors, rotors0);
 }
 
 /* sin/cos of the angles of x from those of x0 (sc0), by angle addition: x - x0 is one RK4 stage,
@@ -328,86 +345,6 @@ static int amv_borinot_ee_loads(const amv_borinot_period_env* e, const double* c
 #error "amv_borinot_clik_kinematics: needs more work than the end-effector loads provide; run make derive"
 #endif
 
-/* The plant's accelerations at one integrator stage. */
-static int amv_borinot_stage_fd(const amv_borinot_params* p, const amv_borinot_period_env* e, const double* chi, const double* sc,
-                           const double* dchi, const double* c, double* a)
-{
-    double w[6], S[AMV_BORINOT_NQ * AMV_BORINOT_NJ_ALLOC], cl[AMV_BORINOT_NU];
-    int idx[AMV_BORINOT_NJ_ALLOC], nl;
-    if (!e) return amv_borinot_model_fd_commands(p, chi, sc, dchi, c, a);
-    amv_borinot_external_wrench(e, sc, dchi, w);
-    if (e->ee_wrench || e->link_drag) {
-        int i;
-        for (i = 0; i < AMV_BORINOT_NU; ++i) cl[i] = c[i];
-        if (e->ee_wrench && amv_borinot_ee_loads(e, chi, sc, w, cl + 4)) return -1;
-        if (e->link_drag && amv_borinot_link_drag(p, e, chi, sc, dchi, w, cl + 4)) return -1;
-        c = cl;
-    }
-    if (amv_borinot_model_fd_external(p, chi, sc, dchi, c, w, a)) return -1;
-    if (!e->locked) return 0;
-    nl = amv_borinot_lock_columns(p, chi, sc, dchi, c, w, a, e->locked, idx, S);
-    if (nl < 0) return -1;
-    return nl ? amv_borinot_lock_project(nl, idx, S, a) : 0;
-}
-
-/* One integrator step of h with the commands c held (the accelerations from model_fd_commands);
- * a0 = the acceleration at (chi, dchi) or NULL, sc0 = the sines and cosines of chi's angles
- * (amv_borinot_angles_sc) or NULL; e = the period's conditions or NULL (model_fd_commands). */
-static int amv_borinot_integrate(const amv_borinot_params* p, const amv_borinot_period_env* e, int method, const double* c, double h,
-                            const double* a0, const double* sc0, double* chi, double* dchi)
-{
-    double a1[AMV_BORINOT_NQ], sc_own[AMV_BORINOT_NSC];
-    const double* sc = sc0;
-    int i;
-    if (!sc) {
-        amv_borinot_angles_sc(chi, sc_own);
-        sc = sc_own;
-    }
-    if (a0) {
-        for (i = 0; i < AMV_BORINOT_NQ; ++i) a1[i] = a0[i];
-    } else if (amv_borinot_stage_fd(p, e, chi, sc, dchi, c, a1)) {
-        return -1;
-    }
-    if (method == AMV_BORINOT_RK4) {
-        double c2[AMV_BORINOT_NQ], v2[AMV_BORINOT_NQ], a2[AMV_BORINOT_NQ], c3[AMV_BORINOT_NQ], v3[AMV_BORINOT_NQ], a3[AMV_BORINOT_NQ];
-        double c4[AMV_BORINOT_NQ], v4[AMV_BORINOT_NQ], a4[AMV_BORINOT_NQ], scs[AMV_BORINOT_NSC];
-        const double h2 = 0.5 * h, h6 = h / 6.0;
-        for (i = 0; i < AMV_BORINOT_NQ; ++i) {
-            c2[i] = chi[i] + h2 * dchi[i];
-            v2[i] = dchi[i] + h2 * a1[i];
-        }
-        amv_borinot_stage_sc(chi, sc, c2, scs);
-        if (amv_borinot_stage_fd(p, e, c2, scs, v2, c, a2)) return -1;
-        for (i = 0; i < AMV_BORINOT_NQ; ++i) {
-            c3[i] = chi[i] + h2 * v2[i];
-            v3[i] = dchi[i] + h2 * a2[i];
-        }
-        amv_borinot_stage_sc(chi, sc, c3, scs);
-        if (amv_borinot_stage_fd(p, e, c3, scs, v3, c, a3)) return -1;
-        for (i = 0; i < AMV_BORINOT_NQ; ++i) {
-            c4[i] = chi[i] + h * v3[i];
-            v4[i] = dchi[i] + h * a3[i];
-        }
-        amv_borinot_stage_sc(chi, sc, c4, scs);
-        if (amv_borinot_stage_fd(p, e, c4, scs, v4, c, a4)) return -1;
-        for (i = 0; i < AMV_BORINOT_NQ; ++i) {
-            chi[i] = chi[i] + h6 * (dchi[i] + 2.0 * (v2[i] + v3[i]) + v4[i]);
-            dchi[i] = dchi[i] + h6 * (a1[i] + 2.0 * (a2[i] + a3[i]) + a4[i]);
-        }
-    } else if (method == AMV_BORINOT_EULER) {
-        for (i = 0; i < AMV_BORINOT_NQ; ++i) {
-            chi[i] = chi[i] + h * dchi[i];
-            dchi[i] = dchi[i] + h * a1[i];
-        }
-    } else {
-        for (i = 0; i < AMV_BORINOT_NQ; ++i) {
-            dchi[i] = dchi[i] + h * a1[i];
-            chi[i] = chi[i] + h * dchi[i];
-        }
-    }
-    return 0;
-}
-
 /* The divergence test of amv_codegen.sim.result.check_state: a STOP_* code or -1 (fine);
  * sc = amv_borinot_angles_sc(chi). */
 static int amv_borinot_check_state(const amv_borinot_rollout_config* cfg, const double* chi, const double* dchi, const double* sc)
@@ -576,205 +513,154 @@ static int amv_borinot_period_control(const amv_borinot_params* p, const amv_bor
     return amv_borinot_ctrl_step_sc(p, &s->ctrl, m, sc_m, t, c);
 }
 
-/* The loop of every rollout entry point: the target of period k is t (a set point), or, with ref,
- * row k of ref (ref_rows rows of AMV_BORINOT_REFERENCE_SIZE: x_ed, dx_ed, with the rate); e: the
- * conditions (wind, drag, sensing, faults) or NULL. */
-static int amv_borinot_rollout_run(const amv_borinot_params* p, const amv_borinot_rollout_config* cfg, const amv_borinot_target* t,
-                              const double* ref, long ref_rows, amv_borinot_sim* s, long max_rows, const amv_borinot_log* log,
-                              const amv_borinot_conditions* e)
+/* ------------------------------------------------------------------ the ideal plant (rollout_config.plant = AMV_BORINOT_PLANT_IDEAL)
+ * The commands [fz, mx, my, mz, tau] are the body wrench and the joint torques themselves, held over
+ * the period (eq. (9): u = G(chi) c re-evaluated at every stage).  No state of its own, no log of its
+ * own.  Its hooks of the period loop (amv_borinot_rollout_ideal): ideal_command, ideal_log_row, ideal_advance. */
+
+/* The plant's accelerations at one integrator stage. */
+static int amv_borinot_stage_fd(const amv_borinot_params* p, const amv_borinot_period_env* e, const double* chi, const double* sc,
+                           const double* dchi, const double* c, double* a)
 {
-    const int method = (int)cfg->integrator;
-    const double h = cfg->dt;
-    const double Tc = (double)cfg->control_every * cfg->dt;
-    long rows;
-    double sc[AMV_BORINOT_NSC]; /* sin/cos of the current state's angles, carried from the check to the next period */
-    amv_borinot_target tr; /* period k's row of ref */
-    if (!p || !cfg || (!t && !ref) || !s || !log || max_rows < 0 || cfg->n_periods < 1 || cfg->control_every < 1 ||
-        !(h > 0.0) || method < AMV_BORINOT_RK4 || method > AMV_BORINOT_SEMI_IMPLICIT_EULER || s->k < 0) {
-        return AMV_BORINOT_STOP_BAD_ARGUMENT;
+    double w[6], S[AMV_BORINOT_NQ * AMV_BORINOT_NJ_ALLOC], cl[AMV_BORINOT_NU];
+    int idx[AMV_BORINOT_NJ_ALLOC], nl;
+    if (!e) return amv_borinot_model_fd_commands(p, chi, sc, dchi, c, a);
+    amv_borinot_external_wrench(e, sc, dchi, w);
+    if (e->ee_wrench || e->link_drag) {
+        int i;
+        for (i = 0; i < AMV_BORINOT_NU; ++i) cl[i] = c[i];
+        if (e->ee_wrench && amv_borinot_ee_loads(e, chi, sc, w, cl + 4)) return -1;
+        if (e->link_drag && amv_borinot_link_drag(p, e, chi, sc, dchi, w, cl + 4)) return -1;
+        c = cl;
     }
-    if (e && (e->delay < 0 || (e->delay > 0 && !e->history))) return AMV_BORINOT_STOP_BAD_ARGUMENT;
-    amv_borinot_angles_sc(s->chi, sc);
-    for (rows = 0; rows < max_rows; ++rows) {
-        amv_borinot_measurement m;
-        amv_borinot_command c;
-        const long k = s->k;
-        double sum = 0.0;
-        long j;
-        int i, why;
-        if (k >= cfg->n_periods) return AMV_BORINOT_STOP_DONE;
-        if (k >= log->capacity) return AMV_BORINOT_STOP_BAD_ARGUMENT;
-        if (ref) {
-            if (k >= ref_rows) return AMV_BORINOT_STOP_BAD_ARGUMENT;
-            amv_borinot_reference_row(ref, k, &tr);
-            t = &tr;
-        }
-        why = amv_borinot_period_control(p, e, k, s, sc, t, &m, &c);
-        if (why < 0) return AMV_BORINOT_STOP_NUMERICAL_ERROR;
-        amv_borinot_write_row(p, log, k, (double)k * Tc, s, sc, &c, &m);
-        s->k = k + 1;
-        if (why > 0) return AMV_BORINOT_STOP_INPUT_REFUSED; /* the row holds the safe command */
-        if (k == cfg->n_periods - 1) return AMV_BORINOT_STOP_DONE;
-        for (i = 0; i < AMV_BORINOT_NU; ++i) sum += c.commands[i];
-        if (!isfinite(sum)) return AMV_BORINOT_STOP_NONFINITE_COMMAND;
-        if (!e) {
-            if (amv_borinot_integrate(p, 0, method, c.commands, h, c.ddchi, sc, s->chi, s->dchi)) return AMV_BORINOT_STOP_NUMERICAL_ERROR;
-            for (j = 1; j < cfg->control_every; ++j) {
-                if (amv_borinot_integrate(p, 0, method, c.commands, h, 0, 0, s->chi, s->dchi)) return AMV_BORINOT_STOP_NUMERICAL_ERROR;
-            }
-        } else {
-            /* the controller's ddchi is its model's (no wind, the measured state): not the plant's */
-            double c_plant[AMV_BORINOT_NU];
-            amv_borinot_period_env pe;
-            if (amv_borinot_period_plant(p, e, k, s, sc, c.commands, c_plant, &pe)) return AMV_BORINOT_STOP_NUMERICAL_ERROR;
-            if (amv_borinot_integrate(p, &pe, method, c_plant, h, 0, sc, s->chi, s->dchi)) return AMV_BORINOT_STOP_NUMERICAL_ERROR;
-            for (j = 1; j < cfg->control_every; ++j) {
-                if (amv_borinot_integrate(p, &pe, method, c_plant, h, 0, 0, s->chi, s->dchi)) return AMV_BORINOT_STOP_NUMERICAL_ERROR;
-            }
-        }
-        amv_borinot_angles_sc(s->chi, sc);
-        why = amv_borinot_check_state(cfg, s->chi, s->dchi, sc);
-        if (why >= 0) return why;
-    }
-    return (s->k >= cfg->n_periods) ? AMV_BORINOT_STOP_DONE : AMV_BORINOT_STOP_PAUSED;
+    if (amv_borinot_model_fd_external(p, chi, sc, dchi, c, w, a)) return -1;
+    if (!e->locked) return 0;
+    nl = amv_borinot_lock_columns(p, chi, sc, dchi, c, w, a, e->locked, idx, S);
+    if (nl < 0) return -1;
+    return nl ? amv_borinot_lock_project(nl, idx, S, a) : 0;
 }
 
-int amv_borinot_rollout(const amv_borinot_params* p, const amv_borinot_rollout_config* cfg, const amv_borinot_target* t, amv_borinot_sim* s,
-                   long max_rows, const amv_borinot_log* log)
+/* One integrator step of h with the commands c held (the accelerations from model_fd_commands);
+ * a0 = the acceleration at (chi, dchi) or NULL, sc0 = the sines and cosines of chi's angles
+ * (amv_borinot_angles_sc) or NULL; e = the period's conditions or NULL (model_fd_commands). */
+static int amv_borinot_integrate(const amv_borinot_params* p, const amv_borinot_period_env* e, int method, const double* c, double h,
+                            const double* a0, const double* sc0, double* chi, double* dchi)
 {
-    if (!t) return AMV_BORINOT_STOP_BAD_ARGUMENT;
-    return amv_borinot_rollout_run(p, cfg, t, 0, 0, s, max_rows, log, 0);
-}
-
-int amv_borinot_rollout_conditions(const amv_borinot_params* p, const amv_borinot_rollout_config* cfg, const amv_borinot_target* t,
-                              amv_borinot_sim* s, long max_rows, const amv_borinot_log* log, const amv_borinot_conditions* e)
-{
-    if (!t) return AMV_BORINOT_STOP_BAD_ARGUMENT;
-    return amv_borinot_rollout_run(p, cfg, t, 0, 0, s, max_rows, log, e);
-}
-
-int amv_borinot_rollout_reference(const amv_borinot_params* p, const amv_borinot_rollout_config* cfg, const double* ref, long ref_rows,
-                             amv_borinot_sim* s, long max_rows, const amv_borinot_log* log)
-{
-    if (!ref || ref_rows < 0) return AMV_BORINOT_STOP_BAD_ARGUMENT;
-    return amv_borinot_rollout_run(p, cfg, 0, ref, ref_rows, s, max_rows, log, 0);
-}
-
-int amv_borinot_rollout_reference_conditions(const amv_borinot_params* p, const amv_borinot_rollout_config* cfg, const double* ref,
-                                        long ref_rows, amv_borinot_sim* s, long max_rows, const amv_borinot_log* log,
-                                        const amv_borinot_conditions* e)
-{
-    if (!ref || ref_rows < 0) return AMV_BORINOT_STOP_BAD_ARGUMENT;
-    return amv_borinot_rollout_run(p, cfg, 0, ref, ref_rows, s, max_rows, log, e);
-}
-
-/* The conditions of the packed entry points (scalars and arrays: see rollout_conditions_packed); -1 if bad. */
-static int amv_borinot_conditions_unpack(amv_borinot_conditions* e, const double* scalars, const double* const* arrays)
-{
+    double a1[AMV_BORINOT_NQ], sc_own[AMV_BORINOT_NSC];
+    const double* sc = sc0;
     int i;
-    for (i = 0; i < 3; ++i) {
-        e->drag[i] = scalars[i];
-        e->zero[i] = 0.0;
+    if (!sc) {
+        amv_borinot_angles_sc(chi, sc_own);
+        sc = sc_own;
     }
-    for (i = 0; i < 2 * AMV_BORINOT_NQ; ++i) e->quantum[i] = scalars[3 + i];
-    if (!(scalars[3 + 2 * AMV_BORINOT_NQ] >= 0.0 && scalars[3 + 2 * AMV_BORINOT_NQ] < 1e9)) return -1;
-    e->delay = (long)scalars[3 + 2 * AMV_BORINOT_NQ];
-    e->rotor_drag = scalars[4 + 2 * AMV_BORINOT_NQ];
-    if (!(e->rotor_drag >= 0.0)) return -1;
-    e->wind = arrays[0];
-    e->wrench = arrays[1];
-    e->noise = arrays[2];
-    e->history = (double*)arrays[3];
-    e->joint_torque_max = arrays[4];
-    e->joint_locked = arrays[5];
-    e->rotor_effectiveness = arrays[6];
-    e->ee_wrench = arrays[7];
-    for (i = 0; i < AMV_BORINOT_NJ_ALLOC; ++i) e->link_drag[i] = 0.0;
-    for (i = 0; i < AMV_BORINOT_NJ; ++i) {
-        e->link_drag[i] = scalars[5 + 2 * AMV_BORINOT_NQ + i];
-        if (!(e->link_drag[i] >= 0.0)) return -1;
+    if (a0) {
+        for (i = 0; i < AMV_BORINOT_NQ; ++i) a1[i] = a0[i];
+    } else if (amv_borinot_stage_fd(p, e, chi, sc, dchi, c, a1)) {
+        return -1;
     }
-    e->link_drag_on = scalars[5 + 2 * AMV_BORINOT_NQ + AMV_BORINOT_NJ] != 0.0;
+    if (method == AMV_BORINOT_RK4) {
+        double c2[AMV_BORINOT_NQ], v2[AMV_BORINOT_NQ], a2[AMV_BORINOT_NQ], c3[AMV_BORINOT_NQ], v3[AMV_BORINOT_NQ], a3[AMV_BORINOT_NQ];
+        double c4[AMV_BORINOT_NQ], v4[AMV_BORINOT_NQ], a4[AMV_BORINOT_NQ], scs[AMV_BORINOT_NSC];
+        const double h2 = 0.5 * h, h6 = h / 6.0;
+        for (i = 0; i < AMV_BORINOT_NQ; ++i) {
+            c2[i] = chi[i] + h2 * dchi[i];
+            v2[i] = dchi[i] + h2 * a1[i];
+        }
+        amv_borinot_stage_sc(chi, sc, c2, scs);
+        if (amv_borinot_stage_fd(p, e, c2, scs, v2, c, a2)) return -1;
+        for (i = 0; i < AMV_BORINOT_NQ; ++i) {
+            c3[i] = chi[i] + h2 * v2[i];
+            v3[i] = dchi[i] + h2 * a2[i];
+        }
+        amv_borinot_stage_sc(chi, sc, c3, scs);
+        if (amv_borinot_stage_fd(p, e, c3, scs, v3, c, a3)) return -1;
+        for (i = 0; i < AMV_BORINOT_NQ; ++i) {
+            c4[i] = chi[i] + h * v3[i];
+            v4[i] = dchi[i] + h * a3[i];
+        }
+        amv_borinot_stage_sc(chi, sc, c4, scs);
+        if (amv_borinot_stage_fd(p, e, c4, scs, v4, c, a4)) return -1;
+        for (i = 0; i < AMV_BORINOT_NQ; ++i) {
+            chi[i] = chi[i] + h6 * (dchi[i] + 2.0 * (v2[i] + v3[i]) + v4[i]);
+            dchi[i] = dchi[i] + h6 * (a1[i] + 2.0 * (a2[i] + a3[i]) + a4[i]);
+        }
+    } else if (method == AMV_BORINOT_EULER) {
+        for (i = 0; i < AMV_BORINOT_NQ; ++i) {
+            chi[i] = chi[i] + h * dchi[i];
+            dchi[i] = dchi[i] + h * a1[i];
+        }
+    } else {
+        for (i = 0; i < AMV_BORINOT_NQ; ++i) {
+            dchi[i] = dchi[i] + h * a1[i];
+            chi[i] = chi[i] + h * dchi[i];
+        }
+    }
     return 0;
 }
 
-/* The unpacking of the packed entry points; ref = NULL: the set point of target; scalars and
- * arrays = NULL: no conditions. */
-int amv_borinot_rollout_general_packed(const double* params, long n_params, const double* config, const double* target,
-                                     const double* ref, long ref_rows, double* sim, long max_rows, void* const* log,
-                                     long log_capacity, const double* scalars, const double* const* arrays)
+/* What the ideal plant carries through one period: nothing. */
+typedef struct {
+    char none;
+} amv_borinot_ideal_period;
+
+/* The period's command as the plant takes it: as it is. */
+static void amv_borinot_ideal_command(amv_borinot_sim* s, const amv_borinot_conditions* e, long k, const amv_borinot_command* c,
+                                 amv_borinot_ideal_period* pp)
 {
-    amv_borinot_params p;
-    amv_borinot_rollout_config cfg;
-    amv_borinot_target t;
-    amv_borinot_sim s;
-    amv_borinot_log lg;
-    amv_borinot_conditions e;
-    int rc;
-    if (!params || !config || (!target && !ref) || !sim || !log) return AMV_BORINOT_STOP_BAD_ARGUMENT;
-    if (ref && ref_rows < 0) return AMV_BORINOT_STOP_BAD_ARGUMENT;
-    if (amv_borinot_params_unpack(&p, params, n_params)) return AMV_BORINOT_STOP_BAD_ARGUMENT;
-    amv_borinot_rollout_config_unpack(&cfg, config);
-    if (target) amv_borinot_target_unpack(&t, target);
-    amv_borinot_sim_unpack(&s, sim);
-    lg.t = (double*)log[AMV_BORINOT_LOG_T];
-    lg.chi = (double*)log[AMV_BORINOT_LOG_CHI];
-    lg.dchi = (double*)log[AMV_BORINOT_LOG_DCHI];
-    lg.gamma_r = (double*)log[AMV_BORINOT_LOG_GAMMA_R];
-    lg.thrust = (double*)log[AMV_BORINOT_LOG_THRUST];
-    lg.body_moment = (double*)log[AMV_BORINOT_LOG_BODY_MOMENT];
-    lg.joint_torque = (double*)log[AMV_BORINOT_LOG_JOINT_TORQUE];
-    lg.ee_pos = (double*)log[AMV_BORINOT_LOG_EE_POS];
-    lg.ee_euler = (double*)log[AMV_BORINOT_LOG_EE_EULER];
-    lg.dls_active = (int*)log[AMV_BORINOT_LOG_DLS_ACTIVE];
-    lg.saturation = (unsigned long*)log[AMV_BORINOT_LOG_SATURATION];
-    lg.integrals = (double*)log[AMV_BORINOT_LOG_INTEGRALS];
-    lg.chi_measured = (double*)log[AMV_BORINOT_LOG_CHI_MEASURED];
-    lg.dchi_measured = (double*)log[AMV_BORINOT_LOG_DCHI_MEASURED];
-    lg.capacity = log_capacity;
-    if (scalars && arrays) {
-        if (amv_borinot_conditions_unpack(&e, scalars, arrays)) return AMV_BORINOT_STOP_BAD_ARGUMENT;
-        rc = amv_borinot_rollout_run(&p, &cfg, ref ? 0 : &t, ref, ref_rows, &s, max_rows, &lg, &e);
+    (void)s;
+    (void)e;
+    (void)k;
+    (void)c;
+    (void)pp;
+}
+
+/* No log of its own. */
+static void amv_borinot_ideal_log_row(const amv_borinot_log* log, long k, const amv_borinot_sim* s, const amv_borinot_ideal_period* pp)
+{
+    (void)log;
+    (void)k;
+    (void)s;
+    (void)pp;
+}
+
+/* control_every integrator steps of the period with the commands held: without conditions the first
+ * stage reuses the controller's ddchi (it solved the dynamics at this state under these commands);
+ * with them the plant's commands are the joint-torque-limited ones under the period's environment. */
+static int amv_borinot_ideal_advance(const amv_borinot_params* p, const amv_borinot_rollout_config* cfg, const amv_borinot_conditions* e,
+                                long k, amv_borinot_sim* s, const double* sc, const amv_borinot_command* c, amv_borinot_ideal_period* pp)
+{
+    const int method = (int)cfg->integrator;
+    const double h = cfg->dt;
+    long j;
+    (void)pp;
+    if (!e) {
+        if (amv_borinot_integrate(p, 0, method, c->commands, h, c->ddchi, sc, s->chi, s->dchi)) return -1;
+        for (j = 1; j < cfg->control_every; ++j) {
+            if (amv_borinot_integrate(p, 0, method, c->commands, h, 0, 0, s->chi, s->dchi)) return -1;
+        }
     } else {
-        rc = amv_borinot_rollout_run(&p, &cfg, ref ? 0 : &t, ref, ref_rows, &s, max_rows, &lg, 0);
+        /* the controller's ddchi is its model's (no wind, the measured state): not the plant's */
+        double c_plant[AMV_BORINOT_NU];
+        amv_borinot_period_env pe;
+        if (amv_borinot_period_plant(p, e, k, s, sc, c->commands, c_plant, &pe)) return -1;
+        if (amv_borinot_integrate(p, &pe, method, c_plant, h, 0, sc, s->chi, s->dchi)) return -1;
+        for (j = 1; j < cfg->control_every; ++j) {
+            if (amv_borinot_integrate(p, &pe, method, c_plant, h, 0, 0, s->chi, s->dchi)) return -1;
+        }
     }
-    amv_borinot_sim_pack(&s, sim);
-    return rc;
+    return 0;
 }
 
-int amv_borinot_rollout_packed(const double* params, long n_params, const double* config, const double* target,
-                          double* sim, long max_rows, void* const* log, long log_capacity)
-{
-    if (!target) return AMV_BORINOT_STOP_BAD_ARGUMENT;
-    return amv_borinot_rollout_general_packed(params, n_params, config, target, 0, 0, sim, max_rows, log, log_capacity, 0, 0);
-}
-
-int amv_borinot_rollout_conditions_packed(const double* params, long n_params, const double* config, const double* target,
-                                     double* sim, long max_rows, void* const* log, long log_capacity,
-                                     const double* scalars, const double* const* arrays)
-{
-    if (!target) return AMV_BORINOT_STOP_BAD_ARGUMENT;
-    return amv_borinot_rollout_general_packed(params, n_params, config, target, 0, 0, sim, max_rows, log, log_capacity,
-                                     scalars, arrays);
-}
-
-int amv_borinot_rollout_reference_packed(const double* params, long n_params, const double* config, const double* ref,
-                                    long ref_rows, double* sim, long max_rows, void* const* log, long log_capacity)
-{
-    if (!ref) return AMV_BORINOT_STOP_BAD_ARGUMENT;
-    return amv_borinot_rollout_general_packed(params, n_params, config, 0, ref, ref_rows, sim, max_rows, log, log_capacity, 0, 0);
-}
-
-int amv_borinot_rollout_reference_conditions_packed(const double* params, long n_params, const double* config,
-                                               const double* ref, long ref_rows, double* sim, long max_rows,
-                                               void* const* log, long log_capacity, const double* scalars,
-                                               const double* const* arrays)
-{
-    if (!ref) return AMV_BORINOT_STOP_BAD_ARGUMENT;
-    return amv_borinot_rollout_general_packed(params, n_params, config, 0, ref, ref_rows, sim, max_rows, log, log_capacity,
-                                         scalars, arrays);
-}
-
+/* ------------------------------------------------------------------ the rotor plant (rollout_config.plant = AMV_BORINOT_PLANT_ROTORS; docs/rotors.md)
+ * The commands allocated to the AMV_BORINOT_NR rotors (amv_borinot_rotor_allocate) and the plant driven by the
+ * achieved rotor thrusts f: each a state with df/dt = (f_cmd - f) / time_constant (f = f_cmd without
+ * lag), carried in the integrator's rate vector so that the chosen integrator advances it with the
+ * body, clipped to [thrust_min, thrust_max] after every step.  At the first period the motors start
+ * at their commanded thrust.  The wrench W f enters as the ideal command [fz, mx, my, mz]
+ * (AMV_BORINOT_ROTOR_LATERAL = 0) or, for rotors pushing along x_B or y_B, as a body wrench through the
+ * forward_dynamics kernel (the loop then links amv_borinot_forward_dynamics.c as well).  Its state is
+ * s->rotors (amv_borinot_rotors_state), its log the rotor members of amv_borinot_log.  Its hooks of the period
+ * loop (amv_borinot_rollout_rotors): rotors_command, rotors_log_row, rotors_advance. */
 /* ------------------------------------------------------------------ rotor plant (docs/rotors.md) */
 #define AMV_BORINOT_ROTOR_NQ (AMV_BORINOT_NQ + AMV_BORINOT_NR) /* the integrator's state: [chi; integral of f], [dchi; f] */
 #define AMV_BORINOT_ROTOR_NSC AMV_BORINOT_NSC
@@ -895,23 +781,114 @@ static int amv_borinot_rotor_integrate(const amv_borinot_params* p, const amv_bo
     return 0;
 }
 
-/* The loop of the rotor entry points: the target of period k is t (a set point), or, with ref,
- * row k of ref (ref_rows rows of AMV_BORINOT_REFERENCE_SIZE, as amv_borinot_rollout_reference); e = the
- * conditions or NULL (the loop without them, bit for bit). */
-static int amv_borinot_rotor_rollout_run(const amv_borinot_params* p, const amv_borinot_rollout_config* cfg, const amv_borinot_target* t,
-                                    const double* ref, long ref_rows, amv_borinot_sim* s, amv_borinot_rotor_sim* rs,
-                                    long max_rows, const amv_borinot_log* log, const amv_borinot_rotor_log* rlog,
-                                    const amv_borinot_conditions* e)
+/* What the rotor plant carries through one period: the allocated thrusts and their saturation, the
+ * period's rotor effectiveness (a rotor fault; NULL = 1). */
+typedef struct {
+    double fc[AMV_BORINOT_NR];
+    unsigned long mask;
+    const double* eff;
+} amv_borinot_rotors_period;
+
+/* The period's command allocated to the rotors (the allocation does not know of a rotor fault); the
+ * motors start at their first commanded thrust, and a rotor without lag produces its command. */
+static void amv_borinot_rotors_command(amv_borinot_sim* s, const amv_borinot_conditions* e, long k, const amv_borinot_command* c,
+                                  amv_borinot_rotors_period* pp)
+{
+    amv_borinot_rotors_state* rs = &s->rotors;
+    int i;
+    pp->eff = (e && e->rotor_effectiveness) ? e->rotor_effectiveness + AMV_BORINOT_NR * k : 0;
+    pp->mask = 0;
+    amv_borinot_rotor_allocate(c->commands, pp->fc, &pp->mask);
+    if (!rs->started) {
+        for (i = 0; i < AMV_BORINOT_NR; ++i) rs->f[i] = pp->fc[i];
+        rs->started = 1;
+    }
+    for (i = 0; i < AMV_BORINOT_NR; ++i) {
+        if (amv_borinot_rotor_inv_tau[i] == 0.0) rs->f[i] = pp->fc[i]; /* no lag: the thrust is its command */
+    }
+}
+
+/* Row k of the rotor log: the thrusts produced (eff f), their commands, the saturation, W (eff f). */
+static void amv_borinot_rotors_log_row(const amv_borinot_log* log, long k, const amv_borinot_sim* s, const amv_borinot_rotors_period* pp)
+{
+    double fo[AMV_BORINOT_NR], w[6];
+    int i;
+    for (i = 0; i < AMV_BORINOT_NR; ++i) fo[i] = pp->eff ? pp->eff[i] * s->rotors.f[i] : s->rotors.f[i]; /* the thrust produced */
+    amv_borinot_rotor_wrench(fo, w);
+    for (i = 0; i < AMV_BORINOT_NR; ++i) {
+        if (log->rotor_thrust) log->rotor_thrust[AMV_BORINOT_NR * k + i] = fo[i];
+        if (log->rotor_thrust_cmd) log->rotor_thrust_cmd[AMV_BORINOT_NR * k + i] = pp->fc[i];
+    }
+    if (log->rotor_saturation) log->rotor_saturation[k] = pp->mask;
+    if (log->achieved_wrench) {
+        for (i = 0; i < 6; ++i) log->achieved_wrench[6 * k + i] = w[i];
+    }
+}
+
+/* control_every integrator steps of the extended state [chi; integral of f], [dchi; f] with the
+ * allocated thrusts and the joint torques held (under conditions: the joints' torque limits, the
+ * period's environment, a lock's engaging impulse); the thrusts clipped after every step. */
+static int amv_borinot_rotors_advance(const amv_borinot_params* p, const amv_borinot_rollout_config* cfg, const amv_borinot_conditions* e,
+                                 long k, amv_borinot_sim* s, const double* sc, const amv_borinot_command* c,
+                                 amv_borinot_rotors_period* pp)
+{
+    const int method = (int)cfg->integrator;
+    const double h = cfg->dt;
+    amv_borinot_rotors_state* rs = &s->rotors;
+    amv_borinot_period_env pe;
+    double x[AMV_BORINOT_ROTOR_NQ], v[AMV_BORINOT_ROTOR_NQ], cr[AMV_BORINOT_NR + AMV_BORINOT_NJ];
+    long j;
+    int i;
+    for (i = 0; i < AMV_BORINOT_NR; ++i) cr[i] = pp->fc[i];
+    if (!e) {
+        for (i = 0; i < AMV_BORINOT_NJ; ++i) cr[AMV_BORINOT_NR + i] = c->commands[4 + i];
+    } else {
+        double c_plant[AMV_BORINOT_NU];
+        if (amv_borinot_period_plant(p, e, k, s, sc, c->commands, c_plant, &pe)) return -1;
+        pe.eff = pp->eff;
+        for (i = 0; i < AMV_BORINOT_NJ; ++i) cr[AMV_BORINOT_NR + i] = c_plant[4 + i];
+    }
+    for (j = 0; j < cfg->control_every; ++j) {
+        for (i = 0; i < AMV_BORINOT_NQ; ++i) {
+            x[i] = s->chi[i];
+            v[i] = s->dchi[i];
+        }
+        for (i = 0; i < AMV_BORINOT_NR; ++i) {
+            x[AMV_BORINOT_NQ + i] = 0.0;
+            v[AMV_BORINOT_NQ + i] = rs->f[i];
+        }
+        /* the first step starts at the measured state, whose sines and cosines are in sc */
+        if (amv_borinot_rotor_integrate(p, e ? &pe : 0, method, cr, h, j == 0 ? sc : 0, x, v)) return -1;
+        for (i = 0; i < AMV_BORINOT_NQ; ++i) {
+            s->chi[i] = x[i];
+            s->dchi[i] = v[i];
+        }
+        for (i = 0; i < AMV_BORINOT_NR; ++i) { /* clipped to the limits after every step */
+            const double f = v[AMV_BORINOT_NQ + i];
+            rs->f[i] = f < amv_borinot_rotor_f_lo[i] ? amv_borinot_rotor_f_lo[i] : (f > amv_borinot_rotor_f_hi[i] ? amv_borinot_rotor_f_hi[i] : f);
+        }
+    }
+    return 0;
+}
+
+/* ------------------------------------------------------------------ the period loop
+ * One loop, written once and instantiated per plant (amv_borinot_rollout_<plant>, plants/<plant>.c.j2):
+ * the target of period k is t (a set point), or, with ref, row k of ref (ref_rows rows of
+ * AMV_BORINOT_REFERENCE_SIZE: x_ed, dx_ed, with the rate); e: the conditions (wind, drag, sensing, faults)
+ * or NULL.  The plant's hooks: <plant>_command (the period's command as the plant takes it),
+ * <plant>_log_row (its own log), <plant>_advance (control_every integrator steps). */
+static int amv_borinot_rollout_ideal(const amv_borinot_params* p, const amv_borinot_rollout_config* cfg, const amv_borinot_target* t,
+                                        const double* ref, long ref_rows, amv_borinot_sim* s, long max_rows,
+                                        const amv_borinot_log* log, const amv_borinot_conditions* e)
 {
     const int method = (int)cfg->integrator;
     const double h = cfg->dt;
     const double Tc = (double)cfg->control_every * cfg->dt;
     long rows;
-    double sc[AMV_BORINOT_NSC];
+    double sc[AMV_BORINOT_NSC]; /* sin/cos of the current state's angles, carried from the check to the next period */
     amv_borinot_target tr; /* period k's row of ref */
-    if (!p || !cfg || (!t && !ref) || !s || !rs || !log || !rlog || max_rows < 0 || cfg->n_periods < 1 || cfg->control_every < 1 ||
-        !(h > 0.0) || method < AMV_BORINOT_RK4 || method > AMV_BORINOT_SEMI_IMPLICIT_EULER ||
-        s->k < 0) {
+    if (!p || (!t && !ref) || !s || !log || max_rows < 0 || cfg->n_periods < 1 || cfg->control_every < 1 ||
+        !(h > 0.0) || method < AMV_BORINOT_RK4 || method > AMV_BORINOT_SEMI_IMPLICIT_EULER || s->k < 0) {
         return AMV_BORINOT_STOP_BAD_ARGUMENT;
     }
     if (e && (e->delay < 0 || (e->delay > 0 && !e->history))) return AMV_BORINOT_STOP_BAD_ARGUMENT;
@@ -919,13 +896,9 @@ static int amv_borinot_rotor_rollout_run(const amv_borinot_params* p, const amv_
     for (rows = 0; rows < max_rows; ++rows) {
         amv_borinot_measurement m;
         amv_borinot_command c;
-        amv_borinot_period_env pe;
-        double x[AMV_BORINOT_ROTOR_NQ], v[AMV_BORINOT_ROTOR_NQ], cr[AMV_BORINOT_NR + AMV_BORINOT_NJ], fc[AMV_BORINOT_NR], w[6], fo[AMV_BORINOT_NR];
-        const double* eff = 0;
-        unsigned long mask = 0;
+        amv_borinot_ideal_period pp;
         const long k = s->k;
         double sum = 0.0;
-        long j;
         int i, why;
         if (k >= cfg->n_periods) return AMV_BORINOT_STOP_DONE;
         if (k >= log->capacity) return AMV_BORINOT_STOP_BAD_ARGUMENT;
@@ -935,61 +908,16 @@ static int amv_borinot_rotor_rollout_run(const amv_borinot_params* p, const amv_
             t = &tr;
         }
         why = amv_borinot_period_control(p, e, k, s, sc, t, &m, &c);
-        if (e && e->rotor_effectiveness) eff = e->rotor_effectiveness + AMV_BORINOT_NR * k;
         if (why < 0) return AMV_BORINOT_STOP_NUMERICAL_ERROR;
-        amv_borinot_rotor_allocate(c.commands, fc, &mask); /* the allocation does not know of a rotor fault */
-        if (!rs->started) { /* the motors start at their first commanded thrust */
-            for (i = 0; i < AMV_BORINOT_NR; ++i) rs->f[i] = fc[i];
-            rs->started = 1;
-        }
-        for (i = 0; i < AMV_BORINOT_NR; ++i) {
-            if (amv_borinot_rotor_inv_tau[i] == 0.0) rs->f[i] = fc[i]; /* no lag: the thrust is its command */
-        }
+        amv_borinot_ideal_command(s, e, k, &c, &pp);
         amv_borinot_write_row(p, log, k, (double)k * Tc, s, sc, &c, &m);
-        for (i = 0; i < AMV_BORINOT_NR; ++i) fo[i] = eff ? eff[i] * rs->f[i] : rs->f[i]; /* the thrust produced */
-        amv_borinot_rotor_wrench(fo, w);
-        for (i = 0; i < AMV_BORINOT_NR; ++i) {
-            if (rlog->rotor_thrust) rlog->rotor_thrust[AMV_BORINOT_NR * k + i] = fo[i];
-            if (rlog->rotor_thrust_cmd) rlog->rotor_thrust_cmd[AMV_BORINOT_NR * k + i] = fc[i];
-        }
-        if (rlog->rotor_saturation) rlog->rotor_saturation[k] = mask;
-        if (rlog->achieved_wrench) {
-            for (i = 0; i < 6; ++i) rlog->achieved_wrench[6 * k + i] = w[i];
-        }
+        amv_borinot_ideal_log_row(log, k, s, &pp);
         s->k = k + 1;
         if (why > 0) return AMV_BORINOT_STOP_INPUT_REFUSED; /* the row holds the safe command */
         if (k == cfg->n_periods - 1) return AMV_BORINOT_STOP_DONE;
         for (i = 0; i < AMV_BORINOT_NU; ++i) sum += c.commands[i];
         if (!isfinite(sum)) return AMV_BORINOT_STOP_NONFINITE_COMMAND;
-        for (i = 0; i < AMV_BORINOT_NR; ++i) cr[i] = fc[i];
-        if (!e) {
-            for (i = 0; i < AMV_BORINOT_NJ; ++i) cr[AMV_BORINOT_NR + i] = c.commands[4 + i];
-        } else { /* the joints' torque limits, the period's environment, a lock's engaging impulse */
-            double c_plant[AMV_BORINOT_NU];
-            if (amv_borinot_period_plant(p, e, k, s, sc, c.commands, c_plant, &pe)) return AMV_BORINOT_STOP_NUMERICAL_ERROR;
-            pe.eff = eff;
-            for (i = 0; i < AMV_BORINOT_NJ; ++i) cr[AMV_BORINOT_NR + i] = c_plant[4 + i];
-        }
-        for (j = 0; j < cfg->control_every; ++j) {
-            for (i = 0; i < AMV_BORINOT_NQ; ++i) {
-                x[i] = s->chi[i];
-                v[i] = s->dchi[i];
-            }
-            for (i = 0; i < AMV_BORINOT_NR; ++i) {
-                x[AMV_BORINOT_NQ + i] = 0.0;
-                v[AMV_BORINOT_NQ + i] = rs->f[i];
-            }
-            /* the first step starts at the measured state, whose sines and cosines are in sc */
-            if (amv_borinot_rotor_integrate(p, e ? &pe : 0, method, cr, h, j == 0 ? sc : 0, x, v)) return AMV_BORINOT_STOP_NUMERICAL_ERROR;
-            for (i = 0; i < AMV_BORINOT_NQ; ++i) {
-                s->chi[i] = x[i];
-                s->dchi[i] = v[i];
-            }
-            for (i = 0; i < AMV_BORINOT_NR; ++i) { /* clipped to the limits after every step */
-                const double f = v[AMV_BORINOT_NQ + i];
-                rs->f[i] = f < amv_borinot_rotor_f_lo[i] ? amv_borinot_rotor_f_lo[i] : (f > amv_borinot_rotor_f_hi[i] ? amv_borinot_rotor_f_hi[i] : f);
-            }
-        }
+        if (amv_borinot_ideal_advance(p, cfg, e, k, s, sc, &c, &pp)) return AMV_BORINOT_STOP_NUMERICAL_ERROR;
         amv_borinot_angles_sc(s->chi, sc);
         why = amv_borinot_check_state(cfg, s->chi, s->dchi, sc);
         if (why >= 0) return why;
@@ -997,63 +925,113 @@ static int amv_borinot_rotor_rollout_run(const amv_borinot_params* p, const amv_
     return (s->k >= cfg->n_periods) ? AMV_BORINOT_STOP_DONE : AMV_BORINOT_STOP_PAUSED;
 }
 
-int amv_borinot_rotor_rollout(const amv_borinot_params* p, const amv_borinot_rollout_config* cfg, const amv_borinot_target* t, amv_borinot_sim* s,
-                         amv_borinot_rotor_sim* rs, long max_rows, const amv_borinot_log* log, const amv_borinot_rotor_log* rlog)
+static int amv_borinot_rollout_rotors(const amv_borinot_params* p, const amv_borinot_rollout_config* cfg, const amv_borinot_target* t,
+                                         const double* ref, long ref_rows, amv_borinot_sim* s, long max_rows,
+                                         const amv_borinot_log* log, const amv_borinot_conditions* e)
 {
-    if (!t) return AMV_BORINOT_STOP_BAD_ARGUMENT;
-    return amv_borinot_rotor_rollout_run(p, cfg, t, 0, 0, s, rs, max_rows, log, rlog, 0);
+    const int method = (int)cfg->integrator;
+    const double h = cfg->dt;
+    const double Tc = (double)cfg->control_every * cfg->dt;
+    long rows;
+    double sc[AMV_BORINOT_NSC]; /* sin/cos of the current state's angles, carried from the check to the next period */
+    amv_borinot_target tr; /* period k's row of ref */
+    if (!p || (!t && !ref) || !s || !log || max_rows < 0 || cfg->n_periods < 1 || cfg->control_every < 1 ||
+        !(h > 0.0) || method < AMV_BORINOT_RK4 || method > AMV_BORINOT_SEMI_IMPLICIT_EULER || s->k < 0) {
+        return AMV_BORINOT_STOP_BAD_ARGUMENT;
+    }
+    if (e && (e->delay < 0 || (e->delay > 0 && !e->history))) return AMV_BORINOT_STOP_BAD_ARGUMENT;
+    amv_borinot_angles_sc(s->chi, sc);
+    for (rows = 0; rows < max_rows; ++rows) {
+        amv_borinot_measurement m;
+        amv_borinot_command c;
+        amv_borinot_rotors_period pp;
+        const long k = s->k;
+        double sum = 0.0;
+        int i, why;
+        if (k >= cfg->n_periods) return AMV_BORINOT_STOP_DONE;
+        if (k >= log->capacity) return AMV_BORINOT_STOP_BAD_ARGUMENT;
+        if (ref) {
+            if (k >= ref_rows) return AMV_BORINOT_STOP_BAD_ARGUMENT;
+            amv_borinot_reference_row(ref, k, &tr);
+            t = &tr;
+        }
+        why = amv_borinot_period_control(p, e, k, s, sc, t, &m, &c);
+        if (why < 0) return AMV_BORINOT_STOP_NUMERICAL_ERROR;
+        amv_borinot_rotors_command(s, e, k, &c, &pp);
+        amv_borinot_write_row(p, log, k, (double)k * Tc, s, sc, &c, &m);
+        amv_borinot_rotors_log_row(log, k, s, &pp);
+        s->k = k + 1;
+        if (why > 0) return AMV_BORINOT_STOP_INPUT_REFUSED; /* the row holds the safe command */
+        if (k == cfg->n_periods - 1) return AMV_BORINOT_STOP_DONE;
+        for (i = 0; i < AMV_BORINOT_NU; ++i) sum += c.commands[i];
+        if (!isfinite(sum)) return AMV_BORINOT_STOP_NONFINITE_COMMAND;
+        if (amv_borinot_rotors_advance(p, cfg, e, k, s, sc, &c, &pp)) return AMV_BORINOT_STOP_NUMERICAL_ERROR;
+        amv_borinot_angles_sc(s->chi, sc);
+        why = amv_borinot_check_state(cfg, s->chi, s->dchi, sc);
+        if (why >= 0) return why;
+    }
+    return (s->k >= cfg->n_periods) ? AMV_BORINOT_STOP_DONE : AMV_BORINOT_STOP_PAUSED;
 }
 
-int amv_borinot_rotor_rollout_reference(const amv_borinot_params* p, const amv_borinot_rollout_config* cfg, const double* ref,
-                                   long ref_rows, amv_borinot_sim* s, amv_borinot_rotor_sim* rs, long max_rows,
-                                   const amv_borinot_log* log, const amv_borinot_rotor_log* rlog)
+int amv_borinot_rollout(const amv_borinot_params* p, const amv_borinot_rollout_config* cfg, const amv_borinot_target* t, const double* ref,
+                   long ref_rows, amv_borinot_sim* s, long max_rows, const amv_borinot_log* log, const amv_borinot_conditions* e)
 {
-    if (!ref || ref_rows < 0) return AMV_BORINOT_STOP_BAD_ARGUMENT;
-    return amv_borinot_rotor_rollout_run(p, cfg, 0, ref, ref_rows, s, rs, max_rows, log, rlog, 0);
+    if (!cfg || (ref && ref_rows < 0)) return AMV_BORINOT_STOP_BAD_ARGUMENT;
+    if (cfg->plant == AMV_BORINOT_PLANT_IDEAL) return amv_borinot_rollout_ideal(p, cfg, t, ref, ref_rows, s, max_rows, log, e);
+    if (cfg->plant == AMV_BORINOT_PLANT_ROTORS) return amv_borinot_rollout_rotors(p, cfg, t, ref, ref_rows, s, max_rows, log, e);
+    return AMV_BORINOT_STOP_BAD_ARGUMENT; /* a plant this model's C does not fly */
 }
 
-int amv_borinot_rotor_rollout_conditions(const amv_borinot_params* p, const amv_borinot_rollout_config* cfg, const amv_borinot_target* t,
-                                    amv_borinot_sim* s, amv_borinot_rotor_sim* rs, long max_rows, const amv_borinot_log* log,
-                                    const amv_borinot_rotor_log* rlog, const amv_borinot_conditions* e)
+/* The conditions of the packed entry points (scalars and arrays: see rollout_conditions_packed); -1 if bad. */
+static int amv_borinot_conditions_unpack(amv_borinot_conditions* e, const double* scalars, const double* const* arrays)
 {
-    if (!t) return AMV_BORINOT_STOP_BAD_ARGUMENT;
-    return amv_borinot_rotor_rollout_run(p, cfg, t, 0, 0, s, rs, max_rows, log, rlog, e);
+    int i;
+    for (i = 0; i < 3; ++i) {
+        e->drag[i] = scalars[i];
+        e->zero[i] = 0.0;
+    }
+    for (i = 0; i < 2 * AMV_BORINOT_NQ; ++i) e->quantum[i] = scalars[3 + i];
+    if (!(scalars[3 + 2 * AMV_BORINOT_NQ] >= 0.0 && scalars[3 + 2 * AMV_BORINOT_NQ] < 1e9)) return -1;
+    e->delay = (long)scalars[3 + 2 * AMV_BORINOT_NQ];
+    e->rotor_drag = scalars[4 + 2 * AMV_BORINOT_NQ];
+    if (!(e->rotor_drag >= 0.0)) return -1;
+    e->wind = arrays[0];
+    e->wrench = arrays[1];
+    e->noise = arrays[2];
+    e->history = (double*)arrays[3];
+    e->joint_torque_max = arrays[4];
+    e->joint_locked = arrays[5];
+    e->rotor_effectiveness = arrays[6];
+    e->ee_wrench = arrays[7];
+    for (i = 0; i < AMV_BORINOT_NJ_ALLOC; ++i) e->link_drag[i] = 0.0;
+    for (i = 0; i < AMV_BORINOT_NJ; ++i) {
+        e->link_drag[i] = scalars[5 + 2 * AMV_BORINOT_NQ + i];
+        if (!(e->link_drag[i] >= 0.0)) return -1;
+    }
+    e->link_drag_on = scalars[5 + 2 * AMV_BORINOT_NQ + AMV_BORINOT_NJ] != 0.0;
+    return 0;
 }
 
-int amv_borinot_rotor_rollout_reference_conditions(const amv_borinot_params* p, const amv_borinot_rollout_config* cfg,
-                                              const double* ref, long ref_rows, amv_borinot_sim* s, amv_borinot_rotor_sim* rs,
-                                              long max_rows, const amv_borinot_log* log, const amv_borinot_rotor_log* rlog,
-                                              const amv_borinot_conditions* e)
-{
-    if (!ref || ref_rows < 0) return AMV_BORINOT_STOP_BAD_ARGUMENT;
-    return amv_borinot_rotor_rollout_run(p, cfg, 0, ref, ref_rows, s, rs, max_rows, log, rlog, e);
-}
-
-/* The unpacking of the packed rotor entry points; ref = NULL: the set point of target; scalars and
- * arrays = NULL: no conditions. */
-int amv_borinot_rotor_rollout_general_packed(const double* params, long n_params, const double* config,
-                                           const double* target, const double* ref, long ref_rows, double* sim,
-                                           double* rotor_sim, long max_rows, void* const* log,
-                                           void* const* rotor_log, long log_capacity, const double* scalars,
-                                           const double* const* arrays)
+/* The unpacking of the packed entry point; ref = NULL: the set point of target; scalars and arrays =
+ * NULL: no conditions; the plant's state after the packed sim, its log pointers after the LOG_COUNT. */
+int amv_borinot_rollout_packed(const double* params, long n_params, const double* config, const double* target,
+                          const double* ref, long ref_rows, double* sim, long max_rows, void* const* log,
+                          long log_capacity, const double* scalars, const double* const* arrays)
 {
     amv_borinot_params p;
     amv_borinot_rollout_config cfg;
     amv_borinot_target t;
     amv_borinot_sim s;
-    amv_borinot_rotor_sim rs;
     amv_borinot_log lg;
-    amv_borinot_rotor_log rl;
     amv_borinot_conditions e;
-    int rc, i;
-    if (!params || !config || (!target && !ref) || !sim || !rotor_sim || !log || !rotor_log) return AMV_BORINOT_STOP_BAD_ARGUMENT;
+    const int cond = scalars && arrays;
+    int rc;
+    if (!params || !config || (!target && !ref) || !sim || !log) return AMV_BORINOT_STOP_BAD_ARGUMENT;
     if (ref && ref_rows < 0) return AMV_BORINOT_STOP_BAD_ARGUMENT;
     if (amv_borinot_params_unpack(&p, params, n_params)) return AMV_BORINOT_STOP_BAD_ARGUMENT;
     amv_borinot_rollout_config_unpack(&cfg, config);
     if (target) amv_borinot_target_unpack(&t, target);
     amv_borinot_sim_unpack(&s, sim);
-    for (i = 0; i < AMV_BORINOT_NR; ++i) rs.f[i] = rotor_sim[i];
-    rs.started = rotor_sim[AMV_BORINOT_NR] != 0.0;
     lg.t = (double*)log[AMV_BORINOT_LOG_T];
     lg.chi = (double*)log[AMV_BORINOT_LOG_CHI];
     lg.dchi = (double*)log[AMV_BORINOT_LOG_DCHI];
@@ -1069,66 +1047,20 @@ int amv_borinot_rotor_rollout_general_packed(const double* params, long n_params
     lg.chi_measured = (double*)log[AMV_BORINOT_LOG_CHI_MEASURED];
     lg.dchi_measured = (double*)log[AMV_BORINOT_LOG_DCHI_MEASURED];
     lg.capacity = log_capacity;
-    rl.rotor_thrust = (double*)rotor_log[0];
-    rl.rotor_thrust_cmd = (double*)rotor_log[1];
-    rl.rotor_saturation = (unsigned long*)rotor_log[2];
-    rl.achieved_wrench = (double*)rotor_log[3];
-    if (scalars && arrays) {
-        if (amv_borinot_conditions_unpack(&e, scalars, arrays)) return AMV_BORINOT_STOP_BAD_ARGUMENT;
-        rc = amv_borinot_rotor_rollout_run(&p, &cfg, ref ? 0 : &t, ref, ref_rows, &s, &rs, max_rows, &lg, &rl, &e);
-    } else {
-        rc = amv_borinot_rotor_rollout_run(&p, &cfg, ref ? 0 : &t, ref, ref_rows, &s, &rs, max_rows, &lg, &rl, 0);
+    lg.rotor_thrust = 0;
+    lg.rotor_thrust_cmd = 0;
+    lg.rotor_saturation = 0;
+    lg.achieved_wrench = 0;
+    if (cfg.plant == AMV_BORINOT_PLANT_ROTORS) {
+        amv_borinot_rotors_state_unpack(&s.rotors, sim + AMV_BORINOT_SIM_SIZE);
+        lg.rotor_thrust = (double*)log[AMV_BORINOT_LOG_COUNT + AMV_BORINOT_ROTORS_LOG_ROTOR_THRUST];
+        lg.rotor_thrust_cmd = (double*)log[AMV_BORINOT_LOG_COUNT + AMV_BORINOT_ROTORS_LOG_ROTOR_THRUST_CMD];
+        lg.rotor_saturation = (unsigned long*)log[AMV_BORINOT_LOG_COUNT + AMV_BORINOT_ROTORS_LOG_ROTOR_SATURATION];
+        lg.achieved_wrench = (double*)log[AMV_BORINOT_LOG_COUNT + AMV_BORINOT_ROTORS_LOG_ACHIEVED_WRENCH];
     }
+    if (cond && amv_borinot_conditions_unpack(&e, scalars, arrays)) return AMV_BORINOT_STOP_BAD_ARGUMENT;
+    rc = amv_borinot_rollout(&p, &cfg, ref ? 0 : &t, ref, ref_rows, &s, max_rows, &lg, cond ? &e : 0);
     amv_borinot_sim_pack(&s, sim);
-    for (i = 0; i < AMV_BORINOT_NR; ++i) rotor_sim[i] = rs.f[i];
-    rotor_sim[AMV_BORINOT_NR] = rs.started ? 1.0 : 0.0;
+    if (cfg.plant == AMV_BORINOT_PLANT_ROTORS) amv_borinot_rotors_state_pack(&s.rotors, sim + AMV_BORINOT_SIM_SIZE);
     return rc;
-}
-
-int amv_borinot_rotor_rollout_packed(const double* params, long n_params, const double* config, const double* target,
-                                double* sim, double* rotor_sim, long max_rows, void* const* log,
-                                void* const* rotor_log, long log_capacity)
-{
-    if (!target) return AMV_BORINOT_STOP_BAD_ARGUMENT;
-    return amv_borinot_rotor_rollout_general_packed(params, n_params, config, target, 0, 0, sim, rotor_sim, max_rows, log,
-                                           rotor_log, log_capacity, 0, 0);
-}
-
-int amv_borinot_rotor_rollout_conditions_packed(const double* params, long n_params, const double* config,
-                                           const double* target, double* sim, double* rotor_sim, long max_rows,
-                                           void* const* log, void* const* rotor_log, long log_capacity,
-                                           const double* scalars, const double* const* arrays)
-{
-    if (!target) return AMV_BORINOT_STOP_BAD_ARGUMENT;
-    return amv_borinot_rotor_rollout_general_packed(params, n_params, config, target, 0, 0, sim, rotor_sim, max_rows, log,
-                                           rotor_log, log_capacity, scalars, arrays);
-}
-
-int amv_borinot_rotor_rollout_reference_packed(const double* params, long n_params, const double* config, const double* ref,
-                                          long ref_rows, double* sim, double* rotor_sim, long max_rows,
-                                          void* const* log, void* const* rotor_log, long log_capacity)
-{
-    if (!ref) return AMV_BORINOT_STOP_BAD_ARGUMENT;
-    return amv_borinot_rotor_rollout_general_packed(params, n_params, config, 0, ref, ref_rows, sim, rotor_sim, max_rows, log,
-                                           rotor_log, log_capacity, 0, 0);
-}
-
-int amv_borinot_rotor_rollout_batch(const double* params, long n_params, const double* config, const double* target,
-                               double* sim, long max_rows, void* const* log, long log_capacity)
-{
-    void* rotor_log[4] = { 0 }; /* a batch keeps the final rotor state only */
-    if (!sim || !target) return AMV_BORINOT_STOP_BAD_ARGUMENT;
-    return amv_borinot_rotor_rollout_general_packed(params, n_params, config, target, 0, 0, sim, sim + AMV_BORINOT_SIM_SIZE,
-                                           max_rows, log, rotor_log, log_capacity, 0, 0);
-}
-
-int amv_borinot_rotor_rollout_general_batch(const double* params, long n_params, const double* config, const double* target,
-                                       const double* ref, long ref_rows, double* sim, long max_rows, void* const* log,
-                                       long log_capacity, const double* scalars, const double* const* arrays)
-{
-    void* rotor_log[4] = { 0 };
-    if (!sim) return AMV_BORINOT_STOP_BAD_ARGUMENT;
-    return amv_borinot_rotor_rollout_general_packed(params, n_params, config, target, ref, ref_rows, sim,
-                                           sim + AMV_BORINOT_SIM_SIZE, max_rows, log, rotor_log, log_capacity,
-                                           scalars, arrays);
 }

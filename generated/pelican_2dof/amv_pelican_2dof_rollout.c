@@ -33,7 +33,7 @@ void amv_pelican_2dof_sim_pack(const amv_pelican_2dof_sim* d, double* v)
     v[AMV_PELICAN_2DOF_SIM_K] = (double)d->k;
 }
 
-void amv_pelican_2dof_rollout_config_unpack(amv_pelican_2dof_rollout_config* d, const double* v)
+static void amv_pelican_2dof_rollout_config_unpack(amv_pelican_2dof_rollout_config* d, const double* v)
 {
     d->dt = v[AMV_PELICAN_2DOF_ROLLOUT_CONFIG_DT];
     d->control_every = (long)v[AMV_PELICAN_2DOF_ROLLOUT_CONFIG_CONTROL_EVERY];
@@ -41,6 +41,7 @@ void amv_pelican_2dof_rollout_config_unpack(amv_pelican_2dof_rollout_config* d, 
     d->n_periods = (long)v[AMV_PELICAN_2DOF_ROLLOUT_CONFIG_N_PERIODS];
     d->max_abs_coordinate = v[AMV_PELICAN_2DOF_ROLLOUT_CONFIG_MAX_ABS_COORDINATE];
     d->max_abs_rate = v[AMV_PELICAN_2DOF_ROLLOUT_CONFIG_MAX_ABS_RATE];
+    d->plant = (long)v[AMV_PELICAN_2DOF_ROLLOUT_CONFIG_PLANT];
 }
 
 void amv_pelican_2dof_sim_reset(const amv_pelican_2dof_params* p, amv_pelican_2dof_sim* s, const double* chi0, const double* dchi0)
@@ -295,86 +296,6 @@ static int amv_pelican_2dof_ee_loads(const amv_pelican_2dof_period_env* e, const
 #error "amv_pelican_2dof_clik_kinematics: needs more work than the end-effector loads provide; run make derive"
 #endif
 
-/* The plant's accelerations at one integrator stage. */
-static int amv_pelican_2dof_stage_fd(const amv_pelican_2dof_params* p, const amv_pelican_2dof_period_env* e, const double* chi, const double* sc,
-                           const double* dchi, const double* c, double* a)
-{
-    double w[6], S[AMV_PELICAN_2DOF_NQ * AMV_PELICAN_2DOF_NJ_ALLOC], cl[AMV_PELICAN_2DOF_NU];
-    int idx[AMV_PELICAN_2DOF_NJ_ALLOC], nl;
-    if (!e) return amv_pelican_2dof_model_fd_commands(p, chi, sc, dchi, c, a);
-    amv_pelican_2dof_external_wrench(e, sc, dchi, w);
-    if (e->ee_wrench || e->link_drag) {
-        int i;
-        for (i = 0; i < AMV_PELICAN_2DOF_NU; ++i) cl[i] = c[i];
-        if (e->ee_wrench && amv_pelican_2dof_ee_loads(e, chi, sc, w, cl + 4)) return -1;
-        if (e->link_drag && amv_pelican_2dof_link_drag(p, e, chi, sc, dchi, w, cl + 4)) return -1;
-        c = cl;
-    }
-    if (amv_pelican_2dof_model_fd_external(p, chi, sc, dchi, c, w, a)) return -1;
-    if (!e->locked) return 0;
-    nl = amv_pelican_2dof_lock_columns(p, chi, sc, dchi, c, w, a, e->locked, idx, S);
-    if (nl < 0) return -1;
-    return nl ? amv_pelican_2dof_lock_project(nl, idx, S, a) : 0;
-}
-
-/* One integrator step of h with the commands c held (the accelerations from model_fd_commands);
- * a0 = the acceleration at (chi, dchi) or NULL, sc0 = the sines and cosines of chi's angles
- * (amv_pelican_2dof_angles_sc) or NULL; e = the period's conditions or NULL (model_fd_commands). */
-static int amv_pelican_2dof_integrate(const amv_pelican_2dof_params* p, const amv_pelican_2dof_period_env* e, int method, const double* c, double h,
-                            const double* a0, const double* sc0, double* chi, double* dchi)
-{
-    double a1[AMV_PELICAN_2DOF_NQ], sc_own[AMV_PELICAN_2DOF_NSC];
-    const double* sc = sc0;
-    int i;
-    if (!sc) {
-        amv_pelican_2dof_angles_sc(chi, sc_own);
-        sc = sc_own;
-    }
-    if (a0) {
-        for (i = 0; i < AMV_PELICAN_2DOF_NQ; ++i) a1[i] = a0[i];
-    } else if (amv_pelican_2dof_stage_fd(p, e, chi, sc, dchi, c, a1)) {
-        return -1;
-    }
-    if (method == AMV_PELICAN_2DOF_RK4) {
-        double c2[AMV_PELICAN_2DOF_NQ], v2[AMV_PELICAN_2DOF_NQ], a2[AMV_PELICAN_2DOF_NQ], c3[AMV_PELICAN_2DOF_NQ], v3[AMV_PELICAN_2DOF_NQ], a3[AMV_PELICAN_2DOF_NQ];
-        double c4[AMV_PELICAN_2DOF_NQ], v4[AMV_PELICAN_2DOF_NQ], a4[AMV_PELICAN_2DOF_NQ], scs[AMV_PELICAN_2DOF_NSC];
-        const double h2 = 0.5 * h, h6 = h / 6.0;
-        for (i = 0; i < AMV_PELICAN_2DOF_NQ; ++i) {
-            c2[i] = chi[i] + h2 * dchi[i];
-            v2[i] = dchi[i] + h2 * a1[i];
-        }
-        amv_pelican_2dof_stage_sc(chi, sc, c2, scs);
-        if (amv_pelican_2dof_stage_fd(p, e, c2, scs, v2, c, a2)) return -1;
-        for (i = 0; i < AMV_PELICAN_2DOF_NQ; ++i) {
-            c3[i] = chi[i] + h2 * v2[i];
-            v3[i] = dchi[i] + h2 * a2[i];
-        }
-        amv_pelican_2dof_stage_sc(chi, sc, c3, scs);
-        if (amv_pelican_2dof_stage_fd(p, e, c3, scs, v3, c, a3)) return -1;
-        for (i = 0; i < AMV_PELICAN_2DOF_NQ; ++i) {
-            c4[i] = chi[i] + h * v3[i];
-            v4[i] = dchi[i] + h * a3[i];
-        }
-        amv_pelican_2dof_stage_sc(chi, sc, c4, scs);
-        if (amv_pelican_2dof_stage_fd(p, e, c4, scs, v4, c, a4)) return -1;
-        for (i = 0; i < AMV_PELICAN_2DOF_NQ; ++i) {
-            chi[i] = chi[i] + h6 * (dchi[i] + 2.0 * (v2[i] + v3[i]) + v4[i]);
-            dchi[i] = dchi[i] + h6 * (a1[i] + 2.0 * (a2[i] + a3[i]) + a4[i]);
-        }
-    } else if (method == AMV_PELICAN_2DOF_EULER) {
-        for (i = 0; i < AMV_PELICAN_2DOF_NQ; ++i) {
-            chi[i] = chi[i] + h * dchi[i];
-            dchi[i] = dchi[i] + h * a1[i];
-        }
-    } else {
-        for (i = 0; i < AMV_PELICAN_2DOF_NQ; ++i) {
-            dchi[i] = dchi[i] + h * a1[i];
-            chi[i] = chi[i] + h * dchi[i];
-        }
-    }
-    return 0;
-}
-
 /* The divergence test of amv_codegen.sim.result.check_state: a STOP_* code or -1 (fine);
  * sc = amv_pelican_2dof_angles_sc(chi). */
 static int amv_pelican_2dof_check_state(const amv_pelican_2dof_rollout_config* cfg, const double* chi, const double* dchi, const double* sc)
@@ -543,12 +464,153 @@ static int amv_pelican_2dof_period_control(const amv_pelican_2dof_params* p, con
     return amv_pelican_2dof_ctrl_step_sc(p, &s->ctrl, m, sc_m, t, c);
 }
 
-/* The loop of every rollout entry point: the target of period k is t (a set point), or, with ref,
- * row k of ref (ref_rows rows of AMV_PELICAN_2DOF_REFERENCE_SIZE: x_ed, dx_ed, with the rate); e: the
- * conditions (wind, drag, sensing, faults) or NULL. */
-static int amv_pelican_2dof_rollout_run(const amv_pelican_2dof_params* p, const amv_pelican_2dof_rollout_config* cfg, const amv_pelican_2dof_target* t,
-                              const double* ref, long ref_rows, amv_pelican_2dof_sim* s, long max_rows, const amv_pelican_2dof_log* log,
-                              const amv_pelican_2dof_conditions* e)
+/* ------------------------------------------------------------------ the ideal plant (rollout_config.plant = AMV_PELICAN_2DOF_PLANT_IDEAL)
+ * The commands [fz, mx, my, mz, tau] are the body wrench and the joint torques themselves, held over
+ * the period (eq. (9): u = G(chi) c re-evaluated at every stage).  No state of its own, no log of its
+ * own.  Its hooks of the period loop (amv_pelican_2dof_rollout_ideal): ideal_command, ideal_log_row, ideal_advance. */
+
+/* The plant's accelerations at one integrator stage. */
+static int amv_pelican_2dof_stage_fd(const amv_pelican_2dof_params* p, const amv_pelican_2dof_period_env* e, const double* chi, const double* sc,
+                           const double* dchi, const double* c, double* a)
+{
+    double w[6], S[AMV_PELICAN_2DOF_NQ * AMV_PELICAN_2DOF_NJ_ALLOC], cl[AMV_PELICAN_2DOF_NU];
+    int idx[AMV_PELICAN_2DOF_NJ_ALLOC], nl;
+    if (!e) return amv_pelican_2dof_model_fd_commands(p, chi, sc, dchi, c, a);
+    amv_pelican_2dof_external_wrench(e, sc, dchi, w);
+    if (e->ee_wrench || e->link_drag) {
+        int i;
+        for (i = 0; i < AMV_PELICAN_2DOF_NU; ++i) cl[i] = c[i];
+        if (e->ee_wrench && amv_pelican_2dof_ee_loads(e, chi, sc, w, cl + 4)) return -1;
+        if (e->link_drag && amv_pelican_2dof_link_drag(p, e, chi, sc, dchi, w, cl + 4)) return -1;
+        c = cl;
+    }
+    if (amv_pelican_2dof_model_fd_external(p, chi, sc, dchi, c, w, a)) return -1;
+    if (!e->locked) return 0;
+    nl = amv_pelican_2dof_lock_columns(p, chi, sc, dchi, c, w, a, e->locked, idx, S);
+    if (nl < 0) return -1;
+    return nl ? amv_pelican_2dof_lock_project(nl, idx, S, a) : 0;
+}
+
+/* One integrator step of h with the commands c held (the accelerations from model_fd_commands);
+ * a0 = the acceleration at (chi, dchi) or NULL, sc0 = the sines and cosines of chi's angles
+ * (amv_pelican_2dof_angles_sc) or NULL; e = the period's conditions or NULL (model_fd_commands). */
+static int amv_pelican_2dof_integrate(const amv_pelican_2dof_params* p, const amv_pelican_2dof_period_env* e, int method, const double* c, double h,
+                            const double* a0, const double* sc0, double* chi, double* dchi)
+{
+    double a1[AMV_PELICAN_2DOF_NQ], sc_own[AMV_PELICAN_2DOF_NSC];
+    const double* sc = sc0;
+    int i;
+    if (!sc) {
+        amv_pelican_2dof_angles_sc(chi, sc_own);
+        sc = sc_own;
+    }
+    if (a0) {
+        for (i = 0; i < AMV_PELICAN_2DOF_NQ; ++i) a1[i] = a0[i];
+    } else if (amv_pelican_2dof_stage_fd(p, e, chi, sc, dchi, c, a1)) {
+        return -1;
+    }
+    if (method == AMV_PELICAN_2DOF_RK4) {
+        double c2[AMV_PELICAN_2DOF_NQ], v2[AMV_PELICAN_2DOF_NQ], a2[AMV_PELICAN_2DOF_NQ], c3[AMV_PELICAN_2DOF_NQ], v3[AMV_PELICAN_2DOF_NQ], a3[AMV_PELICAN_2DOF_NQ];
+        double c4[AMV_PELICAN_2DOF_NQ], v4[AMV_PELICAN_2DOF_NQ], a4[AMV_PELICAN_2DOF_NQ], scs[AMV_PELICAN_2DOF_NSC];
+        const double h2 = 0.5 * h, h6 = h / 6.0;
+        for (i = 0; i < AMV_PELICAN_2DOF_NQ; ++i) {
+            c2[i] = chi[i] + h2 * dchi[i];
+            v2[i] = dchi[i] + h2 * a1[i];
+        }
+        amv_pelican_2dof_stage_sc(chi, sc, c2, scs);
+        if (amv_pelican_2dof_stage_fd(p, e, c2, scs, v2, c, a2)) return -1;
+        for (i = 0; i < AMV_PELICAN_2DOF_NQ; ++i) {
+            c3[i] = chi[i] + h2 * v2[i];
+            v3[i] = dchi[i] + h2 * a2[i];
+        }
+        amv_pelican_2dof_stage_sc(chi, sc, c3, scs);
+        if (amv_pelican_2dof_stage_fd(p, e, c3, scs, v3, c, a3)) return -1;
+        for (i = 0; i < AMV_PELICAN_2DOF_NQ; ++i) {
+            c4[i] = chi[i] + h * v3[i];
+            v4[i] = dchi[i] + h * a3[i];
+        }
+        amv_pelican_2dof_stage_sc(chi, sc, c4, scs);
+        if (amv_pelican_2dof_stage_fd(p, e, c4, scs, v4, c, a4)) return -1;
+        for (i = 0; i < AMV_PELICAN_2DOF_NQ; ++i) {
+            chi[i] = chi[i] + h6 * (dchi[i] + 2.0 * (v2[i] + v3[i]) + v4[i]);
+            dchi[i] = dchi[i] + h6 * (a1[i] + 2.0 * (a2[i] + a3[i]) + a4[i]);
+        }
+    } else if (method == AMV_PELICAN_2DOF_EULER) {
+        for (i = 0; i < AMV_PELICAN_2DOF_NQ; ++i) {
+            chi[i] = chi[i] + h * dchi[i];
+            dchi[i] = dchi[i] + h * a1[i];
+        }
+    } else {
+        for (i = 0; i < AMV_PELICAN_2DOF_NQ; ++i) {
+            dchi[i] = dchi[i] + h * a1[i];
+            chi[i] = chi[i] + h * dchi[i];
+        }
+    }
+    return 0;
+}
+
+/* What the ideal plant carries through one period: nothing. */
+typedef struct {
+    char none;
+} amv_pelican_2dof_ideal_period;
+
+/* The period's command as the plant takes it: as it is. */
+static void amv_pelican_2dof_ideal_command(amv_pelican_2dof_sim* s, const amv_pelican_2dof_conditions* e, long k, const amv_pelican_2dof_command* c,
+                                 amv_pelican_2dof_ideal_period* pp)
+{
+    (void)s;
+    (void)e;
+    (void)k;
+    (void)c;
+    (void)pp;
+}
+
+/* No log of its own. */
+static void amv_pelican_2dof_ideal_log_row(const amv_pelican_2dof_log* log, long k, const amv_pelican_2dof_sim* s, const amv_pelican_2dof_ideal_period* pp)
+{
+    (void)log;
+    (void)k;
+    (void)s;
+    (void)pp;
+}
+
+/* control_every integrator steps of the period with the commands held: without conditions the first
+ * stage reuses the controller's ddchi (it solved the dynamics at this state under these commands);
+ * with them the plant's commands are the joint-torque-limited ones under the period's environment. */
+static int amv_pelican_2dof_ideal_advance(const amv_pelican_2dof_params* p, const amv_pelican_2dof_rollout_config* cfg, const amv_pelican_2dof_conditions* e,
+                                long k, amv_pelican_2dof_sim* s, const double* sc, const amv_pelican_2dof_command* c, amv_pelican_2dof_ideal_period* pp)
+{
+    const int method = (int)cfg->integrator;
+    const double h = cfg->dt;
+    long j;
+    (void)pp;
+    if (!e) {
+        if (amv_pelican_2dof_integrate(p, 0, method, c->commands, h, c->ddchi, sc, s->chi, s->dchi)) return -1;
+        for (j = 1; j < cfg->control_every; ++j) {
+            if (amv_pelican_2dof_integrate(p, 0, method, c->commands, h, 0, 0, s->chi, s->dchi)) return -1;
+        }
+    } else {
+        /* the controller's ddchi is its model's (no wind, the measured state): not the plant's */
+        double c_plant[AMV_PELICAN_2DOF_NU];
+        amv_pelican_2dof_period_env pe;
+        if (amv_pelican_2dof_period_plant(p, e, k, s, sc, c->commands, c_plant, &pe)) return -1;
+        if (amv_pelican_2dof_integrate(p, &pe, method, c_plant, h, 0, sc, s->chi, s->dchi)) return -1;
+        for (j = 1; j < cfg->control_every; ++j) {
+            if (amv_pelican_2dof_integrate(p, &pe, method, c_plant, h, 0, 0, s->chi, s->dchi)) return -1;
+        }
+    }
+    return 0;
+}
+
+/* ------------------------------------------------------------------ the period loop
+ * One loop, written once and instantiated per plant (amv_pelican_2dof_rollout_<plant>, plants/<plant>.c.j2):
+ * the target of period k is t (a set point), or, with ref, row k of ref (ref_rows rows of
+ * AMV_PELICAN_2DOF_REFERENCE_SIZE: x_ed, dx_ed, with the rate); e: the conditions (wind, drag, sensing, faults)
+ * or NULL.  The plant's hooks: <plant>_command (the period's command as the plant takes it),
+ * <plant>_log_row (its own log), <plant>_advance (control_every integrator steps). */
+static int amv_pelican_2dof_rollout_ideal(const amv_pelican_2dof_params* p, const amv_pelican_2dof_rollout_config* cfg, const amv_pelican_2dof_target* t,
+                                             const double* ref, long ref_rows, amv_pelican_2dof_sim* s, long max_rows,
+                                             const amv_pelican_2dof_log* log, const amv_pelican_2dof_conditions* e)
 {
     const int method = (int)cfg->integrator;
     const double h = cfg->dt;
@@ -556,7 +618,7 @@ static int amv_pelican_2dof_rollout_run(const amv_pelican_2dof_params* p, const 
     long rows;
     double sc[AMV_PELICAN_2DOF_NSC]; /* sin/cos of the current state's angles, carried from the check to the next period */
     amv_pelican_2dof_target tr; /* period k's row of ref */
-    if (!p || !cfg || (!t && !ref) || !s || !log || max_rows < 0 || cfg->n_periods < 1 || cfg->control_every < 1 ||
+    if (!p || (!t && !ref) || !s || !log || max_rows < 0 || cfg->n_periods < 1 || cfg->control_every < 1 ||
         !(h > 0.0) || method < AMV_PELICAN_2DOF_RK4 || method > AMV_PELICAN_2DOF_SEMI_IMPLICIT_EULER || s->k < 0) {
         return AMV_PELICAN_2DOF_STOP_BAD_ARGUMENT;
     }
@@ -565,9 +627,9 @@ static int amv_pelican_2dof_rollout_run(const amv_pelican_2dof_params* p, const 
     for (rows = 0; rows < max_rows; ++rows) {
         amv_pelican_2dof_measurement m;
         amv_pelican_2dof_command c;
+        amv_pelican_2dof_ideal_period pp;
         const long k = s->k;
         double sum = 0.0;
-        long j;
         int i, why;
         if (k >= cfg->n_periods) return AMV_PELICAN_2DOF_STOP_DONE;
         if (k >= log->capacity) return AMV_PELICAN_2DOF_STOP_BAD_ARGUMENT;
@@ -578,27 +640,15 @@ static int amv_pelican_2dof_rollout_run(const amv_pelican_2dof_params* p, const 
         }
         why = amv_pelican_2dof_period_control(p, e, k, s, sc, t, &m, &c);
         if (why < 0) return AMV_PELICAN_2DOF_STOP_NUMERICAL_ERROR;
+        amv_pelican_2dof_ideal_command(s, e, k, &c, &pp);
         amv_pelican_2dof_write_row(p, log, k, (double)k * Tc, s, sc, &c, &m);
+        amv_pelican_2dof_ideal_log_row(log, k, s, &pp);
         s->k = k + 1;
         if (why > 0) return AMV_PELICAN_2DOF_STOP_INPUT_REFUSED; /* the row holds the safe command */
         if (k == cfg->n_periods - 1) return AMV_PELICAN_2DOF_STOP_DONE;
         for (i = 0; i < AMV_PELICAN_2DOF_NU; ++i) sum += c.commands[i];
         if (!isfinite(sum)) return AMV_PELICAN_2DOF_STOP_NONFINITE_COMMAND;
-        if (!e) {
-            if (amv_pelican_2dof_integrate(p, 0, method, c.commands, h, c.ddchi, sc, s->chi, s->dchi)) return AMV_PELICAN_2DOF_STOP_NUMERICAL_ERROR;
-            for (j = 1; j < cfg->control_every; ++j) {
-                if (amv_pelican_2dof_integrate(p, 0, method, c.commands, h, 0, 0, s->chi, s->dchi)) return AMV_PELICAN_2DOF_STOP_NUMERICAL_ERROR;
-            }
-        } else {
-            /* the controller's ddchi is its model's (no wind, the measured state): not the plant's */
-            double c_plant[AMV_PELICAN_2DOF_NU];
-            amv_pelican_2dof_period_env pe;
-            if (amv_pelican_2dof_period_plant(p, e, k, s, sc, c.commands, c_plant, &pe)) return AMV_PELICAN_2DOF_STOP_NUMERICAL_ERROR;
-            if (amv_pelican_2dof_integrate(p, &pe, method, c_plant, h, 0, sc, s->chi, s->dchi)) return AMV_PELICAN_2DOF_STOP_NUMERICAL_ERROR;
-            for (j = 1; j < cfg->control_every; ++j) {
-                if (amv_pelican_2dof_integrate(p, &pe, method, c_plant, h, 0, 0, s->chi, s->dchi)) return AMV_PELICAN_2DOF_STOP_NUMERICAL_ERROR;
-            }
-        }
+        if (amv_pelican_2dof_ideal_advance(p, cfg, e, k, s, sc, &c, &pp)) return AMV_PELICAN_2DOF_STOP_NUMERICAL_ERROR;
         amv_pelican_2dof_angles_sc(s->chi, sc);
         why = amv_pelican_2dof_check_state(cfg, s->chi, s->dchi, sc);
         if (why >= 0) return why;
@@ -606,33 +656,12 @@ static int amv_pelican_2dof_rollout_run(const amv_pelican_2dof_params* p, const 
     return (s->k >= cfg->n_periods) ? AMV_PELICAN_2DOF_STOP_DONE : AMV_PELICAN_2DOF_STOP_PAUSED;
 }
 
-int amv_pelican_2dof_rollout(const amv_pelican_2dof_params* p, const amv_pelican_2dof_rollout_config* cfg, const amv_pelican_2dof_target* t, amv_pelican_2dof_sim* s,
-                   long max_rows, const amv_pelican_2dof_log* log)
+int amv_pelican_2dof_rollout(const amv_pelican_2dof_params* p, const amv_pelican_2dof_rollout_config* cfg, const amv_pelican_2dof_target* t, const double* ref,
+                   long ref_rows, amv_pelican_2dof_sim* s, long max_rows, const amv_pelican_2dof_log* log, const amv_pelican_2dof_conditions* e)
 {
-    if (!t) return AMV_PELICAN_2DOF_STOP_BAD_ARGUMENT;
-    return amv_pelican_2dof_rollout_run(p, cfg, t, 0, 0, s, max_rows, log, 0);
-}
-
-int amv_pelican_2dof_rollout_conditions(const amv_pelican_2dof_params* p, const amv_pelican_2dof_rollout_config* cfg, const amv_pelican_2dof_target* t,
-                              amv_pelican_2dof_sim* s, long max_rows, const amv_pelican_2dof_log* log, const amv_pelican_2dof_conditions* e)
-{
-    if (!t) return AMV_PELICAN_2DOF_STOP_BAD_ARGUMENT;
-    return amv_pelican_2dof_rollout_run(p, cfg, t, 0, 0, s, max_rows, log, e);
-}
-
-int amv_pelican_2dof_rollout_reference(const amv_pelican_2dof_params* p, const amv_pelican_2dof_rollout_config* cfg, const double* ref, long ref_rows,
-                             amv_pelican_2dof_sim* s, long max_rows, const amv_pelican_2dof_log* log)
-{
-    if (!ref || ref_rows < 0) return AMV_PELICAN_2DOF_STOP_BAD_ARGUMENT;
-    return amv_pelican_2dof_rollout_run(p, cfg, 0, ref, ref_rows, s, max_rows, log, 0);
-}
-
-int amv_pelican_2dof_rollout_reference_conditions(const amv_pelican_2dof_params* p, const amv_pelican_2dof_rollout_config* cfg, const double* ref,
-                                        long ref_rows, amv_pelican_2dof_sim* s, long max_rows, const amv_pelican_2dof_log* log,
-                                        const amv_pelican_2dof_conditions* e)
-{
-    if (!ref || ref_rows < 0) return AMV_PELICAN_2DOF_STOP_BAD_ARGUMENT;
-    return amv_pelican_2dof_rollout_run(p, cfg, 0, ref, ref_rows, s, max_rows, log, e);
+    if (!cfg || (ref && ref_rows < 0)) return AMV_PELICAN_2DOF_STOP_BAD_ARGUMENT;
+    if (cfg->plant == AMV_PELICAN_2DOF_PLANT_IDEAL) return amv_pelican_2dof_rollout_ideal(p, cfg, t, ref, ref_rows, s, max_rows, log, e);
+    return AMV_PELICAN_2DOF_STOP_BAD_ARGUMENT; /* a plant this model's C does not fly */
 }
 
 /* The conditions of the packed entry points (scalars and arrays: see rollout_conditions_packed); -1 if bad. */
@@ -665,11 +694,11 @@ static int amv_pelican_2dof_conditions_unpack(amv_pelican_2dof_conditions* e, co
     return 0;
 }
 
-/* The unpacking of the packed entry points; ref = NULL: the set point of target; scalars and
- * arrays = NULL: no conditions. */
-int amv_pelican_2dof_rollout_general_packed(const double* params, long n_params, const double* config, const double* target,
-                                     const double* ref, long ref_rows, double* sim, long max_rows, void* const* log,
-                                     long log_capacity, const double* scalars, const double* const* arrays)
+/* The unpacking of the packed entry point; ref = NULL: the set point of target; scalars and arrays =
+ * NULL: no conditions; the plant's state after the packed sim, its log pointers after the LOG_COUNT. */
+int amv_pelican_2dof_rollout_packed(const double* params, long n_params, const double* config, const double* target,
+                          const double* ref, long ref_rows, double* sim, long max_rows, void* const* log,
+                          long log_capacity, const double* scalars, const double* const* arrays)
 {
     amv_pelican_2dof_params p;
     amv_pelican_2dof_rollout_config cfg;
@@ -677,6 +706,7 @@ int amv_pelican_2dof_rollout_general_packed(const double* params, long n_params,
     amv_pelican_2dof_sim s;
     amv_pelican_2dof_log lg;
     amv_pelican_2dof_conditions e;
+    const int cond = scalars && arrays;
     int rc;
     if (!params || !config || (!target && !ref) || !sim || !log) return AMV_PELICAN_2DOF_STOP_BAD_ARGUMENT;
     if (ref && ref_rows < 0) return AMV_PELICAN_2DOF_STOP_BAD_ARGUMENT;
@@ -699,45 +729,8 @@ int amv_pelican_2dof_rollout_general_packed(const double* params, long n_params,
     lg.chi_measured = (double*)log[AMV_PELICAN_2DOF_LOG_CHI_MEASURED];
     lg.dchi_measured = (double*)log[AMV_PELICAN_2DOF_LOG_DCHI_MEASURED];
     lg.capacity = log_capacity;
-    if (scalars && arrays) {
-        if (amv_pelican_2dof_conditions_unpack(&e, scalars, arrays)) return AMV_PELICAN_2DOF_STOP_BAD_ARGUMENT;
-        rc = amv_pelican_2dof_rollout_run(&p, &cfg, ref ? 0 : &t, ref, ref_rows, &s, max_rows, &lg, &e);
-    } else {
-        rc = amv_pelican_2dof_rollout_run(&p, &cfg, ref ? 0 : &t, ref, ref_rows, &s, max_rows, &lg, 0);
-    }
+    if (cond && amv_pelican_2dof_conditions_unpack(&e, scalars, arrays)) return AMV_PELICAN_2DOF_STOP_BAD_ARGUMENT;
+    rc = amv_pelican_2dof_rollout(&p, &cfg, ref ? 0 : &t, ref, ref_rows, &s, max_rows, &lg, cond ? &e : 0);
     amv_pelican_2dof_sim_pack(&s, sim);
     return rc;
-}
-
-int amv_pelican_2dof_rollout_packed(const double* params, long n_params, const double* config, const double* target,
-                          double* sim, long max_rows, void* const* log, long log_capacity)
-{
-    if (!target) return AMV_PELICAN_2DOF_STOP_BAD_ARGUMENT;
-    return amv_pelican_2dof_rollout_general_packed(params, n_params, config, target, 0, 0, sim, max_rows, log, log_capacity, 0, 0);
-}
-
-int amv_pelican_2dof_rollout_conditions_packed(const double* params, long n_params, const double* config, const double* target,
-                                     double* sim, long max_rows, void* const* log, long log_capacity,
-                                     const double* scalars, const double* const* arrays)
-{
-    if (!target) return AMV_PELICAN_2DOF_STOP_BAD_ARGUMENT;
-    return amv_pelican_2dof_rollout_general_packed(params, n_params, config, target, 0, 0, sim, max_rows, log, log_capacity,
-                                     scalars, arrays);
-}
-
-int amv_pelican_2dof_rollout_reference_packed(const double* params, long n_params, const double* config, const double* ref,
-                                    long ref_rows, double* sim, long max_rows, void* const* log, long log_capacity)
-{
-    if (!ref) return AMV_PELICAN_2DOF_STOP_BAD_ARGUMENT;
-    return amv_pelican_2dof_rollout_general_packed(params, n_params, config, 0, ref, ref_rows, sim, max_rows, log, log_capacity, 0, 0);
-}
-
-int amv_pelican_2dof_rollout_reference_conditions_packed(const double* params, long n_params, const double* config,
-                                               const double* ref, long ref_rows, double* sim, long max_rows,
-                                               void* const* log, long log_capacity, const double* scalars,
-                                               const double* const* arrays)
-{
-    if (!ref) return AMV_PELICAN_2DOF_STOP_BAD_ARGUMENT;
-    return amv_pelican_2dof_rollout_general_packed(params, n_params, config, 0, ref, ref_rows, sim, max_rows, log, log_capacity,
-                                         scalars, arrays);
 }

@@ -10,7 +10,7 @@
  *
  *   for k = sim.k, sim.k + 1, ...:
  *       command_k = ctrl_step(chi(t_k), dchi(t_k), target)     full-state feedback
- *           (target: the set point, or row k of the reference array of rollout_reference)
+ *           (target: the set point, or row k of the reference array ref)
  *       write log row k (t_k = k Tc, the state, the command, the EE pose at t_k)
  *       stop if k = n_periods - 1 (done: the last row is not integrated past)
  *       stop if a command is not finite
@@ -62,13 +62,14 @@ extern "C" {
 #define AMV_PELICAN_2DOF_QUADX_STOP_INPUT_REFUSED 9  /* the controller refused the last written period's input (a CTRL_STATUS > 0: the state or the target outside the controller's bounds); its row holds the safe command */
 
 /* Packed rollout settings (amv_codegen.contract.layouts.rollout_config_layout). */
-#define AMV_PELICAN_2DOF_QUADX_ROLLOUT_CONFIG_SIZE 6
+#define AMV_PELICAN_2DOF_QUADX_ROLLOUT_CONFIG_SIZE 7
 #define AMV_PELICAN_2DOF_QUADX_ROLLOUT_CONFIG_DT 0  /* dt */
 #define AMV_PELICAN_2DOF_QUADX_ROLLOUT_CONFIG_CONTROL_EVERY 1  /* control_every */
 #define AMV_PELICAN_2DOF_QUADX_ROLLOUT_CONFIG_INTEGRATOR 2  /* integrator */
 #define AMV_PELICAN_2DOF_QUADX_ROLLOUT_CONFIG_N_PERIODS 3  /* n_periods */
 #define AMV_PELICAN_2DOF_QUADX_ROLLOUT_CONFIG_MAX_ABS_COORDINATE 4  /* max_abs_coordinate */
 #define AMV_PELICAN_2DOF_QUADX_ROLLOUT_CONFIG_MAX_ABS_RATE 5  /* max_abs_rate */
+#define AMV_PELICAN_2DOF_QUADX_ROLLOUT_CONFIG_PLANT 6  /* plant */
 
 /* Packed simulation state (amv_codegen.contract.layouts.sim_state_layout). */
 #define AMV_PELICAN_2DOF_QUADX_SIM_SIZE 28
@@ -81,7 +82,7 @@ extern "C" {
 #define AMV_PELICAN_2DOF_QUADX_SIM_STEPS 26  /* steps (1) */
 #define AMV_PELICAN_2DOF_QUADX_SIM_K 27  /* k (1) */
 
-/* One row of a reference array (amv_pelican_2dof_quadx_rollout_reference; amv_codegen.contract.layouts.reference_layout). */
+/* One row of a reference array (ref of amv_pelican_2dof_quadx_rollout; amv_codegen.contract.layouts.reference_layout). */
 #define AMV_PELICAN_2DOF_QUADX_REFERENCE_SIZE 12
 #define AMV_PELICAN_2DOF_QUADX_REFERENCE_X_ED 0  /* x_ed (6): desired EE pose [p_ed; phi_ed = (yaw, pitch, roll)] */
 #define AMV_PELICAN_2DOF_QUADX_REFERENCE_DX_ED 6  /* dx_ed (6): its rate [dp_ed; dphi_ed] (used only if has_rate) */
@@ -103,6 +104,37 @@ extern "C" {
 #define AMV_PELICAN_2DOF_QUADX_LOG_CHI_MEASURED 12  /* double, 8 per row */
 #define AMV_PELICAN_2DOF_QUADX_LOG_DCHI_MEASURED 13  /* double, 8 per row */
 
+/* The plants (rollout_config.plant; amv_codegen.contract.layouts.PLANTS). */
+#define AMV_PELICAN_2DOF_QUADX_PLANT_IDEAL 0  /* the commands are the body wrench and joint torques, held over the period */
+#define AMV_PELICAN_2DOF_QUADX_PLANT_ROTORS 1  /* the wrench command allocated to the [[rotor]] thrusts, each a first-order lag (docs/rotors.md) */
+
+/* ------------------------------------------------------------------ rotor plant (docs/rotors.md)
+ * rollout_config.plant = AMV_PELICAN_2DOF_QUADX_PLANT_ROTORS: the period loop of amv_pelican_2dof_quadx_rollout with the commands
+ * allocated to the AMV_PELICAN_2DOF_QUADX_NR rotors (amv_pelican_2dof_quadx_rotor_allocate) and the plant driven by the achieved rotor
+ * thrusts f: each a state with df/dt = (f_cmd - f) / time_constant (f = f_cmd without lag), advanced
+ * by the chosen integrator with the body, clipped to [thrust_min, thrust_max] after every step.  At
+ * the first period the motors start at their commanded thrust.  Under conditions,
+ * e->rotor_effectiveness scales each rotor's achieved thrust into the thrust it produces (a rotor
+ * fault: the allocation is not told), which the log's rotor_thrust and achieved_wrench show. */
+
+/* The rotor plant's state (amv_codegen.contract.layouts.PLANT_STATE_FIELDS["rotors"]), packed after
+ * the packed sim: AMV_PELICAN_2DOF_QUADX_ROTORS_STATE_SIZE doubles. */
+#define AMV_PELICAN_2DOF_QUADX_ROTORS_STATE_SIZE 5
+#define AMV_PELICAN_2DOF_QUADX_ROTORS_STATE_F 0  /* f (nr = 4) */
+#define AMV_PELICAN_2DOF_QUADX_ROTORS_STATE_STARTED 4  /* started (1) */
+typedef struct {
+    double f[AMV_PELICAN_2DOF_QUADX_NR];  /* N: achieved rotor thrusts (the motors' lagged states) */
+    int started;  /* 0/1: 0 before the first period (f then takes its first command) */
+} amv_pelican_2dof_quadx_rotors_state;
+
+/* The rotor plant's log buffers (amv_codegen.contract.layouts.PLANT_LOG_FIELDS["rotors"]): their index
+ * among the pointers after the AMV_PELICAN_2DOF_QUADX_LOG_COUNT of amv_pelican_2dof_quadx_rollout_packed. */
+#define AMV_PELICAN_2DOF_QUADX_ROTORS_LOG_COUNT 4
+#define AMV_PELICAN_2DOF_QUADX_ROTORS_LOG_ROTOR_THRUST 0  /* double, 4 per row */
+#define AMV_PELICAN_2DOF_QUADX_ROTORS_LOG_ROTOR_THRUST_CMD 1  /* double, 4 per row */
+#define AMV_PELICAN_2DOF_QUADX_ROTORS_LOG_ROTOR_SATURATION 2  /* unsigned long, 1 per row */
+#define AMV_PELICAN_2DOF_QUADX_ROTORS_LOG_ACHIEVED_WRENCH 3  /* double, 6 per row */
+
 /* Rollout settings. */
 typedef struct {
     double dt;  /* s: integration step h */
@@ -111,6 +143,7 @@ typedef struct {
     long n_periods;  /* 1: rows of the whole run (N = K + 1; the last row is not integrated past) */
     double max_abs_coordinate;  /* m, rad: divergence bound on every |chi_i| */
     double max_abs_rate;  /* m/s, rad/s: divergence bound on every |dchi_i| */
+    long plant;  /* code: the plant flown: AMV_PELICAN_2DOF_QUADX_PLANT_IDEAL (0) or _PLANT_ROTORS (1, rotor models) */
 } amv_pelican_2dof_quadx_rollout_config;
 
 /* Closed-loop simulation state. */
@@ -119,6 +152,7 @@ typedef struct {
     double dchi[AMV_PELICAN_2DOF_QUADX_NQ];  /* m/s, rad/s: d(chi)/dt at t_k */
     amv_pelican_2dof_quadx_ctrl_state ctrl;  /* controller memory before period k */
     long k;  /* index of the next period (= rows written so far) */
+    amv_pelican_2dof_quadx_rotors_state rotors;  /* the rotors plant's state (cfg->plant = AMV_PELICAN_2DOF_QUADX_PLANT_ROTORS) */
 } amv_pelican_2dof_quadx_sim;
 
 /* Caller-provided log buffers, row-major, `capacity` rows each (row k at offset
@@ -138,13 +172,17 @@ typedef struct {
     double* integrals;  /* 4 per row, m s, m s, m s, rad s: controller integrals [int_x, int_y (heading frame), int_z, int_yaw] after the period's update (the values its law used) */
     double* chi_measured;  /* 8 per row, m, rad: the state the controller measured in the period */
     double* dchi_measured;  /* 8 per row, m/s, rad/s: the rates the controller measured in the period */
+    double* rotor_thrust;  /* rotors plant: 4 per row, N: achieved rotor thrusts (the lagged motor states) at t */
+    double* rotor_thrust_cmd;  /* rotors plant: 4 per row, N: allocated thrust commands of the period, within limits */
+    unsigned long* rotor_saturation;  /* rotors plant: 1 per row, 1: bit i: rotor i's unconstrained allocation lay outside its limits */
+    double* achieved_wrench;  /* rotors plant: 6 per row, N, N m (body frame): W f of the achieved thrusts: [fx, fy, fz, mx, my, mz] about B's origin */
     long capacity;  /* rows available in every non-NULL buffer */
 } amv_pelican_2dof_quadx_log;
 
 /* Real conditions of a run (docs/conditions.md).  Zero-initialise it ({0}) and set what applies: every
  * pointer the loops read must be a valid array or NULL.  Every per-period array has n_periods rows,
  * row k used in period k (global index, so a run split into calls reads the right rows); a NULL
- * array is "none".  amv_pelican_2dof_quadx_rollout is amv_pelican_2dof_quadx_rollout_conditions with e = NULL (still air, the
+ * array is "none".  amv_pelican_2dof_quadx_rollout with e = NULL is the loop without conditions (still air, the
  * true state measured, no fault: the same arithmetic as without this struct). */
 typedef struct {
     const double* wind;  /* n_periods x 3, m/s, world: the air's velocity, held over the period */
@@ -164,159 +202,41 @@ typedef struct {
     const double* ee_wrench;  /* n_periods x 6, [N (world); N m (world)]: external force at E's origin and moment on E */
 } amv_pelican_2dof_quadx_conditions;
 
-/* Start a run: chi = chi0, dchi = dchi0 (AMV_PELICAN_2DOF_QUADX_NQ each), controller reset at chi0, k = 0. */
+/* Start a run: chi = chi0, dchi = dchi0 (AMV_PELICAN_2DOF_QUADX_NQ each), controller reset at chi0, k = 0, every
+ * plant's state before its first period. */
 void amv_pelican_2dof_quadx_sim_reset(const amv_pelican_2dof_quadx_params* p, amv_pelican_2dof_quadx_sim* s, const double* chi0, const double* dchi0);
 
-/* Run at most max_rows periods from s->k (see above).  Returns a AMV_PELICAN_2DOF_QUADX_STOP_* code;
- * s->k is the number of rows written in total. */
-int amv_pelican_2dof_quadx_rollout(const amv_pelican_2dof_quadx_params* p, const amv_pelican_2dof_quadx_rollout_config* cfg, const amv_pelican_2dof_quadx_target* t, amv_pelican_2dof_quadx_sim* s,
-                   long max_rows, const amv_pelican_2dof_quadx_log* log);
-
-/* amv_pelican_2dof_quadx_rollout under real conditions e (NULL = amv_pelican_2dof_quadx_rollout).  The controller is given the
- * measurement of e (delay, noise, quantisation); the plant integrates the commands, with the joint
+/* Run at most max_rows periods from s->k (see above) on the plant cfg->plant.  The target of period k
+ * is t (a set point) or, with ref, row k (global index s->k) of ref: ref_rows rows of
+ * AMV_PELICAN_2DOF_QUADX_REFERENCE_SIZE doubles (x_ed, dx_ed; has_rate = 1) sampled at t_k = k Tc by the
+ * caller (eq. (10) with its feed-forward dx_ed); a row k >= ref_rows is a bad argument
+ * (STOP_BAD_ARGUMENT, nothing written for it).  e: real conditions or NULL (still air, the true state
+ * measured, no fault: the same arithmetic as without this struct); the controller is given the
+ * measurement of e (delay, noise, quantisation), the plant integrates the commands, with the joint
  * torque limits, under drag in the wind, the external wrench and the locks (a lock's first period
- * starts with the impulse that stops the locked joints; while locked, the lock's torque keeps
- * their accelerations at 0). */
-int amv_pelican_2dof_quadx_rollout_conditions(const amv_pelican_2dof_quadx_params* p, const amv_pelican_2dof_quadx_rollout_config* cfg, const amv_pelican_2dof_quadx_target* t,
-                              amv_pelican_2dof_quadx_sim* s, long max_rows, const amv_pelican_2dof_quadx_log* log, const amv_pelican_2dof_quadx_conditions* e);
+ * starts with the impulse that stops the locked joints; while locked, the lock's torque keeps their
+ * accelerations at 0).  Returns a AMV_PELICAN_2DOF_QUADX_STOP_* code; s->k is the number of rows written in total. */
+int amv_pelican_2dof_quadx_rollout(const amv_pelican_2dof_quadx_params* p, const amv_pelican_2dof_quadx_rollout_config* cfg, const amv_pelican_2dof_quadx_target* t, const double* ref,
+                   long ref_rows, amv_pelican_2dof_quadx_sim* s, long max_rows, const amv_pelican_2dof_quadx_log* log, const amv_pelican_2dof_quadx_conditions* e);
 
-/* amv_pelican_2dof_quadx_rollout_conditions on flat arrays: scalars = [drag (3), quantum (2 NQ), delay, rotor_drag,
- * link_drag (NJ), link_drag_on] (3 + 2 NQ + 3 + NJ), arrays = [wind, wrench, noise, history, joint_torque_max, joint_locked,
- * rotor_effectiveness, ee_wrench] (8 pointers, each may be NULL; rotor_effectiveness is read by the rotor plant only);
- * scalars or arrays NULL = amv_pelican_2dof_quadx_rollout_packed. */
-int amv_pelican_2dof_quadx_rollout_conditions_packed(const double* params, long n_params, const double* config, const double* target,
-                                     double* sim, long max_rows, void* const* log, long log_capacity,
-                                     const double* scalars, const double* const* arrays);
-
-/* amv_pelican_2dof_quadx_rollout on flat arrays (for ctypes): params (AMV_PELICAN_2DOF_QUADX_PARAMS_SIZE = n_params
- * doubles), config (AMV_PELICAN_2DOF_QUADX_ROLLOUT_CONFIG_SIZE), target (AMV_PELICAN_2DOF_QUADX_TARGET_SIZE), sim
- * (AMV_PELICAN_2DOF_QUADX_SIM_SIZE, updated in place); log: AMV_PELICAN_2DOF_QUADX_LOG_COUNT pointers in AMV_PELICAN_2DOF_QUADX_LOG_* order
- * (double buffers, int for dls_active, unsigned long for saturation; NULL = not
- * logged), log_capacity rows each.  Returns a AMV_PELICAN_2DOF_QUADX_STOP_* code. */
+/* amv_pelican_2dof_quadx_rollout on flat arrays (for ctypes and the batch runner, runtime/csrc/batch.c): params
+ * (AMV_PELICAN_2DOF_QUADX_PARAMS_SIZE = n_params doubles), config (AMV_PELICAN_2DOF_QUADX_ROLLOUT_CONFIG_SIZE),
+ * target (AMV_PELICAN_2DOF_QUADX_TARGET_SIZE; NULL when ref is given), ref and ref_rows as in amv_pelican_2dof_quadx_rollout (NULL: fly
+ * target), sim (AMV_PELICAN_2DOF_QUADX_SIM_SIZE, then the plant's own state:
+ * AMV_PELICAN_2DOF_QUADX_ROTORS_STATE_SIZE more for the rotor plant; updated in place); log:
+ * AMV_PELICAN_2DOF_QUADX_LOG_COUNT pointers in AMV_PELICAN_2DOF_QUADX_LOG_* order, then for the rotor plant
+ * AMV_PELICAN_2DOF_QUADX_ROTORS_LOG_COUNT more in AMV_PELICAN_2DOF_QUADX_ROTORS_LOG_* order (double buffers, int for
+ * dls_active, unsigned long for saturation; NULL = not logged), log_capacity rows each; scalars =
+ * [drag (3), quantum (2 NQ), delay, rotor_drag, link_drag (NJ), link_drag_on] (3 + 2 NQ + 3 + NJ),
+ * arrays = [wind, wrench, noise, history, joint_torque_max, joint_locked, rotor_effectiveness, ee_wrench] (8 pointers, each may be NULL;
+ * rotor_effectiveness is read by the rotor plant only); scalars or arrays NULL = no conditions.
+ * Returns a AMV_PELICAN_2DOF_QUADX_STOP_* code. */
 int amv_pelican_2dof_quadx_rollout_packed(const double* params, long n_params, const double* config, const double* target,
-                          double* sim, long max_rows, void* const* log, long log_capacity);
-
-/* amv_pelican_2dof_quadx_rollout towards a time-varying target (eq. (10) with its feed-forward dx_ed): period k
- * (global index s->k) flies row k of ref, ref_rows rows of AMV_PELICAN_2DOF_QUADX_REFERENCE_SIZE doubles
- * (x_ed, dx_ed; has_rate = 1), sampled at t_k = k Tc by the caller.  A row k >= ref_rows is a
- * bad argument (STOP_BAD_ARGUMENT, nothing written for it).  Otherwise as amv_pelican_2dof_quadx_rollout. */
-int amv_pelican_2dof_quadx_rollout_reference(const amv_pelican_2dof_quadx_params* p, const amv_pelican_2dof_quadx_rollout_config* cfg, const double* ref, long ref_rows,
-                             amv_pelican_2dof_quadx_sim* s, long max_rows, const amv_pelican_2dof_quadx_log* log);
-
-/* amv_pelican_2dof_quadx_rollout_reference on flat arrays (as amv_pelican_2dof_quadx_rollout_packed, with ref and ref_rows for target). */
-int amv_pelican_2dof_quadx_rollout_reference_packed(const double* params, long n_params, const double* config, const double* ref,
-                                    long ref_rows, double* sim, long max_rows, void* const* log, long log_capacity);
-
-/* amv_pelican_2dof_quadx_rollout_reference under real conditions e (NULL = amv_pelican_2dof_quadx_rollout_reference): the
- * reference of amv_pelican_2dof_quadx_rollout_reference with the measurement and plant of amv_pelican_2dof_quadx_rollout_conditions. */
-int amv_pelican_2dof_quadx_rollout_reference_conditions(const amv_pelican_2dof_quadx_params* p, const amv_pelican_2dof_quadx_rollout_config* cfg, const double* ref,
-                                        long ref_rows, amv_pelican_2dof_quadx_sim* s, long max_rows, const amv_pelican_2dof_quadx_log* log,
-                                        const amv_pelican_2dof_quadx_conditions* e);
-
-/* amv_pelican_2dof_quadx_rollout_reference_conditions on flat arrays (ref and ref_rows as amv_pelican_2dof_quadx_rollout_reference_packed,
- * scalars and arrays as amv_pelican_2dof_quadx_rollout_conditions_packed). */
-int amv_pelican_2dof_quadx_rollout_reference_conditions_packed(const double* params, long n_params, const double* config,
-                                               const double* ref, long ref_rows, double* sim, long max_rows,
-                                               void* const* log, long log_capacity, const double* scalars,
-                                               const double* const* arrays);
-
-/* Every packed entry point in one signature (the batch runner's, runtime/csrc/batch.c): ref = NULL
- * flies the set point target, else row k of ref (ref_rows rows); scalars or arrays NULL = no
- * conditions.  Each packed entry point above is this call with some arguments NULL. */
-int amv_pelican_2dof_quadx_rollout_general_packed(const double* params, long n_params, const double* config, const double* target,
-                                  const double* ref, long ref_rows, double* sim, long max_rows, void* const* log,
-                                  long log_capacity, const double* scalars, const double* const* arrays);
+                          const double* ref, long ref_rows, double* sim, long max_rows, void* const* log,
+                          long log_capacity, const double* scalars, const double* const* arrays);
 
 void amv_pelican_2dof_quadx_sim_unpack(amv_pelican_2dof_quadx_sim* d, const double* v);
 void amv_pelican_2dof_quadx_sim_pack(const amv_pelican_2dof_quadx_sim* d, double* v);
-void amv_pelican_2dof_quadx_rollout_config_unpack(amv_pelican_2dof_quadx_rollout_config* d, const double* v);
-
-/* ------------------------------------------------------------------ rotor plant (docs/rotors.md)
- * amv_pelican_2dof_quadx_rotor_rollout: the loop above with the commands allocated to the AMV_PELICAN_2DOF_QUADX_NR rotors
- * (amv_pelican_2dof_quadx_rotor_allocate) and the plant driven by the achieved rotor thrusts f: each a state with
- * df/dt = (f_cmd - f) / time_constant (f = f_cmd without lag), carried in the integrator's rate
- * vector so that the chosen integrator advances it with the body, clipped to [thrust_min,
- * thrust_max] after every step.  At the first period the motors start at their commanded thrust.
- * The wrench W f enters as the ideal command [fz, mx, my, mz] (AMV_PELICAN_2DOF_QUADX_ROTOR_LATERAL = 0) or, for
- * rotors pushing along x_B or y_B, as a body wrench through the forward_dynamics kernel (the loop
- * then links amv_pelican_2dof_quadx_forward_dynamics.c as well). */
-
-/* Rotor plant state: the achieved thrusts and whether the motors have started; packed as
- * AMV_PELICAN_2DOF_QUADX_NR + 1 doubles [f; started]. */
-typedef struct {
-    double f[AMV_PELICAN_2DOF_QUADX_NR];  /* N: achieved rotor thrusts */
-    int started;  /* 0 before the first period (f then takes its first command) */
-} amv_pelican_2dof_quadx_rotor_sim;
-
-/* Rotor log buffers (amv_codegen.contract.layouts.ROTOR_LOG_FIELDS), `capacity` rows of the
- * main log; any pointer may be NULL. */
-typedef struct {
-    double* rotor_thrust;  /* nr per row, N: achieved rotor thrusts (the lagged motor states) at t */
-    double* rotor_thrust_cmd;  /* nr per row, N: allocated thrust commands of the period, within limits */
-    unsigned long* rotor_saturation;  /* 1 per row, 1: bit i: rotor i's unconstrained allocation lay outside its limits */
-    double* achieved_wrench;  /* 6 per row, N, N m (body frame): W f of the achieved thrusts: [fx, fy, fz, mx, my, mz] about B's origin */
-} amv_pelican_2dof_quadx_rotor_log;
-
-int amv_pelican_2dof_quadx_rotor_rollout(const amv_pelican_2dof_quadx_params* p, const amv_pelican_2dof_quadx_rollout_config* cfg, const amv_pelican_2dof_quadx_target* t, amv_pelican_2dof_quadx_sim* s,
-                         amv_pelican_2dof_quadx_rotor_sim* rs, long max_rows, const amv_pelican_2dof_quadx_log* log, const amv_pelican_2dof_quadx_rotor_log* rlog);
-
-/* amv_pelican_2dof_quadx_rotor_rollout towards a time-varying target: period k flies row k of ref (ref_rows rows,
- * as amv_pelican_2dof_quadx_rollout_reference). */
-int amv_pelican_2dof_quadx_rotor_rollout_reference(const amv_pelican_2dof_quadx_params* p, const amv_pelican_2dof_quadx_rollout_config* cfg, const double* ref,
-                                   long ref_rows, amv_pelican_2dof_quadx_sim* s, amv_pelican_2dof_quadx_rotor_sim* rs, long max_rows,
-                                   const amv_pelican_2dof_quadx_log* log, const amv_pelican_2dof_quadx_rotor_log* rlog);
-
-/* amv_pelican_2dof_quadx_rotor_rollout under real conditions e (NULL = amv_pelican_2dof_quadx_rotor_rollout), as amv_pelican_2dof_quadx_rollout_conditions;
- * e->rotor_effectiveness scales each rotor's achieved thrust into the thrust it produces (a rotor
- * fault: the allocation is not told), which the rotor log's rotor_thrust and achieved_wrench show. */
-int amv_pelican_2dof_quadx_rotor_rollout_conditions(const amv_pelican_2dof_quadx_params* p, const amv_pelican_2dof_quadx_rollout_config* cfg, const amv_pelican_2dof_quadx_target* t,
-                                    amv_pelican_2dof_quadx_sim* s, amv_pelican_2dof_quadx_rotor_sim* rs, long max_rows, const amv_pelican_2dof_quadx_log* log,
-                                    const amv_pelican_2dof_quadx_rotor_log* rlog, const amv_pelican_2dof_quadx_conditions* e);
-
-/* amv_pelican_2dof_quadx_rotor_rollout_reference under real conditions e (NULL = amv_pelican_2dof_quadx_rotor_rollout_reference). */
-int amv_pelican_2dof_quadx_rotor_rollout_reference_conditions(const amv_pelican_2dof_quadx_params* p, const amv_pelican_2dof_quadx_rollout_config* cfg,
-                                              const double* ref, long ref_rows, amv_pelican_2dof_quadx_sim* s, amv_pelican_2dof_quadx_rotor_sim* rs,
-                                              long max_rows, const amv_pelican_2dof_quadx_log* log, const amv_pelican_2dof_quadx_rotor_log* rlog,
-                                              const amv_pelican_2dof_quadx_conditions* e);
-
-/* amv_pelican_2dof_quadx_rotor_rollout_conditions on flat arrays: amv_pelican_2dof_quadx_rotor_rollout_packed plus scalars and arrays as in
- * amv_pelican_2dof_quadx_rollout_conditions_packed (NULL = amv_pelican_2dof_quadx_rotor_rollout_packed). */
-int amv_pelican_2dof_quadx_rotor_rollout_conditions_packed(const double* params, long n_params, const double* config,
-                                           const double* target, double* sim, double* rotor_sim, long max_rows,
-                                           void* const* log, void* const* rotor_log, long log_capacity,
-                                           const double* scalars, const double* const* arrays);
-
-/* Every packed rotor entry point in one: amv_pelican_2dof_quadx_rotor_rollout_packed plus ref and ref_rows (ref = NULL:
- * fly target; target = NULL: fly ref, as amv_pelican_2dof_quadx_rollout_reference) and scalars and arrays as in
- * amv_pelican_2dof_quadx_rollout_conditions_packed (NULL: no conditions), as amv_pelican_2dof_quadx_rollout_general_packed. */
-int amv_pelican_2dof_quadx_rotor_rollout_general_packed(const double* params, long n_params, const double* config,
-                                        const double* target, const double* ref, long ref_rows, double* sim,
-                                        double* rotor_sim, long max_rows, void* const* log,
-                                        void* const* rotor_log, long log_capacity, const double* scalars,
-                                        const double* const* arrays);
-
-/* amv_pelican_2dof_quadx_rotor_rollout on flat arrays: as amv_pelican_2dof_quadx_rollout_packed, plus rotor_sim (AMV_PELICAN_2DOF_QUADX_NR + 1 doubles,
- * updated in place) and rotor_log (4 pointers in the order of the struct above). */
-int amv_pelican_2dof_quadx_rotor_rollout_packed(const double* params, long n_params, const double* config, const double* target,
-                                double* sim, double* rotor_sim, long max_rows, void* const* log,
-                                void* const* rotor_log, long log_capacity);
-
-/* amv_pelican_2dof_quadx_rotor_rollout_packed with the signature of amv_pelican_2dof_quadx_rollout_packed, for the batch runner
- * (runtime/csrc/batch.c): sim holds AMV_PELICAN_2DOF_QUADX_SIM_SIZE + AMV_PELICAN_2DOF_QUADX_NR + 1 doubles (the
- * packed sim, then the rotor state); no rotor log. */
-int amv_pelican_2dof_quadx_rotor_rollout_batch(const double* params, long n_params, const double* config, const double* target,
-                               double* sim, long max_rows, void* const* log, long log_capacity);
-
-/* amv_pelican_2dof_quadx_rotor_rollout_reference on flat arrays (as amv_pelican_2dof_quadx_rotor_rollout_packed, with ref and ref_rows for target). */
-int amv_pelican_2dof_quadx_rotor_rollout_reference_packed(const double* params, long n_params, const double* config, const double* ref,
-                                          long ref_rows, double* sim, double* rotor_sim, long max_rows,
-                                          void* const* log, void* const* rotor_log, long log_capacity);
-
-/* amv_pelican_2dof_quadx_rotor_rollout_batch with the signature of amv_pelican_2dof_quadx_rollout_general_packed (the batch runner's
- * trajectories and conditions): ref = NULL flies target; scalars and arrays = NULL: no conditions. */
-int amv_pelican_2dof_quadx_rotor_rollout_general_batch(const double* params, long n_params, const double* config, const double* target,
-                                       const double* ref, long ref_rows, double* sim, long max_rows, void* const* log,
-                                       long log_capacity, const double* scalars, const double* const* arrays);
 
 #ifdef __cplusplus
 } /* extern "C" */

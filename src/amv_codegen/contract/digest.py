@@ -43,6 +43,9 @@ def _content() -> dict:
         # the rotor rollout's log buffers (generated only for models with [[rotor]] tables) and the
         # allocation's yaw headroom baked into the generated C
         "rotor_log_fields": [dataclasses.asdict(f) for f in layouts.ROTOR_LOG_FIELDS],
+        "plants": [list(pl) for pl in layouts.PLANTS],
+        "plant_state_fields": {k: [dataclasses.asdict(f) for f in v] for k, v in layouts.PLANT_STATE_FIELDS.items()},
+        "plant_log_fields": {k: [f.name for f in v] for k, v in layouts.PLANT_LOG_FIELDS.items()},
         "yaw_headroom": actuators.YAW_HEADROOM,
         "stop_reasons": [list(r) for r in layouts.STOP_REASONS],
         "ctrl_status": [list(r) for r in layouts.CTRL_STATUS],

@@ -35,6 +35,11 @@ from amv_codegen.spec.config import GAIN_LAYOUT
 __all__ = [
     "RotorLogField",
     "ROTOR_LOG_FIELDS",
+    "PLANTS",
+    "PLANT_STATE_FIELDS",
+    "PLANT_LOG_FIELDS",
+    "plant_code",
+    "plant_state_layout",
     "KERNELS",
     "CONDITIONS_ARRAYS",
     "STOP_REASONS",
@@ -279,6 +284,7 @@ ROLLOUT_CONFIG_FIELDS = (
     Field("n_periods", 1, "count", "1", "rows of the whole run (N = K + 1; the last row is not integrated past)"),
     Field("max_abs_coordinate", 1, "real", "m, rad", "divergence bound on every |chi_i|"),
     Field("max_abs_rate", 1, "real", "m/s, rad/s", "divergence bound on every |dchi_i|"),
+    Field("plant", 1, "count", "code", "the plant flown: AMV_<MODEL>_PLANT_IDEAL (0) or _PLANT_ROTORS (1, rotor models)"),
 )
 
 @dataclass(frozen=True)
@@ -505,6 +511,45 @@ ROTOR_LOG_FIELDS: tuple[RotorLogField, ...] = (
                   "W f of the achieved thrusts: [fx, fy, fz, mx, my, mz] about B's origin"),
     RotorLogField("rotor_speed", "nr", "double", "rad/s", "sqrt(f / c_f) of the achieved thrusts (when c_f is given)"),
 )
+
+
+#: The plants a rollout flies (``rollout_config.plant``): name, code, what it integrates.  Each has a
+#: template ``derive/templates/plants/<name>.c.j2`` (its hooks of the one period loop) and a Python
+#: object of the same name in ``sim/plants.py``.
+PLANTS = (
+    ("ideal", 0, "the commands are the body wrench and joint torques, held over the period"),
+    ("rotors", 1, "the wrench command allocated to the [[rotor]] thrusts, each a first-order lag (docs/rotors.md)"),
+)
+
+#: Each plant's own state beyond ``SIM_STATE_FIELDS`` (packed after the packed sim; symbolic size
+#: ``"nr"`` = rotors).  The C struct ``amv_<model>_<plant>_state`` and the Python plant read it here.
+PLANT_STATE_FIELDS: dict[str, tuple[Field, ...]] = {
+    "ideal": (),
+    "rotors": (
+        Field("f", "nr", "real", "N", "achieved rotor thrusts (the motors' lagged states)"),
+        Field("started", 1, "flag", "0/1", "0 before the first period (f then takes its first command)"),
+    ),
+}
+
+#: Each plant's own log buffers beyond ``LOG_FIELDS``, in the order of their pointers after the
+#: ``LOG_COUNT`` pointers of the packed rollout (the rotor speeds are computed in Python from f).
+PLANT_LOG_FIELDS: dict[str, tuple[RotorLogField, ...]] = {
+    "ideal": (),
+    "rotors": tuple(f for f in ROTOR_LOG_FIELDS if f.name != "rotor_speed"),
+}
+
+
+def plant_code(name: str) -> int:
+    """The ``rollout_config.plant`` code of plant ``name`` (:data:`PLANTS`); ValueError if unknown."""
+    for nm, code, _ in PLANTS:
+        if nm == name:
+            return code
+    raise ValueError(f"unknown plant {name!r} (known: {', '.join(nm for nm, _, _ in PLANTS)})")
+
+
+def plant_state_layout(plant: str, n_rotors: int = 0) -> Layout:
+    """Layout of plant ``plant``'s own state (:data:`PLANT_STATE_FIELDS`), packed after the sim."""
+    return Layout(f"{plant}_state", list(PLANT_STATE_FIELDS[plant]), {"nr": int(n_rotors)})
 
 
 def params_layout(n_joints: int, n_inertial: int = 0) -> Layout:

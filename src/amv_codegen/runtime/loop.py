@@ -21,12 +21,13 @@ in :mod:`amv_codegen.contract.layouts` (the generator emits them as C macros):
   inertial[ni]`` (limits that are off are +-inf);
 * rollout settings (:func:`pack_rollout_config`): ``dt, control_every,
   integrator (0 rk4, 1 euler, 2 semi_implicit_euler), n_periods,
-  max_abs_coordinate, max_abs_rate``;
+  max_abs_coordinate, max_abs_rate, plant`` (the plant's code, ``layouts.PLANTS``);
 * target (:func:`pack_target`): ``x_ed[6], dx_ed[6], has_rate``;
 * reference (:func:`pack_reference`, a time-varying target): one row ``x_ed[6], dx_ed[6]`` per
-  control period, read by :meth:`CompiledLoop.rollout_reference`;
+  control period, read by :meth:`CompiledLoop.rollout` (``reference=``);
 * simulation state: ``chi[nq], dchi[nq], gamma_r[4+n], int_xy[2], int_z,
-  int_yaw, steps, k`` (updated in place by every call).
+  int_yaw, steps, k``, then the plant's own state (``layouts.PLANT_STATE_FIELDS``: none for the
+  ideal plant, ``f[nr], started`` for the rotor plant), updated in place by every call.
 
 :class:`CompiledController` exposes the C controller alone with the
 interface of the Python one (``reset``/``step``), for step-by-step
@@ -159,13 +160,14 @@ def pack_params(model, gains: Gains | None = None, *, dt: float, limits: Limits 
 
 
 def pack_rollout_config(*, dt: float, control_every: int, integrator: str, n_periods: int,
-                        max_abs_coordinate: float, max_abs_rate: float) -> np.ndarray:
-    """Rollout settings as the flat array of ``amv_<model>_rollout_config_unpack``.
+                        max_abs_coordinate: float, max_abs_rate: float, plant: str = "ideal") -> np.ndarray:
+    """Rollout settings as the flat array of ``amv_<model>_rollout_config`` (``plant``: a name of
+    :data:`~amv_codegen.contract.layouts.PLANTS`).
 
     Raises
     ------
     ValueError
-        Unknown integrator.
+        Unknown integrator or plant.
     """
     return layouts.rollout_config_layout().pack(
         {
@@ -175,6 +177,7 @@ def pack_rollout_config(*, dt: float, control_every: int, integrator: str, n_per
             "n_periods": n_periods,
             "max_abs_coordinate": max_abs_coordinate,
             "max_abs_rate": max_abs_rate,
+            "plant": layouts.plant_code(plant),
         }
     )
 
@@ -188,7 +191,7 @@ def pack_target(target: Target) -> np.ndarray:
 
 
 def pack_reference(x_ed, dx_ed) -> np.ndarray:
-    """A reference sampled at the control instants as the array of ``amv_<model>_rollout_reference``.
+    """A reference sampled at the control instants as the ``ref`` array of ``amv_<model>_rollout``.
 
     Parameters
     ----------
@@ -219,7 +222,7 @@ def check_reference(reference) -> None:
 
 
 def conditions_pointers(conditions) -> tuple[np.ndarray, ctypes.Array]:
-    """``(scalars, arrays)`` of a ``*_conditions_packed`` call from ``PreparedConditions.c_arguments``'s
+    """``(scalars, arrays)`` of a ``rollout_packed`` call from ``PreparedConditions.c_arguments``'s
     ``(scalars, arrays, history)``: the scalars as a float64 array (keep it alive through the call) and
     the arrays as C pointers (NULL for none)."""
     scalars, arrays, _ = conditions
@@ -264,39 +267,22 @@ class CompiledLoop:
         self._lib = lib
         pre = names.c_prefix(model.name)
         dp, lg, vp = ctypes.c_void_p, ctypes.c_long, ctypes.c_void_p
+        # the one rollout entry point (the batch runner calls it too): set point or reference, with or
+        # without conditions, on the plant of rollout_config.plant
         self._rollout = getattr(lib, pre + "rollout_packed")
         self._rollout.restype = ctypes.c_int
-        self._rollout.argtypes = [dp, lg, dp, dp, dp, lg, ctypes.POINTER(vp), lg]
-        self._rollout_cond = getattr(lib, pre + "rollout_conditions_packed")
-        self._rollout_cond.restype = ctypes.c_int
-        self._rollout_cond.argtypes = [dp, lg, dp, dp, dp, lg, ctypes.POINTER(vp), lg, dp, ctypes.POINTER(vp)]
-        self._rollout_ref = getattr(lib, pre + "rollout_reference_packed")
-        self._rollout_ref.restype = ctypes.c_int
-        self._rollout_ref.argtypes = [dp, lg, dp, dp, lg, dp, lg, ctypes.POINTER(vp), lg]
-        self._rollout_ref_cond = getattr(lib, pre + "rollout_reference_conditions_packed")
-        self._rollout_ref_cond.restype = ctypes.c_int
-        self._rollout_ref_cond.argtypes = [dp, lg, dp, dp, lg, dp, lg, ctypes.POINTER(vp), lg, dp, ctypes.POINTER(vp)]
-        self._general = getattr(lib, pre + "rollout_general_packed")  # the batch runner's entry point
+        self._rollout.argtypes = [dp, lg, dp, dp, dp, lg, dp, lg, ctypes.POINTER(vp), lg, dp, ctypes.POINTER(vp)]
         self._reset, self._step = bind_controller(lib, pre)
-        self._log_ptrs = (vp * len(layouts.LOG_FIELDS))()
         self.rotor_count = int(getattr(model, "rotor_count", 0))
-        self._rotor_fields = [f for f in layouts.ROTOR_LOG_FIELDS if f.name != "rotor_speed"]  # speeds: from f
-        self._rotor_rollout = getattr(lib, pre + "rotor_rollout_packed", None) if self.rotor_count else None
-        if self._rotor_rollout is not None:
-            # the rotors the C was generated for: those of the verified model.toml beside it
+        self.plant_log_fields = dict(layouts.PLANT_LOG_FIELDS)
+        self.log_count = len(layouts.LOG_FIELDS) + max(len(v) for v in self.plant_log_fields.values())
+        self._log_ptrs = (vp * self.log_count)()
+        # the plants of this library: the ideal one always, the rotor one for the rotors it was generated
+        # for (those of the verified model.toml beside it: their constants are baked into the C)
+        self._generated_rotors = None
+        if self.rotor_count:
             self._generated_rotors = load_model_spec(Path(model.directory) / "model.toml",
-                                                     default_name=model.name).rotors
-            self._rotor_rollout.restype = ctypes.c_int
-            self._rotor_rollout.argtypes = [dp, lg, dp, dp, dp, dp, lg, ctypes.POINTER(vp), ctypes.POINTER(vp), lg]
-            self._rotor_log_ptrs = (vp * len(self._rotor_fields))()
-            self._rotor_batch = getattr(lib, pre + "rotor_rollout_batch")  # the batch runner's entry points
-            self._rotor_general = getattr(lib, pre + "rotor_rollout_general_batch")
-            # every other case (a reference, conditions, both) through the one general entry point
-            self._rotor_rollout_any = getattr(lib, pre + "rotor_rollout_general_packed", None)
-            if self._rotor_rollout_any is not None:
-                self._rotor_rollout_any.restype = ctypes.c_int
-                self._rotor_rollout_any.argtypes = [dp, lg, dp, dp, dp, lg, dp, dp, lg, ctypes.POINTER(vp),
-                                                    ctypes.POINTER(vp), lg, dp, ctypes.POINTER(vp)]
+                                                     default_name=model.name).rotors or None
         self.stop_reasons = {code: name for name, code, _ in layouts.STOP_REASONS}
 
     # ------------------------------------------------------------------ controller
@@ -316,113 +302,71 @@ class CompiledLoop:
                           target.ctypes.data, out.ctypes.data)
 
     # ------------------------------------------------------------------ rollout
-    def new_log(self, rows: int) -> dict:
-        """Preallocated log buffers for ``rows`` periods (``{name: array}``, C-contiguous)."""
-        sizes = layouts.symbolic_sizes(self.n)
+    def new_log(self, rows: int, plant: str = "ideal") -> dict:
+        """Preallocated log buffers for ``rows`` periods (``{name: array}``, C-contiguous): the
+        :data:`~amv_codegen.contract.layouts.LOG_FIELDS` and plant ``plant``'s own
+        (:data:`~amv_codegen.contract.layouts.PLANT_LOG_FIELDS`)."""
+        sizes = dict(layouts.symbolic_sizes(self.n), nr=self.rotor_count)
         out = {}
-        for f in layouts.LOG_FIELDS:
+        for f in (*layouts.LOG_FIELDS, *self.plant_log_fields[plant]):
             ncols = f.cols if isinstance(f.cols, int) else sizes[f.cols]
             out[f.name] = np.zeros((rows,) if ncols == 1 else (rows, ncols), dtype=layouts.LOG_DTYPES[f.ctype])
         return out
 
-    def rollout(self, params: np.ndarray, config: np.ndarray, target: np.ndarray, sim: np.ndarray,
-                log: dict, max_rows: int, *, conditions=None) -> str:
-        """Run at most ``max_rows`` periods from ``sim`` (updated in place); returns the stop reason's name.
+    def plant_state_layout(self, plant: str) -> layouts.Layout:
+        """The layout of plant ``plant``'s own state, packed after the sim (:func:`~amv_codegen.contract.layouts.plant_state_layout`)."""
+        return layouts.plant_state_layout(plant, self.rotor_count)
 
-        ``log`` is from :meth:`new_log`; rows are written at their global index ``sim.k``.
-        ``conditions``: ``(scalars, arrays, history)`` of
-        :meth:`amv_codegen.sim.conditions.PreparedConditions.c_arguments` (``rollout_conditions_packed``;
-        the arrays must stay alive and unchanged across the calls of one run), or None.
-        """
+    def log_pointers(self, log: dict, plant: str, out=None, offset: int = 0):
+        """The ``rollout_packed`` log pointers of ``log`` (its missing arrays NULL) into ``out`` from ``offset``
+        (default this loop's own array): the LOG_FIELDS, then plant ``plant``'s."""
+        out = self._log_ptrs if out is None else out
+        n_main = len(layouts.LOG_FIELDS)
         for i, f in enumerate(layouts.LOG_FIELDS):
-            self._log_ptrs[i] = log[f.name].ctypes.data
-        capacity = int(log["t"].shape[0])
-        if conditions is not None:
-            scalars, ptrs = conditions_pointers(conditions)  # scalars kept alive by this name through the call
-            rc = self._rollout_cond(params.ctypes.data, params.size, config.ctypes.data, target.ctypes.data,
-                                    sim.ctypes.data, int(max_rows), self._log_ptrs, capacity,
-                                    scalars.ctypes.data, ptrs)
-            return self.stop_reasons.get(rc, f"unknown ({rc})")
-        rc = self._rollout(params.ctypes.data, params.size, config.ctypes.data, target.ctypes.data, sim.ctypes.data,
-                           int(max_rows), self._log_ptrs, capacity)
-        return self.stop_reasons.get(rc, f"unknown ({rc})")
-
-
-    def rollout_reference(self, params: np.ndarray, config: np.ndarray, reference: np.ndarray, sim: np.ndarray,
-                          log: dict, max_rows: int, *, conditions=None) -> str:
-        """:meth:`rollout` towards a time-varying target: period ``k`` flies row ``k`` of ``reference``.
-
-        ``reference`` is from :func:`pack_reference` (C-contiguous, shape (rows, 12)); a period past its
-        last row stops with ``bad_argument``.  ``conditions`` as in :meth:`rollout`
-        (``rollout_reference_conditions_packed``).
-        """
-        check_reference(reference)
-        for i, f in enumerate(layouts.LOG_FIELDS):
-            self._log_ptrs[i] = log[f.name].ctypes.data
-        capacity = int(log["t"].shape[0])
-        if conditions is not None:
-            scalars, ptrs = conditions_pointers(conditions)  # scalars kept alive by this name through the call
-            rc = self._rollout_ref_cond(params.ctypes.data, params.size, config.ctypes.data, reference.ctypes.data,
-                                        int(reference.shape[0]), sim.ctypes.data, int(max_rows), self._log_ptrs,
-                                        capacity, scalars.ctypes.data, ptrs)
-            return self.stop_reasons.get(rc, f"unknown ({rc})")
-        rc = self._rollout_ref(params.ctypes.data, params.size, config.ctypes.data, reference.ctypes.data,
-                               int(reference.shape[0]), sim.ctypes.data, int(max_rows), self._log_ptrs, capacity)
-        return self.stop_reasons.get(rc, f"unknown ({rc})")
-
-    # ------------------------------------------------------------------ rotor plant
-    @property
-    def has_rotor_plant(self) -> bool:
-        """The library flies this model's rotors: it has the rotor rollout and the rotors are the ones
-        it was generated for (their constants are baked into the C)."""
-        if self._rotor_rollout is None:
-            return False
-        return getattr(self.model.spec, "rotors", ()) == self._generated_rotors
-
-    def new_rotor_log(self, rows: int) -> dict:
-        """Buffers of :data:`~amv_codegen.contract.layouts.ROTOR_LOG_FIELDS` (without the speeds) for ``rows`` periods."""
-        out = {}
-        for f in self._rotor_fields:
-            ncols = self.rotor_count if f.cols == "nr" else f.cols
-            out[f.name] = np.zeros((rows,) if ncols == 1 else (rows, ncols), dtype=layouts.LOG_DTYPES[f.ctype])
+            a = log.get(f.name)
+            out[offset + i] = None if a is None else a.ctypes.data
+        for i, f in enumerate(self.plant_log_fields[plant]):
+            a = log.get(f.name)
+            out[offset + n_main + i] = None if a is None else a.ctypes.data
         return out
 
-    def rotor_rollout(self, params: np.ndarray, config: np.ndarray, target: np.ndarray, sim: np.ndarray,
-                      rotor_sim: np.ndarray, log: dict, rotor_log: dict, max_rows: int, *,
-                      reference: np.ndarray | None = None, conditions=None) -> str:
-        """:meth:`rollout` with the rotor plant; ``rotor_sim`` (nr + 1: thrusts, started) is updated in place.
+    def rollout(self, params: np.ndarray, config: np.ndarray, target: np.ndarray | None, sim: np.ndarray,
+                log: dict, max_rows: int, *, reference: np.ndarray | None = None, conditions=None) -> str:
+        """Run at most ``max_rows`` periods from ``sim`` (updated in place); returns the stop reason's name.
 
-        ``reference`` (from :func:`pack_reference`): fly its row ``k`` at period ``k`` instead of
-        ``target`` (``target`` is then unused and may be None).  ``conditions``: as :meth:`rollout`'s,
-        or None.  Either goes through ``rotor_rollout_general_packed``.
+        One entry point for every case (``amv_<model>_rollout_packed``): the plant is the config's
+        (:func:`pack_rollout_config` ``plant=``), ``sim`` the packed sim followed by that plant's own state
+        (:meth:`plant_state_layout`), ``log`` from :meth:`new_log` of that plant; rows are written at their
+        global index ``sim.k``.  ``reference`` (from :func:`pack_reference`, C-contiguous (rows, 12)): fly its
+        row ``k`` at period ``k`` instead of ``target`` (which may then be None); a period past its last row
+        stops with ``bad_argument``.  ``conditions``: ``(scalars, arrays, history)`` of
+        :meth:`amv_codegen.sim.conditions.PreparedConditions.c_arguments` (the arrays must stay alive and
+        unchanged across the calls of one run), or None.
         """
-        for i, f in enumerate(layouts.LOG_FIELDS):
-            self._log_ptrs[i] = log[f.name].ctypes.data
-        for i, f in enumerate(self._rotor_fields):
-            self._rotor_log_ptrs[i] = rotor_log[f.name].ctypes.data
+        plant = layouts.PLANTS[int(config[layouts.rollout_config_layout().offsets["plant"]])][0]
+        if sim.size != self.sim_layout.size + self.plant_state_layout(plant).size:
+            raise ValueError(f"sim: expected {self.sim_layout.size} + {self.plant_state_layout(plant).size} doubles "
+                             f"(the sim and the {plant} plant's state), got {sim.size}")
+        self.log_pointers(log, plant)
         capacity = int(log["t"].shape[0])
-        if reference is not None or conditions is not None:
-            if self._rotor_rollout_any is None:
-                raise RuntimeError(f"{self.model.directory}: the C rotor rollout predates trajectories and real "
-                                   "conditions; run make derive")
-            if reference is not None:
-                check_reference(reference)
-            if conditions is not None:
-                scalars, ptrs = conditions_pointers(conditions)  # scalars kept alive by this name through the call
-            else:
-                scalars, ptrs = None, None
-            rc = self._rotor_rollout_any(
-                params.ctypes.data, params.size, config.ctypes.data,
-                None if reference is not None else target.ctypes.data,
-                None if reference is None else reference.ctypes.data,
-                0 if reference is None else int(reference.shape[0]),
-                sim.ctypes.data, rotor_sim.ctypes.data, int(max_rows), self._log_ptrs, self._rotor_log_ptrs,
-                capacity, None if scalars is None else scalars.ctypes.data, ptrs)
-            return self.stop_reasons.get(rc, f"unknown ({rc})")
-        rc = self._rotor_rollout(params.ctypes.data, params.size, config.ctypes.data, target.ctypes.data,
-                                 sim.ctypes.data, rotor_sim.ctypes.data, int(max_rows), self._log_ptrs,
-                                 self._rotor_log_ptrs, capacity)
+        if reference is not None:
+            check_reference(reference)
+        scalars, ptrs = conditions_pointers(conditions) if conditions is not None else (None, None)
+        rc = self._rollout(params.ctypes.data, params.size, config.ctypes.data,
+                           None if reference is not None else target.ctypes.data,
+                           None if reference is None else reference.ctypes.data,
+                           0 if reference is None else int(reference.shape[0]),
+                           sim.ctypes.data, int(max_rows), self._log_ptrs, capacity,
+                           None if scalars is None else scalars.ctypes.data, ptrs)  # scalars alive by this name
         return self.stop_reasons.get(rc, f"unknown ({rc})")
+
+    @property
+    def has_rotor_plant(self) -> bool:
+        """The library flies this model's rotors: it has the rotor plant and the rotors are the ones it was
+        generated for (their constants are baked into the C)."""
+        if self._generated_rotors is None:
+            return False
+        return getattr(self.model.spec, "rotors", ()) == self._generated_rotors
 
 
 def load_loop(model) -> CompiledLoop:

@@ -10,8 +10,8 @@ arrays, and keep no writable static data, so the results are bit for bit those
 of running the scenarios one after the other with ``sim.run(backend="c")``
 (see ``csrc/batch.c`` and ``tests/test_batch.py``).  Runs given a trajectory or real
 conditions (``trajectories=``, ``conditions=``, or their scenario's ``[trajectory]`` and
-``[wind]``/``[drag]``/``[sensing]``/``[[fault]]``) go through ``amv_<model>_rollout_general_packed``
-instead, each with its own sampled reference and conditions arrays (``tests/test_combinations.py``).
+``[wind]``/``[drag]``/``[sensing]``/``[[fault]]``) pass the same entry point
+each its own sampled reference and conditions arrays (``tests/test_combinations.py``).
 
 By default only the final state of each run is kept (a full log of 1000 runs
 of 10 s at 1 kHz would take ~3 GB); ``log=("ee_pos_err", ...)`` keeps full-rate
@@ -67,11 +67,8 @@ def batch_library() -> ctypes.CDLL:
     if path is None:
         raise RuntimeError("run_batch needs a C compiler (set CC or install gcc)")
     lib = ctypes.CDLL(str(path))
-    f = lib.amv_batch_rollout
     vp, lg = ctypes.c_void_p, ctypes.c_long
-    f.restype = ctypes.c_int
-    f.argtypes = [vp, lg, ctypes.c_int, vp, lg, lg, vp, lg, vp, lg, vp, lg, lg, vp, lg, lg, vp]
-    g = lib.amv_batch_rollout_general
+    g = lib.amv_batch_rollout
     g.restype = ctypes.c_int
     g.argtypes = [vp, lg, ctypes.c_int, vp, lg, lg, vp, lg, vp, lg, vp, vp, vp, vp, lg, vp, lg, lg, vp, lg, lg, vp]
     _BATCH_LIB.append(lib)
@@ -283,7 +280,7 @@ def run_batch(
         :meth:`BatchResult.settling_time` needs.
     actuation : {"rotors", "ideal"}, optional
         As :func:`~amv_codegen.sim.run` (default ``"rotors"`` when the model has rotors), flown by
-        the generated C rotor plant (``amv_<model>_rotor_rollout_batch``); rotors other than the
+        the generated C rotor plant (``rollout_config.plant``); rotors other than the
         generated ones are refused.  No per-period rotor log: the final thrusts are in
         :attr:`BatchResult.rotor_thrust`.
     trajectories : sequence, or one Trajectory, mapping, str or Path, optional
@@ -356,6 +353,7 @@ def run_batch(
                           "the batch runner flies rotors in C only, and this model's C has no rotor plant for them "
                           "(rotors other than the generated ones, or derived before rotors existed): use sim.run")
     rotors = actuation == "rotors"
+    plant = actuation  # the plant of contract/layouts.PLANTS that the runs fly
 
     known = [a.name for a in layouts.LOG_ARRAYS]
     if log is None:
@@ -408,7 +406,8 @@ def run_batch(
                 chi0, dchi0 = _initial_state(scn, n, src)
                 _check_per_joint(cfg, n, src)
                 resolved[key] = (cfg, scn, src, *compiled_loop.prepare_run(loop, m_i, cfg.gains, scn, chi0, dchi0,
-                                                                            limits=cfg.limits, options=cfg.options))
+                                                                            limits=cfg.limits, options=cfg.options,
+                                                                            plant=plant))
             cfg, scn, src, params, config_row, state0, n_periods = resolved[key]
             traj_in = kw.get("trajectory")
             traj = _trajectory(traj_in, cfg)
@@ -462,11 +461,9 @@ def run_batch(
     params, p_stride = stack(P)
     config, c_stride = stack(C)
     target, t_stride = stack(T)
-    sim = np.ascontiguousarray(np.vstack(S), dtype=float)
-    if rotors:  # [packed sim; rotor thrusts; started] per run (amv_<model>_rotor_rollout_batch)
-        sim = np.ascontiguousarray(np.hstack((sim, np.zeros((N, nr + 1)))))
+    sim = np.ascontiguousarray(np.vstack(S), dtype=float)  # [packed sim; the plant's state] per run
 
-    log_count = len(layouts.LOG_FIELDS)
+    log_count = loop.log_count  # the LOG_FIELDS' pointers, then the plant's (NULL: a batch keeps no plant log)
     ptrs = (ctypes.c_void_p * (N * log_count))()
     logs = {}
     if fields:
@@ -482,30 +479,22 @@ def run_batch(
                 ptrs[i * log_count + j] = base + i * stride
     status = np.zeros(N, dtype=np.intc)
     lib = batch_library()
-    general = any(r is not None for r in REFS) or any(c is not None for c in CONDS)
-    if general:  # per-run references and conditions (rollout_general_packed); the arrays stay alive in REFS, CONDS
-        ref_ptrs = (ctypes.c_void_p * N)(*[None if r is None else r[0].ctypes.data for r in REFS])
-        ref_rows = np.array([0 if r is None else r[0].shape[0] for r in REFS], dtype=np.int_)
-        scalars = [None if c is None else np.ascontiguousarray(c[0], dtype=float) for c in CONDS]
-        scalar_ptrs = (ctypes.c_void_p * N)(*[None if a is None else a.ctypes.data for a in scalars])
-        n_arr = len(C_ARRAYS)
-        array_ptrs = (ctypes.c_void_p * (n_arr * N))()
-        for i, c in enumerate(CONDS):
-            for j, a in enumerate(() if c is None else c[1]):
-                array_ptrs[n_arr * i + j] = None if a is None else a.ctypes.data
+    # per-run references and conditions; the arrays stay alive in REFS, CONDS
+    ref_ptrs = (ctypes.c_void_p * N)(*[None if r is None else r[0].ctypes.data for r in REFS])
+    ref_rows = np.array([0 if r is None else r[0].shape[0] for r in REFS], dtype=np.int_)
+    scalars = [None if c is None else np.ascontiguousarray(c[0], dtype=float) for c in CONDS]
+    scalar_ptrs = (ctypes.c_void_p * N)(*[None if a is None else a.ctypes.data for a in scalars])
+    n_arr = len(C_ARRAYS)
+    array_ptrs = (ctypes.c_void_p * (n_arr * N))()
+    for i, c in enumerate(CONDS):
+        for j, a in enumerate(() if c is None else c[1]):
+            array_ptrs[n_arr * i + j] = None if a is None else a.ctypes.data
     t0 = time.perf_counter()
-    if general:
-        used = lib.amv_batch_rollout_general(
-            ctypes.cast(loop._rotor_general if rotors else loop._general, ctypes.c_void_p).value, N, int(threads),
-            params.ctypes.data, params.shape[1], p_stride, config.ctypes.data, c_stride,
-            target.ctypes.data, t_stride, ref_ptrs, ref_rows.ctypes.data, scalar_ptrs, array_ptrs, n_arr,
-            sim.ctypes.data, sim.shape[1], max_rows, ptrs, log_count, max_rows, status.ctypes.data)
-    else:
-        used = lib.amv_batch_rollout(
-            ctypes.cast(loop._rotor_batch if rotors else loop._rollout, ctypes.c_void_p).value, N, int(threads),
-            params.ctypes.data, params.shape[1], p_stride, config.ctypes.data, c_stride,
-            target.ctypes.data, t_stride, sim.ctypes.data, sim.shape[1], max_rows,
-            ptrs, log_count, max_rows, status.ctypes.data)
+    used = lib.amv_batch_rollout(
+        ctypes.cast(loop._rollout, ctypes.c_void_p).value, N, int(threads),
+        params.ctypes.data, params.shape[1], p_stride, config.ctypes.data, c_stride,
+        target.ctypes.data, t_stride, ref_ptrs, ref_rows.ctypes.data, scalar_ptrs, array_ptrs, n_arr,
+        sim.ctypes.data, sim.shape[1], max_rows, ptrs, log_count, max_rows, status.ctypes.data)
     wall = time.perf_counter() - t0
     if used < 1:
         raise RuntimeError("amv_batch_rollout rejected its arguments (a bug)")
@@ -538,7 +527,8 @@ def run_batch(
     logs = _python_logs(logs, wanted, tg if per_row is None else per_row, rows)
     thrust = None
     if rotors:  # the thrusts produced at the last row (a rotor fault scales the motors' thrust, as sim.run logs)
-        thrust = sim[:, lay.size:lay.size + nr].copy()
+        f = loop.plant_state_layout(plant).slice("f")
+        thrust = sim[:, lay.size + f.start:lay.size + f.stop].copy()
         eff_col = C_ARRAYS.index("rotor_effectiveness")
         for i, c in enumerate(CONDS):
             eff = None if c is None else c[1][eff_col]

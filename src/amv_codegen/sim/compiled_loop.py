@@ -27,6 +27,7 @@ from amv_codegen.runtime.loop import (
     pack_rollout_config,
     pack_target,
 )
+from amv_codegen.sim.plants import plant_for
 from amv_codegen.sim.result import check_state, make_result, state_names
 from amv_codegen.spec.config import SimConfig
 
@@ -34,22 +35,23 @@ __all__ = ["available", "prepare_run", "run_compiled", "warn_unavailable"]
 
 
 def prepare_run(loop, model, gains, scn, chi0, dchi0, *, limits=None, options=None,
-                m_total: float | None = None) -> tuple:
+                m_total: float | None = None, plant: str = "ideal") -> tuple:
     """The packed inputs of one rollout: ``(params, config, sim0, n_periods)``.
 
     ``params`` from the gains, limits and options (``m_total`` overrides the
     controller's gravity feed-forward mass), ``config`` from the scenario's
-    step, integrator and horizon, ``sim0`` the state at ``chi0, dchi0`` with
-    the controller reset there.
+    step, integrator and horizon and the ``plant`` flown, ``sim0`` the state at ``chi0, dchi0`` with
+    the controller reset there, followed by the plant's own state before its first period (zeros).
     """
     N = scn.n_periods
     params = pack_params(model, gains, dt=scn.control_period, limits=limits, options=options)
     if m_total is not None:
         params[loop.params_layout.offsets["m_total"]] = float(m_total)
     config = pack_rollout_config(dt=scn.dt, control_every=scn.control_every, integrator=scn.integrator, n_periods=N,
-                                 max_abs_coordinate=MAX_ABS_COORDINATE, max_abs_rate=MAX_ABS_RATE)
+                                 max_abs_coordinate=MAX_ABS_COORDINATE, max_abs_rate=MAX_ABS_RATE, plant=plant)
     chi0 = np.ascontiguousarray(chi0, dtype=float)
-    sim0 = np.concatenate((chi0, np.asarray(dchi0, dtype=float), loop.ctrl_reset(params, chi0), [0.0]))
+    sim0 = np.concatenate((chi0, np.asarray(dchi0, dtype=float), loop.ctrl_reset(params, chi0), [0.0],
+                           np.zeros(loop.plant_state_layout(plant).size)))
     return params, config, sim0, N
 
 
@@ -76,12 +78,12 @@ def run_compiled(model, cfg: SimConfig, scn, tgt: Target, chi0: np.ndarray, dchi
         Fly the rotor plant (``actuation="rotors"``, :attr:`CompiledLoop.has_rotor_plant` must hold).
     conditions : PreparedConditions, optional
         The run's wind, drag, sensing and fault arrays (:func:`amv_codegen.sim.conditions.prepare`);
-        None flies the loop without them (``rollout_packed``, ``rotor_rollout_packed``).  With
+        None flies the loop without them.  With
         ``rotors``, ``reference`` and ``events`` alike (the arrays are indexed by the global period,
         the delay ring carries over the pauses).
     reference : tuple of numpy.ndarray, optional
         ``(x_ed, dx_ed)``, shape (N, 6) each: a trajectory sampled at the control instants; period
-        ``k`` flies row ``k`` (the rollout_reference entry point) instead of ``tgt``.
+        ``k`` flies row ``k`` instead of ``tgt``.
     trajectory : Trajectory, optional
         Its specification, recorded in the result.
     events : sequence of (int, PayloadEvent)
@@ -104,28 +106,18 @@ def run_compiled(model, cfg: SimConfig, scn, tgt: Target, chi0: np.ndarray, dchi
     n = int(model.n_joints)
     Tc = scn.control_period
     t_start = time.perf_counter()
+    plant = "rotors" if rotors else "ideal"
     params, config, sim, N = prepare_run(loop, model, cfg.gains, scn, chi0, dchi0, limits=cfg.limits,
-                                         options=cfg.options)
+                                         options=cfg.options, plant=plant)
     # the conditions' arrays (and the delay's ring buffer) live across the calls of a split run
     cond = conditions.c_arguments(loop.nq) if conditions is not None else None
     ref = None if reference is None else pack_reference(*reference)
-    if rotors:
-        target = pack_target(tgt)
-        rotor_sim = np.zeros(loop.rotor_count + 1)
-        rotor_log = loop.new_rotor_log(N)
+    target = pack_target(tgt)
+    log = loop.new_log(N, plant)
 
-        def fly(rows):
-            return loop.rotor_rollout(params, config, target, sim, rotor_sim, log, rotor_log, rows, reference=ref,
-                                      conditions=cond)
-    elif ref is None:
-        target = pack_target(tgt)
+    def fly(rows):
+        return loop.rollout(params, config, target, sim, log, rows, reference=ref, conditions=cond)
 
-        def fly(rows):
-            return loop.rollout(params, config, target, sim, log, rows, conditions=cond)
-    else:
-        def fly(rows):
-            return loop.rollout_reference(params, config, ref, sim, log, rows, conditions=cond)
-    log = loop.new_log(N)
     k_off = loop.sim_layout.offsets["k"]
     # the periods between payload events, each flown with its payload's parameters
     stages = [(N, None)]
@@ -153,7 +145,7 @@ def run_compiled(model, cfg: SimConfig, scn, tgt: Target, chi0: np.ndarray, dchi
     if reason in ("numerical_error", "bad_argument") or reason.startswith("unknown"):
         raise RuntimeError(f"the compiled closed loop stopped: {reason}")
     rows = int(sim[k_off])
-    st = loop.sim_layout.unpack(sim)
+    st = loop.sim_layout.unpack(sim[:loop.sim_layout.size])
     status, divergence = "ok", None
     if reason != "done":
         status = "diverged"
@@ -173,15 +165,12 @@ def run_compiled(model, cfg: SimConfig, scn, tgt: Target, chi0: np.ndarray, dchi
 
     if progress is not None:
         progress(1.0)
-    res = make_result(model, cfg, scn, tgt, logs={name: take(name) for name in log}, rows=rows, status=status,
+    plant_logs = [f.name for f in loop.plant_log_fields[plant]]
+    res = make_result(model, cfg, scn, tgt, logs={name: take(name) for name in log if name not in plant_logs},
+                      rows=rows, status=status,
                       divergence=divergence, final_state=controller_state(st), reference=reference,
                       trajectory=trajectory, events=tuple(ev for _, ev in events))
-    if rotors:
-        res.actuation = "rotors"
-        for name, a in rotor_log.items():
-            setattr(res, name, take_from(a, rows))
-        res.rotor_speed = model.rotors.speeds(res.rotor_thrust)
-        res.rotor_limits = (model.rotors.thrust_min.copy(), model.rotors.thrust_max.copy())
+    plant_for(plant, model, n_periods=0).finish(res, rows, logs={name: log[name] for name in plant_logs})
     res.wall_time = time.perf_counter() - t_start
     return res
 
