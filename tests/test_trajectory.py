@@ -11,7 +11,7 @@ import pytest
 from amv_codegen.laws.clik import chi_from_gamma, clik_rate, gamma_from_chi
 from amv_codegen.laws.rotations import matrix_to_euler_zyx, wrap_angle
 from amv_codegen.runtime.loop import load_loop, pack_reference
-from amv_codegen.sim import core
+from amv_codegen.sim import runspec
 from amv_codegen.sim.compiled_loop import prepare_run
 from amv_codegen.sim.core import run
 from amv_codegen.spec.config import ConfigError, Scenario, load_config
@@ -264,7 +264,7 @@ def test_the_reference_counts_in_the_run_memory_check(model, monkeypatch):
 
     scn = Scenario(duration=10.0)
     log_only = layouts.log_row_bytes(2) * scn.n_periods
-    monkeypatch.setattr(core, "MAX_RUN_LOG_BYTES", log_only + 1)
+    monkeypatch.setattr(runspec, "MAX_RUN_LOG_BYTES", log_only + 1)
     run(model=model, duration=0.01)  # the set point fits (sanity of the bound)
     with pytest.raises(ConfigError, match="GiB"):
         run(model=model, scenario=scn, trajectory=_waypoints())

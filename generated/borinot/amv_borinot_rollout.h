@@ -21,9 +21,12 @@
  *           (cos theta cos phi <= 0), some |chi_i| > max_abs_coordinate or some
  *           |dchi_i| > max_abs_rate (checked in that order)
  *
- * The accelerations of the integrator are forward_dynamics(chi, dchi, G(chi) c)
- * with the held commands c (the generalized force u = G(chi) c of eq. (9) is
- * re-evaluated at every stage, so the thrust turns with the body).
+ * The integrator steps are the plant's (rollout_config.plant, one loop for every
+ * plant, AMV_BORINOT_PLANT_*).  The ideal plant's accelerations are
+ * forward_dynamics(chi, dchi, G(chi) c) with the held commands c (the generalized
+ * force u = G(chi) c of eq. (9) is re-evaluated at every stage, so the thrust
+ * turns with the body); the rotor plant's are those of the
+ * rotors' lagged thrusts (below).
  *
  * Integrators (each one step h = dt):
  *   RK4                   classical Runge-Kutta, 4 stages

@@ -40,12 +40,13 @@ from amv_codegen.sim.conditions import C_ARRAYS, prepare
 from amv_codegen.spec.conditions import Conditions
 from amv_codegen.spec.config import ConfigError
 from amv_codegen.spec.trajectory import Trajectory
-from amv_codegen.sim.core import (_check_per_joint, _initial_state, _override, _reference, _resolve_conditions,
-                                  _resolve_config, _target, _trajectory)
+from amv_codegen.sim.runspec import (RunSpec, check_per_joint, initial_state, override, resolve_actuation,
+                                     resolve_conditions, resolve_config, resolve_target, resolve_trajectory,
+                                     sample_reference)
 from amv_codegen.runtime.compiled import CSRC, compile_library
 from amv_codegen.laws.rotations import wrap_angle
 
-__all__ = ["BatchResult", "run_batch", "batch_library"]
+__all__ = ["BatchResult", "run_batch", "run_specs", "batch_library"]
 
 #: Most POSIX threads a batch starts (more than the cores only adds switching; the C pool allocates one
 #: work area per thread).
@@ -183,6 +184,82 @@ class BatchResult:
         return np.where(settled, first * self.control_period, np.nan)
 
 
+def run_specs(scenarios, *, model, actuation: str | None = None) -> list[RunSpec]:
+    """The :class:`~amv_codegen.sim.runspec.RunSpec` of each entry of ``scenarios`` (what :func:`run_batch` takes:
+    a scenario, a dict of per-run settings or a RunSpec), the settings runs share resolved once.
+
+    What a sweep chunk flies (:func:`amv_codegen.sweep.chunk.run_chunk`): ``run_batch(run_specs(...))``.
+
+    Raises
+    ------
+    ConfigError
+        A run's settings are invalid (the field names the run: ``runs[<i>].<field>``).
+    ValueError
+        A dict with an unknown key.
+    """
+    if model is None or isinstance(model, (str, Path)):
+        model = load_model(model)
+    actuation = resolve_actuation(model, actuation)
+    resolved, references, configs, out = {}, {}, {}, []
+    for i, item in enumerate(_as_list("scenarios", scenarios)):
+        try:
+            if isinstance(item, RunSpec):
+                out.append(item)
+                continue
+            if isinstance(item, dict):
+                unknown = set(item) - set(_SCENARIO_KEYS)
+                if unknown:
+                    raise ValueError(f"scenarios[{i}]: unknown key(s) {sorted(unknown)} (allowed: {', '.join(_SCENARIO_KEYS)})")
+                kw = dict(item)
+            else:
+                kw = {"scenario": item}
+            out.append(_run_spec(model, kw, actuation, resolved, references, configs))
+        except ConfigError as exc:  # name the run: "runs[3].scenario.q0" in the batch's one line
+            raise ConfigError(exc.path, f"runs[{i}].{exc.field}", exc.value, exc.problem) from None
+    return out
+
+
+def _run_spec(model, kw: dict, actuation: str, resolved: dict, references: dict, configs: dict) -> RunSpec:
+    """The :class:`~amv_codegen.sim.runspec.RunSpec` of one scenario dict of :func:`run_batch`.
+
+    Runs that differ only in their target, trajectory or conditions share the validated settings: those
+    are resolved once (the inputs are the caller's objects, alive for the whole call, so their ids are
+    stable), and so are each trajectory's samples and each conditions' merge.
+    """
+    n = int(model.n_joints)
+    key = tuple(id(kw.get(k)) for k in ("payload", "inertial", "scenario", "gains", "limits", "options", "duration",
+                                         "dt", "integrator"))
+    if key not in resolved:
+        m_i = _inertial_model(_payload_model(model, kw.get("payload")), kw.get("inertial"))
+        cfg = resolve_config(m_i, kw.get("scenario"), kw.get("gains"), kw.get("limits"), kw.get("options"))
+        scn = override(cfg.scenario, duration=kw.get("duration"), dt=kw.get("dt"), integrator=kw.get("integrator"))
+        src = cfg.source if cfg.source is not None else "<arguments>"
+        if cfg.events:  # not silently flown without them
+            raise ConfigError(src, "event", len(cfg.events),
+                              "run_batch flies no payload events: run an [[event]] scenario with sim.run")
+        chi0, dchi0 = initial_state(scn, n, src)
+        check_per_joint(cfg, n, src)
+        resolved[key] = (m_i, cfg, scn, src, chi0, dchi0)
+    m_i, cfg, scn, src, chi0, dchi0 = resolved[key]
+    traj_in = kw.get("trajectory")
+    traj = resolve_trajectory(traj_in, cfg)
+    if traj is not None and kw.get("target") is not None:
+        raise ConfigError("<arguments>", "target", kw["target"], "give a target or a trajectory, not both")
+    tgt = resolve_target(scn, kw.get("target"))
+    reference = None
+    if traj is not None:  # sampled once per distinct trajectory and horizon
+        rkey = ("samples", id(traj_in) if traj_in is not None else None, key)
+        if rkey not in references:
+            references[rkey] = sample_reference(traj, scn)
+        reference = references[rkey]
+    cond_in = kw.get("conditions")
+    ckey = (id(cond_in) if cond_in is not None else None, key)
+    if ckey not in configs:
+        configs[ckey] = resolve_conditions(cfg, cond_in)
+    return RunSpec(model=m_i, config=configs[ckey], scenario=scn, target=tgt, chi0=chi0, dchi0=dchi0, source=src,
+                   trajectory=traj, reference=reference, actuation=actuation)
+
+
 def _payload_model(model, payload):
     if payload is None:
         return model
@@ -252,7 +329,8 @@ def run_batch(
     Parameters
     ----------
     scenarios : sequence, optional
-        One entry per run: what :func:`amv_codegen.sim.run` takes as
+        One entry per run: a :class:`~amv_codegen.sim.runspec.RunSpec` (resolved already: :func:`run_specs`,
+        :func:`~amv_codegen.sim.runspec.build_run_spec`), what :func:`amv_codegen.sim.run` takes as
         ``scenario`` (None, a Scenario, a SimConfig or a scenario file), or a
         dict of per-run settings with keys among ``scenario, target, gains,
         limits, options, duration, dt, integrator, payload, inertial``
@@ -342,12 +420,7 @@ def run_batch(
     n = int(model.n_joints)
     nq = 6 + n
     nr = int(getattr(model, "rotor_count", 0))
-    if actuation is None:
-        actuation = "rotors" if nr else "ideal"
-    if actuation not in ("rotors", "ideal"):
-        raise ConfigError("<arguments>", "actuation", actuation, "expected 'rotors' or 'ideal'")
-    if actuation == "rotors" and not nr:
-        raise ConfigError("<arguments>", "actuation", actuation, f"model {model.name!r} has no [[rotor]] tables: use 'ideal'")
+    actuation = resolve_actuation(model, actuation)
     if actuation == "rotors" and not loop.has_rotor_plant:
         raise ConfigError("<arguments>", "actuation", actuation,
                           "the batch runner flies rotors in C only, and this model's C has no rotor plant for them "
@@ -376,7 +449,7 @@ def run_batch(
     common = {"duration": duration, "dt": dt, "integrator": integrator, "limits": limits, "options": options}
     P, C, T, S, tgts, periods, Tcs = [], [], [], [], [], [], []
     REFS, CONDS = [], []  # per run: the packed reference or None, the conditions' C arguments or None
-    resolved, references, prepared = {}, {}, {}
+    resolved, references, prepared, configs, packed, specs = {}, {}, {}, {}, {}, []
     for i in range(N):
         try:
             item = None if scn_list is None else scn_list[i]
@@ -392,41 +465,32 @@ def run_batch(
                 kw.setdefault(k, v)
             # Runs that differ only in their target share the validated settings: resolve those once
             # (the inputs are the caller's objects, alive for the whole call, so their ids are stable).
-            key = tuple(id(kw.get(k)) for k in ("payload", "inertial", "scenario", "gains", "limits", "options", "duration",
-                                                 "dt", "integrator"))
-            if key not in resolved:
-                m_i = _inertial_model(_payload_model(model, kw.get("payload")), kw.get("inertial"))
-                scenario = kw.get("scenario")
-                cfg = _resolve_config(m_i, scenario, kw.get("gains"), kw.get("limits"), kw.get("options"))
-                scn = _override(cfg.scenario, duration=kw.get("duration"), dt=kw.get("dt"), integrator=kw.get("integrator"))
-                src = cfg.source if cfg.source is not None else "<arguments>"
-                if cfg.events:  # not silently flown without them
-                    raise ConfigError(src, "event", len(cfg.events),
+            if isinstance(item, RunSpec):  # resolved already (a sweep chunk, a caller that built it)
+                spec = item
+                if spec.actuation != actuation:
+                    raise ConfigError("<arguments>", "actuation", spec.actuation,
+                                      f"every run of a batch flies one plant ({actuation!r} here)")
+                if spec.events:  # not silently flown without them
+                    raise ConfigError(spec.source, "event", len(spec.events),
                                       "run_batch flies no payload events: run an [[event]] scenario with sim.run")
-                chi0, dchi0 = _initial_state(scn, n, src)
-                _check_per_joint(cfg, n, src)
-                resolved[key] = (cfg, scn, src, *compiled_loop.prepare_run(loop, m_i, cfg.gains, scn, chi0, dchi0,
-                                                                            limits=cfg.limits, options=cfg.options,
-                                                                            plant=plant))
-            cfg, scn, src, params, config_row, state0, n_periods = resolved[key]
-            traj_in = kw.get("trajectory")
-            traj = _trajectory(traj_in, cfg)
-            if traj is not None and kw.get("target") is not None:
-                raise ConfigError("<arguments>", "target", kw["target"], "give a target or a trajectory, not both")
-            tgt = _target(scn, kw.get("target"))
-            ref = None
-            if traj is not None:  # sampled once per distinct trajectory and horizon
-                rkey = (id(traj_in) if traj_in is not None else None, key)
+            else:
+                spec = _run_spec(model, kw, actuation, resolved, references, configs)
+            specs.append(spec)  # alive for the whole call: the caches below are keyed by id()
+            cfg, scn, src = spec.config, spec.scenario, spec.source
+            pkey = tuple(id(x) for x in (spec.model, scn, cfg.gains, cfg.limits, cfg.options, spec.chi0, spec.dchi0))
+            if pkey not in packed:
+                packed[pkey] = compiled_loop.pack_spec(loop, spec)
+            params, config_row, state0, n_periods = packed[pkey]
+            tgt, ref = spec.target, None
+            if spec.reference is not None:  # packed once per distinct sampled reference
+                rkey = id(spec.reference)
                 if rkey not in references:
-                    x_ed, dx_ed = _reference(traj, scn)
-                    references[rkey] = (pack_reference(x_ed, dx_ed), x_ed)
+                    references[rkey] = (pack_reference(*spec.reference), spec.reference[0])
                 ref = references[rkey]
-            cond_in = kw.get("conditions")
-            ckey = (id(cond_in) if cond_in is not None else None, key)
+            ckey = (id(cfg.conditions), id(scn))
             if ckey not in prepared:
-                cond = _resolve_conditions(cfg, cond_in).conditions
-                prepared[ckey] = prepare(cond, n_periods=scn.n_periods, control_period=scn.control_period, n_joints=n,
-                                         source=src, rotors=getattr(model.spec, "rotors", ()) if nr else (),
+                prepared[ckey] = prepare(cfg.conditions, n_periods=scn.n_periods, control_period=scn.control_period,
+                                         n_joints=n, source=src, rotors=getattr(model.spec, "rotors", ()) if nr else (),
                                          rotor_actuation=rotors)
             prep = prepared[ckey]
             REFS.append(ref)

@@ -15,7 +15,6 @@ import warnings
 import numpy as np
 
 from amv_codegen.contract.constants import MAX_ABS_COORDINATE, MAX_ABS_RATE
-from amv_codegen.laws.hierarchy import Target
 from amv_codegen.runtime.compiled import find_compiler
 from amv_codegen.runtime.loop import (
     CompiledLoop,
@@ -29,9 +28,9 @@ from amv_codegen.runtime.loop import (
 )
 from amv_codegen.sim.plants import plant_for
 from amv_codegen.sim.result import check_state, make_result, state_names
-from amv_codegen.spec.config import SimConfig
+from amv_codegen.sim.runspec import RunSpec
 
-__all__ = ["available", "prepare_run", "run_compiled", "warn_unavailable"]
+__all__ = ["available", "prepare_run", "pack_spec", "run_compiled", "warn_unavailable"]
 
 
 def prepare_run(loop, model, gains, scn, chi0, dchi0, *, limits=None, options=None,
@@ -55,43 +54,32 @@ def prepare_run(loop, model, gains, scn, chi0, dchi0, *, limits=None, options=No
     return params, config, sim0, N
 
 
-def run_compiled(model, cfg: SimConfig, scn, tgt: Target, chi0: np.ndarray, dchi0: np.ndarray, *,
-                 progress=None, loop: CompiledLoop | None = None, rotors: bool = False, conditions=None,
-                 reference=None, trajectory=None, events=()):
+def pack_spec(loop, spec: RunSpec) -> tuple:
+    """:func:`prepare_run` of a :class:`~amv_codegen.sim.runspec.RunSpec`: ``(params, config, sim0, n_periods)``."""
+    return prepare_run(loop, spec.model, spec.config.gains, spec.scenario, spec.chi0, spec.dchi0,
+                       limits=spec.config.limits, options=spec.config.options, plant=spec.actuation)
+
+
+def run_compiled(spec: RunSpec, *, progress=None, loop: CompiledLoop | None = None, conditions=None):
     """The loop of :func:`amv_codegen.sim.core.run` in C; returns the same :class:`~amv_codegen.sim.result.Result`.
 
     Parameters
     ----------
-    model : Model
-    cfg : SimConfig
-        Gains, limits and options (its scenario is ignored: ``scn`` is used).
-    scn : Scenario
-        The scenario after overrides (duration, dt, integrator, control_every, target).
-    tgt : Target
-    chi0, dchi0 : numpy.ndarray, shape (6 + n,)
-        Validated initial state.
+    spec : RunSpec
+        The run (:func:`~amv_codegen.sim.runspec.build_run_spec`): model, configuration, scenario after its
+        overrides, target or reference (period ``k`` flies row ``k``), payload events (the rollout pauses
+        before each and continues with the parameters of the model carrying the new payload: controller
+        and plant share them, the event must be ``known``), initial state and the plant
+        (``spec.actuation``; ``"rotors"`` needs :attr:`CompiledLoop.has_rotor_plant`: the rotors' constants
+        are the generated ones, a payload changes the parameters only).
     progress : callable, optional
         ``progress(fraction)``; the run is then split into about 200 calls.
     loop : CompiledLoop, optional
-        Default :func:`load_loop` of ``model``.
-    rotors : bool
-        Fly the rotor plant (``actuation="rotors"``, :attr:`CompiledLoop.has_rotor_plant` must hold).
+        Default :func:`load_loop` of ``spec.model``.
     conditions : PreparedConditions, optional
-        The run's wind, drag, sensing and fault arrays (:func:`amv_codegen.sim.conditions.prepare`);
-        None flies the loop without them.  With
-        ``rotors``, ``reference`` and ``events`` alike (the arrays are indexed by the global period,
-        the delay ring carries over the pauses).
-    reference : tuple of numpy.ndarray, optional
-        ``(x_ed, dx_ed)``, shape (N, 6) each: a trajectory sampled at the control instants; period
-        ``k`` flies row ``k`` instead of ``tgt``.
-    trajectory : Trajectory, optional
-        Its specification, recorded in the result.
-    events : sequence of (int, PayloadEvent)
-        Payload events and the period each acts from: the rollout pauses before that period and
-        continues with the parameters of the model carrying the new payload (controller and plant
-        share them: the event must be ``known``).
-        With ``rotors`` too (the rotor state carries over the pause; the rotors' constants are the
-        generated ones, the payload changes the parameters only).
+        The run's wind, drag, sensing and fault arrays (:func:`amv_codegen.sim.conditions.prepare` of
+        ``spec.conditions``); None flies the loop without them.  The arrays are indexed by the global
+        period, the delay ring carries over the pauses.
 
     Returns
     -------
@@ -102,13 +90,14 @@ def run_compiled(model, cfg: SimConfig, scn, tgt: Target, chi0: np.ndarray, dchi
     RuntimeError
         The C reported a numerical failure or a bad argument (a bug).
     """
+    model, cfg, scn, tgt = spec.model, spec.config, spec.scenario, spec.target
+    chi0, dchi0, reference, trajectory, events = spec.chi0, spec.dchi0, spec.reference, spec.trajectory, spec.events
     loop = loop if loop is not None else load_loop(model)
     n = int(model.n_joints)
     Tc = scn.control_period
     t_start = time.perf_counter()
-    plant = "rotors" if rotors else "ideal"
-    params, config, sim, N = prepare_run(loop, model, cfg.gains, scn, chi0, dchi0, limits=cfg.limits,
-                                         options=cfg.options, plant=plant)
+    plant = spec.actuation
+    params, config, sim, N = pack_spec(loop, spec)
     # the conditions' arrays (and the delay's ring buffer) live across the calls of a split run
     cond = conditions.c_arguments(loop.nq) if conditions is not None else None
     ref = None if reference is None else pack_reference(*reference)

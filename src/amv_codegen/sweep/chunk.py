@@ -30,7 +30,7 @@ import numpy as np
 
 from amv_codegen.contract import layouts
 from amv_codegen.runtime.model import load_model
-from amv_codegen.sim.batch import run_batch
+from amv_codegen.sim.batch import run_batch, run_specs
 from amv_codegen.sim.result import settling_time
 from amv_codegen.spec.config import ConfigError, SimConfig
 from amv_codegen.sweep.spec import ALWAYS_KEPT, CONDITIONS_KEYS, INERTIA_KEYS, SCALAR_METRICS, MetricsSpec, parse_path
@@ -490,8 +490,8 @@ def run_chunk(job: ChunkJob) -> dict:
             scenarios.append(run_inputs(job.config, job.bindings, job.values, i))
         except ConfigError as exc:
             raise ConfigError(exc.path, f"runs[{job.start + i}].{exc.field}", exc.value, exc.problem) from None
-    try:
-        res = run_batch(scenarios, model=model, threads=job.threads, log=_LOGS)
+    try:  # each run's specification resolved once (shared settings shared), then flown as a batch
+        res = run_batch(run_specs(scenarios, model=model), model=model, threads=job.threads, log=_LOGS)
     except ConfigError as exc:  # "runs[3]..." of the chunk -> of the sweep
         field = exc.field
         if field.startswith("runs["):
