@@ -982,7 +982,7 @@ int amv_pelican_2dof_quadx_rollout(const amv_pelican_2dof_quadx_params* p, const
     return AMV_PELICAN_2DOF_QUADX_STOP_BAD_ARGUMENT; /* a plant this model's C does not fly */
 }
 
-/* The conditions of the packed entry points (scalars and arrays: see rollout_conditions_packed); -1 if bad. */
+/* The conditions of the packed entry point (scalars and arrays: see rollout_packed in the header); -1 if bad. */
 static int amv_pelican_2dof_quadx_conditions_unpack(amv_pelican_2dof_quadx_conditions* e, const double* scalars, const double* const* arrays)
 {
     int i;

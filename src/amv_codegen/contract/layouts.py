@@ -258,7 +258,7 @@ TARGET_FIELDS = (
     Field("has_rate", 1, "flag", "0/1", "add dx_ed in eq. (10) (0: a set point)"),
 )
 
-#: One row of a time-varying reference (the rollout_reference entry point reads row k at period k):
+#: One row of a time-varying reference (the rollout entry point reads row k of its ref at period k):
 #: the target's pose and rate, always with the rate (a trajectory's hold is a zero rate).
 REFERENCE_FIELDS = TARGET_FIELDS[:2]
 

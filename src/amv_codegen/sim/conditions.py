@@ -1,7 +1,7 @@
 """The per-period arrays of a run under real conditions, and the Python loop's use of them.
 
 :func:`prepare` turns a :class:`~amv_codegen.spec.conditions.Conditions` into the arrays both loops
-read (the compiled rollout through ``rollout_conditions_packed``, the Python reference through
+read (the compiled rollout through ``rollout_packed``, the Python reference through
 :class:`PlantConditions`), so both fly the same numbers:
 
 * ``wind`` (N, 3): the air's velocity at each period's start (world, m/s), held over the period;
@@ -74,7 +74,7 @@ class PreparedConditions:
             self.draws.close()
 
     def c_arguments(self, nq: int) -> tuple[np.ndarray, list, np.ndarray | None]:
-        """``(scalars, arrays, history)`` of ``rollout_conditions_packed`` (history: the C's ring buffer)."""
+        """``(scalars, arrays, history)`` of ``rollout_packed`` (history: the C's ring buffer)."""
         n = nq - 6
         links = self.link_drag if self.link_drag is not None else np.zeros(n)
         scalars = np.concatenate((self.drag, self.quantum, [float(self.delay), float(self.rotor_drag)], links,
