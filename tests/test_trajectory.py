@@ -11,7 +11,7 @@ import pytest
 from amv_codegen.laws.clik import chi_from_gamma, clik_rate, gamma_from_chi
 from amv_codegen.laws.rotations import matrix_to_euler_zyx, wrap_angle
 from amv_codegen.runtime.loop import load_loop, pack_reference
-from amv_codegen.sim import core
+from amv_codegen.sim import runspec
 from amv_codegen.sim.compiled_loop import prepare_run
 from amv_codegen.sim.core import run
 from amv_codegen.spec.config import ConfigError, Scenario, load_config
@@ -238,10 +238,10 @@ def test_rollout_reference_refuses_a_period_past_the_reference(model):
     x, dx = _waypoints().sample(np.arange(N) * scn.control_period)
     log = loop.new_log(N)
     short = pack_reference(x[:4], dx[:4])
-    assert loop.rollout_reference(params, config, short, sim, log, N) == "bad_argument"
+    assert loop.rollout(params, config, None, sim, log, N, reference=short) == "bad_argument"
     assert int(sim[loop.sim_layout.offsets["k"]]) == 4
     with pytest.raises(ValueError, match="C-contiguous"):
-        loop.rollout_reference(params, config, pack_reference(x, dx)[:, :6], sim, log, N)
+        loop.rollout(params, config, None, sim, log, N, reference=pack_reference(x, dx)[:, :6])
 
 
 @pytest.mark.parametrize("kind", ["circle", "lissajous"])
@@ -264,7 +264,7 @@ def test_the_reference_counts_in_the_run_memory_check(model, monkeypatch):
 
     scn = Scenario(duration=10.0)
     log_only = layouts.log_row_bytes(2) * scn.n_periods
-    monkeypatch.setattr(core, "MAX_RUN_LOG_BYTES", log_only + 1)
+    monkeypatch.setattr(runspec, "MAX_RUN_LOG_BYTES", log_only + 1)
     run(model=model, duration=0.01)  # the set point fits (sanity of the bound)
     with pytest.raises(ConfigError, match="GiB"):
         run(model=model, scenario=scn, trajectory=_waypoints())

@@ -10,8 +10,8 @@ arrays, and keep no writable static data, so the results are bit for bit those
 of running the scenarios one after the other with ``sim.run(backend="c")``
 (see ``csrc/batch.c`` and ``tests/test_batch.py``).  Runs given a trajectory or real
 conditions (``trajectories=``, ``conditions=``, or their scenario's ``[trajectory]`` and
-``[wind]``/``[drag]``/``[sensing]``/``[[fault]]``) go through ``amv_<model>_rollout_general_packed``
-instead, each with its own sampled reference and conditions arrays (``tests/test_combinations.py``).
+``[wind]``/``[drag]``/``[sensing]``/``[[fault]]``) pass the same entry point
+each its own sampled reference and conditions arrays (``tests/test_combinations.py``).
 
 By default only the final state of each run is kept (a full log of 1000 runs
 of 10 s at 1 kHz would take ~3 GB); ``log=("ee_pos_err", ...)`` keeps full-rate
@@ -40,12 +40,13 @@ from amv_codegen.sim.conditions import C_ARRAYS, prepare
 from amv_codegen.spec.conditions import Conditions
 from amv_codegen.spec.config import ConfigError
 from amv_codegen.spec.trajectory import Trajectory
-from amv_codegen.sim.core import (_check_per_joint, _initial_state, _override, _reference, _resolve_conditions,
-                                  _resolve_config, _target, _trajectory)
+from amv_codegen.sim.runspec import (RunSpec, check_per_joint, initial_state, override, resolve_actuation,
+                                     resolve_conditions, resolve_config, resolve_target, resolve_trajectory,
+                                     sample_reference)
 from amv_codegen.runtime.compiled import CSRC, compile_library
 from amv_codegen.laws.rotations import wrap_angle
 
-__all__ = ["BatchResult", "run_batch", "batch_library"]
+__all__ = ["BatchResult", "run_batch", "run_specs", "batch_library"]
 
 #: Most POSIX threads a batch starts (more than the cores only adds switching; the C pool allocates one
 #: work area per thread).
@@ -67,11 +68,8 @@ def batch_library() -> ctypes.CDLL:
     if path is None:
         raise RuntimeError("run_batch needs a C compiler (set CC or install gcc)")
     lib = ctypes.CDLL(str(path))
-    f = lib.amv_batch_rollout
     vp, lg = ctypes.c_void_p, ctypes.c_long
-    f.restype = ctypes.c_int
-    f.argtypes = [vp, lg, ctypes.c_int, vp, lg, lg, vp, lg, vp, lg, vp, lg, lg, vp, lg, lg, vp]
-    g = lib.amv_batch_rollout_general
+    g = lib.amv_batch_rollout
     g.restype = ctypes.c_int
     g.argtypes = [vp, lg, ctypes.c_int, vp, lg, lg, vp, lg, vp, lg, vp, vp, vp, vp, lg, vp, lg, lg, vp, lg, lg, vp]
     _BATCH_LIB.append(lib)
@@ -186,6 +184,82 @@ class BatchResult:
         return np.where(settled, first * self.control_period, np.nan)
 
 
+def run_specs(scenarios, *, model, actuation: str | None = None) -> list[RunSpec]:
+    """The :class:`~amv_codegen.sim.runspec.RunSpec` of each entry of ``scenarios`` (what :func:`run_batch` takes:
+    a scenario, a dict of per-run settings or a RunSpec), the settings runs share resolved once.
+
+    What a sweep chunk flies (:func:`amv_codegen.sweep.chunk.run_chunk`): ``run_batch(run_specs(...))``.
+
+    Raises
+    ------
+    ConfigError
+        A run's settings are invalid (the field names the run: ``runs[<i>].<field>``).
+    ValueError
+        A dict with an unknown key.
+    """
+    if model is None or isinstance(model, (str, Path)):
+        model = load_model(model)
+    actuation = resolve_actuation(model, actuation)
+    resolved, references, configs, out = {}, {}, {}, []
+    for i, item in enumerate(_as_list("scenarios", scenarios)):
+        try:
+            if isinstance(item, RunSpec):
+                out.append(item)
+                continue
+            if isinstance(item, dict):
+                unknown = set(item) - set(_SCENARIO_KEYS)
+                if unknown:
+                    raise ValueError(f"scenarios[{i}]: unknown key(s) {sorted(unknown)} (allowed: {', '.join(_SCENARIO_KEYS)})")
+                kw = dict(item)
+            else:
+                kw = {"scenario": item}
+            out.append(_run_spec(model, kw, actuation, resolved, references, configs))
+        except ConfigError as exc:  # name the run: "runs[3].scenario.q0" in the batch's one line
+            raise ConfigError(exc.path, f"runs[{i}].{exc.field}", exc.value, exc.problem) from None
+    return out
+
+
+def _run_spec(model, kw: dict, actuation: str, resolved: dict, references: dict, configs: dict) -> RunSpec:
+    """The :class:`~amv_codegen.sim.runspec.RunSpec` of one scenario dict of :func:`run_batch`.
+
+    Runs that differ only in their target, trajectory or conditions share the validated settings: those
+    are resolved once (the inputs are the caller's objects, alive for the whole call, so their ids are
+    stable), and so are each trajectory's samples and each conditions' merge.
+    """
+    n = int(model.n_joints)
+    key = tuple(id(kw.get(k)) for k in ("payload", "inertial", "scenario", "gains", "limits", "options", "duration",
+                                         "dt", "integrator"))
+    if key not in resolved:
+        m_i = _inertial_model(_payload_model(model, kw.get("payload")), kw.get("inertial"))
+        cfg = resolve_config(m_i, kw.get("scenario"), kw.get("gains"), kw.get("limits"), kw.get("options"))
+        scn = override(cfg.scenario, duration=kw.get("duration"), dt=kw.get("dt"), integrator=kw.get("integrator"))
+        src = cfg.source if cfg.source is not None else "<arguments>"
+        if cfg.events:  # not silently flown without them
+            raise ConfigError(src, "event", len(cfg.events),
+                              "run_batch flies no payload events: run an [[event]] scenario with sim.run")
+        chi0, dchi0 = initial_state(scn, n, src)
+        check_per_joint(cfg, n, src)
+        resolved[key] = (m_i, cfg, scn, src, chi0, dchi0)
+    m_i, cfg, scn, src, chi0, dchi0 = resolved[key]
+    traj_in = kw.get("trajectory")
+    traj = resolve_trajectory(traj_in, cfg)
+    if traj is not None and kw.get("target") is not None:
+        raise ConfigError("<arguments>", "target", kw["target"], "give a target or a trajectory, not both")
+    tgt = resolve_target(scn, kw.get("target"))
+    reference = None
+    if traj is not None:  # sampled once per distinct trajectory and horizon
+        rkey = ("samples", id(traj_in) if traj_in is not None else None, key)
+        if rkey not in references:
+            references[rkey] = sample_reference(traj, scn)
+        reference = references[rkey]
+    cond_in = kw.get("conditions")
+    ckey = (id(cond_in) if cond_in is not None else None, key)
+    if ckey not in configs:
+        configs[ckey] = resolve_conditions(cfg, cond_in)
+    return RunSpec(model=m_i, config=configs[ckey], scenario=scn, target=tgt, chi0=chi0, dchi0=dchi0, source=src,
+                   trajectory=traj, reference=reference, actuation=actuation)
+
+
 def _payload_model(model, payload):
     if payload is None:
         return model
@@ -255,7 +329,8 @@ def run_batch(
     Parameters
     ----------
     scenarios : sequence, optional
-        One entry per run: what :func:`amv_codegen.sim.run` takes as
+        One entry per run: a :class:`~amv_codegen.sim.runspec.RunSpec` (resolved already: :func:`run_specs`,
+        :func:`~amv_codegen.sim.runspec.build_run_spec`), what :func:`amv_codegen.sim.run` takes as
         ``scenario`` (None, a Scenario, a SimConfig or a scenario file), or a
         dict of per-run settings with keys among ``scenario, target, gains,
         limits, options, duration, dt, integrator, payload, inertial``
@@ -283,7 +358,7 @@ def run_batch(
         :meth:`BatchResult.settling_time` needs.
     actuation : {"rotors", "ideal"}, optional
         As :func:`~amv_codegen.sim.run` (default ``"rotors"`` when the model has rotors), flown by
-        the generated C rotor plant (``amv_<model>_rotor_rollout_batch``); rotors other than the
+        the generated C rotor plant (``rollout_config.plant``); rotors other than the
         generated ones are refused.  No per-period rotor log: the final thrusts are in
         :attr:`BatchResult.rotor_thrust`.
     trajectories : sequence, or one Trajectory, mapping, str or Path, optional
@@ -345,17 +420,13 @@ def run_batch(
     n = int(model.n_joints)
     nq = 6 + n
     nr = int(getattr(model, "rotor_count", 0))
-    if actuation is None:
-        actuation = "rotors" if nr else "ideal"
-    if actuation not in ("rotors", "ideal"):
-        raise ConfigError("<arguments>", "actuation", actuation, "expected 'rotors' or 'ideal'")
-    if actuation == "rotors" and not nr:
-        raise ConfigError("<arguments>", "actuation", actuation, f"model {model.name!r} has no [[rotor]] tables: use 'ideal'")
+    actuation = resolve_actuation(model, actuation)
     if actuation == "rotors" and not loop.has_rotor_plant:
         raise ConfigError("<arguments>", "actuation", actuation,
                           "the batch runner flies rotors in C only, and this model's C has no rotor plant for them "
                           "(rotors other than the generated ones, or derived before rotors existed): use sim.run")
     rotors = actuation == "rotors"
+    plant = actuation  # the plant of contract/layouts.PLANTS that the runs fly
 
     known = [a.name for a in layouts.LOG_ARRAYS]
     if log is None:
@@ -378,7 +449,7 @@ def run_batch(
     common = {"duration": duration, "dt": dt, "integrator": integrator, "limits": limits, "options": options}
     P, C, T, S, tgts, periods, Tcs = [], [], [], [], [], [], []
     REFS, CONDS = [], []  # per run: the packed reference or None, the conditions' C arguments or None
-    resolved, references, prepared = {}, {}, {}
+    resolved, references, prepared, configs, packed, specs = {}, {}, {}, {}, {}, []
     for i in range(N):
         try:
             item = None if scn_list is None else scn_list[i]
@@ -394,40 +465,32 @@ def run_batch(
                 kw.setdefault(k, v)
             # Runs that differ only in their target share the validated settings: resolve those once
             # (the inputs are the caller's objects, alive for the whole call, so their ids are stable).
-            key = tuple(id(kw.get(k)) for k in ("payload", "inertial", "scenario", "gains", "limits", "options", "duration",
-                                                 "dt", "integrator"))
-            if key not in resolved:
-                m_i = _inertial_model(_payload_model(model, kw.get("payload")), kw.get("inertial"))
-                scenario = kw.get("scenario")
-                cfg = _resolve_config(m_i, scenario, kw.get("gains"), kw.get("limits"), kw.get("options"))
-                scn = _override(cfg.scenario, duration=kw.get("duration"), dt=kw.get("dt"), integrator=kw.get("integrator"))
-                src = cfg.source if cfg.source is not None else "<arguments>"
-                if cfg.events:  # not silently flown without them
-                    raise ConfigError(src, "event", len(cfg.events),
+            if isinstance(item, RunSpec):  # resolved already (a sweep chunk, a caller that built it)
+                spec = item
+                if spec.actuation != actuation:
+                    raise ConfigError("<arguments>", "actuation", spec.actuation,
+                                      f"every run of a batch flies one plant ({actuation!r} here)")
+                if spec.events:  # not silently flown without them
+                    raise ConfigError(spec.source, "event", len(spec.events),
                                       "run_batch flies no payload events: run an [[event]] scenario with sim.run")
-                chi0, dchi0 = _initial_state(scn, n, src)
-                _check_per_joint(cfg, n, src)
-                resolved[key] = (cfg, scn, src, *compiled_loop.prepare_run(loop, m_i, cfg.gains, scn, chi0, dchi0,
-                                                                            limits=cfg.limits, options=cfg.options))
-            cfg, scn, src, params, config_row, state0, n_periods = resolved[key]
-            traj_in = kw.get("trajectory")
-            traj = _trajectory(traj_in, cfg)
-            if traj is not None and kw.get("target") is not None:
-                raise ConfigError("<arguments>", "target", kw["target"], "give a target or a trajectory, not both")
-            tgt = _target(scn, kw.get("target"))
-            ref = None
-            if traj is not None:  # sampled once per distinct trajectory and horizon
-                rkey = (id(traj_in) if traj_in is not None else None, key)
+            else:
+                spec = _run_spec(model, kw, actuation, resolved, references, configs)
+            specs.append(spec)  # alive for the whole call: the caches below are keyed by id()
+            cfg, scn, src = spec.config, spec.scenario, spec.source
+            pkey = tuple(id(x) for x in (spec.model, scn, cfg.gains, cfg.limits, cfg.options, spec.chi0, spec.dchi0))
+            if pkey not in packed:
+                packed[pkey] = compiled_loop.pack_spec(loop, spec)
+            params, config_row, state0, n_periods = packed[pkey]
+            tgt, ref = spec.target, None
+            if spec.reference is not None:  # packed once per distinct sampled reference
+                rkey = id(spec.reference)
                 if rkey not in references:
-                    x_ed, dx_ed = _reference(traj, scn)
-                    references[rkey] = (pack_reference(x_ed, dx_ed), x_ed)
+                    references[rkey] = (pack_reference(*spec.reference), spec.reference[0])
                 ref = references[rkey]
-            cond_in = kw.get("conditions")
-            ckey = (id(cond_in) if cond_in is not None else None, key)
+            ckey = (id(cfg.conditions), id(scn))
             if ckey not in prepared:
-                cond = _resolve_conditions(cfg, cond_in).conditions
-                prepared[ckey] = prepare(cond, n_periods=scn.n_periods, control_period=scn.control_period, n_joints=n,
-                                         source=src, rotors=getattr(model.spec, "rotors", ()) if nr else (),
+                prepared[ckey] = prepare(cfg.conditions, n_periods=scn.n_periods, control_period=scn.control_period,
+                                         n_joints=n, source=src, rotors=getattr(model.spec, "rotors", ()) if nr else (),
                                          rotor_actuation=rotors)
             prep = prepared[ckey]
             REFS.append(ref)
@@ -462,11 +525,9 @@ def run_batch(
     params, p_stride = stack(P)
     config, c_stride = stack(C)
     target, t_stride = stack(T)
-    sim = np.ascontiguousarray(np.vstack(S), dtype=float)
-    if rotors:  # [packed sim; rotor thrusts; started] per run (amv_<model>_rotor_rollout_batch)
-        sim = np.ascontiguousarray(np.hstack((sim, np.zeros((N, nr + 1)))))
+    sim = np.ascontiguousarray(np.vstack(S), dtype=float)  # [packed sim; the plant's state] per run
 
-    log_count = len(layouts.LOG_FIELDS)
+    log_count = loop.log_count  # the LOG_FIELDS' pointers, then the plant's (NULL: a batch keeps no plant log)
     ptrs = (ctypes.c_void_p * (N * log_count))()
     logs = {}
     if fields:
@@ -482,30 +543,22 @@ def run_batch(
                 ptrs[i * log_count + j] = base + i * stride
     status = np.zeros(N, dtype=np.intc)
     lib = batch_library()
-    general = any(r is not None for r in REFS) or any(c is not None for c in CONDS)
-    if general:  # per-run references and conditions (rollout_general_packed); the arrays stay alive in REFS, CONDS
-        ref_ptrs = (ctypes.c_void_p * N)(*[None if r is None else r[0].ctypes.data for r in REFS])
-        ref_rows = np.array([0 if r is None else r[0].shape[0] for r in REFS], dtype=np.int_)
-        scalars = [None if c is None else np.ascontiguousarray(c[0], dtype=float) for c in CONDS]
-        scalar_ptrs = (ctypes.c_void_p * N)(*[None if a is None else a.ctypes.data for a in scalars])
-        n_arr = len(C_ARRAYS)
-        array_ptrs = (ctypes.c_void_p * (n_arr * N))()
-        for i, c in enumerate(CONDS):
-            for j, a in enumerate(() if c is None else c[1]):
-                array_ptrs[n_arr * i + j] = None if a is None else a.ctypes.data
+    # per-run references and conditions; the arrays stay alive in REFS, CONDS
+    ref_ptrs = (ctypes.c_void_p * N)(*[None if r is None else r[0].ctypes.data for r in REFS])
+    ref_rows = np.array([0 if r is None else r[0].shape[0] for r in REFS], dtype=np.int_)
+    scalars = [None if c is None else np.ascontiguousarray(c[0], dtype=float) for c in CONDS]
+    scalar_ptrs = (ctypes.c_void_p * N)(*[None if a is None else a.ctypes.data for a in scalars])
+    n_arr = len(C_ARRAYS)
+    array_ptrs = (ctypes.c_void_p * (n_arr * N))()
+    for i, c in enumerate(CONDS):
+        for j, a in enumerate(() if c is None else c[1]):
+            array_ptrs[n_arr * i + j] = None if a is None else a.ctypes.data
     t0 = time.perf_counter()
-    if general:
-        used = lib.amv_batch_rollout_general(
-            ctypes.cast(loop._rotor_general if rotors else loop._general, ctypes.c_void_p).value, N, int(threads),
-            params.ctypes.data, params.shape[1], p_stride, config.ctypes.data, c_stride,
-            target.ctypes.data, t_stride, ref_ptrs, ref_rows.ctypes.data, scalar_ptrs, array_ptrs, n_arr,
-            sim.ctypes.data, sim.shape[1], max_rows, ptrs, log_count, max_rows, status.ctypes.data)
-    else:
-        used = lib.amv_batch_rollout(
-            ctypes.cast(loop._rotor_batch if rotors else loop._rollout, ctypes.c_void_p).value, N, int(threads),
-            params.ctypes.data, params.shape[1], p_stride, config.ctypes.data, c_stride,
-            target.ctypes.data, t_stride, sim.ctypes.data, sim.shape[1], max_rows,
-            ptrs, log_count, max_rows, status.ctypes.data)
+    used = lib.amv_batch_rollout(
+        ctypes.cast(loop._rollout, ctypes.c_void_p).value, N, int(threads),
+        params.ctypes.data, params.shape[1], p_stride, config.ctypes.data, c_stride,
+        target.ctypes.data, t_stride, ref_ptrs, ref_rows.ctypes.data, scalar_ptrs, array_ptrs, n_arr,
+        sim.ctypes.data, sim.shape[1], max_rows, ptrs, log_count, max_rows, status.ctypes.data)
     wall = time.perf_counter() - t0
     if used < 1:
         raise RuntimeError("amv_batch_rollout rejected its arguments (a bug)")
@@ -538,7 +591,8 @@ def run_batch(
     logs = _python_logs(logs, wanted, tg if per_row is None else per_row, rows)
     thrust = None
     if rotors:  # the thrusts produced at the last row (a rotor fault scales the motors' thrust, as sim.run logs)
-        thrust = sim[:, lay.size:lay.size + nr].copy()
+        f = loop.plant_state_layout(plant).slice("f")
+        thrust = sim[:, lay.size + f.start:lay.size + f.stop].copy()
         eff_col = C_ARRAYS.index("rotor_effectiveness")
         for i, c in enumerate(CONDS):
             eff = None if c is None else c[1][eff_col]
