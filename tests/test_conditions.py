@@ -45,6 +45,23 @@ def test_default_conditions_fly_the_ideal_loop_bit_for_bit(model):
     assert np.array_equal(a.chi_measured, a.chi) and np.array_equal(a.dchi_measured, a.dchi)
 
 
+@pytest.mark.parametrize("backend", ["c", "python"])
+def test_conditions_that_are_all_zero_fly_bit_for_bit_as_none(model, backend):
+    """Zero drag, zero noise, no delay and no fault change nothing, whatever the wind (it acts only
+    through the drag): the run takes the ideal loop's path, not the conditions kernel."""
+    a = sim.run(model=model, duration=0.5, backend=backend)
+    zero = {"wind": {"kind": "constant", "velocity": [0.0, -5.0, 0.0]}, "drag": {"coefficients": 0.0},
+            "sensing": {"position": 0.0, "seed": 3}}
+    with pytest.warns(UserWarning, match="no effect without"):
+        b = sim.run(model=model, duration=0.5, backend=backend, conditions=zero)
+    for name in ("chi", "dchi", "thrust", "body_moment", "joint_torque", "chi_measured"):
+        assert np.array_equal(getattr(a, name), getattr(b, name)), name
+    # the same conditions with drag are a different flight
+    windy = dict(zero, drag={"coefficients": 0.2})
+    c = sim.run(model=model, duration=0.5, backend=backend, conditions=windy)
+    assert np.abs(c.chi - a.chi).max() > 1e-6
+
+
 def test_conditions_path_with_nothing_binding_matches_the_ideal_loop(model):
     """Still air through the conditions path (zero wind, a torque limit nothing reaches): the same run to 1e-9."""
     a = sim.run(model=model, duration=1.0)

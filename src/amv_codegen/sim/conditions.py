@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import math
 import threading
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -435,7 +436,9 @@ def prepare(cond: Conditions, *, n_periods: int, control_period: float, n_joints
     ``background``: a run of :data:`_CONCURRENT_PERIODS` periods or more draws its Dryden wind and
     sensing noise on a background thread, chunk by chunk, while the C loop flies the rows already
     drawn (:meth:`PreparedConditions.rows_ready`; the caller ends with :meth:`PreparedConditions.close`).
-    The arrays are the same as without it.
+    The arrays are the same as without it.  Conditions that change nothing (no drag, noise, delay,
+    quantisation or fault: :attr:`Conditions.effective`) give None, so they fly bit for bit as none;
+    a wind without drag is then only warned about (it acts through the drag).
 
     Raises
     ------
@@ -443,7 +446,10 @@ def prepare(cond: Conditions, *, n_periods: int, control_period: float, n_joints
         A fault names a joint or rotor the model lacks, a rotor fault without rotor actuation, rotor
         drag without rotors, a channel has the wrong number of values, a wind file is bad.
     """
-    if not cond.active:
+    if not cond.effective:
+        if cond.wind.kind != "none":
+            warnings.warn("the [wind] has no effect without [drag] (the wind acts through the drag): "
+                          "the run flies in still air", stacklevel=2)
         return None
     N, Tc, n = int(n_periods), float(control_period), int(n_joints)
     t = np.arange(N) * Tc

@@ -424,9 +424,16 @@ class Conditions:
 
     @property
     def active(self) -> bool:
-        """Anything off the ideal loop: the loops then take their conditions path."""
+        """Anything given off the ideal loop (what a run's summary records)."""
         return (self.wind.kind != "none" or self.drag.active or self.sensing.active
                 or bool(self.faults))
+
+    @property
+    def effective(self) -> bool:
+        """Anything that changes the flight: the loops then take their conditions path, else the ideal
+        loop's (so conditions that are all zero fly bit for bit as none).  The wind acts only through
+        the drag, so a wind without ``[drag]`` changes nothing."""
+        return self.drag.active or self.sensing.active or bool(self.faults)
 
 
 _SECTION_KEYS = {"wind": Wind, "drag": Drag, "sensing": Sensing}
