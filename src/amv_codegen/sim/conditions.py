@@ -447,6 +447,8 @@ def prepare(cond: Conditions, *, n_periods: int, control_period: float, n_joints
         drag without rotors, a channel has the wrong number of values, a wind file is bad.
     """
     if not cond.effective:
+        if cond.wind.kind == "file":  # still the user's input: a bad file is refused all the same
+            wind_series(cond.wind, np.zeros(1), base_dir=cond.base_dir)
         if cond.wind.kind != "none":
             warnings.warn("the [wind] has no effect without [drag] (the wind acts through the drag): "
                           "the run flies in still air", stacklevel=2)
