@@ -15,7 +15,7 @@ ROOT = Path(__file__).resolve().parents[1]
 PKG = ROOT / "src" / "amv_codegen"
 
 #: lowest first; a module may import its own layer and the layers before it
-LAYERS = ("spec", "contract", "laws", "runtime", "sim", "analysis", "replay", "pil", "sweep", "cli")
+LAYERS = ("spec", "contract", "laws", "runtime", "sim", "analysis", "replay", "pil", "sweep", "envs", "cli")
 
 
 def _module_name(path: Path) -> str:
