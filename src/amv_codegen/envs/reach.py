@@ -294,6 +294,7 @@ class ReachVectorEnv(gymnasium.vector.VectorEnv):
             self._action[restart] = 0.0
         self._probe()
         self._steps += 1
+        self._steps[restart] = 0  # the autoreset step returns the new episode's reset observation: its step 0
         self._observe()
         # the reward of this step (eq.-free task terms, docs/rl.md)
         o = self._obs
