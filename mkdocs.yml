@@ -68,6 +68,7 @@ nav:
       - Conditions: conditions.md
       - Replay: replay.md
       - Sweeps: sweeps.md
+      - Reinforcement learning: rl.md
       - Processor-in-the-loop: pil.md
       - Runtime API: runtime-api.md
       - API reference: api.md

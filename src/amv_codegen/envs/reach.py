@@ -40,6 +40,9 @@ ACTION_NAMES = ("dx", "dy", "dz", "dyaw", "dpitch", "droll")
 #: Periods the rollout may run in one episode: larger than any episode (the config's horizon).
 _HORIZON = 2.0**52
 
+#: Fewest environments stepped over more than one thread by default.
+_MIN_THREADED = 256
+
 #: Stop codes after which an environment is terminated (everything but done/paused; bad_argument raises).
 _STOP = {name: code for name, code, _ in layouts.STOP_REASONS}
 
@@ -107,7 +110,7 @@ class ReachVectorEnv(gymnasium.vector.VectorEnv):
     max_distance : float
         Terminate when ``|e_p|`` exceeds it, m.
     threads : int, optional
-        Threads of the batch runner (default: the CPU count).
+        Threads of the batch runner (default: the CPU count from 256 environments on, else 1).
     """
 
     metadata = {"autoreset_mode": AutoresetMode.NEXT_STEP, "render_modes": []}
@@ -122,7 +125,9 @@ class ReachVectorEnv(gymnasium.vector.VectorEnv):
         self.num_envs = N = _positive("num_envs", num_envs, integer=True)
         self.frame_skip = _positive("frame_skip", frame_skip, integer=True)
         self.max_episode_steps = _positive("max_episode_steps", max_episode_steps, integer=True)
-        self.threads = _positive("threads", (os.cpu_count() or 1) if threads is None else threads, integer=True)
+        # a thread's start and join cost about what 100 environments' periods do: small batches stay on one
+        self.threads = _positive("threads", ((os.cpu_count() or 1) if N >= _MIN_THREADED else 1) if threads is None
+                                 else threads, integer=True)
         self.w_pos, self.w_att, self.w_rate = (float(w) for w in (w_pos, w_att, w_rate))
         self.crash_penalty = float(crash_penalty)
         self.cos_max_tilt = math.cos(_positive("max_tilt", max_tilt))
@@ -190,6 +195,9 @@ class ReachVectorEnv(gymnasium.vector.VectorEnv):
         self._fn = ctypes.cast(loop._rollout, ctypes.c_void_p).value
         self._width = width
         self._rng = np.random.default_rng()
+        # the buffers' addresses, taken once (they are never reallocated)
+        self._addr = {name: getattr(self, "_" + name).ctypes.data for name in
+                      ("params", "config", "probe_config", "target", "sim", "probe_sim", "status", "probe_status")}
 
         self.single_action_space = spaces.Box(-1.0, 1.0, (6,), dtype=np.float64)
         self.action_space = batch_space(self.single_action_space, N)
@@ -198,11 +206,12 @@ class ReachVectorEnv(gymnasium.vector.VectorEnv):
         self.observation_names = observation_names(n)
 
     # ------------------------------------------------------------------ C calls
-    def _batch(self, sim, config, logs, log_count, capacity, rows, status) -> None:
+    def _batch(self, sim: int, config: int, logs, log_count: int, capacity: int, rows: int, status: int) -> None:
+        """One ``amv_batch_rollout`` over every environment (``sim``, ``config``, ``status``: buffer addresses)."""
         used = self._lib.amv_batch_rollout(
-            self._fn, self.num_envs, self.threads, self._params.ctypes.data, self._params.size, 0,
-            config.ctypes.data, 0, self._target.ctypes.data, self._target.shape[1], None, None, None, None, 0,
-            sim.ctypes.data, self._width, rows, logs, log_count, capacity, status.ctypes.data)
+            self._fn, self.num_envs, self.threads, self._addr["params"], self._params.size, 0, config, 0,
+            self._addr["target"], self._target.shape[1], None, None, None, None, 0, sim, self._width, rows, logs,
+            log_count, capacity, status)
         if used < 1:
             raise RuntimeError("amv_batch_rollout rejected its arguments (a bug)")
 
@@ -210,7 +219,8 @@ class ReachVectorEnv(gymnasium.vector.VectorEnv):
         """The EE pose of every environment's current state into ``self._ee`` (the sim rows unchanged)."""
         np.copyto(self._probe_sim, self._sim)
         self._probe_sim[:, self._k_off] = 0.0
-        self._batch(self._probe_sim, self._probe_config, self._probe_log, self._count, 1, 1, self._probe_status)
+        a = self._addr
+        self._batch(a["probe_sim"], a["probe_config"], self._probe_log, self._count, 1, 1, a["probe_status"])
 
     # ------------------------------------------------------------------ episodes
     def _draw(self, mask: np.ndarray) -> None:
@@ -278,7 +288,7 @@ class ReachVectorEnv(gymnasium.vector.VectorEnv):
         reward : numpy.ndarray, shape (num_envs,)
         terminated, truncated : numpy.ndarray of bool, shape (num_envs,)
         info : dict
-            ``stop_reason``: the C stop code of each environment's periods (``layouts.STOP_REASONS``).
+            Empty.
         """
         np.clip(actions, -1.0, 1.0, out=self._action)
         np.multiply(self._action, self.action_scale, out=self._tmp)
@@ -286,7 +296,8 @@ class ReachVectorEnv(gymnasium.vector.VectorEnv):
         restart = self._autoreset
         if restart.any():  # valid rows to fly (their result is replaced below)
             self._start(restart)
-        self._batch(self._sim, self._config, self._no_log, 0, 1 << 62, self.frame_skip, self._status)
+        a = self._addr
+        self._batch(a["sim"], a["config"], self._no_log, 0, 1 << 62, self.frame_skip, a["status"])
         if np.any((self._status == _STOP["bad_argument"]) & ~restart):
             raise RuntimeError("the compiled closed loop stopped on a bad argument (a bug)")
         if restart.any():
@@ -313,7 +324,8 @@ class ReachVectorEnv(gymnasium.vector.VectorEnv):
         np.greater_equal(self._steps, self.max_episode_steps, out=self._truncated)
         self._truncated &= ~self._terminated
         self._reward[self._terminated] -= self.crash_penalty
-        np.nan_to_num(self._reward, copy=False, nan=-self.crash_penalty, posinf=0.0, neginf=-self.crash_penalty)
+        if not np.isfinite(self._reward).all():
+            np.nan_to_num(self._reward, copy=False, nan=-self.crash_penalty, posinf=0.0, neginf=-self.crash_penalty)
         self._reward[restart] = 0.0
         self._terminated[restart] = False
         self._truncated[restart] = False
@@ -337,7 +349,8 @@ class ReachVectorEnv(gymnasium.vector.VectorEnv):
         o[:, 15 + 2 * n:] = self._prev_action
         # a diverged state (NaN) ends its episode; its observation stays in the space
         np.sqrt(np.einsum("ij,ij->i", o[:, 0:3], o[:, 0:3]), out=self._e_p_norm)
-        np.nan_to_num(o, copy=False, nan=0.0, posinf=0.0, neginf=0.0)
+        if not np.isfinite(o).all():
+            np.nan_to_num(o, copy=False, nan=0.0, posinf=0.0, neginf=0.0)
 
     # ------------------------------------------------------------------ inspection
     def states(self) -> tuple[np.ndarray, np.ndarray]:
