@@ -2,6 +2,10 @@
 
 from __future__ import annotations
 
+import os
+import subprocess
+import sys
+
 import gymnasium
 import numpy as np
 import pytest
@@ -127,3 +131,33 @@ def test_a_tilt_above_the_bound_terminates_with_the_crash_penalty():
 def test_an_unknown_action_mode_is_refused():
     with pytest.raises(ValueError, match="action_mode"):
         ReachVectorEnv(1, action_mode="thrust")
+
+
+def test_two_threads_step_bit_for_bit_as_one():
+    acts = np.random.default_rng(4).uniform(-1, 1, (10, 8, 6))
+    out = []
+    for threads in (1, 2):
+        env = ReachVectorEnv(8, frame_skip=5, threads=threads, init_range=0.02)
+        seq = [env.reset(seed=9)[0]]
+        seq += [env.step(a)[0] for a in acts]
+        out.append(np.array(seq))
+    assert np.array_equal(out[0], out[1])
+
+
+def test_without_gymnasium_the_package_imports_and_an_environment_names_the_extra():
+    code = (
+        "import sys\n"
+        "class Block:\n"
+        "    @classmethod\n"
+        "    def find_spec(cls, name, path=None, target=None):\n"
+        "        if name.partition('.')[0] == 'gymnasium': raise ModuleNotFoundError(name)\n"
+        "sys.meta_path.insert(0, Block)\n"
+        "import amv_codegen.envs as E\n"
+        "try:\n"
+        "    E.ReachVectorEnv(2)\n"
+        "except ImportError as exc:\n"
+        "    print(exc)\n"
+    )
+    res = subprocess.run([sys.executable, "-c", code], check=True, capture_output=True, text=True,
+                         env={**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)})
+    assert "pip install 'amv-codegen[rl]'" in res.stdout

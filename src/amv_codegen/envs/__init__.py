@@ -9,18 +9,14 @@ first, name the module in the id: ``gymnasium.make("amv_codegen.envs:amv_codegen
 
 from __future__ import annotations
 
-try:
-    import gymnasium
-except ImportError as exc:  # the optional extra
-    raise ImportError("amv_codegen.envs needs Gymnasium: pip install 'amv-codegen[rl]'") from exc
-
-from amv_codegen.envs.reach import ACTION_NAMES, ReachEnv, ReachVectorEnv, observation_names
+from amv_codegen.envs.reach import ACTION_NAMES, ReachEnv, ReachVectorEnv, gymnasium, observation_names
 
 __all__ = ["REACH_ID", "ReachEnv", "ReachVectorEnv", "observation_names", "ACTION_NAMES"]
 
 #: The registered id of the reach task.
 REACH_ID = "amv_codegen/Reach-v0"
 
-if REACH_ID not in gymnasium.registry:
+# without Gymnasium (the `rl` extra) the package still imports; building an environment names the extra
+if gymnasium is not None and REACH_ID not in gymnasium.registry:
     gymnasium.register(REACH_ID, entry_point="amv_codegen.envs.reach:ReachEnv",
                        vector_entry_point="amv_codegen.envs.reach:ReachVectorEnv")

@@ -19,11 +19,17 @@ import ctypes
 import math
 import os
 
-import gymnasium
 import numpy as np
-from gymnasium import spaces
-from gymnasium.vector import AutoresetMode
-from gymnasium.vector.utils import batch_space
+
+try:
+    import gymnasium
+    from gymnasium import spaces
+    from gymnasium.vector import AutoresetMode
+    from gymnasium.vector.utils import batch_space
+    _VectorEnv, _Env, _NEXT_STEP = gymnasium.vector.VectorEnv, gymnasium.Env, AutoresetMode.NEXT_STEP
+except ImportError:  # the optional extra `rl`: the module imports (the runtime's walk), the environments refuse
+    gymnasium = None
+    _VectorEnv, _Env, _NEXT_STEP = object, object, "NextStep"
 
 from amv_codegen.contract import layouts
 from amv_codegen.laws.hierarchy import Target
@@ -32,7 +38,7 @@ from amv_codegen.sim.batch import batch_library
 from amv_codegen.sim.compiled_loop import pack_spec
 from amv_codegen.sim.runspec import build_run_spec
 
-__all__ = ["ReachVectorEnv", "ReachEnv", "observation_names", "ACTION_NAMES"]
+__all__ = ["ReachVectorEnv", "ReachEnv", "observation_names", "require_gymnasium", "ACTION_NAMES"]
 
 #: The action's entries (the EE pose reference correction, normalised to [-1, 1]).
 ACTION_NAMES = ("dx", "dy", "dz", "dyaw", "dpitch", "droll")
@@ -62,6 +68,13 @@ def observation_names(n_joints: int) -> list[str]:
             + [f"a_prev_{a}" for a in ACTION_NAMES])
 
 
+def require_gymnasium() -> None:
+    """ImportError naming the extra unless Gymnasium is installed."""
+    if gymnasium is None:
+        raise ImportError("the reinforcement-learning environments need Gymnasium (the 'rl' extra): "
+                          "pip install 'amv-codegen[rl]'")
+
+
 def _positive(name: str, value, *, integer: bool = False):
     ok = isinstance(value, (int, np.integer)) and not isinstance(value, bool) if integer else \
         isinstance(value, (int, float, np.floating, np.integer)) and not isinstance(value, bool) and math.isfinite(value)
@@ -77,7 +90,7 @@ def _ranges(name: str, value, size: int) -> np.ndarray:
     return a
 
 
-class ReachVectorEnv(gymnasium.vector.VectorEnv):
+class ReachVectorEnv(_VectorEnv):
     """``num_envs`` reach tasks of one generated model, stepped together in C.
 
     Parameters
@@ -113,13 +126,14 @@ class ReachVectorEnv(gymnasium.vector.VectorEnv):
         Threads of the batch runner (default: the CPU count from 256 environments on, else 1).
     """
 
-    metadata = {"autoreset_mode": AutoresetMode.NEXT_STEP, "render_modes": []}
+    metadata = {"autoreset_mode": _NEXT_STEP, "render_modes": []}
 
     def __init__(self, num_envs: int = 1, *, model="pelican_2dof", actuation: str = "ideal", frame_skip: int = 10,
                  max_episode_steps: int = 500, action_mode: str = "reference", action_scale=0.2, goal_range=(0.3, 0.3, 0.3, 0.0, 0.0, 0.0),
                  init_range=0.0, w_pos: float = 1.0, w_att: float = 0.1, w_rate: float = 0.01,
                  crash_penalty: float = 10.0, max_tilt: float = math.radians(60.0), max_distance: float = 2.0,
                  threads: int | None = None):
+        require_gymnasium()
         if action_mode != "reference":
             raise ValueError(f"action_mode must be 'reference' (the only mode so far), got {action_mode!r}")
         self.num_envs = N = _positive("num_envs", num_envs, integer=True)
@@ -366,7 +380,7 @@ class ReachVectorEnv(gymnasium.vector.VectorEnv):
         pass
 
 
-class ReachEnv(gymnasium.Env):
+class ReachEnv(_Env):
     """One reach task (a one-environment :class:`ReachVectorEnv`; same keyword arguments but ``num_envs``).
 
     After a terminated or truncated step, call :meth:`reset` (Gymnasium's single-environment contract).
