@@ -1,7 +1,7 @@
 """The reach task as a Gymnasium vector environment stepped in compiled C (docs/rl.md).
 
 :class:`ReachVectorEnv` flies ``num_envs`` copies of one generated model under the paper's hierarchical
-controller (eq. (10)-(16), ``amv_<model>_rollout_packed``).  The policy acts in the ``"reference"`` mode:
+controller (eq. (10)-(15), ``amv_<model>_rollout_packed``).  The policy acts in the ``"reference"`` mode:
 its action is a bounded correction of the end-effector pose reference, ``x_ed = x_goal + a * action_scale``
 (``a`` in [-1, 1]^6, ``[x, y, z, yaw, pitch, roll]``, m and rad), held for ``frame_skip`` control periods
 while the controller runs inside C at the control rate.  One :meth:`~ReachVectorEnv.step` is two calls of
