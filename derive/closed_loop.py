@@ -267,6 +267,7 @@ def _rotor_ctx(v: SymbolicVehicle, em: Emitter, M: str, p: str) -> dict | None:
         "hub": lit(np.concatenate([np.asarray(r.position, dtype=float) for r in v.spec.rotors])),
         "axis": lit(np.concatenate([np.asarray(r.axis, dtype=float) / np.linalg.norm(np.asarray(r.axis, dtype=float))
                                     for r in v.spec.rotors])),
+        "f_hover": _cnum(rs.hover_thrust) if rs.hover_thrust > 0.0 else None,
         "speeds": rs.thrust_coefficient is not None,
         "cf": lit(rs.thrust_coefficient) if rs.thrust_coefficient is not None else [],
         "log_fields": [f for f in layouts.ROTOR_LOG_FIELDS if f.name != "rotor_speed"],

@@ -1,10 +1,11 @@
-"""Real conditions on the rotor plant (docs/conditions.md): rotor faults, the linear rotor drag
-(H-force), and sensing noise given as densities.
+"""Real conditions on the rotor plant (docs/conditions.md): rotor faults, the rotor drag
+(H-force, RotorPy's), and sensing noise given as densities.
 
 The physics checks: a known rotor stop on Borinot's hexarotor is survived or lost as the hover
 margin of the remaining rotors says (analysis.feasibility: a linear programme over the thrusts within
 their limits, with the moment of gravity about B);
-the steady tilt in a constant wind under rotor drag alone is atan(k nr w / (m g)); the measured
+the rotor drag scales with the rotor speed (sqrt of the thrust) and the steady tilt in a constant wind
+under rotor drag alone is the root of eps^2 cos^3 + cos^2 = 1 (atan(eps) at hover speed); the measured
 noise of a density has the standard deviation density / sqrt(T_control).
 """
 
@@ -171,26 +172,76 @@ def test_rotor_drag_is_minus_k_times_the_in_plane_hub_velocity():
     np.testing.assert_allclose(body_rates(np.zeros(6), [0, 0, 0, 0.7, 0, 0]), [0, 0, 0.7])
 
 
-def test_steady_tilt_in_constant_wind_under_rotor_drag_is_atan_k_nr_w_over_mg(borinot):
-    """Rotor drag only (vertical coplanar rotors, hubs centred on B): the drag lies in the rotor plane,
-    perpendicular to the thrust, and the body-x forces balance at rest: k nr w cos(theta) = -m g
-    sin(theta), so tan(tilt) = k nr w / (m g) exactly."""
-    m, g = borinot.spec.total_mass, borinot.spec.gravity
-    w, k, nr = 3.0, 0.2, borinot.rotor_count
-    res = sim.run(model=borinot, duration=60.0,
-                  conditions={"wind": {"kind": "constant", "velocity": [w, 0.0, 0.0]}, "drag": {"rotor": k}})
+def test_rotor_drag_scales_with_the_rotor_speed_sqrt_of_thrust_over_hover_thrust():
+    """RotorPy's H_i = -omega_i k_d v_i,perp: with f = c_f omega^2 the force goes as sqrt(f_i / f_h)."""
+    pos = np.array([[0.2, 0.0, 0.0], [0.0, 0.2, 0.0], [-0.2, 0.0, 0.0], [0.0, -0.2, 0.0]])
+    axis = np.tile([0.0, 0.0, 1.0], (4, 1))
+    k, fh, vb = 0.3, 2.5, np.array([1.0, -2.0, 5.0])
+    hover = rotor_drag_wrench(vb, np.zeros(3), k, pos, axis)
+    at_hover = rotor_drag_wrench(vb, np.zeros(3), k, pos, axis, thrust=np.full(4, fh), hover_thrust=fh)
+    np.testing.assert_allclose(at_hover, hover, rtol=1e-15)
+    # two thrust levels: four times the thrust, twice the speed, twice the force
+    quad = rotor_drag_wrench(vb, np.zeros(3), k, pos, axis, thrust=np.full(4, 4.0 * fh), hover_thrust=fh)
+    np.testing.assert_allclose(quad, 2.0 * hover, rtol=1e-14)
+    # per rotor: the finite-difference derivative of rotor 1's force in its thrust is F / (2 f)
+    f = np.array([1.0, 2.0, 3.0, 4.0])
+    e = np.array([1e-6, 0.0, 0.0, 0.0])
+    one = lambda t: rotor_drag_wrench(vb, np.zeros(3), k, pos[:1], axis[:1], thrust=t[:1], hover_thrust=fh)  # noqa: E731
+    dF = (one(f + e) - one(f - e)) / 2e-6
+    np.testing.assert_allclose(dF, one(f) / (2.0 * f[0]), rtol=1e-6)
+    # a stopped rotor (or a negative thrust) has no H-force
+    np.testing.assert_allclose(rotor_drag_wrench(vb, np.zeros(3), k, pos, axis, thrust=np.zeros(4), hover_thrust=fh),
+                               0.0, atol=0.0)
+
+
+@pytest.mark.parametrize("name", ["quadx", "borinot"])
+@pytest.mark.parametrize("actuation", ["rotors", "ideal"])
+def test_rotor_drag_flies_alike_in_c_and_python_on_both_plants(name, actuation, quadx, borinot):
+    m = {"quadx": quadx, "borinot": borinot}[name]
+    cond = {"wind": {"kind": "dryden", "velocity": [3.0, -2.0, 0.0], "intensity": [0.6, 0.5, 0.3], "altitude": 10.0,
+                     "seed": 7}, "drag": {"rotor": 0.3}}
+    c = sim.run(model=m, duration=1.5, actuation=actuation, conditions=cond)
+    p = sim.run(model=m, duration=1.5, actuation=actuation, conditions=cond, backend="python")
+    assert c.status == p.status == "ok"
+    assert np.abs(c.chi - p.chi).max() < 1e-9 and np.abs(c.dchi - p.dchi).max() < 1e-9
+    clean = sim.run(model=m, duration=1.5, actuation=actuation, conditions={"wind": cond["wind"]})
+    assert np.abs(clean.chi - c.chi).max() > 1e-3
+
+
+def _steady_tilt(res):
+    """(tilt (rad), thrust axis in the world (3,)) averaged over the last 500 periods of a settled run."""
     assert res.status == "ok"
-    chi = res.chi[-500:].mean(axis=0)
     assert np.abs(res.dchi[-500:]).max() < 1e-3
-    z = base_rotation(chi)[:, 2]
-    tilt = math.acos(z[2])
-    assert abs(tilt - math.atan(k * nr * w / (m * g))) < 1e-4, (tilt, math.atan(k * nr * w / (m * g)))
-    assert z[0] < 0.0 and abs(z[1]) < 1e-4  # leaning into the wind
-    ideal = sim.run(model=borinot, duration=5.0, actuation="ideal",
-                    conditions={"wind": {"kind": "constant", "velocity": [w, 0.0, 0.0]}, "drag": {"rotor": k}})
-    ideal_py = sim.run(model=borinot, duration=5.0, actuation="ideal", backend="python",
-                       conditions={"wind": {"kind": "constant", "velocity": [w, 0.0, 0.0]}, "drag": {"rotor": k}})
-    assert np.abs(ideal.chi - ideal_py.chi).max() < 1e-9  # the rotor drag also acts with ideal actuation
+    z = base_rotation(res.chi[-500:].mean(axis=0))[:, 2]
+    return math.acos(z[2]), z
+
+
+@pytest.mark.parametrize("wind", [[3.0, 0.0, 0.0], [0.0, -5.0, 0.0]])
+def test_steady_tilt_in_constant_wind_under_rotor_drag_alone_matches_its_closed_form(borinot, wind):
+    """Rotor drag only (vertical coplanar rotors, hubs in B's x-y plane): the drag lies in the rotor plane,
+    perpendicular to the thrust T, so T = m g cos(theta) and the in-plane forces balance at rest,
+    sum_i k sqrt(f_i / f_h) |w| cos(theta) = m g sin(theta).  With the thrusts shared evenly,
+    f_i = T / nr = f_h cos(theta) (f_h = m g / nr), so c = cos(theta) is the root in (0, 1] of
+    eps^2 c^3 + c^2 = 1, eps = k nr |w| / (m g); the ideal plant (every rotor at hover speed) has
+    tan(theta) = eps.  Borinot's centre of mass is off B, so its thrusts differ by up to 8 %; the
+    balance with the logged thrusts holds tighter than the even-share closed form."""
+    m, g, nr = borinot.spec.total_mass, borinot.spec.gravity, borinot.rotor_count
+    k, speed = 0.2, float(np.linalg.norm(wind))
+    eps = k * nr * speed / (m * g)
+    roots = np.roots([eps * eps, 1.0, 0.0, -1.0])
+    c = float(next(r.real for r in roots if abs(r.imag) < 1e-12 and 0.0 < r.real <= 1.0))
+    cond = {"wind": {"kind": "constant", "velocity": wind}, "drag": {"rotor": k}}
+    res = sim.run(model=borinot, duration=60.0, conditions=cond)
+    tilt, z = _steady_tilt(res)
+    assert abs(tilt - math.acos(c)) < 1e-3 * math.acos(c), (tilt, math.acos(c))
+    assert abs(tilt - math.atan(eps)) > 4e-3 * math.atan(eps)  # the speed scaling shows: not the hover law
+    assert np.dot(z[:2], wind[:2]) < 0.0  # leaning into the wind
+    assert abs(z[0] * wind[1] - z[1] * wind[0]) < 1e-4 * speed  # in the wind's vertical plane
+    f = res.rotor_thrust[-1]
+    drag = k * speed * math.cos(tilt) * np.sqrt(f / borinot.rotors.hover_thrust).sum()
+    assert abs(drag - m * g * math.sin(tilt)) < 1e-4 * m * g * math.sin(tilt)
+    tilt, _ = _steady_tilt(sim.run(model=borinot, duration=60.0, actuation="ideal", conditions=cond))
+    assert abs(tilt - math.atan(eps)) < 1e-5, (tilt, math.atan(eps))
 
 
 def test_noise_densities_give_density_over_sqrt_control_period(model):

@@ -86,10 +86,11 @@ typedef struct {
     const double* drag;    /* 3, N/(m/s)^2, body axes */
     const double* wrench;  /* 6 or NULL: [force (N, world); moment (N m, world)] on the base at B's origin */
     const double* locked;  /* NJ or NULL: non-zero = joint locked in the period */
-    double rotor_drag;     /* N/(m/s): linear rotor drag at the hubs (rotor models), 0 = none */
+    double rotor_drag;     /* N/(m/s): the rotor drag at the hubs at hover speed (rotor models), 0 = none */
     const double* eff;     /* NR or NULL (rotor plant): the share of its thrust each rotor produces */
     const double* link_drag; /* NJ or NULL: the links' quadratic drag coefficients, N/(m/s)^2 */
     const double* ee_wrench; /* 6 or NULL: [force (N, world) at E's origin; moment (N m, world) on E] */
+    const double* thrust;  /* NR or NULL (rotor plant): the thrusts produced, N, which scale the rotor drag; NULL = hover */
 } amv_pelican_2dof_period_env;
 
 /* R_b = Rz(psi) Ry(theta) Rx(phi) from sc = [s psi, c psi, s theta, c theta, s phi, c phi, ...], row-major. */
@@ -422,6 +423,7 @@ static int amv_pelican_2dof_period_plant(const amv_pelican_2dof_params* p, const
     pe->locked = e->joint_locked ? e->joint_locked + AMV_PELICAN_2DOF_NJ * k : 0;
     pe->rotor_drag = e->rotor_drag;
     pe->eff = 0;
+    pe->thrust = 0;
     pe->link_drag = e->link_drag_on ? e->link_drag : 0;
     pe->ee_wrench = e->ee_wrench ? e->ee_wrench + 6 * k : 0;
     if (pe->locked) {

@@ -102,19 +102,27 @@ typedef struct {
     const double* drag;    /* 3, N/(m/s)^2, body axes */
     const double* wrench;  /* 6 or NULL: [force (N, world); moment (N m, world)] on the base at B's origin */
     const double* locked;  /* NJ or NULL: non-zero = joint locked in the period */
-    double rotor_drag;     /* N/(m/s): linear rotor drag at the hubs (rotor models), 0 = none */
+    double rotor_drag;     /* N/(m/s): the rotor drag at the hubs at hover speed (rotor models), 0 = none */
     const double* eff;     /* NR or NULL (rotor plant): the share of its thrust each rotor produces */
     const double* link_drag; /* NJ or NULL: the links' quadratic drag coefficients, N/(m/s)^2 */
     const double* ee_wrench; /* 6 or NULL: [force (N, world) at E's origin; moment (N m, world) on E] */
+    const double* thrust;  /* NR or NULL (rotor plant): the thrusts produced, N, which scale the rotor drag; NULL = hover */
 } amv_pelican_2dof_quadx_period_env;
 
 /* The rotors' hubs (m, B) and unit axes, for the rotor drag. */
 static const double amv_pelican_2dof_quadx_rotor_hub[3 * AMV_PELICAN_2DOF_QUADX_NR] = { 0.148492, -0.148492, 0.0, -0.148492, 0.148492, 0.0, 0.148492, 0.148492, 0.0, -0.148492, -0.148492, 0.0 };
 static const double amv_pelican_2dof_quadx_rotor_axis[3 * AMV_PELICAN_2DOF_QUADX_NR] = { 0.0, 0.0, 1.0, 0.0, 0.0, 1.0, 0.0, 0.0, 1.0, 0.0, 0.0, 1.0 };
 
-/* Adds to w (body wrench about B's origin) the linear rotor drag F_i = -k (v_i - (v_i . a_i) a_i),
- * v_i = vb + omega_B x p_i the air-relative velocity of hub i in B (omega_B = W(eta) deta). */
-static void amv_pelican_2dof_quadx_rotor_drag_wrench(double k, const double* sc, const double* dchi, const double* vb, double* w)
+/* N: f_h, each rotor's thrust when all give the same and they carry the bare vehicle (the reference
+ * of the rotor drag's speed scaling). */
+static const double amv_pelican_2dof_quadx_rotor_f_hover = 5.174775;
+
+/* Adds to w (body wrench about B's origin) RotorPy's rotor drag (H-force) at every hub, in the rotor
+ * plane: F_i = -k (omega_i / omega_h) (v_i - (v_i . a_i) a_i), v_i = vb + omega_B x p_i the
+ * air-relative velocity of hub i in B (omega_B = W(eta) deta), omega_i / omega_h = sqrt(f_i / f_h)
+ * from the thrust f_i it produces (f = c_f omega^2; f = NULL: every rotor at hover, the ideal plant). */
+static void amv_pelican_2dof_quadx_rotor_drag_wrench(double k, const double* f, const double* sc, const double* dchi, const double* vb,
+                                     double* w)
 {
     const double sth = sc[2], cth = sc[3], sph = sc[4], cph = sc[5];
     const double om[3] = { dchi[5] - sth * dchi[3], cph * dchi[4] + sph * cth * dchi[3],
@@ -123,14 +131,15 @@ static void amv_pelican_2dof_quadx_rotor_drag_wrench(double k, const double* sc,
     for (r = 0; r < AMV_PELICAN_2DOF_QUADX_NR; ++r) {
         const double* q = amv_pelican_2dof_quadx_rotor_hub + 3 * r;
         const double* a = amv_pelican_2dof_quadx_rotor_axis + 3 * r;
-        double v[3], F[3], d;
+        double v[3], F[3], d, kr = k;
+        if (f) kr = k * sqrt((f[r] > 0.0 ? f[r] : 0.0) / amv_pelican_2dof_quadx_rotor_f_hover);
         v[0] = vb[0] + om[1] * q[2] - om[2] * q[1];
         v[1] = vb[1] + om[2] * q[0] - om[0] * q[2];
         v[2] = vb[2] + om[0] * q[1] - om[1] * q[0];
         d = v[0] * a[0] + v[1] * a[1] + v[2] * a[2];
-        F[0] = -k * (v[0] - d * a[0]);
-        F[1] = -k * (v[1] - d * a[1]);
-        F[2] = -k * (v[2] - d * a[2]);
+        F[0] = -kr * (v[0] - d * a[0]);
+        F[1] = -kr * (v[1] - d * a[1]);
+        F[2] = -kr * (v[2] - d * a[2]);
         w[0] += F[0];
         w[1] += F[1];
         w[2] += F[2];
@@ -246,7 +255,7 @@ static void amv_pelican_2dof_quadx_external_wrench(const amv_pelican_2dof_quadx_
         w[3 + i] = 0.0;
     }
     amv_pelican_2dof_quadx_drag_force(e->drag, vb, w);
-    if (e->rotor_drag > 0.0) amv_pelican_2dof_quadx_rotor_drag_wrench(e->rotor_drag, sc, dchi, vb, w);
+    if (e->rotor_drag > 0.0) amv_pelican_2dof_quadx_rotor_drag_wrench(e->rotor_drag, e->thrust, sc, dchi, vb, w);
     if (e->wrench) {
         for (i = 0; i < 3; ++i) {
             w[i] += R[i] * e->wrench[0] + R[3 + i] * e->wrench[1] + R[6 + i] * e->wrench[2];
@@ -471,6 +480,7 @@ static int amv_pelican_2dof_quadx_period_plant(const amv_pelican_2dof_quadx_para
     pe->locked = e->joint_locked ? e->joint_locked + AMV_PELICAN_2DOF_QUADX_NJ * k : 0;
     pe->rotor_drag = e->rotor_drag;
     pe->eff = 0;
+    pe->thrust = 0;
     pe->link_drag = e->link_drag_on ? e->link_drag : 0;
     pe->ee_wrench = e->ee_wrench ? e->ee_wrench + 6 * k : 0;
     if (pe->locked) {
@@ -706,16 +716,18 @@ static int amv_pelican_2dof_quadx_rotor_model_fd_commands(const amv_pelican_2dof
 
 /* The extended plant under real conditions e (docs/conditions.md): the produced thrusts eff f give the
  * rotor wrench W (eff f); its [fz, mx, my, mz] enter as the commands, its x_B, y_B force beside the
- * external wrench (drag, rotor drag, the faults' force), through the fd_external kernel, with the
- * locks' constraint torque as in stage_fd. */
+ * external wrench (drag, the rotor drag at the speeds of eff f, the faults' force), through the
+ * fd_external kernel, with the locks' constraint torque as in stage_fd. */
 static int amv_pelican_2dof_quadx_rotor_fd_conditions(const amv_pelican_2dof_quadx_params* p, const amv_pelican_2dof_quadx_period_env* e, const double* x, const double* sc,
                                       const double* v, const double* c, double* a)
 {
     double fe[AMV_PELICAN_2DOF_QUADX_NR], wr[6], w[6], u[AMV_PELICAN_2DOF_QUADX_NU], S[AMV_PELICAN_2DOF_QUADX_NQ * AMV_PELICAN_2DOF_QUADX_NJ_ALLOC];
+    amv_pelican_2dof_quadx_period_env ef = *e; /* the rotor drag scales with the thrusts produced in this stage */
     int idx[AMV_PELICAN_2DOF_QUADX_NJ_ALLOC], nl, i;
     for (i = 0; i < AMV_PELICAN_2DOF_QUADX_NR; ++i) fe[i] = e->eff ? e->eff[i] * v[AMV_PELICAN_2DOF_QUADX_NQ + i] : v[AMV_PELICAN_2DOF_QUADX_NQ + i];
     amv_pelican_2dof_quadx_rotor_wrench(fe, wr);
-    amv_pelican_2dof_quadx_external_wrench(e, sc, v, w);
+    ef.thrust = fe;
+    amv_pelican_2dof_quadx_external_wrench(&ef, sc, v, w);
     w[0] += wr[0];
     w[1] += wr[1];
     for (i = 0; i < 4; ++i) u[i] = wr[2 + i];

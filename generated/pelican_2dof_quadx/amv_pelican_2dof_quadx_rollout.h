@@ -198,7 +198,7 @@ typedef struct {
     double* history;  /* (delay + 1) x 2 NQ, caller-owned ring of the true states (NULL allowed when delay = 0) */
     const double* joint_torque_max;  /* n_periods x NJ, N m or N: the torque a joint can apply in the period (inf = any) */
     const double* joint_locked;  /* n_periods x NJ: non-zero = the joint is locked in the period (its rate held at 0) */
-    double rotor_drag;  /* N/(m/s), rotor models: linear rotor drag (H-force) at every hub, 0 = none */
+    double rotor_drag;  /* N/(m/s), rotor models: rotor drag (H-force) at every hub at hover speed, scaled by sqrt(f_i / f_h), 0 = none */
     const double* rotor_effectiveness;  /* n_periods x NR, rotor plant: the share of its thrust each rotor produces (NULL = 1) */
     const double* rotor_known;  /* n_periods x NR, rotor plant: the effectiveness the allocation is told (NULL = 1) */
     double link_drag[AMV_PELICAN_2DOF_QUADX_NJ_ALLOC];  /* N/(m/s)^2: quadratic drag of each arm link at its centre of mass */

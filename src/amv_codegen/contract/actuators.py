@@ -206,6 +206,10 @@ class RotorSet:
         N, N, s.
     thrust_coefficient : numpy.ndarray, shape (nr,), or None
         ``c_f`` (N s^2/rad^2) when every rotor gives one.
+    hover_thrust : float
+        ``f_h`` (N): each rotor's thrust when all give the same and they carry the bare vehicle,
+        ``m_total g / sum_i W[2, i]`` (0 without gravity); the reference of the rotor drag's
+        speed scaling (docs/conditions.md).
     """
 
     wrench_matrix: np.ndarray
@@ -214,6 +218,7 @@ class RotorSet:
     thrust_max: np.ndarray
     time_constant: np.ndarray
     thrust_coefficient: np.ndarray | None
+    hover_thrust: float = 0.0
 
     @property
     def count(self) -> int:
@@ -239,5 +244,8 @@ def rotors_for(spec) -> RotorSet | None:
     A = np.linalg.inv(W4) if W4.shape[1] == 4 else np.linalg.pinv(W4)
     cf = [r.thrust_coefficient for r in rotors]
     arr = lambda name: np.array([getattr(r, name) for r in rotors], dtype=float)  # noqa: E731
+    lift = float(W[2, :].sum())
+    weight = float(spec.total_mass) * float(getattr(spec, "gravity", 0.0))
     return RotorSet(W, A, arr("thrust_min"), arr("thrust_max"), arr("time_constant"),
-                    None if any(c is None for c in cf) else np.array(cf, dtype=float))
+                    None if any(c is None for c in cf) else np.array(cf, dtype=float),
+                    hover_thrust=weight / lift if lift > 0.0 and weight > 0.0 else 0.0)

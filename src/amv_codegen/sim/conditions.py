@@ -555,15 +555,27 @@ def body_rates(chi, dchi) -> np.ndarray:
     return np.array([dph - sth * dpsi, cph * dth + sph * cth * dpsi, cph * cth * dpsi - sph * dth])
 
 
-def rotor_drag_wrench(vb, omega, k_h, position, axis) -> np.ndarray:
-    """Body wrench (6,) about B's origin of the linear rotor drag ``F_i = -k_h (v_i - (v_i . a_i) a_i)``.
+def rotor_drag_wrench(vb, omega, k_h, position, axis, *, thrust=None, hover_thrust: float = 0.0) -> np.ndarray:
+    """Body wrench (6,) about B's origin of RotorPy's rotor drag (H-force) in each rotor's plane.
+
+    ``F_i = -k_h (omega_i / omega_h) (v_i - (v_i . a_i) a_i)``: RotorPy's ``H_i = -omega_i K v_i``
+    with ``K = k_d (I - a_i a_i^T)`` and ``k_d = k_h / omega_h``, so that ``k_h`` (N/(m/s), the
+    ``[drag] rotor`` coefficient) is each rotor's drag at the hover speed ``omega_h``.  With
+    ``f = c_f omega^2`` the ratio is ``omega_i / omega_h = sqrt(max(f_i, 0) / f_h)``, whatever ``c_f``.
 
     ``v_i = vb + omega x p_i``: the air-relative velocity of rotor i's hub (B axes); ``position``,
-    ``axis``: (nr, 3) hub positions (m, B) and unit axes.
+    ``axis``: (nr, 3) hub positions (m, B) and unit axes.  ``thrust``: (nr,) the thrusts the rotors
+    produce, N (the rotor plant); None: every rotor at hover (the ideal plant).  ``hover_thrust``:
+    ``f_h`` (N, :attr:`amv_codegen.contract.actuators.RotorSet.hover_thrust`); 0 (no gravity): no scaling.
+    The same products as the C's ``rotor_drag_wrench``.
     """
     v = vb + np.cross(omega, position)
     vp = v - np.sum(v * axis, axis=1, keepdims=True) * axis
-    F = -k_h * vp
+    if thrust is not None and hover_thrust > 0.0:
+        k = k_h * np.sqrt(np.maximum(np.asarray(thrust, dtype=float), 0.0) / hover_thrust)
+        F = -k[:, None] * vp
+    else:
+        F = -k_h * vp
     return np.concatenate((F.sum(axis=0), np.cross(position, F).sum(axis=0)))
 
 
@@ -580,19 +592,21 @@ def drag_force(coefficients, v) -> np.ndarray:
 
 
 def external_wrench(chi, dchi, wind, drag, wrench, *, rotor_drag: float = 0.0, rotor_position=None,
-                    rotor_axis=None) -> np.ndarray:
+                    rotor_axis=None, rotor_thrust=None, hover_thrust: float = 0.0) -> np.ndarray:
     """Body-frame wrench on the base at B's origin: drag of the air-relative velocity plus ``wrench`` (world) in B, (6,).
 
     The drag is :func:`drag_force` of ``v_b = R_b^T (dp_b/dt - wind)`` with ``C = diag(drag)``.
 
-    With ``rotor_drag > 0`` the rotors' linear drag (:func:`rotor_drag_wrench`) is added.
+    With ``rotor_drag > 0`` the rotors' drag (:func:`rotor_drag_wrench`, scaled by the rotor speeds of
+    ``rotor_thrust`` (nr,) N, or at hover when None) is added.
     """
     R = base_rotation(chi)
     vb = R.T @ (np.asarray(dchi[:3]) - wind)
     w = np.zeros(6)
     w[:3] = drag_force(drag, vb)
     if rotor_drag > 0.0:
-        w += rotor_drag_wrench(vb, body_rates(chi, dchi), rotor_drag, rotor_position, rotor_axis)
+        w += rotor_drag_wrench(vb, body_rates(chi, dchi), rotor_drag, rotor_position, rotor_axis,
+                               thrust=rotor_thrust, hover_thrust=hover_thrust)
     if wrench is not None:
         w[:3] += R.T @ wrench[:3]
         w[3:] += R.T @ wrench[3:]
@@ -674,16 +688,22 @@ class PlantConditions:
         locked = p.joint_locked[k] if p.joint_locked is not None else None
         return wind, wrench, locked
 
-    def wrench(self, k: int, chi, dchi) -> np.ndarray:
-        """The body wrench of period k at this state (drag, rotor drag, the faults' force)."""
+    def wrench(self, k: int, chi, dchi, *, thrust=None) -> np.ndarray:
+        """The body wrench of period k at this state (drag, rotor drag, the faults' force).
+
+        ``thrust``: (nr,) the thrusts the rotors produce (N, the rotor plant), which scale the rotor
+        drag; None: the rotors at hover (the ideal plant).
+        """
         p = self.p
         wind, wrench, _ = self._env(k)
+        rotors = getattr(self.model, "rotors", None) if p.rotor_drag > 0.0 else None
         return external_wrench(chi, dchi, wind, p.drag, wrench, rotor_drag=p.rotor_drag,
-                               rotor_position=p.rotor_position, rotor_axis=p.rotor_axis)
+                               rotor_position=p.rotor_position, rotor_axis=p.rotor_axis, rotor_thrust=thrust,
+                               hover_thrust=rotors.hover_thrust if rotors is not None else 0.0)
 
-    def loads(self, k: int, chi, dchi, c) -> tuple[np.ndarray, np.ndarray]:
+    def loads(self, k: int, chi, dchi, c, *, thrust=None) -> tuple[np.ndarray, np.ndarray]:
         """``(w, c)``: the body wrench of period k and the commands with the link drag's joint torques added."""
-        w = self.wrench(k, chi, dchi)
+        w = self.wrench(k, chi, dchi, thrust=thrust)
         if self.p.ee_wrench is not None:
             ew, tau = ee_wrench_loads(self.model, chi, self.p.ee_wrench[k])
             c = np.array(c, dtype=float)
@@ -724,13 +744,14 @@ class PlantConditions:
         x[rows] = 0.0
         return x
 
-    def accel(self, k: int, chi, dchi, c, extra=None) -> np.ndarray:
+    def accel(self, k: int, chi, dchi, c, extra=None, *, thrust=None) -> np.ndarray:
         """The plant's ``ddchi`` in period k under commands ``c`` (the C's ``stage_fd``).
 
-        ``extra``: a body wrench (6,) added to the external one (the rotors' lateral force).
+        ``extra``: a body wrench (6,) added to the external one (the rotors' lateral force);
+        ``thrust``: (nr,) the thrusts produced (N), which scale the rotor drag (None: at hover).
         """
         _, _, locked = self._env(k)
-        w, c = self.loads(k, chi, dchi, c)
+        w, c = self.loads(k, chi, dchi, c, thrust=thrust)
         if extra is not None:
             w = w + extra
         a = self.model.fd_external(chi, dchi, c, w)

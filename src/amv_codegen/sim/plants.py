@@ -180,9 +180,10 @@ class RotorPlant(IdealPlant):
 
         def accel(x, v, fc=fc, tj=tj, k=k, eff=self._eff):
             f = v[nq:]
-            wr = Wr @ (f if eff is None else eff * f)
+            fo = f if eff is None else eff * f  # the thrusts produced, which also scale the rotor drag
+            wr = Wr @ fo
             extra = np.array([wr[0], wr[1], 0.0, 0.0, 0.0, 0.0])
-            a = env.accel(k, x[:nq], v[:nq], np.concatenate((wr[2:], tj)), extra)
+            a = env.accel(k, x[:nq], v[:nq], np.concatenate((wr[2:], tj)), extra, thrust=fo)
             return np.concatenate((a, (fc - f) * inv_tau))
 
         return accel, dchi

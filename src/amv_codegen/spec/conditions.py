@@ -221,9 +221,10 @@ class Drag:
     coefficients : tuple of 3 float
         N/(m/s)^2, body axes x, y, z of B (>= 0).
     rotor : float
-        N/(m/s), >= 0: linear rotor drag (the H-force) of every ``[[rotor]]``, ``F_i = -rotor v_i,perp``
-        with ``v_i,perp`` the air-relative velocity of the rotor's hub projected on its rotor plane, at
-        the hub (models with rotors only; 0 = none).
+        N/(m/s), >= 0: the rotor drag (the H-force) of every ``[[rotor]]`` at hover speed,
+        ``F_i = -rotor sqrt(f_i / f_h) v_i,perp`` (RotorPy's, scaled by the rotor speed) with
+        ``v_i,perp`` the air-relative velocity of the rotor's hub projected on its rotor plane, at
+        the hub, ``f_i`` its thrust and ``f_h`` the hover thrust (models with rotors only; 0 = none).
     links : float or tuple
         N/(m/s)^2, >= 0: quadratic drag of each arm link at its centre of mass, ``F_i = -c_i |v_i| v_i``
         with ``v_i`` the CoM's velocity relative to the air (a number for every link, or one per link).

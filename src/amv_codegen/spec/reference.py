@@ -81,7 +81,7 @@ SECTIONS: dict[str, tuple[str, tuple[Key, ...]]] = {
         Key("limits", "table", "", "thrust and tilt on", "", "command and reference limits"),
         Key("controller", "table", "", "defaults below", "", "choices the paper leaves open"),
         Key("wind", "table", "", "none (still air)", "", "the air's velocity (docs/conditions.md)"),
-        Key("drag", "table", "", "none", "", "quadratic parasitic drag of the base and the links, linear rotor drag"),
+        Key("drag", "table", "", "none", "", "quadratic parasitic drag of the base and the links, rotor drag"),
         Key("sensing", "table", "", "the true state", "", "what the controller measures: noise, delay, quantisation"),
         Key("fault", "array of tables", "", "none", "", "events: external force or impulse on the base or the end effector, joint lock, "
             "joint torque limit, rotor loss"),
@@ -285,8 +285,9 @@ SECTIONS: dict[str, tuple[str, tuple[Key, ...]]] = {
         Key("coefficients", "number or 3 numbers", "N/(m/s)^2", _default(Drag, "coefficients"), ">= 0",
             "c_x, c_y, c_z along the body axes of B"),
         Key("rotor", "number", "N/(m/s)", _default(Drag, "rotor"), ">= 0; models with [[rotor]]",
-            "linear rotor drag (H-force) of each rotor at its hub: F_i = -rotor (v_i - (v_i . a_i) a_i), v_i the "
-            "hub's air-relative velocity (v_B + omega_B x p_i), a_i its axis"),
+            "rotor drag (H-force) of each rotor at its hub, RotorPy's, at hover speed: F_i = -rotor "
+            "sqrt(f_i / f_h) (v_i - (v_i . a_i) a_i), v_i the hub's air-relative velocity (v_B + omega_B x p_i), "
+            "a_i its axis, f_i its thrust, f_h the hover thrust (docs/conditions.md)"),
         Key("links", "number or numbers", "N/(m/s)^2", _default(Drag, "links"), ">= 0; one per arm link",
             "quadratic drag of each arm link at its centre of mass: F_i = -c_i |v_i| v_i, v_i its velocity "
             "relative to the air"),
