@@ -194,18 +194,36 @@ def test_rotor_drag_scales_with_the_rotor_speed_sqrt_of_thrust_over_hover_thrust
                                0.0, atol=0.0)
 
 
-@pytest.mark.parametrize("name", ["quadx", "borinot"])
-@pytest.mark.parametrize("actuation", ["rotors", "ideal"])
-def test_rotor_drag_flies_alike_in_c_and_python_on_both_plants(name, actuation, quadx, borinot):
-    m = {"quadx": quadx, "borinot": borinot}[name]
-    cond = {"wind": {"kind": "dryden", "velocity": [3.0, -2.0, 0.0], "intensity": [0.6, 0.5, 0.3], "altitude": 10.0,
-                     "seed": 7}, "drag": {"rotor": 0.3}}
+@pytest.mark.parametrize("name, actuation", [("quadx", "rotors"), ("quadx", "ideal"), ("borinot", "rotors"),
+                                              ("borinot", "ideal"), ("tilted_hexa", "rotors")])
+def test_rotor_drag_flies_alike_in_c_and_python_on_both_plants(name, actuation, request):
+    """The tilted hexarotor's rotors push along x_B, y_B too: its rotor plant runs the forward_dynamics path
+    (in still air: with rotor drag >= 0.1 in a wind it diverges, on the constant law as well)."""
+    m = request.getfixturevalue(name)
+    wind = {"kind": "dryden", "velocity": [3.0, -2.0, 0.0], "intensity": [0.6, 0.5, 0.3], "altitude": 10.0, "seed": 7}
+    cond = {"wind": wind, "drag": {"rotor": 0.3}} if name != "tilted_hexa" else {"drag": {"rotor": 0.3}}
     c = sim.run(model=m, duration=1.5, actuation=actuation, conditions=cond)
     p = sim.run(model=m, duration=1.5, actuation=actuation, conditions=cond, backend="python")
     assert c.status == p.status == "ok"
     assert np.abs(c.chi - p.chi).max() < 1e-9 and np.abs(c.dchi - p.dchi).max() < 1e-9
-    clean = sim.run(model=m, duration=1.5, actuation=actuation, conditions={"wind": cond["wind"]})
+    clean = sim.run(model=m, duration=1.5, actuation=actuation, conditions={"wind": wind})
     assert np.abs(clean.chi - c.chi).max() > 1e-3
+
+
+def test_hover_thrust_is_each_rotors_even_share_of_the_bare_weight_in_python_and_c(borinot, tilted_hexa):
+    """f_h = m g / sum_i a_i,z; the generated rollout carries the same constant (C = Python rotor drag)."""
+    import re
+
+    m, g = borinot.spec.total_mass, borinot.spec.gravity
+    assert borinot.rotors.hover_thrust == pytest.approx(m * g / 6, rel=1e-14)  # vertical rotors
+    m, g = tilted_hexa.spec.total_mass, tilted_hexa.spec.gravity
+    lift = sum(r.axis[2] / math.sqrt(sum(a * a for a in r.axis)) for r in tilted_hexa.spec.rotors)
+    assert lift < 6 * math.cos(math.radians(19.0))  # tilted: each rotor carries more than m g / 6
+    assert tilted_hexa.rotors.hover_thrust == pytest.approx(m * g / lift, rel=1e-14)
+    for model in (borinot, tilted_hexa):
+        text = next(model.directory.glob("*_rollout.c")).read_text()
+        c_value = float(re.search(r"_rotor_f_hover = ([^;]+);", text).group(1))
+        assert c_value == model.rotors.hover_thrust
 
 
 def _steady_tilt(res):
