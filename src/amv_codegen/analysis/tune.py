@@ -212,7 +212,7 @@ def simulate(model, gains: Gains, scenario: Scenario, *, m_total: float | None =
     """
     from amv_codegen.runtime.loop import available, load_loop, pack_target
     from amv_codegen.sim.compiled_loop import prepare_run
-    from amv_codegen.sim.core import _initial_state
+    from amv_codegen.sim.runspec import initial_state as _initial_state
 
     if not available(model):
         raise RuntimeError("tuning needs the compiled closed loop (a C compiler and the generated controller C)")
@@ -221,16 +221,13 @@ def simulate(model, gains: Gains, scenario: Scenario, *, m_total: float | None =
     scn = scenario
     tgt = Target(scn.ee_position_desired, scn.ee_euler_desired)
     chi0, dchi0 = _initial_state(scn, n, None)
+    plant = "rotors" if rotors else "ideal"
+    if rotors and not loop.has_rotor_plant:
+        raise RuntimeError(f"{model.directory}: the generated C has no rotor plant")
     params, config, sim, N = prepare_run(loop, model, gains, scn, chi0, dchi0, m_total=m_total, options=options,
-                                         limits=limits)
-    log = loop.new_log(N)
-    if rotors:
-        if not loop.has_rotor_plant:
-            raise RuntimeError(f"{model.directory}: the generated C has no rotor plant")
-        reason = loop.rotor_rollout(params, config, pack_target(tgt), sim, np.zeros(loop.rotor_count + 1), log,
-                                    loop.new_rotor_log(N), N)
-    else:
-        reason = loop.rollout(params, config, pack_target(tgt), sim, log, N)
+                                         limits=limits, plant=plant)
+    log = loop.new_log(N, plant)
+    reason = loop.rollout(params, config, pack_target(tgt), sim, log, N)
     if reason in ("numerical_error", "bad_argument") or reason.startswith("unknown"):
         return {"status": "diverged", "reason": reason, "t": np.zeros(0)}
     rows = int(sim[loop.sim_layout.offsets["k"]])
@@ -278,7 +275,7 @@ CHECK_TARGETS = (("step turned 90 deg", 90.0, 1.0), ("step turned 180 deg", 180.
 
 def check_targets(model, scenario: Scenario) -> list[tuple[str, np.ndarray]]:
     """``[(label, EE position target (3,), m)]`` of :data:`CHECK_TARGETS` for a scenario."""
-    from amv_codegen.sim.core import _initial_state
+    from amv_codegen.sim.runspec import initial_state as _initial_state
 
     chi0, _ = _initial_state(scenario, int(model.n_joints), None)
     ee0 = np.asarray(model.ee_pose(chi0)[0], float)
