@@ -39,6 +39,7 @@ __all__ = [
     "Parser",
     "error_line",
     "print_error",
+    "parse_command_line",
 ]
 
 EXIT_OK = 0
@@ -145,3 +146,22 @@ def interruptible(prog: str):
 def print_error(message: object, *, prog: str | None = None, stream: IO[str] | None = None) -> None:
     """Print :func:`error_line` of ``message`` on ``stream`` (default ``sys.stderr``)."""
     print(error_line(message, prog=prog), file=sys.stderr if stream is None else stream)
+
+
+def parse_command_line(parser: argparse.ArgumentParser, argv: list[str] | None, *,
+                       prog: str | None = None) -> tuple[argparse.Namespace | None, int]:
+    """Parse ``argv`` the way every command of the package does.
+
+    Returns ``(args, EXIT_OK)``, or ``(None, status)`` when there is nothing to
+    run: a usage error (reported by :func:`print_error` as one line, status
+    :data:`EXIT_BAD_INPUT`) or ``--help``/``--version`` (argparse's own status,
+    0).  Callers write ``args, status = parse_command_line(parser, argv)`` and
+    return ``status`` when ``args`` is None.
+    """
+    try:
+        return parser.parse_args(argv), EXIT_OK
+    except BadInput as exc:
+        print_error(exc, prog=prog)
+        return None, EXIT_BAD_INPUT
+    except SystemExit as exc:  # --help
+        return None, int(exc.code or 0)

@@ -17,7 +17,7 @@ import sys
 from pathlib import Path
 from typing import Sequence
 
-from amv_codegen.cli.common import EXIT_BAD_INPUT, EXIT_OK, BadInput, Parser, print_error
+from amv_codegen.cli.common import EXIT_BAD_INPUT, EXIT_OK, BadInput, Parser, parse_command_line, print_error
 
 __all__ = ["PROG", "main", "build_parser"]
 
@@ -44,13 +44,9 @@ def _margin_json(m) -> dict:
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the command line; the exit status."""
     parser = build_parser()
-    try:
-        args = parser.parse_args(argv)
-    except BadInput as exc:
-        print_error(exc)
-        return EXIT_BAD_INPUT
-    except SystemExit as exc:  # --help
-        return int(exc.code or 0)
+    args, status = parse_command_line(parser, argv)
+    if args is None:
+        return status
     from amv_codegen.analysis.feasibility import failure_table, format_table, hover_wrench, vehicle_com
     from amv_codegen.runtime.model import load_model
     from amv_codegen.spec.config import ConfigError, config_from_spec

@@ -32,7 +32,7 @@ import webbrowser
 from pathlib import Path
 from typing import Sequence
 
-from amv_codegen.cli.common import EXIT_BAD_INPUT, EXIT_FAILURE, EXIT_OK, BadInput, Parser, interruptible, print_error
+from amv_codegen.cli.common import EXIT_BAD_INPUT, EXIT_FAILURE, EXIT_OK, BadInput, Parser, interruptible, parse_command_line, print_error
 
 __all__ = ["PROG", "build_parser", "main"]
 
@@ -158,13 +158,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     from amv_codegen.replay import REPLAY_FILE, RunReadError, build_replay, read_run, write_replay
     from amv_codegen.sim.rundir import RunDirError
 
-    try:
-        args = build_parser().parse_args(argv)
-    except BadInput as exc:
-        print_error(exc, prog=PROG)
-        return EXIT_BAD_INPUT
-    except SystemExit as exc:  # --help
-        return int(exc.code or 0)
+    args, status = parse_command_line(build_parser(), argv, prog=PROG)
+    if args is None:
+        return status
 
     try:
         log = read_run(args.run_dir)

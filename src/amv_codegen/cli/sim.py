@@ -38,7 +38,7 @@ from typing import IO, Sequence
 
 import numpy as np
 
-from amv_codegen.cli.common import EXIT_BAD_INPUT, EXIT_DIVERGED, EXIT_FAILURE, EXIT_OK, BadInput, Parser, interruptible, print_error
+from amv_codegen.cli.common import EXIT_BAD_INPUT, EXIT_DIVERGED, EXIT_FAILURE, EXIT_OK, BadInput, Parser, interruptible, parse_command_line, print_error
 from amv_codegen.spec import integrators
 
 __all__ = [
@@ -505,13 +505,9 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 def _main(argv: Sequence[str] | None, started: list) -> int:
     parser = build_parser()
-    try:
-        args = parser.parse_args(argv)
-    except BadInput as exc:
-        _err(str(exc))
-        return EXIT_BAD_INPUT
-    except SystemExit as exc:  # --help
-        return int(exc.code or 0)
+    args, status = parse_command_line(parser, argv, prog=PROG)
+    if args is None:
+        return status
 
     worker = prefetch = None
     if not args.no_plots and args.batch is None:

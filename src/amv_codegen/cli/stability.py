@@ -28,7 +28,7 @@ from typing import Sequence
 
 import numpy as np
 
-from amv_codegen.cli.common import EXIT_BAD_INPUT, EXIT_FAILURE, EXIT_OK, BadInput, Parser, interruptible, print_error
+from amv_codegen.cli.common import EXIT_BAD_INPUT, EXIT_FAILURE, EXIT_OK, BadInput, Parser, interruptible, parse_command_line, print_error
 from amv_codegen.sim.reports import json_safe
 from amv_codegen.sim.rundir import RUNS_ROOT, new_run_dir
 from amv_codegen.spec import files
@@ -439,13 +439,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         :data:`~amv_codegen.cli.common.EXIT_BAD_INPUT`.
     """
     parser = build_parser()
-    try:
-        args = parser.parse_args(argv)
-    except BadInput as exc:
-        print_error(exc)
-        return EXIT_BAD_INPUT
-    except SystemExit as exc:  # --help
-        return int(exc.code or 0)
+    args, status = parse_command_line(parser, argv)
+    if args is None:
+        return status
     from amv_codegen.analysis.stability import analyse
     from amv_codegen.runtime.model import load_model
     from amv_codegen.spec.config import ConfigError, config_from_spec, load_config, load_gains

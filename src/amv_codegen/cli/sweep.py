@@ -28,7 +28,7 @@ import sys
 import time
 from pathlib import Path
 
-from amv_codegen.cli.common import EXIT_BAD_INPUT, EXIT_DIVERGED, EXIT_FAILURE, EXIT_OK, BadInput, Parser, interruptible, print_error
+from amv_codegen.cli.common import EXIT_BAD_INPUT, EXIT_DIVERGED, EXIT_FAILURE, EXIT_OK, BadInput, Parser, interruptible, parse_command_line, print_error
 
 __all__ = ["main", "build_parser"]
 
@@ -92,13 +92,9 @@ def _only(plan, run: int, out: str, quiet: bool) -> int:
 def main(argv=None) -> int:
     """Entry point of ``amv-sweep``; returns the exit status."""
     parser = build_parser()
-    try:
-        args = parser.parse_args(argv)
-    except BadInput as exc:
-        print_error(exc, prog=PROG)
-        return EXIT_BAD_INPUT
-    except SystemExit as exc:  # --help
-        return int(exc.code or 0)
+    args, status = parse_command_line(parser, argv, prog=PROG)
+    if args is None:
+        return status
     from amv_codegen.runtime.model import GeneratedModelError
     from amv_codegen.spec.validate import SpecError
     from amv_codegen.sweep import MissingExtra

@@ -28,7 +28,7 @@ from typing import Sequence
 
 from amv_codegen.analysis import tune as tuning
 from amv_codegen.analysis.tune import CHEAP_FACTOR, Tuner, tuning_limits
-from amv_codegen.cli.common import EXIT_BAD_INPUT, EXIT_FAILURE, EXIT_OK, BadInput, Parser, interruptible, print_error
+from amv_codegen.cli.common import EXIT_BAD_INPUT, EXIT_FAILURE, EXIT_OK, BadInput, Parser, interruptible, parse_command_line, print_error
 from amv_codegen.cli.stability import format_rho
 from amv_codegen.sim.reports import json_safe
 from amv_codegen.sim.rundir import RUNS_ROOT, new_run_dir
@@ -325,13 +325,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     from amv_codegen.runtime.model import load_model
 
     parser = build_parser()
-    try:
-        args = parser.parse_args(argv)
-    except BadInput as exc:
-        print_error(exc)
-        return EXIT_BAD_INPUT
-    except SystemExit as exc:  # --help
-        return int(exc.code or 0)
+    args, status = parse_command_line(parser, argv)
+    if args is None:
+        return status
     problem = _check_args(args)
     if problem:
         print_error(problem)
