@@ -10,6 +10,9 @@ tools(*names)
 docs
     The test builds the documentation site (MkDocs) or checks what its pages quote; it runs in
     the default ``make test`` (the ``dev`` extra includes the ``docs`` extra).
+rl_train
+    The test needs Stable-Baselines3 and PyTorch (the ``rl-train`` extra, not part of ``dev``).  It
+    is deselected unless the ``-m`` expression names it: ``pytest -m rl_train tests/test_envs_sb3.py``.
 """
 
 from __future__ import annotations
@@ -30,6 +33,18 @@ _C_COMPILERS = ("cc", "gcc", "clang")
 def pytest_configure(config):
     config.addinivalue_line("markers", "tools(*names): programs the test needs on PATH (missing = failure)")
     config.addinivalue_line("markers", "docs: builds the documentation site or checks the numbers its pages quote")
+    config.addinivalue_line("markers", "rl_train: needs Stable-Baselines3 and PyTorch (the rl-train extra); "
+                                       "deselected unless -m names it")
+
+
+def pytest_collection_modifyitems(config, items):
+    # the rl-train extra is not installed by `make test`: its tests run only when asked for by name
+    if "rl_train" in (config.option.markexpr or ""):
+        return
+    kept = [it for it in items if it.get_closest_marker("rl_train") is None]
+    if len(kept) < len(items):
+        config.hook.pytest_deselected(items=[it for it in items if it.get_closest_marker("rl_train") is not None])
+        items[:] = kept
 
 
 def _missing(name: str) -> bool:
@@ -92,6 +107,9 @@ def parametric_model(tmp_path_factory):
 #: the cheap ones run as the tutorials show them (so their numbers can be checked), the long ones shortened.
 EXAMPLES = {"reach": False, "trajectory": False, "rotors": False, "wind_and_faults": False, "urdf_import": False,
             "firmware": True, "sweep_dask": True, "stability_tuning": True}
+
+#: The example scripts that are benchmarks, not run by the tests (docs/rl.md quotes their numbers and command).
+BENCHMARK_EXAMPLES = {"train_ppo"}
 
 
 @pytest.fixture(scope="session")

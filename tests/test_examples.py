@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from conftest import EXAMPLES
+from conftest import BENCHMARK_EXAMPLES, EXAMPLES
 
 ROOT = Path(__file__).resolve().parents[1]
 TUTORIALS = ROOT / "docs" / "tutorials"
@@ -14,7 +14,7 @@ TUTORIALS = ROOT / "docs" / "tutorials"
 
 def test_every_example_script_is_run_by_the_tests():
     scripts = {p.stem for p in (ROOT / "examples").glob("*.py") if not p.name.startswith("_")}
-    assert scripts == set(EXAMPLES)
+    assert scripts == set(EXAMPLES) | BENCHMARK_EXAMPLES and not set(EXAMPLES) & BENCHMARK_EXAMPLES
 
 
 @pytest.mark.parametrize("name", sorted(EXAMPLES))

@@ -32,6 +32,7 @@ except ImportError:  # the optional extra `rl`: the module imports (the runtime'
     _VectorEnv, _Env, _NEXT_STEP = object, object, "NextStep"
 
 from amv_codegen.contract import layouts
+from amv_codegen.envs.randomize import Randomizer, randomization_from
 from amv_codegen.laws.hierarchy import Target
 from amv_codegen.runtime.loop import load_loop, pack_target
 from amv_codegen.sim.batch import batch_library
@@ -124,6 +125,13 @@ class ReachVectorEnv(_VectorEnv):
         Terminate when ``|e_p|`` exceeds it, m.
     threads : int, optional
         Threads of the batch runner (default: the CPU count from 256 environments on, else 1).
+    randomize : Randomization or mapping, optional
+        Domain randomisation per environment and per reset (:class:`~amv_codegen.envs.randomize.Randomization`:
+        payload, inertial parameters, wind, noise, delay; docs/rl.md), drawn from a generator seeded by
+        :meth:`reset`'s seed.  None: every episode flies the nominal model and ``conditions``.
+    conditions : Conditions or mapping, optional
+        The real conditions every environment flies (as :func:`amv_codegen.sim.run`'s ``conditions``:
+        wind, drag, sensing, faults over the model's scenario), the base of the randomised ones.
     """
 
     metadata = {"autoreset_mode": _NEXT_STEP, "render_modes": []}
@@ -132,7 +140,7 @@ class ReachVectorEnv(_VectorEnv):
                  max_episode_steps: int = 500, action_mode: str = "reference", action_scale=0.2, goal_range=(0.3, 0.3, 0.3, 0.0, 0.0, 0.0),
                  init_range=0.0, w_pos: float = 1.0, w_att: float = 0.1, w_rate: float = 0.01,
                  crash_penalty: float = 10.0, max_tilt: float = math.radians(60.0), max_distance: float = 2.0,
-                 threads: int | None = None):
+                 threads: int | None = None, randomize=None, conditions=None):
         require_gymnasium()
         if action_mode != "reference":
             raise ValueError(f"action_mode must be 'reference' (the only mode so far), got {action_mode!r}")
@@ -147,7 +155,7 @@ class ReachVectorEnv(_VectorEnv):
         self.cos_max_tilt = math.cos(_positive("max_tilt", max_tilt))
         self.max_distance = _positive("max_distance", max_distance)
         self.action_mode = action_mode
-        self.spec_run = spec = build_run_spec(model=model, actuation=actuation)
+        self.spec_run = spec = build_run_spec(model=model, actuation=actuation, conditions=conditions)
         self.model = spec.model
         self.actuation = spec.actuation
         self.control_period = spec.scenario.control_period
@@ -165,7 +173,11 @@ class ReachVectorEnv(_VectorEnv):
         config[cfg.offsets["n_periods"]] = _HORIZON  # an episode ends in Python, never at the rollout's horizon
         probe = config.copy()
         probe[cfg.offsets["n_periods"]] = 1.0  # one period, stopped after its row, before its integration
-        self._params, self._config, self._probe_config = params, config, probe
+        # each environment's parameters and conditions (one shared row without randomisation)
+        self.randomizer = Randomizer(spec, loop, randomization_from(randomize), num_envs=N,
+                                     n_periods=self.max_episode_steps * self.frame_skip + 1)
+        self._dr_rng = np.random.default_rng()
+        self._params, self._config, self._probe_config = self.randomizer.params, config, probe
         self._sim0 = sim0  # the nominal initial row (the plant's own state at its start)
         lay = loop.sim_layout
         self._k_off = lay.offsets["k"]
@@ -220,12 +232,17 @@ class ReachVectorEnv(_VectorEnv):
         self.observation_names = observation_names(n)
 
     # ------------------------------------------------------------------ C calls
-    def _batch(self, sim: int, config: int, logs, log_count: int, capacity: int, rows: int, status: int) -> None:
-        """One ``amv_batch_rollout`` over every environment (``sim``, ``config``, ``status``: buffer addresses)."""
+    def _batch(self, sim: int, config: int, logs, log_count: int, capacity: int, rows: int, status: int,
+               conditions: bool = True) -> None:
+        """One ``amv_batch_rollout`` over every environment (``sim``, ``config``, ``status``: buffer addresses;
+        ``conditions``: with each environment's conditions, if any)."""
+        dr = self.randomizer
+        cond = conditions and dr.has_conditions
         used = self._lib.amv_batch_rollout(
-            self._fn, self.num_envs, self.threads, self._addr["params"], self._params.size, 0, config, 0,
-            self._addr["target"], self._target.shape[1], None, None, None, None, 0, sim, self._width, rows, logs,
-            log_count, capacity, status)
+            self._fn, self.num_envs, self.threads, self._addr["params"], self._params.shape[1], dr.params_stride,
+            config, 0, self._addr["target"], self._target.shape[1], None, None, dr.scalar_ptrs if cond else None,
+            dr.array_ptrs if cond else None, len(layouts.CONDITIONS_ARRAYS) if cond else 0, sim, self._width, rows,
+            logs, log_count, capacity, status)
         if used < 1:
             raise RuntimeError("amv_batch_rollout rejected its arguments (a bug)")
 
@@ -234,7 +251,9 @@ class ReachVectorEnv(_VectorEnv):
         np.copyto(self._probe_sim, self._sim)
         self._probe_sim[:, self._k_off] = 0.0
         a = self._addr
-        self._batch(a["probe_sim"], a["probe_config"], self._probe_log, self._count, 1, 1, a["probe_status"])
+        # without conditions: the true state's EE pose, and a delay's ring left to the episode
+        self._batch(a["probe_sim"], a["probe_config"], self._probe_log, self._count, 1, 1, a["probe_status"],
+                    conditions=False)
 
     # ------------------------------------------------------------------ episodes
     def _draw(self, mask: np.ndarray) -> None:
@@ -243,18 +262,22 @@ class ReachVectorEnv(_VectorEnv):
         if idx.size == 0:
             return
         m = idx.size
+        self.randomizer.draw(idx, self._dr_rng)  # the episode's payload, inertia, wind, noise, delay
         self._next_goal[idx] = self.goal_nominal + self._rng.uniform(-1.0, 1.0, (m, 6)) * self.goal_range
         chi = self.chi_nominal + self._rng.uniform(-1.0, 1.0, (m, self.nq)) * self.init_range
         rows = self._next_sim[idx]
         rows[:] = self._sim0
         rows[:, :self.nq] = chi
+        params = self.randomizer.next_params
         for j in range(m):  # the controller's reset at the drawn state (C: its one definition); resets only
-            rows[j, self._ctrl.start:self._k_off] = self.loop.ctrl_reset(self._params, chi[j])
+            p = params[idx[j] if self.randomizer.params_stride else 0]
+            rows[j, self._ctrl.start:self._k_off] = self.loop.ctrl_reset(p, chi[j])
         self._next_sim[idx] = rows
 
     def _start(self, mask: np.ndarray) -> None:
         """Begin the drawn episodes of the environments in ``mask``."""
         self._sim[mask] = self._next_sim[mask]
+        self.randomizer.start(mask)
         self._goal[mask] = self._next_goal[mask]
         self._x_ed[mask] = self._goal[mask]
         self._prev_action[mask] = 0.0
@@ -266,25 +289,45 @@ class ReachVectorEnv(_VectorEnv):
         Parameters
         ----------
         seed : int or sequence of int, optional
-            Seeds the environments' one ``numpy.random.Generator`` (goals and initial states are drawn
-            from it, environment 0 first); None keeps the current generator.
+            Seeds the environments' ``numpy.random.Generator`` (goals and initial states are drawn
+            from it, environment 0 first) and the randomisation's (a stream spawned from the same seed);
+            None keeps the current generators.
         options : dict, optional
-            Unused.
+            ``{"reset_mask": m}`` (bool array, shape (num_envs,)): start a new episode in the environments
+            of ``m`` only (Gymnasium's partial reset; an environment that ended at the last step starts the
+            episode its autoreset would have, drawn when it ended); the others keep their state.
 
         Returns
         -------
         obs : numpy.ndarray, shape (num_envs, 21 + 2n)
+            Every environment's (the ones not reset: their current state's).
         info : dict
         """
+        mask = self._reset_mask(options)
         if seed is not None:
             self._rng = np.random.default_rng(seed)
-        everyone = np.ones(self.num_envs, dtype=bool)
-        self._draw(everyone)
-        self._start(everyone)
-        self._autoreset[:] = False
+            # the randomisation's own stream: the goals are the same with or without it
+            self._dr_rng = np.random.default_rng(np.random.SeedSequence(seed).spawn(1)[0])
+        if mask is None:
+            mask = np.ones(self.num_envs, dtype=bool)
+            self._draw(mask)
+        else:  # the ended environments keep the episode drawn when they ended
+            self._draw(mask & ~self._autoreset)
+        self._start(mask)
+        self._autoreset[mask] = False
         self._probe()
         self._observe()
         return self._obs.copy(), {}
+
+    def _reset_mask(self, options) -> np.ndarray | None:
+        """``options["reset_mask"]`` checked (None: reset every environment)."""
+        if not options or options.get("reset_mask") is None:
+            return None
+        m = options["reset_mask"]
+        if not isinstance(m, np.ndarray) or m.dtype != np.bool_ or m.shape != (self.num_envs,):
+            raise ValueError(f"options['reset_mask'] must be a bool numpy array of shape ({self.num_envs},), got "
+                             f"{getattr(m, 'dtype', type(m).__name__)} {getattr(m, 'shape', '')}")
+        return m.copy()
 
     def step(self, actions):
         """Advance every environment ``frame_skip`` control periods (one C call), autoresetting the ones
@@ -375,6 +418,24 @@ class ReachVectorEnv(_VectorEnv):
     def goals(self) -> np.ndarray:
         """The episodes' goals ``[x, y, z, yaw, pitch, roll]``, shape (num_envs, 6) (a copy; m, rad)."""
         return self._goal.copy()
+
+    @property
+    def randomization_draws(self) -> dict:
+        """The current episodes' drawn values (copies): ``payload_mass`` (num_envs,) kg, ``payload_com``
+        (num_envs, 3) m, ``inertial`` (num_envs, ni) or None, ``wind`` (num_envs, 3) m/s mean,
+        ``wind_turbulence`` (num_envs,) m/s, ``noise`` {channel: (num_envs,)} std, ``delay`` (num_envs,)
+        periods (zeros where not randomised)."""
+        d = self.randomizer.draws
+        return {k: (None if v is None else {c: a.copy() for c, a in v.items()} if isinstance(v, dict) else v.copy())
+                for k, v in d.items()}
+
+    def episode_model(self, i: int):
+        """The model environment ``i``'s episode flies (its drawn payload and inertial parameters)."""
+        return self.randomizer.models[int(i)]
+
+    def episode_conditions(self, i: int):
+        """The conditions environment ``i``'s episode flies (:class:`~amv_codegen.spec.conditions.Conditions`)."""
+        return self.randomizer.conditions(int(i))
 
     def close_extras(self, **kwargs) -> None:
         pass
