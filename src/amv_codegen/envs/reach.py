@@ -33,6 +33,7 @@ except ImportError:  # the optional extra `rl`: the module imports (the runtime'
 
 from amv_codegen.contract import layouts
 from amv_codegen.envs.randomize import Randomizer, randomization_from
+from amv_codegen.envs.render import DEFAULT_SIZE, EpisodeRecorder, Renderer, write_episode_replay
 from amv_codegen.laws.hierarchy import Target
 from amv_codegen.runtime.loop import load_loop, pack_target
 from amv_codegen.sim.batch import batch_library
@@ -132,16 +133,28 @@ class ReachVectorEnv(_VectorEnv):
     conditions : Conditions or mapping, optional
         The real conditions every environment flies (as :func:`amv_codegen.sim.run`'s ``conditions``:
         wind, drag, sensing, faults over the model's scenario), the base of the randomised ones.
+    render_mode : {None, "rgb_array"}
+        ``"rgb_array"``: :meth:`render` returns images of the vehicles (matplotlib Agg, no display).
+    render_size : (int, int)
+        ``(width, height)`` of a frame, pixels.
+    render_envs : sequence of int
+        The environments :meth:`render` draws (default the first).
+    record_envs : sequence of int, optional
+        The environments whose episodes are recorded (one row per step) for :meth:`write_replay`;
+        default the first with ``render_mode="rgb_array"``, else none.
     """
 
-    metadata = {"autoreset_mode": _NEXT_STEP, "render_modes": []}
+    metadata = {"autoreset_mode": _NEXT_STEP, "render_modes": ["rgb_array"]}
 
     def __init__(self, num_envs: int = 1, *, model="pelican_2dof", actuation: str = "ideal", frame_skip: int = 10,
                  max_episode_steps: int = 500, action_mode: str = "reference", action_scale=0.2, goal_range=(0.3, 0.3, 0.3, 0.0, 0.0, 0.0),
                  init_range=0.0, w_pos: float = 1.0, w_att: float = 0.1, w_rate: float = 0.01,
                  crash_penalty: float = 10.0, max_tilt: float = math.radians(60.0), max_distance: float = 2.0,
-                 threads: int | None = None, randomize=None, conditions=None):
+                 threads: int | None = None, randomize=None, conditions=None, render_mode: str | None = None,
+                 render_size=DEFAULT_SIZE, render_envs=(0,), record_envs=None):
         require_gymnasium()
+        if render_mode not in (None, "rgb_array"):
+            raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
         if action_mode != "reference":
             raise ValueError(f"action_mode must be 'reference' (the only mode so far), got {action_mode!r}")
         self.num_envs = N = _positive("num_envs", num_envs, integer=True)
@@ -230,6 +243,15 @@ class ReachVectorEnv(_VectorEnv):
         self.single_observation_space = spaces.Box(-np.inf, np.inf, (self._obs.shape[1],), dtype=np.float64)
         self.observation_space = batch_space(self.single_observation_space, N)
         self.observation_names = observation_names(n)
+        self.render_mode = render_mode
+        self.metadata = {**type(self).metadata, "render_fps": 1.0 / (self.frame_skip * self.control_period)}
+        self.render_envs = tuple(int(i) for i in render_envs)
+        if any(not 0 <= i < N for i in self.render_envs):
+            raise ValueError(f"render_envs must be environment indices in [0, {N}), got {render_envs!r}")
+        self._renderer = Renderer(self.model.spec, render_size) if render_mode == "rgb_array" else None
+        if record_envs is None:
+            record_envs = (0,) if render_mode == "rgb_array" else ()
+        self.recorder = EpisodeRecorder(record_envs, N) if len(record_envs) else None
 
     # ------------------------------------------------------------------ C calls
     def _batch(self, sim: int, config: int, logs, log_count: int, capacity: int, rows: int, status: int,
@@ -317,6 +339,8 @@ class ReachVectorEnv(_VectorEnv):
         self._autoreset[mask] = False
         self._probe()
         self._observe()
+        if self.recorder is not None:
+            self.recorder.on_reset(self, mask)
         return self._obs.copy(), {}
 
     def _reset_mask(self, options) -> np.ndarray | None:
@@ -389,6 +413,8 @@ class ReachVectorEnv(_VectorEnv):
         np.copyto(self._prev_action, self._action)
         ended = self._terminated | self._truncated
         self._draw(ended)
+        if self.recorder is not None:  # the recorded environments' rows (render.py)
+            self.recorder.on_step(self, restart, self._terminated, self._truncated)
         self._autoreset = ended
         return self._obs.copy(), self._reward.copy(), self._terminated.copy(), self._truncated.copy(), {}
 
@@ -419,6 +445,25 @@ class ReachVectorEnv(_VectorEnv):
         """The episodes' goals ``[x, y, z, yaw, pitch, roll]``, shape (num_envs, 6) (a copy; m, rad)."""
         return self._goal.copy()
 
+    def render(self):
+        """The frames of the environments in ``render_envs``: a tuple of (H, W, 3) uint8 images (None
+        without ``render_mode="rgb_array"``)."""
+        if self._renderer is None:
+            return None
+        return tuple(self._renderer.frame(self._sim[i, :self.nq], self._goal[i],
+                                          title=f"env {i}, t = {self._sim[i, self._k_off] * self.control_period:.2f} s")
+                     for i in self.render_envs)
+
+    def write_replay(self, path, env_index: int = 0):
+        """Write the replay page (``replay.html``, :mod:`amv_codegen.replay`) of environment ``env_index``'s
+        last finished episode (the one in progress when none has finished); it must be in ``record_envs``.
+
+        Returns
+        -------
+        Path
+        """
+        return write_episode_replay(self, path, env_index)
+
     @property
     def randomization_draws(self) -> dict:
         """The current episodes' drawn values (copies): ``payload_mass`` (num_envs,) kg, ``payload_com``
@@ -447,10 +492,12 @@ class ReachEnv(_Env):
     After a terminated or truncated step, call :meth:`reset` (Gymnasium's single-environment contract).
     """
 
-    metadata = {"render_modes": []}
+    metadata = {"render_modes": ["rgb_array"]}
 
     def __init__(self, **kwargs):
         self.vector = ReachVectorEnv(1, **kwargs)
+        self.render_mode = self.vector.render_mode
+        self.metadata = {**type(self).metadata, "render_fps": self.vector.metadata["render_fps"]}
         self.action_space = self.vector.single_action_space
         self.observation_space = self.vector.single_observation_space
 
@@ -462,3 +509,12 @@ class ReachEnv(_Env):
     def step(self, action):
         obs, reward, terminated, truncated, info = self.vector.step(np.asarray(action, dtype=float).reshape(1, 6))
         return obs[0], float(reward[0]), bool(terminated[0]), bool(truncated[0]), info
+
+    def render(self):
+        """The (H, W, 3) uint8 image of the vehicle (``render_mode="rgb_array"``), else None."""
+        frames = self.vector.render()
+        return None if frames is None else frames[0]
+
+    def write_replay(self, path):
+        """The replay page of the last finished episode (see :meth:`ReachVectorEnv.write_replay`)."""
+        return self.vector.write_replay(path, 0)
