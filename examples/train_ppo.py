@@ -17,7 +17,7 @@ import time
 from _common import report, setup
 
 EXTRA = argparse.ArgumentParser(add_help=False)
-EXTRA.add_argument("--timesteps", type=int, default=None, help="PPO environment steps (default 400000; --quick 20000)")
+EXTRA.add_argument("--timesteps", type=int, default=None, help="PPO environment steps (default 200000; --quick 20000)")
 EXTRA.add_argument("--num-envs", type=int, default=32, help="environments stepped together in C")
 EXTRA.add_argument("--seed", type=int, default=0)
 extra, rest = EXTRA.parse_known_args()
@@ -36,14 +36,17 @@ from amv_codegen.envs import ReachVectorEnv  # noqa: E402
 from amv_codegen.envs.sb3 import ReachVecEnv  # noqa: E402
 
 torch.set_num_threads(1)  # the C batch and the network share a small machine: one thread each
-TIMESTEPS = extra.timesteps if extra.timesteps is not None else (20_000 if quick else 400_000)
-ENV = dict(model="pelican_2dof", actuation="ideal", frame_skip=10, max_episode_steps=200,  # 2 s episodes
+TIMESTEPS = extra.timesteps if extra.timesteps is not None else (20_000 if quick else 200_000)
+# 2 s episodes of 40 steps of 50 ms: the paper's controller is slow (the EE error of a 0.3 m goal change
+# shrinks by about 15% in 2 s), so a step must be long enough for an action to show in the reward
+ENV = dict(model="pelican_2dof", actuation="ideal", frame_skip=50, max_episode_steps=40,
            action_scale=(2.0, 2.0, 2.0, 0.2, 0.2, 0.2))  # up to 2 m of reference correction
 EVAL_EPISODES = 64
 
 
-def evaluate(policy, seed: int) -> dict:
-    """Mean return and final EE error of ``policy(obs) -> actions`` over EVAL_EPISODES seeded episodes."""
+def evaluate(policy, seed: int) -> tuple[dict, np.ndarray]:
+    """Mean return and final EE error of ``policy(obs) -> actions`` over EVAL_EPISODES seeded episodes,
+    and each episode's return (the same goals for every policy: the seed draws them)."""
     env = ReachVectorEnv(EVAL_EPISODES, **ENV)
     obs, _ = env.reset(seed=seed)
     ret = np.zeros(EVAL_EPISODES)
@@ -58,7 +61,7 @@ def evaluate(policy, seed: int) -> dict:
         crashed |= te & ~done
         done |= ended
     return {"mean_return": float(ret.mean()), "std_return": float(ret.std()),
-            "final_ee_pos_err_mm": float(1e3 * final.mean()), "terminated": int(crashed.sum())}
+            "final_ee_pos_err_mm": float(1e3 * final.mean()), "terminated": int(crashed.sum())}, ret
 
 
 class Curve(BaseCallback):
@@ -81,17 +84,18 @@ class Curve(BaseCallback):
             self._done = []
 
 
-zero = evaluate(lambda o: np.zeros((o.shape[0], 6)), seed=12345)
+zero, zero_returns = evaluate(lambda o: np.zeros((o.shape[0], 6)), seed=12345)
 venv = ReachVecEnv(num_envs=extra.num_envs, **ENV)
 venv.seed(extra.seed)
-# the paper's controller is slow (its EE error halves in about 5 s): a long horizon, a small exploration noise
-model = PPO("MlpPolicy", venv, n_steps=256, batch_size=2048, n_epochs=10, learning_rate=3e-4, gamma=0.99,
+model = PPO("MlpPolicy", venv, n_steps=64, batch_size=512, n_epochs=10, learning_rate=3e-4, gamma=0.95,
             policy_kwargs=dict(log_std_init=-0.5, net_arch=[64, 64]), seed=extra.seed, device="cpu", verbose=0)
 curve = Curve()
 t0 = time.perf_counter()
 model.learn(total_timesteps=TIMESTEPS, callback=curve)
 wall = time.perf_counter() - t0
-trained = evaluate(lambda o: model.predict(o, deterministic=True)[0], seed=12345)
+trained, trained_returns = evaluate(lambda o: model.predict(o, deterministic=True)[0], seed=12345)
+gain = trained_returns - zero_returns  # paired: episode by episode, on the same goals
+gain_se = float(gain.std(ddof=1) / np.sqrt(gain.size))
 
 fig, ax = plt.subplots(figsize=(6.4, 3.6))
 if curve.points:
@@ -100,7 +104,7 @@ ax.axhline(zero["mean_return"], color="grey", ls="--", label="zero action (the p
 ax.axhline(trained["mean_return"], color="C1", ls=":", label="PPO, deterministic (evaluation)")
 ax.set_xlabel("environment steps")
 ax.set_ylabel("mean episode return")
-ax.set_title("PPO on amv_codegen/Reach-v0 (pelican_2dof, 2 s episodes)")
+ax.set_title("PPO on amv_codegen/Reach-v0 (pelican_2dof, 40 steps of 50 ms)")
 ax.legend()
 fig.tight_layout()
 fig.savefig(out / "train_ppo.png", dpi=100)
@@ -111,7 +115,13 @@ report(out, {
     "seed": extra.seed,
     "train_wall_time_s": round(wall, 1),
     "cpu_count": os.cpu_count(),
+    "frame_skip": ENV["frame_skip"],
+    "max_episode_steps": ENV["max_episode_steps"],
+    "eval_episodes": EVAL_EPISODES,
     "zero_action": zero,
     "ppo": trained,
-    "ppo_beats_zero_action": trained["mean_return"] > zero["mean_return"],
+    "return_gain": float(gain.mean()),
+    "return_gain_standard_error": gain_se,
+    "episodes_improved": int(np.count_nonzero(gain > 0.0)),
+    "ppo_beats_zero_action": bool(gain.mean() > 2.0 * gain_se),
 }, quick=quick)

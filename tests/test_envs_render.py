@@ -11,6 +11,7 @@ import subprocess
 import gymnasium
 import numpy as np
 import pytest
+from gymnasium.utils.env_checker import check_env
 
 from amv_codegen.envs import REACH_ID, ReachEnv, ReachVectorEnv
 from amv_codegen.replay import is_replay
@@ -49,6 +50,7 @@ def test_the_single_environment_renders_through_gymnasium_make():
     assert frame.shape == (360, 480, 3) and frame.dtype == np.uint8
     with pytest.raises(ValueError, match="render_mode"):
         ReachEnv(render_mode="human")
+    check_env(ReachEnv(render_mode="rgb_array", frame_skip=5))  # Gymnasium's checker, its render check included
 
 
 def test_the_replay_page_of_a_finished_episode_is_written_and_holds_its_rows(tmp_path):
