@@ -37,8 +37,9 @@ from amv_codegen.envs.sb3 import ReachVecEnv  # noqa: E402
 
 torch.set_num_threads(1)  # the C batch and the network share a small machine: one thread each
 TIMESTEPS = extra.timesteps if extra.timesteps is not None else (20_000 if quick else 200_000)
-# 2 s episodes of 40 steps of 50 ms: the paper's controller is slow (the EE error of a 0.3 m goal change
-# shrinks by about 15% in 2 s), so a step must be long enough for an action to show in the reward
+# 2 s episodes of 40 steps of 50 ms: the paper's controller is slow (in 2 s it removes about 15 % of the
+# task's 0.9 m EE error), so a step must be long enough for an action to show in the reward (with 10 ms
+# steps PPO did not beat the zero action in 400,000 steps)
 ENV = dict(model="pelican_2dof", actuation="ideal", frame_skip=50, max_episode_steps=40,
            action_scale=(2.0, 2.0, 2.0, 0.2, 0.2, 0.2))  # up to 2 m of reference correction
 EVAL_EPISODES = 64
