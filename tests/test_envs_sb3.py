@@ -63,3 +63,14 @@ def test_seeding_the_adapter_gives_identical_rollouts():
         return np.array(seq)
 
     assert np.array_equal(roll(1), roll(1)) and not np.allclose(roll(1), roll(2))
+
+
+def test_the_adapter_renders_every_environment():
+    from amv_codegen.envs.sb3 import ReachVecEnv
+
+    venv = ReachVecEnv(num_envs=2, render_mode="rgb_array", render_size=(160, 120))
+    assert venv.render_mode == "rgb_array"
+    venv.reset()
+    images = venv.get_images()
+    assert len(images) == 2 and all(im.shape == (120, 160, 3) and im.dtype == np.uint8 for im in images)
+    assert venv.render(mode="rgb_array").dtype == np.uint8  # SB3 tiles them

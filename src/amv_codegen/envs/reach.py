@@ -450,9 +450,15 @@ class ReachVectorEnv(_VectorEnv):
         without ``render_mode="rgb_array"``)."""
         if self._renderer is None:
             return None
-        return tuple(self._renderer.frame(self._sim[i, :self.nq], self._goal[i],
-                                          title=f"env {i}, t = {self._sim[i, self._k_off] * self.control_period:.2f} s")
-                     for i in self.render_envs)
+        return tuple(self.render_env(i) for i in self.render_envs)
+
+    def render_env(self, i: int) -> np.ndarray:
+        """The (H, W, 3) uint8 image of environment ``i`` (needs ``render_mode="rgb_array"``)."""
+        if self._renderer is None:
+            raise ValueError("render_env needs render_mode='rgb_array'")
+        i = int(i)
+        return self._renderer.frame(self._sim[i, :self.nq], self._goal[i],
+                                    title=f"env {i}, t = {self._sim[i, self._k_off] * self.control_period:.2f} s")
 
     def write_replay(self, path, env_index: int = 0):
         """Write the replay page (``replay.html``, :mod:`amv_codegen.replay`) of environment ``env_index``'s

@@ -43,7 +43,6 @@ class ReachVecEnv(VecEnv):
         self.venv = env if env is not None else ReachVectorEnv(num_envs, **kwargs)
         super().__init__(self.venv.num_envs, self.venv.single_observation_space, self.venv.single_action_space)
         self._actions = np.zeros((self.num_envs, 6))
-        self.render_mode = None
 
     def reset(self) -> np.ndarray:
         """Every environment's first observation, shape (num_envs, obs); seeded by :meth:`seed` if it was called."""
@@ -68,6 +67,12 @@ class ReachVecEnv(VecEnv):
                             "TimeLimit.truncated": bool(truncated[i] and not terminated[i])}
             obs[done] = first[done]
         return obs, reward.astype(np.float32), done, infos
+
+    def get_images(self):
+        """Every environment's (H, W, 3) uint8 frame (``render_mode="rgb_array"``), else Nones."""
+        if self.venv.render_mode != "rgb_array":
+            return [None] * self.num_envs
+        return [self.venv.render_env(i) for i in range(self.num_envs)]
 
     def close(self) -> None:
         self.venv.close()
