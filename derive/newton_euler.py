@@ -24,7 +24,7 @@ from .linalg import add, bind, cross, matvec, transpose, matmul
 from .program import num
 from .vehicle import SymbolicVehicle, cached
 
-__all__ = ["rnea_bias", "rnea_bias_body"]
+__all__ = ["rnea_bias", "rnea_bias_body", "newton_euler_pass"]
 
 
 def _body_force(prog, m, h, I_o, w, vlin, dw, alin, tag):
@@ -72,7 +72,34 @@ def _rnea(v: SymbolicVehicle) -> tuple[list, list]:
     dw = bind(prog, matvec(dW, dphi), "dwB")
     grav = num(v.spec.gravity)
     alin = bind(prog, [-cross(w, vlin)[k] + grav * R_b[2][k] for k in range(3)], "aB")
+    f_B, n_B, tau = newton_euler_pass(v, w, vlin, dw, alin, v.dchi[6:])
+    h_p = matvec(R_b, f_B)
+    h_a = matvec(transpose(W), n_B)
+    return f_B + n_B + tau, [prog.define(e, "hr") for e in h_p + h_a] + tau
 
+
+def newton_euler_pass(v: SymbolicVehicle, w, vlin, dw, alin, dq) -> tuple[list, list, list]:
+    """One Newton-Euler pass from the base's twist and acceleration: ``(f^B, n^B, tau)``.
+
+    Parameters
+    ----------
+    v : SymbolicVehicle
+    w, vlin : list, (3,)
+        The base's angular velocity (rad/s) and the linear velocity of B's origin (m/s), in B.
+    dw, alin : list, (3,)
+        Their spatial acceleration in B (rad/s^2, m/s^2), gravity included as an upward
+        acceleration ``g R_b^T e_z``.
+    dq : list, (n,)
+        Joint rates (rad/s or m/s); the joint accelerations are zero.
+
+    Returns
+    -------
+    f_B, n_B : list, (3,)
+        Force (N) and moment about B's origin (N m) on the base, in B.
+    tau : list, (n,)
+        Joint torques (N m) or forces (N).
+    """
+    prog = v.prog
     # The payload (a point mass rigidly attached to the last body, or to the base
     # without an arm) is folded into that body's inertial parameters: one body force, not two.
     ee = v.spec.end_effector
@@ -89,7 +116,7 @@ def _rnea(v: SymbolicVehicle) -> tuple[list, list]:
     # outward pass
     links = []
     wp, vp, dwp, ap = w, vlin, dw, alin
-    for i, (joint, body, qi, dqi) in enumerate(zip(v.spec.joints, v.links, v.q, v.dchi[6:])):
+    for i, (joint, body, qi, dqi) in enumerate(zip(v.spec.joints, v.links, v.q, dq)):
         tag = f"{i + 1}_"
         Ro = _numeric_matrix(rpy_to_matrix(joint.origin_rpy))
         axis = [num(a) for a in joint.axis]
@@ -152,6 +179,4 @@ def _rnea(v: SymbolicVehicle) -> tuple[list, list]:
     n_b, f_b = _body_force(prog, *base, w, vlin, dw, alin, "b")
     n_B, f_B = add(n_b, n_up), add(f_b, f_up)
     f_B, n_B = bind(prog, f_B, "fB"), bind(prog, n_B, "nB")
-    h_p = matvec(R_b, f_B)
-    h_a = matvec(transpose(W), n_B)
-    return f_B + n_B + tau, [prog.define(e, "hr") for e in h_p + h_a] + tau
+    return f_B, n_B, tau

@@ -19,7 +19,7 @@ import sympy as sp
 from amv_codegen.contract.digest import contract_digest
 from amv_codegen.spec.model import ModelSpec
 
-from . import closed_loop, dynamics, kinematics
+from . import closed_loop, dynamics, freeflyer, kinematics
 from .emit import CASADI_INT, HEADER_TAG, Emitter
 from .urdf import load_source
 from .vehicle import build_vehicle, inertial_defaults
@@ -46,6 +46,7 @@ GENERATORS = (
     dynamics.generate_command_response,
     dynamics.generate_fd_external,
     dynamics.generate_link_points,
+    *freeflyer.GENERATORS,
     closed_loop.generate_closed_loop,
 )
 

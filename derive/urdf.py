@@ -566,6 +566,7 @@ def expand_document(data: dict, *, source: str | Path) -> tuple[dict, list[UrdfT
     ``urdf = "robot.urdf"``: the whole vehicle from the URDF (root link = base);
     ``[arm] urdf = ..., mount_xyz = ..., mount_rpy = ...``: the TOML ``[base]``
     (``mass``, ``inertia``, ``com``) with the arm's root link fixed to it at the mount.
+    ``[base] coordinates`` is kept either way (beside ``urdf = ...`` a ``[base]`` may hold only it).
     Either way ``[end_effector] link = ...`` (+ optional ``origin_xyz``/``origin_rpy``
     from that link) chooses the end effector, ``[lock]`` freezes joints, and the project's
     own sections (``[scenario]``, ``[gains]``, ``[limits]``, ...) are kept; a ``[limits]``
@@ -577,7 +578,12 @@ def expand_document(data: dict, *, source: str | Path) -> tuple[dict, list[UrdfT
         raise ModelFileError(p, "arm", data["arm"], "give either urdf = ... (the whole vehicle) or [arm] (mounted on [base])")
     ee_link, ee_offset = _ee_table(p, data)
     lock = _lock_table(p, data)
+    coordinates = None  # [base] coordinates: the plant's base coordinates, kept through the reduction
     if has_urdf:
+        base_t = data.get("base")
+        if isinstance(base_t, dict) and base_t and set(base_t) == {"coordinates"}:
+            coordinates = base_t["coordinates"]
+            data = {k: x for k, x in data.items() if k != "base"}
         for key in ("base", "joint", "link"):
             if key in data:
                 raise ModelFileError(p, key, "...", "the URDF describes the vehicle: no [base], [[joint]] or [[link]] "
@@ -596,6 +602,7 @@ def expand_document(data: dict, *, source: str | Path) -> tuple[dict, list[UrdfT
         if "base" not in data:
             raise ModelFileError(p, "base", None, "[arm] mounts an arm URDF on a [base]: the [base] table is missing")
         base_spec = parse_model_spec({"base": data["base"], "end_effector": {"parent": "base"}}, source=p).base
+        coordinates = data["base"].get("coordinates")
         arm_tree = read_urdf(_resolve(p, arm["urdf"], "arm.urdf"))
         mount = _transform(_vec3(p, "arm.mount_xyz", arm.get("mount_xyz", [0.0, 0.0, 0.0])),
                            _vec3(p, "arm.mount_rpy", arm.get("mount_rpy", [0.0, 0.0, 0.0])))
@@ -608,6 +615,8 @@ def expand_document(data: dict, *, source: str | Path) -> tuple[dict, list[UrdfT
         tree = UrdfTree(arm_tree.path, arm_tree.name, links, joints, arm_tree.sha256)
     element = "end_effector.link"
     doc = reduce_tree(tree, end_effector=ee_link, lock=lock, ee_element=element, lock_element="lock")
+    if coordinates is not None:
+        doc["base"]["coordinates"] = coordinates
     if ee_offset is not None:
         ee = doc["end_effector"]
         T = _transform(ee["origin_xyz"], ee["origin_rpy"]) @ ee_offset

@@ -10,7 +10,8 @@ A size is an int or a symbolic size of :func:`signature_sizes`: those of
 :func:`amv_codegen.contract.layouts.symbolic_sizes` (``nq``, ``nj``,
 ``ng``, ``nu``, ``ni``) plus ``nsc`` (``sc``: sine and cosine of psi,
 theta, phi and each revolute joint) and ``nc_rest`` (``1 + n``, the
-commands held in the kdd loop) and ``n3j`` (``3 n``).  An output shape is a size (a column) or
+commands held in the kdd loop) and ``n3j`` (``3 n``), and the free flyer's ``nqf`` (``7 + n``: position,
+quaternion, joints) and ``nvf`` (``6 + n``: body twist, joint rates).  An output shape is a size (a column) or
 ``(rows, cols)``.  MANIFEST writes a column ``[rows]`` and a matrix
 ``[rows, cols]``, a matrix with one column as a column (CasADi's dense
 ``n x 1``).
@@ -59,6 +60,9 @@ _CHI = ("chi", "nq")
 _DCHI = ("dchi", "nq")
 _SC = ("sc", "nsc")
 _NQ2 = ("nq", "nq")
+_QF = ("q", "nqf")
+_VF = ("v", "nvf")
+_NV2 = ("nvf", "nvf")
 
 #: Every function derive generates, in MANIFEST order.
 SIGNATURES = (
@@ -85,6 +89,16 @@ SIGNATURES = (
     Signature("command_response", (_CHI, _SC, _DCHI, ("c_rest", "nc_rest")), (("R", ("nq", 3)), ("d", "nq")), True),
     Signature("fd_external", (_CHI, _SC, _DCHI, ("c", "nu"), ("w_ext", 6)), (("ddchi", "nq"),), True),
     Signature("link_points", (_CHI, _SC), (("c", (3, "nj")), ("Jc", ("n3j", "nj"))), True, needs_joints=True),
+    # the free flyer (Pinocchio's JointModelFreeFlyer root): q = [p; quaternion xyzw; q_arm], v = [v^B; omega^B; dq]
+    Signature("ff_ee_pose", (_QF,), (("p_e", 3), ("R_e", (3, 3))), False),
+    Signature("ff_jacobians", (_QF,), (("J", (6, "nvf")),), False),
+    Signature("ff_mass_matrix", (_QF,), (("M", _NV2),), True),
+    Signature("ff_gravity", (_QF,), (("g", "nvf"),), True),
+    Signature("ff_bias", (_QF, _VF), (("h", "nvf"),), True),
+    Signature("ff_energy", (_QF, _VF), (("T", 1), ("V", 1)), True),
+    Signature("ff_forward_dynamics", (_QF, _VF, ("u", "nvf")), (("dv", "nvf"),), True),
+    Signature("ff_fd_commands", (_QF, _VF, ("c", "nu")), (("dv", "nvf"),), True),
+    Signature("ff_fd_external", (_QF, _VF, ("c", "nu"), ("w_ext", 6)), (("dv", "nvf"),), True),
 )
 
 
@@ -97,7 +111,7 @@ def signature_sizes(n_joints: int, n_revolute: int, parametric_inertia: bool) ->
     """Values of the symbolic sizes of :data:`SIGNATURES` for an arm of ``n_joints`` joints, ``n_revolute`` of them revolute."""
     n = int(n_joints)
     sizes = symbolic_sizes(n, inertial_count(n) if parametric_inertia else 0)
-    sizes.update(nsc=2 * (3 + int(n_revolute)), nc_rest=1 + n, n3j=3 * n)
+    sizes.update(nsc=2 * (3 + int(n_revolute)), nc_rest=1 + n, n3j=3 * n, nqf=7 + n, nvf=6 + n)
     return sizes
 
 

@@ -22,6 +22,7 @@ from amv_codegen.contract import names
 from amv_codegen.contract.actuators import actuator_for, rotors_for
 from amv_codegen.contract.digest import contract_digest
 from amv_codegen.contract.signatures import expected_signatures, inertial_count
+from amv_codegen.runtime.freeflyer import FreeFlyerView
 from amv_codegen.runtime.compiled import CasadiFunction, bind_c_function, compile_library, find_compiler, warn_no_compiler
 from amv_codegen.spec.model import ModelFileError, ModelSpec, load_model_spec
 from amv_codegen.spec.files import TABLE_FILE_LIMIT, InputFileError, read_input
@@ -404,6 +405,19 @@ class Model:
     @property
     def parametric_inertia(self) -> bool:
         return self.inertial is not None
+
+    @property
+    def freeflyer(self):
+        """The same vehicle in free-flyer coordinates (Pinocchio's ``JointModelFreeFlyer``), a
+        :class:`~amv_codegen.runtime.freeflyer.FreeFlyerView` with this model's payload and inertial parameters.
+
+        ``q = [x, y, z, qx, qy, qz, qw, q_1..q_n]`` (nq = 7 + n), ``v = [v^B; omega^B; dq]``
+        (nv = 6 + n); docs/conventions.md, "The free flyer".
+        """
+        view = self.__dict__.get("_freeflyer")
+        if view is None:
+            view = self.__dict__["_freeflyer"] = FreeFlyerView(self)
+        return view
 
     def with_payload(self, mass: float, com=(0.0, 0.0, 0.0)) -> "Model":
         """A model carrying a point-mass payload (kg) at ``com`` (m, end-effector frame); shares the library."""

@@ -35,6 +35,7 @@ __all__ = [
     "JOINT_TYPES",
     "ModelFileError",
     "BaseSpec",
+    "BASE_COORDINATES",
     "JointSpec",
     "LinkSpec",
     "EndEffectorSpec",
@@ -75,7 +76,9 @@ _REQUIRED_TOP = ("base", "end_effector")
 #: The top-level sections that describe the vehicle (the rest of _TOP_KEYS are the simulator's,
 #: read by spec/config.py, which ignores these in a scenario file).
 MODEL_SECTIONS = frozenset({"name", "base", "joint", "link", "end_effector", "environment", "actuator", "rotor"})
-_BASE_KEYS = {"mass", "inertia", "com"}
+_BASE_KEYS = {"mass", "inertia", "com", "coordinates"}
+#: ``[base] coordinates``: the plant's base coordinates (the paper's ZYX Euler angles, or the free flyer).
+BASE_COORDINATES = ("zyx", "freeflyer")
 #: Top-level keys that refer to URDF files; only derive/ resolves them (``derive.urdf.load_source``).
 URDF_KEYS = ("urdf", "arm")
 _JOINT_KEYS = {"name", "type", "parent", "child", "origin_xyz", "origin_rpy", "axis", "velocity_limit"}
@@ -146,11 +149,17 @@ class BaseSpec:
         ``ixx iyy izz ixy ixz iyz`` about the CoM in B, kg m^2.
     com : tuple of 3 floats
         Centre of mass in B, m; 0 (the default) puts B at the CoM, as the paper does.
+    coordinates : {"zyx", "freeflyer"}
+        The base coordinates the plant integrates by default for runs of this model:
+        ``"zyx"`` (the paper's: position and ZYX Euler angles, Euler-angle rates) or
+        ``"freeflyer"`` (Pinocchio's ``JointModelFreeFlyer``: position and unit quaternion,
+        body twist; docs/conventions.md).  Every model gets the kernels of both.
     """
 
     mass: float
     inertia: tuple[float, float, float, float, float, float]
     com: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    coordinates: str = "zyx"
 
 
 @dataclass(frozen=True)
@@ -319,7 +328,11 @@ def parse_model_spec(data: dict, *, source: str | Path = "<model>", default_name
         mass=_within(p, "base.mass", _number(p, "base.mass", base_t["mass"], positive=True), MAX_MASS, "kg"),
         inertia=_inertia(p, "base.inertia", base_t["inertia"], allow_principal=True),
         com=_within(p, "base.com", _vector(p, "base.com", base_t.get("com", [0.0, 0.0, 0.0]), 3), MAX_LENGTH, "m"),
+        coordinates=_string(p, "base.coordinates", base_t.get("coordinates", "zyx")),
     )
+    if base.coordinates not in BASE_COORDINATES:
+        raise ModelFileError(p, "base.coordinates", base.coordinates,
+                             f"must be one of {', '.join(repr(c) for c in BASE_COORDINATES)}")
 
     env_t = _table(p, "environment", data.get("environment", {}))
     _keys(p, "environment", env_t, _ENV_KEYS, ())

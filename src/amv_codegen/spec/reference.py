@@ -97,6 +97,9 @@ SECTIONS: dict[str, tuple[str, tuple[Key, ...]]] = {
             f"I1 + I2 >= I3, entries within +-{model_spec.MAX_INERTIA:g}", "inertia about the base's centre of mass, in B"),
         Key("com", "3 numbers", "m", "[0.0, 0.0, 0.0]", f"each within +-{L:g} m",
             "the base's centre of mass in B (0: B is at the CoM, as in the paper)"),
+        Key("coordinates", "string", "", '"zyx"', '"zyx" or "freeflyer"',
+            "the base coordinates the plant integrates by default: the paper's ZYX Euler angles and rates, or "
+            "Pinocchio's free flyer (unit quaternion, body twist; docs/conventions.md); every model has the kernels of both"),
     )),
     "joint": ("One `[[joint]]` per arm joint (URDF-style); together a serial chain from `base`.", (
         Key("name", "string", "", _NO_DEFAULT, "non-empty", "joint name"),
