@@ -88,6 +88,27 @@ def parametric_model(tmp_path_factory):
     return load_model(out / "pelican_2dof")
 
 
+@pytest.fixture(scope="session")
+def derived_test_model(tmp_path_factory):
+    """``get(name)``: ``tests/models/<name>.toml`` derived on its first request and loaded (CasADi backend), once per session.
+
+    The serialized CasADi functions evaluate the same graphs as the generated C
+    (``test_model_properties``); compiling every kernel of every test arm would cost minutes.
+    """
+    root = Path(__file__).resolve().parents[1]
+    models: dict = {}
+
+    def get(name: str):
+        if name not in models:
+            out = tmp_path_factory.mktemp(f"derived_{name}")
+            subprocess.run([sys.executable, "-m", "derive", str(root / "tests" / "models" / f"{name}.toml"),
+                            "--out", str(out), "--quiet"], check=True, cwd=root)
+            models[name] = load_model(out / name, backend="casadi")
+        return models[name]
+
+    return get
+
+
 #: The example scripts (examples/<name>.py, one per tutorial) and whether the tests run them in quick mode:
 #: the cheap ones run as the tutorials show them (so their numbers can be checked), the long ones shortened.
 EXAMPLES = {"reach": False, "trajectory": False, "rotors": False, "wind_and_faults": False, "urdf_import": False,

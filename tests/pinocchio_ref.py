@@ -121,7 +121,7 @@ def _arm_joint_model(jtype: str, axis) -> pin.JointModel:
     raise ValueError(f"unknown joint type {jtype!r}")
 
 
-def build_pinocchio_model(spec: ModelSpec, payload=None) -> tuple[pin.Model, int]:
+def build_pinocchio_model(spec: ModelSpec, payload=None, *, freeflyer: bool = False) -> tuple[pin.Model, int]:
     """Build the equivalent Pinocchio multibody chain of an AMV model.
 
     Parameters
@@ -132,6 +132,10 @@ def build_pinocchio_model(spec: ModelSpec, payload=None) -> tuple[pin.Model, int
         ``[m, cx, cy, cz]``: a point mass ``m`` (kg) at ``c`` (m) in the
         end-effector frame, rigidly attached to the last body (the base when
         there is no arm).  ``None`` or ``m == 0`` adds nothing.
+    freeflyer : bool
+        Root the chain on one ``JointModelFreeFlyer`` (configuration
+        ``[p; quaternion xyzw; q]``, velocity ``[v^B; omega^B; dq]``) instead of
+        the six joints of ``chi``.
 
     Returns
     -------
@@ -152,8 +156,11 @@ def build_pinocchio_model(spec: ModelSpec, payload=None) -> tuple[pin.Model, int
         pin.JointModelRY(),
         pin.JointModelRX(),
     )
-    for name, jm in zip(BASE_JOINT_NAMES, base_models):
-        parent = model.addJoint(parent, jm, pin.SE3.Identity(), name)
+    if freeflyer:
+        parent = model.addJoint(parent, pin.JointModelFreeFlyer(), pin.SE3.Identity(), "base_freeflyer")
+    else:
+        for name, jm in zip(BASE_JOINT_NAMES, base_models):
+            parent = model.addJoint(parent, jm, pin.SE3.Identity(), name)
     base_inertia = pin.Inertia(float(spec.base.mass), np.asarray(spec.base.com, dtype=float), inertia_matrix(spec.base.inertia))
     model.appendBodyToJoint(parent, base_inertia, pin.SE3.Identity())
 
@@ -177,7 +184,7 @@ def build_pinocchio_model(spec: ModelSpec, payload=None) -> tuple[pin.Model, int
             model.appendBodyToJoint(parent, point, ee_placement)
 
     model.gravity.linear = np.array([0.0, 0.0, -float(spec.gravity)])
-    assert model.nq == model.nv == spec.nq
+    assert (model.nq, model.nv) == ((spec.nq + 1, spec.nq) if freeflyer else (spec.nq, spec.nq))
     return model, fid
 
 

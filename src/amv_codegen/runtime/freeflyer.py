@@ -117,8 +117,9 @@ def integrate(q, v, dt: float = 1.0) -> np.ndarray:
 
     The base moves along the body twist ``[v^B; omega^B] dt`` held constant over ``dt``:
     ``R_1 = R_0 exp([omega^B dt]_x)``, ``p_1 = p_0 + R_0 V(omega^B dt) v^B dt``; the joints
-    add ``dq dt``.  The quaternion is the product ``q_0 exp(omega^B dt / 2)`` (so it stays on
-    ``q_0``'s side, as Pinocchio's), normalised to first order as Pinocchio's.
+    add ``dq dt``.  The quaternion is the product ``q_0 exp(omega^B dt / 2)``, its sign chosen so
+    that it stays on ``q_0``'s side (``q_0 . q_1 >= 0``) and normalised to first order, as
+    Pinocchio's.
 
     Parameters
     ----------
@@ -138,6 +139,8 @@ def integrate(q, v, dt: float = 1.0) -> np.ndarray:
     R0 = quaternion_to_matrix(quat0)
     out[0:3] = q[0:3] + R0 @ (_left_jacobian(v[3:6]) @ v[0:3])
     quat = quaternion_multiply(quat0, exp_so3_quaternion(v[3:6]))
+    if float(quat @ quat0) < 0.0:  # a rotation beyond pi: stay on q_0's side of the double cover, as Pinocchio
+        quat = -quat
     out[3:7] = quat * (1.5 - 0.5 * float(quat @ quat))  # first-order normalisation, as Pinocchio's
     out[7:] = q[7:] + v[6:]
     return out
