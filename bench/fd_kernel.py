@@ -25,7 +25,7 @@ sys.path.insert(0, str(ROOT / "src"))
 from amv_codegen.runtime.compiled import host_cflags
 
 CFLAGS = [f for f in host_cflags() if f not in ("-fPIC", "-shared")]
-KERNELS = ("forward_dynamics", "fd_commands")
+KERNELS = ("forward_dynamics", "fd_commands", "ff_forward_dynamics", "ff_fd_commands")
 
 DRIVER = r"""#define _POSIX_C_SOURCE 199309L
 #include <math.h>
@@ -37,10 +37,14 @@ DRIVER = r"""#define _POSIX_C_SOURCE 199309L
 int main(int argc, char** argv) {
   long n = atol(argv[1]);
   double chi[%(nq)d], dchi[%(nq)d], u[%(nq)d], pl[4] = {0.1, 0.01, 0.0, 0.02}, out[%(nq)d], par[%(npar)d], acc = 0;
+  double q[%(nq)d + 1], quat[4] = {0.1, -0.2, 0.3, 0.9}, qn = sqrt(0.95); /* the free flyer's [p; unit quaternion; joints] */
   static double sc[1024][%(nsc)d];
   static const int idx[%(nsc2)d] = {%(idx)s};
   for (int i = 0; i < %(npar)d; ++i) par[i] = %(pardef)s;
   for (int i = 0; i < %(nq)d; ++i) { chi[i] = 0.1 * i; dchi[i] = 0.05 * i; u[i] = 0.3 * i; }
+  for (int i = 0; i < 3; ++i) q[i] = chi[i];
+  for (int i = 0; i < 4; ++i) q[3 + i] = quat[i] / qn;
+  for (int i = 6; i < %(nq)d; ++i) q[i + 1] = chi[i];
   for (int k = 0; k < 1024; ++k) { /* sc of the varied chi, precomputed: the caller supplies it */
     for (int j = 0; j < %(nsc2)d; ++j) {
       double a = (idx[j] == 4) ? 1e-7 * (double)k : chi[idx[j]];
@@ -53,7 +57,7 @@ int main(int argc, char** argv) {
   struct timespec t0, t1;
   clock_gettime(CLOCK_MONOTONIC, &t0);
   for (long k = 0; k < n; ++k) {
-    chi[4] = 1e-7 * (double)(k & 1023);
+    %(vary)s
     %(set_sc)s
     %(fn)s(arg, res, 0, 0, 0);
     acc += out[0];
@@ -64,7 +68,7 @@ int main(int argc, char** argv) {
 }
 """
 
-_ARG = {"chi": "chi", "dchi": "dchi", "u": "u", "c": "u", "payload": "pl", "inertial": "par", "sc": "sc[0]"}
+_ARG = {"chi": "chi", "dchi": "dchi", "u": "u", "c": "u", "payload": "pl", "inertial": "par", "sc": "sc[0]", "q": "q", "v": "dchi"}
 
 
 def _build(tmp: Path, flag: list[str], tag: str) -> dict:
@@ -87,6 +91,8 @@ def _build(tmp: Path, flag: list[str], tag: str) -> dict:
             "nsc": 2 * len(idx), "nsc2": len(idx), "idx": ", ".join(map(str, idx)),
             "args": ", ".join(_ARG[nm] for nm in names),
             "set_sc": f"arg[{names.index('sc')}] = sc[k & 1023];" if "sc" in names else "",
+            # vary the pitch (ZYX) or the last joint (the free flyer's M(q) depends on the joints only)
+            "vary": f"q[{manifest['nq']}] = 1e-7 * (double)(k & 1023);" if names[0] == "q" else "chi[4] = 1e-7 * (double)(k & 1023);",
         }
         src = tmp / f"driver_{tag}_{kernel}.c"
         src.write_text(text)
@@ -148,6 +154,8 @@ def markdown(rows: list[dict]) -> str:
         "varying inputs, median of 9 runs interleaved across variants; x86 instructions from callgrind (20k minus 10k calls). "
         "`forward_dynamics(chi, dchi, u)` computes its 10 sines and cosines (psi, theta, phi, 2 joints); `fd_commands(chi, sc, "
         "dchi, c)` is the closed loop's plant, which takes them as the input `sc` (the rollout gets them by angle addition). "
+        "`ff_forward_dynamics(q, v, u)` and `ff_fd_commands(q, v, c)` are the free flyer's (Pinocchio's FreeFlyer coordinates, "
+        "docs/conventions.md): a unit quaternion, no base trigonometry, the 4 sines and cosines of the 2 joints computed inside. "
         f"Fixed anchors quoted from issue 5 (not re-measured here): Pinocchio ABA traced into CasADi C ~{ANCHOR['aba_traced_instructions']} "
         f"instructions / ~{ANCHOR['aba_traced_us']} us (its free-flyer base is a quaternion: only the 2 joints need sin/cos); "
         f"Pinocchio C++ `aba` ~{ANCHOR['pin_cpp_aba_us']} us.",

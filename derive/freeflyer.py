@@ -254,7 +254,7 @@ def generate_ff_gravity(v: SymbolicVehicle, em: Emitter) -> None:
         "ff_gravity",
         "Free flyer: generalized gravity g(q) (Pinocchio's computeGeneralizedGravity).",
         inputs=[e.ff_q, *e.model_inputs()],
-        outputs=[("g", _col(ff_gravity(v)), f"({6 + v.n},) N, N m (B) ; N m or N")],
+        outputs=[("g", _col(ff_gravity(v)), f"({6 + v.n},) [N (B); N m (B, about B's origin); N m or N]")],
     )
 
 
