@@ -17,6 +17,8 @@ The dynamics are the generated ``ff_*`` kernels (``derive/freeflyer.py``); the g
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 __all__ = [
@@ -132,18 +134,40 @@ def integrate(q, v, dt: float = 1.0) -> np.ndarray:
     -------
     ndarray, shape (7 + n,)
     """
-    q = np.asarray(q, dtype=float)
-    v = np.asarray(v, dtype=float) * float(dt)
-    out = np.empty_like(q)
-    quat0 = q[3:7]
-    R0 = quaternion_to_matrix(quat0)
-    out[0:3] = q[0:3] + R0 @ (_left_jacobian(v[3:6]) @ v[0:3])
-    quat = quaternion_multiply(quat0, exp_so3_quaternion(v[3:6]))
-    if float(quat @ quat0) < 0.0:  # a rotation beyond pi: stay on q_0's side of the double cover, as Pinocchio
-        quat = -quat
-    out[3:7] = quat * (1.5 - 0.5 * float(quat @ quat))  # first-order normalisation, as Pinocchio's
-    out[7:] = q[7:] + v[6:]
-    return out
+    h = float(dt)
+    # scalar arithmetic on Python floats: a plant calls this at every integration stage, where numpy's
+    # per-call cost on 3- and 4-vectors would dominate
+    ql = np.asarray(q, dtype=float).tolist()
+    vl = [e * h for e in np.asarray(v, dtype=float).tolist()]
+    px, py, pz, x, y, z, w = ql[:7]
+    nx, ny, nz, ox, oy, oz = vl[:6]
+    th2 = ox * ox + oy * oy + oz * oz
+    th = math.sqrt(th2)
+    if th < _SMALL_ANGLE:  # Taylor series (truncation < 1e-18)
+        s, c = 0.5 - th2 / 48.0, 1.0 - th2 / 8.0
+        a, b = 0.5 - th2 / 24.0, 1.0 / 6.0 - th2 / 120.0
+    else:
+        sh = math.sin(0.5 * th)
+        s, c = sh / th, math.cos(0.5 * th)
+        a, b = 2.0 * sh * sh / th2, (th - math.sin(th)) / (th2 * th)  # (1 - cos t)/t^2 without the cancellation
+    # t = V(omega dt) nu = nu + a (omega x nu) + b omega x (omega x nu)
+    c1x, c1y, c1z = oy * nz - oz * ny, oz * nx - ox * nz, ox * ny - oy * nx
+    c2x, c2y, c2z = oy * c1z - oz * c1y, oz * c1x - ox * c1z, ox * c1y - oy * c1x
+    tx, ty, tz = nx + a * c1x + b * c2x, ny + a * c1y + b * c2y, nz + a * c1z + b * c2z
+    # p_1 = p_0 + R_0 t (quaternion_to_matrix written out)
+    p1 = [px + (1 - 2 * (y * y + z * z)) * tx + 2 * (x * y - z * w) * ty + 2 * (x * z + y * w) * tz,
+          py + 2 * (x * y + z * w) * tx + (1 - 2 * (x * x + z * z)) * ty + 2 * (y * z - x * w) * tz,
+          pz + 2 * (x * z - y * w) * tx + 2 * (y * z + x * w) * ty + (1 - 2 * (x * x + y * y)) * tz]
+    # q_1 = q_0 (s omega dt, c), the Hamilton product written out
+    bx, by, bz = s * ox, s * oy, s * oz
+    rx = w * bx + x * c + y * bz - z * by
+    ry = w * by - x * bz + y * c + z * bx
+    rz = w * bz + x * by - y * bx + z * c
+    rw = w * c - x * bx - y * by - z * bz
+    k = 1.5 - 0.5 * (rx * rx + ry * ry + rz * rz + rw * rw)  # first-order normalisation, as Pinocchio's
+    if rx * x + ry * y + rz * z + rw * w < 0.0:  # a rotation beyond pi: stay on q_0's side of the double cover
+        k = -k
+    return np.array(p1 + [k * rx, k * ry, k * rz, k * rw] + [qi + di for qi, di in zip(ql[7:], vl[6:])])
 
 
 def difference(q0, q1) -> np.ndarray:
@@ -181,22 +205,38 @@ class FreeFlyerView:
         self.nv: int = 6 + model.n_joints
 
     def _q(self, q) -> np.ndarray:
-        q = np.asarray(q, dtype=float).reshape(-1)
-        if q.shape != (self.nq,):
-            raise ValueError(f"q must have shape ({self.nq},), got {q.shape}")
-        norm = float(np.linalg.norm(q[3:7]))
-        if not abs(norm - 1.0) <= QUATERNION_TOLERANCE:
-            raise ValueError(f"q[3:7] must be a unit quaternion [qx, qy, qz, qw], got norm {norm!r}")
+        if type(q) is not np.ndarray or q.dtype != np.float64 or q.shape != (self.nq,):
+            q = np.asarray(q, dtype=float).reshape(-1)
+            if q.shape != (self.nq,):
+                raise ValueError(f"q must have shape ({self.nq},), got {q.shape}")
+        x, y, z, w = q[3:7].tolist()  # Python floats: cheaper than a numpy dot on four numbers
+        norm2 = x * x + y * y + z * z + w * w
+        # |norm - 1| <= tol, checked on the square (no sqrt on the valid path)
+        if not (1.0 - QUATERNION_TOLERANCE) ** 2 <= norm2 <= (1.0 + QUATERNION_TOLERANCE) ** 2:
+            raise ValueError(f"q[3:7] must be a unit quaternion [qx, qy, qz, qw], got norm {math.sqrt(norm2)!r}")
         return q
 
     def _v(self, x, n: int, name: str) -> np.ndarray:
+        if type(x) is np.ndarray and x.dtype == np.float64 and x.shape == (n,):
+            return x
         x = np.asarray(x, dtype=float).reshape(-1)
         if x.shape != (n,):
             raise ValueError(f"{name} must have shape ({n},), got {x.shape}")
         return x
 
     def _call(self, name: str, *args):
+        """The outputs of kernel ``name`` (a list), the model inputs appended; the extension's fast call when it takes them."""
         return self._model._f[name](*args, *self._model._p)
+
+    def _call1(self, name: str, *args) -> np.ndarray:
+        """The one output of kernel ``name``: the fast call (no copies) for contiguous float64 inputs, else the generic one."""
+        f = self._model._f[name]
+        fast = getattr(f, "fast", None)
+        if fast is not None:
+            out = fast(*args, *self._model._p)
+            if out is not None:
+                return out
+        return f(*args, *self._model._p)[0]
 
     # --------------------------------------------------------------- kinematics
     def ee_pose(self, q) -> tuple[np.ndarray, np.ndarray]:
@@ -211,15 +251,15 @@ class FreeFlyerView:
     # ----------------------------------------------------------------- dynamics
     def mass_matrix(self, q) -> np.ndarray:
         """``M(q)`` (nv, nv), symmetric positive definite (Pinocchio's ``crba``); depends on the joints only."""
-        return self._call("ff_mass_matrix", self._q(q))[0]
+        return self._call1("ff_mass_matrix", self._q(q))
 
     def bias(self, q, v) -> np.ndarray:
         """``h(q, v) = C(q, v) v + g(q)`` (nv,): Pinocchio's ``nonLinearEffects``."""
-        return self._call("ff_bias", self._q(q), self._v(v, self.nv, "v"))[0]
+        return self._call1("ff_bias", self._q(q), self._v(v, self.nv, "v"))
 
     def gravity(self, q) -> np.ndarray:
         """``g(q)`` (nv,): Pinocchio's ``computeGeneralizedGravity``."""
-        return self._call("ff_gravity", self._q(q))[0]
+        return self._call1("ff_gravity", self._q(q))
 
     def forward_dynamics(self, q, v, u) -> np.ndarray:
         """``dv`` (nv,) solving ``M(q) dv + h(q, v) = u`` (Pinocchio's ``aba``).
@@ -231,22 +271,22 @@ class FreeFlyerView:
         u : array_like, shape (6 + n,)
             ``[f^B (N); m^B (N m, about B's origin); tau]``, base terms in B.
         """
-        return self._call("ff_forward_dynamics", self._q(q), self._v(v, self.nv, "v"), self._v(u, self.nv, "u"))[0]
+        return self._call1("ff_forward_dynamics", self._q(q), self._v(v, self.nv, "v"), self._v(u, self.nv, "u"))
 
     def fd_commands(self, q, v, c) -> np.ndarray:
         """``dv`` (nv,) under the actuator commands ``c = [T, tau_x, tau_y, tau_z, tau_1..n]`` (4 + n,).
 
         Equals ``forward_dynamics(q, v, generalized_force(q, c[0], c[1:4], c[4:]))``.
         """
-        return self._call("ff_fd_commands", self._q(q), self._v(v, self.nv, "v"), self._v(c, 4 + self.n_joints, "c"))[0]
+        return self._call1("ff_fd_commands", self._q(q), self._v(v, self.nv, "v"), self._v(c, 4 + self.n_joints, "c"))
 
     def fd_external(self, q, v, c, w_ext) -> np.ndarray:
         """``dv`` (nv,) under the commands ``c`` (4 + n,) and an external base wrench ``w_ext`` (6,) at B's origin, in B.
 
         ``w_ext = [f_x, f_y, f_z (N); m_x, m_y, m_z (N m)]`` adds to ``u[0:6]``.
         """
-        return self._call("ff_fd_external", self._q(q), self._v(v, self.nv, "v"), self._v(c, 4 + self.n_joints, "c"),
-                          self._v(w_ext, 6, "w_ext"))[0]
+        return self._call1("ff_fd_external", self._q(q), self._v(v, self.nv, "v"), self._v(c, 4 + self.n_joints, "c"),
+                           self._v(w_ext, 6, "w_ext"))
 
     def generalized_force(self, q, thrust, body_moment, joint_torque) -> np.ndarray:
         """``u = [W [T; tau_b]; tau]`` (nv,): the actuator's body wrench at B's origin in B, then the joint torques.
