@@ -85,6 +85,7 @@ BAD_CASES = [
     ("wrong-shape", BENCH_TEXT.replace("origin_xyz = [0.17587, 0.0, 0.0]", "origin_xyz = [0.17587, 0.0]"), "joint[1].origin_xyz", "[0.17587, 0.0]"),
     ("ee-not-at-tip", BENCH_TEXT.replace('parent = "gripper"', 'parent = "upper_arm"'), "end_effector.parent", "upper_arm"),
     ("toml-syntax", BENCH_TEXT.replace("mass = 2.0 ", "mass = = 2.0 "), "<toml>", "bad"),
+    ("base-coordinates", BENCH_TEXT.replace("mass = 2.0 ", 'coordinates = "euler"\nmass = 2.0 ', 1), "base.coordinates", "euler"),
 ]
 
 

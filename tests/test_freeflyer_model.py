@@ -321,3 +321,20 @@ def test_urdf_model_refuses_base_inertia_beside_the_urdf(tmp_path):
 
     with pytest.raises(ModelFileError, match="base"):
         load_source(_borinot_with_base(tmp_path, '[base]\ncoordinates = "freeflyer"\nmass = 2.0\n'))
+
+
+def test_rotor_wrench_is_the_zyx_generalized_force_in_body_coordinates(quadx):
+    """``u_chi = Lambda^T u_ff``, ``Lambda = blockdiag(R_b^T, W, I)``: the ZYX model's rotor force and the free flyer's agree."""
+    ff = quadx.freeflyer
+    rng = np.random.default_rng(330)
+    for _ in range(20):
+        chi, _ = ref.random_state(rng, quadx.spec)
+        R = euler_zyx_to_matrix(chi[3:6])
+        q = np.concatenate((chi[:3], pin.Quaternion(R).coeffs(), chi[6:]))
+        f = rng.uniform(0.0, 8.0, quadx.rotor_count)
+        tau = rng.normal(size=quadx.n_joints)
+        u_ff = ff.rotor_generalized_force(q, f, tau)
+        _close(u_ff[:6], quadx.rotor_wrench_matrix() @ f, "the rotors' body wrench")
+        W_body = R.T @ T_euler(chi[3:6])  # omega^B = W dphi
+        u_chi = np.concatenate((R @ u_ff[:3], W_body.T @ u_ff[3:6], u_ff[6:]))
+        _close(u_chi, quadx.rotor_generalized_force(chi, f, tau), "Lambda^T u_ff vs the ZYX rotor generalized force")

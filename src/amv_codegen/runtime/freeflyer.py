@@ -313,6 +313,23 @@ class FreeFlyerView:
         W = self._model.actuator.wrench_matrix()
         return np.concatenate((W @ base, self._v(joint_torque, self.n_joints, "joint_torque")))
 
+    def rotor_generalized_force(self, q, rotor_thrust, joint_torque) -> np.ndarray:
+        """``u = [W f; tau]`` (nv,): the rotors' body wrench at B's origin in B (``W`` (6, nr), docs/rotors.md), the joint torques.
+
+        Parameters
+        ----------
+        q : array_like, shape (7 + n,)
+        rotor_thrust : array_like, shape (nr,)
+            N, along each rotor's axis.
+        joint_torque : array_like, shape (n,)
+        """
+        self._q(q)
+        m = self._model
+        if m.rotors is None:
+            raise ValueError(f"model {m.name!r} has no [[rotor]] tables")
+        w = m.rotors.wrench_matrix @ self._v(rotor_thrust, m.rotor_count, "rotor_thrust")
+        return np.concatenate((w, self._v(joint_torque, self.n_joints, "joint_torque")))
+
     # ------------------------------------------------------------ conserved quantities
     def energy(self, q, v) -> tuple[float, float]:
         """``(kinetic, potential)`` energy, J (potential zero at z = 0, gravity along -z world)."""
