@@ -182,6 +182,12 @@ def _kernel_ctx(em: Emitter, name: str, M: str) -> dict:
     }
 
 
+def _geometric_ctx(v) -> dict:
+    """``[controller] attitude = "geometric"``: the base's inertia about its CoM in B (row-major, C literals)."""
+    ixx, iyy, izz, ixy, ixz, iyz = (float(x) for x in v.spec.base.inertia)
+    return {"inertia": [_cnum(x) for x in (ixx, ixy, ixz, ixy, iyy, iyz, ixz, iyz, izz)]}
+
+
 def trig_index(v: SymbolicVehicle) -> list[int]:
     """chi indices of the angles whose sin/cos the kernels take as ``sc``: psi, theta, phi, revolute joints."""
     return [v.chi.index(a) for a in v.sc]
@@ -340,6 +346,7 @@ def render_context(v: SymbolicVehicle, em: Emitter) -> dict:
         "link_points": _kernel_ctx(em, "link_points", M) if "link_points" in em.sx_functions else None,
         "clik": _kernel_ctx(em, "clik_kinematics", M),
         "conditions_arrays": layouts.CONDITIONS_ARRAYS,
+        "geometric": _geometric_ctx(v),
         **_plants_ctx(v, M),
     }
 

@@ -41,6 +41,8 @@
 #define AMV_BORINOT_MAX_MEASURED_RATE 1000.0 /* m/s, rad/s */
 #define AMV_BORINOT_MIN_MEASURED_COS_TILT 0.0 /* cos(theta) cos(phi) must exceed it */
 #define AMV_BORINOT_MAX_TARGET_PITCH 1.5707963267948966 /* rad, pi/2: |pitch_ed| must stay below it */
+#define AMV_BORINOT_MIN_DESIRED_FORCE 1e-06 /* N: attitude = "geometric" needs |F_d| above it */
+#define AMV_BORINOT_MIN_HEADING_SINE 1e-06 /* and |b3d x b1c| above it */
 #define AMV_BORINOT_MAX_SVD_SWEEPS 60
 #define AMV_BORINOT_SVD_ROWS 6
 #define AMV_BORINOT_SVD_COLS 6
@@ -536,6 +538,7 @@ amv_borinot_params* amv_borinot_params_default(amv_borinot_params* p)
     p->task[3] = 1.0;
     p->task[4] = 1.0;
     p->task[5] = 0.0;
+    p->attitude = 0.0;
     p->has_limits = 1;
     p->cmd_lo[0] = 0.0;
     p->cmd_lo[1] = (-HUGE_VAL);
@@ -590,6 +593,7 @@ static void amv_borinot_params_unpack_all(amv_borinot_params* d, const double* v
     d->dls_damping = v[AMV_BORINOT_PARAMS_DLS_DAMPING];
     d->reference_rates = (v[AMV_BORINOT_PARAMS_REFERENCE_RATES] != 0.0);
     for (i = 0; i < 6; ++i) d->task[i] = v[AMV_BORINOT_PARAMS_TASK + i];
+    d->attitude = v[AMV_BORINOT_PARAMS_ATTITUDE];
     d->has_limits = (v[AMV_BORINOT_PARAMS_HAS_LIMITS] != 0.0);
     for (i = 0; i < 6; ++i) d->cmd_lo[i] = v[AMV_BORINOT_PARAMS_CMD_LO + i];
     for (i = 0; i < 6; ++i) d->cmd_hi[i] = v[AMV_BORINOT_PARAMS_CMD_HI + i];
@@ -611,7 +615,7 @@ static int amv_borinot_bounds_ok(double lo, double hi)
 /* Packed parameters can come from anywhere, so they are checked before use: every entry finite
  * except the bounds that may be +-inf (cmd_lo, cmd_hi, tilt, q_lo, q_hi; not NaN either), dt,
  * dls_threshold, dls_damping and m_total > 0, gravity >= 0, tilt > 0, each lower bound <= its upper
- * (a lower bound +inf or an upper -inf refused), a task with at least one coordinate.
+ * (a lower bound +inf or an upper -inf refused), a task with at least one coordinate, attitude 0 or 1.
  * -1 (nothing written) otherwise. */
 int amv_borinot_params_unpack(amv_borinot_params* p, const double* v, long n)
 {
@@ -646,6 +650,7 @@ int amv_borinot_params_unpack(amv_borinot_params* p, const double* v, long n)
             {AMV_BORINOT_PARAMS_DLS_DAMPING, 1},
             {AMV_BORINOT_PARAMS_REFERENCE_RATES, 1},
             {AMV_BORINOT_PARAMS_TASK, 6},
+            {AMV_BORINOT_PARAMS_ATTITUDE, 1},
             {AMV_BORINOT_PARAMS_HAS_LIMITS, 1},
             {AMV_BORINOT_PARAMS_HAS_Q_LIMITS, 1},
             {AMV_BORINOT_PARAMS_M_TOTAL, 1},
@@ -665,6 +670,7 @@ int amv_borinot_params_unpack(amv_borinot_params* p, const double* v, long n)
     if (!(v[AMV_BORINOT_PARAMS_M_TOTAL] > 0.0)) return -1;
     if (!(v[AMV_BORINOT_PARAMS_TILT] > 0.0)) return -1;
     if (!(v[AMV_BORINOT_PARAMS_GRAVITY] >= 0.0)) return -1;
+    if (v[AMV_BORINOT_PARAMS_ATTITUDE] != 0.0 && v[AMV_BORINOT_PARAMS_ATTITUDE] != 1.0) return -1; /* "paper", "geometric" */
     { /* the CLIK task controls at least one EE coordinate */
         int any = 0;
         for (i = 0; i < 6; ++i) any |= v[AMV_BORINOT_PARAMS_TASK + i] != 0.0;
@@ -706,6 +712,7 @@ void amv_borinot_params_pack(const amv_borinot_params* d, double* v)
     v[AMV_BORINOT_PARAMS_DLS_DAMPING] = (double)d->dls_damping;
     v[AMV_BORINOT_PARAMS_REFERENCE_RATES] = (double)d->reference_rates;
     for (i = 0; i < 6; ++i) v[AMV_BORINOT_PARAMS_TASK + i] = d->task[i];
+    v[AMV_BORINOT_PARAMS_ATTITUDE] = (double)d->attitude;
     v[AMV_BORINOT_PARAMS_HAS_LIMITS] = (double)d->has_limits;
     for (i = 0; i < 6; ++i) v[AMV_BORINOT_PARAMS_CMD_LO + i] = d->cmd_lo[i];
     for (i = 0; i < 6; ++i) v[AMV_BORINOT_PARAMS_CMD_HI + i] = d->cmd_hi[i];
@@ -982,7 +989,8 @@ void amv_borinot_angles_sc(const double* chi, double* sc)
  * bound puts every |x_i| within it (a rounded sum of non-negative terms is >= each term); otherwise
  * (a large, NaN or inf sum) every entry is tested, as !(|x| <= bound): a NaN fails every comparison,
  * an inf every bound.  So the result is exactly the entry-by-entry test, at about half its cost. */
-static int amv_borinot_input_status(const amv_borinot_measurement* m, const double* sc, const amv_borinot_target* t)
+static int amv_borinot_input_status(const amv_borinot_params* p, const amv_borinot_measurement* m, const double* sc,
+                               const amv_borinot_target* t)
 {
     double s_chi = 0.0, s_dchi = 0.0, s_x = 0.0;
     int i;
@@ -997,7 +1005,8 @@ static int amv_borinot_input_status(const amv_borinot_measurement* m, const doub
             }
         }
     }
-    if (!(sc[3] * sc[5] > AMV_BORINOT_MIN_MEASURED_COS_TILT)) return AMV_BORINOT_STATUS_BAD_MEASUREMENT; /* cos(theta) cos(phi) */
+    /* cos(theta) cos(phi); attitude = "geometric" is defined at every attitude */
+    if (p->attitude != 1.0 && !(sc[3] * sc[5] > AMV_BORINOT_MIN_MEASURED_COS_TILT)) return AMV_BORINOT_STATUS_BAD_MEASUREMENT;
     for (i = 0; i < 6; ++i) s_x += fabs(t->x_ed[i]);
     if (!(s_x <= AMV_BORINOT_MAX_MEASURED_COORDINATE)) {
         for (i = 0; i < 6; ++i) {
@@ -1033,6 +1042,128 @@ static void amv_borinot_safe_command(const amv_borinot_params* p, const amv_bori
     out->saturation = 0;
 }
 
+/* [controller] attitude = "geometric" (docs/geometric.md; amv_codegen.laws.attitude, the same arithmetic):
+ * the position loops (13)-(14) as the desired force F_d (their kdd terms closed on the rigid body), Lee,
+ * Leok and McClamroch's R_d = [b1d b2d b3d] (b1c from the yaw reference psi_r), thrust F_d . R e3 and
+ * moment -k_R e_R - k_Omega Omega + Omega x J Omega (Omega_d = 0).  R (row-major) and Omega are rebuilt
+ * from the ZYX measurement; c[4:] (the joint PD) is given.  Writes c[0:4], the demand (ZYX pitch, roll of
+ * R_d) and the saturation bits of the tilt cone and the clipped c[0:4]; returns 0, -1 (gains whose
+ * acceleration feedback has no closed form) or AMV_BORINOT_STATUS_NO_THRUST_DIRECTION. */
+static int amv_borinot_geometric(const amv_borinot_params* p, const amv_borinot_ctrl_state* st, const double* sc, const double* dchi,
+                            const double* eh, const double* vh, double ez, double vz, double psi_r, double* c,
+                            double* demand, unsigned long* sat)
+{
+    const double J[9] = { 0.027246422051605018, 0.0, 0.0, 0.0, 0.026854677520396303, 0.0, 0.0, 0.0, 0.039807168462897884 }; /* [base] inertia about its CoM, in B, kg m^2 */
+    const double kR[3] = { p->rp_kp * (1.0 - p->gravity * p->xy_kp[1] * p->xy_kdd[1]),
+                           p->rp_kp * (1.0 + p->gravity * p->xy_kp[0] * p->xy_kdd[0]), -p->yaw_kp };
+    const double kW[3] = { p->rp_kp * p->rp_kd, p->rp_kp * p->rp_kd, -p->yaw_kp * p->yaw_kd };
+    const double g = p->gravity, m = p->m_total;
+    double ah[2], az, den, f[3], nf, b3[3], b2[3], b1[3], c1[3], n2, Rd[9], R[9], E[9], eR[3], w[3], Jw[3];
+    double cs, ss, ct, stt, cr, sr;
+    int i, j, k, clipped = 0;
+    for (i = 0; i < 2; ++i) { /* heading-frame acceleration of eq. (13): x -> g theta*, y -> -g phi* */
+        const double sigma = i ? -1.0 : 1.0;
+        den = 1.0 + sigma * g * p->xy_kp[i] * p->xy_kdd[i];
+        if (!(den > 0.0)) return -1;
+        ah[i] = sigma * g * p->xy_kp[i] * (eh[i] + p->xy_ki[i] * st->int_xy[i] - p->xy_kd[i] * vh[i]) / den;
+    }
+    den = m + p->z_kp * p->z_kdd;
+    if (!(den > 0.0)) return -1;
+    az = p->z_kp * (ez + p->z_ki * st->int_z - p->z_kd * vz) / den;
+    f[0] = m * (sc[1] * ah[0] - sc[0] * ah[1]); /* F_d = m_total (Rz(psi) [ah; 0] + (g + a_z) e3) */
+    f[1] = m * (sc[0] * ah[0] + sc[1] * ah[1]);
+    f[2] = m * (g + az);
+    nf = sqrt(f[0] * f[0] + f[1] * f[1] + f[2] * f[2]);
+    if (!(nf > AMV_BORINOT_MIN_DESIRED_FORCE)) return AMV_BORINOT_STATUS_NO_THRUST_DIRECTION;
+    for (i = 0; i < 3; ++i) b3[i] = f[i] / nf;
+    if (p->tilt < AMV_BORINOT_PI && b3[2] < cos(p->tilt)) { /* [limits] tilt: onto the cone, in b3d's vertical plane */
+        double h = sqrt(b3[0] * b3[0] + b3[1] * b3[1]);
+        if (h > 0.0) {
+            double s = sin(p->tilt);
+            b3[0] = s * b3[0] / h;
+            b3[1] = s * b3[1] / h;
+            b3[2] = cos(p->tilt);
+        } else {
+            b3[0] = b3[1] = 0.0;
+            b3[2] = 1.0;
+        }
+        clipped = 1;
+    }
+    c1[0] = cos(psi_r);
+    c1[1] = sin(psi_r);
+    c1[2] = 0.0;
+    b2[0] = b3[1] * c1[2] - b3[2] * c1[1];
+    b2[1] = b3[2] * c1[0] - b3[0] * c1[2];
+    b2[2] = b3[0] * c1[1] - b3[1] * c1[0];
+    n2 = sqrt(b2[0] * b2[0] + b2[1] * b2[1] + b2[2] * b2[2]);
+    if (!(n2 > AMV_BORINOT_MIN_HEADING_SINE)) return AMV_BORINOT_STATUS_NO_THRUST_DIRECTION;
+    for (i = 0; i < 3; ++i) b2[i] = b2[i] / n2;
+    b1[0] = b2[1] * b3[2] - b2[2] * b3[1];
+    b1[1] = b2[2] * b3[0] - b2[0] * b3[2];
+    b1[2] = b2[0] * b3[1] - b2[1] * b3[0];
+    for (i = 0; i < 3; ++i) {
+        Rd[3 * i] = b1[i];
+        Rd[3 * i + 1] = b2[i];
+        Rd[3 * i + 2] = b3[i];
+    }
+    /* R_b = Rz(psi) Ry(theta) Rx(phi), row-major (sc: sin, cos of psi, theta, phi) */
+    ss = sc[0];
+    cs = sc[1];
+    stt = sc[2];
+    ct = sc[3];
+    sr = sc[4];
+    cr = sc[5];
+    R[0] = cs * ct;
+    R[1] = cs * stt * sr - ss * cr;
+    R[2] = cs * stt * cr + ss * sr;
+    R[3] = ss * ct;
+    R[4] = ss * stt * sr + cs * cr;
+    R[5] = ss * stt * cr - cs * sr;
+    R[6] = -stt;
+    R[7] = ct * sr;
+    R[8] = ct * cr;
+    /* Omega = W(theta, phi) [dpsi, dtheta, dphi] */
+    w[0] = dchi[5] - stt * dchi[3];
+    w[1] = cr * dchi[4] + sr * ct * dchi[3];
+    w[2] = -sr * dchi[4] + cr * ct * dchi[3];
+    /* thrust F_d . R e3 (with the cone: F_d projected on the clipped b3d first) */
+    if (clipped) {
+        double fb = f[0] * b3[0] + f[1] * b3[1] + f[2] * b3[2];
+        c[0] = fb * (b3[0] * R[2] + b3[1] * R[5] + b3[2] * R[8]);
+    } else {
+        c[0] = f[0] * R[2] + f[1] * R[5] + f[2] * R[8];
+    }
+    /* e_R = vee(E - E^T) / 2, E = R_d^T R_b */
+    for (k = 0; k < 3; ++k) {
+        for (j = 0; j < 3; ++j) E[3 * k + j] = Rd[k] * R[j] + Rd[3 + k] * R[3 + j] + Rd[6 + k] * R[6 + j];
+    }
+    eR[0] = 0.5 * (E[7] - E[5]);
+    eR[1] = 0.5 * (E[2] - E[6]);
+    eR[2] = 0.5 * (E[3] - E[1]);
+    for (i = 0; i < 3; ++i) Jw[i] = J[3 * i] * w[0] + J[3 * i + 1] * w[1] + J[3 * i + 2] * w[2];
+    c[1] = -kR[0] * eR[0] - kW[0] * w[0] + (w[1] * Jw[2] - w[2] * Jw[1]);
+    c[2] = -kR[1] * eR[1] - kW[1] * w[1] + (w[2] * Jw[0] - w[0] * Jw[2]);
+    c[3] = -kR[2] * eR[2] - kW[2] * w[2] + (w[0] * Jw[1] - w[1] * Jw[0]);
+    if (clipped) *sat |= AMV_BORINOT_SAT_TILT_PITCH | AMV_BORINOT_SAT_TILT_ROLL;
+    if (p->has_limits) {
+        for (i = 0; i < 4; ++i) {
+            double v = amv_borinot_saturate(c[i], p->cmd_lo[i], p->cmd_hi[i]);
+            if (v != c[i]) {
+                *sat |= 1UL << i;
+                c[i] = v;
+            }
+        }
+    }
+    {
+        double s = -Rd[6];
+        s = (s < 1.0) ? s : 1.0;
+        s = (s > -1.0) ? s : -1.0;
+        demand[0] = asin(s);
+        demand[1] = atan2(Rd[7], Rd[8]);
+    }
+    return 0;
+}
+
 int amv_borinot_ctrl_step(const amv_borinot_params* p, amv_borinot_ctrl_state* st, const amv_borinot_measurement* m,
                      const amv_borinot_target* t, amv_borinot_command* out)
 {
@@ -1052,11 +1183,12 @@ int amv_borinot_ctrl_step_sc(const amv_borinot_params* p, amv_borinot_ctrl_state
     amv_borinot_loop_parts lp;
     double psi, theta, roll, cp, sp, ex, ey, eh[2], vh[2], ez, e_yaw, gx, gy, omega_z, u_yaw;
     double dgr[AMV_BORINOT_NG]; /* d(gamma_r)/dt of eq. (10) this period */
+    double int_before[4]; /* the integrals at the start, for a refusal of the geometric law */
     double drate[AMV_BORINOT_NQ]; /* the rates the derivative terms act on, with reference_rates */
     const double* dv = dchi; /* the measured rates (the paper), or drate */
     int i;
 
-    i = amv_borinot_input_status(m, sc, t);
+    i = amv_borinot_input_status(p, m, sc, t);
     if (i) { /* refused: the safe command, the state untouched */
         amv_borinot_safe_command(p, st, out);
         return i;
@@ -1164,6 +1296,10 @@ int amv_borinot_ctrl_step_sc(const amv_borinot_params* p, amv_borinot_ctrl_state
     vh[1] = -sp * dv[0] + cp * dv[1];
     ez = gr[2] - chi[2];
     e_yaw = amv_borinot_wrap_angle(gr[3] - psi);
+    int_before[0] = st->int_xy[0];
+    int_before[1] = st->int_xy[1];
+    int_before[2] = st->int_z;
+    int_before[3] = st->int_yaw;
     st->int_xy[0] += eh[0] * dt;
     st->int_xy[1] += eh[1] * dt;
     st->int_z += ez * dt;
@@ -1211,6 +1347,28 @@ int amv_borinot_ctrl_step_sc(const amv_borinot_params* p, amv_borinot_ctrl_state
         }
     }
 
+    if (p->attitude == 1.0) { /* geometric: no algebraic loop, ddchi is the model's response to c */
+        double* c = out->commands;
+        unsigned long sat = lp.sat_const & ~(1UL << 3); /* tau_z is the law's, not eq. (12)'s */
+        for (i = 4; i < AMV_BORINOT_NU; ++i) c[i] = lp.c_const[i];
+        i = amv_borinot_geometric(p, st, sc, dchi, eh, vh, ez, dv[2], gr[3], c, out->demand, &sat);
+        if (i) {
+            if (i < 0) return -1;
+            for (i = 0; i < 2; ++i) st->int_xy[i] = int_before[i]; /* refused: the state as it was */
+            st->int_z = int_before[2];
+            st->int_yaw = int_before[3];
+            amv_borinot_safe_command(p, st, out);
+            return AMV_BORINOT_STATUS_NO_THRUST_DIRECTION;
+        }
+        if (amv_borinot_model_command_response(p, chi, sc, dchi, c + 3, lp.R, lp.d)) return -1;
+        for (i = 0; i < AMV_BORINOT_NQ; ++i) {
+            out->ddchi[i] = lp.d[i] + (lp.R[i] * c[0] + lp.R[i + AMV_BORINOT_NQ] * c[1] + lp.R[i + 2 * AMV_BORINOT_NQ] * c[2]);
+        }
+        for (i = 0; i < 3; ++i) out->base_accel[i] = out->ddchi[i];
+        out->saturation = sat;
+        goto clik_step;
+    }
+
     /* --- dynamics at the current state, affine in the commands the kdd loop solves for */
     if (amv_borinot_model_command_response(p, chi, sc, dchi, lp.c_const + 3, lp.R, lp.d)) return -1;
 
@@ -1228,6 +1386,7 @@ int amv_borinot_ctrl_step_sc(const amv_borinot_params* p, amv_borinot_ctrl_state
     }
 
     /* --- CLIK (10): forward Euler, for the next period */
+clik_step:
     for (i = 0; i < AMV_BORINOT_NG; ++i) st->gamma_r[i] = gr[i] + dt * dgr[i];
     if (p->has_q_limits) {
         for (i = 0; i < AMV_BORINOT_NJ; ++i) {

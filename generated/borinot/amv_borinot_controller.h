@@ -119,12 +119,14 @@ extern "C" {
 #define AMV_BORINOT_STATUS_OK (0)  /* the period ran; out holds its commands and the state advanced */
 #define AMV_BORINOT_STATUS_BAD_MEASUREMENT (1)  /* chi or dchi refused (an entry NaN or inf, |chi_i| > MAX_MEASURED_COORDINATE, |dchi_i| > MAX_MEASURED_RATE, or cos(theta) cos(phi) <= MIN_MEASURED_COS_TILT): out = the safe command, state unchanged */
 #define AMV_BORINOT_STATUS_BAD_TARGET (2)  /* the target refused (x_ed or, with has_rate, dx_ed not finite, |x_ed_i| > MAX_MEASURED_COORDINATE, |pitch_ed| >= MAX_TARGET_PITCH or |dx_ed_i| > MAX_MEASURED_RATE): out = the safe command, state unchanged */
+#define AMV_BORINOT_STATUS_NO_THRUST_DIRECTION (3)  /* [controller] attitude = "geometric": the desired force |F_d| <= MIN_DESIRED_FORCE or |b3d x b1c| <= MIN_HEADING_SINE (no thrust axis or no heading): out = the safe command, state unchanged */
 #define AMV_BORINOT_STATUS_NUMERICAL_ERROR (-1)  /* a kernel failed, the mass matrix was exactly singular or the Jacobian not finite; out is incomplete (the struct state may have advanced, the packed state is not written) */
 #define AMV_BORINOT_STATUS_BAD_ARGUMENT (-2)  /* a NULL pointer, n_params != PARAMS_SIZE, packed parameters out of their domain (a NaN, a non-finite gain, dt <= 0, a lower bound above its upper), or a packed state whose steps is not a finite non-negative integer below LONG_MAX; nothing written */
 
 /* Input bounds of every period (amv_codegen.contract.constants; the simulator's divergence bounds, so a
  * simulated run never meets a refusal): a measurement needs every |chi_i| <= 1000.0 (m, rad),
- * every |dchi_i| <= 1000.0 (m/s, rad/s) and cos(theta) cos(phi) > 0.0 (tilt below 90 deg);
+ * every |dchi_i| <= 1000.0 (m/s, rad/s) and cos(theta) cos(phi) > 0.0 (tilt below 90 deg; not with
+ * params.attitude = 1, the geometric law, defined at every attitude);
  * a target every |x_ed_i| <= 1000.0, |pitch_ed| < pi/2 and, with has_rate, every |dx_ed_i| <= 1000.0.
  * NaN and inf fail every bound.
  *
@@ -147,8 +149,8 @@ extern "C" {
 #define AMV_BORINOT_SAT_Q_REF_1 (1UL << 8)  /* q*_1 */
 #define AMV_BORINOT_SAT_Q_REF_2 (1UL << 9)  /* q*_2 */
 
-/* Packed parameters (amv_codegen.contract.layouts.params_layout): 65 doubles, offsets (flags, counts and masks stored as doubles). */
-#define AMV_BORINOT_PARAMS_SIZE 65
+/* Packed parameters (amv_codegen.contract.layouts.params_layout): 66 doubles, offsets (flags, counts and masks stored as doubles). */
+#define AMV_BORINOT_PARAMS_SIZE 66
 #define AMV_BORINOT_PARAMS_DT 0  /* dt (1) */
 #define AMV_BORINOT_PARAMS_RP_KP 1  /* rp_kp (1) */
 #define AMV_BORINOT_PARAMS_RP_KD 2  /* rp_kd (1) */
@@ -172,17 +174,18 @@ extern "C" {
 #define AMV_BORINOT_PARAMS_DLS_DAMPING 32  /* dls_damping (1) */
 #define AMV_BORINOT_PARAMS_REFERENCE_RATES 33  /* reference_rates (1) */
 #define AMV_BORINOT_PARAMS_TASK 34  /* task (6) */
-#define AMV_BORINOT_PARAMS_HAS_LIMITS 40  /* has_limits (1) */
-#define AMV_BORINOT_PARAMS_CMD_LO 41  /* cmd_lo (nu = 6) */
-#define AMV_BORINOT_PARAMS_CMD_HI 47  /* cmd_hi (nu = 6) */
-#define AMV_BORINOT_PARAMS_TILT 53  /* tilt (1) */
-#define AMV_BORINOT_PARAMS_HAS_Q_LIMITS 54  /* has_q_limits (1) */
-#define AMV_BORINOT_PARAMS_Q_LO 55  /* q_lo (nj = 2) */
-#define AMV_BORINOT_PARAMS_Q_HI 57  /* q_hi (nj = 2) */
-#define AMV_BORINOT_PARAMS_M_TOTAL 59  /* m_total (1) */
-#define AMV_BORINOT_PARAMS_GRAVITY 60  /* gravity (1) */
-#define AMV_BORINOT_PARAMS_PAYLOAD 61  /* payload (4) */
-#define AMV_BORINOT_PARAMS_INERTIAL 65  /* inertial (ni = 0) */
+#define AMV_BORINOT_PARAMS_ATTITUDE 40  /* attitude (1) */
+#define AMV_BORINOT_PARAMS_HAS_LIMITS 41  /* has_limits (1) */
+#define AMV_BORINOT_PARAMS_CMD_LO 42  /* cmd_lo (nu = 6) */
+#define AMV_BORINOT_PARAMS_CMD_HI 48  /* cmd_hi (nu = 6) */
+#define AMV_BORINOT_PARAMS_TILT 54  /* tilt (1) */
+#define AMV_BORINOT_PARAMS_HAS_Q_LIMITS 55  /* has_q_limits (1) */
+#define AMV_BORINOT_PARAMS_Q_LO 56  /* q_lo (nj = 2) */
+#define AMV_BORINOT_PARAMS_Q_HI 58  /* q_hi (nj = 2) */
+#define AMV_BORINOT_PARAMS_M_TOTAL 60  /* m_total (1) */
+#define AMV_BORINOT_PARAMS_GRAVITY 61  /* gravity (1) */
+#define AMV_BORINOT_PARAMS_PAYLOAD 62  /* payload (4) */
+#define AMV_BORINOT_PARAMS_INERTIAL 66  /* inertial (ni = 0) */
 
 /* Packed controller state (amv_codegen.contract.layouts.ctrl_state_layout): 11 doubles, offsets (flags, counts and masks stored as doubles). */
 #define AMV_BORINOT_CTRL_STATE_SIZE 11
@@ -238,6 +241,7 @@ typedef struct {
     double dls_damping;  /* 1: lambda_max: lambda^2 = lambda_max^2 (1 - (s_min / epsilon)^2) */
     int reference_rates;  /* 0/1: derivative terms of eq. (12)-(15) on the rate error d(gamma_r)/dt - d(gamma)/dt (beyond the paper) */
     int task[6];  /* 0/1: the EE coordinates [x, y, z, yaw, pitch, roll] the CLIK (10) controls */
+    double attitude;  /* index: the base's attitude loop: 0 the paper's eqs. (11)-(12), 1 geometric on SO(3) (Lee et al. 2010) */
     int has_limits;  /* 0/1: any limit on: use the active-set loop solve (else the plain one) */
     double cmd_lo[AMV_BORINOT_NU];  /* N, N m (B), N m: lower bounds of [thrust, tau_x, tau_y, tau_z, tau_1..n]; -inf = none */
     double cmd_hi[AMV_BORINOT_NU];  /* N, N m (B), N m: upper bounds of the commands; +inf = none */
@@ -310,7 +314,8 @@ void amv_borinot_ctrl_reset(const amv_borinot_params* p, amv_borinot_ctrl_state*
 /* One control period at the measured state m, towards target t; advances st and
  * writes out.  Returns AMV_BORINOT_STATUS_OK (0); AMV_BORINOT_STATUS_BAD_MEASUREMENT (1) or
  * AMV_BORINOT_STATUS_BAD_TARGET (2) when the input is outside the bounds above (checked first:
- * out = the safe command, st untouched); or AMV_BORINOT_STATUS_NUMERICAL_ERROR (-1) on a numerical
+ * out = the safe command, st untouched); AMV_BORINOT_STATUS_NO_THRUST_DIRECTION (3) with the geometric
+ * attitude law when F_d or the heading is degenerate (the same safe command, st untouched); or AMV_BORINOT_STATUS_NUMERICAL_ERROR (-1) on a numerical
  * failure (a kernel error, an exactly singular mass matrix, or a non-finite Jacobian whose SVD
  * is undefined): out is then incomplete and st may have advanced. */
 int amv_borinot_ctrl_step(const amv_borinot_params* p, amv_borinot_ctrl_state* st, const amv_borinot_measurement* m,

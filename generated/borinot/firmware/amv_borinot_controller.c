@@ -41,6 +41,8 @@
 #define AMV_BORINOT_MAX_MEASURED_RATE AMV_R(1000.0) /* m/s, rad/s */
 #define AMV_BORINOT_MIN_MEASURED_COS_TILT AMV_R(0.0) /* cos(theta) cos(phi) must exceed it */
 #define AMV_BORINOT_MAX_TARGET_PITCH AMV_R(1.5707963267948966) /* rad, pi/2: |pitch_ed| must stay below it */
+#define AMV_BORINOT_MIN_DESIRED_FORCE AMV_R(1e-06) /* N: attitude = "geometric" needs |F_d| above it */
+#define AMV_BORINOT_MIN_HEADING_SINE AMV_R(1e-06) /* and |b3d x b1c| above it */
 #define AMV_BORINOT_MAX_SVD_SWEEPS 60
 #define AMV_BORINOT_SVD_ROWS 6
 #define AMV_BORINOT_SVD_COLS 6
@@ -537,6 +539,7 @@ amv_borinot_params* amv_borinot_params_default(amv_borinot_params* p)
     p->task[3] = AMV_R(1.0);
     p->task[4] = AMV_R(1.0);
     p->task[5] = AMV_R(0.0);
+    p->attitude = AMV_R(0.0);
     p->has_limits = 1;
     p->cmd_lo[0] = AMV_R(0.0);
     p->cmd_lo[1] = (-AMV_HUGE);
@@ -592,6 +595,7 @@ static void amv_borinot_params_unpack_all(amv_borinot_params* d, const AMV_REAL*
     d->dls_damping = v[AMV_BORINOT_PARAMS_DLS_DAMPING];
     d->reference_rates = (v[AMV_BORINOT_PARAMS_REFERENCE_RATES] != AMV_R(0.0));
     for (i = 0; i < 6; ++i) d->task[i] = v[AMV_BORINOT_PARAMS_TASK + i];
+    d->attitude = v[AMV_BORINOT_PARAMS_ATTITUDE];
     d->has_limits = (v[AMV_BORINOT_PARAMS_HAS_LIMITS] != AMV_R(0.0));
     for (i = 0; i < 6; ++i) d->cmd_lo[i] = v[AMV_BORINOT_PARAMS_CMD_LO + i];
     for (i = 0; i < 6; ++i) d->cmd_hi[i] = v[AMV_BORINOT_PARAMS_CMD_HI + i];
@@ -613,7 +617,7 @@ static int amv_borinot_bounds_ok(AMV_REAL lo, AMV_REAL hi)
 /* Packed parameters can come from anywhere, so they are checked before use: every entry finite
  * except the bounds that may be +-inf (cmd_lo, cmd_hi, tilt, q_lo, q_hi; not NaN either), dt,
  * dls_threshold, dls_damping and m_total > 0, gravity >= 0, tilt > 0, each lower bound <= its upper
- * (a lower bound +inf or an upper -inf refused), a task with at least one coordinate.
+ * (a lower bound +inf or an upper -inf refused), a task with at least one coordinate, attitude 0 or 1.
  * -1 (nothing written) otherwise. */
 int amv_borinot_params_unpack(amv_borinot_params* p, const AMV_REAL* v, long n)
 {
@@ -648,6 +652,7 @@ int amv_borinot_params_unpack(amv_borinot_params* p, const AMV_REAL* v, long n)
             {AMV_BORINOT_PARAMS_DLS_DAMPING, 1},
             {AMV_BORINOT_PARAMS_REFERENCE_RATES, 1},
             {AMV_BORINOT_PARAMS_TASK, 6},
+            {AMV_BORINOT_PARAMS_ATTITUDE, 1},
             {AMV_BORINOT_PARAMS_HAS_LIMITS, 1},
             {AMV_BORINOT_PARAMS_HAS_Q_LIMITS, 1},
             {AMV_BORINOT_PARAMS_M_TOTAL, 1},
@@ -667,6 +672,7 @@ int amv_borinot_params_unpack(amv_borinot_params* p, const AMV_REAL* v, long n)
     if (!(v[AMV_BORINOT_PARAMS_M_TOTAL] > AMV_R(0.0))) return -1;
     if (!(v[AMV_BORINOT_PARAMS_TILT] > AMV_R(0.0))) return -1;
     if (!(v[AMV_BORINOT_PARAMS_GRAVITY] >= AMV_R(0.0))) return -1;
+    if (v[AMV_BORINOT_PARAMS_ATTITUDE] != AMV_R(0.0) && v[AMV_BORINOT_PARAMS_ATTITUDE] != AMV_R(1.0)) return -1; /* "paper", "geometric" */
     { /* the CLIK task controls at least one EE coordinate */
         int any = 0;
         for (i = 0; i < 6; ++i) any |= v[AMV_BORINOT_PARAMS_TASK + i] != AMV_R(0.0);
@@ -708,6 +714,7 @@ void amv_borinot_params_pack(const amv_borinot_params* d, AMV_REAL* v)
     v[AMV_BORINOT_PARAMS_DLS_DAMPING] = (AMV_REAL)d->dls_damping;
     v[AMV_BORINOT_PARAMS_REFERENCE_RATES] = (AMV_REAL)d->reference_rates;
     for (i = 0; i < 6; ++i) v[AMV_BORINOT_PARAMS_TASK + i] = d->task[i];
+    v[AMV_BORINOT_PARAMS_ATTITUDE] = (AMV_REAL)d->attitude;
     v[AMV_BORINOT_PARAMS_HAS_LIMITS] = (AMV_REAL)d->has_limits;
     for (i = 0; i < 6; ++i) v[AMV_BORINOT_PARAMS_CMD_LO + i] = d->cmd_lo[i];
     for (i = 0; i < 6; ++i) v[AMV_BORINOT_PARAMS_CMD_HI + i] = d->cmd_hi[i];
@@ -986,7 +993,8 @@ void amv_borinot_angles_sc(const AMV_REAL* chi, AMV_REAL* sc)
  * bound puts every |x_i| within it (a rounded sum of non-negative terms is >= each term); otherwise
  * (a large, NaN or inf sum) every entry is tested, as !(|x| <= bound): a NaN fails every comparison,
  * an inf every bound.  So the result is exactly the entry-by-entry test, at about half its cost. */
-static int amv_borinot_input_status(const amv_borinot_measurement* m, const AMV_REAL* sc, const amv_borinot_target* t)
+static int amv_borinot_input_status(const amv_borinot_params* p, const amv_borinot_measurement* m, const AMV_REAL* sc,
+                               const amv_borinot_target* t)
 {
     AMV_REAL s_chi = AMV_R(0.0), s_dchi = AMV_R(0.0), s_x = AMV_R(0.0);
     int i;
@@ -1001,7 +1009,8 @@ static int amv_borinot_input_status(const amv_borinot_measurement* m, const AMV_
             }
         }
     }
-    if (!(sc[3] * sc[5] > AMV_BORINOT_MIN_MEASURED_COS_TILT)) return AMV_BORINOT_STATUS_BAD_MEASUREMENT; /* cos(theta) cos(phi) */
+    /* cos(theta) cos(phi); attitude = "geometric" is defined at every attitude */
+    if (p->attitude != AMV_R(1.0) && !(sc[3] * sc[5] > AMV_BORINOT_MIN_MEASURED_COS_TILT)) return AMV_BORINOT_STATUS_BAD_MEASUREMENT;
     for (i = 0; i < 6; ++i) s_x += AMV_FABS(t->x_ed[i]);
     if (!(s_x <= AMV_BORINOT_MAX_MEASURED_COORDINATE)) {
         for (i = 0; i < 6; ++i) {
@@ -1037,6 +1046,128 @@ static void amv_borinot_safe_command(const amv_borinot_params* p, const amv_bori
     out->saturation = 0;
 }
 
+/* [controller] attitude = "geometric" (docs/geometric.md; amv_codegen.laws.attitude, the same arithmetic):
+ * the position loops (13)-(14) as the desired force F_d (their kdd terms closed on the rigid body), Lee,
+ * Leok and McClamroch's R_d = [b1d b2d b3d] (b1c from the yaw reference psi_r), thrust F_d . R e3 and
+ * moment -k_R e_R - k_Omega Omega + Omega x J Omega (Omega_d = 0).  R (row-major) and Omega are rebuilt
+ * from the ZYX measurement; c[4:] (the joint PD) is given.  Writes c[0:4], the demand (ZYX pitch, roll of
+ * R_d) and the saturation bits of the tilt cone and the clipped c[0:4]; returns 0, -1 (gains whose
+ * acceleration feedback has no closed form) or AMV_BORINOT_STATUS_NO_THRUST_DIRECTION. */
+static int amv_borinot_geometric(const amv_borinot_params* p, const amv_borinot_ctrl_state* st, const AMV_REAL* sc, const AMV_REAL* dchi,
+                            const AMV_REAL* eh, const AMV_REAL* vh, AMV_REAL ez, AMV_REAL vz, AMV_REAL psi_r, AMV_REAL* c,
+                            AMV_REAL* demand, unsigned long* sat)
+{
+    const AMV_REAL J[9] = { AMV_R(0.027246422051605018), AMV_R(0.0), AMV_R(0.0), AMV_R(0.0), AMV_R(0.026854677520396303), AMV_R(0.0), AMV_R(0.0), AMV_R(0.0), AMV_R(0.039807168462897884) }; /* [base] inertia about its CoM, in B, kg m^2 */
+    const AMV_REAL kR[3] = { p->rp_kp * (AMV_R(1.0) - p->gravity * p->xy_kp[1] * p->xy_kdd[1]),
+                           p->rp_kp * (AMV_R(1.0) + p->gravity * p->xy_kp[0] * p->xy_kdd[0]), -p->yaw_kp };
+    const AMV_REAL kW[3] = { p->rp_kp * p->rp_kd, p->rp_kp * p->rp_kd, -p->yaw_kp * p->yaw_kd };
+    const AMV_REAL g = p->gravity, m = p->m_total;
+    AMV_REAL ah[2], az, den, f[3], nf, b3[3], b2[3], b1[3], c1[3], n2, Rd[9], R[9], E[9], eR[3], w[3], Jw[3];
+    AMV_REAL cs, ss, ct, stt, cr, sr;
+    int i, j, k, clipped = 0;
+    for (i = 0; i < 2; ++i) { /* heading-frame acceleration of eq. (13): x -> g theta*, y -> -g phi* */
+        const AMV_REAL sigma = i ? -AMV_R(1.0) : AMV_R(1.0);
+        den = AMV_R(1.0) + sigma * g * p->xy_kp[i] * p->xy_kdd[i];
+        if (!(den > AMV_R(0.0))) return -1;
+        ah[i] = sigma * g * p->xy_kp[i] * (eh[i] + p->xy_ki[i] * st->int_xy[i] - p->xy_kd[i] * vh[i]) / den;
+    }
+    den = m + p->z_kp * p->z_kdd;
+    if (!(den > AMV_R(0.0))) return -1;
+    az = p->z_kp * (ez + p->z_ki * st->int_z - p->z_kd * vz) / den;
+    f[0] = m * (sc[1] * ah[0] - sc[0] * ah[1]); /* F_d = m_total (Rz(psi) [ah; 0] + (g + a_z) e3) */
+    f[1] = m * (sc[0] * ah[0] + sc[1] * ah[1]);
+    f[2] = m * (g + az);
+    nf = AMV_SQRT(f[0] * f[0] + f[1] * f[1] + f[2] * f[2]);
+    if (!(nf > AMV_BORINOT_MIN_DESIRED_FORCE)) return AMV_BORINOT_STATUS_NO_THRUST_DIRECTION;
+    for (i = 0; i < 3; ++i) b3[i] = f[i] / nf;
+    if (p->tilt < AMV_BORINOT_PI && b3[2] < AMV_COS(p->tilt)) { /* [limits] tilt: onto the cone, in b3d's vertical plane */
+        AMV_REAL h = AMV_SQRT(b3[0] * b3[0] + b3[1] * b3[1]);
+        if (h > AMV_R(0.0)) {
+            AMV_REAL s = AMV_SIN(p->tilt);
+            b3[0] = s * b3[0] / h;
+            b3[1] = s * b3[1] / h;
+            b3[2] = AMV_COS(p->tilt);
+        } else {
+            b3[0] = b3[1] = AMV_R(0.0);
+            b3[2] = AMV_R(1.0);
+        }
+        clipped = 1;
+    }
+    c1[0] = AMV_COS(psi_r);
+    c1[1] = AMV_SIN(psi_r);
+    c1[2] = AMV_R(0.0);
+    b2[0] = b3[1] * c1[2] - b3[2] * c1[1];
+    b2[1] = b3[2] * c1[0] - b3[0] * c1[2];
+    b2[2] = b3[0] * c1[1] - b3[1] * c1[0];
+    n2 = AMV_SQRT(b2[0] * b2[0] + b2[1] * b2[1] + b2[2] * b2[2]);
+    if (!(n2 > AMV_BORINOT_MIN_HEADING_SINE)) return AMV_BORINOT_STATUS_NO_THRUST_DIRECTION;
+    for (i = 0; i < 3; ++i) b2[i] = b2[i] / n2;
+    b1[0] = b2[1] * b3[2] - b2[2] * b3[1];
+    b1[1] = b2[2] * b3[0] - b2[0] * b3[2];
+    b1[2] = b2[0] * b3[1] - b2[1] * b3[0];
+    for (i = 0; i < 3; ++i) {
+        Rd[3 * i] = b1[i];
+        Rd[3 * i + 1] = b2[i];
+        Rd[3 * i + 2] = b3[i];
+    }
+    /* R_b = Rz(psi) Ry(theta) Rx(phi), row-major (sc: sin, cos of psi, theta, phi) */
+    ss = sc[0];
+    cs = sc[1];
+    stt = sc[2];
+    ct = sc[3];
+    sr = sc[4];
+    cr = sc[5];
+    R[0] = cs * ct;
+    R[1] = cs * stt * sr - ss * cr;
+    R[2] = cs * stt * cr + ss * sr;
+    R[3] = ss * ct;
+    R[4] = ss * stt * sr + cs * cr;
+    R[5] = ss * stt * cr - cs * sr;
+    R[6] = -stt;
+    R[7] = ct * sr;
+    R[8] = ct * cr;
+    /* Omega = W(theta, phi) [dpsi, dtheta, dphi] */
+    w[0] = dchi[5] - stt * dchi[3];
+    w[1] = cr * dchi[4] + sr * ct * dchi[3];
+    w[2] = -sr * dchi[4] + cr * ct * dchi[3];
+    /* thrust F_d . R e3 (with the cone: F_d projected on the clipped b3d first) */
+    if (clipped) {
+        AMV_REAL fb = f[0] * b3[0] + f[1] * b3[1] + f[2] * b3[2];
+        c[0] = fb * (b3[0] * R[2] + b3[1] * R[5] + b3[2] * R[8]);
+    } else {
+        c[0] = f[0] * R[2] + f[1] * R[5] + f[2] * R[8];
+    }
+    /* e_R = vee(E - E^T) / 2, E = R_d^T R_b */
+    for (k = 0; k < 3; ++k) {
+        for (j = 0; j < 3; ++j) E[3 * k + j] = Rd[k] * R[j] + Rd[3 + k] * R[3 + j] + Rd[6 + k] * R[6 + j];
+    }
+    eR[0] = AMV_R(0.5) * (E[7] - E[5]);
+    eR[1] = AMV_R(0.5) * (E[2] - E[6]);
+    eR[2] = AMV_R(0.5) * (E[3] - E[1]);
+    for (i = 0; i < 3; ++i) Jw[i] = J[3 * i] * w[0] + J[3 * i + 1] * w[1] + J[3 * i + 2] * w[2];
+    c[1] = -kR[0] * eR[0] - kW[0] * w[0] + (w[1] * Jw[2] - w[2] * Jw[1]);
+    c[2] = -kR[1] * eR[1] - kW[1] * w[1] + (w[2] * Jw[0] - w[0] * Jw[2]);
+    c[3] = -kR[2] * eR[2] - kW[2] * w[2] + (w[0] * Jw[1] - w[1] * Jw[0]);
+    if (clipped) *sat |= AMV_BORINOT_SAT_TILT_PITCH | AMV_BORINOT_SAT_TILT_ROLL;
+    if (p->has_limits) {
+        for (i = 0; i < 4; ++i) {
+            AMV_REAL v = amv_borinot_saturate(c[i], p->cmd_lo[i], p->cmd_hi[i]);
+            if (v != c[i]) {
+                *sat |= 1UL << i;
+                c[i] = v;
+            }
+        }
+    }
+    {
+        AMV_REAL s = -Rd[6];
+        s = (s < AMV_R(1.0)) ? s : AMV_R(1.0);
+        s = (s > -AMV_R(1.0)) ? s : -AMV_R(1.0);
+        demand[0] = AMV_ASIN(s);
+        demand[1] = AMV_ATAN2(Rd[7], Rd[8]);
+    }
+    return 0;
+}
+
 int amv_borinot_ctrl_step(const amv_borinot_params* p, amv_borinot_ctrl_state* st, const amv_borinot_measurement* m,
                      const amv_borinot_target* t, amv_borinot_command* out)
 {
@@ -1056,11 +1187,12 @@ int amv_borinot_ctrl_step_sc(const amv_borinot_params* p, amv_borinot_ctrl_state
     amv_borinot_loop_parts lp;
     AMV_REAL psi, theta, roll, cp, sp, ex, ey, eh[2], vh[2], ez, e_yaw, gx, gy, omega_z, u_yaw;
     AMV_REAL dgr[AMV_BORINOT_NG]; /* d(gamma_r)/dt of eq. (10) this period */
+    AMV_REAL int_before[4]; /* the integrals at the start, for a refusal of the geometric law */
     AMV_REAL drate[AMV_BORINOT_NQ]; /* the rates the derivative terms act on, with reference_rates */
     const AMV_REAL* dv = dchi; /* the measured rates (the paper), or drate */
     int i;
 
-    i = amv_borinot_input_status(m, sc, t);
+    i = amv_borinot_input_status(p, m, sc, t);
     if (i) { /* refused: the safe command, the state untouched */
         amv_borinot_safe_command(p, st, out);
         return i;
@@ -1168,6 +1300,10 @@ int amv_borinot_ctrl_step_sc(const amv_borinot_params* p, amv_borinot_ctrl_state
     vh[1] = -sp * dv[0] + cp * dv[1];
     ez = gr[2] - chi[2];
     e_yaw = amv_borinot_wrap_angle(gr[3] - psi);
+    int_before[0] = st->int_xy[0];
+    int_before[1] = st->int_xy[1];
+    int_before[2] = st->int_z;
+    int_before[3] = st->int_yaw;
     st->int_xy[0] += eh[0] * dt;
     st->int_xy[1] += eh[1] * dt;
     st->int_z += ez * dt;
@@ -1215,6 +1351,28 @@ int amv_borinot_ctrl_step_sc(const amv_borinot_params* p, amv_borinot_ctrl_state
         }
     }
 
+    if (p->attitude == AMV_R(1.0)) { /* geometric: no algebraic loop, ddchi is the model's response to c */
+        AMV_REAL* c = out->commands;
+        unsigned long sat = lp.sat_const & ~(1UL << 3); /* tau_z is the law's, not eq. (12)'s */
+        for (i = 4; i < AMV_BORINOT_NU; ++i) c[i] = lp.c_const[i];
+        i = amv_borinot_geometric(p, st, sc, dchi, eh, vh, ez, dv[2], gr[3], c, out->demand, &sat);
+        if (i) {
+            if (i < 0) return -1;
+            for (i = 0; i < 2; ++i) st->int_xy[i] = int_before[i]; /* refused: the state as it was */
+            st->int_z = int_before[2];
+            st->int_yaw = int_before[3];
+            amv_borinot_safe_command(p, st, out);
+            return AMV_BORINOT_STATUS_NO_THRUST_DIRECTION;
+        }
+        if (amv_borinot_model_command_response(p, chi, sc, dchi, c + 3, lp.R, lp.d)) return -1;
+        for (i = 0; i < AMV_BORINOT_NQ; ++i) {
+            out->ddchi[i] = lp.d[i] + (lp.R[i] * c[0] + lp.R[i + AMV_BORINOT_NQ] * c[1] + lp.R[i + 2 * AMV_BORINOT_NQ] * c[2]);
+        }
+        for (i = 0; i < 3; ++i) out->base_accel[i] = out->ddchi[i];
+        out->saturation = sat;
+        goto clik_step;
+    }
+
     /* --- dynamics at the current state, affine in the commands the kdd loop solves for */
     if (amv_borinot_model_command_response(p, chi, sc, dchi, lp.c_const + 3, lp.R, lp.d)) return -1;
 
@@ -1232,6 +1390,7 @@ int amv_borinot_ctrl_step_sc(const amv_borinot_params* p, amv_borinot_ctrl_state
     }
 
     /* --- CLIK (10): forward Euler, for the next period */
+clik_step:
     for (i = 0; i < AMV_BORINOT_NG; ++i) st->gamma_r[i] = gr[i] + dt * dgr[i];
     if (p->has_q_limits) {
         for (i = 0; i < AMV_BORINOT_NJ; ++i) {

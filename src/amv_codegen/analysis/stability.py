@@ -179,6 +179,9 @@ class ClosedLoopCasadi:
         self.model = model
         self.gains = gains if gains is not None else Gains()
         self.options = options if options is not None else ControllerOptions()
+        if self.options.attitude != "paper":  # the closed loop below is eqs. (11)-(15) (law_terms)
+            raise ValueError(f"the stability analysis covers [controller] attitude = \"paper\" only, "
+                             f"not {self.options.attitude!r}")
         self.target = target
         self.dt = float(dt)
         self.control_every = int(control_every)

@@ -12,7 +12,7 @@ import math
 
 __all__ = ["MAX_ABS_COORDINATE", "MAX_ABS_RATE", "MAX_MEASURED_COORDINATE", "MAX_MEASURED_RATE",
            "MIN_MEASURED_COS_TILT", "MAX_TARGET_PITCH", "MAX_ACTIVE_SET_ITERATIONS", "CRAMER_DET_THRESHOLD",
-           "MAX_RUN_LOG_BYTES", "CONSTANTS"]
+           "MAX_RUN_LOG_BYTES", "MIN_DESIRED_FORCE", "MIN_HEADING_SINE", "CONSTANTS"]
 
 #: Divergence bound on every ``|chi_i|`` (m or rad): a run whose state leaves it has diverged.
 MAX_ABS_COORDINATE = 1.0e3
@@ -51,6 +51,15 @@ MAX_ACTIVE_SET_ITERATIONS = 8
 #: ``|det| > CRAMER_DET_THRESHOLD * (sum |M_ij|)^3`` (well conditioned), by LU otherwise.
 CRAMER_DET_THRESHOLD = 1e-6
 
+#: ``[controller] attitude = "geometric"``: the desired force needs ``|F_d| >`` this (N) to give the thrust
+#: axis ``b3d = F_d / |F_d|``; below it the period returns the safe command with status
+#: ``no_thrust_direction`` (contract/layouts.CTRL_STATUS), the state unchanged.
+MIN_DESIRED_FORCE = 1e-6
+
+#: ... and ``|b3d x b1c| >`` this (``b1c`` the CLIK's heading, horizontal): otherwise ``b1d`` is undefined
+#: (the thrust axis horizontal along the heading), the same refusal.
+MIN_HEADING_SINE = 1e-6
+
 #: Largest full-rate log of one run (``sim.run``), bytes: a longer run is refused before anything is
 #: allocated (the log is held in memory; 4 GiB is about 14 million control periods, ~4 h at 1 kHz).
 MAX_RUN_LOG_BYTES = 4 * 2**30
@@ -65,4 +74,6 @@ CONSTANTS = {
     "max_target_pitch": MAX_TARGET_PITCH,
     "max_active_set_iterations": MAX_ACTIVE_SET_ITERATIONS,
     "cramer_det_threshold": CRAMER_DET_THRESHOLD,
+    "min_desired_force": MIN_DESIRED_FORCE,
+    "min_heading_sine": MIN_HEADING_SINE,
 }

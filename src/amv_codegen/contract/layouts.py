@@ -106,6 +106,9 @@ CTRL_STATUS = (
     ("bad_target", 2, "the target refused (x_ed or, with has_rate, dx_ed not finite, |x_ed_i| > "
                       "MAX_MEASURED_COORDINATE, |pitch_ed| >= MAX_TARGET_PITCH or |dx_ed_i| > MAX_MEASURED_RATE): "
                       "out = the safe command, state unchanged"),
+    ("no_thrust_direction", 3, "[controller] attitude = \"geometric\": the desired force |F_d| <= MIN_DESIRED_FORCE "
+                               "or |b3d x b1c| <= MIN_HEADING_SINE (no thrust axis or no heading): out = the safe "
+                               "command, state unchanged"),
     ("numerical_error", -1, "a kernel failed, the mass matrix was exactly singular or the Jacobian not finite; "
                             "out is incomplete (the struct state may have advanced, the packed state is not written)"),
     ("bad_argument", -2, "a NULL pointer, n_params != PARAMS_SIZE, packed parameters out of their domain (a NaN, "

@@ -41,7 +41,9 @@ from amv_codegen.spec.config import ControllerOptions, Gains, Limits, default_li
 from amv_codegen.contract.constants import (CRAMER_DET_THRESHOLD, MAX_ACTIVE_SET_ITERATIONS, MAX_MEASURED_COORDINATE,
                                             MAX_MEASURED_RATE, MAX_TARGET_PITCH, MIN_MEASURED_COS_TILT)
 from amv_codegen.contract.layouts import CTRL_STATUS
-from amv_codegen.laws.attitude import body_yaw_rate, roll_pitch_pd, yaw_moment, yaw_pid
+from amv_codegen.laws.attitude import (body_rate, body_yaw_rate, desired_attitude, desired_force, geometric_gains,
+                                      geometric_moment, geometric_thrust, roll_pitch_pd, yaw_moment, yaw_pid,
+                                      zyx_rotation)
 from amv_codegen.laws.clik import clik_rate, gamma_from_chi, task_rows
 from amv_codegen.laws.joint import joint_pd
 from amv_codegen.laws.ops import saturate, wrap_to_pi
@@ -226,8 +228,11 @@ class LawTerms(NamedTuple):
     tau_joint: object
 
 
-def input_status(chi, dchi, target: Target) -> int:
+def input_status(chi, dchi, target: Target, *, any_tilt: bool = False) -> int:
     """The status a period gives this input before it touches the state: 0, or the code of what is refused.
+
+    ``any_tilt`` (``[controller] attitude = "geometric"``, whose law is defined at every attitude) drops
+    the tilt bound of the measurement.
 
     The measurement (``bad_measurement``): every ``|chi_i| <= MAX_MEASURED_COORDINATE``, every
     ``|dchi_i| <= MAX_MEASURED_RATE`` and ``cos(theta) cos(phi) > MIN_MEASURED_COS_TILT``; then the target
@@ -238,7 +243,7 @@ def input_status(chi, dchi, target: Target) -> int:
     cl = np.asarray(chi, dtype=float).tolist()
     dl = np.asarray(dchi, dtype=float).tolist()
     ok = (all(abs(v) <= MAX_MEASURED_COORDINATE for v in cl) and all(abs(v) <= MAX_MEASURED_RATE for v in dl)
-          and math.cos(cl[4]) * math.cos(cl[5]) > MIN_MEASURED_COS_TILT)  # cos only of finite angles
+          and (any_tilt or math.cos(cl[4]) * math.cos(cl[5]) > MIN_MEASURED_COS_TILT))  # cos only of finite angles
     if not ok:
         return STATUS["bad_measurement"]
     x = target.x_ed.tolist()
@@ -365,6 +370,11 @@ class HierarchicalController:
         self._g = float(model.gravity_accel)  # gravity, m/s^2
         self._zsens = z_accel_sensitivity(kp=gains.z.kp, kdd=gains.z.kdd)
         self._prepare_limits()
+        self._geometric = self.options.attitude == "geometric"
+        if self._geometric:
+            self._k_R, self._k_Omega = geometric_gains(gains, self._g)
+            ixx, iyy, izz, ixy, ixz, iyz = (float(v) for v in model.spec.base.inertia)
+            self._J = [ixx, ixy, ixz, ixy, iyy, iyz, ixz, iyz, izz]  # [base] inertia about its CoM, in B
         self.state: ControllerState | None = None
 
     # ------------------------------------------------------------------ limits
@@ -429,7 +439,7 @@ class HierarchicalController:
         """
         chi = np.asarray(chi, dtype=float)
         dchi = np.asarray(dchi, dtype=float)
-        status = input_status(chi, dchi, target)
+        status = input_status(chi, dchi, target, any_tilt=self._geometric)
         if status:
             if self.state is None:  # what the reset would give, without starting the run
                 gamma_r = gamma_from_chi(chi)
@@ -445,6 +455,7 @@ class HierarchicalController:
 
         gamma_r = st.gamma_r.copy()  # references of this period (start value)
         gl = gamma_r.tolist()
+        before = st.copy()  # for a refusal of the geometric law (no thrust axis): the state unchanged
 
         # --- errors, heading frame, integrals (updated first, used this period)
         e_h, ez, e_yaw = tracking_errors(cl, gl)
@@ -459,8 +470,11 @@ class HierarchicalController:
                        k=self._clik_k, threshold=self.options.dls_threshold, damping=self.options.dls_damping,
                        rows=self._task_rows)
 
-        # --- the laws at zero base acceleration and their slopes in it
         grav = model.gravity(chi)[6:] if (self.options.gravity_compensation and n) else None
+        if self._geometric:
+            return self._step_geometric(chi, dchi, gamma_r, (e_h, ez), ck, grav, before)
+
+        # --- the laws at zero base acceleration and their slopes in it
         t = law_terms(cl, dl, gl, (e_h, ez, e_yaw), (ixy.tolist(), st.int_z, st.int_yaw), gains=gains,
                       joint=(self._jkp, self._jkp1, self._jkd), m_total=self._m_total, g=self._g,
                       gravity_torque=grav,
@@ -505,6 +519,53 @@ class HierarchicalController:
             saturated=bool(saturation),
             saturation=tuple(saturation),
         )
+
+    def _step_geometric(self, chi, dchi, gamma_r, errors, ck, grav, before) -> ControlOutput:
+        """The rest of a period with ``attitude = "geometric"`` (docs/geometric.md).
+
+        The position loops (13)-(14) as the desired force ``F_d`` (:func:`~amv_codegen.laws.attitude.desired_force`),
+        Lee et al.'s ``R_d``, thrust and moment, the joint PD (15); no algebraic loop (the acceleration
+        terms are closed inside ``F_d``), so ``ddchi`` is the model's response to the commands.
+        """
+        st, dt, n = self.state, self.dt, self.n
+        cl, dl, gl = chi.tolist(), dchi.tolist(), gamma_r.tolist()
+        e_h, ez = errors
+        dv = dl
+        if self.options.reference_rates:  # the derivative terms on the rate error, as law_terms
+            r = ck.dgamma_r.tolist()
+            dv = [dl[0] - r[0], dl[1] - r[1], dl[2] - r[2], dl[3] - r[3], dl[4], dl[5]] + \
+                 [dl[6 + i] - r[4 + i] for i in range(n)]
+        g = self.gains
+        f_d = desired_force(cl[3], e_h, st.int_xy.tolist(), to_heading_frame(cl[3], dv), ez, st.int_z, dv[2],
+                            xy=g.xy, z=g.z, m_total=self._m_total, g=self._g)
+        R_d, tilt_clipped = desired_attitude(f_d, gl[3], tilt=self._tilt)
+        if R_d is None:  # no thrust axis or no heading: fail safe, the state as it was
+            self.state = before
+            return self.safe_output(gamma_r, STATUS["no_thrust_direction"])
+        euler = cl[3:6]
+        R_b = zyx_rotation(euler)
+        omega = body_rate(euler, dl[3:6])
+        thrust = geometric_thrust(f_d, R_b, R_d, tilt_clipped=tilt_clipped)
+        moment = geometric_moment(R_b, R_d, omega, k_R=self._k_R, k_Omega=self._k_Omega, inertia=self._J)
+        tau_q = joint_pd(gl[4:], cl[6:], dq=dv[6:], kp=self._jkp, kp1=self._jkp1, kd=self._jkd, gravity=grav)
+        commands = np.array([thrust, *moment, *np.asarray(tau_q, dtype=float).tolist()])
+        saturation = ["tilt_pitch", "tilt_roll"] if tilt_clipped else []
+        if self._has_limits:
+            for i in range(len(commands)):
+                v = saturate(float(commands[i]), float(self._cmd_lo[i]), float(self._cmd_hi[i]))
+                if v != commands[i]:
+                    saturation.append(self._cmd_names[i])
+                    commands[i] = v
+        ddchi = self.model.fd_commands(chi, dchi, commands)
+        new_gamma = gamma_r + dt * ck.dgamma_r
+        if self._qlim is not None:
+            saturation += self._clip_q_ref(new_gamma)
+        st.gamma_r = new_gamma
+        st.steps += 1
+        demand = (math.asin(max(-1.0, min(1.0, -R_d[6]))), math.atan2(R_d[7], R_d[8]))  # ZYX pitch, roll of R_d
+        return ControlOutput(commands=commands, gamma_r=gamma_r, demand=demand, base_accel=ddchi[:3].copy(),
+                             ddchi=ddchi, dls_active=bool(ck.dls_active), sigma_min=float(ck.sigma_min),
+                             saturated=bool(saturation), saturation=tuple(saturation))
 
     def safe_output(self, gamma_r, status: int) -> ControlOutput:
         """The safe command of a refused input (the C's ``safe_command``).

@@ -198,7 +198,8 @@ class OptionEntry:
         The key in ``[controller]``, the attribute of :class:`ControllerOptions` and the C
         parameter (``p-><name>`` in ``derive/templates/controller/laws.c.j2``).
     kind : str
-        A key of :data:`OPTION_KINDS`: ``"flag"`` (true/false; C ``0/1``) or ``"number"`` (a
+        A key of :data:`OPTION_KINDS`: ``"flag"`` (true/false; C ``0/1``), ``"choice"`` (a string among
+        ``choices``; C its index), ``"coordinates"`` or ``"number"`` (a
         finite float > 0).
     default : bool or float
         The value when the model file does not set it (the paper's law, where the paper has one).
@@ -209,18 +210,29 @@ class OptionEntry:
         generated header (covered by the contract digest).
     detail : str
         What the option does, for :class:`ControllerOptions`'s docstring and ``docs/model-file.md``.
+    choices : tuple of str
+        The values of a ``"choice"`` option, the default first; packed for C as the value's index
+        (empty for the other kinds).
     """
 
     name: str
     kind: str
-    default: bool | float
+    default: bool | float | str | tuple
     unit: str
     doc: str
     detail: str
+    choices: tuple = ()
 
     def __post_init__(self):
         if self.kind not in OPTION_KINDS:
             raise ValueError(f"controller option {self.name!r}: kind {self.kind!r} is not one of {sorted(OPTION_KINDS)}")
+        if (self.kind == "choice") != bool(self.choices) or (self.choices and self.choices[0] != self.default):
+            raise ValueError(f"controller option {self.name!r}: a \"choice\" option needs its choices, the default first")
+
+    @property
+    def allowed(self) -> str:
+        """The "allowed" column of docs/model-file.md: the kind's, or the choices of a ``"choice"``."""
+        return ", ".join(f'"{c}"' for c in self.choices) if self.choices else OPTION_KINDS[self.kind].allowed
 
     @property
     def path(self) -> str:
@@ -229,20 +241,26 @@ class OptionEntry:
 
     def validated(self, src, value):
         """``value`` checked (and normalised) for this key; :class:`ConfigError` naming ``src`` otherwise."""
-        return OPTION_KINDS[self.kind].check(src, self.path, value)
+        return OPTION_KINDS[self.kind].check(src, self.path, value, self.choices)
 
     def c_value(self, options) -> float:
-        """This option of ``options`` as the C parameter's value (a flag as 0.0/1.0)."""
-        return OPTION_KINDS[self.kind].pack(getattr(options, self.name))
+        """This option of ``options`` as the C parameter's value (a flag as 0.0/1.0, a choice as its index)."""
+        return OPTION_KINDS[self.kind].pack(getattr(options, self.name), self.choices)
 
 
-def _check_flag(src, name, value):
+def _check_choice(src, name, value, choices):
+    if not isinstance(value, str) or value not in choices:
+        raise ConfigError(src, name, value, "expected one of " + ", ".join(f'"{c}"' for c in choices))
+    return value
+
+
+def _check_flag(src, name, value, choices=()):
     if not isinstance(value, bool):
         raise ConfigError(src, name, value, "expected true or false")
     return value
 
 
-def _check_coordinates(src, name, value):
+def _check_coordinates(src, name, value, choices=()):
     # a non-empty set of distinct EE coordinates, normalised to the order of TASK_COORDINATES
     if (not isinstance(value, (list, tuple)) or not value or len(set(value)) != len(value)
             or not all(isinstance(c, str) and c in TASK_COORDINATES for c in value)):
@@ -259,10 +277,11 @@ class OptionKind:
     python_type : type
         The :class:`ControllerOptions` field's type.
     check : callable
-        ``check(src, dotted_name, value) -> value``, validated (and normalised); raises
-        :class:`ConfigError` naming ``src``, the key and the value.
+        ``check(src, dotted_name, value, choices) -> value``, validated (and normalised); raises
+        :class:`ConfigError` naming ``src``, the key and the value (``choices``: the entry's, for a
+        ``"choice"``).
     pack : callable
-        ``pack(value) -> float`` (or ``c_size`` floats): the C parameter's value.
+        ``pack(value, choices) -> float`` (or ``c_size`` floats): the C parameter's value.
     c_kind : str
         The C parameter's :class:`~amv_codegen.contract.layouts.Field` kind (``"flag"``, ``"real"``).
     c_unit : str or None
@@ -286,14 +305,17 @@ class OptionKind:
 
 #: The kinds a ``[controller]`` key can have.
 OPTION_KINDS = {
-    "flag": OptionKind(bool, _check_flag, lambda v: float(bool(v)), "flag", "0/1", "boolean", "true/false"),
-    "number": OptionKind(float, lambda src, name, v: check.number(src, name, v, positive=True), float, "real", None,
-                         "number", "> 0"),
+    "flag": OptionKind(bool, _check_flag, lambda v, c: float(bool(v)), "flag", "0/1", "boolean", "true/false"),
+    "number": OptionKind(float, lambda src, name, v, c: check.number(src, name, v, positive=True),
+                         lambda v, c: float(v), "real", None, "number", "> 0"),
     # a selection of EE coordinates, packed as a 0/1 mask over TASK_COORDINATES
     "coordinates": OptionKind(tuple, _check_coordinates,
-                              lambda v: [float(c in v) for c in TASK_COORDINATES], "flag", "0/1",
+                              lambda v, c: [float(x in v) for x in TASK_COORDINATES], "flag", "0/1",
                               "array of strings", ", ".join(f'"{c}"' for c in TASK_COORDINATES) + ", distinct",
                               c_size=len(TASK_COORDINATES)),
+    # one of the entry's choices (OptionEntry.choices), packed as its index (0 = the default)
+    "choice": OptionKind(str, _check_choice, lambda v, c: float(c.index(v)), "real", "index", "string",
+                         "one of the choices"),
 }
 
 #: Every ``[controller]`` key, in the order of the C parameters (after the gains).
@@ -327,6 +349,15 @@ CONTROLLER_OPTIONS = (
                 "A vehicle whose ``J_gamma`` has rank < 6 (Borinot: parallel joint axes, no EE roll) selects the "
                 "coordinates it can move, so the selected rows of the analytic Jacobian ``[J_p; T_A^-1 J_o]`` "
                 "have full rank and the CLIK needs no damped least squares."),
+    OptionEntry("attitude", "choice", "paper", "",
+                "the base's attitude loop: 0 the paper's eqs. (11)-(12), 1 geometric on SO(3) (Lee et al. 2010)",
+                "The base's inner attitude loop. ``\"paper\"``: the roll/pitch PD (11) and yaw PID (12) on the ZYX "
+                "angles. ``\"geometric\"``: Lee, Leok and McClamroch (2010): the position loops (13)-(14) give a "
+                "desired force ``F_d`` (their acceleration terms closed on the rigid body), ``b3d = F_d / |F_d|``, "
+                "``b1d`` from the CLIK's yaw reference, thrust ``F_d . R e3`` and the moment ``-k_R e_R - k_Omega "
+                "Omega + Omega x J Omega`` with errors on SO(3), no Euler angles, defined at any attitude "
+                "(docs/geometric.md). The arm's CLIK (10) and joint PD (15) are the paper's either way.",
+                choices=("paper", "geometric")),
 )
 
 

@@ -217,7 +217,7 @@ SECTIONS: dict[str, tuple[str, tuple[Key, ...]]] = {
             "the end-effector link; `end_effector.origin_xyz`/`origin_rpy` are then an offset from it"),
     )),
     "controller": ("Choices the paper leaves open (`spec/limits.py` `CONTROLLER_OPTIONS`).", tuple(
-        Key(e.name, OPTION_KINDS[e.kind].toml_type, e.unit, _fmt(e.default), OPTION_KINDS[e.kind].allowed,
+        Key(e.name, OPTION_KINDS[e.kind].toml_type, e.unit, _fmt(e.default), e.allowed,
             e.detail.replace("``", "`"))
         for e in CONTROLLER_OPTIONS)),
     "trajectory": ("A time-varying end-effector reference in place of the scenario's set point: eq. (10) with its "
