@@ -48,6 +48,7 @@ from amv_codegen.contract import layouts, names
 from cases import LIMIT_SETS, random_case
 from amv_codegen.laws import ControllerState, HierarchicalController, Target
 from amv_codegen.sim import run
+from amv_codegen.spec.config import ControllerOptions
 from amv_codegen.runtime.loop import pack_params
 from derive import firmware_check as fc
 
@@ -255,9 +256,9 @@ def _flit(x: float) -> str:
     return f"AMV_R({float(np.float32(x))!r})"
 
 
-def recorded_trajectory(model, steps: int):
+def recorded_trajectory(model, steps: int, options=None):
     """A closed-loop trajectory of the paper's scenario (measurements per period) and the Python controller's commands on it."""
-    res = run(model=model, duration=(steps - 1) * 1e-3)
+    res = run(model=model, duration=(steps - 1) * 1e-3, options=options)
     chi, dchi = res.chi[:steps], res.dchi[:steps]
     py = HierarchicalController(model, res.gains, dt=res.scenario.control_period, limits=res.limits, options=res.options)
     tgt = Target(res.target[:3], res.target[3:])
@@ -266,11 +267,13 @@ def recorded_trajectory(model, steps: int):
     return res.target, chi, dchi, cmds
 
 
-def write_traj_header(model, out: Path, x_ed, chi, dchi) -> Path:
+def write_traj_header(model, out: Path, x_ed, chi, dchi, attitude: int | None = None) -> Path:
     p = _prefix(model)
     M = p.upper()
     nq = chi.shape[1]
     lines = [f'#include "{p}controller.h"', f"#define H_NQ {M}NQ", f"#define H_NU {M}NU", f"#define TRAJ_N {len(chi)}"]
+    if attitude is not None:  # the params' [controller] attitude index, over the defaults
+        lines.append(f"#define H_ATTITUDE {attitude}")
     for t in ("params", "ctrl_state", "measurement", "target", "command"):
         lines.append(f"typedef {p}{t} h_{t};")
     for f in ("params_default", "ctrl_reset", "ctrl_step"):
@@ -286,9 +289,9 @@ def write_traj_header(model, out: Path, x_ed, chi, dchi) -> Path:
     return path
 
 
-def build_cm4_program(model, fw_dir: Path, out: Path, x_ed, chi, dchi) -> Path:
+def build_cm4_program(model, fw_dir: Path, out: Path, x_ed, chi, dchi, attitude: int | None = None) -> Path:
     out.mkdir(parents=True, exist_ok=True)
-    write_traj_header(model, out, x_ed, chi, dchi)
+    write_traj_header(model, out, x_ed, chi, dchi, attitude)
     elf = out / "prog.elf"
     srcs = [*map(str, sorted(fw_dir.glob("*.c"))), str(CM4 / "startup.c"), str(CM4 / "qemu_main.c")]
     cmd = [fc.ARM_CC, *fc.WARN_FLAGS, *fc.ARM_FLAGS, *fc.scalar_flags(False), "-ffunction-sections", "-fdata-sections",
@@ -365,6 +368,32 @@ def test_cm4_instructions_per_step_within_budget(model, fw_dir, replay, tmp_path
     assert status == 0, err
     counts = instructions_per_step(log)
     assert len(counts) == 10 and 5000 < min(counts) and max(counts) <= 6000, counts
+
+
+@needs_qemu
+def test_cm4_geometric_attitude_matches_python_within_the_budget(model, fw_dir, tmp_path):
+    """``[controller] attitude = "geometric"`` on the target: the float build against Python, and its instructions.
+
+    Measured (BENCHMARKS.md): min 5,152, mean 5,495, max 5,581 instructions over 50 steps of the paper's
+    scenario flown with it, against 5,709 / 5,978 / 6,065 for the paper's law in the same build (no
+    kdd loop solve; one command_response for ddchi).
+    """
+    from bench.firmware import instructions_per_step
+
+    steps = 1001
+    x_ed, chi, dchi, want = recorded_trajectory(model, steps, ControllerOptions(attitude="geometric"))
+    elf = build_cm4_program(model, fw_dir, tmp_path / "replay", x_ed, chi, dchi, attitude=1)
+    status, text, err = run_qemu(elf)
+    assert status == 0, (status, err[-2000:], text[-500:])
+    rc, got = parse_qemu_commands(text)
+    assert got.shape == want.shape and np.all(rc == 0)
+    assert _rel_err(got, want).max() <= REPLAY_FLOAT_TOL
+    elf = build_cm4_program(model, fw_dir, tmp_path / "count", x_ed, chi[:10], dchi[:10], attitude=1)
+    log = tmp_path / "exec.log"
+    status, _, err = run_qemu(elf, "-singlestep", "-d", "exec,nochain", "-D", str(log))
+    assert status == 0, err
+    counts = instructions_per_step(log)
+    assert len(counts) == 10 and 3000 < min(counts) and max(counts) <= 6000, counts
 
 
 @pytest.mark.parametrize("double", [False, True], ids=["float", "double"])

@@ -52,6 +52,9 @@ int main(void)
     uint32_t *sp0 = stack_here() - 16, *w; /* keep clear of main's own frame */
     for (w = sp0 - PAINT_WORDS; w < sp0; ++w) *w = PAINT;
     h_params_default(&p);
+#ifdef H_ATTITUDE
+    p.attitude = H_ATTITUDE; /* [controller] attitude: 1 = "geometric" */
+#endif
     for (i = 0; i < 6; ++i) {
         t.x_ed[i] = traj_x_ed[i];
         t.dx_ed[i] = AMV_R(0.0);
