@@ -65,6 +65,7 @@ nav:
       - Simulation and log format: simulation.md
       - Deriving models: derive.md
       - Rotors: rotors.md
+      - Geometric attitude: geometric.md
       - Conditions: conditions.md
       - Replay: replay.md
       - Sweeps: sweeps.md
