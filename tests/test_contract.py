@@ -57,7 +57,7 @@ def test_integrator_registry_codes_are_contiguous_and_named_in_the_c(model):
 
 def test_gain_layout_is_the_c_parameter_order():
     gain_fields = [f.name for f in layouts.PARAMS_FIELDS if f.name not in
-                   {"dt", "gravity_compensation", "dls_threshold", "dls_damping", "reference_rates", "task", "has_limits", "cmd_lo", "cmd_hi",
+                   {"dt", "gravity_compensation", "dls_threshold", "dls_damping", "reference_rates", "task", "attitude", "has_limits", "cmd_lo", "cmd_hi",
                     "tilt", "has_q_limits", "q_lo", "q_hi", "m_total", "gravity", "payload", "inertial"}]
     assert gain_fields == [e.c_field for e in GAIN_LAYOUT]
     vals = params_values(3, Gains(), dt=1e-3, m_total=1.0, gravity=9.81, payload=np.zeros(4))
