@@ -11,6 +11,9 @@ free-flyer plant can hand its ZYX view the same way.
 from __future__ import annotations
 
 import math
+import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -19,14 +22,16 @@ from amv_codegen.laws import HierarchicalController, Target
 from amv_codegen.laws.attitude import (body_rate, desired_attitude, geometric_gains, geometric_moment,
                                       zyx_rotation)
 from amv_codegen.laws.hierarchy import STATUS
-from amv_codegen.laws.rotations import T_euler, euler_zyx_to_matrix, skew
+from amv_codegen.laws.rotations import T_euler, euler_zyx_to_matrix, matrix_to_euler_zyx, skew
+from amv_codegen.runtime.model import load_model
 from amv_codegen.runtime import loop as compiled_loop
 from amv_codegen.sim import run
-from amv_codegen.spec.config import ControllerOptions, Gains, Limits, Scenario
+from amv_codegen.spec.config import ConfigError, ControllerOptions, Gains, Limits, Scenario
 from cases import LIMIT_SETS, random_case
 
 pytestmark = pytest.mark.tools("cc")
 
+ROOT = Path(__file__).resolve().parents[1]
 GEOMETRIC = ControllerOptions(attitude="geometric")
 #: the paper's target (the bundled scenario's)
 PAPER_TARGET = Target((0.77587, 0.5, 1.3816), (0.0, 0.0, 0.0))
@@ -92,6 +97,27 @@ def test_the_gains_are_the_papers_law_linearised_at_hover():
     k_R, k_W = geometric_gains(Gains(), 9.81)
     # kp_rp (1 + g kp kdd) = 5 (1 + 9.81 * 10 * 1); kp_rp kd_rp = 25; the yaw's -kp, -kp kd
     assert k_R == pytest.approx([495.5, 495.5, 3.0]) and k_W == pytest.approx([25.0, 25.0, 0.03])
+
+
+def test_on_a_bare_quadrotor_it_is_the_papers_law_to_first_order_at_hover(tmp_path):
+    # arm0: no arm, B at the CoM, so the paper's exact kdd loop and the rigid-body closed form coincide
+    subprocess.run([sys.executable, "-m", "derive", str(ROOT / "tests" / "models" / "arm0.toml"), "--out",
+                    str(tmp_path), "--quiet"], check=True, cwd=ROOT, capture_output=True)
+    m = load_model(tmp_path / "arm0")
+    chi0 = np.array([0.0, 0.0, 2.0, 0.0, 0.0, 0.0])
+    p, R = m.ee_pose(chi0)
+    target = Target(tuple(p), tuple(matrix_to_euler_zyx(R)))
+    hover = np.array([m.total_mass * m.gravity_accel, 0.0, 0.0, 0.0])
+    rng = np.random.default_rng(13)
+    for _ in range(5):
+        d_chi, d_rate = rng.uniform(-1e-6, 1e-6, 6), rng.uniform(-1e-6, 1e-6, 6)
+        got = []
+        for attitude in ("paper", "geometric"):
+            c = HierarchicalController(m, Gains(), dt=1e-3, limits=Limits(), options=ControllerOptions(attitude=attitude))
+            c.reset(chi0)
+            got.append(c.step(chi0 + d_chi, d_rate, target=target).commands - hover)
+        scale = np.abs(got[0]).max()
+        assert scale > 1e-7 and np.abs(got[1] - got[0]).max() < 1e-4 * scale, got  # second order: ~1e-6 relative
 
 
 # --------------------------------------------------------------------------- Python = C
@@ -254,3 +280,10 @@ def test_the_geometric_law_recovers_from_a_roll_of_150_deg_where_the_papers_refu
     t_1cm = (below[-1] + 1) * 0.01
     # measured: under 1 cm from 62.6 s on (the paper's scenario from hover: 62.7 s), 0.9 mm at 120 s
     assert e[-1] < 0.01 and t_1cm < 80.0 and e.max() < 1.5
+
+
+def test_the_stability_analysis_refuses_the_geometric_law_in_one_line(model):
+    from amv_codegen.analysis.stability import ClosedLoopCasadi
+
+    with pytest.raises(ConfigError, match=r"field 'controller.attitude' = 'geometric': the stability analysis"):
+        ClosedLoopCasadi(model, target=PAPER_TARGET, options=GEOMETRIC)

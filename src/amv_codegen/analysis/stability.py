@@ -58,7 +58,7 @@ import casadi as ca
 import numpy as np
 
 from amv_codegen.spec.integrators import get_integrator
-from amv_codegen.spec.config import GAIN_LAYOUT, ControllerOptions, Gains, Limits, per_joint
+from amv_codegen.spec.config import GAIN_LAYOUT, ConfigError, ControllerOptions, Gains, Limits, per_joint
 from amv_codegen.laws.clik import T_A_inv_times, T_A_times, pose_error, task_rows
 from amv_codegen.laws.hierarchy import ControllerState, HierarchicalController, Target, law_terms, tracking_errors
 from amv_codegen.laws.rotations import matrix_to_euler_zyx
@@ -180,8 +180,8 @@ class ClosedLoopCasadi:
         self.gains = gains if gains is not None else Gains()
         self.options = options if options is not None else ControllerOptions()
         if self.options.attitude != "paper":  # the closed loop below is eqs. (11)-(15) (law_terms)
-            raise ValueError(f"the stability analysis covers [controller] attitude = \"paper\" only, "
-                             f"not {self.options.attitude!r}")
+            raise ConfigError(None, "controller.attitude", self.options.attitude,
+                              'the stability analysis covers "paper" (eqs. 11-15) only')
         self.target = target
         self.dt = float(dt)
         self.control_every = int(control_every)

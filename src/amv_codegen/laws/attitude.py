@@ -142,7 +142,9 @@ def body_rate(euler, rates) -> list:
 def geometric_gains(gains, g) -> tuple:
     """``(k_R, k_Omega)``, each 3 floats (diagonal, body axes x, y, z), from the paper's gains.
 
-    Chosen so that the geometric law is the paper's eqs. (11)-(13) linearised at hover.  There, with
+    Chosen so that the geometric law is the paper's eqs. (11)-(13) linearised at hover, for a rigid base
+    with B at its CoM (with an arm, the paper's exact loop solve also carries the arm's reaction,
+    docs/geometric.md).  There, with
     the base acceleration ``g theta`` (x) and ``-g phi`` (y) in the ``kdd`` term of eq. (13), the pitch
     moment is ``kp_rp kp_x E_x - kp_rp (1 + g kp_x kdd_x) theta - kp_rp kd_rp dtheta``; the geometric
     law gives ``k_R (theta_d - theta) - k_Omega Omega_y`` with ``theta_d = kp_x E_x / (1 + g kp_x kdd_x)``
