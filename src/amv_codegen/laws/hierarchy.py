@@ -143,7 +143,8 @@ class ControlOutput:
         Names of what was clipped (``"tilt_pitch"``, ``"thrust"``, ``"tau_x"``, ``"tau_1"``, ``"q*_1"``, ...).
     status : int
         :data:`STATUS` code: 0 (``ok``), or 1 (``bad_measurement``) / 2 (``bad_target``): the input was
-        refused (:func:`input_status`), the outputs are the safe command and the state did not change.
+        refused (:func:`input_status`), or 3 (``no_thrust_direction``): the geometric attitude law had no
+        thrust axis or heading; the outputs are then the safe command and the state did not change.
     """
 
     commands: np.ndarray
@@ -455,7 +456,7 @@ class HierarchicalController:
 
         gamma_r = st.gamma_r.copy()  # references of this period (start value)
         gl = gamma_r.tolist()
-        before = st.copy()  # for a refusal of the geometric law (no thrust axis): the state unchanged
+        before = st.copy() if self._geometric else None  # a refusal of the geometric law keeps the state
 
         # --- errors, heading frame, integrals (updated first, used this period)
         e_h, ez, e_yaw = tracking_errors(cl, gl)
