@@ -1,4 +1,5 @@
-"""ZYX Euler angles and the maps of eq. (5)-(6) (numpy, CONVENTIONS.md).
+"""ZYX Euler angles and the maps of eq. (5)-(6) (numpy, CONVENTIONS.md); the free-flyer base's group
+(SE(3) x R^n, Pinocchio's FreeFlyer conventions) and its conversions to and from the ZYX view.
 
 ``phi = [psi, theta, phi]`` (yaw, pitch, roll); ``R = Rz(psi) Ry(theta) Rx(phi)``.
 """
@@ -9,7 +10,10 @@ import math
 
 import numpy as np
 
-__all__ = ["euler_zyx_to_matrix", "matrix_to_euler_zyx", "T_euler", "T_A", "wrap_angle", "skew"]
+__all__ = ["euler_zyx_to_matrix", "matrix_to_euler_zyx", "T_euler", "T_A", "wrap_angle", "skew",
+           "quaternion_to_matrix", "matrix_to_quaternion", "quaternion_multiply", "quaternion_exp",
+           "freeflyer_integrate", "freeflyer_difference", "freeflyer_bracket", "freeflyer_dexpinv", "FreeFlyerGroup",
+           "FREEFLYER_GROUP", "euler_rate_matrix_body", "zyx_from_freeflyer", "freeflyer_from_zyx", "MIN_COS_PITCH"]
 
 
 def euler_zyx_to_matrix(phi) -> np.ndarray:
@@ -84,3 +88,246 @@ def skew(v) -> np.ndarray:
     """``S(v)`` with ``S(v) @ w = v x w``, shape (3, 3)."""
     x, y, z = (float(c) for c in v)
     return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
+
+
+# --------------------------------------------------------------------------- the free-flyer base (issue 25)
+# Pinocchio's JointModelFreeFlyer: q = [p (3, world); quaternion [qx, qy, qz, qw] (R_b); joints (n)],
+# v = [v^B (3, linear velocity of B's origin in B); omega^B (3, in B); dq (n)].  The group is
+# SE(3) x R^n with the body (right) trivialisation: dq/dt = q . v^ (docs/conventions.md).
+
+#: Below this |cos(theta)| the Euler-rate map of :func:`zyx_from_freeflyer` is singular (pitch +-90 deg):
+#: the rates are computed with cos(theta) held at this magnitude (finite, documented, never NaN).
+MIN_COS_PITCH = 1e-9
+
+
+def quaternion_to_matrix(quat) -> np.ndarray:
+    """Rotation matrix of a unit quaternion ``[qx, qy, qz, qw]`` (Hamilton, as Eigen and Pinocchio), shape (3, 3).
+
+    The quaternion is normalised first (a drift of 1e-16 per step does not accumulate in R).
+    """
+    x, y, z, w = (float(c) for c in quat)
+    s = 1.0 / math.sqrt(x * x + y * y + z * z + w * w)
+    x, y, z, w = x * s, y * s, z * s, w * s
+    return np.array(
+        [
+            [1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y - z * w), 2.0 * (x * z + y * w)],
+            [2.0 * (x * y + z * w), 1.0 - 2.0 * (x * x + z * z), 2.0 * (y * z - x * w)],
+            [2.0 * (x * z - y * w), 2.0 * (y * z + x * w), 1.0 - 2.0 * (x * x + y * y)],
+        ]
+    )
+
+
+def matrix_to_quaternion(R) -> np.ndarray:
+    """The unit quaternion ``[qx, qy, qz, qw]`` of a rotation matrix, ``qw >= 0`` (Shepperd's method), shape (4,)."""
+    R = np.asarray(R, dtype=float)
+    tr = R[0, 0] + R[1, 1] + R[2, 2]
+    # the largest of 4 w^2, 4 x^2, 4 y^2, 4 z^2 is divided by: no cancellation near 180 deg
+    if tr >= max(R[0, 0], R[1, 1], R[2, 2]):
+        s = 2.0 * math.sqrt(max(1.0 + tr, 0.0))
+        q = np.array([(R[2, 1] - R[1, 2]) / s, (R[0, 2] - R[2, 0]) / s, (R[1, 0] - R[0, 1]) / s, 0.25 * s])
+    elif R[0, 0] >= R[1, 1] and R[0, 0] >= R[2, 2]:
+        s = 2.0 * math.sqrt(max(1.0 + R[0, 0] - R[1, 1] - R[2, 2], 0.0))
+        q = np.array([0.25 * s, (R[0, 1] + R[1, 0]) / s, (R[0, 2] + R[2, 0]) / s, (R[2, 1] - R[1, 2]) / s])
+    elif R[1, 1] >= R[2, 2]:
+        s = 2.0 * math.sqrt(max(1.0 + R[1, 1] - R[0, 0] - R[2, 2], 0.0))
+        q = np.array([(R[0, 1] + R[1, 0]) / s, 0.25 * s, (R[1, 2] + R[2, 1]) / s, (R[0, 2] - R[2, 0]) / s])
+    else:
+        s = 2.0 * math.sqrt(max(1.0 + R[2, 2] - R[0, 0] - R[1, 1], 0.0))
+        q = np.array([(R[0, 2] + R[2, 0]) / s, (R[1, 2] + R[2, 1]) / s, 0.25 * s, (R[1, 0] - R[0, 1]) / s])
+    q /= np.linalg.norm(q)
+    return -q if q[3] < 0.0 else q
+
+
+def quaternion_multiply(a, b) -> np.ndarray:
+    """Hamilton product ``a b`` of quaternions ``[x, y, z, w]`` (``R(a b) = R(a) R(b)``), shape (4,)."""
+    ax, ay, az, aw = a
+    bx, by, bz, bw = b
+    return np.array([aw * bx + ax * bw + ay * bz - az * by,
+                     aw * by - ax * bz + ay * bw + az * bx,
+                     aw * bz + ax * by - ay * bx + az * bw,
+                     aw * bw - ax * bx - ay * by - az * bz])
+
+
+def quaternion_exp(omega) -> np.ndarray:
+    """The unit quaternion of the rotation vector ``omega`` (rad): ``R = exp(S(omega))``, shape (4,).
+
+    ``sin(|omega|/2) / |omega|`` by its Taylor series below ``|omega| = 1e-4`` (exact to 1e-17).
+    """
+    wx, wy, wz = (float(c) for c in omega)
+    t2 = wx * wx + wy * wy + wz * wz
+    if t2 < 1e-8:
+        k = 0.5 - t2 / 48.0
+        return np.array([k * wx, k * wy, k * wz, 1.0 - t2 / 8.0 + t2 * t2 / 384.0])
+    t = math.sqrt(t2)
+    k = math.sin(0.5 * t) / t
+    return np.array([k * wx, k * wy, k * wz, math.cos(0.5 * t)])
+
+
+def _se3_V(omega) -> np.ndarray:
+    """``V(omega) = I + (1 - cos t)/t^2 S + (t - sin t)/t^3 S^2`` (t = |omega|): the translation of exp6, (3, 3)."""
+    S = skew(omega)
+    t2 = float(np.dot(omega, omega))
+    if t2 < 1e-8:  # the series: exact to 1e-17 below |omega| = 1e-4
+        a, b = 0.5 - t2 / 24.0, 1.0 / 6.0 - t2 / 120.0
+    else:
+        t = math.sqrt(t2)
+        a, b = (1.0 - math.cos(t)) / t2, (t - math.sin(t)) / (t2 * t)
+    return np.eye(3) + a * S + b * (S @ S)
+
+
+def _so3_log(R) -> np.ndarray:
+    """The rotation vector of ``R`` (rad), ``|omega| <= pi``, shape (3,)."""
+    quat = matrix_to_quaternion(R)
+    s = math.sqrt(quat[0] ** 2 + quat[1] ** 2 + quat[2] ** 2)
+    if s < 1e-12:
+        return 2.0 * quat[:3] / quat[3]
+    t = 2.0 * math.atan2(s, quat[3])
+    return quat[:3] * (t / s)
+
+
+def freeflyer_integrate(q, v, dt: float = 1.0) -> np.ndarray:
+    """``q (+) v dt``: the group exponential of SE(3) x R^n (Pinocchio's ``integrate`` for a FreeFlyer root).
+
+    Parameters
+    ----------
+    q : array_like, shape (7 + n,)
+        ``[p; quaternion [qx, qy, qz, qw]; joints]`` (m, -, rad or m).
+    v : array_like, shape (6 + n,)
+        ``[v^B; omega^B; dq]`` (m/s, rad/s, rad/s or m/s), held over ``dt``.
+    dt : float
+        s.
+
+    Returns
+    -------
+    numpy.ndarray, shape (7 + n,)
+        ``p+ = p + R V(omega dt) v^B dt``, ``quat+ = quat exp(omega dt / 2)``, ``q_j+ = q_j + dq dt``;
+        the quaternion renormalised (a unit quaternion to 1 ulp).
+    """
+    q = np.asarray(q, dtype=float)
+    xi = np.asarray(v, dtype=float) * dt
+    R = quaternion_to_matrix(q[3:7])
+    out = np.empty_like(q)
+    out[:3] = q[:3] + R @ (_se3_V(xi[3:6]) @ xi[:3])
+    quat = quaternion_multiply(q[3:7], quaternion_exp(xi[3:6]))
+    out[3:7] = quat / np.linalg.norm(quat)
+    out[7:] = q[7:] + xi[6:]
+    return out
+
+
+def freeflyer_difference(q0, q1) -> np.ndarray:
+    """``v`` with ``freeflyer_integrate(q0, v) = q1`` (Pinocchio's ``difference``: log6 of ``M0^-1 M1``), shape (6 + n,)."""
+    q0, q1 = np.asarray(q0, dtype=float), np.asarray(q1, dtype=float)
+    R0, R1 = quaternion_to_matrix(q0[3:7]), quaternion_to_matrix(q1[3:7])
+    omega = _so3_log(R0.T @ R1)
+    out = np.empty(q0.size - 1)
+    out[:3] = np.linalg.solve(_se3_V(omega), R0.T @ (q1[:3] - q0[:3]))
+    out[3:6] = omega
+    out[6:] = q1[7:] - q0[7:]
+    return out
+
+
+def freeflyer_bracket(a, b) -> np.ndarray:
+    """The Lie bracket ``[a, b]`` of se(3) x R^n on ``[v; omega; dq]``: ``[w_a x v_b - w_b x v_a; w_a x w_b; 0]``."""
+    a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+    out = np.zeros(np.broadcast(a, b).shape)
+    out[:3] = np.cross(a[3:6], b[:3]) - np.cross(b[3:6], a[:3])
+    out[3:6] = np.cross(a[3:6], b[3:6])
+    return out
+
+
+def freeflyer_dexpinv(theta, xi) -> np.ndarray:
+    """``dexp^-1`` of the body trivialisation to 4th order: ``xi + [theta, xi]/2 + [theta, [theta, xi]]/12``.
+
+    With ``q(t) = q0 exp(theta(t))`` and ``dq/dt = q xi``, ``d theta/dt = dexp^-1_{-theta}(xi)``
+    (Bernoulli numbers: 1, -1/2, 1/6, 0, -1/30); the next term is ``ad_theta^4 xi / 720``, so with
+    ``theta = O(h)`` the truncation is below the local error of a 4th-order method (Iserles,
+    Munthe-Kaas, Norsett, Zanna, Acta Numerica 2000, sec. 5).
+    """
+    b1 = freeflyer_bracket(theta, xi)
+    return np.asarray(xi, dtype=float) + 0.5 * b1 + freeflyer_bracket(theta, b1) / 12.0
+
+
+class FreeFlyerGroup:
+    """SE(3) x R^n as the integrators of :mod:`amv_codegen.spec.integrators` use it (``lie_step``).
+
+    ``exp(q, theta) = freeflyer_integrate(q, theta)`` (``q exp(theta)``), ``dexpinv(theta, xi)``.
+    """
+
+    exp = staticmethod(freeflyer_integrate)
+    dexpinv = staticmethod(freeflyer_dexpinv)
+
+
+#: The group the free-flyer plant integrates on.
+FREEFLYER_GROUP = FreeFlyerGroup()
+
+
+def euler_rate_matrix_body(theta: float, roll: float) -> np.ndarray:
+    """``W(theta, phi)``: ``omega^B = W @ [dpsi, dtheta, dphi]`` for ZYX angles, shape (3, 3) (smooth everywhere)."""
+    st, ct, sr, cr = math.sin(theta), math.cos(theta), math.sin(roll), math.cos(roll)
+    return np.array([[-st, 0.0, 1.0], [sr * ct, cr, 0.0], [cr * ct, -sr, 0.0]])
+
+
+def zyx_from_freeflyer(q, v, *, near=None) -> tuple[np.ndarray, np.ndarray]:
+    """The ZYX view ``(chi, dchi)`` of a free-flyer state (what the paper's controller measures).
+
+    Parameters
+    ----------
+    q : array_like, shape (7 + n,)
+        ``[p; [qx, qy, qz, qw]; joints]``.
+    v : array_like, shape (6 + n,)
+        ``[v^B; omega^B; dq]``.
+    near : array_like, shape (6 + n,), optional
+        A previous ``chi``: yaw and roll are shifted by multiples of 2 pi to the nearest of its own
+        (a continuous view over many turns); default: both in (-pi, pi].
+
+    Returns
+    -------
+    chi : numpy.ndarray, shape (6 + n,)
+        ``[p; psi, theta, phi; joints]``, theta in [-pi/2, pi/2].
+    dchi : numpy.ndarray, shape (6 + n,)
+        ``[R v^B; W(theta, phi)^-1 omega^B; dq]``.  ``W`` is singular at pitch +-90 deg (``cos theta = 0``):
+        there ``cos theta`` is held at :data:`MIN_COS_PITCH` in magnitude, so the rates stay finite
+        (large); the plant's divergence checks read ``v``, never these rates.
+    """
+    q, v = np.asarray(q, dtype=float), np.asarray(v, dtype=float)
+    R = quaternion_to_matrix(q[3:7])
+    eta = matrix_to_euler_zyx(R)
+    if near is not None:
+        for i in (0, 2):
+            eta[i] += 2.0 * math.pi * round((float(near[3 + i]) - eta[i]) / (2.0 * math.pi))
+    n = q.size - 7
+    chi = np.empty(6 + n)
+    chi[:3], chi[3:6], chi[6:] = q[:3], eta, q[7:]
+    st, ct = math.sin(eta[1]), math.cos(eta[1])
+    if abs(ct) < MIN_COS_PITCH:  # the documented guard at pitch +-90 deg: finite rates
+        ct = math.copysign(MIN_COS_PITCH, ct) if ct != 0.0 else MIN_COS_PITCH
+    sr, cr = math.sin(eta[2]), math.cos(eta[2])
+    w0, w1, w2 = v[3], v[4], v[5]
+    dpsi = (sr * w1 + cr * w2) / ct
+    dchi = np.empty(6 + n)
+    dchi[:3] = R @ v[:3]
+    dchi[3], dchi[4], dchi[5] = dpsi, cr * w1 - sr * w2, w0 + st * dpsi
+    dchi[6:] = v[6:]
+    return chi, dchi
+
+
+def freeflyer_from_zyx(chi, dchi) -> tuple[np.ndarray, np.ndarray]:
+    """The free-flyer state ``(q, v)`` of a ZYX state (the inverse of :func:`zyx_from_freeflyer`; smooth everywhere).
+
+    Returns
+    -------
+    q : numpy.ndarray, shape (7 + n,)
+        ``[p; quaternion of Rz(psi) Ry(theta) Rx(phi) (qw >= 0); joints]``.
+    v : numpy.ndarray, shape (6 + n,)
+        ``[R^T dp; W(theta, phi) deta; dq]``.
+    """
+    chi, dchi = np.asarray(chi, dtype=float), np.asarray(dchi, dtype=float)
+    R = euler_zyx_to_matrix(chi[3:6])
+    n = chi.size - 6
+    q = np.empty(7 + n)
+    q[:3], q[3:7], q[7:] = chi[:3], matrix_to_quaternion(R), chi[6:]
+    v = np.empty(6 + n)
+    v[:3] = R.T @ dchi[:3]
+    v[3:6] = euler_rate_matrix_body(chi[4], chi[5]) @ dchi[3:6]
+    v[6:] = dchi[6:]
+    return q, v

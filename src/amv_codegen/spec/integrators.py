@@ -10,6 +10,10 @@ model.input_matrix(chi) @ c)``).
 * ``euler`` -- explicit Euler, 1st order: ``chi+ = chi + h dchi``, ``dchi+ = dchi + h a(chi, dchi)``.
 * ``semi_implicit_euler`` -- symplectic Euler, 1st order: velocity first,
   ``dchi+ = dchi + h a(chi, dchi)``, then ``chi+ = chi + h dchi+``.
+
+The free-flyer plant (``[base] coordinates = "freeflyer"``) integrates ``(q, v)`` on SE(3) x R^n with
+each integrator's Lie-group form (``Integrator.lie_step``): RKMK4 for ``rk4``, ``q exp(h v)`` for the
+two Euler methods.
 """
 
 from __future__ import annotations
@@ -19,7 +23,8 @@ from typing import Callable
 
 import numpy as np
 
-__all__ = ["Integrator", "REGISTRY", "INTEGRATORS", "NAMES", "rk4_step", "euler_step", "semi_implicit_euler_step", "get_integrator", "integrate"]
+__all__ = ["Integrator", "REGISTRY", "INTEGRATORS", "NAMES", "rk4_step", "euler_step", "semi_implicit_euler_step", "rkmk4_step", "lie_euler_step",
+           "lie_semi_implicit_euler_step", "get_integrator", "integrate"]
 
 Accel = Callable[[np.ndarray, np.ndarray], np.ndarray]
 
@@ -69,6 +74,64 @@ def semi_implicit_euler_step(accel: Accel, state, *, h: float, a0=None):
     return chi + h * v, v
 
 
+def rkmk4_step(accel: Accel, state, *, h: float, group, a0=None):
+    """One Runge-Kutta-Munthe-Kaas step of 4th order (RKMK4) on a Lie group: the free-flyer plant's RK4.
+
+    ``dq/dt = q xi(v)`` (body trivialisation, ``xi = v``), ``dv/dt = accel(q, v)``.  The classical RK4
+    tableau is applied to ``theta`` in the tangent space, ``q = q0 exp(theta)``, with
+    ``d theta/dt = dexp^-1_{-theta}(v)`` truncated to 4th order (``group.dexpinv``), and to ``v`` as is;
+    ``q1 = q0 exp(theta_1)`` (Munthe-Kaas 1999; Iserles et al., Acta Numerica 2000, sec. 5).  On a
+    vector space (brackets zero) it is :func:`rk4_step`.
+
+    Parameters
+    ----------
+    accel : callable
+        ``accel(q, v) -> dv``, shapes (nq,), (nv,) -> (nv,).
+    state : tuple of numpy.ndarray
+        ``(q, v)`` at the start of the step.
+    h : float
+        Step, s.
+    group : object
+        ``group.exp(q, theta) -> q exp(theta)`` and ``group.dexpinv(theta, xi)``
+        (:data:`amv_codegen.laws.rotations.FREEFLYER_GROUP`).
+    a0 : numpy.ndarray, shape (nv,), optional
+        ``accel(q, v)`` if the caller already has it.
+
+    Returns
+    -------
+    tuple of numpy.ndarray
+        ``(q, v)`` at the end of the step (new arrays).
+    """
+    q, v = state
+    a1 = accel(q, v) if a0 is None else a0
+    h2 = 0.5 * h
+    k1 = v  # dexp^-1_0(v) = v
+    t2, v2 = h2 * k1, v + h2 * a1
+    a2 = accel(group.exp(q, t2), v2)
+    k2 = group.dexpinv(t2, v2)
+    t3, v3 = h2 * k2, v + h2 * a2
+    a3 = accel(group.exp(q, t3), v3)
+    k3 = group.dexpinv(t3, v3)
+    t4, v4 = h * k3, v + h * a3
+    a4 = accel(group.exp(q, t4), v4)
+    k4 = group.dexpinv(t4, v4)
+    h6 = h / 6.0
+    return group.exp(q, h6 * (k1 + 2.0 * (k2 + k3) + k4)), v + h6 * (a1 + 2.0 * (a2 + a3) + a4)
+
+
+def lie_euler_step(accel: Accel, state, *, h: float, group, a0=None):
+    """One explicit Euler step on the group: ``q+ = q exp(h v)``, ``v+ = v + h a(q, v)`` (see :func:`rkmk4_step`)."""
+    q, v = state
+    return group.exp(q, h * v), v + h * (accel(q, v) if a0 is None else a0)
+
+
+def lie_semi_implicit_euler_step(accel: Accel, state, *, h: float, group, a0=None):
+    """One semi-implicit Euler step on the group: ``v+ = v + h a(q, v)``, then ``q+ = q exp(h v+)``."""
+    q, v = state
+    v = v + h * (accel(q, v) if a0 is None else a0)
+    return group.exp(q, h * v), v
+
+
 @dataclass(frozen=True)
 class Integrator:
     """One fixed-step integrator: the single record every layer reads.
@@ -87,6 +150,12 @@ class Integrator:
         :mod:`amv_codegen.analysis.stability`'s sampled map).
     formula : str
         One line for the generated header and ``--help``.
+    lie_step : callable or None
+        The same method on a Lie group (the free-flyer plant, SE(3) x R^n):
+        ``lie_step(accel, (q, v), h=h, group=group, a0=None) -> (q, v)``; None: the integrator
+        flies only the ZYX plant.
+    lie_formula : str
+        One line of the Lie-group form.
     c_body : str
         The C body of one step inside ``integrate()`` of ``rollout.c.j2``
         (a Jinja2 snippet: ``chi``, ``dchi``, ``a1`` (the acceleration at the
@@ -101,6 +170,8 @@ class Integrator:
     step: Callable
     formula: str
     c_body: str
+    lie_step: Callable | None = None
+    lie_formula: str = ""
 
 
 _RK4_C = """\
@@ -147,10 +218,13 @@ _SEMI_IMPLICIT_EULER_C = """\
 
 #: The integrators, in code order: the one registry (validation, CLI choices, the C rollout, stability).
 REGISTRY = (
-    Integrator("rk4", 0, 4, rk4_step, "classical Runge-Kutta, 4 stages", _RK4_C),
-    Integrator("euler", 1, 1, euler_step, "chi+ = chi + h dchi, dchi+ = dchi + h a(chi, dchi)", _EULER_C),
+    Integrator("rk4", 0, 4, rk4_step, "classical Runge-Kutta, 4 stages", _RK4_C, rkmk4_step,
+               "Runge-Kutta-Munthe-Kaas: RK4 in the tangent space, dexp^-1 to 4th order"),
+    Integrator("euler", 1, 1, euler_step, "chi+ = chi + h dchi, dchi+ = dchi + h a(chi, dchi)", _EULER_C,
+               lie_euler_step, "q+ = q exp(h v), v+ = v + h a(q, v)"),
     Integrator("semi_implicit_euler", 2, 1, semi_implicit_euler_step,
-               "dchi+ = dchi + h a(chi, dchi), chi+ = chi + h dchi+", _SEMI_IMPLICIT_EULER_C),
+               "dchi+ = dchi + h a(chi, dchi), chi+ = chi + h dchi+", _SEMI_IMPLICIT_EULER_C,
+               lie_semi_implicit_euler_step, "v+ = v + h a(q, v), q+ = q exp(h v+)"),
 )
 
 #: name -> :class:`Integrator`
