@@ -236,6 +236,11 @@ def build_parser() -> argparse.ArgumentParser:
         "See docs/rotors.md.",
     )
     p.add_argument(
+        "--coordinates", choices=("zyx", "freeflyer"), default=None,
+        help="the base coordinates the plant integrates (default: the model file's [base] coordinates): zyx "
+        "(the paper's Euler angles) or freeflyer (position, quaternion and body twist on SE(3), any attitude).",
+    )
+    p.add_argument(
         "--batch", metavar="TARGETS", default=None,
         help="run the scenario once per end-effector target listed in TARGETS (one 'x y z [yaw pitch roll]' "
         "per line), all in C over the cores (amv_codegen.sim.run_batch); writes batch.npz and "
@@ -603,7 +608,8 @@ def _main(argv: Sequence[str] | None, started: list) -> int:
     scenario = setup["scenario"]
     bar = None if args.quiet else ProgressBar(scenario.duration)
     try:
-        result = run(setup["config"], model=model, progress=bar, backend=args.backend, actuation=args.actuation)
+        result = run(setup["config"], model=model, progress=bar, backend=args.backend, actuation=args.actuation,
+                     coordinates=args.coordinates)
     except (cfgmod.ConfigError, ModelFileError) as exc:
         # a value the command line set is reported under its option, not the file it overrode
         given = {"scenario.duration": ("--duration", args.duration), "scenario.dt": ("--dt", args.dt)}

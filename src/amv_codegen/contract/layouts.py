@@ -36,6 +36,7 @@ from amv_codegen.spec.limits import CONTROLLER_OPTIONS, OPTION_KINDS
 __all__ = [
     "RotorLogField",
     "ROTOR_LOG_FIELDS",
+    "FREEFLYER_LOG_FIELDS",
     "PLANTS",
     "PLANT_STATE_FIELDS",
     "PLANT_LOG_FIELDS",
@@ -509,6 +510,16 @@ ROTOR_LOG_FIELDS: tuple[RotorLogField, ...] = (
     RotorLogField("rotor_speed", "nr", "double", "rad/s", "sqrt(f / c_f) of the achieved thrusts (when c_f is given)"),
 )
 
+
+#: The free-flyer base's log (runs with ``coordinates = "freeflyer"``): the plant's own state, beside the ZYX view
+#: ``chi``/``dchi`` of it that the controller measured and the plots read.  Symbolic sizes ``"nq_ff"`` (7 + n) and
+#: ``"nv_ff"`` (6 + n).  ``Result.q``/``Result.v`` (None with ZYX coordinates) and ``log.npz``.
+FREEFLYER_LOG_FIELDS: tuple[RotorLogField, ...] = (
+    RotorLogField("q", "nq_ff", "double", "m (world), 1, rad (m prismatic)",
+                  "free-flyer configuration at t: [p_b; quaternion [qx, qy, qz, qw] of R_b; joints]"),
+    RotorLogField("v", "nv_ff", "double", "m/s (B), rad/s (B), rad/s (m/s prismatic)",
+                  "free-flyer velocity at t: [v^B; omega^B; dq] (Pinocchio's FreeFlyer)"),
+)
 
 #: The plants a rollout flies (``rollout_config.plant``): name, code, what it integrates.  Each has a
 #: template ``derive/templates/plants/<name>.c.j2`` (its hooks of the one period loop) and a Python

@@ -22,6 +22,7 @@ No files are written here (``amv_codegen.sim.rundir`` writes run directories).
 
 from __future__ import annotations
 
+import functools
 import math
 import time
 import warnings
@@ -36,8 +37,8 @@ from amv_codegen.spec.integrators import get_integrator
 import amv_codegen.sim.compiled_loop as compiled_loop
 from amv_codegen.sim.conditions import PlantConditions, prepare
 from amv_codegen.sim.plants import plant_for
-from amv_codegen.laws.rotations import matrix_to_euler_zyx
-from amv_codegen.sim.result import Result, check_state, make_result, state_names
+from amv_codegen.laws.rotations import FREEFLYER_GROUP, matrix_to_euler_zyx, zyx_from_freeflyer
+from amv_codegen.sim.result import Result, check_freeflyer_state, check_state, make_result, state_names
 from amv_codegen.sim.runspec import (RunSpec, build_run_spec, initial_state, override, resolve_config, resolve_target)
 
 __all__ = ["run", "run_spec"]
@@ -71,6 +72,7 @@ def run(
     controller_factory: Callable | None = None,
     actuation: str | None = None,
     conditions=None,
+    coordinates: str | None = None,
 ) -> Result:
     """Simulate the closed loop of Figure 3 on a model.
 
@@ -138,6 +140,12 @@ def run(
         "fault": [{...}]}``) merged over the scenario's.  Default the scenario's (off unless its
         file has them): the ideal loop, bit for bit.  They combine with a ``trajectory`` and
         ``events`` in both loops, on either actuation.
+    coordinates : {"zyx", "freeflyer"}, optional
+        The base coordinates the plant integrates; default the model file's ``[base] coordinates``.
+        ``"freeflyer"``: ``(q, v)`` on SE(3) x R^n (Pinocchio's FreeFlyer: position, quaternion, body
+        twist) with each integrator's Lie-group form (RKMK4 for ``"rk4"``), any attitude; the controller
+        measures the ZYX view of the state (``laws.rotations.zyx_from_freeflyer``) and the result
+        holds ``q``, ``v`` beside it.  Still air only.
 
     Returns
     -------
@@ -151,7 +159,7 @@ def run(
     """
     spec = build_run_spec(scenario, model=model, duration=duration, dt=dt, integrator=integrator, target=target,
                           trajectory=trajectory, events=events, gains=gains, limits=limits, options=options,
-                          actuation=actuation, conditions=conditions)
+                          actuation=actuation, conditions=conditions, coordinates=coordinates)
     return run_spec(spec, backend=backend, progress=progress, controller_factory=controller_factory)
 
 
@@ -196,10 +204,14 @@ def _run_prepared(spec: RunSpec, prep, *, backend, progress, controller_factory)
     chi, dchi, actuation = spec.chi0, spec.dchi0, spec.actuation
     reference, traj, event_periods = spec.reference, spec.trajectory, spec.events
     n = int(model.n_joints)
+    freeflyer = spec.coordinates == "freeflyer"
     if backend == "c":
         if compiled_loop.available(model):
             loop = compiled_loop.load_loop(model)
-            if actuation == "ideal" or loop.has_rotor_plant:
+            if freeflyer and not getattr(loop, "has_freeflyer", False):
+                warnings.warn(f"{model.directory}: the C rollout has no free-flyer base: using the Python loop",
+                              RuntimeWarning, stacklevel=2)
+            elif actuation == "ideal" or loop.has_rotor_plant:
                 return compiled_loop.run_compiled(spec, progress=progress, loop=loop, conditions=prep)
             else:
                 warnings.warn(f"{model.directory}: the C rollout has no rotor plant for these rotors (rotors other "
@@ -217,7 +229,12 @@ def _run_prepared(spec: RunSpec, prep, *, backend, progress, controller_factory)
     Tc = scn.control_period
     N = scn.n_periods
     names = state_names(n)
-    step_fn = get_integrator(scn.integrator).step
+    integ = get_integrator(scn.integrator)
+    step_fn = integ.step
+    if freeflyer:  # (q, v) on SE(3) x R^n with the integrator's Lie-group form
+        step_fn = functools.partial(integ.lie_step, group=FREEFLYER_GROUP)
+        q, v = spec.q0.copy(), spec.v0.copy()
+        q_log, v_log = np.zeros((N, 7 + n)), np.zeros((N, 6 + n))
     plant_model = model  # the model the integrator flies; payload events replace it (and the controller's, if known)
     pending = list(event_periods)
     ctrl_knows_plant = True  # the controller's ddchi is the plant's (its first RK4 stage) while it knows the payload
@@ -263,6 +280,8 @@ def _run_prepared(spec: RunSpec, prep, *, backend, progress, controller_factory)
         meas_log["dchi_measured"][k] = dchi_m
         out = ctrl.step(chi_m, dchi_m, target=tgt)
         st = ctrl.state
+        if freeflyer:
+            q_log[k], v_log[k] = q, v
         for buf, row in per_period:
             buf[k] = row(chi, dchi, out, st)
         c = out.commands
@@ -283,15 +302,23 @@ def _run_prepared(spec: RunSpec, prep, *, backend, progress, controller_factory)
             divergence = f"t = {t_log[k]:.4f} s: non-finite control command"
             break
 
-        # one integration path over the plant: every integrator step of the period with the command held
-        accel, dchi = plant.period(k, chi, dchi, c)
-        # The controller already solved ddchi at this state under these commands (the kdd loop): the
-        # first stage of the first step, when it is the plant's.
-        a0 = out.ddchi if ctrl_knows_plant and plant.reuses_controller_accel else None
-        for j in range(every):
-            x, v = step_fn(accel, plant.pack(chi, dchi), h=h, a0=a0 if j == 0 else None)
-            chi, dchi = plant.unpack(x, v)
-        why = check_state(chi, dchi, names)
+        if freeflyer:
+            # the free-flyer base: every step on the group, then the ZYX view the controller measures
+            accel = plant.period_freeflyer(k, q, v, c)
+            for j in range(every):
+                q, v = plant.unpack(*step_fn(accel, plant.pack(q, v), h=h))
+            chi, dchi = zyx_from_freeflyer(q, v, near=chi)
+            why = check_freeflyer_state(q, v)
+        else:
+            # one integration path over the plant: every integrator step of the period with the command held
+            accel, dchi = plant.period(k, chi, dchi, c)
+            # The controller already solved ddchi at this state under these commands (the kdd loop): the
+            # first stage of the first step, when it is the plant's.
+            a0 = out.ddchi if ctrl_knows_plant and plant.reuses_controller_accel else None
+            for j in range(every):
+                x, w = step_fn(accel, plant.pack(chi, dchi), h=h, a0=a0 if j == 0 else None)
+                chi, dchi = plant.unpack(x, w)
+            why = check_state(chi, dchi, names)
         if why is not None:
             status, rows = "diverged", k + 1
             divergence = f"t = {t_log[k] + Tc:.4f} s: {why}"
@@ -303,8 +330,10 @@ def _run_prepared(spec: RunSpec, prep, *, backend, progress, controller_factory)
     logs.update(model.actuator.split(cmd_log[:rows], n))
     ee_pos = np.empty((rows, 3))
     ee_eul = np.empty((rows, 3))
+    # the free-flyer base's pose from q (the ZYX view loses yaw - roll at pitch +-90 deg)
+    ee_pose = (lambda k: model.freeflyer.ee_pose(q_log[k])) if freeflyer else (lambda k: model.ee_pose(logs["chi"][k]))
     for k in range(rows):
-        p, R = model.ee_pose(logs["chi"][k])
+        p, R = ee_pose(k)
         ee_pos[k] = p
         ee_eul[k] = matrix_to_euler_zyx(R)
     logs["ee_pos"], logs["ee_euler"] = ee_pos, ee_eul
@@ -314,6 +343,9 @@ def _run_prepared(spec: RunSpec, prep, *, backend, progress, controller_factory)
                       final_state=ctrl.state.copy(), reference=reference, trajectory=traj,
                       events=tuple(ev for _, ev in event_periods))
     plant.finish(res, rows)
+    res.coordinates = spec.coordinates
+    if freeflyer:
+        res.q, res.v = q_log[:rows].copy(), v_log[:rows].copy()
     res.wall_time = time.perf_counter() - t_start
     return res
 

@@ -63,6 +63,7 @@ class IdealPlant:
         """Fly ``model`` from now on (a payload grasped or released); the environment's plant carries it too."""
         self.model = model
         self._fd, self._im = model.forward_dynamics, model.input_matrix
+        self._ff = getattr(model, "freeflyer", None)  # the free-flyer view (issue 25), when derived
         if self.env is not None:
             self.env.model = model
 
@@ -93,8 +94,17 @@ class IdealPlant:
 
         return accel, dchi
 
+    def period_freeflyer(self, k: int, q: np.ndarray, v: np.ndarray, c: np.ndarray):
+        """The free-flyer base's ``accel(q, v) -> dv`` of period ``k`` with ``c`` held (``model.freeflyer``'s
+        ``fd_commands``: the thrust along the moving z_B, no Euler angles anywhere).  Still air only
+        (``build_run_spec`` refuses conditions on the free-flyer base)."""
+        def accel(x, w, c=c, fd=self._ff.fd_commands):
+            return fd(x, w, c)
+
+        return accel
+
     def pack(self, chi: np.ndarray, dchi: np.ndarray) -> tuple:
-        """The integrator's state ``(x, v)`` of the body state: the body state itself."""
+        """The integrator's state ``(x, v)`` of the body state: the body state itself (``(q, v)`` on the free-flyer base)."""
         return chi, dchi
 
     def unpack(self, x: np.ndarray, v: np.ndarray) -> tuple:
@@ -188,15 +198,32 @@ class RotorPlant(IdealPlant):
 
         return accel, dchi
 
+    def period_freeflyer(self, k: int, q: np.ndarray, v: np.ndarray, c: np.ndarray):
+        """The free-flyer base driven by the lagged thrusts: ``[dv under u = [W f; tau], (f_cmd - f) / tau]``.
+
+        On the free-flyer base the rotor wrench ``W f`` (body axes, about B's origin) is the generalized
+        force itself, lateral components included (``model.freeflyer.forward_dynamics``).  The extended
+        state ``([q; integral of f], [v; f])`` rides the group's additive part (as the joints do).
+        """
+        nq, nv, inv_tau, fc = self.nq + 1, self.nq, self._inv_tau, self._alloc.thrust
+        tj, Wr, fd = c[4:], self.rotors.wrench_matrix, self._ff.forward_dynamics
+
+        def accel(x, w, fc=fc, tj=tj):
+            f = w[nv:]
+            return np.concatenate((fd(x[:nq], w[:nv], np.concatenate((Wr @ f, tj))), (fc - f) * inv_tau))
+
+        return accel
+
     def pack(self, chi: np.ndarray, dchi: np.ndarray) -> tuple:
-        """``([chi; integral of f = 0], [dchi; f])``: the extended state of the integrator."""
+        """``([chi; integral of f = 0], [dchi; f])``: the extended state of the integrator (``chi``, ``dchi``
+        are ``q``, ``v`` on the free-flyer base)."""
         return np.concatenate((chi, np.zeros(self.rotors.count))), np.concatenate((dchi, self.f))
 
     def unpack(self, x: np.ndarray, v: np.ndarray) -> tuple:
-        """``(chi, dchi)``; the thrusts clipped to their limits after every step."""
-        nq = self.nq
-        self.f = np.minimum(np.maximum(v[nq:], self.rotors.thrust_min), self.rotors.thrust_max)
-        return x[:nq], v[:nq]
+        """``(chi, dchi)`` (``(q, v)`` on the free-flyer base); the thrusts clipped to their limits after every step."""
+        nr = self.rotors.count
+        self.f = np.minimum(np.maximum(v[-nr:], self.rotors.thrust_min), self.rotors.thrust_max)
+        return x[:-nr], v[:-nr]
 
     def finish(self, res, rows: int, logs: dict | None = None) -> None:
         super().finish(res, rows, logs)

@@ -19,7 +19,7 @@ from amv_codegen.contract.constants import MAX_ABS_COORDINATE, MAX_ABS_RATE
 from amv_codegen.laws.rotations import wrap_angle
 from amv_codegen.spec.config import ControllerOptions, Gains, Limits, Scenario, SimConfig
 
-__all__ = ["Result", "make_result", "ee_errors", "MEASURED_FROM", "settling_time", "check_state", "state_names", "CONVERGENCE_POSITION_TOL",
+__all__ = ["Result", "make_result", "ee_errors", "MEASURED_FROM", "settling_time", "check_state", "check_freeflyer_state", "state_names", "CONVERGENCE_POSITION_TOL",
            "CONVERGENCE_ATTITUDE_TOL", "CONVERGENCE_WINDOW"]
 
 #: The task is "converged" when, over the last :data:`CONVERGENCE_WINDOW` of the run, the EE position
@@ -118,6 +118,11 @@ class Result:
         rad/s, when the rotors give ``thrust_coefficient``.
     rotor_limits : tuple of two numpy.ndarray (nr,), or None
         ``(thrust_min, thrust_max)`` of the rotors flown, N.
+    coordinates : str
+        The base coordinates the plant integrated: ``"zyx"`` (``chi``, ``dchi``) or ``"freeflyer"``.
+    q, v : numpy.ndarray, shape (N, 7 + n) and (N, 6 + n), or None
+        With ``"freeflyer"``: the plant's state at ``t`` (``[p_b; [qx, qy, qz, qw]; joints]``,
+        ``[v^B; omega^B; dq]``); ``chi``/``dchi`` are its ZYX view.  None with ``"zyx"``.
     conditions : Conditions or None
         The run's wind, drag, sensing and faults (docs/conditions.md).
     """
@@ -161,6 +166,9 @@ class Result:
     rotor_speed: np.ndarray | None = None
     rotor_limits: tuple | None = None
     conditions: object = None
+    coordinates: str = "zyx"
+    q: np.ndarray | None = None
+    v: np.ndarray | None = None
 
     @property
     def rotor_saturated(self) -> np.ndarray | None:
@@ -369,6 +377,27 @@ def _conditions_summary(cond) -> dict | None:
     for k, v in out["sensing"].pop("density", {}).items():  # as the [sensing] table writes them
         out["sensing"][f"{k}_density"] = v
     return out
+
+
+def check_freeflyer_state(q, v) -> str | None:
+    """None if a free-flyer state ``(q, v)`` is acceptable, else what diverged: non-finite, a position or joint
+    beyond ``MAX_ABS_COORDINATE``, a twist or joint rate beyond ``MAX_ABS_RATE`` (no tilt bound: any attitude)."""
+    ql, vl = q.tolist(), v.tolist()
+    coords = ql[:3] + ql[7:]
+    if math.isfinite(sum(ql) + sum(vl)) and max(map(abs, coords)) <= MAX_ABS_COORDINATE and max(map(abs, vl)) <= MAX_ABS_RATE:
+        return None
+    n = len(ql) - 7
+    qn = ["x", "y", "z", "qx", "qy", "qz", "qw"] + [f"q{i + 1}" for i in range(n)]
+    vn = ["vx_B", "vy_B", "vz_B", "wx_B", "wy_B", "wz_B"] + [f"dq{i + 1}" for i in range(n)]
+    bad = [qn[i] for i in range(len(ql)) if not math.isfinite(ql[i])] + [vn[i] for i in range(len(vl)) if not math.isfinite(vl[i])]
+    if bad:
+        return f"non-finite state ({', '.join(bad)})"
+    names = qn[:3] + qn[7:]
+    i = int(np.argmax(np.abs(coords)))
+    if abs(coords[i]) > MAX_ABS_COORDINATE:
+        return f"|{names[i]}| = {abs(coords[i]):.4g} > {MAX_ABS_COORDINATE:g} (coordinate bound)"
+    i = int(np.argmax(np.abs(vl)))
+    return f"|{vn[i]}| = {abs(vl[i]):.4g} > {MAX_ABS_RATE:g} (rate bound)"
 
 
 def check_state(chi, dchi, names):

@@ -24,6 +24,8 @@ import numpy as np
 from amv_codegen.contract import layouts
 from amv_codegen.contract.constants import MAX_MEASURED_RATE, MAX_RUN_LOG_BYTES
 from amv_codegen.laws.hierarchy import Target
+from amv_codegen.laws.rotations import (freeflyer_from_zyx, matrix_to_euler_zyx, matrix_to_quaternion,
+                                        quaternion_to_matrix, zyx_from_freeflyer)
 from amv_codegen.runtime.model import load_model
 from amv_codegen.spec.conditions import Conditions, conditions_from_dict
 from amv_codegen.spec.config import (ConfigError, ControllerOptions, Gains, Limits, Scenario, SimConfig, config_from_spec,
@@ -34,10 +36,14 @@ from amv_codegen.spec.trajectory import Trajectory, load_trajectory, trajectory_
 
 __all__ = ["RunSpec", "build_run_spec", "resolve_config", "resolve_conditions", "override", "resolve_target",
            "initial_state", "resolve_trajectory", "event_periods", "sample_reference", "check_log_size",
-           "check_per_joint", "resolve_actuation", "PLANT_NAMES"]
+           "check_per_joint", "resolve_actuation", "resolve_coordinates", "initial_freeflyer_state", "PLANT_NAMES",
+           "COORDINATES"]
 
 #: The actuations a run may fly, each a plant (:data:`amv_codegen.contract.layouts.PLANTS`).
 PLANT_NAMES = tuple(name for name, _, _ in layouts.PLANTS)
+
+#: The base coordinates a plant may integrate (``[base] coordinates``, ``run(coordinates=...)``).
+COORDINATES = ("zyx", "freeflyer")
 
 
 @dataclass(frozen=True)
@@ -69,6 +75,13 @@ class RunSpec:
         The payload events and the control period each acts from.
     actuation : str
         The plant flown: ``"ideal"`` or ``"rotors"`` (:data:`PLANT_NAMES`).
+    coordinates : str
+        The base coordinates the plant integrates (:data:`COORDINATES`): ``"zyx"`` (the paper's: ``chi``,
+        ``dchi``) or ``"freeflyer"`` (``(q, v)`` on SE(3) x R^n, Pinocchio's FreeFlyer; the controller
+        measures the ZYX view of it).
+    q0, v0 : numpy.ndarray or None
+        With ``"freeflyer"``: the initial ``q`` (7 + n: position, quaternion ``[qx, qy, qz, qw]``, joints)
+        and ``v`` (6 + n: body twist, joint rates); ``chi0, dchi0`` are their ZYX view.  None with ``"zyx"``.
     """
 
     model: object
@@ -82,14 +95,22 @@ class RunSpec:
     reference: tuple | None = None
     events: tuple = ()
     actuation: str = "ideal"
+    coordinates: str = "zyx"
+    q0: np.ndarray | None = None
+    v0: np.ndarray | None = None
 
     def __post_init__(self):
         if self.actuation not in PLANT_NAMES:
             raise ConfigError("<arguments>", "actuation", self.actuation, f"expected one of {', '.join(PLANT_NAMES)}")
+        if self.coordinates not in COORDINATES:
+            raise ConfigError("<arguments>", "coordinates", self.coordinates, f"expected one of {', '.join(COORDINATES)}")
         n = int(self.model.n_joints)
         for name in ("chi0", "dchi0"):
             if np.shape(getattr(self, name)) != (6 + n,):
                 raise ValueError(f"RunSpec.{name}: expected shape ({6 + n},), got {np.shape(getattr(self, name))}")
+        if self.coordinates == "freeflyer":
+            if np.shape(self.q0) != (7 + n,) or np.shape(self.v0) != (6 + n,):
+                raise ValueError(f"RunSpec: a free-flyer run needs q0 ({7 + n},) and v0 ({6 + n},)")
 
     @property
     def conditions(self) -> Conditions:
@@ -124,10 +145,25 @@ def resolve_actuation(model, actuation) -> str:
     return actuation
 
 
+def resolve_coordinates(model, coordinates) -> str:
+    """The base coordinates a run of ``model`` integrates: ``coordinates``, or the model file's ``[base] coordinates``.
+
+    ``"freeflyer"`` needs the model's free-flyer kernels (``model.freeflyer``, derived since issue 25).
+    """
+    if coordinates is None:
+        coordinates = getattr(getattr(model.spec, "base", None), "coordinates", "zyx")
+    if coordinates not in COORDINATES:
+        raise ConfigError("<arguments>", "coordinates", coordinates, f"expected one of {', '.join(repr(c) for c in COORDINATES)}")
+    if coordinates == "freeflyer" and getattr(model, "freeflyer", None) is None:
+        raise ConfigError("<arguments>", "coordinates", coordinates,
+                          f"model {model.name!r} has no free-flyer kernels (generated before issue 25): run make derive")
+    return coordinates
+
+
 def build_run_spec(scenario=None, *, model=None, duration: float | None = None, dt: float | None = None,
                    integrator: str | None = None, target=None, trajectory=None, events=None, gains=None,
                    limits: Limits | None = None, options: ControllerOptions | None = None,
-                   actuation: str | None = None, conditions=None) -> RunSpec:
+                   actuation: str | None = None, conditions=None, coordinates: str | None = None) -> RunSpec:
     """The :class:`RunSpec` of :func:`amv_codegen.sim.run`'s arguments (see there), every check done.
 
     Raises
@@ -149,17 +185,25 @@ def build_run_spec(scenario=None, *, model=None, duration: float | None = None, 
     n = int(model.n_joints)
     # the file errors found against the model name: the scenario file (or the model file of its sections)
     src = cfg.source if cfg.source is not None else "<arguments>"
-    chi, dchi = initial_state(scn, n, src)
+    coords = resolve_coordinates(model, coordinates)
+    chi, dchi = initial_state(scn, n, src, coordinates=coords)
+    q0 = v0 = None
+    if coords == "freeflyer":
+        q0, v0 = initial_freeflyer_state(scn, chi, dchi)
+        chi, dchi = zyx_from_freeflyer(q0, v0)
     check_per_joint(cfg, n, src)
     # a trajectory holds its samples (x_ed, dx_ed) and, in C, their packed copy: two reference rows per period
     ref_bytes = 0 if traj is None else 2 * layouts.reference_layout().size * 8
     check_log_size(scn, n, "<arguments>" if duration is not None or dt is not None else src, extra_row_bytes=ref_bytes)
     reference = None if traj is None else sample_reference(traj, scn)
+    if coords == "freeflyer" and cfg.conditions.effective:
+        raise ConfigError(src if conditions is None else "<arguments>", "conditions", "wind/drag/sensing/fault",
+                          "real conditions are not flown on the free-flyer base yet: use coordinates='zyx'")
     evs = cfg.events if events is None else events_from_list(
         events if isinstance(events, (list, tuple, Mapping)) else list(events), source="<arguments>")
     return RunSpec(model=model, config=cfg, scenario=scn, target=tgt, chi0=chi, dchi0=dchi, source=src,
                    trajectory=traj, reference=reference, events=tuple(event_periods(evs, scn)),
-                   actuation=resolve_actuation(model, actuation))
+                   actuation=resolve_actuation(model, actuation), coordinates=coords, q0=q0, v0=v0)
 
 
 # --------------------------------------------------------------------------- the checks, one home each
@@ -247,17 +291,47 @@ def resolve_target(scn: Scenario, target) -> Target:
     return tgt
 
 
-def initial_state(scn: Scenario, n: int, src):
+def initial_state(scn: Scenario, n: int, src, *, coordinates: str = "zyx"):
+    """``(chi0, dchi0)``, shape (6 + n,) each: the scenario's initial state in ZYX coordinates.
+
+    The attitude is ``base_euler0``, or the ZYX angles of ``base_quaternion0`` / ``base_rotation0``.  The ZYX
+    plant (``coordinates = "zyx"``) refuses an initial pitch within 1e-6 rad of +-90 deg (the Euler-rate
+    map is singular there) and a tilt of 90 deg or more; the free-flyer plant takes any attitude.
+    """
     q0 = np.zeros(n) if scn.q0 is None else np.asarray(scn.q0, dtype=float)
     if q0.shape != (n,):
         raise ConfigError(src, "scenario.q0", list(scn.q0), f"expected {n} joint values (the model has {n} joints)")
-    chi0 = np.concatenate((scn.base_position0, scn.base_euler0, q0))
+    R0 = scn.base_attitude0
+    eta = np.asarray(scn.base_euler0, dtype=float) if R0 is None else matrix_to_euler_zyx(R0)
+    chi0 = np.concatenate((scn.base_position0, eta, q0))
     dchi0 = np.zeros(6 + n) if scn.dchi0 is None else np.asarray(scn.dchi0, dtype=float)
     if dchi0.shape != (6 + n,):
         raise ConfigError(src, "scenario.dchi0", list(scn.dchi0), f"expected {6 + n} values (6 + n joints)")
-    if math.cos(chi0[4]) * math.cos(chi0[5]) <= 0.0:
-        raise ConfigError(src, "scenario.base_euler0", list(scn.base_euler0), "initial tilt must be below 90 deg")
+    if coordinates == "zyx":
+        field = ("scenario.base_euler0" if R0 is None else
+                 "scenario.base_rotation0" if scn.base_rotation0 is not None else "scenario.base_quaternion0")
+        given = (list(scn.base_euler0) if R0 is None else
+                 [list(r) for r in scn.base_rotation0] if scn.base_rotation0 is not None else list(scn.base_quaternion0))
+        if abs(abs(chi0[4]) - 0.5 * math.pi) <= 1e-6:
+            raise ConfigError(src, field, given, "an initial pitch of +-90 deg is singular in ZYX coordinates: "
+                                                 'use [base] coordinates = "freeflyer" (or --coordinates freeflyer)')
+        if math.cos(chi0[4]) * math.cos(chi0[5]) <= 0.0:
+            raise ConfigError(src, field, given, "initial tilt must be below 90 deg in ZYX coordinates "
+                                                 '(the free-flyer plant, [base] coordinates = "freeflyer", takes any)')
     return chi0, dchi0
+
+
+def initial_freeflyer_state(scn: Scenario, chi0: np.ndarray, dchi0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(q0, v0)`` of the free-flyer plant: the attitude as given (a quaternion or a matrix exactly, else that of
+    the Euler angles), ``v0 = [R^T dp; W(theta, phi) deta; dq]`` from the scenario's rates ``dchi0``."""
+    q0, v0 = freeflyer_from_zyx(chi0, dchi0)
+    if scn.base_quaternion0 is not None:
+        quat = np.asarray(scn.base_quaternion0, dtype=float)
+        q0[3:7] = quat  # as given (the Euler angles' quaternion may differ in sign and by rounding)
+        v0[:3] = quaternion_to_matrix(quat).T @ dchi0[:3]
+    elif scn.base_rotation0 is not None:
+        q0[3:7] = matrix_to_quaternion(np.asarray(scn.base_rotation0, dtype=float))
+    return q0, v0
 
 
 def resolve_trajectory(trajectory, cfg: SimConfig) -> Trajectory | None:

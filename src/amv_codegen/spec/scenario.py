@@ -33,6 +33,13 @@ class Scenario:
         ``phi_e,d`` = ZYX angles ``[yaw, pitch, roll]``, rad.
     base_euler0 : tuple of 3 floats
         Initial ``phi_b = [psi, theta, phi]``, rad; default zeros.
+    base_quaternion0 : tuple of 4 floats or None
+        Initial attitude ``R_b`` as a unit quaternion ``[qx, qy, qz, qw]`` (normalised here; refused if
+        zero or non-finite), in place of ``base_euler0`` (which must then stay zeros).  ``None``: from
+        the Euler angles.
+    base_rotation0 : tuple of 3 tuples of 3 floats or None
+        Initial attitude ``R_b`` as a rotation matrix (rows; orthonormal with determinant 1 to 1e-6),
+        exclusive with ``base_quaternion0`` and ``base_euler0``.
     q0 : tuple of floats or None
         Initial joint coordinates (n,), rad or m; ``None`` = zeros.
     dchi0 : tuple of floats or None
@@ -51,6 +58,8 @@ class Scenario:
     ee_position_desired: tuple[float, float, float] = (0.77587, 0.5, 1.3816)
     ee_euler_desired: tuple[float, float, float] = (0.0, 0.0, 0.0)
     base_euler0: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    base_quaternion0: tuple[float, float, float, float] | None = None
+    base_rotation0: tuple[tuple[float, float, float], ...] | None = None
     q0: tuple[float, ...] | None = None
     dchi0: tuple[float, ...] | None = None
     integrator: str = "rk4"
@@ -72,7 +81,20 @@ class Scenario:
 
     def as_dict(self) -> dict:
         """Plain-dict form (``[scenario]`` layout)."""
-        return {k: (list(v) if isinstance(v, tuple) else v) for k, v in dataclass_values(self).items()}
+        return {k: ([list(r) if isinstance(r, tuple) else r for r in v] if isinstance(v, tuple) else v)
+                for k, v in dataclass_values(self).items()}
+
+    @property
+    def base_attitude0(self) -> tuple[tuple[float, ...], ...] | None:
+        """The initial ``R_b`` (3 rows) given as a quaternion or a matrix; None: from ``base_euler0``."""
+        if self.base_rotation0 is not None:
+            return self.base_rotation0
+        if self.base_quaternion0 is None:
+            return None
+        x, y, z, w = self.base_quaternion0
+        return ((1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y - z * w), 2.0 * (x * z + y * w)),
+                (2.0 * (x * y + z * w), 1.0 - 2.0 * (x * x + z * z), 2.0 * (y * z - x * w)),
+                (2.0 * (x * z - y * w), 2.0 * (y * z + x * w), 1.0 - 2.0 * (x * x + y * y)))
 
 
 #: Positions of a scenario (initial base position, EE target) are within this many metres of the
@@ -106,6 +128,7 @@ def _validate_scenario(s: Scenario, src) -> None:
     for k in ("q0", "dchi0"):
         if getattr(s, k) is not None:
             put(k, check.vector_any(src, f"scenario.{k}", getattr(s, k)))
+    _validate_attitude(s, src, put)
     check_pose_target(src, "scenario.ee_position_desired", s.ee_position_desired, (0.0, 0.0, 0.0))
     check_pose_target(src, "scenario.ee_euler_desired", (0.0, 0.0, 0.0), s.ee_euler_desired)
     check_pose_target(src, "scenario.base_position0", s.base_position0, (0.0, 0.0, 0.0))
@@ -123,6 +146,40 @@ def _validate_scenario(s: Scenario, src) -> None:
         raise ConfigError(src, "scenario.dt", s.dt, f"control period dt * control_every exceeds duration = {s.duration}")
 
 
+
+
+def _validate_attitude(s: Scenario, src, put) -> None:
+    """``base_quaternion0`` normalised (not zero, finite), ``base_rotation0`` a rotation to 1e-6, one attitude given."""
+    if s.base_quaternion0 is not None:
+        quat = check.vector(src, "scenario.base_quaternion0", s.base_quaternion0, 4)
+        norm = math.sqrt(sum(c * c for c in quat))
+        if not (math.isfinite(norm) and norm > 1e-9):
+            raise ConfigError(src, "scenario.base_quaternion0", list(quat),
+                              "expected a non-zero quaternion [qx, qy, qz, qw]")
+        put("base_quaternion0", tuple(c / norm for c in quat))
+    if s.base_rotation0 is not None:
+        R = s.base_rotation0
+        if hasattr(R, "tolist"):
+            R = R.tolist()
+        if not isinstance(R, (list, tuple)) or len(R) != 3:
+            raise ConfigError(src, "scenario.base_rotation0", R, "expected 3 rows of 3 numbers")
+        rows = tuple(check.vector(src, f"scenario.base_rotation0[{i}]", r, 3) for i, r in enumerate(R))
+        # R R^T = I and det R = +1 to 1e-6 (a rotation, not a reflection)
+        gram = max(abs(sum(rows[i][k] * rows[j][k] for k in range(3)) - (1.0 if i == j else 0.0))
+                   for i in range(3) for j in range(3))
+        (a, b, c), (d, e, f), (g, h, i_) = rows
+        det = a * (e * i_ - f * h) - b * (d * i_ - f * g) + c * (d * h - e * g)
+        if not (gram <= 1e-6 and abs(det - 1.0) <= 1e-6):
+            raise ConfigError(src, "scenario.base_rotation0", [list(r) for r in rows],
+                              "expected a rotation matrix (orthonormal rows, determinant +1, to 1e-6)")
+        put("base_rotation0", rows)
+    if s.base_quaternion0 is not None and s.base_rotation0 is not None:
+        raise ConfigError(src, "scenario.base_rotation0", [list(r) for r in s.base_rotation0],
+                          "give one initial attitude: base_quaternion0 or base_rotation0, not both")
+    if (s.base_quaternion0 is not None or s.base_rotation0 is not None) and any(s.base_euler0):
+        name = "base_quaternion0" if s.base_quaternion0 is not None else "base_rotation0"
+        raise ConfigError(src, "scenario.base_euler0", list(s.base_euler0),
+                          f"give one initial attitude: base_euler0 or {name}, not both")
 
 
 def scenario_from_dict(data: Mapping, *, source: str | Path | None = None, base: Scenario | None = None) -> Scenario:
