@@ -97,7 +97,8 @@ def _layout_ctx(layout: layouts.Layout, tag: str, M: str, members: dict | None =
         elif isinstance(f.size, int):
             decl = f"{ctype} {f.name}[{f.size}];"
         else:
-            dim = {"nq": "NQ", "ng": "NG", "nu": "NU", "nj": "NJ_ALLOC", "ni": "NI_ALLOC", "nr": "NR"}[f.size]
+            dim = {"nq": "NQ", "ng": "NG", "nu": "NU", "nj": "NJ_ALLOC", "ni": "NI_ALLOC", "nr": "NR", "nqf": "NQF",
+                   "nvf": "NVF"}[f.size]
             decl = f"{ctype} {f.name}[{M}{dim}];"
         off = f"{M}{tag}_{f.name.upper()}"
         if f.size == 1:
@@ -339,6 +340,10 @@ def render_context(v: SymbolicVehicle, em: Emitter) -> dict:
         "rotors": _rotor_ctx(v, em, M, p),
         "link_points": _kernel_ctx(em, "link_points", M) if "link_points" in em.sx_functions else None,
         "clik": _kernel_ctx(em, "clik_kinematics", M),
+        # the free-flyer base (plants/freeflyer.c.j2): its stage kernels, ff_forward_dynamics for the rotor plant
+        "ff_kernels": [_kernel_ctx(em, k, M) for k in ("ff_fd_commands", "ff_forward_dynamics")
+                       if k in em.sx_functions and (k == "ff_fd_commands" or rotors_for(v.spec) is not None)],
+        "base_coordinates": layouts.BASE_COORDINATES,
         "conditions_arrays": layouts.CONDITIONS_ARRAYS,
         **_plants_ctx(v, M),
     }

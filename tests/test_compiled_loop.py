@@ -291,6 +291,7 @@ int main(void)
     cfg.max_abs_coordinate = 1e3;
     cfg.max_abs_rate = 1e3;
     cfg.plant = AMV_PELICAN_2DOF_PLANT_IDEAL;
+    cfg.coordinates = AMV_PELICAN_2DOF_COORDINATES_ZYX;
     lg.t = t;
     lg.chi = chi;
     lg.thrust = thrust;

@@ -42,6 +42,11 @@ def test_every_log_field_is_a_result_attribute_in_both_loops(model):
     assert expected <= attrs
     for backend in ("c", "python"):
         r = run(model=model, duration=0.05, backend=backend)
+        for name in expected - set(layouts.FREEFLYER_ONLY_LOG_FIELDS):
+            a = getattr(r, name)
+            assert a.shape[0] == r.t.size, (backend, name)
+        assert r.q is None and r.v is None  # the free-flyer base's state: its runs only
+        r = run(model=model, duration=0.05, backend=backend, coordinates="freeflyer")
         for name in expected:
             a = getattr(r, name)
             assert a.shape[0] == r.t.size, (backend, name)

@@ -64,7 +64,7 @@ extern "C" {
 #define AMV_PELICAN_2DOF_STOP_INPUT_REFUSED 9  /* the controller refused the last written period's input (a CTRL_STATUS > 0: the state or the target outside the controller's bounds); its row holds the safe command */
 
 /* Packed rollout settings (amv_codegen.contract.layouts.rollout_config_layout). */
-#define AMV_PELICAN_2DOF_ROLLOUT_CONFIG_SIZE 7
+#define AMV_PELICAN_2DOF_ROLLOUT_CONFIG_SIZE 8
 #define AMV_PELICAN_2DOF_ROLLOUT_CONFIG_DT 0  /* dt */
 #define AMV_PELICAN_2DOF_ROLLOUT_CONFIG_CONTROL_EVERY 1  /* control_every */
 #define AMV_PELICAN_2DOF_ROLLOUT_CONFIG_INTEGRATOR 2  /* integrator */
@@ -72,9 +72,10 @@ extern "C" {
 #define AMV_PELICAN_2DOF_ROLLOUT_CONFIG_MAX_ABS_COORDINATE 4  /* max_abs_coordinate */
 #define AMV_PELICAN_2DOF_ROLLOUT_CONFIG_MAX_ABS_RATE 5  /* max_abs_rate */
 #define AMV_PELICAN_2DOF_ROLLOUT_CONFIG_PLANT 6  /* plant */
+#define AMV_PELICAN_2DOF_ROLLOUT_CONFIG_COORDINATES 7  /* coordinates */
 
 /* Packed simulation state (amv_codegen.contract.layouts.sim_state_layout). */
-#define AMV_PELICAN_2DOF_SIM_SIZE 28
+#define AMV_PELICAN_2DOF_SIM_SIZE 45
 #define AMV_PELICAN_2DOF_SIM_CHI 0  /* chi (nq = 8) */
 #define AMV_PELICAN_2DOF_SIM_DCHI 8  /* dchi (nq = 8) */
 #define AMV_PELICAN_2DOF_SIM_GAMMA_R 16  /* gamma_r (ng = 6) */
@@ -83,6 +84,8 @@ extern "C" {
 #define AMV_PELICAN_2DOF_SIM_INT_YAW 25  /* int_yaw (1) */
 #define AMV_PELICAN_2DOF_SIM_STEPS 26  /* steps (1) */
 #define AMV_PELICAN_2DOF_SIM_K 27  /* k (1) */
+#define AMV_PELICAN_2DOF_SIM_Q 28  /* q (nqf = 9) */
+#define AMV_PELICAN_2DOF_SIM_V 37  /* v (nvf = 8) */
 
 /* One row of a reference array (ref of amv_pelican_2dof_rollout; amv_codegen.contract.layouts.reference_layout). */
 #define AMV_PELICAN_2DOF_REFERENCE_SIZE 12
@@ -90,7 +93,7 @@ extern "C" {
 #define AMV_PELICAN_2DOF_REFERENCE_DX_ED 6  /* dx_ed (6): its rate [dp_ed; dphi_ed] (used only if has_rate) */
 
 /* Log arrays: index in the pointer array of amv_pelican_2dof_rollout_packed (amv_codegen.contract.layouts.LOG_FIELDS). */
-#define AMV_PELICAN_2DOF_LOG_COUNT 14
+#define AMV_PELICAN_2DOF_LOG_COUNT 16
 #define AMV_PELICAN_2DOF_LOG_T 0  /* double, 1 per row */
 #define AMV_PELICAN_2DOF_LOG_CHI 1  /* double, 8 per row */
 #define AMV_PELICAN_2DOF_LOG_DCHI 2  /* double, 8 per row */
@@ -103,8 +106,18 @@ extern "C" {
 #define AMV_PELICAN_2DOF_LOG_DLS_ACTIVE 9  /* int, 1 per row */
 #define AMV_PELICAN_2DOF_LOG_SATURATION 10  /* unsigned long, 1 per row */
 #define AMV_PELICAN_2DOF_LOG_INTEGRALS 11  /* double, 4 per row */
-#define AMV_PELICAN_2DOF_LOG_CHI_MEASURED 12  /* double, 8 per row */
-#define AMV_PELICAN_2DOF_LOG_DCHI_MEASURED 13  /* double, 8 per row */
+#define AMV_PELICAN_2DOF_LOG_Q 12  /* double, 9 per row */
+#define AMV_PELICAN_2DOF_LOG_V 13  /* double, 8 per row */
+#define AMV_PELICAN_2DOF_LOG_CHI_MEASURED 14  /* double, 8 per row */
+#define AMV_PELICAN_2DOF_LOG_DCHI_MEASURED 15  /* double, 8 per row */
+
+/* The free-flyer base's sizes: q = [p_b; quaternion; joints], v = [v^B; omega^B; dq]. */
+#define AMV_PELICAN_2DOF_NQF (AMV_PELICAN_2DOF_NQ + 1)
+#define AMV_PELICAN_2DOF_NVF AMV_PELICAN_2DOF_NQ
+
+/* The base coordinates (rollout_config.coordinates; amv_codegen.contract.layouts.BASE_COORDINATES). */
+#define AMV_PELICAN_2DOF_COORDINATES_ZYX 0  /* chi = [p_b; ZYX angles; q], dchi its rates (the paper's; singular at pitch +-90 deg) */
+#define AMV_PELICAN_2DOF_COORDINATES_FREEFLYER 1  /* q = [p_b; quaternion; joints], v = [v^B; omega^B; dq] on SE(3) x R^n (Pinocchio's FreeFlyer) */
 
 /* The plants (rollout_config.plant; amv_codegen.contract.layouts.PLANTS). */
 #define AMV_PELICAN_2DOF_PLANT_IDEAL 0  /* the commands are the body wrench and joint torques, held over the period */
@@ -119,6 +132,7 @@ typedef struct {
     double max_abs_coordinate;  /* m, rad: divergence bound on every |chi_i| */
     double max_abs_rate;  /* m/s, rad/s: divergence bound on every |dchi_i| */
     long plant;  /* code: the plant flown: AMV_PELICAN_2DOF_PLANT_IDEAL (0) or _PLANT_ROTORS (1, rotor models) */
+    long coordinates;  /* code: the base coordinates integrated: AMV_PELICAN_2DOF_COORDINATES_ZYX (0) or _COORDINATES_FREEFLYER (1: sim.q, sim.v) */
 } amv_pelican_2dof_rollout_config;
 
 /* Closed-loop simulation state. */
@@ -127,6 +141,8 @@ typedef struct {
     double dchi[AMV_PELICAN_2DOF_NQ];  /* m/s, rad/s: d(chi)/dt at t_k */
     amv_pelican_2dof_ctrl_state ctrl;  /* controller memory before period k */
     long k;  /* index of the next period (= rows written so far) */
+    double q[AMV_PELICAN_2DOF_NQF];  /* free-flyer base: [p_b; qx, qy, qz, qw; joints] (coordinates = FREEFLYER) */
+    double v[AMV_PELICAN_2DOF_NVF];  /* free-flyer base: [v^B; omega^B; dq] */
 } amv_pelican_2dof_sim;
 
 /* Caller-provided log buffers, row-major, `capacity` rows each (row k at offset
@@ -144,6 +160,8 @@ typedef struct {
     int* dls_active;  /* 1 per row, 0/1: the CLIK used damped least squares */
     unsigned long* saturation;  /* 1 per row, bits: AMV_PELICAN_2DOF_SAT_* bits of what a limit clipped */
     double* integrals;  /* 4 per row, m s, m s, m s, rad s: controller integrals [int_x, int_y (heading frame), int_z, int_yaw] after the period's update (the values its law used) */
+    double* q;  /* 9 per row, m (world), 1, rad: free-flyer configuration at t [p_b; qx, qy, qz, qw; joints] */
+    double* v;  /* 8 per row, m/s (B), rad/s (B), rad/s: free-flyer velocity at t [v^B; omega^B; dq] */
     double* chi_measured;  /* 8 per row, m, rad: the state the controller measured in the period */
     double* dchi_measured;  /* 8 per row, m/s, rad/s: the rates the controller measured in the period */
     long capacity;  /* rows available in every non-NULL buffer */

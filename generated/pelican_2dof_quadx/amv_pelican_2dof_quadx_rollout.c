@@ -18,6 +18,8 @@ void amv_pelican_2dof_quadx_sim_unpack(amv_pelican_2dof_quadx_sim* d, const doub
     d->ctrl.int_yaw = v[AMV_PELICAN_2DOF_QUADX_SIM_INT_YAW];
     d->ctrl.steps = (long)v[AMV_PELICAN_2DOF_QUADX_SIM_STEPS];
     d->k = (long)v[AMV_PELICAN_2DOF_QUADX_SIM_K];
+    for (i = 0; i < 9; ++i) d->q[i] = v[AMV_PELICAN_2DOF_QUADX_SIM_Q + i];
+    for (i = 0; i < 8; ++i) d->v[i] = v[AMV_PELICAN_2DOF_QUADX_SIM_V + i];
 }
 
 void amv_pelican_2dof_quadx_sim_pack(const amv_pelican_2dof_quadx_sim* d, double* v)
@@ -31,6 +33,8 @@ void amv_pelican_2dof_quadx_sim_pack(const amv_pelican_2dof_quadx_sim* d, double
     v[AMV_PELICAN_2DOF_QUADX_SIM_INT_YAW] = (double)d->ctrl.int_yaw;
     v[AMV_PELICAN_2DOF_QUADX_SIM_STEPS] = (double)d->ctrl.steps;
     v[AMV_PELICAN_2DOF_QUADX_SIM_K] = (double)d->k;
+    for (i = 0; i < 9; ++i) v[AMV_PELICAN_2DOF_QUADX_SIM_Q + i] = d->q[i];
+    for (i = 0; i < 8; ++i) v[AMV_PELICAN_2DOF_QUADX_SIM_V + i] = d->v[i];
 }
 
 static void amv_pelican_2dof_quadx_rollout_config_unpack(amv_pelican_2dof_quadx_rollout_config* d, const double* v)
@@ -42,6 +46,7 @@ static void amv_pelican_2dof_quadx_rollout_config_unpack(amv_pelican_2dof_quadx_
     d->max_abs_coordinate = v[AMV_PELICAN_2DOF_QUADX_ROLLOUT_CONFIG_MAX_ABS_COORDINATE];
     d->max_abs_rate = v[AMV_PELICAN_2DOF_QUADX_ROLLOUT_CONFIG_MAX_ABS_RATE];
     d->plant = (long)v[AMV_PELICAN_2DOF_QUADX_ROLLOUT_CONFIG_PLANT];
+    d->coordinates = (long)v[AMV_PELICAN_2DOF_QUADX_ROLLOUT_CONFIG_COORDINATES];
 }
 
 static void amv_pelican_2dof_quadx_rotors_state_unpack(amv_pelican_2dof_quadx_rotors_state* d, const double* v)
@@ -68,6 +73,10 @@ void amv_pelican_2dof_quadx_sim_reset(const amv_pelican_2dof_quadx_params* p, am
     }
     amv_pelican_2dof_quadx_ctrl_reset(p, &s->ctrl, chi0);
     s->k = 0;
+    /* the free-flyer state is set by the packed entry point's caller (amv_codegen.sim.compiled_loop) */
+    for (i = 0; i < AMV_PELICAN_2DOF_QUADX_NQF; ++i) s->q[i] = 0.0;
+    for (i = 0; i < AMV_PELICAN_2DOF_QUADX_NVF; ++i) s->v[i] = 0.0;
+    s->q[6] = 1.0;
     amv_pelican_2dof_quadx_rotors_state_unpack(&s->rotors, rotors0);
 }
 
@@ -424,6 +433,12 @@ static void amv_pelican_2dof_quadx_write_row(const amv_pelican_2dof_quadx_params
     }
     if (log->dls_active) log->dls_active[k] = c->dls_active;
     if (log->saturation) log->saturation[k] = c->saturation;
+    if (log->q) {
+        for (i = 0; i < AMV_PELICAN_2DOF_QUADX_NQF; ++i) log->q[AMV_PELICAN_2DOF_QUADX_NQF * k + i] = s->q[i];
+    }
+    if (log->v) {
+        for (i = 0; i < AMV_PELICAN_2DOF_QUADX_NVF; ++i) log->v[AMV_PELICAN_2DOF_QUADX_NVF * k + i] = s->v[i];
+    }
     if (log->chi_measured) {
         for (i = 0; i < AMV_PELICAN_2DOF_QUADX_NQ; ++i) log->chi_measured[AMV_PELICAN_2DOF_QUADX_NQ * k + i] = m->chi[i];
     }
@@ -532,6 +547,268 @@ static int amv_pelican_2dof_quadx_period_control(const amv_pelican_2dof_quadx_pa
      * exactly when the measurement is the state) */
     amv_pelican_2dof_quadx_stage_sc(s->chi, sc, m->chi, sc_m);
     return amv_pelican_2dof_quadx_ctrl_step_sc(p, &s->ctrl, m, sc_m, t, c);
+}
+
+/* ------------------------------------------------------------------ the free-flyer base (rollout_config.coordinates = AMV_PELICAN_2DOF_QUADX_COORDINATES_FREEFLYER)
+ * Either plant may integrate the base on SE(3) x R^n instead of the ZYX coordinates: q = [p_b; quaternion
+ * [qx, qy, qz, qw]; joints] (sim.q), v = [v^B; omega^B; dq] (sim.v), Pinocchio's JointModelFreeFlyer, with
+ * dq/dt = q v^ (body trivialisation) and dv/dt from the ff_* kernels.  Each integrator's Lie-group form
+ * (amv_codegen.spec.integrators: Integrator.lie_c_body; RKMK4 for RK4) steps it; after a period the ZYX
+ * view (chi, dchi) is written for the controller and the log (amv_pelican_2dof_quadx_ff_view, as
+ * amv_codegen.laws.rotations.zyx_from_freeflyer).  Still air only (the Python side refuses conditions). */
+#define AMV_PELICAN_2DOF_QUADX_FF_NV_MAX (AMV_PELICAN_2DOF_QUADX_NVF + AMV_PELICAN_2DOF_QUADX_NR) /* the largest tangent: [v; rotor thrusts] */
+#include "amv_pelican_2dof_quadx_ff_fd_commands.h"
+
+/* amv_pelican_2dof_quadx_ff_fd_commands: Free flyer: forward dynamics under the actuator commands, M(q) dv = [W c_base; tau] - h(q, v) (the actuator's body wrench matrix W, as fd_commands). */
+static int amv_pelican_2dof_quadx_model_ff_fd_commands(const amv_pelican_2dof_quadx_params* p, const double* q, const double* v, const double* c, double* dv)
+{
+    const casadi_real* arg[4];
+    casadi_real* res[1];
+    casadi_int iw[1];
+    casadi_real w[1];
+    arg[0] = q;
+    arg[1] = v;
+    arg[2] = c;
+    arg[3] = p->payload;
+    res[0] = dv;
+    return amv_pelican_2dof_quadx_ff_fd_commands(arg, res, iw, w, 0);
+}
+#if amv_pelican_2dof_quadx_ff_fd_commands_SZ_ARG > 4 || amv_pelican_2dof_quadx_ff_fd_commands_SZ_RES > 1 || \
+    amv_pelican_2dof_quadx_ff_fd_commands_SZ_IW > 1 || amv_pelican_2dof_quadx_ff_fd_commands_SZ_W > 1
+#error "amv_pelican_2dof_quadx_ff_fd_commands: needs more work than the free-flyer base provides; run make derive"
+#endif
+#include "amv_pelican_2dof_quadx_ff_forward_dynamics.h"
+
+/* amv_pelican_2dof_quadx_ff_forward_dynamics: Free flyer: dv from M(q) dv = u - h(q, v) (Pinocchio's aba), unrolled LDL^T of M(q). */
+static int amv_pelican_2dof_quadx_model_ff_forward_dynamics(const amv_pelican_2dof_quadx_params* p, const double* q, const double* v, const double* u, double* dv)
+{
+    const casadi_real* arg[4];
+    casadi_real* res[1];
+    casadi_int iw[1];
+    casadi_real w[1];
+    arg[0] = q;
+    arg[1] = v;
+    arg[2] = u;
+    arg[3] = p->payload;
+    res[0] = dv;
+    return amv_pelican_2dof_quadx_ff_forward_dynamics(arg, res, iw, w, 0);
+}
+#if amv_pelican_2dof_quadx_ff_forward_dynamics_SZ_ARG > 4 || amv_pelican_2dof_quadx_ff_forward_dynamics_SZ_RES > 1 || \
+    amv_pelican_2dof_quadx_ff_forward_dynamics_SZ_IW > 1 || amv_pelican_2dof_quadx_ff_forward_dynamics_SZ_W > 1
+#error "amv_pelican_2dof_quadx_ff_forward_dynamics: needs more work than the free-flyer base provides; run make derive"
+#endif
+
+/* R (row-major) of the quaternion [x, y, z, w], normalised first (as laws.rotations.quaternion_to_matrix). */
+static void amv_pelican_2dof_quadx_ff_rotation(const double* qu, double* R)
+{
+    const double s = 1.0 / sqrt(qu[0] * qu[0] + qu[1] * qu[1] + qu[2] * qu[2] + qu[3] * qu[3]);
+    const double x = qu[0] * s, y = qu[1] * s, z = qu[2] * s, w = qu[3] * s;
+    R[0] = 1.0 - 2.0 * (y * y + z * z);
+    R[1] = 2.0 * (x * y - z * w);
+    R[2] = 2.0 * (x * z + y * w);
+    R[3] = 2.0 * (x * y + z * w);
+    R[4] = 1.0 - 2.0 * (x * x + z * z);
+    R[5] = 2.0 * (y * z - x * w);
+    R[6] = 2.0 * (x * z - y * w);
+    R[7] = 2.0 * (y * z + x * w);
+    R[8] = 1.0 - 2.0 * (x * x + y * y);
+}
+
+/* out = q exp(theta) on SE(3) x R^nx (Pinocchio's integrate; laws.rotations.freeflyer_integrate):
+ * p+ = p + R V(w) rho, quat+ = quat exp(w / 2) normalised, the rest additive; theta = [rho; w; nx]. */
+static void amv_pelican_2dof_quadx_ff_exp(const double* q, const double* th, int nx, double* out)
+{
+    const double* w = th + 3;
+    const double t2 = w[0] * w[0] + w[1] * w[1] + w[2] * w[2];
+    double R[9], S[9], S2[9], V[9], Vr[3], e[4], qn[4], a, b, k, n;
+    int i, j;
+    amv_pelican_2dof_quadx_ff_rotation(q + 3, R);
+    if (t2 < 1e-8) { /* the series, exact to 1e-17 below |w| = 1e-4 */
+        a = 0.5 - t2 / 24.0;
+        b = 1.0 / 6.0 - t2 / 120.0;
+        k = 0.5 - t2 / 48.0;
+        e[3] = 1.0 - t2 / 8.0 + t2 * t2 / 384.0;
+    } else {
+        const double t = sqrt(t2);
+        a = (1.0 - cos(t)) / t2;
+        b = (t - sin(t)) / (t2 * t);
+        k = sin(0.5 * t) / t;
+        e[3] = cos(0.5 * t);
+    }
+    e[0] = k * w[0];
+    e[1] = k * w[1];
+    e[2] = k * w[2];
+    S[0] = 0.0;   S[1] = -w[2]; S[2] = w[1];
+    S[3] = w[2];  S[4] = 0.0;   S[5] = -w[0];
+    S[6] = -w[1]; S[7] = w[0];  S[8] = 0.0;
+    for (i = 0; i < 3; ++i) {
+        for (j = 0; j < 3; ++j) S2[3 * i + j] = S[3 * i] * S[j] + S[3 * i + 1] * S[3 + j] + S[3 * i + 2] * S[6 + j];
+    }
+    for (i = 0; i < 9; ++i) V[i] = (i % 4 == 0 ? 1.0 : 0.0) + a * S[i] + b * S2[i];
+    for (i = 0; i < 3; ++i) Vr[i] = V[3 * i] * th[0] + V[3 * i + 1] * th[1] + V[3 * i + 2] * th[2];
+    for (i = 0; i < 3; ++i) out[i] = q[i] + (R[3 * i] * Vr[0] + R[3 * i + 1] * Vr[1] + R[3 * i + 2] * Vr[2]);
+    /* Hamilton product quat e */
+    qn[0] = q[6] * e[0] + q[3] * e[3] + q[4] * e[2] - q[5] * e[1];
+    qn[1] = q[6] * e[1] - q[3] * e[2] + q[4] * e[3] + q[5] * e[0];
+    qn[2] = q[6] * e[2] + q[3] * e[1] - q[4] * e[0] + q[5] * e[3];
+    qn[3] = q[6] * e[3] - q[3] * e[0] - q[4] * e[1] - q[5] * e[2];
+    n = sqrt(qn[0] * qn[0] + qn[1] * qn[1] + qn[2] * qn[2] + qn[3] * qn[3]);
+    for (i = 0; i < 4; ++i) out[3 + i] = qn[i] / n;
+    for (i = 0; i < nx; ++i) out[7 + i] = q[7 + i] + th[6 + i];
+}
+
+/* out = [a, b] of se(3) x R^nx on [v; w; rest]: [w_a x v_b - w_b x v_a; w_a x w_b; 0]. */
+static void amv_pelican_2dof_quadx_ff_bracket(const double* a, const double* b, int nx, double* out)
+{
+    int i;
+    out[0] = (a[4] * b[2] - a[5] * b[1]) - (b[4] * a[2] - b[5] * a[1]);
+    out[1] = (a[5] * b[0] - a[3] * b[2]) - (b[5] * a[0] - b[3] * a[2]);
+    out[2] = (a[3] * b[1] - a[4] * b[0]) - (b[3] * a[1] - b[4] * a[0]);
+    out[3] = a[4] * b[5] - a[5] * b[4];
+    out[4] = a[5] * b[3] - a[3] * b[5];
+    out[5] = a[3] * b[4] - a[4] * b[3];
+    for (i = 0; i < nx; ++i) out[6 + i] = 0.0;
+}
+
+/* dexp^-1 of the body trivialisation to 4th order: xi + [th, xi] / 2 + [th, [th, xi]] / 12. */
+static void amv_pelican_2dof_quadx_ff_dexpinv(const double* th, const double* xi, int nx, double* out)
+{
+    double b1[AMV_PELICAN_2DOF_QUADX_FF_NV_MAX], b2[AMV_PELICAN_2DOF_QUADX_FF_NV_MAX];
+    int i;
+    amv_pelican_2dof_quadx_ff_bracket(th, xi, nx, b1);
+    amv_pelican_2dof_quadx_ff_bracket(th, b1, nx, b2);
+    for (i = 0; i < 6 + nx; ++i) out[i] = xi[i] + 0.5 * b1[i] + b2[i] / 12.0;
+}
+
+/* The accelerations of a free-flyer stage: dv = acc(p, ctx, q, v) (the plant's, ctx its held commands). */
+typedef int (*amv_pelican_2dof_quadx_ff_accel)(const amv_pelican_2dof_quadx_params* p, const void* ctx, const double* q, const double* v, double* a);
+
+/* One step of h of the registry's Lie-group form on (q (7 + nx), v (6 + nx)). */
+static int amv_pelican_2dof_quadx_ff_step(const amv_pelican_2dof_quadx_params* p, amv_pelican_2dof_quadx_ff_accel acc, const void* ctx, int method, double h, int nx,
+                          double* q, double* v)
+{
+    double a1[AMV_PELICAN_2DOF_QUADX_FF_NV_MAX];
+    int i;
+    if (acc(p, ctx, q, v, a1)) return -1;
+    if (method == AMV_PELICAN_2DOF_QUADX_RK4) {
+        double t[AMV_PELICAN_2DOF_QUADX_FF_NV_MAX], qs[AMV_PELICAN_2DOF_QUADX_FF_NV_MAX + 1], vs[AMV_PELICAN_2DOF_QUADX_FF_NV_MAX], a2[AMV_PELICAN_2DOF_QUADX_FF_NV_MAX];
+        double a3[AMV_PELICAN_2DOF_QUADX_FF_NV_MAX], a4[AMV_PELICAN_2DOF_QUADX_FF_NV_MAX], k2[AMV_PELICAN_2DOF_QUADX_FF_NV_MAX], k3[AMV_PELICAN_2DOF_QUADX_FF_NV_MAX], k4[AMV_PELICAN_2DOF_QUADX_FF_NV_MAX];
+        const double h2 = 0.5 * h, h6 = h / 6.0;
+        const int nv = 6 + nx;
+        for (i = 0; i < nv; ++i) {
+            t[i] = h2 * v[i];
+            vs[i] = v[i] + h2 * a1[i];
+        }
+        amv_pelican_2dof_quadx_ff_exp(q, t, nx, qs);
+        if (acc(p, ctx, qs, vs, a2)) return -1;
+        amv_pelican_2dof_quadx_ff_dexpinv(t, vs, nx, k2);
+        for (i = 0; i < nv; ++i) {
+            t[i] = h2 * k2[i];
+            vs[i] = v[i] + h2 * a2[i];
+        }
+        amv_pelican_2dof_quadx_ff_exp(q, t, nx, qs);
+        if (acc(p, ctx, qs, vs, a3)) return -1;
+        amv_pelican_2dof_quadx_ff_dexpinv(t, vs, nx, k3);
+        for (i = 0; i < nv; ++i) {
+            t[i] = h * k3[i];
+            vs[i] = v[i] + h * a3[i];
+        }
+        amv_pelican_2dof_quadx_ff_exp(q, t, nx, qs);
+        if (acc(p, ctx, qs, vs, a4)) return -1;
+        amv_pelican_2dof_quadx_ff_dexpinv(t, vs, nx, k4);
+        for (i = 0; i < nv; ++i) t[i] = h6 * (v[i] + 2.0 * (k2[i] + k3[i]) + k4[i]);
+        amv_pelican_2dof_quadx_ff_exp(q, t, nx, qs);
+        for (i = 0; i < nv + 1; ++i) q[i] = qs[i];
+        for (i = 0; i < nv; ++i) v[i] = v[i] + h6 * (a1[i] + 2.0 * (a2[i] + a3[i]) + a4[i]);
+    } else if (method == AMV_PELICAN_2DOF_QUADX_EULER) {
+        double t[AMV_PELICAN_2DOF_QUADX_FF_NV_MAX], qs[AMV_PELICAN_2DOF_QUADX_FF_NV_MAX + 1];
+        for (i = 0; i < 6 + nx; ++i) t[i] = h * v[i];
+        amv_pelican_2dof_quadx_ff_exp(q, t, nx, qs);
+        for (i = 0; i < 7 + nx; ++i) q[i] = qs[i];
+        for (i = 0; i < 6 + nx; ++i) v[i] = v[i] + h * a1[i];
+    } else {
+        double t[AMV_PELICAN_2DOF_QUADX_FF_NV_MAX], qs[AMV_PELICAN_2DOF_QUADX_FF_NV_MAX + 1];
+        for (i = 0; i < 6 + nx; ++i) {
+            v[i] = v[i] + h * a1[i];
+            t[i] = h * v[i];
+        }
+        amv_pelican_2dof_quadx_ff_exp(q, t, nx, qs);
+        for (i = 0; i < 7 + nx; ++i) q[i] = qs[i];
+    }
+    return 0;
+}
+
+/* The ZYX view (chi, dchi) of (q, v) for the controller and the log (laws.rotations.zyx_from_freeflyer with
+ * near = the previous chi, which chi holds on entry: yaw and roll continue across +-pi).  At pitch +-90 deg
+ * |cos theta| is held at 1e-9 (MIN_COS_PITCH): the rates stay finite, the divergence checks read v. */
+static void amv_pelican_2dof_quadx_ff_view(const double* q, const double* v, double* chi, double* dchi)
+{
+    const double two_pi = 2.0 * 3.141592653589793;
+    double R[9], eta[3], st, ct, sr, cr, dpsi, x;
+    int i;
+    amv_pelican_2dof_quadx_ff_rotation(q + 3, R);
+    x = -R[6];
+    eta[1] = asin(x > 1.0 ? 1.0 : (x < -1.0 ? -1.0 : x));
+    eta[0] = atan2(R[3], R[0]);
+    eta[2] = atan2(R[7], R[8]);
+    eta[0] += two_pi * nearbyint((chi[3] - eta[0]) / two_pi);
+    eta[2] += two_pi * nearbyint((chi[5] - eta[2]) / two_pi);
+    st = sin(eta[1]);
+    ct = cos(eta[1]);
+    if (fabs(ct) < 1e-9) ct = ct < 0.0 ? -1e-9 : 1e-9;
+    sr = sin(eta[2]);
+    cr = cos(eta[2]);
+    for (i = 0; i < 3; ++i) {
+        chi[i] = q[i];
+        chi[3 + i] = eta[i];
+        dchi[i] = R[3 * i] * v[0] + R[3 * i + 1] * v[1] + R[3 * i + 2] * v[2];
+    }
+    dpsi = (sr * v[4] + cr * v[5]) / ct;
+    dchi[3] = dpsi;
+    dchi[4] = cr * v[4] - sr * v[5];
+    dchi[5] = v[3] + st * dpsi;
+    for (i = 0; i < AMV_PELICAN_2DOF_QUADX_NJ; ++i) {
+        chi[6 + i] = q[7 + i];
+        dchi[6 + i] = v[6 + i];
+    }
+}
+
+/* The divergence test of amv_codegen.sim.result.check_freeflyer_state: a STOP_* code or -1 (fine); any attitude. */
+static int amv_pelican_2dof_quadx_ff_check_state(const amv_pelican_2dof_quadx_rollout_config* cfg, const double* q, const double* v)
+{
+    int i;
+    for (i = 0; i < AMV_PELICAN_2DOF_QUADX_NQF; ++i) {
+        if (!isfinite(q[i])) return AMV_PELICAN_2DOF_QUADX_STOP_NONFINITE_STATE;
+    }
+    for (i = 0; i < AMV_PELICAN_2DOF_QUADX_NVF; ++i) {
+        if (!isfinite(v[i])) return AMV_PELICAN_2DOF_QUADX_STOP_NONFINITE_STATE;
+    }
+    for (i = 0; i < AMV_PELICAN_2DOF_QUADX_NQF; ++i) {
+        if ((i < 3 || i >= 7) && fabs(q[i]) > cfg->max_abs_coordinate) return AMV_PELICAN_2DOF_QUADX_STOP_COORDINATE_BOUND;
+    }
+    for (i = 0; i < AMV_PELICAN_2DOF_QUADX_NVF; ++i) {
+        if (fabs(v[i]) > cfg->max_abs_rate) return AMV_PELICAN_2DOF_QUADX_STOP_RATE_BOUND;
+    }
+    return -1;
+}
+
+/* The ideal plant's stage on the free-flyer base: ff_fd_commands under the held commands (ctx). */
+static int amv_pelican_2dof_quadx_ff_ideal_accel(const amv_pelican_2dof_quadx_params* p, const void* ctx, const double* q, const double* v, double* a)
+{
+    return amv_pelican_2dof_quadx_model_ff_fd_commands(p, q, v, (const double*)ctx, a);
+}
+
+/* control_every Lie-group steps of the ideal plant with the commands held. */
+static int amv_pelican_2dof_quadx_ff_ideal_advance(const amv_pelican_2dof_quadx_params* p, const amv_pelican_2dof_quadx_rollout_config* cfg, amv_pelican_2dof_quadx_sim* s,
+                                   const amv_pelican_2dof_quadx_command* c)
+{
+    long j;
+    for (j = 0; j < cfg->control_every; ++j) {
+        if (amv_pelican_2dof_quadx_ff_step(p, amv_pelican_2dof_quadx_ff_ideal_accel, c->commands, (int)cfg->integrator, cfg->dt, AMV_PELICAN_2DOF_QUADX_NJ, s->q, s->v)) {
+            return -1;
+        }
+    }
+    return 0;
 }
 
 /* ------------------------------------------------------------------ the ideal plant (rollout_config.plant = AMV_PELICAN_2DOF_QUADX_PLANT_IDEAL)
@@ -654,6 +931,7 @@ static int amv_pelican_2dof_quadx_ideal_advance(const amv_pelican_2dof_quadx_par
     const double h = cfg->dt;
     long j;
     (void)pp;
+    if (cfg->coordinates == AMV_PELICAN_2DOF_QUADX_COORDINATES_FREEFLYER) return amv_pelican_2dof_quadx_ff_ideal_advance(p, cfg, s, c);
     if (!e) {
         if (amv_pelican_2dof_quadx_integrate(p, 0, method, c->commands, h, c->ddchi, sc, s->chi, s->dchi)) return -1;
         for (j = 1; j < cfg->control_every; ++j) {
@@ -850,6 +1128,49 @@ static void amv_pelican_2dof_quadx_rotors_log_row(const amv_pelican_2dof_quadx_l
     }
 }
 
+/* The rotor plant's stage on the free-flyer base (the extended state [q; integral of f], [v; f]): the rotor
+ * wrench W f (body axes, about B's origin) is the generalized force itself, lateral components included,
+ * u = [W f; tau] through ff_forward_dynamics; ctx = [f_cmd (AMV_PELICAN_2DOF_QUADX_NR); joint torques (AMV_PELICAN_2DOF_QUADX_NJ)]. */
+static int amv_pelican_2dof_quadx_ff_rotors_accel(const amv_pelican_2dof_quadx_params* p, const void* ctx, const double* q, const double* v, double* a)
+{
+    const double* c = (const double*)ctx;
+    double u[AMV_PELICAN_2DOF_QUADX_NVF];
+    int i;
+    amv_pelican_2dof_quadx_rotor_wrench(v + AMV_PELICAN_2DOF_QUADX_NVF, u);
+    for (i = 0; i < AMV_PELICAN_2DOF_QUADX_NJ; ++i) u[6 + i] = c[AMV_PELICAN_2DOF_QUADX_NR + i];
+    if (amv_pelican_2dof_quadx_model_ff_forward_dynamics(p, q, v, u, a)) return -1;
+    for (i = 0; i < AMV_PELICAN_2DOF_QUADX_NR; ++i) a[AMV_PELICAN_2DOF_QUADX_NVF + i] = (c[i] - v[AMV_PELICAN_2DOF_QUADX_NVF + i]) * amv_pelican_2dof_quadx_rotor_inv_tau[i];
+    return 0;
+}
+
+/* control_every Lie-group steps of the rotor plant on the free-flyer base; the thrusts clipped after every step. */
+static int amv_pelican_2dof_quadx_ff_rotors_advance(const amv_pelican_2dof_quadx_params* p, const amv_pelican_2dof_quadx_rollout_config* cfg, amv_pelican_2dof_quadx_sim* s,
+                                    const amv_pelican_2dof_quadx_command* c, const amv_pelican_2dof_quadx_rotors_period* pp)
+{
+    amv_pelican_2dof_quadx_rotors_state* rs = &s->rotors;
+    double x[AMV_PELICAN_2DOF_QUADX_NQF + AMV_PELICAN_2DOF_QUADX_NR], v[AMV_PELICAN_2DOF_QUADX_NVF + AMV_PELICAN_2DOF_QUADX_NR], cr[AMV_PELICAN_2DOF_QUADX_NR + AMV_PELICAN_2DOF_QUADX_NJ];
+    long j;
+    int i;
+    for (i = 0; i < AMV_PELICAN_2DOF_QUADX_NR; ++i) cr[i] = pp->fc[i];
+    for (i = 0; i < AMV_PELICAN_2DOF_QUADX_NJ; ++i) cr[AMV_PELICAN_2DOF_QUADX_NR + i] = c->commands[4 + i];
+    for (j = 0; j < cfg->control_every; ++j) {
+        for (i = 0; i < AMV_PELICAN_2DOF_QUADX_NQF; ++i) x[i] = s->q[i];
+        for (i = 0; i < AMV_PELICAN_2DOF_QUADX_NVF; ++i) v[i] = s->v[i];
+        for (i = 0; i < AMV_PELICAN_2DOF_QUADX_NR; ++i) {
+            x[AMV_PELICAN_2DOF_QUADX_NQF + i] = 0.0;
+            v[AMV_PELICAN_2DOF_QUADX_NVF + i] = rs->f[i];
+        }
+        if (amv_pelican_2dof_quadx_ff_step(p, amv_pelican_2dof_quadx_ff_rotors_accel, cr, (int)cfg->integrator, cfg->dt, AMV_PELICAN_2DOF_QUADX_NJ + AMV_PELICAN_2DOF_QUADX_NR, x, v)) return -1;
+        for (i = 0; i < AMV_PELICAN_2DOF_QUADX_NQF; ++i) s->q[i] = x[i];
+        for (i = 0; i < AMV_PELICAN_2DOF_QUADX_NVF; ++i) s->v[i] = v[i];
+        for (i = 0; i < AMV_PELICAN_2DOF_QUADX_NR; ++i) {
+            const double f = v[AMV_PELICAN_2DOF_QUADX_NVF + i];
+            rs->f[i] = f < amv_pelican_2dof_quadx_rotor_f_lo[i] ? amv_pelican_2dof_quadx_rotor_f_lo[i] : (f > amv_pelican_2dof_quadx_rotor_f_hi[i] ? amv_pelican_2dof_quadx_rotor_f_hi[i] : f);
+        }
+    }
+    return 0;
+}
+
 /* control_every integrator steps of the extended state [chi; integral of f], [dchi; f] with the
  * allocated thrusts and the joint torques held (under conditions: the joints' torque limits, the
  * period's environment, a lock's engaging impulse); the thrusts clipped after every step. */
@@ -864,6 +1185,7 @@ static int amv_pelican_2dof_quadx_rotors_advance(const amv_pelican_2dof_quadx_pa
     double x[AMV_PELICAN_2DOF_QUADX_ROTOR_NQ], v[AMV_PELICAN_2DOF_QUADX_ROTOR_NQ], cr[AMV_PELICAN_2DOF_QUADX_NR + AMV_PELICAN_2DOF_QUADX_NJ];
     long j;
     int i;
+    if (cfg->coordinates == AMV_PELICAN_2DOF_QUADX_COORDINATES_FREEFLYER) return amv_pelican_2dof_quadx_ff_rotors_advance(p, cfg, s, c, pp);
     for (i = 0; i < AMV_PELICAN_2DOF_QUADX_NR; ++i) cr[i] = pp->fc[i];
     if (!e) {
         for (i = 0; i < AMV_PELICAN_2DOF_QUADX_NJ; ++i) cr[AMV_PELICAN_2DOF_QUADX_NR + i] = c->commands[4 + i];
@@ -917,6 +1239,10 @@ static int amv_pelican_2dof_quadx_rollout_ideal(const amv_pelican_2dof_quadx_par
         return AMV_PELICAN_2DOF_QUADX_STOP_BAD_ARGUMENT;
     }
     if (e && (e->delay < 0 || (e->delay > 0 && !e->history))) return AMV_PELICAN_2DOF_QUADX_STOP_BAD_ARGUMENT;
+    /* the free-flyer base flies still air only (the Python side refuses conditions on it) */
+    if (cfg->coordinates != AMV_PELICAN_2DOF_QUADX_COORDINATES_ZYX && (cfg->coordinates != AMV_PELICAN_2DOF_QUADX_COORDINATES_FREEFLYER || e)) {
+        return AMV_PELICAN_2DOF_QUADX_STOP_BAD_ARGUMENT;
+    }
     amv_pelican_2dof_quadx_angles_sc(s->chi, sc);
     for (rows = 0; rows < max_rows; ++rows) {
         amv_pelican_2dof_quadx_measurement m;
@@ -943,8 +1269,14 @@ static int amv_pelican_2dof_quadx_rollout_ideal(const amv_pelican_2dof_quadx_par
         for (i = 0; i < AMV_PELICAN_2DOF_QUADX_NU; ++i) sum += c.commands[i];
         if (!isfinite(sum)) return AMV_PELICAN_2DOF_QUADX_STOP_NONFINITE_COMMAND;
         if (amv_pelican_2dof_quadx_ideal_advance(p, cfg, e, k, s, sc, &c, &pp)) return AMV_PELICAN_2DOF_QUADX_STOP_NUMERICAL_ERROR;
-        amv_pelican_2dof_quadx_angles_sc(s->chi, sc);
-        why = amv_pelican_2dof_quadx_check_state(cfg, s->chi, s->dchi, sc);
+        if (cfg->coordinates == AMV_PELICAN_2DOF_QUADX_COORDINATES_FREEFLYER) { /* the ZYX view of (q, v); divergence on v */
+            amv_pelican_2dof_quadx_ff_view(s->q, s->v, s->chi, s->dchi);
+            amv_pelican_2dof_quadx_angles_sc(s->chi, sc);
+            why = amv_pelican_2dof_quadx_ff_check_state(cfg, s->q, s->v);
+        } else {
+            amv_pelican_2dof_quadx_angles_sc(s->chi, sc);
+            why = amv_pelican_2dof_quadx_check_state(cfg, s->chi, s->dchi, sc);
+        }
         if (why >= 0) return why;
     }
     return (s->k >= cfg->n_periods) ? AMV_PELICAN_2DOF_QUADX_STOP_DONE : AMV_PELICAN_2DOF_QUADX_STOP_PAUSED;
@@ -965,6 +1297,10 @@ static int amv_pelican_2dof_quadx_rollout_rotors(const amv_pelican_2dof_quadx_pa
         return AMV_PELICAN_2DOF_QUADX_STOP_BAD_ARGUMENT;
     }
     if (e && (e->delay < 0 || (e->delay > 0 && !e->history))) return AMV_PELICAN_2DOF_QUADX_STOP_BAD_ARGUMENT;
+    /* the free-flyer base flies still air only (the Python side refuses conditions on it) */
+    if (cfg->coordinates != AMV_PELICAN_2DOF_QUADX_COORDINATES_ZYX && (cfg->coordinates != AMV_PELICAN_2DOF_QUADX_COORDINATES_FREEFLYER || e)) {
+        return AMV_PELICAN_2DOF_QUADX_STOP_BAD_ARGUMENT;
+    }
     amv_pelican_2dof_quadx_angles_sc(s->chi, sc);
     for (rows = 0; rows < max_rows; ++rows) {
         amv_pelican_2dof_quadx_measurement m;
@@ -991,8 +1327,14 @@ static int amv_pelican_2dof_quadx_rollout_rotors(const amv_pelican_2dof_quadx_pa
         for (i = 0; i < AMV_PELICAN_2DOF_QUADX_NU; ++i) sum += c.commands[i];
         if (!isfinite(sum)) return AMV_PELICAN_2DOF_QUADX_STOP_NONFINITE_COMMAND;
         if (amv_pelican_2dof_quadx_rotors_advance(p, cfg, e, k, s, sc, &c, &pp)) return AMV_PELICAN_2DOF_QUADX_STOP_NUMERICAL_ERROR;
-        amv_pelican_2dof_quadx_angles_sc(s->chi, sc);
-        why = amv_pelican_2dof_quadx_check_state(cfg, s->chi, s->dchi, sc);
+        if (cfg->coordinates == AMV_PELICAN_2DOF_QUADX_COORDINATES_FREEFLYER) { /* the ZYX view of (q, v); divergence on v */
+            amv_pelican_2dof_quadx_ff_view(s->q, s->v, s->chi, s->dchi);
+            amv_pelican_2dof_quadx_angles_sc(s->chi, sc);
+            why = amv_pelican_2dof_quadx_ff_check_state(cfg, s->q, s->v);
+        } else {
+            amv_pelican_2dof_quadx_angles_sc(s->chi, sc);
+            why = amv_pelican_2dof_quadx_check_state(cfg, s->chi, s->dchi, sc);
+        }
         if (why >= 0) return why;
     }
     return (s->k >= cfg->n_periods) ? AMV_PELICAN_2DOF_QUADX_STOP_DONE : AMV_PELICAN_2DOF_QUADX_STOP_PAUSED;
@@ -1070,6 +1412,8 @@ int amv_pelican_2dof_quadx_rollout_packed(const double* params, long n_params, c
     lg.dls_active = (int*)log[AMV_PELICAN_2DOF_QUADX_LOG_DLS_ACTIVE];
     lg.saturation = (unsigned long*)log[AMV_PELICAN_2DOF_QUADX_LOG_SATURATION];
     lg.integrals = (double*)log[AMV_PELICAN_2DOF_QUADX_LOG_INTEGRALS];
+    lg.q = (double*)log[AMV_PELICAN_2DOF_QUADX_LOG_Q];
+    lg.v = (double*)log[AMV_PELICAN_2DOF_QUADX_LOG_V];
     lg.chi_measured = (double*)log[AMV_PELICAN_2DOF_QUADX_LOG_CHI_MEASURED];
     lg.dchi_measured = (double*)log[AMV_PELICAN_2DOF_QUADX_LOG_DCHI_MEASURED];
     lg.capacity = log_capacity;

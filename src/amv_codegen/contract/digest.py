@@ -44,6 +44,7 @@ def _content() -> dict:
         # allocation's yaw headroom baked into the generated C
         "rotor_log_fields": [dataclasses.asdict(f) for f in layouts.ROTOR_LOG_FIELDS],
         "plants": [list(pl) for pl in layouts.PLANTS],
+        "base_coordinates": [list(c) for c in layouts.BASE_COORDINATES],
         "plant_state_fields": {k: [dataclasses.asdict(f) for f in v] for k, v in layouts.PLANT_STATE_FIELDS.items()},
         "plant_log_fields": {k: [f.name for f in v] for k, v in layouts.PLANT_LOG_FIELDS.items()},
         "yaw_headroom": actuators.YAW_HEADROOM,
@@ -54,7 +55,8 @@ def _content() -> dict:
         "symbolic_sizes": {str(n): layouts.symbolic_sizes(n) for n in n_values},
         "saturation_bits": {str(n): [list(b) for b in layouts.saturation_bits(n)] for n in n_values},
         "integrators": [
-            {"name": i.name, "code": i.code, "order": i.order, "formula": i.formula, "c_body": i.c_body}
+            {"name": i.name, "code": i.code, "order": i.order, "formula": i.formula, "c_body": i.c_body,
+             "lie_c_body": i.lie_c_body}
             for i in integrators.REGISTRY
         ],
         "constants": dict(constants.CONSTANTS),

@@ -36,7 +36,9 @@ from amv_codegen.spec.limits import CONTROLLER_OPTIONS, OPTION_KINDS
 __all__ = [
     "RotorLogField",
     "ROTOR_LOG_FIELDS",
-    "FREEFLYER_LOG_FIELDS",
+    "FREEFLYER_ONLY_LOG_FIELDS",
+    "BASE_COORDINATES",
+    "coordinates_code",
     "PLANTS",
     "PLANT_STATE_FIELDS",
     "PLANT_LOG_FIELDS",
@@ -206,8 +208,10 @@ class Layout:
 
 
 def symbolic_sizes(n_joints: int, n_inertial: int = 0) -> dict:
-    """Values of the symbolic field sizes ``nq, nj, ng, nu, ni`` for ``n_joints`` joints."""
-    return {"nq": 6 + n_joints, "nj": n_joints, "ng": 4 + n_joints, "nu": 4 + n_joints, "ni": n_inertial}
+    """Values of the symbolic field sizes ``nq, nj, ng, nu, ni`` (and the free-flyer base's ``nqf = 7 + n``,
+    ``nvf = 6 + n``) for ``n_joints`` joints."""
+    return {"nq": 6 + n_joints, "nj": n_joints, "ng": 4 + n_joints, "nu": 4 + n_joints, "ni": n_inertial,
+            "nqf": 7 + n_joints, "nvf": 6 + n_joints}
 
 
 #: Controller parameters, in packed order (C struct ``amv_<model>_params``).
@@ -247,6 +251,11 @@ SIM_STATE_FIELDS = (
     Field("dchi", "nq", "real", "m/s, rad/s", "generalized velocities d(chi)/dt (Euler-angle rates)"),
     *CTRL_STATE_FIELDS,
     Field("k", 1, "count", "1", "index of the next period (= rows written so far)"),
+    # the free-flyer base (rollout_config.coordinates = FREEFLYER): the plant integrates these, chi/dchi are their view
+    Field("q", "nqf", "real", "m (world), 1, rad (m prismatic)",
+          "free-flyer configuration [p_b; quaternion [qx, qy, qz, qw]; joints] (unused with ZYX coordinates)"),
+    Field("v", "nvf", "real", "m/s (B), rad/s (B), rad/s (m/s prismatic)",
+          "free-flyer velocity [v^B; omega^B; dq] (unused with ZYX coordinates)"),
 )
 
 #: Desired end-effector pose (C struct ``amv_<model>_target``).
@@ -283,7 +292,23 @@ ROLLOUT_CONFIG_FIELDS = (
     Field("max_abs_coordinate", 1, "real", "m, rad", "divergence bound on every |chi_i|"),
     Field("max_abs_rate", 1, "real", "m/s, rad/s", "divergence bound on every |dchi_i|"),
     Field("plant", 1, "count", "code", "the plant flown: AMV_<MODEL>_PLANT_IDEAL (0) or _PLANT_ROTORS (1, rotor models)"),
+    Field("coordinates", 1, "count", "code",
+          "the base coordinates integrated: AMV_<MODEL>_COORDINATES_ZYX (0) or _COORDINATES_FREEFLYER (1: sim.q, sim.v)"),
 )
+
+#: The base coordinates a plant integrates (``rollout_config.coordinates``; ``[base] coordinates``): name, code, doc.
+BASE_COORDINATES = (
+    ("zyx", 0, "chi = [p_b; ZYX angles; q], dchi its rates (the paper's; singular at pitch +-90 deg)"),
+    ("freeflyer", 1, "q = [p_b; quaternion; joints], v = [v^B; omega^B; dq] on SE(3) x R^n (Pinocchio's FreeFlyer)"),
+)
+
+
+def coordinates_code(name: str) -> int:
+    """The ``rollout_config.coordinates`` code of ``name`` (:data:`BASE_COORDINATES`); ValueError if unknown."""
+    for nm, code, _ in BASE_COORDINATES:
+        if nm == name:
+            return code
+    raise ValueError(f"unknown base coordinates {name!r} (known: {', '.join(nm for nm, _, _ in BASE_COORDINATES)})")
 
 @dataclass(frozen=True)
 class LogField:
@@ -377,6 +402,11 @@ LOG_FIELDS = (
              lambda chi, dchi, out, st: (st.int_xy[0], st.int_xy[1], st.int_z, st.int_yaw)),
     # the controller's input (docs/conditions.md): the true state unless [sensing] delays, adds noise or
     # quantises; the Python loop fills them from its measurement (no python source here)
+    # the free-flyer base's state (filled only when its buffers are given: runs with coordinates = "freeflyer")
+    LogField("q", "nqf", "double", "m (world), 1, rad", "free-flyer configuration at t [p_b; qx, qy, qz, qw; joints]",
+             _rows("q", "NQF", "s->q")),
+    LogField("v", "nvf", "double", "m/s (B), rad/s (B), rad/s", "free-flyer velocity at t [v^B; omega^B; dq]",
+             _rows("v", "NVF", "s->v")),
     LogField("chi_measured", "nq", "double", "m, rad", "the state the controller measured in the period",
              _rows("chi_measured", "NQ", "m->chi")),
     LogField("dchi_measured", "nq", "double", "m/s, rad/s", "the rates the controller measured in the period",
@@ -433,9 +463,16 @@ _DERIVED = {
 }
 
 
+#: Log fields of the free-flyer base only (``Result.q``, ``Result.v``; None with ZYX coordinates): not in
+#: :data:`LOG_ARRAYS`, so that ``log.csv`` and the ZYX runs' logs keep their columns.
+FREEFLYER_ONLY_LOG_FIELDS = ("q", "v")
+
+
 def _log_arrays() -> tuple:
     floats, flags = [], []
     for f in LOG_FIELDS:
+        if f.name in FREEFLYER_ONLY_LOG_FIELDS:
+            continue
         if f.ctype == "double":
             floats.append(LogArray(f.name, f.cols, "float", f.unit, f.doc, f.name))
             floats.extend(_DERIVED.get(f.name, ()))
@@ -479,7 +516,7 @@ def log_row_bytes(n_joints: int, fields=None) -> int:
 
 #: The order of the blocks of the rollout's ``write_row`` (fields by name; :data:`COMMANDS` for the actuator's).
 LOG_WRITE_ORDER = ("t", "chi", "dchi", "gamma_r", "integrals", COMMANDS, "ee_pos", "dls_active", "saturation",
-                   "chi_measured", "dchi_measured")
+                   "q", "v", "chi_measured", "dchi_measured")
 
 
 @dataclass(frozen=True)
@@ -510,16 +547,6 @@ ROTOR_LOG_FIELDS: tuple[RotorLogField, ...] = (
     RotorLogField("rotor_speed", "nr", "double", "rad/s", "sqrt(f / c_f) of the achieved thrusts (when c_f is given)"),
 )
 
-
-#: The free-flyer base's log (runs with ``coordinates = "freeflyer"``): the plant's own state, beside the ZYX view
-#: ``chi``/``dchi`` of it that the controller measured and the plots read.  Symbolic sizes ``"nq_ff"`` (7 + n) and
-#: ``"nv_ff"`` (6 + n).  ``Result.q``/``Result.v`` (None with ZYX coordinates) and ``log.npz``.
-FREEFLYER_LOG_FIELDS: tuple[RotorLogField, ...] = (
-    RotorLogField("q", "nq_ff", "double", "m (world), 1, rad (m prismatic)",
-                  "free-flyer configuration at t: [p_b; quaternion [qx, qy, qz, qw] of R_b; joints]"),
-    RotorLogField("v", "nv_ff", "double", "m/s (B), rad/s (B), rad/s (m/s prismatic)",
-                  "free-flyer velocity at t: [v^B; omega^B; dq] (Pinocchio's FreeFlyer)"),
-)
 
 #: The plants a rollout flies (``rollout_config.plant``): name, code, what it integrates.  Each has a
 #: template ``derive/templates/plants/<name>.c.j2`` (its hooks of the one period loop) and a Python

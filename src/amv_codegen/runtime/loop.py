@@ -117,6 +117,10 @@ def loop_sources(model) -> list[Path]:
         kernels.append("forward_dynamics")  # the rotor plant of rotors pushing along x_B / y_B
     if any(e["name"] == "link_points" for e in model.manifest.get("functions", ())):
         kernels.append("link_points")  # the link drag of real conditions
+    if any(e["name"] == "ff_fd_commands" for e in model.manifest.get("functions", ())):
+        kernels.append("ff_fd_commands")  # the free-flyer base (issue 25)
+        if int(getattr(model, "rotor_count", 0)) and "forward_dynamics" not in kernels:
+            kernels.append("ff_forward_dynamics")  # ... driven by the rotor plant
     return [d / f"{pre}{k}.c" for k in kernels] + [d / f"{pre}controller.c", d / f"{pre}rollout.c"]
 
 
@@ -160,9 +164,10 @@ def pack_params(model, gains: Gains | None = None, *, dt: float, limits: Limits 
 
 
 def pack_rollout_config(*, dt: float, control_every: int, integrator: str, n_periods: int,
-                        max_abs_coordinate: float, max_abs_rate: float, plant: str = "ideal") -> np.ndarray:
+                        max_abs_coordinate: float, max_abs_rate: float, plant: str = "ideal",
+                        coordinates: str = "zyx") -> np.ndarray:
     """Rollout settings as the flat array of ``amv_<model>_rollout_config`` (``plant``: a name of
-    :data:`~amv_codegen.contract.layouts.PLANTS`).
+    :data:`~amv_codegen.contract.layouts.PLANTS`; ``coordinates``: of :data:`~amv_codegen.contract.layouts.BASE_COORDINATES`).
 
     Raises
     ------
@@ -178,6 +183,7 @@ def pack_rollout_config(*, dt: float, control_every: int, integrator: str, n_per
             "max_abs_coordinate": max_abs_coordinate,
             "max_abs_rate": max_abs_rate,
             "plant": layouts.plant_code(plant),
+            "coordinates": layouts.coordinates_code(coordinates),
         }
     )
 
@@ -302,13 +308,15 @@ class CompiledLoop:
                           target.ctypes.data, out.ctypes.data)
 
     # ------------------------------------------------------------------ rollout
-    def new_log(self, rows: int, plant: str = "ideal") -> dict:
+    def new_log(self, rows: int, plant: str = "ideal", coordinates: str = "zyx") -> dict:
         """Preallocated log buffers for ``rows`` periods (``{name: array}``, C-contiguous): the
-        :data:`~amv_codegen.contract.layouts.LOG_FIELDS` and plant ``plant``'s own
-        (:data:`~amv_codegen.contract.layouts.PLANT_LOG_FIELDS`)."""
+        :data:`~amv_codegen.contract.layouts.LOG_FIELDS` (``q``, ``v`` only with ``coordinates="freeflyer"``)
+        and plant ``plant``'s own (:data:`~amv_codegen.contract.layouts.PLANT_LOG_FIELDS`)."""
         sizes = dict(layouts.symbolic_sizes(self.n), nr=self.rotor_count)
         out = {}
         for f in (*layouts.LOG_FIELDS, *self.plant_log_fields[plant]):
+            if coordinates != "freeflyer" and f.name in layouts.FREEFLYER_ONLY_LOG_FIELDS:
+                continue
             ncols = f.cols if isinstance(f.cols, int) else sizes[f.cols]
             out[f.name] = np.zeros((rows,) if ncols == 1 else (rows, ncols), dtype=layouts.LOG_DTYPES[f.ctype])
         return out
@@ -359,6 +367,11 @@ class CompiledLoop:
                            sim.ctypes.data, int(max_rows), self._log_ptrs, capacity,
                            None if scalars is None else scalars.ctypes.data, ptrs)  # scalars alive by this name
         return self.stop_reasons.get(rc, f"unknown ({rc})")
+
+    @property
+    def has_freeflyer(self) -> bool:
+        """The library flies the free-flyer base (``rollout_config.coordinates``): derived with the ff kernels."""
+        return any(e["name"] == "ff_fd_commands" for e in self.model.manifest.get("functions", ()))
 
     @property
     def has_rotor_plant(self) -> bool:

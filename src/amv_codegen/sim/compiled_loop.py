@@ -15,6 +15,7 @@ import warnings
 import numpy as np
 
 from amv_codegen.contract.constants import MAX_ABS_COORDINATE, MAX_ABS_RATE
+from amv_codegen.contract import layouts
 from amv_codegen.runtime.compiled import find_compiler
 from amv_codegen.runtime.loop import (
     CompiledLoop,
@@ -27,29 +28,36 @@ from amv_codegen.runtime.loop import (
     pack_target,
 )
 from amv_codegen.sim.plants import plant_for
-from amv_codegen.sim.result import check_state, make_result, state_names
+from amv_codegen.sim.result import check_freeflyer_state, check_state, freeflyer_ee_pose, make_result, state_names
 from amv_codegen.sim.runspec import RunSpec
 
 __all__ = ["available", "prepare_run", "pack_spec", "run_compiled", "warn_unavailable"]
 
 
 def prepare_run(loop, model, gains, scn, chi0, dchi0, *, limits=None, options=None,
-                m_total: float | None = None, plant: str = "ideal") -> tuple:
+                m_total: float | None = None, plant: str = "ideal", q0=None, v0=None) -> tuple:
     """The packed inputs of one rollout: ``(params, config, sim0, n_periods)``.
 
     ``params`` from the gains, limits and options (``m_total`` overrides the
     controller's gravity feed-forward mass), ``config`` from the scenario's
     step, integrator and horizon and the ``plant`` flown, ``sim0`` the state at ``chi0, dchi0`` with
     the controller reset there, followed by the plant's own state before its first period (zeros).
+    ``q0, v0``: the free-flyer base's initial state (``chi0, dchi0`` its ZYX view); None: ZYX coordinates.
     """
+    n = int(model.n_joints)
+    freeflyer = q0 is not None
+    if not freeflyer:  # unused by the ZYX plant: the identity at the origin
+        q0, v0 = np.concatenate((np.zeros(6), [1.0], np.zeros(n))), np.zeros(6 + n)
     N = scn.n_periods
     params = pack_params(model, gains, dt=scn.control_period, limits=limits, options=options)
     if m_total is not None:
         params[loop.params_layout.offsets["m_total"]] = float(m_total)
     config = pack_rollout_config(dt=scn.dt, control_every=scn.control_every, integrator=scn.integrator, n_periods=N,
-                                 max_abs_coordinate=MAX_ABS_COORDINATE, max_abs_rate=MAX_ABS_RATE, plant=plant)
+                                 max_abs_coordinate=MAX_ABS_COORDINATE, max_abs_rate=MAX_ABS_RATE, plant=plant,
+                                 coordinates="freeflyer" if freeflyer else "zyx")
     chi0 = np.ascontiguousarray(chi0, dtype=float)
     sim0 = np.concatenate((chi0, np.asarray(dchi0, dtype=float), loop.ctrl_reset(params, chi0), [0.0],
+                           np.asarray(q0, dtype=float), np.asarray(v0, dtype=float),
                            np.zeros(loop.plant_state_layout(plant).size)))
     return params, config, sim0, N
 
@@ -57,7 +65,8 @@ def prepare_run(loop, model, gains, scn, chi0, dchi0, *, limits=None, options=No
 def pack_spec(loop, spec: RunSpec) -> tuple:
     """:func:`prepare_run` of a :class:`~amv_codegen.sim.runspec.RunSpec`: ``(params, config, sim0, n_periods)``."""
     return prepare_run(loop, spec.model, spec.config.gains, spec.scenario, spec.chi0, spec.dchi0,
-                       limits=spec.config.limits, options=spec.config.options, plant=spec.actuation)
+                       limits=spec.config.limits, options=spec.config.options, plant=spec.actuation,
+                       q0=spec.q0, v0=spec.v0)
 
 
 def run_compiled(spec: RunSpec, *, progress=None, loop: CompiledLoop | None = None, conditions=None):
@@ -102,7 +111,7 @@ def run_compiled(spec: RunSpec, *, progress=None, loop: CompiledLoop | None = No
     cond = conditions.c_arguments(loop.nq) if conditions is not None else None
     ref = None if reference is None else pack_reference(*reference)
     target = pack_target(tgt)
-    log = loop.new_log(N, plant)
+    log = loop.new_log(N, plant, spec.coordinates)
 
     def fly(rows):
         return loop.rollout(params, config, target, sim, log, rows, reference=ref, conditions=cond)
@@ -144,7 +153,8 @@ def run_compiled(spec: RunSpec, *, progress=None, loop: CompiledLoop | None = No
         elif reason == "input_refused":
             divergence = f"t = {t_last:.4f} s: the controller refused its input (state or target outside its bounds)"
         else:
-            why = check_state(st["chi"], st["dchi"], state_names(n)) or reason.replace("_", " ")
+            why = (check_freeflyer_state(st["q"], st["v"]) if spec.coordinates == "freeflyer"
+                   else check_state(st["chi"], st["dchi"], state_names(n))) or reason.replace("_", " ")
             divergence = f"t = {t_last + Tc:.4f} s: {why}"
 
     def take(name):
@@ -155,11 +165,17 @@ def run_compiled(spec: RunSpec, *, progress=None, loop: CompiledLoop | None = No
     if progress is not None:
         progress(1.0)
     plant_logs = [f.name for f in loop.plant_log_fields[plant]]
+    ff_logs = {name: take(name) for name in layouts.FREEFLYER_ONLY_LOG_FIELDS if name in log}
+    if ff_logs:  # near pitch +-90 deg the end-effector pose from q (the errors follow in make_result)
+        freeflyer_ee_pose(model, log["chi"][:rows], ff_logs["q"], log["ee_pos"], log["ee_euler"])
     res = make_result(model, cfg, scn, tgt, logs={name: take(name) for name in log if name not in plant_logs},
                       rows=rows, status=status,
                       divergence=divergence, final_state=controller_state(st), reference=reference,
                       trajectory=trajectory, events=tuple(ev for _, ev in events))
     plant_for(plant, model, n_periods=0).finish(res, rows, logs={name: log[name] for name in plant_logs})
+    res.coordinates = spec.coordinates
+    if ff_logs:
+        res.q, res.v = ff_logs["q"], ff_logs["v"]
     res.wall_time = time.perf_counter() - t_start
     return res
 

@@ -38,7 +38,8 @@ import amv_codegen.sim.compiled_loop as compiled_loop
 from amv_codegen.sim.conditions import PlantConditions, prepare
 from amv_codegen.sim.plants import plant_for
 from amv_codegen.laws.rotations import FREEFLYER_GROUP, matrix_to_euler_zyx, zyx_from_freeflyer
-from amv_codegen.sim.result import Result, check_freeflyer_state, check_state, make_result, state_names
+from amv_codegen.sim.result import (Result, check_freeflyer_state, check_state, freeflyer_ee_pose, make_result,
+                                    state_names)
 from amv_codegen.sim.runspec import (RunSpec, build_run_spec, initial_state, override, resolve_config, resolve_target)
 
 __all__ = ["run", "run_spec"]
@@ -208,7 +209,7 @@ def _run_prepared(spec: RunSpec, prep, *, backend, progress, controller_factory)
     if backend == "c":
         if compiled_loop.available(model):
             loop = compiled_loop.load_loop(model)
-            if freeflyer and not getattr(loop, "has_freeflyer", False):
+            if freeflyer and not loop.has_freeflyer:
                 warnings.warn(f"{model.directory}: the C rollout has no free-flyer base: using the Python loop",
                               RuntimeWarning, stacklevel=2)
             elif actuation == "ideal" or loop.has_rotor_plant:
@@ -330,12 +331,12 @@ def _run_prepared(spec: RunSpec, prep, *, backend, progress, controller_factory)
     logs.update(model.actuator.split(cmd_log[:rows], n))
     ee_pos = np.empty((rows, 3))
     ee_eul = np.empty((rows, 3))
-    # the free-flyer base's pose from q (the ZYX view loses yaw - roll at pitch +-90 deg)
-    ee_pose = (lambda k: model.freeflyer.ee_pose(q_log[k])) if freeflyer else (lambda k: model.ee_pose(logs["chi"][k]))
     for k in range(rows):
-        p, R = ee_pose(k)
+        p, R = model.ee_pose(logs["chi"][k])
         ee_pos[k] = p
         ee_eul[k] = matrix_to_euler_zyx(R)
+    if freeflyer:  # near pitch +-90 deg the pose from q (as the compiled loop)
+        freeflyer_ee_pose(model, logs["chi"], q_log[:rows], ee_pos, ee_eul)
     logs["ee_pos"], logs["ee_euler"] = ee_pos, ee_eul
     if progress is not None:
         progress(1.0)

@@ -126,10 +126,10 @@ def log_arrays(result) -> dict[str, np.ndarray]:
             elif arr.ndim != 2:
                 raise ValueError(f"result.{name} must be 1-D or 2-D, got shape {arr.shape}")
         out[name] = arr
-    for f in layouts.FREEFLYER_LOG_FIELDS:  # runs flown on the free-flyer base: q, v
-        value = getattr(result, f.name, None)
+    for name in layouts.FREEFLYER_ONLY_LOG_FIELDS:  # runs flown on the free-flyer base: q, v
+        value = getattr(result, name, None)
         if value is not None:
-            out[f.name] = np.asarray(value, dtype=np.float64)
+            out[name] = np.asarray(value, dtype=np.float64)
     for f in layouts.ROTOR_LOG_FIELDS:  # runs flown on rotors; not in log.csv (its columns are LOG_ARRAYS')
         value = getattr(result, f.name, None)
         if value is not None:

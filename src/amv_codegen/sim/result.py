@@ -379,6 +379,23 @@ def _conditions_summary(cond) -> dict | None:
     return out
 
 
+#: Rows whose ZYX pitch has ``|cos theta|`` below this take the end-effector pose from ``q`` (free-flyer runs):
+#: there the ZYX view's angles lose digits (``asin`` near 1), elsewhere the pose from ``chi`` is the same to 1e-15.
+GIMBAL_COS = 1e-2
+
+
+def freeflyer_ee_pose(model, chi: np.ndarray, q: np.ndarray, ee_pos: np.ndarray, ee_euler: np.ndarray) -> None:
+    """Overwrite, in place, the end-effector pose of the rows near pitch +-90 deg with ``model.freeflyer.ee_pose(q)``.
+
+    ``chi`` (N, 6 + n), ``q`` (N, 7 + n), ``ee_pos`` (N, 3) m, ``ee_euler`` (N, 3) rad.
+    """
+    from amv_codegen.laws.rotations import matrix_to_euler_zyx
+
+    for k in np.flatnonzero(np.abs(np.cos(chi[:, 4])) < GIMBAL_COS):
+        p_e, R_e = model.freeflyer.ee_pose(q[k])
+        ee_pos[k], ee_euler[k] = p_e, matrix_to_euler_zyx(R_e)
+
+
 def check_freeflyer_state(q, v) -> str | None:
     """None if a free-flyer state ``(q, v)`` is acceptable, else what diverged: non-finite, a position or joint
     beyond ``MAX_ABS_COORDINATE``, a twist or joint rate beyond ``MAX_ABS_RATE`` (no tilt bound: any attitude)."""

@@ -156,6 +156,10 @@ class Integrator:
         flies only the ZYX plant.
     lie_formula : str
         One line of the Lie-group form.
+    lie_c_body : str
+        Its C body inside ``ff_step()`` of ``plants/freeflyer.c.j2`` (a Jinja2 snippet: ``q`` (7 + nx),
+        ``v`` (6 + nx), ``a1``, ``h``, ``i``, ``nx``, ``acc(p, ctx, q, v, a)``, ``ff_exp``, ``ff_dexpinv``
+        and ``M``/``p`` are in scope).
     c_body : str
         The C body of one step inside ``integrate()`` of ``rollout.c.j2``
         (a Jinja2 snippet: ``chi``, ``dchi``, ``a1`` (the acceleration at the
@@ -172,6 +176,7 @@ class Integrator:
     c_body: str
     lie_step: Callable | None = None
     lie_formula: str = ""
+    lie_c_body: str = ""
 
 
 _RK4_C = """\
@@ -216,15 +221,68 @@ _SEMI_IMPLICIT_EULER_C = """\
         }
 """
 
+# The Lie-group forms in C (the free-flyer base, derive/templates/plants/freeflyer.c.j2's ff_step): q (7 + nx),
+# v (6 + nx), a1 (the acceleration at the start), h, i, nx, acc(p, ctx, q, v, a) and the group's
+# ff_exp(q, theta, nx, out) / ff_dexpinv(theta, xi, nx, out) are in scope.
+_RKMK4_C = """\
+        double t[{{ M }}FF_NV_MAX], qs[{{ M }}FF_NV_MAX + 1], vs[{{ M }}FF_NV_MAX], a2[{{ M }}FF_NV_MAX];
+        double a3[{{ M }}FF_NV_MAX], a4[{{ M }}FF_NV_MAX], k2[{{ M }}FF_NV_MAX], k3[{{ M }}FF_NV_MAX], k4[{{ M }}FF_NV_MAX];
+        const double h2 = 0.5 * h, h6 = h / 6.0;
+        const int nv = 6 + nx;
+        for (i = 0; i < nv; ++i) {
+            t[i] = h2 * v[i];
+            vs[i] = v[i] + h2 * a1[i];
+        }
+        {{ p }}ff_exp(q, t, nx, qs);
+        if (acc(p, ctx, qs, vs, a2)) return -1;
+        {{ p }}ff_dexpinv(t, vs, nx, k2);
+        for (i = 0; i < nv; ++i) {
+            t[i] = h2 * k2[i];
+            vs[i] = v[i] + h2 * a2[i];
+        }
+        {{ p }}ff_exp(q, t, nx, qs);
+        if (acc(p, ctx, qs, vs, a3)) return -1;
+        {{ p }}ff_dexpinv(t, vs, nx, k3);
+        for (i = 0; i < nv; ++i) {
+            t[i] = h * k3[i];
+            vs[i] = v[i] + h * a3[i];
+        }
+        {{ p }}ff_exp(q, t, nx, qs);
+        if (acc(p, ctx, qs, vs, a4)) return -1;
+        {{ p }}ff_dexpinv(t, vs, nx, k4);
+        for (i = 0; i < nv; ++i) t[i] = h6 * (v[i] + 2.0 * (k2[i] + k3[i]) + k4[i]);
+        {{ p }}ff_exp(q, t, nx, qs);
+        for (i = 0; i < nv + 1; ++i) q[i] = qs[i];
+        for (i = 0; i < nv; ++i) v[i] = v[i] + h6 * (a1[i] + 2.0 * (a2[i] + a3[i]) + a4[i]);
+"""
+
+_LIE_EULER_C = """\
+        double t[{{ M }}FF_NV_MAX], qs[{{ M }}FF_NV_MAX + 1];
+        for (i = 0; i < 6 + nx; ++i) t[i] = h * v[i];
+        {{ p }}ff_exp(q, t, nx, qs);
+        for (i = 0; i < 7 + nx; ++i) q[i] = qs[i];
+        for (i = 0; i < 6 + nx; ++i) v[i] = v[i] + h * a1[i];
+"""
+
+_LIE_SEMI_IMPLICIT_EULER_C = """\
+        double t[{{ M }}FF_NV_MAX], qs[{{ M }}FF_NV_MAX + 1];
+        for (i = 0; i < 6 + nx; ++i) {
+            v[i] = v[i] + h * a1[i];
+            t[i] = h * v[i];
+        }
+        {{ p }}ff_exp(q, t, nx, qs);
+        for (i = 0; i < 7 + nx; ++i) q[i] = qs[i];
+"""
+
 #: The integrators, in code order: the one registry (validation, CLI choices, the C rollout, stability).
 REGISTRY = (
     Integrator("rk4", 0, 4, rk4_step, "classical Runge-Kutta, 4 stages", _RK4_C, rkmk4_step,
-               "Runge-Kutta-Munthe-Kaas: RK4 in the tangent space, dexp^-1 to 4th order"),
+               "Runge-Kutta-Munthe-Kaas: RK4 in the tangent space, dexp^-1 to 4th order", _RKMK4_C),
     Integrator("euler", 1, 1, euler_step, "chi+ = chi + h dchi, dchi+ = dchi + h a(chi, dchi)", _EULER_C,
-               lie_euler_step, "q+ = q exp(h v), v+ = v + h a(q, v)"),
+               lie_euler_step, "q+ = q exp(h v), v+ = v + h a(q, v)", _LIE_EULER_C),
     Integrator("semi_implicit_euler", 2, 1, semi_implicit_euler_step,
                "dchi+ = dchi + h a(chi, dchi), chi+ = chi + h dchi+", _SEMI_IMPLICIT_EULER_C,
-               lie_semi_implicit_euler_step, "v+ = v + h a(q, v), q+ = q exp(h v+)"),
+               lie_semi_implicit_euler_step, "v+ = v + h a(q, v), q+ = q exp(h v+)", _LIE_SEMI_IMPLICIT_EULER_C),
 )
 
 #: name -> :class:`Integrator`
