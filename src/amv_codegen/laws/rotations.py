@@ -228,10 +228,16 @@ def freeflyer_difference(q0, q1) -> np.ndarray:
 
 def freeflyer_bracket(a, b) -> np.ndarray:
     """The Lie bracket ``[a, b]`` of se(3) x R^n on ``[v; omega; dq]``: ``[w_a x v_b - w_b x v_a; w_a x w_b; 0]``."""
-    a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
-    out = np.zeros(np.broadcast(a, b).shape)
-    out[:3] = np.cross(a[3:6], b[:3]) - np.cross(b[3:6], a[:3])
-    out[3:6] = np.cross(a[3:6], b[3:6])
+    # plain floats: np.cross costs 10x more than the arithmetic on 3-vectors
+    av0, av1, av2, aw0, aw1, aw2 = (float(x) for x in a[:6])
+    bv0, bv1, bv2, bw0, bw1, bw2 = (float(x) for x in b[:6])
+    out = np.zeros(len(b))
+    out[0] = (aw1 * bv2 - aw2 * bv1) - (bw1 * av2 - bw2 * av1)
+    out[1] = (aw2 * bv0 - aw0 * bv2) - (bw2 * av0 - bw0 * av2)
+    out[2] = (aw0 * bv1 - aw1 * bv0) - (bw0 * av1 - bw1 * av0)
+    out[3] = aw1 * bw2 - aw2 * bw1
+    out[4] = aw2 * bw0 - aw0 * bw2
+    out[5] = aw0 * bw1 - aw1 * bw0
     return out
 
 
