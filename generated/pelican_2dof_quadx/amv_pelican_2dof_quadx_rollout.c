@@ -685,11 +685,15 @@ typedef int (*amv_pelican_2dof_quadx_ff_accel)(const amv_pelican_2dof_quadx_para
 
 /* One step of h of the registry's Lie-group form on (q (7 + nx), v (6 + nx)). */
 static int amv_pelican_2dof_quadx_ff_step(const amv_pelican_2dof_quadx_params* p, amv_pelican_2dof_quadx_ff_accel acc, const void* ctx, int method, double h, int nx,
-                          double* q, double* v)
+                          const double* a0, double* q, double* v)
 {
     double a1[AMV_PELICAN_2DOF_QUADX_FF_NV_MAX];
     int i;
-    if (acc(p, ctx, q, v, a1)) return -1;
+    if (a0) {
+        for (i = 0; i < 6 + nx; ++i) a1[i] = a0[i];
+    } else if (acc(p, ctx, q, v, a1)) {
+        return -1;
+    }
     if (method == AMV_PELICAN_2DOF_QUADX_RK4) {
         double t[AMV_PELICAN_2DOF_QUADX_FF_NV_MAX], qs[AMV_PELICAN_2DOF_QUADX_FF_NV_MAX + 1], vs[AMV_PELICAN_2DOF_QUADX_FF_NV_MAX], a2[AMV_PELICAN_2DOF_QUADX_FF_NV_MAX];
         double a3[AMV_PELICAN_2DOF_QUADX_FF_NV_MAX], a4[AMV_PELICAN_2DOF_QUADX_FF_NV_MAX], k2[AMV_PELICAN_2DOF_QUADX_FF_NV_MAX], k3[AMV_PELICAN_2DOF_QUADX_FF_NV_MAX], k4[AMV_PELICAN_2DOF_QUADX_FF_NV_MAX];
@@ -798,13 +802,39 @@ static int amv_pelican_2dof_quadx_ff_ideal_accel(const amv_pelican_2dof_quadx_pa
     return amv_pelican_2dof_quadx_model_ff_fd_commands(p, q, v, (const double*)ctx, a);
 }
 
-/* control_every Lie-group steps of the ideal plant with the commands held. */
-static int amv_pelican_2dof_quadx_ff_ideal_advance(const amv_pelican_2dof_quadx_params* p, const amv_pelican_2dof_quadx_rollout_config* cfg, amv_pelican_2dof_quadx_sim* s,
-                                   const amv_pelican_2dof_quadx_command* c)
+/* dv of the controller's ddchi at (q, v), whose ZYX view is (chi, dchi) with sc = angles_sc(chi)
+ * (laws.rotations.freeflyer_accel_from_zyx): dv^B = R^T ddp - omega^B x v^B, d omega^B = W deta_dd + dW/dt deta. */
+static void amv_pelican_2dof_quadx_ff_accel_from_zyx(const double* q, const double* v, const double* sc, const double* dchi,
+                                     const double* ddchi, double* a)
 {
+    const double st = sc[2], ct = sc[3], sp = sc[4], cp = sc[5];
+    const double dpsi = dchi[3], dth = dchi[4], dph = dchi[5];
+    double R[9];
+    int i;
+    amv_pelican_2dof_quadx_ff_rotation(q + 3, R);
+    for (i = 0; i < 3; ++i) a[i] = R[i] * ddchi[0] + R[3 + i] * ddchi[1] + R[6 + i] * ddchi[2];
+    a[0] -= v[4] * v[2] - v[5] * v[1];
+    a[1] -= v[5] * v[0] - v[3] * v[2];
+    a[2] -= v[3] * v[1] - v[4] * v[0];
+    a[3] = -st * ddchi[3] + ddchi[5] - ct * dth * dpsi;
+    a[4] = sp * ct * ddchi[3] + cp * ddchi[4] - sp * st * dth * dpsi + dph * (cp * ct * dpsi - sp * dth);
+    a[5] = cp * ct * ddchi[3] - sp * ddchi[4] - cp * st * dth * dpsi - dph * (sp * ct * dpsi + cp * dth);
+    for (i = 0; i < AMV_PELICAN_2DOF_QUADX_NJ; ++i) a[6 + i] = ddchi[6 + i];
+}
+
+/* control_every Lie-group steps of the ideal plant with the commands held: the first stage is the
+ * controller's ddchi (it solved the dynamics at this state under these commands) where the Euler rates
+ * are well conditioned (|cos theta| >= 0.1, MIN_COS_PITCH_REUSE), as on the ZYX plant. */
+static int amv_pelican_2dof_quadx_ff_ideal_advance(const amv_pelican_2dof_quadx_params* p, const amv_pelican_2dof_quadx_rollout_config* cfg, amv_pelican_2dof_quadx_sim* s,
+                                   const double* sc, const amv_pelican_2dof_quadx_command* c)
+{
+    double a0[AMV_PELICAN_2DOF_QUADX_NVF];
+    const int reuse = fabs(sc[3]) >= 0.1;
     long j;
+    if (reuse) amv_pelican_2dof_quadx_ff_accel_from_zyx(s->q, s->v, sc, s->dchi, c->ddchi, a0);
     for (j = 0; j < cfg->control_every; ++j) {
-        if (amv_pelican_2dof_quadx_ff_step(p, amv_pelican_2dof_quadx_ff_ideal_accel, c->commands, (int)cfg->integrator, cfg->dt, AMV_PELICAN_2DOF_QUADX_NJ, s->q, s->v)) {
+        if (amv_pelican_2dof_quadx_ff_step(p, amv_pelican_2dof_quadx_ff_ideal_accel, c->commands, (int)cfg->integrator, cfg->dt, AMV_PELICAN_2DOF_QUADX_NJ,
+                           (reuse && j == 0) ? a0 : 0, s->q, s->v)) {
             return -1;
         }
     }
@@ -931,7 +961,7 @@ static int amv_pelican_2dof_quadx_ideal_advance(const amv_pelican_2dof_quadx_par
     const double h = cfg->dt;
     long j;
     (void)pp;
-    if (cfg->coordinates == AMV_PELICAN_2DOF_QUADX_COORDINATES_FREEFLYER) return amv_pelican_2dof_quadx_ff_ideal_advance(p, cfg, s, c);
+    if (cfg->coordinates == AMV_PELICAN_2DOF_QUADX_COORDINATES_FREEFLYER) return amv_pelican_2dof_quadx_ff_ideal_advance(p, cfg, s, sc, c);
     if (!e) {
         if (amv_pelican_2dof_quadx_integrate(p, 0, method, c->commands, h, c->ddchi, sc, s->chi, s->dchi)) return -1;
         for (j = 1; j < cfg->control_every; ++j) {
@@ -1160,7 +1190,9 @@ static int amv_pelican_2dof_quadx_ff_rotors_advance(const amv_pelican_2dof_quadx
             x[AMV_PELICAN_2DOF_QUADX_NQF + i] = 0.0;
             v[AMV_PELICAN_2DOF_QUADX_NVF + i] = rs->f[i];
         }
-        if (amv_pelican_2dof_quadx_ff_step(p, amv_pelican_2dof_quadx_ff_rotors_accel, cr, (int)cfg->integrator, cfg->dt, AMV_PELICAN_2DOF_QUADX_NJ + AMV_PELICAN_2DOF_QUADX_NR, x, v)) return -1;
+        if (amv_pelican_2dof_quadx_ff_step(p, amv_pelican_2dof_quadx_ff_rotors_accel, cr, (int)cfg->integrator, cfg->dt, AMV_PELICAN_2DOF_QUADX_NJ + AMV_PELICAN_2DOF_QUADX_NR, 0, x, v)) {
+            return -1;
+        }
         for (i = 0; i < AMV_PELICAN_2DOF_QUADX_NQF; ++i) s->q[i] = x[i];
         for (i = 0; i < AMV_PELICAN_2DOF_QUADX_NVF; ++i) s->v[i] = v[i];
         for (i = 0; i < AMV_PELICAN_2DOF_QUADX_NR; ++i) {

@@ -13,7 +13,7 @@ import numpy as np
 __all__ = ["euler_zyx_to_matrix", "matrix_to_euler_zyx", "T_euler", "T_A", "wrap_angle", "skew",
            "quaternion_to_matrix", "matrix_to_quaternion", "quaternion_multiply", "quaternion_exp",
            "freeflyer_integrate", "freeflyer_difference", "freeflyer_bracket", "freeflyer_dexpinv", "FreeFlyerGroup",
-           "FREEFLYER_GROUP", "euler_rate_matrix_body", "zyx_from_freeflyer", "freeflyer_from_zyx", "MIN_COS_PITCH"]
+           "FREEFLYER_GROUP", "euler_rate_matrix_body", "freeflyer_accel_from_zyx", "MIN_COS_PITCH_REUSE", "zyx_from_freeflyer", "freeflyer_from_zyx", "MIN_COS_PITCH"]
 
 
 def euler_zyx_to_matrix(phi) -> np.ndarray:
@@ -315,6 +315,38 @@ def zyx_from_freeflyer(q, v, *, near=None) -> tuple[np.ndarray, np.ndarray]:
     dchi[3], dchi[4], dchi[5] = dpsi, cr * w1 - sr * w2, w0 + st * dpsi
     dchi[6:] = v[6:]
     return chi, dchi
+
+
+#: :func:`freeflyer_accel_from_zyx` is used only where ``|cos theta|`` is at least this (the Euler rates are
+#: well conditioned there; nearer pitch +-90 deg the plant evaluates its own kernel).
+MIN_COS_PITCH_REUSE = 0.1
+
+
+def freeflyer_accel_from_zyx(q, v, chi, dchi, ddchi) -> np.ndarray:
+    """``dv`` (6 + n,) of the ZYX accelerations ``ddchi`` at the state ``(q, v)`` whose ZYX view is ``(chi, dchi)``.
+
+    ``v = [R^T dp; W(theta, phi) deta; dq]`` differentiated: ``dv^B = R^T ddp - omega^B x v^B``,
+    ``d omega^B = W deta_dd + (dW/dt) deta``, ``ddq``.  The free-flyer plant takes the controller's ``ddchi``
+    (its forward dynamics at this state under the period's commands) as its first stage this way, as the
+    ZYX plant does, where ``|cos theta| >= MIN_COS_PITCH_REUSE`` (the Euler rates are well conditioned).
+    """
+    q, v = np.asarray(q, dtype=float), np.asarray(v, dtype=float)
+    R = quaternion_to_matrix(q[3:7])
+    dpsi, dth, dph = (float(x) for x in dchi[3:6])
+    st, ct, sp, cp = math.sin(chi[4]), math.cos(chi[4]), math.sin(chi[5]), math.cos(chi[5])
+    a = np.empty(v.size)
+    a[:3] = R.T @ ddchi[:3]
+    w0, w1, w2 = (float(x) for x in v[3:6])
+    l0, l1, l2 = (float(x) for x in v[:3])
+    a[0] -= w1 * l2 - w2 * l1
+    a[1] -= w2 * l0 - w0 * l2
+    a[2] -= w0 * l1 - w1 * l0
+    ddpsi, ddth, ddph = (float(x) for x in ddchi[3:6])
+    a[3] = -st * ddpsi + ddph - ct * dth * dpsi
+    a[4] = sp * ct * ddpsi + cp * ddth - sp * st * dth * dpsi + dph * (cp * ct * dpsi - sp * dth)
+    a[5] = cp * ct * ddpsi - sp * ddth - cp * st * dth * dpsi - dph * (sp * ct * dpsi + cp * dth)
+    a[6:] = ddchi[6:]
+    return a
 
 
 def freeflyer_from_zyx(chi, dchi) -> tuple[np.ndarray, np.ndarray]:

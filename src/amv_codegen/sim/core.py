@@ -37,7 +37,8 @@ from amv_codegen.spec.integrators import get_integrator
 import amv_codegen.sim.compiled_loop as compiled_loop
 from amv_codegen.sim.conditions import PlantConditions, prepare
 from amv_codegen.sim.plants import plant_for
-from amv_codegen.laws.rotations import FREEFLYER_GROUP, matrix_to_euler_zyx, zyx_from_freeflyer
+from amv_codegen.laws.rotations import (FREEFLYER_GROUP, MIN_COS_PITCH_REUSE, freeflyer_accel_from_zyx, matrix_to_euler_zyx,
+                                        zyx_from_freeflyer)
 from amv_codegen.sim.result import (Result, check_freeflyer_state, check_state, freeflyer_ee_pose, make_result,
                                     state_names)
 from amv_codegen.sim.runspec import (RunSpec, build_run_spec, initial_state, override, resolve_config, resolve_target)
@@ -306,8 +307,12 @@ def _run_prepared(spec: RunSpec, prep, *, backend, progress, controller_factory)
         if freeflyer:
             # the free-flyer base: every step on the group, then the ZYX view the controller measures
             accel = plant.period_freeflyer(k, q, v, c)
+            # the controller's ddchi as the first stage where the Euler rates are well conditioned (as the C)
+            a0 = None
+            if ctrl_knows_plant and plant.reuses_controller_accel and abs(math.cos(chi[4])) >= MIN_COS_PITCH_REUSE:
+                a0 = freeflyer_accel_from_zyx(q, v, chi, dchi, out.ddchi)
             for j in range(every):
-                q, v = plant.unpack(*step_fn(accel, plant.pack(q, v), h=h))
+                q, v = plant.unpack(*step_fn(accel, plant.pack(q, v), h=h, a0=a0 if j == 0 else None))
             chi, dchi = zyx_from_freeflyer(q, v, near=chi)
             why = check_freeflyer_state(q, v)
         else:
