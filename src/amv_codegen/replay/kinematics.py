@@ -121,7 +121,7 @@ def axis_rotations(axis, angle: np.ndarray) -> np.ndarray:
     return np.eye(3) + np.sin(q) * K + (1.0 - np.cos(q)) * (K @ K)
 
 
-def vehicle_frames(spec: ModelSpec, chi: np.ndarray) -> VehicleFrames:
+def vehicle_frames(spec: ModelSpec, chi: np.ndarray, *, q: np.ndarray | None = None) -> VehicleFrames:
     """Forward kinematics of the whole vehicle for every row of ``chi``.
 
     Parameters
@@ -130,6 +130,9 @@ def vehicle_frames(spec: ModelSpec, chi: np.ndarray) -> VehicleFrames:
         The model's kinematics (a serial chain, joints in chain order).
     chi : numpy.ndarray, shape (N, 6 + n)
         ``[x, y, z, psi, theta, phi, q_1 .. q_n]`` (m, rad; m for a prismatic joint).
+    q : numpy.ndarray, shape (N, 7 + n), optional
+        A free-flyer run's ``[x, y, z, qx, qy, qz, qw, q_1 .. q_n]``: the base pose from its position and
+        quaternion (exact at any attitude; the ZYX angles lose digits near pitch +-90 deg).
 
     Returns
     -------
@@ -145,8 +148,15 @@ def vehicle_frames(spec: ModelSpec, chi: np.ndarray) -> VehicleFrames:
     if chi.ndim != 2 or chi.shape[1] != 6 + n:
         raise ValueError(f"chi must have shape (N, {6 + n}) for model {spec.name!r}, got {chi.shape}")
     rows = chi.shape[0]
-    base_p = chi[:, 0:3].copy()
-    base_R = zyx_matrices(chi[:, 3:6])
+    if q is not None:
+        q = np.asarray(q, dtype=float)
+        if q.shape != (rows, 7 + n):
+            raise ValueError(f"q must have shape ({rows}, {7 + n}) for model {spec.name!r}, got {q.shape}")
+        quat = q[:, 3:7] / np.linalg.norm(q[:, 3:7], axis=1, keepdims=True)
+        base_p, base_R = q[:, 0:3].copy(), quaternions_to_matrices(quat)
+    else:
+        base_p = chi[:, 0:3].copy()
+        base_R = zyx_matrices(chi[:, 3:6])
     joint_p = np.empty((rows, n, 3))
     joint_axis = np.empty((rows, n, 3))
     link_p = np.empty((rows, n, 3))

@@ -98,7 +98,7 @@ def _spec_of(model) -> ModelSpec:
 
 
 _ARRAY_NAMES = ("t", "chi", "ee_pos", "ee_euler", "ee_pos_err", "ee_euler_err", "thrust", "body_moment",
-                "joint_torque", "rotor_thrust", "target")
+                "joint_torque", "rotor_thrust", "target", "q")
 
 
 def _source_parts(source) -> tuple[dict[str, np.ndarray], dict[str, Any], dict | None, dict]:
@@ -426,7 +426,8 @@ def replay_payload(source, model, *, frame_rate: float = DEFAULT_FRAME_RATE, max
 
     idx = frame_indices(t, frame_rate=frame_rate, max_frames=max_frames) if n_rows else np.zeros(0, dtype=int)
     # the kinematics at the kept rows only (what is drawn), checked there against the logged end effector
-    frames = kinematics.vehicle_frames(spec, chi[idx])
+    # a free-flyer run's base pose from its quaternion (large attitudes replay exactly)
+    frames = kinematics.vehicle_frames(spec, chi[idx], q=arrays["q"][idx] if "q" in arrays else None)
     kinematics.check_against_log(frames, arrays["ee_pos"][idx], model_name=spec.name)
     total_mass = float(getattr(model, "total_mass", spec.total_mass))
     frames_out = {

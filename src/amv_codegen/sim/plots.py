@@ -351,7 +351,8 @@ def figure_base_and_joints(result) -> Figure:
     ----------
     result : Result
         Needs ``t`` (N,) and ``chi`` (N, 6 + n) = ``[x, y, z, psi, theta,
-        phi, q_1 .. q_n]``.
+        phi, q_1 .. q_n]``; with ``q`` (N, 7 + n, a free-flyer run) the base attitude is drawn as its
+        quaternion.
 
     Returns
     -------
@@ -367,11 +368,19 @@ def figure_base_and_joints(result) -> Figure:
     axp.set_title("Quadrotor base and arm joints")
     axp.legend(loc="upper right", ncol=3, fontsize=8)
 
-    scale, unit = _angle_scale(chi[:, 3:6])
-    for k, label in enumerate(("yaw ψ", "pitch θ", "roll φ")):  # plain Unicode: no mathtext to parse
-        axa.plot(*_decimate(t, scale * chi[:, 3 + k]), linewidth=1.0, label=label)
-    axa.set_ylabel(f"base attitude [{unit}]")
-    axa.legend(loc="upper right", ncol=3, fontsize=8)
+    quat = getattr(result, "q", None)
+    if quat is not None:  # the free-flyer base: its quaternion, continuous through any attitude (no Euler jumps)
+        quat = np.asarray(quat, dtype=float).reshape(t.size, -1)[:, 3:7]
+        for k, label in enumerate(("qx", "qy", "qz", "qw")):
+            axa.plot(*_decimate(t, quat[:, k]), linewidth=1.0, label=label)
+        axa.set_ylabel("base attitude [quaternion]")
+        axa.legend(loc="upper right", ncol=4, fontsize=8)
+    else:
+        scale, unit = _angle_scale(chi[:, 3:6])
+        for k, label in enumerate(("yaw ψ", "pitch θ", "roll φ")):  # plain Unicode: no mathtext to parse
+            axa.plot(*_decimate(t, scale * chi[:, 3 + k]), linewidth=1.0, label=label)
+        axa.set_ylabel(f"base attitude [{unit}]")
+        axa.legend(loc="upper right", ncol=3, fontsize=8)
 
     n = chi.shape[1] - 6
     units = _joint_units(result, n)
