@@ -23,6 +23,8 @@ RESULTS = ROOT / "bench" / "results"
 BENCH_MODEL = ROOT / "src" / "amv_codegen" / "models" / "pelican_2dof.toml"
 
 
+FREEFLYER_TITLE = "## Free-flyer base (issue 25), from `python -m bench.freeflyer`"
+
 PIL_TITLE = "## Processor-in-the-loop (the firmware on the emulated Cortex-M4F), from `python -m bench.pil`"
 
 
@@ -203,6 +205,9 @@ def main(argv=None) -> int:
     trajectory_md = RESULTS / "trajectory.md"
     if trajectory_md.exists():  # refreshed by `python -m bench.trajectory`
         md += ["## Trajectory tracking (issue 15), from `python -m bench.trajectory`", "", trajectory_md.read_text(), ""]
+    freeflyer_md = RESULTS / "freeflyer.md"
+    if freeflyer_md.exists():  # refreshed by `python -m bench.freeflyer`
+        md += [FREEFLYER_TITLE, "", freeflyer_md.read_text(), ""]
     urdf_md = RESULTS / "urdf_arm.md"
     if urdf_md.exists():  # three 7-joint derivations, ~1 min: refreshed by `python -m bench.urdf_arm`
         md += ["## Derive from URDF: a 7-joint arm, from `python -m bench.urdf_arm`", "", urdf_md.read_text(), ""]

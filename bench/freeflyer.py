@@ -48,11 +48,11 @@ def markdown(r: dict) -> str:
     def med(xs):
         return f"{statistics.median(xs):.3f} s [{min(xs):.3f}, {max(xs):.3f}]"
 
-    return ("## Free-flyer base (issue 25), from `python -m bench.freeflyer`\n\n"
-            f"The paper's 120 s scenario at 1 kHz (pelican_2dof, RK4) in the compiled loop, `sim.run(coordinates=...)`, "
+    return (f"The paper's 120 s scenario at 1 kHz (pelican_2dof, RK4) in the compiled loop, `sim.run(coordinates=...)`, "
             f"interleaved, {len(r['zyx_s'])} runs each: ZYX plant median {med(r['zyx_s'])}, free-flyer plant (RKMK4 on "
             f"SE(3) x R^n) median {med(r['freeflyer_s'])}; ratio (median of per-pair ratios) {r['ratio_median']:.2f}x "
-            f"(target <= 1.2x). The two EE trajectories differ by at most {r['ee_pos_max_diff_m']:.1e} m. Load average "
+            f"(target <= 1.2x). The two EE trajectories differ by at most {r['ee_pos_max_diff_m']:.1e} m. Command: "
+            f"`python -m bench.freeflyer --reps {len(r['zyx_s'])}`. Load average "
             f"at start {[round(x, 2) for x in r['load_start']]}, at end {[round(x, 2) for x in r['load_end']]} (2 cores).\n")
 
 

@@ -156,4 +156,5 @@ def test_torque_free_tumble_conserves_energy_and_momentum_and_matches_pinocchio(
     assert dE < 1e-9 and dL < 1e-9, (dE, dL)
     # it tumbled: the body's angular velocity turned from +axis to the other side (the intermediate-axis flip)
     assert np.dot(axis, v0[3:6]) / np.linalg.norm(v0[3:6]) > 0.99 and np.dot(axis, v[3:6]) / np.linalg.norm(v[3:6]) < -0.3
-    assert np.linalg.norm(rot.freeflyer_difference(qp, q)) < 1e-8 and np.abs(v - vp).max() < 1e-8
+    # measured 2e-13 and 6e-14
+    assert np.linalg.norm(rot.freeflyer_difference(qp, q)) < 1e-11 and np.abs(v - vp).max() < 1e-11
