@@ -158,3 +158,30 @@ def test_torque_free_tumble_conserves_energy_and_momentum_and_matches_pinocchio(
     assert np.dot(axis, v0[3:6]) / np.linalg.norm(v0[3:6]) > 0.99 and np.dot(axis, v[3:6]) / np.linalg.norm(v[3:6]) < -0.3
     # measured 2e-13 and 6e-14
     assert np.linalg.norm(rot.freeflyer_difference(qp, q)) < 1e-11 and np.abs(v - vp).max() < 1e-11
+
+
+def test_payload_events_fly_on_the_freeflyer_base_in_c_as_in_python(model):
+    ev = [{"t": 0.2, "payload_mass": 0.2, "payload_com": [0.0, 0.0, 0.02]}]
+    c = sim.run(model=model, duration=0.5, events=ev, coordinates="freeflyer", backend="c")
+    p = sim.run(model=model, duration=0.5, events=ev, coordinates="freeflyer", backend="python")
+    z = sim.run(model=model, duration=0.5, events=ev, coordinates="zyx", backend="c")
+    np.testing.assert_allclose(c.q, p.q, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(c.ee_pos, z.ee_pos, rtol=0, atol=1e-9)
+
+
+def test_model_file_base_coordinates_is_the_runs_default(tmp_path):
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    from amv_codegen.runtime.model import load_model
+
+    root = Path(__file__).resolve().parents[1]
+    text = (root / "src" / "amv_codegen" / "models" / "pelican_2dof.toml").read_text()
+    src = tmp_path / "ff_pelican.toml"
+    src.write_text(text.replace("[base]", "[base]\ncoordinates = \"freeflyer\"", 1))  # the model is named by its file
+    subprocess.run([sys.executable, "-m", "derive", str(src), "--out", str(tmp_path), "--quiet"], check=True, cwd=root)
+    m = load_model(tmp_path / "ff_pelican")
+    r = sim.run(model=m, duration=0.1)
+    assert r.coordinates == "freeflyer" and r.q.shape == (r.t.size, 9)
+    assert sim.run(model=m, duration=0.1, coordinates="zyx").q is None  # the run-spec option overrides it
