@@ -10,6 +10,10 @@ model.input_matrix(chi) @ c)``).
 * ``euler`` -- explicit Euler, 1st order: ``chi+ = chi + h dchi``, ``dchi+ = dchi + h a(chi, dchi)``.
 * ``semi_implicit_euler`` -- symplectic Euler, 1st order: velocity first,
   ``dchi+ = dchi + h a(chi, dchi)``, then ``chi+ = chi + h dchi+``.
+
+The free-flyer plant (``[base] coordinates = "freeflyer"``) integrates ``(q, v)`` on SE(3) x R^n with
+each integrator's Lie-group form (``Integrator.lie_step``): RKMK4 for ``rk4``, ``q exp(h v)`` for the
+two Euler methods.
 """
 
 from __future__ import annotations
@@ -19,7 +23,8 @@ from typing import Callable
 
 import numpy as np
 
-__all__ = ["Integrator", "REGISTRY", "INTEGRATORS", "NAMES", "rk4_step", "euler_step", "semi_implicit_euler_step", "get_integrator", "integrate"]
+__all__ = ["Integrator", "REGISTRY", "INTEGRATORS", "NAMES", "rk4_step", "euler_step", "semi_implicit_euler_step", "rkmk4_step", "lie_euler_step",
+           "lie_semi_implicit_euler_step", "get_integrator", "integrate"]
 
 Accel = Callable[[np.ndarray, np.ndarray], np.ndarray]
 
@@ -69,6 +74,64 @@ def semi_implicit_euler_step(accel: Accel, state, *, h: float, a0=None):
     return chi + h * v, v
 
 
+def rkmk4_step(accel: Accel, state, *, h: float, group, a0=None):
+    """One Runge-Kutta-Munthe-Kaas step of 4th order (RKMK4) on a Lie group: the free-flyer plant's RK4.
+
+    ``dq/dt = q xi(v)`` (body trivialisation, ``xi = v``), ``dv/dt = accel(q, v)``.  The classical RK4
+    tableau is applied to ``theta`` in the tangent space, ``q = q0 exp(theta)``, with
+    ``d theta/dt = dexp^-1_{-theta}(v)`` truncated to 4th order (``group.dexpinv``), and to ``v`` as is;
+    ``q1 = q0 exp(theta_1)`` (Munthe-Kaas 1999; Iserles et al., Acta Numerica 2000, sec. 5).  On a
+    vector space (brackets zero) it is :func:`rk4_step`.
+
+    Parameters
+    ----------
+    accel : callable
+        ``accel(q, v) -> dv``, shapes (nq,), (nv,) -> (nv,).
+    state : tuple of numpy.ndarray
+        ``(q, v)`` at the start of the step.
+    h : float
+        Step, s.
+    group : object
+        ``group.exp(q, theta) -> q exp(theta)`` and ``group.dexpinv(theta, xi)``
+        (:data:`amv_codegen.laws.rotations.FREEFLYER_GROUP`).
+    a0 : numpy.ndarray, shape (nv,), optional
+        ``accel(q, v)`` if the caller already has it.
+
+    Returns
+    -------
+    tuple of numpy.ndarray
+        ``(q, v)`` at the end of the step (new arrays).
+    """
+    q, v = state
+    a1 = accel(q, v) if a0 is None else a0
+    h2 = 0.5 * h
+    k1 = v  # dexp^-1_0(v) = v
+    t2, v2 = h2 * k1, v + h2 * a1
+    a2 = accel(group.exp(q, t2), v2)
+    k2 = group.dexpinv(t2, v2)
+    t3, v3 = h2 * k2, v + h2 * a2
+    a3 = accel(group.exp(q, t3), v3)
+    k3 = group.dexpinv(t3, v3)
+    t4, v4 = h * k3, v + h * a3
+    a4 = accel(group.exp(q, t4), v4)
+    k4 = group.dexpinv(t4, v4)
+    h6 = h / 6.0
+    return group.exp(q, h6 * (k1 + 2.0 * (k2 + k3) + k4)), v + h6 * (a1 + 2.0 * (a2 + a3) + a4)
+
+
+def lie_euler_step(accel: Accel, state, *, h: float, group, a0=None):
+    """One explicit Euler step on the group: ``q+ = q exp(h v)``, ``v+ = v + h a(q, v)`` (see :func:`rkmk4_step`)."""
+    q, v = state
+    return group.exp(q, h * v), v + h * (accel(q, v) if a0 is None else a0)
+
+
+def lie_semi_implicit_euler_step(accel: Accel, state, *, h: float, group, a0=None):
+    """One semi-implicit Euler step on the group: ``v+ = v + h a(q, v)``, then ``q+ = q exp(h v+)``."""
+    q, v = state
+    v = v + h * (accel(q, v) if a0 is None else a0)
+    return group.exp(q, h * v), v
+
+
 @dataclass(frozen=True)
 class Integrator:
     """One fixed-step integrator: the single record every layer reads.
@@ -87,6 +150,16 @@ class Integrator:
         :mod:`amv_codegen.analysis.stability`'s sampled map).
     formula : str
         One line for the generated header and ``--help``.
+    lie_step : callable or None
+        The same method on a Lie group (the free-flyer plant, SE(3) x R^n):
+        ``lie_step(accel, (q, v), h=h, group=group, a0=None) -> (q, v)``; None: the integrator
+        flies only the ZYX plant.
+    lie_formula : str
+        One line of the Lie-group form.
+    lie_c_body : str
+        Its C body inside ``ff_step()`` of ``plants/freeflyer.c.j2`` (a Jinja2 snippet: ``q`` (7 + nx),
+        ``v`` (6 + nx), ``a1``, ``h``, ``i``, ``nx``, ``acc(p, ctx, q, v, a)``, ``ff_exp``, ``ff_dexpinv``
+        and ``M``/``p`` are in scope).
     c_body : str
         The C body of one step inside ``integrate()`` of ``rollout.c.j2``
         (a Jinja2 snippet: ``chi``, ``dchi``, ``a1`` (the acceleration at the
@@ -101,6 +174,9 @@ class Integrator:
     step: Callable
     formula: str
     c_body: str
+    lie_step: Callable | None = None
+    lie_formula: str = ""
+    lie_c_body: str = ""
 
 
 _RK4_C = """\
@@ -145,12 +221,68 @@ _SEMI_IMPLICIT_EULER_C = """\
         }
 """
 
+# The Lie-group forms in C (the free-flyer base, derive/templates/plants/freeflyer.c.j2's ff_step): q (7 + nx),
+# v (6 + nx), a1 (the acceleration at the start), h, i, nx, acc(p, ctx, q, v, a) and the group's
+# ff_exp(q, theta, nx, out) / ff_dexpinv(theta, xi, nx, out) are in scope.
+_RKMK4_C = """\
+        double t[{{ M }}FF_NV_MAX], qs[{{ M }}FF_NV_MAX + 1], vs[{{ M }}FF_NV_MAX], a2[{{ M }}FF_NV_MAX];
+        double a3[{{ M }}FF_NV_MAX], a4[{{ M }}FF_NV_MAX], k2[{{ M }}FF_NV_MAX], k3[{{ M }}FF_NV_MAX], k4[{{ M }}FF_NV_MAX];
+        const double h2 = 0.5 * h, h6 = h / 6.0;
+        const int nv = 6 + nx;
+        for (i = 0; i < nv; ++i) {
+            t[i] = h2 * v[i];
+            vs[i] = v[i] + h2 * a1[i];
+        }
+        {{ p }}ff_exp(q, t, nx, qs);
+        if (acc(p, ctx, qs, vs, a2)) return -1;
+        {{ p }}ff_dexpinv(t, vs, nx, k2);
+        for (i = 0; i < nv; ++i) {
+            t[i] = h2 * k2[i];
+            vs[i] = v[i] + h2 * a2[i];
+        }
+        {{ p }}ff_exp(q, t, nx, qs);
+        if (acc(p, ctx, qs, vs, a3)) return -1;
+        {{ p }}ff_dexpinv(t, vs, nx, k3);
+        for (i = 0; i < nv; ++i) {
+            t[i] = h * k3[i];
+            vs[i] = v[i] + h * a3[i];
+        }
+        {{ p }}ff_exp(q, t, nx, qs);
+        if (acc(p, ctx, qs, vs, a4)) return -1;
+        {{ p }}ff_dexpinv(t, vs, nx, k4);
+        for (i = 0; i < nv; ++i) t[i] = h6 * (v[i] + 2.0 * (k2[i] + k3[i]) + k4[i]);
+        {{ p }}ff_exp(q, t, nx, qs);
+        for (i = 0; i < nv + 1; ++i) q[i] = qs[i];
+        for (i = 0; i < nv; ++i) v[i] = v[i] + h6 * (a1[i] + 2.0 * (a2[i] + a3[i]) + a4[i]);
+"""
+
+_LIE_EULER_C = """\
+        double t[{{ M }}FF_NV_MAX], qs[{{ M }}FF_NV_MAX + 1];
+        for (i = 0; i < 6 + nx; ++i) t[i] = h * v[i];
+        {{ p }}ff_exp(q, t, nx, qs);
+        for (i = 0; i < 7 + nx; ++i) q[i] = qs[i];
+        for (i = 0; i < 6 + nx; ++i) v[i] = v[i] + h * a1[i];
+"""
+
+_LIE_SEMI_IMPLICIT_EULER_C = """\
+        double t[{{ M }}FF_NV_MAX], qs[{{ M }}FF_NV_MAX + 1];
+        for (i = 0; i < 6 + nx; ++i) {
+            v[i] = v[i] + h * a1[i];
+            t[i] = h * v[i];
+        }
+        {{ p }}ff_exp(q, t, nx, qs);
+        for (i = 0; i < 7 + nx; ++i) q[i] = qs[i];
+"""
+
 #: The integrators, in code order: the one registry (validation, CLI choices, the C rollout, stability).
 REGISTRY = (
-    Integrator("rk4", 0, 4, rk4_step, "classical Runge-Kutta, 4 stages", _RK4_C),
-    Integrator("euler", 1, 1, euler_step, "chi+ = chi + h dchi, dchi+ = dchi + h a(chi, dchi)", _EULER_C),
+    Integrator("rk4", 0, 4, rk4_step, "classical Runge-Kutta, 4 stages", _RK4_C, rkmk4_step,
+               "Runge-Kutta-Munthe-Kaas: RK4 in the tangent space, dexp^-1 to 4th order", _RKMK4_C),
+    Integrator("euler", 1, 1, euler_step, "chi+ = chi + h dchi, dchi+ = dchi + h a(chi, dchi)", _EULER_C,
+               lie_euler_step, "q+ = q exp(h v), v+ = v + h a(q, v)", _LIE_EULER_C),
     Integrator("semi_implicit_euler", 2, 1, semi_implicit_euler_step,
-               "dchi+ = dchi + h a(chi, dchi), chi+ = chi + h dchi+", _SEMI_IMPLICIT_EULER_C),
+               "dchi+ = dchi + h a(chi, dchi), chi+ = chi + h dchi+", _SEMI_IMPLICIT_EULER_C,
+               lie_semi_implicit_euler_step, "v+ = v + h a(q, v), q+ = q exp(h v+)", _LIE_SEMI_IMPLICIT_EULER_C),
 )
 
 #: name -> :class:`Integrator`
