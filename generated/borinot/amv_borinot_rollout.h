@@ -137,6 +137,13 @@ typedef struct {
 #define AMV_BORINOT_ROTORS_LOG_ROTOR_THRUST_CMD 1  /* double, 6 per row */
 #define AMV_BORINOT_ROTORS_LOG_ROTOR_SATURATION 2  /* unsigned long, 1 per row */
 #define AMV_BORINOT_ROTORS_LOG_ACHIEVED_WRENCH 3  /* double, 6 per row */
+/* Most log pointers a plant reads after the LOG_COUNT. */
+#define AMV_BORINOT_PLANT_LOG_MAX 4
+
+/* Where the commands of a period come from (amv_borinot_env_step_packed's open_kind). */
+#define AMV_BORINOT_OPEN_CONTROLLER 0  /* the paper's controller flies the target */
+#define AMV_BORINOT_OPEN_WRENCH 1  /* the controller off: NU commands [fz, mx, my, mz, tau], as the plant takes the controller's */
+#define AMV_BORINOT_OPEN_THRUSTS 2  /* the controller off, rotor plant only: NR rotor thrusts (N) then NJ joint torques */
 
 /* Rollout settings. */
 typedef struct {
@@ -238,6 +245,18 @@ int amv_borinot_rollout(const amv_borinot_params* p, const amv_borinot_rollout_c
 int amv_borinot_rollout_packed(const double* params, long n_params, const double* config, const double* target,
                           const double* ref, long ref_rows, double* sim, long max_rows, void* const* log,
                           long log_capacity, const double* scalars, const double* const* arrays);
+
+/* One environment step (amv_codegen.envs, runtime/csrc/env.c): n_periods control periods of
+ * amv_borinot_rollout_packed's loop continuing sim in place, nothing logged, the rollout_config's n_periods
+ * as the horizon.  open_kind AMV_BORINOT_OPEN_CONTROLLER flies the set point target under the controller;
+ * AMV_BORINOT_OPEN_WRENCH holds the commands command (AMV_BORINOT_NU) on the plant (the rotor plant allocates
+ * them, as the controller's); AMV_BORINOT_OPEN_THRUSTS (AMV_BORINOT_NR thrusts, clipped to the rotors' limits, then
+ * AMV_BORINOT_NJ joint torques) drives the rotor plant's motors directly.  ee (6) non-NULL receives the EE
+ * pose [p_e (m, world); yaw, pitch, roll (rad)] of the state reached (n_periods = 0: of the current
+ * state, nothing flown).  scalars and arrays as in amv_borinot_rollout_packed.  Returns a AMV_BORINOT_STOP_* code. */
+int amv_borinot_env_step_packed(const double* params, long n_params, const double* config, const double* target,
+                           double* sim, long n_periods, int open_kind, const double* command, double* ee,
+                           const double* scalars, const double* const* arrays);
 
 void amv_borinot_sim_unpack(amv_borinot_sim* d, const double* v);
 void amv_borinot_sim_pack(const amv_borinot_sim* d, double* v);

@@ -3,7 +3,9 @@
  * Closed-loop rollout (see the header).
  */
 
+#include <limits.h>
 #include <math.h>
+#include <string.h>
 
 #include "amv_pelican_2dof_rollout.h"
 
@@ -477,6 +479,25 @@ static int amv_pelican_2dof_period_control(const amv_pelican_2dof_params* p, con
     return amv_pelican_2dof_ctrl_step_sc(p, &s->ctrl, m, sc_m, t, c);
 }
 
+/* Period k's command when the controller is off (open_kind AMV_PELICAN_2DOF_OPEN_WRENCH: the NU commands of
+ * open; AMV_PELICAN_2DOF_OPEN_THRUSTS: zeros, the rotor plant's rotors_thrusts fills them in); with ddchi the
+ * accelerations under them at the state (what the ideal plant's first stage reuses, as it does the
+ * controller's).  The measurement is the true state. */
+static int amv_pelican_2dof_open_command(const amv_pelican_2dof_params* p, const amv_pelican_2dof_sim* s, const double* sc, int open_kind,
+                               const double* open, int ddchi, amv_pelican_2dof_measurement* m, amv_pelican_2dof_command* c)
+{
+    int i;
+    memset(c, 0, sizeof(*c));
+    for (i = 0; i < AMV_PELICAN_2DOF_NQ; ++i) {
+        m->chi[i] = s->chi[i];
+        m->dchi[i] = s->dchi[i];
+    }
+    if (open_kind != AMV_PELICAN_2DOF_OPEN_WRENCH) return 0;
+    for (i = 0; i < AMV_PELICAN_2DOF_NU; ++i) c->commands[i] = open[i];
+    if (ddchi && amv_pelican_2dof_model_fd_commands(p, s->chi, sc, s->dchi, c->commands, c->ddchi)) return -1;
+    return 0;
+}
+
 /* ------------------------------------------------------------------ the ideal plant (rollout_config.plant = AMV_PELICAN_2DOF_PLANT_IDEAL)
  * The commands [fz, mx, my, mz, tau] are the body wrench and the joint torques themselves, held over
  * the period (eq. (9): u = G(chi) c re-evaluated at every stage).  No state of its own, no log of its
@@ -623,7 +644,8 @@ static int amv_pelican_2dof_ideal_advance(const amv_pelican_2dof_params* p, cons
  * <plant>_log_row (its own log), <plant>_advance (control_every integrator steps). */
 static int amv_pelican_2dof_rollout_ideal(const amv_pelican_2dof_params* p, const amv_pelican_2dof_rollout_config* cfg, const amv_pelican_2dof_target* t,
                                              const double* ref, long ref_rows, amv_pelican_2dof_sim* s, long max_rows,
-                                             const amv_pelican_2dof_log* log, const amv_pelican_2dof_conditions* e)
+                                             const amv_pelican_2dof_log* log, const amv_pelican_2dof_conditions* e, int open_kind,
+                                             const double* open)
 {
     const int method = (int)cfg->integrator;
     const double h = cfg->dt;
@@ -651,7 +673,11 @@ static int amv_pelican_2dof_rollout_ideal(const amv_pelican_2dof_params* p, cons
             amv_pelican_2dof_reference_row(ref, k, &tr);
             t = &tr;
         }
-        why = amv_pelican_2dof_period_control(p, e, k, s, sc, t, &m, &c);
+        if (open) { /* the controller off: the period's command is the caller's */
+            why = amv_pelican_2dof_open_command(p, s, sc, open_kind, open, 1 && !e, &m, &c);
+        } else {
+            why = amv_pelican_2dof_period_control(p, e, k, s, sc, t, &m, &c);
+        }
         if (why < 0) return AMV_PELICAN_2DOF_STOP_NUMERICAL_ERROR;
         amv_pelican_2dof_ideal_command(s, e, k, &c, &pp);
         amv_pelican_2dof_write_row(p, log, k, (double)k * Tc, s, sc, &c, &m);
@@ -669,12 +695,23 @@ static int amv_pelican_2dof_rollout_ideal(const amv_pelican_2dof_params* p, cons
     return (s->k >= cfg->n_periods) ? AMV_PELICAN_2DOF_STOP_DONE : AMV_PELICAN_2DOF_STOP_PAUSED;
 }
 
+/* The period loop of cfg's plant; open = NULL: the controller's commands, else the caller's (open_kind). */
+static int amv_pelican_2dof_rollout_plant(const amv_pelican_2dof_params* p, const amv_pelican_2dof_rollout_config* cfg, const amv_pelican_2dof_target* t,
+                                const double* ref, long ref_rows, amv_pelican_2dof_sim* s, long max_rows, const amv_pelican_2dof_log* log,
+                                const amv_pelican_2dof_conditions* e, int open_kind, const double* open)
+{
+    if (!cfg || (ref && ref_rows < 0)) return AMV_PELICAN_2DOF_STOP_BAD_ARGUMENT;
+    if (cfg->plant == AMV_PELICAN_2DOF_PLANT_IDEAL) {
+        if (open && open_kind == AMV_PELICAN_2DOF_OPEN_THRUSTS) return AMV_PELICAN_2DOF_STOP_BAD_ARGUMENT; /* thrusts need the rotor plant */
+        return amv_pelican_2dof_rollout_ideal(p, cfg, t, ref, ref_rows, s, max_rows, log, e, open_kind, open);
+    }
+    return AMV_PELICAN_2DOF_STOP_BAD_ARGUMENT; /* a plant this model's C does not fly */
+}
+
 int amv_pelican_2dof_rollout(const amv_pelican_2dof_params* p, const amv_pelican_2dof_rollout_config* cfg, const amv_pelican_2dof_target* t, const double* ref,
                    long ref_rows, amv_pelican_2dof_sim* s, long max_rows, const amv_pelican_2dof_log* log, const amv_pelican_2dof_conditions* e)
 {
-    if (!cfg || (ref && ref_rows < 0)) return AMV_PELICAN_2DOF_STOP_BAD_ARGUMENT;
-    if (cfg->plant == AMV_PELICAN_2DOF_PLANT_IDEAL) return amv_pelican_2dof_rollout_ideal(p, cfg, t, ref, ref_rows, s, max_rows, log, e);
-    return AMV_PELICAN_2DOF_STOP_BAD_ARGUMENT; /* a plant this model's C does not fly */
+    return amv_pelican_2dof_rollout_plant(p, cfg, t, ref, ref_rows, s, max_rows, log, e, 0, 0);
 }
 
 /* The conditions of the packed entry point (scalars and arrays: see rollout_packed in the header); -1 if bad. */
@@ -708,11 +745,14 @@ static int amv_pelican_2dof_conditions_unpack(amv_pelican_2dof_conditions* e, co
     return 0;
 }
 
-/* The unpacking of the packed entry point; ref = NULL: the set point of target; scalars and arrays =
- * NULL: no conditions; the plant's state after the packed sim, its log pointers after the LOG_COUNT. */
-int amv_pelican_2dof_rollout_packed(const double* params, long n_params, const double* config, const double* target,
-                          const double* ref, long ref_rows, double* sim, long max_rows, void* const* log,
-                          long log_capacity, const double* scalars, const double* const* arrays)
+/* The unpacking of the packed entry points; ref = NULL: the set point of target; scalars and arrays =
+ * NULL: no conditions; the plant's state after the packed sim, its log pointers after the LOG_COUNT;
+ * open = NULL: the controller flies, else the caller's commands (open_kind); ee (6) non-NULL: the EE
+ * pose [p_e; ZYX angles] of the state reached. */
+static int amv_pelican_2dof_packed_run(const double* params, long n_params, const double* config, const double* target,
+                             const double* ref, long ref_rows, double* sim, long max_rows, void* const* log,
+                             long log_capacity, const double* scalars, const double* const* arrays, int open_kind,
+                             const double* open, double* ee)
 {
     amv_pelican_2dof_params p;
     amv_pelican_2dof_rollout_config cfg;
@@ -744,7 +784,40 @@ int amv_pelican_2dof_rollout_packed(const double* params, long n_params, const d
     lg.dchi_measured = (double*)log[AMV_PELICAN_2DOF_LOG_DCHI_MEASURED];
     lg.capacity = log_capacity;
     if (cond && amv_pelican_2dof_conditions_unpack(&e, scalars, arrays)) return AMV_PELICAN_2DOF_STOP_BAD_ARGUMENT;
-    rc = amv_pelican_2dof_rollout(&p, &cfg, ref ? 0 : &t, ref, ref_rows, &s, max_rows, &lg, cond ? &e : 0);
+    rc = amv_pelican_2dof_rollout_plant(&p, &cfg, ref ? 0 : &t, ref, ref_rows, &s, max_rows, &lg, cond ? &e : 0, open_kind, open);
+    if (ee) {
+        double sc[AMV_PELICAN_2DOF_NSC], pe[3], Re[9];
+        int i;
+        amv_pelican_2dof_angles_sc(s.chi, sc);
+        if (amv_pelican_2dof_model_clik_kinematics(&p, s.chi, sc, pe, Re, 0, 0)) {
+            pe[0] = pe[1] = pe[2] = NAN;
+            Re[0] = Re[1] = Re[2] = Re[5] = Re[8] = NAN;
+        }
+        for (i = 0; i < 3; ++i) ee[i] = pe[i];
+        amv_pelican_2dof_euler_zyx(Re, ee + 3);
+    }
     amv_pelican_2dof_sim_pack(&s, sim);
     return rc;
+}
+
+int amv_pelican_2dof_rollout_packed(const double* params, long n_params, const double* config, const double* target,
+                          const double* ref, long ref_rows, double* sim, long max_rows, void* const* log,
+                          long log_capacity, const double* scalars, const double* const* arrays)
+{
+    return amv_pelican_2dof_packed_run(params, n_params, config, target, ref, ref_rows, sim, max_rows, log, log_capacity,
+                             scalars, arrays, 0, 0, 0);
+}
+
+int amv_pelican_2dof_env_step_packed(const double* params, long n_params, const double* config, const double* target,
+                           double* sim, long n_periods, int open_kind, const double* command, double* ee,
+                           const double* scalars, const double* const* arrays)
+{
+    void* none[AMV_PELICAN_2DOF_LOG_COUNT + AMV_PELICAN_2DOF_PLANT_LOG_MAX + 1]; /* nothing logged */
+    int i;
+    if (open_kind < AMV_PELICAN_2DOF_OPEN_CONTROLLER || open_kind > AMV_PELICAN_2DOF_OPEN_THRUSTS || (open_kind && !command) || n_periods < 0) {
+        return AMV_PELICAN_2DOF_STOP_BAD_ARGUMENT;
+    }
+    for (i = 0; i < AMV_PELICAN_2DOF_LOG_COUNT + AMV_PELICAN_2DOF_PLANT_LOG_MAX + 1; ++i) none[i] = 0;
+    return amv_pelican_2dof_packed_run(params, n_params, config, target, 0, 0, sim, n_periods, none, LONG_MAX, scalars, arrays,
+                             open_kind, open_kind ? command : 0, ee);
 }

@@ -109,6 +109,13 @@ extern "C" {
 /* The plants (rollout_config.plant; amv_codegen.contract.layouts.PLANTS). */
 #define AMV_PELICAN_2DOF_PLANT_IDEAL 0  /* the commands are the body wrench and joint torques, held over the period */
 #define AMV_PELICAN_2DOF_PLANT_ROTORS 1  /* the wrench command allocated to the [[rotor]] thrusts, each a first-order lag (docs/rotors.md) (not in this model's C) */
+/* Most log pointers a plant reads after the LOG_COUNT. */
+#define AMV_PELICAN_2DOF_PLANT_LOG_MAX 0
+
+/* Where the commands of a period come from (amv_pelican_2dof_env_step_packed's open_kind). */
+#define AMV_PELICAN_2DOF_OPEN_CONTROLLER 0  /* the paper's controller flies the target */
+#define AMV_PELICAN_2DOF_OPEN_WRENCH 1  /* the controller off: NU commands [fz, mx, my, mz, tau], as the plant takes the controller's */
+#define AMV_PELICAN_2DOF_OPEN_THRUSTS 2  /* the controller off, rotor plant only: NR rotor thrusts (N) then NJ joint torques */
 
 /* Rollout settings. */
 typedef struct {
@@ -202,6 +209,18 @@ int amv_pelican_2dof_rollout(const amv_pelican_2dof_params* p, const amv_pelican
 int amv_pelican_2dof_rollout_packed(const double* params, long n_params, const double* config, const double* target,
                           const double* ref, long ref_rows, double* sim, long max_rows, void* const* log,
                           long log_capacity, const double* scalars, const double* const* arrays);
+
+/* One environment step (amv_codegen.envs, runtime/csrc/env.c): n_periods control periods of
+ * amv_pelican_2dof_rollout_packed's loop continuing sim in place, nothing logged, the rollout_config's n_periods
+ * as the horizon.  open_kind AMV_PELICAN_2DOF_OPEN_CONTROLLER flies the set point target under the controller;
+ * AMV_PELICAN_2DOF_OPEN_WRENCH holds the commands command (AMV_PELICAN_2DOF_NU) on the plant (the rotor plant allocates
+ * them, as the controller's); AMV_PELICAN_2DOF_OPEN_THRUSTS (AMV_PELICAN_2DOF_NR thrusts, clipped to the rotors' limits, then
+ * AMV_PELICAN_2DOF_NJ joint torques) drives the rotor plant's motors directly.  ee (6) non-NULL receives the EE
+ * pose [p_e (m, world); yaw, pitch, roll (rad)] of the state reached (n_periods = 0: of the current
+ * state, nothing flown).  scalars and arrays as in amv_pelican_2dof_rollout_packed.  Returns a AMV_PELICAN_2DOF_STOP_* code. */
+int amv_pelican_2dof_env_step_packed(const double* params, long n_params, const double* config, const double* target,
+                           double* sim, long n_periods, int open_kind, const double* command, double* ee,
+                           const double* scalars, const double* const* arrays);
 
 void amv_pelican_2dof_sim_unpack(amv_pelican_2dof_sim* d, const double* v);
 void amv_pelican_2dof_sim_pack(const amv_pelican_2dof_sim* d, double* v);

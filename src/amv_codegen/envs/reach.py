@@ -1,14 +1,15 @@
 """The reach task as a Gymnasium vector environment stepped in compiled C (docs/rl.md).
 
-:class:`ReachVectorEnv` flies ``num_envs`` copies of one generated model under the paper's hierarchical
-controller (eq. (10)-(15), ``amv_<model>_rollout_packed``).  The policy acts in the ``"reference"`` mode:
-its action is a bounded correction of the end-effector pose reference, ``x_ed = x_goal + a * action_scale``
-(``a`` in [-1, 1]^6, ``[x, y, z, yaw, pitch, roll]``, m and rad), held for ``frame_skip`` control periods
-while the controller runs inside C at the control rate.  One :meth:`~ReachVectorEnv.step` is two calls of
-the batch runner (``runtime/csrc/batch.c``, all environments over threads): the ``frame_skip`` periods of
-every environment, continuing its packed sim row in place, then a zero-advance probe on a copy of those rows
-that writes the end-effector pose of the new state (the rollout logs a period's row before integrating it,
-and a run of one period stops before its integration).  Every buffer is allocated once, in ``__init__``.
+:class:`ReachVectorEnv` flies ``num_envs`` copies of one generated model.  Its ``action_mode`` says what the
+policy commands: ``"reference"`` a bounded correction of the end-effector pose reference of the paper's
+hierarchical controller (eq. (10)-(15)), which runs inside C at the control rate; ``"wrench"`` the
+normalised body wrench and joint torques of eq. (9) (the controller off); ``"thrust"`` the normalised rotor
+thrusts and joint torques (the controller off, rotor plant).  The action is held for ``frame_skip``
+control periods.  One :meth:`~ReachVectorEnv.step` is one C call, ``amv_env_step`` (``runtime/csrc/env.c``):
+for every environment, over a pool of threads, the action clipped and mapped, the periods of the generated
+``amv_<model>_env_step_packed`` continuing its packed sim row in place (it returns the end-effector pose of
+the state reached), then the observation, reward and flags.  Every buffer is allocated once, in
+``__init__``.
 
 :class:`ReachEnv` is the single environment (a one-environment vector), for ``gymnasium.make``.
 """
@@ -18,6 +19,7 @@ from __future__ import annotations
 import ctypes
 import math
 import os
+import weakref
 
 import numpy as np
 
@@ -32,16 +34,21 @@ except ImportError:  # the optional extra `rl`: the module imports (the runtime'
     _VectorEnv, _Env, _NEXT_STEP = object, object, "NextStep"
 
 from amv_codegen.contract import layouts
+from amv_codegen.contract.actuators import IdealWrench
 from amv_codegen.laws.hierarchy import Target
+from amv_codegen.runtime.compiled import CSRC, compile_library
 from amv_codegen.runtime.loop import load_loop, pack_target
-from amv_codegen.sim.batch import batch_library
 from amv_codegen.sim.compiled_loop import pack_spec
 from amv_codegen.sim.runspec import build_run_spec
 
-__all__ = ["ReachVectorEnv", "ReachEnv", "observation_names", "require_gymnasium", "ACTION_NAMES"]
+__all__ = ["ReachVectorEnv", "ReachEnv", "observation_names", "action_names", "require_gymnasium", "ACTION_NAMES",
+           "ACTION_MODES"]
 
-#: The action's entries (the EE pose reference correction, normalised to [-1, 1]).
+#: The reference mode's action entries (the EE pose reference correction, normalised to [-1, 1]).
 ACTION_NAMES = ("dx", "dy", "dz", "dyaw", "dpitch", "droll")
+
+#: action_mode -> the C's open_kind (AMV_<MODEL>_OPEN_*: where a period's commands come from).
+ACTION_MODES = {"reference": 0, "wrench": 1, "thrust": 2}
 
 #: Periods the rollout may run in one episode: larger than any episode (the config's horizon).
 _HORIZON = 2.0**52
@@ -49,23 +56,39 @@ _HORIZON = 2.0**52
 #: Fewest environments stepped over more than one thread by default.
 _MIN_THREADED = 256
 
-#: Stop codes after which an environment is terminated (everything but done/paused; bad_argument raises).
+#: The C's stop codes (an environment is terminated on any but done and paused; bad_argument raises).
 _STOP = {name: code for name, code, _ in layouts.STOP_REASONS}
 
 
-def observation_names(n_joints: int) -> list[str]:
+def action_names(action_mode: str, n_joints: int, n_rotors: int = 0) -> tuple[str, ...]:
+    """The action's entries of ``action_mode`` (each normalised to [-1, 1]; docs/rl.md).
+
+    ``"reference"``: :data:`ACTION_NAMES`; ``"wrench"``: ``fz, mx, my, mz, tau1..taun``; ``"thrust"``:
+    ``f1..f<n_rotors>, tau1..taun``.
+    """
+    taus = tuple(f"tau{i + 1}" for i in range(int(n_joints)))
+    if action_mode == "reference":
+        return ACTION_NAMES
+    if action_mode == "wrench":
+        return ("fz", "mx", "my", "mz") + taus
+    if action_mode == "thrust":
+        return tuple(f"f{i + 1}" for i in range(int(n_rotors))) + taus
+    raise ValueError(f"action_mode must be one of {', '.join(map(repr, ACTION_MODES))}, got {action_mode!r}")
+
+
+def observation_names(n_joints: int, actions=ACTION_NAMES) -> list[str]:
     """The names of the observation's entries, in order (docs/rl.md).
 
     ``e_p`` (3, m: goal position - EE position), ``e_o`` (3, rad: goal ZYX angles - EE ZYX angles, each
-    wrapped to (-pi, pi]), ``v_b`` (3, m/s: base velocity, world frame), ``eta_b`` (3, rad: base yaw,
-    pitch, roll), ``deta_b`` (3, rad/s: their rates), ``q`` (n, rad), ``dq`` (n, rad/s), ``a_prev`` (6: the
-    previous action, normalised).
+    wrapped to [-pi, pi)), ``v_b`` (3, m/s: base velocity, world frame), ``eta_b`` (3, rad: base yaw,
+    pitch, roll), ``deta_b`` (3, rad/s: their rates), ``q`` (n, rad), ``dq`` (n, rad/s), ``a_prev`` (the
+    action of the step that led here, normalised, one entry per name of ``actions``).
     """
     n = int(n_joints)
     return ([f"e_p_{c}" for c in "xyz"] + [f"e_o_{c}" for c in ("yaw", "pitch", "roll")]
             + [f"v_b_{c}" for c in "xyz"] + ["psi", "theta", "phi"] + ["dpsi", "dtheta", "dphi"]
             + [f"q{i + 1}" for i in range(n)] + [f"dq{i + 1}" for i in range(n)]
-            + [f"a_prev_{a}" for a in ACTION_NAMES])
+            + [f"a_prev_{a}" for a in actions])
 
 
 def require_gymnasium() -> None:
@@ -90,6 +113,49 @@ def _ranges(name: str, value, size: int) -> np.ndarray:
     return a
 
 
+class _EnvJob(ctypes.Structure):
+    """``amv_env_job`` of ``runtime/csrc/env.c``: one step of every environment (its fields in order)."""
+
+    _vp, _lg, _d = ctypes.c_void_p, ctypes.c_long, ctypes.c_double
+    _fields_ = [("step", _vp), ("n", _lg), ("params", _vp), ("n_params", _lg), ("params_stride", _lg),
+                ("config", _vp), ("target", _vp), ("target_stride", _lg), ("x_ed_offset", _lg), ("sim", _vp),
+                ("sim_stride", _lg), ("scalars", _vp), ("arrays", _vp), ("arrays_stride", _lg), ("nq", _lg),
+                ("n_joints", _lg), ("frame_skip", _lg), ("open_kind", _lg), ("action_dim", _lg),
+                ("action_in", _vp), ("action", _vp), ("command", _vp), ("offset", _vp), ("scale", _vp),
+                ("goal", _vp), ("restart", _vp), ("obs", _vp), ("obs_dim", _lg), ("reward", _vp),
+                ("terminated", _vp), ("truncated", _vp), ("steps", _vp), ("max_episode_steps", _lg),
+                ("status", _vp), ("stop_paused", _lg), ("stop_done", _lg), ("stop_bad_argument", _lg),
+                ("w_pos", _d), ("w_att", _d), ("w_rate", _d), ("crash_penalty", _d), ("cos_max_tilt", _d),
+                ("max_distance", _d), ("threads", _lg), ("pool", _vp)]
+
+
+_ENV_LIB: list = []
+
+
+def env_library() -> ctypes.CDLL:
+    """``runtime/csrc/env.c`` compiled (``-O3 -pthread``, cached) and bound; RuntimeError without a C compiler."""
+    if _ENV_LIB:
+        return _ENV_LIB[0]
+    path = compile_library([CSRC / "env.c"], tag="env", extra_flags=("-pthread",))
+    if path is None:
+        raise RuntimeError("the reach environment needs a C compiler (set CC or install gcc)")
+    lib = ctypes.CDLL(str(path))
+    lib.amv_env_step.restype = ctypes.c_int
+    lib.amv_env_step.argtypes = [ctypes.POINTER(_EnvJob)]
+    lib.amv_env_pool_size.restype = ctypes.c_long
+    lib.amv_env_pool_size.argtypes = []
+    lib.amv_env_pool_start.restype = ctypes.c_int
+    lib.amv_env_pool_start.argtypes = [ctypes.c_void_p, ctypes.c_int]
+    lib.amv_env_pool_stop.restype = None
+    lib.amv_env_pool_stop.argtypes = [ctypes.c_void_p]
+    _ENV_LIB.append(lib)
+    return lib
+
+
+def _stop_pool(lib, buf) -> None:
+    lib.amv_env_pool_stop(ctypes.addressof(buf))
+
+
 class ReachVectorEnv(_VectorEnv):
     """``num_envs`` reach tasks of one generated model, stepped together in C.
 
@@ -106,10 +172,18 @@ class ReachVectorEnv(_VectorEnv):
         Control periods per environment step (one period = the scenario's ``dt``).
     max_episode_steps : int
         Steps after which an episode is truncated.
-    action_mode : {"reference"}
-        ``"reference"``: the action corrects the EE pose reference of the paper's controller.
+    action_mode : {"reference", "wrench", "thrust"}
+        ``"reference"``: the action (6) corrects the EE pose reference of the paper's controller,
+        ``x_ed = goal + a * action_scale``.  ``"wrench"`` (4 + n): the commands of eq. (9), ``[fz, mx, my,
+        mz, tau]``, each ``mid + a * half`` of its range (``fz`` in the ``[limits]`` thrust range, default
+        [0, 2 m g]: a = 0 is hover; moments and torques within ``max_moment`` / ``max_joint_torque`` where
+        ``[limits]`` sets none), the controller off; on the rotor plant they are allocated to the rotors as
+        the controller's are.  ``"thrust"`` (NR + n, rotor plant only): each rotor's thrust in its
+        ``[thrust_min, thrust_max]`` and the joint torques, the controller off.
     action_scale : float or array_like, shape (6,)
-        The correction of a full action (m for x, y, z; rad for yaw, pitch, roll).
+        The reference mode's correction of a full action (m for x, y, z; rad for yaw, pitch, roll).
+    max_moment, max_joint_torque : float
+        N m: the wrench and thrust modes' command of a full action where ``[limits]`` sets no bound.
     goal_range : float or array_like, shape (6,)
         Each reset draws the goal uniformly in ``nominal +- goal_range`` (m, rad).
     init_range : float or array_like, shape (6 + n,)
@@ -123,23 +197,33 @@ class ReachVectorEnv(_VectorEnv):
     max_distance : float
         Terminate when ``|e_p|`` exceeds it, m.
     threads : int, optional
-        Threads of the batch runner (default: the CPU count from 256 environments on, else 1).
+        Threads of the step (default: the CPU count from 256 environments on, else 1).  The results are the
+        same bit for bit whatever the count.
+
+    Notes
+    -----
+    Per-environment run parameters reach the C step as they reach ``amv_batch_rollout``: ``_params`` holds
+    one packed parameter row per environment (a payload or the inertial parameters of a
+    ``--parametric-inertia`` model, ``sim.compiled_loop.pack_spec`` of its run specification), and
+    ``_scalars`` / ``_arrays`` the addresses of each environment's conditions (``runtime.loop.
+    conditions_pointers``; NULL = none, the conditions' arrays indexed by the packed row's period ``k``).
     """
 
     metadata = {"autoreset_mode": _NEXT_STEP, "render_modes": []}
 
     def __init__(self, num_envs: int = 1, *, model="pelican_2dof", actuation: str = "ideal", frame_skip: int = 10,
-                 max_episode_steps: int = 500, action_mode: str = "reference", action_scale=0.2, goal_range=(0.3, 0.3, 0.3, 0.0, 0.0, 0.0),
+                 max_episode_steps: int = 500, action_mode: str = "reference", action_scale=0.2,
+                 max_moment: float = 1.0, max_joint_torque: float = 1.0,
+                 goal_range=(0.3, 0.3, 0.3, 0.0, 0.0, 0.0),
                  init_range=0.0, w_pos: float = 1.0, w_att: float = 0.1, w_rate: float = 0.01,
                  crash_penalty: float = 10.0, max_tilt: float = math.radians(60.0), max_distance: float = 2.0,
                  threads: int | None = None):
         require_gymnasium()
-        if action_mode != "reference":
-            raise ValueError(f"action_mode must be 'reference' (the only mode so far), got {action_mode!r}")
+        if action_mode not in ACTION_MODES:
+            raise ValueError(f"action_mode must be one of {', '.join(map(repr, ACTION_MODES))}, got {action_mode!r}")
         self.num_envs = N = _positive("num_envs", num_envs, integer=True)
         self.frame_skip = _positive("frame_skip", frame_skip, integer=True)
         self.max_episode_steps = _positive("max_episode_steps", max_episode_steps, integer=True)
-        # a thread's start and join cost about what 100 environments' periods do: small batches stay on one
         self.threads = _positive("threads", ((os.cpu_count() or 1) if N >= _MIN_THREADED else 1) if threads is None
                                  else threads, integer=True)
         self.w_pos, self.w_att, self.w_rate = (float(w) for w in (w_pos, w_att, w_rate))
@@ -150,6 +234,9 @@ class ReachVectorEnv(_VectorEnv):
         self.spec_run = spec = build_run_spec(model=model, actuation=actuation)
         self.model = spec.model
         self.actuation = spec.actuation
+        if action_mode == "thrust" and self.actuation != "rotors":
+            raise ValueError(f"action_mode 'thrust' needs the rotor plant (actuation='rotors' on a model with "
+                             f"[[rotor]] tables), got actuation {self.actuation!r}")
         self.control_period = spec.scenario.control_period
         self.loop = loop = load_loop(self.model)
         n = self.n_joints = int(self.model.n_joints)
@@ -159,21 +246,28 @@ class ReachVectorEnv(_VectorEnv):
         self.init_range = _ranges("init_range", init_range, nq)
         self.goal_nominal = np.asarray(spec.target.x_ed, dtype=float).copy()
         self.chi_nominal = np.asarray(spec.chi0, dtype=float).copy()
+        rotors = loop._generated_rotors or ()
+        self.action_names = action_names(action_mode, n, len(rotors))
+        # the commands of a full action: command = offset + scale * a (the reference mode: x_ed = goal + scale a)
+        self.command_low, self.command_high = self._command_range(spec, rotors, _positive("max_moment", max_moment),
+                                                                  _positive("max_joint_torque", max_joint_torque))
+        ad = len(self.action_names)
+        if action_mode == "reference":
+            offset, scale = np.zeros(6), self.action_scale.copy()
+        else:
+            offset = 0.5 * (self.command_low + self.command_high)
+            scale = 0.5 * (self.command_high - self.command_low)
 
         params, config, sim0, _ = pack_spec(loop, spec)
         cfg = layouts.rollout_config_layout()
         config[cfg.offsets["n_periods"]] = _HORIZON  # an episode ends in Python, never at the rollout's horizon
-        probe = config.copy()
-        probe[cfg.offsets["n_periods"]] = 1.0  # one period, stopped after its row, before its integration
-        self._params, self._config, self._probe_config = params, config, probe
+        self._params = np.tile(params, (N, 1))  # one row per environment (per-environment run parameters)
+        self._config = config
         self._sim0 = sim0  # the nominal initial row (the plant's own state at its start)
         lay = loop.sim_layout
         self._k_off = lay.offsets["k"]
         self._ctrl = slice(lay.offsets["gamma_r"], lay.size)  # controller state .. k
-        width = sim0.size
-        # the C buffers, one row per environment
         self._sim = np.tile(sim0, (N, 1))
-        self._probe_sim = np.empty_like(self._sim)
         self._next_sim = np.tile(sim0, (N, 1))  # the next episode's first row of an environment that ended
         tl = layouts.target_layout()
         self._target = np.tile(pack_target(Target(self.goal_nominal[:3], self.goal_nominal[3:])), (N, 1))
@@ -181,60 +275,82 @@ class ReachVectorEnv(_VectorEnv):
         self._goal = np.tile(self.goal_nominal, (N, 1))
         self._next_goal = self._goal.copy()
         self._status = np.zeros(N, dtype=np.intc)
-        self._probe_status = np.zeros(N, dtype=np.intc)
-        self._ee = np.zeros((N, 6))  # ee_pos (3), ee_euler (3) of the current state, from the probe
-        self._action = np.zeros((N, 6))
-        self._prev_action = np.zeros((N, 6))
+        self._action_in = np.zeros((N, ad))
+        self._prev_action = np.zeros((N, ad))  # the C replaces it by the step's clipped action
+        self._command = np.zeros((N, ad))
+        self._offset, self._scale = offset, scale
         self._steps = np.zeros(N, dtype=np.int64)
         self._autoreset = np.zeros(N, dtype=bool)
+        self._restart = np.zeros(N, dtype=bool)  # the C's: not flown this call (an autoreset, or a reset)
         self._terminated = np.zeros(N, dtype=bool)
         self._truncated = np.zeros(N, dtype=bool)
+        self._ended = np.zeros(N, dtype=bool)
         self._reward = np.zeros(N)
-        self._tmp = np.zeros((N, 6))
-        self._e_p_norm = np.zeros(N)
-        self._obs = np.zeros((N, len(observation_names(n))))
-        # the log pointers: the main call logs nothing (NULL pointers shared by every environment, the
-        # capacity past any k); the probe writes row 0 of its ee_pos and ee_euler into self._ee
-        count = loop.log_count
-        self._no_log = (ctypes.c_void_p * count)()
-        self._probe_log = (ctypes.c_void_p * (N * count))()
-        i_pos = [f.name for f in layouts.LOG_FIELDS].index("ee_pos")
-        i_eul = [f.name for f in layouts.LOG_FIELDS].index("ee_euler")
-        base, stride = self._ee.ctypes.data, self._ee.strides[0]
-        for i in range(N):
-            self._probe_log[i * count + i_pos] = base + i * stride
-            self._probe_log[i * count + i_eul] = base + i * stride + 3 * 8
-        self._count = count
-        self._lib = batch_library()
-        self._fn = ctypes.cast(loop._rollout, ctypes.c_void_p).value
-        self._width = width
+        self._obs = np.zeros((N, len(observation_names(n, self.action_names))))
+        n_arr = len(layouts.CONDITIONS_ARRAYS)
+        self._scalars = (ctypes.c_void_p * N)()  # every environment's conditions: NULL = none
+        self._arrays = (ctypes.c_void_p * (N * n_arr))()
+        self._lib = env_library()
         self._rng = np.random.default_rng()
-        # the buffers' addresses, taken once (they are never reallocated)
-        self._addr = {name: getattr(self, "_" + name).ctypes.data for name in
-                      ("params", "config", "probe_config", "target", "sim", "probe_sim", "status", "probe_status")}
+        addr = lambda a: a.ctypes.data  # noqa: E731
+        self._job = _EnvJob(
+            ctypes.cast(loop._env_step, ctypes.c_void_p).value, N, addr(self._params), params.size, params.size,
+            addr(config), addr(self._target), self._target.shape[1], tl.offsets["x_ed"], addr(self._sim),
+            self._sim.shape[1], ctypes.addressof(self._scalars), ctypes.addressof(self._arrays), n_arr, nq, n,
+            self.frame_skip, ACTION_MODES[action_mode], ad, addr(self._action_in), addr(self._prev_action),
+            addr(self._command), addr(self._offset), addr(self._scale), addr(self._goal), addr(self._restart),
+            addr(self._obs), self._obs.shape[1], addr(self._reward), addr(self._terminated), addr(self._truncated),
+            addr(self._steps), self.max_episode_steps, addr(self._status), _STOP["paused"], _STOP["done"],
+            _STOP["bad_argument"], self.w_pos, self.w_att, self.w_rate, self.crash_penalty, self.cos_max_tilt,
+            self.max_distance, self.threads, None)
+        self._pool = None
+        if self.threads > 1:  # the helper threads wait in the pool between steps (stopped with the environment)
+            self._pool = ctypes.create_string_buffer(self._lib.amv_env_pool_size())
+            if self._lib.amv_env_pool_start(ctypes.addressof(self._pool), self.threads) < 1:
+                raise RuntimeError("amv_env_pool_start failed")
+            self._job.pool = ctypes.addressof(self._pool)
+            self._finalizer = weakref.finalize(self, _stop_pool, self._lib, self._pool)
+        self._job_ref = ctypes.byref(self._job)
 
-        self.single_action_space = spaces.Box(-1.0, 1.0, (6,), dtype=np.float64)
+        low = -np.ones(ad)
+        self.single_action_space = spaces.Box(low, -low, dtype=np.float64)
         self.action_space = batch_space(self.single_action_space, N)
         self.single_observation_space = spaces.Box(-np.inf, np.inf, (self._obs.shape[1],), dtype=np.float64)
         self.observation_space = batch_space(self.single_observation_space, N)
-        self.observation_names = observation_names(n)
+        self.observation_names = observation_names(n, self.action_names)
+
+    def _command_range(self, spec, rotors, max_moment: float, max_joint_torque: float):
+        """``(low, high)`` of the wrench or thrust mode's commands (N, N m; the reference mode: its own)."""
+        n = self.n_joints
+        if self.action_mode == "reference":
+            return -self.action_scale, self.action_scale
+        lo, hi = IdealWrench().command_bounds(spec.config.limits, n)
+        lo[1:4] = np.where(np.isfinite(lo[1:4]), lo[1:4], -max_moment)
+        hi[1:4] = np.where(np.isfinite(hi[1:4]), hi[1:4], max_moment)
+        lo[4:] = np.where(np.isfinite(lo[4:]), lo[4:], -max_joint_torque)
+        hi[4:] = np.where(np.isfinite(hi[4:]), hi[4:], max_joint_torque)
+        if not (np.isfinite(lo[0]) and np.isfinite(hi[0])):
+            raise ValueError("action_mode 'wrench' needs a bounded thrust ([limits] thrust)")
+        if self.action_mode == "wrench":
+            return lo, hi
+        f_lo = np.array([r.thrust_min for r in rotors], dtype=float)
+        f_hi = np.array([r.thrust_max for r in rotors], dtype=float)
+        return np.concatenate([f_lo, lo[4:]]), np.concatenate([f_hi, hi[4:]])
 
     # ------------------------------------------------------------------ C calls
-    def _batch(self, sim: int, config: int, logs, log_count: int, capacity: int, rows: int, status: int) -> None:
-        """One ``amv_batch_rollout`` over every environment (``sim``, ``config``, ``status``: buffer addresses)."""
-        used = self._lib.amv_batch_rollout(
-            self._fn, self.num_envs, self.threads, self._addr["params"], self._params.size, 0, config, 0,
-            self._addr["target"], self._target.shape[1], None, None, None, None, 0, sim, self._width, rows, logs,
-            log_count, capacity, status)
-        if used < 1:
-            raise RuntimeError("amv_batch_rollout rejected its arguments (a bug)")
+    def _run(self) -> None:
+        """One ``amv_env_step`` over every environment (the ones in ``self._restart``: observed, not flown)."""
+        if self._lib.amv_env_step(self._job_ref) != 0:
+            raise RuntimeError("the compiled environment step rejected its arguments (a bug)")
 
-    def _probe(self) -> None:
-        """The EE pose of every environment's current state into ``self._ee`` (the sim rows unchanged)."""
-        np.copyto(self._probe_sim, self._sim)
-        self._probe_sim[:, self._k_off] = 0.0
-        a = self._addr
-        self._batch(a["probe_sim"], a["probe_config"], self._probe_log, self._count, 1, 1, a["probe_status"])
+    def _observe(self) -> None:
+        """The observation of every environment's current state into ``self._obs``, nothing flown."""
+        np.copyto(self._restart, True)
+        keep = self._prev_action.copy(), self._steps.copy()  # an observation only: the C resets them
+        self._run()
+        np.copyto(self._prev_action, keep[0])
+        np.copyto(self._steps, keep[1])
+        np.copyto(self._restart, False)
 
     # ------------------------------------------------------------------ episodes
     def _draw(self, mask: np.ndarray) -> None:
@@ -248,8 +364,8 @@ class ReachVectorEnv(_VectorEnv):
         rows = self._next_sim[idx]
         rows[:] = self._sim0
         rows[:, :self.nq] = chi
-        for j in range(m):  # the controller's reset at the drawn state (C: its one definition); resets only
-            rows[j, self._ctrl.start:self._k_off] = self.loop.ctrl_reset(self._params, chi[j])
+        for j, i in enumerate(idx):  # the controller's reset at the drawn state (C: its one definition); resets only
+            rows[j, self._ctrl.start:self._k_off] = self.loop.ctrl_reset(self._params[i], chi[j])
         self._next_sim[idx] = rows
 
     def _start(self, mask: np.ndarray) -> None:
@@ -273,7 +389,7 @@ class ReachVectorEnv(_VectorEnv):
 
         Returns
         -------
-        obs : numpy.ndarray, shape (num_envs, 21 + 2n)
+        obs : numpy.ndarray, shape (num_envs, 15 + 2n + action size)
         info : dict
         """
         if seed is not None:
@@ -282,7 +398,6 @@ class ReachVectorEnv(_VectorEnv):
         self._draw(everyone)
         self._start(everyone)
         self._autoreset[:] = False
-        self._probe()
         self._observe()
         return self._obs.copy(), {}
 
@@ -293,78 +408,28 @@ class ReachVectorEnv(_VectorEnv):
 
         Parameters
         ----------
-        actions : array_like, shape (num_envs, 6)
-            Normalised EE pose reference corrections, clipped to [-1, 1].
+        actions : array_like, shape (num_envs, action size)
+            Normalised actions (:attr:`action_names`), clipped to [-1, 1].
 
         Returns
         -------
-        obs : numpy.ndarray, shape (num_envs, 21 + 2n)
+        obs : numpy.ndarray, shape (num_envs, 15 + 2n + action size)
         reward : numpy.ndarray, shape (num_envs,)
         terminated, truncated : numpy.ndarray of bool, shape (num_envs,)
         info : dict
             Empty.
         """
-        np.clip(actions, -1.0, 1.0, out=self._action)
-        np.multiply(self._action, self.action_scale, out=self._tmp)
-        np.add(self._goal, self._tmp, out=self._x_ed)
+        np.copyto(self._action_in, actions)
         restart = self._autoreset
-        if restart.any():  # valid rows to fly (their result is replaced below)
+        if restart.any():  # the ended environments begin the episode drawn when they ended
             self._start(restart)
-        a = self._addr
-        self._batch(a["sim"], a["config"], self._no_log, 0, 1 << 62, self.frame_skip, a["status"])
-        if np.any((self._status == _STOP["bad_argument"]) & ~restart):
-            raise RuntimeError("the compiled closed loop stopped on a bad argument (a bug)")
-        if restart.any():
-            self._start(restart)
-            self._action[restart] = 0.0
-        self._probe()
-        self._steps += 1
-        self._steps[restart] = 0  # the autoreset step returns the new episode's reset observation: its step 0
-        self._observe()
-        # the reward of this step (eq.-free task terms, docs/rl.md)
-        o = self._obs
-        np.subtract(self._action, self._prev_action, out=self._tmp)
-        rate = np.einsum("ij,ij->i", self._tmp, self._tmp)
-        e_o = np.sqrt(np.einsum("ij,ij->i", o[:, 3:6], o[:, 3:6]))
-        np.multiply(self._e_p_norm, -self.w_pos, out=self._reward)
-        self._reward -= self.w_att * e_o + self.w_rate * rate
-        # termination: the C stopped (tilt of 90 deg, bounds, a non-finite value, a refused input), the
-        # tilt or the EE distance above their bounds
-        st = self._status
-        tilt_cos = np.cos(o[:, 10]) * np.cos(o[:, 11])
-        np.logical_and(st != _STOP["paused"], st != _STOP["done"], out=self._terminated)
-        self._terminated |= (tilt_cos < self.cos_max_tilt) | (self._e_p_norm > self.max_distance)
-        self._terminated |= ~np.isfinite(self._reward)
-        np.greater_equal(self._steps, self.max_episode_steps, out=self._truncated)
-        self._truncated &= ~self._terminated
-        self._reward[self._terminated] -= self.crash_penalty
-        if not np.isfinite(self._reward).all():
-            np.nan_to_num(self._reward, copy=False, nan=-self.crash_penalty, posinf=0.0, neginf=-self.crash_penalty)
-        self._reward[restart] = 0.0
-        self._terminated[restart] = False
-        self._truncated[restart] = False
-        np.copyto(self._prev_action, self._action)
-        ended = self._terminated | self._truncated
-        self._draw(ended)
-        self._autoreset = ended
+        np.copyto(self._restart, restart)
+        self._run()
+        np.logical_or(self._terminated, self._truncated, out=self._ended)
+        if self._ended.any():
+            self._draw(self._ended)
+        np.copyto(self._autoreset, self._ended)
         return self._obs.copy(), self._reward.copy(), self._terminated.copy(), self._truncated.copy(), {}
-
-    def _observe(self) -> None:
-        """The observation of every environment into ``self._obs`` (layout: :func:`observation_names`)."""
-        o, s, n, nq = self._obs, self._sim, self.n_joints, self.nq
-        np.subtract(self._goal[:, :3], self._ee[:, :3], out=o[:, 0:3])
-        np.subtract(self._goal[:, 3:], self._ee[:, 3:], out=o[:, 3:6])
-        o[:, 3:6] = np.mod(o[:, 3:6] + np.pi, 2.0 * np.pi) - np.pi  # wrapped to [-pi, pi)
-        o[:, 6:9] = s[:, nq:nq + 3]
-        o[:, 9:12] = s[:, 3:6]
-        o[:, 12:15] = s[:, nq + 3:nq + 6]
-        o[:, 15:15 + n] = s[:, 6:nq]
-        o[:, 15 + n:15 + 2 * n] = s[:, nq + 6:2 * nq]
-        o[:, 15 + 2 * n:] = self._prev_action
-        # a diverged state (NaN) ends its episode; its observation stays in the space
-        np.sqrt(np.einsum("ij,ij->i", o[:, 0:3], o[:, 0:3]), out=self._e_p_norm)
-        if not np.isfinite(o).all():
-            np.nan_to_num(o, copy=False, nan=0.0, posinf=0.0, neginf=0.0)
 
     # ------------------------------------------------------------------ inspection
     def states(self) -> tuple[np.ndarray, np.ndarray]:
@@ -376,8 +441,16 @@ class ReachVectorEnv(_VectorEnv):
         """The episodes' goals ``[x, y, z, yaw, pitch, roll]``, shape (num_envs, 6) (a copy; m, rad)."""
         return self._goal.copy()
 
+    @property
+    def commands(self) -> np.ndarray:
+        """The wrench or thrust mode's commands of the last step, shape (num_envs, action size) (a copy; N, N m)."""
+        return self._command.copy()
+
     def close_extras(self, **kwargs) -> None:
-        pass
+        if self._pool is not None:
+            self._finalizer()
+            self._pool = None
+            self._job.pool = None
 
 
 class ReachEnv(_Env):
@@ -399,5 +472,5 @@ class ReachEnv(_Env):
         return obs[0], info
 
     def step(self, action):
-        obs, reward, terminated, truncated, info = self.vector.step(np.asarray(action, dtype=float).reshape(1, 6))
+        obs, reward, terminated, truncated, info = self.vector.step(np.asarray(action, dtype=float).reshape(1, -1))
         return obs[0], float(reward[0]), bool(terminated[0]), bool(truncated[0]), info

@@ -272,6 +272,8 @@ class CompiledLoop:
         self._rollout = getattr(lib, pre + "rollout_packed")
         self._rollout.restype = ctypes.c_int
         self._rollout.argtypes = [dp, lg, dp, dp, dp, lg, dp, lg, ctypes.POINTER(vp), lg, dp, ctypes.POINTER(vp)]
+        # one environment step (envs/, runtime/csrc/env.c takes its address): the rollout's loop, nothing logged
+        self._env_step = getattr(lib, pre + "env_step_packed")
         self._reset, self._step = bind_controller(lib, pre)
         self.rotor_count = int(getattr(model, "rotor_count", 0))
         self.plant_log_fields = dict(layouts.PLANT_LOG_FIELDS)
