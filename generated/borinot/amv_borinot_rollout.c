@@ -954,20 +954,22 @@ static int amv_borinot_rotors_advance(const amv_borinot_params* p, const amv_bor
 static int amv_borinot_rollout_ideal(const amv_borinot_params* p, const amv_borinot_rollout_config* cfg, const amv_borinot_target* t,
                                         const double* ref, long ref_rows, amv_borinot_sim* s, long max_rows,
                                         const amv_borinot_log* log, const amv_borinot_conditions* e, int open_kind,
-                                        const double* open)
+                                        const double* open, double* sc, int sc_valid)
 {
     const int method = (int)cfg->integrator;
     const double h = cfg->dt;
     const double Tc = (double)cfg->control_every * cfg->dt;
     long rows;
-    double sc[AMV_BORINOT_NSC]; /* sin/cos of the current state's angles, carried from the check to the next period */
+    /* sc: sin/cos of the current state's angles, carried from the check to the next period (the caller's:
+     * sc_valid says they are those of s->chi already; on return they are those of s->chi unless a
+     * numerical error stopped an integration midway) */
     amv_borinot_target tr; /* period k's row of ref */
     if (!p || (!t && !ref) || !s || !log || max_rows < 0 || cfg->n_periods < 1 || cfg->control_every < 1 ||
         !(h > 0.0) || method < AMV_BORINOT_RK4 || method > AMV_BORINOT_SEMI_IMPLICIT_EULER || s->k < 0) {
         return AMV_BORINOT_STOP_BAD_ARGUMENT;
     }
     if (e && (e->delay < 0 || (e->delay > 0 && !e->history))) return AMV_BORINOT_STOP_BAD_ARGUMENT;
-    amv_borinot_angles_sc(s->chi, sc);
+    if (!sc_valid) amv_borinot_angles_sc(s->chi, sc);
     for (rows = 0; rows < max_rows; ++rows) {
         amv_borinot_measurement m;
         amv_borinot_command c;
@@ -1007,20 +1009,22 @@ static int amv_borinot_rollout_ideal(const amv_borinot_params* p, const amv_bori
 static int amv_borinot_rollout_rotors(const amv_borinot_params* p, const amv_borinot_rollout_config* cfg, const amv_borinot_target* t,
                                          const double* ref, long ref_rows, amv_borinot_sim* s, long max_rows,
                                          const amv_borinot_log* log, const amv_borinot_conditions* e, int open_kind,
-                                         const double* open)
+                                         const double* open, double* sc, int sc_valid)
 {
     const int method = (int)cfg->integrator;
     const double h = cfg->dt;
     const double Tc = (double)cfg->control_every * cfg->dt;
     long rows;
-    double sc[AMV_BORINOT_NSC]; /* sin/cos of the current state's angles, carried from the check to the next period */
+    /* sc: sin/cos of the current state's angles, carried from the check to the next period (the caller's:
+     * sc_valid says they are those of s->chi already; on return they are those of s->chi unless a
+     * numerical error stopped an integration midway) */
     amv_borinot_target tr; /* period k's row of ref */
     if (!p || (!t && !ref) || !s || !log || max_rows < 0 || cfg->n_periods < 1 || cfg->control_every < 1 ||
         !(h > 0.0) || method < AMV_BORINOT_RK4 || method > AMV_BORINOT_SEMI_IMPLICIT_EULER || s->k < 0) {
         return AMV_BORINOT_STOP_BAD_ARGUMENT;
     }
     if (e && (e->delay < 0 || (e->delay > 0 && !e->history))) return AMV_BORINOT_STOP_BAD_ARGUMENT;
-    amv_borinot_angles_sc(s->chi, sc);
+    if (!sc_valid) amv_borinot_angles_sc(s->chi, sc);
     for (rows = 0; rows < max_rows; ++rows) {
         amv_borinot_measurement m;
         amv_borinot_command c;
@@ -1064,15 +1068,15 @@ static int amv_borinot_rollout_rotors(const amv_borinot_params* p, const amv_bor
 /* The period loop of cfg's plant; open = NULL: the controller's commands, else the caller's (open_kind). */
 static int amv_borinot_rollout_plant(const amv_borinot_params* p, const amv_borinot_rollout_config* cfg, const amv_borinot_target* t,
                                 const double* ref, long ref_rows, amv_borinot_sim* s, long max_rows, const amv_borinot_log* log,
-                                const amv_borinot_conditions* e, int open_kind, const double* open)
+                                const amv_borinot_conditions* e, int open_kind, const double* open, double* sc, int sc_valid)
 {
     if (!cfg || (ref && ref_rows < 0)) return AMV_BORINOT_STOP_BAD_ARGUMENT;
     if (cfg->plant == AMV_BORINOT_PLANT_IDEAL) {
         if (open && open_kind == AMV_BORINOT_OPEN_THRUSTS) return AMV_BORINOT_STOP_BAD_ARGUMENT; /* thrusts need the rotor plant */
-        return amv_borinot_rollout_ideal(p, cfg, t, ref, ref_rows, s, max_rows, log, e, open_kind, open);
+        return amv_borinot_rollout_ideal(p, cfg, t, ref, ref_rows, s, max_rows, log, e, open_kind, open, sc, sc_valid);
     }
     if (cfg->plant == AMV_BORINOT_PLANT_ROTORS) {
-        return amv_borinot_rollout_rotors(p, cfg, t, ref, ref_rows, s, max_rows, log, e, open_kind, open);
+        return amv_borinot_rollout_rotors(p, cfg, t, ref, ref_rows, s, max_rows, log, e, open_kind, open, sc, sc_valid);
     }
     return AMV_BORINOT_STOP_BAD_ARGUMENT; /* a plant this model's C does not fly */
 }
@@ -1080,7 +1084,8 @@ static int amv_borinot_rollout_plant(const amv_borinot_params* p, const amv_bori
 int amv_borinot_rollout(const amv_borinot_params* p, const amv_borinot_rollout_config* cfg, const amv_borinot_target* t, const double* ref,
                    long ref_rows, amv_borinot_sim* s, long max_rows, const amv_borinot_log* log, const amv_borinot_conditions* e)
 {
-    return amv_borinot_rollout_plant(p, cfg, t, ref, ref_rows, s, max_rows, log, e, 0, 0);
+    double sc[AMV_BORINOT_NSC];
+    return amv_borinot_rollout_plant(p, cfg, t, ref, ref_rows, s, max_rows, log, e, 0, 0, sc, 0);
 }
 
 /* The conditions of the packed entry point (scalars and arrays: see rollout_packed in the header); -1 if bad. */
@@ -1114,16 +1119,15 @@ static int amv_borinot_conditions_unpack(amv_borinot_conditions* e, const double
     return 0;
 }
 
-/* The unpacking of the packed entry points; ref = NULL: the set point of target; scalars and arrays =
- * NULL: no conditions; the plant's state after the packed sim, its log pointers after the LOG_COUNT;
- * open = NULL: the controller flies, else the caller's commands (open_kind); ee (6) non-NULL: the EE
- * pose [p_e; ZYX angles] of the state reached. */
-static int amv_borinot_packed_run(const double* params, long n_params, const double* config, const double* target,
-                             const double* ref, long ref_rows, double* sim, long max_rows, void* const* log,
-                             long log_capacity, const double* scalars, const double* const* arrays, int open_kind,
-                             const double* open, double* ee)
+/* The packed entry points after the parameters' unpacking: ref = NULL: the set point of target; scalars
+ * and arrays = NULL: no conditions; the plant's state after the packed sim, its log pointers after the
+ * LOG_COUNT; open = NULL: the controller flies, else the caller's commands (open_kind); sc as in the
+ * period loop (amv_borinot_rollout_<plant>); ee (6) non-NULL: the EE pose [p_e; ZYX angles] of the state reached. */
+static int amv_borinot_packed_run(const amv_borinot_params* p, const double* config, const double* target, const double* ref,
+                             long ref_rows, double* sim, long max_rows, void* const* log, long log_capacity,
+                             const double* scalars, const double* const* arrays, int open_kind, const double* open,
+                             double* sc, int sc_valid, double* ee)
 {
-    amv_borinot_params p;
     amv_borinot_rollout_config cfg;
     amv_borinot_target t;
     amv_borinot_sim s;
@@ -1131,9 +1135,8 @@ static int amv_borinot_packed_run(const double* params, long n_params, const dou
     amv_borinot_conditions e;
     const int cond = scalars && arrays;
     int rc;
-    if (!params || !config || (!target && !ref) || !sim || !log) return AMV_BORINOT_STOP_BAD_ARGUMENT;
+    if (!config || (!target && !ref) || !sim || !log) return AMV_BORINOT_STOP_BAD_ARGUMENT;
     if (ref && ref_rows < 0) return AMV_BORINOT_STOP_BAD_ARGUMENT;
-    if (amv_borinot_params_unpack(&p, params, n_params)) return AMV_BORINOT_STOP_BAD_ARGUMENT;
     amv_borinot_rollout_config_unpack(&cfg, config);
     if (target) amv_borinot_target_unpack(&t, target);
     amv_borinot_sim_unpack(&s, sim);
@@ -1164,12 +1167,13 @@ static int amv_borinot_packed_run(const double* params, long n_params, const dou
         lg.achieved_wrench = (double*)log[AMV_BORINOT_LOG_COUNT + AMV_BORINOT_ROTORS_LOG_ACHIEVED_WRENCH];
     }
     if (cond && amv_borinot_conditions_unpack(&e, scalars, arrays)) return AMV_BORINOT_STOP_BAD_ARGUMENT;
-    rc = amv_borinot_rollout_plant(&p, &cfg, ref ? 0 : &t, ref, ref_rows, &s, max_rows, &lg, cond ? &e : 0, open_kind, open);
+    rc = amv_borinot_rollout_plant(p, &cfg, ref ? 0 : &t, ref, ref_rows, &s, max_rows, &lg, cond ? &e : 0, open_kind, open,
+                              sc, sc_valid);
     if (ee) {
-        double sc[AMV_BORINOT_NSC], pe[3], Re[9];
+        double pe[3], Re[9];
         int i;
-        amv_borinot_angles_sc(s.chi, sc);
-        if (amv_borinot_model_clik_kinematics(&p, s.chi, sc, pe, Re, 0, 0)) {
+        if (rc == AMV_BORINOT_STOP_NUMERICAL_ERROR || rc == AMV_BORINOT_STOP_BAD_ARGUMENT) amv_borinot_angles_sc(s.chi, sc);
+        if (amv_borinot_model_clik_kinematics(p, s.chi, sc, pe, Re, 0, 0)) {
             pe[0] = pe[1] = pe[2] = NAN;
             Re[0] = Re[1] = Re[2] = Re[5] = Re[8] = NAN;
         }
@@ -1185,20 +1189,47 @@ int amv_borinot_rollout_packed(const double* params, long n_params, const double
                           const double* ref, long ref_rows, double* sim, long max_rows, void* const* log,
                           long log_capacity, const double* scalars, const double* const* arrays)
 {
-    return amv_borinot_packed_run(params, n_params, config, target, ref, ref_rows, sim, max_rows, log, log_capacity,
-                             scalars, arrays, 0, 0, 0);
+    amv_borinot_params p;
+    double sc[AMV_BORINOT_NSC];
+    if (!params || amv_borinot_params_unpack(&p, params, n_params)) return AMV_BORINOT_STOP_BAD_ARGUMENT;
+    return amv_borinot_packed_run(&p, config, target, ref, ref_rows, sim, max_rows, log, log_capacity, scalars, arrays, 0, 0,
+                             sc, 0, 0);
 }
 
-int amv_borinot_env_step_packed(const double* params, long n_params, const double* config, const double* target,
-                           double* sim, long n_periods, int open_kind, const double* command, double* ee,
-                           const double* scalars, const double* const* arrays)
+long amv_borinot_env_sc_size(void)
+{
+    return AMV_BORINOT_NSC;
+}
+
+int amv_borinot_env_step_packed(const double* params, long n_params, long params_stride, const double* config,
+                           const double* target, long target_stride, double* sim, long sim_stride, long n_env,
+                           long n_periods, int open_kind, const double* command, long command_stride, double* ee,
+                           double* sc, const double* const* scalars, const double* const* arrays, long arrays_stride,
+                           int* status)
 {
     void* none[AMV_BORINOT_LOG_COUNT + AMV_BORINOT_PLANT_LOG_MAX + 1]; /* nothing logged */
-    int i;
-    if (open_kind < AMV_BORINOT_OPEN_CONTROLLER || open_kind > AMV_BORINOT_OPEN_THRUSTS || (open_kind && !command) || n_periods < 0) {
-        return AMV_BORINOT_STOP_BAD_ARGUMENT;
+    amv_borinot_params p;
+    long i;
+    int j, bad = 0;
+    if (!params || !config || !target || !sim || !ee || !sc || !status || n_env < 0 || n_periods < 0 ||
+        open_kind < AMV_BORINOT_OPEN_CONTROLLER || open_kind > AMV_BORINOT_OPEN_THRUSTS || (open_kind && !command) ||
+        (scalars && !arrays) || params_stride < 0 || target_stride < 0 || sim_stride < 0 || command_stride < 0) {
+        return -1;
     }
-    for (i = 0; i < AMV_BORINOT_LOG_COUNT + AMV_BORINOT_PLANT_LOG_MAX + 1; ++i) none[i] = 0;
-    return amv_borinot_packed_run(params, n_params, config, target, 0, 0, sim, n_periods, none, LONG_MAX, scalars, arrays,
-                             open_kind, open_kind ? command : 0, ee);
+    for (j = 0; j < AMV_BORINOT_LOG_COUNT + AMV_BORINOT_PLANT_LOG_MAX + 1; ++j) none[j] = 0;
+    /* shared parameters are unpacked (and checked) once for the whole range */
+    if (params_stride == 0 && amv_borinot_params_unpack(&p, params, n_params)) bad = 1;
+    for (i = 0; i < n_env; ++i) {
+        const double* sci = scalars ? scalars[i] : 0;
+        if (bad || (params_stride && amv_borinot_params_unpack(&p, params + i * params_stride, n_params))) {
+            status[i] = AMV_BORINOT_STOP_BAD_ARGUMENT;
+            continue;
+        }
+        /* n_periods = 0: an observation (the sines and cosines computed); else they are those of the last call */
+        status[i] = amv_borinot_packed_run(&p, config, target + i * target_stride, 0, 0, sim + i * sim_stride, n_periods, none,
+                                      LONG_MAX, sci, sci ? arrays + i * arrays_stride : 0, open_kind,
+                                      open_kind ? command + i * command_stride : 0, sc + i * AMV_BORINOT_NSC, n_periods > 0,
+                                      ee + 6 * i);
+    }
+    return 0;
 }

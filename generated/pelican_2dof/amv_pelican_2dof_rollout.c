@@ -645,20 +645,22 @@ static int amv_pelican_2dof_ideal_advance(const amv_pelican_2dof_params* p, cons
 static int amv_pelican_2dof_rollout_ideal(const amv_pelican_2dof_params* p, const amv_pelican_2dof_rollout_config* cfg, const amv_pelican_2dof_target* t,
                                              const double* ref, long ref_rows, amv_pelican_2dof_sim* s, long max_rows,
                                              const amv_pelican_2dof_log* log, const amv_pelican_2dof_conditions* e, int open_kind,
-                                             const double* open)
+                                             const double* open, double* sc, int sc_valid)
 {
     const int method = (int)cfg->integrator;
     const double h = cfg->dt;
     const double Tc = (double)cfg->control_every * cfg->dt;
     long rows;
-    double sc[AMV_PELICAN_2DOF_NSC]; /* sin/cos of the current state's angles, carried from the check to the next period */
+    /* sc: sin/cos of the current state's angles, carried from the check to the next period (the caller's:
+     * sc_valid says they are those of s->chi already; on return they are those of s->chi unless a
+     * numerical error stopped an integration midway) */
     amv_pelican_2dof_target tr; /* period k's row of ref */
     if (!p || (!t && !ref) || !s || !log || max_rows < 0 || cfg->n_periods < 1 || cfg->control_every < 1 ||
         !(h > 0.0) || method < AMV_PELICAN_2DOF_RK4 || method > AMV_PELICAN_2DOF_SEMI_IMPLICIT_EULER || s->k < 0) {
         return AMV_PELICAN_2DOF_STOP_BAD_ARGUMENT;
     }
     if (e && (e->delay < 0 || (e->delay > 0 && !e->history))) return AMV_PELICAN_2DOF_STOP_BAD_ARGUMENT;
-    amv_pelican_2dof_angles_sc(s->chi, sc);
+    if (!sc_valid) amv_pelican_2dof_angles_sc(s->chi, sc);
     for (rows = 0; rows < max_rows; ++rows) {
         amv_pelican_2dof_measurement m;
         amv_pelican_2dof_command c;
@@ -698,12 +700,12 @@ static int amv_pelican_2dof_rollout_ideal(const amv_pelican_2dof_params* p, cons
 /* The period loop of cfg's plant; open = NULL: the controller's commands, else the caller's (open_kind). */
 static int amv_pelican_2dof_rollout_plant(const amv_pelican_2dof_params* p, const amv_pelican_2dof_rollout_config* cfg, const amv_pelican_2dof_target* t,
                                 const double* ref, long ref_rows, amv_pelican_2dof_sim* s, long max_rows, const amv_pelican_2dof_log* log,
-                                const amv_pelican_2dof_conditions* e, int open_kind, const double* open)
+                                const amv_pelican_2dof_conditions* e, int open_kind, const double* open, double* sc, int sc_valid)
 {
     if (!cfg || (ref && ref_rows < 0)) return AMV_PELICAN_2DOF_STOP_BAD_ARGUMENT;
     if (cfg->plant == AMV_PELICAN_2DOF_PLANT_IDEAL) {
         if (open && open_kind == AMV_PELICAN_2DOF_OPEN_THRUSTS) return AMV_PELICAN_2DOF_STOP_BAD_ARGUMENT; /* thrusts need the rotor plant */
-        return amv_pelican_2dof_rollout_ideal(p, cfg, t, ref, ref_rows, s, max_rows, log, e, open_kind, open);
+        return amv_pelican_2dof_rollout_ideal(p, cfg, t, ref, ref_rows, s, max_rows, log, e, open_kind, open, sc, sc_valid);
     }
     return AMV_PELICAN_2DOF_STOP_BAD_ARGUMENT; /* a plant this model's C does not fly */
 }
@@ -711,7 +713,8 @@ static int amv_pelican_2dof_rollout_plant(const amv_pelican_2dof_params* p, cons
 int amv_pelican_2dof_rollout(const amv_pelican_2dof_params* p, const amv_pelican_2dof_rollout_config* cfg, const amv_pelican_2dof_target* t, const double* ref,
                    long ref_rows, amv_pelican_2dof_sim* s, long max_rows, const amv_pelican_2dof_log* log, const amv_pelican_2dof_conditions* e)
 {
-    return amv_pelican_2dof_rollout_plant(p, cfg, t, ref, ref_rows, s, max_rows, log, e, 0, 0);
+    double sc[AMV_PELICAN_2DOF_NSC];
+    return amv_pelican_2dof_rollout_plant(p, cfg, t, ref, ref_rows, s, max_rows, log, e, 0, 0, sc, 0);
 }
 
 /* The conditions of the packed entry point (scalars and arrays: see rollout_packed in the header); -1 if bad. */
@@ -745,16 +748,15 @@ static int amv_pelican_2dof_conditions_unpack(amv_pelican_2dof_conditions* e, co
     return 0;
 }
 
-/* The unpacking of the packed entry points; ref = NULL: the set point of target; scalars and arrays =
- * NULL: no conditions; the plant's state after the packed sim, its log pointers after the LOG_COUNT;
- * open = NULL: the controller flies, else the caller's commands (open_kind); ee (6) non-NULL: the EE
- * pose [p_e; ZYX angles] of the state reached. */
-static int amv_pelican_2dof_packed_run(const double* params, long n_params, const double* config, const double* target,
-                             const double* ref, long ref_rows, double* sim, long max_rows, void* const* log,
-                             long log_capacity, const double* scalars, const double* const* arrays, int open_kind,
-                             const double* open, double* ee)
+/* The packed entry points after the parameters' unpacking: ref = NULL: the set point of target; scalars
+ * and arrays = NULL: no conditions; the plant's state after the packed sim, its log pointers after the
+ * LOG_COUNT; open = NULL: the controller flies, else the caller's commands (open_kind); sc as in the
+ * period loop (amv_pelican_2dof_rollout_<plant>); ee (6) non-NULL: the EE pose [p_e; ZYX angles] of the state reached. */
+static int amv_pelican_2dof_packed_run(const amv_pelican_2dof_params* p, const double* config, const double* target, const double* ref,
+                             long ref_rows, double* sim, long max_rows, void* const* log, long log_capacity,
+                             const double* scalars, const double* const* arrays, int open_kind, const double* open,
+                             double* sc, int sc_valid, double* ee)
 {
-    amv_pelican_2dof_params p;
     amv_pelican_2dof_rollout_config cfg;
     amv_pelican_2dof_target t;
     amv_pelican_2dof_sim s;
@@ -762,9 +764,8 @@ static int amv_pelican_2dof_packed_run(const double* params, long n_params, cons
     amv_pelican_2dof_conditions e;
     const int cond = scalars && arrays;
     int rc;
-    if (!params || !config || (!target && !ref) || !sim || !log) return AMV_PELICAN_2DOF_STOP_BAD_ARGUMENT;
+    if (!config || (!target && !ref) || !sim || !log) return AMV_PELICAN_2DOF_STOP_BAD_ARGUMENT;
     if (ref && ref_rows < 0) return AMV_PELICAN_2DOF_STOP_BAD_ARGUMENT;
-    if (amv_pelican_2dof_params_unpack(&p, params, n_params)) return AMV_PELICAN_2DOF_STOP_BAD_ARGUMENT;
     amv_pelican_2dof_rollout_config_unpack(&cfg, config);
     if (target) amv_pelican_2dof_target_unpack(&t, target);
     amv_pelican_2dof_sim_unpack(&s, sim);
@@ -784,12 +785,13 @@ static int amv_pelican_2dof_packed_run(const double* params, long n_params, cons
     lg.dchi_measured = (double*)log[AMV_PELICAN_2DOF_LOG_DCHI_MEASURED];
     lg.capacity = log_capacity;
     if (cond && amv_pelican_2dof_conditions_unpack(&e, scalars, arrays)) return AMV_PELICAN_2DOF_STOP_BAD_ARGUMENT;
-    rc = amv_pelican_2dof_rollout_plant(&p, &cfg, ref ? 0 : &t, ref, ref_rows, &s, max_rows, &lg, cond ? &e : 0, open_kind, open);
+    rc = amv_pelican_2dof_rollout_plant(p, &cfg, ref ? 0 : &t, ref, ref_rows, &s, max_rows, &lg, cond ? &e : 0, open_kind, open,
+                              sc, sc_valid);
     if (ee) {
-        double sc[AMV_PELICAN_2DOF_NSC], pe[3], Re[9];
+        double pe[3], Re[9];
         int i;
-        amv_pelican_2dof_angles_sc(s.chi, sc);
-        if (amv_pelican_2dof_model_clik_kinematics(&p, s.chi, sc, pe, Re, 0, 0)) {
+        if (rc == AMV_PELICAN_2DOF_STOP_NUMERICAL_ERROR || rc == AMV_PELICAN_2DOF_STOP_BAD_ARGUMENT) amv_pelican_2dof_angles_sc(s.chi, sc);
+        if (amv_pelican_2dof_model_clik_kinematics(p, s.chi, sc, pe, Re, 0, 0)) {
             pe[0] = pe[1] = pe[2] = NAN;
             Re[0] = Re[1] = Re[2] = Re[5] = Re[8] = NAN;
         }
@@ -804,20 +806,47 @@ int amv_pelican_2dof_rollout_packed(const double* params, long n_params, const d
                           const double* ref, long ref_rows, double* sim, long max_rows, void* const* log,
                           long log_capacity, const double* scalars, const double* const* arrays)
 {
-    return amv_pelican_2dof_packed_run(params, n_params, config, target, ref, ref_rows, sim, max_rows, log, log_capacity,
-                             scalars, arrays, 0, 0, 0);
+    amv_pelican_2dof_params p;
+    double sc[AMV_PELICAN_2DOF_NSC];
+    if (!params || amv_pelican_2dof_params_unpack(&p, params, n_params)) return AMV_PELICAN_2DOF_STOP_BAD_ARGUMENT;
+    return amv_pelican_2dof_packed_run(&p, config, target, ref, ref_rows, sim, max_rows, log, log_capacity, scalars, arrays, 0, 0,
+                             sc, 0, 0);
 }
 
-int amv_pelican_2dof_env_step_packed(const double* params, long n_params, const double* config, const double* target,
-                           double* sim, long n_periods, int open_kind, const double* command, double* ee,
-                           const double* scalars, const double* const* arrays)
+long amv_pelican_2dof_env_sc_size(void)
+{
+    return AMV_PELICAN_2DOF_NSC;
+}
+
+int amv_pelican_2dof_env_step_packed(const double* params, long n_params, long params_stride, const double* config,
+                           const double* target, long target_stride, double* sim, long sim_stride, long n_env,
+                           long n_periods, int open_kind, const double* command, long command_stride, double* ee,
+                           double* sc, const double* const* scalars, const double* const* arrays, long arrays_stride,
+                           int* status)
 {
     void* none[AMV_PELICAN_2DOF_LOG_COUNT + AMV_PELICAN_2DOF_PLANT_LOG_MAX + 1]; /* nothing logged */
-    int i;
-    if (open_kind < AMV_PELICAN_2DOF_OPEN_CONTROLLER || open_kind > AMV_PELICAN_2DOF_OPEN_THRUSTS || (open_kind && !command) || n_periods < 0) {
-        return AMV_PELICAN_2DOF_STOP_BAD_ARGUMENT;
+    amv_pelican_2dof_params p;
+    long i;
+    int j, bad = 0;
+    if (!params || !config || !target || !sim || !ee || !sc || !status || n_env < 0 || n_periods < 0 ||
+        open_kind < AMV_PELICAN_2DOF_OPEN_CONTROLLER || open_kind > AMV_PELICAN_2DOF_OPEN_THRUSTS || (open_kind && !command) ||
+        (scalars && !arrays) || params_stride < 0 || target_stride < 0 || sim_stride < 0 || command_stride < 0) {
+        return -1;
     }
-    for (i = 0; i < AMV_PELICAN_2DOF_LOG_COUNT + AMV_PELICAN_2DOF_PLANT_LOG_MAX + 1; ++i) none[i] = 0;
-    return amv_pelican_2dof_packed_run(params, n_params, config, target, 0, 0, sim, n_periods, none, LONG_MAX, scalars, arrays,
-                             open_kind, open_kind ? command : 0, ee);
+    for (j = 0; j < AMV_PELICAN_2DOF_LOG_COUNT + AMV_PELICAN_2DOF_PLANT_LOG_MAX + 1; ++j) none[j] = 0;
+    /* shared parameters are unpacked (and checked) once for the whole range */
+    if (params_stride == 0 && amv_pelican_2dof_params_unpack(&p, params, n_params)) bad = 1;
+    for (i = 0; i < n_env; ++i) {
+        const double* sci = scalars ? scalars[i] : 0;
+        if (bad || (params_stride && amv_pelican_2dof_params_unpack(&p, params + i * params_stride, n_params))) {
+            status[i] = AMV_PELICAN_2DOF_STOP_BAD_ARGUMENT;
+            continue;
+        }
+        /* n_periods = 0: an observation (the sines and cosines computed); else they are those of the last call */
+        status[i] = amv_pelican_2dof_packed_run(&p, config, target + i * target_stride, 0, 0, sim + i * sim_stride, n_periods, none,
+                                      LONG_MAX, sci, sci ? arrays + i * arrays_stride : 0, open_kind,
+                                      open_kind ? command + i * command_stride : 0, sc + i * AMV_PELICAN_2DOF_NSC, n_periods > 0,
+                                      ee + 6 * i);
+    }
+    return 0;
 }

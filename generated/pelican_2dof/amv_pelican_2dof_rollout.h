@@ -210,17 +210,25 @@ int amv_pelican_2dof_rollout_packed(const double* params, long n_params, const d
                           const double* ref, long ref_rows, double* sim, long max_rows, void* const* log,
                           long log_capacity, const double* scalars, const double* const* arrays);
 
-/* One environment step (amv_codegen.envs, runtime/csrc/env.c): n_periods control periods of
- * amv_pelican_2dof_rollout_packed's loop continuing sim in place, nothing logged, the rollout_config's n_periods
- * as the horizon.  open_kind AMV_PELICAN_2DOF_OPEN_CONTROLLER flies the set point target under the controller;
- * AMV_PELICAN_2DOF_OPEN_WRENCH holds the commands command (AMV_PELICAN_2DOF_NU) on the plant (the rotor plant allocates
- * them, as the controller's); AMV_PELICAN_2DOF_OPEN_THRUSTS (AMV_PELICAN_2DOF_NR thrusts, clipped to the rotors' limits, then
- * AMV_PELICAN_2DOF_NJ joint torques) drives the rotor plant's motors directly.  ee (6) non-NULL receives the EE
- * pose [p_e (m, world); yaw, pitch, roll (rad)] of the state reached (n_periods = 0: of the current
- * state, nothing flown).  scalars and arrays as in amv_pelican_2dof_rollout_packed.  Returns a AMV_PELICAN_2DOF_STOP_* code. */
-int amv_pelican_2dof_env_step_packed(const double* params, long n_params, const double* config, const double* target,
-                           double* sim, long n_periods, int open_kind, const double* command, double* ee,
-                           const double* scalars, const double* const* arrays);
+/* One step of the environments 0 .. n_env - 1 (amv_codegen.envs, runtime/csrc/env.c): environment i is
+ * params + i params_stride (0: shared, unpacked once), target + i target_stride, sim + i sim_stride
+ * (updated in place), command + i command_stride, ee + 6 i, sc + AMV_PELICAN_2DOF_NSC i, scalars[i] and
+ * arrays + i arrays_stride (scalars NULL: no conditions; as in amv_pelican_2dof_rollout_packed), status[i] its
+ * AMV_PELICAN_2DOF_STOP_* code.  n_periods control periods of amv_pelican_2dof_rollout_packed's loop, nothing logged, the
+ * rollout_config's n_periods the horizon.  open_kind AMV_PELICAN_2DOF_OPEN_CONTROLLER flies the set point target
+ * under the controller; AMV_PELICAN_2DOF_OPEN_WRENCH holds the AMV_PELICAN_2DOF_NU commands on the plant (the rotor plant
+ * allocates them, as the controller's); AMV_PELICAN_2DOF_OPEN_THRUSTS (AMV_PELICAN_2DOF_NR thrusts, clipped to the rotors'
+ * limits, then AMV_PELICAN_2DOF_NJ joint torques) drives the rotor plant's motors directly.  ee receives the EE
+ * pose [p_e (m, world); yaw, pitch, roll (rad)] of the state reached, sc the sines and cosines of its
+ * angles (amv_pelican_2dof_env_sc_size() = AMV_PELICAN_2DOF_NSC per environment).  n_periods = 0 flies nothing and computes
+ * them (after any change to sim); n_periods > 0 takes sc as those of sim's state (the last call's).
+ * Returns 0, or -1 on a bad argument of the call. */
+long amv_pelican_2dof_env_sc_size(void);
+int amv_pelican_2dof_env_step_packed(const double* params, long n_params, long params_stride, const double* config,
+                           const double* target, long target_stride, double* sim, long sim_stride, long n_env,
+                           long n_periods, int open_kind, const double* command, long command_stride, double* ee,
+                           double* sc, const double* const* scalars, const double* const* arrays, long arrays_stride,
+                           int* status);
 
 void amv_pelican_2dof_sim_unpack(amv_pelican_2dof_sim* d, const double* v);
 void amv_pelican_2dof_sim_pack(const amv_pelican_2dof_sim* d, double* v);

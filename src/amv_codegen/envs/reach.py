@@ -33,7 +33,7 @@ except ImportError:  # the optional extra `rl`: the module imports (the runtime'
     gymnasium = None
     _VectorEnv, _Env, _NEXT_STEP = object, object, "NextStep"
 
-from amv_codegen.contract import layouts
+from amv_codegen.contract import layouts, names
 from amv_codegen.contract.actuators import IdealWrench
 from amv_codegen.laws.hierarchy import Target
 from amv_codegen.runtime.compiled import CSRC, compile_library
@@ -121,7 +121,8 @@ class _EnvJob(ctypes.Structure):
                 ("config", _vp), ("target", _vp), ("target_stride", _lg), ("x_ed_offset", _lg), ("sim", _vp),
                 ("sim_stride", _lg), ("scalars", _vp), ("arrays", _vp), ("arrays_stride", _lg), ("nq", _lg),
                 ("n_joints", _lg), ("frame_skip", _lg), ("open_kind", _lg), ("action_dim", _lg),
-                ("action_in", _vp), ("action", _vp), ("command", _vp), ("offset", _vp), ("scale", _vp),
+                ("action_in", _vp), ("action", _vp), ("command", _vp), ("ee", _vp), ("sc", _vp), ("nsc", _lg),
+                ("offset", _vp), ("scale", _vp),
                 ("goal", _vp), ("restart", _vp), ("obs", _vp), ("obs_dim", _lg), ("reward", _vp),
                 ("terminated", _vp), ("truncated", _vp), ("steps", _vp), ("max_episode_steps", _lg),
                 ("status", _vp), ("stop_paused", _lg), ("stop_done", _lg), ("stop_bad_argument", _lg),
@@ -204,9 +205,11 @@ class ReachVectorEnv(_VectorEnv):
     -----
     Per-environment run parameters reach the C step as they reach ``amv_batch_rollout``: ``_params`` holds
     one packed parameter row per environment (a payload or the inertial parameters of a
-    ``--parametric-inertia`` model, ``sim.compiled_loop.pack_spec`` of its run specification), and
-    ``_scalars`` / ``_arrays`` the addresses of each environment's conditions (``runtime.loop.
-    conditions_pointers``; NULL = none, the conditions' arrays indexed by the packed row's period ``k``).
+    ``--parametric-inertia`` model, ``sim.compiled_loop.pack_spec`` of its run specification), read after
+    :meth:`_use_env_params` ``(True)`` (until then every environment flies row 0, unpacked once per chunk
+    of environments instead of once per environment); ``_scalars`` / ``_arrays`` hold the addresses of
+    each environment's conditions (``runtime.loop.conditions_pointers``; NULL = none, the conditions'
+    arrays indexed by the packed row's period ``k``).
     """
 
     metadata = {"autoreset_mode": _NEXT_STEP, "render_modes": []}
@@ -278,6 +281,10 @@ class ReachVectorEnv(_VectorEnv):
         self._action_in = np.zeros((N, ad))
         self._prev_action = np.zeros((N, ad))  # the C replaces it by the step's clipped action
         self._command = np.zeros((N, ad))
+        self._ee = np.zeros((N, 6))  # the EE pose [p_e; yaw, pitch, roll] of the state reached (the C's)
+        nsc = loop._lib[names.c_prefix(self.model.name) + "env_sc_size"]
+        nsc.restype = ctypes.c_long
+        self._sc = np.zeros((N, nsc()))  # the sines and cosines of its angles, carried from step to step
         self._offset, self._scale = offset, scale
         self._steps = np.zeros(N, dtype=np.int64)
         self._autoreset = np.zeros(N, dtype=bool)
@@ -294,11 +301,11 @@ class ReachVectorEnv(_VectorEnv):
         self._rng = np.random.default_rng()
         addr = lambda a: a.ctypes.data  # noqa: E731
         self._job = _EnvJob(
-            ctypes.cast(loop._env_step, ctypes.c_void_p).value, N, addr(self._params), params.size, params.size,
+            ctypes.cast(loop._env_step, ctypes.c_void_p).value, N, addr(self._params), params.size, 0,
             addr(config), addr(self._target), self._target.shape[1], tl.offsets["x_ed"], addr(self._sim),
             self._sim.shape[1], ctypes.addressof(self._scalars), ctypes.addressof(self._arrays), n_arr, nq, n,
             self.frame_skip, ACTION_MODES[action_mode], ad, addr(self._action_in), addr(self._prev_action),
-            addr(self._command), addr(self._offset), addr(self._scale), addr(self._goal), addr(self._restart),
+            addr(self._command), addr(self._ee), addr(self._sc), self._sc.shape[1], addr(self._offset), addr(self._scale), addr(self._goal), addr(self._restart),
             addr(self._obs), self._obs.shape[1], addr(self._reward), addr(self._terminated), addr(self._truncated),
             addr(self._steps), self.max_episode_steps, addr(self._status), _STOP["paused"], _STOP["done"],
             _STOP["bad_argument"], self.w_pos, self.w_att, self.w_rate, self.crash_penalty, self.cos_max_tilt,
@@ -336,6 +343,10 @@ class ReachVectorEnv(_VectorEnv):
         f_lo = np.array([r.thrust_min for r in rotors], dtype=float)
         f_hi = np.array([r.thrust_max for r in rotors], dtype=float)
         return np.concatenate([f_lo, lo[4:]]), np.concatenate([f_hi, hi[4:]])
+
+    def _use_env_params(self, own: bool) -> None:
+        """Fly each environment's own row of ``_params`` (True) or row 0 for all (False, the default)."""
+        self._job.params_stride = self._params.shape[1] if own else 0
 
     # ------------------------------------------------------------------ C calls
     def _run(self) -> None:

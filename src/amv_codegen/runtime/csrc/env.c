@@ -17,10 +17,16 @@
 #include <pthread.h>
 #include <stddef.h>
 
-/* The generated amv_<model>_env_step_packed. */
-typedef int (*amv_env_step_fn)(const double* params, long n_params, const double* config, const double* target,
-                               double* sim, long n_periods, int open_kind, const double* command, double* ee,
-                               const double* scalars, const double* const* arrays);
+/* The generated amv_<model>_env_step_packed (derive/templates/rollout.h.j2): environments 0 .. n_env - 1 of
+ * the strided arrays. */
+typedef int (*amv_env_step_fn)(const double* params, long n_params, long params_stride, const double* config,
+                               const double* target, long target_stride, double* sim, long sim_stride, long n_env,
+                               long n_periods, int open_kind, const double* command, long command_stride, double* ee,
+                               double* sc, const double* const* scalars, const double* const* arrays,
+                               long arrays_stride, int* status);
+
+/* Environments a thread takes at a time: one generated call (shared parameters unpacked once) per chunk. */
+#define AMV_ENV_CHUNK 16
 
 /* The fields of envs/reach.py's _EnvJob (ctypes.Structure), in order. */
 typedef struct {
@@ -42,6 +48,9 @@ typedef struct {
     const double* action_in;      /* n x action_dim, as given */
     double* action;               /* n x action_dim: the previous action, replaced by this one (clipped) */
     double* command;              /* n x action_dim: the commands flown (open kinds 1, 2) */
+    double* ee;                   /* n x 6: the EE pose of the state reached */
+    double* sc;                   /* n x nsc: the sines and cosines of its angles (the generated call's) */
+    long nsc;
     const double* offset;         /* action_dim: command = offset + scale a (reference: x_ed = goal + scale a) */
     const double* scale;
     const double* goal;           /* n x 6: [x, y, z, yaw, pitch, roll] */
@@ -69,47 +78,46 @@ static double amv_env_wrap(double x)
     return y - 3.141592653589793;
 }
 
-/* Environment i's step; -1 if its call reported a bad argument (a bug), else 0. */
-static int amv_env_one(const amv_env_job* j, long i)
+/* Environment i's action, before its periods: clipped to [-1, 1] (NaN stays: a non-finite command ends the
+ * episode) into j->action, mapped to its x_ed or commands; returns |a - a_prev|^2. */
+static double amv_env_act(const amv_env_job* j, long i)
 {
-    const amv_env_step_fn fn = (amv_env_step_fn)j->step;
-    const long nq = j->nq, n = j->n_joints, ad = j->action_dim;
-    const double* params = j->params + i * j->params_stride;
-    double* target = j->target + i * j->target_stride;
-    double* sim = j->sim + i * j->sim_stride;
-    const double* sc = j->scalars ? j->scalars[i] : NULL;
-    const double* const* arr = sc ? j->arrays + j->arrays_stride * i : NULL;
-    const double* goal = j->goal + 6 * i;
+    const long ad = j->action_dim;
     const double* a_in = j->action_in + ad * i;
     double* a = j->action + ad * i;
-    double* cmd = j->command + ad * i;
-    double* o = j->obs + j->obs_dim * i;
-    double ee[6], ep2 = 0.0, eo2 = 0.0, rate = 0.0, r, tilt_cos;
-    int rc, bad = 0, term;
+    double rate = 0.0;
     long k;
-    if (j->restart[i]) { /* the new episode's first observation: its EE pose, nothing flown */
-        rc = fn(params, j->n_params, j->config, target, sim, 0, 0, NULL, ee, sc, arr);
-        for (k = 0; k < ad; ++k) a[k] = 0.0;
-        j->steps[i] = 0;
-    } else {
-        for (k = 0; k < ad; ++k) { /* clipped to [-1, 1]; NaN stays (a non-finite command ends the episode) */
-            double x = a_in[k];
-            x = x < -1.0 ? -1.0 : (x > 1.0 ? 1.0 : x);
-            rate += (x - a[k]) * (x - a[k]);
-            a[k] = x;
-        }
-        if (j->open_kind == 0) {
-            for (k = 0; k < 6; ++k) target[j->x_ed_offset + k] = goal[k] + j->scale[k] * a[k];
-        } else {
-            for (k = 0; k < ad; ++k) cmd[k] = j->offset[k] + j->scale[k] * a[k];
-        }
-        rc = fn(params, j->n_params, j->config, target, sim, j->frame_skip, (int)j->open_kind,
-                j->open_kind ? cmd : NULL, ee, sc, arr);
-        j->steps[i] += 1;
+    for (k = 0; k < ad; ++k) {
+        double x = a_in[k];
+        x = x < -1.0 ? -1.0 : (x > 1.0 ? 1.0 : x);
+        rate += (x - a[k]) * (x - a[k]);
+        a[k] = x;
     }
-    j->status[i] = rc;
+    if (j->open_kind == 0) {
+        double* x_ed = j->target + i * j->target_stride + j->x_ed_offset;
+        for (k = 0; k < 6; ++k) x_ed[k] = j->goal[6 * i + k] + j->scale[k] * a[k];
+    } else {
+        double* cmd = j->command + ad * i;
+        for (k = 0; k < ad; ++k) cmd[k] = j->offset[k] + j->scale[k] * a[k];
+    }
+    return rate;
+}
+
+/* Environment i's observation, reward and flags after its periods (rate: amv_env_act's); -1 if its call
+ * reported a bad argument (a bug), else 0. */
+static int amv_env_observe(const amv_env_job* j, long i, double rate)
+{
+    const long nq = j->nq, n = j->n_joints, ad = j->action_dim;
+    const double* sim = j->sim + i * j->sim_stride;
+    const double* goal = j->goal + 6 * i;
+    const double* ee = j->ee + 6 * i;
+    const double* a = j->action + ad * i;
+    double* o = j->obs + j->obs_dim * i;
+    double ep2 = 0.0, eo2 = 0.0, r, tilt_cos;
+    const int rc = j->status[i];
+    int bad = 0, term;
+    long k;
     if (rc == j->stop_bad_argument) return -1;
-    /* the observation (envs/reach.py observation_names) */
     for (k = 0; k < 3; ++k) {
         o[k] = goal[k] - ee[k];
         o[3 + k] = amv_env_wrap(goal[3 + k] - ee[3 + k]);
@@ -147,6 +155,42 @@ static int amv_env_one(const amv_env_job* j, long i)
     return 0;
 }
 
+/* The environments i0 .. i1 - 1: one generated call per run of environments that are all flown or all
+ * restarted (an autoreset: its new episode's first observation, nothing flown).  -1 on a bad argument. */
+static int amv_env_chunk(const amv_env_job* j, long i0, long i1)
+{
+    const amv_env_step_fn fn = (amv_env_step_fn)j->step;
+    const long ad = j->action_dim;
+    double rate[AMV_ENV_CHUNK];
+    long i, a, b;
+    int failed = 0;
+    for (i = i0; i < i1; ++i) {
+        if (j->restart[i]) {
+            long k;
+            for (k = 0; k < ad; ++k) j->action[ad * i + k] = 0.0;
+            j->steps[i] = 0;
+            rate[i - i0] = 0.0;
+        } else {
+            rate[i - i0] = amv_env_act(j, i);
+            j->steps[i] += 1;
+        }
+    }
+    for (a = i0; a < i1; a = b) {
+        const int restart = j->restart[a] != 0;
+        for (b = a + 1; b < i1 && (j->restart[b] != 0) == restart; ++b) {
+        }
+        if (fn(j->params + a * j->params_stride, j->n_params, j->params_stride, j->config,
+               j->target + a * j->target_stride, j->target_stride, j->sim + a * j->sim_stride, j->sim_stride, b - a,
+               restart ? 0 : j->frame_skip, (int)j->open_kind, j->open_kind ? j->command + ad * a : NULL, ad,
+               j->ee + 6 * a, j->sc + j->nsc * a, j->scalars ? j->scalars + a : NULL,
+               j->scalars ? j->arrays + j->arrays_stride * a : NULL, j->arrays_stride, j->status + a)) {
+            return -1;
+        }
+    }
+    for (i = i0; i < i1; ++i) failed |= amv_env_observe(j, i, rate[i - i0]);
+    return failed;
+}
+
 /* ------------------------------------------------------------------ the pool */
 typedef struct {
     pthread_mutex_t lock;
@@ -162,9 +206,11 @@ typedef struct {
 static void amv_env_work(amv_env_pool* pl, amv_env_job* j)
 {
     for (;;) {
-        const long i = __atomic_fetch_add(&pl->next, 1, __ATOMIC_RELAXED);
+        const long i = __atomic_fetch_add(&pl->next, AMV_ENV_CHUNK, __ATOMIC_RELAXED);
         if (i >= j->n) break;
-        if (amv_env_one(j, i)) __atomic_store_n(&pl->failed, 1, __ATOMIC_RELAXED);
+        if (amv_env_chunk(j, i, i + AMV_ENV_CHUNK < j->n ? i + AMV_ENV_CHUNK : j->n)) {
+            __atomic_store_n(&pl->failed, 1, __ATOMIC_RELAXED);
+        }
     }
 }
 
@@ -236,16 +282,16 @@ int amv_env_step(amv_env_job* j)
 {
     amv_env_pool* pl = (amv_env_pool*)j->pool;
     if (!j->step || j->n < 0 || !j->params || !j->config || !j->target || !j->sim || (j->scalars && !j->arrays) ||
-        !j->action_in || !j->action || !j->command || !j->scale || !j->offset || !j->goal || !j->restart || !j->obs ||
+        !j->action_in || !j->action || !j->command || !j->ee || !j->sc || j->nsc < 0 || !j->scale || !j->offset || !j->goal || !j->restart || !j->obs ||
         !j->reward || !j->terminated || !j->truncated || !j->steps || !j->status || j->nq < 6 || j->n_joints < 0 ||
         j->frame_skip < 1 || j->open_kind < 0 || j->open_kind > 2 || j->action_dim < (j->open_kind ? 1 : 6) ||
         j->obs_dim != 15 + 2 * j->n_joints + j->action_dim) {
         return -1;
     }
-    if (!pl || pl->started == 0 || j->n < 2) {
+    if (!pl || pl->started == 0 || j->n <= AMV_ENV_CHUNK) {
         long i;
         int failed = 0;
-        for (i = 0; i < j->n; ++i) failed |= amv_env_one(j, i);
+        for (i = 0; i < j->n; i += AMV_ENV_CHUNK) failed |= amv_env_chunk(j, i, i + AMV_ENV_CHUNK < j->n ? i + AMV_ENV_CHUNK : j->n);
         return failed ? -1 : 0;
     }
     pthread_mutex_lock(&pl->lock);
