@@ -12,7 +12,11 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 from amv_codegen.envs import REACH_ID, ReachVectorEnv, observation_names
+from amv_codegen.envs.reach import action_names
+from amv_codegen.laws.allocation import allocate
 from amv_codegen.sim import run
+from amv_codegen.sim.plants import plant_for
+from amv_codegen.spec.integrators import get_integrator
 
 pytestmark = pytest.mark.tools("cc")
 
@@ -130,18 +134,143 @@ def test_a_tilt_above_the_bound_terminates_with_the_crash_penalty():
 
 def test_an_unknown_action_mode_is_refused():
     with pytest.raises(ValueError, match="action_mode"):
-        ReachVectorEnv(1, action_mode="thrust")
+        ReachVectorEnv(1, action_mode="residual_thrust")
 
 
-def test_two_threads_step_bit_for_bit_as_one():
-    acts = np.random.default_rng(4).uniform(-1, 1, (10, 8, 6))
+def test_the_thrust_mode_needs_the_rotor_plant():
+    with pytest.raises(ValueError, match="rotor plant"):
+        ReachVectorEnv(1, action_mode="thrust")  # pelican_2dof: the ideal plant
+
+
+# the modes on their plants: (model, actuation, action_mode, action size)
+_MODES = [("pelican_2dof", "ideal", "reference", 6), ("pelican_2dof", "ideal", "wrench", 6),
+          ("pelican_2dof_quadx", "rotors", "wrench", 6), ("pelican_2dof_quadx", "rotors", "thrust", 6)]
+
+
+@pytest.mark.parametrize("model, actuation, mode, size", _MODES)
+def test_each_mode_has_its_spaces_and_passes_the_env_checker(model, actuation, mode, size):
+    env = gymnasium.make(REACH_ID, model=model, actuation=actuation, action_mode=mode, frame_skip=5)
+    check_env(env.unwrapped, skip_render_check=True)
+    vec = ReachVectorEnv(3, model=model, actuation=actuation, action_mode=mode)
+    assert vec.single_action_space.shape == (size,) and vec.action_space.shape == (3, size)
+    assert np.all(vec.single_action_space.low == -1.0) and np.all(vec.single_action_space.high == 1.0)
+    assert vec.observation_space.shape == (3, 19 + size)
+    assert vec.observation_names[-size:] == [f"a_prev_{a}" for a in action_names(mode, 2, 4)]
+    obs, _ = vec.reset(seed=0)
+    assert vec.observation_space.contains(obs)
+    obs, *_ = vec.step(np.full((3, size), 0.5))
+    assert vec.observation_space.contains(obs) and np.array_equal(obs[:, -size:], np.full((3, size), 0.5))
+
+
+def test_the_wrench_mode_maps_the_unit_box_onto_the_command_ranges():
+    env = ReachVectorEnv(3, action_mode="wrench", max_moment=0.5, max_joint_torque=2.0)
+    m_g = env.command_high[0] / 2.0  # the default thrust range is [0, 2 m g]
+    np.testing.assert_allclose(env.command_low, [0.0, -0.5, -0.5, -0.5, -2.0, -2.0])
+    np.testing.assert_allclose(env.command_high, [2 * m_g, 0.5, 0.5, 0.5, 2.0, 2.0])
+    env.reset(seed=0)
+    env.step(np.array([[-1.0] * 6, [0.0] * 6, [3.0] * 6]))  # the last is clipped to 1
+    c = env.commands
+    np.testing.assert_allclose(c[0], env.command_low)
+    np.testing.assert_allclose(c[1], [m_g, 0, 0, 0, 0, 0])  # a zero action: hover thrust, no moment
+    np.testing.assert_allclose(c[2], env.command_high)
+
+
+def _fly_plant(model, actuation, chi0, commands, periods):
+    """The Python reference plant (sim.plants) flying ``commands`` held for ``periods`` control periods."""
+    from amv_codegen.sim.runspec import build_run_spec
+
+    spec = build_run_spec(model=model, actuation=actuation)
+    plant = plant_for(actuation, spec.model, n_periods=periods + 1)
+    step = get_integrator(spec.scenario.integrator).step
+    chi, dchi = np.array(chi0, dtype=float), np.zeros_like(chi0, dtype=float)
+    for k in range(periods):
+        plant.command(k, commands)
+        accel, dchi = plant.period(k, chi, dchi, commands)
+        for _ in range(spec.scenario.control_every):
+            chi, dchi = plant.unpack(*step(accel, plant.pack(chi, dchi), h=spec.scenario.dt))
+    return chi, dchi, spec.model
+
+
+@pytest.mark.parametrize("model, actuation", [("pelican_2dof", "ideal"), ("pelican_2dof_quadx", "rotors")])
+def test_a_wrench_mode_step_equals_the_python_plant_flying_the_same_commands(model, actuation):
+    steps, fs = 5, 4
+    env = ReachVectorEnv(2, model=model, actuation=actuation, action_mode="wrench", frame_skip=fs)
+    env.reset(seed=0)
+    action = np.array([[0.1, 0.2, -0.1, 0.05, 0.3, -0.2], [0.0] * 6])
+    for _ in range(steps):
+        obs, *_ = env.step(action)
+    chi, dchi = env.states()
+    for i in range(2):
+        chi_p, dchi_p, m = _fly_plant(model, actuation, env.chi_nominal, env.commands[i], steps * fs)
+        np.testing.assert_allclose(chi[i], chi_p, rtol=0, atol=1e-11)
+        np.testing.assert_allclose(dchi[i], dchi_p, rtol=0, atol=1e-10)
+        pe, _ = m.ee_pose(chi[i])
+        np.testing.assert_allclose(obs[i, :3], env.goals[i, :3] - pe, rtol=0, atol=1e-12)
+    assert not np.allclose(chi[0], chi[1])  # the commands moved the vehicle
+
+
+def test_the_thrust_mode_flies_the_rotor_plant_as_the_wrench_mode_does_with_the_allocated_thrusts():
+    wrench = ReachVectorEnv(1, model="pelican_2dof_quadx", actuation="rotors", action_mode="wrench", frame_skip=3)
+    thrust = ReachVectorEnv(1, model="pelican_2dof_quadx", actuation="rotors", action_mode="thrust", frame_skip=3)
+    wrench.reset(seed=1)
+    thrust.reset(seed=1)
+    a_w = np.array([[0.05, 0.1, -0.1, 0.02, 0.2, -0.1]])
+    for _ in range(10):
+        wrench.step(a_w)
+        c = wrench.commands[0]
+        f = allocate(wrench.loop.model.rotors, c[:4]).thrust  # the rotor plant's allocation (laws/allocation.py)
+        a_t = (np.concatenate([f, c[4:]]) - 0.5 * (thrust.command_low + thrust.command_high)) \
+            / (0.5 * (thrust.command_high - thrust.command_low))
+        thrust.step(a_t[None])
+        np.testing.assert_allclose(thrust.states()[0], wrench.states()[0], rtol=0, atol=1e-12)
+    # a thrust above the limit is clipped to it: a full action is every rotor at thrust_max
+    thrust.step(np.full((1, 6), 1.0))
+    np.testing.assert_allclose(thrust.commands[0, :4], [r.thrust_max for r in thrust.loop._generated_rotors])
+
+
+def test_a_zero_reference_correction_flies_the_paper_run_bit_for_bit():
+    steps, fs = 20, 5
+    env = ReachVectorEnv(1, model="pelican_2dof_quadx", actuation="rotors", frame_skip=fs, goal_range=0.0)
+    env.reset(seed=0)
+    for _ in range(steps):
+        obs, *_ = env.step(np.zeros((1, 6)))
+    k = steps * fs
+    res = run(model="pelican_2dof_quadx", actuation="rotors", duration=(k + 3) * env.control_period)
+    chi, dchi = env.states()
+    assert np.array_equal(chi[0], res.chi[k]) and np.array_equal(dchi[0], res.dchi[k])
+    assert np.array_equal(obs[0, :3], env.goals[0, :3] - res.ee_pos[k])
+
+
+@pytest.mark.parametrize("mode", ["reference", "wrench"])
+def test_frame_skip_k_is_k_steps_of_one_period_with_the_action_held(mode):
+    a = np.random.default_rng(5).uniform(-0.3, 0.3, (2, 6))
+    one = ReachVectorEnv(2, frame_skip=1, action_mode=mode)
+    four = ReachVectorEnv(2, frame_skip=4, action_mode=mode)
+    one.reset(seed=3)
+    four.reset(seed=3)
+    for _ in range(4):
+        o1, *_ = one.step(a)
+    o4, *_ = four.step(a)
+    assert np.array_equal(one.states()[0], four.states()[0]) and np.array_equal(o1, o4)
+
+
+@pytest.mark.parametrize("model, actuation, mode", [("pelican_2dof", "ideal", "reference"),
+                                                    ("pelican_2dof_quadx", "rotors", "thrust")])
+def test_the_thread_count_changes_no_bit_of_the_rollouts(model, actuation, mode):
+    # 70 environments: chunks of 16 over the threads, the last one partial; short episodes, so that
+    # autoresets happen inside chunks
+    acts = np.random.default_rng(4).uniform(-1, 1, (12, 70, 6))
     out = []
-    for threads in (1, 2):
-        env = ReachVectorEnv(8, frame_skip=5, threads=threads, init_range=0.02)
+    for threads in (1, 2, 3):
+        env = ReachVectorEnv(70, model=model, actuation=actuation, action_mode=mode, frame_skip=5, threads=threads,
+                             init_range=0.02, max_episode_steps=4)
         seq = [env.reset(seed=9)[0]]
-        seq += [env.step(a)[0] for a in acts]
-        out.append(np.array(seq))
-    assert np.array_equal(out[0], out[1])
+        for a in acts:
+            obs, r, te, tr, _ = env.step(a)
+            seq += [obs, r[:, None], te[:, None], tr[:, None]]
+        out.append(np.hstack(seq))
+        env.close()
+    assert np.array_equal(out[0], out[1]) and np.array_equal(out[0], out[2])
 
 
 def test_without_gymnasium_the_package_imports_and_an_environment_names_the_extra():
