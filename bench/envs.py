@@ -1,58 +1,204 @@
 """Throughput of the reach environment (amv_codegen.envs, docs/rl.md): ``python -m bench.envs``.
 
-Environment steps per second (one step = ``frame_skip`` control periods of every environment, random
-actions) of :class:`~amv_codegen.envs.ReachVectorEnv` for N = 1, 64, 1024 and frame_skip = 1, 10, on
-the ideal plant (``--actuation rotors``: the rotor plant of pelican_2dof_quadx).  Prints one line per
-case and, with ``--json PATH``, writes them.
+Environment steps per second of :class:`~amv_codegen.envs.ReachVectorEnv` on the rotor plant
+(pelican_2dof_quadx, ``actuation="rotors"``), one step = one 1 ms control period (``frame_skip=1``),
+uniform random actions, for N = 1, 64, 1024, 4096 in the ``"thrust"`` mode (the controller off) and the
+``"reference"`` mode (the paper's controller in the loop), threads as the environment's default (one below
+256 environments, the CPU count from 256 on).  In the same run: RotorPy's Gymnasium environment
+(``rotorpy.learning.quadrotor_environments.QuadrotorEnv``, RotorPy 1.x: NumPy and SciPy, one vehicle,
+``cmd_motor_thrusts`` at ``sim_rate=1000``, the same random-action loop) and the ratio.  Every figure is the
+median of ``--reps`` interleaved repetitions of ``--seconds`` each.  Beside the wall-clock figures, which a
+busy machine slows: x86 instructions per environment step inside the C step (callgrind, unaffected by load).
+
+Writes bench/results/envs.json and bench/results/envs.md (the BENCHMARKS.md section, which ``python -m
+bench`` includes).  RotorPy is the ``bench`` extra's (``pip install -e '.[bench]'``); without it the
+comparison is left out.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
+import shutil
+import statistics
+import subprocess
+import sys
+import tempfile
 import time
+from pathlib import Path
 
 import numpy as np
 
-from amv_codegen.envs import ReachVectorEnv
+RESULTS = Path(__file__).resolve().parent / "results"
+MODEL, ACTUATION = "pelican_2dof_quadx", "rotors"
+SIZES = (1, 64, 1024, 4096)
+MODES = ("thrust", "reference")
 
 
-def measure(num_envs: int, frame_skip: int, *, model: str, actuation: str, seconds: float = 1.0) -> dict:
-    """Steps per second of one configuration: at least 3 steps and ``seconds`` of stepping after a warm-up."""
-    env = ReachVectorEnv(num_envs, model=model, actuation=actuation, frame_skip=frame_skip)
-    env.reset(seed=0)
-    rng = np.random.default_rng(0)
-    actions = rng.uniform(-1.0, 1.0, (8, num_envs, 6))
-    env.step(actions[0])
-    calls, t0 = 0, time.perf_counter()
+def _steps_per_second(step, seconds: float) -> tuple[float, float]:
+    """``(calls per second, calls per CPU second of the process)`` of ``step(i)``: at least 3 calls and
+    ``seconds`` of them (the CPU time of every thread: on a busy machine it says what the cores would do)."""
+    calls, t0, c0 = 0, time.perf_counter(), time.process_time()
     while calls < 3 or time.perf_counter() - t0 < seconds:
-        env.step(actions[calls % 8])
+        step(calls)
         calls += 1
-    wall = time.perf_counter() - t0
-    steps = calls * num_envs
-    return {"num_envs": num_envs, "frame_skip": frame_skip, "model": model, "actuation": actuation,
-            "threads": env.threads, "env_steps_per_s": steps / wall, "periods_per_s": steps * frame_skip / wall,
-            "us_per_vector_step": 1e6 * wall / calls}
+    return calls / (time.perf_counter() - t0), calls / (time.process_time() - c0)
 
 
-def main(argv=None) -> None:
-    ap = argparse.ArgumentParser(prog="python -m bench.envs", description=__doc__.splitlines()[0])
-    ap.add_argument("--actuation", default="ideal", choices=("ideal", "rotors"))
-    ap.add_argument("--seconds", type=float, default=1.0)
-    ap.add_argument("--json", default=None)
-    args = ap.parse_args(argv)
-    model = "pelican_2dof" if args.actuation == "ideal" else "pelican_2dof_quadx"
+def make_env(num_envs: int, mode: str):
+    from amv_codegen.envs import ReachVectorEnv
+
+    env = ReachVectorEnv(num_envs, model=MODEL, actuation=ACTUATION, frame_skip=1, action_mode=mode)
+    env.reset(seed=0)
+    actions = np.random.default_rng(0).uniform(-1.0, 1.0, (8, num_envs, env.single_action_space.shape[0]))
+    env.step(actions[0])  # warm-up
+    return env, actions
+
+
+def measure_env(env, actions, seconds: float) -> tuple[float, float]:
+    """Environment steps (vector steps x N) per second and per CPU second."""
+    wall, cpu = _steps_per_second(lambda i: env.step(actions[i % 8]), seconds)
+    return env.num_envs * wall, env.num_envs * cpu
+
+
+def make_rotorpy():
+    """RotorPy's Gymnasium environment and its random-action stepper, or None without RotorPy 1.x."""
+    try:
+        from rotorpy.learning.quadrotor_environments import QuadrotorEnv
+    except ImportError:
+        return None
+    import rotorpy
+
+    env = QuadrotorEnv(control_mode="cmd_motor_thrusts", sim_rate=1000, render_mode="None")
+    env.reset(seed=0)
+    actions = np.random.default_rng(0).uniform(-1.0, 1.0, (8, env.action_space.shape[0]))
+
+    def step(i):
+        _, _, terminated, truncated, _ = env.step(actions[i % 8])
+        if terminated or truncated:
+            env.reset()
+
+    step(0)
+    return env, step, getattr(rotorpy, "__version__", None) or _dist_version("rotorpy")
+
+
+def _dist_version(name: str) -> str | None:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version(name)
+    except PackageNotFoundError:
+        return None
+
+
+def _callgrind_child(mode: str, num_envs: int, steps: int) -> None:
+    env, actions = make_env(num_envs, mode)
+    for i in range(steps):
+        env.step(actions[i % 8])
+
+
+def callgrind_per_step(mode: str, num_envs: int = 64, steps: tuple[int, int] = (5, 25)) -> float | None:
+    """x86 instructions per environment step inside ``amv_env_step`` (callgrind; the difference of two step
+    counts, so the reset and warm-up cancel).  None without valgrind."""
+    if not (shutil.which("valgrind") and shutil.which("callgrind_annotate")):
+        return None
+    totals = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for s in steps:
+            out = os.path.join(tmp, f"cg.{s}")
+            subprocess.run(["valgrind", "--tool=callgrind", f"--callgrind-out-file={out}", "--toggle-collect=amv_env_step",
+                            sys.executable, "-m", "bench.envs", "--callgrind-child", mode, str(num_envs), str(s)],
+                           check=True, capture_output=True, cwd=Path(__file__).resolve().parents[1])
+            ann = subprocess.run(["callgrind_annotate", out], check=True, capture_output=True, text=True).stdout
+            line = next(ln for ln in ann.splitlines() if "PROGRAM TOTALS" in ln)
+            totals.append(int(line.split()[0].replace(",", "")))
+    return (totals[1] - totals[0]) / ((steps[1] - steps[0]) * num_envs)
+
+
+def run(*, reps: int = 5, seconds: float = 1.0, log=print, callgrind: bool = True) -> dict:
+    """The benchmark's figures (see the module docstring)."""
+    envs = {(mode, n): make_env(n, mode) for mode in MODES for n in SIZES}
+    rp = make_rotorpy()
+    samples = {key: [] for key in envs}
+    rp_samples = []
+    load0 = os.getloadavg()
+    for r in range(reps):  # interleaved: every case once per repetition
+        for key, (env, actions) in envs.items():
+            samples[key].append(measure_env(env, actions, seconds))
+        if rp is not None:
+            rp_samples.append(_steps_per_second(rp[1], seconds)[0])
+        log(f"repetition {r + 1}/{reps} done")
     rows = []
-    for fs in (1, 10):
-        for n in (1, 64, 1024):
-            r = measure(n, fs, model=model, actuation=args.actuation, seconds=args.seconds)
-            rows.append(r)
-            print(f"{model} {args.actuation:6s} N={n:5d} frame_skip={fs:3d}: {r['env_steps_per_s']:12,.0f} env steps/s "
-                  f"({r['periods_per_s']:12,.0f} periods/s, {r['us_per_vector_step']:9.1f} us per step)", flush=True)
-    if args.json:
-        with open(args.json, "w") as f:
-            json.dump(rows, f, indent=1)
+    for (mode, n), (env, _) in envs.items():
+        s = [w for w, _ in samples[(mode, n)]]
+        c = [c for _, c in samples[(mode, n)]]
+        rows.append({"mode": mode, "num_envs": n, "threads": env.threads, "median": statistics.median(s),
+                     "min": min(s), "max": max(s), "samples": s, "per_cpu_second": statistics.median(c)})
+        env.close()
+    res = {"model": MODEL, "actuation": ACTUATION, "frame_skip": 1, "control_period_s": 0.001, "reps": reps,
+           "seconds": seconds, "cpu_count": os.cpu_count(), "loadavg_start": [round(x, 2) for x in load0],
+           "loadavg_end": [round(x, 2) for x in os.getloadavg()], "rows": rows}
+    if rp is not None:
+        res["rotorpy"] = {"version": rp[2], "median": statistics.median(rp_samples), "min": min(rp_samples),
+                          "max": max(rp_samples), "samples": rp_samples}
+    if callgrind:
+        log("callgrind, instructions per environment step ...")
+        res["callgrind"] = {mode: callgrind_per_step(mode) for mode in MODES}
+    return res
+
+
+def markdown(res: dict) -> str:
+    rp = res.get("rotorpy")
+    head = ("`python -m bench.envs` (in `make bench`): `ReachVectorEnv` on the rotor plant of "
+            f"`{res['model']}`, one step = one 1 ms control period (`frame_skip=1`), uniform random actions, "
+            f"median [min, max] of {res['reps']} interleaved repetitions of {res['seconds']:g} s; threads: the "
+            f"environment's default (1 below 256 environments, {res['cpu_count']} from 256 on). Load average "
+            f"(1, 5, 15 min) {res['loadavg_start']} at start, {res['loadavg_end']} at end, on {res['cpu_count']} cores.")
+    lines = [head, ""]
+    if rp:
+        lines += [f"RotorPy {rp['version']}'s Gymnasium environment (`QuadrotorEnv`, NumPy/SciPy, one vehicle, "
+                  f"`cmd_motor_thrusts`, `sim_rate=1000`), measured in the same run: {rp['median']:,.0f} steps/s "
+                  f"[{rp['min']:,.0f}, {rp['max']:,.0f}].", ""]
+    lines += ["| action mode | N | threads | env steps/s | [min, max] |" + (" vs RotorPy |" if rp else "")
+              + " env steps per CPU second |",
+              "| --- | --- | --- | --- | --- |" + (" --- |" if rp else "") + " --- |"]
+    for r in res["rows"]:
+        ratio = f" {r['median'] / rp['median']:,.0f}x |" if rp else ""
+        lines.append(f"| {r['mode']} | {r['num_envs']} | {r['threads']} | {r['median']:,.0f} | "
+                     f"[{r['min']:,.0f}, {r['max']:,.0f}] |{ratio} {r['per_cpu_second']:,.0f} |")
+    lines += ["", "Env steps per CPU second: the steps over the CPU time of every thread of the process, "
+                  "what one core does when it is not shared (on a busy machine the wall-clock figures fall, "
+                  "this one less); two idle cores do about twice it once N is large."]
+    cg = res.get("callgrind") or {}
+    if any(v is not None for v in cg.values()):
+        parts = ", ".join(f"{m} {v:,.0f}" for m, v in cg.items() if v is not None)
+        lines += ["", f"x86 instructions per environment step inside the C step (`amv_env_step`, callgrind, N = 64, "
+                      f"unaffected by load): {parts}. The forward dynamics, four `fd_commands` evaluations per RK4 "
+                      "period, are about 6,800 of them."]
+    return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m bench.envs", description=__doc__.splitlines()[0])
+    ap.add_argument("--reps", type=int, default=5)
+    ap.add_argument("--seconds", type=float, default=1.0)
+    ap.add_argument("--no-callgrind", action="store_true")
+    ap.add_argument("--callgrind-child", nargs=3, metavar=("MODE", "N", "STEPS"), help=argparse.SUPPRESS)
+    args = ap.parse_args(argv)
+    if args.callgrind_child:
+        mode, n, steps = args.callgrind_child
+        _callgrind_child(mode, int(n), int(steps))
+        return 0
+    res = run(reps=args.reps, seconds=args.seconds, callgrind=not args.no_callgrind,
+              log=lambda s: print(s, file=sys.stderr))
+    RESULTS.mkdir(parents=True, exist_ok=True)
+    (RESULTS / "envs.json").write_text(json.dumps(res, indent=1) + "\n")
+    md = markdown(res)
+    (RESULTS / "envs.md").write_text(md + "\n")
+    print(md)
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

@@ -145,7 +145,7 @@ static int amv_env_observe(const amv_env_job* j, long i, double rate)
         return 0;
     }
     r = -j->w_pos * sqrt(ep2) - j->w_att * sqrt(eo2) - j->w_rate * rate;
-    tilt_cos = cos(sim[4]) * cos(sim[5]);
+    tilt_cos = j->sc[j->nsc * i + 3] * j->sc[j->nsc * i + 5]; /* cos(theta) cos(phi), the generated call's */
     term = (rc != j->stop_paused && rc != j->stop_done) || bad || !isfinite(r) || !(tilt_cos >= j->cos_max_tilt) ||
            !(sqrt(ep2) <= j->max_distance);
     if (term) r = (isfinite(r) ? r : 0.0) - j->crash_penalty;
