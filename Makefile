@@ -17,7 +17,7 @@ MODELS  ?= $(wildcard src/amv_codegen/models/*.toml)
 OUT     ?= generated
 PYTEST_ARGS ?=
 
-.PHONY: venv derive firmware check-generated test sim stability tune bench docs examples clean help
+.PHONY: venv derive firmware check-generated test sim stability tune bench bench-envs docs examples clean help
 
 help:
 	@echo "make sim              run the paper's scenario on the bundled benchmark (amv-sim)"
@@ -29,6 +29,7 @@ help:
 	@echo "make firmware         derive, incl. generated/<model>/firmware/ (embeddable C99, float/double)"
 	@echo "make check-generated  fail with a diff if generated/ is stale (every bundled model, MODELS=...)"
 	@echo "make bench            run the benchmarks, write BENCHMARKS.md"
+	@echo "make bench-envs       the reach environment's steps/s alone (RotorPy beside), bench/results/envs.md"
 	@echo "make examples         run every tutorial's script in examples/ (figures into docs/figures/, EXAMPLES_OUT=...)"
 	@echo "make docs             regenerate the generated pages, run the examples, build the site into site/ (mkdocs --strict)"
 
@@ -82,6 +83,10 @@ tune: $(DERIVE)
 
 bench: $(DEV)
 	$(PY) -m bench
+
+# the reach environment's throughput alone (bench/results/envs.md; `make bench` includes it)
+bench-envs: $(DEV)
+	$(PY) -m bench.envs
 
 # The examples' figures are what the tutorials show: docs/figures/<example>/ (gitignored), or EXAMPLES_OUT.
 EXAMPLES_OUT ?= docs/figures

@@ -23,6 +23,7 @@ RESULTS = ROOT / "bench" / "results"
 BENCH_MODEL = ROOT / "src" / "amv_codegen" / "models" / "pelican_2dof.toml"
 
 
+ENVS_TITLE = "## Reinforcement learning: the reach environment's throughput, from `python -m bench.envs`"
 PIL_TITLE = "## Processor-in-the-loop (the firmware on the emulated Cortex-M4F), from `python -m bench.pil`"
 
 
@@ -121,6 +122,7 @@ def main(argv=None) -> int:
     p.add_argument("--batch-reps", type=int, default=5, help="repetitions of the batch benchmark (default 5)")
     p.add_argument("--skip-sweep", action="store_true", help="skip the sweep benchmark (threads vs Dask, 3 interleaved repetitions, ~15 min)")
     p.add_argument("--sweep-runs", type=int, default=10_000, help="runs of the sweep benchmark (default 10000)")
+    p.add_argument("--skip-envs", action="store_true", help="skip the reach environment's throughput (bench/envs.py, ~1 min)")
     args = p.parse_args(argv)
     RESULTS.mkdir(parents=True, exist_ok=True)
     machine = {"python": platform.python_version(), "machine": platform.machine(), "processor": platform.processor(), "cflags": " ".join(host_cflags()),
@@ -155,6 +157,13 @@ def main(argv=None) -> int:
             mujoco_res = mujoco_compare.run(log=lambda s: print(s, file=sys.stderr))
         except ImportError as exc:
             print(f"MuJoCo comparison skipped: {exc}", file=sys.stderr)
+    if not args.skip_envs:
+        from . import envs as envs_bench
+
+        print("reach environment throughput (rotor plant, N = 1 .. 4096, RotorPy beside) ...", file=sys.stderr)
+        envs_res = envs_bench.run(log=lambda s: print(s, file=sys.stderr))
+        (RESULTS / "envs.json").write_text(json.dumps(envs_res, indent=1) + "\n")
+        (RESULTS / "envs.md").write_text(envs_bench.markdown(envs_res) + "\n")
     machine["loadavg_end"] = [round(x, 2) for x in os.getloadavg()]
     results = {"machine": machine, "derive_wall_s": dt, "scaling": rows, "sim_wall_s": sim_times, "sim_cli": sim_cli,
                "fd_kernel": kernel, "call_overhead": calls, "batch": batch_res, "sweep": sweep_res, "mujoco": mujoco_res}
@@ -212,6 +221,9 @@ def main(argv=None) -> int:
     rotors_md = RESULTS / "rotors.md"
     if rotors_md.exists():  # refreshed by `python -m bench.rotors`
         md += ["## Rotors: the quadrotor-X variant, from `python -m bench.rotors`", "", rotors_md.read_text(), ""]
+    envs_md = RESULTS / "envs.md"
+    if envs_md.exists():  # this run's, or the last `python -m bench.envs`'s when skipped
+        md += [ENVS_TITLE, "", envs_md.read_text(), ""]
     conditions_md = RESULTS / "conditions.md"
     if conditions_md.exists():  # ~1 min: refreshed by `python -m bench.conditions`
         md += ["## Real conditions: wind, drag, sensor noise, from `python -m bench.conditions`", "",

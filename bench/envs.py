@@ -99,7 +99,7 @@ def _callgrind_child(mode: str, num_envs: int, steps: int) -> None:
 
 
 def callgrind_per_step(mode: str, num_envs: int = 64, steps: tuple[int, int] = (5, 25)) -> float | None:
-    """x86 instructions per environment step inside ``amv_env_step`` (callgrind; the difference of two step
+    """x86 instructions per environment step inside ``amv_env_step``'s chunks (callgrind; the difference of two step
     counts, so the reset and warm-up cancel).  None without valgrind."""
     if not (shutil.which("valgrind") and shutil.which("callgrind_annotate")):
         return None
@@ -107,7 +107,7 @@ def callgrind_per_step(mode: str, num_envs: int = 64, steps: tuple[int, int] = (
     with tempfile.TemporaryDirectory() as tmp:
         for s in steps:
             out = os.path.join(tmp, f"cg.{s}")
-            subprocess.run(["valgrind", "--tool=callgrind", f"--callgrind-out-file={out}", "--toggle-collect=amv_env_step",
+            subprocess.run(["valgrind", "--tool=callgrind", f"--callgrind-out-file={out}", "--toggle-collect=*amv_env_chunk*",
                             sys.executable, "-m", "bench.envs", "--callgrind-child", mode, str(num_envs), str(s)],
                            check=True, capture_output=True, cwd=Path(__file__).resolve().parents[1])
             ann = subprocess.run(["callgrind_annotate", out], check=True, capture_output=True, text=True).stdout
