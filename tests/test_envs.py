@@ -290,3 +290,101 @@ def test_without_gymnasium_the_package_imports_and_an_environment_names_the_extr
     res = subprocess.run([sys.executable, "-c", code], check=True, capture_output=True, text=True,
                          env={**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)})
     assert "pip install 'amv-codegen[rl]'" in res.stdout
+
+
+def _env_driver(env, actions, restart) -> str:
+    """A C driver of ``amv_env_step`` (runtime/csrc/env.c, included) on ``env``'s buffers after its reset:
+    ``actions`` (steps, N, size) on a pool of 2 threads, the environments of ``restart`` autoreset at the
+    first step; it prints the observations, rewards and sim rows after the last step."""
+    from amv_codegen.contract import layouts, names
+    from amv_codegen.runtime.compiled import CSRC
+
+    def arr(name, a, ctype="double"):
+        a = np.ascontiguousarray(a).ravel()
+        body = ", ".join(repr(float(v)) if np.isfinite(v) else ("HUGE_VAL" if v > 0 else "-HUGE_VAL") for v in a)
+        return f"static {ctype} {name}[{max(1, a.size)}] = {{{body or '0'}}};\n"
+
+    N, ad = env.num_envs, env._prev_action.shape[1]
+    stops = {name: code for name, code, _ in layouts.STOP_REASONS}
+    return "".join([
+        f'#include "{(CSRC / "env.c").as_posix()}"\n#include <stdio.h>\n',
+        f'#include "{names.c_prefix(env.model.name)}rollout.h"\n',
+        arr("params", env._params[0]), arr("config", env._config), arr("target", env._target), arr("sim", env._sim),
+        arr("goal", env._goal), arr("sc", env._sc), arr("offset", env._offset), arr("scale", env._scale),
+        arr("actions", actions), arr("restart0", restart.astype(float)),
+        f"""
+int main(void)
+{{
+    enum {{ N = {N}, AD = {ad}, OD = {env._obs.shape[1]}, STEPS = {len(actions)}, NSIM = {env._sim.shape[1]} }};
+    static double action[N * AD], command[N * AD], ee[N * 6], obs[N * OD], reward[N];
+    static unsigned char restart[N], terminated[N], truncated[N];
+    static long steps[N];
+    static int status[N];
+    static amv_env_pool pool;
+    amv_env_job j;
+    int s, i, k;
+    j.step = (void*){names.c_prefix(env.model.name)}env_step_packed;
+    j.n = N; j.params = params; j.n_params = (long)(sizeof params / sizeof *params); j.params_stride = 0;
+    j.config = config; j.target = target; j.target_stride = {env._target.shape[1]}; j.x_ed_offset = {layouts.target_layout().offsets["x_ed"]};
+    j.sim = sim; j.sim_stride = NSIM; j.scalars = 0; j.arrays = 0; j.arrays_stride = 0;
+    j.nq = {env.nq}; j.n_joints = {env.n_joints}; j.frame_skip = {env.frame_skip}; j.open_kind = {env._job.open_kind};
+    j.action_dim = AD; j.action = action; j.command = command; j.ee = ee; j.sc = sc; j.nsc = {env._sc.shape[1]};
+    j.offset = offset; j.scale = scale; j.goal = goal; j.restart = restart; j.obs = obs; j.obs_dim = OD;
+    j.reward = reward; j.terminated = terminated; j.truncated = truncated; j.steps = steps;
+    j.max_episode_steps = {env.max_episode_steps}; j.status = status;
+    j.stop_paused = {stops["paused"]}; j.stop_done = {stops["done"]}; j.stop_bad_argument = {stops["bad_argument"]};
+    j.w_pos = {env.w_pos!r}; j.w_att = {env.w_att!r}; j.w_rate = {env.w_rate!r}; j.crash_penalty = {env.crash_penalty!r};
+    j.cos_max_tilt = {env.cos_max_tilt!r}; j.max_distance = {env.max_distance!r}; j.threads = 2;
+    if (amv_env_pool_start(&pool, 2) != 2) return 10;
+    j.pool = &pool;
+    for (s = 0; s < STEPS; ++s) {{
+        for (i = 0; i < N; ++i) restart[i] = (unsigned char)(s == 0 && restart0[i] != 0.0);
+        j.action_in = actions + (long)s * N * AD;
+        if (amv_env_step(&j)) return 20;
+    }}
+    amv_env_pool_stop(&pool);
+    for (i = 0; i < N; ++i) {{
+        for (k = 0; k < OD; ++k) printf("%.17g ", obs[i * OD + k]);
+        printf("%.17g", reward[i]);
+        for (k = 0; k < NSIM; ++k) printf(" %.17g", sim[i * NSIM + k]);
+        printf("\\n");
+    }}
+    return 0;
+}}
+"""])
+
+
+@pytest.mark.tools("gcc")
+@pytest.mark.parametrize("model, actuation, mode", [("pelican_2dof", "ideal", "reference"),
+                                                    ("pelican_2dof_quadx", "rotors", "thrust")])
+def test_the_env_step_is_clean_under_asan_and_ubsan_and_steps_as_the_runtime(model, actuation, mode, tmp_path):
+    from amv_codegen.runtime.compiled import CSRC
+    from amv_codegen.runtime.loop import loop_sources
+
+    env = ReachVectorEnv(20, model=model, actuation=actuation, action_mode=mode, frame_skip=3, threads=2,
+                         init_range=0.02, max_episode_steps=10**6)
+    env.reset(seed=1)
+    actions = np.random.default_rng(2).uniform(-1.2, 1.2, (6, 20, env.single_action_space.shape[0]))
+    restart = np.zeros(20, dtype=bool)
+    restart[[3, 17]] = True
+    driver = tmp_path / "driver.c"
+    driver.write_text(_env_driver(env, actions, restart))
+    exe = tmp_path / "driver"
+    subprocess.run(["gcc", "-std=c99", "-D_DEFAULT_SOURCE", "-fsanitize=address,undefined", "-fno-sanitize-recover=all",
+                    "-fno-omit-frame-pointer", "-g", "-O1", "-ffp-contract=off", f"-I{env.loop.model.directory}",
+                    str(driver), *map(str, loop_sources(env.loop.model)), "-lm", "-lpthread", "-o", str(exe)],
+                   check=True, capture_output=True, text=True)
+    proc = subprocess.run([str(exe)], capture_output=True, text=True, timeout=300,
+                          env={"ASAN_OPTIONS": "detect_leaks=1", "UBSAN_OPTIONS": "print_stacktrace=1"})
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert "runtime error" not in proc.stderr and "ERROR: AddressSanitizer" not in proc.stderr
+    out = np.array([[float(x) for x in line.split()] for line in proc.stdout.splitlines()])
+    # the runtime (the usual -O3 build) from the same buffers: the same observations, rewards and states
+    env._autoreset[:] = restart
+    for a in actions:
+        obs, r, *_ = env.step(a)
+    od = obs.shape[1]
+    np.testing.assert_allclose(out[:, :od], obs, rtol=0, atol=1e-10)
+    np.testing.assert_allclose(out[:, od], r, rtol=0, atol=1e-10)
+    np.testing.assert_allclose(out[:, od + 1:], env._sim, rtol=0, atol=1e-10)
+    assert np.array_equal(obs[[3, 17], -actions.shape[2]:], np.clip(actions[-1][[3, 17]], -1, 1))
