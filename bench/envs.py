@@ -3,7 +3,8 @@
 Environment steps per second of :class:`~amv_codegen.envs.ReachVectorEnv` on the rotor plant
 (pelican_2dof_quadx, ``actuation="rotors"``), one step = one 1 ms control period (``frame_skip=1``),
 uniform random actions, for N = 1, 64, 1024, 4096 in the ``"thrust"`` mode (the controller off) and the
-``"reference"`` mode (the paper's controller in the loop), threads as the environment's default (one below
+``"reference"`` mode (the paper's controller in the loop) with the model's RK4, and the thrust mode with
+semi-implicit Euler (one forward-dynamics evaluation per period instead of four), threads as the environment's default (one below
 256 environments, the CPU count from 256 on).  In the same run: RotorPy's Gymnasium environment
 (``rotorpy.learning.quadrotor_environments.QuadrotorEnv``, RotorPy 1.x: NumPy and SciPy, one vehicle,
 ``cmd_motor_thrusts`` at ``sim_rate=1000``, the same random-action loop) and the ratio.  Every figure is the
@@ -33,7 +34,8 @@ import numpy as np
 RESULTS = Path(__file__).resolve().parent / "results"
 MODEL, ACTUATION = "pelican_2dof_quadx", "rotors"
 SIZES = (1, 64, 1024, 4096)
-MODES = ("thrust", "reference")
+#: (action mode, integrator; None = the model's RK4)
+MODES = (("thrust", None), ("reference", None), ("thrust", "semi_implicit_euler"))
 
 
 def _steps_per_second(step, seconds: float) -> tuple[float, float]:
@@ -46,10 +48,11 @@ def _steps_per_second(step, seconds: float) -> tuple[float, float]:
     return calls / (time.perf_counter() - t0), calls / (time.process_time() - c0)
 
 
-def make_env(num_envs: int, mode: str):
+def make_env(num_envs: int, mode: str, integrator: str | None = None):
     from amv_codegen.envs import ReachVectorEnv
 
-    env = ReachVectorEnv(num_envs, model=MODEL, actuation=ACTUATION, frame_skip=1, action_mode=mode)
+    env = ReachVectorEnv(num_envs, model=MODEL, actuation=ACTUATION, frame_skip=1, action_mode=mode,
+                         integrator=integrator)
     env.reset(seed=0)
     actions = np.random.default_rng(0).uniform(-1.0, 1.0, (8, num_envs, env.single_action_space.shape[0]))
     env.step(actions[0])  # warm-up
@@ -92,13 +95,14 @@ def _dist_version(name: str) -> str | None:
         return None
 
 
-def _callgrind_child(mode: str, num_envs: int, steps: int) -> None:
-    env, actions = make_env(num_envs, mode)
+def _callgrind_child(mode: str, integrator: str, num_envs: int, steps: int) -> None:
+    env, actions = make_env(num_envs, mode, None if integrator == "-" else integrator)
     for i in range(steps):
         env.step(actions[i % 8])
 
 
-def callgrind_per_step(mode: str, num_envs: int = 64, steps: tuple[int, int] = (5, 25)) -> float | None:
+def callgrind_per_step(mode: str, integrator: str | None = None, num_envs: int = 64,
+                       steps: tuple[int, int] = (5, 25)) -> float | None:
     """x86 instructions per environment step inside ``amv_env_step``'s chunks (callgrind; the difference of two step
     counts, so the reset and warm-up cancel).  None without valgrind."""
     if not (shutil.which("valgrind") and shutil.which("callgrind_annotate")):
@@ -108,7 +112,7 @@ def callgrind_per_step(mode: str, num_envs: int = 64, steps: tuple[int, int] = (
         for s in steps:
             out = os.path.join(tmp, f"cg.{s}")
             subprocess.run(["valgrind", "--tool=callgrind", f"--callgrind-out-file={out}", "--toggle-collect=*amv_env_chunk*",
-                            sys.executable, "-m", "bench.envs", "--callgrind-child", mode, str(num_envs), str(s)],
+                            sys.executable, "-m", "bench.envs", "--callgrind-child", mode, integrator or "-", str(num_envs), str(s)],
                            check=True, capture_output=True, cwd=Path(__file__).resolve().parents[1])
             ann = subprocess.run(["callgrind_annotate", out], check=True, capture_output=True, text=True).stdout
             line = next(ln for ln in ann.splitlines() if "PROGRAM TOTALS" in ln)
@@ -118,7 +122,7 @@ def callgrind_per_step(mode: str, num_envs: int = 64, steps: tuple[int, int] = (
 
 def run(*, reps: int = 5, seconds: float = 1.0, log=print, callgrind: bool = True) -> dict:
     """The benchmark's figures (see the module docstring)."""
-    envs = {(mode, n): make_env(n, mode) for mode in MODES for n in SIZES}
+    envs = {(mode, integ, n): make_env(n, mode, integ) for mode, integ in MODES for n in SIZES}
     rp = make_rotorpy()
     samples = {key: [] for key in envs}
     rp_samples = []
@@ -130,10 +134,10 @@ def run(*, reps: int = 5, seconds: float = 1.0, log=print, callgrind: bool = Tru
             rp_samples.append(_steps_per_second(rp[1], seconds)[0])
         log(f"repetition {r + 1}/{reps} done")
     rows = []
-    for (mode, n), (env, _) in envs.items():
-        s = [w for w, _ in samples[(mode, n)]]
-        c = [c for _, c in samples[(mode, n)]]
-        rows.append({"mode": mode, "num_envs": n, "threads": env.threads, "median": statistics.median(s),
+    for (mode, integ, n), (env, _) in envs.items():
+        s = [w for w, _ in samples[(mode, integ, n)]]
+        c = [c for _, c in samples[(mode, integ, n)]]
+        rows.append({"mode": mode, "integrator": env.spec_run.scenario.integrator, "num_envs": n, "threads": env.threads, "median": statistics.median(s),
                      "min": min(s), "max": max(s), "samples": s, "per_cpu_second": statistics.median(c)})
         env.close()
     res = {"model": MODEL, "actuation": ACTUATION, "frame_skip": 1, "control_period_s": 0.001, "reps": reps,
@@ -144,7 +148,7 @@ def run(*, reps: int = 5, seconds: float = 1.0, log=print, callgrind: bool = Tru
                           "max": max(rp_samples), "samples": rp_samples}
     if callgrind:
         log("callgrind, instructions per environment step ...")
-        res["callgrind"] = {mode: callgrind_per_step(mode) for mode in MODES}
+        res["callgrind"] = [{"mode": m, "integrator": i or "rk4", "instructions": callgrind_per_step(m, i)} for m, i in MODES]
     return res
 
 
@@ -160,22 +164,22 @@ def markdown(res: dict) -> str:
         lines += [f"RotorPy {rp['version']}'s Gymnasium environment (`QuadrotorEnv`, NumPy/SciPy, one vehicle, "
                   f"`cmd_motor_thrusts`, `sim_rate=1000`), measured in the same run: {rp['median']:,.0f} steps/s "
                   f"[{rp['min']:,.0f}, {rp['max']:,.0f}].", ""]
-    lines += ["| action mode | N | threads | env steps/s | [min, max] |" + (" vs RotorPy |" if rp else "")
+    lines += ["| action mode | integrator | N | threads | env steps/s | [min, max] |" + (" vs RotorPy |" if rp else "")
               + " env steps per CPU second |",
-              "| --- | --- | --- | --- | --- |" + (" --- |" if rp else "") + " --- |"]
+              "| --- | --- | --- | --- | --- | --- |" + (" --- |" if rp else "") + " --- |"]
     for r in res["rows"]:
         ratio = f" {r['median'] / rp['median']:,.0f}x |" if rp else ""
-        lines.append(f"| {r['mode']} | {r['num_envs']} | {r['threads']} | {r['median']:,.0f} | "
+        lines.append(f"| {r['mode']} | {r['integrator']} | {r['num_envs']} | {r['threads']} | {r['median']:,.0f} | "
                      f"[{r['min']:,.0f}, {r['max']:,.0f}] |{ratio} {r['per_cpu_second']:,.0f} |")
     lines += ["", "Env steps per CPU second: the steps over the CPU time of every thread of the process, "
                   "what one core does when it is not shared (on a busy machine the wall-clock figures fall, "
                   "this one less); two idle cores do about twice it once N is large."]
-    cg = res.get("callgrind") or {}
-    if any(v is not None for v in cg.values()):
-        parts = ", ".join(f"{m} {v:,.0f}" for m, v in cg.items() if v is not None)
+    cg = [c for c in res.get("callgrind") or () if c["instructions"] is not None]
+    if cg:
+        parts = ", ".join(f"{c['mode']} ({c['integrator']}) {c['instructions']:,.0f}" for c in cg)
         lines += ["", f"x86 instructions per environment step inside the C step (`amv_env_step`, callgrind, N = 64, "
-                      f"unaffected by load): {parts}. The forward dynamics, four `fd_commands` evaluations per RK4 "
-                      "period, are about 6,800 of them."]
+                      f"unaffected by load): {parts}. The forward dynamics (`fd_commands`) take about 1,700 per "
+                      "evaluation: four per RK4 period, one per semi-implicit Euler period."]
     return "\n".join(lines)
 
 
@@ -184,11 +188,11 @@ def main(argv=None) -> int:
     ap.add_argument("--reps", type=int, default=5)
     ap.add_argument("--seconds", type=float, default=1.0)
     ap.add_argument("--no-callgrind", action="store_true")
-    ap.add_argument("--callgrind-child", nargs=3, metavar=("MODE", "N", "STEPS"), help=argparse.SUPPRESS)
+    ap.add_argument("--callgrind-child", nargs=4, metavar=("MODE", "INTEGRATOR", "N", "STEPS"), help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     if args.callgrind_child:
-        mode, n, steps = args.callgrind_child
-        _callgrind_child(mode, int(n), int(steps))
+        mode, integ, n, steps = args.callgrind_child
+        _callgrind_child(mode, integ, int(n), int(steps))
         return 0
     res = run(reps=args.reps, seconds=args.seconds, callgrind=not args.no_callgrind,
               log=lambda s: print(s, file=sys.stderr))

@@ -388,3 +388,17 @@ def test_the_env_step_is_clean_under_asan_and_ubsan_and_steps_as_the_runtime(mod
     np.testing.assert_allclose(out[:, od], r, rtol=0, atol=1e-10)
     np.testing.assert_allclose(out[:, od + 1:], env._sim, rtol=0, atol=1e-10)
     assert np.array_equal(obs[[3, 17], -actions.shape[2]:], np.clip(actions[-1][[3, 17]], -1, 1))
+
+
+def test_the_integrator_argument_flies_the_plant_with_it():
+    def fly(integrator):
+        env = ReachVectorEnv(1, model="pelican_2dof_quadx", actuation="rotors", action_mode="thrust",
+                             frame_skip=20, integrator=integrator)
+        env.reset(seed=0)
+        for _ in range(5):
+            env.step(np.full((1, 6), 0.2))
+        return env.states()[0][0], env.spec_run.scenario.integrator
+
+    (rk4, name_rk4), (euler, name_euler) = fly(None), fly("semi_implicit_euler")
+    assert (name_rk4, name_euler) == ("rk4", "semi_implicit_euler")
+    assert 0.0 < np.max(np.abs(rk4[:6] - euler[:6])) < 1e-3  # the base: a different integration of the same flight

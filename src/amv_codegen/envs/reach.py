@@ -200,6 +200,9 @@ class ReachVectorEnv(_VectorEnv):
     threads : int, optional
         Threads of the step (default: the CPU count from 256 environments on, else 1).  The results are the
         same bit for bit whatever the count.
+    integrator : {"rk4", "euler", "semi_implicit_euler"}, optional
+        The plant's integrator (default: the model's ``[scenario]``, RK4 for the bundled models).  RK4
+        evaluates the forward dynamics four times per period, the Euler methods once.
 
     Notes
     -----
@@ -220,7 +223,7 @@ class ReachVectorEnv(_VectorEnv):
                  goal_range=(0.3, 0.3, 0.3, 0.0, 0.0, 0.0),
                  init_range=0.0, w_pos: float = 1.0, w_att: float = 0.1, w_rate: float = 0.01,
                  crash_penalty: float = 10.0, max_tilt: float = math.radians(60.0), max_distance: float = 2.0,
-                 threads: int | None = None):
+                 threads: int | None = None, integrator: str | None = None):
         require_gymnasium()
         if action_mode not in ACTION_MODES:
             raise ValueError(f"action_mode must be one of {', '.join(map(repr, ACTION_MODES))}, got {action_mode!r}")
@@ -234,7 +237,7 @@ class ReachVectorEnv(_VectorEnv):
         self.cos_max_tilt = math.cos(_positive("max_tilt", max_tilt))
         self.max_distance = _positive("max_distance", max_distance)
         self.action_mode = action_mode
-        self.spec_run = spec = build_run_spec(model=model, actuation=actuation)
+        self.spec_run = spec = build_run_spec(model=model, actuation=actuation, integrator=integrator)
         self.model = spec.model
         self.actuation = spec.actuation
         if action_mode == "thrust" and self.actuation != "rotors":
