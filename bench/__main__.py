@@ -157,6 +157,7 @@ def main(argv=None) -> int:
             mujoco_res = mujoco_compare.run(log=lambda s: print(s, file=sys.stderr))
         except ImportError as exc:
             print(f"MuJoCo comparison skipped: {exc}", file=sys.stderr)
+    envs_res = None
     if not args.skip_envs:
         from . import envs as envs_bench
 
@@ -166,7 +167,7 @@ def main(argv=None) -> int:
         (RESULTS / "envs.md").write_text(envs_bench.markdown(envs_res) + "\n")
     machine["loadavg_end"] = [round(x, 2) for x in os.getloadavg()]
     results = {"machine": machine, "derive_wall_s": dt, "scaling": rows, "sim_wall_s": sim_times, "sim_cli": sim_cli,
-               "fd_kernel": kernel, "call_overhead": calls, "batch": batch_res, "sweep": sweep_res, "mujoco": mujoco_res}
+               "fd_kernel": kernel, "call_overhead": calls, "batch": batch_res, "sweep": sweep_res, "mujoco": mujoco_res, "envs": envs_res}
     (RESULTS / "bench.json").write_text(json.dumps(results, indent=2) + "\n")
 
     md = [

@@ -149,6 +149,14 @@ def run(*, reps: int = 5, seconds: float = 1.0, log=print, callgrind: bool = Tru
     if callgrind:
         log("callgrind, instructions per environment step ...")
         res["callgrind"] = [{"mode": m, "integrator": i or "rk4", "instructions": callgrind_per_step(m, i)} for m, i in MODES]
+    return index(res)
+
+
+def index(res: dict) -> dict:
+    """``res`` with ``cases``: ``"<mode>_<integrator>_<N>"`` -> its row, and ``instructions``:
+    ``"<mode>_<integrator>"`` -> callgrind's figure (the paths the docs quote, ``envs/cases/...`` in bench.json)."""
+    res["cases"] = {f"{r['mode']}_{r['integrator']}_{r['num_envs']}": r for r in res["rows"]}
+    res["instructions"] = {f"{c['mode']}_{c['integrator']}": c["instructions"] for c in res.get("callgrind") or ()}
     return res
 
 
