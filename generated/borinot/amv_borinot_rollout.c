@@ -3,7 +3,9 @@
  * Closed-loop rollout (see the header).
  */
 
+#include <limits.h>
 #include <math.h>
+#include <string.h>
 
 #include "amv_borinot_rollout.h"
 
@@ -841,6 +843,25 @@ static int amv_borinot_ff_ideal_advance(const amv_borinot_params* p, const amv_b
     return 0;
 }
 
+/* Period k's command when the controller is off (open_kind AMV_BORINOT_OPEN_WRENCH: the NU commands of
+ * open; AMV_BORINOT_OPEN_THRUSTS: zeros, the rotor plant's rotors_thrusts fills them in); with ddchi the
+ * accelerations under them at the state (what the ideal plant's first stage reuses, as it does the
+ * controller's).  The measurement is the true state. */
+static int amv_borinot_open_command(const amv_borinot_params* p, const amv_borinot_sim* s, const double* sc, int open_kind,
+                               const double* open, int ddchi, amv_borinot_measurement* m, amv_borinot_command* c)
+{
+    int i;
+    memset(c, 0, sizeof(*c));
+    for (i = 0; i < AMV_BORINOT_NQ; ++i) {
+        m->chi[i] = s->chi[i];
+        m->dchi[i] = s->dchi[i];
+    }
+    if (open_kind != AMV_BORINOT_OPEN_WRENCH) return 0;
+    for (i = 0; i < AMV_BORINOT_NU; ++i) c->commands[i] = open[i];
+    if (ddchi && amv_borinot_model_fd_commands(p, s->chi, sc, s->dchi, c->commands, c->ddchi)) return -1;
+    return 0;
+}
+
 /* ------------------------------------------------------------------ the ideal plant (rollout_config.plant = AMV_BORINOT_PLANT_IDEAL)
  * The commands [fz, mx, my, mz, tau] are the body wrench and the joint torques themselves, held over
  * the period (eq. (9): u = G(chi) c re-evaluated at every stage).  No state of its own, no log of its
@@ -1141,6 +1162,34 @@ static void amv_borinot_rotors_command(amv_borinot_sim* s, const amv_borinot_con
     }
 }
 
+/* The period's thrusts given by the caller (the controller off, AMV_BORINOT_OPEN_THRUSTS): open = NR thrusts,
+ * clipped to the rotors' limits (the saturation bits say which), then NJ joint torques; c's commands
+ * become [W f (fz, mx, my, mz); tau], what the rotors' thrusts amount to as an ideal command. */
+static void amv_borinot_rotors_thrusts(amv_borinot_sim* s, const amv_borinot_conditions* e, long k, const double* open, amv_borinot_command* c,
+                                  amv_borinot_rotors_period* pp)
+{
+    amv_borinot_rotors_state* rs = &s->rotors;
+    double w[6];
+    int i;
+    pp->eff = (e && e->rotor_effectiveness) ? e->rotor_effectiveness + AMV_BORINOT_NR * k : 0;
+    pp->mask = 0;
+    for (i = 0; i < AMV_BORINOT_NR; ++i) {
+        const double f = open[i];
+        pp->fc[i] = f < amv_borinot_rotor_f_lo[i] ? amv_borinot_rotor_f_lo[i] : (f > amv_borinot_rotor_f_hi[i] ? amv_borinot_rotor_f_hi[i] : f);
+        if (pp->fc[i] != f) pp->mask |= 1UL << i;
+    }
+    amv_borinot_rotor_wrench(pp->fc, w);
+    for (i = 0; i < 4; ++i) c->commands[i] = w[2 + i];
+    for (i = 0; i < AMV_BORINOT_NJ; ++i) c->commands[4 + i] = open[AMV_BORINOT_NR + i];
+    if (!rs->started) {
+        for (i = 0; i < AMV_BORINOT_NR; ++i) rs->f[i] = pp->fc[i];
+        rs->started = 1;
+    }
+    for (i = 0; i < AMV_BORINOT_NR; ++i) {
+        if (amv_borinot_rotor_inv_tau[i] == 0.0) rs->f[i] = pp->fc[i]; /* no lag: the thrust is its command */
+    }
+}
+
 /* Row k of the rotor log: the thrusts produced (eff f), their commands, the saturation, W (eff f). */
 static void amv_borinot_rotors_log_row(const amv_borinot_log* log, long k, const amv_borinot_sim* s, const amv_borinot_rotors_period* pp)
 {
@@ -1258,13 +1307,16 @@ static int amv_borinot_rotors_advance(const amv_borinot_params* p, const amv_bor
  * <plant>_log_row (its own log), <plant>_advance (control_every integrator steps). */
 static int amv_borinot_rollout_ideal(const amv_borinot_params* p, const amv_borinot_rollout_config* cfg, const amv_borinot_target* t,
                                         const double* ref, long ref_rows, amv_borinot_sim* s, long max_rows,
-                                        const amv_borinot_log* log, const amv_borinot_conditions* e)
+                                        const amv_borinot_log* log, const amv_borinot_conditions* e, int open_kind,
+                                        const double* open, double* sc, int sc_valid)
 {
     const int method = (int)cfg->integrator;
     const double h = cfg->dt;
     const double Tc = (double)cfg->control_every * cfg->dt;
     long rows;
-    double sc[AMV_BORINOT_NSC]; /* sin/cos of the current state's angles, carried from the check to the next period */
+    /* sc: sin/cos of the current state's angles, carried from the check to the next period (the caller's:
+     * sc_valid says they are those of s->chi already; on return they are those of s->chi unless a
+     * numerical error stopped an integration midway) */
     amv_borinot_target tr; /* period k's row of ref */
     if (!p || (!t && !ref) || !s || !log || max_rows < 0 || cfg->n_periods < 1 || cfg->control_every < 1 ||
         !(h > 0.0) || method < AMV_BORINOT_RK4 || method > AMV_BORINOT_SEMI_IMPLICIT_EULER || s->k < 0) {
@@ -1275,7 +1327,7 @@ static int amv_borinot_rollout_ideal(const amv_borinot_params* p, const amv_bori
     if (cfg->coordinates != AMV_BORINOT_COORDINATES_ZYX && (cfg->coordinates != AMV_BORINOT_COORDINATES_FREEFLYER || e)) {
         return AMV_BORINOT_STOP_BAD_ARGUMENT;
     }
-    amv_borinot_angles_sc(s->chi, sc);
+    if (!sc_valid) amv_borinot_angles_sc(s->chi, sc);
     for (rows = 0; rows < max_rows; ++rows) {
         amv_borinot_measurement m;
         amv_borinot_command c;
@@ -1290,7 +1342,11 @@ static int amv_borinot_rollout_ideal(const amv_borinot_params* p, const amv_bori
             amv_borinot_reference_row(ref, k, &tr);
             t = &tr;
         }
-        why = amv_borinot_period_control(p, e, k, s, sc, t, &m, &c);
+        if (open) { /* the controller off: the period's command is the caller's */
+            why = amv_borinot_open_command(p, s, sc, open_kind, open, 1 && !e, &m, &c);
+        } else {
+            why = amv_borinot_period_control(p, e, k, s, sc, t, &m, &c);
+        }
         if (why < 0) return AMV_BORINOT_STOP_NUMERICAL_ERROR;
         amv_borinot_ideal_command(s, e, k, &c, &pp);
         amv_borinot_write_row(p, log, k, (double)k * Tc, s, sc, &c, &m);
@@ -1316,13 +1372,16 @@ static int amv_borinot_rollout_ideal(const amv_borinot_params* p, const amv_bori
 
 static int amv_borinot_rollout_rotors(const amv_borinot_params* p, const amv_borinot_rollout_config* cfg, const amv_borinot_target* t,
                                          const double* ref, long ref_rows, amv_borinot_sim* s, long max_rows,
-                                         const amv_borinot_log* log, const amv_borinot_conditions* e)
+                                         const amv_borinot_log* log, const amv_borinot_conditions* e, int open_kind,
+                                         const double* open, double* sc, int sc_valid)
 {
     const int method = (int)cfg->integrator;
     const double h = cfg->dt;
     const double Tc = (double)cfg->control_every * cfg->dt;
     long rows;
-    double sc[AMV_BORINOT_NSC]; /* sin/cos of the current state's angles, carried from the check to the next period */
+    /* sc: sin/cos of the current state's angles, carried from the check to the next period (the caller's:
+     * sc_valid says they are those of s->chi already; on return they are those of s->chi unless a
+     * numerical error stopped an integration midway) */
     amv_borinot_target tr; /* period k's row of ref */
     if (!p || (!t && !ref) || !s || !log || max_rows < 0 || cfg->n_periods < 1 || cfg->control_every < 1 ||
         !(h > 0.0) || method < AMV_BORINOT_RK4 || method > AMV_BORINOT_SEMI_IMPLICIT_EULER || s->k < 0) {
@@ -1333,7 +1392,7 @@ static int amv_borinot_rollout_rotors(const amv_borinot_params* p, const amv_bor
     if (cfg->coordinates != AMV_BORINOT_COORDINATES_ZYX && (cfg->coordinates != AMV_BORINOT_COORDINATES_FREEFLYER || e)) {
         return AMV_BORINOT_STOP_BAD_ARGUMENT;
     }
-    amv_borinot_angles_sc(s->chi, sc);
+    if (!sc_valid) amv_borinot_angles_sc(s->chi, sc);
     for (rows = 0; rows < max_rows; ++rows) {
         amv_borinot_measurement m;
         amv_borinot_command c;
@@ -1348,9 +1407,17 @@ static int amv_borinot_rollout_rotors(const amv_borinot_params* p, const amv_bor
             amv_borinot_reference_row(ref, k, &tr);
             t = &tr;
         }
-        why = amv_borinot_period_control(p, e, k, s, sc, t, &m, &c);
+        if (open) { /* the controller off: the period's command is the caller's */
+            why = amv_borinot_open_command(p, s, sc, open_kind, open, 0 && !e, &m, &c);
+        } else {
+            why = amv_borinot_period_control(p, e, k, s, sc, t, &m, &c);
+        }
         if (why < 0) return AMV_BORINOT_STOP_NUMERICAL_ERROR;
-        amv_borinot_rotors_command(s, e, k, &c, &pp);
+        if (open_kind == AMV_BORINOT_OPEN_THRUSTS) {
+            amv_borinot_rotors_thrusts(s, e, k, open, &c, &pp);
+        } else {
+            amv_borinot_rotors_command(s, e, k, &c, &pp);
+        }
         amv_borinot_write_row(p, log, k, (double)k * Tc, s, sc, &c, &m);
         amv_borinot_rotors_log_row(log, k, s, &pp);
         s->k = k + 1;
@@ -1372,13 +1439,27 @@ static int amv_borinot_rollout_rotors(const amv_borinot_params* p, const amv_bor
     return (s->k >= cfg->n_periods) ? AMV_BORINOT_STOP_DONE : AMV_BORINOT_STOP_PAUSED;
 }
 
+/* The period loop of cfg's plant; open = NULL: the controller's commands, else the caller's (open_kind). */
+static int amv_borinot_rollout_plant(const amv_borinot_params* p, const amv_borinot_rollout_config* cfg, const amv_borinot_target* t,
+                                const double* ref, long ref_rows, amv_borinot_sim* s, long max_rows, const amv_borinot_log* log,
+                                const amv_borinot_conditions* e, int open_kind, const double* open, double* sc, int sc_valid)
+{
+    if (!cfg || (ref && ref_rows < 0)) return AMV_BORINOT_STOP_BAD_ARGUMENT;
+    if (cfg->plant == AMV_BORINOT_PLANT_IDEAL) {
+        if (open && open_kind == AMV_BORINOT_OPEN_THRUSTS) return AMV_BORINOT_STOP_BAD_ARGUMENT; /* thrusts need the rotor plant */
+        return amv_borinot_rollout_ideal(p, cfg, t, ref, ref_rows, s, max_rows, log, e, open_kind, open, sc, sc_valid);
+    }
+    if (cfg->plant == AMV_BORINOT_PLANT_ROTORS) {
+        return amv_borinot_rollout_rotors(p, cfg, t, ref, ref_rows, s, max_rows, log, e, open_kind, open, sc, sc_valid);
+    }
+    return AMV_BORINOT_STOP_BAD_ARGUMENT; /* a plant this model's C does not fly */
+}
+
 int amv_borinot_rollout(const amv_borinot_params* p, const amv_borinot_rollout_config* cfg, const amv_borinot_target* t, const double* ref,
                    long ref_rows, amv_borinot_sim* s, long max_rows, const amv_borinot_log* log, const amv_borinot_conditions* e)
 {
-    if (!cfg || (ref && ref_rows < 0)) return AMV_BORINOT_STOP_BAD_ARGUMENT;
-    if (cfg->plant == AMV_BORINOT_PLANT_IDEAL) return amv_borinot_rollout_ideal(p, cfg, t, ref, ref_rows, s, max_rows, log, e);
-    if (cfg->plant == AMV_BORINOT_PLANT_ROTORS) return amv_borinot_rollout_rotors(p, cfg, t, ref, ref_rows, s, max_rows, log, e);
-    return AMV_BORINOT_STOP_BAD_ARGUMENT; /* a plant this model's C does not fly */
+    double sc[AMV_BORINOT_NSC];
+    return amv_borinot_rollout_plant(p, cfg, t, ref, ref_rows, s, max_rows, log, e, 0, 0, sc, 0);
 }
 
 /* The conditions of the packed entry point (scalars and arrays: see rollout_packed in the header); -1 if bad. */
@@ -1412,13 +1493,15 @@ static int amv_borinot_conditions_unpack(amv_borinot_conditions* e, const double
     return 0;
 }
 
-/* The unpacking of the packed entry point; ref = NULL: the set point of target; scalars and arrays =
- * NULL: no conditions; the plant's state after the packed sim, its log pointers after the LOG_COUNT. */
-int amv_borinot_rollout_packed(const double* params, long n_params, const double* config, const double* target,
-                          const double* ref, long ref_rows, double* sim, long max_rows, void* const* log,
-                          long log_capacity, const double* scalars, const double* const* arrays)
+/* The packed entry points after the parameters' unpacking: ref = NULL: the set point of target; scalars
+ * and arrays = NULL: no conditions; the plant's state after the packed sim, its log pointers after the
+ * LOG_COUNT; open = NULL: the controller flies, else the caller's commands (open_kind); sc as in the
+ * period loop (amv_borinot_rollout_<plant>); ee (6) non-NULL: the EE pose [p_e; ZYX angles] of the state reached. */
+static int amv_borinot_packed_run(const amv_borinot_params* p, const double* config, const double* target, const double* ref,
+                             long ref_rows, double* sim, long max_rows, void* const* log, long log_capacity,
+                             const double* scalars, const double* const* arrays, int open_kind, const double* open,
+                             double* sc, int sc_valid, double* ee)
 {
-    amv_borinot_params p;
     amv_borinot_rollout_config cfg;
     amv_borinot_target t;
     amv_borinot_sim s;
@@ -1426,9 +1509,8 @@ int amv_borinot_rollout_packed(const double* params, long n_params, const double
     amv_borinot_conditions e;
     const int cond = scalars && arrays;
     int rc;
-    if (!params || !config || (!target && !ref) || !sim || !log) return AMV_BORINOT_STOP_BAD_ARGUMENT;
+    if (!config || (!target && !ref) || !sim || !log) return AMV_BORINOT_STOP_BAD_ARGUMENT;
     if (ref && ref_rows < 0) return AMV_BORINOT_STOP_BAD_ARGUMENT;
-    if (amv_borinot_params_unpack(&p, params, n_params)) return AMV_BORINOT_STOP_BAD_ARGUMENT;
     amv_borinot_rollout_config_unpack(&cfg, config);
     if (target) amv_borinot_target_unpack(&t, target);
     amv_borinot_sim_unpack(&s, sim);
@@ -1461,8 +1543,69 @@ int amv_borinot_rollout_packed(const double* params, long n_params, const double
         lg.achieved_wrench = (double*)log[AMV_BORINOT_LOG_COUNT + AMV_BORINOT_ROTORS_LOG_ACHIEVED_WRENCH];
     }
     if (cond && amv_borinot_conditions_unpack(&e, scalars, arrays)) return AMV_BORINOT_STOP_BAD_ARGUMENT;
-    rc = amv_borinot_rollout(&p, &cfg, ref ? 0 : &t, ref, ref_rows, &s, max_rows, &lg, cond ? &e : 0);
+    rc = amv_borinot_rollout_plant(p, &cfg, ref ? 0 : &t, ref, ref_rows, &s, max_rows, &lg, cond ? &e : 0, open_kind, open,
+                              sc, sc_valid);
+    if (ee) {
+        double pe[3], Re[9];
+        int i;
+        if (rc == AMV_BORINOT_STOP_NUMERICAL_ERROR || rc == AMV_BORINOT_STOP_BAD_ARGUMENT) amv_borinot_angles_sc(s.chi, sc);
+        if (amv_borinot_model_clik_kinematics(p, s.chi, sc, pe, Re, 0, 0)) {
+            pe[0] = pe[1] = pe[2] = NAN;
+            Re[0] = Re[1] = Re[2] = Re[5] = Re[8] = NAN;
+        }
+        for (i = 0; i < 3; ++i) ee[i] = pe[i];
+        amv_borinot_euler_zyx(Re, ee + 3);
+    }
     amv_borinot_sim_pack(&s, sim);
     if (cfg.plant == AMV_BORINOT_PLANT_ROTORS) amv_borinot_rotors_state_pack(&s.rotors, sim + AMV_BORINOT_SIM_SIZE);
     return rc;
+}
+
+int amv_borinot_rollout_packed(const double* params, long n_params, const double* config, const double* target,
+                          const double* ref, long ref_rows, double* sim, long max_rows, void* const* log,
+                          long log_capacity, const double* scalars, const double* const* arrays)
+{
+    amv_borinot_params p;
+    double sc[AMV_BORINOT_NSC];
+    if (!params || amv_borinot_params_unpack(&p, params, n_params)) return AMV_BORINOT_STOP_BAD_ARGUMENT;
+    return amv_borinot_packed_run(&p, config, target, ref, ref_rows, sim, max_rows, log, log_capacity, scalars, arrays, 0, 0,
+                             sc, 0, 0);
+}
+
+long amv_borinot_env_sc_size(void)
+{
+    return AMV_BORINOT_NSC;
+}
+
+int amv_borinot_env_step_packed(const double* params, long n_params, long params_stride, const double* config,
+                           const double* target, long target_stride, double* sim, long sim_stride, long n_env,
+                           long n_periods, int open_kind, const double* command, long command_stride, double* ee,
+                           double* sc, const double* const* scalars, const double* const* arrays, long arrays_stride,
+                           int* status)
+{
+    void* none[AMV_BORINOT_LOG_COUNT + AMV_BORINOT_PLANT_LOG_MAX + 1]; /* nothing logged */
+    amv_borinot_params p;
+    long i;
+    int j, bad = 0;
+    if (!params || !config || !target || !sim || !ee || !sc || !status || n_env < 0 || n_periods < 0 ||
+        open_kind < AMV_BORINOT_OPEN_CONTROLLER || open_kind > AMV_BORINOT_OPEN_THRUSTS || (open_kind && !command) ||
+        (scalars && !arrays) || params_stride < 0 || target_stride < 0 || sim_stride < 0 || command_stride < 0) {
+        return -1;
+    }
+    for (j = 0; j < AMV_BORINOT_LOG_COUNT + AMV_BORINOT_PLANT_LOG_MAX + 1; ++j) none[j] = 0;
+    /* shared parameters are unpacked (and checked) once for the whole range */
+    if (params_stride == 0 && amv_borinot_params_unpack(&p, params, n_params)) bad = 1;
+    for (i = 0; i < n_env; ++i) {
+        const double* sci = scalars ? scalars[i] : 0;
+        if (bad || (params_stride && amv_borinot_params_unpack(&p, params + i * params_stride, n_params))) {
+            status[i] = AMV_BORINOT_STOP_BAD_ARGUMENT;
+            continue;
+        }
+        /* n_periods = 0: an observation (the sines and cosines computed); else they are those of the last call */
+        status[i] = amv_borinot_packed_run(&p, config, target + i * target_stride, 0, 0, sim + i * sim_stride, n_periods, none,
+                                      LONG_MAX, sci, sci ? arrays + i * arrays_stride : 0, open_kind,
+                                      open_kind ? command + i * command_stride : 0, sc + i * AMV_BORINOT_NSC, n_periods > 0,
+                                      ee + 6 * i);
+    }
+    return 0;
 }

@@ -1,8 +1,8 @@
 """A Stable-Baselines3 ``VecEnv`` over :class:`~amv_codegen.envs.reach.ReachVectorEnv` (docs/rl.md).
 
-Stable-Baselines3 and PyTorch are not dependencies of the package: this module imports them when it is
-imported (``import amv_codegen.envs`` does not import it), and names the install command when they are
-missing.
+Stable-Baselines3 and PyTorch are not dependencies of the package: this module imports without them
+(``import amv_codegen.envs`` does not import it), and :class:`ReachVecEnv` names the install command when
+they are missing.
 
 SB3 resets an environment in the step that ended its episode: the observation returned is the new
 episode's first one, the last one is in ``infos[i]["terminal_observation"]`` and a truncation is
@@ -17,16 +17,15 @@ import numpy as np
 
 try:
     from stable_baselines3.common.vec_env import VecEnv
-except ImportError as exc:  # the message names what to install; the package itself never needs SB3
-    raise ImportError("amv_codegen.envs.sb3 needs Stable-Baselines3 and PyTorch: pip install 'amv-codegen[rl-train]' "
-                      "(or pip install stable-baselines3)") from exc
+except ImportError:  # the module imports (the runtime's walk); the adapter refuses, naming what to install
+    VecEnv = None
 
 from amv_codegen.envs.reach import ReachVectorEnv
 
 __all__ = ["ReachVecEnv"]
 
 
-class ReachVecEnv(VecEnv):
+class ReachVecEnv(VecEnv or object):
     """The reach task's C-stepped vector environment as an SB3 ``VecEnv``.
 
     Parameters
@@ -40,9 +39,13 @@ class ReachVecEnv(VecEnv):
     """
 
     def __init__(self, env: ReachVectorEnv | None = None, num_envs: int = 1, **kwargs):
+        if VecEnv is None:
+            raise ImportError("amv_codegen.envs.sb3 needs Stable-Baselines3 and PyTorch: pip install "
+                              "'amv-codegen[rl-train]' (or pip install stable-baselines3)")
         self.venv = env if env is not None else ReachVectorEnv(num_envs, **kwargs)
         super().__init__(self.venv.num_envs, self.venv.single_observation_space, self.venv.single_action_space)
-        self._actions = np.zeros((self.num_envs, 6))
+        self._action_dim = int(self.venv.single_action_space.shape[0])  # 6 in the reference mode, 4 + n or NR + n
+        self._actions = np.zeros((self.num_envs, self._action_dim))
 
     def reset(self) -> np.ndarray:
         """Every environment's first observation, shape (num_envs, obs); seeded by :meth:`seed` if it was called."""
@@ -53,7 +56,7 @@ class ReachVecEnv(VecEnv):
         return obs
 
     def step_async(self, actions: np.ndarray) -> None:
-        self._actions = np.asarray(actions, dtype=float).reshape(self.num_envs, 6)
+        self._actions = np.asarray(actions, dtype=float).reshape(self.num_envs, self._action_dim)
 
     def step_wait(self):
         """``(obs, rewards, dones, infos)`` in SB3's convention (the ended environments already reset)."""
