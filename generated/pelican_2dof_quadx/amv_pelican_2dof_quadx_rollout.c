@@ -743,8 +743,11 @@ static int amv_pelican_2dof_quadx_ff_step(const amv_pelican_2dof_quadx_params* p
 }
 
 /* The ZYX view (chi, dchi) of (q, v) for the controller and the log (laws.rotations.zyx_from_freeflyer with
- * near = the previous chi, which chi holds on entry: yaw and roll continue across +-pi).  At pitch +-90 deg
- * |cos theta| is held at 1e-9 (MIN_COS_PITCH): the rates stay finite, the divergence checks read v. */
+ * near = the previous chi, which chi holds on entry: yaw and roll continue across +-pi).  Near the gimbal lock
+ * (cos theta < 1e-6) the pitch and roll are solved from R for the yaw (the previous one below cos theta = 1e-12),
+ * so the angles rebuild R.
+ * At pitch +-90 deg |cos theta| is held at 1e-9 (MIN_COS_PITCH) in the rates: they stay finite, the divergence
+ * checks read v. */
 static void amv_pelican_2dof_quadx_ff_view(const double* q, const double* v, double* chi, double* dchi)
 {
     const double two_pi = 2.0 * 3.141592653589793;
@@ -755,6 +758,17 @@ static void amv_pelican_2dof_quadx_ff_view(const double* q, const double* v, dou
     eta[1] = asin(x > 1.0 ? 1.0 : (x < -1.0 ? -1.0 : x));
     eta[0] = atan2(R[3], R[0]);
     eta[2] = atan2(R[7], R[8]);
+    x = hypot(R[0], R[3]);
+    if (x < 1e-6) { /* near the gimbal lock (GIMBAL_COS_PITCH): the pitch and roll of R for the yaw */
+        double sy, cy, sp, cp;
+        if (x < 1e-12) eta[0] = chi[3]; /* GIMBAL_HOLD_YAW: atan2's yaw is rounding noise, keep the previous one */
+        eta[1] = atan2(-R[6], x); /* asin(-R[6]) loses cos(theta) near 1 */
+        sy = sin(eta[0]);
+        cy = cos(eta[0]);
+        sp = sin(eta[1]);
+        cp = cos(eta[1]);
+        eta[2] = atan2(sp * (cy * R[1] + sy * R[4]) + cp * R[7], cy * R[4] - sy * R[1]);
+    }
     eta[0] += two_pi * nearbyint((chi[3] - eta[0]) / two_pi);
     eta[2] += two_pi * nearbyint((chi[5] - eta[2]) / two_pi);
     st = sin(eta[1]);

@@ -13,7 +13,8 @@ import numpy as np
 __all__ = ["euler_zyx_to_matrix", "matrix_to_euler_zyx", "T_euler", "T_A", "wrap_angle", "skew",
            "quaternion_to_matrix", "matrix_to_quaternion", "quaternion_multiply", "quaternion_exp",
            "freeflyer_integrate", "freeflyer_difference", "freeflyer_bracket", "freeflyer_dexpinv", "FreeFlyerGroup",
-           "FREEFLYER_GROUP", "euler_rate_matrix_body", "freeflyer_accel_from_zyx", "MIN_COS_PITCH_REUSE", "zyx_from_freeflyer", "freeflyer_from_zyx", "MIN_COS_PITCH"]
+           "FREEFLYER_GROUP", "euler_rate_matrix_body", "freeflyer_accel_from_zyx", "MIN_COS_PITCH_REUSE", "zyx_from_freeflyer", "freeflyer_from_zyx", "MIN_COS_PITCH", "GIMBAL_COS_PITCH",
+           "GIMBAL_HOLD_YAW"]
 
 
 def euler_zyx_to_matrix(phi) -> np.ndarray:
@@ -98,6 +99,17 @@ def skew(v) -> np.ndarray:
 #: Below this |cos(theta)| the Euler-rate map of :func:`zyx_from_freeflyer` is singular (pitch +-90 deg):
 #: the rates are computed with cos(theta) held at this magnitude (finite, documented, never NaN).
 MIN_COS_PITCH = 1e-9
+
+#: Below this ``cos(theta) = hypot(R[0, 0], R[1, 0])`` the ZYX view of :func:`zyx_from_freeflyer` is near the
+#: gimbal lock, where ``asin(-R[2, 0])`` loses ``cos(theta)`` and ``atan2(R[2, 1], R[2, 2])`` of rounding-level
+#: entries gives a roll that does not rebuild ``R`` (0.068 of R's entries at pitch 90 deg and roll 150 deg): there
+#: the pitch is ``atan2(-R[2, 0], cos(theta))`` and the roll is solved from ``R`` for the yaw, so
+#: ``Rz(psi) Ry(theta) Rx(phi) = R`` to rounding.
+GIMBAL_COS_PITCH = 1e-6
+
+#: Below this ``cos(theta)`` the yaw ``atan2(R[1, 0], R[0, 0])`` is rounding noise: the view keeps the previous
+#: yaw (``near``; 0 without one), which moves ``R`` by at most ``2 cos(theta)``.
+GIMBAL_HOLD_YAW = 1e-12
 
 
 def quaternion_to_matrix(quat) -> np.ndarray:
@@ -284,7 +296,9 @@ def zyx_from_freeflyer(q, v, *, near=None) -> tuple[np.ndarray, np.ndarray]:
         ``[v^B; omega^B; dq]``.
     near : array_like, shape (6 + n,), optional
         A previous ``chi``: yaw and roll are shifted by multiples of 2 pi to the nearest of its own
-        (a continuous view over many turns); default: both in (-pi, pi].
+        (a continuous view over many turns); default: both in (-pi, pi].  At the gimbal lock
+        (``cos theta`` below :data:`GIMBAL_COS_PITCH`) the pitch and roll are solved from ``R`` for the
+        yaw, which is ``near``'s (0 without it) below :data:`GIMBAL_HOLD_YAW`.
 
     Returns
     -------
@@ -298,6 +312,14 @@ def zyx_from_freeflyer(q, v, *, near=None) -> tuple[np.ndarray, np.ndarray]:
     q, v = np.asarray(q, dtype=float), np.asarray(v, dtype=float)
     R = quaternion_to_matrix(q[3:7])
     eta = matrix_to_euler_zyx(R)
+    c_pitch = math.hypot(R[0, 0], R[1, 0])
+    if c_pitch < GIMBAL_COS_PITCH:  # near the gimbal lock: yaw and roll are nearly one angle
+        if c_pitch < GIMBAL_HOLD_YAW:
+            eta[0] = float(near[3]) if near is not None else 0.0
+        eta[1] = math.atan2(-R[2, 0], c_pitch)  # asin(-R[2, 0]) loses cos(theta) near 1
+        # the roll of R for this yaw and pitch: Rx(phi) = Ry(theta)^T Rz(psi)^T R, read in its second column
+        sy, cy, sp, cp = math.sin(eta[0]), math.cos(eta[0]), math.sin(eta[1]), math.cos(eta[1])
+        eta[2] = math.atan2(sp * (cy * R[0, 1] + sy * R[1, 1]) + cp * R[2, 1], cy * R[1, 1] - sy * R[0, 1])
     if near is not None:
         for i in (0, 2):
             eta[i] += 2.0 * math.pi * round((float(near[3 + i]) - eta[i]) / (2.0 * math.pi))
