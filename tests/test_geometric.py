@@ -3,9 +3,10 @@
 The Python law (``laws/attitude.py``, ``laws/hierarchy.py``) against the generated C on single steps at
 random states, large attitudes included; its errors against their definition on SO(3); its refusals (fail
 safe); the paper's scenario with it; and the recovery from a roll of 150 deg, which the paper's law
-refuses.  The recovery flies outside the simulator, whose ZYX plant stops a run at a tilt of 90 deg
-(``sim/result.check_state``): :func:`fly` is a plain closed loop over the model's dynamics, to which a
-free-flyer plant can hand its ZYX view the same way.
+refuses.  The recovery here flies outside the simulator, whose ZYX plant stops a run at a tilt of 90 deg
+(``sim/result.check_state``): :func:`fly` is a plain closed loop over the model's dynamics.  The same
+recoveries through ``sim.run`` on the free-flyer plant, and the one from pitch 90 deg and roll 150 deg, are
+in ``tests/test_geometric_freeflyer.py``.
 """
 
 from __future__ import annotations
