@@ -43,8 +43,10 @@ def test_replay_kinematics_take_the_base_from_q_at_pitch_90_deg(model):
     np.testing.assert_allclose(from_q.base_R[0], R, rtol=0, atol=1e-15)
     np.testing.assert_allclose(from_q.ee_p[0], p_e, rtol=0, atol=1e-14)
     np.testing.assert_allclose(from_q.ee_R[0], R_e, rtol=0, atol=1e-14)
-    # the Euler angles lose digits there (asin near 1): what the quaternion avoids
-    assert np.abs(from_chi.base_R[0] - R).max() > 1e-10
+    # the plain Euler angles lose digits there (asin near 1): what the quaternion avoids; the free-flyer view
+    # solves its pitch and roll from R near the gimbal lock (rot.GIMBAL_COS_PITCH), so its angles keep them
+    assert np.abs(rot.euler_zyx_to_matrix(rot.matrix_to_euler_zyx(R)) - R).max() > 1e-10
+    assert np.abs(from_chi.base_R[0] - R).max() < 1e-15
     # and the page of such a log builds (its kinematics checked against the logged end effector)
     rows = 3
     source = {"t": np.arange(rows) * 0.01, "chi": np.tile(chi, (rows, 1)), "q": np.tile(q, (rows, 1)),
