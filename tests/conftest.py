@@ -127,7 +127,7 @@ def derived_test_model(tmp_path_factory):
 #: The example scripts (examples/<name>.py, one per tutorial) and whether the tests run them in quick mode:
 #: the cheap ones run as the tutorials show them (so their numbers can be checked), the long ones shortened.
 EXAMPLES = {"reach": False, "trajectory": False, "rotors": False, "wind_and_faults": False, "urdf_import": False,
-            "firmware": True, "sweep_dask": True, "stability_tuning": True}
+            "rl_reach": False, "firmware": True, "sweep_dask": True, "stability_tuning": True}
 
 #: The example scripts that are benchmarks, not run by the tests (docs/rl.md quotes their numbers and command).
 BENCHMARK_EXAMPLES = {"train_ppo"}

@@ -47,3 +47,17 @@ def test_the_examples_that_run_as_shown_converge(example_runs):
         assert example_runs[name][1]["converged"] is True, name
     sweep = example_runs["sweep_dask"][1]
     assert sweep["runs"] == sweep["runs_within_1cm"] == 64  # every run converges: time_to_1cm defined
+
+
+def test_the_rl_tutorial_hand_policy_beats_the_controller_alone_and_one_env_is_env_0(example_runs):
+    out, n, _ = example_runs["rl_reach"]
+    assert n["terminated"] == 0 and n["episode_steps"] == 40
+    # the saturating correction along e_p wins every episode, by a margin (docs/rl.md: about PPO's -27.26)
+    assert n["episodes_improved"] == n["num_envs"]
+    assert n["hand_policy_mean_return"] > n["zero_action_mean_return"] + 5.0
+    assert n["hand_policy_final_err_mm"] < 0.5 * n["zero_action_final_err_mm"]
+    # gymnasium.make with the same seed flies the vector run's environment 0, bit for bit
+    assert n["single_env_return"] == n["single_env_return_vector_env0"]
+    assert n["frame_shape"] == [360, 480, 3]
+    page = (out / "replay.html").read_text()
+    assert page.lstrip().lower().startswith("<!doctype html") and len(page) > 10_000
