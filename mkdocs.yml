@@ -60,6 +60,7 @@ nav:
       - Sweeps on Dask: tutorials/sweeps.md
       - Firmware: tutorials/firmware.md
       - Stability and tuning: tutorials/stability-tuning.md
+      - Reinforcement learning: tutorials/rl.md
   - Reference:
       - Model file: model-file.md
       - Simulation and log format: simulation.md

@@ -49,7 +49,7 @@ def test_the_examples_that_run_as_shown_converge(example_runs):
     assert sweep["runs"] == sweep["runs_within_1cm"] == 64  # every run converges: time_to_1cm defined
 
 
-def test_the_rl_tutorial_hand_policy_beats_the_controller_alone_and_one_env_is_env_0(example_runs):
+def test_rl_reach_hand_policy_beats_the_controller_alone_and_make_flies_env_0(example_runs):
     out, n, _ = example_runs["rl_reach"]
     assert n["terminated"] == 0 and n["episode_steps"] == 40
     # the saturating correction along e_p wins every episode, by a margin (docs/rl.md: about PPO's -27.26)
