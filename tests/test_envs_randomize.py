@@ -162,3 +162,55 @@ def test_randomisations_the_model_cannot_fly_are_refused_at_construction():
         ReachVectorEnv(1, randomize={"payload_mass": [0.0, 100.0]})
     with pytest.raises(ConfigError, match="wind_speed with low > 0"):
         Randomization(wind_speed=(0.0, 2.0), wind_turbulence=(0.5, 1.0))
+
+
+ROTORS = {"model": "pelican_2dof_quadx", "actuation": "rotors"}
+
+
+def test_a_drawn_motor_time_constant_is_the_one_the_c_step_flies_and_a_slower_motor_flies_differently():
+    fs, steps = 4, 15
+    env = ReachVectorEnv(3, frame_skip=fs, randomize={"motor_time_constant": [0.01, 0.1]}, **ROTORS)
+    chi, _ = _fly(env, steps, seed=5)
+    tau, k = env.randomization_draws["motor_time_constant"], steps * fs
+    assert len(set(tau)) == 3 and np.all((0.01 <= tau) & (tau <= 0.1))
+    for i in range(3):
+        cond = env.episode_conditions(i)
+        assert cond.motor.time_constant == tau[i]
+        res = run(target=env.goals[i], conditions=cond, duration=(k + 3) * env.control_period, **ROTORS)
+        np.testing.assert_array_equal(chi[i], res.chi[k])
+    nominal = ReachVectorEnv(3, frame_skip=fs, **ROTORS)  # the model file's 0.02 s motors
+    chi0, _ = _fly(nominal, steps, seed=5)
+    assert np.array_equal(env.goals, nominal.goals)
+    assert np.all(np.abs(chi - chi0).max(axis=1) > 1e-5)  # same goals, other motors: other states
+    model_tau = ReachVectorEnv(3, frame_skip=fs, randomize={"motor_time_constant": [0.02, 0.02]}, **ROTORS)
+    chi_m, _ = _fly(model_tau, steps, seed=5)
+    np.testing.assert_array_equal(chi_m, chi0)  # the model's own time constant drawn: the nominal flight
+
+
+def test_a_slower_motor_lags_its_command_more_in_sim_run():
+    kw = dict(duration=0.3, **ROTORS)
+    fast = run(conditions={"motor": {"time_constant": 0.005}}, **kw)
+    slow = run(conditions={"motor": {"time_constant": 0.1}}, **kw)
+    nominal, python = run(**kw), run(conditions={"motor": {"time_constant": 0.1}}, backend="python", **kw)
+    lag = lambda r: np.abs(r.rotor_thrust - r.rotor_thrust_cmd).max()  # noqa: E731
+    assert lag(slow) > 5 * lag(fast) > 0.0
+    assert np.abs(slow.chi - nominal.chi).max() > 1e-4
+    np.testing.assert_allclose(python.chi, slow.chi, rtol=0, atol=1e-12)  # the Python plant flies it too
+    np.testing.assert_array_equal(run(conditions={"motor": {"time_constant": 0.02}}, **kw).chi, nominal.chi)
+
+
+def test_the_motor_time_constant_is_refused_on_the_ideal_plant():
+    with pytest.raises(ConfigError, match="randomize.motor_time_constant.*actuation='rotors'") as exc:
+        ReachVectorEnv(1, randomize={"motor_time_constant": [0.01, 0.05]})
+    assert str(exc.value).count("\n") == 0
+    with pytest.raises(ConfigError, match="motor.time_constant.*rotor actuation"):
+        run(duration=0.1, conditions={"motor": {"time_constant": 0.05}})
+
+
+@pytest.mark.parametrize("value", [[-0.01, 0.05], [0.05, 0.01], [0.0, 2.0], [0.0, float("inf")], "fast"])
+def test_a_motor_time_constant_out_of_its_range_is_refused(value):
+    with pytest.raises(ConfigError, match="randomize.motor_time_constant") as exc:
+        randomization_from({"motor_time_constant": value})
+    assert str(exc.value).count("\n") == 0
+    with pytest.raises(ConfigError, match="motor.time_constant"):
+        run(duration=0.1, conditions={"motor": {"time_constant": -0.01}}, **ROTORS)

@@ -118,6 +118,7 @@ typedef struct {
     const double* link_drag; /* NJ or NULL: the links' quadratic drag coefficients, N/(m/s)^2 */
     const double* ee_wrench; /* 6 or NULL: [force (N, world) at E's origin; moment (N m, world) on E] */
     const double* thrust;  /* NR or NULL (rotor plant): the thrusts produced, N, which scale the rotor drag; NULL = hover */
+    const double* inv_tau; /* NR or NULL (rotor plant): the motors' 1 / time_constant, 1/s (0 = no lag) */
 } amv_borinot_period_env;
 
 /* The rotors' hubs (m, B) and unit axes, for the rotor drag. */
@@ -498,6 +499,7 @@ static int amv_borinot_period_plant(const amv_borinot_params* p, const amv_borin
     pe->rotor_drag = e->rotor_drag;
     pe->eff = 0;
     pe->thrust = 0;
+    pe->inv_tau = 0;
     pe->link_drag = e->link_drag_on ? e->link_drag : 0;
     pe->ee_wrench = e->ee_wrench ? e->ee_wrench + 6 * k : 0;
     if (pe->locked) {
@@ -1015,7 +1017,8 @@ static int amv_borinot_ideal_advance(const amv_borinot_params* p, const amv_bori
 #define AMV_BORINOT_ROTOR_NQ (AMV_BORINOT_NQ + AMV_BORINOT_NR) /* the integrator's state: [chi; integral of f], [dchi; f] */
 #define AMV_BORINOT_ROTOR_NSC AMV_BORINOT_NSC
 
-/* 1 / time_constant per rotor (0: no lag, the thrust is its command). */
+/* 1 / time_constant per rotor (0: no lag, the thrust is its command): the model's, which a run's conditions
+ * may replace (e->motor_time_constant_on; amv_borinot_rotors_inv_tau). */
 static const double amv_borinot_rotor_inv_tau[AMV_BORINOT_NR] = { 200.0, 200.0, 200.0, 200.0, 200.0, 200.0 };
 /* N: the thrust limits (as in the controller's allocation), which the lagged thrusts are clipped to. */
 static const double amv_borinot_rotor_f_lo[AMV_BORINOT_NR] = { 0.0, 0.0, 0.0, 0.0, 0.0, 0.0 };
@@ -1068,7 +1071,7 @@ static int amv_borinot_rotor_fd_conditions(const amv_borinot_params* p, const am
         nl = amv_borinot_lock_columns(p, x, sc, v, u, w, a, e->locked, idx, S);
         if (nl < 0 || (nl && amv_borinot_lock_project(nl, idx, S, a))) return -1;
     }
-    for (i = 0; i < AMV_BORINOT_NR; ++i) a[AMV_BORINOT_NQ + i] = (c[i] - v[AMV_BORINOT_NQ + i]) * amv_borinot_rotor_inv_tau[i];
+    for (i = 0; i < AMV_BORINOT_NR; ++i) a[AMV_BORINOT_NQ + i] = (c[i] - v[AMV_BORINOT_NQ + i]) * e->inv_tau[i];
     return 0;
 }
 
@@ -1134,12 +1137,26 @@ static int amv_borinot_rotor_integrate(const amv_borinot_params* p, const amv_bo
 }
 
 /* What the rotor plant carries through one period: the allocated thrusts and their saturation, the
- * period's rotor effectiveness (a rotor fault; NULL = 1). */
+ * period's rotor effectiveness (a rotor fault; NULL = 1), the motors' 1 / time_constant (1/s). */
 typedef struct {
     double fc[AMV_BORINOT_NR];
     unsigned long mask;
     const double* eff;
+    double inv_tau[AMV_BORINOT_NR];
 } amv_borinot_rotors_period;
+
+/* The motors' 1 / time_constant of the run: the model's (amv_borinot_rotor_inv_tau), or under conditions with
+ * motor_time_constant_on the same 1 / motor_time_constant for every rotor (0 s: no lag). */
+static void amv_borinot_rotors_inv_tau(const amv_borinot_conditions* e, amv_borinot_rotors_period* pp)
+{
+    int i;
+    if (e && e->motor_time_constant_on) {
+        const double inv = e->motor_time_constant > 0.0 ? 1.0 / e->motor_time_constant : 0.0;
+        for (i = 0; i < AMV_BORINOT_NR; ++i) pp->inv_tau[i] = inv;
+    } else {
+        for (i = 0; i < AMV_BORINOT_NR; ++i) pp->inv_tau[i] = amv_borinot_rotor_inv_tau[i];
+    }
+}
 
 /* The period's command allocated to the rotors (re-solved for the effectiveness the controller is told
  * of, [[fault]] known = true; NULL = whole); the motors start at their first commanded thrust, and a
@@ -1151,6 +1168,7 @@ static void amv_borinot_rotors_command(amv_borinot_sim* s, const amv_borinot_con
     int i;
     pp->eff = (e && e->rotor_effectiveness) ? e->rotor_effectiveness + AMV_BORINOT_NR * k : 0;
     pp->mask = 0;
+    amv_borinot_rotors_inv_tau(e, pp);
     amv_borinot_rotor_allocate_known((e && e->rotor_known) ? e->rotor_known + AMV_BORINOT_NR * k : 0, c->commands, pp->fc,
                                &pp->mask);
     if (!rs->started) {
@@ -1158,7 +1176,7 @@ static void amv_borinot_rotors_command(amv_borinot_sim* s, const amv_borinot_con
         rs->started = 1;
     }
     for (i = 0; i < AMV_BORINOT_NR; ++i) {
-        if (amv_borinot_rotor_inv_tau[i] == 0.0) rs->f[i] = pp->fc[i]; /* no lag: the thrust is its command */
+        if (pp->inv_tau[i] == 0.0) rs->f[i] = pp->fc[i]; /* no lag: the thrust is its command */
     }
 }
 
@@ -1173,6 +1191,7 @@ static void amv_borinot_rotors_thrusts(amv_borinot_sim* s, const amv_borinot_con
     int i;
     pp->eff = (e && e->rotor_effectiveness) ? e->rotor_effectiveness + AMV_BORINOT_NR * k : 0;
     pp->mask = 0;
+    amv_borinot_rotors_inv_tau(e, pp);
     for (i = 0; i < AMV_BORINOT_NR; ++i) {
         const double f = open[i];
         pp->fc[i] = f < amv_borinot_rotor_f_lo[i] ? amv_borinot_rotor_f_lo[i] : (f > amv_borinot_rotor_f_hi[i] ? amv_borinot_rotor_f_hi[i] : f);
@@ -1186,7 +1205,7 @@ static void amv_borinot_rotors_thrusts(amv_borinot_sim* s, const amv_borinot_con
         rs->started = 1;
     }
     for (i = 0; i < AMV_BORINOT_NR; ++i) {
-        if (amv_borinot_rotor_inv_tau[i] == 0.0) rs->f[i] = pp->fc[i]; /* no lag: the thrust is its command */
+        if (pp->inv_tau[i] == 0.0) rs->f[i] = pp->fc[i]; /* no lag: the thrust is its command */
     }
 }
 
@@ -1274,6 +1293,7 @@ static int amv_borinot_rotors_advance(const amv_borinot_params* p, const amv_bor
         double c_plant[AMV_BORINOT_NU];
         if (amv_borinot_period_plant(p, e, k, s, sc, c->commands, c_plant, &pe)) return -1;
         pe.eff = pp->eff;
+        pe.inv_tau = pp->inv_tau;
         for (i = 0; i < AMV_BORINOT_NJ; ++i) cr[AMV_BORINOT_NR + i] = c_plant[4 + i];
     }
     for (j = 0; j < cfg->control_every; ++j) {
@@ -1490,6 +1510,9 @@ static int amv_borinot_conditions_unpack(amv_borinot_conditions* e, const double
         if (!(e->link_drag[i] >= 0.0)) return -1;
     }
     e->link_drag_on = scalars[5 + 2 * AMV_BORINOT_NQ + AMV_BORINOT_NJ] != 0.0;
+    e->motor_time_constant = scalars[6 + 2 * AMV_BORINOT_NQ + AMV_BORINOT_NJ];
+    e->motor_time_constant_on = scalars[7 + 2 * AMV_BORINOT_NQ + AMV_BORINOT_NJ] != 0.0;
+    if (e->motor_time_constant_on && !(e->motor_time_constant >= 0.0 && e->motor_time_constant < 1e9)) return -1;
     return 0;
 }
 

@@ -102,6 +102,7 @@ typedef struct {
     const double* link_drag; /* NJ or NULL: the links' quadratic drag coefficients, N/(m/s)^2 */
     const double* ee_wrench; /* 6 or NULL: [force (N, world) at E's origin; moment (N m, world) on E] */
     const double* thrust;  /* NR or NULL (rotor plant): the thrusts produced, N, which scale the rotor drag; NULL = hover */
+    const double* inv_tau; /* NR or NULL (rotor plant): the motors' 1 / time_constant, 1/s (0 = no lag) */
 } amv_pelican_2dof_period_env;
 
 /* R_b = Rz(psi) Ry(theta) Rx(phi) from sc = [s psi, c psi, s theta, c theta, s phi, c phi, ...], row-major. */
@@ -441,6 +442,7 @@ static int amv_pelican_2dof_period_plant(const amv_pelican_2dof_params* p, const
     pe->rotor_drag = e->rotor_drag;
     pe->eff = 0;
     pe->thrust = 0;
+    pe->inv_tau = 0;
     pe->link_drag = e->link_drag_on ? e->link_drag : 0;
     pe->ee_wrench = e->ee_wrench ? e->ee_wrench + 6 * k : 0;
     if (pe->locked) {
@@ -1043,6 +1045,9 @@ static int amv_pelican_2dof_conditions_unpack(amv_pelican_2dof_conditions* e, co
         if (!(e->link_drag[i] >= 0.0)) return -1;
     }
     e->link_drag_on = scalars[5 + 2 * AMV_PELICAN_2DOF_NQ + AMV_PELICAN_2DOF_NJ] != 0.0;
+    e->motor_time_constant = scalars[6 + 2 * AMV_PELICAN_2DOF_NQ + AMV_PELICAN_2DOF_NJ];
+    e->motor_time_constant_on = scalars[7 + 2 * AMV_PELICAN_2DOF_NQ + AMV_PELICAN_2DOF_NJ] != 0.0;
+    if (e->motor_time_constant_on && !(e->motor_time_constant >= 0.0 && e->motor_time_constant < 1e9)) return -1;
     return 0;
 }
 

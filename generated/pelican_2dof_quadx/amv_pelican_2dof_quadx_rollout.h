@@ -229,6 +229,8 @@ typedef struct {
     double link_drag[AMV_PELICAN_2DOF_QUADX_NJ_ALLOC];  /* N/(m/s)^2: quadratic drag of each arm link at its centre of mass */
     int link_drag_on;  /* 0: no link drag (link_drag unused) */
     const double* ee_wrench;  /* n_periods x 6, [N (world); N m (world)]: external force at E's origin and moment on E */
+    double motor_time_constant;  /* s, rotor plant: every motor's first-order lag in place of the [[rotor]] tables' (0 = no lag) */
+    int motor_time_constant_on;  /* 0: the [[rotor]] tables' time constants (motor_time_constant unused) */
 } amv_pelican_2dof_quadx_conditions;
 
 /* Start a run: chi = chi0, dchi = dchi0 (AMV_PELICAN_2DOF_QUADX_NQ each), controller reset at chi0, k = 0, every
@@ -256,7 +258,8 @@ int amv_pelican_2dof_quadx_rollout(const amv_pelican_2dof_quadx_params* p, const
  * AMV_PELICAN_2DOF_QUADX_LOG_COUNT pointers in AMV_PELICAN_2DOF_QUADX_LOG_* order, then for the rotor plant
  * AMV_PELICAN_2DOF_QUADX_ROTORS_LOG_COUNT more in AMV_PELICAN_2DOF_QUADX_ROTORS_LOG_* order (double buffers, int for
  * dls_active, unsigned long for saturation; NULL = not logged), log_capacity rows each; scalars =
- * [drag (3), quantum (2 NQ), delay, rotor_drag, link_drag (NJ), link_drag_on] (3 + 2 NQ + 3 + NJ),
+ * [drag (3), quantum (2 NQ), delay, rotor_drag, link_drag (NJ), link_drag_on, motor_time_constant,
+ * motor_time_constant_on] (3 + 2 NQ + 5 + NJ),
  * arrays = [wind, wrench, noise, history, joint_torque_max, joint_locked, rotor_effectiveness, ee_wrench, rotor_known] (9 pointers, each may be NULL;
  * the rotor arrays are read by the rotor plant only); scalars or arrays NULL = no conditions.
  * Returns a AMV_PELICAN_2DOF_QUADX_STOP_* code. */

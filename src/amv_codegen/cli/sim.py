@@ -826,8 +826,9 @@ def _conditions(args, base, cfgmod):
     if getattr(args, "conditions", None) is not None:
         data = cfgmod._read_toml(args.conditions)
         for k in data:
-            if k not in ("wind", "drag", "sensing", "fault"):
-                raise cfgmod.ConfigError(args.conditions, k, data[k], "unknown section (allowed: wind, drag, sensing, fault)")
+            if k not in ("wind", "drag", "sensing", "motor", "fault"):
+                raise cfgmod.ConfigError(args.conditions, k, data[k],
+                                         "unknown section (allowed: wind, drag, sensing, motor, fault)")
         cond = conditions_from_dict(data, source=args.conditions, base=cond)
     over = {}
     if getattr(args, "wind", None) is not None:

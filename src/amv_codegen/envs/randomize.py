@@ -2,7 +2,8 @@
 
 :class:`Randomization` says what each episode draws: a payload (mass, centre of mass), the inertial
 parameters of a model derived with ``--parametric-inertia`` (relative spreads), the wind (mean speed
-and heading, Dryden turbulence), the sensing noise, the measurement delay.  Every range is validated
+and heading, Dryden turbulence), the sensing noise, the measurement delay, the motor time constant of
+the rotor plant.  Every range is validated
 when it is made (a physical range, one :class:`~amv_codegen.spec.config.ConfigError` line naming the
 field and the value); a mapping of the same keys is accepted at the environment's edge
 (:func:`randomization_from`).
@@ -15,8 +16,10 @@ its conditions arrays (:func:`amv_codegen.sim.conditions.prepare` of its drawn
 :class:`Randomizer` holds them, draws the next episode's for the environments that reset (from one
 ``numpy.random.Generator`` seeded from the environment's seed) and starts them.
 
-The motor time constant is not randomised: the rotor plant's constants are compiled into the generated
-C (``plants/rotors.c.j2``), so a per-environment value needs a run input the C does not have yet.
+The motor time constant is a condition, ``Conditions.motor`` (``[motor] time_constant``): the rotor
+plant's C takes it from the conditions' scalars in place of the ``[[rotor]]`` tables' compiled
+``1 / time_constant``, so a drawn one reaches the C step through the environment's conditions, as the
+wind and the noise do (the controller is not told: it never models the motor lag).
 """
 
 from __future__ import annotations
@@ -31,11 +34,11 @@ import numpy as np
 from amv_codegen.contract import layouts
 from amv_codegen.runtime.loop import pack_params
 from amv_codegen.sim.conditions import prepare
-from amv_codegen.spec.conditions import SENSING_CHANNELS, Conditions, Wind
+from amv_codegen.spec.conditions import SENSING_CHANNELS, Conditions, Motor, Wind
 from amv_codegen.spec.config import ConfigError
 
 __all__ = ["Randomization", "randomization_from", "Randomizer", "MAX_WIND_SPEED", "MAX_TURBULENCE",
-           "MAX_INERTIAL_SPREAD", "MAX_PAYLOAD_COM", "MAX_DELAY", "MAX_CONDITIONS_BYTES"]
+           "MAX_INERTIAL_SPREAD", "MAX_PAYLOAD_COM", "MAX_DELAY", "MAX_MOTOR_TIME_CONSTANT", "MAX_CONDITIONS_BYTES"]
 
 _SRC = "<arguments>"
 #: Largest mean wind drawn, m/s (a strong gale: beyond it no multirotor of this size flies).
@@ -48,6 +51,8 @@ MAX_INERTIAL_SPREAD = 0.5
 MAX_PAYLOAD_COM = 1.0
 #: Largest measurement delay drawn, control periods.
 MAX_DELAY = 1000
+#: Largest motor time constant drawn, s (a multirotor's motors answer in tens of milliseconds).
+MAX_MOTOR_TIME_CONSTANT = 0.5
 #: Most bytes the environments' conditions arrays (current and next episodes) may take.
 MAX_CONDITIONS_BYTES = 2 * 2**30
 
@@ -100,6 +105,10 @@ class Randomization:
         every axis), a sensing seed drawn too.
     delay : (int, int) or None
         Control periods, ``[low, high]`` within ``[0, MAX_DELAY]``, inclusive.
+    motor_time_constant : (float, float) or None
+        s, ``[low, high]`` within ``[0, MAX_MOTOR_TIME_CONSTANT]``: the rotor plant's motor time constant,
+        one value for every rotor (``Conditions.motor``, in place of the ``[[rotor]]`` tables'; 0: no lag).
+        The environment needs ``actuation="rotors"``.
     """
 
     payload_mass: tuple | None = None
@@ -109,6 +118,7 @@ class Randomization:
     wind_turbulence: tuple | None = None
     noise: Mapping = field(default_factory=dict)
     delay: tuple | None = None
+    motor_time_constant: tuple | None = None
 
     def __post_init__(self):
         put = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731
@@ -138,6 +148,8 @@ class Randomization:
                               f"unknown sensing channel (allowed: {', '.join(_CHANNELS)})")
         put("noise", {k: _range(f"noise.{k}", v, lo=0.0, hi=math.inf) for k, v in self.noise.items()})
         put("delay", _range("delay", self.delay, lo=0, hi=MAX_DELAY, integer=True))
+        put("motor_time_constant", _range("motor_time_constant", self.motor_time_constant, lo=0.0,
+                                          hi=MAX_MOTOR_TIME_CONSTANT))
 
     @property
     def draws_params(self) -> bool:
@@ -146,8 +158,9 @@ class Randomization:
 
     @property
     def draws_conditions(self) -> bool:
-        """The draws change the conditions (wind, noise, delay)."""
-        return self.wind_speed is not None or bool(self.noise) or self.delay is not None
+        """The draws change the conditions (wind, noise, delay, motor time constant)."""
+        return (self.wind_speed is not None or bool(self.noise) or self.delay is not None
+                or self.motor_time_constant is not None)
 
 
 def randomization_from(value) -> Randomization | None:
@@ -203,6 +216,9 @@ class Randomizer:
                               f"model {model.name!r} ({model.directory}) was derived with baked inertial parameters: "
                               "derive it with --parametric-inertia")
         base = cfg.conditions
+        if r is not None and r.motor_time_constant is not None and spec.actuation != "rotors":
+            raise ConfigError(_SRC, "randomize.motor_time_constant", list(r.motor_time_constant),
+                              f"the motor time constant is the rotor plant's: give actuation='rotors' (got {spec.actuation!r})")
         if r is not None and r.wind_speed is not None and not base.drag.active:
             raise ConfigError(_SRC, "randomize.wind_speed", list(r.wind_speed),
                               "the wind acts through the drag: give conditions={'drag': {'coefficients': ...}}")
@@ -230,7 +246,7 @@ class Randomizer:
         z = np.zeros
         self.draws = {"payload_mass": z(N), "payload_com": z((N, 3)), "inertial": None, "wind": z((N, 3)),
                       "wind_turbulence": z(N), "noise": {k: z(N) for k in (r.noise if r else ())},
-                      "delay": np.zeros(N, dtype=int)}
+                      "delay": np.zeros(N, dtype=int), "motor_time_constant": z(N)}
         if model.inertial is not None:
             self.draws["inertial"] = np.tile(np.asarray(model.inertial, dtype=float), (N, 1))
         self._next_draws = {k: (None if v is None else {c: a.copy() for c, a in v.items()} if isinstance(v, dict)
@@ -290,6 +306,9 @@ class Randomizer:
                 kw["delay"] = nd["delay"][i] = int(rng.integers(r.delay[0], r.delay[1] + 1))
             kw["seed"] = int(rng.integers(0, 2**31))
             cond = replace(cond, sensing=replace(base.sensing, **kw))
+        if r.motor_time_constant is not None:
+            tau = nd["motor_time_constant"][i] = rng.uniform(*r.motor_time_constant)
+            cond = replace(cond, motor=Motor(time_constant=float(tau)))
         return cond
 
     def _prepare(self, cond: Conditions):

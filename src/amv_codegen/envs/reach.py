@@ -209,8 +209,8 @@ class ReachVectorEnv(_VectorEnv):
         evaluates the forward dynamics four times per period, the Euler methods once.
     randomize : Randomization or mapping, optional
         Domain randomisation per environment and per reset (:class:`~amv_codegen.envs.randomize.Randomization`:
-        payload, inertial parameters, wind, noise, delay; docs/rl.md), drawn from a generator seeded by
-        :meth:`reset`'s seed.  None: every episode flies the nominal model and ``conditions``.
+        payload, inertial parameters, wind, noise, delay, motor time constant; docs/rl.md), drawn from a
+        generator seeded by :meth:`reset`'s seed.  None: every episode flies the nominal model and ``conditions``.
     conditions : Conditions or mapping, optional
         The real conditions every environment flies (as :func:`amv_codegen.sim.run`'s ``conditions``:
         wind, drag, sensing, faults over the model's scenario), the base of the randomised ones.
@@ -549,7 +549,7 @@ class ReachVectorEnv(_VectorEnv):
         """The current episodes' drawn values (copies): ``payload_mass`` (num_envs,) kg, ``payload_com``
         (num_envs, 3) m, ``inertial`` (num_envs, ni) or None, ``wind`` (num_envs, 3) m/s mean,
         ``wind_turbulence`` (num_envs,) m/s, ``noise`` {channel: (num_envs,)} std, ``delay`` (num_envs,)
-        periods (zeros where not randomised)."""
+        periods, ``motor_time_constant`` (num_envs,) s (zeros where not randomised)."""
         d = self.randomizer.draws
         return {k: (None if v is None else {c: a.copy() for c, a in v.items()} if isinstance(v, dict) else v.copy())
                 for k, v in d.items()}
@@ -559,7 +559,8 @@ class ReachVectorEnv(_VectorEnv):
         return self.randomizer.models[int(i)]
 
     def episode_conditions(self, i: int):
-        """The conditions environment ``i``'s episode flies (:class:`~amv_codegen.spec.conditions.Conditions`)."""
+        """The conditions environment ``i``'s episode flies (:class:`~amv_codegen.spec.conditions.Conditions`: its
+        drawn wind, noise, delay and motor time constant)."""
         return self.randomizer.conditions(int(i))
 
     def close_extras(self, **kwargs) -> None:

@@ -14,7 +14,9 @@ read (the compiled rollout through ``rollout_packed``, the Python reference thro
 * ``rotor_known`` (N, nr): the effectiveness the allocation is told (``[[fault]] known = true``, from
   ``t + detection_delay``); None when no fault is known;
 * ``rotor_drag`` with ``rotor_position``, ``rotor_axis`` (nr, 3): the linear rotor drag (H-force) and the
-  rotor geometry it acts at.
+  rotor geometry it acts at;
+* ``motor_time_constant``: every motor's time constant in place of the ``[[rotor]]`` tables' (s; None = the
+  tables'), a scalar of the C's conditions.
 
 The Dryden gusts are the MIL-F-8785C spectra's shaping filters discretised exactly at the control
 period (docs/conditions.md): the samples have the continuous process's variance and
@@ -66,6 +68,8 @@ class PreparedConditions:
     ee_wrench: np.ndarray | None = None
     #: (N, nr) the effectiveness the allocation is told (``[[fault]] known = true``), or None (whole)
     rotor_known: np.ndarray | None = None
+    #: s, every motor's time constant of the rotor plant (``[motor]``), or None (the ``[[rotor]]`` tables')
+    motor_time_constant: float | None = None
     #: the drawn arrays (wind, noise) still being filled on a background thread, or None (all filled)
     draws: "_Draws | None" = None
 
@@ -82,8 +86,10 @@ class PreparedConditions:
         """``(scalars, arrays, history)`` of ``rollout_packed`` (history: the C's ring buffer)."""
         n = nq - 6
         links = self.link_drag if self.link_drag is not None else np.zeros(n)
+        tau = self.motor_time_constant
         scalars = np.concatenate((self.drag, self.quantum, [float(self.delay), float(self.rotor_drag)], links,
-                                  [1.0 if self.link_drag is not None else 0.0]))
+                                  [1.0 if self.link_drag is not None else 0.0,
+                                   0.0 if tau is None else float(tau), 0.0 if tau is None else 1.0]))
         history = np.zeros((self.delay + 1, 2 * nq)) if self.delay > 0 else None
         arrays = [history if name == "history" else getattr(self, name) for name in C_ARRAYS]
         return scalars, [None if a is None else np.ascontiguousarray(a, dtype=float) for a in arrays], history
@@ -443,8 +449,8 @@ def prepare(cond: Conditions, *, n_periods: int, control_period: float, n_joints
     Raises
     ------
     ConfigError
-        A fault names a joint or rotor the model lacks, a rotor fault without rotor actuation, rotor
-        drag without rotors, a channel has the wrong number of values, a wind file is bad.
+        A fault names a joint or rotor the model lacks, a rotor fault or a ``[motor]`` time constant
+        without rotor actuation, rotor drag without rotors, a channel has the wrong number of values, a wind file is bad.
     """
     if not cond.effective:
         if cond.wind.kind == "file":  # still the user's input: a bad file is refused all the same
@@ -469,6 +475,10 @@ def prepare(cond: Conditions, *, n_periods: int, control_period: float, n_joints
     wrench = ee_wrench = torque_max = locked = effectiveness = known = None
     rotors = tuple(rotors or ())
     nr = len(rotors)
+    if cond.motor.time_constant is not None and not rotor_actuation:
+        raise ConfigError(source, "motor.time_constant", cond.motor.time_constant,
+                          "the motor time constant is the rotor plant's: it needs rotor actuation (a model with "
+                          "[[rotor]] tables, actuation 'rotors')")
     if cond.drag.rotor > 0.0 and not nr:
         raise ConfigError(source, "drag.rotor", cond.drag.rotor, "the model has no [[rotor]] tables (rotor drag acts at the rotors)")
     for i, f in enumerate(cond.faults):
@@ -528,6 +538,7 @@ def prepare(cond: Conditions, *, n_periods: int, control_period: float, n_joints
                               joint_torque_max=torque_max, joint_locked=locked, rotor_effectiveness=effectiveness,
                               rotor_drag=float(cond.drag.rotor), rotor_position=pos, rotor_axis=axis,
                               link_drag=link_drag, ee_wrench=ee_wrench, rotor_known=known,
+                              motor_time_constant=cond.motor.time_constant,
                               draws=_start_draws(draws, background and N >= _CONCURRENT_PERIODS))
 
 

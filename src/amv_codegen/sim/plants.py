@@ -122,9 +122,10 @@ class RotorPlant(IdealPlant):
     The thrusts ride in the integrator's rate vector (their integral, unused, in the position vector), so
     every registered integrator advances them with the body, stage by stage; they are clipped to the
     thrust limits after every step.  At the first period the motors start at their commanded thrust.
-    Under conditions a rotor fault scales each rotor's thrust (``env.effectiveness``, the allocation is
-    not told) and the rotor wrench ``W (eff f)`` enters as the commands ``[fz, mx, my, mz]`` plus a body
-    force along x_B, y_B beside the external wrench (the C's ``rotor_stage_fd``).
+    Under conditions a ``[motor] time_constant`` replaces every rotor's ``tau``, a rotor fault scales each
+    rotor's thrust (``env.effectiveness``, the allocation is not told) and the rotor wrench ``W (eff f)``
+    enters as the commands ``[fz, mx, my, mz]`` plus a body force along x_B, y_B beside the external
+    wrench (the C's ``rotor_stage_fd``).
     """
 
     name = "rotors"
@@ -132,6 +133,9 @@ class RotorPlant(IdealPlant):
     def __init__(self, model, env=None, *, n_periods: int):
         self.rotors = model.rotors
         tau_m = self.rotors.time_constant
+        tc = getattr(getattr(env, "p", None), "motor_time_constant", None)
+        if tc is not None:  # [motor] time_constant: every motor's, in place of the [[rotor]] tables'
+            tau_m = np.full(self.rotors.count, float(tc))
         self._lagged = tau_m > 0.0
         self._inv_tau = np.where(self._lagged, 1.0 / np.where(self._lagged, tau_m, 1.0), 0.0)
         self.f = None  # set from the first period's allocation: the motors start at their commanded thrust

@@ -249,7 +249,7 @@ def resolve_conditions(cfg: SimConfig, conditions) -> SimConfig:
     if conditions is None:
         return cfg
     if isinstance(conditions, Mapping):
-        allowed = ("wind", "drag", "sensing", "fault")
+        allowed = ("wind", "drag", "sensing", "motor", "fault")
         for k in conditions:
             if k not in allowed:
                 raise ConfigError("<arguments>", f"conditions.{k}", conditions[k], f"unknown section (allowed: {', '.join(allowed)})")

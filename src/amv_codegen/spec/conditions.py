@@ -1,4 +1,4 @@
-"""Real conditions of a run: ``[wind]``, ``[drag]``, ``[sensing]`` and ``[[fault]]`` (docs/conditions.md).
+"""Real conditions of a run: ``[wind]``, ``[drag]``, ``[sensing]``, ``[motor]`` and ``[[fault]]`` (docs/conditions.md).
 
 Frozen, validated dataclasses; every default is "off", so a configuration without these
 sections flies the still-air, perfectly measured, fault-free loop of the paper bit for bit.
@@ -30,6 +30,8 @@ __all__ = [
     "Drag",
     "Sensing",
     "Fault",
+    "Motor",
+    "MAX_MOTOR_TIME_CONSTANT",
     "Conditions",
     "conditions_from_dict",
     "read_wind_file",
@@ -57,6 +59,8 @@ MIN_DRYDEN_ALTITUDE = 10 * 0.3048
 MAX_DRYDEN_ALTITUDE = 1000 * 0.3048
 
 _Z3 = (0.0, 0.0, 0.0)
+#: Largest ``[motor] time_constant``, s (the model file's ``[[rotor]] time_constant`` bound).
+MAX_MOTOR_TIME_CONSTANT = 10.0
 
 
 def _vec3(src, name, v, **kw):
@@ -404,6 +408,34 @@ class Fault:
 
 
 @dataclass(frozen=True)
+class Motor:
+    """The motors of the rotor plant as flown, where they differ from the model file's ``[[rotor]]`` tables.
+
+    Attributes
+    ----------
+    time_constant : float or None
+        s, in ``[0, MAX_MOTOR_TIME_CONSTANT]``: every rotor's first-order lag ``df/dt = (f_cmd - f) /
+        time_constant`` in place of the tables' ``time_constant`` (0: no lag, the thrust is its command).
+        None (the default): the tables'.  Rotor actuation only; the controller is not told (it never
+        models the motor lag).
+    """
+
+    time_constant: float | None = None
+
+    def __post_init__(self):
+        if self.time_constant is not None:
+            v = check.number(None, "motor.time_constant", self.time_constant, nonneg=True)
+            if v > MAX_MOTOR_TIME_CONSTANT:
+                raise ConfigError(None, "motor.time_constant", v,
+                                  f"expected a time constant in [0, {MAX_MOTOR_TIME_CONSTANT:g}] s")
+            object.__setattr__(self, "time_constant", v)
+
+    @property
+    def active(self) -> bool:
+        return self.time_constant is not None
+
+
+@dataclass(frozen=True)
 class Conditions:
     """Wind, drag, sensing and faults of a run; the default is the ideal loop.
 
@@ -412,6 +444,8 @@ class Conditions:
     wind : Wind
     drag : Drag
     sensing : Sensing
+    motor : Motor
+        The rotor plant's motors as flown (their time constant; default the model file's).
     faults : tuple of Fault
     base_dir : str or None
         Directory for a relative ``wind.file`` (the scenario file's).
@@ -421,23 +455,24 @@ class Conditions:
     drag: Drag = field(default_factory=Drag)
     sensing: Sensing = field(default_factory=Sensing)
     faults: tuple = ()
+    motor: Motor = field(default_factory=Motor)
     base_dir: str | None = field(default=None, compare=False)
 
     @property
     def active(self) -> bool:
         """Anything given off the ideal loop (what a run's summary records)."""
         return (self.wind.kind != "none" or self.drag.active or self.sensing.active
-                or bool(self.faults))
+                or bool(self.faults) or self.motor.active)
 
     @property
     def effective(self) -> bool:
         """Anything that changes the flight: the loops then take their conditions path, else the ideal
         loop's (so conditions that are all zero fly bit for bit as none).  The wind acts only through
         the drag, so a wind without ``[drag]`` changes nothing."""
-        return self.drag.active or self.sensing.active or bool(self.faults)
+        return self.drag.active or self.sensing.active or bool(self.faults) or self.motor.active
 
 
-_SECTION_KEYS = {"wind": Wind, "drag": Drag, "sensing": Sensing}
+_SECTION_KEYS = {"wind": Wind, "drag": Drag, "sensing": Sensing, "motor": Motor}
 
 
 _DENSITY_KEYS = {f"{c}_density": c for c, _, _ in SENSING_CHANNELS}
@@ -468,7 +503,7 @@ def _section(cls, name, data, source, base):
 
 
 def conditions_from_dict(data: Mapping, *, source=None, base: Conditions | None = None) -> Conditions:
-    """Conditions from a document's ``wind``, ``drag``, ``sensing`` tables and ``fault`` array of tables.
+    """Conditions from a document's ``wind``, ``drag``, ``sensing``, ``motor`` tables and ``fault`` array of tables.
 
     Missing sections keep ``base``'s; a ``fault`` array replaces ``base``'s faults.  Other keys of
     ``data`` are ignored (the caller checks the document's sections).

@@ -90,7 +90,8 @@ __all__ = [
 
 # a model file is also a scenario file: its vehicle sections (URDF references and locks included) are ignored here
 _MODEL_SECTIONS = MODEL_SECTIONS | set(URDF_KEYS) | {"lock"}
-_SIM_SECTIONS = ("scenario", "gains", "limits", "controller", "wind", "drag", "sensing", "fault", "trajectory", "event")
+_SIM_SECTIONS = ("scenario", "gains", "limits", "controller", "wind", "drag", "sensing", "motor", "fault", "trajectory",
+                 "event")
 
 
 

@@ -68,6 +68,7 @@ _TOP_KEYS = {
     "wind",
     "drag",
     "sensing",
+    "motor",
     "fault",
     "trajectory",
     "event",
@@ -465,8 +466,8 @@ def parse_model_spec(data: dict, *, source: str | Path = "<model>", default_name
         origin_rpy=_vector(p, "end_effector.origin_rpy", ee_t.get("origin_rpy", [0.0, 0.0, 0.0]), 3),
     )
 
-    extra = {k: data[k] for k in ("scenario", "gains", "limits", "controller", "wind", "drag", "sensing", "fault",
-                               "trajectory", "event")
+    extra = {k: data[k] for k in ("scenario", "gains", "limits", "controller", "wind", "drag", "sensing", "motor",
+                               "fault", "trajectory", "event")
              if k in data}
     actuator = dict(_table(p, "actuator", data.get("actuator", {})))
     # min_rotors belongs to the [[rotor]] checks, not to the actuator kind's options
