@@ -8,7 +8,7 @@ from pathlib import Path
 
 from amv_codegen.spec import model as model_spec
 from amv_codegen.spec.config import config_from_spec
-from amv_codegen.spec.conditions import SENSING_KEYS, Drag, Fault, Sensing, Wind
+from amv_codegen.spec.conditions import SENSING_KEYS, Drag, Fault, Motor, Sensing, Wind
 from amv_codegen.spec.gains import GAIN_LAYOUT
 from amv_codegen.spec.limits import ControllerOptions, Limits
 from amv_codegen.spec.reference import SECTIONS, markdown
@@ -43,6 +43,7 @@ def test_the_reference_lists_exactly_the_accepted_keys():
     assert _keys("wind") == {f.name for f in fields(Wind)}
     assert _keys("drag") == {f.name for f in fields(Drag)}
     assert _keys("sensing") == set(SENSING_KEYS) and set(SENSING_KEYS) >= {f.name for f in fields(Sensing)} - {"density"}
+    assert _keys("motor") == {f.name for f in fields(Motor)}
     assert _keys("fault") == {f.name for f in fields(Fault)}
     assert _keys("trajectory") == {k for keys in trajectory._KEYS.values() for k in keys}
     assert _keys("event") == {f.name for f in fields(PayloadEvent)} - {"source"}

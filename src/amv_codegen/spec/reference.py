@@ -13,8 +13,8 @@ from dataclasses import MISSING, dataclass, fields
 
 from amv_codegen.spec import events, integrators, trajectory
 from amv_codegen.spec import model as model_spec
-from amv_codegen.spec.conditions import (FAULT_KINDS, FAULT_POINTS, MAX_DRYDEN_ALTITUDE, MIN_DRYDEN_ALTITUDE, SENSING_CHANNELS, WIND_KINDS,
-                                         Drag, Fault, Sensing, Wind)
+from amv_codegen.spec.conditions import (FAULT_KINDS, FAULT_POINTS, MAX_DRYDEN_ALTITUDE, MAX_MOTOR_TIME_CONSTANT,
+                                         MIN_DRYDEN_ALTITUDE, SENSING_CHANNELS, WIND_KINDS, Drag, Fault, Motor, Sensing, Wind)
 from amv_codegen.spec.gains import GAIN_LAYOUT, Gains
 from amv_codegen.spec.limits import CONTROLLER_OPTIONS, DEFAULT_THRUST_TO_WEIGHT, DEFAULT_TILT, OPTION_KINDS, Limits
 from amv_codegen.spec.scenario import MAX_POSITION, Scenario
@@ -83,6 +83,8 @@ SECTIONS: dict[str, tuple[str, tuple[Key, ...]]] = {
         Key("wind", "table", "", "none (still air)", "", "the air's velocity (docs/conditions.md)"),
         Key("drag", "table", "", "none", "", "quadratic parasitic drag of the base and the links, rotor drag"),
         Key("sensing", "table", "", "the true state", "", "what the controller measures: noise, delay, quantisation"),
+        Key("motor", "table", "", "the [[rotor]] tables'", "rotor actuation",
+            "the rotor plant's motors as flown: their time constant (docs/conditions.md)"),
         Key("fault", "array of tables", "", "none", "", "events: external force or impulse on the base or the end effector, joint lock, "
             "joint torque limit, rotor loss"),
         Key("trajectory", "table", "", "none (the scenario's set point)", "",
@@ -313,6 +315,12 @@ SECTIONS: dict[str, tuple[str, tuple[Key, ...]]] = {
         Key("quantum", "table", "as the channel", "none", "keys: " + ", ".join(c for c, _, _ in SENSING_CHANNELS)
             + "; >= 0", "quantisation step of a channel (a number or one per axis), 0 = none"),
         Key("seed", "integer", "", _default(Sensing, "seed"), ">= 0", "seed of the noise"),
+    )),
+    "motor": ("The rotor plant's motors as flown, where they differ from the `[[rotor]]` tables (rotor actuation only; "
+              "the controller is not told).", (
+        Key("time_constant", "number", "s", "the [[rotor]] tables'", f"[0, {MAX_MOTOR_TIME_CONSTANT:g}]",
+            "every rotor's first-order motor lag df/dt = (f_cmd - f) / time_constant in place of the tables' "
+            "(0: no lag)"),
     )),
     "fault": ("One `[[fault]]` per event; an event starts with the first control period starting at or after `t`. "
               "Faults of the same joint or rotor that overlap: the smallest limit or effectiveness holds.", (
