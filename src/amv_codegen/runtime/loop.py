@@ -119,8 +119,8 @@ def loop_sources(model) -> list[Path]:
         kernels.append("link_points")  # the link drag of real conditions
     if any(e["name"] == "ff_fd_commands" for e in model.manifest.get("functions", ())):
         kernels.append("ff_fd_commands")  # the free-flyer base (issue 25)
-        if int(getattr(model, "rotor_count", 0)) and "forward_dynamics" not in kernels:
-            kernels.append("ff_forward_dynamics")  # ... driven by the rotor plant
+        if int(getattr(model, "rotor_count", 0)):
+            kernels.append("ff_forward_dynamics")  # ... driven by the rotor plant (lateral rotors or not)
     return [d / f"{pre}{k}.c" for k in kernels] + [d / f"{pre}controller.c", d / f"{pre}rollout.c"]
 
 
