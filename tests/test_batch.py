@@ -222,3 +222,12 @@ def test_cli_batch_default_run_directory(tmp_path, monkeypatch):
     (run_dir,) = (tmp_path / "runs").iterdir()
     assert re.fullmatch(r"paper-batch-\d{8}-\d{6}(-\d+)?", run_dir.name)
     assert sorted(p.name for p in run_dir.iterdir()) == ["RUN.json", "batch.npz", "batch_summary.json"]
+
+
+def test_per_run_motor_time_constants_are_each_the_sim_run_of_the_same_conditions():
+    kw = dict(model="pelican_2dof_quadx", actuation="rotors", duration=0.3)
+    conds = [{"motor": {"time_constant": t}} for t in (0.01, 0.05, 0.1)]
+    b = run_batch(conditions=conds, **kw)
+    for i, c in enumerate(conds):
+        np.testing.assert_array_equal(b.chi[i], run(conditions=c, **kw).chi[-1])
+    assert np.abs(b.chi[0] - b.chi[2]).max() > 1e-4  # other motors, other states
