@@ -213,7 +213,7 @@ class ReachVectorEnv(_VectorEnv):
         generator seeded by :meth:`reset`'s seed.  None: every episode flies the nominal model and ``conditions``.
     conditions : Conditions or mapping, optional
         The real conditions every environment flies (as :func:`amv_codegen.sim.run`'s ``conditions``:
-        wind, drag, sensing, faults over the model's scenario), the base of the randomised ones.
+        wind, drag, sensing, motors, faults over the model's scenario), the base of the randomised ones.
     render_mode : {None, "rgb_array"}
         ``"rgb_array"``: :meth:`render` returns images of the vehicles (matplotlib Agg, no display).
     render_size : (int, int)

@@ -367,7 +367,7 @@ def run_batch(
         or its scenario's ``[trajectory]``), or a single one for every run.  Not with a target
         for the same run.  Flown by the C reference rollout (the rotor plant's too).
     conditions : sequence, or one Conditions or mapping, optional
-        Per-run real conditions (wind, drag, sensing, faults; docs/conditions.md), each what
+        Per-run real conditions (wind, drag, sensing, motors, faults; docs/conditions.md), each what
         :func:`~amv_codegen.sim.run` takes as ``conditions`` (merged over that run's scenario's),
         or a single one for every run; e.g. ``[{"wind": {...}, "sensing": {"seed": s}} for s in
         seeds]``, on the ideal or the rotor plant.  Every run is bit for bit ``sim.run`` of the

@@ -136,10 +136,11 @@ def run(
         points, trajectories and payload events); rotors changed in memory run the Python loop
         (with a warning).
     conditions : Conditions or mapping, optional
-        Wind, drag, sensing and faults (docs/conditions.md): a
+        Wind, drag, sensing, the rotor plant's motors and faults (docs/conditions.md): a
         :class:`~amv_codegen.spec.conditions.Conditions`, or a mapping of the scenario file's
         sections (``{"wind": {"kind": "dryden", ...}, "drag": {...}, "sensing": {...},
-        "fault": [{...}]}``) merged over the scenario's.  Default the scenario's (off unless its
+        "motor": {"time_constant": 0.05}, "fault": [{...}]}``; ``motor``: s, every rotor's time
+        constant, rotor actuation only) merged over the scenario's.  Default the scenario's (off unless its
         file has them): the ideal loop, bit for bit.  They combine with a ``trajectory`` and
         ``events`` in both loops, on either actuation.
     coordinates : {"zyx", "freeflyer"}, optional
