@@ -208,7 +208,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--conditions", metavar="FILE", default=None,
-        help="TOML with [wind], [drag], [sensing] and [[fault]] (docs/conditions.md), over the scenario's; "
+        help="TOML with [wind], [drag], [sensing], [motor] and [[fault]] (docs/conditions.md), over the scenario's; "
         "default: the scenario's (none: still air, the true state measured, no fault).",
     )
     p.add_argument(

@@ -218,7 +218,8 @@ class Randomizer:
         base = cfg.conditions
         if r is not None and r.motor_time_constant is not None and spec.actuation != "rotors":
             raise ConfigError(_SRC, "randomize.motor_time_constant", list(r.motor_time_constant),
-                              f"the motor time constant is the rotor plant's: give actuation='rotors' (got {spec.actuation!r})")
+                              "the motor time constant is the rotor plant's: give actuation='rotors' "
+                              f"(got {spec.actuation!r})")
         if r is not None and r.wind_speed is not None and not base.drag.active:
             raise ConfigError(_SRC, "randomize.wind_speed", list(r.wind_speed),
                               "the wind acts through the drag: give conditions={'drag': {'coefficients': ...}}")

@@ -450,7 +450,8 @@ def prepare(cond: Conditions, *, n_periods: int, control_period: float, n_joints
     ------
     ConfigError
         A fault names a joint or rotor the model lacks, a rotor fault or a ``[motor]`` time constant
-        without rotor actuation, rotor drag without rotors, a channel has the wrong number of values, a wind file is bad.
+        without rotor actuation, rotor drag without rotors, a channel has the wrong number of values,
+        a wind file is bad.
     """
     if not cond.effective:
         if cond.wind.kind == "file":  # still the user's input: a bad file is refused all the same

@@ -14,7 +14,8 @@ from dataclasses import MISSING, dataclass, fields
 from amv_codegen.spec import events, integrators, trajectory
 from amv_codegen.spec import model as model_spec
 from amv_codegen.spec.conditions import (FAULT_KINDS, FAULT_POINTS, MAX_DRYDEN_ALTITUDE, MAX_MOTOR_TIME_CONSTANT,
-                                         MIN_DRYDEN_ALTITUDE, SENSING_CHANNELS, WIND_KINDS, Drag, Fault, Motor, Sensing, Wind)
+                                         MIN_DRYDEN_ALTITUDE, SENSING_CHANNELS, WIND_KINDS, Drag, Fault, Motor,
+                                         Sensing, Wind)
 from amv_codegen.spec.gains import GAIN_LAYOUT, Gains
 from amv_codegen.spec.limits import CONTROLLER_OPTIONS, DEFAULT_THRUST_TO_WEIGHT, DEFAULT_TILT, OPTION_KINDS, Limits
 from amv_codegen.spec.scenario import MAX_POSITION, Scenario
