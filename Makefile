@@ -90,8 +90,11 @@ bench-envs: $(DEV)
 
 # The examples' figures are what the tutorials show: docs/figures/<example>/ (gitignored), or EXAMPLES_OUT.
 EXAMPLES_OUT ?= docs/figures
+# every tutorial's script; not the benchmarks among them (train_ppo.py needs the rl-train extra and trains
+# for minutes: docs/rl.md gives its command)
+BENCH_EXAMPLES := examples/train_ppo.py
 examples: $(DEV)
-	for f in examples/[a-z]*.py; do MPLBACKEND=Agg $(PY) $$f --out $(EXAMPLES_OUT)/$$(basename $$f .py) || exit 1; done
+	for f in $(filter-out $(BENCH_EXAMPLES),$(wildcard examples/[a-z]*.py)); do MPLBACKEND=Agg $(PY) $$f --out $(EXAMPLES_OUT)/$$(basename $$f .py) || exit 1; done
 
 docs: $(DEV)
 	$(PY) -c "from amv_codegen.spec.reference import markdown; open('docs/model-file.md', 'w').write(markdown())"
