@@ -491,13 +491,14 @@ def test_time_moves_the_plot_cursors(browser_page):
 def test_playing_advances_the_time(browser_page):
     # the animation loop runs on the page's clock (virtual under --virtual-time-budget): from t = 1 s at 1x
     # it has advanced; on a loaded machine it may have reached the end of the 20 s run, and then it has
-    # stopped there (the button says Play again) -- both hold at any speed of the machine
+    # stopped there (the button says Play again) -- both hold at any speed of the machine.  How much page time
+    # the virtual budget grants the animation varies (0.5 s to the whole run measured), so "advanced" is > 0.1 s.
     path, scratch = browser_page
     dom, log = _chromium(path, "t=1&play=1&speed=1", scratch)
     attrs = _root_attrs(dom)
     assert json.loads(html.unescape(attrs["data-errors"])) == [] and _console_lines(log) == []
     t = float(attrs["data-time"])
-    assert 1.5 < t <= 20.0, attrs["data-time"]
+    assert 1.1 < t <= 20.0, attrs["data-time"]
     button = "Play" if t == 20.0 else "Pause"  # at the end: paused; before it: still playing
     assert re.search(rf'<button id="play"[^>]*>{button}<', dom), (t, re.findall(r'<button id="play"[^>]*>\w+<', dom))
     cursor = re.search(r'id="plots"[^>]*data-cursor-t="([0-9.]+)"', dom)
