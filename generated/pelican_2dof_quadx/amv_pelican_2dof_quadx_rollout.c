@@ -619,14 +619,14 @@ static void amv_pelican_2dof_quadx_ff_rotation(const double* qu, double* R)
 }
 
 /* out = q exp(theta) on SE(3) x R^nx (Pinocchio's integrate; laws.rotations.freeflyer_integrate):
- * p+ = p + R V(w) rho, quat+ = quat exp(w / 2) normalised, the rest additive; theta = [rho; w; nx]. */
-static void amv_pelican_2dof_quadx_ff_exp(const double* q, const double* th, int nx, double* out)
+ * p+ = p + R V(w) rho, quat+ = quat exp(w / 2) normalised, the rest additive; theta = [rho; w; nx];
+ * R = ff_rotation of q's quaternion (the caller's: the stages of a step share it). */
+static void amv_pelican_2dof_quadx_ff_exp(const double* q, const double* R, const double* th, int nx, double* out)
 {
     const double* w = th + 3;
     const double t2 = w[0] * w[0] + w[1] * w[1] + w[2] * w[2];
-    double R[9], S[9], S2[9], V[9], Vr[3], e[4], qn[4], a, b, k, n;
-    int i, j;
-    amv_pelican_2dof_quadx_ff_rotation(q + 3, R);
+    double c1[3], c2[3], Vr[3], e[4], qn[4], a, b, k, n;
+    int i;
     if (t2 < 1e-8) { /* the series, exact to 1e-17 below |w| = 1e-4 */
         a = 0.5 - t2 / 24.0;
         b = 1.0 / 6.0 - t2 / 120.0;
@@ -642,14 +642,14 @@ static void amv_pelican_2dof_quadx_ff_exp(const double* q, const double* th, int
     e[0] = k * w[0];
     e[1] = k * w[1];
     e[2] = k * w[2];
-    S[0] = 0.0;   S[1] = -w[2]; S[2] = w[1];
-    S[3] = w[2];  S[4] = 0.0;   S[5] = -w[0];
-    S[6] = -w[1]; S[7] = w[0];  S[8] = 0.0;
-    for (i = 0; i < 3; ++i) {
-        for (j = 0; j < 3; ++j) S2[3 * i + j] = S[3 * i] * S[j] + S[3 * i + 1] * S[3 + j] + S[3 * i + 2] * S[6 + j];
-    }
-    for (i = 0; i < 9; ++i) V[i] = (i % 4 == 0 ? 1.0 : 0.0) + a * S[i] + b * S2[i];
-    for (i = 0; i < 3; ++i) Vr[i] = V[3 * i] * th[0] + V[3 * i + 1] * th[1] + V[3 * i + 2] * th[2];
+    /* V(w) rho = rho + a w x rho + b w x (w x rho): the left Jacobian of SO(3) without forming it */
+    c1[0] = w[1] * th[2] - w[2] * th[1];
+    c1[1] = w[2] * th[0] - w[0] * th[2];
+    c1[2] = w[0] * th[1] - w[1] * th[0];
+    c2[0] = w[1] * c1[2] - w[2] * c1[1];
+    c2[1] = w[2] * c1[0] - w[0] * c1[2];
+    c2[2] = w[0] * c1[1] - w[1] * c1[0];
+    for (i = 0; i < 3; ++i) Vr[i] = th[i] + a * c1[i] + b * c2[i];
     for (i = 0; i < 3; ++i) out[i] = q[i] + (R[3 * i] * Vr[0] + R[3 * i + 1] * Vr[1] + R[3 * i + 2] * Vr[2]);
     /* Hamilton product quat e */
     qn[0] = q[6] * e[0] + q[3] * e[3] + q[4] * e[2] - q[5] * e[1];
@@ -691,8 +691,9 @@ typedef int (*amv_pelican_2dof_quadx_ff_accel)(const amv_pelican_2dof_quadx_para
 static int amv_pelican_2dof_quadx_ff_step(const amv_pelican_2dof_quadx_params* p, amv_pelican_2dof_quadx_ff_accel acc, const void* ctx, int method, double h, int nx,
                           const double* a0, double* q, double* v)
 {
-    double a1[AMV_PELICAN_2DOF_QUADX_FF_NV_MAX];
+    double a1[AMV_PELICAN_2DOF_QUADX_FF_NV_MAX], Rq[9];
     int i;
+    amv_pelican_2dof_quadx_ff_rotation(q + 3, Rq);
     if (a0) {
         for (i = 0; i < 6 + nx; ++i) a1[i] = a0[i];
     } else if (acc(p, ctx, q, v, a1)) {
@@ -707,31 +708,31 @@ static int amv_pelican_2dof_quadx_ff_step(const amv_pelican_2dof_quadx_params* p
             t[i] = h2 * v[i];
             vs[i] = v[i] + h2 * a1[i];
         }
-        amv_pelican_2dof_quadx_ff_exp(q, t, nx, qs);
+        amv_pelican_2dof_quadx_ff_exp(q, Rq, t, nx, qs);
         if (acc(p, ctx, qs, vs, a2)) return -1;
         amv_pelican_2dof_quadx_ff_dexpinv(t, vs, nx, k2);
         for (i = 0; i < nv; ++i) {
             t[i] = h2 * k2[i];
             vs[i] = v[i] + h2 * a2[i];
         }
-        amv_pelican_2dof_quadx_ff_exp(q, t, nx, qs);
+        amv_pelican_2dof_quadx_ff_exp(q, Rq, t, nx, qs);
         if (acc(p, ctx, qs, vs, a3)) return -1;
         amv_pelican_2dof_quadx_ff_dexpinv(t, vs, nx, k3);
         for (i = 0; i < nv; ++i) {
             t[i] = h * k3[i];
             vs[i] = v[i] + h * a3[i];
         }
-        amv_pelican_2dof_quadx_ff_exp(q, t, nx, qs);
+        amv_pelican_2dof_quadx_ff_exp(q, Rq, t, nx, qs);
         if (acc(p, ctx, qs, vs, a4)) return -1;
         amv_pelican_2dof_quadx_ff_dexpinv(t, vs, nx, k4);
         for (i = 0; i < nv; ++i) t[i] = h6 * (v[i] + 2.0 * (k2[i] + k3[i]) + k4[i]);
-        amv_pelican_2dof_quadx_ff_exp(q, t, nx, qs);
+        amv_pelican_2dof_quadx_ff_exp(q, Rq, t, nx, qs);
         for (i = 0; i < nv + 1; ++i) q[i] = qs[i];
         for (i = 0; i < nv; ++i) v[i] = v[i] + h6 * (a1[i] + 2.0 * (a2[i] + a3[i]) + a4[i]);
     } else if (method == AMV_PELICAN_2DOF_QUADX_EULER) {
         double t[AMV_PELICAN_2DOF_QUADX_FF_NV_MAX], qs[AMV_PELICAN_2DOF_QUADX_FF_NV_MAX + 1];
         for (i = 0; i < 6 + nx; ++i) t[i] = h * v[i];
-        amv_pelican_2dof_quadx_ff_exp(q, t, nx, qs);
+        amv_pelican_2dof_quadx_ff_exp(q, Rq, t, nx, qs);
         for (i = 0; i < 7 + nx; ++i) q[i] = qs[i];
         for (i = 0; i < 6 + nx; ++i) v[i] = v[i] + h * a1[i];
     } else {
@@ -740,7 +741,7 @@ static int amv_pelican_2dof_quadx_ff_step(const amv_pelican_2dof_quadx_params* p
             v[i] = v[i] + h * a1[i];
             t[i] = h * v[i];
         }
-        amv_pelican_2dof_quadx_ff_exp(q, t, nx, qs);
+        amv_pelican_2dof_quadx_ff_exp(q, Rq, t, nx, qs);
         for (i = 0; i < 7 + nx; ++i) q[i] = qs[i];
     }
     return 0;

@@ -158,8 +158,8 @@ class Integrator:
         One line of the Lie-group form.
     lie_c_body : str
         Its C body inside ``ff_step()`` of ``plants/freeflyer.c.j2`` (a Jinja2 snippet: ``q`` (7 + nx),
-        ``v`` (6 + nx), ``a1``, ``h``, ``i``, ``nx``, ``acc(p, ctx, q, v, a)``, ``ff_exp``, ``ff_dexpinv``
-        and ``M``/``p`` are in scope).
+        ``v`` (6 + nx), ``a1``, ``Rq`` (R of q, row-major), ``h``, ``i``, ``nx``, ``acc(p, ctx, q, v, a)``,
+        ``ff_exp``, ``ff_dexpinv`` and ``M``/``p`` are in scope).
     c_body : str
         The C body of one step inside ``integrate()`` of ``rollout.c.j2``
         (a Jinja2 snippet: ``chi``, ``dchi``, ``a1`` (the acceleration at the
@@ -223,7 +223,7 @@ _SEMI_IMPLICIT_EULER_C = """\
 
 # The Lie-group forms in C (the free-flyer base, derive/templates/plants/freeflyer.c.j2's ff_step): q (7 + nx),
 # v (6 + nx), a1 (the acceleration at the start), h, i, nx, acc(p, ctx, q, v, a) and the group's
-# ff_exp(q, theta, nx, out) / ff_dexpinv(theta, xi, nx, out) are in scope.
+# ff_exp(q, Rq, theta, nx, out) (Rq: R of q, computed once per step) / ff_dexpinv(theta, xi, nx, out) are in scope.
 _RKMK4_C = """\
         double t[{{ M }}FF_NV_MAX], qs[{{ M }}FF_NV_MAX + 1], vs[{{ M }}FF_NV_MAX], a2[{{ M }}FF_NV_MAX];
         double a3[{{ M }}FF_NV_MAX], a4[{{ M }}FF_NV_MAX], k2[{{ M }}FF_NV_MAX], k3[{{ M }}FF_NV_MAX], k4[{{ M }}FF_NV_MAX];
@@ -233,25 +233,25 @@ _RKMK4_C = """\
             t[i] = h2 * v[i];
             vs[i] = v[i] + h2 * a1[i];
         }
-        {{ p }}ff_exp(q, t, nx, qs);
+        {{ p }}ff_exp(q, Rq, t, nx, qs);
         if (acc(p, ctx, qs, vs, a2)) return -1;
         {{ p }}ff_dexpinv(t, vs, nx, k2);
         for (i = 0; i < nv; ++i) {
             t[i] = h2 * k2[i];
             vs[i] = v[i] + h2 * a2[i];
         }
-        {{ p }}ff_exp(q, t, nx, qs);
+        {{ p }}ff_exp(q, Rq, t, nx, qs);
         if (acc(p, ctx, qs, vs, a3)) return -1;
         {{ p }}ff_dexpinv(t, vs, nx, k3);
         for (i = 0; i < nv; ++i) {
             t[i] = h * k3[i];
             vs[i] = v[i] + h * a3[i];
         }
-        {{ p }}ff_exp(q, t, nx, qs);
+        {{ p }}ff_exp(q, Rq, t, nx, qs);
         if (acc(p, ctx, qs, vs, a4)) return -1;
         {{ p }}ff_dexpinv(t, vs, nx, k4);
         for (i = 0; i < nv; ++i) t[i] = h6 * (v[i] + 2.0 * (k2[i] + k3[i]) + k4[i]);
-        {{ p }}ff_exp(q, t, nx, qs);
+        {{ p }}ff_exp(q, Rq, t, nx, qs);
         for (i = 0; i < nv + 1; ++i) q[i] = qs[i];
         for (i = 0; i < nv; ++i) v[i] = v[i] + h6 * (a1[i] + 2.0 * (a2[i] + a3[i]) + a4[i]);
 """
@@ -259,7 +259,7 @@ _RKMK4_C = """\
 _LIE_EULER_C = """\
         double t[{{ M }}FF_NV_MAX], qs[{{ M }}FF_NV_MAX + 1];
         for (i = 0; i < 6 + nx; ++i) t[i] = h * v[i];
-        {{ p }}ff_exp(q, t, nx, qs);
+        {{ p }}ff_exp(q, Rq, t, nx, qs);
         for (i = 0; i < 7 + nx; ++i) q[i] = qs[i];
         for (i = 0; i < 6 + nx; ++i) v[i] = v[i] + h * a1[i];
 """
@@ -270,7 +270,7 @@ _LIE_SEMI_IMPLICIT_EULER_C = """\
             v[i] = v[i] + h * a1[i];
             t[i] = h * v[i];
         }
-        {{ p }}ff_exp(q, t, nx, qs);
+        {{ p }}ff_exp(q, Rq, t, nx, qs);
         for (i = 0; i < 7 + nx; ++i) q[i] = qs[i];
 """
 
