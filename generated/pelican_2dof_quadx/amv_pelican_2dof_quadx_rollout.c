@@ -1160,6 +1160,12 @@ typedef struct {
     double inv_tau[AMV_PELICAN_2DOF_QUADX_NR];
 } amv_pelican_2dof_quadx_rotors_period;
 
+/* Rotor i's thrust f clipped to its limits [rotor_f_lo, rotor_f_hi], N. */
+static double amv_pelican_2dof_quadx_rotor_clip(int i, double f)
+{
+    return f < amv_pelican_2dof_quadx_rotor_f_lo[i] ? amv_pelican_2dof_quadx_rotor_f_lo[i] : (f > amv_pelican_2dof_quadx_rotor_f_hi[i] ? amv_pelican_2dof_quadx_rotor_f_hi[i] : f);
+}
+
 /* The motors' 1 / time_constant of the run: the model's (amv_pelican_2dof_quadx_rotor_inv_tau), or under conditions with
  * motor_time_constant_on the same 1 / motor_time_constant for every rotor (0 s: no lag). */
 static void amv_pelican_2dof_quadx_rotors_inv_tau(const amv_pelican_2dof_quadx_conditions* e, amv_pelican_2dof_quadx_rotors_period* pp)
@@ -1173,19 +1179,19 @@ static void amv_pelican_2dof_quadx_rotors_inv_tau(const amv_pelican_2dof_quadx_c
     }
 }
 
-/* The period's command allocated to the rotors (re-solved for the effectiveness the controller is told
- * of, [[fault]] known = true; NULL = whole); the motors start at their first commanded thrust, and a
- * rotor without lag produces its command. */
-static void amv_pelican_2dof_quadx_rotors_command(amv_pelican_2dof_quadx_sim* s, const amv_pelican_2dof_quadx_conditions* e, long k, const amv_pelican_2dof_quadx_command* c,
-                                  amv_pelican_2dof_quadx_rotors_period* pp)
+/* Period k's effectiveness (a rotor fault; NULL = 1), no saturation yet, the motors' 1 / time_constant. */
+static void amv_pelican_2dof_quadx_rotors_period_start(const amv_pelican_2dof_quadx_conditions* e, long k, amv_pelican_2dof_quadx_rotors_period* pp)
 {
-    amv_pelican_2dof_quadx_rotors_state* rs = &s->rotors;
-    int i;
     pp->eff = (e && e->rotor_effectiveness) ? e->rotor_effectiveness + AMV_PELICAN_2DOF_QUADX_NR * k : 0;
     pp->mask = 0;
     amv_pelican_2dof_quadx_rotors_inv_tau(e, pp);
-    amv_pelican_2dof_quadx_rotor_allocate_known((e && e->rotor_known) ? e->rotor_known + AMV_PELICAN_2DOF_QUADX_NR * k : 0, c->commands, pp->fc,
-                               &pp->mask);
+}
+
+/* The motors after the period's thrusts pp->fc are set: they start at the first ones, and a rotor without
+ * lag produces its command. */
+static void amv_pelican_2dof_quadx_rotors_motors_follow(amv_pelican_2dof_quadx_rotors_state* rs, const amv_pelican_2dof_quadx_rotors_period* pp)
+{
+    int i;
     if (!rs->started) {
         for (i = 0; i < AMV_PELICAN_2DOF_QUADX_NR; ++i) rs->f[i] = pp->fc[i];
         rs->started = 1;
@@ -1195,33 +1201,36 @@ static void amv_pelican_2dof_quadx_rotors_command(amv_pelican_2dof_quadx_sim* s,
     }
 }
 
+/* The period's command allocated to the rotors (re-solved for the effectiveness the controller is told
+ * of, [[fault]] known = true; NULL = whole); the motors start at their first commanded thrust, and a
+ * rotor without lag produces its command. */
+static void amv_pelican_2dof_quadx_rotors_command(amv_pelican_2dof_quadx_sim* s, const amv_pelican_2dof_quadx_conditions* e, long k, const amv_pelican_2dof_quadx_command* c,
+                                  amv_pelican_2dof_quadx_rotors_period* pp)
+{
+    amv_pelican_2dof_quadx_rotors_period_start(e, k, pp);
+    amv_pelican_2dof_quadx_rotor_allocate_known((e && e->rotor_known) ? e->rotor_known + AMV_PELICAN_2DOF_QUADX_NR * k : 0, c->commands, pp->fc,
+                               &pp->mask);
+    amv_pelican_2dof_quadx_rotors_motors_follow(&s->rotors, pp);
+}
+
 /* The period's thrusts given by the caller (the controller off, AMV_PELICAN_2DOF_QUADX_OPEN_THRUSTS): open = NR thrusts,
  * clipped to the rotors' limits (the saturation bits say which), then NJ joint torques; c's commands
  * become [W f (fz, mx, my, mz); tau], what the rotors' thrusts amount to as an ideal command. */
 static void amv_pelican_2dof_quadx_rotors_thrusts(amv_pelican_2dof_quadx_sim* s, const amv_pelican_2dof_quadx_conditions* e, long k, const double* open, amv_pelican_2dof_quadx_command* c,
                                   amv_pelican_2dof_quadx_rotors_period* pp)
 {
-    amv_pelican_2dof_quadx_rotors_state* rs = &s->rotors;
     double w[6];
     int i;
-    pp->eff = (e && e->rotor_effectiveness) ? e->rotor_effectiveness + AMV_PELICAN_2DOF_QUADX_NR * k : 0;
-    pp->mask = 0;
-    amv_pelican_2dof_quadx_rotors_inv_tau(e, pp);
+    amv_pelican_2dof_quadx_rotors_period_start(e, k, pp);
     for (i = 0; i < AMV_PELICAN_2DOF_QUADX_NR; ++i) {
         const double f = open[i];
-        pp->fc[i] = f < amv_pelican_2dof_quadx_rotor_f_lo[i] ? amv_pelican_2dof_quadx_rotor_f_lo[i] : (f > amv_pelican_2dof_quadx_rotor_f_hi[i] ? amv_pelican_2dof_quadx_rotor_f_hi[i] : f);
+        pp->fc[i] = amv_pelican_2dof_quadx_rotor_clip(i, f);
         if (pp->fc[i] != f) pp->mask |= 1UL << i;
     }
     amv_pelican_2dof_quadx_rotor_wrench(pp->fc, w);
     for (i = 0; i < 4; ++i) c->commands[i] = w[2 + i];
     for (i = 0; i < AMV_PELICAN_2DOF_QUADX_NJ; ++i) c->commands[4 + i] = open[AMV_PELICAN_2DOF_QUADX_NR + i];
-    if (!rs->started) {
-        for (i = 0; i < AMV_PELICAN_2DOF_QUADX_NR; ++i) rs->f[i] = pp->fc[i];
-        rs->started = 1;
-    }
-    for (i = 0; i < AMV_PELICAN_2DOF_QUADX_NR; ++i) {
-        if (pp->inv_tau[i] == 0.0) rs->f[i] = pp->fc[i]; /* no lag: the thrust is its command */
-    }
+    amv_pelican_2dof_quadx_rotors_motors_follow(&s->rotors, pp);
 }
 
 /* Row k of the rotor log: the thrusts produced (eff f), their commands, the saturation, W (eff f). */
@@ -1280,7 +1289,7 @@ static int amv_pelican_2dof_quadx_ff_rotors_advance(const amv_pelican_2dof_quadx
         for (i = 0; i < AMV_PELICAN_2DOF_QUADX_NVF; ++i) s->v[i] = v[i];
         for (i = 0; i < AMV_PELICAN_2DOF_QUADX_NR; ++i) {
             const double f = v[AMV_PELICAN_2DOF_QUADX_NVF + i];
-            rs->f[i] = f < amv_pelican_2dof_quadx_rotor_f_lo[i] ? amv_pelican_2dof_quadx_rotor_f_lo[i] : (f > amv_pelican_2dof_quadx_rotor_f_hi[i] ? amv_pelican_2dof_quadx_rotor_f_hi[i] : f);
+            rs->f[i] = amv_pelican_2dof_quadx_rotor_clip(i, f);
         }
     }
     return 0;
@@ -1328,7 +1337,7 @@ static int amv_pelican_2dof_quadx_rotors_advance(const amv_pelican_2dof_quadx_pa
         }
         for (i = 0; i < AMV_PELICAN_2DOF_QUADX_NR; ++i) { /* clipped to the limits after every step */
             const double f = v[AMV_PELICAN_2DOF_QUADX_NQ + i];
-            rs->f[i] = f < amv_pelican_2dof_quadx_rotor_f_lo[i] ? amv_pelican_2dof_quadx_rotor_f_lo[i] : (f > amv_pelican_2dof_quadx_rotor_f_hi[i] ? amv_pelican_2dof_quadx_rotor_f_hi[i] : f);
+            rs->f[i] = amv_pelican_2dof_quadx_rotor_clip(i, f);
         }
     }
     return 0;
