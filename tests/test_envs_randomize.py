@@ -136,6 +136,16 @@ def test_a_partial_reset_restarts_only_the_masked_environments():
         env.reset(options={"reset_mask": [True, False, True]})
 
 
+def test_a_partial_reset_observes_the_other_environments_as_their_last_step_left_them():
+    env = ReachVectorEnv(3, frame_skip=2)
+    env.reset(seed=2)
+    for _ in range(3):
+        last, *_ = env.step(np.full((3, 6), 0.5))
+    obs, _ = env.reset(options={"reset_mask": np.array([False, True, False])})
+    assert np.array_equal(obs[[0, 2]], last[[0, 2]])  # a_prev included: the action they were last given
+    assert np.all(obs[[0, 2], -6:] == 0.5) and not obs[1, -6:].any()
+
+
 @pytest.mark.parametrize("field, value, match", [
     ("payload_mass", [-0.1, 0.2], "randomize.payload_mass"),
     ("payload_mass", [0.3, 0.2], "randomize.payload_mass"),

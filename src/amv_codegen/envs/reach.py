@@ -391,11 +391,8 @@ class ReachVectorEnv(_VectorEnv):
 
     def _observe(self) -> None:
         """The observation of every environment's current state into ``self._obs``, nothing flown."""
-        np.copyto(self._restart, True)
-        keep = self._prev_action.copy(), self._steps.copy()  # an observation only: the C resets them
+        np.copyto(self._restart, True)  # restarted environments are observed, not flown (their a_prev and steps kept)
         self._run()
-        np.copyto(self._prev_action, keep[0])
-        np.copyto(self._steps, keep[1])
         np.copyto(self._restart, False)
 
     # ------------------------------------------------------------------ episodes

@@ -165,10 +165,8 @@ static int amv_env_chunk(const amv_env_job* j, long i0, long i1)
     long i, a, b;
     int failed = 0;
     for (i = i0; i < i1; ++i) {
-        if (j->restart[i]) {
-            long k;
-            for (k = 0; k < ad; ++k) j->action[ad * i + k] = 0.0;
-            j->steps[i] = 0;
+        if (j->restart[i]) { /* observed only: its previous action and step count are the caller's (a new
+                              * episode's are zeroed by it; a partial reset's other environments keep theirs) */
             rate[i - i0] = 0.0;
         } else {
             rate[i - i0] = amv_env_act(j, i);
