@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from amv_codegen.contract import layouts
 from amv_codegen.envs import ReachVectorEnv
 from amv_codegen.envs.randomize import Randomization, randomization_from
 from amv_codegen.sim import run
@@ -144,6 +145,18 @@ def test_a_partial_reset_observes_the_other_environments_as_their_last_step_left
     obs, _ = env.reset(options={"reset_mask": np.array([False, True, False])})
     assert np.array_equal(obs[[0, 2]], last[[0, 2]])  # a_prev included: the action they were last given
     assert np.all(obs[[0, 2], -6:] == 0.5) and not obs[1, -6:].any()
+
+
+def test_undrawn_conditions_are_prepared_once_and_shared_by_every_environment():
+    # 1024 environments of 5,000 periods of Dryden wind: drawn per environment this would pass 2 GiB
+    dryden = {"kind": "dryden", "velocity": [3.0, 1.0, 0.0], "intensity": [1.0, 0.8, 0.5], "seed": 3}
+    env = ReachVectorEnv(1024, max_episode_steps=1000, frame_skip=5,
+                         conditions={**DRAG, "wind": dryden, "sensing": {"delay": 2}})
+    dr, wind = env.randomizer, layouts.CONDITIONS_ARRAYS.index("wind")
+    ring = layouts.CONDITIONS_ARRAYS.index("history")
+    ptrs = np.array([p or 0 for p in dr.array_ptrs], dtype=np.uint64).reshape(1024, dr._n_arr)
+    assert ptrs[0, wind] and (ptrs[:, wind] == ptrs[0, wind]).all()  # the wind's arrays: one set for all
+    assert len(set(ptrs[:, ring])) == 1024 and len({dr.scalar_ptrs[i] for i in range(1024)}) == 1024  # own ring
 
 
 @pytest.mark.parametrize("field, value, match", [

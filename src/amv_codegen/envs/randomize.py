@@ -237,7 +237,9 @@ class Randomizer:
         if self._conditions:
             nq = 6 + int(model.n_joints)
             row = 8 * self.n_periods * (3 + 2 * nq + 12)  # wind, noise, a fault's wrench and EE wrench at most
-            if 2 * N * row > MAX_CONDITIONS_BYTES:
+            # drawn conditions: each environment its own arrays (two sets while its next episode is drawn);
+            # the base conditions alone: one set, shared
+            if r is not None and r.draws_conditions and 2 * N * row > MAX_CONDITIONS_BYTES:
                 raise ValueError(f"the conditions arrays of {N} environments of {self.n_periods} periods would take up to "
                                  f"{2 * N * row / 2**30:.1f} GiB (limit {MAX_CONDITIONS_BYTES / 2**30:g} GiB): use fewer "
                                  "environments or shorter episodes (max_episode_steps * frame_skip)")
@@ -255,8 +257,9 @@ class Randomizer:
         self._next_models = [model] * N
         self.models = [model] * N
         if self._conditions:  # every environment's first episode: the nominal conditions until its first draw
+            prep = self._prepared(base)  # prepared once (run_batch's way): each environment its own delay ring
             for i in range(N):
-                self._next[i] = self._prepare(base)
+                self._next[i] = (base, None if prep is None else prep.c_arguments(nq))
             self.start(np.ones(N, dtype=bool))
 
     # ------------------------------------------------------------------ draws
@@ -312,12 +315,17 @@ class Randomizer:
             cond = replace(cond, motor=Motor(time_constant=float(tau)))
         return cond
 
-    def _prepare(self, cond: Conditions):
+    def _prepared(self, cond: Conditions):
+        """``sim.conditions.prepare`` of ``cond`` over an episode (None: it changes nothing)."""
         spec = self.spec
-        prep = prepare(cond, n_periods=self.n_periods, control_period=spec.control_period,
+        return prepare(cond, n_periods=self.n_periods, control_period=spec.control_period,
                        n_joints=int(spec.model.n_joints), source=spec.source, rotors=self._rotors,
                        rotor_actuation=spec.actuation == "rotors")
-        return cond, (None if prep is None else prep.c_arguments(6 + int(spec.model.n_joints)))
+
+    def _prepare(self, cond: Conditions):
+        """``(cond, its C arguments)`` for one environment's episode (None: no conditions to pass)."""
+        prep = self._prepared(cond)
+        return cond, (None if prep is None else prep.c_arguments(6 + int(self.spec.model.n_joints)))
 
     def start(self, mask: np.ndarray) -> None:
         """Begin the drawn episodes of the environments in ``mask``: their params, conditions and draws."""
