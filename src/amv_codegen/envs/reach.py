@@ -281,15 +281,13 @@ class ReachVectorEnv(_VectorEnv):
         self.command_low, self.command_high = self._command_range(spec, rotors, _positive("max_moment", max_moment),
                                                                   _positive("max_joint_torque", max_joint_torque))
         ad = len(self.action_names)
-        if action_mode == "reference":
-            offset, scale = np.zeros(6), self.action_scale.copy()
-        else:
-            offset = 0.5 * (self.command_low + self.command_high)
-            scale = 0.5 * (self.command_high - self.command_low)
+        # (the reference mode's range is +-action_scale: offset 0, scale action_scale, exactly)
+        offset = 0.5 * (self.command_low + self.command_high)
+        scale = 0.5 * (self.command_high - self.command_low)
 
         params, config, sim0, _ = pack_spec(loop, spec)
         cfg = layouts.rollout_config_layout()
-        config[cfg.offsets["n_periods"]] = _HORIZON  # an episode ends in Python, never at the rollout's horizon
+        config[cfg.offsets["n_periods"]] = _HORIZON  # an episode ends by the step's flags, never at this horizon
         # each environment's parameters and conditions (one shared row without randomisation)
         self.randomizer = dr = Randomizer(spec, loop, randomization_from(randomize), num_envs=N,
                                           n_periods=self.max_episode_steps * self.frame_skip + 1)
