@@ -215,15 +215,33 @@ def freeflyer_integrate(q, v, dt: float = 1.0) -> np.ndarray:
         ``p+ = p + R V(omega dt) v^B dt``, ``quat+ = quat exp(omega dt / 2)``, ``q_j+ = q_j + dq dt``;
         the quaternion renormalised (a unit quaternion to 1 ulp).
     """
-    q = np.asarray(q, dtype=float)
-    xi = np.asarray(v, dtype=float) * dt
-    R = quaternion_to_matrix(q[3:7])
-    out = np.empty_like(q)
-    out[:3] = q[:3] + R @ (_se3_V(xi[3:6]) @ xi[:3])
-    quat = quaternion_multiply(q[3:7], quaternion_exp(xi[3:6]))
-    out[3:7] = quat / np.linalg.norm(quat)
-    out[7:] = q[7:] + xi[6:]
-    return out
+    # plain floats, the C's ff_exp step for step: the plant calls this at every integration stage, where
+    # numpy's per-call cost on 3- and 4-vectors would be most of the time
+    ql = np.asarray(q, dtype=float).tolist()
+    xl = [e * dt for e in np.asarray(v, dtype=float).tolist()]
+    px, py, pz, x, y, z, w = ql[:7]
+    nx, ny, nz, ox, oy, oz = xl[:6]
+    t2 = ox * ox + oy * oy + oz * oz
+    if t2 < 1e-8:  # the series: exact to 1e-17 below |omega| = 1e-4
+        a, b, k = 0.5 - t2 / 24.0, 1.0 / 6.0 - t2 / 120.0, 0.5 - t2 / 48.0
+        ew = 1.0 - t2 / 8.0 + t2 * t2 / 384.0
+    else:
+        t = math.sqrt(t2)
+        a, b = (1.0 - math.cos(t)) / t2, (t - math.sin(t)) / (t2 * t)
+        k, ew = math.sin(0.5 * t) / t, math.cos(0.5 * t)
+    # V(omega) nu = nu + a omega x nu + b omega x (omega x nu), then R of the normalised quaternion
+    c1x, c1y, c1z = oy * nz - oz * ny, oz * nx - ox * nz, ox * ny - oy * nx
+    c2x, c2y, c2z = oy * c1z - oz * c1y, oz * c1x - ox * c1z, ox * c1y - oy * c1x
+    tx, ty, tz = nx + a * c1x + b * c2x, ny + a * c1y + b * c2y, nz + a * c1z + b * c2z
+    R = quaternion_to_matrix((x, y, z, w)).tolist()
+    p1 = [p0 + Ri[0] * tx + Ri[1] * ty + Ri[2] * tz for p0, Ri in zip((px, py, pz), R)]
+    ex, ey, ez = k * ox, k * oy, k * oz
+    rx = w * ex + x * ew + y * ez - z * ey  # the Hamilton product quat exp(omega / 2)
+    ry = w * ey - x * ez + y * ew + z * ex
+    rz = w * ez + x * ey - y * ex + z * ew
+    rw = w * ew - x * ex - y * ey - z * ez
+    n = math.sqrt(rx * rx + ry * ry + rz * rz + rw * rw)
+    return np.array(p1 + [rx / n, ry / n, rz / n, rw / n] + [qi + di for qi, di in zip(ql[7:], xl[6:])])
 
 
 def freeflyer_difference(q0, q1) -> np.ndarray:
